@@ -1,0 +1,45 @@
+"""mpfc: nonlinear model predictive path-following control (Faulwasser & Findeisen).
+
+Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
+:class:`PathFollowingProblem` -> :class:`Controller` -> :func:`simulate` ->
+:class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
+"""
+
+from .controller import ControlStep, Controller, SolverOptions, SolverStatus
+from .errors import ConfigurationError, MPFCError, PathError, SolverError, TimingLawError
+from .model import Model
+from .paths import Path
+from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
+from .projection import Projector
+from .result import SimulationResult
+from .simulate import Plant, simulate
+from .timing import FirstOrderTiming, IntegratorTiming, TimingLaw
+from .transcription import MultipleShooting
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "Model",
+    "Path",
+    "TimingLaw",
+    "FirstOrderTiming",
+    "IntegratorTiming",
+    "PathFollowingProblem",
+    "TrackingProblem",
+    "LinearSchedule",
+    "MultipleShooting",
+    "Projector",
+    "Controller",
+    "ControlStep",
+    "SolverOptions",
+    "SolverStatus",
+    "Plant",
+    "simulate",
+    "SimulationResult",
+    "MPFCError",
+    "ConfigurationError",
+    "PathError",
+    "TimingLawError",
+    "SolverError",
+]

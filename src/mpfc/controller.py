@@ -1,0 +1,367 @@
+"""The receding-horizon controller: compile a problem once, then ``step(x)`` each sample."""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .errors import ConfigurationError, SolverError
+from .problem import PathFollowingProblem, TrackingProblem
+from .projection import Projector
+from .transcription import MultipleShooting, Transcription
+
+__all__ = ["SolverStatus", "SolverOptions", "ControlStep", "Controller"]
+
+
+class SolverStatus(enum.Enum):
+    """Outcome of one OCP solve (mapped from the solver's own status)."""
+
+    SUCCESS = "success"
+    ACCEPTABLE = "acceptable"
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    INFEASIBLE = "infeasible"
+    NUMERICAL_ERROR = "numerical_error"
+    FAILED = "failed"
+
+    @property
+    def ok(self) -> bool:
+        """True for a converged (or acceptably converged) solve."""
+        return self in (SolverStatus.SUCCESS, SolverStatus.ACCEPTABLE)
+
+
+_IPOPT_STATUS = {
+    "Solve_Succeeded": SolverStatus.SUCCESS,
+    "Solved_To_Acceptable_Level": SolverStatus.ACCEPTABLE,
+    "Feasible_Point_Found": SolverStatus.ACCEPTABLE,
+    "Maximum_Iterations_Exceeded": SolverStatus.MAX_ITER,
+    "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
+    "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
+    "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
+    "Restoration_Failed": SolverStatus.FAILED,
+    "Error_In_Step_Computation": SolverStatus.NUMERICAL_ERROR,
+    "Invalid_Number_Detected": SolverStatus.NUMERICAL_ERROR,
+    "Search_Direction_Becomes_Too_Small": SolverStatus.FAILED,
+    "Diverging_Iterates": SolverStatus.FAILED,
+    "User_Requested_Stop": SolverStatus.FAILED,
+    "Not_Enough_Degrees_Of_Freedom": SolverStatus.FAILED,
+    "Invalid_Problem_Definition": SolverStatus.FAILED,
+    "Invalid_Option": SolverStatus.FAILED,
+    "Insufficient_Memory": SolverStatus.FAILED,
+    "Internal_Error": SolverStatus.FAILED,
+    "Unrecoverable_Exception": SolverStatus.FAILED,
+    "NonIpopt_Exception_Thrown": SolverStatus.FAILED,
+}
+
+
+def ipopt_status(return_status: str) -> SolverStatus:
+    """Map IPOPT's ``return_status`` string to a :class:`SolverStatus`."""
+    return _IPOPT_STATUS.get(return_status, SolverStatus.FAILED)
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options of the per-step OCP solve.
+
+    Attributes
+    ----------
+    max_iter
+        Iteration cap per step.
+    max_time
+        Wall-time cap per step (s), or ``None`` for none. IPOPT checks it once per iteration.
+    tol
+        Convergence tolerance.
+    mu_init
+        Initial barrier parameter for warm-started steps (IPOPT); a small value keeps a
+        warm start close to the previous solution.
+    first_mu_init
+        Initial barrier parameter for the first (cold) solve.
+    raw
+        Extra options passed to IPOPT unchanged (``{"ipopt.linear_solver": "mumps"}``, ...).
+    """
+
+    max_iter: int = 200
+    max_time: float | None = None
+    tol: float = 1e-8
+    mu_init: float = 1e-4
+    first_mu_init: float = 1e-1
+    raw: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_iter", val.integer("max_iter", self.max_iter))
+        if self.max_time is not None:
+            object.__setattr__(self, "max_time", val.scalar("max_time", self.max_time, positive=True))
+        object.__setattr__(self, "tol", val.scalar("tol", self.tol, positive=True))
+        object.__setattr__(self, "mu_init", val.scalar("mu_init", self.mu_init, positive=True))
+        object.__setattr__(self, "first_mu_init", val.scalar("first_mu_init", self.first_mu_init, positive=True))
+        if not isinstance(self.raw, Mapping):
+            raise ConfigurationError(f"raw: expected a mapping of solver options, got {self.raw!r}")
+        object.__setattr__(self, "raw", MappingProxyType(dict(self.raw)))
+
+
+@dataclass(frozen=True, eq=False)
+class ControlStep:
+    """The record of one controller step (immutable).
+
+    Attributes
+    ----------
+    u
+        The input to apply on [t_k, t_k + dt] (paper eq. 9).
+    v
+        The virtual input of the first interval (NaN for tracking).
+    theta
+        theta(t_k): the projection (8a) for path following, theta_ref(t_k) for tracking.
+    t_pred, x_pred, u_pred, theta_pred, v_pred
+        The predicted trajectories ((N+1,), (N+1, nx), (N, nu), (N+1,), (N,)).
+    status
+        The solver's outcome. ``fallback`` says whether the input came from the shifted
+        previous plan (or, at the first step, the clipped solver iterate) instead.
+    iterations, solve_time
+        Solver iterations and wall time of the solve (s).
+    cost
+        The optimal value V_k of the OCP (NaN on failure).
+    message
+        The solver's own status text.
+    """
+
+    u: np.ndarray
+    v: float
+    theta: float
+    t_pred: np.ndarray
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    theta_pred: np.ndarray
+    v_pred: np.ndarray
+    status: SolverStatus
+    fallback: bool
+    iterations: int
+    solve_time: float
+    cost: float
+    message: str
+
+    @property
+    def success(self) -> bool:
+        """True when the solve converged and its input was applied."""
+        return self.status.ok and not self.fallback
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+class Controller:
+    """Model predictive (path-following or tracking) controller built once from a problem.
+
+    Parameters
+    ----------
+    problem
+        A :class:`~mpfc.PathFollowingProblem` or :class:`~mpfc.TrackingProblem`.
+    options
+        :class:`SolverOptions` for the per-step solve.
+    projection
+        How theta(t_k) is obtained (path following only): ``"closest"`` for the constrained
+        projection of eq. (8a), or ``"carry"`` to take theta from the previous prediction
+        (the first step projects).
+    strict
+        Raise :class:`~mpfc.SolverError` on a failed solve instead of applying the fallback.
+    projection_grid
+        Grid size of the projection's global search.
+    """
+
+    def __init__(
+        self,
+        problem: PathFollowingProblem | TrackingProblem,
+        *,
+        options: SolverOptions | None = None,
+        projection: str = "closest",
+        strict: bool = False,
+        projection_grid: int = 2001,
+    ) -> None:
+        if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
+            raise ConfigurationError(
+                f"problem: expected a PathFollowingProblem or TrackingProblem, got {type(problem).__name__}"
+            )
+        if projection not in ("closest", "carry"):
+            raise ConfigurationError(f"projection: expected 'closest' or 'carry', got {projection!r}")
+        self.problem = problem
+        self.options = options if options is not None else SolverOptions()
+        if not isinstance(self.options, SolverOptions):
+            raise ConfigurationError(f"options: expected SolverOptions, got {type(self.options).__name__}")
+        self.projection = projection
+        self.strict = bool(strict)
+        self.tracking = isinstance(problem, TrackingProblem)
+        self.transcription: Transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps).transcribe(
+            problem.ocp()
+        )
+        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=projection_grid)
+        self._solver_first = self._make_solver(self.options.first_mu_init, warm=False)
+        self._solver_warm = self._make_solver(self.options.mu_init, warm=True)
+        self.reset()
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _make_solver(self, mu_init: float, *, warm: bool) -> ca.Function:
+        o = self.options
+        opts: dict[str, Any] = {
+            "expand": True,
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": o.max_iter,
+            "ipopt.tol": o.tol,
+            "ipopt.mu_init": mu_init,
+        }
+        if warm:
+            opts.update(
+                {
+                    "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-9,
+                    "ipopt.warm_start_bound_frac": 1e-9,
+                    "ipopt.warm_start_slack_bound_push": 1e-9,
+                    "ipopt.warm_start_slack_bound_frac": 1e-9,
+                    "ipopt.warm_start_mult_bound_push": 1e-9,
+                }
+            )
+        if o.max_time is not None:
+            opts["ipopt.max_wall_time"] = o.max_time
+        opts.update(o.raw)
+        return ca.nlpsol("mpfc_ocp", "ipopt", self.transcription.nlp, opts)
+
+    def reset(self) -> None:
+        """Forget the previous solution and theta (start a new closed loop)."""
+        self._x_opt: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._plan: tuple[np.ndarray, int] | None = None  # (w trajectory, age in steps)
+        self._theta_prev: float | None = None
+        self._theta_carry: float | None = None
+        self._k = 0
+
+    # -- per step -------------------------------------------------------------------------
+    def initial_theta(self, x: np.ndarray, t: float) -> float:
+        """theta(t_k) for state ``x`` at time ``t`` (does not change the controller)."""
+        p = self.problem
+        if isinstance(p, TrackingProblem):
+            return float(p.theta_ref(t))
+        if self.projection == "carry" and self._theta_carry is not None:
+            return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
+        y = np.asarray(p.model.h(x)).ravel()[list(self.projector.indices)]
+        return self.projector.project(y, self._theta_prev)
+
+    def _parameters(self, x: np.ndarray, theta: float, t: float) -> np.ndarray:
+        p = self.problem
+        if isinstance(p, TrackingProblem):
+            N, dt = p.horizon, p.dt
+            grid = t + dt * np.arange(N + 1)
+            th = p.theta_ref(grid)
+            rates = np.diff(th) / dt
+            return np.r_[x, theta, rates]
+        return np.r_[x, theta]
+
+    def _initial_guess(self, x: np.ndarray, theta: float) -> np.ndarray:
+        tr = self.transcription
+        N = tr.horizon
+        z = np.tile(np.r_[x, theta], (N + 1, 1))
+        w_mid = 0.5 * (np.where(np.isfinite(tr.ocp.w_lb), tr.ocp.w_lb, 0) + np.where(np.isfinite(tr.ocp.w_ub), tr.ocp.w_ub, 0))
+        w = np.tile(w_mid, (N, 1))
+        return tr.pack(z, w)
+
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """Solve the OCP at measured state ``x`` (time ``t`` for tracking) and return the step.
+
+        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`.
+        """
+        p = self.problem
+        tr = self.transcription
+        xv = val.vector("x", x, p.model.nx)
+        tk = self._k * p.dt if t is None else val.scalar("t", t)
+        theta = self.initial_theta(xv, tk)
+        params = self._parameters(xv, theta, tk)
+        if not np.isfinite(params).all():
+            raise ConfigurationError(f"x: the solver parameters are not finite: {params.tolist()}")
+        if self._x_opt is None:
+            x0 = self._initial_guess(xv, theta)
+            solver = self._solver_first
+            args: dict[str, Any] = {}
+        else:
+            x0 = tr.shift(self._x_opt)
+            lx, lg = tr.shift_multipliers(self._lam_x, self._lam_g)
+            solver = self._solver_warm
+            args = {"lam_x0": lx, "lam_g0": lg}
+        # the initial stage is fixed: put it into the guess exactly
+        x0[tr.z_index[0]] = np.r_[xv, theta]
+        t0 = time.perf_counter()
+        sol = solver(x0=x0, p=params, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg, **args)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        message = str(stats.get("return_status", "unknown"))
+        status = ipopt_status(message)
+        iterations = int(stats.get("iter_count", -1))
+        xo = np.asarray(sol["x"]).ravel()
+        if status.ok and not np.isfinite(xo).all():
+            status = SolverStatus.NUMERICAL_ERROR
+        z, w = tr.unpack(xo)
+        fallback = False
+        cost = float(sol["f"]) if status.ok else float("nan")
+        if status.ok:
+            self._x_opt = xo
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._plan = (w.copy(), 0)
+            u_all = w
+        else:
+            if self.strict:
+                raise SolverError(
+                    f"step {self._k}: the OCP solve failed with {status.value} ({message}) after "
+                    f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
+                )
+            fallback = True
+            if self._plan is not None:
+                plan, age = self._plan
+                shifted = np.vstack([plan[min(age + 1, len(plan) - 1):], np.repeat(plan[-1:], age + 1, axis=0)])[: len(plan)]
+                self._plan = (plan, age + 1)
+                u_all = shifted
+                # keep the shifted plan as the next warm start
+                if self._x_opt is not None:
+                    self._x_opt = tr.shift(self._x_opt)
+            else:
+                u_all = np.clip(np.nan_to_num(w), tr.ocp.w_lb, tr.ocp.w_ub)
+        nx = p.model.nx
+        nu = p.model.nu
+        u = np.clip(u_all[0, :nu], p.model.u_lb, p.model.u_ub)
+        v = float(u_all[0, nu]) if not self.tracking else float("nan")
+        x_pred = z[:, :nx].copy()
+        th_pred = z[:, nx].copy()
+        u_pred = u_all[:, :nu].copy()
+        v_pred = u_all[:, nu].copy() if not self.tracking else np.full(tr.horizon, np.nan)
+        t_pred = tk + p.dt * np.arange(tr.horizon + 1)
+        _freeze(u, x_pred, th_pred, u_pred, v_pred, t_pred)
+        if not self.tracking:
+            self._theta_prev = theta
+            self._theta_carry = float(th_pred[1]) if status.ok else theta
+        self._k += 1
+        return ControlStep(
+            u=u,
+            v=v,
+            theta=float(theta),
+            t_pred=t_pred,
+            x_pred=x_pred,
+            u_pred=u_pred,
+            theta_pred=th_pred,
+            v_pred=v_pred,
+            status=status,
+            fallback=fallback,
+            iterations=iterations,
+            solve_time=elapsed,
+            cost=cost,
+            message=message,
+        )

@@ -1,0 +1,176 @@
+"""Continuous-time models x' = f(x, u) with bounds, constraints and an output y = h(x)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .errors import ConfigurationError
+
+__all__ = ["Model"]
+
+Dynamics = Callable[[Any, Any], Any]
+
+
+def _symbolic_call(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
+    try:
+        out = fn(*args)
+        if isinstance(out, (list, tuple)):
+            out = ca.vertcat(*out)
+        return ca.SX(out) if not isinstance(out, ca.SX) else out
+    except ConfigurationError:
+        raise
+    except Exception as exc:  # the user's function failed on CasADi symbols
+        raise ConfigurationError(
+            f"{name}: calling it on CasADi SX symbols failed ({type(exc).__name__}: {exc}); "
+            "write it with casadi functions (ca.sin, ca.vertcat, ...) rather than numpy"
+        ) from exc
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A continuous-time nonlinear system x' = f(x, u) (paper eq. 1).
+
+    Parameters
+    ----------
+    dynamics
+        ``f(x, u)`` as a Python function that works on CasADi symbols (``x`` and ``u`` are
+        column vectors) and returns the state derivative, or a ``casadi.Function`` with two
+        inputs. Use :meth:`from_expressions` when you already hold CasADi expressions.
+    states, inputs
+        Names of the states and inputs (identifiers), or their counts.
+    state_bounds, input_bounds
+        ``(lower, upper)`` box bounds; ``None`` for unbounded. Infinite entries allowed.
+    constraints
+        Optional ``c(x, u)`` with the general constraints ``c(x, u) <= 0``.
+    output
+        Optional ``h(x)``, the output a path may live in (default: the full state).
+    name
+        A short label used in figures and files.
+    """
+
+    dynamics: Dynamics | ca.Function
+    states: Sequence[str] | int
+    inputs: Sequence[str] | int
+    state_bounds: tuple[Any, Any] | None = None
+    input_bounds: tuple[Any, Any] | None = None
+    constraints: Callable[[Any, Any], Any] | None = None
+    output: Callable[[Any], Any] | None = None
+    name: str = "model"
+    # derived (filled in __post_init__)
+    state_names: tuple[str, ...] = field(init=False)
+    input_names: tuple[str, ...] = field(init=False)
+    x_lb: np.ndarray = field(init=False, repr=False)
+    x_ub: np.ndarray = field(init=False, repr=False)
+    u_lb: np.ndarray = field(init=False, repr=False)
+    u_ub: np.ndarray = field(init=False, repr=False)
+    f: ca.Function = field(init=False, repr=False)
+    c: ca.Function | None = field(init=False, repr=False)
+    h: ca.Function = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        sn = val.names("states", self.states, "x")
+        un = val.names("inputs", self.inputs, "u")
+        n, m = len(sn), len(un)
+        set_(self, "state_names", sn)
+        set_(self, "input_names", un)
+        x = ca.SX.sym("x", n)
+        u = ca.SX.sym("u", m)
+        if isinstance(self.dynamics, ca.Function):
+            fn = self.dynamics
+            if fn.n_in() != 2:
+                raise ConfigurationError(
+                    f"dynamics: expected a casadi.Function with 2 inputs (x, u), got {fn.n_in()}"
+                )
+            xdot = fn(x, u)
+        elif callable(self.dynamics):
+            xdot = _symbolic_call("dynamics", self.dynamics, x, u)
+        else:
+            raise ConfigurationError(
+                f"dynamics: expected a callable f(x, u) or casadi.Function, got {self.dynamics!r}"
+            )
+        if xdot.shape != (n, 1):
+            raise ConfigurationError(
+                f"dynamics: expected f(x, u) to return {n} entries (one per state), "
+                f"got shape {xdot.shape}"
+            )
+        set_(self, "f", ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"]))
+        xl, xu = val.bounds("state_bounds", self.state_bounds, n)
+        ul, uu = val.bounds("input_bounds", self.input_bounds, m)
+        set_(self, "x_lb", xl)
+        set_(self, "x_ub", xu)
+        set_(self, "u_lb", ul)
+        set_(self, "u_ub", uu)
+        if self.constraints is not None:
+            cexpr = _symbolic_call("constraints", self.constraints, x, u)
+            if cexpr.size2() != 1:
+                raise ConfigurationError(
+                    f"constraints: expected a column vector, got shape {cexpr.shape}"
+                )
+            set_(self, "c", ca.Function("c", [x, u], [cexpr], ["x", "u"], ["c"]))
+        else:
+            set_(self, "c", None)
+        if self.output is not None:
+            yexpr = _symbolic_call("output", self.output, x)
+            if yexpr.size2() != 1:
+                raise ConfigurationError(f"output: expected a column vector, got shape {yexpr.shape}")
+        else:
+            yexpr = x
+        set_(self, "h", ca.Function("h", [x], [yexpr], ["x"], ["y"]))
+
+    @classmethod
+    def from_expressions(
+        cls,
+        x: ca.SX | ca.MX,
+        u: ca.SX | ca.MX,
+        xdot: ca.SX | ca.MX,
+        **kwargs: Any,
+    ) -> Model:
+        """Build a model from CasADi symbols ``x``, ``u`` and the expression ``xdot``.
+
+        Other keyword arguments are those of :class:`Model`; ``states``/``inputs`` default
+        to the symbols' sizes.
+        """
+        for nm, s in (("x", x), ("u", u)):
+            if not isinstance(s, (ca.SX, ca.MX)) or not s.is_valid_input():
+                raise ConfigurationError(f"{nm}: expected a purely symbolic CasADi vector, got {s!r}")
+        kwargs.setdefault("states", x.numel())
+        kwargs.setdefault("inputs", u.numel())
+        return cls(dynamics=ca.Function("f", [x, u], [xdot]), **kwargs)
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return len(self.state_names)
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return len(self.input_names)
+
+    @property
+    def ny(self) -> int:
+        """Size of the output h(x)."""
+        return int(self.h.size1_out(0))
+
+    def rhs(self, x: Any, u: Any) -> np.ndarray:
+        """Evaluate f(x, u) numerically."""
+        xv = val.vector("x", x, self.nx)
+        uv = val.vector("u", u, self.nu)
+        return np.asarray(self.f(xv, uv)).ravel()
+
+    def input_violation(self, u: np.ndarray) -> float:
+        """Largest violation of the input bounds by the rows of ``u`` (0 if none)."""
+        u = np.atleast_2d(u)
+        return float(max(0.0, np.max(self.u_lb - u, initial=0.0), np.max(u - self.u_ub, initial=0.0)))
+
+    def state_violation(self, x: np.ndarray) -> float:
+        """Largest violation of the state bounds by the rows of ``x`` (0 if none)."""
+        x = np.atleast_2d(x)
+        return float(max(0.0, np.max(self.x_lb - x, initial=0.0), np.max(x - self.x_ub, initial=0.0)))

@@ -1,0 +1,376 @@
+"""Problem descriptions: path following (paper eqs. 5-8) and the time-parametrized tracking baseline.
+
+A problem is a frozen, validated description. :class:`~mpfc.Controller` compiles it.
+Both kinds reduce to one internal optimal control problem (:class:`OCP`) on an augmented
+state z = (x, theta) and input w, which :mod:`mpfc.transcription` discretizes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .errors import ConfigurationError
+from .model import Model
+from .paths import Path
+from .timing import TimingLaw
+
+__all__ = ["PathFollowingProblem", "TrackingProblem", "LinearSchedule", "OCP"]
+
+
+@dataclass(frozen=True, eq=False)
+class OCP:
+    """The continuous-time OCP both problem kinds reduce to (internal, but documented).
+
+    ``z' = fz(z, w, q)`` with stage cost ``L(z, w, q)`` and terminal cost ``E(z)``;
+    ``q`` is a per-interval parameter (empty for path following). Path constraints
+    ``lbc <= c(z, w) <= ubc`` hold at every stage, ``ce(z) <= 0`` at the end.
+    """
+
+    nz: int
+    nw: int
+    nq: int
+    fz: ca.Function
+    L: ca.Function
+    E: ca.Function
+    z_lb: np.ndarray
+    z_ub: np.ndarray
+    w_lb: np.ndarray
+    w_ub: np.ndarray
+    c: ca.Function | None
+    c_ub: np.ndarray
+    ce: ca.Function | None
+    # least-squares structure: L = |Ls (z, w, q)|^2, E = |Es(z)|^2 (None if not least squares)
+    Ls: ca.Function | None
+    Es: ca.Function | None
+
+
+def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
+    try:
+        out = ca.SX(fn(*args))
+    except ConfigurationError:
+        raise
+    except Exception as exc:
+        raise ConfigurationError(
+            f"{name}: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
+        ) from exc
+    if out.shape != (1, 1):
+        raise ConfigurationError(f"{name}: expected a scalar expression, got shape {out.shape}")
+    return out
+
+
+def _common_checks(model: Model, path: Path, indices: Sequence[int] | None) -> tuple[int, ...]:
+    if not isinstance(model, Model):
+        raise ConfigurationError(f"model: expected an mpfc.Model, got {type(model).__name__}")
+    if not isinstance(path, Path):
+        raise ConfigurationError(f"path: expected an mpfc.Path, got {type(path).__name__}")
+    if path.dim != model.ny:
+        what = "states" if model.output is None else "outputs h(x)"
+        raise ConfigurationError(
+            f"path: expected a path of dimension {model.ny} (the model's {what} it is compared "
+            f"with), got dimension {path.dim}"
+        )
+    path.check_regular()
+    if model.output is None:
+        path.check_inside(model.x_lb, model.x_ub, names=model.state_names)
+    if indices is None:
+        return tuple(range(path.dim))
+    idx = tuple(int(i) for i in indices)
+    if not idx or any(i < 0 or i >= path.dim for i in idx) or len(set(idx)) != len(idx):
+        raise ConfigurationError(
+            f"projection_indices: expected distinct path components in 0..{path.dim - 1}, got {list(indices)}"
+        )
+    return idx
+
+
+
+
+@dataclass(frozen=True, eq=False)
+class PathFollowingProblem:
+    """The MPFC optimal control problem (paper eqs. 5-8).
+
+    Parameters
+    ----------
+    model, path, timing
+        The system, the path r(theta) compared with the model's output h(x), and the
+        timing law theta' = g(theta, v).
+    Q
+        Weight of y = (h(x) - r(theta), theta - theta_end): (ny+1)-vector (diagonal) or matrix.
+    R
+        Weight of w = (u - u_ref, v - v_ref): (nu+1)-vector or matrix.
+    horizon
+        Number of sampling intervals N of the prediction (T_P = N * dt).
+    dt
+        Sampling time delta (s).
+    substeps
+        RK4 steps per interval of the prediction model.
+    terminal_weight
+        Weight P of the terminal penalty E = y' P y at the horizon's end (default: Q).
+    u_ref, v_ref
+        References subtracted from u and v in the default cost (default 0).
+    stage_cost
+        Optional user stage cost F(x, u, theta, v) replacing the quadratic default.
+    terminal_cost
+        Optional user terminal penalty E(x, theta) replacing the quadratic default.
+    terminal_constraint
+        Optional terminal region {(x, theta): e(x, theta) <= 0}.
+    projection_indices
+        Path components used by the projection (8a) and the path error (default: all);
+        the robot uses (0, 1), its position.
+    """
+
+    model: Model
+    path: Path
+    timing: TimingLaw
+    Q: Any
+    R: Any
+    horizon: int
+    dt: float
+    substeps: int = 2
+    terminal_weight: Any = None
+    u_ref: Any = None
+    v_ref: float = 0.0
+    stage_cost: Callable[[Any, Any, Any, Any], Any] | None = None
+    terminal_cost: Callable[[Any, Any], Any] | None = None
+    terminal_constraint: Callable[[Any, Any], Any] | None = None
+    projection_indices: Sequence[int] | None = None
+    Qm: np.ndarray = field(init=False, repr=False)
+    Rm: np.ndarray = field(init=False, repr=False)
+    Pm: np.ndarray = field(init=False, repr=False)
+    u_refv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        idx = _common_checks(self.model, self.path, self.projection_indices)
+        set_(self, "projection_indices", idx)
+        if not isinstance(self.timing, TimingLaw):
+            raise ConfigurationError(f"timing: expected an mpfc.TimingLaw, got {type(self.timing).__name__}")
+        self.timing.check_forward(self.path.theta_start, self.path.theta_end)
+        set_(self, "horizon", val.integer("horizon", self.horizon))
+        set_(self, "dt", val.scalar("dt", self.dt, positive=True))
+        set_(self, "substeps", val.integer("substeps", self.substeps))
+        ny, nu = self.model.ny, self.model.nu
+        set_(self, "Qm", val.matrix("Q", self.Q, ny + 1))
+        set_(self, "Rm", val.matrix("R", self.R, nu + 1))
+        P = self.Qm if self.terminal_weight is None else val.matrix("terminal_weight", self.terminal_weight, ny + 1)
+        set_(self, "Pm", P)
+        uref = np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu)
+        set_(self, "u_refv", uref)
+        set_(self, "v_ref", val.scalar("v_ref", self.v_ref))
+        self.ocp()  # build once so that user callables fail here, at construction
+
+    @property
+    def theta_start(self) -> float:
+        """Start of the path parameter interval."""
+        return self.path.theta_start
+
+    @property
+    def theta_end(self) -> float:
+        """End of the path parameter interval."""
+        return self.path.theta_end
+
+    def ocp(self) -> OCP:
+        """The augmented OCP on z = (x, theta), w = (u, v)."""
+        m = self.model
+        n, nu = m.nx, m.nu
+        x = ca.SX.sym("x", n)
+        th = ca.SX.sym("theta")
+        u = ca.SX.sym("u", nu)
+        v = ca.SX.sym("v")
+        q = ca.SX.sym("q", 0)
+        z = ca.vertcat(x, th)
+        w = ca.vertcat(u, v)
+        zdot = ca.vertcat(m.f(x, u), self.timing.g(th, v))
+        y = ca.vertcat(m.h(x) - self.path.r(th), th - self.theta_end)
+        wr = ca.vertcat(u - self.u_refv, v - self.v_ref)
+        Ls = Es = None
+        if self.stage_cost is None:
+            Lq = ca.chol(self.Qm) if _is_pd(self.Qm) else None
+            Lr = ca.chol(self.Rm) if _is_pd(self.Rm) else None
+            L = ca.bilin(self.Qm, y, y) + ca.bilin(self.Rm, wr, wr)
+            if Lq is not None and Lr is not None:
+                Ls = ca.Function("Ls", [z, w, q], [ca.vertcat(ca.mtimes(Lq, y), ca.mtimes(Lr, wr))])
+        else:
+            L = _user_scalar("stage_cost", self.stage_cost, x, u, th, v)
+        if self.terminal_cost is None:
+            E = ca.bilin(self.Pm, y, y)
+            if _is_pd(self.Pm):
+                Es = ca.Function("Es", [z], [ca.mtimes(ca.chol(self.Pm), y)])
+        else:
+            E = _user_scalar("terminal_cost", self.terminal_cost, x, th)
+        c = None
+        c_ub = np.zeros(0)
+        if m.c is not None:
+            c = ca.Function("c", [z, w], [m.c(x, u)])
+            c_ub = np.zeros(m.c.size1_out(0))
+        ce = None
+        if self.terminal_constraint is not None:
+            try:
+                ce_expr = ca.SX(self.terminal_constraint(x, th))
+            except Exception as exc:
+                raise ConfigurationError(
+                    f"terminal_constraint: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
+                ) from exc
+            ce = ca.Function("ce", [z], [ca.vec(ce_expr)])
+        return OCP(
+            nz=n + 1,
+            nw=nu + 1,
+            nq=0,
+            fz=ca.Function("fz", [z, w, q], [zdot]),
+            L=ca.Function("L", [z, w, q], [L]),
+            E=ca.Function("E", [z], [E]),
+            z_lb=np.r_[m.x_lb, self.theta_start],
+            z_ub=np.r_[m.x_ub, self.theta_end],
+            w_lb=np.r_[m.u_lb, self.timing.v_min],
+            w_ub=np.r_[m.u_ub, self.timing.v_max],
+            c=c,
+            c_ub=c_ub,
+            ce=ce,
+            Ls=Ls,
+            Es=Es,
+        )
+
+
+def _is_pd(M: np.ndarray) -> bool:
+    return bool(np.linalg.eigvalsh(M).min() > 0)
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSchedule:
+    """theta_ref(t) = min(theta_start + speed * (t - t0), theta_end): a reference timing.
+
+    Parameters
+    ----------
+    speed
+        Path-parameter speed (1/s), positive.
+    t0
+        Start time (s).
+    """
+
+    speed: float
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "speed", val.scalar("speed", self.speed, positive=True))
+        object.__setattr__(self, "t0", val.scalar("t0", self.t0))
+
+    def __call__(self, t: np.ndarray | float, theta_start: float, theta_end: float) -> np.ndarray:
+        """theta_ref at time(s) ``t``."""
+        tt = np.asarray(t, dtype=float)
+        return np.clip(theta_start + self.speed * (tt - self.t0), theta_start, theta_end)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingProblem:
+    """Trajectory-tracking NMPC of the time-parametrized reference r(theta_ref(t)).
+
+    The baseline of the paper's comparison: same machinery, but theta follows a fixed
+    schedule instead of being a virtual state chosen by the controller.
+
+    Parameters
+    ----------
+    model, path
+        As in :class:`PathFollowingProblem`.
+    schedule
+        theta_ref(t); a :class:`LinearSchedule`.
+    Q
+        Weight of h(x) - r(theta_ref(t)): ny-vector or matrix.
+    R
+        Weight of u - u_ref: nu-vector or matrix.
+    horizon, dt, substeps, terminal_weight, u_ref, projection_indices
+        As in :class:`PathFollowingProblem` (terminal weight defaults to Q).
+    """
+
+    model: Model
+    path: Path
+    schedule: LinearSchedule
+    Q: Any
+    R: Any
+    horizon: int
+    dt: float
+    substeps: int = 2
+    terminal_weight: Any = None
+    u_ref: Any = None
+    projection_indices: Sequence[int] | None = None
+    Qm: np.ndarray = field(init=False, repr=False)
+    Rm: np.ndarray = field(init=False, repr=False)
+    Pm: np.ndarray = field(init=False, repr=False)
+    u_refv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        idx = _common_checks(self.model, self.path, self.projection_indices)
+        set_(self, "projection_indices", idx)
+        if not isinstance(self.schedule, LinearSchedule):
+            raise ConfigurationError(
+                f"schedule: expected an mpfc.LinearSchedule, got {type(self.schedule).__name__}"
+            )
+        set_(self, "horizon", val.integer("horizon", self.horizon))
+        set_(self, "dt", val.scalar("dt", self.dt, positive=True))
+        set_(self, "substeps", val.integer("substeps", self.substeps))
+        ny, nu = self.model.ny, self.model.nu
+        set_(self, "Qm", val.matrix("Q", self.Q, ny))
+        set_(self, "Rm", val.matrix("R", self.R, nu))
+        P = self.Qm if self.terminal_weight is None else val.matrix("terminal_weight", self.terminal_weight, ny)
+        set_(self, "Pm", P)
+        set_(self, "u_refv", np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu))
+
+    @property
+    def theta_start(self) -> float:
+        """Start of the path parameter interval."""
+        return self.path.theta_start
+
+    @property
+    def theta_end(self) -> float:
+        """End of the path parameter interval."""
+        return self.path.theta_end
+
+    def theta_ref(self, t: np.ndarray | float) -> np.ndarray:
+        """The reference parameter theta_ref(t)."""
+        return self.schedule(t, self.theta_start, self.theta_end)
+
+    def ocp(self) -> OCP:
+        """The OCP on z = (x, theta_ref), w = u; q = the reference speed on each interval."""
+        m = self.model
+        n, nu = m.nx, m.nu
+        x = ca.SX.sym("x", n)
+        th = ca.SX.sym("theta")
+        u = ca.SX.sym("u", nu)
+        q = ca.SX.sym("q", 1)
+        z = ca.vertcat(x, th)
+        e = m.h(x) - self.path.r(th)
+        ur = u - self.u_refv
+        L = ca.bilin(self.Qm, e, e) + ca.bilin(self.Rm, ur, ur)
+        E = ca.bilin(self.Pm, e, e)
+        Ls = Es = None
+        if _is_pd(self.Qm) and _is_pd(self.Rm):
+            Ls = ca.Function("Ls", [z, u, q], [ca.vertcat(ca.mtimes(ca.chol(self.Qm), e), ca.mtimes(ca.chol(self.Rm), ur))])
+        if _is_pd(self.Pm):
+            Es = ca.Function("Es", [z], [ca.mtimes(ca.chol(self.Pm), e)])
+        c = None
+        c_ub = np.zeros(0)
+        if m.c is not None:
+            c = ca.Function("c", [z, u], [m.c(x, u)])
+            c_ub = np.zeros(m.c.size1_out(0))
+        return OCP(
+            nz=n + 1,
+            nw=nu,
+            nq=1,
+            fz=ca.Function("fz", [z, u, q], [ca.vertcat(m.f(x, u), q)]),
+            L=ca.Function("L", [z, u, q], [L]),
+            E=ca.Function("E", [z], [E]),
+            z_lb=np.r_[m.x_lb, -np.inf],
+            z_ub=np.r_[m.x_ub, np.inf],
+            w_lb=m.u_lb.copy(),
+            w_ub=m.u_ub.copy(),
+            c=c,
+            c_ub=c_ub,
+            ce=None,
+            Ls=Ls,
+            Es=Es,
+        )

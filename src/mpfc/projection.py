@@ -1,0 +1,113 @@
+"""theta(t_k) by the constrained projection of paper eq. (8a).
+
+``theta(t_k) = argmin_{theta >= theta(t_{k-1})} || y(t_k) - r(theta) ||`` where y is the
+measured output restricted to the coordinates the path is compared in. The minimum is found
+globally on a grid (so paths that come close to themselves are handled) and then refined
+locally by a safeguarded Newton iteration inside the grid cell.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .errors import ConfigurationError
+from .paths import Path
+
+__all__ = ["Projector"]
+
+
+class Projector:
+    """Closest-point search on a path, optionally restricted to some of its coordinates.
+
+    Parameters
+    ----------
+    path
+        The path r(theta).
+    indices
+        The components of r (and of the point) the distance is measured in; default all.
+    grid
+        Number of grid points of the global search (at least 3).
+    """
+
+    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int = 2001) -> None:
+        self.path = path
+        if indices is None:
+            idx = tuple(range(path.dim))
+        else:
+            idx = tuple(int(i) for i in indices)
+            if not idx or any(i < 0 or i >= path.dim for i in idx) or len(set(idx)) != len(idx):
+                raise ConfigurationError(
+                    f"indices: expected distinct path components in 0..{path.dim - 1}, got {list(indices)}"
+                )
+        self.indices = idx
+        n = val.integer("grid", grid, minimum=3)
+        self._theta = path.samples(n)
+        self._points = path(self._theta)[:, idx]
+        th = ca.SX.sym("theta")
+        p = ca.SX.sym("p", len(idx))
+        r = path.r(th)[list(idx)]
+        d2 = ca.sumsqr(r - p)
+        g = ca.jacobian(d2, th)
+        h = ca.jacobian(g, th)
+        self._newton = ca.Function("proj_newton", [th, p], [d2, g, h])
+
+    @property
+    def dim(self) -> int:
+        """Number of coordinates the distance is measured in."""
+        return len(self.indices)
+
+    def project(self, point: Sequence[float] | np.ndarray, theta_min: float | None = None) -> float:
+        """Return the theta >= ``theta_min`` whose path point is closest to ``point``.
+
+        ``point`` has :attr:`dim` entries (the path coordinates in :attr:`indices`).
+        ``theta_min`` defaults to the path's start (unconstrained search).
+        """
+        p = np.asarray(point, dtype=float).ravel()
+        if p.size != self.dim or not np.isfinite(p).all():
+            raise ConfigurationError(
+                f"point: expected {self.dim} finite numbers (path coordinates {list(self.indices)}), got {point!r}"
+            )
+        a, b = self.path.theta_start, self.path.theta_end
+        lo = a if theta_min is None else min(max(float(theta_min), a), b)
+        th = self._theta
+        start = int(np.searchsorted(th, lo, side="left"))
+        d = np.sum((self._points[start:] - p) ** 2, axis=1)
+        # also consider the (off-grid) constraint point itself
+        cand = start + int(np.argmin(d)) if d.size else len(th) - 1
+        left = max(lo, th[cand - 1]) if cand > 0 else lo
+        right = th[cand + 1] if cand + 1 < len(th) else b
+        best = self._refine(p, th[cand], max(left, lo), max(right, lo))
+        d_lo = float(self._newton(lo, p)[0])
+        if d_lo <= float(self._newton(best, p)[0]):
+            return lo
+        return best
+
+    def distance(self, point: Sequence[float] | np.ndarray) -> float:
+        """Distance from ``point`` to the whole path curve (unconstrained projection)."""
+        p = np.asarray(point, dtype=float).ravel()
+        th = self.project(p)
+        return float(np.sqrt(max(float(self._newton(th, p)[0]), 0.0)))
+
+    def _refine(self, p: np.ndarray, t0: float, lo: float, hi: float) -> float:
+        """Minimize |r(t) - p|^2 on [lo, hi] from t0 by bracketed Newton steps."""
+        t = min(max(t0, lo), hi)
+        for _ in range(30):
+            _, g, h = (float(v) for v in self._newton(t, p))
+            if g > 0:
+                hi = t
+            else:
+                lo = t
+            if h > 0:
+                tn = t - g / h
+            else:
+                tn = 0.5 * (lo + hi)
+            if not lo <= tn <= hi:
+                tn = 0.5 * (lo + hi)
+            if abs(tn - t) <= 1e-13 * max(1.0, abs(t)) or hi - lo <= 1e-13:
+                return tn
+            t = tn
+        return t

@@ -1,0 +1,219 @@
+"""Closed-loop results: immutable time-major arrays, P1-P3 metrics, save and load."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigurationError
+
+__all__ = ["SimulationResult"]
+
+_ARRAYS = ("t", "x", "u", "theta", "v", "path_error", "solve_time", "iterations", "cost", "fallback", "x_final")
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """One closed loop, one row per sampling instant t_k.
+
+    Attributes
+    ----------
+    kind
+        ``"path_following"`` or ``"tracking"``.
+    t, x, u
+        Sampling instants (K,), measured states (K, nx), applied inputs (K, nu).
+    theta, v
+        theta(t_k) (the reference parameter for tracking) and the virtual input (NaN for
+        tracking), both (K,).
+    path_error
+        Distance of the output from the path curve (in the projection coordinates), (K,).
+    solve_time, iterations, cost, status, fallback
+        Per-step solver wall time (s), iterations, optimal value, status names and whether
+        the fallback input was applied.
+    x_final
+        The state at t_K = t[-1] + dt, after the last input.
+    end_error
+        Distance of each x_k's output from the path's end point, (K + 1,) with x_final last.
+    state_names, input_names, dt, settle_time, end_tolerance, u_lb, u_ub, x_lb, x_ub
+        Context for metrics and files.
+    loop_time
+        Wall time of the whole closed loop (s), solver and plant included.
+    meta
+        Versions and configuration (JSON-serializable).
+    """
+
+    kind: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray
+    v: np.ndarray
+    path_error: np.ndarray
+    solve_time: np.ndarray
+    iterations: np.ndarray
+    cost: np.ndarray
+    status: tuple[str, ...]
+    fallback: np.ndarray
+    x_final: np.ndarray
+    end_error: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    dt: float
+    settle_time: float
+    end_tolerance: float
+    u_lb: np.ndarray
+    u_ub: np.ndarray
+    x_lb: np.ndarray
+    x_ub: np.ndarray
+    loop_time: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "iterations", "cost",
+                     "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub"):
+            arr = np.array(getattr(self, name))
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "status", tuple(self.status))
+
+    # -- metrics --------------------------------------------------------------------------
+    @property
+    def steps(self) -> int:
+        """Number of sampling instants K."""
+        return int(self.t.size)
+
+    @property
+    def success(self) -> bool:
+        """True when every step's solve converged and no fallback was applied."""
+        return all(s in ("success", "acceptable") for s in self.status) and not self.fallback.any()
+
+    def _settled(self) -> np.ndarray:
+        return self.t >= self.settle_time - 1e-9
+
+    @property
+    def path_error_max(self) -> float:
+        """Largest path error for t >= settle_time (P1)."""
+        e = self.path_error[self._settled()]
+        return float(e.max()) if e.size else float("nan")
+
+    @property
+    def path_error_mean(self) -> float:
+        """Mean path error for t >= settle_time (P1)."""
+        e = self.path_error[self._settled()]
+        return float(e.mean()) if e.size else float("nan")
+
+    @property
+    def theta_monotone(self) -> bool:
+        """True if theta never decreased (P2, forward motion)."""
+        return bool(np.all(np.diff(self.theta) >= -1e-12))
+
+    @property
+    def input_violation_max(self) -> float:
+        """Largest violation of the input bounds by the applied inputs (P3)."""
+        u = self.u
+        if u.size == 0:
+            return 0.0
+        return float(max(0.0, np.max(self.u_lb - u), np.max(u - self.u_ub)))
+
+    @property
+    def state_violation_max(self) -> float:
+        """Largest violation of the state bounds at the sampling instants (P3)."""
+        x = np.vstack([self.x, self.x_final[None, :]])
+        return float(max(0.0, np.max(self.x_lb - x), np.max(x - self.x_ub)))
+
+    @property
+    def time_to_end(self) -> float | None:
+        """First sampling instant at which the output is within ``end_tolerance`` of the path's end."""
+        times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(0)
+        hit = np.nonzero(self.end_error <= self.end_tolerance)[0]
+        return float(times[hit[0]]) if hit.size else None
+
+    @property
+    def status_counts(self) -> dict[str, int]:
+        """How often each solver status occurred (plus ``fallback``: inputs from the fallback)."""
+        counts = dict(Counter(self.status))
+        counts["fallback"] = int(self.fallback.sum())
+        return counts
+
+    def summary(self) -> dict[str, Any]:
+        """The P1-P3 metrics and solve-time statistics as a JSON-ready dict."""
+        st = self.solve_time * 1e3
+        q = (lambda f: float(f(st))) if st.size else (lambda f: float("nan"))
+        return {
+            "steps": self.steps,
+            "path_error_max": self.path_error_max,
+            "path_error_mean": self.path_error_mean,
+            "settle_time": self.settle_time,
+            "time_to_end": self.time_to_end,
+            "input_violation_max": self.input_violation_max,
+            "state_violation_max": self.state_violation_max,
+            "theta_monotone": self.theta_monotone,
+            "solve_ms_median": q(np.median),
+            "solve_ms_p95": q(lambda a: np.percentile(a, 95)),
+            "solve_ms_max": q(np.max),
+            "loop_s": self.loop_time,
+            "status_counts": self.status_counts,
+            "success": self.success,
+        }
+
+    # -- files ----------------------------------------------------------------------------
+    def to_csv(self, path: str | FilePath) -> None:
+        """Write one row per sampling instant: t, states, inputs, theta, v, path_error, solve_ms, status.
+
+        ``v`` is left empty where it is NaN (tracking).
+        """
+        header = ["t", *self.state_names, *self.input_names, "theta", "v", "path_error", "solve_ms", "status"]
+        lines = [",".join(header)]
+        for k in range(self.steps):
+            v = "" if np.isnan(self.v[k]) else repr(float(self.v[k]))
+            status = self.status[k] + ("+fallback" if self.fallback[k] else "")
+            row = [repr(float(self.t[k])), *(repr(float(a)) for a in self.x[k]), *(repr(float(a)) for a in self.u[k]),
+                   repr(float(self.theta[k])), v, repr(float(self.path_error[k])),
+                   repr(float(self.solve_time[k] * 1e3)), status]
+            lines.append(",".join(row))
+        FilePath(path).write_text("\n".join(lines) + "\n")
+
+    def save(self, path: str | FilePath) -> None:
+        """Save to a ``.npz`` file (arrays plus JSON metadata); see :meth:`load`."""
+        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        arrays.update(end_error=self.end_error, u_lb=self.u_lb, u_ub=self.u_ub, x_lb=self.x_lb, x_ub=self.x_ub)
+        header = {
+            "kind": self.kind,
+            "status": list(self.status),
+            "state_names": list(self.state_names),
+            "input_names": list(self.input_names),
+            "dt": self.dt,
+            "settle_time": self.settle_time,
+            "end_tolerance": self.end_tolerance,
+            "loop_time": self.loop_time,
+            "meta": self.meta,
+        }
+        with open(path, "wb") as fh:
+            np.savez(fh, header=np.array(json.dumps(header)), **arrays)
+
+    @classmethod
+    def load(cls, path: str | FilePath) -> SimulationResult:
+        """Load a result written by :meth:`save`."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = json.loads(str(data["header"]))
+                arrays = {name: data[name] for name in data.files if name != "header"}
+        except (OSError, KeyError, ValueError) as exc:
+            raise ConfigurationError(f"path: {str(path)!r} is not a result saved by SimulationResult.save ({exc})") from exc
+        return cls(
+            kind=header["kind"],
+            status=tuple(header["status"]),
+            state_names=tuple(header["state_names"]),
+            input_names=tuple(header["input_names"]),
+            dt=header["dt"],
+            settle_time=header["settle_time"],
+            end_tolerance=header["end_tolerance"],
+            loop_time=header["loop_time"],
+            meta=header["meta"],
+            **arrays,
+        )

@@ -1,0 +1,250 @@
+"""Closed-loop simulation: controller + plant, with accurate integration of the applied input."""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .controller import Controller
+from .errors import ConfigurationError, SolverError
+from .model import Model
+from .problem import TrackingProblem
+from .result import SimulationResult
+
+__all__ = ["Plant", "simulate"]
+
+
+class Plant:
+    """The simulated system: a model (possibly not the controller's) plus an additive disturbance.
+
+    Each interval is integrated by CVODES with tight tolerances, the input held constant.
+
+    Parameters
+    ----------
+    model
+        The plant's dynamics; states and inputs must match the controller's model.
+    dt
+        Interval length (s).
+    disturbance
+        Optional ``d(t, x)`` added to the state derivative, written with CasADi operations
+        (``t`` is a scalar symbol, ``x`` a column).
+    tol
+        CVODES relative and absolute tolerance.
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        dt: float,
+        *,
+        disturbance: Callable[[Any, Any], Any] | None = None,
+        tol: float = 1e-11,
+    ) -> None:
+        if not isinstance(model, Model):
+            raise ConfigurationError(f"model: expected an mpfc.Model, got {type(model).__name__}")
+        self.model = model
+        self.dt = val.scalar("dt", dt, positive=True)
+        tol = val.scalar("tol", tol, positive=True)
+        x = ca.SX.sym("x", model.nx)
+        u = ca.SX.sym("u", model.nu)
+        t0 = ca.SX.sym("t0")
+        tau = ca.SX.sym("tau")
+        rhs = model.f(x, u)
+        if disturbance is not None:
+            try:
+                d = ca.SX(disturbance(t0 + tau, x))
+            except Exception as exc:
+                raise ConfigurationError(
+                    f"disturbance: calling d(t, x) on CasADi symbols failed ({type(exc).__name__}: {exc})"
+                ) from exc
+            if d.numel() != model.nx:
+                raise ConfigurationError(
+                    f"disturbance: expected {model.nx} entries (one per state), got shape {d.shape}"
+                )
+            rhs = rhs + ca.vec(d)
+        dae = {"t": tau, "x": x, "p": ca.vertcat(u, t0), "ode": rhs}
+        self._integrator = ca.integrator(
+            "plant", "cvodes", dae, 0.0, self.dt, {"abstol": tol, "reltol": tol, "max_num_steps": 100000}
+        )
+
+    def advance(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+        """The state at t + dt from ``x`` at ``t`` under the constant input ``u``."""
+        out = self._integrator(x0=x, p=np.r_[u, t])
+        return np.asarray(out["xf"]).ravel()
+
+
+def simulate(
+    controller: Controller,
+    x0: Any,
+    *,
+    duration: float,
+    plant: Plant | Model | None = None,
+    disturbance: Callable[[Any, Any], Any] | None = None,
+    settle_time: float = 2.0,
+    stop_at_end: bool = True,
+    end_tolerance: float = 0.02,
+    progress: bool = False,
+) -> SimulationResult:
+    """Run the closed loop from ``x0`` for ``duration`` seconds.
+
+    Parameters
+    ----------
+    controller
+        The controller; it is :meth:`~Controller.reset` first.
+    x0
+        Initial plant state.
+    duration
+        Simulated time (s); ``round(duration / dt)`` steps.
+    plant
+        The plant: a :class:`Plant`, a :class:`~mpfc.Model` (integrated like the nominal
+        plant) or ``None`` for the controller's own model.
+    disturbance
+        ``d(t, x)`` added to the plant's state derivative (only when ``plant`` is not a
+        :class:`Plant`).
+    settle_time
+        Path-error metrics are taken over t >= settle_time (s).
+    stop_at_end
+        Stop once the output is within ``end_tolerance`` of the path's end (and, for path
+        following, theta within ``end_tolerance`` of theta_end).
+    end_tolerance
+        Distance that counts as having reached the path's end.
+    progress
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    SimulationResult
+        Also when a solve fails: failures are recorded and the fallback applied. With a
+        ``strict`` controller the :class:`~mpfc.SolverError` carries ``partial_result``.
+    """
+    if not isinstance(controller, Controller):
+        raise ConfigurationError(f"controller: expected an mpfc.Controller, got {type(controller).__name__}")
+    problem = controller.problem
+    model = problem.model
+    dt = problem.dt
+    xk = val.vector("x0", x0, model.nx)
+    duration = val.scalar("duration", duration, positive=True)
+    settle_time = val.scalar("settle_time", settle_time, nonnegative=True)
+    end_tolerance = val.scalar("end_tolerance", end_tolerance, positive=True)
+    if plant is None:
+        plant = Plant(model, dt, disturbance=disturbance)
+    elif isinstance(plant, Model):
+        if (plant.nx, plant.nu) != (model.nx, model.nu):
+            raise ConfigurationError(
+                f"plant: expected a model with {model.nx} states and {model.nu} inputs, got {plant.nx} and {plant.nu}"
+            )
+        plant = Plant(plant, dt, disturbance=disturbance)
+    elif isinstance(plant, Plant):
+        if disturbance is not None:
+            raise ConfigurationError("disturbance: give it to the Plant itself when passing a Plant")
+        if abs(plant.dt - dt) > 1e-12:
+            raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
+    else:
+        raise ConfigurationError(f"plant: expected a Plant, Model or None, got {type(plant).__name__}")
+    steps = max(1, int(round(duration / dt)))
+    idx = list(controller.projector.indices)
+    end_point = problem.path(problem.theta_end)[idx]
+    tracking = isinstance(problem, TrackingProblem)
+
+    def out_of(x: np.ndarray) -> np.ndarray:
+        return np.asarray(model.h(x)).ravel()[idx]
+
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "it", "cost", "status", "fb", "end")}
+    controller.reset()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc=f"{'tracking' if tracking else 'path following'}", unit="step", leave=False)
+    wall0 = time.perf_counter()
+
+    def build(x_final: np.ndarray) -> SimulationResult:
+        end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
+        return SimulationResult(
+            kind="tracking" if tracking else "path_following",
+            t=np.asarray(rows["t"], dtype=float),
+            x=np.asarray(rows["x"], dtype=float).reshape(-1, model.nx),
+            u=np.asarray(rows["u"], dtype=float).reshape(-1, model.nu),
+            theta=np.asarray(rows["theta"], dtype=float),
+            v=np.asarray(rows["v"], dtype=float),
+            path_error=np.asarray(rows["e"], dtype=float),
+            solve_time=np.asarray(rows["st"], dtype=float),
+            iterations=np.asarray(rows["it"], dtype=int),
+            cost=np.asarray(rows["cost"], dtype=float),
+            status=tuple(rows["status"]),
+            fallback=np.asarray(rows["fb"], dtype=bool),
+            x_final=x_final,
+            end_error=end_err,
+            state_names=model.state_names,
+            input_names=model.input_names,
+            dt=dt,
+            settle_time=settle_time,
+            end_tolerance=end_tolerance,
+            u_lb=model.u_lb,
+            u_ub=model.u_ub,
+            x_lb=model.x_lb,
+            x_ub=model.x_ub,
+            loop_time=time.perf_counter() - wall0,
+            meta=_meta(controller, xk_initial, duration),
+        )
+
+    xk_initial = xk.copy()
+    try:
+        for k in range(steps):
+            tk = k * dt
+            y = out_of(xk)
+            try:
+                s = controller.step(xk, tk)
+            except SolverError as exc:
+                exc.partial_result = build(xk)
+                raise
+            rows["t"].append(tk)
+            rows["x"].append(xk)
+            rows["u"].append(s.u)
+            rows["theta"].append(s.theta)
+            rows["v"].append(s.v)
+            rows["e"].append(controller.projector.distance(y))
+            rows["st"].append(s.solve_time)
+            rows["it"].append(s.iterations)
+            rows["cost"].append(s.cost)
+            rows["status"].append(s.status.value)
+            rows["fb"].append(s.fallback)
+            rows["end"].append(float(np.linalg.norm(y - end_point)))
+            xk = plant.advance(xk, s.u, tk)
+            if bar is not None:
+                bar.update(1)
+            if not np.isfinite(xk).all():
+                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=build(rows["x"][-1]))
+            if stop_at_end and np.linalg.norm(out_of(xk) - end_point) <= end_tolerance:
+                if tracking or s.theta >= problem.theta_end - end_tolerance:
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+    return build(xk)
+
+
+def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, Any]:
+    from . import __version__
+
+    p = controller.problem
+    return {
+        "mpfc": __version__,
+        "casadi": ca.__version__,
+        "python": platform.python_version(),
+        "problem": type(p).__name__,
+        "model": p.model.name,
+        "path": p.path.name,
+        "horizon": p.horizon,
+        "dt": p.dt,
+        "substeps": p.substeps,
+        "projection": controller.projection,
+        "x0": x0.tolist(),
+        "duration": duration,
+    }

@@ -1,0 +1,210 @@
+"""Direct multiple shooting with RK4, laid out stage by stage.
+
+Decision variables ``[z0, w0, z1, w1, ..., z_{N-1}, w_{N-1}, zN]`` and constraints
+``[z0 - z_init, c(z0, w0), z1 - F(z0, w0), c(z1, w1), z2 - F(z1, w1), ..., ce(zN)]`` so that
+structure-exploiting solvers (FATROP, HPIPM) see the stage-wise layout they expect.
+Parameters ``[z_init, q_0, ..., q_{N-1}]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import _validate as val
+from .problem import OCP
+
+__all__ = ["MultipleShooting", "Transcription", "rk4_step"]
+
+
+def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
+    """``(z, w, q) -> (z_next, cost)``: RK4 over one interval with the stage cost as quadrature."""
+    z = ca.SX.sym("z", ocp.nz)
+    w = ca.SX.sym("w", ocp.nw)
+    q = ca.SX.sym("q", ocp.nq)
+    h = dt / substeps
+    zk = z
+    cost = 0
+    for _ in range(substeps):
+        k1, l1 = ocp.fz(zk, w, q), ocp.L(zk, w, q)
+        k2, l2 = ocp.fz(zk + h / 2 * k1, w, q), ocp.L(zk + h / 2 * k1, w, q)
+        k3, l3 = ocp.fz(zk + h / 2 * k2, w, q), ocp.L(zk + h / 2 * k2, w, q)
+        k4, l4 = ocp.fz(zk + h * k3, w, q), ocp.L(zk + h * k3, w, q)
+        zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        cost = cost + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+    return ca.Function("F", [z, w, q], [zk, cost], ["z", "w", "q"], ["z_next", "cost"])
+
+
+@dataclass(frozen=True, eq=False)
+class Transcription:
+    """The NLP of one OCP: symbols, bounds and index maps (built by :class:`MultipleShooting`)."""
+
+    ocp: OCP
+    horizon: int
+    dt: float
+    substeps: int
+    nlp: dict
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    equality: list[bool]
+    z_index: np.ndarray  # (N+1, nz) positions of z_k in the decision vector
+    w_index: np.ndarray  # (N, nw) positions of w_k
+    g_dyn_index: np.ndarray  # (N+1, nz) rows of the initial and dynamics constraints
+    stage_rows: tuple[np.ndarray, ...]  # constraint rows belonging to each stage 0..N
+    F: ca.Function
+
+    @property
+    def n_variables(self) -> int:
+        """Number of decision variables."""
+        return int(self.lbx.size)
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of constraint rows."""
+        return int(self.lbg.size)
+
+    @property
+    def n_parameters(self) -> int:
+        """Number of parameters (z_init and one q per interval)."""
+        return self.ocp.nz + self.horizon * self.ocp.nq
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Split a decision vector into (z trajectory (N+1, nz), w trajectory (N, nw))."""
+        x = np.asarray(x, dtype=float).ravel()
+        return x[self.z_index], x[self.w_index]
+
+    def pack(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`unpack`."""
+        x = np.zeros(self.n_variables)
+        x[self.z_index] = z
+        x[self.w_index] = w
+        return x
+
+    def shift(self, x: np.ndarray) -> np.ndarray:
+        """Primal warm start: drop the first stage, repeat the last input, extend the state."""
+        z, w = self.unpack(x)
+        z_new = np.vstack([z[1:], z[-1:]])
+        w_new = np.vstack([w[1:], w[-1:]])
+        last = self.F(z[-1], w[-1], np.zeros(self.ocp.nq))[0]
+        z_new[-1] = np.asarray(last).ravel() if np.isfinite(np.asarray(last)).all() else z[-1]
+        return self.pack(z_new, w_new)
+
+    def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dual warm start, shifted stage by stage like :meth:`shift`."""
+        zl, wl = self.unpack(lam_x)
+        lx = self.pack(np.vstack([zl[1:], zl[-1:]]), np.vstack([wl[1:], wl[-1:]]))
+        lg = np.asarray(lam_g, dtype=float).ravel().copy()
+        rows = self.stage_rows
+        for k in range(self.horizon):  # stage k takes the multipliers of stage k+1
+            lg[rows[k]] = lg[rows[k + 1]] if rows[k].size == rows[k + 1].size else lg[rows[k]]
+        return lx, lg
+
+
+class MultipleShooting:
+    """Direct multiple shooting with RK4 (``substeps`` per interval).
+
+    Parameters
+    ----------
+    horizon
+        Number of intervals N.
+    dt
+        Interval length (s).
+    substeps
+        RK4 steps per interval.
+    """
+
+    def __init__(self, horizon: int, dt: float, substeps: int = 2) -> None:
+        self.horizon = val.integer("horizon", horizon)
+        self.dt = val.scalar("dt", dt, positive=True)
+        self.substeps = val.integer("substeps", substeps)
+
+    def transcribe(self, ocp: OCP) -> Transcription:
+        """Build the NLP of ``ocp``."""
+        N, nz, nw, nq = self.horizon, ocp.nz, ocp.nw, ocp.nq
+        F = rk4_step(ocp, self.dt, self.substeps)
+        zinit = ca.SX.sym("z_init", nz)
+        Qp = ca.SX.sym("q", nq, N)
+        Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
+        W = [ca.SX.sym(f"w{k}", nw) for k in range(N)]
+        xs: list[ca.SX] = []
+        lbx: list[np.ndarray] = []
+        ubx: list[np.ndarray] = []
+        g: list[ca.SX] = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        eq: list[bool] = []
+        z_index = np.zeros((N + 1, nz), dtype=int)
+        w_index = np.zeros((N, nw), dtype=int)
+        g_dyn = np.zeros((N + 1, nz), dtype=int)
+        rows: list[list[int]] = [[] for _ in range(N + 1)]
+        nvar = 0
+        nrow = 0
+        J = 0
+
+        def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
+            nonlocal nrow
+            g.append(expr)
+            lbg.append(lo)
+            ubg.append(hi)
+            eq.extend(bool(a == b) for a, b in zip(lo, hi))
+            idx = np.arange(nrow, nrow + expr.numel())
+            rows[stage].extend(idx.tolist())
+            nrow += expr.numel()
+            return idx
+
+        for k in range(N + 1):
+            xs.append(Z[k])
+            z_index[k] = np.arange(nvar, nvar + nz)
+            nvar += nz
+            if k == 0:
+                # the measured state may lie outside the bounds: z0 is fixed by equality only
+                lbx.append(np.full(nz, -np.inf))
+                ubx.append(np.full(nz, np.inf))
+                g_dyn[0] = add_g(Z[0] - zinit, np.zeros(nz), np.zeros(nz), 0)
+            else:
+                lbx.append(ocp.z_lb)
+                ubx.append(ocp.z_ub)
+            if k == N:
+                break
+            xs.append(W[k])
+            w_index[k] = np.arange(nvar, nvar + nw)
+            nvar += nw
+            lbx.append(ocp.w_lb)
+            ubx.append(ocp.w_ub)
+            if ocp.c is not None:
+                cexpr = ocp.c(Z[k], W[k])
+                add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
+            zn, lk = F(Z[k], W[k], Qp[:, k])
+            J = J + lk
+            g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
+        J = J + ocp.E(Z[N])
+        if ocp.ce is not None:
+            ce = ocp.ce(Z[N])
+            add_g(ce, np.full(ce.numel(), -np.inf), np.zeros(ce.numel()), N)
+        nlp = {
+            "x": ca.vertcat(*xs),
+            "p": ca.vertcat(zinit, ca.vec(Qp)),
+            "f": J,
+            "g": ca.vertcat(*g),
+        }
+        return Transcription(
+            ocp=ocp,
+            horizon=N,
+            dt=self.dt,
+            substeps=self.substeps,
+            nlp=nlp,
+            lbx=np.concatenate(lbx),
+            ubx=np.concatenate(ubx),
+            lbg=np.concatenate(lbg),
+            ubg=np.concatenate(ubg),
+            equality=eq,
+            z_index=z_index,
+            w_index=w_index,
+            g_dyn_index=g_dyn,
+            stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
+            F=F,
+        )
