@@ -5,7 +5,7 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
-from .controller import ControlStep, Controller, SolverOptions, SolverStatus
+from .controller import Controller, ControlStep, SolverOptions, SolverStatus
 from .errors import ConfigurationError, MPFCError, PathError, SolverError, TimingLawError
 from .model import Model
 from .paths import Path

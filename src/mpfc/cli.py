@@ -31,9 +31,9 @@ def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
     names = list(summaries)
     width = max(len(k) for k in keys) + 2
     cols = [max(18, len(n) + 2) for n in names]
-    lines = ["".ljust(width) + "".join(n.rjust(c) for n, c in zip(names, cols))]
+    lines = ["".ljust(width) + "".join(n.rjust(c) for n, c in zip(names, cols, strict=True))]
     for k in keys:
-        lines.append(k.ljust(width) + "".join(_fmt(summaries[n].get(k)).rjust(c) for n, c in zip(names, cols)))
+        lines.append(k.ljust(width) + "".join(_fmt(summaries[n].get(k)).rjust(c) for n, c in zip(names, cols, strict=True)))
     return "\n".join(lines)
 
 

@@ -316,8 +316,9 @@ class Controller:
             self._x_opt = xo
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
-            self._plan = (w.copy(), 0)
-            u_all = w
+            # interior-point iterates may sit ~tol outside the bounds: report them clipped
+            u_all = np.clip(w, tr.ocp.w_lb, tr.ocp.w_ub)
+            self._plan = (u_all.copy(), 0)
         else:
             if self.strict:
                 raise SolverError(

@@ -151,6 +151,7 @@ class PathFollowingProblem:
         if not isinstance(self.timing, TimingLaw):
             raise ConfigurationError(f"timing: expected an mpfc.TimingLaw, got {type(self.timing).__name__}")
         self.timing.check_forward(self.path.theta_start, self.path.theta_end)
+        self.timing.check_stop(self.path.theta_end)
         set_(self, "horizon", val.integer("horizon", self.horizon))
         set_(self, "dt", val.scalar("dt", self.dt, positive=True))
         set_(self, "substeps", val.integer("substeps", self.substeps))

@@ -19,6 +19,8 @@ from .paths import Path
 
 __all__ = ["Projector"]
 
+_NEWTON_STEPS = 8
+
 
 class Projector:
     """Closest-point search on a path, optionally restricted to some of its coordinates.
@@ -54,6 +56,14 @@ class Projector:
         g = ca.jacobian(d2, th)
         h = ca.jacobian(g, th)
         self._newton = ca.Function("proj_newton", [th, p], [d2, g, h])
+        # projected Newton on [lo, hi], unrolled: one Python-to-CasADi call per projection
+        t0, lo, hi = ca.SX.sym("t0"), ca.SX.sym("lo"), ca.SX.sym("hi")
+        t = t0
+        for _ in range(_NEWTON_STEPS):
+            _, gk, hk = self._newton(t, p)
+            step = ca.if_else(hk > 0, -gk / ca.fmax(hk, 1e-300), -ca.sign(gk) * (hi - lo) / 4)
+            t = ca.fmin(ca.fmax(t + step, lo), hi)
+        self._solve = ca.Function("proj_solve", [t0, lo, hi, p], [t, self._newton(t, p)[0]])
 
     @property
     def dim(self) -> int:
@@ -66,6 +76,9 @@ class Projector:
         ``point`` has :attr:`dim` entries (the path coordinates in :attr:`indices`).
         ``theta_min`` defaults to the path's start (unconstrained search).
         """
+        return self._closest(point, theta_min)[0]
+
+    def _closest(self, point: Sequence[float] | np.ndarray, theta_min: float | None) -> tuple[float, float]:
         p = np.asarray(point, dtype=float).ravel()
         if p.size != self.dim or not np.isfinite(p).all():
             raise ConfigurationError(
@@ -80,34 +93,13 @@ class Projector:
         cand = start + int(np.argmin(d)) if d.size else len(th) - 1
         left = max(lo, th[cand - 1]) if cand > 0 else lo
         right = th[cand + 1] if cand + 1 < len(th) else b
-        best = self._refine(p, th[cand], max(left, lo), max(right, lo))
-        d_lo = float(self._newton(lo, p)[0])
-        if d_lo <= float(self._newton(best, p)[0]):
-            return lo
-        return best
+        t, d2 = self._refine(p, th[cand], max(left, lo), max(right, lo))
+        return float(t), float(d2)
 
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
-        p = np.asarray(point, dtype=float).ravel()
-        th = self.project(p)
-        return float(np.sqrt(max(float(self._newton(th, p)[0]), 0.0)))
+        return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))
 
-    def _refine(self, p: np.ndarray, t0: float, lo: float, hi: float) -> float:
-        """Minimize |r(t) - p|^2 on [lo, hi] from t0 by bracketed Newton steps."""
-        t = min(max(t0, lo), hi)
-        for _ in range(30):
-            _, g, h = (float(v) for v in self._newton(t, p))
-            if g > 0:
-                hi = t
-            else:
-                lo = t
-            if h > 0:
-                tn = t - g / h
-            else:
-                tn = 0.5 * (lo + hi)
-            if not lo <= tn <= hi:
-                tn = 0.5 * (lo + hi)
-            if abs(tn - t) <= 1e-13 * max(1.0, abs(t)) or hi - lo <= 1e-13:
-                return tn
-            t = tn
-        return t
+    def _refine(self, p: np.ndarray, t0: float, lo: float, hi: float) -> tuple[ca.DM, ca.DM]:
+        """Minimize |r(t) - p|^2 on [lo, hi] from t0 (one call of the unrolled Newton function)."""
+        return self._solve(t0, lo, hi, p)

@@ -86,6 +86,25 @@ class TimingLaw:
             )
         return float(G[i, j])
 
+    def check_stop(self, theta_end: float, *, v_samples: int = 201) -> float:
+        """Check that theta can come to rest at the path end: g(theta_end, v) <= 0 for some v in V.
+
+        Otherwise theta' > 0 at theta_end for every admissible v, and the bound
+        theta <= theta_end makes the OCP infeasible once the horizon reaches the end.
+        Returns min_v g(theta_end, v); raises :class:`TimingLawError` if it is positive.
+        """
+        vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
+        G = np.asarray(self(np.full_like(vs, theta_end), vs))
+        j = int(np.argmin(G))
+        if G[j] > 1e-12:
+            raise TimingLawError(
+                f"timing law {self.name!r} cannot stop at the path end: g(theta_end={theta_end:g}, v) >= "
+                f"{G[j]:.6g} > 0 for every v in [{self.v_min:g}, {self.v_max:g}] (smallest at v = {vs[j]:g}); "
+                "the OCP would become infeasible once the horizon reaches the end. Widen V so that "
+                "g(theta_end, v) = 0 is admissible"
+            )
+        return float(G[j])
+
 
 @dataclass(frozen=True, eq=False)
 class FirstOrderTiming(TimingLaw):

@@ -150,7 +150,7 @@ class MultipleShooting:
             g.append(expr)
             lbg.append(lo)
             ubg.append(hi)
-            eq.extend(bool(a == b) for a, b in zip(lo, hi))
+            eq.extend(bool(a == b) for a, b in zip(lo, hi, strict=True))
             idx = np.arange(nrow, nrow + expr.numel())
             rows[stage].extend(idx.tolist())
             nrow += expr.numel()

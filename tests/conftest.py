@@ -1,0 +1,28 @@
+"""Small canonical fixtures shared by the test modules."""
+
+from __future__ import annotations
+
+import casadi as ca
+import pytest
+
+import mpfc
+import mpfc.models
+import mpfc.robot
+
+
+@pytest.fixture
+def unicycle_model() -> mpfc.Model:
+    """The paper's unicycle (3 states x1, x2, x3; inputs u1 in [0, 12.5], |u2| <= pi/4)."""
+    return mpfc.models.unicycle()
+
+
+@pytest.fixture
+def line_path() -> mpfc.Path:
+    """The straight line r(theta) = (theta, 0, 0) on [0, 5], in the unicycle's 3 states."""
+    return mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 5.0, name="line")
+
+
+@pytest.fixture
+def robot_path() -> mpfc.Path:
+    """The benchmark path of the paper's robot example on [-6, 0]."""
+    return mpfc.robot.robot_path()

@@ -1,0 +1,69 @@
+"""The command line: ``mpfc robot --out DIR`` writes the named files, columns and keys."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from mpfc.cli import main
+
+HEADER = ["t", "x1", "x2", "x3", "u1", "u2", "theta", "v", "path_error", "solve_ms", "status"]
+KEYS = {
+    "path_error_max", "path_error_mean", "time_to_end", "input_violation_max", "theta_monotone",
+    "solve_ms_median", "solve_ms_p95", "solve_ms_max", "status_counts",
+}
+
+
+@pytest.fixture(scope="module")
+def robot_out(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robot")
+    assert main(["robot", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_csv_files(robot_out):
+    for name in ("path_following", "tracking"):
+        with open(robot_out / f"{name}.csv") as fh:
+            rows = list(csv.reader(fh))
+        assert rows[0] == HEADER
+        assert len(rows) == 151
+        body = rows[1:]
+        assert all(r[-1] == "success" for r in body)
+        if name == "tracking":
+            assert all(r[7] == "" for r in body)
+            assert float(body[-1][6]) == 0.0  # theta_ref reached the end
+        else:
+            assert all(0.0 <= float(r[7]) <= 0.6 for r in body)
+
+
+def test_summary_json(robot_out):
+    data = json.loads((robot_out / "summary.json").read_text())
+    assert set(data) == {"path_following", "tracking"}
+    for s in data.values():
+        assert KEYS <= set(s)
+    assert data["path_following"]["path_error_max"] <= 0.01
+    assert data["tracking"]["path_error_max"] >= 10 * data["path_following"]["path_error_max"]
+
+
+def test_figure_written(robot_out):
+    png = (robot_out / "figure1.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "robot" in capsys.readouterr().out
+
+
+def test_no_command_prints_help_and_exits_2(capsys):
+    assert main([]) == 2
+    assert "usage" in capsys.readouterr().out
+
+
+def test_bad_horizon_is_a_clean_error(tmp_path, capsys):
+    assert main(["robot", "--out", str(tmp_path), "--horizon", "0", "--quiet"]) == 2
+    assert "horizon" in capsys.readouterr().err
