@@ -260,9 +260,9 @@ def test_user_timing_law_zero_inside_interval(unicycle_model, line_path):
 def test_timing_law_that_cannot_stop_at_the_end(unicycle_model, line_path):
     # g(5, v) = 1 - 0.5 - v >= 0.1 for every v in [0, 0.4]: theta cannot come to rest at theta_end = 5
     timing = mpfc.FirstOrderTiming(lam=0.1, c=1.0, v_min=0.0, v_max=0.4)
-    with pytest.raises(mpfc.TimingLawError, match="theta_end") as info:
+    with pytest.warns(mpfc.MPFCWarning, match="theta_end") as info:
         make_problem(unicycle_model, line_path, timing=timing)
-    assert "0.1" in str(info.value)
+    assert "0.1" in str(info[0].message)
 
 
 def test_timing_law_non_scalar():
@@ -303,3 +303,13 @@ def test_simulate_bad_duration(small_controller, duration):
 def test_controller_rejects_non_problem():
     with pytest.raises(mpfc.ConfigurationError, match="problem"):
         mpfc.Controller("not a problem")  # type: ignore[arg-type]
+
+
+def test_math_functions_on_symbols_are_caught():
+    import math
+
+    with pytest.raises(mpfc.ConfigurationError, match="dynamics.*casadi"):
+        mpfc.Model(lambda x, u: ca.vertcat(u[0] * math.cos(x[2]), u[0], u[1]), 3, 2)
+    path = mpfc.Path(lambda s: ca.vertcat(s, math.sin(s)), 0.0, 1.0)
+    with pytest.raises(mpfc.PathError, match="not finite"):
+        path.check_inside([-2, -2], [2, 2])

@@ -6,7 +6,7 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 """
 
 from .controller import Controller, ControlStep, SolverOptions, SolverStatus
-from .errors import ConfigurationError, MPFCError, PathError, SolverError, TimingLawError
+from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, SolverError, TimingLawError
 from .model import Model
 from .paths import Path
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
@@ -38,6 +38,7 @@ __all__ = [
     "simulate",
     "SimulationResult",
     "MPFCError",
+    "MPFCWarning",
     "ConfigurationError",
     "PathError",
     "TimingLawError",

@@ -6,7 +6,9 @@ either ``mpfc.ConfigurationError`` or plain ``ValueError``.
 
 from __future__ import annotations
 
-__all__ = ["MPFCError", "ConfigurationError", "PathError", "TimingLawError", "SolverError"]
+import warnings
+
+__all__ = ["MPFCError", "ConfigurationError", "PathError", "TimingLawError", "SolverError", "MPFCWarning", "PathWarning"]
 
 
 class MPFCError(Exception):
@@ -26,6 +28,19 @@ class PathError(ConfigurationError):
 
 class TimingLawError(ConfigurationError):
     """A timing law violates assumption A7 (g(theta, v) > 0 before the path end)."""
+
+
+class MPFCWarning(UserWarning):
+    """A problem that can be solved, but not everywhere: e.g. a timing law that cannot stop at the end."""
+
+
+class PathWarning(MPFCWarning):
+    """A path check that the caller asked to warn rather than raise (e.g. ``check_curvature(warn=True)``)."""
+
+
+def warn(message: str) -> None:
+    """Emit an :class:`MPFCWarning` attributed to the user's call site."""
+    warnings.warn(message, MPFCWarning, stacklevel=3)
 
 
 class SolverError(MPFCError, RuntimeError):

@@ -32,6 +32,22 @@ def _symbolic_call(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
         ) from exc
 
 
+def _finite_somewhere(
+    f: ca.Function, *, x_lb: tuple[np.ndarray, np.ndarray], u_lb: tuple[np.ndarray, np.ndarray]
+) -> bool:
+    """True if f is finite at one of a few points inside the box bounds."""
+    for offset in (0.3183, -0.1234, 0.0):
+        pts = []
+        for lo, hi in (x_lb, u_lb):
+            box = np.isfinite(lo) & np.isfinite(hi)
+            mid = np.zeros(lo.size)
+            mid[box] = 0.5 * (lo[box] + hi[box])
+            pts.append(np.clip(mid + offset, lo, hi))
+        if np.isfinite(np.asarray(f(*pts), dtype=float)).all():
+            return True
+    return False
+
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """A continuous-time nonlinear system x' = f(x, u) (paper eq. 1).
@@ -101,6 +117,12 @@ class Model:
                 f"got shape {xdot.shape}"
             )
         set_(self, "f", ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"]))
+        if not _finite_somewhere(self.f, x_lb=val.bounds("state_bounds", self.state_bounds, n),
+                                 u_lb=val.bounds("input_bounds", self.input_bounds, m)):
+            raise ConfigurationError(
+                "dynamics: f(x, u) is not finite at any of the test points inside the bounds; "
+                "math.* functions on CasADi symbols give NaN: use casadi.sin, casadi.cos, ... instead"
+            )
         xl, xu = val.bounds("state_bounds", self.state_bounds, n)
         ul, uu = val.bounds("input_bounds", self.input_bounds, m)
         set_(self, "x_lb", xl)

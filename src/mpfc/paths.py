@@ -143,6 +143,12 @@ class Path:
         hi = val.vector("upper", upper, self.dim, allow_inf=True)
         th = self.samples(samples)
         pts = self(th)
+        if not np.isfinite(pts).all():
+            k = int(np.argmax(~np.isfinite(pts).all(axis=1)))
+            raise PathError(
+                f"path {self.name!r}: r(theta) is not finite at theta = {th[k]:.6g} "
+                "(math.* functions on CasADi symbols give NaN: use casadi.sin, casadi.cos, ...)"
+            )
         viol = np.maximum(lo - pts, pts - hi)
         k, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
         if viol[k, j] > 0:

@@ -89,12 +89,16 @@ class Projector:
         th = self._theta
         start = int(np.searchsorted(th, lo, side="left"))
         d = np.sum((self._points[start:] - p) ** 2, axis=1)
-        # also consider the (off-grid) constraint point itself
         cand = start + int(np.argmin(d)) if d.size else len(th) - 1
         left = max(lo, th[cand - 1]) if cand > 0 else lo
         right = th[cand + 1] if cand + 1 < len(th) else b
-        t, d2 = self._refine(p, th[cand], max(left, lo), max(right, lo))
-        return float(t), float(d2)
+        t, d2 = (float(v) for v in self._refine(p, th[cand], max(left, lo), max(right, lo)))
+        if theta_min is not None:
+            # the (off-grid) constraint point itself may be closer than the cell's minimum
+            d2_lo = float(self._newton(lo, p)[0])
+            if d2_lo <= d2:
+                return lo, d2_lo
+        return t, d2
 
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""

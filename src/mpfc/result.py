@@ -129,7 +129,7 @@ class SimulationResult:
     @property
     def time_to_end(self) -> float | None:
         """First sampling instant at which the output is within ``end_tolerance`` of the path's end."""
-        times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(0)
+        times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(1)
         hit = np.nonzero(self.end_error <= self.end_tolerance)[0]
         return float(times[hit[0]]) if hit.size else None
 

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
-from .errors import ConfigurationError, TimingLawError
+from .errors import ConfigurationError, TimingLawError, warn
 
 __all__ = ["TimingLaw", "FirstOrderTiming", "IntegratorTiming"]
 
@@ -90,18 +90,19 @@ class TimingLaw:
         """Check that theta can come to rest at the path end: g(theta_end, v) <= 0 for some v in V.
 
         Otherwise theta' > 0 at theta_end for every admissible v, and the bound
-        theta <= theta_end makes the OCP infeasible once the horizon reaches the end.
-        Returns min_v g(theta_end, v); raises :class:`TimingLawError` if it is positive.
+        theta <= theta_end makes the OCP infeasible once the horizon reaches the end (fine
+        for a loop that stops before the end, e.g. ``theta' = v`` with ``v_min > 0``).
+        Returns min_v g(theta_end, v); emits an :class:`~mpfc.errors.MPFCWarning` if it is positive.
         """
         vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
         G = np.asarray(self(np.full_like(vs, theta_end), vs))
         j = int(np.argmin(G))
         if G[j] > 1e-12:
-            raise TimingLawError(
+            warn(
                 f"timing law {self.name!r} cannot stop at the path end: g(theta_end={theta_end:g}, v) >= "
                 f"{G[j]:.6g} > 0 for every v in [{self.v_min:g}, {self.v_max:g}] (smallest at v = {vs[j]:g}); "
                 "the OCP would become infeasible once the horizon reaches the end. Widen V so that "
-                "g(theta_end, v) = 0 is admissible"
+                "g(theta_end, v) = 0 is admissible, or stop the loop before the end"
             )
         return float(G[j])
 
@@ -138,7 +139,11 @@ class FirstOrderTiming(TimingLaw):
 
 @dataclass(frozen=True, eq=False)
 class IntegratorTiming(TimingLaw):
-    """The plain integrator theta' = v, v in [v_min, v_max] (A7 needs v_min > 0)."""
+    """The plain integrator theta' = v, v in [v_min, v_max].
+
+    A7 (forward motion) needs ``v_min > 0``, and then theta cannot come to rest at the
+    path's end: a problem with it warns, and is meant for loops that stop before the end.
+    """
 
     function: Callable[[Any, Any], Any] = field(default=None, repr=False)  # type: ignore[assignment]
     v_min: float = 0.0

@@ -1,0 +1,236 @@
+"""The closest-point projection (paper eq. 8a) against a brute-force search.
+
+Two paths:
+
+* the robot benchmark path, measured in its position coordinates (0, 1);
+* a planar spiral r(theta) = rho(theta) (cos theta, sin theta), rho = 1 + 0.05 theta / (2 pi),
+  on [0, 2 pi + 1]: after one turn the curve passes its own start at a distance of only 0.05
+  (for theta in [0, 1] the branches theta and theta + 2 pi are 0.05 apart), so points in that
+  region have two competing local minima, often nearly tied.
+
+The brute force evaluates |r(theta) - p| on 200001 thetas, refines every local minimum of the
+grid (and the constraint point theta_min) by a bounded scalar minimization, and takes the best.
+Since ties are possible, the achieved *distance* is compared, not theta itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize_scalar
+
+import mpfc
+from mpfc.robot import robot_path as make_robot_path
+
+SPIRAL_GAP = 0.05
+BRUTE_N = 200_001
+TOL = 1e-7
+
+
+def make_spiral() -> mpfc.Path:
+    a = SPIRAL_GAP / (2 * math.pi)
+    return mpfc.Path(
+        lambda th: ca.vertcat((1 + a * th) * ca.cos(th), (1 + a * th) * ca.sin(th)),
+        0.0,
+        2 * math.pi + 1.0,
+        name="spiral",
+    )
+
+
+class Brute:
+    """Brute-force closest point on a path in the coordinates ``idx``."""
+
+    def __init__(self, path: mpfc.Path, idx: tuple[int, ...]) -> None:
+        self.path = path
+        self.idx = list(idx)
+        self.theta = np.linspace(path.theta_start, path.theta_end, BRUTE_N)
+        self.points = path(self.theta)[:, self.idx]
+
+    def dist(self, theta: float, p: np.ndarray) -> float:
+        return float(np.linalg.norm(self.path(float(theta))[self.idx] - p))
+
+    def closest(self, p: np.ndarray, theta_min: float | None = None) -> tuple[float, float]:
+        """(theta, distance) of the global minimum over theta >= theta_min."""
+        th = self.theta
+        lo = th[0] if theta_min is None else min(max(theta_min, th[0]), th[-1])
+        start = int(np.searchsorted(th, lo, side="left"))
+        d2 = np.sum((self.points[start:] - p) ** 2, axis=1)
+        n = d2.size
+        # local minima of the sampled squared distance (end points included)
+        left = np.r_[np.inf, d2[:-1]]
+        right = np.r_[d2[1:], np.inf]
+        minima = np.nonzero((d2 <= left) & (d2 <= right))[0]
+        best_t, best_d = lo, self.dist(lo, p)
+        for i in minima:
+            a = max(lo, th[start + max(i - 1, 0)])
+            b = th[start + min(i + 1, n - 1)]
+            if b <= a:
+                cand = a
+            else:
+                res = minimize_scalar(
+                    lambda t: self.dist(t, p), bounds=(a, b), method="bounded", options={"xatol": 1e-13}
+                )
+                cand = float(res.x)
+            for t in (cand, th[start + i]):
+                dt = self.dist(t, p)
+                if dt < best_d:
+                    best_t, best_d = t, dt
+        return best_t, best_d
+
+
+ROBOT = make_robot_path()
+SPIRAL = make_spiral()
+CASES = {
+    "robot": (ROBOT, (0, 1), Brute(ROBOT, (0, 1)), mpfc.Projector(ROBOT, indices=(0, 1))),
+    "spiral": (SPIRAL, (0, 1), Brute(SPIRAL, (0, 1)), mpfc.Projector(SPIRAL)),
+}
+
+
+def near_point(path: mpfc.Path, idx: tuple[int, ...], s: float, offset: float) -> np.ndarray:
+    """The point at parameter fraction ``s`` moved by ``offset`` along the (planar) normal."""
+    th = path.theta_start + s * path.length_parameter
+    r = path(th)[list(idx)]
+    t = path.tangent(th)[list(idx)]
+    nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t)
+    return r + offset * nrm
+
+
+fractions = st.floats(min_value=0.0, max_value=1.0, allow_nan=False)
+offsets = {
+    "robot": st.floats(min_value=-0.25, max_value=0.25, allow_nan=False),
+    # up to a bit more than the gap: points between and beyond the two branches
+    "spiral": st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
+}
+
+
+def check_unconstrained(name: str, s: float, offset: float) -> None:
+    path, idx, brute, proj = CASES[name]
+    p = near_point(path, idx, s, offset)
+    theta = proj.project(p)
+    assert path.theta_start <= theta <= path.theta_end
+    _, d_best = brute.closest(p)
+    d = brute.dist(theta, p)
+    assert d <= d_best + TOL, (p.tolist(), theta, d, d_best)
+    assert proj.distance(p) == pytest.approx(d_best, abs=TOL)
+
+
+def check_constrained(name: str, s: float, offset: float, m: float) -> None:
+    path, idx, brute, proj = CASES[name]
+    p = near_point(path, idx, s, offset)
+    theta_min = path.theta_start + m * path.length_parameter
+    theta = proj.project(p, theta_min)
+    assert theta >= theta_min
+    assert theta <= path.theta_end
+    _, d_best = brute.closest(p, theta_min)
+    d = brute.dist(theta, p)
+    assert d <= d_best + TOL, (p.tolist(), theta_min, theta, d, d_best)
+
+
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=offsets["robot"])
+def test_robot_path_matches_brute_force(s, offset):
+    check_unconstrained("robot", s, offset)
+
+
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=offsets["spiral"])
+def test_nearly_self_touching_path_matches_brute_force(s, offset):
+    check_unconstrained("spiral", s, offset)
+
+
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=offsets["robot"], m=fractions)
+def test_robot_path_forward_constraint(s, offset, m):
+    check_constrained("robot", s, offset, m)
+
+
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=offsets["spiral"], m=fractions)
+def test_nearly_self_touching_path_forward_constraint(s, offset, m):
+    check_constrained("spiral", s, offset, m)
+
+
+# -- deterministic cases ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("theta0", [-6.0, -4.3, -2.0, -0.7, 0.0])
+def test_point_on_robot_path_projects_to_its_theta(theta0):
+    proj = CASES["robot"][3]
+    p = ROBOT(theta0)[:2]
+    assert proj.project(p) == pytest.approx(theta0, abs=1e-6)
+    assert proj.distance(p) < 1e-9
+
+
+def test_spiral_picks_the_nearer_branch():
+    _, _, brute, proj = CASES["spiral"]
+    # (1.04, 0) lies 0.04 outside the inner branch (theta = 0, radius 1) and about 0.01 inside
+    # the outer one (theta near 2 pi, radius about 1.05)
+    p = np.array([1.04, 0.0])
+    theta = proj.project(p)
+    assert abs(theta - 2 * math.pi) < 1e-3
+    t_best, d_best = brute.closest(p)
+    assert theta == pytest.approx(t_best, abs=1e-6)
+    assert proj.distance(p) == pytest.approx(d_best, abs=1e-9)
+    assert 0.009 < d_best < 0.0101
+    # (1.01, 0): the inner branch is nearer, but theta >= 1 excludes it
+    q = np.array([1.01, 0.0])
+    assert proj.project(q) < 1e-3
+    theta_c = proj.project(q, theta_min=1.0)
+    assert abs(theta_c - 2 * math.pi) < 1e-3
+    assert brute.dist(theta_c, q) == pytest.approx(brute.closest(q, 1.0)[1], abs=1e-9)
+
+
+def test_off_grid_theta_min_itself_is_a_candidate():
+    """Regression: the constrained minimum sits at an off-grid theta_min (the point lies behind it).
+
+    Here |r(theta_min) - p| = 1.94595 but the grid scan starts at the next grid point (farther
+    away, distance growing) and its minimum is the path end (1.94677), which must not win.
+    """
+    _, _, brute, proj = CASES["spiral"]
+    p = np.array([-1.0666923164163808, -0.16136487699771188])
+    theta_min = 5.609600442885391
+    t_best, d_best = brute.closest(p, theta_min)
+    assert t_best == theta_min and d_best == pytest.approx(1.945946, abs=1e-6)
+    theta = proj.project(p, theta_min)
+    assert brute.dist(theta, p) <= d_best + TOL
+    assert theta == pytest.approx(theta_min, abs=1e-9)
+
+
+def test_theta_min_outside_the_interval_is_clamped():
+    path, _, _, proj = CASES["robot"]
+    p = path(-3.0)[:2]
+    assert proj.project(p, theta_min=-100.0) == pytest.approx(-3.0, abs=1e-6)
+    assert proj.project(p, theta_min=5.0) == path.theta_end
+    # a point behind theta_min projects onto theta_min itself
+    assert proj.project(p, theta_min=-1.234) == pytest.approx(-1.234, abs=1e-12)
+
+
+def test_projector_dim_and_indices():
+    proj = CASES["robot"][3]
+    assert proj.dim == 2 and proj.indices == (0, 1)
+    assert mpfc.Projector(ROBOT, grid=101).dim == 3
+
+
+@pytest.mark.parametrize("point", [[0.0], [0.0, 0.0, 0.0], [0.0, math.nan], [math.inf, 0.0]])
+def test_bad_point(point):
+    proj = CASES["robot"][3]
+    with pytest.raises(mpfc.ConfigurationError, match="point"):
+        proj.project(point)
+    with pytest.raises(mpfc.ConfigurationError, match="point"):
+        proj.distance(point)
+
+
+@pytest.mark.parametrize("indices", [(), (0, 0), (3,), (-1, 1)])
+def test_bad_indices(indices):
+    with pytest.raises(mpfc.ConfigurationError, match="indices"):
+        mpfc.Projector(ROBOT, indices=indices)
+
+
+def test_bad_grid():
+    with pytest.raises(mpfc.ConfigurationError, match="grid"):
+        mpfc.Projector(ROBOT, grid=2)
