@@ -16,11 +16,11 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/mpfc robot --out out/robot
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests examples benchmarks
+	$(BIN)/ruff check .
 	MPLBACKEND=Agg $(BIN)/python -m pytest
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests examples benchmarks
+	$(BIN)/ruff check .
 
 bench: $(STAMP)
 	$(BIN)/mpfc bench --out out/bench.json

@@ -18,7 +18,7 @@ def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
     if isinstance(value, dict):
-        return ", ".join(f"{k}={v}" for k, v in value.items())
+        return " ".join(f"{k}={v}" for k, v in value.items() if v)
     return str(value)
 
 
@@ -30,7 +30,7 @@ def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
     ]
     names = list(summaries)
     width = max(len(k) for k in keys) + 2
-    cols = [max(18, len(n) + 2) for n in names]
+    cols = [max(len(n), *(len(_fmt(summaries[n].get(k))) for k in keys)) + 3 for n in names]
     lines = ["".ljust(width) + "".join(n.rjust(c) for n, c in zip(names, cols, strict=True))]
     for k in keys:
         lines.append(k.ljust(width) + "".join(_fmt(summaries[n].get(k)).rjust(c) for n, c in zip(names, cols, strict=True)))
