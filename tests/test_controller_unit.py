@@ -47,14 +47,8 @@ def run(problem) -> mpfc.SimulationResult:
     return mpfc.simulate(mpfc.Controller(problem), x0=(0.0, 0.0, 0.0), duration=3.0, stop_at_end=False)
 
 
-def with_failing_warm_solver(controller: mpfc.Controller) -> mpfc.Controller:
-    """Give ``controller`` a warm-start solver capped at one iteration (the cold one is untouched).
-
-    Uses internals: there is no public way to give the two solvers different caps.
-    """
-    controller.options = mpfc.SolverOptions(max_iter=1)
-    controller._solver_warm = controller._make_solver(controller.options.mu_init, warm=True)
-    return controller
+FAILING_WARM = mpfc.SolverOptions(max_iter=1)  # the cold first solve has its own cap (first_max_iter)
+FAILING_ALWAYS = mpfc.SolverOptions(max_iter=1, first_max_iter=1)
 
 
 def assert_within_bounds(u: np.ndarray) -> None:
@@ -153,14 +147,14 @@ def test_step_is_immutable(step):
 
 
 def test_strict_step_raises_on_iteration_cap(problem):
-    controller = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1), strict=True)
+    controller = mpfc.Controller(problem, options=FAILING_ALWAYS, strict=True)
     with pytest.raises(mpfc.SolverError, match="max_iter") as info:
         controller.step((0.0, 0.0, 0.0))
     assert info.value.partial_result is None
 
 
 def test_first_step_fallback_is_the_clipped_iterate(problem):
-    controller = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1))
+    controller = mpfc.Controller(problem, options=FAILING_ALWAYS)
     s = controller.step((0.0, 0.0, 0.0))
     assert s.status is mpfc.SolverStatus.MAX_ITER
     assert s.fallback and not s.success
@@ -173,11 +167,10 @@ def test_first_step_fallback_is_the_clipped_iterate(problem):
 
 
 def test_warm_step_fallback_applies_the_shifted_plan(problem):
-    controller = mpfc.Controller(problem)
+    controller = mpfc.Controller(problem, options=FAILING_WARM)
     x0 = np.array([0.0, 0.05, 0.0])  # off the line: the next OCPs are not solved in one iteration
     s0 = controller.step(x0)
     assert s0.success
-    with_failing_warm_solver(controller)
     x1 = x0 + DT * problem.model.rhs(x0, s0.u)
     s1 = controller.step(x1)
     assert s1.status is mpfc.SolverStatus.MAX_ITER and s1.fallback
@@ -190,7 +183,7 @@ def test_warm_step_fallback_applies_the_shifted_plan(problem):
 
 
 def test_strict_simulate_keeps_the_partial_result(problem):
-    controller = with_failing_warm_solver(mpfc.Controller(problem, strict=True))
+    controller = mpfc.Controller(problem, options=FAILING_WARM, strict=True)
     x0 = (0.0, 0.05, 0.0)
     with pytest.raises(mpfc.SolverError) as info:
         mpfc.simulate(controller, x0=x0, duration=1.0, stop_at_end=False)
@@ -203,7 +196,7 @@ def test_strict_simulate_keeps_the_partial_result(problem):
 
 
 def test_strict_simulate_failing_at_once(problem):
-    controller = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1), strict=True)
+    controller = mpfc.Controller(problem, options=FAILING_ALWAYS, strict=True)
     with pytest.raises(mpfc.SolverError) as info:
         mpfc.simulate(controller, x0=(0.0, 0.0, 0.0), duration=1.0)
     partial = info.value.partial_result
@@ -213,7 +206,7 @@ def test_strict_simulate_failing_at_once(problem):
 
 
 def test_non_strict_simulate_records_fallbacks(problem):
-    controller = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1))
+    controller = mpfc.Controller(problem, options=FAILING_ALWAYS)
     res = mpfc.simulate(controller, x0=(0.0, 0.0, 0.0), duration=0.5, stop_at_end=False)
     assert res.steps == 5
     assert res.fallback.all() and not res.success

@@ -52,7 +52,7 @@ def integrate(ocp, T: float, n: int) -> tuple[np.ndarray, float]:
     z = np.zeros(ocp.nz)
     cost = 0.0
     for _ in range(n):
-        zn, lk = F(z, W_CONST, np.zeros(ocp.nq))
+        zn, lk, _ = F(z, W_CONST, np.zeros(ocp.nq))
         z = np.asarray(zn).ravel()
         cost += float(lk)
     return z, cost
@@ -278,3 +278,40 @@ def test_shift_multipliers(robot_tr):
         np.testing.assert_array_equal(lg[tr.stage_rows[k]], lam_g[tr.stage_rows[k + 1]])
     np.testing.assert_array_equal(lg[tr.stage_rows[N]], lam_g[tr.stage_rows[N]])
     assert lg is not lam_g
+
+
+def test_residual_reproduces_the_least_squares_cost():
+    """f = |r|^2: the Gauss-Newton back-ends take their Hessian from r."""
+    from mpfc.robot import robot_problem
+
+    problem = robot_problem(horizon=4)
+    for layout in ("constraint", "bounds"):
+        tr = MultipleShooting(4, 0.1, 2, layout=layout).transcribe(problem.ocp())
+        assert tr.residual is not None
+        f = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], ca.sumsqr(tr.residual)])
+        rng = np.random.default_rng(1)
+        xv = rng.normal(size=tr.n_variables)
+        pv = rng.normal(size=tr.n_parameters)
+        a, b = (float(v) for v in f(xv, pv))
+        assert a == pytest.approx(b, rel=1e-12)
+
+
+def test_bounds_layout_fixes_z0_by_bounds_and_orders_gaps_first():
+    from mpfc.robot import robot_problem
+
+    N = 3
+    tr = MultipleShooting(N, 0.1, 2, layout="bounds").transcribe(robot_problem(horizon=N).ocp())
+    assert tr.n_constraints == N * 4  # no initial-condition rows
+    params = np.array([1.0, 2.0, 3.0, -6.0])
+    lbx, ubx = tr.bounds(params)
+    np.testing.assert_array_equal(lbx[tr.z_index[0]], params)
+    np.testing.assert_array_equal(ubx[tr.z_index[0]], params)
+    # the gap rows of stage k are F(z_k, w_k) - z_{k+1}
+    g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
+    z = np.zeros((N + 1, 4))
+    w = np.full((N, 3), 0.1)
+    rows = np.asarray(g(tr.pack(z, w), params)).ravel()
+    z1 = np.asarray(tr.F(z[0], w[0], np.zeros(0))[0]).ravel()
+    np.testing.assert_allclose(rows[:4], z1 - z[1])
+    with pytest.raises(mpfc.ConfigurationError, match="layout"):
+        MultipleShooting(N, 0.1, layout="interleaved")

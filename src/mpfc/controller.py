@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-import time
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -13,6 +13,8 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from .backends import Backend, layout_of, make_backend
+from .codegen import BuildInfo
 from .errors import ConfigurationError, SolverError
 from .problem import PathFollowingProblem, TrackingProblem
 from .projection import Projector
@@ -73,38 +75,82 @@ class SolverOptions:
 
     Attributes
     ----------
+    backend
+        ``"ipopt"`` (default), ``"fatrop"``, ``"sqp"`` or ``"rti"``; see :mod:`mpfc.backends`.
+    compiled
+        Generate C code for the solver's functions, compile it with the machine's C compiler
+        and cache it on disk (see :mod:`mpfc.codegen`); falls back to interpreted evaluation
+        with a warning when there is no compiler.
+    cache_dir
+        Where compiled code is cached (default: ``$MPFC_CACHE_DIR`` or ``~/.cache/mpfc``).
     max_iter
-        Iteration cap per step.
+        Iteration cap per step (IPOPT/FATROP/SQP iterations).
     max_time
-        Wall-time cap per step (s), or ``None`` for none. IPOPT checks it once per iteration.
+        Wall-time cap per step (s), or ``None``. IPOPT checks it once per iteration; for every
+        back-end a solve that took longer is reported as ``TIME_LIMIT`` and the fallback applies.
+    first_max_iter
+        Iteration cap of the cold first solve (IPOPT).
     tol
-        Convergence tolerance.
+        Convergence tolerance (IPOPT/FATROP ``tol``, SQP primal tolerance).
+    tol_du
+        SQP dual (stationarity) tolerance; the robot's cost is scaled by 1e5.
     mu_init
-        Initial barrier parameter for warm-started steps (IPOPT); a small value keeps a
-        warm start close to the previous solution.
+        Initial barrier parameter for warm-started steps (IPOPT, FATROP); a small value keeps
+        a warm start close to the previous solution.
     first_mu_init
         Initial barrier parameter for the first (cold) solve.
+    hessian
+        ``"gauss-newton"`` (from the least-squares cost) or ``"exact"`` (regularized) for
+        ``sqp`` and ``rti``.
+    qp_solver
+        CasADi QP plugin of ``sqp`` and ``rti`` (default ``"hpipm"``; ``"qrqp"``, ``"piqp"``, ...).
+    rti_iterations
+        Largest number of SQP iterations per step of ``rti`` (1 = plain real-time iteration).
+    rti_tolerance
+        ``rti`` does another iteration while the step's largest entry exceeds this.
     raw
-        Extra options passed to IPOPT unchanged (``{"ipopt.linear_solver": "mumps"}``, ...).
+        Extra options passed unchanged to the back-end's CasADi solver.
     """
 
+    backend: str = "ipopt"
+    compiled: bool = False
+    cache_dir: str | None = None
     max_iter: int = 200
     max_time: float | None = None
+    first_max_iter: int = 500
     tol: float = 1e-8
+    tol_du: float = 1e-4
     mu_init: float = 1e-4
     first_mu_init: float = 1e-1
+    hessian: str = "gauss-newton"
+    qp_solver: str = "hpipm"
+    rti_iterations: int = 1
+    rti_tolerance: float = 1e-3
     raw: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "max_iter", val.integer("max_iter", self.max_iter))
+        from .backends import BACKENDS
+
+        set_ = object.__setattr__
+        if self.backend not in BACKENDS:
+            raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {self.backend!r}")
+        if self.hessian not in ("gauss-newton", "exact"):
+            raise ConfigurationError(f"hessian: expected 'gauss-newton' or 'exact', got {self.hessian!r}")
+        if not isinstance(self.qp_solver, str) or not ca.has_conic(self.qp_solver):
+            raise ConfigurationError(f"qp_solver: expected a CasADi QP plugin name (hpipm, qrqp, ...), got {self.qp_solver!r}")
+        set_(self, "compiled", bool(self.compiled))
+        if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
+            raise ConfigurationError(f"cache_dir: expected a directory path, got {self.cache_dir!r}")
+        set_(self, "max_iter", val.integer("max_iter", self.max_iter))
+        set_(self, "first_max_iter", val.integer("first_max_iter", self.first_max_iter))
+        set_(self, "rti_iterations", val.integer("rti_iterations", self.rti_iterations))
         if self.max_time is not None:
-            object.__setattr__(self, "max_time", val.scalar("max_time", self.max_time, positive=True))
-        object.__setattr__(self, "tol", val.scalar("tol", self.tol, positive=True))
-        object.__setattr__(self, "mu_init", val.scalar("mu_init", self.mu_init, positive=True))
-        object.__setattr__(self, "first_mu_init", val.scalar("first_mu_init", self.first_mu_init, positive=True))
+            set_(self, "max_time", val.scalar("max_time", self.max_time, positive=True))
+        for name in ("tol", "tol_du", "mu_init", "first_mu_init", "rti_tolerance"):
+            set_(self, name, val.scalar(name, getattr(self, name), positive=True))
         if not isinstance(self.raw, Mapping):
             raise ConfigurationError(f"raw: expected a mapping of solver options, got {self.raw!r}")
-        object.__setattr__(self, "raw", MappingProxyType(dict(self.raw)))
+        set_(self, "raw", MappingProxyType(dict(self.raw)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +172,9 @@ class ControlStep:
         previous plan (or, at the first step, the clipped solver iterate) instead.
     iterations, solve_time
         Solver iterations and wall time of the solve (s).
+    feedback_time
+        The part of ``solve_time`` after the measurement (s): the feedback phase of ``rti``,
+        the whole solve for the other back-ends.
     cost
         The optimal value V_k of the OCP (NaN on failure).
     message
@@ -144,6 +193,7 @@ class ControlStep:
     fallback: bool
     iterations: int
     solve_time: float
+    feedback_time: float
     cost: float
     message: str
 
@@ -199,42 +249,18 @@ class Controller:
         self.projection = projection
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
-        self.transcription: Transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps).transcribe(
-            problem.ocp()
-        )
+        layout = layout_of(self.options.backend)
+        self.transcription: Transcription = MultipleShooting(
+            problem.horizon, problem.dt, problem.substeps, layout=layout
+        ).transcribe(problem.ocp())
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=projection_grid)
-        self._solver_first = self._make_solver(self.options.first_mu_init, warm=False)
-        self._solver_warm = self._make_solver(self.options.mu_init, warm=True)
+        self.backend: Backend = make_backend(self.transcription, self.options)
         self.reset()
 
-    # -- set-up ---------------------------------------------------------------------------
-    def _make_solver(self, mu_init: float, *, warm: bool) -> ca.Function:
-        o = self.options
-        opts: dict[str, Any] = {
-            "expand": True,
-            "print_time": False,
-            "error_on_fail": False,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.max_iter": o.max_iter,
-            "ipopt.tol": o.tol,
-            "ipopt.mu_init": mu_init,
-        }
-        if warm:
-            opts.update(
-                {
-                    "ipopt.warm_start_init_point": "yes",
-                    "ipopt.warm_start_bound_push": 1e-9,
-                    "ipopt.warm_start_bound_frac": 1e-9,
-                    "ipopt.warm_start_slack_bound_push": 1e-9,
-                    "ipopt.warm_start_slack_bound_frac": 1e-9,
-                    "ipopt.warm_start_mult_bound_push": 1e-9,
-                }
-            )
-        if o.max_time is not None:
-            opts["ipopt.max_wall_time"] = o.max_time
-        opts.update(o.raw)
-        return ca.nlpsol("mpfc_ocp", "ipopt", self.transcription.nlp, opts)
+    @property
+    def build(self) -> BuildInfo:
+        """How the back-end's solver was built (compiled, cache hit, seconds)."""
+        return self.backend.build
 
     def reset(self) -> None:
         """Forget the previous solution and theta (start a new closed loop)."""
@@ -288,34 +314,30 @@ class Controller:
         params = self._parameters(xv, theta, tk)
         if not np.isfinite(params).all():
             raise ConfigurationError(f"x: the solver parameters are not finite: {params.tolist()}")
-        if self._x_opt is None:
+        first = self._x_opt is None
+        if first:
             x0 = self._initial_guess(xv, theta)
-            solver = self._solver_first
-            args: dict[str, Any] = {}
         else:
             x0 = tr.shift(self._x_opt)
             lx, lg = tr.shift_multipliers(self._lam_x, self._lam_g)
-            solver = self._solver_warm
-            args = {"lam_x0": lx, "lam_g0": lg}
         # the initial stage is fixed: put it into the guess exactly
         x0[tr.z_index[0]] = np.r_[xv, theta]
-        t0 = time.perf_counter()
-        sol = solver(x0=x0, p=params, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg, **args)
-        elapsed = time.perf_counter() - t0
-        stats = solver.stats()
-        message = str(stats.get("return_status", "unknown"))
-        status = ipopt_status(message)
-        iterations = int(stats.get("iter_count", -1))
-        xo = np.asarray(sol["x"]).ravel()
+        out = self.backend.solve_first(x0, params) if first else self.backend.solve(x0, params, lx, lg)
+        status, message, iterations, elapsed = out.status, out.message, out.iterations, out.solve_time
+        xo = out.x
         if status.ok and not np.isfinite(xo).all():
             status = SolverStatus.NUMERICAL_ERROR
+        if status.ok and self.options.max_time is not None and elapsed > self.options.max_time:
+            status, message = SolverStatus.TIME_LIMIT, f"{message}; took {elapsed * 1e3:.3g} ms > max_time"
+        if not np.isfinite(xo).all():
+            xo = np.where(np.isfinite(xo), xo, x0)
         z, w = tr.unpack(xo)
         fallback = False
-        cost = float(sol["f"]) if status.ok else float("nan")
+        cost = out.f if status.ok else float("nan")
         if status.ok:
             self._x_opt = xo
-            self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._lam_x = out.lam_x
+            self._lam_g = out.lam_g
             # interior-point iterates may sit ~tol outside the bounds: report them clipped
             u_all = np.clip(w, tr.ocp.w_lb, tr.ocp.w_ub)
             self._plan = (u_all.copy(), 0)
@@ -363,6 +385,7 @@ class Controller:
             fallback=fallback,
             iterations=iterations,
             solve_time=elapsed,
+            feedback_time=out.feedback_time,
             cost=cost,
             message=message,
         )

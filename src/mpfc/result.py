@@ -14,7 +14,9 @@ from .errors import ConfigurationError
 
 __all__ = ["SimulationResult"]
 
-_ARRAYS = ("t", "x", "u", "theta", "v", "path_error", "solve_time", "iterations", "cost", "fallback", "x_final")
+_ARRAYS = (
+    "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final"
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,9 +34,10 @@ class SimulationResult:
         tracking), both (K,).
     path_error
         Distance of the output from the path curve (in the projection coordinates), (K,).
-    solve_time, iterations, cost, status, fallback
-        Per-step solver wall time (s), iterations, optimal value, status names and whether
-        the fallback input was applied.
+    solve_time, feedback_time, iterations, cost, status, fallback
+        Per-step solver wall time (s), its part after the measurement (the RTI feedback
+        phase; the whole solve otherwise), iterations, optimal value, status names and
+        whether the fallback input was applied.
     x_final
         The state at t_K = t[-1] + dt, after the last input.
     end_error
@@ -55,6 +58,7 @@ class SimulationResult:
     v: np.ndarray
     path_error: np.ndarray
     solve_time: np.ndarray
+    feedback_time: np.ndarray
     iterations: np.ndarray
     cost: np.ndarray
     status: tuple[str, ...]
@@ -74,7 +78,7 @@ class SimulationResult:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "iterations", "cost",
+        for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
@@ -156,6 +160,7 @@ class SimulationResult:
             "solve_ms_median": q(np.median),
             "solve_ms_p95": q(lambda a: np.percentile(a, 95)),
             "solve_ms_max": q(np.max),
+            "feedback_ms_median": float(np.median(self.feedback_time) * 1e3) if st.size else float("nan"),
             "loop_s": self.loop_time,
             "status_counts": self.status_counts,
             "success": self.success,

@@ -155,7 +155,7 @@ def simulate(
     def out_of(x: np.ndarray) -> np.ndarray:
         return np.asarray(model.h(x)).ravel()[idx]
 
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "it", "cost", "status", "fb", "end")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end")}
     controller.reset()
     bar = None
     if progress:
@@ -175,6 +175,7 @@ def simulate(
             v=np.asarray(rows["v"], dtype=float),
             path_error=np.asarray(rows["e"], dtype=float),
             solve_time=np.asarray(rows["st"], dtype=float),
+            feedback_time=np.asarray(rows["ft"], dtype=float),
             iterations=np.asarray(rows["it"], dtype=int),
             cost=np.asarray(rows["cost"], dtype=float),
             status=tuple(rows["status"]),
@@ -211,6 +212,7 @@ def simulate(
             rows["v"].append(s.v)
             rows["e"].append(controller.projector.distance(y))
             rows["st"].append(s.solve_time)
+            rows["ft"].append(s.feedback_time)
             rows["it"].append(s.iterations)
             rows["cost"].append(s.cost)
             rows["status"].append(s.status.value)
@@ -245,6 +247,8 @@ def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, 
         "dt": p.dt,
         "substeps": p.substeps,
         "projection": controller.projection,
+        "backend": controller.options.backend,
+        "compiled": controller.build.compiled,
         "x0": x0.tolist(),
         "duration": duration,
     }

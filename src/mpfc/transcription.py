@@ -14,27 +14,38 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from .errors import ConfigurationError
 from .problem import OCP
 
 __all__ = ["MultipleShooting", "Transcription", "rk4_step"]
 
 
 def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
-    """``(z, w, q) -> (z_next, cost)``: RK4 over one interval with the stage cost as quadrature."""
+    """``(z, w, q) -> (z_next, cost, residual)``: RK4 over one interval, the stage cost as quadrature.
+
+    ``residual`` stacks sqrt(weight) * Ls at every RK4 stage point, so that
+    ``cost == |residual|^2`` when the stage cost is least squares (``ocp.Ls``); it is empty
+    otherwise. Gauss-Newton back-ends take their Hessian from it.
+    """
     z = ca.SX.sym("z", ocp.nz)
     w = ca.SX.sym("w", ocp.nw)
     q = ca.SX.sym("q", ocp.nq)
     h = dt / substeps
     zk = z
     cost = 0
+    residual: list[ca.SX] = []
     for _ in range(substeps):
-        k1, l1 = ocp.fz(zk, w, q), ocp.L(zk, w, q)
-        k2, l2 = ocp.fz(zk + h / 2 * k1, w, q), ocp.L(zk + h / 2 * k1, w, q)
-        k3, l3 = ocp.fz(zk + h / 2 * k2, w, q), ocp.L(zk + h / 2 * k2, w, q)
-        k4, l4 = ocp.fz(zk + h * k3, w, q), ocp.L(zk + h * k3, w, q)
+        k1 = ocp.fz(zk, w, q)
+        k2 = ocp.fz(zk + h / 2 * k1, w, q)
+        k3 = ocp.fz(zk + h / 2 * k2, w, q)
+        k4 = ocp.fz(zk + h * k3, w, q)
+        for weight, point in ((1, zk), (2, zk + h / 2 * k1), (2, zk + h / 2 * k2), (1, zk + h * k3)):
+            cost = cost + h / 6 * weight * ocp.L(point, w, q)
+            if ocp.Ls is not None:
+                residual.append(np.sqrt(h / 6 * weight) * ocp.Ls(point, w, q))
         zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        cost = cost + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-    return ca.Function("F", [z, w, q], [zk, cost], ["z", "w", "q"], ["z_next", "cost"])
+    res = ca.vertcat(*residual) if residual else ca.SX(0, 1)
+    return ca.Function("F", [z, w, q], [zk, cost, res], ["z", "w", "q"], ["z_next", "cost", "residual"])
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +67,8 @@ class Transcription:
     g_dyn_index: np.ndarray  # (N+1, nz) rows of the initial and dynamics constraints
     stage_rows: tuple[np.ndarray, ...]  # constraint rows belonging to each stage 0..N
     F: ca.Function
+    layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
+    residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
 
     @property
     def n_variables(self) -> int:
@@ -71,6 +84,14 @@ class Transcription:
     def n_parameters(self) -> int:
         """Number of parameters (z_init and one q per interval)."""
         return self.ocp.nz + self.horizon * self.ocp.nq
+
+    def bounds(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds for parameters ``params`` (fixes z0 in the ``"bounds"`` layout)."""
+        if self.layout != "bounds":
+            return self.lbx, self.ubx
+        lbx, ubx = self.lbx.copy(), self.ubx.copy()
+        lbx[self.z_index[0]] = ubx[self.z_index[0]] = params[: self.ocp.nz]
+        return lbx, ubx
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Split a decision vector into (z trajectory (N+1, nz), w trajectory (N, nw))."""
@@ -104,6 +125,9 @@ class Transcription:
         return lx, lg
 
 
+LAYOUTS = ("constraint", "bounds")
+
+
 class MultipleShooting:
     """Direct multiple shooting with RK4 (``substeps`` per interval).
 
@@ -115,12 +139,20 @@ class MultipleShooting:
         Interval length (s).
     substeps
         RK4 steps per interval.
+    layout
+        ``"constraint"``: z0 - z_init = 0 are the first constraint rows, then per stage the
+        path constraints and the dynamics rows z_{k+1} - F(z_k, w_k) (IPOPT, FATROP).
+        ``"bounds"``: z0 is fixed by its bounds and each stage has the dynamics rows
+        F(z_k, w_k) - z_{k+1} first, then its path constraints (HPIPM's OCP-QP form).
     """
 
-    def __init__(self, horizon: int, dt: float, substeps: int = 2) -> None:
+    def __init__(self, horizon: int, dt: float, substeps: int = 2, *, layout: str = "constraint") -> None:
         self.horizon = val.integer("horizon", horizon)
         self.dt = val.scalar("dt", dt, positive=True)
         self.substeps = val.integer("substeps", substeps)
+        if layout not in LAYOUTS:
+            raise ConfigurationError(f"layout: expected one of {list(LAYOUTS)}, got {layout!r}")
+        self.layout = layout
 
     def transcribe(self, ocp: OCP) -> Transcription:
         """Build the NLP of ``ocp``."""
@@ -144,6 +176,8 @@ class MultipleShooting:
         nvar = 0
         nrow = 0
         J = 0
+        by_bounds = self.layout == "bounds"
+        residuals: list[ca.SX] = []
 
         def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
             nonlocal nrow
@@ -162,9 +196,13 @@ class MultipleShooting:
             nvar += nz
             if k == 0:
                 # the measured state may lie outside the bounds: z0 is fixed by equality only
+                # (rows z0 - z_init = 0, or lbx = ubx = z_init filled in by bounds())
                 lbx.append(np.full(nz, -np.inf))
                 ubx.append(np.full(nz, np.inf))
-                g_dyn[0] = add_g(Z[0] - zinit, np.zeros(nz), np.zeros(nz), 0)
+                if not by_bounds:
+                    g_dyn[0] = add_g(Z[0] - zinit, np.zeros(nz), np.zeros(nz), 0)
+                else:
+                    g_dyn[0] = -1
             else:
                 lbx.append(ocp.z_lb)
                 ubx.append(ocp.z_ub)
@@ -175,13 +213,20 @@ class MultipleShooting:
             nvar += nw
             lbx.append(ocp.w_lb)
             ubx.append(ocp.w_ub)
+            zn, lk, rk = F(Z[k], W[k], Qp[:, k])
+            J = J + lk
+            residuals.append(rk)
+            if by_bounds:
+                g_dyn[k + 1] = add_g(zn - Z[k + 1], np.zeros(nz), np.zeros(nz), k)
             if ocp.c is not None:
                 cexpr = ocp.c(Z[k], W[k])
                 add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
-            zn, lk = F(Z[k], W[k], Qp[:, k])
-            J = J + lk
-            g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
+            if not by_bounds:
+                g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
         J = J + ocp.E(Z[N])
+        least_squares = ocp.Ls is not None and ocp.Es is not None
+        if least_squares:
+            residuals.append(ocp.Es(Z[N]))
         if ocp.ce is not None:
             ce = ocp.ce(Z[N])
             add_g(ce, np.full(ce.numel(), -np.inf), np.zeros(ce.numel()), N)
@@ -207,4 +252,6 @@ class MultipleShooting:
             g_dyn_index=g_dyn,
             stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
             F=F,
+            layout=self.layout,
+            residual=ca.vertcat(*residuals) if least_squares else None,
         )
