@@ -64,6 +64,21 @@ def _status_from(stats: dict[str, Any], plugin: str) -> tuple[SolverStatus, str]
     message = str(stats.get("return_status", "unknown"))
     if plugin == "ipopt":
         return ipopt_status(message), message
+    if plugin == "fatrop" and message.lstrip("-").isdigit():
+        # FATROP's IpSolverReturnFlag: Success, MaxIterExceeded, StopAtTinyStep,
+        # StopAtAcceptablePoint, LocalInfeasibility, FeasiblePointFound, DivergingIterates,
+        # ErrorInStepComputation, InvalidOption, InternalError, Unknown
+        code = int(message)
+        names = ("success", "max_iter_exceeded", "stop_at_tiny_step", "stop_at_acceptable_point",
+                 "local_infeasibility", "feasible_point_found", "diverging_iterates",
+                 "error_in_step_computation", "invalid_option", "internal_error")
+        text = names[code] if 0 <= code < len(names) else "unknown"
+        by_code = {0: SolverStatus.SUCCESS, 1: SolverStatus.MAX_ITER, 3: SolverStatus.ACCEPTABLE,
+                   4: SolverStatus.INFEASIBLE, 7: SolverStatus.NUMERICAL_ERROR}
+        status = by_code.get(code, SolverStatus.FAILED)
+        if code == 0 and not stats.get("success", True):
+            status = SolverStatus.FAILED
+        return status, f"fatrop {code} ({text})"
     if stats.get("success", False):
         return SolverStatus.SUCCESS, message
     low = message.lower()
@@ -102,6 +117,12 @@ class Backend:
         """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""
         raise NotImplementedError
 
+    def _fix_initial(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The guess with its initial stage set to the (fixed) measured z_init."""
+        x = x0.copy()
+        x[self.tr.z_index[0]] = params[: self.tr.ocp.nz]
+        return x
+
     def _call(
         self,
         solver: ca.Function,
@@ -114,7 +135,7 @@ class Backend:
         lam_g: np.ndarray | None,
     ) -> SolveOutput:
         tr = self.tr
-        args: dict[str, Any] = {"x0": x0, "p": params, "lbx": lbx, "ubx": ubx, "lbg": tr.lbg, "ubg": tr.ubg}
+        args: dict[str, Any] = {"x0": self._fix_initial(x0, params), "p": params, "lbx": lbx, "ubx": ubx, "lbg": tr.lbg, "ubg": tr.ubg}
         if lam_x is not None:
             args["lam_x0"] = lam_x
             args["lam_g0"] = lam_g
@@ -281,34 +302,62 @@ class SqpBackend(Backend):
 
 
 class RtiBackend(Backend):
-    """Real-time iteration: preparation (linearize at the shifted plan) + feedback (one QP).
+    """Real-time iteration: preparation at the shifted plan, then a fast feedback phase.
 
-    :meth:`prepare` may run before the state is measured; :meth:`feedback` then solves one
-    HPIPM QP whose only new data are the initial-state bounds. With ``rti_iterations`` > 1
-    further full iterations follow while the step is larger than ``rti_tolerance``.
+    *Preparation* (needs no measurement): one compiled CasADi call linearizes at the shifted
+    previous plan (Gauss-Newton Hessian, gradient, constraint Jacobian) and solves the QP's
+    KKT system on a guessed active set — the previous one, shifted by a stage — for the
+    predicted initial state and for its sensitivity, which gives the QP's solution as an
+    affine function dx(e) = dx0 + M e of the displacement e = measured - predicted (x, theta).
+    If that guess is not optimal for e = 0, HPIPM solves the QP and supplies the active set.
+
+    *Feedback*: evaluate dx(e) and check every bound and multiplier sign (the QP's
+    optimality conditions on that active set). Where the check holds, dx(e) *is* the QP's
+    solution (a parametric QP on a fixed active set); where it fails, HPIPM solves the QP
+    with the measured state. Both count as the feedback phase.
+    With ``rti_iterations`` > 1 further full iterations follow while the step is larger
+    than ``rti_tolerance``.
     """
 
     name = "rti"
+    TOL = 1e-9  # feasibility and multiplier-sign tolerance of the predictor's check
+    ACTIVE = 1e-7  # a QP solution this close to a bound (relative) counts as active there
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
         x, p = tr.nlp["x"], tr.nlp["p"]
+        n, m, nz = tr.n_variables, tr.n_constraints, tr.ocp.nz
         hess = _gauss_newton_hessian(tr, options)
         f, g = tr.nlp["f"], tr.nlp["g"]
-        if hess is not None:
-            H = hess(x, p, 1.0, ca.SX.zeros(tr.n_constraints))
-        else:
-            lam_g = ca.SX.sym("lam_g", tr.n_constraints)
-            H = ca.hessian(f + ca.dot(lam_g, g), x)[0]
-        A = ca.jacobian(g, x)
-        grad = ca.gradient(f, x)
-        self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
-        if hess is not None:
-            prep = ca.Function("mpfc_rti_prep", [x, p], [H, grad, A, g, f])
-        else:
-            prep = ca.Function("mpfc_rti_prep", [x, p, lam_g], [H, grad, A, g, f])
-        self._exact = hess is None
-        self._prep, self.build = _compiled_function(prep, options)
+        lam_g = ca.SX.sym("lam_g", m)
+        H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
+        lin = ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), ca.jacobian(g, x), g, f])
+        # the KKT system on an active set given by masks, with a fixed sparsity pattern
+        X, Pm, Lg = ca.MX.sym("x", n), ca.MX.sym("p", p.numel()), ca.MX.sym("lam_g", m)
+        fx, xfix = ca.MX.sym("fixed", n), ca.MX.sym("x_fixed", n)
+        ra, rs = ca.MX.sym("row_active", m), ca.MX.sym("row_upper", m)
+        Hm, gm, Am, gvm, fm = lin(X, Pm, Lg)
+        Df, Dr = ca.diag(1 - fx), ca.diag(ra)
+        K = ca.vertcat(
+            ca.horzcat(ca.mtimes(Df, Hm) + ca.diag(fx), ca.mtimes(ca.mtimes(Df, Am.T), Dr)),
+            ca.horzcat(ca.mtimes(Dr, Am), -(ca.MX.eye(m) - Dr)),
+        )
+        lbg = ca.DM(np.where(np.isfinite(tr.lbg), tr.lbg, 0.0))
+        ubg = ca.DM(np.where(np.isfinite(tr.ubg), tr.ubg, 0.0))
+        target = rs * (ubg - gvm) + (1 - rs) * (lbg - gvm)
+        Re = np.zeros((n + m, nz))
+        Re[tr.z_index[0], np.arange(nz)] = 1.0
+        sol = ca.solve(K, ca.horzcat(ca.vertcat((1 - fx) * (-gm) + fx * xfix, ra * target), ca.DM(Re)), "qr")
+        dxs, lams = sol[:n, :], sol[n:, :]
+        lamx = -(ca.mtimes(Hm, dxs) + ca.horzcat(gm, ca.DM.zeros(n, nz)) + ca.mtimes(Am.T, lams))
+        lamx = ca.mtimes(ca.diag(fx), lamx)
+        kkt = ca.Function(
+            "mpfc_rti_kkt", [X, Pm, Lg, fx, xfix, ra, rs], [Hm, gm, Am, gvm, fm, dxs, lams, lamx],
+            ["x", "p", "lam_g", "fixed", "x_fixed", "row_active", "row_upper"],
+            ["H", "grad", "A", "g", "f", "dx", "lam_g_qp", "lam_x_qp"],
+        )
+        self._kkt, self.build = _compiled_function(kkt, options)
+        self._qp_sparsity = {"h": H.sparsity(), "a": ca.jacobian(g, x).sparsity()}
         qp_opts: dict[str, Any] = {"error_on_fail": False}
         if options.qp_solver == "hpipm":
             qp_opts.update(_hpipm_structure(tr))
@@ -316,59 +365,156 @@ class RtiBackend(Backend):
         elif options.qp_solver == "qrqp":
             qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
         self._qp = ca.conic("mpfc_rti_qp", options.qp_solver, self._qp_sparsity, qp_opts)
-        self._prepared: tuple[np.ndarray, np.ndarray, list[Any]] | None = None
+        self._z0 = tr.z_index[0]
+        self._eq = np.asarray(tr.lbg == tr.ubg)
+        self._active: tuple[np.ndarray, np.ndarray] | None = None  # (bound side per variable, row side)
+        self._lp: dict[str, Any] | None = None
+        self.predictor_hits = 0
+        self.predictor_misses = 0
 
+    # -- active sets ------------------------------------------------------------------------
+    def _sides(self, dx: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: Any, gv: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Active bounds (-1 lower, +1 upper, 0 free) and rows of a QP solution ``dx``."""
+        t = self.ACTIVE
+        side = np.zeros(dx.size)
+        side[np.isfinite(lb) & (dx - lb <= t * (1 + np.abs(lb)))] = -1
+        side[np.isfinite(ub) & (ub - dx <= t * (1 + np.abs(ub)))] = 1
+        side[self._z0] = 0
+        r = np.asarray(ca.mtimes(A, ca.DM(dx))).ravel()
+        glb, gub = self.tr.lbg - gv, self.tr.ubg - gv
+        rows = np.zeros(r.size)
+        rows[np.isfinite(glb) & (r - glb <= t * (1 + np.abs(glb)))] = -1
+        rows[np.isfinite(gub) & (gub - r <= t * (1 + np.abs(gub)))] = 1
+        rows[self._eq] = 0
+        return side, rows
+
+    def _shift_sides(self, side: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tr = self.tr
+        new_side = tr.shift_pattern(side)
+        new_rows = rows.copy()
+        st = tr.stage_rows
+        for k in range(tr.horizon):
+            if st[k].size == st[k + 1].size:
+                new_rows[st[k]] = rows[st[k + 1]]
+        return new_side, new_rows
+
+    def _solve_kkt(self, xg: np.ndarray, params: np.ndarray, lam_g: np.ndarray,
+                   side: np.ndarray, rows: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> dict[str, Any]:
+        fixed = (side != 0).astype(float)
+        fixed[self._z0] = 1.0
+        x_fixed = np.where(side < 0, lb, np.where(side > 0, ub, 0.0))
+        x_fixed[self._z0] = 0.0
+        row_active = ((rows != 0) | self._eq).astype(float)
+        H, grad, A, gv, f, dx, lam_a, lam_x = self._kkt(xg, params, lam_g, fixed, x_fixed, row_active,
+                                                        (rows > 0).astype(float))
+        dx, lam_a, lam_x = (np.asarray(v) for v in (dx, lam_a, lam_x))
+        return {"H": H, "grad": grad, "A": A, "gv": np.asarray(gv).ravel(), "f": float(f), "side": side,
+                "rows": rows, "dx": dx, "lam_a": lam_a, "lam_x": lam_x, "x": xg, "lb": lb, "ub": ub}
+
+    def _check(self, lp: dict[str, Any], e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The KKT solution at displacement ``e`` if it satisfies the QP's optimality conditions."""
+        if not np.isfinite(lp["dx"]).all():
+            return None
+        t = self.TOL
+        dx = lp["dx"][:, 0] + lp["dx"][:, 1:] @ e
+        free = lp["side"] == 0
+        free[self._z0] = False
+        lb, ub = lp["lb"], lp["ub"]
+        if np.any(dx[free] < lb[free] - t) or np.any(dx[free] > ub[free] + t):
+            return None
+        lam_x = lp["lam_x"][:, 0] + lp["lam_x"][:, 1:] @ e
+        if np.any(lam_x[lp["side"] < 0] > t) or np.any(lam_x[lp["side"] > 0] < -t):
+            return None
+        lam_a = lp["lam_a"][:, 0] + lp["lam_a"][:, 1:] @ e
+        if not self._eq.all():
+            r = np.asarray(ca.mtimes(lp["A"], ca.DM(dx))).ravel()
+            glb, gub = self.tr.lbg - lp["gv"], self.tr.ubg - lp["gv"]
+            ineq = ~self._eq
+            if np.any((r < glb - t)[ineq]) or np.any((r > gub + t)[ineq]):
+                return None
+            if np.any(lam_a[lp["rows"] < 0] > t) or np.any(lam_a[lp["rows"] > 0] < -t):
+                return None
+        return dx, lam_x, lam_a
+
+    def _hpipm(self, lp: dict[str, Any], lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        gv = lp["gv"]
+        sol = self._qp(h=lp["H"], g=lp["grad"], a=lp["A"], lba=self.tr.lbg - gv, uba=self.tr.ubg - gv, lbx=lb, ubx=ub)
+        dx = np.asarray(sol["x"]).ravel()
+        ok = bool(self._qp.stats().get("success", False)) and np.isfinite(dx).all()
+        return dx, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel(), ok
+
+    # -- the two phases ---------------------------------------------------------------------
     def prepare(self, x_guess: np.ndarray, params: np.ndarray, lam_g: np.ndarray | None = None) -> float:
-        """Linearize at ``x_guess`` (the shifted plan); ``params`` may hold a predicted z_init.
+        """Linearize at ``x_guess`` (its z0 is the predicted initial state); set up the predictor.
 
+        ``params`` supplies the per-interval parameters; its initial state is ignored.
         Returns the preparation time (s).
         """
         t0 = time.perf_counter()
-        if self._exact:
-            out = self._prep(x_guess, params, np.zeros(self.tr.n_constraints) if lam_g is None else lam_g)
+        tr = self.tr
+        lg = np.zeros(tr.n_constraints) if lam_g is None else lam_g
+        pred = params.copy()
+        pred[: tr.ocp.nz] = x_guess[self._z0]
+        lbx, ubx = tr.bounds(pred)
+        lb, ub = lbx - x_guess, ubx - x_guess
+        n, m = tr.n_variables, tr.n_constraints
+        side, rows = self._active if self._active is not None else (np.zeros(n), np.zeros(m))
+        lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
+        zero = np.zeros(tr.ocp.nz)
+        if self._check(lp, zero) is None:
+            dx, _, _, ok = self._hpipm(lp, lb, ub)
+            if ok:
+                side, rows = self._sides(dx, lb, ub, lp["A"], lp["gv"])
+                lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
+            lp["predictor"] = self._check(lp, zero) is not None
         else:
-            out = self._prep(x_guess, params)
-        self._prepared = (x_guess, params[self.tr.ocp.nz :].copy(), list(out))
+            lp["predictor"] = True
+        self._lp = lp
         return time.perf_counter() - t0
 
     def feedback(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, SolverStatus, str]:
-        """One QP at the prepared linearization with the measured initial state."""
+        """The QP's solution at the prepared linearization for the measured initial state."""
         from .controller import SolverStatus
 
-        if self._prepared is None:
+        lp = self._lp
+        if lp is None:
             raise ConfigurationError("feedback: call prepare() first")
-        xg, _, (H, grad, A, gval, fval) = self._prepared
         tr = self.tr
+        e = params[: tr.ocp.nz] - lp["x"][self._z0]
+        hit = self._check(lp, e) if lp["predictor"] else None
+        if hit is not None:
+            self.predictor_hits += 1
+            dx, lam_x, lam_a = hit
+            self._active = self._shift_sides(lp["side"], lp["rows"])
+            return lp["x"] + dx, lam_x, lam_a, lp["f"], SolverStatus.SUCCESS, "predictor (active set unchanged)"
+        self.predictor_misses += 1
         lbx, ubx = tr.bounds(params)
-        gv = np.asarray(gval).ravel()
-        sol = self._qp(
-            h=H, g=grad, a=A, lba=tr.lbg - gv, uba=tr.ubg - gv, lbx=lbx - xg, ubx=ubx - xg
-        )
-        stats = self._qp.stats()
-        ok = bool(stats.get("success", False))
-        message = str(stats.get("return_status", "unknown"))
-        dx = np.asarray(sol["x"]).ravel()
-        status = SolverStatus.SUCCESS if ok and np.isfinite(dx).all() else SolverStatus.FAILED
-        return xg + dx, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel(), float(fval), status, message
+        lb, ub = lbx - lp["x"], ubx - lp["x"]
+        dx, lam_x, lam_a, ok = self._hpipm(lp, lb, ub)
+        if ok:
+            self._active = self._shift_sides(*self._sides(dx, lb, ub, lp["A"], lp["gv"]))
+        status = SolverStatus.SUCCESS if ok else SolverStatus.FAILED
+        return lp["x"] + dx, lam_x, lam_a, lp["f"], status, "qp (active set changed)" if ok else "qp failed"
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         t0 = time.perf_counter()
-        prep = self.prepare(x0, params, lam_g)
+        exact = self.options.hessian == "exact"
+        self.prepare(x0, params, lam_g if exact else None)
         iterations = 0
         feedback = 0.0
         xk = x0
         for _ in range(self.options.rti_iterations):
             if iterations > 0:
-                prep += self.prepare(xk, params, lam_g)
+                self.prepare(self._fix_initial(xk, params), params, lam_g if exact else None)
             t1 = time.perf_counter()
             x_new, lam_x, lam_g, f, status, message = self.feedback(params)
             feedback += time.perf_counter() - t1
             iterations += 1
-            step = np.max(np.abs(x_new - xk), initial=0.0)
+            step = float(np.max(np.abs(x_new - xk), initial=0.0))
             xk = x_new
             if not status.ok or step <= self.options.rti_tolerance:
                 break
-        del prep
         return SolveOutput(
             x=xk,
             lam_x=lam_x,

@@ -72,6 +72,70 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from . import config
+    from .errors import ConfigurationError
+
+    if args.out is None and not args.check:
+        raise ConfigurationError("--out: missing (the output directory; required unless --check)")
+    problem = config.load(args.problem)
+    if args.check:
+        print(f"{args.problem}: ok ({problem.name}: model {problem.model.name}, path {problem.path.name}, "
+              f"{problem.model.nx} states, {problem.model.nu} inputs)")
+        return 0
+    out = FilePath(args.out)
+    results = config.run(problem, out, progress=not args.quiet)
+    print(summary_table({name: r.summary() for name, r in results.items()}))
+    print(f"\nwrote {out}/path_following.csv, tracking.csv, summary.json, {problem.plot.file}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .backends import BACKENDS
+    from .bench import DEFAULT_HORIZONS, bench_table, run_benchmark, write_json
+
+    rows = run_benchmark(
+        backends=args.backends or BACKENDS,
+        horizons=args.horizons or DEFAULT_HORIZONS,
+        rounds=args.rounds,
+        compiled=not args.interpreted,
+        progress=not args.quiet,
+    )
+    write_json(rows, args.out)
+    print(bench_table(rows))
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .errors import ConfigurationError
+    from .stability import check_stability, design_terminal
+
+    if (args.problem is None) == (not args.robot):
+        raise ConfigurationError("check: give either a problem file (PROBLEM.toml) or --robot")
+    if args.robot:
+        from .robot import ROBOT_X0, robot_problem
+
+        problem, x0, label = robot_problem(), ROBOT_X0, "the paper's robot"
+    else:
+        from . import config
+
+        pf = config.load(args.problem)
+        problem, x0, label = pf.path_following, pf.x0, str(args.problem)
+    rng = np.random.default_rng(args.seed)
+    if args.design:
+        problem = design_terminal(problem, rng=rng)
+        print(f"{label}: designed terminal ingredients, terminal_level = {problem.terminal_level:.6g}")
+    report = check_stability(problem, x0=x0, samples=args.samples, rng=rng)
+    print(report.table())
+    if args.json is not None:
+        FilePath(args.json).write_text(report.dumps() + "\n")
+        print(f"\nwrote {args.json}")
+    return 1 if args.strict and not report.passed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mpfc``."""
     parser = argparse.ArgumentParser(
@@ -86,6 +150,31 @@ def build_parser() -> argparse.ArgumentParser:
     robot.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
     robot.set_defaults(func=_cmd_robot)
+    bench = sub.add_parser("bench", help="solver back-ends on the robot benchmark: times, ratios, path errors")
+    bench.add_argument("--out", required=True, help="JSON file to write (a list of rows)")
+    bench.add_argument("--backends", nargs="+", default=None, help="back-ends (default: all)")
+    bench.add_argument("--horizons", nargs="+", type=int, default=None, help="horizons (default: 10 20 40 80)")
+    bench.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration (default 3)")
+    bench.add_argument("--interpreted", action="store_true", help="do not compile the back-ends")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.set_defaults(func=_cmd_bench)
+    run = sub.add_parser("run", help="run a problem file (TOML): path following vs tracking, figure and summary")
+    run.add_argument("problem", help="the problem file, e.g. examples/xy_table.toml")
+    run.add_argument("--out", help="output directory (created if missing); required unless --check")
+    run.add_argument("--check", action="store_true", help="only read and validate the file")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
+    check = sub.add_parser("check", help="stability report: Theorem 1's conditions (A1-A7, (i)-(iii)) on a problem")
+    check.add_argument("problem", nargs="?", default=None, help="the problem file (TOML), e.g. examples/robot.toml")
+    check.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")
+    check.add_argument("--json", default=None, metavar="FILE",
+                       help="also write the report as JSON (a list of {condition, result, value, detail})")
+    check.add_argument("--design", action="store_true",
+                       help="first design terminal ingredients (Riccati penalty and level, mpfc.design_terminal)")
+    check.add_argument("--samples", type=int, default=1000, help="samples of the terminal region (default 1000)")
+    check.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
+    check.add_argument("--strict", action="store_true", help="exit with status 1 unless every condition passes")
+    check.set_defaults(func=_cmd_check)
     return parser
 
 

@@ -320,8 +320,8 @@ class Controller:
         else:
             x0 = tr.shift(self._x_opt)
             lx, lg = tr.shift_multipliers(self._lam_x, self._lam_g)
-        # the initial stage is fixed: put it into the guess exactly
-        x0[tr.z_index[0]] = np.r_[xv, theta]
+        # x0's initial stage is the predicted one (the shifted plan): the back-ends fix it to
+        # the measurement themselves, and RTI linearizes at the prediction
         out = self.backend.solve_first(x0, params) if first else self.backend.solve(x0, params, lx, lg)
         status, message, iterations, elapsed = out.status, out.message, out.iterations, out.solve_time
         xo = out.x

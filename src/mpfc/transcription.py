@@ -114,10 +114,14 @@ class Transcription:
         z_new[-1] = np.asarray(last).ravel() if np.isfinite(np.asarray(last)).all() else z[-1]
         return self.pack(z_new, w_new)
 
+    def shift_pattern(self, values: np.ndarray) -> np.ndarray:
+        """Any per-variable array shifted by one stage like :meth:`shift` (last stage repeated)."""
+        zl, wl = self.unpack(values)
+        return self.pack(np.vstack([zl[1:], zl[-1:]]), np.vstack([wl[1:], wl[-1:]]))
+
     def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Dual warm start, shifted stage by stage like :meth:`shift`."""
-        zl, wl = self.unpack(lam_x)
-        lx = self.pack(np.vstack([zl[1:], zl[-1:]]), np.vstack([wl[1:], wl[-1:]]))
+        lx = self.shift_pattern(lam_x)
         lg = np.asarray(lam_g, dtype=float).ravel().copy()
         rows = self.stage_rows
         for k in range(self.horizon):  # stage k takes the multipliers of stage k+1

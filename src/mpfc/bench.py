@@ -1,0 +1,161 @@
+"""The benchmark harness: the paper's robot for every back-end and horizon, interleaved.
+
+Each (back-end, horizon) controller is built once (compiled code is cached on disk), then
+the rounds run the closed loops interleaved — round 1 of every configuration, then round 2,
+... — so that a shared, noisy machine slows all configurations alike. Ratios are taken
+against IPOPT at the same horizon, measured in the same run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from collections.abc import Sequence
+from pathlib import Path as FilePath
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .backends import BACKENDS
+from .controller import Controller, SolverOptions
+from .errors import ConfigurationError
+from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from .simulate import simulate
+
+__all__ = ["run_benchmark", "bench_table", "DEFAULT_HORIZONS"]
+
+DEFAULT_HORIZONS = (10, 20, 40, 80)
+
+
+def _machine() -> dict[str, Any]:
+    return {
+        "python": platform.python_version(),
+        "casadi": ca.__version__,
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+
+
+def run_benchmark(
+    *,
+    backends: Sequence[str] = BACKENDS,
+    horizons: Sequence[int] = DEFAULT_HORIZONS,
+    rounds: int = 3,
+    compiled: bool = True,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run the robot benchmark; one row per (back-end, horizon).
+
+    Parameters
+    ----------
+    backends
+        Back-end names (IPOPT is always included: it is the baseline of the ratios).
+    horizons
+        Prediction horizons N.
+    rounds
+        Closed loops per configuration; per-step times are pooled over the rounds.
+    compiled
+        Compile the non-IPOPT back-ends (IPOPT, the baseline, runs as a plain CasADi script would).
+    progress
+        Show a progress bar.
+    """
+    names = list(dict.fromkeys(["ipopt", *backends]))
+    for b in names:
+        if b not in BACKENDS:
+            raise ConfigurationError(f"backends: expected names from {list(BACKENDS)}, got {b!r}")
+    if not horizons or any(int(n) < 1 for n in horizons):
+        raise ConfigurationError(f"horizons: expected positive integers, got {list(horizons)}")
+    if rounds < 1:
+        raise ConfigurationError(f"rounds: expected an integer >= 1, got {rounds}")
+    configs = [(b, int(n)) for n in horizons for b in names]
+    controllers: dict[tuple[str, int], Controller] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(configs) * (rounds + 1), desc="bench", unit="run", leave=False)
+    for b, n in configs:
+        opts = SolverOptions(backend=b, compiled=compiled and b != "ipopt")
+        controllers[(b, n)] = Controller(robot_problem(horizon=n), options=opts)
+        if bar is not None:
+            bar.set_postfix_str(f"built {b} N={n}")
+            bar.update(1)
+    pooled: dict[tuple[str, int], dict[str, list[Any]]] = {c: {"st": [], "ft": [], "loop": [], "res": []} for c in configs}
+    for _ in range(rounds):
+        for c in configs:
+            res = simulate(controllers[c], ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+            pooled[c]["st"].append(res.solve_time[1:])  # step 0 is the cold IPOPT initialization
+            pooled[c]["ft"].append(res.feedback_time[1:])
+            pooled[c]["loop"].append(res.loop_time)
+            pooled[c]["res"].append(res)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = []
+    medians = {}
+    for c in configs:
+        st = np.concatenate(pooled[c]["st"]) * 1e3
+        medians[c] = float(np.median(st))
+    machine = _machine()
+    for b, n in configs:
+        p = pooled[(b, n)]
+        st = np.concatenate(p["st"]) * 1e3
+        ft = np.concatenate(p["ft"]) * 1e3
+        last = p["res"][-1]
+        counts: dict[str, int] = {}
+        for r in p["res"]:
+            for k, v in r.status_counts.items():
+                counts[k] = counts.get(k, 0) + v
+        rows.append(
+            {
+                "backend": b,
+                "horizon": n,
+                "compiled": controllers[(b, n)].build.compiled,
+                "build_s": controllers[(b, n)].build.seconds,
+                "median_ms": float(np.median(st)),
+                "p95_ms": float(np.percentile(st, 95)),
+                "max_ms": float(np.max(st)),
+                "feedback_median_ms": float(np.median(ft)),
+                "loop_s": float(np.median(p["loop"])),
+                "path_error_max": last.path_error_max,
+                "path_error_mean": last.path_error_mean,
+                "input_violation_max": max(r.input_violation_max for r in p["res"]),
+                "theta_monotone": all(r.theta_monotone for r in p["res"]),
+                "time_to_end": last.time_to_end,
+                "status_counts": counts,
+                "ratio_to_ipopt": medians[(b, n)] / medians[("ipopt", n)],
+                "rounds": rounds,
+                "steps_per_round": last.steps,
+                "machine": machine,
+            }
+        )
+    return rows
+
+
+def bench_table(rows: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of :func:`run_benchmark` rows."""
+    head = (
+        f"{'backend':8s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'feedback':>9s} "
+        f"{'x ipopt':>8s} {'loop s':>7s} {'err max':>9s} {'err mean':>9s} {'u viol':>7s} status"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        bad = {k: v for k, v in r["status_counts"].items() if k != "success" and v}
+        lines.append(
+            f"{r['backend']:8s} {r['horizon']:3d} {r['median_ms']:8.3f} {r['p95_ms']:8.3f} {r['max_ms']:8.3f} "
+            f"{r['feedback_median_ms']:9.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
+            f"{r['path_error_max']:9.2e} {r['path_error_mean']:9.2e} {r['input_violation_max']:7.1e} "
+            f"{'all success' if not bad else bad}"
+        )
+    lines.append("times in ms per step (median/p95/max over all rounds, step 0 excluded); x ipopt = median / IPOPT's")
+    return "\n".join(lines)
+
+
+def write_json(rows: Sequence[dict[str, Any]], path: str | FilePath) -> None:
+    """Write the rows as a JSON list."""
+    FilePath(path).parent.mkdir(parents=True, exist_ok=True)
+    FilePath(path).write_text(json.dumps(list(rows), indent=2) + "\n")

@@ -1,0 +1,139 @@
+"""Solver back-ends: each closes the robot benchmark's loop; compiled code; per-step caps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc.backends import BACKENDS, layout_of
+from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def closed_loop(request) -> tuple[str, mpfc.SimulationResult]:
+    controller = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend=request.param))
+    return request.param, mpfc.simulate(controller, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+
+
+def test_every_backend_meets_the_benchmark_thresholds(closed_loop):
+    name, r = closed_loop
+    assert r.meta["backend"] == name
+    assert r.path_error_max <= 0.01, name
+    assert r.input_violation_max <= 1e-6, name
+    assert r.theta_monotone, name
+    assert r.time_to_end is not None and r.time_to_end < 15.0, name
+    assert r.success, (name, r.status_counts)
+
+
+def test_rti_reports_its_feedback_phase_apart():
+    controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend="rti"))
+    controller.step(ROBOT_X0)
+    s = controller.step(ROBOT_X0 + np.array([0.01, 0.0, 0.0]))
+    assert s.iterations == 1
+    assert 0 < s.feedback_time < s.solve_time
+
+
+def test_rti_extra_iterations_only_when_the_step_is_large():
+    opts = mpfc.SolverOptions(backend="rti", rti_iterations=3, rti_tolerance=1e-6)
+    controller = mpfc.Controller(robot_problem(horizon=10), options=opts)
+    controller.step(ROBOT_X0)
+    far = controller.step(ROBOT_X0 + np.array([0.05, -0.05, 0.1]))  # a big jump: iterate
+    assert far.iterations > 1
+
+
+def test_layouts():
+    assert layout_of("ipopt") == "constraint" and layout_of("fatrop") == "constraint"
+    assert layout_of("sqp") == "bounds" and layout_of("rti") == "bounds"
+    with pytest.raises(mpfc.ConfigurationError, match="backend"):
+        mpfc.SolverOptions(backend="acados")
+    with pytest.raises(mpfc.ConfigurationError, match="qp_solver"):
+        mpfc.SolverOptions(backend="sqp", qp_solver="no_such_qp")
+
+
+def test_gauss_newton_needs_a_least_squares_cost(unicycle_model, line_path):
+    problem = mpfc.PathFollowingProblem(
+        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
+        stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
+    )
+    with pytest.raises(mpfc.ConfigurationError, match="hessian"):
+        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp"))
+    exact = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp", hessian="exact"))
+    exact.step((0.0, 0.0, 0.0))
+    assert exact.step((0.01, 0.0, 0.0)).success
+
+
+# -- per-step caps ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("backend", ["ipopt", "fatrop", "sqp"])
+def test_iteration_cap_gives_max_iter_and_the_fallback(backend):
+    controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend=backend, max_iter=1))
+    first = controller.step(ROBOT_X0)  # the cold first solve has its own cap
+    assert first.success
+    s = controller.step(ROBOT_X0 + np.array([0.05, -0.05, 0.05]))
+    assert s.status is mpfc.SolverStatus.MAX_ITER
+    assert s.fallback
+    np.testing.assert_allclose(s.u, first.u_pred[1], atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_time_cap_gives_time_limit_and_the_fallback(backend):
+    opts = mpfc.SolverOptions(backend=backend, max_time=1e-7)
+    controller = mpfc.Controller(robot_problem(horizon=10), options=opts)
+    s = controller.step(ROBOT_X0)
+    assert s.status is mpfc.SolverStatus.TIME_LIMIT
+    assert s.fallback and not s.success
+
+
+# -- compiled evaluation ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("mpfc_cache"))
+
+
+@pytest.mark.parametrize("backend", ["rti", "fatrop"])
+def test_compiled_and_interpreted_agree(backend, cache_dir):
+    problem = robot_problem(horizon=5)
+    steps = []
+    for compiled in (False, True):
+        opts = mpfc.SolverOptions(backend=backend, compiled=compiled, cache_dir=cache_dir)
+        c = mpfc.Controller(problem, options=opts)
+        assert c.build.compiled is compiled
+        c.step(ROBOT_X0)  # the cold IPOPT initialization, then the back-end itself
+        steps.append(c.step(ROBOT_X0 + np.array([0.01, -0.01, 0.02])))
+    a, b = steps
+    np.testing.assert_allclose(a.u_pred, b.u_pred, atol=1e-8)
+    np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-8)
+    np.testing.assert_allclose(a.theta_pred, b.theta_pred, atol=1e-8)
+
+
+def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
+    opts = mpfc.SolverOptions(backend="rti", compiled=True, cache_dir=cache_dir)
+    first = mpfc.Controller(robot_problem(horizon=6), options=opts).build
+    again = mpfc.Controller(robot_problem(horizon=6), options=opts).build
+    changed = mpfc.Controller(robot_problem(horizon=7), options=opts).build
+    assert first.compiled and not first.cache_hit
+    assert again.cache_hit and again.path == first.path
+    assert not changed.cache_hit and changed.path != first.path
+    assert again.seconds < first.seconds
+
+
+def test_compiled_nlpsol_cache(cache_dir):
+    opts = mpfc.SolverOptions(backend="fatrop", compiled=True, cache_dir=cache_dir)
+    first = mpfc.Controller(robot_problem(horizon=4), options=opts).build
+    again = mpfc.Controller(robot_problem(horizon=4), options=opts).build
+    assert again.cache_hit and again.path == first.path
+    assert again.seconds < first.seconds
+
+
+def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
+    monkeypatch.setenv("CC", "no-such-compiler-xyz")
+    opts = mpfc.SolverOptions(backend="rti", compiled=True, cache_dir=str(tmp_path))
+    with pytest.warns(mpfc.MPFCWarning, match="compiler"):
+        c = mpfc.Controller(robot_problem(horizon=4), options=opts)
+    assert not c.build.compiled
+    assert c.step(ROBOT_X0).success
