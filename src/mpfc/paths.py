@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -10,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
-from .errors import ConfigurationError, PathError
+from .errors import ConfigurationError, PathError, PathWarning
 
 __all__ = ["Path"]
 
@@ -99,6 +101,141 @@ class Path:
         """dr/dtheta at ``theta`` (same shapes as :meth:`__call__`)."""
         return self._eval(self.dr, theta)
 
+    def second_derivative(self, theta: Any) -> np.ndarray:
+        """d^2 r / dtheta^2 at ``theta`` (same shapes as :meth:`__call__`)."""
+        return self._eval(self.ddr, theta)
+
+    def heading(self, theta: Any) -> Any:
+        """Direction of the tangent in the plane of the first two components, in rad.
+
+        ``atan2(r_2'(theta), r_1'(theta))`` in (-pi, pi]: a float for a scalar ``theta``, an
+        array for an array. The values jump by 2 pi where the tangent crosses the negative
+        first axis; ``numpy.unwrap`` them on an increasing grid, or use
+        :func:`mpfc.splines.with_heading` for a continuous heading as a path coordinate.
+        """
+        if self.dim < 2:
+            raise ConfigurationError(f"path {self.name!r}: heading needs a path of dimension >= 2, got {self.dim}")
+        d = self.tangent(theta)
+        out = np.arctan2(d[..., 1], d[..., 0])
+        return float(out) if out.ndim == 0 else out
+
+    def curvature(self, theta: Any) -> Any:
+        """Curvature |r' x r''| / |r'|^3 (1/m) at ``theta``: a float for a scalar, else an array.
+
+        The cross product is the planar one in 2-D and the vector one in 3-D; other
+        dimensions use the equivalent sqrt(|r'|^2 |r''|^2 - (r'.r'')^2). Independent of the
+        parametrization; infinite where r' = 0.
+        """
+        d1 = self.tangent(theta)
+        d2 = self.second_derivative(theta)
+        if self.dim == 1:
+            cross = np.zeros(d1.shape[:-1])
+        elif self.dim == 2:
+            cross = np.abs(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
+        elif self.dim == 3:
+            cross = np.linalg.norm(np.cross(d1, d2), axis=-1)
+        else:
+            a = np.sum(d1 * d1, axis=-1) * np.sum(d2 * d2, axis=-1) - np.sum(d1 * d2, axis=-1) ** 2
+            cross = np.sqrt(np.maximum(a, 0.0))
+        speed = np.linalg.norm(d1, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = np.where(speed > 0, cross / np.where(speed > 0, speed, 1.0) ** 3, np.inf)
+        return float(k) if k.ndim == 0 else k
+
+    def _where(self, theta: float) -> str:
+        """``theta = ... (point (...))`` for violation messages."""
+        point = ", ".join(f"{v:.6g}" for v in self(theta))
+        return f"theta = {theta:.6g} (point ({point}))"
+
+    def _peak(self, fn: Callable[[np.ndarray], np.ndarray], samples: int) -> tuple[float, float]:
+        """Largest value of ``fn(theta)`` on the grid, refined by zooming into its neighbourhood."""
+        th = self.samples(samples)
+        vals = fn(th)
+        for _ in range(2):
+            bad = ~np.isfinite(vals)
+            i = int(np.argmax(bad)) if bad.any() else int(np.argmax(vals))
+            if bad.any():
+                return float(vals[i]), float(th[i])
+            lo, hi = th[max(i - 1, 0)], th[min(i + 1, th.size - 1)]
+            th = np.linspace(lo, hi, 65)
+            vals = fn(th)
+        i = int(np.argmax(vals))
+        return float(vals[i]), float(th[i])
+
+    def check_curvature(self, max_curvature: float, *, warn: bool = False, samples: int = 2001) -> tuple[float, float]:
+        """Check that the curvature stays at or below ``max_curvature`` (1/m).
+
+        The maximum is searched on ``samples`` grid points and refined near the largest one.
+        A violation raises :class:`PathError` (or, with ``warn=True``, emits a
+        :class:`~mpfc.errors.PathWarning`) naming the maximum, the theta and the point where
+        it occurs and the extent of the violating part.
+
+        Returns ``(largest curvature, theta where it occurs)``.
+        """
+        bound = val.scalar("max_curvature", max_curvature, positive=True)
+        kmax, where = self._peak(self.curvature, samples)
+        if not math.isfinite(kmax):
+            raise PathError(
+                f"path {self.name!r}: the curvature is not finite at {self._where(where)}; "
+                "the path is not regular there (r'(theta) = 0)"
+            )
+        if kmax > bound:
+            th = self.samples(samples)
+            over = th[self.curvature(th) > bound]
+            extent = f"; curvature > {bound:g} for theta in [{over[0]:.6g}, {over[-1]:.6g}]" if over.size else ""
+            msg = (
+                f"path {self.name!r}: curvature {kmax:.6g} (radius {1 / kmax:.4g}) exceeds "
+                f"max_curvature = {bound:g} (radius {1 / bound:.4g}) at {self._where(where)}{extent}"
+            )
+            if warn:
+                warnings.warn(msg, PathWarning, stacklevel=2)
+            else:
+                raise PathError(msg)
+        return kmax, where
+
+    def check_monotone(self, *, samples: int = 2001, max_turn: float = math.radians(150.0)) -> float:
+        """Check that theta advances along the curve and never runs back over it.
+
+        On a grid of ``samples`` points, consecutive points must differ, and the unit tangent
+        must not turn by more than ``max_turn`` (rad) between neighbours: a turn close to
+        180 degrees between two close samples is a reversal (a cusp where the arc length stops
+        growing, or input samples out of order), not a corner. Raises :class:`PathError`
+        naming the theta interval and the point.
+
+        Returns the largest turn between neighbouring samples (rad).
+        """
+        limit = val.scalar("max_turn", max_turn, positive=True)
+        th = self.samples(samples)
+        pts = self(th)
+        chord = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        scale = max(1.0, float(np.abs(pts).max()))
+        if (chord <= 1e-14 * scale).any():
+            k = int(np.argmax(chord <= 1e-14 * scale))
+            raise PathError(
+                f"path {self.name!r}: the parameter does not advance along the curve: r(theta) is the same "
+                f"for theta = {th[k]:.6g} and {th[k + 1]:.6g} at {self._where(float(th[k]))}"
+            )
+        d = self.tangent(th)
+        n = np.linalg.norm(d, axis=1)
+        if not (n > 0).all():
+            k = int(np.argmin(n))
+            raise PathError(
+                f"path {self.name!r}: the parameter does not advance along the curve: r'(theta) = 0 "
+                f"at {self._where(float(th[k]))}"
+            )
+        t = d / n[:, None]
+        turn = np.arccos(np.clip(np.sum(t[:-1] * t[1:], axis=1), -1.0, 1.0))
+        k = int(np.argmax(turn))
+        if turn[k] > limit:
+            raise PathError(
+                f"path {self.name!r}: the parameter does not advance monotonically along the curve: the "
+                f"tangent turns by {math.degrees(turn[k]):.1f} deg (more than max_turn = "
+                f"{math.degrees(limit):.1f} deg) between theta = {th[k]:.6g} and {th[k + 1]:.6g}, "
+                f"at {self._where(float(th[k]))}; the path runs back over itself there (a cusp, or "
+                "samples out of order)"
+            )
+        return float(turn[k])
+
     def _eval(self, fn: ca.Function, theta: Any) -> np.ndarray:
         th = np.asarray(theta, dtype=float)
         if not np.isfinite(th).all():
@@ -126,7 +263,7 @@ class Path:
         if norms[i] <= tol:
             raise PathError(
                 f"path {self.name!r} is not regular: |r'(theta)| = {norms[i]:.3g} <= {tol:g} "
-                f"at theta = {th[i]:.6g}"
+                f"at {self._where(float(th[i]))}"
             )
         return float(norms[i])
 
@@ -155,5 +292,5 @@ class Path:
             label = names[j] if names is not None else f"component {j}"
             raise PathError(
                 f"path {self.name!r} leaves the state bounds: {label} = {pts[k, j]:.6g} "
-                f"outside [{lo[j]:g}, {hi[j]:g}] at theta = {th[k]:.6g}"
+                f"outside [{lo[j]:g}, {hi[j]:g}] at {self._where(float(th[k]))}"
             )
