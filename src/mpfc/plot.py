@@ -8,7 +8,8 @@ Both return a :class:`matplotlib.figure.Figure` built directly (never through py
 they work on any backend and leave no global state; save with ``fig.savefig(path, dpi=120)``.
 
 The closed-loop curves are drawn from the measured states, so the path is assumed to live
-in the state space (``h(x) = x`` for the plotted components).
+in the state space (``h(x) = x`` for the plotted components), unless the model's output
+function is passed as ``output=model.h``: then h(x) is drawn (paths in output space).
 
 Every axes carries a label (``Axes.get_label()``) naming its role: ``"plane"``,
 ``"input:<name>"``, ``"input:v"``, ``"tracking:<state>"``, ``"path_following:<state>"``,
@@ -18,9 +19,11 @@ Every axes carries a label (``Axes.get_label()``) naming its role: ``"plane"``,
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
@@ -57,6 +60,8 @@ def plot_comparison(
     title: str | None = None,
     v_bounds: tuple[float, float] | None = None,
     figsize: tuple[float, float] = (12.0, 9.0),
+    output: ca.Function | None = None,
+    output_names: Sequence[str] | None = None,
 ) -> Figure:
     """Figure 1 of the paper: path following against trajectory tracking.
 
@@ -79,6 +84,11 @@ def plot_comparison(
         values are skipped); ``None`` draws no bounds.
     figsize
         Figure size in inches.
+    output, output_names
+        For a path in output space: the model's output function ``h`` (``model.h``) and
+        optional names of its components (default ``y1, y2, ...``). The plane and panels c
+        and d then show h(x) instead of the states (and ``nx`` below reads ``ny``);
+        ``projection_indices`` and ``heading_index`` refer to output components.
 
     Returns
     -------
@@ -106,6 +116,8 @@ def plot_comparison(
             f"tracking: expected the same input names as path_following {tuple(path_following.input_names)}, "
             f"got {tuple(tracking.input_names)}"
         )
+    path_following = _output_view(path_following, output, output_names)
+    tracking = _output_view(tracking, output, output_names)
     nx = path_following.x.shape[1]
     idx = _check_projection(projection_indices, path, nx)
     heading = _check_heading(heading_index, nx)
@@ -161,6 +173,8 @@ def plot_result(
     heading_index: int | None = None,
     title: str | None = None,
     figsize: tuple[float, float] = (11.0, 6.0),
+    output: ca.Function | None = None,
+    output_names: Sequence[str] | None = None,
 ) -> Figure:
     """One closed loop: the plane view, the path error over time (log scale) and the inputs.
 
@@ -179,6 +193,8 @@ def plot_result(
         Optional figure title (default: the result's kind and model).
     figsize
         Figure size in inches.
+    output, output_names
+        As in :func:`plot_comparison`: draw h(x) in the plane for a path in output space.
 
     Returns
     -------
@@ -194,6 +210,7 @@ def plot_result(
     """
     _check_result("result", result)
     _check_path(path)
+    result = _output_view(result, output, output_names)
     nx, nu = result.x.shape[1], result.u.shape[1]
     idx = _check_projection(projection_indices, path, nx)
     heading = _check_heading(heading_index, nx)
@@ -310,6 +327,27 @@ def _states_vs_reference(rows: Sequence[Axes], r: SimulationResult, path: Path, 
 
 
 # -- argument checks ------------------------------------------------------------------------
+def _output_view(result: SimulationResult, output: Any, names: Sequence[str] | None) -> SimulationResult:
+    """``result`` with its states replaced by the outputs h(x_k) (for output-space paths)."""
+    if output is None:
+        if names is not None:
+            raise ConfigurationError("output_names: given without output")
+        return result
+    nx = result.x.shape[1]
+    if not isinstance(output, ca.Function) or output.n_in() != 1 or output.size_in(0) != (nx, 1):
+        raise ConfigurationError(
+            f"output: expected the model's output function h (a casadi.Function of one {nx}-vector), got {output!r}"
+        )
+    ny = int(output.size1_out(0))
+    labels = tuple(f"y{i + 1}" for i in range(ny)) if names is None else tuple(names)
+    if len(labels) != ny or not all(isinstance(n, str) for n in labels):
+        raise ConfigurationError(f"output_names: expected {ny} names, got {names!r}")
+    X = np.vstack([result.x, result.x_final[None, :]])
+    Y = np.asarray(output.map(X.shape[0])(X.T)).T
+    inf = np.full(ny, np.inf)
+    return dataclasses.replace(result, x=Y[:-1], x_final=Y[-1], state_names=labels, x_lb=-inf, x_ub=inf)
+
+
 def _check_result(name: str, result: Any) -> None:
     if not isinstance(result, SimulationResult):
         raise ConfigurationError(f"{name}: expected an mpfc.SimulationResult, got {type(result).__name__}")

@@ -1,0 +1,702 @@
+"""Problems as files: a TOML description of a path-following vs tracking comparison.
+
+:func:`load` reads a file into a :class:`ProblemFile` (model, path, timing law, both
+problems, initial state, closed-loop and plot settings), :func:`run` runs both closed loops
+and writes ``path_following.csv``, ``tracking.csv``, ``summary.json`` and a figure, as
+``mpfc robot`` does; ``mpfc run PROBLEM.toml --out DIR`` is the command line of both.
+
+Every value is checked: an unknown key, a missing key, a wrong type or a wrong size raises
+:class:`~mpfc.ConfigurationError` whose message starts with the key (``path.points: ...``).
+Expressions (dynamics, outputs, constraints, path components, timing laws and numbers
+such as ``"pi/4"``) go through the safe parser :mod:`mpfc.expr`; a file can never run code.
+
+The tables and keys (``?`` marks an optional key)::
+
+    name? description?
+    [parameters]?   NAME = number, ...          constants usable in every expression
+    [model]         catalogue = "unicycle" | "bicycle" | "xy_table" | "two_link_arm" | ..., params? = {...}
+                    or states = [...], inputs = [...], dynamics = ["expr", ...] (one per state)
+                    both: output? = ["expr", ...] (in the states), constraints? = ["c_i(x, u)", ...] (each <= 0),
+                          state_lower?, state_upper?, input_lower?, input_upper?, name?
+    [path]          kind = "expression": start, end, components = ["expr in theta", ...], parameter? = "theta"
+                    kind = "waypoints": points | file, closed?, smoothing?, tolerance?
+                    kind = "samples": points | file, smoothing, closed?
+                    kind = "polyline": points | file, corner_radius?, closed?
+                    kind = "segments": segments = [{type = "line", start, end} |
+                                                   {type = "arc", center, radius, start_angle, sweep}, ...]
+                    all: heading? = false (append the heading of the first two components), name?
+    [timing]        kind = "first_order": lam, c, v_min, v_max    (theta' = -lam*theta + c - v)
+                    kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
+                    kind = "integrator": v_min, v_max              (theta' = v)
+    [controller]    horizon, dt, substeps? = 2, projection_indices?, projection? = "closest"
+    [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?
+    [tracking]      speed, t0?, Q? R? (default: those of path_following without theta and v),
+                    terminal_weight?, u_ref?
+    [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true, end_tolerance? = 0.02
+    [solver]?       the fields of mpfc.SolverOptions (max_iter?, tol?, backend?, ..., raw? = {...})
+    [plot]?         plane? = [0, 1], heading?, title?, file? = "figure.png", space? = "output" | "state",
+                    output_names?
+
+Points given with ``file = "track.csv"`` are read relative to the TOML file (columns x, y[, z],
+an optional header). Weights are vectors (the diagonal) or matrices (lists of rows).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import inspect
+import json
+import math
+import re
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from . import expr
+from .controller import Controller, SolverOptions
+from .errors import ConfigurationError
+from .model import Model
+from .paths import Path
+from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
+from .result import SimulationResult
+from .timing import FirstOrderTiming, IntegratorTiming, TimingLaw
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["ProblemFile", "PlotSettings", "load", "loads", "from_dict", "run", "catalogue"]
+
+_MISSING = object()
+
+
+def catalogue() -> dict[str, Callable[..., Model]]:
+    """The models ``[model] catalogue = NAME`` accepts: the factories of :mod:`mpfc.models` by name."""
+    from . import models
+
+    return {name: getattr(models, name) for name in models.__all__}
+
+
+# -- checked access to one TOML table ----------------------------------------------------------
+def _type_name(value: Any) -> str:
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer",
+            float: "a number"}.get(type(value), type(value).__name__)
+
+
+class _Table:
+    """A TOML table with key-named errors: every key read is checked, unknown keys rejected."""
+
+    def __init__(self, data: Any, key: str, allowed: tuple[str, ...], consts: Mapping[str, Any]) -> None:
+        if not isinstance(data, dict):
+            raise ConfigurationError(f"{key or 'file'}: expected a table, got {_type_name(data)} {data!r}")
+        self.data = data
+        self.key = key
+        self.consts = consts
+        self.allow(allowed)
+
+    def allow(self, allowed: tuple[str, ...]) -> None:
+        for k in self.data:
+            if k not in allowed:
+                raise ConfigurationError(f"{self.k(k)}: unknown key (allowed here: {', '.join(allowed)})")
+
+    def k(self, name: str) -> str:
+        return f"{self.key}.{name}" if self.key else name
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = _MISSING, hint: str = "") -> Any:
+        if name not in self.data:
+            if default is _MISSING:
+                raise ConfigurationError(f"{self.k(name)}: missing key{' (' + hint + ')' if hint else ''}")
+            return default
+        return self.data[name]
+
+    def string(self, name: str, default: Any = _MISSING, choices: tuple[str, ...] | None = None) -> Any:
+        v = self.raw(name, default, hint=f"one of {', '.join(map(repr, choices))}" if choices else "")
+        if v is default and default is not _MISSING:
+            return v
+        if not isinstance(v, str):
+            raise ConfigurationError(f"{self.k(name)}: expected a string, got {_type_name(v)} {v!r}")
+        if choices is not None and v not in choices:
+            raise ConfigurationError(f"{self.k(name)}: expected one of {', '.join(map(repr, choices))}, got {v!r}")
+        return v
+
+    def boolean(self, name: str, default: Any = _MISSING) -> Any:
+        v = self.raw(name, default)
+        if not isinstance(v, bool):
+            raise ConfigurationError(f"{self.k(name)}: expected true or false, got {_type_name(v)} {v!r}")
+        return v
+
+    def integer(self, name: str, default: Any = _MISSING, minimum: int = 1) -> Any:
+        v = self.raw(name, default)
+        if v is None and default is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ConfigurationError(f"{self.k(name)}: expected an integer >= {minimum}, got {v!r}")
+        return v
+
+    def number(self, name: str, default: Any = _MISSING, *, positive: bool = False) -> Any:
+        v = self.raw(name, default)
+        if v is None and default is None:
+            return None
+        x = _number(self.k(name), v, self.consts)
+        if positive and not x > 0:
+            raise ConfigurationError(f"{self.k(name)}: expected a positive number, got {x}")
+        return x
+
+    def numbers(self, name: str, size: int | None = None, default: Any = _MISSING, what: str = "") -> Any:
+        v = self.raw(name, default)
+        if v is None and default is None:
+            return None
+        return _numbers(self.k(name), v, size, self.consts, what)
+
+    def table(self, name: str, allowed: tuple[str, ...]) -> _Table:
+        return _Table(self.raw(name), self.k(name), allowed, self.consts)
+
+    def optional_table(self, name: str, allowed: tuple[str, ...]) -> _Table | None:
+        return self.table(name, allowed) if name in self.data else None
+
+
+def _number(key: str, value: Any, consts: Mapping[str, Any]) -> float:
+    """A number, or a constant expression such as ``"pi/4"`` (parameters allowed); inf allowed."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ConfigurationError(f"{key}: expected a number, got {_type_name(value)} {value!r}")
+    if isinstance(value, str):
+        e = expr.parse(value, consts, name=key)
+        if not e.is_constant():
+            raise ConfigurationError(f"{key}: expected a number or a constant expression, got {value!r}")
+        value = float(ca.evalf(e))
+    x = float(value)
+    if math.isnan(x):
+        raise ConfigurationError(f"{key}: expected a number, got nan")
+    return x
+
+
+def _numbers(key: str, value: Any, size: int | None, consts: Mapping[str, Any], what: str = "") -> np.ndarray:
+    if not isinstance(value, list):
+        raise ConfigurationError(f"{key}: expected an array of numbers, got {_type_name(value)} {value!r}")
+    if size is not None and len(value) != size:
+        raise ConfigurationError(f"{key}: expected {size} entries{' (' + what + ')' if what else ''}, got {len(value)}")
+    return np.array([_number(f"{key}[{i}]", v, consts) for i, v in enumerate(value)], dtype=float)
+
+
+def _points(key: str, value: Any, consts: Mapping[str, Any], dims: tuple[int, ...] = (2, 3)) -> np.ndarray:
+    want = " or ".join(f"[{', '.join('xyz'[:d])}]" for d in dims)
+    if not isinstance(value, list) or not value:
+        raise ConfigurationError(f"{key}: expected a non-empty array of points {want}, got {_type_name(value)} {value!r}")
+    rows = []
+    for i, p in enumerate(value):
+        if not isinstance(p, list) or len(p) not in dims:
+            raise ConfigurationError(f"{key}[{i}]: expected a point {want}, got {p!r}")
+        rows.append([_number(f"{key}[{i}][{j}]", c, consts) for j, c in enumerate(p)])
+    if len({len(r) for r in rows}) != 1:
+        raise ConfigurationError(f"{key}: expected points of one dimension, got {sorted({len(r) for r in rows})}")
+    arr = np.array(rows, dtype=float)
+    if not np.isfinite(arr).all():
+        raise ConfigurationError(f"{key}: expected finite coordinates")
+    return arr
+
+
+def _weight(key: str, value: Any, size: int, consts: Mapping[str, Any]) -> np.ndarray:
+    """A weight: an array of ``size`` numbers (the diagonal) or ``size`` rows of ``size`` numbers."""
+    if isinstance(value, list) and value and all(isinstance(r, list) for r in value):
+        if len(value) != size:
+            raise ConfigurationError(f"{key}: expected a {size}x{size} matrix or {size} numbers, got {len(value)} rows")
+        return np.vstack([_numbers(f"{key}[{i}]", r, size, consts) for i, r in enumerate(value)])
+    return _numbers(key, value, size, consts)
+
+
+def _read_points_csv(key: str, file: FilePath) -> np.ndarray:
+    """Rows x, y[, z] of a CSV file; a first row that is not numeric is a header (columns named x, y, z)."""
+    try:
+        with open(file, newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    except OSError as exc:
+        raise ConfigurationError(f"{key}: cannot read {str(file)!r} ({exc.strerror or exc})") from exc
+    if not rows:
+        raise ConfigurationError(f"{key}: {str(file)!r} has no rows")
+    cols: list[int] | None = None
+    try:
+        [float(c) for c in rows[0]]
+    except ValueError:
+        head = [c.strip().lower() for c in rows[0]]
+        rows = rows[1:]
+        if "x" in head and "y" in head:
+            cols = [head.index("x"), head.index("y")] + ([head.index("z")] if "z" in head else [])
+    out = []
+    for n, r in enumerate(rows, start=1):
+        use = cols if cols is not None else list(range(len(r)))
+        try:
+            out.append([float(r[c]) for c in use])
+        except (ValueError, IndexError) as exc:
+            raise ConfigurationError(f"{key}: row {n} of {str(file)!r} is not x, y[, z] numbers: {r!r}") from exc
+    if len({len(r) for r in out}) != 1 or len(out[0]) not in (2, 3):
+        raise ConfigurationError(f"{key}: {str(file)!r} must have 2 or 3 numeric columns (x, y[, z]) in every row")
+    return np.array(out, dtype=float)
+
+
+_ARGUMENT = re.compile(r"[A-Za-z_]\w*(\[\d+\])*:")
+
+
+def _wrap(key: str, fn: Callable[[], Any]) -> Any:
+    """Run a library constructor; prefix its ConfigurationError with the config key.
+
+    A message naming an argument (``"radius: expected ..."``) becomes ``"key.radius: ..."``.
+    """
+    try:
+        return fn()
+    except ConfigurationError as exc:
+        msg = str(exc)
+        if msg.startswith((f"{key}.", f"{key}:", f"{key}[")):
+            new = msg
+        elif _ARGUMENT.match(msg):
+            new = f"{key}.{msg}"
+        else:
+            new = f"{key}: {msg}"
+        raise type(exc)(new) from exc
+
+
+# -- the parsed file ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlotSettings:
+    """How :func:`run` draws its figure (the ``[plot]`` table).
+
+    Attributes
+    ----------
+    plane
+        The two compared components spanning the plane panel.
+    heading
+        Component holding a heading angle for triangle markers, or ``None``.
+    title
+        Figure title (default: the problem's name).
+    file
+        File name of the figure inside the output directory.
+    space
+        ``"output"``: draw h(x) against the path (output-space paths); ``"state"``: draw the
+        states (the path's components are the first states).
+    output_names
+        Labels of the output components (default ``y1, y2, ...``).
+    """
+
+    plane: tuple[int, int] = (0, 1)
+    heading: int | None = None
+    title: str | None = None
+    file: str = "figure.png"
+    space: str = "output"
+    output_names: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemFile:
+    """Everything a problem file describes, built and validated.
+
+    Attributes
+    ----------
+    name, description
+        Labels from the file.
+    model, path, timing
+        The system, the path and the timing law.
+    path_following, tracking
+        The two problems compared.
+    x0, duration, settle_time, stop_at_end, end_tolerance
+        Closed-loop settings (see :func:`mpfc.simulate`).
+    projection
+        ``"closest"`` or ``"carry"`` (see :class:`mpfc.Controller`).
+    solver
+        Solver options of both controllers.
+    plot
+        Figure settings.
+    source
+        The file it was read from (``None`` for :func:`loads` / :func:`from_dict`).
+    """
+
+    name: str
+    description: str
+    model: Model
+    path: Path
+    timing: TimingLaw
+    path_following: PathFollowingProblem
+    tracking: TrackingProblem
+    x0: np.ndarray
+    duration: float
+    settle_time: float
+    stop_at_end: bool
+    end_tolerance: float
+    projection: str
+    solver: SolverOptions
+    plot: PlotSettings
+    source: FilePath | None = None
+
+
+# -- sections -----------------------------------------------------------------------------------
+_MODEL_KEYS = ("catalogue", "params", "states", "inputs", "dynamics", "output", "constraints",
+               "state_lower", "state_upper", "input_lower", "input_upper", "name")
+
+
+def _model(t: _Table) -> Model:
+    consts = t.consts
+    if t.has("catalogue"):
+        for k in ("states", "inputs", "dynamics"):
+            if t.has(k):
+                raise ConfigurationError(f"{t.k(k)}: not allowed together with model.catalogue (a catalogue model has its own)")
+        factories = catalogue()
+        which = t.string("catalogue", choices=tuple(factories))
+        factory = factories[which]
+        params = t.raw("params", {})
+        if not isinstance(params, dict):
+            raise ConfigurationError(f"model.params: expected a table, got {_type_name(params)} {params!r}")
+        accepted = [p for p in inspect.signature(factory).parameters]
+        kwargs: dict[str, Any] = {}
+        for k, v in params.items():
+            if k not in accepted:
+                raise ConfigurationError(f"model.params.{k}: unknown parameter of {which} (allowed: {', '.join(accepted)})")
+            kwargs[k] = _numbers(f"model.params.{k}", v, None, consts) if isinstance(v, list) else _number(f"model.params.{k}", v, consts)
+        model = _wrap("model.params", lambda: factory(**kwargs))
+        if t.has("name"):
+            model = dataclasses.replace(model, name=t.string("name"))
+    else:
+        hint = "give model.catalogue, or model.states, model.inputs and model.dynamics"
+        states = _names(t, "states", hint)
+        inputs = _names(t, "inputs", hint)
+        clash = set(states) & set(inputs)
+        if clash:
+            raise ConfigurationError(f"model.inputs: names also used as states: {sorted(clash)}")
+        xs = [ca.SX.sym(n) for n in states]
+        us = [ca.SX.sym(n) for n in inputs]
+        env = {**consts, **dict(zip(states, xs, strict=True)), **dict(zip(inputs, us, strict=True))}
+        f = expr.parse_vector(t.raw("dynamics", hint=hint), env, name="model.dynamics", size=len(states))
+        x, u = ca.vertcat(*xs), ca.vertcat(*us)
+        model = _wrap("model", lambda: Model(dynamics=ca.Function("f", [x, u], [f]), states=states, inputs=inputs,
+                                             name=t.string("name", "model")))
+    changes: dict[str, Any] = {}
+    names_x = model.state_names
+    xs = [ca.SX.sym(n) for n in names_x]
+    us = [ca.SX.sym(n) for n in model.input_names]
+    x, u = ca.vertcat(*xs), ca.vertcat(*us)
+    env_x = {**consts, **dict(zip(names_x, xs, strict=True))}
+    if t.has("output"):
+        h = expr.parse_vector(t.raw("output"), env_x, name="model.output")
+        changes["output"] = ca.Function("h", [x], [h])
+    if t.has("constraints"):
+        env_xu = {**env_x, **dict(zip(model.input_names, us, strict=True))}
+        c = expr.parse_vector(t.raw("constraints"), env_xu, name="model.constraints")
+        changes["constraints"] = ca.Function("c", [x, u], [c])
+    for side, n, lo_attr, hi_attr in (("state", model.nx, "x_lb", "x_ub"), ("input", model.nu, "u_lb", "u_ub")):
+        if t.has(f"{side}_lower") or t.has(f"{side}_upper"):
+            what = f"one per {side}: " + ", ".join(names_x if side == "state" else model.input_names)
+            lo = t.numbers(f"{side}_lower", n, None, what)
+            hi = t.numbers(f"{side}_upper", n, None, what)
+            lo = getattr(model, lo_attr) if lo is None else lo
+            hi = getattr(model, hi_attr) if hi is None else hi
+            changes[f"{side}_bounds"] = (lo.tolist(), hi.tolist())
+    if changes:
+        model = _wrap("model", lambda: dataclasses.replace(model, **changes))
+    return model
+
+
+def _names(t: _Table, key: str, hint: str) -> tuple[str, ...]:
+    v = t.raw(key, hint=hint)
+    if not isinstance(v, list) or not v or not all(isinstance(s, str) and s.isidentifier() for s in v):
+        raise ConfigurationError(f"{t.k(key)}: expected a non-empty array of identifier strings, got {v!r}")
+    reserved = set(expr.FUNCTIONS) | set(expr.CONSTANTS) | set(t.consts)
+    bad = [s for s in v if s in reserved or s.startswith("__")]
+    if bad:
+        raise ConfigurationError(f"{t.k(key)}: names clash with functions, constants or parameters: {bad}")
+    if len(set(v)) != len(v):
+        raise ConfigurationError(f"{t.k(key)}: names must be unique, got {v}")
+    return tuple(v)
+
+
+_PATH_COMMON = ("kind", "name", "heading")
+_PATH_KEYS = {
+    "expression": ("start", "end", "components", "parameter"),
+    "waypoints": ("points", "file", "closed", "smoothing", "tolerance"),
+    "samples": ("points", "file", "smoothing", "closed"),
+    "polyline": ("points", "file", "corner_radius", "closed"),
+    "segments": ("segments",),
+}
+
+
+def _path(t: _Table, base: FilePath) -> Path:
+    kind = t.string("kind", choices=tuple(_PATH_KEYS))
+    t.allow(_PATH_COMMON + _PATH_KEYS[kind])
+    name = t.string("name", kind)
+    heading = t.boolean("heading", False)
+    consts = t.consts
+    if kind == "expression":
+        par = t.string("parameter", "theta")
+        if not par.isidentifier() or par in consts:
+            raise ConfigurationError(f"path.parameter: expected an identifier that is not a parameter, got {par!r}")
+        th = ca.SX.sym(par)
+        comps = expr.parse_vector(t.raw("components"), {**consts, par: th}, name="path.components")
+        if heading:
+            if comps.numel() < 2:
+                raise ConfigurationError("path.heading: needs at least 2 components")
+            d = ca.jacobian(comps, th)
+            comps = ca.vertcat(comps, ca.atan2(d[1], d[0]))
+        fn = ca.Function("r", [th], [comps])
+        start, end = t.number("start"), t.number("end")
+        return _wrap("path", lambda: Path(fn, start, end, name=name))
+    if kind == "segments":
+        from . import segments as seg
+
+        items = t.raw("segments")
+        if not isinstance(items, list) or not items:
+            raise ConfigurationError(f"path.segments: expected a non-empty array of tables, got {items!r}")
+        parts = []
+        for i, item in enumerate(items):
+            st = _Table(item, f"path.segments[{i}]", ("type", "start", "end", "center", "radius", "start_angle", "sweep"), consts)
+            typ = st.string("type", choices=("line", "arc"))
+            if typ == "line":
+                st.allow(("type", "start", "end"))
+                parts.append(_wrap(st.key, lambda st=st: seg.Line(st.numbers("start"), st.numbers("end"))))
+            else:
+                st.allow(("type", "center", "radius", "start_angle", "sweep"))
+                parts.append(_wrap(st.key, lambda st=st: seg.Arc(st.numbers("center", 2), st.number("radius", positive=True),
+                                                                  st.number("start_angle"), st.number("sweep"))))
+        p2 = _wrap("path", lambda: seg.compose(parts, name=name))
+    else:
+        if t.has("points") == t.has("file"):
+            raise ConfigurationError(
+                "path.points: missing key (give exactly one of path.points = [[x, y], ...] or path.file = \"points.csv\")"
+                if not t.has("points") else "path.file: not allowed together with path.points (give one of them)"
+            )
+        if t.has("points"):
+            pts = _points("path.points", t.raw("points"), consts)
+        else:
+            file = t.string("file")
+            pts = _read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
+        if kind == "waypoints":
+            from . import splines
+
+            closed, smooth = t.boolean("closed", False), t.number("smoothing", 0.0)
+            tol = t.number("tolerance", None, positive=True)
+            p2 = _wrap("path", lambda: splines.waypoint_path(pts, closed=closed, smoothing=smooth, name=name, tolerance=tol))
+        elif kind == "samples":
+            from . import splines
+
+            closed, smooth = t.boolean("closed", False), t.number("smoothing")
+            p2 = _wrap("path", lambda: splines.sample_path(pts, smoothing=smooth, closed=closed, name=name))
+        else:
+            from . import segments as seg
+
+            radius, closed = t.number("corner_radius", 0.0), t.boolean("closed", False)
+            p2 = _wrap("path", lambda: seg.polyline(pts, corner_radius=radius, closed=closed, name=name))
+    if heading:
+        from . import splines
+
+        return _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
+    return p2
+
+
+def _timing(t: _Table, path: Path) -> TimingLaw:
+    kind = t.string("kind", choices=("first_order", "expression", "integrator"))
+    t.allow({"first_order": ("kind", "name", "lam", "c", "v_min", "v_max"),
+             "expression": ("kind", "name", "expression", "v_min", "v_max"),
+             "integrator": ("kind", "name", "v_min", "v_max")}[kind])
+    name = t.string("name", kind)
+    lo, hi = t.number("v_min"), t.number("v_max")
+    if kind == "first_order":
+        lam, c = t.number("lam"), t.number("c")
+        return _wrap("timing", lambda: FirstOrderTiming(lam=lam, c=c, v_min=lo, v_max=hi, name=name))
+    if kind == "integrator":
+        return _wrap("timing", lambda: IntegratorTiming(v_min=lo, v_max=hi, name=name))
+    th, v = ca.SX.sym("theta"), ca.SX.sym("v")
+    env = {**t.consts, "theta_start": ca.SX(path.theta_start), "theta_end": ca.SX(path.theta_end), "theta": th, "v": v}
+    g = expr.parse(t.raw("expression"), env, name="timing.expression")
+    fn = ca.Function("g", [th, v], [g])
+    return _wrap("timing", lambda: TimingLaw(lambda a, b: fn(a, b), lo, hi, name=name))
+
+
+def _check_timing(law: TimingLaw, path: Path) -> None:
+    """A7 (forward motion before the end) and stopping at the end, reported under ``timing``."""
+    _wrap("timing", lambda: law.check_forward(path.theta_start, path.theta_end))
+    _wrap("timing", lambda: law.check_stop(path.theta_end))
+
+
+def _parameters(data: dict[str, Any]) -> dict[str, Any]:
+    raw = data.get("parameters", {})
+    if not isinstance(raw, dict):
+        raise ConfigurationError(f"parameters: expected a table, got {_type_name(raw)} {raw!r}")
+    out: dict[str, Any] = {}
+    for k, v in raw.items():
+        if not k.isidentifier() or k in expr.FUNCTIONS or k in expr.CONSTANTS or k.startswith("__") or k in (
+            "theta", "v", "theta_start", "theta_end"
+        ):
+            raise ConfigurationError(f"parameters.{k}: not a usable parameter name (an identifier that is not a "
+                                     "function, constant, theta, v, theta_start or theta_end)")
+        out[k] = ca.SX(_number(f"parameters.{k}", v, out))
+    return out
+
+
+def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source: FilePath | None = None) -> ProblemFile:
+    """Build a :class:`ProblemFile` from the parsed TOML ``data`` (a dict of tables).
+
+    ``base_dir`` is the directory relative to which ``file = ...`` entries are read.
+    """
+    base = FilePath(base_dir)
+    top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
+                                  "path_following", "tracking", "simulation", "solver", "plot"), {})
+    consts = _parameters(top.data)
+    top.consts = consts
+    name = top.string("name", source.stem if source is not None else "problem")
+    description = top.string("description", "")
+    model = _model(top.table("model", _MODEL_KEYS))
+    path = _path(top.table("path", ("kind",) + _PATH_COMMON + tuple({k for v in _PATH_KEYS.values() for k in v})), base)
+    timing = _timing(top.table("timing", ("kind", "name", "lam", "c", "v_min", "v_max", "expression")), path)
+    _check_timing(timing, path)
+    ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection"))
+    horizon, dt, substeps = ctl.integer("horizon"), ctl.number("dt", positive=True), ctl.integer("substeps", 2)
+    proj = ctl.string("projection", "closest", choices=("closest", "carry"))
+    idx = ctl.raw("projection_indices", None)
+    if idx is not None:
+        if not isinstance(idx, list) or not idx or not all(isinstance(i, int) and not isinstance(i, bool) for i in idx):
+            raise ConfigurationError(f"controller.projection_indices: expected an array of integers, got {idx!r}")
+        idx = tuple(idx)
+    ny, nu = model.ny, model.nu
+    pf_t = top.table(
+        "path_following", ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "terminal_on_path")
+    )
+    Q = _weight("path_following.Q", pf_t.raw("Q"), ny + 1, consts)
+    R = _weight("path_following.R", pf_t.raw("R"), nu + 1, consts)
+    P = _weight("path_following.terminal_weight", pf_t.raw("terminal_weight"), ny + 1, consts) if pf_t.has("terminal_weight") else None
+    u_ref = pf_t.numbers("u_ref", nu, None, "one per input")
+    pf = _wrap("path_following", lambda: PathFollowingProblem(
+        model=model, path=path, timing=timing, Q=Q, R=R, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=P,
+        u_ref=u_ref, v_ref=pf_t.number("v_ref", 0.0), projection_indices=idx,
+        terminal_level=pf_t.number("terminal_level", None, positive=True),
+        terminal_on_path=pf_t.boolean("terminal_on_path", False)))
+    tr_t = top.table("tracking", ("speed", "t0", "Q", "R", "terminal_weight", "u_ref"))
+    Qt = _weight("tracking.Q", tr_t.raw("Q"), ny, consts) if tr_t.has("Q") else _sub(Q, ny)
+    Rt = _weight("tracking.R", tr_t.raw("R"), nu, consts) if tr_t.has("R") else _sub(R, nu)
+    Pt = _weight("tracking.terminal_weight", tr_t.raw("terminal_weight"), ny, consts) if tr_t.has("terminal_weight") else None
+    sched = _wrap("tracking", lambda: LinearSchedule(speed=tr_t.number("speed", positive=True), t0=tr_t.number("t0", 0.0)))
+    tr = _wrap("tracking", lambda: TrackingProblem(
+        model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
+        u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
+    sim = top.table("simulation", ("x0", "duration", "settle_time", "stop_at_end", "end_tolerance"))
+    x0 = sim.numbers("x0", model.nx, what="one per state: " + ", ".join(model.state_names))
+    if not np.isfinite(x0).all():
+        raise ConfigurationError("simulation.x0: expected finite numbers")
+    duration = sim.number("duration", positive=True)
+    settle = sim.number("settle_time", 2.0)
+    if settle < 0:
+        raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
+    stop, end_tol = sim.boolean("stop_at_end", True), sim.number("end_tolerance", 0.02, positive=True)
+    solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
+    plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
+    return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
+                       tracking=tr, x0=x0, duration=duration, settle_time=settle, stop_at_end=stop,
+                       end_tolerance=end_tol, projection=proj, solver=solver, plot=plot, source=source)
+
+
+def _sub(W: np.ndarray, n: int) -> np.ndarray:
+    M = np.diag(W) if W.ndim == 1 else W
+    return M[:n, :n]
+
+
+def _solver(t: _Table | None) -> SolverOptions:
+    """The ``[solver]`` table: the fields of :class:`~mpfc.SolverOptions`, checked by it."""
+    if t is None:
+        return SolverOptions()
+    kw: dict[str, Any] = {}
+    for k, v in t.data.items():
+        if k == "raw":
+            if not isinstance(v, dict) or not all(isinstance(x, (str, int, float)) for x in v.values()):
+                raise ConfigurationError(f"solver.raw: expected a table of solver options (strings or numbers), got {v!r}")
+        elif not isinstance(v, (str, int, float, bool)):
+            raise ConfigurationError(f"solver.{k}: expected a number, string or boolean, got {_type_name(v)} {v!r}")
+        kw[k] = dict(v) if isinstance(v, dict) else v
+    return _wrap("solver", lambda: SolverOptions(**kw))
+
+
+def _plot(t: _Table | None, model: Model, path: Path) -> PlotSettings:
+    space_default = "output" if model.output is not None else "state"
+    if t is None:
+        return PlotSettings(space=space_default)
+    space = t.string("space", space_default, choices=("output", "state"))
+    plane = t.raw("plane", [0, 1])
+    limit = min(path.dim, model.nx) if space == "state" else path.dim
+    if (not isinstance(plane, list) or len(plane) != 2 or not all(isinstance(i, int) and not isinstance(i, bool) for i in plane)
+            or plane[0] == plane[1] or not all(0 <= i < limit for i in plane)):
+        raise ConfigurationError(f"plot.plane: expected two distinct component indices in 0..{limit - 1}, got {plane!r}")
+    heading = t.integer("heading", None, minimum=0)
+    hmax = model.nx if space == "state" else path.dim
+    if heading is not None and heading >= hmax:
+        raise ConfigurationError(f"plot.heading: expected an index in 0..{hmax - 1}, got {heading}")
+    file = t.string("file", "figure.png")
+    if FilePath(file).name != file or not file.endswith((".png", ".pdf", ".svg")):
+        raise ConfigurationError(f"plot.file: expected a plain file name ending in .png, .pdf or .svg, got {file!r}")
+    names = t.raw("output_names", None)
+    if names is not None:
+        if space != "output":
+            raise ConfigurationError("plot.output_names: only with plot.space = \"output\"")
+        if not isinstance(names, list) or len(names) != model.ny or not all(isinstance(n, str) for n in names):
+            raise ConfigurationError(f"plot.output_names: expected {model.ny} strings (one per output), got {names!r}")
+        names = tuple(names)
+    return PlotSettings(plane=(plane[0], plane[1]), heading=heading, title=t.string("title", None), file=file,
+                        space=space, output_names=names)
+
+
+# -- entry points ---------------------------------------------------------------------------------
+def loads(text: str, *, base_dir: str | FilePath = ".", source: FilePath | None = None) -> ProblemFile:
+    """Parse TOML ``text`` (see the module docstring for the format)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        where = str(source) if source is not None else "the problem text"
+        raise ConfigurationError(f"{where}: not valid TOML ({exc})") from exc
+    return from_dict(data, base_dir=base_dir, source=source)
+
+
+def load(file: str | FilePath) -> ProblemFile:
+    """Read a problem file; ``file = ...`` entries in it are relative to its directory."""
+    f = FilePath(file)
+    try:
+        text = f.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigurationError(f"problem file: cannot read {str(f)!r} ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigurationError(f"problem file: {str(f)!r} is not UTF-8 text") from exc
+    return loads(text, base_dir=f.parent, source=f)
+
+
+def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) -> dict[str, SimulationResult]:
+    """Run path following and tracking and write the CSVs, ``summary.json`` and the figure into ``out``.
+
+    Returns the two results keyed ``"path_following"`` and ``"tracking"``.
+    """
+    from .plot import plot_comparison
+    from .simulate import simulate
+
+    if not isinstance(problem, ProblemFile):
+        raise ConfigurationError(f"problem: expected an mpfc.config.ProblemFile, got {type(problem).__name__}")
+    outdir = FilePath(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    results: dict[str, SimulationResult] = {}
+    for key, prob in (("path_following", problem.path_following), ("tracking", problem.tracking)):
+        ctl = Controller(prob, options=problem.solver, projection=problem.projection)
+        results[key] = simulate(ctl, problem.x0, duration=problem.duration, settle_time=problem.settle_time,
+                                stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress)
+        results[key].to_csv(outdir / f"{key}.csv")
+    summaries = {k: r.summary() for k, r in results.items()}
+    (outdir / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
+    pl = problem.plot
+    kwargs: dict[str, Any] = {}
+    if pl.space == "output" and problem.model.output is not None:
+        kwargs.update(output=problem.model.h, output_names=pl.output_names)
+    fig = plot_comparison(
+        results["path_following"], results["tracking"], problem.path, projection_indices=pl.plane,
+        heading_index=pl.heading, v_bounds=(problem.timing.v_min, problem.timing.v_max),
+        title=pl.title if pl.title is not None else f"path following vs tracking: {problem.name}", **kwargs,
+    )
+    fig.savefig(outdir / pl.file, dpi=120)
+    return results
