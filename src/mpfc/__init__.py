@@ -5,14 +5,24 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
+from . import config, expr, segments, splines
 from .controller import Controller, ControlStep, SolverOptions, SolverStatus
-from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, SolverError, TimingLawError
+from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
 from .model import Model
 from .paths import Path
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .projection import Projector
 from .result import SimulationResult
 from .simulate import Plant, simulate
+from .stability import (
+    CheckResult,
+    ConditionRow,
+    NotStabilizableError,
+    StabilityReport,
+    TerminalDesignError,
+    check_stability,
+    design_terminal,
+)
 from .timing import FirstOrderTiming, IntegratorTiming, TimingLaw
 from .transcription import MultipleShooting
 
@@ -39,8 +49,20 @@ __all__ = [
     "SimulationResult",
     "MPFCError",
     "MPFCWarning",
+    "PathWarning",
     "ConfigurationError",
     "PathError",
     "TimingLawError",
     "SolverError",
+    "check_stability",
+    "design_terminal",
+    "StabilityReport",
+    "ConditionRow",
+    "CheckResult",
+    "NotStabilizableError",
+    "TerminalDesignError",
+    "splines",
+    "segments",
+    "config",
+    "expr",
 ]

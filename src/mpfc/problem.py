@@ -29,7 +29,8 @@ class OCP:
 
     ``z' = fz(z, w, q)`` with stage cost ``L(z, w, q)`` and terminal cost ``E(z)``;
     ``q`` is a per-interval parameter (empty for path following). Path constraints
-    ``lbc <= c(z, w) <= ubc`` hold at every stage, ``ce(z) <= 0`` at the end.
+    ``lbc <= c(z, w) <= ubc`` hold at every stage, ``ce_lb <= ce(z) <= 0`` at the end
+    (``ce_lb`` None: all rows one-sided, ``-inf``; rows with ``ce_lb = 0`` are equalities).
     """
 
     nz: int
@@ -48,6 +49,8 @@ class OCP:
     # least-squares structure: L = |Ls (z, w, q)|^2, E = |Es(z)|^2 (None if not least squares)
     Ls: ca.Function | None
     Es: ca.Function | None
+    # lower bounds of the terminal rows ce(zN) (None: -inf for every row)
+    ce_lb: np.ndarray | None = None
 
 
 def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
@@ -64,7 +67,9 @@ def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
     return out
 
 
-def _common_checks(model: Model, path: Path, indices: Sequence[int] | None) -> tuple[int, ...]:
+def _common_checks(
+    model: Model, path: Path, indices: Sequence[int] | None, *, assumptions: bool = True
+) -> tuple[int, ...]:
     if not isinstance(model, Model):
         raise ConfigurationError(f"model: expected an mpfc.Model, got {type(model).__name__}")
     if not isinstance(path, Path):
@@ -75,9 +80,10 @@ def _common_checks(model: Model, path: Path, indices: Sequence[int] | None) -> t
             f"path: expected a path of dimension {model.ny} (the model's {what} it is compared "
             f"with), got dimension {path.dim}"
         )
-    path.check_regular()
-    if model.output is None:
-        path.check_inside(model.x_lb, model.x_ub, names=model.state_names)
+    if assumptions:  # A6: regular path inside the state bounds
+        path.check_regular()
+        if model.output is None:
+            path.check_inside(model.x_lb, model.x_ub, names=model.state_names)
     if indices is None:
         return tuple(range(path.dim))
     idx = tuple(int(i) for i in indices)
@@ -122,6 +128,18 @@ class PathFollowingProblem:
     projection_indices
         Path components used by the projection (8a) and the path error (default: all);
         the robot uses (0, 1), its position.
+    terminal_level
+        Optional level alpha > 0 of the terminal region {(x, theta): E(x, theta) <= alpha}
+        (a sublevel set of the terminal penalty; combined with ``terminal_constraint`` when
+        both are given). :func:`mpfc.design_terminal` computes one.
+    terminal_on_path
+        Constrain the end of the horizon onto the path: h(x_N) = r(theta_N).
+    validate
+        Check assumptions A6 (regular path inside the state bounds) and A7 (forward timing
+        law that can stop at the path's end) at construction, raising
+        :class:`~mpfc.PathError` / :class:`~mpfc.TimingLawError` (default). ``False`` builds
+        the problem anyway so that :func:`mpfc.check_stability` can report every violated
+        condition at once; sizes and types are always checked.
     """
 
     model: Model
@@ -139,6 +157,9 @@ class PathFollowingProblem:
     terminal_cost: Callable[[Any, Any], Any] | None = None
     terminal_constraint: Callable[[Any, Any], Any] | None = None
     projection_indices: Sequence[int] | None = None
+    terminal_level: float | None = None
+    terminal_on_path: bool = False
+    validate: bool = True
     Qm: np.ndarray = field(init=False, repr=False)
     Rm: np.ndarray = field(init=False, repr=False)
     Pm: np.ndarray = field(init=False, repr=False)
@@ -146,12 +167,19 @@ class PathFollowingProblem:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        idx = _common_checks(self.model, self.path, self.projection_indices)
+        if not isinstance(self.validate, bool):
+            raise ConfigurationError(f"validate: expected True or False, got {self.validate!r}")
+        idx = _common_checks(self.model, self.path, self.projection_indices, assumptions=self.validate)
         set_(self, "projection_indices", idx)
         if not isinstance(self.timing, TimingLaw):
             raise ConfigurationError(f"timing: expected an mpfc.TimingLaw, got {type(self.timing).__name__}")
-        self.timing.check_forward(self.path.theta_start, self.path.theta_end)
-        self.timing.check_stop(self.path.theta_end)
+        if self.validate:
+            self.timing.check_forward(self.path.theta_start, self.path.theta_end)
+            self.timing.check_stop(self.path.theta_end)
+        if self.terminal_level is not None:
+            set_(self, "terminal_level", val.scalar("terminal_level", self.terminal_level, positive=True))
+        if not isinstance(self.terminal_on_path, bool):
+            raise ConfigurationError(f"terminal_on_path: expected True or False, got {self.terminal_on_path!r}")
         set_(self, "horizon", val.integer("horizon", self.horizon))
         set_(self, "dt", val.scalar("dt", self.dt, positive=True))
         set_(self, "substeps", val.integer("substeps", self.substeps))
@@ -210,14 +238,27 @@ class PathFollowingProblem:
             c = ca.Function("c", [z, w], [m.c(x, u)])
             c_ub = np.zeros(m.c.size1_out(0))
         ce = None
+        ce_rows: list[ca.SX] = []
+        ce_lb: list[np.ndarray] = []
+        if self.terminal_level is not None:  # sublevel set E(x_N, theta_N) <= alpha
+            ce_rows.append(E - self.terminal_level)
+            ce_lb.append(np.full(1, -np.inf))
         if self.terminal_constraint is not None:
             try:
-                ce_expr = ca.SX(self.terminal_constraint(x, th))
+                ce_expr = ca.vec(ca.SX(self.terminal_constraint(x, th)))
             except Exception as exc:
                 raise ConfigurationError(
                     f"terminal_constraint: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
                 ) from exc
-            ce = ca.Function("ce", [z], [ca.vec(ce_expr)])
+            ce_rows.append(ce_expr)
+            ce_lb.append(np.full(ce_expr.numel(), -np.inf))
+        if self.terminal_on_path:  # h(x_N) = r(theta_N): equality rows
+            ce_rows.append(m.h(x) - self.path.r(th))
+            ce_lb.append(np.zeros(m.ny))
+        ce_lbv = None
+        if ce_rows:
+            ce = ca.Function("ce", [z], [ca.vertcat(*ce_rows)])
+            ce_lbv = np.concatenate(ce_lb)
         return OCP(
             nz=n + 1,
             nw=nu + 1,
@@ -234,6 +275,7 @@ class PathFollowingProblem:
             ce=ce,
             Ls=Ls,
             Es=Es,
+            ce_lb=ce_lbv,
         )
 
 

@@ -15,7 +15,8 @@ from .errors import ConfigurationError
 __all__ = ["SimulationResult"]
 
 _ARRAYS = (
-    "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final"
+    "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
+    "stage_cost", "terminal_active",
 )
 
 
@@ -48,6 +49,13 @@ class SimulationResult:
         Wall time of the whole closed loop (s), solver and plant included.
     meta
         Versions and configuration (JSON-serializable).
+    stage_cost
+        Per step, the predicted stage cost of the applied (first) interval, the integral of F
+        over [t_k, t_k + dt] by the prediction's RK4 (K,); with ``cost`` it gives the value
+        decrease certificate, :meth:`certificate`.
+    terminal_active
+        Per step, whether the prediction ended on the terminal constraint (an active
+        inequality row, or any equality row), (K,).
     """
 
     kind: str
@@ -76,10 +84,13 @@ class SimulationResult:
     x_ub: np.ndarray
     loop_time: float
     meta: dict[str, Any] = field(default_factory=dict)
+    stage_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    terminal_active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
-                     "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub"):
+                     "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
+                     "terminal_active"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -164,7 +175,23 @@ class SimulationResult:
             "loop_s": self.loop_time,
             "status_counts": self.status_counts,
             "success": self.success,
+            "certificate": self.certificate(),
         }
+
+    def certificate(self, *, rtol: float = 1e-3, atol: float = 1e-6) -> dict[str, Any]:
+        """The value-decrease certificate: V_{k+1} - V_k <= -l_k + rtol * V_k + atol for each step.
+
+        V_k is ``cost`` (the optimal value), l_k ``stage_cost`` (the applied interval's stage
+        cost). See :func:`mpfc.stability.value_certificate` for the keys and the tolerance.
+        """
+        from .stability import value_certificate
+
+        active = self.terminal_active if self.terminal_active.size == self.cost.size else None
+        if self.stage_cost.size != self.cost.size:  # a result saved before stage costs were recorded
+            return value_certificate(np.zeros(0), np.zeros(0), rtol=rtol, atol=atol)
+        out = value_certificate(self.cost, self.stage_cost, t=self.t, terminal_active=active, rtol=rtol, atol=atol)
+        out["terminal_constraint"] = bool(self.meta.get("terminal_constraint", False))
+        return out
 
     # -- files ----------------------------------------------------------------------------
     def to_csv(self, path: str | FilePath) -> None:

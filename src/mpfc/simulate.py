@@ -16,6 +16,7 @@ from .errors import ConfigurationError, SolverError
 from .model import Model
 from .problem import TrackingProblem
 from .result import SimulationResult
+from .transcription import rk4_step
 
 __all__ = ["Plant", "simulate"]
 
@@ -155,7 +156,9 @@ def simulate(
     def out_of(x: np.ndarray) -> np.ndarray:
         return np.asarray(model.h(x)).ravel()[idx]
 
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end",
+                                                  "ell", "active")}
+    interval_cost = _IntervalCost(problem)
     controller.reset()
     bar = None
     if progress:
@@ -192,7 +195,9 @@ def simulate(
             x_lb=model.x_lb,
             x_ub=model.x_ub,
             loop_time=time.perf_counter() - wall0,
-            meta=_meta(controller, xk_initial, duration),
+            meta=_meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal},
+            stage_cost=np.asarray(rows["ell"], dtype=float),
+            terminal_active=np.asarray(rows["active"], dtype=bool),
         )
 
     xk_initial = xk.copy()
@@ -218,6 +223,9 @@ def simulate(
             rows["status"].append(s.status.value)
             rows["fb"].append(s.fallback)
             rows["end"].append(float(np.linalg.norm(y - end_point)))
+            ell, active = interval_cost(s)
+            rows["ell"].append(ell)
+            rows["active"].append(active)
             xk = plant.advance(xk, s.u, tk)
             if bar is not None:
                 bar.update(1)
@@ -230,6 +238,41 @@ def simulate(
         if bar is not None:
             bar.close()
     return build(xk)
+
+
+class _IntervalCost:
+    """Stage cost of a step's first (applied) interval and whether its terminal constraint is active."""
+
+    def __init__(self, problem: Any) -> None:
+        ocp = problem.ocp()
+        self.tracking = isinstance(problem, TrackingProblem)
+        self.dt = problem.dt
+        self.F = rk4_step(ocp, problem.dt, problem.substeps)
+        self.ce = ocp.ce
+        self.has_terminal = ocp.ce is not None
+        lb = None if ocp.ce is None else ocp.ce_lb
+        self.eq_rows = bool(lb is not None and np.isfinite(lb).any())
+        self.ineq = None if lb is None else ~np.isfinite(lb)
+
+    def __call__(self, s: Any) -> tuple[float, bool]:
+        z0 = np.r_[s.x_pred[0], s.theta_pred[0]]
+        if self.tracking:
+            w0 = np.asarray(s.u_pred[0], dtype=float)
+            q = np.array([(s.theta_pred[1] - s.theta_pred[0]) / self.dt])
+        else:
+            w0 = np.r_[s.u_pred[0], s.v_pred[0]]
+            q = np.zeros(0)
+        ell = float("nan")
+        if np.isfinite(z0).all() and np.isfinite(w0).all():
+            ell = float(self.F(z0, w0, q)[1])
+        active = False
+        if self.ce is not None:
+            zN = np.r_[s.x_pred[-1], s.theta_pred[-1]]
+            if np.isfinite(zN).all():
+                ce = np.asarray(self.ce(zN), dtype=float).ravel()
+                rows = ce if self.ineq is None else ce[self.ineq]
+                active = self.eq_rows or bool(rows.size and rows.max() >= -1e-6 * (1.0 + np.abs(rows).max()))
+        return ell, active
 
 
 def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, Any]:

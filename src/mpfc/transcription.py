@@ -233,7 +233,8 @@ class MultipleShooting:
             residuals.append(ocp.Es(Z[N]))
         if ocp.ce is not None:
             ce = ocp.ce(Z[N])
-            add_g(ce, np.full(ce.numel(), -np.inf), np.zeros(ce.numel()), N)
+            lo = np.full(ce.numel(), -np.inf) if ocp.ce_lb is None else np.asarray(ocp.ce_lb, dtype=float)
+            add_g(ce, lo, np.zeros(ce.numel()), N)
         nlp = {
             "x": ca.vertcat(*xs),
             "p": ca.vertcat(zinit, ca.vec(Qp)),
