@@ -53,9 +53,10 @@ def main() -> None:
         f"Projector.project over {args.points} random points within 0.2 m of the path "
         f"(checked against a brute-force search with spacing {fine[1] - fine[0]:.2g} m):"
     )
-    for grid in (2001, 8 * (args.waypoints - 1) + 1):
+    for grid in (2001, 8 * (args.waypoints - 1) + 1, None):
         t0 = time.perf_counter()
         proj = mpfc.Projector(path, grid=grid)
+        grid = proj.grid
         t_proj = time.perf_counter() - t0
         for p in points[:20]:  # warm-up
             proj.project(p)

@@ -234,3 +234,28 @@ def test_bad_indices(indices):
 def test_bad_grid():
     with pytest.raises(mpfc.ConfigurationError, match="grid"):
         mpfc.Projector(ROBOT, grid=2)
+
+
+def test_automatic_grid_follows_long_winding_paths():
+    """A spline through 600 waypoints: the automatic grid refines where a fixed one picks a wrong bend."""
+    from scipy.spatial import cKDTree
+
+    from mpfc import splines
+
+    rng = np.random.default_rng(3)
+    turn = np.convolve(rng.normal(0.0, 0.35, 600), np.ones(5) / 5, mode="same")
+    steps = np.c_[np.cos(np.cumsum(turn)), np.sin(np.cumsum(turn))] * rng.uniform(0.7, 1.3, 600)[:, None]
+    path = splines.waypoint_path(np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])[:600])
+    theta = rng.uniform(0.0, path.theta_end, 400)
+    normal = path.tangent(theta) @ np.array([[0.0, 1.0], [-1.0, 0.0]])
+    points = path(theta) + normal * rng.uniform(-0.2, 0.2, 400)[:, None]
+    exact, _ = cKDTree(path(path.samples(600_001))).query(points)
+
+    def misses(projector: mpfc.Projector) -> int:
+        found = np.array([projector.distance(p) for p in points])
+        return int(np.sum(found - exact > 1e-3))
+
+    auto = mpfc.Projector(path)
+    assert auto.grid > 2001
+    assert misses(auto) <= 2  # near-ties between two bends may remain
+    assert misses(mpfc.Projector(path, grid=2001)) > misses(auto)

@@ -224,7 +224,8 @@ class Controller:
     strict
         Raise :class:`~mpfc.SolverError` on a failed solve instead of applying the fallback.
     projection_grid
-        Grid size of the projection's global search.
+        Grid size of the projection's global search (default: chosen from the path's
+        length and curvature, see :class:`~mpfc.Projector`).
     """
 
     def __init__(
@@ -234,7 +235,7 @@ class Controller:
         options: SolverOptions | None = None,
         projection: str = "closest",
         strict: bool = False,
-        projection_grid: int = 2001,
+        projection_grid: int | None = None,
     ) -> None:
         if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
             raise ConfigurationError(

@@ -20,6 +20,27 @@ from .paths import Path
 __all__ = ["Projector"]
 
 _NEWTON_STEPS = 8
+GRID_MIN = 2001
+"""Smallest automatic grid of the global search."""
+GRID_MAX = 200_001
+"""Largest automatic grid of the global search."""
+
+
+def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:
+    """Grid size with spacing <= a tenth of the smallest radius of curvature (sampled)."""
+    th = path.samples(GRID_MIN)
+    d1 = path.tangent(th)[:, idx]
+    d2 = path.second_derivative(th)[:, idx]
+    speed = np.linalg.norm(d1, axis=1)
+    cross = np.sqrt(np.maximum(speed**2 * np.sum(d2 * d2, axis=1) - np.sum(d1 * d2, axis=1) ** 2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = np.where(speed > 0, cross / speed**3, 0.0)
+    length = float(np.sum(0.5 * (speed[1:] + speed[:-1]) * np.diff(th)))
+    kmax = float(np.nanmax(kappa)) if np.isfinite(kappa).any() else 0.0
+    if not (length > 0 and kmax > 0):
+        return GRID_MIN
+    spacing = 0.1 / kmax
+    return int(min(max(np.ceil(length / spacing) + 1, GRID_MIN), GRID_MAX))
 
 
 class Projector:
@@ -32,10 +53,14 @@ class Projector:
     indices
         The components of r (and of the point) the distance is measured in; default all.
     grid
-        Number of grid points of the global search (at least 3).
+        Number of grid points of the global search (at least 3), or ``None`` to choose it
+        from the path: at least :data:`GRID_MIN`, and fine enough that neighbouring grid
+        points are at most a tenth of the smallest radius of curvature apart (in the
+        projection coordinates), capped at :data:`GRID_MAX`. Long winding paths (a spline
+        through 1,000+ waypoints) need that; a fixed coarse grid may pick a neighbouring bend.
     """
 
-    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int = 2001) -> None:
+    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int | None = None) -> None:
         self.path = path
         if indices is None:
             idx = tuple(range(path.dim))
@@ -46,7 +71,8 @@ class Projector:
                     f"indices: expected distinct path components in 0..{path.dim - 1}, got {list(indices)}"
                 )
         self.indices = idx
-        n = val.integer("grid", grid, minimum=3)
+        n = _auto_grid(path, idx) if grid is None else val.integer("grid", grid, minimum=3)
+        self.grid = n
         self._theta = path.samples(n)
         self._points = path(self._theta)[:, idx]
         th = ca.SX.sym("theta")

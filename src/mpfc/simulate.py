@@ -16,7 +16,7 @@ from .errors import ConfigurationError, SolverError
 from .model import Model
 from .problem import TrackingProblem
 from .result import SimulationResult
-from .transcription import rk4_step
+from .transcription import Transcription
 
 __all__ = ["Plant", "simulate"]
 
@@ -158,7 +158,7 @@ def simulate(
 
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end",
                                                   "ell", "active")}
-    interval_cost = _IntervalCost(problem)
+    interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
     controller.reset()
     bar = None
     if progress:
@@ -243,11 +243,11 @@ def simulate(
 class _IntervalCost:
     """Stage cost of a step's first (applied) interval and whether its terminal constraint is active."""
 
-    def __init__(self, problem: Any) -> None:
-        ocp = problem.ocp()
-        self.tracking = isinstance(problem, TrackingProblem)
-        self.dt = problem.dt
-        self.F = rk4_step(ocp, problem.dt, problem.substeps)
+    def __init__(self, transcription: Transcription, *, tracking: bool) -> None:
+        ocp = transcription.ocp
+        self.tracking = tracking
+        self.dt = transcription.dt
+        self.F = transcription.F  # the controller's own RK4 interval: (z_next, cost, residual)
         self.ce = ocp.ce
         self.has_terminal = ocp.ce is not None
         lb = None if ocp.ce is None else ocp.ce_lb
