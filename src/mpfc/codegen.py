@@ -58,12 +58,16 @@ class BuildInfo:
         The cache file (None when interpreted).
     seconds
         Wall time of the construction (s).
+    note
+        Why a compiled solver was not cached, if it was not (e.g. a plugin that CasADi
+        cannot deserialize, such as HPIPM inside sqpmethod in CasADi 3.8.2).
     """
 
     compiled: bool
     cache_hit: bool
     path: FilePath | None
     seconds: float
+    note: str = ""
 
 
 @contextlib.contextmanager
@@ -112,6 +116,7 @@ def build_nlpsol(
     cache.mkdir(parents=True, exist_ok=True)
     key = _key(plugin, nlp, options)
     path = cache / f"{name}-{plugin}-{key}.casadi"
+    marker = path.with_suffix(".nocache")
     work = cache / "work"
     work.mkdir(exist_ok=True)
     if path.exists():
@@ -138,9 +143,19 @@ def build_nlpsol(
     )
     with _in_directory(work):
         solver = ca.nlpsol(name, plugin, nlp, options)
+    if marker.exists():
+        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text())
     fd, tmp = tempfile.mkstemp(dir=cache, suffix=".tmp")
     os.close(fd)
     solver.save(tmp)
+    try:  # a solver CasADi cannot load back is compiled anew each time instead of cached
+        with _in_directory(work):
+            ca.Function.load(tmp)
+    except RuntimeError as exc:
+        os.unlink(tmp)
+        note = f"not cached: {str(exc).strip().splitlines()[-1][:200]}"
+        marker.write_text(note)
+        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note)
     os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
     return solver, BuildInfo(True, False, path, time.perf_counter() - t0)
 
