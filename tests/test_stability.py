@@ -393,3 +393,20 @@ def test_readme_stability_example_runs():
     exec(compile(code, "README.md (Stability)", "exec"), namespace)  # noqa: S102 - our own README
     assert namespace["report"].passed
     assert namespace["result"].certificate()["fraction"] >= 0.99
+
+
+@pytest.mark.parametrize("name", ["robot", "car_parking", "xy_table", "two_link_arm", "custom_model"])
+def test_report_runs_from_the_cli_on_every_example(name, tmp_path, capsys):
+    """`mpfc check FILE --json` on each shipped example: a table, and JSON rows with the four keys."""
+    import json
+    from pathlib import Path
+
+    file = Path(__file__).resolve().parents[1] / "examples" / f"{name}.toml"
+    out = tmp_path / "report.json"
+    assert main(["check", str(file), "--json", str(out), "--samples", "100"]) == 0
+    printed = capsys.readouterr().out
+    assert "A7" in printed and "(iii)" in printed
+    rows = json.loads(out.read_text())
+    assert {r["condition"] for r in rows} >= {"A1", "A5", "A7", "(ii) decrease", "(iii)"}
+    assert all(set(r) >= {"condition", "result", "value", "detail"} for r in rows)
+    assert all(r["result"] in ("pass", "fail", "not_checkable") for r in rows)
