@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path as FilePath
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from .backends import BACKENDS
+from .codegen import CASADI_VERSION
 from .controller import Controller, SolverOptions
 from .errors import ConfigurationError
 from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem
@@ -32,7 +32,7 @@ DEFAULT_HORIZONS = (10, 20, 40, 80)
 def _machine() -> dict[str, Any]:
     return {
         "python": platform.python_version(),
-        "casadi": ca.__version__,
+        "casadi": CASADI_VERSION,
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),

@@ -28,6 +28,8 @@ from .errors import warn
 __all__ = ["BuildInfo", "build_nlpsol", "build_function", "default_cache_dir", "compiler_available"]
 
 FLAGS = ("-O2", "-fPIC")
+CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
+"""The CasADi version (part of every cache key)."""
 
 
 def default_cache_dir() -> FilePath:
@@ -88,7 +90,7 @@ def _key(plugin: str, nlp: dict, opts: Mapping[str, Any]) -> str:
     h.update(fn.serialize().encode())
     h.update(plugin.encode())
     h.update(json.dumps(opts, sort_keys=True, default=repr).encode())
-    h.update(ca.__version__.encode())
+    h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
     return h.hexdigest()[:20]
 
@@ -100,7 +102,7 @@ def build_nlpsol(
     opts: Mapping[str, Any],
     *,
     compiled: bool,
-    cache_dir: FilePath | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> tuple[ca.Function, BuildInfo]:
     """``casadi.nlpsol(name, plugin, nlp, opts)``, compiled and cached when ``compiled``."""
     import time
@@ -161,7 +163,7 @@ def build_nlpsol(
 
 
 def build_function(
-    fn: ca.Function, *, compiled: bool, cache_dir: FilePath | None = None
+    fn: ca.Function, *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None
 ) -> tuple[ca.Function, BuildInfo]:
     """``fn`` itself, or its generated C compiled to a shared library (cached by a hash of ``fn``)."""
     import subprocess
@@ -177,7 +179,7 @@ def build_function(
     cache.mkdir(parents=True, exist_ok=True)
     h = hashlib.sha256()
     h.update(fn.serialize().encode())
-    h.update(ca.__version__.encode())
+    h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
     key = h.hexdigest()[:20]
     lib = cache / f"{fn.name()}_{key}.so"

@@ -44,6 +44,7 @@ an optional header). Weights are vectors (the diagonal) or matrices (lists of ro
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import json
 import sys
@@ -72,6 +73,20 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = ["ProblemFile", "PlotSettings", "load", "loads", "from_dict", "run", "catalogue"]
 
+
+
+def _line(st: _Table) -> Any:
+    """A ``path.segments[i]`` table of type "line" as a :class:`~mpfc.segments.Line`."""
+    from . import segments as seg
+
+    return seg.Line(st.numbers("start"), st.numbers("end"))
+
+
+def _arc(st: _Table) -> Any:
+    """A ``path.segments[i]`` table of type "arc" as a :class:`~mpfc.segments.Arc`."""
+    from . import segments as seg
+
+    return seg.Arc(st.numbers("center", 2), st.number("radius", positive=True), st.number("start_angle"), st.number("sweep"))
 
 def catalogue() -> dict[str, Callable[..., Model]]:
     """The models ``[model] catalogue = NAME`` accepts: the factories of :mod:`mpfc.models` by name."""
@@ -273,11 +288,10 @@ def _path(t: _Table, base: FilePath) -> Path:
             typ = st.string("type", choices=("line", "arc"))
             if typ == "line":
                 st.allow(("type", "start", "end"))
-                parts.append(_wrap(st.key, lambda st=st: seg.Line(st.numbers("start"), st.numbers("end"))))
+                parts.append(_wrap(st.key, functools.partial(_line, st)))
             else:
                 st.allow(("type", "center", "radius", "start_angle", "sweep"))
-                parts.append(_wrap(st.key, lambda st=st: seg.Arc(st.numbers("center", 2), st.number("radius", positive=True),
-                                                                  st.number("start_angle"), st.number("sweep"))))
+                parts.append(_wrap(st.key, functools.partial(_arc, st)))
         p2 = _wrap("path", lambda: seg.compose(parts, name=name))
     else:
         if t.has("points") == t.has("file"):

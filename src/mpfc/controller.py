@@ -315,15 +315,15 @@ class Controller:
         params = self._parameters(xv, theta, tk)
         if not np.isfinite(params).all():
             raise ConfigurationError(f"x: the solver parameters are not finite: {params.tolist()}")
-        first = self._x_opt is None
-        if first:
+        # x0's initial stage is the predicted one (the shifted plan): the back-ends fix it to
+        # the measurement themselves, and RTI linearizes at the prediction
+        if self._x_opt is None or self._lam_x is None or self._lam_g is None:
             x0 = self._initial_guess(xv, theta)
+            out = self.backend.solve_first(x0, params)
         else:
             x0 = tr.shift(self._x_opt)
             lx, lg = tr.shift_multipliers(self._lam_x, self._lam_g)
-        # x0's initial stage is the predicted one (the shifted plan): the back-ends fix it to
-        # the measurement themselves, and RTI linearizes at the prediction
-        out = self.backend.solve_first(x0, params) if first else self.backend.solve(x0, params, lx, lg)
+            out = self.backend.solve(x0, params, lx, lg)
         status, message, iterations, elapsed = out.status, out.message, out.iterations, out.solve_time
         xo = out.x
         if status.ok and not np.isfinite(xo).all():

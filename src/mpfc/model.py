@@ -164,7 +164,7 @@ class Model:
                 raise ConfigurationError(f"{nm}: expected a purely symbolic CasADi vector, got {s!r}")
         kwargs.setdefault("states", x.numel())
         kwargs.setdefault("inputs", u.numel())
-        return cls(dynamics=ca.Function("f", [x, u], [xdot]), **kwargs)
+        return cls(dynamics=ca.Function("f", [x, u], [xdot]), **kwargs)  # type: ignore[list-item]
 
     @property
     def nx(self) -> int:

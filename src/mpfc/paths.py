@@ -287,7 +287,7 @@ class Path:
                 "(math.* functions on CasADi symbols give NaN: use casadi.sin, casadi.cos, ...)"
             )
         viol = np.maximum(lo - pts, pts - hi)
-        k, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
+        k, j = (int(i) for i in np.unravel_index(int(np.argmax(viol)), viol.shape))
         if viol[k, j] > 0:
             label = names[j] if names is not None else f"component {j}"
             raise PathError(

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from .codegen import CASADI_VERSION
 from .controller import Controller
 from .errors import ConfigurationError, SolverError
 from .model import Model
@@ -281,7 +282,7 @@ def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, 
     p = controller.problem
     return {
         "mpfc": __version__,
-        "casadi": ca.__version__,
+        "casadi": CASADI_VERSION,
         "python": platform.python_version(),
         "problem": type(p).__name__,
         "model": p.model.name,

@@ -32,7 +32,7 @@ def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
     q = ca.SX.sym("q", ocp.nq)
     h = dt / substeps
     zk = z
-    cost = 0
+    cost = ca.SX(0)
     residual: list[ca.SX] = []
     for _ in range(substeps):
         k1 = ocp.fz(zk, w, q)
@@ -179,7 +179,7 @@ class MultipleShooting:
         rows: list[list[int]] = [[] for _ in range(N + 1)]
         nvar = 0
         nrow = 0
-        J = 0
+        J = ca.SX(0)
         by_bounds = self.layout == "bounds"
         residuals: list[ca.SX] = []
 
@@ -229,7 +229,7 @@ class MultipleShooting:
                 g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
         J = J + ocp.E(Z[N])
         least_squares = ocp.Ls is not None and ocp.Es is not None
-        if least_squares:
+        if ocp.Ls is not None and ocp.Es is not None:
             residuals.append(ocp.Es(Z[N]))
         if ocp.ce is not None:
             ce = ocp.ce(Z[N])

@@ -10,6 +10,7 @@ when the end is not an equilibrium (:class:`TerminalDesignError`) or not stabili
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -162,7 +163,7 @@ def _end_equilibrium(s: _Setup, tol: float) -> EndEquilibrium:
         ubg.append(np.zeros(cc.numel()))
     g_all = ca.vertcat(*cons)
     lbg_all, ubg_all = np.concatenate(lbg), np.concatenate(ubg)
-    opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-12,
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-12,
             "ipopt.max_iter": 500, "error_on_fail": False}
     xuv = ca.vertcat(x, u, v)
     solver = ca.nlpsol("end_equilibrium", "ipopt", {"x": xuv, "f": F, "g": g_all}, opts)
