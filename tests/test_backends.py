@@ -95,9 +95,9 @@ def cache_dir(tmp_path_factory):
     return str(tmp_path_factory.mktemp("mpfc_cache"))
 
 
-@pytest.mark.parametrize("backend", ["rti", "fatrop"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_compiled_and_interpreted_agree(backend, cache_dir):
-    problem = robot_problem(horizon=5)
+    problem = robot_problem(horizon=4)
     steps = []
     for compiled in (False, True):
         opts = mpfc.SolverOptions(backend=backend, compiled=compiled, cache_dir=cache_dir)
