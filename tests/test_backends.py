@@ -124,8 +124,9 @@ def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
 
 def test_compiled_nlpsol_cache(cache_dir):
     opts = mpfc.SolverOptions(backend="fatrop", compiled=True, cache_dir=cache_dir)
-    first = mpfc.Controller(robot_problem(horizon=4), options=opts).build
-    again = mpfc.Controller(robot_problem(horizon=4), options=opts).build
+    first = mpfc.Controller(robot_problem(horizon=2), options=opts).build  # a horizon no other test builds
+    again = mpfc.Controller(robot_problem(horizon=2), options=opts).build
+    assert not first.cache_hit
     assert again.cache_hit and again.path == first.path
     assert again.seconds < first.seconds
 
