@@ -67,3 +67,15 @@ def test_no_command_prints_help_and_exits_2(capsys):
 def test_bad_horizon_is_a_clean_error(tmp_path, capsys):
     assert main(["robot", "--out", str(tmp_path), "--horizon", "0", "--quiet"]) == 2
     assert "horizon" in capsys.readouterr().err
+
+
+def test_robot_with_another_backend(tmp_path):
+    assert main(["robot", "--out", str(tmp_path), "--backend", "rti", "--quiet"]) == 0
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["path_following"]["path_error_max"] <= 0.01
+    assert data["path_following"]["status_counts"].get("success") == 150
+
+
+def test_unknown_backend_is_a_clean_error(tmp_path, capsys):
+    assert main(["robot", "--out", str(tmp_path), "--backend", "acados", "--quiet"]) == 2
+    assert "backend" in capsys.readouterr().err

@@ -37,18 +37,22 @@ def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def run_robot(out: FilePath, *, horizon: int = 20, progress: bool = True) -> dict[str, dict[str, Any]]:
+def run_robot(
+    out: FilePath, *, horizon: int = 20, backend: str = "ipopt", compiled: bool = False, progress: bool = True
+) -> dict[str, dict[str, Any]]:
     """Run the paper's robot, path following vs tracking, and write CSVs, summary and figure."""
-    from . import Controller, simulate
+    from . import Controller, SolverOptions, simulate
     from .plot import plot_comparison
     from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
 
     out.mkdir(parents=True, exist_ok=True)
     pf_problem = robot_problem(horizon=horizon)
+    options = SolverOptions(backend=backend, compiled=compiled)
     results = {}
     for name, problem in (("path_following", pf_problem), ("tracking", robot_tracking_problem(horizon=horizon))):
         results[name] = simulate(
-            Controller(problem), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False, progress=progress
+            Controller(problem, options=options), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False,
+            progress=progress,
         )
         results[name].to_csv(out / f"{name}.csv")
     summaries = {name: r.summary() for name, r in results.items()}
@@ -66,7 +70,9 @@ def run_robot(out: FilePath, *, horizon: int = 20, progress: bool = True) -> dic
 
 def _cmd_robot(args: argparse.Namespace) -> int:
     out = FilePath(args.out)
-    summaries = run_robot(out, horizon=args.horizon, progress=not args.quiet)
+    summaries = run_robot(
+        out, horizon=args.horizon, backend=args.backend, compiled=args.compiled, progress=not args.quiet
+    )
     print(summary_table(summaries))
     print(f"\nwrote {out}/path_following.csv, tracking.csv, summary.json, figure1.png")
     return 0
@@ -148,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     robot = sub.add_parser("robot", help="the paper's robot: path following vs tracking, figure and summary")
     robot.add_argument("--out", required=True, help="output directory (created if missing)")
     robot.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
+    robot.add_argument("--backend", default="ipopt", help="solver back-end: ipopt (default), fatrop, sqp, rti")
+    robot.add_argument("--compiled", action="store_true", help="compile the solver's functions (cached on disk)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
     robot.set_defaults(func=_cmd_robot)
     bench = sub.add_parser("bench", help="solver back-ends on the robot benchmark: times, ratios, path errors")
