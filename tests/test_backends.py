@@ -147,3 +147,47 @@ def test_sqp_with_hpipm_is_compiled_but_not_cached(cache_dir):
         build = mpfc.Controller(robot_problem(horizon=3), options=opts).build
         assert build.compiled and not build.cache_hit and build.path is None
         assert "hpipm" in build.note
+
+
+@pytest.fixture(scope="module")
+def constrained_problem() -> mpfc.PathFollowingProblem:
+    """A unicycle with general constraints c(x, u) <= 0 (yaw rate limited by speed) and a terminal region."""
+    import casadi as ca
+
+    model = mpfc.Model(
+        dynamics=lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1]),
+        states=("px", "py", "psi"),
+        inputs=("speed", "yaw_rate"),
+        input_bounds=((0.0, -1.0), (1.0, 1.0)),
+        constraints=lambda x, u: ca.vertcat(u[1] - 0.1 - 0.3 * u[0], -u[1] - 0.1 - 0.3 * u[0]),
+    )
+    path = mpfc.Path(lambda s: ca.vertcat(s, 0.3 * ca.sin(s), ca.atan(0.3 * ca.cos(s))), 0.0, 4.0)
+    return mpfc.PathFollowingProblem(
+        model=model, path=path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.84, v_min=0.0, v_max=0.8),
+        Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 1.0], v_ref=0.8, horizon=10, dt=0.1,
+        terminal_level=20.0, projection_indices=(0, 1),
+    )
+
+
+def test_every_backend_handles_path_and_terminal_constraints(constrained_problem):
+    """Rows c(x, u) <= 0 at every stage and E <= alpha at the end: same first plan, same closed loop."""
+    x0 = np.array([0.0, 0.3, 0.0])
+    plans, errors = {}, {}
+    for backend in BACKENDS:
+        controller = mpfc.Controller(constrained_problem, options=mpfc.SolverOptions(backend=backend))
+        r = mpfc.simulate(controller, x0, duration=3.0, stop_at_end=False)
+        if backend == "fatrop":
+            # known: this FATROP build needs > 200 iterations on a few steps where the yaw
+            # constraint becomes active; the failure is reported and the shifted plan applied
+            assert set(r.status) <= {"success", "max_iter"} and r.fallback.sum() <= 3, r.status_counts
+            assert np.array_equal(r.fallback, np.array([s != "success" for s in r.status]))
+        else:
+            assert r.success, (backend, r.status_counts)
+        margin = np.abs(r.u[:, 1]) - 0.1 - 0.3 * r.u[:, 0]
+        assert margin.max() <= 1e-6, backend  # c(x, u) <= 0 holds for the applied inputs
+        assert np.sum(margin > -1e-6) >= 5, backend  # and is active on several steps
+        errors[backend] = r.path_error_max
+        plans[backend] = r.u[:2]  # before the constraint activates
+    for backend in ("fatrop", "sqp"):
+        np.testing.assert_allclose(plans[backend], plans["ipopt"], atol=1e-4, err_msg=backend)
+    assert max(errors.values()) < 0.02

@@ -224,15 +224,20 @@ def test_general_and_terminal_constraints_are_inequalities(unicycle_model, line_
     )
     tr = MultipleShooting(N, 0.1, 2).transcribe(problem.ocp())
     assert tr.n_constraints == (N + 1) * 4 + N * 1 + 2
-    # stage k (< N): 4 dynamics rows then 1 general row; stage N: 4 dynamics rows then 2 terminal rows
-    expected_eq = [True] * 4 + [False]
-    expected_eq = expected_eq * N + [True] * 4 + [False, False]
+    # rows: z0 - z_init (4), then per stage k the dynamics rows z_{k+1} - F(z_k, w_k) (4)
+    # followed by stage k's general row (1), then the 2 terminal rows
+    expected_eq = [True] * 4 + ([True] * 4 + [False]) * N + [False, False]
     assert tr.equality == expected_eq
     ineq = ~np.asarray(tr.equality)
     assert np.all(np.isneginf(tr.lbg[ineq])) and np.all(tr.ubg[ineq] == 0.0)
-    for k in range(N):
-        np.testing.assert_array_equal(tr.stage_rows[k], np.arange(5 * k, 5 * k + 5))
-    np.testing.assert_array_equal(tr.stage_rows[N], np.arange(5 * N, 5 * N + 6))
+    # rows grouped by the stage they constrain: the initial rows and c(z_0, w_0) belong to stage 0,
+    # the dynamics rows into z_k and c(z_k, w_k) to stage k, the terminal rows to stage N
+    dyn_into = [np.arange(4 + 5 * (k - 1), 8 + 5 * (k - 1)) for k in range(1, N + 1)]
+    general = [8 + 5 * k for k in range(N)]
+    np.testing.assert_array_equal(tr.stage_rows[0], np.r_[0:4, general[0]])
+    for k in range(1, N):
+        np.testing.assert_array_equal(tr.stage_rows[k], np.r_[dyn_into[k - 1], general[k]])
+    np.testing.assert_array_equal(tr.stage_rows[N], np.r_[dyn_into[N - 1], 4 + 5 * N, 5 + 5 * N])
 
 
 # -- pack / unpack / shift ------------------------------------------------------------------

@@ -220,13 +220,15 @@ class MultipleShooting:
             zn, lk, rk = F(Z[k], W[k], Qp[:, k])
             J = J + lk
             residuals.append(rk)
+            # each stage's dynamics rows come before its path constraints (FATROP's and
+            # HPIPM's structure detection both read the Jacobian stage by stage that way)
             if by_bounds:
                 g_dyn[k + 1] = add_g(zn - Z[k + 1], np.zeros(nz), np.zeros(nz), k)
+            else:
+                g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
             if ocp.c is not None:
                 cexpr = ocp.c(Z[k], W[k])
                 add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
-            if not by_bounds:
-                g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
         J = J + ocp.E(Z[N])
         least_squares = ocp.Ls is not None and ocp.Es is not None
         if ocp.Ls is not None and ocp.Es is not None:
