@@ -1,7 +1,8 @@
 """Direct multiple shooting with RK4, laid out stage by stage.
 
 Decision variables ``[z0, w0, z1, w1, ..., z_{N-1}, w_{N-1}, zN]`` and constraints
-``[z0 - z_init, c(z0, w0), z1 - F(z0, w0), c(z1, w1), z2 - F(z1, w1), ..., ce(zN)]`` so that
+``[z0 - z_init, z1 - F(z0, w0), c(z0, w0), z2 - F(z1, w1), c(z1, w1), ..., ce(zN)]`` (the
+``"constraint"`` layout; ``"bounds"`` fixes z0 by its bounds and writes F - z_{k+1}) so that
 structure-exploiting solvers (FATROP, HPIPM) see the stage-wise layout they expect.
 Parameters ``[z_init, q_0, ..., q_{N-1}]``.
 """
@@ -145,7 +146,7 @@ class MultipleShooting:
         RK4 steps per interval.
     layout
         ``"constraint"``: z0 - z_init = 0 are the first constraint rows, then per stage the
-        path constraints and the dynamics rows z_{k+1} - F(z_k, w_k) (IPOPT, FATROP).
+        dynamics rows z_{k+1} - F(z_k, w_k) and the path constraints (IPOPT, FATROP).
         ``"bounds"``: z0 is fixed by its bounds and each stage has the dynamics rows
         F(z_k, w_k) - z_{k+1} first, then its path constraints (HPIPM's OCP-QP form).
     """
