@@ -79,3 +79,39 @@ def test_robot_with_another_backend(tmp_path):
 def test_unknown_backend_is_a_clean_error(tmp_path, capsys):
     assert main(["robot", "--out", str(tmp_path), "--backend", "acados", "--quiet"]) == 2
     assert "backend" in capsys.readouterr().err
+
+
+BENCH_KEYS = {
+    "backend", "horizon", "median_ms", "p95_ms", "max_ms", "loop_s", "path_error_max", "path_error_mean",
+    "input_violation_max", "ratio_to_ipopt", "feedback_median_ms", "status_counts",
+}
+
+
+def test_bench_writes_json_rows_table_and_figure(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--out", str(out), "--horizons", "5", "--rounds", "1", "--backends", "rti", "--interpreted", "--quiet"]
+    assert main(argv) == 0
+    rows = json.loads(out.read_text())
+    assert [(r["backend"], r["horizon"]) for r in rows] == [("ipopt", 5), ("rti", 5)]  # IPOPT: the baseline
+    for r in rows:
+        assert BENCH_KEYS <= set(r)
+        assert r["median_ms"] <= r["p95_ms"] <= r["max_ms"]
+        assert r["input_violation_max"] <= 1e-6
+    assert rows[0]["ratio_to_ipopt"] == 1.0
+    assert rows[1]["feedback_median_ms"] < rows[1]["median_ms"]
+    printed = capsys.readouterr().out
+    assert "x ipopt" in printed and "rti" in printed
+    png = out.with_suffix(".png").read_bytes()
+    assert png[:4] == b"\x89PNG"
+
+
+def test_bench_rejects_unknown_backends(tmp_path, capsys):
+    assert main(["bench", "--out", str(tmp_path / "b.json"), "--backends", "acados", "--quiet"]) == 2
+    assert "backends" in capsys.readouterr().err
+
+
+def test_plot_benchmark_needs_rows():
+    from mpfc.bench import plot_benchmark
+
+    with pytest.raises(ValueError, match="rows"):
+        plot_benchmark([])

@@ -24,7 +24,7 @@ from .errors import ConfigurationError
 from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from .simulate import simulate
 
-__all__ = ["run_benchmark", "bench_table", "DEFAULT_HORIZONS"]
+__all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
 DEFAULT_HORIZONS = (10, 20, 40, 80)
 
@@ -153,6 +153,45 @@ def bench_table(rows: Sequence[dict[str, Any]]) -> str:
         )
     lines.append("times in ms per step (median/p95/max over all rounds, step 0 excluded); x ipopt = median / IPOPT's")
     return "\n".join(lines)
+
+
+def plot_benchmark(rows: Sequence[dict[str, Any]]) -> Any:
+    """Per-step time against the horizon for every back-end (log-log), RTI's feedback dashed.
+
+    Returns a :class:`matplotlib.figure.Figure` (never shown; save it with ``savefig``).
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import NullFormatter
+
+    if not rows:
+        raise ConfigurationError("rows: expected at least one benchmark row, got none")
+    fig = Figure(figsize=(10, 4.2), layout="constrained")
+    ax_t, ax_e = fig.subplots(1, 2)
+    for b in dict.fromkeys(r["backend"] for r in rows):
+        mine = sorted((r for r in rows if r["backend"] == b), key=lambda r: r["horizon"])
+        n = [r["horizon"] for r in mine]
+        (line,) = ax_t.plot(n, [r["median_ms"] for r in mine], "o-", label=f"{b} (median per step)")
+        ax_t.fill_between(n, [r["median_ms"] for r in mine], [r["p95_ms"] for r in mine], color=line.get_color(),
+                          alpha=0.12)
+        if b == "rti":
+            ax_t.plot(n, [r["feedback_median_ms"] for r in mine], "o--", color=line.get_color(),
+                      label="rti feedback phase")
+        ax_e.plot(n, [r["path_error_max"] for r in mine], "o-", color=line.get_color(), label=b)
+    ax_t.set(xscale="log", yscale="log", xlabel="horizon N", ylabel="ms per step (band: median to p95)",
+             title="solve time on the robot benchmark")
+    ax_t.set_xticks(sorted({r["horizon"] for r in rows}), labels=[str(h) for h in sorted({r["horizon"] for r in rows})])
+    ax_t.xaxis.set_minor_formatter(NullFormatter())
+    ax_t.grid(True, which="both", alpha=0.3)
+    ax_t.legend(fontsize=8)
+    ax_e.set(xscale="log", yscale="log", xlabel="horizon N", ylabel="path error max, t >= 2 s",
+             title="accuracy")
+    ax_e.set_xticks(sorted({r["horizon"] for r in rows}), labels=[str(h) for h in sorted({r["horizon"] for r in rows})])
+    ax_e.xaxis.set_minor_formatter(NullFormatter())
+    ax_e.grid(True, which="both", alpha=0.3)
+    ax_e.legend(fontsize=8)
+    machine = rows[0].get("machine", {})
+    fig.suptitle(f"mpfc bench — {machine.get('cpus', '?')} CPUs, CasADi {machine.get('casadi', '?')}", fontsize=10)
+    return fig
 
 
 def write_json(rows: Sequence[dict[str, Any]], path: str | FilePath) -> None:

@@ -98,7 +98,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .backends import BACKENDS
-    from .bench import DEFAULT_HORIZONS, bench_table, run_benchmark, write_json
+    from .bench import DEFAULT_HORIZONS, bench_table, plot_benchmark, run_benchmark, write_json
 
     rows = run_benchmark(
         backends=args.backends or BACKENDS,
@@ -108,8 +108,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         progress=not args.quiet,
     )
     write_json(rows, args.out)
+    figure = FilePath(args.out).with_suffix(".png")
+    plot_benchmark(rows).savefig(figure, dpi=120)
     print(bench_table(rows))
-    print(f"\nwrote {args.out}")
+    print(f"\nwrote {args.out} and {figure}")
     return 0
 
 
