@@ -11,7 +11,6 @@ import math
 
 import casadi as ca
 import numpy as np
-from scipy import optimize
 
 from ..errors import PathError
 from ._helpers import _cols, _fmt_vec, _fmt_where, _where
@@ -184,6 +183,8 @@ def _row_a7(s: _Setup, nt: int, nv: int, tol: float) -> ConditionRow:
     def fun(a: np.ndarray) -> tuple[float, np.ndarray]:
         gval, jac = s.g_grad(a[0], a[1])
         return float(gval), np.asarray(jac, dtype=float).ravel()
+
+    from scipy import optimize  # imported here so that `import mpfc` stays light
 
     for k in np.argsort(G, axis=None)[:5]:
         i, j = np.unravel_index(int(k), G.shape)

@@ -13,7 +13,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy import linalg, optimize
 
 from .. import _validate as val
 from ..errors import ConfigurationError
@@ -103,6 +102,8 @@ def design_terminal(
         raise ConfigurationError(f"safety: expected a factor in (0, 1], got {safety}")
     if rng is None:
         rng = np.random.default_rng(1)
+    from scipy import linalg  # imported here so that `import mpfc` stays light
+
     s = _Setup(problem)
     eq = _end_equilibrium(s, tolerance)
     if not eq.found:
@@ -175,6 +176,8 @@ def _penalty_candidates(lin: Linearization, P: np.ndarray, K: np.ndarray, margin
     A_cl' P_E + P_E A_cl + (1 + margin) Q_cl <= 0 with the Riccati feedback (the linearized
     decrease with slack ``margin`` F), for a few scales gamma.
     """
+    from scipy import optimize
+
     out = [("Riccati penalty (1 + margin) P", (1.0 + margin) * P)]
     n1 = P.shape[0]
     if n1 < 2:
