@@ -288,7 +288,8 @@ class SqpBackend(Backend):
         }
         hess = _gauss_newton_hessian(tr, options)
         if hess is not None:
-            opts["hess_lag"] = hess
+            # a user-supplied Hessian is not part of the solver's JIT: compile it on its own
+            opts["hess_lag"] = _compiled_function(hess, options)[0] if options.compiled else hess
         else:
             opts["convexify_strategy"] = "regularize"
         opts.update(options.raw)
