@@ -88,3 +88,35 @@ def test_plant_arguments_are_checked():
         mpfc.Plant(unicycle(), 0.1, disturbance=lambda t, x: ca.vertcat(t, t))
     with pytest.raises(mpfc.ConfigurationError, match="x0"):
         mpfc.simulate(controller, [0.0, np.nan, 0.0], duration=0.2)
+
+
+class _FailingPlant(mpfc.Plant):
+    """The nominal plant, until step ``at``: then it raises ``error``."""
+
+    def __init__(self, model: mpfc.Model, dt: float, at: int, error: BaseException) -> None:
+        super().__init__(model, dt)
+        self.calls, self.at, self.error = 0, at, error
+
+    def advance(self, x, u, t):
+        self.calls += 1
+        if self.calls > self.at:
+            raise self.error
+        return super().advance(x, u, t)
+
+
+@pytest.mark.parametrize(
+    ("error", "caught"),
+    [(RuntimeError("CVODES: too much work"), mpfc.SolverError), (KeyboardInterrupt(), KeyboardInterrupt)],
+)
+def test_a_crashing_plant_or_ctrl_c_keeps_the_data(error, caught):
+    controller = mpfc.Controller(robot_problem(horizon=5))
+    plant = _FailingPlant(controller.problem.model, 0.1, at=4, error=error)
+    with pytest.raises(caught) as info:
+        mpfc.simulate(controller, ROBOT_X0, duration=2.0, plant=plant, stop_at_end=False)
+    partial = info.value.partial_result
+    assert isinstance(partial, mpfc.SimulationResult)
+    assert partial.steps == 5  # steps 0..4 were solved; the 5th advance failed
+    np.testing.assert_array_equal(partial.x[0], ROBOT_X0)
+    assert len(partial.status) == partial.steps == partial.u.shape[0]
+    if caught is mpfc.SolverError:
+        assert "plant integration failed at step 4" in str(info.value)

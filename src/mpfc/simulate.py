@@ -123,7 +123,9 @@ def simulate(
     -------
     SimulationResult
         Also when a solve fails: failures are recorded and the fallback applied. With a
-        ``strict`` controller the :class:`~mpfc.SolverError` carries ``partial_result``.
+        ``strict`` controller the :class:`~mpfc.SolverError` carries ``partial_result``, the
+        steps completed so far; so does the ``SolverError`` raised when the plant's
+        integration fails, and a ``KeyboardInterrupt`` (Ctrl-C) during a long run.
     """
     if not isinstance(controller, Controller):
         raise ConfigurationError(f"controller: expected an mpfc.Controller, got {type(controller).__name__}")
@@ -227,7 +229,14 @@ def simulate(
             ell, active = interval_cost(s)
             rows["ell"].append(ell)
             rows["active"].append(active)
-            xk = plant.advance(xk, s.u, tk)
+            try:
+                x_next = plant.advance(xk, s.u, tk)
+            except RuntimeError as exc:  # CVODES gave up: keep what was simulated
+                raise SolverError(
+                    f"the plant integration failed at step {k} (t = {tk:g} s): {str(exc).strip()[:300]}",
+                    partial_result=build(xk),
+                ) from exc
+            xk = x_next
             if bar is not None:
                 bar.update(1)
             if not np.isfinite(xk).all():
@@ -235,6 +244,13 @@ def simulate(
             if stop_at_end and np.linalg.norm(out_of(xk) - end_point) <= end_tolerance:
                 if tracking or s.theta >= problem.theta_end - end_tolerance:
                     break
+    except KeyboardInterrupt as exc:
+        # an interrupted run keeps its data: the steps recorded so far ride on the exception
+        complete = min(len(v) for v in rows.values())
+        for v in rows.values():
+            del v[complete:]
+        exc.partial_result = build(xk)  # type: ignore[attr-defined]
+        raise
     finally:
         if bar is not None:
             bar.close()
