@@ -212,3 +212,20 @@ def test_non_strict_simulate_records_fallbacks(problem):
     assert res.fallback.all() and not res.success
     assert set(res.status) == {"max_iter"}
     assert res.input_violation_max == 0.0
+
+
+def test_carry_mode_takes_theta_from_the_previous_prediction(problem):
+    """projection='carry': theta(t_k) is the previous plan's theta at t_k, not the projection (8a)."""
+    carry = mpfc.Controller(problem, projection="carry")
+    closest = mpfc.Controller(problem)
+    x0 = np.array([0.0, 0.05, 0.0])
+    s0 = carry.step(x0)
+    closest.step(x0)
+    x1 = x0 + np.array([0.3, 0.0, 0.0])  # a jump along the line the prediction does not know of
+    s1 = carry.step(x1)
+    assert s1.theta == pytest.approx(s0.theta_pred[1], abs=1e-12)
+    projected = closest.step(x1).theta
+    assert projected == pytest.approx(0.3, abs=1e-6)  # the line's closest point to x1
+    assert abs(s1.theta - projected) > 0.1
+    with pytest.raises(mpfc.ConfigurationError, match="projection"):
+        mpfc.Controller(problem, projection="nearest")
