@@ -313,3 +313,11 @@ def test_math_functions_on_symbols_are_caught():
     path = mpfc.Path(lambda s: ca.vertcat(s, math.sin(s)), 0.0, 1.0)
     with pytest.raises(mpfc.PathError, match="not finite"):
         path.check_inside([-2, -2], [2, 2])
+
+
+def test_output_of_matches_h():
+    plain = mpfc.models.unicycle()
+    np.testing.assert_array_equal(plain.output_of([1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+    arm = mpfc.models.two_link_arm()
+    q = np.array([0.3, -0.2, 0.0, 0.0])
+    np.testing.assert_allclose(arm.output_of(q), np.asarray(arm.h(q)).ravel())

@@ -391,8 +391,17 @@ class RtiBackend(Backend):
         return side, rows
 
     def _shift_sides(self, side: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The active set guessed for the next step: stage k takes stage k+1's, except at the tail.
+
+        Bounds that hold only at the horizon's end (theta reaching theta_end at the last
+        node, as the plan approaches the path's end asymptotically) stay at the end instead
+        of being shifted into stage N-1.
+        """
         tr = self.tr
-        new_side = tr.shift_pattern(side)
+        z, w = tr.unpack(side)
+        z_new = np.vstack([z[1:-1], z[-2:]]) if len(z) > 2 else z.copy()
+        w_new = np.vstack([w[1:], w[-1:]])
+        new_side = tr.pack(z_new, w_new)
         new_rows = rows.copy()
         st = tr.stage_rows
         for k in range(tr.horizon):

@@ -281,7 +281,7 @@ class Controller:
             return float(p.theta_ref(t))
         if self.projection == "carry" and self._theta_carry is not None:
             return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
-        y = np.asarray(p.model.h(x)).ravel()[list(self.projector.indices)]
+        y = p.model.output_of(x)[list(self.projector.indices)]
         return self.projector.project(y, self._theta_prev)
 
     def _parameters(self, x: np.ndarray, theta: float, t: float) -> np.ndarray:

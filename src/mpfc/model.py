@@ -181,6 +181,12 @@ class Model:
         """Size of the output h(x)."""
         return int(self.h.size1_out(0))
 
+    def output_of(self, x: np.ndarray) -> np.ndarray:
+        """h(x) for a numeric state (x itself, without a CasADi call, when there is no output)."""
+        if self.output is None:
+            return np.asarray(x, dtype=float).ravel()
+        return np.asarray(self.h(x)).ravel()
+
     def rhs(self, x: Any, u: Any) -> np.ndarray:
         """Evaluate f(x, u) numerically."""
         xv = val.vector("x", x, self.nx)

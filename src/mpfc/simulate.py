@@ -157,7 +157,7 @@ def simulate(
     tracking = isinstance(problem, TrackingProblem)
 
     def out_of(x: np.ndarray) -> np.ndarray:
-        return np.asarray(model.h(x)).ravel()[idx]
+        return model.output_of(x)[idx]
 
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end",
                                                   "ell", "active")}
