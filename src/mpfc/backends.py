@@ -242,6 +242,17 @@ def _hpipm_structure(tr: Transcription) -> dict[str, Any]:
     }
 
 
+def _qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
+    """Options of the QP plugin of ``sqp`` and ``rti`` (HPIPM gets the OCP structure)."""
+    qp_opts: dict[str, Any] = {"error_on_fail": False}
+    if options.qp_solver == "hpipm":
+        qp_opts.update(_hpipm_structure(tr))
+        qp_opts["hpipm"] = {"iter_max": 100, "mode": "speed", "warm_start": 0}
+    elif options.qp_solver == "qrqp":
+        qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
+    return qp_opts
+
+
 def _gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Function | None:
     """2 J'J of the least-squares residual, as the solver's Lagrangian Hessian (None: exact)."""
     if options.hessian == "exact":
@@ -266,12 +277,7 @@ class SqpBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        qp_opts: dict[str, Any] = {"error_on_fail": False}
-        if options.qp_solver == "hpipm":
-            qp_opts.update(_hpipm_structure(tr))
-            qp_opts["hpipm"] = {"iter_max": 100, "mode": "speed", "warm_start": 0}
-        elif options.qp_solver == "qrqp":
-            qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
+        qp_opts = _qp_options(tr, options)
         opts: dict[str, Any] = {
             "expand": True,
             "print_time": False,
@@ -332,7 +338,8 @@ class RtiBackend(Backend):
         f, g = tr.nlp["f"], tr.nlp["g"]
         lam_g = ca.SX.sym("lam_g", m)
         H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
-        lin = ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), ca.jacobian(g, x), g, f])
+        A = ca.jacobian(g, x)
+        lin = ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), A, g, f])
         # the KKT system on an active set given by masks, with a fixed sparsity pattern
         X, Pm, Lg = ca.MX.sym("x", n), ca.MX.sym("p", p.numel()), ca.MX.sym("lam_g", m)
         fx, xfix = ca.MX.sym("fixed", n), ca.MX.sym("x_fixed", n)
@@ -358,14 +365,8 @@ class RtiBackend(Backend):
             ["H", "grad", "A", "g", "f", "dx", "lam_g_qp", "lam_x_qp"],
         )
         self._kkt, self.build = _compiled_function(kkt, options)
-        self._qp_sparsity = {"h": H.sparsity(), "a": ca.jacobian(g, x).sparsity()}
-        qp_opts: dict[str, Any] = {"error_on_fail": False}
-        if options.qp_solver == "hpipm":
-            qp_opts.update(_hpipm_structure(tr))
-            qp_opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
-        elif options.qp_solver == "qrqp":
-            qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
-        self._qp = ca.conic("mpfc_rti_qp", options.qp_solver, self._qp_sparsity, qp_opts)
+        self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
+        self._qp = ca.conic("mpfc_rti_qp", options.qp_solver, self._qp_sparsity, _qp_options(tr, options))
         self._z0 = tr.z_index[0]
         self._eq = np.asarray(tr.lbg == tr.ubg)
         self._active: tuple[np.ndarray, np.ndarray] | None = None  # (bound side per variable, row side)

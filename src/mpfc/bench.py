@@ -177,18 +177,16 @@ def plot_benchmark(rows: Sequence[dict[str, Any]]) -> Any:
             ax_t.plot(n, [r["feedback_median_ms"] for r in mine], "o--", color=line.get_color(),
                       label="rti feedback phase")
         ax_e.plot(n, [r["path_error_max"] for r in mine], "o-", color=line.get_color(), label=b)
-    ax_t.set(xscale="log", yscale="log", xlabel="horizon N", ylabel="ms per step (band: median to p95)",
-             title="solve time on the robot benchmark")
-    ax_t.set_xticks(sorted({r["horizon"] for r in rows}), labels=[str(h) for h in sorted({r["horizon"] for r in rows})])
-    ax_t.xaxis.set_minor_formatter(NullFormatter())
-    ax_t.grid(True, which="both", alpha=0.3)
-    ax_t.legend(fontsize=8)
-    ax_e.set(xscale="log", yscale="log", xlabel="horizon N", ylabel="path error max, t >= 2 s",
-             title="accuracy")
-    ax_e.set_xticks(sorted({r["horizon"] for r in rows}), labels=[str(h) for h in sorted({r["horizon"] for r in rows})])
-    ax_e.xaxis.set_minor_formatter(NullFormatter())
-    ax_e.grid(True, which="both", alpha=0.3)
-    ax_e.legend(fontsize=8)
+    horizons = sorted({r["horizon"] for r in rows})
+    for ax, ylabel, title in (
+        (ax_t, "ms per step (band: median to p95)", "solve time on the robot benchmark"),
+        (ax_e, "path error max, t >= 2 s", "accuracy"),
+    ):
+        ax.set(xscale="log", yscale="log", xlabel="horizon N", ylabel=ylabel, title=title)
+        ax.set_xticks(horizons, labels=[str(h) for h in horizons])
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
     machine = rows[0].get("machine", {})
     fig.suptitle(f"mpfc bench — {machine.get('cpus', '?')} CPUs, CasADi {machine.get('casadi', '?')}", fontsize=10)
     return fig

@@ -204,10 +204,10 @@ def simulate(
         )
 
     xk_initial = xk.copy()
+    y = out_of(xk)
     try:
         for k in range(steps):
             tk = k * dt
-            y = out_of(xk)
             try:
                 s = controller.step(xk, tk)
             except SolverError as exc:
@@ -241,7 +241,8 @@ def simulate(
                 bar.update(1)
             if not np.isfinite(xk).all():
                 raise SolverError(f"the plant state became non-finite after step {k}", partial_result=build(rows["x"][-1]))
-            if stop_at_end and np.linalg.norm(out_of(xk) - end_point) <= end_tolerance:
+            y = out_of(xk)  # the next step's output, computed once
+            if stop_at_end and np.linalg.norm(y - end_point) <= end_tolerance:
                 if tracking or s.theta >= problem.theta_end - end_tolerance:
                     break
     except KeyboardInterrupt as exc:
