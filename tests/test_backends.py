@@ -67,7 +67,7 @@ def test_gauss_newton_needs_a_least_squares_cost(unicycle_model, line_path):
 # -- per-step caps ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("backend", ["ipopt", "fatrop", "sqp"])
+@pytest.mark.parametrize("backend", ["ipopt", "fatrop", "sqp", "riccati"])
 def test_iteration_cap_gives_max_iter_and_the_fallback(backend):
     controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend=backend, max_iter=1))
     first = controller.step(ROBOT_X0)  # the cold first solve has its own cap

@@ -1,14 +1,17 @@
 """Solver back-ends for the per-step OCP, selectable by name on the same problem.
 
-=========  ==================================================================================
-``ipopt``  interior point (MUMPS), the robust default; warm-started primal and dual.
-``fatrop`` structure-exploiting interior point (Riccati) on the stage-wise layout.
-``sqp``    SQP with a Gauss-Newton Hessian from the least-squares cost (or the exact Hessian,
-           regularized) and HPIPM, a structure-exploiting QP solver, for the QPs.
-``rti``    real-time iteration: one Gauss-Newton SQP iteration per sampling instant, split into
-           a preparation phase (linearization at the shifted plan, before the measurement)
-           and a feedback phase (one HPIPM QP with the measured state).
-=========  ==================================================================================
+===========  ==================================================================================
+``ipopt``    interior point (MUMPS), the robust default; warm-started primal and dual.
+``fatrop``   structure-exploiting interior point (Riccati) on the stage-wise layout.
+``sqp``      SQP with a Gauss-Newton Hessian from the least-squares cost (or the exact Hessian,
+             regularized) and HPIPM, a structure-exploiting QP solver, for the QPs.
+``riccati``  Gauss-Newton SQP whose QPs are solved by a Riccati-recursion interior point,
+             generated as C by CasADi with the problem's functions: one compiled call per SQP
+             iteration (see :mod:`mpfc.riccati`); the fastest converged back-end.
+``rti``      real-time iteration: one Gauss-Newton SQP iteration per sampling instant, split into
+             a preparation phase (linearization at the shifted plan, before the measurement)
+             and a feedback phase (one HPIPM QP with the measured state).
+===========  ==================================================================================
 
 Every back-end's first step is solved by IPOPT from a cold start (a converged first problem
 before the loop, as real-time schemes require); every later step by the back-end itself.
@@ -32,8 +35,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["BACKENDS", "SolveOutput", "Backend", "make_backend", "layout_of"]
 
-BACKENDS = ("ipopt", "fatrop", "sqp", "rti")
-_LAYOUT = {"ipopt": "constraint", "fatrop": "constraint", "sqp": "bounds", "rti": "bounds"}
+BACKENDS = ("ipopt", "fatrop", "sqp", "riccati", "rti")
+_LAYOUT = {"ipopt": "constraint", "fatrop": "constraint", "sqp": "bounds", "riccati": "bounds", "rti": "bounds"}
 
 
 def layout_of(backend: str) -> str:
@@ -308,6 +311,95 @@ class SqpBackend(Backend):
         return self._call(self._solver, "sqpmethod", x0, params, lbx, ubx, lam_x, lam_g)
 
 
+class RiccatiBackend(Backend):
+    """Gauss-Newton SQP; each QP by a Riccati interior point; one compiled call per iteration.
+
+    See :mod:`mpfc.riccati`. Iterates full SQP steps until the step's largest entry is at
+    most ``tol`` in constraint violation and ``tol_du`` in the Lagrangian's gradient (the
+    criterion of CasADi's sqpmethod), at most ``max_iter`` times.
+    """
+
+    name = "riccati"
+    QP_MU_TOL = 1e-6  # the QP counts as solved when its mean complementarity is below this
+
+    ARMIJO = 1e-4  # sufficient decrease of the l1 merit function
+    BACKTRACK = 0.5
+    MAX_BACKTRACK = 6
+    MEMORY = 4
+
+    def __init__(self, tr: Transcription, options: SolverOptions) -> None:
+        from .riccati import build_sqp_iteration
+
+        super().__init__(tr, options)
+        t0 = time.perf_counter()
+        it = build_sqp_iteration(tr, options.ipm_iterations)
+        builds = [_compiled_function(fn, options) for fn in (it.first, it.iterate, it.merit)]
+        (self._first_lin, b1), (self._iterate, b2), (self._merit, b3) = builds
+        self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit and b3.cache_hit, b2.path,
+                               time.perf_counter() - t0, b2.note)
+        self._zero_m = ca.DM.zeros(it.first.size1_in(2))
+        self.line_searches = 0
+
+    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
+        from .controller import SolverStatus
+
+        opts = self.options
+        t0 = time.perf_counter()
+        # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
+        # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
+        # only measure the constraint rows
+        lbx, ubx = self.tr.bounds(params)
+        x = ca.DM(np.clip(self._fix_initial(x0, params), lbx, ubx))
+        p = ca.DM(params)
+        data, info0 = self._first_lin(x, p, self._zero_m)
+        f0, th0 = info0.nonzeros()[:2]
+        status, message = SolverStatus.MAX_ITER, "max_iter"
+        lx: Any = lam_x
+        lg: Any = lam_g
+        nu = 0.0
+        iterations = 0
+        history: list[tuple[float, float]] = []
+        for iterations in range(1, opts.max_iter + 1):  # noqa: B007
+            x_next, m, lx_new, lg_new, info, data_next = self._iterate(x, p, data)
+            mu, slope, lam_max, _step, _rho, f1, th1, pr, du = info.nonzeros()
+            if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
+                status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
+                break
+            lx, lg = lx_new, lg_new
+            nu = max(nu, 1.1 * lam_max)
+            # non-monotone Armijo test on the l1 merit (against the largest of the last
+            # MEMORY values, as sqpmethod's merit_memory), so that full steps near the solution
+            # are not rejected for their second-order constraint violation (Maratos effect)
+            history.append((f0, th0))
+            phi0 = max(fh + nu * th for fh, th in history[-self.MEMORY:])
+            dphi = min(slope - nu * th0, 0.0)
+            if f1 + nu * th1 <= phi0 + self.ARMIJO * dphi + 1e-12 * abs(phi0):
+                x, data, f0, th0 = x_next, data_next, f1, th1
+            else:  # backtrack along the QP's step
+                self.line_searches += 1
+                d = x_next - x
+                alpha = 1.0
+                for _ in range(self.MAX_BACKTRACK):
+                    alpha *= self.BACKTRACK
+                    fa, tha = self._merit(x + alpha * d, p)
+                    if float(fa) + nu * float(tha) <= phi0 + self.ARMIJO * alpha * dphi:
+                        break
+                x = x + alpha * d
+                data, info0 = self._first_lin(x, p, m)
+                f0, th0, pr, du = info0.nonzeros()
+            if pr <= opts.tol and du <= opts.tol_du and mu <= self.QP_MU_TOL:
+                status, message = SolverStatus.SUCCESS, f"converged (pr {pr:.1e}, du {du:.1e})"
+                break
+            if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
+                status, message = SolverStatus.TIME_LIMIT, "max_time"
+                break
+        f = f0
+        elapsed = time.perf_counter() - t0
+        return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
+                           f=f, status=status, iterations=iterations, message=message,
+                           solve_time=elapsed, feedback_time=elapsed)
+
+
 class RtiBackend(Backend):
     """Real-time iteration: preparation at the shifted plan, then a fast feedback phase.
 
@@ -549,6 +641,7 @@ _CLASSES: dict[str, type[Backend]] = {
     "ipopt": IpoptBackend,
     "fatrop": FatropBackend,
     "sqp": SqpBackend,
+    "riccati": RiccatiBackend,
     "rti": RtiBackend,
 }
 

@@ -27,9 +27,24 @@ from .errors import warn
 
 __all__ = ["BuildInfo", "build_nlpsol", "build_function", "default_cache_dir", "compiler_available"]
 
-FLAGS = ("-O2", "-fPIC")
+FLAGS = ("-O3", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
 """The CasADi version (part of every cache key)."""
+
+
+def _cpu_id() -> str:
+    """The CPU the code is compiled for (``-march=native``): part of every cache key."""
+    import platform
+
+    text = platform.machine()
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith(("model name", "flags")):
+                    text += line.strip()
+                if text.count(":") >= 2:
+                    break
+    return text
 
 
 def default_cache_dir() -> FilePath:
@@ -92,6 +107,7 @@ def _key(plugin: str, nlp: dict, opts: Mapping[str, Any]) -> str:
     h.update(json.dumps(opts, sort_keys=True, default=repr).encode())
     h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
+    h.update(_cpu_id().encode())
     return h.hexdigest()[:20]
 
 
@@ -181,6 +197,7 @@ def build_function(
     h.update(fn.serialize().encode())
     h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
+    h.update(_cpu_id().encode())
     key = h.hexdigest()[:20]
     lib = cache / f"{fn.name()}_{key}.so"
     if lib.exists():

@@ -76,7 +76,8 @@ class SolverOptions:
     Attributes
     ----------
     backend
-        ``"ipopt"`` (default), ``"fatrop"``, ``"sqp"`` or ``"rti"``; see :mod:`mpfc.backends`.
+        ``"ipopt"`` (default), ``"fatrop"``, ``"sqp"``, ``"riccati"`` or ``"rti"``; see
+        :mod:`mpfc.backends`.
     compiled
         Generate C code for the solver's functions, compile it with the machine's C compiler
         and cache it on disk (see :mod:`mpfc.codegen`); falls back to interpreted evaluation
@@ -108,6 +109,9 @@ class SolverOptions:
         Largest number of SQP iterations per step of ``rti`` (1 = plain real-time iteration).
     rti_tolerance
         ``rti`` does another iteration while the step's largest entry exceeds this.
+    ipm_iterations
+        Largest number of interior-point iterations per QP of ``riccati`` (it stops earlier
+        once the QP is solved; the generated code skips the remaining ones).
     raw
         Extra options passed unchanged to the back-end's CasADi solver.
     """
@@ -126,6 +130,7 @@ class SolverOptions:
     qp_solver: str = "hpipm"
     rti_iterations: int = 1
     rti_tolerance: float = 1e-3
+    ipm_iterations: int = 25
     raw: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -144,6 +149,7 @@ class SolverOptions:
         set_(self, "max_iter", val.integer("max_iter", self.max_iter))
         set_(self, "first_max_iter", val.integer("first_max_iter", self.first_max_iter))
         set_(self, "rti_iterations", val.integer("rti_iterations", self.rti_iterations))
+        set_(self, "ipm_iterations", val.integer("ipm_iterations", self.ipm_iterations))
         if self.max_time is not None:
             set_(self, "max_time", val.scalar("max_time", self.max_time, positive=True))
         for name in ("tol", "tol_du", "mu_init", "first_mu_init", "rti_tolerance"):

@@ -1,0 +1,135 @@
+"""The Riccati interior point: its QP solution against qpOASES, multipliers, limits, line search."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc.backends import _gauss_newton_hessian
+from mpfc.riccati import build_sqp_iteration
+from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.transcription import MultipleShooting
+
+
+@pytest.fixture(scope="module")
+def robot_tr():
+    p = robot_problem(horizon=8)
+    return MultipleShooting(p.horizon, p.dt, p.substeps, layout="bounds").transcribe(p.ocp())
+
+
+def _qp_reference(tr, x, p):
+    """The same Gauss-Newton QP at x, solved by qpOASES (a dense active-set solver)."""
+    hess = _gauss_newton_hessian(tr, mpfc.SolverOptions(backend="sqp"))
+    X, P = tr.nlp["x"], tr.nlp["p"]
+    lin = ca.Function("lin", [X, P], [hess(X, P, 1, 0), ca.gradient(tr.nlp["f"], X),
+                                      ca.jacobian(tr.nlp["g"], X), tr.nlp["g"]])
+    H, g, A, gv = (np.asarray(v) for v in lin(x, p))
+    lbx, ubx = tr.bounds(p)
+    qp = ca.conic("ref", "qpoases", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}, {"printLevel": "none"})
+    sol = qp(h=H, g=g, a=A, lba=tr.lbg - gv.ravel(), uba=tr.ubg - gv.ravel(), lbx=lbx - x, ubx=ubx - x)
+    return np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel()
+
+
+def _guess(tr, rng, p):
+    """A guess inside the bounds with inputs spread over their range (some at the bounds)."""
+    lbx, ubx = tr.bounds(p)
+    lo = np.where(np.isfinite(lbx), lbx, -1.0)
+    hi = np.where(np.isfinite(ubx), ubx, 1.0)
+    x = lo + (hi - lo) * rng.uniform(0.2, 0.8, size=lo.size)
+    w = tr.w_index.ravel()
+    x[w] = np.clip(x[w] + rng.choice([-10.0, 0.0, 10.0], size=w.size), lbx[w], ubx[w])  # some at bounds
+    x[tr.z_index[0]] = p[: tr.ocp.nz]
+    return x
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_qp_solution_and_multipliers_match_qpoases(robot_tr, seed):
+    tr = robot_tr
+    rng = np.random.default_rng(seed)
+    p = np.r_[ROBOT_X0 + rng.normal(0, 0.1, 3), -5.5]
+    x = _guess(tr, rng, p)
+    it = build_sqp_iteration(tr, 30)
+    data, _ = it.first(x, p, ca.DM.zeros(it.first.size1_in(2)))
+    out = it.iterate(x, p, data)
+    d_ref, lam_x_ref, lam_g_ref = _qp_reference(tr, x, p)
+    d = np.asarray(out[0]).ravel() - x
+    assert out[4].nonzeros()[0] < 1e-8  # the interior point converged
+    np.testing.assert_allclose(d, d_ref, atol=1e-6)
+    free = np.ones(tr.n_variables, dtype=bool)
+    free[tr.z_index[0]] = False  # z0 is fixed: its multiplier is not part of the QP here
+    scale = 1 + np.abs(lam_x_ref).max()
+    # the barrier stops at mu ~ 1e-9: multipliers agree to 1e-4 relative
+    np.testing.assert_allclose(np.asarray(out[2]).ravel()[free], lam_x_ref[free], atol=1e-4 * scale)
+    np.testing.assert_allclose(np.asarray(out[3]).ravel(), lam_g_ref, atol=1e-4 * scale)
+    assert np.sum(np.abs(lam_x_ref[tr.w_index.ravel()]) > 1e-6) >= 1  # the test has active bounds
+
+
+def test_iterates_stay_inside_the_bounds_and_converge(robot_tr):
+    """Full SQP iterations from an infeasible-dynamics guess: bounds hold, KKT residuals vanish."""
+    tr = robot_tr
+    rng = np.random.default_rng(7)
+    p = np.r_[ROBOT_X0, -5.8]
+    x = ca.DM(_guess(tr, rng, p))
+    it = build_sqp_iteration(tr, 30)
+    lbx, ubx = tr.bounds(p)
+    data, _ = it.first(x, p, ca.DM.zeros(it.first.size1_in(2)))
+    pr = du = np.inf
+    for _ in range(40):
+        x, _, _, _, info, data = it.iterate(x, p, data)
+        xv = np.asarray(x).ravel()
+        free = np.isfinite(lbx) & (lbx < ubx)
+        assert np.all(xv[free] >= lbx[free] - 1e-9)
+        assert np.all(xv[np.isfinite(ubx)] <= ubx[np.isfinite(ubx)] + 1e-9)
+        pr, du = info.nonzeros()[7:9]
+        if pr < 1e-10 and du < 1e-6:
+            break
+    assert pr < 1e-10 and du < 1e-6
+
+
+def test_riccati_backend_matches_ipopt_on_a_step():
+    """The converged step equals IPOPT's solution of the same NLP."""
+    plans = {}
+    for backend in ("ipopt", "riccati"):
+        c = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend=backend))
+        c.step(ROBOT_X0)
+        s = c.step(ROBOT_X0 + np.array([0.02, -0.01, 0.03]))
+        assert s.success, backend
+        plans[backend] = s
+    np.testing.assert_allclose(plans["riccati"].u_pred, plans["ipopt"].u_pred, atol=1e-4)
+    np.testing.assert_allclose(plans["riccati"].theta_pred, plans["ipopt"].theta_pred, atol=1e-5)
+
+
+def test_riccati_needs_a_least_squares_cost(unicycle_model, line_path):
+    problem = mpfc.PathFollowingProblem(
+        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
+        stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
+    )
+    with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
+        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="riccati"))
+
+
+def test_riccati_rejects_terminal_equalities(unicycle_model, line_path):
+    problem = mpfc.PathFollowingProblem(
+        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, terminal_on_path=True,
+    )
+    with pytest.raises(mpfc.ConfigurationError, match="equality"):
+        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="riccati"))
+
+
+def test_ipm_iterations_is_validated():
+    with pytest.raises(mpfc.ConfigurationError, match="ipm_iterations"):
+        mpfc.SolverOptions(backend="riccati", ipm_iterations=0)
+
+
+def test_too_few_interior_point_iterations_are_reported():
+    """With 2 interior-point iterations the QPs are not solved: the step says so, the fallback applies."""
+    opts = mpfc.SolverOptions(backend="riccati", ipm_iterations=2, max_iter=3)
+    c = mpfc.Controller(robot_problem(horizon=10), options=opts)
+    c.step(ROBOT_X0)
+    s = c.step(ROBOT_X0 + np.array([0.05, -0.05, 0.05]))
+    assert s.status is mpfc.SolverStatus.MAX_ITER
+    assert s.fallback
