@@ -27,7 +27,7 @@ from .errors import warn
 
 __all__ = ["BuildInfo", "build_nlpsol", "build_function", "default_cache_dir", "compiler_available"]
 
-FLAGS = ("-O3", "-fPIC")
+FLAGS = ("-O3", "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
 """The CasADi version (part of every cache key)."""
 
