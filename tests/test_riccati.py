@@ -133,3 +133,46 @@ def test_too_few_interior_point_iterations_are_reported():
     s = c.step(ROBOT_X0 + np.array([0.05, -0.05, 0.05]))
     assert s.status is mpfc.SolverStatus.MAX_ITER
     assert s.fallback
+
+
+# -- the real-time iteration on the Riccati QP --------------------------------------------------
+
+
+def test_rti_takes_the_riccati_qp_by_default_and_hpipm_when_asked():
+    from mpfc.backends import RiccatiRtiBackend, RtiBackend
+
+    default = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"))
+    hpipm = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
+    assert isinstance(default.backend, RiccatiRtiBackend)
+    assert type(hpipm.backend) is RtiBackend
+    for c in (default, hpipm):
+        c.step(ROBOT_X0)
+    a = default.step(ROBOT_X0 + np.array([0.01, -0.01, 0.02]))
+    b = hpipm.step(ROBOT_X0 + np.array([0.01, -0.01, 0.02]))
+    assert a.success and b.success and a.iterations == 1
+    # the same QP, solved by both: the same input (up to the interior point's mu ~ 1e-9)
+    np.testing.assert_allclose(a.u_pred, b.u_pred, atol=1e-5)
+    assert 0 < a.feedback_time < a.solve_time
+
+
+def test_rti_falls_back_to_hpipm_where_the_riccati_qp_cannot_go(unicycle_model, line_path):
+    from mpfc.backends import RtiBackend
+
+    problem = mpfc.PathFollowingProblem(
+        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, terminal_on_path=True,
+    )
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti"))
+    assert type(c.backend) is RtiBackend  # terminal equalities: the active-set RTI with HPIPM
+    with pytest.raises(mpfc.ConfigurationError, match="equality"):
+        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti", qp_solver="riccati"))
+
+
+def test_qp_solver_names_are_checked():
+    with pytest.raises(mpfc.ConfigurationError, match="qp_solver"):
+        mpfc.SolverOptions(backend="rti", qp_solver="no_such_qp")
+    with pytest.raises(mpfc.ConfigurationError, match="qp_solver: 'riccati'"):
+        mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="sqp", qp_solver="riccati"))
+    with pytest.raises(mpfc.ConfigurationError, match="Gauss-Newton"):
+        mpfc.Controller(robot_problem(horizon=4),
+                        options=mpfc.SolverOptions(backend="rti", qp_solver="riccati", hessian="exact"))

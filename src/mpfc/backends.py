@@ -245,13 +245,23 @@ def _hpipm_structure(tr: Transcription) -> dict[str, Any]:
     }
 
 
+def _qp_plugin(options: SolverOptions) -> str:
+    """The CasADi QP plugin of ``sqp`` and the active-set ``rti`` (HPIPM unless named)."""
+    if options.qp_solver == "riccati":
+        raise ConfigurationError(
+            "qp_solver: 'riccati' is mpfc's own QP solver, used by backend='riccati' and 'rti'; "
+            f"backend {options.backend!r} needs a CasADi QP plugin (hpipm, qrqp, ...)"
+        )
+    return options.qp_solver or "hpipm"
+
+
 def _qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
     """Options of the QP plugin of ``sqp`` and ``rti`` (HPIPM gets the OCP structure)."""
     qp_opts: dict[str, Any] = {"error_on_fail": False}
-    if options.qp_solver == "hpipm":
+    if _qp_plugin(options) == "hpipm":
         qp_opts.update(_hpipm_structure(tr))
         qp_opts["hpipm"] = {"iter_max": 100, "mode": "speed", "warm_start": 0}
-    elif options.qp_solver == "qrqp":
+    elif _qp_plugin(options) == "qrqp":
         qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
     return qp_opts
 
@@ -288,7 +298,7 @@ class SqpBackend(Backend):
             "print_iteration": False,
             "print_status": False,
             "error_on_fail": False,
-            "qpsol": options.qp_solver,
+            "qpsol": _qp_plugin(options),
             "qpsol_options": qp_opts,
             "max_iter": options.max_iter,
             "tol_pr": options.tol,
@@ -339,6 +349,7 @@ class RiccatiBackend(Backend):
                                time.perf_counter() - t0, b2.note)
         self._zero_m = ca.DM.zeros(it.first.size1_in(2))
         self.line_searches = 0
+        self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         from .controller import SolverStatus
@@ -361,7 +372,8 @@ class RiccatiBackend(Backend):
         history: list[tuple[float, float]] = []
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
             x_next, m, lx_new, lg_new, info, data_next = self._iterate(x, p, data)
-            mu, slope, lam_max, _step, _rho, f1, th1, pr, du = info.nonzeros()
+            mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
+            self.ipm_iterations_used.append(int(n_ipm))
             if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
@@ -458,7 +470,7 @@ class RtiBackend(Backend):
         )
         self._kkt, self.build = _compiled_function(kkt, options)
         self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
-        self._qp = ca.conic("mpfc_rti_qp", options.qp_solver, self._qp_sparsity, _qp_options(tr, options))
+        self._qp = ca.conic("mpfc_rti_qp", _qp_plugin(options), self._qp_sparsity, _qp_options(tr, options))
         self._z0 = tr.z_index[0]
         self._eq = np.asarray(tr.lbg == tr.ubg)
         self._active: tuple[np.ndarray, np.ndarray] | None = None  # (bound side per variable, row side)
@@ -631,6 +643,66 @@ class RtiBackend(Backend):
         )
 
 
+class RiccatiRtiBackend(Backend):
+    """Real-time iteration on the Riccati interior point (``rti`` with ``qp_solver="riccati"``).
+
+    *Preparation* (before the measurement): one compiled call linearizes at the shifted
+    previous plan, whose initial stage is the predicted state. *Feedback*: one compiled
+    call solves that QP with the measured initial state (dz_0 = measured - predicted) by the
+    interior point of :mod:`mpfc.riccati`; its time is the feedback latency. With
+    ``rti_iterations`` > 1 further iterations follow while the step is larger than
+    ``rti_tolerance``.
+    """
+
+    name = "rti"
+    QP_MU_TOL = RiccatiBackend.QP_MU_TOL
+
+    def __init__(self, tr: Transcription, options: SolverOptions) -> None:
+        from .riccati import build_sqp_iteration
+
+        super().__init__(tr, options)
+        t0 = time.perf_counter()
+        it = build_sqp_iteration(tr, options.ipm_iterations)
+        (self._lin, b1), (self._feedback, b2) = (_compiled_function(fn, options) for fn in (it.first, it.feedback))
+        self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit, b2.path, time.perf_counter() - t0, b2.note)
+        self._zero_m = ca.DM.zeros(it.first.size1_in(2))
+        self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
+
+    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
+        from .controller import SolverStatus
+
+        t0 = time.perf_counter()
+        lbx, ubx = self.tr.bounds(params)
+        free = np.isfinite(lbx) & (lbx < ubx)
+        x = np.where(free, np.clip(x0, lbx, ubx), x0)  # z0 stays the prediction
+        p = ca.DM(params)
+        feedback = 0.0
+        status, message = SolverStatus.SUCCESS, "qp"
+        lx: Any = lam_x
+        lg: Any = lam_g
+        iterations = 0
+        xd = ca.DM(x)
+        for iterations in range(1, self.options.rti_iterations + 1):  # noqa: B007
+            data, _ = self._lin(xd, p, self._zero_m)  # preparation
+            t1 = time.perf_counter()
+            x_next, lx, lg, info = self._feedback(xd, p, data)
+            feedback += time.perf_counter() - t1
+            mu, step, _rho, n_ipm = info.nonzeros()
+            self.ipm_iterations_used.append(int(n_ipm))
+            if not (np.isfinite(mu) and np.isfinite(step)):
+                status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
+                break
+            xd = x_next
+            if mu > self.QP_MU_TOL:
+                status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
+                break
+            if step <= self.options.rti_tolerance:
+                break
+        return SolveOutput(x=np.asarray(xd).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
+                           f=float("nan"), status=status, iterations=iterations, message=message,
+                           solve_time=time.perf_counter() - t0, feedback_time=feedback)
+
+
 def _compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:
     from .codegen import build_function
 
@@ -655,4 +727,26 @@ def make_backend(tr: Transcription, options: SolverOptions) -> Backend:
             f"transcription: back-end {options.backend!r} needs layout {layout_of(options.backend)!r}, "
             f"got {tr.layout!r}"
         )
+    if options.backend == "rti" and _rti_uses_riccati(tr, options):
+        return RiccatiRtiBackend(tr, options)
     return _CLASSES[options.backend](tr, options)
+
+
+def _rti_uses_riccati(tr: Transcription, options: SolverOptions) -> bool:
+    """``rti`` takes the Riccati QP when asked (or by default, where the problem allows it)."""
+    from .riccati import check_supported
+
+    if options.qp_solver == "riccati":
+        if options.hessian == "exact":
+            raise ConfigurationError("qp_solver: 'riccati' uses the Gauss-Newton Hessian; hessian='exact' needs a QP plugin")
+        check_supported(tr)  # raises, naming what the problem has that it cannot take
+        return True
+    if options.hessian == "exact":
+        return False
+    if options.qp_solver is not None:
+        return False
+    try:
+        check_supported(tr)
+    except ConfigurationError:
+        return False
+    return True

@@ -104,7 +104,11 @@ class SolverOptions:
         ``"gauss-newton"`` (from the least-squares cost) or ``"exact"`` (regularized) for
         ``sqp`` and ``rti``.
     qp_solver
-        CasADi QP plugin of ``sqp`` and ``rti`` (default ``"hpipm"``; ``"qrqp"``, ``"piqp"``, ...).
+        The QP solver of ``sqp`` and ``rti``: ``None`` (default) takes, for ``rti``, mpfc's
+        Riccati interior point (``"riccati"``, see :mod:`mpfc.riccati`) where the problem
+        allows it (least-squares cost, Gauss-Newton Hessian, no terminal equalities) and
+        HPIPM otherwise; for ``sqp``, HPIPM. A CasADi plugin name (``"hpipm"``, ``"qrqp"``,
+        ``"piqp"``, ...) gives ``rti`` its active-set predictor with that QP solver.
     rti_iterations
         Largest number of SQP iterations per step of ``rti`` (1 = plain real-time iteration).
     rti_tolerance
@@ -127,7 +131,7 @@ class SolverOptions:
     mu_init: float = 1e-4
     first_mu_init: float = 1e-1
     hessian: str = "gauss-newton"
-    qp_solver: str = "hpipm"
+    qp_solver: str | None = None
     rti_iterations: int = 1
     rti_tolerance: float = 1e-3
     ipm_iterations: int = 25
@@ -141,8 +145,12 @@ class SolverOptions:
             raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {self.backend!r}")
         if self.hessian not in ("gauss-newton", "exact"):
             raise ConfigurationError(f"hessian: expected 'gauss-newton' or 'exact', got {self.hessian!r}")
-        if not isinstance(self.qp_solver, str) or not ca.has_conic(self.qp_solver):
-            raise ConfigurationError(f"qp_solver: expected a CasADi QP plugin name (hpipm, qrqp, ...), got {self.qp_solver!r}")
+        if self.qp_solver is not None and self.qp_solver != "riccati" and (
+            not isinstance(self.qp_solver, str) or not ca.has_conic(self.qp_solver)
+        ):
+            raise ConfigurationError(
+                f"qp_solver: expected None, 'riccati' or a CasADi QP plugin name (hpipm, qrqp, ...), got {self.qp_solver!r}"
+            )
         set_(self, "compiled", bool(self.compiled))
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise ConfigurationError(f"cache_dir: expected a directory path, got {self.cache_dir!r}")

@@ -89,7 +89,9 @@ class Projector:
             _, gk, hk = self._newton(t, p)
             step = ca.if_else(hk > 0, -gk / ca.fmax(hk, 1e-300), -ca.sign(gk) * (hi - lo) / 4)
             t = ca.fmin(ca.fmax(t + step, lo), hi)
-        self._solve = ca.Function("proj_solve", [t0, lo, hi, p], [t, self._newton(t, p)[0]])
+        # outputs: the refined theta, its squared distance and that of the point theta_min
+        tmin = ca.SX.sym("theta_min")
+        self._solve = ca.Function("proj_solve", [t0, lo, hi, p, tmin], [t, self._newton(t, p)[0], self._newton(tmin, p)[0]])
 
     @property
     def dim(self) -> int:
@@ -118,18 +120,13 @@ class Projector:
         cand = start + int(np.argmin(d)) if d.size else len(th) - 1
         left = max(lo, th[cand - 1]) if cand > 0 else lo
         right = th[cand + 1] if cand + 1 < len(th) else b
-        t, d2 = (float(v) for v in self._refine(p, th[cand], max(left, lo), max(right, lo)))
-        if theta_min is not None:
-            # the (off-grid) constraint point itself may be closer than the cell's minimum
-            d2_lo = float(self._newton(lo, p)[0])
-            if d2_lo <= d2:
-                return lo, d2_lo
+        t, d2, d2_lo = (float(v) for v in self._solve(th[cand], max(left, lo), max(right, lo), p, lo))
+        # with a lower limit, the (off-grid) constraint point itself may be closer than the
+        # cell's minimum
+        if theta_min is not None and d2_lo <= d2:
+            return lo, d2_lo
         return t, d2
 
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
         return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))
-
-    def _refine(self, p: np.ndarray, t0: float, lo: float, hi: float) -> tuple[ca.DM, ca.DM]:
-        """Minimize |r(t) - p|^2 on [lo, hi] from t0 (one call of the unrolled Newton function)."""
-        return self._solve(t0, lo, hi, p)

@@ -1,5 +1,5 @@
 # The symbolic code below reuses one builder for SX and MX expressions and indexes optional
-# model functions checked in _check_supported; CasADi's stubs type SX and MX apart.
+# model functions checked in check_supported; CasADi's stubs type SX and MX apart.
 # mypy: disable-error-code="assignment,misc,list-item,call-overload,return-value"
 """A Gauss-Newton SQP iteration whose QP is solved by a Riccati interior point, as one Function.
 
@@ -34,7 +34,7 @@ import numpy as np
 from .errors import ConfigurationError
 from .transcription import Transcription
 
-__all__ = ["RiccatiSQP", "build_sqp_iteration"]
+__all__ = ["RiccatiSQP", "build_sqp_iteration", "check_supported"]
 
 TAU = 0.995  # fraction to the boundary
 SLACK_MIN = 1e-2  # initial slacks are at least this
@@ -62,14 +62,21 @@ class RiccatiSQP:
         Solves the QP by ``ipm_iterations`` Mehrotra interior-point iterations and returns
         ``x_next = x + d``, the QP's multipliers (stage form, and as ``lam_x``/``lam_g`` in
         CasADi's convention), the final complementarity ``mu``, the slope ``grad f' d``, the
-        largest multiplier, the step's largest entry and ``first``'s outputs at ``x_next``.
+        largest multiplier, the step's largest entry and ``first``'s outputs at ``x_next``
+        (``info = (mu, slope, lam_max, step, rho, f, infeas, pr, du, interior-point
+        iterations)``, ``data_next``).
     ``merit(x, p)``
         Cost and l1 infeasibility at ``x`` (for a backtracking line search).
+    ``feedback(x, p, data)``
+        ``iterate`` without the linearization at ``x_next``: the feedback phase of a
+        real-time iteration (``x_next``, ``lam_x``, ``lam_g`` and ``info = (mu, step, rho,
+        interior-point iterations)``).
     """
 
     first: ca.Function
     iterate: ca.Function
     merit: ca.Function
+    feedback: ca.Function
     ipm_iterations: int
     parts: dict[str, ca.Function]
 
@@ -90,7 +97,8 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return lb, ub, np.isfinite(lb), np.isfinite(ub), nc, nce, True
 
 
-def _check_supported(tr: Transcription) -> None:
+def check_supported(tr: Transcription) -> None:
+    """Raise :class:`~mpfc.ConfigurationError` if the Riccati SQP cannot take this problem."""
     if tr.layout != "bounds":
         raise ConfigurationError(f"transcription: the Riccati SQP needs layout 'bounds', got {tr.layout!r}")
     if tr.residual is None or tr.ocp.Ls is None or tr.ocp.Es is None:
@@ -109,7 +117,7 @@ def _check_supported(tr: Transcription) -> None:
 
 def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiSQP:
     """The Gauss-Newton SQP iteration of ``tr`` with ``ipm_iterations`` interior-point iterations."""
-    _check_supported(tr)
+    check_supported(tr)
     ocp, N = tr.ocp, tr.horizon
     nz, nw, nq = ocp.nz, ocp.nw, ocp.nq
     ny = nz + nw
@@ -374,8 +382,10 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     costate = ca.MX.zeros(nz, N)
     rho_k = ca.MX(1.0)
     mu = ca.sum1(ca.sum2(S * L)) / nmask
+    ipm_count = ca.MX(0)
     for _ in range(ipm_iterations):
         running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
+        ipm_count = ipm_count + running
         Y, S, L, rho_k, costate = ipm_maybe(running, Y, S, L, rho_k, costate, Hall, hall, Call, gv, Avs, Bvs, bdyn, e0)
         mu = ca.sum1(ca.sum2(S * L)) / nmask
     # multipliers in CasADi's convention: lam_x > 0 at an upper bound, lam_g = costates
@@ -412,10 +422,16 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
         "mpfc_rc_iterate", [X, Pp, Dv],
         [Xn, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate)), LX, LG,
          ca.vertcat(mu, slope, lam_max, ca.mmax(ca.fabs(Y)), rho_k, D1[7], D1[8], D1[9],
-                    stationarity(D1, lam_y, lam_c, costate)),
+                    stationarity(D1, lam_y, lam_c, costate), ipm_count),
          pack_data(D1[:7])],
         ["x", "p", "data"], ["x_next", "m", "lam_x", "lam_g", "info", "data_next"],
     )
-    return RiccatiSQP(first, iterate, merit, ipm_iterations, {"lin": lin_all, "lin_n": lin_n, "ipm_iteration": ipm_iter,
+    # the feedback phase of a real-time iteration: the QP alone, no linearization at x_next
+    feedback = ca.Function(
+        "mpfc_rc_feedback", [X, Pp, Dv],
+        [Xn, LX, LG, ca.vertcat(mu, ca.mmax(ca.fabs(Y)), rho_k, ipm_count)],
+        ["x", "p", "data"], ["x_next", "lam_x", "lam_g", "info"],
+    )
+    return RiccatiSQP(first, iterate, merit, feedback, ipm_iterations, {"lin": lin_all, "lin_n": lin_n, "ipm_iteration": ipm_iter,
                                                   "factor": factor, "vector": vector, "forward": forward,
                                                   "modify": modify, "recover": recover, "stage_lin": lin})

@@ -159,8 +159,8 @@ def simulate(
     def out_of(x: np.ndarray) -> np.ndarray:
         return model.output_of(x)[idx]
 
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "e", "st", "ft", "it", "cost", "status", "fb", "end",
-                                                  "ell", "active")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "ft", "it", "cost", "status", "fb", "end",
+                                                  "step")}
     interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
     controller.reset()
     bar = None
@@ -171,6 +171,12 @@ def simulate(
     wall0 = time.perf_counter()
 
     def build(x_final: np.ndarray) -> SimulationResult:
+        loop_time = time.perf_counter() - wall0
+        # analysis, not control: path errors and the applied intervals' costs are evaluated
+        # after the loop so that loop_time is the closed loop's own (controller and plant)
+        n = min(len(rows["y"]), len(rows["step"]))
+        path_error = [controller.projector.distance(y) for y in rows["y"][:n]]
+        costs = [interval_cost(s) for s in rows["step"][:n]]
         end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
         return SimulationResult(
             kind="tracking" if tracking else "path_following",
@@ -179,7 +185,7 @@ def simulate(
             u=np.asarray(rows["u"], dtype=float).reshape(-1, model.nu),
             theta=np.asarray(rows["theta"], dtype=float),
             v=np.asarray(rows["v"], dtype=float),
-            path_error=np.asarray(rows["e"], dtype=float),
+            path_error=np.asarray(path_error, dtype=float),
             solve_time=np.asarray(rows["st"], dtype=float),
             feedback_time=np.asarray(rows["ft"], dtype=float),
             iterations=np.asarray(rows["it"], dtype=int),
@@ -197,10 +203,10 @@ def simulate(
             u_ub=model.u_ub,
             x_lb=model.x_lb,
             x_ub=model.x_ub,
-            loop_time=time.perf_counter() - wall0,
+            loop_time=loop_time,
             meta=_meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal},
-            stage_cost=np.asarray(rows["ell"], dtype=float),
-            terminal_active=np.asarray(rows["active"], dtype=bool),
+            stage_cost=np.asarray([c[0] for c in costs], dtype=float),
+            terminal_active=np.asarray([c[1] for c in costs], dtype=bool),
         )
 
     xk_initial = xk.copy()
@@ -218,7 +224,7 @@ def simulate(
             rows["u"].append(s.u)
             rows["theta"].append(s.theta)
             rows["v"].append(s.v)
-            rows["e"].append(controller.projector.distance(y))
+            rows["y"].append(y)
             rows["st"].append(s.solve_time)
             rows["ft"].append(s.feedback_time)
             rows["it"].append(s.iterations)
@@ -226,9 +232,7 @@ def simulate(
             rows["status"].append(s.status.value)
             rows["fb"].append(s.fallback)
             rows["end"].append(float(np.linalg.norm(y - end_point)))
-            ell, active = interval_cost(s)
-            rows["ell"].append(ell)
-            rows["active"].append(active)
+            rows["step"].append(s)
             try:
                 x_next = plant.advance(xk, s.u, tk)
             except RuntimeError as exc:  # CVODES gave up: keep what was simulated

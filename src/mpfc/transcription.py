@@ -68,6 +68,7 @@ class Transcription:
     g_dyn_index: np.ndarray  # (N+1, nz) rows of the initial and dynamics constraints
     stage_rows: tuple[np.ndarray, ...]  # constraint rows belonging to each stage 0..N
     F: ca.Function
+    F_next: ca.Function  # (z, w, q) -> z_next only: F without the cost quadrature, for shifting
     layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
     residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
 
@@ -111,7 +112,7 @@ class Transcription:
         z, w = self.unpack(x)
         z_new = np.vstack([z[1:], z[-1:]])
         w_new = np.vstack([w[1:], w[-1:]])
-        last = self.F(z[-1], w[-1], np.zeros(self.ocp.nq))[0]
+        last = self.F_next(z[-1], w[-1], np.zeros(self.ocp.nq))
         z_new[-1] = np.asarray(last).ravel() if np.isfinite(np.asarray(last)).all() else z[-1]
         return self.pack(z_new, w_new)
 
@@ -260,6 +261,7 @@ class MultipleShooting:
             g_dyn_index=g_dyn,
             stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
             F=F,
+            F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0]], [F(Z[0], W[0], Qp[:, 0])[0]]),
             layout=self.layout,
             residual=ca.vertcat(*residuals) if least_squares else None,
         )
