@@ -52,7 +52,7 @@ def test_qp_solution_and_multipliers_match_qpoases(robot_tr, seed):
     x = _guess(tr, rng, p)
     it = build_sqp_iteration(tr, 30)
     data, _ = it.first(x, p, ca.DM.zeros(it.first.size1_in(2)))
-    out = it.iterate(x, p, data)
+    out = it.iterate(x, p, data, ca.DM.zeros(it.iterate.size1_in(3)), 0)  # a cold interior point
     d_ref, lam_x_ref, lam_g_ref = _qp_reference(tr, x, p)
     d = np.asarray(out[0]).ravel() - x
     assert out[4].nonzeros()[0] < 1e-8  # the interior point converged
@@ -76,8 +76,10 @@ def test_iterates_stay_inside_the_bounds_and_converge(robot_tr):
     lbx, ubx = tr.bounds(p)
     data, _ = it.first(x, p, ca.DM.zeros(it.first.size1_in(2)))
     pr = du = np.inf
+    ipm, warm = ca.DM.zeros(it.iterate.size1_in(3)), 0
     for _ in range(40):
-        x, _, _, _, info, data = it.iterate(x, p, data)
+        x, _, _, _, info, data, ipm = it.iterate(x, p, data, ipm, warm)
+        warm = 1  # later QPs start from the previous one's interior point
         xv = np.asarray(x).ravel()
         free = np.isfinite(lbx) & (lbx < ubx)
         assert np.all(xv[free] >= lbx[free] - 1e-9)
@@ -86,6 +88,26 @@ def test_iterates_stay_inside_the_bounds_and_converge(robot_tr):
         if pr < 1e-10 and du < 1e-6:
             break
     assert pr < 1e-10 and du < 1e-6
+
+
+@pytest.mark.parametrize("warm", [1, 2])
+def test_a_warm_started_interior_point_finds_the_same_qp_solution(robot_tr, warm):
+    """Started from another QP's slacks and multipliers (as given, or shifted by a stage)."""
+    tr = robot_tr
+    rng = np.random.default_rng(11)
+    it = build_sqp_iteration(tr, 40)
+    cold = ca.DM.zeros(it.iterate.size1_in(3))
+    p1 = np.r_[ROBOT_X0, -5.9]
+    x1 = _guess(tr, rng, p1)
+    d1, _ = it.first(x1, p1, ca.DM.zeros(it.first.size1_in(2)))
+    state = it.iterate(x1, p1, d1, cold, 0)[6]  # the interior point of a different QP
+    p2 = np.r_[ROBOT_X0 + 0.05, -5.7]
+    x2 = _guess(tr, rng, p2)
+    d2, _ = it.first(x2, p2, ca.DM.zeros(it.first.size1_in(2)))
+    ref = np.asarray(it.iterate(x2, p2, d2, cold, 0)[0]).ravel()
+    out = it.iterate(x2, p2, d2, state, warm)
+    assert out[4].nonzeros()[0] < 1e-8
+    np.testing.assert_allclose(np.asarray(out[0]).ravel(), ref, atol=1e-6)
 
 
 def test_riccati_backend_matches_ipopt_on_a_step():

@@ -333,6 +333,7 @@ class RiccatiBackend(Backend):
     QP_MU_TOL = 1e-6  # the QP counts as solved when its mean complementarity is below this
 
     ARMIJO = 1e-4  # sufficient decrease of the l1 merit function
+    WARM = 1.0  # later SQP iterations: 0 cold interior point, 1 from the previous iteration's
     BACKTRACK = 0.5
     MAX_BACKTRACK = 6
     MEMORY = 4
@@ -348,6 +349,8 @@ class RiccatiBackend(Backend):
         self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit and b3.cache_hit, b2.path,
                                time.perf_counter() - t0, b2.note)
         self._zero_m = ca.DM.zeros(it.first.size1_in(2))
+        self._cold_ipm = ca.DM.zeros(it.iterate.size1_in(3))
+        self._last_ipm: ca.DM | None = None
         self.line_searches = 0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
@@ -370,8 +373,12 @@ class RiccatiBackend(Backend):
         nu = 0.0
         iterations = 0
         history: list[tuple[float, float]] = []
+        # the first QP starts from the previous step's last interior point, shifted by a stage
+        ipm, warm = (self._cold_ipm, 0.0) if self._last_ipm is None else (self._last_ipm, 2.0)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
-            x_next, m, lx_new, lg_new, info, data_next = self._iterate(x, p, data)
+            x_next, m, lx_new, lg_new, info, data_next, ipm = self._iterate(x, p, data, ipm, warm)
+            warm = self.WARM
+            self._last_ipm = ipm
             mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
             self.ipm_iterations_used.append(int(n_ipm))
             if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
@@ -656,7 +663,7 @@ class RiccatiRtiBackend(Backend):
 
     name = "rti"
     QP_MU_TOL = RiccatiBackend.QP_MU_TOL
-
+    WARM_NEXT_STEP = 2.0  # 0: cold interior point; 2: from the previous step's, shifted
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         from .riccati import build_sqp_iteration
 
@@ -666,6 +673,8 @@ class RiccatiRtiBackend(Backend):
         (self._lin, b1), (self._feedback, b2) = (_compiled_function(fn, options) for fn in (it.first, it.feedback))
         self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit, b2.path, time.perf_counter() - t0, b2.note)
         self._zero_m = ca.DM.zeros(it.first.size1_in(2))
+        self._ipm = ca.DM.zeros(it.feedback.size1_in(3))
+        self._warm = 0.0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
@@ -685,10 +694,11 @@ class RiccatiRtiBackend(Backend):
         for iterations in range(1, self.options.rti_iterations + 1):  # noqa: B007
             data, _ = self._lin(xd, p, self._zero_m)  # preparation
             t1 = time.perf_counter()
-            x_next, lx, lg, info = self._feedback(xd, p, data)
+            x_next, lx, lg, info, ipm = self._feedback(xd, p, data, self._ipm, self._warm)
             feedback += time.perf_counter() - t1
             mu, step, _rho, n_ipm = info.nonzeros()
             self.ipm_iterations_used.append(int(n_ipm))
+            self._ipm, self._warm = ipm, self.WARM_NEXT_STEP
             if not (np.isfinite(mu) and np.isfinite(step)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break

@@ -39,6 +39,7 @@ __all__ = ["RiccatiSQP", "build_sqp_iteration", "check_supported"]
 TAU = 0.995  # fraction to the boundary
 SLACK_MIN = 1e-2  # initial slacks are at least this
 MU0 = 1e-2  # initial multipliers are MU0 / slack
+WARM_PUSH = 1e-3  # a warm-started slack or multiplier is at least this
 MU_FLOOR = 1e-9  # the centering target never goes below this (see below)
 QP_MU_STOP = 2e-9  # the interior point stops when the mean complementarity is below this
 QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is left
@@ -377,7 +378,21 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
     gv = mask * ca.vertcat(ubm - Yg, Yg - lbm, ca.DM(cub) - call, call - ca.DM(clb))
     Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
-    S, L = initial_all(Ys, gv, Call, mask)
+    S_cold, L_cold = initial_all(Ys, gv, Call, mask)
+    # optional warm start of the interior point from an earlier QP's slacks and multipliers
+    # (the previous iteration's, or the previous step's shifted by a stage), pushed off the
+    # boundary by WARM_PUSH
+    nsl = ni * (N + 1)
+    W0 = ca.MX.sym("ipm_start", 2 * nsl)
+    use_w = ca.MX.sym("warm")  # 0: cold start, 1: as given, 2: shifted by a stage
+    Sw, Lw = ca.reshape(W0[:nsl], ni, N + 1), ca.reshape(W0[nsl:], ni, N + 1)
+    if N > 1:
+        Sw = ca.if_else(use_w > 1.5, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
+        Lw = ca.if_else(use_w > 1.5, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
+    Sw = mask * ca.fmax(Sw, WARM_PUSH) + (1 - mask)
+    Lw = mask * ca.fmax(Lw, WARM_PUSH)
+    S = ca.if_else(use_w > 0.5, Sw, S_cold)
+    L = ca.if_else(use_w > 0.5, Lw, L_cold)
     Y = Ys
     costate = ca.MX.zeros(nz, N)
     rho_k = ca.MX(1.0)
@@ -419,18 +434,18 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     slope = ca.sum1(ca.sum2(hall * Y))  # grad f' d
     lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
     iterate = ca.Function(
-        "mpfc_rc_iterate", [X, Pp, Dv],
+        "mpfc_rc_iterate", [X, Pp, Dv, W0, use_w],
         [Xn, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate)), LX, LG,
          ca.vertcat(mu, slope, lam_max, ca.mmax(ca.fabs(Y)), rho_k, D1[7], D1[8], D1[9],
                     stationarity(D1, lam_y, lam_c, costate), ipm_count),
-         pack_data(D1[:7])],
-        ["x", "p", "data"], ["x_next", "m", "lam_x", "lam_g", "info", "data_next"],
+         pack_data(D1[:7]), ca.vertcat(ca.vec(S), ca.vec(L))],
+        ["x", "p", "data", "ipm_start", "warm"], ["x_next", "m", "lam_x", "lam_g", "info", "data_next", "ipm_state"],
     )
     # the feedback phase of a real-time iteration: the QP alone, no linearization at x_next
     feedback = ca.Function(
-        "mpfc_rc_feedback", [X, Pp, Dv],
-        [Xn, LX, LG, ca.vertcat(mu, ca.mmax(ca.fabs(Y)), rho_k, ipm_count)],
-        ["x", "p", "data"], ["x_next", "lam_x", "lam_g", "info"],
+        "mpfc_rc_feedback", [X, Pp, Dv, W0, use_w],
+        [Xn, LX, LG, ca.vertcat(mu, ca.mmax(ca.fabs(Y)), rho_k, ipm_count), ca.vertcat(ca.vec(S), ca.vec(L))],
+        ["x", "p", "data", "ipm_start", "warm"], ["x_next", "lam_x", "lam_g", "info", "ipm_state"],
     )
     return RiccatiSQP(first, iterate, merit, feedback, ipm_iterations, {"lin": lin_all, "lin_n": lin_n, "ipm_iteration": ipm_iter,
                                                   "factor": factor, "vector": vector, "forward": forward,
