@@ -198,3 +198,23 @@ def test_qp_solver_names_are_checked():
     with pytest.raises(mpfc.ConfigurationError, match="Gauss-Newton"):
         mpfc.Controller(robot_problem(horizon=4),
                         options=mpfc.SolverOptions(backend="rti", qp_solver="riccati", hessian="exact"))
+
+
+def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
+    """Long horizons call the per-stage functions instead of inlining them: same QP solution."""
+    import mpfc.riccati as riccati
+
+    tr = robot_tr
+    rng = np.random.default_rng(5)
+    p = np.r_[ROBOT_X0, -5.6]
+    x = _guess(tr, rng, p)
+    outs = []
+    for limit in (100, 0):  # inlined, then called
+        monkeypatch.setattr(riccati, "INLINE_MAX_HORIZON", limit)
+        it = build_sqp_iteration(tr, 30)
+        data, _ = it.first(x, p, ca.DM.zeros(it.first.size1_in(2)))
+        outs.append(np.asarray(it.iterate(x, p, data, ca.DM.zeros(it.iterate.size1_in(3)), 0)[0]).ravel())
+        if limit == 0:
+            assert any(it.parts["ipm_iteration"].instruction_id(k) == ca.OP_CALL
+                       for k in range(it.parts["ipm_iteration"].n_instructions()))
+    np.testing.assert_allclose(outs[0], outs[1], atol=1e-9)

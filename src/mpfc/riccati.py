@@ -13,10 +13,14 @@ The per-step OCP in the ``"bounds"`` layout has, after linearization at a guess
 with ``H_k = 2 J_k' J_k`` from the least-squares residual (Gauss-Newton). This module solves
 it by Mehrotra's predictor-corrector interior point, each Newton system by a Riccati recursion
 over the stages (factorized once per iteration, used for both the predictor and the
-corrector), so that one iteration costs O(N) small dense operations. Everything — the
-linearization, a fixed number of interior-point iterations, the update of the guess — is one
-CasADi Function built from per-stage SX functions with ``map``/``mapaccum``; generated as C
-and compiled, one SQP iteration is one call whose code size does not grow with N.
+corrector), so that one iteration costs O(N) small dense operations. One interior-point
+iteration is a single SX function (per-stage functions expanded over the stages, the
+sparsity of A, B, H and C kept); an SQP iteration — the QP, up to ``ipm_iterations``
+interior-point iterations (a CasADi Switch skips the rest once the QP is solved), the update
+of the guess and the linearization at the new point — is one MX Function, generated as C and
+compiled: one call from Python per SQP iteration. The interior point can start from an
+earlier QP's slacks and multipliers (the previous SQP iteration's, or the previous step's
+shifted by a stage).
 
 Inequalities are written per stage as ``G_k y_k <= g_k`` with ``G_k = [I; -I; C_k; -C_k]``;
 rows with an infinite bound are masked out (mask 0: slack 1, multiplier 0, no contribution).
@@ -26,6 +30,7 @@ masked), so that all stage arrays have ``N + 1`` columns.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import casadi as ca
@@ -52,26 +57,27 @@ QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is le
 
 @dataclass(frozen=True, eq=False)
 class RiccatiSQP:
-    """The three functions of the Gauss-Newton SQP (compile them with :func:`~mpfc.codegen.build_function`).
+    """The functions of the Gauss-Newton SQP (compile them with :func:`~mpfc.codegen.build_function`).
 
-    ``first(x, p, lam_y, lam_c, costate)``
-        The QP data at guess ``x`` (transcription layout; ``p`` the parameters): ``H, h, C,
-        c, A, B, b`` per stage, the cost ``f``, the l1 infeasibility ``infeas``, the largest
-        constraint violation ``pr`` and, for the stage-form multipliers given, the largest
-        entry of the Lagrangian's gradient ``du``.
-    ``iterate(x, p, H, h, C, c, A, B, b)``
-        Solves the QP by ``ipm_iterations`` Mehrotra interior-point iterations and returns
-        ``x_next = x + d``, the QP's multipliers (stage form, and as ``lam_x``/``lam_g`` in
-        CasADi's convention), the final complementarity ``mu``, the slope ``grad f' d``, the
-        largest multiplier, the step's largest entry and ``first``'s outputs at ``x_next``
-        (``info = (mu, slope, lam_max, step, rho, f, infeas, pr, du, interior-point
-        iterations)``, ``data_next``).
+    ``first(x, p, m) -> (data, info)``
+        The QP data at guess ``x`` (transcription layout; ``p`` the parameters), packed:
+        the nonzeros of ``H, h, C, c, A, B, b`` per stage; ``info = (f, infeas, pr, du)``:
+        the cost, the l1 infeasibility, the largest constraint violation and, for the
+        stage-form multipliers ``m`` (as ``iterate`` returns them), the largest entry of
+        the Lagrangian's gradient.
+    ``iterate(x, p, data, ipm_start, warm) -> (x_next, m, lam_x, lam_g, info, data_next, ipm_state)``
+        Solves the QP by at most ``ipm_iterations`` Mehrotra interior-point iterations
+        (cold for ``warm = 0``; from ``ipm_start``, a previous ``ipm_state``, for 1, shifted
+        by a stage for 2) and returns ``x_next = x + d``, the QP's multipliers (stage form
+        ``m``, and as ``lam_x``/``lam_g`` in CasADi's convention), ``info = (mu, slope
+        grad f' d, largest multiplier, step's largest entry, rho, f, infeas, pr, du,
+        interior-point iterations)`` with ``first``'s numbers at ``x_next``, and
+        ``first``'s data at ``x_next``.
     ``merit(x, p)``
         Cost and l1 infeasibility at ``x`` (for a backtracking line search).
-    ``feedback(x, p, data)``
+    ``feedback(x, p, data, ipm_start, warm) -> (x_next, lam_x, lam_g, info, ipm_state)``
         ``iterate`` without the linearization at ``x_next``: the feedback phase of a
-        real-time iteration (``x_next``, ``lam_x``, ``lam_g`` and ``info = (mu, step, rho,
-        interior-point iterations)``).
+        real-time iteration (``info = (mu, step, rho, interior-point iterations)``).
     """
 
     first: ca.Function
@@ -82,8 +88,8 @@ class RiccatiSQP:
     parts: dict[str, ca.Function]
 
 
-def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int, bool]:
-    """Finite bounds (0 where infinite) and masks per stage, ny x (N+1), and the row counts."""
+def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """Bounds per stage (ny x (N+1), +-inf where none), where they are finite, and the row counts."""
     ocp, N = tr.ocp, tr.horizon
     nz, nw = ocp.nz, ocp.nw
     ny = nz + nw
@@ -95,7 +101,15 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
     ub[nz:, :N] = np.asarray(ocp.w_ub, dtype=float).reshape(nw, 1)
     nc = 0 if ocp.c is None else int(ocp.c.size1_out(0))
     nce = 0 if ocp.ce is None else int(ocp.ce.size1_out(0))
-    return lb, ub, np.isfinite(lb), np.isfinite(ub), nc, nce, True
+    return lb, ub, np.isfinite(lb), np.isfinite(ub), nc, nce
+
+
+INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
+
+
+def inline_stages(horizon: int) -> bool:
+    """Whether the interior point's per-stage functions are inlined (short horizons)."""
+    return horizon <= INLINE_MAX_HORIZON
 
 
 def check_supported(tr: Transcription) -> None:
@@ -116,13 +130,13 @@ def check_supported(tr: Transcription) -> None:
         )
 
 
-def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiSQP:
+def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiSQP:
     """The Gauss-Newton SQP iteration of ``tr`` with ``ipm_iterations`` interior-point iterations."""
     check_supported(tr)
     ocp, N = tr.ocp, tr.horizon
     nz, nw, nq = ocp.nz, ocp.nw, ocp.nq
     ny = nz + nw
-    lb, ub, has_lb, has_ub, nc, nce, _ = _stage_arrays(tr)
+    lb, ub, has_lb, has_ub, nc, nce = _stage_arrays(tr)
     ncp = max(nc, nce)  # general rows per stage, padded
     ni = 2 * ny + 2 * ncp
 
@@ -156,9 +170,15 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
         ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
     lin_n = ca.Function("rc_lin_n", [z], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
 
-    # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g)
-    Hs, hs = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny)
-    Cs = ca.SX.sym("C", ncp * ny)
+    # per-stage functions: inlined into the interior-point iteration for short horizons
+    # (straight-line code), called for long ones (compact code that stays in the instruction
+    # cache; at N = 80 the inlined iteration is 120k instructions and runs 1.6x slower per stage)
+    stage_opts = {"never_inline": not inline_stages(N)}
+    # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
+    # the data keep the sparsity of the linearization (stage and terminal patterns united)
+    Hs = ca.SX.sym("H", lin.sparsity_out(3).unite(lin_n.sparsity_out(0)))
+    hs = ca.SX.sym("h", ny)
+    Cs = ca.SX.sym("C", lin.sparsity_out(7).unite(lin_n.sparsity_out(4)))
     gs, ms, ss, ls, ts = (ca.SX.sym(n, ni) for n in ("g", "m", "s", "lam", "t"))
     C = ca.reshape(Cs, ncp, ny)
     G = ca.vertcat(ca.SX.eye(ny), -ca.SX.eye(ny), C, -C)
@@ -166,7 +186,7 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sig)), G)
     ht = hs + ca.mtimes(G.T, ms * (ls + ts / ss - sig * gs))
     modify = ca.Function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
-                         [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
+                         [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]], stage_opts)
     # recover the slack and multiplier steps from the new stage point y+
     yp = ca.SX.sym("y_plus", ny)
     ds = ms * (gs - ca.mtimes(G, yp) - ss)
@@ -174,7 +194,7 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     big = 1e20
     ap = ca.mmin(ca.if_else(ds < 0, -ss / ca.fmin(ds, -1e-300), big))
     ad = ca.mmin(ca.if_else(dl < 0, -ls / ca.fmin(dl, -1e-300), big))
-    recover = ca.Function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad])
+    recover = ca.Function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad], stage_opts)
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
     initial = ca.Function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
@@ -182,7 +202,7 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     # Riccati: the factor (matrix) sweep and the vector sweep, backwards over the stages
     Pv, pv = ca.SX.sym("P", nz * nz), ca.SX.sym("p", nz)
     Qv, Sv, Rv = ca.SX.sym("Q", nz * nz), ca.SX.sym("S", nw * nz), ca.SX.sym("R", nw * nw)
-    Av, Bv, bv = ca.SX.sym("A", nz * nz), ca.SX.sym("B", nz * nw), ca.SX.sym("b", nz)
+    Av, Bv, bv = ca.SX.sym("A", lin.sparsity_out(1)), ca.SX.sym("B", lin.sparsity_out(2)), ca.SX.sym("b", nz)
     qv, rv = ca.SX.sym("q", nz), ca.SX.sym("r", nw)
     P, A, B = ca.reshape(Pv, nz, nz), ca.reshape(Av, nz, nz), ca.reshape(Bv, nz, nw)
     PA, PB = ca.mtimes(P, A), ca.mtimes(P, B)
@@ -194,17 +214,18 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 12) -> RiccatiS
     K = -ca.mtimes(Rinv, Se)
     Pn = Qe + ca.mtimes(Se.T, K)
     Pn = (Pn + Pn.T) / 2
-    factor = ca.Function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)])
+    factor = ca.Function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)], stage_opts)
     Kv, Riv = ca.SX.sym("K", nw * nz), ca.SX.sym("Rinv", nw * nw)
     tt = ca.mtimes(P, bv) + pv
     re = rv + ca.mtimes(B.T, tt)
     qe = qv + ca.mtimes(A.T, tt)
     kff = -ca.mtimes(ca.reshape(Riv, nw, nw), re)
     pn = qe + ca.mtimes(ca.reshape(Kv, nw, nz).T, re)
-    vector = ca.Function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff])
+    vector = ca.Function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff], stage_opts)
     zs, kv = ca.SX.sym("z", nz), ca.SX.sym("kff", nw)
     wf = ca.mtimes(ca.reshape(Kv, nw, nz), zs) + kv
-    forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf])
+    forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf],
+                          stage_opts)
 
     factor_sweep = factor.mapaccum("rc_factor_sweep", N, 1)
     vector_sweep = vector.mapaccum("rc_vector_sweep", N, 1)
