@@ -9,7 +9,7 @@ import pytest
 import mpfc
 from mpfc.backends import _gauss_newton_hessian
 from mpfc.riccati import build_sqp_iteration
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.transcription import MultipleShooting
 
 
@@ -218,3 +218,12 @@ def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
             assert any(it.parts["ipm_iteration"].instruction_id(k) == ca.OP_CALL
                        for k in range(it.parts["ipm_iteration"].n_instructions()))
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["riccati", "rti"])
+def test_a_second_closed_loop_does_not_inherit_the_warm_start(backend):
+    """Regression: the interior point's warm start once survived reset() into the next loop."""
+    c = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend=backend))
+    runs = [mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False) for _ in range(2)]
+    assert runs[0].success and runs[1].success, [r.status_counts for r in runs]
+    np.testing.assert_allclose(runs[1].u, runs[0].u, atol=1e-9)

@@ -376,14 +376,18 @@ class RiccatiBackend(Backend):
         # the first QP starts from the previous step's last interior point, shifted by a stage
         ipm, warm = (self._cold_ipm, 0.0) if self._last_ipm is None else (self._last_ipm, 2.0)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
-            x_next, m, lx_new, lg_new, info, data_next, ipm = self._iterate(x, p, data, ipm, warm)
-            warm = self.WARM
-            self._last_ipm = ipm
+            x_next, m, lx_new, lg_new, info, data_next, ipm_new = self._iterate(x, p, data, ipm, warm)
             mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
+            if warm and not (np.isfinite(mu) and np.isfinite(f1) and mu <= self.QP_MU_TOL):
+                # the warm start did not take: the same QP from a cold interior point
+                x_next, m, lx_new, lg_new, info, data_next, ipm_new = self._iterate(x, p, data, self._cold_ipm, 0.0)
+                mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
             self.ipm_iterations_used.append(int(n_ipm))
             if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
+            ipm, warm = ipm_new, self.WARM
+            self._last_ipm = ipm
             lx, lg = lx_new, lg_new
             nu = max(nu, 1.1 * lam_max)
             # non-monotone Armijo test on the l1 merit (against the largest of the last
@@ -413,10 +417,16 @@ class RiccatiBackend(Backend):
                 status, message = SolverStatus.TIME_LIMIT, "max_time"
                 break
         f = f0
+        if not status.ok:
+            self._last_ipm = None  # the next step starts its interior point cold
         elapsed = time.perf_counter() - t0
         return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
                            f=f, status=status, iterations=iterations, message=message,
                            solve_time=elapsed, feedback_time=elapsed)
+
+    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+        self._last_ipm = None  # a new closed loop: nothing to warm-start from
+        return super().solve_first(x0, params)
 
 
 class RtiBackend(Backend):
@@ -695,10 +705,15 @@ class RiccatiRtiBackend(Backend):
             data, _ = self._lin(xd, p, self._zero_m)  # preparation
             t1 = time.perf_counter()
             x_next, lx, lg, info, ipm = self._feedback(xd, p, data, self._ipm, self._warm)
-            feedback += time.perf_counter() - t1
             mu, step, _rho, n_ipm = info.nonzeros()
+            if self._warm and not (np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL):
+                # the warm start did not take: the same QP from a cold interior point
+                x_next, lx, lg, info, ipm = self._feedback(xd, p, data, self._ipm, 0.0)
+                mu, step, _rho, n_ipm = info.nonzeros()
+            feedback += time.perf_counter() - t1
             self.ipm_iterations_used.append(int(n_ipm))
-            self._ipm, self._warm = ipm, self.WARM_NEXT_STEP
+            ok = np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL
+            self._ipm, self._warm = (ipm, self.WARM_NEXT_STEP) if ok else (self._ipm, 0.0)
             if not (np.isfinite(mu) and np.isfinite(step)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
@@ -711,6 +726,10 @@ class RiccatiRtiBackend(Backend):
         return SolveOutput(x=np.asarray(xd).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
                            f=float("nan"), status=status, iterations=iterations, message=message,
                            solve_time=time.perf_counter() - t0, feedback_time=feedback)
+
+    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+        self._warm = 0.0  # a new closed loop: nothing to warm-start from
+        return super().solve_first(x0, params)
 
 
 def _compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:
