@@ -376,12 +376,9 @@ class RiccatiBackend(Backend):
         # the first QP starts from the previous step's last interior point, shifted by a stage
         ipm, warm = (self._cold_ipm, 0.0) if self._last_ipm is None else (self._last_ipm, 2.0)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
-            x_next, m, lx_new, lg_new, info, data_next, ipm_new = self._iterate(x, p, data, ipm, warm)
-            mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
-            if warm and not (np.isfinite(mu) and np.isfinite(f1) and mu <= self.QP_MU_TOL):
-                # the warm start did not take: the same QP from a cold interior point
-                x_next, m, lx_new, lg_new, info, data_next, ipm_new = self._iterate(x, p, data, self._cold_ipm, 0.0)
-                mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info.nonzeros()
+            out, info = _warm_or_cold(self._iterate, (x, p, data), ipm, warm, info_at=4)
+            x_next, m, lx_new, lg_new, _, data_next, ipm_new = out
+            mu, slope, lam_max, _step, _rho, f1, th1, pr, du, n_ipm = info
             self.ipm_iterations_used.append(int(n_ipm))
             if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
@@ -704,12 +701,8 @@ class RiccatiRtiBackend(Backend):
         for iterations in range(1, self.options.rti_iterations + 1):  # noqa: B007
             data, _ = self._lin(xd, p, self._zero_m)  # preparation
             t1 = time.perf_counter()
-            x_next, lx, lg, info, ipm = self._feedback(xd, p, data, self._ipm, self._warm)
-            mu, step, _rho, n_ipm = info.nonzeros()
-            if self._warm and not (np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL):
-                # the warm start did not take: the same QP from a cold interior point
-                x_next, lx, lg, info, ipm = self._feedback(xd, p, data, self._ipm, 0.0)
-                mu, step, _rho, n_ipm = info.nonzeros()
+            (x_next, lx, lg, _, ipm), (mu, step, _rho, n_ipm) = _warm_or_cold(
+                self._feedback, (xd, p, data), self._ipm, self._warm, info_at=3)
             feedback += time.perf_counter() - t1
             self.ipm_iterations_used.append(int(n_ipm))
             ok = np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL
@@ -730,6 +723,18 @@ class RiccatiRtiBackend(Backend):
     def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
         self._warm = 0.0  # a new closed loop: nothing to warm-start from
         return super().solve_first(x0, params)
+
+
+def _warm_or_cold(fn: ca.Function, args: tuple[Any, ...], state: Any, warm: float, *, info_at: int
+                  ) -> tuple[list[Any], list[float]]:
+    """Call a Riccati QP function warm-started from ``state``; where the QP is then not solved
+    (non-finite, or complementarity above the tolerance), call it again from a cold start."""
+    out = fn(*args, state, warm)
+    info = out[info_at].nonzeros()
+    if warm and not (np.isfinite(info[0]) and info[0] <= RiccatiBackend.QP_MU_TOL):
+        out = fn(*args, state, 0.0)
+        info = out[info_at].nonzeros()
+    return out, info
 
 
 def _compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:

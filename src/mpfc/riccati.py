@@ -280,7 +280,7 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
 
     def stationarity(D: list[ca.MX], lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
-        H_, h_, C_, _, A_, B_, _ = D[:7]
+        _, h_, C_, _, A_, B_, _ = D[:7]
         gz, gw = h_[:nz, :], h_[nz:, :]
         ct = ca.MX.zeros(ny, N + 1)
         if ncp:
@@ -308,8 +308,9 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     Ca, la = ca.SX.sym("C", ncp * ny), ca.SX.sym("lam", ncp)
     stat_c = ca.Function("rc_stat_c", [Ca, la], [ca.mtimes(ca.reshape(Ca, ncp, ny).T, la)]).map(N + 1)
 
-    # one interior-point iteration as a single SX function (straight-line code over the
-    # stages); the MX function below calls it ipm_iterations times
+    # one interior-point iteration as a single SX function (straight-line code over the stages,
+    # or calls of the stage functions for long horizons); the MX functions below call it up
+    # to ipm_iterations times
     sym = ca.SX.sym
     # the data keep the sparsity of the linearization (A, B, H, C): the stage functions below
     # are dense, and SX drops their products with structural zeros
@@ -322,24 +323,23 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     rev = list(range(N - 1, -1, -1))
 
     def newton(Qt: ca.SX, St: ca.SX, Rt: ca.SX, qt: ca.SX, rt: ca.SX, factors: tuple[ca.SX, ca.SX, ca.SX] | None
-               ) -> tuple[ca.SX, tuple[ca.SX, ca.SX, ca.SX], ca.SX, ca.SX]:
-        """The stage points y+ of the Newton system (and the factors, costates' P and p)."""
+               ) -> tuple[ca.SX, tuple[ca.SX, ca.SX, ca.SX]]:
+        """The stage points y+ of the Newton system, and the factors (computed if not given)."""
         if factors is None:
             factors = factor_sweep(Qt[:, N], Qt[:, rev], St[:, rev], Rt[:, rev], Ad[:, rev], Bd[:, rev])
         Ps, Ks, Rinvs = factors
         # P_{k+1} for k = N-1..0: P_N then the sweep's outputs P_{N-1}..P_1
         Pnext = ca.horzcat(Qt[:, N], Ps[:, : N - 1])
-        ps, kffs = vector_sweep(qt[:, N], Pnext, qt[:, rev], rt[:, rev], Ad[:, rev], Bd[:, rev], bd[:, rev],
+        _, kffs = vector_sweep(qt[:, N], Pnext, qt[:, rev], rt[:, rev], Ad[:, rev], Bd[:, rev], bd[:, rev],
                                 Ks, Rinvs)
-        pnext = ca.horzcat(qt[:, N], ps[:, : N - 1])
         # back to the stage order 0..N-1 (the reversal is its own inverse)
         zsx, ws = forward_sweep(e0d, Ks[:, rev], kffs[:, rev], Ad, Bd, bd)
         Yp = ca.vertcat(ca.horzcat(e0d, zsx), ca.horzcat(ws, ca.SX.zeros(nw, 1)))
-        return Yp, factors, Pnext[:, rev], pnext[:, rev]
+        return Yp, factors
 
     mu = ca.sum1(ca.sum2(Sd * Ld)) / nmask
     Qt, St, Rt, qt, rt = modify_all(Hd, hd, Cd, gd, mask, Sd, Ld, Zero)
-    Yp, factors, Pf, pf = newton(Qt, St, Rt, qt, rt, None)
+    Yp, factors = newton(Qt, St, Rt, qt, rt, None)
     dS, dL, ap, ad = recover_all(Yp, gd, Cd, mask, Sd, Ld, Zero)
     a_p = ca.fmin(1.0, ca.mmin(ap))
     a_d = ca.fmin(1.0, ca.mmin(ad))
@@ -347,7 +347,7 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     sigma = ca.fmin(1.0, (mu_aff / ca.fmax(mu, 1e-300)) ** 3)
     T = mask * (ca.fmax(sigma * mu, MU_FLOOR) - dS * dL)
     _, _, _, qt, rt = modify_all(Hd, hd, Cd, gd, mask, Sd, Ld, T)
-    Yp, _, Pf, pf = newton(Qt, St, Rt, qt, rt, factors)
+    Yp, _ = newton(Qt, St, Rt, qt, rt, factors)
     dS, dL, ap, ad = recover_all(Yp, gd, Cd, mask, Sd, Ld, T)
     a_p = ca.fmin(1.0, TAU * ca.mmin(ap))
     a_d = ca.fmin(1.0, TAU * ca.mmin(ad))
@@ -356,14 +356,9 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     Ln = Ld + a_d * dL
     rho = sym("rho")  # how much of the initial residuals is left: prod (1 - alpha)
     rho_n = rho * (1 - ca.fmin(a_p, a_d))
-    # the costates of the dynamics rows, pi_{k+1} = P_{k+1} dz_{k+1} + p_{k+1}
-    Pk, pk, zk = sym("P", nz * nz), sym("p", nz), sym("z", nz)
-    costate_fn = ca.Function("rc_costate", [Pk, pk, zk], [ca.mtimes(ca.reshape(Pk, nz, nz), zk) + pk]).map(N)
-    costate_n = costate_fn(Pf, pf, Yn[:nz, 1:])
-    cost_in = sym("costate", nz, N)
-    ipm_args = [Yd, Sd, Ld, rho, cost_in, Hd, hd, Cd, gd, Ad, Bd, bd, e0d]
-    ipm_iter = ca.Function("rc_ipm_iteration", ipm_args, [Yn, Sn, Ln, rho_n, costate_n])
-    skip = ca.Function("rc_ipm_skip", ipm_args, [Yd, Sd, Ld, rho, cost_in])
+    ipm_args = [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d]
+    ipm_iter = ca.Function("rc_ipm_iteration", ipm_args, [Yn, Sn, Ln, rho_n])
+    skip = ca.Function("rc_ipm_skip", ipm_args, [Yd, Sd, Ld, rho])
     # an iteration runs only while the QP is not solved (a Switch: the generated code branches)
     ipm_maybe = ca.Function.conditional("rc_ipm_maybe", [skip], ipm_iter)
 
@@ -415,14 +410,13 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     S = ca.if_else(use_w > 0.5, Sw, S_cold)
     L = ca.if_else(use_w > 0.5, Lw, L_cold)
     Y = Ys
-    costate = ca.MX.zeros(nz, N)
     rho_k = ca.MX(1.0)
     mu = ca.sum1(ca.sum2(S * L)) / nmask
     ipm_count = ca.MX(0)
     for _ in range(ipm_iterations):
         running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
         ipm_count = ipm_count + running
-        Y, S, L, rho_k, costate = ipm_maybe(running, Y, S, L, rho_k, costate, Hall, hall, Call, gv, Avs, Bvs, bdyn, e0)
+        Y, S, L, rho_k = ipm_maybe(running, Y, S, L, rho_k, Hall, hall, Call, gv, Avs, Bvs, bdyn, e0)
         mu = ca.sum1(ca.sum2(S * L)) / nmask
     # multipliers in CasADi's convention: lam_x > 0 at an upper bound, lam_g = costates
     lam_y = L[:ny, :] - L[ny:2 * ny, :]
