@@ -188,6 +188,6 @@ def test_every_backend_handles_path_and_terminal_constraints(constrained_problem
         assert np.sum(margin > -1e-6) >= 5, backend  # and is active on several steps
         errors[backend] = r.path_error_max
         plans[backend] = r.u[:2]  # before the constraint activates
-    for backend in ("fatrop", "sqp"):
+    for backend in ("fatrop", "sqp", "riccati"):
         np.testing.assert_allclose(plans[backend], plans["ipopt"], atol=1e-4, err_msg=backend)
     assert max(errors.values()) < 0.02
