@@ -227,3 +227,20 @@ def test_a_second_closed_loop_does_not_inherit_the_warm_start(backend):
     runs = [mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False) for _ in range(2)]
     assert runs[0].success and runs[1].success, [r.status_counts for r in runs]
     np.testing.assert_allclose(runs[1].u, runs[0].u, atol=1e-9)
+
+
+def test_rti_on_the_jerk_limited_xy_table():
+    """State bounds active over many stages: QPs that need more than FIRST_BLOCK interior-point
+    iterations (the block entered only then), solved on every step."""
+    from pathlib import Path
+
+    from mpfc import config
+    from mpfc.riccati import FIRST_BLOCK
+
+    pf = config.load(Path(__file__).resolve().parent.parent / "examples" / "xy_table.toml")
+    c = mpfc.Controller(pf.path_following, options=mpfc.SolverOptions(backend="rti"), projection=pf.projection)
+    r = mpfc.simulate(c, pf.x0, duration=pf.duration, settle_time=pf.settle_time,
+                      stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance)
+    assert r.success, r.status_counts
+    assert r.path_error_max < 0.002  # IPOPT: 0.00079
+    assert max(c.backend.ipm_iterations_used) > FIRST_BLOCK

@@ -134,7 +134,7 @@ class SolverOptions:
     qp_solver: str | None = None
     rti_iterations: int = 1
     rti_tolerance: float = 1e-3
-    ipm_iterations: int = 25
+    ipm_iterations: int = 50
     raw: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

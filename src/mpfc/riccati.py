@@ -48,6 +48,7 @@ WARM_PUSH = 1e-3  # a warm-started slack or multiplier is at least this
 MU_FLOOR = 1e-9  # the centering target never goes below this (see below)
 QP_MU_STOP = 2e-9  # the interior point stops when the mean complementarity is below this
 QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is left
+FIRST_BLOCK = 12  # interior-point iterations called one by one; the rest run as one block
 # Why a floor: at an active bound the barrier weight lam/s grows like lam^2/mu; in the Riccati
 # recursion P = Q + A'PA - S'R^-1 S it cancels against itself, with an error of about
 # eps * lam^2 / mu. At mu = 1e-13 (lam ~ 300 on the robot's theta bound) that error is O(100)
@@ -130,7 +131,7 @@ def check_supported(tr: Transcription) -> None:
         )
 
 
-def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiSQP:
+def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiSQP:
     """The Gauss-Newton SQP iteration of ``tr`` with ``ipm_iterations`` interior-point iterations."""
     check_supported(tr)
     ocp, N = tr.ocp, tr.horizon
@@ -411,13 +412,34 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 25) -> RiccatiS
     L = ca.if_else(use_w > 0.5, Lw, L_cold)
     Y = Ys
     rho_k = ca.MX(1.0)
-    mu = ca.sum1(ca.sum2(S * L)) / nmask
-    ipm_count = ca.MX(0)
-    for _ in range(ipm_iterations):
-        running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
-        ipm_count = ipm_count + running
-        Y, S, L, rho_k = ipm_maybe(running, Y, S, L, rho_k, Hall, hall, Call, gv, Avs, Bvs, bdyn, e0)
+    # A skipped iteration still copies its arguments (~1 us): the first FIRST_BLOCK iterations
+    # are called one by one, the rest as one block that is entered only while the QP is unsolved.
+    data_args = [Hall, hall, Call, gv, Avs, Bvs, bdyn, e0]
+
+    def iterations(count: int, Y: ca.MX, S: ca.MX, L: ca.MX, rho_k: ca.MX, args: list[ca.MX]
+                   ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
+        n_run = ca.MX(0)
+        for _ in range(count):
+            mu = ca.sum1(ca.sum2(S * L)) / nmask
+            running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
+            n_run = n_run + running
+            Y, S, L, rho_k = ipm_maybe(running, Y, S, L, rho_k, *args)
+        return Y, S, L, rho_k, n_run
+
+    first_block = min(ipm_iterations, FIRST_BLOCK)
+    Y, S, L, rho_k, ipm_count = iterations(first_block, Y, S, L, rho_k, data_args)
+    if ipm_iterations > first_block:
+        bY, bS, bL, brho = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L), ("rho", rho_k)))
+        bargs = [ca.MX.sym(f"d{i}", v.sparsity()) for i, v in enumerate(data_args)]
+        rest = ca.Function("rc_ipm_rest", [bY, bS, bL, brho, *bargs],
+                           list(iterations(ipm_iterations - first_block, bY, bS, bL, brho, bargs)))
+        keep = ca.Function("rc_ipm_rest_skip", [bY, bS, bL, brho, *bargs], [bY, bS, bL, brho, ca.MX(0)])
+        rest_maybe = ca.Function.conditional("rc_ipm_rest_maybe", [keep], rest)
         mu = ca.sum1(ca.sum2(S * L)) / nmask
+        running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
+        Y, S, L, rho_k, n_rest = rest_maybe(running, Y, S, L, rho_k, *data_args)
+        ipm_count = ipm_count + n_rest
+    mu = ca.sum1(ca.sum2(S * L)) / nmask
     # multipliers in CasADi's convention: lam_x > 0 at an upper bound, lam_g = costates
     lam_y = L[:ny, :] - L[ny:2 * ny, :]
     lam_c = L[2 * ny:2 * ny + ncp, :] - L[2 * ny + ncp:, :]
