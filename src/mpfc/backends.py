@@ -324,19 +324,19 @@ class SqpBackend(Backend):
 class RiccatiBackend(Backend):
     """Gauss-Newton SQP; each QP by a Riccati interior point; one compiled call per iteration.
 
-    See :mod:`mpfc.riccati`. Iterates full SQP steps until the step's largest entry is at
-    most ``tol`` in constraint violation and ``tol_du`` in the Lagrangian's gradient (the
-    criterion of CasADi's sqpmethod), at most ``max_iter`` times.
+    See :mod:`mpfc.riccati`. Iterates SQP steps, with a backtracking line search on the l1
+    merit function, until the constraint violation is at most ``tol`` and the Lagrangian's
+    gradient at most ``tol_du`` (the criterion of CasADi's sqpmethod), at most ``max_iter``
+    times. Each QP's interior point starts from the previous QP's.
     """
 
     name = "riccati"
     QP_MU_TOL = 1e-6  # the QP counts as solved when its mean complementarity is below this
-
-    ARMIJO = 1e-4  # sufficient decrease of the l1 merit function
     WARM = 1.0  # later SQP iterations: 0 cold interior point, 1 from the previous iteration's
-    BACKTRACK = 0.5
+    ARMIJO = 1e-4  # sufficient decrease of the l1 merit function
+    BACKTRACK = 0.5  # step-size factor per backtracking step
     MAX_BACKTRACK = 6
-    MEMORY = 4
+    MEMORY = 4  # the non-monotone test compares with the largest of the last MEMORY merits
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         from .riccati import build_sqp_iteration
