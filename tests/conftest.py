@@ -26,3 +26,13 @@ def line_path() -> mpfc.Path:
 def robot_path() -> mpfc.Path:
     """The benchmark path of the paper's robot example on [-6, 0]."""
     return mpfc.robot.robot_path()
+
+
+@pytest.fixture
+def user_cost_problem(unicycle_model, line_path) -> mpfc.PathFollowingProblem:
+    """The unicycle on the line with a user stage cost (not least squares: no Gauss-Newton)."""
+    return mpfc.PathFollowingProblem(
+        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
+        stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
+    )

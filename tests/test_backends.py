@@ -51,12 +51,8 @@ def test_layouts():
         mpfc.SolverOptions(backend="sqp", qp_solver="no_such_qp")
 
 
-def test_gauss_newton_needs_a_least_squares_cost(unicycle_model, line_path):
-    problem = mpfc.PathFollowingProblem(
-        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
-        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
-        stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
-    )
+def test_gauss_newton_needs_a_least_squares_cost(user_cost_problem):
+    problem = user_cost_problem
     with pytest.raises(mpfc.ConfigurationError, match="hessian"):
         mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp"))
     exact = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp", hessian="exact"))

@@ -123,14 +123,11 @@ def test_riccati_backend_matches_ipopt_on_a_step():
     np.testing.assert_allclose(plans["riccati"].theta_pred, plans["ipopt"].theta_pred, atol=1e-5)
 
 
-def test_riccati_needs_a_least_squares_cost(unicycle_model, line_path):
-    problem = mpfc.PathFollowingProblem(
-        model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
-        Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
-        stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
-    )
+def test_riccati_needs_a_least_squares_cost(user_cost_problem):
     with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
-        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="riccati"))
+        mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="riccati"))
+    with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
+        mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="rti", qp_solver="riccati"))
 
 
 def test_riccati_rejects_terminal_equalities(unicycle_model, line_path):
