@@ -10,7 +10,8 @@
              iteration (see :mod:`mpfc.riccati`); the fastest converged back-end.
 ``rti``      real-time iteration: one Gauss-Newton SQP iteration per sampling instant, split into
              a preparation phase (linearization at the shifted plan, before the measurement)
-             and a feedback phase (one HPIPM QP with the measured state).
+             and a feedback phase (the QP with the measured state: the Riccati interior point,
+             or the active-set predictor with HPIPM).
 ===========  ==================================================================================
 
 Every back-end's first step is solved by IPOPT from a cold start (a converged first problem
@@ -258,10 +259,11 @@ def _qp_plugin(options: SolverOptions) -> str:
 def _qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
     """Options of the QP plugin of ``sqp`` and ``rti`` (HPIPM gets the OCP structure)."""
     qp_opts: dict[str, Any] = {"error_on_fail": False}
-    if _qp_plugin(options) == "hpipm":
+    plugin = _qp_plugin(options)
+    if plugin == "hpipm":
         qp_opts.update(_hpipm_structure(tr))
         qp_opts["hpipm"] = {"iter_max": 100, "mode": "speed", "warm_start": 0}
-    elif _qp_plugin(options) == "qrqp":
+    elif plugin == "qrqp":
         qp_opts.update({"print_iter": False, "print_header": False, "print_info": False})
     return qp_opts
 
@@ -342,12 +344,9 @@ class RiccatiBackend(Backend):
         from .riccati import build_sqp_iteration
 
         super().__init__(tr, options)
-        t0 = time.perf_counter()
         it = build_sqp_iteration(tr, options.ipm_iterations)
-        builds = [_compiled_function(fn, options) for fn in (it.first, it.iterate, it.merit)]
-        (self._first_lin, b1), (self._iterate, b2), (self._merit, b3) = builds
-        self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit and b3.cache_hit, b2.path,
-                               time.perf_counter() - t0, b2.note)
+        (self._first_lin, self._iterate, self._merit), self.build = _compiled_functions(
+            (it.first, it.iterate, it.merit), options)
         self._zero_m = ca.DM.zeros(it.first.size1_in(2))
         self._cold_ipm = ca.DM.zeros(it.iterate.size1_in(3))
         self._last_ipm: ca.DM | None = None
@@ -671,14 +670,13 @@ class RiccatiRtiBackend(Backend):
     name = "rti"
     QP_MU_TOL = RiccatiBackend.QP_MU_TOL
     WARM_NEXT_STEP = 2.0  # 0: cold interior point; 2: from the previous step's, shifted
+
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         from .riccati import build_sqp_iteration
 
         super().__init__(tr, options)
-        t0 = time.perf_counter()
         it = build_sqp_iteration(tr, options.ipm_iterations)
-        (self._lin, b1), (self._feedback, b2) = (_compiled_function(fn, options) for fn in (it.first, it.feedback))
-        self.build = BuildInfo(b1.compiled, b1.cache_hit and b2.cache_hit, b2.path, time.perf_counter() - t0, b2.note)
+        (self._lin, self._feedback), self.build = _compiled_functions((it.first, it.feedback), options)
         self._zero_m = ca.DM.zeros(it.first.size1_in(2))
         self._ipm = ca.DM.zeros(it.feedback.size1_in(3))
         self._warm = 0.0
@@ -741,6 +739,16 @@ def _compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Func
     from .codegen import build_function
 
     return build_function(fn, compiled=options.compiled, cache_dir=options.cache_dir)
+
+
+def _compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) -> tuple[list[ca.Function], BuildInfo]:
+    """Several functions built like :func:`_compiled_function`, with one BuildInfo for them all
+    (a cache hit only if every one was; the path and note of the last)."""
+    t0 = time.perf_counter()
+    built = [_compiled_function(fn, options) for fn in fns]
+    last = built[-1][1]
+    info = BuildInfo(last.compiled, all(b.cache_hit for _, b in built), last.path, time.perf_counter() - t0, last.note)
+    return [f for f, _ in built], info
 
 
 _CLASSES: dict[str, type[Backend]] = {

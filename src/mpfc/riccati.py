@@ -85,8 +85,7 @@ class RiccatiSQP:
     iterate: ca.Function
     merit: ca.Function
     feedback: ca.Function
-    ipm_iterations: int
-    parts: dict[str, ca.Function]
+    parts: dict[str, ca.Function]  # building blocks, for inspection (e.g. "ipm_iteration")
 
 
 def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
@@ -281,15 +280,12 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
 
     def stationarity(D: list[ca.MX], lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
-        _, h_, C_, _, A_, B_, _ = D[:7]
-        gz, gw = h_[:nz, :], h_[nz:, :]
-        ct = ca.MX.zeros(ny, N + 1)
-        if ncp:
-            ct = stat_c(C_, lam_c)
+        H_, h_, C_, _, A_, B_, _ = D[:7]
+        g0 = grad_stage(H_, h_, C_, ca.MX.zeros(ny, N + 1), lam_y, lam_c)  # at the point itself: y = 0
         dyn_z = ca.horzcat(adj_a(A_, costate), ca.MX.zeros(nz, 1)) - ca.horzcat(ca.MX.zeros(nz, 1), costate)
         dyn_w = ca.horzcat(adj_b(B_, costate), ca.MX.zeros(nw, 1))
-        rz = gz + dyn_z + lam_y[:nz, :] + ct[:nz, :]
-        rw = gw + dyn_w + lam_y[nz:, :] + ct[nz:, :]
+        rz = g0[:nz, :] + dyn_z
+        rw = g0[nz:, :] + dyn_w
         return ca.fmax(ca.mmax(ca.fabs(rz[:, 1:])), ca.mmax(ca.fabs(rw[:, :N])))
 
     # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
@@ -302,12 +298,10 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     pig, gzg, Ag = ca.SX.sym("pi", nz), ca.SX.sym("gz", nz), ca.SX.sym("A", nz * nz)
     adjoint_sweep = ca.Function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)]
                                 ).mapaccum("rc_adjoint_sweep", max(N - 1, 1), 1)
-    # A_k' pi, B_k' pi and C_k' lam_c per stage
+    # A_k' pi and B_k' pi per stage
     Aa, Ba, pa = ca.SX.sym("A", nz * nz), ca.SX.sym("B", nz * nw), ca.SX.sym("pi", nz)
     adj_a = ca.Function("rc_adj_a", [Aa, pa], [ca.mtimes(ca.reshape(Aa, nz, nz).T, pa)]).map(N)
     adj_b = ca.Function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)]).map(N)
-    Ca, la = ca.SX.sym("C", ncp * ny), ca.SX.sym("lam", ncp)
-    stat_c = ca.Function("rc_stat_c", [Ca, la], [ca.mtimes(ca.reshape(Ca, ncp, ny).T, la)]).map(N + 1)
 
     # one interior-point iteration as a single SX function (straight-line code over the stages,
     # or calls of the stage functions for long horizons); the MX functions below call it up
@@ -484,6 +478,4 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
         [Xn, LX, LG, ca.vertcat(mu, ca.mmax(ca.fabs(Y)), rho_k, ipm_count), ca.vertcat(ca.vec(S), ca.vec(L))],
         ["x", "p", "data", "ipm_start", "warm"], ["x_next", "lam_x", "lam_g", "info", "ipm_state"],
     )
-    return RiccatiSQP(first, iterate, merit, feedback, ipm_iterations, {"lin": lin_all, "lin_n": lin_n, "ipm_iteration": ipm_iter,
-                                                  "factor": factor, "vector": vector, "forward": forward,
-                                                  "modify": modify, "recover": recover, "stage_lin": lin})
+    return RiccatiSQP(first, iterate, merit, feedback, {"ipm_iteration": ipm_iter})
