@@ -139,7 +139,9 @@ def test_riccati_rejects_terminal_equalities(unicycle_model, line_path):
         mpfc.Controller(problem, options=mpfc.SolverOptions(backend="riccati"))
 
 
-def test_ipm_iterations_is_validated():
+def test_ipm_iterations_is_validated(robot_tr):
+    with pytest.raises(mpfc.ConfigurationError, match="ipm_iterations"):
+        build_sqp_iteration(robot_tr, 0)
     with pytest.raises(mpfc.ConfigurationError, match="ipm_iterations"):
         mpfc.SolverOptions(backend="riccati", ipm_iterations=0)
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from . import _validate as val
 from .errors import ConfigurationError
 from .transcription import Transcription
 
@@ -132,6 +133,7 @@ def check_supported(tr: Transcription) -> None:
 
 def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiSQP:
     """The Gauss-Newton SQP iteration of ``tr`` with ``ipm_iterations`` interior-point iterations."""
+    ipm_iterations = val.integer("ipm_iterations", ipm_iterations)
     check_supported(tr)
     ocp, N = tr.ocp, tr.horizon
     nz, nw, nq = ocp.nz, ocp.nw, ocp.nq
