@@ -113,6 +113,8 @@ def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
     again = mpfc.Controller(robot_problem(horizon=6), options=opts).build
     changed = mpfc.Controller(robot_problem(horizon=7), options=opts).build
     assert first.compiled and not first.cache_hit
+    assert first.code_bytes > 0 and first.compile_seconds > 0 and len(first.functions) == 2
+    assert again.code_bytes == 0 and again.compile_seconds == 0
     assert again.cache_hit and again.path == first.path
     assert not changed.cache_hit and changed.path != first.path
     assert again.seconds < first.seconds

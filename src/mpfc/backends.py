@@ -746,9 +746,7 @@ def _compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) ->
     (a cache hit only if every one was; the path and note of the last)."""
     t0 = time.perf_counter()
     built = [_compiled_function(fn, options) for fn in fns]
-    last = built[-1][1]
-    info = BuildInfo(last.compiled, all(b.cache_hit for _, b in built), last.path, time.perf_counter() - t0, last.note)
-    return [f for f, _ in built], info
+    return [f for f, _ in built], BuildInfo.combine([b for _, b in built], time.perf_counter() - t0)
 
 
 _CLASSES: dict[str, type[Backend]] = {

@@ -6,6 +6,12 @@ the binary embedded (``jit_serialize="embed"``). The file is keyed by a hash of 
 solver and its options, the CasADi version and the compiler flags, so a second construction
 of the same problem loads in a fraction of a second and a changed problem is rebuilt.
 Without a C compiler, the solver is built interpreted and an :class:`~mpfc.MPFCWarning` says so.
+
+Every build says what it did: :class:`BuildInfo` records whether the cache was hit, the
+seconds spent generating and compiling C, the size of the generated code and the functions
+compiled; a build that takes more than a second prints a progress line on stderr (set
+``MPFC_BUILD_PROGRESS=0`` to silence it); :func:`build_count` counts the C compilations of
+the process (tests use it to check that a parameter sweep compiles once).
 """
 
 from __future__ import annotations
@@ -15,7 +21,10 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
+import threading
+import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path as FilePath
@@ -25,7 +34,7 @@ import casadi as ca
 
 from .errors import warn
 
-__all__ = ["BuildInfo", "build_nlpsol", "build_function", "default_cache_dir", "compiler_available"]
+__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_count", "default_cache_dir", "compiler_available"]
 
 FLAGS = ("-O3", "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
@@ -78,6 +87,12 @@ class BuildInfo:
     note
         Why a compiled solver was not cached, if it was not (e.g. a plugin that CasADi
         cannot deserialize, such as HPIPM inside sqpmethod in CasADi 3.8.2).
+    compile_seconds
+        Wall time spent generating and compiling C code (s); 0 on a cache hit.
+    code_bytes
+        Size of the generated C source (bytes); 0 on a cache hit or when interpreted.
+    functions
+        Names of the functions (or solvers) this build generated C code for.
     """
 
     compiled: bool
@@ -85,6 +100,82 @@ class BuildInfo:
     path: FilePath | None
     seconds: float
     note: str = ""
+    compile_seconds: float = 0.0
+    code_bytes: int = 0
+    functions: tuple[str, ...] = ()
+
+    def summary(self) -> str:
+        """One line: interpreted, cache hit, or what was compiled, how much C and how long."""
+        if not self.compiled:
+            return f"interpreted ({self.seconds:.2f} s)"
+        if self.cache_hit:
+            return f"cache hit ({self.seconds:.2f} s)"
+        what = ", ".join(self.functions) or "code"
+        return (f"compiled {what}: {self.code_bytes / 1e3:.0f} kB of C in {self.compile_seconds:.1f} s "
+                f"({self.seconds:.1f} s in all)")
+
+    @classmethod
+    def combine(cls, infos: list[BuildInfo], seconds: float) -> BuildInfo:
+        """One record for several builds: a cache hit only if every one was; sizes and times add up."""
+        if not infos:
+            return cls(False, False, None, seconds)
+        last = infos[-1]
+        return cls(
+            compiled=all(b.compiled for b in infos),
+            cache_hit=all(b.cache_hit for b in infos),
+            path=last.path,
+            seconds=seconds,
+            note="; ".join(dict.fromkeys(b.note for b in infos if b.note)),
+            compile_seconds=sum(b.compile_seconds for b in infos),
+            code_bytes=sum(b.code_bytes for b in infos),
+            functions=tuple(f for b in infos for f in b.functions),
+        )
+
+
+_BUILDS = 0
+_BUILDS_LOCK = threading.Lock()
+
+
+def build_count() -> int:
+    """How many times this process has generated and compiled C code (cache misses)."""
+    return _BUILDS
+
+
+def _count_build() -> None:
+    global _BUILDS
+    with _BUILDS_LOCK:
+        _BUILDS += 1
+
+
+PROGRESS_AFTER = 1.0
+"""Seconds after which a running build prints its progress line."""
+
+
+@contextlib.contextmanager
+def _progress(label: str) -> Iterator[dict[str, Any]]:
+    """Print ``mpfc: compiling LABEL ...`` on stderr if the build runs longer than a second,
+    and then its duration; the caller may put ``size`` (bytes of C) into the yielded dict."""
+    state: dict[str, Any] = {"shown": False, "size": 0}
+    quiet = os.environ.get("MPFC_BUILD_PROGRESS", "1") == "0"
+
+    def show() -> None:
+        state["shown"] = True
+        sys.stderr.write(f"mpfc: compiling {label} ...\n")
+        sys.stderr.flush()
+
+    timer = threading.Timer(PROGRESS_AFTER, show)
+    timer.daemon = True
+    t0 = time.perf_counter()
+    if not quiet:
+        timer.start()
+    try:
+        yield state
+    finally:
+        timer.cancel()
+        if state["shown"]:
+            size = f", {state['size'] / 1e3:.0f} kB of C" if state["size"] else ""
+            sys.stderr.write(f"mpfc: compiled {label} in {time.perf_counter() - t0:.1f} s{size}\n")
+            sys.stderr.flush()
 
 
 @contextlib.contextmanager
@@ -121,8 +212,6 @@ def build_nlpsol(
     cache_dir: str | os.PathLike[str] | None = None,
 ) -> tuple[ca.Function, BuildInfo]:
     """``casadi.nlpsol(name, plugin, nlp, opts)``, compiled and cached when ``compiled``."""
-    import time
-
     t0 = time.perf_counter()
     options = dict(opts)
     if compiled and compiler_available() is None:
@@ -159,10 +248,16 @@ def build_nlpsol(
             },
         }
     )
-    with _in_directory(work):
+    t1 = time.perf_counter()
+    with _progress(f"{name} ({plugin}, {nlp['x'].numel()} variables)") as prog, _in_directory(work):
         solver = ca.nlpsol(name, plugin, nlp, options)
+        # CasADi keeps its generated source until the solver is destroyed: measure it now
+        size = sum(f.stat().st_size for f in work.glob(f"mpfc_{key}*.c"))
+        prog["size"] = size
+    _count_build()
+    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,)}
     if marker.exists():
-        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text())
+        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text(), **made)
     fd, tmp = tempfile.mkstemp(dir=cache, suffix=".tmp")
     os.close(fd)
     solver.save(tmp)
@@ -173,9 +268,9 @@ def build_nlpsol(
         os.unlink(tmp)
         note = f"not cached: {str(exc).strip().splitlines()[-1][:200]}"
         marker.write_text(note)
-        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note)
+        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note, **made)
     os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
-    return solver, BuildInfo(True, False, path, time.perf_counter() - t0)
+    return solver, BuildInfo(True, False, path, time.perf_counter() - t0, **made)
 
 
 def build_function(
@@ -183,7 +278,6 @@ def build_function(
 ) -> tuple[ca.Function, BuildInfo]:
     """``fn`` itself, or its generated C compiled to a shared library (cached by a hash of ``fn``)."""
     import subprocess
-    import time
 
     t0 = time.perf_counter()
     cc = compiler_available() if compiled else None
@@ -205,16 +299,22 @@ def build_function(
     work = cache / "work"
     work.mkdir(exist_ok=True)
     src = f"{fn.name()}_{key}.c"
-    with _in_directory(work):
-        fn.generate(src)
-    fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
-    os.close(fd)
-    cmd = [cc, *FLAGS, "-shared", str(work / src), "-o", tmp, "-lm"]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    t1 = time.perf_counter()
+    with _progress(fn.name()) as prog:
+        with _in_directory(work):
+            fn.generate(src)
+        size = (work / src).stat().st_size
+        prog["size"] = size
+        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
+        os.close(fd)
+        cmd = [cc, *FLAGS, "-shared", str(work / src), "-o", tmp, "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     (work / src).unlink(missing_ok=True)
+    _count_build()
+    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (fn.name(),)}
     if done.returncode != 0:
         os.unlink(tmp)
         warn(f"compiling {fn.name()} failed ({done.stderr.strip()[:300]}): using interpreted evaluation")
         return fn, BuildInfo(False, False, None, time.perf_counter() - t0)
     os.replace(tmp, lib)
-    return ca.external(fn.name(), str(lib)), BuildInfo(True, False, lib, time.perf_counter() - t0)
+    return ca.external(fn.name(), str(lib)), BuildInfo(True, False, lib, time.perf_counter() - t0, **made)

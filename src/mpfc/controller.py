@@ -274,7 +274,8 @@ class Controller:
 
     @property
     def build(self) -> BuildInfo:
-        """How the back-end's solver was built (compiled, cache hit, seconds)."""
+        """How the back-end's solver was built: compiled or not, cache hit, construction and
+        compile seconds, size of the generated C code (see :class:`~mpfc.codegen.BuildInfo`)."""
         return self.backend.build
 
     def reset(self) -> None:

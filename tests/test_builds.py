@@ -1,0 +1,75 @@
+"""Build feedback (issue 13): what is compiled, how long, how big, how often."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+import mpfc
+from mpfc import codegen
+from mpfc.robot import ROBOT_X0, robot_problem
+
+
+def _small_function(scale: float) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("mpfc_test_small", [x], [scale * ca.sin(x) + ca.sumsqr(x)])
+
+
+def _small_nlp() -> dict:
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 2)
+    return {"x": x, "p": p, "f": ca.sumsqr(x - p), "g": x[0] + x[1]}
+
+
+def test_build_reports_what_it_compiled_and_counts_it(tmp_path, monkeypatch, capfd):
+    monkeypatch.setattr(codegen, "PROGRESS_AFTER", 0.0)  # every build shows its progress line
+    monkeypatch.delenv("MPFC_BUILD_PROGRESS", raising=False)
+    before = codegen.build_count()
+    fn, cold = codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path)
+    err = capfd.readouterr().err
+    assert cold.compiled and not cold.cache_hit and cold.functions == ("mpfc_test_small",)
+    assert codegen.build_count() == before + 1
+    assert cold.code_bytes > 1000  # measured: about 4 kB of C
+    assert 0 < cold.compile_seconds <= cold.seconds
+    assert "mpfc: compiling mpfc_test_small" in err and "kB of C" in err
+    assert "kB of C" in cold.summary()
+    np.testing.assert_allclose(np.asarray(fn([0.1, 0.2, 0.3])).ravel(),
+                               2 * np.sin([0.1, 0.2, 0.3]) + 0.14, atol=1e-12)
+    _, warm = codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path)
+    assert warm.cache_hit and codegen.build_count() == before + 1
+    assert warm.code_bytes == 0 and warm.compile_seconds == 0.0
+    assert warm.summary().startswith("cache hit")
+    assert "compiling" not in capfd.readouterr().err
+    _, other = codegen.build_function(_small_function(3.0), compiled=True, cache_dir=tmp_path)
+    assert not other.cache_hit and codegen.build_count() == before + 2
+
+
+def test_nlpsol_build_reports_its_code(tmp_path, monkeypatch, capfd):
+    monkeypatch.setattr(codegen, "PROGRESS_AFTER", 0.0)
+    monkeypatch.setenv("MPFC_BUILD_PROGRESS", "0")  # silenced
+    before = codegen.build_count()
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    solver, build = codegen.build_nlpsol("mpfc_test_nlp", "ipopt", _small_nlp(), opts, compiled=True,
+                                         cache_dir=tmp_path)
+    assert build.compiled and not build.cache_hit and build.functions == ("mpfc_test_nlp",)
+    assert build.code_bytes > 1000 and codegen.build_count() == before + 1
+    assert "mpfc:" not in capfd.readouterr().err
+    np.testing.assert_allclose(np.asarray(solver(x0=0, p=[1, 2], lbg=-1, ubg=1)["x"]).ravel(), [0, 1], atol=1e-7)
+    _, again = codegen.build_nlpsol("mpfc_test_nlp", "ipopt", _small_nlp(), opts, compiled=True, cache_dir=tmp_path)
+    assert again.cache_hit and codegen.build_count() == before + 1
+
+
+def test_combined_builds_add_up():
+    a = codegen.BuildInfo(True, False, None, 2.0, compile_seconds=1.5, code_bytes=100, functions=("a",))
+    b = codegen.BuildInfo(True, True, None, 0.1)
+    both = codegen.BuildInfo.combine([a, b], 2.2)
+    assert both.compiled and not both.cache_hit
+    assert both.functions == ("a",) and both.code_bytes == 100 and both.compile_seconds == 1.5
+    assert codegen.BuildInfo.combine([b, b], 0.2).cache_hit
+    assert not codegen.BuildInfo.combine([], 0.0).compiled
+
+
+def test_interpreted_controller_says_so():
+    c = mpfc.Controller(robot_problem(horizon=3), options=mpfc.SolverOptions(backend="rti"))
+    assert not c.build.compiled and c.build.summary().startswith("interpreted")
+    assert c.build.code_bytes == 0
+    assert c.step(ROBOT_X0).success
