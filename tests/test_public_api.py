@@ -15,7 +15,7 @@ MODULES = [
     "mpfc", "mpfc.model", "mpfc.paths", "mpfc.splines", "mpfc.segments", "mpfc.timing", "mpfc.problem",
     "mpfc.transcription", "mpfc.backends", "mpfc.codegen", "mpfc.controller", "mpfc.projection",
     "mpfc.simulate", "mpfc.result", "mpfc.plot", "mpfc.stability", "mpfc.config", "mpfc.expr", "mpfc.bench",
-    "mpfc.robot", "mpfc.models", "mpfc.errors",
+    "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy",
 ]
 
 

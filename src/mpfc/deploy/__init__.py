@@ -1,0 +1,12 @@
+"""Deploy: the controller exported as a standalone C99 package, and loaded back for tests.
+
+:func:`export` (also ``Controller.export`` and ``mpfc export``) writes the package;
+:func:`load` builds it and returns a :class:`~mpfc.deploy.CController`, a controller whose
+steps run in the exported C (through ctypes), so that :func:`mpfc.simulate` drives it exactly
+like the Python one (software in the loop).
+"""
+
+from ._export import ExportedPackage, check_exportable, export
+from ._sil import CController, build, load
+
+__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "build", "load"]

@@ -1,0 +1,316 @@
+"""Write a controller as a self-contained C99 package (see :func:`mpfc.deploy.export`)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import CASADI_VERSION
+from ..errors import ConfigurationError
+
+__all__ = ["ExportedPackage", "export", "check_exportable", "fingerprint"]
+
+C_SOURCES = FilePath(__file__).resolve().parent / "c"
+RUNTIME_FILES = ("mpfc.h", "mpfc.c", "main.c", "Makefile")
+BACKENDS = ("rti", "riccati")
+
+
+@dataclass(frozen=True)
+class ExportedPackage:
+    """What :func:`export` wrote.
+
+    Attributes
+    ----------
+    directory
+        The package directory.
+    backend
+        ``"rti"`` or ``"riccati"``.
+    functions
+        The generated functions: role -> C symbol.
+    sizes
+        The array sizes of the controller (``nv`` decision variables, ``ndata``, ...).
+    """
+
+    directory: FilePath
+    backend: str
+    functions: dict[str, str]
+    sizes: dict[str, int]
+
+
+def check_exportable(controller: Any) -> None:
+    """Raise :class:`~mpfc.ConfigurationError` naming why ``controller`` cannot be exported.
+
+    Exportable: path following with back-end ``rti`` on the Riccati QP or ``riccati`` (both
+    CasADi functions generated as C, with mpfc's own C runtime around them).
+    """
+    from ..backends import RtiBackend
+    from ..problem import PathFollowingProblem
+
+    if not isinstance(controller.problem, PathFollowingProblem):
+        raise ConfigurationError(
+            f"problem: export takes a PathFollowingProblem, got {type(controller.problem).__name__} "
+            "(a tracking problem's reference theta_ref(t) is evaluated in Python)"
+        )
+    backend = controller.options.backend
+    reasons = {
+        "ipopt": "IPOPT is a C++ library with MUMPS and its own memory management, not generated code",
+        "fatrop": "FATROP is a C++ library called through CasADi's plugin, not generated code",
+        "sqp": "CasADi's sqpmethod calls HPIPM through a plugin that CasADi cannot generate as C",
+    }
+    if backend in reasons:
+        raise ConfigurationError(
+            f"backend: {backend!r} cannot be exported: {reasons[backend]}; export takes 'rti' (on the "
+            "Riccati QP) or 'riccati'"
+        )
+    if backend == "rti" and isinstance(controller.backend, RtiBackend):
+        raise ConfigurationError(
+            "backend: 'rti' with the active-set QP (HPIPM, or qp_solver="
+            f"{controller.options.qp_solver!r}) cannot be exported: HPIPM is called through a CasADi plugin, "
+            "not generated code; use the Riccati QP (qp_solver=None or 'riccati', a least-squares cost, "
+            "no terminal equalities)"
+        )
+    if backend not in BACKENDS:  # pragma: no cover - the registry has no other back-ends
+        raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
+
+
+def fingerprint(controller: Any) -> str:
+    """A hash of the controller's NLP, options and projection: ties a package to its problem."""
+    tr = controller.transcription
+    fn = ca.Function("mpfc_nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]])
+    h = hashlib.sha256()
+    h.update(fn.serialize().encode())
+    h.update(np.asarray(tr.lbx).tobytes() + np.asarray(tr.ubx).tobytes())
+    h.update(np.asarray(tr.lbg).tobytes() + np.asarray(tr.ubg).tobytes())
+    opts = controller.options
+    h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
+                   opts.rti_iterations, opts.rti_tolerance, opts.ipm_iterations)).encode())
+    h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
+    h.update(CASADI_VERSION.encode())
+    return h.hexdigest()[:20]
+
+
+def _renamed(fn: ca.Function, name: str) -> ca.Function:
+    """``fn`` under a new name (its C symbol), evaluating the same operations."""
+    args: list[Any] = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
+    return ca.Function(name, args, fn.call(args), fn.name_in(), fn.name_out())
+
+
+def _plant(controller: Any, substeps: int = 10) -> ca.Function:
+    """RK4 of the nominal model over one sampling interval (the example's plant)."""
+    model = controller.problem.model
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    h = controller.problem.dt / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = model.f(xk, u)
+        k2 = model.f(xk + h / 2 * k1, u)
+        k3 = model.f(xk + h / 2 * k2, u)
+        k4 = model.f(xk + h * k3, u)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("mpfc_gen_plant", [x, u], [xk], ["x", "u"], ["x_next"])
+
+
+def _c_double(v: float) -> str:
+    v = float(v)
+    if np.isnan(v):
+        return "NAN"
+    if np.isinf(v):
+        return "HUGE_VAL" if v > 0 else "(-HUGE_VAL)"
+    return v.hex()
+
+
+def _array(ctype: str, name: str, values: Any) -> str:
+    vals = np.asarray(values).ravel()
+    if vals.size == 0:
+        vals = np.zeros(1)
+    if ctype == "double":
+        items = [_c_double(v) for v in vals]
+    else:
+        items = [str(int(v)) for v in vals]
+    lines = []
+    for i in range(0, len(items), 6):
+        lines.append("    " + ", ".join(items[i:i + 6]) + ",")
+    return f"const {ctype} {name}[{len(items)}] = {{\n" + "\n".join(lines) + "\n};\n"
+
+
+def _generate(fn: ca.Function, directory: FilePath, what: str) -> None:
+    """Generate ``fn`` as ``directory/<name>.c``; refuse what CasADi cannot generate."""
+    import re
+
+    name = f"{fn.name()}.c"
+    fn.generate(name, {"with_header": False})
+    text = FilePath(name).read_text()
+    missing = re.search(r"/\* (\w+):[^\n]*\*/\n[^\n]*\{\n\s*#error Code generation not supported for (\w+)", text)
+    if missing:
+        FilePath(name).unlink()
+        raise ConfigurationError(
+            f"{what}: it calls {missing.group(1)!r}, a {missing.group(2)} that CasADi cannot generate as C "
+            "(a Python callback, or a plugin): write it with CasADi expressions to export it"
+        )
+    shutil.move(name, directory / name)
+
+
+def export(controller: Any, out: str | FilePath, *, x0: Any = None, steps: int = 150,
+           source: str | FilePath | None = None) -> ExportedPackage:
+    """Write ``controller`` as a C99 package into directory ``out`` (created; files replaced).
+
+    The package: ``generated/*.c`` (the problem's functions, generated by CasADi),
+    ``mpfc.h`` (the API), ``mpfc.c`` (the runtime), ``mpfc_config.h`` / ``mpfc_data.c`` (this
+    problem's sizes, options and tables), ``main.c`` (an example closing the loop on the
+    nominal model), a ``Makefile`` and ``manifest.json``. It needs libc and libm only.
+    Raises :class:`~mpfc.ConfigurationError` if the controller cannot be exported
+    (:func:`check_exportable`).
+
+    ``x0`` and ``steps`` are the example's initial state (default zeros) and number of steps;
+    ``source`` the problem file it came from (recorded so that :func:`mpfc.deploy.load` can
+    rebuild the Python side of the problem from it).
+    """
+    import os
+
+    from ..backends import RiccatiBackend, RiccatiRtiBackend
+    from ..riccati import build_sqp_iteration
+
+    check_exportable(controller)
+    opts = controller.options
+    backend = opts.backend
+    tr = controller.transcription
+    problem = controller.problem
+    model = problem.model
+    ocp = tr.ocp
+    directory = FilePath(out)
+    gen_dir = directory / "generated"
+    if gen_dir.exists():
+        shutil.rmtree(gen_dir)
+    gen_dir.mkdir(parents=True)
+    it = build_sqp_iteration(tr, opts.ipm_iterations)
+    funcs: dict[str, ca.Function] = {"first": it.first, "iterate": it.iterate, "merit": it.merit}
+    if backend == "rti":
+        funcs["feedback"] = it.feedback
+    funcs["project"] = _renamed(controller.projector._solve, "mpfc_gen_project")
+    funcs["shift"] = _renamed(tr.F_next, "mpfc_gen_shift")
+    has_output = model.output is not None
+    if has_output:
+        funcs["output"] = _renamed(model.h, "mpfc_gen_output")
+    funcs["plant"] = _plant(controller)
+    old = os.getcwd()
+    try:
+        os.chdir(gen_dir)
+        for role, fn in funcs.items():
+            _generate(fn, FilePath("."), f"the {role} function ({fn.name()})")
+    except ConfigurationError:
+        os.chdir(old)
+        shutil.rmtree(gen_dir)
+        raise
+    finally:
+        os.chdir(old)
+
+    sz = {k: max(int(getattr(f, k)()) for f in funcs.values()) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
+    nproj = controller.projector.dim
+    grid = controller.projector.grid
+    sizes = {
+        "nx": model.nx, "nu": model.nu, "nz": ocp.nz, "nw": ocp.nw, "nq": ocp.nq, "n": tr.horizon,
+        "nv": tr.n_variables, "np": tr.n_parameters, "ndata": int(it.first.size1_out(0)),
+        "nipm": int(it.iterate.size1_in(3)), "nm": int(it.first.size1_in(2)), "nlamg": tr.n_constraints,
+        "ny": model.ny, "nproj": nproj, "grid": grid,
+    }
+    if ocp.nq:
+        raise ConfigurationError("problem: per-interval parameters (tracking) cannot be exported")
+    w_mid = 0.5 * (np.where(np.isfinite(ocp.w_lb), ocp.w_lb, 0) + np.where(np.isfinite(ocp.w_ub), ocp.w_ub, 0))
+    lines = [
+        "/* Generated by mpfc export: this problem's sizes, options and tables. */",
+        "#ifndef MPFC_CONFIG_H", "#define MPFC_CONFIG_H", "",
+        "#define MPFC_BACKEND_RTI 1", "#define MPFC_BACKEND_RICCATI 2",
+        f"#define MPFC_BACKEND {'MPFC_BACKEND_RTI' if backend == 'rti' else 'MPFC_BACKEND_RICCATI'}",
+        f'#define MPFC_BACKEND_NAME "{backend}"',
+    ]
+    for k, v in sizes.items():
+        lines.append(f"#define MPFC_{k.upper()} {v}")
+    for k, v in sz.items():
+        lines.append(f"#define MPFC_{k.upper()} {max(v, 1)}")
+    consts = {
+        "THETA_START": problem.path.theta_start, "THETA_END": problem.path.theta_end,
+        "DT": problem.dt,
+        "TOL": opts.tol, "TOL_DU": opts.tol_du, "RTI_TOLERANCE": opts.rti_tolerance,
+        "MAX_TIME": -1.0 if opts.max_time is None else opts.max_time,
+        "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
+        "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": RiccatiBackend.WARM,
+        "WARM_NEXT_STEP": RiccatiRtiBackend.WARM_NEXT_STEP,
+    }
+    for k, v in consts.items():
+        lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")
+    ints = {
+        "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti_iterations,
+        "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
+        "PROJECTION_CARRY": int(controller.projection == "carry"), "HAS_OUTPUT": int(has_output),
+    }
+    ints["EXAMPLE_STEPS"] = steps
+    for k, v in ints.items():
+        lines.append(f"#define MPFC_{k} {int(v)}")
+    lines += ["", "#endif", ""]
+    (directory / "mpfc_config.h").write_text("\n".join(lines))
+
+    proto = ["/* Generated by mpfc export: the generated functions and the tables. */",
+             "#ifndef MPFC_GENERATED_H", "#define MPFC_GENERATED_H", ""]
+    names = {role: fn.name() for role, fn in funcs.items()}
+    for role, name in names.items():
+        proto.append(f"int {name}(const double **arg, double **res, long long int *iw, double *w, int mem);")
+        if not name.startswith("mpfc_gen_"):
+            proto.append(f"#define mpfc_gen_{role} {name}")
+    proto += [
+        "",
+        "extern const int mpfc_z_index[];", "extern const int mpfc_w_index[];",
+        "extern const int mpfc_proj_index[];",
+        "extern const double mpfc_lbx[];", "extern const double mpfc_ubx[];",
+        "extern const double mpfc_w_lb[];", "extern const double mpfc_w_ub[];",
+        "extern const double mpfc_u_lb[];", "extern const double mpfc_u_ub[];",
+        "extern const double mpfc_w_mid[];",
+        "extern const double mpfc_grid_theta[];", "extern const double mpfc_grid_points[];",
+        "extern const double mpfc_example_x0[];",
+        "", "#endif", "",
+    ]
+    (directory / "mpfc_generated.h").write_text("\n".join(proto))
+
+    proj = controller.projector
+    tables = [
+        "/* Generated by mpfc export: the tables of this problem (hexadecimal: exact). */",
+        "#include <math.h>", "#include <stddef.h>", "", '#include "mpfc.h"', '#include "mpfc_generated.h"', "",
+        _array("int", "mpfc_z_index", tr.z_index), _array("int", "mpfc_w_index", tr.w_index),
+        _array("int", "mpfc_proj_index", proj.indices),
+        _array("double", "mpfc_lbx", tr.lbx), _array("double", "mpfc_ubx", tr.ubx),
+        _array("double", "mpfc_w_lb", ocp.w_lb), _array("double", "mpfc_w_ub", ocp.w_ub),
+        _array("double", "mpfc_u_lb", model.u_lb), _array("double", "mpfc_u_ub", model.u_ub),
+        _array("double", "mpfc_w_mid", w_mid),
+        _array("double", "mpfc_grid_theta", proj._theta), _array("double", "mpfc_grid_points", proj._points),
+        _array("double", "mpfc_example_x0", np.zeros(model.nx) if x0 is None else np.asarray(x0, dtype=float)),
+        "size_t mpfc_table_bytes(void)", "{",
+        "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)}) +",
+        "           sizeof(double) * (size_t)(" + f"2 * {tr.n_variables} + 4 * {ocp.nw} + 2 * {model.nu} "
+        f"+ {grid} * {1 + nproj} + {model.nx});",
+        "}", "",
+    ]
+    (directory / "mpfc_data.c").write_text("\n".join(tables))
+    for name in RUNTIME_FILES:
+        shutil.copyfile(C_SOURCES / name, directory / name)
+    manifest = {
+        "mpfc_export": 1,
+        "backend": backend,
+        "fingerprint": fingerprint(controller),
+        "casadi": CASADI_VERSION,
+        "functions": names,
+        "sizes": sizes,
+        "work": sz,
+        "projection": controller.projection,
+        "projection_grid": grid,
+        "source": None if source is None else str(FilePath(source).resolve()),
+        "example_steps": int(steps),
+        "dt": problem.dt,
+    }
+    (directory / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return ExportedPackage(directory, backend, names, sizes)

@@ -1,0 +1,205 @@
+"""Software in the loop: build an exported package and drive it from Python through ctypes."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import subprocess
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from .. import _validate as val
+from ..codegen import BuildInfo, compiler_available
+from ..controller import Controller, ControlStep, SolverOptions, SolverStatus
+from ..errors import ConfigurationError, SolverError
+from ..problem import PathFollowingProblem
+from ..projection import Projector
+from ..transcription import MultipleShooting
+
+__all__ = ["CController", "build", "load"]
+
+_STATUS = list(SolverStatus)  # enum mpfc_status has SolverStatus's order
+MPFC_OK, MPFC_E_INPUT = 0, -1
+
+
+class _Info(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_int) for n in ("status", "fallback", "source", "cold", "iterations", "ipm_iterations")] + [
+        (n, ctypes.c_double) for n in ("theta", "v", "cost", "feedback_time", "prepare_time", "solve_time")
+    ]
+
+
+def build(directory: str | FilePath, *, gen_cflags: str | None = None, jobs: int = 2) -> FilePath:
+    """Run ``make shared`` in an exported package; returns the path of ``libmpfc.so``.
+
+    ``gen_cflags`` overrides the Makefile's ``GEN_CFLAGS`` (the generated code's optimization
+    flags). Raises :class:`~mpfc.ConfigurationError` when there is no C compiler or the build fails.
+    """
+    d = FilePath(directory)
+    if not (d / "manifest.json").exists():
+        raise ConfigurationError(f"directory: expected an exported mpfc package (with manifest.json), got {str(d)!r}")
+    cc = compiler_available()
+    if cc is None:
+        raise ConfigurationError("build: no C compiler found ($CC or gcc)")
+    cmd = ["make", "-s", f"-j{int(jobs)}", "shared", f"CC={cc}"]
+    if gen_cflags is not None:
+        cmd.append(f"GEN_CFLAGS={gen_cflags}")
+    done = subprocess.run(cmd, cwd=d, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise ConfigurationError(f"build: make failed in {d}: {(done.stderr or done.stdout).strip()[-600:]}")
+    return d / "libmpfc.so"
+
+
+def load(directory: str | FilePath, problem: PathFollowingProblem | None = None, *, gen_cflags: str | None = None,
+         options: SolverOptions | None = None) -> CController:
+    """Build the package in ``directory`` and load it: a :class:`CController`.
+
+    Parameters
+    ----------
+    directory
+        An exported package (:func:`mpfc.deploy.export`).
+    problem
+        The problem it was exported from; default: read from the problem file recorded in
+        the package (``mpfc export PROBLEM.toml``). Checked against the package's fingerprint.
+    gen_cflags
+        Optimization flags of the generated code (default: the Makefile's ``-O3 -march=native``).
+    options
+        The :class:`~mpfc.SolverOptions` it was exported with (default: the problem file's,
+        with the package's back-end); part of the fingerprint check.
+    """
+    d = FilePath(directory)
+    manifest_file = d / "manifest.json"
+    if not manifest_file.exists():
+        raise ConfigurationError(f"directory: expected an exported mpfc package (with manifest.json), got {str(d)!r}")
+    manifest = json.loads(manifest_file.read_text())
+    projection = manifest["projection"]
+    if problem is None:
+        if not manifest.get("source"):
+            raise ConfigurationError(
+                "problem: this package was exported from a Python problem (no problem file recorded): pass it")
+        from dataclasses import replace
+
+        from .. import config
+
+        pf = config.load(manifest["source"])
+        problem = pf.path_following
+        if options is None:
+            options = replace(pf.solver, backend=manifest["backend"], compiled=False)
+    if options is None:
+        options = SolverOptions(backend=manifest["backend"])
+    lib = build(d, gen_cflags=gen_cflags)
+    return CController(problem, lib, manifest, options=options, projection=projection)
+
+
+class CController(Controller):
+    """A :class:`~mpfc.Controller` whose steps run in an exported C package (through ctypes).
+
+    Built by :func:`load`. It has the Python controller's problem, transcription and
+    projector (for :func:`mpfc.simulate`'s metrics) but no Python back-end: :meth:`step` calls
+    ``mpfc_prepare`` and ``mpfc_feedback`` of the package, and the returned
+    :class:`~mpfc.ControlStep` carries the C controller's input, prediction, status and times.
+    Its cold start (the first step, or the first after :meth:`reset`) is the package's: the
+    Gauss-Newton SQP from the initial guess (``first_solve="riccati"`` in Python terms).
+    """
+
+    def __init__(self, problem: PathFollowingProblem, library: str | FilePath, manifest: dict[str, Any], *,
+                 options: SolverOptions, projection: str) -> None:
+        # a Controller without a Python back-end: the C package solves
+        if not isinstance(problem, PathFollowingProblem):
+            raise ConfigurationError(f"problem: expected a PathFollowingProblem, got {type(problem).__name__}")
+        self.problem = problem
+        self.options = options
+        self.projection = projection
+        self.strict = False
+        self.tracking = False
+        self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
+                                              layout="bounds").transcribe(problem.ocp())
+        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"])
+        self.manifest = manifest
+        from ._export import fingerprint
+
+        if fingerprint(self) != manifest["fingerprint"]:
+            raise ConfigurationError(
+                "problem: it is not the problem this package was exported from (the fingerprints of the NLP, "
+                "options and projection differ); export it again")
+        self._lib = ctypes.CDLL(str(library))
+        lib = self._lib
+        lib.mpfc_state_bytes.restype = ctypes.c_size_t
+        lib.mpfc_table_bytes.restype = ctypes.c_size_t
+        lib.mpfc_feedback.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
+                                      ctypes.POINTER(_Info)]
+        for name in ("mpfc_init", "mpfc_prepare"):
+            getattr(lib, name).argtypes = [ctypes.c_void_p]
+        lib.mpfc_reset.argtypes = [ctypes.c_void_p]
+        lib.mpfc_reset.restype = None
+        lib.mpfc_prediction.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        lib.mpfc_prediction.restype = None
+        lib.mpfc_inject_failure.argtypes = [ctypes.c_void_p, ctypes.c_int]
+        lib.mpfc_inject_failure.restype = None
+        self.state_bytes = int(lib.mpfc_state_bytes())
+        self.table_bytes = int(lib.mpfc_table_bytes())
+        self._state = ctypes.create_string_buffer(self.state_bytes)
+        lib.mpfc_init(self._state)
+        sizes = manifest["sizes"]
+        self._z = np.zeros((sizes["n"] + 1, sizes["nz"]))
+        self._w = np.zeros((sizes["n"], sizes["nw"]))
+        self._u = np.zeros(sizes["nu"])
+        self._build = BuildInfo(True, False, FilePath(library), 0.0, "exported C package")
+        self.reset()
+
+    @property
+    def build(self) -> BuildInfo:
+        """The shared library that runs the steps."""
+        return self._build
+
+    @property
+    def state_bytes_total(self) -> int:
+        """Static memory of the package: the controller state and the constant tables (bytes)."""
+        return self.state_bytes + self.table_bytes
+
+    def reset(self) -> None:
+        """Forget the plan, theta and the warm start (``mpfc_reset``)."""
+        self._k = 0
+        self._lib.mpfc_reset(self._state)
+
+    def inject_failure(self, status: SolverStatus) -> None:
+        """Make the next solve report ``status`` after it ran (``mpfc_inject_failure``; tests)."""
+        self._lib.mpfc_inject_failure(self._state, _STATUS.index(status))
+
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """``mpfc_prepare`` then ``mpfc_feedback`` at measured state ``x`` (time ``t``)."""
+        p = self.problem
+        xv = val.vector("x", x, p.model.nx)
+        tk = self._k * p.dt if t is None else val.scalar("t", t)
+        if self._lib.mpfc_prepare(self._state) != MPFC_OK:
+            raise SolverError(f"step {self._k}: mpfc_prepare failed (a generated function returned an error)")
+        info = _Info()
+        xc = np.ascontiguousarray(xv, dtype=float)
+        rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))
+        if rc == MPFC_E_INPUT:
+            raise ConfigurationError(f"x: the solver parameters are not finite (x = {xv.tolist()})")
+        if rc != MPFC_OK:
+            raise SolverError(f"step {self._k}: mpfc_feedback failed with code {rc}")
+        self._lib.mpfc_prediction(self._state, self._z.ctypes.data, self._w.ctypes.data)
+        nx, nu = p.model.nx, p.model.nu
+        status = _STATUS[info.status]
+        u = self._u.copy()
+        x_pred, th_pred = self._z[:, :nx].copy(), self._z[:, nx].copy()
+        u_pred, v_pred = self._w[:, :nu].copy(), self._w[:, nu].copy()
+        t_pred = tk + p.dt * np.arange(p.horizon + 1)
+        for a in (u, x_pred, th_pred, u_pred, v_pred, t_pred):
+            a.setflags(write=False)
+        self._k += 1
+        kind = "cold start (Gauss-Newton SQP)" if info.cold else self.manifest["backend"]
+        return ControlStep(
+            u=u, v=float(info.v), theta=float(info.theta), t_pred=t_pred, x_pred=x_pred, u_pred=u_pred,
+            theta_pred=th_pred, v_pred=v_pred, status=status, fallback=bool(info.fallback),
+            iterations=int(info.iterations), solve_time=float(info.solve_time),
+            feedback_time=float(info.feedback_time), cost=float(info.cost),
+            message=f"C: {kind}, {info.ipm_iterations} interior-point iterations",
+        )
+
+
+
+

@@ -1,0 +1,699 @@
+/* mpfc exported controller: the runtime around the generated functions.
+ *
+ * Each function below mirrors one piece of mpfc's Python controller, operation for
+ * operation, so that the C controller's inputs equal the Python controller's (the tests
+ * compare them): the projection (8a) is mpfc.projection.Projector, the shift is
+ * Transcription.shift, the solves are mpfc's Riccati back-ends (riccati: the Gauss-Newton
+ * SQP with its l1-merit line search; rti: one real-time iteration on the Riccati QP), and
+ * apply_policy is the controller's failure policy. The cold start (no plan yet: the first
+ * step, or after a reset) is the Gauss-Newton SQP from the controller's initial guess with
+ * a cold interior point, up to MPFC_FIRST_MAX_ITER iterations (mpfc's first_solve="riccati").
+ */
+#define _POSIX_C_SOURCE 199309L
+
+#include "mpfc.h"
+
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+#include "mpfc_generated.h"
+
+/* ---- small helpers ------------------------------------------------------------------ */
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second is larger/smaller */
+static double py_max(double a, double b) { return b > a ? b : a; }
+static double py_min(double a, double b) { return b < a ? b : a; }
+
+/* numpy.clip(v, lo, hi) = minimum(maximum(v, lo), hi), NaN propagating */
+static double np_clip(double v, double lo, double hi)
+{
+    double m = (v != v || v >= lo) ? v : lo;
+    return (m != m || m <= hi) ? m : hi;
+}
+
+static int all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(v[i])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+typedef int (*gen_fn)(const double **arg, double **res, long long int *iw, double *w, int mem);
+
+static int run(mpfc_controller *c, gen_fn f)
+{
+    return f(c->arg, c->res, c->iw, c->w, 0) == 0 ? MPFC_OK : MPFC_E_GENERATED;
+}
+
+/* ---- the transcription's layout ----------------------------------------------------- */
+
+/* Transcription.shift: drop the first stage, repeat the last input, extend the state by F */
+static int shift(mpfc_controller *c, const double *x, double *out)
+{
+    static const double q0[MPFC_NQ > 0 ? MPFC_NQ : 1] = {0.0};
+    double zN[MPFC_NZ], wl[MPFC_NW], zn[MPFC_NZ];
+    int k, i;
+    for (k = 0; k < MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NZ; ++i) {
+            out[mpfc_z_index[k * MPFC_NZ + i]] = x[mpfc_z_index[(k + 1) * MPFC_NZ + i]];
+        }
+    }
+    for (k = 0; k + 1 < MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NW; ++i) {
+            out[mpfc_w_index[k * MPFC_NW + i]] = x[mpfc_w_index[(k + 1) * MPFC_NW + i]];
+        }
+    }
+    for (i = 0; i < MPFC_NW; ++i) {
+        wl[i] = x[mpfc_w_index[(MPFC_N - 1) * MPFC_NW + i]];
+        out[mpfc_w_index[(MPFC_N - 1) * MPFC_NW + i]] = wl[i];
+    }
+    for (i = 0; i < MPFC_NZ; ++i) {
+        zN[i] = x[mpfc_z_index[MPFC_N * MPFC_NZ + i]];
+    }
+    c->arg[0] = zN;
+    c->arg[1] = wl;
+    c->arg[2] = q0;
+    c->res[0] = zn;
+    if (run(c, mpfc_gen_shift) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    for (i = 0; i < MPFC_NZ; ++i) {
+        out[mpfc_z_index[MPFC_N * MPFC_NZ + i]] = all_finite(zn, MPFC_NZ) ? zn[i] : zN[i];
+    }
+    return MPFC_OK;
+}
+
+/* Transcription.bounds(params): z0 fixed to the parameters' initial state */
+static void bounds(mpfc_controller *c)
+{
+    int i;
+    memcpy(c->lbx, mpfc_lbx, sizeof c->lbx);
+    memcpy(c->ubx, mpfc_ubx, sizeof c->ubx);
+    for (i = 0; i < MPFC_NZ; ++i) {
+        c->lbx[mpfc_z_index[i]] = c->params[i];
+        c->ubx[mpfc_z_index[i]] = c->params[i];
+    }
+}
+
+/* Controller._initial_guess: (x, theta) at every node, the middle of the input bounds */
+static void initial_guess(mpfc_controller *c)
+{
+    int k, i;
+    for (k = 0; k <= MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NZ; ++i) {
+            c->guess[mpfc_z_index[k * MPFC_NZ + i]] = c->params[i];
+        }
+    }
+    for (k = 0; k < MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NW; ++i) {
+            c->guess[mpfc_w_index[k * MPFC_NW + i]] = mpfc_w_mid[i];
+        }
+    }
+}
+
+/* ---- the projection (8a): mpfc.projection.Projector._closest -------------------------- */
+
+static int project(mpfc_controller *c, const double *y, int has_min, double theta_min, double *theta)
+{
+    const double a = MPFC_THETA_START, b = MPFC_THETA_END;
+    double lo = has_min ? py_min(py_max(theta_min, a), b) : a;
+    double best = 0.0, left, right, t0, lo_l, lo_r, out[3];
+    long start, first, last, cand, i;
+    int j;
+    /* numpy.searchsorted(theta, lo, side="left"): the first index with theta[i] >= lo */
+    first = 0;
+    last = MPFC_GRID;
+    while (first < last) {
+        long mid = first + (last - first) / 2;
+        if (mpfc_grid_theta[mid] < lo) {
+            first = mid + 1;
+        } else {
+            last = mid;
+        }
+    }
+    start = first;
+    cand = MPFC_GRID - 1;
+    for (i = start; i < MPFC_GRID; ++i) { /* numpy.argmin: the first smallest distance */
+        double d = 0.0;
+        for (j = 0; j < MPFC_NPROJ; ++j) {
+            double e = mpfc_grid_points[i * MPFC_NPROJ + j] - y[j];
+            d = j == 0 ? e * e : d + e * e;
+        }
+        if (i == start || d < best) {
+            best = d;
+            cand = i;
+        }
+    }
+    left = cand > 0 ? py_max(lo, mpfc_grid_theta[cand - 1]) : lo;
+    right = cand + 1 < MPFC_GRID ? mpfc_grid_theta[cand + 1] : b;
+    t0 = mpfc_grid_theta[cand];
+    lo_l = py_max(left, lo);
+    lo_r = py_max(right, lo);
+    c->arg[0] = &t0;
+    c->arg[1] = &lo_l;
+    c->arg[2] = &lo_r;
+    c->arg[3] = y;
+    c->arg[4] = &lo;
+    c->res[0] = &out[0];
+    c->res[1] = &out[1];
+    c->res[2] = &out[2];
+    if (run(c, mpfc_gen_project) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    /* with a lower limit, the constraint point itself may be closer than the cell's minimum */
+    *theta = (has_min && out[2] <= out[1]) ? lo : out[0];
+    return MPFC_OK;
+}
+
+/* Controller.initial_theta */
+static int initial_theta(mpfc_controller *c, const double *x, double *theta)
+{
+    double y[MPFC_NY > 0 ? MPFC_NY : 1], yp[MPFC_NPROJ];
+    int j;
+    if (MPFC_PROJECTION_CARRY && c->has_theta) {
+        *theta = np_clip(c->theta_carry, MPFC_THETA_START, MPFC_THETA_END);
+        return MPFC_OK;
+    }
+#if MPFC_HAS_OUTPUT
+    c->arg[0] = x;
+    c->res[0] = y;
+    if (run(c, mpfc_gen_output) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+#else
+    memcpy(y, x, sizeof(double) * MPFC_NX);
+#endif
+    for (j = 0; j < MPFC_NPROJ; ++j) {
+        yp[j] = y[mpfc_proj_index[j]];
+    }
+    return project(c, yp, c->has_theta, c->theta_prev, theta);
+}
+
+/* ---- the generated solver functions ------------------------------------------------- */
+
+/* first(x, p, m) -> data, info = (f, infeas, pr, du) */
+static int linearize(mpfc_controller *c, const double *x, const double *p, const double *m, double *data)
+{
+    c->arg[0] = x;
+    c->arg[1] = p;
+    c->arg[2] = m;
+    c->res[0] = data;
+    c->res[1] = c->info;
+    return run(c, mpfc_gen_first);
+}
+
+/* iterate(x, p, data, ipm_start, warm) -> x_next, m, lam_x, lam_g, info[10], data_next,
+ * ipm_state; called again cold where a warm start leaves the QP unsolved (_warm_or_cold) */
+static int sqp_iterate(mpfc_controller *c, const double *x, double warm)
+{
+    int pass;
+    for (pass = 0; pass < 2; ++pass) {
+        double use = pass == 0 ? warm : 0.0;
+        c->arg[0] = x;
+        c->arg[1] = c->params;
+        c->arg[2] = c->data;
+        c->arg[3] = c->ipm_work;
+        c->arg[4] = &use;
+        c->res[0] = c->x_next;
+        c->res[1] = c->m;
+        c->res[2] = c->lam_x;
+        c->res[3] = c->lam_g;
+        c->res[4] = c->info;
+        c->res[5] = c->data_next;
+        c->res[6] = c->ipm_new;
+        if (run(c, mpfc_gen_iterate) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        if (!(use != 0.0) || (isfinite(c->info[0]) && c->info[0] <= MPFC_QP_MU_TOL)) {
+            break;
+        }
+    }
+    return MPFC_OK;
+}
+
+static int merit(mpfc_controller *c, const double *x, double *f, double *infeas)
+{
+    c->arg[0] = x;
+    c->arg[1] = c->params;
+    c->res[0] = f;
+    c->res[1] = infeas;
+    return run(c, mpfc_gen_merit);
+}
+
+typedef struct {
+    int status;
+    int iterations;
+    int ipm_iterations;
+    double cost;
+} solve_out;
+
+/* RiccatiBackend.solve: the Gauss-Newton SQP from c->guess (cold interior point unless
+ * c->ipm_valid); the result in c->x_next */
+static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out *out)
+{
+    double *x = c->x_try; /* the current iterate */
+    double f0, th0, nu = 0.0, warm;
+    double hist_f[MPFC_MEMORY], hist_t[MPFC_MEMORY];
+    long n_hist = 0;
+    int it, i, status = MPFC_STATUS_MAX_ITER, iterations = 0;
+    out->ipm_iterations = 0;
+    bounds(c);
+    for (i = 0; i < MPFC_NV; ++i) {
+        x[i] = np_clip(c->guess[i], c->lbx[i], c->ubx[i]);
+    }
+    for (i = 0; i < MPFC_NZ; ++i) { /* _fix_initial, then clip: z0 = the parameters' */
+        x[mpfc_z_index[i]] = np_clip(c->params[i], c->lbx[mpfc_z_index[i]], c->ubx[mpfc_z_index[i]]);
+    }
+    if (linearize(c, x, c->params, c->m_zero, c->data) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    f0 = c->info[0];
+    th0 = c->info[1];
+    if (c->ipm_valid) {
+        memcpy(c->ipm_work, c->ipm, sizeof c->ipm_work);
+        warm = MPFC_WARM_NEXT_STEP;
+    } else {
+        memset(c->ipm_work, 0, sizeof c->ipm_work);
+        warm = 0.0;
+    }
+    for (it = 1; it <= max_iter; ++it) {
+        double mu, slope, lam_max, f1, th1, pr, du, phi0, dphi;
+        long h;
+        iterations = it;
+        if (sqp_iterate(c, x, warm) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        mu = c->info[0];
+        slope = c->info[1];
+        lam_max = c->info[2];
+        f1 = c->info[5];
+        th1 = c->info[6];
+        pr = c->info[7];
+        du = c->info[8];
+        out->ipm_iterations += (int)c->info[9];
+        if (!(isfinite(mu) && isfinite(f1) && isfinite(du))) {
+            status = MPFC_STATUS_NUMERICAL_ERROR;
+            break;
+        }
+        memcpy(c->ipm_work, c->ipm_new, sizeof c->ipm_work);
+        warm = MPFC_WARM_SQP;
+        memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
+        c->ipm_valid = 1;
+        nu = py_max(nu, 1.1 * lam_max);
+        /* non-monotone Armijo test on the l1 merit, against the largest of the last MEMORY */
+        hist_f[n_hist % MPFC_MEMORY] = f0;
+        hist_t[n_hist % MPFC_MEMORY] = th0;
+        ++n_hist;
+        phi0 = 0.0;
+        for (h = n_hist > MPFC_MEMORY ? n_hist - MPFC_MEMORY : 0; h < n_hist; ++h) {
+            double v = hist_f[h % MPFC_MEMORY] + nu * hist_t[h % MPFC_MEMORY];
+            phi0 = (h == (n_hist > MPFC_MEMORY ? n_hist - MPFC_MEMORY : 0)) ? v : py_max(phi0, v);
+        }
+        dphi = py_min(slope - nu * th0, 0.0);
+        if (f1 + nu * th1 <= phi0 + MPFC_ARMIJO * dphi + 1e-12 * fabs(phi0)) {
+            memcpy(x, c->x_next, sizeof(double) * MPFC_NV);
+            memcpy(c->data, c->data_next, sizeof c->data);
+            f0 = f1;
+            th0 = th1;
+        } else { /* backtrack along the QP's step */
+            double alpha = 1.0, d[MPFC_NV], xa[MPFC_NV];
+            int b;
+            for (i = 0; i < MPFC_NV; ++i) {
+                d[i] = c->x_next[i] - x[i];
+            }
+            for (b = 0; b < MPFC_MAX_BACKTRACK; ++b) {
+                double fa, tha;
+                alpha *= MPFC_BACKTRACK;
+                for (i = 0; i < MPFC_NV; ++i) {
+                    xa[i] = x[i] + alpha * d[i];
+                }
+                if (merit(c, xa, &fa, &tha) != MPFC_OK) {
+                    return MPFC_E_GENERATED;
+                }
+                if (fa + nu * tha <= phi0 + MPFC_ARMIJO * alpha * dphi) {
+                    break;
+                }
+            }
+            for (i = 0; i < MPFC_NV; ++i) {
+                x[i] = x[i] + alpha * d[i];
+            }
+            if (linearize(c, x, c->params, c->m, c->data) != MPFC_OK) {
+                return MPFC_E_GENERATED;
+            }
+            f0 = c->info[0];
+            th0 = c->info[1];
+            pr = c->info[2];
+            du = c->info[3];
+        }
+        if (pr <= MPFC_TOL && du <= MPFC_TOL_DU && mu <= MPFC_QP_MU_TOL) {
+            status = MPFC_STATUS_SUCCESS;
+            break;
+        }
+        if (MPFC_MAX_TIME > 0 && now() - t_start > MPFC_MAX_TIME) {
+            status = MPFC_STATUS_TIME_LIMIT;
+            break;
+        }
+    }
+    if (status != MPFC_STATUS_SUCCESS) {
+        c->ipm_valid = 0; /* the next step starts its interior point cold */
+    }
+    memcpy(c->x_next, x, sizeof(double) * MPFC_NV);
+    out->status = status;
+    out->iterations = iterations;
+    out->cost = f0;
+    return MPFC_OK;
+}
+
+#if MPFC_BACKEND == MPFC_BACKEND_RTI
+/* the point the real-time iteration linearizes at: the shifted plan, inside the bounds where
+ * they are finite (z0 stays the prediction) */
+static void rti_point(mpfc_controller *c)
+{
+    int i;
+    for (i = 0; i < MPFC_NV; ++i) {
+        int is_free = isfinite(mpfc_lbx[i]) && mpfc_lbx[i] < mpfc_ubx[i];
+        c->xg[i] = is_free ? np_clip(c->guess[i], mpfc_lbx[i], mpfc_ubx[i]) : c->guess[i];
+    }
+}
+
+/* feedback(x, p, data, ipm_start, warm) -> x_next, lam_x, lam_g, info = (mu, step, rho, n),
+ * ipm_state; called again cold where a warm start leaves the QP unsolved */
+static int rti_feedback(mpfc_controller *c, const double *x)
+{
+    int pass;
+    for (pass = 0; pass < 2; ++pass) {
+        double use = pass == 0 ? c->ipm_warm : 0.0;
+        c->arg[0] = x;
+        c->arg[1] = c->params;
+        c->arg[2] = c->data;
+        c->arg[3] = c->ipm;
+        c->arg[4] = &use;
+        c->res[0] = c->x_next;
+        c->res[1] = c->lam_x;
+        c->res[2] = c->lam_g;
+        c->res[3] = c->info;
+        c->res[4] = c->ipm_new;
+        if (run(c, mpfc_gen_feedback) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        if (!(use != 0.0) || (isfinite(c->info[0]) && c->info[0] <= MPFC_QP_MU_TOL)) {
+            break;
+        }
+    }
+    return MPFC_OK;
+}
+
+/* RiccatiRtiBackend.solve after its first linearization (done by mpfc_prepare) */
+static int solve_rti(mpfc_controller *c, solve_out *out)
+{
+    double *xd = c->xg;
+    int r, status = MPFC_STATUS_SUCCESS, iterations = 0;
+    out->ipm_iterations = 0;
+    for (r = 1; r <= MPFC_RTI_ITERATIONS; ++r) {
+        double mu, step;
+        int ok;
+        iterations = r;
+        if (r > 1 && linearize(c, xd, c->params, c->m_zero, c->data) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        if (rti_feedback(c, xd) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        mu = c->info[0];
+        step = c->info[1];
+        out->ipm_iterations += (int)c->info[3];
+        ok = isfinite(mu) && isfinite(step) && mu <= MPFC_QP_MU_TOL;
+        if (ok) {
+            memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
+            c->ipm_warm = MPFC_WARM_NEXT_STEP;
+        } else {
+            c->ipm_warm = 0.0;
+        }
+        if (!(isfinite(mu) && isfinite(step))) {
+            status = MPFC_STATUS_NUMERICAL_ERROR;
+            break;
+        }
+        memcpy(xd, c->x_next, sizeof(double) * MPFC_NV);
+        if (mu > MPFC_QP_MU_TOL) {
+            status = MPFC_STATUS_MAX_ITER;
+            break;
+        }
+        if (step <= MPFC_RTI_TOLERANCE) {
+            break;
+        }
+    }
+    memcpy(c->x_next, xd, sizeof(double) * MPFC_NV);
+    out->status = status;
+    out->iterations = iterations;
+    out->cost = NAN;
+    return MPFC_OK;
+}
+#endif
+
+/* ---- the failure policy --------------------------------------------------------------- */
+
+/* Controller.step after the solve: keep a converged plan, or apply the shifted previous
+ * plan (the solver's clipped iterate when there is none). `xo` is the solve's decision
+ * vector; fills c->x_out (the reported prediction) and c->applied (the input plan). */
+static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_info *info)
+{
+    int ok = status == MPFC_STATUS_SUCCESS || status == MPFC_STATUS_ACCEPTABLE;
+    int i, k;
+    for (i = 0; i < MPFC_NV; ++i) {
+        c->x_out[i] = isfinite(xo[i]) ? xo[i] : c->guess[i];
+    }
+    info->fallback = 0;
+    info->source = MPFC_FROM_SOLVER;
+    if (ok) {
+        memcpy(c->x_opt, c->x_out, sizeof c->x_opt);
+        c->has_opt = 1;
+        for (k = 0; k < MPFC_N; ++k) { /* interior-point iterates may sit ~tol outside */
+            for (i = 0; i < MPFC_NW; ++i) {
+                double wv = c->x_out[mpfc_w_index[k * MPFC_NW + i]];
+                c->plan[k * MPFC_NW + i] = np_clip(wv, mpfc_w_lb[i], mpfc_w_ub[i]);
+            }
+        }
+        c->plan_age = 0;
+        c->has_plan = 1;
+        memcpy(c->applied, c->plan, sizeof c->applied);
+        return MPFC_OK;
+    }
+    info->fallback = 1;
+    if (c->has_plan) {
+        int from = c->plan_age + 1 < MPFC_N - 1 ? c->plan_age + 1 : MPFC_N - 1;
+        for (k = 0; k < MPFC_N; ++k) {
+            int src = from + k < MPFC_N ? from + k : MPFC_N - 1;
+            memcpy(&c->applied[k * MPFC_NW], &c->plan[src * MPFC_NW], sizeof(double) * MPFC_NW);
+        }
+        c->plan_age += 1;
+        info->source = MPFC_FROM_SHIFTED_PLAN;
+        if (c->has_opt) { /* the shifted plan stays the next warm start */
+            double tmp[MPFC_NV];
+            if (shift(c, c->x_opt, tmp) != MPFC_OK) {
+                return MPFC_E_GENERATED;
+            }
+            memcpy(c->x_opt, tmp, sizeof tmp);
+        }
+    } else {
+        for (k = 0; k < MPFC_N; ++k) { /* numpy.nan_to_num, then clip */
+            for (i = 0; i < MPFC_NW; ++i) {
+                double wv = c->x_out[mpfc_w_index[k * MPFC_NW + i]];
+                if (wv != wv) {
+                    wv = 0.0;
+                } else if (isinf(wv)) {
+                    wv = wv > 0 ? 1.7976931348623157e308 : -1.7976931348623157e308;
+                }
+                c->applied[k * MPFC_NW + i] = np_clip(wv, mpfc_w_lb[i], mpfc_w_ub[i]);
+            }
+        }
+        info->source = MPFC_FROM_ITERATE;
+    }
+    return MPFC_OK;
+}
+
+/* ---- the API -------------------------------------------------------------------------- */
+
+int mpfc_init(mpfc_controller *c)
+{
+    memset(c, 0, sizeof *c);
+    mpfc_reset(c);
+    return MPFC_OK;
+}
+
+void mpfc_reset(mpfc_controller *c)
+{
+    c->has_opt = 0;
+    c->has_plan = 0;
+    c->plan_age = 0;
+    c->has_theta = 0;
+    c->theta_prev = 0.0;
+    c->theta_carry = 0.0;
+    c->step = 0;
+    c->ipm_valid = 0;
+    c->ipm_warm = 0.0;
+    memset(c->ipm, 0, sizeof c->ipm);
+    c->prepared = 0;
+    c->prepare_time = 0.0;
+    c->inject = -1;
+}
+
+int mpfc_prepare(mpfc_controller *c)
+{
+    double t0 = now();
+    c->prepared = 0;
+    if (!c->has_opt) { /* nothing to prepare: the next step is a cold start */
+        c->prepare_time = now() - t0;
+        return MPFC_OK;
+    }
+    if (shift(c, c->x_opt, c->guess) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+#if MPFC_BACKEND == MPFC_BACKEND_RTI
+    {
+        double p[MPFC_NP];
+        int i;
+        rti_point(c);
+        /* the linearization does not depend on the measured initial state (only the QP's
+         * dz_0 does): pass the predicted one */
+        memset(p, 0, sizeof p);
+        for (i = 0; i < MPFC_NZ; ++i) {
+            p[i] = c->xg[mpfc_z_index[i]];
+        }
+        if (linearize(c, c->xg, p, c->m_zero, c->data) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+    }
+#endif
+    c->prepared = 1;
+    c->prepare_time = now() - t0;
+    return MPFC_OK;
+}
+
+int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc_info *info)
+{
+    double t0 = now(), theta, t_solve, prep = 0.0;
+    mpfc_info local;
+    solve_out out;
+    int i, rc, cold;
+    (void)t; /* path following: the time does not enter the OCP */
+    if (info == NULL) {
+        info = &local;
+    }
+    if (!all_finite(x, MPFC_NX)) {
+        return MPFC_E_INPUT;
+    }
+    rc = initial_theta(c, x, &theta);
+    if (rc != MPFC_OK) {
+        return rc;
+    }
+    for (i = 0; i < MPFC_NX; ++i) {
+        c->params[i] = x[i];
+    }
+    c->params[MPFC_NX] = theta;
+    if (!all_finite(c->params, MPFC_NP)) {
+        return MPFC_E_INPUT;
+    }
+    cold = !c->has_opt;
+    if (!cold && !c->prepared) {
+        rc = mpfc_prepare(c);
+        if (rc != MPFC_OK) {
+            return rc;
+        }
+        prep = c->prepare_time; /* prepared after the measurement: part of this feedback */
+    }
+    t_solve = now();
+    if (cold) {
+        int keep = c->ipm_valid;
+        initial_guess(c);
+        c->ipm_valid = 0;
+        rc = solve_sqp(c, MPFC_FIRST_MAX_ITER, t_solve, &out);
+#if MPFC_BACKEND == MPFC_BACKEND_RTI
+        c->ipm_warm = 0.0; /* the next real-time iteration starts its interior point cold */
+        c->ipm_valid = keep;
+#else
+        (void)keep;
+#endif
+    } else {
+#if MPFC_BACKEND == MPFC_BACKEND_RTI
+        rc = solve_rti(c, &out);
+#else
+        rc = solve_sqp(c, MPFC_MAX_ITER, t_solve, &out);
+#endif
+    }
+    if (rc != MPFC_OK) {
+        return rc;
+    }
+    c->prepared = 0;
+    info->solve_time = now() - t_solve + (cold ? 0.0 : c->prepare_time);
+    if (c->inject >= 0) {
+        out.status = c->inject;
+        c->inject = -1;
+    }
+    if ((out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) && !all_finite(c->x_next, MPFC_NV)) {
+        out.status = MPFC_STATUS_NUMERICAL_ERROR;
+    }
+    if ((out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) && MPFC_MAX_TIME > 0 &&
+        info->solve_time > MPFC_MAX_TIME) {
+        out.status = MPFC_STATUS_TIME_LIMIT;
+    }
+    rc = apply_policy(c, out.status, c->x_next, info);
+    if (rc != MPFC_OK) {
+        return rc;
+    }
+    for (i = 0; i < MPFC_NU; ++i) {
+        u[i] = np_clip(c->applied[i], mpfc_u_lb[i], mpfc_u_ub[i]);
+    }
+    info->status = out.status;
+    info->cold = cold;
+    info->iterations = out.iterations;
+    info->ipm_iterations = out.ipm_iterations;
+    info->theta = theta;
+    info->v = c->applied[MPFC_NU];
+    info->cost = (out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) ? out.cost : NAN;
+    info->prepare_time = cold ? 0.0 : c->prepare_time;
+    (void)prep;
+    c->theta_prev = theta;
+    c->theta_carry = info->fallback ? theta : c->x_out[mpfc_z_index[MPFC_NZ + MPFC_NX]];
+    c->has_theta = 1;
+    c->step += 1;
+    info->feedback_time = now() - t0;
+    return MPFC_OK;
+}
+
+void mpfc_prediction(const mpfc_controller *c, double *z, double *w)
+{
+    int k, i;
+    if (z != NULL) {
+        for (k = 0; k <= MPFC_N; ++k) {
+            for (i = 0; i < MPFC_NZ; ++i) {
+                z[k * MPFC_NZ + i] = c->x_out[mpfc_z_index[k * MPFC_NZ + i]];
+            }
+        }
+    }
+    if (w != NULL) {
+        memcpy(w, c->applied, sizeof c->applied);
+    }
+}
+
+const char *mpfc_status_name(int status)
+{
+    static const char *names[] = {"success", "acceptable", "max_iter", "time_limit",
+                                  "infeasible", "numerical_error", "failed"};
+    return (status >= 0 && status <= MPFC_STATUS_FAILED) ? names[status] : "unknown";
+}
+
+size_t mpfc_state_bytes(void) { return sizeof(mpfc_controller); }
+
+void mpfc_inject_failure(mpfc_controller *c, int status) { c->inject = status; }
