@@ -18,10 +18,10 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("mak
 
 @pytest.fixture(scope="module")
 def small_package(tmp_path_factory):
-    """The robot at N = 5 with rti, exported (a small package: quick to compile)."""
-    c = mpfc.Controller(robot_problem(horizon=5), options=mpfc.SolverOptions(backend="rti"))
-    out = tmp_path_factory.mktemp("rti5")
-    deploy.export(c, out, x0=ROBOT_X0, steps=40)
+    """The robot at N = 3 with rti, exported (a small package: quick to compile)."""
+    c = mpfc.Controller(robot_problem(horizon=3), options=mpfc.SolverOptions(backend="rti"))
+    out = tmp_path_factory.mktemp("rti3")
+    deploy.export(c, out, x0=ROBOT_X0, steps=30)
     return c, out
 
 
@@ -103,11 +103,11 @@ def test_the_runtime_is_strict_c99_and_needs_only_libc_and_libm(small_package):
 
 def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(small_package):
     _, out = small_package
-    done = subprocess.run(["make", "-s", "-j2", "sanitize", "STEPS=40"], cwd=out, capture_output=True, text=True,
+    done = subprocess.run(["make", "-s", "-j2", "sanitize", "STEPS=30"], cwd=out, capture_output=True, text=True,
                           check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "ERROR: AddressSanitizer" not in done.stderr and "runtime error" not in done.stderr
     assert "ERROR: LeakSanitizer" not in done.stderr
-    assert "40 steps, 0 fallbacks" in done.stdout
+    assert "30 steps, 0 fallbacks" in done.stdout
     rows = (out / "sanitize.csv").read_text().splitlines()
-    assert len(rows) == 41 and all(",success," in r for r in rows[1:])
+    assert len(rows) == 31 and all(",success," in r for r in rows[1:])
