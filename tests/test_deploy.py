@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import mpfc
 from mpfc import deploy
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
                                 reason="needs gcc and make")
@@ -111,3 +115,115 @@ def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(
     assert "30 steps, 0 fallbacks" in done.stdout
     rows = (out / "sanitize.csv").read_text().splitlines()
     assert len(rows) == 31 and all(",success," in r for r in rows[1:])
+
+
+# -- software in the loop: the C controller against the Python one ---------------------------
+# Both solve the same problems from step 0: the package has no IPOPT, so its cold start is the
+# Gauss-Newton SQP from the initial guess, and deploy.python_twin gives the Python controller
+# that same first step. The generated code is compiled at -O0 here (quick to build); every
+# build compiles with -ffp-contract=off, so the C inputs equal the (interpreted) Python
+# controller's to the last bit (measured: 0.0 difference on every step).
+
+FULL = os.environ.get("MPFC_DEPLOY_TESTS") == "full"
+
+
+def _pair(problem, options, tmp_path_factory, name, projection="closest"):
+    py = deploy.python_twin(problem, options, projection=projection)
+    out = tmp_path_factory.mktemp(name)
+    deploy.export(py, out)
+    return py, deploy.load(out, problem, options=options, gen_cflags="-O0")
+
+
+@pytest.fixture(scope="module")
+def robot_rti(tmp_path_factory):
+    """The robot benchmark (N = 20) with rti: the Python twin and the loaded C package."""
+    return _pair(robot_problem(horizon=20), mpfc.SolverOptions(backend="rti"), tmp_path_factory, "robot_rti")
+
+
+def _loops(py, cc, x0, **kw):
+    return mpfc.simulate(py, x0, **kw), mpfc.simulate(cc, x0, **kw)
+
+
+def test_c_inputs_equal_python_over_the_robots_150_steps(robot_rti):
+    py, cc = robot_rti
+    rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    assert rc.steps == rp.steps == 150
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
+    np.testing.assert_allclose(rc.theta, rp.theta, rtol=0, atol=1e-9)
+    assert rc.status == rp.status and rc.status_counts["success"] == 150
+    assert list(rc.iterations) == list(rp.iterations)  # the cold start: 55 SQP iterations
+    assert rc.path_error_max < 1e-3  # measured 2.7e-4, as the Python rti's
+    assert cc.state_bytes > 0 and cc.table_bytes > 0
+
+
+def test_a_second_c_closed_loop_equals_the_first(robot_rti):
+    """reset() forgets the plan, theta and the interior point's warm start in C too."""
+    _, cc = robot_rti
+    a = mpfc.simulate(cc, ROBOT_X0, duration=3.0, stop_at_end=False)
+    b = mpfc.simulate(cc, ROBOT_X0, duration=3.0, stop_at_end=False)
+    np.testing.assert_array_equal(a.u, b.u)
+
+
+def _inject(controller, steps, status):
+    """Make the solves of the given steps (0-based, per closed loop) report ``status``."""
+    if isinstance(controller, deploy.CController):
+        step = controller.step
+
+        def c_step(x, t=None):
+            if controller._k in steps:
+                controller.inject_failure(status)
+            return step(x, t)
+
+        controller.step = c_step
+        return
+    backend = controller.backend
+    solve = backend.solve
+    from dataclasses import replace
+
+    def py_solve(*args):
+        out = solve(*args)
+        return replace(out, status=status) if controller._k in steps else out
+
+    backend.solve = py_solve
+
+
+def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
+    py, cc = robot_rti
+    failing = {20, 50, 51, 52, 53, 54, 90}
+    for c in (py, cc):
+        _inject(c, failing, mpfc.SolverStatus.MAX_ITER)
+    try:
+        rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    finally:
+        cc.__dict__.pop("step", None)
+        py.backend.__dict__.pop("solve", None)
+    assert list(np.nonzero(rc.fallback)[0]) == sorted(failing) == list(np.nonzero(rp.fallback)[0])
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
+    assert rc.status == rp.status
+
+
+def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):
+    """State bounds (velocity, acceleration) active on most steps; the model has an output h(x)."""
+    from dataclasses import replace
+
+    from mpfc import config
+
+    pf = config.load(EXAMPLES / "xy_table.toml")
+    problem = pf.path_following if FULL else replace(pf.path_following, horizon=5)
+    py, cc = _pair(problem, replace(pf.solver, backend="rti"), tmp_path_factory, "xy", projection=pf.projection)
+    kw = dict(duration=pf.duration, settle_time=pf.settle_time, stop_at_end=pf.stop_at_end,
+              end_tolerance=pf.end_tolerance)
+    rp, rc = _loops(py, cc, pf.x0, **kw)
+    assert rc.steps == rp.steps > 50
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
+    at_bound = np.any(np.abs(np.abs(rc.x) - problem.model.x_ub) < 1e-6, axis=1)
+    assert at_bound.sum() > 20  # the velocity or acceleration bound holds the table back
+    assert rc.status_counts["success"] == rc.steps
+
+
+@pytest.mark.skipif(not FULL, reason="the full tier: MPFC_DEPLOY_TESTS=full")
+def test_c_equals_python_with_the_converged_riccati_sqp(tmp_path_factory):
+    py, cc = _pair(robot_problem(horizon=20), mpfc.SolverOptions(backend="riccati"), tmp_path_factory, "robot_sqp")
+    rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
+    assert list(rc.iterations) == list(rp.iterations)

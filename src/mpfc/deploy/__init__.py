@@ -7,6 +7,6 @@ like the Python one (software in the loop).
 """
 
 from ._export import ExportedPackage, check_exportable, export
-from ._sil import CController, build, load
+from ._sil import CController, build, load, python_twin
 
-__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "build", "load"]
+__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "build", "load", "python_twin"]

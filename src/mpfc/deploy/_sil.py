@@ -18,7 +18,7 @@ from ..problem import PathFollowingProblem
 from ..projection import Projector
 from ..transcription import MultipleShooting
 
-__all__ = ["CController", "build", "load"]
+__all__ = ["CController", "build", "load", "python_twin"]
 
 _STATUS = list(SolverStatus)  # enum mpfc_status has SolverStatus's order
 MPFC_OK, MPFC_E_INPUT = 0, -1
@@ -203,3 +203,41 @@ class CController(Controller):
 
 
 
+
+
+def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projection: str = "closest",
+                projection_grid: int | None = None) -> Controller:
+    """The Python :class:`~mpfc.Controller` that an exported package mirrors, step 0 included.
+
+    A package has no IPOPT: its cold start (the first step, or the first after a reset) is
+    the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a cold
+    interior point, up to ``first_max_iter`` iterations. This controller does the same in
+    Python (its other steps are the back-end's own), so that it and the C controller solve
+    the same problems from step 0: the software-in-the-loop tests compare the two.
+    """
+    from dataclasses import replace
+
+    from ..backends import RiccatiBackend, RiccatiRtiBackend
+
+    c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
+    backend = c.backend
+    if not isinstance(backend, (RiccatiBackend, RiccatiRtiBackend)):
+        raise ConfigurationError(
+            f"options.backend: expected 'riccati' or 'rti' on the Riccati QP (what a package runs), got {options.backend!r}")
+    sqp = backend if isinstance(backend, RiccatiBackend) else RiccatiBackend(
+        c.transcription, replace(options, backend="riccati"))
+    n, m = c.transcription.n_variables, c.transcription.n_constraints
+
+    def solve_first(x0: np.ndarray, params: np.ndarray) -> Any:
+        if isinstance(backend, RiccatiRtiBackend):
+            backend._warm = 0.0  # the next real-time iteration starts its interior point cold
+        sqp._last_ipm = None
+        saved = sqp.options
+        sqp.options = replace(saved, max_iter=saved.first_max_iter)
+        try:
+            return sqp.solve(x0, params, np.zeros(n), np.zeros(m))
+        finally:
+            sqp.options = saved
+
+    backend.solve_first = solve_first  # type: ignore[method-assign]
+    return c
