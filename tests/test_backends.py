@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.backends import BACKENDS, layout_of
 from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.solvers import BACKENDS, layout_of
 
 
 @pytest.fixture(scope="module", params=BACKENDS)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.backends import _gauss_newton_hessian
-from mpfc.riccati import build_sqp_iteration
 from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.solvers.qp import gauss_newton_hessian
+from mpfc.solvers.riccati_qp import build_sqp_iteration
 from mpfc.transcription import MultipleShooting
 
 
@@ -21,7 +21,7 @@ def robot_tr():
 
 def _qp_reference(tr, x, p):
     """The same Gauss-Newton QP at x, solved by qpOASES (a dense active-set solver)."""
-    hess = _gauss_newton_hessian(tr, mpfc.SolverOptions(backend="sqp"))
+    hess = gauss_newton_hessian(tr, mpfc.SolverOptions(backend="sqp"))
     X, P = tr.nlp["x"], tr.nlp["p"]
     lin = ca.Function("lin", [X, P], [hess(X, P, 1, 0), ca.gradient(tr.nlp["f"], X),
                                       ca.jacobian(tr.nlp["g"], X), tr.nlp["g"]])
@@ -160,12 +160,13 @@ def test_too_few_interior_point_iterations_are_reported():
 
 
 def test_rti_takes_the_riccati_qp_by_default_and_hpipm_when_asked():
-    from mpfc.backends import RiccatiRtiBackend, RtiBackend
+    from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
+    from mpfc.solvers.riccati_sqp import RiccatiRtiBackend
 
     default = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"))
     hpipm = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
     assert isinstance(default.backend, RiccatiRtiBackend)
-    assert type(hpipm.backend) is RtiBackend
+    assert type(hpipm.backend) is ActiveSetRtiBackend
     for c in (default, hpipm):
         c.step(ROBOT_X0)
     a = default.step(ROBOT_X0 + np.array([0.01, -0.01, 0.02]))
@@ -177,14 +178,14 @@ def test_rti_takes_the_riccati_qp_by_default_and_hpipm_when_asked():
 
 
 def test_rti_falls_back_to_hpipm_where_the_riccati_qp_cannot_go(unicycle_model, line_path):
-    from mpfc.backends import RtiBackend
+    from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
 
     problem = mpfc.PathFollowingProblem(
         model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
         Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, terminal_on_path=True,
     )
     c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti"))
-    assert type(c.backend) is RtiBackend  # terminal equalities: the active-set RTI with HPIPM
+    assert type(c.backend) is ActiveSetRtiBackend  # terminal equalities: the active-set RTI with HPIPM
     with pytest.raises(mpfc.ConfigurationError, match="equality"):
         mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti", qp_solver="riccati"))
 
@@ -201,7 +202,7 @@ def test_qp_solver_names_are_checked():
 
 def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
     """Long horizons call the per-stage functions instead of inlining them: same QP solution."""
-    import mpfc.riccati as riccati
+    import mpfc.solvers.riccati_qp as riccati
 
     tr = robot_tr
     rng = np.random.default_rng(5)
@@ -234,7 +235,7 @@ def test_rti_on_the_jerk_limited_xy_table():
     from pathlib import Path
 
     from mpfc import config
-    from mpfc.riccati import FIRST_BLOCK
+    from mpfc.solvers.riccati_qp import FIRST_BLOCK
 
     pf = config.load(Path(__file__).resolve().parent.parent / "examples" / "xy_table.toml")
     c = mpfc.Controller(pf.path_following, options=mpfc.SolverOptions(backend="rti"), projection=pf.projection)

@@ -6,7 +6,7 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 """
 
 from . import config, expr, segments, splines
-from .controller import Controller, ControlStep, SolverOptions, SolverStatus
+from .controller import Controller, ControlStep
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
 from .model import Model
 from .paths import Path
@@ -14,6 +14,7 @@ from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .projection import Projector
 from .result import SimulationResult
 from .simulate import Plant, simulate
+from .solvers import SolverOptions, SolverStatus
 from .stability import (
     CheckResult,
     ConditionRow,

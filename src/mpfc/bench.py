@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from .backends import BACKENDS
 from .codegen import CASADI_VERSION
-from .controller import Controller, SolverOptions
+from .controller import Controller
 from .errors import ConfigurationError
 from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from .simulate import simulate
+from .solvers import BACKENDS, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 

@@ -97,8 +97,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .backends import BACKENDS
     from .bench import DEFAULT_HORIZONS, bench_table, plot_benchmark, run_benchmark, write_json
+    from .solvers import BACKENDS
 
     rows = run_benchmark(
         backends=args.backends or BACKENDS,

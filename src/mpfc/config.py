@@ -58,12 +58,13 @@ import numpy as np
 
 from . import expr
 from ._config_tables import _number, _numbers, _points, _read_points_csv, _Table, _type_name, _weight, _wrap
-from .controller import Controller, SolverOptions
+from .controller import Controller
 from .errors import ConfigurationError
 from .model import Model
 from .paths import Path
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .result import SimulationResult
+from .solvers import SolverOptions
 from .timing import FirstOrderTiming, IntegratorTiming, TimingLaw
 
 if sys.version_info >= (3, 11):

@@ -50,8 +50,8 @@ def check_exportable(controller: Any) -> None:
     Exportable: path following with back-end ``rti`` on the Riccati QP or ``riccati`` (both
     CasADi functions generated as C, with mpfc's own C runtime around them).
     """
-    from ..backends import RtiBackend
     from ..problem import PathFollowingProblem
+    from ..solvers.active_set_rti import ActiveSetRtiBackend
 
     if not isinstance(controller.problem, PathFollowingProblem):
         raise ConfigurationError(
@@ -69,7 +69,7 @@ def check_exportable(controller: Any) -> None:
             f"backend: {backend!r} cannot be exported: {reasons[backend]}; export takes 'rti' (on the "
             "Riccati QP) or 'riccati'"
         )
-    if backend == "rti" and isinstance(controller.backend, RtiBackend):
+    if backend == "rti" and isinstance(controller.backend, ActiveSetRtiBackend):
         raise ConfigurationError(
             "backend: 'rti' with the active-set QP (HPIPM, or qp_solver="
             f"{controller.options.qp_solver!r}) cannot be exported: HPIPM is called through a CasADi plugin, "
@@ -174,8 +174,8 @@ def export(controller: Any, out: str | FilePath, *, x0: Any = None, steps: int =
     """
     import os
 
-    from ..backends import RiccatiBackend, RiccatiRtiBackend
-    from ..riccati import build_sqp_iteration
+    from ..solvers.riccati_qp import build_sqp_iteration
+    from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
     check_exportable(controller)
     opts = controller.options

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import _validate as val
-from .errors import ConfigurationError
-from .transcription import Transcription
+from .. import _validate as val
+from ..errors import ConfigurationError
+from ..transcription import Transcription
 
 __all__ = ["RiccatiSQP", "build_sqp_iteration", "check_supported"]
 

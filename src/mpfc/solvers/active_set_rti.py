@@ -1,0 +1,251 @@
+"""The active-set real-time iteration (``rti`` with a CasADi QP plugin, HPIPM by default)."""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigurationError
+from ..transcription import Transcription
+from .base import Backend, SolveOutput, compiled_function
+from .qp import gauss_newton_hessian, qp_options, qp_plugin
+from .status import SolverStatus
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .options import SolverOptions
+
+__all__ = ["ActiveSetRtiBackend"]
+
+
+class ActiveSetRtiBackend(Backend):
+    """Real-time iteration: preparation at the shifted plan, then a fast feedback phase.
+
+    *Preparation* (needs no measurement): one compiled CasADi call linearizes at the shifted
+    previous plan (Gauss-Newton Hessian, gradient, constraint Jacobian) and solves the QP's
+    KKT system on a guessed active set — the previous one, shifted by a stage — for the
+    predicted initial state and for its sensitivity, which gives the QP's solution as an
+    affine function dx(e) = dx0 + M e of the displacement e = measured - predicted (x, theta).
+    If that guess is not optimal for e = 0, HPIPM solves the QP and supplies the active set.
+
+    *Feedback*: evaluate dx(e) and check every bound and multiplier sign (the QP's
+    optimality conditions on that active set). Where the check holds, dx(e) *is* the QP's
+    solution (a parametric QP on a fixed active set); where it fails, HPIPM solves the QP
+    with the measured state. Both count as the feedback phase.
+    With ``rti_iterations`` > 1 further full iterations follow while the step is larger
+    than ``rti_tolerance``.
+    """
+
+    name = "rti"
+    layout = "bounds"
+    TOL = 1e-9  # feasibility and multiplier-sign tolerance of the predictor's check
+    ACTIVE = 1e-7  # a QP solution this close to a bound (relative) counts as active there
+
+    def __init__(self, tr: Transcription, options: SolverOptions) -> None:
+        super().__init__(tr, options)
+        x, p = tr.nlp["x"], tr.nlp["p"]
+        n, m, nz = tr.n_variables, tr.n_constraints, tr.ocp.nz
+        hess = gauss_newton_hessian(tr, options)
+        f, g = tr.nlp["f"], tr.nlp["g"]
+        lam_g = ca.SX.sym("lam_g", m)
+        H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
+        A = ca.jacobian(g, x)
+        lin = ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), A, g, f])
+        # the KKT system on an active set given by masks, with a fixed sparsity pattern
+        X, Pm, Lg = ca.MX.sym("x", n), ca.MX.sym("p", p.numel()), ca.MX.sym("lam_g", m)
+        fx, xfix = ca.MX.sym("fixed", n), ca.MX.sym("x_fixed", n)
+        ra, rs = ca.MX.sym("row_active", m), ca.MX.sym("row_upper", m)
+        Hm, gm, Am, gvm, fm = lin(X, Pm, Lg)
+        Df, Dr = ca.diag(1 - fx), ca.diag(ra)
+        K = ca.vertcat(
+            ca.horzcat(ca.mtimes(Df, Hm) + ca.diag(fx), ca.mtimes(ca.mtimes(Df, Am.T), Dr)),
+            ca.horzcat(ca.mtimes(Dr, Am), -(ca.MX.eye(m) - Dr)),
+        )
+        lbg = ca.DM(np.where(np.isfinite(tr.lbg), tr.lbg, 0.0))
+        ubg = ca.DM(np.where(np.isfinite(tr.ubg), tr.ubg, 0.0))
+        target = rs * (ubg - gvm) + (1 - rs) * (lbg - gvm)
+        Re = np.zeros((n + m, nz))
+        Re[tr.z_index[0], np.arange(nz)] = 1.0
+        sol = ca.solve(K, ca.horzcat(ca.vertcat((1 - fx) * (-gm) + fx * xfix, ra * target), ca.DM(Re)), "qr")
+        dxs, lams = sol[:n, :], sol[n:, :]
+        lamx = -(ca.mtimes(Hm, dxs) + ca.horzcat(gm, ca.DM.zeros(n, nz)) + ca.mtimes(Am.T, lams))
+        lamx = ca.mtimes(ca.diag(fx), lamx)
+        kkt = ca.Function(
+            "mpfc_rti_kkt", [X, Pm, Lg, fx, xfix, ra, rs], [Hm, gm, Am, gvm, fm, dxs, lams, lamx],
+            ["x", "p", "lam_g", "fixed", "x_fixed", "row_active", "row_upper"],
+            ["H", "grad", "A", "g", "f", "dx", "lam_g_qp", "lam_x_qp"],
+        )
+        self._kkt, self.build = compiled_function(kkt, options)
+        self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
+        self._qp = ca.conic("mpfc_rti_qp", qp_plugin(options), self._qp_sparsity, qp_options(tr, options))
+        self._z0 = tr.z_index[0]
+        self._eq = np.asarray(tr.lbg == tr.ubg)
+        self._active: tuple[np.ndarray, np.ndarray] | None = None  # (bound side per variable, row side)
+        self._lp: dict[str, Any] | None = None
+        self.predictor_hits = 0
+        self.predictor_misses = 0
+
+    # -- active sets ------------------------------------------------------------------------
+    def _sides(self, dx: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: Any, gv: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Active bounds (-1 lower, +1 upper, 0 free) and rows of a QP solution ``dx``."""
+        t = self.ACTIVE
+        side = np.zeros(dx.size)
+        side[np.isfinite(lb) & (dx - lb <= t * (1 + np.abs(lb)))] = -1
+        side[np.isfinite(ub) & (ub - dx <= t * (1 + np.abs(ub)))] = 1
+        side[self._z0] = 0
+        r = np.asarray(ca.mtimes(A, ca.DM(dx))).ravel()
+        glb, gub = self.tr.lbg - gv, self.tr.ubg - gv
+        rows = np.zeros(r.size)
+        rows[np.isfinite(glb) & (r - glb <= t * (1 + np.abs(glb)))] = -1
+        rows[np.isfinite(gub) & (gub - r <= t * (1 + np.abs(gub)))] = 1
+        rows[self._eq] = 0
+        return side, rows
+
+    def _shift_sides(self, side: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The active set guessed for the next step: stage k takes stage k+1's, except at the tail.
+
+        Bounds that hold only at the horizon's end (theta reaching theta_end at the last
+        node, as the plan approaches the path's end asymptotically) stay at the end instead
+        of being shifted into stage N-1.
+        """
+        tr = self.tr
+        z, w = tr.unpack(side)
+        z_new = np.vstack([z[1:-1], z[-2:]]) if len(z) > 2 else z.copy()
+        w_new = np.vstack([w[1:], w[-1:]])
+        new_side = tr.pack(z_new, w_new)
+        new_rows = rows.copy()
+        st = tr.stage_rows
+        for k in range(tr.horizon):
+            if st[k].size == st[k + 1].size:
+                new_rows[st[k]] = rows[st[k + 1]]
+        return new_side, new_rows
+
+    def _solve_kkt(self, xg: np.ndarray, params: np.ndarray, lam_g: np.ndarray,
+                   side: np.ndarray, rows: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> dict[str, Any]:
+        fixed = (side != 0).astype(float)
+        fixed[self._z0] = 1.0
+        x_fixed = np.where(side < 0, lb, np.where(side > 0, ub, 0.0))
+        x_fixed[self._z0] = 0.0
+        row_active = ((rows != 0) | self._eq).astype(float)
+        H, grad, A, gv, f, dx, lam_a, lam_x = self._kkt(xg, params, lam_g, fixed, x_fixed, row_active,
+                                                        (rows > 0).astype(float))
+        dx, lam_a, lam_x = (np.asarray(v) for v in (dx, lam_a, lam_x))
+        return {"H": H, "grad": grad, "A": A, "gv": np.asarray(gv).ravel(), "f": float(f), "side": side,
+                "rows": rows, "dx": dx, "lam_a": lam_a, "lam_x": lam_x, "x": xg, "lb": lb, "ub": ub}
+
+    def _check(self, lp: dict[str, Any], e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The KKT solution at displacement ``e`` if it satisfies the QP's optimality conditions."""
+        if not np.isfinite(lp["dx"]).all():
+            return None
+        t = self.TOL
+        dx = lp["dx"][:, 0] + lp["dx"][:, 1:] @ e
+        free = lp["side"] == 0
+        free[self._z0] = False
+        lb, ub = lp["lb"], lp["ub"]
+        if np.any(dx[free] < lb[free] - t) or np.any(dx[free] > ub[free] + t):
+            return None
+        lam_x = lp["lam_x"][:, 0] + lp["lam_x"][:, 1:] @ e
+        if np.any(lam_x[lp["side"] < 0] > t) or np.any(lam_x[lp["side"] > 0] < -t):
+            return None
+        lam_a = lp["lam_a"][:, 0] + lp["lam_a"][:, 1:] @ e
+        if not self._eq.all():
+            r = np.asarray(ca.mtimes(lp["A"], ca.DM(dx))).ravel()
+            glb, gub = self.tr.lbg - lp["gv"], self.tr.ubg - lp["gv"]
+            ineq = ~self._eq
+            if np.any((r < glb - t)[ineq]) or np.any((r > gub + t)[ineq]):
+                return None
+            if np.any(lam_a[lp["rows"] < 0] > t) or np.any(lam_a[lp["rows"] > 0] < -t):
+                return None
+        return dx, lam_x, lam_a
+
+    def _hpipm(self, lp: dict[str, Any], lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        gv = lp["gv"]
+        sol = self._qp(h=lp["H"], g=lp["grad"], a=lp["A"], lba=self.tr.lbg - gv, uba=self.tr.ubg - gv, lbx=lb, ubx=ub)
+        dx = np.asarray(sol["x"]).ravel()
+        ok = bool(self._qp.stats().get("success", False)) and np.isfinite(dx).all()
+        return dx, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel(), ok
+
+    # -- the two phases ---------------------------------------------------------------------
+    def prepare(self, x_guess: np.ndarray, params: np.ndarray, lam_g: np.ndarray | None = None) -> float:
+        """Linearize at ``x_guess`` (its z0 is the predicted initial state); set up the predictor.
+
+        ``params`` supplies the per-interval parameters; its initial state is ignored.
+        Returns the preparation time (s).
+        """
+        t0 = time.perf_counter()
+        tr = self.tr
+        lg = np.zeros(tr.n_constraints) if lam_g is None else lam_g
+        pred = params.copy()
+        pred[: tr.ocp.nz] = x_guess[self._z0]
+        lbx, ubx = tr.bounds(pred)
+        lb, ub = lbx - x_guess, ubx - x_guess
+        n, m = tr.n_variables, tr.n_constraints
+        side, rows = self._active if self._active is not None else (np.zeros(n), np.zeros(m))
+        lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
+        zero = np.zeros(tr.ocp.nz)
+        if self._check(lp, zero) is None:
+            dx, _, _, ok = self._hpipm(lp, lb, ub)
+            if ok:
+                side, rows = self._sides(dx, lb, ub, lp["A"], lp["gv"])
+                lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
+            lp["predictor"] = self._check(lp, zero) is not None
+        else:
+            lp["predictor"] = True
+        self._lp = lp
+        return time.perf_counter() - t0
+
+    def feedback(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, SolverStatus, str]:
+        """The QP's solution at the prepared linearization for the measured initial state."""
+        lp = self._lp
+        if lp is None:
+            raise ConfigurationError("feedback: call prepare() first")
+        tr = self.tr
+        e = params[: tr.ocp.nz] - lp["x"][self._z0]
+        hit = self._check(lp, e) if lp["predictor"] else None
+        if hit is not None:
+            self.predictor_hits += 1
+            dx, lam_x, lam_a = hit
+            self._active = self._shift_sides(lp["side"], lp["rows"])
+            return lp["x"] + dx, lam_x, lam_a, lp["f"], SolverStatus.SUCCESS, "predictor (active set unchanged)"
+        self.predictor_misses += 1
+        lbx, ubx = tr.bounds(params)
+        lb, ub = lbx - lp["x"], ubx - lp["x"]
+        dx, lam_x, lam_a, ok = self._hpipm(lp, lb, ub)
+        if ok:
+            self._active = self._shift_sides(*self._sides(dx, lb, ub, lp["A"], lp["gv"]))
+        status = SolverStatus.SUCCESS if ok else SolverStatus.FAILED
+        return lp["x"] + dx, lam_x, lam_a, lp["f"], status, "qp (active set changed)" if ok else "qp failed"
+
+    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
+        """Preparation and feedback, up to ``rti_iterations`` times."""
+        t0 = time.perf_counter()
+        exact = self.options.hessian == "exact"
+        self.prepare(x0, params, lam_g if exact else None)
+        iterations = 0
+        feedback = 0.0
+        xk = x0
+        for _ in range(self.options.rti_iterations):
+            if iterations > 0:
+                self.prepare(self._fix_initial(xk, params), params, lam_g if exact else None)
+            t1 = time.perf_counter()
+            x_new, lam_x, lam_g, f, status, message = self.feedback(params)
+            feedback += time.perf_counter() - t1
+            iterations += 1
+            step = float(np.max(np.abs(x_new - xk), initial=0.0))
+            xk = x_new
+            if not status.ok or step <= self.options.rti_tolerance:
+                break
+        return SolveOutput(
+            x=xk,
+            lam_x=lam_x,
+            lam_g=lam_g,
+            f=f,
+            status=status,
+            iterations=iterations,
+            message=message,
+            solve_time=time.perf_counter() - t0,
+            feedback_time=feedback,
+        )

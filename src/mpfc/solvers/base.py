@@ -1,0 +1,184 @@
+"""What every back-end shares: the solve's output, the base class with the cold first solve
+(IPOPT), IPOPT's options, the mapping of nlpsol statuses, and the compiled-function helpers."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import BuildInfo, build_function
+from ..transcription import Transcription
+from .status import SolverStatus, ipopt_status
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .options import SolverOptions
+
+__all__ = ["SolveOutput", "Backend", "ipopt_options", "nlpsol_status", "compiled_function", "compiled_functions"]
+
+
+@dataclass(frozen=True, eq=False)
+class SolveOutput:
+    """One solve: primal/dual solution, status, iterations and times (s)."""
+
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    f: float
+    status: SolverStatus
+    iterations: int
+    message: str
+    solve_time: float
+    feedback_time: float
+
+
+def nlpsol_status(stats: dict[str, Any], plugin: str) -> tuple[SolverStatus, str]:
+    """A :class:`SolverStatus` and message from a CasADi nlpsol's ``stats()``."""
+    message = str(stats.get("return_status", "unknown"))
+    if plugin == "ipopt":
+        return ipopt_status(message), message
+    if plugin == "fatrop" and message.lstrip("-").isdigit():
+        # FATROP's IpSolverReturnFlag: Success, MaxIterExceeded, StopAtTinyStep,
+        # StopAtAcceptablePoint, LocalInfeasibility, FeasiblePointFound, DivergingIterates,
+        # ErrorInStepComputation, InvalidOption, InternalError, Unknown
+        code = int(message)
+        names = ("success", "max_iter_exceeded", "stop_at_tiny_step", "stop_at_acceptable_point",
+                 "local_infeasibility", "feasible_point_found", "diverging_iterates",
+                 "error_in_step_computation", "invalid_option", "internal_error")
+        text = names[code] if 0 <= code < len(names) else "unknown"
+        by_code = {0: SolverStatus.SUCCESS, 1: SolverStatus.MAX_ITER, 3: SolverStatus.ACCEPTABLE,
+                   4: SolverStatus.INFEASIBLE, 7: SolverStatus.NUMERICAL_ERROR}
+        status = by_code.get(code, SolverStatus.FAILED)
+        if code == 0 and not stats.get("success", True):
+            status = SolverStatus.FAILED
+        return status, f"fatrop {code} ({text})"
+    if stats.get("success", False):
+        return SolverStatus.SUCCESS, message
+    low = message.lower()
+    if "iter" in low and ("max" in low or "exceeded" in low):
+        return SolverStatus.MAX_ITER, message
+    if "time" in low:
+        return SolverStatus.TIME_LIMIT, message
+    if "infeasib" in low:
+        return SolverStatus.INFEASIBLE, message
+    if "nan" in low or "invalid" in low or "number" in low:
+        return SolverStatus.NUMERICAL_ERROR, message
+    return SolverStatus.FAILED, message
+
+
+def ipopt_options(options: SolverOptions, mu_init: float, *, warm: bool) -> dict[str, Any]:
+    """IPOPT's nlpsol options for ``options`` (warm: start at the given primal and dual point)."""
+    opts: dict[str, Any] = {
+        "expand": True,
+        "print_time": False,
+        "error_on_fail": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": options.max_iter,
+        "ipopt.tol": options.tol,
+        "ipopt.mu_init": mu_init,
+    }
+    if warm:
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_bound_frac": 1e-9,
+                "ipopt.warm_start_slack_bound_push": 1e-9,
+                "ipopt.warm_start_slack_bound_frac": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9,
+            }
+        )
+    if options.max_time is not None:
+        opts["ipopt.max_wall_time"] = options.max_time
+    return opts
+
+
+class Backend:
+    """Base class: solves the transcription's NLP for given parameters and warm start.
+
+    A subclass sets ``name`` and ``layout`` (the transcription layout it needs) and is
+    registered once with :func:`mpfc.solvers.registry.register`.
+    """
+
+    name: ClassVar[str] = "base"
+    layout: ClassVar[str] = "bounds"
+
+    def __init__(self, tr: Transcription, options: SolverOptions) -> None:
+        self.tr = tr
+        self.options = options
+        self.build: BuildInfo = BuildInfo(False, False, None, 0.0)
+        opts = ipopt_options(options, options.first_mu_init, warm=False)
+        opts["ipopt.max_iter"] = options.first_max_iter
+        opts.update(options.raw if options.backend == "ipopt" else {})
+        self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
+
+    @classmethod
+    def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
+        """The back-end for ``tr`` and ``options`` (a subclass may pick a variant here)."""
+        return cls(tr, options)
+
+    # the cold first step, common to all back-ends
+    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+        """Solve from a cold start with IPOPT."""
+        lbx, ubx = self.tr.bounds(params)
+        return self._call(self._first, "ipopt", x0, params, lbx, ubx, None, None)
+
+    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
+        """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""
+        raise NotImplementedError
+
+    def _fix_initial(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The guess with its initial stage set to the (fixed) measured z_init."""
+        x = x0.copy()
+        x[self.tr.z_index[0]] = params[: self.tr.ocp.nz]
+        return x
+
+    def _call(
+        self,
+        solver: ca.Function,
+        plugin: str,
+        x0: np.ndarray,
+        params: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        lam_x: np.ndarray | None,
+        lam_g: np.ndarray | None,
+    ) -> SolveOutput:
+        tr = self.tr
+        args: dict[str, Any] = {"x0": self._fix_initial(x0, params), "p": params, "lbx": lbx, "ubx": ubx, "lbg": tr.lbg, "ubg": tr.ubg}
+        if lam_x is not None:
+            args["lam_x0"] = lam_x
+            args["lam_g0"] = lam_g
+        t0 = time.perf_counter()
+        sol = solver(**args)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        status, message = nlpsol_status(stats, plugin)
+        return SolveOutput(
+            x=np.asarray(sol["x"]).ravel(),
+            lam_x=np.asarray(sol["lam_x"]).ravel(),
+            lam_g=np.asarray(sol["lam_g"]).ravel(),
+            f=float(sol["f"]),
+            status=status,
+            iterations=int(stats.get("iter_count", -1)),
+            message=message,
+            solve_time=elapsed,
+            feedback_time=elapsed,
+        )
+
+
+def compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:
+    """``fn``, generated as C and compiled when ``options.compiled`` (see :mod:`mpfc.codegen`)."""
+    return build_function(fn, compiled=options.compiled, cache_dir=options.cache_dir)
+
+
+def compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) -> tuple[list[ca.Function], BuildInfo]:
+    """Several functions built like :func:`compiled_function`, with one BuildInfo for them all
+    (see :meth:`~mpfc.codegen.BuildInfo.combine`)."""
+    t0 = time.perf_counter()
+    built = [compiled_function(fn, options) for fn in fns]
+    return [f for f, _ in built], BuildInfo.combine([b for _, b in built], time.perf_counter() - t0)

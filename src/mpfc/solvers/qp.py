@@ -1,0 +1,66 @@
+"""CasADi QP plugins for ``sqp`` and the active-set ``rti``, and their Gauss-Newton Hessian."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+
+from ..errors import ConfigurationError
+from ..transcription import Transcription
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .options import SolverOptions
+
+__all__ = ["qp_plugin", "qp_options", "gauss_newton_hessian"]
+
+
+def _hpipm_structure(tr: Transcription) -> dict[str, Any]:
+    N, nz, nw = tr.horizon, tr.ocp.nz, tr.ocp.nw
+    nc = 0 if tr.ocp.c is None else int(tr.ocp.c.size1_out(0))
+    nce = 0 if tr.ocp.ce is None else int(tr.ocp.ce.size1_out(0))
+    return {
+        "N": N,
+        "nx": [nz] * (N + 1),
+        "nu": [nw] * N + [0],
+        "ng": [nc] * N + [nce],
+    }
+
+
+def qp_plugin(options: SolverOptions) -> str:
+    """The CasADi QP plugin of ``sqp`` and the active-set ``rti`` (HPIPM unless named)."""
+    if options.qp_solver == "riccati":
+        raise ConfigurationError(
+            "qp_solver: 'riccati' is mpfc's own QP solver, used by backend='riccati' and 'rti'; "
+            f"backend {options.backend!r} needs a CasADi QP plugin (hpipm, qrqp, ...)"
+        )
+    return options.qp_solver or "hpipm"
+
+
+def qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
+    """Options of the QP plugin of ``sqp`` and ``rti`` (HPIPM gets the OCP structure)."""
+    opts: dict[str, Any] = {"error_on_fail": False}
+    plugin = qp_plugin(options)
+    if plugin == "hpipm":
+        opts.update(_hpipm_structure(tr))
+        opts["hpipm"] = {"iter_max": 100, "mode": "speed", "warm_start": 0}
+    elif plugin == "qrqp":
+        opts.update({"print_iter": False, "print_header": False, "print_info": False})
+    return opts
+
+
+def gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Function | None:
+    """2 J'J of the least-squares residual, as the solver's Lagrangian Hessian (None: exact)."""
+    if options.hessian == "exact":
+        return None
+    if tr.residual is None:
+        raise ConfigurationError(
+            "hessian: 'gauss-newton' needs a least-squares cost (the default quadratic cost); "
+            "this problem has a user stage or terminal cost: use hessian='exact'"
+        )
+    x, p = tr.nlp["x"], tr.nlp["p"]
+    J = ca.jacobian(tr.residual, x)
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", tr.n_constraints)
+    H = 2 * lam_f * ca.mtimes(J.T, J)
+    return ca.Function("mpfc_gn_hess", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
