@@ -217,7 +217,7 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
     """
     from dataclasses import replace
 
-    from ..backends import RiccatiBackend, RiccatiRtiBackend
+    from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
     c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
     backend = c.backend
