@@ -5,7 +5,7 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
-from . import config, expr, segments, splines
+from . import config, expr, segments, splines, study
 from .controller import Controller, ControlStep
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
 from .model import Model
@@ -66,4 +66,5 @@ __all__ = [
     "segments",
     "config",
     "expr",
+    "study",
 ]

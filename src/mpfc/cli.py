@@ -144,6 +144,35 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 1 if args.strict and not report.passed else 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from . import study as st
+    from .errors import ConfigurationError
+
+    s = st.load(args.study)
+    if args.check:
+        print(f"{args.study}: ok ({s.name}: {len(s.cases())} cases of {s.problem_file}, varying {', '.join(s.keys)})")
+        return 0
+    if args.out is None:
+        raise ConfigurationError("--out: missing (the output directory; required unless --check)")
+    if args.only is not None and (args.resume or args.trajectories):
+        raise ConfigurationError("--only: reruns one case alone (with its trajectory); not with --resume or --trajectories")
+    runs = st.sweep(s, args.out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                    resume=args.resume, only=args.only, trajectories=args.trajectories, progress=not args.quiet)
+    out = FilePath(args.out)
+    if args.only is not None:
+        row = runs.rows[0]
+        print(f"case {args.only}: {row['status']} {row['message']}".rstrip())
+        print(summary_table({f"case {args.only}": row}))
+        print(f"\nwrote {out}/only/run-{args.only:06d}.npz, .csv, .json")
+        return 0
+    print(st.summary_text(runs))
+    if runs.meta.get("interrupted"):
+        print(f"\ninterrupted: {len(runs)} of {len(s.cases())} runs kept in {out}; finish with --resume", file=sys.stderr)
+        return 130
+    print(f"\nwrote {out}/runs.parquet, summary.json, summary.png, parameters.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mpfc``."""
     parser = argparse.ArgumentParser(
@@ -185,6 +214,20 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
     check.add_argument("--strict", action="store_true", help="exit with status 1 unless every condition passes")
     check.set_defaults(func=_cmd_check)
+    sweep = sub.add_parser("sweep", help="a study (TOML): Monte Carlo runs / parameter sweeps of whole closed loops")
+    sweep.add_argument("study", help="the study file, e.g. examples/studies/robot_noise.toml")
+    sweep.add_argument("--out", help="output directory (created if missing); required unless --check")
+    sweep.add_argument("--executor", default="process", choices=("serial", "process", "dask"),
+                       help="where the runs execute: a local process pool (default), this process, or Dask")
+    sweep.add_argument("--workers", type=int, default=None, help="processes / LocalCluster workers (default: CPU count)")
+    sweep.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="Dask scheduler address (default $DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+    sweep.add_argument("--resume", action="store_true", help="run only the cases not yet finished in --out")
+    sweep.add_argument("--only", type=int, default=None, metavar="ID", help="rerun one case alone, with its trajectory")
+    sweep.add_argument("--trajectories", action="store_true", help="also write every run's trajectory (NPZ)")
+    sweep.add_argument("--check", action="store_true", help="only read and validate the study file")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_cmd_sweep)
     return parser
 
 

@@ -36,6 +36,14 @@ The tables and keys (``?`` marks an optional key)::
     [solver]?       the fields of mpfc.SolverOptions (max_iter?, tol?, backend?, ..., raw? = {...})
     [plot]?         plane? = [0, 1], heading?, title?, file? = "figure.png", space? = "output" | "state",
                     output_names?
+    [plant]?        how the simulated plant differs from the controller's model: params? = {...} (catalogue
+                    parameters of the plant's model), parameters? = {...} (constants of its expressions),
+                    noise? = [std per state] (Gaussian measurement noise on the state the controller sees),
+                    disturbance? = ["expr in t and the states", ...] (added to the state derivative), seed? = 0
+
+:func:`with_overrides` replaces values given by dotted keys (``model.params.wheelbase``,
+``simulation.x0[1]``) in a file's data before :func:`from_dict`; :mod:`mpfc.study` builds its
+cases with it.
 
 Points given with ``file = "track.csv"`` are read relative to the TOML file (columns x, y[, z],
 an optional header). Weights are vectors (the diagonal) or matrices (lists of rows).
@@ -43,10 +51,12 @@ an optional header). Weights are vectors (the diagonal) or matrices (lists of ro
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import inspect
 import json
+import re
 import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -72,7 +82,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["ProblemFile", "PlotSettings", "load", "loads", "from_dict", "run", "catalogue"]
+__all__ = ["ProblemFile", "PlotSettings", "PlantSettings", "load", "loads", "read", "from_dict", "with_overrides",
+           "with_run_tables", "run", "catalogue"]
 
 
 
@@ -127,6 +138,29 @@ class PlotSettings:
 
 
 @dataclass(frozen=True, eq=False)
+class PlantSettings:
+    """How the simulated plant differs from the controller's model (the ``[plant]`` table).
+
+    Attributes
+    ----------
+    model
+        The plant's model (``plant.params`` / ``plant.parameters`` applied), or ``None`` for
+        the controller's own model.
+    noise
+        Standard deviation of the Gaussian measurement noise per state, or ``None``.
+    disturbance
+        ``d(t, x)`` added to the plant's state derivative (CasADi operations), or ``None``.
+    seed
+        Seed of the noise for :func:`run` (a study gives each run its own stream instead).
+    """
+
+    model: Model | None = None
+    noise: np.ndarray | None = None
+    disturbance: Callable[[Any, Any], Any] | None = None
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
 class ProblemFile:
     """Everything a problem file describes, built and validated.
 
@@ -148,6 +182,8 @@ class ProblemFile:
         Figure settings.
     source
         The file it was read from (``None`` for :func:`loads` / :func:`from_dict`).
+    plant
+        The simulated plant's mismatch, noise and disturbance (default: none).
     """
 
     name: str
@@ -166,6 +202,7 @@ class ProblemFile:
     solver: SolverOptions
     plot: PlotSettings
     source: FilePath | None = None
+    plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
 
 
 # -- sections -----------------------------------------------------------------------------------
@@ -375,7 +412,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     """
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
-                                  "path_following", "tracking", "simulation", "solver", "plot"), {})
+                                  "path_following", "tracking", "simulation", "solver", "plot", "plant"), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -413,6 +450,29 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     tr = _wrap("tracking", lambda: TrackingProblem(
         model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
         u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
+    run = _run_tables(top, model)
+    solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
+    plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
+    return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
+                       tracking=tr, projection=proj, solver=solver, plot=plot, source=source, **run)
+
+
+_RUN_TABLES = ("simulation", "plant")
+
+
+def with_run_tables(problem: ProblemFile, data: Mapping[str, Any]) -> ProblemFile:
+    """``problem`` with the ``[simulation]`` and ``[plant]`` tables read from ``data``.
+
+    A study whose cases differ only in these two tables (initial state, duration, plant
+    mismatch, noise, disturbance) builds the problem once and reads only them per case; the
+    other tables of ``data`` are not read (they must be those ``problem`` was built from).
+    """
+    top = _Table(dict(data), "", tuple(data), {})
+    top.consts = _parameters(top.data)
+    return dataclasses.replace(problem, **_run_tables(top, problem.model))
+
+
+def _run_tables(top: _Table, model: Model) -> dict[str, Any]:
     sim = top.table("simulation", ("x0", "duration", "settle_time", "stop_at_end", "end_tolerance"))
     x0 = sim.numbers("x0", model.nx, what="one per state: " + ", ".join(model.state_names))
     if not np.isfinite(x0).all():
@@ -422,11 +482,131 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     if settle < 0:
         raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
     stop, end_tol = sim.boolean("stop_at_end", True), sim.number("end_tolerance", 0.02, positive=True)
-    solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
-    plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
-    return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
-                       tracking=tr, x0=x0, duration=duration, settle_time=settle, stop_at_end=stop,
-                       end_tolerance=end_tol, projection=proj, solver=solver, plot=plot, source=source)
+    plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed")), top, model)
+    return {"x0": x0, "duration": duration, "settle_time": settle, "stop_at_end": stop, "end_tolerance": end_tol,
+            "plant": plant}
+
+
+def _plant(t: _Table | None, top: _Table, model: Model) -> PlantSettings:
+    """The ``[plant]`` table: the plant's own model parameters, measurement noise and disturbance."""
+    if t is None:
+        return PlantSettings()
+    plant_model = None
+    if t.has("params") or t.has("parameters"):
+        mdata = dict(top.data["model"])
+        if t.has("params"):
+            if "catalogue" not in mdata:
+                raise ConfigurationError("plant.params: only for a catalogue model (use plant.parameters for the "
+                                         "constants of an expression model)")
+            extra = t.raw("params")
+            if not isinstance(extra, dict):
+                raise ConfigurationError(f"plant.params: expected a table, got {_type_name(extra)} {extra!r}")
+            mdata["params"] = {**mdata.get("params", {}), **extra}
+        consts = top.consts
+        if t.has("parameters"):
+            extra = t.raw("parameters")
+            if not isinstance(extra, dict):
+                raise ConfigurationError(f"plant.parameters: expected a table, got {_type_name(extra)} {extra!r}")
+            unknown = sorted(set(extra) - set(top.data.get("parameters", {})))
+            if unknown:
+                raise ConfigurationError(f"plant.parameters.{unknown[0]}: not a constant of [parameters] "
+                                         f"(allowed: {', '.join(top.data.get('parameters', {})) or 'none'})")
+            consts = _parameters({"parameters": {**top.data.get("parameters", {}), **extra}})
+        plant_model = _wrap("plant", lambda: _model(_Table(mdata, "model", _MODEL_KEYS, consts)))
+    noise = t.numbers("noise", model.nx, None, "one standard deviation per state: " + ", ".join(model.state_names))
+    if noise is not None and not (np.isfinite(noise).all() and (noise >= 0).all()):
+        raise ConfigurationError(f"plant.noise: expected finite non-negative numbers, got {noise.tolist()}")
+    disturbance = None
+    if t.has("disturbance"):
+        if "t" in model.state_names:
+            raise ConfigurationError("plant.disturbance: a state named t clashes with the time t of the disturbance")
+        ts = ca.SX.sym("t")
+        xs = [ca.SX.sym(n) for n in model.state_names]
+        env = {**top.consts, "t": ts, **dict(zip(model.state_names, xs, strict=True))}
+        d = expr.parse_vector(t.raw("disturbance"), env, name="plant.disturbance", size=model.nx)
+        fn = ca.Function("d", [ts, ca.vertcat(*xs)], [d])
+        disturbance = _Disturbance(fn)
+    return PlantSettings(model=plant_model, noise=noise, disturbance=disturbance, seed=t.integer("seed", 0, minimum=0))
+
+
+@dataclass(frozen=True)
+class _Disturbance:
+    """``d(t, x)`` of a ``plant.disturbance``: the parsed CasADi function called on CasADi symbols."""
+
+    fn: ca.Function
+
+    def __call__(self, t: Any, x: Any) -> Any:
+        return self.fn(t, x)
+
+
+_SEGMENT = re.compile(r"([A-Za-z_][\w-]*)((?:\[\d+\])*)$")
+
+
+def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a problem file's ``data`` with values replaced by dotted keys.
+
+    Parameters
+    ----------
+    data
+        The parsed TOML tables of a problem file (as :func:`read` returns them).
+    overrides
+        ``{"model.params.wheelbase": 2.6, "simulation.x0[1]": 0.2, ...}``: each key is a path
+        of table names and a final key, where ``name[i]`` picks entry ``i`` of an array.
+        Missing tables and final keys are created (the result is validated by
+        :func:`from_dict`, which names an unknown key); an index must exist.
+
+    Returns
+    -------
+    dict
+        A deep copy of ``data`` with the overrides applied (``data`` is not changed).
+
+    Raises
+    ------
+    ConfigurationError
+        If a key is malformed, walks through a value that is not a table, or indexes past the
+        end of an array; the message starts with the key.
+    """
+    out = copy.deepcopy(dict(data))
+    for key, value in overrides.items():
+        if not isinstance(key, str) or not key:
+            raise ConfigurationError(f"{key!r}: expected a dotted key such as 'model.params.wheelbase'")
+        parts = key.split(".")
+        node: Any = out
+        for n, part in enumerate(parts):
+            m = _SEGMENT.match(part)
+            if m is None:
+                raise ConfigurationError(f"{key}: {part!r} is not a key or key[index] (dotted keys such as "
+                                         "'simulation.x0[1]')")
+            name, idx = m.group(1), [int(i) for i in re.findall(r"\d+", m.group(2))]
+            last = n == len(parts) - 1
+            if not isinstance(node, dict):
+                raise ConfigurationError(f"{key}: {'.'.join(parts[:n])} is not a table")
+            if last and not idx:
+                node[name] = copy.deepcopy(value)
+                break
+            if name not in node:
+                if idx:
+                    raise ConfigurationError(f"{key}: {'.'.join(parts[:n] + [name])} is not in the problem file, "
+                                             "so it has no entry to replace")
+                node[name] = {}
+            if not idx:
+                node = node[name]
+                continue
+            holder: Any = node
+            slot: Any = name
+            for j, i in enumerate(idx):
+                arr = holder[slot]
+                what = f"{name}{''.join(f'[{k}]' for k in idx[:j])}"
+                if not isinstance(arr, list):
+                    raise ConfigurationError(f"{key}: {what} is {_type_name(arr)}, not an array")
+                if i >= len(arr):
+                    raise ConfigurationError(f"{key}: index {i} is past the end of {what} ({len(arr)} entries)")
+                holder, slot = arr, i
+            if last:
+                holder[slot] = copy.deepcopy(value)
+            else:
+                node = holder[slot]
+    return out
 
 
 def _sub(W: np.ndarray, n: int) -> np.ndarray:
@@ -488,16 +668,25 @@ def loads(text: str, *, base_dir: str | FilePath = ".", source: FilePath | None 
     return from_dict(data, base_dir=base_dir, source=source)
 
 
-def load(file: str | FilePath) -> ProblemFile:
-    """Read a problem file; ``file = ...`` entries in it are relative to its directory."""
+def read(file: str | FilePath, *, what: str = "problem file") -> dict[str, Any]:
+    """The parsed TOML tables of a file, unchecked (``what`` names the file in errors)."""
     f = FilePath(file)
     try:
         text = f.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigurationError(f"problem file: cannot read {str(f)!r} ({exc.strerror or exc})") from exc
+        raise ConfigurationError(f"{what}: cannot read {str(f)!r} ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:
-        raise ConfigurationError(f"problem file: {str(f)!r} is not UTF-8 text") from exc
-    return loads(text, base_dir=f.parent, source=f)
+        raise ConfigurationError(f"{what}: {str(f)!r} is not UTF-8 text") from exc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError(f"{f}: not valid TOML ({exc})") from exc
+
+
+def load(file: str | FilePath) -> ProblemFile:
+    """Read a problem file; ``file = ...`` entries in it are relative to its directory."""
+    f = FilePath(file)
+    return from_dict(read(f), base_dir=f.parent, source=f)
 
 
 def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) -> dict[str, SimulationResult]:
@@ -515,8 +704,11 @@ def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) ->
     results: dict[str, SimulationResult] = {}
     for key, prob in (("path_following", problem.path_following), ("tracking", problem.tracking)):
         ctl = Controller(prob, options=problem.solver, projection=problem.projection)
+        plant = problem.plant
         results[key] = simulate(ctl, problem.x0, duration=problem.duration, settle_time=problem.settle_time,
-                                stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress)
+                                stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress,
+                                plant=plant.model, disturbance=plant.disturbance, measurement_noise=plant.noise,
+                                rng=np.random.default_rng(plant.seed) if plant.noise is not None else None)
         results[key].to_csv(outdir / f"{key}.csv")
     summaries = {k: r.summary() for k, r in results.items()}
     (outdir / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")

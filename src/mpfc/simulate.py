@@ -92,6 +92,8 @@ def simulate(
     stop_at_end: bool = True,
     end_tolerance: float = 0.02,
     progress: bool = False,
+    measurement_noise: Any = None,
+    rng: np.random.Generator | None = None,
 ) -> SimulationResult:
     """Run the closed loop from ``x0`` for ``duration`` seconds.
 
@@ -118,6 +120,11 @@ def simulate(
         Distance that counts as having reached the path's end.
     progress
         Show a progress bar on stderr.
+    measurement_noise
+        Standard deviations (one per state) of Gaussian noise added to the state the
+        controller measures; the recorded ``x`` and path errors are the plant's true ones.
+    rng
+        The generator of that noise (required with ``measurement_noise``).
 
     Returns
     -------
@@ -151,6 +158,10 @@ def simulate(
             raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
     else:
         raise ConfigurationError(f"plant: expected a Plant, Model or None, got {type(plant).__name__}")
+    noise = None if measurement_noise is None else val.vector("measurement_noise", measurement_noise, model.nx)
+    if noise is not None and ((noise < 0).any() or not isinstance(rng, np.random.Generator)):
+        raise ConfigurationError("measurement_noise: expected non-negative standard deviations and rng = a "
+                                 f"numpy.random.Generator, got {noise.tolist()} and {type(rng).__name__}")
     steps = max(1, int(round(duration / dt)))
     idx = list(controller.projector.indices)
     end_point = problem.path(problem.theta_end)[idx]
@@ -215,7 +226,7 @@ def simulate(
         for k in range(steps):
             tk = k * dt
             try:
-                s = controller.step(xk, tk)
+                s = controller.step(xk if noise is None else xk + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
             except SolverError as exc:
                 exc.partial_result = build(xk)
                 raise

@@ -1,0 +1,384 @@
+"""Where a study's runs execute: in-process, a local pool of child processes, or Dask (internal).
+
+Every executor takes ``(spec, cases)`` and yields one record per case as runs finish (in
+any order); :func:`mpfc._worker.run_case` (or a test's runner named ``"module:function"``)
+computes each.
+
+- :class:`SerialExecutor` runs the cases in the calling process, one after another (the
+  reference; a deadline is a SIGALRM timer, and a crash ends the study).
+- :class:`ProcessExecutor` keeps N child processes (``python -m mpfc._worker``: a fresh
+  interpreter, like multiprocessing's spawn), each a :class:`Slot` fed one case at a time
+  over a pipe. A run that passes its deadline has its child killed (status ``"timeout"``), a
+  child that dies (a segfault, an abort) marks its run ``"crashed worker"``; either way a
+  new child takes the slot's place and the study goes on.
+- :class:`DaskExecutor` submits one task per case to a Dask cluster (``--scheduler`` /
+  ``DASK_SCHEDULER_ADDRESS``, or a LocalCluster). The task runs the case in a
+  :class:`Slot` of its Dask worker, so deadlines and crashes are handled the same way and a
+  Dask worker never dies of a run.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+from .errors import ConfigurationError
+
+DEFAULT_RUNNER = "mpfc._worker:run_case"
+#: Time a child may take to build a problem's controller (compiling it on a cold cache) before the run's deadline starts.
+BUILD_DEADLINE = 1800.0
+
+
+class _Timeout(BaseException):
+    """Raised by the serial executor's alarm: the run passed its deadline."""
+
+
+def _failed(case: dict[str, Any], status: str, message: str, **extra: Any) -> dict[str, Any]:
+    return {"id": int(case["id"]), "status": status, "message": message, **extra}
+
+
+class Slot:
+    """One supervised child process that runs cases one at a time.
+
+    Parameters
+    ----------
+    runner
+        ``"module:function"`` of the run function (called as ``fn(spec, case, notify)``).
+    """
+
+    def __init__(self, runner: str = DEFAULT_RUNNER) -> None:
+        self.runner = runner
+        self.case: dict[str, Any] | None = None
+        self.sent = 0.0
+        self.started: float | None = None
+        self.startup_s: float | None = None
+        self.ready = False
+        self._spawn()
+
+    def _spawn(self) -> None:
+        r_in, w_in = os.pipe()  # parent -> child
+        r_out, w_out = os.pipe()  # child -> parent
+        self.spawned = time.perf_counter()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "mpfc._worker", str(r_in), str(w_out)], pass_fds=(r_in, w_out),
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,  # stdout: solver banners; stderr: kept for tracebacks
+        )
+        os.close(r_in)
+        os.close(w_out)
+        self.tx = Connection(w_in, readable=False)
+        self.rx = Connection(r_out, writable=False)
+        self.tx.send({"runner": self.runner, "sys_path": list(sys.path)})
+        self.ready = False
+
+    @property
+    def busy(self) -> bool:
+        return self.case is not None
+
+    def submit(self, spec: dict[str, Any], case: dict[str, Any]) -> None:
+        """Send one case (the slot must be idle)."""
+        self.case = case
+        self.sent = time.perf_counter()
+        self.started = None
+        self.tx.send((spec, case))
+
+    def handle(self) -> dict[str, Any] | None:
+        """Read one message; return the finished run's record, if this message finished one."""
+        try:
+            msg = self.rx.recv()
+        except (EOFError, OSError):
+            return self._died()
+        if msg[0] == "ready":  # start-up: a fresh interpreter importing mpfc, from spawn to ready
+            self.ready = True
+            self.startup_s = time.perf_counter() - self.spawned
+            return None
+        if msg[0] == "started":
+            self.started = time.perf_counter()
+            return None
+        record = pickle.loads(msg[2])
+        record["wall_s"] = time.perf_counter() - self.sent
+        self.case = None
+        return record
+
+    def overdue(self, deadline: float | None) -> bool:
+        """Whether the run in flight passed its deadline (or its build, :data:`BUILD_DEADLINE`)."""
+        if self.case is None:
+            return False
+        now = time.perf_counter()
+        if self.started is None:
+            return now - self.sent > BUILD_DEADLINE
+        return deadline is not None and now - self.started > deadline
+
+    def next_deadline(self, deadline: float | None) -> float | None:
+        """Seconds until the run in flight is overdue, or ``None``."""
+        if self.case is None:
+            return None
+        if self.started is None:
+            return self.sent + BUILD_DEADLINE - time.perf_counter()
+        return None if deadline is None else self.started + deadline - time.perf_counter()
+
+    def kill(self, status: str, deadline: float | None) -> dict[str, Any]:
+        """Kill the child for its overdue run, start a new one; the run's record says ``status``."""
+        case = self.case
+        assert case is not None
+        building = self.started is None
+        self._stop()
+        self._spawn()
+        self.case = None
+        what = f"the controller build took more than {BUILD_DEADLINE:g} s" if building else (
+            f"the run took more than its deadline of {deadline:g} s")
+        return _failed(case, status, f"{what}; its worker was killed and replaced", wall_s=time.perf_counter() - self.sent)
+
+    def _died(self) -> dict[str, Any] | None:
+        code = self.proc.wait()
+        case = self.case
+        self._close()
+        self._spawn()
+        self.case = None
+        if case is None:
+            raise RuntimeError(f"a study worker process exited (code {code}) before it was given a run")
+        sig = f" (signal {signal.Signals(-code).name})" if code < 0 and -code in signal.Signals._value2member_map_ else ""
+        return _failed(case, "crashed worker", f"the worker process died with exit code {code}{sig}; "
+                                               "it was replaced and the study went on",
+                       wall_s=time.perf_counter() - self.sent)
+
+    def _close(self) -> None:
+        for c in (self.tx, self.rx):
+            try:
+                c.close()
+            except OSError:
+                pass
+
+    def _stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self._close()
+
+    def close(self) -> None:
+        """Stop the child (at once; a run in flight is abandoned)."""
+        self._stop()
+
+    def run(self, spec: dict[str, Any], case: dict[str, Any], deadline: float | None) -> dict[str, Any]:
+        """Run one case to its end (blocking): its record, or a timeout / crashed-worker record."""
+        self.submit(spec, case)
+        while True:
+            left = self.next_deadline(deadline)
+            if not wait([self.rx], timeout=None if left is None else max(left, 0.0)):
+                if self.overdue(deadline):
+                    return self.kill("timeout", deadline)
+                continue
+            rec = self.handle()
+            if rec is not None:
+                return rec
+
+
+class SerialExecutor:
+    """Run the cases in this process, one after another."""
+
+    name = "serial"
+
+    def __init__(self, *, deadline: float | None = None, runner: str = DEFAULT_RUNNER) -> None:
+        self.deadline = deadline
+        self.runner = runner
+        self.workers = 1
+        self.startup_s: list[float] = []
+
+    def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        from ._worker import resolve
+
+        fn = resolve(self.runner)
+        limit = self.deadline
+        use_alarm = limit is not None and threading.current_thread() is threading.main_thread()
+        for case in cases:
+            t0 = time.perf_counter()
+
+            def notify(build_s: float) -> None:
+                if use_alarm and limit is not None:
+                    signal.setitimer(signal.ITIMER_REAL, limit)
+
+            def alarm(signum: int, frame: Any) -> None:
+                raise _Timeout
+
+            old = signal.signal(signal.SIGALRM, alarm) if use_alarm else None
+            try:
+                rec = fn(spec, dict(case), notify)
+            except _Timeout:
+                rec = _failed(case, "timeout", f"the run took more than its deadline of {self.deadline:g} s")
+            finally:
+                if use_alarm:
+                    signal.setitimer(signal.ITIMER_REAL, 0)
+                    signal.signal(signal.SIGALRM, old)
+            rec["wall_s"] = time.perf_counter() - t0
+            yield rec
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+class ProcessExecutor:
+    """A local pool of ``workers`` child processes, one case at a time each."""
+
+    name = "process"
+
+    def __init__(self, workers: int | None = None, *, deadline: float | None = None, runner: str = DEFAULT_RUNNER) -> None:
+        self.workers = int(workers or os.cpu_count() or 1)
+        self.deadline = deadline
+        self.runner = runner
+        self.slots: list[Slot] = []
+        self.startup_s: list[float] = []
+
+    def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        todo = list(reversed(cases))
+        if not todo:
+            return
+        if not self.slots:
+            self.slots = [Slot(self.runner) for _ in range(min(self.workers, len(todo)))]
+        while todo or any(s.busy for s in self.slots):
+            for s in self.slots:
+                if not s.busy and todo:
+                    s.submit(spec, todo.pop())
+            waits = [t for t in (s.next_deadline(self.deadline) for s in self.slots) if t is not None]
+            ready = wait([s.rx for s in self.slots], timeout=max(min(waits), 0.0) if waits else None)
+            for s in self.slots:
+                if s.rx in ready:
+                    was_ready = s.ready
+                    rec = s.handle()
+                    if s.ready and not was_ready and s.startup_s is not None:
+                        self.startup_s.append(s.startup_s)
+                    if rec is not None:
+                        yield rec
+                elif s.overdue(self.deadline):
+                    yield s.kill("timeout", self.deadline)
+
+    def close(self) -> None:
+        """Stop every child process."""
+        for s in self.slots:
+            s.close()
+        self.slots = []
+
+
+# -- Dask ------------------------------------------------------------------------------------------
+_SLOTS: dict[tuple[int, str], Slot] = {}  # per Dask worker process: one slot per worker thread and runner
+_SLOTS_LOCK = threading.Lock()
+
+
+def _dask_task(spec: dict[str, Any], case: dict[str, Any], deadline: float | None, runner: str) -> dict[str, Any]:
+    """One Dask task: run ``case`` in this Dask worker's slot (a child process it keeps)."""
+    key = (threading.get_ident(), runner)
+    with _SLOTS_LOCK:
+        slot = _SLOTS.get(key)
+        if slot is None:
+            slot = _SLOTS[key] = Slot(runner)
+    rec = slot.run(spec, case, deadline)
+    if slot.startup_s is not None:
+        rec.setdefault("startup_s", slot.startup_s)
+        slot.startup_s = None  # reported once per child
+    return rec
+
+
+class DaskExecutor:
+    """Submit one task per case to a Dask cluster.
+
+    Parameters
+    ----------
+    workers
+        Number of workers of the LocalCluster started when there is no scheduler.
+    scheduler
+        Address of a running scheduler (``tcp://HOST:8786``); default
+        ``$DASK_SCHEDULER_ADDRESS``; with neither, a LocalCluster (one thread per worker)
+        is started and stopped with the executor.
+    deadline
+        Per-run deadline (s).
+    """
+
+    name = "dask"
+
+    def __init__(self, workers: int | None = None, *, scheduler: str | None = None, deadline: float | None = None,
+                 runner: str = DEFAULT_RUNNER) -> None:
+        try:
+            import distributed
+        except ImportError as exc:  # pragma: no cover - the test extra installs it
+            raise ConfigurationError("executor: 'dask' needs the distributed package (pip install 'mpfc[dask]')") from exc
+        self.deadline = deadline
+        self.runner = runner
+        self.startup_s: list[float] = []
+        address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+        self.cluster = None
+        if address is None:
+            self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1), threads_per_worker=1,
+                                                    processes=True, dashboard_address=None)
+            self.client = distributed.Client(self.cluster)
+        else:
+            try:
+                self.client = distributed.Client(address, timeout=30)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigurationError(f"scheduler: cannot connect to {address!r} ({exc})") from exc
+        self.address = address
+        self.workers = sum(self.client.nthreads().values())
+
+    def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        import distributed
+
+        token = f"{os.getpid()}-{time.time_ns()}"
+        t0 = time.perf_counter()
+        [spec_f] = self.client.scatter([spec], broadcast=True, hash=False)  # the problem travels once per worker
+        futures = [self.client.submit(_dask_task, spec_f, case, self.deadline, self.runner, pure=False,
+                                      key=f"mpfc-run-{case['id']}-{token}") for case in cases]
+        by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
+        try:
+            for fut in distributed.as_completed(futures):
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # the task itself failed (e.g. its worker was lost)
+                    rec = _failed(by_key[fut.key], "crashed worker", f"the Dask task failed: {type(exc).__name__}: {exc}"[:500])
+                rec.setdefault("wall_s", time.perf_counter() - t0)
+                if "startup_s" in rec:
+                    self.startup_s.append(rec.pop("startup_s"))
+                fut.release()
+                yield rec
+        finally:
+            self.client.cancel([f for f in futures if not f.done()])
+
+    def close(self) -> None:
+        """Disconnect; stop the LocalCluster if this executor started it."""
+        if self.address is None:
+            try:
+                self.client.run(_close_slots)
+            except Exception:  # noqa: BLE001 - shutting down: a worker may already be gone
+                pass
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _close_slots() -> None:
+    with _SLOTS_LOCK:
+        for s in _SLOTS.values():
+            s.close()
+        _SLOTS.clear()
+
+
+def make(executor: str, workers: int | None = None, *, scheduler: str | None = None, deadline: float | None = None,
+         runner: str = DEFAULT_RUNNER) -> SerialExecutor | ProcessExecutor | DaskExecutor:
+    """The executor named ``executor``: ``"serial"``, ``"process"`` or ``"dask"``."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigurationError(f"workers: expected an integer >= 1, got {workers!r}")
+    if deadline is not None and not (isinstance(deadline, (int, float)) and deadline > 0):
+        raise ConfigurationError(f"deadline: expected a positive number of seconds, got {deadline!r}")
+    if scheduler is not None and executor != "dask":
+        raise ConfigurationError(f"scheduler: only with executor 'dask', got executor {executor!r}")
+    if executor == "serial":
+        return SerialExecutor(deadline=deadline, runner=runner)
+    if executor == "process":
+        return ProcessExecutor(workers, deadline=deadline, runner=runner)
+    if executor == "dask":
+        return DaskExecutor(workers, scheduler=scheduler, deadline=deadline, runner=runner)
+    raise ConfigurationError(f"executor: expected 'serial', 'process' or 'dask', got {executor!r}")
