@@ -70,6 +70,7 @@ class Slot:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mpfc._worker", str(r_in), str(w_out)], pass_fds=(r_in, w_out),
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,  # stdout: solver banners; stderr: kept for tracebacks
+            start_new_session=True,  # Ctrl-C reaches the study, which stops its children (they exit on EOF too)
         )
         os.close(r_in)
         os.close(w_out)
