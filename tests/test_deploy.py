@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -227,3 +228,27 @@ def test_c_equals_python_with_the_converged_riccati_sqp(tmp_path_factory):
     rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
     assert list(rc.iterations) == list(rp.iterations)
+
+
+def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
+    from mpfc.cli import main
+
+    assert main(["export", str(EXAMPLES / "robot.toml"), "--out", str(tmp_path), "--backend", "riccati"]) == 0
+    assert "riccati, N = 20, 144 decision variables" in capsys.readouterr().out
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["backend"] == "riccati" and manifest["source"] == str((EXAMPLES / "robot.toml").resolve())
+    assert manifest["example_steps"] == 150
+    config = (tmp_path / "mpfc_config.h").read_text()
+    assert "#define MPFC_BACKEND MPFC_BACKEND_RICCATI" in config and "#define MPFC_N 20" in config
+    assert "feedback" not in manifest["functions"]  # riccati needs no real-time feedback function
+    # the package belongs to its problem: another horizon is refused before any build
+    with pytest.raises(mpfc.ConfigurationError, match="not the problem this package was exported from"):
+        deploy.load(tmp_path, robot_problem(horizon=10), options=mpfc.SolverOptions(backend="riccati"))
+
+
+def test_controller_export_refuses_what_it_cannot_generate(tmp_path):
+    c = mpfc.Controller(robot_problem(horizon=4))  # ipopt, the default
+    with pytest.raises(mpfc.ConfigurationError, match="backend: 'ipopt' cannot be exported"):
+        c.export(tmp_path)
+    pkg = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti")).export(tmp_path)
+    assert pkg.backend == "rti" and (tmp_path / "generated" / "mpfc_rc_feedback.c").exists()

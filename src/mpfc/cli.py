@@ -115,6 +115,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .deploy import export_problem_file
+
+    pkg = export_problem_file(args.problem, args.out, backend=args.backend)
+    sizes = pkg.sizes
+    print(f"wrote {pkg.directory}: {pkg.backend}, N = {sizes['n']}, {sizes['nv']} decision variables, "
+          f"{len(pkg.functions)} generated functions")
+    print(f"build it: make -C {pkg.directory} && (cd {pkg.directory} && ./mpfc_example)")
+    return 0
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -203,6 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--check", action="store_true", help="only read and validate the file")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
+    export = sub.add_parser("export", help="the controller of a problem file as a standalone C99 package")
+    export.add_argument("problem", help="the problem file, e.g. examples/robot.toml")
+    export.add_argument("--out", required=True, help="the package directory (created; its files replaced)")
+    export.add_argument("--backend", default=None, choices=["rti", "riccati"],
+                        help="rti (default) or riccati: the back-ends generated as C")
+    export.set_defaults(func=_cmd_export)
     check = sub.add_parser("check", help="stability report: Theorem 1's conditions (A1-A7, (i)-(iii)) on a problem")
     check.add_argument("problem", nargs="?", default=None, help="the problem file (TOML), e.g. examples/robot.toml")
     check.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")

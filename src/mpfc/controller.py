@@ -123,6 +123,17 @@ class Controller:
         self.backend: Backend = make_backend(self.transcription, self.options)
         self.reset()
 
+    def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
+        """Write this controller as a standalone C99 package into ``out`` (:func:`mpfc.deploy.export`).
+
+        Back-ends ``rti`` (on the Riccati QP) and ``riccati`` only; others are refused with
+        the reason. The package's cold start is the Gauss-Newton SQP (it has no IPOPT).
+        Returns the :class:`mpfc.deploy.ExportedPackage`.
+        """
+        from .deploy import export
+
+        return export(self, out, x0=x0, steps=steps)
+
     @property
     def build(self) -> BuildInfo:
         """How the back-end's solver was built: compiled or not, cache hit, construction and

@@ -6,7 +6,7 @@ steps run in the exported C (through ctypes), so that :func:`mpfc.simulate` driv
 like the Python one (software in the loop).
 """
 
-from ._export import ExportedPackage, check_exportable, export
-from ._sil import CController, build, load, python_twin
+from ._export import ExportedPackage, check_exportable, export, export_problem_file
+from ._sil import CController, build, export_and_load, load, python_twin
 
-__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "build", "load", "python_twin"]
+__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "export_problem_file", "build", "load", "python_twin", "export_and_load"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path as FilePath
@@ -15,7 +16,7 @@ import numpy as np
 from ..codegen import CASADI_VERSION
 from ..errors import ConfigurationError
 
-__all__ = ["ExportedPackage", "export", "check_exportable", "fingerprint"]
+__all__ = ["ExportedPackage", "export", "export_problem_file", "check_exportable", "fingerprint"]
 
 C_SOURCES = FilePath(__file__).resolve().parent / "c"
 RUNTIME_FILES = ("mpfc.h", "mpfc.c", "main.c", "Makefile")
@@ -157,7 +158,7 @@ def _generate(fn: ca.Function, directory: FilePath, what: str) -> None:
     shutil.move(name, directory / name)
 
 
-def export(controller: Any, out: str | FilePath, *, x0: Any = None, steps: int = 150,
+def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150,
            source: str | FilePath | None = None) -> ExportedPackage:
     """Write ``controller`` as a C99 package into directory ``out`` (created; files replaced).
 
@@ -172,7 +173,6 @@ def export(controller: Any, out: str | FilePath, *, x0: Any = None, steps: int =
     ``source`` the problem file it came from (recorded so that :func:`mpfc.deploy.load` can
     rebuild the Python side of the problem from it).
     """
-    import os
 
     from ..solvers.riccati_qp import build_sqp_iteration
     from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
@@ -314,3 +314,27 @@ def export(controller: Any, out: str | FilePath, *, x0: Any = None, steps: int =
     }
     (directory / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return ExportedPackage(directory, backend, names, sizes)
+
+
+def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: str | None = None) -> ExportedPackage:
+    """``mpfc export``: the path-following controller of a problem file (TOML) as a C package.
+
+    ``backend`` is ``"rti"`` or ``"riccati"`` (default: the file's ``[solver] backend`` if it
+    is one of those, else ``"rti"``). The example's initial state and length are the file's
+    ``x0`` and ``duration``.
+    """
+    from dataclasses import replace
+
+    from .. import config
+    from ..controller import Controller
+
+    pf = config.load(file)
+    if backend is None:
+        backend = pf.solver.backend if pf.solver.backend in BACKENDS else "rti"
+    if backend not in BACKENDS:
+        raise ConfigurationError(
+            f"--backend: expected one of {list(BACKENDS)} (the back-ends generated as C), got {backend!r}")
+    options = replace(pf.solver, backend=backend, compiled=False)
+    controller = Controller(pf.path_following, options=options, projection=pf.projection)
+    steps = max(1, int(round(pf.duration / pf.path_following.dt)))
+    return export(controller, out, x0=pf.x0, steps=steps, source=file)

@@ -6,6 +6,7 @@ import ctypes
 import json
 import subprocess
 from pathlib import Path as FilePath
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,7 @@ from ..problem import PathFollowingProblem
 from ..projection import Projector
 from ..transcription import MultipleShooting
 
-__all__ = ["CController", "build", "load", "python_twin"]
+__all__ = ["CController", "build", "load", "python_twin", "export_and_load"]
 
 _STATUS = list(SolverStatus)  # enum mpfc_status has SolverStatus's order
 MPFC_OK, MPFC_E_INPUT = 0, -1
@@ -88,8 +89,25 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
             options = replace(pf.solver, backend=manifest["backend"], compiled=False)
     if options is None:
         options = SolverOptions(backend=manifest["backend"])
+    if not isinstance(problem, PathFollowingProblem):
+        raise ConfigurationError(f"problem: expected a PathFollowingProblem, got {type(problem).__name__}")
+    probe = SimpleNamespace(
+        transcription=MultipleShooting(problem.horizon, problem.dt, problem.substeps,
+                                       layout="bounds").transcribe(problem.ocp()),
+        options=options, projection=projection,
+        projector=Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"]))
+    _check_fingerprint(probe, manifest)  # before spending a build on the wrong problem
     lib = build(d, gen_cflags=gen_cflags)
     return CController(problem, lib, manifest, options=options, projection=projection)
+
+
+def _check_fingerprint(controller: Any, manifest: dict[str, Any]) -> None:
+    from ._export import fingerprint
+
+    if fingerprint(controller) != manifest["fingerprint"]:
+        raise ConfigurationError(
+            "problem: it is not the problem this package was exported from (the fingerprints of the NLP, "
+            "options and projection differ); export it again")
 
 
 class CController(Controller):
@@ -117,12 +135,7 @@ class CController(Controller):
                                               layout="bounds").transcribe(problem.ocp())
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"])
         self.manifest = manifest
-        from ._export import fingerprint
-
-        if fingerprint(self) != manifest["fingerprint"]:
-            raise ConfigurationError(
-                "problem: it is not the problem this package was exported from (the fingerprints of the NLP, "
-                "options and projection differ); export it again")
+        _check_fingerprint(self, manifest)
         self._lib = ctypes.CDLL(str(library))
         lib = self._lib
         lib.mpfc_state_bytes.restype = ctypes.c_size_t
@@ -241,3 +254,12 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
 
     backend.solve_first = solve_first  # type: ignore[method-assign]
     return c
+
+
+def export_and_load(controller: Controller, directory: str | FilePath, *, gen_cflags: str | None = None) -> CController:
+    """:func:`~mpfc.deploy.export` ``controller`` into ``directory``, then :func:`load` it (its C twin)."""
+    from ._export import export
+
+    export(controller, directory)  # refuses a tracking problem
+    assert isinstance(controller.problem, PathFollowingProblem)
+    return load(directory, controller.problem, options=controller.options, gen_cflags=gen_cflags)
