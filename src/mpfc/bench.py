@@ -46,6 +46,7 @@ def run_benchmark(
     rounds: int = 3,
     compiled: bool = True,
     progress: bool = True,
+    c_dir: str | os.PathLike[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Run the robot benchmark; one row per (back-end, horizon).
 
@@ -61,6 +62,10 @@ def run_benchmark(
         Compile the non-IPOPT back-ends (IPOPT, the baseline, runs as a plain CasADi script would).
     progress
         Show a progress bar.
+    c_dir
+        Also export ``rti`` and ``riccati`` as C packages into this directory, build them
+        (``-O3 -march=native``) and run them in the same interleaved rounds: rows
+        ``rti-c`` / ``riccati-c``, whose times are the C controller's own (``clock_gettime``).
     """
     names = list(dict.fromkeys(["ipopt", *backends]))
     for b in names:
@@ -83,6 +88,12 @@ def run_benchmark(
         if bar is not None:
             bar.set_postfix_str(f"built {b} N={n}")
             bar.update(1)
+    if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)
+        from .deploy import export_and_load
+
+        for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
+            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], FilePath(c_dir) / f"{b}_N{n}")
+            configs.append((f"{b}-c", n))
     pooled: dict[tuple[str, int], dict[str, list[Any]]] = {c: {"st": [], "ft": [], "loop": [], "res": []} for c in configs}
     for _ in range(rounds):
         for c in configs:
@@ -120,6 +131,8 @@ def run_benchmark(
                 "p95_ms": float(np.percentile(st, 95)),
                 "max_ms": float(np.max(st)),
                 "feedback_median_ms": float(np.median(ft)),
+                "feedback_p99_ms": float(np.percentile(ft, 99)),
+                "feedback_max_ms": float(np.max(ft)),
                 "loop_s": float(np.median(p["loop"])),
                 "path_error_max": last.path_error_max,
                 "path_error_mean": last.path_error_mean,

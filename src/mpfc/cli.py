@@ -106,6 +106,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         rounds=args.rounds,
         compiled=not args.interpreted,
         progress=not args.quiet,
+        c_dir=FilePath(args.out).with_suffix("") / "c" if args.c else None,
     )
     write_json(rows, args.out)
     figure = FilePath(args.out).with_suffix(".png")
@@ -206,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--horizons", nargs="+", type=int, default=None, help="horizons (default: 10 20 40 80)")
     bench.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration (default 3)")
     bench.add_argument("--interpreted", action="store_true", help="do not compile the back-ends")
+    bench.add_argument("--c", action="store_true",
+                       help="also run rti and riccati exported as C (mpfc.deploy; rows rti-c, riccati-c)")
     bench.add_argument("--quiet", action="store_true", help="no progress bar")
     bench.set_defaults(func=_cmd_bench)
     run = sub.add_parser("run", help="run a problem file (TOML): path following vs tracking, figure and summary")
