@@ -241,6 +241,9 @@ def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
     config = (tmp_path / "mpfc_config.h").read_text()
     assert "#define MPFC_BACKEND MPFC_BACKEND_RICCATI" in config and "#define MPFC_N 20" in config
     assert "feedback" not in manifest["functions"]  # riccati needs no real-time feedback function
+    stamps = {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*") if f.is_file()}
+    assert main(["export", str(EXAMPLES / "robot.toml"), "--out", str(tmp_path), "--backend", "riccati"]) == 0
+    assert {f: f.stat().st_mtime_ns for f in tmp_path.rglob("*") if f.is_file()} == stamps  # make has nothing to redo
     # the package belongs to its problem: another horizon is refused before any build
     with pytest.raises(mpfc.ConfigurationError, match="not the problem this package was exported from"):
         deploy.load(tmp_path, robot_problem(horizon=10), options=mpfc.SolverOptions(backend="riccati"))
