@@ -120,10 +120,10 @@ class Path:
         return float(out) if out.ndim == 0 else out
 
     def curvature(self, theta: Any) -> Any:
-        """Curvature |r' x r''| / |r'|^3 (1/m) at ``theta``: a float for a scalar, else an array.
+        """Curvature ``|r' x r''| / |r'|^3`` (1/m) at ``theta``: a float for a scalar, else an array.
 
         The cross product is the planar one in 2-D and the vector one in 3-D; other
-        dimensions use the equivalent sqrt(|r'|^2 |r''|^2 - (r'.r'')^2). Independent of the
+        dimensions use the equivalent ``sqrt(|r'|^2 |r''|^2 - (r'.r'')^2)``. Independent of the
         parametrization; infinite where r' = 0.
         """
         d1 = self.tangent(theta)
@@ -250,7 +250,7 @@ class Path:
         return np.linspace(self.theta_start, self.theta_end, count)
 
     def check_regular(self, *, samples: int = 2001, tol: float = 1e-9) -> float:
-        """Raise :class:`PathError` if |r'(theta)| <= ``tol`` anywhere on the sample grid.
+        """Raise :class:`PathError` if ``|r'(theta)|`` <= ``tol`` anywhere on the sample grid.
 
         Returns the smallest tangent norm found.
         """

@@ -154,7 +154,7 @@ class Arc:
 
     @property
     def length(self) -> float:
-        """Length radius * |sweep| (m)."""
+        """Length radius * ``|sweep|`` (m)."""
         return self._arc.length
 
     @property
@@ -179,7 +179,7 @@ def compose(segments: Sequence[Line | Arc], *, name: str = "composed") -> Path:
     """Join segments end to start into one regular path, theta = arc length on [0, total].
 
     Consecutive segments must meet: the end of ``segments[i-1]`` and the start of
-    ``segments[i]`` within 1e-9 (times max(1, |point|)); the tangent may turn there (a
+    ``segments[i]`` within 1e-9 (times max(1, ``|point|``)); the tangent may turn there (a
     sharp corner). Raises :class:`~mpfc.ConfigurationError` naming the first segment that
     does not fit.
     """

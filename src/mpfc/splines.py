@@ -266,7 +266,7 @@ class _ArcLength:
 
 
 def _arc_length_bspline(curve: Curve, breaks: np.ndarray, *, closed: bool, name: str) -> tuple[Any, np.ndarray]:
-    """A clamped cubic scipy BSpline b(s), s in [0, L], with |b'(s)| = 1 within _SPEED_TOL.
+    """A clamped cubic scipy BSpline b(s), s in [0, L], with ``|b'(s)|`` = 1 within _SPEED_TOL.
 
     Also returns the arc lengths of the breaks (where the waypoints are, for an interpolation).
 
@@ -319,7 +319,7 @@ def _check_reversal(label: str, curve: Curve, breaks: np.ndarray, pts: np.ndarra
 
     On a fine grid, the unit tangent must not turn by more than 150 deg between neighbours
     nor within any stretch of arc length ``window`` (0: neighbours only), and the speed
-    |c'(u)| must not vanish.
+    ``|c'(u)|`` must not vanish.
     """
     lengths = _integral(curve, breaks[:-1], breaks[1:])
     step = window / 4 if window > 0 else math.inf
@@ -562,7 +562,7 @@ def with_heading(path2d: Path, name: str | None = None) -> Path:
     it is computed as ``phi_k + atan2(t x e_k, t . e_k)`` with a piecewise-constant
     reference direction ``e_k = (cos phi_k, sin phi_k)`` that stays within 3 pi / 8 of the
     tangent, which is exact and keeps the CasADi derivatives exact (d heading / dtheta is
-    the signed curvature times |r'|).
+    the signed curvature times ``|r'|``).
     """
     if not isinstance(path2d, Path) or path2d.dim != 2:
         what = f"dimension {path2d.dim}" if isinstance(path2d, Path) else type(path2d).__name__

@@ -240,7 +240,7 @@ def linearize_end(problem: PathFollowingProblem, *, equilibrium: EndEquilibrium 
 
 
 _RANK_TOL = 1e-7
-"""Singular values below this times max(1, |[A, B]|) count as zero in the rank tests."""
+"""Singular values below this times max(1, ``|[A, B]|``) count as zero in the rank tests."""
 
 
 def _xpath_symbolic(s: _Setup, th: ca.SX) -> ca.SX:
