@@ -300,40 +300,6 @@ def test_value_certificate_counts_and_worst_step():
 
 # -- the command line ------------------------------------------------------------------------
 
-TOML = """
-name = "arc"
-[model]
-name = "xy_double_integrator"
-states = ["p1", "p2", "v1", "v2"]
-inputs = ["a1", "a2"]
-dynamics = ["v1", "v2", "a1", "a2"]
-output = ["p1", "p2"]
-state_lower = [-inf, -inf, -2.0, -2.0]
-state_upper = [inf, inf, 2.0, 2.0]
-input_lower = [-2.0, -2.0]
-input_upper = [2.0, 2.0]
-[path]
-kind = "expression"
-start = 0.0
-end = 2.0
-components = ["sin(theta)", "1 - cos(theta)"]
-[timing]
-kind = "expression"
-expression = "(theta_end - theta)*(1 + v)"
-v_min = -0.5
-v_max = 1.0
-[controller]
-horizon = 20
-dt = 0.1
-[path_following]
-Q = [10.0, 10.0, 0.01]
-R = [1.0, 1.0, 0.1]
-[tracking]
-speed = 0.5
-[simulation]
-x0 = [0.0, 0.1, 0.0, 0.0]
-duration = 8.0
-"""
 
 
 def test_cli_check_robot_writes_json(tmp_path, capsys):
@@ -347,14 +313,18 @@ def test_cli_check_robot_writes_json(tmp_path, capsys):
     assert "Theorem 1:" in capsys.readouterr().out
 
 
-def test_cli_check_problem_file_with_design(tmp_path, capsys):
-    file = tmp_path / "arc.toml"
-    file.write_text(TOML)
+def test_shipped_designed_example_passes_every_row(tmp_path, capsys):
+    """`mpfc check examples/designed_arc.toml --design --strict`: Theorem 1 holds, every row passes."""
+    from pathlib import Path
+
+    file = Path(__file__).resolve().parents[1] / "examples" / "designed_arc.toml"
     out = tmp_path / "arc.json"
     assert main(["check", str(file), "--design", "--json", str(out), "--strict", "--samples", "400"]) == 0
     rows = json.loads(out.read_text())
+    assert tuple(r["condition"] for r in rows) == ROWS
     assert all(r["result"] == "pass" for r in rows), [r for r in rows if r["result"] != "pass"]
-    assert "terminal_level" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "terminal_level" in printed and "Theorem 1: all conditions pass" in printed
     assert main(["check"]) == 2  # neither a file nor --robot
 
 

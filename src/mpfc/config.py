@@ -227,7 +227,10 @@ def _model(t: _Table) -> Model:
         for k, v in params.items():
             if k not in accepted:
                 raise ConfigurationError(f"model.params.{k}: unknown parameter of {which} (allowed: {', '.join(accepted)})")
-            kwargs[k] = _numbers(f"model.params.{k}", v, None, consts) if isinstance(v, list) else _number(f"model.params.{k}", v, consts)
+            if isinstance(v, int) and not isinstance(v, bool):
+                kwargs[k] = v  # an integer stays one (double_integrator's axes)
+            else:
+                kwargs[k] = _numbers(f"model.params.{k}", v, None, consts) if isinstance(v, list) else _number(f"model.params.{k}", v, consts)
         model = _wrap("model.params", lambda: factory(**kwargs))
         if t.has("name"):
             model = dataclasses.replace(model, name=t.string("name"))
@@ -690,7 +693,7 @@ def load(file: str | FilePath) -> ProblemFile:
 
 
 def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) -> dict[str, SimulationResult]:
-    """Run path following and tracking and write the CSVs, ``summary.json`` and the figure into ``out``.
+    """Run path following and tracking; write the CSVs, the runs (``.npz``), ``summary.json`` and the figure into ``out``.
 
     Returns the two results keyed ``"path_following"`` and ``"tracking"``.
     """
@@ -710,6 +713,7 @@ def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) ->
                                 plant=plant.model, disturbance=plant.disturbance, measurement_noise=plant.noise,
                                 rng=np.random.default_rng(plant.seed) if plant.noise is not None else None)
         results[key].to_csv(outdir / f"{key}.csv")
+        results[key].save(outdir / f"{key}.npz")
     summaries = {k: r.summary() for k, r in results.items()}
     (outdir / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
     pl = problem.plot
