@@ -17,7 +17,7 @@ MODULES = [
     "mpfc.solvers.registry", "mpfc.solvers.base", "mpfc.solvers.nlpsol", "mpfc.solvers.qp", "mpfc.solvers.riccati_qp",
     "mpfc.solvers.riccati_sqp", "mpfc.solvers.active_set_rti", "mpfc.codegen", "mpfc.controller", "mpfc.projection",
     "mpfc.simulate", "mpfc.result", "mpfc.plot", "mpfc.stability", "mpfc.config", "mpfc.expr", "mpfc.bench",
-    "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study",
+    "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study", "mpfc.animate",
 ]
 
 

@@ -38,9 +38,13 @@ def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
 
 
 def run_robot(
-    out: FilePath, *, horizon: int = 20, backend: str = "ipopt", compiled: bool = False, progress: bool = True
+    out: FilePath, *, horizon: int = 20, backend: str = "ipopt", compiled: bool = False, progress: bool = True,
+    animation: bool = False,
 ) -> dict[str, dict[str, Any]]:
-    """Run the paper's robot, path following vs tracking, and write CSVs, summary and figure."""
+    """Run the paper's robot, path following vs tracking, and write CSVs, runs (.npz), summary and figure.
+
+    With ``animation`` also ``animation.gif``: both runs side by side (:func:`mpfc.animate.animate`).
+    """
     from . import Controller, SolverOptions, simulate
     from .plot import plot_comparison
     from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
@@ -55,6 +59,7 @@ def run_robot(
             progress=progress,
         )
         results[name].to_csv(out / f"{name}.csv")
+        results[name].save(out / f"{name}.npz")
     summaries = {name: r.summary() for name, r in results.items()}
     (out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
     fig = plot_comparison(
@@ -65,16 +70,22 @@ def run_robot(
         title="MPFC vs trajectory-tracking NMPC: the paper's robot (Figure 1)",
     )
     fig.savefig(out / "figure1.png", dpi=120)
+    if animation:
+        from .animate import animate
+
+        animate([results["path_following"], results["tracking"]], out / "animation.gif", stride=2)
     return summaries
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
     out = FilePath(args.out)
     summaries = run_robot(
-        out, horizon=args.horizon, backend=args.backend, compiled=args.compiled, progress=not args.quiet
+        out, horizon=args.horizon, backend=args.backend, compiled=args.compiled, progress=not args.quiet,
+        animation=args.animate,
     )
     print(summary_table(summaries))
-    print(f"\nwrote {out}/path_following.csv, tracking.csv, summary.json, figure1.png")
+    print(f"\nwrote {out}/path_following.csv, tracking.csv, .npz, summary.json, figure1.png"
+          + (", animation.gif" if args.animate else ""))
     return 0
 
 
@@ -92,7 +103,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = FilePath(args.out)
     results = config.run(problem, out, progress=not args.quiet)
     print(summary_table({name: r.summary() for name, r in results.items()}))
-    print(f"\nwrote {out}/path_following.csv, tracking.csv, summary.json, {problem.plot.file}")
+    written = f"{out}/path_following.csv, tracking.csv, .npz, summary.json, {problem.plot.file}"
+    if args.animate:
+        from .animate import animate
+
+        animate([results["path_following"], results["tracking"]], out / "animation.gif", stride=args.stride)
+        written += ", animation.gif"
+    print(f"\nwrote {written}")
     return 0
 
 
@@ -124,6 +141,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
     print(f"wrote {pkg.directory}: {pkg.backend}, N = {sizes['n']}, {sizes['nv']} decision variables, "
           f"{len(pkg.functions)} generated functions")
     print(f"build it: make -C {pkg.directory} && (cd {pkg.directory} && ./mpfc_example)")
+    return 0
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from .animate import animate
+    from .result import SimulationResult
+
+    runs = [SimulationResult.load(f) for f in args.runs]
+    info = animate(runs, args.out, stride=args.stride, fps=args.fps, dpi=args.dpi)
+    print(f"wrote {info.path}: {info.frames} frames of {info.width} x {info.height} pixels at {info.fps:.3g} fps")
     return 0
 
 
@@ -200,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     robot.add_argument("--backend", default="ipopt", help="solver back-end: ipopt (default), fatrop, sqp, rti")
     robot.add_argument("--compiled", action="store_true", help="compile the solver's functions (cached on disk)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
+    robot.add_argument("--animate", action="store_true", help="also write animation.gif (both runs side by side)")
     robot.set_defaults(func=_cmd_robot)
     bench = sub.add_parser("bench", help="solver back-ends on the robot benchmark: times, ratios, path errors")
     bench.add_argument("--out", required=True, help="JSON file to write (a list of rows)")
@@ -216,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output directory (created if missing); required unless --check")
     run.add_argument("--check", action="store_true", help="only read and validate the file")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--animate", action="store_true", help="also write animation.gif (both runs side by side)")
+    run.add_argument("--stride", type=int, default=2, help="with --animate: every STRIDE-th step (default 2)")
     run.set_defaults(func=_cmd_run)
     export = sub.add_parser("export", help="the controller of a problem file as a standalone C99 package")
     export.add_argument("problem", help="the problem file, e.g. examples/robot.toml")
@@ -223,6 +253,13 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--backend", default=None, choices=["rti", "riccati"],
                         help="rti (default) or riccati: the back-ends generated as C")
     export.set_defaults(func=_cmd_export)
+    anim = sub.add_parser("animate", help="animate saved runs (.npz): the system to scale, its prediction, theta")
+    anim.add_argument("runs", nargs="+", metavar="RUN.npz", help="runs saved by mpfc run/robot (side by side)")
+    anim.add_argument("--out", required=True, help="the file to write: .gif or .mp4")
+    anim.add_argument("--stride", type=int, default=1, help="draw every STRIDE-th step (default 1)")
+    anim.add_argument("--fps", type=float, default=None, help="frames per second (default: real time, at most 30)")
+    anim.add_argument("--dpi", type=int, default=80, help="pixels per inch (a panel is 5 x 4 inches; default 80)")
+    anim.set_defaults(func=_cmd_animate)
     check = sub.add_parser("check", help="stability report: Theorem 1's conditions (A1-A7, (i)-(iii)) on a problem")
     check.add_argument("problem", nargs="?", default=None, help="the problem file (TOML), e.g. examples/robot.toml")
     check.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")

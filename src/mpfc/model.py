@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,6 +68,10 @@ class Model:
         Optional ``h(x)``, the output a path may live in (default: the full state).
     name
         A short label used in figures and files.
+    params
+        The physical parameters the model was made with (e.g. a catalogue model's link
+        lengths or wheelbase), numbers by name; recorded in results and used to draw the
+        system to scale (:mod:`mpfc.animate`). Not used by the dynamics.
     """
 
     dynamics: Dynamics | ca.Function
@@ -78,6 +82,7 @@ class Model:
     constraints: Callable[[Any, Any], Any] | None = None
     output: Callable[[Any], Any] | None = None
     name: str = "model"
+    params: Mapping[str, Any] = field(default_factory=dict)
     # derived (filled in __post_init__)
     state_names: tuple[str, ...] = field(init=False)
     input_names: tuple[str, ...] = field(init=False)
@@ -96,6 +101,9 @@ class Model:
         n, m = len(sn), len(un)
         set_(self, "state_names", sn)
         set_(self, "input_names", un)
+        if not isinstance(self.params, Mapping):
+            raise ConfigurationError(f"params: expected a mapping of parameter names to numbers, got {self.params!r}")
+        set_(self, "params", dict(self.params))
         x = ca.SX.sym("x", n)
         u = ca.SX.sym("u", m)
         if isinstance(self.dynamics, ca.Function):

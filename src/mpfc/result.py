@@ -16,7 +16,7 @@ __all__ = ["SimulationResult"]
 
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
-    "stage_cost", "terminal_active",
+    "stage_cost", "terminal_active", "prediction", "path_samples",
 )
 
 
@@ -56,6 +56,11 @@ class SimulationResult:
     terminal_active
         Per step, whether the prediction ended on the terminal constraint (an active
         inequality row, or any equality row), (K,).
+    prediction
+        Per step, the predicted outputs h(x̄) at the horizon's nodes, (K, N+1, ny) (the states
+        when the model has no output); empty for results saved before it was recorded.
+    path_samples
+        The path for drawing: rows (theta, r(theta)) on a grid of its interval, (M, 1 + dim).
     """
 
     kind: str
@@ -86,11 +91,13 @@ class SimulationResult:
     meta: dict[str, Any] = field(default_factory=dict)
     stage_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))
     terminal_active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    prediction: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    path_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
-                     "terminal_active"):
+                     "terminal_active", "prediction", "path_samples"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)

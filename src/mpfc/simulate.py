@@ -218,9 +218,13 @@ def simulate(
             meta=_meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal},
             stage_cost=np.asarray([c[0] for c in costs], dtype=float),
             terminal_active=np.asarray([c[1] for c in costs], dtype=bool),
+            prediction=_predicted_outputs(model, rows["step"][:n], problem.horizon),
+            path_samples=path_samples,
         )
 
     xk_initial = xk.copy()
+    theta_grid = problem.path.samples(_PATH_SAMPLES)
+    path_samples = np.column_stack([theta_grid, problem.path(theta_grid)])
     y = out_of(xk)
     try:
         for k in range(steps):
@@ -273,6 +277,21 @@ def simulate(
     return build(xk)
 
 
+_PATH_SAMPLES = 400
+
+
+def _predicted_outputs(model: Model, steps: list[Any], horizon: int) -> np.ndarray:
+    """h(x̄) at the N+1 nodes of each step's prediction, (K, N+1, ny); analysis after the loop."""
+    if not steps:
+        return np.zeros((0, horizon + 1, model.ny))
+    X = np.stack([np.asarray(s.x_pred, dtype=float) for s in steps])  # (K, N+1, nx)
+    if model.output is None:
+        return X
+    flat = X.reshape(-1, model.nx)
+    Y = np.asarray(model.h.map(flat.shape[0])(flat.T), dtype=float).T
+    return Y.reshape(X.shape[0], X.shape[1], model.ny)
+
+
 class _IntervalCost:
     """Stage cost of a step's first (applied) interval and whether its terminal constraint is active."""
 
@@ -323,6 +342,9 @@ def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, 
         "dt": p.dt,
         "substeps": p.substeps,
         "projection": controller.projection,
+        "projection_indices": [int(i) for i in controller.projector.indices],
+        "output_names": list(p.model.state_names) if p.model.output is None else [f"y{i + 1}" for i in range(p.model.ny)],
+        "model_params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in p.model.params.items()},
         "backend": controller.options.backend,
         "compiled": controller.build.compiled,
         "x0": x0.tolist(),

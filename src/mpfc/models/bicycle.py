@@ -40,9 +40,9 @@ def bicycle(
     speed_min, speed_max
         Bounds of the speed input (m/s); ``speed_min = 0`` drives forward only.
     steer_max
-        Bound of |delta| (rad), a state bound; must be below pi/2.
+        Bound of ``|delta|`` (rad), a state bound; must be below pi/2.
     steer_rate_max
-        Bound of |steer_rate| (rad/s).
+        Bound of ``|steer_rate|`` (rad/s).
     """
     lw = val.scalar("wheelbase", wheelbase, positive=True)
     vlo = val.scalar("speed_min", speed_min)
@@ -64,4 +64,5 @@ def bicycle(
         input_bounds=((vlo, -rmax), (vhi, rmax)),
         output=lambda x: ca.vertcat(x[0], x[1], x[2]),
         name="bicycle",
+        params={"wheelbase": lw, "speed_min": vlo, "speed_max": vhi, "steer_max": dmax, "steer_rate_max": rmax},
     )

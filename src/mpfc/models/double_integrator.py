@@ -23,9 +23,9 @@ def double_integrator(*, axes: int = 2, v_max: float | None = None, a_max: float
     axes
         Number of axes k (>= 1).
     v_max
-        Bound of |v| of each axis (state bound, m/s), or ``None`` for none.
+        Bound of ``|v|`` of each axis (state bound, m/s), or ``None`` for none.
     a_max
-        Bound of |a| of each axis (input bound, m/s^2).
+        Bound of ``|a|`` of each axis (input bound, m/s^2).
     """
     k = val.integer("axes", axes)
     am = val.scalar("a_max", a_max, positive=True)
@@ -39,4 +39,5 @@ def double_integrator(*, axes: int = 2, v_max: float | None = None, a_max: float
         input_bounds=((-am,) * k, (am,) * k),
         output=lambda x: x[:k],
         name="double_integrator" if k != 2 else "xy_double_integrator",
+        params={"axes": k, "v_max": None if v_max is None else vm, "a_max": am},
     )

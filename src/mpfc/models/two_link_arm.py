@@ -37,9 +37,9 @@ def two_link_arm(
         Joint limits (rad), state bounds. The default q2 > 0 keeps the elbow on one side
         (away from the singular stretched pose q2 = 0).
     rate_max
-        Bound of |dq_i| (rad/s).
+        Bound of ``|dq_i|`` (rad/s).
     accel_max
-        Bound of |ddq_i| (rad/s^2), input bound.
+        Bound of ``|ddq_i|`` (rad/s^2), input bound.
     """
     a = val.scalar("l1", l1, positive=True)
     b = val.scalar("l2", l2, positive=True)
@@ -59,4 +59,5 @@ def two_link_arm(
         input_bounds=((-am, -am), (am, am)),
         output=lambda x: ca.vertcat(a * ca.cos(x[0]) + b * ca.cos(x[0] + x[1]), a * ca.sin(x[0]) + b * ca.sin(x[0] + x[1])),
         name="two_link_arm",
+        params={"l1": a, "l2": b, "q1_limits": lims[0], "q2_limits": lims[1], "rate_max": wm, "accel_max": am},
     )

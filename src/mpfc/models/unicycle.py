@@ -18,7 +18,7 @@ def unicycle(*, speed_max: float = 12.5, yaw_rate_max: float = math.pi / 4) -> M
     speed_max
         Upper bound of the speed u1 (m/s); the lower bound is 0 (forward only).
     yaw_rate_max
-        Bound of |u2| (rad/s).
+        Bound of ``|u2|`` (rad/s).
     """
     vmax = val.scalar("speed_max", speed_max, positive=True)
     wmax = val.scalar("yaw_rate_max", yaw_rate_max, positive=True)
@@ -28,4 +28,5 @@ def unicycle(*, speed_max: float = 12.5, yaw_rate_max: float = math.pi / 4) -> M
         inputs=("u1", "u2"),
         input_bounds=((0.0, -wmax), (vmax, wmax)),
         name="unicycle",
+        params={"speed_max": vmax, "yaw_rate_max": wmax},
     )

@@ -23,9 +23,9 @@ def xy_table(*, v_max: float = 0.1, a_max: float = 1.0, j_max: float = 20.0) -> 
     Parameters
     ----------
     v_max, a_max
-        Bounds of |v| and |a| of each axis (state bounds).
+        Bounds of ``|v|`` and ``|a|`` of each axis (state bounds).
     j_max
-        Bound of |j| of each axis (input bound).
+        Bound of ``|j|`` of each axis (input bound).
     """
     vm = val.scalar("v_max", v_max, positive=True)
     am = val.scalar("a_max", a_max, positive=True)
@@ -39,4 +39,5 @@ def xy_table(*, v_max: float = 0.1, a_max: float = 1.0, j_max: float = 20.0) -> 
         input_bounds=((-jm, -jm), (jm, jm)),
         output=lambda x: ca.vertcat(x[0], x[3]),
         name="xy_table",
+        params={"v_max": vm, "a_max": am, "j_max": jm},
     )
