@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean docs docs-quick
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,4 +28,12 @@ bench: $(STAMP)
 	$(BIN)/mpfc bench --out out/bench.json
 
 clean:
-	rm -rf $(VENV) out build src/*.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) out build src/*.egg-info .pytest_cache .ruff_cache docs/_build docs/_generated docs/api docs/auto_gallery
+
+# The documentation site (docs/_build/html): every gallery example executed, warnings are errors.
+# docs-quick executes only the gallery's quick examples (what CI and the test suite build).
+docs: $(STAMP)
+	MPLBACKEND=Agg $(BIN)/sphinx-build -W --keep-going -n -b html docs docs/_build/html
+
+docs-quick: $(STAMP)
+	MPLBACKEND=Agg MPFC_DOCS_QUICK=1 $(BIN)/sphinx-build -W --keep-going -b html docs docs/_build/html

@@ -1,0 +1,34 @@
+"""
+An X-Y table on a contour with sharp corners
+============================================
+
+A CNC cross table (two jerk-driven triple integrators, units cm and s) on a polyline contour whose corners are rounded with a 0.05 cm radius. Path following slows down in the corners and stays on the contour; time-parametrized tracking at a constant feed rounds them. The path lives in the output space (px, py).
+
+The same from the shell: ``mpfc run examples/xy_table.toml --out out/xy_table``.
+"""
+
+import tempfile
+from pathlib import Path
+
+from mpfc import config
+
+try:
+    EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+except NameError:  # run interactively from docs/gallery
+    EXAMPLES = Path.cwd().parents[1] / "examples"
+
+problem = config.load(EXAMPLES / "xy_table.toml")
+print(f"{problem.name}: {problem.description}")
+print(f"model {problem.model.name}: states {problem.model.state_names}, inputs {problem.model.input_names}")
+
+out = Path(tempfile.mkdtemp(prefix="mpfc_gallery_"))
+results = config.run(problem, out)
+for name, r in results.items():
+    end = "not reached" if r.time_to_end is None else f"reached at t = {r.time_to_end:.1f} s"
+    print(f"{name:15s} path error max {r.path_error_max:.3g} (t >= {r.settle_time:g} s), end {end}, "
+          f"{r.status_counts.get('success', 0)} of {r.steps} steps solved")
+
+# %%
+# The figure ``config.run`` wrote: the plane, the inputs, and each compared component
+# against its reference, for tracking (c) and path following (d).
+figure = out / problem.plot.file
