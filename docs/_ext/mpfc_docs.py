@@ -79,7 +79,9 @@ def write_performance(rows: list[dict[str, Any]], source: Path) -> None:
     rounds = rows[0].get("rounds")
     about = (f"From `{source.name}`: {len(rows)} rows, {rounds} interleaved rounds of "
              f"{rows[0].get('steps_per_round')} steps each; Python {m.get('python')}, CasADi {m.get('casadi')}, "
-             f"{m.get('cpus')} CPUs ({m.get('processor')}).")
+             f"{m.get('cpus')} CPUs ({m.get('processor')})"
+             + (f", {m['date']}" if m.get("date") else "") + "."
+             + (f" Provenance: {rows[0]['source']}." if rows[0].get("source") else ""))
     (GENERATED / "bench_table.md").write_text(about + "\n\n" + "\n".join(lines) + "\n")
     fig = plot_benchmark(rows)
     fig.savefig(GENERATED / "bench.png", dpi=100)
