@@ -100,6 +100,17 @@ def _public_modules() -> list[Any]:
     return [importlib.import_module(n) for n in names]
 
 
+def _listed(lines: list[str]) -> list[str]:
+    """The full names an API index lists (its currentmodule plus each autosummary entry)."""
+    names, module = [], ""
+    for line in lines:
+        if line.startswith(".. currentmodule:: "):
+            module = line.split(":: ", 1)[1]
+        elif line.startswith("   ") and not line.strip().startswith(":"):
+            names.append(f"{module}.{line.strip()}")
+    return names
+
+
 def write_api_index() -> None:
     """docs/api/index.rst: one autosummary section per public module."""
     import inspect
@@ -131,6 +142,10 @@ def write_api_index() -> None:
         out += [f"   {n}" for n in entries] + [""]
     target = HERE / "api" / "index.rst"
     target.parent.mkdir(exist_ok=True)
+    listed = {f"{e}.rst" for e in _listed(out)}
+    stale = [f for f in (HERE / "api" / "generated").glob("*.rst") if f.name not in listed]
+    for f in stale:  # pages of objects no longer public (a module renamed by another issue)
+        f.unlink()
     text = "\n".join(out) + "\n"
     if not target.exists() or target.read_text() != text:
         target.write_text(text)
