@@ -366,9 +366,9 @@ def test_code_in_expressions_is_rejected(tmp_path, capsys, monkeypatch, where, e
     assert not (tmp_path / "pwned").exists()
 
 
-def test_readme_example_file_is_valid():
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    section = readme.split("## Problem files", 1)[1]
+def test_guide_example_file_is_valid():
+    guide = (Path(__file__).resolve().parent.parent / "docs" / "guides" / "problems.md").read_text()
+    section = guide.split("## As files", 1)[1]
     p = config.loads(section.split("```toml", 1)[1].split("```", 1)[0])
     assert p.model.state_names == ("x", "y", "psi") and p.path.dim == 3
 

@@ -29,7 +29,22 @@ def test_the_first_use_example_runs_and_follows_the_path(tmp_path, monkeypatch):
     assert step.success
 
 
-@pytest.mark.parametrize("heading", ["## The paper's robot", "## Solver back-ends", "## Performance", "## Paths",
-                                     "## Problem files", "## Stability"])
+@pytest.mark.parametrize("heading", ["## Documentation", "## The paper's robot", "## Solver back-ends", "## Performance",
+                                     "## Paths", "## Problem files", "## Stability"])
 def test_sections_exist(heading):
     assert heading in README
+
+
+def test_readme_starts_with_the_two_commands():
+    first_block = README.split("```sh\n", 1)[1].split("```", 1)[0].splitlines()
+    assert first_block[0].startswith("make demo") and first_block[1].startswith("make test")
+
+
+def test_readme_links_to_the_docs_pages_and_they_exist():
+    root = Path(__file__).resolve().parent.parent
+    links = re.findall(r"\]\(([^)#]+)\)", README)
+    local = [link for link in links if not link.startswith(("http://", "https://"))]
+    assert not [link for link in local if not (root / link).exists()], local
+    # every guide and the getting-started and concepts pages are linked
+    pages = {f"docs/guides/{p.name}" for p in (root / "docs" / "guides").glob("*.md")}
+    assert pages | {"docs/getting_started.md", "docs/concepts.md"} <= set(local)

@@ -353,14 +353,13 @@ def test_terminal_on_path_is_enforced_by_the_controller():
     np.testing.assert_allclose(step.x_pred[-1][:2], problem.path(step.theta_pred[-1]), atol=1e-6)
 
 
-def test_readme_stability_example_runs():
+def test_guide_stability_example_runs():
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    section = text.split("## Stability", 1)[1]
-    code = section.split("```python", 1)[1].split("```", 1)[0]
+    text = (Path(__file__).resolve().parent.parent / "docs" / "guides" / "stability.md").read_text()
+    code = text.split("```python", 1)[1].split("```", 1)[0]
     namespace: dict = {}
-    exec(compile(code, "README.md (Stability)", "exec"), namespace)  # noqa: S102 - our own README
+    exec(compile(code, "docs/guides/stability.md", "exec"), namespace)  # noqa: S102 - our own docs
     assert namespace["report"].passed
     assert namespace["result"].certificate()["fraction"] >= 0.99
 
