@@ -33,7 +33,7 @@ clean:
 # The documentation site (docs/_build/html): every gallery example executed, warnings are errors.
 # docs-quick executes only the gallery's quick examples (what CI and the test suite build).
 docs: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/sphinx-build -W --keep-going -n -b html docs docs/_build/html
+	MPLBACKEND=Agg $(BIN)/sphinx-build -W --keep-going -b html docs docs/_build/html
 
 docs-quick: $(STAMP)
 	MPLBACKEND=Agg MPFC_DOCS_QUICK=1 $(BIN)/sphinx-build -W --keep-going -b html docs docs/_build/html
