@@ -221,8 +221,10 @@ class _Scene:
         pts = np.vstack([self.path_xy, self.traj, r.prediction[:, :, [self.i, self.j]].reshape(-1, 2)])
         pts = pts[np.isfinite(pts).all(axis=1)]
         lo, hi = pts.min(axis=0), pts.max(axis=0)
-        if self.model == "two_link_arm":  # the base is part of the picture
-            lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+        if self.model == "two_link_arm":  # the base and the elbow are part of the picture
+            l1 = float(self.params.get("l1", 1.0))
+            elbows = l1 * np.column_stack([np.cos(r.x[:, 0]), np.sin(r.x[:, 0])])
+            lo, hi = np.minimum(np.minimum(lo, 0.0), elbows.min(axis=0)), np.maximum(np.maximum(hi, 0.0), elbows.max(axis=0))
         span = float(max(hi - lo))
         self.scale = span if span > 0 else 1.0
         body = self._body_extent()
