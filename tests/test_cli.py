@@ -9,7 +9,8 @@ import pytest
 
 from mpfc.cli import main
 
-HEADER = ["t", "x1", "x2", "x3", "u1", "u2", "theta", "v", "path_error", "solve_ms", "status"]
+HEADER = ["t", "x1", "x2", "x3", "u1", "u2", "theta", "v", "path_error", "lateral_error", "lag_error", "solve_ms",
+          "status"]
 KEYS = {
     "path_error_max", "path_error_mean", "time_to_end", "input_violation_max", "theta_monotone",
     "solve_ms_median", "solve_ms_p95", "solve_ms_max", "status_counts",

@@ -109,7 +109,8 @@ def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
     assert "path_error_max" in capsys.readouterr().out
     for name in ("path_following", "tracking"):
         head = (out / f"{name}.csv").read_text().splitlines()[0].split(",")
-        assert head == ["t", "px", "py", "yaw", "u1", "u2", "theta", "v", "path_error", "solve_ms", "status"]
+        assert head == ["t", "px", "py", "yaw", "u1", "u2", "theta", "v", "path_error", "lateral_error", "lag_error",
+                        "solve_ms", "status"]
     data = json.loads((out / "summary.json").read_text())
     assert set(data) == {"path_following", "tracking"}
     assert data["path_following"]["path_error_max"] < 0.05

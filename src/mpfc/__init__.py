@@ -5,8 +5,9 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
-from . import config, expr, segments, splines, study
+from . import config, expr, frame, segments, splines, study
 from .controller import Controller, ControlStep
+from .corridor import Corridor, SpeedLimit
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
 from .model import Model
 from .paths import Path
@@ -67,4 +68,7 @@ __all__ = [
     "config",
     "expr",
     "study",
+    "frame",
+    "Corridor",
+    "SpeedLimit",
 ]

@@ -29,7 +29,11 @@ The tables and keys (``?`` marks an optional key)::
                     kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
                     kind = "integrator": v_min, v_max              (theta' = v)
     [controller]    horizon, dt, substeps? = 2, projection_indices?, projection? = "closest"
-    [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?
+    [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?,
+                    speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
+    [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file
+    [speed_limit]?  maximum? (with theta? for an array), lateral_acceleration?, feed_rate?
+                    (see mpfc._config_corridor and mpfc.corridor)
     [tracking]      speed, t0?, Q? R? (default: those of path_following without theta and v),
                     terminal_weight?, u_ref?
     [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true, end_tolerance? = 0.02
@@ -66,6 +70,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import _config_corridor as _corr
 from . import expr
 from ._config_tables import _number, _numbers, _points, _read_points_csv, _Table, _type_name, _weight, _wrap
 from .controller import Controller
@@ -415,7 +420,8 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     """
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
-                                  "path_following", "tracking", "simulation", "solver", "plot", "plant"), {})
+                                  "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
+                                  "speed_limit"), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -435,7 +441,11 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     ny, nu = model.ny, model.nu
     pf_t = top.table(
         "path_following", ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "terminal_on_path")
+        + _corr.PATH_FOLLOWING_KEYS,
     )
+    corridor = _corr.corridor(top.optional_table("corridor", _corr.CORRIDOR_KEYS), path, base)
+    speed_limit = _corr.speed_limit(top.optional_table("speed_limit", _corr.SPEED_LIMIT_KEYS))
+    pf_extra = _corr.path_following_options(pf_t)
     Q = _weight("path_following.Q", pf_t.raw("Q"), ny + 1, consts)
     R = _weight("path_following.R", pf_t.raw("R"), nu + 1, consts)
     P = _weight("path_following.terminal_weight", pf_t.raw("terminal_weight"), ny + 1, consts) if pf_t.has("terminal_weight") else None
@@ -444,7 +454,8 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
         model=model, path=path, timing=timing, Q=Q, R=R, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=P,
         u_ref=u_ref, v_ref=pf_t.number("v_ref", 0.0), projection_indices=idx,
         terminal_level=pf_t.number("terminal_level", None, positive=True),
-        terminal_on_path=pf_t.boolean("terminal_on_path", False)))
+        terminal_on_path=pf_t.boolean("terminal_on_path", False), corridor=corridor, speed_limit=speed_limit,
+        **pf_extra))
     tr_t = top.table("tracking", ("speed", "t0", "Q", "R", "terminal_weight", "u_ref"))
     Qt = _weight("tracking.Q", tr_t.raw("Q"), ny, consts) if tr_t.has("Q") else _sub(Q, ny)
     Rt = _weight("tracking.R", tr_t.raw("R"), nu, consts) if tr_t.has("R") else _sub(R, nu)
@@ -695,6 +706,9 @@ def load(file: str | FilePath) -> ProblemFile:
 def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) -> dict[str, SimulationResult]:
     """Run path following and tracking; write the CSVs, the runs (``.npz``), ``summary.json`` and the figure into ``out``.
 
+    A problem with a corridor or a speed limit also gets ``corridor.png``
+    (:func:`mpfc.plot_corridor.plot_corridor`).
+
     Returns the two results keyed ``"path_following"`` and ``"tracking"``.
     """
     from .plot import plot_comparison
@@ -726,4 +740,13 @@ def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) ->
         title=pl.title if pl.title is not None else f"path following vs tracking: {problem.name}", **kwargs,
     )
     fig.savefig(outdir / pl.file, dpi=120)
+    pfp = problem.path_following
+    if pfp.corridor is not None or pfp.speed_limit is not None:  # the corridor figure (mpfc.plot_corridor)
+        from .plot_corridor import plot_corridor
+
+        plot_corridor({"path following": results["path_following"], "tracking": results["tracking"]}, problem.path,
+                      corridor=pfp.corridor, speed_limit=pfp.speed_limit,
+                      output=problem.model.h if problem.model.output is not None else None,
+                      projection_indices=tuple(pfp.projection_indices or (0, 1)), title=f"corridor and speed: {problem.name}",
+                      ).savefig(outdir / "corridor.png", dpi=120)
     return results

@@ -86,7 +86,8 @@ class Controller:
     projection
         How theta(t_k) is obtained (path following only): ``"closest"`` for the constrained
         projection of eq. (8a), or ``"carry"`` to take theta from the previous prediction
-        (the first step projects).
+        (the first step projects). A problem with ``error_model = "contouring"`` always
+        carries (theta is a free state of the prediction, not projected).
     strict
         Raise :class:`~mpfc.SolverError` on a failed solve instead of applying the fallback.
     projection_grid
@@ -113,6 +114,8 @@ class Controller:
         self.options = options if options is not None else SolverOptions()
         if not isinstance(self.options, SolverOptions):
             raise ConfigurationError(f"options: expected SolverOptions, got {type(self.options).__name__}")
+        if getattr(problem, "error_model", "projection") == "contouring":
+            projection = "carry"  # the contouring model has no projection (8a)
         self.projection = projection
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)

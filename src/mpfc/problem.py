@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from . import corridor as _corridor
 from .errors import ConfigurationError
 from .model import Model
 from .paths import Path
@@ -140,6 +141,23 @@ class PathFollowingProblem:
         :class:`~mpfc.PathError` / :class:`~mpfc.TimingLawError` (default). ``False`` builds
         the problem anyway so that :func:`mpfc.check_stability` can report every violated
         condition at once; sizes and types are always checked.
+    corridor
+        Optional :class:`~mpfc.Corridor`: hard bounds on the signed lateral error at t_1..t_N
+        of every prediction (see :mod:`mpfc.corridor`).
+    speed_limit
+        Optional :class:`~mpfc.SpeedLimit`: s <= s_max(theta) for the path speed and the
+        output's speed.
+    speed_reference, speed_weight
+        Optional desired path speed s_ref(theta) (number, function of theta or table
+        ``(theta, values)``) and the weight of ``(theta' |r'| - s_ref)^2`` in the stage cost.
+    progress_weight
+        Weight of the progress reward ``-progress_weight * theta' |r'|`` in the stage cost (0: none).
+    error_model
+        ``"projection"`` (the paper, default) or ``"contouring"``: the position error as
+        (lateral, lag) at a free theta carried from the previous prediction (no projection).
+    lag_weight
+        Contouring only: the weight of the lag error (default: Q's entry of the second
+        planar component).
     """
 
     model: Model
@@ -160,10 +178,18 @@ class PathFollowingProblem:
     terminal_level: float | None = None
     terminal_on_path: bool = False
     validate: bool = True
+    corridor: Any = None
+    speed_limit: Any = None
+    speed_reference: Any = None
+    speed_weight: float = 0.0
+    progress_weight: float = 0.0
+    error_model: str = "projection"
+    lag_weight: float | None = None
     Qm: np.ndarray = field(init=False, repr=False)
     Rm: np.ndarray = field(init=False, repr=False)
     Pm: np.ndarray = field(init=False, repr=False)
     u_refv: np.ndarray = field(init=False, repr=False)
+    _extras: dict[str, Any] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -191,6 +217,7 @@ class PathFollowingProblem:
         uref = np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu)
         set_(self, "u_refv", uref)
         set_(self, "v_ref", val.scalar("v_ref", self.v_ref))
+        set_(self, "_extras", _corridor.check_problem(self))
         self.ocp()  # build once so that user callables fail here, at construction
 
     @property
@@ -216,16 +243,19 @@ class PathFollowingProblem:
         w = ca.vertcat(u, v)
         zdot = ca.vertcat(m.f(x, u), self.timing.g(th, v))
         y = ca.vertcat(m.h(x) - self.path.r(th), th - self.theta_end)
+        if self.error_model == "contouring":
+            y = _corridor.contouring_error(self, x, th, y)
+        extra = _corridor.stage_terms(self, x, u, th, v)  # corridor, speed and progress terms
         wr = ca.vertcat(u - self.u_refv, v - self.v_ref)
         Ls = Es = None
         if self.stage_cost is None:
             Lq = ca.chol(self.Qm) if _is_pd(self.Qm) else None
             Lr = ca.chol(self.Rm) if _is_pd(self.Rm) else None
-            L = ca.bilin(self.Qm, y, y) + ca.bilin(self.Rm, wr, wr)
-            if Lq is not None and Lr is not None:
-                Ls = ca.Function("Ls", [z, w, q], [ca.vertcat(ca.mtimes(Lq, y), ca.mtimes(Lr, wr))])
+            L = ca.bilin(self.Qm, y, y) + ca.bilin(self.Rm, wr, wr) + ca.sumsqr(extra.residual) + extra.cost
+            if Lq is not None and Lr is not None and extra.least_squares:
+                Ls = ca.Function("Ls", [z, w, q], [ca.vertcat(ca.mtimes(Lq, y), ca.mtimes(Lr, wr), extra.residual)])
         else:
-            L = _user_scalar("stage_cost", self.stage_cost, x, u, th, v)
+            L = _user_scalar("stage_cost", self.stage_cost, x, u, th, v) + ca.sumsqr(extra.residual) + extra.cost
         if self.terminal_cost is None:
             E = ca.bilin(self.Pm, y, y)
             if _is_pd(self.Pm):
@@ -234,9 +264,10 @@ class PathFollowingProblem:
             E = _user_scalar("terminal_cost", self.terminal_cost, x, th)
         c = None
         c_ub = np.zeros(0)
-        if m.c is not None:
-            c = ca.Function("c", [z, w], [m.c(x, u)])
-            c_ub = np.zeros(m.c.size1_out(0))
+        if m.c is not None or extra.n_rows:
+            c_rows = ca.vertcat(m.c(x, u) if m.c is not None else ca.SX(0, 1), extra.rows)
+            c = ca.Function("c", [z, w], [c_rows])
+            c_ub = np.zeros(c_rows.numel())
         ce = None
         ce_rows: list[ca.SX] = []
         ce_lb: list[np.ndarray] = []

@@ -16,7 +16,7 @@ __all__ = ["SimulationResult"]
 
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
-    "stage_cost", "terminal_active", "prediction", "path_samples",
+    "stage_cost", "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
 )
 
 
@@ -61,6 +61,10 @@ class SimulationResult:
         when the model has no output); empty for results saved before it was recorded.
     path_samples
         The path for drawing: rows (theta, r(theta)) on a grid of its interval, (M, 1 + dim).
+    lateral_error, lag_error
+        Per step, the path error in the path's frame at ``theta`` (:mod:`mpfc.frame`): signed
+        lateral (positive left of the direction of travel) and lag (positive ahead), (K,);
+        NaN when the projection has fewer than two components.
     """
 
     kind: str
@@ -93,11 +97,13 @@ class SimulationResult:
     terminal_active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     prediction: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
     path_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    lateral_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lag_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
-                     "terminal_active", "prediction", "path_samples"):
+                     "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -128,6 +134,12 @@ class SimulationResult:
         """Mean path error for t >= settle_time (P1)."""
         e = self.path_error[self._settled()]
         return float(e.mean()) if e.size else float("nan")
+
+    @property
+    def lateral_error_max(self) -> float:
+        """Largest |lateral error| (:mod:`mpfc.frame`) for t >= settle_time (NaN if not recorded)."""
+        e = self.lateral_error[self._settled()] if self.lateral_error.size == self.t.size else np.zeros(0)
+        return float(np.abs(e).max()) if e.size and np.isfinite(e).all() else float("nan")
 
     @property
     def theta_monotone(self) -> bool:
@@ -170,6 +182,7 @@ class SimulationResult:
             "steps": self.steps,
             "path_error_max": self.path_error_max,
             "path_error_mean": self.path_error_mean,
+            "lateral_error_max": self.lateral_error_max,
             "settle_time": self.settle_time,
             "time_to_end": self.time_to_end,
             "input_violation_max": self.input_violation_max,
@@ -202,17 +215,22 @@ class SimulationResult:
 
     # -- files ----------------------------------------------------------------------------
     def to_csv(self, path: str | FilePath) -> None:
-        """Write one row per sampling instant: t, states, inputs, theta, v, path_error, solve_ms, status.
+        """Write one row per sampling instant: t, states, inputs, theta, v, path_error, lateral_error,
+        lag_error, solve_ms, status.
 
-        ``v`` is left empty where it is NaN (tracking).
+        ``v`` is left empty where it is NaN (tracking), and so are the frame errors where they
+        were not recorded.
         """
-        header = ["t", *self.state_names, *self.input_names, "theta", "v", "path_error", "solve_ms", "status"]
+        header = ["t", *self.state_names, *self.input_names, "theta", "v", "path_error", "lateral_error", "lag_error",
+                  "solve_ms", "status"]
+        frame = self.lateral_error.size == self.steps and self.lag_error.size == self.steps
         lines = [",".join(header)]
         for k in range(self.steps):
             v = "" if np.isnan(self.v[k]) else repr(float(self.v[k]))
             status = self.status[k] + ("+fallback" if self.fallback[k] else "")
             row = [repr(float(self.t[k])), *(repr(float(a)) for a in self.x[k]), *(repr(float(a)) for a in self.u[k]),
                    repr(float(self.theta[k])), v, repr(float(self.path_error[k])),
+                   *((_num(self.lateral_error[k]), _num(self.lag_error[k])) if frame else ("", "")),
                    repr(float(self.solve_time[k] * 1e3)), status]
             lines.append(",".join(row))
         FilePath(path).write_text("\n".join(lines) + "\n")
@@ -256,3 +274,7 @@ class SimulationResult:
             meta=header["meta"],
             **arrays,
         )
+
+
+def _num(value: float) -> str:
+    return "" if np.isnan(value) else repr(float(value))

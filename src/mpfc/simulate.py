@@ -187,6 +187,7 @@ def simulate(
         # after the loop so that loop_time is the closed loop's own (controller and plant)
         n = min(len(rows["y"]), len(rows["step"]))
         path_error = [controller.projector.distance(y) for y in rows["y"][:n]]
+        lateral, lag = _frame_errors(problem, idx, rows["y"][:n], rows["theta"][:n])
         costs = [interval_cost(s) for s in rows["step"][:n]]
         end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
         return SimulationResult(
@@ -220,6 +221,8 @@ def simulate(
             terminal_active=np.asarray([c[1] for c in costs], dtype=bool),
             prediction=_predicted_outputs(model, rows["step"][:n], problem.horizon),
             path_samples=path_samples,
+            lateral_error=lateral,
+            lag_error=lag,
         )
 
     xk_initial = xk.copy()
@@ -290,6 +293,16 @@ def _predicted_outputs(model: Model, steps: list[Any], horizon: int) -> np.ndarr
     flat = X.reshape(-1, model.nx)
     Y = np.asarray(model.h.map(flat.shape[0])(flat.T), dtype=float).T
     return Y.reshape(X.shape[0], X.shape[1], model.ny)
+
+
+def _frame_errors(problem: Any, idx: list[int], ys: list[np.ndarray], thetas: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral and lag errors (:mod:`mpfc.frame`) of the recorded outputs at the recorded theta."""
+    if len(idx) < 2:
+        return np.full(len(ys), np.nan), np.full(len(ys), np.nan)
+    from .frame import frame_errors
+
+    pts = np.asarray(ys, dtype=float).reshape(len(ys), -1)[:, :2]
+    return frame_errors(problem.path, pts, np.asarray(thetas, dtype=float), idx)
 
 
 class _IntervalCost:
