@@ -20,10 +20,10 @@ from scipy.spatial import cKDTree
 
 import mpfc
 from mpfc import config
-from mpfc.solvers import BACKENDS
 from mpfc.cli import main
 from mpfc.corridor import Corridor, SpeedLimit
 from mpfc.frame import frame_errors, frame_expressions
+from mpfc.solvers import BACKENDS
 
 EXAMPLES = FilePath(__file__).resolve().parent.parent / "examples"
 
