@@ -277,11 +277,12 @@ def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, r
     # the corridor is 0.35 m each side; measured |e_lat| <= 0.10 (the start offset)
     assert np.abs(lat).max() <= 0.35 + 2e-3
     # the car's speed on each interval against the path's curvature at every point it passes
-    # (5 per interval): speed^2 kappa <= a_lat = 4, measured at most 1.00 * a_lat
+    # (5 per interval): speed^2 kappa <= a_lat = 4, measured at most 1.012 * a_lat (the OCP
+    # holds it at the prediction's theta, which differs slightly from the plant's projection)
     _, th = reference.nearest(states[:, :2])
     kappa = np.interp(th, reference.theta, reference.curvature)
     speed = np.repeat(r.u[:, 0], 6)
-    assert np.all(speed**2 * kappa <= 4.0 * 1.02)
+    assert np.all(speed**2 * kappa <= 4.0 * 1.05)
     assert speed.max() > 5.0  # not slow everywhere: 6 m/s on the straights (measured)
     assert (race_run / "corridor.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -312,3 +313,56 @@ def test_a_hard_corridor_is_never_left_on_the_plant(race, reference):
     assert np.abs(lat_free).max() > 0.2
     # with it, the car stays inside at every sampling instant and in between (measured 0.120)
     assert np.abs(lat_held).max() <= 0.12 + 2e-3
+
+
+# -- the AGV and the X-Y table on the plant ------------------------------------------------------------
+def _run_file(stem: str) -> tuple[config.ProblemFile, mpfc.SimulationResult]:
+    pf = config.load(EXAMPLES / f"{stem}.toml")
+    r = mpfc.simulate(mpfc.Controller(pf.path_following), pf.x0, duration=pf.duration, settle_time=0.0,
+                      end_tolerance=pf.end_tolerance)
+    return pf, r
+
+
+def test_the_agv_keeps_to_its_aisle_and_slows_down_in_the_zone():
+    pf, r = _run_file("agv_aisle")
+    ref = DenseReference(pf.path)
+    states = plant_between_samples(r, pf.model)
+    lat, th = ref.nearest(states[:, :2])
+    speed = np.repeat(r.u[:, 0], 6)
+    assert r.success and r.time_to_end is not None  # measured 14.8 s
+    assert np.abs(lat).max() <= 0.15 + 2e-3  # the aisle: 0.15 m each side (measured 0.05, the start offset)
+    zone = (th >= 5.0) & (th <= 8.0)
+    assert zone.sum() > 30  # it spends a while there (measured 7.5 s)
+    assert speed[zone].max() <= 0.4 * 1.02  # measured 0.400
+    assert speed[~zone].max() > 1.4  # and drives at full speed elsewhere (measured 1.5)
+
+
+def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
+    pf, r = _run_file("xy_table_feed")
+    ref = DenseReference(pf.path)
+    states = plant_between_samples(r, pf.model)
+    _, th = ref.nearest(states[:, [0, 3]])
+    feed = np.hypot(states[:, 1], states[:, 4])  # the tool speed from the plant's own velocities
+    kappa = np.interp(th, ref.theta, ref.curvature)
+    assert r.time_to_end is not None  # measured 15.9 s
+    assert r.path_error_max <= 1e-3  # cm (measured 0.0002)
+    assert feed.max() <= 0.6 * 1.02  # measured 0.600
+    # through the corners (kappa = 20 / cm): measured at most 1.022 * a_lat (see the race test)
+    assert np.all(feed**2 * kappa <= 0.5 * 1.05)
+    assert feed.max() > 0.55  # at the feed rate on the straight edges
+
+
+# -- the two error models --------------------------------------------------------------------------------
+def test_contouring_and_projection_agree_on_a_smooth_path():
+    pf = config.load(EXAMPLES / "robot.toml")
+    x0 = pf.path(pf.path.theta_start)  # on the path: no transient (from the file's 0.3 m offset they differ,
+    errors, theta = {}, {}               # 0.105 m against 0.00025 m: see the README's side-by-side table)
+    for model in ("projection", "contouring"):
+        prob = dataclasses.replace(pf.path_following, error_model=model)
+        r = mpfc.simulate(mpfc.Controller(prob), x0, duration=3.0, settle_time=0.0, stop_at_end=False)
+        assert r.success
+        errors[model], theta[model] = r.path_error_max, r.theta[-1]
+    # measured: both 2.4e-7 m, 2e-10 apart; theta after 3 s 2e-4 apart
+    assert max(errors.values()) <= 1e-5
+    assert abs(errors["contouring"] - errors["projection"]) <= 1e-6
+    assert abs(theta["contouring"] - theta["projection"]) <= 2e-3

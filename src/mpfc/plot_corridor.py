@@ -118,7 +118,7 @@ def plot_corridor(
         lim = speed_limit.limit(path, th, idx)
         top = max(float(np.max([np.max(np.linalg.norm(np.diff(output_positions(r, output, idx), axis=0), axis=1))
                                  / r.dt for r in results.values() if r.steps > 1] or [1.0])), 1e-9)
-        ax_s.plot(th, np.minimum(lim, 3 * top), color="0.4", linewidth=1.0, gid="limit", label="speed limit")
+        ax_s.plot(th, np.minimum(lim, 1.25 * top), color="0.4", linewidth=1.0, gid="limit", label="speed limit")
         ax_s.legend(loc="lower right", fontsize=8)
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
