@@ -297,7 +297,7 @@ def _predicted_outputs(model: Model, steps: list[Any], horizon: int) -> np.ndarr
 
 def _frame_errors(problem: Any, idx: list[int], ys: list[np.ndarray], thetas: list[float]) -> tuple[np.ndarray, np.ndarray]:
     """Lateral and lag errors (:mod:`mpfc.frame`) of the recorded outputs at the recorded theta."""
-    if len(idx) < 2:
+    if len(idx) < 2 or not ys:
         return np.full(len(ys), np.nan), np.full(len(ys), np.nan)
     from .frame import frame_errors
 
