@@ -254,8 +254,8 @@ def test_path_kinds(tmp_path, path_text):
         ("heading = true", 'heading = "yes"', "path.heading: expected true or false"),
         ("x0 = [0.0, 0.1, 0.0]", 'x0 = "origin"', "simulation.x0: expected an array"),
         ('states = ["x1", "x2", "x3"]', 'states = "x1 x2 x3"', "model.states: expected a non-empty array"),
-        ("speed = 0.8", 'speed = "fast"', "tracking.speed: expression 'fast'"),
-        ("end = 2.0", 'end = "x1"', "path.end: expression 'x1'"),
+        ("speed = 0.8", 'speed = "fast"', "tracking.speed: expected an allowed expression, got 'fast'"),
+        ("end = 2.0", 'end = "x1"', "path.end: expected an allowed expression, got 'x1'"),
         ('kind = "expression"\nstart', 'kind = "spiral"\nstart', "path.kind: expected one of"),
         ('name = "line"', 'name = "line"\nsolver = 3', "solver: expected a table"),
         ("v_max = 1.0", "v_max = 1.0\nname = 5", "timing.name: expected a string"),
@@ -268,7 +268,7 @@ def test_path_kinds(tmp_path, path_text):
         ("speed = 0.8", "speed = 0.8\nu_ref = [0, 0, 0]", "tracking.u_ref: expected 2 entries"),
         ("projection_indices = [0, 1]", "projection_indices = [0, 5]", "path_following.projection_indices"),
         # wrong values
-        ("dt = 0.1", "dt = -0.1", "controller.dt: expected a positive number"),
+        ("dt = 0.1", "dt = -0.1", "controller.dt: expected a positive finite number"),
         ("heading = true", "heading = false", "path_following.path: expected a path of dimension 3"),
         ("end = 2.0", "end = 0.0", "path: theta_start, theta_end: expected an increasing"),
     ],
@@ -333,7 +333,7 @@ def test_path_file_errors(tmp_path, capsys):
 
 
 def test_toml_syntax_and_missing_file(tmp_path, capsys):
-    assert "not valid TOML" in _run_fails(tmp_path, capsys, BASE.replace("[tracking]", "[tracking"))
+    assert "file: expected valid TOML" in _run_fails(tmp_path, capsys, BASE.replace("[tracking]", "[tracking"))
     assert main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "cannot read" in capsys.readouterr().err
 

@@ -137,7 +137,7 @@ def test_bad_text(value, match):
     "text", ["(" * 400 + "x1" + ")" * 400, "-" * (expr.MAX_LENGTH - 2) + "x1", "+".join(["x1"] * 3000)]
 )
 def test_deep_nesting_is_an_error_not_a_crash(text):
-    with pytest.raises(ConfigurationError, match="key: expression .* (nested too deeply|not valid syntax)"):
+    with pytest.raises(ConfigurationError, match=r"key: expected .*\((nested too deeply|not valid syntax)"):
         expr.parse(text, X, name="key")
 
 

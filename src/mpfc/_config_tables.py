@@ -44,7 +44,7 @@ class _Table:
     def allow(self, allowed: tuple[str, ...]) -> None:
         for k in self.data:
             if k not in allowed:
-                raise ConfigurationError(f"{self.k(k)}: unknown key (allowed here: {', '.join(allowed)})")
+                raise ConfigurationError(f"{self.k(k)}: unknown key (expected one of: {', '.join(allowed)}; got {k!r})")
 
     def k(self, name: str) -> str:
         return f"{self.key}.{name}" if self.key else name
@@ -55,7 +55,7 @@ class _Table:
     def raw(self, name: str, default: Any = _MISSING, hint: str = "") -> Any:
         if name not in self.data:
             if default is _MISSING:
-                raise ConfigurationError(f"{self.k(name)}: missing key{' (' + hint + ')' if hint else ''}")
+                raise ConfigurationError(f"{self.k(name)}: missing key (expected {hint or 'a value'}, got nothing)")
             return default
         return self.data[name]
 
@@ -75,12 +75,14 @@ class _Table:
             raise ConfigurationError(f"{self.k(name)}: expected true or false, got {_type_name(v)} {v!r}")
         return v
 
-    def integer(self, name: str, default: Any = _MISSING, minimum: int = 1) -> Any:
+    def integer(self, name: str, default: Any = _MISSING, minimum: int = 1, maximum: int | None = None) -> Any:
         v = self.raw(name, default)
         if v is None and default is None:
             return None
         if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
             raise ConfigurationError(f"{self.k(name)}: expected an integer >= {minimum}, got {v!r}")
+        if maximum is not None and v > maximum:
+            raise ConfigurationError(f"{self.k(name)}: expected an integer in {minimum}..{maximum}, got {v!r}")
         return v
 
     def number(self, name: str, default: Any = _MISSING, *, positive: bool = False) -> Any:
@@ -88,8 +90,8 @@ class _Table:
         if v is None and default is None:
             return None
         x = _number(self.k(name), v, self.consts)
-        if positive and not x > 0:
-            raise ConfigurationError(f"{self.k(name)}: expected a positive number, got {x}")
+        if positive and not (x > 0 and math.isfinite(x)):
+            raise ConfigurationError(f"{self.k(name)}: expected a positive finite number, got {x}")
         return x
 
     def numbers(self, name: str, size: int | None = None, default: Any = _MISSING, what: str = "") -> Any:
@@ -141,7 +143,8 @@ def _points(key: str, value: Any, consts: Mapping[str, Any], dims: tuple[int, ..
         raise ConfigurationError(f"{key}: expected points of one dimension, got {sorted({len(r) for r in rows})}")
     arr = np.array(rows, dtype=float)
     if not np.isfinite(arr).all():
-        raise ConfigurationError(f"{key}: expected finite coordinates")
+        raise ConfigurationError(f"{key}: expected finite coordinates, got {arr[~np.isfinite(arr).all(axis=1)][0].tolist()} "
+                                 f"at point {int(np.argmin(np.isfinite(arr).all(axis=1)))}")
     return arr
 
 

@@ -71,7 +71,7 @@ def bounds(name: str, value: Any, size: int) -> tuple[np.ndarray, np.ndarray]:
     if bad.any():
         i = int(np.argmax(bad))
         raise ConfigurationError(
-            f"{name}: lower bound above upper bound at entry {i}: {lo[i]} > {hi[i]}"
+            f"{name}: expected lower <= upper at every entry, got {lo[i]} > {hi[i]} at entry {i}"
         )
     return lo, hi
 
@@ -106,9 +106,10 @@ def matrix(name: str, value: Any, size: int) -> np.ndarray:
             f"{name}: expected a {size}x{size} matrix or {size}-vector (diagonal), got shape {arr.shape}"
         )
     if not np.isfinite(arr).all():
-        raise ConfigurationError(f"{name}: expected finite entries")
+        raise ConfigurationError(f"{name}: expected finite entries, got {arr.tolist()}")
     if not np.allclose(arr, arr.T):
-        raise ConfigurationError(f"{name}: expected a symmetric matrix")
-    if np.linalg.eigvalsh(arr).min() < -1e-12 * max(1.0, np.abs(arr).max()):
-        raise ConfigurationError(f"{name}: expected a positive semidefinite matrix")
+        raise ConfigurationError(f"{name}: expected a symmetric matrix, got {arr.tolist()}")
+    low = float(np.linalg.eigvalsh(arr).min())
+    if low < -1e-12 * max(1.0, np.abs(arr).max()):
+        raise ConfigurationError(f"{name}: expected a positive semidefinite matrix, got smallest eigenvalue {low:.6g}")
     return arr

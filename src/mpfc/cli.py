@@ -220,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"mpfc {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     robot = sub.add_parser("robot", help="the paper's robot: path following vs tracking, figure and summary")
     robot.add_argument("--out", required=True, help="output directory (created if missing)")
@@ -285,21 +286,41 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--check", action="store_true", help="only read and validate the study file")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
+    for cmd in sub.choices.values():  # `mpfc run --debug ...` as well as `mpfc --debug run ...`
+        cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show the traceback of an error")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``mpfc`` console script."""
+    """Entry point of the ``mpfc`` console script.
+
+    Exit status 0 on success, 2 for a bad input (a one-line ``key: expected ..., got ...``
+    message on stderr), 3 for an unexpected internal error (one line; ``--debug`` shows the
+    traceback of either).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    debug = bool(getattr(args, "debug", False))
     try:
         return int(args.func(args))
     except MPFCError as exc:
-        print(f"mpfc {args.command}: error: {exc}", file=sys.stderr)
+        if debug:
+            raise
+        print(f"mpfc {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except Exception as exc:  # a bug, not a bad input: say so in one line, keep the traceback for --debug
+        if debug:
+            raise
+        print(f"mpfc {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              "(run with --debug for the traceback)", file=sys.stderr)
+        return 3
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -28,7 +28,7 @@ The tables and keys (``?`` marks an optional key)::
     [timing]        kind = "first_order": lam, c, v_min, v_max    (theta' = -lam*theta + c - v)
                     kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
                     kind = "integrator": v_min, v_max              (theta' = v)
-    [controller]    horizon, dt, substeps? = 2, projection_indices?, projection? = "closest"
+    [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest"
     [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?,
                     speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
     [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file
@@ -89,6 +89,13 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = ["ProblemFile", "PlotSettings", "PlantSettings", "load", "loads", "read", "from_dict", "with_overrides",
            "with_run_tables", "run", "catalogue"]
+
+# sizes a problem file may ask for: beyond these a file is a typo (a horizon of 10^8 would
+# build a transcription with 10^9 variables before any error), not a problem to solve
+MAX_HORIZON = 10_000
+MAX_SUBSTEPS = 1_000
+MAX_STEPS = 10_000_000
+MAX_ITERATIONS = 1_000_000
 
 
 
@@ -316,7 +323,7 @@ def _path(t: _Table, base: FilePath) -> Path:
         comps = expr.parse_vector(t.raw("components"), {**consts, par: th}, name="path.components")
         if heading:
             if comps.numel() < 2:
-                raise ConfigurationError("path.heading: needs at least 2 components")
+                raise ConfigurationError(f"path.heading: expected at least 2 path components, got {comps.numel()}")
             d = ca.jacobian(comps, th)
             comps = ca.vertcat(comps, ca.atan2(d[1], d[0]))
         fn = ca.Function("r", [th], [comps])
@@ -431,7 +438,8 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     timing = _timing(top.table("timing", ("kind", "name", "lam", "c", "v_min", "v_max", "expression")), path)
     _check_timing(timing, path)
     ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection"))
-    horizon, dt, substeps = ctl.integer("horizon"), ctl.number("dt", positive=True), ctl.integer("substeps", 2)
+    horizon = ctl.integer("horizon", maximum=MAX_HORIZON)
+    dt, substeps = ctl.number("dt", positive=True), ctl.integer("substeps", 2, maximum=MAX_SUBSTEPS)
     proj = ctl.string("projection", "closest", choices=("closest", "carry"))
     idx = ctl.raw("projection_indices", None)
     if idx is not None:
@@ -490,8 +498,11 @@ def _run_tables(top: _Table, model: Model) -> dict[str, Any]:
     sim = top.table("simulation", ("x0", "duration", "settle_time", "stop_at_end", "end_tolerance"))
     x0 = sim.numbers("x0", model.nx, what="one per state: " + ", ".join(model.state_names))
     if not np.isfinite(x0).all():
-        raise ConfigurationError("simulation.x0: expected finite numbers")
+        raise ConfigurationError(f"simulation.x0: expected finite numbers, got {x0.tolist()}")
     duration = sim.number("duration", positive=True)
+    if duration / dt > MAX_STEPS:
+        raise ConfigurationError(f"simulation.duration: expected at most {MAX_STEPS} steps of controller.dt = {dt:g} s "
+                                 f"(duration <= {MAX_STEPS * dt:g} s), got {duration:g} s = {duration / dt:.3g} steps")
     settle = sim.number("settle_time", 2.0)
     if settle < 0:
         raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
@@ -639,6 +650,8 @@ def _solver(t: _Table | None) -> SolverOptions:
                 raise ConfigurationError(f"solver.raw: expected a table of solver options (strings or numbers), got {v!r}")
         elif not isinstance(v, (str, int, float, bool)):
             raise ConfigurationError(f"solver.{k}: expected a number, string or boolean, got {_type_name(v)} {v!r}")
+        elif k in ("max_iter", "first_max_iter", "rti_iterations", "ipm_iterations"):
+            t.integer(k, maximum=MAX_ITERATIONS)
         kw[k] = dict(v) if isinstance(v, dict) else v
     return _wrap("solver", lambda: SolverOptions(**kw))
 
@@ -678,7 +691,7 @@ def loads(text: str, *, base_dir: str | FilePath = ".", source: FilePath | None 
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         where = str(source) if source is not None else "the problem text"
-        raise ConfigurationError(f"{where}: not valid TOML ({exc})") from exc
+        raise ConfigurationError(f"file: expected valid TOML, got {exc} in {where}") from exc
     return from_dict(data, base_dir=base_dir, source=source)
 
 

@@ -97,6 +97,12 @@ def _construct(node: ast.AST) -> str:
     return _CONSTRUCT_NAMES.get(type(node), type(node).__name__)
 
 
+def _short(text: str, limit: int = 120) -> str:
+    """``repr(text)``, cut in the middle when longer than ``limit`` (messages stay one readable line)."""
+    r = repr(text)
+    return r if len(r) <= limit else f"{r[: limit // 2]}...{r[-limit // 2:]} ({len(text)} characters)"
+
+
 class _Walker:
     def __init__(self, text: str, name: str, variables: Mapping[str, Any]) -> None:
         self.text = text
@@ -109,7 +115,7 @@ class _Walker:
             seg = ast.get_source_segment(self.text, node)
             if seg is not None and seg != self.text:
                 where = f" in {seg!r}"
-        return ConfigurationError(f"{self.name}: expression {self.text!r} is not allowed: {what}{where}")
+        return ConfigurationError(f"{self.name}: expected an allowed expression, got {_short(self.text)} (not allowed: {what}{where})")
 
     def visit(self, node: ast.AST) -> Any:
         if isinstance(node, ast.Constant):
@@ -188,24 +194,24 @@ def parse(text: Any, variables: Mapping[str, Any], *, name: str = "expression") 
         if not isinstance(key, str) or not key.isidentifier():
             raise ConfigurationError(f"{name}: variable names must be identifiers, got {key!r}")
     if len(text) > MAX_LENGTH:
-        raise ConfigurationError(f"{name}: expression is longer than {MAX_LENGTH} characters ({len(text)})")
+        raise ConfigurationError(f"{name}: expected an expression of at most {MAX_LENGTH} characters, got one longer than that ({len(text)})")
     if not text.strip():
         raise ConfigurationError(f"{name}: expected an expression, got an empty string")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
-        raise ConfigurationError(f"{name}: expression {text!r} is not valid syntax ({exc.msg})") from exc
+        raise ConfigurationError(f"{name}: expected a valid expression, got {_short(text)} (not valid syntax: {exc.msg})") from exc
     except (RecursionError, MemoryError) as exc:
         raise ConfigurationError(
-            f"{name}: expression {text!r} is nested too deeply to be parsed ({type(exc).__name__})"
+            f"{name}: expected an expression of moderate depth, got {_short(text)} (nested too deeply to be parsed: {type(exc).__name__})"
         ) from exc
     except ValueError as exc:  # e.g. null bytes
-        raise ConfigurationError(f"{name}: expression {text!r} could not be parsed ({exc})") from exc
+        raise ConfigurationError(f"{name}: expected a parsable expression, got {_short(text)} ({exc})") from exc
     walker = _Walker(text.strip(), name, variables)
     try:
         out = walker.visit(tree.body)
     except RecursionError as exc:
-        raise ConfigurationError(f"{name}: expression {text!r} is nested too deeply") from exc
+        raise ConfigurationError(f"{name}: expected an expression of moderate depth, got {_short(text)} (nested too deeply)") from exc
     out = ca.SX(out)
     if out.shape != (1, 1):  # pragma: no cover - every construct above is scalar
         raise ConfigurationError(f"{name}: expression {text!r} is not a scalar (shape {out.shape})")

@@ -344,8 +344,9 @@ def _check_reversal(label: str, curve: Curve, breaks: np.ndarray, pts: np.ndarra
         near = int(np.argmin(np.linalg.norm(pts - p, axis=1)))
         point = ", ".join(f"{v:.6g}" for v in p)
         raise PathError(
-            f"path {label!r}: the arc length does not increase near theta = {s[k]:.6g} (point ({point}), near "
-            f"point {near} of the input): the curve through the points turns back on itself there; {hint}"
+            f"points: expected points ordered along the path, got a curve whose arc length does not increase "
+            f"near theta = {s[k]:.6g} (point ({point}), near point {near} of the input of path {label!r}): it "
+            f"turns back on itself there; {hint}"
         )
 
 

@@ -39,7 +39,7 @@ class TimingLaw:
         lo = val.scalar("v_min", self.v_min)
         hi = val.scalar("v_max", self.v_max)
         if lo > hi:
-            raise ConfigurationError(f"v_min, v_max: lower bound above upper bound: {lo} > {hi}")
+            raise ConfigurationError(f"v_min: expected at most v_max = {hi}, got {lo}")
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         th = ca.SX.sym("theta")
