@@ -19,6 +19,7 @@ MODULES = [
     "mpfc.simulate", "mpfc.result", "mpfc.plot", "mpfc.stability", "mpfc.config", "mpfc.expr", "mpfc.bench",
     "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study", "mpfc.animate", "mpfc.frame",
     "mpfc.corridor", "mpfc.plot_corridor",
+    "mpfc.guard", "mpfc.policy", "mpfc.faults", "mpfc.soft", "mpfc.stress", "mpfc.stress.malformed",
 ]
 
 

@@ -5,16 +5,19 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
-from . import config, expr, frame, segments, splines, study
+from . import config, expr, faults, frame, guard, policy, segments, soft, splines, study
 from .controller import Controller, ControlStep
 from .corridor import Corridor, SpeedLimit
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
+from .faults import Fault
 from .model import Model
 from .paths import Path
+from .policy import FailurePolicy
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .projection import Projector
 from .result import SimulationResult
 from .simulate import Plant, simulate
+from .soft import SoftConstraints
 from .solvers import SolverOptions, SolverStatus
 from .stability import (
     CheckResult,
@@ -71,4 +74,11 @@ __all__ = [
     "frame",
     "Corridor",
     "SpeedLimit",
+    "Fault",
+    "FailurePolicy",
+    "SoftConstraints",
+    "faults",
+    "guard",
+    "policy",
+    "soft",
 ]

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from . import _validate as val
+from . import guard
 from .codegen import BuildInfo
 from .errors import ConfigurationError, SolverError
+from .faults import Fault, FaultyBackend
+from .policy import FailurePolicy, PolicyAction, PolicyState
 from .problem import PathFollowingProblem, TrackingProblem
 from .projection import Projector
 from .solvers import Backend, SolverOptions, SolverStatus, layout_of, make_backend
@@ -32,10 +37,18 @@ class ControlStep:
     theta
         theta(t_k): the projection (8a) for path following, theta_ref(t_k) for tracking.
     t_pred, x_pred, u_pred, theta_pred, v_pred
-        The predicted trajectories ((N+1,), (N+1, nx), (N, nu), (N+1,), (N,)).
+        The predicted trajectories ((N+1,), (N+1, nx), (N, nu), (N+1,), (N,)); after a
+        failed solve, the plan in use (see :mod:`mpfc.policy`) and the warm start's states.
     status
-        The solver's outcome. ``fallback`` says whether the input came from the shifted
-        previous plan (or, at the first step, the clipped solver iterate) instead.
+        The solver's outcome (see :class:`SolverStatus`; ``INVALID_INPUT`` when the input
+        guard refused to solve, see :mod:`mpfc.guard`).
+    fallback
+        Whether the input came from the failure policy (``action`` is not ``NOMINAL``).
+    action
+        Where the input came from: :class:`~mpfc.policy.PolicyAction` (``NOMINAL``, ``PLAN``
+        = the shifted previous plan, ``SAFE_STOP`` = the safe input).
+    cold_start
+        Whether this step's solve started cold (first step, or after k consecutive failures).
     iterations, solve_time
         Solver iterations and wall time of the solve (s).
     feedback_time
@@ -44,7 +57,14 @@ class ControlStep:
     cost
         The optimal value V_k of the OCP (NaN on failure).
     message
-        The solver's own status text.
+        The solver's own status text (the raw value for ``SOLVER_INTERNAL``), the guard's
+        finding, or the violated bound for ``INFEASIBLE_INITIAL_STATE``.
+    slack
+        Largest slack over the horizon per soft group (:mod:`mpfc.soft`; empty without soft
+        groups, NaN after a failed solve).
+    wall_time
+        Wall time of the back-end call measured by the controller (s; 0 when the guard
+        refused to solve); ``max_time`` is checked against it.
     """
 
     u: np.ndarray
@@ -62,6 +82,10 @@ class ControlStep:
     feedback_time: float
     cost: float
     message: str
+    action: PolicyAction = PolicyAction.NOMINAL
+    cold_start: bool = False
+    slack: Mapping[str, float] = field(default_factory=dict)
+    wall_time: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -72,6 +96,9 @@ class ControlStep:
 def _freeze(*arrays: np.ndarray) -> None:
     for a in arrays:
         a.setflags(write=False)
+
+
+_SOFT_BACKENDS = ("ipopt",)  # back-ends whose transcription can carry the slacks of mpfc.soft
 
 
 class Controller:
@@ -93,6 +120,13 @@ class Controller:
     projection_grid
         Grid size of the projection's global search (default: chosen from the path's
         length and curvature, see :class:`~mpfc.Projector`).
+    policy
+        What a failed step applies and when the next solve starts cold
+        (:class:`~mpfc.policy.FailurePolicy`; default: the shifted plan for up to N - 1
+        steps, a cold start after 3 consecutive failures, then the input nearest zero).
+    faults
+        :class:`~mpfc.faults.Fault` s to inject into chosen solves (tests, ``mpfc stress``);
+        the back-end is wrapped in a :class:`~mpfc.faults.FaultyBackend`.
     """
 
     def __init__(
@@ -103,6 +137,8 @@ class Controller:
         projection: str = "closest",
         strict: bool = False,
         projection_grid: int | None = None,
+        policy: FailurePolicy | None = None,
+        faults: Sequence[Fault] | None = None,
     ) -> None:
         if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
             raise ConfigurationError(
@@ -116,15 +152,31 @@ class Controller:
             raise ConfigurationError(f"options: expected SolverOptions, got {type(self.options).__name__}")
         if getattr(problem, "error_model", "projection") == "contouring":
             projection = "carry"  # the contouring model has no projection (8a)
+        self.policy = policy if policy is not None else FailurePolicy()
+        if not isinstance(self.policy, FailurePolicy):
+            raise ConfigurationError(f"policy: expected an mpfc.policy.FailurePolicy, got {type(self.policy).__name__}")
         self.projection = projection
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
+        ocp = problem.ocp()
+        if ocp.soft and self.options.backend not in _SOFT_BACKENDS:
+            raise ConfigurationError(
+                f"backend: {self.options.backend!r} cannot take soft constraints (the groups "
+                f"{[g.name for g in ocp.soft]} of problem.soft); expected one of {list(_SOFT_BACKENDS)}"
+            )
         layout = layout_of(self.options.backend)
         self.transcription: Transcription = MultipleShooting(
             problem.horizon, problem.dt, problem.substeps, layout=layout
-        ).transcribe(problem.ocp())
+        ).transcribe(ocp)
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=projection_grid)
-        self.backend: Backend = make_backend(self.transcription, self.options)
+        backend: Any = make_backend(self.transcription, self.options)
+        if faults is not None:
+            backend = FaultyBackend(backend, faults)
+        self.backend: Backend = backend
+        tr = self.transcription
+        self._policy = PolicyState(self.policy, tr.horizon, tr.ocp.w_lb, tr.ocp.w_ub, problem.model.nu)
+        # hard state bounds of the model (checked to classify a failed first step)
+        self._hard_x = (ocp.z_lb[: problem.model.nx], ocp.z_ub[: problem.model.nx])
         self.reset()
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
@@ -145,14 +197,18 @@ class Controller:
         return self.backend.build
 
     def reset(self) -> None:
-        """Forget the previous solution and theta (start a new closed loop)."""
-        self._x_opt: np.ndarray | None = None
-        self._lam_x: np.ndarray | None = None
-        self._lam_g: np.ndarray | None = None
-        self._plan: tuple[np.ndarray, int] | None = None  # (w trajectory, age in steps)
+        """Forget the previous solution, theta and the failure policy's plan (start a new closed loop)."""
+        self._forget()
+        self._policy.reset()
+        self._k = 0
+        if isinstance(self.backend, FaultyBackend):
+            self.backend.reset_count()
+
+    def _forget(self) -> None:
+        """Drop every solver memory and theta: the next solve is a fresh controller's."""
+        self._good: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # last successful (x, lam_x, lam_g)
         self._theta_prev: float | None = None
         self._theta_carry: float | None = None
-        self._k = 0
 
     # -- per step -------------------------------------------------------------------------
     def initial_theta(self, x: np.ndarray, t: float) -> float:
@@ -163,6 +219,8 @@ class Controller:
         if self.projection == "carry" and self._theta_carry is not None:
             return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
         y = p.model.output_of(x)[list(self.projector.indices)]
+        if not np.isfinite(y).all():
+            return float("nan")  # the guard names it
         return self.projector.project(y, self._theta_prev)
 
     def _parameters(self, x: np.ndarray, theta: float, t: float) -> np.ndarray:
@@ -183,91 +241,159 @@ class Controller:
         w = np.tile(w_mid, (N, 1))
         return tr.pack(z, w)
 
+    def _warm_start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last successful solution shifted by the steps since it was solved (plus this one)."""
+        assert self._good is not None
+        tr = self.transcription
+        x, lx, lg = self._good
+        for _ in range(self._policy.age + 1):
+            x = tr.shift(x)
+            lx, lg = tr.shift_multipliers(lx, lg)
+        return x, lx, lg
+
+    def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
+        """The measured state and time as numbers of the right size (finiteness is the guard's)."""
+        try:
+            xv = np.asarray(x, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"x: expected a sequence of numbers, got {x!r}") from exc
+        nx = self.problem.model.nx
+        if xv.size != nx:
+            raise ConfigurationError(f"x: expected {nx} entries, got {xv.size}")
+        if t is None:
+            return xv, self._k * self.problem.dt
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+            raise ConfigurationError(f"t: expected a number, got {t!r}")
+        return xv, float(t)
+
     def step(self, x: Any, t: float | None = None) -> ControlStep:
         """Solve the OCP at measured state ``x`` (time ``t`` for tracking) and return the step.
 
-        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`.
+        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`. Every number the
+        solve depends on is checked first (:mod:`mpfc.guard`); a failed or refused solve is
+        handled by the failure policy (:mod:`mpfc.policy`), or raises with ``strict``.
         """
+        tr = self.transcription
+        xv, tk = self._measured(x, t)
+        first = self._k == 0
+        cold = self._good is None or self._policy.cold_start
+        if cold:
+            self._forget()  # the cold start is a fresh controller's solve from this state
+        issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
+        theta = float("nan")
+        x0 = lx = lg = None
+        if issue is None:
+            theta = self.initial_theta(xv, tk)
+            params = self._parameters(xv, theta, tk)
+            if cold:
+                x0 = self._initial_guess(xv, theta)
+            else:
+                # x0's initial stage is the predicted one (the shifted plan): the back-ends fix
+                # it to the measurement themselves, and RTI linearizes at the prediction
+                x0, lx, lg = self._warm_start()
+            lbx, ubx = tr.bounds(params)
+            issue = guard.first_issue([
+                ("theta", [theta], False), ("parameters", params, False), ("warm_start", x0, False),
+                ("warm_start.lam_x", lx, False), ("warm_start.lam_g", lg, False),
+                ("bounds.lower", lbx, True), ("bounds.upper", ubx, True),
+            ])
+        out = None
+        self._wall = 0.0
+        if issue is not None:
+            status, message, iterations, elapsed, feedback = SolverStatus.INVALID_INPUT, issue.message, 0, 0.0, 0.0
+        else:
+            assert x0 is not None
+            out, status, message = self._solve(x0, params, lx, lg, cold)
+            iterations = out.iterations if out is not None else 0
+            elapsed = out.solve_time if out is not None else 0.0
+            feedback = out.feedback_time if out is not None else 0.0
+            if first and not status.ok:
+                violated = self._violated_bound(xv)
+                if violated:
+                    status, message = SolverStatus.INFEASIBLE_INITIAL_STATE, f"{violated} ({status.value}: {message})"
+        if not status.ok and self.strict:
+            raise SolverError(
+                f"step {self._k}: the OCP solve failed with {status.value} ({message}) after "
+                f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
+            )
+        return self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, feedback, cold)
+
+    def _solve(self, x0: np.ndarray, params: np.ndarray, lx: np.ndarray | None, lg: np.ndarray | None, cold: bool
+               ) -> tuple[Any, SolverStatus, str]:
+        """Call the back-end; its output, the checked status and the message (never raises)."""
+        t0 = time.perf_counter()
+        try:
+            if cold or lx is None or lg is None:
+                out = self.backend.solve_first(x0, params)
+            else:
+                out = self.backend.solve(x0, params, lx, lg)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # a back-end that raises is a failed step, not a lost closed loop
+            self._wall = time.perf_counter() - t0
+            return None, SolverStatus.SOLVER_INTERNAL, f"the back-end raised {type(exc).__name__}: {exc}"
+        self._wall = wall = time.perf_counter() - t0
+        status, message = out.status, out.message
+        finite = bool(np.isfinite(out.x).all())
+        if status.ok and not finite:
+            status, message = SolverStatus.NUMERICAL_ERROR, f"{message}; non-finite solution reported as {out.status.value}"
+        cap = self.options.max_time
+        if cap is not None and wall > cap:  # the controller's own clock, whatever the back-end says
+            note = f"took {wall * 1e3:.3g} ms > max_time = {cap * 1e3:.3g} ms"
+            status, message = (SolverStatus.TIME_LIMIT, f"{message}; {note}") if status.ok else (status, f"{message}; {note}")
+        return out, status, message
+
+    def _violated_bound(self, x: np.ndarray) -> str:
+        """The first hard state bound ``x`` violates, as ``x_ub[i] (name <= value): got ...``, or ''."""
+        lo, hi = self._hard_x
+        names = self.problem.model.state_names
+        tol = 1e-9
+        for i in range(x.size):
+            if x[i] > hi[i] + tol * (1 + abs(hi[i])):
+                return f"x_ub[{i}] ({names[i]} <= {hi[i]:.6g}): got {names[i]} = {x[i]:.6g}"
+            if x[i] < lo[i] - tol * (1 + abs(lo[i])):
+                return f"x_lb[{i}] ({names[i]} >= {lo[i]:.6g}): got {names[i]} = {x[i]:.6g}"
+        return ""
+
+    def _finish(self, xv: np.ndarray, tk: float, theta: float, out: Any, x0: np.ndarray | None, status: SolverStatus,
+                message: str, iterations: int, elapsed: float, feedback: float, cold: bool) -> ControlStep:
+        """Apply the failure policy and build the step's record."""
         p = self.problem
         tr = self.transcription
-        xv = val.vector("x", x, p.model.nx)
-        tk = self._k * p.dt if t is None else val.scalar("t", t)
-        theta = self.initial_theta(xv, tk)
-        params = self._parameters(xv, theta, tk)
-        if not np.isfinite(params).all():
-            raise ConfigurationError(f"x: the solver parameters are not finite: {params.tolist()}")
-        # x0's initial stage is the predicted one (the shifted plan): the back-ends fix it to
-        # the measurement themselves, and RTI linearizes at the prediction
-        if self._x_opt is None or self._lam_x is None or self._lam_g is None:
-            x0 = self._initial_guess(xv, theta)
-            out = self.backend.solve_first(x0, params)
-        else:
-            x0 = tr.shift(self._x_opt)
-            lx, lg = tr.shift_multipliers(self._lam_x, self._lam_g)
-            out = self.backend.solve(x0, params, lx, lg)
-        status, message, iterations, elapsed = out.status, out.message, out.iterations, out.solve_time
-        xo = out.x
-        if status.ok and not np.isfinite(xo).all():
-            status = SolverStatus.NUMERICAL_ERROR
-        if status.ok and self.options.max_time is not None and elapsed > self.options.max_time:
-            status, message = SolverStatus.TIME_LIMIT, f"{message}; took {elapsed * 1e3:.3g} ms > max_time"
-        if not np.isfinite(xo).all():
-            xo = np.where(np.isfinite(xo), xo, x0)
-        z, w = tr.unpack(xo)
-        fallback = False
-        cost = out.f if status.ok else float("nan")
-        if status.ok:
-            self._x_opt = xo
-            self._lam_x = out.lam_x
-            self._lam_g = out.lam_g
-            # interior-point iterates may sit ~tol outside the bounds: report them clipped
-            u_all = np.clip(w, tr.ocp.w_lb, tr.ocp.w_ub)
-            self._plan = (u_all.copy(), 0)
-        else:
-            if self.strict:
-                raise SolverError(
-                    f"step {self._k}: the OCP solve failed with {status.value} ({message}) after "
-                    f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
-                )
-            fallback = True
-            if self._plan is not None:
-                plan, age = self._plan
-                shifted = np.vstack([plan[min(age + 1, len(plan) - 1):], np.repeat(plan[-1:], age + 1, axis=0)])[: len(plan)]
-                self._plan = (plan, age + 1)
-                u_all = shifted
-                # keep the shifted plan as the next warm start
-                if self._x_opt is not None:
-                    self._x_opt = tr.shift(self._x_opt)
-            else:
-                u_all = np.clip(np.nan_to_num(w), tr.ocp.w_lb, tr.ocp.w_ub)
-        nx = p.model.nx
         nu = p.model.nu
-        u = np.clip(u_all[0, :nu], p.model.u_lb, p.model.u_ub)
-        v = float(u_all[0, nu]) if not self.tracking else float("nan")
-        x_pred = z[:, :nx].copy()
-        th_pred = z[:, nx].copy()
+        slack: dict[str, float] = {}
+        if status.ok:
+            assert out is not None
+            self._good = (out.x.copy(), out.lam_x.copy(), out.lam_g.copy())
+            z, w = tr.unpack(out.x)
+            # interior-point iterates may sit ~tol outside the bounds: report them clipped
+            decision = self._policy.succeeded(w)
+            cost = out.f
+            slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
+        else:
+            decision = self._policy.failed(xv)
+            if decision.note:
+                message = f"{message}; {decision.note}"
+            guess = x0 if x0 is not None and np.isfinite(x0).all() else None
+            z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
+            cost = float("nan")
+            slack = {name: float("nan") for name, _ in tr.slack_index}
+        u_all = decision.plan
+        u = np.clip(decision.w[:nu], p.model.u_lb, p.model.u_ub)
+        v = float(decision.w[nu]) if not self.tracking else float("nan")
+        x_pred = z[:, : p.model.nx].copy()
+        th_pred = z[:, p.model.nx].copy()
         u_pred = u_all[:, :nu].copy()
         v_pred = u_all[:, nu].copy() if not self.tracking else np.full(tr.horizon, np.nan)
         t_pred = tk + p.dt * np.arange(tr.horizon + 1)
         _freeze(u, x_pred, th_pred, u_pred, v_pred, t_pred)
-        if not self.tracking:
+        if not self.tracking and np.isfinite(theta):
             self._theta_prev = theta
             self._theta_carry = float(th_pred[1]) if status.ok else theta
         self._k += 1
         return ControlStep(
-            u=u,
-            v=v,
-            theta=float(theta),
-            t_pred=t_pred,
-            x_pred=x_pred,
-            u_pred=u_pred,
-            theta_pred=th_pred,
-            v_pred=v_pred,
-            status=status,
-            fallback=fallback,
-            iterations=iterations,
-            solve_time=elapsed,
-            feedback_time=out.feedback_time,
-            cost=cost,
-            message=message,
+            u=u, v=v, theta=float(theta), t_pred=t_pred, x_pred=x_pred, u_pred=u_pred, theta_pred=th_pred,
+            v_pred=v_pred, status=status, fallback=decision.action is not PolicyAction.NOMINAL, iterations=iterations,
+            solve_time=elapsed, feedback_time=feedback, cost=cost, message=message, action=decision.action,
+            cold_start=cold, slack=MappingProxyType(slack), wall_time=self._wall,
         )

@@ -19,6 +19,7 @@ from . import corridor as _corridor
 from .errors import ConfigurationError
 from .model import Model
 from .paths import Path
+from .soft import SoftConstraints, SoftGroup
 from .timing import TimingLaw
 
 __all__ = ["PathFollowingProblem", "TrackingProblem", "LinearSchedule", "OCP"]
@@ -52,6 +53,36 @@ class OCP:
     Es: ca.Function | None
     # lower bounds of the terminal rows ce(zN) (None: -inf for every row)
     ce_lb: np.ndarray | None = None
+    # soft rows with an L1 penalty on their slacks (see mpfc.soft)
+    soft: tuple[SoftGroup, ...] = ()
+
+
+def _soften(ocp_kwargs: dict[str, Any], soft: SoftConstraints | None, model: Model, z: ca.SX, w: ca.SX) -> None:
+    """Move the model's state bounds and/or c(x, u) from hard to soft groups (in place)."""
+    if soft is None:
+        return
+    groups: list[SoftGroup] = []
+    n = model.nx
+    if soft.state_bounds is not None:
+        lo, hi = ocp_kwargs["z_lb"].copy(), ocp_kwargs["z_ub"].copy()
+        rows = [z[i] - hi[i] for i in range(n) if np.isfinite(hi[i])]
+        rows += [lo[i] - z[i] for i in range(n) if np.isfinite(lo[i])]
+        if rows:
+            groups.append(SoftGroup("state_bounds", ca.Function("h_state_bounds", [z], [ca.vertcat(*rows)]),
+                                    soft.state_bounds, state_only=True))
+            lo[:n], hi[:n] = -np.inf, np.inf  # theta's bounds stay hard
+            ocp_kwargs["z_lb"], ocp_kwargs["z_ub"] = lo, hi
+    if soft.constraints is not None and ocp_kwargs["c"] is not None:
+        c = ocp_kwargs["c"]
+        groups.append(SoftGroup("constraints", ca.Function("h_constraints", [z, w], [c(z, w)]), soft.constraints,
+                                state_only=False))
+        ocp_kwargs["c"], ocp_kwargs["c_ub"] = None, np.zeros(0)
+    ocp_kwargs["soft"] = tuple(groups)
+
+
+def _check_soft(soft: Any) -> None:
+    if soft is not None and not isinstance(soft, SoftConstraints):
+        raise ConfigurationError(f"soft: expected None or an mpfc.SoftConstraints, got {type(soft).__name__}")
 
 
 def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
@@ -135,6 +166,9 @@ class PathFollowingProblem:
         both are given). :func:`mpfc.design_terminal` computes one.
     terminal_on_path
         Constrain the end of the horizon onto the path: h(x_N) = r(theta_N).
+    soft
+        Which constraints are soft (an exact L1 penalty on slacks, see :mod:`mpfc.soft`);
+        ``None``: all hard.
     validate
         Check assumptions A6 (regular path inside the state bounds) and A7 (forward timing
         law that can stop at the path's end) at construction, raising
@@ -177,6 +211,7 @@ class PathFollowingProblem:
     projection_indices: Sequence[int] | None = None
     terminal_level: float | None = None
     terminal_on_path: bool = False
+    soft: SoftConstraints | None = None
     validate: bool = True
     corridor: Any = None
     speed_limit: Any = None
@@ -206,6 +241,7 @@ class PathFollowingProblem:
             set_(self, "terminal_level", val.scalar("terminal_level", self.terminal_level, positive=True))
         if not isinstance(self.terminal_on_path, bool):
             raise ConfigurationError(f"terminal_on_path: expected True or False, got {self.terminal_on_path!r}")
+        _check_soft(self.soft)
         set_(self, "horizon", val.integer("horizon", self.horizon))
         set_(self, "dt", val.scalar("dt", self.dt, positive=True))
         set_(self, "substeps", val.integer("substeps", self.substeps))
@@ -290,6 +326,9 @@ class PathFollowingProblem:
         if ce_rows:
             ce = ca.Function("ce", [z], [ca.vertcat(*ce_rows)])
             ce_lbv = np.concatenate(ce_lb)
+        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
+                              "c": c, "c_ub": c_ub}
+        _soften(kw, self.soft, m, z, w)
         return OCP(
             nz=n + 1,
             nw=nu + 1,
@@ -297,16 +336,13 @@ class PathFollowingProblem:
             fz=ca.Function("fz", [z, w, q], [zdot]),
             L=ca.Function("L", [z, w, q], [L]),
             E=ca.Function("E", [z], [E]),
-            z_lb=np.r_[m.x_lb, self.theta_start],
-            z_ub=np.r_[m.x_ub, self.theta_end],
             w_lb=np.r_[m.u_lb, self.timing.v_min],
             w_ub=np.r_[m.u_ub, self.timing.v_max],
-            c=c,
-            c_ub=c_ub,
             ce=ce,
             Ls=Ls,
             Es=Es,
             ce_lb=ce_lbv,
+            **kw,
         )
 
 
@@ -356,7 +392,7 @@ class TrackingProblem:
         Weight of h(x) - r(theta_ref(t)): ny-vector or matrix.
     R
         Weight of u - u_ref: nu-vector or matrix.
-    horizon, dt, substeps, terminal_weight, u_ref, projection_indices
+    horizon, dt, substeps, terminal_weight, u_ref, projection_indices, soft
         As in :class:`PathFollowingProblem` (terminal weight defaults to Q).
     """
 
@@ -371,6 +407,7 @@ class TrackingProblem:
     terminal_weight: Any = None
     u_ref: Any = None
     projection_indices: Sequence[int] | None = None
+    soft: SoftConstraints | None = None
     Qm: np.ndarray = field(init=False, repr=False)
     Rm: np.ndarray = field(init=False, repr=False)
     Pm: np.ndarray = field(init=False, repr=False)
@@ -378,6 +415,7 @@ class TrackingProblem:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        _check_soft(self.soft)
         idx = _common_checks(self.model, self.path, self.projection_indices)
         set_(self, "projection_indices", idx)
         if not isinstance(self.schedule, LinearSchedule):
@@ -431,6 +469,8 @@ class TrackingProblem:
         if m.c is not None:
             c = ca.Function("c", [z, u], [m.c(x, u)])
             c_ub = np.zeros(m.c.size1_out(0))
+        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, -np.inf], "z_ub": np.r_[m.x_ub, np.inf], "c": c, "c_ub": c_ub}
+        _soften(kw, self.soft, m, z, u)
         return OCP(
             nz=n + 1,
             nw=nu,
@@ -438,13 +478,10 @@ class TrackingProblem:
             fz=ca.Function("fz", [z, u, q], [ca.vertcat(m.f(x, u), q)]),
             L=ca.Function("L", [z, u, q], [L]),
             E=ca.Function("E", [z], [E]),
-            z_lb=np.r_[m.x_lb, -np.inf],
-            z_ub=np.r_[m.x_ub, np.inf],
             w_lb=m.u_lb.copy(),
             w_ub=m.u_ub.copy(),
-            c=c,
-            c_ub=c_ub,
             ce=None,
             Ls=Ls,
             Es=Es,
+            **kw,
         )

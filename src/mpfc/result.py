@@ -12,7 +12,66 @@ import numpy as np
 
 from .errors import ConfigurationError
 
-__all__ = ["SimulationResult"]
+__all__ = ["SimulationResult", "Violation", "ViolationCheck"]
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A constraint violation found by mpfc's own check (not the solver's claim).
+
+    Attributes
+    ----------
+    step
+        The step k: of the applied input u_k, or of the plant state x_k reached.
+    name
+        The constraint, e.g. ``"u_ub[0] (u1 <= 12.5)"``, ``"x_lb[1] (x2 >= -1)"``, ``"c[0]"``.
+    magnitude
+        How far it is violated (> 0, in the constraint's unit).
+    """
+
+    step: int
+    name: str
+    magnitude: float
+
+
+class ViolationCheck:
+    """Checks applied inputs (bounds, c(x, u) <= 0) and plant states (bounds) of a model.
+
+    A violation counts when it exceeds ``tol * (1 + |bound|)``; non-finite values always count.
+    """
+
+    def __init__(self, model: Any, tol: float = 1e-9) -> None:
+        self.model = model
+        self.tol = tol
+
+    def _bounds(self, k: int, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, kind: str,
+                names: tuple[str, ...]) -> list[Violation]:
+        out = []
+        for i in range(v.size):
+            if not np.isfinite(v[i]):
+                out.append(Violation(k, f"{kind}[{i}] ({names[i]} not finite)", float("inf")))
+                continue
+            over, under = v[i] - hi[i], lo[i] - v[i]
+            if over > self.tol * (1 + abs(hi[i])):
+                out.append(Violation(k, f"{kind}_ub[{i}] ({names[i]} <= {hi[i]:.6g})", float(over)))
+            if under > self.tol * (1 + abs(lo[i])):
+                out.append(Violation(k, f"{kind}_lb[{i}] ({names[i]} >= {lo[i]:.6g})", float(under)))
+        return out
+
+    def input(self, k: int, x: np.ndarray, u: np.ndarray) -> list[Violation]:
+        """Violations of the input bounds and of c(x, u) <= 0 by the input u_k applied at x_k."""
+        m = self.model
+        u = np.asarray(u, dtype=float).ravel()
+        out = self._bounds(k, u, m.u_lb, m.u_ub, "u", m.input_names)
+        if m.c is not None and np.isfinite(u).all() and np.isfinite(x).all():
+            c = np.asarray(m.c(x, u), dtype=float).ravel()
+            out += [Violation(k, f"c[{i}]", float(c[i])) for i in range(c.size) if c[i] > self.tol]
+        return out
+
+    def state(self, k: int, x: np.ndarray) -> list[Violation]:
+        """Violations of the state bounds by the plant state x_k."""
+        m = self.model
+        return self._bounds(k, np.asarray(x, dtype=float).ravel(), m.x_lb, m.x_ub, "x", m.state_names)
 
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
@@ -65,6 +124,21 @@ class SimulationResult:
         Per step, the path error in the path's frame at ``theta`` (:mod:`mpfc.frame`): signed
         lateral (positive left of the direction of travel) and lag (positive ahead), (K,);
         NaN when the projection has fewer than two components.
+    action
+        Per step, where the applied input came from (:class:`~mpfc.policy.PolicyAction`
+        values: ``"nominal"``, ``"plan"``, ``"safe_stop"``).
+    cold_start
+        Per step, whether its solve started cold, (K,).
+    wall_time
+        Per step, the wall time of the back-end call measured by the controller (s), (K,).
+    slack, slack_names
+        Per step and soft group (:mod:`mpfc.soft`), the largest slack of the plan, (K, G).
+    violations
+        Every constraint violation of an applied input or a plant state, found by mpfc's
+        own check (:class:`Violation`).
+    stalled_at, stall_time
+        The time at which the loop was found to make no progress (``None``: it did not),
+        and the window of that check (see :func:`mpfc.simulate`).
     """
 
     kind: str
@@ -99,15 +173,27 @@ class SimulationResult:
     path_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     lateral_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lag_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    action: tuple[str, ...] = ()
+    cold_start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    wall_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    slack_names: tuple[str, ...] = ()
+    violations: tuple[Violation, ...] = ()
+    stalled_at: float | None = None
+    stall_time: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
-                     "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error"):
+                     "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
+                     "cold_start", "wall_time", "slack"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "status", tuple(self.status))
+        object.__setattr__(self, "action", tuple(self.action))
+        object.__setattr__(self, "slack_names", tuple(self.slack_names))
+        object.__setattr__(self, "violations", tuple(self.violations))
 
     # -- metrics --------------------------------------------------------------------------
     @property
@@ -168,6 +254,17 @@ class SimulationResult:
         return float(times[hit[0]]) if hit.size else None
 
     @property
+    def violation_max(self) -> float:
+        """Largest violation found by the independent check (0.0 if none)."""
+        return max((v.magnitude for v in self.violations), default=0.0)
+
+    @property
+    def slack_max(self) -> float:
+        """Largest slack of any step and soft group (0.0 without soft groups; NaN steps ignored)."""
+        s = self.slack[np.isfinite(self.slack)] if self.slack.size else np.zeros(0)
+        return float(s.max()) if s.size else 0.0
+
+    @property
     def status_counts(self) -> dict[str, int]:
         """How often each solver status occurred (plus ``fallback``: inputs from the fallback)."""
         counts = dict(Counter(self.status))
@@ -195,6 +292,11 @@ class SimulationResult:
             "loop_s": self.loop_time,
             "status_counts": self.status_counts,
             "success": self.success,
+            "safe_stop_steps": int(sum(a == "safe_stop" for a in self.action)),
+            "violations": len(self.violations),
+            "violation_max": self.violation_max,
+            "slack_max": self.slack_max,
+            "stalled_at": self.stalled_at,
             "certificate": self.certificate(),
         }
 
@@ -228,6 +330,8 @@ class SimulationResult:
         for k in range(self.steps):
             v = "" if np.isnan(self.v[k]) else repr(float(self.v[k]))
             status = self.status[k] + ("+fallback" if self.fallback[k] else "")
+            if k < len(self.action) and self.action[k] == "safe_stop":
+                status += "+safe_stop"
             row = [repr(float(self.t[k])), *(repr(float(a)) for a in self.x[k]), *(repr(float(a)) for a in self.u[k]),
                    repr(float(self.theta[k])), v, repr(float(self.path_error[k])),
                    *((_num(self.lateral_error[k]), _num(self.lag_error[k])) if frame else ("", "")),
@@ -238,7 +342,8 @@ class SimulationResult:
     def save(self, path: str | FilePath) -> None:
         """Save to a ``.npz`` file (arrays plus JSON metadata); see :meth:`load`."""
         arrays = {name: getattr(self, name) for name in _ARRAYS}
-        arrays.update(end_error=self.end_error, u_lb=self.u_lb, u_ub=self.u_ub, x_lb=self.x_lb, x_ub=self.x_ub)
+        arrays.update(end_error=self.end_error, u_lb=self.u_lb, u_ub=self.u_ub, x_lb=self.x_lb, x_ub=self.x_ub,
+                      cold_start=self.cold_start, wall_time=self.wall_time, slack=self.slack)
         header = {
             "kind": self.kind,
             "status": list(self.status),
@@ -249,6 +354,11 @@ class SimulationResult:
             "end_tolerance": self.end_tolerance,
             "loop_time": self.loop_time,
             "meta": self.meta,
+            "action": list(self.action),
+            "slack_names": list(self.slack_names),
+            "violations": [[v.step, v.name, v.magnitude] for v in self.violations],
+            "stalled_at": self.stalled_at,
+            "stall_time": self.stall_time,
         }
         with open(path, "wb") as fh:
             np.savez(fh, header=np.array(json.dumps(header)), **arrays)
@@ -272,6 +382,11 @@ class SimulationResult:
             end_tolerance=header["end_tolerance"],
             loop_time=header["loop_time"],
             meta=header["meta"],
+            action=tuple(header.get("action", ())),
+            slack_names=tuple(header.get("slack_names", ())),
+            violations=tuple(Violation(int(s), str(n), float(m)) for s, n, m in header.get("violations", [])),
+            stalled_at=header.get("stalled_at"),
+            stall_time=header.get("stall_time"),
             **arrays,
         )
 

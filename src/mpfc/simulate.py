@@ -15,8 +15,9 @@ from .codegen import CASADI_VERSION
 from .controller import Controller
 from .errors import ConfigurationError, SolverError
 from .model import Model
+from .policy import nearest_zero
 from .problem import TrackingProblem
-from .result import SimulationResult
+from .result import SimulationResult, Violation, ViolationCheck
 from .transcription import Transcription
 
 __all__ = ["Plant", "simulate"]
@@ -94,6 +95,10 @@ def simulate(
     progress: bool = False,
     measurement_noise: Any = None,
     rng: np.random.Generator | None = None,
+    measurement: Callable[[float, np.ndarray], Any] | None = None,
+    input_delay: int = 0,
+    stall_time: float | None = 3.0,
+    stall_tolerance: float = 1e-3,
 ) -> SimulationResult:
     """Run the closed loop from ``x0`` for ``duration`` seconds.
 
@@ -125,6 +130,21 @@ def simulate(
         controller measures; the recorded ``x`` and path errors are the plant's true ones.
     rng
         The generator of that noise (required with ``measurement_noise``).
+    measurement
+        ``measurement(t, x) -> x_measured``: what the controller is given instead of the
+        plant state (noise, a faulty sensor); the result records the true state.
+    input_delay
+        Steps by which the applied input lags the controller's (the first steps apply the
+        input nearest zero).
+    stall_time, stall_tolerance
+        Path following only: the loop is reported *stalled* (``SimulationResult.stalled_at``)
+        at the first t_k >= ``stall_time`` at which theta and the path error have both
+        changed by less than ``stall_tolerance`` over the last ``stall_time`` seconds while
+        the output is farther than ``end_tolerance`` from the path's end. ``None``: no check.
+
+    Every step, the applied input (its bounds and the model's constraints c(x, u) <= 0) and
+    the plant state reached (its bounds) are checked by mpfc itself, not taken from the
+    solver: ``SimulationResult.violations`` lists every violation (step, name, magnitude).
 
     Returns
     -------
@@ -143,6 +163,12 @@ def simulate(
     duration = val.scalar("duration", duration, positive=True)
     settle_time = val.scalar("settle_time", settle_time, nonnegative=True)
     end_tolerance = val.scalar("end_tolerance", end_tolerance, positive=True)
+    input_delay = val.integer("input_delay", input_delay, minimum=0)
+    if stall_time is not None:
+        stall_time = val.scalar("stall_time", stall_time, positive=True)
+    stall_tolerance = val.scalar("stall_tolerance", stall_tolerance, positive=True)
+    if measurement is not None and not callable(measurement):
+        raise ConfigurationError(f"measurement: expected a function measurement(t, x) -> x, got {measurement!r}")
     if plant is None:
         plant = Plant(model, dt, disturbance=disturbance)
     elif isinstance(plant, Model):
@@ -171,7 +197,10 @@ def simulate(
         return model.output_of(x)[idx]
 
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "ft", "it", "cost", "status", "fb", "end",
-                                                  "step")}
+                                                  "step", "action", "cold", "slack", "wall")}
+    checker = ViolationCheck(model)
+    violations: list[Violation] = []
+    pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
     interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
     controller.reset()
     bar = None
@@ -190,6 +219,11 @@ def simulate(
         lateral, lag = _frame_errors(problem, idx, rows["y"][:n], rows["theta"][:n])
         costs = [interval_cost(s) for s in rows["step"][:n]]
         end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
+        theta_arr = np.asarray(rows["theta"], dtype=float)
+        stalled = None if tracking or stall_time is None else _stalled_at(
+            np.asarray(rows["t"], dtype=float), theta_arr, np.asarray(path_error, dtype=float), end_err[:-1],
+            stall_time, stall_tolerance, end_tolerance)
+        slack_names = tuple(name for name, _ in controller.transcription.slack_index)
         return SimulationResult(
             kind="tracking" if tracking else "path_following",
             t=np.asarray(rows["t"], dtype=float),
@@ -223,6 +257,15 @@ def simulate(
             path_samples=path_samples,
             lateral_error=lateral,
             lag_error=lag,
+            action=tuple(rows["action"]),
+            cold_start=np.asarray(rows["cold"], dtype=bool),
+            wall_time=np.asarray(rows["wall"], dtype=float),
+            slack=np.array([[s.get(k, np.nan) for k in slack_names] for s in rows["slack"][:n]], dtype=float).reshape(
+                n, len(slack_names)),
+            slack_names=slack_names,
+            violations=tuple(violations),
+            stalled_at=stalled,
+            stall_time=stall_time,
         )
 
     xk_initial = xk.copy()
@@ -232,14 +275,20 @@ def simulate(
     try:
         for k in range(steps):
             tk = k * dt
+            xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
             try:
-                s = controller.step(xk if noise is None else xk + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
+                s = controller.step(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
             except SolverError as exc:
                 exc.partial_result = build(xk)
                 raise
+            if input_delay:
+                pending.append(np.asarray(s.u))
+                u_applied = pending.pop(0)
+            else:
+                u_applied = s.u
             rows["t"].append(tk)
             rows["x"].append(xk)
-            rows["u"].append(s.u)
+            rows["u"].append(u_applied)
             rows["theta"].append(s.theta)
             rows["v"].append(s.v)
             rows["y"].append(y)
@@ -251,14 +300,21 @@ def simulate(
             rows["fb"].append(s.fallback)
             rows["end"].append(float(np.linalg.norm(y - end_point)))
             rows["step"].append(s)
+            rows["action"].append(s.action.value)
+            rows["cold"].append(s.cold_start)
+            rows["wall"].append(s.wall_time)
+            rows["slack"].append(dict(s.slack))
+            violations.extend(checker.input(k, xk, u_applied))
             try:
-                x_next = plant.advance(xk, s.u, tk)
+                x_next = plant.advance(xk, u_applied, tk)
             except RuntimeError as exc:  # CVODES gave up: keep what was simulated
                 raise SolverError(
                     f"the plant integration failed at step {k} (t = {tk:g} s): {str(exc).strip()[:300]}",
                     partial_result=build(xk),
                 ) from exc
             xk = x_next
+            if np.isfinite(xk).all():
+                violations.extend(checker.state(k + 1, xk))
             if bar is not None:
                 bar.update(1)
             if not np.isfinite(xk).all():
@@ -303,6 +359,16 @@ def _frame_errors(problem: Any, idx: list[int], ys: list[np.ndarray], thetas: li
 
     pts = np.asarray(ys, dtype=float).reshape(len(ys), -1)[:, :2]
     return frame_errors(problem.path, pts, np.asarray(thetas, dtype=float), idx)
+def _stalled_at(t: np.ndarray, theta: np.ndarray, err: np.ndarray, end_err: np.ndarray, window: float,
+                tol: float, end_tol: float) -> float | None:
+    """The first t_k >= window at which theta and the path error moved less than ``tol`` over ``window`` s."""
+    for k in range(t.size):
+        if t[k] < window - 1e-9 or end_err[k] <= end_tol:
+            continue
+        j = int(np.searchsorted(t, t[k] - window + 1e-9))
+        if abs(theta[k] - theta[j]) < tol and abs(err[k] - err[j]) < tol and np.ptp(theta[j:k + 1]) < tol:
+            return float(t[k])
+    return None
 
 
 class _IntervalCost:

@@ -71,6 +71,14 @@ class Transcription:
     F_next: ca.Function  # (z, w, q) -> z_next only: F without the cost quadrature, for shifting
     layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
     residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
+    # per soft group (mpfc.soft): its name and the (N, rows) positions of its slacks (stages
+    # 1..N for state groups, 0..N-1 otherwise)
+    slack_index: tuple[tuple[str, np.ndarray], ...] = ()
+
+    def slacks(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The slacks of a decision vector, per soft group ((N, rows) each; empty without soft groups)."""
+        x = np.asarray(x, dtype=float).ravel()
+        return {name: x[idx] for name, idx in self.slack_index}
 
     @property
     def n_variables(self) -> int:
@@ -184,6 +192,29 @@ class MultipleShooting:
         J = ca.SX(0)
         by_bounds = self.layout == "bounds"
         residuals: list[ca.SX] = []
+        if ocp.soft and by_bounds:
+            raise ConfigurationError(
+                f"soft: the 'bounds' layout (back-ends sqp, riccati, rti) cannot take the slacks of the soft groups "
+                f"{[g.name for g in ocp.soft]}; use backend 'ipopt'"
+            )
+        slack_pos: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
+
+        def add_slacks(k: int, zk: ca.SX, wk: ca.SX | None) -> None:
+            """Slacks s >= 0 and rows h - s <= 0 of the soft groups of stage k: the state groups
+            (``wk`` None; stages 1..N) or the others (stages 0..N-1)."""
+            nonlocal nvar, J
+            for grp in ocp.soft:
+                if grp.state_only != (wk is None):
+                    continue
+                h = grp.fn(zk) if wk is None else grp.fn(zk, wk)
+                s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
+                xs.append(s)
+                lbx.append(np.zeros(grp.rows))
+                ubx.append(np.full(grp.rows, np.inf))
+                slack_pos[grp.name].append(np.arange(nvar, nvar + grp.rows))
+                nvar += grp.rows
+                add_g(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
+                J = J + grp.weight * ca.sum1(s)
 
         def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
             nonlocal nrow
@@ -212,6 +243,7 @@ class MultipleShooting:
             else:
                 lbx.append(ocp.z_lb)
                 ubx.append(ocp.z_ub)
+                add_slacks(k, Z[k], None)  # never at stage 0: the measured state may violate anything
             if k == N:
                 break
             xs.append(W[k])
@@ -231,9 +263,11 @@ class MultipleShooting:
             if ocp.c is not None:
                 cexpr = ocp.c(Z[k], W[k])
                 add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
+            add_slacks(k, Z[k], W[k])
         J = J + ocp.E(Z[N])
-        least_squares = ocp.Ls is not None and ocp.Es is not None
-        if ocp.Ls is not None and ocp.Es is not None:
+        # the slacks' linear penalty is not a sum of squares
+        least_squares = ocp.Ls is not None and ocp.Es is not None and not ocp.soft
+        if least_squares and ocp.Es is not None:
             residuals.append(ocp.Es(Z[N]))
         if ocp.ce is not None:
             ce = ocp.ce(Z[N])
@@ -264,4 +298,5 @@ class MultipleShooting:
             F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0]], [F(Z[0], W[0], Qp[:, 0])[0]]),
             layout=self.layout,
             residual=ca.vertcat(*residuals) if least_squares else None,
+            slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in slack_pos.items() if pos),
         )

@@ -1,0 +1,298 @@
+"""Reliability mechanisms, each with a test that fails without it: the input guard, the failure
+policy, no poisoning, soft starts, the independent violation check, the fault hook, stalls.
+
+Problem: the unicycle on the line r(theta) = (theta, 0, 0), N = 8 (fast); the two-link arm of
+``examples/two_link_arm.toml`` for state bounds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import mpfc
+import mpfc.models
+from mpfc import config
+from mpfc.faults import FAULT_KINDS, Fault, FaultyBackend, InjectedFault
+from mpfc.policy import FailurePolicy, PolicyAction, PolicyState, nearest_zero
+from mpfc.result import ViolationCheck
+from mpfc.soft import SoftConstraints
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+N, DT = 8, 0.1
+X0 = np.array([0.0, 0.05, 0.0])
+
+
+@pytest.fixture(scope="module")
+def problem() -> mpfc.PathFollowingProblem:
+    return mpfc.PathFollowingProblem(
+        model=mpfc.models.unicycle(),
+        path=mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 10.0, name="line10"),
+        timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.51, v_min=0.0, v_max=0.5),
+        Q=[1e4, 1e4, 1e4, 1.0], R=[0.1, 0.1, 0.1], horizon=N, dt=DT,
+    )
+
+
+def _advance(problem, x, u):
+    return x + DT * problem.model.rhs(x, u)
+
+
+@pytest.fixture(scope="module")
+def shared(problem) -> mpfc.Controller:
+    """One controller for the guard's tests (reset by each)."""
+    return mpfc.Controller(problem)
+
+
+@pytest.fixture
+def ctl(shared, monkeypatch) -> mpfc.Controller:
+    shared.reset()
+    yield shared
+    shared.reset()
+
+
+def _no_solver(controller, monkeypatch):
+    """Make every back-end call fail the test: the guard must refuse before the solver."""
+
+    def called(*_a, **_k):
+        raise AssertionError("the solver was called")
+
+    monkeypatch.setattr(controller.backend, "solve", called)
+    monkeypatch.setattr(controller.backend, "solve_first", called)
+
+
+# -- the input guard ---------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_guard_refuses_a_non_finite_state_naming_the_index(ctl, monkeypatch, bad, index):
+    c = ctl
+    c.step(X0)
+    _no_solver(c, monkeypatch)
+    x = X0.copy()
+    x[index] = bad
+    s = c.step(x)
+    assert s.status is mpfc.SolverStatus.INVALID_INPUT
+    assert s.message == f"x[{index}]: expected a finite number, got {bad}"
+    assert s.action is PolicyAction.PLAN and np.isfinite(s.u).all()
+
+
+def test_guard_refuses_a_non_finite_time(ctl, problem, monkeypatch):
+    c = ctl
+    _no_solver(c, monkeypatch)
+    s = c.step(X0, t=math.nan)
+    assert s.status is mpfc.SolverStatus.INVALID_INPUT and s.message.startswith("t[0]: expected a finite number")
+    assert s.action is PolicyAction.SAFE_STOP  # no plan yet: the input nearest zero
+    np.testing.assert_array_equal(s.u, nearest_zero(problem.model.u_lb, problem.model.u_ub))
+
+
+_SITES = [("x_opt", "warm_start"), ("lam_x", "warm_start.lam_x"), ("lam_g", "warm_start.lam_g"), ("theta", "theta")]
+
+
+@pytest.mark.parametrize(
+    ("site", "field", "bad"),
+    [(s, f, b) for s, f in _SITES for b in (math.nan, math.inf, -math.inf)]
+    + [("lower", "bounds.lower", math.nan), ("upper", "bounds.upper", math.nan)],  # +-inf is a valid bound
+)
+def test_guard_checks_the_warm_start_theta_and_bounds(ctl, monkeypatch, site, field, bad):
+    c = ctl
+    c.step(X0)
+    tr = c.transcription
+    if site in ("x_opt", "lam_x", "lam_g"):
+        x, lx, lg = c._good
+        arr = {"x_opt": x, "lam_x": lx, "lam_g": lg}[site]
+        arr[-1 if site == "lam_g" else -5] = bad  # entries the shift keeps (the last stage's)
+    elif site == "theta":
+        monkeypatch.setattr(c, "initial_theta", lambda x, t: bad)
+    else:
+        lbx, ubx = tr.bounds(np.r_[X0, 0.0])
+        arr = (lbx if site == "lower" else ubx).copy()
+        arr[9] = bad
+        bounds = (arr, ubx) if site == "lower" else (lbx, arr)
+        monkeypatch.setattr(type(tr), "bounds", lambda self, params: bounds)
+    _no_solver(c, monkeypatch)
+    s = c.step(X0)
+    assert s.status is mpfc.SolverStatus.INVALID_INPUT, s.message
+    assert s.message.startswith(f"{field}["), s.message
+    assert np.isfinite(s.u).all()
+
+
+# -- the failure policy (the rules of mpfc.policy, without a solver) -----------------------------
+def test_policy_shifted_plan_then_safe_stop_then_cold_start():
+    lb, ub = np.array([0.0, -1.0, 0.0]), np.array([2.0, 1.0, 0.5])
+    st = PolicyState(FailurePolicy(cold_start_after=3), horizon=4, w_lb=lb, w_ub=ub, nu=2)
+    assert st.cold_start  # nothing solved yet
+    plan = np.array([[1.0, 0.1, 0.2], [1.1, 0.2, 0.3], [1.2, 0.3, 0.4], [1.3, 0.4, 0.5]])
+    d = st.succeeded(plan)
+    assert d.action is PolicyAction.NOMINAL and not st.cold_start
+    np.testing.assert_array_equal(d.w, plan[0])
+    actions = [st.failed(np.zeros(3)) for _ in range(5)]
+    for age in (1, 2, 3):  # N - 1 = 3 steps of the shifted plan
+        np.testing.assert_array_equal(actions[age - 1].w, plan[age])
+        assert actions[age - 1].action is PolicyAction.PLAN
+    assert [a.cold_start for a in actions] == [False, False, True, True, True]  # after k = 3 failures
+    assert actions[3].action is PolicyAction.SAFE_STOP
+    np.testing.assert_array_equal(actions[3].w, [0.0, 0.0, 0.0])  # the admissible input nearest zero
+    back = st.succeeded(plan * 0.5)
+    assert back.action is PolicyAction.NOMINAL and back.failures == 0 and not st.cold_start
+
+
+def test_policy_safe_input_is_used_clipped_and_replaced_when_it_fails():
+    lb, ub = np.array([0.5, -1.0]), np.array([2.0, 1.0])
+    st = PolicyState(FailurePolicy(safe_input=lambda x: [5.0, -x[0]]), horizon=3, w_lb=lb, w_ub=ub, nu=2)
+    d = st.failed(np.array([0.25, 0.0]))
+    assert d.action is PolicyAction.SAFE_STOP
+    np.testing.assert_array_equal(d.w, [2.0, -0.25])  # clipped to the bounds
+    broken = PolicyState(FailurePolicy(safe_input=lambda x: [math.nan, 0.0]), horizon=3, w_lb=lb, w_ub=ub, nu=2)
+    d = broken.failed(np.zeros(2))
+    np.testing.assert_array_equal(d.w, [0.5, 0.0])  # nearest zero instead
+    assert "safe_input returned" in d.note
+    with pytest.raises(mpfc.ConfigurationError, match="cold_start_after"):
+        FailurePolicy(cold_start_after=0)
+
+
+def test_first_failed_step_applies_the_safe_input_not_the_failed_iterate(problem):
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1, first_max_iter=1))
+    s = c.step(X0)
+    assert s.status is mpfc.SolverStatus.MAX_ITER and s.action is PolicyAction.SAFE_STOP
+    np.testing.assert_array_equal(s.u, nearest_zero(problem.model.u_lb, problem.model.u_ub))
+
+
+# -- the fault-injection hook -------------------------------------------------------------------
+EXPECTED = {"max_iter": "max_iter", "infeasible": "infeasible", "nan": "numerical_error",
+            "nan_success": "numerical_error", "timeout": "time_limit", "exception": "solver_internal",
+            "overrun": "time_limit"}
+
+
+@pytest.mark.parametrize("kind", FAULT_KINDS)
+def test_each_fault_kind_gives_its_status_and_the_plan(problem, kind):
+    opts = mpfc.SolverOptions(max_time=1.0) if kind == "overrun" else None  # a generous cap on a shared machine
+    c = mpfc.Controller(problem, options=opts, faults=[Fault(kind, start=1, overrun=1.2)])
+    assert isinstance(c.backend, FaultyBackend)
+    s0 = c.step(X0)
+    s1 = c.step(_advance(problem, X0, s0.u))
+    assert s1.status.value == EXPECTED[kind], s1.message
+    assert s1.action is PolicyAction.PLAN
+    np.testing.assert_allclose(s1.u, s0.u_pred[1], atol=1e-12)
+    assert np.isfinite(s1.u).all()
+    s2 = c.step(_advance(problem, X0, s1.u))
+    assert s2.success  # the burst is over: nominal at once
+    assert c.backend.injected == [(1, kind)]
+
+
+def test_fault_schedule_and_exception_type():
+    f = Fault("max_iter", start=2, burst=3, period=2)
+    assert [n for n in range(14) if f.hits(n)] == [2, 3, 4, 7, 8, 9, 12, 13]
+    assert [n for n in range(6) if Fault("nan", steps=[1, 4]).hits(n)] == [1, 4]
+    assert issubclass(InjectedFault, RuntimeError)
+    with pytest.raises(mpfc.ConfigurationError, match="kind: expected one of"):
+        Fault("gremlins")
+
+
+@pytest.mark.parametrize("backend", ["fatrop", "sqp", "riccati", "rti"])
+def test_the_hook_wraps_every_backend(problem, backend):
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend=backend), faults=[Fault("nan_success", start=1)])
+    s0 = c.step(X0)
+    s1 = c.step(_advance(problem, X0, s0.u))
+    assert s0.success and s1.status is mpfc.SolverStatus.NUMERICAL_ERROR and s1.action is PolicyAction.PLAN
+    assert c.step(_advance(problem, X0, s1.u)).success
+
+
+# -- no poisoning -------------------------------------------------------------------------------
+def _states(problem, steps, faults=None):
+    """Closed loop on the Euler model; returns the steps and the controller."""
+    c = mpfc.Controller(problem, faults=faults)
+    x, out = X0.copy(), []
+    for _ in range(steps):
+        s = c.step(x)
+        out.append((x.copy(), s))
+        x = _advance(problem, x, s.u)
+    return out, c
+
+
+def test_after_k_failures_the_next_solve_equals_a_fresh_controllers(problem):
+    run, c = _states(problem, 6, faults=[Fault("nan", start=2, burst=3)])
+    assert [s.action.value for _, s in run[:5]] == ["nominal", "nominal", "plan", "plan", "plan"]
+    x5, s5 = run[5]
+    assert s5.success and s5.cold_start
+    fresh = mpfc.Controller(problem).step(x5)
+    np.testing.assert_allclose(s5.u_pred, fresh.u_pred, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s5.x_pred, fresh.x_pred, rtol=0, atol=1e-9)
+    assert s5.theta == pytest.approx(fresh.theta, abs=1e-12)
+
+
+def test_what_a_failed_solve_returned_never_reaches_later_solves(problem):
+    # one failure of each kind at step 2: the following solves warm-start from the last good
+    # solution, so they agree to rounding whatever garbage (NaN, max_iter iterate, exception) it was
+    runs = {kind: _states(problem, 5, faults=[Fault(kind, start=2)])[0] for kind in ("nan", "max_iter", "exception")}
+    ref = runs["nan"]
+    for kind, run in runs.items():
+        assert run[2][1].fallback, kind
+        for (xa, sa), (xb, sb) in zip(run[3:], ref[3:], strict=True):
+            np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(sa.u_pred, sb.u_pred, rtol=0, atol=1e-9)
+
+
+# -- soft constraints and infeasible starts -------------------------------------------------------
+@pytest.fixture(scope="module")
+def arm():
+    pf = config.load(EXAMPLES / "two_link_arm.toml")
+    prob = dataclasses.replace(pf.path_following, horizon=8)
+    x0 = np.array(pf.x0, dtype=float)
+    x0[2] = prob.model.x_ub[2] + 1.0  # a joint speed 1 rad/s above its bound
+    return prob, x0
+
+
+def test_hard_infeasible_start_is_classified_at_step_0_naming_the_bound(arm):
+    prob, x0 = arm
+    s = mpfc.Controller(prob).step(x0)
+    assert s.status is mpfc.SolverStatus.INFEASIBLE_INITIAL_STATE
+    assert s.message.startswith("x_ub[2] (") and "got" in s.message
+    assert s.action is PolicyAction.SAFE_STOP
+
+
+def test_soft_start_outside_the_bounds_is_solved_with_its_slack(arm):
+    prob, x0 = arm
+    soft = dataclasses.replace(prob, soft=SoftConstraints(state_bounds=1e4))
+    c = mpfc.Controller(soft)
+    assert [name for name, _ in c.transcription.slack_index] == ["state_bounds"]
+    s = c.step(x0)
+    assert s.success, s.message
+    assert 0.5 < s.slack["state_bounds"] < 1.0  # measured 0.95: the first interval cannot shed all of it
+    inside = c.step(np.array(config.load(EXAMPLES / "two_link_arm.toml").x0, dtype=float))
+    assert inside.success
+
+
+def test_a_backend_without_slacks_refuses_soft_constraints_by_name(arm):
+    prob, _ = arm
+    soft = dataclasses.replace(prob, soft=SoftConstraints(state_bounds=1e4))
+    with pytest.raises(mpfc.ConfigurationError, match="backend: 'riccati' cannot take soft constraints"):
+        mpfc.Controller(soft, options=mpfc.SolverOptions(backend="riccati"))
+
+
+def test_no_state_bound_on_stage_0(arm):
+    prob, _ = arm
+    tr = mpfc.Controller(prob).transcription
+    z0 = tr.z_index[0]
+    assert np.all(np.isinf(tr.lbx[z0])) and np.all(np.isinf(tr.ubx[z0]))
+    assert np.isfinite(tr.ubx[tr.z_index[1]][2])  # stage 1 carries them
+
+
+# -- the independent violation check -------------------------------------------------------------
+def test_violations_are_found_by_mpfc_not_the_solver(arm):
+    prob, _ = arm
+    x0 = np.array(config.load(EXAMPLES / "two_link_arm.toml").x0, dtype=float)
+    # a disturbance the controller's model does not know pushes joint speed 1 over its bound
+    res = mpfc.simulate(mpfc.Controller(prob), x0, duration=0.6, stop_at_end=False,
+                        disturbance=lambda t, x: ca.vertcat(0, 0, 40.0, 0))
+    ub = prob.model.x_ub[2]
+    over = [(k, x[2] - ub) for k, x in enumerate(np.vstack([res.x, res.x_final])) if x[2] - ub > 1e-9 * (1 + ub)]
+    assert over, "the disturbance should push q1' over its bound"
+    recorded = {(v.step, v.name): v.magnitude for v in res.violations}
+    for k, mag in over:
+        assert recorded[(k, f"x_ub[2] ({prob.model.state_names[2]} <= {ub:.6g})")] == pytest.approx(mag, rel=1e-12)
+    check = ViolationCheck(prob.model)
+    assert check.input(0, x0, prob.model.u_ub + 0.5)[0].name.startswith("u_ub[0]")
