@@ -212,6 +212,26 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stress(args: argparse.Namespace) -> int:
+    from .errors import ConfigurationError
+    from .stress import StressConfig, run_stress, stress_table
+
+    if (args.problem is None) == (not args.robot):
+        raise ConfigurationError("stress: give either a problem file (PROBLEM.toml) or --robot")
+    if args.problem is not None:
+        from . import config
+
+        config.load(args.problem)  # a malformed file fails here, with its one-line message
+    cfg = StressConfig(problem="robot" if args.robot else str(args.problem), backends=tuple(args.backends),
+                       quick=args.quick, runs=args.runs, workers=args.workers, seed=args.seed,
+                       rows=tuple(args.rows) if args.rows else StressConfig.rows)
+    say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    report = run_stress(cfg, args.out, progress=say)
+    print(stress_table(report))
+    print(f"\nwrote {args.out}/reliability.json and reliability.txt")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mpfc``."""
     parser = argparse.ArgumentParser(
@@ -286,6 +306,18 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--check", action="store_true", help="only read and validate the study file")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
+    stress = sub.add_parser("stress", help="the reliability matrix: random starts, perturbed plants, faults, NaN, files, budgets")
+    stress.add_argument("problem", nargs="?", default=None, help="the problem file (TOML)")
+    stress.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")
+    stress.add_argument("--out", required=True, help="output directory for reliability.json and reliability.txt")
+    stress.add_argument("--quick", action="store_true", help="the CI tier: a few runs of each row")
+    stress.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"], help="back-ends (default: ipopt riccati rti)")
+    stress.add_argument("--runs", type=int, default=None, help="starts (R2) and plants (R3) per back-end (default 1000; quick 3)")
+    stress.add_argument("--rows", nargs="+", default=None, help="rows to run (default: R2 R3 R4 R5 R6 R7)")
+    stress.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    stress.add_argument("--seed", type=int, default=0, help="seed of the random starts and plants")
+    stress.add_argument("--quiet", action="store_true", help="no progress lines")
+    stress.set_defaults(func=_cmd_stress)
     for cmd in sub.choices.values():  # `mpfc run --debug ...` as well as `mpfc --debug run ...`
         cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show the traceback of an error")
     return parser

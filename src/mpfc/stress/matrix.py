@@ -1,0 +1,491 @@
+"""The rows of ``mpfc stress`` (see :mod:`mpfc.stress`): closed loops on a process pool, figures vs targets."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigurationError
+
+__all__ = ["StressConfig", "run_stress", "stress_table"]
+
+ROWS = ("R2", "R3", "R4", "R5", "R6", "R7")
+KINDS = ("max_iter", "infeasible", "nan", "nan_success", "timeout", "exception", "overrun")
+
+
+@dataclass(frozen=True)
+class StressConfig:
+    """What ``mpfc stress`` runs.
+
+    Parameters
+    ----------
+    problem
+        ``"robot"`` (the paper's robot, N = 20) or the path of a problem file (its path-following
+        problem, x0, duration and end tolerance).
+    backends
+        Back-ends to run (default ipopt, riccati, rti).
+    quick
+        The CI tier: a few runs per row, short loops.
+    runs
+        Starts of R2 and plants of R3 per back-end (default: 1000, quick: 3).
+    workers
+        Processes of the pool (1: run in this process).
+    seed
+        Seed of the random starts and plants.
+    rows
+        Which rows to run.
+    """
+
+    problem: str = "robot"
+    backends: tuple[str, ...] = ("ipopt", "riccati", "rti")
+    quick: bool = False
+    runs: int | None = None
+    workers: int = 2
+    seed: int = 0
+    rows: tuple[str, ...] = ROWS
+    max_seconds: float | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        bad = [r for r in self.rows if r not in ROWS]
+        if bad:
+            raise ConfigurationError(f"rows: expected a subset of {list(ROWS)}, got {bad}")
+        if self.runs is not None and (isinstance(self.runs, bool) or not isinstance(self.runs, int) or self.runs < 1):
+            raise ConfigurationError(f"runs: expected an integer >= 1, got {self.runs!r}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigurationError(f"workers: expected an integer >= 1, got {self.workers!r}")
+
+    @property
+    def n_runs(self) -> int:
+        """Runs of R2 and R3 per back-end."""
+        return self.runs if self.runs is not None else (3 if self.quick else 1000)
+
+
+# -- per process: the problem and its controllers, built once ----------------------------------------
+_CACHE: dict[Any, Any] = {}
+
+
+@dataclass(frozen=True)
+class _Setup:
+    problem: Any
+    x0: np.ndarray
+    duration: float
+    end_tolerance: float
+    settle_time: float
+    name: str
+
+
+def _setup(key: str) -> _Setup:
+    if ("setup", key) not in _CACHE:
+        if key == "robot":
+            from ..robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+
+            _CACHE["setup", key] = _Setup(robot_problem(), ROBOT_X0.copy(), ROBOT_DURATION, 0.02, 2.0, "robot")
+        else:
+            from .. import config
+
+            pf = config.load(key)
+            _CACHE["setup", key] = _Setup(pf.path_following, np.asarray(pf.x0, dtype=float), pf.duration,
+                                          pf.end_tolerance, pf.settle_time, FilePath(key).stem)
+    out: _Setup = _CACHE["setup", key]
+    return out
+
+
+def _controller(key: str, backend: str, slot: str = "main", max_time: float | None = None) -> Any:
+    """A cached controller (reset before use); ``slot`` separates the fresh-controller twin."""
+    from .. import Controller, SolverOptions
+
+    ck = ("ctl", key, backend, slot, max_time)
+    if ck not in _CACHE:
+        _CACHE[ck] = Controller(_setup(key).problem, options=SolverOptions(backend=backend, max_time=max_time))
+    ctl = _CACHE[ck]
+    base = getattr(ctl.backend, "backend", ctl.backend)  # unwrap a FaultyBackend of an earlier run
+    ctl.backend = base
+    ctl.reset()
+    return ctl
+
+
+def _simulate(ctl: Any, s: _Setup, x0: np.ndarray, duration: float, **kw: Any) -> Any:
+    from ..simulate import simulate
+
+    return simulate(ctl, x0, duration=duration, end_tolerance=s.end_tolerance, settle_time=s.settle_time, **kw)
+
+
+# -- R2: random starts ---------------------------------------------------------------------------------
+def _r2_starts(key: str, n: int, rng: np.random.Generator) -> list[tuple[str, np.ndarray]]:
+    s = _setup(key)
+    model = s.problem.model
+    has_bounds = bool(np.isfinite(model.x_lb).any() or np.isfinite(model.x_ub).any())
+    n_out = int(round(0.1 * n)) if has_bounds else 0
+    n_far = int(round(0.1 * n))
+    cats = ["far"] * n_far + ["outside"] * n_out
+    cats = ["near"] * (n - len(cats)) + cats
+    starts = []
+    path = s.problem.path
+    for cat in cats:
+        if key == "robot":
+            th = rng.uniform(path.theta_start, path.theta_end - 1.5)
+            p = np.asarray(path(th), dtype=float).ravel()
+            ang = rng.uniform(-math.pi, math.pi)
+            if cat == "near":
+                r = rng.uniform(0.0, 0.5)
+                x = np.r_[p[:2] + r * np.array([math.cos(ang), math.sin(ang)]), p[2] + rng.uniform(-0.5, 0.5)]
+            else:
+                r = rng.uniform(2.0, 6.0)
+                x = np.r_[p[:2] + r * np.array([math.cos(ang), math.sin(ang)]), rng.uniform(-math.pi, math.pi)]
+        else:
+            lo, hi = model.x_lb, model.x_ub
+            span = np.where(np.isfinite(hi - lo), hi - lo, 2.0)
+            scale = {"near": 0.03, "far": 0.3, "outside": 0.03}[cat]
+            x = s.x0 + rng.normal(0.0, scale * span)
+            x = np.clip(x, lo + 1e-3 * span, hi - 1e-3 * span)
+            if cat == "outside":
+                i = int(rng.choice(np.nonzero(np.isfinite(hi) | np.isfinite(lo))[0]))
+                side_hi = np.isfinite(hi[i]) and (not np.isfinite(lo[i]) or rng.random() < 0.5)
+                x[i] = hi[i] + rng.uniform(0.05, 0.3) * span[i] if side_hi else lo[i] - rng.uniform(0.05, 0.3) * span[i]
+        starts.append((cat, x))
+    return starts
+
+
+def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float) -> dict[str, Any]:
+    from ..controller import SolverStatus
+
+    s = _setup(key)
+    typed = {st.value for st in SolverStatus}
+    try:
+        r = _simulate(_controller(key, backend), s, x0, duration)
+    except Exception as exc:  # a crash is a finding, not the end of the matrix
+        return {"cat": cat, "crash": f"{type(exc).__name__}: {exc}"[:300]}
+    return {"cat": cat, "crash": None, "typed": all(v in typed for v in r.status), "status0": r.status[0],
+            "reached": r.time_to_end is not None, "stalled": r.stalled_at is not None,
+            "failed_steps": int(sum(v not in ("success", "acceptable") for v in r.status)),
+            "steps": r.steps, "slack_max": r.slack_max, "x0": x0.tolist()}
+
+
+def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
+    s = _setup(cfg.problem)
+    duration = (6.0 if cfg.quick else 30.0) if cfg.problem == "robot" else (min(s.duration, 6.0) if cfg.quick else s.duration)
+    out: dict[str, Any] = {}
+    for b in cfg.backends:
+        rng = np.random.default_rng([cfg.seed, 2])
+        jobs = [(cfg.problem, b, cat, x, duration) for cat, x in _r2_starts(cfg.problem, cfg.n_runs, rng)]
+        res = list(pool(_r2_run, jobs))
+        ok = [r for r in res if r["crash"] is None]
+        feas = [r for r in ok if r["cat"] != "outside"]
+        outside = [r for r in ok if r["cat"] == "outside"]
+        near = [r for r in feas if r["cat"] == "near"]
+        far = [r for r in feas if r["cat"] == "far"]
+        not_reached = [r for r in feas if not r["reached"]]
+        out[b] = {
+            "runs": len(res), "duration_s": duration,
+            "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
+            "typed_statuses": _frac(sum(r["typed"] for r in ok), len(ok)),
+            "feasible_reached_end": _frac(sum(r["reached"] for r in feas), len(feas)),
+            "near_reached_end": _frac(sum(r["reached"] for r in near), len(near)),
+            "far_reached_end": _frac(sum(r["reached"] for r in far), len(far)),
+            "not_reached_reported_stalled_or_failed": _frac(
+                sum(r["stalled"] or r["failed_steps"] > 0 for r in not_reached), len(not_reached)),
+            "outside_classified_at_step_0": _frac(
+                sum(r["status0"] == "infeasible_initial_state" for r in outside), len(outside)),
+            "outside_solved_step_0": sum(r["status0"] in ("success", "acceptable") for r in outside),
+        }
+    return out
+
+
+# -- R3: perturbed plants --------------------------------------------------------------------------------
+def _r3_run(key: str, backend: str, seed: int, duration: float) -> dict[str, Any]:
+    import casadi as ca
+
+    from ..model import Model
+
+    s = _setup(key)
+    m = s.problem.model
+    rng = np.random.default_rng([seed, 3])
+    gain = rng.uniform(0.8, 1.2, m.nu)
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    plant = Model(dynamics=ca.Function("f_plant", [x, u], [m.f(x, ca.DM(gain) * u)]), states=m.state_names,
+                  inputs=m.input_names, state_bounds=(m.x_lb, m.x_ub), input_bounds=(m.u_lb, m.u_ub), name="perturbed")
+    d = rng.normal(0.0, 0.02, m.nx)
+    noise = 0.002
+    nrng = np.random.default_rng([seed, 33])
+    delay = seed % 2
+    try:
+        r = _simulate(_controller(key, backend), s, s.x0, duration, plant=plant, stop_at_end=False,
+                      disturbance=lambda t, xx: ca.DM(d), input_delay=delay,
+                      measurement=lambda t, xx: xx + nrng.normal(0.0, noise, xx.size))
+    except Exception as exc:
+        return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
+    # an independent recount of the true plant's violations (plain NumPy, not ViolationCheck)
+    xs = np.vstack([r.x, r.x_final])
+    tol_hi, tol_lo = 1e-9 * (1 + np.abs(m.x_ub)), 1e-9 * (1 + np.abs(m.x_lb))
+    found = {(k, f"x_ub[{i}]") for k, i in zip(*np.nonzero(xs - m.x_ub > tol_hi), strict=True)}
+    found |= {(k, f"x_lb[{i}]") for k, i in zip(*np.nonzero(m.x_lb - xs > tol_lo), strict=True)}
+    found |= {(k, f"u_ub[{i}]") for k, i in zip(*np.nonzero(r.u - m.u_ub > 1e-9 * (1 + np.abs(m.u_ub))), strict=True)}
+    found |= {(k, f"u_lb[{i}]") for k, i in zip(*np.nonzero(m.u_lb - r.u > 1e-9 * (1 + np.abs(m.u_lb))), strict=True)}
+    recorded = {(v.step, v.name.split(" ")[0]) for v in r.violations}
+    return {"crash": None, "reached": r.time_to_end is not None or bool(r.end_error.min() <= s.end_tolerance),
+            "path_error_max": r.path_error_max, "silent": len(found - recorded), "violations": len(found),
+            "delay": delay, "gain": gain.tolist()}
+
+
+def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
+    s = _setup(cfg.problem)
+    duration = min(s.duration, 6.0) if cfg.quick else s.duration
+    out: dict[str, Any] = {}
+    for b in cfg.backends:
+        res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration) for i in range(cfg.n_runs)]))
+        ok = [r for r in res if r["crash"] is None]
+        pe = np.array([r["path_error_max"] for r in ok], dtype=float)
+        pe = pe[np.isfinite(pe)]
+        out[b] = {"runs": len(res), "duration_s": duration, "crashes": len(res) - len(ok),
+                  "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
+                  "success_rate": _frac(sum(r["reached"] for r in ok), len(ok)),
+                  "path_error_p50": _q(pe, 50), "path_error_p95": _q(pe, 95), "path_error_max": _q(pe, 100)}
+    return out
+
+
+# -- R4: fault injection -----------------------------------------------------------------------------------
+def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: int, steps: int) -> dict[str, Any]:
+    from ..faults import Fault, FaultyBackend
+
+    s = _setup(key)
+    dt = s.problem.dt
+    cap = 0.5 if kind == "overrun" else None
+    ctl = _controller(key, backend, max_time=cap)
+    ctl.backend = FaultyBackend(ctl.backend, [Fault(kind, start=start, burst=burst, period=period, overrun=0.6)])
+    try:
+        r = _simulate(ctl, s, s.x0, steps * dt, stop_at_end=False)
+    except Exception as exc:
+        return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
+    injected = sorted(n for n, _ in ctl.backend.injected)  # solve index == step index (no guard refusals here)
+    ok = np.array([v in ("success", "acceptable") for v in r.status])
+    failed = ~ok
+    recovered = total = 0
+    k_cold = ctl.policy.cold_start_after
+    poison_checked = poison_bad = 0
+    bursts = _bursts(injected)
+    for first, last in bursts:
+        nxt = [j for j in range(last + 1, r.steps) if r.action[j] == "nominal"]
+        if last + 2 >= r.steps:
+            continue  # the run ended before recovery could be seen
+        total += 1
+        if nxt and nxt[0] - last <= 2:
+            recovered += 1
+        if nxt and last - first + 1 >= k_cold and r.cold_start[nxt[0]] and poison_checked < 2:
+            j = nxt[0]
+            fresh = _controller(key, backend, slot="fresh").step(r.x[j], r.t[j])
+            poison_checked += 1
+            diff = max(float(np.max(np.abs(fresh.u - r.u[j]))), abs(fresh.v - r.v[j]) if np.isfinite(r.v[j]) else 0.0)
+            poison_bad += diff > 1e-9
+    return {"crash": None, "nonfinite_inputs": int((~np.isfinite(r.u)).any(axis=1).sum()),
+            "failed_steps": int(failed.sum()), "failed_with_fallback": int((failed & r.fallback).sum()),
+            "bursts": total, "recovered": recovered, "poison_checked": poison_checked, "poison_bad": poison_bad,
+            "kind": kind, "period": period, "burst": burst}
+
+
+def _bursts(steps: list[int]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for n in steps:
+        if out and n == out[-1][1] + 1:
+            out[-1] = (out[-1][0], n)
+        else:
+            out.append((n, n))
+    return out
+
+
+def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
+    N = _setup(cfg.problem).problem.horizon
+    periods, bursts = ((2,), (1, 3)) if cfg.quick else ((1, 2, 5, 10), (1, 3, N, 2 * N))
+    kinds = KINDS
+    out: dict[str, Any] = {}
+    for b in cfg.backends:
+        jobs = []
+        for kind in kinds:
+            for period in periods:
+                for burst in bursts:
+                    steps = 5 + 2 * (burst + period) + 6 if cfg.quick else 5 + 3 * (burst + period) + 6
+                    jobs.append((cfg.problem, b, kind, period, burst, 5, steps))
+        res = list(pool(_r4_run, jobs))
+        ok = [r for r in res if r["crash"] is None]
+        fs = sum(r["failed_steps"] for r in ok)
+        out[b] = {"runs": len(res), "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
+                  "nonfinite_inputs_applied": sum(r["nonfinite_inputs"] for r in ok),
+                  "failed_steps": fs, "fallback_in_failed_steps": _frac(sum(r["failed_with_fallback"] for r in ok), fs),
+                  "bursts": sum(r["bursts"] for r in ok),
+                  "recovered_within_2_steps": _frac(sum(r["recovered"] for r in ok), sum(r["bursts"] for r in ok)),
+                  "poisoning_checks": sum(r["poison_checked"] for r in ok), "poisoned": sum(r["poison_bad"] for r in ok)}
+    return out
+
+
+# -- R5: NaN / Inf sites -------------------------------------------------------------------------------------
+def _row_r5(cfg: StressConfig) -> dict[str, Any]:
+    from .nan_sites import run_sites
+
+    return {b: run_sites(_setup(cfg.problem), _controller(cfg.problem, b)) for b in cfg.backends}
+
+
+# -- R6: malformed problem files ----------------------------------------------------------------------------
+def _row_r6(cfg: StressConfig) -> dict[str, Any]:
+    import re
+
+    from ..cli import main
+    from .malformed import CASES, case_text
+
+    line = re.compile(r"^mpfc run: error: [A-Za-z_][\w.\[\]]*: .*expected.*got.*$")
+    cases = CASES[::5] if cfg.quick else CASES
+    good, bad = 0, []
+    with tempfile.TemporaryDirectory() as d:
+        for case in cases:
+            f = FilePath(d) / f"{case.name}.toml"
+            f.write_text(case_text(case))
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main(["run", str(f), "--check"])
+            text = err.getvalue()
+            if code == 2 and text.count("\n") == 1 and line.match(text.rstrip("\n")):
+                good += 1
+            else:
+                bad.append(case.name)
+    return {"files": {"cases": len(cases), "exit_2_one_line": _frac(good, len(cases)), "failed_cases": bad}}
+
+
+# -- R7: time budgets ----------------------------------------------------------------------------------------
+def _r7_run(key: str, backend: str, cap: float, duration: float) -> dict[str, Any]:
+    s = _setup(key)
+    try:
+        r = _simulate(_controller(key, backend, max_time=cap), s, s.x0, duration, stop_at_end=False)
+    except Exception as exc:
+        return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
+    over = r.wall_time > cap
+    flagged = np.array([st != "success" for st in r.status]) & over
+    per_it = np.where(r.iterations > 0, r.solve_time / np.maximum(r.iterations, 1), 0.0)
+    excess = r.wall_time - cap
+    within = excess <= per_it + 1e-3
+    return {"crash": None, "steps": r.steps, "over": int(over.sum()), "flagged": int(flagged.sum()),
+            "overshoot_max_ms": float(excess[over].max() * 1e3) if over.any() else 0.0,
+            "overshoot_within_one_iteration_plus_1ms": int((within & over).sum()),
+            "success_steps": int(sum(st == "success" for st in r.status))}
+
+
+def _row_r7(cfg: StressConfig, pool: Any) -> dict[str, Any]:
+    caps = (0.005, 0.02, 0.1)
+    duration = 2.0 if cfg.quick else _setup(cfg.problem).duration
+    out: dict[str, Any] = {}
+    for b in cfg.backends:
+        res = list(pool(_r7_run, [(cfg.problem, b, c, duration) for c in caps]))
+        out[b] = {}
+        for cap, r in zip(caps, res, strict=True):
+            if r["crash"] is not None:
+                out[b][f"{cap * 1e3:g}ms"] = {"crash": r["crash"]}
+                continue
+            out[b][f"{cap * 1e3:g}ms"] = {
+                "steps": r["steps"], "over_budget": r["over"], "flagged": _frac(r["flagged"], r["over"]),
+                "overshoot_max_ms": r["overshoot_max_ms"],
+                "overshoot_within_one_iteration_plus_1ms": _frac(r["overshoot_within_one_iteration_plus_1ms"], r["over"]),
+                "nominal_steps": r["success_steps"]}
+    return out
+
+
+# -- the matrix ----------------------------------------------------------------------------------------------
+def _frac(a: int, b: int) -> float | None:
+    return None if b == 0 else float(a) / float(b)
+
+
+def _q(a: np.ndarray, p: float) -> float | None:
+    return float(np.percentile(a, p)) if a.size else None
+
+
+def _call(args: tuple[Any, ...]) -> Any:
+    fn, rest = args[0], args[1:]
+    return fn(*rest)
+
+
+def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress: Callable[[str], None] | None = None
+               ) -> dict[str, Any]:
+    """Run the rows of ``cfg`` and return (and, with ``out``, write ``reliability.json`` into) the report."""
+    from .. import __version__
+
+    say = progress or (lambda _m: None)
+    report: dict[str, Any] = {
+        "problem": cfg.problem, "backends": list(cfg.backends), "tier": "quick" if cfg.quick else "full",
+        "runs_per_backend": cfg.n_runs, "workers": cfg.workers, "seed": cfg.seed, "mpfc": __version__,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}",
+        **cfg.meta, "rows": {}, "seconds": {},
+    }
+    executor = ProcessPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
+
+    def pool(fn: Callable[..., Any], jobs: Iterable[tuple[Any, ...]]) -> Iterable[Any]:
+        jobs = list(jobs)
+        if executor is None:
+            return [fn(*j) for j in jobs]
+        return executor.map(_call, [(fn, *j) for j in jobs])
+
+    try:
+        for row in cfg.rows:
+            t0 = time.perf_counter()
+            say(f"{row} ...")
+            if row == "R2":
+                report["rows"][row] = _row_r2(cfg, pool)
+            elif row == "R3":
+                report["rows"][row] = _row_r3(cfg, pool)
+            elif row == "R4":
+                report["rows"][row] = _row_r4(cfg, pool)
+            elif row == "R5":
+                report["rows"][row] = _row_r5(cfg)
+            elif row == "R6":
+                report["rows"][row] = _row_r6(cfg)
+            else:
+                report["rows"][row] = _row_r7(cfg, pool)
+            report["seconds"][row] = time.perf_counter() - t0
+            say(f"{row} done in {report['seconds'][row]:.0f} s")
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    if out is not None:
+        d = FilePath(out)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+        (d / "reliability.txt").write_text(stress_table(report) + "\n")
+    return report
+
+
+def stress_table(report: dict[str, Any]) -> str:
+    """The report as plain text: one line per row, back-end and figure."""
+    lines = [f"mpfc stress: {report['problem']} ({report['tier']} tier, {report['runs_per_backend']} runs per back-end)"]
+    for row, per in report["rows"].items():
+        for who, figures in per.items():
+            flat = _flatten(figures)
+            text = ", ".join(f"{k} {_fmt(v)}" for k, v in flat.items() if not isinstance(v, list))
+            lines.append(f"{row:3s} {who:8s} {text}")
+    return "\n".join(lines)
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
