@@ -18,7 +18,7 @@ from .faults import Fault, FaultyBackend
 from .policy import FailurePolicy, PolicyAction, PolicyState
 from .problem import PathFollowingProblem, TrackingProblem
 from .projection import Projector
-from .solvers import Backend, SolverOptions, SolverStatus, layout_of, make_backend
+from .solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 from .transcription import MultipleShooting, Transcription
 
 __all__ = ["ControlStep", "Controller"]
@@ -98,9 +98,6 @@ def _freeze(*arrays: np.ndarray) -> None:
         a.setflags(write=False)
 
 
-_SOFT_BACKENDS = ("ipopt",)  # back-ends whose transcription can carry the slacks of mpfc.soft
-
-
 class Controller:
     """Model predictive (path-following or tracking) controller built once from a problem.
 
@@ -159,10 +156,11 @@ class Controller:
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
         ocp = problem.ocp()
-        if ocp.soft and self.options.backend not in _SOFT_BACKENDS:
+        if ocp.soft and not backend_class(self.options.backend).soft_constraints:
+            able = [n for n in backend_names() if backend_class(n).soft_constraints]
             raise ConfigurationError(
                 f"backend: {self.options.backend!r} cannot take soft constraints (the groups "
-                f"{[g.name for g in ocp.soft]} of problem.soft); expected one of {list(_SOFT_BACKENDS)}"
+                f"{[g.name for g in ocp.soft]} of problem.soft); expected one of {able}"
             )
         layout = layout_of(self.options.backend)
         self.transcription: Transcription = MultipleShooting(

@@ -12,7 +12,7 @@ from ..errors import ConfigurationError
 from ..transcription import Transcription
 from .base import Backend, SolveOutput, compiled_function
 from .qp import gauss_newton_hessian, qp_options, qp_plugin
-from .status import SolverStatus
+from .status import SolverStatus, hpipm_status
 
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
@@ -216,8 +216,12 @@ class ActiveSetRtiBackend(Backend):
         dx, lam_x, lam_a, ok = self._hpipm(lp, lb, ub)
         if ok:
             self._active = self._shift_sides(*self._sides(dx, lb, ub, lp["A"], lp["gv"]))
-        status = SolverStatus.SUCCESS if ok else SolverStatus.FAILED
-        return lp["x"] + dx, lam_x, lam_a, lp["f"], status, "qp (active set changed)" if ok else "qp failed"
+        if ok:
+            return lp["x"] + dx, lam_x, lam_a, lp["f"], SolverStatus.SUCCESS, "qp (active set changed)"
+        status, text = hpipm_status(self._qp.stats().get("return_status"))
+        if status.ok:  # HPIPM said success but the step is not finite
+            status, text = SolverStatus.NUMERICAL_ERROR, f"{text}; non-finite QP step"
+        return lp["x"] + dx, lam_x, lam_a, lp["f"], status, f"qp failed: {text}"
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """Preparation and feedback, up to ``rti_iterations`` times."""

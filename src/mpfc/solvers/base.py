@@ -12,7 +12,7 @@ import numpy as np
 
 from ..codegen import BuildInfo, build_function
 from ..transcription import Transcription
-from .status import SolverStatus, ipopt_status
+from .status import SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
 
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
@@ -36,37 +36,22 @@ class SolveOutput:
 
 
 def nlpsol_status(stats: dict[str, Any], plugin: str) -> tuple[SolverStatus, str]:
-    """A :class:`SolverStatus` and message from a CasADi nlpsol's ``stats()``."""
-    message = str(stats.get("return_status", "unknown"))
+    """A :class:`SolverStatus` and message from a CasADi nlpsol's ``stats()`` (tables of
+    :mod:`mpfc.solvers.status`; an unknown outcome is ``SOLVER_INTERNAL`` with the raw value)."""
+    raw = stats.get("return_status", "unknown")
+    message = str(raw)
     if plugin == "ipopt":
-        return ipopt_status(message), message
-    if plugin == "fatrop" and message.lstrip("-").isdigit():
-        # FATROP's IpSolverReturnFlag: Success, MaxIterExceeded, StopAtTinyStep,
-        # StopAtAcceptablePoint, LocalInfeasibility, FeasiblePointFound, DivergingIterates,
-        # ErrorInStepComputation, InvalidOption, InternalError, Unknown
-        code = int(message)
-        names = ("success", "max_iter_exceeded", "stop_at_tiny_step", "stop_at_acceptable_point",
-                 "local_infeasibility", "feasible_point_found", "diverging_iterates",
-                 "error_in_step_computation", "invalid_option", "internal_error")
-        text = names[code] if 0 <= code < len(names) else "unknown"
-        by_code = {0: SolverStatus.SUCCESS, 1: SolverStatus.MAX_ITER, 3: SolverStatus.ACCEPTABLE,
-                   4: SolverStatus.INFEASIBLE, 7: SolverStatus.NUMERICAL_ERROR}
-        status = by_code.get(code, SolverStatus.FAILED)
-        if code == 0 and not stats.get("success", True):
+        status = ipopt_status(message)
+        return status, message if status is not SolverStatus.SOLVER_INTERNAL else f"unknown IPOPT status {raw!r}"
+    if plugin == "fatrop":
+        if not message.lstrip("-").isdigit():
+            return SolverStatus.SOLVER_INTERNAL, f"unknown FATROP status {raw!r}"
+        status, text = fatrop_status(int(message))
+        if status is SolverStatus.SUCCESS and not stats.get("success", True):
             status = SolverStatus.FAILED
-        return status, f"fatrop {code} ({text})"
-    if stats.get("success", False):
-        return SolverStatus.SUCCESS, message
-    low = message.lower()
-    if "iter" in low and ("max" in low or "exceeded" in low):
-        return SolverStatus.MAX_ITER, message
-    if "time" in low:
-        return SolverStatus.TIME_LIMIT, message
-    if "infeasib" in low:
-        return SolverStatus.INFEASIBLE, message
-    if "nan" in low or "invalid" in low or "number" in low:
-        return SolverStatus.NUMERICAL_ERROR, message
-    return SolverStatus.FAILED, message
+        return status, text
+    status = sqpmethod_status(message, bool(stats.get("success", False)))
+    return status, message if status is not SolverStatus.SOLVER_INTERNAL else f"unknown sqpmethod status {raw!r}"
 
 
 def ipopt_options(options: SolverOptions, mu_init: float, *, warm: bool) -> dict[str, Any]:
@@ -106,6 +91,7 @@ class Backend:
 
     name: ClassVar[str] = "base"
     layout: ClassVar[str] = "bounds"
+    soft_constraints: ClassVar[bool] = False  # can its transcription carry the slacks of mpfc.soft?
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         self.tr = tr

@@ -24,6 +24,7 @@ class IpoptBackend(Backend):
 
     name = "ipopt"
     layout = "constraint"
+    soft_constraints = True
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
