@@ -296,3 +296,25 @@ def test_violations_are_found_by_mpfc_not_the_solver(arm):
         assert recorded[(k, f"x_ub[2] ({prob.model.state_names[2]} <= {ub:.6g})")] == pytest.approx(mag, rel=1e-12)
     check = ViolationCheck(prob.model)
     assert check.input(0, x0, prob.model.u_ub + 0.5)[0].name.startswith("u_ub[0]")
+
+
+# -- the status vocabulary ----------------------------------------------------------------------
+def test_every_native_outcome_maps_and_unknown_codes_keep_their_raw_value():
+    from mpfc.solvers.base import nlpsol_status
+    from mpfc.solvers.status import STATUS_TABLES, hpipm_status, ipopt_status
+
+    assert len(STATUS_TABLES["ipopt"]) == 20 and len(STATUS_TABLES["fatrop"]) == 11
+    for table in STATUS_TABLES.values():
+        assert all(isinstance(s, mpfc.SolverStatus) for s in table.values())
+    for text, status in STATUS_TABLES["ipopt"].items():
+        assert nlpsol_status({"return_status": text}, "ipopt") == (status, text)
+    assert nlpsol_status({"return_status": "3", "success": True}, "fatrop")[0] is mpfc.SolverStatus.ACCEPTABLE
+    assert ipopt_status("Brand_New_Code") is mpfc.SolverStatus.SOLVER_INTERNAL
+    for stats, plugin in (({"return_status": "Brand_New_Code"}, "ipopt"), ({"return_status": "77"}, "fatrop"),
+                          ({"return_status": "qp went away"}, "sqpmethod"), ({}, "fatrop"),
+                          ({"return_status": None}, "ipopt")):
+        status, message = nlpsol_status(stats, plugin)
+        assert status is mpfc.SolverStatus.SOLVER_INTERNAL, (stats, plugin)
+        assert repr(stats.get("return_status", "unknown"))[:8] in message or "77" in message
+    assert hpipm_status(3)[0] is mpfc.SolverStatus.NUMERICAL_ERROR
+    assert hpipm_status("weird") == (mpfc.SolverStatus.SOLVER_INTERNAL, "hpipm 'weird' (unknown)")

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..codegen import BuildInfo, build_function
 from ..transcription import Transcription
-from .status import SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
+from .status import STATUS_TABLES, SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
 
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
@@ -41,8 +41,8 @@ def nlpsol_status(stats: dict[str, Any], plugin: str) -> tuple[SolverStatus, str
     raw = stats.get("return_status", "unknown")
     message = str(raw)
     if plugin == "ipopt":
-        status = ipopt_status(message)
-        return status, message if status is not SolverStatus.SOLVER_INTERNAL else f"unknown IPOPT status {raw!r}"
+        known = message in STATUS_TABLES["ipopt"]
+        return ipopt_status(message), message if known else f"unknown IPOPT status {raw!r}"
     if plugin == "fatrop":
         if not message.lstrip("-").isdigit():
             return SolverStatus.SOLVER_INTERNAL, f"unknown FATROP status {raw!r}"
@@ -51,7 +51,8 @@ def nlpsol_status(stats: dict[str, Any], plugin: str) -> tuple[SolverStatus, str
             status = SolverStatus.FAILED
         return status, text
     status = sqpmethod_status(message, bool(stats.get("success", False)))
-    return status, message if status is not SolverStatus.SOLVER_INTERNAL else f"unknown sqpmethod status {raw!r}"
+    known = message in STATUS_TABLES["sqpmethod"] or status.ok
+    return status, message if known else f"unknown sqpmethod status {raw!r}"
 
 
 def ipopt_options(options: SolverOptions, mu_init: float, *, warm: bool) -> dict[str, Any]:

@@ -125,7 +125,7 @@ def _simulate(ctl: Any, s: _Setup, x0: np.ndarray, duration: float, **kw: Any) -
 
 
 # -- R2: random starts ---------------------------------------------------------------------------------
-def _r2_starts(key: str, n: int, rng: np.random.Generator) -> list[tuple[str, np.ndarray]]:
+def _r2_starts(key: str, n: int, rng: np.random.Generator, quick: bool = False) -> list[tuple[str, np.ndarray]]:
     s = _setup(key)
     model = s.problem.model
     has_bounds = bool(np.isfinite(model.x_lb).any() or np.isfinite(model.x_ub).any())
@@ -137,7 +137,8 @@ def _r2_starts(key: str, n: int, rng: np.random.Generator) -> list[tuple[str, np
     path = s.problem.path
     for cat in cats:
         if key == "robot":
-            th = rng.uniform(path.theta_start, path.theta_end - 1.5)
+            # the quick tier starts within ~2 m of the end so that its short loops can reach it
+            th = rng.uniform(path.theta_end - 2.5 if quick else path.theta_start, path.theta_end - 1.5)
             p = np.asarray(path(th), dtype=float).ravel()
             ang = rng.uniform(-math.pi, math.pi)
             if cat == "near":
@@ -177,11 +178,11 @@ def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float) -
 
 def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     s = _setup(cfg.problem)
-    duration = (6.0 if cfg.quick else 30.0) if cfg.problem == "robot" else (min(s.duration, 6.0) if cfg.quick else s.duration)
+    duration = (10.0 if cfg.quick else 30.0) if cfg.problem == "robot" else (min(s.duration, 6.0) if cfg.quick else s.duration)
     out: dict[str, Any] = {}
     for b in cfg.backends:
         rng = np.random.default_rng([cfg.seed, 2])
-        jobs = [(cfg.problem, b, cat, x, duration) for cat, x in _r2_starts(cfg.problem, cfg.n_runs, rng)]
+        jobs = [(cfg.problem, b, cat, x, duration) for cat, x in _r2_starts(cfg.problem, cfg.n_runs, rng, cfg.quick)]
         res = list(pool(_r2_run, jobs))
         ok = [r for r in res if r["crash"] is None]
         feas = [r for r in ok if r["cat"] != "outside"]
@@ -316,7 +317,7 @@ def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
         for kind in kinds:
             for period in periods:
                 for burst in bursts:
-                    steps = 5 + 2 * (burst + period) + 6 if cfg.quick else 5 + 3 * (burst + period) + 6
+                    steps = 5 + burst + period + 4 if cfg.quick else 5 + 3 * (burst + period) + 6
                     jobs.append((cfg.problem, b, kind, period, burst, 5, steps))
         res = list(pool(_r4_run, jobs))
         ok = [r for r in res if r["crash"] is None]
@@ -451,15 +452,20 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
                 report["rows"][row] = _row_r7(cfg, pool)
             report["seconds"][row] = time.perf_counter() - t0
             say(f"{row} done in {report['seconds'][row]:.0f} s")
+            _write(report, out)  # after every row: an interrupted run keeps the rows it finished
     finally:
         if executor is not None:
             executor.shutdown()
-    if out is not None:
-        d = FilePath(out)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-        (d / "reliability.txt").write_text(stress_table(report) + "\n")
     return report
+
+
+def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
+    if out is None:
+        return
+    d = FilePath(out)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    (d / "reliability.txt").write_text(stress_table(report) + "\n")
 
 
 def stress_table(report: dict[str, Any]) -> str:
