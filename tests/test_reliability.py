@@ -318,3 +318,16 @@ def test_every_native_outcome_maps_and_unknown_codes_keep_their_raw_value():
         assert repr(stats.get("return_status", "unknown"))[:8] in message or "77" in message
     assert hpipm_status(3)[0] is mpfc.SolverStatus.NUMERICAL_ERROR
     assert hpipm_status("weird") == (mpfc.SolverStatus.SOLVER_INTERNAL, "hpipm 'weird' (unknown)")
+
+
+# -- stalls -------------------------------------------------------------------------------------
+def test_a_loop_that_makes_no_progress_is_reported_stalled(problem):
+    # a plant that does not move (its actuators dead): theta (projected) and the path error freeze
+    frozen = mpfc.Model(dynamics=lambda x, u: ca.DM.zeros(3), states=3, inputs=2,
+                        input_bounds=(problem.model.u_lb, problem.model.u_ub))
+    c = mpfc.Controller(problem)
+    res = mpfc.simulate(c, X0, duration=1.5, plant=frozen, stop_at_end=False, stall_time=1.0)
+    assert res.stalled_at == pytest.approx(1.0, abs=1e-9)
+    assert res.summary()["stalled_at"] == res.stalled_at
+    moving = mpfc.simulate(c, X0, duration=1.5, stop_at_end=False, stall_time=1.0)
+    assert moving.stalled_at is None

@@ -1,8 +1,8 @@
 """The quick tier of ``mpfc stress`` (marker ``stress_quick``, part of ``make test``).
 
-It runs the fault matrix (R4: 7 kinds x period 2 x burst {1, 3}), the NaN/Inf sites (R5) and a
-fifth of the malformed files (R6) on the paper's robot with IPOPT, through the command line,
-and checks the targets of issue #9 on the figures it writes.
+It runs the fault matrix (R4: 7 kinds x period 2 x burst {1, 3}) and the NaN/Inf sites (R5) on
+the paper's robot with IPOPT, through the command line, and checks the targets of issue #9 on
+the figures it writes (R6, the malformed files, is ``tests/test_malformed_files.py``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.stress_quick
 
 def test_quick_tier_meets_the_targets(tmp_path, capsys):
     code = main(["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "ipopt",
-                 "--rows", "R4", "R5", "R6", "--workers", "1", "--quiet"])
+                 "--rows", "R4", "R5", "--workers", "1", "--quiet"])
     assert code == 0
     out = capsys.readouterr().out
     assert out.startswith("mpfc stress: robot (quick tier")
@@ -26,9 +26,8 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     r4 = report["rows"]["R4"]["ipopt"]
     assert r4["runs"] == 14 and r4["crashes"] == 0 and r4["nonfinite_inputs_applied"] == 0
     assert r4["failed_steps"] >= 14 and r4["fallback_in_failed_steps"] == 1.0
-    assert r4["recovered_within_2_steps"] >= 0.9  # measured 1.0 (overrun: a cold solve over the cap can delay it)
+    assert r4["recovered_within_2_steps"] == 1.0
     assert r4["poisoned"] == 0
     r5 = report["rows"]["R5"]["ipopt"]
     assert r5["sites"] >= 12 and r5["caught_fraction"] == 1.0, r5["missed"]
-    assert report["rows"]["R6"]["files"]["exit_2_one_line"] == 1.0
     assert (tmp_path / "reliability.txt").read_text().count("\n") >= 4

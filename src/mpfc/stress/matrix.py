@@ -259,14 +259,15 @@ def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
 
 
 # -- R4: fault injection -----------------------------------------------------------------------------------
-def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: int, steps: int) -> dict[str, Any]:
+def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: int, steps: int,
+            cap: float = 0.5) -> dict[str, Any]:
     from ..faults import Fault, FaultyBackend
 
     s = _setup(key)
     dt = s.problem.dt
-    cap = 0.5 if kind == "overrun" else None
-    ctl = _controller(key, backend, max_time=cap)
-    ctl.backend = FaultyBackend(ctl.backend, [Fault(kind, start=start, burst=burst, period=period, overrun=0.6)])
+    # overrun: max_time = cap (wide enough for a cold solve on a loaded machine), sleep cap + 0.1 s
+    ctl = _controller(key, backend, max_time=cap if kind == "overrun" else None)
+    ctl.backend = FaultyBackend(ctl.backend, [Fault(kind, start=start, burst=burst, period=period, overrun=cap + 0.1)])
     try:
         r = _simulate(ctl, s, s.x0, steps * dt, stop_at_end=False)
     except Exception as exc:
@@ -318,7 +319,7 @@ def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
             for period in periods:
                 for burst in bursts:
                     steps = 5 + burst + period + 4 if cfg.quick else 5 + 3 * (burst + period) + 6
-                    jobs.append((cfg.problem, b, kind, period, burst, 5, steps))
+                    jobs.append((cfg.problem, b, kind, period, burst, 5, steps, 2.0 if cfg.quick else 0.5))
         res = list(pool(_r4_run, jobs))
         ok = [r for r in res if r["crash"] is None]
         fs = sum(r["failed_steps"] for r in ok)
