@@ -30,4 +30,4 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     assert r4["poisoned"] == 0
     r5 = report["rows"]["R5"]["ipopt"]
     assert r5["sites"] >= 12 and r5["caught_fraction"] == 1.0, r5["missed"]
-    assert (tmp_path / "reliability.txt").read_text().count("\n") >= 4
+    assert (tmp_path / "reliability.txt").read_text().count("\n") == 3  # the title, R4, R5

@@ -287,11 +287,14 @@ def test_controller_step_wrong_length(small_controller, x):
         small_controller.step(x)
 
 
-@pytest.mark.parametrize("x", [(0.0, math.nan, 0.0), (math.inf, 0.0, 0.0)])
-def test_controller_step_not_finite(small_controller, x):
-    with pytest.raises(mpfc.ConfigurationError, match="x") as info:
-        small_controller.step(x)
-    assert "finite" in str(info.value)
+@pytest.mark.parametrize(("x", "index"), [((0.0, math.nan, 0.0), 1), ((math.inf, 0.0, 0.0), 0)])
+def test_controller_step_not_finite(small_controller, x, index):
+    # a non-finite measurement is a refused step of the closed loop (the input guard), not a crash
+    small_controller.reset()
+    s = small_controller.step(x)
+    assert s.status is mpfc.SolverStatus.INVALID_INPUT
+    assert s.message.startswith(f"x[{index}]: expected a finite number")
+    assert np.isfinite(s.u).all()
 
 
 @pytest.mark.parametrize("duration", [0.0, -1.0, math.nan])

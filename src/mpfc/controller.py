@@ -252,9 +252,12 @@ class Controller:
     def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
         """The measured state and time as numbers of the right size (finiteness is the guard's)."""
         try:
-            xv = np.asarray(x, dtype=float).reshape(-1)
+            xv = np.asarray(x, dtype=float)
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"x: expected a sequence of numbers, got {x!r}") from exc
+        if xv.ndim > 1:
+            raise ConfigurationError(f"x: expected a 1-D vector, got an array of shape {xv.shape}")
+        xv = xv.reshape(-1)
         nx = self.problem.model.nx
         if xv.size != nx:
             raise ConfigurationError(f"x: expected {nx} entries, got {xv.size}")
