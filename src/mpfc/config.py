@@ -472,7 +472,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     tr = _wrap("tracking", lambda: TrackingProblem(
         model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
         u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
-    run = _run_tables(top, model)
+    run = _run_tables(top, model, dt)
     solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
@@ -491,10 +491,10 @@ def with_run_tables(problem: ProblemFile, data: Mapping[str, Any]) -> ProblemFil
     """
     top = _Table(dict(data), "", tuple(data), {})
     top.consts = _parameters(top.data)
-    return dataclasses.replace(problem, **_run_tables(top, problem.model))
+    return dataclasses.replace(problem, **_run_tables(top, problem.model, problem.path_following.dt))
 
 
-def _run_tables(top: _Table, model: Model) -> dict[str, Any]:
+def _run_tables(top: _Table, model: Model, dt: float) -> dict[str, Any]:
     sim = top.table("simulation", ("x0", "duration", "settle_time", "stop_at_end", "end_tolerance"))
     x0 = sim.numbers("x0", model.nx, what="one per state: " + ", ".join(model.state_names))
     if not np.isfinite(x0).all():
@@ -703,11 +703,11 @@ def read(file: str | FilePath, *, what: str = "problem file") -> dict[str, Any]:
     except OSError as exc:
         raise ConfigurationError(f"{what}: cannot read {str(f)!r} ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:
-        raise ConfigurationError(f"{what}: {str(f)!r} is not UTF-8 text") from exc
+        raise ConfigurationError(f"{what}: expected UTF-8 text, got other bytes in {str(f)!r}") from exc
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"{f}: not valid TOML ({exc})") from exc
+        raise ConfigurationError(f"file: expected valid TOML, got {exc} in {f}") from exc
 
 
 def load(file: str | FilePath) -> ProblemFile:
