@@ -9,6 +9,7 @@ controller (the examples' own tests do that).
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -300,6 +301,8 @@ def dask_cluster(tmp_path_factory):
     dask_cli = Path(sys.executable).with_name("dask")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
+    # the workers import the test-only runner (study_faults) as a user's workers would import theirs
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
     procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)]
     try:
@@ -307,7 +310,7 @@ def dask_cluster(tmp_path_factory):
             procs.append(subprocess.Popen(
                 [str(dask_cli), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
                  "--host", "127.0.0.1", "--local-directory", str(tmp / f"w{i}"), "--name", f"w{i}"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp))
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=env))
         with distributed.Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=120)
         yield address
@@ -335,3 +338,11 @@ def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
     assert _comparable(on_dask.rows) == _comparable(serial.rows)
     assert len({r["worker"] for r in on_dask.rows}) == 2  # both workers ran cases
     assert on_dask.meta["executor"] == "dask" and on_dask.meta["workers"] == 2
+
+
+def test_dask_workers_survive_crashed_and_hung_runs(dask_cluster):
+    cases = [dict(SMALL), {**SMALL, "test.fault": "abort"}, {**SMALL, "test.fault": "hang"}, dict(SMALL)]
+    runs = study.run_cases(ROBOT, cases, executor="dask", scheduler=dask_cluster, deadline=4.0,
+                           runner="study_faults:run_case")
+    assert [r["status"] for r in runs.rows] == ["ok", "crashed worker", "timeout", "ok"], [r["message"] for r in runs.rows]
+    assert "SIGABRT" in runs.rows[1]["message"]

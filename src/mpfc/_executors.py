@@ -6,7 +6,7 @@ computes each.
 
 - :class:`SerialExecutor` runs the cases in the calling process, one after another (the
   reference; a deadline is a SIGALRM timer, and a crash ends the study).
-- :class:`ProcessExecutor` keeps N child processes (``python -m mpfc._worker``: a fresh
+- :class:`ProcessExecutor` keeps N child processes (``python -m mpfc._child``: a fresh
   interpreter, like multiprocessing's spawn), each a :class:`Slot` fed one case at a time
   over a pipe. A run that passes its deadline has its child killed (status ``"timeout"``), a
   child that dies (a segfault, an abort) marks its run ``"crashed worker"``; either way a
@@ -68,7 +68,7 @@ class Slot:
         r_out, w_out = os.pipe()  # child -> parent
         self.spawned = time.perf_counter()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mpfc._worker", str(r_in), str(w_out)], pass_fds=(r_in, w_out),
+            [sys.executable, "-m", "mpfc._child", str(r_in), str(w_out)], pass_fds=(r_in, w_out),
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,  # stdout: solver banners; stderr: kept for tracebacks
             start_new_session=True,  # Ctrl-C reaches the study, which stops its children (they exit on EOF too)
         )

@@ -5,8 +5,8 @@ child process of the local pool, or in a child process of a Dask worker; so ever
 computes every run with the same code. A worker keeps the problems and controllers it has
 built (:class:`_Cache`), so it builds a controller once per distinct problem: cases that
 differ only in the ``[simulation]`` and ``[plant]`` tables (initial state, plant mismatch,
-noise, disturbance) share one. ``python -m mpfc._worker IN_FD OUT_FD`` is the child
-process of :mod:`mpfc._executors`.
+noise, disturbance) share one. :func:`_child_main` is the child process of
+:mod:`mpfc._executors` (``python -m mpfc._child IN_FD OUT_FD``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections import OrderedDict
@@ -245,6 +246,14 @@ def _child_main(fd_in: int, fd_out: int) -> None:
     runner = resolve(init.get("runner", "mpfc._worker:run_case"))
     import mpfc  # noqa: F401  (import the library before saying ready: start-up is measured apart)
 
+    parent = os.getppid()
+
+    def orphaned() -> None:  # the study was killed without stopping its children: stop, even mid-run
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(3)
+
+    threading.Thread(target=orphaned, daemon=True).start()
     conn_out.send(("ready", os.getpid(), time.perf_counter() - t0))
     while True:
         try:
@@ -263,6 +272,3 @@ def _child_main(fd_in: int, fd_out: int) -> None:
             record = {"id": cid, "status": "error", "message": f"{type(exc).__name__}: {exc}"[:500]}
         conn_out.send(("done", cid, pickle.dumps(record, protocol=pickle.HIGHEST_PROTOCOL)))
 
-
-if __name__ == "__main__":  # pragma: no cover - run as the child process
-    _child_main(int(sys.argv[1]), int(sys.argv[2]))

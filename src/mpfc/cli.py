@@ -201,7 +201,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.only is not None:
         row = runs.rows[0]
         print(f"case {args.only}: {row['status']} {row['message']}".rstrip())
-        print(summary_table({f"case {args.only}": row}))
+        counts = {k[2:]: v for k, v in row.items() if k.startswith("n_") and isinstance(v, int)}
+        print(summary_table({f"case {args.only}": {**row, "status_counts": counts}}))
         print(f"\nwrote {out}/only/run-{args.only:06d}.npz, .csv, .json")
         return 0
     print(st.summary_text(runs))
