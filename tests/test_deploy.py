@@ -50,6 +50,15 @@ def test_the_active_set_rti_and_tracking_are_refused(tmp_path):
         deploy.export(t, tmp_path)
 
 
+def test_a_safe_input_function_is_refused(tmp_path):
+    """The package's safe stop is the input nearest zero; a Python safe_input cannot go into C."""
+    policy = mpfc.policy.FailurePolicy(safe_input=lambda x: [0.0, 0.0])
+    c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"), policy=policy)
+    with pytest.raises(mpfc.ConfigurationError, match="policy.safe_input: a Python function cannot be exported"):
+        deploy.export(c, tmp_path)
+    assert not (tmp_path / "mpfc.c").exists()
+
+
 def test_a_python_callback_is_refused(tmp_path, line_path):
     import casadi as ca
 
@@ -178,19 +187,27 @@ def _inject(controller, steps, status):
         controller.step = c_step
         return
     backend = controller.backend
-    solve = backend.solve
     from dataclasses import replace
 
-    def py_solve(*args):
-        out = solve(*args)
-        return replace(out, status=status) if controller._k in steps else out
+    # warm and cold solves alike: after 3 failures in a row the policy's next solve is a cold start
+    def failing(solve):
+        def py_solve(*args):
+            out = solve(*args)
+            return replace(out, status=status) if controller._k in steps else out
 
-    backend.solve = py_solve
+        return py_solve
+
+    backend.solve = failing(backend.solve)
+    backend.solve_first = failing(backend.solve_first)
 
 
 def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
+    """mpfc.policy in C: shifted plans, a cold start after 3 failures in a row, the safe stop."""
     py, cc = robot_rti
-    failing = {20, 50, 51, 52, 53, 54, 90}
+    # 50-54: five in a row, so 53 and 54 are (failed) cold starts and 55 a successful one;
+    # 100-120: longer than the plan (N - 1 = 19 shifts), so 119 and 120 are safe stops
+    failing = {20, *range(50, 55), 90, *range(100, 121)}
+    saved_first = py.backend.solve_first
     for c in (py, cc):
         _inject(c, failing, mpfc.SolverStatus.MAX_ITER)
     try:
@@ -198,9 +215,13 @@ def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
     finally:
         cc.__dict__.pop("step", None)
         py.backend.__dict__.pop("solve", None)
+        py.backend.solve_first = saved_first
     assert list(np.nonzero(rc.fallback)[0]) == sorted(failing) == list(np.nonzero(rp.fallback)[0])
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
     assert rc.status == rp.status
+    assert [k for k, a in enumerate(rp.action) if a == "safe_stop"] == [119, 120]
+    assert rc.action == rp.action and list(rc.cold_start) == list(rp.cold_start)
+    np.testing.assert_array_equal(rc.u[119:121], np.zeros((2, 2)))  # u1 in [0, 12.5], u2 in [-pi/4, pi/4]: nearest zero
 
 
 def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):

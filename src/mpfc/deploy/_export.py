@@ -77,6 +77,11 @@ def check_exportable(controller: Any) -> None:
             "not generated code; use the Riccati QP (qp_solver=None or 'riccati', a least-squares cost, "
             "no terminal equalities)"
         )
+    if controller.policy.safe_input is not None:
+        raise ConfigurationError(
+            "policy.safe_input: a Python function cannot be exported; the package's safe stop applies the "
+            "admissible input nearest zero (leave safe_input=None)"
+        )
     if backend not in BACKENDS:  # pragma: no cover - the registry has no other back-ends
         raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
 
@@ -258,6 +263,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti_iterations,
         "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
         "PROJECTION_CARRY": int(controller.projection == "carry"), "HAS_OUTPUT": int(has_output),
+        "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
     }
     ints["EXAMPLE_STEPS"] = steps
     for k, v in ints.items():

@@ -15,6 +15,7 @@ from .. import _validate as val
 from ..codegen import BuildInfo, compiler_available
 from ..controller import Controller, ControlStep, SolverOptions, SolverStatus
 from ..errors import ConfigurationError, SolverError
+from ..policy import PolicyAction
 from ..problem import PathFollowingProblem
 from ..projection import Projector
 from ..transcription import MultipleShooting
@@ -23,6 +24,10 @@ __all__ = ["CController", "build", "load", "python_twin", "export_and_load"]
 
 _STATUS = list(SolverStatus)  # enum mpfc_status has SolverStatus's order
 MPFC_OK, MPFC_E_INPUT = 0, -1
+
+
+# mpfc_info.source (mpfc.h's MPFC_FROM_*) as the Python policy's actions
+_ACTION = (PolicyAction.NOMINAL, PolicyAction.PLAN, PolicyAction.SAFE_STOP)
 
 
 class _Info(ctypes.Structure):
@@ -211,6 +216,7 @@ class CController(Controller):
             iterations=int(info.iterations), solve_time=float(info.solve_time),
             feedback_time=float(info.feedback_time), cost=float(info.cost),
             message=f"C: {kind}, {info.ipm_iterations} interior-point iterations",
+            action=_ACTION[info.source], cold_start=bool(info.cold),
         )
 
 

@@ -464,8 +464,10 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
 
 /* ---- the failure policy --------------------------------------------------------------- */
 
-/* Controller.step after the solve: keep a converged plan, or apply the shifted previous
- * plan (the solver's clipped iterate when there is none). `xo` is the solve's decision
+/* mpfc.policy's rules after the solve: keep a converged plan; after a failure apply the
+ * previous plan shifted by its age while age <= MPFC_PLAN_STEPS, else the admissible input
+ * nearest zero (safe stop); count consecutive failures (MPFC_COLD_START_AFTER of them make
+ * the next solve a cold start, see mpfc_feedback). `xo` is the solve's decision
  * vector; fills c->x_out (the reported prediction) and c->applied (the input plan). */
 static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_info *info)
 {
@@ -487,17 +489,21 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
         }
         c->plan_age = 0;
         c->has_plan = 1;
+        c->failures = 0;
         memcpy(c->applied, c->plan, sizeof c->applied);
         return MPFC_OK;
     }
     info->fallback = 1;
+    c->failures += 1;
     if (c->has_plan) {
-        int from = c->plan_age + 1 < MPFC_N - 1 ? c->plan_age + 1 : MPFC_N - 1;
+        c->plan_age += 1;
+    }
+    if (c->has_plan && c->plan_age <= MPFC_PLAN_STEPS) {
+        int from = c->plan_age;
         for (k = 0; k < MPFC_N; ++k) {
             int src = from + k < MPFC_N ? from + k : MPFC_N - 1;
             memcpy(&c->applied[k * MPFC_NW], &c->plan[src * MPFC_NW], sizeof(double) * MPFC_NW);
         }
-        c->plan_age += 1;
         info->source = MPFC_FROM_SHIFTED_PLAN;
         if (c->has_opt) { /* the shifted plan stays the next warm start */
             double tmp[MPFC_NV];
@@ -507,18 +513,12 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
             memcpy(c->x_opt, tmp, sizeof tmp);
         }
     } else {
-        for (k = 0; k < MPFC_N; ++k) { /* numpy.nan_to_num, then clip */
+        for (k = 0; k < MPFC_N; ++k) { /* mpfc.policy.nearest_zero: clip(0, lb, ub) */
             for (i = 0; i < MPFC_NW; ++i) {
-                double wv = c->x_out[mpfc_w_index[k * MPFC_NW + i]];
-                if (wv != wv) {
-                    wv = 0.0;
-                } else if (isinf(wv)) {
-                    wv = wv > 0 ? 1.7976931348623157e308 : -1.7976931348623157e308;
-                }
-                c->applied[k * MPFC_NW + i] = np_clip(wv, mpfc_w_lb[i], mpfc_w_ub[i]);
+                c->applied[k * MPFC_NW + i] = np_clip(0.0, mpfc_w_lb[i], mpfc_w_ub[i]);
             }
         }
-        info->source = MPFC_FROM_ITERATE;
+        info->source = MPFC_FROM_SAFE_STOP;
     }
     return MPFC_OK;
 }
@@ -537,6 +537,7 @@ void mpfc_reset(mpfc_controller *c)
     c->has_opt = 0;
     c->has_plan = 0;
     c->plan_age = 0;
+    c->failures = 0;
     c->has_theta = 0;
     c->theta_prev = 0.0;
     c->theta_carry = 0.0;
@@ -553,7 +554,7 @@ int mpfc_prepare(mpfc_controller *c)
 {
     double t0 = now();
     c->prepared = 0;
-    if (!c->has_opt) { /* nothing to prepare: the next step is a cold start */
+    if (!c->has_opt || c->failures >= MPFC_COLD_START_AFTER) { /* nothing to prepare: a cold start */
         c->prepare_time = now() - t0;
         return MPFC_OK;
     }
@@ -594,6 +595,11 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     if (!all_finite(x, MPFC_NX)) {
         return MPFC_E_INPUT;
     }
+    cold = !c->has_opt || c->failures >= MPFC_COLD_START_AFTER;
+    if (cold) { /* a fresh controller's solve from this state: forget the solution and theta */
+        c->has_opt = 0;
+        c->has_theta = 0;
+    }
     rc = initial_theta(c, x, &theta);
     if (rc != MPFC_OK) {
         return rc;
@@ -605,7 +611,6 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     if (!all_finite(c->params, MPFC_NP)) {
         return MPFC_E_INPUT;
     }
-    cold = !c->has_opt;
     if (!cold && !c->prepared) {
         rc = mpfc_prepare(c);
         if (rc != MPFC_OK) {

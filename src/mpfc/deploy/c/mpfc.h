@@ -45,7 +45,7 @@ enum mpfc_error {
 enum mpfc_source {
     MPFC_FROM_SOLVER = 0,       /* the solve converged: its first input */
     MPFC_FROM_SHIFTED_PLAN = 1, /* the solve failed: the previous plan, shifted */
-    MPFC_FROM_ITERATE = 2       /* the solve failed with no plan: the solver's iterate, clipped */
+    MPFC_FROM_SAFE_STOP = 2     /* the solve failed with no plan left: the admissible input nearest zero */
 };
 
 typedef struct {
@@ -70,6 +70,7 @@ typedef struct {
     int has_opt;
     double plan[MPFC_N * MPFC_NW];  /* inputs w of the last converged solve, clipped */
     int plan_age;                   /* steps since that solve (fallbacks in between) */
+    int failures;                   /* consecutive failed steps (mpfc.policy's failure count) */
     int has_plan;
     double applied[MPFC_N * MPFC_NW]; /* the input plan this step applied (solve or fallback) */
     double x_out[MPFC_NV];            /* the decision vector this step reports (prediction) */
