@@ -223,7 +223,7 @@ class SimulationResult:
 
     @property
     def lateral_error_max(self) -> float:
-        """Largest |lateral error| (:mod:`mpfc.frame`) for t >= settle_time (NaN if not recorded)."""
+        """Largest ``|lateral error|`` (:mod:`mpfc.frame`) for t >= settle_time (NaN if not recorded)."""
         e = self.lateral_error[self._settled()] if self.lateral_error.size == self.t.size else np.zeros(0)
         return float(np.abs(e).max()) if e.size and np.isfinite(e).all() else float("nan")
 
