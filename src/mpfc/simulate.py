@@ -358,7 +358,15 @@ def _frame_errors(problem: Any, idx: list[int], ys: list[np.ndarray], thetas: li
     from .frame import frame_errors
 
     pts = np.asarray(ys, dtype=float).reshape(len(ys), -1)[:, :2]
-    return frame_errors(problem.path, pts, np.asarray(thetas, dtype=float), idx)
+    th = np.asarray(thetas, dtype=float)
+    lateral, lag = np.full(th.size, np.nan), np.full(th.size, np.nan)
+    # a step the input guard refused has no theta (NaN): its frame errors stay NaN
+    ok = np.isfinite(th) & np.isfinite(pts).all(axis=1)
+    if ok.any():
+        lateral[ok], lag[ok] = frame_errors(problem.path, pts[ok], th[ok], idx)
+    return lateral, lag
+
+
 def _stalled_at(t: np.ndarray, theta: np.ndarray, err: np.ndarray, end_err: np.ndarray, window: float,
                 tol: float, end_tol: float) -> float | None:
     """The first t_k >= window at which theta and the path error moved less than ``tol`` over ``window`` s."""
