@@ -26,12 +26,13 @@ def test_every_backend_meets_the_benchmark_thresholds(closed_loop):
     assert r.success, (name, r.status_counts)
 
 
-def test_rti_reports_its_feedback_phase_apart():
+def test_rti_reports_its_preparation_apart():
     controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend="rti"))
-    controller.step(ROBOT_X0)
+    first = controller.step(ROBOT_X0)
+    assert first.preparation_time < first.feedback_time  # nothing to prepare before the cold first solve
     s = controller.step(ROBOT_X0 + np.array([0.01, 0.0, 0.0]))
     assert s.iterations == 1
-    assert 0 < s.feedback_time < s.solve_time
+    assert s.preparation_time > 0 and s.feedback_time > 0 and s.solve_time > 0
 
 
 def test_rti_extra_iterations_only_when_the_step_is_large():
@@ -76,11 +77,21 @@ def test_iteration_cap_gives_max_iter_and_the_fallback(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_time_cap_gives_time_limit_and_the_fallback(backend):
+    """The cap applies in the loop; the cold first solve before it is not capped.
+
+    Regression: the test once stopped at step 0, where every back-end runs IPOPT, so the
+    riccati SQP loop's own time check was never reached.
+    """
     opts = mpfc.SolverOptions(backend=backend, max_time=1e-7)
     controller = mpfc.Controller(robot_problem(horizon=10), options=opts)
-    s = controller.step(ROBOT_X0)
-    assert s.status is mpfc.SolverStatus.TIME_LIMIT
+    first = controller.step(ROBOT_X0)
+    assert first.success, first.message
+    s = controller.step(ROBOT_X0 + np.array([0.05, -0.05, 0.05]))  # far enough that one iteration is not enough
+    assert s.status is mpfc.SolverStatus.TIME_LIMIT, s.message
     assert s.fallback and not s.success
+    np.testing.assert_allclose(s.u, first.u_pred[1], atol=1e-12)  # the shifted plan
+    if backend == "riccati":  # stopped by the SQP loop itself, after its first iteration
+        assert s.iterations == 1 and "own check" in s.message, (s.iterations, s.message)
 
 
 # -- compiled evaluation ---------------------------------------------------------------------

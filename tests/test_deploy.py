@@ -177,14 +177,14 @@ def test_a_second_c_closed_loop_equals_the_first(robot_rti):
 def _inject(controller, steps, status):
     """Make the solves of the given steps (0-based, per closed loop) report ``status``."""
     if isinstance(controller, deploy.CController):
-        step = controller.step
+        feedback = controller.feedback
 
-        def c_step(x, t=None):
+        def c_feedback(x, t=None):
             if controller._k in steps:
                 controller.inject_failure(status)
-            return step(x, t)
+            return feedback(x, t)
 
-        controller.step = c_step
+        controller.feedback = c_feedback
         return
     backend = controller.backend
     from dataclasses import replace
@@ -197,7 +197,8 @@ def _inject(controller, steps, status):
 
         return py_solve
 
-    backend.solve = failing(backend.solve)
+    # simulate runs prepare() and feedback(): a warm step solves in the back-end's feedback()
+    backend.feedback = failing(backend.feedback)
     backend.solve_first = failing(backend.solve_first)
 
 
@@ -207,15 +208,14 @@ def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
     # 50-54: five in a row, so 53 and 54 are (failed) cold starts and 55 a successful one;
     # 100-120: longer than the plan (N - 1 = 19 shifts), so 119 and 120 are safe stops
     failing = {20, *range(50, 55), 90, *range(100, 121)}
-    saved_first = py.backend.solve_first
     for c in (py, cc):
         _inject(c, failing, mpfc.SolverStatus.MAX_ITER)
     try:
         rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
     finally:
-        cc.__dict__.pop("step", None)
-        py.backend.__dict__.pop("solve", None)
-        py.backend.solve_first = saved_first
+        cc.__dict__.pop("feedback", None)
+        py.backend.__dict__.pop("feedback", None)
+        py.backend.__dict__.pop("solve_first", None)
     assert list(np.nonzero(rc.fallback)[0]) == sorted(failing) == list(np.nonzero(rp.fallback)[0])
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
     assert rc.status == rp.status
@@ -275,4 +275,4 @@ def test_controller_export_refuses_what_it_cannot_generate(tmp_path):
     with pytest.raises(mpfc.ConfigurationError, match="backend: 'ipopt' cannot be exported"):
         c.export(tmp_path)
     pkg = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti")).export(tmp_path)
-    assert pkg.backend == "rti" and (tmp_path / "generated" / "mpfc_rc_feedback.c").exists()
+    assert pkg.backend == "rti" and (tmp_path / "generated" / "mpfc_rti_feedback.c").exists()

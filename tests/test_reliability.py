@@ -63,6 +63,7 @@ def _no_solver(controller, monkeypatch):
 
     monkeypatch.setattr(controller.backend, "solve", called)
     monkeypatch.setattr(controller.backend, "solve_first", called)
+    monkeypatch.setattr(controller.backend, "feedback", called)  # a warm step solves in the back-end's feedback
 
 
 # -- the input guard ---------------------------------------------------------------------------

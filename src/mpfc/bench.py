@@ -94,12 +94,14 @@ def run_benchmark(
         for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
             controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], FilePath(c_dir) / f"{b}_N{n}")
             configs.append((f"{b}-c", n))
-    pooled: dict[tuple[str, int], dict[str, list[Any]]] = {c: {"st": [], "ft": [], "loop": [], "res": []} for c in configs}
+    pooled: dict[tuple[str, int], dict[str, list[Any]]] = {
+        c: {"st": [], "ft": [], "pt": [], "loop": [], "res": []} for c in configs}
     for _ in range(rounds):
         for c in configs:
             res = simulate(controllers[c], ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
             pooled[c]["st"].append(res.solve_time[1:])  # step 0 is the cold IPOPT initialization
             pooled[c]["ft"].append(res.feedback_time[1:])
+            pooled[c]["pt"].append(res.preparation_time[1:])
             pooled[c]["loop"].append(res.loop_time)
             pooled[c]["res"].append(res)
             if bar is not None:
@@ -116,6 +118,7 @@ def run_benchmark(
         p = pooled[(b, n)]
         st = np.concatenate(p["st"]) * 1e3
         ft = np.concatenate(p["ft"]) * 1e3
+        pt = np.concatenate(p["pt"]) * 1e3
         last = p["res"][-1]
         counts: dict[str, int] = {}
         for r in p["res"]:
@@ -133,6 +136,8 @@ def run_benchmark(
                 "feedback_median_ms": float(np.median(ft)),
                 "feedback_p99_ms": float(np.percentile(ft, 99)),
                 "feedback_max_ms": float(np.max(ft)),
+                "feedback_p95_ms": float(np.percentile(ft, 95)),
+                "preparation_median_ms": float(np.median(pt)),
                 "loop_s": float(np.median(p["loop"])),
                 "path_error_max": last.path_error_max,
                 "path_error_mean": last.path_error_mean,
@@ -152,7 +157,7 @@ def run_benchmark(
 def bench_table(rows: Sequence[dict[str, Any]]) -> str:
     """A plain-text table of :func:`run_benchmark` rows."""
     head = (
-        f"{'backend':8s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'feedback':>9s} "
+        f"{'backend':8s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'prep':>7s} {'feedback':>9s} "
         f"{'x ipopt':>8s} {'loop s':>7s} {'err max':>9s} {'err mean':>9s} {'u viol':>7s} status"
     )
     lines = [head, "-" * len(head)]
@@ -160,11 +165,14 @@ def bench_table(rows: Sequence[dict[str, Any]]) -> str:
         bad = {k: v for k, v in r["status_counts"].items() if k != "success" and v}
         lines.append(
             f"{r['backend']:8s} {r['horizon']:3d} {r['median_ms']:8.3f} {r['p95_ms']:8.3f} {r['max_ms']:8.3f} "
-            f"{r['feedback_median_ms']:9.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
+            f"{r['preparation_median_ms']:7.3f} {r['feedback_median_ms']:9.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
             f"{r['path_error_max']:9.2e} {r['path_error_mean']:9.2e} {r['input_violation_max']:7.1e} "
             f"{'all success' if not bad else bad}"
         )
-    lines.append("times in ms per step (median/p95/max over all rounds, step 0 excluded); x ipopt = median / IPOPT's")
+    lines.append("times in ms per step, medians over all rounds, step 0 excluded: median/p95/max = the back-end's solve "
+                 "(both phases);")
+    lines.append("prep = Controller.prepare (before the measurement); feedback = Controller.feedback, measurement to input "
+                 "(projection, solve or QP, checks, packing); x ipopt = median / IPOPT's")
     return "\n".join(lines)
 
 
@@ -188,7 +196,7 @@ def plot_benchmark(rows: Sequence[dict[str, Any]]) -> Any:
                           alpha=0.12)
         if b == "rti":
             ax_t.plot(n, [r["feedback_median_ms"] for r in mine], "o--", color=line.get_color(),
-                      label="rti feedback phase")
+                      label="rti feedback (measurement to input)")
         ax_e.plot(n, [r["path_error_max"] for r in mine], "o-", color=line.get_color(), label=b)
     horizons = sorted({r["horizon"] for r in rows})
     for ax, ylabel, title in (

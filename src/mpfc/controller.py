@@ -50,10 +50,17 @@ class ControlStep:
     cold_start
         Whether this step's solve started cold (first step, or after k consecutive failures).
     iterations, solve_time
-        Solver iterations and wall time of the solve (s).
+        Solver iterations, and the back-end's wall time for this step (s): its preparation
+        and its feedback phase together.
+    preparation_time
+        Wall time of the :meth:`Controller.prepare` that preceded this step (s): the work
+        that needs no measurement (the shift of the previous plan; for ``rti`` the
+        linearization), done after the previous input was sent; at the first step there is
+        nothing to prepare.
     feedback_time
-        The part of ``solve_time`` after the measurement (s): the feedback phase of ``rti``,
-        the whole solve for the other back-ends.
+        Wall time of :meth:`Controller.feedback`, from the measurement entering the call to
+        the input leaving it (s): the projection (8a), the solve (for ``rti`` its QP; for the
+        other back-ends the whole solve), the checks, the fallback and the packing.
     cost
         The optimal value V_k of the OCP (NaN on failure).
     message
@@ -63,8 +70,10 @@ class ControlStep:
         Largest slack over the horizon per soft group (:mod:`mpfc.soft`; empty without soft
         groups, NaN after a failed solve).
     wall_time
-        Wall time of the back-end call measured by the controller (s; 0 when the guard
-        refused to solve); ``max_time`` is checked against it.
+        Wall time of the back-end's calls for this step measured by the controller: its
+        preparation (in :meth:`Controller.prepare`) and its solve or feedback (s; 0 when the
+        guard refused to solve); ``max_time`` is checked against it (not at the first step,
+        the cold solve before the loop).
     """
 
     u: np.ndarray
@@ -79,6 +88,7 @@ class ControlStep:
     fallback: bool
     iterations: int
     solve_time: float
+    preparation_time: float
     feedback_time: float
     cost: float
     message: str
@@ -199,6 +209,9 @@ class Controller:
         self._forget()
         self._policy.reset()
         self._k = 0
+        self._prepared = False  # prepare() ran since the last feedback()
+        self._prep: _Prepared | None = None  # what it prepared (None: the next solve is cold)
+        self._preparation_time = 0.0
         if isinstance(self.backend, FaultyBackend):
             self.backend.reset_count()
 
@@ -267,47 +280,96 @@ class Controller:
             raise ConfigurationError(f"t: expected a number, got {t!r}")
         return xv, float(t)
 
-    def step(self, x: Any, t: float | None = None) -> ControlStep:
-        """Solve the OCP at measured state ``x`` (time ``t`` for tracking) and return the step.
+    # -- the real-time API: prepare() after an input is sent, feedback(x, t) at the measurement ----
+    def prepare(self) -> float:
+        """Do the next step's work that needs no measurement; returns its wall time (s).
 
-        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`. Every number the
-        solve depends on is checked first (:mod:`mpfc.guard`); a failed or refused solve is
-        handled by the failure policy (:mod:`mpfc.policy`), or raises with ``strict``.
+        Decides (by the failure policy) whether the next solve starts cold; if not, shifts the
+        last successful plan (primal and dual) by the steps since it was solved, checks it
+        (:mod:`mpfc.guard`) and lets the back-end prepare from it (``rti``: the linearization
+        at the shifted plan, whose initial stage is the predicted state). Call it after the
+        previous input was sent, while the plant moves; :meth:`feedback` then needs only the
+        measurement. Calling it twice before a feedback does nothing the second time. A
+        back-end that raises here makes the next feedback a failed step (``SOLVER_INTERNAL``).
         """
+        t0 = time.perf_counter()
+        if self._prepared:
+            return time.perf_counter() - t0
+        self._prepared = True
+        self._prep = None
+        if self._good is None or self._policy.cold_start:
+            self._forget()  # the cold start is a fresh controller's solve from the next measurement
+        else:
+            tr = self.transcription
+            x0, lx, lg = self._warm_start()
+            issue = guard.first_issue([("warm_start", x0, False), ("warm_start.lam_x", lx, False),
+                                       ("warm_start.lam_g", lg, False)])
+            error = ""
+            t1 = time.perf_counter()
+            if issue is None:
+                # the predicted parameters: the shifted plan's initial stage stands for the
+                # measurement (path following has no others; tracking's rates follow the clock)
+                z_pred = x0[tr.z_index[0]]
+                try:
+                    self.backend.prepare(x0, self._parameters(z_pred[:-1], float(z_pred[-1]), self._k * self.problem.dt),
+                                         lx, lg)
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except Exception as exc:  # reported by the feedback as a failed step
+                    error = f"the back-end's prepare raised {type(exc).__name__}: {exc}"
+            self._prep = _Prepared(x0, lx, lg, issue, error, time.perf_counter() - t1)
+        self._preparation_time = time.perf_counter() - t0
+        return self._preparation_time
+
+    def feedback(self, x: Any, t: float | None = None) -> ControlStep:
+        """The input for the measured state ``x`` (time ``t`` for tracking): measurement to input.
+
+        Checks every number the solve depends on (:mod:`mpfc.guard`), projects the
+        measurement onto the path (8a), solves the prepared problem (a cold solve when the
+        failure policy asks for one; for ``rti`` the QP at the prepared linearization),
+        checks the result, applies the failure policy (:mod:`mpfc.policy`; or raises with
+        ``strict``) and packs the step. ``feedback_time`` covers all of it, from entry to
+        return. Runs :meth:`prepare` first if it has not run since the last feedback (and
+        counts it as preparation). ``t`` defaults to ``k * dt`` for the k-th step since
+        :meth:`reset`.
+        """
+        t_entry = time.perf_counter()
+        if not self._prepared:
+            self.prepare()
+            t_entry = time.perf_counter()
         tr = self.transcription
         xv, tk = self._measured(x, t)
+        self._prepared = False  # this feedback uses what was prepared
+        prep = self._prep
         first = self._k == 0
-        cold = self._good is None or self._policy.cold_start
-        if cold:
-            self._forget()  # the cold start is a fresh controller's solve from this state
+        cold = prep is None
         issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
         theta = float("nan")
-        x0 = lx = lg = None
+        x0 = None
         if issue is None:
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
-            if cold:
+            if prep is None:
                 x0 = self._initial_guess(xv, theta)
             else:
                 # x0's initial stage is the predicted one (the shifted plan): the back-ends fix
-                # it to the measurement themselves, and RTI linearizes at the prediction
-                x0, lx, lg = self._warm_start()
+                # it to the measurement themselves, and RTI linearized at the prediction
+                x0 = prep.x0
             lbx, ubx = tr.bounds(params)
-            issue = guard.first_issue([
-                ("theta", [theta], False), ("parameters", params, False), ("warm_start", x0, False),
-                ("warm_start.lam_x", lx, False), ("warm_start.lam_g", lg, False),
-                ("bounds.lower", lbx, True), ("bounds.upper", ubx, True),
-            ])
+            issue = guard.first_issue([("theta", [theta], False), ("parameters", params, False)])
+            if issue is None and prep is not None:
+                issue = prep.issue
+            if issue is None:
+                issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
         out = None
         self._wall = 0.0
         if issue is not None:
-            status, message, iterations, elapsed, feedback = SolverStatus.INVALID_INPUT, issue.message, 0, 0.0, 0.0
+            status, message, iterations, elapsed = SolverStatus.INVALID_INPUT, issue.message, 0, 0.0
         else:
             assert x0 is not None
-            out, status, message = self._solve(x0, params, lx, lg, cold)
+            out, status, message = self._solve(x0, params, prep, first)
             iterations = out.iterations if out is not None else 0
             elapsed = out.solve_time if out is not None else 0.0
-            feedback = out.feedback_time if out is not None else 0.0
             if first and not status.ok:
                 violated = self._violated_bound(xv)
                 if violated:
@@ -317,29 +379,49 @@ class Controller:
                 f"step {self._k}: the OCP solve failed with {status.value} ({message}) after "
                 f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
             )
-        return self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, feedback, cold)
+        step = self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, cold)
+        # the clock stops where the input leaves: the record is frozen, its timer set last
+        object.__setattr__(step, "feedback_time", time.perf_counter() - t_entry)
+        return step
 
-    def _solve(self, x0: np.ndarray, params: np.ndarray, lx: np.ndarray | None, lg: np.ndarray | None, cold: bool
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """:meth:`prepare` (if it has not run since the last feedback) then :meth:`feedback` at ``x``.
+
+        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`. Every number the
+        solve depends on is checked first (:mod:`mpfc.guard`); a failed or refused solve is
+        handled by the failure policy (:mod:`mpfc.policy`), or raises with ``strict``.
+        """
+        self.prepare()
+        return self.feedback(x, t)
+
+    def _solve(self, x0: np.ndarray, params: np.ndarray, prep: _Prepared | None, first: bool
                ) -> tuple[Any, SolverStatus, str]:
-        """Call the back-end; its output, the checked status and the message (never raises)."""
+        """Call the back-end (a cold solve, or the feedback of what was prepared); its output,
+        the checked status and the message (never raises)."""
         t0 = time.perf_counter()
         try:
-            if cold or lx is None or lg is None:
+            if prep is None:
                 out = self.backend.solve_first(x0, params)
+            elif prep.error:
+                self._wall = prep.seconds
+                return None, SolverStatus.SOLVER_INTERNAL, prep.error
             else:
-                out = self.backend.solve(x0, params, lx, lg)
+                out = self.backend.feedback(params)
         except (KeyboardInterrupt, SystemExit):
             raise
         except Exception as exc:  # a back-end that raises is a failed step, not a lost closed loop
-            self._wall = time.perf_counter() - t0
+            self._wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
             return None, SolverStatus.SOLVER_INTERNAL, f"the back-end raised {type(exc).__name__}: {exc}"
-        self._wall = wall = time.perf_counter() - t0
+        # the back-end's whole time for this step: its preparation (before the measurement) too
+        self._wall = wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
         status, message = out.status, out.message
         finite = bool(np.isfinite(out.x).all())
         if status.ok and not finite:
             status, message = SolverStatus.NUMERICAL_ERROR, f"{message}; non-finite solution reported as {out.status.value}"
         cap = self.options.max_time
-        if cap is not None and wall > cap:  # the controller's own clock, whatever the back-end says
+        # the controller's own clock, whatever the back-end says; the cold first solve runs
+        # before the loop starts and is not capped (first_max_iter caps it)
+        if cap is not None and not first and wall > cap:
             note = f"took {wall * 1e3:.3g} ms > max_time = {cap * 1e3:.3g} ms"
             status, message = (SolverStatus.TIME_LIMIT, f"{message}; {note}") if status.ok else (status, f"{message}; {note}")
         return out, status, message
@@ -357,8 +439,8 @@ class Controller:
         return ""
 
     def _finish(self, xv: np.ndarray, tk: float, theta: float, out: Any, x0: np.ndarray | None, status: SolverStatus,
-                message: str, iterations: int, elapsed: float, feedback: float, cold: bool) -> ControlStep:
-        """Apply the failure policy and build the step's record."""
+                message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
+        """Apply the failure policy and build the step's record (its ``feedback_time`` is set by the caller)."""
         p = self.problem
         tr = self.transcription
         nu = p.model.nu
@@ -395,6 +477,19 @@ class Controller:
         return ControlStep(
             u=u, v=v, theta=float(theta), t_pred=t_pred, x_pred=x_pred, u_pred=u_pred, theta_pred=th_pred,
             v_pred=v_pred, status=status, fallback=decision.action is not PolicyAction.NOMINAL, iterations=iterations,
-            solve_time=elapsed, feedback_time=feedback, cost=cost, message=message, action=decision.action,
-            cold_start=cold, slack=MappingProxyType(slack), wall_time=self._wall,
+            solve_time=elapsed, preparation_time=self._preparation_time, feedback_time=float("nan"), cost=cost,
+            message=message, action=decision.action, cold_start=cold, slack=MappingProxyType(slack),
+            wall_time=self._wall,
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """What :meth:`Controller.prepare` left for the next feedback (a warm step only)."""
+
+    x0: np.ndarray  # the warm start: the last good plan shifted, its initial stage the prediction
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    issue: guard.InputIssue | None  # the guard's finding in the warm start (reported at the feedback)
+    error: str  # the back-end's prepare raised (reported at the feedback)
+    seconds: float  # the back-end's prepare time

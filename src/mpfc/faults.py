@@ -141,6 +141,10 @@ class FaultyBackend:
         """The back-end's warm solve, with the faults applied."""
         return self._run(self.backend.solve, args, kwargs)
 
+    def feedback(self, *args: Any, **kwargs: Any) -> Any:
+        """The back-end's feedback (the warm solve of what it prepared), with the faults applied."""
+        return self._run(self.backend.feedback, args, kwargs)
+
     def _run(self, fn: Any, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
         from .solvers import SolverStatus
 

@@ -75,7 +75,7 @@ class ViolationCheck:
 
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
-    "stage_cost", "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
+    "stage_cost", "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error", "preparation_time",
 )
 
 
@@ -95,9 +95,11 @@ class SimulationResult:
     path_error
         Distance of the output from the path curve (in the projection coordinates), (K,).
     solve_time, feedback_time, iterations, cost, status, fallback
-        Per-step solver wall time (s), its part after the measurement (the RTI feedback
-        phase; the whole solve otherwise), iterations, optimal value, status names and
-        whether the fallback input was applied.
+        Per step: the back-end's wall time (s, its preparation and feedback phases together),
+        the controller's measurement-to-input time (s, :meth:`~mpfc.Controller.feedback`
+        from entry to return: projection, solve or QP, checks, fallback, packing),
+        iterations, optimal value (for ``rti`` the cost of the returned plan), status names
+        and whether the fallback input was applied.
     x_final
         The state at t_K = t[-1] + dt, after the last input.
     end_error
@@ -139,6 +141,9 @@ class SimulationResult:
     stalled_at, stall_time
         The time at which the loop was found to make no progress (``None``: it did not),
         and the window of that check (see :func:`mpfc.simulate`).
+    preparation_time
+        Per step, the wall time of the :meth:`~mpfc.Controller.prepare` before it (s): the
+        work that needs no measurement, done while the previous input was applied (K,).
     """
 
     kind: str
@@ -181,12 +186,13 @@ class SimulationResult:
     violations: tuple[Violation, ...] = ()
     stalled_at: float | None = None
     stall_time: float | None = None
+    preparation_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
                      "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
-                     "cold_start", "wall_time", "slack"):
+                     "cold_start", "wall_time", "slack", "preparation_time"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -289,6 +295,8 @@ class SimulationResult:
             "solve_ms_p95": q(lambda a: np.percentile(a, 95)),
             "solve_ms_max": q(np.max),
             "feedback_ms_median": float(np.median(self.feedback_time) * 1e3) if st.size else float("nan"),
+            "preparation_ms_median": (float(np.median(self.preparation_time) * 1e3) if self.preparation_time.size
+                                      else float("nan")),
             "loop_s": self.loop_time,
             "status_counts": self.status_counts,
             "success": self.success,

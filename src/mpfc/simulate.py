@@ -196,8 +196,8 @@ def simulate(
     def out_of(x: np.ndarray) -> np.ndarray:
         return model.output_of(x)[idx]
 
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "ft", "it", "cost", "status", "fb", "end",
-                                                  "step", "action", "cold", "slack", "wall")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "pt", "ft", "it", "cost", "status", "fb",
+                                                  "end", "step", "action", "cold", "slack", "wall")}
     checker = ViolationCheck(model)
     violations: list[Violation] = []
     pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
@@ -234,6 +234,7 @@ def simulate(
             path_error=np.asarray(path_error, dtype=float),
             solve_time=np.asarray(rows["st"], dtype=float),
             feedback_time=np.asarray(rows["ft"], dtype=float),
+            preparation_time=np.asarray(rows["pt"], dtype=float),
             iterations=np.asarray(rows["it"], dtype=int),
             cost=np.asarray(rows["cost"], dtype=float),
             status=tuple(rows["status"]),
@@ -277,7 +278,9 @@ def simulate(
             tk = k * dt
             xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
             try:
-                s = controller.step(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
+                # the real-time order: the measurement -> feedback -> the input is sent; the next
+                # step's preparation runs while the plant moves (below, before the plant's interval)
+                s = controller.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
             except SolverError as exc:
                 exc.partial_result = build(xk)
                 raise
@@ -294,6 +297,7 @@ def simulate(
             rows["y"].append(y)
             rows["st"].append(s.solve_time)
             rows["ft"].append(s.feedback_time)
+            rows["pt"].append(s.preparation_time)
             rows["it"].append(s.iterations)
             rows["cost"].append(s.cost)
             rows["status"].append(s.status.value)
@@ -305,6 +309,7 @@ def simulate(
             rows["wall"].append(s.wall_time)
             rows["slack"].append(dict(s.slack))
             violations.extend(checker.input(k, xk, u_applied))
+            controller.prepare()
             try:
                 x_next = plant.advance(xk, u_applied, tk)
             except RuntimeError as exc:  # CVODES gave up: keep what was simulated

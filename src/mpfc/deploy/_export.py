@@ -185,8 +185,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     rebuild the Python side of the problem from it).
     """
 
-    from ..solvers.riccati_qp import build_sqp_iteration
-    from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
+    from ..solvers.riccati_qp import WarmStart, build_sqp_iteration
+    from ..solvers.riccati_sqp import RiccatiBackend
 
     check_exportable(controller)
     opts = controller.options
@@ -198,9 +198,10 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     directory = FilePath(out)
     gen_dir = directory / "generated"
     it = build_sqp_iteration(tr, opts.ipm_iterations)
-    funcs: dict[str, ca.Function] = {"first": it.first, "iterate": it.iterate, "merit": it.merit}
+    # the C runtime (c/mpfc.c) binds each output by its name's position in riccati_qp's NamedTuples
+    funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit}
     if backend == "rti":
-        funcs["feedback"] = it.feedback
+        funcs["feedback"] = it.rti_feedback
     funcs["project"] = _renamed(controller.projector._solve, "mpfc_gen_project")
     funcs["shift"] = _renamed(tr.F_next, "mpfc_gen_shift")
     has_output = model.output is not None
@@ -230,8 +231,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     grid = controller.projector.grid
     sizes = {
         "nx": model.nx, "nu": model.nu, "nz": ocp.nz, "nw": ocp.nw, "nq": ocp.nq, "n": tr.horizon,
-        "nv": tr.n_variables, "np": tr.n_parameters, "ndata": int(it.first.size1_out(0)),
-        "nipm": int(it.iterate.size1_in(3)), "nm": int(it.first.size1_in(2)), "nlamg": tr.n_constraints,
+        "nv": tr.n_variables, "np": tr.n_parameters, "ndata": int(it.linearize.size1_out(0)),
+        "nipm": int(it.iterate.size1_in(3)), "nm": int(it.linearize.size1_in(2)), "nlamg": tr.n_constraints,
         "ny": model.ny, "nproj": nproj, "grid": grid,
     }
     if ocp.nq:
@@ -254,8 +255,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "TOL": opts.tol, "TOL_DU": opts.tol_du, "RTI_TOLERANCE": opts.rti_tolerance,
         "MAX_TIME": -1.0 if opts.max_time is None else opts.max_time,
         "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
-        "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": RiccatiBackend.WARM,
-        "WARM_NEXT_STEP": RiccatiRtiBackend.WARM_NEXT_STEP,
+        "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": float(WarmStart.AS_GIVEN),
+        "WARM_NEXT_STEP": float(WarmStart.SHIFTED),
     }
     for k, v in consts.items():
         lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import json
 import subprocess
+import time
 from pathlib import Path as FilePath
 from types import SimpleNamespace
 from typing import Any
@@ -13,11 +14,12 @@ import numpy as np
 
 from .. import _validate as val
 from ..codegen import BuildInfo, compiler_available
-from ..controller import Controller, ControlStep, SolverOptions, SolverStatus
+from ..controller import Controller, ControlStep
 from ..errors import ConfigurationError, SolverError
 from ..policy import PolicyAction
 from ..problem import PathFollowingProblem
 from ..projection import Projector
+from ..solvers import SolverOptions, SolverStatus
 from ..transcription import MultipleShooting
 
 __all__ = ["CController", "build", "load", "python_twin", "export_and_load"]
@@ -119,8 +121,8 @@ class CController(Controller):
     """A :class:`~mpfc.Controller` whose steps run in an exported C package (through ctypes).
 
     Built by :func:`load`. It has the Python controller's problem, transcription and
-    projector (for :func:`mpfc.simulate`'s metrics) but no Python back-end: :meth:`step` calls
-    ``mpfc_prepare`` and ``mpfc_feedback`` of the package, and the returned
+    projector (for :func:`mpfc.simulate`'s metrics) but no Python back-end: :meth:`prepare` and
+    :meth:`feedback` call ``mpfc_prepare`` and ``mpfc_feedback`` of the package, and the returned
     :class:`~mpfc.ControlStep` carries the C controller's input, prediction, status and times.
     Its cold start (the first step, or the first after :meth:`reset`) is the package's: the
     Gauss-Newton SQP from the initial guess (``first_solve="riccati"`` in Python terms).
@@ -179,19 +181,33 @@ class CController(Controller):
     def reset(self) -> None:
         """Forget the plan, theta and the warm start (``mpfc_reset``)."""
         self._k = 0
+        self._prepared = False
         self._lib.mpfc_reset(self._state)
 
     def inject_failure(self, status: SolverStatus) -> None:
         """Make the next solve report ``status`` after it ran (``mpfc_inject_failure``; tests)."""
         self._lib.mpfc_inject_failure(self._state, _STATUS.index(status))
 
-    def step(self, x: Any, t: float | None = None) -> ControlStep:
-        """``mpfc_prepare`` then ``mpfc_feedback`` at measured state ``x`` (time ``t``)."""
+    def prepare(self) -> float:
+        """``mpfc_prepare`` (once before each feedback); returns its wall time (s)."""
+        t0 = time.perf_counter()
+        if not self._prepared:
+            self._prepared = True
+            if self._lib.mpfc_prepare(self._state) != MPFC_OK:
+                raise SolverError(f"step {self._k}: mpfc_prepare failed (a generated function returned an error)")
+        return time.perf_counter() - t0
+
+    def feedback(self, x: Any, t: float | None = None) -> ControlStep:
+        """``mpfc_feedback`` at measured state ``x`` (time ``t``), after :meth:`prepare`.
+
+        The step's times are the C package's own (``mpfc_info``).
+        """
+        if not self._prepared:
+            self.prepare()
+        self._prepared = False
         p = self.problem
         xv = val.vector("x", x, p.model.nx)
         tk = self._k * p.dt if t is None else val.scalar("t", t)
-        if self._lib.mpfc_prepare(self._state) != MPFC_OK:
-            raise SolverError(f"step {self._k}: mpfc_prepare failed (a generated function returned an error)")
         info = _Info()
         xc = np.ascontiguousarray(xv, dtype=float)
         rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))
@@ -214,14 +230,11 @@ class CController(Controller):
             u=u, v=float(info.v), theta=float(info.theta), t_pred=t_pred, x_pred=x_pred, u_pred=u_pred,
             theta_pred=th_pred, v_pred=v_pred, status=status, fallback=bool(info.fallback),
             iterations=int(info.iterations), solve_time=float(info.solve_time),
-            feedback_time=float(info.feedback_time), cost=float(info.cost),
+            preparation_time=float(info.prepare_time), feedback_time=float(info.feedback_time),
+            cost=float(info.cost),
             message=f"C: {kind}, {info.ipm_iterations} interior-point iterations",
             action=_ACTION[info.source], cold_start=bool(info.cold),
         )
-
-
-
-
 
 
 def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projection: str = "closest",
@@ -236,6 +249,7 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
     """
     from dataclasses import replace
 
+    from ..solvers.riccati_qp import WarmStart
     from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
     c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
@@ -249,7 +263,7 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
 
     def solve_first(x0: np.ndarray, params: np.ndarray) -> Any:
         if isinstance(backend, RiccatiRtiBackend):
-            backend._warm = 0.0  # the next real-time iteration starts its interior point cold
+            backend._warm = WarmStart.COLD  # the next real-time iteration starts its interior point cold
         sqp._last_ipm = None
         saved = sqp.options
         sqp.options = replace(saved, max_iter=saved.first_max_iter)

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
-from ..errors import ConfigurationError
 from ..transcription import Transcription
-from .base import Backend, SolveOutput, compiled_function
+from .base import Backend, SolveOutput, compiled_functions
 from .qp import gauss_newton_hessian, qp_options, qp_plugin
 from .status import SolverStatus, hpipm_status
 
@@ -18,6 +18,32 @@ if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
 
 __all__ = ["ActiveSetRtiBackend"]
+
+
+@dataclass(frozen=True, eq=False)
+class _ActiveSetQP:
+    """The QP at a linearization point, solved on a guessed active set as an affine function of
+    the displacement e of the initial state: dx(e) = dx[:, 0] + dx[:, 1:] e (likewise the
+    multipliers)."""
+
+    x: np.ndarray  # the linearization point (its z0 the predicted initial state)
+    H: Any  # Gauss-Newton Hessian, gradient and constraint Jacobian of the QP (CasADi DMs)
+    grad: Any
+    A: Any
+    gv: np.ndarray  # the constraint rows' values at x
+    f: float  # the cost at x
+    side: np.ndarray  # the active set: -1 lower bound, +1 upper bound, 0 free, per variable
+    rows: np.ndarray  # ... and per constraint row
+    dx: np.ndarray  # (n, 1 + nz): the solution on that active set and its sensitivity to e
+    lam_a: np.ndarray  # (m, 1 + nz): the row multipliers, likewise
+    lam_x: np.ndarray  # (n, 1 + nz): the bound multipliers, likewise
+    lb: np.ndarray  # the step's bounds lbx - x, ubx - x at the prediction
+    ub: np.ndarray
+    predictor: bool = False  # the active set is optimal at e = 0: the predictor may be tried
+    q: np.ndarray | None = None  # the per-interval parameters it was prepared for
+    lam_g: np.ndarray | None = None  # the multipliers given with the warm start
+    lam_x0: np.ndarray | None = None
+    seconds: float = 0.0  # the preparation's wall time
 
 
 class ActiveSetRtiBackend(Backend):
@@ -77,15 +103,22 @@ class ActiveSetRtiBackend(Backend):
             ["x", "p", "lam_g", "fixed", "x_fixed", "row_active", "row_upper"],
             ["H", "grad", "A", "g", "f", "dx", "lam_g_qp", "lam_x_qp"],
         )
-        self._kkt, self.build = compiled_function(kkt, options)
+        cost = ca.Function("mpfc_rti_cost", [x, p], [f], ["x", "p"], ["f"])  # the value of a returned plan
+        (self._kkt, self._cost), self.build = compiled_functions((kkt, cost), options)
         self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
         self._qp = ca.conic("mpfc_rti_qp", qp_plugin(options), self._qp_sparsity, qp_options(tr, options))
         self._z0 = tr.z_index[0]
         self._eq = np.asarray(tr.lbg == tr.ubg)
         self._active: tuple[np.ndarray, np.ndarray] | None = None  # (bound side per variable, row side)
-        self._lp: dict[str, Any] | None = None
+        self._lp: _ActiveSetQP | None = None
         self.predictor_hits = 0
         self.predictor_misses = 0
+
+    @property
+    def active_set(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The active set guessed for the next preparation (bound side per variable and per row:
+        -1 lower, +1 upper, 0 free), or None at the start of a closed loop."""
+        return None if self._active is None else (self._active[0].copy(), self._active[1].copy())
 
     # -- active sets ------------------------------------------------------------------------
     def _sides(self, dx: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: Any, gv: np.ndarray
@@ -124,7 +157,7 @@ class ActiveSetRtiBackend(Backend):
         return new_side, new_rows
 
     def _solve_kkt(self, xg: np.ndarray, params: np.ndarray, lam_g: np.ndarray,
-                   side: np.ndarray, rows: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> dict[str, Any]:
+                   side: np.ndarray, rows: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> _ActiveSetQP:
         fixed = (side != 0).astype(float)
         fixed[self._z0] = 1.0
         x_fixed = np.where(side < 0, lb, np.where(side > 0, ub, 0.0))
@@ -132,50 +165,47 @@ class ActiveSetRtiBackend(Backend):
         row_active = ((rows != 0) | self._eq).astype(float)
         H, grad, A, gv, f, dx, lam_a, lam_x = self._kkt(xg, params, lam_g, fixed, x_fixed, row_active,
                                                         (rows > 0).astype(float))
-        dx, lam_a, lam_x = (np.asarray(v) for v in (dx, lam_a, lam_x))
-        return {"H": H, "grad": grad, "A": A, "gv": np.asarray(gv).ravel(), "f": float(f), "side": side,
-                "rows": rows, "dx": dx, "lam_a": lam_a, "lam_x": lam_x, "x": xg, "lb": lb, "ub": ub}
+        return _ActiveSetQP(x=xg, H=H, grad=grad, A=A, gv=np.asarray(gv).ravel(), f=float(f), side=side, rows=rows,
+                            dx=np.asarray(dx), lam_a=np.asarray(lam_a), lam_x=np.asarray(lam_x), lb=lb, ub=ub)
 
-    def _check(self, lp: dict[str, Any], e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _check(self, lp: _ActiveSetQP, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The KKT solution at displacement ``e`` if it satisfies the QP's optimality conditions."""
-        if not np.isfinite(lp["dx"]).all():
+        if not np.isfinite(lp.dx).all():
             return None
         t = self.TOL
-        dx = lp["dx"][:, 0] + lp["dx"][:, 1:] @ e
-        free = lp["side"] == 0
+        dx = lp.dx[:, 0] + lp.dx[:, 1:] @ e
+        free = lp.side == 0
         free[self._z0] = False
-        lb, ub = lp["lb"], lp["ub"]
+        lb, ub = lp.lb, lp.ub
         if np.any(dx[free] < lb[free] - t) or np.any(dx[free] > ub[free] + t):
             return None
-        lam_x = lp["lam_x"][:, 0] + lp["lam_x"][:, 1:] @ e
-        if np.any(lam_x[lp["side"] < 0] > t) or np.any(lam_x[lp["side"] > 0] < -t):
+        lam_x = lp.lam_x[:, 0] + lp.lam_x[:, 1:] @ e
+        if np.any(lam_x[lp.side < 0] > t) or np.any(lam_x[lp.side > 0] < -t):
             return None
-        lam_a = lp["lam_a"][:, 0] + lp["lam_a"][:, 1:] @ e
+        lam_a = lp.lam_a[:, 0] + lp.lam_a[:, 1:] @ e
         if not self._eq.all():
-            r = np.asarray(ca.mtimes(lp["A"], ca.DM(dx))).ravel()
-            glb, gub = self.tr.lbg - lp["gv"], self.tr.ubg - lp["gv"]
+            r = np.asarray(ca.mtimes(lp.A, ca.DM(dx))).ravel()
+            glb, gub = self.tr.lbg - lp.gv, self.tr.ubg - lp.gv
             ineq = ~self._eq
             if np.any((r < glb - t)[ineq]) or np.any((r > gub + t)[ineq]):
                 return None
-            if np.any(lam_a[lp["rows"] < 0] > t) or np.any(lam_a[lp["rows"] > 0] < -t):
+            if np.any(lam_a[lp.rows < 0] > t) or np.any(lam_a[lp.rows > 0] < -t):
                 return None
         return dx, lam_x, lam_a
 
-    def _hpipm(self, lp: dict[str, Any], lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        gv = lp["gv"]
-        sol = self._qp(h=lp["H"], g=lp["grad"], a=lp["A"], lba=self.tr.lbg - gv, uba=self.tr.ubg - gv, lbx=lb, ubx=ub)
+    def _hpipm(self, lp: _ActiveSetQP, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        gv = lp.gv
+        sol = self._qp(h=lp.H, g=lp.grad, a=lp.A, lba=self.tr.lbg - gv, uba=self.tr.ubg - gv, lbx=lb, ubx=ub)
         dx = np.asarray(sol["x"]).ravel()
         ok = bool(self._qp.stats().get("success", False)) and np.isfinite(dx).all()
         return dx, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel(), ok
 
     # -- the two phases ---------------------------------------------------------------------
-    def prepare(self, x_guess: np.ndarray, params: np.ndarray, lam_g: np.ndarray | None = None) -> float:
+    def _linearize(self, x_guess: np.ndarray, params: np.ndarray, lam_g: np.ndarray | None) -> _ActiveSetQP:
         """Linearize at ``x_guess`` (its z0 is the predicted initial state); set up the predictor.
 
         ``params`` supplies the per-interval parameters; its initial state is ignored.
-        Returns the preparation time (s).
         """
-        t0 = time.perf_counter()
         tr = self.tr
         lg = np.zeros(tr.n_constraints) if lam_g is None else lam_g
         pred = params.copy()
@@ -186,70 +216,81 @@ class ActiveSetRtiBackend(Backend):
         side, rows = self._active if self._active is not None else (np.zeros(n), np.zeros(m))
         lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
         zero = np.zeros(tr.ocp.nz)
-        if self._check(lp, zero) is None:
-            dx, _, _, ok = self._hpipm(lp, lb, ub)
-            if ok:
-                side, rows = self._sides(dx, lb, ub, lp["A"], lp["gv"])
-                lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
-            lp["predictor"] = self._check(lp, zero) is not None
-        else:
-            lp["predictor"] = True
-        self._lp = lp
-        return time.perf_counter() - t0
+        if self._check(lp, zero) is not None:
+            return replace(lp, predictor=True)
+        dx, _, _, ok = self._hpipm(lp, lb, ub)
+        if ok:
+            side, rows = self._sides(dx, lb, ub, lp.A, lp.gv)
+            lp = self._solve_kkt(x_guess, params, lg, side, rows, lb, ub)
+        return replace(lp, predictor=self._check(lp, zero) is not None)
 
-    def feedback(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, SolverStatus, str]:
+    def _qp_feedback(self, lp: _ActiveSetQP, params: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, SolverStatus, str]:
         """The QP's solution at the prepared linearization for the measured initial state."""
-        lp = self._lp
-        if lp is None:
-            raise ConfigurationError("feedback: call prepare() first")
         tr = self.tr
-        e = params[: tr.ocp.nz] - lp["x"][self._z0]
-        hit = self._check(lp, e) if lp["predictor"] else None
+        e = params[: tr.ocp.nz] - lp.x[self._z0]
+        hit = self._check(lp, e) if lp.predictor else None
         if hit is not None:
             self.predictor_hits += 1
             dx, lam_x, lam_a = hit
-            self._active = self._shift_sides(lp["side"], lp["rows"])
-            return lp["x"] + dx, lam_x, lam_a, lp["f"], SolverStatus.SUCCESS, "predictor (active set unchanged)"
+            self._active = self._shift_sides(lp.side, lp.rows)
+            return lp.x + dx, lam_x, lam_a, SolverStatus.SUCCESS, "predictor (active set unchanged)"
         self.predictor_misses += 1
         lbx, ubx = tr.bounds(params)
-        lb, ub = lbx - lp["x"], ubx - lp["x"]
+        lb, ub = lbx - lp.x, ubx - lp.x
         dx, lam_x, lam_a, ok = self._hpipm(lp, lb, ub)
         if ok:
-            self._active = self._shift_sides(*self._sides(dx, lb, ub, lp["A"], lp["gv"]))
-        if ok:
-            return lp["x"] + dx, lam_x, lam_a, lp["f"], SolverStatus.SUCCESS, "qp (active set changed)"
+            self._active = self._shift_sides(*self._sides(dx, lb, ub, lp.A, lp.gv))
+            return lp.x + dx, lam_x, lam_a, SolverStatus.SUCCESS, "qp (active set changed)"
         status, text = hpipm_status(self._qp.stats().get("return_status"))
         if status.ok:  # HPIPM said success but the step is not finite
             status, text = SolverStatus.NUMERICAL_ERROR, f"{text}; non-finite QP step"
-        return lp["x"] + dx, lam_x, lam_a, lp["f"], status, f"qp failed: {text}"
+        return lp.x + dx, lam_x, lam_a, status, f"qp failed: {text}"
 
-    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
-        """Preparation and feedback, up to ``rti_iterations`` times."""
+    def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
+        """Linearize at the shifted plan ``x0`` (z0 the predicted state) and set up the predictor."""
         t0 = time.perf_counter()
         exact = self.options.hessian == "exact"
-        self.prepare(x0, params, lam_g if exact else None)
+        lp = self._linearize(x0, params, lam_g if exact else None)
+        self._lp = replace(lp, q=params[self.tr.ocp.nz:].copy(), lam_g=lam_g, lam_x0=lam_x,
+                           seconds=time.perf_counter() - t0)
+
+    def feedback(self, params: np.ndarray) -> SolveOutput:
+        """The predictor (or HPIPM) for the measured initial state in ``params``; with
+        ``rti_iterations`` > 1 further iterations (after the measurement) while the step is large."""
+        lp = self._lp
+        if lp is None or lp.lam_g is None or lp.lam_x0 is None or lp.q is None:
+            raise RuntimeError("ActiveSetRtiBackend.feedback: call prepare() first")
+        t0 = time.perf_counter()
+        exact = self.options.hessian == "exact"
+        lam_g, lam_x = lp.lam_g, lp.lam_x0
+        if not np.array_equal(lp.q, params[self.tr.ocp.nz:]):  # per-interval parameters other than predicted
+            lp = self._linearize(lp.x, params, lam_g if exact else None)
         iterations = 0
-        feedback = 0.0
-        xk = x0
+        xk = lp.x
+        status, message = SolverStatus.SUCCESS, "qp"
         for _ in range(self.options.rti_iterations):
             if iterations > 0:
-                self.prepare(self._fix_initial(xk, params), params, lam_g if exact else None)
-            t1 = time.perf_counter()
-            x_new, lam_x, lam_g, f, status, message = self.feedback(params)
-            feedback += time.perf_counter() - t1
+                lp = self._linearize(self._fix_initial(xk, params), params, lam_g if exact else None)
+            x_new, lam_x, lam_g, status, message = self._qp_feedback(lp, params)
             iterations += 1
             step = float(np.max(np.abs(x_new - xk), initial=0.0))
             xk = x_new
             if not status.ok or step <= self.options.rti_tolerance:
                 break
-        return SolveOutput(
-            x=xk,
-            lam_x=lam_x,
-            lam_g=lam_g,
-            f=f,
-            status=status,
-            iterations=iterations,
-            message=message,
-            solve_time=time.perf_counter() - t0,
-            feedback_time=feedback,
-        )
+        f = float(self._cost(xk, params)) if status.ok else float("nan")
+        self._lp = None
+        feedback = time.perf_counter() - t0
+        return SolveOutput(x=xk, lam_x=lam_x, lam_g=lam_g, f=f, status=status, iterations=iterations,
+                           message=message, solve_time=lp.seconds + feedback, feedback_time=feedback)
+
+    def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
+        """:meth:`prepare` at ``x0`` then :meth:`feedback` for ``params``."""
+        self.prepare(x0, params, lam_x, lam_g)
+        return self.feedback(params)
+
+    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+        """The cold IPOPT solve; a new closed loop also forgets the previous loop's active set."""
+        self._active = None
+        self._lp = None
+        return super().solve_first(x0, params)

@@ -100,6 +100,8 @@ class Backend:
         self.build: BuildInfo = BuildInfo(False, False, None, 0.0)
         opts = ipopt_options(options, options.first_mu_init, warm=False)
         opts["ipopt.max_iter"] = options.first_max_iter
+        opts.pop("ipopt.max_wall_time", None)  # the cold first solve runs before the loop: no real-time cap
+        self._warm_start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         opts.update(options.raw if options.backend == "ipopt" else {})
         self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
 
@@ -117,6 +119,19 @@ class Backend:
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""
         raise NotImplementedError
+
+    # the real-time split; a back-end without a preparation phase solves it all in feedback()
+    def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
+        """Work before the measurement, at the warm start ``x0`` (its initial stage the predicted
+        state) and the predicted parameters ``params``; by default only kept for :meth:`feedback`."""
+        self._warm_start = (x0, params, lam_x, lam_g)
+
+    def feedback(self, params: np.ndarray) -> SolveOutput:
+        """The solve for the measured parameters ``params`` from the prepared warm start."""
+        if self._warm_start is None:
+            raise RuntimeError(f"{type(self).__name__}.feedback: call prepare() first")
+        x0, _, lam_x, lam_g = self._warm_start
+        return self.solve(x0, params, lam_x, lam_g)
 
     def _fix_initial(self, x0: np.ndarray, params: np.ndarray) -> np.ndarray:
         """The guess with its initial stage set to the (fixed) measured z_init."""

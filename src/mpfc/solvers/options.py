@@ -35,8 +35,10 @@ class SolverOptions:
     max_iter
         Iteration cap per step (IPOPT/FATROP/SQP iterations).
     max_time
-        Wall-time cap per step (s), or ``None``. IPOPT checks it once per iteration; for every
-        back-end a solve that took longer is reported as ``TIME_LIMIT`` and the fallback applies.
+        Wall-time cap per step in the loop (s), or ``None``. IPOPT checks it once per
+        iteration, ``riccati`` once per SQP iteration; for every back-end a solve that took
+        longer is reported as ``TIME_LIMIT`` and the fallback applies. The cold first solve,
+        which runs before the loop, is not capped by it (``first_max_iter`` caps it).
     first_max_iter
         Iteration cap of the cold first solve (IPOPT).
     tol

@@ -30,8 +30,10 @@ masked), so that all stage arrays have ``N + 1`` columns.
 
 from __future__ import annotations
 
+import enum
 import os
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -40,7 +42,10 @@ from .. import _validate as val
 from ..errors import ConfigurationError
 from ..transcription import Transcription
 
-__all__ = ["RiccatiSQP", "build_sqp_iteration", "check_supported"]
+__all__ = [
+    "RiccatiSQP", "WarmStart", "LinearizeOut", "IterateOut", "PreparationOut", "FeedbackOut", "StageFunctions",
+    "build_sqp_iteration", "build_stage_functions", "build_ipm_iteration", "check_supported",
+]
 
 TAU = 0.995  # fraction to the boundary
 SLACK_MIN = 1e-2  # initial slacks are at least this
@@ -57,35 +62,92 @@ FIRST_BLOCK = 12  # interior-point iterations called one by one; the rest run as
 # against P's entries of 1e2-1e5, and the constraints hold to s = mu / lam.
 
 
+class WarmStart(enum.IntEnum):
+    """Where the interior point starts: the ``warm`` input of ``iterate`` and ``rti_feedback``."""
+
+    COLD = 0  #: slacks from the constraints (at least SLACK_MIN), multipliers MU0 / slack
+    AS_GIVEN = 1  #: from ``ipm_start`` (the previous SQP iteration's interior point)
+    SHIFTED = 2  #: from ``ipm_start`` shifted by a stage (the previous step's interior point)
+
+
+# The outputs of the generated functions, by name: each NamedTuple's fields are the Function's
+# output names (``name_out()``), in order, so that ``Out(*fn(*args))`` reads them by name.
+class LinearizeOut(NamedTuple):
+    """``linearize(x, p, m)``: the QP data at ``x`` and the cost, infeasibility and KKT residuals."""
+
+    data: Any  #: the nonzeros of H, h, C, c, A, B, b per stage, packed
+    f: Any  #: cost at x
+    infeas: Any  #: l1 infeasibility (dynamics and general rows)
+    pr: Any  #: largest constraint violation
+    du: Any  #: largest entry of the Lagrangian's gradient for the stage-form multipliers m
+
+
+class IterateOut(NamedTuple):
+    """``iterate(x, p, data, ipm_start, warm)``: one SQP iteration (the QP, then ``linearize`` at x_next)."""
+
+    x_next: Any  #: x + d, d the QP's solution
+    m: Any  #: the QP's multipliers in stage form (the ``m`` input of ``linearize``)
+    lam_x: Any  #: bound multipliers, CasADi's convention (> 0 at an upper bound)
+    lam_g: Any  #: constraint multipliers (the costates on the dynamics rows)
+    ipm_state: Any  #: slacks and multipliers of the last interior-point iterate
+    mu: Any  #: mean complementarity of the last iterate (the QP is solved when it is small)
+    slope: Any  #: grad f' d
+    lam_max: Any  #: largest multiplier (for the merit function's penalty)
+    step: Any  #: largest entry of d
+    rho: Any  #: fraction of the interior point's initial residuals left
+    ipm_iterations: Any  #: interior-point iterations run
+    f: Any  #: ``linearize``'s outputs at x_next ...
+    infeas: Any
+    pr: Any
+    du: Any
+    data_next: Any
+
+
+class PreparationOut(NamedTuple):
+    """``rti_preparation(x, p)``: the QP data at the guess (no measurement needed)."""
+
+    data: Any
+
+
+class FeedbackOut(NamedTuple):
+    """``rti_feedback(x, p, data, ipm_start, warm)``: the QP alone, for the measured initial state in ``p``."""
+
+    x_next: Any
+    lam_x: Any
+    lam_g: Any
+    ipm_state: Any
+    f: Any  #: cost at x_next (the value of the returned plan)
+    mu: Any
+    step: Any
+    rho: Any
+    ipm_iterations: Any
+
+
 @dataclass(frozen=True, eq=False)
 class RiccatiSQP:
-    """The functions of the Gauss-Newton SQP (compile them with :func:`~mpfc.codegen.build_function`).
+    """The generated functions of the Gauss-Newton SQP (compile them with
+    :func:`~mpfc.codegen.build_function`); each one's outputs are named as in its NamedTuple.
 
-    ``first(x, p, m) -> (data, info)``
-        The QP data at guess ``x`` (transcription layout; ``p`` the parameters), packed:
-        the nonzeros of ``H, h, C, c, A, B, b`` per stage; ``info = (f, infeas, pr, du)``:
-        the cost, the l1 infeasibility, the largest constraint violation and, for the
-        stage-form multipliers ``m`` (as ``iterate`` returns them), the largest entry of
-        the Lagrangian's gradient.
-    ``iterate(x, p, data, ipm_start, warm) -> (x_next, m, lam_x, lam_g, info, data_next, ipm_state)``
+    ``linearize(x, p, m) ->`` :class:`LinearizeOut`
+        The QP data at guess ``x`` (transcription layout; ``p`` the parameters).
+    ``iterate(x, p, data, ipm_start, warm) ->`` :class:`IterateOut`
         Solves the QP by at most ``ipm_iterations`` Mehrotra interior-point iterations
-        (cold for ``warm = 0``; from ``ipm_start``, a previous ``ipm_state``, for 1, shifted
-        by a stage for 2) and returns ``x_next = x + d``, the QP's multipliers (stage form
-        ``m``, and as ``lam_x``/``lam_g`` in CasADi's convention), ``info = (mu, slope
-        grad f' d, largest multiplier, step's largest entry, rho, f, infeas, pr, du,
-        interior-point iterations)`` with ``first``'s numbers at ``x_next``, and
-        ``first``'s data at ``x_next``.
-    ``merit(x, p)``
+        (started as :class:`WarmStart` says) and linearizes at ``x_next``.
+    ``merit(x, p) -> (f, infeas)``
         Cost and l1 infeasibility at ``x`` (for a backtracking line search).
-    ``feedback(x, p, data, ipm_start, warm) -> (x_next, lam_x, lam_g, info, ipm_state)``
-        ``iterate`` without the linearization at ``x_next``: the feedback phase of a
-        real-time iteration (``info = (mu, step, rho, interior-point iterations)``).
+    ``rti_preparation(x, p) ->`` :class:`PreparationOut`
+        The preparation phase of a real-time iteration: the QP data at the shifted plan
+        (whose initial stage is the predicted state). Uses only ``p``'s per-interval part.
+    ``rti_feedback(x, p, data, ipm_start, warm) ->`` :class:`FeedbackOut`
+        The feedback phase: ``iterate``'s QP without the linearization at ``x_next``; the
+        measured initial state enters through ``p``.
     """
 
-    first: ca.Function
+    linearize: ca.Function
     iterate: ca.Function
     merit: ca.Function
-    feedback: ca.Function
+    rti_preparation: ca.Function
+    rti_feedback: ca.Function
     parts: dict[str, ca.Function]  # building blocks, for inspection (e.g. "ipm_iteration")
 
 
@@ -131,27 +193,82 @@ def check_supported(tr: Transcription) -> None:
         )
 
 
-def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiSQP:
-    """The Gauss-Newton SQP iteration of ``tr`` with ``ipm_iterations`` interior-point iterations."""
-    ipm_iterations = val.integer("ipm_iterations", ipm_iterations)
-    check_supported(tr)
-    ocp, N = tr.ocp, tr.horizon
-    nz, nw, nq = ocp.nz, ocp.nw, ocp.nq
-    ny = nz + nw
-    lb, ub, has_lb, has_ub, nc, nce = _stage_arrays(tr)
-    ncp = max(nc, nce)  # general rows per stage, padded
-    ni = 2 * ny + 2 * ncp
+@dataclass(frozen=True)
+class _Dims:
+    """Sizes of the stage-wise QP: ``ny = nz + nw`` per stage, ``ncp`` general rows (padded),
+    ``ni = 2 ny + 2 ncp`` inequality rows per stage."""
 
-    # ---- per-stage SX functions ---------------------------------------------------------------
-    z, w, q = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", nq)
+    N: int
+    nz: int
+    nw: int
+    nq: int
+    nc: int
+    nce: int
+
+    @property
+    def ny(self) -> int:
+        return self.nz + self.nw
+
+    @property
+    def ncp(self) -> int:
+        return max(self.nc, self.nce)
+
+    @property
+    def ni(self) -> int:
+        return 2 * self.ny + 2 * self.ncp
+
+
+@dataclass(frozen=True, eq=False)
+class StageFunctions:
+    """The per-stage SX functions that the QP and its interior point are built from.
+
+    ``lin(z, w, q)`` / ``lin_n(z)``: the stage / terminal linearization (next state and its
+    Jacobians A, B; Gauss-Newton Hessian H and gradient h; cost; general rows c and their
+    Jacobian C). ``cost(z, w, q)`` / ``cost_n(z)``: the costs alone. ``modify``: the Newton
+    system's Hessian and gradient with the barrier terms; ``recover``: slack and multiplier
+    steps from a stage point, with the largest feasible step lengths; ``initial``: cold
+    slacks and multipliers; ``factor``, ``vector``, ``forward``: one stage of the Riccati
+    factorization, of its vector recursion and of the forward sweep; ``grad``: the
+    Lagrangian's gradient per stage without the dynamics; ``adjoint``: one stage of the
+    costate recursion; ``adj_a``, ``adj_b``: A' pi and B' pi.
+    """
+
+    lin: ca.Function
+    lin_n: ca.Function
+    cost: ca.Function
+    cost_n: ca.Function
+    modify: ca.Function
+    recover: ca.Function
+    initial: ca.Function
+    factor: ca.Function
+    vector: ca.Function
+    forward: ca.Function
+    grad: ca.Function
+    adjoint: ca.Function
+    adj_a: ca.Function
+    adj_b: ca.Function
+
+
+def _dims(tr: Transcription) -> _Dims:
+    ocp = tr.ocp
+    nc = 0 if ocp.c is None else int(ocp.c.size1_out(0))
+    nce = 0 if ocp.ce is None else int(ocp.ce.size1_out(0))
+    return _Dims(tr.horizon, ocp.nz, ocp.nw, ocp.nq, nc, nce)
+
+
+def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, ...]:
+    """``lin``, ``lin_n``, ``cost``, ``cost_n`` of :class:`StageFunctions`."""
+    ocp = tr.ocp
+    nz, nw, ncp, ny = d.nz, d.nw, d.ncp, d.ny
+    z, w, q = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", d.nq)
     y = ca.vertcat(z, w)
     zn, _cost, res = tr.F(z, w, q)
     Jr = ca.jacobian(res, y)
-    if nc:
+    if d.nc:
         cv = ocp.c(z, w)
         Cj = ca.jacobian(cv, y)
-        cv = ca.vertcat(cv, ca.SX.zeros(ncp - nc))
-        Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - nc, ny))
+        cv = ca.vertcat(cv, ca.SX.zeros(ncp - d.nc))
+        Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - d.nc, ny))
     else:
         cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
     lin = ca.Function(
@@ -159,23 +276,32 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
         [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(2 * ca.mtimes(Jr.T, Jr)),
          2 * ca.mtimes(Jr.T, res), ca.sumsqr(res), cv, ca.vec(Cj)],
     )
+    cost = ca.Function("rc_cost", [z, w, q], [ca.sumsqr(res)])
     es = ocp.Es(z)
     Je = ca.jacobian(es, z)
     HN = ca.diagcat(2 * ca.mtimes(Je.T, Je), ca.SX.zeros(nw, nw))
     hN = ca.vertcat(2 * ca.mtimes(Je.T, es), ca.SX.zeros(nw))
-    if nce:
+    if d.nce:
         ce = ocp.ce(z)
-        Ce = ca.horzcat(ca.jacobian(ce, z), ca.SX.zeros(nce, nw))
-        ce = ca.vertcat(ce, ca.SX.zeros(ncp - nce))
-        Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - nce, ny))
+        Ce = ca.horzcat(ca.jacobian(ce, z), ca.SX.zeros(d.nce, nw))
+        ce = ca.vertcat(ce, ca.SX.zeros(ncp - d.nce))
+        Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - d.nce, ny))
     else:
         ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
     lin_n = ca.Function("rc_lin_n", [z], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
+    cost_n = ca.Function("rc_cost_n", [z], [ca.sumsqr(es)])
+    return lin, lin_n, cost, cost_n
 
+
+def build_stage_functions(tr: Transcription) -> StageFunctions:
+    """The per-stage functions of ``tr``'s QP and its interior point (see :class:`StageFunctions`)."""
+    d = _dims(tr)
+    nz, nw, ny, ncp, ni = d.nz, d.nw, d.ny, d.ncp, d.ni
+    lin, lin_n, cost, cost_n = _linearization_functions(tr, d)
     # per-stage functions: inlined into the interior-point iteration for short horizons
     # (straight-line code), called for long ones (compact code that stays in the instruction
     # cache; at N = 80 the inlined iteration is 120k instructions and runs 1.6x slower per stage)
-    stage_opts = {"never_inline": not inline_stages(N)}
+    stage_opts = {"never_inline": not inline_stages(d.N)}
     # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
     # the data keep the sparsity of the linearization (stage and terminal patterns united)
     Hs = ca.SX.sym("H", lin.sparsity_out(3).unite(lin_n.sparsity_out(0)))
@@ -200,8 +326,27 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
     initial = ca.Function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
+    factor, vector, forward = _riccati_functions(lin, d, stage_opts)
+    # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
+    Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", ncp * ny)
+    yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", ncp)
+    grad = ca.Function(
+        "rc_grad_stage", [Hg, hg, Cg, yg, lyg, lcg],
+        [ca.mtimes(ca.reshape(Hg, ny, ny), yg) + hg + lyg + ca.mtimes(ca.reshape(Cg, ncp, ny).T, lcg)],
+    )
+    pig, gzg, Ag = ca.SX.sym("pi", nz), ca.SX.sym("gz", nz), ca.SX.sym("A", nz * nz)
+    adjoint = ca.Function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)])
+    Aa, Ba, pa = ca.SX.sym("A", nz * nz), ca.SX.sym("B", nz * nw), ca.SX.sym("pi", nz)
+    adj_a = ca.Function("rc_adj_a", [Aa, pa], [ca.mtimes(ca.reshape(Aa, nz, nz).T, pa)])
+    adj_b = ca.Function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)])
+    return StageFunctions(lin, lin_n, cost, cost_n, modify, recover, initial, factor, vector, forward, grad,
+                          adjoint, adj_a, adj_b)
 
-    # Riccati: the factor (matrix) sweep and the vector sweep, backwards over the stages
+
+def _riccati_functions(lin: ca.Function, d: _Dims, stage_opts: dict[str, Any]) -> tuple[ca.Function, ...]:
+    """One stage of the Riccati factorization (matrix sweep), of its vector sweep (backwards)
+    and of the forward sweep."""
+    nz, nw = d.nz, d.nw
     Pv, pv = ca.SX.sym("P", nz * nz), ca.SX.sym("p", nz)
     Qv, Sv, Rv = ca.SX.sym("Q", nz * nz), ca.SX.sym("S", nw * nz), ca.SX.sym("R", nw * nw)
     Av, Bv, bv = ca.SX.sym("A", lin.sparsity_out(1)), ca.SX.sym("B", lin.sparsity_out(2)), ca.SX.sym("b", nz)
@@ -228,17 +373,26 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     wf = ca.mtimes(ca.reshape(Kv, nw, nz), zs) + kv
     forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf],
                           stage_opts)
+    return factor, vector, forward
 
-    factor_sweep = factor.mapaccum("rc_factor_sweep", N, 1)
-    vector_sweep = vector.mapaccum("rc_vector_sweep", N, 1)
-    forward_sweep = forward.mapaccum("rc_forward_sweep", N, 1)
-    modify_all = modify.map(N + 1)
-    recover_all = recover.map(N + 1)
-    initial_all = initial.map(N + 1)
-    lin_all = lin.map(N)
 
-    # ---- constants: bounds, masks -------------------------------------------------------------
-    # general rows: c <= c_ub (stages 0..N-1), ce_lb <= ce <= 0 (stage N)
+@dataclass(frozen=True, eq=False)
+class _Masks:
+    """Which inequality rows exist per stage (mask, ni x (N+1)) and their bounds."""
+
+    mask: ca.DM
+    ubm: ca.DM  # upper bounds of y (0 where none)
+    lbm: ca.DM
+    cub: ca.DM  # general rows: c <= c_ub (stages 0..N-1), ce <= 0 (stage N)
+    clb: ca.DM  # ce_lb <= ce (stage N)
+    mc_ub: ca.DM
+    mc_lb: ca.DM
+    count: float  # number of rows that exist (at least 1)
+
+
+def _masks(tr: Transcription, d: _Dims) -> _Masks:
+    ocp, N, nz, ncp = tr.ocp, d.N, d.nz, d.ncp
+    lb, ub, has_lb, has_ub, nc, nce = _stage_arrays(tr)
     cub = np.zeros((ncp, N + 1))
     clb = np.zeros((ncp, N + 1))
     m_cub = np.zeros((ncp, N + 1), dtype=bool)
@@ -253,71 +407,42 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
             ce_lb = np.asarray(ocp.ce_lb, dtype=float).reshape(nce)
             m_clb[:nce, N] = np.isfinite(ce_lb)
             clb[:nce, N] = np.where(np.isfinite(ce_lb), ce_lb, 0.0)
-    mask_np = np.vstack([has_ub, has_lb, m_cub, m_clb]).astype(float)
-    mask_np[:nz, 0] = 0.0  # z0 is fixed by dz_0 = e0, its bounds do not apply
-    mask_np[ny:ny + nz, 0] = 0.0
-    mask = ca.DM(mask_np)
-    ubm = ca.DM(np.where(has_ub, ub, 0.0))
-    lbm = ca.DM(np.where(has_lb, lb, 0.0))
-    mc_ub, mc_lb = ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float))
-    nmask = max(float(mask_np.sum()), 1.0)
+    mask = np.vstack([has_ub, has_lb, m_cub, m_clb]).astype(float)
+    mask[:nz, 0] = 0.0  # z0 is fixed by dz_0 = e0, its bounds do not apply
+    mask[d.ny:d.ny + nz, 0] = 0.0
+    return _Masks(ca.DM(mask), ca.DM(np.where(has_ub, ub, 0.0)), ca.DM(np.where(has_lb, lb, 0.0)), ca.DM(cub),
+                  ca.DM(clb), ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float)), max(float(mask.sum()), 1.0))
 
-    def stages(X: ca.MX, Pp: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
-        Zm = ca.reshape(X[tr.z_index.ravel().tolist()], nz, N + 1)
-        Wm = ca.reshape(X[tr.w_index.ravel().tolist()], nw, N)
-        return Zm, Wm, ca.reshape(Pp[nz:], nq, N), Pp[:nz] - Zm[:, 0]
 
-    def linearize(X: ca.MX, Pp: ca.MX) -> list[ca.MX]:
-        """The QP data at X: H, h, C, c (per stage, N+1 columns), A, B, b, cost f, infeasibility."""
-        Zm, Wm, Qm, _ = stages(X, Pp)
-        Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = lin_all(Zm[:, :N], Wm, Qm)
-        HvN, hvN, costN, ceN, CeN = lin_n(Zm[:, N])
-        cv = ca.horzcat(cvs, ceN)
-        bdyn = Fz - Zm[:, 1:]
-        cviol = ca.fmax(mc_ub * (cv - ca.DM(cub)), 0) + ca.fmax(mc_lb * (ca.DM(clb) - cv), 0)
-        infeas = ca.sum1(ca.sum2(ca.fabs(bdyn))) + ca.sum1(ca.sum2(cviol))
-        pr = ca.fmax(ca.mmax(ca.fabs(bdyn)), ca.mmax(cviol)) if ncp else ca.mmax(ca.fabs(bdyn))
-        return [ca.horzcat(Hv, HvN), ca.horzcat(hv, hvN), ca.horzcat(Cvs, CeN), cv, Avs, Bvs, bdyn,
-                ca.sum2(costs) + costN, infeas, pr]
+def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
+    """One Mehrotra predictor-corrector iteration of the QP as a single SX Function.
 
-    def stationarity(D: list[ca.MX], lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
-        """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
-        H_, h_, C_, _, A_, B_, _ = D[:7]
-        g0 = grad_stage(H_, h_, C_, ca.MX.zeros(ny, N + 1), lam_y, lam_c)  # at the point itself: y = 0
-        dyn_z = ca.horzcat(adj_a(A_, costate), ca.MX.zeros(nz, 1)) - ca.horzcat(ca.MX.zeros(nz, 1), costate)
-        dyn_w = ca.horzcat(adj_b(B_, costate), ca.MX.zeros(nw, 1))
-        rz = g0[:nz, :] + dyn_z
-        rw = g0[nz:, :] + dyn_w
-        return ca.fmax(ca.mmax(ca.fabs(rz[:, 1:])), ca.mmax(ca.fabs(rw[:, :N])))
-
-    # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
-    Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", ncp * ny)
-    yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", ncp)
-    grad_stage = ca.Function(
-        "rc_grad_stage", [Hg, hg, Cg, yg, lyg, lcg],
-        [ca.mtimes(ca.reshape(Hg, ny, ny), yg) + hg + lyg + ca.mtimes(ca.reshape(Cg, ncp, ny).T, lcg)],
-    ).map(N + 1)
-    pig, gzg, Ag = ca.SX.sym("pi", nz), ca.SX.sym("gz", nz), ca.SX.sym("A", nz * nz)
-    adjoint_sweep = ca.Function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)]
-                                ).mapaccum("rc_adjoint_sweep", max(N - 1, 1), 1)
-    # A_k' pi and B_k' pi per stage
-    Aa, Ba, pa = ca.SX.sym("A", nz * nz), ca.SX.sym("B", nz * nw), ca.SX.sym("pi", nz)
-    adj_a = ca.Function("rc_adj_a", [Aa, pa], [ca.mtimes(ca.reshape(Aa, nz, nz).T, pa)]).map(N)
-    adj_b = ca.Function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)]).map(N)
-
-    # one interior-point iteration as a single SX function (straight-line code over the stages,
-    # or calls of the stage functions for long horizons); the MX functions below call it up
-    # to ipm_iterations times
+    ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho)``: stage points, slacks,
+    multipliers and the fraction of the initial residuals left, for the QP data per stage
+    (``g``: the inequality rows' right-hand sides). Straight-line code over the stages, or
+    calls of the stage functions for long horizons; each Newton system is solved by one
+    Riccati factorization, used for the predictor and the corrector.
+    """
+    d = _dims(tr)
+    N, nz, nw, ny, ni = d.N, d.nz, d.nw, d.ny, d.ni
+    mk = _masks(tr, d)
+    factor_sweep = st.factor.mapaccum("rc_factor_sweep", N, 1)
+    vector_sweep = st.vector.mapaccum("rc_vector_sweep", N, 1)
+    forward_sweep = st.forward.mapaccum("rc_forward_sweep", N, 1)
+    modify_all = st.modify.map(N + 1)
+    recover_all = st.recover.map(N + 1)
+    lin_all = st.lin.map(N)
     sym = ca.SX.sym
-    # the data keep the sparsity of the linearization (A, B, H, C): the stage functions below
-    # are dense, and SX drops their products with structural zeros
-    Hd = sym("H", ca.horzcat(lin_all.sparsity_out(3), lin_n.sparsity_out(0)))
-    Cd = sym("C", ca.horzcat(lin_all.sparsity_out(7), lin_n.sparsity_out(4)))
+    # the data keep the sparsity of the linearization (A, B, H, C): the stage functions are
+    # dense, and SX drops their products with structural zeros
+    Hd = sym("H", ca.horzcat(lin_all.sparsity_out(3), st.lin_n.sparsity_out(0)))
+    Cd = sym("C", ca.horzcat(lin_all.sparsity_out(7), st.lin_n.sparsity_out(4)))
     Ad, Bd = sym("A", lin_all.sparsity_out(1)), sym("B", lin_all.sparsity_out(2))
     hd, gd, bd, e0d = sym("h", ny, N + 1), sym("g", ni, N + 1), sym("b", nz, N), sym("e0", nz)
     Yd, Sd, Ld = sym("y", ny, N + 1), sym("s", ni, N + 1), sym("lam", ni, N + 1)
     Zero = ca.SX.zeros(ni, N + 1)
     rev = list(range(N - 1, -1, -1))
+    mask, nmask = mk.mask, mk.count
 
     def newton(Qt: ca.SX, St: ca.SX, Rt: ca.SX, qt: ca.SX, rt: ca.SX, factors: tuple[ca.SX, ca.SX, ca.SX] | None
                ) -> tuple[ca.SX, tuple[ca.SX, ca.SX, ca.SX]]:
@@ -348,136 +473,257 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     dS, dL, ap, ad = recover_all(Yp, gd, Cd, mask, Sd, Ld, T)
     a_p = ca.fmin(1.0, TAU * ca.mmin(ap))
     a_d = ca.fmin(1.0, TAU * ca.mmin(ad))
-    Yn = Yd + a_p * (Yp - Yd)
-    Sn = Sd + a_p * dS
-    Ln = Ld + a_d * dL
     rho = sym("rho")  # how much of the initial residuals is left: prod (1 - alpha)
-    rho_n = rho * (1 - ca.fmin(a_p, a_d))
-    ipm_args = [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d]
-    ipm_iter = ca.Function("rc_ipm_iteration", ipm_args, [Yn, Sn, Ln, rho_n])
-    skip = ca.Function("rc_ipm_skip", ipm_args, [Yd, Sd, Ld, rho])
-    # an iteration runs only while the QP is not solved (a Switch: the generated code branches)
-    ipm_maybe = ca.Function.conditional("rc_ipm_maybe", [skip], ipm_iter)
+    return ca.Function("rc_ipm_iteration", [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d],
+                       [Yd + a_p * (Yp - Yd), Sd + a_p * dS, Ld + a_d * dL, rho * (1 - ca.fmin(a_p, a_d))],
+                       ["y", "s", "lam", "rho", "H", "h", "C", "g", "A", "B", "b", "e0"],
+                       ["y_next", "s_next", "lam_next", "rho_next"])
 
-    # ---- the MX functions ------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class _QPData:
+    """The QP at a guess, per stage (N+1 columns for H, h, C, c; N for A, B, b)."""
+
+    H: ca.MX
+    h: ca.MX
+    C: ca.MX
+    c: ca.MX
+    A: ca.MX
+    B: ca.MX
+    b: ca.MX
+
+    def items(self) -> list[ca.MX]:
+        return [self.H, self.h, self.C, self.c, self.A, self.B, self.b]
+
+
+@dataclass(frozen=True, eq=False)
+class _Point:
+    """The QP data at a point, its cost, l1 infeasibility and largest violation."""
+
+    qp: _QPData
+    f: ca.MX
+    infeas: ca.MX
+    pr: ca.MX
+
+
+class _Builder:
+    """The MX expressions of the SQP functions for one transcription (see :func:`build_sqp_iteration`)."""
+
+    def __init__(self, tr: Transcription, ipm_iterations: int) -> None:
+        self.tr = tr
+        self.d = d = _dims(tr)
+        self.mk = _masks(tr, d)
+        self.ipm_iterations = ipm_iterations
+        self.st = st = build_stage_functions(tr)
+        N = d.N
+        self.lin_all = st.lin.map(N)
+        self.cost_all = st.cost.map(N)
+        self.grad_all = st.grad.map(N + 1)
+        self.adjoint_sweep = st.adjoint.mapaccum("rc_adjoint_sweep", max(N - 1, 1), 1)
+        self.adj_a, self.adj_b = st.adj_a.map(N), st.adj_b.map(N)
+        self.initial_all = st.initial.map(N + 1)
+        self.ipm = build_ipm_iteration(st, tr)
+        ins = self.ipm.sx_in()
+        skip = ca.Function("rc_ipm_skip", ins, ins[:4])
+        # an iteration runs only while the QP is not solved (a Switch: the generated code branches)
+        self.ipm_maybe = ca.Function.conditional("rc_ipm_maybe", [skip], self.ipm)
+
+    # -- the stage view of a point, its linearization and KKT residual ------------------------
+    def stages(self, X: ca.MX, Pp: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+        """Z (nz x N+1), W (nz x N), the per-interval parameters and e0 = measured - z_0."""
+        d, tr = self.d, self.tr
+        Zm = ca.reshape(X[tr.z_index.ravel().tolist()], d.nz, d.N + 1)
+        Wm = ca.reshape(X[tr.w_index.ravel().tolist()], d.nw, d.N)
+        return Zm, Wm, ca.reshape(Pp[d.nz:], d.nq, d.N), Pp[:d.nz] - Zm[:, 0]
+
+    def linearize(self, X: ca.MX, Pp: ca.MX) -> _Point:
+        """The QP data at X, the cost, the l1 infeasibility and the largest violation."""
+        mk, ncp = self.mk, self.d.ncp
+        Zm, Wm, Qm, _ = self.stages(X, Pp)
+        Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = self.lin_all(Zm[:, :-1], Wm, Qm)
+        HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1])
+        cv = ca.horzcat(cvs, ceN)
+        bdyn = Fz - Zm[:, 1:]
+        cviol = ca.fmax(mk.mc_ub * (cv - mk.cub), 0) + ca.fmax(mk.mc_lb * (mk.clb - cv), 0)
+        infeas = ca.sum1(ca.sum2(ca.fabs(bdyn))) + ca.sum1(ca.sum2(cviol))
+        pr = ca.fmax(ca.mmax(ca.fabs(bdyn)), ca.mmax(cviol)) if ncp else ca.mmax(ca.fabs(bdyn))
+        qp = _QPData(ca.horzcat(Hv, HvN), ca.horzcat(hv, hvN), ca.horzcat(Cvs, CeN), cv, Avs, Bvs, bdyn)
+        return _Point(qp, ca.sum2(costs) + costN, infeas, pr)
+
+    def cost(self, X: ca.MX, Pp: ca.MX) -> ca.MX:
+        """The cost at X alone (no derivatives)."""
+        Zm, Wm, Qm, _ = self.stages(X, Pp)
+        return ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm)) + self.st.cost_n(Zm[:, -1])
+
+    def stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
+        """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
+        d = self.d
+        nz, N = d.nz, d.N
+        g0 = self.grad_all(qp.H, qp.h, qp.C, ca.MX.zeros(d.ny, N + 1), lam_y, lam_c)  # at the point: y = 0
+        dyn_z = ca.horzcat(self.adj_a(qp.A, costate), ca.MX.zeros(nz, 1)) - ca.horzcat(ca.MX.zeros(nz, 1), costate)
+        dyn_w = ca.horzcat(self.adj_b(qp.B, costate), ca.MX.zeros(d.nw, 1))
+        rz = g0[:nz, :] + dyn_z
+        rw = g0[nz:, :] + dyn_w
+        return ca.fmax(ca.mmax(ca.fabs(rz[:, 1:])), ca.mmax(ca.fabs(rw[:, :N])))
+
+    # -- the data vector: inputs and outputs are packed into a few vectors (each DM crossing the
+    # Python boundary costs microseconds) ---------------------------------------------------
+    def data_symbol(self, like: _QPData) -> tuple[ca.MX, _QPData]:
+        """A symbol for the packed nonzeros of QP data shaped like ``like``, and its unpacked view."""
+        shapes = [v.sparsity() for v in like.items()]
+        Dv = ca.MX.sym("data", sum(sp.nnz() for sp in shapes))
+        parts, pos = [], 0
+        for sp in shapes:
+            n = sp.nnz()
+            parts.append(ca.MX(sp, Dv[pos:pos + n]) if n else ca.MX(sp))
+            pos += n
+        return Dv, _QPData(*parts)
+
+    @staticmethod
+    def pack(qp: _QPData) -> ca.MX:
+        return ca.vertcat(*[v.nz[:] if v.nnz() else ca.MX(0, 1) for v in qp.items()])
+
+    def multiplier_symbol(self) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+        """The stage-form multipliers ``m`` (bounds, general rows, costates) and their views."""
+        d = self.d
+        ny, ncp, nz, N = d.ny, d.ncp, d.nz, d.N
+        Mv = ca.MX.sym("m", ny * (N + 1) + ncp * (N + 1) + nz * N)
+        My = ca.reshape(Mv[: ny * (N + 1)], ny, N + 1)
+        Mc = ca.reshape(Mv[ny * (N + 1): (ny + ncp) * (N + 1)], ncp, N + 1)
+        Mp = ca.reshape(Mv[(ny + ncp) * (N + 1):], nz, N)
+        return Mv, My, Mc, Mp
+
+    # -- the QP by the interior point ------------------------------------------------------------
+    def solve_qp(self, X: ca.MX, Pp: ca.MX, qp: _QPData, W0: ca.MX, warm: ca.MX
+                 ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
+        """Stage points Y, slacks S, multipliers L, rho, iterations run and the final mu."""
+        d, mk = self.d, self.mk
+        N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
+        Zm, Wm, _, e0 = self.stages(X, Pp)
+        Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
+        gv = mk.mask * ca.vertcat(mk.ubm - Yg, Yg - mk.lbm, mk.cub - qp.c, qp.c - mk.clb)
+        Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
+        S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)
+        # the optional warm start from an earlier QP's slacks and multipliers (the previous
+        # iteration's, or the previous step's shifted by a stage), pushed off the boundary
+        nsl = ni * (N + 1)
+        Sw, Lw = ca.reshape(W0[:nsl], ni, N + 1), ca.reshape(W0[nsl:], ni, N + 1)
+        if N > 1:
+            shifted = warm > WarmStart.SHIFTED - 0.5
+            Sw = ca.if_else(shifted, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
+            Lw = ca.if_else(shifted, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
+        Sw = mk.mask * ca.fmax(Sw, WARM_PUSH) + (1 - mk.mask)
+        Lw = mk.mask * ca.fmax(Lw, WARM_PUSH)
+        given = warm > WarmStart.AS_GIVEN - 0.5
+        S = ca.if_else(given, Sw, S_cold)
+        L = ca.if_else(given, Lw, L_cold)
+        data_args = [qp.H, qp.h, qp.C, gv, qp.A, qp.B, qp.b, e0]
+
+        def running(S: ca.MX, L: ca.MX, rho: ca.MX) -> ca.MX:
+            mu = ca.sum1(ca.sum2(S * L)) / mk.count
+            return ca.logic_or(mu > QP_MU_STOP, rho > QP_RESIDUAL_STOP)
+
+        def iterations(count: int, Y: ca.MX, S: ca.MX, L: ca.MX, rho: ca.MX, args: list[ca.MX]
+                       ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
+            n_run = ca.MX(0)
+            for _ in range(count):
+                go = running(S, L, rho)
+                n_run = n_run + go
+                Y, S, L, rho = self.ipm_maybe(go, Y, S, L, rho, *args)
+            return Y, S, L, rho, n_run
+
+        # A skipped iteration still copies its arguments (~1 us): the first FIRST_BLOCK
+        # iterations are called one by one, the rest as one block entered only while unsolved.
+        first_block = min(self.ipm_iterations, FIRST_BLOCK)
+        Y, S, L, rho, count = iterations(first_block, Ys, S, L, ca.MX(1.0), data_args)
+        if self.ipm_iterations > first_block:
+            bY, bS, bL, brho = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L), ("rho", rho)))
+            syms = [bY, bS, bL, brho]
+            bargs = [ca.MX.sym(f"d{i}", v.sparsity()) for i, v in enumerate(data_args)]
+            rest = ca.Function("rc_ipm_rest", [*syms, *bargs],
+                               list(iterations(self.ipm_iterations - first_block, bY, bS, bL, brho, bargs)))
+            keep = ca.Function("rc_ipm_rest_skip", [*syms, *bargs], [*syms, ca.MX(0)])
+            rest_maybe = ca.Function.conditional("rc_ipm_rest_maybe", [keep], rest)
+            Y, S, L, rho, n_rest = rest_maybe(running(S, L, rho), Y, S, L, rho, *data_args)
+            count = count + n_rest
+        return Y, S, L, rho, count, ca.sum1(ca.sum2(S * L)) / mk.count
+
+    def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, L: ca.MX
+                 ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
+        """x_next, the multipliers (stage form lam_y, lam_c, costate; lam_x, lam_g in CasADi's
+        convention: lam_x > 0 at an upper bound, lam_g = costates) from the QP's solution."""
+        tr, d = self.tr, self.d
+        N, nz, ny, ncp = d.N, d.nz, d.ny, d.ncp
+        Zm, Wm, _, _ = self.stages(X, Pp)
+        lam_y = L[:ny, :] - L[ny:2 * ny, :]
+        lam_c = L[2 * ny:2 * ny + ncp, :] - L[2 * ny + ncp:, :]
+        # the costates by the adjoint recursion pi_{k-1} = d_z(cost_k + bounds_k) + A_k' pi_k from
+        # the final multipliers (the Riccati's P z + p would carry the barrier terms lam/s, which
+        # are huge at active bounds, into a cancellation)
+        gl = self.grad_all(qp.H, qp.h, qp.C, Y, lam_y, lam_c)
+        if N > 1:
+            pis = self.adjoint_sweep(gl[:nz, N], gl[:nz, N - 1:0:-1], qp.A[:, N - 1:0:-1])  # pi_{N-2} .. pi_0
+            costate = ca.horzcat(pis[:, ::-1], gl[:nz, N])
+        else:
+            costate = gl[:nz, N:N + 1]
+        Xn = ca.MX.zeros(tr.n_variables)
+        Xn[tr.z_index.ravel().tolist()] = ca.vec(Zm + Y[:nz, :])
+        Xn[tr.w_index.ravel().tolist()] = ca.vec(Wm + Y[nz:, :N])
+        LX = ca.MX.zeros(tr.n_variables)
+        LX[tr.z_index[1:].ravel().tolist()] = ca.vec(lam_y[:nz, 1:])
+        LX[tr.w_index.ravel().tolist()] = ca.vec(lam_y[nz:, :N])
+        LG = ca.MX.zeros(tr.n_constraints)
+        LG[tr.g_dyn_index[1:].ravel().tolist()] = ca.vec(costate)
+        if d.nc or d.nce:
+            for k in range(N + 1):
+                dyn = set(tr.g_dyn_index[k + 1].tolist()) if k < N else set()
+                rows = [int(r) for r in tr.stage_rows[k] if int(r) not in dyn]
+                cnt = d.nc if k < N else d.nce
+                if cnt and rows:
+                    LG[rows] = lam_c[:cnt, k]
+        return Xn, lam_y, lam_c, costate, LX, LG, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate))
+
+
+def _function(name: str, inputs: dict[str, ca.MX], out_type: type[Any], outputs: dict[str, ca.MX]) -> ca.Function:
+    """A Function with named inputs and the outputs of NamedTuple ``out_type``, in its order."""
+    fields = list(out_type._fields)
+    assert set(fields) == set(outputs), (name, sorted(set(fields) ^ set(outputs)))
+    return ca.Function(name, list(inputs.values()), [outputs[f] for f in fields], list(inputs), fields)
+
+
+def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiSQP:
+    """The Gauss-Newton SQP functions of ``tr`` with ``ipm_iterations`` interior-point iterations."""
+    ipm_iterations = val.integer("ipm_iterations", ipm_iterations)
+    check_supported(tr)
+    b = _Builder(tr, ipm_iterations)
     X, Pp = ca.MX.sym("x", tr.n_variables), ca.MX.sym("p", tr.n_parameters)
-    # inputs and outputs are packed into a few vectors: each DM crossing the Python boundary
-    # costs microseconds
-    D0 = linearize(X, Pp)
-    shapes = [d.sparsity() for d in D0[:7]]
-    Dv = ca.MX.sym("data", sum(sp.nnz() for sp in shapes))  # the nonzeros of H, h, C, c, A, B, b
-    D = []
-    pos = 0
-    for sp in shapes:
-        n = sp.nnz()
-        D.append(ca.MX(sp, Dv[pos:pos + n]) if n else ca.MX(sp))
-        pos += n
+    at_x = b.linearize(X, Pp)
+    Mv, My, Mc, Mp = b.multiplier_symbol()
+    linearize = _function("mpfc_rc_linearize", {"x": X, "p": Pp, "m": Mv}, LinearizeOut, {
+        "data": b.pack(at_x.qp), "f": at_x.f, "infeas": at_x.infeas, "pr": at_x.pr,
+        "du": b.stationarity(at_x.qp, My, Mc, Mp)})
+    merit = ca.Function("mpfc_rc_merit", [X, Pp], [at_x.f, at_x.infeas], ["x", "p"], ["f", "infeas"])
+    preparation = _function("mpfc_rti_preparation", {"x": X, "p": Pp}, PreparationOut, {"data": b.pack(at_x.qp)})
 
-    def pack_data(items: list[ca.MX]) -> ca.MX:
-        return ca.vertcat(*[it.nz[:] if it.nnz() else ca.MX(0, 1) for it in items])
-
-    nm = ny * (N + 1) + ncp * (N + 1) + nz * N
-    Mv = ca.MX.sym("m", nm)
-    My = ca.reshape(Mv[: ny * (N + 1)], ny, N + 1)
-    Mc = ca.reshape(Mv[ny * (N + 1): (ny + ncp) * (N + 1)], ncp, N + 1)
-    Mp = ca.reshape(Mv[(ny + ncp) * (N + 1):], nz, N)
-    first = ca.Function("mpfc_rc_first", [X, Pp, Mv],
-                        [pack_data(D0[:7]), ca.vertcat(D0[7], D0[8], D0[9], stationarity(D0, My, Mc, Mp))],
-                        ["x", "p", "m"], ["data", "info"])
-    merit = ca.Function("mpfc_rc_merit", [X, Pp], [D0[7], D0[8]], ["x", "p"], ["f", "infeas"])
-
-    Hall, hall, Call, call, Avs, Bvs, bdyn = D[:7]
-    Zm, Wm, _, e0 = stages(X, Pp)
-    Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
-    gv = mask * ca.vertcat(ubm - Yg, Yg - lbm, ca.DM(cub) - call, call - ca.DM(clb))
-    Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
-    S_cold, L_cold = initial_all(Ys, gv, Call, mask)
-    # optional warm start of the interior point from an earlier QP's slacks and multipliers
-    # (the previous iteration's, or the previous step's shifted by a stage), pushed off the
-    # boundary by WARM_PUSH
-    nsl = ni * (N + 1)
-    W0 = ca.MX.sym("ipm_start", 2 * nsl)
-    use_w = ca.MX.sym("warm")  # 0: cold start, 1: as given, 2: shifted by a stage
-    Sw, Lw = ca.reshape(W0[:nsl], ni, N + 1), ca.reshape(W0[nsl:], ni, N + 1)
-    if N > 1:
-        Sw = ca.if_else(use_w > 1.5, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
-        Lw = ca.if_else(use_w > 1.5, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
-    Sw = mask * ca.fmax(Sw, WARM_PUSH) + (1 - mask)
-    Lw = mask * ca.fmax(Lw, WARM_PUSH)
-    S = ca.if_else(use_w > 0.5, Sw, S_cold)
-    L = ca.if_else(use_w > 0.5, Lw, L_cold)
-    Y = Ys
-    rho_k = ca.MX(1.0)
-    # A skipped iteration still copies its arguments (~1 us): the first FIRST_BLOCK iterations
-    # are called one by one, the rest as one block that is entered only while the QP is unsolved.
-    data_args = [Hall, hall, Call, gv, Avs, Bvs, bdyn, e0]
-
-    def iterations(count: int, Y: ca.MX, S: ca.MX, L: ca.MX, rho_k: ca.MX, args: list[ca.MX]
-                   ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
-        n_run = ca.MX(0)
-        for _ in range(count):
-            mu = ca.sum1(ca.sum2(S * L)) / nmask
-            running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
-            n_run = n_run + running
-            Y, S, L, rho_k = ipm_maybe(running, Y, S, L, rho_k, *args)
-        return Y, S, L, rho_k, n_run
-
-    first_block = min(ipm_iterations, FIRST_BLOCK)
-    Y, S, L, rho_k, ipm_count = iterations(first_block, Y, S, L, rho_k, data_args)
-    if ipm_iterations > first_block:
-        bY, bS, bL, brho = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L), ("rho", rho_k)))
-        bargs = [ca.MX.sym(f"d{i}", v.sparsity()) for i, v in enumerate(data_args)]
-        rest = ca.Function("rc_ipm_rest", [bY, bS, bL, brho, *bargs],
-                           list(iterations(ipm_iterations - first_block, bY, bS, bL, brho, bargs)))
-        keep = ca.Function("rc_ipm_rest_skip", [bY, bS, bL, brho, *bargs], [bY, bS, bL, brho, ca.MX(0)])
-        rest_maybe = ca.Function.conditional("rc_ipm_rest_maybe", [keep], rest)
-        mu = ca.sum1(ca.sum2(S * L)) / nmask
-        running = ca.logic_or(mu > QP_MU_STOP, rho_k > QP_RESIDUAL_STOP)
-        Y, S, L, rho_k, n_rest = rest_maybe(running, Y, S, L, rho_k, *data_args)
-        ipm_count = ipm_count + n_rest
-    mu = ca.sum1(ca.sum2(S * L)) / nmask
-    # multipliers in CasADi's convention: lam_x > 0 at an upper bound, lam_g = costates
-    lam_y = L[:ny, :] - L[ny:2 * ny, :]
-    lam_c = L[2 * ny:2 * ny + ncp, :] - L[2 * ny + ncp:, :]
-    # the costates by the adjoint recursion pi_{k-1} = d_z(cost_k + bounds_k) + A_k' pi_k from
-    # the final multipliers (the Riccati's P z + p would carry the barrier terms lam/s, which
-    # are huge at active bounds, into a cancellation)
-    gl = grad_stage(Hall, hall, Call, Y, lam_y, lam_c)
-    if N > 1:
-        pis = adjoint_sweep(gl[:nz, N], gl[:nz, N - 1:0:-1], Avs[:, N - 1:0:-1])  # pi_{N-2} .. pi_0
-        costate = ca.horzcat(pis[:, ::-1], gl[:nz, N])
-    else:
-        costate = gl[:nz, N:N + 1]
-    Xn = ca.MX.zeros(tr.n_variables)
-    Xn[tr.z_index.ravel().tolist()] = ca.vec(Zm + Y[:nz, :])
-    Xn[tr.w_index.ravel().tolist()] = ca.vec(Wm + Y[nz:, :N])
-    LX = ca.MX.zeros(tr.n_variables)
-    LX[tr.z_index[1:].ravel().tolist()] = ca.vec(lam_y[:nz, 1:])
-    LX[tr.w_index.ravel().tolist()] = ca.vec(lam_y[nz:, :N])
-    LG = ca.MX.zeros(tr.n_constraints)
-    LG[tr.g_dyn_index[1:].ravel().tolist()] = ca.vec(costate)
-    if nc or nce:
-        for k in range(N + 1):
-            dyn = set(tr.g_dyn_index[k + 1].tolist()) if k < N else set()
-            rows = [int(r) for r in tr.stage_rows[k] if int(r) not in dyn]
-            cnt = nc if k < N else nce
-            if cnt and rows:
-                LG[rows] = lam_c[:cnt, k]
-    D1 = linearize(Xn, Pp)
-    slope = ca.sum1(ca.sum2(hall * Y))  # grad f' d
+    Dv, qp = b.data_symbol(at_x.qp)
+    nsl = tr.horizon + 1
+    W0 = ca.MX.sym("ipm_start", 2 * b.d.ni * nsl)
+    warm = ca.MX.sym("warm")  # a WarmStart
+    Y, S, L, rho, count, mu = b.solve_qp(X, Pp, qp, W0, warm)
+    Xn, lam_y, lam_c, costate, LX, LG, m = b.solution(X, Pp, qp, Y, L)
+    state = ca.vertcat(ca.vec(S), ca.vec(L))
+    step = ca.mmax(ca.fabs(Y))
+    inputs = {"x": X, "p": Pp, "data": Dv, "ipm_start": W0, "warm": warm}
+    at_next = b.linearize(Xn, Pp)
+    ncp = b.d.ncp
     lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
-    iterate = ca.Function(
-        "mpfc_rc_iterate", [X, Pp, Dv, W0, use_w],
-        [Xn, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate)), LX, LG,
-         ca.vertcat(mu, slope, lam_max, ca.mmax(ca.fabs(Y)), rho_k, D1[7], D1[8], D1[9],
-                    stationarity(D1, lam_y, lam_c, costate), ipm_count),
-         pack_data(D1[:7]), ca.vertcat(ca.vec(S), ca.vec(L))],
-        ["x", "p", "data", "ipm_start", "warm"], ["x_next", "m", "lam_x", "lam_g", "info", "data_next", "ipm_state"],
-    )
-    # the feedback phase of a real-time iteration: the QP alone, no linearization at x_next
-    feedback = ca.Function(
-        "mpfc_rc_feedback", [X, Pp, Dv, W0, use_w],
-        [Xn, LX, LG, ca.vertcat(mu, ca.mmax(ca.fabs(Y)), rho_k, ipm_count), ca.vertcat(ca.vec(S), ca.vec(L))],
-        ["x", "p", "data", "ipm_start", "warm"], ["x_next", "lam_x", "lam_g", "info", "ipm_state"],
-    )
-    return RiccatiSQP(first, iterate, merit, feedback, {"ipm_iteration": ipm_iter})
+    iterate = _function("mpfc_rc_iterate", inputs, IterateOut, {
+        "x_next": Xn, "m": m, "lam_x": LX, "lam_g": LG, "ipm_state": state, "mu": mu,
+        "slope": ca.sum1(ca.sum2(qp.h * Y)), "lam_max": lam_max, "step": step, "rho": rho, "ipm_iterations": count,
+        "f": at_next.f, "infeas": at_next.infeas, "pr": at_next.pr,
+        "du": b.stationarity(at_next.qp, lam_y, lam_c, costate), "data_next": b.pack(at_next.qp)})
+    # the feedback phase of a real-time iteration: the QP alone, and the cost of its plan
+    feedback = _function("mpfc_rti_feedback", inputs, FeedbackOut, {
+        "x_next": Xn, "lam_x": LX, "lam_g": LG, "ipm_state": state, "f": b.cost(Xn, Pp), "mu": mu, "step": step,
+        "rho": rho, "ipm_iterations": count})
+    return RiccatiSQP(linearize, iterate, merit, preparation, feedback, {"ipm_iteration": b.ipm})

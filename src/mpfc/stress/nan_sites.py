@@ -42,9 +42,10 @@ def _runtime(ctl: Any, field: str, prepare: Callable[[Any, float], Any], value: 
         x = prepare(ctl, value)
         ctl.backend.solve = spy
         ctl.backend.solve_first = spy
+        ctl.backend.feedback = spy
         s = ctl.step(x, getattr(ctl, "_stress_t", None))
     finally:
-        for name in ("solve", "solve_first", ):
+        for name in ("solve", "solve_first", "feedback"):
             ctl.backend.__dict__.pop(name, None)
         for name in ("initial_theta", "_stress_t"):
             ctl.__dict__.pop(name, None)

@@ -203,19 +203,25 @@ static int initial_theta(mpfc_controller *c, const double *x, double *theta)
 
 /* ---- the generated solver functions ------------------------------------------------- */
 
-/* first(x, p, m) -> data, info = (f, infeas, pr, du) */
+/* linearize(x, p, m) -> data, f, infeas, pr, du (riccati_qp.LinearizeOut); the scalars go to
+ * info = (f, infeas, pr, du) */
 static int linearize(mpfc_controller *c, const double *x, const double *p, const double *m, double *data)
 {
     c->arg[0] = x;
     c->arg[1] = p;
     c->arg[2] = m;
     c->res[0] = data;
-    c->res[1] = c->info;
+    c->res[1] = &c->info[0];
+    c->res[2] = &c->info[1];
+    c->res[3] = &c->info[2];
+    c->res[4] = &c->info[3];
     return run(c, mpfc_gen_first);
 }
 
-/* iterate(x, p, data, ipm_start, warm) -> x_next, m, lam_x, lam_g, info[10], data_next,
- * ipm_state; called again cold where a warm start leaves the QP unsolved (_warm_or_cold) */
+/* iterate(x, p, data, ipm_start, warm) -> x_next, m, lam_x, lam_g, ipm_state, mu, slope,
+ * lam_max, step, rho, ipm_iterations, f, infeas, pr, du, data_next (riccati_qp.IterateOut);
+ * the scalars go to info = (mu, slope, lam_max, step, rho, f, infeas, pr, du, ipm_iterations).
+ * Called again cold where a warm start leaves the QP unsolved (_warm_or_cold) */
 static int sqp_iterate(mpfc_controller *c, const double *x, double warm)
 {
     int pass;
@@ -230,9 +236,18 @@ static int sqp_iterate(mpfc_controller *c, const double *x, double warm)
         c->res[1] = c->m;
         c->res[2] = c->lam_x;
         c->res[3] = c->lam_g;
-        c->res[4] = c->info;
-        c->res[5] = c->data_next;
-        c->res[6] = c->ipm_new;
+        c->res[4] = c->ipm_new;
+        c->res[5] = &c->info[0];  /* mu */
+        c->res[6] = &c->info[1];  /* slope */
+        c->res[7] = &c->info[2];  /* lam_max */
+        c->res[8] = &c->info[3];  /* step */
+        c->res[9] = &c->info[4];  /* rho */
+        c->res[10] = &c->info[9]; /* ipm_iterations */
+        c->res[11] = &c->info[5]; /* f, infeas, pr, du at x_next */
+        c->res[12] = &c->info[6];
+        c->res[13] = &c->info[7];
+        c->res[14] = &c->info[8];
+        c->res[15] = c->data_next;
         if (run(c, mpfc_gen_iterate) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
@@ -388,8 +403,9 @@ static void rti_point(mpfc_controller *c)
     }
 }
 
-/* feedback(x, p, data, ipm_start, warm) -> x_next, lam_x, lam_g, info = (mu, step, rho, n),
- * ipm_state; called again cold where a warm start leaves the QP unsolved */
+/* rti_feedback(x, p, data, ipm_start, warm) -> x_next, lam_x, lam_g, ipm_state, f, mu, step, rho,
+ * ipm_iterations (riccati_qp.FeedbackOut); the scalars go to info = (mu, step, rho, n, f).
+ * Called again cold where a warm start leaves the QP unsolved */
 static int rti_feedback(mpfc_controller *c, const double *x)
 {
     int pass;
@@ -403,8 +419,12 @@ static int rti_feedback(mpfc_controller *c, const double *x)
         c->res[0] = c->x_next;
         c->res[1] = c->lam_x;
         c->res[2] = c->lam_g;
-        c->res[3] = c->info;
-        c->res[4] = c->ipm_new;
+        c->res[3] = c->ipm_new;
+        c->res[4] = &c->info[4]; /* f: the cost of the returned plan */
+        c->res[5] = &c->info[0]; /* mu */
+        c->res[6] = &c->info[1]; /* step */
+        c->res[7] = &c->info[2]; /* rho */
+        c->res[8] = &c->info[3]; /* ipm_iterations */
         if (run(c, mpfc_gen_feedback) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
@@ -421,6 +441,7 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
     double *xd = c->xg;
     int r, status = MPFC_STATUS_SUCCESS, iterations = 0;
     out->ipm_iterations = 0;
+    out->cost = NAN;
     for (r = 1; r <= MPFC_RTI_ITERATIONS; ++r) {
         double mu, step;
         int ok;
@@ -433,6 +454,7 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
         }
         mu = c->info[0];
         step = c->info[1];
+        out->cost = c->info[4];
         out->ipm_iterations += (int)c->info[3];
         ok = isfinite(mu) && isfinite(step) && mu <= MPFC_QP_MU_TOL;
         if (ok) {
@@ -457,7 +479,6 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
     memcpy(c->x_next, xd, sizeof(double) * MPFC_NV);
     out->status = status;
     out->iterations = iterations;
-    out->cost = NAN;
     return MPFC_OK;
 }
 #endif
@@ -649,8 +670,9 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     if ((out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) && !all_finite(c->x_next, MPFC_NV)) {
         out.status = MPFC_STATUS_NUMERICAL_ERROR;
     }
+    /* the real-time cap, as Controller._solve: not on the first step (the cold solve before the loop) */
     if ((out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) && MPFC_MAX_TIME > 0 &&
-        info->solve_time > MPFC_MAX_TIME) {
+        c->step > 0 && info->solve_time > MPFC_MAX_TIME) {
         out.status = MPFC_STATUS_TIME_LIMIT;
     }
     rc = apply_policy(c, out.status, c->x_next, info);
