@@ -1,18 +1,32 @@
 """Study throughput: closed loops per minute on the paper's robot (rti, compiled), by executor.
 
-    .venv/bin/python benchmarks/study_throughput.py --runs 200 --out out/study_bench.json
-    .venv/bin/python benchmarks/study_throughput.py --runs 200 --big 2000   # also a 2,000-run pool study
+    .venv/bin/python benchmarks/study_throughput.py --runs 200 --rounds 2 --out out/study_bench.json
 
 Every executor runs the same cases: the robot of examples/robot.toml (150 steps, N = 20,
-rti with compiled code from the cache) from initial states drawn around x0. Serial runs in
-this process; "process" is the local pool with 2 children; "dask" a LocalCluster of 2
-workers (one thread each), started before its clock starts. For each it reports runs per
-minute (wall time from the first submission to the last row) and the per-run parts:
-start-up of a worker (a fresh interpreter importing mpfc), the controller build (the first
-run of a worker: loading the compiled code; later runs find it in the worker's cache),
-the closed loop itself (``loop_s``: controller and plant), the rest of a run in the worker
-(metrics, envelope: ``run_s - loop_s``) and the transfer / scheduling (``wall_s - run_s``).
-With ``--big N`` it also times an N-run study on the pool and extrapolates to 10,000 runs.
+rti with compiled code from the cache) from initial states drawn around x0. "serial" runs
+in this process; "process" is the local pool with 2 children; "dask" a LocalCluster of 2
+workers (one thread each). The executors take turns, ``--rounds`` times (the order rotates
+each round), so that each sees the same machine; the figures are the medians over the
+rounds and each ratio is taken within a round (the pool against the serial run just before
+or after it), then its median.
+
+Per executor it reports:
+
+- ``runs_per_min``: runs / wall time from the first submission to the last row; the
+  executor's start (the LocalCluster, the worker processes importing mpfc) is timed apart
+  as ``start_s``, and each worker's start-up (spawn to ready) as ``startup_s``;
+- the per-run parts: the controller build (``build_s``: a worker's first run loads the
+  compiled code, later runs find the controller in the worker's cache), the closed loop
+  (``loop_s``: controller and plant), the rest of a run in its worker (the post-loop
+  analysis, metrics and envelope: ``run_s - loop_s - build_s``) and the transfer
+  (``wall_s - run_s``: sending the case, scheduling, receiving the row);
+- CPU accounting of every process of the study (this one and all its descendants, sampled
+  with psutil): ``cpu_s_per_run`` (all of them, over the runs), ``run_cpu_s`` (the median
+  CPU time of a run in its worker), ``overhead_cpu_s_per_run`` (what the rest — the parent,
+  Dask's scheduler and workers — used per run) and ``cpu_share`` (the fraction of the
+  machine's cores the study got: other users' processes take the rest).
+
+With ``--big N`` it then runs an N-run study on the pool and extrapolates to 10,000 runs.
 """
 
 from __future__ import annotations
@@ -38,27 +52,70 @@ def cases(n: int, seed: int = 0) -> list[dict]:
                                         float(rng.uniform(-0.3, 0.3))]} for _ in range(n)]
 
 
-def _med(rows: list[dict], key: str) -> float:
-    v = np.asarray([r[key] for r in rows], dtype=float)
+def _med(values: list[float]) -> float:
+    v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     return float(np.median(v)) if v.size else float("nan")
 
 
+class CpuMeter:
+    """CPU seconds used by this process and all its descendants (psutil), read when asked."""
+
+    def __init__(self) -> None:
+        import psutil
+
+        self.psutil = psutil
+        self.me = psutil.Process()
+
+    def total(self) -> float:
+        cpu = 0.0
+        for p in [self.me, *self.me.children(recursive=True)]:
+            try:
+                t = p.cpu_times()
+            except self.psutil.Error:
+                continue
+            cpu += t.user + t.system
+        return cpu
+
+
 def measure(executor: str, todo: list[dict], workers: int) -> dict:
-    runs = study.run_cases(ROBOT, todo, executor=executor, workers=workers, progress=False)
+    """Run ``todo`` on ``executor``; the CPU accounting covers the runs that finished between the first row and
+    the last sample (every ``len(todo) // 20``-th row), during which every process of the study was alive."""
+    meter = CpuMeter()
+    every = max(1, len(todo) // 20)
+    samples: list[tuple[int, float]] = []  # (rows so far, CPU s of the tree)
+
+    order: list[int] = []  # ids in the order the runs finished
+
+    def on_row(row: dict) -> None:
+        order.append(row["id"])
+        if len(order) == 1 or len(order) % every == 0:
+            samples.append((len(order), meter.total()))
+
+    runs = study.run_cases(ROBOT, todo, executor=executor, workers=workers, progress=False, on_row=on_row)
     rows = runs.rows
     ok = [r for r in rows if r["status"] == "ok"]
     wall = runs.meta["wall_s"]
-    first = sorted(r["build_s"] for r in ok)[-min(workers, len(ok)):]
+    (n0, c0), (n1, c1) = samples[0], samples[-1]
+    by_id = {r["id"]: r for r in rows}
+    window = max(n1 - n0, 1)  # the runs that finished after the first sample, up to the last
+    cpu = (c1 - c0) / window
+    run_cpu = float(np.mean([by_id[i]["cpu_s"] for i in order[n0:n1]])) if n1 > n0 else float("nan")
+    builds = sorted(r["build_s"] for r in ok)
     return {
         "executor": executor, "workers": workers, "runs": len(rows), "ok": len(ok), "wall_s": wall,
         "runs_per_min": 60 * len(rows) / wall,
-        "startup_s_median": float(np.median(runs.meta["startup_s"])) if runs.meta["startup_s"] else 0.0,
-        "build_s_first": float(np.median(first)) if first else float("nan"),
-        "build_s_cached": _med(ok[workers:], "build_s"),
-        "loop_s_median": _med(ok, "loop_s"),
-        "rest_of_run_s_median": float(np.median([r["run_s"] - r["loop_s"] - r["build_s"] for r in ok])),
-        "transfer_s_median": float(np.median([r["wall_s"] - r["run_s"] for r in ok])) if executor != "serial" else 0.0,
+        "start_s": runs.meta["start_s"],
+        "startup_s_median": _med(runs.meta["startup_s"]) if runs.meta["startup_s"] else 0.0,
+        "build_s_first": _med(builds[-workers:]),
+        "build_s_cached": _med(builds[:-workers]),
+        "loop_s_median": _med([r["loop_s"] for r in ok]),
+        "rest_of_run_s_median": _med([r["run_s"] - r["loop_s"] - r["build_s"] for r in ok]),
+        "transfer_s_median": _med([r["wall_s"] - r["run_s"] for r in ok]) if executor != "serial" else 0.0,
+        "run_cpu_s_median": _med([r["cpu_s"] for r in ok]),
+        "cpu_s_per_run": cpu,
+        "overhead_cpu_s_per_run": cpu - run_cpu,
+        "cpu_share": cpu * len(rows) / (wall * (os.cpu_count() or 1)),
         "path_error_max_p95": float(np.quantile([r["path_error_max"] for r in ok], 0.95)),
     }
 
@@ -70,10 +127,16 @@ def _load() -> str:
         return "n/a"
 
 
+MEDIAN_KEYS = ("runs_per_min", "start_s", "startup_s_median", "build_s_first", "build_s_cached", "loop_s_median",
+               "rest_of_run_s_median", "transfer_s_median", "run_cpu_s_median", "cpu_s_per_run",
+               "overhead_cpu_s_per_run", "cpu_share")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--runs", type=int, default=200, help="runs per executor (default 200)")
+    ap.add_argument("--runs", type=int, default=200, help="runs per executor and round (default 200)")
     ap.add_argument("--serial-runs", type=int, default=None, help="runs of the serial baseline (default: --runs)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of the executors taking turns (default 2)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--executors", nargs="+", default=["serial", "process", "dask"])
     ap.add_argument("--big", type=int, default=0, help="also time a study of this many runs on the pool")
@@ -82,39 +145,56 @@ def main(argv: list[str] | None = None) -> int:
     # warm the compiled-code cache so that no executor pays the compilation
     study.run_cases(ROBOT, [{**FIXED, "simulation.duration": 0.2}], executor="serial")
     todo = cases(args.runs)
-    results = []
+    rounds: list[dict[str, dict]] = []
+    for k in range(args.rounds):
+        order = args.executors[k % len(args.executors):] + args.executors[:k % len(args.executors)]
+        this: dict[str, dict] = {}
+        for ex in order:
+            n = args.serial_runs if ex == "serial" and args.serial_runs else args.runs
+            load0 = _load()
+            r = measure(ex, todo[:n], 1 if ex == "serial" else args.workers)
+            r.update(round=k + 1, load_before=load0, load_after=_load())
+            this[ex] = r
+            print(json.dumps(r), flush=True)
+        rounds.append(this)
+    ratio_rounds = []
+    for this in rounds:
+        q = {}
+        if "serial" in this and "process" in this:
+            q["process_over_serial"] = this["process"]["runs_per_min"] / this["serial"]["runs_per_min"]
+        if "dask" in this and "process" in this:
+            q["dask_over_process"] = this["dask"]["runs_per_min"] / this["process"]["runs_per_min"]
+        ratio_rounds.append(q)
+    ratios = {key: _med([q[key] for q in ratio_rounds]) for key in ratio_rounds[0]} if ratio_rounds else {}
+    medians = []
     for ex in args.executors:
-        n = args.serial_runs if ex == "serial" and args.serial_runs else args.runs
-        load0 = _load()
-        r = measure(ex, todo[:n], 1 if ex == "serial" else args.workers)
-        r["load_before"], r["load_after"] = load0, _load()
-        results.append(r)
-        print(json.dumps(r), flush=True)
-    by = {r["executor"]: r for r in results}
-    ratios = {}
-    if "serial" in by and "process" in by:
-        ratios["process_over_serial"] = by["process"]["runs_per_min"] / by["serial"]["runs_per_min"]
-    if "dask" in by and "process" in by:
-        ratios["dask_over_process"] = by["dask"]["runs_per_min"] / by["process"]["runs_per_min"]
+        rs = [this[ex] for this in rounds]
+        m = {"executor": ex, "workers": rs[0]["workers"], "runs": rs[0]["runs"], "rounds": len(rs)}
+        m.update({key: _med([r[key] for r in rs]) for key in MEDIAN_KEYS})
+        m["loads"] = [f"{r['load_before'].split()[0]} / {r['load_after'].split()[0]}" for r in rs]
+        medians.append(m)
     big = None
     if args.big:
         load0 = _load()
         r = measure("process", cases(args.big, seed=1), args.workers)
-        big = {**r, "load_before": load0, "load_after": _load(),
-               "extrapolated_10000_min": 10000 / r["runs_per_min"]}
+        big = {**r, "load_before": load0, "load_after": _load(), "extrapolated_10000_min": 10000 / r["runs_per_min"]}
         print(json.dumps(big), flush=True)
     out = {"machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                        "python": platform.python_version()},
-           "time": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "results": results, "ratios": ratios, "big": big}
+           "time": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "rounds": rounds, "ratio_rounds": ratio_rounds,
+           "ratios": ratios, "medians": medians, "big": big}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps(ratios))
-    print("| executor | workers | runs | runs/min | closed loop s | rest of run s | transfer s | start-up s | build s (first / cached) |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for r in results + ([big] if big else []):
-        print(f"| {r['executor']} | {r['workers']} | {r['runs']} | {r['runs_per_min']:.0f} | {r['loop_s_median']:.3f} | "
-              f"{r['rest_of_run_s_median']:.3f} | {r['transfer_s_median']:.4f} | {r['startup_s_median']:.2f} | "
-              f"{r['build_s_first']:.2f} / {r['build_s_cached']:.4f} |")
+    print(json.dumps({"ratios": ratios, "per_round": ratio_rounds}))
+    print("| executor | workers | runs x rounds | runs/min | closed loop s | rest of run s | transfer ms | run CPU s "
+          "| overhead CPU ms/run | CPU share | start-up s | build s first / cached | load before / after |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for m in medians:
+        print(f"| {m['executor']} | {m['workers']} | {m['runs']} x {m['rounds']} | {m['runs_per_min']:.0f} | "
+              f"{m['loop_s_median']:.3f} | {m['rest_of_run_s_median']:.3f} | {1e3 * m['transfer_s_median']:.1f} | "
+              f"{m['run_cpu_s_median']:.3f} | {1e3 * m['overhead_cpu_s_per_run']:.0f} | {m['cpu_share']:.2f} | "
+              f"{m['startup_s_median']:.2f} | {m['build_s_first']:.2f} / {1e3 * m['build_s_cached']:.1f} ms | "
+              f"{', '.join(m['loads'])} |")
     return 0
 
 

@@ -79,6 +79,16 @@ class Slot:
         self.tx.send({"runner": self.runner, "sys_path": list(sys.path)})
         self.ready = False
 
+    def wait_ready(self, timeout: float = 300.0) -> float:
+        """Block until the child said it is ready (mpfc imported); its start-up time (s)."""
+        end = time.perf_counter() + timeout
+        while not self.ready:
+            if not wait([self.rx], timeout=max(end - time.perf_counter(), 0.0)):
+                raise RuntimeError(f"a study worker process did not start within {timeout:g} s")
+            self.handle()
+        assert self.startup_s is not None
+        return self.startup_s
+
     @property
     def busy(self) -> bool:
         return self.case is not None
@@ -192,6 +202,9 @@ class SerialExecutor:
         self.workers = 1
         self.startup_s: list[float] = []
 
+    def start(self, n: int) -> None:
+        """Nothing to start: the runs share this process."""
+
     def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
         from ._worker import resolve
 
@@ -236,12 +249,19 @@ class ProcessExecutor:
         self.slots: list[Slot] = []
         self.startup_s: list[float] = []
 
+    def start(self, n: int) -> None:
+        """Start ``min(workers, n)`` children and wait until each has imported mpfc (their start-up times are kept)."""
+        if self.slots or n < 1:
+            return
+        self.slots = [Slot(self.runner) for _ in range(min(self.workers, n))]  # spawned together, they start in parallel
+        for s in self.slots:
+            self.startup_s.append(s.wait_ready())
+
     def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
         todo = list(reversed(cases))
         if not todo:
             return
-        if not self.slots:
-            self.slots = [Slot(self.runner) for _ in range(min(self.workers, len(todo)))]
+        self.start(len(todo))
         while todo or any(s.busy for s in self.slots):
             for s in self.slots:
                 if not s.busy and todo:
@@ -267,21 +287,56 @@ class ProcessExecutor:
 
 
 # -- Dask ------------------------------------------------------------------------------------------
-_SLOTS: dict[tuple[int, str], Slot] = {}  # per Dask worker process: one slot per worker thread and runner
+_IDLE: dict[str, list[Slot]] = {}  # per Dask worker process: idle slots (child processes) per runner
 _SLOTS_LOCK = threading.Lock()
+
+#: Dask settings of the LocalCluster this executor starts: its periodic bookkeeping, not the runs. The
+#: statistical profiler (a sample of every thread's stack each 10 ms), the 20 ms event-loop tick, the
+#: 100 ms memory and 500 ms system monitors took ~14 % of a core in an idle 2-worker cluster here
+#: (client + scheduler 5.6 %, each worker 4.4 %; 2026-12-17), ~2 % with these, measured by
+#: benchmarks/study_throughput.py's CPU accounting. Queuing on the scheduler balances the runs, so work
+#: stealing is off too.
+QUIET_DASK = {
+    "distributed.worker.profile.enabled": False, "distributed.worker.profile.interval": "1s",
+    "distributed.worker.profile.cycle": "10s", "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "5s", "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s", "distributed.scheduler.work-stealing": False,
+}
+
+
+def _take_slot(runner: str) -> Slot:
+    with _SLOTS_LOCK:
+        idle = _IDLE.setdefault(runner, [])
+        if idle:
+            return idle.pop()
+    return Slot(runner)
+
+
+def _give_slot(slot: Slot) -> None:
+    with _SLOTS_LOCK:
+        _IDLE.setdefault(slot.runner, []).append(slot)
+
+
+def _dask_warm(runner: str, n: int) -> list[float]:
+    """Start ``n`` slots on this Dask worker (before the study's clock starts); their start-up times."""
+    slots = [Slot(runner) for _ in range(n)]
+    times = [s.wait_ready() for s in slots]
+    for s in slots:
+        s.startup_s = None  # reported here, not again with a run
+        _give_slot(s)
+    return times
 
 
 def _dask_task(spec: dict[str, Any], case: dict[str, Any], deadline: float | None, runner: str) -> dict[str, Any]:
-    """One Dask task: run ``case`` in this Dask worker's slot (a child process it keeps)."""
-    key = (threading.get_ident(), runner)
-    with _SLOTS_LOCK:
-        slot = _SLOTS.get(key)
-        if slot is None:
-            slot = _SLOTS[key] = Slot(runner)
-    rec = slot.run(spec, case, deadline)
-    if slot.startup_s is not None:
-        rec.setdefault("startup_s", slot.startup_s)
-        slot.startup_s = None  # reported once per child
+    """One Dask task: run ``case`` in a slot (a child process) this Dask worker keeps."""
+    slot = _take_slot(runner)
+    try:
+        rec = slot.run(spec, case, deadline)
+        if slot.startup_s is not None:  # a slot started for this run (or replacing a crashed one)
+            rec.setdefault("startup_s", slot.startup_s)
+            slot.startup_s = None
+    finally:
+        _give_slot(slot)
     return rec
 
 
@@ -314,9 +369,12 @@ class DaskExecutor:
         address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
         self.cluster = None
         if address is None:
-            self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1), threads_per_worker=1,
-                                                    processes=True, dashboard_address=None)
-            self.client = distributed.Client(self.cluster)
+            import dask
+
+            with dask.config.set(QUIET_DASK):  # the worker processes get these settings from their nannies
+                self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1),
+                                                        threads_per_worker=1, processes=True, dashboard_address=None)
+                self.client = distributed.Client(self.cluster)
         else:
             try:
                 self.client = distributed.Client(address, timeout=30)
@@ -324,10 +382,22 @@ class DaskExecutor:
                 raise ConfigurationError(f"scheduler: cannot connect to {address!r} ({exc})") from exc
         self.address = address
         self.workers = sum(self.client.nthreads().values())
+        self.warm = False
+
+    def start(self, n: int) -> None:
+        """Start each Dask worker's slots (one per thread: a child process importing mpfc) before the runs."""
+        if self.warm or n < 1:
+            return
+        futures = [self.client.submit(_dask_warm, self.runner, k, workers=[w], allow_other_workers=False, pure=False)
+                   for w, k in self.client.nthreads().items()]
+        for fut in futures:
+            self.startup_s.extend(fut.result())
+        self.warm = True
 
     def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
         import distributed
 
+        self.start(len(cases))
         token = f"{os.getpid()}-{time.time_ns()}"
         t0 = time.perf_counter()
         [spec_f] = self.client.scatter([spec], broadcast=True, hash=False)  # the problem travels once per worker
@@ -362,9 +432,10 @@ class DaskExecutor:
 
 def _close_slots() -> None:
     with _SLOTS_LOCK:
-        for s in _SLOTS.values():
-            s.close()
-        _SLOTS.clear()
+        for slots in _IDLE.values():
+            for s in slots:
+                s.close()
+        _IDLE.clear()
 
 
 def make(executor: str, workers: int | None = None, *, scheduler: str | None = None, deadline: float | None = None,

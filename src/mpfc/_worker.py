@@ -133,13 +133,14 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
     dict
         ``id``, ``status`` (``"ok"``, ``"solver error"`` or ``"error"``), ``message``, the
         metrics of :data:`METRICS`, ``n_<status>`` counts, ``n_fallback``, timings
-        (``build_s``, ``loop_s``, ``run_s``), ``worker``, ``envelope_lo`` / ``envelope_hi``
+        (``build_s``, ``loop_s``, ``run_s``; ``cpu_s`` the process's CPU time of the run), ``worker``, ``envelope_lo`` / ``envelope_hi``
         and, when asked, ``trajectory`` (bytes of :meth:`mpfc.SimulationResult.save`).
     """
     from .errors import SolverError
     from .simulate import simulate
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     record: dict[str, Any] = {"id": int(case["id"]), "status": "ok", "message": "",
                               "worker": f"{socket.gethostname()}:{os.getpid()}"}
     result = None
@@ -171,6 +172,7 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
             with open(f, "rb") as fh:
                 record["trajectory"] = fh.read()
     record["run_s"] = time.perf_counter() - t0
+    record["cpu_s"] = time.process_time() - c0  # this process's CPU time for the run: run_s / cpu_s shows the contention
     return record
 
 

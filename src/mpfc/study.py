@@ -58,7 +58,7 @@ __all__ = ["Study", "Distribution", "Runs", "load", "loads", "from_dict", "run_c
 #: worker process died.
 RUN_STATUSES = ("ok", "solver error", "error", "timeout", "crashed worker")
 #: Columns that measure time or place, not the closed loop: they differ between executors.
-TIMING_COLUMNS = ("build_s", "loop_s", "run_s", "wall_s", "worker", "solve_ms_median", "solve_ms_p95", "solve_ms_max",
+TIMING_COLUMNS = ("build_s", "loop_s", "run_s", "cpu_s", "wall_s", "worker", "solve_ms_median", "solve_ms_p95", "solve_ms_max",
                   "feedback_ms_median")
 _DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "lognormal": ("mu", "sigma")}
 
@@ -294,7 +294,7 @@ class Runs:
         One dict per run: ``id``, ``status`` (one of :data:`RUN_STATUSES`), ``message``,
         ``seed``, ``spawn_key``, the varied keys' values, the P1-P3 metrics
         (``path_error_max``, ``time_to_end``, ...), ``n_<solver status>`` and ``n_fallback``
-        counts, timings (``build_s``, ``loop_s``, ``run_s``, ``wall_s``), ``worker``, the
+        counts, timings (``build_s``, ``loop_s``, ``run_s``, ``cpu_s``, ``wall_s``), ``worker``, the
         per-run lateral envelope (``envelope_lo``, ``envelope_hi``) and the versions.
     keys
         The varied dotted keys (parameter columns).
@@ -329,7 +329,7 @@ def _row(rec: dict[str, Any], case: dict[str, Any], keys: Sequence[str], vers: M
     filled = _metrics(None, None)
     for k, default in filled.items():
         row[k] = rec.get(k, default)
-    for k in ("build_s", "loop_s", "run_s", "wall_s"):
+    for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s"):
         row[k] = float(rec.get(k, float("nan")))
     row["worker"] = rec.get("worker", "")
     row.update(vers)
@@ -344,7 +344,7 @@ def _columns() -> list[tuple[str, Any]]:
     kinds = {"steps": pa.int64(), "theta_monotone": pa.bool_(), "success": pa.bool_()}
     cols += [(k, kinds.get(k, pa.float64())) for k in METRICS]
     cols += [(f"n_{s}", pa.int64()) for s in (*STATUS_NAMES, "fallback")]
-    cols += [(k, pa.float64()) for k in ("build_s", "loop_s", "run_s", "wall_s")]
+    cols += [(k, pa.float64()) for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s")]
     cols += [("worker", pa.string()), ("envelope_lo", pa.list_(pa.float64())), ("envelope_hi", pa.list_(pa.float64()))]
     return cols
 
@@ -359,8 +359,8 @@ def _table(rows: Sequence[Mapping[str, Any]], keys: Sequence[str], meta: Mapping
     for k in keys:  # the parameters: types as the values come (numbers, vectors, strings)
         arrays.append(pa.array([r.get(k) for r in rows]))
         names.append(k)
-    for name, typ in _columns()[5:]:
-        arrays.append(pa.array([r[name] for r in rows], type=typ))
+    for name, typ in _columns()[5:]:  # .get: a resumed journal's rows may predate a column
+        arrays.append(pa.array([r.get(name) for r in rows], type=typ))
         names.append(name)
     for v in versions():
         arrays.append(pa.array([r.get(v, "") for r in rows], type=pa.string()))
@@ -504,16 +504,19 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
     by_id = {c["id"]: c for c in cases}
     for c in cases:
         c["trajectory"] = bool(trajectories)
+    t_start = time.perf_counter()
     ex = make(executor, workers, scheduler=scheduler, deadline=deadline, runner=runner)
     rows: list[dict[str, Any]] = []
     bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(cases), unit="run", desc=label, dynamic_ncols=True)
-    t0 = time.perf_counter()
     interrupted = False
+    t0 = time.perf_counter()
     try:
+        ex.start(len(cases))  # worker processes up and mpfc imported: start-up, timed apart from the runs
+        t0 = time.perf_counter()
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(cases), unit="run", desc=label, dynamic_ncols=True)
         for rec in ex.map(spec, cases):
             row = _row(rec, by_id[rec["id"]], keys, vers)
             if "trajectory" in rec:
@@ -531,7 +534,7 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
         if bar is not None:
             bar.close()
     rows.sort(key=lambda r: r["id"])
-    meta = {"executor": ex.name, "workers": ex.workers, "wall_s": time.perf_counter() - t0,
+    meta = {"executor": ex.name, "workers": ex.workers, "wall_s": time.perf_counter() - t0, "start_s": t0 - t_start,
             "startup_s": list(ex.startup_s), "interrupted": interrupted, "cases": len(cases), **vers}
     return Runs(rows=rows, keys=keys, meta=meta)
 
