@@ -346,3 +346,45 @@ def test_dask_workers_survive_crashed_and_hung_runs(dask_cluster):
                            runner="study_faults:run_case")
     assert [r["status"] for r in runs.rows] == ["ok", "crashed worker", "timeout", "ok"], [r["message"] for r in runs.rows]
     assert "SIGABRT" in runs.rows[1]["message"]
+
+
+def _descendants() -> set[int]:
+    """This process's descendants, but multiprocessing's resource tracker (one per interpreter, kept for its life)."""
+    import psutil
+
+    out = set()
+    for p in psutil.Process().children(recursive=True):
+        try:
+            if "resource_tracker" not in " ".join(p.cmdline()):
+                out.add(p.pid)
+        except psutil.Error:  # exited meanwhile
+            continue
+    return out
+
+
+def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, monkeypatch):
+    """No --scheduler and no DASK_SCHEDULER_ADDRESS: a real LocalCluster (2 worker processes, each with
+    a child running the cases) is started, gives the serial rows bitwise, and is gone afterwards."""
+    pytest.importorskip("distributed")
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    before = _descendants()
+    runs = study.run_cases(ROBOT, [{**SMALL, **c} for c in NOISY], executor="dask", workers=2, seed=11)
+    assert runs.meta["executor"] == "dask" and runs.meta["workers"] == 2
+    assert _comparable(runs.rows) == _comparable(serial_rows)
+    pids = {int(r["worker"].rsplit(":", 1)[1]) for r in runs.rows}
+    assert len(pids) == 2 and not pids & ({os.getpid()} | before)  # the runs ran in two new processes
+    assert len(runs.meta["startup_s"]) == 2  # one child per Dask worker, started before the clock
+    deadline = time.time() + 30
+    while _descendants() - before and time.time() < deadline:  # the cluster's processes exit on close
+        time.sleep(0.2)
+    assert not _descendants() - before
+
+
+def test_progress_bar_shows_eta_and_runs_per_minute(capsys):
+    import re
+
+    study.run_cases(ROBOT, [dict(SMALL)] * 3, executor="serial", progress=True)
+    err = capsys.readouterr().err
+    assert "3/3" in err
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", err), err  # elapsed < remaining (the ETA)
+    assert re.search(r"\d+\.\d runs/min", err), err

@@ -372,8 +372,10 @@ class DaskExecutor:
             import dask
 
             with dask.config.set(QUIET_DASK):  # the worker processes get these settings from their nannies
+                # on this host only; the dashboard on a free port (a fixed 8787 clashes with any other cluster here)
                 self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1),
-                                                        threads_per_worker=1, processes=True, dashboard_address=None)
+                                                        threads_per_worker=1, processes=True, host="127.0.0.1",
+                                                        dashboard_address="127.0.0.1:0")
                 self.client = distributed.Client(self.cluster)
         else:
             try:
