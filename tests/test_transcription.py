@@ -174,7 +174,7 @@ def test_bounds(robot_tr):
 def rollout(tr, z0: np.ndarray, w: np.ndarray) -> np.ndarray:
     z = [z0]
     for k in range(tr.horizon):
-        z.append(np.asarray(tr.F(z[-1], w[k], np.zeros(0))[0]).ravel())
+        z.append(np.asarray(tr.F(z[-1], w[k], np.zeros(0), tr.d)[0]).ravel())
     return np.array(z)
 
 
@@ -190,7 +190,7 @@ def test_constraints_vanish_on_a_rollout_and_localize(robot_tr):
     gv, fv = (np.asarray(a).ravel() for a in g(x, z0))
     np.testing.assert_allclose(gv, 0.0, atol=1e-12)
     # the objective is the sum of the interval quadratures plus the terminal penalty
-    expected_f = sum(float(tr.F(z[k], w[k], np.zeros(0))[1]) for k in range(N)) + float(tr.ocp.E(z[N]))
+    expected_f = sum(float(tr.F(z[k], w[k], np.zeros(0), tr.d)[1]) for k in range(N)) + float(tr.ocp.E(z[N], tr.d))
     assert fv[0] == pytest.approx(expected_f, rel=1e-12)
     # perturbing z_j (j >= 1) violates exactly the rows of stage j (and j+1, if any)
     j = N
@@ -266,7 +266,7 @@ def test_shift_drops_the_first_stage(robot_tr):
     np.testing.assert_array_equal(ws[:-1], w[1:])
     np.testing.assert_array_equal(ws[-1], w[-1])
     # the new last state continues the trajectory with the repeated last input
-    np.testing.assert_allclose(zs[-1], np.asarray(tr.F(z[-1], w[-1], np.zeros(0))[0]).ravel(), atol=1e-14)
+    np.testing.assert_allclose(zs[-1], np.asarray(tr.F(z[-1], w[-1], np.zeros(0), tr.d)[0]).ravel(), atol=1e-14)
 
 
 def test_shift_multipliers(robot_tr):
@@ -316,7 +316,7 @@ def test_bounds_layout_fixes_z0_by_bounds_and_orders_gaps_first():
     z = np.zeros((N + 1, 4))
     w = np.full((N, 3), 0.1)
     rows = np.asarray(g(tr.pack(z, w), params)).ravel()
-    z1 = np.asarray(tr.F(z[0], w[0], np.zeros(0))[0]).ravel()
+    z1 = np.asarray(tr.F(z[0], w[0], np.zeros(0), tr.d)[0]).ravel()
     np.testing.assert_allclose(rows[:4], z1 - z[1])
     with pytest.raises(mpfc.ConfigurationError, match="layout"):
         MultipleShooting(N, 0.1, layout="interleaved")

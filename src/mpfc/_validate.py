@@ -99,8 +99,11 @@ def matrix(name: str, value: Any, size: int) -> np.ndarray:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name}: expected a {size}x{size} matrix or {size}-vector, got {value!r}") from exc
-    if arr.ndim <= 1:
-        arr = np.diag(vector(name, arr, size))
+    if arr.ndim <= 1:  # a diagonal: symmetric, and semidefinite iff no entry is negative
+        diag = vector(name, arr, size)
+        if (diag < 0).any():
+            raise ConfigurationError(f"{name}: expected a positive semidefinite matrix")
+        return np.diag(diag)
     if arr.shape != (size, size):
         raise ConfigurationError(
             f"{name}: expected a {size}x{size} matrix or {size}-vector (diagonal), got shape {arr.shape}"

@@ -15,8 +15,10 @@ from . import guard
 from .codegen import BuildInfo
 from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
+from .model import replace_model
+from .parameters import ParameterLayout
 from .policy import FailurePolicy, PolicyAction, PolicyState
-from .problem import PathFollowingProblem, TrackingProblem
+from .problem import OCP, PathFollowingProblem, TrackingProblem
 from .projection import Projector
 from .solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 from .transcription import MultipleShooting, Transcription
@@ -103,6 +105,22 @@ class ControlStep:
         return self.status.ok and not self.fallback
 
 
+# fields whose changes are values only: the layout of d (compared) is all their structure
+_VALUE_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits",
+                           "schedule", "soft"})
+
+
+def _code_of(ocp: OCP) -> tuple[str, ...]:
+    """The parametric OCP's functions, serialized: equal means the same generated code."""
+    fns = (ocp.fz, ocp.L, ocp.E, ocp.c, ocp.ce, ocp.Ls, ocp.Es, *(g.fn for g in ocp.soft))
+    return tuple("" if f is None else f.serialize() for f in fns)
+
+
+def _finite_bounds(p: PathFollowingProblem | TrackingProblem) -> tuple[bytes, ...]:
+    m = p.model
+    return tuple(np.isfinite(a).tobytes() for a in (m.x_lb, m.x_ub, m.u_lb, m.u_ub))
+
+
 def _freeze(*arrays: np.ndarray) -> None:
     for a in arrays:
         a.setflags(write=False)
@@ -165,27 +183,92 @@ class Controller:
         self.projection = projection
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
-        ocp = problem.ocp()
+        self._projection_grid = projection_grid
+        self._faults = faults
+        self.rebuilds = 0
+        self._construct(problem)
+        self.reset()
+
+    def _construct(self, problem: PathFollowingProblem | TrackingProblem) -> None:
+        """Transcribe ``problem`` and build the back-end (compiled code from the cache if there)."""
+        ocp = problem.ocp(parametric=True)
         if ocp.soft and not backend_class(self.options.backend).soft_constraints:
             able = [n for n in backend_names() if backend_class(n).soft_constraints]
             raise ConfigurationError(
                 f"backend: {self.options.backend!r} cannot take soft constraints (the groups "
                 f"{[g.name for g in ocp.soft]} of problem.soft); expected one of {able}"
             )
+        self.problem = problem
         layout = layout_of(self.options.backend)
         self.transcription: Transcription = MultipleShooting(
             problem.horizon, problem.dt, problem.substeps, layout=layout
         ).transcribe(ocp)
-        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=projection_grid)
+        self._code = _code_of(ocp)
+        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=self._projection_grid)
         backend: Any = make_backend(self.transcription, self.options)
-        if faults is not None:
-            backend = FaultyBackend(backend, faults)
+        if self._faults is not None:
+            backend = FaultyBackend(backend, self._faults)
         self.backend: Backend = backend
         tr = self.transcription
         self._policy = PolicyState(self.policy, tr.horizon, tr.ocp.w_lb, tr.ocp.w_ub, problem.model.nu)
-        # hard state bounds of the model (checked to classify a failed first step)
-        self._hard_x = (ocp.z_lb[: problem.model.nx], ocp.z_ub[: problem.model.nx])
-        self.reset()
+        # hard state bounds of the model (checked to classify a failed first step; views of
+        # the OCP's arrays, which Transcription.apply updates in place)
+        self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
+
+    def update(self, **changes: Any) -> bool:
+        """Change the problem's numbers between steps, reusing the compiled code.
+
+        Parameters
+        ----------
+        **changes
+            Fields of the problem: ``Q``, ``R``, ``terminal_weight``, ``u_ref``, ``v_ref``,
+            ``terminal_level``, ``constraint_limits``, ``path``, ``timing`` (path following),
+            ``schedule`` (tracking); and of the model: ``state_bounds``, ``input_bounds``,
+            ``parameters`` (a mapping of some of the model's declared parameters to new values).
+            They are checked like a new problem's.
+
+        Returns
+        -------
+        bool
+            True when only parameter values changed (the generated code is reused: no build,
+            no cache lookup); False when the change was structural (e.g. a bound that becomes
+            infinite, a path of another kind, a non-diagonal weight where the code has a
+            diagonal one) and the controller was rebuilt, which :attr:`rebuilds` counts.
+
+        The closed loop continues from the previous solution (the warm start is kept); call
+        :meth:`reset` to start a new one.
+        """
+        if not changes:
+            return True
+        p = self.problem
+        model_changes = {k: changes.pop(k) for k in ("state_bounds", "input_bounds", "parameters") if k in changes}
+        if model_changes:
+            m = p.model
+            if "parameters" in model_changes:
+                new_params = model_changes.pop("parameters")
+                if not isinstance(new_params, Mapping):
+                    raise ConfigurationError(f"parameters: expected a mapping of names to numbers, got {new_params!r}")
+                m = m.with_parameters(**new_params)
+            if model_changes:
+                m = replace_model(m, **model_changes)
+            changes["model"] = m
+        new = p.replace(**changes)
+        values = new.design_values()
+        tr = self.transcription
+        same = ParameterLayout.of(values) == tr.design and (new.model is p.model or _finite_bounds(new) == _finite_bounds(p))
+        same = same and (new.horizon, new.dt, new.substeps) == (p.horizon, p.dt, p.substeps)
+        if same and not set(changes) <= _VALUE_FIELDS:
+            same = _code_of(new.ocp(parametric=True)) == self._code
+        if not same:
+            self.rebuilds += 1
+            self._construct(new)
+            self.reset()
+            return False
+        tr.apply(tr.design.pack(values))
+        if "path" in changes or "projection_indices" in changes:
+            self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
+        self.problem = new
+        return True
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
         """Write this controller as a standalone C99 package into ``out`` (:func:`mpfc.deploy.export`).
@@ -241,8 +324,8 @@ class Controller:
             grid = t + dt * np.arange(N + 1)
             th = p.theta_ref(grid)
             rates = np.diff(th) / dt
-            return np.r_[x, theta, rates]
-        return np.r_[x, theta]
+            return np.r_[x, theta, rates, self.transcription.d]
+        return np.r_[x, theta, self.transcription.d]
 
     def _initial_guess(self, x: np.ndarray, theta: float) -> np.ndarray:
         tr = self.transcription

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -410,36 +410,80 @@ def check_problem(problem: Any) -> dict[str, Any]:
     return out
 
 
-def contouring_error(problem: Any, x: Any, theta: Any, y: Any) -> Any:
+def design_values(problem: Any) -> dict[str, np.ndarray]:
+    """The numbers of the corridor, speed and progress terms that enter the generated code as
+    design parameters (see :mod:`mpfc.parameters`): the weights, the constant corridor widths and
+    speed limits. Widths and limits given as functions or tables stay in the code (structure)."""
+    out: dict[str, np.ndarray] = {}
+    ex = problem._extras
+    if ex.get("speed_reference") is not None:
+        out["speed_weight"] = np.array([ex["speed_weight"]])
+    if ex.get("progress_weight", 0.0) > 0:
+        out["progress_weight"] = np.array([ex["progress_weight"]])
+    if "lag_weight" in ex:
+        out["lag_weight"] = np.array([ex["lag_weight"]])
+    if problem.corridor is not None:
+        for side, prof in (("left", problem.corridor._left), ("right", problem.corridor._right)):
+            if prof.constant is not None:
+                out[f"corridor.{side}"] = np.array([prof.constant])
+    limit = problem.speed_limit
+    if limit is not None:
+        if limit._maximum is not None and limit._maximum.constant is not None:
+            out["speed_limit.maximum"] = np.array([limit._maximum.constant])
+        if limit.feed_rate is not None:
+            out["speed_limit.feed_rate"] = np.array([limit.feed_rate])
+        if limit.lateral_acceleration is not None:
+            out["speed_limit.lateral_acceleration"] = np.array([limit.lateral_acceleration])
+    return out
+
+
+Rates = Callable[[Any, Any, Any, Any], tuple[Any, Any]]
+
+
+def _baked_rates(problem: Any) -> Rates:
+    def rates(x: Any, u: Any, theta: Any, v: Any) -> tuple[Any, Any]:
+        return problem.model.f(x, u), problem.timing.g(theta, v)
+
+    return rates
+
+
+def contouring_error(problem: Any, x: Any, theta: Any, y: Any, sym: Mapping[str, Any] | None = None) -> Any:
     """The residual y with its two planar position rows replaced by (e_lat, e_lag) (contouring model).
 
     The lag row is scaled by sqrt(lag_weight / Q_jj) when ``lag_weight`` is given, so that
-    its weight in y' Q y is ``lag_weight``.
+    its weight in y' Q y is ``lag_weight``. With the design-parameter symbols ``sym``, both
+    are parameters (Q_jj = |F e_j|^2 of the slice ``Q_sqrt``).
     """
     i, j = frame_components(problem.path, problem.projection_indices)
     hx = problem.model.h(x)
     lat, lag = frame_expressions(problem.path, ca.vertcat(hx[i], hx[j]), theta, problem.projection_indices)
     if problem.lag_weight is not None:
-        lag = lag * float(np.sqrt(problem.lag_weight / problem.Qm[j, j]))
+        if sym is not None and "Q_sqrt" in sym and "lag_weight" in sym:
+            s = sym["Q_sqrt"]
+            n = y.numel()
+            col = s[j] if s.numel() == n else ca.norm_2(ca.reshape(s, n, n)[:, j])
+            lag = lag * ca.sqrt(sym["lag_weight"]) / col
+        else:
+            lag = lag * float(np.sqrt(problem.lag_weight / problem.Qm[j, j]))
     rows = [y[k] for k in range(y.numel())]
     rows[i], rows[j] = lat, lag
     return ca.vertcat(*rows)
 
 
-def _path_speed(problem: Any, theta: Any, v: Any) -> Any:
+def _path_speed(problem: Any, theta: Any, v: Any, thetadot: Any) -> Any:
     """theta' |r'(theta)| in the planar components (the virtual speed along the path)."""
     i, j = frame_components(problem.path, problem.projection_indices)
     d = problem.path.dr(theta)
-    return problem.timing.g(theta, v) * ca.sqrt(d[i] ** 2 + d[j] ** 2)
+    return thetadot * ca.sqrt(d[i] ** 2 + d[j] ** 2)
 
 
-def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any) -> list[tuple[Any, Any]]:
+def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates) -> list[tuple[Any, Any]]:
     """(x, theta) at the end of each RK4 substep of an interval from (x, theta) under (u, v)."""
     m = problem.model
     z = ca.vertcat(x, theta)
 
     def fz(zz: Any) -> Any:
-        return ca.vertcat(m.f(zz[: m.nx], u), problem.timing.g(zz[m.nx], v))
+        return ca.vertcat(*rates(zz[: m.nx], u, zz[m.nx], v))
 
     h = problem.dt / problem.substeps
     out = []
@@ -453,52 +497,70 @@ def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any) -> list[tu
     return out
 
 
-def _speed_rows(problem: Any, x: Any, theta: Any, u: Any, v: Any) -> list[Any]:
+def _value(sym: Mapping[str, Any], name: str, prof: _Profile, theta: Any) -> Any:
+    """A profile at a CasADi theta: its design parameter if it has one, else its expression."""
+    return sym[name] if name in sym else prof.expression(theta)
+
+
+def _speed_rows(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates, sym: Mapping[str, Any]) -> list[Any]:
     """|d/dt h(x)|^2 <= s_max^2 and theta' |r'| <= s_max at (x, theta) under (u, v), one pair per limit."""
     i, j = frame_components(problem.path, problem.projection_indices)
     xs = ca.SX.sym("xs", problem.model.nx)
     jac = ca.Function("dh", [xs], [ca.jacobian(problem.model.h(xs), xs)])(x)
-    pdot = ca.mtimes(jac, problem.model.f(x, u))
+    xdot, thetadot = rates(x, u, theta, v)
+    pdot = ca.mtimes(jac, xdot)
     out_sq = pdot[i] ** 2 + pdot[j] ** 2
-    virt = _path_speed(problem, theta, v)
+    virt = _path_speed(problem, theta, v, thetadot)
     rows = []
     limit = problem.speed_limit
     for prof in limit.profiles(problem.path, problem.projection_indices, curvature=False):
-        s = prof.expression(theta)
+        s = _value(sym, prof.name, prof, theta)
         rows += [out_sq - s**2, virt - s]
     kappa = limit.curvature(problem.path, problem.projection_indices)
     if kappa is not None:
         k = kappa.expression(theta)
-        rows += [out_sq * k - limit.lateral_acceleration, virt**2 * k - limit.lateral_acceleration]
+        a_lat = sym.get("speed_limit.lateral_acceleration", limit.lateral_acceleration)
+        rows += [out_sq * k - a_lat, virt**2 * k - a_lat]
     return rows
 
 
-def stage_terms(problem: Any, x: Any, u: Any, theta: Any, v: Any) -> StageTerms:
-    """The corridor, speed and progress terms of a :class:`~mpfc.PathFollowingProblem` stage."""
+def stage_terms(problem: Any, x: Any, u: Any, theta: Any, v: Any, *, rates: Rates | None = None,
+                sym: Mapping[str, Any] | None = None) -> StageTerms:
+    """The corridor, speed and progress terms of a :class:`~mpfc.PathFollowingProblem` stage.
+
+    ``rates(x, u, theta, v) -> (x', theta')`` is the augmented dynamics (default: the model's
+    and the timing law's, values substituted); ``sym`` the design-parameter symbols of the
+    values in :func:`design_values` (default: the values themselves, as constants).
+    """
+    rates = _baked_rates(problem) if rates is None else rates
+    sym = {} if sym is None else sym
     res: list[Any] = []
     rows: list[Any] = []
     cost = ca.SX(0)
     ref = problem._extras.get("speed_reference")
+    thetadot = rates(x, u, theta, v)[1]
     if ref is not None:
-        w = float(np.sqrt(problem._extras["speed_weight"]))
-        res.append(w * (_path_speed(problem, theta, v) - ref.expression(theta)))
+        w = ca.sqrt(sym["speed_weight"]) if "speed_weight" in sym else float(np.sqrt(problem._extras["speed_weight"]))
+        res.append(w * (_path_speed(problem, theta, v, thetadot) - ref.expression(theta)))
     rho = problem._extras.get("progress_weight", 0.0)
     if rho > 0:
-        cost = cost - rho * _path_speed(problem, theta, v)
+        cost = cost - sym.get("progress_weight", rho) * _path_speed(problem, theta, v, thetadot)
     if problem.corridor is not None or problem.speed_limit is not None:
-        points = _substep_points(problem, x, theta, u, v)
+        points = _substep_points(problem, x, theta, u, v, rates)
         xe, the = points[-1]
         i, j = frame_components(problem.path, problem.projection_indices)
         if problem.corridor is not None:  # at every substep's end: t_k + dt / substeps, ..., t_k + dt
+            cor = problem.corridor
             for xs, ths in points:
                 hx = problem.model.h(xs)
                 lat, _ = frame_expressions(problem.path, ca.vertcat(hx[i], hx[j]), ths, problem.projection_indices)
-                lo, hi = problem.corridor.bounds(ths)
+                lo = -_value(sym, "corridor.right", cor._right, ths)
+                hi = _value(sym, "corridor.left", cor._left, ths)
                 rows += [lat - hi, lo - lat]
         if problem.speed_limit is not None:
-            rows += _speed_rows(problem, xe, the, u, v)
+            rows += _speed_rows(problem, xe, the, u, v, rates, sym)
             # at the interval's start too, the rows the interval's input changes (a speed input)
-            start = _speed_rows(problem, x, theta, u, v)
+            start = _speed_rows(problem, x, theta, u, v, rates, sym)
             wsym = ca.vertcat(u, v)
             rows += [r for r in start if ca.depends_on(r, wsym)]
     return StageTerms(

@@ -48,6 +48,27 @@ def _finite_somewhere(
     return False
 
 
+def _parameters(raw: Mapping[str, float] | None) -> tuple[tuple[str, ...], np.ndarray]:
+    if raw is None:
+        return (), np.zeros(0)
+    if not isinstance(raw, Mapping):
+        raise ConfigurationError(f"parameters: expected a mapping of names to numbers, got {raw!r}")
+    names = []
+    for k in raw:
+        if not isinstance(k, str) or not k.isidentifier():
+            raise ConfigurationError(f"parameters: expected identifiers as names, got {k!r}")
+        names.append(k)
+    values = np.array([val.scalar(f"parameters.{k}", raw[k]) for k in names], dtype=float)
+    return tuple(names), values
+
+
+def replace_model(model: Model, **changes: Any) -> Model:
+    """``dataclasses.replace`` for a :class:`Model` (its derived fields are rebuilt)."""
+    import dataclasses
+
+    return dataclasses.replace(model, **changes)
+
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """A continuous-time nonlinear system x' = f(x, u) (paper eq. 1).
@@ -72,6 +93,12 @@ class Model:
         The physical parameters the model was made with (e.g. a catalogue model's link
         lengths or wheelbase), numbers by name; recorded in results and used to draw the
         system to scale (:mod:`mpfc.animate`). Not used by the dynamics.
+    parameters
+        Optional named constants ``{"mass": 1.5, ...}`` that enter the generated code as
+        parameters (change them with :meth:`with_parameters` or ``Controller.update(parameters=...)``
+        without recompiling). With parameters, ``dynamics`` and ``constraints`` take a third
+        argument ``p``: a mapping from the names to CasADi scalars (``p["mass"]``); a
+        ``casadi.Function`` takes the vector of the values in the order given.
     """
 
     dynamics: Dynamics | ca.Function
@@ -83,6 +110,7 @@ class Model:
     output: Callable[[Any], Any] | None = None
     name: str = "model"
     params: Mapping[str, Any] = field(default_factory=dict)
+    parameters: Mapping[str, float] | None = None
     # derived (filled in __post_init__)
     state_names: tuple[str, ...] = field(init=False)
     input_names: tuple[str, ...] = field(init=False)
@@ -93,6 +121,10 @@ class Model:
     f: ca.Function = field(init=False, repr=False)
     c: ca.Function | None = field(init=False, repr=False)
     h: ca.Function = field(init=False, repr=False)
+    parameter_names: tuple[str, ...] = field(init=False, repr=False)
+    parameter_values: np.ndarray = field(init=False, repr=False)
+    fp: ca.Function = field(init=False, repr=False)
+    cp: ca.Function | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -104,17 +136,25 @@ class Model:
         if not isinstance(self.params, Mapping):
             raise ConfigurationError(f"params: expected a mapping of parameter names to numbers, got {self.params!r}")
         set_(self, "params", dict(self.params))
+        pnames, pvalues = _parameters(self.parameters)
+        set_(self, "parameter_names", pnames)
+        set_(self, "parameter_values", pvalues)
+        set_(self, "parameters", None if self.parameters is None else dict(zip(pnames, pvalues.tolist(), strict=True)))
         x = ca.SX.sym("x", n)
         u = ca.SX.sym("u", m)
+        pv = ca.SX.sym("p", len(pnames))
+        extra: tuple[Any, ...] = () if self.parameters is None else ({k: pv[i] for i, k in enumerate(pnames)},)
         if isinstance(self.dynamics, ca.Function):
             fn = self.dynamics
-            if fn.n_in() != 2:
+            want = 2 if self.parameters is None else 3
+            if fn.n_in() != want:
+                what = "(x, u)" if want == 2 else "(x, u, p)"
                 raise ConfigurationError(
-                    f"dynamics: expected a casadi.Function with 2 inputs (x, u), got {fn.n_in()}"
+                    f"dynamics: expected a casadi.Function with {want} inputs {what}, got {fn.n_in()}"
                 )
-            xdot = fn(x, u)
+            xdot = fn(x, u) if want == 2 else fn(x, u, pv)
         elif callable(self.dynamics):
-            xdot = _symbolic_call("dynamics", self.dynamics, x, u)
+            xdot = _symbolic_call("dynamics", self.dynamics, x, u, *extra)
         else:
             raise ConfigurationError(
                 f"dynamics: expected a callable f(x, u) or casadi.Function, got {self.dynamics!r}"
@@ -124,7 +164,8 @@ class Model:
                 f"dynamics: expected f(x, u) to return {n} entries (one per state), "
                 f"got shape {xdot.shape}"
             )
-        set_(self, "f", ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"]))
+        set_(self, "fp", ca.Function("fp", [x, u, pv], [xdot], ["x", "u", "p"], ["xdot"]))
+        set_(self, "f", ca.Function("f", [x, u], [self.fp(x, u, pvalues)], ["x", "u"], ["xdot"]))
         if not _finite_somewhere(self.f, x_lb=val.bounds("state_bounds", self.state_bounds, n),
                                  u_lb=val.bounds("input_bounds", self.input_bounds, m)):
             raise ConfigurationError(
@@ -138,14 +179,17 @@ class Model:
         set_(self, "u_lb", ul)
         set_(self, "u_ub", uu)
         if self.constraints is not None:
-            cexpr = _symbolic_call("constraints", self.constraints, x, u)
+            cexpr = _symbolic_call("constraints", self.constraints, x, u, *extra)
             if cexpr.size2() != 1:
                 raise ConfigurationError(
                     f"constraints: expected a column vector, got shape {cexpr.shape}"
                 )
-            set_(self, "c", ca.Function("c", [x, u], [cexpr], ["x", "u"], ["c"]))
+            cp = ca.Function("cp", [x, u, pv], [cexpr], ["x", "u", "p"], ["c"])
+            set_(self, "cp", cp)
+            set_(self, "c", ca.Function("c", [x, u], [cp(x, u, pvalues)], ["x", "u"], ["c"]))
         else:
             set_(self, "c", None)
+            set_(self, "cp", None)
         if self.output is not None:
             yexpr = _symbolic_call("output", self.output, x)
             if yexpr.size2() != 1:
@@ -173,6 +217,18 @@ class Model:
         kwargs.setdefault("states", x.numel())
         kwargs.setdefault("inputs", u.numel())
         return cls(dynamics=ca.Function("f", [x, u], [xdot]), **kwargs)  # type: ignore[list-item]
+
+    def with_parameters(self, **values: float) -> Model:
+        """The same model with new values of (some of) its declared parameters."""
+        if self.parameters is None:
+            raise ConfigurationError(f"parameters: model {self.name!r} declares no parameters")
+        unknown = sorted(set(values) - set(self.parameter_names))
+        if unknown:
+            raise ConfigurationError(
+                f"parameters: unknown names {unknown}; model {self.name!r} declares {list(self.parameter_names)}")
+        merged = dict(self.parameters)
+        merged.update({k: val.scalar(f"parameters.{k}", v) for k, v in values.items()})
+        return replace_model(self, parameters=merged)
 
     @property
     def nx(self) -> int:

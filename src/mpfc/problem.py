@@ -7,6 +7,8 @@ state z = (x, theta) and input w, which :mod:`mpfc.transcription` discretizes.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,6 +20,7 @@ from . import _validate as val
 from . import corridor as _corridor
 from .errors import ConfigurationError
 from .model import Model
+from .parameters import ParameterLayout
 from .paths import Path
 from .soft import SoftConstraints, SoftGroup
 from .timing import TimingLaw
@@ -30,7 +33,9 @@ class OCP:
     """The continuous-time OCP both problem kinds reduce to (internal, but documented).
 
     ``z' = fz(z, w, q)`` with stage cost ``L(z, w, q)`` and terminal cost ``E(z)``;
-    ``q`` is a per-interval parameter (empty for path following). Path constraints
+    ``q`` is a per-interval parameter (empty for path following); a parametric OCP's
+    functions also take the design parameters ``d`` as their last input (see
+    :mod:`mpfc.parameters`; :meth:`bound` substitutes their values). Path constraints
     ``lbc <= c(z, w) <= ubc`` hold at every stage, ``ce_lb <= ce(z) <= 0`` at the end
     (``ce_lb`` None: all rows one-sided, ``-inf``; rows with ``ce_lb = 0`` are equalities).
     """
@@ -55,29 +60,75 @@ class OCP:
     ce_lb: np.ndarray | None = None
     # soft rows with an L1 penalty on their slacks (see mpfc.soft)
     soft: tuple[SoftGroup, ...] = ()
+    # the design parameters d: every function above (and every soft group's) takes d as its
+    # last input when ``params`` is set (a parametric OCP); None for a bound OCP (values substituted)
+    params: ParameterLayout | None = None
+    d0: np.ndarray | None = None
+
+    @property
+    def nd(self) -> int:
+        """Number of design parameters (0 for a bound OCP)."""
+        return 0 if self.params is None else self.params.size
+
+    def bound(self, d: np.ndarray | None = None) -> OCP:
+        """The OCP with the design parameters replaced by the values ``d`` (default ``d0``)."""
+        if self.params is None:
+            return self
+        dv = ca.DM(np.asarray(self.d0 if d is None else d, dtype=float))
+        values = self.params.unpack(np.asarray(dv).ravel())
+
+        def bind(f: ca.Function) -> ca.Function:
+            ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in() - 1)]
+            return ca.Function(f.name(), ins, f.call([*ins, dv]), f.name_in()[:-1], f.name_out())
+
+        def opt(f: ca.Function | None) -> ca.Function | None:
+            return None if f is None else bind(f)
+
+        soft = tuple(
+            SoftGroup(g.name, bind(g.fn), float(values[f"soft.{g.name}"][0]) if f"soft.{g.name}" in values else g.weight,
+                      g.state_only)
+            for g in self.soft
+        )
+        return dataclasses.replace(
+            self, fz=bind(self.fz), L=bind(self.L), E=bind(self.E), c=opt(self.c), ce=opt(self.ce),
+            Ls=opt(self.Ls), Es=opt(self.Es), soft=soft, params=None, d0=None,
+        )
 
 
-def _soften(ocp_kwargs: dict[str, Any], soft: SoftConstraints | None, model: Model, z: ca.SX, w: ca.SX) -> None:
-    """Move the model's state bounds and/or c(x, u) from hard to soft groups (in place)."""
+def _soften(ocp_kwargs: dict[str, Any], soft: SoftConstraints | None, model: Model, z: ca.SX, w: ca.SX,
+            d: ca.SX, sym: dict[str, ca.SX]) -> None:
+    """Move the model's state bounds and/or c(x, u) from hard to soft groups (in place).
+
+    The groups' functions take the design parameters ``d`` last: the state bounds in them are
+    the slices ``z_lb``/``z_ub`` (which entries are finite is structure), the weights are the
+    slices ``soft.NAME``.
+    """
     if soft is None:
         return
     groups: list[SoftGroup] = []
     n = model.nx
     if soft.state_bounds is not None:
         lo, hi = ocp_kwargs["z_lb"].copy(), ocp_kwargs["z_ub"].copy()
-        rows = [z[i] - hi[i] for i in range(n) if np.isfinite(hi[i])]
-        rows += [lo[i] - z[i] for i in range(n) if np.isfinite(lo[i])]
+        rows = [z[i] - sym["z_ub"][i] for i in range(n) if np.isfinite(hi[i])]
+        rows += [sym["z_lb"][i] - z[i] for i in range(n) if np.isfinite(lo[i])]
         if rows:
-            groups.append(SoftGroup("state_bounds", ca.Function("h_state_bounds", [z], [ca.vertcat(*rows)]),
-                                    soft.state_bounds, state_only=True))
+            groups.append(SoftGroup("state_bounds", ca.Function("h_state_bounds", [z, d], [ca.vertcat(*rows)]),
+                                    soft.state_bounds, state_only=True, parametric=True))
             lo[:n], hi[:n] = -np.inf, np.inf  # theta's bounds stay hard
             ocp_kwargs["z_lb"], ocp_kwargs["z_ub"] = lo, hi
     if soft.constraints is not None and ocp_kwargs["c"] is not None:
         c = ocp_kwargs["c"]
-        groups.append(SoftGroup("constraints", ca.Function("h_constraints", [z, w], [c(z, w)]), soft.constraints,
-                                state_only=False))
+        groups.append(SoftGroup("constraints", ca.Function("h_constraints", [z, w, d], [c(z, w, d)]),
+                                soft.constraints, state_only=False, parametric=True))
         ocp_kwargs["c"], ocp_kwargs["c_ub"] = None, np.zeros(0)
     ocp_kwargs["soft"] = tuple(groups)
+
+
+def _soft_values(soft: SoftConstraints | None) -> dict[str, np.ndarray]:
+    """The soft groups' L1 weights as design parameters (``soft.NAME``)."""
+    if soft is None:
+        return {}
+    return {f"soft.{k}": np.array([w]) for k in ("state_bounds", "constraints") if (w := getattr(soft, k)) is not None}
 
 
 def _check_soft(soft: Any) -> None:
@@ -169,6 +220,8 @@ class PathFollowingProblem:
     soft
         Which constraints are soft (an exact L1 penalty on slacks, see :mod:`mpfc.soft`);
         ``None``: all hard.
+    constraint_limits
+        Upper limits ``l`` of the model's constraints ``c(x, u) <= l`` (default 0), one per row.
     validate
         Check assumptions A6 (regular path inside the state bounds) and A7 (forward timing
         law that can stop at the path's end) at construction, raising
@@ -212,6 +265,7 @@ class PathFollowingProblem:
     terminal_level: float | None = None
     terminal_on_path: bool = False
     soft: SoftConstraints | None = None
+    constraint_limits: Any = None
     validate: bool = True
     corridor: Any = None
     speed_limit: Any = None
@@ -225,6 +279,7 @@ class PathFollowingProblem:
     Pm: np.ndarray = field(init=False, repr=False)
     u_refv: np.ndarray = field(init=False, repr=False)
     _extras: dict[str, Any] = field(init=False, repr=False)
+    constraint_limitsv: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -245,6 +300,12 @@ class PathFollowingProblem:
         set_(self, "horizon", val.integer("horizon", self.horizon))
         set_(self, "dt", val.scalar("dt", self.dt, positive=True))
         set_(self, "substeps", val.integer("substeps", self.substeps))
+        self._derive_values()
+        self.ocp(parametric=True)  # build once so that user callables fail here, at construction
+
+    def _derive_values(self) -> None:
+        """Check the weights, references and limits and store their arrays."""
+        set_ = object.__setattr__
         ny, nu = self.model.ny, self.model.nu
         set_(self, "Qm", val.matrix("Q", self.Q, ny + 1))
         set_(self, "Rm", val.matrix("R", self.R, nu + 1))
@@ -253,8 +314,19 @@ class PathFollowingProblem:
         uref = np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu)
         set_(self, "u_refv", uref)
         set_(self, "v_ref", val.scalar("v_ref", self.v_ref))
+        if self.terminal_level is not None:
+            set_(self, "terminal_level", val.scalar("terminal_level", self.terminal_level, positive=True))
+        set_(self, "constraint_limitsv", _limits(self.model, self.constraint_limits))
         set_(self, "_extras", _corridor.check_problem(self))
-        self.ocp()  # build once so that user callables fail here, at construction
+
+    def replace(self, **changes: Any) -> PathFollowingProblem:
+        """A copy with the given fields changed, checked like a new problem.
+
+        Changes of weights, references and limits only (``Q``, ``R``, ``terminal_weight``,
+        ``u_ref``, ``v_ref``, ``terminal_level``, ``constraint_limits``) skip the rest of the
+        construction: this is what ``Controller.update`` calls between steps.
+        """
+        return _replace(self, changes, _FAST_FIELDS)
 
     @property
     def theta_start(self) -> float:
@@ -266,10 +338,47 @@ class PathFollowingProblem:
         """End of the path parameter interval."""
         return self.path.theta_end
 
-    def ocp(self) -> OCP:
-        """The augmented OCP on z = (x, theta), w = (u, v)."""
+    def design_values(self) -> dict[str, np.ndarray]:
+        """The values of the design parameters d by slice name (see :mod:`mpfc.parameters`)."""
+        m = self.model
+        vals: dict[str, np.ndarray] = {}
+        if self.stage_cost is None or self.lag_weight is not None:  # (the contouring lag row's scale uses Q)
+            vals.update(_weight_values("Q", self.Qm, True))
+        if self.stage_cost is None:  # weights are positive semidefinite (checked): least squares
+            vals.update(_weight_values("R", self.Rm, True))
+            vals["u_ref"] = self.u_refv
+            vals["v_ref"] = np.array([self.v_ref])
+        if self.terminal_cost is None:
+            vals.update(_weight_values("P", self.Pm, True))
+        cat = np.concatenate
+        vals.update(_bound_values(cat([m.x_lb, [self.theta_start]]), cat([m.x_ub, [self.theta_end]]),
+                                  cat([m.u_lb, [self.timing.v_min]]), cat([m.u_ub, [self.timing.v_max]])))
+        if m.c is not None:
+            vals["c_ub"] = self.constraint_limitsv
+        if self.terminal_level is not None:
+            vals["terminal_level"] = np.array([self.terminal_level])
+        vals.update({f"timing.{k}": np.array([v]) for k, v in self.timing.constants.items()})
+        vals.update(_model_values(m))
+        vals.update(_soft_values(self.soft))
+        vals.update(_corridor.design_values(self))
+        return vals
+
+    def ocp(self, *, parametric: bool = False) -> OCP:
+        """The augmented OCP on z = (x, theta), w = (u, v).
+
+        ``parametric``: the weights, references, bounds, limits and constants as the design
+        parameters d (the last input of every function); otherwise their values are substituted.
+        """
+        o = self._parametric_ocp()
+        return o if parametric else o.bound()
+
+    def _parametric_ocp(self) -> OCP:
         m = self.model
         n, nu = m.nx, m.nu
+        values = self.design_values()
+        layout = ParameterLayout.of(values)
+        d = ca.SX.sym("d", layout.size)
+        sym = layout.symbols(d)
         x = ca.SX.sym("x", n)
         th = ca.SX.sym("theta")
         u = ca.SX.sym("u", nu)
@@ -277,38 +386,46 @@ class PathFollowingProblem:
         q = ca.SX.sym("q", 0)
         z = ca.vertcat(x, th)
         w = ca.vertcat(u, v)
-        zdot = ca.vertcat(m.f(x, u), self.timing.g(th, v))
-        y = ca.vertcat(m.h(x) - self.path.r(th), th - self.theta_end)
+        mp = _model_symbols(m, sym)
+        timing = {k: sym[f"timing.{k}"] for k in self.timing.constants}
+        zdot = ca.vertcat(m.fp(x, u, mp), ca.SX(self.timing.expression(th, v, timing)))
+        theta_end = sym["z_ub"][n]
+        y = ca.vertcat(m.h(x) - self.path.r(th), th - theta_end)
         if self.error_model == "contouring":
-            y = _corridor.contouring_error(self, x, th, y)
-        extra = _corridor.stage_terms(self, x, u, th, v)  # corridor, speed and progress terms
-        wr = ca.vertcat(u - self.u_refv, v - self.v_ref)
+            y = _corridor.contouring_error(self, x, th, y, sym)
+
+        def rates(xx: ca.SX, uu: ca.SX, tt: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX]:
+            return m.fp(xx, uu, mp), ca.SX(self.timing.expression(tt, vv, timing))
+
+        # corridor, speed and progress terms
+        extra = _corridor.stage_terms(self, x, u, th, v, rates=rates, sym=sym)
         Ls = Es = None
         if self.stage_cost is None:
-            Lq = ca.chol(self.Qm) if _is_pd(self.Qm) else None
-            Lr = ca.chol(self.Rm) if _is_pd(self.Rm) else None
-            L = ca.bilin(self.Qm, y, y) + ca.bilin(self.Rm, wr, wr) + ca.sumsqr(extra.residual) + extra.cost
-            if Lq is not None and Lr is not None and extra.least_squares:
-                Ls = ca.Function("Ls", [z, w, q], [ca.vertcat(ca.mtimes(Lq, y), ca.mtimes(Lr, wr), extra.residual)])
+            wr = ca.vertcat(u - sym["u_ref"], v - sym["v_ref"])
+            L, rq = _weighted("Q", y, sym)
+            Lr, rr = _weighted("R", wr, sym)
+            L = L + Lr + ca.sumsqr(extra.residual) + extra.cost
+            if rq is not None and rr is not None and extra.least_squares:
+                Ls = ca.Function("Ls", [z, w, q, d], [ca.vertcat(rq, rr, extra.residual)])
         else:
             L = _user_scalar("stage_cost", self.stage_cost, x, u, th, v) + ca.sumsqr(extra.residual) + extra.cost
         if self.terminal_cost is None:
-            E = ca.bilin(self.Pm, y, y)
-            if _is_pd(self.Pm):
-                Es = ca.Function("Es", [z], [ca.mtimes(ca.chol(self.Pm), y)])
+            E, rp = _weighted("P", y, sym)
         else:
-            E = _user_scalar("terminal_cost", self.terminal_cost, x, th)
+            E, rp = _user_scalar("terminal_cost", self.terminal_cost, x, th), None
+        if rp is not None:
+            Es = ca.Function("Es", [z, d], [rp])
         c = None
         c_ub = np.zeros(0)
-        if m.c is not None or extra.n_rows:
-            c_rows = ca.vertcat(m.c(x, u) if m.c is not None else ca.SX(0, 1), extra.rows)
-            c = ca.Function("c", [z, w], [c_rows])
+        if m.cp is not None or extra.n_rows:
+            c_rows = ca.vertcat(m.cp(x, u, mp) - sym["c_ub"] if m.cp is not None else ca.SX(0, 1), extra.rows)
+            c = ca.Function("c", [z, w, d], [c_rows])
             c_ub = np.zeros(c_rows.numel())
         ce = None
         ce_rows: list[ca.SX] = []
         ce_lb: list[np.ndarray] = []
         if self.terminal_level is not None:  # sublevel set E(x_N, theta_N) <= alpha
-            ce_rows.append(E - self.terminal_level)
+            ce_rows.append(E - sym["terminal_level"])
             ce_lb.append(np.full(1, -np.inf))
         if self.terminal_constraint is not None:
             try:
@@ -324,30 +441,88 @@ class PathFollowingProblem:
             ce_lb.append(np.zeros(m.ny))
         ce_lbv = None
         if ce_rows:
-            ce = ca.Function("ce", [z], [ca.vertcat(*ce_rows)])
+            ce = ca.Function("ce", [z, d], [ca.vertcat(*ce_rows)])
             ce_lbv = np.concatenate(ce_lb)
         kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
                               "c": c, "c_ub": c_ub}
-        _soften(kw, self.soft, m, z, w)
+        _soften(kw, self.soft, m, z, w, d, sym)
         return OCP(
             nz=n + 1,
             nw=nu + 1,
             nq=0,
-            fz=ca.Function("fz", [z, w, q], [zdot]),
-            L=ca.Function("L", [z, w, q], [L]),
-            E=ca.Function("E", [z], [E]),
+            fz=ca.Function("fz", [z, w, q, d], [zdot]),
+            L=ca.Function("L", [z, w, q, d], [L]),
+            E=ca.Function("E", [z, d], [E]),
             w_lb=np.r_[m.u_lb, self.timing.v_min],
             w_ub=np.r_[m.u_ub, self.timing.v_max],
             ce=ce,
             Ls=Ls,
             Es=Es,
             ce_lb=ce_lbv,
+            params=layout,
+            d0=layout.pack(values),
             **kw,
         )
 
 
-def _is_pd(M: np.ndarray) -> bool:
-    return bool(np.linalg.eigvalsh(M).min() > 0)
+_FAST_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits"})
+
+
+def _replace(problem: Any, changes: dict[str, Any], fast: frozenset[str]) -> Any:
+    names = [f.name for f in dataclasses.fields(problem) if f.init]
+    unknown = sorted(set(changes) - set(names))
+    if unknown:
+        raise ConfigurationError(f"{unknown[0]}: not a field of {type(problem).__name__} (fields: {', '.join(names)})")
+    if not set(changes) <= fast:
+        return dataclasses.replace(problem, **changes)
+    new = copy.copy(problem)
+    for k, v in changes.items():
+        object.__setattr__(new, k, v)
+    new._derive_values()
+    return new
+
+
+def _weight_values(name: str, M: np.ndarray, least_squares: bool) -> dict[str, np.ndarray]:
+    """``NAME_sqrt`` (the diagonal's square roots, or F with F'F = M) or ``NAME`` (M itself)."""
+    if not least_squares:
+        return {name: M}
+    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
+        return {f"{name}_sqrt": np.sqrt(np.maximum(np.diag(M), 0.0))}
+    lam, V = np.linalg.eigh((M + M.T) / 2)
+    return {f"{name}_sqrt": np.sqrt(np.maximum(lam, 0.0))[:, None] * V.T}
+
+
+def _weighted(name: str, y: ca.SX, sym: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX | None]:
+    """(y' M y, the residual F y with |F y|^2 = y' M y, or None) from the slice of the weight."""
+    n = y.numel()
+    if f"{name}_sqrt" in sym:
+        s = sym[f"{name}_sqrt"]
+        r = s * y if s.numel() == n else ca.mtimes(ca.reshape(s, n, n), y)
+        return ca.sumsqr(r), r
+    return ca.bilin(ca.reshape(sym[name], n, n), y, y), None
+
+
+def _bound_values(z_lb: np.ndarray, z_ub: np.ndarray, w_lb: np.ndarray, w_ub: np.ndarray) -> dict[str, np.ndarray]:
+    """The bounds with their infinite entries stored as 0 (which are finite is structure)."""
+    return {k: np.where(np.isfinite(b), b, 0.0) for k, b in (("z_lb", z_lb), ("z_ub", z_ub), ("w_lb", w_lb), ("w_ub", w_ub))}
+
+
+def _model_values(m: Model) -> dict[str, np.ndarray]:
+    return {f"model.{k}": np.array([v]) for k, v in zip(m.parameter_names, m.parameter_values, strict=True)}
+
+
+def _model_symbols(m: Model, sym: dict[str, ca.SX]) -> ca.SX:
+    return ca.vertcat(*[sym[f"model.{k}"] for k in m.parameter_names]) if m.parameter_names else ca.SX(0, 1)
+
+
+def _limits(model: Model, limits: Any) -> np.ndarray:
+    nc = 0 if model.c is None else int(model.c.size1_out(0))
+    if limits is None:
+        return np.zeros(nc)
+    if nc == 0:
+        raise ConfigurationError("constraint_limits: the model has no constraints c(x, u) to limit")
+    return val.vector("constraint_limits", limits, nc)
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -425,12 +600,20 @@ class TrackingProblem:
         set_(self, "horizon", val.integer("horizon", self.horizon))
         set_(self, "dt", val.scalar("dt", self.dt, positive=True))
         set_(self, "substeps", val.integer("substeps", self.substeps))
+        self._derive_values()
+
+    def _derive_values(self) -> None:
+        set_ = object.__setattr__
         ny, nu = self.model.ny, self.model.nu
         set_(self, "Qm", val.matrix("Q", self.Q, ny))
         set_(self, "Rm", val.matrix("R", self.R, nu))
         P = self.Qm if self.terminal_weight is None else val.matrix("terminal_weight", self.terminal_weight, ny)
         set_(self, "Pm", P)
         set_(self, "u_refv", np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu))
+
+    def replace(self, **changes: Any) -> TrackingProblem:
+        """A copy with the given fields changed (see :meth:`PathFollowingProblem.replace`)."""
+        return _replace(self, changes, _FAST_FIELDS)
 
     @property
     def theta_start(self) -> float:
@@ -446,42 +629,66 @@ class TrackingProblem:
         """The reference parameter theta_ref(t)."""
         return self.schedule(t, self.theta_start, self.theta_end)
 
-    def ocp(self) -> OCP:
-        """The OCP on z = (x, theta_ref), w = u; q = the reference speed on each interval."""
+    def design_values(self) -> dict[str, np.ndarray]:
+        """The values of the design parameters d by slice name (see :mod:`mpfc.parameters`)."""
+        m = self.model
+        vals = {**_weight_values("Q", self.Qm, True), **_weight_values("R", self.Rm, True), "u_ref": self.u_refv,
+                **_weight_values("P", self.Pm, True)}
+        vals.update(_bound_values(np.r_[m.x_lb, -np.inf], np.r_[m.x_ub, np.inf], m.u_lb, m.u_ub))
+        if m.c is not None:
+            vals["c_ub"] = np.zeros(int(m.c.size1_out(0)))
+        vals.update(_model_values(m))
+        vals.update(_soft_values(self.soft))
+        return vals
+
+    def ocp(self, *, parametric: bool = False) -> OCP:
+        """The OCP on z = (x, theta_ref), w = u; q = the reference speed on each interval.
+
+        ``parametric``: as in :meth:`PathFollowingProblem.ocp`.
+        """
         m = self.model
         n, nu = m.nx, m.nu
+        values = self.design_values()
+        layout = ParameterLayout.of(values)
+        d = ca.SX.sym("d", layout.size)
+        sym = layout.symbols(d)
         x = ca.SX.sym("x", n)
         th = ca.SX.sym("theta")
         u = ca.SX.sym("u", nu)
         q = ca.SX.sym("q", 1)
         z = ca.vertcat(x, th)
+        mp = _model_symbols(m, sym)
         e = m.h(x) - self.path.r(th)
-        ur = u - self.u_refv
-        L = ca.bilin(self.Qm, e, e) + ca.bilin(self.Rm, ur, ur)
-        E = ca.bilin(self.Pm, e, e)
+        ur = u - sym["u_ref"]
+        Lq, rq = _weighted("Q", e, sym)
+        Lr, rr = _weighted("R", ur, sym)
+        E, rp = _weighted("P", e, sym)
         Ls = Es = None
-        if _is_pd(self.Qm) and _is_pd(self.Rm):
-            Ls = ca.Function("Ls", [z, u, q], [ca.vertcat(ca.mtimes(ca.chol(self.Qm), e), ca.mtimes(ca.chol(self.Rm), ur))])
-        if _is_pd(self.Pm):
-            Es = ca.Function("Es", [z], [ca.mtimes(ca.chol(self.Pm), e)])
+        if rq is not None and rr is not None:
+            Ls = ca.Function("Ls", [z, u, q, d], [ca.vertcat(rq, rr)])
+        if rp is not None:
+            Es = ca.Function("Es", [z, d], [rp])
         c = None
         c_ub = np.zeros(0)
-        if m.c is not None:
-            c = ca.Function("c", [z, u], [m.c(x, u)])
-            c_ub = np.zeros(m.c.size1_out(0))
+        if m.cp is not None:
+            c = ca.Function("c", [z, u, d], [m.cp(x, u, mp) - sym["c_ub"]])
+            c_ub = np.zeros(m.cp.size1_out(0))
         kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, -np.inf], "z_ub": np.r_[m.x_ub, np.inf], "c": c, "c_ub": c_ub}
-        _soften(kw, self.soft, m, z, u)
-        return OCP(
+        _soften(kw, self.soft, m, z, u, d, sym)
+        o = OCP(
             nz=n + 1,
             nw=nu,
             nq=1,
-            fz=ca.Function("fz", [z, u, q], [ca.vertcat(m.f(x, u), q)]),
-            L=ca.Function("L", [z, u, q], [L]),
-            E=ca.Function("E", [z], [E]),
+            fz=ca.Function("fz", [z, u, q, d], [ca.vertcat(m.fp(x, u, mp), q)]),
+            L=ca.Function("L", [z, u, q, d], [Lq + Lr]),
+            E=ca.Function("E", [z, d], [E]),
             w_lb=m.u_lb.copy(),
             w_ub=m.u_ub.copy(),
             ce=None,
             Ls=Ls,
             Es=Es,
+            params=layout,
+            d0=layout.pack(values),
             **kw,
         )
+        return o if parametric else o.bound()

@@ -392,6 +392,7 @@ class _IntervalCost:
         self.tracking = tracking
         self.dt = transcription.dt
         self.F = transcription.F  # the controller's own RK4 interval: (z_next, cost, residual)
+        self.d = transcription.d  # its current design parameters (updated in place)
         self.ce = ocp.ce
         self.has_terminal = ocp.ce is not None
         lb = None if ocp.ce is None else ocp.ce_lb
@@ -408,12 +409,12 @@ class _IntervalCost:
             q = np.zeros(0)
         ell = float("nan")
         if np.isfinite(z0).all() and np.isfinite(w0).all():
-            ell = float(self.F(z0, w0, q)[1])
+            ell = float(self.F(z0, w0, q, self.d)[1])
         active = False
         if self.ce is not None:
             zN = np.r_[s.x_pred[-1], s.theta_pred[-1]]
             if np.isfinite(zN).all():
-                ce = np.asarray(self.ce(zN), dtype=float).ravel()
+                ce = np.asarray(self.ce(zN, self.d), dtype=float).ravel()
                 rows = ce if self.ineq is None else ce[self.ineq]
                 active = self.eq_rows or bool(rows.size and rows.max() >= -1e-6 * (1.0 + np.abs(rows).max()))
         return ell, active

@@ -66,21 +66,26 @@ class SoftGroup:
         L1 weight per unit of slack.
     state_only
         True: ``fn`` takes z only and the rows hold at stages 1..N; False: at stages 0..N-1.
+    parametric
+        True: ``fn`` takes the design parameters d as its last input (a parametric OCP, see
+        :mod:`mpfc.parameters`), and the weight is the slice ``soft.NAME`` of d when there is one.
     """
 
     name: str
     fn: ca.Function
     weight: float
     state_only: bool
+    parametric: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
             raise ConfigurationError(f"name: expected an identifier, got {self.name!r}")
         object.__setattr__(self, "weight", val.scalar(f"{self.name}.weight", self.weight, positive=True))
-        if not isinstance(self.fn, ca.Function) or self.fn.n_in() != (1 if self.state_only else 2):
-            raise ConfigurationError(
-                f"{self.name}.fn: expected a CasADi Function of {'z' if self.state_only else '(z, w)'}, got {self.fn!r}"
-            )
+        args = ["z"] if self.state_only else ["z", "w"]
+        if self.parametric:
+            args.append("d")
+        if not isinstance(self.fn, ca.Function) or self.fn.n_in() != len(args):
+            raise ConfigurationError(f"{self.name}.fn: expected a CasADi Function of ({', '.join(args)}), got {self.fn!r}")
 
     @property
     def rows(self) -> int:

@@ -59,6 +59,15 @@ class TimingLaw:
     def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
         return self.function(theta, v)
 
+    @property
+    def constants(self) -> dict[str, float]:
+        """The law's constants that enter generated code as parameters (``timing.NAME``)."""
+        return {}
+
+    def expression(self, theta: Any, v: Any, constants: dict[str, Any]) -> Any:
+        """g(theta, v) with the constants given (symbols or numbers) instead of the stored ones."""
+        return self._expression(theta, v)
+
     def __call__(self, theta: Any, v: Any) -> np.ndarray | float:
         """Evaluate g numerically (broadcasting over arrays)."""
         th, vv = np.broadcast_arrays(np.asarray(theta, float), np.asarray(v, float))
@@ -135,6 +144,15 @@ class FirstOrderTiming(TimingLaw):
 
     def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
         return -self.lam * theta + self.c - v
+
+    @property
+    def constants(self) -> dict[str, float]:
+        """``lam`` and ``c``."""
+        return {"lam": self.lam, "c": self.c}
+
+    def expression(self, theta: Any, v: Any, constants: dict[str, Any]) -> Any:
+        """-lam theta + c - v with the given lam and c."""
+        return -constants["lam"] * theta + constants["c"] - v
 
 
 @dataclass(frozen=True, eq=False)

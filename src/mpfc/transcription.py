@@ -4,7 +4,9 @@ Decision variables ``[z0, w0, z1, w1, ..., z_{N-1}, w_{N-1}, zN]`` and constrain
 ``[z0 - z_init, z1 - F(z0, w0), c(z0, w0), z2 - F(z1, w1), c(z1, w1), ..., ce(zN)]`` (the
 ``"constraint"`` layout; ``"bounds"`` fixes z0 by its bounds and writes F - z_{k+1}) so that
 structure-exploiting solvers (FATROP, HPIPM) see the stage-wise layout they expect.
-Parameters ``[z_init, q_0, ..., q_{N-1}]``.
+Parameters ``[z_init, q_0, ..., q_{N-1}, d]`` with ``d`` the design parameters (weights,
+references, bounds, constants: see :mod:`mpfc.parameters`); :attr:`Transcription.params`
+names every slice.
 """
 
 from __future__ import annotations
@@ -16,37 +18,66 @@ import numpy as np
 
 from . import _validate as val
 from .errors import ConfigurationError
+from .parameters import ParameterLayout, ParameterSlice
 from .problem import OCP
+from .soft import SoftGroup
 
 __all__ = ["MultipleShooting", "Transcription", "rk4_step"]
 
 
 def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
-    """``(z, w, q) -> (z_next, cost, residual)``: RK4 over one interval, the stage cost as quadrature.
+    """``(z, w, q, d) -> (z_next, cost, residual)``: RK4 over one interval, the stage cost as quadrature.
+
+    ``d`` are the design parameters of a parametric ``ocp``; for a bound OCP the function is
+    ``(z, w, q) -> ...``.
 
     ``residual`` stacks sqrt(weight) * Ls at every RK4 stage point, so that
     ``cost == |residual|^2`` when the stage cost is least squares (``ocp.Ls``); it is empty
     otherwise. Gauss-Newton back-ends take their Hessian from it.
     """
+    bound = ocp.params is None
+    if bound:
+        ocp = _with_empty_parameters(ocp)
     z = ca.SX.sym("z", ocp.nz)
     w = ca.SX.sym("w", ocp.nw)
     q = ca.SX.sym("q", ocp.nq)
+    d = ca.SX.sym("d", ocp.nd)
     h = dt / substeps
     zk = z
     cost = ca.SX(0)
     residual: list[ca.SX] = []
     for _ in range(substeps):
-        k1 = ocp.fz(zk, w, q)
-        k2 = ocp.fz(zk + h / 2 * k1, w, q)
-        k3 = ocp.fz(zk + h / 2 * k2, w, q)
-        k4 = ocp.fz(zk + h * k3, w, q)
+        k1 = ocp.fz(zk, w, q, d)
+        k2 = ocp.fz(zk + h / 2 * k1, w, q, d)
+        k3 = ocp.fz(zk + h / 2 * k2, w, q, d)
+        k4 = ocp.fz(zk + h * k3, w, q, d)
         for weight, point in ((1, zk), (2, zk + h / 2 * k1), (2, zk + h / 2 * k2), (1, zk + h * k3)):
-            cost = cost + h / 6 * weight * ocp.L(point, w, q)
+            cost = cost + h / 6 * weight * ocp.L(point, w, q, d)
             if ocp.Ls is not None:
-                residual.append(np.sqrt(h / 6 * weight) * ocp.Ls(point, w, q))
+                residual.append(np.sqrt(h / 6 * weight) * ocp.Ls(point, w, q, d))
         zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     res = ca.vertcat(*residual) if residual else ca.SX(0, 1)
-    return ca.Function("F", [z, w, q], [zk, cost, res], ["z", "w", "q"], ["z_next", "cost", "residual"])
+    if bound:
+        return ca.Function("F", [z, w, q], [zk, cost, res], ["z", "w", "q"], ["z_next", "cost", "residual"])
+    return ca.Function("F", [z, w, q, d], [zk, cost, res], ["z", "w", "q", "d"], ["z_next", "cost", "residual"])
+
+
+def _with_empty_parameters(ocp: OCP) -> OCP:
+    """A bound OCP as a parametric one with no parameters (every function takes an empty d)."""
+    import dataclasses
+
+    d = ca.SX.sym("d", 0)
+
+    def lift(f: ca.Function) -> ca.Function:
+        ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        return ca.Function(f.name(), [*ins, d], f.call(ins))
+
+    def opt(f: ca.Function | None) -> ca.Function | None:
+        return None if f is None else lift(f)
+
+    soft = tuple(SoftGroup(g.name, lift(g.fn), g.weight, g.state_only, parametric=True) for g in ocp.soft)
+    return dataclasses.replace(ocp, fz=lift(ocp.fz), L=lift(ocp.L), E=lift(ocp.E), c=opt(ocp.c), ce=opt(ocp.ce),
+                               Ls=opt(ocp.Ls), Es=opt(ocp.Es), soft=soft, params=ParameterLayout(), d0=np.zeros(0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,10 +98,13 @@ class Transcription:
     w_index: np.ndarray  # (N, nw) positions of w_k
     g_dyn_index: np.ndarray  # (N+1, nz) rows of the initial and dynamics constraints
     stage_rows: tuple[np.ndarray, ...]  # constraint rows belonging to each stage 0..N
-    F: ca.Function
-    F_next: ca.Function  # (z, w, q) -> z_next only: F without the cost quadrature, for shifting
+    F: ca.Function  # (z, w, q, d) -> (z_next, cost, residual)
+    F_next: ca.Function  # (z, w, q, d) -> z_next only: F without the cost quadrature, for shifting
     layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
     residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
+    params: ParameterLayout  # the named slices of p: z_init, q, then the design parameters d
+    design: ParameterLayout  # the slices of the design parameters d (positions within d)
+    d: np.ndarray  # the design parameters' current values (written in place by apply)
     # per soft group (mpfc.soft): its name and the (N, rows) positions of its slacks (stages
     # 1..N for state groups, 0..N-1 otherwise)
     slack_index: tuple[tuple[str, np.ndarray], ...] = ()
@@ -79,6 +113,35 @@ class Transcription:
         """The slacks of a decision vector, per soft group ((N, rows) each; empty without soft groups)."""
         x = np.asarray(x, dtype=float).ravel()
         return {name: x[idx] for name, idx in self.slack_index}
+
+    @property
+    def d_start(self) -> int:
+        """Where d starts in p."""
+        return self.ocp.nz + self.horizon * self.ocp.nq
+
+    def d_of(self, params: np.ndarray | ca.MX) -> np.ndarray | ca.MX:
+        """The design parameters d in a parameter vector ``params``."""
+        return params[self.d_start:]
+
+    def apply(self, d: np.ndarray) -> None:
+        """Make ``d`` the current design parameters: :attr:`d`, and the bounds it holds in
+        :attr:`lbx`/:attr:`ubx` and the OCP's bound arrays (in place: back-ends read them at
+        every call). Which bounds are finite is structure and does not change."""
+        dv = np.asarray(d, dtype=float).ravel()
+        if dv.size != self.d.size or not np.isfinite(dv).all():
+            raise ConfigurationError(f"d: expected {self.d.size} finite design parameters, got {dv.size} values")
+        changed = dv != self.d
+        self.d[:] = dv
+        lay = self.design
+        ocp = self.ocp
+        N = self.horizon
+        for name, arr, out, index in (("z_lb", ocp.z_lb, self.lbx, self.z_index[1:]), ("z_ub", ocp.z_ub, self.ubx, self.z_index[1:]),
+                                      ("w_lb", ocp.w_lb, self.lbx, self.w_index), ("w_ub", ocp.w_ub, self.ubx, self.w_index)):
+            if name not in lay or not changed[lay.index(name)].any():
+                continue
+            fin = np.isfinite(arr)
+            arr[fin] = dv[lay.index(name)][fin]
+            out[index[:, fin]] = np.broadcast_to(arr[fin], (N, int(fin.sum())))
 
     @property
     def n_variables(self) -> int:
@@ -92,8 +155,8 @@ class Transcription:
 
     @property
     def n_parameters(self) -> int:
-        """Number of parameters (z_init and one q per interval)."""
-        return self.ocp.nz + self.horizon * self.ocp.nq
+        """Number of parameters (z_init, one q per interval, the design parameters d)."""
+        return self.ocp.nz + self.horizon * self.ocp.nq + self.ocp.nd
 
     def bounds(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds for parameters ``params`` (fixes z0 in the ``"bounds"`` layout)."""
@@ -120,7 +183,7 @@ class Transcription:
         z, w = self.unpack(x)
         z_new = np.vstack([z[1:], z[-1:]])
         w_new = np.vstack([w[1:], w[-1:]])
-        last = self.F_next(z[-1], w[-1], np.zeros(self.ocp.nq))
+        last = self.F_next(z[-1], w[-1], np.zeros(self.ocp.nq), self.d)
         z_new[-1] = np.asarray(last).ravel() if np.isfinite(np.asarray(last)).all() else z[-1]
         return self.pack(z_new, w_new)
 
@@ -169,11 +232,16 @@ class MultipleShooting:
         self.layout = layout
 
     def transcribe(self, ocp: OCP) -> Transcription:
-        """Build the NLP of ``ocp``."""
+        """Build the NLP of ``ocp`` (parametric or bound)."""
+        if ocp.params is None:
+            ocp = _with_empty_parameters(ocp)
+        assert ocp.params is not None
+        design = ocp.params
         N, nz, nw, nq = self.horizon, ocp.nz, ocp.nw, ocp.nq
         F = rk4_step(ocp, self.dt, self.substeps)
         zinit = ca.SX.sym("z_init", nz)
         Qp = ca.SX.sym("q", nq, N)
+        D = ca.SX.sym("d", ocp.nd)
         Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
         W = [ca.SX.sym(f"w{k}", nw) for k in range(N)]
         xs: list[ca.SX] = []
@@ -206,7 +274,7 @@ class MultipleShooting:
             for grp in ocp.soft:
                 if grp.state_only != (wk is None):
                     continue
-                h = grp.fn(zk) if wk is None else grp.fn(zk, wk)
+                h = grp.fn(zk, D) if wk is None else grp.fn(zk, wk, D)
                 s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
                 xs.append(s)
                 lbx.append(np.zeros(grp.rows))
@@ -214,7 +282,8 @@ class MultipleShooting:
                 slack_pos[grp.name].append(np.arange(nvar, nvar + grp.rows))
                 nvar += grp.rows
                 add_g(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
-                J = J + grp.weight * ca.sum1(s)
+                weight = D[design.index(f"soft.{grp.name}")] if f"soft.{grp.name}" in design else grp.weight
+                J = J + weight * ca.sum1(s)
 
         def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
             nonlocal nrow
@@ -251,7 +320,7 @@ class MultipleShooting:
             nvar += nw
             lbx.append(ocp.w_lb)
             ubx.append(ocp.w_ub)
-            zn, lk, rk = F(Z[k], W[k], Qp[:, k])
+            zn, lk, rk = F(Z[k], W[k], Qp[:, k], D)
             J = J + lk
             residuals.append(rk)
             # each stage's dynamics rows come before its path constraints (FATROP's and
@@ -261,21 +330,21 @@ class MultipleShooting:
             else:
                 g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
             if ocp.c is not None:
-                cexpr = ocp.c(Z[k], W[k])
+                cexpr = ocp.c(Z[k], W[k], D)
                 add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
             add_slacks(k, Z[k], W[k])
-        J = J + ocp.E(Z[N])
+        J = J + ocp.E(Z[N], D)
         # the slacks' linear penalty is not a sum of squares
         least_squares = ocp.Ls is not None and ocp.Es is not None and not ocp.soft
         if least_squares and ocp.Es is not None:
-            residuals.append(ocp.Es(Z[N]))
+            residuals.append(ocp.Es(Z[N], D))
         if ocp.ce is not None:
-            ce = ocp.ce(Z[N])
+            ce = ocp.ce(Z[N], D)
             lo = np.full(ce.numel(), -np.inf) if ocp.ce_lb is None else np.asarray(ocp.ce_lb, dtype=float)
             add_g(ce, lo, np.zeros(ce.numel()), N)
         nlp = {
             "x": ca.vertcat(*xs),
-            "p": ca.vertcat(zinit, ca.vec(Qp)),
+            "p": ca.vertcat(zinit, ca.vec(Qp), D),
             "f": J,
             "g": ca.vertcat(*g),
         }
@@ -295,8 +364,12 @@ class MultipleShooting:
             g_dyn_index=g_dyn,
             stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
             F=F,
-            F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0]], [F(Z[0], W[0], Qp[:, 0])[0]]),
+            F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0], D], [F(Z[0], W[0], Qp[:, 0], D)[0]]),
             layout=self.layout,
             residual=ca.vertcat(*residuals) if least_squares else None,
+            params=ParameterLayout((ParameterSlice("z_init", 0, nz, (nz,)), ParameterSlice("q", nz, nz + N * nq, (nq, N)),
+                                    *design.shifted(nz + N * nq).slices)),
+            design=design,
+            d=np.asarray(ocp.d0, dtype=float).copy(),
             slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in slack_pos.items() if pos),
         )

@@ -222,9 +222,9 @@ class _Dims:
 class StageFunctions:
     """The per-stage SX functions that the QP and its interior point are built from.
 
-    ``lin(z, w, q)`` / ``lin_n(z)``: the stage / terminal linearization (next state and its
+    ``lin(z, w, q, d)`` / ``lin_n(z, d)``: the stage / terminal linearization (next state and its
     Jacobians A, B; Gauss-Newton Hessian H and gradient h; cost; general rows c and their
-    Jacobian C). ``cost(z, w, q)`` / ``cost_n(z)``: the costs alone. ``modify``: the Newton
+    Jacobian C). ``cost(z, w, q, d)`` / ``cost_n(z, d)``: the costs alone. ``modify``: the Newton
     system's Hessian and gradient with the barrier terms; ``recover``: slack and multiplier
     steps from a stage point, with the largest feasible step lengths; ``initial``: cold
     slacks and multipliers; ``factor``, ``vector``, ``forward``: one stage of the Riccati
@@ -260,36 +260,37 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
     """``lin``, ``lin_n``, ``cost``, ``cost_n`` of :class:`StageFunctions`."""
     ocp = tr.ocp
     nz, nw, ncp, ny = d.nz, d.nw, d.ncp, d.ny
-    z, w, q = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", d.nq)
+    # (the design parameters dd, the same at every stage, are every function's last input)
+    z, w, q, dd = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", d.nq), ca.SX.sym("d", ocp.nd)
     y = ca.vertcat(z, w)
-    zn, _cost, res = tr.F(z, w, q)
+    zn, _cost, res = tr.F(z, w, q, dd)
     Jr = ca.jacobian(res, y)
     if d.nc:
-        cv = ocp.c(z, w)
+        cv = ocp.c(z, w, dd)
         Cj = ca.jacobian(cv, y)
         cv = ca.vertcat(cv, ca.SX.zeros(ncp - d.nc))
         Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - d.nc, ny))
     else:
         cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
     lin = ca.Function(
-        "rc_lin", [z, w, q],
+        "rc_lin", [z, w, q, dd],
         [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(2 * ca.mtimes(Jr.T, Jr)),
          2 * ca.mtimes(Jr.T, res), ca.sumsqr(res), cv, ca.vec(Cj)],
     )
-    cost = ca.Function("rc_cost", [z, w, q], [ca.sumsqr(res)])
-    es = ocp.Es(z)
+    cost = ca.Function("rc_cost", [z, w, q, dd], [ca.sumsqr(res)])
+    es = ocp.Es(z, dd)
     Je = ca.jacobian(es, z)
     HN = ca.diagcat(2 * ca.mtimes(Je.T, Je), ca.SX.zeros(nw, nw))
     hN = ca.vertcat(2 * ca.mtimes(Je.T, es), ca.SX.zeros(nw))
     if d.nce:
-        ce = ocp.ce(z)
+        ce = ocp.ce(z, dd)
         Ce = ca.horzcat(ca.jacobian(ce, z), ca.SX.zeros(d.nce, nw))
         ce = ca.vertcat(ce, ca.SX.zeros(ncp - d.nce))
         Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - d.nce, ny))
     else:
         ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
-    lin_n = ca.Function("rc_lin_n", [z], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
-    cost_n = ca.Function("rc_cost_n", [z], [ca.sumsqr(es)])
+    lin_n = ca.Function("rc_lin_n", [z, dd], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
+    cost_n = ca.Function("rc_cost_n", [z, dd], [ca.sumsqr(es)])
     return lin, lin_n, cost, cost_n
 
 
@@ -383,6 +384,8 @@ class _Masks:
     mask: ca.DM
     ubm: ca.DM  # upper bounds of y (0 where none)
     lbm: ca.DM
+    has_ub: ca.DM  # 1 where y has an upper bound (ny x (N+1))
+    has_lb: ca.DM
     cub: ca.DM  # general rows: c <= c_ub (stages 0..N-1), ce <= 0 (stage N)
     clb: ca.DM  # ce_lb <= ce (stage N)
     mc_ub: ca.DM
@@ -410,7 +413,8 @@ def _masks(tr: Transcription, d: _Dims) -> _Masks:
     mask = np.vstack([has_ub, has_lb, m_cub, m_clb]).astype(float)
     mask[:nz, 0] = 0.0  # z0 is fixed by dz_0 = e0, its bounds do not apply
     mask[d.ny:d.ny + nz, 0] = 0.0
-    return _Masks(ca.DM(mask), ca.DM(np.where(has_ub, ub, 0.0)), ca.DM(np.where(has_lb, lb, 0.0)), ca.DM(cub),
+    return _Masks(ca.DM(mask), ca.DM(np.where(has_ub, ub, 0.0)), ca.DM(np.where(has_lb, lb, 0.0)),
+                  ca.DM(has_ub.astype(float)), ca.DM(has_lb.astype(float)), ca.DM(cub),
                   ca.DM(clb), ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float)), max(float(mask.sum()), 1.0))
 
 
@@ -534,14 +538,26 @@ class _Builder:
         d, tr = self.d, self.tr
         Zm = ca.reshape(X[tr.z_index.ravel().tolist()], d.nz, d.N + 1)
         Wm = ca.reshape(X[tr.w_index.ravel().tolist()], d.nw, d.N)
-        return Zm, Wm, ca.reshape(Pp[d.nz:], d.nq, d.N), Pp[:d.nz] - Zm[:, 0]
+        return Zm, Wm, ca.reshape(Pp[d.nz:tr.d_start], d.nq, d.N), Pp[:d.nz] - Zm[:, 0]
+
+    def bounds(self, Pp: ca.MX, side: str) -> ca.MX:
+        """The bounds of y_k per stage (ny x (N+1)) from the design parameters in ``Pp`` (0 where
+        there is none: which bounds are finite is in the mask, structure)."""
+        design, N = self.tr.design, self.d.N
+        if f"z_{side}" not in design:  # a bound OCP: the bounds are constants
+            return self.mk.ubm if side == "ub" else self.mk.lbm
+        Dp = Pp[self.tr.d_start:]
+        zb, wb = Dp[design.index(f"z_{side}")], Dp[design.index(f"w_{side}")]
+        finite = self.mk.has_ub if side == "ub" else self.mk.has_lb
+        return finite * ca.vertcat(ca.repmat(zb, 1, N + 1), ca.repmat(wb, 1, N + 1))
 
     def linearize(self, X: ca.MX, Pp: ca.MX) -> _Point:
         """The QP data at X, the cost, the l1 infeasibility and the largest violation."""
         mk, ncp = self.mk, self.d.ncp
         Zm, Wm, Qm, _ = self.stages(X, Pp)
-        Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = self.lin_all(Zm[:, :-1], Wm, Qm)
-        HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1])
+        Dp = Pp[self.tr.d_start:]
+        Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = self.lin_all(Zm[:, :-1], Wm, Qm, Dp)
+        HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1], Dp)
         cv = ca.horzcat(cvs, ceN)
         bdyn = Fz - Zm[:, 1:]
         cviol = ca.fmax(mk.mc_ub * (cv - mk.cub), 0) + ca.fmax(mk.mc_lb * (mk.clb - cv), 0)
@@ -553,7 +569,8 @@ class _Builder:
     def cost(self, X: ca.MX, Pp: ca.MX) -> ca.MX:
         """The cost at X alone (no derivatives)."""
         Zm, Wm, Qm, _ = self.stages(X, Pp)
-        return ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm)) + self.st.cost_n(Zm[:, -1])
+        Dp = Pp[self.tr.d_start:]
+        return ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm, Dp)) + self.st.cost_n(Zm[:, -1], Dp)
 
     def stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
@@ -601,7 +618,8 @@ class _Builder:
         N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
         Zm, Wm, _, e0 = self.stages(X, Pp)
         Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
-        gv = mk.mask * ca.vertcat(mk.ubm - Yg, Yg - mk.lbm, mk.cub - qp.c, qp.c - mk.clb)
+        gv = mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - qp.c,
+                                  qp.c - mk.clb)
         Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
         S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)
         # the optional warm start from an earlier QP's slacks and multipliers (the previous

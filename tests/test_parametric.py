@@ -1,0 +1,230 @@
+"""Parametric generated code (issue 13): weights, references, bounds and constants are
+parameters of the NLP, changed by ``Controller.update`` without a rebuild."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import mpfc
+import mpfc.models
+from mpfc import codegen
+from mpfc.robot import ROBOT_X0, robot_problem, robot_tracking_problem
+from mpfc.transcription import MultipleShooting
+
+N = 6
+X0 = ROBOT_X0
+
+
+def _loop(controller: mpfc.Controller, steps: int = 3) -> list[mpfc.ControlStep]:
+    """A few steps from X0 with small, fixed disturbances (no simulation model needed)."""
+    return [controller.step(X0 + 0.01 * k * np.array([1.0, -1.0, 0.5])) for k in range(steps)]
+
+
+def _assert_same(a: list[mpfc.ControlStep], b: list[mpfc.ControlStep], atol: float = 1e-8) -> None:
+    for sa, sb in zip(a, b, strict=True):
+        assert sa.status.ok and sb.status.ok
+        np.testing.assert_allclose(sa.u_pred, sb.u_pred, atol=atol, rtol=0)
+        np.testing.assert_allclose(sa.x_pred, sb.x_pred, atol=atol, rtol=0)
+        np.testing.assert_allclose(sa.theta_pred, sb.theta_pred, atol=atol, rtol=0)
+
+
+def _baked_solution(problem: mpfc.PathFollowingProblem, x0: np.ndarray, theta0: float) -> np.ndarray:
+    """IPOPT on the NLP of ``problem.ocp()``: every value substituted as a constant."""
+    tr = MultipleShooting(problem.horizon, problem.dt, problem.substeps).transcribe(problem.ocp())
+    assert tr.design.size == 0  # nothing is a parameter here
+    return _ipopt(tr, np.r_[x0, theta0])
+
+
+def _ipopt(tr, z_init: np.ndarray) -> np.ndarray:
+    solver = ca.nlpsol("s", "ipopt", tr.nlp, {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                                              "ipopt.tol": 1e-12})
+    z = np.tile(z_init, (tr.horizon + 1, 1))
+    x0 = tr.pack(z, np.zeros((tr.horizon, tr.ocp.nw)))
+    sol = solver(x0=x0, p=np.r_[z_init, tr.d], lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg)
+    assert solver.stats()["success"]
+    return np.asarray(sol["x"]).ravel()
+
+
+# -- the parameter vector ---------------------------------------------------------------------
+
+
+def test_parameter_vector_has_named_slices():
+    c = mpfc.Controller(robot_problem(horizon=N))
+    tr = c.transcription
+    names = tr.params.names
+    assert names[:2] == ("z_init", "q")
+    for name in ("Q_sqrt", "R_sqrt", "P_sqrt", "u_ref", "v_ref", "z_lb", "z_ub", "w_lb", "w_ub", "timing.lam",
+                 "timing.c"):
+        assert name in names
+    assert tr.params.size == tr.n_parameters == tr.nlp["p"].numel()
+    values = tr.design.unpack(tr.d)
+    np.testing.assert_allclose(values["Q_sqrt"], np.sqrt([1e5, 1e5, 1e5, 10.0]))
+    np.testing.assert_allclose(values["z_ub"][-1], 0.0)  # theta_end of the path
+    assert "Q_sqrt" in tr.params.describe()
+
+
+def test_a_changed_parameter_equals_the_problem_with_the_value_baked_in():
+    """For each kind of parameter: IPOPT on the updated parametric NLP equals IPOPT on the NLP
+    with the new value substituted as a constant."""
+    model = mpfc.models.unicycle()
+    narrow = dataclasses.replace(model, input_bounds=((0.0, -0.5), (10.0, 0.5)))
+    cases = [
+        {"Q": [2e5, 1e5, 5e4, 30.0]},
+        {"R": [0.2, 0.05, 5e2]},
+        {"v_ref": 0.2, "u_ref": [0.5, 0.0]},
+        {"terminal_weight": [1e6, 1e6, 1e4, 100.0]},
+        {"timing": mpfc.FirstOrderTiming(lam=2e-3, c=0.5, v_min=0.0, v_max=0.5)},
+    ]
+    for change in cases:
+        c = mpfc.Controller(robot_problem(horizon=N))
+        assert c.update(**change) and c.rebuilds == 0
+        baked = _baked_solution(robot_problem(horizon=N).replace(**change), X0, -6.0)
+        np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), baked, atol=1e-8, err_msg=str(change))
+    c = mpfc.Controller(robot_problem(horizon=N))
+    assert c.update(input_bounds=((0.0, -0.5), (10.0, 0.5)))
+    baked = _baked_solution(robot_problem(horizon=N).replace(model=narrow), X0, -6.0)
+    np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), baked, atol=1e-8)
+    assert np.abs(c.transcription.unpack(baked)[1][:, 1]).max() == pytest.approx(0.5, abs=1e-6)  # bound active
+
+
+@pytest.mark.parametrize("backend", ["riccati", "rti"])
+def test_updated_controller_equals_a_fresh_one(backend):
+    """Update (weights, references, bounds) then reset: the loop equals a fresh controller's."""
+    opts = mpfc.SolverOptions(backend=backend)
+    c = mpfc.Controller(robot_problem(horizon=N), options=opts)
+    before = _loop(c, 2)  # a loop with the old values, so that the update lands on a used controller
+    change = {"Q": [2e5, 1e5, 1e5, 50.0], "v_ref": 0.1}
+    assert c.update(**change, input_bounds=((0.0, -0.5), (10.0, 0.5))) and c.rebuilds == 0
+    c.reset()
+    after = _loop(c)
+    model = dataclasses.replace(mpfc.models.unicycle(), input_bounds=((0.0, -0.5), (10.0, 0.5)))
+    fresh = mpfc.Controller(robot_problem(horizon=N).replace(model=model, **change), options=opts)
+    _assert_same(after, _loop(fresh))
+    assert np.abs(after[0].u_pred - before[0].u_pred).max() > 1e-3  # the update changed the plan
+    assert np.abs(np.array([s.u_pred[:, 1] for s in after])).max() <= 0.5 + 1e-6
+
+
+def test_update_in_a_running_loop_keeps_going_without_a_rebuild():
+    c = mpfc.Controller(robot_problem(horizon=N), options=mpfc.SolverOptions(backend="riccati"))
+    r = mpfc.simulate(c, X0, duration=1.0, stop_at_end=False)
+    assert c.update(Q=[1e5, 1e5, 1e5, 100.0]) and c.rebuilds == 0
+    step = c.step(r.x[-1])  # warm-started from the previous plan, with the new weight
+    assert step.success
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One code cache for the compiled tests of this module (they build the same N = 2 problem)."""
+    return str(tmp_path_factory.mktemp("mpfc_cache"))
+
+
+def test_compiled_and_interpreted_agree_after_an_update(cache):
+    change = {"Q": [3e5, 1e5, 1e5, 20.0], "R": [0.2, 0.02, 2e3]}
+    runs = []
+    for compiled in (False, True):
+        c = mpfc.Controller(robot_problem(horizon=2), options=mpfc.SolverOptions(
+            backend="ipopt", compiled=compiled, cache_dir=cache))
+        assert c.build.compiled is compiled
+        _loop(c, 2)
+        assert c.update(**change, input_bounds=((0.0, -0.6), (10.0, 0.6)))
+        c.reset()
+        runs.append(_loop(c))
+    _assert_same(*runs)
+
+
+def test_model_parameters_are_parameters_of_the_code():
+    def dynamics(x, u, p):
+        return ca.vertcat(p["gain"] * u[0] * ca.cos(x[2]), p["gain"] * u[0] * ca.sin(x[2]), u[1])
+
+    base = mpfc.models.unicycle()
+    bounds = {"input_bounds": ((0.0, -np.pi / 4), (12.5, np.pi / 4))}
+    model = mpfc.Model(dynamics, states=3, inputs=2, parameters={"gain": 1.0}, **bounds)
+    assert model.parameter_names == ("gain",)
+    problem = robot_problem(horizon=N).replace(model=model)
+    c = mpfc.Controller(problem)
+    assert "model.gain" in c.transcription.params.names
+    assert c.update(parameters={"gain": 1.3}) and c.rebuilds == 0
+
+    def baked_dynamics(x, u):
+        return ca.vertcat(1.3 * u[0] * ca.cos(x[2]), 1.3 * u[0] * ca.sin(x[2]), u[1])
+
+    baked = mpfc.Model(baked_dynamics, states=3, inputs=2, **bounds)
+    expected = _baked_solution(problem.replace(model=baked), X0, -6.0)
+    np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), expected, atol=1e-8)
+    np.testing.assert_allclose(base.rhs(X0, [1.0, 0.1]) * [1.3, 1.3, 1.0],
+                               model.with_parameters(gain=1.3).rhs(X0, [1.0, 0.1]), atol=1e-14)
+    with pytest.raises(mpfc.ConfigurationError, match="unknown names"):
+        c.update(parameters={"mass": 2.0})
+    with pytest.raises(mpfc.ConfigurationError, match="declares no parameters"):
+        base.with_parameters(gain=1.0)
+
+
+def test_tracking_problem_updates_too():
+    opts = mpfc.SolverOptions(backend="riccati")
+    c = mpfc.Controller(robot_tracking_problem(horizon=N), options=opts)
+    _loop(c, 1)
+    assert c.update(Q=[2e5, 1e5, 1e4], R=[0.5, 0.05]) and c.rebuilds == 0
+    c.reset()
+    fresh = mpfc.Controller(robot_tracking_problem(horizon=N).replace(Q=[2e5, 1e5, 1e4], R=[0.5, 0.05]), options=opts)
+    _assert_same(_loop(c), _loop(fresh))
+
+
+def test_bad_updates_are_refused_with_the_field_named():
+    c = mpfc.Controller(robot_problem(horizon=N))
+    with pytest.raises(mpfc.ConfigurationError, match="Q: expected 4 entries, got 2"):
+        c.update(Q=[1.0, 2.0])
+    with pytest.raises(mpfc.ConfigurationError, match="R: expected a positive semidefinite"):
+        c.update(R=[1.0, -1.0, 1.0])
+    with pytest.raises(mpfc.ConfigurationError, match="not a field of PathFollowingProblem"):
+        c.update(weights=[1.0])
+    assert c.rebuilds == 0 and c.step(X0).success  # a refused update leaves the controller as it was
+
+
+# -- structure: what rebuilds, what compiles --------------------------------------------------
+
+
+def test_structural_changes_rebuild():
+    c = mpfc.Controller(robot_problem(horizon=3))
+    assert not c.update(horizon=4) and c.rebuilds == 1  # another horizon
+    assert c.transcription.horizon == 4
+    other = mpfc.Path(lambda th: ca.vertcat(th / 2, 0.2 * ca.sin(th), 0.0), -6.0, 0.0, name="other")
+    assert not c.update(path=other) and c.rebuilds == 2  # a path of another kind
+    assert not c.update(state_bounds=((-10, -1.0, -np.pi), (10, 1.0, np.pi))) and c.rebuilds == 3  # newly finite
+    assert not c.update(Q=[[1e5, 1.0, 0, 0], [1.0, 1e5, 0, 0], [0, 0, 1e5, 0], [0, 0, 0, 10]])  # not diagonal
+    assert c.rebuilds == 4
+    odometer = mpfc.Model(  # one more state (the distance driven): another state count
+        lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1], u[0]), states=4, inputs=2,
+        input_bounds=((0.0, -np.pi / 4), (12.5, np.pi / 4)), output=lambda x: ca.vertcat(x[0], x[1], x[2]))
+    assert not c.update(model=odometer) and c.rebuilds == 5
+    assert c.transcription.ocp.nz == 5
+    assert c.step(np.r_[X0, 0.0]).success
+
+
+def test_a_sweep_compiles_exactly_once(cache):
+    """10 values each of Q, R, v_ref and the input bounds: one compilation (none if an earlier
+    test of this module left the code in the cache), ten different plans each."""
+    opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache)
+    before = codegen.build_count()
+    c = mpfc.Controller(robot_problem(horizon=2), options=opts)
+    built = codegen.build_count()
+    assert built == before + (0 if c.build.cache_hit else 1)
+    sweeps = {
+        "Q": [{"Q": [1e5, w, 1e5, 10.0]} for w in np.geomspace(1e3, 1e6, 10)],
+        "R": [{"R": [r, r, 1e3]} for r in np.geomspace(1e-2, 1e2, 10)],
+        "v_ref": [{"v_ref": v, "R": [0.1, 0.01, 1e7]} for v in np.linspace(0.0, 0.5, 10)],
+        "bounds": [{"input_bounds": ((0.0, -b), (12.5, b))} for b in np.linspace(0.3, 0.8, 10)],
+    }
+    for name, values in sweeps.items():
+        plans = []
+        for change in values:
+            assert c.update(**change), (name, change)
+            c.reset()
+            s = c.step(X0)
+            plans.append(np.r_[s.u_pred.ravel(), s.v_pred])
+        spread = max(np.abs(p - plans[0]).max() for p in plans)
+        assert spread > 1e-4, name  # every sweep moves the plan
+    assert codegen.build_count() == built and c.rebuilds == 0
