@@ -228,3 +228,30 @@ def test_a_sweep_compiles_exactly_once(cache):
         spread = max(np.abs(p - plans[0]).max() for p in plans)
         assert spread > 1e-4, name  # every sweep moves the plan
     assert codegen.build_count() == built and c.rebuilds == 0
+
+
+def _wave(amplitude: float) -> mpfc.Path:
+    """The robot's path with its amplitude as path data (a parameter of the generated code)."""
+
+    def evaluate(theta, values):
+        pos = ca.vertcat(theta / 2, values["amplitude"][0] * ca.sin(2 * np.pi * ((theta + 6) / 6) ** 2))
+        d = ca.jacobian(pos, theta) if isinstance(theta, ca.SX) else None
+        if d is None:  # numbers: the heading from the derivative of the same expression
+            t = ca.SX.sym("t")
+            p = ca.vertcat(t / 2, values["amplitude"][0] * ca.sin(2 * np.pi * ((t + 6) / 6) ** 2))
+            d = ca.Function("d", [t], [ca.jacobian(p, t)])(theta)
+        return ca.vertcat(pos, ca.atan2(d[1], d[0]))
+
+    data = mpfc.PathData("wave", {"amplitude": np.array([amplitude])}, evaluate)
+    return mpfc.Path(lambda th: data.r(th), -6.0, 0.0, name="wave", data=data)
+
+
+def test_path_data_are_parameters_of_the_code():
+    c = mpfc.Controller(robot_problem(horizon=N).replace(path=_wave(0.3)))
+    assert "path.amplitude" in c.transcription.params.names
+    assert c.update(path=_wave(0.4)) and c.rebuilds == 0
+    wave = _wave(0.4)
+    baked = robot_problem(horizon=N).replace(path=mpfc.Path(lambda th: wave.r(th), -6.0, 0.0))
+    assert baked.path.data is None  # a plain path: the amplitude is a constant of its code
+    expected = _baked_solution(baked, X0, -6.0)
+    np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), expected, atol=1e-8)

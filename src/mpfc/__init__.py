@@ -11,7 +11,8 @@ from .corridor import Corridor, SpeedLimit
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
 from .faults import Fault
 from .model import Model
-from .paths import Path
+from .parameters import ParameterLayout
+from .paths import Path, PathData
 from .policy import FailurePolicy
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .projection import Projector
@@ -37,6 +38,8 @@ __all__ = [
     "__version__",
     "Model",
     "Path",
+    "PathData",
+    "ParameterLayout",
     "TimingLaw",
     "FirstOrderTiming",
     "IntegratorTiming",

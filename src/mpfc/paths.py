@@ -14,7 +14,31 @@ import numpy as np
 from . import _validate as val
 from .errors import ConfigurationError, PathError, PathWarning
 
-__all__ = ["Path"]
+__all__ = ["Path", "PathData"]
+
+
+@dataclass(frozen=True, eq=False)
+class PathData:
+    """The numbers a data path is made of, and its r(theta) as a function of them.
+
+    Attributes
+    ----------
+    kind
+        What the numbers mean (e.g. ``"piecewise-cubic-2d-64"``): paths of the same kind
+        have the same generated code.
+    values
+        Name -> array (the ``path.NAME`` slices of the parameter vector).
+    evaluate
+        ``evaluate(theta, values)``: r(theta) for values given as numbers or CasADi symbols.
+    """
+
+    kind: str
+    values: dict[str, np.ndarray]
+    evaluate: Callable[[Any, dict[str, Any]], Any]
+
+    def r(self, theta: Any, symbols: dict[str, Any] | None = None) -> Any:
+        """r(theta) with the stored values, or with ``symbols`` (name -> CasADi symbol)."""
+        return self.evaluate(theta, self.values if symbols is None else symbols)
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,6 +56,11 @@ class Path:
     name
         A short label.
 
+    data
+        For paths made from data (:func:`mpfc.waypoint_path`, :func:`mpfc.sample_path`): the
+        numbers of the path and ``r`` as a function of them, so that they enter generated code
+        as parameters (``path.NAME``) and a path of the same kind and size reuses the code.
+
     Derivatives are taken by CasADi's algorithmic differentiation.
     """
 
@@ -39,6 +68,7 @@ class Path:
     theta_start: float
     theta_end: float
     name: str = "path"
+    data: PathData | None = field(default=None, repr=False)
     r: ca.Function = field(init=False, repr=False)
     dr: ca.Function = field(init=False, repr=False)
     ddr: ca.Function = field(init=False, repr=False)
@@ -82,6 +112,13 @@ class Path:
         object.__setattr__(self, "r", ca.Function("r", [th], [expr], ["theta"], ["r"]))
         object.__setattr__(self, "dr", ca.Function("dr", [th], [d1], ["theta"], ["dr"]))
         object.__setattr__(self, "ddr", ca.Function("ddr", [th], [d2], ["theta"], ["ddr"]))
+
+    def expression(self, theta: Any, symbols: dict[str, Any] | None = None) -> Any:
+        """r(theta) for the OCP: with the path's data as the symbols given (name -> symbol of
+        ``path.NAME``) for a data path, else r itself."""
+        if self.data is not None and symbols is not None:
+            return self.data.r(theta, symbols)
+        return self.r(theta)
 
     @property
     def dim(self) -> int:

@@ -361,6 +361,7 @@ class PathFollowingProblem:
         vals.update(_model_values(m))
         vals.update(_soft_values(self.soft))
         vals.update(_corridor.design_values(self))
+        vals.update(_path_values(self.path))
         return vals
 
     def ocp(self, *, parametric: bool = False) -> OCP:
@@ -390,7 +391,8 @@ class PathFollowingProblem:
         timing = {k: sym[f"timing.{k}"] for k in self.timing.constants}
         zdot = ca.vertcat(m.fp(x, u, mp), ca.SX(self.timing.expression(th, v, timing)))
         theta_end = sym["z_ub"][n]
-        y = ca.vertcat(m.h(x) - self.path.r(th), th - theta_end)
+        r = self.path.expression(th, _path_symbols(self.path, sym))
+        y = ca.vertcat(m.h(x) - r, th - theta_end)
         if self.error_model == "contouring":
             y = _corridor.contouring_error(self, x, th, y, sym)
 
@@ -437,7 +439,7 @@ class PathFollowingProblem:
             ce_rows.append(ce_expr)
             ce_lb.append(np.full(ce_expr.numel(), -np.inf))
         if self.terminal_on_path:  # h(x_N) = r(theta_N): equality rows
-            ce_rows.append(m.h(x) - self.path.r(th))
+            ce_rows.append(m.h(x) - r)
             ce_lb.append(np.zeros(m.ny))
         ce_lbv = None
         if ce_rows:
@@ -509,6 +511,14 @@ def _bound_values(z_lb: np.ndarray, z_ub: np.ndarray, w_lb: np.ndarray, w_ub: np
 
 def _model_values(m: Model) -> dict[str, np.ndarray]:
     return {f"model.{k}": np.array([v]) for k, v in zip(m.parameter_names, m.parameter_values, strict=True)}
+
+
+def _path_values(path: Path) -> dict[str, np.ndarray]:
+    return {} if path.data is None else {f"path.{k}": np.asarray(v, dtype=float) for k, v in path.data.values.items()}
+
+
+def _path_symbols(path: Path, sym: dict[str, ca.SX]) -> dict[str, ca.SX] | None:
+    return None if path.data is None else {k: sym[f"path.{k}"] for k in path.data.values}
 
 
 def _model_symbols(m: Model, sym: dict[str, ca.SX]) -> ca.SX:
@@ -639,6 +649,7 @@ class TrackingProblem:
             vals["c_ub"] = np.zeros(int(m.c.size1_out(0)))
         vals.update(_model_values(m))
         vals.update(_soft_values(self.soft))
+        vals.update(_path_values(self.path))
         return vals
 
     def ocp(self, *, parametric: bool = False) -> OCP:
@@ -658,7 +669,7 @@ class TrackingProblem:
         q = ca.SX.sym("q", 1)
         z = ca.vertcat(x, th)
         mp = _model_symbols(m, sym)
-        e = m.h(x) - self.path.r(th)
+        e = m.h(x) - self.path.expression(th, _path_symbols(self.path, sym))
         ur = u - sym["u_ref"]
         Lq, rq = _weighted("Q", e, sym)
         Lr, rr = _weighted("R", ur, sym)

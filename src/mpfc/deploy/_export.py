@@ -86,9 +86,17 @@ def check_exportable(controller: Any) -> None:
         raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
 
 
+def baked_transcription(problem: Any) -> Any:
+    """The problem's NLP with the current values of its parameters substituted as constants
+    (the package keeps the parameter vector of the Python controller to z_init)."""
+    from ..transcription import MultipleShooting
+
+    return MultipleShooting(problem.horizon, problem.dt, problem.substeps, layout="bounds").transcribe(problem.ocp())
+
+
 def fingerprint(controller: Any) -> str:
     """A hash of the controller's NLP, options and projection: ties a package to its problem."""
-    tr = controller.transcription
+    tr = baked_transcription(controller.problem)
     fn = ca.Function("mpfc_nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]])
     h = hashlib.sha256()
     h.update(fn.serialize().encode())
@@ -191,8 +199,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     check_exportable(controller)
     opts = controller.options
     backend = opts.backend
-    tr = controller.transcription
     problem = controller.problem
+    tr = baked_transcription(problem)
     model = problem.model
     ocp = tr.ocp
     directory = FilePath(out)
