@@ -86,22 +86,15 @@ def check_exportable(controller: Any) -> None:
         raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
 
 
-def baked_transcription(problem: Any) -> Any:
-    """The problem's NLP with the current values of its parameters substituted as constants
-    (the package keeps the parameter vector of the Python controller to z_init)."""
-    from ..transcription import MultipleShooting
-
-    return MultipleShooting(problem.horizon, problem.dt, problem.substeps, layout="bounds").transcribe(problem.ocp())
-
-
 def fingerprint(controller: Any) -> str:
     """A hash of the controller's NLP, options and projection: ties a package to its problem."""
-    tr = baked_transcription(controller.problem)
+    tr = controller.transcription
     fn = ca.Function("mpfc_nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]])
     h = hashlib.sha256()
     h.update(fn.serialize().encode())
     h.update(np.asarray(tr.lbx).tobytes() + np.asarray(tr.ubx).tobytes())
     h.update(np.asarray(tr.lbg).tobytes() + np.asarray(tr.ubg).tobytes())
+    h.update(np.asarray(tr.d).tobytes())  # the current design parameters (weights, bounds, ...)
     opts = controller.options
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
                    opts.rti_iterations, opts.rti_tolerance, opts.ipm_iterations)).encode())
@@ -199,8 +192,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     check_exportable(controller)
     opts = controller.options
     backend = opts.backend
+    tr = controller.transcription
     problem = controller.problem
-    tr = baked_transcription(problem)
     model = problem.model
     ocp = tr.ocp
     directory = FilePath(out)
@@ -242,6 +235,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "nv": tr.n_variables, "np": tr.n_parameters, "ndata": int(it.linearize.size1_out(0)),
         "nipm": int(it.iterate.size1_in(3)), "nm": int(it.linearize.size1_in(2)), "nlamg": tr.n_constraints,
         "ny": model.ny, "nproj": nproj, "grid": grid,
+        "d_start": tr.d_start, "nd": max(tr.d.size, 1),
     }
     if ocp.nq:
         raise ConfigurationError("problem: per-interval parameters (tracking) cannot be exported")
@@ -297,6 +291,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "extern const double mpfc_w_mid[];",
         "extern const double mpfc_grid_theta[];", "extern const double mpfc_grid_points[];",
         "extern const double mpfc_example_x0[];",
+        "extern const double mpfc_design[];",
         "", "#endif", "",
     ]
     _write(directory / "mpfc_generated.h", "\n".join(proto))
@@ -313,10 +308,13 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         _array("double", "mpfc_w_mid", w_mid),
         _array("double", "mpfc_grid_theta", proj._theta), _array("double", "mpfc_grid_points", proj._points),
         _array("double", "mpfc_example_x0", np.zeros(model.nx) if x0 is None else np.asarray(x0, dtype=float)),
+        # the design parameters d of the parameter vector p = [z_init, d] (Transcription.params
+        # names their slices: weights, references, bounds, constants), as the Python controller had them
+        _array("double", "mpfc_design", tr.d if tr.d.size else np.zeros(1)),
         "size_t mpfc_table_bytes(void)", "{",
         "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)}) +",
         "           sizeof(double) * (size_t)(" + f"2 * {tr.n_variables} + 4 * {ocp.nw} + 2 * {model.nu} "
-        f"+ {grid} * {1 + nproj} + {model.nx});",
+        f"+ {grid} * {1 + nproj} + {model.nx} + {max(tr.d.size, 1)});",
         "}", "",
     ]
     _write(directory / "mpfc_data.c", "\n".join(tables))

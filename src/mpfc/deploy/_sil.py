@@ -139,7 +139,7 @@ class CController(Controller):
         self.strict = False
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
-                                              layout="bounds").transcribe(problem.ocp())  # values baked in
+                                              layout="bounds").transcribe(problem.ocp(parametric=True))  # values baked in
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"])
         self.manifest = manifest
         _check_fingerprint(self, manifest)

@@ -85,6 +85,7 @@ static int shift(mpfc_controller *c, const double *x, double *out)
     c->arg[0] = zN;
     c->arg[1] = wl;
     c->arg[2] = q0;
+    c->arg[3] = mpfc_design;
     c->res[0] = zn;
     if (run(c, mpfc_gen_shift) != MPFC_OK) {
         return MPFC_E_GENERATED;
@@ -549,6 +550,7 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
 int mpfc_init(mpfc_controller *c)
 {
     memset(c, 0, sizeof *c);
+    memcpy(c->params + MPFC_D_START, mpfc_design, sizeof(double) * (MPFC_NP - MPFC_D_START));
     mpfc_reset(c);
     return MPFC_OK;
 }
@@ -589,7 +591,7 @@ int mpfc_prepare(mpfc_controller *c)
         rti_point(c);
         /* the linearization does not depend on the measured initial state (only the QP's
          * dz_0 does): pass the predicted one */
-        memset(p, 0, sizeof p);
+        memcpy(p, c->params, sizeof p);
         for (i = 0; i < MPFC_NZ; ++i) {
             p[i] = c->xg[mpfc_z_index[i]];
         }
