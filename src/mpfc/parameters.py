@@ -8,23 +8,24 @@ that changing it reuses the compiled code (issue 13). The NLP's parameter vector
 and ``d`` is a sequence of named slices (:class:`ParameterLayout`), in this order where
 present:
 
-==================  =========================================================================
-``Q_sqrt``          square root of the stage weight Q of y = (h(x) - r(theta), theta - theta_end):
-                    the diagonal's square roots when Q is diagonal, else F (column-major) with
-                    F' F = Q; ``Q`` instead (the matrix itself) when Q is indefinite
-``R_sqrt``, ``R``   the same for R (weight of w = (u - u_ref, v - v_ref))
-``P_sqrt``, ``P``   the same for the terminal weight P
-``u_ref``, ``v_ref`` the input references
-``z_lb``, ``z_ub``  bounds of z = (x, theta) at stages 1..N (theta in [theta_start,
-                    theta_end]); entries that are infinite are stored as 0 (which entries are
-                    finite is structure)
-``w_lb``, ``w_ub``  bounds of w = (u, v) (v in [v_min, v_max] of the timing law)
-``c_ub``            upper limits of the model's constraints c(x, u) <= c_ub (0 by default)
-``terminal_level``  alpha of the terminal region E(x_N, theta_N) <= alpha
-``timing.NAME``     constants of the timing law (e.g. ``timing.lam``, ``timing.c``)
-``model.NAME``      the model's declared parameters (``Model(..., parameters={...})``)
-``path.NAME``       the data of a spline path (``path.coefficients``, ...)
-==================  =========================================================================
+======================  =====================================================================
+slice                   meaning
+======================  =====================================================================
+``Q_sqrt`` or ``Q``     square roots of the diagonal of the stage weight Q of y = (h(x) - r,
+                        theta - theta_end), or F (column-major) with F' F = Q; ``Q`` itself
+                        when Q is indefinite
+``R_sqrt`` or ``R``     the same for R (weight of w = (u - u_ref, v - v_ref))
+``P_sqrt`` or ``P``     the same for the terminal weight P
+``u_ref``, ``v_ref``    the input references
+``z_lb``, ``z_ub``      bounds of z = (x, theta) at stages 1..N; infinite entries are stored
+                        as 0 (which entries are finite is structure)
+``w_lb``, ``w_ub``      bounds of w = (u, v) (v in [v_min, v_max] of the timing law)
+``c_ub``                limits of the model's constraints c(x, u) <= c_ub (default 0)
+``terminal_level``      alpha of the terminal region E(x_N, theta_N) <= alpha
+``timing.NAME``         constants of the timing law (``timing.lam``, ``timing.c``)
+``model.NAME``          the model's declared parameters (``Model(..., parameters={...})``)
+``path.NAME``           the data of a path (:class:`mpfc.PathData`)
+======================  =====================================================================
 
 :meth:`ParameterLayout.describe` prints the slices of a given controller; an exported
 solver passes the same vector.
