@@ -255,3 +255,35 @@ def test_path_data_are_parameters_of_the_code():
     assert baked.path.data is None  # a plain path: the amplitude is a constant of its code
     expected = _baked_solution(baked, X0, -6.0)
     np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), expected, atol=1e-8)
+
+
+def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
+    """#9's soft-constraint weights and #14's constant corridor widths, speed limit and progress
+    weights are slices of d: an update reuses the code and equals the problem with the value baked in."""
+    bounded = dataclasses.replace(mpfc.models.unicycle(), state_bounds=((-10.0, -0.1, -4.0), (10.0, 0.1, 4.0)))
+    x0 = np.array([-3.0, 0.2, 0.0])
+    base = robot_problem(horizon=N).replace(model=bounded, soft=mpfc.SoftConstraints(state_bounds=10.0), validate=False)
+    c = mpfc.Controller(base)
+    assert "soft.state_bounds" in c.transcription.design
+    assert c.update(soft=mpfc.SoftConstraints(state_bounds=40.0)) and c.rebuilds == 0
+    baked = MultipleShooting(N, base.dt, base.substeps).transcribe(
+        base.replace(soft=mpfc.SoftConstraints(state_bounds=40.0)).ocp())
+    assert baked.design.size == 0
+    sol = _ipopt(c.transcription, np.r_[x0, -6.0])
+    np.testing.assert_allclose(sol, _ipopt(baked, np.r_[x0, -6.0]), atol=1e-8)
+    assert c.transcription.slacks(sol)["state_bounds"].max() > 1e-3  # the soft bound is active
+
+    wide = mpfc.Corridor(left=0.4, right=-0.05)  # lateral error in [0.05, 0.4]: the robot keeps left
+    corridor = robot_problem(horizon=N).replace(corridor=wide, speed_limit=mpfc.SpeedLimit(feed_rate=0.5))
+    c = mpfc.Controller(corridor)
+    assert {"corridor.left", "corridor.right", "speed_limit.feed_rate"} <= set(c.transcription.design.names)
+    change = {"corridor": mpfc.Corridor(left=0.4, right=-0.1), "speed_limit": mpfc.SpeedLimit(feed_rate=0.35)}
+    before = _ipopt(c.transcription, np.r_[X0, -6.0])
+    assert c.update(**change) and c.rebuilds == 0
+    expected = _baked_solution(corridor.replace(**change), X0, -6.0)
+    after = _ipopt(c.transcription, np.r_[X0, -6.0])
+    np.testing.assert_allclose(after, expected, atol=1e-8)
+    assert np.abs(after - before).max() > 1e-3  # the narrower corridor and lower limit changed the plan
+    # a table of widths is structure (its samples are in the code): another table rebuilds
+    table = mpfc.Corridor(left=([-6.0, 0.0], [0.4, 0.3]), right=-0.1)
+    assert not c.update(corridor=table) and c.rebuilds == 1

@@ -100,7 +100,7 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
         raise ConfigurationError(f"problem: expected a PathFollowingProblem, got {type(problem).__name__}")
     probe = SimpleNamespace(
         transcription=MultipleShooting(problem.horizon, problem.dt, problem.substeps,
-                                       layout="bounds").transcribe(problem.ocp()),
+                                       layout="bounds").transcribe(problem.ocp(parametric=True)),
         options=options, projection=projection,
         projector=Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"]))
     _check_fingerprint(probe, manifest)  # before spending a build on the wrong problem
@@ -139,7 +139,7 @@ class CController(Controller):
         self.strict = False
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
-                                              layout="bounds").transcribe(problem.ocp(parametric=True))  # values baked in
+                                              layout="bounds").transcribe(problem.ocp(parametric=True))
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"])
         self.manifest = manifest
         _check_fingerprint(self, manifest)
