@@ -109,5 +109,5 @@ def test_the_certificate_checks_every_step_of_an_rti_run(name):
     z = np.c_[s.x_pred, s.theta_pred]
     w = np.c_[s.u_pred, s.v_pred]
     objective = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
-    expected = float(objective(tr.pack(z, w), np.r_[r.x_final, s.theta]))
+    expected = float(objective(tr.pack(z, w), np.r_[r.x_final, s.theta, tr.d]))  # p = [z_init, d]
     assert s.cost == pytest.approx(expected, rel=1e-9)
