@@ -136,9 +136,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from .deploy import export_problem_file
 
-    pkg = export_problem_file(args.problem, args.out, backend=args.backend)
+    pkg = export_problem_file(args.problem, args.out, backend=args.backend, feedback=args.feedback)
     sizes = pkg.sizes
-    print(f"wrote {pkg.directory}: {pkg.backend}, N = {sizes['n']}, {sizes['nv']} decision variables, "
+    kind = f"{pkg.backend} ({args.feedback} feedback)" if args.feedback else pkg.backend
+    print(f"wrote {pkg.directory}: {kind}, N = {sizes['n']}, {sizes['nv']} decision variables, "
           f"{len(pkg.functions)} generated functions")
     print(f"build it: make -C {pkg.directory} && (cd {pkg.directory} && ./mpfc_example)")
     return 0
@@ -274,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", required=True, help="the package directory (created; its files replaced)")
     export.add_argument("--backend", default=None, choices=["rti", "riccati"],
                         help="rti (default) or riccati: the back-ends generated as C")
+    export.add_argument("--feedback", default=None, choices=["qp", "sensitivity"],
+                        help="rti: what runs after the measurement, the QP (qp) or the prepared QP's sensitivity "
+                             "(default: the file's [solver] rti_feedback)")
     export.set_defaults(func=_cmd_export)
     anim = sub.add_parser("animate", help="animate saved runs (.npz): the system to scale, its prediction, theta")
     anim.add_argument("runs", nargs="+", metavar="RUN.npz", help="runs saved by mpfc run/robot (side by side)")

@@ -393,9 +393,15 @@ class Controller:
                 # the predicted parameters: the shifted plan's initial stage stands for the
                 # measurement (path following has no others; tracking's rates follow the clock)
                 z_pred = x0[tr.z_index[0]]
+                t_next = self._k * self.problem.dt
+                theta_pred = float(z_pred[-1])
+                if self.options.rti_feedback == "sensitivity":
+                    # rti's QP is solved now, for theta as the feedback's projection will give it
+                    # for the predicted state: dz0 is then the state's prediction error alone
+                    projected = self.initial_theta(z_pred[:-1], t_next)
+                    theta_pred = projected if np.isfinite(projected) else theta_pred
                 try:
-                    self.backend.prepare(x0, self._parameters(z_pred[:-1], float(z_pred[-1]), self._k * self.problem.dt),
-                                         lx, lg)
+                    self.backend.prepare(x0, self._parameters(z_pred[:-1], theta_pred, t_next), lx, lg)
                 except (KeyboardInterrupt, SystemExit):
                     raise
                 except Exception as exc:  # reported by the feedback as a failed step

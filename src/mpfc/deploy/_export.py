@@ -97,7 +97,7 @@ def fingerprint(controller: Any) -> str:
     h.update(np.asarray(tr.d).tobytes())  # the current design parameters (weights, bounds, ...)
     opts = controller.options
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
-                   opts.rti_iterations, opts.rti_tolerance, opts.ipm_iterations)).encode())
+                   opts.rti_iterations, opts.rti_tolerance, opts.ipm_iterations, opts.rti_feedback)).encode())
     h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
     h.update(CASADI_VERSION.encode())
     return h.hexdigest()[:20]
@@ -201,8 +201,13 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     it = build_sqp_iteration(tr, opts.ipm_iterations)
     # the C runtime (c/mpfc.c) binds each output by its name's position in riccati_qp's NamedTuples
     funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit}
+    sensitivity = backend == "rti" and opts.rti_feedback == "sensitivity"
     if backend == "rti":
+        funcs["preparation"] = it.rti_preparation
         funcs["feedback"] = it.rti_feedback
+    if sensitivity:
+        funcs["gains"] = it.parts["gains"]
+        funcs["correct"] = it.parts["correct"]
     funcs["project"] = _renamed(controller.projector._solve, "mpfc_gen_project")
     funcs["shift"] = _renamed(tr.F_next, "mpfc_gen_shift")
     has_output = model.output is not None
@@ -266,6 +271,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti_iterations,
         "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
         "PROJECTION_CARRY": int(controller.projection == "carry"), "HAS_OUTPUT": int(has_output),
+        "RTI_SENSITIVITY": int(sensitivity),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
     }
     ints["EXAMPLE_STEPS"] = steps
@@ -323,6 +329,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     manifest = {
         "mpfc_export": 1,
         "backend": backend,
+        "rti_feedback": opts.rti_feedback if backend == "rti" else None,
         "fingerprint": fingerprint(controller),
         "casadi": CASADI_VERSION,
         "functions": names,
@@ -338,11 +345,13 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     return ExportedPackage(directory, backend, names, sizes)
 
 
-def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: str | None = None) -> ExportedPackage:
+def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: str | None = None,
+                        feedback: str | None = None) -> ExportedPackage:
     """``mpfc export``: the path-following controller of a problem file (TOML) as a C package.
 
     ``backend`` is ``"rti"`` or ``"riccati"`` (default: the file's ``[solver] backend`` if it
-    is one of those, else ``"rti"``). The example's initial state and length are the file's
+    is one of those, else ``"rti"``); ``feedback`` the ``rti_feedback`` of ``rti``
+    (``"qp"`` or ``"sensitivity"``; default: the file's). The example's initial state and length are the file's
     ``x0`` and ``duration``.
     """
     from dataclasses import replace
@@ -356,7 +365,11 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
     if backend not in BACKENDS:
         raise ConfigurationError(
             f"--backend: expected one of {list(BACKENDS)} (the back-ends generated as C), got {backend!r}")
+    if feedback is not None and backend != "rti":
+        raise ConfigurationError(f"--feedback: only for --backend rti, got backend {backend!r}")
     options = replace(pf.solver, backend=backend, compiled=False)
+    if feedback is not None:
+        options = replace(options, rti_feedback=feedback)  # SolverOptions checks the name
     controller = Controller(pf.path_following, options=options, projection=pf.projection)
     steps = max(1, int(round(pf.duration / pf.path_following.dt)))
     return export(controller, out, x0=pf.x0, steps=steps, source=file)

@@ -94,8 +94,10 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
         problem = pf.path_following
         if options is None:
             options = replace(pf.solver, backend=manifest["backend"], compiled=False)
+            if manifest.get("rti_feedback"):
+                options = replace(options, rti_feedback=manifest["rti_feedback"])
     if options is None:
-        options = SolverOptions(backend=manifest["backend"])
+        options = SolverOptions(backend=manifest["backend"], rti_feedback=manifest.get("rti_feedback") or "qp")
     if not isinstance(problem, PathFollowingProblem):
         raise ConfigurationError(f"problem: expected a PathFollowingProblem, got {type(problem).__name__}")
     probe = SimpleNamespace(

@@ -63,6 +63,14 @@ class SolverOptions:
         Largest number of SQP iterations per step of ``rti`` (1 = plain real-time iteration).
     rti_tolerance
         ``rti`` does another iteration while the step's largest entry exceeds this.
+    rti_feedback
+        What ``rti`` on the Riccati QP does after the measurement: ``"qp"`` (default) solves
+        the QP for the measured initial state; ``"sensitivity"`` solves it in the preparation
+        for the predicted initial state (the shifted plan's) and the feedback moves that
+        solution along its first-order sensitivity to the initial state (the Riccati gains
+        of the interior point's last Newton system: the advanced-step controller of Zavala &
+        Biegler, 2009). The feedback is then a few matrix-vector products; the input is exact
+        where the measurement equals the prediction and first-order accurate around it.
     ipm_iterations
         Largest number of interior-point iterations per QP of ``riccati`` (it stops earlier
         once the QP is solved; the generated code skips the remaining ones).
@@ -84,6 +92,7 @@ class SolverOptions:
     qp_solver: str | None = None
     rti_iterations: int = 1
     rti_tolerance: float = 1e-3
+    rti_feedback: str = "qp"
     ipm_iterations: int = 50
     raw: Mapping[str, Any] = field(default_factory=dict)
 
@@ -98,6 +107,8 @@ class SolverOptions:
             raise ConfigurationError(
                 f"qp_solver: expected None, 'riccati' or a CasADi QP plugin name (hpipm, qrqp, ...), got {self.qp_solver!r}"
             )
+        if self.rti_feedback not in ("qp", "sensitivity"):
+            raise ConfigurationError(f"rti_feedback: expected 'qp' or 'sensitivity', got {self.rti_feedback!r}")
         set_(self, "compiled", bool(self.compiled))
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise ConfigurationError(f"cache_dir: expected a directory path, got {self.cache_dir!r}")
@@ -105,6 +116,9 @@ class SolverOptions:
         set_(self, "first_max_iter", val.integer("first_max_iter", self.first_max_iter))
         set_(self, "rti_iterations", val.integer("rti_iterations", self.rti_iterations))
         set_(self, "ipm_iterations", val.integer("ipm_iterations", self.ipm_iterations))
+        if self.rti_feedback == "sensitivity" and self.rti_iterations != 1:
+            raise ConfigurationError(
+                f"rti_feedback: 'sensitivity' is one real-time iteration (rti_iterations=1), got rti_iterations={self.rti_iterations}")
         if self.max_time is not None:
             set_(self, "max_time", val.scalar("max_time", self.max_time, positive=True))
         for name in ("tol", "tol_du", "mu_init", "first_mu_init", "rti_tolerance"):

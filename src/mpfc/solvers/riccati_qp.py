@@ -141,6 +141,9 @@ class RiccatiSQP:
     ``rti_feedback(x, p, data, ipm_start, warm) ->`` :class:`FeedbackOut`
         The feedback phase: ``iterate``'s QP without the linearization at ``x_next``; the
         measured initial state enters through ``p``.
+    ``parts["gains"](data, ipm_state) -> K``, ``parts["correct"](x, data, K, dz0) -> x``
+        The first-order sensitivity of a solved QP to its initial state (``rti_feedback=
+        "sensitivity"``; see ``_Builder.sensitivity``).
     """
 
     linearize: ca.Function
@@ -702,6 +705,39 @@ class _Builder:
         return Xn, lam_y, lam_c, costate, LX, LG, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate))
 
 
+    # -- the sensitivity of a solved QP to its initial state (rti_feedback="sensitivity") ----------
+    def sensitivity(self, X: ca.MX, Dv: ca.MX, qp: _QPData) -> tuple[ca.Function, ca.Function]:
+        """``gains(data, ipm_state) -> K`` and ``correct(x, data, K, dz0) -> x_corrected``.
+
+        The Riccati gains K_k of the Newton system at a solved QP's final slacks and
+        multipliers (the barrier weights lam/s make its active bounds equalities), stage
+        order; and the solution moved along them: ``dz_{k+1} = A_k dz_k + B_k dw_k``, ``dw_k =
+        K_k dz_k`` from ``dz_0 = dz0``. The Newton system is linear in the initial state, so
+        this is the QP's solution for the initial state moved by dz0, to first order (exactly
+        while no bound changes activity).
+        """
+        d, mk, st, tr = self.d, self.mk, self.st, self.tr
+        N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
+        rev = list(range(N - 1, -1, -1))
+        nsl = ni * (N + 1)
+        W = ca.MX.sym("ipm_state", 2 * nsl)
+        S, L = ca.reshape(W[:nsl], ni, N + 1), ca.reshape(W[nsl:], ni, N + 1)
+        zero = ca.MX.zeros(ni, N + 1)
+        Qt, St, Rt, _, _ = st.modify.map(N + 1)(qp.H, qp.h, qp.C, zero, mk.mask, S, L, zero)
+        _, Kr, _ = st.factor.mapaccum("rc_factor_sweep", N, 1)(Qt[:, N], Qt[:, rev], St[:, rev], Rt[:, rev],
+                                                                qp.A[:, rev], qp.B[:, rev])
+        gains = ca.Function("mpfc_rc_gains", [Dv, W], [Kr[:, rev]], ["data", "ipm_state"], ["K"])
+        K, dz0 = ca.MX.sym("K", nw * nz, N), ca.MX.sym("dz0", nz)
+        dzs, dws = st.forward.mapaccum("rc_forward_sweep", N, 1)(dz0, K, ca.MX.zeros(nw, N), qp.A, qp.B,
+                                                                 ca.MX.zeros(nz, N))
+        dX = ca.MX.zeros(tr.n_variables)
+        dX[tr.z_index.ravel().tolist()] = ca.vec(ca.horzcat(dz0, dzs))
+        dX[tr.w_index.ravel().tolist()] = ca.vec(dws)
+        correct = ca.Function("mpfc_rc_correct", [X, Dv, K, dz0], [X + dX], ["x", "data", "K", "dz0"],
+                              ["x_corrected"])
+        return gains, correct
+
+
 def _function(name: str, inputs: dict[str, ca.MX], out_type: type[Any], outputs: dict[str, ca.MX]) -> ca.Function:
     """A Function with named inputs and the outputs of NamedTuple ``out_type``, in its order."""
     fields = list(out_type._fields)
@@ -744,4 +780,6 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     feedback = _function("mpfc_rti_feedback", inputs, FeedbackOut, {
         "x_next": Xn, "lam_x": LX, "lam_g": LG, "ipm_state": state, "f": b.cost(Xn, Pp), "mu": mu, "step": step,
         "rho": rho, "ipm_iterations": count})
-    return RiccatiSQP(linearize, iterate, merit, preparation, feedback, {"ipm_iteration": b.ipm})
+    gains, correct = b.sensitivity(X, Dv, qp)
+    return RiccatiSQP(linearize, iterate, merit, preparation, feedback,
+                      {"ipm_iteration": b.ipm, "gains": gains, "correct": correct})

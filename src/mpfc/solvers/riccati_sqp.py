@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -151,11 +152,17 @@ class RiccatiRtiBackend(Backend):
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
         it = build_sqp_iteration(tr, options.ipm_iterations)
-        (self._preparation, self._feedback), self.build = compiled_functions(
-            (it.rti_preparation, it.rti_feedback), options)
+        self._sensitivity = options.rti_feedback == "sensitivity"
+        if self._sensitivity:
+            (self._preparation, self._feedback, self._gains, self._correct), self.build = compiled_functions(
+                (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]), options)
+        else:
+            (self._preparation, self._feedback), self.build = compiled_functions(
+                (it.rti_preparation, it.rti_feedback), options)
         self._ipm = ca.DM.zeros(it.rti_feedback.size1_in(3))
         self._warm = WarmStart.COLD
         self._prep: tuple[ca.DM, np.ndarray, Any, np.ndarray, np.ndarray, float] | None = None
+        self._sens: _Sensitivity | None = None
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
     @classmethod
@@ -164,6 +171,10 @@ class RiccatiRtiBackend(Backend):
         active-set RTI with a CasADi QP plugin."""
         if rti_uses_riccati(tr, options):
             return cls(tr, options)
+        if options.rti_feedback != "qp":
+            raise ConfigurationError(
+                f"rti_feedback: {options.rti_feedback!r} needs the Riccati QP (qp_solver=None or 'riccati', a "
+                "least-squares cost, no terminal equalities); the active-set RTI takes 'qp'")
         return ActiveSetRtiBackend(tr, options)
 
     def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
@@ -173,7 +184,28 @@ class RiccatiRtiBackend(Backend):
         free = np.isfinite(lbx) & (lbx < ubx)
         xd = ca.DM(np.where(free, np.clip(x0, lbx, ubx), x0))  # z0 stays the prediction
         data = PreparationOut(*[self._preparation(xd, ca.DM(params))]).data
+        self._sens = self._prepare_sensitivity(xd, params, data, lam_x, lam_g) if self._sensitivity else None
         self._prep = (xd, params[self.tr.ocp.nz:].copy(), data, lam_x, lam_g, time.perf_counter() - t0)
+
+    def _prepare_sensitivity(self, xd: ca.DM, predicted: np.ndarray, data: Any, lam_x: np.ndarray,
+                             lam_g: np.ndarray) -> _Sensitivity:
+        """``rti_feedback="sensitivity"``, before the measurement: the QP for the predicted
+        parameters (the controller passes theta as its projection will give it) and its gains."""
+        out = _warm_or_cold(FeedbackOut, self._feedback, (xd, ca.DM(predicted), data), self._ipm, self._warm)
+        mu, step = float(out.mu), float(out.step)
+        self.ipm_iterations_used.append(int(out.ipm_iterations))
+        if np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL:
+            self._ipm, self._warm = out.ipm_state, WarmStart.SHIFTED
+        else:
+            self._warm = WarmStart.COLD
+        if not (np.isfinite(mu) and np.isfinite(step)):
+            return _Sensitivity(predicted.copy(), xd, None, lam_x, lam_g, float("nan"),
+                                SolverStatus.NUMERICAL_ERROR, "non-finite QP solution")
+        status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
+        if mu > self.QP_MU_TOL:
+            status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
+        return _Sensitivity(predicted.copy(), out.x_next, self._gains(data, out.ipm_state), out.lam_x, out.lam_g,
+                            float(out.f), status, message)
 
     def feedback(self, params: np.ndarray) -> SolveOutput:
         """The QP at the prepared linearization for the measured initial state in ``params``."""
@@ -182,6 +214,15 @@ class RiccatiRtiBackend(Backend):
         xd, q, data, lx, lg, preparation = self._prep
         t0 = time.perf_counter()
         nz = self.tr.ocp.nz
+        if self._sens is not None:
+            sens, self._sens, self._prep = self._sens, None, None
+            x = sens.x
+            if sens.gains is not None:  # the prepared plan moved by dz0 = measured - predicted
+                x = self._correct(sens.x, data, sens.gains, ca.DM(params[:nz] - sens.predicted[:nz]))
+            feedback = time.perf_counter() - t0
+            return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(sens.lam_x).ravel(),
+                               lam_g=np.asarray(sens.lam_g).ravel(), f=sens.f, status=sens.status, iterations=1,
+                               message=sens.message, solve_time=preparation + feedback, feedback_time=feedback)
         p = ca.DM(params)
         if not np.array_equal(q, params[nz:]):  # per-interval parameters other than predicted
             data = PreparationOut(*[self._preparation(xd, p)]).data
@@ -222,7 +263,24 @@ class RiccatiRtiBackend(Backend):
         """The cold IPOPT solve; the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
         self._prep = None
+        self._sens = None
         return super().solve_first(x0, params)
+
+
+@dataclass(frozen=True, eq=False)
+class _Sensitivity:
+    """What ``rti_feedback="sensitivity"`` prepared: the predicted parameters, the QP's plan
+    (the linearization point where it failed), its gains (None then), multipliers, the plan's
+    cost and the QP's status."""
+
+    predicted: np.ndarray
+    x: Any
+    gains: Any
+    lam_x: Any
+    lam_g: Any
+    f: float
+    status: SolverStatus
+    message: str
 
 
 def _warm_or_cold(out_type: Any, fn: ca.Function, args: tuple[Any, ...], state: Any, warm: WarmStart) -> Any:

@@ -219,6 +219,17 @@ static int linearize(mpfc_controller *c, const double *x, const double *p, const
     return run(c, mpfc_gen_first);
 }
 
+#if MPFC_BACKEND == MPFC_BACKEND_RTI
+/* rti_preparation(x, p) -> data (riccati_qp.PreparationOut): the QP data alone */
+static int rti_preparation(mpfc_controller *c, const double *x, const double *p)
+{
+    c->arg[0] = x;
+    c->arg[1] = p;
+    c->res[0] = c->data;
+    return run(c, mpfc_gen_preparation);
+}
+#endif
+
 /* iterate(x, p, data, ipm_start, warm) -> x_next, m, lam_x, lam_g, ipm_state, mu, slope,
  * lam_max, step, rho, ipm_iterations, f, infeas, pr, du, data_next (riccati_qp.IterateOut);
  * the scalars go to info = (mu, slope, lam_max, step, rho, f, infeas, pr, du, ipm_iterations).
@@ -407,13 +418,13 @@ static void rti_point(mpfc_controller *c)
 /* rti_feedback(x, p, data, ipm_start, warm) -> x_next, lam_x, lam_g, ipm_state, f, mu, step, rho,
  * ipm_iterations (riccati_qp.FeedbackOut); the scalars go to info = (mu, step, rho, n, f).
  * Called again cold where a warm start leaves the QP unsolved */
-static int rti_feedback(mpfc_controller *c, const double *x)
+static int rti_feedback(mpfc_controller *c, const double *x, const double *p)
 {
     int pass;
     for (pass = 0; pass < 2; ++pass) {
         double use = pass == 0 ? c->ipm_warm : 0.0;
         c->arg[0] = x;
-        c->arg[1] = c->params;
+        c->arg[1] = p;
         c->arg[2] = c->data;
         c->arg[3] = c->ipm;
         c->arg[4] = &use;
@@ -436,6 +447,7 @@ static int rti_feedback(mpfc_controller *c, const double *x)
     return MPFC_OK;
 }
 
+#if !MPFC_RTI_SENSITIVITY
 /* RiccatiRtiBackend.solve after its first linearization (done by mpfc_prepare) */
 static int solve_rti(mpfc_controller *c, solve_out *out)
 {
@@ -447,10 +459,10 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
         double mu, step;
         int ok;
         iterations = r;
-        if (r > 1 && linearize(c, xd, c->params, c->m_zero, c->data) != MPFC_OK) {
+        if (r > 1 && rti_preparation(c, xd, c->params) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
-        if (rti_feedback(c, xd) != MPFC_OK) {
+        if (rti_feedback(c, xd, c->params) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
         mu = c->info[0];
@@ -482,6 +494,79 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
     out->iterations = iterations;
     return MPFC_OK;
 }
+#endif
+
+#if MPFC_RTI_SENSITIVITY
+/* RiccatiRtiBackend.prepare with rti_feedback="sensitivity" (in mpfc_prepare, after
+ * rti_point): the predicted parameters (the plan's initial state; theta as the feedback will
+ * project it, as Controller.prepare passes them), the QP data, the QP for them, its gains */
+static int prepare_sensitivity(mpfc_controller *c)
+{
+    double theta, mu, step;
+    int i, rc;
+    memset(c->p_pred, 0, sizeof c->p_pred);
+    for (i = 0; i < MPFC_NZ; ++i) {
+        c->p_pred[i] = c->xg[mpfc_z_index[i]];
+    }
+    rc = initial_theta(c, c->p_pred, &theta);
+    if (rc != MPFC_OK) {
+        return rc;
+    }
+    c->p_pred[MPFC_NX] = isfinite(theta) ? theta : c->xg[mpfc_z_index[MPFC_NX]];
+    if (rti_preparation(c, c->xg, c->p_pred) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    if (rti_feedback(c, c->xg, c->p_pred) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    mu = c->info[0];
+    step = c->info[1];
+    c->prep_ipm = (int)c->info[3];
+    if (isfinite(mu) && isfinite(step) && mu <= MPFC_QP_MU_TOL) {
+        memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
+        c->ipm_warm = MPFC_WARM_NEXT_STEP;
+    } else {
+        c->ipm_warm = 0.0;
+    }
+    if (!(isfinite(mu) && isfinite(step))) {
+        c->prep_status = MPFC_STATUS_NUMERICAL_ERROR;
+        c->prep_cost = NAN;
+        memcpy(c->x_qp, c->xg, sizeof c->x_qp);
+        return MPFC_OK;
+    }
+    c->prep_status = mu > MPFC_QP_MU_TOL ? MPFC_STATUS_MAX_ITER : MPFC_STATUS_SUCCESS;
+    c->prep_cost = c->info[4]; /* the cost of the prepared plan (the moved one's is not evaluated) */
+    memcpy(c->x_qp, c->x_next, sizeof c->x_qp);
+    c->arg[0] = c->data;
+    c->arg[1] = c->ipm_new;
+    c->res[0] = c->gains;
+    return run(c, mpfc_gen_gains);
+}
+
+/* ... and after it: the prepared solution moved along the gains by dz0 = measured - predicted */
+static int solve_sensitivity(mpfc_controller *c, solve_out *out)
+{
+    double dz0[MPFC_NZ];
+    int i;
+    out->status = c->prep_status;
+    out->iterations = 1;
+    out->ipm_iterations = c->prep_ipm;
+    out->cost = c->prep_cost;
+    if (c->prep_status == MPFC_STATUS_NUMERICAL_ERROR) {
+        memcpy(c->x_next, c->x_qp, sizeof c->x_qp);
+        return MPFC_OK;
+    }
+    for (i = 0; i < MPFC_NZ; ++i) {
+        dz0[i] = c->params[i] - c->p_pred[i];
+    }
+    c->arg[0] = c->x_qp;
+    c->arg[1] = c->data;
+    c->arg[2] = c->gains;
+    c->arg[3] = dz0;
+    c->res[0] = c->x_next;
+    return run(c, mpfc_gen_correct);
+}
+#endif
 #endif
 
 /* ---- the failure policy --------------------------------------------------------------- */
@@ -585,6 +670,12 @@ int mpfc_prepare(mpfc_controller *c)
         return MPFC_E_GENERATED;
     }
 #if MPFC_BACKEND == MPFC_BACKEND_RTI
+#if MPFC_RTI_SENSITIVITY
+    rti_point(c);
+    if (prepare_sensitivity(c) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+#else
     {
         double p[MPFC_NP];
         int i;
@@ -595,10 +686,11 @@ int mpfc_prepare(mpfc_controller *c)
         for (i = 0; i < MPFC_NZ; ++i) {
             p[i] = c->xg[mpfc_z_index[i]];
         }
-        if (linearize(c, c->xg, p, c->m_zero, c->data) != MPFC_OK) {
+        if (rti_preparation(c, c->xg, p) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
     }
+#endif
 #endif
     c->prepared = 1;
     c->prepare_time = now() - t0;
@@ -654,7 +746,9 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
         (void)keep;
 #endif
     } else {
-#if MPFC_BACKEND == MPFC_BACKEND_RTI
+#if MPFC_BACKEND == MPFC_BACKEND_RTI && MPFC_RTI_SENSITIVITY
+        rc = solve_sensitivity(c, &out);
+#elif MPFC_BACKEND == MPFC_BACKEND_RTI
         rc = solve_rti(c, &out);
 #else
         rc = solve_sqp(c, MPFC_MAX_ITER, t_solve, &out);

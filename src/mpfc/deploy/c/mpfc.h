@@ -90,6 +90,13 @@ typedef struct {
     double ipm_warm;             /* RTI: 0 cold, 2 shifted (mpfc's RiccatiRtiBackend._warm) */
     int prepared;
     double prepare_time;
+    /* rti with the sensitivity feedback: the QP solved in mpfc_prepare for the predicted
+     * parameters, its solution, status and interior-point iterations, and its gains */
+    double p_pred[MPFC_NP];
+    double x_qp[MPFC_NV];
+    double gains[MPFC_NW * MPFC_NZ * MPFC_N];
+    double prep_cost;
+    int prep_status, prep_ipm;
     /* scratch of the solver loop */
     double x_next[MPFC_NV], x_try[MPFC_NV];
     double lam_x[MPFC_NV], lam_g[MPFC_NLAMG], m[MPFC_NM], m_zero[MPFC_NM];
@@ -112,8 +119,9 @@ int mpfc_init(mpfc_controller *c);
 void mpfc_reset(mpfc_controller *c);
 
 /* The work that needs no measurement (after the previous input was applied): the shift of
- * the plan and, for rti, the linearization at it. Optional: mpfc_feedback prepares itself
- * if this was not called. Returns MPFC_OK or MPFC_E_GENERATED. */
+ * the plan and, for rti, the linearization at it; for rti with the sensitivity feedback
+ * (MPFC_RTI_SENSITIVITY) also the QP for the predicted state and its gains. Optional:
+ * mpfc_feedback prepares itself if this was not called. Returns MPFC_OK or MPFC_E_GENERATED. */
 int mpfc_prepare(mpfc_controller *c);
 
 /* Measurement x (MPFC_NX entries) at time t (s) -> input u (MPFC_NU entries).
