@@ -224,6 +224,25 @@ def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
     np.testing.assert_array_equal(rc.u[119:121], np.zeros((2, 2)))  # u1 in [0, 12.5], u2 in [-pi/4, pi/4]: nearest zero
 
 
+def test_the_sensitivity_feedback_in_c_equals_python_with_injected_failures(tmp_path_factory):
+    """rti_feedback="sensitivity": the QP and its gains in mpfc_prepare, the move along them in
+    mpfc_feedback; C equals Python over the robot's 150 steps, fallbacks and a cold start included."""
+    options = mpfc.SolverOptions(backend="rti", rti_feedback="sensitivity")
+    py, cc = _pair(robot_problem(horizon=8), options, tmp_path_factory, "robot_sens")
+    assert "#define MPFC_RTI_SENSITIVITY 1" in (Path(cc.build.path).parent / "mpfc_config.h").read_text()
+    failing = {30, *range(60, 64)}  # 60-62 shift the plan, 63 is a (failed) cold start, 64 a good one
+    for c in (py, cc):
+        _inject(c, failing, mpfc.SolverStatus.MAX_ITER)
+    rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    assert rc.steps == rp.steps == 150
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
+    np.testing.assert_allclose(rc.theta, rp.theta, rtol=0, atol=1e-9)
+    assert rc.status == rp.status and rc.action == rp.action and list(rc.cold_start) == list(rp.cold_start)
+    assert list(np.nonzero(rc.fallback)[0]) == sorted(failing)
+    assert list(np.nonzero(rc.cold_start)[0]) == [0, 63, 64]
+    assert rc.status_counts["success"] == 150 - len(failing)
+
+
 def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):
     """State bounds (velocity, acceleration) active on most steps; the model has an output h(x)."""
     from dataclasses import replace

@@ -8,7 +8,7 @@ import pytest
 
 import mpfc
 from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
-from mpfc.solvers.riccati_qp import build_sqp_iteration
+from mpfc.solvers.riccati_qp import FeedbackOut, WarmStart, build_sqp_iteration
 
 
 def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
@@ -20,17 +20,18 @@ def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
     it = build_sqp_iteration(tr, 50)
     x0, _, _ = c._warm_start()
     xd, pp = ca.DM(x0), ca.DM(x0[tr.z_index[0]])
-    data, _ = it.first(xd, pp, ca.DM.zeros(it.first.size1_in(2)))
-    cold = ca.DM.zeros(it.feedback.size1_in(3))
-    xn, _, _, info, ipm = it.feedback(xd, pp, data, cold, 0.0)
-    assert float(info[0]) < 1e-6
-    K = it.parts["gains"](data, ipm)
+    data = it.rti_preparation(xd, pp)
+    cold = ca.DM.zeros(it.rti_feedback.size1_in(3))
+    out = FeedbackOut(*it.rti_feedback(xd, pp, data, cold, int(WarmStart.COLD)))
+    assert float(out.mu) < 1e-6
+    xn = out.x_next
+    K = it.parts["gains"](data, out.ipm_state)
     assert K.shape == (tr.ocp.nw * tr.ocp.nz, tr.horizon)
     for j in range(tr.ocp.nz):
         d = np.zeros(tr.ocp.nz)
         d[j] = 1e-3
         moved = np.asarray(it.parts["correct"](xn, data, K, d)).ravel()
-        again = np.asarray(it.feedback(xd, pp + d, data, cold, 0.0)[0]).ravel()
+        again = np.asarray(FeedbackOut(*it.rti_feedback(xd, pp + d, data, cold, int(WarmStart.COLD))).x_next).ravel()
         step = np.abs(again - np.asarray(xn).ravel()).max()
         assert step > 1e-4  # the initial state moves the plan ...
         assert np.abs(moved - again).max() < 1e-9 + 1e-6 * step  # ... as the gains say (measured 5e-11)
