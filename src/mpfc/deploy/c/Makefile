@@ -8,12 +8,16 @@
 # The generated code (generated/*.c, CasADi's) is compiled apart with GEN_CFLAGS: it is
 # machine-written straight-line code that does not pass -Wextra -pedantic -Werror (unused
 # parameters and variables), and it is what decides the speed (-O3 -march=native).
+# ARCH: -march=native builds for the machine that compiles; building for another target,
+# set it to that target's flags (make ARCH=-march=cortex-a72) or empty (make ARCH=).
+# Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower.
 # -ffp-contract=off everywhere: no fused multiply-add, so that every operation is rounded
 # as in mpfc's Python controller (CasADi's virtual machine) and the inputs agree exactly.
 
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
-GEN_CFLAGS ?= -O3 -march=native
+ARCH ?= -march=native
+GEN_CFLAGS ?= -O3 $(ARCH)
 EXACT := -ffp-contract=off
 SAN := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all -g
 BUILD ?= build
