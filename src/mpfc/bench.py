@@ -65,7 +65,10 @@ def run_benchmark(
     c_dir
         Also export ``rti`` and ``riccati`` as C packages into this directory, build them
         (``-O3 -march=native``) and run them in the same interleaved rounds: rows
-        ``rti-c`` / ``riccati-c``, whose times are the C controller's own (``clock_gettime``).
+        ``rti-c`` / ``riccati-c``, whose times are the C controller's own (``clock_gettime``);
+        with ``rti``, also ``rti-sens`` / ``rti-sens-c`` (``rti_feedback="sensitivity"``).
+        Each C row also gets ``example``: its package's ``mpfc_example`` run after the rounds
+        (:func:`mpfc.deploy.run_example`: feedback and preparation median, p99, max in us).
     """
     names = list(dict.fromkeys(["ipopt", *backends]))
     for b in names:
@@ -88,12 +91,23 @@ def run_benchmark(
         if bar is not None:
             bar.set_postfix_str(f"built {b} N={n}")
             bar.update(1)
+    c_dirs: dict[tuple[str, int], FilePath] = {}
     if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)
         from .deploy import export_and_load
 
+        extra: list[tuple[str, int]] = []
         for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
-            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], FilePath(c_dir) / f"{b}_N{n}")
-            configs.append((f"{b}-c", n))
+            c_dirs[(f"{b}-c", n)] = FilePath(c_dir) / f"{b}_N{n}"
+            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)])
+            extra.append((f"{b}-c", n))
+            if b == "rti":  # and rti with the sensitivity feedback, in Python and in C
+                sens = Controller(robot_problem(horizon=n), options=SolverOptions(
+                    backend="rti", rti_feedback="sensitivity", compiled=compiled))
+                controllers[("rti-sens", n)] = sens
+                c_dirs[("rti-sens-c", n)] = FilePath(c_dir) / f"rti-sens_N{n}"
+                controllers[("rti-sens-c", n)] = export_and_load(sens, c_dirs[("rti-sens-c", n)])
+                extra += [("rti-sens", n), ("rti-sens-c", n)]
+        configs += extra
     pooled: dict[tuple[str, int], dict[str, list[Any]]] = {
         c: {"st": [], "ft": [], "pt": [], "loop": [], "res": []} for c in configs}
     for _ in range(rounds):
@@ -106,6 +120,14 @@ def run_benchmark(
             pooled[c]["res"].append(res)
             if bar is not None:
                 bar.update(1)
+    # each package's own example (mpfc_example: the closed loop on the nominal model in C, no
+    # Python around it), run after the rounds, one package at a time
+    examples: dict[tuple[str, int], dict[str, Any]] = {}
+    if c_dirs:
+        from .deploy import run_example
+
+        for c, d in c_dirs.items():
+            examples[c] = run_example(d)
     if bar is not None:
         bar.close()
     rows = []
@@ -151,20 +173,22 @@ def run_benchmark(
                 "machine": machine,
             }
         )
+        if (b, n) in examples:
+            rows[-1]["example"] = examples[(b, n)]
     return rows
 
 
 def bench_table(rows: Sequence[dict[str, Any]]) -> str:
     """A plain-text table of :func:`run_benchmark` rows."""
     head = (
-        f"{'backend':8s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'prep':>7s} {'feedback':>9s} "
+        f"{'backend':10s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'prep':>7s} {'feedback':>9s} "
         f"{'x ipopt':>8s} {'loop s':>7s} {'err max':>9s} {'err mean':>9s} {'u viol':>7s} status"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         bad = {k: v for k, v in r["status_counts"].items() if k != "success" and v}
         lines.append(
-            f"{r['backend']:8s} {r['horizon']:3d} {r['median_ms']:8.3f} {r['p95_ms']:8.3f} {r['max_ms']:8.3f} "
+            f"{r['backend']:10s} {r['horizon']:3d} {r['median_ms']:8.3f} {r['p95_ms']:8.3f} {r['max_ms']:8.3f} "
             f"{r['preparation_median_ms']:7.3f} {r['feedback_median_ms']:9.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
             f"{r['path_error_max']:9.2e} {r['path_error_mean']:9.2e} {r['input_violation_max']:7.1e} "
             f"{'all success' if not bad else bad}"
@@ -173,6 +197,18 @@ def bench_table(rows: Sequence[dict[str, Any]]) -> str:
                  "(both phases);")
     lines.append("prep = Controller.prepare (before the measurement); feedback = Controller.feedback, measurement to input "
                  "(projection, solve or QP, checks, packing); x ipopt = median / IPOPT's")
+    ex = [r for r in rows if "example" in r]
+    if ex:
+        lines += ["", "the C packages' own example (mpfc_example, clock_gettime in C, us, step 0 excluded):",
+                  f"{'backend':10s} {'N':>3s} {'feedback median':>15s} {'p99':>8s} {'max':>8s} "
+                  f"{'prepare median':>14s} {'p99':>8s} {'max':>8s} {'static bytes':>13s}"]
+        for r in ex:
+            e = r["example"]
+            f, p = e["feedback"], e["prepare"]
+            lines.append(f"{r['backend']:10s} {r['horizon']:3d} {f['median']:15.2f} {f['p99']:8.2f} {f['max']:8.2f} "
+                         f"{p['median']:14.2f} {p['p99']:8.2f} {p['max']:8.2f} "
+                         f"{e['state_bytes'] + e['table_bytes']:13d}")
+        lines.append("riccati-c: feedback = the converged SQP step (it prepares nothing)")
     return "\n".join(lines)
 
 

@@ -3,10 +3,12 @@
 :func:`export` (also ``Controller.export`` and ``mpfc export``) writes the package;
 :func:`load` builds it and returns a :class:`~mpfc.deploy.CController`, a controller whose
 steps run in the exported C (through ctypes), so that :func:`mpfc.simulate` drives it exactly
-like the Python one (software in the loop).
+like the Python one (software in the loop); :func:`run_example` builds and runs the
+package's own example and returns its ``clock_gettime`` timings.
 """
 
 from ._export import ExportedPackage, check_exportable, export, export_problem_file
-from ._sil import CController, build, export_and_load, load, python_twin
+from ._sil import CController, build, export_and_load, load, python_twin, run_example
 
-__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "export_problem_file", "build", "load", "python_twin", "export_and_load"]
+__all__ = ["ExportedPackage", "CController", "check_exportable", "export", "export_problem_file", "build", "load", "python_twin", "export_and_load",
+           "run_example"]

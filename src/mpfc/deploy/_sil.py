@@ -22,7 +22,7 @@ from ..projection import Projector
 from ..solvers import SolverOptions, SolverStatus
 from ..transcription import MultipleShooting
 
-__all__ = ["CController", "build", "load", "python_twin", "export_and_load"]
+__all__ = ["CController", "build", "load", "python_twin", "export_and_load", "run_example"]
 
 _STATUS = list(SolverStatus)  # enum mpfc_status has SolverStatus's order
 MPFC_OK, MPFC_E_INPUT = 0, -1
@@ -285,3 +285,43 @@ def export_and_load(controller: Controller, directory: str | FilePath, *, gen_cf
     export(controller, directory)  # refuses a tracking problem
     assert isinstance(controller.problem, PathFollowingProblem)
     return load(directory, controller.problem, options=controller.options, gen_cflags=gen_cflags)
+
+
+def run_example(directory: str | FilePath, *, gen_cflags: str | None = None, jobs: int = 2) -> dict[str, Any]:
+    """Build (``make all``) and run an exported package's ``mpfc_example``; its timings.
+
+    Returns the example's own figures (``clock_gettime`` inside C, step 0 excluded):
+    ``feedback`` and ``prepare`` as ``{"median", "p99", "max"}`` in microseconds, ``cold_us``
+    (step 0), ``steps``, ``fallbacks`` and the static memory (``state_bytes``, ``table_bytes``).
+    Raises :class:`~mpfc.ConfigurationError` if the build or the run fails.
+    """
+    import re
+
+    d = FilePath(directory)
+    cc = compiler_available()
+    if cc is None:
+        raise ConfigurationError("build: no C compiler found ($CC or gcc)")
+    cmd = ["make", "-s", f"-j{int(jobs)}", "all", f"CC={cc}"]
+    if gen_cflags is not None:
+        cmd.append(f"GEN_CFLAGS={gen_cflags}")
+    done = subprocess.run(cmd, cwd=d, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise ConfigurationError(f"build: make failed in {d}: {(done.stderr or done.stdout).strip()[-600:]}")
+    run = subprocess.run(["./mpfc_example"], cwd=d, capture_output=True, text=True, check=False)
+    if run.returncode != 0:
+        raise ConfigurationError(f"run: mpfc_example failed in {d}: {(run.stderr or run.stdout).strip()[-600:]}")
+    text = run.stdout
+    out: dict[str, Any] = {}
+    for name in ("feedback", "prepare"):
+        m = re.search(rf"^{name}\s+us\s+median\s+(\S+)\s+p99\s+(\S+)\s+max\s+(\S+)", text, re.M)
+        if m is None:
+            raise ConfigurationError(f"run: mpfc_example in {d} printed no {name} timings: {text[-400:]!r}")
+        out[name] = {"median": float(m.group(1)), "p99": float(m.group(2)), "max": float(m.group(3))}
+    m = re.search(r"(\d+) steps, (\d+) fallbacks", text)
+    out["steps"], out["fallbacks"] = (int(m.group(1)), int(m.group(2))) if m else (0, 0)
+    m = re.search(r"cold start \(step 0\): (\S+) us", text)
+    out["cold_us"] = float(m.group(1)) if m else float("nan")
+    m = re.search(r"static memory: controller (\d+) bytes, tables (\d+) bytes", text)
+    out["state_bytes"], out["table_bytes"] = (int(m.group(1)), int(m.group(2))) if m else (0, 0)
+    return out
+
