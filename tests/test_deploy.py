@@ -115,6 +115,17 @@ def test_the_runtime_is_strict_c99_and_needs_only_libc_and_libm(small_package):
     assert "malloc" not in src
 
 
+def test_run_example_reads_the_examples_own_timings_and_memory(small_package):
+    _, out = small_package
+    ex = deploy.run_example(out, gen_cflags="-O0")
+    assert ex["steps"] == 30 and ex["fallbacks"] == 0
+    for phase in ("feedback", "prepare"):
+        t = ex[phase]
+        assert 0 < t["median"] <= t["p99"] <= t["max"]
+    assert ex["state_bytes"] > 0 and ex["table_bytes"] > 0 and ex["cold_us"] > ex["feedback"]["median"]
+    assert (out / "closed_loop.csv").read_text().count("\n") == 31
+
+
 def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(small_package):
     _, out = small_package
     done = subprocess.run(["make", "-s", "-j2", "sanitize", "STEPS=30"], cwd=out, capture_output=True, text=True,

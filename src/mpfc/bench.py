@@ -98,14 +98,14 @@ def run_benchmark(
         extra: list[tuple[str, int]] = []
         for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
             c_dirs[(f"{b}-c", n)] = FilePath(c_dir) / f"{b}_N{n}"
-            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)])
+            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=ROBOT_X0)
             extra.append((f"{b}-c", n))
             if b == "rti":  # and rti with the sensitivity feedback, in Python and in C
                 sens = Controller(robot_problem(horizon=n), options=SolverOptions(
                     backend="rti", rti_feedback="sensitivity", compiled=compiled))
                 controllers[("rti-sens", n)] = sens
                 c_dirs[("rti-sens-c", n)] = FilePath(c_dir) / f"rti-sens_N{n}"
-                controllers[("rti-sens-c", n)] = export_and_load(sens, c_dirs[("rti-sens-c", n)])
+                controllers[("rti-sens-c", n)] = export_and_load(sens, c_dirs[("rti-sens-c", n)], x0=ROBOT_X0)
                 extra += [("rti-sens", n), ("rti-sens-c", n)]
         configs += extra
     pooled: dict[tuple[str, int], dict[str, list[Any]]] = {

@@ -278,11 +278,14 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
     return c
 
 
-def export_and_load(controller: Controller, directory: str | FilePath, *, gen_cflags: str | None = None) -> CController:
-    """:func:`~mpfc.deploy.export` ``controller`` into ``directory``, then :func:`load` it (its C twin)."""
+def export_and_load(controller: Controller, directory: str | FilePath, *, gen_cflags: str | None = None,
+                    x0: Any = None) -> CController:
+    """:func:`~mpfc.deploy.export` ``controller`` into ``directory``, then :func:`load` it (its C twin).
+
+    ``x0`` is the package example's initial state (default zeros)."""
     from ._export import export
 
-    export(controller, directory)  # refuses a tracking problem
+    export(controller, directory, x0=x0)  # refuses a tracking problem
     assert isinstance(controller.problem, PathFollowingProblem)
     return load(directory, controller.problem, options=controller.options, gen_cflags=gen_cflags)
 
