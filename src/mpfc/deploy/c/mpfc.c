@@ -504,7 +504,7 @@ static int prepare_sensitivity(mpfc_controller *c)
 {
     double theta, mu, step;
     int i, rc;
-    memset(c->p_pred, 0, sizeof c->p_pred);
+    memcpy(c->p_pred, c->params, sizeof c->p_pred); /* the design parameters d */
     for (i = 0; i < MPFC_NZ; ++i) {
         c->p_pred[i] = c->xg[mpfc_z_index[i]];
     }
