@@ -19,7 +19,7 @@ def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
     tr = c.transcription
     it = build_sqp_iteration(tr, 50)
     x0, _, _ = c._warm_start()
-    xd, pp = ca.DM(x0), ca.DM(x0[tr.z_index[0]])
+    xd, pp = ca.DM(x0), ca.DM(np.r_[x0[tr.z_index[0]], tr.d])  # p = [z_init, d]
     data = it.rti_preparation(xd, pp)
     cold = ca.DM.zeros(it.rti_feedback.size1_in(3))
     out = FeedbackOut(*it.rti_feedback(xd, pp, data, cold, int(WarmStart.COLD)))
@@ -31,7 +31,8 @@ def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
         d = np.zeros(tr.ocp.nz)
         d[j] = 1e-3
         moved = np.asarray(it.parts["correct"](xn, data, K, d)).ravel()
-        again = np.asarray(FeedbackOut(*it.rti_feedback(xd, pp + d, data, cold, int(WarmStart.COLD))).x_next).ravel()
+        dp = ca.DM(np.r_[d, np.zeros(tr.d.size)])
+        again = np.asarray(FeedbackOut(*it.rti_feedback(xd, pp + dp, data, cold, int(WarmStart.COLD))).x_next).ravel()
         step = np.abs(again - np.asarray(xn).ravel()).max()
         assert step > 1e-4  # the initial state moves the plan ...
         assert np.abs(moved - again).max() < 1e-9 + 1e-6 * step  # ... as the gains say (measured 5e-11)
