@@ -25,7 +25,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
@@ -34,7 +34,7 @@ import casadi as ca
 
 from .errors import warn
 
-__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_count", "default_cache_dir", "compiler_available"]
+__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_count", "default_cache_dir", "compiler_available"]
 
 FLAGS = ("-O3", "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
@@ -89,6 +89,9 @@ class BuildInfo:
         cannot deserialize, such as HPIPM inside sqpmethod in CasADi 3.8.2).
     compile_seconds
         Wall time spent generating and compiling C code (s); 0 on a cache hit.
+    compiler_cpu_seconds
+        CPU time of the C compiler's processes (s, user + system): what the compilation
+        costs whatever else the machine runs; 0 on a cache hit.
     code_bytes
         Size of the generated C source (bytes); 0 on a cache hit or when interpreted.
     functions
@@ -102,6 +105,7 @@ class BuildInfo:
     note: str = ""
     compile_seconds: float = 0.0
     code_bytes: int = 0
+    compiler_cpu_seconds: float = 0.0
     functions: tuple[str, ...] = ()
 
     def summary(self) -> str:
@@ -112,7 +116,7 @@ class BuildInfo:
             return f"cache hit ({self.seconds:.2f} s)"
         what = ", ".join(self.functions) or "code"
         return (f"compiled {what}: {self.code_bytes / 1e3:.0f} kB of C in {self.compile_seconds:.1f} s "
-                f"({self.seconds:.1f} s in all)")
+                f"(compiler CPU {self.compiler_cpu_seconds:.1f} s; {self.seconds:.1f} s in all)")
 
     @classmethod
     def combine(cls, infos: list[BuildInfo], seconds: float) -> BuildInfo:
@@ -127,6 +131,7 @@ class BuildInfo:
             seconds=seconds,
             note="; ".join(dict.fromkeys(b.note for b in infos if b.note)),
             compile_seconds=sum(b.compile_seconds for b in infos),
+            compiler_cpu_seconds=sum(b.compiler_cpu_seconds for b in infos),
             code_bytes=sum(b.code_bytes for b in infos),
             functions=tuple(f for b in infos for f in b.functions),
         )
@@ -134,6 +139,14 @@ class BuildInfo:
 
 _BUILDS = 0
 _BUILDS_LOCK = threading.Lock()
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished child processes (the compilers)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(ru.ru_utime + ru.ru_stime)
 
 
 def build_count() -> int:
@@ -249,13 +262,15 @@ def build_nlpsol(
         }
     )
     t1 = time.perf_counter()
+    cpu0 = _children_cpu()
     with _progress(f"{name} ({plugin}, {nlp['x'].numel()} variables)") as prog, _in_directory(work):
         solver = ca.nlpsol(name, plugin, nlp, options)
         # CasADi keeps its generated source until the solver is destroyed: measure it now
         size = sum(f.stat().st_size for f in work.glob(f"mpfc_{key}*.c"))
         prog["size"] = size
     _count_build()
-    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,)}
+    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,),
+                            "compiler_cpu_seconds": _children_cpu() - cpu0}
     if marker.exists():
         return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text(), **made)
     fd, tmp = tempfile.mkstemp(dir=cache, suffix=".tmp")
@@ -277,32 +292,53 @@ def build_function(
     fn: ca.Function, *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None
 ) -> tuple[ca.Function, BuildInfo]:
     """``fn`` itself, or its generated C compiled to a shared library (cached by a hash of ``fn``)."""
+    fns, info = build_functions([fn], compiled=compiled, cache_dir=cache_dir)
+    return fns[0], info
+
+
+def build_functions(
+    fns: Sequence[ca.Function], *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None
+) -> tuple[list[ca.Function], BuildInfo]:
+    """``fns`` themselves, or their generated C compiled into one shared library (cached by a
+    hash of all of them).
+
+    One C file for all: the functions they call in common (a back-end's per-stage functions,
+    called by several of its functions) are generated and compiled once.
+    """
     import subprocess
 
     t0 = time.perf_counter()
+    fns = list(fns)
     cc = compiler_available() if compiled else None
     if compiled and cc is None:
         warn("compiled=True but no C compiler was found ($CC or gcc): using interpreted evaluation")
     if cc is None:
-        return fn, BuildInfo(False, False, None, time.perf_counter() - t0)
+        return fns, BuildInfo(False, False, None, time.perf_counter() - t0)
     cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     h = hashlib.sha256()
-    h.update(fn.serialize().encode())
+    for fn in fns:
+        h.update(fn.serialize().encode())
     h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
     h.update(_cpu_id().encode())
     key = h.hexdigest()[:20]
-    lib = cache / f"{fn.name()}_{key}.so"
+    names = tuple(fn.name() for fn in fns)
+    label = names[0] if len(names) == 1 else f"{names[0]}_and_{len(names) - 1}"  # a C identifier
+    lib = cache / f"{label}_{key}.so"
     if lib.exists():
-        return ca.external(fn.name(), str(lib)), BuildInfo(True, True, lib, time.perf_counter() - t0)
+        return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
     work = cache / "work"
     work.mkdir(exist_ok=True)
-    src = f"{fn.name()}_{key}.c"
+    src = f"{label}_{key}.c"
     t1 = time.perf_counter()
-    with _progress(fn.name()) as prog:
+    cpu0 = _children_cpu()
+    with _progress(", ".join(names)) as prog:
         with _in_directory(work):
-            fn.generate(src)
+            gen = ca.CodeGenerator(src)
+            for fn in fns:
+                gen.add(fn)
+            gen.generate()
         size = (work / src).stat().st_size
         prog["size"] = size
         fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
@@ -311,10 +347,11 @@ def build_function(
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     (work / src).unlink(missing_ok=True)
     _count_build()
-    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (fn.name(),)}
+    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": names,
+                            "compiler_cpu_seconds": _children_cpu() - cpu0}
     if done.returncode != 0:
         os.unlink(tmp)
-        warn(f"compiling {fn.name()} failed ({done.stderr.strip()[:300]}): using interpreted evaluation")
-        return fn, BuildInfo(False, False, None, time.perf_counter() - t0)
+        warn(f"compiling {', '.join(names)} failed ({done.stderr.strip()[:300]}): using interpreted evaluation")
+        return fns, BuildInfo(False, False, None, time.perf_counter() - t0)
     os.replace(tmp, lib)
-    return ca.external(fn.name(), str(lib)), BuildInfo(True, False, lib, time.perf_counter() - t0, **made)
+    return [ca.external(n, str(lib)) for n in names], BuildInfo(True, False, lib, time.perf_counter() - t0, **made)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ..codegen import BuildInfo, build_function
+from ..codegen import BuildInfo, build_function, build_functions
 from ..transcription import Transcription
 from .status import STATUS_TABLES, SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
 
@@ -179,8 +179,6 @@ def compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Funct
 
 
 def compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) -> tuple[list[ca.Function], BuildInfo]:
-    """Several functions built like :func:`compiled_function`, with one BuildInfo for them all
-    (see :meth:`~mpfc.codegen.BuildInfo.combine`)."""
-    t0 = time.perf_counter()
-    built = [compiled_function(fn, options) for fn in fns]
-    return [f for f, _ in built], BuildInfo.combine([b for _, b in built], time.perf_counter() - t0)
+    """Several functions generated into one C file and compiled into one library when
+    ``options.compiled`` (their common dependencies once; see :func:`~mpfc.codegen.build_functions`)."""
+    return build_functions(fns, compiled=options.compiled, cache_dir=options.cache_dir)
