@@ -14,8 +14,9 @@ with ``H_k = 2 J_k' J_k`` from the least-squares residual (Gauss-Newton). This m
 it by Mehrotra's predictor-corrector interior point, each Newton system by a Riccati recursion
 over the stages (factorized once per iteration, used for both the predictor and the
 corrector), so that one iteration costs O(N) small dense operations. One interior-point
-iteration is a single SX function (per-stage functions expanded over the stages, the
-sparsity of A, B, H and C kept); an SQP iteration — the QP, up to ``ipm_iterations``
+iteration is an MX function whose per-stage SX functions (the sparsity of A, B, H and C kept
+inside them) are called by ``map`` and ``mapaccum``: each is generated once and called in a
+loop, so that the generated code does not grow with the horizon; an SQP iteration — the QP, up to ``ipm_iterations``
 interior-point iterations (a CasADi Switch skips the rest once the QP is solved), the update
 of the guess and the linearization at the new point — is one MX Function, generated as C and
 compiled: one call from Python per SQP iteration. The interior point can start from an
@@ -31,7 +32,6 @@ masked), so that all stage arrays have ``N + 1`` columns.
 from __future__ import annotations
 
 import enum
-import os
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -170,12 +170,6 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return lb, ub, np.isfinite(lb), np.isfinite(ub), nc, nce
 
 
-INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
-
-
-def inline_stages(horizon: int) -> bool:
-    """Whether the interior point's per-stage functions are inlined (short horizons)."""
-    return horizon <= INLINE_MAX_HORIZON
 
 
 def check_supported(tr: Transcription) -> None:
@@ -302,10 +296,9 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     d = _dims(tr)
     nz, nw, ny, ncp, ni = d.nz, d.nw, d.ny, d.ncp, d.ni
     lin, lin_n, cost, cost_n = _linearization_functions(tr, d)
-    # per-stage functions: inlined into the interior-point iteration for short horizons
-    # (straight-line code), called for long ones (compact code that stays in the instruction
-    # cache; at N = 80 the inlined iteration is 120k instructions and runs 1.6x slower per stage)
-    stage_opts = {"never_inline": not inline_stages(d.N)}
+    # per-stage functions, called by the MX interior-point iteration (generated once each: until
+    # 2026-12-17 they were inlined for N <= 30, which made the code grow with N: 1.2 MB of C at
+    # N = 20 against 0.35 MB now, and slower per stage at N = 80, out of the instruction cache)
     # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
     # the data keep the sparsity of the linearization (stage and terminal patterns united)
     Hs = ca.SX.sym("H", lin.sparsity_out(3).unite(lin_n.sparsity_out(0)))
@@ -318,7 +311,7 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sig)), G)
     ht = hs + ca.mtimes(G.T, ms * (ls + ts / ss - sig * gs))
     modify = ca.Function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
-                         [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]], stage_opts)
+                         [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
     # recover the slack and multiplier steps from the new stage point y+
     yp = ca.SX.sym("y_plus", ny)
     ds = ms * (gs - ca.mtimes(G, yp) - ss)
@@ -326,11 +319,11 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     big = 1e20
     ap = ca.mmin(ca.if_else(ds < 0, -ss / ca.fmin(ds, -1e-300), big))
     ad = ca.mmin(ca.if_else(dl < 0, -ls / ca.fmin(dl, -1e-300), big))
-    recover = ca.Function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad], stage_opts)
+    recover = ca.Function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad])
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
     initial = ca.Function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
-    factor, vector, forward = _riccati_functions(lin, d, stage_opts)
+    factor, vector, forward = _riccati_functions(lin, d)
     # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
     Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", ncp * ny)
     yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", ncp)
@@ -347,7 +340,7 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
                           adjoint, adj_a, adj_b)
 
 
-def _riccati_functions(lin: ca.Function, d: _Dims, stage_opts: dict[str, Any]) -> tuple[ca.Function, ...]:
+def _riccati_functions(lin: ca.Function, d: _Dims) -> tuple[ca.Function, ...]:
     """One stage of the Riccati factorization (matrix sweep), of its vector sweep (backwards)
     and of the forward sweep."""
     nz, nw = d.nz, d.nw
@@ -365,18 +358,17 @@ def _riccati_functions(lin: ca.Function, d: _Dims, stage_opts: dict[str, Any]) -
     K = -ca.mtimes(Rinv, Se)
     Pn = Qe + ca.mtimes(Se.T, K)
     Pn = (Pn + Pn.T) / 2
-    factor = ca.Function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)], stage_opts)
+    factor = ca.Function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)])
     Kv, Riv = ca.SX.sym("K", nw * nz), ca.SX.sym("Rinv", nw * nw)
     tt = ca.mtimes(P, bv) + pv
     re = rv + ca.mtimes(B.T, tt)
     qe = qv + ca.mtimes(A.T, tt)
     kff = -ca.mtimes(ca.reshape(Riv, nw, nw), re)
     pn = qe + ca.mtimes(ca.reshape(Kv, nw, nz).T, re)
-    vector = ca.Function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff], stage_opts)
+    vector = ca.Function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff])
     zs, kv = ca.SX.sym("z", nz), ca.SX.sym("kff", nw)
     wf = ca.mtimes(ca.reshape(Kv, nw, nz), zs) + kv
-    forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf],
-                          stage_opts)
+    forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf])
     return factor, vector, forward
 
 
@@ -422,13 +414,13 @@ def _masks(tr: Transcription, d: _Dims) -> _Masks:
 
 
 def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
-    """One Mehrotra predictor-corrector iteration of the QP as a single SX Function.
+    """One Mehrotra predictor-corrector iteration of the QP as an MX Function.
 
     ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho)``: stage points, slacks,
     multipliers and the fraction of the initial residuals left, for the QP data per stage
-    (``g``: the inequality rows' right-hand sides). Straight-line code over the stages, or
-    calls of the stage functions for long horizons; each Newton system is solved by one
-    Riccati factorization, used for the predictor and the corrector.
+    (``g``: the inequality rows' right-hand sides). The stage functions are called in loops
+    (``map``, ``mapaccum``), so its code is the same size at every horizon; each Newton system
+    is solved by one Riccati factorization, used for the predictor and the corrector.
     """
     d = _dims(tr)
     N, nz, nw, ny, ni = d.N, d.nz, d.nw, d.ny, d.ni
@@ -439,20 +431,20 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     modify_all = st.modify.map(N + 1)
     recover_all = st.recover.map(N + 1)
     lin_all = st.lin.map(N)
-    sym = ca.SX.sym
-    # the data keep the sparsity of the linearization (A, B, H, C): the stage functions are
-    # dense, and SX drops their products with structural zeros
+    sym = ca.MX.sym
+    # the data keep the sparsity of the linearization (A, B, H, C): the stage functions'
+    # inputs have it, and SX drops their products with structural zeros
     Hd = sym("H", ca.horzcat(lin_all.sparsity_out(3), st.lin_n.sparsity_out(0)))
     Cd = sym("C", ca.horzcat(lin_all.sparsity_out(7), st.lin_n.sparsity_out(4)))
     Ad, Bd = sym("A", lin_all.sparsity_out(1)), sym("B", lin_all.sparsity_out(2))
     hd, gd, bd, e0d = sym("h", ny, N + 1), sym("g", ni, N + 1), sym("b", nz, N), sym("e0", nz)
     Yd, Sd, Ld = sym("y", ny, N + 1), sym("s", ni, N + 1), sym("lam", ni, N + 1)
-    Zero = ca.SX.zeros(ni, N + 1)
+    Zero = ca.MX.zeros(ni, N + 1)
     rev = list(range(N - 1, -1, -1))
     mask, nmask = mk.mask, mk.count
 
-    def newton(Qt: ca.SX, St: ca.SX, Rt: ca.SX, qt: ca.SX, rt: ca.SX, factors: tuple[ca.SX, ca.SX, ca.SX] | None
-               ) -> tuple[ca.SX, tuple[ca.SX, ca.SX, ca.SX]]:
+    def newton(Qt: ca.MX, St: ca.MX, Rt: ca.MX, qt: ca.MX, rt: ca.MX, factors: tuple[ca.MX, ca.MX, ca.MX] | None
+               ) -> tuple[ca.MX, tuple[ca.MX, ca.MX, ca.MX]]:
         """The stage points y+ of the Newton system, and the factors (computed if not given)."""
         if factors is None:
             factors = factor_sweep(Qt[:, N], Qt[:, rev], St[:, rev], Rt[:, rev], Ad[:, rev], Bd[:, rev])
@@ -463,7 +455,7 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
                                 Ks, Rinvs)
         # back to the stage order 0..N-1 (the reversal is its own inverse)
         zsx, ws = forward_sweep(e0d, Ks[:, rev], kffs[:, rev], Ad, Bd, bd)
-        Yp = ca.vertcat(ca.horzcat(e0d, zsx), ca.horzcat(ws, ca.SX.zeros(nw, 1)))
+        Yp = ca.vertcat(ca.horzcat(e0d, zsx), ca.horzcat(ws, ca.MX.zeros(nw, 1)))
         return Yp, factors
 
     mu = ca.sum1(ca.sum2(Sd * Ld)) / nmask
@@ -530,7 +522,7 @@ class _Builder:
         self.adj_a, self.adj_b = st.adj_a.map(N), st.adj_b.map(N)
         self.initial_all = st.initial.map(N + 1)
         self.ipm = build_ipm_iteration(st, tr)
-        ins = self.ipm.sx_in()
+        ins = self.ipm.mx_in()
         skip = ca.Function("rc_ipm_skip", ins, ins[:4])
         # an iteration runs only while the QP is not solved (a Switch: the generated code branches)
         self.ipm_maybe = ca.Function.conditional("rc_ipm_maybe", [skip], self.ipm)
