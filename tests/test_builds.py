@@ -73,3 +73,36 @@ def test_interpreted_controller_says_so():
     assert not c.build.compiled and c.build.summary().startswith("interpreted")
     assert c.build.code_bytes == 0
     assert c.step(ROBOT_X0).success
+
+
+def test_functions_built_together_share_one_library(tmp_path):
+    """One C file and one library for a back-end's functions: a function they both call is
+    generated once; the second construction loads all of them from the cache."""
+    inner = _small_function(2.0)
+    x = ca.SX.sym("x", 3)
+    a = ca.Function("mpfc_test_a", [x], [inner(x) + 1])
+    b = ca.Function("mpfc_test_b", [x], [2 * inner(x)])
+    before = codegen.build_count()
+    (fa, fb), cold = codegen.build_functions([a, b], compiled=True, cache_dir=tmp_path)
+    assert cold.functions == ("mpfc_test_a", "mpfc_test_b") and codegen.build_count() == before + 1
+    assert cold.compiler_cpu_seconds > 0  # the compiler's own CPU time, measured on its process
+    v = [0.1, 0.2, 0.3]
+    np.testing.assert_allclose(np.asarray(fa(v)).ravel(), np.asarray(inner(v)).ravel() + 1, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(fb(v)).ravel(), 2 * np.asarray(inner(v)).ravel(), atol=1e-12)
+    _, warm = codegen.build_functions([a, b], compiled=True, cache_dir=tmp_path)
+    assert warm.cache_hit and codegen.build_count() == before + 1
+    assert len(list(tmp_path.glob("*.so"))) == 1
+
+
+def test_sqp_with_hpipm_is_cached(tmp_path):
+    """sqpmethod with HPIPM cannot be saved by CasADi 3.8.2; its NLP functions are compiled into
+    one cached library instead, so that a second construction compiles nothing."""
+    opts = mpfc.SolverOptions(backend="sqp", compiled=True, cache_dir=tmp_path)
+    before = codegen.build_count()
+    cold = mpfc.Controller(robot_problem(horizon=3), options=opts)
+    assert not cold.build.cache_hit and codegen.build_count() == before + 1
+    warm = mpfc.Controller(robot_problem(horizon=3), options=opts)
+    assert warm.build.cache_hit and codegen.build_count() == before + 1
+    a, b = (mpfc.simulate(c, ROBOT_X0, duration=0.5, stop_at_end=False) for c in (cold, warm))
+    assert a.success and b.success
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import time
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
+import casadi as ca
 import numpy as np
 
-from ..codegen import build_nlpsol
+from ..codegen import BuildInfo, build_functions, build_nlpsol
 from ..transcription import Transcription
-from .base import Backend, SolveOutput, compiled_function, ipopt_options
-from .qp import gauss_newton_hessian, qp_options, qp_plugin
+from .base import Backend, SolveOutput, ipopt_options
+from .qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
 from .registry import register
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -73,15 +76,21 @@ class FatropBackend(Backend):
 
 @register
 class SqpBackend(Backend):
-    """CasADi's sqpmethod with a Gauss-Newton (or regularized exact) Hessian and HPIPM QPs."""
+    """CasADi's sqpmethod with a Gauss-Newton (or regularized exact) Hessian and HPIPM QPs.
+
+    Compiled, the NLP's functions (objective and constraints, their Jacobian, the Lagrangian's
+    Hessian) are generated as C into one cached library and sqpmethod is built around it:
+    CasADi 3.8.2 cannot load a saved sqpmethod with the HPIPM plugin, so the solver object is
+    made anew at each construction (milliseconds) while the code it calls comes from the cache.
+    """
 
     name = "sqp"
     layout = "bounds"
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
+        t0 = time.perf_counter()
         opts: dict[str, Any] = {
-            "expand": True,
             "print_time": False,
             "print_header": False,
             "print_iteration": False,
@@ -95,15 +104,22 @@ class SqpBackend(Backend):
             "min_step_size": 1e-14,
         }
         hess = gauss_newton_hessian(tr, options)
-        if hess is not None:
-            # a user-supplied Hessian is not part of the solver's JIT: compile it on its own
-            opts["hess_lag"] = compiled_function(hess, options)[0] if options.compiled else hess
-        else:
+        if hess is None:
             opts["convexify_strategy"] = "regularize"
+            hess = exact_hessian(tr)
         opts.update(options.raw)
-        self._solver, self.build = build_nlpsol(
-            "mpfc_sqp", "sqpmethod", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir
-        )
+        x, p = tr.nlp["x"], tr.nlp["p"]
+        oracle = ca.Function("mpfc_sqp_nlp", [x, p], [tr.nlp["f"], tr.nlp["g"]], ["x", "p"], ["f", "g"])
+        if options.compiled:
+            # the oracle's Jacobian is found in the same library by its name (jac_mpfc_sqp_nlp)
+            (oracle, _, hess), info = build_functions((oracle, oracle.jacobian(), hess), compiled=True,
+                                                      cache_dir=options.cache_dir)
+        else:
+            info = BuildInfo(False, False, None, 0.0)
+            opts["expand"] = True
+        opts["hess_lag"] = hess
+        self._solver = ca.nlpsol("mpfc_sqp", "sqpmethod", oracle, opts)
+        self.build = replace(info, seconds=time.perf_counter() - t0)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """One warm-started sqpmethod solve."""

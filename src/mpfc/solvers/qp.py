@@ -12,7 +12,7 @@ from ..transcription import Transcription
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
 
-__all__ = ["qp_plugin", "qp_options", "gauss_newton_hessian"]
+__all__ = ["qp_plugin", "qp_options", "gauss_newton_hessian", "exact_hessian"]
 
 
 def _hpipm_structure(tr: Transcription) -> dict[str, Any]:
@@ -64,3 +64,12 @@ def gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Functi
     lam_g = ca.SX.sym("lam_g", tr.n_constraints)
     H = 2 * lam_f * ca.mtimes(J.T, J)
     return ca.Function("mpfc_gn_hess", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+
+def exact_hessian(tr: Transcription) -> ca.Function:
+    """The Hessian of the Lagrangian lam_f f + lam_g' g (the solver's ``hess_lag``)."""
+    x, p = tr.nlp["x"], tr.nlp["p"]
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", tr.n_constraints)
+    H, _ = ca.hessian(lam_f * tr.nlp["f"] + ca.dot(lam_g, tr.nlp["g"]), x)
+    return ca.Function("mpfc_hess_lag", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
