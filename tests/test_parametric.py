@@ -205,11 +205,11 @@ def test_structural_changes_rebuild():
 
 
 def test_a_sweep_compiles_exactly_once(cache):
-    """10 values each of Q, R, v_ref and the input bounds: one compilation (none if an earlier
-    test of this module left the code in the cache), ten different plans each."""
+    """10 values each of Q, R, v_ref, the input bounds and same-sized data paths (PathData: the
+    wave's amplitude): one compilation, ten different plans each."""
     opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache)
     before = codegen.build_count()
-    c = mpfc.Controller(robot_problem(horizon=2), options=opts)
+    c = mpfc.Controller(robot_problem(horizon=2).replace(path=_wave(0.3)), options=opts)
     built = codegen.build_count()
     assert built == before + (0 if c.build.cache_hit else 1)
     sweeps = {
@@ -217,6 +217,7 @@ def test_a_sweep_compiles_exactly_once(cache):
         "R": [{"R": [r, r, 1e3]} for r in np.geomspace(1e-2, 1e2, 10)],
         "v_ref": [{"v_ref": v, "R": [0.1, 0.01, 1e7]} for v in np.linspace(0.0, 0.5, 10)],
         "bounds": [{"input_bounds": ((0.0, -b), (12.5, b))} for b in np.linspace(0.3, 0.8, 10)],
+        "path": [{"path": _wave(a)} for a in np.linspace(0.1, 0.4, 10)],
     }
     for name, values in sweeps.items():
         plans = []
