@@ -3,14 +3,19 @@
 Usage: python benchmarks/build_times.py [--backends riccati,rti,fatrop] [--horizons 20,80]
 
 Cold: a fresh, private cache directory per configuration (MPFC_CACHE_DIR is not touched);
-warm: the same construction again on that directory. The per-step time is the median over
-a closed loop of the robot benchmark (step 0, the cold IPOPT initialization, excluded).
+warm: the same construction again on that directory. Besides the wall times, the C compiler's
+own CPU time (user + system of its processes) is printed: on a shared, loaded machine it is the
+figure that says what the build costs. The per-step time is the median over a closed loop of
+the robot benchmark (step 0, the cold IPOPT initialization, excluded); ``update`` is the median
+of 20 weight changes through ``Controller.update`` (no rebuild). The load average is printed
+with every row.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 
@@ -32,13 +37,16 @@ def measure(backend: str, horizon: int) -> dict:
         warm = time.perf_counter() - t0
         assert warm_c.build.cache_hit or b.note, warm_c.build
         r = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
-        t0 = time.perf_counter()
-        updated = c.update(Q=[1e5, 1e5, 1e5, 20.0])
-        update_ms = (time.perf_counter() - t0) * 1e3
+        times, reused = [], True
+        for k in range(20):
+            t0 = time.perf_counter()
+            reused = c.update(Q=[1e5, 1e5, 1e5, 10.0 + k]) and reused
+            times.append(time.perf_counter() - t0)
         return {"backend": backend, "horizon": horizon, "cold_s": cold, "compile_s": b.compile_seconds,
-                "code_kB": b.code_bytes / 1e3, "warm_s": warm, "cache_hit": warm_c.build.cache_hit,
-                "step_ms": float(np.median(r.solve_time[1:]) * 1e3), "success": bool(r.success),
-                "update_ms": update_ms, "update_reused_code": updated}
+                "compiler_cpu_s": b.compiler_cpu_seconds, "code_kB": b.code_bytes / 1e3, "warm_s": warm,
+                "cache_hit": warm_c.build.cache_hit, "step_ms": float(np.median(r.solve_time[1:]) * 1e3),
+                "success": bool(r.success), "update_ms": float(np.median(times) * 1e3),
+                "update_reused_code": reused, "rebuilds": c.rebuilds, "load": os.getloadavg()[0]}
 
 
 def main() -> None:
@@ -52,9 +60,10 @@ def main() -> None:
         for b in a.backends.split(","):
             row = measure(b, n)
             rows.append(row)
-            print(f"{b:8s} N={n:3d} cold {row['cold_s']:6.1f} s (compile {row['compile_s']:6.1f} s, "
-                  f"{row['code_kB']:7.0f} kB of C)  warm {row['warm_s']:5.2f} s  step {row['step_ms']:6.3f} ms  "
-                  f"update {row['update_ms']:.2f} ms (code reused: {row['update_reused_code']})", flush=True)
+            print(f"{b:8s} N={n:3d} cold {row['cold_s']:6.1f} s (compile {row['compile_s']:6.1f} s, compiler CPU "
+                  f"{row['compiler_cpu_s']:5.1f} s, {row['code_kB']:5.0f} kB of C)  warm {row['warm_s']:5.2f} s  "
+                  f"step {row['step_ms']:6.3f} ms  update {row['update_ms']:.2f} ms (code reused: "
+                  f"{row['update_reused_code']}, rebuilds {row['rebuilds']})  load {row['load']:.1f}", flush=True)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(rows, fh, indent=2)

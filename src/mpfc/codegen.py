@@ -85,8 +85,8 @@ class BuildInfo:
     seconds
         Wall time of the construction (s).
     note
-        Why a compiled solver was not cached, if it was not (e.g. a plugin that CasADi
-        cannot deserialize, such as HPIPM inside sqpmethod in CasADi 3.8.2).
+        Why a compiled solver was not cached, if it was not (a plugin that CasADi cannot
+        deserialize; ``sqp`` avoids that for HPIPM by caching its NLP functions instead).
     compile_seconds
         Wall time spent generating and compiling C code (s); 0 on a cache hit.
     compiler_cpu_seconds
