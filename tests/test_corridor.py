@@ -177,6 +177,8 @@ BASE = (EXAMPLES / "race_track.toml").read_text()
         (("left = 0.35", "width = 0.35"), "corridor.width: unknown key"),
         (("left = 0.35", "left = 0.35\ntheta = [1.0, 0.0]"), "corridor.theta: expected at least 2 strictly"),
         (("left = 0.35", 'left = "0.3 + q"'), "corridor.left"),
+        (("left = 0.35", "left = 0.35\nsoft = -1.0"), "corridor.soft: expected a positive"),
+        (("left = 0.35", 'left = 0.35\nsoft = "hard"'), "corridor.soft"),
         (("lateral_acceleration = 4.0", "lateral_acceleration = -4.0"), "speed_limit.lateral_acceleration"),
         (("lateral_acceleration = 4.0", "maximum = [1.0, 2.0]\ntheta = [0.0]"), "speed_limit.theta"),
         (("lateral_acceleration = 4.0", "feed = 4.0"), "speed_limit.feed: unknown key"),
@@ -219,12 +221,79 @@ def test_every_backend_keeps_the_prediction_in_the_corridor(backend, unicycle_mo
     assert lat <= 0.045 + 1e-4  # IPOPT: 0.044999
 
 
-def test_gauss_newton_backends_refuse_the_progress_reward(unicycle_model, line_path):
+def test_gauss_newton_backends_refuse_the_progress_reward_by_name(unicycle_model, line_path):
     prob = mpfc.PathFollowingProblem(model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55,
                                      v_max=0.5), Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, progress_weight=1.0)
-    for backend in ("riccati", "sqp"):
-        with pytest.raises(mpfc.ConfigurationError, match="least-squares cost"):
+    for opts in ({"backend": "riccati"}, {"backend": "sqp"}, {"backend": "rti"}, {"backend": "rti", "qp_solver": "riccati"}):
+        with pytest.raises(mpfc.ConfigurationError, match=r"least-squares cost.*this problem has progress_weight > 0"):
+            mpfc.Controller(prob, options=mpfc.SolverOptions(**opts))
+    # the back-ends with an exact Hessian take it
+    for backend in ("ipopt", "fatrop"):
+        assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend)).step([0.0, 0.1, 0.0]).status.ok
+    assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend="sqp", hessian="exact")).step([0.0, 0.1, 0.0]).status.ok
+    # a user stage cost is still named as such
+    user = dataclasses.replace(prob, progress_weight=0.0, stage_cost=lambda x, u, th, v: ca.sumsqr(x) + ca.sumsqr(u))
+    with pytest.raises(mpfc.ConfigurationError, match=r"this problem has a user stage_cost: use"):
+        mpfc.Controller(user, options=mpfc.SolverOptions(backend="sqp"))
+
+
+# -- soft corridors (mpfc.soft) ------------------------------------------------------------------------
+SOFT_WEIGHT = 100.0
+
+
+def test_a_soft_corridor_is_rejected_with_a_bad_weight_and_by_the_backends_without_slacks(unicycle_model):
+    with pytest.raises(mpfc.ConfigurationError, match="^corridor.soft: expected a positive"):
+        Corridor(left=0.1, right=0.1, soft=0.0)
+    prob = _sine_problem(unicycle_model, Corridor(left=0.045, right=0.045, soft=SOFT_WEIGHT))
+    for backend in ("fatrop", "sqp", "riccati", "rti"):
+        with pytest.raises(mpfc.ConfigurationError,
+                           match=rf"^backend: '{backend}' cannot take soft constraints \(the groups \['corridor'\] of "
+                                 r"problem.corridor.soft\); expected one of \['ipopt'\]"):
             mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend))
+
+
+def test_a_soft_corridor_inside_is_the_hard_one(unicycle_model):
+    hard = _sine_problem(unicycle_model, Corridor(left=0.045, right=0.045))
+    soft = _sine_problem(unicycle_model, Corridor(left=0.045, right=0.045, soft=SOFT_WEIGHT))
+    sh, lat_h = _first_plan_lateral(hard, "ipopt")
+    ss, lat_s = _first_plan_lateral(soft, "ipopt")
+    assert sh.status.ok and ss.status.ok
+    assert sh.slack == {} and set(ss.slack) == {"corridor"}
+    # the exact penalty: the corridor binds (0.045) and the slack is 0 (measured 1e-9; inputs 1e-7 apart)
+    assert lat_h == pytest.approx(0.045, abs=1e-4) and lat_s == pytest.approx(0.045, abs=1e-4)
+    assert ss.slack["corridor"] <= 1e-6
+    np.testing.assert_allclose(ss.u, sh.u, atol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def soft_race():
+    """The race file with its corridor soft, from the file: ``[corridor] soft = 100``."""
+    text = BASE.replace("right = 0.35", f"right = 0.35\nsoft = {SOFT_WEIGHT}")
+    assert text != BASE
+    return config.loads(text, base_dir=EXAMPLES)
+
+
+def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race):
+    prob = soft_race.path_following
+    assert prob.corridor.soft == SOFT_WEIGHT
+    x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
+    hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
+    assert hard.status.name == "INFEASIBLE"  # a hard corridor cannot be entered within the first interval
+    r = mpfc.simulate(mpfc.Controller(prob), x0, duration=2.0, settle_time=0.0)
+    assert r.slack_names == ("corridor",)
+    assert r.status_counts["success"] == r.steps
+    slack = r.slack[:, 0]
+    lat, _ = DenseReference(prob.path).nearest(plant_between_samples(r, prob.model)[:, :2])
+    lat_at = lat[::6][: r.steps]  # the plant at the sampling instants (5 points in between)
+    # the first plan is as far out as the car after half an interval: measured slack 0.246 m
+    assert 0.15 <= slack[0] <= 0.25 + 1e-3
+    inside = np.flatnonzero(np.abs(lat_at) <= 0.35)
+    assert inside.size and inside[0] <= 6  # the plant is back inside at t_3 = 0.45 s (measured)
+    k_in = inside[0]
+    # once inside, every plan stays inside (slack measured 0 from t_2 on) ...
+    assert slack[k_in:].max() <= 1e-5
+    # ... and so does the plant, checked from its states (measured max 0.21 m after t_3)
+    assert np.abs(lat[6 * k_in:]).max() <= 0.35 + 2e-3
 
 
 # -- the race example on the plant ---------------------------------------------------------------------
@@ -350,6 +419,43 @@ def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
     # through the corners (kappa = 20 / cm): measured at most 1.022 * a_lat (see the race test)
     assert np.all(feed**2 * kappa <= 0.5 * 1.05)
     assert feed.max() > 0.55  # at the feed rate on the straight edges
+
+
+# -- the speed reference s_ref(theta) on the plant -----------------------------------------------------
+def _speed_profile_run(unicycle_model, speed_weight):
+    """A sine path at s_ref(theta) = 1 + 0.5 sin(0.8 theta) m/s; the plant's path speed against it."""
+    path = mpfc.Path(lambda th: ca.vertcat(th, 0.3 * ca.sin(th), ca.atan2(0.3 * ca.cos(th), 1)), 0.0, 10.0)
+    prob = mpfc.PathFollowingProblem(
+        model=unicycle_model, path=path, timing=mpfc.TimingLaw(lambda th, v: 0.01 * (10 - th) + v, 0.0, 3.0),
+        Q=[10, 10, 1, 0.01], R=[0.1, 0.1, 0.001], horizon=10, dt=0.1, projection_indices=(0, 1),
+        speed_reference=(lambda th: 1.0 + 0.5 * ca.sin(0.8 * th)) if speed_weight else None, speed_weight=speed_weight,
+    )
+    r = mpfc.simulate(mpfc.Controller(prob), [0.0, 0.0, 0.29], duration=8.0, settle_time=0.0)
+    assert r.status_counts["success"] == r.steps
+    # independently: the plant's states 5 times per interval, projected on a dense sampling of
+    # the path; the speed along it is the arc length gained over each interval / dt, against the
+    # profile's mean over the interval's points
+    ref = DenseReference(path)
+    _, th = ref.nearest(plant_between_samples(r, prob.model)[:, :2])
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(ref.points, axis=0), axis=1))]
+    s = np.interp(th, ref.theta, arc).reshape(r.steps, 6)
+    th = th.reshape(r.steps, 6)
+    speed = (s[:, -1] - s[:, 0]) / r.dt
+    target = (1.0 + 0.5 * np.sin(0.8 * th)).mean(axis=1)
+    window = (r.t >= 1.0) & (th[:, -1] <= path.theta_end - 1.5)  # after the start, before the end's braking
+    assert window.sum() >= 50
+    return np.abs(speed - target)[window], speed[window]
+
+
+def test_the_closed_loop_follows_the_speed_reference(unicycle_model):
+    err, speed = _speed_profile_run(unicycle_model, speed_weight=10.0)
+    # the profile spans 0.5..1.5 m/s; the plant keeps to it within 0.028 m/s (measured; median 0.008)
+    assert err.max() <= 0.06
+    assert speed.max() - speed.min() >= 0.8  # it does speed up and slow down (measured 0.5 -> 1.5)
+    # without the reference the same problem drives at its own pace (measured max deviation
+    # 0.31 m/s: the profile is what makes it follow)
+    err_free, _ = _speed_profile_run(unicycle_model, speed_weight=0.0)
+    assert err_free.max() >= 0.15
 
 
 # -- the two error models --------------------------------------------------------------------------------

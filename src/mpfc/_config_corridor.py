@@ -4,7 +4,8 @@
 
     [corridor]      left, right: a number or an expression in theta (m), or arrays with theta = [...];
                     or file = "widths.csv" (columns theta, left, right; or x, y, left, right,
-                    projected onto the path: e.g. the path's own samples file)
+                    projected onto the path: e.g. the path's own samples file);
+                    soft?: the L1 weight of its slacks (a soft corridor; absent: hard)
     [speed_limit]   maximum?: a number or an expression in theta, or an array with theta = [...];
                     lateral_acceleration?: a_lat (s^2 kappa <= a_lat); feed_rate?: a constant limit
     [path_following] speed_reference?: a number or an expression in theta; speed_weight?;
@@ -25,7 +26,7 @@ from .corridor import Corridor, SpeedLimit
 from .errors import ConfigurationError
 from .paths import Path
 
-CORRIDOR_KEYS = ("left", "right", "theta", "file")
+CORRIDOR_KEYS = ("left", "right", "theta", "file", "soft")
 SPEED_LIMIT_KEYS = ("maximum", "theta", "lateral_acceleration", "feed_rate")
 PATH_FOLLOWING_KEYS = ("speed_reference", "speed_weight", "progress_weight", "error_model", "lag_weight")
 
@@ -63,16 +64,17 @@ def corridor(t: _Table | None, path: Path, base: FilePath) -> Corridor | None:
     """The ``[corridor]`` table."""
     if t is None:
         return None
+    soft = t.number("soft", None, positive=True)
     if t.has("file"):
         for k in ("left", "right", "theta"):
             if t.has(k):
                 raise ConfigurationError(f"{t.k(k)}: not allowed together with corridor.file (the file has the widths)")
         file = t.string("file")
         f = FilePath(file) if FilePath(file).is_absolute() else base / file
-        return _wrap("corridor", lambda: Corridor.from_csv(f, path, key="corridor.file"))
+        return _wrap("corridor", lambda: Corridor.from_csv(f, path, key="corridor.file", soft=soft))
     grid = _grid(t)
     left, right = profile(t, "left", grid), profile(t, "right", grid)
-    return _wrap("corridor", lambda: Corridor(left=left, right=right))
+    return _wrap("corridor", lambda: Corridor(left=left, right=right, soft=soft))
 
 
 def speed_limit(t: _Table | None) -> SpeedLimit | None:

@@ -31,7 +31,7 @@ The tables and keys (``?`` marks an optional key)::
     [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest"
     [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?,
                     speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
-    [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file
+    [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file; soft?
     [speed_limit]?  maximum? (with theta? for an array), lateral_acceleration?, feed_rate?
                     (see mpfc._config_corridor and mpfc.corridor)
     [tracking]      speed, t0?, Q? R? (default: those of path_following without theta and v),

@@ -196,7 +196,7 @@ class Controller:
             able = [n for n in backend_names() if backend_class(n).soft_constraints]
             raise ConfigurationError(
                 f"backend: {self.options.backend!r} cannot take soft constraints (the groups "
-                f"{[g.name for g in ocp.soft]} of problem.soft); expected one of {able}"
+                f"{[g.name for g in ocp.soft]} of {_soft_sources(ocp.soft)}); expected one of {able}"
             )
         self.problem = problem
         layout = layout_of(self.options.backend)
@@ -582,3 +582,9 @@ class _Prepared:
     issue: guard.InputIssue | None  # the guard's finding in the warm start (reported at the feedback)
     error: str  # the back-end's prepare raised (reported at the feedback)
     seconds: float  # the back-end's prepare time
+
+
+def _soft_sources(groups: Any) -> str:
+    """Where a problem's soft groups come from: problem.soft and/or problem.corridor.soft."""
+    names = {"problem.corridor.soft" if g.name == "corridor" else "problem.soft" for g in groups}
+    return " and ".join(sorted(names, reverse=True))

@@ -152,26 +152,40 @@ class Corridor:
         table ``(theta, values)`` (linear interpolation, constant beyond the ends). A
         negative width moves that edge across the path; the corridor must be non-empty,
         ``-right(theta) < left(theta)`` (checked on the path's grid by :meth:`check`).
+    soft
+        ``None`` (default): a hard corridor. A positive number: a soft one, the L1 weight of
+        its slacks (:mod:`mpfc.soft`, per metre of violation and stage): every corridor row
+        ``h <= 0`` becomes ``h - s <= 0`` with a slack ``s >= 0`` and ``soft * s`` in the cost.
+        A start outside the corridor is then solved (the loop steers back in, the slack says
+        how far out each plan goes; ``SimulationResult.slack`` column ``"corridor"``) where a
+        hard corridor is infeasible; inside, with a weight above the rows' multipliers, the
+        slacks are 0 and the solution is the hard one's. Only the back-ends that take soft
+        constraints (``ipopt``) accept a soft corridor; the others refuse it by name.
 
     See :meth:`from_csv` for widths sampled along the path in a file.
     """
 
     left: Any
     right: Any
+    soft: float | None = None
     _left: _Profile = field(init=False, repr=False)
     _right: _Profile = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_left", _profile("corridor.left", self.left))
         object.__setattr__(self, "_right", _profile("corridor.right", self.right))
+        if self.soft is not None:
+            object.__setattr__(self, "soft", val.scalar("corridor.soft", self.soft, positive=True))
 
     @classmethod
-    def from_csv(cls, file: str | os.PathLike[str], path: Path | None = None, *, key: str = "corridor.file") -> Corridor:
+    def from_csv(cls, file: str | os.PathLike[str], path: Path | None = None, *, key: str = "corridor.file",
+                 soft: float | None = None) -> Corridor:
         """Widths sampled along the path, from a CSV file with a header.
 
         Columns ``theta, left, right``; or ``x, y, left, right`` (for instance the same file as a
         :func:`~mpfc.splines.sample_path`), whose points are projected onto ``path`` to get their
-        theta. Rows must advance along the path (strictly increasing theta).
+        theta. Rows must advance along the path (strictly increasing theta). ``soft`` as in
+        :class:`Corridor`.
         """
         rows = _read_table(key, file)
         head = rows[0]
@@ -189,7 +203,7 @@ class Corridor:
             theta, keep = _project_samples(key, path, np.column_stack([col["x"], col["y"]]))
         else:
             raise ConfigurationError(f"{key}: {os.fspath(file)!r} needs a column theta, or columns x and y")
-        return cls(left=(theta, col["left"][keep]), right=(theta, col["right"][keep]))
+        return cls(left=(theta, col["left"][keep]), right=(theta, col["right"][keep]), soft=soft)
 
     def widths(self, theta: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(left, right)`` at NumPy theta."""
@@ -376,6 +390,7 @@ class StageTerms:
     cost: Any  # SX scalar added to the stage cost (not least squares: the progress reward)
     rows: Any  # SX column of constraint rows c(z, w) <= 0
     least_squares: bool  # True when cost is zero
+    soft_rows: Any = None  # SX column of the soft corridor's rows h(z, w) <= 0 (None: none)
 
     @property
     def n_rows(self) -> int:
@@ -426,6 +441,8 @@ def design_values(problem: Any) -> dict[str, np.ndarray]:
         for side, prof in (("left", problem.corridor._left), ("right", problem.corridor._right)):
             if prof.constant is not None:
                 out[f"corridor.{side}"] = np.array([prof.constant])
+        if problem.corridor.soft is not None:  # a soft corridor's L1 weight (mpfc.soft's slice name)
+            out["soft.corridor"] = np.array([problem.corridor.soft])
     limit = problem.speed_limit
     if limit is not None:
         if limit._maximum is not None and limit._maximum.constant is not None:
@@ -530,12 +547,14 @@ def stage_terms(problem: Any, x: Any, u: Any, theta: Any, v: Any, *, rates: Rate
 
     ``rates(x, u, theta, v) -> (x', theta')`` is the augmented dynamics (default: the model's
     and the timing law's, values substituted); ``sym`` the design-parameter symbols of the
-    values in :func:`design_values` (default: the values themselves, as constants).
+    values in :func:`design_values` (default: the values themselves, as constants). A soft
+    corridor's rows come back apart (``soft_rows``), for the problem's soft group.
     """
     rates = _baked_rates(problem) if rates is None else rates
     sym = {} if sym is None else sym
     res: list[Any] = []
     rows: list[Any] = []
+    soft_rows = None
     cost = ca.SX(0)
     ref = problem._extras.get("speed_reference")
     thetadot = rates(x, u, theta, v)[1]
@@ -551,12 +570,17 @@ def stage_terms(problem: Any, x: Any, u: Any, theta: Any, v: Any, *, rates: Rate
         i, j = frame_components(problem.path, problem.projection_indices)
         if problem.corridor is not None:  # at every substep's end: t_k + dt / substeps, ..., t_k + dt
             cor = problem.corridor
+            corridor_rows = []
             for xs, ths in points:
                 hx = problem.model.h(xs)
                 lat, _ = frame_expressions(problem.path, ca.vertcat(hx[i], hx[j]), ths, problem.projection_indices)
                 lo = -_value(sym, "corridor.right", cor._right, ths)
                 hi = _value(sym, "corridor.left", cor._left, ths)
-                rows += [lat - hi, lo - lat]
+                corridor_rows += [lat - hi, lo - lat]
+            if cor.soft is None:
+                rows += corridor_rows
+            else:  # a soft group of its own (mpfc.soft), built by the problem
+                soft_rows = ca.vertcat(*corridor_rows)
         if problem.speed_limit is not None:
             rows += _speed_rows(problem, xe, the, u, v, rates, sym)
             # at the interval's start too, the rows the interval's input changes (a speed input)
@@ -568,4 +592,5 @@ def stage_terms(problem: Any, x: Any, u: Any, theta: Any, v: Any, *, rates: Rate
         cost=cost,
         rows=ca.vertcat(*rows) if rows else ca.SX(0, 1),
         least_squares=rho == 0,
+        soft_rows=soft_rows,
     )

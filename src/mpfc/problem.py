@@ -60,6 +60,9 @@ class OCP:
     ce_lb: np.ndarray | None = None
     # soft rows with an L1 penalty on their slacks (see mpfc.soft)
     soft: tuple[SoftGroup, ...] = ()
+    # why the cost is not least squares (Ls or Es None), naming the problem's keys, for the
+    # Gauss-Newton back-ends' refusal ("" when it is, or not known)
+    not_least_squares: str = ""
     # the design parameters d: every function above (and every soft group's) takes d as its
     # last input when ``params`` is set (a parametric OCP); None for a bound OCP (values substituted)
     params: ParameterLayout | None = None
@@ -229,8 +232,9 @@ class PathFollowingProblem:
         the problem anyway so that :func:`mpfc.check_stability` can report every violated
         condition at once; sizes and types are always checked.
     corridor
-        Optional :class:`~mpfc.Corridor`: hard bounds on the signed lateral error at t_1..t_N
-        of every prediction (see :mod:`mpfc.corridor`).
+        Optional :class:`~mpfc.Corridor`: bounds on the signed lateral error at t_1..t_N
+        of every prediction (see :mod:`mpfc.corridor`), hard, or soft (``Corridor(soft=weight)``:
+        the soft group ``"corridor"``, IPOPT only).
     speed_limit
         Optional :class:`~mpfc.SpeedLimit`: s <= s_max(theta) for the path speed and the
         output's speed.
@@ -441,6 +445,7 @@ class PathFollowingProblem:
         if self.terminal_on_path:  # h(x_N) = r(theta_N): equality rows
             ce_rows.append(m.h(x) - r)
             ce_lb.append(np.zeros(m.ny))
+        why = _why_not_least_squares(self, extra.least_squares)
         ce_lbv = None
         if ce_rows:
             ce = ca.Function("ce", [z, d], [ca.vertcat(*ce_rows)])
@@ -448,6 +453,10 @@ class PathFollowingProblem:
         kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
                               "c": c, "c_ub": c_ub}
         _soften(kw, self.soft, m, z, w, d, sym)
+        if extra.soft_rows is not None:  # a soft corridor: its own group (mpfc.soft), weight slice soft.corridor
+            group = SoftGroup("corridor", ca.Function("h_corridor", [z, w, d], [extra.soft_rows]), self.corridor.soft,
+                              state_only=False, parametric=True)
+            kw["soft"] = (*kw.get("soft", ()), group)
         return OCP(
             nz=n + 1,
             nw=nu + 1,
@@ -463,6 +472,7 @@ class PathFollowingProblem:
             ce_lb=ce_lbv,
             params=layout,
             d0=layout.pack(values),
+            not_least_squares=why,
             **kw,
         )
 
@@ -532,6 +542,19 @@ def _limits(model: Model, limits: Any) -> np.ndarray:
     if nc == 0:
         raise ConfigurationError("constraint_limits: the model has no constraints c(x, u) to limit")
     return val.vector("constraint_limits", limits, nc)
+
+
+
+def _why_not_least_squares(p: PathFollowingProblem, extra_ls: bool) -> str:
+    """The keys of ``p`` that make its cost not a sum of squares ("" if it is one)."""
+    why = []
+    if p.stage_cost is not None:
+        why.append("a user stage_cost")
+    if not extra_ls:
+        why.append("progress_weight > 0 (the progress reward is linear in theta', not a sum of squares)")
+    if p.terminal_cost is not None:
+        why.append("a user terminal_cost")
+    return "; ".join(why)
 
 
 

@@ -56,7 +56,7 @@ def gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Functi
     if tr.residual is None:
         raise ConfigurationError(
             "hessian: 'gauss-newton' needs a least-squares cost (the default quadratic cost); "
-            "this problem has a user stage or terminal cost: use hessian='exact'"
+            f"this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: use hessian='exact'"
         )
     x, p = tr.nlp["x"], tr.nlp["p"]
     J = ca.jacobian(tr.residual, x)

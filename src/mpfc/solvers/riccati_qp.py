@@ -179,8 +179,8 @@ def check_supported(tr: Transcription) -> None:
     if tr.residual is None or tr.ocp.Ls is None or tr.ocp.Es is None:
         raise ConfigurationError(
             "backend: 'riccati' needs a least-squares cost (the default quadratic cost) for its "
-            "Gauss-Newton Hessian; this problem has a user stage or terminal cost: use 'sqp' with "
-            "hessian='exact', or 'ipopt'"
+            f"Gauss-Newton Hessian; this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: "
+            "use 'sqp' with hessian='exact', or 'ipopt'"
         )
     ocp = tr.ocp
     if ocp.ce is not None and ocp.ce_lb is not None and np.any(np.asarray(ocp.ce_lb) >= 0):
