@@ -472,3 +472,19 @@ def test_contouring_and_projection_agree_on_a_smooth_path():
     assert max(errors.values()) <= 1e-5
     assert abs(errors["contouring"] - errors["projection"]) <= 1e-6
     assert abs(theta["contouring"] - theta["projection"]) <= 2e-3
+
+
+def test_contouring_and_projection_agree_on_a_point_mass_that_lags():
+    """Where the lag matters: the robot's heading row ties theta to the position by itself (the
+    test above passes without the lag row); the point mass on the designed arc (output = position,
+    weak Q = 10) starts at rest on the path and falls behind the fast timing law."""
+    pf = config.load(EXAMPLES / "designed_arc.toml")
+    errors = {}
+    for model in ("projection", "contouring"):
+        prob = dataclasses.replace(pf.path_following, error_model=model)
+        r = mpfc.simulate(mpfc.Controller(prob), [0.0, 0.0, 0.0, 0.0], duration=4.0, settle_time=0.0, stop_at_end=False)
+        assert r.status_counts["success"] == r.steps
+        errors[model] = r.path_error_max
+    # measured 0.085 m (projection) and 0.112 m (contouring); without the lag row contouring's is 1.32 m
+    assert max(errors.values()) <= 0.2
+    assert errors["contouring"] <= 1.5 * errors["projection"]
