@@ -339,7 +339,7 @@ def _from_csv(race, cols) -> mpfc.SimulationResult:
 
 def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, race_run, reference):
     summary = json.loads((race_run / "summary.json").read_text())["path_following"]
-    assert summary["success"] and summary["time_to_end"] is not None  # one lap (measured 13.4 s)
+    assert summary["success"] and summary["time_to_end"] is not None  # one lap (measured 14.25 s)
     r = _from_csv(race, _csv(race_run / "path_following.csv"))
     states = plant_between_samples(r, race.model)
     lat, _ = reference.nearest(states[:, :2])
@@ -362,8 +362,9 @@ def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     default = mpfc.simulate(mpfc.Controller(prob), race.x0, duration=race.duration, settle_time=0.0,
                             end_tolerance=race.end_tolerance)
     assert default.success and default.time_to_end is not None
-    # measured 13.35 s with the reward against 14.1 s without: a factor 0.95 (the paper's
-    # theta term already pulls hard; the corners' speed limit binds for both)
+    # measured 14.25 s with the reward against 14.85 s without: a factor 0.960 (re-measured on
+    # the merged main of 2026-12-17; the paper's theta term already pulls hard, and the corners'
+    # speed limit binds for both)
     assert with_reward <= 0.985 * default.time_to_end
 
 
