@@ -37,6 +37,14 @@ DEFAULT_RUNNER = "mpfc._worker:run_case"
 BUILD_DEADLINE = 1800.0
 
 
+#: A child gets a process group of its own, so that Ctrl-C at a terminal (sent to the foreground group)
+#: reaches only the study, which stops its children (they also exit on EOF). It stays in the study's
+#: session: with the kernel's autogroup scheduling (one CPU share per session) a new session per child
+#: would give each its own full share, so that ``nice mpfc sweep`` (or a niced session) would not
+#: hold its children back. Python 3.10 has no ``process_group``: there each child gets its own session.
+_OWN_GROUP: dict[str, Any] = {"process_group": 0} if sys.version_info >= (3, 11) else {"start_new_session": True}
+
+
 class _Timeout(BaseException):
     """Raised by the serial executor's alarm: the run passed its deadline."""
 
@@ -70,7 +78,7 @@ class Slot:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mpfc._child", str(r_in), str(w_out)], pass_fds=(r_in, w_out),
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,  # stdout: solver banners; stderr: kept for tracebacks
-            start_new_session=True,  # Ctrl-C reaches the study, which stops its children (they exit on EOF too)
+            **_OWN_GROUP,
         )
         os.close(r_in)
         os.close(w_out)
