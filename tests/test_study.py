@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -190,21 +191,27 @@ def test_another_seed_gives_other_noise(serial_rows):
     assert runs.rows[0]["path_error_mean"] != serial_rows[1]["path_error_mean"]
 
 
+#: Seconds a run may take in the fault tests: the hung case sleeps an hour, the others must finish in it.
+HANG_DEADLINE = 15.0
+
+
 def test_crashed_and_hung_runs_are_marked_and_the_study_goes_on():
     cases = [dict(SMALL) for _ in range(6)]
     cases[1]["test.fault"] = "abort"
     cases[4]["test.fault"] = "hang"
     t0 = time.perf_counter()
-    runs = study.run_cases(ROBOT, cases, executor="process", workers=2, deadline=4.0, runner="study_faults:run_case")
+    # a small run (4 steps) took more than 4 s, the old deadline, at load 16-20 here (2026-12-17)
+    runs = study.run_cases(ROBOT, cases, executor="process", workers=2, deadline=HANG_DEADLINE,
+                           runner="study_faults:run_case")
     statuses = [r["status"] for r in runs.rows]
     assert statuses == ["ok", "crashed worker", "ok", "ok", "timeout", "ok"], [r["message"] for r in runs.rows]
-    assert "SIGABRT" in runs.rows[1]["message"] and "deadline of 4 s" in runs.rows[4]["message"]
+    assert "SIGABRT" in runs.rows[1]["message"] and f"deadline of {HANG_DEADLINE:g} s" in runs.rows[4]["message"]
     assert time.perf_counter() - t0 < 120  # the hung run (an hour's sleep) was cut off
 
 
 def test_serial_deadline_is_a_timeout_too():
     cases = [dict(SMALL), {**SMALL, "test.fault": "hang"}]
-    runs = study.run_cases(ROBOT, cases, executor="serial", deadline=2.0, runner="study_faults:run_case")
+    runs = study.run_cases(ROBOT, cases, executor="serial", deadline=HANG_DEADLINE, runner="study_faults:run_case")
     assert [r["status"] for r in runs.rows] == ["ok", "timeout"]
 
 
@@ -248,7 +255,7 @@ def test_sweep_writes_parquet_summary_and_figures(swept):
     assert info["cases"] == 5 and info["fingerprint"]
 
 
-def test_resume_reruns_only_the_missing_ids(swept, tmp_path):
+def test_resume_reruns_only_the_missing_ids(swept, tmp_path, capsys):
     import shutil
 
     f, out = swept
@@ -259,7 +266,12 @@ def test_resume_reruns_only_the_missing_ids(swept, tmp_path):
     kept = [ln for ln in lines if json.loads(ln)["id"] not in (1, 3)]
     journal.write_text("\n".join(kept) + "\n")
     assert main(["sweep", str(f), "--out", str(out2), "--executor", "serial", "--quiet"]) == 2  # not without --resume
+    capsys.readouterr()
     assert main(["sweep", str(f), "--out", str(out2), "--executor", "serial", "--resume", "--quiet"]) == 0
+    # the throughput counts the 2 runs made now, not the 3 kept from before (which took no time now)
+    rate = float(re.search(r"throughput +([0-9.]+) runs/min", capsys.readouterr().out).group(1))
+    timing = json.loads((out2 / "summary.json").read_text())["timing"]
+    assert timing["runs"] == 2 and rate == pytest.approx(60 * 2 / timing["wall_s"], abs=0.06)
     new = [json.loads(ln)["id"] for ln in journal.read_text().splitlines()[len(kept):]]
     assert sorted(new) == [1, 3]
     import pyarrow.parquet as pq
@@ -342,7 +354,7 @@ def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
 
 def test_dask_workers_survive_crashed_and_hung_runs(dask_cluster):
     cases = [dict(SMALL), {**SMALL, "test.fault": "abort"}, {**SMALL, "test.fault": "hang"}, dict(SMALL)]
-    runs = study.run_cases(ROBOT, cases, executor="dask", scheduler=dask_cluster, deadline=4.0,
+    runs = study.run_cases(ROBOT, cases, executor="dask", scheduler=dask_cluster, deadline=HANG_DEADLINE,
                            runner="study_faults:run_case")
     assert [r["status"] for r in runs.rows] == ["ok", "crashed worker", "timeout", "ok"], [r["message"] for r in runs.rows]
     assert "SIGABRT" in runs.rows[1]["message"]
@@ -381,8 +393,6 @@ def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, 
 
 
 def test_progress_bar_shows_eta_and_runs_per_minute(capsys):
-    import re
-
     study.run_cases(ROBOT, [dict(SMALL)] * 3, executor="serial", progress=True)
     err = capsys.readouterr().err
     assert "3/3" in err

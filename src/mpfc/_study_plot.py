@@ -26,6 +26,7 @@ def plot_summary(rows: Sequence[Mapping[str, Any]], path: Any, projection_indice
     Returns the matplotlib figure.
     """
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     ran = _ran(rows)
     idx = tuple(projection_indices) if projection_indices is not None else (0, 1)
@@ -78,6 +79,7 @@ def plot_summary(rows: Sequence[Mapping[str, Any]], path: Any, projection_indice
         bins = np.logspace(np.log10(err.min()), np.log10(err.max()) + 1e-9, 30)
         c.hist(err, bins=bins, color="tab:blue")
         c.set_xscale("log")
+        c.xaxis.set_minor_formatter(NullFormatter())  # a range under a decade labelled every minor tick, overlapping
     c.set_xlabel("largest path error after the settle time")
     c.set_ylabel("runs")
     c.set_title("path error (P1)")
@@ -101,6 +103,7 @@ def plot_parameters(rows: Sequence[Mapping[str, Any]], keys: Sequence[str], *,
     Returns the matplotlib figure.
     """
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     ran = _ran(rows)
     scalar = [k for k in keys if all(isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool) for r in ran)]
@@ -120,6 +123,7 @@ def plot_parameters(rows: Sequence[Mapping[str, Any]], keys: Sequence[str], *,
                 a.legend(fontsize=7)
             if metric == "path_error_max" and ok.any() and (y[ok] > 0).all():
                 a.set_yscale("log")
+                a.yaxis.set_minor_formatter(NullFormatter())
             a.set_xlabel(key)
             a.set_ylabel(metric)
         if not scalar:

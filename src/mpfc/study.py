@@ -535,7 +535,8 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
             bar.close()
     rows.sort(key=lambda r: r["id"])
     meta = {"executor": ex.name, "workers": ex.workers, "wall_s": time.perf_counter() - t0, "start_s": t0 - t_start,
-            "startup_s": list(ex.startup_s), "interrupted": interrupted, "cases": len(cases), **vers}
+            "startup_s": list(ex.startup_s), "interrupted": interrupted, "cases": len(cases), "finished": len(rows),
+            **vers}
     return Runs(rows=rows, keys=keys, meta=meta)
 
 
@@ -679,10 +680,11 @@ def _timing(runs: Runs) -> dict[str, Any]:
         return float(np.median(v)) if v.size else None
 
     wall = runs.meta.get("wall_s", float("nan"))
+    made = int(runs.meta.get("finished", len(runs.rows)))  # a resumed study's earlier rows took no time now
     builds = [r["build_s"] for r in rows if np.isfinite(r["build_s"])]
     return {
-        "executor": runs.meta.get("executor"), "workers": runs.meta.get("workers"), "runs": len(runs.rows),
-        "wall_s": wall, "runs_per_min": 60 * len(runs.rows) / wall if wall and len(runs.rows) else None,
+        "executor": runs.meta.get("executor"), "workers": runs.meta.get("workers"), "runs": made,
+        "wall_s": wall, "runs_per_min": 60 * made / wall if wall and made else None,
         "loop_s_median": med("loop_s"),
         "run_s_median": med("run_s"),
         "build_s_median": med("build_s"),
