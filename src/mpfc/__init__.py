@@ -5,7 +5,8 @@ Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
 :class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
 """
 
-from . import config, expr, faults, frame, guard, policy, segments, soft, splines, study
+from . import approach, config, expr, faults, frame, guard, policy, segments, soft, splines, study
+from .approach import Approach, ApproachMode
 from .controller import Controller, ControlStep
 from .corridor import Corridor, SpeedLimit
 from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
@@ -84,4 +85,7 @@ __all__ = [
     "guard",
     "policy",
     "soft",
+    "approach",
+    "Approach",
+    "ApproachMode",
 ]

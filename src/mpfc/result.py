@@ -144,6 +144,9 @@ class SimulationResult:
     preparation_time
         Per step, the wall time of the :meth:`~mpfc.Controller.prepare` before it (s): the
         work that needs no measurement, done while the previous input was applied (K,).
+    approach
+        Per step, whether the approach mode's controller made it (:mod:`mpfc.approach`), (K,);
+        all False without the approach mode (empty for results saved before it was recorded).
     """
 
     kind: str
@@ -187,12 +190,13 @@ class SimulationResult:
     stalled_at: float | None = None
     stall_time: float | None = None
     preparation_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    approach: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
                      "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
-                     "cold_start", "wall_time", "slack", "preparation_time"):
+                     "cold_start", "wall_time", "slack", "preparation_time", "approach"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -305,6 +309,7 @@ class SimulationResult:
             "violation_max": self.violation_max,
             "slack_max": self.slack_max,
             "stalled_at": self.stalled_at,
+            "approach_steps": int(self.approach.sum()),
             "certificate": self.certificate(),
         }
 
@@ -351,7 +356,8 @@ class SimulationResult:
         """Save to a ``.npz`` file (arrays plus JSON metadata); see :meth:`load`."""
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays.update(end_error=self.end_error, u_lb=self.u_lb, u_ub=self.u_ub, x_lb=self.x_lb, x_ub=self.x_ub,
-                      cold_start=self.cold_start, wall_time=self.wall_time, slack=self.slack)
+                      cold_start=self.cold_start, wall_time=self.wall_time, slack=self.slack,
+                      approach=self.approach)
         header = {
             "kind": self.kind,
             "status": list(self.status),

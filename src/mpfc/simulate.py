@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from .approach import Approach, ApproachMode
 from .codegen import CASADI_VERSION
 from .controller import Controller
 from .errors import ConfigurationError, SolverError
@@ -99,6 +100,7 @@ def simulate(
     input_delay: int = 0,
     stall_time: float | None = 3.0,
     stall_tolerance: float = 1e-3,
+    approach: ApproachMode | Approach | None = None,
 ) -> SimulationResult:
     """Run the closed loop from ``x0`` for ``duration`` seconds.
 
@@ -141,6 +143,11 @@ def simulate(
         at the first t_k >= ``stall_time`` at which theta and the path error have both
         changed by less than ``stall_tolerance`` over the last ``stall_time`` seconds while
         the output is farther than ``end_tolerance`` from the path's end. ``None``: no check.
+    approach
+        Path following only: the approach mode (:mod:`mpfc.approach`): an
+        :class:`~mpfc.ApproachMode` (its twin controller is built here) or a prebuilt
+        :class:`~mpfc.Approach` of this ``controller``. Steps it made are marked in
+        ``SimulationResult.approach``; their stage costs are the approach problem's.
 
     Every step, the applied input (its bounds and the model's constraints c(x, u) <= 0) and
     the plant state reached (its bounds) are checked by mpfc itself, not taken from the
@@ -192,17 +199,19 @@ def simulate(
     idx = list(controller.projector.indices)
     end_point = problem.path(problem.theta_end)[idx]
     tracking = isinstance(problem, TrackingProblem)
+    stepper = _stepper(controller, approach)
 
     def out_of(x: np.ndarray) -> np.ndarray:
         return model.output_of(x)[idx]
 
     rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "pt", "ft", "it", "cost", "status", "fb",
-                                                  "end", "step", "action", "cold", "slack", "wall")}
+                                                  "end", "step", "action", "cold", "slack", "wall", "appr")}
     checker = ViolationCheck(model)
     violations: list[Violation] = []
     pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
     interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
-    controller.reset()
+    approach_cost = interval_cost if stepper is controller else _IntervalCost(stepper.approach.transcription, tracking=False)
+    stepper.reset()
     bar = None
     if progress:
         from tqdm import tqdm
@@ -217,7 +226,7 @@ def simulate(
         n = min(len(rows["y"]), len(rows["step"]))
         path_error = [controller.projector.distance(y) for y in rows["y"][:n]]
         lateral, lag = _frame_errors(problem, idx, rows["y"][:n], rows["theta"][:n])
-        costs = [interval_cost(s) for s in rows["step"][:n]]
+        costs = [(approach_cost if a else interval_cost)(s) for s, a in zip(rows["step"][:n], rows["appr"][:n], strict=True)]
         end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
         theta_arr = np.asarray(rows["theta"], dtype=float)
         stalled = None if tracking or stall_time is None else _stalled_at(
@@ -267,6 +276,7 @@ def simulate(
             violations=tuple(violations),
             stalled_at=stalled,
             stall_time=stall_time,
+            approach=np.asarray(rows["appr"][:n], dtype=bool),
         )
 
     xk_initial = xk.copy()
@@ -280,7 +290,7 @@ def simulate(
             try:
                 # the real-time order: the measurement -> feedback -> the input is sent; the next
                 # step's preparation runs while the plant moves (below, before the plant's interval)
-                s = controller.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
+                s = stepper.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
             except SolverError as exc:
                 exc.partial_result = build(xk)
                 raise
@@ -307,9 +317,10 @@ def simulate(
             rows["action"].append(s.action.value)
             rows["cold"].append(s.cold_start)
             rows["wall"].append(s.wall_time)
+            rows["appr"].append(bool(getattr(stepper, "approaching", False)))
             rows["slack"].append(dict(s.slack))
             violations.extend(checker.input(k, xk, u_applied))
-            controller.prepare()
+            stepper.prepare()
             try:
                 x_next = plant.advance(xk, u_applied, tk)
             except RuntimeError as exc:  # CVODES gave up: keep what was simulated
@@ -342,6 +353,19 @@ def simulate(
 
 
 _PATH_SAMPLES = 400
+
+
+def _stepper(controller: Controller, approach: ApproachMode | Approach | None) -> Any:
+    """What steps the loop: the controller, or the approach mode's switch around it."""
+    if approach is None:
+        return controller
+    if isinstance(approach, ApproachMode):
+        return Approach(controller, approach)
+    if isinstance(approach, Approach):
+        if approach.nominal is not controller:
+            raise ConfigurationError("approach: expected an Approach built on this controller, got one of another")
+        return approach
+    raise ConfigurationError(f"approach: expected an ApproachMode, an Approach or None, got {type(approach).__name__}")
 
 
 def _predicted_outputs(model: Model, steps: list[Any], horizon: int) -> np.ndarray:

@@ -1,0 +1,203 @@
+"""The approach mode: relaxed weights while the output is off the path, the paper's MPFC once on it.
+
+Why it exists. The paper's robot (a unicycle: forward speed and a yaw rate of at most pi/4
+rad/s) with its weights (1e5 on the heading error, as on the position) and a 2 s horizon
+comes to rest from many starts away from the path: within 2 s it cannot turn towards the path
+and get there, so every move costs more heading error than it saves, and "stand still" is a
+local optimum (u1 = 0, theta frozen, status success). ``mpfc check`` reports the robot as not
+stabilizable; :func:`mpfc.simulate` reports such a loop as *stalled*.
+
+What it does. An :class:`Approach` holds two controllers of the same problem: the nominal one,
+and one whose weights on the outputs the projection does not measure (the robot's heading) are
+multiplied by ``relax`` (default 1e-5), so that getting the position onto the path dominates.
+It steps the approach controller until the path error is at most ``switch_error`` and the
+other outputs are within ``switch_other`` of their reference r_i(theta) (theta the projection),
+and the nominal controller from then on. A loop that leaves the path again
+(path error > ``leave_error``) goes back to approaching. At every switch the controller taking
+over is reset: its first solve is a fresh controller's (cold) solve from the measured state.
+Both controllers use the same back-end options, failure policy and projection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from . import _validate as val
+from .controller import Controller, ControlStep
+from .errors import ConfigurationError
+from .problem import PathFollowingProblem
+
+__all__ = ["Approach", "ApproachMode"]
+
+
+@dataclass(frozen=True)
+class ApproachMode:
+    """How the approach mode relaxes the weights and when it hands over (see :mod:`mpfc.approach`).
+
+    Parameters
+    ----------
+    relax
+        Factor on the stage and terminal weights of every output outside the problem's
+        ``projection_indices`` (the robot: its heading), in (0, 1].
+    weights
+        Instead of ``relax``: the approach controller's stage weight Q itself (the problem's
+        shape: ny + 1 entries or an (ny + 1) x (ny + 1) matrix); its terminal weight is then Q too.
+    switch_error, switch_other
+        Hand over to the nominal controller once the path error (distance of the projected
+        outputs to the path) is at most ``switch_error`` and every other output is within
+        ``switch_other`` of its reference r_i(theta) (the robot: m and rad).
+    leave_error
+        Go back to approaching when the path error (distance to the path) exceeds this.
+    angles
+        Indices of states that are angles of a model that is 2 pi-periodic in them (the
+        robot's heading: ``(2,)``); the model's outputs must be its states. Before each step
+        both controllers are given the measurement with these states shifted by a multiple
+        of 2 pi to within pi of the path's reference (the same physical pose), so that a
+        robot that turned a full circle while approaching is not made to unwind it.
+    """
+
+    relax: float = 1e-5
+    weights: Any = None
+    switch_error: float = 0.05
+    switch_other: float = 0.3
+    leave_error: float = 0.5
+    angles: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        relax = val.scalar("relax", self.relax, positive=True)
+        if relax > 1.0:
+            raise ConfigurationError(f"relax: expected a factor in (0, 1], got {relax}")
+        switch = val.scalar("switch_error", self.switch_error, positive=True)
+        leave = val.scalar("leave_error", self.leave_error, positive=True)
+        if leave <= switch:
+            raise ConfigurationError(f"leave_error: expected more than switch_error = {switch}, got {leave}")
+        object.__setattr__(self, "relax", relax)
+        object.__setattr__(self, "switch_error", switch)
+        object.__setattr__(self, "switch_other", val.scalar("switch_other", self.switch_other, positive=True))
+        object.__setattr__(self, "leave_error", leave)
+        angles = tuple(self.angles)
+        if any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0 for i in angles):
+            raise ConfigurationError(f"angles: expected state indices (integers >= 0), got {list(angles)}")
+        object.__setattr__(self, "angles", tuple(int(i) for i in angles))
+
+    def problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
+        """The approach controller's problem: ``problem`` with the relaxed weights."""
+        if not isinstance(problem, PathFollowingProblem):
+            raise ConfigurationError(
+                f"problem: expected a PathFollowingProblem (the approach mode is for path following), "
+                f"got {type(problem).__name__}")
+        if self.weights is not None:
+            return replace(problem, Q=self.weights, terminal_weight=None)
+        ny = problem.model.ny
+        idx = set(int(i) for i in (problem.projection_indices or range(ny)))
+        relaxed = [i for i in range(ny) if i not in idx]
+        if not relaxed:
+            raise ConfigurationError(
+                "weights: the projection measures every output, so relax has nothing to relax; expected "
+                "ApproachMode(weights=...) with the approach controller's Q")
+        d = np.ones(ny + 1)
+        d[relaxed] = np.sqrt(self.relax)
+        D = np.diag(d)
+        return replace(problem, Q=D @ problem.Qm @ D, terminal_weight=D @ problem.Pm @ D)
+
+
+class Approach:
+    """The nominal controller plus its approach twin, switched as :class:`ApproachMode` says.
+
+    Parameters
+    ----------
+    controller
+        The nominal (paper's) controller; a path-following one.
+    mode
+        The switching rule and the relaxation (default :class:`ApproachMode`).
+
+    Attributes
+    ----------
+    nominal, approach
+        The two controllers; ``approach`` solves ``mode.problem(controller.problem)``.
+    approaching
+        Whether the last step was the approach controller's.
+    """
+
+    def __init__(self, controller: Controller, mode: ApproachMode | None = None) -> None:
+        if not isinstance(controller, Controller):
+            raise ConfigurationError(f"controller: expected an mpfc.Controller, got {type(controller).__name__}")
+        self.mode = mode if mode is not None else ApproachMode()
+        if not isinstance(self.mode, ApproachMode):
+            raise ConfigurationError(f"mode: expected an mpfc.ApproachMode, got {type(self.mode).__name__}")
+        if not isinstance(controller.problem, PathFollowingProblem):
+            raise ConfigurationError("controller: expected a path-following controller (tracking has no approach mode)")
+        m = controller.problem.model
+        if self.mode.angles and (m.output is not None or max(self.mode.angles) >= m.nx):
+            raise ConfigurationError(
+                f"angles: expected indices of the states of a model whose outputs are its states (nx = {m.nx}), "
+                f"got {list(self.mode.angles)}" + (" for a model with an output map" if m.output is not None else ""))
+        self.nominal = controller
+        self.approach = Controller(self.mode.problem(controller.problem), options=controller.options,
+                                   projection=controller.projection, strict=controller.strict,
+                                   policy=controller.policy)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new closed loop (both controllers reset; the first step picks the mode)."""
+        self.nominal.reset()
+        self.approach.reset()
+        self.approaching: bool | None = None
+        self._theta: float | None = None
+
+    def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
+        path error, and ``x`` with its angles shifted to within pi of the reference (:class:`ApproachMode`)."""
+        p = self.nominal.problem
+        proj = self.nominal.projector
+        x = np.array(x, dtype=float).ravel()
+        y = p.model.output_of(x)
+        if not np.isfinite(y).all():
+            return float("inf"), float("inf"), x
+        yp = y[list(proj.indices)]
+        theta = proj.project(yp, self._theta)
+        r = np.asarray(p.path(theta), dtype=float).ravel()
+        for i in self.mode.angles:
+            x[i] -= 2.0 * np.pi * np.round((x[i] - r[i]) / (2.0 * np.pi))
+        y = p.model.output_of(x)
+        other = [i for i in range(y.size) if i not in set(proj.indices)]
+        return float(np.max(np.abs(y - r)[other], initial=0.0)), proj.distance(yp), x
+
+    def prepare(self) -> float:
+        """The active controller's :meth:`~mpfc.Controller.prepare` (its wall time, s)."""
+        return (self.approach if self.approaching else self.nominal).prepare()
+
+    def feedback(self, x: Any, t: float | None = None) -> ControlStep:
+        """The input at ``x`` from whichever controller the mode selects there (see :class:`ApproachMode`).
+
+        The mode is chosen from the measurement; at a switch the controller taking over is
+        reset, so its feedback is a cold solve from ``x``.
+        """
+        xv = np.asarray(x, dtype=float).ravel()
+        other, dist, shifted = self.output_error(xv)
+        on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other
+        if self.mode.angles and np.isfinite(xv).all():
+            x = shifted  # the same pose, its angles within pi of the reference
+        want = self.approaching
+        if want is None:
+            want = not on_path
+        elif want and on_path:
+            want = False
+        elif not want and dist > self.mode.leave_error:
+            want = True
+        if want != self.approaching:
+            (self.approach if want else self.nominal).reset()  # a fresh (cold) solve from here
+            self.approaching = want
+        s = (self.approach if want else self.nominal).feedback(x, t)
+        if np.isfinite(s.theta):
+            self._theta = s.theta
+        return s
+
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """:meth:`prepare` then :meth:`feedback` at ``x``."""
+        if self.approaching is not None:
+            self.prepare()
+        return self.feedback(x, t)

@@ -1,0 +1,104 @@
+"""The approach mode (mpfc.approach) on the paper's robot: starts that stall without it reach the end with it.
+
+The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured
+2026-12-17 (load ~5): without the approach mode 2 of the first 4 far starts came to rest from
+t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 8.8-11 s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc.approach import Approach, ApproachMode
+from mpfc.robot import robot_problem
+
+# a far start (3.4 m from the path, facing away from it) from R2's seed 0
+FAR = np.array([2.94, 1.70, -0.30])
+FAR_2 = np.array([-0.64, 1.91, 2.77])
+
+
+@pytest.fixture(scope="module")
+def controller() -> mpfc.Controller:
+    return mpfc.Controller(robot_problem())
+
+
+@pytest.fixture(scope="module")
+def approach(controller) -> Approach:
+    return Approach(controller, ApproachMode(angles=(2,)))
+
+
+def test_the_approach_problem_relaxes_only_the_unprojected_outputs():
+    p = robot_problem()
+    q = ApproachMode(relax=1e-4).problem(p)
+    # the heading (output 2, outside projection_indices (0, 1)) is relaxed, the position and theta are not
+    assert np.diag(q.Qm) == pytest.approx([1e5, 1e5, 10.0, 10.0])
+    assert np.diag(q.Pm) == pytest.approx([1e5, 1e5, 10.0, 10.0])
+    assert ApproachMode(weights=[1.0, 1.0, 0.0, 1.0]).problem(p).Qm[2, 2] == 0.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"relax": 2.0}, "relax: expected a factor in"),
+    ({"relax": 0.0}, "relax"),
+    ({"switch_error": 0.5, "leave_error": 0.1}, "leave_error: expected more than switch_error"),
+    ({"angles": (-1,)}, "angles: expected state indices"),
+])
+def test_bad_modes_are_refused_by_name(kwargs, match):
+    with pytest.raises(mpfc.ConfigurationError, match=match):
+        ApproachMode(**kwargs)
+
+
+def test_a_problem_whose_projection_measures_every_output_needs_weights():
+    p = robot_problem()
+    import dataclasses
+
+    every = dataclasses.replace(p, projection_indices=(0, 1, 2))
+    with pytest.raises(mpfc.ConfigurationError, match="weights: the projection measures every output"):
+        ApproachMode().problem(every)
+
+
+def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_with_it(controller, approach):
+    without = mpfc.simulate(controller, FAR, duration=12.0)
+    # measured: stalled_at 3.0 (at rest from the start), 3.39 m from the path after 30 s
+    assert without.time_to_end is None
+    assert without.stalled_at is not None and without.stalled_at <= 4.0
+    assert all(s == "success" for s in without.status)  # the solver says success: only the stall check tells
+    assert without.approach.size == without.steps and not without.approach.any()
+    with_mode = mpfc.simulate(controller, FAR, duration=20.0, approach=approach)
+    # measured: the end at 8.6 s (this start lies beyond the path's end: it is reached approaching)
+    assert with_mode.time_to_end is not None and with_mode.time_to_end <= 15.0
+    assert with_mode.stalled_at is None and with_mode.approach.all()
+
+
+def test_the_paper_mpfc_takes_over_once_on_the_path(controller, approach):
+    r = mpfc.simulate(controller, FAR_2, duration=25.0, approach=approach)
+    # measured: 51 approach steps (it turned a full circle: the heading is 2 pi off the path's),
+    # then the paper's MPFC to the end at 13.9 s (stalled at 3.0 without the mode)
+    assert r.time_to_end is not None and r.time_to_end <= 20.0
+    assert r.approach[:10].all() and not r.approach[-10:].any()
+    assert 20 <= r.summary()["approach_steps"] <= 100
+    switched = int(np.argmin(r.approach))
+    assert r.path_error[switched:].max() <= 0.1  # the nominal controller keeps it on the path
+    assert abs(r.x[-1, 2] - r.x[switched, 2]) < 2.0  # ... without unwinding the full turn
+    assert all(s == "success" for s in r.status)
+
+
+def test_a_start_on_the_path_is_the_paper_mpfc_throughout(controller):
+    on_path = np.asarray(robot_problem().path(-5.0), dtype=float).ravel()
+    r2 = mpfc.simulate(controller, on_path, duration=2.0, approach=ApproachMode())
+    assert not r2.approach.any()  # on the path from the start: the paper's MPFC throughout
+
+
+def test_an_approach_of_another_controller_is_refused(controller):
+    other = mpfc.Controller(robot_problem())
+    with pytest.raises(mpfc.ConfigurationError, match="approach: expected an Approach built on this controller"):
+        mpfc.simulate(other, FAR, duration=1.0, approach=Approach(controller))
+    with pytest.raises(mpfc.ConfigurationError, match="approach: expected an ApproachMode"):
+        mpfc.simulate(other, FAR, duration=1.0, approach="on")  # type: ignore[arg-type]
+
+
+def test_the_result_keeps_the_approach_steps_when_saved(controller, approach, tmp_path):
+    r = mpfc.simulate(controller, FAR, duration=1.0, approach=approach)
+    r.save(tmp_path / "r.npz")
+    assert mpfc.SimulationResult.load(tmp_path / "r.npz").approach.tolist() == r.approach.tolist()
