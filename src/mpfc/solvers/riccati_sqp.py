@@ -82,7 +82,14 @@ class RiccatiBackend(Backend):
         history: list[tuple[float, float]] = []
         # the first QP starts from the previous step's last interior point, shifted by a stage
         ipm, warm = (self._cold_ipm, WarmStart.COLD) if self._last_ipm is None else (self._last_ipm, WarmStart.SHIFTED)
+        longest = 0.0  # the longest SQP iteration of this solve (s)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
+            t_it = time.perf_counter()
+            if opts.max_time is not None and iterations > 1 and t_it - t0 + longest > opts.max_time:
+                # an iteration as long as the longest so far would end past the budget: stop
+                # before it (checking only after it overshot max_time by up to one iteration)
+                status, message, iterations = SolverStatus.TIME_LIMIT, "max_time (the next iteration would pass it)", iterations - 1
+                break
             out = _warm_or_cold(IterateOut, self._iterate, (x, p, data), ipm, warm)
             mu, f1, th1, pr, du = (float(v) for v in (out.mu, out.f, out.infeas, out.pr, out.du))
             self.ipm_iterations_used.append(int(out.ipm_iterations))
@@ -116,6 +123,7 @@ class RiccatiBackend(Backend):
             if pr <= opts.tol and du <= opts.tol_du and mu <= self.QP_MU_TOL:
                 status, message = SolverStatus.SUCCESS, f"converged (pr {pr:.1e}, du {du:.1e})"
                 break
+            longest = max(longest, time.perf_counter() - t_it)
             if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
                 break

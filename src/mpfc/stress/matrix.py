@@ -11,7 +11,6 @@ import platform
 import tempfile
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 from typing import Any
@@ -42,7 +41,17 @@ class StressConfig:
     runs
         Starts of R2 and plants of R3 per back-end (default: 1000, quick: 3).
     workers
-        Processes of the pool (1: run in this process).
+        Processes of the pool, or Dask workers (1 with ``executor="process"``: run in this process).
+    executor
+        Where the closed loops run: ``"process"`` (a local pool of child processes of
+        :mod:`mpfc.study`'s engine: a run that crashes its process or passes ``deadline`` is
+        a recorded crash, the matrix goes on), ``"dask"`` (``scheduler`` or a LocalCluster)
+        or ``"serial"``.
+    deadline
+        Seconds one closed loop may take before it is killed and counted as a crash.
+    approach
+        R2 on a problem the approach mode applies to (:mod:`mpfc.approach`; the robot): run
+        the starts ``"both"`` with and without it, only ``"on"``, or only ``"off"``.
     seed
         Seed of the random starts and plants.
     rows
@@ -58,6 +67,10 @@ class StressConfig:
     rows: tuple[str, ...] = ROWS
     max_seconds: float | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    executor: str = "process"
+    scheduler: str | None = None
+    deadline: float | None = 900.0
+    approach: str = "both"
 
     def __post_init__(self) -> None:
         bad = [r for r in self.rows if r not in ROWS]
@@ -67,6 +80,10 @@ class StressConfig:
             raise ConfigurationError(f"runs: expected an integer >= 1, got {self.runs!r}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
             raise ConfigurationError(f"workers: expected an integer >= 1, got {self.workers!r}")
+        if self.executor not in ("process", "dask", "serial"):
+            raise ConfigurationError(f"executor: expected 'process', 'dask' or 'serial', got {self.executor!r}")
+        if self.approach not in ("both", "on", "off"):
+            raise ConfigurationError(f"approach: expected 'both', 'on' or 'off', got {self.approach!r}")
 
     @property
     def n_runs(self) -> int:
@@ -118,6 +135,38 @@ def _controller(key: str, backend: str, slot: str = "main", max_time: float | No
     return ctl
 
 
+def _approach(key: str, backend: str) -> Any:
+    """The cached :class:`~mpfc.Approach` around the main controller, or None where it does not apply."""
+    from ..approach import Approach, ApproachMode
+
+    ak = ("approach", key, backend)
+    if ak not in _CACHE:
+        ctl = _controller(key, backend)
+        mode = ApproachMode(angles=(2,)) if key == "robot" else ApproachMode()  # the robot's heading is an angle
+        try:
+            mode.problem(ctl.problem)
+        except ConfigurationError:
+            _CACHE[ak] = None
+        else:
+            _CACHE[ak] = Approach(ctl, mode)
+    out = _CACHE[ak]
+    if out is not None:
+        _controller(key, backend)  # unwrap and reset the nominal one
+        out.reset()
+    return out
+
+
+def applies_approach(key: str) -> bool:
+    """Whether the approach mode applies to the problem (its projection leaves an output unmeasured)."""
+    from ..approach import ApproachMode
+
+    try:
+        ApproachMode().problem(_setup(key).problem)
+    except ConfigurationError:
+        return False
+    return True
+
+
 def _simulate(ctl: Any, s: _Setup, x0: np.ndarray, duration: float, **kw: Any) -> Any:
     from ..simulate import simulate
 
@@ -161,16 +210,18 @@ def _r2_starts(key: str, n: int, rng: np.random.Generator, quick: bool = False) 
     return starts
 
 
-def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float) -> dict[str, Any]:
+def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float, approach: bool = False
+            ) -> dict[str, Any]:
     from ..controller import SolverStatus
 
     s = _setup(key)
     typed = {st.value for st in SolverStatus}
     try:
-        r = _simulate(_controller(key, backend), s, x0, duration)
+        ap = _approach(key, backend) if approach else None
+        r = _simulate(_controller(key, backend) if ap is None else ap.nominal, s, x0, duration, approach=ap)
     except Exception as exc:  # a crash is a finding, not the end of the matrix
         return {"cat": cat, "crash": f"{type(exc).__name__}: {exc}"[:300]}
-    return {"cat": cat, "crash": None, "typed": all(v in typed for v in r.status), "status0": r.status[0],
+    return {"cat": cat, "crash": None, "approach_steps": int(r.approach.sum()), "typed": all(v in typed for v in r.status), "status0": r.status[0],
             "reached": r.time_to_end is not None, "stalled": r.stalled_at is not None,
             "failed_steps": int(sum(v not in ("success", "acceptable") for v in r.status)),
             "steps": r.steps, "slack_max": r.slack_max, "x0": x0.tolist()}
@@ -180,30 +231,43 @@ def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     s = _setup(cfg.problem)
     duration = (10.0 if cfg.quick else 30.0) if cfg.problem == "robot" else (min(s.duration, 6.0) if cfg.quick else s.duration)
     out: dict[str, Any] = {}
+    modes = [False]
+    if applies_approach(cfg.problem):
+        modes = {"both": [True, False], "on": [True], "off": [False]}[cfg.approach]
     for b in cfg.backends:
         rng = np.random.default_rng([cfg.seed, 2])
-        jobs = [(cfg.problem, b, cat, x, duration) for cat, x in _r2_starts(cfg.problem, cfg.n_runs, rng, cfg.quick)]
-        res = list(pool(_r2_run, jobs))
-        ok = [r for r in res if r["crash"] is None]
-        feas = [r for r in ok if r["cat"] != "outside"]
-        outside = [r for r in ok if r["cat"] == "outside"]
-        near = [r for r in feas if r["cat"] == "near"]
-        far = [r for r in feas if r["cat"] == "far"]
-        not_reached = [r for r in feas if not r["reached"]]
-        out[b] = {
-            "runs": len(res), "duration_s": duration,
-            "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
-            "typed_statuses": _frac(sum(r["typed"] for r in ok), len(ok)),
-            "feasible_reached_end": _frac(sum(r["reached"] for r in feas), len(feas)),
-            "near_reached_end": _frac(sum(r["reached"] for r in near), len(near)),
-            "far_reached_end": _frac(sum(r["reached"] for r in far), len(far)),
-            "not_reached_reported_stalled_or_failed": _frac(
-                sum(r["stalled"] or r["failed_steps"] > 0 for r in not_reached), len(not_reached)),
-            "outside_classified_at_step_0": _frac(
-                sum(r["status0"] == "infeasible_initial_state" for r in outside), len(outside)),
-            "outside_solved_step_0": sum(r["status0"] in ("success", "acceptable") for r in outside),
-        }
+        starts = _r2_starts(cfg.problem, cfg.n_runs, rng, cfg.quick)
+        for mode in modes:
+            name = b if len(modes) == 1 and not mode else f"{b}+approach" if mode else f"{b}-approach"
+            out[name] = _r2_figures([(cfg.problem, b, cat, x, duration, mode) for cat, x in starts], pool, duration)
+            out[name]["approach_mode"] = mode
     return out
+
+
+def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict[str, Any]:
+    res = list(pool(_r2_run, jobs))
+    ok = [r for r in res if r["crash"] is None]
+    feas = [r for r in ok if r["cat"] != "outside"]
+    outside = [r for r in ok if r["cat"] == "outside"]
+    near = [r for r in feas if r["cat"] == "near"]
+    far = [r for r in feas if r["cat"] == "far"]
+    not_reached = [r for r in feas if not r["reached"]]
+    return {
+        "runs": len(res), "duration_s": duration,
+        "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
+        "typed_statuses": _frac(sum(r["typed"] for r in ok), len(ok)),
+        "feasible_reached_end": _frac(sum(r["reached"] for r in feas), len(feas)),
+        "near_reached_end": _frac(sum(r["reached"] for r in near), len(near)),
+        "far_reached_end": _frac(sum(r["reached"] for r in far), len(far)),
+        "not_reached_reported_stalled_or_failed": _frac(
+            sum(r["stalled"] or r["failed_steps"] > 0 for r in not_reached), len(not_reached)),
+        "outside_classified_at_step_0": _frac(
+            sum(r["status0"] == "infeasible_initial_state" for r in outside), len(outside)),
+        "outside_solved_step_0": sum(r["status0"] in ("success", "acceptable") for r in outside),
+        "stalled_runs": sum(r["stalled"] for r in ok),
+        "not_reached_near_far": [len([r for r in not_reached if r["cat"] == c]) for c in ("near", "far")],
+        "not_reached_x0": [r["x0"] for r in not_reached][:10],
+    }
 
 
 # -- R3: perturbed plants --------------------------------------------------------------------------------
@@ -365,21 +429,67 @@ def _row_r6(cfg: StressConfig) -> dict[str, Any]:
 
 
 # -- R7: time budgets ----------------------------------------------------------------------------------------
+class _CpuClock:
+    """Wraps a back-end: the CPU time of this process during each solve (R7: computation vs preemption)."""
+
+    def __init__(self, backend: Any) -> None:
+        self.backend = backend
+        self.cpu: list[float] = []
+
+    def _timed(self, fn: Callable[..., Any], *args: Any) -> Any:
+        c0 = time.process_time()
+        try:
+            return fn(*args)
+        finally:
+            self.cpu.append(time.process_time() - c0)
+
+    def solve(self, *args: Any) -> Any:
+        return self._timed(self.backend.solve, *args)
+
+    def solve_first(self, *args: Any) -> Any:
+        return self._timed(self.backend.solve_first, *args)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["backend"], name)
+
+
 def _r7_run(key: str, backend: str, cap: float, duration: float) -> dict[str, Any]:
     s = _setup(key)
+    ctl = _controller(key, backend, max_time=cap)
+    clock = _CpuClock(ctl.backend)
+    ctl.backend = clock
     try:
-        r = _simulate(_controller(key, backend, max_time=cap), s, s.x0, duration, stop_at_end=False)
+        r = _simulate(ctl, s, s.x0, duration, stop_at_end=False)
     except Exception as exc:
         return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
+    finally:
+        ctl.backend = clock.backend
+    cpu = np.asarray(clock.cpu, dtype=float)
     over = r.wall_time > cap
     flagged = np.array([st != "success" for st in r.status]) & over
-    per_it = np.where(r.iterations > 0, r.solve_time / np.maximum(r.iterations, 1), 0.0)
+    # one iteration of this step: its solve time over its iteration count (a solve that ended
+    # before its first iteration, IPOPT's set-up past a 5 ms cap, counts as one)
+    per_it = r.solve_time / np.maximum(r.iterations, 1)
     excess = r.wall_time - cap
     within = excess <= per_it + 1e-3
+    cold = np.asarray(r.cold_start, dtype=bool)
+
+    def part(mask: np.ndarray) -> dict[str, Any]:
+        m = over & mask
+        return {"over_budget": int(m.sum()), "overshoot_max_ms": float(excess[m].max() * 1e3) if m.any() else 0.0,
+                "overshoot_p50_ms": float(np.median(excess[m]) * 1e3) if m.any() else 0.0,
+                "within_one_iteration_plus_1ms": int((within & m).sum())}
+
     return {"crash": None, "steps": r.steps, "over": int(over.sum()), "flagged": int(flagged.sum()),
             "overshoot_max_ms": float(excess[over].max() * 1e3) if over.any() else 0.0,
             "overshoot_within_one_iteration_plus_1ms": int((within & over).sum()),
-            "success_steps": int(sum(st == "success" for st in r.status))}
+            "success_steps": int(sum(st == "success" for st in r.status)),
+            "warm": part(~cold), "cold": part(cold), "wall_ms_p50": float(np.median(r.wall_time) * 1e3),
+            "cold_steps": int(cold.sum()),
+            # the same test on this process's CPU time: what is left when preemption is taken out
+            "cpu_over": int((cpu > cap).sum()) if cpu.size == r.steps else None,
+            "cpu_within": int(((cpu > cap) & (cpu - cap <= per_it + 1e-3)).sum()) if cpu.size == r.steps else None,
+            "cpu_overshoot_max_ms": float((cpu - cap).max() * 1e3) if cpu.size else None}
 
 
 def _row_r7(cfg: StressConfig, pool: Any) -> dict[str, Any]:
@@ -397,7 +507,11 @@ def _row_r7(cfg: StressConfig, pool: Any) -> dict[str, Any]:
                 "steps": r["steps"], "over_budget": r["over"], "flagged": _frac(r["flagged"], r["over"]),
                 "overshoot_max_ms": r["overshoot_max_ms"],
                 "overshoot_within_one_iteration_plus_1ms": _frac(r["overshoot_within_one_iteration_plus_1ms"], r["over"]),
-                "nominal_steps": r["success_steps"]}
+                "nominal_steps": r["success_steps"], "cold_steps": r["cold_steps"], "wall_ms_p50": r["wall_ms_p50"],
+                "cpu_over_budget": r["cpu_over"], "cpu_overshoot_max_ms": r["cpu_overshoot_max_ms"],
+                "cpu_within_one_iteration_plus_1ms": None if r["cpu_over"] is None else _frac(r["cpu_within"], r["cpu_over"]),
+                **{f"{w}.{k}": (_frac(v, r[w]["over_budget"]) if k.startswith("within") else v)
+                   for w in ("warm", "cold") for k, v in r[w].items()}}
     return out
 
 
@@ -410,9 +524,15 @@ def _q(a: np.ndarray, p: float) -> float | None:
     return float(np.percentile(a, p)) if a.size else None
 
 
-def _call(args: tuple[Any, ...]) -> Any:
-    fn, rest = args[0], args[1:]
-    return fn(*rest)
+def study_run(spec: dict[str, Any], case: dict[str, Any], notify: Any = None) -> dict[str, Any]:
+    """The runner of :mod:`mpfc.study`'s executors: one closed loop of a row (``case["fn"]`` of this module)."""
+    if notify is not None:
+        notify(0.0)  # the run's deadline starts now (the controllers are built inside the run)
+    fn = globals()[case["fn"]]
+    return {"id": case["id"], "status": "ok", "result": fn(*case["args"])}
+
+
+RUNNER = "mpfc.stress.matrix:study_run"
 
 
 def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress: Callable[[str], None] | None = None
@@ -427,13 +547,26 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
         "machine": f"{platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}",
         **cfg.meta, "rows": {}, "seconds": {},
     }
-    executor = ProcessPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
+    from .._executors import make
+
+    inline = cfg.executor == "serial" or (cfg.executor == "process" and cfg.workers == 1)
+    executor = None if inline else make(cfg.executor, cfg.workers, scheduler=cfg.scheduler, deadline=cfg.deadline,
+                                        runner=RUNNER)
+    report["executor"] = "in-process" if executor is None else f"{executor.name} ({executor.workers} workers)"
 
     def pool(fn: Callable[..., Any], jobs: Iterable[tuple[Any, ...]]) -> Iterable[Any]:
         jobs = list(jobs)
         if executor is None:
             return [fn(*j) for j in jobs]
-        return executor.map(_call, [(fn, *j) for j in jobs])
+        cases = [{"id": i, "fn": fn.__name__, "args": list(j)} for i, j in enumerate(jobs)]
+        got: dict[int, Any] = {}
+        for rec in executor.map({}, cases):
+            if rec.get("status") == "ok":
+                got[rec["id"]] = rec["result"]
+            else:  # the run's process died or passed its deadline: a crash of that run, recorded
+                got[rec["id"]] = {"crash": f"{rec.get('status')}: {rec.get('message', '')}"[:300],
+                                  **_identity(fn, jobs[rec["id"]])}
+        return [got[i] for i in range(len(jobs))]
 
     try:
         for row in cfg.rows:
@@ -456,8 +589,17 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
             _write(report, out)  # after every row: an interrupted run keeps the rows it finished
     finally:
         if executor is not None:
-            executor.shutdown()
+            executor.close()
     return report
+
+
+def _identity(fn: Callable[..., Any], job: tuple[Any, ...]) -> dict[str, Any]:
+    """What a row needs of a crashed run to classify it (its start category, fault kind, ...)."""
+    if fn is _r2_run:
+        return {"cat": job[2]}
+    if fn is _r4_run:
+        return {"kind": job[2], "period": job[3], "burst": job[4]}
+    return {}
 
 
 def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
