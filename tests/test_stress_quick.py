@@ -31,3 +31,29 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     r5 = report["rows"]["R5"]["ipopt"]
     assert r5["sites"] >= 12 and r5["caught_fraction"] == 1.0, r5["missed"]
     assert (tmp_path / "reliability.txt").read_text().count("\n") == 3  # the title, R4, R5
+
+
+def test_r2_runs_on_the_study_executors_with_and_without_the_approach_mode(tmp_path, capsys):
+    # two child processes of mpfc.study's process executor; the robot's 3 quick starts, each
+    # with the approach mode (ipopt+approach) and without it (ipopt-approach)
+    code = main(["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "ipopt", "--rows", "R2",
+                 "--workers", "2", "--quiet"])
+    assert code == 0
+    report = json.loads((tmp_path / "reliability.json").read_text())
+    assert report["executor"] == "process (2 workers)"
+    rows = report["rows"]["R2"]
+    assert set(rows) == {"ipopt+approach", "ipopt-approach"}
+    for name, r in rows.items():
+        assert r["runs"] == 3 and r["crashes"] == 0 and r["typed_statuses"] == 1.0, (name, r["crash_messages"])
+    assert rows["ipopt+approach"]["approach_mode"] is True and rows["ipopt-approach"]["approach_mode"] is False
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--full", "--robot"], "--full runs the robot and the examples itself"),
+    (["--full", "--quick"], "--full runs the robot and the examples itself"),
+    ([], "give either a problem file"),
+])
+def test_stress_refuses_conflicting_selections(tmp_path, capsys, argv, match):
+    assert main(["stress", *argv, "--out", str(tmp_path)]) == 2
+    assert match in capsys.readouterr().err

@@ -215,22 +215,37 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_stress(args: argparse.Namespace) -> int:
-    from .errors import ConfigurationError
-    from .stress import StressConfig, run_stress, stress_table
+    import json
+    from pathlib import Path as FilePath
 
-    if (args.problem is None) == (not args.robot):
-        raise ConfigurationError("stress: give either a problem file (PROBLEM.toml) or --robot")
+    from .errors import ConfigurationError
+    from .stress import FULL_PROBLEMS, StressConfig, run_stress, stress_table
+
+    if args.full and (args.problem is not None or args.robot or args.quick):
+        raise ConfigurationError("stress: --full runs the robot and the examples itself; expected no PROBLEM.toml, "
+                                 "--robot or --quick with it")
+    if not args.full and (args.problem is None) == (not args.robot):
+        raise ConfigurationError("stress: give either a problem file (PROBLEM.toml), --robot or --full")
     if args.problem is not None:
         from . import config
 
         config.load(args.problem)  # a malformed file fails here, with its one-line message
-    cfg = StressConfig(problem="robot" if args.robot else str(args.problem), backends=tuple(args.backends),
-                       quick=args.quick, runs=args.runs, workers=args.workers, seed=args.seed,
-                       rows=tuple(args.rows) if args.rows else StressConfig.rows)
+    problems = list(FULL_PROBLEMS) if args.full else ["robot" if args.robot else str(args.problem)]
     say = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    report = run_stress(cfg, args.out, progress=say)
-    print(stress_table(report))
-    print(f"\nwrote {args.out}/reliability.json and reliability.txt")
+    reports = {}
+    for problem in problems:
+        cfg = StressConfig(problem=problem, backends=tuple(args.backends), quick=args.quick, runs=args.runs,
+                           workers=args.workers, seed=args.seed, rows=tuple(args.rows) if args.rows else StressConfig.rows,
+                           executor=args.executor, scheduler=args.scheduler, deadline=args.deadline,
+                           approach=args.approach)
+        out = FilePath(args.out) / FilePath(problem).stem if args.full else FilePath(args.out)
+        if say is not None and args.full:
+            say(f"== {problem} -> {out}")
+        reports[problem] = run_stress(cfg, out, progress=say)
+        print(stress_table(reports[problem]))
+    if args.full:
+        (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")
+    print(f"\nwrote {args.out}/reliability.json and reliability.txt" + (" (one directory per problem)" if args.full else ""))
     return 0
 
 
@@ -316,10 +331,19 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")
     stress.add_argument("--out", required=True, help="output directory for reliability.json and reliability.txt")
     stress.add_argument("--quick", action="store_true", help="the CI tier: a few runs of each row")
+    stress.add_argument("--full", action="store_true",
+                        help="the whole full tier: the robot and the two example problems (examples/two_link_arm.toml, "
+                             "examples/xy_table.toml), every row, 1000 runs each; DIR/<problem>/ per problem")
+    stress.add_argument("--executor", choices=["process", "dask", "serial"], default="process",
+                        help="where the closed loops run (mpfc.study's executors; default process)")
+    stress.add_argument("--scheduler", default=None, help="Dask scheduler address (with --executor dask)")
+    stress.add_argument("--deadline", type=float, default=900.0, help="seconds one closed loop may take (default 900)")
+    stress.add_argument("--approach", choices=["both", "on", "off"], default="both",
+                        help="R2 where the approach mode applies (the robot): with and without it (default), or one")
     stress.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"], help="back-ends (default: ipopt riccati rti)")
     stress.add_argument("--runs", type=int, default=None, help="starts (R2) and plants (R3) per back-end (default 1000; quick 3)")
     stress.add_argument("--rows", nargs="+", default=None, help="rows to run (default: R2 R3 R4 R5 R6 R7)")
-    stress.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    stress.add_argument("--workers", type=int, default=2, help="processes or Dask workers (default 2)")
     stress.add_argument("--seed", type=int, default=0, help="seed of the random starts and plants")
     stress.add_argument("--quiet", action="store_true", help="no progress lines")
     stress.set_defaults(func=_cmd_stress)

@@ -6,7 +6,10 @@ row    what is run, and the figures recorded (the targets of issue #9)
 R2     random starts: 80 % near the path, 10 % outside the state bounds (problems with state
        bounds; else near), 10 % far away. Crashes (0), typed statuses (100 %), feasible starts
        that reach the path's end (>= 99 %), infeasible starts classified at step 0 (100 %),
-       stalls reported.
+       stalls reported. Where the approach mode applies (the robot), the same starts run with
+       it (``<backend>+approach``: >= 99 % of near and >= 95 % of far starts reach the end) and
+       without it (``<backend>-approach``: every start that does not reach the end is reported
+       stalled or failed).
 R3     perturbed plants: input gains +-20 %, a one-step input delay (every 2nd run), measurement
        noise, a constant disturbance. Silent violations (0: every violation of the true plant
        found again by an independent recount is in ``result.violations``), success rate, the
@@ -22,13 +25,22 @@ R7     per-step caps {5, 20, 100} ms: over-budget steps flagged with their wall 
        the largest overshoot beyond the cap, against one solver iteration + 1 ms.
 =====  ===========================================================================================
 
-The closed loops run on a process pool (``workers``); ``quick`` is the CI tier (a few runs of
-each row), the full tier the numbers above (1,000 starts and runs per back-end and problem,
-unless ``runs`` says otherwise).
+The closed loops run on :mod:`mpfc.study`'s executors (a local pool of ``workers`` child
+processes, or Dask): a run that crashes its process or passes its deadline is recorded as a
+crash and the matrix goes on. ``quick`` is the CI tier (a few runs of each row), the full tier
+the numbers above (1,000 starts and runs per back-end and problem, unless ``runs`` says
+otherwise); ``mpfc stress --full --out DIR`` runs it on the robot and the two examples of
+:data:`FULL_PROBLEMS` (about 9,000 closed loops of R2, 3,000 of R3, 1,000 of R4).
 """
 
 from __future__ import annotations
 
+from pathlib import Path as _FilePath
+
 from .matrix import StressConfig, run_stress, stress_table
 
-__all__ = ["StressConfig", "run_stress", "stress_table"]
+_EXAMPLES = _FilePath(__file__).resolve().parents[3] / "examples"
+#: The problems of ``mpfc stress --full``: the paper's robot and two examples with state bounds.
+FULL_PROBLEMS = ("robot", str(_EXAMPLES / "two_link_arm.toml"), str(_EXAMPLES / "xy_table.toml"))
+
+__all__ = ["FULL_PROBLEMS", "StressConfig", "run_stress", "stress_table"]
