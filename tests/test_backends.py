@@ -200,3 +200,27 @@ def test_every_backend_handles_path_and_terminal_constraints(constrained_problem
     for backend in ("fatrop", "sqp", "riccati"):
         np.testing.assert_allclose(plans[backend], plans["ipopt"], atol=1e-4, err_msg=backend)
     assert max(errors.values()) < 0.02
+
+
+def test_riccati_sqp_does_not_start_an_iteration_that_would_pass_max_time(monkeypatch):
+    # a fake clock of the SQP loop: every reading advances 10 ms, so each iteration "takes" 10 ms;
+    # with max_time = 35 ms the second iteration would end at 50 ms: it is not started (checking
+    # only after it, the loop overshot max_time by up to one iteration: issue #9's R7)
+    import mpfc.solvers.riccati_sqp as rs
+
+    controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend="riccati"))
+    assert controller.step(ROBOT_X0).success  # the cold first solve (IPOPT), uncapped
+    controller.backend.options = mpfc.SolverOptions(backend="riccati", max_time=0.035)  # the SQP's cap from now on
+
+    class Clock:
+        now = 0.0
+
+        @classmethod
+        def perf_counter(cls) -> float:
+            cls.now += 0.01
+            return cls.now
+
+    monkeypatch.setattr(rs, "time", Clock)
+    s = controller.step(ROBOT_X0 + np.array([0.3, -0.3, 0.4]))  # far from the plan: more than one iteration needed
+    assert s.status is mpfc.SolverStatus.TIME_LIMIT and "next iteration would pass it" in s.message
+    assert s.iterations == 1
