@@ -332,3 +332,22 @@ def test_a_loop_that_makes_no_progress_is_reported_stalled(problem):
     assert res.summary()["stalled_at"] == res.stalled_at
     moving = mpfc.simulate(c, X0, duration=1.5, stop_at_end=False, stall_time=1.0)
     assert moving.stalled_at is None
+
+
+# -- time budgets -------------------------------------------------------------------------------
+@pytest.mark.parametrize("backend", ["ipopt", "riccati"])
+def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
+    # 3 failed solves (steps 1-3) make step 4 a cold start; only the loop's first solve is
+    # uncapped, so step 4's IPOPT has max_time = 0.1 ms as its wall-time limit and stops after
+    # its first iteration (before: it ran uncapped to convergence, ~10 iterations, and every
+    # later cold start after an over-budget step did too: R7's overshoot of hundreds of ms)
+    opts = mpfc.SolverOptions(backend=backend, max_time=1e-4)
+    c = mpfc.Controller(problem, options=opts, faults=[Fault("max_iter", start=1, burst=3)])
+    x = X0
+    steps = []
+    for _ in range(5):
+        steps.append(c.step(x))
+        x = _advance(problem, x, steps[-1].u)
+    assert steps[0].success and steps[4].cold_start
+    assert steps[4].status is mpfc.SolverStatus.TIME_LIMIT
+    assert "WallTime" in steps[4].message and steps[4].iterations <= 2, steps[4].message

@@ -490,7 +490,7 @@ class Controller:
         t0 = time.perf_counter()
         try:
             if prep is None:
-                out = self.backend.solve_first(x0, params)
+                out = self.backend.solve_first(x0, params, capped=not first)  # a cold start in the loop has max_time
             elif prep.error:
                 self._wall = prep.seconds
                 return None, SolverStatus.SOLVER_INTERNAL, prep.error

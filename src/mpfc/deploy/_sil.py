@@ -263,7 +263,7 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
         c.transcription, replace(options, backend="riccati"))
     n, m = c.transcription.n_variables, c.transcription.n_constraints
 
-    def solve_first(x0: np.ndarray, params: np.ndarray) -> Any:
+    def solve_first(x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> Any:  # the package has no time cap
         if isinstance(backend, RiccatiRtiBackend):
             backend._warm = WarmStart.COLD  # the next real-time iteration starts its interior point cold
         sqp._last_ipm = None

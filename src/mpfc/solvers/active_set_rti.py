@@ -289,8 +289,8 @@ class ActiveSetRtiBackend(Backend):
         self.prepare(x0, params, lam_x, lam_g)
         return self.feedback(params)
 
-    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+    def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
         """The cold IPOPT solve; a new closed loop also forgets the previous loop's active set."""
         self._active = None
         self._lp = None
-        return super().solve_first(x0, params)
+        return super().solve_first(x0, params, capped=capped)

@@ -104,6 +104,8 @@ class Backend:
         self._warm_start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         opts.update(options.raw if options.backend == "ipopt" else {})
         self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
+        self._first_opts = opts
+        self._capped: ca.Function | None = None  # the cold solve inside the loop, under max_time (built when first needed)
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -111,10 +113,21 @@ class Backend:
         return cls(tr, options)
 
     # the cold first step, common to all back-ends
-    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
-        """Solve from a cold start with IPOPT."""
+    def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
+        """Solve from a cold start with IPOPT.
+
+        ``capped``: a cold start inside the loop (after failures), which has the step's
+        ``max_time`` like every other step (IPOPT's ``max_wall_time``); the loop's first
+        solve, before the loop starts, is not capped.
+        """
         lbx, ubx = self.tr.bounds(params)
-        return self._call(self._first, "ipopt", x0, params, lbx, ubx, None, None)
+        solver = self._first
+        if capped and self.options.max_time is not None:
+            if self._capped is None:
+                self._capped = ca.nlpsol("mpfc_cold", "ipopt", self.tr.nlp,
+                                         {**self._first_opts, "ipopt.max_wall_time": self.options.max_time})
+            solver = self._capped
+        return self._call(solver, "ipopt", x0, params, lbx, ubx, None, None)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""

@@ -134,10 +134,10 @@ class RiccatiBackend(Backend):
                            f=f0, status=status, iterations=iterations, message=message,
                            solve_time=elapsed, feedback_time=elapsed)
 
-    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+    def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
         """The cold IPOPT solve; the next QP starts its interior point cold."""
         self._last_ipm = None  # a new closed loop: nothing to warm-start from
-        return super().solve_first(x0, params)
+        return super().solve_first(x0, params, capped=capped)
 
 
 @register
@@ -267,12 +267,12 @@ class RiccatiRtiBackend(Backend):
         self.prepare(x0, params, lam_x, lam_g)
         return self.feedback(params)
 
-    def solve_first(self, x0: np.ndarray, params: np.ndarray) -> SolveOutput:
+    def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
         """The cold IPOPT solve; the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
         self._prep = None
         self._sens = None
-        return super().solve_first(x0, params)
+        return super().solve_first(x0, params, capped=capped)
 
 
 @dataclass(frozen=True, eq=False)

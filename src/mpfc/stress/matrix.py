@@ -430,21 +430,31 @@ def _row_r6(cfg: StressConfig) -> dict[str, Any]:
 
 # -- R7: time budgets ----------------------------------------------------------------------------------------
 class _CpuClock:
-    """Wraps a back-end: the CPU time of this process during each solve (R7: computation vs preemption)."""
+    """Wraps a back-end: this process's CPU time in each step's back-end calls (its prepare and its
+    feedback or cold solve), to tell computation from preemption in R7."""
 
     def __init__(self, backend: Any) -> None:
         self.backend = backend
         self.cpu: list[float] = []
+        self._pending = 0.0
+
+    def prepare(self, *args: Any) -> Any:
+        c0 = time.process_time()
+        try:
+            return self.backend.prepare(*args)
+        finally:
+            self._pending += time.process_time() - c0
 
     def _timed(self, fn: Callable[..., Any], *args: Any) -> Any:
         c0 = time.process_time()
         try:
             return fn(*args)
         finally:
-            self.cpu.append(time.process_time() - c0)
+            self.cpu.append(self._pending + time.process_time() - c0)
+            self._pending = 0.0
 
-    def solve(self, *args: Any) -> Any:
-        return self._timed(self.backend.solve, *args)
+    def feedback(self, *args: Any) -> Any:
+        return self._timed(self.backend.feedback, *args)
 
     def solve_first(self, *args: Any) -> Any:
         return self._timed(self.backend.solve_first, *args)
@@ -465,7 +475,9 @@ def _r7_run(key: str, backend: str, cap: float, duration: float) -> dict[str, An
     finally:
         ctl.backend = clock.backend
     cpu = np.asarray(clock.cpu, dtype=float)
-    over = r.wall_time > cap
+    # step 0 is the cold first solve, run before the loop starts and not capped (mpfc.Controller)
+    first = np.arange(r.steps) == 0
+    over = (r.wall_time > cap) & ~first
     flagged = np.array([st != "success" for st in r.status]) & over
     # one iteration of this step: its solve time over its iteration count (a solve that ended
     # before its first iteration, IPOPT's set-up past a 5 ms cap, counts as one)
@@ -487,9 +499,9 @@ def _r7_run(key: str, backend: str, cap: float, duration: float) -> dict[str, An
             "warm": part(~cold), "cold": part(cold), "wall_ms_p50": float(np.median(r.wall_time) * 1e3),
             "cold_steps": int(cold.sum()),
             # the same test on this process's CPU time: what is left when preemption is taken out
-            "cpu_over": int((cpu > cap).sum()) if cpu.size == r.steps else None,
-            "cpu_within": int(((cpu > cap) & (cpu - cap <= per_it + 1e-3)).sum()) if cpu.size == r.steps else None,
-            "cpu_overshoot_max_ms": float((cpu - cap).max() * 1e3) if cpu.size else None}
+            "cpu_over": int(((cpu > cap) & ~first).sum()) if cpu.size == r.steps else None,
+            "cpu_within": int(((cpu > cap) & ~first & (cpu - cap <= per_it + 1e-3)).sum()) if cpu.size == r.steps else None,
+            "cpu_overshoot_max_ms": float((cpu - cap)[1:].max() * 1e3) if cpu.size == r.steps > 1 else None}
 
 
 def _row_r7(cfg: StressConfig, pool: Any) -> dict[str, Any]:
