@@ -104,8 +104,11 @@ class Backend:
         self._warm_start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         opts.update(options.raw if options.backend == "ipopt" else {})
         self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
-        self._first_opts = opts
-        self._capped: ca.Function | None = None  # the cold solve inside the loop, under max_time (built when first needed)
+        # the cold start inside the loop (after failures) has the step's max_time; built here,
+        # not at its first use, so that its construction (~1 s) is never inside a step
+        self._capped: ca.Function | None = None
+        if options.max_time is not None:
+            self._capped = ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time})
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -121,12 +124,7 @@ class Backend:
         solve, before the loop starts, is not capped.
         """
         lbx, ubx = self.tr.bounds(params)
-        solver = self._first
-        if capped and self.options.max_time is not None:
-            if self._capped is None:
-                self._capped = ca.nlpsol("mpfc_cold", "ipopt", self.tr.nlp,
-                                         {**self._first_opts, "ipopt.max_wall_time": self.options.max_time})
-            solver = self._capped
+        solver = self._capped if capped and self._capped is not None else self._first
         return self._call(solver, "ipopt", x0, params, lbx, ubx, None, None)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:

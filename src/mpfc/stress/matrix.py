@@ -438,26 +438,26 @@ class _CpuClock:
         self.cpu: list[float] = []
         self._pending = 0.0
 
-    def prepare(self, *args: Any) -> Any:
+    def prepare(self, *args: Any, **kwargs: Any) -> Any:
         c0 = time.process_time()
         try:
-            return self.backend.prepare(*args)
+            return self.backend.prepare(*args, **kwargs)
         finally:
             self._pending += time.process_time() - c0
 
-    def _timed(self, fn: Callable[..., Any], *args: Any) -> Any:
+    def _timed(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         c0 = time.process_time()
         try:
-            return fn(*args)
+            return fn(*args, **kwargs)
         finally:
             self.cpu.append(self._pending + time.process_time() - c0)
             self._pending = 0.0
 
-    def feedback(self, *args: Any) -> Any:
-        return self._timed(self.backend.feedback, *args)
+    def feedback(self, *args: Any, **kwargs: Any) -> Any:
+        return self._timed(self.backend.feedback, *args, **kwargs)
 
-    def solve_first(self, *args: Any) -> Any:
-        return self._timed(self.backend.solve_first, *args)
+    def solve_first(self, *args: Any, **kwargs: Any) -> Any:
+        return self._timed(self.backend.solve_first, *args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.__dict__["backend"], name)
