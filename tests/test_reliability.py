@@ -299,6 +299,16 @@ def test_violations_are_found_by_mpfc_not_the_solver(arm):
     assert check.input(0, x0, prob.model.u_ub + 0.5)[0].name.startswith("u_ub[0]")
 
 
+def test_the_independent_check_counts_c_x_u_and_a_non_finite_constraint_value():
+    # c(x, u) = (u1 - 1, sqrt(x1) - 1): at x1 = -1 the second is NaN, which "NaN > tol" would pass
+    m = mpfc.Model(dynamics=lambda x, u: ca.vertcat(u[0], u[1]), states=2, inputs=2,
+                   constraints=lambda x, u: ca.vertcat(u[0] - 1.0, ca.sqrt(x[0]) - 1.0))
+    check = ViolationCheck(m)
+    assert check.input(3, np.array([0.25, 0.0]), np.array([0.5, 0.0])) == []
+    names = {v.name: v.magnitude for v in check.input(3, np.array([-1.0, 0.0]), np.array([1.5, 0.0]))}
+    assert names == {"c[0]": pytest.approx(0.5), "c[1]": float("inf")}
+
+
 # -- the status vocabulary ----------------------------------------------------------------------
 def test_every_native_outcome_maps_and_unknown_codes_keep_their_raw_value():
     from mpfc.solvers.base import nlpsol_status

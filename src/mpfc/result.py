@@ -65,7 +65,9 @@ class ViolationCheck:
         out = self._bounds(k, u, m.u_lb, m.u_ub, "u", m.input_names)
         if m.c is not None and np.isfinite(u).all() and np.isfinite(x).all():
             c = np.asarray(m.c(x, u), dtype=float).ravel()
-            out += [Violation(k, f"c[{i}]", float(c[i])) for i in range(c.size) if c[i] > self.tol]
+            # a non-finite constraint value counts too (NaN > tol is False: it would pass silently)
+            out += [Violation(k, f"c[{i}]", float(c[i]) if np.isfinite(c[i]) else float("inf"))
+                    for i in range(c.size) if not np.isfinite(c[i]) or c[i] > self.tol]
         return out
 
     def state(self, k: int, x: np.ndarray) -> list[Violation]:
