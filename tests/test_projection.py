@@ -259,3 +259,27 @@ def test_automatic_grid_follows_long_winding_paths():
     assert auto.grid > 2001
     assert misses(auto) <= 2  # near-ties between two bends may remain
     assert misses(mpfc.Projector(path, grid=2001)) > misses(auto)
+
+
+@pytest.mark.parametrize("case", ["robot", "spiral"])
+def test_the_projection_as_one_casadi_function_equals_project(case):
+    """Projector.closest_function (what a compiled controller calls) is project() itself:
+    the same grid cell (first smallest distance), Newton refinement and constraint point,
+    unconstrained and constrained, the spiral's nearer-branch and off-grid cases included."""
+    from mpfc.codegen import InPlaceCall
+
+    path, _, _, proj = CASES[case]
+    call = InPlaceCall(proj.closest_function())
+    rng = np.random.default_rng(3)
+    lo, hi = path.theta_start, path.theta_end
+    points = path(rng.uniform(lo, hi, 60))[:, list(proj.indices)] + rng.normal(0.0, 0.05, (60, proj.dim))
+    mins = [None, *rng.uniform(lo - 0.5, hi + 0.5, 59)]
+    extra = [(np.array([1.04, 0.0]), None), (np.array([1.01, 0.0]), 1.0),
+             (np.array([-1.0666923164163808, -0.16136487699771188]), 5.609600442885391)] if case == "spiral" else []
+    worst = 0.0
+    for p, m in [*zip(points, mins, strict=True), *extra]:
+        call.args[0][:] = p
+        call.args[1][0], call.args[2][0] = (0.0, 0.0) if m is None else (m, 1.0)
+        call.call()
+        worst = max(worst, abs(call.res[0][0] - proj.project(p, m)))
+    assert worst <= 1e-12, worst  # measured: 0.0 (the same operations in the same order)

@@ -111,3 +111,20 @@ def test_the_certificate_checks_every_step_of_an_rti_run(name):
     objective = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
     expected = float(objective(tr.pack(z, w), np.r_[r.x_final, s.theta, tr.d]))  # p = [z_init, d]
     assert s.cost == pytest.approx(expected, rel=1e-9)
+
+
+def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
+    """A compiled controller projects with one generated function of the measured state
+    (h(x) and Projector.closest_function); here that function, uncompiled, in place of the
+    Python projector: the same thetas and inputs over a closed loop."""
+    from mpfc.codegen import InPlaceCall
+
+    problem = robot_problem(horizon=6)
+    opts = mpfc.SolverOptions(backend="rti")
+    python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
+    fused._theta_call = InPlaceCall(fused._projection_function())
+    a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False)
+    b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False)
+    assert a.success and b.success
+    np.testing.assert_allclose(b.theta, a.theta, rtol=0, atol=1e-12)  # measured: 0.0
+    np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)

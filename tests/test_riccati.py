@@ -231,3 +231,30 @@ def test_rti_on_the_jerk_limited_xy_table():
     assert r.success, r.status_counts
     assert r.path_error_max < 0.002  # IPOPT: 0.00079
     assert max(c.backend.ipm_iterations_used) > FIRST_BLOCK
+
+
+def test_the_generated_functions_have_named_outputs_read_by_name(robot_tr):
+    """Regression (solver layer): build_sqp_iteration's outputs were positional vectors,
+    unpacked by position elsewhere; now each Function names its outputs and a NamedTuple
+    with the same fields, in the same order, reads them."""
+    from mpfc.solvers.riccati_qp import FeedbackOut, IterateOut, LinearizeOut, PreparationOut
+
+    it = build_sqp_iteration(robot_tr, 20)
+    for fn, out in ((it.linearize, LinearizeOut), (it.iterate, IterateOut), (it.rti_preparation, PreparationOut),
+                    (it.rti_feedback, FeedbackOut)):
+        assert tuple(fn.name_out()) == out._fields, fn.name()
+    assert tuple(it.rti_feedback.name_in()) == ("x", "p", "data", "ipm_start", "warm")
+    # the warm-start mode is an enum, not a float with magic values
+    assert [(w.name, int(w)) for w in WarmStart] == [("COLD", 0), ("AS_GIVEN", 1), ("SHIFTED", 2)]
+
+
+def test_the_active_set_rti_keeps_its_prepared_qp_as_a_dataclass():
+    """Regression (solver layer): the active-set RTI passed a 14-key dict between its methods."""
+    import dataclasses
+
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
+    c.step(ROBOT_X0)
+    c.prepare()
+    lp = c.backend._lp
+    assert dataclasses.is_dataclass(lp) and not isinstance(lp, dict)
+    assert lp.x.shape == (c.transcription.n_variables,) and lp.seconds >= 0

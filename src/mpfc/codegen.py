@@ -31,10 +31,11 @@ from pathlib import Path as FilePath
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from .errors import warn
 
-__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_count", "default_cache_dir", "compiler_available"]
+__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available"]
 
 FLAGS = ("-O3", "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
@@ -355,3 +356,40 @@ def build_functions(
         return fns, BuildInfo(False, False, None, time.perf_counter() - t0)
     os.replace(tmp, lib)
     return [ca.external(n, str(lib)) for n in names], BuildInfo(True, False, lib, time.perf_counter() - t0, **made)
+
+
+class InPlaceCall:
+    """A CasADi Function called on NumPy arrays in place, without conversions.
+
+    ``args[i]`` and ``res[i]`` are float arrays of the i-th input's and output's nonzeros,
+    bound once to a :meth:`casadi.Function.buffer`; ``call()`` evaluates the function on what
+    ``args`` hold now and writes ``res``. A call from Python with NumPy or DM arguments
+    converts every argument and result (~8 us per argument, see the README); this one costs
+    about a microsecond. Pass ``args`` (or ``res``) entries to share an array with another
+    call (e.g. one function's output as another's input); ``None`` allocates it.
+    """
+
+    def __init__(self, fn: ca.Function, args: Sequence[np.ndarray | None] | None = None,
+                 res: Sequence[np.ndarray | None] | None = None) -> None:
+        self.fn = fn
+        given_a = list(args) if args is not None else [None] * fn.n_in()
+        given_r = list(res) if res is not None else [None] * fn.n_out()
+        self.args = [np.zeros(fn.nnz_in(i)) if a is None else a for i, a in enumerate(given_a)]
+        self.res = [np.zeros(fn.nnz_out(i)) if r is None else r for i, r in enumerate(given_r)]
+        for i, a in enumerate(self.args):
+            if a.dtype != np.float64 or a.size != fn.nnz_in(i) or not a.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: input {i} needs a contiguous float array of {fn.nnz_in(i)}")
+        for i, r in enumerate(self.res):
+            if r.dtype != np.float64 or r.size != fn.nnz_out(i) or not r.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: output {i} needs a contiguous float array of {fn.nnz_out(i)}")
+        self._buffer, self._eval = fn.buffer()
+        for i, a in enumerate(self.args):
+            self._buffer.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]  # (SWIG takes the size from it)
+        for i, r in enumerate(self.res):
+            self._buffer.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
+
+    def call(self) -> None:
+        """Evaluate on ``args`` into ``res``; raises if the function reports an error."""
+        self._eval()
+        if self._buffer.ret():
+            raise RuntimeError(f"{self.fn.name()} returned error {self._buffer.ret()}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -9,10 +10,11 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from . import guard
-from .codegen import BuildInfo
+from .codegen import BuildInfo, InPlaceCall, build_function
 from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
 from .model import replace_model
@@ -214,6 +216,9 @@ class Controller:
         # hard state bounds of the model (checked to classify a failed first step; views of
         # the OCP's arrays, which Transcription.apply updates in place)
         self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
+        self._theta_call = None
+        if self.options.compiled and not self.tracking and self.projection == "closest":
+            self._theta_call = self._compiled_projection()
 
     def update(self, **changes: Any) -> bool:
         """Change the problem's numbers between steps, reusing the compiled code.
@@ -267,8 +272,25 @@ class Controller:
         tr.apply(tr.design.pack(values))
         if "path" in changes or "projection_indices" in changes:
             self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
+            # the compiled projection has the old path's grid built in: project in Python now
+            # (compiling the new one would cost seconds, which update() is there to avoid)
+            self._theta_call = None
         self.problem = new
         return True
+
+    _theta_call: InPlaceCall | None = None  # the projection (8a) as compiled code, called in place
+
+    def _compiled_projection(self) -> InPlaceCall | None:
+        """theta(t_k) from the measured state, ``(x, theta_prev, has_prev) -> theta``: the output
+        h(x) and :meth:`Projector.closest_function` generated as one C function, or ``None``
+        when it could not be compiled (the projector's own Python path is used then)."""
+        model = self.problem.model
+        x, prev, has = ca.MX.sym("x", model.nx), ca.MX.sym("theta_prev"), ca.MX.sym("has_prev")
+        y = model.h(x)[list(self.projector.indices)]
+        theta = self.projector.closest_function()(y, prev, has)
+        fn = ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
+        built, info = build_function(fn, compiled=True, cache_dir=self.options.cache_dir)
+        return InPlaceCall(built) if info.compiled else None
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
         """Write this controller as a standalone C99 package into ``out`` (:func:`mpfc.deploy.export`).
@@ -312,6 +334,16 @@ class Controller:
             return float(p.theta_ref(t))
         if self.projection == "carry" and self._theta_carry is not None:
             return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
+        call = self._theta_call
+        if call is not None:
+            if not np.isfinite(x).all():
+                return float("nan")  # the guard names it
+            args = call.args
+            args[0][:] = x
+            prev = self._theta_prev
+            args[1][0], args[2][0] = (0.0, 0.0) if prev is None else (prev, 1.0)
+            call.call()
+            return float(call.res[0][0])  # NaN where h(x) is not finite: the guard names theta
         y = p.model.output_of(x)[list(self.projector.indices)]
         if not np.isfinite(y).all():
             return float("nan")  # the guard names it
@@ -325,7 +357,7 @@ class Controller:
             th = p.theta_ref(grid)
             rates = np.diff(th) / dt
             return np.r_[x, theta, rates, self.transcription.d]
-        return np.r_[x, theta, self.transcription.d]
+        return np.concatenate((x, (theta,), self.transcription.d))
 
     def _initial_guess(self, x: np.ndarray, theta: float) -> np.ndarray:
         tr = self.transcription
@@ -385,23 +417,27 @@ class Controller:
         else:
             tr = self.transcription
             x0, lx, lg = self._warm_start()
+            # the predicted parameters: the shifted plan's initial stage stands for the
+            # measurement (path following has no others; tracking's rates follow the clock)
+            z_pred = x0[tr.z_index[0]]
+            t_next = self._k * self.problem.dt
+            theta_pred = float(z_pred[-1])
+            if self.options.rti_feedback == "sensitivity":
+                # rti's QP is solved now, for theta as the feedback's projection will give it
+                # for the predicted state: dz0 is then the state's prediction error alone
+                projected = self.initial_theta(z_pred[:-1], t_next)
+                theta_pred = projected if np.isfinite(projected) else theta_pred
+            predicted = self._parameters(z_pred[:-1], theta_pred, t_next)
+            # the bounds but for z0 (the measurement's, checked at the feedback) need no measurement
+            lbx, ubx = tr.bounds(predicted)
             issue = guard.first_issue([("warm_start", x0, False), ("warm_start.lam_x", lx, False),
-                                       ("warm_start.lam_g", lg, False)])
+                                       ("warm_start.lam_g", lg, False), ("bounds.lower", lbx, True),
+                                       ("bounds.upper", ubx, True)])
             error = ""
             t1 = time.perf_counter()
             if issue is None:
-                # the predicted parameters: the shifted plan's initial stage stands for the
-                # measurement (path following has no others; tracking's rates follow the clock)
-                z_pred = x0[tr.z_index[0]]
-                t_next = self._k * self.problem.dt
-                theta_pred = float(z_pred[-1])
-                if self.options.rti_feedback == "sensitivity":
-                    # rti's QP is solved now, for theta as the feedback's projection will give it
-                    # for the predicted state: dz0 is then the state's prediction error alone
-                    projected = self.initial_theta(z_pred[:-1], t_next)
-                    theta_pred = projected if np.isfinite(projected) else theta_pred
                 try:
-                    self.backend.prepare(x0, self._parameters(z_pred[:-1], theta_pred, t_next), lx, lg)
+                    self.backend.prepare(x0, predicted, lx, lg)
                 except (KeyboardInterrupt, SystemExit):
                     raise
                 except Exception as exc:  # reported by the feedback as a failed step
@@ -432,24 +468,29 @@ class Controller:
         prep = self._prep
         first = self._k == 0
         cold = prep is None
-        issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
+        # the guard (mpfc.guard): a quick test first, the named finding only when it fails
+        issue = None
+        if not (np.isfinite(xv).all() and math.isfinite(tk)):
+            issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
         theta = float("nan")
         x0 = None
         if issue is None:
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
+            if not (math.isfinite(theta) and np.isfinite(params).all()):
+                issue = guard.first_issue([("theta", [theta], False), ("parameters", params, False)])
             if prep is None:
                 x0 = self._initial_guess(xv, theta)
+                if issue is None:
+                    lbx, ubx = tr.bounds(params)
+                    issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
             else:
                 # x0's initial stage is the predicted one (the shifted plan): the back-ends fix
-                # it to the measurement themselves, and RTI linearized at the prediction
+                # it to the measurement themselves, and RTI linearized at the prediction; the
+                # warm start and the bounds were checked by prepare()
                 x0 = prep.x0
-            lbx, ubx = tr.bounds(params)
-            issue = guard.first_issue([("theta", [theta], False), ("parameters", params, False)])
-            if issue is None and prep is not None:
-                issue = prep.issue
-            if issue is None:
-                issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
+                if issue is None:
+                    issue = prep.issue
         out = None
         self._wall = 0.0
         if issue is not None:
@@ -579,7 +620,7 @@ class _Prepared:
     x0: np.ndarray  # the warm start: the last good plan shifted, its initial stage the prediction
     lam_x: np.ndarray
     lam_g: np.ndarray
-    issue: guard.InputIssue | None  # the guard's finding in the warm start (reported at the feedback)
+    issue: guard.InputIssue | None  # the guard's finding in the warm start or bounds (reported at the feedback)
     error: str  # the back-end's prepare raised (reported at the feedback)
     seconds: float  # the back-end's prepare time
 

@@ -127,6 +127,40 @@ class Projector:
             return lo, d2_lo
         return t, d2
 
+    def closest_function(self) -> ca.Function:
+        """:meth:`project` as one CasADi Function ``(point, theta_min, has_min) -> theta``.
+
+        The same computation — the grid search over the grid points at or after
+        ``theta_min`` (the first smallest squared distance, as ``numpy.argmin``), the Newton
+        refinement in that cell, the constraint point when it is closer — written with the
+        grid as constants, so that it can be generated as C and called with no Python in
+        between. ``has_min = 0`` is the unconstrained search (``theta_min`` ignored).
+        """
+        th = self._theta
+        pts = self._points
+        n = th.size
+        a, b = self.path.theta_start, self.path.theta_end
+        p = ca.MX.sym("point", self.dim)
+        tmin, has = ca.MX.sym("theta_min"), ca.MX.sym("has_min")
+        lo = ca.if_else(has, ca.fmin(ca.fmax(tmin, a), b), a)
+        d = ca.MX(ca.DM.zeros(n))
+        for j in range(self.dim):
+            e = ca.DM(pts[:, j]) - p[j]
+            d = d + e * e
+        grid = ca.DM(th)
+        # grid points before theta_min are out of the search (lo <= b = th[-1]: one is always in)
+        d = d + 1e300 * (grid < lo)
+        best = ca.mmin(d)
+        index = ca.DM(np.arange(n, dtype=float))
+        cand = ca.mmin(index + n * (d > best))  # the first index of the smallest distance
+        onehot = index == cand
+        t0 = ca.dot(onehot, grid)
+        left = ca.fmax(lo, ca.dot(onehot, ca.DM(np.r_[a, th[:-1]])))  # th[cand - 1], or lo at cand = 0
+        right = ca.dot(onehot, ca.DM(np.r_[th[1:], b]))  # th[cand + 1], or b at the last point
+        t, d2, d2_lo = self._solve(t0, ca.fmax(left, lo), ca.fmax(right, lo), p, lo)
+        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        return ca.Function("mpfc_project", [p, tmin, has], [theta], ["point", "theta_min", "has_min"], ["theta"])
+
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
         return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))

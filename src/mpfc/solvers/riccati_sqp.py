@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from ..codegen import InPlaceCall
 from ..errors import ConfigurationError
 from ..transcription import Transcription
 from .active_set_rti import ActiveSetRtiBackend
@@ -19,7 +20,6 @@ from .riccati_qp import (
     FeedbackOut,
     IterateOut,
     LinearizeOut,
-    PreparationOut,
     WarmStart,
     build_sqp_iteration,
     check_supported,
@@ -167,9 +167,18 @@ class RiccatiRtiBackend(Backend):
         else:
             (self._preparation, self._feedback), self.build = compiled_functions(
                 (it.rti_preparation, it.rti_feedback), options)
-        self._ipm = ca.DM.zeros(it.rti_feedback.size1_in(3))
+        # both functions are called in place on NumPy arrays (no conversions per call): the
+        # feedback's inputs (x, p, data, ipm_start, warm) are arrays the preparation writes into
+        # (its data output is the feedback's data input) and the feedback reads
+        self._fb = InPlaceCall(self._feedback)
+        x_in, _, data_in, self._ipm, self._warm_in = self._fb.args
+        self._prep_p = np.zeros(tr.n_parameters)  # the parameters the linearization was made for
+        self._prep_call = InPlaceCall(self._preparation, args=[x_in, self._prep_p], res=[data_in])
+        self._out = FeedbackOut(*self._fb.res)
         self._warm = WarmStart.COLD
-        self._prep: tuple[ca.DM, np.ndarray, Any, np.ndarray, np.ndarray, float] | None = None
+        self._prepared = False
+        self._prep_seconds = 0.0
+        self._prep_duals: tuple[np.ndarray, np.ndarray] = (np.zeros(tr.n_variables), np.zeros(tr.n_constraints))
         self._sens: _Sensitivity | None = None
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
@@ -188,14 +197,20 @@ class RiccatiRtiBackend(Backend):
     def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
         """Linearize at the shifted plan ``x0`` (z0 the predicted state) for the predicted ``params``."""
         t0 = time.perf_counter()
+        # the linearization point: inside the bounds where they are finite (they are read now:
+        # Controller.update changes them in place); z0, fixed to the measurement, stays the prediction
         lbx, ubx = self.tr.bounds(params)
         free = np.isfinite(lbx) & (lbx < ubx)
-        xd = ca.DM(np.where(free, np.clip(x0, lbx, ubx), x0))  # z0 stays the prediction
-        data = PreparationOut(*[self._preparation(xd, ca.DM(params))]).data
-        self._sens = self._prepare_sensitivity(xd, params, data, lam_x, lam_g) if self._sensitivity else None
-        self._prep = (xd, params[self.tr.ocp.nz:].copy(), data, lam_x, lam_g, time.perf_counter() - t0)
+        self._prep_call.args[0][:] = np.where(free, np.clip(x0, lbx, ubx), x0)
+        self._prep_p[:] = params
+        self._prep_call.call()
+        self._prep_duals = (lam_x, lam_g)
+        self._sens = (self._prepare_sensitivity(self._fb.args[0], params, self._fb.args[2], lam_x, lam_g)
+                      if self._sensitivity else None)
+        self._prepared = True
+        self._prep_seconds = time.perf_counter() - t0
 
-    def _prepare_sensitivity(self, xd: ca.DM, predicted: np.ndarray, data: Any, lam_x: np.ndarray,
+    def _prepare_sensitivity(self, xd: np.ndarray, predicted: np.ndarray, data: np.ndarray, lam_x: np.ndarray,
                              lam_g: np.ndarray) -> _Sensitivity:
         """``rti_feedback="sensitivity"``, before the measurement: the QP for the predicted
         parameters (the controller passes theta as its projection will give it) and its gains."""
@@ -203,64 +218,81 @@ class RiccatiRtiBackend(Backend):
         mu, step = float(out.mu), float(out.step)
         self.ipm_iterations_used.append(int(out.ipm_iterations))
         if np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL:
-            self._ipm, self._warm = out.ipm_state, WarmStart.SHIFTED
+            self._ipm[:] = np.asarray(out.ipm_state).ravel()  # in place: the array is the feedback's input
+            self._warm = WarmStart.SHIFTED
         else:
             self._warm = WarmStart.COLD
         if not (np.isfinite(mu) and np.isfinite(step)):
-            return _Sensitivity(predicted.copy(), xd, None, lam_x, lam_g, float("nan"),
+            return _Sensitivity(predicted.copy(), xd.copy(), None, lam_x, lam_g, float("nan"),
                                 SolverStatus.NUMERICAL_ERROR, "non-finite QP solution")
         status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
         if mu > self.QP_MU_TOL:
             status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
-        return _Sensitivity(predicted.copy(), out.x_next, self._gains(data, out.ipm_state), out.lam_x, out.lam_g,
+        return _Sensitivity(predicted.copy(), out.x_next, self._gains(data.copy(), out.ipm_state), out.lam_x, out.lam_g,
                             float(out.f), status, message)
 
     def feedback(self, params: np.ndarray) -> SolveOutput:
         """The QP at the prepared linearization for the measured initial state in ``params``."""
-        if self._prep is None:
+        if not self._prepared:
             raise RuntimeError("RiccatiRtiBackend.feedback: call prepare() first")
-        xd, q, data, lx, lg, preparation = self._prep
         t0 = time.perf_counter()
         nz = self.tr.ocp.nz
         if self._sens is not None:
-            sens, self._sens, self._prep = self._sens, None, None
+            sens, self._sens, self._prepared = self._sens, None, False
             x = sens.x
             if sens.gains is not None:  # the prepared plan moved by dz0 = measured - predicted
-                x = self._correct(sens.x, data, sens.gains, ca.DM(params[:nz] - sens.predicted[:nz]))
+                x = self._correct(sens.x, self._fb.args[2], sens.gains, ca.DM(params[:nz] - sens.predicted[:nz]))
             feedback = time.perf_counter() - t0
             return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(sens.lam_x).ravel(),
                                lam_g=np.asarray(sens.lam_g).ravel(), f=sens.f, status=sens.status, iterations=1,
-                               message=sens.message, solve_time=preparation + feedback, feedback_time=feedback)
-        p = ca.DM(params)
-        if not np.array_equal(q, params[nz:]):  # per-interval parameters other than predicted
-            data = PreparationOut(*[self._preparation(xd, p)]).data
+                               message=sens.message, solve_time=self._prep_seconds + feedback, feedback_time=feedback)
+        fb, out = self._fb, self._out
+        p_in = fb.args[1]
+        p_in[:] = params
+        if not np.array_equal(self._prep_p[nz:], p_in[nz:]):  # per-interval parameters other than predicted
+            self._prep_p[:] = p_in
+            self._prep_call.call()
         status, message = SolverStatus.SUCCESS, "qp"
-        iterations, f = 0, float("nan")
+        lx, lg = self._prep_duals
+        iterations = 0
+        step_ok = True
         for iterations in range(1, self.options.rti_iterations + 1):  # noqa: B007
             if iterations > 1:  # a further iteration: linearize at the new plan (after the measurement)
-                data = PreparationOut(*[self._preparation(xd, p)]).data
-            out = _warm_or_cold(FeedbackOut, self._feedback, (xd, p, data), self._ipm, self._warm)
-            mu, step, f = float(out.mu), float(out.step), float(out.f)
-            self.ipm_iterations_used.append(int(out.ipm_iterations))
-            solved = np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL
-            if solved:
-                self._ipm, self._warm = out.ipm_state, WarmStart.SHIFTED
+                fb.args[0][:] = out.x_next
+                self._prep_p[:] = p_in
+                self._prep_call.call()
+            self._warm_in[0] = float(self._warm)
+            fb.call()
+            mu = float(out.mu[0])
+            if self._warm is not WarmStart.COLD and not (np.isfinite(mu) and mu <= self.QP_MU_TOL):
+                self._warm_in[0] = float(WarmStart.COLD)  # the warm start left the QP unsolved: again, cold
+                fb.call()
+                mu = float(out.mu[0])
+            step = float(out.step[0])
+            self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
+            finite = np.isfinite(mu) and np.isfinite(step)
+            if finite and mu <= self.QP_MU_TOL:
+                self._ipm[:] = out.ipm_state
+                self._warm = WarmStart.SHIFTED
             else:
                 self._warm = WarmStart.COLD
-            if not (np.isfinite(mu) and np.isfinite(step)):
+            if not finite:
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
+                step_ok = False
                 break
-            xd, lx, lg = out.x_next, out.lam_x, out.lam_g
+            lx, lg = out.lam_x, out.lam_g
             if mu > self.QP_MU_TOL:
                 status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
                 break
             if step <= self.options.rti_tolerance:
                 break
-        self._prep = None
+        # x: the last QP's plan (after a non-finite QP, the point it started from)
+        x = out.x_next.copy() if step_ok else fb.args[0].copy()
+        self._prepared = False
         feedback = time.perf_counter() - t0
-        return SolveOutput(x=np.asarray(xd).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
-                           f=f, status=status, iterations=iterations, message=message,
-                           solve_time=preparation + feedback, feedback_time=feedback)
+        return SolveOutput(x=x, lam_x=np.array(lx, dtype=float), lam_g=np.array(lg, dtype=float),
+                           f=float(out.f[0]), status=status, iterations=iterations, message=message,
+                           solve_time=self._prep_seconds + feedback, feedback_time=feedback)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """:meth:`prepare` at ``x0`` then :meth:`feedback` for ``params``."""
@@ -270,7 +302,7 @@ class RiccatiRtiBackend(Backend):
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
         """The cold IPOPT solve; the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
-        self._prep = None
+        self._prepared = False
         self._sens = None
         return super().solve_first(x0, params, capped=capped)
 
