@@ -64,14 +64,15 @@ def write_performance(rows: list[dict[str, Any]], source: Path) -> None:
     from mpfc.bench import plot_benchmark
 
     GENERATED.mkdir(exist_ok=True)
-    head = ("backend", "N", "median ms", "p95 ms", "max ms", "feedback ms", "x IPOPT", "loop s",
+    head = ("backend", "N", "median ms", "p95 ms", "max ms", "prep ms", "feedback ms", "x IPOPT", "loop s",
             "err max", "err mean", "u viol", "status")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         counts = {k: v for k, v in r["status_counts"].items() if v and k != "success"}
         status = "all success" if not counts else ", ".join(f"{k} {v}" for k, v in counts.items())
         cells = [r["backend"], str(r["horizon"]), _fmt(r["median_ms"], ".3f"), _fmt(r["p95_ms"], ".3f"),
-                 _fmt(r["max_ms"], ".3f"), _fmt(r["feedback_median_ms"], ".3f"), _fmt(r["ratio_to_ipopt"], ".3f"),
+                 _fmt(r["max_ms"], ".3f"), _fmt(r.get("preparation_median_ms", float("nan")), ".3f"),
+                 _fmt(r["feedback_median_ms"], ".3f"), _fmt(r["ratio_to_ipopt"], ".3f"),
                  _fmt(r["loop_s"], ".3f"), _fmt(r["path_error_max"], ".2e"), _fmt(r["path_error_mean"], ".2e"),
                  _fmt(r["input_violation_max"], ".1e"), status]
         lines.append("| " + " | ".join(cells) + " |")

@@ -280,16 +280,19 @@ class Controller:
 
     _theta_call: InPlaceCall | None = None  # the projection (8a) as compiled code, called in place
 
-    def _compiled_projection(self) -> InPlaceCall | None:
+    def _projection_function(self) -> ca.Function:
         """theta(t_k) from the measured state, ``(x, theta_prev, has_prev) -> theta``: the output
-        h(x) and :meth:`Projector.closest_function` generated as one C function, or ``None``
-        when it could not be compiled (the projector's own Python path is used then)."""
+        h(x) and :meth:`Projector.closest_function` as one Function."""
         model = self.problem.model
         x, prev, has = ca.MX.sym("x", model.nx), ca.MX.sym("theta_prev"), ca.MX.sym("has_prev")
         y = model.h(x)[list(self.projector.indices)]
         theta = self.projector.closest_function()(y, prev, has)
-        fn = ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
-        built, info = build_function(fn, compiled=True, cache_dir=self.options.cache_dir)
+        return ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
+
+    def _compiled_projection(self) -> InPlaceCall | None:
+        """:meth:`_projection_function` generated as C and called in place, or ``None`` when it
+        could not be compiled (the projector's own Python path is used then)."""
+        built, info = build_function(self._projection_function(), compiled=True, cache_dir=self.options.cache_dir)
         return InPlaceCall(built) if info.compiled else None
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
