@@ -101,8 +101,10 @@ def matrix(name: str, value: Any, size: int) -> np.ndarray:
         raise ConfigurationError(f"{name}: expected a {size}x{size} matrix or {size}-vector, got {value!r}") from exc
     if arr.ndim <= 1:  # a diagonal: symmetric, and semidefinite iff no entry is negative
         diag = vector(name, arr, size)
-        if (diag < 0).any():
-            raise ConfigurationError(f"{name}: expected a positive semidefinite matrix")
+        if (diag < 0).any():  # the eigenvalues of a diagonal are its entries
+            raise ConfigurationError(
+                f"{name}: expected a positive semidefinite matrix, got smallest eigenvalue {float(diag.min()):.6g}"
+            )
         return np.diag(diag)
     if arr.shape != (size, size):
         raise ConfigurationError(
