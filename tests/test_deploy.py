@@ -202,8 +202,8 @@ def _inject(controller, steps, status):
 
     # warm and cold solves alike: after 3 failures in a row the policy's next solve is a cold start
     def failing(solve):
-        def py_solve(*args):
-            out = solve(*args)
+        def py_solve(*args, **kwargs):  # solve_first takes capped=...
+            out = solve(*args, **kwargs)
             return replace(out, status=status) if controller._k in steps else out
 
         return py_solve
