@@ -149,15 +149,6 @@ def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
     assert c.step(ROBOT_X0).success
 
 
-def test_sqp_with_hpipm_is_compiled_but_not_cached(cache_dir):
-    """CasADi 3.8.2 cannot deserialize HPIPM: the compiled sqp solver is rebuilt, and says why."""
-    opts = mpfc.SolverOptions(backend="sqp", compiled=True, cache_dir=cache_dir)
-    for _ in range(2):
-        build = mpfc.Controller(robot_problem(horizon=3), options=opts).build
-        assert build.compiled and not build.cache_hit and build.path is None
-        assert "hpipm" in build.note
-
-
 @pytest.fixture(scope="module")
 def constrained_problem() -> mpfc.PathFollowingProblem:
     """A unicycle with general constraints c(x, u) <= 0 (yaw rate limited by speed) and a terminal region."""

@@ -200,12 +200,15 @@ def test_qp_solver_names_are_checked():
                         options=mpfc.SolverOptions(backend="rti", qp_solver="riccati", hessian="exact"))
 
 
-def test_the_generated_code_does_not_grow_with_the_horizon():
-    """Each stage function is generated once and called in a loop (map, mapaccum): the C of all
-    the Riccati functions at N = 40 is little more than at N = 10 (measured 345 and 441 kB, the
-    index tables grow; with the stage functions inlined it was 647 and 1150 kB)."""
+def test_the_generated_code_does_not_grow_with_long_horizons():
+    """Above INLINE_MAX_HORIZON each stage function is generated once and called in a loop
+    (map, mapaccum): the C of all the Riccati functions at N = 80 is little more than at N = 40
+    (the index tables grow; with the stages inlined the code grows linearly in N)."""
+    import mpfc.solvers.riccati_qp as riccati
+
+    assert not riccati.inline_stages(40)
     sizes = {}
-    for N in (10, 40):
+    for N in (40, 80):
         p = robot_problem(horizon=N)
         tr = MultipleShooting(N, p.dt, p.substeps, layout="bounds").transcribe(p.ocp(parametric=True))
         it = build_sqp_iteration(tr, 30)
@@ -213,7 +216,26 @@ def test_the_generated_code_does_not_grow_with_the_horizon():
         for fn in (it.linearize, it.iterate, it.merit, it.rti_preparation, it.rti_feedback):
             gen.add(fn)
         sizes[N] = len(gen.dump())
-    assert sizes[40] < 1.5 * sizes[10], sizes
+    assert sizes[80] < 1.5 * sizes[40], sizes
+
+
+def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
+    """Short horizons expand the interior point to straight-line SX (faster per step), long ones
+    call the per-stage functions in loops: the same QP step either way."""
+    import mpfc.solvers.riccati_qp as riccati
+
+    tr = robot_tr
+    rng = np.random.default_rng(5)
+    p = np.r_[ROBOT_X0, -5.6]
+    x = _guess(tr, rng, p)
+    outs = []
+    for limit in (100, 0):  # inlined, then called
+        monkeypatch.setattr(riccati, "INLINE_MAX_HORIZON", limit)
+        it = build_sqp_iteration(tr, 30)
+        assert it.parts["ipm_iteration"].is_a("SXFunction") == (limit == 100)
+        data = it.linearize(x=x, p=p, m=0)["data"]
+        outs.append(np.asarray(it.iterate(x=x, p=p, data=data, ipm_start=0, warm=WarmStart.COLD)["x_next"]).ravel())
+    np.testing.assert_allclose(outs[0], outs[1], atol=1e-9)
 
 
 def test_rti_on_the_jerk_limited_xy_table():

@@ -16,7 +16,8 @@ over the stages (factorized once per iteration, used for both the predictor and 
 corrector), so that one iteration costs O(N) small dense operations. One interior-point
 iteration is an MX function whose per-stage SX functions (the sparsity of A, B, H and C kept
 inside them) are called by ``map`` and ``mapaccum``: each is generated once and called in a
-loop, so that the generated code does not grow with the horizon; an SQP iteration — the QP, up to ``ipm_iterations``
+loop, so that the generated code does not grow with the horizon (up to N = 30 the iteration
+is expanded to SX instead, every stage inlined: 1.7-1.9x faster per step); an SQP iteration — the QP, up to ``ipm_iterations``
 interior-point iterations (a CasADi Switch skips the rest once the QP is solved), the update
 of the guess and the linearization at the new point — is one MX Function, generated as C and
 compiled: one call from Python per SQP iteration. The interior point can start from an
@@ -32,6 +33,7 @@ masked), so that all stage arrays have ``N + 1`` columns.
 from __future__ import annotations
 
 import enum
+import os
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -170,6 +172,16 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return lb, ub, np.isfinite(lb), np.isfinite(ub), nc, nce
 
 
+
+
+INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
+"""Up to this horizon the interior-point iteration is expanded (stages inlined); above it, the
+per-stage functions are called in loops (``$MPFC_RICCATI_INLINE_MAX``, default 30)."""
+
+
+def inline_stages(horizon: int) -> bool:
+    """Whether the interior point's per-stage functions are inlined (short horizons)."""
+    return horizon <= INLINE_MAX_HORIZON
 
 
 def check_supported(tr: Transcription) -> None:
@@ -419,7 +431,9 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho)``: stage points, slacks,
     multipliers and the fraction of the initial residuals left, for the QP data per stage
     (``g``: the inequality rows' right-hand sides). The stage functions are called in loops
-    (``map``, ``mapaccum``), so its code is the same size at every horizon; each Newton system
+    (``map``, ``mapaccum``), so its code is the same size at every horizon above
+    :data:`INLINE_MAX_HORIZON`; up to it the iteration is expanded to straight-line SX (faster
+    per call, larger code); each Newton system
     is solved by one Riccati factorization, used for the predictor and the corrector.
     """
     d = _dims(tr)
@@ -473,10 +487,15 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     a_p = ca.fmin(1.0, TAU * ca.mmin(ap))
     a_d = ca.fmin(1.0, TAU * ca.mmin(ad))
     rho = sym("rho")  # how much of the initial residuals is left: prod (1 - alpha)
-    return ca.Function("rc_ipm_iteration", [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d],
-                       [Yd + a_p * (Yp - Yd), Sd + a_p * dS, Ld + a_d * dL, rho * (1 - ca.fmin(a_p, a_d))],
-                       ["y", "s", "lam", "rho", "H", "h", "C", "g", "A", "B", "b", "e0"],
-                       ["y_next", "s_next", "lam_next", "rho_next"])
+    fn = ca.Function("rc_ipm_iteration", [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d],
+                     [Yd + a_p * (Yp - Yd), Sd + a_p * dS, Ld + a_d * dL, rho * (1 - ca.fmin(a_p, a_d))],
+                     ["y", "s", "lam", "rho", "H", "h", "C", "g", "A", "B", "b", "e0"],
+                     ["y_next", "s_next", "lam_next", "rho_next"])
+    # short horizons: expanded to straight-line SX (every stage inlined), which runs 1.7-1.9x
+    # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against 0.51 ms, measured
+    # 2026-12-17 at load 2) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
+    # so that their code and compile time stay flat in N
+    return fn.expand() if inline_stages(N) else fn
 
 
 @dataclass(frozen=True, eq=False)
