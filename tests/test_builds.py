@@ -100,9 +100,12 @@ def test_sqp_with_hpipm_is_cached(tmp_path):
     opts = mpfc.SolverOptions(backend="sqp", compiled=True, cache_dir=tmp_path)
     before = codegen.build_count()
     cold = mpfc.Controller(robot_problem(horizon=3), options=opts)
-    assert not cold.build.cache_hit and codegen.build_count() == before + 1
+    # the sqp library, and the compiled projection (8a) of every compiled controller
+    assert not cold.build.cache_hit and codegen.build_count() > before
+    assert "mpfc_sqp_nlp" in cold.build.functions
+    built = codegen.build_count()
     warm = mpfc.Controller(robot_problem(horizon=3), options=opts)
-    assert warm.build.cache_hit and codegen.build_count() == before + 1
+    assert warm.build.cache_hit and codegen.build_count() == built  # nothing compiled again
     a, b = (mpfc.simulate(c, ROBOT_X0, duration=0.5, stop_at_end=False) for c in (cold, warm))
     assert a.success and b.success
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)

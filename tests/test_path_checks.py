@@ -72,7 +72,8 @@ def test_check_curvature_rejects_a_too_tight_circle():
     ) as info:
         path.check_curvature(0.4)
     theta, point = where(str(info.value))
-    assert np.linalg.norm(point) == pytest.approx(2.0, rel=1e-6)
+    # on the circle up to the 40-point spline's own radial error (measured 1.4e-6 relative)
+    assert np.linalg.norm(point) == pytest.approx(2.0, rel=5e-6)
     np.testing.assert_allclose(point, path(theta), atol=1e-5)
     assert "curvature > 0.4 for theta in [0, 12.5" in str(info.value)
 
