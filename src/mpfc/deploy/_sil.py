@@ -47,16 +47,21 @@ def build(directory: str | FilePath, *, gen_cflags: str | None = None, jobs: int
     d = FilePath(directory)
     if not (d / "manifest.json").exists():
         raise ConfigurationError(f"directory: expected an exported mpfc package (with manifest.json), got {str(d)!r}")
+    _make(d, "shared", gen_cflags, jobs)
+    return d / "libmpfc.so"
+
+
+def _make(d: FilePath, target: str, gen_cflags: str | None, jobs: int) -> None:
+    """``make TARGET`` in an exported package with the found compiler; a failure is a ConfigurationError."""
     cc = compiler_available()
     if cc is None:
         raise ConfigurationError("build: no C compiler found ($CC or gcc)")
-    cmd = ["make", "-s", f"-j{int(jobs)}", "shared", f"CC={cc}"]
+    cmd = ["make", "-s", f"-j{int(jobs)}", target, f"CC={cc}"]
     if gen_cflags is not None:
         cmd.append(f"GEN_CFLAGS={gen_cflags}")
     done = subprocess.run(cmd, cwd=d, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise ConfigurationError(f"build: make failed in {d}: {(done.stderr or done.stdout).strip()[-600:]}")
-    return d / "libmpfc.so"
 
 
 def load(directory: str | FilePath, problem: PathFollowingProblem | None = None, *, gen_cflags: str | None = None,
@@ -301,15 +306,7 @@ def run_example(directory: str | FilePath, *, gen_cflags: str | None = None, job
     import re
 
     d = FilePath(directory)
-    cc = compiler_available()
-    if cc is None:
-        raise ConfigurationError("build: no C compiler found ($CC or gcc)")
-    cmd = ["make", "-s", f"-j{int(jobs)}", "all", f"CC={cc}"]
-    if gen_cflags is not None:
-        cmd.append(f"GEN_CFLAGS={gen_cflags}")
-    done = subprocess.run(cmd, cwd=d, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise ConfigurationError(f"build: make failed in {d}: {(done.stderr or done.stdout).strip()[-600:]}")
+    _make(d, "all", gen_cflags, jobs)
     run = subprocess.run(["./mpfc_example"], cwd=d, capture_output=True, text=True, check=False)
     if run.returncode != 0:
         raise ConfigurationError(f"run: mpfc_example failed in {d}: {(run.stderr or run.stdout).strip()[-600:]}")
