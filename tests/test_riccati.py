@@ -203,7 +203,8 @@ def test_qp_solver_names_are_checked():
 def test_the_generated_code_does_not_grow_with_long_horizons():
     """Above INLINE_MAX_HORIZON each stage function is generated once and called in a loop
     (map, mapaccum): the C of all the Riccati functions at N = 80 is little more than at N = 40
-    (the index tables grow; with the stages inlined the code grows linearly in N)."""
+    (measured 441 and 507 kB, ratio 1.15: the index tables grow; with the stages inlined the
+    code grows linearly in N)."""
     import mpfc.solvers.riccati_qp as riccati
 
     assert not riccati.inline_stages(40)
