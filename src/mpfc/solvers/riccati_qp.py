@@ -174,6 +174,15 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 
+def _sx_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
+    """An SX Function with common subexpressions merged (``cse``): the same values, fewer
+    operations. AD of the model repeats sin/cos nodes: the robot's stage linearization has 46
+    sines and 46 cosines, 14 of each after merging (3243 -> 2747 operations; measured
+    2026-12-17); merged nodes compute the same operation on the same operands, so every
+    output is bitwise the same."""
+    return ca.Function(name, inputs, outputs, {"cse": True})
+
+
 INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
 """Up to this horizon the interior-point iteration is expanded (stages inlined); above it, the
 per-stage functions are called in loops (``$MPFC_RICCATI_INLINE_MAX``, default 30)."""
@@ -281,12 +290,12 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - d.nc, ny))
     else:
         cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
-    lin = ca.Function(
+    lin = _sx_function(
         "rc_lin", [z, w, q, dd],
         [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(2 * ca.mtimes(Jr.T, Jr)),
          2 * ca.mtimes(Jr.T, res), ca.sumsqr(res), cv, ca.vec(Cj)],
     )
-    cost = ca.Function("rc_cost", [z, w, q, dd], [ca.sumsqr(res)])
+    cost = _sx_function("rc_cost", [z, w, q, dd], [ca.sumsqr(res)])
     es = ocp.Es(z, dd)
     Je = ca.jacobian(es, z)
     HN = ca.diagcat(2 * ca.mtimes(Je.T, Je), ca.SX.zeros(nw, nw))
@@ -298,8 +307,8 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - d.nce, ny))
     else:
         ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
-    lin_n = ca.Function("rc_lin_n", [z, dd], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
-    cost_n = ca.Function("rc_cost_n", [z, dd], [ca.sumsqr(es)])
+    lin_n = _sx_function("rc_lin_n", [z, dd], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
+    cost_n = _sx_function("rc_cost_n", [z, dd], [ca.sumsqr(es)])
     return lin, lin_n, cost, cost_n
 
 
@@ -322,7 +331,7 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     sig = ms * ls / ss
     Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sig)), G)
     ht = hs + ca.mtimes(G.T, ms * (ls + ts / ss - sig * gs))
-    modify = ca.Function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
+    modify = _sx_function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
                          [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
     # recover the slack and multiplier steps from the new stage point y+
     yp = ca.SX.sym("y_plus", ny)
@@ -331,23 +340,23 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     big = 1e20
     ap = ca.mmin(ca.if_else(ds < 0, -ss / ca.fmin(ds, -1e-300), big))
     ad = ca.mmin(ca.if_else(dl < 0, -ls / ca.fmin(dl, -1e-300), big))
-    recover = ca.Function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad])
+    recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad])
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
-    initial = ca.Function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
+    initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
     factor, vector, forward = _riccati_functions(lin, d)
     # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
     Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", ncp * ny)
     yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", ncp)
-    grad = ca.Function(
+    grad = _sx_function(
         "rc_grad_stage", [Hg, hg, Cg, yg, lyg, lcg],
         [ca.mtimes(ca.reshape(Hg, ny, ny), yg) + hg + lyg + ca.mtimes(ca.reshape(Cg, ncp, ny).T, lcg)],
     )
     pig, gzg, Ag = ca.SX.sym("pi", nz), ca.SX.sym("gz", nz), ca.SX.sym("A", nz * nz)
-    adjoint = ca.Function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)])
+    adjoint = _sx_function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)])
     Aa, Ba, pa = ca.SX.sym("A", nz * nz), ca.SX.sym("B", nz * nw), ca.SX.sym("pi", nz)
-    adj_a = ca.Function("rc_adj_a", [Aa, pa], [ca.mtimes(ca.reshape(Aa, nz, nz).T, pa)])
-    adj_b = ca.Function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)])
+    adj_a = _sx_function("rc_adj_a", [Aa, pa], [ca.mtimes(ca.reshape(Aa, nz, nz).T, pa)])
+    adj_b = _sx_function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)])
     return StageFunctions(lin, lin_n, cost, cost_n, modify, recover, initial, factor, vector, forward, grad,
                           adjoint, adj_a, adj_b)
 
@@ -370,17 +379,17 @@ def _riccati_functions(lin: ca.Function, d: _Dims) -> tuple[ca.Function, ...]:
     K = -ca.mtimes(Rinv, Se)
     Pn = Qe + ca.mtimes(Se.T, K)
     Pn = (Pn + Pn.T) / 2
-    factor = ca.Function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)])
+    factor = _sx_function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)])
     Kv, Riv = ca.SX.sym("K", nw * nz), ca.SX.sym("Rinv", nw * nw)
     tt = ca.mtimes(P, bv) + pv
     re = rv + ca.mtimes(B.T, tt)
     qe = qv + ca.mtimes(A.T, tt)
     kff = -ca.mtimes(ca.reshape(Riv, nw, nw), re)
     pn = qe + ca.mtimes(ca.reshape(Kv, nw, nz).T, re)
-    vector = ca.Function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff])
+    vector = _sx_function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff])
     zs, kv = ca.SX.sym("z", nz), ca.SX.sym("kff", nw)
     wf = ca.mtimes(ca.reshape(Kv, nw, nz), zs) + kv
-    forward = ca.Function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf])
+    forward = _sx_function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf])
     return factor, vector, forward
 
 
@@ -495,7 +504,7 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against 0.51 ms, measured
     # 2026-12-17 at load 2) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
     # so that their code and compile time stay flat in N
-    return fn.expand() if inline_stages(N) else fn
+    return fn.expand("rc_ipm_iteration", {"cse": True}) if inline_stages(N) else fn
 
 
 @dataclass(frozen=True, eq=False)
