@@ -56,7 +56,8 @@ WARM_PUSH = 1e-3  # a warm-started slack or multiplier is at least this
 MU_FLOOR = 1e-9  # the centering target never goes below this (see below)
 QP_MU_STOP = 2e-9  # the interior point stops when the mean complementarity is below this
 QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is left
-FIRST_BLOCK = 12  # interior-point iterations called one by one; the rest run as one block
+FIRST_BLOCK = 4  # interior-point iterations in the first block; the rest in nested blocks of BLOCK
+BLOCK = 4  # each entered only while the QP is unsolved (see _Builder.ipm_chain)
 # Why a floor: at an active bound the barrier weight lam/s grows like lam^2/mu; in the Riccati
 # recursion P = Q + A'PA - S'R^-1 S it cancels against itself, with an error of about
 # eps * lam^2 / mu. At mu = 1e-13 (lam ~ 300 on the robot's theta bound) that error is O(100)
@@ -244,7 +245,7 @@ class StageFunctions:
     Jacobians A, B; Gauss-Newton Hessian H and gradient h; cost; general rows c and their
     Jacobian C). ``cost(z, w, q, d)`` / ``cost_n(z, d)``: the costs alone. ``modify``: the Newton
     system's Hessian and gradient with the barrier terms; ``recover``: slack and multiplier
-    steps from a stage point, with the largest feasible step lengths; ``initial``: cold
+    steps from a stage point, with the inverse step lengths to the boundary; ``initial``: cold
     slacks and multipliers; ``factor``, ``vector``, ``forward``: one stage of the Riccati
     factorization, of its vector recursion and of the forward sweep; ``grad``: the
     Lagrangian's gradient per stage without the dynamics; ``adjoint``: one stage of the
@@ -337,10 +338,14 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     yp = ca.SX.sym("y_plus", ny)
     ds = ms * (gs - ca.mtimes(G, yp) - ss)
     dl = ms * (ts - ss * ls - ls * ds) / ss
-    big = 1e20
-    ap = ca.mmin(ca.if_else(ds < 0, -ss / ca.fmin(ds, -1e-300), big))
-    ad = ca.mmin(ca.if_else(dl < 0, -ls / ca.fmin(dl, -1e-300), big))
-    recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, ap, ad])
+    # the step to the boundary, as its inverse: the largest -ds/s (and -dl/lam) over the rows,
+    # at least 0, so that the step length is 1 / max(r, 1) without a division by zero, a
+    # branch or a guard per row (was min over ds < 0 of -s/ds: 9 operations per row, 2 of them
+    # fmin, a libm call in the generated C; now 3, one of them fmax). A masked row has ds =
+    # dl = 0 and lam = 0: its denominator is 1.
+    rp = ca.mmax(ca.vertcat(-ds / ss, 0))
+    rd = ca.mmax(ca.vertcat(-dl / (ls + (1 - ms)), 0))
+    recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, rp, rd])
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
     initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
@@ -437,9 +442,10 @@ def _masks(tr: Transcription, d: _Dims) -> _Masks:
 def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     """One Mehrotra predictor-corrector iteration of the QP as an MX Function.
 
-    ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho)``: stage points, slacks,
+    ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho, go)``: stage points, slacks,
     multipliers and the fraction of the initial residuals left, for the QP data per stage
-    (``g``: the inequality rows' right-hand sides). The stage functions are called in loops
+    (``g``: the inequality rows' right-hand sides); ``go`` is 1 while the QP is not solved
+    (mean complementarity above QP_MU_STOP or residuals above QP_RESIDUAL_STOP). The stage functions are called in loops
     (``map``, ``mapaccum``), so its code is the same size at every horizon above
     :data:`INLINE_MAX_HORIZON`; up to it the iteration is expanded to straight-line SX (faster
     per call, larger code); each Newton system
@@ -484,22 +490,29 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     mu = ca.sum1(ca.sum2(Sd * Ld)) / nmask
     Qt, St, Rt, qt, rt = modify_all(Hd, hd, Cd, gd, mask, Sd, Ld, Zero)
     Yp, factors = newton(Qt, St, Rt, qt, rt, None)
-    dS, dL, ap, ad = recover_all(Yp, gd, Cd, mask, Sd, Ld, Zero)
-    a_p = ca.fmin(1.0, ca.mmin(ap))
-    a_d = ca.fmin(1.0, ca.mmin(ad))
+    dS, dL, rp, rd = recover_all(Yp, gd, Cd, mask, Sd, Ld, Zero)
+    # the longest steps in [0, 1] that keep s and lam nonnegative: 1 / max(1, largest -ds/s)
+    a_p = 1.0 / ca.fmax(ca.mmax(rp), 1.0)
+    a_d = 1.0 / ca.fmax(ca.mmax(rd), 1.0)
     mu_aff = ca.sum1(ca.sum2(mask * (Sd + a_p * dS) * (Ld + a_d * dL))) / nmask
     sigma = ca.fmin(1.0, (mu_aff / ca.fmax(mu, 1e-300)) ** 3)
     T = mask * (ca.fmax(sigma * mu, MU_FLOOR) - dS * dL)
     _, _, _, qt, rt = modify_all(Hd, hd, Cd, gd, mask, Sd, Ld, T)
     Yp, _ = newton(Qt, St, Rt, qt, rt, factors)
-    dS, dL, ap, ad = recover_all(Yp, gd, Cd, mask, Sd, Ld, T)
-    a_p = ca.fmin(1.0, TAU * ca.mmin(ap))
-    a_d = ca.fmin(1.0, TAU * ca.mmin(ad))
+    dS, dL, rp, rd = recover_all(Yp, gd, Cd, mask, Sd, Ld, T)
+    # ... a fraction TAU of the way to the boundary: min(1, TAU / r)
+    a_p = TAU / ca.fmax(ca.mmax(rp), TAU)
+    a_d = TAU / ca.fmax(ca.mmax(rd), TAU)
     rho = sym("rho")  # how much of the initial residuals is left: prod (1 - alpha)
+    S_next, L_next, rho_next = Sd + a_p * dS, Ld + a_d * dL, rho * (1 - ca.fmin(a_p, a_d))
+    # whether the next iteration is needed (computed here, in the iteration's own code, rather
+    # than by MX reductions between the calls)
+    mu_next = ca.sum1(ca.sum2(mask * S_next * L_next)) / nmask
+    go = ca.logic_or(mu_next > QP_MU_STOP, rho_next > QP_RESIDUAL_STOP)
     fn = ca.Function("rc_ipm_iteration", [Yd, Sd, Ld, rho, Hd, hd, Cd, gd, Ad, Bd, bd, e0d],
-                     [Yd + a_p * (Yp - Yd), Sd + a_p * dS, Ld + a_d * dL, rho * (1 - ca.fmin(a_p, a_d))],
+                     [Yd + a_p * (Yp - Yd), S_next, L_next, rho_next, go],
                      ["y", "s", "lam", "rho", "H", "h", "C", "g", "A", "B", "b", "e0"],
-                     ["y_next", "s_next", "lam_next", "rho_next"])
+                     ["y_next", "s_next", "lam_next", "rho_next", "go"])
     # short horizons: expanded to straight-line SX (every stage inlined), which runs 1.7-1.9x
     # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against 0.51 ms, measured
     # 2026-12-17 at load 2) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
@@ -521,6 +534,23 @@ class _QPData:
 
     def items(self) -> list[ca.MX]:
         return [self.H, self.h, self.C, self.c, self.A, self.B, self.b]
+
+
+class _Solution(NamedTuple):
+    """The QP's solution as the SQP functions read it (:meth:`_Builder.finish`)."""
+
+    x_next: ca.MX
+    lam_y: ca.MX
+    lam_c: ca.MX
+    costate: ca.MX
+    lam_x: ca.MX
+    lam_g: ca.MX
+    m: ca.MX
+    state: ca.MX  #: slacks and multipliers
+    mu: ca.MX
+    step: ca.MX
+    slope: ca.MX  #: h' y
+    lam_max: ca.MX
 
 
 @dataclass(frozen=True, eq=False)
@@ -550,10 +580,53 @@ class _Builder:
         self.adj_a, self.adj_b = st.adj_a.map(N), st.adj_b.map(N)
         self.initial_all = st.initial.map(N + 1)
         self.ipm = build_ipm_iteration(st, tr)
+        self.ipm_chain = self._ipm_chain()
+        self._stationarity_fn: ca.Function | None = None
+
+    def _ipm_chain(self) -> ca.Function:
+        """``(go, y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho, count)``: up to
+        ``ipm_iterations`` interior-point iterations, each run only while ``go`` (a Switch: the
+        generated code branches). A skipped call still copies its arguments, so the iterations
+        come in nested blocks: FIRST_BLOCK, then blocks of BLOCK, each entered (one Switch) only
+        while the QP is unsolved; a QP solved in 4 iterations costs one skipped block."""
         ins = self.ipm.mx_in()
-        skip = ca.Function("rc_ipm_skip", ins, ins[:4])
-        # an iteration runs only while the QP is not solved (a Switch: the generated code branches)
-        self.ipm_maybe = ca.Function.conditional("rc_ipm_maybe", [skip], self.ipm)
+        zero = ca.MX(0)
+        skip = ca.Function("rc_ipm_skip", ins, [*ins[:4], zero])
+        maybe = ca.Function.conditional("rc_ipm_maybe", [skip], self.ipm)
+        total = self.ipm_iterations
+        sizes = [min(total, FIRST_BLOCK)]
+        while sum(sizes) < total:
+            sizes.append(min(BLOCK, total - sum(sizes)))
+        inner: ca.Function | None = None
+        for j in range(len(sizes) - 1, -1, -1):  # the innermost block first
+            go = ca.MX.sym("go")
+            syms = [go, *(ca.MX.sym(f"a{i}", v.sparsity()) for i, v in enumerate(ins))]
+            Y, S, L, rho = syms[1:5]
+            data = syms[5:]
+            count = ca.MX(0)
+            for _ in range(sizes[j]):
+                count = count + go
+                Y, S, L, rho, go = maybe(go, Y, S, L, rho, *data)
+            if inner is not None:
+                keep = ca.Function(f"rc_ipm_block{j + 1}_skip", syms, [*syms[1:5], zero])
+                Y, S, L, rho, n_in = ca.Function.conditional(f"rc_ipm_block{j + 1}_maybe", [keep], inner)(
+                    go, go, Y, S, L, rho, *data)
+                count = count + n_in
+            inner = ca.Function(f"rc_ipm_block{j}", syms, [Y, S, L, rho, count])
+        assert inner is not None
+        return inner
+
+    def block(self, name: str, inputs: list[ca.MX], outputs: list[ca.MX], args: list[ca.MX] | None = None
+              ) -> list[ca.MX]:
+        """``outputs`` as one Function of the symbols ``inputs``, called on ``args`` (default:
+        the symbols themselves): expanded to SX
+        (with merged subexpressions) where the stages are inlined, so that the MX operations
+        on whole stage arrays (masks, copies, reshapes, dense products) become straight-line
+        code on the nonzeros."""
+        fn = ca.Function(name, inputs, outputs)
+        if inline_stages(self.d.N):
+            fn = fn.expand(name, {"cse": True})
+        return list(fn.call(inputs if args is None else args))
 
     # -- the stage view of a point, its linearization and KKT residual ------------------------
     def stages(self, X: ca.MX, Pp: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
@@ -596,7 +669,16 @@ class _Builder:
         return ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm, Dp)) + self.st.cost_n(Zm[:, -1], Dp)
 
     def stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
-        """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed)."""
+        """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed); one
+        block (see :meth:`block`) of the packed QP data and the multipliers."""
+        if self._stationarity_fn is None:
+            Dv, qs = self.data_symbol(qp)
+            ms = [ca.MX.sym(n, v.sparsity()) for n, v in (("lam_y", lam_y), ("lam_c", lam_c), ("costate", costate))]
+            fn = ca.Function("rc_stationarity", [Dv, *ms], [self._stationarity(qs, *ms)])
+            self._stationarity_fn = fn.expand("rc_stationarity", {"cse": True}) if inline_stages(self.d.N) else fn
+        return self._stationarity_fn(self.pack(qp), lam_y, lam_c, costate)
+
+    def _stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         d = self.d
         nz, N = d.nz, d.N
         g0 = self.grad_all(qp.H, qp.h, qp.C, ca.MX.zeros(d.ny, N + 1), lam_y, lam_c)  # at the point: y = 0
@@ -634,9 +716,10 @@ class _Builder:
         return Mv, My, Mc, Mp
 
     # -- the QP by the interior point ------------------------------------------------------------
-    def solve_qp(self, X: ca.MX, Pp: ca.MX, qp: _QPData, W0: ca.MX, warm: ca.MX
+    def solve_qp(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData, W0: ca.MX, warm: ca.MX
                  ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
-        """Stage points Y, slacks S, multipliers L, rho, iterations run and the final mu."""
+        """Stage points Y, slacks S, multipliers L, rho, iterations run and the final mu, for the
+        QP data ``qp`` (the view of the packed ``Dv``)."""
         d, mk = self.d, self.mk
         N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
         Zm, Wm, _, e0 = self.stages(X, Pp)
@@ -644,7 +727,6 @@ class _Builder:
         gv = mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - qp.c,
                                   qp.c - mk.clb)
         Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
-        S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)
         # the optional warm start from an earlier QP's slacks and multipliers (the previous
         # iteration's, or the previous step's shifted by a stage), pushed off the boundary
         nsl = ni * (N + 1)
@@ -656,38 +738,24 @@ class _Builder:
         Sw = mk.mask * ca.fmax(Sw, WARM_PUSH) + (1 - mk.mask)
         Lw = mk.mask * ca.fmax(Lw, WARM_PUSH)
         given = warm > WarmStart.AS_GIVEN - 0.5
+        S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)
         S = ca.if_else(given, Sw, S_cold)
         L = ca.if_else(given, Lw, L_cold)
-        data_args = [qp.H, qp.h, qp.C, gv, qp.A, qp.B, qp.b, e0]
+        Ys, S, L, gv, e0 = self.block("rc_qp_start", [X, Pp, Dv, W0, warm], [Ys, S, L, gv, e0])
+        # the first iteration always runs (rho = 1: no step taken yet)
+        Y, S, L, rho, count = self.ipm_chain(1, Ys, S, L, 1.0, qp.H, qp.h, qp.C, gv, qp.A, qp.B, qp.b, e0)
+        return Y, S, L, rho, count
 
-        def running(S: ca.MX, L: ca.MX, rho: ca.MX) -> ca.MX:
-            mu = ca.sum1(ca.sum2(S * L)) / mk.count
-            return ca.logic_or(mu > QP_MU_STOP, rho > QP_RESIDUAL_STOP)
-
-        def iterations(count: int, Y: ca.MX, S: ca.MX, L: ca.MX, rho: ca.MX, args: list[ca.MX]
-                       ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
-            n_run = ca.MX(0)
-            for _ in range(count):
-                go = running(S, L, rho)
-                n_run = n_run + go
-                Y, S, L, rho = self.ipm_maybe(go, Y, S, L, rho, *args)
-            return Y, S, L, rho, n_run
-
-        # A skipped iteration still copies its arguments (~1 us): the first FIRST_BLOCK
-        # iterations are called one by one, the rest as one block entered only while unsolved.
-        first_block = min(self.ipm_iterations, FIRST_BLOCK)
-        Y, S, L, rho, count = iterations(first_block, Ys, S, L, ca.MX(1.0), data_args)
-        if self.ipm_iterations > first_block:
-            bY, bS, bL, brho = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L), ("rho", rho)))
-            syms = [bY, bS, bL, brho]
-            bargs = [ca.MX.sym(f"d{i}", v.sparsity()) for i, v in enumerate(data_args)]
-            rest = ca.Function("rc_ipm_rest", [*syms, *bargs],
-                               list(iterations(self.ipm_iterations - first_block, bY, bS, bL, brho, bargs)))
-            keep = ca.Function("rc_ipm_rest_skip", [*syms, *bargs], [*syms, ca.MX(0)])
-            rest_maybe = ca.Function.conditional("rc_ipm_rest_maybe", [keep], rest)
-            Y, S, L, rho, n_rest = rest_maybe(running(S, L, rho), Y, S, L, rho, *data_args)
-            count = count + n_rest
-        return Y, S, L, rho, count, ca.sum1(ca.sum2(S * L)) / mk.count
+    def finish(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData, Y: ca.MX, S: ca.MX, L: ca.MX) -> _Solution:
+        """What the SQP functions read from the QP's final iterate (one block, see :meth:`block`)."""
+        ys, ss, ls = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L)))
+        Xn, lam_y, lam_c, costate, LX, LG, m = self.solution(X, Pp, qp, ys, ls)
+        ncp = self.d.ncp
+        lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
+        outs = [Xn, lam_y, lam_c, costate, LX, LG, m, ca.vertcat(ca.vec(ss), ca.vec(ls)),
+                ca.sum1(ca.sum2(self.mk.mask * ss * ls)) / self.mk.count, ca.mmax(ca.fabs(ys)),
+                ca.sum1(ca.sum2(qp.h * ys)), lam_max]
+        return _Solution(*self.block("rc_qp_finish", [X, Pp, Dv, ys, ss, ls], outs, [X, Pp, Dv, Y, S, L]))
 
     def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, L: ca.MX
                  ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
@@ -755,6 +823,9 @@ class _Builder:
         dX[tr.w_index.ravel().tolist()] = ca.vec(dws)
         correct = ca.Function("mpfc_rc_correct", [X, Dv, K, dz0], [X + dX], ["x", "data", "K", "dz0"],
                               ["x_corrected"])
+        if inline_stages(N):  # straight-line code on the nonzeros, as the interior point's
+            gains = gains.expand("mpfc_rc_gains", {"cse": True})
+            correct = correct.expand("mpfc_rc_correct", {"cse": True})
         return gains, correct
 
 
@@ -783,23 +854,19 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiS
     nsl = tr.horizon + 1
     W0 = ca.MX.sym("ipm_start", 2 * b.d.ni * nsl)
     warm = ca.MX.sym("warm")  # a WarmStart
-    Y, S, L, rho, count, mu = b.solve_qp(X, Pp, qp, W0, warm)
-    Xn, lam_y, lam_c, costate, LX, LG, m = b.solution(X, Pp, qp, Y, L)
-    state = ca.vertcat(ca.vec(S), ca.vec(L))
-    step = ca.mmax(ca.fabs(Y))
+    Y, S, L, rho, count = b.solve_qp(X, Pp, Dv, qp, W0, warm)
+    sol = b.finish(X, Pp, Dv, qp, Y, S, L)
     inputs = {"x": X, "p": Pp, "data": Dv, "ipm_start": W0, "warm": warm}
-    at_next = b.linearize(Xn, Pp)
-    ncp = b.d.ncp
-    lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
+    at_next = b.linearize(sol.x_next, Pp)
     iterate = _function("mpfc_rc_iterate", inputs, IterateOut, {
-        "x_next": Xn, "m": m, "lam_x": LX, "lam_g": LG, "ipm_state": state, "mu": mu,
-        "slope": ca.sum1(ca.sum2(qp.h * Y)), "lam_max": lam_max, "step": step, "rho": rho, "ipm_iterations": count,
-        "f": at_next.f, "infeas": at_next.infeas, "pr": at_next.pr,
-        "du": b.stationarity(at_next.qp, lam_y, lam_c, costate), "data_next": b.pack(at_next.qp)})
+        "x_next": sol.x_next, "m": sol.m, "lam_x": sol.lam_x, "lam_g": sol.lam_g, "ipm_state": sol.state,
+        "mu": sol.mu, "slope": sol.slope, "lam_max": sol.lam_max, "step": sol.step, "rho": rho,
+        "ipm_iterations": count, "f": at_next.f, "infeas": at_next.infeas, "pr": at_next.pr,
+        "du": b.stationarity(at_next.qp, sol.lam_y, sol.lam_c, sol.costate), "data_next": b.pack(at_next.qp)})
     # the feedback phase of a real-time iteration: the QP alone, and the cost of its plan
     feedback = _function("mpfc_rti_feedback", inputs, FeedbackOut, {
-        "x_next": Xn, "lam_x": LX, "lam_g": LG, "ipm_state": state, "f": b.cost(Xn, Pp), "mu": mu, "step": step,
-        "rho": rho, "ipm_iterations": count})
+        "x_next": sol.x_next, "lam_x": sol.lam_x, "lam_g": sol.lam_g, "ipm_state": sol.state,
+        "f": b.cost(sol.x_next, Pp), "mu": sol.mu, "step": sol.step, "rho": rho, "ipm_iterations": count})
     gains, correct = b.sensitivity(X, Dv, qp)
     return RiccatiSQP(linearize, iterate, merit, preparation, feedback,
                       {"ipm_iteration": b.ipm, "gains": gains, "correct": correct})
