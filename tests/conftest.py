@@ -36,3 +36,21 @@ def user_cost_problem(unicycle_model, line_path) -> mpfc.PathFollowingProblem:
         Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1,
         stage_cost=lambda x, u, th, v: (x[1] ** 2 + u[0] ** 2 + (v - 0.1) ** 2),
     )
+
+
+@pytest.fixture(scope="module")
+def constrained_problem() -> mpfc.PathFollowingProblem:
+    """A unicycle with general constraints c(x, u) <= 0 (yaw rate limited by speed) and a terminal region."""
+    model = mpfc.Model(
+        dynamics=lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1]),
+        states=("px", "py", "psi"),
+        inputs=("speed", "yaw_rate"),
+        input_bounds=((0.0, -1.0), (1.0, 1.0)),
+        constraints=lambda x, u: ca.vertcat(u[1] - 0.1 - 0.3 * u[0], -u[1] - 0.1 - 0.3 * u[0]),
+    )
+    path = mpfc.Path(lambda s: ca.vertcat(s, 0.3 * ca.sin(s), ca.atan(0.3 * ca.cos(s))), 0.0, 4.0)
+    return mpfc.PathFollowingProblem(
+        model=model, path=path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.84, v_min=0.0, v_max=0.8),
+        Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 1.0], v_ref=0.8, horizon=10, dt=0.1,
+        terminal_level=20.0, projection_indices=(0, 1),
+    )

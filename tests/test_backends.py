@@ -149,26 +149,6 @@ def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
     assert c.step(ROBOT_X0).success
 
 
-@pytest.fixture(scope="module")
-def constrained_problem() -> mpfc.PathFollowingProblem:
-    """A unicycle with general constraints c(x, u) <= 0 (yaw rate limited by speed) and a terminal region."""
-    import casadi as ca
-
-    model = mpfc.Model(
-        dynamics=lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1]),
-        states=("px", "py", "psi"),
-        inputs=("speed", "yaw_rate"),
-        input_bounds=((0.0, -1.0), (1.0, 1.0)),
-        constraints=lambda x, u: ca.vertcat(u[1] - 0.1 - 0.3 * u[0], -u[1] - 0.1 - 0.3 * u[0]),
-    )
-    path = mpfc.Path(lambda s: ca.vertcat(s, 0.3 * ca.sin(s), ca.atan(0.3 * ca.cos(s))), 0.0, 4.0)
-    return mpfc.PathFollowingProblem(
-        model=model, path=path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.84, v_min=0.0, v_max=0.8),
-        Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 1.0], v_ref=0.8, horizon=10, dt=0.1,
-        terminal_level=20.0, projection_indices=(0, 1),
-    )
-
-
 def test_every_backend_handles_path_and_terminal_constraints(constrained_problem):
     """Rows c(x, u) <= 0 at every stage and E <= alpha at the end: same first plan, same closed loop."""
     x0 = np.array([0.0, 0.3, 0.0])

@@ -9,11 +9,12 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ..codegen import BuildInfo, build_functions, build_nlpsol
+from ..codegen import BuildInfo, build_functions, build_nlpsol, compiler_available
 from ..transcription import Transcription
 from .base import Backend, SolveOutput, ipopt_options
 from .qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
 from .registry import register
+from .stagewise import stagewise_nlp, stagewise_supported
 
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
@@ -45,7 +46,15 @@ class IpoptBackend(Backend):
 
 @register
 class FatropBackend(Backend):
-    """FATROP with structure detection on the stage-wise layout (dynamics rows x_{k+1} - F)."""
+    """FATROP with structure detection on the stage-wise layout (dynamics rows x_{k+1} - F).
+
+    Compiled, the NLP's functions and derivatives are built stage by stage
+    (:mod:`mpfc.solvers.stagewise`: each stage's Jacobian columns and Lagrangian Hessian block
+    generated once and called in a loop), compiled into one cached library, and FATROP is
+    made around it (milliseconds): its own derivatives of the NLP, expanded to straight-line
+    code, grew with the horizon (3.6 MB of C at N = 20). Interpreted, FATROP differentiates
+    the expanded SX NLP itself.
+    """
 
     name = "fatrop"
     layout = "constraint"
@@ -63,6 +72,17 @@ class FatropBackend(Backend):
             "fatrop.tol": options.tol,
         }
         opts.update(options.raw)
+        t0 = time.perf_counter()
+        if options.compiled and compiler_available() is not None and stagewise_supported(tr):
+            # the NLP's functions generated stage by stage into one cached library; the solver
+            # finds them there by name instead of deriving (and expanding) its own
+            fns, info = build_functions(stagewise_nlp(tr), compiled=True, cache_dir=options.cache_dir)
+            if info.compiled:
+                opts.pop("expand", None)  # an external oracle cannot be expanded
+                opts["calc_lam_p"] = False
+                self._solver = ca.nlpsol("mpfc_fatrop", "fatrop", fns[0], opts)
+                self.build = replace(info, seconds=time.perf_counter() - t0)
+                return
         self._solver, self.build = build_nlpsol(
             "mpfc_fatrop", "fatrop", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir
         )

@@ -1,0 +1,195 @@
+"""The NLP of a multiple-shooting transcription and its derivatives, evaluated stage by stage.
+
+CasADi's nlpsol plugins (FATROP here) differentiate the whole NLP themselves: expanded to SX,
+its Jacobian and Lagrangian Hessian are straight-line code that grows with the horizon (3.6 MB
+of C for the robot at N = 20). This module writes the same functions from per-stage pieces
+instead: one SX function per stage for the constraint Jacobian's columns, one for the
+Lagrangian's gradient and Hessian block, called N times through a serial ``map``, and the
+NLP-wide matrices assembled from their nonzeros without any permutation. The generated code
+then holds each stage function once and a loop, so its size and compile time do not grow
+with N.
+
+Why no permutation is needed, with the decision variables ``[z0, w0, z1, w1, ..., zN]`` and
+the constraint rows ``[z0 - z_init, z1 - F(z0, w0), c(z0, w0), ..., zN - F(...), c(...),
+ce(zN)]`` of :class:`~mpfc.transcription.MultipleShooting` (``"constraint"`` layout):
+
+- the columns of stage k, (z_k, w_k), meet three row blocks, in this order: the rows where
+  z_k enters with +I (the initial rows for k = 0, else z_k - F(z_{k-1}, w_{k-1})), stage k's
+  dynamics rows z_{k+1} - F(z_k, w_k), and its path constraints c(z_k, w_k). A per-stage
+  matrix ``[I 0; d g_k / d(z_k, w_k)]`` therefore has its nonzeros in the column-compressed
+  order of the NLP's Jacobian, and the stages' nonzeros follow each other;
+- the Lagrangian's Hessian is block diagonal in the stages (z_{k+1} enters linearly);
+- the gradient of the Lagrangian in (z_k, w_k) is stage k's own part plus the multipliers of
+  the rows where z_k enters with +I.
+
+The functions are named and shaped as CasADi's nlpsol asks for them (``nlp_f``, ``nlp_g``,
+``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``, ``nlp_grad``): compiled into one library and
+loaded with ``casadi.external``, the oracle hands them to the solver instead of the ones it
+would derive (CasADi's ``External.factory`` looks a requested function up by name first).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigurationError
+from ..transcription import Transcription
+
+__all__ = ["stagewise_nlp", "stagewise_supported", "NLP_FUNCTIONS"]
+
+NLP_FUNCTIONS = ("nlp", "nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
+"""The functions :func:`stagewise_nlp` returns, in that order (``nlp`` is the oracle)."""
+
+
+def _nonzeros(m: ca.SX) -> ca.SX:
+    """The structural nonzeros of ``m`` as a dense column (column-compressed order)."""
+    return m.nz[:] if m.nnz() else ca.SX(0, 1)
+
+
+def _block_pattern(blocks: list[tuple[ca.Sparsity, np.ndarray, int]], nrow: int, ncol: int) -> ca.Sparsity:
+    """The NLP-wide sparsity of blocks ``(pattern, global rows, first column)`` whose nonzeros,
+    concatenated in the order given, must be the result's column-compressed order (checked)."""
+    rows: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    for sp, rmap, c0 in blocks:
+        r, c = sp.get_triplet()
+        rows.append(np.asarray(rmap, dtype=int)[np.asarray(r, dtype=int)])
+        cols.append(c0 + np.asarray(c, dtype=int))
+    rr = np.concatenate(rows) if rows else np.zeros(0, dtype=int)
+    cc = np.concatenate(cols) if cols else np.zeros(0, dtype=int)
+    order = np.lexsort((rr, cc))
+    if not np.array_equal(order, np.arange(rr.size)):  # pragma: no cover - a layout change in transcription
+        raise AssertionError("stage-wise blocks are not in the NLP's column-compressed order")
+    return ca.Sparsity.triplet(nrow, ncol, rr.tolist(), cc.tolist())
+
+
+def stagewise_supported(tr: Transcription) -> bool:
+    """True when :func:`stagewise_nlp` takes ``tr``: the ``"constraint"`` layout, no slacks."""
+    return tr.layout == "constraint" and not tr.ocp.soft and not tr.slack_index and tr.horizon >= 1
+
+
+def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
+    """The NLP of ``tr`` and the derivatives a solver asks for, built from per-stage functions.
+
+    Parameters
+    ----------
+    tr
+        A transcription in the ``"constraint"`` layout without soft constraints (the layout
+        FATROP takes).
+
+    Returns
+    -------
+    list of casadi.Function
+        MX functions named as in :data:`NLP_FUNCTIONS`, with nlpsol's input and output names:
+        ``nlp(x, p) -> (f, g)``, ``nlp_f``, ``nlp_g``, ``nlp_grad_f(x, p) -> grad_f_x`` (dense),
+        ``nlp_jac_g(x, p) -> (g, jac_g_x)``, ``nlp_hess_l(x, p, lam_f, lam_g) -> (grad_gamma_x,
+        hess_gamma_x_x)`` (the full symmetric Hessian of ``lam_f f + lam_g' g``) and
+        ``nlp_grad(x, p, lam_f, lam_g) -> (f, g, grad_gamma_x, grad_gamma_p)``. They equal
+        the derivatives of ``tr.nlp`` (tested to rounding).
+    """
+    ocp = tr.ocp
+    if tr.layout != "constraint":
+        raise ConfigurationError(f"stage-wise NLP: expected the 'constraint' layout, got {tr.layout!r}")
+    if ocp.soft or tr.slack_index:
+        raise ConfigurationError("stage-wise NLP: soft constraints (slack variables) are not supported")
+    N, nz, nw, nq, nd = tr.horizon, ocp.nz, ocp.nw, ocp.nq, ocp.nd
+    nv = nz + nw
+    z, w, q, d = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", nq), ca.SX.sym("d", nd)
+    zn = ca.SX.sym("z_next", nz)
+    v = ca.vertcat(z, w)
+    F_next, cost, _ = tr.F(z, w, q, d)
+    gk = ca.vertcat(zn - F_next, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
+    ng_k = gk.numel()
+    ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
+    nce = ce.numel()
+    E = ocp.E(z, d)
+    lam_f = ca.SX.sym("lam_f")
+    lam_prev = ca.SX.sym("lam_prev", nz)  # multipliers of the rows where z_k enters with +I
+    lam_k = ca.SX.sym("lam", ng_k)
+    lam_ce = ca.SX.sym("lam_ce", nce)
+
+    # per stage: objective and rows; the Jacobian's columns; the gradients; the Hessian block
+    jac_k = ca.jacobian(gk, v)
+    cols_k = ca.vertcat(ca.horzcat(ca.SX.eye(nz), ca.SX(nz, nw)), jac_k)  # rows [+I rows; g_k]
+    lag_k = lam_f * cost + ca.dot(lam_k, gk)
+    hess_k = ca.hessian(lag_k, v)[0]
+    grad_lag_k = ca.densify(ca.gradient(lag_k, v)) + ca.vertcat(lam_prev, ca.SX.zeros(nw))
+    stage = ca.Function("mpfc_stage", [z, w, zn, q, d], [cost, gk])
+    stage_jac = ca.Function("mpfc_stage_jac", [z, w, zn, q, d], [gk, _nonzeros(cols_k)])
+    stage_grad_f = ca.Function("mpfc_stage_grad_f", [z, w, q, d], [ca.densify(ca.gradient(cost, v))])
+    stage_hess = ca.Function("mpfc_stage_hess", [z, w, q, d, lam_f, lam_prev, lam_k],
+                             [grad_lag_k, _nonzeros(hess_k)])
+    # the terminal stage: z_N, E(z_N) and the terminal rows ce(z_N)
+    cols_N = ca.vertcat(ca.SX.eye(nz), ca.jacobian(ce, z))
+    lag_N = lam_f * E + ca.dot(lam_ce, ce)
+    hess_N = ca.hessian(lag_N, z)[0]
+    term = ca.Function("mpfc_term", [z, d], [E, ce])
+    term_jac = ca.Function("mpfc_term_jac", [z, d], [ce, _nonzeros(cols_N)])
+    term_grad_f = ca.Function("mpfc_term_grad_f", [z, d], [ca.densify(ca.gradient(E, z))])
+    term_hess = ca.Function("mpfc_term_hess", [z, d, lam_f, lam_prev, lam_ce],
+                            [ca.densify(ca.gradient(lag_N, z)) + lam_prev, _nonzeros(hess_N)])
+
+    def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
+        return f.map(f.name() + "_map", "serial", N, repeated, summed)
+
+    # the NLP's symbols, split into stages (matrices with one column per stage)
+    nx, np_, ng = tr.n_variables, tr.n_parameters, tr.n_constraints
+    x = ca.MX.sym("x", nx)
+    p = ca.MX.sym("p", np_)
+    lf = ca.MX.sym("lam_f")
+    lg = ca.MX.sym("lam_g", ng)
+    V = ca.reshape(x[: N * nv], nv, N)
+    Z, W = V[:nz, :], V[nz:, :]
+    zN = x[N * nv:]
+    Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
+    z_init = p[:nz]
+    Q = ca.reshape(p[nz: nz + N * nq], nq, N)
+    D = p[nz + N * nq:]
+    L_init, L_st, L_ce = lg[:nz], ca.reshape(lg[nz: nz + N * ng_k], ng_k, N), lg[nz + N * ng_k:]
+    L_prev = ca.horzcat(L_init, L_st[:nz, : N - 1]) if N > 1 else L_init
+    if nx != N * nv + nz or ng != nz + N * ng_k + nce:  # pragma: no cover - a layout change in transcription
+        raise AssertionError("stage-wise NLP: the transcription's layout is not the one assumed")
+
+    cost_sum, G = mapped(stage, [4], [0])(Z, W, Zn, Q, D)
+    E_N, ce_N = term(zN, D)
+    f = cost_sum + E_N
+    g = ca.vertcat(x[:nz] - z_init, ca.vec(G), ce_N)
+
+    G2, Jnz = mapped(stage_jac, [4], [])(Z, W, Zn, Q, D)
+    ce2, Jnz_N = term_jac(zN, D)
+    g2 = ca.vertcat(x[:nz] - z_init, ca.vec(G2), ce2)
+    init_rows = np.arange(nz)
+    row0 = nz + np.arange(N) * ng_k
+    jac_blocks = []
+    prev = init_rows
+    for k in range(N):
+        own = row0[k] + np.arange(ng_k)
+        jac_blocks.append((cols_k.sparsity(), np.concatenate([prev, own]), k * nv))
+        prev = own[:nz]
+    jac_blocks.append((cols_N.sparsity(), np.concatenate([prev, nz + N * ng_k + np.arange(nce)]), N * nv))
+    jac_sp = _block_pattern(jac_blocks, ng, nx)
+    J = ca.MX(jac_sp, ca.vertcat(ca.vec(Jnz), Jnz_N))
+
+    gradf_st = mapped(stage_grad_f, [3], [])(Z, W, Q, D)
+    grad_f = ca.vertcat(ca.vec(gradf_st), term_grad_f(zN, D))
+
+    glag_st, Hnz = mapped(stage_hess, [3, 4], [])(Z, W, Q, D, lf, L_prev, L_st)
+    glag_N, Hnz_N = term_hess(zN, D, lf, L_st[:nz, N - 1] if N > 0 else L_init, L_ce)
+    grad_lag = ca.vertcat(ca.vec(glag_st), glag_N)
+    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
+    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
+    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), Hnz_N))
+
+    gamma = lf * f + ca.dot(lg, g)
+    xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
+    return [
+        ca.Function("nlp", [x, p], [f, g], xp, ["f", "g"]),
+        ca.Function("nlp_f", [x, p], [f], xp, ["f"]),
+        ca.Function("nlp_g", [x, p], [g], xp, ["g"]),
+        ca.Function("nlp_grad_f", [x, p], [grad_f], xp, ["grad_f_x"]),
+        ca.Function("nlp_jac_g", [x, p], [g2, J], xp, ["g", "jac_g_x"]),
+        ca.Function("nlp_hess_l", [x, p, lf, lg], [grad_lag, H], lam, ["grad_gamma_x", "hess_gamma_x_x"]),
+        ca.Function("nlp_grad", [x, p, lf, lg], [f, g, grad_lag, ca.densify(ca.gradient(gamma, p))], lam,
+                    ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
+    ]

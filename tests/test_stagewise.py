@@ -1,0 +1,119 @@
+"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise, issue 13).
+
+They must equal CasADi's own derivatives of the transcribed NLP (same sparsity, same values),
+generate code that does not grow with the horizon, and give the compiled FATROP controller
+the closed loop of the interpreted one.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc import codegen
+from mpfc.errors import ConfigurationError
+from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.solvers.stagewise import NLP_FUNCTIONS, stagewise_nlp, stagewise_supported
+from mpfc.transcription import MultipleShooting
+
+
+def _reference(tr) -> dict[str, ca.Function]:
+    """What CasADi derives from the whole SX NLP (what FATROP used before)."""
+    nlp = tr.nlp
+    x, p = nlp["x"], nlp["p"]
+    lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
+    gamma = lf * nlp["f"] + ca.dot(lg, nlp["g"])
+    return {
+        "nlp": ca.Function("r", [x, p], [nlp["f"], nlp["g"]]),
+        "nlp_f": ca.Function("r", [x, p], [nlp["f"]]),
+        "nlp_g": ca.Function("r", [x, p], [nlp["g"]]),
+        "nlp_grad_f": ca.Function("r", [x, p], [ca.gradient(nlp["f"], x)]),
+        "nlp_jac_g": ca.Function("r", [x, p], [nlp["g"], ca.jacobian(nlp["g"], x)]),
+        "nlp_hess_l": ca.Function("r", [x, p, lf, lg], [ca.gradient(gamma, x), ca.hessian(gamma, x)[0]]),
+        "nlp_grad": ca.Function("r", [x, p, lf, lg], [nlp["f"], nlp["g"], ca.gradient(gamma, x), ca.gradient(gamma, p)]),
+    }
+
+
+def _check_equal(tr, seed: int = 0) -> None:
+    fns = stagewise_nlp(tr)
+    assert tuple(f.name() for f in fns) == NLP_FUNCTIONS
+    ref = _reference(tr)
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=tr.n_variables)
+    p = np.concatenate([rng.normal(size=tr.n_parameters - tr.d.size), tr.d])
+    lam = rng.normal(size=tr.n_constraints)
+    for f in fns:
+        args = [x, p] if f.n_in() == 2 else [x, p, 0.7, lam]
+        ours, theirs = f.call(args), ref[f.name()].call(args)
+        for i, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+            a, b = ca.DM(a), ca.DM(b)
+            where = f"{f.name()}.{f.name_out(i)}"
+            if f.name_out(i) in ("jac_g_x", "hess_gamma_x_x"):  # the solver reads the pattern: exactly CasADi's
+                assert a.sparsity() == b.sparsity(), where
+            da, db = np.asarray(ca.densify(a)), np.asarray(ca.densify(b))
+            np.testing.assert_allclose(da, db, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(db).max()), err_msg=where)
+
+
+def test_stagewise_functions_equal_the_derivatives_of_the_whole_nlp():
+    tr = MultipleShooting(6, 0.1, 2).transcribe(robot_problem(horizon=6).ocp(parametric=True))
+    _check_equal(tr)
+
+
+def test_stagewise_functions_with_path_and_terminal_rows(constrained_problem):
+    """c(x, u) rows at every stage and the terminal row E(zN) <= alpha (the constrained unicycle)."""
+    ocp = constrained_problem.ocp(parametric=True)
+    assert ocp.c is not None and ocp.ce is not None
+    tr = MultipleShooting(5, 0.1, 2).transcribe(ocp)
+    _check_equal(tr, seed=1)
+
+
+def test_stagewise_refuses_the_bounds_layout_and_soft_constraints():
+    ocp = robot_problem(horizon=3).ocp(parametric=True)
+    tr = MultipleShooting(3, 0.1, 2, layout="bounds").transcribe(ocp)
+    assert not stagewise_supported(tr)
+    with pytest.raises(ConfigurationError, match="layout"):
+        stagewise_nlp(tr)
+
+
+def _code_bytes(horizon: int, tmp_path) -> int:
+    tr = mpfc.Controller(robot_problem(horizon=horizon), options=mpfc.SolverOptions(backend="fatrop")).transcription
+    gen = ca.CodeGenerator(f"stagewise_{horizon}.c")
+    for f in stagewise_nlp(tr):
+        gen.add(f)
+    out = tmp_path / f"stagewise_{horizon}.c"
+    gen.generate(str(tmp_path) + "/")
+    return out.stat().st_size
+
+
+def test_stagewise_code_does_not_grow_with_the_horizon(tmp_path):
+    """Each stage function is generated once and called in a loop; only the index tables of
+    the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 218 kB at N = 40,
+    235 kB at N = 80 (1.08x; 210 kB at N = 20); the whole-NLP SX code it replaces was 3.6 MB
+    at N = 20 and grows linearly."""
+    n40, n80 = _code_bytes(40, tmp_path), _code_bytes(80, tmp_path)
+    assert n80 < 1.2 * n40, (n40, n80)
+    assert n80 < 500e3, n80
+
+
+@pytest.mark.slow
+def test_compiled_fatrop_builds_once_and_follows_the_path_like_the_interpreted_one(tmp_path):
+    """The robot benchmark (N = 20) with the stage-wise library: the benchmark's figures, the
+    interpreted FATROP's inputs, one compilation, and a second construction compiling nothing."""
+    before = codegen.build_count()
+    opts = mpfc.SolverOptions(backend="fatrop", compiled=True, cache_dir=str(tmp_path))
+    compiled = mpfc.Controller(robot_problem(), options=opts)
+    build = compiled.build
+    assert build.compiled and not build.cache_hit and "nlp_hess_l" in build.functions
+    assert build.code_bytes < 500e3, build.code_bytes  # measured 210 kB (the expanded NLP: 3642 kB)
+    r = mpfc.simulate(compiled, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    assert r.success, r.status_counts
+    assert r.path_error_max <= 0.01 and r.input_violation_max <= 1e-6 and r.theta_monotone
+    interpreted = mpfc.simulate(mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="fatrop")),
+                                ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    np.testing.assert_allclose(r.u, interpreted.u, atol=1e-6)
+    builds = codegen.build_count() - before  # the NLP library and the compiled projection (8a)
+    again = mpfc.Controller(robot_problem(), options=opts)
+    assert again.build.cache_hit and codegen.build_count() - before == builds
+    assert again.step(ROBOT_X0).success
