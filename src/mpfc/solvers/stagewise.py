@@ -115,7 +115,10 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     lag_k = lam_f * cost + ca.dot(lam_k, gk)
     hess_k = ca.hessian(lag_k, v)[0]
     grad_lag_k = ca.densify(ca.gradient(lag_k, v)) + ca.vertcat(lam_prev, ca.SX.zeros(nw))
-    stage = ca.Function("mpfc_stage", [z, w, zn, q, d], [cost, gk])
+    # the objective and the rows apart: a generated function computes every output even if
+    # the caller asks for one (nlp_g would pay for the cost quadrature)
+    stage_f = ca.Function("mpfc_stage_f", [z, w, q, d], [cost])
+    stage_g = ca.Function("mpfc_stage_g", [z, w, zn, q, d], [gk])
     stage_jac = ca.Function("mpfc_stage_jac", [z, w, zn, q, d], [gk, _nonzeros(cols_k)])
     stage_grad_f = ca.Function("mpfc_stage_grad_f", [z, w, q, d], [ca.densify(ca.gradient(cost, v))])
     stage_hess = ca.Function("mpfc_stage_hess", [z, w, q, d, lam_f, lam_prev, lam_k],
@@ -124,7 +127,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     cols_N = ca.vertcat(ca.SX.eye(nz), ca.jacobian(ce, z))
     lag_N = lam_f * E + ca.dot(lam_ce, ce)
     hess_N = ca.hessian(lag_N, z)[0]
-    term = ca.Function("mpfc_term", [z, d], [E, ce])
+    term_f = ca.Function("mpfc_term_f", [z, d], [E])
+    term_g = ca.Function("mpfc_term_g", [z, d], [ce])
     term_jac = ca.Function("mpfc_term_jac", [z, d], [ce, _nonzeros(cols_N)])
     term_grad_f = ca.Function("mpfc_term_grad_f", [z, d], [ca.densify(ca.gradient(E, z))])
     term_hess = ca.Function("mpfc_term_hess", [z, d, lam_f, lam_prev, lam_ce],
@@ -151,10 +155,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     if nx != N * nv + nz or ng != nz + N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise NLP: the transcription's layout is not the one assumed")
 
-    cost_sum, G = mapped(stage, [4], [0])(Z, W, Zn, Q, D)
-    E_N, ce_N = term(zN, D)
-    f = cost_sum + E_N
-    g = ca.vertcat(x[:nz] - z_init, ca.vec(G), ce_N)
+    f = mapped(stage_f, [3], [0])(Z, W, Q, D) + term_f(zN, D)
+    g = ca.vertcat(x[:nz] - z_init, ca.vec(mapped(stage_g, [4], [])(Z, W, Zn, Q, D)), term_g(zN, D))
 
     G2, Jnz = mapped(stage_jac, [4], [])(Z, W, Zn, Q, D)
     ce2, Jnz_N = term_jac(zN, D)
