@@ -15,7 +15,7 @@ MODULES = [
     "mpfc", "mpfc.model", "mpfc.paths", "mpfc.splines", "mpfc.segments", "mpfc.timing", "mpfc.problem",
     "mpfc.transcription", "mpfc.solvers", "mpfc.solvers.options", "mpfc.solvers.status",
     "mpfc.solvers.registry", "mpfc.solvers.base", "mpfc.solvers.nlpsol", "mpfc.solvers.qp", "mpfc.solvers.riccati_qp",
-    "mpfc.solvers.riccati_sqp", "mpfc.solvers.active_set_rti", "mpfc.codegen", "mpfc.controller", "mpfc.projection",
+    "mpfc.solvers.riccati_sqp", "mpfc.solvers.active_set_rti", "mpfc.solvers.stagewise", "mpfc.codegen", "mpfc.controller", "mpfc.projection",
     "mpfc.simulate", "mpfc.result", "mpfc.plot", "mpfc.stability", "mpfc.config", "mpfc.expr", "mpfc.bench",
     "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study", "mpfc.animate", "mpfc.frame",
     "mpfc.corridor", "mpfc.plot_corridor",
