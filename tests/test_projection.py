@@ -283,3 +283,30 @@ def test_the_projection_as_one_casadi_function_equals_project(case):
         call.call()
         worst = max(worst, abs(call.res[0][0] - proj.project(p, m)))
     assert worst <= 1e-12, worst  # measured: 0.0 (the same operations in the same order)
+
+
+@pytest.mark.parametrize("which", ["robot", "robot, fine grid", "spiral"])
+def test_distances_of_many_points_are_distance_of_each(which):
+    """The batched analysis (one grid search for all rows, one Newton call) gives the same numbers;
+    the fine grid (200,001 points) takes the grid search in blocks of 4 rows."""
+    if which.startswith("robot"):
+        projector = mpfc.Projector(make_robot_path(), indices=(0, 1), grid=200_001 if "fine" in which else None)
+        centre, spread = np.array([-3.0, 0.0]), np.array([3.5, 1.0])
+    else:
+        projector = mpfc.Projector(make_spiral())
+        centre, spread = np.zeros(2), np.array([1.3, 1.3])
+    rng = np.random.default_rng(7)
+    points = centre + spread * rng.uniform(-1, 1, size=(300, 2))
+    # on the path, at its ends and beyond them, and far away
+    ends = projector.path(np.array([projector.path.theta_start, projector.path.theta_end]))[:, list(projector.indices)]
+    points = np.vstack([points, ends, ends + 0.3, [[40.0, -25.0]]])
+    one_by_one = np.array([projector.distance(p) for p in points])
+    np.testing.assert_allclose(projector.distances(points), one_by_one, rtol=1e-12, atol=1e-15)
+    assert projector.distances(np.zeros((0, 2))).shape == (0,)
+
+
+def test_distances_name_a_bad_argument():
+    projector = mpfc.Projector(make_robot_path(), indices=(0, 1))
+    for bad in (np.zeros((3, 3)), np.zeros(2), [[0.0, np.nan]]):
+        with pytest.raises(mpfc.ConfigurationError, match="points: expected rows of 2 finite numbers"):
+            projector.distances(bad)

@@ -164,3 +164,32 @@ class Projector:
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
         return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))
+
+    def distances(self, points: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """:meth:`distance` of each row of ``points`` (K, :attr:`dim`), the same numbers, (K,).
+
+        The grid search of all rows at once (in blocks of about a million grid distances)
+        and one call of the Newton refinement for all of them: the analysis of a whole closed
+        loop in two CasADi calls instead of one per step.
+        """
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != self.dim or not np.isfinite(pts).all():
+            raise ConfigurationError(
+                f"points: expected rows of {self.dim} finite numbers (path coordinates {list(self.indices)}), "
+                f"got an array of shape {pts.shape}"
+            )
+        K = pts.shape[0]
+        if K == 0:
+            return np.zeros(0)
+        th, grid = self._theta, self._points
+        a, b = self.path.theta_start, self.path.theta_end
+        cand = np.empty(K, dtype=int)
+        block = max(1, 1_000_000 // th.size)
+        for i in range(0, K, block):
+            d = np.sum((grid[None, :, :] - pts[i:i + block, None, :]) ** 2, axis=2)  # as _closest, row by row
+            cand[i:i + block] = np.argmin(d, axis=1)
+        left = np.where(cand > 0, th[np.maximum(cand - 1, 0)], a)
+        right = np.where(cand + 1 < th.size, th[np.minimum(cand + 1, th.size - 1)], b)
+        # _closest's max(left, lo), max(right, lo) with lo = a (grid values are >= a)
+        _, d2, _ = self._solve(th[cand][None, :], np.maximum(left, a)[None, :], np.maximum(right, a)[None, :], pts.T, a)
+        return np.sqrt(np.maximum(np.asarray(d2, dtype=float).ravel(), 0.0))
