@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
@@ -38,11 +39,35 @@ class ViolationCheck:
     """Checks applied inputs (bounds, c(x, u) <= 0) and plant states (bounds) of a model.
 
     A violation counts when it exceeds ``tol * (1 + |bound|)``; non-finite values always count.
+    A check that finds nothing (the closed loop's every step) is a few float comparisons and,
+    with c, one in-place call of it; the named findings are made only when one fails.
     """
 
     def __init__(self, model: Any, tol: float = 1e-9) -> None:
         self.model = model
         self.tol = tol
+        # the bounds and their thresholds tol * (1 + |bound|) as Python floats, for the quick test
+        self._u = self._limits(model.u_lb, model.u_ub)
+        self._x = self._limits(model.x_lb, model.x_ub)
+        self._c = None
+        if model.c is not None:
+            from .codegen import InPlaceCall
+
+            self._c = InPlaceCall(model.c)
+
+    def _limits(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[float, float, float, float]]:
+        return [(float(lo_i), float(hi_i), self.tol * (1 + abs(float(lo_i))), self.tol * (1 + abs(float(hi_i))))
+                for lo_i, hi_i in zip(np.asarray(lo, dtype=float).ravel(), np.asarray(hi, dtype=float).ravel(),
+                                      strict=True)]
+
+    @staticmethod
+    def _within(values: list[float], limits: list[tuple[float, float, float, float]]) -> bool:
+        """True when no entry is beyond a bound by more than its threshold (NaN and inf are not within)."""
+        for v, (lo, hi, tol_lo, tol_hi) in zip(values, limits, strict=True):
+            # written so that a NaN anywhere fails it (comparisons with NaN are False)
+            if not (v - hi <= tol_hi and lo - v <= tol_lo and math.isfinite(v)):
+                return False
+        return True
 
     def _bounds(self, k: int, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, kind: str,
                 names: tuple[str, ...]) -> list[Violation]:
@@ -62,18 +87,29 @@ class ViolationCheck:
         """Violations of the input bounds and of c(x, u) <= 0 by the input u_k applied at x_k."""
         m = self.model
         u = np.asarray(u, dtype=float).ravel()
-        out = self._bounds(k, u, m.u_lb, m.u_ub, "u", m.input_names)
-        if m.c is not None and np.isfinite(u).all() and np.isfinite(x).all():
-            c = np.asarray(m.c(x, u), dtype=float).ravel()
+        uv = u.tolist()
+        out = [] if self._within(uv, self._u) else self._bounds(k, u, m.u_lb, m.u_ub, "u", m.input_names)
+        c_call = self._c
+        if c_call is not None and all(map(math.isfinite, uv)) and all(map(math.isfinite, np.ravel(x).tolist())):
+            c_call.args[0][:] = np.ravel(x)
+            c_call.args[1][:] = u
+            c_call.call()
+            c = c_call.res[0]
             # a non-finite constraint value counts too (NaN > tol is False: it would pass silently)
-            out += [Violation(k, f"c[{i}]", float(c[i]) if np.isfinite(c[i]) else float("inf"))
-                    for i in range(c.size) if not np.isfinite(c[i]) or c[i] > self.tol]
+            tol = self.tol
+            if not all(ci <= tol and math.isfinite(ci) for ci in c.tolist()):
+                out += [Violation(k, f"c[{i}]", float(c[i]) if np.isfinite(c[i]) else float("inf"))
+                        for i in range(c.size) if not np.isfinite(c[i]) or c[i] > tol]
         return out
 
     def state(self, k: int, x: np.ndarray) -> list[Violation]:
         """Violations of the state bounds by the plant state x_k."""
         m = self.model
-        return self._bounds(k, np.asarray(x, dtype=float).ravel(), m.x_lb, m.x_ub, "x", m.state_names)
+        x = np.asarray(x, dtype=float).ravel()
+        if self._within(x.tolist(), self._x):
+            return []
+        return self._bounds(k, x, m.x_lb, m.x_ub, "x", m.state_names)
+
 
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
