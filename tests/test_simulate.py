@@ -7,6 +7,8 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import mpfc
 from mpfc.models import unicycle
@@ -120,3 +122,134 @@ def test_a_crashing_plant_or_ctrl_c_keeps_the_data(error, caught):
     assert len(partial.status) == partial.steps == partial.u.shape[0]
     if caught is mpfc.SolverError:
         assert "plant integration failed at step 4" in str(info.value)
+
+
+# -- the plant's checked explicit step ------------------------------------------------------------
+def test_the_explicit_plant_step_matches_cvodes_and_the_exact_solution():
+    rk4, cvodes = mpfc.Plant(unicycle(), 0.1), mpfc.Plant(unicycle(), 0.1, integrator="cvodes")
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = rng.normal(size=3)
+        u = np.array([rng.uniform(0.0, 12.5), rng.uniform(0.1, math.pi / 4)])
+        w, th = u[1], x[2]
+        exact = [x[0] + u[0] / w * (math.sin(th + 0.1 * w) - math.sin(th)),
+                 x[1] - u[0] / w * (math.cos(th + 0.1 * w) - math.cos(th)), th + 0.1 * w]
+        # measured: rk4 within 2e-13 of a 512-substep reference over the robot's whole input range,
+        # CVODES (tol 1e-11) within 4e-10; the closed form itself loses ~1e-12 to cancellation
+        np.testing.assert_allclose(rk4.advance(x, u, 0.0), exact, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(rk4.advance(x, u, 0.0), cvodes.advance(x, u, 0.0), rtol=0, atol=1e-9)
+    assert rk4.cvodes_intervals == 0  # a smooth plant never needs the fallback
+    assert cvodes.cvodes_intervals == 50
+
+
+def test_a_discontinuous_or_stiff_plant_falls_back_to_cvodes():
+    # a step in the disturbance inside the interval (at t = 1.03, off every substep): RK4's two
+    # step sizes disagree, so CVODES integrates it; x2(1.1) = 0.07 exactly
+    step = mpfc.Plant(unicycle(), 0.1, disturbance=lambda t, x: ca.vertcat(0.0, ca.if_else(t >= 1.03, 1.0, 0.0), 0.0))
+    x = step.advance(np.zeros(3), np.zeros(2), 1.0)
+    assert step.cvodes_intervals == 1
+    np.testing.assert_allclose(x, [0.0, 0.07, 0.0], atol=1e-8)
+    # x' = 1e4 (u - x): explicit RK4 is unstable at h = dt / 16 (h * 1e4 = 62), CVODES is not
+    stiff = mpfc.Model(dynamics=lambda x, u: 1e4 * (u - x), states=1, inputs=1)
+    plant = mpfc.Plant(stiff, 0.1)
+    np.testing.assert_allclose(plant.advance(np.zeros(1), np.ones(1), 0.0), [1.0], atol=1e-9)
+    assert plant.cvodes_intervals == 1
+
+
+def test_the_plant_integrator_arguments_are_checked():
+    with pytest.raises(mpfc.ConfigurationError, match="integrator: expected one of 'rk4', 'cvodes', got 'euler'"):
+        mpfc.Plant(unicycle(), 0.1, integrator="euler")
+    with pytest.raises(mpfc.ConfigurationError, match="substeps: expected an even number"):
+        mpfc.Plant(unicycle(), 0.1, substeps=7)
+    with pytest.raises(mpfc.ConfigurationError, match="substeps"):
+        mpfc.Plant(unicycle(), 0.1, substeps=0)
+
+
+def test_the_closed_loop_is_the_same_on_either_integrator():
+    controller = mpfc.Controller(robot_problem(horizon=10))
+    rk4 = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False)
+    cvodes = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False,
+                           plant=mpfc.Plant(controller.problem.model, 0.1, integrator="cvodes"))
+    assert rk4.status == cvodes.status
+    assert rk4.meta["plant_cvodes_intervals"] == 0 and cvodes.meta["plant_cvodes_intervals"] == 60
+    # CVODES' own error (up to ~4e-10 per interval) is what differs: measured 4.5e-9 in x, 4.6e-10 in the
+    # path error (the RK4 step is within 2e-13 of the exact interval)
+    np.testing.assert_allclose(rk4.x, cvodes.x, rtol=0, atol=2e-8)
+    np.testing.assert_allclose(rk4.path_error, cvodes.path_error, rtol=0, atol=2e-9)
+
+
+# -- the post-loop analysis in one call for all steps -----------------------------------------------
+def _recorded_steps(controller: mpfc.Controller, x0, steps: int) -> list:
+    plant = mpfc.Plant(controller.problem.model, controller.problem.dt)
+    controller.reset()
+    x, out = np.asarray(x0, dtype=float), []
+    for k in range(steps):
+        s = controller.step(x, k * controller.problem.dt)
+        out.append(s)
+        x = plant.advance(x, s.u, k * controller.problem.dt)
+    return out
+
+
+def _arc(**changes) -> mpfc.PathFollowingProblem:
+    from mpfc.models.double_integrator import double_integrator
+
+    return mpfc.PathFollowingProblem(
+        model=double_integrator(axes=2, a_max=2.0, v_max=2.0),
+        path=mpfc.Path(lambda th: ca.vertcat(ca.sin(th), 1 - ca.cos(th)), 0.0, 2.0, name="arc"),
+        timing=mpfc.TimingLaw(lambda th, v: (2.0 - th) * (1 + v), -0.5, 1.0, name="proportional"),
+        Q=[10.0, 10.0, 0.01], R=[1.0, 1.0, 0.1], horizon=10, dt=0.1, **changes)
+
+
+@pytest.mark.parametrize("which", ["path following", "tracking", "terminal inequality", "terminal equality"])
+def test_the_batched_interval_costs_equal_the_per_step_ones(which):
+    import dataclasses
+
+    from mpfc.robot import robot_tracking_problem
+    from mpfc.simulate import _IntervalCost
+
+    x0 = ROBOT_X0
+    if which == "path following":
+        problem = robot_problem(horizon=10)
+    elif which == "tracking":
+        problem = robot_tracking_problem(horizon=10)
+    else:
+        x0 = [0.0, 0.1, 0.0, 0.0]
+        problem = _arc(terminal_level=0.05) if which == "terminal inequality" else _arc(
+            terminal_level=2.5, terminal_on_path=True, terminal_constraint=lambda x, th: x[2] ** 2 + x[3] ** 2 - 1.0)
+    controller = mpfc.Controller(problem)
+    steps = _recorded_steps(controller, x0, 12)
+    # a step without a plan (NaN) keeps its NaN cost and an inactive terminal constraint
+    steps.append(dataclasses.replace(steps[-1], x_pred=np.full_like(steps[-1].x_pred, np.nan)))
+    cost = _IntervalCost(controller.transcription, tracking=which == "tracking")
+    per_step = [cost(s) for s in steps]
+    ell, active = cost.batch(steps)
+    np.testing.assert_allclose(ell, [c[0] for c in per_step], rtol=1e-12, atol=0)  # measured: bitwise equal
+    np.testing.assert_array_equal(active, [c[1] for c in per_step])
+    assert np.isnan(ell[-1]) and not active[-1] and np.isfinite(ell[:-1]).all()
+    if which.startswith("terminal"):
+        assert cost.has_terminal and active[:-1].any()
+    assert cost.batch([])[0].shape == (0,)
+
+
+# -- the independent violation check's quick test -------------------------------------------------
+_VALUES = st.one_of(st.floats(-3.0, 3.0), st.sampled_from([np.nan, np.inf, -np.inf, 1.0, -1.0, 1.0 + 1e-9, 2.0 + 3e-9]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=st.lists(_VALUES, min_size=3, max_size=3), u=st.lists(_VALUES, min_size=2, max_size=2))
+def test_the_quick_violation_test_finds_what_the_full_check_finds(x, u):
+    """ViolationCheck.state / input (a quick test, the named findings only when it fails) find
+    exactly what the element-by-element check finds, at the bounds' tolerance and for NaN / inf."""
+    from mpfc.result import Violation, ViolationCheck
+
+    m = mpfc.Model(dynamics=lambda x, u: ca.vertcat(u[0], u[1], 0.0), states=3, inputs=2,
+                   state_bounds=((-1.0, -np.inf, -2.0), (1.0, np.inf, 2.0)), input_bounds=((-1.0, 0.0), (1.0, np.inf)),
+                   constraints=lambda x, u: ca.vertcat(u[0] + x[0] - 1.0))
+    check = ViolationCheck(m)
+    xv, uv = np.array(x), np.array(u)
+    assert check.state(4, xv) == check._bounds(4, xv, m.x_lb, m.x_ub, "x", m.state_names)
+    full = check._bounds(4, uv, m.u_lb, m.u_ub, "u", m.input_names)
+    if np.isfinite(xv).all() and np.isfinite(uv).all():
+        c = uv[0] + xv[0] - 1.0
+        full += [Violation(4, "c[0]", float(c))] if c > 1e-9 else []
+    assert check.input(4, xv, uv) == full

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import _validate as val
 from .approach import Approach, ApproachMode
-from .codegen import CASADI_VERSION
+from .codegen import CASADI_VERSION, InPlaceCall
 from .controller import Controller
 from .errors import ConfigurationError, SolverError
 from .model import Model
@@ -27,7 +27,13 @@ __all__ = ["Plant", "simulate"]
 class Plant:
     """The simulated system: a model (possibly not the controller's) plus an additive disturbance.
 
-    Each interval is integrated by CVODES with tight tolerances, the input held constant.
+    Each interval is integrated with the input held constant, to the tolerance ``tol``: by
+    default (``integrator="rk4"``) with an explicit RK4 step of ``substeps`` sub-intervals
+    whose error is checked against one of half as many (step doubling: the two agree to
+    ``tol * (1 + |x|)`` in every state, or the interval is integrated again by CVODES), so
+    a smooth plant costs one evaluation of a CasADi function per interval and a stiff or
+    discontinuous one falls back to CVODES where it needs it; ``integrator="cvodes"``
+    integrates every interval by CVODES.
 
     Parameters
     ----------
@@ -39,7 +45,19 @@ class Plant:
         Optional ``d(t, x)`` added to the state derivative, written with CasADi operations
         (``t`` is a scalar symbol, ``x`` a column).
     tol
-        CVODES relative and absolute tolerance.
+        Tolerance of the interval's integration: CVODES' relative and absolute tolerance, and
+        the largest difference ``|x_fine - x_coarse| / (1 + |x_fine|)`` of the explicit step
+        it accepts (the error of ``x_fine``, the result, is about a fifteenth of that).
+    integrator
+        ``"rk4"`` (the checked explicit step, CVODES where the check fails) or ``"cvodes"``.
+    substeps
+        Sub-intervals of the explicit step (even, at least 2; the check uses half as many).
+
+    Attributes
+    ----------
+    cvodes_intervals
+        How many intervals CVODES integrated since the plant was made (all of them with
+        ``integrator="cvodes"``; with ``"rk4"`` those whose check failed).
     """
 
     def __init__(
@@ -49,12 +67,22 @@ class Plant:
         *,
         disturbance: Callable[[Any, Any], Any] | None = None,
         tol: float = 1e-11,
+        integrator: str = "rk4",
+        substeps: int = 16,
     ) -> None:
         if not isinstance(model, Model):
             raise ConfigurationError(f"model: expected an mpfc.Model, got {type(model).__name__}")
+        if integrator not in _INTEGRATORS:
+            raise ConfigurationError(f"integrator: expected one of {', '.join(map(repr, _INTEGRATORS))}, got {integrator!r}")
+        substeps = val.integer("substeps", substeps, minimum=2)
+        if substeps % 2:
+            raise ConfigurationError(f"substeps: expected an even number (the check uses half as many), got {substeps}")
         self.model = model
         self.dt = val.scalar("dt", dt, positive=True)
-        tol = val.scalar("tol", tol, positive=True)
+        self.tol = tol = val.scalar("tol", tol, positive=True)
+        self.integrator = integrator
+        self.substeps = substeps
+        self.cvodes_intervals = 0
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
         t0 = ca.SX.sym("t0")
@@ -76,11 +104,49 @@ class Plant:
         self._integrator = ca.integrator(
             "plant", "cvodes", dae, 0.0, self.dt, {"abstol": tol, "reltol": tol, "max_num_steps": 100000}
         )
+        self._step: InPlaceCall | None = None
+        if integrator == "rk4":
+            ode = ca.Function("plant_ode", [tau, x, u, t0], [rhs])
+            fine = _rk4(ode, x, u, t0, self.dt, substeps)
+            coarse = _rk4(ode, x, u, t0, self.dt, substeps // 2)
+            # every state agrees to tol * (1 + |x|) and is finite (a NaN or inf fails both tests)
+            bad = ca.SX(0)
+            for i in range(model.nx):
+                ok = ca.logic_and(ca.fabs(fine[i] - coarse[i]) <= tol * (1 + ca.fabs(fine[i])), ca.fabs(fine[i]) < 1e300)
+                bad = bad + ca.if_else(ok, 0, 1)
+            self._step = InPlaceCall(ca.Function("plant_rk4", [x, u, t0], [fine, bad]))
 
     def advance(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         """The state at t + dt from ``x`` at ``t`` under the constant input ``u``."""
+        step = self._step
+        if step is not None:
+            args = step.args
+            args[0][:] = x
+            args[1][:] = u
+            args[2][0] = t
+            step.call()
+            if step.res[1][0] == 0.0:
+                return step.res[0].copy()
+        self.cvodes_intervals += 1
         out = self._integrator(x0=x, p=np.r_[u, t])
         return np.asarray(out["xf"]).ravel()
+
+
+_INTEGRATORS = ("rk4", "cvodes")
+
+
+def _rk4(ode: ca.Function, x: Any, u: Any, t0: Any, dt: float, substeps: int) -> Any:
+    """``substeps`` classic RK4 steps of ``x' = ode(tau, x, u, t0)`` over [0, dt] (SX)."""
+    h = dt / substeps
+    z = x
+    for j in range(substeps):
+        tau = j * h
+        k1 = ode(tau, z, u, t0)
+        k2 = ode(tau + h / 2, z + h / 2 * k1, u, t0)
+        k3 = ode(tau + h / 2, z + h / 2 * k2, u, t0)
+        k4 = ode(tau + h, z + h * k3, u, t0)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z
 
 
 def simulate(
@@ -204,13 +270,20 @@ def simulate(
     def out_of(x: np.ndarray) -> np.ndarray:
         return model.output_of(x)[idx]
 
-    rows: dict[str, list[Any]] = {k: [] for k in ("t", "x", "u", "theta", "v", "y", "st", "pt", "ft", "it", "cost", "status", "fb",
-                                                  "end", "step", "action", "cold", "slack", "wall", "appr")}
+    # the loop records only what it has at hand (the state, the applied input, the output and
+    # the controller's step record); every per-step array is made from them after the loop
+    xs: list[np.ndarray] = []  # x_k, the plant's true state
+    us: list[np.ndarray] = []  # u_k as applied (after the input delay)
+    ys: list[np.ndarray] = []  # h(x_k) in the projection coordinates
+    taken: list[Any] = []  # the ControlStep of step k
+    appr: list[bool] = []  # whether the approach mode's controller made it
     checker = ViolationCheck(model)
     violations: list[Violation] = []
     pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
     interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
     approach_cost = interval_cost if stepper is controller else _IntervalCost(stepper.approach.transcription, tracking=False)
+    with_approach = stepper is not controller
+    cvodes0 = plant.cvodes_intervals
     stepper.reset()
     bar = None
     if progress:
@@ -222,32 +295,41 @@ def simulate(
     def build(x_final: np.ndarray) -> SimulationResult:
         loop_time = time.perf_counter() - wall0
         # analysis, not control: path errors and the applied intervals' costs are evaluated
-        # after the loop so that loop_time is the closed loop's own (controller and plant)
-        n = min(len(rows["y"]), len(rows["step"]))
-        path_error = [controller.projector.distance(y) for y in rows["y"][:n]]
-        lateral, lag = _frame_errors(problem, idx, rows["y"][:n], rows["theta"][:n])
-        costs = [(approach_cost if a else interval_cost)(s) for s, a in zip(rows["step"][:n], rows["appr"][:n], strict=True)]
-        end_err = np.r_[np.asarray(rows["end"], dtype=float), np.linalg.norm(out_of(x_final) - end_point)]
-        theta_arr = np.asarray(rows["theta"], dtype=float)
+        # after the loop, each in one call for all steps, so that loop_time is the closed
+        # loop's own (controller and plant)
+        n = min(len(xs), len(us), len(ys), len(taken), len(appr))
+        st = taken[:n]
+        Y = np.asarray(ys[:n], dtype=float).reshape(n, len(idx))
+        theta_arr = np.array([s.theta for s in st], dtype=float)
+        path_error = controller.projector.distances(Y)
+        lateral, lag = _frame_errors(problem, idx, Y, theta_arr)
+        approaching = np.asarray(appr[:n], dtype=bool)
+        stage_cost, terminal_active = interval_cost.batch(st)
+        if approaching.any():
+            sub = [s for s, a in zip(st, approaching, strict=True) if a]
+            stage_cost[approaching], terminal_active[approaching] = approach_cost.batch(sub)
+        end_err = _distances(np.vstack([Y, out_of(x_final)[None, :]]), end_point)
+        t_arr = np.arange(n, dtype=float) * dt
         stalled = None if tracking or stall_time is None else _stalled_at(
-            np.asarray(rows["t"], dtype=float), theta_arr, np.asarray(path_error, dtype=float), end_err[:-1],
-            stall_time, stall_tolerance, end_tolerance)
+            t_arr, theta_arr, path_error, end_err[:-1], stall_time, stall_tolerance, end_tolerance)
         slack_names = tuple(name for name, _ in controller.transcription.slack_index)
+        meta = _meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal,
+                                                          "plant_cvodes_intervals": plant.cvodes_intervals - cvodes0}
         return SimulationResult(
             kind="tracking" if tracking else "path_following",
-            t=np.asarray(rows["t"], dtype=float),
-            x=np.asarray(rows["x"], dtype=float).reshape(-1, model.nx),
-            u=np.asarray(rows["u"], dtype=float).reshape(-1, model.nu),
-            theta=np.asarray(rows["theta"], dtype=float),
-            v=np.asarray(rows["v"], dtype=float),
-            path_error=np.asarray(path_error, dtype=float),
-            solve_time=np.asarray(rows["st"], dtype=float),
-            feedback_time=np.asarray(rows["ft"], dtype=float),
-            preparation_time=np.asarray(rows["pt"], dtype=float),
-            iterations=np.asarray(rows["it"], dtype=int),
-            cost=np.asarray(rows["cost"], dtype=float),
-            status=tuple(rows["status"]),
-            fallback=np.asarray(rows["fb"], dtype=bool),
+            t=t_arr,
+            x=np.asarray(xs[:n], dtype=float).reshape(-1, model.nx),
+            u=np.asarray(us[:n], dtype=float).reshape(-1, model.nu),
+            theta=theta_arr,
+            v=np.array([s.v for s in st], dtype=float),
+            path_error=path_error,
+            solve_time=np.array([s.solve_time for s in st], dtype=float),
+            feedback_time=np.array([s.feedback_time for s in st], dtype=float),
+            preparation_time=np.array([s.preparation_time for s in st], dtype=float),
+            iterations=np.array([s.iterations for s in st], dtype=int),
+            cost=np.array([s.cost for s in st], dtype=float),
+            status=tuple(s.status.value for s in st),
+            fallback=np.array([s.fallback for s in st], dtype=bool),
             x_final=x_final,
             end_error=end_err,
             state_names=model.state_names,
@@ -260,28 +342,27 @@ def simulate(
             x_lb=model.x_lb,
             x_ub=model.x_ub,
             loop_time=loop_time,
-            meta=_meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal},
-            stage_cost=np.asarray([c[0] for c in costs], dtype=float),
-            terminal_active=np.asarray([c[1] for c in costs], dtype=bool),
-            prediction=_predicted_outputs(model, rows["step"][:n], problem.horizon),
+            meta=meta,
+            stage_cost=stage_cost,
+            terminal_active=terminal_active,
+            prediction=_predicted_outputs(model, st, problem.horizon),
             path_samples=path_samples,
             lateral_error=lateral,
             lag_error=lag,
-            action=tuple(rows["action"]),
-            cold_start=np.asarray(rows["cold"], dtype=bool),
-            wall_time=np.asarray(rows["wall"], dtype=float),
-            slack=np.array([[s.get(k, np.nan) for k in slack_names] for s in rows["slack"][:n]], dtype=float).reshape(
+            action=tuple(s.action.value for s in st),
+            cold_start=np.array([s.cold_start for s in st], dtype=bool),
+            wall_time=np.array([s.wall_time for s in st], dtype=float),
+            slack=np.array([[s.slack.get(k, np.nan) for k in slack_names] for s in st], dtype=float).reshape(
                 n, len(slack_names)),
             slack_names=slack_names,
             violations=tuple(violations),
             stalled_at=stalled,
             stall_time=stall_time,
-            approach=np.asarray(rows["appr"][:n], dtype=bool),
+            approach=approaching,
         )
 
     xk_initial = xk.copy()
-    theta_grid = problem.path.samples(_PATH_SAMPLES)
-    path_samples = np.column_stack([theta_grid, problem.path(theta_grid)])
+    path_samples = _path_samples(problem.path)
     y = out_of(xk)
     try:
         for k in range(steps):
@@ -299,26 +380,11 @@ def simulate(
                 u_applied = pending.pop(0)
             else:
                 u_applied = s.u
-            rows["t"].append(tk)
-            rows["x"].append(xk)
-            rows["u"].append(u_applied)
-            rows["theta"].append(s.theta)
-            rows["v"].append(s.v)
-            rows["y"].append(y)
-            rows["st"].append(s.solve_time)
-            rows["ft"].append(s.feedback_time)
-            rows["pt"].append(s.preparation_time)
-            rows["it"].append(s.iterations)
-            rows["cost"].append(s.cost)
-            rows["status"].append(s.status.value)
-            rows["fb"].append(s.fallback)
-            rows["end"].append(float(np.linalg.norm(y - end_point)))
-            rows["step"].append(s)
-            rows["action"].append(s.action.value)
-            rows["cold"].append(s.cold_start)
-            rows["wall"].append(s.wall_time)
-            rows["appr"].append(bool(getattr(stepper, "approaching", False)))
-            rows["slack"].append(dict(s.slack))
+            xs.append(xk)
+            us.append(u_applied)
+            ys.append(y)
+            taken.append(s)
+            appr.append(bool(stepper.approaching) if with_approach else False)
             violations.extend(checker.input(k, xk, u_applied))
             stepper.prepare()
             try:
@@ -329,20 +395,21 @@ def simulate(
                     partial_result=build(xk),
                 ) from exc
             xk = x_next
-            if np.isfinite(xk).all():
+            finite = bool(np.isfinite(xk).all())
+            if finite:
                 violations.extend(checker.state(k + 1, xk))
             if bar is not None:
                 bar.update(1)
-            if not np.isfinite(xk).all():
-                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=build(rows["x"][-1]))
+            if not finite:
+                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=build(xs[-1]))
             y = out_of(xk)  # the next step's output, computed once
-            if stop_at_end and np.linalg.norm(y - end_point) <= end_tolerance:
+            if stop_at_end and _distances(y, end_point) <= end_tolerance:
                 if tracking or s.theta >= problem.theta_end - end_tolerance:
                     break
     except KeyboardInterrupt as exc:
         # an interrupted run keeps its data: the steps recorded so far ride on the exception
-        complete = min(len(v) for v in rows.values())
-        for v in rows.values():
+        complete = min(len(xs), len(us), len(ys), len(taken), len(appr))
+        for v in (xs, us, ys, taken, appr):
             del v[complete:]
         exc.partial_result = build(xk)  # type: ignore[attr-defined]
         raise
@@ -353,6 +420,18 @@ def simulate(
 
 
 _PATH_SAMPLES = 400
+
+
+def _distances(points: np.ndarray, point: np.ndarray) -> Any:
+    """Euclidean distance of each row of ``points`` (or of one point) from ``point``: one formula for
+    the loop's stop test and the recorded end errors, so that both give the same number."""
+    return np.sqrt(np.sum((points - point) ** 2, axis=-1))
+
+
+def _path_samples(path: Any) -> np.ndarray:
+    """Rows (theta, r(theta)) on a grid of the path, for drawing."""
+    theta_grid = path.samples(_PATH_SAMPLES)
+    return np.column_stack([theta_grid, path(theta_grid)])
 
 
 def _stepper(controller: Controller, approach: ApproachMode | Approach | None) -> Any:
@@ -380,9 +459,9 @@ def _predicted_outputs(model: Model, steps: list[Any], horizon: int) -> np.ndarr
     return Y.reshape(X.shape[0], X.shape[1], model.ny)
 
 
-def _frame_errors(problem: Any, idx: list[int], ys: list[np.ndarray], thetas: list[float]) -> tuple[np.ndarray, np.ndarray]:
-    """Lateral and lag errors (:mod:`mpfc.frame`) of the recorded outputs at the recorded theta."""
-    if len(idx) < 2 or not ys:
+def _frame_errors(problem: Any, idx: list[int], ys: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral and lag errors (:mod:`mpfc.frame`) of the recorded outputs (K, len(idx)) at the recorded theta."""
+    if len(idx) < 2 or len(ys) == 0:
         return np.full(len(ys), np.nan), np.full(len(ys), np.nan)
     from .frame import frame_errors
 
@@ -441,6 +520,40 @@ class _IntervalCost:
                 ce = np.asarray(self.ce(zN, self.d), dtype=float).ravel()
                 rows = ce if self.ineq is None else ce[self.ineq]
                 active = self.eq_rows or bool(rows.size and rows.max() >= -1e-6 * (1.0 + np.abs(rows).max()))
+        return ell, active
+
+    def batch(self, steps: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`__call__` of every step, the same numbers: one call of F (and of the terminal
+        constraint) for all of them, on the columns of the steps' first and last stages."""
+        K = len(steps)
+        ell = np.full(K, np.nan)
+        active = np.zeros(K, dtype=bool)
+        if K == 0:
+            return ell, active
+        Z0 = np.column_stack([np.array([s.x_pred[0] for s in steps], dtype=float).reshape(K, -1),
+                              np.array([s.theta_pred[0] for s in steps], dtype=float)])
+        if self.tracking:
+            W0 = np.array([s.u_pred[0] for s in steps], dtype=float).reshape(K, -1)
+            Q = np.array([(s.theta_pred[1] - s.theta_pred[0]) / self.dt for s in steps], dtype=float).reshape(K, 1)
+        else:
+            W0 = np.column_stack([np.array([s.u_pred[0] for s in steps], dtype=float).reshape(K, -1),
+                                  np.array([s.v_pred[0] for s in steps], dtype=float)])
+            Q = np.zeros((K, 0))
+        ok = np.isfinite(Z0).all(axis=1) & np.isfinite(W0).all(axis=1)
+        if ok.any():
+            ell[ok] = np.asarray(self.F(Z0[ok].T, W0[ok].T, Q[ok].T, self.d)[1], dtype=float).ravel()
+        if self.ce is not None:
+            ZN = np.column_stack([np.array([s.x_pred[-1] for s in steps], dtype=float).reshape(K, -1),
+                                  np.array([s.theta_pred[-1] for s in steps], dtype=float)])
+            fin = np.isfinite(ZN).all(axis=1)
+            if fin.any():
+                if self.eq_rows:
+                    active[fin] = True
+                else:
+                    ce = np.asarray(self.ce(ZN[fin].T, self.d), dtype=float).reshape(-1, int(fin.sum())).T
+                    rows = ce if self.ineq is None else ce[:, self.ineq]
+                    if rows.shape[1]:
+                        active[fin] = rows.max(axis=1) >= -1e-6 * (1.0 + np.abs(rows).max(axis=1))
         return ell, active
 
 
