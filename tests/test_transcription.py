@@ -269,6 +269,20 @@ def test_shift_drops_the_first_stage(robot_tr):
     np.testing.assert_allclose(zs[-1], np.asarray(tr.F(z[-1], w[-1], np.zeros(0), tr.d)[0]).ravel(), atol=1e-14)
 
 
+def test_shift_keeps_the_last_state_when_its_continuation_is_not_finite(robot_tr):
+    """F_next is called in place: a non-finite continuation is not used, and no result shares its buffer."""
+    N, _, tr = robot_tr
+    z = np.tile([-3.0, 0.3, 0.0, -6.0], (N + 1, 1))
+    huge = tr.pack(z, np.tile([1e308, 0.0, 0.0], (N, 1)))  # x1' = u1 cos x3 overflows
+    np.testing.assert_array_equal(tr.unpack(tr.shift(huge))[0][-1], z[-1])
+    calm = tr.pack(z, np.tile([1.0, 0.0, 0.0], (N, 1)))
+    first = tr.shift(calm)
+    kept = first.copy()
+    tr.shift(huge)
+    np.testing.assert_array_equal(first, kept)
+    assert tr.unpack(first)[0][-1][0] == pytest.approx(-3.0 + 0.1)  # one interval at u1 = 1 along x1
+
+
 def test_shift_multipliers(robot_tr):
     N, _, tr = robot_tr
     rng = np.random.default_rng(3)

@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from .codegen import InPlaceCall
 from .errors import ConfigurationError
 from .parameters import ParameterLayout, ParameterSlice
 from .problem import OCP
@@ -183,8 +184,20 @@ class Transcription:
         z, w = self.unpack(x)
         z_new = np.vstack([z[1:], z[-1:]])
         w_new = np.vstack([w[1:], w[-1:]])
-        last = self.F_next(z[-1], w[-1], np.zeros(self.ocp.nq), self.d)
-        z_new[-1] = np.asarray(last).ravel() if np.isfinite(np.asarray(last)).all() else z[-1]
+        # F_next called in place (the controller shifts every step: a CasADi call from Python
+        # with NumPy arguments cost ~0.1 ms of CPU here, this one a few microseconds)
+        call = self.__dict__.get("_next_call")
+        if call is None:
+            call = InPlaceCall(self.F_next)
+            object.__setattr__(self, "_next_call", call)  # a cache of F_next, not state (frozen dataclass)
+        args = call.args
+        args[0][:] = z[-1]
+        args[1][:] = w[-1]
+        args[2][:] = 0.0
+        args[3][:] = self.d
+        call.call()
+        last = call.res[0]
+        z_new[-1] = last if np.isfinite(last).all() else z[-1]
         return self.pack(z_new, w_new)
 
     def shift_pattern(self, values: np.ndarray) -> np.ndarray:
