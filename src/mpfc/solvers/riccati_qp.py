@@ -56,8 +56,8 @@ WARM_PUSH = 1e-3  # a warm-started slack or multiplier is at least this
 MU_FLOOR = 1e-9  # the centering target never goes below this (see below)
 QP_MU_STOP = 2e-9  # the interior point stops when the mean complementarity is below this
 QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is left
-FIRST_BLOCK = 4  # interior-point iterations in the first block; the rest in nested blocks of BLOCK
-BLOCK = 4  # each entered only while the QP is unsolved (see _Builder.ipm_chain)
+FIRST_BLOCK = 4  # interior-point iterations in the first block; the rest in nested blocks of
+# FIRST_BLOCK, then twice the previous block's size, each entered only while the QP is unsolved
 # Why a floor: at an active bound the barrier weight lam/s grows like lam^2/mu; in the Riccati
 # recursion P = Q + A'PA - S'R^-1 S it cancels against itself, with an error of about
 # eps * lam^2 / mu. At mu = 1e-13 (lam ~ 300 on the robot's theta bound) that error is O(100)
@@ -587,8 +587,11 @@ class _Builder:
         """``(go, y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho, count)``: up to
         ``ipm_iterations`` interior-point iterations, each run only while ``go`` (a Switch: the
         generated code branches). A skipped call still copies its arguments, so the iterations
-        come in nested blocks: FIRST_BLOCK, then blocks of BLOCK, each entered (one Switch) only
-        while the QP is unsolved; a QP solved in 4 iterations costs one skipped block."""
+        come in nested blocks, each entered (one Switch) only while the QP is unsolved: a QP
+        solved in 4 iterations costs one skipped block. Their sizes double (4, 4, 8, 16, ...):
+        each level of nesting keeps its own work arrays (with blocks of 4 the iterate
+        function's work was 53,160 doubles at N = 20 against 19,674 before; 12 levels), so the
+        depth grows with the logarithm of ``ipm_iterations``."""
         ins = self.ipm.mx_in()
         zero = ca.MX(0)
         skip = ca.Function("rc_ipm_skip", ins, [*ins[:4], zero])
@@ -596,7 +599,7 @@ class _Builder:
         total = self.ipm_iterations
         sizes = [min(total, FIRST_BLOCK)]
         while sum(sizes) < total:
-            sizes.append(min(BLOCK, total - sum(sizes)))
+            sizes.append(min(FIRST_BLOCK if len(sizes) == 1 else 2 * sizes[-1], total - sum(sizes)))
         inner: ca.Function | None = None
         for j in range(len(sizes) - 1, -1, -1):  # the innermost block first
             go = ca.MX.sym("go")
