@@ -57,3 +57,27 @@ def test_r2_runs_on_the_study_executors_with_and_without_the_approach_mode(tmp_p
 def test_stress_refuses_conflicting_selections(tmp_path, capsys, argv, match):
     assert main(["stress", *argv, "--out", str(tmp_path)]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_a_stopped_run_resumes_with_the_loops_it_kept(tmp_path, capsys):
+    # R2 quick on rti without the approach mode: 3 robot starts, each loop journaled in runs.jsonl
+    argv = ["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "rti", "--rows", "R2",
+            "--approach", "off", "--workers", "1", "--quiet"]
+    assert main(argv) == 0
+    first = json.loads((tmp_path / "reliability.json").read_text())["rows"]["R2"]["rti"]
+    journal = tmp_path / "runs.jsonl"
+    lines = journal.read_text().splitlines()
+    assert len(lines) == 3 and first["runs"] == 3
+    # the same directory again without --resume is refused: it would mix two runs
+    assert main(argv) == 2
+    assert "resume it (--resume)" in capsys.readouterr().err
+    # a run stopped after its first loop, the second cut mid-line: resume runs the other two
+    journal.write_text(lines[0] + "\n" + lines[1][:40])
+    assert main([*argv, "--resume"]) == 0
+    report = json.loads((tmp_path / "reliability.json").read_text())
+    assert report["resumed_runs"] == 1
+    again = report["rows"]["R2"]["rti"]
+    assert {k: again[k] for k in ("runs", "crashes", "feasible_reached_end", "typed_statuses")} == \
+        {k: first[k] for k in ("runs", "crashes", "feasible_reached_end", "typed_statuses")}
+    assert len([json.loads(x) for x in journal.read_text().splitlines()]) == 3  # the kept loop and the two re-run
+    capsys.readouterr()

@@ -241,7 +241,7 @@ def _cmd_stress(args: argparse.Namespace) -> int:
         out = FilePath(args.out) / FilePath(problem).stem if args.full else FilePath(args.out)
         if say is not None and args.full:
             say(f"== {problem} -> {out}")
-        reports[problem] = run_stress(cfg, out, progress=say)
+        reports[problem] = run_stress(cfg, out, progress=say, resume=args.resume)
         print(stress_table(reports[problem]))
     if args.full:
         (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")
@@ -345,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--rows", nargs="+", default=None, help="rows to run (default: R2 R3 R4 R5 R6 R7)")
     stress.add_argument("--workers", type=int, default=2, help="processes or Dask workers (default 2)")
     stress.add_argument("--seed", type=int, default=0, help="seed of the random starts and plants")
+    stress.add_argument("--resume", action="store_true",
+                        help="keep the closed loops already in --out (runs.jsonl) and run only the rest")
     stress.add_argument("--quiet", action="store_true", help="no progress lines")
     stress.set_defaults(func=_cmd_stress)
     for cmd in sub.choices.values():  # `mpfc run --debug ...` as well as `mpfc --debug run ...`

@@ -174,17 +174,18 @@ def _simulate(ctl: Any, s: _Setup, x0: np.ndarray, duration: float, **kw: Any) -
 
 
 # -- R2: random starts ---------------------------------------------------------------------------------
-def _r2_starts(key: str, n: int, rng: np.random.Generator, quick: bool = False) -> list[tuple[str, np.ndarray]]:
+def _r2_starts(key: str, n: int, seed: int, quick: bool = False) -> list[tuple[str, np.ndarray]]:
     s = _setup(key)
     model = s.problem.model
     has_bounds = bool(np.isfinite(model.x_lb).any() or np.isfinite(model.x_ub).any())
-    n_out = int(round(0.1 * n)) if has_bounds else 0
-    n_far = int(round(0.1 * n))
-    cats = ["far"] * n_far + ["outside"] * n_out
-    cats = ["near"] * (n - len(cats)) + cats
+    # start i is far when i % 10 == 8, outside the state bounds when i % 10 == 9 (near on a problem
+    # without them), else near; each start has its own random stream, so the first n starts of
+    # a larger run are the n starts of a smaller one (a stopped full run reports any prefix)
+    cats = ["far" if i % 10 == 8 else "outside" if i % 10 == 9 and has_bounds else "near" for i in range(n)]
     starts = []
     path = s.problem.path
-    for cat in cats:
+    for i, cat in enumerate(cats):
+        rng = np.random.default_rng([seed, 2, i])
         if key == "robot":
             # the quick tier starts within ~2 m of the end so that its short loops can reach it
             th = rng.uniform(path.theta_end - 2.5 if quick else path.theta_start, path.theta_end - 1.5)
@@ -224,7 +225,13 @@ def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float, a
     return {"cat": cat, "crash": None, "approach_steps": int(r.approach.sum()), "typed": all(v in typed for v in r.status), "status0": r.status[0],
             "reached": r.time_to_end is not None, "stalled": r.stalled_at is not None,
             "failed_steps": int(sum(v not in ("success", "acceptable") for v in r.status)),
-            "steps": r.steps, "slack_max": r.slack_max, "x0": x0.tolist()}
+            "steps": r.steps, "slack_max": r.slack_max, "x0": x0.tolist(),
+            "statuses": {v: int(n) for v, n in zip(*np.unique(np.asarray(r.status, dtype=str), return_counts=True),
+                                                   strict=True)}}
+
+
+#: Steps of R2's loops from a start outside the state bounds (classified at step 0).
+OUTSIDE_STEPS = 10
 
 
 def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
@@ -235,11 +242,15 @@ def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     if applies_approach(cfg.problem):
         modes = {"both": [True, False], "on": [True], "off": [False]}[cfg.approach]
     for b in cfg.backends:
-        rng = np.random.default_rng([cfg.seed, 2])
-        starts = _r2_starts(cfg.problem, cfg.n_runs, rng, cfg.quick)
+        starts = _r2_starts(cfg.problem, cfg.n_runs, cfg.seed, cfg.quick)
         for mode in modes:
             name = b if len(modes) == 1 and not mode else f"{b}+approach" if mode else f"{b}-approach"
-            out[name] = _r2_figures([(cfg.problem, b, cat, x, duration, mode) for cat, x in starts], pool, duration)
+            # a start outside the state bounds is judged at step 0; its loop runs OUTSIDE_STEPS steps
+            # (the failure policy's cold restarts and safe stop included), not the whole duration
+            short = min(duration, OUTSIDE_STEPS * s.problem.dt)
+            jobs = [(cfg.problem, b, cat, x, short if cat == "outside" else duration, mode) for cat, x in starts]
+            out[name] = _r2_figures(jobs, pool, duration)
+            out[name]["outside_duration_s"] = short
             out[name]["approach_mode"] = mode
     return out
 
@@ -267,7 +278,17 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
         "stalled_runs": sum(r["stalled"] for r in ok),
         "not_reached_near_far": [len([r for r in not_reached if r["cat"] == c]) for c in ("near", "far")],
         "not_reached_x0": [r["x0"] for r in not_reached][:10],
+        "step_statuses": _count_statuses(ok),
     }
+
+
+def _count_statuses(runs: list[dict[str, Any]]) -> dict[str, int]:
+    """Steps per status over the runs (runs journaled before the count was recorded add nothing)."""
+    total: dict[str, int] = {}
+    for r in runs:
+        for k, n in r.get("statuses", {}).items():
+            total[k] = total.get(k, 0) + int(n)
+    return dict(sorted(total.items()))
 
 
 # -- R3: perturbed plants --------------------------------------------------------------------------------
@@ -547,9 +568,56 @@ def study_run(spec: dict[str, Any], case: dict[str, Any], notify: Any = None) ->
 RUNNER = "mpfc.stress.matrix:study_run"
 
 
-def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress: Callable[[str], None] | None = None
-               ) -> dict[str, Any]:
-    """Run the rows of ``cfg`` and return (and, with ``out``, write ``reliability.json`` into) the report."""
+class _Journal:
+    """``runs.jsonl`` in the output directory: every closed loop's result as it finishes, so that a
+    run that is stopped (Ctrl-C, a killed job) keeps its loops and ``resume`` runs only the rest.
+
+    A loop is keyed by its row function and arguments (start, plant seed, fault, cap, back-end):
+    the same configuration resumes the same loops; another seed or size adds new ones."""
+
+    NAME = "runs.jsonl"
+
+    def __init__(self, out: str | FilePath | None, resume: bool) -> None:
+        self.path = None if out is None else FilePath(out) / self.NAME
+        self.done: dict[str, Any] = {}
+        if self.path is None:
+            return
+        if self.path.exists() and self.path.stat().st_size > 0:
+            if not resume:
+                raise ConfigurationError(
+                    f"out: expected a directory without an earlier stress run, got {str(self.path.parent)!r} holding "
+                    f"{self.NAME}; resume it (--resume) or choose another directory")
+            kept = []
+            for line in self.path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:  # the last line of a killed run may be cut short
+                    continue
+                self.done[rec["key"]] = rec["result"]
+                kept.append(line + "\n")
+            self.path.write_text("".join(kept))  # without the cut line, so that new lines start on their own
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def key(fn: Callable[..., Any], job: tuple[Any, ...]) -> str:
+        return json.dumps([fn.__name__, *(a.tolist() if isinstance(a, np.ndarray) else a for a in job)], default=float)
+
+    def add(self, key: str, result: Any) -> Any:
+        self.done[key] = result
+        if self.path is not None:
+            with self.path.open("a") as f:
+                f.write(json.dumps({"key": key, "result": result}, default=float) + "\n")
+        return result
+
+
+def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress: Callable[[str], None] | None = None,
+               resume: bool = False) -> dict[str, Any]:
+    """Run the rows of ``cfg`` and return (and, with ``out``, write ``reliability.json`` into) the report.
+
+    With ``out``, every closed loop's result is also appended to ``out/runs.jsonl`` as it
+    finishes; ``resume=True`` takes the loops already there from it and runs only the rest (an
+    ``out`` holding an earlier run is refused without it).
+    """
     from .. import __version__
 
     say = progress or (lambda _m: None)
@@ -561,23 +629,34 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
     }
     from .._executors import make
 
+    journal = _Journal(out, resume)  # before any process starts: a refused directory starts none
     inline = cfg.executor == "serial" or (cfg.executor == "process" and cfg.workers == 1)
     executor = None if inline else make(cfg.executor, cfg.workers, scheduler=cfg.scheduler, deadline=cfg.deadline,
                                         runner=RUNNER)
     report["executor"] = "in-process" if executor is None else f"{executor.name} ({executor.workers} workers)"
 
+    report["resumed_runs"] = 0
+
     def pool(fn: Callable[..., Any], jobs: Iterable[tuple[Any, ...]]) -> Iterable[Any]:
         jobs = list(jobs)
+        keys = [journal.key(fn, j) for j in jobs]
+        got: dict[int, Any] = {i: journal.done[k] for i, k in enumerate(keys) if k in journal.done}
+        report["resumed_runs"] += len(got)
+        todo = [i for i in range(len(jobs)) if i not in got]
         if executor is None:
-            return [fn(*j) for j in jobs]
-        cases = [{"id": i, "fn": fn.__name__, "args": list(j)} for i, j in enumerate(jobs)]
-        got: dict[int, Any] = {}
-        for rec in executor.map({}, cases):
+            for i in todo:
+                got[i] = journal.add(keys[i], fn(*jobs[i]))
+            return [got[i] for i in range(len(jobs))]
+        cases = [{"id": i, "fn": fn.__name__, "args": list(jobs[i])} for i in todo]
+        for n, rec in enumerate(executor.map({}, cases), 1):
+            if n % 100 == 0:
+                say(f"  {fn.__name__[1:3].upper()} {n} of {len(cases)} loops")
+            i = rec["id"]
             if rec.get("status") == "ok":
-                got[rec["id"]] = rec["result"]
+                got[i] = journal.add(keys[i], rec["result"])
             else:  # the run's process died or passed its deadline: a crash of that run, recorded
-                got[rec["id"]] = {"crash": f"{rec.get('status')}: {rec.get('message', '')}"[:300],
-                                  **_identity(fn, jobs[rec["id"]])}
+                got[i] = journal.add(keys[i], {"crash": f"{rec.get('status')}: {rec.get('message', '')}"[:300],
+                                               **_identity(fn, jobs[i])})
         return [got[i] for i in range(len(jobs))]
 
     try:
