@@ -102,3 +102,38 @@ def test_the_result_keeps_the_approach_steps_when_saved(controller, approach, tm
     r = mpfc.simulate(controller, FAR, duration=1.0, approach=approach)
     r.save(tmp_path / "r.npz")
     assert mpfc.SimulationResult.load(tmp_path / "r.npz").approach.tolist() == r.approach.tolist()
+
+
+def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
+    # R2's first far start on riccati (seed 0, start 8). From step 6 the relaxed problem's
+    # active set is degenerate (theta_N at theta_end while every v_k is at its bound): the
+    # interior point's multipliers grow to 1e11-1e16 and the Lagrangian's gradient keeps their
+    # round-off (du 2e-4 .. 28, against tol_du = 1e-4) while the QP step is 1e-14. Without the
+    # round-off test each such step spun to max_iter (200 SQP iterations, ~1 s): measured
+    # 2026-12-17, steps 6 and 11 of the first 1.2 s were max_iter; with it 3-4 iterations, acceptable.
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="riccati"))
+    r = mpfc.simulate(ctl, np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255]), duration=1.2,
+                      approach=ApproachMode(angles=(2,)), stop_at_end=False)
+    assert r.approach.all()
+    assert "max_iter" not in r.status, list(r.status)
+    assert "acceptable" in r.status  # the round-off stops, reported as acceptable, not success
+    assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured 3-4
+
+
+def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_controller():
+    # R2's first far start on rti joins the path at theta_end. Handed over there (end_margin=0,
+    # the old rule) at 1.1 cm of path error, the paper's MPFC came to rest 2.8 cm from the
+    # end (tolerance 2 cm), reported stalled; with the default end_margin the approach
+    # controller finishes: measured 2026-12-17, reached in 8.5 s, 20/20 of R2's first far starts.
+    x0 = np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255])
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
+    old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), end_margin=0.0))
+    assert old.time_to_end is None and old.stalled_at is not None
+    new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
+    assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 8.5 s
+    assert new.approach[-1]  # the approach controller made the last step
+
+
+def test_end_margin_is_a_fraction_of_the_path():
+    with pytest.raises(mpfc.ConfigurationError, match=r"end_margin: expected a fraction of the path's length in \[0, 1\)"):
+        ApproachMode(end_margin=1.5)

@@ -51,6 +51,14 @@ class ApproachMode:
         ``switch_other`` of its reference r_i(theta) (the robot: m and rad).
     leave_error
         Go back to approaching when the path error (distance to the path) exceeds this.
+    end_margin
+        No hand-over while the projection's theta is within ``end_margin`` times the path's
+        length (theta_end - theta_start) of its end: there the approach controller finishes
+        (0: hand over there too).
+        A robot that joins the path at its end has no path left to follow; handed over there,
+        the paper's MPFC (heavy heading weight) cannot take out the last centimetres of lateral
+        error and stalls (R2's far starts on rti, 2026-12-17: handed over at 1.1 cm, came to rest
+        at 2.8 cm against a 2 cm end tolerance).
     angles
         Indices of states that are angles of a model that is 2 pi-periodic in them (the
         robot's heading: ``(2,)``); the model's outputs must be its states. Before each step
@@ -64,6 +72,7 @@ class ApproachMode:
     switch_error: float = 0.05
     switch_other: float = 0.3
     leave_error: float = 0.5
+    end_margin: float = 0.01
     angles: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
@@ -78,6 +87,10 @@ class ApproachMode:
         object.__setattr__(self, "switch_error", switch)
         object.__setattr__(self, "switch_other", val.scalar("switch_other", self.switch_other, positive=True))
         object.__setattr__(self, "leave_error", leave)
+        margin = val.scalar("end_margin", self.end_margin)
+        if not 0.0 <= margin < 1.0:
+            raise ConfigurationError(f"end_margin: expected a fraction of the path's length in [0, 1), got {margin}")
+        object.__setattr__(self, "end_margin", margin)
         angles = tuple(self.angles)
         if any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0 for i in angles):
             raise ConfigurationError(f"angles: expected state indices (integers >= 0), got {list(angles)}")
@@ -147,6 +160,7 @@ class Approach:
         self.approach.reset()
         self.approaching: bool | None = None
         self._theta: float | None = None
+        self._last_projection: float | None = None
 
     def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
         """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
@@ -159,12 +173,20 @@ class Approach:
             return float("inf"), float("inf"), x
         yp = y[list(proj.indices)]
         theta = proj.project(yp, self._theta)
+        self._last_projection = float(theta)
         r = np.asarray(p.path(theta), dtype=float).ravel()
         for i in self.mode.angles:
             x[i] -= 2.0 * np.pi * np.round((x[i] - r[i]) / (2.0 * np.pi))
         y = p.model.output_of(x)
         other = [i for i in range(y.size) if i not in set(proj.indices)]
         return float(np.max(np.abs(y - r)[other], initial=0.0)), proj.distance(yp), x
+
+    def _at_end(self) -> bool:
+        """Whether the last projection (output_error's theta) is within ``end_margin`` of the path's end."""
+        path = self.nominal.problem.path
+        if self._last_projection is None:
+            return False
+        return bool(path.theta_end - self._last_projection < self.mode.end_margin * (path.theta_end - path.theta_start))
 
     def prepare(self) -> float:
         """The active controller's :meth:`~mpfc.Controller.prepare` (its wall time, s)."""
@@ -178,7 +200,7 @@ class Approach:
         """
         xv = np.asarray(x, dtype=float).ravel()
         other, dist, shifted = self.output_error(xv)
-        on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other
+        on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
         if self.mode.angles and np.isfinite(xv).all():
             x = shifted  # the same pose, its angles within pi of the reference
         want = self.approaching

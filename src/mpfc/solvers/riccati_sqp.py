@@ -92,6 +92,7 @@ class RiccatiBackend(Backend):
                 break
             out = _warm_or_cold(IterateOut, self._iterate, (x, p, data), ipm, warm)
             mu, f1, th1, pr, du = (float(v) for v in (out.mu, out.f, out.infeas, out.pr, out.du))
+            x_before = x
             self.ipm_iterations_used.append(int(out.ipm_iterations))
             if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
@@ -123,6 +124,9 @@ class RiccatiBackend(Backend):
             if pr <= opts.tol and du <= opts.tol_du and mu <= self.QP_MU_TOL:
                 status, message = SolverStatus.SUCCESS, f"converged (pr {pr:.1e}, du {du:.1e})"
                 break
+            if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(x_before, du, out):
+                status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
+                break
             longest = max(longest, time.perf_counter() - t_it)
             if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
@@ -133,6 +137,34 @@ class RiccatiBackend(Backend):
         return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
                            f=f0, status=status, iterations=iterations, message=message,
                            solve_time=elapsed, feedback_time=elapsed)
+
+    S_MAX = 100.0  # IPOPT's s_max: multipliers above this on average scale the dual test
+    STEP_ROUND_OFF = 1e-12  # a QP step below this (relative to the iterate) cannot move it any more
+    ACCEPTABLE_DUAL_INF = 1e10  # IPOPT's acceptable_dual_inf_tol
+
+    def _at_round_off(self, x_before: Any, du: float, out: Any) -> bool:
+        """Whether the SQP cannot improve: the QP's step is at round-off and the stationarity error
+        passes ``tol_du`` scaled as IPOPT scales its dual infeasibility.
+
+        Degenerate active sets (the robot's far starts: theta_N at theta_end while every v_k is at
+        its bound) make the interior point's multipliers grow without bound (~1e12), and the
+        Lagrangian's gradient computed with them carries their round-off (~1e-4 on a cost of
+        1.4e6): the absolute ``tol_du`` test then never passes and the solve spins to
+        ``max_iter`` (200 iterations, ~1 s) at a point it no longer moves. IPOPT divides its dual
+        infeasibility by s_d = max(s_max, mean |multiplier|) / s_max (Waechter & Biegler 2006,
+        eq. 5), and stops at an "acceptable" point with an unscaled dual infeasibility up to
+        ``acceptable_dual_inf_tol`` = 1e10 (measured here: du 28 with multipliers ~1e16, i.e.
+        1e-15 relative). This test uses both, and only once the QP step is below round-off, so
+        a solve that still moves runs on to the strict test (nominal robot steps are >= 1.7e-8;
+        its 636 SQP iterations and path error are unchanged). It is reported ``acceptable``.
+        """
+        x0, x1 = np.asarray(x_before).ravel(), np.asarray(out.x_next).ravel()
+        step = float(np.max(np.abs(x1 - x0), initial=0.0))
+        if step > self.STEP_ROUND_OFF * (1.0 + float(np.max(np.abs(x0), initial=0.0))):
+            return False
+        lam = np.r_[np.asarray(out.lam_x).ravel(), np.asarray(out.lam_g).ravel()]
+        s_d = max(self.S_MAX, float(np.mean(np.abs(lam))) if lam.size else 0.0) / self.S_MAX
+        return bool(du <= self.options.tol_du * s_d and du <= self.ACCEPTABLE_DUAL_INF)
 
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
         """The cold IPOPT solve; the next QP starts its interior point cold."""
