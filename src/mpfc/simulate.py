@@ -283,7 +283,7 @@ def simulate(
     interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
     approach_cost = interval_cost if stepper is controller else _IntervalCost(stepper.approach.transcription, tracking=False)
     with_approach = stepper is not controller
-    cvodes0 = plant.cvodes_intervals
+    cvodes0 = getattr(plant, "cvodes_intervals", 0)  # (a Plant subclass may not have run Plant.__init__)
     stepper.reset()
     bar = None
     if progress:
@@ -314,7 +314,7 @@ def simulate(
             t_arr, theta_arr, path_error, end_err[:-1], stall_time, stall_tolerance, end_tolerance)
         slack_names = tuple(name for name, _ in controller.transcription.slack_index)
         meta = _meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal,
-                                                          "plant_cvodes_intervals": plant.cvodes_intervals - cvodes0}
+                                                          "plant_cvodes_intervals": getattr(plant, "cvodes_intervals", 0) - cvodes0}
         return SimulationResult(
             kind="tracking" if tracking else "path_following",
             t=t_arr,
