@@ -212,6 +212,15 @@ class RiccatiRtiBackend(Backend):
         self._prep_seconds = 0.0
         self._prep_duals: tuple[np.ndarray, np.ndarray] = (np.zeros(tr.n_variables), np.zeros(tr.n_constraints))
         self._sens: _Sensitivity | None = None
+        if self._sensitivity:
+            # in place too: the gains of the QP solved in prepare (its data and final interior
+            # point are the feedback's buffers), and the correction, whose only input written
+            # after the measurement is dz0
+            self._gains_call = InPlaceCall(self._gains, args=[data_in, self._out.ipm_state])
+            self._plan = np.zeros(tr.n_variables)  # the prepared QP's plan
+            self._correct_call = InPlaceCall(self._correct, args=[self._plan, data_in, self._gains_call.res[0], None])
+            self._dz0 = self._correct_call.args[3]
+        self._nz = tr.ocp.nz
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
     @classmethod
@@ -245,43 +254,60 @@ class RiccatiRtiBackend(Backend):
     def _prepare_sensitivity(self, xd: np.ndarray, predicted: np.ndarray, data: np.ndarray, lam_x: np.ndarray,
                              lam_g: np.ndarray) -> _Sensitivity:
         """``rti_feedback="sensitivity"``, before the measurement: the QP for the predicted
-        parameters (the controller passes theta as its projection will give it) and its gains."""
-        out = _warm_or_cold(FeedbackOut, self._feedback, (xd, ca.DM(predicted), data), self._ipm, self._warm)
-        mu, step = float(out.mu), float(out.step)
-        self.ipm_iterations_used.append(int(out.ipm_iterations))
-        if np.isfinite(mu) and np.isfinite(step) and mu <= self.QP_MU_TOL:
-            self._ipm[:] = np.asarray(out.ipm_state).ravel()  # in place: the array is the feedback's input
+        parameters (the controller passes theta as its projection will give it) and its gains,
+        all in place on the feedback's buffers (``xd``, ``data``)."""
+        fb, out = self._fb, self._out
+        fb.args[1][:] = predicted
+        self._warm_in[0] = float(self._warm)
+        fb.call()
+        mu, step = float(out.mu[0]), float(out.step[0])
+        if self._warm is not WarmStart.COLD and not (np.isfinite(mu) and mu <= self.QP_MU_TOL):
+            self._warm_in[0] = float(WarmStart.COLD)  # the warm start left the QP unsolved: again, cold
+            fb.call()
+            mu, step = float(out.mu[0]), float(out.step[0])
+        self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
+        finite = bool(np.isfinite(mu) and np.isfinite(step))
+        if not finite:
+            self._warm = WarmStart.COLD
+            return _Sensitivity(predicted.copy(), xd.copy(), False, lam_x, lam_g, float("nan"),
+                                SolverStatus.NUMERICAL_ERROR, "non-finite QP solution")
+        self._gains_call.call()  # K at the QP's final interior point (out.ipm_state, before it is copied)
+        if mu <= self.QP_MU_TOL:
+            self._ipm[:] = out.ipm_state  # in place: the array is the feedback's input
             self._warm = WarmStart.SHIFTED
+            status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
         else:
             self._warm = WarmStart.COLD
-        if not (np.isfinite(mu) and np.isfinite(step)):
-            return _Sensitivity(predicted.copy(), xd.copy(), None, lam_x, lam_g, float("nan"),
-                                SolverStatus.NUMERICAL_ERROR, "non-finite QP solution")
-        status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
-        if mu > self.QP_MU_TOL:
             status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
-        return _Sensitivity(predicted.copy(), out.x_next, self._gains(data.copy(), out.ipm_state), out.lam_x, out.lam_g,
-                            float(out.f), status, message)
+        self._plan[:] = out.x_next
+        return _Sensitivity(predicted.copy(), self._plan, True, out.lam_x.copy(), out.lam_g.copy(), float(out.f[0]),
+                            status, message)
 
     def feedback(self, params: np.ndarray) -> SolveOutput:
         """The QP at the prepared linearization for the measured initial state in ``params``."""
         if not self._prepared:
             raise RuntimeError("RiccatiRtiBackend.feedback: call prepare() first")
         t0 = time.perf_counter()
-        nz = self.tr.ocp.nz
-        if self._sens is not None:
-            sens, self._sens, self._prepared = self._sens, None, False
+        nz = self._nz
+        sens = self._sens
+        if sens is not None and _same(sens.predicted[nz:], params[nz:]):
+            self._sens, self._prepared = None, False
             x = sens.x
-            if sens.gains is not None:  # the prepared plan moved by dz0 = measured - predicted
-                x = self._correct(sens.x, self._fb.args[2], sens.gains, ca.DM(params[:nz] - sens.predicted[:nz]))
+            if sens.gains:  # the prepared plan moved by dz0 = measured - predicted: one compiled call in place
+                np.subtract(params[:nz], sens.predicted[:nz], out=self._dz0)
+                self._correct_call.call()
+                x = self._correct_call.res[0]
             feedback = time.perf_counter() - t0
-            return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(sens.lam_x).ravel(),
-                               lam_g=np.asarray(sens.lam_g).ravel(), f=sens.f, status=sens.status, iterations=1,
-                               message=sens.message, solve_time=self._prep_seconds + feedback, feedback_time=feedback)
+            return SolveOutput(x=x.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f, status=sens.status,
+                               iterations=1, message=sens.message, solve_time=self._prep_seconds + feedback,
+                               feedback_time=feedback)
+        # the QP feedback (also where the sensitivity's prepared QP was made for other
+        # per-interval parameters than the measured ones, e.g. tracking at another time)
+        self._sens = None
         fb, out = self._fb, self._out
         p_in = fb.args[1]
         p_in[:] = params
-        if not np.array_equal(self._prep_p[nz:], p_in[nz:]):  # per-interval parameters other than predicted
+        if not _same(self._prep_p[nz:], p_in[nz:]):  # per-interval parameters other than predicted
             self._prep_p[:] = p_in
             self._prep_call.call()
         status, message = SolverStatus.SUCCESS, "qp"
@@ -346,13 +372,18 @@ class _Sensitivity:
     cost and the QP's status."""
 
     predicted: np.ndarray
-    x: Any
-    gains: Any
-    lam_x: Any
-    lam_g: Any
+    x: np.ndarray
+    gains: bool  # whether the gains were computed (the QP's solution is finite)
+    lam_x: np.ndarray
+    lam_g: np.ndarray
     f: float
     status: SolverStatus
     message: str
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a == b`` entrywise (NaN never equal), without ``numpy.array_equal``'s overhead."""
+    return a.shape == b.shape and bool((a == b).all())
 
 
 def _warm_or_cold(out_type: Any, fn: ca.Function, args: tuple[Any, ...], state: Any, warm: WarmStart) -> Any:
