@@ -310,3 +310,49 @@ def test_distances_name_a_bad_argument():
     for bad in (np.zeros((3, 3)), np.zeros(2), [[0.0, np.nan]]):
         with pytest.raises(mpfc.ConfigurationError, match="points: expected rows of 2 finite numbers"):
             projector.distances(bad)
+
+def _local_theta(proj: mpfc.Projector, search: mpfc.projection.LocalSearch, p: np.ndarray) -> float | None:
+    """theta by the local search's cell and the projector's own Newton refinement (as the
+    compiled controller composes them), or None when the point is out of its radius."""
+    cell = search.cell(p)
+    if cell is None:
+        return None
+    t, d2, d2_lo = (float(v) for v in proj._solve(*cell, p, search.lo))
+    return search.lo if search.theta_min is not None and d2_lo <= d2 else t
+
+
+@pytest.mark.parametrize("name", ["robot", "spiral"])
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
+       m=st.one_of(st.none(), fractions), angle=st.floats(min_value=0.0, max_value=2 * np.pi),
+       reach=st.floats(min_value=0.0, max_value=1.5), radius=st.sampled_from([0.005, 0.03, 0.1]))
+def test_the_local_search_near_a_prediction_gives_projects_theta(name, s, offset, m, angle, reach, radius):
+    """LocalSearch(center, theta_min, radius): for a point within the radius of the center, the
+    same theta as project() (the same grid cell: first smallest squared distance, bitwise);
+    beyond it, no answer (reach > 1). The spiral's branches are 0.05 apart: a radius of 0.03
+    or 0.1 keeps the other branch's points in."""
+    path, idx, _, proj = CASES[name]
+    center = near_point(path, idx, s, offset)
+    theta_min = None if m is None else path.theta_start + m * path.length_parameter
+    search = proj.local_search(center, theta_min, radius)
+    assert 1 <= search.size <= proj.grid
+    p = center + reach * radius * np.array([np.cos(angle), np.sin(angle)])
+    theta = _local_theta(proj, search, p)
+    if reach > 1.0 + 1e-9:
+        assert theta is None
+    elif reach < 1.0 - 1e-9:
+        assert theta is not None
+        assert theta == proj.project(p, theta_min)  # measured: equal, every example
+
+
+def test_the_local_search_keeps_few_grid_points_on_the_robot_path():
+    """What makes it fast: at the controller's radius (2 % of the path's extent, 6 cm) about
+    80 of the robot path's 2001 grid points can win (measured 78 at the grid's middle)."""
+    proj = CASES["robot"][3]
+    search = proj.local_search(proj._points[1000] + 0.01, None, 0.06)
+    assert 20 <= search.size <= 200
+    np.testing.assert_array_equal(search.points, proj._points[search.index])
+    with pytest.raises(mpfc.ConfigurationError, match="center: expected 2 finite numbers"):
+        proj.local_search([0.0, np.nan], None, 0.06)
+    with pytest.raises(mpfc.ConfigurationError, match="radius"):
+        proj.local_search([0.0, 0.0], None, 0.0)

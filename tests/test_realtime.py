@@ -128,3 +128,45 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     assert a.success and b.success
     np.testing.assert_allclose(b.theta, a.theta, rtol=0, atol=1e-12)  # measured: 0.0
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("plant", ["nominal", "mismatched"])
+def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(plant):
+    """A compiled controller (no output function) prepares a LocalSearch around the predicted
+    output and projects a measurement near it with the grid points that can win and the
+    compiled Newton; farther away, the whole grid. Here both, uncompiled, against the Python
+    projector: the same thetas and inputs, with the local search taken at most steps (nominal:
+    every warm step) and the whole grid where the plant (speed x0.5) leaves the radius."""
+    from mpfc.codegen import InPlaceCall
+
+    problem = robot_problem(horizon=6)
+    opts = mpfc.SolverOptions(backend="rti")
+    python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
+    fused._theta_call = InPlaceCall(fused._projection_function())
+    fused._newton_call = InPlaceCall(fused.projector._solve)
+    answered: list[bool] = []
+    cell = mpfc.projection.LocalSearch.cell
+
+    def spy(self, point):
+        out = cell(self, point)
+        answered.append(out is not None)
+        return out
+
+    model = problem.model
+    slow = mpfc.Model(dynamics=lambda x, u: ca.vertcat(0.5 * u[0] * ca.cos(x[2]), 0.5 * u[0] * ca.sin(x[2]), u[1]),
+                      states=model.state_names, inputs=model.input_names, input_bounds=(model.u_lb, model.u_ub))
+    kw = {"plant": slow} if plant == "mismatched" else {}
+    a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
+    mpfc.projection.LocalSearch.cell = spy
+    try:
+        b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
+    finally:
+        mpfc.projection.LocalSearch.cell = cell
+    assert a.success and b.success
+    np.testing.assert_allclose(b.theta, a.theta, rtol=0, atol=1e-12)  # measured: 0.0
+    np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
+    hits = sum(answered)
+    if plant == "nominal":
+        assert hits == b.steps - 1  # every step after the first (cold) one
+    else:
+        assert 0 < hits < b.steps - 1, (hits, len(answered))

@@ -14,14 +14,14 @@ import casadi as ca
 import numpy as np
 
 from . import guard
-from .codegen import BuildInfo, InPlaceCall, build_function
+from .codegen import BuildInfo, InPlaceCall, build_functions
 from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
 from .model import replace_model
 from .parameters import ParameterLayout
 from .policy import FailurePolicy, PolicyAction, PolicyState
 from .problem import OCP, PathFollowingProblem, TrackingProblem
-from .projection import Projector
+from .projection import LocalSearch, Projector
 from .solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 from .transcription import MultipleShooting, Transcription
 
@@ -128,6 +128,13 @@ def _freeze(*arrays: np.ndarray) -> None:
         a.setflags(write=False)
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Whether every entry of the float vector ``a`` is finite: one dot product (NaN or inf
+    there when not; ~1 us against ~4 us for ``isfinite(a).all()``), and that exact test only
+    when the dot product overflows."""
+    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
+
+
 class Controller:
     """Model predictive (path-following or tracking) controller built once from a problem.
 
@@ -216,9 +223,20 @@ class Controller:
         # hard state bounds of the model (checked to classify a failed first step; views of
         # the OCP's arrays, which Transcription.apply updates in place)
         self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
+        self._x_shape = (problem.model.nx,)
+        self._local_index = np.asarray(self.projector.indices, dtype=int)  # y = x[these] (no output function)
+        self._t_offsets = problem.dt * np.arange(tr.horizon + 1)  # t_pred - t_k
+        self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
+        _freeze(self._no_v)
         self._theta_call = None
+        self._newton_call: InPlaceCall | None = None
         if self.options.compiled and not self.tracking and self.projection == "closest":
-            self._theta_call = self._compiled_projection()
+            self._theta_call, self._newton_call = self._compiled_projection()
+        pts = self.projector._points
+        # how far a measurement may land from the predicted output for the local search
+        # (LocalSearch; farther: the whole grid): 2 % of the path's extent in the projection's
+        # coordinates (the robot: 6 cm, ~100 of its 2001 grid points)
+        self._local_radius = 0.02 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1e-3
 
     def update(self, **changes: Any) -> bool:
         """Change the problem's numbers between steps, reusing the compiled code.
@@ -289,11 +307,18 @@ class Controller:
         theta = self.projector.closest_function()(y, prev, has)
         return ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
 
-    def _compiled_projection(self) -> InPlaceCall | None:
-        """:meth:`_projection_function` generated as C and called in place, or ``None`` when it
-        could not be compiled (the projector's own Python path is used then)."""
-        built, info = build_function(self._projection_function(), compiled=True, cache_dir=self.options.cache_dir)
-        return InPlaceCall(built) if info.compiled else None
+    def _compiled_projection(self) -> tuple[InPlaceCall | None, InPlaceCall | None]:
+        """:meth:`_projection_function` and the projector's Newton refinement (for the local
+        search, :class:`~mpfc.projection.LocalSearch`) generated as C and called in place, or
+        ``None`` when not compiled (the projector's own Python path is used then); the Newton
+        refinement only for a model without an output function (y = x)."""
+        fns = [self._projection_function()]
+        if self.problem.model.output is None:
+            fns.append(self.projector._solve)
+        built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir)
+        if not info.compiled:
+            return None, None
+        return InPlaceCall(built[0]), (InPlaceCall(built[1]) if len(built) > 1 else None)
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
         """Write this controller as a standalone C99 package into ``out`` (:func:`mpfc.deploy.export`).
@@ -328,6 +353,7 @@ class Controller:
         self._good: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # last successful (x, lam_x, lam_g)
         self._theta_prev: float | None = None
         self._theta_carry: float | None = None
+        self._local: LocalSearch | None = None  # the projection's local search near the predicted output
 
     # -- per step -------------------------------------------------------------------------
     def initial_theta(self, x: np.ndarray, t: float) -> float:
@@ -338,9 +364,26 @@ class Controller:
         if self.projection == "carry" and self._theta_carry is not None:
             return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
         call = self._theta_call
-        if call is not None:
-            if not np.isfinite(x).all():
+        if call is not None and self.projection == "closest":
+            x = np.asarray(x, dtype=float).ravel()
+            if not _finite(x):
                 return float("nan")  # the guard names it
+            local, newton = self._local, self._newton_call
+            if local is not None and newton is not None and local.projector is self.projector \
+                    and local.theta_min == self._theta_prev:
+                # near the predicted output: the grid points that can win, then the compiled Newton
+                y = x[self._local_index]
+                cell = local.cell(y)
+                if cell is not None:
+                    a = newton.args
+                    a[0][0], a[1][0], a[2][0] = cell
+                    a[3][:] = y
+                    a[4][0] = local.lo
+                    newton.call()
+                    r = newton.res  # (theta, its squared distance, that of theta_min)
+                    if local.theta_min is not None and r[2][0] <= r[1][0]:
+                        return local.lo
+                    return float(r[0][0])
             args = call.args
             args[0][:] = x
             prev = self._theta_prev
@@ -382,6 +425,13 @@ class Controller:
 
     def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
         """The measured state and time as numbers of the right size (finiteness is the guard's)."""
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == self._x_shape:
+            xv = x  # already what is needed (the common case in a loop): no conversion
+            if t is None:
+                return xv, self._k * self.problem.dt
+            if type(t) is float:
+                return xv, t
+            x = xv
         try:
             xv = np.asarray(x, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -425,6 +475,11 @@ class Controller:
             z_pred = x0[tr.z_index[0]]
             t_next = self._k * self.problem.dt
             theta_pred = float(z_pred[-1])
+            self._local = None
+            if self._newton_call is not None and self._theta_call is not None and np.isfinite(z_pred).all():
+                # the projection's grid points that can win for a measurement near the prediction
+                self._local = self.projector.local_search(z_pred[self._local_index], self._theta_prev,
+                                                          self._local_radius)
             if self.options.rti_feedback == "sensitivity":
                 # rti's QP is solved now, for theta as the feedback's projection will give it
                 # for the predicted state: dz0 is then the state's prediction error alone
@@ -473,14 +528,14 @@ class Controller:
         cold = prep is None
         # the guard (mpfc.guard): a quick test first, the named finding only when it fails
         issue = None
-        if not (np.isfinite(xv).all() and math.isfinite(tk)):
+        if not (_finite(xv) and math.isfinite(tk)):
             issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
         theta = float("nan")
         x0 = None
         if issue is None:
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
-            if not (math.isfinite(theta) and np.isfinite(params).all()):
+            if not (math.isfinite(theta) and _finite(params)):
                 issue = guard.first_issue([("theta", [theta], False), ("parameters", params, False)])
             if prep is None:
                 x0 = self._initial_guess(xv, theta)
@@ -548,7 +603,7 @@ class Controller:
         # the back-end's whole time for this step: its preparation (before the measurement) too
         self._wall = wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
         status, message = out.status, out.message
-        finite = bool(np.isfinite(out.x).all())
+        finite = _finite(out.x)
         if status.ok and not finite:
             status, message = SolverStatus.NUMERICAL_ERROR, f"{message}; non-finite solution reported as {out.status.value}"
         cap = self.options.max_time
@@ -581,11 +636,12 @@ class Controller:
         if status.ok:
             assert out is not None
             self._good = (out.x.copy(), out.lam_x.copy(), out.lam_g.copy())
-            z, w = tr.unpack(out.x)
+            z, w = tr.unpack(out.x)  # new arrays (fancy indexing): the step's predictions are views of z
             # interior-point iterates may sit ~tol outside the bounds: report them clipped
             decision = self._policy.succeeded(w)
             cost = out.f
-            slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
+            if tr.slack_index:
+                slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
         else:
             decision = self._policy.failed(xv)
             if decision.note:
@@ -595,15 +651,18 @@ class Controller:
             cost = float("nan")
             slack = {name: float("nan") for name, _ in tr.slack_index}
         u_all = decision.plan
-        u = np.clip(decision.w[:nu], p.model.u_lb, p.model.u_ub)
+        m = p.model
+        u = np.minimum(np.maximum(decision.w[:nu], m.u_lb), m.u_ub)  # = clip, without its wrapper's cost
         v = float(decision.w[nu]) if not self.tracking else float("nan")
-        x_pred = z[:, : p.model.nx].copy()
-        th_pred = z[:, p.model.nx].copy()
-        u_pred = u_all[:, :nu].copy()
-        v_pred = u_all[:, nu].copy() if not self.tracking else np.full(tr.horizon, np.nan)
-        t_pred = tk + p.dt * np.arange(tr.horizon + 1)
-        _freeze(u, x_pred, th_pred, u_pred, v_pred, t_pred)
-        if not self.tracking and np.isfinite(theta):
+        # read-only views of arrays this step owns (z; the policy's plan, read-only itself)
+        _freeze(z, u_all)
+        x_pred = z[:, : m.nx]
+        th_pred = z[:, m.nx]
+        u_pred = u_all[:, :nu]
+        v_pred = u_all[:, nu] if not self.tracking else self._no_v
+        t_pred = tk + self._t_offsets
+        _freeze(u, t_pred)
+        if not self.tracking and math.isfinite(theta):
             self._theta_prev = theta
             self._theta_carry = float(th_pred[1]) if status.ok else theta
         self._k += 1

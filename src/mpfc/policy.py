@@ -153,8 +153,11 @@ class PolicyState:
 
     def succeeded(self, plan: np.ndarray) -> PolicyDecision:
         """A successful solve with input trajectory ``plan`` (N, nw): apply its first input."""
-        plan = np.clip(np.asarray(plan, dtype=float), self.w_lb, self.w_ub)
-        self.plan, self.age, self.failures = plan.copy(), 0, 0
+        # clip(plan, lb, ub) as two ufuncs into one new array (numpy.clip's wrapper costs ~10 us
+        # per call, most of a real-time feedback's packing); NaN stays NaN as with clip
+        plan = np.minimum(np.maximum(np.asarray(plan, dtype=float), self.w_lb), self.w_ub)
+        plan.setflags(write=False)  # kept and shown as the decision's plan: read-only, so never changed
+        self.plan, self.age, self.failures = plan, 0, 0
         return PolicyDecision(plan[0].copy(), plan, PolicyAction.NOMINAL, 0, 0, False)
 
     def failed(self, x: np.ndarray) -> PolicyDecision:

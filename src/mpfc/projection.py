@@ -17,7 +17,7 @@ from . import _validate as val
 from .errors import ConfigurationError
 from .paths import Path
 
-__all__ = ["Projector"]
+__all__ = ["Projector", "LocalSearch"]
 
 _NEWTON_STEPS = 8
 GRID_MIN = 2001
@@ -193,3 +193,86 @@ class Projector:
         # _closest's max(left, lo), max(right, lo) with lo = a (grid values are >= a)
         _, d2, _ = self._solve(th[cand][None, :], np.maximum(left, a)[None, :], np.maximum(right, a)[None, :], pts.T, a)
         return np.sqrt(np.maximum(np.asarray(d2, dtype=float).ravel(), 0.0))
+
+    def local_search(self, center: Sequence[float] | np.ndarray, theta_min: float | None, radius: float) -> LocalSearch:
+        """The grid search of :meth:`project` for every point within ``radius`` of ``center``,
+        restricted to the grid points that can win it (see :class:`LocalSearch`)."""
+        return LocalSearch(self, center, theta_min, radius)
+
+
+class LocalSearch:
+    """The grid points that can be the closest one to any point within ``radius`` of ``center``.
+
+    A real-time controller knows, before the measurement, the output it predicts; the
+    measurement lands near it. For a point ``y`` with ``|y - center| <= radius`` the triangle
+    inequality gives ``dist_i(y) >= dist_i(center) - radius`` for every grid point i, and the
+    grid point nearest ``center`` is within ``dist*(center) + radius`` of y; so no grid point
+    with ``dist_i(center) > dist*(center) + 2 radius`` can be nearest y. Those are left out
+    (with a margin of 1e-9 for rounding), and the search over the rest, in grid order with
+    the same squared distances, picks the same first smallest grid point as the whole grid
+    (:meth:`Projector.project`). Points farther than ``radius`` from ``center`` are not
+    answered (:meth:`cell` returns ``None``): the caller searches the whole grid then.
+
+    Parameters
+    ----------
+    projector
+        The projector whose grid is searched.
+    center
+        The predicted point (path coordinates, :attr:`Projector.dim` entries).
+    theta_min
+        The constraint theta >= theta_min of the search (``None``: unconstrained).
+    radius
+        How far from ``center`` a point may be (same units as the path).
+    """
+
+    def __init__(self, projector: Projector, center: Sequence[float] | np.ndarray, theta_min: float | None,
+                 radius: float) -> None:
+        self.center = np.asarray(center, dtype=float).ravel()
+        if self.center.size != projector.dim or not np.isfinite(self.center).all():
+            raise ConfigurationError(f"center: expected {projector.dim} finite numbers, got {center!r}")
+        self.radius = val.scalar("radius", radius, positive=True)
+        self.projector = projector
+        self.theta_min = theta_min
+        a, b = projector.path.theta_start, projector.path.theta_end
+        self.lo = a if theta_min is None else min(max(float(theta_min), a), b)
+        th = projector._theta
+        start = int(np.searchsorted(th, self.lo, side="left"))  # the grid points project() searches
+        dist = np.sqrt(np.sum((projector._points[start:] - self.center) ** 2, axis=1))
+        nearest = float(dist.min())
+        keep = dist <= nearest + 2.0 * self.radius + 1e-9 * (1.0 + nearest + self.radius)
+        self.index = start + np.flatnonzero(keep)  # ascending: the grid order
+        # by coordinate, each contiguous: the squared distances as a few whole-array operations
+        self._coords = [np.ascontiguousarray(projector._points[self.index, j]) for j in range(projector.dim)]
+
+    @property
+    def points(self) -> np.ndarray:
+        """The grid points searched, (:attr:`size`, :attr:`Projector.dim`)."""
+        return np.column_stack(self._coords)
+
+    @property
+    def size(self) -> int:
+        """Number of grid points searched (of :attr:`Projector.grid`)."""
+        return int(self.index.size)
+
+    def cell(self, point: np.ndarray) -> tuple[float, float, float] | None:
+        """The grid cell :meth:`Projector.project` refines for ``point`` — (the grid point's
+        theta, the cell's lower and upper end, each at least the constraint theta_min) — or
+        ``None`` when ``point`` is farther than ``radius`` from ``center`` (or not finite)."""
+        e = point - self.center
+        if not e.dot(e) <= self.radius * self.radius:
+            return None
+        # sum_j (p_j - y_j)^2 accumulated over j in order, as numpy.sum over a row does it
+        # (bitwise the squared distances project() compares)
+        first, *rest = self._coords
+        e = first - point[0]
+        d = e * e
+        for j, col in enumerate(rest, start=1):
+            e = col - point[j]
+            d += e * e
+        cand = int(self.index[int(d.argmin())])
+        th = self.projector._theta
+        lo, b = self.lo, self.projector.path.theta_end
+        left = max(lo, th[cand - 1]) if cand > 0 else lo
+        right = th[cand + 1] if cand + 1 < th.size else b
+        return float(th[cand]), float(max(left, lo)), float(max(right, lo))
+
