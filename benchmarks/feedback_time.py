@@ -3,10 +3,15 @@
 Times ``Controller.feedback`` (from the measurement entering the call to the input leaving
 it: guard, projection (8a), QP or solve, checks, failure policy, packing) and
 ``Controller.prepare`` (the work before the measurement) over closed loops of the robot
-benchmark, for ``rti`` and ``riccati`` compiled, and prints one JSON line per run with the
-medians, the p95 and the path errors; also the CPU time of ``feedback`` (``thread_time``),
-which a loaded machine inflates less than the wall time. To compare two versions on the same
-(noisy) machine, run it alternately from both checkouts, e.g.::
+benchmark, for ``rti`` (QP feedback, the default), ``rti-sens`` (``rti_feedback=
+"sensitivity"``: the QP solved in the preparation, the feedback moves its plan along the
+gains) and ``riccati``, compiled, and prints one JSON line per run with the medians, the p95,
+the median of the per-step sum preparation + feedback, the CPU time of ``feedback``
+(``thread_time``, which a loaded machine inflates less than the wall time) and the path errors
+(nominal plant, and with ``--mismatch`` a plant whose speed is 0.8 times the commanded one).
+``--parts`` also breaks the feedback into named parts (method timers wrapped around the
+controller's and back-end's calls; ~0.5 us of wrapper per part). To compare two versions on
+the same (noisy) machine, run it alternately from both checkouts, e.g.::
 
     for i in 1 2; do
       (cd ../baseline && .venv/bin/python ../mpfc/benchmarks/feedback_time.py --tag baseline)
@@ -21,11 +26,27 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
+import casadi as ca
 import numpy as np
 
 import mpfc
+from mpfc.models import unicycle
 from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+
+VARIANTS = {
+    "rti": {"backend": "rti"},
+    "rti-sens": {"backend": "rti", "rti_feedback": "sensitivity"},
+    "riccati": {"backend": "riccati"},
+}
+
+
+def slow_unicycle(gain: float = 0.8) -> mpfc.Model:
+    """The robot's plant with its speed ``gain`` times the commanded one (a model mismatch)."""
+    m = unicycle()
+    return mpfc.Model(dynamics=lambda x, u: ca.vertcat(gain * u[0] * ca.cos(x[2]), gain * u[0] * ca.sin(x[2]), u[1]),
+                      states=m.state_names, inputs=m.input_names, input_bounds=(m.u_lb, m.u_ub), name="slow")
 
 
 def loop_times(controller: mpfc.Controller) -> dict[str, list[float]]:
@@ -43,28 +64,88 @@ def loop_times(controller: mpfc.Controller) -> dict[str, list[float]]:
     return out
 
 
+def wrap_parts(c: mpfc.Controller) -> dict[str, list[float]]:
+    """Wrap the feedback's parts in timers (for ``--parts``); their lists fill as the loop runs."""
+    acc: dict[str, list[float]] = {}
+    pc = time.perf_counter
+
+    def wrap(obj: Any, name: str, label: str) -> None:
+        f = getattr(obj, name)
+
+        def timed(*a: Any, **k: Any) -> Any:
+            t0 = pc()
+            try:
+                return f(*a, **k)
+            finally:
+                acc.setdefault(label, []).append(pc() - t0)
+
+        object.__setattr__(obj, name, timed)
+
+    b = c.backend
+    wrap(c, "_measured", "measurement checks (_measured)")
+    wrap(c, "initial_theta", "projection (initial_theta; also once in prepare for rti-sens)")
+    wrap(c, "_parameters", "parameter vector (_parameters; also once in prepare)")
+    wrap(c, "_solve", "solve: back-end feedback + result checks (_solve)")
+    wrap(b, "feedback", "  back-end feedback")
+    if getattr(b, "_correct_call", None) is not None:
+        wrap(b._correct_call, "call", "    compiled correction (in place)")
+    elif getattr(b, "_fb", None) is not None:
+        wrap(b._fb, "call", "    compiled QP (in place)")
+    wrap(c, "_finish", "failure policy + packing (_finish)")
+    wrap(c._policy, "succeeded", "  policy.succeeded")
+    return acc
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tag", default="run", help="a label for this run's line")
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--backends", nargs="+", default=["rti", "riccati"])
+    ap.add_argument("--backends", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--mismatch", action="store_true", help="also the path errors with the plant's speed x0.8")
+    ap.add_argument("--parts", action="store_true", help="also break the feedback into named parts (one more loop)")
     args = ap.parse_args()
-    rows: dict[str, dict[str, float]] = {}
-    for backend in args.backends:
-        c = mpfc.Controller(robot_problem(horizon=args.horizon), options=mpfc.SolverOptions(backend=backend, compiled=True))
+    rows: dict[str, dict[str, Any]] = {}
+    for name in args.backends:
+        c = mpfc.Controller(robot_problem(horizon=args.horizon), options=mpfc.SolverOptions(compiled=True, **VARIANTS[name]))
         mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)  # warm the caches
         runs = [loop_times(c) for _ in range(args.rounds)]
         sim = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
         wall = np.concatenate([r["wall"][1:] for r in runs]) * 1e3  # step 0 is the cold first solve
         cpu = np.concatenate([r["cpu"][1:] for r in runs]) * 1e3
         prep = np.concatenate([r["prep"][:-1] for r in runs]) * 1e3
-        rows[backend] = {
+        # per step k >= 1: the preparation before it (run after step k - 1) and its feedback
+        both = np.concatenate([np.asarray(r["prep"][:-1]) + np.asarray(r["wall"][1:]) for r in runs]) * 1e3
+        row: dict[str, Any] = {
             "feedback_median_ms": float(np.median(wall)), "feedback_p95_ms": float(np.percentile(wall, 95)),
             "feedback_cpu_median_ms": float(np.median(cpu)), "preparation_median_ms": float(np.median(prep)),
+            "prep_plus_feedback_median_ms": float(np.median(both)),
             "simulate_feedback_median_ms": float(np.median(sim.feedback_time[1:]) * 1e3),
             "path_error_max": sim.path_error_max, "path_error_mean": sim.path_error_mean, "success": sim.success,
         }
+        if args.mismatch:
+            mis = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False, plant=slow_unicycle())
+            row |= {"mismatch_path_error_max": mis.path_error_max, "mismatch_path_error_mean": mis.path_error_mean,
+                    "mismatch_success": mis.success}
+        if args.parts:
+            acc = wrap_parts(c)
+            n = 0
+            for _ in range(args.rounds):
+                c.reset()
+                x = np.asarray(ROBOT_X0, dtype=float)
+                for k in range(int(round(ROBOT_DURATION / c.problem.dt))):
+                    before = {key: len(v) for key, v in acc.items()}
+                    s = c.feedback(x)
+                    if k == 0:  # the cold first solve: not counted
+                        for key, v in acc.items():
+                            del v[before.get(key, 0):]
+                    else:
+                        n += 1
+                    c.prepare()
+                    x = np.asarray(s.x_pred[1])
+            row["parts_us_per_step"] = {key: round(float(np.sum(v)) / n * 1e6, 1) for key, v in acc.items()}
+            row["parts_median_us"] = {key: round(float(np.median(v)) * 1e6, 1) for key, v in acc.items()}
+        rows[name] = row
     print(json.dumps({"tag": args.tag, "horizon": args.horizon, "rows": rows}))
 
 

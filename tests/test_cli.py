@@ -94,7 +94,8 @@ def test_bench_writes_json_rows_table_and_figure(tmp_path, capsys):
     argv = ["bench", "--out", str(out), "--horizons", "5", "--rounds", "1", "--backends", "rti", "--interpreted", "--quiet"]
     assert main(argv) == 0
     rows = json.loads(out.read_text())
-    assert [(r["backend"], r["horizon"]) for r in rows] == [("ipopt", 5), ("rti", 5)]  # IPOPT: the baseline
+    # IPOPT: the baseline; rti-sens: rti with the sensitivity feedback, beside the QP feedback
+    assert [(r["backend"], r["horizon"]) for r in rows] == [("ipopt", 5), ("rti", 5), ("rti-sens", 5)]
     for r in rows:
         assert BENCH_KEYS <= set(r)
         assert r["median_ms"] <= r["p95_ms"] <= r["max_ms"]
@@ -102,8 +103,10 @@ def test_bench_writes_json_rows_table_and_figure(tmp_path, capsys):
     assert rows[0]["ratio_to_ipopt"] == 1.0
     assert rows[0]["preparation_median_ms"] > 0 and rows[1]["preparation_median_ms"] > 0  # shift (+ linearization)
     assert rows[1]["feedback_median_ms"] > 0
+    for r in rows:  # prep + feedback per step, both >= 0: its median is at least each phase's
+        assert max(r["preparation_median_ms"], r["feedback_median_ms"]) <= r["prep_plus_feedback_median_ms"]
     printed = capsys.readouterr().out
-    assert "x ipopt" in printed and "rti" in printed
+    assert "x ipopt" in printed and "rti-sens" in printed and "prep+fb" in printed
     png = out.with_suffix(".png").read_bytes()
     assert png[:4] == b"\x89PNG"
 

@@ -91,6 +91,12 @@ def run_benchmark(
         if bar is not None:
             bar.set_postfix_str(f"built {b} N={n}")
             bar.update(1)
+    # rti with the sensitivity feedback beside the default QP feedback (row "rti-sens")
+    sens_configs = [("rti-sens", n) for b, n in configs if b == "rti"]
+    for c in sens_configs:
+        controllers[c] = Controller(robot_problem(horizon=c[1]), options=SolverOptions(
+            backend="rti", rti_feedback="sensitivity", compiled=compiled))
+    configs += sens_configs
     c_dirs: dict[tuple[str, int], FilePath] = {}
     if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)
         from .deploy import export_and_load
@@ -100,16 +106,16 @@ def run_benchmark(
             c_dirs[(f"{b}-c", n)] = FilePath(c_dir) / f"{b}_N{n}"
             controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=ROBOT_X0)
             extra.append((f"{b}-c", n))
-            if b == "rti":  # and rti with the sensitivity feedback, in Python and in C
-                sens = Controller(robot_problem(horizon=n), options=SolverOptions(
-                    backend="rti", rti_feedback="sensitivity", compiled=compiled))
-                controllers[("rti-sens", n)] = sens
+            if b == "rti":  # and rti with the sensitivity feedback in C
                 c_dirs[("rti-sens-c", n)] = FilePath(c_dir) / f"rti-sens_N{n}"
-                controllers[("rti-sens-c", n)] = export_and_load(sens, c_dirs[("rti-sens-c", n)], x0=ROBOT_X0)
-                extra += [("rti-sens", n), ("rti-sens-c", n)]
+                controllers[("rti-sens-c", n)] = export_and_load(controllers[("rti-sens", n)], c_dirs[("rti-sens-c", n)],
+                                                                 x0=ROBOT_X0)
+                extra.append(("rti-sens-c", n))
         configs += extra
     pooled: dict[tuple[str, int], dict[str, list[Any]]] = {
         c: {"st": [], "ft": [], "pt": [], "loop": [], "res": []} for c in configs}
+    if bar is not None:
+        bar.total = len(configs) * rounds + len(names) * len(horizons)
     for _ in range(rounds):
         for c in configs:
             res = simulate(controllers[c], ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
@@ -160,6 +166,8 @@ def run_benchmark(
                 "feedback_max_ms": float(np.max(ft)),
                 "feedback_p95_ms": float(np.percentile(ft, 95)),
                 "preparation_median_ms": float(np.median(pt)),
+                # per step: the preparation before it plus its feedback
+                "prep_plus_feedback_median_ms": float(np.median(pt + ft)),
                 "loop_s": float(np.median(p["loop"])),
                 "path_error_max": last.path_error_max,
                 "path_error_mean": last.path_error_mean,
@@ -181,7 +189,7 @@ def run_benchmark(
 def bench_table(rows: Sequence[dict[str, Any]]) -> str:
     """A plain-text table of :func:`run_benchmark` rows."""
     head = (
-        f"{'backend':10s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'prep':>7s} {'feedback':>9s} "
+        f"{'backend':10s} {'N':>3s} {'median':>8s} {'p95':>8s} {'max':>8s} {'prep':>7s} {'feedback':>9s} {'prep+fb':>8s} "
         f"{'x ipopt':>8s} {'loop s':>7s} {'err max':>9s} {'err mean':>9s} {'u viol':>7s} status"
     )
     lines = [head, "-" * len(head)]
@@ -189,14 +197,17 @@ def bench_table(rows: Sequence[dict[str, Any]]) -> str:
         bad = {k: v for k, v in r["status_counts"].items() if k != "success" and v}
         lines.append(
             f"{r['backend']:10s} {r['horizon']:3d} {r['median_ms']:8.3f} {r['p95_ms']:8.3f} {r['max_ms']:8.3f} "
-            f"{r['preparation_median_ms']:7.3f} {r['feedback_median_ms']:9.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
+            f"{r['preparation_median_ms']:7.3f} {r['feedback_median_ms']:9.3f} "
+            f"{r.get('prep_plus_feedback_median_ms', float('nan')):8.3f} {r['ratio_to_ipopt']:8.3f} {r['loop_s']:7.3f} "
             f"{r['path_error_max']:9.2e} {r['path_error_mean']:9.2e} {r['input_violation_max']:7.1e} "
             f"{'all success' if not bad else bad}"
         )
     lines.append("times in ms per step, medians over all rounds, step 0 excluded: median/p95/max = the back-end's solve "
                  "(both phases);")
     lines.append("prep = Controller.prepare (before the measurement); feedback = Controller.feedback, measurement to input "
-                 "(projection, solve or QP, checks, packing); x ipopt = median / IPOPT's")
+                 "(projection, solve or QP, checks, packing); prep+fb = median of their per-step sum;")
+    lines.append("rti-sens = rti with rti_feedback='sensitivity' (the QP solved in prep, the feedback moves its plan "
+                 "along the gains); x ipopt = median / IPOPT's")
     ex = [r for r in rows if "example" in r]
     if ex:
         lines += ["", "the C packages' own example (mpfc_example, clock_gettime in C, us, step 0 excluded):",
