@@ -382,8 +382,10 @@ class _Sensitivity:
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    """``a == b`` entrywise (NaN never equal), without ``numpy.array_equal``'s overhead."""
-    return a.shape == b.shape and bool((a == b).all())
+    """``a`` and ``b`` hold the same numbers, bit for bit (one bytes comparison, ~0.5 us against
+    ~5 us for ``numpy.array_equal``; -0.0 and 0.0 count as different: then the caller only
+    redoes work it could have skipped)."""
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 def _warm_or_cold(out_type: Any, fn: ca.Function, args: tuple[Any, ...], state: Any, warm: WarmStart) -> Any:
