@@ -311,6 +311,7 @@ def test_distances_name_a_bad_argument():
         with pytest.raises(mpfc.ConfigurationError, match="points: expected rows of 2 finite numbers"):
             projector.distances(bad)
 
+
 def _local_theta(proj: mpfc.Projector, search: mpfc.projection.LocalSearch, p: np.ndarray) -> float | None:
     """theta by the local search's cell and the projector's own Newton refinement (as the
     compiled controller composes them), or None when the point is out of its radius."""
