@@ -89,8 +89,8 @@ def _code_bytes(horizon: int, tmp_path) -> int:
 
 def test_stagewise_code_does_not_grow_with_the_horizon(tmp_path):
     """Each stage function is generated once and called in a loop; only the index tables of
-    the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 231 kB at N = 40,
-    247 kB at N = 80 (1.07x; 223 kB at N = 20); the whole-NLP SX code it replaces was 3.6 MB
+    the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 202 kB at N = 40,
+    218 kB at N = 80 (1.08x; 193 kB at N = 20); the whole-NLP SX code it replaces was 3.6 MB
     at N = 20 and grows linearly."""
     n40, n80 = _code_bytes(40, tmp_path), _code_bytes(80, tmp_path)
     assert n80 < 1.2 * n40, (n40, n80)
@@ -106,7 +106,7 @@ def test_compiled_fatrop_builds_once_and_follows_the_path_like_the_interpreted_o
     compiled = mpfc.Controller(robot_problem(), options=opts)
     build = compiled.build
     assert build.compiled and not build.cache_hit and "nlp_hess_l" in build.functions
-    assert build.code_bytes < 500e3, build.code_bytes  # measured 223 kB (the expanded NLP: 3642 kB)
+    assert build.code_bytes < 500e3, build.code_bytes  # measured 194 kB (the expanded NLP: 3642 kB)
     r = mpfc.simulate(compiled, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
     assert r.success, r.status_counts
     assert r.path_error_max <= 0.01 and r.input_violation_max <= 1e-6 and r.theta_monotone

@@ -64,6 +64,17 @@ def _block_pattern(blocks: list[tuple[ca.Sparsity, np.ndarray, int]], nrow: int,
     return ca.Sparsity.triplet(nrow, ncol, rr.tolist(), cc.tolist())
 
 
+CSE = True
+"""Merge common subexpressions of the stage functions: the robot's Hessian block 4003 -> 3210
+operations, 223 -> 194 kB of C at N = 20; per step equal within noise (measured 2026-12-17)."""
+
+
+def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
+    """An SX stage function, with common subexpressions merged (``cse``) when :data:`CSE`: AD
+    repeats the model's sin/cos and the path's terms in every derivative."""
+    return ca.Function(name, inputs, outputs, {"cse": CSE})
+
+
 def stagewise_supported(tr: Transcription) -> bool:
     """True when :func:`stagewise_nlp` takes ``tr``: the ``"constraint"`` layout, no slacks."""
     return tr.layout == "constraint" and not tr.ocp.soft and not tr.slack_index and tr.horizon >= 1
@@ -117,21 +128,21 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     grad_lag_k = ca.densify(ca.gradient(lag_k, v)) + ca.vertcat(lam_prev, ca.SX.zeros(nw))
     # the objective and the rows apart: a generated function computes every output even if
     # the caller asks for one (nlp_g would pay for the cost quadrature)
-    stage_f = ca.Function("mpfc_stage_f", [z, w, q, d], [cost])
-    stage_g = ca.Function("mpfc_stage_g", [z, w, zn, q, d], [gk])
-    stage_jac = ca.Function("mpfc_stage_jac", [z, w, zn, q, d], [gk, _nonzeros(cols_k)])
-    stage_grad_f = ca.Function("mpfc_stage_grad_f", [z, w, q, d], [ca.densify(ca.gradient(cost, v))])
-    stage_hess = ca.Function("mpfc_stage_hess", [z, w, q, d, lam_f, lam_prev, lam_k],
+    stage_f = _sx("mpfc_stage_f", [z, w, q, d], [cost])
+    stage_g = _sx("mpfc_stage_g", [z, w, zn, q, d], [gk])
+    stage_jac = _sx("mpfc_stage_jac", [z, w, zn, q, d], [gk, _nonzeros(cols_k)])
+    stage_grad_f = _sx("mpfc_stage_grad_f", [z, w, q, d], [ca.densify(ca.gradient(cost, v))])
+    stage_hess = _sx("mpfc_stage_hess", [z, w, q, d, lam_f, lam_prev, lam_k],
                              [grad_lag_k, _nonzeros(hess_k)])
     # the terminal stage: z_N, E(z_N) and the terminal rows ce(z_N)
     cols_N = ca.vertcat(ca.SX.eye(nz), ca.jacobian(ce, z))
     lag_N = lam_f * E + ca.dot(lam_ce, ce)
     hess_N = ca.hessian(lag_N, z)[0]
-    term_f = ca.Function("mpfc_term_f", [z, d], [E])
-    term_g = ca.Function("mpfc_term_g", [z, d], [ce])
-    term_jac = ca.Function("mpfc_term_jac", [z, d], [ce, _nonzeros(cols_N)])
-    term_grad_f = ca.Function("mpfc_term_grad_f", [z, d], [ca.densify(ca.gradient(E, z))])
-    term_hess = ca.Function("mpfc_term_hess", [z, d, lam_f, lam_prev, lam_ce],
+    term_f = _sx("mpfc_term_f", [z, d], [E])
+    term_g = _sx("mpfc_term_g", [z, d], [ce])
+    term_jac = _sx("mpfc_term_jac", [z, d], [ce, _nonzeros(cols_N)])
+    term_grad_f = _sx("mpfc_term_grad_f", [z, d], [ca.densify(ca.gradient(E, z))])
+    term_hess = _sx("mpfc_term_hess", [z, d, lam_f, lam_prev, lam_ce],
                             [ca.densify(ca.gradient(lag_N, z)) + lam_prev, _nonzeros(hess_N)])
 
     def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
