@@ -33,6 +33,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import _path_pieces as _pp
 from . import _validate as val
 from .errors import ConfigurationError, PathError
 from .paths import Path
@@ -94,6 +95,14 @@ def _chord_parameter(name: str, pts: np.ndarray) -> np.ndarray:
 
 def _smoothing(value: Any) -> float:
     return val.scalar("smoothing", value, nonnegative=True)
+
+
+def _parametric_options(parametric: Any, pieces: Any) -> dict[str, Any]:
+    if not isinstance(parametric, bool):
+        raise ConfigurationError(f"parametric: expected True or False, got {parametric!r}")
+    if pieces is not None and not parametric:
+        raise ConfigurationError("pieces: only a parametric path (parametric=True) has pieces")
+    return {"parametric": parametric, "pieces": None if pieces is None else val.integer("pieces", pieces, minimum=1)}
 
 
 # -- the parametric fit c(u) ---------------------------------------------------------------------
@@ -380,15 +389,25 @@ def _safe(name: str) -> str:
     return f"path_{out}".rstrip("_") if not out or not out[0].isalpha() or out in ("null", "jac", "hess") else out
 
 
-def _build(name: str, pts: np.ndarray, *, closed: bool, smoothing: float, label: str, tolerance: float | None) -> Path:
+def _build(
+    name: str, pts: np.ndarray, *, closed: bool, smoothing: float, label: str, tolerance: float | None,
+    parametric: bool = False, pieces: int | None = None,
+) -> Path:
     curve, breaks = _parametric_fit(name, pts, closed=closed, smoothing=smoothing, label=label)
     hint = "the points must be ordered along the path"
     if smoothing > 0:
         hint += f", and smoothing = {smoothing:g} not below their noise (try a larger one)"
     _check_reversal(label, curve, breaks, pts, 0.0, hint)
-    b, at_breaks = _arc_length_bspline(curve, breaks, closed=closed, name=label)
-    path = _casadi_path(b, name=label)
-    grid = int(min(max(2001, 4 * b.t.size), 200_001))  # resolve every spline piece
+    if parametric:
+        base = _pp.base_pieces(pts.shape[0] + int(closed), smoothing) if pieces is None else pieces
+        b, at_breaks = _pp.arc_length_pieces(curve, _ArcLength(curve, breaks), breaks, closed=closed, name=label,
+                                             pieces=base, fixed=pieces is not None, pin=smoothing == 0.0)
+        path = _pp.casadi_path(b, name=label)
+        grid = int(min(max(2001, 16 * b.t.size), 200_001))
+    else:
+        b, at_breaks = _arc_length_bspline(curve, breaks, closed=closed, name=label)
+        path = _casadi_path(b, name=label)
+        grid = int(min(max(2001, 4 * b.t.size), 200_001))  # resolve every spline piece
     path.check_regular(samples=grid)
     path.check_monotone(samples=grid)
     if tolerance is not None:
@@ -433,6 +452,8 @@ def waypoint_path(
     smoothing: float = 0.0,
     name: str = "waypoints",
     tolerance: float | None = None,
+    parametric: bool = False,
+    pieces: int | None = None,
 ) -> Path:
     """A C2 cubic spline through (or near) 2-D or 3-D waypoints, theta = arc length.
 
@@ -458,6 +479,19 @@ def waypoint_path(
         Largest allowed distance from any point to the path; a point farther away raises
         :class:`~mpfc.PathError` naming it. Default: 1e-6 times max(1, the points' largest
         coordinate) when ``smoothing == 0``, unchecked otherwise.
+    parametric
+        False (default): one B-spline, its numbers constants of the generated code (a new path
+        recompiles a compiled controller). True: C2 polynomial pieces (degree 7 in arc length)
+        whose breaks and coefficients are :class:`~mpfc.PathData`, parameters of the code: a
+        path with as many pieces reuses it (``Controller.update(path=...)``, a cache hit for a
+        new controller). Each evaluation of such a path costs about 40 operations per piece
+        in the OCP, so its code is larger and slower than a B-spline's.
+    pieces
+        With ``parametric``: the number of polynomial pieces, the size of the path's data in the
+        code. Default: four per waypoint interval (``4 (n - 1)`` for ``n`` points, ``4 n`` for
+        a closed path), or ``max(8, (n - 1) // 4)`` of equal arc length with smoothing; doubled
+        until ``|r'(theta)|`` is within 1e-4 of 1. Given: exactly that many (for an
+        interpolation a multiple of the waypoint intervals), or a :class:`~mpfc.PathError`.
 
     Returns
     -------
@@ -473,7 +507,8 @@ def waypoint_path(
         tol = val.scalar("tolerance", tolerance, positive=True)
     if not isinstance(name, str) or not name:
         raise ConfigurationError(f"name: expected a non-empty string, got {name!r}")
-    return _build("points", pts, closed=bool(closed), smoothing=smooth, label=name, tolerance=tol)
+    return _build("points", pts, closed=bool(closed), smoothing=smooth, label=name, tolerance=tol,
+                  **_parametric_options(parametric, pieces))
 
 
 def _read_csv(filename: str | os.PathLike[str]) -> np.ndarray:
@@ -516,6 +551,8 @@ def sample_path(
     smoothing: float,
     closed: bool = False,
     name: str = "samples",
+    parametric: bool = False,
+    pieces: int | None = None,
 ) -> Path:
     """A smooth arc-length path from measured points (noisy, unevenly spaced, with duplicates).
 
@@ -529,7 +566,7 @@ def sample_path(
         smoothest spline that is fitted: about ``1.1 * sigma * sqrt(d - 1)`` for noise of
         standard deviation ``sigma`` per coordinate in ``d`` dimensions; 0 interpolates.
         See :func:`waypoint_path`.
-    closed, name
+    closed, name, parametric, pieces
         As in :func:`waypoint_path`.
 
     The parameter must advance: samples that run back over the path (out of order) are
@@ -542,7 +579,8 @@ def sample_path(
     smooth = _smoothing(smoothing)
     if not isinstance(name, str) or not name:
         raise ConfigurationError(f"name: expected a non-empty string, got {name!r}")
-    return _build("samples", pts, closed=bool(closed), smoothing=smooth, label=name, tolerance=None)
+    return _build("samples", pts, closed=bool(closed), smoothing=smooth, label=name, tolerance=None,
+                  **_parametric_options(parametric, pieces))
 
 
 def max_curvature(path: Path, samples: int = 2001) -> tuple[float, float]:
@@ -572,6 +610,8 @@ def with_heading(path2d: Path, name: str | None = None) -> Path:
     if not isinstance(label, str) or not label:
         raise ConfigurationError(f"name: expected a non-empty string, got {name!r}")
     path2d.check_regular()
+    if path2d.data is not None and path2d.data.kind.startswith(_pp.kind(2, 0).rsplit("-", 1)[0] + "-"):
+        return _pp.with_heading(path2d, label)
     count, previous = 2001, math.inf
     while True:
         th = path2d.samples(count)
