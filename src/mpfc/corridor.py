@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validate as val
+from ._pieces import linear_table
 from .errors import ConfigurationError
 from .frame import frame_components, frame_expressions
 from .paths import Path
@@ -428,7 +429,8 @@ def check_problem(problem: Any) -> dict[str, Any]:
 def design_values(problem: Any) -> dict[str, np.ndarray]:
     """The numbers of the corridor, speed and progress terms that enter the generated code as
     design parameters (see :mod:`mpfc.parameters`): the weights, the constant corridor widths and
-    speed limits. Widths and limits given as functions or tables stay in the code (structure)."""
+    speed limits, and the tables (``NAME.theta`` and ``NAME.values``: a table of the same size
+    keeps the code). Widths and limits given as functions of theta stay in the code (structure)."""
     out: dict[str, np.ndarray] = {}
     ex = problem._extras
     if ex.get("speed_reference") is not None:
@@ -441,12 +443,15 @@ def design_values(problem: Any) -> dict[str, np.ndarray]:
         for side, prof in (("left", problem.corridor._left), ("right", problem.corridor._right)):
             if prof.constant is not None:
                 out[f"corridor.{side}"] = np.array([prof.constant])
+            _table_values(out, f"corridor.{side}", prof)
         if problem.corridor.soft is not None:  # a soft corridor's L1 weight (mpfc.soft's slice name)
             out["soft.corridor"] = np.array([problem.corridor.soft])
     limit = problem.speed_limit
     if limit is not None:
         if limit._maximum is not None and limit._maximum.constant is not None:
             out["speed_limit.maximum"] = np.array([limit._maximum.constant])
+        if limit._maximum is not None:
+            _table_values(out, "speed_limit.maximum", limit._maximum)
         if limit.feed_rate is not None:
             out["speed_limit.feed_rate"] = np.array([limit.feed_rate])
         if limit.lateral_acceleration is not None:
@@ -514,9 +519,20 @@ def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rat
     return out
 
 
+def _table_values(out: dict[str, np.ndarray], name: str, prof: _Profile) -> None:
+    """A table profile's grid and values as the slices ``NAME.theta`` and ``NAME.values``."""
+    if prof.grid is not None and prof.values is not None:
+        out[f"{name}.theta"] = np.asarray(prof.grid, dtype=float)
+        out[f"{name}.values"] = np.asarray(prof.values, dtype=float)
+
+
 def _value(sym: Mapping[str, Any], name: str, prof: _Profile, theta: Any) -> Any:
     """A profile at a CasADi theta: its design parameter if it has one, else its expression."""
-    return sym[name] if name in sym else prof.expression(theta)
+    if name in sym:
+        return sym[name]
+    if f"{name}.values" in sym:  # a table: interpolated between its parameters
+        return linear_table(theta, sym[f"{name}.theta"], sym[f"{name}.values"])
+    return prof.expression(theta)
 
 
 def _speed_rows(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates, sym: Mapping[str, Any]) -> list[Any]:
