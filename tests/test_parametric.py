@@ -11,7 +11,7 @@ import pytest
 
 import mpfc
 import mpfc.models
-from mpfc import codegen
+from mpfc import codegen, splines
 from mpfc.robot import ROBOT_X0, robot_problem, robot_tracking_problem
 from mpfc.transcription import MultipleShooting
 
@@ -285,6 +285,188 @@ def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
     after = _ipopt(c.transcription, np.r_[X0, -6.0])
     np.testing.assert_allclose(after, expected, atol=1e-8)
     assert np.abs(after - before).max() > 1e-3  # the narrower corridor and lower limit changed the plan
-    # a table of widths is structure (its samples are in the code): another table rebuilds
-    table = mpfc.Corridor(left=([-6.0, 0.0], [0.4, 0.3]), right=-0.1)
-    assert not c.update(corridor=table) and c.rebuilds == 1
+    # a width given as a function of theta is structure (its expression is in the code)
+    assert not c.update(corridor=mpfc.Corridor(left=lambda th: 0.4 + 0.01 * th, right=-0.1)) and c.rebuilds == 1
+
+
+def test_tables_of_widths_and_speed_limits_are_parameters_of_the_code():
+    """Corridor widths and a speed limit given as (theta, values) tables: a table of the same
+    size is a parameter update that equals the problem with the table baked in; another size
+    rebuilds."""
+    def problem(left, limit):
+        return robot_problem(horizon=N).replace(corridor=mpfc.Corridor(left=left, right=-0.05),
+                                                speed_limit=mpfc.SpeedLimit(maximum=limit))
+
+    grid = [-6.0, -5.0, -4.0, 0.0]
+    first = problem((grid, [0.4, 0.35, 0.3, 0.3]), (grid, [0.6, 0.5, 0.5, 0.6]))
+    c = mpfc.Controller(first)
+    names = set(c.transcription.design.names)
+    assert {"corridor.left.theta", "corridor.left.values", "speed_limit.maximum.values"} <= names
+    before = _ipopt(c.transcription, np.r_[X0, -6.0])
+    change = {"corridor": mpfc.Corridor(left=([-6.0, -5.5, -4.5, 0.0], [0.4, 0.3, 0.2, 0.3]), right=-0.05),
+              "speed_limit": mpfc.SpeedLimit(maximum=(grid, [0.45, 0.4, 0.4, 0.6]))}
+    assert c.update(**change) and c.rebuilds == 0
+    after = _ipopt(c.transcription, np.r_[X0, -6.0])
+    np.testing.assert_allclose(after, _baked_solution(first.replace(**change), X0, -6.0), atol=1e-8)
+    assert np.abs(after - before).max() > 1e-3  # the new tables changed the plan
+    longer = mpfc.Corridor(left=([-6.0, -5.0, -4.0, -2.0, 0.0], [0.4, 0.35, 0.3, 0.3, 0.3]), right=-0.05)
+    assert not c.update(corridor=longer) and c.rebuilds == 1  # five samples, not four
+
+
+def test_the_soft_corridor_weight_is_a_parameter_of_the_code():
+    """Corridor(soft=w): an update of w reuses the code and equals the problem with w baked in."""
+    def soft(weight):  # a corridor too narrow for the start: its slack is active
+        return robot_problem(horizon=N).replace(corridor=mpfc.Corridor(left=0.02, right=0.02, soft=weight))
+
+    c = mpfc.Controller(soft(10.0))
+    assert "soft.corridor" in c.transcription.design.names
+    before = _ipopt(c.transcription, np.r_[X0, -6.0])
+    assert c.update(corridor=mpfc.Corridor(left=0.02, right=0.02, soft=1e3)) and c.rebuilds == 0
+    after = _ipopt(c.transcription, np.r_[X0, -6.0])
+    baked = MultipleShooting(N, 0.1, 2).transcribe(soft(1e3).ocp())
+    assert baked.design.size == 0
+    np.testing.assert_allclose(after, _ipopt(baked, np.r_[X0, -6.0]), atol=1e-8)
+    slack_before = c.transcription.slacks(before)["corridor"].sum()
+    slack_after = c.transcription.slacks(after)["corridor"].sum()
+    assert slack_after < slack_before - 1e-3  # the heavier weight pulls the plan towards the corridor
+    assert np.abs(after - before).max() > 1e-2
+
+
+# -- waypoint and sample paths: their spline coefficients are parameters ------------------------
+
+
+def _waypoints(amplitude: float, count: int = 9) -> mpfc.Path:
+    """The robot's wave through ``count`` waypoints, with its heading (for the unicycle's state)."""
+    t = np.linspace(-6.0, 0.0, count)
+    pts = np.c_[t / 2 + 3, amplitude * np.sin(2 * np.pi * ((t + 6) / 6) ** 2)]
+    return splines.with_heading(splines.waypoint_path(pts, name="wave", parametric=True))
+
+
+def _samples(amplitude: float, count: int = 120) -> mpfc.Path:
+    """The same wave from ``count`` noisy samples (a smoothing fit)."""
+    t = np.linspace(-6.0, 0.0, count)
+    noise = 0.005 * np.random.default_rng(3).standard_normal((count, 2))
+    pts = np.c_[t / 2 + 3, amplitude * np.sin(2 * np.pi * ((t + 6) / 6) ** 2)] + noise
+    return splines.with_heading(splines.sample_path(pts, smoothing=0.006, name="wave", parametric=True))
+
+
+def _on(path: mpfc.Path, horizon: int = N) -> mpfc.PathFollowingProblem:
+    """The robot's problem on ``path`` (on [0, L]) with a timing law that can stop at L."""
+    length, speed, lam = path.theta_end, 0.6, 0.01
+    timing = mpfc.FirstOrderTiming(lam=lam, c=speed + lam * length, v_min=0.0, v_max=speed)
+    return robot_problem(horizon=horizon).replace(path=path, timing=timing)
+
+
+def _path_update(path: mpfc.Path) -> dict:
+    """The update for a new path: its timing law's constant c follows the path's length."""
+    return {"path": path, "timing": _on(path).timing}
+
+
+X0_WAVE = np.array([0.0, 0.1, 0.0])
+
+
+@pytest.mark.parametrize("make", [_waypoints, _samples], ids=["waypoints", "samples"])
+def test_a_same_sized_data_path_is_a_parameter_of_the_code(make):
+    """A waypoint or sample path of another shape but as many points: the code is reused and
+    IPOPT on the updated NLP equals IPOPT on the NLP with the new path baked in."""
+    old, new = make(0.3), make(0.4)
+    assert old.data.kind == new.data.kind and old.data.kind.endswith("-heading")
+    c = mpfc.Controller(_on(old))
+    assert "path.coefficients" in c.transcription.params.names
+    before = _ipopt(c.transcription, np.r_[X0_WAVE, 0.0])
+    assert c.update(**_path_update(new)) and c.rebuilds == 0
+    after = _ipopt(c.transcription, np.r_[X0_WAVE, 0.0])
+    np.testing.assert_allclose(after, _baked_solution(_on(new), X0_WAVE, 0.0), atol=1e-8)
+    assert np.abs(after - before).max() > 1e-2  # the new path moved the plan
+
+
+def test_a_path_update_equals_a_fresh_controller_in_closed_loop():
+    opts = mpfc.SolverOptions(backend="riccati")
+    c = mpfc.Controller(_on(_waypoints(0.3)), options=opts)
+    mpfc.simulate(c, X0_WAVE, duration=0.5, stop_at_end=False)
+    assert c.update(**_path_update(_waypoints(0.45))) and c.rebuilds == 0
+    c.reset()
+    fresh = mpfc.Controller(_on(_waypoints(0.45)), options=opts)
+    a = mpfc.simulate(c, X0_WAVE, duration=1.0, stop_at_end=False)
+    b = mpfc.simulate(fresh, X0_WAVE, duration=1.0, stop_at_end=False)
+    assert a.success and b.success
+    np.testing.assert_allclose(a.u, b.u, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(a.theta, b.theta, atol=1e-8, rtol=0)
+
+
+def _corner(bend: float) -> mpfc.PathFollowingProblem:
+    """A point mass following a 3-waypoint parametric path (8 pieces, the smallest useful size:
+    compiled code of a parametric path grows with its pieces), horizon 2."""
+    path = splines.waypoint_path([[0.0, 0.0], [1.0, bend], [2.0, 0.0]], parametric=True, name="corner")
+    model = mpfc.Model(lambda x, u: ca.vertcat(x[2], x[3], u[0], u[1]), states=4, inputs=2,
+                       input_bounds=((-2.0, -2.0), (2.0, 2.0)), output=lambda x: x[:2])
+    length, speed, lam = path.theta_end, 0.8, 0.01
+    timing = mpfc.FirstOrderTiming(lam=lam, c=speed + lam * length, v_min=0.0, v_max=speed)
+    return mpfc.PathFollowingProblem(model=model, path=path, timing=timing, Q=[1e4, 1e4, 1.0], R=[1e-2, 1e-2, 1e-1],
+                                     horizon=2, dt=0.1, substeps=1, projection_indices=(0, 1))
+
+
+def _corner_update(bend: float) -> dict:
+    new = _corner(bend)
+    return {"path": new.path, "timing": new.timing}
+
+
+X0_CORNER = np.array([0.0, 0.05, 0.0, 0.0])
+
+
+@pytest.mark.slow  # one compilation of 736 kB of C: 24 s of compiler CPU (measured), shared with the sweep
+def test_compiled_and_interpreted_agree_after_a_path_update(cache):
+    runs = []
+    for compiled in (False, True):
+        c = mpfc.Controller(_corner(0.3), options=mpfc.SolverOptions(backend="ipopt", compiled=compiled,
+                                                                      cache_dir=cache))
+        assert c.build.compiled is compiled
+        c.step(X0_CORNER)
+        assert c.update(**_corner_update(0.5)) and c.rebuilds == 0
+        c.reset()
+        runs.append([c.step(X0_CORNER + 0.01 * k) for k in range(3)])
+    _assert_same(*runs)
+
+
+@pytest.mark.slow
+def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
+    """10 parametric waypoint paths of 3 points (another bend each): one compilation, ten plans;
+    a fresh controller of another such path finds the code in the cache."""
+    opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache)
+    before = codegen.build_count()
+    c = mpfc.Controller(_corner(0.3), options=opts)
+    built = codegen.build_count()
+    assert built == before + (0 if c.build.cache_hit else 1)
+    plans = []
+    for bend in np.linspace(0.1, 0.6, 10):
+        assert c.update(**_corner_update(bend)), bend
+        c.reset()
+        s = c.step(X0_CORNER)
+        plans.append(np.r_[s.u_pred.ravel(), s.v_pred])
+    assert max(np.abs(p - plans[0]).max() for p in plans) > 1e-3  # every path moves the plan
+    assert codegen.build_count() == built and c.rebuilds == 0
+    again = mpfc.Controller(_corner(0.45), options=opts)
+    assert again.build.cache_hit and codegen.build_count() == built
+
+
+def test_a_data_path_of_another_size_or_kind_rebuilds():
+    c = mpfc.Controller(_on(_waypoints(0.3)))
+    assert not c.update(**_path_update(_waypoints(0.3, count=12))) and c.rebuilds == 1  # 4 * 11 pieces, not 4 * 8
+    assert c.problem.path.data.kind == "arc-length-poly7-2d-44-heading"
+    t = np.linspace(0.0, 6.0, 9)
+    forced = splines.with_heading(splines.waypoint_path(np.c_[t / 2, 0.3 * np.sin(t)], parametric=True, pieces=16))
+    assert not c.update(**_path_update(forced)) and c.rebuilds == 2  # the size given
+    assert not c.update(**_path_update(mpfc.Path(lambda th: ca.vertcat(th, 0.1 * th, 0.1), 0.0, 3.0)))
+    assert c.rebuilds == 3  # an analytic path: another kind
+    assert c.step(X0_WAVE).success
+
+
+def test_the_size_of_a_data_path_is_checked():
+    with pytest.raises(mpfc.ConfigurationError, match="pieces: expected an integer >= 1, got 0"):
+        splines.waypoint_path([[0, 0], [1, 0], [2, 1]], parametric=True, pieces=0)
+    corners = [[0, 0], [1, 0], [1, 1], [0, 1], [0, 2], [2, 3]]
+    with pytest.raises(mpfc.PathError, match="give more than pieces = 5"):
+        splines.waypoint_path(corners, parametric=True, pieces=5)  # one polynomial per interval is too coarse here
+    with pytest.raises(mpfc.PathError, match="pieces = 7 is not a multiple of the 5 waypoint intervals"):
+        splines.waypoint_path(corners, parametric=True, pieces=7)
+    assert splines.waypoint_path(corners, parametric=True, pieces=40).data.kind == "arc-length-poly7-2d-40"
