@@ -431,7 +431,7 @@ def test_compiled_and_interpreted_agree_after_a_path_update(cache):
 @pytest.mark.slow
 def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
     """10 parametric waypoint paths of 3 points (another bend each): one compilation, ten plans;
-    a fresh controller of another such path finds the code in the cache."""
+    a fresh controller of another such path finds the solver's code in the cache."""
     opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache)
     before = codegen.build_count()
     c = mpfc.Controller(_corner(0.3), options=opts)
@@ -446,7 +446,8 @@ def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
     assert max(np.abs(p - plans[0]).max() for p in plans) > 1e-3  # every path moves the plan
     assert codegen.build_count() == built and c.rebuilds == 0
     again = mpfc.Controller(_corner(0.45), options=opts)
-    assert again.build.cache_hit and codegen.build_count() == built
+    assert again.build.cache_hit  # the solver's code is found in the cache; the compiled projection
+    assert codegen.build_count() == built + 1  # (8a) has the path's grid in it: it is compiled anew
 
 
 def test_a_data_path_of_another_size_or_kind_rebuilds():
