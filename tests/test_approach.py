@@ -121,13 +121,13 @@ def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
 
 
 def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_controller():
-    # R2's first far start on rti joins the path at theta_end. Handed over there (end_margin=0,
-    # the old rule) at 1.1 cm of path error, the paper's MPFC came to rest 2.8 cm from the
+    # R2's first far start on rti joins the path at theta_end. Handed over there (end_margin=0 and
+    # the old switch_error 0.05: the old rule) at 1.1 cm of path error, the paper's MPFC came to rest 2.8 cm from the
     # end (tolerance 2 cm), reported stalled; with the default end_margin the approach
     # controller finishes: measured 2026-12-17, reached in 8.5 s, 20/20 of R2's first far starts.
     x0 = np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255])
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
-    old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), end_margin=0.0))
+    old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), end_margin=0.0, switch_error=0.05))
     assert old.time_to_end is None and old.stalled_at is not None
     new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
     assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 8.5 s
@@ -137,3 +137,16 @@ def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_cont
 def test_end_margin_is_a_fraction_of_the_path():
     with pytest.raises(mpfc.ConfigurationError, match=r"end_margin: expected a fraction of the path's length in \[0, 1\)"):
         ApproachMode(end_margin=1.5)
+
+
+def test_a_start_on_the_path_with_4_cm_of_error_is_approached_first():
+    # an R2 near start (seed 0) 4.3 cm beside the path: under the old switch_error of 5 cm it
+    # went straight to the paper's MPFC, which stood still 4 cm off the path (reported stalled
+    # at 12 s). With the default 1 cm the approach controller takes it onto the path first:
+    # measured 2026-12-17 on rti, 10/10 such starts of a 717-start run reached the end (6.7-10.9 s)
+    x0 = np.array([-1.63223750531452, 0.332781145709779, 0.15166234846744672])
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
+    old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), switch_error=0.05))
+    assert old.time_to_end is None and old.stalled_at is not None and not old.approach.any()
+    new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
+    assert new.approach[0] and new.time_to_end is not None and new.time_to_end < 25.0  # measured 10.9 s

@@ -69,7 +69,7 @@ class ApproachMode:
 
     relax: float = 1e-5
     weights: Any = None
-    switch_error: float = 0.05
+    switch_error: float = 0.01
     switch_other: float = 0.3
     leave_error: float = 0.5
     end_margin: float = 0.01
