@@ -112,20 +112,29 @@ class Projector:
             raise ConfigurationError(
                 f"point: expected {self.dim} finite numbers (path coordinates {list(self.indices)}), got {point!r}"
             )
-        a, b = self.path.theta_start, self.path.theta_end
-        lo = a if theta_min is None else min(max(float(theta_min), a), b)
-        th = self._theta
-        start = int(np.searchsorted(th, lo, side="left"))
+        lo = self._lower(theta_min)
+        start = int(np.searchsorted(self._theta, lo, side="left"))
         d = np.sum((self._points[start:] - p) ** 2, axis=1)
-        cand = start + int(np.argmin(d)) if d.size else len(th) - 1
-        left = max(lo, th[cand - 1]) if cand > 0 else lo
-        right = th[cand + 1] if cand + 1 < len(th) else b
-        t, d2, d2_lo = (float(v) for v in self._solve(th[cand], max(left, lo), max(right, lo), p, lo))
+        cand = start + int(np.argmin(d)) if d.size else len(self._theta) - 1
+        t, d2, d2_lo = (float(v) for v in self._solve(*self._cell(cand, lo), p, lo))
         # with a lower limit, the (off-grid) constraint point itself may be closer than the
         # cell's minimum
         if theta_min is not None and d2_lo <= d2:
             return lo, d2_lo
         return t, d2
+
+    def _lower(self, theta_min: float | None) -> float:
+        """The search's lower limit: ``theta_min`` clipped to the path, or its start."""
+        a, b = self.path.theta_start, self.path.theta_end
+        return a if theta_min is None else min(max(float(theta_min), a), b)
+
+    def _cell(self, cand: int, lo: float) -> tuple[float, float, float]:
+        """Grid point ``cand``'s theta and the ends of the cell the Newton refinement searches
+        around it, each at least ``lo``."""
+        th = self._theta
+        left = max(lo, th[cand - 1]) if cand > 0 else lo
+        right = th[cand + 1] if cand + 1 < len(th) else self.path.theta_end
+        return float(th[cand]), float(max(left, lo)), float(max(right, lo))
 
     def closest_function(self) -> ca.Function:
         """:meth:`project` as one CasADi Function ``(point, theta_min, has_min) -> theta``.
@@ -233,10 +242,8 @@ class LocalSearch:
         self.radius = val.scalar("radius", radius, positive=True)
         self.projector = projector
         self.theta_min = theta_min
-        a, b = projector.path.theta_start, projector.path.theta_end
-        self.lo = a if theta_min is None else min(max(float(theta_min), a), b)
-        th = projector._theta
-        start = int(np.searchsorted(th, self.lo, side="left"))  # the grid points project() searches
+        self.lo = projector._lower(theta_min)
+        start = int(np.searchsorted(projector._theta, self.lo, side="left"))  # the grid points project() searches
         dist = np.sqrt(np.sum((projector._points[start:] - self.center) ** 2, axis=1))
         nearest = float(dist.min())
         keep = dist <= nearest + 2.0 * self.radius + 1e-9 * (1.0 + nearest + self.radius)
@@ -269,10 +276,5 @@ class LocalSearch:
         for j, col in enumerate(rest, start=1):
             e = col - point[j]
             d += e * e
-        cand = int(self.index[int(d.argmin())])
-        th = self.projector._theta
-        lo, b = self.lo, self.projector.path.theta_end
-        left = max(lo, th[cand - 1]) if cand > 0 else lo
-        right = th[cand + 1] if cand + 1 < th.size else b
-        return float(th[cand]), float(max(left, lo)), float(max(right, lo))
+        return self.projector._cell(int(self.index[int(d.argmin())]), self.lo)
 
