@@ -12,49 +12,15 @@ import mpfc
 from mpfc import config
 from mpfc.cli import main
 from mpfc.errors import ConfigurationError
+from mpfc.stress.malformed import BASE as _R6_BASE
 
-BASE = """\
-name = "line"
-
-[model]
-states = ["x1", "x2", "x3"]
-inputs = ["u1", "u2"]
-dynamics = ["u1*cos(x3)", "u1*sin(x3)", "u2"]
-input_lower = [0.0, "-pi/4"]
-input_upper = [2.0, "pi/4"]
-
-[path]
-kind = "expression"
-start = 0.0
-end = 2.0
-components = ["theta", "0.0"]
-heading = true
-
-[timing]
-kind = "expression"
-expression = "0.1*(theta_end - theta) + 1.0 - v"
-v_min = 0.0
-v_max = 1.0
-
-[controller]
-horizon = 8
-dt = 0.1
-projection_indices = [0, 1]
-
-[path_following]
-Q = [1e3, 1e3, 1e2, 1.0]
-R = [0.1, 0.1, 1.0]
-v_ref = 1.0
-
-[tracking]
-speed = 0.8
-
-[simulation]
-x0 = [0.0, 0.1, 0.0]
-duration = 3.0
-settle_time = 1.0
-end_tolerance = 0.05
-"""
+# The R6 base file (a unicycle on a line, ``mpfc.stress.malformed.BASE``) without its [solver]
+# table, plus the speed reference and the end criteria that the tests below read.
+BASE = (
+    _R6_BASE.split("[solver]")[0]
+    .replace("R = [0.1, 0.1, 1.0]\n", "R = [0.1, 0.1, 1.0]\nv_ref = 1.0\n")
+    .replace("duration = 3.0\n", "duration = 3.0\nsettle_time = 1.0\nend_tolerance = 0.05\n")
+)
 
 
 def _edit(old: str, new: str) -> str:
