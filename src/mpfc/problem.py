@@ -182,8 +182,24 @@ def _common_checks(
 
 
 
+class _OnPath:
+    """The path parameter interval of a problem with a ``path`` field."""
+
+    path: Path
+
+    @property
+    def theta_start(self) -> float:
+        """Start of the path parameter interval."""
+        return self.path.theta_start
+
+    @property
+    def theta_end(self) -> float:
+        """End of the path parameter interval."""
+        return self.path.theta_end
+
+
 @dataclass(frozen=True, eq=False)
-class PathFollowingProblem:
+class PathFollowingProblem(_OnPath):
     """The MPFC optimal control problem (paper eqs. 5-8).
 
     Parameters
@@ -331,16 +347,6 @@ class PathFollowingProblem:
         construction: this is what ``Controller.update`` calls between steps.
         """
         return _replace(self, changes, _FAST_FIELDS)
-
-    @property
-    def theta_start(self) -> float:
-        """Start of the path parameter interval."""
-        return self.path.theta_start
-
-    @property
-    def theta_end(self) -> float:
-        """End of the path parameter interval."""
-        return self.path.theta_end
 
     def design_values(self) -> dict[str, np.ndarray]:
         """The values of the design parameters d by slice name (see :mod:`mpfc.parameters`)."""
@@ -584,7 +590,7 @@ class LinearSchedule:
 
 
 @dataclass(frozen=True, eq=False)
-class TrackingProblem:
+class TrackingProblem(_OnPath):
     """Trajectory-tracking NMPC of the time-parametrized reference r(theta_ref(t)).
 
     The baseline of the paper's comparison: same machinery, but theta follows a fixed
@@ -647,16 +653,6 @@ class TrackingProblem:
     def replace(self, **changes: Any) -> TrackingProblem:
         """A copy with the given fields changed (see :meth:`PathFollowingProblem.replace`)."""
         return _replace(self, changes, _FAST_FIELDS)
-
-    @property
-    def theta_start(self) -> float:
-        """Start of the path parameter interval."""
-        return self.path.theta_start
-
-    @property
-    def theta_end(self) -> float:
-        """End of the path parameter interval."""
-        return self.path.theta_end
 
     def theta_ref(self, t: np.ndarray | float) -> np.ndarray:
         """The reference parameter theta_ref(t)."""
