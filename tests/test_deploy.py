@@ -115,6 +115,57 @@ def test_the_runtime_is_strict_c99_and_needs_only_libc_and_libm(small_package):
     assert "malloc" not in src
 
 
+_MINMAX_HARNESS = r"""
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+int mpfc_t_minmax(const double **arg, double **res, long long int *iw, double *w, int mem);
+static uint64_t bits(double v) { uint64_t u; memcpy(&u, &v, sizeof u); return u; }
+int main(void)
+{
+    volatile double v[] = {0.0, -0.0, 1.0, -1.0, 2.5, 1e-310, -1e-310, HUGE_VAL, -HUGE_VAL, NAN, -NAN};
+    int n = (int)(sizeof v / sizeof v[0]), i, j, bad = 0;
+    double w[64], out[2];
+    long long int iw[8];
+    for (i = 0; i < n; ++i) {
+        for (j = 0; j < n; ++j) {
+            double x = v[i], y = v[j];
+            const double *arg[2];
+            double *res[2];
+            arg[0] = &x; arg[1] = &y; res[0] = &out[0]; res[1] = &out[1];
+            mpfc_t_minmax(arg, res, iw, w, 0);
+            bad += bits(out[0]) != bits(fmax(x, y));
+            bad += bits(out[1]) != bits(fmin(x, y));
+        }
+    }
+    printf("%d pairs, %d differ\n", n * n, bad);
+    return bad != 0;
+}
+"""
+
+
+@pytest.mark.parametrize("flags", ["-O0", "-O3 -march=native -fno-semantic-interposition -fno-math-errno"])
+def test_the_generated_fmax_and_fmin_give_libms_bits_for_every_input(tmp_path, flags):
+    """The export writes CasADi's fmax/fmin helpers out instead of calling libm (about 1,090
+    calls per interior-point iteration); their results must be libm's to the bit, NaNs, signed
+    zeros, infinities and subnormals included (the failure policy detects a NaN; C == Python)."""
+    import casadi as ca
+
+    from mpfc.deploy._export import _generate
+
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    _generate(ca.Function("mpfc_t_minmax", [x, y], [ca.fmax(x, y), ca.fmin(x, y)]), tmp_path, "the test function")
+    text = (tmp_path / "mpfc_t_minmax.c").read_text()
+    assert "fmax(x, y)" not in text and "fmin(x, y)" not in text  # libm is not called
+    (tmp_path / "main.c").write_text(_MINMAX_HARNESS)
+    exe = tmp_path / "minmax"
+    subprocess.run(["gcc", *flags.split(), "-ffp-contract=off", "-fPIC", "main.c", "mpfc_t_minmax.c", "-lm", "-o",
+                    str(exe)], cwd=tmp_path, check=True)
+    done = subprocess.run([str(exe)], capture_output=True, text=True, check=False)
+    assert done.returncode == 0 and "121 pairs, 0 differ" in done.stdout, done.stdout
+
+
 def test_run_example_reads_the_examples_own_timings_and_memory(small_package):
     _, out = small_package
     ex = deploy.run_example(out, gen_cflags="-O0")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path as FilePath
@@ -147,10 +148,33 @@ def _array(ctype: str, name: str, values: Any) -> str:
     return f"const {ctype} {name}[{len(items)}] = {{\n" + "\n".join(lines) + "\n};\n"
 
 
+# CasADi's C calls libm's fmax/fmin for every max and min of two numbers; gcc cannot inline
+# them without -ffinite-math-only (which the failure policy's NaN checks forbid). The interior
+# point has about 1,090 per iteration (the steps to the boundary), 9 % of a converged riccati
+# step's instructions (callgrind, robot N = 20, 2026-12-17). They are replaced by the same
+# function written out: glibc's result for every pair of doubles (ties give x; a NaN operand
+# gives the other one; two NaNs give y; checked over +-0, +-inf, NaNs and subnormals in
+# tests/test_deploy.py), which compiles to a predictable branch on x's NaN test and one maxsd.
+def _minmax_body(name: str, op: str) -> tuple[re.Pattern[str], str]:
+    head = f"casadi_real casadi_{name}(casadi_real x, casadi_real y) {{\n"
+    body = (head + f"  /* libm's {name} without the call (mpfc export): the same result for every input */\n"
+            f"  return x != x ? y : (y {op} x ? y : x);\n}}\n")
+    return re.compile(re.escape(head) + r".*?\n\}\n", re.S), body
+
+
+_LIBM_MINMAX = [_minmax_body("fmax", ">"), _minmax_body("fmin", "<")]
+
+
+def inline_min_max(text: str) -> str:
+    """CasADi-generated C ``text`` with its ``casadi_fmax`` / ``casadi_fmin`` calling no libm."""
+    for pattern, body in _LIBM_MINMAX:
+        text, n = pattern.subn(body, text)
+        assert n <= 1, n
+    return text
+
+
 def _generate(fn: ca.Function, directory: FilePath, what: str) -> None:
     """Generate ``fn`` as ``directory/<name>.c``; refuse what CasADi cannot generate."""
-    import re
-
     name = f"{fn.name()}.c"
     fn.generate(name, {"with_header": False})
     text = FilePath(name).read_text()
@@ -161,6 +185,7 @@ def _generate(fn: ca.Function, directory: FilePath, what: str) -> None:
             f"{what}: it calls {missing.group(1)!r}, a {missing.group(2)} that CasADi cannot generate as C "
             "(a Python callback, or a plugin): write it with CasADi expressions to export it"
         )
+    FilePath(name).write_text(inline_min_max(text))
     shutil.move(name, directory / name)
 
 

@@ -11,13 +11,18 @@
 # ARCH: -march=native builds for the machine that compiles; building for another target,
 # set it to that target's flags (make ARCH=-march=cortex-a72) or empty (make ARCH=).
 # Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower.
+# -fno-semantic-interposition: the objects are built -fPIC (for libmpfc.so), which otherwise
+# keeps gcc from inlining the generated files' small helpers (casadi_sq, casadi_fmax,
+# casadi_copy: 6 % of a converged riccati step's instructions). -fno-math-errno: libm calls
+# need not set errno (nothing reads it), so gcc may inline them; NaN and inf results are
+# unchanged (no -ffast-math: the failure policy checks for NaN).
 # -ffp-contract=off everywhere: no fused multiply-add, so that every operation is rounded
 # as in mpfc's Python controller (CasADi's virtual machine) and the inputs agree exactly.
 
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
 ARCH ?= -march=native
-GEN_CFLAGS ?= -O3 $(ARCH)
+GEN_CFLAGS ?= -O3 $(ARCH) -fno-semantic-interposition -fno-math-errno
 EXACT := -ffp-contract=off
 SAN := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all -g
 BUILD ?= build
