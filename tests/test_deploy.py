@@ -332,6 +332,19 @@ def test_c_equals_python_with_the_converged_riccati_sqp(tmp_path_factory):
     assert list(rc.iterations) == list(rp.iterations)
 
 
+def test_the_c_sqp_stops_at_round_off_as_python_does(tmp_path_factory):
+    """RiccatiBackend._at_round_off in C: with tol_du = 1e-9 the stationarity error of some
+    steps stays above it at a point the QP's step no longer moves (measured: 6 of 40 robot
+    steps at N = 8 end acceptable in Python); C must stop there too, with the same status,
+    iterations and inputs (without the C test it ran on to success or max_iter)."""
+    options = mpfc.SolverOptions(backend="riccati", tol_du=1e-9)
+    py, cc = _pair(robot_problem(horizon=8), options, tmp_path_factory, "robot_round_off")
+    rp, rc = _loops(py, cc, ROBOT_X0, duration=4.0, stop_at_end=False)
+    assert rp.status_counts["acceptable"] >= 3  # measured 6
+    assert rc.status == rp.status and list(rc.iterations) == list(rp.iterations)
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)
+
+
 def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
     from mpfc.cli import main
 

@@ -288,6 +288,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "MAX_TIME": -1.0 if opts.max_time is None else opts.max_time,
         "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
         "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": float(WarmStart.AS_GIVEN),
+        "STEP_ROUND_OFF": RiccatiBackend.STEP_ROUND_OFF, "S_MAX": RiccatiBackend.S_MAX,
+        "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
         "WARM_NEXT_STEP": float(WarmStart.SHIFTED),
     }
     for k, v in consts.items():

@@ -288,6 +288,43 @@ typedef struct {
 
 /* RiccatiBackend.solve: the Gauss-Newton SQP from c->guess (cold interior point unless
  * c->ipm_valid); the result in c->x_next */
+/* numpy.max(numpy.abs(v), initial=0.0) of v = a - b (b = NULL: of a), NaN propagating */
+static double np_max_abs(const double *a, const double *b, long n)
+{
+    double m = 0.0;
+    long i;
+    for (i = 0; i < n; ++i) {
+        double v = fabs(b ? a[i] - b[i] : a[i]);
+        if (isnan(v) || v > m) {
+            m = isnan(m) ? m : v;
+        }
+    }
+    return m;
+}
+
+/* RiccatiBackend._at_round_off, its first half: whether the QP's step (x_next - x) is below
+ * round-off (STEP_ROUND_OFF relative), so that it cannot move x any more */
+static int step_at_round_off(const mpfc_controller *c, const double *x)
+{
+    return !(np_max_abs(c->x_next, x, MPFC_NV) > MPFC_STEP_ROUND_OFF * (1.0 + np_max_abs(x, NULL, MPFC_NV)));
+}
+
+/* ... and its second: the stationarity error passes tol_du scaled as IPOPT scales its dual
+ * infeasibility, s_d = max(S_MAX, mean |multiplier|) / S_MAX, and ACCEPTABLE_DUAL_INF */
+static int du_at_round_off(const mpfc_controller *c, double du)
+{
+    double sum = 0.0, s_d;
+    long i;
+    for (i = 0; i < MPFC_NV; ++i) {
+        sum += fabs(c->lam_x[i]);
+    }
+    for (i = 0; i < MPFC_NLAMG; ++i) {
+        sum += fabs(c->lam_g[i]);
+    }
+    s_d = py_max(MPFC_S_MAX, sum / (double)(MPFC_NV + MPFC_NLAMG)) / MPFC_S_MAX;
+    return du <= MPFC_TOL_DU * s_d && du <= MPFC_ACCEPTABLE_DUAL_INF;
+}
+
 static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out *out)
 {
     double *x = c->x_try; /* the current iterate */
@@ -317,6 +354,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
     }
     for (it = 1; it <= max_iter; ++it) {
         double mu, slope, lam_max, f1, th1, pr, du, phi0, dphi;
+        int round_off;
         long h;
         iterations = it;
         if (sqp_iterate(c, x, warm) != MPFC_OK) {
@@ -339,6 +377,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
         memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
         c->ipm_valid = 1;
         nu = py_max(nu, 1.1 * lam_max);
+        round_off = step_at_round_off(c, x); /* the QP's step from x, before x moves */
         /* non-monotone Armijo test on the l1 merit, against the largest of the last MEMORY */
         hist_f[n_hist % MPFC_MEMORY] = f0;
         hist_t[n_hist % MPFC_MEMORY] = th0;
@@ -388,12 +427,16 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
             status = MPFC_STATUS_SUCCESS;
             break;
         }
+        if (pr <= MPFC_TOL && mu <= MPFC_QP_MU_TOL && round_off && du_at_round_off(c, du)) {
+            status = MPFC_STATUS_ACCEPTABLE; /* converged to round-off */
+            break;
+        }
         if (MPFC_MAX_TIME > 0 && now() - t_start > MPFC_MAX_TIME) {
             status = MPFC_STATUS_TIME_LIMIT;
             break;
         }
     }
-    if (status != MPFC_STATUS_SUCCESS) {
+    if (status != MPFC_STATUS_SUCCESS && status != MPFC_STATUS_ACCEPTABLE) {
         c->ipm_valid = 0; /* the next step starts its interior point cold */
     }
     memcpy(c->x_next, x, sizeof(double) * MPFC_NV);
