@@ -329,22 +329,26 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     gs, ms, ss, ls, ts = (ca.SX.sym(n, ni) for n in ("g", "m", "s", "lam", "t"))
     C = ca.reshape(Cs, ncp, ny)
     G = ca.vertcat(ca.SX.eye(ny), -ca.SX.eye(ny), C, -C)
-    sig = ms * ls / ss
+    # each row's 1/s, once per interior-point iteration (the expanded iteration merges the
+    # four stage calls' copies), multiplied where a division by s was: 2 divisions per row and
+    # iteration instead of 8 (2,134 -> ~600 at N = 20)
+    inv_s = _reciprocal(ss)
+    sig = ms * ls * inv_s
     Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sig)), G)
-    ht = hs + ca.mtimes(G.T, ms * (ls + ts / ss - sig * gs))
+    ht = hs + ca.mtimes(G.T, ms * (ls + ts * inv_s - sig * gs))
     modify = _sx_function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
                          [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
     # recover the slack and multiplier steps from the new stage point y+
     yp = ca.SX.sym("y_plus", ny)
     ds = ms * (gs - ca.mtimes(G, yp) - ss)
-    dl = ms * (ts - ss * ls - ls * ds) / ss
+    dl = ms * (ts * inv_s - ls - sig * ds)  # (t - s lam - lam ds) / s
     # the step to the boundary, as its inverse: the largest -ds/s (and -dl/lam) over the rows,
     # at least 0, so that the step length is 1 / max(r, 1) without a division by zero, a
     # branch or a guard per row (was min over ds < 0 of -s/ds: 9 operations per row, 2 of them
     # fmin, a libm call in the generated C; now 3, one of them fmax). A masked row has ds =
     # dl = 0 and lam = 0: its denominator is 1.
-    rp = ca.mmax(ca.vertcat(-ds / ss, 0))
-    rd = ca.mmax(ca.vertcat(-dl / (ls + (1 - ms)), 0))
+    rp = ca.mmax(ca.vertcat(-ds * inv_s, 0))
+    rd = ca.mmax(ca.vertcat(-dl * _reciprocal(ls + (1 - ms)), 0))
     recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, rp, rd])
     # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
     init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
@@ -366,6 +370,44 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
                           adjoint, adj_a, adj_b)
 
 
+def _reciprocal(x: ca.SX) -> ca.SX:
+    """1/x, written 2/(2x) (the same double: both are one rounding of the same quotient, 2x
+    is exact), so that CasADi keeps it as a node: it simplifies y*(1/x) back into y/x."""
+    return 2 / (2 * x)
+
+
+def _ldl(M: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+    """Unit lower L and the reciprocals of D's entries, M = L D L', from M's lower triangle."""
+    n = M.size1()
+    L = ca.SX.eye(n)
+    d: list[ca.SX] = []
+    inv_d: list[ca.SX] = []
+    for j in range(n):
+        dj = M[j, j] - sum((L[j, k] * L[j, k] * d[k] for k in range(j)), ca.SX(0))
+        d.append(dj)
+        inv_d.append(_reciprocal(dj))
+        for i in range(j + 1, n):
+            L[i, j] = (M[i, j] - sum((L[i, k] * L[j, k] * d[k] for k in range(j)), ca.SX(0))) * inv_d[j]
+    return L, inv_d
+
+
+def _forward_substitution(L: ca.SX, B: ca.SX) -> ca.SX:
+    """L^-1 B for unit lower triangular L."""
+    X = ca.SX(B.shape[0], B.shape[1])
+    for i in range(L.size1()):
+        X[i, :] = B[i, :] - sum((L[i, k] * X[k, :] for k in range(i)), ca.SX.zeros(1, B.shape[1]))
+    return X
+
+
+def _backward_substitution(L: ca.SX, B: ca.SX) -> ca.SX:
+    """L'^-1 B for unit lower triangular L."""
+    n = L.size1()
+    X = ca.SX(B.shape[0], B.shape[1])
+    for i in range(n - 1, -1, -1):
+        X[i, :] = B[i, :] - sum((L[k, i] * X[k, :] for k in range(i + 1, n)), ca.SX.zeros(1, B.shape[1]))
+    return X
+
+
 def _riccati_functions(lin: ca.Function, d: _Dims) -> tuple[ca.Function, ...]:
     """One stage of the Riccati factorization (matrix sweep), of its vector sweep (backwards)
     and of the forward sweep."""
@@ -376,22 +418,39 @@ def _riccati_functions(lin: ca.Function, d: _Dims) -> tuple[ca.Function, ...]:
     qv, rv = ca.SX.sym("q", nz), ca.SX.sym("r", nw)
     P, A, B = ca.reshape(Pv, nz, nz), ca.reshape(Av, nz, nz), ca.reshape(Bv, nz, nw)
     PA, PB = ca.mtimes(P, A), ca.mtimes(P, B)
+    # only the lower triangles of the symmetric Re, Qe and P_next are computed (the upper
+    # entries of the products are never read, so the SX graph drops them), and P_next is
+    # symmetric by construction (was: the full products, symmetrized by (M + M')/2)
     Re = ca.reshape(Rv, nw, nw) + ca.mtimes(B.T, PB)
-    Re = (Re + Re.T) / 2
     Se = ca.reshape(Sv, nw, nz) + ca.mtimes(B.T, PA)
     Qe = ca.reshape(Qv, nz, nz) + ca.mtimes(A.T, PA)
-    Rinv = ca.solve(Re, ca.SX.eye(nw))
-    K = -ca.mtimes(Rinv, Se)
-    Pn = Qe + ca.mtimes(Se.T, K)
-    Pn = (Pn + Pn.T) / 2
-    factor = _sx_function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), ca.vec(Rinv)])
-    Kv, Riv = ca.SX.sym("K", nw * nz), ca.SX.sym("Rinv", nw * nw)
+    # Re = L D L' (unit lower L, no pivoting: Re is positive definite, the Gauss-Newton
+    # Hessian's input block plus barrier terms), 3 divisions for nw = 3 where the symbolic
+    # solve for Re^-1 had 27; then V = L^-1 Se, K = -L'^-1 D^-1 V, P_next = Qe - V' D^-1 V
+    L, inv_d = _ldl(Re)
+    V = _forward_substitution(L, Se)
+    W = ca.mtimes(ca.diag(ca.vertcat(*inv_d)), V)  # D^-1 V
+    K = -_backward_substitution(L, W)
+    VW = Qe - ca.mtimes(V.T, W)
+    Pn = ca.SX(nz, nz)
+    for i in range(nz):
+        for j in range(i + 1):
+            Pn[i, j] = Pn[j, i] = VW[i, j]
+    Lf = ca.vertcat(*[L[i, j] for i in range(nw) for j in range(i)], *inv_d)  # the factors of Re
+    factor = _sx_function("rc_factor", [Pv, Qv, Sv, Rv, Av, Bv], [ca.vec(Pn), ca.vec(K), Lf])
+    Kv, Lv = ca.SX.sym("K", nw * nz), ca.SX.sym("Lf", Lf.numel())
     tt = ca.mtimes(P, bv) + pv
     re = rv + ca.mtimes(B.T, tt)
     qe = qv + ca.mtimes(A.T, tt)
-    kff = -ca.mtimes(ca.reshape(Riv, nw, nw), re)
+    Ls = ca.SX.eye(nw)
+    pos = 0
+    for i in range(nw):
+        for j in range(i):
+            Ls[i, j] = Lv[pos]
+            pos += 1
+    kff = -_backward_substitution(Ls, ca.mtimes(ca.diag(Lv[pos:]), _forward_substitution(Ls, re)))  # -Re^-1 re
     pn = qe + ca.mtimes(ca.reshape(Kv, nw, nz).T, re)
-    vector = _sx_function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Riv], [pn, kff])
+    vector = _sx_function("rc_vector", [pv, Pv, qv, rv, Av, Bv, bv, Kv, Lv], [pn, kff])
     zs, kv = ca.SX.sym("z", nz), ca.SX.sym("kff", nw)
     wf = ca.mtimes(ca.reshape(Kv, nw, nz), zs) + kv
     forward = _sx_function("rc_forward", [zs, Kv, kv, Av, Bv, bv], [ca.mtimes(A, zs) + ca.mtimes(B, wf) + bv, wf])
@@ -477,11 +536,11 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
         """The stage points y+ of the Newton system, and the factors (computed if not given)."""
         if factors is None:
             factors = factor_sweep(Qt[:, N], Qt[:, rev], St[:, rev], Rt[:, rev], Ad[:, rev], Bd[:, rev])
-        Ps, Ks, Rinvs = factors
+        Ps, Ks, Lfs = factors  # Lfs: the L D L' factors of each stage's Re
         # P_{k+1} for k = N-1..0: P_N then the sweep's outputs P_{N-1}..P_1
         Pnext = ca.horzcat(Qt[:, N], Ps[:, : N - 1])
         _, kffs = vector_sweep(qt[:, N], Pnext, qt[:, rev], rt[:, rev], Ad[:, rev], Bd[:, rev], bd[:, rev],
-                                Ks, Rinvs)
+                                Ks, Lfs)
         # back to the stage order 0..N-1 (the reversal is its own inverse)
         zsx, ws = forward_sweep(e0d, Ks[:, rev], kffs[:, rev], Ad, Bd, bd)
         Yp = ca.vertcat(ca.horzcat(e0d, zsx), ca.horzcat(ws, ca.MX.zeros(nw, 1)))
