@@ -211,6 +211,84 @@ def _r2_starts(key: str, n: int, seed: int, quick: bool = False) -> list[tuple[s
     return starts
 
 
+#: Least scaled bound excess below which R2's viability check calls a start viable.
+VIABLE_TOLERANCE = 1e-6
+
+
+def _viability(key: str, x0: Any, duration: float) -> float | None:
+    """The least state-bound excess any admissible input sequence reaches from ``x0`` in ``duration``.
+
+    A start inside the state bounds can still be lost: a joint moving towards its limit faster
+    than its acceleration bound can brake. R2 counts a start as feasible only when this is
+    (nearly) 0. The check is an optimal control problem of its own, not the controller's: the
+    model's dynamics (RK4, 4 substeps per ``dt``), the input bounds and ``c(x, u) <= s_k``
+    hard, the state bounds of stages 1..K relaxed by slacks ``s_k >= 0``; it returns IPOPT's
+    least sum of the slacks, each over its bound's span (or 1), over the K = duration / dt
+    stages. On linear dynamics (the examples' chains of integrators, which RK4 integrates
+    exactly) the problem is a linear program, so its verdict is global; on a nonlinear model
+    it is a local one. None: the model has no finite state bound (every start is viable).
+    """
+    import casadi as ca
+
+    s = _setup(key)
+    m = s.problem.model
+    rows = np.nonzero(np.isfinite(m.x_lb) | np.isfinite(m.x_ub))[0]
+    if rows.size == 0:
+        return None
+    dt = float(s.problem.dt)
+    K = max(1, int(round(duration / dt)))
+    ck = ("viability", key, K)
+    if ck not in _CACHE:
+        nx, nu, nr = m.nx, m.nu, rows.size
+        X, U, S, P = ca.MX.sym("X", nx, K + 1), ca.MX.sym("U", nu, K), ca.MX.sym("S", nr, K), ca.MX.sym("P", nx)
+        x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+        h, xk = dt / 4, x
+        for _ in range(4):
+            k1 = m.f(xk, u)
+            k2 = m.f(xk + h / 2 * k1, u)
+            k3 = m.f(xk + h / 2 * k2, u)
+            k4 = m.f(xk + h * k3, u)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        F = ca.Function("F", [x, u], [xk]).map(K)
+        lo, hi = m.x_lb[rows], m.x_ub[rows]
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        big = 1e20
+        g = [ca.vec(X[:, 0] - P), ca.vec(X[:, 1:] - F(X[:, :-1], U))]
+        glo, ghi = [np.zeros(nx * (K + 1))], [np.zeros(nx * (K + 1))]
+        Xr = X[rows.tolist(), 1:]
+        g += [ca.vec(Xr - S), ca.vec(Xr + S)]  # x - s <= ub and x + s >= lb
+        glo += [np.full(nr * K, -big), np.tile(np.where(np.isfinite(lo), lo, -big), K)]
+        ghi += [np.tile(np.where(np.isfinite(hi), hi, big), K), np.full(nr * K, big)]
+        if m.c is not None:
+            cs = ca.vertcat(*[m.c(X[:, k], U[:, k]) for k in range(K)])
+            g.append(cs)
+            glo.append(np.full(cs.shape[0], -big))
+            ghi.append(np.zeros(cs.shape[0]))
+        w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
+        cost = ca.sum1(ca.vec(S / ca.DM(span)))
+        solver = ca.nlpsol("viability", "ipopt", {"x": w, "p": P, "f": cost, "g": ca.vertcat(*g)},
+                           {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10,
+                                                           "max_iter": 500}})
+        ulo = np.where(np.isfinite(m.u_lb), m.u_lb, -big)
+        uhi = np.where(np.isfinite(m.u_ub), m.u_ub, big)
+        lbw = np.r_[np.full(nx * (K + 1), -big), np.tile(ulo, K), np.zeros(nr * K)]
+        ubw = np.r_[np.full(nx * (K + 1), big), np.tile(uhi, K), np.full(nr * K, big)]
+        _CACHE[ck] = (solver, lbw, ubw, np.concatenate(glo), np.concatenate(ghi))
+    solver, lbw, ubw, lbg, ubg = _CACHE[ck]
+    x0 = np.asarray(x0, dtype=float)
+    guess = np.r_[np.tile(x0, K + 1), np.zeros(lbw.size - x0.size * (K + 1))]
+    sol = solver(x0=guess, p=x0, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+    return max(0.0, float(sol["f"]))
+
+
+def _viable(key: str, cat: str, x0: Any, duration: float) -> bool | None:
+    """Whether an R2 start inside the bounds can be kept inside them (None for ``outside`` starts)."""
+    if cat == "outside":
+        return None
+    excess = _viability(key, x0, duration)
+    return excess is None or excess <= VIABLE_TOLERANCE
+
+
 def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float, approach: bool = False
             ) -> dict[str, Any]:
     from ..controller import SolverStatus
@@ -222,7 +300,7 @@ def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float, a
         r = _simulate(_controller(key, backend) if ap is None else ap.nominal, s, x0, duration, approach=ap)
     except Exception as exc:  # a crash is a finding, not the end of the matrix
         return {"cat": cat, "crash": f"{type(exc).__name__}: {exc}"[:300]}
-    return {"cat": cat, "crash": None, "approach_steps": int(r.approach.sum()), "typed": all(v in typed for v in r.status), "status0": r.status[0],
+    return {"cat": cat, "crash": None, "viable": _viable(key, cat, x0, duration), "approach_steps": int(r.approach.sum()), "typed": all(v in typed for v in r.status), "status0": r.status[0],
             "reached": r.time_to_end is not None, "stalled": r.stalled_at is not None,
             "failed_steps": int(sum(v not in ("success", "acceptable") for v in r.status)),
             "steps": r.steps, "slack_max": r.slack_max, "x0": x0.tolist(),
@@ -257,8 +335,14 @@ def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
 
 def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict[str, Any]:
     res = list(pool(_r2_run, jobs))
+    for job, r in zip(jobs, res, strict=True):
+        if r["crash"] is None and "viable" not in r:  # journaled before the check existed
+            r["viable"] = _viable(job[0], job[2], job[3], job[4])
     ok = [r for r in res if r["crash"] is None]
-    feas = [r for r in ok if r["cat"] != "outside"]
+    inside = [r for r in ok if r["cat"] != "outside"]
+    # a start inside the bounds that no admissible input keeps inside them is an infeasible start
+    nonviable = [r for r in inside if r["viable"] is False]
+    feas = [r for r in inside if r["viable"] is not False]
     outside = [r for r in ok if r["cat"] == "outside"]
     near = [r for r in feas if r["cat"] == "near"]
     far = [r for r in feas if r["cat"] == "far"]
@@ -267,7 +351,13 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
         "runs": len(res), "duration_s": duration,
         "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
         "typed_statuses": _frac(sum(r["typed"] for r in ok), len(ok)),
+        "feasible_starts": len(feas),
         "feasible_reached_end": _frac(sum(r["reached"] for r in feas), len(feas)),
+        "inside_bounds_reached_end": _frac(sum(r["reached"] for r in inside), len(inside)),
+        "nonviable_near_far": [len([r for r in nonviable if r["cat"] == c]) for c in ("near", "far")],
+        "nonviable_failed_at_step_0": _frac(sum(r["status0"] not in ("success", "acceptable") for r in nonviable),
+                                            len(nonviable)),
+        "nonviable_reached_end": sum(r["reached"] for r in nonviable),
         "near_reached_end": _frac(sum(r["reached"] for r in near), len(near)),
         "far_reached_end": _frac(sum(r["reached"] for r in far), len(far)),
         "not_reached_reported_stalled_or_failed": _frac(
@@ -352,15 +442,26 @@ def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: i
     dt = s.problem.dt
     # overrun: max_time = cap (wide enough for a cold solve on a loaded machine), sleep cap + 0.1 s
     ctl = _controller(key, backend, max_time=cap if kind == "overrun" else None)
-    ctl.backend = FaultyBackend(ctl.backend, [Fault(kind, start=start, burst=burst, period=period, overrun=cap + 0.1)])
+    base = ctl.backend
+    faulty = FaultyBackend(base, [Fault(kind, start=start, burst=burst, period=period, overrun=cap + 0.1)])
+    clock = _CpuClock(faulty)  # this process's CPU time per step: computation, not preemption
+    ctl.backend = clock
     try:
         r = _simulate(ctl, s, s.x0, steps * dt, stop_at_end=False)
     except Exception as exc:
         return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
-    injected = sorted(n for n, _ in ctl.backend.injected)  # solve index == step index (no guard refusals here)
+    finally:
+        ctl.backend = base
+    injected = sorted(n for n, _ in faulty.injected)  # solve index == step index (no guard refusals here)
     ok = np.array([v in ("success", "acceptable") for v in r.status])
     failed = ~ok
-    recovered = total = 0
+    cpu = np.asarray(clock.cpu, dtype=float)
+    # a step over the wall-time cap whose own CPU time stayed under it waited for a core: the
+    # machine's load, not the controller (its back-end call computed within the cap)
+    preempted = np.zeros(r.steps, dtype=bool)
+    if cpu.size == r.steps and ctl.options.max_time is not None:
+        preempted = (np.asarray(r.status) == "time_limit") & (cpu <= ctl.options.max_time)
+    recovered = recovered_wall = total = load_steps = 0
     k_cold = ctl.policy.cold_start_after
     poison_checked = poison_bad = 0
     bursts = _bursts(injected)
@@ -369,7 +470,14 @@ def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: i
         if last + 2 >= r.steps:
             continue  # the run ended before recovery could be seen
         total += 1
+        # the solves succeed again after the burst and after any step the load pushed over the cap
+        end = last
+        while end + 1 < r.steps and preempted[end + 1]:
+            end += 1
+        load_steps += end - last
         if nxt and nxt[0] - last <= 2:
+            recovered_wall += 1
+        if nxt and nxt[0] - end <= 2:
             recovered += 1
         if nxt and last - first + 1 >= k_cold and r.cold_start[nxt[0]] and poison_checked < 2:
             j = nxt[0]
@@ -379,7 +487,8 @@ def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: i
             poison_bad += diff > 1e-9
     return {"crash": None, "nonfinite_inputs": int((~np.isfinite(r.u)).any(axis=1).sum()),
             "failed_steps": int(failed.sum()), "failed_with_fallback": int((failed & r.fallback).sum()),
-            "bursts": total, "recovered": recovered, "poison_checked": poison_checked, "poison_bad": poison_bad,
+            "bursts": total, "recovered": recovered, "recovered_wall": recovered_wall, "load_steps": load_steps,
+            "poison_checked": poison_checked, "poison_bad": poison_bad,
             "kind": kind, "period": period, "burst": burst}
 
 
@@ -413,6 +522,11 @@ def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
                   "failed_steps": fs, "fallback_in_failed_steps": _frac(sum(r["failed_with_fallback"] for r in ok), fs),
                   "bursts": sum(r["bursts"] for r in ok),
                   "recovered_within_2_steps": _frac(sum(r["recovered"] for r in ok), sum(r["bursts"] for r in ok)),
+                  # the same, counted from the burst's end even where the machine's load then kept
+                  # a solve over the cap (records journaled before this figure: as above)
+                  "recovered_within_2_steps_wall": _frac(sum(r.get("recovered_wall", r["recovered"]) for r in ok),
+                                                         sum(r["bursts"] for r in ok)),
+                  "steps_over_cap_by_load": sum(r.get("load_steps", 0) for r in ok),
                   "poisoning_checks": sum(r["poison_checked"] for r in ok), "poisoned": sum(r["poison_bad"] for r in ok)}
     return out
 

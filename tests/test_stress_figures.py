@@ -1,0 +1,71 @@
+"""How ``mpfc stress`` judges its closed loops (issue #9): what counts as a feasible start (R2)
+and as a recovery (R4), checked on the judgement itself, without the hundreds of loops of a row."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpfc.stress import FULL_PROBLEMS
+from mpfc.stress import matrix as M
+
+ARM = FULL_PROBLEMS[1]  # examples/two_link_arm.toml: joints q'' = u, |u| <= 0.5, q2 in [0.05, 2.8]
+
+
+@pytest.mark.parametrize(("speed", "viable"), [(0.28, True), (0.35, False)])
+def test_r2_viability_is_the_braking_distance_of_the_arm(speed, viable):
+    # q2 is 0.1 rad below its limit and moving towards it: braking at |u| = 0.5 needs
+    # speed^2 / (2 * 0.5) = 0.078 rad (viable) or 0.1225 rad (lost: at least 0.0225 over)
+    x0 = np.array([-0.88, 2.7, 0.0, speed])
+    excess = M._viability(ARM, x0, 10.0)
+    assert excess is not None
+    if viable:
+        assert excess <= M.VIABLE_TOLERANCE
+    else:
+        over = speed**2 / (2 * 0.5) - 0.1
+        assert excess >= 0.5 * over / 2.75  # scaled by q2's span of 2.75 rad (measured 0.0083)
+    assert M._viable(ARM, "far", x0, 10.0) is viable
+    assert M._viable(ARM, "outside", x0, 10.0) is None
+
+
+def test_r2_counts_a_start_no_input_can_keep_in_its_bounds_as_infeasible():
+    lost = np.array([-1.543, 2.797, -0.176, 0.284])  # a far start of the 2026-12-17 run: q2 0.003 from 2.8
+    near = M._setup(ARM).x0
+    jobs = [(ARM, "rti", "far", lost, 10.0, False), (ARM, "rti", "near", near, 10.0, False)]
+    # the loops' records as _r2_run writes them, without "viable" (journaled before the check)
+    records = [{"cat": "far", "crash": None, "typed": True, "status0": "infeasible", "reached": False,
+                "stalled": False, "failed_steps": 100, "x0": lost.tolist()},
+               {"cat": "near", "crash": None, "typed": True, "status0": "success", "reached": True,
+                "stalled": False, "failed_steps": 0, "x0": near.tolist()}]
+    fig = M._r2_figures(jobs, lambda fn, js: [dict(r) for r in records], 10.0)
+    assert fig["feasible_starts"] == 1 and fig["feasible_reached_end"] == 1.0
+    assert fig["inside_bounds_reached_end"] == 0.5  # what the row counted before: the lost start missed
+    assert fig["nonviable_near_far"] == [0, 1]
+    assert fig["nonviable_failed_at_step_0"] == 1.0 and fig["nonviable_reached_end"] == 0
+    assert fig["far_reached_end"] is None  # no far start left that can be kept in its bounds
+
+
+def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(monkeypatch):
+    import time
+
+    from mpfc import faults
+
+    class Preempted(faults.FaultyBackend):
+        """After each injected overrun, the next two solves wait 0.55 s for a core (wall time, no CPU)."""
+
+        def _run(self, fn, args, kwargs):
+            n = self.solves
+            out = super()._run(fn, args, kwargs)
+            hit = {m for m, _ in self.injected}
+            if n not in hit and (n - 1 in hit or n - 2 in hit):
+                time.sleep(0.55)
+            return out
+
+    monkeypatch.setattr(faults, "FaultyBackend", Preempted)
+    # overrun bursts of 1 at steps 5 and 16 (period 10), max_time = R4's cap of 0.5 s; the
+    # third failure in a row makes step 8 a cold start, which fits in the cap
+    r = M._r4_run("robot", "rti", "overrun", 10, 1, 5, 20, cap=0.5)
+    assert r["crash"] is None and r["bursts"] == 2
+    assert r["load_steps"] == 4  # each burst: two steps over the cap by waiting only
+    assert r["recovered_wall"] == 0  # by the wall clock: nominal only 3 steps after each burst
+    assert r["recovered"] == 2  # by what the controller did: nominal at the first solve it could be
