@@ -360,4 +360,22 @@ def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
         x = _advance(problem, x, steps[-1].u)
     assert steps[0].success and steps[4].cold_start
     assert steps[4].status is mpfc.SolverStatus.TIME_LIMIT
-    assert "WallTime" in steps[4].message and steps[4].iterations <= 2, steps[4].message
+    # stopped by mpfc's iteration callback at iteration 0 (the set-up alone passed 0.1 ms), not
+    # after IPOPT's next iteration by its own max_wall_time (the message said "WallTime")
+    assert "next IPOPT iteration" in steps[4].message and steps[4].iterations == 0, steps[4].message
+
+
+def test_a_capped_cold_ipopt_solve_stops_before_an_iteration_that_would_pass_the_cap():
+    from mpfc.solvers import base
+
+    x = ca.MX.sym("x")
+    cap = base._WallCap({"x": x, "g": ca.vertcat(x, x), "p": ca.MX.sym("p", 3)}, cap=0.010)
+    clock = iter([0.0, 0.004, 0.005, 0.0055, 0.0065])
+    cap.clock = lambda: next(clock)
+    cap.start()  # t = 0
+    args = [np.zeros(n) for n in (1, 1, 2, 1, 2, 3)]  # x, f, g, lam_x, lam_g, lam_p
+    assert float(cap(*args)) == 0  # iteration 0 at 4 ms (the set-up): 4 + 4 <= 10, go on
+    assert float(cap(*args)) == 0  # 5 ms: 5 + 4 (the longest so far) <= 10
+    assert float(cap(*args)) == 0 and not cap.stopped  # 5.5 ms: 9.5 ms
+    assert float(cap(*args)) == 1 and cap.stopped  # 6.5 ms: the next one could end at 10.5 ms: stop
+    assert cap.longest == pytest.approx(0.004)

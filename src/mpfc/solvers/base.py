@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -83,6 +84,57 @@ def ipopt_options(options: SolverOptions, mu_init: float, *, warm: bool) -> dict
     return opts
 
 
+class _WallCap(ca.Callback):
+    """IPOPT's intermediate callback on a capped cold solve: it stops IPOPT (with
+    ``User_Requested_Stop``, reported as ``time_limit``) at an iteration when the next one, as
+    long as the longest interval so far (IPOPT's set-up before iteration 0 included), would end
+    past ``cap``. IPOPT's own ``max_wall_time`` is checked only after an iteration, so a cold
+    solve passed the cap by up to the iteration in flight (the set-up of ~2.5-4.4 ms at a 5 ms
+    cap, or an iteration with line-search trials or inertia corrections)."""
+
+    def __init__(self, nlp: dict[str, Any], cap: float) -> None:
+        ca.Callback.__init__(self)
+        self.cap = cap
+        self._sizes = {"x": nlp["x"].numel(), "g": nlp["g"].numel(), "p": nlp["p"].numel() if "p" in nlp else 0}
+        self.clock = time.perf_counter
+        self.t0 = self.last = self.longest = 0.0
+        self.stopped = False
+        self.construct("mpfc_wall_cap", {})
+
+    def start(self) -> None:
+        """Reset the clock: call right before the solve."""
+        self.t0 = self.last = self.clock()
+        self.longest = 0.0
+        self.stopped = False
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = ca.nlpsol_out(i)
+        size = {"f": 1, "x": self._sizes["x"], "lam_x": self._sizes["x"], "g": self._sizes["g"],
+                "lam_g": self._sizes["g"], "lam_p": self._sizes["p"]}[n]
+        return ca.Sparsity.dense(size, 1)
+
+    def eval(self, arg: Any) -> list[int]:
+        now = self.clock()
+        self.longest = max(self.longest, now - self.last)
+        self.last = now
+        if now - self.t0 + self.longest > self.cap:
+            self.stopped = True
+            return [1]
+        return [0]
+
+
 class Backend:
     """Base class: solves the transcription's NLP for given parameters and warm start.
 
@@ -107,8 +159,11 @@ class Backend:
         # the cold start inside the loop (after failures) has the step's max_time; built here,
         # not at its first use, so that its construction (~1 s) is never inside a step
         self._capped: ca.Function | None = None
+        self._wall_cap: _WallCap | None = None
         if options.max_time is not None:
-            self._capped = ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time})
+            self._wall_cap = _WallCap(tr.nlp, options.max_time)
+            self._capped = ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time,
+                                                                  "iteration_callback": self._wall_cap})
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -124,8 +179,16 @@ class Backend:
         solve, before the loop starts, is not capped.
         """
         lbx, ubx = self.tr.bounds(params)
-        solver = self._capped if capped and self._capped is not None else self._first
-        return self._call(solver, "ipopt", x0, params, lbx, ubx, None, None)
+        if not (capped and self._capped is not None and self._wall_cap is not None):
+            return self._call(self._first, "ipopt", x0, params, lbx, ubx, None, None)
+        self._wall_cap.start()
+        out = self._call(self._capped, "ipopt", x0, params, lbx, ubx, None, None)
+        if self._wall_cap.stopped:
+            return dataclasses.replace(
+                out, status=SolverStatus.TIME_LIMIT,
+                message=f"max_time (the next IPOPT iteration, as long as its longest interval so far "
+                        f"{self._wall_cap.longest * 1e3:.3g} ms, would pass it)")
+        return out
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""
