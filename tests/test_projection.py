@@ -346,6 +346,55 @@ def test_the_local_search_near_a_prediction_gives_projects_theta(name, s, offset
         assert theta == proj.project(p, theta_min)  # measured: equal, every example
 
 
+_LOCAL_CALLS: dict[str, object] = {}
+
+
+@pytest.mark.parametrize("name", ["robot", "spiral"])
+@settings(max_examples=60, deadline=None)
+@given(s=fractions, offset=st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
+       m=st.one_of(st.none(), fractions), angle=st.floats(min_value=0.0, max_value=2 * np.pi),
+       reach=st.floats(min_value=0.0, max_value=1.5), radius=st.sampled_from([0.005, 0.03, 0.1]))
+def test_the_local_function_is_the_local_search_in_one_call(name, s, offset, m, angle, reach, radius):
+    """Projector.local_function, filled by LocalSearch.fill (what a compiled controller calls
+    at the feedback): inside the radius project()'s theta (bitwise, uncompiled), outside
+    ``inside`` = 0; a search of more grid points than the function takes is not filled."""
+    from mpfc.codegen import InPlaceCall
+
+    path, idx, _, proj = CASES[name]
+    call = _LOCAL_CALLS.get(name)
+    if call is None:
+        call = _LOCAL_CALLS[name] = InPlaceCall(proj.local_function(400))
+    assert isinstance(call, InPlaceCall)
+    center = near_point(path, idx, s, offset)
+    theta_min = None if m is None else path.theta_start + m * path.length_parameter
+    search = proj.local_search(center, theta_min, radius)
+    if not search.fill(call.args):
+        assert search.size > 400
+        return
+    p = center + reach * radius * np.array([np.cos(angle), np.sin(angle)])
+    call.args[0][:] = p
+    call.call()
+    theta, inside = float(call.res[0][0]), bool(call.res[1][0])
+    if reach > 1.0 + 1e-9:
+        assert not inside
+    elif reach < 1.0 - 1e-9:
+        assert inside
+        assert theta == proj.project(p, theta_min)  # measured: equal, every example
+
+
+def test_a_local_search_larger_than_the_local_function_is_not_filled():
+    from mpfc.codegen import InPlaceCall
+
+    proj = CASES["robot"][3]
+    call = InPlaceCall(proj.local_function(16))
+    before = [a.copy() for a in call.args]
+    search = proj.local_search(proj._points[1000] + 0.01, None, 0.06)  # ~80 grid points
+    assert search.size > 16 and not search.fill(call.args)
+    assert all(np.array_equal(a, b) for a, b in zip(call.args, before, strict=True))  # nothing written
+    with pytest.raises(mpfc.ConfigurationError, match="size"):
+        proj.local_function(0)
+
+
 def test_the_local_search_keeps_few_grid_points_on_the_robot_path():
     """What makes it fast: at the controller's radius (2 % of the path's extent, 6 cm) about
     80 of the robot path's 2001 grid points can win (measured 78 at the grid's middle)."""

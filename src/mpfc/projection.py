@@ -8,6 +8,7 @@ locally by a safeguarded Newton iteration inside the grid cell.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import casadi as ca
@@ -17,13 +18,16 @@ from . import _validate as val
 from .errors import ConfigurationError
 from .paths import Path
 
-__all__ = ["Projector", "LocalSearch"]
+__all__ = ["Projector", "LocalSearch", "LOCAL_MAX"]
 
 _NEWTON_STEPS = 8
 GRID_MIN = 2001
 """Smallest automatic grid of the global search."""
 GRID_MAX = 200_001
 """Largest automatic grid of the global search."""
+LOCAL_MAX = 128
+"""Grid points :meth:`Projector.local_function` takes (a larger :class:`LocalSearch` is not compiled)."""
+_FAR = 1e150  # the coordinate of a padding point of the compiled local search (never the closest)
 
 
 def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:
@@ -170,6 +174,36 @@ class Projector:
         theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
         return ca.Function("mpfc_project", [p, tmin, has], [theta], ["point", "theta_min", "has_min"], ["theta"])
 
+    def local_function(self, size: int = LOCAL_MAX) -> ca.Function:
+        """:meth:`LocalSearch.cell` and the Newton refinement as one CasADi Function (the
+        compiled controller's projection of a measurement near the prediction, one call).
+
+        ``(point, center, radius, coords, cells, lo, has_min) -> (theta, inside)``: ``coords``
+        and ``cells`` are what :meth:`LocalSearch.fill` writes for up to ``size`` grid points
+        (the rest padded far away); ``inside`` is 1 when ``|point - center| <= radius``, and
+        ``theta`` then :meth:`project`'s answer (the first smallest squared distance among the
+        kept grid points, as :meth:`LocalSearch.cell`, refined in its cell, or ``lo`` with
+        ``has_min`` when that constraint point is closer); 0 (theta meaningless) otherwise.
+        """
+        n = val.integer("size", size, minimum=1)
+        p, c = ca.SX.sym("point", self.dim), ca.SX.sym("center", self.dim)
+        radius, lo, has = ca.SX.sym("radius"), ca.SX.sym("lo"), ca.SX.sym("has_min")
+        coords, cells = ca.SX.sym("coords", self.dim * n), ca.SX.sym("cells", 3 * n)
+        d = ca.SX.zeros(n)
+        for j in range(self.dim):
+            e = coords[j * n:(j + 1) * n] - p[j]
+            d = d + e * e
+        best = ca.mmin(d)
+        index = ca.DM(np.arange(n, dtype=float))
+        cand = ca.mmin(index + n * (d > best))  # the first index of the smallest distance
+        onehot = index == cand
+        t0, left, right = (ca.dot(onehot, cells[k * n:(k + 1) * n]) for k in range(3))
+        t, d2, d2_lo = self._solve(t0, left, right, p, lo)
+        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        inside = ca.sumsqr(p - c) <= radius * radius
+        return ca.Function("mpfc_local_project", [p, c, radius, coords, cells, lo, has], [theta, inside],
+                           ["point", "center", "radius", "coords", "cells", "lo", "has_min"], ["theta", "inside"])
+
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
         return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))
@@ -248,33 +282,64 @@ class LocalSearch:
         nearest = float(dist.min())
         keep = dist <= nearest + 2.0 * self.radius + 1e-9 * (1.0 + nearest + self.radius)
         self.index = start + np.flatnonzero(keep)  # ascending: the grid order
-        # by coordinate, each contiguous: the squared distances as a few whole-array operations
-        self._coords = [np.ascontiguousarray(projector._points[self.index, j]) for j in range(projector.dim)]
+        # by coordinate, (dim, size) contiguous: the squared distances as a few whole-array operations
+        self._coords = np.ascontiguousarray(projector._points[self.index].T)
+        self._center = self.center.tolist()
+        # each kept grid point's cell, as Projector._cell(i, lo) gives it (the work of the
+        # feedback's projection that needs no measurement, done here once)
+        th, i = projector._theta, self.index
+        left = np.where(i > 0, np.maximum(self.lo, th[np.maximum(i - 1, 0)]), self.lo)
+        right = np.where(i + 1 < th.size, th[np.minimum(i + 1, th.size - 1)], projector.path.theta_end)
+        self._cells: list[tuple[float, float, float]] = list(zip(
+            th[i].tolist(), np.maximum(left, self.lo).tolist(), np.maximum(right, self.lo).tolist(), strict=True))
 
     @property
     def points(self) -> np.ndarray:
         """The grid points searched, (:attr:`size`, :attr:`Projector.dim`)."""
-        return np.column_stack(self._coords)
+        return self._coords.T.copy()
 
     @property
     def size(self) -> int:
         """Number of grid points searched (of :attr:`Projector.grid`)."""
         return int(self.index.size)
 
+    def fill(self, args: Sequence[np.ndarray]) -> bool:
+        """Write this search into the inputs of :meth:`Projector.local_function` (``args``,
+        e.g. an :class:`~mpfc.codegen.InPlaceCall`'s, of the function's size): center, radius,
+        coords and cells (padded far away), lo and has_min; all but the point, which the
+        measurement gives. False (nothing written) when the search has more grid points than
+        the function takes."""
+        n = args[4].size // 3
+        size = self.index.size
+        if size > n:
+            return False
+        args[1][:] = self.center
+        args[2][0] = self.radius
+        coords = args[3].reshape(self.projector.dim, n)
+        coords[:, :size] = self._coords
+        coords[:, size:] = _FAR
+        cells = args[4].reshape(3, n)
+        cells[:, :size] = np.asarray(self._cells).T
+        cells[:, size:] = 0.0
+        args[5][0] = self.lo
+        args[6][0] = 0.0 if self.theta_min is None else 1.0
+        return True
+
     def cell(self, point: np.ndarray) -> tuple[float, float, float] | None:
         """The grid cell :meth:`Projector.project` refines for ``point`` — (the grid point's
         theta, the cell's lower and upper end, each at least the constraint theta_min) — or
         ``None`` when ``point`` is farther than ``radius`` from ``center`` (or not finite)."""
-        e = point - self.center
-        if not e.dot(e) <= self.radius * self.radius:
+        y = point.tolist()
+        if not math.dist(y, self._center) <= self.radius:  # NaN: not <= (math.dist: ~0.4 us, NumPy ~2 us)
             return None
         # sum_j (p_j - y_j)^2 accumulated over j in order, as numpy.sum over a row does it
         # (bitwise the squared distances project() compares)
         first, *rest = self._coords
-        e = first - point[0]
+        e = first - y[0]
         d = e * e
         for j, col in enumerate(rest, start=1):
-            e = col - point[j]
-            d += e * e
-        return self.projector._cell(int(self.index[int(d.argmin())]), self.lo)
+            e = col - y[j]
+            e *= e
+            d += e
+        return self._cells[int(d.argmin())]
 
