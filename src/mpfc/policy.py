@@ -153,12 +153,21 @@ class PolicyState:
 
     def succeeded(self, plan: np.ndarray) -> PolicyDecision:
         """A successful solve with input trajectory ``plan`` (N, nw): apply its first input."""
-        # clip(plan, lb, ub) as two ufuncs into one new array (numpy.clip's wrapper costs ~10 us
-        # per call, most of a real-time feedback's packing); NaN stays NaN as with clip
-        plan = np.minimum(np.maximum(np.asarray(plan, dtype=float), self.w_lb), self.w_ub)
-        plan.setflags(write=False)  # kept and shown as the decision's plan: read-only, so never changed
+        kept = self.accept(np.array(plan, dtype=float))  # a copy: the caller's array is not changed
+        return PolicyDecision(kept[0].copy(), kept, PolicyAction.NOMINAL, 0, 0, False)
+
+    def accept(self, plan: np.ndarray) -> np.ndarray:
+        """:meth:`succeeded` without its :class:`PolicyDecision` (the real-time feedback's
+        nominal step): ``plan``, a float array (N, nw) nothing else uses, is clipped to the
+        bounds in place, made read-only and kept as the plan (age 0, no failures); returns it.
+        Its first row is the input to apply (action ``NOMINAL``)."""
+        # clip(plan, lb, ub) as two ufuncs in place (numpy.clip's wrapper costs ~10 us per
+        # call, most of a real-time feedback's packing); NaN stays NaN as with clip
+        np.maximum(plan, self.w_lb, out=plan)
+        np.minimum(plan, self.w_ub, out=plan)
+        plan.setflags(write=False)  # kept and shown as the step's plan: read-only, so never changed
         self.plan, self.age, self.failures = plan, 0, 0
-        return PolicyDecision(plan[0].copy(), plan, PolicyAction.NOMINAL, 0, 0, False)
+        return plan
 
     def failed(self, x: np.ndarray) -> PolicyDecision:
         """A failed (or refused) solve at measured state ``x``: the shifted plan or the safe input."""

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from math import isfinite
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
+from .._records import positional
 from ..codegen import InPlaceCall
 from ..errors import ConfigurationError
 from ..transcription import Transcription
@@ -258,6 +260,8 @@ class RiccatiRtiBackend(Backend):
         all in place on the feedback's buffers (``xd``, ``data``)."""
         fb, out = self._fb, self._out
         fb.args[1][:] = predicted
+        pred = predicted.copy()
+        z0, rest = pred[: self._nz], pred[self._nz:].tobytes()  # for the feedback's comparison and dz0
         self._warm_in[0] = float(self._warm)
         fb.call()
         mu, step = float(out.mu[0]), float(out.step[0])
@@ -269,7 +273,7 @@ class RiccatiRtiBackend(Backend):
         finite = bool(np.isfinite(mu) and np.isfinite(step))
         if not finite:
             self._warm = WarmStart.COLD
-            return _Sensitivity(predicted.copy(), xd.copy(), False, lam_x, lam_g, float("nan"),
+            return _Sensitivity(pred, z0, rest, xd.copy(), False, lam_x, lam_g, float("nan"),
                                 SolverStatus.NUMERICAL_ERROR, "non-finite QP solution")
         self._gains_call.call()  # K at the QP's final interior point (out.ipm_state, before it is copied)
         if mu <= self.QP_MU_TOL:
@@ -280,7 +284,7 @@ class RiccatiRtiBackend(Backend):
             self._warm = WarmStart.COLD
             status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
         self._plan[:] = out.x_next
-        return _Sensitivity(predicted.copy(), self._plan, True, out.lam_x.copy(), out.lam_g.copy(), float(out.f[0]),
+        return _Sensitivity(pred, z0, rest, self._plan, True, out.lam_x.copy(), out.lam_g.copy(), float(out.f[0]),
                             status, message)
 
     def feedback(self, params: np.ndarray) -> SolveOutput:
@@ -290,17 +294,16 @@ class RiccatiRtiBackend(Backend):
         t0 = time.perf_counter()
         nz = self._nz
         sens = self._sens
-        if sens is not None and _same(sens.predicted[nz:], params[nz:]):
+        if sens is not None and params[nz:].tobytes() == sens.rest:  # _same, its prepared half done in prepare
             self._sens, self._prepared = None, False
             x = sens.x
             if sens.gains:  # the prepared plan moved by dz0 = measured - predicted: one compiled call in place
-                np.subtract(params[:nz], sens.predicted[:nz], out=self._dz0)
+                np.subtract(params[:nz], sens.z0, out=self._dz0)
                 self._correct_call.call()
                 x = self._correct_call.res[0]
             feedback = time.perf_counter() - t0
-            return SolveOutput(x=x.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f, status=sens.status,
-                               iterations=1, message=sens.message, solve_time=self._prep_seconds + feedback,
-                               feedback_time=feedback)
+            return _solve_output(x.copy(), sens.lam_x, sens.lam_g, sens.f, sens.status, 1, sens.message,
+                                 self._prep_seconds + feedback, feedback)
         # the QP feedback (also where the sensitivity's prepared QP was made for other
         # per-interval parameters than the measured ones, e.g. tracking at another time)
         self._sens = None
@@ -322,13 +325,13 @@ class RiccatiRtiBackend(Backend):
             self._warm_in[0] = float(self._warm)
             fb.call()
             mu = float(out.mu[0])
-            if self._warm is not WarmStart.COLD and not (np.isfinite(mu) and mu <= self.QP_MU_TOL):
+            if self._warm is not WarmStart.COLD and not (isfinite(mu) and mu <= self.QP_MU_TOL):
                 self._warm_in[0] = float(WarmStart.COLD)  # the warm start left the QP unsolved: again, cold
                 fb.call()
                 mu = float(out.mu[0])
             step = float(out.step[0])
             self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
-            finite = np.isfinite(mu) and np.isfinite(step)
+            finite = isfinite(mu) and isfinite(step)  # math's, on floats: ~0.1 us against ~1 us for numpy's
             if finite and mu <= self.QP_MU_TOL:
                 self._ipm[:] = out.ipm_state
                 self._warm = WarmStart.SHIFTED
@@ -348,9 +351,8 @@ class RiccatiRtiBackend(Backend):
         x = out.x_next.copy() if step_ok else fb.args[0].copy()
         self._prepared = False
         feedback = time.perf_counter() - t0
-        return SolveOutput(x=x, lam_x=np.array(lx, dtype=float), lam_g=np.array(lg, dtype=float),
-                           f=float(out.f[0]), status=status, iterations=iterations, message=message,
-                           solve_time=self._prep_seconds + feedback, feedback_time=feedback)
+        return _solve_output(x, np.array(lx, dtype=float), np.array(lg, dtype=float), float(out.f[0]), status, iterations, message,
+                             self._prep_seconds + feedback, feedback)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """:meth:`prepare` at ``x0`` then :meth:`feedback` for ``params``."""
@@ -365,6 +367,9 @@ class RiccatiRtiBackend(Backend):
         return super().solve_first(x0, params, capped=capped)
 
 
+_solve_output = positional(SolveOutput)  # SolveOutput(...) with keywords: ~5 us; this ~1 us
+
+
 @dataclass(frozen=True, eq=False)
 class _Sensitivity:
     """What ``rti_feedback="sensitivity"`` prepared: the predicted parameters, the QP's plan
@@ -372,6 +377,8 @@ class _Sensitivity:
     cost and the QP's status."""
 
     predicted: np.ndarray
+    z0: np.ndarray  # predicted[:nz], the predicted initial stage (a view)
+    rest: bytes  # predicted[nz:] as bytes, compared with the measured ones as _same does
     x: np.ndarray
     gains: bool  # whether the gains were computed (the QP's solution is finite)
     lam_x: np.ndarray
