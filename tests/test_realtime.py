@@ -130,34 +130,46 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("size", [mpfc.projection.LOCAL_MAX, 8])
 @pytest.mark.parametrize("plant", ["nominal", "mismatched"])
-def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(plant):
+def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(plant, size):
     """A compiled controller (no output function) prepares a LocalSearch around the predicted
-    output and projects a measurement near it with the grid points that can win and the
-    compiled Newton; farther away, the whole grid. Here both, uncompiled, against the Python
-    projector: the same thetas and inputs, with the local search taken at most steps (nominal:
-    every warm step) and the whole grid where the plant (speed x0.5) leaves the radius."""
+    output and projects a measurement near it in one call of Projector.local_function (or,
+    for a search of more grid points than that takes, LocalSearch.cell and the compiled
+    Newton refinement; size 8 makes most searches that); farther away, the whole grid. Here
+    all three, uncompiled, against the Python projector: the same thetas and inputs, with the
+    local search taken at most steps (nominal: every warm step) and the whole grid where the
+    plant (speed x0.5) leaves the radius."""
     from mpfc.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
     python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
     fused._theta_call = InPlaceCall(fused._projection_function())
+    fused._local_call = local = InPlaceCall(fused.projector.local_function(size))
     fused._newton_call = InPlaceCall(fused.projector._solve)
     answered: list[bool] = []
-    cell = mpfc.projection.LocalSearch.cell
+    by_cell: list[bool] = []
+    cell, call = mpfc.projection.LocalSearch.cell, local.call
 
-    def spy(self, point):
+    def spy_cell(self, point):
         out = cell(self, point)
         answered.append(out is not None)
+        by_cell.append(True)
         return out
 
+    def spy_call():
+        call()
+        answered.append(bool(local.res[1][0]))
+        by_cell.append(False)
+
+    local.call = spy_call
     model = problem.model
     slow = mpfc.Model(dynamics=lambda x, u: ca.vertcat(0.5 * u[0] * ca.cos(x[2]), 0.5 * u[0] * ca.sin(x[2]), u[1]),
                       states=model.state_names, inputs=model.input_names, input_bounds=(model.u_lb, model.u_ub))
     kw = {"plant": slow} if plant == "mismatched" else {}
     a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
-    mpfc.projection.LocalSearch.cell = spy
+    mpfc.projection.LocalSearch.cell = spy_cell
     try:
         b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
     finally:
@@ -170,3 +182,7 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
         assert hits == b.steps - 1  # every step after the first (cold) one
     else:
         assert 0 < hits < b.steps - 1, (hits, len(answered))
+    if size == 8:  # no search fits: LocalSearch.cell every time
+        assert all(by_cell)
+    elif plant == "nominal":  # near the path the search fits (~110 grid points here), at the start not (212-342)
+        assert by_cell.count(False) >= b.steps // 2, by_cell

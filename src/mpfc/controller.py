@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from . import guard
+from ._records import positional
 from .codegen import BuildInfo, InPlaceCall, build_functions
 from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
@@ -106,6 +107,10 @@ class ControlStep:
         """True when the solve converged and its input was applied."""
         return self.status.ok and not self.fallback
 
+
+# ControlStep(...) with its 20 keywords costs ~20 us; this ~1.5 us (the same frozen record)
+_control_step = positional(ControlStep)
+_NO_SLACK: Mapping[str, float] = MappingProxyType({})  # the slack of a step without soft groups (shared: read-only)
 
 # fields whose changes are values only: the layout of d (compared) is all their structure
 _VALUE_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits",
@@ -224,14 +229,16 @@ class Controller:
         # the OCP's arrays, which Transcription.apply updates in place)
         self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
         self._x_shape = (problem.model.nx,)
+        self._nu = problem.model.nu
         self._local_index = np.asarray(self.projector.indices, dtype=int)  # y = x[these] (no output function)
         self._t_offsets = problem.dt * np.arange(tr.horizon + 1)  # t_pred - t_k
         self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
         _freeze(self._no_v)
         self._theta_call = None
+        self._local_call: InPlaceCall | None = None
         self._newton_call: InPlaceCall | None = None
         if self.options.compiled and not self.tracking and self.projection == "closest":
-            self._theta_call, self._newton_call = self._compiled_projection()
+            self._theta_call, self._local_call, self._newton_call = self._compiled_projection()
         pts = self.projector._points
         # how far a measurement may land from the predicted output for the local search
         # (LocalSearch; farther: the whole grid): 2 % of the path's extent in the projection's
@@ -292,7 +299,7 @@ class Controller:
             self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
             # the compiled projection has the old path's grid built in: project in Python now
             # (compiling the new one would cost seconds, which update() is there to avoid)
-            self._theta_call = None
+            self._theta_call = self._local_call = self._newton_call = None
         self.problem = new
         return True
 
@@ -307,18 +314,22 @@ class Controller:
         theta = self.projector.closest_function()(y, prev, has)
         return ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
 
-    def _compiled_projection(self) -> tuple[InPlaceCall | None, InPlaceCall | None]:
-        """:meth:`_projection_function` and the projector's Newton refinement (for the local
-        search, :class:`~mpfc.projection.LocalSearch`) generated as C and called in place, or
-        ``None`` when not compiled (the projector's own Python path is used then); the Newton
-        refinement only for a model without an output function (y = x)."""
+    def _compiled_projection(self) -> tuple[InPlaceCall | None, InPlaceCall | None, InPlaceCall | None]:
+        """:meth:`_projection_function`, the local search near the prediction
+        (:meth:`Projector.local_function`, filled by :class:`~mpfc.projection.LocalSearch` in
+        :meth:`prepare`) and the projector's Newton refinement (after
+        :meth:`LocalSearch.cell <mpfc.projection.LocalSearch.cell>` for a search with more grid
+        points than the local function takes), generated as C and called in place, or ``None``
+        when not compiled (the projector's own Python path is used then); the last two only for
+        a model without an output function (y = x)."""
         fns = [self._projection_function()]
         if self.problem.model.output is None:
-            fns.append(self.projector._solve)
+            fns += [self.projector.local_function(), self.projector._solve]
         built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir)
         if not info.compiled:
-            return None, None
-        return InPlaceCall(built[0]), (InPlaceCall(built[1]) if len(built) > 1 else None)
+            return None, None, None
+        calls = [InPlaceCall(f) for f in built]
+        return calls[0], (calls[1] if len(calls) > 1 else None), (calls[2] if len(calls) > 1 else None)
 
     def export(self, out: str | os.PathLike[str], *, x0: Any = None, steps: int = 150) -> Any:
         """Write this controller as a standalone C99 package into ``out`` (:func:`mpfc.deploy.export`).
@@ -351,13 +362,16 @@ class Controller:
     def _forget(self) -> None:
         """Drop every solver memory and theta: the next solve is a fresh controller's."""
         self._good: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # last successful (x, lam_x, lam_g)
+        self._good_copied = True  # whether _good is the controller's own copy (not the back-end's arrays)
         self._theta_prev: float | None = None
         self._theta_carry: float | None = None
         self._local: LocalSearch | None = None  # the projection's local search near the predicted output
+        self._local_fits = False  # and whether the compiled local function took it (LocalSearch.fill)
 
     # -- per step -------------------------------------------------------------------------
     def initial_theta(self, x: np.ndarray, t: float) -> float:
-        """theta(t_k) for state ``x`` at time ``t`` (does not change the controller)."""
+        """theta(t_k) for state ``x`` at time ``t`` (does not change the controller; NaN for
+        a projection of a non-finite state)."""
         p = self.problem
         if isinstance(p, TrackingProblem):
             return float(p.theta_ref(t))
@@ -367,23 +381,32 @@ class Controller:
         if call is not None and self.projection == "closest":
             x = np.asarray(x, dtype=float).ravel()
             if not _finite(x):
-                return float("nan")  # the guard names it
-            local, newton = self._local, self._newton_call
-            if local is not None and newton is not None and local.projector is self.projector \
+                return float("nan")  # the feedback's guard names it
+            local, lcall, newton = self._local, self._local_call, self._newton_call
+            if local is not None and lcall is not None and newton is not None and local.projector is self.projector \
                     and local.theta_min == self._theta_prev:
-                # near the predicted output: the grid points that can win, then the compiled Newton
+                # near the predicted output: the grid points that can win and the Newton
+                # refinement, one compiled call (Projector.local_function; prepare() filled its
+                # other inputs), or for more grid points than it takes, LocalSearch.cell and the
+                # compiled Newton refinement
                 y = x[self._local_index]
-                cell = local.cell(y)
-                if cell is not None:
-                    a = newton.args
-                    a[0][0], a[1][0], a[2][0] = cell
-                    a[3][:] = y
-                    a[4][0] = local.lo
-                    newton.call()
-                    r = newton.res  # (theta, its squared distance, that of theta_min)
-                    if local.theta_min is not None and r[2][0] <= r[1][0]:
-                        return local.lo
-                    return float(r[0][0])
+                if self._local_fits:
+                    lcall.args[0][:] = y
+                    lcall.call()
+                    if lcall.res[1][0]:  # inside the local search's radius
+                        return float(lcall.res[0][0])
+                else:
+                    cell = local.cell(y)
+                    if cell is not None:
+                        a = newton.args
+                        a[0][0], a[1][0], a[2][0] = cell
+                        a[3][:] = y
+                        a[4][0] = local.lo
+                        newton.call()
+                        r = newton.res  # (theta, its squared distance, that of theta_min)
+                        if local.theta_min is not None and r[2][0] <= r[1][0]:
+                            return local.lo
+                        return float(r[0][0])
             args = call.args
             args[0][:] = x
             prev = self._theta_prev
@@ -403,7 +426,13 @@ class Controller:
             th = p.theta_ref(grid)
             rates = np.diff(th) / dt
             return np.r_[x, theta, rates, self.transcription.d]
-        return np.concatenate((x, (theta,), self.transcription.d))
+        # (x, theta, d) written into a new array: ~1 us against ~3 us for numpy.concatenate
+        nx = x.size
+        out = np.empty(nx + 1 + self.transcription.d.size)
+        out[:nx] = x
+        out[nx] = theta
+        out[nx + 1:] = self.transcription.d
+        return out
 
     def _initial_guess(self, x: np.ndarray, theta: float) -> np.ndarray:
         tr = self.transcription
@@ -465,6 +494,8 @@ class Controller:
             return time.perf_counter() - t0
         self._prepared = True
         self._prep = None
+        if self._good is not None and not self._good_copied:  # the last feedback's solution, kept as ours
+            self._good, self._good_copied = (self._good[0].copy(), self._good[1].copy(), self._good[2].copy()), True
         if self._good is None or self._policy.cold_start:
             self._forget()  # the cold start is a fresh controller's solve from the next measurement
         else:
@@ -476,10 +507,12 @@ class Controller:
             t_next = self._k * self.problem.dt
             theta_pred = float(z_pred[-1])
             self._local = None
-            if self._newton_call is not None and self._theta_call is not None and np.isfinite(z_pred).all():
-                # the projection's grid points that can win for a measurement near the prediction
+            if self._local_call is not None and self._theta_call is not None and np.isfinite(z_pred).all():
+                # the projection's grid points that can win for a measurement near the prediction,
+                # written into the compiled local search's inputs (more than it takes: the whole grid)
                 self._local = self.projector.local_search(z_pred[self._local_index], self._theta_prev,
                                                           self._local_radius)
+                self._local_fits = self._local.fill(self._local_call.args)
             if self.options.rti_feedback == "sensitivity":
                 # rti's QP is solved now, for theta as the feedback's projection will give it
                 # for the predicted state: dz0 is then the state's prediction error alone
@@ -526,35 +559,42 @@ class Controller:
         prep = self._prep
         first = self._k == 0
         cold = prep is None
-        # the guard (mpfc.guard): a quick test first, the named finding only when it fails
+        # the guard (mpfc.guard): one fused test of the measurement, theta and the parameter
+        # vector (x, theta, d), whose dot product is NaN or inf when any is not (x itself is
+        # tested once before its projection, inside initial_theta); the named finding (x
+        # first, then t, theta, the parameters) only when it fails
         issue = None
-        if not (_finite(xv) and math.isfinite(tk)):
-            issue = guard.first_issue([("x", xv, False), ("t", [tk], False)])
         theta = float("nan")
         x0 = None
-        if issue is None:
+        params = None
+        if math.isfinite(tk):
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
-            if not (math.isfinite(theta) and _finite(params)):
-                issue = guard.first_issue([("theta", [theta], False), ("parameters", params, False)])
+        if params is None or not (math.isfinite(theta) and _finite(params)):
+            issue = guard.first_issue([("x", xv, False), ("t", [tk], False), ("theta", [theta], False),
+                                       ("parameters", params, False)])
+            if issue is not None and issue.field in ("x", "t"):
+                theta = float("nan")  # not projected: the measurement was refused
+        if issue is None:
+            assert params is not None  # set whenever t is finite (a non-finite t is an issue)
             if prep is None:
                 x0 = self._initial_guess(xv, theta)
-                if issue is None:
-                    lbx, ubx = tr.bounds(params)
-                    issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
+                lbx, ubx = tr.bounds(params)
+                issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
             else:
                 # x0's initial stage is the predicted one (the shifted plan): the back-ends fix
                 # it to the measurement themselves, and RTI linearized at the prediction; the
                 # warm start and the bounds were checked by prepare()
                 x0 = prep.x0
-                if issue is None:
-                    issue = prep.issue
+                issue = prep.issue
+        elif issue.field not in ("x", "t"):  # the guess the record shows (a refused theta or parameters)
+            x0 = self._initial_guess(xv, theta) if prep is None else prep.x0
         out = None
         self._wall = 0.0
         if issue is not None:
             status, message, iterations, elapsed = SolverStatus.INVALID_INPUT, issue.message, 0, 0.0
         else:
-            assert x0 is not None
+            assert x0 is not None and params is not None
             out, status, message = self._solve(x0, params, prep, first)
             iterations = out.iterations if out is not None else 0
             elapsed = out.solve_time if out is not None else 0.0
@@ -629,19 +669,24 @@ class Controller:
     def _finish(self, xv: np.ndarray, tk: float, theta: float, out: Any, x0: np.ndarray | None, status: SolverStatus,
                 message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
         """Apply the failure policy and build the step's record (its ``feedback_time`` is set by the caller)."""
-        p = self.problem
         tr = self.transcription
-        nu = p.model.nu
-        slack: dict[str, float] = {}
+        m = self.problem.model
+        nu = self._nu
+        slack: Mapping[str, float] = _NO_SLACK
         if status.ok:
             assert out is not None
-            self._good = (out.x.copy(), out.lam_x.copy(), out.lam_g.copy())
+            # the back-end's arrays, copied by the next prepare() before the back-end runs again
+            # (the copies need no measurement: they are preparation)
+            self._good, self._good_copied = (out.x, out.lam_x, out.lam_g), False
             z, w = tr.unpack(out.x)  # new arrays (fancy indexing): the step's predictions are views of z
-            # interior-point iterates may sit ~tol outside the bounds: report them clipped
-            decision = self._policy.succeeded(w)
+            # the nominal policy step (PolicyState.accept, the lean half of succeeded()): w is
+            # clipped in place (interior-point iterates may sit ~tol outside the bounds) and kept
+            plan = self._policy.accept(w)
+            w0 = plan[0]
+            action = PolicyAction.NOMINAL
             cost = out.f
             if tr.slack_index:
-                slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
+                slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()})
         else:
             decision = self._policy.failed(xv)
             if decision.note:
@@ -649,29 +694,28 @@ class Controller:
             guess = x0 if x0 is not None and np.isfinite(x0).all() else None
             z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
             cost = float("nan")
-            slack = {name: float("nan") for name, _ in tr.slack_index}
-        u_all = decision.plan
-        m = p.model
-        u = np.minimum(np.maximum(decision.w[:nu], m.u_lb), m.u_ub)  # = clip, without its wrapper's cost
-        v = float(decision.w[nu]) if not self.tracking else float("nan")
+            if tr.slack_index:
+                slack = MappingProxyType({name: float("nan") for name, _ in tr.slack_index})
+            plan, w0, action = decision.plan, decision.w, decision.action
+            plan.setflags(write=False)
+        u = np.maximum(w0[:nu], m.u_lb)  # = clip, without its wrapper's cost
+        np.minimum(u, m.u_ub, out=u)
+        v = float(w0[nu]) if not self.tracking else float("nan")
         # read-only views of arrays this step owns (z; the policy's plan, read-only itself)
-        _freeze(z, u_all)
-        x_pred = z[:, : m.nx]
-        th_pred = z[:, m.nx]
-        u_pred = u_all[:, :nu]
-        v_pred = u_all[:, nu] if not self.tracking else self._no_v
+        z.setflags(write=False)
+        nx = self._x_shape[0]
+        th_pred = z[:, nx]
         t_pred = tk + self._t_offsets
-        _freeze(u, t_pred)
+        u.setflags(write=False)
+        t_pred.setflags(write=False)
         if not self.tracking and math.isfinite(theta):
             self._theta_prev = theta
             self._theta_carry = float(th_pred[1]) if status.ok else theta
         self._k += 1
-        return ControlStep(
-            u=u, v=v, theta=float(theta), t_pred=t_pred, x_pred=x_pred, u_pred=u_pred, theta_pred=th_pred,
-            v_pred=v_pred, status=status, fallback=decision.action is not PolicyAction.NOMINAL, iterations=iterations,
-            solve_time=elapsed, preparation_time=self._preparation_time, feedback_time=float("nan"), cost=cost,
-            message=message, action=decision.action, cold_start=cold, slack=MappingProxyType(slack),
-            wall_time=self._wall,
+        return _control_step(
+            u, v, float(theta), t_pred, z[:, :nx], plan[:, :nu], th_pred,
+            plan[:, nu] if not self.tracking else self._no_v, status, action is not PolicyAction.NOMINAL, iterations,
+            elapsed, self._preparation_time, float("nan"), cost, message, action, cold, slack, self._wall,
         )
 
 
