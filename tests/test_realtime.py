@@ -7,6 +7,7 @@ certificate checked no step).
 
 from __future__ import annotations
 
+import math
 import time
 
 import casadi as ca
@@ -186,3 +187,134 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
         assert all(by_cell)
     elif plant == "nominal":  # near the path the search fits (~110 grid points here), at the start not (212-342)
         assert by_cell.count(False) >= b.steps // 2, by_cell
+
+
+# -- the lean feedback (issue 11): lazy predictions, a deferred clip of the plan, one fused guard ------
+def test_positional_builds_the_frozen_record_its_constructor_builds():
+    """mpfc._records.positional: the same fields in the same instance dictionary, equally
+    frozen; ``omit`` leaves fields out (for a descriptor to make), ``extra`` adds entries."""
+    import dataclasses
+
+    from mpfc._records import positional
+    from mpfc.solvers.base import SolveOutput
+
+    values = tuple(range(len(dataclasses.fields(mpfc.ControlStep))))
+    names = [f.name for f in dataclasses.fields(mpfc.ControlStep)]
+    eager, fast = mpfc.ControlStep(*values), positional(mpfc.ControlStep)(*values)
+    assert vars(fast) == vars(eager) == dict(zip(names, values, strict=True))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.u = 1  # type: ignore[misc]
+    assert dataclasses.replace(fast, u=-1).u == -1
+    out = positional(SolveOutput)(*range(9))
+    assert vars(out) == vars(SolveOutput(*range(9)))
+    lean = positional(SolveOutput, omit=("f",), extra=("_note",))(*range(9))
+    assert "f" not in vars(lean) and vars(lean)["_note"] == 8 and lean.feedback_time == 7
+    with pytest.raises(TypeError):
+        positional(SolveOutput)(*range(8))  # a field missing
+    with pytest.raises(TypeError, match="not fields"):
+        positional(SolveOutput, omit=("nope",))
+
+
+def _eager_predictions(c: mpfc.Controller, x: np.ndarray, t: float) -> dict[str, np.ndarray]:
+    """The predictions as the eager record made them from the solution ``x``: unpacked, the
+    plan clipped to the OCP's input bounds."""
+    tr = c.transcription
+    z, w = tr.unpack(x)
+    plan = np.clip(w, tr.ocp.w_lb, tr.ocp.w_ub)
+    nx, nu = c.problem.model.nx, c.problem.model.nu
+    return {"t_pred": t + c.problem.dt * np.arange(tr.horizon + 1), "x_pred": z[:, :nx], "theta_pred": z[:, nx],
+            "u_pred": plan[:, :nu], "v_pred": plan[:, nu]}
+
+
+@pytest.mark.parametrize("feedback", ["qp", "sensitivity"])
+def test_the_predictions_made_on_first_access_equal_the_eager_ones(feedback):
+    """A nominal feedback's record makes its five predictions when first read: equal to the
+    eager record's (the plan clipped to the bounds, read-only views), read right away or
+    after later steps (whose prepare clips the kept plan first); the applied input is the
+    clipped plan's first row."""
+    import dataclasses
+
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti_feedback=feedback))
+    x = np.asarray(ROBOT_X0, dtype=float)
+    kept: list[tuple[mpfc.ControlStep, dict[str, np.ndarray]]] = []
+    for k in range(12):
+        s = c.feedback(x, k * c.problem.dt)
+        if k > 0:  # a warm (RTI) step: the lean record
+            assert s.success and not set(vars(s)) & {"t_pred", "x_pred", "u_pred", "theta_pred", "v_pred"}
+            assert c._good is not None
+            kept.append((s, _eager_predictions(c, c._good[0].copy(), k * c.problem.dt)))
+            if k % 2:  # read now (before the next prepare clips the policy's plan)
+                assert s.u_pred is not None
+        c.prepare()
+        x = np.asarray(s.x_pred[1]) + np.array([2e-3, -1e-3, 0.0])  # off the prediction: dz0 != 0
+    for s, want in kept:
+        for name, value in want.items():
+            got = getattr(s, name)
+            np.testing.assert_array_equal(got, value, err_msg=name)
+            assert not got.flags.writeable
+        np.testing.assert_array_equal(s.u, s.u_pred[0])
+        assert s.v == s.v_pred[0]
+        copy = dataclasses.replace(s)  # the dataclass's own constructor: every field eager
+        assert all(np.array_equal(getattr(copy, n), getattr(s, n)) for n in want)
+
+
+def test_the_plan_a_feedback_keeps_is_clipped_before_new_bounds_apply():
+    """Controller.update clips the plan the last feedback kept (PolicyState.settle) before
+    the new input bounds are written: the record and the fallback show the plan clipped to
+    the bounds it was solved with."""
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"))
+    s = c.step(ROBOT_X0)
+    s = c.feedback(np.asarray(s.x_pred[1]))
+    m = c.problem.model
+    want = np.clip(c.transcription.unpack(c._good[0])[1][:, : m.nu], m.u_lb, m.u_ub)
+    assert c.update(input_bounds=(m.u_lb / 2, m.u_ub / 2))
+    np.testing.assert_array_equal(s.u_pred, want)  # not the halved bounds
+    assert c._policy.plan is not None and np.array_equal(c._policy.plan[:, : m.nu], want)
+
+
+def test_policy_accept_keeps_the_plan_and_clips_it_at_its_first_use():
+    from mpfc.policy import FailurePolicy, PolicyAction, PolicyState, clip_plan
+
+    lb, ub = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
+    state = PolicyState(FailurePolicy(), 4, lb, ub, 1)
+    raw = np.array([[1.5, -0.1], [0.5, 1.0], [-2.0, 3.0], [np.nan, 1.0]])
+    plan = raw.copy()
+    state.accept(plan)
+    assert (state.age, state.failures, state.cold_start) == (0, 0, False)
+    assert plan.flags.writeable and np.array_equal(plan, raw, equal_nan=True)  # not clipped yet
+    kept = state.plan
+    assert kept is plan and not plan.flags.writeable
+    np.testing.assert_array_equal(plan, np.clip(raw, lb, ub))  # NaN stays NaN, as with numpy.clip
+    assert clip_plan(plan, lb - 9, ub + 9) is plan  # read-only: taken as clipped, unchanged
+    state.accept(raw.copy())
+    d = state.failed(np.zeros(3))  # the shifted plan of a kept (unclipped) plan: clipped
+    assert d.action is PolicyAction.PLAN
+    np.testing.assert_array_equal(d.w, np.clip(raw[1], lb, ub))
+    other = raw.copy()
+    state.accept(other)
+    state.settle()
+    assert not other.flags.writeable and np.array_equal(other, np.clip(raw, lb, ub), equal_nan=True)
+
+
+@pytest.mark.parametrize("projection", ["closest", "carry"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_measurement_is_refused_before_the_back_end(projection, bad, monkeypatch):
+    """The feedback's guard is one fused test over (x, theta, d) after the projection; with
+    ``projection="carry"`` nothing tests x before it, and the measurement is still refused
+    (INVALID_INPUT naming x, theta NaN) before any back-end call; the failure policy applies
+    the shifted plan."""
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"), projection=projection)
+    s = c.step(ROBOT_X0)
+    c.prepare()
+
+    def called(*_a, **_k):
+        raise AssertionError("the back-end was called")
+
+    for name in ("feedback", "solve", "solve_first"):
+        monkeypatch.setattr(c.backend, name, called)
+    x = np.array(s.x_pred[1])
+    x[1] = bad
+    r = c.feedback(x)
+    assert r.status is mpfc.SolverStatus.INVALID_INPUT
+    assert r.message.startswith(f"x[1]: expected a finite number, got {bad}")
+    assert math.isnan(r.theta) and r.action is mpfc.policy.PolicyAction.PLAN and np.isfinite(r.u).all()

@@ -18,17 +18,22 @@ T = TypeVar("T")
 __all__ = ["positional"]
 
 
-def positional(cls: type[T]) -> Callable[..., T]:
+def positional(cls: type[T], *, omit: tuple[str, ...] = (), extra: tuple[str, ...] = ()) -> Callable[..., T]:
     """A function ``make(*values) -> cls`` taking every field of the frozen dataclass ``cls``
     positionally, in the order of :func:`dataclasses.fields`, with no defaults and no
     ``__post_init__``: the instance dictionary is set in one assignment.
 
     Built from the class's fields when called, so a field added to ``cls`` is part of it
-    (a caller passing too few values gets a ``TypeError``).
+    (a caller passing too few values gets a ``TypeError``). ``omit``: fields left out of the
+    dictionary (the class computes them on first access, e.g. by a descriptor); ``extra``:
+    further entries of the dictionary, taken after the fields.
     """
     if not dataclasses.is_dataclass(cls) or "__slots__" in cls.__dict__ or hasattr(cls, "__post_init__"):
         raise TypeError(f"positional: {cls!r} must be a dataclass without slots and without __post_init__")
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    fields = [f.name for f in dataclasses.fields(cls) if f.init]
+    if not set(omit) <= set(fields):
+        raise TypeError(f"positional: {sorted(set(omit) - set(fields))} are not fields of {cls!r}")
+    names = [n for n in fields if n not in omit] + list(extra)
     if any(not n.isidentifier() or n.startswith("_r_") for n in names):  # pragma: no cover - field names are identifiers
         raise TypeError(f"positional: unusable field names in {cls!r}")
     params = ", ".join(names)

@@ -20,7 +20,7 @@ from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
 from .model import replace_model
 from .parameters import ParameterLayout
-from .policy import FailurePolicy, PolicyAction, PolicyState
+from .policy import FailurePolicy, PolicyAction, PolicyState, clip_plan
 from .problem import OCP, PathFollowingProblem, TrackingProblem
 from .projection import LocalSearch, Projector
 from .solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
@@ -79,6 +79,9 @@ class ControlStep:
         preparation (in :meth:`Controller.prepare`) and its solve or feedback (s; 0 when the
         guard refused to solve); ``max_time`` is checked against it (not at the first step,
         the cold solve before the loop).
+
+    A nominal step of :meth:`Controller.feedback` makes the five predictions when they are
+    first read (the same values; the real-time feedback leaves that work to the reader).
     """
 
     u: np.ndarray
@@ -108,8 +111,41 @@ class ControlStep:
         return self.status.ok and not self.fallback
 
 
-# ControlStep(...) with its 20 keywords costs ~20 us; this ~1.5 us (the same frozen record)
+class _Prediction:
+    # A prediction field of a ControlStep made on its first access (a non-data descriptor: a
+    # value in the instance's dictionary, as ControlStep(...) sets it, wins). The real-time
+    # feedback leaves the predicted trajectories to whoever reads them: its record keeps
+    # "_predicted" (the time, the solution vector and its layout, the plan and its bounds), and
+    # the first access of any of them makes all five as the eager record has them (read-only
+    # views of one unpacked z and of the plan, clipped by mpfc.policy.clip_plan then). No
+    # docstring, so that the API docs do not list the five beside the class's Attributes.
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, step: Any, owner: Any = None) -> Any:
+        if step is None:
+            return self
+        d = step.__dict__
+        if self.name not in d:
+            tk, offsets, x, z_index, nx, plan, nu, no_v, lb, ub = d["_predicted"]
+            z = x[z_index]  # a new array (fancy indexing): the predictions are views of it
+            z.setflags(write=False)
+            clip_plan(plan, lb, ub)  # if the policy has not clipped it yet
+            t_pred = tk + offsets
+            t_pred.setflags(write=False)
+            d.update(t_pred=t_pred, x_pred=z[:, :nx], theta_pred=z[:, nx], u_pred=plan[:, :nu],
+                     v_pred=plan[:, nu] if no_v is None else no_v)
+        return d[self.name]
+
+
+_PREDICTIONS = ("t_pred", "x_pred", "u_pred", "theta_pred", "v_pred")
+for _name in _PREDICTIONS:
+    setattr(ControlStep, _name, _Prediction(_name))
+# ControlStep(...) with its 20 keywords costs ~4 us hot (~20 us at load); these ~1 us: the
+# same frozen record, eager (every field) or with the predictions made on first access
 _control_step = positional(ControlStep)
+_control_step_lazy = positional(ControlStep, omit=_PREDICTIONS, extra=("_predicted",))
 _NO_SLACK: Mapping[str, float] = MappingProxyType({})  # the slack of a step without soft groups (shared: read-only)
 
 # fields whose changes are values only: the layout of d (compared) is all their structure
@@ -230,7 +266,12 @@ class Controller:
         self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
         self._x_shape = (problem.model.nx,)
         self._nu = problem.model.nu
+        self._theta1_at = int(tr.z_index[1, problem.model.nx])  # theta of stage 1 in the decision vector
         self._local_index = np.asarray(self.projector.indices, dtype=int)  # y = x[these] (no output function)
+        idx = self.projector.indices  # a slice where they are consecutive (a view: no fancy indexing)
+        self._y_of: slice | np.ndarray = (slice(idx[0], idx[-1] + 1) if list(idx) == list(range(idx[0], idx[-1] + 1))
+                                          else self._local_index)
+        self._bounds_as_floats()
         self._t_offsets = problem.dt * np.arange(tr.horizon + 1)  # t_pred - t_k
         self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
         _freeze(self._no_v)
@@ -294,16 +335,25 @@ class Controller:
             self._construct(new)
             self.reset()
             return False
+        self._policy.settle()  # a plan kept by the last feedback is clipped to the bounds it was solved with
         tr.apply(tr.design.pack(values))
+        self.problem = new
+        self._bounds_as_floats()
         if "path" in changes or "projection_indices" in changes:
             self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
             # the compiled projection has the old path's grid built in: project in Python now
             # (compiling the new one would cost seconds, which update() is there to avoid)
             self._theta_call = self._local_call = self._newton_call = None
-        self.problem = new
         return True
 
     _theta_call: InPlaceCall | None = None  # the projection (8a) as compiled code, called in place
+
+    def _bounds_as_floats(self) -> None:
+        """v's bounds (the OCP's w bounds after u) as floats, for the feedback's clip of the
+        applied v (set when built and by :meth:`update`)."""
+        m = self.problem.model
+        w_lb, w_ub = self.transcription.ocp.w_lb, self.transcription.ocp.w_ub
+        self._v_bounds = (float(w_lb[m.nu]), float(w_ub[m.nu])) if w_lb.size > m.nu else (math.nan, math.nan)
 
     def _projection_function(self) -> ca.Function:
         """theta(t_k) from the measured state, ``(x, theta_prev, has_prev) -> theta``: the output
@@ -389,7 +439,7 @@ class Controller:
                 # refinement, one compiled call (Projector.local_function; prepare() filled its
                 # other inputs), or for more grid points than it takes, LocalSearch.cell and the
                 # compiled Newton refinement
-                y = x[self._local_index]
+                y = x[self._y_of]
                 if self._local_fits:
                     lcall.args[0][:] = y
                     lcall.call()
@@ -496,6 +546,7 @@ class Controller:
         self._prep = None
         if self._good is not None and not self._good_copied:  # the last feedback's solution, kept as ours
             self._good, self._good_copied = (self._good[0].copy(), self._good[1].copy(), self._good[2].copy()), True
+        self._policy.settle()  # the plan the last feedback kept, clipped to the bounds
         if self._good is None or self._policy.cold_start:
             self._forget()  # the cold start is a fresh controller's solve from the next measurement
         else:
@@ -670,52 +721,77 @@ class Controller:
                 message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
         """Apply the failure policy and build the step's record (its ``feedback_time`` is set by the caller)."""
         tr = self.transcription
-        m = self.problem.model
         nu = self._nu
         slack: Mapping[str, float] = _NO_SLACK
-        if status.ok:
-            assert out is not None
-            # the back-end's arrays, copied by the next prepare() before the back-end runs again
-            # (the copies need no measurement: they are preparation)
-            self._good, self._good_copied = (out.x, out.lam_x, out.lam_g), False
-            z, w = tr.unpack(out.x)  # new arrays (fancy indexing): the step's predictions are views of z
-            # the nominal policy step (PolicyState.accept, the lean half of succeeded()): w is
-            # clipped in place (interior-point iterates may sit ~tol outside the bounds) and kept
-            plan = self._policy.accept(w)
-            w0 = plan[0]
-            action = PolicyAction.NOMINAL
-            cost = out.f
-            if tr.slack_index:
-                slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()})
-        else:
-            decision = self._policy.failed(xv)
-            if decision.note:
-                message = f"{message}; {decision.note}"
-            guess = x0 if x0 is not None and np.isfinite(x0).all() else None
-            z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
-            cost = float("nan")
-            if tr.slack_index:
-                slack = MappingProxyType({name: float("nan") for name, _ in tr.slack_index})
-            plan, w0, action = decision.plan, decision.w, decision.action
-            plan.setflags(write=False)
+        if not status.ok:
+            return self._finish_failed(xv, tk, theta, x0, status, message, iterations, elapsed, cold)
+        assert out is not None
+        x = out.x
+        # the back-end's arrays, copied by the next prepare() before the back-end runs again
+        # (the copies need no measurement: they are preparation)
+        self._good, self._good_copied = (x, out.lam_x, out.lam_g), False
+        # the nominal policy step (PolicyState.accept, the lean half of succeeded()): the plan
+        # w (a new array, fancy indexing) is kept; it is clipped to the bounds (interior-point
+        # iterates may sit ~tol outside them) at its first use, by the next prepare() at the
+        # latest. The applied input is its first row clipped now, u to the model's input
+        # bounds (the OCP's: Transcription.apply keeps them equal), v to the timing law's.
+        w = x[tr.w_index]
+        pol = self._policy
+        pol.accept(w)
+        m = self.problem.model
+        u = np.maximum(w[0, :nu], m.u_lb)  # = clip, without its wrapper's cost
+        np.minimum(u, m.u_ub, out=u)
+        u.setflags(write=False)
+        v = float("nan")
+        if not self.tracking:  # in floats (as numpy's clip: NaN stays NaN)
+            v = min(max(float(w[0, nu]), self._v_bounds[0]), self._v_bounds[1])
+            if math.isfinite(theta):
+                self._theta_prev = theta
+                self._theta_carry = float(x[self._theta1_at])  # the predicted theta at the next step
+        if tr.slack_index:
+            slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(x).items()})
+        self._k += 1
+        predicted = (tk, self._t_offsets, x, tr.z_index, self._x_shape[0], w, nu,
+                     self._no_v if self.tracking else None, pol.w_lb, pol.w_ub)
+        return _control_step_lazy(
+            u, v, float(theta), status, False, iterations, elapsed,
+            self._preparation_time, float("nan"), out.f, message, PolicyAction.NOMINAL, cold, slack, self._wall,
+            predicted,
+        )
+
+    def _finish_failed(self, xv: np.ndarray, tk: float, theta: float, x0: np.ndarray | None, status: SolverStatus,
+                       message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
+        """:meth:`_finish` for a failed or refused step: the failure policy's input, every field made now."""
+        tr = self.transcription
+        m = self.problem.model
+        nu = self._nu
+        decision = self._policy.failed(xv)
+        if decision.note:
+            message = f"{message}; {decision.note}"
+        guess = x0 if x0 is not None and np.isfinite(x0).all() else None
+        z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
+        slack: Mapping[str, float] = _NO_SLACK
+        if tr.slack_index:
+            slack = MappingProxyType({name: float("nan") for name, _ in tr.slack_index})
+        plan, w0, action = decision.plan, decision.w, decision.action
+        plan.setflags(write=False)
         u = np.maximum(w0[:nu], m.u_lb)  # = clip, without its wrapper's cost
         np.minimum(u, m.u_ub, out=u)
         v = float(w0[nu]) if not self.tracking else float("nan")
         # read-only views of arrays this step owns (z; the policy's plan, read-only itself)
         z.setflags(write=False)
         nx = self._x_shape[0]
-        th_pred = z[:, nx]
         t_pred = tk + self._t_offsets
         u.setflags(write=False)
         t_pred.setflags(write=False)
         if not self.tracking and math.isfinite(theta):
             self._theta_prev = theta
-            self._theta_carry = float(th_pred[1]) if status.ok else theta
+            self._theta_carry = theta
         self._k += 1
         return _control_step(
-            u, v, float(theta), t_pred, z[:, :nx], plan[:, :nu], th_pred,
+            u, v, float(theta), t_pred, z[:, :nx], plan[:, :nu], z[:, nx],
             plan[:, nu] if not self.tracking else self._no_v, status, action is not PolicyAction.NOMINAL, iterations,
-            elapsed, self._preparation_time, float("nan"), cost, message, action, cold, slack, self._wall,
+            elapsed, self._preparation_time, float("nan"), float("nan"), message, action, cold, slack, self._wall,
         )
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from . import _validate as val
 from .errors import ConfigurationError
 
-__all__ = ["PolicyAction", "FailurePolicy", "PolicyDecision", "PolicyState", "nearest_zero"]
+__all__ = ["PolicyAction", "FailurePolicy", "PolicyDecision", "PolicyState", "clip_plan", "nearest_zero"]
 
 
 class PolicyAction(enum.Enum):
@@ -111,6 +111,17 @@ class PolicyDecision:
     note: str = ""
 
 
+def clip_plan(plan: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """Clip ``plan`` to ``[lb, ub]`` in place and make it read-only, once: a read-only ``plan``
+    is taken as clipped already (returned unchanged). NaN stays NaN, as with ``numpy.clip``
+    (whose wrapper costs ~10 us per call, most of a real-time feedback's packing)."""
+    if plan.flags.writeable:
+        np.maximum(plan, lb, out=plan)
+        np.minimum(plan, ub, out=plan)
+        plan.setflags(write=False)  # kept and shown as the step's plan: read-only, so never changed
+    return plan
+
+
 def nearest_zero(lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     """The point of the box [lb, ub] nearest zero: ``clip(0, lb, ub)`` per component."""
     return np.clip(np.zeros(np.shape(lb)), lb, ub)
@@ -142,32 +153,47 @@ class PolicyState:
 
     def reset(self) -> None:
         """Forget the plan and the failure count (a new closed loop)."""
-        self.plan: np.ndarray | None = None
+        self._plan: np.ndarray | None = None
         self.age = -1
         self.failures = 0
 
     @property
+    def plan(self) -> np.ndarray | None:
+        """The stored plan (N, nw), clipped to the bounds and read-only (``None`` without one)."""
+        if self._plan is not None:
+            clip_plan(self._plan, self.w_lb, self.w_ub)  # a plan accept() left to clip
+        return self._plan
+
+    @plan.setter
+    def plan(self, plan: np.ndarray | None) -> None:
+        self._plan = plan
+
+    def settle(self) -> None:
+        """Clip a plan :meth:`accept` kept now (what its first use does; the controller calls
+        it in ``prepare``, and before new bounds are applied)."""
+        if self._plan is not None:
+            clip_plan(self._plan, self.w_lb, self.w_ub)
+
+    @property
     def cold_start(self) -> bool:
         """Whether the next solve must start cold (no plan, or k consecutive failures)."""
-        return self.plan is None or self.failures >= self.policy.cold_start_after
+        return self._plan is None or self.failures >= self.policy.cold_start_after
 
     def succeeded(self, plan: np.ndarray) -> PolicyDecision:
         """A successful solve with input trajectory ``plan`` (N, nw): apply its first input."""
-        kept = self.accept(np.array(plan, dtype=float))  # a copy: the caller's array is not changed
+        self.accept(np.array(plan, dtype=float))  # a copy: the caller's array is not changed
+        kept = self.plan
+        assert kept is not None
         return PolicyDecision(kept[0].copy(), kept, PolicyAction.NOMINAL, 0, 0, False)
 
-    def accept(self, plan: np.ndarray) -> np.ndarray:
-        """:meth:`succeeded` without its :class:`PolicyDecision` (the real-time feedback's
-        nominal step): ``plan``, a float array (N, nw) nothing else uses, is clipped to the
-        bounds in place, made read-only and kept as the plan (age 0, no failures); returns it.
-        Its first row is the input to apply (action ``NOMINAL``)."""
-        # clip(plan, lb, ub) as two ufuncs in place (numpy.clip's wrapper costs ~10 us per
-        # call, most of a real-time feedback's packing); NaN stays NaN as with clip
-        np.maximum(plan, self.w_lb, out=plan)
-        np.minimum(plan, self.w_ub, out=plan)
-        plan.setflags(write=False)  # kept and shown as the step's plan: read-only, so never changed
-        self.plan, self.age, self.failures = plan, 0, 0
-        return plan
+    def accept(self, plan: np.ndarray) -> None:
+        """:meth:`succeeded` without its :class:`PolicyDecision` and without clipping now (the
+        real-time feedback's nominal step): ``plan``, a writable float array (N, nw) nothing
+        else writes, is kept as the plan (age 0, no failures); :func:`clip_plan` clips it to
+        the bounds in place and makes it read-only when it is first used (:attr:`plan`: the
+        controller's next ``prepare``, or whoever reads it first). Its first row, clipped, is
+        the input to apply (action ``NOMINAL``)."""
+        self._plan, self.age, self.failures = plan, 0, 0
 
     def failed(self, x: np.ndarray) -> PolicyDecision:
         """A failed (or refused) solve at measured state ``x``: the shifted plan or the safe input."""

@@ -23,7 +23,10 @@ __all__ = ["SolveOutput", "Backend", "ipopt_options", "nlpsol_status", "compiled
 
 @dataclass(frozen=True, eq=False)
 class SolveOutput:
-    """One solve: primal/dual solution, status, iterations and times (s)."""
+    """One solve: primal/dual solution, status, iterations and times (s).
+
+    The arrays are the caller's: a back-end returns arrays it does not write again (the
+    controller's record of the step reads ``x`` when its predictions are first accessed)."""
 
     x: np.ndarray
     lam_x: np.ndarray
