@@ -69,3 +69,16 @@ def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(mo
     assert r["load_steps"] == 4  # each burst: two steps over the cap by waiting only
     assert r["recovered_wall"] == 0  # by the wall clock: nominal only 3 steps after each burst
     assert r["recovered"] == 2  # by what the controller did: nominal at the first solve it could be
+
+
+def test_r3_reports_the_delayed_plants_apart():
+    # plants 0, 2 without the input delay stay on the path, 1, 3 with it do not (the xy table
+    # of the 2026-12-17 run: path errors 0.01-0.04 against 48-95 cm)
+    runs = [{"crash": None, "reached": k % 2 == 0, "path_error_max": 0.01 if k % 2 == 0 else 50.0 + k,
+             "silent": 0, "violations": 20 if k % 2 == 0 else 300, "delay": k % 2} for k in range(4)]
+    cfg = M.StressConfig(problem="robot", backends=("rti",), runs=4, rows=("R3",))
+    fig = M._row_r3(cfg, lambda fn, js: [dict(r) for r in runs])["rti"]
+    assert fig["plants"] == 4 and fig["success_rate"] == 0.5 and fig["violations"] == 640
+    assert fig["delay_0"]["plants"] == 2 and fig["delay_0"]["success_rate"] == 1.0
+    assert fig["delay_0"]["path_error_max"] == pytest.approx(0.01)
+    assert fig["delay_1"]["success_rate"] == 0.0 and fig["delay_1"]["path_error_p50"] == pytest.approx(52.0)

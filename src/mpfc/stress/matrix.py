@@ -424,13 +424,20 @@ def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     for b in cfg.backends:
         res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration) for i in range(cfg.n_runs)]))
         ok = [r for r in res if r["crash"] is None]
-        pe = np.array([r["path_error_max"] for r in ok], dtype=float)
-        pe = pe[np.isfinite(pe)]
         out[b] = {"runs": len(res), "duration_s": duration, "crashes": len(res) - len(ok),
                   "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
-                  "success_rate": _frac(sum(r["reached"] for r in ok), len(ok)),
-                  "path_error_p50": _q(pe, 50), "path_error_p95": _q(pe, 95), "path_error_max": _q(pe, 100)}
+                  **_r3_outcome(ok),
+                  # every 2nd plant has the one-step input delay: its outcome apart from the others'
+                  "delay_0": _r3_outcome([r for r in ok if r["delay"] == 0]),
+                  "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1])}
     return out
+
+
+def _r3_outcome(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    pe = np.array([r["path_error_max"] for r in runs], dtype=float)
+    pe = pe[np.isfinite(pe)]
+    return {"plants": len(runs), "success_rate": _frac(sum(r["reached"] for r in runs), len(runs)),
+            "path_error_p50": _q(pe, 50), "path_error_p95": _q(pe, 95), "path_error_max": _q(pe, 100)}
 
 
 # -- R4: fault injection -----------------------------------------------------------------------------------
