@@ -375,8 +375,8 @@ def _descendants() -> set[int]:
 
 
 def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, monkeypatch):
-    """No --scheduler and no DASK_SCHEDULER_ADDRESS: a real LocalCluster (2 worker processes, each with
-    a child running the cases) is started, gives the serial rows bitwise, and is gone afterwards."""
+    """No --scheduler and no DASK_SCHEDULER_ADDRESS: a real LocalCluster (2 workers, each with a child
+    process running the cases) is started, gives the serial rows bitwise, and is gone afterwards."""
     pytest.importorskip("distributed")
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     before = _descendants()
@@ -390,6 +390,61 @@ def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, 
     while _descendants() - before and time.time() < deadline:  # the cluster's processes exit on close
         time.sleep(0.2)
     assert not _descendants() - before
+
+
+@pytest.mark.parametrize("processes", [False, True], ids=["threads", "processes"])
+def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(processes, monkeypatch):
+    """The LocalCluster the dask executor starts. By default its workers are threads of the study's process:
+    a run executes in a slot's child process either way, so worker processes would only add Dask's messages
+    over TCP and four processes' bookkeeping. Either way Dask's periodic bookkeeping is turned down
+    (QUIET_DASK: no stack sampler every 10 ms, a 500 ms tick, 5 s system and 1 s memory monitors, no work
+    stealing), and the client fetches results straight from the workers, not relayed by the scheduler."""
+    pytest.importorskip("distributed")
+    from mpfc import _executors
+
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    ex = _executors.DaskExecutor(2, processes=None if not processes else True)  # None: the default
+
+    def worker_side(dask_worker):
+        return os.getpid(), {k: pc.callback_time for k, pc in dask_worker.periodic_callbacks.items()}
+
+    def scheduler_side(dask_scheduler):
+        return os.getpid(), dask_scheduler.periodic_callbacks["tick"].callback_time, "stealing" in dask_scheduler.extensions
+
+    try:
+        got = ex.client.run(worker_side)
+        sched = ex.client.run_on_scheduler(scheduler_side)
+        direct = ex.client.direct_to_workers
+    finally:
+        ex.close()
+    assert ex.workers == 2 and len(got) == 2
+    pids = {pid for pid, _ in got.values()}
+    assert pids == {os.getpid()} if not processes else (len(pids) == 2 and os.getpid() not in pids)
+    for _, pcs in got.values():
+        assert not {"profile", "profile-cycle"} & set(pcs)  # Dask's default samples each task thread's stack
+        assert (pcs["tick"], pcs["monitor"], pcs["memory_monitor"]) == (500, 5000, 1000)  # defaults 20, 500, 100 ms
+    assert sched == (os.getpid(), 500, False) and direct is True
+
+
+def test_a_dask_task_hands_back_its_record_pickled_once():
+    """A task returns its run's record as one bytes object: a dict would be measured (sizeof) and serialised
+    item by item by Dask, each list of the envelope element by element, on the worker and again where it goes."""
+    import pickle
+
+    from mpfc import _executors
+
+    data, base = study._problem_spec(ROBOT, None)
+    [case] = study._cases([dict(SMALL)], 0)
+    case["trajectory"] = False
+    try:
+        out = _executors._dask_task(case, {"problem": data, "base_dir": base, "controller": "path_following"}, None,
+                                    _executors.DEFAULT_RUNNER)
+    finally:
+        _executors._close_slots()
+    assert isinstance(out, bytes)
+    rec = pickle.loads(out)
+    assert rec["id"] == 0 and rec["status"] == "ok" and rec["wall_s"] >= rec["run_s"] > 0
+    assert rec["startup_s"] > 0  # the slot was started for this run, and says so once
 
 
 def test_progress_bar_shows_eta_and_runs_per_minute(capsys):

@@ -312,6 +312,15 @@ QUIET_DASK = {
 }
 
 
+#: Whether the LocalCluster's workers are processes (each with a nanny) or threads of the study's process.
+#: Threads: a task only hands its case to a slot (a child process of its own, where the closed loop runs
+#: outside any GIL of Dask's) and waits on a pipe, so worker processes buy no parallelism, only a copy of
+#: Dask's machinery each: its messages serialised over TCP between four processes, and each process's
+#: periodic bookkeeping. Measured here (2026-12-17, a no-op run per task, load ~7): 15 ms of CPU per task
+#: and 21 ms per idle second with worker processes, 4.4 ms and 11 ms with threads.
+LOCAL_PROCESSES = False
+
+
 def _take_slot(runner: str) -> Slot:
     with _SLOTS_LOCK:
         idle = _IDLE.setdefault(runner, [])
@@ -335,8 +344,13 @@ def _dask_warm(runner: str, n: int) -> list[float]:
     return times
 
 
-def _dask_task(spec: dict[str, Any], case: dict[str, Any], deadline: float | None, runner: str) -> dict[str, Any]:
-    """One Dask task: run ``case`` in a slot (a child process) this Dask worker keeps."""
+def _dask_task(case: dict[str, Any], spec: dict[str, Any], deadline: float | None, runner: str) -> bytes:
+    """One Dask task: run ``case`` in a slot (a child process) this Dask worker keeps.
+
+    The record goes back pickled, as one ``bytes`` object: Dask then neither measures its size
+    element by element (``sizeof``) nor serialises each of its lists' items apart, which cost its
+    worker and scheduler more CPU per run than anything else Dask does for it.
+    """
     slot = _take_slot(runner)
     try:
         rec = slot.run(spec, case, deadline)
@@ -345,7 +359,7 @@ def _dask_task(spec: dict[str, Any], case: dict[str, Any], deadline: float | Non
             slot.startup_s = None
     finally:
         _give_slot(slot)
-    return rec
+    return pickle.dumps(rec, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 class DaskExecutor:
@@ -361,12 +375,19 @@ class DaskExecutor:
         is started and stopped with the executor.
     deadline
         Per-run deadline (s).
+    runner
+        ``"module:function"`` computing one run.
+    processes
+        Whether the LocalCluster's workers are processes (with nannies) rather than threads
+        of this process (default :data:`LOCAL_PROCESSES`, ``False``: each run executes in a
+        child process of its worker either way, so threads cost less and isolate as well).
+        Ignored with a scheduler.
     """
 
     name = "dask"
 
     def __init__(self, workers: int | None = None, *, scheduler: str | None = None, deadline: float | None = None,
-                 runner: str = DEFAULT_RUNNER) -> None:
+                 runner: str = DEFAULT_RUNNER, processes: bool | None = None) -> None:
         try:
             import distributed
         except ImportError as exc:  # pragma: no cover - the test extra installs it
@@ -379,12 +400,15 @@ class DaskExecutor:
         if address is None:
             import dask
 
-            with dask.config.set(QUIET_DASK):  # the worker processes get these settings from their nannies
+            processes = LOCAL_PROCESSES if processes is None else bool(processes)
+            with dask.config.set(QUIET_DASK):  # read once, as the scheduler, the workers (and nannies) start
                 # on this host only; the dashboard on a free port (a fixed 8787 clashes with any other cluster here)
                 self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1),
-                                                        threads_per_worker=1, processes=True, host="127.0.0.1",
+                                                        threads_per_worker=1, processes=processes,
+                                                        host="127.0.0.1" if processes else None,
                                                         dashboard_address="127.0.0.1:0")
-                self.client = distributed.Client(self.cluster)
+                # results straight from the worker that holds them, not relayed by the scheduler
+                self.client = distributed.Client(self.cluster, direct_to_workers=True)
         else:
             try:
                 self.client = distributed.Client(address, timeout=30)
@@ -411,13 +435,14 @@ class DaskExecutor:
         token = f"{os.getpid()}-{time.time_ns()}"
         t0 = time.perf_counter()
         [spec_f] = self.client.scatter([spec], broadcast=True, hash=False)  # the problem travels once per worker
-        futures = [self.client.submit(_dask_task, spec_f, case, self.deadline, self.runner, pure=False,
-                                      key=f"mpfc-run-{case['id']}-{token}") for case in cases]
+        # one task per case, sent to the scheduler in one message (a submit per case is one graph update each)
+        futures = self.client.map(_dask_task, list(cases), spec=spec_f, deadline=self.deadline, runner=self.runner,
+                                  pure=False, key=[f"mpfc-run-{case['id']}-{token}" for case in cases])
         by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
         try:
             for fut in distributed.as_completed(futures):
                 try:
-                    rec = fut.result()
+                    rec = pickle.loads(fut.result())
                 except Exception as exc:  # the task itself failed (e.g. its worker was lost)
                     rec = _failed(by_key[fut.key], "crashed worker", f"the Dask task failed: {type(exc).__name__}: {exc}"[:500])
                 rec.setdefault("wall_s", time.perf_counter() - t0)
