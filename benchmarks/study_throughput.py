@@ -4,8 +4,11 @@
 
 Every executor runs the same cases: the robot of examples/robot.toml (150 steps, N = 20,
 rti with compiled code from the cache) from initial states drawn around x0. "serial" runs
-in this process; "process" is the local pool with 2 children; "dask" a LocalCluster of 2
-workers (one thread each). The executors take turns, ``--rounds`` times (the order rotates
+in this process; "process" is the local pool with 2 children; "dask" the LocalCluster the
+executor starts, 2 workers of one thread each (threads of this process, each running its
+cases in a child process); "dask-processes" (on request, ``--executors ... dask-processes``)
+the same LocalCluster with its 2 workers as processes, each with a nanny, as mpfc started
+it before. Every run is one task, a case at a time, on every executor. The executors take turns, ``--rounds`` times (the order rotates
 each round), so that each sees the same machine; the figures are the medians over the
 rounds and each ratio is taken within a round (the pool against the serial run just before
 or after it), then its median.
@@ -14,7 +17,8 @@ Per executor it reports:
 
 - ``runs_per_min``: runs / wall time from the first submission to the last row; the
   executor's start (the LocalCluster, the worker processes importing mpfc) is timed apart
-  as ``start_s``, and each worker's start-up (spawn to ready) as ``startup_s``;
+  as ``start_s``, its stop (closing the cluster or the pool) as ``stop_s``, and each
+  worker's start-up (spawn to ready) as ``startup_s``;
 - the per-run parts: the controller build (``build_s``: a worker's first run loads the
   compiled code, later runs find the controller in the worker's cache), the closed loop
   (``loop_s``: controller and plant), the rest of a run in its worker (the post-loop
@@ -86,16 +90,32 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
     samples: list[tuple[int, float]] = []  # (rows so far, CPU s of the tree)
 
     order: list[int] = []  # ids in the order the runs finished
+    last = [0.0]  # when the last row arrived
 
     def on_row(row: dict) -> None:
         order.append(row["id"])
         if len(order) == 1 or len(order) % every == 0:
             samples.append((len(order), meter.total()))
+        last[0] = time.perf_counter()
 
-    runs = study.run_cases(ROBOT, todo, executor=executor, workers=workers, progress=False, on_row=on_row)
+    t_call = time.perf_counter()
+    if executor == "dask-processes":  # the LocalCluster with worker processes (and their nannies)
+        from mpfc import _executors
+
+        old, _executors.LOCAL_PROCESSES = _executors.LOCAL_PROCESSES, True
+        try:
+            runs = study.run_cases(ROBOT, todo, executor="dask", workers=workers, progress=False, on_row=on_row)
+        finally:
+            _executors.LOCAL_PROCESSES = old
+    else:
+        runs = study.run_cases(ROBOT, todo, executor=executor, workers=workers, progress=False, on_row=on_row)
+    t_back = time.perf_counter()
     rows = runs.rows
     ok = [r for r in rows if r["status"] == "ok"]
-    wall = runs.meta["wall_s"]
+    # from the first submission (after the executor's start, start_s) to the last row; stopping the executor
+    # comes after it (stop_s). Timed here, not taken from runs.meta, so that older mpfc (whose meta wall_s
+    # included the stop) is measured the same way.
+    wall = last[0] - t_call - runs.meta["start_s"]
     (n0, c0), (n1, c1) = samples[0], samples[-1]
     by_id = {r["id"]: r for r in rows}
     window = max(n1 - n0, 1)  # the runs that finished after the first sample, up to the last
@@ -105,7 +125,7 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
     return {
         "executor": executor, "workers": workers, "runs": len(rows), "ok": len(ok), "wall_s": wall,
         "runs_per_min": 60 * len(rows) / wall,
-        "start_s": runs.meta["start_s"],
+        "start_s": runs.meta["start_s"], "stop_s": t_back - last[0],
         "startup_s_median": _med(runs.meta["startup_s"]) if runs.meta["startup_s"] else 0.0,
         "build_s_first": _med(builds[-workers:]),
         "build_s_cached": _med(builds[:-workers]),
@@ -127,7 +147,7 @@ def _load() -> str:
         return "n/a"
 
 
-MEDIAN_KEYS = ("runs_per_min", "start_s", "startup_s_median", "build_s_first", "build_s_cached", "loop_s_median",
+MEDIAN_KEYS = ("runs_per_min", "start_s", "stop_s", "startup_s_median", "build_s_first", "build_s_cached", "loop_s_median",
                "rest_of_run_s_median", "transfer_s_median", "run_cpu_s_median", "cpu_s_per_run",
                "overhead_cpu_s_per_run", "cpu_share")
 
@@ -162,8 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         q = {}
         if "serial" in this and "process" in this:
             q["process_over_serial"] = this["process"]["runs_per_min"] / this["serial"]["runs_per_min"]
-        if "dask" in this and "process" in this:
-            q["dask_over_process"] = this["dask"]["runs_per_min"] / this["process"]["runs_per_min"]
+        for d in ("dask", "dask-processes"):
+            if d in this and "process" in this:
+                q[f"{d}_over_process"] = this[d]["runs_per_min"] / this["process"]["runs_per_min"]
         ratio_rounds.append(q)
     ratios = {key: _med([q[key] for q in ratio_rounds]) for key in ratio_rounds[0]} if ratio_rounds else {}
     medians = []
@@ -187,13 +208,13 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({"ratios": ratios, "per_round": ratio_rounds}))
     print("| executor | workers | runs x rounds | runs/min | closed loop s | rest of run s | transfer ms | run CPU s "
-          "| overhead CPU ms/run | CPU share | start-up s | build s first / cached | load before / after |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| overhead CPU ms/run | CPU share | start / stop s | start-up s | build s first / cached | load before / after |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for m in medians:
         print(f"| {m['executor']} | {m['workers']} | {m['runs']} x {m['rounds']} | {m['runs_per_min']:.0f} | "
               f"{m['loop_s_median']:.3f} | {m['rest_of_run_s_median']:.3f} | {1e3 * m['transfer_s_median']:.1f} | "
               f"{m['run_cpu_s_median']:.3f} | {1e3 * m['overhead_cpu_s_per_run']:.0f} | {m['cpu_share']:.2f} | "
-              f"{m['startup_s_median']:.2f} | {m['build_s_first']:.2f} / {1e3 * m['build_s_cached']:.1f} ms | "
+              f"{m['start_s']:.2f} / {m['stop_s']:.2f} | {m['startup_s_median']:.2f} | {m['build_s_first']:.2f} / {1e3 * m['build_s_cached']:.1f} ms | "
               f"{', '.join(m['loads'])} |")
     return 0
 

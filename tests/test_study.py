@@ -447,6 +447,20 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
     assert rec["startup_s"] > 0  # the slot was started for this run, and says so once
 
 
+def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypatch):
+    """Throughput counts the runs, not the executor's stop (a LocalCluster of worker processes took ~1 s to
+    close, 8 % of a 200-run study): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
+    from mpfc import _executors
+
+    def slow_close(self):
+        time.sleep(0.5)
+
+    monkeypatch.setattr(_executors.SerialExecutor, "close", slow_close)
+    runs = study.run_cases(ROBOT, [dict(SMALL)], executor="serial")
+    assert runs.meta["stop_s"] >= 0.5
+    assert runs.meta["wall_s"] < runs.rows[0]["wall_s"] + 0.25  # measured: ~1 ms more than the run's own
+
+
 def test_progress_bar_shows_eta_and_runs_per_minute(capsys):
     study.run_cases(ROBOT, [dict(SMALL)] * 3, executor="serial", progress=True)
     err = capsys.readouterr().err

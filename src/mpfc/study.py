@@ -299,7 +299,9 @@ class Runs:
     keys
         The varied dotted keys (parameter columns).
     meta
-        The executor, its workers' start-up times, the wall time, whether it was interrupted.
+        The executor, its workers' start-up times, the wall time (``wall_s``: from the first
+        submission to the last row; starting the executor, ``start_s``, and stopping it,
+        ``stop_s``, are timed apart), whether it was interrupted.
     """
 
     rows: list[dict[str, Any]]
@@ -509,10 +511,10 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
     rows: list[dict[str, Any]] = []
     bar = None
     interrupted = False
-    t0 = time.perf_counter()
+    t0 = t_end = time.perf_counter()
     try:
         ex.start(len(cases))  # worker processes up and mpfc imported: start-up, timed apart from the runs
-        t0 = time.perf_counter()
+        t0 = t_end = time.perf_counter()
         if progress:
             from tqdm import tqdm
 
@@ -527,14 +529,18 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"{60 * len(rows) / (time.perf_counter() - t0):.1f} runs/min", refresh=False)
+            t_end = time.perf_counter()
     except KeyboardInterrupt:
         interrupted = True
+        t_end = time.perf_counter()
     finally:
-        ex.close()
+        t_close = time.perf_counter()
+        ex.close()  # stopping the executor (a LocalCluster of worker processes took ~1 s) is timed apart, like its start
         if bar is not None:
             bar.close()
+        stop_s = time.perf_counter() - t_close
     rows.sort(key=lambda r: r["id"])
-    meta = {"executor": ex.name, "workers": ex.workers, "wall_s": time.perf_counter() - t0, "start_s": t0 - t_start,
+    meta = {"executor": ex.name, "workers": ex.workers, "wall_s": t_end - t0, "start_s": t0 - t_start, "stop_s": stop_s,
             "startup_s": list(ex.startup_s), "interrupted": interrupted, "cases": len(cases), "finished": len(rows),
             **vers}
     return Runs(rows=rows, keys=keys, meta=meta)
@@ -691,6 +697,7 @@ def _timing(runs: Runs) -> dict[str, Any]:
         "build_s_max": max(builds) if builds else None,
         "transfer_s_median": (med("wall_s") or 0.0) - (med("run_s") or 0.0) if rows else None,
         "startup_s": runs.meta.get("startup_s", []),
+        "start_s": runs.meta.get("start_s"), "stop_s": runs.meta.get("stop_s"),
     }
 
 
