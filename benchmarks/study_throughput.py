@@ -28,7 +28,10 @@ Per executor it reports:
   with psutil): ``cpu_s_per_run`` (all of them, over the runs), ``run_cpu_s`` (the median
   CPU time of a run in its worker), ``overhead_cpu_s_per_run`` (what the rest — the parent,
   Dask's scheduler and workers — used per run) and ``cpu_share`` (the fraction of the
-  machine's cores the study got: other users' processes take the rest).
+  machine's cores the study got: other users' processes take the rest);
+- ``busy``: the fraction of the window each worker was busy with a run (its case sent
+  to the process that runs it until the record came back); the rest is the executor
+  between runs (scheduling, the first task's arrival, the last run's tail).
 
 With ``--big N`` it then runs an N-run study on the pool and extrapolates to 10,000 runs.
 """
@@ -136,6 +139,9 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
         "cpu_s_per_run": cpu,
         "overhead_cpu_s_per_run": cpu - run_cpu,
         "cpu_share": cpu * len(rows) / (wall * (os.cpu_count() or 1)),
+        # the fraction of the window the workers were busy with a run (a case sent to its process until its record
+        # came back): the rest is the executor between runs
+        "busy": float(np.sum([r["wall_s"] for r in rows])) / (wall * workers),
         "path_error_max_p95": float(np.quantile([r["path_error_max"] for r in ok], 0.95)),
     }
 
@@ -149,7 +155,7 @@ def _load() -> str:
 
 MEDIAN_KEYS = ("runs_per_min", "start_s", "stop_s", "startup_s_median", "build_s_first", "build_s_cached", "loop_s_median",
                "rest_of_run_s_median", "transfer_s_median", "run_cpu_s_median", "cpu_s_per_run",
-               "overhead_cpu_s_per_run", "cpu_share")
+               "overhead_cpu_s_per_run", "cpu_share", "busy")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -398,7 +398,8 @@ def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(proce
     a run executes in a slot's child process either way, so worker processes would only add Dask's messages
     over TCP and four processes' bookkeeping. Either way Dask's periodic bookkeeping is turned down
     (QUIET_DASK: no stack sampler every 10 ms, a 500 ms tick, 5 s system and 1 s memory monitors, no work
-    stealing), and the client fetches results straight from the workers, not relayed by the scheduler."""
+    stealing, no active memory manager), and the client fetches results straight from the workers, not
+    relayed by the scheduler."""
     pytest.importorskip("distributed")
     from mpfc import _executors
 
@@ -409,7 +410,8 @@ def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(proce
         return os.getpid(), {k: pc.callback_time for k, pc in dask_worker.periodic_callbacks.items()}
 
     def scheduler_side(dask_scheduler):
-        return os.getpid(), dask_scheduler.periodic_callbacks["tick"].callback_time, "stealing" in dask_scheduler.extensions
+        return (os.getpid(), dask_scheduler.periodic_callbacks["tick"].callback_time, "stealing" in dask_scheduler.extensions,
+                any(k.startswith("amm") for k in dask_scheduler.periodic_callbacks))  # the memory manager each 2 s
 
     try:
         got = ex.client.run(worker_side)
@@ -422,8 +424,35 @@ def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(proce
     assert pids == {os.getpid()} if not processes else (len(pids) == 2 and os.getpid() not in pids)
     for _, pcs in got.values():
         assert not {"profile", "profile-cycle"} & set(pcs)  # Dask's default samples each task thread's stack
-        assert (pcs["tick"], pcs["monitor"], pcs["memory_monitor"]) == (500, 5000, 1000)  # defaults 20, 500, 100 ms
-    assert sched == (os.getpid(), 500, False) and direct is True
+        assert (pcs["tick"], pcs["monitor"]) == (500, 5000)  # defaults 20 and 500 ms
+        # worker processes: a memory monitor each 1 s (default 100 ms); threads: no memory limit, so no monitor
+        assert pcs.get("memory_monitor") == (1000 if processes else None)
+    assert sched == (os.getpid(), 500, False, False) and direct is True
+
+
+def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
+    """A task that fails in Dask itself (not in its run: a lost worker, here a slot that cannot be had) marks
+    its run "crashed worker" with Dask's error, and the other runs finish. The LocalCluster's workers are threads
+    of this process, so the test can make one task fail by patching."""
+    pytest.importorskip("distributed")
+    from mpfc import _executors
+
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    real = _executors._take_slot
+    calls = []
+
+    def take(runner):  # the first task to ask for a slot fails
+        calls.append(runner)
+        if len(calls) == 1:
+            raise RuntimeError("no slot to be had")
+        return real(runner)
+
+    monkeypatch.setattr(_executors, "_take_slot", take)
+    runs = study.run_cases(ROBOT, [dict(SMALL)] * 3, executor="dask", workers=2)
+    status = sorted(r["status"] for r in runs.rows)
+    assert status == ["crashed worker", "ok", "ok"]
+    [bad] = [r for r in runs.rows if r["status"] == "crashed worker"]
+    assert "the Dask task failed: RuntimeError: no slot to be had" in bad["message"]
 
 
 def test_a_dask_task_hands_back_its_record_pickled_once():
@@ -448,8 +477,8 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
 
 
 def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypatch):
-    """Throughput counts the runs, not the executor's stop (a LocalCluster of worker processes took ~1 s to
-    close, 8 % of a 200-run study): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
+    """Throughput counts the runs, not the executor's stop (a LocalCluster of worker processes took 0.2-0.4 s
+    to close, the pool 0.02 s; 2026-12-17): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
     from mpfc import _executors
 
     def slow_close(self):

@@ -309,6 +309,8 @@ QUIET_DASK = {
     "distributed.worker.profile.cycle": "10s", "distributed.admin.tick.interval": "500ms",
     "distributed.admin.system-monitor.interval": "5s", "distributed.admin.system-monitor.gil.enabled": False,
     "distributed.worker.memory.monitor-interval": "1s", "distributed.scheduler.work-stealing": False,
+    # the results are a few kB each and released as they arrive: nothing for the memory manager to rebalance
+    "distributed.scheduler.active-memory-manager.start": False,
 }
 
 
@@ -403,9 +405,12 @@ class DaskExecutor:
             processes = LOCAL_PROCESSES if processes is None else bool(processes)
             with dask.config.set(QUIET_DASK):  # read once, as the scheduler, the workers (and nannies) start
                 # on this host only; the dashboard on a free port (a fixed 8787 clashes with any other cluster here)
+                # threads: no memory limit (a worker thread's limit would be compared with the whole process's
+                # memory), so no memory monitor either; the runs' memory is their child processes'
                 self.cluster = distributed.LocalCluster(n_workers=int(workers or os.cpu_count() or 1),
                                                         threads_per_worker=1, processes=processes,
                                                         host="127.0.0.1" if processes else None,
+                                                        memory_limit="auto" if processes else 0,
                                                         dashboard_address="127.0.0.1:0")
                 # results straight from the worker that holds them, not relayed by the scheduler
                 self.client = distributed.Client(self.cluster, direct_to_workers=True)
@@ -440,10 +445,13 @@ class DaskExecutor:
                                   pure=False, key=[f"mpfc-run-{case['id']}-{token}" for case in cases])
         by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
         try:
-            for fut in distributed.as_completed(futures):
-                try:
-                    rec = pickle.loads(fut.result())
-                except Exception as exc:  # the task itself failed (e.g. its worker was lost)
+            # with_results: each result is fetched on Dask's event loop as its task finishes, not by a call from
+            # this thread per future
+            for fut, res in distributed.as_completed(futures, with_results=True, raise_errors=False):
+                if isinstance(res, bytes):
+                    rec = pickle.loads(res)
+                else:  # the task itself failed (e.g. its worker was lost): (type, exception, traceback), or cancelled
+                    exc = res[1] if isinstance(res, tuple) and len(res) == 3 else res
                     rec = _failed(by_key[fut.key], "crashed worker", f"the Dask task failed: {type(exc).__name__}: {exc}"[:500])
                 rec.setdefault("wall_s", time.perf_counter() - t0)
                 if "startup_s" in rec:

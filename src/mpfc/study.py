@@ -535,7 +535,7 @@ def _execute(spec: dict[str, Any], cases: list[dict[str, Any]], keys: tuple[str,
         t_end = time.perf_counter()
     finally:
         t_close = time.perf_counter()
-        ex.close()  # stopping the executor (a LocalCluster of worker processes took ~1 s) is timed apart, like its start
+        ex.close()  # stopping the executor (0.2-0.4 s for a LocalCluster of worker processes) is timed apart, like its start
         if bar is not None:
             bar.close()
         stop_s = time.perf_counter() - t_close
