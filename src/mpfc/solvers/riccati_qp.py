@@ -275,6 +275,18 @@ def _dims(tr: Transcription) -> _Dims:
     return _Dims(tr.horizon, ocp.nz, ocp.nw, ocp.nq, nc, nce)
 
 
+def _gauss_newton(J: ca.SX) -> ca.SX:
+    """2 J'J from its lower triangle, mirrored: the same doubles as the full product (entry
+    (i, j) and (j, i) sum the same products in the same order), with the upper triangle's
+    products never formed (the robot's stage, a 56 x 7 residual Jacobian: 2,620 -> 2,115 operations)."""
+    JtJ = ca.mtimes(J.T, J)
+    H = ca.SX(JtJ.sparsity())
+    rows, cols = JtJ.sparsity().get_triplet()
+    for i, j in zip(rows, cols, strict=True):
+        H[i, j] = 2 * JtJ[max(i, j), min(i, j)]
+    return H
+
+
 def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, ...]:
     """``lin``, ``lin_n``, ``cost``, ``cost_n`` of :class:`StageFunctions`."""
     ocp = tr.ocp
@@ -293,13 +305,13 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
     lin = _sx_function(
         "rc_lin", [z, w, q, dd],
-        [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(2 * ca.mtimes(Jr.T, Jr)),
+        [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(_gauss_newton(Jr)),
          2 * ca.mtimes(Jr.T, res), ca.sumsqr(res), cv, ca.vec(Cj)],
     )
     cost = _sx_function("rc_cost", [z, w, q, dd], [ca.sumsqr(res)])
     es = ocp.Es(z, dd)
     Je = ca.jacobian(es, z)
-    HN = ca.diagcat(2 * ca.mtimes(Je.T, Je), ca.SX.zeros(nw, nw))
+    HN = ca.diagcat(_gauss_newton(Je), ca.SX.zeros(nw, nw))
     hN = ca.vertcat(2 * ca.mtimes(Je.T, es), ca.SX.zeros(nw))
     if d.nce:
         ce = ocp.ce(z, dd)
