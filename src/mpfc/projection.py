@@ -287,11 +287,18 @@ class LocalSearch:
         self._center = self.center.tolist()
         # each kept grid point's cell, as Projector._cell(i, lo) gives it (the work of the
         # feedback's projection that needs no measurement, done here once)
-        th, i = projector._theta, self.index
-        left = np.where(i > 0, np.maximum(self.lo, th[np.maximum(i - 1, 0)]), self.lo)
-        right = np.where(i + 1 < th.size, th[np.minimum(i + 1, th.size - 1)], projector.path.theta_end)
-        self._cells: list[tuple[float, float, float]] = list(zip(
-            th[i].tolist(), np.maximum(left, self.lo).tolist(), np.maximum(right, self.lo).tolist(), strict=True))
+        # (3, size): theta, left end, right end (as one array: LocalSearch.fill copies it at once)
+        th, i, n = projector._theta, self.index, projector._theta.size
+        self._cell_ends = np.empty((3, i.size))
+        self._cell_ends[0] = th[i]
+        left = self._cell_ends[1]
+        left[:] = th[np.maximum(i - 1, 0)]
+        left[i == 0] = self.lo
+        right = self._cell_ends[2]
+        right[:] = th[np.minimum(i + 1, n - 1)]
+        right[i + 1 >= n] = projector.path.theta_end
+        np.maximum(self._cell_ends[1:], self.lo, out=self._cell_ends[1:])
+        self._cells: list[tuple[float, float, float]] | None = None  # as tuples, made by the first cell()
 
     @property
     def points(self) -> np.ndarray:
@@ -319,7 +326,7 @@ class LocalSearch:
         coords[:, :size] = self._coords
         coords[:, size:] = _FAR
         cells = args[4].reshape(3, n)
-        cells[:, :size] = np.asarray(self._cells).T
+        cells[:, :size] = self._cell_ends
         cells[:, size:] = 0.0
         args[5][0] = self.lo
         args[6][0] = 0.0 if self.theta_min is None else 1.0
@@ -341,5 +348,7 @@ class LocalSearch:
             e = col - y[j]
             e *= e
             d += e
+        if self._cells is None:
+            self._cells = list(zip(*self._cell_ends.tolist(), strict=True))
         return self._cells[int(d.argmin())]
 
