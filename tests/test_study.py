@@ -313,10 +313,14 @@ def dask_cluster(tmp_path_factory):
     dask_cli = Path(sys.executable).with_name("dask")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    # the workers import the test-only runner (study_faults) as a user's workers would import theirs
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    # the workers import the test-only runner (study_faults) as a user's workers would import theirs; the
+    # scheduler and workers get the quiet settings the studies guide gives for a cluster of your own
+    from mpfc._executors import quiet_env
+
+    quiet = {**os.environ, **quiet_env()}
+    env = {**quiet, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
     procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)]
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=quiet)]
     try:
         for i in range(2):
             procs.append(subprocess.Popen(
@@ -350,6 +354,28 @@ def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
     assert _comparable(on_dask.rows) == _comparable(serial.rows)
     assert len({r["worker"] for r in on_dask.rows}) == 2  # both workers ran cases
     assert on_dask.meta["executor"] == "dask" and on_dask.meta["workers"] == 2
+
+
+def test_a_cluster_of_your_own_is_quiet_with_the_guides_environment(dask_cluster):
+    """`dask scheduler` and `dask worker` started with quiet_env() (the studies guide's recipe) run with
+    Dask's bookkeeping turned down, as the LocalCluster the executor starts does."""
+    import distributed
+
+    def worker_side(dask_worker):
+        return {k: pc.callback_time for k, pc in dask_worker.periodic_callbacks.items()}
+
+    def scheduler_side(dask_scheduler):
+        return ("stealing" in dask_scheduler.extensions, dask_scheduler.periodic_callbacks["tick"].callback_time,
+                any(k.startswith("amm") for k in dask_scheduler.periodic_callbacks))
+
+    with distributed.Client(dask_cluster, timeout=30) as client:
+        got = client.run(worker_side)
+        sched = client.run_on_scheduler(scheduler_side)
+    assert len(got) == 2
+    for pcs in got.values():
+        assert not {"profile", "profile-cycle"} & set(pcs)
+        assert (pcs["tick"], pcs["monitor"], pcs["memory_monitor"]) == (500, 5000, 1000)
+    assert sched == (False, 500, False)
 
 
 def test_dask_workers_survive_crashed_and_hung_runs(dask_cluster):

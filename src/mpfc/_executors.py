@@ -314,12 +314,22 @@ QUIET_DASK = {
 }
 
 
+def quiet_env() -> dict[str, str]:
+    """:data:`QUIET_DASK` as environment variables, for a scheduler and workers you start yourself.
+
+    ``env $(python -c 'from mpfc._executors import quiet_env; print(*(f"{k}={v}" for k, v in quiet_env().items()))')
+    dask worker tcp://HOST:8786 --nthreads 1 --nworkers N``: Dask reads ``DASK_A__B__C`` as ``a.b.c``.
+    """
+    return {"DASK_" + key.upper().replace(".", "__").replace("-", "_"): str(value) for key, value in QUIET_DASK.items()}
+
+
 #: Whether the LocalCluster's workers are processes (each with a nanny) or threads of the study's process.
 #: Threads: a task only hands its case to a slot (a child process of its own, where the closed loop runs
 #: outside any GIL of Dask's) and waits on a pipe, so worker processes buy no parallelism, only a copy of
 #: Dask's machinery each: its messages serialised over TCP between four processes, and each process's
-#: periodic bookkeeping. Measured here (2026-12-17, a no-op run per task, load ~7): 15 ms of CPU per task
-#: and 21 ms per idle second with worker processes, 4.4 ms and 11 ms with threads.
+#: periodic bookkeeping. Measured here (2026-12-17): Dask's own CPU per robot run 2.5-3.0 ms with threads,
+#: 6.5-11.8 ms with worker processes (benchmarks/study_throughput.py, load 2.5-4.4); with a no-op run per
+#: task (nice 19, load ~7) 4.4 against 15 ms per task, and 11 against 21 ms per idle second.
 LOCAL_PROCESSES = False
 
 
