@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import pytest
 
 import mpfc
 from mpfc import codegen
@@ -109,3 +110,73 @@ def test_sqp_with_hpipm_is_cached(tmp_path):
     a, b = (mpfc.simulate(c, ROBOT_X0, duration=0.5, stop_at_end=False) for c in (cold, warm))
     assert a.success and b.success
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+
+
+def test_a_recipe_cache_hit_does_not_make_the_functions(tmp_path):
+    """build_recipe keys the library by what the functions are made from: a second build with
+    the same recipe loads it without calling make(); another recipe compiles again."""
+    made = []
+
+    def make(scale: float):
+        def fns():
+            made.append(scale)
+            return [_small_function(scale)]
+        return fns
+
+    before = codegen.build_count()
+    (f1,), cold = codegen.build_recipe(("mpfc_test_small",), b"two", make(2.0), compiled=True, cache_dir=tmp_path)
+    assert not cold.cache_hit and made == [2.0] and codegen.build_count() == before + 1
+    (f2,), warm = codegen.build_recipe(("mpfc_test_small",), b"two", make(2.0), compiled=True, cache_dir=tmp_path)
+    assert warm.cache_hit and made == [2.0] and codegen.build_count() == before + 1  # make() not called
+    np.testing.assert_allclose(np.asarray(f2([0.1, 0.2, 0.3])).ravel(), np.asarray(f1([0.1, 0.2, 0.3])).ravel(),
+                               rtol=0, atol=0)
+    _, other = codegen.build_recipe(("mpfc_test_small",), b"three", make(3.0), compiled=True, cache_dir=tmp_path)
+    assert not other.cache_hit and made == [2.0, 3.0]
+    with pytest.raises(ValueError, match="expected"):
+        codegen.build_recipe(("mpfc_test_other",), b"x", make(2.0), compiled=True, cache_dir=tmp_path)
+    (fi,), interp = codegen.build_recipe(("mpfc_test_small",), b"two", make(2.0), compiled=False)
+    assert not interp.compiled and made[-1] == 2.0 and fi.class_name() == "SXFunction"
+
+
+def test_the_riccati_recipe_covers_structure_not_parameters(monkeypatch):
+    """The Riccati back-ends' cache key (riccati_recipe.sqp_recipe) changes with the horizon,
+    the interior point's iteration count, the step (a constant of the code) and the inlining
+    threshold, and stays the same for a changed weight (a parameter of the code)."""
+    from mpfc.solvers import riccati_qp
+    from mpfc.solvers.riccati_recipe import sqp_recipe
+
+    def tr_of(**kw):
+        return mpfc.Controller(robot_problem(**kw), options=mpfc.SolverOptions(backend="rti")).transcription
+
+    base = tr_of(horizon=4)
+    key = sqp_recipe(base, 50)
+    assert key == sqp_recipe(tr_of(horizon=4), 50)
+    assert key != sqp_recipe(base, 40)
+    assert key != sqp_recipe(tr_of(horizon=5), 50)
+    assert key != sqp_recipe(tr_of(horizon=4, dt=0.05), 50)
+    tuned = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"))
+    assert tuned.update(Q=[1e4, 1e4, 1e4, 1.0])  # reused code
+    assert sqp_recipe(tuned.transcription, 50) == key
+    monkeypatch.setattr(riccati_qp, "INLINE_MAX_HORIZON", 0)
+    assert sqp_recipe(base, 50) != key
+
+
+@pytest.mark.parametrize("backend", ["riccati", "rti"])
+def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch, backend):
+    """A second construction of the same structure loads the compiled library without
+    building the expanded interior point (build_sqp_iteration: 1.2-1.9 s at N = 20, the
+    warm construction's largest part, 2026-12-17), and steps exactly as the first."""
+    from mpfc.solvers import riccati_sqp
+
+    calls = []
+    real = riccati_sqp.build_sqp_iteration
+    monkeypatch.setattr(riccati_sqp, "build_sqp_iteration", lambda *a, **k: calls.append(1) or real(*a, **k))
+    opts = mpfc.SolverOptions(backend=backend, compiled=True, cache_dir=tmp_path)
+    cold = mpfc.Controller(robot_problem(horizon=3), options=opts)
+    assert not cold.build.cache_hit and len(calls) == 1
+    built = codegen.build_count()
+    warm = mpfc.Controller(robot_problem(horizon=3), options=opts)
+    assert warm.build.cache_hit and len(calls) == 1 and codegen.build_count() == built
+    a, b = (mpfc.simulate(c, ROBOT_X0, duration=0.5, stop_at_end=False) for c in (cold, warm))
+    assert a.success and b.success
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=0)

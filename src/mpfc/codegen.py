@@ -25,7 +25,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import warn
 
-__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available"]
+__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_recipe", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available"]
 
 FLAGS = ("-O3", "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
@@ -306,8 +306,6 @@ def build_functions(
     One C file for all: the functions they call in common (a back-end's per-stage functions,
     called by several of its functions) are generated and compiled once.
     """
-    import subprocess
-
     t0 = time.perf_counter()
     fns = list(fns)
     cc = compiler_available() if compiled else None
@@ -315,20 +313,66 @@ def build_functions(
         warn("compiled=True but no C compiler was found ($CC or gcc): using interpreted evaluation")
     if cc is None:
         return fns, BuildInfo(False, False, None, time.perf_counter() - t0)
-    cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
     h = hashlib.sha256()
     for fn in fns:
         h.update(fn.serialize().encode())
+    names = tuple(fn.name() for fn in fns)
+    lib = _library(names, h, cache_dir)
+    if lib.exists():
+        return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
+    return _compile(fns, lib, cc, t0)
+
+
+def _library(names: Sequence[str], h: Any, cache_dir: str | os.PathLike[str] | None) -> FilePath:
+    """The cache file of the library of ``names`` whose key is the hash ``h`` (finished here with
+    the CasADi version, the flags and the CPU)."""
+    cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
     h.update(CASADI_VERSION.encode())
     h.update(" ".join(FLAGS).encode())
     h.update(_cpu_id().encode())
     key = h.hexdigest()[:20]
-    names = tuple(fn.name() for fn in fns)
     label = names[0] if len(names) == 1 else f"{names[0]}_and_{len(names) - 1}"  # a C identifier
-    lib = cache / f"{label}_{key}.so"
-    if lib.exists():
-        return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
+    return cache / f"{label}_{key}.so"
+
+
+def build_recipe(
+    names: Sequence[str], recipe: bytes, make: Callable[[], Sequence[ca.Function]], *, compiled: bool,
+    cache_dir: str | os.PathLike[str] | None = None,
+) -> tuple[list[ca.Function], BuildInfo]:
+    """:func:`build_functions` of ``make()``, cached by ``recipe`` instead of by the functions:
+    a cache hit loads the library without calling ``make``.
+
+    For functions whose construction costs more than loading them (the Riccati back-ends'
+    expanded interior point: 1.2-1.9 s of expansion and hashing at N = 20 on every
+    construction). ``recipe`` must determine ``make()``'s functions completely (the source
+    of the code that builds them and every input it reads); ``names`` are their names, in
+    order. Interpreted, or without a C compiler, this is ``make()`` itself.
+    """
+    t0 = time.perf_counter()
+    cc = compiler_available() if compiled else None
+    if cc is not None:
+        h = hashlib.sha256(b"recipe")
+        h.update(recipe)
+        h.update(repr(tuple(names)).encode())
+        lib = _library(tuple(names), h, cache_dir)
+        if lib.exists():
+            return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
+    fns = list(make())
+    if [fn.name() for fn in fns] != list(names):
+        raise ValueError(f"build_recipe: make() gave {[fn.name() for fn in fns]}, expected {list(names)}")
+    if cc is None:
+        return build_functions(fns, compiled=compiled, cache_dir=cache_dir)
+    return _compile(fns, lib, cc, t0)
+
+
+def _compile(fns: list[ca.Function], lib: FilePath, cc: str, t0: float) -> tuple[list[ca.Function], BuildInfo]:
+    """Generate ``fns``' C into one file and compile it to ``lib`` (atomically)."""
+    import subprocess
+
+    cache = lib.parent
+    names = tuple(fn.name() for fn in fns)
+    label, key = lib.stem.rsplit("_", 1)
     work = cache / "work"
     work.mkdir(exist_ok=True)
     src = f"{label}_{key}.c"

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from math import isfinite
 from typing import TYPE_CHECKING, Any
@@ -12,20 +13,22 @@ import casadi as ca
 import numpy as np
 
 from .._records import positional
-from ..codegen import InPlaceCall
+from ..codegen import BuildInfo, InPlaceCall, build_recipe
 from ..errors import ConfigurationError
 from ..transcription import Transcription
 from .active_set_rti import ActiveSetRtiBackend
-from .base import Backend, SolveOutput, compiled_functions
+from .base import Backend, SolveOutput
 from .registry import register
 from .riccati_qp import (
     FeedbackOut,
     IterateOut,
     LinearizeOut,
+    RiccatiSQP,
     WarmStart,
     build_sqp_iteration,
     check_supported,
 )
+from .riccati_recipe import sqp_recipe
 from .status import SolverStatus
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -55,11 +58,11 @@ class RiccatiBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        it = build_sqp_iteration(tr, options.ipm_iterations)
-        (self._linearize, self._iterate, self._merit), self.build = compiled_functions(
-            (it.linearize, it.iterate, it.merit), options)
-        self._zero_m = ca.DM.zeros(it.linearize.size1_in(2))
-        self._cold_ipm = ca.DM.zeros(it.iterate.size1_in(3))
+        (self._linearize, self._iterate, self._merit), self.build = _sqp_functions(
+            tr, options, lambda it: (it.linearize, it.iterate, it.merit),
+            ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit"))
+        self._zero_m = ca.DM.zeros(self._linearize.size1_in(2))
+        self._cold_ipm = ca.DM.zeros(self._iterate.size1_in(3))
         self._last_ipm: ca.DM | None = None
         self.line_searches = 0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
@@ -193,14 +196,15 @@ class RiccatiRtiBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        it = build_sqp_iteration(tr, options.ipm_iterations)
         self._sensitivity = options.rti_feedback == "sensitivity"
         if self._sensitivity:
-            (self._preparation, self._feedback, self._gains, self._correct), self.build = compiled_functions(
-                (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]), options)
+            (self._preparation, self._feedback, self._gains, self._correct), self.build = _sqp_functions(
+                tr, options, lambda it: (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]),
+                ("mpfc_rti_preparation", "mpfc_rti_feedback", "mpfc_rc_gains", "mpfc_rc_correct"))
         else:
-            (self._preparation, self._feedback), self.build = compiled_functions(
-                (it.rti_preparation, it.rti_feedback), options)
+            (self._preparation, self._feedback), self.build = _sqp_functions(
+                tr, options, lambda it: (it.rti_preparation, it.rti_feedback),
+                ("mpfc_rti_preparation", "mpfc_rti_feedback"))
         # both functions are called in place on NumPy arrays (no conversions per call): the
         # feedback's inputs (x, p, data, ipm_start, warm) are arrays the preparation writes into
         # (its data output is the feedback's data input) and the feedback reads
@@ -386,6 +390,16 @@ class _Sensitivity:
     f: float
     status: SolverStatus
     message: str
+
+
+def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[RiccatiSQP], Sequence[ca.Function]],
+                   names: tuple[str, ...]) -> tuple[list[ca.Function], BuildInfo]:
+    """The functions ``pick`` takes from :func:`build_sqp_iteration`, compiled and cached by
+    :func:`~mpfc.solvers.riccati_recipe.sqp_recipe`: a cache hit does not build them (see
+    :func:`~mpfc.codegen.build_recipe`)."""
+    return build_recipe(names, sqp_recipe(tr, options.ipm_iterations),
+                        lambda: pick(build_sqp_iteration(tr, options.ipm_iterations)),
+                        compiled=options.compiled, cache_dir=options.cache_dir)
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
