@@ -180,3 +180,33 @@ def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch,
     a, b = (mpfc.simulate(c, ROBOT_X0, duration=0.5, stop_at_end=False) for c in (cold, warm))
     assert a.success and b.success
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("backend", ["riccati", "rti"])
+def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
+    """What the compiled Riccati back-ends build does not grow with N: the per-stage functions
+    are called in loops at every horizon (only the index tables grow). Measured 2026-12-17
+    (generation only, robot): rti 301 kB at N = 20 and 417 kB at N = 80; with the stages
+    inlined up to N = 30, as before, 1041 kB at N = 20 (51-54 s of gcc at load 3-5)."""
+    from mpfc.solvers import riccati_sqp
+
+    made = {}
+
+    def generate_only(names, recipe, make, **kw):
+        fns = list(make())
+        gen = ca.CodeGenerator("mpfc_size_probe.c")
+        for fn in fns:
+            gen.add(fn)
+        made["bytes"] = len(gen.dump())
+        return fns, codegen.BuildInfo(False, False, None, 0.0)
+
+    monkeypatch.setattr(riccati_sqp, "build_recipe", generate_only)
+    pick = (lambda it: (it.rti_preparation, it.rti_feedback)) if backend == "rti" else \
+        (lambda it: (it.linearize, it.iterate, it.merit))
+    sizes = {}
+    for n in (10, 20, 40):
+        tr = mpfc.Controller(robot_problem(horizon=n), options=mpfc.SolverOptions(backend=backend)).transcription
+        riccati_sqp._sqp_functions(tr, mpfc.SolverOptions(backend=backend, compiled=True), pick, ())
+        sizes[n] = made["bytes"]
+    assert sizes[20] < 500_000, sizes
+    assert sizes[20] < 1.2 * sizes[10] and sizes[40] < 1.2 * sizes[20], sizes

@@ -37,7 +37,12 @@ from .errors import warn
 
 __all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_recipe", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available"]
 
-FLAGS = ("-O3", "-march=native", "-fPIC")
+OPTIMIZATION = os.environ.get("MPFC_OPT", "-O3")
+"""The C compiler's optimization level for mpfc's builds (``$MPFC_OPT``, default ``-O3``; part
+of every cache key)."""
+if OPTIMIZATION not in ("-O0", "-O1", "-O2", "-O3", "-Os"):
+    raise ValueError(f"$MPFC_OPT: expected one of -O0, -O1, -O2, -O3, -Os, got {OPTIMIZATION!r}")
+FLAGS = (OPTIMIZATION, "-march=native", "-fPIC")
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
 """The CasADi version (part of every cache key)."""
 

@@ -189,9 +189,10 @@ INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
 per-stage functions are called in loops (``$MPFC_RICCATI_INLINE_MAX``, default 30)."""
 
 
-def inline_stages(horizon: int) -> bool:
-    """Whether the interior point's per-stage functions are inlined (short horizons)."""
-    return horizon <= INLINE_MAX_HORIZON
+def inline_stages(horizon: int, inline_max: int | None = None) -> bool:
+    """Whether the interior point's per-stage functions are inlined: up to ``inline_max``
+    (default :data:`INLINE_MAX_HORIZON`)."""
+    return horizon <= (INLINE_MAX_HORIZON if inline_max is None else inline_max)
 
 
 def check_supported(tr: Transcription) -> None:
@@ -510,7 +511,7 @@ def _masks(tr: Transcription, d: _Dims) -> _Masks:
                   ca.DM(clb), ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float)), max(float(mask.sum()), 1.0))
 
 
-def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
+def build_ipm_iteration(st: StageFunctions, tr: Transcription, inline: bool | None = None) -> ca.Function:
     """One Mehrotra predictor-corrector iteration of the QP as an MX Function.
 
     ``(y, s, lam, rho, H, h, C, g, A, B, b, e0) -> (y, s, lam, rho, go)``: stage points, slacks,
@@ -588,7 +589,7 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription) -> ca.Function:
     # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against 0.51 ms, measured
     # 2026-12-17 at load 2) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
     # so that their code and compile time stay flat in N
-    return fn.expand("rc_ipm_iteration", {"cse": True}) if inline_stages(N) else fn
+    return fn.expand("rc_ipm_iteration", {"cse": True}) if (inline_stages(N) if inline is None else inline) else fn
 
 
 @dataclass(frozen=True, eq=False)
@@ -637,7 +638,7 @@ class _Point:
 class _Builder:
     """The MX expressions of the SQP functions for one transcription (see :func:`build_sqp_iteration`)."""
 
-    def __init__(self, tr: Transcription, ipm_iterations: int) -> None:
+    def __init__(self, tr: Transcription, ipm_iterations: int, inline_max: int | None = None) -> None:
         self.tr = tr
         self.d = d = _dims(tr)
         self.mk = _masks(tr, d)
@@ -650,7 +651,8 @@ class _Builder:
         self.adjoint_sweep = st.adjoint.mapaccum("rc_adjoint_sweep", max(N - 1, 1), 1)
         self.adj_a, self.adj_b = st.adj_a.map(N), st.adj_b.map(N)
         self.initial_all = st.initial.map(N + 1)
-        self.ipm = build_ipm_iteration(st, tr)
+        self.inline = inline_stages(N, inline_max)
+        self.ipm = build_ipm_iteration(st, tr, self.inline)
         self.ipm_chain = self._ipm_chain()
         self._stationarity_fn: ca.Function | None = None
 
@@ -698,7 +700,7 @@ class _Builder:
         on whole stage arrays (masks, copies, reshapes, dense products) become straight-line
         code on the nonzeros."""
         fn = ca.Function(name, inputs, outputs)
-        if inline_stages(self.d.N):
+        if self.inline:
             fn = fn.expand(name, {"cse": True})
         return list(fn.call(inputs if args is None else args))
 
@@ -749,7 +751,7 @@ class _Builder:
             Dv, qs = self.data_symbol(qp)
             ms = [ca.MX.sym(n, v.sparsity()) for n, v in (("lam_y", lam_y), ("lam_c", lam_c), ("costate", costate))]
             fn = ca.Function("rc_stationarity", [Dv, *ms], [self._stationarity(qs, *ms)])
-            self._stationarity_fn = fn.expand("rc_stationarity", {"cse": True}) if inline_stages(self.d.N) else fn
+            self._stationarity_fn = fn.expand("rc_stationarity", {"cse": True}) if self.inline else fn
         return self._stationarity_fn(self.pack(qp), lam_y, lam_c, costate)
 
     def _stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
@@ -897,7 +899,7 @@ class _Builder:
         dX[tr.w_index.ravel().tolist()] = ca.vec(dws)
         correct = ca.Function("mpfc_rc_correct", [X, Dv, K, dz0], [X + dX], ["x", "data", "K", "dz0"],
                               ["x_corrected"])
-        if inline_stages(N):  # straight-line code on the nonzeros, as the interior point's
+        if self.inline:  # straight-line code on the nonzeros, as the interior point's
             gains = gains.expand("mpfc_rc_gains", {"cse": True})
             correct = correct.expand("mpfc_rc_correct", {"cse": True})
         return gains, correct
@@ -910,11 +912,12 @@ def _function(name: str, inputs: dict[str, ca.MX], out_type: type[Any], outputs:
     return ca.Function(name, list(inputs.values()), [outputs[f] for f in fields], list(inputs), fields)
 
 
-def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50) -> RiccatiSQP:
-    """The Gauss-Newton SQP functions of ``tr`` with ``ipm_iterations`` interior-point iterations."""
+def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50, *, inline_max: int | None = None) -> RiccatiSQP:
+    """The Gauss-Newton SQP functions of ``tr`` with ``ipm_iterations`` interior-point iterations;
+    the stages inlined up to horizon ``inline_max`` (default :data:`INLINE_MAX_HORIZON`)."""
     ipm_iterations = val.integer("ipm_iterations", ipm_iterations)
     check_supported(tr)
-    b = _Builder(tr, ipm_iterations)
+    b = _Builder(tr, ipm_iterations, inline_max)
     X, Pp = ca.MX.sym("x", tr.n_variables), ca.MX.sym("p", tr.n_parameters)
     at_x = b.linearize(X, Pp)
     Mv, My, Mc, Mp = b.multiplier_symbol()

@@ -6,8 +6,8 @@ the cache key costs another 0.3 s. A construction that finds the compiled librar
 needs neither: :func:`sqp_recipe` hashes what the functions are made from instead (see
 :func:`mpfc.codegen.build_recipe`):
 
-- the source of :mod:`mpfc.solvers.riccati_qp` (its code and constants) and the inlining
-  threshold ``$MPFC_RICCATI_INLINE_MAX``;
+- the source of :mod:`mpfc.solvers.riccati_qp` (its code and constants) and whether the
+  stages are inlined;
 - the number of interior-point iterations;
 - the transcription's stage function ``F`` and the OCP's constraint and terminal functions
   (serialized: every constant in them), the dimensions, the index maps, the layout of the
@@ -30,9 +30,9 @@ from . import riccati_qp
 __all__ = ["sqp_recipe"]
 
 
-def sqp_recipe(tr: Transcription, ipm_iterations: int) -> bytes:
-    """What :func:`~mpfc.solvers.riccati_qp.build_sqp_iteration` (``tr``, ``ipm_iterations``) is
-    made from, as bytes (equal bytes: equal functions)."""
+def sqp_recipe(tr: Transcription, ipm_iterations: int, inline_max: int | None = None) -> bytes:
+    """What :func:`~mpfc.solvers.riccati_qp.build_sqp_iteration` (``tr``, ``ipm_iterations``,
+    ``inline_max=inline_max``) is made from, as bytes (equal bytes: equal functions)."""
     ocp = tr.ocp
     h = hashlib.sha256()
 
@@ -48,7 +48,7 @@ def sqp_recipe(tr: Transcription, ipm_iterations: int) -> bytes:
             else:
                 put(repr(item).encode())
 
-    put(Path(riccati_qp.__file__).read_bytes(), riccati_qp.INLINE_MAX_HORIZON, int(ipm_iterations))
+    put(Path(riccati_qp.__file__).read_bytes(), riccati_qp.inline_stages(tr.horizon, inline_max), int(ipm_iterations))
     for fn in (tr.F, ocp.c, ocp.ce, ocp.Es, ocp.Ls):
         put(b"-" if fn is None else fn.serialize().encode())
     put(tr.layout, tr.horizon, tr.n_variables, tr.n_constraints, tr.n_parameters, tr.d_start,

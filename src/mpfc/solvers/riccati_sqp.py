@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -397,9 +398,22 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
     """The functions ``pick`` takes from :func:`build_sqp_iteration`, compiled and cached by
     :func:`~mpfc.solvers.riccati_recipe.sqp_recipe`: a cache hit does not build them (see
     :func:`~mpfc.codegen.build_recipe`)."""
-    return build_recipe(names, sqp_recipe(tr, options.ipm_iterations),
-                        lambda: pick(build_sqp_iteration(tr, options.ipm_iterations)),
+    inline_max = COMPILED_INLINE_MAX_HORIZON if options.compiled else None
+    return build_recipe(names, sqp_recipe(tr, options.ipm_iterations, inline_max),
+                        lambda: pick(build_sqp_iteration(tr, options.ipm_iterations, inline_max=inline_max)),
                         compiled=options.compiled, cache_dir=options.cache_dir)
+
+
+COMPILED_INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_COMPILED_INLINE_MAX", "0"))
+"""Up to this horizon the compiled back-ends inline the interior point's stages
+(``$MPFC_RICCATI_COMPILED_INLINE_MAX``, default 0: loops at every horizon). Measured on the
+robot at N = 20 (2026-12-17, load 3-5, same runs, cold private cache): ``rti`` builds in
+4.4 s with the loops against 51-54 s inlined (1041 kB of C; gcc's register allocation on
+the 25k-operation straight-line iteration is most of it, and -O1/-O2 only bring it to
+24-31 s), ``riccati`` in ~5 s against 37-49 s; the step medians were within the noise of
+each other (rti 0.19-0.36 against 0.14-0.28 ms, riccati 0.91-1.00 against 0.79-1.01 ms, three
+alternating rounds). Interpreted back-ends and the C export keep
+:data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
