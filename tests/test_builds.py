@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -210,3 +212,18 @@ def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
         sizes[n] = made["bytes"]
     assert sizes[20] < 500_000, sizes
     assert sizes[20] < 1.2 * sizes[10] and sizes[40] < 1.2 * sizes[20], sizes
+
+
+def test_the_optimization_level_is_checked_and_keys_the_cache():
+    """$MPFC_OPT sets gcc's -O level of mpfc's builds (part of every cache key: FLAGS); a
+    wrong value is refused at import, naming the variable and what it takes."""
+    import subprocess
+    import sys
+
+    code = "import mpfc.codegen as c; print(c.FLAGS[0])"
+    ok = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MPFC_OPT": "-O1"},
+                        capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and ok.stdout.strip() == "-O1", ok.stderr
+    bad = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MPFC_OPT": "-O9"},
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode != 0 and "$MPFC_OPT" in bad.stderr and "-O3" in bad.stderr
