@@ -463,8 +463,9 @@ def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: i
     ok = np.array([v in ("success", "acceptable") for v in r.status])
     failed = ~ok
     cpu = np.asarray(clock.cpu, dtype=float)
-    # a step over the wall-time cap whose own CPU time stayed under it waited for a core: the
-    # machine's load, not the controller (its back-end call computed within the cap)
+    # a step reported over time (past the cap by the wall clock, or stopped before an iteration
+    # that would pass it) whose own CPU time stayed under the cap waited for a core: the
+    # machine's load, not the controller (its back-end calls computed within the cap)
     preempted = np.zeros(r.steps, dtype=bool)
     if cpu.size == r.steps and ctl.options.max_time is not None:
         preempted = (np.asarray(r.status) == "time_limit") & (cpu <= ctl.options.max_time)
