@@ -64,7 +64,7 @@ def run_benchmark(
         Show a progress bar.
     c_dir
         Also export ``rti`` and ``riccati`` as C packages into this directory, build them
-        (``-O3 -march=native``) and run them in the same interleaved rounds: rows
+        (``-O2 -march=native``) and run them in the same interleaved rounds: rows
         ``rti-c`` / ``riccati-c``, whose times are the C controller's own (``clock_gettime``);
         with ``rti``, also ``rti-sens`` / ``rti-sens-c`` (``rti_feedback="sensitivity"``).
         Each C row also gets ``example``: its package's ``mpfc_example`` run after the rounds

@@ -76,7 +76,7 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
         The problem it was exported from; default: read from the problem file recorded in
         the package (``mpfc export PROBLEM.toml``). Checked against the package's fingerprint.
     gen_cflags
-        Optimization flags of the generated code (default: the Makefile's ``-O3 -march=native``).
+        Optimization flags of the generated code (default: the Makefile's ``-O2 -march=native``).
     options
         The :class:`~mpfc.SolverOptions` it was exported with (default: the problem file's,
         with the package's back-end); part of the fingerprint check.

@@ -7,10 +7,12 @@
 # The runtime (mpfc.c, mpfc_data.c, main.c) is strict C99: CFLAGS has -Werror -pedantic.
 # The generated code (generated/*.c, CasADi's) is compiled apart with GEN_CFLAGS: it is
 # machine-written straight-line code that does not pass -Wextra -pedantic -Werror (unused
-# parameters and variables), and it is what decides the speed (-O3 -march=native).
+# parameters and variables), and it is what decides the speed (-O2 -march=native).
 # ARCH: -march=native builds for the machine that compiles; building for another target,
 # set it to that target's flags (make ARCH=-march=cortex-a72) or empty (make ARCH=).
-# Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower.
+# Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower; again for riccati
+# (2026-12-17, 30 alternated runs: converged step 207 us at -O3, 203 us at -O2), whose
+# mpfc_rc_iterate.c compiles in 42 s at -O2 against ~66 s at -O3: -O2.
 # -fno-semantic-interposition: the objects are built -fPIC (for libmpfc.so), which otherwise
 # keeps gcc from inlining the generated files' small helpers (casadi_sq, casadi_fmax,
 # casadi_copy: 6 % of a converged riccati step's instructions). -fno-math-errno: libm calls
@@ -22,7 +24,7 @@
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
 ARCH ?= -march=native
-GEN_CFLAGS ?= -O3 $(ARCH) -fno-semantic-interposition -fno-math-errno
+GEN_CFLAGS ?= -O2 $(ARCH) -fno-semantic-interposition -fno-math-errno
 EXACT := -ffp-contract=off
 SAN := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all -g
 BUILD ?= build
