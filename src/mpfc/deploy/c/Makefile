@@ -12,7 +12,7 @@
 # set it to that target's flags (make ARCH=-march=cortex-a72) or empty (make ARCH=).
 # Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower; again for riccati
 # (2026-12-17, 30 alternated runs: converged step 207 us at -O3, 203 us at -O2), whose
-# mpfc_rc_iterate.c compiles in 42 s at -O2 against ~66 s at -O3: -O2.
+# generated code takes 46 s of CPU to compile at -O2 against 66 s at -O3: -O2.
 # -fno-semantic-interposition: the objects are built -fPIC (for libmpfc.so), which otherwise
 # keeps gcc from inlining the generated files' small helpers (casadi_sq, casadi_fmax,
 # casadi_copy: 6 % of a converged riccati step's instructions). -fno-math-errno: libm calls
