@@ -318,3 +318,38 @@ def test_a_non_finite_measurement_is_refused_before_the_back_end(projection, bad
     assert r.status is mpfc.SolverStatus.INVALID_INPUT
     assert r.message.startswith(f"x[1]: expected a finite number, got {bad}")
     assert math.isnan(r.theta) and r.action is mpfc.policy.PolicyAction.PLAN and np.isfinite(r.u).all()
+
+
+@pytest.mark.parametrize(("backend", "compiled"), [("ipopt", False), ("fatrop", False), ("sqp", False),
+                                                   ("riccati", False), ("rti", False),
+                                                   ("riccati", True), ("rti", True)])  # compiled: in-place calls
+def test_no_backend_rewrites_the_arrays_a_lazy_record_reads_later(backend, compiled):
+    """A nominal record reads its predictions from the back-end's solution arrays when first
+    read, possibly after later steps: every registered back-end must hand back arrays it does
+    not rewrite. The predictions of records read only at the end of the loop equal those of
+    an identical loop that reads each record at once."""
+    from mpfc.solvers.registry import backend_names
+
+    assert backend in backend_names()
+    names = ("t_pred", "x_pred", "u_pred", "theta_pred", "v_pred")
+
+    def loop(read_at_once: bool) -> list[dict[str, np.ndarray]]:
+        c = mpfc.Controller(robot_problem(horizon=6),
+                            options=mpfc.SolverOptions(backend=backend, compiled=compiled))
+        plant = mpfc.Plant(c.problem.model, c.problem.dt)
+        x = np.asarray(ROBOT_X0, dtype=float)
+        steps, now = [], []
+        for k in range(6):
+            s = c.step(x, k * c.problem.dt)
+            steps.append(s)
+            if read_at_once:
+                now.append({n: np.array(getattr(s, n)) for n in names})
+            x = plant.advance(x, s.u, k * c.problem.dt)
+        if read_at_once:
+            return now
+        return [{n: np.array(getattr(s, n)) for n in names} for s in steps]
+
+    late, early = loop(False), loop(True)
+    for k, (a, b) in enumerate(zip(late, early, strict=True)):
+        for n in names:
+            np.testing.assert_array_equal(a[n], b[n], err_msg=f"step {k}: {n}")
