@@ -322,11 +322,16 @@ def _local_theta(proj: mpfc.Projector, search: mpfc.projection.LocalSearch, p: n
     return search.lo if search.theta_min is not None and d2_lo <= d2 else t
 
 
+# a point near the path (s, offset), a theta_min (m), and a point at reach x radius from it
+_around_a_prediction = given(
+    s=fractions, offset=st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
+    m=st.one_of(st.none(), fractions), angle=st.floats(min_value=0.0, max_value=2 * np.pi),
+    reach=st.floats(min_value=0.0, max_value=1.5), radius=st.sampled_from([0.005, 0.03, 0.1]))
+
+
 @pytest.mark.parametrize("name", ["robot", "spiral"])
 @settings(max_examples=60, deadline=None)
-@given(s=fractions, offset=st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
-       m=st.one_of(st.none(), fractions), angle=st.floats(min_value=0.0, max_value=2 * np.pi),
-       reach=st.floats(min_value=0.0, max_value=1.5), radius=st.sampled_from([0.005, 0.03, 0.1]))
+@_around_a_prediction
 def test_the_local_search_near_a_prediction_gives_projects_theta(name, s, offset, m, angle, reach, radius):
     """LocalSearch(center, theta_min, radius): for a point within the radius of the center, the
     same theta as project() (the same grid cell: first smallest squared distance, bitwise);
@@ -351,9 +356,7 @@ _LOCAL_CALLS: dict[str, object] = {}
 
 @pytest.mark.parametrize("name", ["robot", "spiral"])
 @settings(max_examples=60, deadline=None)
-@given(s=fractions, offset=st.floats(min_value=-0.08, max_value=0.08, allow_nan=False),
-       m=st.one_of(st.none(), fractions), angle=st.floats(min_value=0.0, max_value=2 * np.pi),
-       reach=st.floats(min_value=0.0, max_value=1.5), radius=st.sampled_from([0.005, 0.03, 0.1]))
+@_around_a_prediction
 def test_the_local_function_is_the_local_search_in_one_call(name, s, offset, m, angle, reach, radius):
     """Projector.local_function, filled by LocalSearch.fill (what a compiled controller calls
     at the feedback): inside the radius project()'s theta (bitwise, uncompiled), outside
