@@ -16,6 +16,7 @@ import numpy as np
 
 from ..codegen import CASADI_VERSION
 from ..errors import ConfigurationError
+from ..simulate import model_step
 
 __all__ = ["ExportedPackage", "export", "export_problem_file", "check_exportable", "fingerprint"]
 
@@ -112,17 +113,7 @@ def _renamed(fn: ca.Function, name: str) -> ca.Function:
 
 def _plant(controller: Any, substeps: int = 10) -> ca.Function:
     """RK4 of the nominal model over one sampling interval (the example's plant)."""
-    model = controller.problem.model
-    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
-    h = controller.problem.dt / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = model.f(xk, u)
-        k2 = model.f(xk + h / 2 * k1, u)
-        k3 = model.f(xk + h / 2 * k2, u)
-        k4 = model.f(xk + h * k3, u)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("mpfc_gen_plant", [x, u], [xk], ["x", "u"], ["x_next"])
+    return model_step(controller.problem.model, controller.problem.dt, substeps, "mpfc_gen_plant")
 
 
 def _c_double(v: float) -> str:

@@ -230,6 +230,8 @@ def _viability(key: str, x0: Any, duration: float) -> float | None:
     """
     import casadi as ca
 
+    from ..simulate import model_step
+
     s = _setup(key)
     m = s.problem.model
     rows = np.nonzero(np.isfinite(m.x_lb) | np.isfinite(m.x_ub))[0]
@@ -241,15 +243,7 @@ def _viability(key: str, x0: Any, duration: float) -> float | None:
     if ck not in _CACHE:
         nx, nu, nr = m.nx, m.nu, rows.size
         X, U, S, P = ca.MX.sym("X", nx, K + 1), ca.MX.sym("U", nu, K), ca.MX.sym("S", nr, K), ca.MX.sym("P", nx)
-        x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-        h, xk = dt / 4, x
-        for _ in range(4):
-            k1 = m.f(xk, u)
-            k2 = m.f(xk + h / 2 * k1, u)
-            k3 = m.f(xk + h / 2 * k2, u)
-            k4 = m.f(xk + h * k3, u)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        F = ca.Function("F", [x, u], [xk]).map(K)
+        F = model_step(m, dt, 4, "F").map(K)
         lo, hi = m.x_lb[rows], m.x_ub[rows]
         span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
         big = 1e20
