@@ -127,6 +127,34 @@ def test_riccati_backend_matches_ipopt_on_a_step():
     np.testing.assert_allclose(plans["riccati"].theta_pred, plans["ipopt"].theta_pred, atol=1e-5)
 
 
+def test_the_sqp_calls_its_functions_in_place_and_returns_its_own_arrays(monkeypatch):
+    """Regression (speed): each SQP iteration called its functions from Python with DM
+    arguments, converting iterate's 5 inputs and 16 outputs (~240 us a call at N = 20, the call
+    itself ~130 us); now they run in place on NumPy buffers (mpfc.codegen.InPlaceCall), and
+    the arrays a solve returns are copies that the next solve does not rewrite."""
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="riccati"))
+    c.step(ROBOT_X0)  # the cold IPOPT step
+    called: list[str] = []
+    real = ca.Function.__call__
+
+    def counting(self, *args, **kwargs):
+        called.append(self.name())
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(ca.Function, "__call__", counting)
+    x = np.asarray(ROBOT_X0, dtype=float)
+    steps = []
+    for k in range(4):
+        s = c.step(x + np.array([0.01, -0.01, 0.02]) * (k % 2))
+        assert s.success and s.iterations >= 1, s.message
+        steps.append((s, np.array(s.x_pred), np.array(s.u_pred)))
+        x = np.asarray(s.x_pred[1])
+    assert not [n for n in called if n.startswith("mpfc_rc")], called
+    for s, x_pred, u_pred in steps:  # read again after the later solves: unchanged
+        np.testing.assert_array_equal(s.x_pred, x_pred)
+        np.testing.assert_array_equal(s.u_pred, u_pred)
+
+
 def test_riccati_needs_a_least_squares_cost(user_cost_problem):
     with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
         mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="riccati"))

@@ -62,11 +62,34 @@ class RiccatiBackend(Backend):
         (self._linearize, self._iterate, self._merit), self.build = _sqp_functions(
             tr, options, lambda it: (it.linearize, it.iterate, it.merit),
             ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit"))
-        self._zero_m = ca.DM.zeros(self._linearize.size1_in(2))
-        self._cold_ipm = ca.DM.zeros(self._iterate.size1_in(3))
-        self._last_ipm: ca.DM | None = None
+        # every call in place on NumPy arrays (mpfc.codegen.InPlaceCall): iterate's 5 inputs and
+        # 16 outputs as DMs cost ~240 us per call in conversions at N = 20, against ~130 us for
+        # the call itself (2026-12-17). linearize reads iterate's x and p and writes its data;
+        # the merit's trial point is its own array
+        self._it = InPlaceCall(self._iterate)
+        x_in, p_in, data_in, self._ipm, self._warm_in = self._it.args
+        self._lin = InPlaceCall(self._linearize, args=[x_in, p_in, None], res=[data_in, None, None, None, None])
+        self._mer = InPlaceCall(self._merit, args=[None, p_in])
+        self._out = IterateOut(*self._it.res)
+        self._lin_out = LinearizeOut(*self._lin.res)
+        self._x_before = np.zeros(tr.n_variables)
+        self._last_ipm: np.ndarray | None = None  # the last QP's interior point (self._ipm), or None: start cold
         self.line_searches = 0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
+
+    def _warm_or_cold(self, warm: WarmStart) -> IterateOut:
+        """One SQP iteration (the QP warm-started as ``warm`` says, then the linearization at its
+        solution) on what the in-place inputs hold; where a warm QP is then not solved
+        (non-finite, or complementarity above the tolerance), again from a cold start."""
+        self._warm_in[0] = float(warm)
+        self._it.call()
+        out = self._out
+        if warm is not WarmStart.COLD:
+            mu = float(out.mu[0])
+            if not (isfinite(mu) and mu <= self.QP_MU_TOL):
+                self._warm_in[0] = float(WarmStart.COLD)
+                self._it.call()
+        return out
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """SQP iterations from the shifted plan until converged, ``max_iter`` or ``max_time``."""
@@ -76,18 +99,25 @@ class RiccatiBackend(Backend):
         # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
         # only measure the constraint rows
         lbx, ubx = self.tr.bounds(params)
-        x = ca.DM(np.clip(self._fix_initial(x0, params), lbx, ubx))
-        p = ca.DM(params)
-        lin = LinearizeOut(*self._linearize(x, p, self._zero_m))
-        data, f0, th0 = lin.data, float(lin.f), float(lin.infeas)
+        x, p_in, data = self._it.args[0], self._it.args[1], self._it.args[2]
+        np.clip(self._fix_initial(x0, params), lbx, ubx, out=x)
+        p_in[:] = params
+        lin, out = self._lin_out, self._out
+        self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
+        self._lin.call()
+        f0, th0 = float(lin.f[0]), float(lin.infeas[0])
         status, message = SolverStatus.MAX_ITER, "max_iter"
-        lx: Any = lam_x
-        lg: Any = lam_g
+        lx: np.ndarray = lam_x
+        lg: np.ndarray = lam_g
         nu = 0.0
         iterations = 0
         history: list[tuple[float, float]] = []
         # the first QP starts from the previous step's last interior point, shifted by a stage
-        ipm, warm = (self._cold_ipm, WarmStart.COLD) if self._last_ipm is None else (self._last_ipm, WarmStart.SHIFTED)
+        if self._last_ipm is None:
+            self._ipm.fill(0.0)
+            warm = WarmStart.COLD
+        else:
+            warm = WarmStart.SHIFTED
         longest = 0.0  # the longest SQP iteration of this solve (s)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
             t_it = time.perf_counter()
@@ -96,41 +126,48 @@ class RiccatiBackend(Backend):
                 # before it (checking only after it overshot max_time by up to one iteration)
                 status, message, iterations = SolverStatus.TIME_LIMIT, "max_time (the next iteration would pass it)", iterations - 1
                 break
-            out = _warm_or_cold(IterateOut, self._iterate, (x, p, data), ipm, warm)
-            mu, f1, th1, pr, du = (float(v) for v in (out.mu, out.f, out.infeas, out.pr, out.du))
-            x_before = x
-            self.ipm_iterations_used.append(int(out.ipm_iterations))
-            if not (np.isfinite(mu) and np.isfinite(f1) and np.isfinite(du)):
+            self._warm_or_cold(warm)
+            mu, f1, th1, pr, du = (float(out.mu[0]), float(out.f[0]), float(out.infeas[0]), float(out.pr[0]),
+                                   float(out.du[0]))
+            self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
+            if not (isfinite(mu) and isfinite(f1) and isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
-            ipm, warm = out.ipm_state, WarmStart.AS_GIVEN
-            self._last_ipm = ipm
-            lx, lg = out.lam_x, out.lam_g
-            nu = max(nu, 1.1 * float(out.lam_max))
+            self._ipm[:] = out.ipm_state  # the next QP starts from this one's interior point
+            self._last_ipm, warm = self._ipm, WarmStart.AS_GIVEN
+            lx, lg = out.lam_x.copy(), out.lam_g.copy()  # the next call rewrites the outputs
+            nu = max(nu, 1.1 * float(out.lam_max[0]))
+            self._x_before[:] = x
             # non-monotone Armijo test on the l1 merit (against the largest of the last
             # MEMORY values, as sqpmethod's merit_memory), so that full steps near the solution
             # are not rejected for their second-order constraint violation (Maratos effect)
             history.append((f0, th0))
             phi0 = max(fh + nu * th for fh, th in history[-self.MEMORY:])
-            dphi = min(float(out.slope) - nu * th0, 0.0)
+            dphi = min(float(out.slope[0]) - nu * th0, 0.0)
             if f1 + nu * th1 <= phi0 + self.ARMIJO * dphi + 1e-12 * abs(phi0):
-                x, data, f0, th0 = out.x_next, out.data_next, f1, th1
+                x[:] = out.x_next
+                data[:] = out.data_next
+                f0, th0 = f1, th1
             else:  # backtrack along the QP's step
                 self.line_searches += 1
                 d = out.x_next - x
+                trial = self._mer.args[0]
+                fm, thm = self._mer.res
                 alpha = 1.0
                 for _ in range(self.MAX_BACKTRACK):
                     alpha *= self.BACKTRACK
-                    fa, tha = self._merit(x + alpha * d, p)
-                    if float(fa) + nu * float(tha) <= phi0 + self.ARMIJO * alpha * dphi:
+                    np.add(x, alpha * d, out=trial)
+                    self._mer.call()
+                    if float(fm[0]) + nu * float(thm[0]) <= phi0 + self.ARMIJO * alpha * dphi:
                         break
-                x = x + alpha * d
-                lin = LinearizeOut(*self._linearize(x, p, out.m))
-                data, f0, th0, pr, du = lin.data, float(lin.f), float(lin.infeas), float(lin.pr), float(lin.du)
+                np.add(x, alpha * d, out=x)
+                self._lin.args[2][:] = out.m
+                self._lin.call()
+                f0, th0, pr, du = float(lin.f[0]), float(lin.infeas[0]), float(lin.pr[0]), float(lin.du[0])
             if pr <= opts.tol and du <= opts.tol_du and mu <= self.QP_MU_TOL:
                 status, message = SolverStatus.SUCCESS, f"converged (pr {pr:.1e}, du {du:.1e})"
                 break
-            if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(x_before, du, out):
+            if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(self._x_before, du, out):
                 status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
                 break
             longest = max(longest, time.perf_counter() - t_it)
@@ -140,9 +177,9 @@ class RiccatiBackend(Backend):
         if not status.ok:
             self._last_ipm = None  # the next step starts its interior point cold
         elapsed = time.perf_counter() - t0
-        return SolveOutput(x=np.asarray(x).ravel(), lam_x=np.asarray(lx).ravel(), lam_g=np.asarray(lg).ravel(),
-                           f=f0, status=status, iterations=iterations, message=message,
-                           solve_time=elapsed, feedback_time=elapsed)
+        # copies: the arrays are the caller's, and the next solve rewrites the buffers
+        return _solve_output(x.copy(), np.array(lx, dtype=float), np.array(lg, dtype=float), f0, status, iterations,
+                             message, elapsed, elapsed)
 
     S_MAX = 100.0  # IPOPT's s_max: multipliers above this on average scale the dual test
     STEP_ROUND_OFF = 1e-12  # a QP step below this (relative to the iterate) cannot move it any more
@@ -164,11 +201,11 @@ class RiccatiBackend(Backend):
         a solve that still moves runs on to the strict test (nominal robot steps are >= 1.7e-8;
         its 636 SQP iterations and path error are unchanged). It is reported ``acceptable``.
         """
-        x0, x1 = np.asarray(x_before).ravel(), np.asarray(out.x_next).ravel()
+        x0, x1 = x_before, out.x_next
         step = float(np.max(np.abs(x1 - x0), initial=0.0))
         if step > self.STEP_ROUND_OFF * (1.0 + float(np.max(np.abs(x0), initial=0.0))):
             return False
-        lam = np.r_[np.asarray(out.lam_x).ravel(), np.asarray(out.lam_g).ravel()]
+        lam = np.concatenate((out.lam_x, out.lam_g))
         s_d = max(self.S_MAX, float(np.mean(np.abs(lam))) if lam.size else 0.0) / self.S_MAX
         return bool(du <= self.options.tol_du * s_d and du <= self.ACCEPTABLE_DUAL_INF)
 
@@ -421,16 +458,6 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
     ~5 us for ``numpy.array_equal``; -0.0 and 0.0 count as different: then the caller only
     redoes work it could have skipped)."""
     return a.shape == b.shape and a.tobytes() == b.tobytes()
-
-
-def _warm_or_cold(out_type: Any, fn: ca.Function, args: tuple[Any, ...], state: Any, warm: WarmStart) -> Any:
-    """Call a Riccati QP function warm-started from ``state``; where the QP is then not solved
-    (non-finite, or complementarity above the tolerance), call it again from a cold start."""
-    out = out_type(*fn(*args, state, int(warm)))
-    mu = float(out.mu)
-    if warm is not WarmStart.COLD and not (np.isfinite(mu) and mu <= RiccatiBackend.QP_MU_TOL):
-        out = out_type(*fn(*args, state, int(WarmStart.COLD)))
-    return out
 
 
 def rti_uses_riccati(tr: Transcription, options: SolverOptions) -> bool:
