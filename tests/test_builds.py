@@ -61,6 +61,45 @@ def test_nlpsol_build_reports_its_code(tmp_path, monkeypatch, capfd):
     assert again.cache_hit and codegen.build_count() == before + 1
 
 
+def test_a_compiled_nlpsol_with_an_iteration_callback_calls_it_and_is_not_cached(tmp_path, monkeypatch):
+    # the warm capped IPOPT of the ipopt back-end passes its wall cap as the iteration callback:
+    # compiled, the solver must call it (a cached solver loaded from disk would not have it)
+    monkeypatch.setenv("MPFC_BUILD_PROGRESS", "0")
+    seen = []
+
+    class Count(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.construct("mpfc_test_count", {})
+
+        def get_n_in(self) -> int:
+            return int(ca.nlpsol_n_out())
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_name_in(self, i: int) -> str:
+            return str(ca.nlpsol_out(i))
+
+        def get_sparsity_in(self, i: int) -> ca.Sparsity:
+            n = {"f": 1, "x": 2, "lam_x": 2, "g": 1, "lam_g": 1, "lam_p": 2}[str(ca.nlpsol_out(i))]
+            return ca.Sparsity.dense(n, 1)
+
+        def eval(self, arg):
+            seen.append(1)
+            return [0]
+
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    count = Count()
+    for _ in range(2):  # the second build finds nothing in the cache to load
+        solver, build = codegen.build_nlpsol("mpfc_test_cb", "ipopt", _small_nlp(), opts, compiled=True,
+                                             cache_dir=tmp_path, iteration_callback=count)
+        assert build.compiled and not build.cache_hit and build.path is None and "callback" in build.note
+    np.testing.assert_allclose(np.asarray(solver(x0=0, p=[1, 2], lbg=-1, ubg=1)["x"]).ravel(), [0, 1], atol=1e-7)
+    assert seen, "the compiled solver never called its iteration callback"
+    assert not list(tmp_path.glob("mpfc_test_cb-*.casadi"))
+
+
 def test_combined_builds_add_up():
     a = codegen.BuildInfo(True, False, None, 2.0, compile_seconds=1.5, code_bytes=100, functions=("a",))
     b = codegen.BuildInfo(True, True, None, 0.1)

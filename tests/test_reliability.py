@@ -365,6 +365,28 @@ def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
     assert "next IPOPT iteration" in steps[4].message and steps[4].iterations == 0, steps[4].message
 
 
+def test_a_capped_warm_ipopt_solve_stops_before_an_iteration_that_would_pass_the_cap(problem):
+    # the ipopt back-end's warm solve has the cold start's rule too (before: only IPOPT's
+    # max_wall_time, checked after an iteration, so R7's warm steps at a 20 ms cap overshot
+    # it by more than one iteration + 1 ms)
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt", max_time=10.0))
+    x = X0
+    steps = [c.step(x)]  # the cold first solve, uncapped
+    x = _advance(problem, x, steps[-1].u)
+    steps.append(c.step(x))  # a warm solve well inside its generous cap: the callback lets it converge
+    assert steps[1].success and not steps[1].cold_start, steps[1].message
+    x = _advance(problem, x, steps[-1].u)
+    # the warm solve's cap reads a clock that moves 6 s per reading: at iteration 0 the set-up
+    # took 6 s, so the next iteration could end at 12 s > 10 s and the solve stops there
+    ticks = iter(np.arange(0.0, 6000.0, 6.0))
+    c.backend._warm_cap.clock = lambda: float(next(ticks))
+    steps.append(c.step(x))
+    s = steps[2]
+    assert not s.cold_start and s.status is mpfc.SolverStatus.TIME_LIMIT, (s.status, s.message)
+    assert "next IPOPT iteration" in s.message and s.iterations == 0, s.message
+    assert s.fallback and not s.success
+
+
 def test_a_capped_cold_ipopt_solve_stops_before_an_iteration_that_would_pass_the_cap():
     from mpfc.solvers import base
 

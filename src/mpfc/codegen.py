@@ -229,14 +229,22 @@ def build_nlpsol(
     *,
     compiled: bool,
     cache_dir: str | os.PathLike[str] | None = None,
+    iteration_callback: ca.Function | None = None,
 ) -> tuple[ca.Function, BuildInfo]:
-    """``casadi.nlpsol(name, plugin, nlp, opts)``, compiled and cached when ``compiled``."""
+    """``casadi.nlpsol(name, plugin, nlp, opts)``, compiled and cached when ``compiled``.
+
+    ``iteration_callback``: the solver's ``iteration_callback`` option (a ``casadi.Callback``,
+    e.g. the wall-time cap of :mod:`mpfc.solvers.base`). A Python callback cannot be
+    serialized, so a compiled solver with one is compiled anew at each call, not cached.
+    """
     t0 = time.perf_counter()
     options = dict(opts)
     if compiled and compiler_available() is None:
         warn("compiled=True but no C compiler was found ($CC or gcc): using interpreted evaluation")
         compiled = False
     if not compiled:
+        if iteration_callback is not None:
+            options["iteration_callback"] = iteration_callback
         return ca.nlpsol(name, plugin, nlp, options), BuildInfo(False, False, None, time.perf_counter() - t0)
     cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
@@ -245,7 +253,9 @@ def build_nlpsol(
     marker = path.with_suffix(".nocache")
     work = cache / "work"
     work.mkdir(exist_ok=True)
-    if path.exists():
+    if iteration_callback is not None:
+        options["iteration_callback"] = iteration_callback
+    elif path.exists():
         try:
             with _in_directory(work):
                 solver = ca.Function.load(str(path))
@@ -277,6 +287,9 @@ def build_nlpsol(
     _count_build()
     made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,),
                             "compiler_cpu_seconds": _children_cpu() - cpu0}
+    if iteration_callback is not None:
+        note = "not cached: an iteration callback cannot be serialized"
+        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note, **made)
     if marker.exists():
         return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text(), **made)
     fd, tmp = tempfile.mkstemp(dir=cache, suffix=".tmp")

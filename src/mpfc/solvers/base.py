@@ -88,12 +88,13 @@ def ipopt_options(options: SolverOptions, mu_init: float, *, warm: bool) -> dict
 
 
 class _WallCap(ca.Callback):
-    """IPOPT's intermediate callback on a capped cold solve: it stops IPOPT (with
-    ``User_Requested_Stop``, reported as ``time_limit``) at an iteration when the next one, as
-    long as the longest interval so far (IPOPT's set-up before iteration 0 included), would end
-    past ``cap``. IPOPT's own ``max_wall_time`` is checked only after an iteration, so a cold
-    solve passed the cap by up to the iteration in flight (the set-up of ~2.5-4.4 ms at a 5 ms
-    cap, or an iteration with line-search trials or inertia corrections)."""
+    """IPOPT's intermediate callback on a capped solve (the cold start inside the loop, and the
+    ``ipopt`` back-end's warm solve): it stops IPOPT (with ``User_Requested_Stop``, reported as
+    ``time_limit``) at an iteration when the next one, as long as the longest interval so far
+    (IPOPT's set-up before iteration 0 included), would end past ``cap``. IPOPT's own
+    ``max_wall_time`` is checked only after an iteration, so a solve passed the cap by up to
+    the iteration in flight (a cold set-up of ~2.5-4.4 ms at a 5 ms cap, or an iteration with
+    line-search trials or inertia corrections)."""
 
     def __init__(self, nlp: dict[str, Any], cap: float) -> None:
         ca.Callback.__init__(self)
@@ -161,12 +162,11 @@ class Backend:
         self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
         # the cold start inside the loop (after failures) has the step's max_time; built here,
         # not at its first use, so that its construction (~1 s) is never inside a step
-        self._capped: ca.Function | None = None
-        self._wall_cap: _WallCap | None = None
+        self._capped: tuple[ca.Function, _WallCap] | None = None
         if options.max_time is not None:
-            self._wall_cap = _WallCap(tr.nlp, options.max_time)
-            self._capped = ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time,
-                                                                  "iteration_callback": self._wall_cap})
+            cap = _WallCap(tr.nlp, options.max_time)
+            self._capped = (ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time,
+                                                                   "iteration_callback": cap}), cap)
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -182,16 +182,9 @@ class Backend:
         solve, before the loop starts, is not capped.
         """
         lbx, ubx = self.tr.bounds(params)
-        if not (capped and self._capped is not None and self._wall_cap is not None):
+        if not capped or self._capped is None:
             return self._call(self._first, "ipopt", x0, params, lbx, ubx, None, None)
-        self._wall_cap.start()
-        out = self._call(self._capped, "ipopt", x0, params, lbx, ubx, None, None)
-        if self._wall_cap.stopped:
-            return dataclasses.replace(
-                out, status=SolverStatus.TIME_LIMIT,
-                message=f"max_time (the next IPOPT iteration, as long as its longest interval so far "
-                        f"{self._wall_cap.longest * 1e3:.3g} ms, would pass it)")
-        return out
+        return self._call_capped(*self._capped, x0, params, lbx, ubx, None, None)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """Solve warm-started from primal ``x0`` and duals ``lam_x``, ``lam_g``."""
@@ -215,6 +208,18 @@ class Backend:
         x = x0.copy()
         x[self.tr.z_index[0]] = params[: self.tr.ocp.nz]
         return x
+
+    def _call_capped(self, solver: ca.Function, cap: _WallCap, x0: np.ndarray, params: np.ndarray, lbx: np.ndarray,
+                     ubx: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None) -> SolveOutput:
+        """An IPOPT solve with the :class:`_WallCap` ``cap`` as its iteration callback."""
+        cap.start()
+        out = self._call(solver, "ipopt", x0, params, lbx, ubx, lam_x, lam_g)
+        if cap.stopped:
+            return dataclasses.replace(
+                out, status=SolverStatus.TIME_LIMIT,
+                message=f"max_time (the next IPOPT iteration, as long as its longest interval so far "
+                        f"{cap.longest * 1e3:.3g} ms, would pass it)")
+        return out
 
     def _call(
         self,

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..codegen import BuildInfo, build_functions, build_nlpsol, compiler_available
 from ..transcription import Transcription
-from .base import Backend, SolveOutput, ipopt_options
+from .base import Backend, SolveOutput, _WallCap, ipopt_options
 from .qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
 from .registry import register
 from .stagewise import stagewise_nlp, stagewise_supported
@@ -24,7 +24,15 @@ __all__ = ["IpoptBackend", "FatropBackend", "SqpBackend"]
 
 @register
 class IpoptBackend(Backend):
-    """IPOPT, warm-started from the shifted previous solution (primal and dual)."""
+    """IPOPT, warm-started from the shifted previous solution (primal and dual).
+
+    With ``max_time``, the warm solve has the cold start's rule as well as IPOPT's
+    ``max_wall_time``: it stops (``time_limit``) at an iteration when the next one would end
+    past the cap (:class:`~mpfc.solvers.base._WallCap`); IPOPT's own check, after an
+    iteration, let a warm solve pass the cap by the iteration in flight (issue #9's R7).
+    Compiled, such a solver is compiled anew at each construction (the callback cannot be
+    cached; :func:`~mpfc.codegen.build_nlpsol`).
+    """
 
     name = "ipopt"
     layout = "constraint"
@@ -34,14 +42,18 @@ class IpoptBackend(Backend):
         super().__init__(tr, options)
         opts = ipopt_options(options, options.mu_init, warm=True)
         opts.update(options.raw)
+        self._warm_cap = None if options.max_time is None else _WallCap(tr.nlp, options.max_time)
         self._warm, self.build = build_nlpsol(
-            "mpfc_ipopt", "ipopt", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir
+            "mpfc_ipopt", "ipopt", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir,
+            iteration_callback=self._warm_cap,
         )
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """One warm-started IPOPT solve."""
         lbx, ubx = self.tr.bounds(params)
-        return self._call(self._warm, "ipopt", x0, params, lbx, ubx, lam_x, lam_g)
+        if self._warm_cap is None:
+            return self._call(self._warm, "ipopt", x0, params, lbx, ubx, lam_x, lam_g)
+        return self._call_capped(self._warm, self._warm_cap, x0, params, lbx, ubx, lam_x, lam_g)
 
 
 @register
