@@ -144,7 +144,7 @@ def test_sqp_with_hpipm_is_cached(tmp_path):
     cold = mpfc.Controller(robot_problem(horizon=3), options=opts)
     # the sqp library, and the compiled projection (8a) of every compiled controller
     assert not cold.build.cache_hit and codegen.build_count() > before
-    assert "mpfc_sqp_nlp" in cold.build.functions
+    assert "nlp_jac_fg" in cold.build.functions  # the stage-wise NLP library (mpfc.solvers.stagewise)
     built = codegen.build_count()
     warm = mpfc.Controller(robot_problem(horizon=3), options=opts)
     assert warm.build.cache_hit and codegen.build_count() == built  # nothing compiled again

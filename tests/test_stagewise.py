@@ -117,3 +117,107 @@ def test_compiled_fatrop_builds_once_and_follows_the_path_like_the_interpreted_o
     again = mpfc.Controller(robot_problem(), options=opts)
     assert again.build.cache_hit and codegen.build_count() - before == builds
     assert again.step(ROBOT_X0).success
+
+
+# -- sqp (sqpmethod with HPIPM) on the "bounds" layout ------------------------------------------
+def _check_sqp_equal(tr, exact: bool, seed: int = 0) -> None:
+    """stagewise_sqp's functions against what sqp used before: the oracle's Jacobian and the
+    Gauss-Newton (or exact) Hessian of the whole SX NLP."""
+    from mpfc.solvers.qp import exact_hessian, gauss_newton_hessian
+    from mpfc.solvers.stagewise import SQP_FUNCTIONS, stagewise_sqp
+
+    fns = stagewise_sqp(tr, exact)
+    assert tuple(f.name() for f in fns) == SQP_FUNCTIONS
+    nlp = tr.nlp
+    x, p = nlp["x"], nlp["p"]
+    lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", nlp["g"].numel())
+    gamma = lf * nlp["f"] + ca.dot(lg, nlp["g"])
+    hess = exact_hessian(tr) if exact else gauss_newton_hessian(tr, mpfc.SolverOptions(backend="sqp"))
+    ref = {
+        "nlp_fg": ca.Function("r", [x, p], [nlp["f"], nlp["g"]]),
+        "nlp_jac_fg": ca.Function("r", [x, p], [nlp["f"], ca.gradient(nlp["f"], x), nlp["g"], ca.jacobian(nlp["g"], x)]),
+        "nlp_grad": ca.Function("r", [x, p, lf, lg], [nlp["f"], nlp["g"], ca.gradient(gamma, x), ca.gradient(gamma, p)]),
+        "mpfc_sqp_hess": hess,
+    }
+    rng = np.random.default_rng(seed)
+    xv = rng.normal(size=tr.n_variables)
+    pv = np.concatenate([rng.normal(size=tr.n_parameters - tr.d.size), tr.d])
+    lam = rng.normal(size=tr.n_constraints)
+    for f in fns:
+        args = [xv, pv] if f.n_in() == 2 else [xv, pv, 0.7, lam]
+        for i, (a, b) in enumerate(zip(f.call(args), ref[f.name()].call(args), strict=True)):
+            a, b = ca.DM(a), ca.DM(b)
+            where = f"{f.name()}.{f.name_out(i)} (exact={exact})"
+            if f.name_out(i) in ("jac_g_x", "hess_gamma_x_x"):  # HPIPM reads the pattern: exactly CasADi's
+                assert a.sparsity() == b.sparsity(), where
+            da, db = np.asarray(ca.densify(a)), np.asarray(ca.densify(b))
+            np.testing.assert_allclose(da, db, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(db).max()), err_msg=where)
+
+
+@pytest.mark.parametrize("exact", [False, True])
+@pytest.mark.parametrize("horizon", [1, 6])
+def test_stagewise_sqp_functions_equal_the_whole_nlps(horizon, exact):
+    tr = MultipleShooting(horizon, 0.1, 2, layout="bounds").transcribe(robot_problem(horizon=horizon).ocp(parametric=True))
+    _check_sqp_equal(tr, exact)
+
+
+def test_stagewise_sqp_functions_with_path_and_terminal_rows(constrained_problem):
+    ocp = constrained_problem.ocp(parametric=True)
+    assert ocp.c is not None and ocp.ce is not None
+    tr = MultipleShooting(5, 0.1, 2, layout="bounds").transcribe(ocp)
+    for exact in (False, True):
+        _check_sqp_equal(tr, exact, seed=2)
+
+
+def test_stagewise_sqp_refuses_the_constraint_layout_and_a_gauss_newton_hessian_without_least_squares(user_cost_problem):
+    from mpfc.solvers.stagewise import stagewise_sqp, stagewise_sqp_supported
+
+    tr = MultipleShooting(3, 0.1, 2).transcribe(robot_problem(horizon=3).ocp(parametric=True))
+    assert not stagewise_sqp_supported(tr)
+    with pytest.raises(ConfigurationError, match="bounds"):
+        stagewise_sqp(tr)
+    user = MultipleShooting(3, 0.1, 2, layout="bounds").transcribe(user_cost_problem.ocp(parametric=True))
+    assert not stagewise_sqp_supported(user) and stagewise_sqp_supported(user, exact=True)
+
+
+def _sqp_code_bytes(horizon: int, tmp_path) -> int:
+    """The C of what a compiled sqp controller builds (generated here, not compiled)."""
+    from mpfc.solvers.stagewise import stagewise_sqp
+
+    tr = mpfc.Controller(robot_problem(horizon=horizon), options=mpfc.SolverOptions(backend="sqp")).transcription
+    gen = ca.CodeGenerator(f"sqp_{horizon}.c")
+    for f in stagewise_sqp(tr):
+        gen.add(f)
+    gen.generate(str(tmp_path) + "/")
+    return (tmp_path / f"sqp_{horizon}.c").stat().st_size
+
+
+def test_stagewise_sqp_code_does_not_grow_with_the_horizon(tmp_path):
+    """Measured 2026-12-17: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
+    Gauss-Newton Hessian it replaces: 1765 kB and 7431 kB, compiled in 21 s and 119 s)."""
+    n40, n80 = _sqp_code_bytes(40, tmp_path), _sqp_code_bytes(80, tmp_path)
+    assert n80 < 1.2 * n40, (n40, n80)
+    assert n80 < 400e3, n80
+
+
+@pytest.mark.slow
+def test_compiled_sqp_builds_flat_and_follows_the_path_like_the_interpreted_one(tmp_path):
+    """The robot benchmark (N = 20): the stage-wise library is what a compiled sqp builds
+    (146 kB of C, measured; the whole NLP's was 1765 kB), its closed loop is the interpreted
+    sqp's, and a second construction compiles nothing."""
+    before = codegen.build_count()
+    opts = mpfc.SolverOptions(backend="sqp", compiled=True, cache_dir=str(tmp_path))
+    compiled = mpfc.Controller(robot_problem(), options=opts)
+    build = compiled.build
+    assert build.compiled and not build.cache_hit and "nlp_jac_fg" in build.functions, build
+    assert build.code_bytes < 400e3, build.code_bytes
+    r = mpfc.simulate(compiled, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    assert r.success, r.status_counts
+    assert r.path_error_max <= 0.01 and r.input_violation_max <= 1e-6 and r.theta_monotone
+    interpreted = mpfc.simulate(mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="sqp")),
+                                ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+    np.testing.assert_allclose(r.u, interpreted.u, atol=1e-6)
+    builds = codegen.build_count() - before
+    again = mpfc.Controller(robot_problem(), options=opts)
+    assert again.build.cache_hit and codegen.build_count() - before == builds
+    assert again.step(ROBOT_X0).success

@@ -14,7 +14,7 @@ from ..transcription import Transcription
 from .base import Backend, SolveOutput, _WallCap, ipopt_options
 from .qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
 from .registry import register
-from .stagewise import stagewise_nlp, stagewise_supported
+from .stagewise import stagewise_nlp, stagewise_sqp, stagewise_sqp_supported, stagewise_supported
 
 if TYPE_CHECKING:  # pragma: no cover
     from .options import SolverOptions
@@ -114,6 +114,9 @@ class SqpBackend(Backend):
     Hessian) are generated as C into one cached library and sqpmethod is built around it:
     CasADi 3.8.2 cannot load a saved sqpmethod with the HPIPM plugin, so the solver object is
     made anew at each construction (milliseconds) while the code it calls comes from the cache.
+    Where :func:`~mpfc.solvers.stagewise.stagewise_sqp_supported` (no soft constraints; for the
+    Gauss-Newton Hessian a least-squares cost) those functions are built stage by stage, so
+    that their code and compile time stay flat in the horizon; otherwise from the whole NLP.
     """
 
     name = "sqp"
@@ -135,11 +138,23 @@ class SqpBackend(Backend):
             "tol_du": options.tol_du,
             "min_step_size": 1e-14,
         }
-        hess = gauss_newton_hessian(tr, options)
-        if hess is None:
+        exact = options.hessian == "exact"
+        if exact:
             opts["convexify_strategy"] = "regularize"
-            hess = exact_hessian(tr)
         opts.update(options.raw)
+        if options.compiled and compiler_available() is not None and stagewise_sqp_supported(tr, exact):
+            # the NLP's functions and the Hessian generated stage by stage into one cached
+            # library (their code does not grow with N); sqpmethod finds nlp_jac_fg and
+            # nlp_grad there by name instead of deriving them from the whole NLP
+            fns, info = build_functions(stagewise_sqp(tr, exact), compiled=True, cache_dir=options.cache_dir)
+            if info.compiled:
+                opts["hess_lag"] = fns[3]
+                self._solver = ca.nlpsol("mpfc_sqp", "sqpmethod", fns[0], opts)
+                self.build = replace(info, seconds=time.perf_counter() - t0)
+                return
+        hess = gauss_newton_hessian(tr, options)  # raises for a Gauss-Newton Hessian without least squares
+        if hess is None:
+            hess = exact_hessian(tr)
         x, p = tr.nlp["x"], tr.nlp["p"]
         oracle = ca.Function("mpfc_sqp_nlp", [x, p], [tr.nlp["f"], tr.nlp["g"]], ["x", "p"], ["f", "g"])
         if options.compiled:

@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import ConfigurationError
 from ..transcription import Transcription
 
-__all__ = ["stagewise_nlp", "stagewise_supported", "NLP_FUNCTIONS"]
+__all__ = ["stagewise_nlp", "stagewise_supported", "NLP_FUNCTIONS", "stagewise_sqp", "stagewise_sqp_supported", "SQP_FUNCTIONS"]
 
 NLP_FUNCTIONS = ("nlp", "nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l", "nlp_grad")
 """The functions :func:`stagewise_nlp` returns, in that order (``nlp`` is the oracle)."""
@@ -205,4 +205,132 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
         ca.Function("nlp_hess_l", [x, p, lf, lg], [grad_lag, H], lam, ["grad_gamma_x", "hess_gamma_x_x"]),
         ca.Function("nlp_grad", [x, p, lf, lg], [f, g, grad_lag, ca.densify(ca.gradient(gamma, p))], lam,
                     ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
+    ]
+
+
+SQP_FUNCTIONS = ("nlp_fg", "nlp_jac_fg", "nlp_grad", "mpfc_sqp_hess")
+"""The functions :func:`stagewise_sqp` returns, in that order."""
+
+
+def stagewise_sqp_supported(tr: Transcription, exact: bool = False) -> bool:
+    """True when :func:`stagewise_sqp` takes ``tr``: the ``"bounds"`` layout, no slacks, and for
+    the Gauss-Newton Hessian (``exact`` False) a least-squares cost."""
+    return (tr.layout == "bounds" and not tr.ocp.soft and not tr.slack_index and tr.horizon >= 1
+            and (exact or (tr.residual is not None and tr.ocp.Es is not None)))
+
+
+def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
+    """The functions CasADi's sqpmethod evaluates for ``tr``, built from per-stage functions.
+
+    Parameters
+    ----------
+    tr
+        A transcription in the ``"bounds"`` layout (``sqp``'s: z0 fixed by its bounds, the
+        dynamics rows ``F(z_k, w_k) - z_{k+1}`` of stage k followed by its path constraints,
+        the terminal rows last) without soft constraints.
+    exact
+        The Hessian of the Lagrangian (``hessian="exact"``) instead of the Gauss-Newton
+        ``2 J'J`` of the least-squares residual.
+
+    Returns
+    -------
+    list of casadi.Function
+        MX functions named as in :data:`SQP_FUNCTIONS`, with nlpsol's input and output names:
+        ``nlp_fg(x, p) -> (f, g)``, ``nlp_jac_fg(x, p) -> (f, grad_f_x, g, jac_g_x)``,
+        ``nlp_grad(x, p, lam_f, lam_g) -> (f, g, grad_gamma_x, grad_gamma_p)`` (found by name
+        in the compiled library) and ``mpfc_sqp_hess(x, p, lam_f, lam_g) -> hess_gamma_x_x``
+        (sqpmethod's ``hess_lag``). Each stage's Jacobian columns and Hessian block are SX
+        functions called in a serial ``map``, so that the generated code does not grow with
+        the horizon; the values equal the whole NLP's derivatives (tested to rounding).
+    """
+    ocp = tr.ocp
+    if not stagewise_sqp_supported(tr, exact):
+        raise ConfigurationError(
+            f"stage-wise sqp: expected the 'bounds' layout without soft constraints{'' if exact else ' and a least-squares cost'}, "
+            f"got layout {tr.layout!r}")
+    N, nz, nw, nq, nd = tr.horizon, ocp.nz, ocp.nw, ocp.nq, ocp.nd
+    nv = nz + nw
+    z, w, q, d = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", nq), ca.SX.sym("d", nd)
+    zn = ca.SX.sym("z_next", nz)
+    v = ca.vertcat(z, w)
+    F_next, cost, residual = tr.F(z, w, q, d)
+    gk = ca.vertcat(F_next - zn, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
+    ng_k = gk.numel()
+    ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
+    nce = ce.numel()
+    E = ocp.E(z, d)
+    # the Jacobian's columns of stage k >= 1: the previous stage's dynamics rows (-I in z_k),
+    # then its own rows; stage 0 has only its own (z0 is fixed by its bounds, no rows)
+    jac_k = ca.jacobian(gk, v)
+    cols_k = ca.vertcat(ca.horzcat(-ca.SX.eye(nz), ca.SX(nz, nw)), jac_k)
+    cols_N = ca.vertcat(-ca.SX.eye(nz), ca.jacobian(ce, z))
+    lam_f = ca.SX.sym("lam_f")
+    lam_k = ca.SX.sym("lam", ng_k)
+    lam_ce = ca.SX.sym("lam_ce", nce)
+    if exact:
+        hess_k = ca.hessian(lam_f * cost + ca.dot(lam_k, gk), v)[0]
+        hess_N = ca.hessian(lam_f * E + ca.dot(lam_ce, ce), z)[0]
+    else:  # 2 J'J of the residual, stage by stage (each residual row depends on one stage's z, w)
+        assert ocp.Es is not None  # stagewise_sqp_supported
+        jr = ca.jacobian(residual, v)
+        jrN = ca.jacobian(ocp.Es(z, d), z)
+        hess_k = 2 * lam_f * ca.mtimes(jr.T, jr)
+        hess_N = 2 * lam_f * ca.mtimes(jrN.T, jrN)
+    stage_fg = _sx("mpfc_sqp_stage_fg", [z, w, zn, q, d], [cost, gk])
+    stage_jac = _sx("mpfc_sqp_stage_jac", [z, w, zn, q, d],
+                    [cost, ca.densify(ca.gradient(cost, v)), gk, _nonzeros(cols_k)])
+    stage_hess = _sx("mpfc_sqp_stage_hess", [z, w, q, d, lam_f, lam_k], [_nonzeros(hess_k)])
+    term_fg = _sx("mpfc_sqp_term_fg", [z, d], [E, ce])
+    term_jac = _sx("mpfc_sqp_term_jac", [z, d], [E, ca.densify(ca.gradient(E, z)), ce, _nonzeros(cols_N)])
+    term_hess = _sx("mpfc_sqp_term_hess", [z, d, lam_f, lam_ce], [_nonzeros(hess_N)])
+
+    def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
+        return f.map(f.name() + "_map", "serial", N, repeated, summed)
+
+    nx, np_, ng = tr.n_variables, tr.n_parameters, tr.n_constraints
+    if nx != N * nv + nz or ng != N * ng_k + nce:  # pragma: no cover - a layout change in transcription
+        raise AssertionError("stage-wise sqp: the transcription's layout is not the one assumed")
+    x = ca.MX.sym("x", nx)
+    p = ca.MX.sym("p", np_)
+    lf = ca.MX.sym("lam_f")
+    lg = ca.MX.sym("lam_g", ng)
+    V = ca.reshape(x[: N * nv], nv, N)
+    Z, W = V[:nz, :], V[nz:, :]
+    zN = x[N * nv:]
+    Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
+    Q = ca.reshape(p[nz: nz + N * nq], nq, N)
+    D = p[nz + N * nq:]
+    L_st, L_ce = ca.reshape(lg[: N * ng_k], ng_k, N), lg[N * ng_k:]
+
+    fs, gs = mapped(stage_fg, [4], [0])(Z, W, Zn, Q, D)
+    fN, gN = term_fg(zN, D)
+    f = fs + fN
+    g = ca.vertcat(ca.vec(gs), gN)
+
+    f2, gf, g2, Jk = mapped(stage_jac, [4], [0])(Z, W, Zn, Q, D)
+    own = np.flatnonzero(np.asarray(cols_k.sparsity().get_triplet()[0]) >= nz)  # stage 0: jac_k's nonzeros
+    f2N, gfN, g2N, JN = term_jac(zN, D)
+    jac_blocks = [(jac_k.sparsity(), np.arange(ng_k), 0)]
+    for k in range(1, N):
+        jac_blocks.append((cols_k.sparsity(), np.r_[(k - 1) * ng_k + np.arange(nz), k * ng_k + np.arange(ng_k)], k * nv))
+    jac_blocks.append((cols_N.sparsity(), np.r_[(N - 1) * ng_k + np.arange(nz), N * ng_k + np.arange(nce)], N * nv))
+    J = ca.MX(_block_pattern(jac_blocks, ng, nx),
+              ca.vertcat(Jk[own.tolist(), 0], ca.vec(Jk[:, 1:]) if N > 1 else ca.MX(0, 1), JN))
+    grad_f = ca.vertcat(ca.vec(gf), gfN)
+
+    Hnz = mapped(stage_hess, [3, 4], [])(Z, W, Q, D, lf, L_st)
+    HnzN = term_hess(zN, D, lf, L_ce)
+    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
+    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
+    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), HnzN))
+
+    gamma = lf * f + ca.dot(lg, g)  # one reverse sweep through the maps (no colored directions)
+    xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
+    return [
+        ca.Function("nlp_fg", [x, p], [f, g], xp, ["f", "g"]),
+        ca.Function("nlp_jac_fg", [x, p], [f2 + f2N, grad_f, ca.vertcat(ca.vec(g2), g2N), J], xp,
+                    ["f", "grad_f_x", "g", "jac_g_x"]),
+        ca.Function("nlp_grad", [x, p, lf, lg], [f, g, ca.densify(ca.gradient(gamma, x)), ca.densify(ca.gradient(gamma, p))],
+                    lam, ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
+        ca.Function("mpfc_sqp_hess", [x, p, lf, lg], [H], lam, ["hess_gamma_x_x"]),
     ]
