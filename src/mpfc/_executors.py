@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import os
 import pickle
+import queue
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
+from concurrent.futures import CancelledError
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -297,6 +299,9 @@ class ProcessExecutor:
 # -- Dask ------------------------------------------------------------------------------------------
 _IDLE: dict[str, list[Slot]] = {}  # per Dask worker process: idle slots (child processes) per runner
 _SLOTS_LOCK = threading.Lock()
+#: Per study process, for the LocalCluster's thread workers: each ``DaskExecutor.map`` call's queue (by its
+#: token), into which a task running in a worker thread of this process puts its record in memory.
+_LOCAL_ROWS: dict[str, queue.SimpleQueue[dict[str, Any]]] = {}
 
 #: Dask settings of the LocalCluster this executor starts: its periodic bookkeeping, not the runs. The
 #: statistical profiler (a sample of every thread's stack each 10 ms), the 20 ms event-loop tick, the
@@ -356,12 +361,17 @@ def _dask_warm(runner: str, n: int) -> list[float]:
     return times
 
 
-def _dask_task(case: dict[str, Any], spec: dict[str, Any], deadline: float | None, runner: str) -> bytes:
+def _dask_task(case: dict[str, Any], spec: dict[str, Any], deadline: float | None, runner: str,
+               token: str | None = None) -> bytes | None:
     """One Dask task: run ``case`` in a slot (a child process) this Dask worker keeps.
 
-    The record goes back pickled, as one ``bytes`` object: Dask then neither measures its size
-    element by element (``sizeof``) nor serialises each of its lists' items apart, which cost its
-    worker and scheduler more CPU per run than anything else Dask does for it.
+    In a worker thread of the study's own process (the LocalCluster's, ``token`` naming the
+    ``map`` call's queue in :data:`_LOCAL_ROWS`) the record is put in that queue and the task
+    returns ``None``: the study reads it there, as the pool reads its slots' pipes, instead of
+    fetching each result from its worker over Dask's comms. Elsewhere the record goes back
+    pickled, as one ``bytes`` object: Dask then neither measures its size element by element
+    (``sizeof``) nor serialises each of its lists' items apart, which cost its worker and
+    scheduler more CPU per run than anything else Dask does for it.
     """
     slot = _take_slot(runner)
     try:
@@ -371,6 +381,10 @@ def _dask_task(case: dict[str, Any], spec: dict[str, Any], deadline: float | Non
             slot.startup_s = None
     finally:
         _give_slot(slot)
+    rows = _LOCAL_ROWS.get(token) if token is not None else None
+    if rows is not None:
+        rows.put(rec)
+        return None
     return pickle.dumps(rec, protocol=pickle.HIGHEST_PROTOCOL)
 
 
@@ -430,6 +444,9 @@ class DaskExecutor:
             except (OSError, TimeoutError) as exc:
                 raise ConfigurationError(f"scheduler: cannot connect to {address!r} ({exc})") from exc
         self.address = address
+        #: whether the workers are threads of this process (a LocalCluster this executor started), whose tasks
+        #: hand their records over in memory (:data:`_LOCAL_ROWS`)
+        self.local = self.cluster is not None and not processes
         self.workers = sum(self.client.nthreads().values())
         self.warm = False
 
@@ -444,32 +461,86 @@ class DaskExecutor:
         self.warm = True
 
     def map(self, spec: dict[str, Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-        import distributed
-
         self.start(len(cases))
         token = f"{os.getpid()}-{time.time_ns()}"
         t0 = time.perf_counter()
         [spec_f] = self.client.scatter([spec], broadcast=True, hash=False)  # the problem travels once per worker
+        rows: queue.SimpleQueue[dict[str, Any]] | None = None
+        if self.local:
+            rows = _LOCAL_ROWS[token] = queue.SimpleQueue()
         # one task per case, sent to the scheduler in one message (a submit per case is one graph update each)
         futures = self.client.map(_dask_task, list(cases), spec=spec_f, deadline=self.deadline, runner=self.runner,
+                                  token=token if rows is not None else None,
                                   pure=False, key=[f"mpfc-run-{case['id']}-{token}" for case in cases])
-        by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
         try:
-            # with_results: each result is fetched on Dask's event loop as its task finishes, not by a call from
-            # this thread per future
-            for fut, res in distributed.as_completed(futures, with_results=True, raise_errors=False):
-                if isinstance(res, bytes):
-                    rec = pickle.loads(res)
-                else:  # the task itself failed (e.g. its worker was lost): (type, exception, traceback), or cancelled
-                    exc = res[1] if isinstance(res, tuple) and len(res) == 3 else res
-                    rec = _failed(by_key[fut.key], "crashed worker", f"the Dask task failed: {type(exc).__name__}: {exc}"[:500])
+            records = self._local(futures, cases, rows) if rows is not None else self._fetched(futures, cases)
+            for rec in records:
                 rec.setdefault("wall_s", time.perf_counter() - t0)
                 if "startup_s" in rec:
                     self.startup_s.append(rec.pop("startup_s"))
-                fut.release()
                 yield rec
         finally:
+            _LOCAL_ROWS.pop(token, None)
             self.client.cancel([f for f in futures if not f.done()])
+
+    @staticmethod
+    def _task_failed(fut: Any, case: dict[str, Any], exc: Any) -> dict[str, Any]:
+        """The record of a task that failed in Dask itself (e.g. its worker was lost), or was cancelled."""
+        return _failed(case, "crashed worker", f"the Dask task failed: {type(exc).__name__}: {exc}"[:500])
+
+    def _fetched(self, futures: list[Any], cases: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        """Records from workers of other processes: each fetched as its task finishes."""
+        import distributed
+
+        by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
+        # with_results: each result is fetched on Dask's event loop as its task finishes, not by a call from
+        # this thread per future
+        for fut, res in distributed.as_completed(futures, with_results=True, raise_errors=False):
+            if isinstance(res, bytes):
+                rec = pickle.loads(res)
+            else:  # the task itself failed: (type, exception, traceback), or cancelled
+                rec = self._task_failed(fut, by_key[fut.key], res[1] if isinstance(res, tuple) and len(res) == 3 else res)
+            fut.release()
+            yield rec
+
+    #: Seconds between looks at the tasks' states while the records come in memory: how soon a task that failed
+    #: in Dask itself is reported, and how often the finished tasks are released (together, in one message).
+    LOCAL_POLL_S = 0.5
+
+    def _local(self, futures: list[Any], cases: Sequence[dict[str, Any]],
+               rows: queue.SimpleQueue[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+        """Records from this process's worker threads, read from ``rows`` as they come (one wake-up per run).
+
+        The futures are only looked at every :attr:`LOCAL_POLL_S`: a task that failed in Dask itself
+        (no record came) becomes a ``crashed worker`` record, and the finished ones are released
+        together, instead of a message to the scheduler per run.
+        """
+        waiting = {int(c["id"]): f for c, f in zip(cases, futures, strict=True)}
+        by_id = {int(c["id"]): c for c in cases}
+        done: list[Any] = []
+        poll = time.perf_counter() + self.LOCAL_POLL_S
+        while waiting:
+            try:
+                rec: dict[str, Any] | None = rows.get(timeout=max(poll - time.perf_counter(), 0.0))
+            except queue.Empty:
+                rec = None
+            if rec is not None:
+                fut = waiting.pop(int(rec["id"]), None)
+                if fut is not None:  # else: already reported as failed
+                    done.append(fut)
+                    yield rec
+            if time.perf_counter() >= poll:
+                for cid, fut in list(waiting.items()):
+                    if fut.status in ("error", "cancelled"):
+                        del waiting[cid]
+                        exc = fut.exception(timeout=5) if fut.status == "error" else CancelledError("the task was cancelled")
+                        yield self._task_failed(fut, by_id[cid], exc)
+                for fut in done:
+                    fut.release()
+                done = []
+                poll = time.perf_counter() + self.LOCAL_POLL_S
+        for fut in done:
+            fut.release()
 
     def close(self) -> None:
         """Disconnect; stop the LocalCluster if this executor started it."""
