@@ -481,6 +481,41 @@ def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
     assert "the Dask task failed: RuntimeError: no slot to be had" in bad["message"]
 
 
+def test_thread_workers_hand_their_records_over_in_memory_and_release_their_tasks(monkeypatch):
+    """The LocalCluster's thread workers put each record in the study's queue: no result is fetched from a worker
+    over Dask's comms (get_data, a round trip on the event loop per run, which with the per-future release cost the
+    study process 4.3-4.9 ms of CPU per robot run against 2.7 ms now; 2026-12-18), the rows are whole, and every
+    task is released on the scheduler once the study has its rows."""
+    distributed = pytest.importorskip("distributed")
+    from mpfc import _executors
+
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    fetched = []
+    real = distributed.Worker.get_data
+
+    async def get_data(self, comm, keys, who=None, serializers=None):  # Dask passes what the signature names
+        fetched.extend(k for k in keys if str(k).startswith("mpfc-run-"))  # not the start's warm-up task
+        return await real(self, comm, keys, who=who, serializers=serializers)
+
+    monkeypatch.setattr(distributed.Worker, "get_data", get_data)
+    data, base = study._problem_spec(ROBOT, None)
+    cases = study._cases([dict(SMALL)] * 4, 0)
+    ex = _executors.DaskExecutor(2)
+    try:
+        assert ex.local
+        recs = list(ex.map({"problem": data, "base_dir": base, "controller": "path_following"}, cases))
+        deadline = time.time() + 10
+        while (left := ex.client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))) and time.time() < deadline:
+            time.sleep(0.1)
+    finally:
+        ex.close()
+    assert sorted(r["id"] for r in recs) == [0, 1, 2, 3] and {r["status"] for r in recs} == {"ok"}
+    assert all(r["wall_s"] >= r["run_s"] > 0 for r in recs)
+    assert fetched == []  # as_completed(with_results=True) fetched each of the 4 runs' results from its worker
+    assert left == 0  # the runs' tasks (and the scattered problem) are released
+    assert not _executors._LOCAL_ROWS  # the map's queue is gone with it
+
+
 def test_a_dask_task_hands_back_its_record_pickled_once():
     """A task returns its run's record as one bytes object: a dict would be measured (sizeof) and serialised
     item by item by Dask, each list of the envelope element by element, on the worker and again where it goes."""
