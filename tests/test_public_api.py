@@ -20,7 +20,7 @@ MODULES = [
     "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study", "mpfc.animate", "mpfc.frame",
     "mpfc.corridor", "mpfc.plot_corridor",
     "mpfc.guard", "mpfc.policy", "mpfc.faults", "mpfc.soft", "mpfc.stress", "mpfc.stress.malformed",
-    "mpfc.approach",
+    "mpfc.approach", "mpfc.viability",
 ]
 
 

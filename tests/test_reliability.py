@@ -259,7 +259,8 @@ def test_soft_start_outside_the_bounds_is_solved_with_its_slack(arm):
     prob, x0 = arm
     soft = dataclasses.replace(prob, soft=SoftConstraints(state_bounds=1e4))
     c = mpfc.Controller(soft)
-    assert [name for name, _ in c.transcription.slack_index] == ["state_bounds"]
+    # the example's terminal braking rows are derived from the state bounds: soft with them
+    assert [name for name, _ in c.transcription.slack_index] == ["state_bounds", "terminal_braking"]
     s = c.step(x0)
     assert s.success, s.message
     assert 0.5 < s.slack["state_bounds"] < 1.0  # measured 0.95: the first interval cannot shed all of it

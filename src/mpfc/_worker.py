@@ -91,7 +91,7 @@ def build(spec: dict[str, Any], case: dict[str, Any]) -> tuple[Any, Any, Any, fl
     def make() -> tuple[Any, Any]:
         pf = config.from_dict(data, base_dir=base)
         prob = getattr(pf, kind)
-        return pf, Controller(prob, options=pf.solver, projection=pf.projection)
+        return pf, Controller(prob, options=pf.solver, projection=pf.projection, policy=pf.policy)
 
     (pf0, ctl), _ = _CACHE.get(ckey, make)
     pf = config.with_run_tables(pf0, data)

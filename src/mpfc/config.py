@@ -29,7 +29,7 @@ The tables and keys (``?`` marks an optional key)::
                     kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
                     kind = "integrator": v_min, v_max              (theta' = v)
     [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest"
-    [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?,
+    [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?, terminal_braking?,
                     speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
     [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file; soft?
     [speed_limit]?  maximum? (with theta? for an array), lateral_acceleration?, feed_rate?
@@ -38,6 +38,8 @@ The tables and keys (``?`` marks an optional key)::
                     terminal_weight?, u_ref?
     [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true, end_tolerance? = 0.02
     [solver]?       the fields of mpfc.SolverOptions (max_iter?, tol?, backend?, ..., raw? = {...})
+    [failure_policy]? cold_start_after? = 3, plan_steps?, safe_input? = "nearest_zero" | "brake"
+                    (mpfc.FailurePolicy; "brake": mpfc.viability.BrakingStop, for chains of integrators)
     [plot]?         plane? = [0, 1], heading?, title?, file? = "figure.png", space? = "output" | "state",
                     output_names?
     [plant]?        how the simulated plant differs from the controller's model: params? = {...} (catalogue
@@ -77,6 +79,7 @@ from .controller import Controller
 from .errors import ConfigurationError
 from .model import Model
 from .paths import Path
+from .policy import FailurePolicy
 from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
 from .result import SimulationResult
 from .solvers import SolverOptions
@@ -196,6 +199,9 @@ class ProblemFile:
         The file it was read from (``None`` for :func:`loads` / :func:`from_dict`).
     plant
         The simulated plant's mismatch, noise and disturbance (default: none).
+    policy
+        The failure policy of both controllers (the ``[failure_policy]`` table; default
+        :class:`~mpfc.FailurePolicy`).
     """
 
     name: str
@@ -215,6 +221,7 @@ class ProblemFile:
     plot: PlotSettings
     source: FilePath | None = None
     plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
+    policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
 
 
 # -- sections -----------------------------------------------------------------------------------
@@ -428,7 +435,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
                                   "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
-                                  "speed_limit"), {})
+                                  "speed_limit", "failure_policy"), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -448,8 +455,8 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
         idx = tuple(idx)
     ny, nu = model.ny, model.nu
     pf_t = top.table(
-        "path_following", ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "terminal_on_path")
-        + _corr.PATH_FOLLOWING_KEYS,
+        "path_following", ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "terminal_on_path",
+                           "terminal_braking") + _corr.PATH_FOLLOWING_KEYS,
     )
     corridor = _corr.corridor(top.optional_table("corridor", _corr.CORRIDOR_KEYS), path, base)
     speed_limit = _corr.speed_limit(top.optional_table("speed_limit", _corr.SPEED_LIMIT_KEYS))
@@ -463,7 +470,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
         u_ref=u_ref, v_ref=pf_t.number("v_ref", 0.0), projection_indices=idx,
         terminal_level=pf_t.number("terminal_level", None, positive=True),
         terminal_on_path=pf_t.boolean("terminal_on_path", False), corridor=corridor, speed_limit=speed_limit,
-        **pf_extra))
+        terminal_braking=pf_t.number("terminal_braking", None, positive=True), **pf_extra))
     tr_t = top.table("tracking", ("speed", "t0", "Q", "R", "terminal_weight", "u_ref"))
     Qt = _weight("tracking.Q", tr_t.raw("Q"), ny, consts) if tr_t.has("Q") else _sub(Q, ny)
     Rt = _weight("tracking.R", tr_t.raw("R"), nu, consts) if tr_t.has("R") else _sub(R, nu)
@@ -475,8 +482,22 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     run = _run_tables(top, model, dt)
     solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
+    policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
-                       tracking=tr, projection=proj, solver=solver, plot=plot, source=source, **run)
+                       tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy, **run)
+
+
+def _policy(t: _Table | None, model: Model, dt: float) -> FailurePolicy:
+    """The ``[failure_policy]`` table: :class:`~mpfc.FailurePolicy`'s fields, ``safe_input`` by name."""
+    if t is None:
+        return FailurePolicy()
+    from .viability import BrakingStop
+
+    which = t.string("safe_input", "nearest_zero", choices=("nearest_zero", "brake"))
+    safe = _wrap("failure_policy", lambda: BrakingStop(model, dt)) if which == "brake" else None
+    return _wrap("failure_policy", lambda: FailurePolicy(
+        cold_start_after=t.integer("cold_start_after", 3), plan_steps=t.integer("plan_steps", None, minimum=0),
+        safe_input=safe))
 
 
 _RUN_TABLES = ("simulation", "plant")
@@ -733,7 +754,7 @@ def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) ->
     outdir.mkdir(parents=True, exist_ok=True)
     results: dict[str, SimulationResult] = {}
     for key, prob in (("path_following", problem.path_following), ("tracking", problem.tracking)):
-        ctl = Controller(prob, options=problem.solver, projection=problem.projection)
+        ctl = Controller(prob, options=problem.solver, projection=problem.projection, policy=problem.policy)
         plant = problem.plant
         results[key] = simulate(ctl, problem.x0, duration=problem.duration, settle_time=problem.settle_time,
                                 stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress,

@@ -24,6 +24,7 @@ from .parameters import ParameterLayout
 from .paths import Path
 from .soft import SoftConstraints, SoftGroup
 from .timing import TimingLaw
+from .viability import braking_rows
 
 __all__ = ["PathFollowingProblem", "TrackingProblem", "LinearSchedule", "OCP"]
 
@@ -236,6 +237,14 @@ class PathFollowingProblem(_OnPath):
         both are given). :func:`mpfc.design_terminal` computes one.
     terminal_on_path
         Constrain the end of the horizon onto the path: h(x_N) = r(theta_N).
+    terminal_braking
+        Optional ratio in (0, 1]: constrain the end of the horizon to the braking set of the
+        model's bounded chains of integrators, assuming this fraction of the braking input
+        (:func:`mpfc.viability.braking_rows`; 0.8 is :data:`mpfc.viability.DEFAULT_RATIO`).
+        It makes the problem recursively feasible where the horizon is shorter than the
+        braking time (the two-link arm's joints). With soft state bounds the rows are soft
+        too (the group ``"terminal_braking"``, at stages 1..N, with the state bounds' weight).
+        Raises :class:`~mpfc.ConfigurationError` for a model without such a chain.
     soft
         Which constraints are soft (an exact L1 penalty on slacks, see :mod:`mpfc.soft`);
         ``None``: all hard.
@@ -294,6 +303,7 @@ class PathFollowingProblem(_OnPath):
     progress_weight: float = 0.0
     error_model: str = "projection"
     lag_weight: float | None = None
+    terminal_braking: float | None = None
     Qm: np.ndarray = field(init=False, repr=False)
     Rm: np.ndarray = field(init=False, repr=False)
     Pm: np.ndarray = field(init=False, repr=False)
@@ -451,6 +461,13 @@ class PathFollowingProblem(_OnPath):
         if self.terminal_on_path:  # h(x_N) = r(theta_N): equality rows
             ce_rows.append(m.h(x) - r)
             ce_lb.append(np.zeros(m.ny))
+        brake = None
+        if self.terminal_braking is not None:  # x_N in the braking set of the integrator chains
+            brake = braking_rows(m, x, ratio=self.terminal_braking, x_lb=sym["z_lb"][:n], x_ub=sym["z_ub"][:n],
+                                 u_lb=sym["w_lb"][:nu], u_ub=sym["w_ub"][:nu])
+            if self.soft is None or self.soft.state_bounds is None:
+                ce_rows.append(brake)
+                ce_lb.append(np.full(brake.numel(), -np.inf))
         why = _why_not_least_squares(self, extra.least_squares)
         ce_lbv = None
         if ce_rows:
@@ -459,6 +476,11 @@ class PathFollowingProblem(_OnPath):
         kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
                               "c": c, "c_ub": c_ub}
         _soften(kw, self.soft, m, z, w, d, sym)
+        if brake is not None and self.soft is not None and self.soft.state_bounds is not None:
+            # soft state bounds: the braking rows derived from them are soft too, with their weight
+            group = SoftGroup("terminal_braking", ca.Function("h_terminal_braking", [z, d], [brake]),
+                              self.soft.state_bounds, state_only=True, parametric=True)
+            kw["soft"] = (*kw.get("soft", ()), group)
         if extra.soft_rows is not None:  # a soft corridor: its own group (mpfc.soft), weight slice soft.corridor
             group = SoftGroup("corridor", ca.Function("h_corridor", [z, w, d], [extra.soft_rows]), self.corridor.soft,
                               state_only=False, parametric=True)

@@ -103,6 +103,7 @@ class _Setup:
     end_tolerance: float
     settle_time: float
     name: str
+    policy: Any = None  # the problem file's failure policy (None: the default)
 
 
 def _setup(key: str) -> _Setup:
@@ -116,7 +117,7 @@ def _setup(key: str) -> _Setup:
 
             pf = config.load(key)
             _CACHE["setup", key] = _Setup(pf.path_following, np.asarray(pf.x0, dtype=float), pf.duration,
-                                          pf.end_tolerance, pf.settle_time, FilePath(key).stem)
+                                          pf.end_tolerance, pf.settle_time, FilePath(key).stem, pf.policy)
     out: _Setup = _CACHE["setup", key]
     return out
 
@@ -127,7 +128,8 @@ def _controller(key: str, backend: str, slot: str = "main", max_time: float | No
 
     ck = ("ctl", key, backend, slot, max_time)
     if ck not in _CACHE:
-        _CACHE[ck] = Controller(_setup(key).problem, options=SolverOptions(backend=backend, max_time=max_time))
+        s = _setup(key)
+        _CACHE[ck] = Controller(s.problem, options=SolverOptions(backend=backend, max_time=max_time), policy=s.policy)
     ctl = _CACHE[ck]
     base = getattr(ctl.backend, "backend", ctl.backend)  # unwrap a FaultyBackend of an earlier run
     ctl.backend = base
