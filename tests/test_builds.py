@@ -61,9 +61,10 @@ def test_nlpsol_build_reports_its_code(tmp_path, monkeypatch, capfd):
     assert again.cache_hit and codegen.build_count() == before + 1
 
 
-def test_a_compiled_nlpsol_with_an_iteration_callback_calls_it_and_is_not_cached(tmp_path, monkeypatch):
+def test_a_compiled_nlpsol_with_an_iteration_callback_calls_it_and_compiles_once(tmp_path, monkeypatch):
     # the warm capped IPOPT of the ipopt back-end passes its wall cap as the iteration callback:
-    # compiled, the solver must call it (a cached solver loaded from disk would not have it)
+    # compiled, the solver must call it (a serialized solver loaded from disk would not have it),
+    # and a second construction must load the compiled NLP functions instead of compiling again
     monkeypatch.setenv("MPFC_BUILD_PROGRESS", "0")
     seen = []
 
@@ -89,14 +90,18 @@ def test_a_compiled_nlpsol_with_an_iteration_callback_calls_it_and_is_not_cached
             seen.append(1)
             return [0]
 
-    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "expand": True}  # as the back-ends
     count = Count()
-    for _ in range(2):  # the second build finds nothing in the cache to load
+    before = codegen.build_count()
+    for hit in (False, True):
         solver, build = codegen.build_nlpsol("mpfc_test_cb", "ipopt", _small_nlp(), opts, compiled=True,
                                              cache_dir=tmp_path, iteration_callback=count)
-        assert build.compiled and not build.cache_hit and build.path is None and "callback" in build.note
-    np.testing.assert_allclose(np.asarray(solver(x0=0, p=[1, 2], lbg=-1, ubg=1)["x"]).ravel(), [0, 1], atol=1e-7)
-    assert seen, "the compiled solver never called its iteration callback"
+        assert build.compiled and build.cache_hit is hit and build.path is not None and build.path.exists()
+        del seen[:]
+        np.testing.assert_allclose(np.asarray(solver(x0=0, p=[1, 2], lbg=-1, ubg=1)["x"]).ravel(), [0, 1],
+                                   atol=1e-7)
+        assert seen, "the compiled solver never called its iteration callback"
+    assert codegen.build_count() == before + 1
     assert not list(tmp_path.glob("mpfc_test_cb-*.casadi"))
 
 

@@ -235,7 +235,9 @@ def build_nlpsol(
 
     ``iteration_callback``: the solver's ``iteration_callback`` option (a ``casadi.Callback``,
     e.g. the wall-time cap of :mod:`mpfc.solvers.base`). A Python callback cannot be
-    serialized, so a compiled solver with one is compiled anew at each call, not cached.
+    serialized into a cached solver, so a compiled solver with one caches its NLP's functions
+    instead (``generate_dependencies`` compiled to a shared library) and is constructed from
+    that library with the callback: a second construction compiles nothing.
     """
     t0 = time.perf_counter()
     options = dict(opts)
@@ -254,8 +256,8 @@ def build_nlpsol(
     work = cache / "work"
     work.mkdir(exist_ok=True)
     if iteration_callback is not None:
-        options["iteration_callback"] = iteration_callback
-    elif path.exists():
+        return _nlpsol_from_library(name, plugin, nlp, options, path.with_suffix(".deps.so"), iteration_callback, t0)
+    if path.exists():
         try:
             with _in_directory(work):
                 solver = ca.Function.load(str(path))
@@ -287,9 +289,6 @@ def build_nlpsol(
     _count_build()
     made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,),
                             "compiler_cpu_seconds": _children_cpu() - cpu0}
-    if iteration_callback is not None:
-        note = "not cached: an iteration callback cannot be serialized"
-        return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note, **made)
     if marker.exists():
         return solver, BuildInfo(True, False, None, time.perf_counter() - t0, marker.read_text(), **made)
     fd, tmp = tempfile.mkstemp(dir=cache, suffix=".tmp")
@@ -305,6 +304,43 @@ def build_nlpsol(
         return solver, BuildInfo(True, False, None, time.perf_counter() - t0, note, **made)
     os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
     return solver, BuildInfo(True, False, path, time.perf_counter() - t0, **made)
+
+
+def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, Any], lib: FilePath,
+                         iteration_callback: ca.Function, t0: float) -> tuple[ca.Function, BuildInfo]:
+    """``nlpsol`` on the compiled library ``lib`` of the NLP's functions (built and cached here
+    when missing), with ``iteration_callback``: the cacheable half of a solver whose callback
+    is not."""
+    import subprocess
+
+    # the library's functions are compiled already: expanding them (to SX) is neither possible nor needed
+    opts = {**{k: v for k, v in options.items() if k != "expand"}, "iteration_callback": iteration_callback}
+    if lib.exists():
+        return ca.nlpsol(name, plugin, str(lib), opts), BuildInfo(True, True, lib, time.perf_counter() - t0)
+    cc = compiler_available()
+    work = lib.parent / "work"
+    src = work / (lib.name.removesuffix(".so").replace("-", "_").replace(".", "_") + ".c")  # a C identifier
+    t1 = time.perf_counter()
+    cpu0 = _children_cpu()
+    with _progress(f"{name} ({plugin}, {nlp['x'].numel()} variables, NLP functions)") as prog:
+        with _in_directory(work):
+            ca.nlpsol(name, plugin, nlp, options).generate_dependencies(src.name)
+        size = src.stat().st_size
+        prog["size"] = size
+        fd, tmp = tempfile.mkstemp(dir=lib.parent, suffix=".so.tmp")
+        os.close(fd)
+        done = subprocess.run([str(cc), *FLAGS, "-shared", str(src), "-o", tmp, "-lm"],
+                              capture_output=True, text=True, check=False)
+    src.unlink(missing_ok=True)
+    _count_build()
+    made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,),
+                            "compiler_cpu_seconds": _children_cpu() - cpu0}
+    if done.returncode != 0:
+        os.unlink(tmp)
+        warn(f"compiling {name}'s NLP functions failed ({done.stderr.strip()[:300]}): using interpreted evaluation")
+        return ca.nlpsol(name, plugin, nlp, opts), BuildInfo(False, False, None, time.perf_counter() - t0)
+    os.replace(tmp, lib)  # atomic: a concurrent reader never sees a half-written file
+    return ca.nlpsol(name, plugin, str(lib), opts), BuildInfo(True, False, lib, time.perf_counter() - t0, **made)
 
 
 def build_function(

@@ -30,8 +30,8 @@ class IpoptBackend(Backend):
     ``max_wall_time``: it stops (``time_limit``) at an iteration when the next one would end
     past the cap (:class:`~mpfc.solvers.base._WallCap`); IPOPT's own check, after an
     iteration, let a warm solve pass the cap by the iteration in flight (issue #9's R7).
-    Compiled, such a solver is compiled anew at each construction (the callback cannot be
-    cached; :func:`~mpfc.codegen.build_nlpsol`).
+    Compiled, such a solver is built from its NLP functions' cached library, with the callback
+    (:func:`~mpfc.codegen.build_nlpsol`).
     """
 
     name = "ipopt"
