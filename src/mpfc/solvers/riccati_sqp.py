@@ -73,6 +73,11 @@ class RiccatiBackend(Backend):
         self._out = IterateOut(*self._it.res)
         self._lin_out = LinearizeOut(*self._lin.res)
         self._x_before = np.zeros(tr.n_variables)
+        self._diff = np.zeros(tr.n_variables)  # work arrays of _at_round_off
+        self._lam = np.zeros(tr.n_variables + tr.n_constraints)
+        z0 = tr.z_index[0]
+        contiguous = z0.size > 0 and np.array_equal(z0, np.arange(z0[0], z0[0] + z0.size))
+        self._z0: slice | np.ndarray = slice(int(z0[0]), int(z0[0]) + z0.size) if contiguous else z0
         self._last_ipm: np.ndarray | None = None  # the last QP's interior point (self._ipm), or None: start cold
         self.line_searches = 0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
@@ -98,17 +103,20 @@ class RiccatiBackend(Backend):
         # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
         # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
         # only measure the constraint rows
-        lbx, ubx = self.tr.bounds(params)
+        tr = self.tr
         x, p_in, data = self._it.args[0], self._it.args[1], self._it.args[2]
-        np.clip(self._fix_initial(x0, params), lbx, ubx, out=x)
+        # = clip(_fix_initial(x0, params), *tr.bounds(params)): z0's bounds are the measurement
+        # itself, the others tr's (which Controller.update changes in place)
+        np.clip(x0, tr.lbx, tr.ubx, out=x)
+        x[self._z0] = params[: tr.ocp.nz]
         p_in[:] = params
         lin, out = self._lin_out, self._out
         self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
         self._lin.call()
         f0, th0 = float(lin.f[0]), float(lin.infeas[0])
         status, message = SolverStatus.MAX_ITER, "max_iter"
-        lx: np.ndarray = lam_x
-        lg: np.ndarray = lam_g
+        lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
+        lg: np.ndarray | None = None
         nu = 0.0
         iterations = 0
         history: list[tuple[float, float]] = []
@@ -178,8 +186,9 @@ class RiccatiBackend(Backend):
             self._last_ipm = None  # the next step starts its interior point cold
         elapsed = time.perf_counter() - t0
         # copies: the arrays are the caller's, and the next solve rewrites the buffers
-        return _solve_output(x.copy(), np.array(lx, dtype=float), np.array(lg, dtype=float), f0, status, iterations,
-                             message, elapsed, elapsed)
+        if lx is None or lg is None:
+            lx, lg = np.array(lam_x, dtype=float), np.array(lam_g, dtype=float)
+        return _solve_output(x.copy(), lx, lg, f0, status, iterations, message, elapsed, elapsed)
 
     S_MAX = 100.0  # IPOPT's s_max: multipliers above this on average scale the dual test
     STEP_ROUND_OFF = 1e-12  # a QP step below this (relative to the iterate) cannot move it any more
@@ -201,12 +210,17 @@ class RiccatiBackend(Backend):
         a solve that still moves runs on to the strict test (nominal robot steps are >= 1.7e-8;
         its 636 SQP iterations and path error are unchanged). It is reported ``acceptable``.
         """
-        x0, x1 = x_before, out.x_next
-        step = float(np.max(np.abs(x1 - x0), initial=0.0))
-        if step > self.STEP_ROUND_OFF * (1.0 + float(np.max(np.abs(x0), initial=0.0))):
+        # in preallocated arrays (~4 us against ~20 us), the same numbers as max |x1 - x0|, max |x0|
+        # and the mean of |(lam_x, lam_g)| (one array, so numpy's summation is the same)
+        diff, lam = self._diff, self._lam
+        np.subtract(out.x_next, x_before, out=diff)
+        step = float(np.abs(diff, out=diff).max())
+        if step > self.STEP_ROUND_OFF * (1.0 + float(np.abs(x_before, out=diff).max())):
             return False
-        lam = np.concatenate((out.lam_x, out.lam_g))
-        s_d = max(self.S_MAX, float(np.mean(np.abs(lam))) if lam.size else 0.0) / self.S_MAX
+        nx = out.lam_x.size
+        lam[:nx] = out.lam_x
+        lam[nx:] = out.lam_g
+        s_d = max(self.S_MAX, float(np.abs(lam, out=lam).mean())) / self.S_MAX
         return bool(du <= self.options.tol_du * s_d and du <= self.ACCEPTABLE_DUAL_INF)
 
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
