@@ -1,6 +1,6 @@
 """Build times per back-end and horizon, cold and warm cache, and the per-step time (robot).
 
-Usage: python benchmarks/build_times.py [--backends riccati,rti,fatrop] [--horizons 20,80]
+Usage: python benchmarks/build_times.py [--backends riccati,rti,sqp,fatrop] [--horizons 20,80]
 
 Cold: a fresh, private cache directory per configuration (MPFC_CACHE_DIR is not touched);
 warm: the same construction again on that directory. Besides the wall times, the C compiler's
@@ -51,7 +51,7 @@ def measure(backend: str, horizon: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--backends", default="riccati,rti,fatrop")
+    ap.add_argument("--backends", default="riccati,rti,sqp,fatrop")
     ap.add_argument("--horizons", default="20,80")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

@@ -458,12 +458,14 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
 COMPILED_INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_COMPILED_INLINE_MAX", "0"))
 """Up to this horizon the compiled back-ends inline the interior point's stages
 (``$MPFC_RICCATI_COMPILED_INLINE_MAX``, default 0: loops at every horizon). Measured on the
-robot at N = 20 (2026-12-17, load 3-5, same runs, cold private cache): ``rti`` builds in
-4.4 s with the loops against 51-54 s inlined (1041 kB of C; gcc's register allocation on
-the 25k-operation straight-line iteration is most of it, and -O1/-O2 only bring it to
-24-31 s), ``riccati`` in ~5 s against 37-49 s; the step medians were within the noise of
-each other (rti 0.19-0.36 against 0.14-0.28 ms, riccati 0.91-1.00 against 0.79-1.01 ms, three
-alternating rounds). Interpreted back-ends and the C export keep
+robot at N = 20 (2026-12-17, cold private cache): ``rti`` builds in 4.4 s with the loops
+against 51-54 s inlined (1041 kB of C; gcc's register allocation on the 25k-operation
+straight-line iteration is most of it, and -O1/-O2 only bring it to 24-31 s), ``riccati`` in
+~5 s against 37-49 s. Per step the inlined code is faster: since the SQP calls its functions
+in place, ``riccati``'s step (the bench's median) was 0.439-0.455 ms with the loops against
+0.330 ms inlined (three alternating rounds each, load 4-6; one ``iterate`` call 124 against
+84 us), ``rti``'s 0.18 ms either way. The default keeps the builds flat in N; ``30`` trades
+them for the faster step. Interpreted back-ends and the C export keep
 :data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
 
 
