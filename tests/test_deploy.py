@@ -339,10 +339,28 @@ def test_the_c_sqp_stops_at_round_off_as_python_does(tmp_path_factory):
     iterations and inputs (without the C test it ran on to success or max_iter)."""
     options = mpfc.SolverOptions(backend="riccati", tol_du=1e-9)
     py, cc = _pair(robot_problem(horizon=8), options, tmp_path_factory, "robot_round_off")
-    rp, rc = _loops(py, cc, ROBOT_X0, duration=4.0, stop_at_end=False)
+    messages = []
+    feedback = cc.feedback
+
+    def c_feedback(x, t=None):
+        step = feedback(x, t)
+        messages.append(step.message)
+        return step
+
+    cc.feedback = c_feedback
+    try:
+        rp, rc = _loops(py, cc, ROBOT_X0, duration=4.0, stop_at_end=False)
+    finally:
+        cc.__dict__.pop("feedback", None)
     assert rp.status_counts["acceptable"] >= 3  # measured 6
     assert rc.status == rp.status and list(rc.iterations) == list(rp.iterations)
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)
+    # the same interior-point iterations per step: C starts each QP as Python does (the small
+    # push near the solution, RiccatiBackend._next_warm; without it in C: 18 against 14 on step 1)
+    ipm = np.asarray(py.backend.ipm_iterations_used)
+    ends = np.cumsum(rp.iterations)
+    py_ipm = [int(ipm[a:b].sum()) for a, b in zip(ends - rp.iterations, ends, strict=True)]
+    assert [int(m.split(", ")[1].split()[0]) for m in messages] == py_ipm
 
 
 def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):

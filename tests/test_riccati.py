@@ -94,7 +94,7 @@ def test_iterates_stay_inside_the_bounds_and_converge(robot_tr):
     assert pr < 1e-10 and du < 1e-6
 
 
-@pytest.mark.parametrize("warm", [WarmStart.AS_GIVEN, WarmStart.SHIFTED])
+@pytest.mark.parametrize("warm", [WarmStart.AS_GIVEN, WarmStart.SHIFTED, WarmStart.NEAR])
 def test_a_warm_started_interior_point_finds_the_same_qp_solution(robot_tr, warm):
     """Started from another QP's slacks and multipliers (as given, or shifted by a stage)."""
     tr = robot_tr
@@ -112,6 +112,33 @@ def test_a_warm_started_interior_point_finds_the_same_qp_solution(robot_tr, warm
     out = it.iterate(x=x2, p=p2, data=d2, ipm_start=state, warm=warm)
     assert float(out["mu"]) < 1e-8
     np.testing.assert_allclose(np.asarray(out["x_next"]).ravel(), ref, atol=1e-6)
+
+
+def _riccati_loop(monkeypatch, near_step=None):
+    from mpfc.solvers.riccati_sqp import RiccatiBackend
+
+    if near_step is not None:
+        monkeypatch.setattr(RiccatiBackend, "NEAR_STEP", near_step)
+    c = mpfc.Controller(robot_problem(horizon=20), options=mpfc.SolverOptions(backend="riccati", compiled=False))
+    r = mpfc.simulate(c, ROBOT_X0, duration=15.0, stop_at_end=False)
+    ipm, its = np.asarray(c.backend.ipm_iterations_used), np.asarray(r.iterations)
+    ends = np.cumsum(its)
+    return r, np.array([ipm[a:b].sum() for a, b in zip(ends - its, ends, strict=True)])
+
+
+def test_near_the_solution_the_next_qp_starts_with_the_small_push(monkeypatch):
+    """RiccatiBackend._next_warm: once a QP's step is small, the next SQP iteration's QP starts
+    from its interior point pushed off the boundary by NEAR_PUSH (1e-9), not WARM_PUSH (1e-3).
+    The nominal robot loop (N = 20): the same SQP iterations and inputs, half the interior-point
+    iterations per step (median 6, measured 2026-12-17; 12 with the large push everywhere)."""
+    r, per_step = _riccati_loop(monkeypatch)
+    big, per_step_big = _riccati_loop(monkeypatch, -1.0)  # never near: WARM_PUSH for every QP
+    assert r.status_counts["success"] == big.status_counts["success"] == 150
+    assert list(r.iterations) == list(big.iterations)
+    np.testing.assert_allclose(r.u, big.u, rtol=0, atol=1e-9)  # measured 2e-12
+    assert np.median(per_step_big[1:]) >= 10  # measured 12
+    assert np.median(per_step[1:]) <= 8  # measured 6
+    assert per_step[1:].sum() <= 0.75 * per_step_big[1:].sum()  # measured 1,726 against 2,913
 
 
 def test_riccati_backend_matches_ipopt_on_a_step():
@@ -299,7 +326,7 @@ def test_the_generated_functions_have_named_outputs_read_by_name(robot_tr):
         assert tuple(fn.name_out()) == out._fields, fn.name()
     assert tuple(it.rti_feedback.name_in()) == ("x", "p", "data", "ipm_start", "warm")
     # the warm-start mode is an enum, not a float with magic values
-    assert [(w.name, int(w)) for w in WarmStart] == [("COLD", 0), ("AS_GIVEN", 1), ("SHIFTED", 2)]
+    assert [(w.name, int(w)) for w in WarmStart] == [("COLD", 0), ("AS_GIVEN", 1), ("SHIFTED", 2), ("NEAR", 3)]
 
 
 def test_the_active_set_rti_keeps_its_prepared_qp_as_a_dataclass():

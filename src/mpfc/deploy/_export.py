@@ -281,7 +281,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": float(WarmStart.AS_GIVEN),
         "STEP_ROUND_OFF": RiccatiBackend.STEP_ROUND_OFF, "S_MAX": RiccatiBackend.S_MAX,
         "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
-        "WARM_NEXT_STEP": float(WarmStart.SHIFTED),
+        "WARM_NEXT_STEP": float(WarmStart.SHIFTED), "WARM_NEAR": float(WarmStart.NEAR),
+        "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,
     }
     for k, v in consts.items():
         lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")

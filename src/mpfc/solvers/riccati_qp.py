@@ -53,6 +53,7 @@ TAU = 0.995  # fraction to the boundary
 SLACK_MIN = 1e-2  # initial slacks are at least this
 MU0 = 1e-2  # initial multipliers are MU0 / slack
 WARM_PUSH = 1e-3  # a warm-started slack or multiplier is at least this
+NEAR_PUSH = 1e-9  # ... and at least this where the SQP is near its solution (WarmStart.NEAR)
 MU_FLOOR = 1e-9  # the centering target never goes below this (see below)
 QP_MU_STOP = 2e-9  # the interior point stops when the mean complementarity is below this
 QP_RESIDUAL_STOP = 1e-12  # ... and this fraction of the initial residuals is left
@@ -71,6 +72,7 @@ class WarmStart(enum.IntEnum):
     COLD = 0  #: slacks from the constraints (at least SLACK_MIN), multipliers MU0 / slack
     AS_GIVEN = 1  #: from ``ipm_start`` (the previous SQP iteration's interior point)
     SHIFTED = 2  #: from ``ipm_start`` shifted by a stage (the previous step's interior point)
+    NEAR = 3  #: as AS_GIVEN, pushed off the boundary by NEAR_PUSH instead of WARM_PUSH (near the solution)
 
 
 # The outputs of the generated functions, by name: each NamedTuple's fields are the Function's
@@ -808,11 +810,12 @@ class _Builder:
         nsl = ni * (N + 1)
         Sw, Lw = ca.reshape(W0[:nsl], ni, N + 1), ca.reshape(W0[nsl:], ni, N + 1)
         if N > 1:
-            shifted = warm > WarmStart.SHIFTED - 0.5
+            shifted = ca.logic_and(warm > WarmStart.SHIFTED - 0.5, warm < WarmStart.SHIFTED + 0.5)
             Sw = ca.if_else(shifted, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
             Lw = ca.if_else(shifted, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
-        Sw = mk.mask * ca.fmax(Sw, WARM_PUSH) + (1 - mk.mask)
-        Lw = mk.mask * ca.fmax(Lw, WARM_PUSH)
+        push = ca.if_else(warm > WarmStart.NEAR - 0.5, NEAR_PUSH, WARM_PUSH)
+        Sw = mk.mask * ca.fmax(Sw, push) + (1 - mk.mask)
+        Lw = mk.mask * ca.fmax(Lw, push)
         given = warm > WarmStart.AS_GIVEN - 0.5
         S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)
         S = ca.if_else(given, Sw, S_cold)

@@ -373,7 +373,8 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
             break;
         }
         memcpy(c->ipm_work, c->ipm_new, sizeof c->ipm_work);
-        warm = MPFC_WARM_SQP;
+        /* RiccatiBackend._next_warm: near the solution, the small push */
+        warm = (c->info[3] <= MPFC_NEAR_STEP && lam_max <= MPFC_NEAR_LAM) ? MPFC_WARM_NEAR : MPFC_WARM_SQP;
         memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
         c->ipm_valid = 1;
         nu = py_max(nu, 1.1 * lam_max);
