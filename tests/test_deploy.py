@@ -361,6 +361,9 @@ def test_the_c_sqp_stops_at_round_off_as_python_does(tmp_path_factory):
     ends = np.cumsum(rp.iterations)
     py_ipm = [int(ipm[a:b].sum()) for a, b in zip(ends - rp.iterations, ends, strict=True)]
     assert [int(m.split(", ")[1].split()[0]) for m in messages] == py_ipm
+    # the first linearization of every warm step after the first is the shifted one, in both
+    shifted = [k for k, m in enumerate(messages) if m.endswith("the shifted linearization")]
+    assert shifted == list(range(1, rc.steps)) and py.backend.shifted_starts == len(shifted)
 
 
 def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):

@@ -141,6 +141,53 @@ def test_near_the_solution_the_next_qp_starts_with_the_small_push(monkeypatch):
     assert per_step[1:].sum() <= 0.75 * per_step_big[1:].sum()  # measured 1,726 against 2,913
 
 
+@pytest.mark.parametrize("horizon", [2, 8])
+def test_the_shifted_linearization_is_bitwise_the_full_one(horizon):
+    """linearize_shifted at the next step's shifted plan (a new measured z0) takes stages
+    1 .. N-2 from the last point's QP data and gives linearize's data, cost and infeasibility
+    bit for bit; at N = 2 it takes nothing over (other data_prev: the same outputs)."""
+    from mpfc.solvers.riccati_qp import IterateOut, LinearizeOut, ShiftedOut
+
+    problem = robot_problem(horizon=horizon)
+    tr = MultipleShooting(problem.horizon, problem.dt, problem.substeps, layout="bounds").transcribe(problem.ocp())
+    it = build_sqp_iteration(tr, 30)
+    p = np.r_[ROBOT_X0, -5.8]
+    x = _guess(tr, np.random.default_rng(3), p)
+    data, ipm, warm = it.linearize(x, p, 0)[0], ca.DM.zeros(it.iterate.size1_in(3)), WarmStart.COLD
+    for _ in range(10):
+        out = IterateOut(*it.iterate(x, p, data, ipm, warm))
+        x, data, ipm, warm = out.x_next, out.data_next, out.ipm_state, WarmStart.AS_GIVEN
+    xs = tr.shift(np.asarray(x).ravel())
+    p2 = p.copy()
+    p2[:4] = xs[tr.z_index[0]] + 0.01  # the measurement is not the prediction
+    xs[tr.z_index[0]] = p2[:4]
+    full = LinearizeOut(*it.linearize(xs, p2, 0))
+    shifted = ShiftedOut(*it.linearize_shifted(xs, p2, data))
+    np.testing.assert_array_equal(np.asarray(shifted.data), np.asarray(full.data))
+    assert float(shifted.f) == float(full.f) and float(shifted.infeas) == float(full.infeas)
+    other = np.asarray(ShiftedOut(*it.linearize_shifted(xs, p2, 1.001 * np.asarray(data))).data)
+    assert np.array_equal(other, np.asarray(full.data)) == (horizon == 2)
+
+
+def test_the_sqp_starts_from_the_shifted_linearization_with_the_same_inputs(monkeypatch):
+    """RiccatiBackend._is_shift: every warm solve after the first starts from the last solve's
+    QP data (its shifted plan is bitwise the shift); the inputs are bitwise those of the full
+    linearization."""
+    from mpfc.solvers.riccati_sqp import RiccatiBackend
+
+    def loop():
+        c = mpfc.Controller(robot_problem(horizon=8), options=mpfc.SolverOptions(backend="riccati", compiled=False))
+        return c, mpfc.simulate(c, ROBOT_X0, duration=6.0, stop_at_end=False)
+
+    c, r = loop()
+    assert c.backend.shifted_starts == r.steps - 2  # step 0 is IPOPT's, step 1 has no last point
+    monkeypatch.setattr(RiccatiBackend, "_is_shift", lambda self, x, params: False)
+    c_full, r_full = loop()
+    assert c_full.backend.shifted_starts == 0
+    np.testing.assert_array_equal(r.u, r_full.u)
+    assert list(r.iterations) == list(r_full.iterations)
+
+
 def test_riccati_backend_matches_ipopt_on_a_step():
     """The converged step equals IPOPT's solution of the same NLP."""
     plans = {}

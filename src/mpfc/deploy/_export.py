@@ -216,7 +216,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     gen_dir = directory / "generated"
     it = build_sqp_iteration(tr, opts.ipm_iterations)
     # the C runtime (c/mpfc.c) binds each output by its name's position in riccati_qp's NamedTuples
-    funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit}
+    funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit,
+                                     "shifted": it.linearize_shifted}
     sensitivity = backend == "rti" and opts.rti_feedback == "sensitivity"
     if backend == "rti":
         funcs["preparation"] = it.rti_preparation

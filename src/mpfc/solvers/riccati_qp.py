@@ -45,7 +45,7 @@ from ..errors import ConfigurationError
 from ..transcription import Transcription
 
 __all__ = [
-    "RiccatiSQP", "WarmStart", "LinearizeOut", "IterateOut", "PreparationOut", "FeedbackOut", "StageFunctions",
+    "RiccatiSQP", "WarmStart", "LinearizeOut", "ShiftedOut", "IterateOut", "PreparationOut", "FeedbackOut", "StageFunctions",
     "build_sqp_iteration", "build_stage_functions", "build_ipm_iteration", "check_supported",
 ]
 
@@ -80,11 +80,20 @@ class WarmStart(enum.IntEnum):
 class LinearizeOut(NamedTuple):
     """``linearize(x, p, m)``: the QP data at ``x`` and the cost, infeasibility and KKT residuals."""
 
-    data: Any  #: the nonzeros of H, h, C, c, A, B, b per stage, packed
+    data: Any  #: the nonzeros of H, h, C, c, A, B, b and the stage costs per stage, packed
     f: Any  #: cost at x
     infeas: Any  #: l1 infeasibility (dynamics and general rows)
     pr: Any  #: largest constraint violation
     du: Any  #: largest entry of the Lagrangian's gradient for the stage-form multipliers m
+
+
+class ShiftedOut(NamedTuple):
+    """``linearize_shifted(x, p, data_prev)``: ``linearize``'s data, cost and infeasibility at ``x``,
+    the shift of the point ``data_prev`` was made at (its middle stages taken from it)."""
+
+    data: Any
+    f: Any
+    infeas: Any
 
 
 class IterateOut(NamedTuple):
@@ -135,6 +144,12 @@ class RiccatiSQP:
 
     ``linearize(x, p, m) ->`` :class:`LinearizeOut`
         The QP data at guess ``x`` (transcription layout; ``p`` the parameters).
+    ``linearize_shifted(x, p, data_prev) ->`` :class:`ShiftedOut`
+        The same at a guess ``x`` whose stages 1 .. N-2 (with z_{N-1}) are stages 2 .. N-1
+        (with z_N) of the point ``data_prev`` was made at, bit for bit, and whose per-interval
+        parameters are shifted the same way (the shifted plan of the next step): only stages
+        0, N-1 and the terminal stage are linearized, the others are taken from ``data_prev``. The
+        outputs are bitwise ``linearize``'s (the same stage function on the same numbers).
     ``iterate(x, p, data, ipm_start, warm) ->`` :class:`IterateOut`
         Solves the QP by at most ``ipm_iterations`` Mehrotra interior-point iterations
         (started as :class:`WarmStart` says) and linearizes at ``x_next``.
@@ -156,7 +171,8 @@ class RiccatiSQP:
     merit: ca.Function
     rti_preparation: ca.Function
     rti_feedback: ca.Function
-    parts: dict[str, ca.Function]  # building blocks, for inspection (e.g. "ipm_iteration")
+    parts: dict[str, ca.Function]
+    linearize_shifted: ca.Function  # building blocks, for inspection (e.g. "ipm_iteration")
 
 
 def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
@@ -596,7 +612,9 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription, inline: bool | No
 
 @dataclass(frozen=True, eq=False)
 class _QPData:
-    """The QP at a guess, per stage (N+1 columns for H, h, C, c; N for A, B, b)."""
+    """The QP at a guess, per stage (N+1 columns for H, h, C, c; N for A, B, b), and the
+    stage costs (N+1 columns, the terminal cost last; not read by the QP: they let the next
+    step's ``linearize_shifted`` sum the cost without evaluating the stages it takes over)."""
 
     H: ca.MX
     h: ca.MX
@@ -605,9 +623,10 @@ class _QPData:
     A: ca.MX
     B: ca.MX
     b: ca.MX
+    costs: ca.MX
 
     def items(self) -> list[ca.MX]:
-        return [self.H, self.h, self.C, self.c, self.A, self.B, self.b]
+        return [self.H, self.h, self.C, self.c, self.A, self.B, self.b, self.costs]
 
 
 class _Solution(NamedTuple):
@@ -727,18 +746,42 @@ class _Builder:
 
     def linearize(self, X: ca.MX, Pp: ca.MX) -> _Point:
         """The QP data at X, the cost, the l1 infeasibility and the largest violation."""
-        mk, ncp = self.mk, self.d.ncp
         Zm, Wm, Qm, _ = self.stages(X, Pp)
         Dp = Pp[self.tr.d_start:]
         Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = self.lin_all(Zm[:, :-1], Wm, Qm, Dp)
         HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1], Dp)
-        cv = ca.horzcat(cvs, ceN)
-        bdyn = Fz - Zm[:, 1:]
+        return self._point(_QPData(ca.horzcat(Hv, HvN), ca.horzcat(hv, hvN), ca.horzcat(Cvs, CeN),
+                                   ca.horzcat(cvs, ceN), Avs, Bvs, Fz - Zm[:, 1:], ca.horzcat(costs, costN)))
+
+    def linearize_shifted(self, X: ca.MX, Pp: ca.MX, prev: _QPData) -> _Point:
+        """:meth:`linearize` at X, the shift of the point ``prev`` was made at: stages 0 and
+        N-1 and the terminal stage linearized, stages 1 .. N-2 taken from ``prev``'s 2 .. N-1
+        (18 of the robot's 20 stage linearizations skipped at N = 20)."""
+        N = self.d.N
+        Zm, Wm, Qm, _ = self.stages(X, Pp)
+        Dp = Pp[self.tr.d_start:]
+        ends = [0] if N == 1 else [0, N - 1]
+        new = [self.st.lin(Zm[:, k], Wm[:, k], Qm[:, k], Dp) for k in ends]
+        HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1], Dp)
+
+        def stages(j: int, old: ca.MX) -> ca.MX:  # lin's output j at stages 0 .. N-1
+            return new[0][j] if N == 1 else ca.horzcat(new[0][j], old[:, 2:N], new[1][j])
+
+        b_ends = [new[i][0] - Zm[:, k + 1] for i, k in enumerate(ends)]
+        b = b_ends[0] if N == 1 else ca.horzcat(b_ends[0], prev.b[:, 2:N], b_ends[1])
+        H, C, c = stages(3, prev.H[:, :N]), stages(7, prev.C[:, :N]), stages(6, prev.c[:, :N])
+        return self._point(_QPData(ca.horzcat(H, HvN), ca.horzcat(stages(4, prev.h[:, :N]), hvN),
+                                   ca.horzcat(C, CeN), ca.horzcat(c, ceN), stages(1, prev.A), stages(2, prev.B), b,
+                                   ca.horzcat(stages(5, prev.costs[:, :N]), costN)))
+
+    def _point(self, qp: _QPData) -> _Point:
+        """The cost, l1 infeasibility and largest violation of the QP data ``qp``."""
+        mk, ncp, N = self.mk, self.d.ncp, self.d.N
+        bdyn, cv = qp.b, qp.c
         cviol = ca.fmax(mk.mc_ub * (cv - mk.cub), 0) + ca.fmax(mk.mc_lb * (mk.clb - cv), 0)
         infeas = ca.sum1(ca.sum2(ca.fabs(bdyn))) + ca.sum1(ca.sum2(cviol))
         pr = ca.fmax(ca.mmax(ca.fabs(bdyn)), ca.mmax(cviol)) if ncp else ca.mmax(ca.fabs(bdyn))
-        qp = _QPData(ca.horzcat(Hv, HvN), ca.horzcat(hv, hvN), ca.horzcat(Cvs, CeN), cv, Avs, Bvs, bdyn)
-        return _Point(qp, ca.sum2(costs) + costN, infeas, pr)
+        return _Point(qp, ca.sum2(qp.costs[:, :N]) + qp.costs[:, N], infeas, pr)
 
     def cost(self, X: ca.MX, Pp: ca.MX) -> ca.MX:
         """The cost at X alone (no derivatives)."""
@@ -781,7 +824,7 @@ class _Builder:
 
     @staticmethod
     def pack(qp: _QPData) -> ca.MX:
-        return ca.vertcat(*[v.nz[:] if v.nnz() else ca.MX(0, 1) for v in qp.items()])
+        return ca.vertcat(*[ca.vec(v.nz[:]) if v.nnz() else ca.MX(0, 1) for v in qp.items()])
 
     def multiplier_symbol(self) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
         """The stage-form multipliers ``m`` (bounds, general rows, costates) and their views."""
@@ -931,6 +974,9 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50, *, inline_m
     preparation = _function("mpfc_rti_preparation", {"x": X, "p": Pp}, PreparationOut, {"data": b.pack(at_x.qp)})
 
     Dv, qp = b.data_symbol(at_x.qp)
+    at_shift = b.linearize_shifted(X, Pp, qp)
+    shifted = _function("mpfc_rc_linearize_shifted", {"x": X, "p": Pp, "data_prev": Dv}, ShiftedOut, {
+        "data": b.pack(at_shift.qp), "f": at_shift.f, "infeas": at_shift.infeas})
     nsl = tr.horizon + 1
     W0 = ca.MX.sym("ipm_start", 2 * b.d.ni * nsl)
     warm = ca.MX.sym("warm")  # a WarmStart
@@ -949,4 +995,4 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50, *, inline_m
         "f": b.cost(sol.x_next, Pp), "mu": sol.mu, "step": sol.step, "rho": rho, "ipm_iterations": count})
     gains, correct = b.sensitivity(X, Dv, qp)
     return RiccatiSQP(linearize, iterate, merit, preparation, feedback,
-                      {"ipm_iteration": b.ipm, "gains": gains, "correct": correct})
+                      {"ipm_iteration": b.ipm, "gains": gains, "correct": correct}, shifted)

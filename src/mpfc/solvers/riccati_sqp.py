@@ -25,6 +25,7 @@ from .riccati_qp import (
     IterateOut,
     LinearizeOut,
     RiccatiSQP,
+    ShiftedOut,
     WarmStart,
     build_sqp_iteration,
     check_supported,
@@ -59,9 +60,9 @@ class RiccatiBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        (self._linearize, self._iterate, self._merit), self.build = _sqp_functions(
-            tr, options, lambda it: (it.linearize, it.iterate, it.merit),
-            ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit"))
+        (self._linearize, self._iterate, self._merit, self._linearize_shifted), self.build = _sqp_functions(
+            tr, options, lambda it: (it.linearize, it.iterate, it.merit, it.linearize_shifted),
+            ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit", "mpfc_rc_linearize_shifted"))
         # every call in place on NumPy arrays (mpfc.codegen.InPlaceCall): iterate's 5 inputs and
         # 16 outputs as DMs cost ~240 us per call in conversions at N = 20, against ~130 us for
         # the call itself (2026-12-17). linearize reads iterate's x and p and writes its data;
@@ -72,6 +73,13 @@ class RiccatiBackend(Backend):
         self._mer = InPlaceCall(self._merit, args=[None, p_in])
         self._out = IterateOut(*self._it.res)
         self._lin_out = LinearizeOut(*self._lin.res)
+        # the shifted linearization writes linearize's data from the last solve's (its own array)
+        self._shift = InPlaceCall(self._linearize_shifted, args=[x_in, p_in, None], res=[data_in, None, None])
+        self._shift_out = ShiftedOut(*self._shift.res)
+        # the last solve's final point and parameters, where the data in self._shift.args[2] were made
+        self._last_x, self._last_p = np.zeros(tr.n_variables), np.zeros(tr.n_parameters)
+        self._has_last = False
+        self.shifted_starts = 0  # solves whose first linearization took over the last one's
         self._x_before = np.zeros(tr.n_variables)
         self._diff = np.zeros(tr.n_variables)  # work arrays of _at_round_off
         self._lam = np.zeros(tr.n_variables + tr.n_constraints)
@@ -111,9 +119,14 @@ class RiccatiBackend(Backend):
         x[self._z0] = params[: tr.ocp.nz]
         p_in[:] = params
         lin, out = self._lin_out, self._out
-        self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
-        self._lin.call()
-        f0, th0 = float(lin.f[0]), float(lin.infeas[0])
+        if self._is_shift(x, params):  # the shifted plan: only its first and last stages are new
+            self.shifted_starts += 1
+            self._shift.call()
+            f0, th0 = float(self._shift_out.f[0]), float(self._shift_out.infeas[0])
+        else:
+            self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
+            self._lin.call()
+            f0, th0 = float(lin.f[0]), float(lin.infeas[0])
         status, message = SolverStatus.MAX_ITER, "max_iter"
         lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
         lg: np.ndarray | None = None
@@ -184,6 +197,8 @@ class RiccatiBackend(Backend):
                 break
         if not status.ok:
             self._last_ipm = None  # the next step starts its interior point cold
+        self._last_x[:], self._last_p[:], self._shift.args[2][:] = x, params, data  # data: the linearization at x
+        self._has_last = True
         elapsed = time.perf_counter() - t0
         # copies: the arrays are the caller's, and the next solve rewrites the buffers
         if lx is None or lg is None:
@@ -205,6 +220,24 @@ class RiccatiBackend(Backend):
         the QP's step and multipliers are small (see NEAR_STEP), else ``AS_GIVEN``."""
         near = float(out.step[0]) <= self.NEAR_STEP and float(out.lam_max[0]) <= self.NEAR_LAM
         return WarmStart.NEAR if near else WarmStart.AS_GIVEN
+
+    def _is_shift(self, x: np.ndarray, params: np.ndarray) -> bool:
+        """Whether ``x``'s stages 1 .. N-2 (and z_{N-1}) are, bit for bit, stages 2 .. N-1 (and
+        z_N) of the last solve's final point, with the per-interval parameters shifted the same
+        way and the same design parameters: then ``linearize_shifted`` gives ``linearize``'s
+        outputs from the last solve's QP data, linearizing stages 0 and N-1 only. (The
+        controller's shifted plan is such a point: measured 2026-12-17, 148 of the nominal
+        robot loop's 148 warm solves after the first.)"""
+        tr = self.tr
+        N, nz, nq = tr.horizon, tr.ocp.nz, tr.ocp.nq
+        if not self._has_last or N < 3:
+            return False
+        xl, pl = self._last_x, self._last_p
+        params = np.asarray(params, dtype=float)
+        zi, wi = tr.z_index, tr.w_index
+        return (x[zi[1:N]].tobytes() == xl[zi[2:]].tobytes() and x[wi[1:N - 1]].tobytes() == xl[wi[2:]].tobytes()
+                and params[nz + nq:nz + (N - 1) * nq].tobytes() == pl[nz + 2 * nq:nz + N * nq].tobytes()
+                and params[tr.d_start:].tobytes() == pl[tr.d_start:].tobytes())
 
     S_MAX = 100.0  # IPOPT's s_max: multipliers above this on average scale the dual test
     STEP_ROUND_OFF = 1e-12  # a QP step below this (relative to the iterate) cannot move it any more

@@ -219,10 +219,53 @@ static int linearize(mpfc_controller *c, const double *x, const double *p, const
     return run(c, mpfc_gen_first);
 }
 
+/* linearize_shifted(x, p, data_prev) -> data, f, infeas (riccati_qp.ShiftedOut): linearize's
+ * outputs, bit for bit, at x the shift of the point data_prev was made at; into c->data */
+static int linearize_shifted(mpfc_controller *c, const double *x)
+{
+    memcpy(c->data_next, c->data, sizeof c->data_next); /* the input: the outputs overwrite c->data */
+    c->arg[0] = x;
+    c->arg[1] = c->params;
+    c->arg[2] = c->data_next;
+    c->res[0] = c->data;
+    c->res[1] = &c->info[0];
+    c->res[2] = &c->info[1];
+    return run(c, mpfc_gen_shifted);
+}
+
+static int same_double(double a, double b) { return memcmp(&a, &b, sizeof a) == 0; }
+
+/* RiccatiBackend._is_shift: whether x's stages 1 .. N-2 (and z_{N-1}) are, bit for bit,
+ * stages 2 .. N-1 (and z_N) of c->x_lin, the point c->data was made at (the design
+ * parameters never change in C, and an exported problem has no per-interval ones) */
+static int is_shift(const mpfc_controller *c, const double *x)
+{
+    int k, i;
+    if (!c->lin_valid || MPFC_N < 3) {
+        return 0;
+    }
+    for (k = 1; k < MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NZ; ++i) {
+            if (!same_double(x[mpfc_z_index[k * MPFC_NZ + i]], c->x_lin[mpfc_z_index[(k + 1) * MPFC_NZ + i]])) {
+                return 0;
+            }
+        }
+    }
+    for (k = 1; k + 1 < MPFC_N; ++k) {
+        for (i = 0; i < MPFC_NW; ++i) {
+            if (!same_double(x[mpfc_w_index[k * MPFC_NW + i]], c->x_lin[mpfc_w_index[(k + 1) * MPFC_NW + i]])) {
+                return 0;
+            }
+        }
+    }
+    return 1;
+}
+
 #if MPFC_BACKEND == MPFC_BACKEND_RTI
 /* rti_preparation(x, p) -> data (riccati_qp.PreparationOut): the QP data alone */
 static int rti_preparation(mpfc_controller *c, const double *x, const double *p)
 {
+    c->lin_valid = 0; /* c->data is no longer the SQP's */
     c->arg[0] = x;
     c->arg[1] = p;
     c->res[0] = c->data;
@@ -283,6 +326,7 @@ typedef struct {
     int status;
     int iterations;
     int ipm_iterations;
+    int shifted; /* the first linearization was linearize_shifted */
     double cost;
 } solve_out;
 
@@ -340,7 +384,9 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
     for (i = 0; i < MPFC_NZ; ++i) { /* _fix_initial, then clip: z0 = the parameters' */
         x[mpfc_z_index[i]] = np_clip(c->params[i], c->lbx[mpfc_z_index[i]], c->ubx[mpfc_z_index[i]]);
     }
-    if (linearize(c, x, c->params, c->m_zero, c->data) != MPFC_OK) {
+    out->shifted = is_shift(c, x);
+    c->lin_valid = 0;
+    if (out->shifted ? linearize_shifted(c, x) != MPFC_OK : linearize(c, x, c->params, c->m_zero, c->data) != MPFC_OK) {
         return MPFC_E_GENERATED;
     }
     f0 = c->info[0];
@@ -441,6 +487,8 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
         c->ipm_valid = 0; /* the next step starts its interior point cold */
     }
     memcpy(c->x_next, x, sizeof(double) * MPFC_NV);
+    memcpy(c->x_lin, x, sizeof c->x_lin); /* c->data is the linearization at x */
+    c->lin_valid = 1;
     out->status = status;
     out->iterations = iterations;
     out->cost = f0;
@@ -498,6 +546,7 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
     double *xd = c->xg;
     int r, status = MPFC_STATUS_SUCCESS, iterations = 0;
     out->ipm_iterations = 0;
+    out->shifted = 0;
     out->cost = NAN;
     for (r = 1; r <= MPFC_RTI_ITERATIONS; ++r) {
         double mu, step;
@@ -593,6 +642,7 @@ static int solve_sensitivity(mpfc_controller *c, solve_out *out)
     double dz0[MPFC_NZ];
     int i;
     out->status = c->prep_status;
+    out->shifted = 0;
     out->iterations = 1;
     out->ipm_iterations = c->prep_ipm;
     out->cost = c->prep_cost;
@@ -696,6 +746,7 @@ void mpfc_reset(mpfc_controller *c)
     c->step = 0;
     c->ipm_valid = 0;
     c->ipm_warm = 0.0;
+    c->lin_valid = 0;
     memset(c->ipm, 0, sizeof c->ipm);
     c->prepared = 0;
     c->prepare_time = 0.0;
@@ -826,6 +877,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     info->cold = cold;
     info->iterations = out.iterations;
     info->ipm_iterations = out.ipm_iterations;
+    info->shifted = out.shifted;
     info->theta = theta;
     info->v = c->applied[MPFC_NU];
     info->cost = (out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) ? out.cost : NAN;

@@ -55,6 +55,7 @@ typedef struct {
     int cold;              /* 1 when this step was a cold start (no plan to warm-start from) */
     int iterations;        /* SQP iterations (or real-time iterations) of the solve */
     int ipm_iterations;    /* interior-point iterations, summed over the step's QPs */
+    int shifted;           /* 1 when the SQP's first linearization took over the last step's (its shift) */
     double theta;          /* theta(t_k) of the projection (8a) */
     double v;              /* the virtual input of the first interval */
     double cost;           /* the OCP's value (NaN on failure and for rti) */
@@ -83,6 +84,8 @@ typedef struct {
     double xg[MPFC_NV];      /* the point the QP is linearized at */
     double data[MPFC_NDATA];
     double data_next[MPFC_NDATA];
+    double x_lin[MPFC_NV];       /* SQP: the point c->data was made at, if lin_valid */
+    int lin_valid;
     double ipm[MPFC_NIPM];       /* interior-point state carried to the next step's QP */
     double ipm_new[MPFC_NIPM];
     double ipm_work[MPFC_NIPM];
