@@ -14,7 +14,9 @@ computes each.
 - :class:`DaskExecutor` submits one task per case to a Dask cluster (``--scheduler`` /
   ``DASK_SCHEDULER_ADDRESS``, or a LocalCluster). The task runs the case in a
   :class:`Slot` of its Dask worker, so deadlines and crashes are handled the same way and a
-  Dask worker never dies of a run.
+  Dask worker never dies of a run. The LocalCluster's workers are threads of the study's
+  process, whose tasks hand their records over in memory (:data:`_LOCAL_ROWS`); workers of
+  other processes return them pickled.
 """
 
 from __future__ import annotations
