@@ -16,7 +16,9 @@ plan used up, or none  the safe input: ``safe_input(x)`` if given (clipped to th
                        bounds; if it raises or returns a wrong size or a non-finite value,
                        the default instead), else the admissible input nearest zero,
                        ``clip(0, lb, ub)`` per component (``v`` likewise: theta stops).
-                       Action ``SAFE_STOP``.
+                       For chains of integrators :class:`mpfc.viability.BrakingStop` brings
+                       every chain to rest instead (the input nearest zero holds a chain's
+                       last state: an xy table's acceleration). Action ``SAFE_STOP``.
 =====================  =====================================================================
 
 Warm start of the next solve: ``cold_start`` is true after ``cold_start_after``
@@ -64,7 +66,8 @@ class FailurePolicy:
         ``None``: N - 1, the whole plan.
     safe_input
         ``safe_input(x) -> u``: the input applied once no plan is left (the measured state
-        ``x`` as a NumPy array). ``None``: the admissible input nearest zero.
+        ``x`` as a NumPy array), e.g. :class:`mpfc.viability.BrakingStop`. ``None``: the
+        admissible input nearest zero.
     """
 
     cold_start_after: int = 3
