@@ -127,18 +127,19 @@ def _riccati_loop(monkeypatch, near_step=None):
 
 
 def test_near_the_solution_the_next_qp_starts_with_the_small_push(monkeypatch):
-    """RiccatiBackend._next_warm: once a QP's step is small, the next SQP iteration's QP starts
-    from its interior point pushed off the boundary by NEAR_PUSH (1e-9), not WARM_PUSH (1e-3).
-    The nominal robot loop (N = 20): the same SQP iterations and inputs, half the interior-point
-    iterations per step (median 6, measured 2026-12-17; 12 with the large push everywhere)."""
+    """RiccatiBackend._next_warm: once a QP's step is small, the next QP (the next SQP
+    iteration's, or the next step's first, shifted) starts from its interior point pushed off
+    the boundary by NEAR_PUSH (1e-9), not WARM_PUSH (1e-3). The nominal robot loop (N = 20):
+    the same SQP iterations and inputs, a third of the interior-point iterations per step
+    (median 4, measured 2026-12-17; 12 with the large push everywhere)."""
     r, per_step = _riccati_loop(monkeypatch)
     big, per_step_big = _riccati_loop(monkeypatch, -1.0)  # never near: WARM_PUSH for every QP
     assert r.status_counts["success"] == big.status_counts["success"] == 150
     assert list(r.iterations) == list(big.iterations)
-    np.testing.assert_allclose(r.u, big.u, rtol=0, atol=1e-9)  # measured 2e-12
+    np.testing.assert_allclose(r.u, big.u, rtol=0, atol=1e-9)  # measured 1.2e-10
     assert np.median(per_step_big[1:]) >= 10  # measured 12
-    assert np.median(per_step[1:]) <= 8  # measured 6
-    assert per_step[1:].sum() <= 0.75 * per_step_big[1:].sum()  # measured 1,726 against 2,913
+    assert np.median(per_step[1:]) <= 6  # measured 4 (6 with the large push on each step's first QP)
+    assert per_step[1:].sum() <= 0.65 * per_step_big[1:].sum()  # measured 1,467 against 2,913
 
 
 @pytest.mark.parametrize("horizon", [2, 8])
@@ -373,7 +374,8 @@ def test_the_generated_functions_have_named_outputs_read_by_name(robot_tr):
         assert tuple(fn.name_out()) == out._fields, fn.name()
     assert tuple(it.rti_feedback.name_in()) == ("x", "p", "data", "ipm_start", "warm")
     # the warm-start mode is an enum, not a float with magic values
-    assert [(w.name, int(w)) for w in WarmStart] == [("COLD", 0), ("AS_GIVEN", 1), ("SHIFTED", 2), ("NEAR", 3)]
+    assert [(w.name, int(w)) for w in WarmStart] == [("COLD", 0), ("AS_GIVEN", 1), ("SHIFTED", 2), ("NEAR", 3),
+                                                     ("SHIFTED_NEAR", 4)]
 
 
 def test_the_active_set_rti_keeps_its_prepared_qp_as_a_dataclass():

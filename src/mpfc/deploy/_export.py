@@ -283,6 +283,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "STEP_ROUND_OFF": RiccatiBackend.STEP_ROUND_OFF, "S_MAX": RiccatiBackend.S_MAX,
         "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
         "WARM_NEXT_STEP": float(WarmStart.SHIFTED), "WARM_NEAR": float(WarmStart.NEAR),
+        "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR),
         "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,
     }
     for k, v in consts.items():

@@ -73,6 +73,7 @@ class WarmStart(enum.IntEnum):
     AS_GIVEN = 1  #: from ``ipm_start`` (the previous SQP iteration's interior point)
     SHIFTED = 2  #: from ``ipm_start`` shifted by a stage (the previous step's interior point)
     NEAR = 3  #: as AS_GIVEN, pushed off the boundary by NEAR_PUSH instead of WARM_PUSH (near the solution)
+    SHIFTED_NEAR = 4  #: as SHIFTED, pushed off by NEAR_PUSH (the previous step ended near its solution)
 
 
 # The outputs of the generated functions, by name: each NamedTuple's fields are the Function's
@@ -853,7 +854,8 @@ class _Builder:
         nsl = ni * (N + 1)
         Sw, Lw = ca.reshape(W0[:nsl], ni, N + 1), ca.reshape(W0[nsl:], ni, N + 1)
         if N > 1:
-            shifted = ca.logic_and(warm > WarmStart.SHIFTED - 0.5, warm < WarmStart.SHIFTED + 0.5)
+            shifted = ca.logic_or(ca.logic_and(warm > WarmStart.SHIFTED - 0.5, warm < WarmStart.SHIFTED + 0.5),
+                                  warm > WarmStart.SHIFTED_NEAR - 0.5)
             Sw = ca.if_else(shifted, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
             Lw = ca.if_else(shifted, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
         push = ca.if_else(warm > WarmStart.NEAR - 0.5, NEAR_PUSH, WARM_PUSH)

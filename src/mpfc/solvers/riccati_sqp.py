@@ -87,6 +87,7 @@ class RiccatiBackend(Backend):
         contiguous = z0.size > 0 and np.array_equal(z0, np.arange(z0[0], z0[0] + z0.size))
         self._z0: slice | np.ndarray = slice(int(z0[0]), int(z0[0]) + z0.size) if contiguous else z0
         self._last_ipm: np.ndarray | None = None  # the last QP's interior point (self._ipm), or None: start cold
+        self._last_near = False  # ... and whether that QP was near its solution (RiccatiBackend._next_warm)
         self.line_searches = 0
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
 
@@ -137,8 +138,8 @@ class RiccatiBackend(Backend):
         if self._last_ipm is None:
             self._ipm.fill(0.0)
             warm = WarmStart.COLD
-        else:
-            warm = WarmStart.SHIFTED
+        else:  # with the small push where the last step's final QP was near its solution
+            warm = WarmStart.SHIFTED_NEAR if self._last_near else WarmStart.SHIFTED
         longest = 0.0  # the longest SQP iteration of this solve (s)
         for iterations in range(1, opts.max_iter + 1):  # noqa: B007
             t_it = time.perf_counter()
@@ -195,6 +196,7 @@ class RiccatiBackend(Backend):
             if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
                 break
+        self._last_near = warm is WarmStart.NEAR  # the last QP's step and multipliers were small
         if not status.ok:
             self._last_ipm = None  # the next step starts its interior point cold
         self._last_x[:], self._last_p[:], self._shift.args[2][:] = x, params, data  # data: the linearization at x
@@ -207,11 +209,13 @@ class RiccatiBackend(Backend):
 
     # Near the solution the next QP starts from this one's interior point pushed off the
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
-    # and the large push only makes the interior point walk back to it. Measured 2026-12-17 on
-    # the nominal robot loop (interpreted, N = 20): 3,482 -> 2,251 interior-point iterations,
-    # median per step 12 -> 6, the same 651 SQP iterations, inputs within 2e-12. Not where the
-    # multipliers are large: the degenerate active sets of the robot's far starts (multipliers
-    # 1e11-1e16) ran to max_iter with every warm push at or below 1e-6 (test_approach).
+    # and the large push only makes the interior point walk back to it. The next step's first
+    # QP does the same (SHIFTED_NEAR) where the last step's final QP was near. Measured
+    # 2026-12-17 on the nominal robot loop (interpreted, N = 20): 2,913 -> 1,467 interior-point
+    # iterations, median per step 12 -> 4 (6 with NEAR within a step only), the same 648 SQP
+    # iterations, inputs within 1.2e-10. Not where the multipliers are large: the degenerate
+    # active sets of the robot's far starts (multipliers 1e11-1e16) ran to max_iter with every
+    # warm push at or below 1e-6 (test_approach).
     NEAR_STEP = 1e-1  # the QP's step (largest entry) at most this ...
     NEAR_LAM = 1e6  # ... and its largest multiplier at most this: the next QP starts NEAR
 

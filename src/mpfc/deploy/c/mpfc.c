@@ -393,7 +393,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
     th0 = c->info[1];
     if (c->ipm_valid) {
         memcpy(c->ipm_work, c->ipm, sizeof c->ipm_work);
-        warm = MPFC_WARM_NEXT_STEP;
+        warm = c->ipm_near ? MPFC_WARM_SHIFTED_NEAR : MPFC_WARM_NEXT_STEP;
     } else {
         memset(c->ipm_work, 0, sizeof c->ipm_work);
         warm = 0.0;
@@ -483,6 +483,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
             break;
         }
     }
+    c->ipm_near = warm == MPFC_WARM_NEAR; /* the last QP's step and multipliers were small */
     if (status != MPFC_STATUS_SUCCESS && status != MPFC_STATUS_ACCEPTABLE) {
         c->ipm_valid = 0; /* the next step starts its interior point cold */
     }

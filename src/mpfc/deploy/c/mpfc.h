@@ -90,6 +90,7 @@ typedef struct {
     double ipm_new[MPFC_NIPM];
     double ipm_work[MPFC_NIPM];
     int ipm_valid;               /* SQP: the last interior point may warm-start the next QP */
+    int ipm_near;                /* SQP: ... and with the small push (WarmStart.SHIFTED_NEAR) */
     double ipm_warm;             /* RTI: 0 cold, 2 shifted (mpfc's RiccatiRtiBackend._warm) */
     int prepared;
     double prepare_time;
