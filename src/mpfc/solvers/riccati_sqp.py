@@ -517,8 +517,9 @@ straight-line iteration is most of it, and -O1/-O2 only bring it to 24-31 s), ``
 ~5 s against 37-49 s. Per step the inlined code is faster: since the SQP calls its functions
 in place, ``riccati``'s step (the bench's median) was 0.439-0.455 ms with the loops against
 0.330 ms inlined (three alternating rounds each, load 4-6; one ``iterate`` call 124 against
-84 us), ``rti``'s 0.18 ms either way. The default keeps the builds flat in N; ``30`` trades
-them for the faster step. Interpreted back-ends and the C export keep
+84 us), ``rti``'s 0.18 ms either way. With the near-solution warm start and the shifted
+linearization on top, the loops' step is 0.325-0.331 ms (load 5-6), within the issue's 0.4 ms.
+The default keeps the builds flat in N; ``30`` trades them for the faster step. Interpreted back-ends and the C export keep
 :data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
 
 
