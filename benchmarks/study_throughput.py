@@ -29,6 +29,10 @@ Per executor it reports:
   CPU time of a run in its worker), ``overhead_cpu_s_per_run`` (what the rest — the parent,
   Dask's scheduler and workers — used per run) and ``cpu_share`` (the fraction of the
   machine's cores the study got: other users' processes take the rest);
+- ``study_switches_per_run`` (how often this process's threads woke up, per run) and
+  ``run_preemptions_per_run`` (involuntary context switches of the runs' processes), from
+  Linux's ``/proc/<pid>/sched`` (NaN elsewhere): each wake-up of the study's threads on a
+  2-core machine can preempt a run;
 - ``busy``: the fraction of the window each worker was busy with a run (its case sent
   to the process that runs it until the record came back); the rest is the executor
   between runs (scheduling, the first task's arrival, the last run's tail).
@@ -84,6 +88,26 @@ class CpuMeter:
             cpu += t.user + t.system
         return cpu
 
+    def switches(self) -> tuple[float, float]:
+        """Context switches so far (Linux ``/proc/<pid>/sched``; NaN elsewhere): of every thread of this process
+        (how often the study's own code woke up), and the involuntary ones of its descendants' main threads
+        (how often a run was preempted)."""
+        def field(path: str, name: str) -> float:
+            try:
+                with open(path) as f:
+                    for line in f:
+                        if line.startswith(name):
+                            return float(line.split(":", 1)[1])
+            except OSError:
+                pass
+            return 0.0
+
+        if not os.path.isdir(f"/proc/{self.me.pid}/task"):
+            return float("nan"), float("nan")
+        own = sum(field(f"/proc/{self.me.pid}/task/{t}/sched", "nr_switches") for t in os.listdir(f"/proc/{self.me.pid}/task"))
+        kids = sum(field(f"/proc/{c.pid}/sched", "nr_involuntary_switches") for c in self.me.children(recursive=True))
+        return own, kids
+
 
 def measure(executor: str, todo: list[dict], workers: int) -> dict:
     """Run ``todo`` on ``executor``; the CPU accounting covers the runs that finished between the first row and
@@ -91,6 +115,7 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
     meter = CpuMeter()
     every = max(1, len(todo) // 20)
     samples: list[tuple[int, float]] = []  # (rows so far, CPU s of the tree)
+    switches: list[tuple[float, float]] = []  # (this process's context switches, its descendants' preemptions)
 
     order: list[int] = []  # ids in the order the runs finished
     last = [0.0]  # when the last row arrived
@@ -99,6 +124,7 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
         order.append(row["id"])
         if len(order) == 1 or len(order) % every == 0:
             samples.append((len(order), meter.total()))
+            switches.append(meter.switches())
         last[0] = time.perf_counter()
 
     t_call = time.perf_counter()
@@ -123,6 +149,7 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
     by_id = {r["id"]: r for r in rows}
     window = max(n1 - n0, 1)  # the runs that finished after the first sample, up to the last
     cpu = (c1 - c0) / window
+    (own0, kid0), (own1, kid1) = switches[0], switches[-1]
     run_cpu = float(np.mean([by_id[i]["cpu_s"] for i in order[n0:n1]])) if n1 > n0 else float("nan")
     builds = sorted(r["build_s"] for r in ok)
     return {
@@ -138,6 +165,10 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
         "run_cpu_s_median": _med([r["cpu_s"] for r in ok]),
         "cpu_s_per_run": cpu,
         "overhead_cpu_s_per_run": cpu - run_cpu,
+        # wake-ups of the study process per run (its threads' context switches; the pool's parent: 2, a case sent
+        # and its record read) and preemptions of the runs (involuntary switches of the children's main threads:
+        # the processes alive at both samples, so a replaced child's are lost)
+        "study_switches_per_run": (own1 - own0) / window, "run_preemptions_per_run": (kid1 - kid0) / window,
         "cpu_share": cpu * len(rows) / (wall * (os.cpu_count() or 1)),
         # the fraction of the window the workers were busy with a run (a case sent to its process until its record
         # came back): the rest is the executor between runs
@@ -155,7 +186,7 @@ def _load() -> str:
 
 MEDIAN_KEYS = ("runs_per_min", "start_s", "stop_s", "startup_s_median", "build_s_first", "build_s_cached", "loop_s_median",
                "rest_of_run_s_median", "transfer_s_median", "run_cpu_s_median", "cpu_s_per_run",
-               "overhead_cpu_s_per_run", "cpu_share", "busy")
+               "overhead_cpu_s_per_run", "cpu_share", "busy", "study_switches_per_run", "run_preemptions_per_run")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -214,12 +245,13 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({"ratios": ratios, "per_round": ratio_rounds}))
     print("| executor | workers | runs x rounds | runs/min | closed loop s | rest of run s | transfer ms | run CPU s "
-          "| overhead CPU ms/run | CPU share | start / stop s | start-up s | build s first / cached | load before / after |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| overhead CPU ms/run | study wake-ups / run preemptions per run | CPU share | start / stop s | start-up s | build s first / cached | load before / after |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for m in medians:
         print(f"| {m['executor']} | {m['workers']} | {m['runs']} x {m['rounds']} | {m['runs_per_min']:.0f} | "
               f"{m['loop_s_median']:.3f} | {m['rest_of_run_s_median']:.3f} | {1e3 * m['transfer_s_median']:.1f} | "
-              f"{m['run_cpu_s_median']:.3f} | {1e3 * m['overhead_cpu_s_per_run']:.0f} | {m['cpu_share']:.2f} | "
+              f"{m['run_cpu_s_median']:.3f} | {1e3 * m['overhead_cpu_s_per_run']:.1f} | "
+              f"{m['study_switches_per_run']:.1f} / {m['run_preemptions_per_run']:.1f} | {m['cpu_share']:.2f} | "
               f"{m['start_s']:.2f} / {m['stop_s']:.2f} | {m['startup_s_median']:.2f} | {m['build_s_first']:.2f} / {1e3 * m['build_s_cached']:.1f} ms | "
               f"{', '.join(m['loads'])} |")
     return 0
