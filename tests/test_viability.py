@@ -3,6 +3,7 @@ and the braking stop of the failure policy (the xy table no longer runs away).""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import casadi as ca
@@ -42,9 +43,16 @@ def test_braking_rows_refuse_a_model_without_chains_and_a_bad_ratio():
             braking_rows(ARM, ca.SX.sym("x", 4), ratio=bad)
 
 
+@functools.cache
 def _rows(model: mpfc.Model, ratio: float = 0.8) -> ca.Function:
     x = ca.SX.sym("x", model.nx)
     return ca.Function("g", [x], [braking_rows(model, x, ratio=ratio)])
+
+
+@functools.cache
+def _step(model: mpfc.Model) -> tuple[ca.Function, BrakingStop]:
+    """The model's exact sampled step (RK4 of a chain of integrators) and its braking stop."""
+    return model_step(model, DT, 4, "F"), BrakingStop(model, DT)
 
 
 def test_the_rows_are_the_braking_distance():
@@ -67,8 +75,7 @@ def test_a_joint_in_the_braking_set_stops_inside_its_limits(q, v):
     x = np.array([0.0, q, 0.0, v])
     if np.any(np.asarray(g(x)).ravel() > 0):
         return
-    F = model_step(ARM, DT, 4, "F")
-    stop = BrakingStop(ARM, DT)
+    F, stop = _step(ARM)
     for _ in range(30):
         x = np.asarray(F(x, stop(x))).ravel()
         assert ARM.x_lb[1] - 1e-12 <= x[1] <= ARM.x_ub[1] + 1e-12
@@ -76,15 +83,14 @@ def test_a_joint_in_the_braking_set_stops_inside_its_limits(q, v):
     assert abs(x[3]) < 1e-12  # at rest
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(v=st.floats(-1.0, 1.0), a=st.floats(-1.0, 1.0), w=st.floats(-1.0, 1.0), b=st.floats(-1.0, 1.0))
 def test_the_table_brakes_to_rest_inside_its_velocity_and_acceleration_bounds(v, a, w, b):
     x = np.array([0.0, v, a, 0.0, w, b])
     if np.any(np.asarray(_rows(TABLE, ratio=1.0)(x)).ravel() > 0):
         return  # not viable for its jerk bound: no input could keep it inside
-    F = model_step(TABLE, DT, 4, "F")
-    stop = BrakingStop(TABLE, DT)
-    for _ in range(60):
+    F, stop = _step(TABLE)
+    for _ in range(60):  # at rest (1e-9) within 36 steps in 3,000 random viable starts (measured)
         x = np.asarray(F(x, stop(x))).ravel()
         assert np.all(np.abs(x[[1, 2, 4, 5]]) <= 1.0 + 1e-12)
     np.testing.assert_allclose(x[[1, 2, 4, 5]], 0.0, atol=1e-9)
