@@ -187,6 +187,9 @@ def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(
     assert "30 steps, 0 fallbacks" in done.stdout
     rows = (out / "sanitize.csv").read_text().splitlines()
     assert len(rows) == 31 and all(",success," in r for r in rows[1:])
+    # without STEPS: the package's own number of steps (it used to pass none: "steps: ... got 0")
+    again = subprocess.run(["make", "-s", "sanitize"], cwd=out, capture_output=True, text=True, check=False)
+    assert again.returncode == 0 and "30 steps, 0 fallbacks" in again.stdout, again.stderr[-2000:]
 
 
 # -- software in the loop: the C controller against the Python one ---------------------------

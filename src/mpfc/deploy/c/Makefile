@@ -29,6 +29,8 @@ EXACT := -ffp-contract=off
 SAN := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all -g
 BUILD ?= build
 SAN_GEN_CFLAGS ?= -O0
+# the sanitized example's steps: the package's own default (mpfc export's --steps) unless given
+STEPS ?= $(shell sed -n 's/^\#define MPFC_EXAMPLE_STEPS //p' mpfc_config.h)
 
 GEN_SRC := $(wildcard generated/*.c)
 GEN_OBJ := $(patsubst generated/%.c,$(BUILD)/gen_%.o,$(GEN_SRC))
