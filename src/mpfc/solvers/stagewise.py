@@ -75,6 +75,21 @@ def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
     return ca.Function(name, inputs, outputs, {"cse": CSE})
 
 
+def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
+    """One stage's symbols and expressions, shared by both stage-wise builders: ``z, w, q, d``,
+    ``z_next``, ``v = [z; w]``, the stage cost and least-squares residual, the stage rows
+    ``g_k = [sign * (z_next - F(z, w)); c(z, w)]`` (``+1`` for the 'constraint' layout's rows,
+    ``-1`` for sqp's), the terminal rows ``ce(z)`` and the terminal cost ``E(z)``."""
+    ocp = tr.ocp
+    z, w = ca.SX.sym("z", ocp.nz), ca.SX.sym("w", ocp.nw)
+    q, d = ca.SX.sym("q", ocp.nq), ca.SX.sym("d", ocp.nd)
+    zn = ca.SX.sym("z_next", ocp.nz)
+    F_next, cost, residual = tr.F(z, w, q, d)
+    gk = ca.vertcat(zn - F_next if sign > 0 else F_next - zn, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
+    ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
+    return z, w, q, d, zn, ca.vertcat(z, w), cost, residual, gk, ce, ocp.E(z, d)
+
+
 def stagewise_supported(tr: Transcription) -> bool:
     """True when :func:`stagewise_nlp` takes ``tr``: the ``"constraint"`` layout, no slacks."""
     return tr.layout == "constraint" and not tr.ocp.soft and not tr.slack_index and tr.horizon >= 1
@@ -104,17 +119,11 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
         raise ConfigurationError(f"stage-wise NLP: expected the 'constraint' layout, got {tr.layout!r}")
     if ocp.soft or tr.slack_index:
         raise ConfigurationError("stage-wise NLP: soft constraints (slack variables) are not supported")
-    N, nz, nw, nq, nd = tr.horizon, ocp.nz, ocp.nw, ocp.nq, ocp.nd
+    N, nz, nw, nq = tr.horizon, ocp.nz, ocp.nw, ocp.nq
     nv = nz + nw
-    z, w, q, d = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", nq), ca.SX.sym("d", nd)
-    zn = ca.SX.sym("z_next", nz)
-    v = ca.vertcat(z, w)
-    F_next, cost, _ = tr.F(z, w, q, d)
-    gk = ca.vertcat(zn - F_next, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
+    z, w, q, d, zn, v, cost, _, gk, ce, E = _stage(tr, +1)
     ng_k = gk.numel()
-    ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
     nce = ce.numel()
-    E = ocp.E(z, d)
     lam_f = ca.SX.sym("lam_f")
     lam_prev = ca.SX.sym("lam_prev", nz)  # multipliers of the rows where z_k enters with +I
     lam_k = ca.SX.sym("lam", ng_k)
@@ -248,17 +257,11 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
         raise ConfigurationError(
             f"stage-wise sqp: expected the 'bounds' layout without soft constraints{'' if exact else ' and a least-squares cost'}, "
             f"got layout {tr.layout!r}")
-    N, nz, nw, nq, nd = tr.horizon, ocp.nz, ocp.nw, ocp.nq, ocp.nd
+    N, nz, nw, nq = tr.horizon, ocp.nz, ocp.nw, ocp.nq
     nv = nz + nw
-    z, w, q, d = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", nq), ca.SX.sym("d", nd)
-    zn = ca.SX.sym("z_next", nz)
-    v = ca.vertcat(z, w)
-    F_next, cost, residual = tr.F(z, w, q, d)
-    gk = ca.vertcat(F_next - zn, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
+    z, w, q, d, zn, v, cost, residual, gk, ce, E = _stage(tr, -1)
     ng_k = gk.numel()
-    ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
     nce = ce.numel()
-    E = ocp.E(z, d)
     # the Jacobian's columns of stage k >= 1: the previous stage's dynamics rows (-I in z_k),
     # then its own rows; stage 0 has only its own (z0 is fixed by its bounds, no rows)
     jac_k = ca.jacobian(gk, v)
