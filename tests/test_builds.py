@@ -11,6 +11,7 @@ import pytest
 import mpfc
 from mpfc import codegen
 from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.solvers.base import _WallCap
 
 
 def _small_function(scale: float) -> ca.Function:
@@ -68,30 +69,13 @@ def test_a_compiled_nlpsol_with_an_iteration_callback_calls_it_and_compiles_once
     monkeypatch.setenv("MPFC_BUILD_PROGRESS", "0")
     seen = []
 
-    class Count(ca.Callback):
-        def __init__(self) -> None:
-            ca.Callback.__init__(self)
-            self.construct("mpfc_test_count", {})
-
-        def get_n_in(self) -> int:
-            return int(ca.nlpsol_n_out())
-
-        def get_n_out(self) -> int:
-            return 1
-
-        def get_name_in(self, i: int) -> str:
-            return str(ca.nlpsol_out(i))
-
-        def get_sparsity_in(self, i: int) -> ca.Sparsity:
-            n = {"f": 1, "x": 2, "lam_x": 2, "g": 1, "lam_g": 1, "lam_p": 2}[str(ca.nlpsol_out(i))]
-            return ca.Sparsity.dense(n, 1)
-
+    class Count(_WallCap):  # the back-ends' callback, counting its calls instead of stopping
         def eval(self, arg):
             seen.append(1)
             return [0]
 
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "expand": True}  # as the back-ends
-    count = Count()
+    count = Count(_small_nlp(), cap=1e9)
     before = codegen.build_count()
     for hit in (False, True):
         solver, build = codegen.build_nlpsol("mpfc_test_cb", "ipopt", _small_nlp(), opts, compiled=True,
