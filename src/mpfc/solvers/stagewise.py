@@ -90,6 +90,30 @@ def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
     return z, w, q, d, zn, ca.vertcat(z, w), cost, residual, gk, ce, ocp.E(z, d)
 
 
+def _mapped(f: ca.Function, N: int, repeated: list[int], summed: list[int]) -> ca.Function:
+    """``f`` called once per stage in a serial ``map`` over ``N`` stages (the inputs ``repeated``
+    are the same for every stage, the outputs ``summed`` are added up)."""
+    return f.map(f.name() + "_map", "serial", N, repeated, summed)
+
+
+def _split(tr: Transcription) -> tuple[ca.MX, ...]:
+    """The NLP's MX symbols ``x, p, lam_f, lam_g`` and their split into stages (matrices with
+    one column per stage): ``Z, W`` (states and inputs of stages 0..N-1), ``z_N``, ``Z_next``
+    (each stage's successor), ``Q`` (per-stage parameters) and ``D`` (the shared data)."""
+    ocp, N = tr.ocp, tr.horizon
+    nz, nv, nq = ocp.nz, ocp.nz + ocp.nw, ocp.nq
+    x = ca.MX.sym("x", tr.n_variables)
+    p = ca.MX.sym("p", tr.n_parameters)
+    lf = ca.MX.sym("lam_f")
+    lg = ca.MX.sym("lam_g", tr.n_constraints)
+    V = ca.reshape(x[: N * nv], nv, N)
+    Z, W = V[:nz, :], V[nz:, :]
+    zN = x[N * nv:]
+    Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
+    Q = ca.reshape(p[nz: nz + N * nq], nq, N)
+    return x, p, lf, lg, Z, W, zN, Zn, Q, p[nz + N * nq:]
+
+
 def stagewise_supported(tr: Transcription) -> bool:
     """True when :func:`stagewise_nlp` takes ``tr``: the ``"constraint"`` layout, no slacks."""
     return tr.layout == "constraint" and not tr.ocp.soft and not tr.slack_index and tr.horizon >= 1
@@ -119,7 +143,7 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
         raise ConfigurationError(f"stage-wise NLP: expected the 'constraint' layout, got {tr.layout!r}")
     if ocp.soft or tr.slack_index:
         raise ConfigurationError("stage-wise NLP: soft constraints (slack variables) are not supported")
-    N, nz, nw, nq = tr.horizon, ocp.nz, ocp.nw, ocp.nq
+    N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
     z, w, q, d, zn, v, cost, _, gk, ce, E = _stage(tr, +1)
     ng_k = gk.numel()
@@ -155,21 +179,12 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
                             [ca.densify(ca.gradient(lag_N, z)) + lam_prev, _nonzeros(hess_N)])
 
     def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
-        return f.map(f.name() + "_map", "serial", N, repeated, summed)
+        return _mapped(f, N, repeated, summed)
 
     # the NLP's symbols, split into stages (matrices with one column per stage)
-    nx, np_, ng = tr.n_variables, tr.n_parameters, tr.n_constraints
-    x = ca.MX.sym("x", nx)
-    p = ca.MX.sym("p", np_)
-    lf = ca.MX.sym("lam_f")
-    lg = ca.MX.sym("lam_g", ng)
-    V = ca.reshape(x[: N * nv], nv, N)
-    Z, W = V[:nz, :], V[nz:, :]
-    zN = x[N * nv:]
-    Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
+    nx, ng = tr.n_variables, tr.n_constraints
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
     z_init = p[:nz]
-    Q = ca.reshape(p[nz: nz + N * nq], nq, N)
-    D = p[nz + N * nq:]
     L_init, L_st, L_ce = lg[:nz], ca.reshape(lg[nz: nz + N * ng_k], ng_k, N), lg[nz + N * ng_k:]
     L_prev = ca.horzcat(L_init, L_st[:nz, : N - 1]) if N > 1 else L_init
     if nx != N * nv + nz or ng != nz + N * ng_k + nce:  # pragma: no cover - a layout change in transcription
@@ -257,7 +272,7 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
         raise ConfigurationError(
             f"stage-wise sqp: expected the 'bounds' layout without soft constraints{'' if exact else ' and a least-squares cost'}, "
             f"got layout {tr.layout!r}")
-    N, nz, nw, nq = tr.horizon, ocp.nz, ocp.nw, ocp.nq
+    N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
     z, w, q, d, zn, v, cost, residual, gk, ce, E = _stage(tr, -1)
     ng_k = gk.numel()
@@ -288,21 +303,12 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
     term_hess = _sx("mpfc_sqp_term_hess", [z, d, lam_f, lam_ce], [_nonzeros(hess_N)])
 
     def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
-        return f.map(f.name() + "_map", "serial", N, repeated, summed)
+        return _mapped(f, N, repeated, summed)
 
-    nx, np_, ng = tr.n_variables, tr.n_parameters, tr.n_constraints
+    nx, ng = tr.n_variables, tr.n_constraints
     if nx != N * nv + nz or ng != N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise sqp: the transcription's layout is not the one assumed")
-    x = ca.MX.sym("x", nx)
-    p = ca.MX.sym("p", np_)
-    lf = ca.MX.sym("lam_f")
-    lg = ca.MX.sym("lam_g", ng)
-    V = ca.reshape(x[: N * nv], nv, N)
-    Z, W = V[:nz, :], V[nz:, :]
-    zN = x[N * nv:]
-    Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
-    Q = ca.reshape(p[nz: nz + N * nq], nq, N)
-    D = p[nz + N * nq:]
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
     L_st, L_ce = ca.reshape(lg[: N * ng_k], ng_k, N), lg[N * ng_k:]
 
     fs, gs = mapped(stage_fg, [4], [0])(Z, W, Zn, Q, D)
