@@ -36,14 +36,19 @@ def _reference(tr) -> dict[str, ca.Function]:
     }
 
 
+def _point(tr, seed: int):
+    """A random point (x, p, lam_g) of ``tr``'s NLP, with the transcription's own data in p."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=tr.n_variables)
+    p = np.concatenate([rng.normal(size=tr.n_parameters - tr.d.size), tr.d])
+    return x, p, rng.normal(size=tr.n_constraints)
+
+
 def _check_equal(tr, seed: int = 0) -> None:
     fns = stagewise_nlp(tr)
     assert tuple(f.name() for f in fns) == NLP_FUNCTIONS
     ref = _reference(tr)
-    rng = np.random.default_rng(seed)
-    x = rng.normal(size=tr.n_variables)
-    p = np.concatenate([rng.normal(size=tr.n_parameters - tr.d.size), tr.d])
-    lam = rng.normal(size=tr.n_constraints)
+    x, p, lam = _point(tr, seed)
     for f in fns:
         args = [x, p] if f.n_in() == 2 else [x, p, 0.7, lam]
         ours, theirs = f.call(args), ref[f.name()].call(args)
@@ -139,10 +144,7 @@ def _check_sqp_equal(tr, exact: bool, seed: int = 0) -> None:
         "nlp_grad": ca.Function("r", [x, p, lf, lg], [nlp["f"], nlp["g"], ca.gradient(gamma, x), ca.gradient(gamma, p)]),
         "mpfc_sqp_hess": hess,
     }
-    rng = np.random.default_rng(seed)
-    xv = rng.normal(size=tr.n_variables)
-    pv = np.concatenate([rng.normal(size=tr.n_parameters - tr.d.size), tr.d])
-    lam = rng.normal(size=tr.n_constraints)
+    xv, pv, lam = _point(tr, seed)
     for f in fns:
         args = [xv, pv] if f.n_in() == 2 else [xv, pv, 0.7, lam]
         for i, (a, b) in enumerate(zip(f.call(args), ref[f.name()].call(args), strict=True)):
