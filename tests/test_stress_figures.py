@@ -82,3 +82,74 @@ def test_r3_reports_the_delayed_plants_apart():
     assert fig["delay_0"]["plants"] == 2 and fig["delay_0"]["success_rate"] == 1.0
     assert fig["delay_0"]["path_error_max"] == pytest.approx(0.01)
     assert fig["delay_1"]["success_rate"] == 0.0 and fig["delay_1"]["path_error_p50"] == pytest.approx(52.0)
+
+
+def _r2_record(cat, x0, *, reached, stalled=False, failed=0, status0="success", viable=True, crash=None):
+    if crash is not None:
+        return {"cat": cat, "crash": crash}
+    return {"cat": cat, "crash": None, "viable": viable, "typed": True, "status0": status0, "reached": reached,
+            "stalled": stalled, "failed_steps": failed, "x0": list(x0)}
+
+
+def test_r2_records_every_start_with_its_outcome_in_the_paths_plane():
+    # the robot's output is (x, y, heading) and its plane outputs 0 and 1: a start lies at x0[:2]
+    recs = [_r2_record("near", [-3.0, 0.3, 0.0], reached=True),
+            _r2_record("far", [1.0, 4.0, 0.5], reached=False, stalled=True),  # missed, reported stalled
+            _r2_record("far", [2.0, -4.0, 0.1], reached=False, failed=3),  # missed, reported failed
+            _r2_record("near", [-2.0, 0.5, 0.0], reached=False),  # missed and not reported: silent
+            _r2_record("far", [0.0, 3.0, 0.0], reached=False, viable=False),
+            _r2_record("outside", [9.0, 0.0, 0.0], reached=False, status0="infeasible_initial_state"),
+            _r2_record("outside", [8.0, 0.0, 0.0], reached=False, status0="success"),
+            _r2_record("outside", [7.0, 0.0, 0.0], reached=False, status0="max_iter"),
+            _r2_record("near", [-1.0, 0.2, 0.0], reached=False, crash="RuntimeError: boom")]
+    jobs = [("robot", "rti", r["cat"], np.array(r.get("x0", [-1.0, 0.2, 0.0])), 30.0, True) for r in recs]
+    fig = M._r2_figures(jobs, lambda fn, js: [dict(r) for r in recs], 30.0)
+    assert [s[1] for s in fig["starts"]] == ["reached", "reported", "reported", "silent", "nonviable", "classified",
+                                             "solved", "unclassified", "crash"]
+    assert [s[0] for s in fig["starts"]] == [r["cat"] for r in recs]
+    assert [s[2:] for s in fig["starts"]] == [list(j[3][:2]) for j in jobs]  # a crashed start too, from its job
+    assert set(M.OUTCOMES) == {s[1] for s in fig["starts"]}
+    plane = M.path_in_plane("robot", n=50)
+    assert plane["indices"] == [0, 1] and len(plane["path"]) == 50
+    # the paper's path r(theta) = (theta / 2, 0.3 sin(2 pi ((theta + 6) / 6)^2)) from (-3, 0) to the origin
+    assert plane["path"][0] == pytest.approx([-3.0, 0.0], abs=1e-6)
+    assert plane["path"][-1] == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+def _report():
+    starts = [["near", "reached", 0.0, 0.0]] * 7 + [["far", "silent", 3.0, 1.0], ["outside", "classified", 5.0, 0.0]]
+    return {"problem": "/x/examples/xy_table.toml", "tier": "full", "runs_per_backend": 9, "machine": "test",
+            "plane": {"indices": [0, 1], "path": [[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]]},
+            "rows": {"R2": {"rti": {"starts": starts}, "ipopt": {"starts": starts[:7]}},
+                     "R3": {"rti": {"silent_violations": 0, "path_errors": [[0, 0.01], [1, 0.03], [0, 0.02], [1, None]]}},
+                     "R4": {"rti": {"crashes": 0, "nonfinite_inputs_applied": 0, "poisoned": 0,
+                                    "recovered_by_kind": {"max_iter": [4, 4], "overrun": [3, 4]}},
+                            "ipopt": {"crashes": 0, "nonfinite_inputs_applied": 0, "poisoned": 0,
+                                      "recovered_by_kind": {"max_iter": [2, 4], "overrun": [4, 4]}}},
+                     "R5": {"rti": {"sites": 18}}}}
+
+
+def test_the_reliability_figure_draws_every_start_plant_and_burst():
+    from mpfc.stress.figure import plot_reliability
+
+    fig = plot_reliability(_report())
+    axes = {ax.get_label(): ax for ax in fig.axes}
+    assert set(axes) == {"R2:rti", "R2:ipopt", "R3", "R4"}
+    drawn = {}
+    for c in axes["R2:rti"].collections:
+        drawn[c.get_gid()] = drawn.get(c.get_gid(), 0) + len(c.get_offsets())
+    assert drawn == {"reached": 7, "silent": 1, "classified": 1}
+    assert "7/8 feasible starts" in axes["R2:rti"].get_title()
+    assert [line.get_gid() for line in axes["R2:rti"].get_lines()] == ["path"]
+    r3 = {line.get_gid(): line for line in axes["R3"].get_lines()}
+    assert set(r3) == {"rti:0", "rti:1"} and list(r3["rti:1"].get_xdata()) == [0.03]  # the NaN plant left out
+    heights = [[p.get_height() for p in bars] for bars in axes["R4"].containers]
+    assert heights == [[1.0, 0.75], [0.5, 1.0]]
+
+
+def test_the_reliability_figure_refuses_a_report_without_per_run_data():
+    from mpfc.errors import ConfigurationError
+    from mpfc.stress.figure import plot_reliability
+
+    with pytest.raises(ConfigurationError, match=r"report: expected an R2, R3 or R4 row .* got rows \['R5'\]"):
+        plot_reliability({"rows": {"R5": {"rti": {"sites": 18}}}})

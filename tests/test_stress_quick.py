@@ -31,6 +31,11 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     r5 = report["rows"]["R5"]["ipopt"]
     assert r5["sites"] >= 12 and r5["caught_fraction"] == 1.0, r5["missed"]
     assert (tmp_path / "reliability.txt").read_text().count("\n") == 3  # the title, R4, R5
+    # and the figure, with the R4 panel (R5 has no per-run data to draw)
+    assert (tmp_path / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    by_kind = r4["recovered_by_kind"]  # [recovered, bursts] per fault kind: the row's totals split up
+    assert len(by_kind) == 7 and sum(b for _, b in by_kind.values()) == r4["bursts"] > 0
+    assert sum(a for a, _ in by_kind.values()) == round(r4["recovered_within_2_steps"] * r4["bursts"])
 
 
 def test_r2_runs_on_the_study_executors_with_and_without_the_approach_mode(tmp_path, capsys):

@@ -245,7 +245,8 @@ def _cmd_stress(args: argparse.Namespace) -> int:
         print(stress_table(reports[problem]))
     if args.full:
         (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")
-    print(f"\nwrote {args.out}/reliability.json and reliability.txt" + (" (one directory per problem)" if args.full else ""))
+    print(f"\nwrote {args.out}/reliability.json, reliability.txt and reliability.png"
+          + (" (one directory per problem)" if args.full else ""))
     return 0
 
 
@@ -329,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     stress = sub.add_parser("stress", help="the reliability matrix: random starts, perturbed plants, faults, NaN, files, budgets")
     stress.add_argument("problem", nargs="?", default=None, help="the problem file (TOML)")
     stress.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")
-    stress.add_argument("--out", required=True, help="output directory for reliability.json and reliability.txt")
+    stress.add_argument("--out", required=True, help="output directory for reliability.json, reliability.txt and reliability.png")
     stress.add_argument("--quick", action="store_true", help="the CI tier: a few runs of each row")
     stress.add_argument("--full", action="store_true",
                         help="the whole full tier: the robot and the two example problems (examples/two_link_arm.toml, "

@@ -27,7 +27,9 @@ R7     per-step caps {5, 20, 100} ms: over-budget steps flagged with their wall 
 
 The closed loops run on :mod:`mpfc.study`'s executors (a local pool of ``workers`` child
 processes, or Dask): a run that crashes its process or passes its deadline is recorded as a
-crash and the matrix goes on. ``quick`` is the CI tier (a few runs of each row), the full tier
+crash and the matrix goes on. Besides ``reliability.json`` and ``reliability.txt`` it draws
+``reliability.png`` (:func:`plot_reliability`, :mod:`mpfc.stress.figure`): R2's starts in the path's
+plane coloured by outcome, R3's path errors, R4's recoveries per fault kind. ``quick`` is the CI tier (a few runs of each row), the full tier
 the numbers above (1,000 starts and runs per back-end and problem, unless ``runs`` says
 otherwise); ``mpfc stress --full --out DIR`` runs it on the robot and the two examples of
 :data:`FULL_PROBLEMS` (about 9,000 closed loops of R2, 3,000 of R3, 1,000 of R4).
@@ -37,10 +39,11 @@ from __future__ import annotations
 
 from pathlib import Path as _FilePath
 
+from .figure import plot_reliability
 from .matrix import StressConfig, run_stress, stress_table
 
 _EXAMPLES = _FilePath(__file__).resolve().parents[3] / "examples"
 #: The problems of ``mpfc stress --full``: the paper's robot and two examples with state bounds.
 FULL_PROBLEMS = ("robot", str(_EXAMPLES / "two_link_arm.toml"), str(_EXAMPLES / "xy_table.toml"))
 
-__all__ = ["FULL_PROBLEMS", "StressConfig", "run_stress", "stress_table"]
+__all__ = ["FULL_PROBLEMS", "StressConfig", "plot_reliability", "run_stress", "stress_table"]

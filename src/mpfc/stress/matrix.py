@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["StressConfig", "run_stress", "stress_table"]
+__all__ = ["OUTCOMES", "StressConfig", "path_in_plane", "run_stress", "stress_table"]
 
 ROWS = ("R2", "R3", "R4", "R5", "R6", "R7")
 KINDS = ("max_iter", "infeasible", "nan", "nan_success", "timeout", "exception", "overrun")
@@ -343,6 +343,7 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
     near = [r for r in feas if r["cat"] == "near"]
     far = [r for r in feas if r["cat"] == "far"]
     not_reached = [r for r in feas if not r["reached"]]
+    plane = _plane(jobs[0][0]) if jobs else None
     return {
         "runs": len(res), "duration_s": duration,
         "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
@@ -365,7 +366,57 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
         "not_reached_near_far": [len([r for r in not_reached if r["cat"] == c]) for c in ("near", "far")],
         "not_reached_x0": [r["x0"] for r in not_reached][:10],
         "step_statuses": _count_statuses(ok),
+        # every start where it lies in the path's plane, with its outcome (mpfc.stress.figure)
+        "starts": [[job[2], _outcome(r), *plane.point(job[3])] for job, r in zip(jobs, res, strict=True)]
+        if plane is not None else [],
     }
+
+
+#: A start's outcome in ``starts`` (R2): inside the state bounds and feasible it reached the path's
+#: end, or did not and was reported stalled or failed, or did not and was not (a silent miss);
+#: inside but no admissible input keeps it inside (non-viable); outside the state bounds it was
+#: classified ``infeasible_initial_state`` at step 0, or solved at step 0, or neither; or it crashed.
+OUTCOMES = ("reached", "reported", "silent", "nonviable", "classified", "solved", "unclassified", "crash")
+
+
+def _outcome(r: dict[str, Any]) -> str:
+    if r["crash"] is not None:
+        return "crash"
+    if r["cat"] == "outside":
+        if r["status0"] == "infeasible_initial_state":
+            return "classified"
+        return "solved" if r["status0"] in ("success", "acceptable") else "unclassified"
+    if r["viable"] is False:
+        return "nonviable"
+    if r["reached"]:
+        return "reached"
+    return "reported" if r["stalled"] or r["failed_steps"] > 0 else "silent"
+
+
+@dataclass(frozen=True)
+class _Plane:
+    """The path's plane (the projection's two outputs): where a start x0 lies, and the path in it."""
+
+    indices: tuple[int, int]
+    h: Any
+
+    def point(self, x0: Any) -> list[float]:
+        y = np.asarray(self.h(np.asarray(x0, dtype=float)), dtype=float).ravel()
+        return [round(float(y[self.indices[0]]), 6), round(float(y[self.indices[1]]), 6)]
+
+
+def _plane(key: str) -> _Plane:
+    p = _setup(key).problem
+    i, j = (tuple(p.projection_indices) + (0, 1))[:2] if p.projection_indices is not None else (0, 1)
+    return _Plane((int(i), int(j)), p.model.h)
+
+
+def path_in_plane(key: str, n: int = 200) -> dict[str, Any]:
+    """The problem's path in its plane: ``{"indices": [i, j], "path": [[y_i, y_j], ...]}`` (n points)."""
+    p = _setup(key).problem
+    pl = _plane(key)
+    pts = np.asarray(p.path(p.path.samples(n)), dtype=float)
+    return {"indices": list(pl.indices), "path": np.round(pts[:, list(pl.indices)], 6).tolist()}
 
 
 def _count_statuses(runs: list[dict[str, Any]]) -> dict[str, int]:
@@ -425,7 +476,9 @@ def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
                   **_r3_outcome(ok),
                   # every 2nd plant has the one-step input delay: its outcome apart from the others'
                   "delay_0": _r3_outcome([r for r in ok if r["delay"] == 0]),
-                  "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1])}
+                  "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1]),
+                  # every plant's largest path error with its delay (mpfc.stress.figure)
+                  "path_errors": [[r["delay"], r["path_error_max"]] for r in ok]}
     return out
 
 
@@ -531,7 +584,10 @@ def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
                   "recovered_within_2_steps_wall": _frac(sum(r.get("recovered_wall", r["recovered"]) for r in ok),
                                                          sum(r["bursts"] for r in ok)),
                   "steps_over_cap_by_load": sum(r.get("load_steps", 0) for r in ok),
-                  "poisoning_checks": sum(r["poison_checked"] for r in ok), "poisoned": sum(r["poison_bad"] for r in ok)}
+                  "poisoning_checks": sum(r["poison_checked"] for r in ok), "poisoned": sum(r["poison_bad"] for r in ok),
+                  # per fault kind: [bursts recovered within 2 steps, bursts] (mpfc.stress.figure)
+                  "recovered_by_kind": {k: [sum(r["recovered"] for r in ok if r["kind"] == k),
+                                            sum(r["bursts"] for r in ok if r["kind"] == k)] for k in kinds}}
     return out
 
 
@@ -754,6 +810,8 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
     report["executor"] = "in-process" if executor is None else f"{executor.name} ({executor.workers} workers)"
 
     report["resumed_runs"] = 0
+    if "R2" in cfg.rows:
+        report["plane"] = path_in_plane(cfg.problem)  # the figure's R2 panels draw the starts over it
 
     def pool(fn: Callable[..., Any], jobs: Iterable[tuple[Any, ...]]) -> Iterable[Any]:
         jobs = list(jobs)
@@ -818,6 +876,10 @@ def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
     d.mkdir(parents=True, exist_ok=True)
     (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (d / "reliability.txt").write_text(stress_table(report) + "\n")
+    from .figure import FIGURE_ROWS, plot_reliability
+
+    if any(row in report["rows"] for row in FIGURE_ROWS):
+        plot_reliability(report).savefig(d / "reliability.png", dpi=110)
 
 
 def stress_table(report: dict[str, Any]) -> str:
