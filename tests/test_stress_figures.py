@@ -153,3 +153,14 @@ def test_the_reliability_figure_refuses_a_report_without_per_run_data():
 
     with pytest.raises(ConfigurationError, match=r"report: expected an R2, R3 or R4 row .* got rows \['R5'\]"):
         plot_reliability({"rows": {"R5": {"rti": {"sites": 18}}}})
+
+
+def test_a_row_whose_loops_all_crashed_is_written_without_a_figure(tmp_path):
+    # an R3 row with no finished plant has no per-run data to draw: the report and the text are
+    # written, the figure is left out (it used to raise after the report was written)
+    report = {"problem": "robot", "tier": "full", "runs_per_backend": 2,
+              "rows": {"R3": {"rti": {"runs": 2, "crashes": 2, "silent_violations": 0, "path_errors": []}}}}
+    M._write(report, tmp_path)
+    assert (tmp_path / "reliability.json").exists() and (tmp_path / "reliability.txt").exists()
+    assert not (tmp_path / "reliability.png").exists()
+

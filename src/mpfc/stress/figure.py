@@ -29,10 +29,7 @@ import numpy as np
 from ..errors import ConfigurationError
 from .matrix import OUTCOMES
 
-__all__ = ["FIGURE_ROWS", "plot_reliability"]
-
-#: The rows the figure draws (each needs its per-run data in the report).
-FIGURE_ROWS = ("R2", "R3", "R4")
+__all__ = ["drawable", "plot_reliability"]
 
 _COLORS = {"reached": "tab:green", "reported": "tab:orange", "silent": "tab:red", "nonviable": "tab:gray",
            "classified": "tab:blue", "solved": "tab:cyan", "unclassified": "tab:purple", "crash": "black"}
@@ -51,6 +48,19 @@ def _with(rows: dict[str, Any], row: str, key: str) -> list[tuple[str, dict[str,
     return [(who, f) for who, f in rows.get(row, {}).items() if isinstance(f, dict) and f.get(key)]
 
 
+def _panels(rows: dict[str, Any]) -> tuple[list[tuple[str, dict[str, Any]]], list[str]]:
+    """The R2 panels, and which of R3 and R4 have a panel: the rows with per-run data to draw."""
+    return _r2_panels(rows), [row for row, key in (("R3", "path_errors"), ("R4", "recovered_by_kind"))
+                              if _with(rows, row, key)]
+
+
+def drawable(report: dict[str, Any]) -> bool:
+    """Whether :func:`plot_reliability` has something to draw: an R2, R3 or R4 row with per-run
+    data (a row whose loops all crashed has none)."""
+    r2, others = _panels(report.get("rows", {}))
+    return bool(r2 or others)
+
+
 def plot_reliability(report: dict[str, Any]) -> Any:
     """The figure of a report of :func:`mpfc.stress.run_stress` (see the module's text).
 
@@ -60,8 +70,7 @@ def plot_reliability(report: dict[str, Any]) -> Any:
     from matplotlib.figure import Figure
 
     rows = report.get("rows", {})
-    r2 = _r2_panels(rows)
-    others = [row for row, key in (("R3", "path_errors"), ("R4", "recovered_by_kind")) if _with(rows, row, key)]
+    r2, others = _panels(rows)
     if not r2 and not others:
         raise ConfigurationError(f"report: expected an R2, R3 or R4 row with per-run data (starts, path_errors, "
                                  f"recovered_by_kind), got rows {sorted(rows)}")
@@ -128,7 +137,8 @@ def _draw_r3(ax: Any, items: list[tuple[str, dict[str, Any]]]) -> None:
     ax.set_xlabel("largest path error of a plant")
     ax.set_ylabel("share of plants")
     ax.set_title(f"R3 perturbed plants: {silent} silent violations", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    if ax.get_lines():  # none when every plant's path error is NaN
+        ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3)
 
 

@@ -876,9 +876,9 @@ def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
     d.mkdir(parents=True, exist_ok=True)
     (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (d / "reliability.txt").write_text(stress_table(report) + "\n")
-    from .figure import FIGURE_ROWS, plot_reliability
+    from .figure import drawable, plot_reliability
 
-    if any(row in report["rows"] for row in FIGURE_ROWS):
+    if drawable(report):
         plot_reliability(report).savefig(d / "reliability.png", dpi=110)
 
 
