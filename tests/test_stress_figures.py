@@ -164,3 +164,20 @@ def test_a_row_whose_loops_all_crashed_is_written_without_a_figure(tmp_path):
     assert (tmp_path / "reliability.json").exists() and (tmp_path / "reliability.txt").exists()
     assert not (tmp_path / "reliability.png").exists()
 
+
+def test_the_plane_has_two_distinct_components_where_the_path_has_them(monkeypatch):
+    # a projection onto one component of a 2-D path: the plane adds the other (not the same one
+    # twice); a 1-D path has only its own component, plotted against itself
+    from types import SimpleNamespace
+
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    for key, dim, h, plane_idx, point in (("plane", 2, x, (0, 1), [3.0, 0.25]),
+                                          ("line", 1, x[1], (0, 0), [0.25, 0.25])):
+        problem = SimpleNamespace(projection_indices=(0,), path=SimpleNamespace(dim=dim),
+                                  model=SimpleNamespace(h=ca.Function("h", [x], [h])))
+        monkeypatch.setitem(M._CACHE, ("setup", key), SimpleNamespace(problem=problem))
+        plane = M._plane(key)
+        assert plane.indices == plane_idx
+        assert plane.point([3.0, 0.25]) == point

@@ -407,7 +407,10 @@ class _Plane:
 
 def _plane(key: str) -> _Plane:
     p = _setup(key).problem
-    i, j = (tuple(p.projection_indices) + (0, 1))[:2] if p.projection_indices is not None else (0, 1)
+    # the projection's first two components, else the path's others; a path of one dimension
+    # has only its one component (the starts then lie on the diagonal)
+    order = [*p.projection_indices, *(k for k in range(p.path.dim) if k not in p.projection_indices)]
+    i, j = (order * 2)[:2]
     return _Plane((int(i), int(j)), p.model.h)
 
 
