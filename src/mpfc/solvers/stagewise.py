@@ -178,9 +178,6 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     term_hess = _sx("mpfc_term_hess", [z, d, lam_f, lam_prev, lam_ce],
                             [ca.densify(ca.gradient(lag_N, z)) + lam_prev, _nonzeros(hess_N)])
 
-    def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
-        return _mapped(f, N, repeated, summed)
-
     # the NLP's symbols, split into stages (matrices with one column per stage)
     nx, ng = tr.n_variables, tr.n_constraints
     x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
@@ -190,10 +187,10 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     if nx != N * nv + nz or ng != nz + N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise NLP: the transcription's layout is not the one assumed")
 
-    f = mapped(stage_f, [3], [0])(Z, W, Q, D) + term_f(zN, D)
-    g = ca.vertcat(x[:nz] - z_init, ca.vec(mapped(stage_g, [4], [])(Z, W, Zn, Q, D)), term_g(zN, D))
+    f = _mapped(stage_f, N, [3], [0])(Z, W, Q, D) + term_f(zN, D)
+    g = ca.vertcat(x[:nz] - z_init, ca.vec(_mapped(stage_g, N, [4], [])(Z, W, Zn, Q, D)), term_g(zN, D))
 
-    G2, Jnz = mapped(stage_jac, [4], [])(Z, W, Zn, Q, D)
+    G2, Jnz = _mapped(stage_jac, N, [4], [])(Z, W, Zn, Q, D)
     ce2, Jnz_N = term_jac(zN, D)
     g2 = ca.vertcat(x[:nz] - z_init, ca.vec(G2), ce2)
     init_rows = np.arange(nz)
@@ -208,10 +205,10 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     jac_sp = _block_pattern(jac_blocks, ng, nx)
     J = ca.MX(jac_sp, ca.vertcat(ca.vec(Jnz), Jnz_N))
 
-    gradf_st = mapped(stage_grad_f, [3], [])(Z, W, Q, D)
+    gradf_st = _mapped(stage_grad_f, N, [3], [])(Z, W, Q, D)
     grad_f = ca.vertcat(ca.vec(gradf_st), term_grad_f(zN, D))
 
-    glag_st, Hnz = mapped(stage_hess, [3, 4], [])(Z, W, Q, D, lf, L_prev, L_st)
+    glag_st, Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_prev, L_st)
     glag_N, Hnz_N = term_hess(zN, D, lf, L_st[:nz, N - 1] if N > 0 else L_init, L_ce)
     grad_lag = ca.vertcat(ca.vec(glag_st), glag_N)
     hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
@@ -302,21 +299,18 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
     term_jac = _sx("mpfc_sqp_term_jac", [z, d], [E, ca.densify(ca.gradient(E, z)), ce, _nonzeros(cols_N)])
     term_hess = _sx("mpfc_sqp_term_hess", [z, d, lam_f, lam_ce], [_nonzeros(hess_N)])
 
-    def mapped(f: ca.Function, repeated: list[int], summed: list[int]) -> ca.Function:
-        return _mapped(f, N, repeated, summed)
-
     nx, ng = tr.n_variables, tr.n_constraints
     if nx != N * nv + nz or ng != N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise sqp: the transcription's layout is not the one assumed")
     x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
     L_st, L_ce = ca.reshape(lg[: N * ng_k], ng_k, N), lg[N * ng_k:]
 
-    fs, gs = mapped(stage_fg, [4], [0])(Z, W, Zn, Q, D)
+    fs, gs = _mapped(stage_fg, N, [4], [0])(Z, W, Zn, Q, D)
     fN, gN = term_fg(zN, D)
     f = fs + fN
     g = ca.vertcat(ca.vec(gs), gN)
 
-    f2, gf, g2, Jk = mapped(stage_jac, [4], [0])(Z, W, Zn, Q, D)
+    f2, gf, g2, Jk = _mapped(stage_jac, N, [4], [0])(Z, W, Zn, Q, D)
     own = np.flatnonzero(np.asarray(cols_k.sparsity().get_triplet()[0]) >= nz)  # stage 0: jac_k's nonzeros
     f2N, gfN, g2N, JN = term_jac(zN, D)
     jac_blocks = [(jac_k.sparsity(), np.arange(ng_k), 0)]
@@ -327,7 +321,7 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
               ca.vertcat(Jk[own.tolist(), 0], ca.vec(Jk[:, 1:]) if N > 1 else ca.MX(0, 1), JN))
     grad_f = ca.vertcat(ca.vec(gf), gfN)
 
-    Hnz = mapped(stage_hess, [3, 4], [])(Z, W, Q, D, lf, L_st)
+    Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_st)
     HnzN = term_hess(zN, D, lf, L_ce)
     hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
     hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
