@@ -334,22 +334,25 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
     for job, r in zip(jobs, res, strict=True):
         if r["crash"] is None and "viable" not in r:  # journaled before the check existed
             r["viable"] = _viable(job[0], job[2], job[3], job[4])
+    # every count below is of the records' outcomes (_outcome), the labels the figure colours by
+    labels = [_outcome(r) for r in res]
     ok = [r for r in res if r["crash"] is None]
-    inside = [r for r in ok if r["cat"] != "outside"]
+    inside = [r for r, o in zip(res, labels, strict=True) if o in ("reached", "reported", "silent", "nonviable")]
     # a start inside the bounds that no admissible input keeps inside them is an infeasible start
-    nonviable = [r for r in inside if r["viable"] is False]
+    nonviable = [r for r, o in zip(res, labels, strict=True) if o == "nonviable"]
     feas = [r for r in inside if r["viable"] is not False]
     outside = [r for r in ok if r["cat"] == "outside"]
     near = [r for r in feas if r["cat"] == "near"]
     far = [r for r in feas if r["cat"] == "far"]
-    not_reached = [r for r in feas if not r["reached"]]
+    not_reached = [r for r, o in zip(res, labels, strict=True) if o in ("reported", "silent")]
+    n = {o: labels.count(o) for o in OUTCOMES}
     plane = _plane(jobs[0][0]) if jobs else None
     return {
         "runs": len(res), "duration_s": duration,
-        "crashes": len(res) - len(ok), "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
+        "crashes": n["crash"], "crash_messages": [r["crash"] for r in res if r["crash"]][:5],
         "typed_statuses": _frac(sum(r["typed"] for r in ok), len(ok)),
         "feasible_starts": len(feas),
-        "feasible_reached_end": _frac(sum(r["reached"] for r in feas), len(feas)),
+        "feasible_reached_end": _frac(n["reached"], len(feas)),
         "inside_bounds_reached_end": _frac(sum(r["reached"] for r in inside), len(inside)),
         "nonviable_near_far": [len([r for r in nonviable if r["cat"] == c]) for c in ("near", "far")],
         "nonviable_failed_at_step_0": _frac(sum(r["status0"] not in ("success", "acceptable") for r in nonviable),
@@ -357,17 +360,15 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
         "nonviable_reached_end": sum(r["reached"] for r in nonviable),
         "near_reached_end": _frac(sum(r["reached"] for r in near), len(near)),
         "far_reached_end": _frac(sum(r["reached"] for r in far), len(far)),
-        "not_reached_reported_stalled_or_failed": _frac(
-            sum(r["stalled"] or r["failed_steps"] > 0 for r in not_reached), len(not_reached)),
-        "outside_classified_at_step_0": _frac(
-            sum(r["status0"] == "infeasible_initial_state" for r in outside), len(outside)),
-        "outside_solved_step_0": sum(r["status0"] in ("success", "acceptable") for r in outside),
+        "not_reached_reported_stalled_or_failed": _frac(n["reported"], len(not_reached)),
+        "outside_classified_at_step_0": _frac(n["classified"], len(outside)),
+        "outside_solved_step_0": n["solved"],
         "stalled_runs": sum(r["stalled"] for r in ok),
         "not_reached_near_far": [len([r for r in not_reached if r["cat"] == c]) for c in ("near", "far")],
         "not_reached_x0": [r["x0"] for r in not_reached][:10],
         "step_statuses": _count_statuses(ok),
         # every start where it lies in the path's plane, with its outcome (mpfc.stress.figure)
-        "starts": [[job[2], _outcome(r), *plane.point(job[3])] for job, r in zip(jobs, res, strict=True)]
+        "starts": [[job[2], o, *plane.point(job[3])] for job, o in zip(jobs, labels, strict=True)]
         if plane is not None else [],
     }
 
