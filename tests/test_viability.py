@@ -15,8 +15,9 @@ from hypothesis import strategies as st
 import mpfc
 from mpfc import config
 from mpfc.faults import Fault
+from mpfc.model import model_step
 from mpfc.models import two_link_arm, unicycle, xy_table
-from mpfc.simulate import model_step, simulate
+from mpfc.simulate import simulate
 from mpfc.viability import BrakingStop, IntegratorChain, braking_rows, integrator_chains
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -266,3 +266,24 @@ class Model:
         """Largest violation of the state bounds by the rows of ``x`` (0 if none)."""
         x = np.atleast_2d(x)
         return float(max(0.0, np.max(self.x_lb - x, initial=0.0), np.max(x - self.x_ub, initial=0.0)))
+
+
+def _rk4(ode: Callable[..., Any], x: Any, u: Any, t0: Any, dt: float, substeps: int) -> Any:
+    """``substeps`` classic RK4 steps of ``x' = ode(tau, x, u, t0)`` over [0, dt] (SX)."""
+    h = dt / substeps
+    z = x
+    for j in range(substeps):
+        tau = j * h
+        k1 = ode(tau, z, u, t0)
+        k2 = ode(tau + h / 2, z + h / 2 * k1, u, t0)
+        k3 = ode(tau + h / 2, z + h / 2 * k2, u, t0)
+        k4 = ode(tau + h, z + h * k3, u, t0)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z
+
+
+def model_step(model: Model, dt: float, substeps: int, name: str = "mpfc_model_step") -> ca.Function:
+    """``substeps`` RK4 steps of the model's x' = f(x, u) over one interval ``dt``: (x, u) -> x_next (SX)."""
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
+    x_next = _rk4(lambda tau, z, w, t0: model.f(z, w), x, u, 0.0, dt, substeps)
+    return ca.Function(name, [x, u], [x_next], ["x", "u"], ["x_next"])

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..codegen import CASADI_VERSION
 from ..errors import ConfigurationError
-from ..simulate import model_step
+from ..model import model_step
 
 __all__ = ["ExportedPackage", "export", "export_problem_file", "check_exportable", "fingerprint"]
 
