@@ -79,7 +79,6 @@ def build(spec: dict[str, Any], case: dict[str, Any]) -> tuple[Any, Any, Any, fl
     Returns ``(problem_file, controller, plant, seconds spent building)``.
     """
     from . import config
-    from .controller import Controller
     from .simulate import Plant
 
     t0 = time.perf_counter()
@@ -90,8 +89,7 @@ def build(spec: dict[str, Any], case: dict[str, Any]) -> tuple[Any, Any, Any, fl
 
     def make() -> tuple[Any, Any]:
         pf = config.from_dict(data, base_dir=base)
-        prob = getattr(pf, kind)
-        return pf, Controller(prob, options=pf.solver, projection=pf.projection, policy=pf.policy)
+        return pf, pf.controller(kind)
 
     (pf0, ctl), _ = _CACHE.get(ckey, make)
     pf = config.with_run_tables(pf0, data)
@@ -157,7 +155,7 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
         try:
             result = simulate(ctl, pf.x0, duration=pf.duration, plant=plant, settle_time=pf.settle_time,
                               stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance, measurement_noise=noise,
-                              rng=rng)
+                              rng=rng, input_delay=pf.plant.input_delay)
         except SolverError as exc:
             record.update(status="solver error", message=str(exc)[:500])
             result = exc.partial_result  # type: ignore[assignment]

@@ -151,7 +151,7 @@ class Approach:
         self.nominal = controller
         self.approach = Controller(self.mode.problem(controller.problem), options=controller.options,
                                    projection=controller.projection, strict=controller.strict,
-                                   policy=controller.policy)
+                                   policy=controller.policy, input_delay=controller.input_delay)
         self.reset()
 
     def reset(self) -> None:
@@ -211,7 +211,9 @@ class Approach:
         elif not want and dist > self.mode.leave_error:
             want = True
         if want != self.approaching:
-            (self.approach if want else self.nominal).reset()  # a fresh (cold) solve from here
+            taker, giver = (self.approach, self.nominal) if want else (self.nominal, self.approach)
+            # a fresh (cold) solve from here; the inputs the plant has still to apply (input_delay) carry over
+            taker.reset(in_flight=giver.in_flight if self.approaching is not None else None)
             self.approaching = want
         s = (self.approach if want else self.nominal).feedback(x, t)
         if np.isfinite(s.theta):

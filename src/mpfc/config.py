@@ -28,7 +28,8 @@ The tables and keys (``?`` marks an optional key)::
     [timing]        kind = "first_order": lam, c, v_min, v_max    (theta' = -lam*theta + c - v)
                     kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
                     kind = "integrator": v_min, v_max              (theta' = v)
-    [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest"
+    [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest",
+                    input_delay? = 0 (steps of dead time the controller predicts over, see mpfc.Controller)
     [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?, terminal_braking?,
                     speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
     [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file; soft?
@@ -45,7 +46,8 @@ The tables and keys (``?`` marks an optional key)::
     [plant]?        how the simulated plant differs from the controller's model: params? = {...} (catalogue
                     parameters of the plant's model), parameters? = {...} (constants of its expressions),
                     noise? = [std per state] (Gaussian measurement noise on the state the controller sees),
-                    disturbance? = ["expr in t and the states", ...] (added to the state derivative), seed? = 0
+                    disturbance? = ["expr in t and the states", ...] (added to the state derivative), seed? = 0,
+                    input_delay? = 0 (steps by which the plant applies the input late; mpfc.simulate)
 
 :func:`with_overrides` replaces values given by dotted keys (``model.params.wheelbase``,
 ``simulation.x0[1]``) in a file's data before :func:`from_dict`; :mod:`mpfc.study` builds its
@@ -97,6 +99,7 @@ __all__ = ["ProblemFile", "PlotSettings", "PlantSettings", "load", "loads", "rea
 # build a transcription with 10^9 variables before any error), not a problem to solve
 MAX_HORIZON = 10_000
 MAX_SUBSTEPS = 1_000
+MAX_INPUT_DELAY = 1_000  # steps of dead time (more than any horizon one would predict over)
 MAX_STEPS = 10_000_000
 MAX_ITERATIONS = 1_000_000
 
@@ -167,12 +170,16 @@ class PlantSettings:
         ``d(t, x)`` added to the plant's state derivative (CasADi operations), or ``None``.
     seed
         Seed of the noise for :func:`run` (a study gives each run its own stream instead).
+    input_delay
+        Steps by which the plant applies the controller's input late (``simulate``'s
+        ``input_delay``); ``[controller] input_delay`` is what the controller compensates.
     """
 
     model: Model | None = None
     noise: np.ndarray | None = None
     disturbance: Callable[[Any, Any], Any] | None = None
     seed: int = 0
+    input_delay: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,6 +198,9 @@ class ProblemFile:
         Closed-loop settings (see :func:`mpfc.simulate`).
     projection
         ``"closest"`` or ``"carry"`` (see :class:`mpfc.Controller`).
+    input_delay
+        Steps of dead time both controllers predict over (``[controller] input_delay``, see
+        :class:`mpfc.Controller`).
     solver
         Solver options of both controllers.
     plot
@@ -222,6 +232,15 @@ class ProblemFile:
     source: FilePath | None = None
     plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
     policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
+    input_delay: int = 0
+
+    def controller(self, which: str = "path_following") -> Controller:
+        """A :class:`~mpfc.Controller` of ``which`` problem (``"path_following"`` or ``"tracking"``) as the
+        file configures it: its solver options, projection, failure policy and input delay."""
+        if which not in ("path_following", "tracking"):
+            raise ConfigurationError(f"which: expected 'path_following' or 'tracking', got {which!r}")
+        return Controller(getattr(self, which), options=self.solver, projection=self.projection, policy=self.policy,
+                          input_delay=self.input_delay)
 
 
 # -- sections -----------------------------------------------------------------------------------
@@ -444,10 +463,11 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     path = _path(top.table("path", ("kind",) + _PATH_COMMON + tuple({k for v in _PATH_KEYS.values() for k in v})), base)
     timing = _timing(top.table("timing", ("kind", "name", "lam", "c", "v_min", "v_max", "expression")), path)
     _check_timing(timing, path)
-    ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection"))
+    ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection", "input_delay"))
     horizon = ctl.integer("horizon", maximum=MAX_HORIZON)
     dt, substeps = ctl.number("dt", positive=True), ctl.integer("substeps", 2, maximum=MAX_SUBSTEPS)
     proj = ctl.string("projection", "closest", choices=("closest", "carry"))
+    delay = ctl.integer("input_delay", 0, minimum=0, maximum=MAX_INPUT_DELAY)
     idx = ctl.raw("projection_indices", None)
     if idx is not None:
         if not isinstance(idx, list) or not idx or not all(isinstance(i, int) and not isinstance(i, bool) for i in idx):
@@ -484,7 +504,8 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
-                       tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy, **run)
+                       tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
+                       input_delay=delay, **run)
 
 
 def _policy(t: _Table | None, model: Model, dt: float) -> FailurePolicy:
@@ -528,7 +549,8 @@ def _run_tables(top: _Table, model: Model, dt: float) -> dict[str, Any]:
     if settle < 0:
         raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
     stop, end_tol = sim.boolean("stop_at_end", True), sim.number("end_tolerance", 0.02, positive=True)
-    plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed")), top, model)
+    plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed", "input_delay")),
+                   top, model)
     return {"x0": x0, "duration": duration, "settle_time": settle, "stop_at_end": stop, "end_tolerance": end_tol,
             "plant": plant}
 
@@ -572,7 +594,8 @@ def _plant(t: _Table | None, top: _Table, model: Model) -> PlantSettings:
         d = expr.parse_vector(t.raw("disturbance"), env, name="plant.disturbance", size=model.nx)
         fn = ca.Function("d", [ts, ca.vertcat(*xs)], [d])
         disturbance = _Disturbance(fn)
-    return PlantSettings(model=plant_model, noise=noise, disturbance=disturbance, seed=t.integer("seed", 0, minimum=0))
+    return PlantSettings(model=plant_model, noise=noise, disturbance=disturbance, seed=t.integer("seed", 0, minimum=0),
+                         input_delay=t.integer("input_delay", 0, minimum=0, maximum=MAX_INPUT_DELAY))
 
 
 @dataclass(frozen=True)
@@ -753,12 +776,13 @@ def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) ->
     outdir = FilePath(out)
     outdir.mkdir(parents=True, exist_ok=True)
     results: dict[str, SimulationResult] = {}
-    for key, prob in (("path_following", problem.path_following), ("tracking", problem.tracking)):
-        ctl = Controller(prob, options=problem.solver, projection=problem.projection, policy=problem.policy)
+    for key in ("path_following", "tracking"):
+        ctl = problem.controller(key)
         plant = problem.plant
         results[key] = simulate(ctl, problem.x0, duration=problem.duration, settle_time=problem.settle_time,
                                 stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress,
                                 plant=plant.model, disturbance=plant.disturbance, measurement_noise=plant.noise,
+                                input_delay=plant.input_delay,
                                 rng=np.random.default_rng(plant.seed) if plant.noise is not None else None)
         results[key].to_csv(outdir / f"{key}.csv")
         results[key].save(outdir / f"{key}.npz")

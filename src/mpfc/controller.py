@@ -18,9 +18,9 @@ from ._records import positional
 from .codegen import BuildInfo, InPlaceCall, build_functions
 from .errors import ConfigurationError, SolverError
 from .faults import Fault, FaultyBackend
-from .model import replace_model
+from .model import model_step, replace_model
 from .parameters import ParameterLayout
-from .policy import FailurePolicy, PolicyAction, PolicyState, clip_plan
+from .policy import FailurePolicy, PolicyAction, PolicyState, clip_plan, nearest_zero
 from .problem import OCP, PathFollowingProblem, TrackingProblem
 from .projection import LocalSearch, Projector
 from .solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
@@ -202,6 +202,15 @@ class Controller:
     faults
         :class:`~mpfc.faults.Fault` s to inject into chosen solves (tests, ``mpfc stress``);
         the back-end is wrapped in a :class:`~mpfc.faults.FaultyBackend`.
+    input_delay
+        Steps by which the plant applies this controller's input late (a known dead time,
+        e.g. an actuator bus with one sample of latency; default 0). With d > 0 every feedback
+        first predicts the state d steps ahead with the controller's own model (RK4, the
+        problem's substeps) under the d inputs it has sent that the plant has not yet applied,
+        and does everything else (the projection (8a), the guard, the solve, the failure
+        policy) at that predicted state and at t + d dt: the input it returns is the one for
+        the interval it will act on. Before the first d inputs arrive the plant is taken to
+        apply the admissible input nearest zero (what :func:`~mpfc.simulate` applies).
     """
 
     def __init__(
@@ -214,6 +223,7 @@ class Controller:
         projection_grid: int | None = None,
         policy: FailurePolicy | None = None,
         faults: Sequence[Fault] | None = None,
+        input_delay: int = 0,
     ) -> None:
         if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
             raise ConfigurationError(
@@ -231,6 +241,9 @@ class Controller:
         if not isinstance(self.policy, FailurePolicy):
             raise ConfigurationError(f"policy: expected an mpfc.policy.FailurePolicy, got {type(self.policy).__name__}")
         self.projection = projection
+        if isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer)) or input_delay < 0:
+            raise ConfigurationError(f"input_delay: expected a whole number of steps >= 0, got {input_delay!r}")
+        self.input_delay = int(input_delay)
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
         self._projection_grid = projection_grid
@@ -398,11 +411,24 @@ class Controller:
         compile seconds, size of the generated C code (see :class:`~mpfc.codegen.BuildInfo`)."""
         return self.backend.build
 
-    def reset(self) -> None:
-        """Forget the previous solution, theta and the failure policy's plan (start a new closed loop)."""
+    def reset(self, in_flight: Sequence[Any] | None = None) -> None:
+        """Forget the previous solution, theta and the failure policy's plan (start a new closed loop).
+
+        ``in_flight``: with ``input_delay`` d > 0, the d inputs already sent that the plant has
+        not applied yet, oldest first (default: d times the admissible input nearest zero).
+        """
         self._forget()
         self._policy.reset()
         self._k = 0
+        m = self.problem.model
+        # the inputs sent that the plant has not applied yet (input_delay > 0), oldest first
+        self._in_flight = [nearest_zero(m.u_lb, m.u_ub)] * self.input_delay
+        if in_flight is not None:
+            rows = [np.asarray(u, dtype=float).reshape(-1) for u in in_flight]
+            if len(rows) != self.input_delay or any(r.size != m.nu or not np.isfinite(r).all() for r in rows):
+                raise ConfigurationError(f"in_flight: expected {self.input_delay} finite inputs of {m.nu} entries "
+                                         f"(input_delay), got {[r.tolist() for r in rows]}")
+            self._in_flight = rows
         self._prepared = False  # prepare() ran since the last feedback()
         self._prep: _Prepared | None = None  # what it prepared (None: the next solve is cold)
         self._preparation_time = 0.0
@@ -606,6 +632,9 @@ class Controller:
             t_entry = time.perf_counter()
         tr = self.transcription
         xv, tk = self._measured(x, t)
+        x_field = "x"
+        if self.input_delay:  # the state and time at which this input will act (a known dead time)
+            xv, tk, x_field = self._ahead(xv, tk)
         self._prepared = False  # this feedback uses what was prepared
         prep = self._prep
         first = self._k == 0
@@ -622,9 +651,9 @@ class Controller:
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
         if params is None or not (math.isfinite(theta) and _finite(params)):
-            issue = guard.first_issue([("x", xv, False), ("t", [tk], False), ("theta", [theta], False),
+            issue = guard.first_issue([(x_field, xv, False), ("t", [tk], False), ("theta", [theta], False),
                                        ("parameters", params, False)])
-            if issue is not None and issue.field in ("x", "t"):
+            if issue is not None and issue.field in (x_field, "t"):
                 theta = float("nan")  # not projected: the measurement was refused
         if issue is None:
             assert params is not None  # set whenever t is finite (a non-finite t is an issue)
@@ -638,7 +667,7 @@ class Controller:
                 # warm start and the bounds were checked by prepare()
                 x0 = prep.x0
                 issue = prep.issue
-        elif issue.field not in ("x", "t"):  # the guess the record shows (a refused theta or parameters)
+        elif issue.field not in (x_field, "t"):  # the guess the record shows (a refused theta or parameters)
             x0 = self._initial_guess(xv, theta) if prep is None else prep.x0
         out = None
         self._wall = 0.0
@@ -659,6 +688,8 @@ class Controller:
                 f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
             )
         step = self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, cold)
+        if self.input_delay:
+            self._in_flight = [*self._in_flight[1:], step.u]
         # the clock stops where the input leaves: the record is frozen, its timer set last
         object.__setattr__(step, "feedback_time", time.perf_counter() - t_entry)
         return step
@@ -672,6 +703,28 @@ class Controller:
         """
         self.prepare()
         return self.feedback(x, t)
+
+    def _ahead(self, x: np.ndarray, t: float) -> tuple[np.ndarray, float, str]:
+        """The state ``input_delay`` steps after the measurement ``x`` under the inputs in flight,
+        the time then, and the name the guard gives it (a measurement that is not finite is
+        returned as it is, for the guard to name)."""
+        if not _finite(x):
+            return x, t, "x"
+        m = self.problem.model
+        if self._ahead_of is not m:  # the model's discrete step (built again after update(parameters=...))
+            self._ahead_step, self._ahead_of = model_step(m, self.problem.dt, self.problem.substeps), m
+        z = x
+        for u in self._in_flight:
+            z = self._ahead_step(z, u)
+        return np.asarray(z, dtype=float).reshape(-1), t + self.input_delay * self.problem.dt, \
+            "x (predicted over input_delay)"
+
+    _ahead_of: Any = None  # the model whose step _ahead_step is
+
+    @property
+    def in_flight(self) -> list[np.ndarray]:
+        """The inputs sent that the plant has not applied yet (``input_delay`` of them), oldest first."""
+        return [np.array(u, dtype=float) for u in self._in_flight]
 
     def _solve(self, x0: np.ndarray, params: np.ndarray, prep: _Prepared | None, first: bool
                ) -> tuple[Any, SolverStatus, str]:

@@ -6,6 +6,7 @@ import ctypes
 import json
 import subprocess
 import time
+from collections.abc import Sequence
 from pathlib import Path as FilePath
 from types import SimpleNamespace
 from typing import Any
@@ -145,6 +146,7 @@ class CController(Controller):
         self.options = options
         self.projection = projection
         self.strict = False
+        self.input_delay = 0  # the package predicts no dead time
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                               layout="bounds").transcribe(problem.ocp(parametric=True))
@@ -186,8 +188,12 @@ class CController(Controller):
         """Static memory of the package: the controller state and the constant tables (bytes)."""
         return self.state_bytes + self.table_bytes
 
-    def reset(self) -> None:
-        """Forget the plan, theta and the warm start (``mpfc_reset``)."""
+    def reset(self, in_flight: Sequence[Any] | None = None) -> None:
+        """Forget the plan, theta and the warm start (``mpfc_reset``). The package has no input
+        delay compensation, so there are no inputs in flight."""
+        if in_flight:
+            raise ConfigurationError(f"in_flight: expected none (the exported C controller has input_delay = 0), "
+                                     f"got {len(in_flight)} inputs")
         self._k = 0
         self._prepared = False
         self._lib.mpfc_reset(self._state)
