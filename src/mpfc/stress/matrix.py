@@ -122,14 +122,15 @@ def _setup(key: str) -> _Setup:
     return out
 
 
-def _controller(key: str, backend: str, slot: str = "main", max_time: float | None = None) -> Any:
+def _controller(key: str, backend: str, slot: str = "main", max_time: float | None = None, input_delay: int = 0) -> Any:
     """A cached controller (reset before use); ``slot`` separates the fresh-controller twin."""
     from .. import Controller, SolverOptions
 
-    ck = ("ctl", key, backend, slot, max_time)
+    ck = ("ctl", key, backend, slot, max_time, input_delay)
     if ck not in _CACHE:
         s = _setup(key)
-        _CACHE[ck] = Controller(s.problem, options=SolverOptions(backend=backend, max_time=max_time), policy=s.policy)
+        _CACHE[ck] = Controller(s.problem, options=SolverOptions(backend=backend, max_time=max_time), policy=s.policy,
+                                input_delay=input_delay)
     ctl = _CACHE[ck]
     base = getattr(ctl.backend, "backend", ctl.backend)  # unwrap a FaultyBackend of an earlier run
     ctl.backend = base
@@ -232,7 +233,7 @@ def _viability(key: str, x0: Any, duration: float) -> float | None:
     """
     import casadi as ca
 
-    from ..simulate import model_step
+    from ..model import model_step
 
     s = _setup(key)
     m = s.problem.model
@@ -433,7 +434,9 @@ def _count_statuses(runs: list[dict[str, Any]]) -> dict[str, int]:
 
 
 # -- R3: perturbed plants --------------------------------------------------------------------------------
-def _r3_run(key: str, backend: str, seed: int, duration: float) -> dict[str, Any]:
+def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool = False) -> dict[str, Any]:
+    """One perturbed plant of R3 (``compensate``: the controller is told the plant's input delay,
+    ``Controller(input_delay=...)``; R3 itself runs without, benchmarks/delay_compensation.py with)."""
     import casadi as ca
 
     from ..model import Model
@@ -450,7 +453,8 @@ def _r3_run(key: str, backend: str, seed: int, duration: float) -> dict[str, Any
     nrng = np.random.default_rng([seed, 33])
     delay = seed % 2
     try:
-        r = _simulate(_controller(key, backend), s, s.x0, duration, plant=plant, stop_at_end=False,
+        ctl = _controller(key, backend, input_delay=delay if compensate else 0)
+        r = _simulate(ctl, s, s.x0, duration, plant=plant, stop_at_end=False,
                       disturbance=lambda t, xx: ca.DM(d), input_delay=delay,
                       measurement=lambda t, xx: xx + nrng.normal(0.0, noise, xx.size))
     except Exception as exc:
