@@ -22,6 +22,23 @@ def line_path() -> mpfc.Path:
     return mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 5.0, name="line")
 
 
+@pytest.fixture(scope="session")
+def line10():
+    """``line10(horizon)``: the unicycle on the line r(theta) = (theta, 0, 0), theta in [0, 10], at
+    0.51 - v m/s (lam = 1e-3, v in [0, 0.5]), Q = (1e4, 1e4, 1e4, 1), R = (0.1, 0.1, 0.1), dt = 0.1:
+    a small problem that solves fast."""
+
+    def make(horizon: int) -> mpfc.PathFollowingProblem:
+        return mpfc.PathFollowingProblem(
+            model=mpfc.models.unicycle(),
+            path=mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 10.0, name="line10"),
+            timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.51, v_min=0.0, v_max=0.5),
+            Q=[1e4, 1e4, 1e4, 1.0], R=[0.1, 0.1, 0.1], horizon=horizon, dt=0.1,
+        )
+
+    return make
+
+
 @pytest.fixture
 def robot_path() -> mpfc.Path:
     """The benchmark path of the paper's robot example on [-6, 0]."""

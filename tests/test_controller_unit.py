@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -30,16 +29,8 @@ def exact_theta_increment(theta: np.ndarray, v: np.ndarray, dt: float = DT) -> n
 
 
 @pytest.fixture(scope="module")
-def problem() -> mpfc.PathFollowingProblem:
-    return mpfc.PathFollowingProblem(
-        model=mpfc.models.unicycle(),
-        path=mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 10.0, name="line10"),
-        timing=mpfc.FirstOrderTiming(lam=LAM, c=C, v_min=0.0, v_max=V_MAX),
-        Q=[1e4, 1e4, 1e4, 1.0],
-        R=[0.1, 0.1, 0.1],
-        horizon=N,
-        dt=DT,
-    )
+def problem(line10) -> mpfc.PathFollowingProblem:
+    return line10(N)  # lam = LAM, c = C, v_max = V_MAX, dt = DT
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import math
 import types
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -27,13 +26,8 @@ X0 = np.array([0.0, 0.05, 0.0])
 
 
 @pytest.fixture(scope="module")
-def line() -> mpfc.PathFollowingProblem:
-    return mpfc.PathFollowingProblem(
-        model=mpfc.models.unicycle(),
-        path=mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 10.0, name="line10"),
-        timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.51, v_min=0.0, v_max=0.5),
-        Q=[1e4, 1e4, 1e4, 1.0], R=[0.1, 0.1, 0.1], horizon=8, dt=0.1,
-    )
+def line(line10) -> mpfc.PathFollowingProblem:
+    return line10(8)
 
 
 @pytest.mark.parametrize("delay", [1, 2])

@@ -29,13 +29,8 @@ X0 = np.array([0.0, 0.05, 0.0])
 
 
 @pytest.fixture(scope="module")
-def problem() -> mpfc.PathFollowingProblem:
-    return mpfc.PathFollowingProblem(
-        model=mpfc.models.unicycle(),
-        path=mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 10.0, name="line10"),
-        timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.51, v_min=0.0, v_max=0.5),
-        Q=[1e4, 1e4, 1e4, 1.0], R=[0.1, 0.1, 0.1], horizon=N, dt=DT,
-    )
+def problem(line10) -> mpfc.PathFollowingProblem:
+    return line10(N)
 
 
 def _advance(problem, x, u):
