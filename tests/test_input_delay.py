@@ -17,6 +17,7 @@ import pytest
 import mpfc
 import mpfc.models
 from mpfc import config
+from mpfc.cli import main
 from mpfc.deploy._export import check_exportable
 from mpfc.policy import FailurePolicy
 from mpfc.robot import robot_problem
@@ -135,6 +136,15 @@ def test_the_c_export_refuses_a_controller_with_an_input_delay():
                                  backend=None, policy=FailurePolicy(), input_delay=1)
     with pytest.raises(mpfc.ConfigurationError, match=r"^input_delay: the package predicts no dead time; expected 0, got 1"):
         check_exportable(fake)
+
+
+def test_mpfc_export_of_a_file_with_an_input_delay_exits_2_naming_it(tmp_path, capsys):
+    text = (EXAMPLES / "robot.toml").read_text().replace("[controller]\n", "[controller]\ninput_delay = 1\n")
+    (tmp_path / "robot.toml").write_text(text)
+    assert main(["export", str(tmp_path / "robot.toml"), "--out", str(tmp_path / "pkg")]) == 2
+    err = capsys.readouterr().err
+    assert "input_delay: the package predicts no dead time; expected 0, got 1" in err and err.count("\n") == 1
+    assert not (tmp_path / "pkg").exists()
 
 
 def test_problem_files_set_the_controllers_and_the_plants_delay():

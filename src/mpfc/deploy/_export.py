@@ -396,6 +396,6 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
     options = replace(pf.solver, backend=backend, compiled=False)
     if feedback is not None:
         options = replace(options, rti_feedback=feedback)  # SolverOptions checks the name
-    controller = Controller(pf.path_following, options=options, projection=pf.projection)
+    controller = Controller(pf.path_following, options=options, projection=pf.projection, input_delay=pf.input_delay)
     steps = max(1, int(round(pf.duration / pf.path_following.dt)))
     return export(controller, out, x0=pf.x0, steps=steps, source=file)
