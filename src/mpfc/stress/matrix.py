@@ -337,15 +337,19 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
             r["viable"] = _viable(job[0], job[2], job[3], job[4])
     # every count below is of the records' outcomes (_outcome), the labels the figure colours by
     labels = [_outcome(r) for r in res]
+
+    def of(*outcomes: str) -> list[dict[str, Any]]:
+        return [r for r, o in zip(res, labels, strict=True) if o in outcomes]
+
     ok = [r for r in res if r["crash"] is None]
-    inside = [r for r, o in zip(res, labels, strict=True) if o in ("reached", "reported", "silent", "nonviable")]
+    feas = of("reached", "reported", "silent")
     # a start inside the bounds that no admissible input keeps inside them is an infeasible start
-    nonviable = [r for r, o in zip(res, labels, strict=True) if o == "nonviable"]
-    feas = [r for r in inside if r["viable"] is not False]
-    outside = [r for r in ok if r["cat"] == "outside"]
+    nonviable = of("nonviable")
+    inside = feas + nonviable
+    outside = of("classified", "solved", "unclassified")
     near = [r for r in feas if r["cat"] == "near"]
     far = [r for r in feas if r["cat"] == "far"]
-    not_reached = [r for r, o in zip(res, labels, strict=True) if o in ("reported", "silent")]
+    not_reached = of("reported", "silent")
     n = {o: labels.count(o) for o in OUTCOMES}
     plane = _plane(jobs[0][0]) if jobs else None
     return {
