@@ -154,6 +154,8 @@ def test_problem_files_set_the_controllers_and_the_plants_delay():
     pf = config.loads(text)
     assert pf.input_delay == 1 and pf.plant.input_delay == 2
     assert pf.controller().input_delay == 1 and pf.controller("tracking").input_delay == 1
+    with pytest.raises(mpfc.ConfigurationError, match=r"^which: expected 'path_following' or 'tracking', got 'plant'"):
+        pf.controller("plant")
     for table, value, got in (("controller", "-1", "-1"), ("plant", '"one"', "'one'")):
         bad = text.replace("[controller]\ninput_delay = 1", f"[controller]\ninput_delay = {value}") if table == "controller" \
             else text.replace("[plant]\ninput_delay = 2", f"[plant]\ninput_delay = {value}")

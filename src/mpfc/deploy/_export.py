@@ -84,7 +84,7 @@ def check_exportable(controller: Any) -> None:
             "policy.safe_input: a Python function cannot be exported; the package's safe stop applies the "
             "admissible input nearest zero (leave safe_input=None)"
         )
-    if getattr(controller, "input_delay", 0):
+    if controller.input_delay:
         raise ConfigurationError(
             f"input_delay: the package predicts no dead time; expected 0, got {controller.input_delay} (predict the "
             "state over the inputs in flight on the target before mpfc_feedback, or export with input_delay=0)"
