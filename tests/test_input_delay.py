@@ -48,6 +48,7 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
 def test_without_compensation_the_same_delay_costs_path_error(line):
     late = mpfc.simulate(mpfc.Controller(line, input_delay=1), X0, duration=3.0, stop_at_end=False, input_delay=1)
     blind = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False, input_delay=1)
+    # measured 2026-12-23: 0.101 m blind against 0.0292 m compensated (3.5x)
     assert blind.path_error_max > 1.5 * late.path_error_max
 
 
@@ -60,7 +61,7 @@ def test_the_delayed_xy_table_stops_limit_cycling_with_compensation():
     # measured 2026-12-23 (IPOPT): path error max 2.15 cm and 71 failed steps without the
     # compensation, 8e-4 cm and none with it, which reaches the end at 10.4 s
     assert runs[0].path_error_max > 0.5
-    assert runs[1].path_error_max < 4e-3
+    assert runs[1].path_error_max < 3e-3
     assert sum(s not in ("success", "acceptable") for s in runs[1].status) == 0
     assert runs[1].time_to_end is not None and runs[1].time_to_end < 11.5
 
