@@ -239,6 +239,17 @@ def test_a_second_c_closed_loop_equals_the_first(robot_rti):
     np.testing.assert_array_equal(a.u, b.u)
 
 
+def test_the_c_controller_has_no_inputs_in_flight(robot_rti):
+    """input_delay = 0 in C: reset takes no inputs in flight, in any container, and refuses some by name."""
+    _, cc = robot_rti
+    assert cc.input_delay == 0
+    for none in (None, [], np.zeros((0, 2))):
+        cc.reset(in_flight=none)
+    for some in ([np.zeros(2)], np.zeros((1, 2))):
+        with pytest.raises(mpfc.ConfigurationError, match=r"in_flight: expected none .* got 1 inputs"):
+            cc.reset(in_flight=some)
+
+
 def _inject(controller, steps, status):
     """Make the solves of the given steps (0-based, per closed loop) report ``status``."""
     if isinstance(controller, deploy.CController):

@@ -191,7 +191,7 @@ class CController(Controller):
     def reset(self, in_flight: Sequence[Any] | None = None) -> None:
         """Forget the plan, theta and the warm start (``mpfc_reset``). The package has no input
         delay compensation, so there are no inputs in flight."""
-        if in_flight:
+        if in_flight is not None and len(in_flight) > 0:  # not `if in_flight:`, ambiguous for an array
             raise ConfigurationError(f"in_flight: expected none (the exported C controller has input_delay = 0), "
                                      f"got {len(in_flight)} inputs")
         self._k = 0
