@@ -9,6 +9,9 @@ gains) and ``riccati``, compiled, and prints one JSON line per run with the medi
 the median of the per-step sum preparation + feedback, the CPU time of ``feedback``
 (``thread_time``, which a loaded machine inflates less than the wall time) and the path errors
 (nominal plant, and with ``--mismatch`` a plant whose speed is 0.8 times the commanded one).
+``--input-delay D`` builds the controllers with dead-time compensation (``input_delay=D``) and
+drives them with a plant that applies each input D steps after it was sent; the feedback then
+includes the D-step prediction, and ``--parts`` names it.
 ``--parts`` also breaks the feedback into named parts (method timers wrapped around the
 controller's and back-end's calls; ~0.5 us of wrapper per part). To compare two versions on
 the same (noisy) machine, run it alternately from both checkouts, e.g.::
@@ -32,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 import mpfc
+from mpfc.model import model_step
 from mpfc.models import unicycle
 from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 
@@ -49,18 +53,37 @@ def slow_unicycle(gain: float = 0.8) -> mpfc.Model:
                       states=m.state_names, inputs=m.input_names, input_bounds=(m.u_lb, m.u_ub), name="slow")
 
 
+class Plant:
+    """The controller's own model as the plant. Without an input delay it follows the
+    prediction (no model mismatch); with one it applies, at each step, the input sent
+    ``input_delay`` steps before (the oldest in flight), through the model's RK4 step."""
+
+    def __init__(self, controller: mpfc.Controller) -> None:
+        p = controller.problem
+        self.c = controller
+        self.step = model_step(p.model, p.dt, p.substeps) if controller.input_delay else None
+
+    def feedback(self, x: np.ndarray) -> tuple[Any, np.ndarray]:
+        """The controller's step at ``x`` and the plant's next state."""
+        applied = self.c.in_flight[0] if self.step is not None else None
+        s = self.c.feedback(x)
+        if self.step is None:
+            return s, np.asarray(s.x_pred[1])
+        return s, np.asarray(self.step(x, applied), dtype=float).reshape(-1)
+
+
 def loop_times(controller: mpfc.Controller) -> dict[str, list[float]]:
     """One closed loop driven by prepare()/feedback(), as simulate does, with CPU times too."""
     controller.reset()
+    plant = Plant(controller)
     x = np.asarray(ROBOT_X0, dtype=float)
     out: dict[str, list[float]] = {"wall": [], "cpu": [], "prep": []}
     for _ in range(int(round(ROBOT_DURATION / controller.problem.dt))):
         c0 = time.thread_time()
-        s = controller.feedback(x)
+        s, x = plant.feedback(x)
         out["cpu"].append(time.thread_time() - c0)
         out["wall"].append(s.feedback_time)
         out["prep"].append(controller.prepare())
-        x = np.asarray(s.x_pred[1])  # the plant follows the prediction (no model mismatch)
     return out
 
 
@@ -83,6 +106,8 @@ def wrap_parts(c: mpfc.Controller) -> dict[str, list[float]]:
 
     b = c.backend
     wrap(c, "_measured", "measurement checks (_measured)")
+    if c.input_delay:
+        wrap(c, "_ahead", f"dead-time prediction (_ahead, {c.input_delay} model steps)")
     wrap(c, "initial_theta", "projection (initial_theta; also once in prepare for rti-sens)")
     wrap(c, "_parameters", "parameter vector (_parameters; also once in prepare)")
     wrap(c, "_solve", "solve: back-end feedback + result checks (_solve)")
@@ -106,13 +131,17 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--mismatch", action="store_true", help="also the path errors with the plant's speed x0.8")
     ap.add_argument("--parts", action="store_true", help="also break the feedback into named parts (one more loop)")
+    ap.add_argument("--input-delay", type=int, default=0, help="dead-time compensation of this many steps, "
+                    "and a plant with that input delay")
     args = ap.parse_args()
     rows: dict[str, dict[str, Any]] = {}
     for name in args.backends:
-        c = mpfc.Controller(robot_problem(horizon=args.horizon), options=mpfc.SolverOptions(compiled=True, **VARIANTS[name]))
-        mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)  # warm the caches
+        c = mpfc.Controller(robot_problem(horizon=args.horizon), options=mpfc.SolverOptions(compiled=True, **VARIANTS[name]),
+                            input_delay=args.input_delay)
+        sim_kw: dict[str, Any] = {"duration": ROBOT_DURATION, "stop_at_end": False, "input_delay": args.input_delay}
+        mpfc.simulate(c, ROBOT_X0, **sim_kw)  # warm the caches
         runs = [loop_times(c) for _ in range(args.rounds)]
-        sim = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+        sim = mpfc.simulate(c, ROBOT_X0, **sim_kw)
         wall = np.concatenate([r["wall"][1:] for r in runs]) * 1e3  # step 0 is the cold first solve
         cpu = np.concatenate([r["cpu"][1:] for r in runs]) * 1e3
         prep = np.concatenate([r["prep"][:-1] for r in runs]) * 1e3
@@ -126,7 +155,7 @@ def main() -> None:
             "path_error_max": sim.path_error_max, "path_error_mean": sim.path_error_mean, "success": sim.success,
         }
         if args.mismatch:
-            mis = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False, plant=slow_unicycle())
+            mis = mpfc.simulate(c, ROBOT_X0, plant=slow_unicycle(), **sim_kw)
             row |= {"mismatch_path_error_max": mis.path_error_max, "mismatch_path_error_mean": mis.path_error_mean,
                     "mismatch_success": mis.success}
         if args.parts:
@@ -134,21 +163,21 @@ def main() -> None:
             n = 0
             for _ in range(args.rounds):
                 c.reset()
+                plant = Plant(c)
                 x = np.asarray(ROBOT_X0, dtype=float)
                 for k in range(int(round(ROBOT_DURATION / c.problem.dt))):
                     before = {key: len(v) for key, v in acc.items()}
-                    s = c.feedback(x)
+                    s, x = plant.feedback(x)
                     if k == 0:  # the cold first solve: not counted
                         for key, v in acc.items():
                             del v[before.get(key, 0):]
                     else:
                         n += 1
                     c.prepare()
-                    x = np.asarray(s.x_pred[1])
             row["parts_us_per_step"] = {key: round(float(np.sum(v)) / n * 1e6, 1) for key, v in acc.items()}
             row["parts_median_us"] = {key: round(float(np.median(v)) * 1e6, 1) for key, v in acc.items()}
         rows[name] = row
-    print(json.dumps({"tag": args.tag, "horizon": args.horizon, "rows": rows}))
+    print(json.dumps({"tag": args.tag, "horizon": args.horizon, "input_delay": args.input_delay, "rows": rows}))
 
 
 if __name__ == "__main__":
