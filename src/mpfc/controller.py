@@ -711,15 +711,19 @@ class Controller:
         if not _finite(x):
             return x, t, "x"
         m = self.problem.model
-        if self._ahead_of is not m:  # the model's discrete step (built again after update(parameters=...))
-            self._ahead_step, self._ahead_of = model_step(m, self.problem.dt, self.problem.substeps), m
-        z = x
-        for u in self._in_flight:
-            z = self._ahead_step(z, u)
-        return np.asarray(z, dtype=float).reshape(-1), t + self.input_delay * self.problem.dt, \
-            "x (predicted over input_delay)"
+        if self._ahead_of is not m:  # built again after update(parameters=...), which makes a new model
+            d = self.input_delay
+            # d model steps as one SX function (x, [u_1 .. u_d]) -> x_d, called in place: one
+            # Python call per feedback, not d calls with their DM conversions
+            ahead = model_step(m, self.problem.dt, self.problem.substeps).fold(d).expand()
+            self._ahead_call, self._ahead_of = InPlaceCall(ahead), m
+        call = self._ahead_call
+        call.args[0][:] = x
+        np.concatenate(self._in_flight, out=call.args[1])
+        call.call()
+        return call.res[0].copy(), t + self.input_delay * self.problem.dt, "x (predicted over input_delay)"
 
-    _ahead_of: Any = None  # the model whose step _ahead_step is
+    _ahead_of: Any = None  # the model whose d-step prediction _ahead_call is
 
     @property
     def in_flight(self) -> list[np.ndarray]:
