@@ -228,84 +228,187 @@ def simulate(
     stall_tolerance = val.scalar("stall_tolerance", stall_tolerance, positive=True)
     if measurement is not None and not callable(measurement):
         raise ConfigurationError(f"measurement: expected a function measurement(t, x) -> x, got {measurement!r}")
-    if plant is None:
-        plant = Plant(model, dt, disturbance=disturbance)
-    elif isinstance(plant, Model):
-        if (plant.nx, plant.nu) != (model.nx, model.nu):
-            raise ConfigurationError(
-                f"plant: expected a model with {model.nx} states and {model.nu} inputs, got {plant.nx} and {plant.nu}"
-            )
-        plant = Plant(plant, dt, disturbance=disturbance)
-    elif isinstance(plant, Plant):
-        if disturbance is not None:
-            raise ConfigurationError("disturbance: give it to the Plant itself when passing a Plant")
-        if abs(plant.dt - dt) > 1e-12:
-            raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
-    else:
-        raise ConfigurationError(f"plant: expected a Plant, Model or None, got {type(plant).__name__}")
+    plant = _as_plant(plant, disturbance, model, dt)
     noise = None if measurement_noise is None else val.vector("measurement_noise", measurement_noise, model.nx)
     if noise is not None and ((noise < 0).any() or not isinstance(rng, np.random.Generator)):
         raise ConfigurationError("measurement_noise: expected non-negative standard deviations and rng = a "
                                  f"numpy.random.Generator, got {noise.tolist()} and {type(rng).__name__}")
     steps = max(1, int(round(duration / dt)))
-    idx = list(controller.projector.indices)
-    end_point = problem.path(problem.theta_end)[idx]
-    tracking = isinstance(problem, TrackingProblem)
     stepper = _stepper(controller, approach)
-
-    def out_of(x: np.ndarray) -> np.ndarray:
-        return model.output_of(x)[idx]
-
-    # the loop records only what it has at hand (the state, the applied input, the output and
-    # the controller's step record); every per-step array is made from them after the loop
-    xs: list[np.ndarray] = []  # x_k, the plant's true state
-    us: list[np.ndarray] = []  # u_k as applied (after the input delay)
-    ys: list[np.ndarray] = []  # h(x_k) in the projection coordinates
-    taken: list[Any] = []  # the ControlStep of step k
-    appr: list[bool] = []  # whether the approach mode's controller made it
+    run = _Run(controller, stepper, plant, xk, duration, settle_time=settle_time, end_tolerance=end_tolerance,
+               stall_time=stall_time, stall_tolerance=stall_tolerance)
     checker = ViolationCheck(model)
-    violations: list[Violation] = []
     pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
-    interval_cost = _IntervalCost(controller.transcription, tracking=tracking)
-    approach_cost = interval_cost if stepper is controller else _IntervalCost(stepper.approach.transcription, tracking=False)
-    with_approach = stepper is not controller
-    cvodes0 = getattr(plant, "cvodes_intervals", 0)  # (a Plant subclass may not have run Plant.__init__)
     stepper.reset()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, desc=f"{'tracking' if tracking else 'path following'}", unit="step", leave=False)
-    wall0 = time.perf_counter()
+        bar = tqdm(total=steps, desc=f"{'tracking' if run.tracking else 'path following'}", unit="step", leave=False)
+    run.start()
+    y = run.output(xk)
+    try:
+        for k in range(steps):
+            tk = k * dt
+            xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
+            try:
+                # the real-time order: the measurement -> feedback -> the input is sent; the next
+                # step's preparation runs while the plant moves (below, before the plant's interval)
+                s = stepper.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
+            except SolverError as exc:
+                exc.partial_result = run.result(xk)
+                raise
+            if input_delay:
+                pending.append(np.asarray(s.u))
+                u_applied = pending.pop(0)
+            else:
+                u_applied = s.u
+            run.record(xk, u_applied, y, s)
+            run.violations.extend(checker.input(k, xk, u_applied))
+            stepper.prepare()
+            try:
+                x_next = plant.advance(xk, u_applied, tk)
+            except RuntimeError as exc:  # CVODES gave up: keep what was simulated
+                raise SolverError(
+                    f"the plant integration failed at step {k} (t = {tk:g} s): {str(exc).strip()[:300]}",
+                    partial_result=run.result(xk),
+                ) from exc
+            xk = x_next
+            finite = bool(np.isfinite(xk).all())
+            if finite:
+                run.violations.extend(checker.state(k + 1, xk))
+            if bar is not None:
+                bar.update(1)
+            if not finite:
+                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=run.result(run.xs[-1]))
+            y = run.output(xk)  # the next step's output, computed once
+            if stop_at_end and run.at_end(y, s.theta):
+                break
+    except KeyboardInterrupt as exc:
+        # an interrupted run keeps its data: the steps recorded so far ride on the exception
+        run.drop_incomplete()
+        exc.partial_result = run.result(xk)  # type: ignore[attr-defined]
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return run.result(xk)
 
-    def build(x_final: np.ndarray) -> SimulationResult:
-        loop_time = time.perf_counter() - wall0
-        # analysis, not control: path errors and the applied intervals' costs are evaluated
-        # after the loop, each in one call for all steps, so that loop_time is the closed
-        # loop's own (controller and plant)
-        n = min(len(xs), len(us), len(ys), len(taken), len(appr))
-        st = taken[:n]
-        Y = np.asarray(ys[:n], dtype=float).reshape(n, len(idx))
+
+def _as_plant(plant: Plant | Model | None, disturbance: Callable[[Any, Any], Any] | None, model: Model, dt: float
+              ) -> Plant:
+    """simulate's ``plant`` (and ``disturbance``) as a :class:`Plant` of the controller's model's sizes and dt."""
+    if plant is None:
+        return Plant(model, dt, disturbance=disturbance)
+    if isinstance(plant, Model):
+        if (plant.nx, plant.nu) != (model.nx, model.nu):
+            raise ConfigurationError(
+                f"plant: expected a model with {model.nx} states and {model.nu} inputs, got {plant.nx} and {plant.nu}"
+            )
+        return Plant(plant, dt, disturbance=disturbance)
+    if isinstance(plant, Plant):
+        if disturbance is not None:
+            raise ConfigurationError("disturbance: give it to the Plant itself when passing a Plant")
+        if abs(plant.dt - dt) > 1e-12:
+            raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
+        return plant
+    raise ConfigurationError(f"plant: expected a Plant, Model or None, got {type(plant).__name__}")
+
+
+class _Run:
+    """One closed loop's record and the :class:`SimulationResult` made from it.
+
+    The loop records only what it has at hand (the plant's state, the applied input, the
+    output and the controller's step record, see :meth:`record`); every per-step array of the
+    result, the path errors and the applied intervals' costs are made from them after the
+    loop, each in one call for all steps (:meth:`result`), so that ``loop_time`` is the
+    closed loop's own (controller and plant).
+    """
+
+    def __init__(self, controller: Controller, stepper: Any, plant: Plant, x0: np.ndarray, duration: float, *,
+                 settle_time: float, end_tolerance: float, stall_time: float | None, stall_tolerance: float) -> None:
+        problem = controller.problem
+        self.controller, self.problem, self.model, self.plant = controller, problem, problem.model, plant
+        self.x0, self.duration = x0.copy(), duration
+        self.settle_time, self.end_tolerance = settle_time, end_tolerance
+        self.stall_time, self.stall_tolerance = stall_time, stall_tolerance
+        self.idx = list(controller.projector.indices)
+        self.end_point = problem.path(problem.theta_end)[self.idx]
+        self.tracking = isinstance(problem, TrackingProblem)
+        self.stepper = stepper
+        self.with_approach = stepper is not controller
+        self.interval_cost = _IntervalCost(controller.transcription, tracking=self.tracking)
+        self.approach_cost = (_IntervalCost(stepper.approach.transcription, tracking=False) if self.with_approach
+                              else self.interval_cost)
+        self.cvodes0 = getattr(plant, "cvodes_intervals", 0)  # (a Plant subclass may not have run Plant.__init__)
+        self.path_samples = _path_samples(problem.path)
+        self.xs: list[np.ndarray] = []  # x_k, the plant's true state
+        self.us: list[np.ndarray] = []  # u_k as applied (after the input delay)
+        self.ys: list[np.ndarray] = []  # h(x_k) in the projection coordinates
+        self.taken: list[Any] = []  # the ControlStep of step k
+        self.appr: list[bool] = []  # whether the approach mode's controller made it
+        self.violations: list[Violation] = []
+        self.wall0 = time.perf_counter()
+
+    def start(self) -> None:
+        """Start the loop's clock (``loop_time``)."""
+        self.wall0 = time.perf_counter()
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        """h(x) in the projection's coordinates."""
+        return self.model.output_of(x)[self.idx]
+
+    def at_end(self, y: np.ndarray, theta: float) -> bool:
+        """Whether the output ``y`` (and, for path following, ``theta``) has reached the path's end."""
+        if _distances(y, self.end_point) > self.end_tolerance:
+            return False
+        return self.tracking or theta >= self.problem.theta_end - self.end_tolerance
+
+    def record(self, x: np.ndarray, u: np.ndarray, y: np.ndarray, step: Any) -> None:
+        """Step k: the plant's state, the input applied, the output and the controller's record."""
+        self.xs.append(x)
+        self.us.append(u)
+        self.ys.append(y)
+        self.taken.append(step)
+        self.appr.append(bool(self.stepper.approaching) if self.with_approach else False)
+
+    def _complete(self) -> int:
+        return min(len(self.xs), len(self.us), len(self.ys), len(self.taken), len(self.appr))
+
+    def drop_incomplete(self) -> None:
+        """Forget a step recorded only in part (an interrupt between two appends)."""
+        n = self._complete()
+        for v in (self.xs, self.us, self.ys, self.taken, self.appr):
+            del v[n:]
+
+    def result(self, x_final: np.ndarray) -> SimulationResult:
+        """The result of the steps recorded so far, the plant at ``x_final`` after them."""
+        loop_time = time.perf_counter() - self.wall0
+        controller, problem, model, idx, dt = self.controller, self.problem, self.model, self.idx, self.problem.dt
+        n = self._complete()
+        st = self.taken[:n]
+        Y = np.asarray(self.ys[:n], dtype=float).reshape(n, len(idx))
         theta_arr = np.array([s.theta for s in st], dtype=float)
         path_error = controller.projector.distances(Y)
         lateral, lag = _frame_errors(problem, idx, Y, theta_arr)
-        approaching = np.asarray(appr[:n], dtype=bool)
-        stage_cost, terminal_active = interval_cost.batch(st)
+        approaching = np.asarray(self.appr[:n], dtype=bool)
+        stage_cost, terminal_active = self.interval_cost.batch(st)
         if approaching.any():
             sub = [s for s, a in zip(st, approaching, strict=True) if a]
-            stage_cost[approaching], terminal_active[approaching] = approach_cost.batch(sub)
-        end_err = _distances(np.vstack([Y, out_of(x_final)[None, :]]), end_point)
+            stage_cost[approaching], terminal_active[approaching] = self.approach_cost.batch(sub)
+        end_err = _distances(np.vstack([Y, self.output(x_final)[None, :]]), self.end_point)
         t_arr = np.arange(n, dtype=float) * dt
-        stalled = None if tracking or stall_time is None else _stalled_at(
-            t_arr, theta_arr, path_error, end_err[:-1], stall_time, stall_tolerance, end_tolerance)
+        stalled = None if self.tracking or self.stall_time is None else _stalled_at(
+            t_arr, theta_arr, path_error, end_err[:-1], self.stall_time, self.stall_tolerance, self.end_tolerance)
         slack_names = tuple(name for name, _ in controller.transcription.slack_index)
-        meta = _meta(controller, xk_initial, duration) | {"terminal_constraint": interval_cost.has_terminal,
-                                                          "plant_cvodes_intervals": getattr(plant, "cvodes_intervals", 0) - cvodes0}
+        meta = _meta(controller, self.x0, self.duration) | {
+            "terminal_constraint": self.interval_cost.has_terminal,
+            "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0}
         return SimulationResult(
-            kind="tracking" if tracking else "path_following",
+            kind="tracking" if self.tracking else "path_following",
             t=t_arr,
-            x=np.asarray(xs[:n], dtype=float).reshape(-1, model.nx),
-            u=np.asarray(us[:n], dtype=float).reshape(-1, model.nu),
+            x=np.asarray(self.xs[:n], dtype=float).reshape(-1, model.nx),
+            u=np.asarray(self.us[:n], dtype=float).reshape(-1, model.nu),
             theta=theta_arr,
             v=np.array([s.v for s in st], dtype=float),
             path_error=path_error,
@@ -321,8 +424,8 @@ def simulate(
             state_names=model.state_names,
             input_names=model.input_names,
             dt=dt,
-            settle_time=settle_time,
-            end_tolerance=end_tolerance,
+            settle_time=self.settle_time,
+            end_tolerance=self.end_tolerance,
             u_lb=model.u_lb,
             u_ub=model.u_ub,
             x_lb=model.x_lb,
@@ -332,7 +435,7 @@ def simulate(
             stage_cost=stage_cost,
             terminal_active=terminal_active,
             prediction=_predicted_outputs(model, st, problem.horizon),
-            path_samples=path_samples,
+            path_samples=self.path_samples,
             lateral_error=lateral,
             lag_error=lag,
             action=tuple(s.action.value for s in st),
@@ -341,68 +444,11 @@ def simulate(
             slack=np.array([[s.slack.get(k, np.nan) for k in slack_names] for s in st], dtype=float).reshape(
                 n, len(slack_names)),
             slack_names=slack_names,
-            violations=tuple(violations),
+            violations=tuple(self.violations),
             stalled_at=stalled,
-            stall_time=stall_time,
+            stall_time=self.stall_time,
             approach=approaching,
         )
-
-    xk_initial = xk.copy()
-    path_samples = _path_samples(problem.path)
-    y = out_of(xk)
-    try:
-        for k in range(steps):
-            tk = k * dt
-            xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
-            try:
-                # the real-time order: the measurement -> feedback -> the input is sent; the next
-                # step's preparation runs while the plant moves (below, before the plant's interval)
-                s = stepper.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
-            except SolverError as exc:
-                exc.partial_result = build(xk)
-                raise
-            if input_delay:
-                pending.append(np.asarray(s.u))
-                u_applied = pending.pop(0)
-            else:
-                u_applied = s.u
-            xs.append(xk)
-            us.append(u_applied)
-            ys.append(y)
-            taken.append(s)
-            appr.append(bool(stepper.approaching) if with_approach else False)
-            violations.extend(checker.input(k, xk, u_applied))
-            stepper.prepare()
-            try:
-                x_next = plant.advance(xk, u_applied, tk)
-            except RuntimeError as exc:  # CVODES gave up: keep what was simulated
-                raise SolverError(
-                    f"the plant integration failed at step {k} (t = {tk:g} s): {str(exc).strip()[:300]}",
-                    partial_result=build(xk),
-                ) from exc
-            xk = x_next
-            finite = bool(np.isfinite(xk).all())
-            if finite:
-                violations.extend(checker.state(k + 1, xk))
-            if bar is not None:
-                bar.update(1)
-            if not finite:
-                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=build(xs[-1]))
-            y = out_of(xk)  # the next step's output, computed once
-            if stop_at_end and _distances(y, end_point) <= end_tolerance:
-                if tracking or s.theta >= problem.theta_end - end_tolerance:
-                    break
-    except KeyboardInterrupt as exc:
-        # an interrupted run keeps its data: the steps recorded so far ride on the exception
-        complete = min(len(xs), len(us), len(ys), len(taken), len(appr))
-        for v in (xs, us, ys, taken, appr):
-            del v[complete:]
-        exc.partial_result = build(xk)  # type: ignore[attr-defined]
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    return build(xk)
 
 
 _PATH_SAMPLES = 400
