@@ -207,35 +207,68 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     rebuild the Python side of the problem from it).
     """
 
-    from ..solvers.riccati_qp import WarmStart, build_sqp_iteration
-    from ..solvers.riccati_sqp import RiccatiBackend
-
     check_exportable(controller)
-    opts = controller.options
-    backend = opts.backend
-    tr = controller.transcription
-    problem = controller.problem
-    model = problem.model
-    ocp = tr.ocp
     directory = FilePath(out)
-    gen_dir = directory / "generated"
+    it, funcs = _functions(controller)
+    sizes = _sizes(controller, it)  # (refuses what the runtime has no room for before anything is written)
+    _generate_sources(funcs, directory / "generated")
+    names = {role: fn.name() for role, fn in funcs.items()}
+    sz = {k: max(int(getattr(f, k)()) for f in funcs.values()) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
+    _write(directory / "mpfc_config.h", _config_header(controller, sizes, sz, steps))
+    _write(directory / "mpfc_generated.h", _generated_header(names))
+    _write(directory / "mpfc_data.c", _data_source(controller, x0))
+    for name in RUNTIME_FILES:
+        _write(directory / name, (C_SOURCES / name).read_text())
+    opts, problem = controller.options, controller.problem
+    manifest = {
+        "mpfc_export": 1,
+        "backend": opts.backend,
+        "rti_feedback": opts.rti_feedback if opts.backend == "rti" else None,
+        "fingerprint": fingerprint(controller),
+        "casadi": CASADI_VERSION,
+        "functions": names,
+        "sizes": sizes,
+        "work": sz,
+        "projection": controller.projection,
+        "projection_grid": sizes["grid"],
+        "source": None if source is None else str(FilePath(source).resolve()),
+        "example_steps": int(steps),
+        "dt": problem.dt,
+    }
+    _write(directory / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+    return ExportedPackage(directory, opts.backend, names, sizes)
+
+
+def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
+    """The SQP iteration's functions and every function the package calls, by role."""
+    from ..solvers.riccati_qp import build_sqp_iteration
+
+    opts, tr, model = controller.options, controller.transcription, controller.problem.model
     it = build_sqp_iteration(tr, opts.ipm_iterations)
     # the C runtime (c/mpfc.c) binds each output by its name's position in riccati_qp's NamedTuples
     funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit,
                                      "shifted": it.linearize_shifted}
-    sensitivity = backend == "rti" and opts.rti_feedback == "sensitivity"
-    if backend == "rti":
+    if opts.backend == "rti":
         funcs["preparation"] = it.rti_preparation
         funcs["feedback"] = it.rti_feedback
-    if sensitivity:
+    if _sensitivity(controller):
         funcs["gains"] = it.parts["gains"]
         funcs["correct"] = it.parts["correct"]
     funcs["project"] = _renamed(controller.projector._solve, "mpfc_gen_project")
     funcs["shift"] = _renamed(tr.F_next, "mpfc_gen_shift")
-    has_output = model.output is not None
-    if has_output:
+    if model.output is not None:
         funcs["output"] = _renamed(model.h, "mpfc_gen_output")
     funcs["plant"] = _plant(controller)
+    return it, funcs
+
+
+def _sensitivity(controller: Any) -> bool:
+    opts = controller.options
+    return bool(opts.backend == "rti" and opts.rti_feedback == "sensitivity")
+
+
+def _generate_sources(funcs: dict[str, ca.Function], gen_dir: FilePath) -> None:
+    """The functions' C files into ``gen_dir`` (generated in a temporary directory; stale files removed)."""
     import tempfile
 
     old = os.getcwd()
@@ -254,19 +287,28 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         for name in sorted(fresh):
             _write(gen_dir / name, (FilePath(tmp) / name).read_text())
 
-    sz = {k: max(int(getattr(f, k)()) for f in funcs.values()) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
-    nproj = controller.projector.dim
-    grid = controller.projector.grid
-    sizes = {
+
+def _sizes(controller: Any, it: Any) -> dict[str, int]:
+    """The problem's sizes, as ``MPFC_*`` macros and in the manifest."""
+    tr, model, ocp = controller.transcription, controller.problem.model, controller.transcription.ocp
+    if ocp.nq:
+        raise ConfigurationError("problem: per-interval parameters (tracking) cannot be exported")
+    return {
         "nx": model.nx, "nu": model.nu, "nz": ocp.nz, "nw": ocp.nw, "nq": ocp.nq, "n": tr.horizon,
         "nv": tr.n_variables, "np": tr.n_parameters, "ndata": int(it.linearize.size1_out(0)),
         "nipm": int(it.iterate.size1_in(3)), "nm": int(it.linearize.size1_in(2)), "nlamg": tr.n_constraints,
-        "ny": model.ny, "nproj": nproj, "grid": grid,
+        "ny": model.ny, "nproj": controller.projector.dim, "grid": controller.projector.grid,
         "d_start": tr.d_start, "nd": max(tr.d.size, 1),
     }
-    if ocp.nq:
-        raise ConfigurationError("problem: per-interval parameters (tracking) cannot be exported")
-    w_mid = 0.5 * (np.where(np.isfinite(ocp.w_lb), ocp.w_lb, 0) + np.where(np.isfinite(ocp.w_ub), ocp.w_ub, 0))
+
+
+def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], steps: int) -> str:
+    """``mpfc_config.h``: the back-end, sizes, work sizes, options and the runtime's constants."""
+    from ..solvers.riccati_qp import WarmStart
+    from ..solvers.riccati_sqp import RiccatiBackend
+
+    opts, problem = controller.options, controller.problem
+    backend = opts.backend
     lines = [
         "/* Generated by mpfc export: this problem's sizes, options and tables. */",
         "#ifndef MPFC_CONFIG_H", "#define MPFC_CONFIG_H", "",
@@ -296,19 +338,22 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     ints = {
         "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti_iterations,
         "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
-        "PROJECTION_CARRY": int(controller.projection == "carry"), "HAS_OUTPUT": int(has_output),
-        "RTI_SENSITIVITY": int(sensitivity),
+        "PROJECTION_CARRY": int(controller.projection == "carry"),
+        "HAS_OUTPUT": int(problem.model.output is not None),
+        "RTI_SENSITIVITY": int(_sensitivity(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
+        "EXAMPLE_STEPS": steps,
     }
-    ints["EXAMPLE_STEPS"] = steps
     for k, v in ints.items():
         lines.append(f"#define MPFC_{k} {int(v)}")
     lines += ["", "#endif", ""]
-    _write(directory / "mpfc_config.h", "\n".join(lines))
+    return "\n".join(lines)
 
+
+def _generated_header(names: dict[str, str]) -> str:
+    """``mpfc_generated.h``: the generated functions' prototypes (by role) and the tables' declarations."""
     proto = ["/* Generated by mpfc export: the generated functions and the tables. */",
              "#ifndef MPFC_GENERATED_H", "#define MPFC_GENERATED_H", ""]
-    names = {role: fn.name() for role, fn in funcs.items()}
     for role, name in names.items():
         proto.append(f"int {name}(const double **arg, double **res, long long int *iw, double *w, int mem);")
         if not name.startswith("mpfc_gen_"):
@@ -326,9 +371,14 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "extern const double mpfc_design[];",
         "", "#endif", "",
     ]
-    _write(directory / "mpfc_generated.h", "\n".join(proto))
+    return "\n".join(proto)
 
-    proj = controller.projector
+
+def _data_source(controller: Any, x0: Any) -> str:
+    """``mpfc_data.c``: the problem's tables (indices, bounds, projection grid, design parameters), exact."""
+    tr, model, proj = controller.transcription, controller.problem.model, controller.projector
+    ocp = tr.ocp
+    w_mid = 0.5 * (np.where(np.isfinite(ocp.w_lb), ocp.w_lb, 0) + np.where(np.isfinite(ocp.w_ub), ocp.w_ub, 0))
     tables = [
         "/* Generated by mpfc export: the tables of this problem (hexadecimal: exact). */",
         "#include <math.h>", "#include <stddef.h>", "", '#include "mpfc.h"', '#include "mpfc_generated.h"', "",
@@ -346,29 +396,10 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "size_t mpfc_table_bytes(void)", "{",
         "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)}) +",
         "           sizeof(double) * (size_t)(" + f"2 * {tr.n_variables} + 4 * {ocp.nw} + 2 * {model.nu} "
-        f"+ {grid} * {1 + nproj} + {model.nx} + {max(tr.d.size, 1)});",
+        f"+ {proj.grid} * {1 + proj.dim} + {model.nx} + {max(tr.d.size, 1)});",
         "}", "",
     ]
-    _write(directory / "mpfc_data.c", "\n".join(tables))
-    for name in RUNTIME_FILES:
-        _write(directory / name, (C_SOURCES / name).read_text())
-    manifest = {
-        "mpfc_export": 1,
-        "backend": backend,
-        "rti_feedback": opts.rti_feedback if backend == "rti" else None,
-        "fingerprint": fingerprint(controller),
-        "casadi": CASADI_VERSION,
-        "functions": names,
-        "sizes": sizes,
-        "work": sz,
-        "projection": controller.projection,
-        "projection_grid": grid,
-        "source": None if source is None else str(FilePath(source).resolve()),
-        "example_steps": int(steps),
-        "dt": problem.dt,
-    }
-    _write(directory / "manifest.json", json.dumps(manifest, indent=2) + "\n")
-    return ExportedPackage(directory, backend, names, sizes)
+    return "\n".join(tables)
 
 
 def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: str | None = None,
