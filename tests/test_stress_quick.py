@@ -8,6 +8,7 @@ the figures it writes (R6, the malformed files, is ``tests/test_malformed_files.
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -86,3 +87,20 @@ def test_a_stopped_run_resumes_with_the_loops_it_kept(tmp_path, capsys):
         {k: first[k] for k in ("runs", "crashes", "feasible_reached_end", "typed_statuses")}
     assert len([json.loads(x) for x in journal.read_text().splitlines()]) == 3  # the kept loop and the two re-run
     capsys.readouterr()
+
+
+def test_a_row_shows_a_progress_bar_with_the_time_left_and_loops_per_minute(capsys):
+    from mpfc.stress import StressConfig, run_stress
+
+    lines: list[str] = []
+    cfg = StressConfig(problem="robot", backends=("rti",), quick=True, rows=("R2",), approach="off", workers=1)
+    report = run_stress(cfg, progress=lines.append, bar=True)
+    assert report["rows"]["R2"]["rti"]["runs"] == 3
+    err = capsys.readouterr().err
+    assert "R2" in err and "3/3" in err, err
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", err), err  # elapsed < remaining (the time left)
+    assert re.search(r"\d+\.\d loops/min", err), err
+    assert lines[0] == "R2 ..." and lines[-1].startswith("R2 done in ")
+    # without a bar (bar=False, or None off a terminal, as under pytest) nothing goes to stderr
+    run_stress(cfg, progress=lines.append, bar=None)
+    assert capsys.readouterr().err == ""

@@ -241,7 +241,7 @@ def _cmd_stress(args: argparse.Namespace) -> int:
         out = FilePath(args.out) / FilePath(problem).stem if args.full else FilePath(args.out)
         if say is not None and args.full:
             say(f"== {problem} -> {out}")
-        reports[problem] = run_stress(cfg, out, progress=say, resume=args.resume)
+        reports[problem] = run_stress(cfg, out, progress=say, resume=args.resume, bar=None if say else False)
         print(stress_table(reports[problem]))
     if args.full:
         (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")

@@ -797,12 +797,16 @@ class _Journal:
 
 
 def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress: Callable[[str], None] | None = None,
-               resume: bool = False) -> dict[str, Any]:
+               resume: bool = False, bar: bool | None = False) -> dict[str, Any]:
     """Run the rows of ``cfg`` and return (and, with ``out``, write ``reliability.json`` into) the report.
 
     With ``out``, every closed loop's result is also appended to ``out/runs.jsonl`` as it
     finishes; ``resume=True`` takes the loops already there from it and runs only the rest (an
     ``out`` holding an earlier run is refused without it).
+
+    ``progress`` is given a line as each row starts and ends. ``bar``: a progress bar on stderr
+    over each row's loops, with the time left and loops per minute (``True``); ``None``: a bar
+    when stderr is a terminal; without one, ``progress`` is also given a line every 100 loops.
     """
     from .. import __version__
 
@@ -831,20 +835,24 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
         got: dict[int, Any] = {i: journal.done[k] for i, k in enumerate(keys) if k in journal.done}
         report["resumed_runs"] += len(got)
         todo = [i for i in range(len(jobs)) if i not in got]
-        if executor is None:
-            for i in todo:
-                got[i] = journal.add(keys[i], fn(*jobs[i]))
-            return [got[i] for i in range(len(jobs))]
-        cases = [{"id": i, "fn": fn.__name__, "args": list(jobs[i])} for i in todo]
-        for n, rec in enumerate(executor.map({}, cases), 1):
-            if n % 100 == 0:
-                say(f"  {fn.__name__[1:3].upper()} {n} of {len(cases)} loops")
-            i = rec["id"]
-            if rec.get("status") == "ok":
-                got[i] = journal.add(keys[i], rec["result"])
-            else:  # the run's process died or passed its deadline: a crash of that run, recorded
-                got[i] = journal.add(keys[i], {"crash": f"{rec.get('status')}: {rec.get('message', '')}"[:300],
-                                               **_identity(fn, jobs[i])})
+        ticker = _Ticker(fn.__name__[1:3].upper(), len(todo), bar, say)
+        try:
+            if executor is None:
+                for i in todo:
+                    got[i] = journal.add(keys[i], fn(*jobs[i]))
+                    ticker.tick()
+                return [got[i] for i in range(len(jobs))]
+            cases = [{"id": i, "fn": fn.__name__, "args": list(jobs[i])} for i in todo]
+            for rec in executor.map({}, cases):
+                i = rec["id"]
+                if rec.get("status") == "ok":
+                    got[i] = journal.add(keys[i], rec["result"])
+                else:  # the run's process died or passed its deadline: a crash of that run, recorded
+                    got[i] = journal.add(keys[i], {"crash": f"{rec.get('status')}: {rec.get('message', '')}"[:300],
+                                                   **_identity(fn, jobs[i])})
+                ticker.tick()
+        finally:
+            ticker.close()
         return [got[i] for i in range(len(jobs))]
 
     try:
@@ -870,6 +878,34 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
         if executor is not None:
             executor.close()
     return report
+
+
+class _Ticker:
+    """Progress over one batch of a row's loops: a tqdm bar (the time left, loops per minute) or,
+    without one, a line to ``say`` every 100 loops (see :func:`run_stress`'s ``bar``)."""
+
+    def __init__(self, row: str, total: int, bar: bool | None, say: Callable[[str], None]) -> None:
+        self.row, self.total, self.say, self.n = row, total, say, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if bar is not False and total:
+            from tqdm import tqdm
+
+            made = tqdm(total=total, unit="loop", desc=row, dynamic_ncols=True, leave=False,
+                        disable=None if bar is None else False)  # None: tqdm shows it on a terminal only
+            self.bar = None if made.disable else made
+
+    def tick(self) -> None:
+        self.n += 1
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix_str(f"{60 * self.n / (time.perf_counter() - self.t0):.1f} loops/min", refresh=False)
+        elif self.n % 100 == 0:
+            self.say(f"  {self.row} {self.n} of {self.total} loops")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _identity(fn: Callable[..., Any], job: tuple[Any, ...]) -> dict[str, Any]:
