@@ -9,6 +9,11 @@ prints per back-end how many of the viable starts reached the path's end, how ma
 reported stalled, and the median time to the end; ``--out`` writes every loop's record::
 
     python benchmarks/joint_approach.py --backends ipopt riccati rti --out joint_approach.json
+
+With the approach, the paper's MPFC runs first and the approach starts once its loop stalls, so
+a loop the paper's MPFC brings to the end is the same loop; ``--duration 20`` shows what the
+stalled starts need beyond R2's 10 s (a swing of ~4.7 rad at the joints' rate and acceleration
+bounds takes ~7 s).
 """
 
 from __future__ import annotations
@@ -32,14 +37,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"])
     p.add_argument("--starts", type=int, default=1000, help="R2's starts of which the far ones run (every 10th)")
     p.add_argument("--seed", type=int, default=0, help="R2's seed (mpfc stress --seed)")
+    p.add_argument("--duration", type=float, default=None, help="each loop's duration (s; default R2's, the example's 10 s)")
     p.add_argument("--out", default=None, help="write every loop's record here (JSON)")
     args = p.parse_args(argv)
     if args.starts < 9:
         print(f"starts: expected >= 9 (the first far start is the 9th), got {args.starts}", file=sys.stderr)
         return 2
     s = _setup(ARM)
+    duration = s.duration if args.duration is None else args.duration
+    if not duration > 0:
+        print(f"duration: expected a positive number of seconds, got {duration}", file=sys.stderr)
+        return 2
     far = [(i, x) for i, (cat, x) in enumerate(_r2_starts(ARM, args.starts, args.seed)) if cat == "far"]
-    viable = {i: _viable(ARM, "far", x, s.duration) for i, x in far}
+    viable = {i: _viable(ARM, "far", x, duration) for i, x in far}
     report: dict[str, dict[str, list[dict[str, object]]]] = {}
     for backend in args.backends:
         nominal = _controller(ARM, backend)
@@ -49,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = []
             cpu = time.process_time()
             for i, x in far:
-                r = _simulate(nominal, s, x, s.duration, approach=approach)
+                r = _simulate(nominal, s, x, duration, approach=approach)
                 rows.append({"i": i, "viable": viable[i], "reached": r.time_to_end is not None,
                              "time_to_end": r.time_to_end, "stalled": r.stalled_at is not None,
                              "approach_steps": int(r.approach.sum()), "path_error_last": float(r.path_error[-1]),
@@ -60,8 +70,8 @@ def main(argv: list[str] | None = None) -> int:
             ok = [r for r in rows if r["viable"]]
             ends = [r["time_to_end"] for r in ok if r["reached"]]
             print(f"{backend:8s} {label:7s} viable far starts reached the end {sum(r['reached'] for r in ok)}/{len(ok)}"
-                  f"  stalled {sum(r['stalled'] for r in ok)}  on the path at the end (error < 1 mm) "
-                  f"{sum(r['path_error_last'] < 1e-3 for r in ok)}  median time to the end "
+                  f"  stalled {sum(r['stalled'] for r in ok)}  missed, on the path (error < 1 mm) at the run's end "
+                  f"{sum(not r['reached'] and r['path_error_last'] < 1e-3 for r in ok)}  median time to the end "
                   f"{np.median(ends) if ends else float('nan'):.1f} s  failed steps {sum(r['failed_steps'] for r in ok)}"
                   f"  CPU {cpu:.2f} s/loop", flush=True)
         if modes["joints"] is not None:

@@ -3,7 +3,8 @@
 The start is R2's far start 508 (``mpfc stress``, seed 0): q1 at its limit pi, the end effector
 1.2 m from the path. Measured 2026-12-23 with IPOPT: without the approach the arm folds against
 both joint limits and comes to rest (stalled at 4.7 s, path error 0.76 m); with the joint-space
-approach it swings the long way round and reaches the path's end at 6.9 s.
+approach the paper's MPFC runs until it stalls (2.3 s), then the arm swings the long way round
+and reaches the path's end at 9.8 s.
 """
 
 from __future__ import annotations
@@ -37,26 +38,35 @@ def joint_approach(nominal) -> Approach:
     return Approach(nominal, ApproachMode(joints=(0, 1)))
 
 
-def _loop(arm, nominal, x0, approach=None):
-    return mpfc.simulate(nominal, x0, duration=arm.duration, end_tolerance=arm.end_tolerance,
+def _loop(arm, nominal, x0, approach=None, duration=None):
+    return mpfc.simulate(nominal, x0, duration=duration or arm.duration, end_tolerance=arm.end_tolerance,
                          settle_time=arm.settle_time, approach=approach)
 
 
 def test_a_start_that_stalls_against_the_joint_limits_reaches_the_end_in_joint_space(arm, nominal, joint_approach):
-    off = _loop(arm, nominal, STALLS)
+    off = _loop(arm, nominal, STALLS, duration=15.0)
     assert off.stalled_at is not None and off.time_to_end is None  # measured: stalled at 4.7 s
     assert off.path_error[-1] > 0.5  # measured 0.758 m
-    on = _loop(arm, nominal, STALLS, joint_approach)
+    on = _loop(arm, nominal, STALLS, joint_approach, duration=15.0)
     assert on.stalled_at is None
-    assert on.time_to_end is not None and on.time_to_end < 8.5  # measured 6.9 s
-    assert 30 <= on.approach.sum() <= 90  # measured 63 steps in joint space, then the paper's MPFC
+    assert on.time_to_end is not None and on.time_to_end < 12.0  # measured 9.8 s
+    first = int(np.argmax(on.approach))
+    assert 12 <= first <= 40  # the paper's MPFC first, until it stalled: measured step 23 (2.3 s)
+    assert 50 <= on.approach.sum() <= 90  # measured 72 steps in joint space, then the paper's MPFC again
     assert not on.approach[-1]  # the paper's MPFC finished
-    assert on.status_counts.get("success", 0) == on.steps  # measured: every step; 15 failed without
     assert joint_approach.approach.rebuilds == 0  # a new line is a value update of the same code
+
+
+def test_a_start_the_paper_mpfc_brings_to_the_end_is_left_to_it(arm, nominal, joint_approach):
+    x0 = np.asarray(arm.x0) + np.array([0.1, -0.1, 0.0, 0.0])
+    off, on = _loop(arm, nominal, x0), _loop(arm, nominal, x0, joint_approach)
+    assert off.time_to_end is not None and on.approach.sum() == 0
+    np.testing.assert_array_equal(on.u, off.u)
 
 
 def test_the_approach_steps_report_the_nominal_paths_theta(arm, nominal, joint_approach):
     on = _loop(arm, nominal, STALLS, joint_approach)
+    assert on.approach.any()
     path = arm.path_following.path
     assert np.isfinite(on.theta).all()
     assert (on.theta >= path.theta_start).all() and (on.theta <= path.theta_end).all()
@@ -106,6 +116,7 @@ def test_the_joint_line_problem_follows_the_joints_with_the_arms_inputs_and_brak
     ({"joints": (-1,)}, "joints: expected distinct state indices"),
     ({"joints": (0, 1), "angles": (0,)}, "angles: expected none with joints"),
     ({"joints": (0,), "joint_speed": 0.0}, "joint_speed"),
+    ({"joints": (0,), "stall_window": -1.0}, "stall_window"),
 ])
 def test_bad_joint_modes_are_refused_by_name(kwargs, match):
     with pytest.raises(mpfc.ConfigurationError, match=match):

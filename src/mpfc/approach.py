@@ -21,7 +21,9 @@ In joint space. Where the projection measures every output (the two-link arm: th
 effector's position), there is no weight to relax, and the arm's stalls come from the joint
 limits: from q1 near its limit pi, the short way round to the path is blocked, and a 1.5 s
 horizon does not see the long way (R2's far starts). ``ApproachMode(joints=(0, 1))`` then
-approaches in the space of those states instead: at each switch into the approach it finds a
+approaches in the space of those states instead. The paper's MPFC runs first, and the approach
+starts only once its loop stalls (where the paper's MPFC gets to the path, it is faster than a
+detour through joint space): at each switch into the approach it finds a
 configuration whose output lies on the path at the projected theta (:meth:`Approach.configuration`:
 the nearest over a grid of the joints' box, refined by Gauss-Newton) and the approach controller
 follows the straight line in joint space from the measured joints to it (a box is convex, so
@@ -84,12 +86,19 @@ class ApproachMode:
     joints
         Indices of states with finite bounds (the arm's joint angles, ``(0, 1)``): approach in
         their space instead of by relaxed weights (see :mod:`mpfc.approach`): a straight line
-        from the measured joints to a configuration on the path at the projected theta.
-        ``relax``, ``angles`` and ``end_margin`` are not used; ``weights`` is the line's
-        problem's Q (len(joints) + 1 entries; default 100 per joint and 1 on theta).
+        from the measured joints to a configuration on the path at the projected theta. The
+        paper's MPFC runs first; the approach starts when its loop stalls (theta and the path
+        error both move less than ``stall_tolerance`` over ``stall_window`` seconds while the
+        path error exceeds ``switch_error``), not by ``leave_error``: where the paper's MPFC
+        gets there, it gets there sooner. ``relax``, ``angles`` and ``end_margin`` are not
+        used; ``weights`` is the line's problem's Q (len(joints) + 1 entries; default 100 per
+        joint and 1 on theta).
     joint_speed
         The joint line's path speed with v = 0, the fastest its timing law asks for (state
         units per second along the line; the arm: rad/s).
+    stall_window, stall_tolerance
+        With ``joints``: when the paper's MPFC counts as stalled (s, and the units of theta and
+        of the path error).
     """
 
     relax: float = 1e-5
@@ -101,6 +110,8 @@ class ApproachMode:
     angles: tuple[int, ...] = ()
     joints: tuple[int, ...] = ()
     joint_speed: float = 0.8
+    stall_window: float = 0.5
+    stall_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
         relax = val.scalar("relax", self.relax, positive=True)
@@ -130,6 +141,8 @@ class ApproachMode:
             raise ConfigurationError(f"angles: expected none with joints (a joint-space approach), got {list(angles)}")
         object.__setattr__(self, "joints", tuple(int(i) for i in joints))
         object.__setattr__(self, "joint_speed", val.scalar("joint_speed", self.joint_speed, positive=True))
+        object.__setattr__(self, "stall_window", val.scalar("stall_window", self.stall_window, positive=True))
+        object.__setattr__(self, "stall_tolerance", val.scalar("stall_tolerance", self.stall_tolerance, positive=True))
 
     def problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
         """The approach controller's problem: ``problem`` with the relaxed weights, or, with
@@ -259,6 +272,7 @@ class Approach:
         self.approaching: bool | None = None
         self._theta: float | None = None
         self._last_projection: float | None = None
+        self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
 
     def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
         """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
@@ -320,6 +334,26 @@ class Approach:
             q = np.clip(q - np.linalg.lstsq(J, res, rcond=None)[0], lo, hi)
         return best
 
+    def _joint_mode(self, dist: float) -> bool:
+        """With ``joints``: on the line until the path error is at most ``switch_error``; with the
+        paper's MPFC until its loop has stalled (:class:`ApproachMode`'s ``stall_window``)."""
+        mode = self.mode
+        if self.approaching:
+            if dist > mode.switch_error:
+                return True
+            self._progress.clear()
+            return False
+        theta = self._last_projection if self._last_projection is not None else np.nan
+        window = max(1, int(round(mode.stall_window / self.nominal.problem.dt)))
+        self._progress = [*self._progress[-window:], (theta, dist)]
+        if len(self._progress) <= window or dist <= mode.switch_error:
+            return False
+        th, err = np.array(self._progress).T
+        stalled = bool(np.ptp(th) < mode.stall_tolerance and np.ptp(err) < mode.stall_tolerance)
+        if stalled:
+            self._progress.clear()
+        return stalled
+
     def _aim(self, x: np.ndarray) -> bool:
         """Give the joint-space approach controller the line from ``x``'s joints to the configuration
         on the path at the projected theta; False when the joints are there already."""
@@ -355,14 +389,16 @@ class Approach:
         if self.mode.angles and np.isfinite(xv).all():
             x = shifted  # the same pose, its angles within pi of the reference
         want = self.approaching
-        if want is None:
+        if self.mode.joints:
+            want = self._joint_mode(dist) and np.isfinite(xv).all()
+            if want and not self.approaching and not self._aim(xv):
+                want = False  # the joints are where the approach would take them
+        elif want is None:
             want = not on_path
         elif want and on_path:
             want = False
         elif not want and dist > self.mode.leave_error:
             want = True
-        if want and want != self.approaching and self.mode.joints and not (np.isfinite(xv).all() and self._aim(xv)):
-            want = False  # the joints are where the approach would take them (or the measurement is not finite)
         if want != self.approaching:
             taker, giver = (self.approach, self.nominal) if want else (self.nominal, self.approach)
             # a fresh (cold) solve from here; the inputs the plant has still to apply (input_delay) carry over
