@@ -74,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{sum(not r['reached'] and r['path_error_last'] < 1e-3 for r in ok)}  median time to the end "
                   f"{np.median(ends) if ends else float('nan'):.1f} s  failed steps {sum(r['failed_steps'] for r in ok)}"
                   f"  CPU {cpu:.2f} s/loop", flush=True)
-        if modes["joints"] is not None:
-            print(f"{backend:8s} joint-line controller rebuilds: {modes['joints'].approach.rebuilds}", flush=True)
+        joint = modes["joints"]
+        assert joint is not None
+        print(f"{backend:8s} joint-line controller rebuilds: {joint.approach.rebuilds}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1, default=float) + "\n")
     return 0
