@@ -64,6 +64,17 @@ def test_a_start_the_paper_mpfc_brings_to_the_end_is_left_to_it(arm, nominal, jo
     np.testing.assert_array_equal(on.u, off.u)
 
 
+def test_a_measurement_that_is_not_finite_is_refused_without_leaving_the_approach(arm, nominal, joint_approach):
+    def sensor(t, x):
+        return np.full_like(x, np.nan) if abs(t - 4.0) < 1e-9 else x  # step 40, in the approach (from step 23)
+
+    r = mpfc.simulate(nominal, STALLS, duration=arm.duration, end_tolerance=arm.end_tolerance,
+                      settle_time=arm.settle_time, approach=joint_approach, measurement=sensor)
+    assert r.status[40] == "invalid_input" and r.action[40] == "plan" and r.approach[39:42].all()
+    assert r.time_to_end is not None  # measured 9.8 s, as without the NaN
+    assert np.isfinite(r.u).all()
+
+
 def test_the_approach_steps_report_the_nominal_paths_theta(arm, nominal, joint_approach):
     on = _loop(arm, nominal, STALLS, joint_approach)
     assert on.approach.any()

@@ -175,7 +175,6 @@ class ApproachMode:
         D = np.diag(d)
         return replace(problem, Q=D @ problem.Qm @ D, terminal_weight=D @ problem.Pm @ D)
 
-
     def _joint_problem(self, problem: PathFollowingProblem, start: np.ndarray, end: np.ndarray) -> PathFollowingProblem:
         """Following the line from ``start`` to ``end`` in the joints' space, with the model, horizon,
         input weights and terminal braking of ``problem``."""
@@ -389,8 +388,10 @@ class Approach:
         if self.mode.angles and np.isfinite(xv).all():
             x = shifted  # the same pose, its angles within pi of the reference
         want = self.approaching
-        if self.mode.joints:
-            want = self._joint_mode(dist) and np.isfinite(xv).all()
+        if self.mode.joints and not np.isfinite(xv).all():
+            want = bool(self.approaching)  # no switch on it: the active controller's guard refuses it
+        elif self.mode.joints:
+            want = self._joint_mode(dist)
             if want and not self.approaching and not self._aim(xv):
                 want = False  # the joints are where the approach would take them
         elif want is None:
