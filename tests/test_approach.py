@@ -90,6 +90,19 @@ def test_a_start_on_the_path_is_the_paper_mpfc_throughout(controller):
     assert not r2.approach.any()  # on the path from the start: the paper's MPFC throughout
 
 
+def test_a_measurement_that_is_not_finite_switches_nothing(controller, approach):
+    # on the path, the paper's MPFC: a NaN at step 10 is refused by its guard and its plan applied,
+    # not taken for a path error of inf (which would reset both controllers into the approach)
+    on_path = np.asarray(robot_problem().path(-5.0), dtype=float).ravel()
+
+    def sensor(t, x):
+        return np.full_like(x, np.nan) if abs(t - 1.0) < 1e-9 else x
+
+    r = mpfc.simulate(controller, on_path, duration=2.0, approach=approach, measurement=sensor)
+    assert not r.approach.any()
+    assert r.status[10] == "invalid_input" and r.action[10] == "plan" and r.action[11] == "nominal"
+
+
 def test_an_approach_of_another_controller_is_refused(controller):
     other = mpfc.Controller(robot_problem())
     with pytest.raises(mpfc.ConfigurationError, match="approach: expected an Approach built on this controller"):

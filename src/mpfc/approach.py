@@ -388,7 +388,7 @@ class Approach:
         if self.mode.angles and np.isfinite(xv).all():
             x = shifted  # the same pose, its angles within pi of the reference
         want = self.approaching
-        if self.mode.joints and not np.isfinite(xv).all():
+        if not np.isfinite(xv).all():
             want = bool(self.approaching)  # no switch on it: the active controller's guard refuses it
         elif self.mode.joints:
             want = self._joint_mode(dist)
