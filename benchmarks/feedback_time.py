@@ -56,20 +56,24 @@ def slow_unicycle(gain: float = 0.8) -> mpfc.Model:
 class Plant:
     """The controller's own model as the plant. Without an input delay it follows the
     prediction (no model mismatch); with one it applies, at each step, the input sent
-    ``input_delay`` steps before (the oldest in flight), through the model's RK4 step."""
+    ``input_delay`` steps before (the oldest in flight), through the model's RK4 step.
+    Both calls sit outside the timers: :meth:`applied` before the feedback (which shifts the
+    inputs in flight), :meth:`advance` after it."""
 
     def __init__(self, controller: mpfc.Controller) -> None:
         p = controller.problem
         self.c = controller
         self.step = model_step(p.model, p.dt, p.substeps) if controller.input_delay else None
 
-    def feedback(self, x: np.ndarray) -> tuple[Any, np.ndarray]:
-        """The controller's step at ``x`` and the plant's next state."""
-        applied = self.c.in_flight[0] if self.step is not None else None
-        s = self.c.feedback(x)
+    def applied(self) -> np.ndarray | None:
+        """The input the plant applies over the coming interval (with an input delay)."""
+        return self.c.in_flight[0] if self.step is not None else None
+
+    def advance(self, x: np.ndarray, s: Any, applied: np.ndarray | None) -> np.ndarray:
+        """The plant's state after the interval from ``x`` (``s``: the controller's step)."""
         if self.step is None:
-            return s, np.asarray(s.x_pred[1])
-        return s, np.asarray(self.step(x, applied), dtype=float).reshape(-1)
+            return np.asarray(s.x_pred[1])
+        return np.asarray(self.step(x, applied), dtype=float).reshape(-1)
 
 
 def loop_times(controller: mpfc.Controller) -> dict[str, list[float]]:
@@ -79,11 +83,13 @@ def loop_times(controller: mpfc.Controller) -> dict[str, list[float]]:
     x = np.asarray(ROBOT_X0, dtype=float)
     out: dict[str, list[float]] = {"wall": [], "cpu": [], "prep": []}
     for _ in range(int(round(ROBOT_DURATION / controller.problem.dt))):
+        applied = plant.applied()
         c0 = time.thread_time()
-        s, x = plant.feedback(x)
+        s = controller.feedback(x)
         out["cpu"].append(time.thread_time() - c0)
         out["wall"].append(s.feedback_time)
         out["prep"].append(controller.prepare())
+        x = plant.advance(x, s, applied)
     return out
 
 
@@ -167,13 +173,15 @@ def main() -> None:
                 x = np.asarray(ROBOT_X0, dtype=float)
                 for k in range(int(round(ROBOT_DURATION / c.problem.dt))):
                     before = {key: len(v) for key, v in acc.items()}
-                    s, x = plant.feedback(x)
+                    applied = plant.applied()
+                    s = c.feedback(x)
                     if k == 0:  # the cold first solve: not counted
                         for key, v in acc.items():
                             del v[before.get(key, 0):]
                     else:
                         n += 1
                     c.prepare()
+                    x = plant.advance(x, s, applied)
             row["parts_us_per_step"] = {key: round(float(np.sum(v)) / n * 1e6, 1) for key, v in acc.items()}
             row["parts_median_us"] = {key: round(float(np.median(v)) * 1e6, 1) for key, v in acc.items()}
         rows[name] = row
