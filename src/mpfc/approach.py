@@ -368,7 +368,7 @@ class Approach:
     def _at_end(self) -> bool:
         """Whether the last projection (output_error's theta) is within ``end_margin`` of the path's end."""
         path = self.nominal.problem.path
-        if self._last_projection is None or self.mode.joints:
+        if self._last_projection is None:
             return False
         return bool(path.theta_end - self._last_projection < self.mode.end_margin * (path.theta_end - path.theta_start))
 
@@ -383,12 +383,13 @@ class Approach:
         reset, so its feedback is a cold solve from ``x``.
         """
         xv = np.asarray(x, dtype=float).ravel()
+        finite = bool(np.isfinite(xv).all())
         other, dist, shifted = self.output_error(xv)
         on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
-        if self.mode.angles and np.isfinite(xv).all():
+        if self.mode.angles and finite:
             x = shifted  # the same pose, its angles within pi of the reference
         want = self.approaching
-        if not np.isfinite(xv).all():
+        if not finite:
             want = bool(self.approaching)  # no switch on it: the active controller's guard refuses it
         elif self.mode.joints:
             want = self._joint_mode(dist)
