@@ -142,3 +142,19 @@ def test_joints_must_be_bounded_states_of_the_model(arm):
 
     with pytest.raises(mpfc.ConfigurationError, match="joints: expected states with finite bounds"):
         ApproachMode(joints=(0, 1)).problem(robot_problem())
+
+
+def test_a_joint_line_needs_two_configurations_and_a_length_its_timing_law_can_stop_on():
+    mode = ApproachMode(joints=(0, 1))
+    path, timing = mode.joint_line([0.0, 1.0], [3.0, 5.0])
+    assert path.theta_end == pytest.approx(5.0)  # theta is the line's length
+    assert float(timing.g(path.theta_end, timing.v_max)) == pytest.approx(0.0, abs=1e-12)  # it stops at the end
+    with pytest.raises(mpfc.ConfigurationError, match=r"end: expected a configuration other than start \[0.0, 1.0\]"):
+        mode.joint_line([0.0, 1.0], [0.0, 1.0])
+    with pytest.raises(mpfc.ConfigurationError, match="joints: expected a line shorter than 50"):
+        mode.joint_line([0.0, 0.0], [60.0, 0.0])
+
+
+def test_a_configuration_search_needs_a_joint_mode(nominal):
+    with pytest.raises(mpfc.ConfigurationError, match=r"mode: expected ApproachMode\(joints=...\)"):
+        Approach(nominal, ApproachMode(weights=[1e6, 1e6, 10.0])).configuration(STALLS, 0.0)
