@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 import mpfc
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 
 
 def measure(backend: str, horizon: int) -> dict:

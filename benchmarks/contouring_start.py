@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 import mpfc
-from mpfc import config
+from mpfc.files import problem_file as config
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 

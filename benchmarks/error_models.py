@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import mpfc
-from mpfc import config
+from mpfc.files import problem_file as config
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 DEFAULT = ("robot", "car_parking", "xy_table", "two_link_arm", "race_track", "agv_aisle", "xy_table_feed")

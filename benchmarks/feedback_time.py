@@ -35,9 +35,9 @@ import casadi as ca
 import numpy as np
 
 import mpfc
-from mpfc.model import model_step
 from mpfc.models import unicycle
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.problem.model import model_step
 
 VARIANTS = {
     "rti": {"backend": "rti"},

@@ -4,7 +4,7 @@ R2 of ``mpfc stress`` starts the arm (examples/two_link_arm.toml) at 1,000 rando
 10th is far (joint angles spread by 0.3 of their range). Some far starts stall against the joint
 limits: from q1 near its limit pi the short way round to the path is blocked and the 1.5 s
 horizon does not see the long way. This runs R2's far starts (the same seeds) twice in one run,
-the paper's MPFC alone and with ``ApproachMode(joints=(0, 1))`` (:mod:`mpfc.approach`), and
+the paper's MPFC alone and with ``ApproachMode(joints=(0, 1))`` (:mod:`mpfc.control.approach`), and
 prints per back-end how many of the viable starts reached the path's end, how many were
 reported stalled, and the median time to the end; ``--out`` writes every loop's record::
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpfc.approach import Approach, ApproachMode
+from mpfc.control.approach import Approach, ApproachMode
 from mpfc.stress.matrix import _controller, _r2_starts, _setup, _simulate, _viable
 
 ARM = str(Path(__file__).resolve().parents[1] / "examples" / "two_link_arm.toml")

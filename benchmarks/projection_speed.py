@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import mpfc
-from mpfc import splines
+from mpfc.paths import splines
 
 
 def track(count: int, rng: np.random.Generator) -> np.ndarray:

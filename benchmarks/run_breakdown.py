@@ -1,5 +1,5 @@
 """Where a study run's CPU time goes: the robot of examples/robot.toml (rti compiled, N = 20, 150 steps,
-measurement noise), run after run in this process as a study worker runs them (``mpfc._worker.run_case``).
+measurement noise), run after run in this process as a study worker runs them (``mpfc.studies.worker.run_case``).
 
     .venv/bin/python benchmarks/run_breakdown.py --runs 40
 
@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from mpfc import _worker
+from mpfc.studies import worker as _worker
 
 ROBOT = Path(__file__).resolve().parent.parent / "examples" / "robot.toml"
 

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpfc import study
+from mpfc.studies import study
 
 ROBOT = Path(__file__).resolve().parent.parent / "examples" / "robot.toml"
 FIXED = {"solver.backend": "rti", "solver.compiled": True}
@@ -129,7 +129,7 @@ def measure(executor: str, todo: list[dict], workers: int) -> dict:
 
     t_call = time.perf_counter()
     if executor == "dask-processes":  # the LocalCluster with worker processes (and their nannies)
-        from mpfc import _executors
+        from mpfc.studies import executors as _executors
 
         old, _executors.LOCAL_PROCESSES = _executors.LOCAL_PROCESSES, True
         try:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mpfc import config
+from mpfc.files import problem_file as config
 
 HERE = Path(__file__).resolve().parent
 

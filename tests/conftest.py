@@ -7,7 +7,7 @@ import pytest
 
 import mpfc
 import mpfc.models
-import mpfc.robot
+import mpfc.models.paper_robot
 
 
 @pytest.fixture
@@ -42,7 +42,7 @@ def line10():
 @pytest.fixture
 def robot_path() -> mpfc.Path:
     """The benchmark path of the paper's robot example on [-6, 0]."""
-    return mpfc.robot.robot_path()
+    return mpfc.models.paper_robot.robot_path()
 
 
 @pytest.fixture

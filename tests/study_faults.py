@@ -9,7 +9,7 @@ import os
 import time
 from typing import Any
 
-from mpfc._worker import run_case as _real
+from mpfc.studies.worker import run_case as _real
 
 
 def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Any = None) -> dict[str, Any]:

@@ -11,9 +11,9 @@ import pytest
 from PIL import Image
 
 import mpfc
-from mpfc import config
-from mpfc.animate import animate, frame_count
+from mpfc.analysis.animate import animate, frame_count
 from mpfc.cli import main
+from mpfc.files import problem_file as config
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 # one shipped example per catalogue model

@@ -1,4 +1,4 @@
-"""The approach mode (mpfc.approach) on the paper's robot: starts that stall without it reach the end with it.
+"""The approach mode (mpfc.control.approach) on the paper's robot: starts that stall without it reach the end with it.
 
 The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured
 2026-12-17 (load ~5): without the approach mode 2 of the first 4 far starts came to rest from
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.approach import Approach, ApproachMode
-from mpfc.robot import robot_problem
+from mpfc.control.approach import Approach, ApproachMode
+from mpfc.models.paper_robot import robot_problem
 
 # a far start (3.4 m from the path, facing away from it) from R2's seed 0
 FAR = np.array([2.94, 1.70, -0.30])

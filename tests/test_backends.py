@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.solvers import BACKENDS, layout_of
 
 

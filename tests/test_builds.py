@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import codegen
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem
+from mpfc.ocp import codegen
 from mpfc.solvers.base import _WallCap
 
 
@@ -248,7 +248,7 @@ def test_the_optimization_level_is_checked_and_keys_the_cache():
     import subprocess
     import sys
 
-    code = "import mpfc.codegen as c; print(c.FLAGS[0])"
+    code = "import mpfc.ocp.codegen as c; print(c.FLAGS[0])"
     ok = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MPFC_OPT": "-O1"},
                         capture_output=True, text=True, check=False)
     assert ok.returncode == 0 and ok.stdout.strip() == "-O1", ok.stderr

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpfc.codegen import InPlaceCall
+from mpfc.ocp.codegen import InPlaceCall
 
 
 def _fn() -> ca.Function:

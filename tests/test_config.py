@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import config
 from mpfc.cli import main
 from mpfc.errors import ConfigurationError
+from mpfc.files import problem_file as config
 from mpfc.stress.malformed import BASE as _R6_BASE
 
 # The R6 base file (a unicycle on a line, ``mpfc.stress.malformed.BASE``) without its [solver]

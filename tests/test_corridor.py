@@ -19,10 +19,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 import mpfc
-from mpfc import config
 from mpfc.cli import main
-from mpfc.corridor import Corridor, SpeedLimit
-from mpfc.frame import frame_errors, frame_expressions
+from mpfc.files import problem_file as config
+from mpfc.paths.corridor import Corridor, SpeedLimit
+from mpfc.paths.frame import frame_errors, frame_expressions
 from mpfc.solvers import BACKENDS
 
 EXAMPLES = FilePath(__file__).resolve().parent.parent / "examples"
@@ -237,7 +237,7 @@ def test_gauss_newton_backends_refuse_the_progress_reward_by_name(unicycle_model
         mpfc.Controller(user, options=mpfc.SolverOptions(backend="sqp"))
 
 
-# -- soft corridors (mpfc.soft) ------------------------------------------------------------------------
+# -- soft corridors (mpfc.problem.soft) ------------------------------------------------------------------------
 SOFT_WEIGHT = 100.0
 
 

@@ -13,7 +13,7 @@ import pytest
 
 import mpfc
 from mpfc import deploy
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -43,7 +43,7 @@ def test_the_active_set_rti_and_tracking_are_refused(tmp_path):
     c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
     with pytest.raises(mpfc.ConfigurationError, match="active-set QP .*HPIPM"):
         deploy.export(c, tmp_path)
-    from mpfc.robot import robot_tracking_problem
+    from mpfc.models.paper_robot import robot_tracking_problem
 
     t = mpfc.Controller(robot_tracking_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"))
     with pytest.raises(mpfc.ConfigurationError, match="PathFollowingProblem, got TrackingProblem"):
@@ -52,7 +52,7 @@ def test_the_active_set_rti_and_tracking_are_refused(tmp_path):
 
 def test_a_safe_input_function_is_refused(tmp_path):
     """The package's safe stop is the input nearest zero; a Python safe_input cannot go into C."""
-    policy = mpfc.policy.FailurePolicy(safe_input=lambda x: [0.0, 0.0])
+    policy = mpfc.control.policy.FailurePolicy(safe_input=lambda x: [0.0, 0.0])
     c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"), policy=policy)
     with pytest.raises(mpfc.ConfigurationError, match="policy.safe_input: a Python function cannot be exported"):
         deploy.export(c, tmp_path)
@@ -279,7 +279,7 @@ def _inject(controller, steps, status):
 
 
 def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
-    """mpfc.policy in C: shifted plans, a cold start after 3 failures in a row, the safe stop."""
+    """mpfc.control.policy in C: shifted plans, a cold start after 3 failures in a row, the safe stop."""
     py, cc = robot_rti
     # 50-54: five in a row, so 53 and 54 are (failed) cold starts and 55 a successful one;
     # 100-120: longer than the plan (N - 1 = 19 shifts), so 119 and 120 are safe stops
@@ -323,7 +323,7 @@ def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):
     """State bounds (velocity, acceleration) active on most steps; the model has an output h(x)."""
     from dataclasses import replace
 
-    from mpfc import config
+    from mpfc.files import problem_file as config
 
     pf = config.load(EXAMPLES / "xy_table.toml")
     problem = pf.path_following if FULL else replace(pf.path_following, horizon=5)
@@ -402,6 +402,6 @@ def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
 def test_controller_export_refuses_what_it_cannot_generate(tmp_path):
     c = mpfc.Controller(robot_problem(horizon=4))  # ipopt, the default
     with pytest.raises(mpfc.ConfigurationError, match="backend: 'ipopt' cannot be exported"):
-        c.export(tmp_path)
-    pkg = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti")).export(tmp_path)
+        deploy.export(c, tmp_path)
+    pkg = deploy.export(mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti")), tmp_path)
     assert pkg.backend == "rti" and (tmp_path / "generated" / "mpfc_rti_feedback.c").exists()

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpfc import config
 from mpfc.cli import main
-from mpfc.robot import ROBOT_X0, robot_problem, robot_tracking_problem
+from mpfc.files import problem_file as config
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem, robot_tracking_problem
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 TOML_FILES = ("robot", "car_parking", "xy_table", "two_link_arm", "custom_model", "designed_arc",
@@ -201,7 +201,7 @@ def test_python_example_runs_the_expression_model(tmp_path, capsys):
 def test_comparison_figure_in_output_space():
     """plot_comparison(output=model.h) draws h(x) (the end effector), not the joint angles."""
     import mpfc
-    from mpfc.plot import plot_comparison
+    from mpfc.analysis.plot import plot_comparison
 
     p = config.load(EXAMPLES / "two_link_arm.toml")
     runs = [mpfc.simulate(mpfc.Controller(q), p.x0, duration=0.3) for q in (p.path_following, p.tracking)]

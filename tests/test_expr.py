@@ -7,8 +7,8 @@ import math
 import casadi as ca
 import pytest
 
-from mpfc import expr
 from mpfc.errors import ConfigurationError
+from mpfc.files import expressions as expr
 
 X = {"x1": ca.SX.sym("x1"), "x2": ca.SX.sym("x2")}
 

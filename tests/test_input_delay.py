@@ -16,11 +16,11 @@ import pytest
 
 import mpfc
 import mpfc.models
-from mpfc import config
 from mpfc.cli import main
+from mpfc.control.policy import FailurePolicy
 from mpfc.deploy._export import check_exportable
-from mpfc.policy import FailurePolicy
-from mpfc.robot import robot_problem
+from mpfc.files import problem_file as config
+from mpfc.models.paper_robot import robot_problem
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 X0 = np.array([0.0, 0.05, 0.0])
@@ -72,7 +72,7 @@ def test_the_prediction_uses_the_inputs_in_flight(line):
     seen = []
     c.initial_theta = lambda x, t: seen.append((np.array(x), t)) or 0.0  # type: ignore[method-assign]
     s = c.step(X0)
-    F = mpfc.model.model_step(line.model, line.dt, line.substeps)
+    F = mpfc.problem.model.model_step(line.model, line.dt, line.substeps)
     want = np.asarray(F(F(X0, [0.3, 0.0]), [0.3, 0.1])).ravel()
     assert np.allclose(seen[0][0], want, atol=1e-14) and seen[0][1] == pytest.approx(2 * line.dt)
     flight = c.in_flight

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import config
-from mpfc.approach import Approach, ApproachMode
-from mpfc.segments import polyline
+from mpfc.control.approach import Approach, ApproachMode
+from mpfc.files import problem_file as config
+from mpfc.paths.segments import polyline
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 STALLS = np.array([3.135, 1.994, -0.363, 0.475])  # R2's far start 508
@@ -138,7 +138,7 @@ def test_joints_must_be_bounded_states_of_the_model(arm):
     p = arm.path_following
     with pytest.raises(mpfc.ConfigurationError, match=r"joints: expected indices of the model's 4 states, got \[0, 7\]"):
         ApproachMode(joints=(0, 7)).problem(p)
-    from mpfc.robot import robot_problem
+    from mpfc.models.paper_robot import robot_problem
 
     with pytest.raises(mpfc.ConfigurationError, match="joints: expected states with finite bounds"):
         ApproachMode(joints=(0, 1)).problem(robot_problem())

@@ -76,7 +76,7 @@ def test_debug_shows_the_traceback(tmp_path, capsys):
 
 
 def test_an_internal_error_is_one_line_with_status_3(tmp_path, capsys, monkeypatch):
-    from mpfc import config
+    from mpfc.files import problem_file as config
 
     def boom(_file):
         raise KeyError("boom")

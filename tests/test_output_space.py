@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import splines
+from mpfc.paths import splines
 
 WAYPOINTS = [[0.0, 0.0], [1.0, 0.3], [2.0, 1.0], [3.0, 1.2], [4.0, 0.8], [5.0, 1.0]]
 

@@ -11,9 +11,10 @@ import pytest
 
 import mpfc
 import mpfc.models
-from mpfc import codegen, splines
-from mpfc.robot import ROBOT_X0, robot_problem, robot_tracking_problem
-from mpfc.transcription import MultipleShooting
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem, robot_tracking_problem
+from mpfc.ocp import codegen
+from mpfc.ocp.transcription import MultipleShooting
+from mpfc.paths import splines
 
 N = 6
 X0 = ROBOT_X0

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import splines
-from mpfc.segments import Arc, Line, compose, polyline
+from mpfc.paths import splines
+from mpfc.paths.segments import Arc, Line, compose, polyline
 
 WHERE = r"at theta = (\S+) \(point \(([^)]*)\)\)"
 

@@ -1,4 +1,4 @@
-"""Figures of mpfc.plot: layout, contents, saving and argument errors (short robot loops)."""
+"""Figures of mpfc.analysis.plot: layout, contents, saving and argument errors (short robot loops)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 from matplotlib.figure import Figure
 
 import mpfc
+from mpfc.analysis.plot import plot_comparison, plot_result
 from mpfc.errors import ConfigurationError
-from mpfc.plot import plot_comparison, plot_result
-from mpfc.robot import ROBOT_X0, robot_path, robot_problem, robot_tracking_problem
+from mpfc.models.paper_robot import ROBOT_X0, robot_path, robot_problem, robot_tracking_problem
 
 V_BOUNDS = (0.0, 0.6)
 

@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize_scalar
 
 import mpfc
-from mpfc.robot import robot_path as make_robot_path
+from mpfc.models.paper_robot import robot_path as make_robot_path
 
 SPIRAL_GAP = 0.05
 BRUTE_N = 200_001
@@ -240,7 +240,7 @@ def test_automatic_grid_follows_long_winding_paths():
     """A spline through 600 waypoints: the automatic grid refines where a fixed one picks a wrong bend."""
     from scipy.spatial import cKDTree
 
-    from mpfc import splines
+    from mpfc.paths import splines
 
     rng = np.random.default_rng(3)
     turn = np.convolve(rng.normal(0.0, 0.35, 600), np.ones(5) / 5, mode="same")
@@ -266,7 +266,7 @@ def test_the_projection_as_one_casadi_function_equals_project(case):
     """Projector.closest_function (what a compiled controller calls) is project() itself:
     the same grid cell (first smallest distance), Newton refinement and constraint point,
     unconstrained and constrained, the spiral's nearer-branch and off-grid cases included."""
-    from mpfc.codegen import InPlaceCall
+    from mpfc.ocp.codegen import InPlaceCall
 
     path, _, _, proj = CASES[case]
     call = InPlaceCall(proj.closest_function())
@@ -312,7 +312,7 @@ def test_distances_name_a_bad_argument():
             projector.distances(bad)
 
 
-def _local_theta(proj: mpfc.Projector, search: mpfc.projection.LocalSearch, p: np.ndarray) -> float | None:
+def _local_theta(proj: mpfc.Projector, search: mpfc.paths.projection.LocalSearch, p: np.ndarray) -> float | None:
     """theta by the local search's cell and the projector's own Newton refinement (as the
     compiled controller composes them), or None when the point is out of its radius."""
     cell = search.cell(p)
@@ -361,7 +361,7 @@ def test_the_local_function_is_the_local_search_in_one_call(name, s, offset, m, 
     """Projector.local_function, filled by LocalSearch.fill (what a compiled controller calls
     at the feedback): inside the radius project()'s theta (bitwise, uncompiled), outside
     ``inside`` = 0; a search of more grid points than the function takes is not filled."""
-    from mpfc.codegen import InPlaceCall
+    from mpfc.ocp.codegen import InPlaceCall
 
     path, idx, _, proj = CASES[name]
     call = _LOCAL_CALLS.get(name)
@@ -386,7 +386,7 @@ def test_the_local_function_is_the_local_search_in_one_call(name, s, offset, m, 
 
 
 def test_a_local_search_larger_than_the_local_function_is_not_filled():
-    from mpfc.codegen import InPlaceCall
+    from mpfc.ocp.codegen import InPlaceCall
 
     proj = CASES["robot"][3]
     call = InPlaceCall(proj.local_function(16))

@@ -6,22 +6,20 @@ import importlib
 import inspect
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 import mpfc
 
-MODULES = [
-    "mpfc", "mpfc.model", "mpfc.paths", "mpfc.splines", "mpfc.segments", "mpfc.timing", "mpfc.problem",
-    "mpfc.transcription", "mpfc.solvers", "mpfc.solvers.options", "mpfc.solvers.status",
-    "mpfc.solvers.registry", "mpfc.solvers.base", "mpfc.solvers.nlpsol", "mpfc.solvers.qp", "mpfc.solvers.riccati_qp",
-    "mpfc.solvers.riccati_sqp", "mpfc.solvers.active_set_rti", "mpfc.solvers.stagewise", "mpfc.codegen", "mpfc.controller", "mpfc.projection",
-    "mpfc.simulate", "mpfc.result", "mpfc.plot", "mpfc.stability", "mpfc.config", "mpfc.expr", "mpfc.bench",
-    "mpfc.robot", "mpfc.models", "mpfc.errors", "mpfc.deploy", "mpfc.study", "mpfc.animate", "mpfc.frame",
-    "mpfc.corridor", "mpfc.plot_corridor",
-    "mpfc.guard", "mpfc.policy", "mpfc.faults", "mpfc.soft", "mpfc.stress", "mpfc.stress.malformed",
-    "mpfc.approach", "mpfc.viability",
-]
+SRC = Path(__file__).resolve().parents[1] / "src"
+# every module whose dotted name has no private part (the studies' child process is a script)
+MODULES = sorted(
+    ".".join(p.relative_to(SRC).with_suffix("").parts[:-1] if p.name == "__init__.py" else p.relative_to(SRC).with_suffix("").parts)
+    for p in (SRC / "mpfc").rglob("*.py")
+    if not any(part.startswith("_") for part in p.relative_to(SRC / "mpfc").with_suffix("").parts if part != "__init__")
+    and p.name != "child.py"
+)
 
 
 def _public(module_name: str) -> list[tuple[str, object]]:

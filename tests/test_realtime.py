@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem
 
 RTI_VARIANTS = {
     "riccati": {"backend": "riccati"},
@@ -118,7 +118,7 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     """A compiled controller projects with one generated function of the measured state
     (h(x) and Projector.closest_function); here that function, uncompiled, in place of the
     Python projector: the same thetas and inputs over a closed loop."""
-    from mpfc.codegen import InPlaceCall
+    from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
@@ -131,7 +131,7 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("size", [mpfc.projection.LOCAL_MAX, 8])
+@pytest.mark.parametrize("size", [mpfc.paths.projection.LOCAL_MAX, 8])
 @pytest.mark.parametrize("plant", ["nominal", "mismatched"])
 def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(plant, size):
     """A compiled controller (no output function) prepares a LocalSearch around the predicted
@@ -141,7 +141,7 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
     all three, uncompiled, against the Python projector: the same thetas and inputs, with the
     local search taken at most steps (nominal: every warm step) and the whole grid where the
     plant (speed x0.5) leaves the radius."""
-    from mpfc.codegen import InPlaceCall
+    from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
@@ -151,7 +151,7 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
     fused._newton_call = InPlaceCall(fused.projector._solve)
     answered: list[bool] = []
     by_cell: list[bool] = []
-    cell, call = mpfc.projection.LocalSearch.cell, local.call
+    cell, call = mpfc.paths.projection.LocalSearch.cell, local.call
 
     def spy_cell(self, point):
         out = cell(self, point)
@@ -170,11 +170,11 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
                       states=model.state_names, inputs=model.input_names, input_bounds=(model.u_lb, model.u_ub))
     kw = {"plant": slow} if plant == "mismatched" else {}
     a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
-    mpfc.projection.LocalSearch.cell = spy_cell
+    mpfc.paths.projection.LocalSearch.cell = spy_cell
     try:
         b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False, **kw)
     finally:
-        mpfc.projection.LocalSearch.cell = cell
+        mpfc.paths.projection.LocalSearch.cell = cell
     assert a.success and b.success
     np.testing.assert_allclose(b.theta, a.theta, rtol=0, atol=1e-12)  # measured: 0.0
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
@@ -191,11 +191,11 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
 
 # -- the lean feedback (issue 11): lazy predictions, a deferred clip of the plan, one fused guard ------
 def test_positional_builds_the_frozen_record_its_constructor_builds():
-    """mpfc._records.positional: the same fields in the same instance dictionary, equally
+    """mpfc._positional.positional: the same fields in the same instance dictionary, equally
     frozen; ``omit`` leaves fields out (for a descriptor to make), ``extra`` adds entries."""
     import dataclasses
 
-    from mpfc._records import positional
+    from mpfc._positional import positional
     from mpfc.solvers.base import SolveOutput
 
     values = tuple(range(len(dataclasses.fields(mpfc.ControlStep))))
@@ -273,7 +273,7 @@ def test_the_plan_a_feedback_keeps_is_clipped_before_new_bounds_apply():
 
 
 def test_policy_accept_keeps_the_plan_and_clips_it_at_its_first_use():
-    from mpfc.policy import FailurePolicy, PolicyAction, PolicyState, clip_plan
+    from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState, clip_plan
 
     lb, ub = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
     state = PolicyState(FailurePolicy(), 4, lb, ub, 1)
@@ -317,7 +317,7 @@ def test_a_non_finite_measurement_is_refused_before_the_back_end(projection, bad
     r = c.feedback(x)
     assert r.status is mpfc.SolverStatus.INVALID_INPUT
     assert r.message.startswith(f"x[1]: expected a finite number, got {bad}")
-    assert math.isnan(r.theta) and r.action is mpfc.policy.PolicyAction.PLAN and np.isfinite(r.u).all()
+    assert math.isnan(r.theta) and r.action is mpfc.control.policy.PolicyAction.PLAN and np.isfinite(r.u).all()
 
 
 @pytest.mark.parametrize(("backend", "compiled"), [("ipopt", False), ("fatrop", False), ("sqp", False),

@@ -17,11 +17,11 @@ import pytest
 
 import mpfc
 import mpfc.models
-from mpfc import config
-from mpfc.faults import FAULT_KINDS, Fault, FaultyBackend, InjectedFault
-from mpfc.policy import FailurePolicy, PolicyAction, PolicyState, nearest_zero
-from mpfc.result import ViolationCheck
-from mpfc.soft import SoftConstraints
+from mpfc.control.faults import FAULT_KINDS, Fault, FaultyBackend, InjectedFault
+from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState, nearest_zero
+from mpfc.files import problem_file as config
+from mpfc.problem.soft import SoftConstraints
+from mpfc.sim.result import ViolationCheck
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 N, DT = 8, 0.1
@@ -116,7 +116,7 @@ def test_guard_checks_the_warm_start_theta_and_bounds(ctl, monkeypatch, site, fi
     assert np.isfinite(s.u).all()
 
 
-# -- the failure policy (the rules of mpfc.policy, without a solver) -----------------------------
+# -- the failure policy (the rules of mpfc.control.policy, without a solver) -----------------------------
 def test_policy_shifted_plan_then_safe_stop_then_cold_start():
     lb, ub = np.array([0.0, -1.0, 0.0]), np.array([2.0, 1.0, 0.5])
     st = PolicyState(FailurePolicy(cold_start_after=3), horizon=4, w_lb=lb, w_ub=ub, nu=2)

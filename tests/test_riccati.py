@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem
+from mpfc.ocp.transcription import MultipleShooting
 from mpfc.solvers.qp import gauss_newton_hessian
 from mpfc.solvers.riccati_qp import WarmStart, build_sqp_iteration
-from mpfc.transcription import MultipleShooting
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +205,7 @@ def test_riccati_backend_matches_ipopt_on_a_step():
 def test_the_sqp_calls_its_functions_in_place_and_returns_its_own_arrays(monkeypatch):
     """Regression (speed): each SQP iteration called its functions from Python with DM
     arguments, converting iterate's 5 inputs and 16 outputs (~240 us a call at N = 20, the call
-    itself ~130 us); now they run in place on NumPy buffers (mpfc.codegen.InPlaceCall), and
+    itself ~130 us); now they run in place on NumPy buffers (mpfc.ocp.codegen.InPlaceCall), and
     the arrays a solve returns are copies that the next solve does not rewrite."""
     c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="riccati"))
     c.step(ROBOT_X0)  # the cold IPOPT step
@@ -350,7 +350,7 @@ def test_rti_on_the_jerk_limited_xy_table():
     iterations (the block entered only then), solved on every step."""
     from pathlib import Path
 
-    from mpfc import config
+    from mpfc.files import problem_file as config
     from mpfc.solvers.riccati_qp import FIRST_BLOCK
 
     pf = config.load(Path(__file__).resolve().parent.parent / "examples" / "xy_table.toml")

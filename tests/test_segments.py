@@ -1,4 +1,4 @@
-"""Composed paths (mpfc.segments): lines, arcs, compose, polylines with rounded corners."""
+"""Composed paths (mpfc.paths.segments): lines, arcs, compose, polylines with rounded corners."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import splines
-from mpfc.segments import Arc, Line, compose, polyline
+from mpfc.paths import splines
+from mpfc.paths.segments import Arc, Line, compose, polyline
 
 
 def speed_deviation(path: mpfc.Path, count: int = 4001) -> float:

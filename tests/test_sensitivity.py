@@ -8,7 +8,7 @@ import pytest
 
 import mpfc
 from mpfc.models import unicycle
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.solvers.riccati_qp import FeedbackOut, WarmStart, build_sqp_iteration
 
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 import mpfc
 from mpfc.models import unicycle
-from mpfc.robot import ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_X0, robot_problem
 
 
 def test_plant_integrates_to_the_exact_solution():
@@ -204,8 +204,8 @@ def _arc(**changes) -> mpfc.PathFollowingProblem:
 def test_the_batched_interval_costs_equal_the_per_step_ones(which):
     import dataclasses
 
-    from mpfc.robot import robot_tracking_problem
-    from mpfc.simulate import _IntervalCost
+    from mpfc.models.paper_robot import robot_tracking_problem
+    from mpfc.sim.simulate import _IntervalCost
 
     x0 = ROBOT_X0
     if which == "path following":
@@ -240,7 +240,7 @@ _VALUES = st.one_of(st.floats(-3.0, 3.0), st.sampled_from([np.nan, np.inf, -np.i
 def test_the_quick_violation_test_finds_what_the_full_check_finds(x, u):
     """ViolationCheck.state / input (a quick test, the named findings only when it fails) find
     exactly what the element-by-element check finds, at the bounds' tolerance and for NaN / inf."""
-    from mpfc.result import Violation, ViolationCheck
+    from mpfc.sim.result import Violation, ViolationCheck
 
     m = mpfc.Model(dynamics=lambda x, u: ca.vertcat(u[0], u[1], 0.0), states=3, inputs=2,
                    state_bounds=((-1.0, -np.inf, -2.0), (1.0, np.inf, 2.0)), input_bounds=((-1.0, 0.0), (1.0, np.inf)),

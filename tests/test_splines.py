@@ -1,4 +1,4 @@
-"""Waypoint and sample paths (mpfc.splines): arc length, interpolation, seams, curvature, noise."""
+"""Waypoint and sample paths (mpfc.paths.splines): arc length, interpolation, seams, curvature, noise."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import splines
+from mpfc.paths import splines
 
 WAYPOINTS = np.array([[0.0, 0.0], [1.0, 0.2], [2.0, 1.0], [2.5, 2.5], [2.0, 4.0], [0.0, 4.5]])
 

@@ -11,11 +11,8 @@ import numpy as np
 import pytest
 
 import mpfc
-import mpfc.robot
-from mpfc.cli import main
-from mpfc.models import unicycle
-from mpfc.models.double_integrator import double_integrator
-from mpfc.stability import (
+import mpfc.models.paper_robot
+from mpfc.analysis.stability import (
     CheckResult,
     NotStabilizableError,
     check_stability,
@@ -24,6 +21,9 @@ from mpfc.stability import (
     linearize_end,
     value_certificate,
 )
+from mpfc.cli import main
+from mpfc.models import unicycle
+from mpfc.models.double_integrator import double_integrator
 
 ROWS = ("A1", "A2", "A3/A4 Lipschitz", "A3/A4 equilibrium", "A5", "A6", "A7", "stabilizable", "(i)",
         "(ii) decrease", "(ii) invariance", "(iii)")
@@ -60,7 +60,7 @@ def designed_report(designed) -> mpfc.StabilityReport:
 
 @pytest.fixture(scope="module")
 def robot_report() -> mpfc.StabilityReport:
-    return check_stability(mpfc.robot.robot_problem(), x0=mpfc.robot.ROBOT_X0)
+    return check_stability(mpfc.models.paper_robot.robot_problem(), x0=mpfc.models.paper_robot.ROBOT_X0)
 
 
 # -- the designed example -------------------------------------------------------------------
@@ -106,7 +106,7 @@ def test_stage_cost_is_the_first_interval_of_the_prediction(designed):
     """l_k from simulate equals the RK4 stage cost of the step's first interval, recomputed here."""
     ctrl = mpfc.Controller(designed)
     step = ctrl.step([0.0, 0.1, 0.0, 0.0], 0.0)
-    F = mpfc.transcription.rk4_step(designed.ocp(), designed.dt, designed.substeps)
+    F = mpfc.ocp.transcription.rk4_step(designed.ocp(), designed.dt, designed.substeps)
     ell = float(F(np.r_[step.x_pred[0], step.theta_pred[0]], np.r_[step.u_pred[0], step.v_pred[0]], np.zeros(0))[1])
     res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.1, 0.0, 0.0], duration=0.1, stop_at_end=False)
     assert res.stage_cost[0] == pytest.approx(ell, rel=1e-6)
@@ -194,7 +194,7 @@ def test_robot_report_a5_fails_with_the_value_and_the_fix(robot_report):
     assert "v_ref = 0.6 would make F vanish" in row.detail
     assert row.where["v"] == pytest.approx(0.6)
     # and the statement holds: with v_ref = 0.6, F vanishes at the end equilibrium
-    fixed = dataclasses.replace(mpfc.robot.robot_problem(), v_ref=0.6)
+    fixed = dataclasses.replace(mpfc.models.paper_robot.robot_problem(), v_ref=0.6)
     eq = end_equilibrium(fixed)
     assert eq.found and abs(eq.stage_cost) < 1e-9
 
@@ -211,7 +211,7 @@ def test_robot_report_end_not_stabilizable(robot_report):
     assert robot_report["(iii)"].result is CheckResult.PASS
     assert robot_report["A7"].result is CheckResult.PASS
     with pytest.raises(NotStabilizableError, match="3 < 4"):
-        design_terminal(mpfc.robot.robot_problem())
+        design_terminal(mpfc.models.paper_robot.robot_problem())
 
 
 def test_report_json_and_table(robot_report, tmp_path):

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import codegen
 from mpfc.errors import ConfigurationError
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.ocp import codegen
+from mpfc.ocp.transcription import MultipleShooting
 from mpfc.solvers.stagewise import NLP_FUNCTIONS, stagewise_nlp, stagewise_supported
-from mpfc.transcription import MultipleShooting
 
 
 def _reference(tr) -> dict[str, ca.Function]:

@@ -48,7 +48,7 @@ def test_r2_counts_a_start_no_input_can_keep_in_its_bounds_as_infeasible():
 def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(monkeypatch):
     import time
 
-    from mpfc import faults
+    from mpfc.control import faults
 
     class Preempted(faults.FaultyBackend):
         """After each injected overrun, the next two solves wait 0.55 s for a core (wall time, no CPU)."""

@@ -40,7 +40,7 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
 
 
 def test_r2_runs_on_the_study_executors_with_and_without_the_approach_mode(tmp_path, capsys):
-    # two child processes of mpfc.study's process executor; the robot's 3 quick starts, each
+    # two child processes of mpfc.studies.study's process executor; the robot's 3 quick starts, each
     # with the approach mode (ipopt+approach) and without it (ipopt-approach)
     code = main(["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "ipopt", "--rows", "R2",
                  "--workers", "2", "--quiet"])

@@ -21,8 +21,9 @@ import numpy as np
 import pytest
 
 import mpfc
-from mpfc import config, study
 from mpfc.cli import main
+from mpfc.files import problem_file as config
+from mpfc.studies import study
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 ROBOT = EXAMPLES / "robot.toml"
@@ -244,7 +245,7 @@ def test_sweep_writes_parquet_summary_and_figures(swept):
     assert table.num_rows == 5 and table.column("id").to_pylist() == list(range(5))
     assert {"simulation.x0[1]", "path_error_max", "time_to_end", "n_success", "n_fallback", "build_s", "loop_s",
             "wall_s", "seed", "spawn_key", "mpfc", "casadi", "envelope_lo"} <= set(table.column_names)
-    assert json.loads(table.schema.metadata[b"mpfc.study"])["executor"] == "serial"
+    assert json.loads(table.schema.metadata[b"mpfc.studies.study"])["executor"] == "serial"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 5 and summary["by_status"]["ok"] == 5 and summary["success_rate"] == 1.0
     errs = sorted(table.column("path_error_max").to_pylist())
@@ -315,7 +316,7 @@ def dask_cluster(tmp_path_factory):
     address = f"tcp://127.0.0.1:{port}"
     # the workers import the test-only runner (study_faults) as a user's workers would import theirs; the
     # scheduler and workers get the quiet settings the studies guide gives for a cluster of your own
-    from mpfc._executors import quiet_env
+    from mpfc.studies.executors import quiet_env
 
     quiet = {**os.environ, **quiet_env()}
     env = {**quiet, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
@@ -427,7 +428,7 @@ def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(proce
     stealing, no active memory manager), and the client fetches results straight from the workers, not
     relayed by the scheduler."""
     pytest.importorskip("distributed")
-    from mpfc import _executors
+    from mpfc.studies import executors as _executors
 
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     ex = _executors.DaskExecutor(2, processes=None if not processes else True)  # None: the default
@@ -461,7 +462,7 @@ def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
     its run "crashed worker" with Dask's error, and the other runs finish. The LocalCluster's workers are threads
     of this process, so the test can make one task fail by patching."""
     pytest.importorskip("distributed")
-    from mpfc import _executors
+    from mpfc.studies import executors as _executors
 
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     real = _executors._take_slot
@@ -487,7 +488,7 @@ def test_thread_workers_hand_their_records_over_in_memory_and_release_their_task
     study process 4.3-4.9 ms of CPU per robot run against 2.7 ms now; 2026-12-18), the rows are whole, and every
     task is released on the scheduler once the study has its rows."""
     distributed = pytest.importorskip("distributed")
-    from mpfc import _executors
+    from mpfc.studies import executors as _executors
 
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     fetched = []
@@ -521,7 +522,7 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
     item by item by Dask, each list of the envelope element by element, on the worker and again where it goes."""
     import pickle
 
-    from mpfc import _executors
+    from mpfc.studies import executors as _executors
 
     data, base = study._problem_spec(ROBOT, None)
     [case] = study._cases([dict(SMALL)], 0)
@@ -540,7 +541,7 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
 def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypatch):
     """Throughput counts the runs, not the executor's stop (a LocalCluster of worker processes took 0.2-0.4 s
     to close, the pool 0.02 s; 2026-12-17): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
-    from mpfc import _executors
+    from mpfc.studies import executors as _executors
 
     def slow_close(self):
         time.sleep(0.5)

@@ -10,8 +10,8 @@ import pytest
 from scipy.integrate import quad
 
 import mpfc
-from mpfc.robot import robot_problem
-from mpfc.transcription import MultipleShooting, rk4_step
+from mpfc.models.paper_robot import robot_problem
+from mpfc.ocp.transcription import MultipleShooting, rk4_step
 
 # Timing law of the line problem: theta' = -lam theta + c - v (stops at theta_end = 5 with v = 0.5).
 LAM, C = 0.1, 1.0
@@ -301,7 +301,7 @@ def test_shift_multipliers(robot_tr):
 
 def test_residual_reproduces_the_least_squares_cost():
     """f = |r|^2: the Gauss-Newton back-ends take their Hessian from r."""
-    from mpfc.robot import robot_problem
+    from mpfc.models.paper_robot import robot_problem
 
     problem = robot_problem(horizon=4)
     for layout in ("constraint", "bounds"):
@@ -316,7 +316,7 @@ def test_residual_reproduces_the_least_squares_cost():
 
 
 def test_bounds_layout_fixes_z0_by_bounds_and_orders_gaps_first():
-    from mpfc.robot import robot_problem
+    from mpfc.models.paper_robot import robot_problem
 
     N = 3
     tr = MultipleShooting(N, 0.1, 2, layout="bounds").transcribe(robot_problem(horizon=N).ocp())

@@ -1,4 +1,4 @@
-"""mpfc.viability: integrator chains, the terminal braking set (recursive feasibility of the arm)
+"""mpfc.problem.viability: integrator chains, the terminal braking set (recursive feasibility of the arm)
 and the braking stop of the failure policy (the xy table no longer runs away)."""
 
 from __future__ import annotations
@@ -13,12 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mpfc
-from mpfc import config
-from mpfc.faults import Fault
-from mpfc.model import model_step
+from mpfc.control.faults import Fault
+from mpfc.files import problem_file as config
 from mpfc.models import two_link_arm, unicycle, xy_table
-from mpfc.simulate import simulate
-from mpfc.viability import BrakingStop, IntegratorChain, braking_rows, integrator_chains
+from mpfc.problem.model import model_step
+from mpfc.problem.viability import BrakingStop, IntegratorChain, braking_rows, integrator_chains
+from mpfc.sim.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 ARM = two_link_arm(rate_max=1.0, accel_max=0.5)  # the example's joints: braking from the rate bound takes 2 s

@@ -2,7 +2,7 @@
 Watching a run: the robot, animated
 ===================================
 
-:func:`mpfc.animate.animate` draws each closed loop of a comparison in its own panel, side by
+:func:`mpfc.analysis.animate.animate` draws each closed loop of a comparison in its own panel, side by
 side: the robot at its measured pose (the unicycle has no size: a nominal body), the path
 (grey), the trajectory so far (black), the controller's prediction over the horizon at that
 step (blue) and the path point r(theta(t_k)) it aims at (red). Path following (left) slows
@@ -17,8 +17,8 @@ import tempfile
 from pathlib import Path
 
 import mpfc
-from mpfc.animate import animate
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
+from mpfc.analysis.animate import animate
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
 
 runs = [mpfc.simulate(mpfc.Controller(p), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
         for p in (robot_problem(), robot_tracking_problem())]

@@ -10,7 +10,7 @@ The same from the shell: ``mpfc run examples/car_parking.toml --out out/car_park
 import tempfile
 from pathlib import Path
 
-from mpfc import config
+from mpfc.files import problem_file as config
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

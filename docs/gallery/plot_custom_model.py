@@ -2,7 +2,7 @@
 A model written as expressions on a measured track
 ==================================================
 
-A unicycle written as expressions in the file, with a speed-dependent yaw-rate limit as a general constraint c(x, u) <= 0, follows a smoothing spline through noisy, unevenly spaced samples read from ``examples/track.csv``. Every expression goes through the safe parser :mod:`mpfc.expr`.
+A unicycle written as expressions in the file, with a speed-dependent yaw-rate limit as a general constraint c(x, u) <= 0, follows a smoothing spline through noisy, unevenly spaced samples read from ``examples/track.csv``. Every expression goes through the safe parser :mod:`mpfc.files.expressions`.
 
 The same from the shell: ``mpfc run examples/custom_model.toml --out out/custom_model``.
 """
@@ -10,7 +10,7 @@ The same from the shell: ``mpfc run examples/custom_model.toml --out out/custom_
 import tempfile
 from pathlib import Path
 
-from mpfc import config
+from mpfc.files import problem_file as config
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

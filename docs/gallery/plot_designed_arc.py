@@ -15,8 +15,8 @@ the largest level alpha of {E <= alpha} on which the decrease condition (10) hol
 from pathlib import Path
 
 import mpfc
-from mpfc import config
-from mpfc.plot import plot_result
+from mpfc.analysis.plot import plot_result
+from mpfc.files import problem_file as config
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

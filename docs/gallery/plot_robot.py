@@ -11,8 +11,8 @@ and d) path following, each state against its reference.
 """
 
 import mpfc
-from mpfc.plot import plot_comparison
-from mpfc.robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
+from mpfc.analysis.plot import plot_comparison
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
 
 pf_problem = robot_problem()
 runs = {}

@@ -10,7 +10,7 @@ The same from the shell: ``mpfc run examples/xy_table.toml --out out/xy_table``.
 import tempfile
 from pathlib import Path
 
-from mpfc import config
+from mpfc.files import problem_file as config
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

@@ -1,45 +1,64 @@
 """mpfc: nonlinear model predictive path-following control (Faulwasser & Findeisen).
 
-Data flows one way: :class:`Model` -> :class:`Path` -> :class:`TimingLaw` ->
-:class:`PathFollowingProblem` -> :class:`Controller` -> :func:`simulate` ->
-:class:`SimulationResult` -> :mod:`mpfc.plot` / CLI.
+Data flows one way, and the subpackages are its layers (each imports only from those
+before it in this list):
+
+``paths``  r(theta), projection (8a), frame, corridors  ->
+``problem``  model, timing law, :class:`PathFollowingProblem`  ->
+``models``  the model catalogue  ->
+``ocp``  transcription and code generation  ->
+``solvers``  the back-ends  ->
+``control``  :class:`Controller`, guard, policy, approach  ->
+``sim``  :class:`Plant`, :func:`simulate`, :class:`SimulationResult`  ->
+``analysis``  Theorem 1, figures, animations  ->
+``files``  problem files  ->  ``scenario``  a problem file's closed loop  ->
+``studies``, ``stress``, ``deploy``, ``bench``  ->  ``cli``.
+
+This module is the public API: what every example uses. ``import mpfc`` loads neither
+the studies engine, Dask, Matplotlib nor SciPy.
 """
 
-from . import approach, config, expr, faults, frame, guard, policy, segments, soft, splines, study
-from .approach import Approach, ApproachMode
-from .controller import Controller, ControlStep
-from .corridor import Corridor, SpeedLimit
-from .errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
-from .faults import Fault
-from .model import Model
-from .parameters import ParameterLayout
-from .paths import Path, PathData
-from .policy import FailurePolicy
-from .problem import LinearSchedule, PathFollowingProblem, TrackingProblem
-from .projection import Projector
-from .result import SimulationResult
-from .simulate import Plant, simulate
-from .soft import SoftConstraints
-from .solvers import SolverOptions, SolverStatus
-from .stability import (
+from typing import Any
+
+from mpfc import _moved
+from mpfc._version import __version__
+from mpfc.analysis.stability import (
     CheckResult,
-    ConditionRow,
     NotStabilizableError,
     StabilityReport,
     TerminalDesignError,
     check_stability,
     design_terminal,
 )
-from .timing import FirstOrderTiming, IntegratorTiming, TimingLaw
-from .transcription import MultipleShooting
+from mpfc.control import Approach, ApproachMode, Controller, ControlStep, FailurePolicy, Fault
+from mpfc.errors import ConfigurationError, MPFCError, MPFCWarning, PathError, PathWarning, SolverError, TimingLawError
+from mpfc.ocp import MultipleShooting
+from mpfc.paths import Corridor, Path, PathData, Projector, SpeedLimit, polyline, sample_path, waypoint_path
+from mpfc.problem import (
+    FirstOrderTiming,
+    IntegratorTiming,
+    LinearSchedule,
+    Model,
+    ParameterLayout,
+    PathFollowingProblem,
+    SoftConstraints,
+    TimingLaw,
+    TrackingProblem,
+)
+from mpfc.sim import Plant, SimulationResult, simulate
+from mpfc.solvers import SolverOptions, SolverStatus
 
-__version__ = "0.1.0"
+_moved.install()
 
 __all__ = [
     "__version__",
+    # describe
     "Model",
     "Path",
     "PathData",
+    "waypoint_path",
+    "sample_path",
+    "polyline",
     "ParameterLayout",
     "TimingLaw",
     "FirstOrderTiming",
@@ -47,15 +66,31 @@ __all__ = [
     "PathFollowingProblem",
     "TrackingProblem",
     "LinearSchedule",
-    "MultipleShooting",
+    "Corridor",
+    "SpeedLimit",
+    "SoftConstraints",
     "Projector",
-    "Controller",
-    "ControlStep",
+    # compile and run
+    "MultipleShooting",
     "SolverOptions",
     "SolverStatus",
+    "Controller",
+    "ControlStep",
+    "FailurePolicy",
+    "Fault",
+    "Approach",
+    "ApproachMode",
     "Plant",
     "simulate",
     "SimulationResult",
+    # check
+    "check_stability",
+    "design_terminal",
+    "StabilityReport",
+    "CheckResult",
+    "NotStabilizableError",
+    "TerminalDesignError",
+    # errors
     "MPFCError",
     "MPFCWarning",
     "PathWarning",
@@ -63,29 +98,25 @@ __all__ = [
     "PathError",
     "TimingLawError",
     "SolverError",
-    "check_stability",
-    "design_terminal",
-    "StabilityReport",
-    "ConditionRow",
-    "CheckResult",
-    "NotStabilizableError",
-    "TerminalDesignError",
-    "splines",
-    "segments",
-    "config",
-    "expr",
-    "study",
-    "frame",
-    "Corridor",
-    "SpeedLimit",
-    "Fault",
-    "FailurePolicy",
-    "SoftConstraints",
-    "faults",
-    "guard",
-    "policy",
-    "soft",
-    "approach",
-    "Approach",
-    "ApproachMode",
 ]
+
+# Names the package root used to export, now at home in their layer.
+_OLD_ROOT_NAMES = {
+    "ConditionRow": ("mpfc.analysis.stability", "ConditionRow"),
+    **{name: (new, None) for name, new in (
+        ("config", "mpfc.files.problem_file"), ("study", "mpfc.studies.study"), ("expr", "mpfc.files.expressions"),
+        ("splines", "mpfc.paths.splines"), ("segments", "mpfc.paths.segments"), ("frame", "mpfc.paths.frame"),
+        ("faults", "mpfc.control.faults"), ("guard", "mpfc.control.guard"), ("policy", "mpfc.control.policy"),
+        ("approach", "mpfc.control.approach"), ("soft", "mpfc.problem.soft"))},
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _OLD_ROOT_NAMES:
+        raise AttributeError(f"module 'mpfc' has no attribute {name!r}")
+    import importlib
+
+    module, attr = _OLD_ROOT_NAMES[name]
+    _moved.warn_moved(f"mpfc.{name}", module if attr is None else f"{module}.{attr}")
+    found = importlib.import_module(module)
+    return found if attr is None else getattr(found, attr)

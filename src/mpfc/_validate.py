@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigurationError
+from mpfc.errors import ConfigurationError
 
 
 def vector(name: str, value: Any, size: int | None = None, *, allow_inf: bool = False) -> np.ndarray:

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from .codegen import CASADI_VERSION
-from .controller import Controller
-from .errors import ConfigurationError
-from .robot import ROBOT_DURATION, ROBOT_X0, robot_problem
-from .simulate import simulate
-from .solvers import BACKENDS, SolverOptions
+from mpfc.control.controller import Controller
+from mpfc.errors import ConfigurationError
+from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.sim.simulate import simulate
+from mpfc.solvers import BACKENDS, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
@@ -99,7 +99,7 @@ def run_benchmark(
     configs += sens_configs
     c_dirs: dict[tuple[str, int], FilePath] = {}
     if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)
-        from .deploy import export_and_load
+        from mpfc.deploy import export_and_load
 
         extra: list[tuple[str, int]] = []
         for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
@@ -130,7 +130,7 @@ def run_benchmark(
     # Python around it), run after the rounds, one package at a time
     examples: dict[tuple[str, int], dict[str, Any]] = {}
     if c_dirs:
-        from .deploy import run_example
+        from mpfc.deploy import run_example
 
         for c, d in c_dirs.items():
             examples[c] = run_example(d)

@@ -7,8 +7,8 @@ like the Python one (software in the loop); :func:`run_example` builds and runs 
 package's own example and returns its ``clock_gettime`` timings.
 """
 
-from ._export import ExportedPackage, check_exportable, export, export_problem_file
-from ._sil import CController, build, export_and_load, load, python_twin, run_example
+from mpfc.deploy._export import ExportedPackage, check_exportable, export, export_problem_file
+from mpfc.deploy._sil import CController, build, export_and_load, load, python_twin, run_example
 
 __all__ = ["ExportedPackage", "CController", "check_exportable", "export", "export_problem_file", "build", "load", "python_twin", "export_and_load",
            "run_example"]

@@ -14,9 +14,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..codegen import CASADI_VERSION
-from ..errors import ConfigurationError
-from ..model import model_step
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.problem.model import model_step
 
 __all__ = ["ExportedPackage", "export", "export_problem_file", "check_exportable", "fingerprint"]
 
@@ -53,8 +53,8 @@ def check_exportable(controller: Any) -> None:
     Exportable: path following with back-end ``rti`` on the Riccati QP or ``riccati`` (both
     CasADi functions generated as C, with mpfc's own C runtime around them).
     """
-    from ..problem import PathFollowingProblem
-    from ..solvers.active_set_rti import ActiveSetRtiBackend
+    from mpfc.problem.problems import PathFollowingProblem
+    from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
 
     if not isinstance(controller.problem, PathFollowingProblem):
         raise ConfigurationError(
@@ -241,7 +241,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
 
 def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
     """The SQP iteration's functions and every function the package calls, by role."""
-    from ..solvers.riccati_qp import build_sqp_iteration
+    from mpfc.solvers.riccati_qp import build_sqp_iteration
 
     opts, tr, model = controller.options, controller.transcription, controller.problem.model
     it = build_sqp_iteration(tr, opts.ipm_iterations)
@@ -304,8 +304,8 @@ def _sizes(controller: Any, it: Any) -> dict[str, int]:
 
 def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], steps: int) -> str:
     """``mpfc_config.h``: the back-end, sizes, work sizes, options and the runtime's constants."""
-    from ..solvers.riccati_qp import WarmStart
-    from ..solvers.riccati_sqp import RiccatiBackend
+    from mpfc.solvers.riccati_qp import WarmStart
+    from mpfc.solvers.riccati_sqp import RiccatiBackend
 
     opts, problem = controller.options, controller.problem
     backend = opts.backend
@@ -413,8 +413,8 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
     """
     from dataclasses import replace
 
-    from .. import config
-    from ..controller import Controller
+    from mpfc.control.controller import Controller
+    from mpfc.files import problem_file as config
 
     pf = config.load(file)
     if backend is None:

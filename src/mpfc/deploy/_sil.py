@@ -13,15 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from .. import _validate as val
-from ..codegen import BuildInfo, compiler_available
-from ..controller import Controller, ControlStep
-from ..errors import ConfigurationError, SolverError
-from ..policy import PolicyAction
-from ..problem import PathFollowingProblem
-from ..projection import Projector
-from ..solvers import SolverOptions, SolverStatus
-from ..transcription import MultipleShooting
+from mpfc import _validate as val
+from mpfc.control.controller import Controller, ControlStep
+from mpfc.control.policy import PolicyAction
+from mpfc.errors import ConfigurationError, SolverError
+from mpfc.ocp.codegen import BuildInfo, compiler_available
+from mpfc.ocp.transcription import MultipleShooting
+from mpfc.paths.projection import Projector
+from mpfc.problem.problems import PathFollowingProblem
+from mpfc.solvers import SolverOptions, SolverStatus
 
 __all__ = ["CController", "build", "load", "python_twin", "export_and_load", "run_example"]
 
@@ -95,7 +95,7 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
                 "problem: this package was exported from a Python problem (no problem file recorded): pass it")
         from dataclasses import replace
 
-        from .. import config
+        from mpfc.files import problem_file as config
 
         pf = config.load(manifest["source"])
         problem = pf.path_following
@@ -118,7 +118,7 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
 
 
 def _check_fingerprint(controller: Any, manifest: dict[str, Any]) -> None:
-    from ._export import fingerprint
+    from mpfc.deploy._export import fingerprint
 
     if fingerprint(controller) != manifest["fingerprint"]:
         raise ConfigurationError(
@@ -264,8 +264,8 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
     """
     from dataclasses import replace
 
-    from ..solvers.riccati_qp import WarmStart
-    from ..solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
+    from mpfc.solvers.riccati_qp import WarmStart
+    from mpfc.solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
     c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
     backend = c.backend
@@ -296,7 +296,7 @@ def export_and_load(controller: Controller, directory: str | FilePath, *, gen_cf
     """:func:`~mpfc.deploy.export` ``controller`` into ``directory``, then :func:`load` it (its C twin).
 
     ``x0`` is the package example's initial state (default zeros)."""
-    from ._export import export
+    from mpfc.deploy._export import export
 
     export(controller, directory, x0=x0)  # refuses a tracking problem
     assert isinstance(controller.problem, PathFollowingProblem)

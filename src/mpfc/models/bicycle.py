@@ -6,9 +6,11 @@ import math
 
 import casadi as ca
 
-from .. import _validate as val
-from ..errors import ConfigurationError
-from ..model import Model
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.problem.model import Model
+
+__all__ = ['bicycle']
 
 
 def bicycle(
@@ -30,7 +32,7 @@ def bicycle(
         delta' = steer_rate
 
     The output is the pose h(x) = (px, py, psi), so a path r(theta) = (x, y, heading)
-    (e.g. :func:`mpfc.splines.with_heading` of a waypoint path) is compared with it and
+    (e.g. :func:`mpfc.paths.splines.with_heading` of a waypoint path) is compared with it and
     the steering angle stays free.
 
     Parameters

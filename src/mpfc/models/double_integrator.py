@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .. import _validate as val
-from ..model import Model
+from mpfc import _validate as val
+from mpfc.problem.model import Model
+
+__all__ = ['double_integrator']
 
 
 def double_integrator(*, axes: int = 2, v_max: float | None = None, a_max: float = 1.0) -> Model:

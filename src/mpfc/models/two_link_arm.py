@@ -6,9 +6,11 @@ import math
 
 import casadi as ca
 
-from .. import _validate as val
-from ..errors import ConfigurationError
-from ..model import Model
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.problem.model import Model
+
+__all__ = ['two_link_arm']
 
 
 def two_link_arm(

@@ -6,8 +6,10 @@ import math
 
 import casadi as ca
 
-from .. import _validate as val
-from ..model import Model
+from mpfc import _validate as val
+from mpfc.problem.model import Model
+
+__all__ = ['unicycle']
 
 
 def unicycle(*, speed_max: float = 12.5, yaw_rate_max: float = math.pi / 4) -> Model:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .. import _validate as val
-from ..model import Model
+from mpfc import _validate as val
+from mpfc.problem.model import Model
+
+__all__ = ['xy_table']
 
 
 def xy_table(*, v_max: float = 0.1, a_max: float = 1.0, j_max: float = 20.0) -> Model:

@@ -28,11 +28,11 @@ registered once, by name, with its transcription layout (:func:`register`).
 
 from __future__ import annotations
 
-from . import nlpsol, riccati_sqp  # noqa: F401  (importing them registers the back-ends)
-from .base import Backend, SolveOutput
-from .options import SolverOptions
-from .registry import backend_class, backend_names, layout_of, make_backend, register
-from .status import SolverStatus
+from mpfc.solvers import nlpsol, riccati_sqp  # noqa: F401  (importing them registers the back-ends)
+from mpfc.solvers.base import Backend, SolveOutput
+from mpfc.solvers.options import SolverOptions
+from mpfc.solvers.registry import backend_class, backend_names, layout_of, make_backend, register
+from mpfc.solvers.status import SolverStatus
 
 BACKENDS: tuple[str, ...] = backend_names()
 """The registered back-end names."""

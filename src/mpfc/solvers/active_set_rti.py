@@ -9,13 +9,13 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ..transcription import Transcription
-from .base import Backend, SolveOutput, compiled_functions
-from .qp import gauss_newton_hessian, qp_options, qp_plugin
-from .status import SolverStatus, hpipm_status
+from mpfc.ocp.transcription import Transcription
+from mpfc.solvers.base import Backend, SolveOutput, compiled_functions
+from mpfc.solvers.qp import gauss_newton_hessian, qp_options, qp_plugin
+from mpfc.solvers.status import SolverStatus, hpipm_status
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .options import SolverOptions
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["ActiveSetRtiBackend"]
 

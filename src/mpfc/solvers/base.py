@@ -11,12 +11,12 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ..codegen import BuildInfo, build_function, build_functions
-from ..transcription import Transcription
-from .status import STATUS_TABLES, SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
+from mpfc.ocp.codegen import BuildInfo, build_function, build_functions
+from mpfc.ocp.transcription import Transcription
+from mpfc.solvers.status import STATUS_TABLES, SolverStatus, fatrop_status, ipopt_status, sqpmethod_status
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .options import SolverOptions
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["SolveOutput", "Backend", "ipopt_options", "nlpsol_status", "compiled_function", "compiled_functions"]
 
@@ -148,7 +148,7 @@ class Backend:
 
     name: ClassVar[str] = "base"
     layout: ClassVar[str] = "bounds"
-    soft_constraints: ClassVar[bool] = False  # can its transcription carry the slacks of mpfc.soft?
+    soft_constraints: ClassVar[bool] = False  # can its transcription carry the slacks of mpfc.problem.soft?
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         self.tr = tr
@@ -256,11 +256,11 @@ class Backend:
 
 
 def compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:
-    """``fn``, generated as C and compiled when ``options.compiled`` (see :mod:`mpfc.codegen`)."""
+    """``fn``, generated as C and compiled when ``options.compiled`` (see :mod:`mpfc.ocp.codegen`)."""
     return build_function(fn, compiled=options.compiled, cache_dir=options.cache_dir)
 
 
 def compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) -> tuple[list[ca.Function], BuildInfo]:
     """Several functions generated into one C file and compiled into one library when
-    ``options.compiled`` (their common dependencies once; see :func:`~mpfc.codegen.build_functions`)."""
+    ``options.compiled`` (their common dependencies once; see :func:`~mpfc.ocp.codegen.build_functions`)."""
     return build_functions(fns, compiled=options.compiled, cache_dir=options.cache_dir)

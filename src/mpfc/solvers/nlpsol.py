@@ -9,15 +9,15 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ..codegen import BuildInfo, build_functions, build_nlpsol, compiler_available
-from ..transcription import Transcription
-from .base import Backend, SolveOutput, _WallCap, ipopt_options
-from .qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
-from .registry import register
-from .stagewise import stagewise_nlp, stagewise_sqp, stagewise_sqp_supported, stagewise_supported
+from mpfc.ocp.codegen import BuildInfo, build_functions, build_nlpsol, compiler_available
+from mpfc.ocp.transcription import Transcription
+from mpfc.solvers.base import Backend, SolveOutput, _WallCap, ipopt_options
+from mpfc.solvers.qp import exact_hessian, gauss_newton_hessian, qp_options, qp_plugin
+from mpfc.solvers.registry import register
+from mpfc.solvers.stagewise import stagewise_nlp, stagewise_sqp, stagewise_sqp_supported, stagewise_supported
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .options import SolverOptions
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["IpoptBackend", "FatropBackend", "SqpBackend"]
 
@@ -31,7 +31,7 @@ class IpoptBackend(Backend):
     past the cap (:class:`~mpfc.solvers.base._WallCap`); IPOPT's own check, after an
     iteration, let a warm solve pass the cap by the iteration in flight (issue #9's R7).
     Compiled, such a solver is built from its NLP functions' cached library, with the callback
-    (:func:`~mpfc.codegen.build_nlpsol`).
+    (:func:`~mpfc.ocp.codegen.build_nlpsol`).
     """
 
     name = "ipopt"

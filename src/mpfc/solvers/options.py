@@ -10,9 +10,9 @@ from typing import Any
 
 import casadi as ca
 
-from .. import _validate as val
-from ..errors import ConfigurationError
-from .registry import backend_class
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.solvers.registry import backend_class
 
 __all__ = ["SolverOptions"]
 
@@ -28,7 +28,7 @@ class SolverOptions:
         :mod:`mpfc.solvers`.
     compiled
         Generate C code for the solver's functions, compile it with the machine's C compiler
-        and cache it on disk (see :mod:`mpfc.codegen`); falls back to interpreted evaluation
+        and cache it on disk (see :mod:`mpfc.ocp.codegen`); falls back to interpreted evaluation
         with a warning when there is no compiler.
     cache_dir
         Where compiled code is cached (default: ``$MPFC_CACHE_DIR`` or ``~/.cache/mpfc``).

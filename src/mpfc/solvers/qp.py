@@ -6,11 +6,11 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 
-from ..errors import ConfigurationError
-from ..transcription import Transcription
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.transcription import Transcription
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .options import SolverOptions
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["qp_plugin", "qp_options", "gauss_newton_hessian", "exact_hessian"]
 

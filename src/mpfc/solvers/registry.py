@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, TypeVar
 
-from ..errors import ConfigurationError
+from mpfc.errors import ConfigurationError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..transcription import Transcription
-    from .base import Backend
-    from .options import SolverOptions
+    from mpfc.ocp.transcription import Transcription
+    from mpfc.solvers.base import Backend
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["register", "backend_names", "backend_class", "layout_of", "make_backend"]
 

@@ -40,9 +40,9 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from .. import _validate as val
-from ..errors import ConfigurationError
-from ..transcription import Transcription
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.transcription import Transcription
 
 __all__ = [
     "RiccatiSQP", "WarmStart", "LinearizeOut", "ShiftedOut", "IterateOut", "PreparationOut", "FeedbackOut", "StageFunctions",
@@ -141,7 +141,7 @@ class FeedbackOut(NamedTuple):
 @dataclass(frozen=True, eq=False)
 class RiccatiSQP:
     """The generated functions of the Gauss-Newton SQP (compile them with
-    :func:`~mpfc.codegen.build_function`); each one's outputs are named as in its NamedTuple.
+    :func:`~mpfc.ocp.codegen.build_function`); each one's outputs are named as in its NamedTuple.
 
     ``linearize(x, p, m) ->`` :class:`LinearizeOut`
         The QP data at guess ``x`` (transcription layout; ``p`` the parameters).

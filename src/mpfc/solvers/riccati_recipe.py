@@ -4,7 +4,7 @@
 merges its subexpressions (1.2-1.9 s at N = 20, measured 2026-12-17); hashing the result for
 the cache key costs another 0.3 s. A construction that finds the compiled library in the cache
 needs neither: :func:`sqp_recipe` hashes what the functions are made from instead (see
-:func:`mpfc.codegen.build_recipe`):
+:func:`mpfc.ocp.codegen.build_recipe`):
 
 - the source of :mod:`mpfc.solvers.riccati_qp` (its code and constants) and whether the
   stages are inlined;
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..transcription import Transcription
-from . import riccati_qp
+from mpfc.ocp.transcription import Transcription
+from mpfc.solvers import riccati_qp
 
 __all__ = ["sqp_recipe"]
 

@@ -13,14 +13,14 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from .._records import positional
-from ..codegen import BuildInfo, InPlaceCall, build_recipe
-from ..errors import ConfigurationError
-from ..transcription import Transcription
-from .active_set_rti import ActiveSetRtiBackend
-from .base import Backend, SolveOutput
-from .registry import register
-from .riccati_qp import (
+from mpfc._positional import positional
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.codegen import BuildInfo, InPlaceCall, build_recipe
+from mpfc.ocp.transcription import Transcription
+from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
+from mpfc.solvers.base import Backend, SolveOutput
+from mpfc.solvers.registry import register
+from mpfc.solvers.riccati_qp import (
     FeedbackOut,
     IterateOut,
     LinearizeOut,
@@ -30,11 +30,11 @@ from .riccati_qp import (
     build_sqp_iteration,
     check_supported,
 )
-from .riccati_recipe import sqp_recipe
-from .status import SolverStatus
+from mpfc.solvers.riccati_recipe import sqp_recipe
+from mpfc.solvers.status import SolverStatus
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .options import SolverOptions
+    from mpfc.solvers.options import SolverOptions
 
 __all__ = ["RiccatiBackend", "RiccatiRtiBackend", "rti_uses_riccati"]
 
@@ -63,7 +63,7 @@ class RiccatiBackend(Backend):
         (self._linearize, self._iterate, self._merit, self._linearize_shifted), self.build = _sqp_functions(
             tr, options, lambda it: (it.linearize, it.iterate, it.merit, it.linearize_shifted),
             ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit", "mpfc_rc_linearize_shifted"))
-        # every call in place on NumPy arrays (mpfc.codegen.InPlaceCall): iterate's 5 inputs and
+        # every call in place on NumPy arrays (mpfc.ocp.codegen.InPlaceCall): iterate's 5 inputs and
         # 16 outputs as DMs cost ~240 us per call in conversions at N = 20, against ~130 us for
         # the call itself (2026-12-17). linearize reads iterate's x and p and writes its data;
         # the merit's trial point is its own array
@@ -501,7 +501,7 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
                    names: tuple[str, ...]) -> tuple[list[ca.Function], BuildInfo]:
     """The functions ``pick`` takes from :func:`build_sqp_iteration`, compiled and cached by
     :func:`~mpfc.solvers.riccati_recipe.sqp_recipe`: a cache hit does not build them (see
-    :func:`~mpfc.codegen.build_recipe`)."""
+    :func:`~mpfc.ocp.codegen.build_recipe`)."""
     inline_max = COMPILED_INLINE_MAX_HORIZON if options.compiled else None
     return build_recipe(names, sqp_recipe(tr, options.ipm_iterations, inline_max),
                         lambda: pick(build_sqp_iteration(tr, options.ipm_iterations, inline_max=inline_max)),

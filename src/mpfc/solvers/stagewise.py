@@ -11,7 +11,7 @@ with N.
 
 Why no permutation is needed, with the decision variables ``[z0, w0, z1, w1, ..., zN]`` and
 the constraint rows ``[z0 - z_init, z1 - F(z0, w0), c(z0, w0), ..., zN - F(...), c(...),
-ce(zN)]`` of :class:`~mpfc.transcription.MultipleShooting` (``"constraint"`` layout):
+ce(zN)]`` of :class:`~mpfc.ocp.transcription.MultipleShooting` (``"constraint"`` layout):
 
 - the columns of stage k, (z_k, w_k), meet three row blocks, in this order: the rows where
   z_k enters with +I (the initial rows for k = 0, else z_k - F(z_{k-1}, w_{k-1})), stage k's
@@ -33,8 +33,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..errors import ConfigurationError
-from ..transcription import Transcription
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.transcription import Transcription
 
 __all__ = ["stagewise_nlp", "stagewise_supported", "NLP_FUNCTIONS", "stagewise_sqp", "stagewise_sqp_supported", "SQP_FUNCTIONS"]
 

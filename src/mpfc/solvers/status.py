@@ -17,7 +17,7 @@ class SolverStatus(enum.Enum):
 
     ``INFEASIBLE_INITIAL_STATE``: the first solve of a closed loop failed from a measured state
     outside a hard state bound (the message names it). ``INVALID_INPUT``: the input guard
-    (:mod:`mpfc.guard`) refused to solve, or the solver rejected the problem's definition.
+    (:mod:`mpfc.control.guard`) refused to solve, or the solver rejected the problem's definition.
     ``SOLVER_INTERNAL``: the back-end raised, or returned a code no table knows (kept in the
     message).
     """

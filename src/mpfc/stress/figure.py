@@ -2,7 +2,7 @@
 how the perturbed plants' path errors spread, which faults were recovered from.
 
 - **R2**, one panel per back-end (and approach mode): every start where it lies in the path's
-  plane, coloured by its outcome (:data:`mpfc.stress.matrix.OUTCOMES`: reached the end; missed
+  plane, coloured by its outcome (:data:`mpfc.stress.outcomes.OUTCOMES`: reached the end; missed
   and reported stalled or failed; missed and *not* reported, a large red cross; no admissible
   input keeps it inside the state bounds; outside the bounds and classified
   ``infeasible_initial_state`` at step 0, or solved at step 0; crashed), its marker the kind of
@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigurationError
-from .matrix import OUTCOMES
+from mpfc.errors import ConfigurationError
+from mpfc.stress.outcomes import OUTCOMES
 
 __all__ = ["drawable", "plot_reliability"]
 

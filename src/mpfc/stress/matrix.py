@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigurationError
+from mpfc.errors import ConfigurationError
+from mpfc.stress.outcomes import OUTCOMES
 
 __all__ = ["OUTCOMES", "StressConfig", "path_in_plane", "run_stress", "stress_table"]
 
@@ -44,18 +45,21 @@ class StressConfig:
         Processes of the pool, or Dask workers (1 with ``executor="process"``: run in this process).
     executor
         Where the closed loops run: ``"process"`` (a local pool of child processes of
-        :mod:`mpfc.study`'s engine: a run that crashes its process or passes ``deadline`` is
+        :mod:`mpfc.studies.study`'s engine: a run that crashes its process or passes ``deadline`` is
         a recorded crash, the matrix goes on), ``"dask"`` (``scheduler`` or a LocalCluster)
         or ``"serial"``.
     deadline
         Seconds one closed loop may take before it is killed and counted as a crash.
     approach
-        R2 on a problem the approach mode applies to (:mod:`mpfc.approach`; the robot): run
+        R2 on a problem the approach mode applies to (:mod:`mpfc.control.approach`; the robot): run
         the starts ``"both"`` with and without it, only ``"on"``, or only ``"off"``.
     seed
         Seed of the random starts and plants.
     rows
         Which rows to run.
+    command_line
+        The ``mpfc`` entry point (``argv -> exit code``) that R6 feeds its malformed files to;
+        the command line passes its own. Required when R6 runs.
     """
 
     problem: str = "robot"
@@ -71,6 +75,7 @@ class StressConfig:
     scheduler: str | None = None
     deadline: float | None = 900.0
     approach: str = "both"
+    command_line: Callable[[list[str]], int] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         bad = [r for r in self.rows if r not in ROWS]
@@ -84,6 +89,9 @@ class StressConfig:
             raise ConfigurationError(f"executor: expected 'process', 'dask' or 'serial', got {self.executor!r}")
         if self.approach not in ("both", "on", "off"):
             raise ConfigurationError(f"approach: expected 'both', 'on' or 'off', got {self.approach!r}")
+        if "R6" in self.rows and self.command_line is None:
+            raise ConfigurationError("command_line: expected the mpfc entry point (argv -> exit code) for row R6, "
+                                     "got None (pass mpfc.cli.main, or leave R6 out of rows)")
 
     @property
     def n_runs(self) -> int:
@@ -109,11 +117,11 @@ class _Setup:
 def _setup(key: str) -> _Setup:
     if ("setup", key) not in _CACHE:
         if key == "robot":
-            from ..robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+            from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 
             _CACHE["setup", key] = _Setup(robot_problem(), ROBOT_X0.copy(), ROBOT_DURATION, 0.02, 2.0, "robot")
         else:
-            from .. import config
+            from mpfc.files import problem_file as config
 
             pf = config.load(key)
             _CACHE["setup", key] = _Setup(pf.path_following, np.asarray(pf.x0, dtype=float), pf.duration,
@@ -124,7 +132,8 @@ def _setup(key: str) -> _Setup:
 
 def _controller(key: str, backend: str, slot: str = "main", max_time: float | None = None, input_delay: int = 0) -> Any:
     """A cached controller (reset before use); ``slot`` separates the fresh-controller twin."""
-    from .. import Controller, SolverOptions
+    from mpfc.control.controller import Controller
+    from mpfc.solvers import SolverOptions
 
     ck = ("ctl", key, backend, slot, max_time, input_delay)
     if ck not in _CACHE:
@@ -140,7 +149,7 @@ def _controller(key: str, backend: str, slot: str = "main", max_time: float | No
 
 def _approach(key: str, backend: str) -> Any:
     """The cached :class:`~mpfc.Approach` around the main controller, or None where it does not apply."""
-    from ..approach import Approach, ApproachMode
+    from mpfc.control.approach import Approach, ApproachMode
 
     ak = ("approach", key, backend)
     if ak not in _CACHE:
@@ -161,7 +170,7 @@ def _approach(key: str, backend: str) -> Any:
 
 def applies_approach(key: str) -> bool:
     """Whether the approach mode applies to the problem (its projection leaves an output unmeasured)."""
-    from ..approach import ApproachMode
+    from mpfc.control.approach import ApproachMode
 
     try:
         ApproachMode().problem(_setup(key).problem)
@@ -171,7 +180,7 @@ def applies_approach(key: str) -> bool:
 
 
 def _simulate(ctl: Any, s: _Setup, x0: np.ndarray, duration: float, **kw: Any) -> Any:
-    from ..simulate import simulate
+    from mpfc.sim.simulate import simulate
 
     return simulate(ctl, x0, duration=duration, end_tolerance=s.end_tolerance, settle_time=s.settle_time, **kw)
 
@@ -233,7 +242,7 @@ def _viability(key: str, x0: Any, duration: float) -> float | None:
     """
     import casadi as ca
 
-    from ..model import model_step
+    from mpfc.problem.model import model_step
 
     s = _setup(key)
     m = s.problem.model
@@ -288,7 +297,7 @@ def _viable(key: str, cat: str, x0: Any, duration: float) -> bool | None:
 
 def _r2_run(key: str, backend: str, cat: str, x0: np.ndarray, duration: float, approach: bool = False
             ) -> dict[str, Any]:
-    from ..controller import SolverStatus
+    from mpfc.control.controller import SolverStatus
 
     s = _setup(key)
     typed = {st.value for st in SolverStatus}
@@ -378,11 +387,6 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
     }
 
 
-#: A start's outcome in ``starts`` (R2): inside the state bounds and feasible it reached the path's
-#: end, or did not and was reported stalled or failed, or did not and was not (a silent miss);
-#: inside but no admissible input keeps it inside (non-viable); outside the state bounds it was
-#: classified ``infeasible_initial_state`` at step 0, or solved at step 0, or neither; or it crashed.
-OUTCOMES = ("reached", "reported", "silent", "nonviable", "classified", "solved", "unclassified", "crash")
 
 
 def _outcome(r: dict[str, Any]) -> str:
@@ -443,7 +447,7 @@ def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool
     ``Controller(input_delay=...)``; R3 itself runs without, benchmarks/delay_compensation.py with)."""
     import casadi as ca
 
-    from ..model import Model
+    from mpfc.problem.model import Model
 
     s = _setup(key)
     m = s.problem.model
@@ -504,7 +508,7 @@ def _r3_outcome(runs: list[dict[str, Any]]) -> dict[str, Any]:
 # -- R4: fault injection -----------------------------------------------------------------------------------
 def _r4_run(key: str, backend: str, kind: str, period: int, burst: int, start: int, steps: int,
             cap: float = 0.5) -> dict[str, Any]:
-    from ..faults import Fault, FaultyBackend
+    from mpfc.control.faults import Fault, FaultyBackend
 
     s = _setup(key)
     dt = s.problem.dt
@@ -605,7 +609,7 @@ def _row_r4(cfg: StressConfig, pool: Any) -> dict[str, Any]:
 
 # -- R5: NaN / Inf sites -------------------------------------------------------------------------------------
 def _row_r5(cfg: StressConfig) -> dict[str, Any]:
-    from .nan_sites import run_sites
+    from mpfc.stress.nan_sites import run_sites
 
     return {b: run_sites(_setup(cfg.problem), _controller(cfg.problem, b)) for b in cfg.backends}
 
@@ -614,8 +618,9 @@ def _row_r5(cfg: StressConfig) -> dict[str, Any]:
 def _row_r6(cfg: StressConfig) -> dict[str, Any]:
     import re
 
-    from ..cli import main
-    from .malformed import CASES, case_text
+    from mpfc.stress.malformed import CASES, case_text
+
+    assert cfg.command_line is not None  # checked by StressConfig
 
     line = re.compile(r"^mpfc run: error: [A-Za-z_][\w.\[\]]*: .*expected.*got.*$")
     cases = CASES[::5] if cfg.quick else CASES
@@ -626,7 +631,7 @@ def _row_r6(cfg: StressConfig) -> dict[str, Any]:
             f.write_text(case_text(case))
             err = io.StringIO()
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-                code = main(["run", str(f), "--check"])
+                code = cfg.command_line(["run", str(f), "--check"])
             text = err.getvalue()
             if code == 2 and text.count("\n") == 1 and line.match(text.rstrip("\n")):
                 good += 1
@@ -744,7 +749,7 @@ def _q(a: np.ndarray, p: float) -> float | None:
 
 
 def study_run(spec: dict[str, Any], case: dict[str, Any], notify: Any = None) -> dict[str, Any]:
-    """The runner of :mod:`mpfc.study`'s executors: one closed loop of a row (``case["fn"]`` of this module)."""
+    """The runner of :mod:`mpfc.studies.study`'s executors: one closed loop of a row (``case["fn"]`` of this module)."""
     if notify is not None:
         notify(0.0)  # the run's deadline starts now (the controllers are built inside the run)
     fn = globals()[case["fn"]]
@@ -808,7 +813,7 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
     over each row's loops, with the time left and loops per minute (``True``); ``None``: a bar
     when stderr is a terminal; without one, ``progress`` is also given a line every 100 loops.
     """
-    from .. import __version__
+    from mpfc._version import __version__
 
     say = progress or (lambda _m: None)
     report: dict[str, Any] = {
@@ -817,7 +822,7 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
         "machine": f"{platform.machine()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}",
         **cfg.meta, "rows": {}, "seconds": {},
     }
-    from .._executors import make
+    from mpfc.studies.executors import make
 
     journal = _Journal(out, resume)  # before any process starts: a refused directory starts none
     inline = cfg.executor == "serial" or (cfg.executor == "process" and cfg.workers == 1)
@@ -924,7 +929,7 @@ def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
     d.mkdir(parents=True, exist_ok=True)
     (d / "reliability.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (d / "reliability.txt").write_text(stress_table(report) + "\n")
-    from .figure import drawable, plot_reliability
+    from mpfc.stress.figure import drawable, plot_reliability
 
     if drawable(report):
         plot_reliability(report).savefig(d / "reliability.png", dpi=110)

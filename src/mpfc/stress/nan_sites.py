@@ -1,6 +1,6 @@
 """R5 of the reliability matrix: NaN, +Inf and -Inf put into every site a solve depends on.
 
-Runtime sites (the input guard, :mod:`mpfc.guard`): each state entry, the time, theta, the
+Runtime sites (the input guard, :mod:`mpfc.control.guard`): each state entry, the time, theta, the
 warm start's primal and both duals, the variable bounds (NaN only: +-inf is a valid bound) and
 a measurement inside :func:`mpfc.simulate`. A site counts as caught when the step reports
 ``invalid_input`` naming the field and the back-end was not called. Construction sites (the
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigurationError
+from mpfc.errors import ConfigurationError
 
 __all__ = ["run_sites"]
 
@@ -105,7 +105,7 @@ def run_sites(setup: Any, ctl: Any) -> dict[str, Any]:
             cls.bounds = original
 
     # a faulty sensor inside a closed loop: the loop goes on, the step is refused and reported
-    from ..simulate import simulate
+    from mpfc.sim.simulate import simulate
 
     def sensor(v: float) -> Callable[[float, np.ndarray], np.ndarray]:
         def measure(t: float, x: np.ndarray) -> np.ndarray:
@@ -142,13 +142,13 @@ def run_sites(setup: Any, ctl: Any) -> dict[str, Any]:
     construct("u_ref", lambda v: dataclasses.replace(prob, u_ref=vec(prob.model.nu, v)), "u_ref")
 
     def waypoints(v: float) -> Any:
-        from ..splines import waypoint_path
+        from mpfc.paths.splines import waypoint_path
 
         return waypoint_path([[0.0, 0.0], [1.0, v], [2.0, 0.0]])
     construct("path.points", waypoints, "points")
 
     def timing(v: float) -> Any:
-        from ..timing import FirstOrderTiming
+        from mpfc.problem.timing import FirstOrderTiming
 
         return FirstOrderTiming(lam=1e-3, c=0.6, v_min=0.0, v_max=v)
     construct("timing.v_max", timing, "v_max")

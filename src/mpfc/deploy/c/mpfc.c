@@ -2,7 +2,7 @@
  *
  * Each function below mirrors one piece of mpfc's Python controller, operation for
  * operation, so that the C controller's inputs equal the Python controller's (the tests
- * compare them): the projection (8a) is mpfc.projection.Projector, the shift is
+ * compare them): the projection (8a) is mpfc.paths.projection.Projector, the shift is
  * Transcription.shift, the solves are mpfc's Riccati back-ends (riccati: the Gauss-Newton
  * SQP with its l1-merit line search; rti: one real-time iteration on the Riccati QP), and
  * apply_policy is the controller's failure policy. The cold start (no plan yet: the first
@@ -124,7 +124,7 @@ static void initial_guess(mpfc_controller *c)
     }
 }
 
-/* ---- the projection (8a): mpfc.projection.Projector._closest -------------------------- */
+/* ---- the projection (8a): mpfc.paths.projection.Projector._closest -------------------------- */
 
 static int project(mpfc_controller *c, const double *y, int has_min, double theta_min, double *theta)
 {
@@ -666,7 +666,7 @@ static int solve_sensitivity(mpfc_controller *c, solve_out *out)
 
 /* ---- the failure policy --------------------------------------------------------------- */
 
-/* mpfc.policy's rules after the solve: keep a converged plan; after a failure apply the
+/* mpfc.control.policy's rules after the solve: keep a converged plan; after a failure apply the
  * previous plan shifted by its age while age <= MPFC_PLAN_STEPS, else the admissible input
  * nearest zero (safe stop); count consecutive failures (MPFC_COLD_START_AFTER of them make
  * the next solve a cold start, see mpfc_feedback). `xo` is the solve's decision
@@ -715,7 +715,7 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
             memcpy(c->x_opt, tmp, sizeof tmp);
         }
     } else {
-        for (k = 0; k < MPFC_N; ++k) { /* mpfc.policy.nearest_zero: clip(0, lb, ub) */
+        for (k = 0; k < MPFC_N; ++k) { /* mpfc.control.policy.nearest_zero: clip(0, lb, ub) */
             for (i = 0; i < MPFC_NW; ++i) {
                 c->applied[k * MPFC_NW + i] = np_clip(0.0, mpfc_w_lb[i], mpfc_w_ub[i]);
             }

@@ -71,7 +71,7 @@ typedef struct {
     int has_opt;
     double plan[MPFC_N * MPFC_NW];  /* inputs w of the last converged solve, clipped */
     int plan_age;                   /* steps since that solve (fallbacks in between) */
-    int failures;                   /* consecutive failed steps (mpfc.policy's failure count) */
+    int failures;                   /* consecutive failed steps (mpfc.control.policy's failure count) */
     int has_plan;
     double applied[MPFC_N * MPFC_NW]; /* the input plan this step applied (solve or fallback) */
     double x_out[MPFC_NV];            /* the decision vector this step reports (prediction) */

@@ -1,0 +1,5 @@
+"""The ``mpfc`` command line: argument parsing, then one library call per command."""
+
+from mpfc.cli.commands import main
+
+__all__ = ["main"]

@@ -1,0 +1,422 @@
+"""The approach mode: relaxed weights while the output is off the path, the paper's MPFC once on it.
+
+Why it exists. The paper's robot (a unicycle: forward speed and a yaw rate of at most pi/4
+rad/s) with its weights (1e5 on the heading error, as on the position) and a 2 s horizon
+comes to rest from many starts away from the path: within 2 s it cannot turn towards the path
+and get there, so every move costs more heading error than it saves, and "stand still" is a
+local optimum (u1 = 0, theta frozen, status success). ``mpfc check`` reports the robot as not
+stabilizable; :func:`mpfc.simulate` reports such a loop as *stalled*.
+
+What it does. An :class:`Approach` holds two controllers of the same problem: the nominal one,
+and one whose weights on the outputs the projection does not measure (the robot's heading) are
+multiplied by ``relax`` (default 1e-5), so that getting the position onto the path dominates.
+It steps the approach controller until the path error is at most ``switch_error`` and the
+other outputs are within ``switch_other`` of their reference r_i(theta) (theta the projection),
+and the nominal controller from then on. A loop that leaves the path again
+(path error > ``leave_error``) goes back to approaching. At every switch the controller taking
+over is reset: its first solve is a fresh controller's (cold) solve from the measured state.
+Both controllers use the same back-end options, failure policy and projection.
+
+In joint space. Where the projection measures every output (the two-link arm: the end
+effector's position), there is no weight to relax, and the arm's stalls come from the joint
+limits: from q1 near its limit pi, the short way round to the path is blocked, and a 1.5 s
+horizon does not see the long way (R2's far starts). ``ApproachMode(joints=(0, 1))`` then
+approaches in the space of those states instead. The paper's MPFC runs first, and the approach
+starts only once its loop stalls (where the paper's MPFC gets to the path, it is faster than a
+detour through joint space): at each switch into the approach it finds a
+configuration whose output lies on the path at the projected theta (:meth:`Approach.configuration`:
+the nearest over a grid of the joints' box, refined by Gauss-Newton) and the approach controller
+follows the straight line in joint space from the measured joints to it (a box is convex, so
+the line stays inside the joint limits), a path-following problem of its own whose path is that
+line (``joint_speed`` along it; its data are parameters, so a new line is a value update of the
+same code); the paper's MPFC takes over once the path error is below ``switch_error``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpfc import _validate as val
+from mpfc.control.controller import Controller, ControlStep
+from mpfc.errors import ConfigurationError
+from mpfc.paths.path import Path, PathData
+from mpfc.problem.model import replace_model
+from mpfc.problem.problems import PathFollowingProblem
+from mpfc.problem.timing import FirstOrderTiming
+
+__all__ = ["Approach", "ApproachMode"]
+
+
+@dataclass(frozen=True)
+class ApproachMode:
+    """How the approach mode relaxes the weights and when it hands over (see :mod:`mpfc.control.approach`).
+
+    Parameters
+    ----------
+    relax
+        Factor on the stage and terminal weights of every output outside the problem's
+        ``projection_indices`` (the robot: its heading), in (0, 1].
+    weights
+        Instead of ``relax``: the approach controller's stage weight Q itself (the problem's
+        shape: ny + 1 entries or an (ny + 1) x (ny + 1) matrix); its terminal weight is then Q too.
+    switch_error, switch_other
+        Hand over to the nominal controller once the path error (distance of the projected
+        outputs to the path) is at most ``switch_error`` and every other output is within
+        ``switch_other`` of its reference r_i(theta) (the robot: m and rad).
+    leave_error
+        Go back to approaching when the path error (distance to the path) exceeds this.
+    end_margin
+        No hand-over while the projection's theta is within ``end_margin`` times the path's
+        length (theta_end - theta_start) of its end: there the approach controller finishes
+        (0: hand over there too).
+        A robot that joins the path at its end has no path left to follow; handed over there,
+        the paper's MPFC (heavy heading weight) cannot take out the last centimetres of lateral
+        error and stalls (R2's far starts on rti, 2026-12-17: handed over at 1.1 cm, came to rest
+        at 2.8 cm against a 2 cm end tolerance).
+    angles
+        Indices of states that are angles of a model that is 2 pi-periodic in them (the
+        robot's heading: ``(2,)``); the model's outputs must be its states. Before each step
+        both controllers are given the measurement with these states shifted by a multiple
+        of 2 pi to within pi of the path's reference (the same physical pose), so that a
+        robot that turned a full circle while approaching is not made to unwind it.
+    joints
+        Indices of states with finite bounds (the arm's joint angles, ``(0, 1)``): approach in
+        their space instead of by relaxed weights (see :mod:`mpfc.control.approach`): a straight line
+        from the measured joints to a configuration on the path at the projected theta. The
+        paper's MPFC runs first; the approach starts when its loop stalls (theta and the path
+        error both move less than ``stall_tolerance`` over ``stall_window`` seconds while the
+        path error exceeds ``switch_error``), not by ``leave_error``: where the paper's MPFC
+        gets there, it gets there sooner. ``relax``, ``angles`` and ``end_margin`` are not
+        used; ``weights`` is the line's problem's Q (len(joints) + 1 entries; default 100 per
+        joint and 1 on theta).
+    joint_speed
+        The joint line's path speed with v = 0, the fastest its timing law asks for (state
+        units per second along the line; the arm: rad/s).
+    stall_window, stall_tolerance
+        With ``joints``: when the paper's MPFC counts as stalled (s, and the units of theta and
+        of the path error).
+    """
+
+    relax: float = 1e-5
+    weights: Any = None
+    switch_error: float = 0.01
+    switch_other: float = 0.3
+    leave_error: float = 0.5
+    end_margin: float = 0.01
+    angles: tuple[int, ...] = ()
+    joints: tuple[int, ...] = ()
+    joint_speed: float = 0.8
+    stall_window: float = 0.5
+    stall_tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        relax = val.scalar("relax", self.relax, positive=True)
+        if relax > 1.0:
+            raise ConfigurationError(f"relax: expected a factor in (0, 1], got {relax}")
+        switch = val.scalar("switch_error", self.switch_error, positive=True)
+        leave = val.scalar("leave_error", self.leave_error, positive=True)
+        if leave <= switch:
+            raise ConfigurationError(f"leave_error: expected more than switch_error = {switch}, got {leave}")
+        object.__setattr__(self, "relax", relax)
+        object.__setattr__(self, "switch_error", switch)
+        object.__setattr__(self, "switch_other", val.scalar("switch_other", self.switch_other, positive=True))
+        object.__setattr__(self, "leave_error", leave)
+        margin = val.scalar("end_margin", self.end_margin)
+        if not 0.0 <= margin < 1.0:
+            raise ConfigurationError(f"end_margin: expected a fraction of the path's length in [0, 1), got {margin}")
+        object.__setattr__(self, "end_margin", margin)
+        angles = tuple(self.angles)
+        if any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0 for i in angles):
+            raise ConfigurationError(f"angles: expected state indices (integers >= 0), got {list(angles)}")
+        object.__setattr__(self, "angles", tuple(int(i) for i in angles))
+        joints = tuple(self.joints)
+        if any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0 for i in joints) \
+                or len(set(joints)) != len(joints):
+            raise ConfigurationError(f"joints: expected distinct state indices (integers >= 0), got {list(joints)}")
+        if joints and angles:
+            raise ConfigurationError(f"angles: expected none with joints (a joint-space approach), got {list(angles)}")
+        object.__setattr__(self, "joints", tuple(int(i) for i in joints))
+        object.__setattr__(self, "joint_speed", val.scalar("joint_speed", self.joint_speed, positive=True))
+        object.__setattr__(self, "stall_window", val.scalar("stall_window", self.stall_window, positive=True))
+        object.__setattr__(self, "stall_tolerance", val.scalar("stall_tolerance", self.stall_tolerance, positive=True))
+
+    def problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
+        """The approach controller's problem: ``problem`` with the relaxed weights, or, with
+        ``joints``, the problem of following a line in joint space (from the joints' lower to
+        their upper bounds, until :class:`Approach` gives it the line of an approach)."""
+        if not isinstance(problem, PathFollowingProblem):
+            raise ConfigurationError(
+                f"problem: expected a PathFollowingProblem (the approach mode is for path following), "
+                f"got {type(problem).__name__}")
+        if self.joints:
+            m = problem.model
+            if max(self.joints) >= m.nx:
+                raise ConfigurationError(f"joints: expected indices of the model's {m.nx} states, got {list(self.joints)}")
+            lo, hi = m.x_lb[list(self.joints)], m.x_ub[list(self.joints)]
+            if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+                raise ConfigurationError(f"joints: expected states with finite bounds (the approach searches their box), "
+                                         f"got bounds {lo.tolist()} .. {hi.tolist()} for states {list(self.joints)}")
+            return self._joint_problem(problem, lo, hi)
+        if self.weights is not None:
+            return replace(problem, Q=self.weights, terminal_weight=None)
+        ny = problem.model.ny
+        idx = set(int(i) for i in (problem.projection_indices or range(ny)))
+        relaxed = [i for i in range(ny) if i not in idx]
+        if not relaxed:
+            raise ConfigurationError(
+                "weights: the projection measures every output, so relax has nothing to relax; expected "
+                "ApproachMode(weights=...) with the approach controller's Q")
+        d = np.ones(ny + 1)
+        d[relaxed] = np.sqrt(self.relax)
+        D = np.diag(d)
+        return replace(problem, Q=D @ problem.Qm @ D, terminal_weight=D @ problem.Pm @ D)
+
+    def _joint_problem(self, problem: PathFollowingProblem, start: np.ndarray, end: np.ndarray) -> PathFollowingProblem:
+        """Following the line from ``start`` to ``end`` in the joints' space, with the model, horizon,
+        input weights and terminal braking of ``problem``."""
+        k, nu = len(self.joints), problem.model.nu
+        joints = list(self.joints)
+        model = replace_model(problem.model, output=lambda x: x[joints])
+        Q = np.diag(np.r_[np.full(k, JOINT_WEIGHT), 1.0]) if self.weights is None else self.weights
+        R = np.array(problem.Rm, dtype=float)
+        R[nu, :] = R[:, nu] = 0.0
+        R[nu, nu] = V_WEIGHT
+        path, timing = self.joint_line(start, end)
+        return PathFollowingProblem(model, path, timing, Q=Q, R=R, horizon=problem.horizon, dt=problem.dt,
+                                    substeps=problem.substeps, u_ref=problem.u_ref, soft=problem.soft,
+                                    constraint_limits=problem.constraint_limits,
+                                    terminal_braking=problem.terminal_braking)
+
+    def joint_line(self, start: Any, end: Any) -> tuple[Path, FirstOrderTiming]:
+        """The straight line from ``start`` to ``end`` (joint values), theta its length, and the
+        timing law theta' = -lam theta + joint_speed - v that stops at its end."""
+        a, b = np.asarray(start, dtype=float).ravel(), np.asarray(end, dtype=float).ravel()
+        length = float(np.linalg.norm(b - a))
+        if not length > MIN_LINE:
+            raise ConfigurationError(f"end: expected a configuration other than start {a.tolist()}, got {b.tolist()}")
+        lam = LINE_DECAY * self.joint_speed
+        if lam * length >= self.joint_speed:
+            raise ConfigurationError(f"joints: expected a line shorter than {1 / LINE_DECAY:g} (joint_speed / lam), "
+                                     f"got {length:g}")
+        values = {"start": a, "direction": (b - a) / length}
+        path = Path(lambda th: _on_line(th, values), 0.0, length, name="joint_line",
+                    data=PathData(f"joint-line-{a.size}", values, _on_line))
+        return path, FirstOrderTiming(lam=lam, c=self.joint_speed, v_min=0.0, v_max=self.joint_speed - lam * length)
+
+
+#: The joint line's weight on each joint's distance from it (default Q), and on its v.
+JOINT_WEIGHT = 100.0
+V_WEIGHT = 1e-2
+#: The decay of the joint line's timing law, per unit of joint_speed (so that it stops at the
+#: end of a line of length L with v_max = joint_speed (1 - LINE_DECAY L)).
+LINE_DECAY = 0.02
+#: A line shorter than this (in the joints' units) is no approach: the joints are there.
+MIN_LINE = 1e-6
+#: Points of the grid over the joints' box on which the configuration search starts.
+GRID_POINTS = 20_000
+
+
+def _on_line(theta: Any, values: dict[str, Any]) -> Any:
+    return values["start"] + theta * values["direction"]
+
+
+class Approach:
+    """The nominal controller plus its approach twin, switched as :class:`ApproachMode` says.
+
+    Parameters
+    ----------
+    controller
+        The nominal (paper's) controller; a path-following one.
+    mode
+        The switching rule and the relaxation (default :class:`ApproachMode`).
+
+    Attributes
+    ----------
+    nominal, approach
+        The two controllers; ``approach`` solves ``mode.problem(controller.problem)``.
+    approaching
+        Whether the last step was the approach controller's.
+    """
+
+    def __init__(self, controller: Controller, mode: ApproachMode | None = None) -> None:
+        if not isinstance(controller, Controller):
+            raise ConfigurationError(f"controller: expected an mpfc.Controller, got {type(controller).__name__}")
+        self.mode = mode if mode is not None else ApproachMode()
+        if not isinstance(self.mode, ApproachMode):
+            raise ConfigurationError(f"mode: expected an mpfc.ApproachMode, got {type(self.mode).__name__}")
+        if not isinstance(controller.problem, PathFollowingProblem):
+            raise ConfigurationError("controller: expected a path-following controller (tracking has no approach mode)")
+        m = controller.problem.model
+        if self.mode.angles and (m.output is not None or max(self.mode.angles) >= m.nx):
+            raise ConfigurationError(
+                f"angles: expected indices of the states of a model whose outputs are its states (nx = {m.nx}), "
+                f"got {list(self.mode.angles)}" + (" for a model with an output map" if m.output is not None else ""))
+        self.nominal = controller
+        self.approach = Controller(self.mode.problem(controller.problem), options=controller.options,
+                                   projection=controller.projection, strict=controller.strict,
+                                   policy=controller.policy, input_delay=controller.input_delay)
+        self._grid: np.ndarray | None = None
+        self._outputs: ca.Function | None = None
+        self._jacobian: ca.Function | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new closed loop (both controllers reset; the first step picks the mode)."""
+        self.nominal.reset()
+        self.approach.reset()
+        self.approaching: bool | None = None
+        self._theta: float | None = None
+        self._last_projection: float | None = None
+        self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
+
+    def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
+        path error, and ``x`` with its angles shifted to within pi of the reference (:class:`ApproachMode`)."""
+        p = self.nominal.problem
+        proj = self.nominal.projector
+        x = np.array(x, dtype=float).ravel()
+        y = p.model.output_of(x)
+        if not np.isfinite(y).all():
+            return float("inf"), float("inf"), x
+        yp = y[list(proj.indices)]
+        theta = proj.project(yp, self._theta)
+        self._last_projection = float(theta)
+        r = np.asarray(p.path(theta), dtype=float).ravel()
+        for i in self.mode.angles:
+            x[i] -= 2.0 * np.pi * np.round((x[i] - r[i]) / (2.0 * np.pi))
+        y = p.model.output_of(x)
+        other = [i for i in range(y.size) if i not in set(proj.indices)]
+        return float(np.max(np.abs(y - r)[other], initial=0.0)), proj.distance(yp), x
+
+    def configuration(self, x: Any, theta: float) -> np.ndarray:
+        """Joint values (the states ``mode.joints``, the others as in ``x``) inside the joints'
+        bounds whose projected output is nearest r(theta): the nearest point of a grid over the
+        box (ties: the one nearest the joints of ``x``), refined by Gauss-Newton steps kept inside
+        the box. A target out of reach gives the configuration nearest it."""
+        p, joints = self.nominal.problem, list(self.mode.joints)
+        if not joints:
+            raise ConfigurationError("mode: expected ApproachMode(joints=...) for a configuration search, got none")
+        m, idx = p.model, list(self.nominal.projector.indices)
+        xv = np.asarray(x, dtype=float).ravel()
+        target = np.asarray(p.path(theta), dtype=float).ravel()[idx]
+        lo, hi = m.x_lb[joints], m.x_ub[joints]
+        lo, hi = lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo)  # strictly inside: the line ends where the joints can rest
+        if self._grid is None:
+            per = max(3, int(round(GRID_POINTS ** (1.0 / len(joints)))))
+            axes = [np.linspace(a, b, per) for a, b in zip(lo, hi, strict=True)]
+            self._grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(joints))
+            z = ca.SX.sym("x", m.nx)
+            y = m.h(z)[idx]
+            self._outputs = ca.Function("outputs", [z], [y]).map(self._grid.shape[0])
+            self._jacobian = ca.Function("jacobian", [z], [y, ca.jacobian(y, z)[:, joints]])
+        assert self._outputs is not None and self._jacobian is not None
+        X = np.tile(xv, (self._grid.shape[0], 1))
+        X[:, joints] = self._grid
+        Y = np.asarray(self._outputs(X.T), dtype=float).reshape(len(idx), -1).T
+        score = np.linalg.norm(Y - target, axis=1) + 1e-3 * np.linalg.norm(self._grid - xv[joints], axis=1)
+        q = self._grid[int(np.argmin(score))].copy()
+        z = xv.copy()
+        best, best_res = q.copy(), np.inf
+        for _ in range(30):
+            z[joints] = q
+            y_z, J_z = self._jacobian(z)
+            J = np.asarray(J_z, dtype=float)
+            res = np.asarray(y_z, dtype=float).ravel() - target
+            if np.linalg.norm(res) < best_res:
+                best, best_res = q.copy(), float(np.linalg.norm(res))
+            if best_res < 1e-12:
+                break
+            q = np.clip(q - np.linalg.lstsq(J, res, rcond=None)[0], lo, hi)
+        return best
+
+    def _joint_mode(self, dist: float) -> bool:
+        """With ``joints``: on the line until the path error is at most ``switch_error``; with the
+        paper's MPFC until its loop has stalled (:class:`ApproachMode`'s ``stall_window``)."""
+        mode = self.mode
+        if self.approaching:
+            if dist > mode.switch_error:
+                return True
+            self._progress.clear()
+            return False
+        theta = self._last_projection if self._last_projection is not None else np.nan
+        window = max(1, int(round(mode.stall_window / self.nominal.problem.dt)))
+        self._progress = [*self._progress[-window:], (theta, dist)]
+        if len(self._progress) <= window or dist <= mode.switch_error:
+            return False
+        th, err = np.array(self._progress).T
+        stalled = bool(np.ptp(th) < mode.stall_tolerance and np.ptp(err) < mode.stall_tolerance)
+        if stalled:
+            self._progress.clear()
+        return stalled
+
+    def _aim(self, x: np.ndarray) -> bool:
+        """Give the joint-space approach controller the line from ``x``'s joints to the configuration
+        on the path at the projected theta; False when the joints are there already."""
+        joints = list(self.mode.joints)
+        theta = self._last_projection if self._last_projection is not None else self.nominal.problem.theta_start
+        q = self.configuration(x, theta)
+        if np.linalg.norm(q - x[joints]) <= MIN_LINE:
+            return False
+        path, timing = self.mode.joint_line(x[joints], q)
+        self.approach.update(path=path, timing=timing)  # the same code: the line's data are parameters
+        return True
+
+    def _at_end(self) -> bool:
+        """Whether the last projection (output_error's theta) is within ``end_margin`` of the path's end."""
+        path = self.nominal.problem.path
+        if self._last_projection is None:
+            return False
+        return bool(path.theta_end - self._last_projection < self.mode.end_margin * (path.theta_end - path.theta_start))
+
+    def prepare(self) -> float:
+        """The active controller's :meth:`~mpfc.Controller.prepare` (its wall time, s)."""
+        return (self.approach if self.approaching else self.nominal).prepare()
+
+    def feedback(self, x: Any, t: float | None = None) -> ControlStep:
+        """The input at ``x`` from whichever controller the mode selects there (see :class:`ApproachMode`).
+
+        The mode is chosen from the measurement; at a switch the controller taking over is
+        reset, so its feedback is a cold solve from ``x``.
+        """
+        xv = np.asarray(x, dtype=float).ravel()
+        finite = bool(np.isfinite(xv).all())
+        other, dist, shifted = self.output_error(xv)
+        on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
+        if self.mode.angles and finite:
+            x = shifted  # the same pose, its angles within pi of the reference
+        want = self.approaching
+        if not finite:
+            want = bool(self.approaching)  # no switch on it: the active controller's guard refuses it
+        elif self.mode.joints:
+            want = self._joint_mode(dist)
+            if want and not self.approaching and not self._aim(xv):
+                want = False  # the joints are where the approach would take them
+        elif want is None:
+            want = not on_path
+        elif want and on_path:
+            want = False
+        elif not want and dist > self.mode.leave_error:
+            want = True
+        if want != self.approaching:
+            taker, giver = (self.approach, self.nominal) if want else (self.nominal, self.approach)
+            # a fresh (cold) solve from here; the inputs the plant has still to apply (input_delay) carry over
+            taker.reset(in_flight=giver.in_flight if self.approaching is not None else None)
+            self.approaching = want
+        s = (self.approach if want else self.nominal).feedback(x, t)
+        if want and self.mode.joints:
+            # the step's theta is the nominal path's (the projection of this measurement), as every
+            # other step's; the joint line's own parameter is s.theta_pred[0]
+            object.__setattr__(s, "theta", np.nan if self._last_projection is None else self._last_projection)
+        elif np.isfinite(s.theta):
+            self._theta = s.theta
+        return s
+
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """:meth:`prepare` then :meth:`feedback` at ``x``."""
+        if self.approaching is not None:
+            self.prepare()
+        return self.feedback(x, t)

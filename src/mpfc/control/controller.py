@@ -1,0 +1,858 @@
+"""The receding-horizon controller: compile a problem once, then ``step(x)`` each sample."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpfc._positional import positional
+from mpfc.control import guard
+from mpfc.control.faults import Fault, FaultyBackend
+from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState, clip_plan, nearest_zero
+from mpfc.errors import ConfigurationError, SolverError
+from mpfc.ocp.codegen import BuildInfo, InPlaceCall, build_functions
+from mpfc.ocp.transcription import MultipleShooting, Transcription
+from mpfc.paths.projection import LocalSearch, Projector
+from mpfc.problem.model import model_step, replace_model
+from mpfc.problem.parameters import ParameterLayout
+from mpfc.problem.problems import OCP, PathFollowingProblem, TrackingProblem
+from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
+
+__all__ = ["ControlStep", "Controller"]
+
+
+@dataclass(frozen=True, eq=False)
+class ControlStep:
+    """The record of one controller step (immutable).
+
+    Attributes
+    ----------
+    u
+        The input to apply on [t_k, t_k + dt] (paper eq. 9).
+    v
+        The virtual input of the first interval (NaN for tracking).
+    theta
+        theta(t_k): the projection (8a) for path following, theta_ref(t_k) for tracking.
+    t_pred, x_pred, u_pred, theta_pred, v_pred
+        The predicted trajectories ((N+1,), (N+1, nx), (N, nu), (N+1,), (N,)); after a
+        failed solve, the plan in use (see :mod:`mpfc.control.policy`) and the warm start's states.
+    status
+        The solver's outcome (see :class:`SolverStatus`; ``INVALID_INPUT`` when the input
+        guard refused to solve, see :mod:`mpfc.control.guard`).
+    fallback
+        Whether the input came from the failure policy (``action`` is not ``NOMINAL``).
+    action
+        Where the input came from: :class:`~mpfc.control.policy.PolicyAction` (``NOMINAL``, ``PLAN``
+        = the shifted previous plan, ``SAFE_STOP`` = the safe input).
+    cold_start
+        Whether this step's solve started cold (first step, or after k consecutive failures).
+    iterations, solve_time
+        Solver iterations, and the back-end's wall time for this step (s): its preparation
+        and its feedback phase together.
+    preparation_time
+        Wall time of the :meth:`Controller.prepare` that preceded this step (s): the work
+        that needs no measurement (the shift of the previous plan; for ``rti`` the
+        linearization), done after the previous input was sent; at the first step there is
+        nothing to prepare.
+    feedback_time
+        Wall time of :meth:`Controller.feedback`, from the measurement entering the call to
+        the input leaving it (s): the projection (8a), the solve (for ``rti`` its QP; for the
+        other back-ends the whole solve), the checks, the fallback and the packing.
+    cost
+        The optimal value V_k of the OCP (NaN on failure).
+    message
+        The solver's own status text (the raw value for ``SOLVER_INTERNAL``), the guard's
+        finding, or the violated bound for ``INFEASIBLE_INITIAL_STATE``.
+    slack
+        Largest slack over the horizon per soft group (:mod:`mpfc.problem.soft`; empty without soft
+        groups, NaN after a failed solve).
+    wall_time
+        Wall time of the back-end's calls for this step measured by the controller: its
+        preparation (in :meth:`Controller.prepare`) and its solve or feedback (s; 0 when the
+        guard refused to solve); ``max_time`` is checked against it (not at the first step,
+        the cold solve before the loop).
+
+    A nominal step of :meth:`Controller.feedback` makes the five predictions when they are
+    first read (the same values; the real-time feedback leaves that work to the reader).
+    """
+
+    u: np.ndarray
+    v: float
+    theta: float
+    t_pred: np.ndarray
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    theta_pred: np.ndarray
+    v_pred: np.ndarray
+    status: SolverStatus
+    fallback: bool
+    iterations: int
+    solve_time: float
+    preparation_time: float
+    feedback_time: float
+    cost: float
+    message: str
+    action: PolicyAction = PolicyAction.NOMINAL
+    cold_start: bool = False
+    slack: Mapping[str, float] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        """True when the solve converged and its input was applied."""
+        return self.status.ok and not self.fallback
+
+
+class _Prediction:
+    # A prediction field of a ControlStep made on its first access (a non-data descriptor: a
+    # value in the instance's dictionary, as ControlStep(...) sets it, wins). The real-time
+    # feedback leaves the predicted trajectories to whoever reads them: its record keeps
+    # "_predicted" (the time, the solution vector and its layout, the plan and its bounds), and
+    # the first access of any of them makes all five as the eager record has them (read-only
+    # views of one unpacked z and of the plan, clipped by mpfc.control.policy.clip_plan then). No
+    # docstring, so that the API docs do not list the five beside the class's Attributes.
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, step: Any, owner: Any = None) -> Any:
+        if step is None:
+            return self
+        d = step.__dict__
+        if self.name not in d:
+            tk, offsets, x, z_index, nx, plan, nu, no_v, lb, ub = d["_predicted"]
+            z = x[z_index]  # a new array (fancy indexing): the predictions are views of it
+            z.setflags(write=False)
+            clip_plan(plan, lb, ub)  # if the policy has not clipped it yet
+            t_pred = tk + offsets
+            t_pred.setflags(write=False)
+            d.update(t_pred=t_pred, x_pred=z[:, :nx], theta_pred=z[:, nx], u_pred=plan[:, :nu],
+                     v_pred=plan[:, nu] if no_v is None else no_v)
+        return d[self.name]
+
+
+_PREDICTIONS = ("t_pred", "x_pred", "u_pred", "theta_pred", "v_pred")
+for _name in _PREDICTIONS:
+    setattr(ControlStep, _name, _Prediction(_name))
+# ControlStep(...) with its 20 keywords costs ~4 us hot (~20 us at load); these ~1 us: the
+# same frozen record, eager (every field) or with the predictions made on first access
+_control_step = positional(ControlStep)
+_control_step_lazy = positional(ControlStep, omit=_PREDICTIONS, extra=("_predicted",))
+_NO_SLACK: Mapping[str, float] = MappingProxyType({})  # the slack of a step without soft groups (shared: read-only)
+
+# fields whose changes are values only: the layout of d (compared) is all their structure
+_VALUE_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits",
+                           "schedule", "soft"})
+
+
+def _code_of(ocp: OCP) -> tuple[str, ...]:
+    """The parametric OCP's functions, serialized: equal means the same generated code."""
+    fns = (ocp.fz, ocp.L, ocp.E, ocp.c, ocp.ce, ocp.Ls, ocp.Es, *(g.fn for g in ocp.soft))
+    return tuple("" if f is None else f.serialize() for f in fns)
+
+
+def _finite_bounds(p: PathFollowingProblem | TrackingProblem) -> tuple[bytes, ...]:
+    m = p.model
+    return tuple(np.isfinite(a).tobytes() for a in (m.x_lb, m.x_ub, m.u_lb, m.u_ub))
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+def _finite(a: np.ndarray) -> bool:
+    """Whether every entry of the float vector ``a`` is finite: one dot product (NaN or inf
+    there when not; ~1 us against ~4 us for ``isfinite(a).all()``), and that exact test only
+    when the dot product overflows."""
+    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
+
+
+class Controller:
+    """Model predictive (path-following or tracking) controller built once from a problem.
+
+    Parameters
+    ----------
+    problem
+        A :class:`~mpfc.PathFollowingProblem` or :class:`~mpfc.TrackingProblem`.
+    options
+        :class:`SolverOptions` for the per-step solve.
+    projection
+        How theta(t_k) is obtained (path following only): ``"closest"`` for the constrained
+        projection of eq. (8a), or ``"carry"`` to take theta from the previous prediction
+        (the first step projects). A problem with ``error_model = "contouring"`` always
+        carries (theta is a free state of the prediction, not projected).
+    strict
+        Raise :class:`~mpfc.SolverError` on a failed solve instead of applying the fallback.
+    projection_grid
+        Grid size of the projection's global search (default: chosen from the path's
+        length and curvature, see :class:`~mpfc.Projector`).
+    policy
+        What a failed step applies and when the next solve starts cold
+        (:class:`~mpfc.control.policy.FailurePolicy`; default: the shifted plan for up to N - 1
+        steps, a cold start after 3 consecutive failures, then the input nearest zero).
+    faults
+        :class:`~mpfc.control.faults.Fault` s to inject into chosen solves (tests, ``mpfc stress``);
+        the back-end is wrapped in a :class:`~mpfc.control.faults.FaultyBackend`.
+    input_delay
+        Steps by which the plant applies this controller's input late (a known dead time,
+        e.g. an actuator bus with one sample of latency; default 0). With d > 0 every feedback
+        first predicts the state d steps ahead with the controller's own model (RK4, the
+        problem's substeps) under the d inputs it has sent that the plant has not yet applied,
+        and does everything else (the projection (8a), the guard, the solve, the failure
+        policy) at that predicted state and at t + d dt: the input it returns is the one for
+        the interval it will act on. Before the first d inputs arrive the plant is taken to
+        apply the admissible input nearest zero (what :func:`~mpfc.simulate` applies).
+    """
+
+    def __init__(
+        self,
+        problem: PathFollowingProblem | TrackingProblem,
+        *,
+        options: SolverOptions | None = None,
+        projection: str = "closest",
+        strict: bool = False,
+        projection_grid: int | None = None,
+        policy: FailurePolicy | None = None,
+        faults: Sequence[Fault] | None = None,
+        input_delay: int = 0,
+    ) -> None:
+        if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
+            raise ConfigurationError(
+                f"problem: expected a PathFollowingProblem or TrackingProblem, got {type(problem).__name__}"
+            )
+        if projection not in ("closest", "carry"):
+            raise ConfigurationError(f"projection: expected 'closest' or 'carry', got {projection!r}")
+        self.problem = problem
+        self.options = options if options is not None else SolverOptions()
+        if not isinstance(self.options, SolverOptions):
+            raise ConfigurationError(f"options: expected SolverOptions, got {type(self.options).__name__}")
+        if getattr(problem, "error_model", "projection") == "contouring":
+            projection = "carry"  # the contouring model has no projection (8a)
+        self.policy = policy if policy is not None else FailurePolicy()
+        if not isinstance(self.policy, FailurePolicy):
+            raise ConfigurationError(f"policy: expected an mpfc.control.policy.FailurePolicy, got {type(self.policy).__name__}")
+        self.projection = projection
+        if isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer)) or input_delay < 0:
+            raise ConfigurationError(f"input_delay: expected a whole number of steps >= 0, got {input_delay!r}")
+        self.input_delay = int(input_delay)
+        self.strict = bool(strict)
+        self.tracking = isinstance(problem, TrackingProblem)
+        self._projection_grid = projection_grid
+        self._faults = faults
+        self.rebuilds = 0
+        self._construct(problem)
+        self.reset()
+
+    def _construct(self, problem: PathFollowingProblem | TrackingProblem) -> None:
+        """Transcribe ``problem`` and build the back-end (compiled code from the cache if there)."""
+        ocp = problem.ocp(parametric=True)
+        if ocp.soft and not backend_class(self.options.backend).soft_constraints:
+            able = [n for n in backend_names() if backend_class(n).soft_constraints]
+            raise ConfigurationError(
+                f"backend: {self.options.backend!r} cannot take soft constraints (the groups "
+                f"{[g.name for g in ocp.soft]} of {_soft_sources(ocp.soft)}); expected one of {able}"
+            )
+        self.problem = problem
+        layout = layout_of(self.options.backend)
+        self.transcription: Transcription = MultipleShooting(
+            problem.horizon, problem.dt, problem.substeps, layout=layout
+        ).transcribe(ocp)
+        self._code = _code_of(ocp)
+        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=self._projection_grid)
+        backend: Any = make_backend(self.transcription, self.options)
+        if self._faults is not None:
+            backend = FaultyBackend(backend, self._faults)
+        self.backend: Backend = backend
+        tr = self.transcription
+        self._policy = PolicyState(self.policy, tr.horizon, tr.ocp.w_lb, tr.ocp.w_ub, problem.model.nu)
+        # hard state bounds of the model (checked to classify a failed first step; views of
+        # the OCP's arrays, which Transcription.apply updates in place)
+        self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
+        self._x_shape = (problem.model.nx,)
+        self._nu = problem.model.nu
+        self._theta1_at = int(tr.z_index[1, problem.model.nx])  # theta of stage 1 in the decision vector
+        self._local_index = np.asarray(self.projector.indices, dtype=int)  # y = x[these] (no output function)
+        idx = self.projector.indices  # a slice where they are consecutive (a view: no fancy indexing)
+        self._y_of: slice | np.ndarray = (slice(idx[0], idx[-1] + 1) if list(idx) == list(range(idx[0], idx[-1] + 1))
+                                          else self._local_index)
+        self._bounds_as_floats()
+        self._t_offsets = problem.dt * np.arange(tr.horizon + 1)  # t_pred - t_k
+        self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
+        _freeze(self._no_v)
+        self._theta_call = None
+        self._local_call: InPlaceCall | None = None
+        self._newton_call: InPlaceCall | None = None
+        if self.options.compiled and not self.tracking and self.projection == "closest":
+            self._theta_call, self._local_call, self._newton_call = self._compiled_projection()
+        pts = self.projector._points
+        # how far a measurement may land from the predicted output for the local search
+        # (LocalSearch; farther: the whole grid): 2 % of the path's extent in the projection's
+        # coordinates (the robot: 6 cm, ~100 of its 2001 grid points)
+        self._local_radius = 0.02 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1e-3
+
+    def update(self, **changes: Any) -> bool:
+        """Change the problem's numbers between steps, reusing the compiled code.
+
+        Parameters
+        ----------
+        **changes
+            Fields of the problem: ``Q``, ``R``, ``terminal_weight``, ``u_ref``, ``v_ref``,
+            ``terminal_level``, ``constraint_limits``, ``path``, ``timing`` (path following),
+            ``schedule`` (tracking); and of the model: ``state_bounds``, ``input_bounds``,
+            ``parameters`` (a mapping of some of the model's declared parameters to new values).
+            They are checked like a new problem's.
+
+        Returns
+        -------
+        bool
+            True when only parameter values changed (the generated code is reused: no build,
+            no cache lookup); False when the change was structural (e.g. a bound that becomes
+            infinite, a path of another kind, a non-diagonal weight where the code has a
+            diagonal one) and the controller was rebuilt, which :attr:`rebuilds` counts.
+
+        The closed loop continues from the previous solution (the warm start is kept); call
+        :meth:`reset` to start a new one.
+        """
+        if not changes:
+            return True
+        p = self.problem
+        model_changes = {k: changes.pop(k) for k in ("state_bounds", "input_bounds", "parameters") if k in changes}
+        if model_changes:
+            m = p.model
+            if "parameters" in model_changes:
+                new_params = model_changes.pop("parameters")
+                if not isinstance(new_params, Mapping):
+                    raise ConfigurationError(f"parameters: expected a mapping of names to numbers, got {new_params!r}")
+                m = m.with_parameters(**new_params)
+            if model_changes:
+                m = replace_model(m, **model_changes)
+            changes["model"] = m
+        new = p.replace(**changes)
+        values = new.design_values()
+        tr = self.transcription
+        same = ParameterLayout.of(values) == tr.design and (new.model is p.model or _finite_bounds(new) == _finite_bounds(p))
+        same = same and (new.horizon, new.dt, new.substeps) == (p.horizon, p.dt, p.substeps)
+        if same and not set(changes) <= _VALUE_FIELDS:
+            same = _code_of(new.ocp(parametric=True)) == self._code
+        if not same:
+            self.rebuilds += 1
+            self._construct(new)
+            self.reset()
+            return False
+        self._policy.settle()  # a plan kept by the last feedback is clipped to the bounds it was solved with
+        tr.apply(tr.design.pack(values))
+        self.problem = new
+        self._bounds_as_floats()
+        if "path" in changes or "projection_indices" in changes:
+            self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
+            # the compiled projection has the old path's grid built in: project in Python now
+            # (compiling the new one would cost seconds, which update() is there to avoid)
+            self._theta_call = self._local_call = self._newton_call = None
+        return True
+
+    _theta_call: InPlaceCall | None = None  # the projection (8a) as compiled code, called in place
+
+    def _bounds_as_floats(self) -> None:
+        """v's bounds (the OCP's w bounds after u) as floats, for the feedback's clip of the
+        applied v (set when built and by :meth:`update`)."""
+        m = self.problem.model
+        w_lb, w_ub = self.transcription.ocp.w_lb, self.transcription.ocp.w_ub
+        self._v_bounds = (float(w_lb[m.nu]), float(w_ub[m.nu])) if w_lb.size > m.nu else (math.nan, math.nan)
+
+    def _projection_function(self) -> ca.Function:
+        """theta(t_k) from the measured state, ``(x, theta_prev, has_prev) -> theta``: the output
+        h(x) and :meth:`Projector.closest_function` as one Function."""
+        model = self.problem.model
+        x, prev, has = ca.MX.sym("x", model.nx), ca.MX.sym("theta_prev"), ca.MX.sym("has_prev")
+        y = model.h(x)[list(self.projector.indices)]
+        theta = self.projector.closest_function()(y, prev, has)
+        return ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
+
+    def _compiled_projection(self) -> tuple[InPlaceCall | None, InPlaceCall | None, InPlaceCall | None]:
+        """:meth:`_projection_function`, the local search near the prediction
+        (:meth:`Projector.local_function`, filled by :class:`~mpfc.paths.projection.LocalSearch` in
+        :meth:`prepare`) and the projector's Newton refinement (after
+        :meth:`LocalSearch.cell <mpfc.paths.projection.LocalSearch.cell>` for a search with more grid
+        points than the local function takes), generated as C and called in place, or ``None``
+        when not compiled (the projector's own Python path is used then); the last two only for
+        a model without an output function (y = x)."""
+        fns = [self._projection_function()]
+        if self.problem.model.output is None:
+            fns += [self.projector.local_function(), self.projector._solve]
+        built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir)
+        if not info.compiled:
+            return None, None, None
+        calls = [InPlaceCall(f) for f in built]
+        return calls[0], (calls[1] if len(calls) > 1 else None), (calls[2] if len(calls) > 1 else None)
+
+    @property
+    def build(self) -> BuildInfo:
+        """How the back-end's solver was built: compiled or not, cache hit, construction and
+        compile seconds, size of the generated C code (see :class:`~mpfc.ocp.codegen.BuildInfo`)."""
+        return self.backend.build
+
+    def reset(self, in_flight: Sequence[Any] | None = None) -> None:
+        """Forget the previous solution, theta and the failure policy's plan (start a new closed loop).
+
+        ``in_flight``: with ``input_delay`` d > 0, the d inputs already sent that the plant has
+        not applied yet, oldest first (default: d times the admissible input nearest zero).
+        """
+        self._forget()
+        self._policy.reset()
+        self._k = 0
+        m = self.problem.model
+        # the inputs sent that the plant has not applied yet (input_delay > 0), oldest first
+        self._in_flight = [nearest_zero(m.u_lb, m.u_ub)] * self.input_delay
+        if in_flight is not None:
+            rows = [np.asarray(u, dtype=float).reshape(-1) for u in in_flight]
+            if len(rows) != self.input_delay or any(r.size != m.nu or not np.isfinite(r).all() for r in rows):
+                raise ConfigurationError(f"in_flight: expected {self.input_delay} finite inputs of {m.nu} entries "
+                                         f"(input_delay), got {[r.tolist() for r in rows]}")
+            self._in_flight = rows
+        self._prepared = False  # prepare() ran since the last feedback()
+        self._prep: _Prepared | None = None  # what it prepared (None: the next solve is cold)
+        self._preparation_time = 0.0
+        if isinstance(self.backend, FaultyBackend):
+            self.backend.reset_count()
+
+    def _forget(self) -> None:
+        """Drop every solver memory and theta: the next solve is a fresh controller's."""
+        self._good: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # last successful (x, lam_x, lam_g)
+        self._good_copied = True  # whether _good is the controller's own copy (not the back-end's arrays)
+        self._theta_prev: float | None = None
+        self._theta_carry: float | None = None
+        self._local: LocalSearch | None = None  # the projection's local search near the predicted output
+        self._local_fits = False  # and whether the compiled local function took it (LocalSearch.fill)
+
+    # -- per step -------------------------------------------------------------------------
+    def initial_theta(self, x: np.ndarray, t: float) -> float:
+        """theta(t_k) for state ``x`` at time ``t`` (does not change the controller; NaN for
+        a projection of a non-finite state)."""
+        p = self.problem
+        if isinstance(p, TrackingProblem):
+            return float(p.theta_ref(t))
+        if self.projection == "carry" and self._theta_carry is not None:
+            return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
+        call = self._theta_call
+        if call is not None and self.projection == "closest":
+            x = np.asarray(x, dtype=float).ravel()
+            if not _finite(x):
+                return float("nan")  # the feedback's guard names it
+            local, lcall, newton = self._local, self._local_call, self._newton_call
+            if local is not None and lcall is not None and newton is not None and local.projector is self.projector \
+                    and local.theta_min == self._theta_prev:
+                # near the predicted output: the grid points that can win and the Newton
+                # refinement, one compiled call (Projector.local_function; prepare() filled its
+                # other inputs), or for more grid points than it takes, LocalSearch.cell and the
+                # compiled Newton refinement
+                y = x[self._y_of]
+                if self._local_fits:
+                    lcall.args[0][:] = y
+                    lcall.call()
+                    if lcall.res[1][0]:  # inside the local search's radius
+                        return float(lcall.res[0][0])
+                else:
+                    cell = local.cell(y)
+                    if cell is not None:
+                        a = newton.args
+                        a[0][0], a[1][0], a[2][0] = cell
+                        a[3][:] = y
+                        a[4][0] = local.lo
+                        newton.call()
+                        r = newton.res  # (theta, its squared distance, that of theta_min)
+                        if local.theta_min is not None and r[2][0] <= r[1][0]:
+                            return local.lo
+                        return float(r[0][0])
+            args = call.args
+            args[0][:] = x
+            prev = self._theta_prev
+            args[1][0], args[2][0] = (0.0, 0.0) if prev is None else (prev, 1.0)
+            call.call()
+            return float(call.res[0][0])  # NaN where h(x) is not finite: the guard names theta
+        y = p.model.output_of(x)[list(self.projector.indices)]
+        if not np.isfinite(y).all():
+            return float("nan")  # the guard names it
+        return self.projector.project(y, self._theta_prev)
+
+    def _parameters(self, x: np.ndarray, theta: float, t: float) -> np.ndarray:
+        p = self.problem
+        if isinstance(p, TrackingProblem):
+            N, dt = p.horizon, p.dt
+            grid = t + dt * np.arange(N + 1)
+            th = p.theta_ref(grid)
+            rates = np.diff(th) / dt
+            return np.r_[x, theta, rates, self.transcription.d]
+        # (x, theta, d) written into a new array: ~1 us against ~3 us for numpy.concatenate
+        nx = x.size
+        out = np.empty(nx + 1 + self.transcription.d.size)
+        out[:nx] = x
+        out[nx] = theta
+        out[nx + 1:] = self.transcription.d
+        return out
+
+    def _initial_guess(self, x: np.ndarray, theta: float) -> np.ndarray:
+        tr = self.transcription
+        N = tr.horizon
+        z = np.tile(np.r_[x, theta], (N + 1, 1))
+        w_mid = 0.5 * (np.where(np.isfinite(tr.ocp.w_lb), tr.ocp.w_lb, 0) + np.where(np.isfinite(tr.ocp.w_ub), tr.ocp.w_ub, 0))
+        w = np.tile(w_mid, (N, 1))
+        return tr.pack(z, w)
+
+    def _warm_start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last successful solution shifted by the steps since it was solved (plus this one)."""
+        assert self._good is not None
+        tr = self.transcription
+        x, lx, lg = self._good
+        for _ in range(self._policy.age + 1):
+            x = tr.shift(x)
+            lx, lg = tr.shift_multipliers(lx, lg)
+        return x, lx, lg
+
+    def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
+        """The measured state and time as numbers of the right size (finiteness is the guard's)."""
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == self._x_shape:
+            xv = x  # already what is needed (the common case in a loop): no conversion
+            if t is None:
+                return xv, self._k * self.problem.dt
+            if type(t) is float:
+                return xv, t
+            x = xv
+        try:
+            xv = np.asarray(x, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"x: expected a sequence of numbers, got {x!r}") from exc
+        if xv.ndim > 1:
+            raise ConfigurationError(f"x: expected a 1-D vector, got an array of shape {xv.shape}")
+        xv = xv.reshape(-1)
+        nx = self.problem.model.nx
+        if xv.size != nx:
+            raise ConfigurationError(f"x: expected {nx} entries, got {xv.size}")
+        if t is None:
+            return xv, self._k * self.problem.dt
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+            raise ConfigurationError(f"t: expected a number, got {t!r}")
+        return xv, float(t)
+
+    # -- the real-time API: prepare() after an input is sent, feedback(x, t) at the measurement ----
+    def prepare(self) -> float:
+        """Do the next step's work that needs no measurement; returns its wall time (s).
+
+        Decides (by the failure policy) whether the next solve starts cold; if not, shifts the
+        last successful plan (primal and dual) by the steps since it was solved, checks it
+        (:mod:`mpfc.control.guard`) and lets the back-end prepare from it (``rti``: the linearization
+        at the shifted plan, whose initial stage is the predicted state). Call it after the
+        previous input was sent, while the plant moves; :meth:`feedback` then needs only the
+        measurement. Calling it twice before a feedback does nothing the second time. A
+        back-end that raises here makes the next feedback a failed step (``SOLVER_INTERNAL``).
+        """
+        t0 = time.perf_counter()
+        if self._prepared:
+            return time.perf_counter() - t0
+        self._prepared = True
+        self._prep = None
+        if self._good is not None and not self._good_copied:  # the last feedback's solution, kept as ours
+            self._good, self._good_copied = (self._good[0].copy(), self._good[1].copy(), self._good[2].copy()), True
+        self._policy.settle()  # the plan the last feedback kept, clipped to the bounds
+        if self._good is None or self._policy.cold_start:
+            self._forget()  # the cold start is a fresh controller's solve from the next measurement
+        else:
+            tr = self.transcription
+            x0, lx, lg = self._warm_start()
+            # the predicted parameters: the shifted plan's initial stage stands for the
+            # measurement (path following has no others; tracking's rates follow the clock)
+            z_pred = x0[tr.z_index[0]]
+            t_next = self._k * self.problem.dt
+            theta_pred = float(z_pred[-1])
+            self._local = None
+            if self._local_call is not None and self._theta_call is not None and np.isfinite(z_pred).all():
+                # the projection's grid points that can win for a measurement near the prediction,
+                # written into the compiled local search's inputs (more than it takes: the whole grid)
+                self._local = self.projector.local_search(z_pred[self._local_index], self._theta_prev,
+                                                          self._local_radius)
+                self._local_fits = self._local.fill(self._local_call.args)
+            if self.options.rti_feedback == "sensitivity":
+                # rti's QP is solved now, for theta as the feedback's projection will give it
+                # for the predicted state: dz0 is then the state's prediction error alone
+                projected = self.initial_theta(z_pred[:-1], t_next)
+                theta_pred = projected if np.isfinite(projected) else theta_pred
+            predicted = self._parameters(z_pred[:-1], theta_pred, t_next)
+            # the bounds but for z0 (the measurement's, checked at the feedback) need no measurement
+            lbx, ubx = tr.bounds(predicted)
+            issue = guard.first_issue([("warm_start", x0, False), ("warm_start.lam_x", lx, False),
+                                       ("warm_start.lam_g", lg, False), ("bounds.lower", lbx, True),
+                                       ("bounds.upper", ubx, True)])
+            error = ""
+            t1 = time.perf_counter()
+            if issue is None:
+                try:
+                    self.backend.prepare(x0, predicted, lx, lg)
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except Exception as exc:  # reported by the feedback as a failed step
+                    error = f"the back-end's prepare raised {type(exc).__name__}: {exc}"
+            self._prep = _Prepared(x0, lx, lg, issue, error, time.perf_counter() - t1)
+        self._preparation_time = time.perf_counter() - t0
+        return self._preparation_time
+
+    def feedback(self, x: Any, t: float | None = None) -> ControlStep:
+        """The input for the measured state ``x`` (time ``t`` for tracking): measurement to input.
+
+        Checks every number the solve depends on (:mod:`mpfc.control.guard`), projects the
+        measurement onto the path (8a), solves the prepared problem (a cold solve when the
+        failure policy asks for one; for ``rti`` the QP at the prepared linearization),
+        checks the result, applies the failure policy (:mod:`mpfc.control.policy`; or raises with
+        ``strict``) and packs the step. ``feedback_time`` covers all of it, from entry to
+        return. Runs :meth:`prepare` first if it has not run since the last feedback (and
+        counts it as preparation). ``t`` defaults to ``k * dt`` for the k-th step since
+        :meth:`reset`.
+        """
+        t_entry = time.perf_counter()
+        if not self._prepared:
+            self.prepare()
+            t_entry = time.perf_counter()
+        tr = self.transcription
+        xv, tk = self._measured(x, t)
+        x_field = "x"
+        if self.input_delay:  # the state and time at which this input will act (a known dead time)
+            xv, tk, x_field = self._ahead(xv, tk)
+        self._prepared = False  # this feedback uses what was prepared
+        prep = self._prep
+        first = self._k == 0
+        cold = prep is None
+        # the guard (mpfc.control.guard): one fused test of the measurement, theta and the parameter
+        # vector (x, theta, d), whose dot product is NaN or inf when any is not (x itself is
+        # tested once before its projection, inside initial_theta); the named finding (x
+        # first, then t, theta, the parameters) only when it fails
+        issue = None
+        theta = float("nan")
+        x0 = None
+        params = None
+        if math.isfinite(tk):
+            theta = self.initial_theta(xv, tk)
+            params = self._parameters(xv, theta, tk)
+        if params is None or not (math.isfinite(theta) and _finite(params)):
+            issue = guard.first_issue([(x_field, xv, False), ("t", [tk], False), ("theta", [theta], False),
+                                       ("parameters", params, False)])
+            if issue is not None and issue.field in (x_field, "t"):
+                theta = float("nan")  # not projected: the measurement was refused
+        if issue is None:
+            assert params is not None  # set whenever t is finite (a non-finite t is an issue)
+            if prep is None:
+                x0 = self._initial_guess(xv, theta)
+                lbx, ubx = tr.bounds(params)
+                issue = guard.first_issue([("bounds.lower", lbx, True), ("bounds.upper", ubx, True)])
+            else:
+                # x0's initial stage is the predicted one (the shifted plan): the back-ends fix
+                # it to the measurement themselves, and RTI linearized at the prediction; the
+                # warm start and the bounds were checked by prepare()
+                x0 = prep.x0
+                issue = prep.issue
+        elif issue.field not in (x_field, "t"):  # the guess the record shows (a refused theta or parameters)
+            x0 = self._initial_guess(xv, theta) if prep is None else prep.x0
+        out = None
+        self._wall = 0.0
+        if issue is not None:
+            status, message, iterations, elapsed = SolverStatus.INVALID_INPUT, issue.message, 0, 0.0
+        else:
+            assert x0 is not None and params is not None
+            out, status, message = self._solve(x0, params, prep, first)
+            iterations = out.iterations if out is not None else 0
+            elapsed = out.solve_time if out is not None else 0.0
+            if first and not status.ok:
+                violated = self._violated_bound(xv)
+                if violated:
+                    status, message = SolverStatus.INFEASIBLE_INITIAL_STATE, f"{violated} ({status.value}: {message})"
+        if not status.ok and self.strict:
+            raise SolverError(
+                f"step {self._k}: the OCP solve failed with {status.value} ({message}) after "
+                f"{iterations} iterations at x = {xv.tolist()}, theta = {theta:.6g}"
+            )
+        step = self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, cold)
+        if self.input_delay:
+            self._in_flight = [*self._in_flight[1:], step.u]
+        # the clock stops where the input leaves: the record is frozen, its timer set last
+        object.__setattr__(step, "feedback_time", time.perf_counter() - t_entry)
+        return step
+
+    def step(self, x: Any, t: float | None = None) -> ControlStep:
+        """:meth:`prepare` (if it has not run since the last feedback) then :meth:`feedback` at ``x``.
+
+        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`. Every number the
+        solve depends on is checked first (:mod:`mpfc.control.guard`); a failed or refused solve is
+        handled by the failure policy (:mod:`mpfc.control.policy`), or raises with ``strict``.
+        """
+        self.prepare()
+        return self.feedback(x, t)
+
+    def _ahead(self, x: np.ndarray, t: float) -> tuple[np.ndarray, float, str]:
+        """The state ``input_delay`` steps after the measurement ``x`` under the inputs in flight,
+        the time then, and the name the guard gives it (a measurement that is not finite is
+        returned as it is, for the guard to name)."""
+        if not _finite(x):
+            return x, t, "x"
+        m = self.problem.model
+        if self._ahead_of is not m:  # built again after update(parameters=...), which makes a new model
+            d = self.input_delay
+            # d model steps as one SX function (x, [u_1 .. u_d]) -> x_d, called in place: one
+            # Python call per feedback, not d calls with their DM conversions
+            ahead = model_step(m, self.problem.dt, self.problem.substeps).fold(d).expand()
+            self._ahead_call, self._ahead_of = InPlaceCall(ahead), m
+        call = self._ahead_call
+        call.args[0][:] = x
+        np.concatenate(self._in_flight, out=call.args[1])
+        call.call()
+        return call.res[0].copy(), t + self.input_delay * self.problem.dt, "x (predicted over input_delay)"
+
+    _ahead_of: Any = None  # the model whose d-step prediction _ahead_call is
+
+    @property
+    def in_flight(self) -> list[np.ndarray]:
+        """The inputs sent that the plant has not applied yet (``input_delay`` of them), oldest first."""
+        return [np.array(u, dtype=float) for u in self._in_flight]
+
+    def _solve(self, x0: np.ndarray, params: np.ndarray, prep: _Prepared | None, first: bool
+               ) -> tuple[Any, SolverStatus, str]:
+        """Call the back-end (a cold solve, or the feedback of what was prepared); its output,
+        the checked status and the message (never raises)."""
+        t0 = time.perf_counter()
+        try:
+            if prep is None:
+                out = self.backend.solve_first(x0, params, capped=not first)  # a cold start in the loop has max_time
+            elif prep.error:
+                self._wall = prep.seconds
+                return None, SolverStatus.SOLVER_INTERNAL, prep.error
+            else:
+                out = self.backend.feedback(params)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as exc:  # a back-end that raises is a failed step, not a lost closed loop
+            self._wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
+            return None, SolverStatus.SOLVER_INTERNAL, f"the back-end raised {type(exc).__name__}: {exc}"
+        # the back-end's whole time for this step: its preparation (before the measurement) too
+        self._wall = wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
+        status, message = out.status, out.message
+        finite = _finite(out.x)
+        if status.ok and not finite:
+            status, message = SolverStatus.NUMERICAL_ERROR, f"{message}; non-finite solution reported as {out.status.value}"
+        cap = self.options.max_time
+        # the controller's own clock, whatever the back-end says; the cold first solve runs
+        # before the loop starts and is not capped (first_max_iter caps it)
+        if cap is not None and not first and wall > cap:
+            note = f"took {wall * 1e3:.3g} ms > max_time = {cap * 1e3:.3g} ms"
+            status, message = (SolverStatus.TIME_LIMIT, f"{message}; {note}") if status.ok else (status, f"{message}; {note}")
+        return out, status, message
+
+    def _violated_bound(self, x: np.ndarray) -> str:
+        """The first hard state bound ``x`` violates, as ``x_ub[i] (name <= value): got ...``, or ''."""
+        lo, hi = self._hard_x
+        names = self.problem.model.state_names
+        tol = 1e-9
+        for i in range(x.size):
+            if x[i] > hi[i] + tol * (1 + abs(hi[i])):
+                return f"x_ub[{i}] ({names[i]} <= {hi[i]:.6g}): got {names[i]} = {x[i]:.6g}"
+            if x[i] < lo[i] - tol * (1 + abs(lo[i])):
+                return f"x_lb[{i}] ({names[i]} >= {lo[i]:.6g}): got {names[i]} = {x[i]:.6g}"
+        return ""
+
+    def _finish(self, xv: np.ndarray, tk: float, theta: float, out: Any, x0: np.ndarray | None, status: SolverStatus,
+                message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
+        """Apply the failure policy and build the step's record (its ``feedback_time`` is set by the caller)."""
+        tr = self.transcription
+        nu = self._nu
+        slack: Mapping[str, float] = _NO_SLACK
+        if not status.ok:
+            return self._finish_failed(xv, tk, theta, x0, status, message, iterations, elapsed, cold)
+        assert out is not None
+        x = out.x
+        # the back-end's arrays, copied by the next prepare() before the back-end runs again
+        # (the copies need no measurement: they are preparation)
+        self._good, self._good_copied = (x, out.lam_x, out.lam_g), False
+        # the nominal policy step (PolicyState.accept, the lean half of succeeded()): the plan
+        # w (a new array, fancy indexing) is kept; it is clipped to the bounds (interior-point
+        # iterates may sit ~tol outside them) at its first use, by the next prepare() at the
+        # latest. The applied input is its first row clipped now, u to the model's input
+        # bounds (the OCP's: Transcription.apply keeps them equal), v to the timing law's.
+        w = x[tr.w_index]
+        pol = self._policy
+        pol.accept(w)
+        m = self.problem.model
+        u = np.maximum(w[0, :nu], m.u_lb)  # = clip, without its wrapper's cost
+        np.minimum(u, m.u_ub, out=u)
+        u.setflags(write=False)
+        v = float("nan")
+        if not self.tracking:  # in floats (as numpy's clip: NaN stays NaN)
+            v = min(max(float(w[0, nu]), self._v_bounds[0]), self._v_bounds[1])
+            if math.isfinite(theta):
+                self._theta_prev = theta
+                self._theta_carry = float(x[self._theta1_at])  # the predicted theta at the next step
+        if tr.slack_index:
+            slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(x).items()})
+        self._k += 1
+        predicted = (tk, self._t_offsets, x, tr.z_index, self._x_shape[0], w, nu,
+                     self._no_v if self.tracking else None, pol.w_lb, pol.w_ub)
+        return _control_step_lazy(
+            u, v, float(theta), status, False, iterations, elapsed,
+            self._preparation_time, float("nan"), out.f, message, PolicyAction.NOMINAL, cold, slack, self._wall,
+            predicted,
+        )
+
+    def _finish_failed(self, xv: np.ndarray, tk: float, theta: float, x0: np.ndarray | None, status: SolverStatus,
+                       message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
+        """:meth:`_finish` for a failed or refused step: the failure policy's input, every field made now."""
+        tr = self.transcription
+        m = self.problem.model
+        nu = self._nu
+        decision = self._policy.failed(xv)
+        if decision.note:
+            message = f"{message}; {decision.note}"
+        guess = x0 if x0 is not None and np.isfinite(x0).all() else None
+        z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
+        slack: Mapping[str, float] = _NO_SLACK
+        if tr.slack_index:
+            slack = MappingProxyType({name: float("nan") for name, _ in tr.slack_index})
+        plan, w0, action = decision.plan, decision.w, decision.action
+        plan.setflags(write=False)
+        u = np.maximum(w0[:nu], m.u_lb)  # = clip, without its wrapper's cost
+        np.minimum(u, m.u_ub, out=u)
+        v = float(w0[nu]) if not self.tracking else float("nan")
+        # read-only views of arrays this step owns (z; the policy's plan, read-only itself)
+        z.setflags(write=False)
+        nx = self._x_shape[0]
+        t_pred = tk + self._t_offsets
+        u.setflags(write=False)
+        t_pred.setflags(write=False)
+        if not self.tracking and math.isfinite(theta):
+            self._theta_prev = theta
+            self._theta_carry = theta
+        self._k += 1
+        return _control_step(
+            u, v, float(theta), t_pred, z[:, :nx], plan[:, :nu], z[:, nx],
+            plan[:, nu] if not self.tracking else self._no_v, status, action is not PolicyAction.NOMINAL, iterations,
+            elapsed, self._preparation_time, float("nan"), float("nan"), message, action, cold, slack, self._wall,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """What :meth:`Controller.prepare` left for the next feedback (a warm step only)."""
+
+    x0: np.ndarray  # the warm start: the last good plan shifted, its initial stage the prediction
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    issue: guard.InputIssue | None  # the guard's finding in the warm start or bounds (reported at the feedback)
+    error: str  # the back-end's prepare raised (reported at the feedback)
+    seconds: float  # the back-end's prepare time
+
+
+def _soft_sources(groups: Any) -> str:
+    """Where a problem's soft groups come from: problem.soft and/or problem.corridor.soft."""
+    names = {"problem.corridor.soft" if g.name == "corridor" else "problem.soft" for g in groups}
+    return " and ".join(sorted(names, reverse=True))

@@ -1,0 +1,388 @@
+"""Direct multiple shooting with RK4, laid out stage by stage.
+
+Decision variables ``[z0, w0, z1, w1, ..., z_{N-1}, w_{N-1}, zN]`` and constraints
+``[z0 - z_init, z1 - F(z0, w0), c(z0, w0), z2 - F(z1, w1), c(z1, w1), ..., ce(zN)]`` (the
+``"constraint"`` layout; ``"bounds"`` fixes z0 by its bounds and writes F - z_{k+1}) so that
+structure-exploiting solvers (FATROP, HPIPM) see the stage-wise layout they expect.
+Parameters ``[z_init, q_0, ..., q_{N-1}, d]`` with ``d`` the design parameters (weights,
+references, bounds, constants: see :mod:`mpfc.problem.parameters`); :attr:`Transcription.params`
+names every slice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.ocp.codegen import InPlaceCall
+from mpfc.problem.parameters import ParameterLayout, ParameterSlice
+from mpfc.problem.problems import OCP
+from mpfc.problem.soft import SoftGroup
+
+__all__ = ["MultipleShooting", "Transcription", "rk4_step"]
+
+
+def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
+    """``(z, w, q, d) -> (z_next, cost, residual)``: RK4 over one interval, the stage cost as quadrature.
+
+    ``d`` are the design parameters of a parametric ``ocp``; for a bound OCP the function is
+    ``(z, w, q) -> ...``.
+
+    ``residual`` stacks sqrt(weight) * Ls at every RK4 stage point, so that
+    ``cost == |residual|^2`` when the stage cost is least squares (``ocp.Ls``); it is empty
+    otherwise. Gauss-Newton back-ends take their Hessian from it.
+    """
+    bound = ocp.params is None
+    if bound:
+        ocp = _with_empty_parameters(ocp)
+    z = ca.SX.sym("z", ocp.nz)
+    w = ca.SX.sym("w", ocp.nw)
+    q = ca.SX.sym("q", ocp.nq)
+    d = ca.SX.sym("d", ocp.nd)
+    h = dt / substeps
+    zk = z
+    cost = ca.SX(0)
+    residual: list[ca.SX] = []
+    for _ in range(substeps):
+        k1 = ocp.fz(zk, w, q, d)
+        k2 = ocp.fz(zk + h / 2 * k1, w, q, d)
+        k3 = ocp.fz(zk + h / 2 * k2, w, q, d)
+        k4 = ocp.fz(zk + h * k3, w, q, d)
+        for weight, point in ((1, zk), (2, zk + h / 2 * k1), (2, zk + h / 2 * k2), (1, zk + h * k3)):
+            cost = cost + h / 6 * weight * ocp.L(point, w, q, d)
+            if ocp.Ls is not None:
+                residual.append(np.sqrt(h / 6 * weight) * ocp.Ls(point, w, q, d))
+        zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    res = ca.vertcat(*residual) if residual else ca.SX(0, 1)
+    if bound:
+        return ca.Function("F", [z, w, q], [zk, cost, res], ["z", "w", "q"], ["z_next", "cost", "residual"])
+    return ca.Function("F", [z, w, q, d], [zk, cost, res], ["z", "w", "q", "d"], ["z_next", "cost", "residual"])
+
+
+def _with_empty_parameters(ocp: OCP) -> OCP:
+    """A bound OCP as a parametric one with no parameters (every function takes an empty d)."""
+    import dataclasses
+
+    d = ca.SX.sym("d", 0)
+
+    def lift(f: ca.Function) -> ca.Function:
+        ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        return ca.Function(f.name(), [*ins, d], f.call(ins))
+
+    def opt(f: ca.Function | None) -> ca.Function | None:
+        return None if f is None else lift(f)
+
+    soft = tuple(SoftGroup(g.name, lift(g.fn), g.weight, g.state_only, parametric=True) for g in ocp.soft)
+    return dataclasses.replace(ocp, fz=lift(ocp.fz), L=lift(ocp.L), E=lift(ocp.E), c=opt(ocp.c), ce=opt(ocp.ce),
+                               Ls=opt(ocp.Ls), Es=opt(ocp.Es), soft=soft, params=ParameterLayout(), d0=np.zeros(0))
+
+
+@dataclass(frozen=True, eq=False)
+class Transcription:
+    """The NLP of one OCP: symbols, bounds and index maps (built by :class:`MultipleShooting`)."""
+
+    ocp: OCP
+    horizon: int
+    dt: float
+    substeps: int
+    nlp: dict
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    equality: list[bool]
+    z_index: np.ndarray  # (N+1, nz) positions of z_k in the decision vector
+    w_index: np.ndarray  # (N, nw) positions of w_k
+    g_dyn_index: np.ndarray  # (N+1, nz) rows of the initial and dynamics constraints
+    stage_rows: tuple[np.ndarray, ...]  # constraint rows belonging to each stage 0..N
+    F: ca.Function  # (z, w, q, d) -> (z_next, cost, residual)
+    F_next: ca.Function  # (z, w, q, d) -> z_next only: F without the cost quadrature, for shifting
+    layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
+    residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
+    params: ParameterLayout  # the named slices of p: z_init, q, then the design parameters d
+    design: ParameterLayout  # the slices of the design parameters d (positions within d)
+    d: np.ndarray  # the design parameters' current values (written in place by apply)
+    # per soft group (mpfc.problem.soft): its name and the (N, rows) positions of its slacks (stages
+    # 1..N for state groups, 0..N-1 otherwise)
+    slack_index: tuple[tuple[str, np.ndarray], ...] = ()
+
+    def slacks(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The slacks of a decision vector, per soft group ((N, rows) each; empty without soft groups)."""
+        x = np.asarray(x, dtype=float).ravel()
+        return {name: x[idx] for name, idx in self.slack_index}
+
+    @property
+    def d_start(self) -> int:
+        """Where d starts in p."""
+        return self.ocp.nz + self.horizon * self.ocp.nq
+
+    def d_of(self, params: np.ndarray | ca.MX) -> np.ndarray | ca.MX:
+        """The design parameters d in a parameter vector ``params``."""
+        return params[self.d_start:]
+
+    def apply(self, d: np.ndarray) -> None:
+        """Make ``d`` the current design parameters: :attr:`d`, and the bounds it holds in
+        :attr:`lbx`/:attr:`ubx` and the OCP's bound arrays (in place: back-ends read them at
+        every call). Which bounds are finite is structure and does not change."""
+        dv = np.asarray(d, dtype=float).ravel()
+        if dv.size != self.d.size or not np.isfinite(dv).all():
+            raise ConfigurationError(f"d: expected {self.d.size} finite design parameters, got {dv.size} values")
+        changed = dv != self.d
+        self.d[:] = dv
+        lay = self.design
+        ocp = self.ocp
+        N = self.horizon
+        for name, arr, out, index in (("z_lb", ocp.z_lb, self.lbx, self.z_index[1:]), ("z_ub", ocp.z_ub, self.ubx, self.z_index[1:]),
+                                      ("w_lb", ocp.w_lb, self.lbx, self.w_index), ("w_ub", ocp.w_ub, self.ubx, self.w_index)):
+            if name not in lay or not changed[lay.index(name)].any():
+                continue
+            fin = np.isfinite(arr)
+            arr[fin] = dv[lay.index(name)][fin]
+            out[index[:, fin]] = np.broadcast_to(arr[fin], (N, int(fin.sum())))
+
+    @property
+    def n_variables(self) -> int:
+        """Number of decision variables."""
+        return int(self.lbx.size)
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of constraint rows."""
+        return int(self.lbg.size)
+
+    @property
+    def n_parameters(self) -> int:
+        """Number of parameters (z_init, one q per interval, the design parameters d)."""
+        return self.ocp.nz + self.horizon * self.ocp.nq + self.ocp.nd
+
+    def bounds(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds for parameters ``params`` (fixes z0 in the ``"bounds"`` layout)."""
+        if self.layout != "bounds":
+            return self.lbx, self.ubx
+        lbx, ubx = self.lbx.copy(), self.ubx.copy()
+        lbx[self.z_index[0]] = ubx[self.z_index[0]] = params[: self.ocp.nz]
+        return lbx, ubx
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Split a decision vector into (z trajectory (N+1, nz), w trajectory (N, nw))."""
+        x = np.asarray(x, dtype=float).ravel()
+        return x[self.z_index], x[self.w_index]
+
+    def pack(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`unpack`."""
+        x = np.zeros(self.n_variables)
+        x[self.z_index] = z
+        x[self.w_index] = w
+        return x
+
+    def shift(self, x: np.ndarray) -> np.ndarray:
+        """Primal warm start: drop the first stage, repeat the last input, extend the state."""
+        z, w = self.unpack(x)
+        z_new = np.vstack([z[1:], z[-1:]])
+        w_new = np.vstack([w[1:], w[-1:]])
+        # F_next called in place (the controller shifts every step: a CasADi call from Python
+        # with NumPy arguments cost ~0.1 ms of CPU here, this one a few microseconds)
+        call = self.__dict__.get("_next_call")
+        if call is None:
+            call = InPlaceCall(self.F_next)
+            object.__setattr__(self, "_next_call", call)  # a cache of F_next, not state (frozen dataclass)
+        args = call.args
+        args[0][:] = z[-1]
+        args[1][:] = w[-1]
+        args[2][:] = 0.0
+        args[3][:] = self.d
+        call.call()
+        last = call.res[0]
+        z_new[-1] = last if np.isfinite(last).all() else z[-1]
+        return self.pack(z_new, w_new)
+
+    def shift_pattern(self, values: np.ndarray) -> np.ndarray:
+        """Any per-variable array shifted by one stage like :meth:`shift` (last stage repeated)."""
+        zl, wl = self.unpack(values)
+        return self.pack(np.vstack([zl[1:], zl[-1:]]), np.vstack([wl[1:], wl[-1:]]))
+
+    def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dual warm start, shifted stage by stage like :meth:`shift`."""
+        lx = self.shift_pattern(lam_x)
+        lg = np.asarray(lam_g, dtype=float).ravel().copy()
+        rows = self.stage_rows
+        for k in range(self.horizon):  # stage k takes the multipliers of stage k+1
+            lg[rows[k]] = lg[rows[k + 1]] if rows[k].size == rows[k + 1].size else lg[rows[k]]
+        return lx, lg
+
+
+LAYOUTS = ("constraint", "bounds")
+
+
+class MultipleShooting:
+    """Direct multiple shooting with RK4 (``substeps`` per interval).
+
+    Parameters
+    ----------
+    horizon
+        Number of intervals N.
+    dt
+        Interval length (s).
+    substeps
+        RK4 steps per interval.
+    layout
+        ``"constraint"``: z0 - z_init = 0 are the first constraint rows, then per stage the
+        dynamics rows z_{k+1} - F(z_k, w_k) and the path constraints (IPOPT, FATROP).
+        ``"bounds"``: z0 is fixed by its bounds and each stage has the dynamics rows
+        F(z_k, w_k) - z_{k+1} first, then its path constraints (HPIPM's OCP-QP form).
+    """
+
+    def __init__(self, horizon: int, dt: float, substeps: int = 2, *, layout: str = "constraint") -> None:
+        self.horizon = val.integer("horizon", horizon)
+        self.dt = val.scalar("dt", dt, positive=True)
+        self.substeps = val.integer("substeps", substeps)
+        if layout not in LAYOUTS:
+            raise ConfigurationError(f"layout: expected one of {list(LAYOUTS)}, got {layout!r}")
+        self.layout = layout
+
+    def transcribe(self, ocp: OCP) -> Transcription:
+        """Build the NLP of ``ocp`` (parametric or bound)."""
+        if ocp.params is None:
+            ocp = _with_empty_parameters(ocp)
+        assert ocp.params is not None
+        design = ocp.params
+        N, nz, nw, nq = self.horizon, ocp.nz, ocp.nw, ocp.nq
+        F = rk4_step(ocp, self.dt, self.substeps)
+        zinit = ca.SX.sym("z_init", nz)
+        Qp = ca.SX.sym("q", nq, N)
+        D = ca.SX.sym("d", ocp.nd)
+        Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
+        W = [ca.SX.sym(f"w{k}", nw) for k in range(N)]
+        xs: list[ca.SX] = []
+        lbx: list[np.ndarray] = []
+        ubx: list[np.ndarray] = []
+        g: list[ca.SX] = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        eq: list[bool] = []
+        z_index = np.zeros((N + 1, nz), dtype=int)
+        w_index = np.zeros((N, nw), dtype=int)
+        g_dyn = np.zeros((N + 1, nz), dtype=int)
+        rows: list[list[int]] = [[] for _ in range(N + 1)]
+        nvar = 0
+        nrow = 0
+        J = ca.SX(0)
+        by_bounds = self.layout == "bounds"
+        residuals: list[ca.SX] = []
+        if ocp.soft and by_bounds:
+            raise ConfigurationError(
+                f"soft: the 'bounds' layout (back-ends sqp, riccati, rti) cannot take the slacks of the soft groups "
+                f"{[g.name for g in ocp.soft]}; use backend 'ipopt'"
+            )
+        slack_pos: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
+
+        def add_slacks(k: int, zk: ca.SX, wk: ca.SX | None) -> None:
+            """Slacks s >= 0 and rows h - s <= 0 of the soft groups of stage k: the state groups
+            (``wk`` None; stages 1..N) or the others (stages 0..N-1)."""
+            nonlocal nvar, J
+            for grp in ocp.soft:
+                if grp.state_only != (wk is None):
+                    continue
+                h = grp.fn(zk, D) if wk is None else grp.fn(zk, wk, D)
+                s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
+                xs.append(s)
+                lbx.append(np.zeros(grp.rows))
+                ubx.append(np.full(grp.rows, np.inf))
+                slack_pos[grp.name].append(np.arange(nvar, nvar + grp.rows))
+                nvar += grp.rows
+                add_g(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
+                weight = D[design.index(f"soft.{grp.name}")] if f"soft.{grp.name}" in design else grp.weight
+                J = J + weight * ca.sum1(s)
+
+        def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
+            nonlocal nrow
+            g.append(expr)
+            lbg.append(lo)
+            ubg.append(hi)
+            eq.extend(bool(a == b) for a, b in zip(lo, hi, strict=True))
+            idx = np.arange(nrow, nrow + expr.numel())
+            rows[stage].extend(idx.tolist())
+            nrow += expr.numel()
+            return idx
+
+        for k in range(N + 1):
+            xs.append(Z[k])
+            z_index[k] = np.arange(nvar, nvar + nz)
+            nvar += nz
+            if k == 0:
+                # the measured state may lie outside the bounds: z0 is fixed by equality only
+                # (rows z0 - z_init = 0, or lbx = ubx = z_init filled in by bounds())
+                lbx.append(np.full(nz, -np.inf))
+                ubx.append(np.full(nz, np.inf))
+                if not by_bounds:
+                    g_dyn[0] = add_g(Z[0] - zinit, np.zeros(nz), np.zeros(nz), 0)
+                else:
+                    g_dyn[0] = -1
+            else:
+                lbx.append(ocp.z_lb)
+                ubx.append(ocp.z_ub)
+                add_slacks(k, Z[k], None)  # never at stage 0: the measured state may violate anything
+            if k == N:
+                break
+            xs.append(W[k])
+            w_index[k] = np.arange(nvar, nvar + nw)
+            nvar += nw
+            lbx.append(ocp.w_lb)
+            ubx.append(ocp.w_ub)
+            zn, lk, rk = F(Z[k], W[k], Qp[:, k], D)
+            J = J + lk
+            residuals.append(rk)
+            # each stage's dynamics rows come before its path constraints (FATROP's and
+            # HPIPM's structure detection both read the Jacobian stage by stage that way)
+            if by_bounds:
+                g_dyn[k + 1] = add_g(zn - Z[k + 1], np.zeros(nz), np.zeros(nz), k)
+            else:
+                g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
+            if ocp.c is not None:
+                cexpr = ocp.c(Z[k], W[k], D)
+                add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
+            add_slacks(k, Z[k], W[k])
+        J = J + ocp.E(Z[N], D)
+        # the slacks' linear penalty is not a sum of squares
+        least_squares = ocp.Ls is not None and ocp.Es is not None and not ocp.soft
+        if least_squares and ocp.Es is not None:
+            residuals.append(ocp.Es(Z[N], D))
+        if ocp.ce is not None:
+            ce = ocp.ce(Z[N], D)
+            lo = np.full(ce.numel(), -np.inf) if ocp.ce_lb is None else np.asarray(ocp.ce_lb, dtype=float)
+            add_g(ce, lo, np.zeros(ce.numel()), N)
+        nlp = {
+            "x": ca.vertcat(*xs),
+            "p": ca.vertcat(zinit, ca.vec(Qp), D),
+            "f": J,
+            "g": ca.vertcat(*g),
+        }
+        return Transcription(
+            ocp=ocp,
+            horizon=N,
+            dt=self.dt,
+            substeps=self.substeps,
+            nlp=nlp,
+            lbx=np.concatenate(lbx),
+            ubx=np.concatenate(ubx),
+            lbg=np.concatenate(lbg),
+            ubg=np.concatenate(ubg),
+            equality=eq,
+            z_index=z_index,
+            w_index=w_index,
+            g_dyn_index=g_dyn,
+            stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
+            F=F,
+            F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0], D], [F(Z[0], W[0], Qp[:, 0], D)[0]]),
+            layout=self.layout,
+            residual=ca.vertcat(*residuals) if least_squares else None,
+            params=ParameterLayout((ParameterSlice("z_init", 0, nz, (nz,)), ParameterSlice("q", nz, nz + N * nq, (nq, N)),
+                                    *design.shifted(nz + N * nq).slices)),
+            design=design,
+            d=np.asarray(ocp.d0, dtype=float).copy(),
+            slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in slack_pos.items() if pos),
+        )

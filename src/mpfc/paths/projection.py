@@ -1,0 +1,354 @@
+"""theta(t_k) by the constrained projection of paper eq. (8a).
+
+``theta(t_k) = argmin_{theta >= theta(t_{k-1})} || y(t_k) - r(theta) ||`` where y is the
+measured output restricted to the coordinates the path is compared in. The minimum is found
+globally on a grid (so paths that come close to themselves are handled) and then refined
+locally by a safeguarded Newton iteration inside the grid cell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.paths.path import Path
+
+__all__ = ["Projector", "LocalSearch", "LOCAL_MAX"]
+
+_NEWTON_STEPS = 8
+GRID_MIN = 2001
+"""Smallest automatic grid of the global search."""
+GRID_MAX = 200_001
+"""Largest automatic grid of the global search."""
+LOCAL_MAX = 128
+"""Grid points :meth:`Projector.local_function` takes (a larger :class:`LocalSearch` is not compiled)."""
+_FAR = 1e150  # the coordinate of a padding point of the compiled local search (never the closest)
+
+
+def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:
+    """Grid size with spacing <= a tenth of the smallest radius of curvature (sampled)."""
+    th = path.samples(GRID_MIN)
+    d1 = path.tangent(th)[:, idx]
+    d2 = path.second_derivative(th)[:, idx]
+    speed = np.linalg.norm(d1, axis=1)
+    cross = np.sqrt(np.maximum(speed**2 * np.sum(d2 * d2, axis=1) - np.sum(d1 * d2, axis=1) ** 2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = np.where(speed > 0, cross / speed**3, 0.0)
+    length = float(np.sum(0.5 * (speed[1:] + speed[:-1]) * np.diff(th)))
+    kmax = float(np.nanmax(kappa)) if np.isfinite(kappa).any() else 0.0
+    if not (length > 0 and kmax > 0):
+        return GRID_MIN
+    spacing = 0.1 / kmax
+    return int(min(max(np.ceil(length / spacing) + 1, GRID_MIN), GRID_MAX))
+
+
+class Projector:
+    """Closest-point search on a path, optionally restricted to some of its coordinates.
+
+    Parameters
+    ----------
+    path
+        The path r(theta).
+    indices
+        The components of r (and of the point) the distance is measured in; default all.
+    grid
+        Number of grid points of the global search (at least 3), or ``None`` to choose it
+        from the path: at least :data:`GRID_MIN`, and fine enough that neighbouring grid
+        points are at most a tenth of the smallest radius of curvature apart (in the
+        projection coordinates), capped at :data:`GRID_MAX`. Long winding paths (a spline
+        through 1,000+ waypoints) need that; a fixed coarse grid may pick a neighbouring bend.
+    """
+
+    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int | None = None) -> None:
+        self.path = path
+        if indices is None:
+            idx = tuple(range(path.dim))
+        else:
+            idx = tuple(int(i) for i in indices)
+            if not idx or any(i < 0 or i >= path.dim for i in idx) or len(set(idx)) != len(idx):
+                raise ConfigurationError(
+                    f"indices: expected distinct path components in 0..{path.dim - 1}, got {list(indices)}"
+                )
+        self.indices = idx
+        n = _auto_grid(path, idx) if grid is None else val.integer("grid", grid, minimum=3)
+        self.grid = n
+        self._theta = path.samples(n)
+        self._points = path(self._theta)[:, idx]
+        th = ca.SX.sym("theta")
+        p = ca.SX.sym("p", len(idx))
+        r = path.r(th)[list(idx)]
+        d2 = ca.sumsqr(r - p)
+        g = ca.jacobian(d2, th)
+        h = ca.jacobian(g, th)
+        self._newton = ca.Function("proj_newton", [th, p], [d2, g, h])
+        # projected Newton on [lo, hi], unrolled: one Python-to-CasADi call per projection
+        t0, lo, hi = ca.SX.sym("t0"), ca.SX.sym("lo"), ca.SX.sym("hi")
+        t = t0
+        for _ in range(_NEWTON_STEPS):
+            _, gk, hk = self._newton(t, p)
+            step = ca.if_else(hk > 0, -gk / ca.fmax(hk, 1e-300), -ca.sign(gk) * (hi - lo) / 4)
+            t = ca.fmin(ca.fmax(t + step, lo), hi)
+        # outputs: the refined theta, its squared distance and that of the point theta_min
+        tmin = ca.SX.sym("theta_min")
+        self._solve = ca.Function("proj_solve", [t0, lo, hi, p, tmin], [t, self._newton(t, p)[0], self._newton(tmin, p)[0]])
+
+    @property
+    def dim(self) -> int:
+        """Number of coordinates the distance is measured in."""
+        return len(self.indices)
+
+    def project(self, point: Sequence[float] | np.ndarray, theta_min: float | None = None) -> float:
+        """Return the theta >= ``theta_min`` whose path point is closest to ``point``.
+
+        ``point`` has :attr:`dim` entries (the path coordinates in :attr:`indices`).
+        ``theta_min`` defaults to the path's start (unconstrained search).
+        """
+        return self._closest(point, theta_min)[0]
+
+    def _closest(self, point: Sequence[float] | np.ndarray, theta_min: float | None) -> tuple[float, float]:
+        p = np.asarray(point, dtype=float).ravel()
+        if p.size != self.dim or not np.isfinite(p).all():
+            raise ConfigurationError(
+                f"point: expected {self.dim} finite numbers (path coordinates {list(self.indices)}), got {point!r}"
+            )
+        lo = self._lower(theta_min)
+        start = int(np.searchsorted(self._theta, lo, side="left"))
+        d = np.sum((self._points[start:] - p) ** 2, axis=1)
+        cand = start + int(np.argmin(d)) if d.size else len(self._theta) - 1
+        t, d2, d2_lo = (float(v) for v in self._solve(*self._cell(cand, lo), p, lo))
+        # with a lower limit, the (off-grid) constraint point itself may be closer than the
+        # cell's minimum
+        if theta_min is not None and d2_lo <= d2:
+            return lo, d2_lo
+        return t, d2
+
+    def _lower(self, theta_min: float | None) -> float:
+        """The search's lower limit: ``theta_min`` clipped to the path, or its start."""
+        a, b = self.path.theta_start, self.path.theta_end
+        return a if theta_min is None else min(max(float(theta_min), a), b)
+
+    def _cell(self, cand: int, lo: float) -> tuple[float, float, float]:
+        """Grid point ``cand``'s theta and the ends of the cell the Newton refinement searches
+        around it, each at least ``lo``."""
+        th = self._theta
+        left = max(lo, th[cand - 1]) if cand > 0 else lo
+        right = th[cand + 1] if cand + 1 < len(th) else self.path.theta_end
+        return float(th[cand]), float(max(left, lo)), float(max(right, lo))
+
+    def closest_function(self) -> ca.Function:
+        """:meth:`project` as one CasADi Function ``(point, theta_min, has_min) -> theta``.
+
+        The same computation — the grid search over the grid points at or after
+        ``theta_min`` (the first smallest squared distance, as ``numpy.argmin``), the Newton
+        refinement in that cell, the constraint point when it is closer — written with the
+        grid as constants, so that it can be generated as C and called with no Python in
+        between. ``has_min = 0`` is the unconstrained search (``theta_min`` ignored).
+        """
+        th = self._theta
+        pts = self._points
+        n = th.size
+        a, b = self.path.theta_start, self.path.theta_end
+        p = ca.MX.sym("point", self.dim)
+        tmin, has = ca.MX.sym("theta_min"), ca.MX.sym("has_min")
+        lo = ca.if_else(has, ca.fmin(ca.fmax(tmin, a), b), a)
+        d = ca.MX(ca.DM.zeros(n))
+        for j in range(self.dim):
+            e = ca.DM(pts[:, j]) - p[j]
+            d = d + e * e
+        grid = ca.DM(th)
+        # grid points before theta_min are out of the search (lo <= b = th[-1]: one is always in)
+        d = d + 1e300 * (grid < lo)
+        best = ca.mmin(d)
+        index = ca.DM(np.arange(n, dtype=float))
+        cand = ca.mmin(index + n * (d > best))  # the first index of the smallest distance
+        onehot = index == cand
+        t0 = ca.dot(onehot, grid)
+        left = ca.fmax(lo, ca.dot(onehot, ca.DM(np.r_[a, th[:-1]])))  # th[cand - 1], or lo at cand = 0
+        right = ca.dot(onehot, ca.DM(np.r_[th[1:], b]))  # th[cand + 1], or b at the last point
+        t, d2, d2_lo = self._solve(t0, ca.fmax(left, lo), ca.fmax(right, lo), p, lo)
+        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        return ca.Function("mpfc_project", [p, tmin, has], [theta], ["point", "theta_min", "has_min"], ["theta"])
+
+    def local_function(self, size: int = LOCAL_MAX) -> ca.Function:
+        """:meth:`LocalSearch.cell` and the Newton refinement as one CasADi Function (the
+        compiled controller's projection of a measurement near the prediction, one call).
+
+        ``(point, center, radius, coords, cells, lo, has_min) -> (theta, inside)``: ``coords``
+        and ``cells`` are what :meth:`LocalSearch.fill` writes for up to ``size`` grid points
+        (the rest padded far away); ``inside`` is 1 when ``|point - center| <= radius``, and
+        ``theta`` then :meth:`project`'s answer (the first smallest squared distance among the
+        kept grid points, as :meth:`LocalSearch.cell`, refined in its cell, or ``lo`` with
+        ``has_min`` when that constraint point is closer); 0 (theta meaningless) otherwise.
+        """
+        n = val.integer("size", size, minimum=1)
+        p, c = ca.SX.sym("point", self.dim), ca.SX.sym("center", self.dim)
+        radius, lo, has = ca.SX.sym("radius"), ca.SX.sym("lo"), ca.SX.sym("has_min")
+        coords, cells = ca.SX.sym("coords", self.dim * n), ca.SX.sym("cells", 3 * n)
+        d = ca.SX.zeros(n)
+        for j in range(self.dim):
+            e = coords[j * n:(j + 1) * n] - p[j]
+            d = d + e * e
+        best = ca.mmin(d)
+        index = ca.DM(np.arange(n, dtype=float))
+        cand = ca.mmin(index + n * (d > best))  # the first index of the smallest distance
+        onehot = index == cand
+        t0, left, right = (ca.dot(onehot, cells[k * n:(k + 1) * n]) for k in range(3))
+        t, d2, d2_lo = self._solve(t0, left, right, p, lo)
+        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        inside = ca.sumsqr(p - c) <= radius * radius
+        return ca.Function("mpfc_local_project", [p, c, radius, coords, cells, lo, has], [theta, inside],
+                           ["point", "center", "radius", "coords", "cells", "lo", "has_min"], ["theta", "inside"])
+
+    def distance(self, point: Sequence[float] | np.ndarray) -> float:
+        """Distance from ``point`` to the whole path curve (unconstrained projection)."""
+        return float(np.sqrt(max(self._closest(point, None)[1], 0.0)))
+
+    def distances(self, points: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """:meth:`distance` of each row of ``points`` (K, :attr:`dim`), the same numbers, (K,).
+
+        The grid search of all rows at once (in blocks of about a million grid distances)
+        and one call of the Newton refinement for all of them: the analysis of a whole closed
+        loop in two CasADi calls instead of one per step.
+        """
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != self.dim or not np.isfinite(pts).all():
+            raise ConfigurationError(
+                f"points: expected rows of {self.dim} finite numbers (path coordinates {list(self.indices)}), "
+                f"got an array of shape {pts.shape}"
+            )
+        K = pts.shape[0]
+        if K == 0:
+            return np.zeros(0)
+        th, grid = self._theta, self._points
+        a, b = self.path.theta_start, self.path.theta_end
+        cand = np.empty(K, dtype=int)
+        block = max(1, 1_000_000 // th.size)
+        for i in range(0, K, block):
+            d = np.sum((grid[None, :, :] - pts[i:i + block, None, :]) ** 2, axis=2)  # as _closest, row by row
+            cand[i:i + block] = np.argmin(d, axis=1)
+        left = np.where(cand > 0, th[np.maximum(cand - 1, 0)], a)
+        right = np.where(cand + 1 < th.size, th[np.minimum(cand + 1, th.size - 1)], b)
+        # _closest's max(left, lo), max(right, lo) with lo = a (grid values are >= a)
+        _, d2, _ = self._solve(th[cand][None, :], np.maximum(left, a)[None, :], np.maximum(right, a)[None, :], pts.T, a)
+        return np.sqrt(np.maximum(np.asarray(d2, dtype=float).ravel(), 0.0))
+
+    def local_search(self, center: Sequence[float] | np.ndarray, theta_min: float | None, radius: float) -> LocalSearch:
+        """The grid search of :meth:`project` for every point within ``radius`` of ``center``,
+        restricted to the grid points that can win it (see :class:`LocalSearch`)."""
+        return LocalSearch(self, center, theta_min, radius)
+
+
+class LocalSearch:
+    """The grid points that can be the closest one to any point within ``radius`` of ``center``.
+
+    A real-time controller knows, before the measurement, the output it predicts; the
+    measurement lands near it. For a point ``y`` with ``|y - center| <= radius`` the triangle
+    inequality gives ``dist_i(y) >= dist_i(center) - radius`` for every grid point i, and the
+    grid point nearest ``center`` is within ``dist*(center) + radius`` of y; so no grid point
+    with ``dist_i(center) > dist*(center) + 2 radius`` can be nearest y. Those are left out
+    (with a margin of 1e-9 for rounding), and the search over the rest, in grid order with
+    the same squared distances, picks the same first smallest grid point as the whole grid
+    (:meth:`Projector.project`). Points farther than ``radius`` from ``center`` are not
+    answered (:meth:`cell` returns ``None``): the caller searches the whole grid then.
+
+    Parameters
+    ----------
+    projector
+        The projector whose grid is searched.
+    center
+        The predicted point (path coordinates, :attr:`Projector.dim` entries).
+    theta_min
+        The constraint theta >= theta_min of the search (``None``: unconstrained).
+    radius
+        How far from ``center`` a point may be (same units as the path).
+    """
+
+    def __init__(self, projector: Projector, center: Sequence[float] | np.ndarray, theta_min: float | None,
+                 radius: float) -> None:
+        self.center = np.asarray(center, dtype=float).ravel()
+        if self.center.size != projector.dim or not np.isfinite(self.center).all():
+            raise ConfigurationError(f"center: expected {projector.dim} finite numbers, got {center!r}")
+        self.radius = val.scalar("radius", radius, positive=True)
+        self.projector = projector
+        self.theta_min = theta_min
+        self.lo = projector._lower(theta_min)
+        start = int(np.searchsorted(projector._theta, self.lo, side="left"))  # the grid points project() searches
+        dist = np.sqrt(np.sum((projector._points[start:] - self.center) ** 2, axis=1))
+        nearest = float(dist.min())
+        keep = dist <= nearest + 2.0 * self.radius + 1e-9 * (1.0 + nearest + self.radius)
+        self.index = start + np.flatnonzero(keep)  # ascending: the grid order
+        # by coordinate, (dim, size) contiguous: the squared distances as a few whole-array operations
+        self._coords = np.ascontiguousarray(projector._points[self.index].T)
+        self._center = self.center.tolist()
+        # each kept grid point's cell, as Projector._cell(i, lo) gives it (the work of the
+        # feedback's projection that needs no measurement, done here once)
+        # (3, size): theta, left end, right end (as one array: LocalSearch.fill copies it at once)
+        th, i, n = projector._theta, self.index, projector._theta.size
+        self._cell_ends = np.empty((3, i.size))
+        self._cell_ends[0] = th[i]
+        left = self._cell_ends[1]
+        left[:] = th[np.maximum(i - 1, 0)]
+        left[i == 0] = self.lo
+        right = self._cell_ends[2]
+        right[:] = th[np.minimum(i + 1, n - 1)]
+        right[i + 1 >= n] = projector.path.theta_end
+        np.maximum(self._cell_ends[1:], self.lo, out=self._cell_ends[1:])
+        self._cells: list[tuple[float, float, float]] | None = None  # as tuples, made by the first cell()
+
+    @property
+    def points(self) -> np.ndarray:
+        """The grid points searched, (:attr:`size`, :attr:`Projector.dim`)."""
+        return self._coords.T.copy()
+
+    @property
+    def size(self) -> int:
+        """Number of grid points searched (of :attr:`Projector.grid`)."""
+        return int(self.index.size)
+
+    def fill(self, args: Sequence[np.ndarray]) -> bool:
+        """Write this search into the inputs of :meth:`Projector.local_function` (``args``,
+        e.g. an :class:`~mpfc.ocp.codegen.InPlaceCall`'s, of the function's size): center, radius,
+        coords and cells (padded far away), lo and has_min; all but the point, which the
+        measurement gives. False (nothing written) when the search has more grid points than
+        the function takes."""
+        n = args[4].size // 3
+        size = self.index.size
+        if size > n:
+            return False
+        args[1][:] = self.center
+        args[2][0] = self.radius
+        coords = args[3].reshape(self.projector.dim, n)
+        coords[:, :size] = self._coords
+        coords[:, size:] = _FAR
+        cells = args[4].reshape(3, n)
+        cells[:, :size] = self._cell_ends
+        cells[:, size:] = 0.0
+        args[5][0] = self.lo
+        args[6][0] = 0.0 if self.theta_min is None else 1.0
+        return True
+
+    def cell(self, point: np.ndarray) -> tuple[float, float, float] | None:
+        """The grid cell :meth:`Projector.project` refines for ``point`` — (the grid point's
+        theta, the cell's lower and upper end, each at least the constraint theta_min) — or
+        ``None`` when ``point`` is farther than ``radius`` from ``center`` (or not finite)."""
+        y = point.tolist()
+        if not math.dist(y, self._center) <= self.radius:  # NaN: not <= (math.dist: ~0.4 us, NumPy ~2 us)
+            return None
+        # sum_j (p_j - y_j)^2 accumulated over j in order, as numpy.sum over a row does it
+        # (bitwise the squared distances project() compares)
+        first, *rest = self._coords
+        e = first - y[0]
+        d = e * e
+        for j, col in enumerate(rest, start=1):
+            e = col - y[j]
+            e *= e
+            d += e
+        if self._cells is None:
+            self._cells = list(zip(*self._cell_ends.tolist(), strict=True))
+        return self._cells[int(d.argmin())]
+

@@ -1,0 +1,19 @@
+"""What is to be solved: the model, the timing law and the path-following problem.
+
+- :mod:`~mpfc.problem.model`: :class:`Model`, x' = f(x, u) with output h(x) and bounds,
+- :mod:`~mpfc.problem.timing`: timing laws theta' = g(theta, v),
+- :mod:`~mpfc.problem.problems`: :class:`PathFollowingProblem` (the OCP (5)-(8) as a frozen,
+  validated description) and :class:`TrackingProblem` (the paper's baseline),
+- :mod:`~mpfc.problem.parameters`: the parameter vector of the generated code,
+- :mod:`~mpfc.problem.soft`: soft constraints (exact L1 penalties),
+- :mod:`~mpfc.problem.viability`: braking sets of chains of integrators.
+"""
+
+from mpfc.problem.model import Model
+from mpfc.problem.parameters import ParameterLayout
+from mpfc.problem.problems import LinearSchedule, PathFollowingProblem, TrackingProblem
+from mpfc.problem.soft import SoftConstraints
+from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, TimingLaw
+
+__all__ = ["Model", "TimingLaw", "FirstOrderTiming", "IntegratorTiming", "PathFollowingProblem", "TrackingProblem",
+           "LinearSchedule", "ParameterLayout", "SoftConstraints"]

@@ -1,0 +1,172 @@
+"""Timing laws theta' = g(theta, v) with a virtual input v in V = [v_min, v_max] (paper eq. 8)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError, TimingLawError, warn
+
+__all__ = ["TimingLaw", "FirstOrderTiming", "IntegratorTiming"]
+
+
+@dataclass(frozen=True, eq=False)
+class TimingLaw:
+    """A user-supplied timing law theta' = g(theta, v), v in [v_min, v_max].
+
+    Parameters
+    ----------
+    function
+        ``g(theta, v)``, a Python function on CasADi scalar symbols returning a scalar.
+    v_min, v_max
+        Bounds of the virtual input (the set V, compact: both finite).
+    name
+        A short label.
+    """
+
+    function: Callable[[Any, Any], Any]
+    v_min: float
+    v_max: float
+    name: str = "timing"
+    g: ca.Function = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        lo = val.scalar("v_min", self.v_min)
+        hi = val.scalar("v_max", self.v_max)
+        if lo > hi:
+            raise ConfigurationError(f"v_min: expected at most v_max = {hi}, got {lo}")
+        object.__setattr__(self, "v_min", lo)
+        object.__setattr__(self, "v_max", hi)
+        th = ca.SX.sym("theta")
+        v = ca.SX.sym("v")
+        try:
+            expr = ca.SX(self._expression(th, v))
+        except ConfigurationError:
+            raise
+        except Exception as exc:
+            raise ConfigurationError(
+                f"function: calling g(theta, v) on CasADi symbols failed ({type(exc).__name__}: {exc})"
+            ) from exc
+        if expr.shape != (1, 1):
+            raise ConfigurationError(f"function: expected g(theta, v) to be a scalar, got shape {expr.shape}")
+        object.__setattr__(self, "g", ca.Function("g", [th, v], [expr], ["theta", "v"], ["theta_dot"]))
+
+    def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
+        return self.function(theta, v)
+
+    @property
+    def constants(self) -> dict[str, float]:
+        """The law's constants that enter generated code as parameters (``timing.NAME``)."""
+        return {}
+
+    def expression(self, theta: Any, v: Any, constants: dict[str, Any]) -> Any:
+        """g(theta, v) with the constants given (symbols or numbers) instead of the stored ones."""
+        return self._expression(theta, v)
+
+    def __call__(self, theta: Any, v: Any) -> np.ndarray | float:
+        """Evaluate g numerically (broadcasting over arrays)."""
+        th, vv = np.broadcast_arrays(np.asarray(theta, float), np.asarray(v, float))
+        out = np.asarray(self.g(th.reshape(1, -1), vv.reshape(1, -1))).reshape(th.shape)
+        return float(out) if out.ndim == 0 else out
+
+    def check_forward(
+        self, theta_start: float, theta_end: float, *, samples: int = 201, v_samples: int = 21
+    ) -> float:
+        """Check A7: g(theta, v) > 0 on [theta_start, theta_end) for all v in V (sampled).
+
+        Returns the smallest value of g found; raises :class:`TimingLawError` naming the
+        worst (theta, v) otherwise.
+        """
+        th = np.linspace(theta_start, theta_end, val.integer("samples", samples, minimum=2))[:-1]
+        vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
+        T, V = np.meshgrid(th, vs, indexing="ij")
+        G = np.asarray(self(T, V))
+        i, j = np.unravel_index(int(np.argmin(G)), G.shape)
+        if not G[i, j] > 0:
+            raise TimingLawError(
+                f"timing law {self.name!r} violates A7 (forward motion): g(theta, v) = {G[i, j]:.6g} "
+                f"<= 0 at theta = {T[i, j]:.6g}, v = {V[i, j]:.6g}; need g > 0 on "
+                f"[{theta_start:g}, {theta_end:g}) for every v in [{self.v_min:g}, {self.v_max:g}]"
+            )
+        return float(G[i, j])
+
+    def check_stop(self, theta_end: float, *, v_samples: int = 201) -> float:
+        """Check that theta can come to rest at the path end: g(theta_end, v) <= 0 for some v in V.
+
+        Otherwise theta' > 0 at theta_end for every admissible v, and the bound
+        theta <= theta_end makes the OCP infeasible once the horizon reaches the end (fine
+        for a loop that stops before the end, e.g. ``theta' = v`` with ``v_min > 0``).
+        Returns min_v g(theta_end, v); emits an :class:`~mpfc.errors.MPFCWarning` if it is positive.
+        """
+        vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
+        G = np.asarray(self(np.full_like(vs, theta_end), vs))
+        j = int(np.argmin(G))
+        if G[j] > 1e-12:
+            warn(
+                f"timing law {self.name!r} cannot stop at the path end: g(theta_end={theta_end:g}, v) >= "
+                f"{G[j]:.6g} > 0 for every v in [{self.v_min:g}, {self.v_max:g}] (smallest at v = {vs[j]:g}); "
+                "the OCP would become infeasible once the horizon reaches the end. Widen V so that "
+                "g(theta_end, v) = 0 is admissible, or stop the loop before the end"
+            )
+        return float(G[j])
+
+
+@dataclass(frozen=True, eq=False)
+class FirstOrderTiming(TimingLaw):
+    """The paper's timing law theta' = -lam*theta + c - v (Section 3).
+
+    Parameters
+    ----------
+    lam
+        The (small) decay rate lambda (1/s).
+    c
+        The constant offset; with v = 0 the path speed is c - lam*theta.
+    v_min, v_max
+        Bounds of v.
+    """
+
+    function: Callable[[Any, Any], Any] = field(default=None, repr=False)  # type: ignore[assignment]
+    v_min: float = 0.0
+    v_max: float = 0.6
+    lam: float = 1e-3
+    c: float = 0.6
+    name: str = "first_order"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lam", val.scalar("lam", self.lam))
+        object.__setattr__(self, "c", val.scalar("c", self.c))
+        super().__post_init__()
+
+    def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
+        return -self.lam * theta + self.c - v
+
+    @property
+    def constants(self) -> dict[str, float]:
+        """``lam`` and ``c``."""
+        return {"lam": self.lam, "c": self.c}
+
+    def expression(self, theta: Any, v: Any, constants: dict[str, Any]) -> Any:
+        """-lam theta + c - v with the given lam and c."""
+        return -constants["lam"] * theta + constants["c"] - v
+
+
+@dataclass(frozen=True, eq=False)
+class IntegratorTiming(TimingLaw):
+    """The plain integrator theta' = v, v in [v_min, v_max].
+
+    A7 (forward motion) needs ``v_min > 0``, and then theta cannot come to rest at the
+    path's end: a problem with it warns, and is meant for loops that stop before the end.
+    """
+
+    function: Callable[[Any, Any], Any] = field(default=None, repr=False)  # type: ignore[assignment]
+    v_min: float = 0.0
+    v_max: float = 1.0
+    name: str = "integrator"
+
+    def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
+        return v

@@ -1,0 +1,11 @@
+"""The closed loop: a plant, the loop that runs controller and plant, and its result.
+
+- :mod:`~mpfc.sim.simulate`: :class:`Plant` and :func:`simulate`,
+- :mod:`~mpfc.sim.result`: :class:`SimulationResult` (immutable, time-major arrays),
+- :mod:`~mpfc.sim.certificate`: the value function's decrease along a closed loop.
+"""
+
+from mpfc.sim.result import SimulationResult
+from mpfc.sim.simulate import Plant, simulate
+
+__all__ = ["Plant", "simulate", "SimulationResult"]

@@ -1,0 +1,276 @@
+"""One study run in a worker: a case (plain data) in, a record (plain data) out (internal).
+
+:func:`run_case` is what every executor calls, in the study's own process (serial), in a
+child process of the local pool, or in a child process of a Dask worker; so every executor
+computes every run with the same code. A worker keeps the problems and controllers it has
+built (:class:`_Cache`), so it builds a controller once per distinct problem: cases that
+differ only in the ``[simulation]`` and ``[plant]`` tables (initial state, plant mismatch,
+noise, disturbance) share one. :func:`_child_main` is the child process of
+:mod:`mpfc.studies.executors` (``python -m mpfc.studies.child IN_FD OUT_FD``).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import json
+import os
+import pickle
+import platform
+import signal
+import socket
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+__all__ = ['STATUS_NAMES', 'METRICS', 'ENVELOPE_BINS', 'build', 'versions', 'run_case', 'envelope', 'resolve']
+
+#: Solver statuses counted per run (one column each, ``n_<status>``), in a fixed order.
+STATUS_NAMES = ("success", "acceptable", "max_iter", "time_limit", "infeasible", "numerical_error", "failed")
+#: Metrics of :meth:`mpfc.SimulationResult.summary` stored per run.
+METRICS = ("steps", "path_error_max", "path_error_mean", "time_to_end", "input_violation_max", "state_violation_max",
+           "theta_monotone", "success", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "feedback_ms_median")
+#: Bins of theta for the per-run lateral-offset envelope.
+ENVELOPE_BINS = 48
+
+Notify = Callable[[float], None]
+
+
+def _key(data: Any) -> str:
+    return json.dumps(data, sort_keys=True, default=repr)
+
+
+class _Cache:
+    """Problems, controllers and plants a worker has built, least recently used dropped first."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.size = size
+        self.items: OrderedDict[str, Any] = OrderedDict()
+
+    def get(self, key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
+        if key in self.items:
+            self.items.move_to_end(key)
+            return self.items[key], False
+        value = build()
+        self.items[key] = value
+        while len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return value, True
+
+
+_CACHE = _Cache()  # one per worker process: the point of a worker is to keep what it built
+
+
+def _controller_part(data: dict[str, Any]) -> dict[str, Any]:
+    """The tables a controller depends on (all but the run tables and labels)."""
+    from mpfc.files.problem_file import _RUN_TABLES
+
+    return {k: v for k, v in data.items() if k not in _RUN_TABLES + ("plot", "name", "description")}
+
+
+def build(spec: dict[str, Any], case: dict[str, Any]) -> tuple[Any, Any, Any, float]:
+    """The problem file, controller and plant of ``case``, from the cache where possible.
+
+    Returns ``(problem_file, controller, plant, seconds spent building)``.
+    """
+    from mpfc.files import problem_file as config
+    from mpfc.sim.simulate import Plant
+
+    t0 = time.perf_counter()
+    data = config.with_overrides(spec["problem"], case.get("overrides", {}))
+    kind = spec.get("controller", "path_following")
+    base = spec.get("base_dir", ".")
+    ckey = _key([_controller_part(data), base, kind])
+
+    def make() -> tuple[Any, Any]:
+        pf = config.from_dict(data, base_dir=base)
+        return pf, pf.controller(kind)
+
+    (pf0, ctl), _ = _CACHE.get(ckey, make)
+    pf = config.with_run_tables(pf0, data)
+    plant_data = {k: v for k, v in data.get("plant", {}).items() if k not in ("noise", "seed")}
+    pkey = _key([ckey, plant_data])
+    pm = pf.plant
+    plant, _ = _CACHE.get(pkey, lambda: Plant(pm.model if pm.model is not None else pf.model, ctl.problem.dt,
+                                             disturbance=pm.disturbance))
+    return pf, ctl, plant, time.perf_counter() - t0
+
+
+def versions() -> dict[str, str]:
+    """The versions stored with every run."""
+    from mpfc._version import __version__
+    from mpfc.ocp.codegen import CASADI_VERSION
+
+    return {"mpfc": __version__, "casadi": CASADI_VERSION, "numpy": np.__version__,
+            "python": platform.python_version()}
+
+
+def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None = None) -> dict[str, Any]:
+    """Run one case's closed loop and return its record (plain data).
+
+    Parameters
+    ----------
+    spec
+        The study's common part: ``problem`` (the problem file's data), ``base_dir``,
+        ``controller`` (``"path_following"`` or ``"tracking"``).
+    case
+        ``id``, ``overrides`` (dotted keys), ``seed`` and ``spawn_key`` (the run's random
+        stream is ``SeedSequence(seed, spawn_key=spawn_key)``, the ``spawn_key[0]``-th child
+        of ``SeedSequence(seed).spawn``), and ``trajectory`` (also return the run as NPZ bytes).
+    notify
+        Called with the build time once the controller is built, before the closed loop
+        starts (the executors start a run's deadline there).
+
+    Returns
+    -------
+    dict
+        ``id``, ``status`` (``"ok"``, ``"solver error"`` or ``"error"``), ``message``, the
+        metrics of :data:`METRICS`, ``n_<status>`` counts, ``n_fallback``, timings
+        (``build_s``, ``loop_s``, ``run_s``; ``cpu_s`` the process's CPU time of the run), ``worker``, ``envelope_lo`` / ``envelope_hi``
+        and, when asked, ``trajectory`` (bytes of :meth:`mpfc.SimulationResult.save`).
+    """
+    from mpfc.errors import SolverError
+    from mpfc.sim.simulate import simulate
+
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    record: dict[str, Any] = {"id": int(case["id"]), "status": "ok", "message": "",
+                              "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    result = None
+    try:
+        pf, ctl, plant, build_s = build(spec, case)
+        record["build_s"] = build_s
+        if notify is not None:
+            notify(build_s)
+        noise = pf.plant.noise
+        rng = None
+        if noise is not None:
+            rng = np.random.default_rng(np.random.SeedSequence(int(case.get("seed", 0)),
+                                                               spawn_key=tuple(case.get("spawn_key", (0,)))))
+        try:
+            result = simulate(ctl, pf.x0, duration=pf.duration, plant=plant, settle_time=pf.settle_time,
+                              stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance, measurement_noise=noise,
+                              rng=rng, input_delay=pf.plant.input_delay)
+        except SolverError as exc:
+            record.update(status="solver error", message=str(exc)[:500])
+            result = exc.partial_result  # type: ignore[assignment]
+    except Exception as exc:  # a run's failure is its record, not the study's end
+        record.update(status="error", message=f"{type(exc).__name__}: {exc}"[:500],
+                      traceback=traceback.format_exc()[-2000:])
+    record.update(_metrics(result, ctl if result is not None else None))
+    if result is not None and case.get("trajectory"):
+        with tempfile.TemporaryDirectory() as tmp:
+            f = os.path.join(tmp, "run.npz")
+            result.save(f)
+            with open(f, "rb") as fh:
+                record["trajectory"] = fh.read()
+    record["run_s"] = time.perf_counter() - t0
+    record["cpu_s"] = time.process_time() - c0  # this process's CPU time for the run: run_s / cpu_s shows the contention
+    return record
+
+
+def _metrics(result: Any, ctl: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {k: float("nan") for k in METRICS}
+    out.update({f"n_{s}": 0 for s in STATUS_NAMES}, n_fallback=0, loop_s=float("nan"))
+    out["envelope_lo"] = [float("nan")] * ENVELOPE_BINS
+    out["envelope_hi"] = [float("nan")] * ENVELOPE_BINS
+    if result is None:
+        out.update(theta_monotone=False, success=False, steps=0)
+        return out
+    s = result.summary()
+    for k in METRICS:
+        v = s[k]
+        out[k] = float("nan") if v is None else v
+    out["steps"] = int(s["steps"])
+    out["theta_monotone"] = bool(s["theta_monotone"])
+    out["success"] = bool(s["success"])
+    for name, n in s["status_counts"].items():
+        out[f"n_{name}"] = int(n)
+    out["loop_s"] = float(result.loop_time)
+    lo, hi = envelope(result, ctl.problem.path, ctl.projector.indices, ctl.problem.model)
+    out["envelope_lo"], out["envelope_hi"] = lo, hi
+    return out
+
+
+def envelope(result: Any, path: Any, idx: tuple[int, ...], model: Any) -> tuple[list[float], list[float]]:
+    """Per theta bin, the least and largest signed lateral offset of a run from the path.
+
+    The offset is the run's path error signed by the side of the path (left of its tangent
+    at theta(t_k) positive) in the plane of the first two projection components; the
+    :data:`ENVELOPE_BINS` bins split [theta_start, theta_end] evenly. Empty bins are NaN.
+    """
+    lo = np.full(ENVELOPE_BINS, np.nan)
+    hi = np.full(ENVELOPE_BINS, np.nan)
+    if result.steps == 0 or len(idx) < 2:
+        return lo.tolist(), hi.tolist()
+    i, j = idx[0], idx[1]
+    th = np.clip(result.theta, path.theta_start, path.theta_end)
+    r = np.asarray(path(th), dtype=float).reshape(th.size, -1)
+    d = np.asarray(path.tangent(th), dtype=float).reshape(th.size, -1)
+    y = np.asarray(model.h.map(result.steps)(result.x.T), dtype=float).T
+    side = d[:, i] * (y[:, j] - r[:, j]) - d[:, j] * (y[:, i] - r[:, i])
+    offset = np.where(side >= 0, 1.0, -1.0) * result.path_error
+    span = path.theta_end - path.theta_start
+    b = np.clip(((th - path.theta_start) / span * ENVELOPE_BINS).astype(int), 0, ENVELOPE_BINS - 1)
+    np.fmin.at(lo, b, offset)
+    np.fmax.at(hi, b, offset)
+    return lo.tolist(), hi.tolist()
+
+
+def resolve(runner: str) -> Callable[..., dict[str, Any]]:
+    """The function named ``"module:function"`` (default runner: ``mpfc.studies.worker:run_case``)."""
+    mod, _, name = runner.partition(":")
+    fn = getattr(importlib.import_module(mod), name)
+    if not callable(fn):
+        raise TypeError(f"runner: {runner!r} is not callable")
+    return fn
+
+
+def _child_main(fd_in: int, fd_out: int) -> None:
+    """The child process of the local pool: receive cases, send records, until EOF."""
+    from multiprocessing.connection import Connection
+
+    t0 = time.perf_counter()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the study's to handle: it stops the children
+    conn_in = Connection(fd_in, writable=False)
+    conn_out = Connection(fd_out, readable=False)
+    init = conn_in.recv()
+    for p in reversed(init.get("sys_path", [])):
+        if p not in sys.path:
+            sys.path.insert(0, p)
+    runner = resolve(init.get("runner", "mpfc.studies.worker:run_case"))
+    import mpfc  # noqa: F401  (import the library before saying ready: start-up is measured apart)
+
+    parent = os.getppid()
+
+    def orphaned() -> None:  # the study was killed without stopping its children: stop, even mid-run
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(3)
+
+    threading.Thread(target=orphaned, daemon=True).start()
+    conn_out.send(("ready", os.getpid(), time.perf_counter() - t0))
+    while True:
+        try:
+            msg = conn_in.recv()
+        except EOFError:
+            return
+        spec, case = msg
+        cid = case["id"]
+
+        def notify(build_s: float, cid: int = cid) -> None:
+            conn_out.send(("started", cid, build_s))
+
+        try:
+            record = runner(spec, copy.deepcopy(case), notify)
+        except Exception as exc:  # a runner that raises still answers
+            record = {"id": cid, "status": "error", "message": f"{type(exc).__name__}: {exc}"[:500]}
+        conn_out.send(("done", cid, pickle.dumps(record, protocol=pickle.HIGHEST_PROTOCOL)))
+
