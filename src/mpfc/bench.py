@@ -26,6 +26,7 @@ from mpfc.solvers import BACKENDS, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
+#: The horizons N the benchmark runs when none are given.
 DEFAULT_HORIZONS = (10, 20, 40, 80)
 
 

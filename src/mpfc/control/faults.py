@@ -38,6 +38,7 @@ from mpfc.errors import ConfigurationError
 
 __all__ = ["FAULT_KINDS", "Fault", "InjectedFault", "FaultyBackend"]
 
+#: The kinds of fault a :class:`Fault` injects into a solve.
 FAULT_KINDS = ("max_iter", "infeasible", "nan", "nan_success", "timeout", "exception", "overrun")
 
 

@@ -28,8 +28,11 @@ from mpfc.paths.path import Path
 
 __all__ = ['CORRIDOR_KEYS', 'SPEED_LIMIT_KEYS', 'PATH_FOLLOWING_KEYS', 'profile', 'corridor', 'speed_limit', 'path_following_options']
 
+#: The keys of the ``[corridor]`` table.
 CORRIDOR_KEYS = ("left", "right", "theta", "file", "soft")
+#: The keys of the ``[speed_limit]`` table.
 SPEED_LIMIT_KEYS = ("maximum", "theta", "lateral_acceleration", "feed_rate")
+#: The keys of ``[path_following]`` that shape the path speed, the progress and the error model.
 PATH_FOLLOWING_KEYS = ("speed_reference", "speed_weight", "progress_weight", "error_model", "lag_weight")
 
 
@@ -63,7 +66,7 @@ def _grid(t: _Table) -> np.ndarray | None:
 
 
 def corridor(t: _Table | None, path: Path, base: FilePath) -> Corridor | None:
-    """The ``[corridor]`` table."""
+    """The :class:`~mpfc.Corridor` of a ``[corridor]`` table, or None without one."""
     if t is None:
         return None
     soft = t.number("soft", None, positive=True)
@@ -80,7 +83,7 @@ def corridor(t: _Table | None, path: Path, base: FilePath) -> Corridor | None:
 
 
 def speed_limit(t: _Table | None) -> SpeedLimit | None:
-    """The ``[speed_limit]`` table."""
+    """The :class:`~mpfc.SpeedLimit` of a ``[speed_limit]`` table, or None without one."""
     if t is None:
         return None
     grid = _grid(t)
@@ -93,7 +96,7 @@ def speed_limit(t: _Table | None) -> SpeedLimit | None:
 
 
 def path_following_options(t: _Table) -> dict[str, Any]:
-    """The corridor-issue keys of ``[path_following]`` as PathFollowingProblem arguments."""
+    """The speed, progress and error-model keys of ``[path_following]`` as PathFollowingProblem arguments."""
     out: dict[str, Any] = {}
     if t.has("speed_reference"):
         out["speed_reference"] = profile(t, "speed_reference", None)

@@ -201,7 +201,7 @@ class _OnPath:
 
 @dataclass(frozen=True, eq=False)
 class PathFollowingProblem(_OnPath):
-    """The MPFC optimal control problem (paper eqs. 5-8).
+    """The MPFC optimal control problem, the paper's equations (5)-(8).
 
     Parameters
     ----------

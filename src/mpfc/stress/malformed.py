@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 __all__ = ["BASE", "MalformedCase", "CASES", "case_text"]
 
+#: A valid problem file that every malformed case edits.
 BASE = """\
 name = "line"
 
@@ -89,6 +90,7 @@ _EXPR = 'kind = "expression"\nstart = 0.0\nend = 2.0\ncomponents = ["theta", "0.
 def _wp(points: str, kind: str = "waypoints") -> str:
     return f'kind = "{kind}"\n' + ("smoothing = 0.0\n" if kind == "samples" else "") + f"points = {points}"
 
+#: The malformed files, each with the key its error must name.
 CASES: tuple[MalformedCase, ...] = (
     # -- sizes: wrong, absurd, non-positive
     _c("horizon_1e8", "horizon = 8", "horizon = 100000000", "controller.horizon"),

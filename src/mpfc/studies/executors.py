@@ -38,6 +38,7 @@ from mpfc.errors import ConfigurationError
 
 __all__ = ['DEFAULT_RUNNER', 'BUILD_DEADLINE', 'Slot', 'SerialExecutor', 'ProcessExecutor', 'QUIET_DASK', 'quiet_env', 'LOCAL_PROCESSES', 'DaskExecutor', 'make']
 
+#: The function that runs one case, as ``"module:function"``, unless an executor is given another.
 DEFAULT_RUNNER = "mpfc.studies.worker:run_case"
 #: Time a child may take to build a problem's controller (compiling it on a cold cache) before the run's deadline starts.
 BUILD_DEADLINE = 1800.0
