@@ -97,3 +97,19 @@ def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(mpfc.ConfigurationError, match=r"titles: expected 1 strings"):
         animate(run, tmp_path / "run.gif", titles=["a", "b"])
     assert main(["animate", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "x.gif")]) == 2
+
+
+def test_the_panels_axes_carry_the_models_output_names_also_from_a_saved_run(tmp_path):
+    from matplotlib.figure import Figure
+
+    from mpfc.analysis.animate import _Scene
+
+    run = _short_run("xy_table")  # output (px, py) of the states px, vx, ax, py, vy, ay
+    assert run.meta["output_names"] == ["px", "py"]
+    run.save(tmp_path / "run.npz")
+    for r in (run, mpfc.SimulationResult.load(tmp_path / "run.npz")):
+        ax = Figure().add_subplot()
+        _Scene(ax, r, "xy_table")
+        assert (ax.get_xlabel(), ax.get_ylabel()) == ("px", "py")
+    arm = _short_run("two_link_arm")  # an end-effector output is no state: numbered
+    assert arm.meta["output_names"] == ["y1", "y2"]

@@ -191,3 +191,50 @@ def test_error_other_arguments(results, path):
     with pytest.raises(ConfigurationError, match="tracking"):
         plot_comparison(pf, None, path)
     assert issubclass(ConfigurationError, ValueError)
+
+
+# -- names: the model's outputs, inputs and states label the axes ----------------------------
+@pytest.fixture(scope="module")
+def xy_table_runs():
+    """Three steps of path following and tracking on the X-Y table, whose output is (px, py)."""
+    from pathlib import Path as FilePath
+
+    from mpfc.files import problem_file as config
+
+    pf = config.load(FilePath(__file__).resolve().parent.parent / "examples" / "xy_table.toml")
+    runs = [mpfc.simulate(mpfc.Controller(dataclasses.replace(p, horizon=4)), pf.x0, duration=3 * p.dt,
+                          stop_at_end=False) for p in (pf.path_following, pf.tracking)]
+    return pf, runs
+
+
+def test_output_names_are_the_states_an_output_picks_else_numbered():
+    model = mpfc.Model(lambda x, u: u, states=["px", "py"], inputs=["ux", "uy"], output=lambda x: [x[1], 2 * x[0]])
+    assert model.output_names == ("py", "y2")
+    assert mpfc.Model(lambda x, u: u, states=["a", "b"], inputs=2).output_names == ("a", "b")  # no output: the states
+    from mpfc.problem.model import output_names
+
+    with pytest.raises(ConfigurationError, match=r"^output: expected a casadi.Function of one 3-vector"):
+        output_names(model.h, ["a", "b", "c"])
+
+
+def test_a_path_in_output_space_is_drawn_on_axes_named_by_the_models_outputs(xy_table_runs):
+    pf, (pfr, trr) = xy_table_runs
+    assert pf.model.output_names == ("px", "py")
+    fig = plot_comparison(pfr, trr, pf.path, output=pf.model.h, heading_index=None)
+    plane = _axes(fig, "plane")
+    assert (plane.get_xlabel(), plane.get_ylabel()) == ("px", "py")
+    for kind in ("tracking", "path_following"):
+        assert [_axes(fig, f"{kind}:{n}").get_ylabel() for n in ("px", "py")] == ["px", "py"]
+    assert [_axes(fig, f"input:{n}").get_ylabel() for n in ("jx", "jy")] == ["jx", "jy"]
+    one = plot_result(pfr, pf.path, output=pf.model.h, heading_index=None)
+    assert (_axes(one, "plane").get_xlabel(), _axes(one, "plane").get_ylabel()) == ("px", "py")
+
+
+def test_the_corridor_figures_plane_is_named_by_the_outputs_or_the_states(xy_table_runs, results, path):
+    from mpfc.analysis.plot_corridor import plot_corridor
+
+    pf, (pfr, _) = xy_table_runs
+    plane = _axes(plot_corridor({"path following": pfr}, pf.path, output=pf.model.h), "plane")
+    assert (plane.get_xlabel(), plane.get_ylabel()) == ("px", "py")
+    plane = _axes(plot_corridor({"path following": results[0]}, path), "plane")  # the robot: its states
+    assert (plane.get_xlabel(), plane.get_ylabel()) == ("x1", "x2")

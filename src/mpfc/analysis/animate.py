@@ -15,6 +15,10 @@ compared components:
 - the prediction at that step (the N+1 predicted outputs, dashed blue), the path point
   r(theta(t_k)) of the step (red diamond), and the time.
 
+The axes are named by the model's outputs (``result.meta["output_names"]``, see
+:func:`mpfc.problem.model.output_names`): ``px``, ``py`` for the X-Y table, ``y1``, ``y2`` for an
+output that is no state.
+
 Everything it draws comes from the :class:`~mpfc.SimulationResult` (its ``prediction``,
 ``path_samples`` and ``meta``), so a run saved with :meth:`~mpfc.SimulationResult.save`
 is animated from its file alone: ``mpfc animate RUN.npz [RUN2.npz] --out run.gif``.

@@ -31,6 +31,7 @@ from matplotlib.gridspec import SubplotSpec
 
 from mpfc.errors import ConfigurationError
 from mpfc.paths.path import Path
+from mpfc.problem.model import output_names as _output_names
 from mpfc.sim.result import SimulationResult
 
 __all__ = ["plot_comparison", "plot_result"]
@@ -86,7 +87,8 @@ def plot_comparison(
         Figure size in inches.
     output, output_names
         For a path in output space: the model's output function ``h`` (``model.h``) and
-        optional names of its components (default ``y1, y2, ...``). The plane and panels c
+        optional names of its components (default: :func:`mpfc.problem.model.output_names`,
+        the state's name where a component is a state, else ``y1, y2, ...``). The plane and panels c
         and d then show h(x) instead of the states (and ``nx`` below reads ``ny``);
         ``projection_indices`` and ``heading_index`` refer to output components.
 
@@ -339,7 +341,7 @@ def _output_view(result: SimulationResult, output: Any, names: Sequence[str] | N
             f"output: expected the model's output function h (a casadi.Function of one {nx}-vector), got {output!r}"
         )
     ny = int(output.size1_out(0))
-    labels = tuple(f"y{i + 1}" for i in range(ny)) if names is None else tuple(names)
+    labels = _output_names(output, result.state_names) if names is None else tuple(names)
     if len(labels) != ny or not all(isinstance(n, str) for n in labels):
         raise ConfigurationError(f"output_names: expected {ny} names, got {names!r}")
     X = np.vstack([result.x, result.x_final[None, :]])

@@ -22,6 +22,7 @@ from mpfc.errors import ConfigurationError
 from mpfc.paths.corridor import Corridor, SpeedLimit
 from mpfc.paths.frame import frame_components, normal_offset
 from mpfc.paths.path import Path
+from mpfc.problem.model import output_names
 from mpfc.sim.result import SimulationResult
 
 __all__ = ["plot_corridor", "output_positions"]
@@ -38,6 +39,11 @@ def output_positions(result: SimulationResult, output: ca.Function | None, indic
         return x[:, [i, j]]
     y = np.asarray(output(x.T)).T.reshape(x.shape[0], -1)
     return y[:, [i, j]]
+
+
+def _plane_names(result: SimulationResult, output: ca.Function | None) -> tuple[str, ...]:
+    """The names of the components the plane is drawn in: the outputs' or the states'."""
+    return tuple(result.state_names) if output is None else output_names(output, result.state_names)
 
 
 def plot_corridor(
@@ -73,7 +79,8 @@ def plot_corridor(
     Returns
     -------
     matplotlib.figure.Figure
-        Four axes labelled ``plane``, ``lateral``, ``lag`` and ``speed``.
+        Four axes labelled ``plane``, ``lateral``, ``lag`` and ``speed``; the plane's axes are
+        named by the model's outputs (:func:`mpfc.problem.model.output_names`) or states.
     """
     if not isinstance(results, Mapping) or not results or len(results) > len(_STYLES):
         raise ConfigurationError(f"results: expected a mapping of 1 to {len(_STYLES)} labelled results, got {results!r}")
@@ -123,6 +130,9 @@ def plot_corridor(
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
     ax.set_title("driven lines in the corridor" if corridor is not None else "driven lines")
+    names = _plane_names(next(iter(results.values())), output)
+    ax.set_xlabel(names[idx[0]])
+    ax.set_ylabel(names[idx[1]])
     ax_lat.set_ylabel("lateral [m]")
     ax_lat.legend(loc="best", fontsize=8)
     ax_lag.set_ylabel("lag [m]")

@@ -12,7 +12,7 @@ import numpy as np
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 
-__all__ = ["Model"]
+__all__ = ["Model", "output_names"]
 
 Dynamics = Callable[[Any, Any], Any]
 
@@ -62,6 +62,20 @@ def _parameters(raw: Mapping[str, float] | None) -> tuple[tuple[str, ...], np.nd
     return tuple(names), values
 
 
+def output_names(h: ca.Function, state_names: Sequence[str]) -> tuple[str, ...]:
+    """The names of the outputs y = h(x): a state's name where y_i is that state, else ``y<i+1>``.
+
+    An output that is one of the states (the X-Y table's ``px``, ``py``, a car's position and
+    heading) keeps the state's name, so figures and files say what it is; any other output
+    (an arm's end-effector position) is ``y1``, ``y2``, ... by its place.
+    """
+    names = tuple(state_names)
+    if h.n_in() != 1 or h.size_in(0) != (len(names), 1):
+        raise ConfigurationError(f"output: expected a casadi.Function of one {len(names)}-vector (the states), got {h!r}")
+    y = h(ca.vertcat(*[ca.SX.sym(n) for n in names]))
+    return tuple(y[i].name() if y[i].is_symbolic() else f"y{i + 1}" for i in range(int(y.numel())))
+
+
 def replace_model(model: Model, **changes: Any) -> Model:
     """``dataclasses.replace`` for a :class:`Model` (its derived fields are rebuilt)."""
     import dataclasses
@@ -71,7 +85,7 @@ def replace_model(model: Model, **changes: Any) -> Model:
 
 @dataclass(frozen=True, eq=False)
 class Model:
-    """A continuous-time nonlinear system x' = f(x, u) (paper eq. 1).
+    """A continuous-time nonlinear system x' = f(x, u), the paper's equation (1).
 
     Parameters
     ----------
@@ -244,6 +258,11 @@ class Model:
     def ny(self) -> int:
         """Size of the output h(x)."""
         return int(self.h.size1_out(0))
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Names of the outputs h(x) (see :func:`output_names`): the state names without an output."""
+        return self.state_names if self.output is None else output_names(self.h, self.state_names)
 
     def output_of(self, x: np.ndarray) -> np.ndarray:
         """h(x) for a numeric state (x itself, without a CasADi call, when there is no output)."""
