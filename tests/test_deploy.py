@@ -174,7 +174,17 @@ def test_run_example_reads_the_examples_own_timings_and_memory(small_package):
         t = ex[phase]
         assert 0 < t["median"] <= t["p99"] <= t["max"]
     assert ex["state_bytes"] > 0 and ex["table_bytes"] > 0 and ex["cold_us"] > ex["feedback"]["median"]
-    assert (out / "closed_loop.csv").read_text().count("\n") == 31
+    c_csv = (out / "closed_loop.csv").read_text()
+    assert c_csv.count("\n") == 31
+    # the columns both write carry the same names: t, the model's states and inputs, theta, v
+    c_ctl, _ = small_package
+    mpfc.simulate(c_ctl, ROBOT_X0, duration=2 * c_ctl.problem.dt, stop_at_end=False).to_csv(out / "python.csv")
+    py_head = (out / "python.csv").read_text().splitlines()[0].split(",")
+    c_head = c_csv.splitlines()[0].split(",")
+    shared = py_head.index("v") + 1
+    assert py_head[:shared] == ["t", "x1", "x2", "x3", "u1", "u2", "theta", "v"]
+    assert c_head[:shared] == py_head[:shared]
+    assert c_head[shared:] == ["status", "fallback", "iterations", "ipm_iterations", "feedback_us", "prepare_us"]
 
 
 def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(small_package):

@@ -7,6 +7,7 @@ import json
 import os
 import re
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 from typing import Any
@@ -346,8 +347,17 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
     }
     for k, v in ints.items():
         lines.append(f"#define MPFC_{k} {int(v)}")
+    lines += _name_lists(problem.model)
     lines += ["", "#endif", ""]
     return "\n".join(lines)
+
+
+def _name_lists(model: Any) -> list[str]:
+    """The model's state and input names as C initializers: the example's CSV header is the Python CSV's."""
+    def names(values: Sequence[str]) -> str:
+        return "{" + ", ".join(json.dumps(n) for n in values) + "}"  # identifiers: valid C string literals
+
+    return [f"#define MPFC_STATE_NAMES {names(model.state_names)}", f"#define MPFC_INPUT_NAMES {names(model.input_names)}"]
 
 
 def _generated_header(names: dict[str, str]) -> str:

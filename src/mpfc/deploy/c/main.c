@@ -4,7 +4,9 @@
  *
  * The plant is the controller's own model, integrated by RK4 (10 steps per sampling
  * interval). Each step: measure, mpfc_feedback (measurement to input), apply, mpfc_prepare
- * (before the next measurement). Writes one CSV row per step and prints the median, p99
+ * (before the next measurement). Writes one CSV row per step (t, the states and inputs by
+ * the model's names, theta and v, as the Python CSVs begin; then the C controller's status,
+ * fallback, iterations, ipm_iterations, feedback_us and prepare_us) and prints the median, p99
  * and max of the feedback and preparation times (clock_gettime, CLOCK_MONOTONIC), step 0
  * (the cold start) reported on its own.
  */
@@ -28,6 +30,8 @@ static double plant_w[MPFC_SZ_W];
 static long long int plant_iw[MPFC_SZ_IW];
 static const double *plant_arg[MPFC_SZ_ARG];
 static double *plant_res[MPFC_SZ_RES];
+static const char *const state_names[MPFC_NX] = MPFC_STATE_NAMES;
+static const char *const input_names[MPFC_NU] = MPFC_INPUT_NAMES;
 
 static double now(void)
 {
@@ -78,10 +82,10 @@ int main(int argc, char **argv)
     }
     fprintf(out, "t");
     for (i = 0; i < MPFC_NX; ++i) {
-        fprintf(out, ",x%d", i);
+        fprintf(out, ",%s", state_names[i]);
     }
     for (i = 0; i < MPFC_NU; ++i) {
-        fprintf(out, ",u%d", i);
+        fprintf(out, ",%s", input_names[i]);
     }
     fprintf(out, ",theta,v,status,fallback,iterations,ipm_iterations,feedback_us,prepare_us\n");
     memcpy(x, mpfc_example_x0, sizeof x);
