@@ -49,8 +49,8 @@ numpydoc_xref_param_type = False
 intersphinx_mapping: dict[str, tuple[str, None]] = {}  # offline build: no inventories fetched
 
 # -- gallery ---------------------------------------------------------------------------
-# The quick build executes only these; every other example (each 5-20 s of closed loops: the
-# corridor examples race_track, agv_aisle and xy_table_feed the longest) runs in the full build.
+# The quick build executes only these; every other example runs its closed loops (the corridor
+# examples race_track, agv_aisle and xy_table_feed about 10-20 s each) in the full build only.
 QUICK_EXAMPLES = r"/plot_animation\.py$"  # the robot, both runs and their animation: seconds
 sphinx_gallery_conf = {
     "examples_dirs": "gallery",
