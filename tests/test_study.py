@@ -23,6 +23,7 @@ import pytest
 import mpfc
 from mpfc.cli import main
 from mpfc.files import problem_file as config
+from mpfc.studies import run as study_run
 from mpfc.studies import study
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -499,8 +500,8 @@ def test_thread_workers_hand_their_records_over_in_memory_and_release_their_task
         return await real(self, comm, keys, who=who, serializers=serializers)
 
     monkeypatch.setattr(distributed.Worker, "get_data", get_data)
-    data, base = study._problem_spec(ROBOT, None)
-    cases = study._cases([dict(SMALL)] * 4, 0)
+    data, base = study_run._problem_spec(ROBOT, None)
+    cases = study_run._cases([dict(SMALL)] * 4, 0)
     ex = _executors.DaskExecutor(2)
     try:
         assert ex.local
@@ -524,8 +525,8 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
 
     from mpfc.studies import executors as _executors
 
-    data, base = study._problem_spec(ROBOT, None)
-    [case] = study._cases([dict(SMALL)], 0)
+    data, base = study_run._problem_spec(ROBOT, None)
+    [case] = study_run._cases([dict(SMALL)], 0)
     case["trajectory"] = False
     try:
         out = _executors._dask_task(case, {"problem": data, "base_dir": base, "controller": "path_following"}, None,
