@@ -12,6 +12,7 @@ import json
 import os
 import platform
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -21,6 +22,7 @@ from mpfc.control.controller import Controller
 from mpfc.errors import ConfigurationError
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.sim.result import SimulationResult
 from mpfc.sim.simulate import simulate
 from mpfc.solvers import BACKENDS, SolverOptions
 
@@ -71,61 +73,22 @@ def run_benchmark(
         (:func:`mpfc.deploy.run_example`: feedback and preparation median, p99, max in us).
     """
     names = list(dict.fromkeys(["ipopt", *backends]))
-    for b in names:
-        if b not in BACKENDS:
-            raise ConfigurationError(f"backends: expected names from {list(BACKENDS)}, got {b!r}")
-    if not horizons or any(int(n) < 1 for n in horizons):
-        raise ConfigurationError(f"horizons: expected positive integers, got {list(horizons)}")
-    if rounds < 1:
-        raise ConfigurationError(f"rounds: expected an integer >= 1, got {rounds}")
+    _check_arguments(names, horizons, rounds)
     configs = [(b, int(n)) for n in horizons for b in names]
-    controllers: dict[tuple[str, int], Controller] = {}
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(configs) * (rounds + 1), desc="bench", unit="run", leave=False)
-    for b, n in configs:
-        opts = SolverOptions(backend=b, compiled=compiled and b != "ipopt")
-        controllers[(b, n)] = Controller(robot_problem(horizon=n), options=opts)
-        if bar is not None:
-            bar.set_postfix_str(f"built {b} N={n}")
-            bar.update(1)
-    # rti with the sensitivity feedback beside the default QP feedback (row "rti-sens")
-    sens_configs = [("rti-sens", n) for b, n in configs if b == "rti"]
-    for c in sens_configs:
-        controllers[c] = Controller(robot_problem(horizon=c[1]), options=SolverOptions(
-            backend="rti", rti_feedback="sensitivity", compiled=compiled))
-    configs += sens_configs
+    controllers = _build_controllers(configs, compiled=compiled, bar=bar)
+    configs = list(controllers)
     c_dirs: dict[tuple[str, int], FilePath] = {}
-    if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)
-        from mpfc.deploy import export_and_load
-
-        extra: list[tuple[str, int]] = []
-        for b, n in [c for c in configs if c[0] in ("rti", "riccati")]:
-            c_dirs[(f"{b}-c", n)] = FilePath(c_dir) / f"{b}_N{n}"
-            controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=ROBOT_X0)
-            extra.append((f"{b}-c", n))
-            if b == "rti":  # and rti with the sensitivity feedback in C
-                c_dirs[("rti-sens-c", n)] = FilePath(c_dir) / f"rti-sens_N{n}"
-                controllers[("rti-sens-c", n)] = export_and_load(controllers[("rti-sens", n)], c_dirs[("rti-sens-c", n)],
-                                                                 x0=ROBOT_X0)
-                extra.append(("rti-sens-c", n))
-        configs += extra
-    pooled: dict[tuple[str, int], dict[str, list[Any]]] = {
-        c: {"st": [], "ft": [], "pt": [], "loop": [], "res": []} for c in configs}
+    if c_dir is not None:
+        c_dirs = _export_c_twins(controllers, FilePath(c_dir))
+        configs = list(controllers)
     if bar is not None:
         bar.total = len(configs) * rounds + len(names) * len(horizons)
-    for _ in range(rounds):
-        for c in configs:
-            res = simulate(controllers[c], ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
-            pooled[c]["st"].append(res.solve_time[1:])  # step 0 is the cold IPOPT initialization
-            pooled[c]["ft"].append(res.feedback_time[1:])
-            pooled[c]["pt"].append(res.preparation_time[1:])
-            pooled[c]["loop"].append(res.loop_time)
-            pooled[c]["res"].append(res)
-            if bar is not None:
-                bar.update(1)
+    pooled = _run_rounds(controllers, rounds, bar=bar)
     # each package's own example (mpfc_example: the closed loop on the nominal model in C, no
     # Python around it), run after the rounds, one package at a time
     examples: dict[tuple[str, int], dict[str, Any]] = {}
@@ -136,54 +99,123 @@ def run_benchmark(
             examples[c] = run_example(d)
     if bar is not None:
         bar.close()
-    rows = []
-    medians = {}
-    for c in configs:
-        st = np.concatenate(pooled[c]["st"]) * 1e3
-        medians[c] = float(np.median(st))
+    medians = {c: float(np.median(np.concatenate(pooled[c].solve_time) * 1e3)) for c in configs}
     machine = _machine()
+    rows = []
     for b, n in configs:
-        p = pooled[(b, n)]
-        st = np.concatenate(p["st"]) * 1e3
-        ft = np.concatenate(p["ft"]) * 1e3
-        pt = np.concatenate(p["pt"]) * 1e3
-        last = p["res"][-1]
-        counts: dict[str, int] = {}
-        for r in p["res"]:
-            for k, v in r.status_counts.items():
-                counts[k] = counts.get(k, 0) + v
-        rows.append(
-            {
-                "backend": b,
-                "horizon": n,
-                "compiled": controllers[(b, n)].build.compiled,
-                "build_s": controllers[(b, n)].build.seconds,
-                "median_ms": float(np.median(st)),
-                "p95_ms": float(np.percentile(st, 95)),
-                "max_ms": float(np.max(st)),
-                "feedback_median_ms": float(np.median(ft)),
-                "feedback_p99_ms": float(np.percentile(ft, 99)),
-                "feedback_max_ms": float(np.max(ft)),
-                "feedback_p95_ms": float(np.percentile(ft, 95)),
-                "preparation_median_ms": float(np.median(pt)),
-                # per step: the preparation before it plus its feedback
-                "prep_plus_feedback_median_ms": float(np.median(pt + ft)),
-                "loop_s": float(np.median(p["loop"])),
-                "path_error_max": last.path_error_max,
-                "path_error_mean": last.path_error_mean,
-                "input_violation_max": max(r.input_violation_max for r in p["res"]),
-                "theta_monotone": all(r.theta_monotone for r in p["res"]),
-                "time_to_end": last.time_to_end,
-                "status_counts": counts,
-                "ratio_to_ipopt": medians[(b, n)] / medians[("ipopt", n)],
-                "rounds": rounds,
-                "steps_per_round": last.steps,
-                "machine": machine,
-            }
-        )
+        row = _row(b, n, controllers[(b, n)], pooled[(b, n)], rounds=rounds, machine=machine)
+        row["ratio_to_ipopt"] = medians[(b, n)] / medians[("ipopt", n)]
         if (b, n) in examples:
-            rows[-1]["example"] = examples[(b, n)]
+            row["example"] = examples[(b, n)]
+        rows.append(row)
     return rows
+
+
+def _check_arguments(names: Sequence[str], horizons: Sequence[int], rounds: int) -> None:
+    for b in names:
+        if b not in BACKENDS:
+            raise ConfigurationError(f"backends: expected names from {list(BACKENDS)}, got {b!r}")
+    if not horizons or any(int(n) < 1 for n in horizons):
+        raise ConfigurationError(f"horizons: expected positive integers, got {list(horizons)}")
+    if rounds < 1:
+        raise ConfigurationError(f"rounds: expected an integer >= 1, got {rounds}")
+
+
+def _build_controllers(configs: Sequence[tuple[str, int]], *, compiled: bool, bar: Any) -> dict[tuple[str, int], Controller]:
+    """One controller per (back-end, horizon), then ``rti-sens`` (rti with the sensitivity feedback) beside each rti."""
+    controllers: dict[tuple[str, int], Controller] = {}
+    for b, n in configs:
+        opts = SolverOptions(backend=b, compiled=compiled and b != "ipopt")
+        controllers[(b, n)] = Controller(robot_problem(horizon=n), options=opts)
+        if bar is not None:
+            bar.set_postfix_str(f"built {b} N={n}")
+            bar.update(1)
+    for n in [n for b, n in configs if b == "rti"]:
+        controllers[("rti-sens", n)] = Controller(robot_problem(horizon=n), options=SolverOptions(
+            backend="rti", rti_feedback="sensitivity", compiled=compiled))
+    return controllers
+
+
+def _export_c_twins(controllers: dict[tuple[str, int], Controller], c_dir: FilePath) -> dict[tuple[str, int], FilePath]:
+    """Add the exported C twins of the Riccati back-ends (mpfc.deploy) to ``controllers``; their package directories."""
+    from mpfc.deploy import export_and_load
+
+    c_dirs: dict[tuple[str, int], FilePath] = {}
+    for b, n in [c for c in list(controllers) if c[0] in ("rti", "riccati")]:
+        c_dirs[(f"{b}-c", n)] = c_dir / f"{b}_N{n}"
+        controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=ROBOT_X0)
+        if b == "rti":  # and rti with the sensitivity feedback in C
+            c_dirs[("rti-sens-c", n)] = c_dir / f"rti-sens_N{n}"
+            controllers[("rti-sens-c", n)] = export_and_load(controllers[("rti-sens", n)], c_dirs[("rti-sens-c", n)],
+                                                             x0=ROBOT_X0)
+    return c_dirs
+
+
+@dataclass
+class _Pooled:
+    """One configuration's per-step times (s) and results, pooled over the rounds."""
+
+    solve_time: list[np.ndarray] = field(default_factory=list)
+    feedback_time: list[np.ndarray] = field(default_factory=list)
+    preparation_time: list[np.ndarray] = field(default_factory=list)
+    loop_time: list[float] = field(default_factory=list)
+    results: list[SimulationResult] = field(default_factory=list)
+
+
+def _run_rounds(controllers: dict[tuple[str, int], Controller], rounds: int, *, bar: Any) -> dict[tuple[str, int], _Pooled]:
+    """The closed loops, interleaved: round 1 of every configuration, then round 2, ..."""
+    pooled = {c: _Pooled() for c in controllers}
+    for _ in range(rounds):
+        for c, ctl in controllers.items():
+            res = simulate(ctl, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+            p = pooled[c]
+            p.solve_time.append(res.solve_time[1:])  # step 0 is the cold IPOPT initialization
+            p.feedback_time.append(res.feedback_time[1:])
+            p.preparation_time.append(res.preparation_time[1:])
+            p.loop_time.append(res.loop_time)
+            p.results.append(res)
+            if bar is not None:
+                bar.update(1)
+    return pooled
+
+
+def _row(b: str, n: int, ctl: Controller, p: _Pooled, *, rounds: int, machine: dict[str, Any]) -> dict[str, Any]:
+    """The row of one configuration (``ratio_to_ipopt`` and ``example`` are added by the caller)."""
+    st = np.concatenate(p.solve_time) * 1e3
+    ft = np.concatenate(p.feedback_time) * 1e3
+    pt = np.concatenate(p.preparation_time) * 1e3
+    last = p.results[-1]
+    counts: dict[str, int] = {}
+    for r in p.results:
+        for k, v in r.status_counts.items():
+            counts[k] = counts.get(k, 0) + v
+    return {
+        "backend": b,
+        "horizon": n,
+        "compiled": ctl.build.compiled,
+        "build_s": ctl.build.seconds,
+        "median_ms": float(np.median(st)),
+        "p95_ms": float(np.percentile(st, 95)),
+        "max_ms": float(np.max(st)),
+        "feedback_median_ms": float(np.median(ft)),
+        "feedback_p99_ms": float(np.percentile(ft, 99)),
+        "feedback_max_ms": float(np.max(ft)),
+        "feedback_p95_ms": float(np.percentile(ft, 95)),
+        "preparation_median_ms": float(np.median(pt)),
+        # per step: the preparation before it plus its feedback
+        "prep_plus_feedback_median_ms": float(np.median(pt + ft)),
+        "loop_s": float(np.median(p.loop_time)),
+        "path_error_max": last.path_error_max,
+        "path_error_mean": last.path_error_mean,
+        "input_violation_max": max(r.input_violation_max for r in p.results),
+        "theta_monotone": all(r.theta_monotone for r in p.results),
+        "time_to_end": last.time_to_end,
+        "status_counts": counts,
+        "ratio_to_ipopt": float("nan"),
+        "rounds": rounds,
+        "steps_per_round": last.steps,
+        "machine": machine,
+    }
 
 
 def bench_table(rows: Sequence[dict[str, Any]]) -> str:

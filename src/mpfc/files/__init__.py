@@ -1,9 +1,11 @@
-"""Problem files: their schema and parsing into problems (TOML in, :class:`ProblemFile` out).
+"""Problem and study files: their schema and parsing (TOML in, :class:`ProblemFile` or :class:`Study` out).
 
 - :mod:`~mpfc.files.problem_file`: the ``[model]``, ``[path]``, ``[timing]`` ... tables,
 - :mod:`~mpfc.files.tables`: checked reading of one TOML table,
 - :mod:`~mpfc.files.corridor_tables`: the ``[corridor]`` and ``[speed_limit]`` tables,
-- :mod:`~mpfc.files.expressions`: a safe parser of arithmetic expressions into CasADi.
+- :mod:`~mpfc.files.expressions`: a safe parser of arithmetic expressions into CasADi,
+- :mod:`~mpfc.files.study_file`: a study (which problem file, what varies between runs) and its cases,
+- :mod:`~mpfc.files.sampling`: the draws of a study's distributions.
 """
 
 __all__: list[str] = []
