@@ -249,140 +249,168 @@ class MultipleShooting:
         if ocp.params is None:
             ocp = _with_empty_parameters(ocp)
         assert ocp.params is not None
-        design = ocp.params
-        N, nz, nw, nq = self.horizon, ocp.nz, ocp.nw, ocp.nq
-        F = rk4_step(ocp, self.dt, self.substeps)
-        zinit = ca.SX.sym("z_init", nz)
-        Qp = ca.SX.sym("q", nq, N)
-        D = ca.SX.sym("d", ocp.nd)
-        Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
-        W = [ca.SX.sym(f"w{k}", nw) for k in range(N)]
-        xs: list[ca.SX] = []
-        lbx: list[np.ndarray] = []
-        ubx: list[np.ndarray] = []
-        g: list[ca.SX] = []
-        lbg: list[np.ndarray] = []
-        ubg: list[np.ndarray] = []
-        eq: list[bool] = []
-        z_index = np.zeros((N + 1, nz), dtype=int)
-        w_index = np.zeros((N, nw), dtype=int)
-        g_dyn = np.zeros((N + 1, nz), dtype=int)
-        rows: list[list[int]] = [[] for _ in range(N + 1)]
-        nvar = 0
-        nrow = 0
-        J = ca.SX(0)
         by_bounds = self.layout == "bounds"
-        residuals: list[ca.SX] = []
         if ocp.soft and by_bounds:
             raise ConfigurationError(
                 f"soft: the 'bounds' layout (back-ends sqp, riccati, rti) cannot take the slacks of the soft groups "
                 f"{[g.name for g in ocp.soft]}; use backend 'ipopt'"
             )
-        slack_pos: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
-
-        def add_slacks(k: int, zk: ca.SX, wk: ca.SX | None) -> None:
-            """Slacks s >= 0 and rows h - s <= 0 of the soft groups of stage k: the state groups
-            (``wk`` None; stages 1..N) or the others (stages 0..N-1)."""
-            nonlocal nvar, J
-            for grp in ocp.soft:
-                if grp.state_only != (wk is None):
-                    continue
-                h = grp.fn(zk, D) if wk is None else grp.fn(zk, wk, D)
-                s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
-                xs.append(s)
-                lbx.append(np.zeros(grp.rows))
-                ubx.append(np.full(grp.rows, np.inf))
-                slack_pos[grp.name].append(np.arange(nvar, nvar + grp.rows))
-                nvar += grp.rows
-                add_g(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
-                weight = D[design.index(f"soft.{grp.name}")] if f"soft.{grp.name}" in design else grp.weight
-                J = J + weight * ca.sum1(s)
-
-        def add_g(expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
-            nonlocal nrow
-            g.append(expr)
-            lbg.append(lo)
-            ubg.append(hi)
-            eq.extend(bool(a == b) for a, b in zip(lo, hi, strict=True))
-            idx = np.arange(nrow, nrow + expr.numel())
-            rows[stage].extend(idx.tolist())
-            nrow += expr.numel()
-            return idx
-
-        for k in range(N + 1):
-            xs.append(Z[k])
-            z_index[k] = np.arange(nvar, nvar + nz)
-            nvar += nz
-            if k == 0:
-                # the measured state may lie outside the bounds: z0 is fixed by equality only
-                # (rows z0 - z_init = 0, or lbx = ubx = z_init filled in by bounds())
-                lbx.append(np.full(nz, -np.inf))
-                ubx.append(np.full(nz, np.inf))
-                if not by_bounds:
-                    g_dyn[0] = add_g(Z[0] - zinit, np.zeros(nz), np.zeros(nz), 0)
-                else:
-                    g_dyn[0] = -1
-            else:
-                lbx.append(ocp.z_lb)
-                ubx.append(ocp.z_ub)
-                add_slacks(k, Z[k], None)  # never at stage 0: the measured state may violate anything
-            if k == N:
-                break
-            xs.append(W[k])
-            w_index[k] = np.arange(nvar, nvar + nw)
-            nvar += nw
-            lbx.append(ocp.w_lb)
-            ubx.append(ocp.w_ub)
-            zn, lk, rk = F(Z[k], W[k], Qp[:, k], D)
-            J = J + lk
-            residuals.append(rk)
-            # each stage's dynamics rows come before its path constraints (FATROP's and
-            # HPIPM's structure detection both read the Jacobian stage by stage that way)
-            if by_bounds:
-                g_dyn[k + 1] = add_g(zn - Z[k + 1], np.zeros(nz), np.zeros(nz), k)
-            else:
-                g_dyn[k + 1] = add_g(Z[k + 1] - zn, np.zeros(nz), np.zeros(nz), k + 1)
-            if ocp.c is not None:
-                cexpr = ocp.c(Z[k], W[k], D)
-                add_g(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
-            add_slacks(k, Z[k], W[k])
-        J = J + ocp.E(Z[N], D)
+        design = ocp.params
+        N, nz, nq = self.horizon, ocp.nz, ocp.nq
+        F = rk4_step(ocp, self.dt, self.substeps)
+        sym = _Symbols(
+            zinit=ca.SX.sym("z_init", nz), q=ca.SX.sym("q", nq, N), d=ca.SX.sym("d", ocp.nd),
+            z=[ca.SX.sym(f"z{k}", nz) for k in range(N + 1)], w=[ca.SX.sym(f"w{k}", ocp.nw) for k in range(N)],
+        )
+        nlp = _NLP(ocp, sym.d, N)
+        stages = self._stages(nlp, F, sym)
+        nlp.cost = nlp.cost + ocp.E(sym.z[N], sym.d)
         # the slacks' linear penalty is not a sum of squares
         least_squares = ocp.Ls is not None and ocp.Es is not None and not ocp.soft
         if least_squares and ocp.Es is not None:
-            residuals.append(ocp.Es(Z[N], D))
+            stages.residuals.append(ocp.Es(sym.z[N], sym.d))
         if ocp.ce is not None:
-            ce = ocp.ce(Z[N], D)
+            ce = ocp.ce(sym.z[N], sym.d)
             lo = np.full(ce.numel(), -np.inf) if ocp.ce_lb is None else np.asarray(ocp.ce_lb, dtype=float)
-            add_g(ce, lo, np.zeros(ce.numel()), N)
-        nlp = {
-            "x": ca.vertcat(*xs),
-            "p": ca.vertcat(zinit, ca.vec(Qp), D),
-            "f": J,
-            "g": ca.vertcat(*g),
-        }
+            nlp.row(ce, lo, np.zeros(ce.numel()), N)
+        z0, w0, q0 = sym.z[0], sym.w[0], sym.q[:, 0]
         return Transcription(
             ocp=ocp,
             horizon=N,
             dt=self.dt,
             substeps=self.substeps,
-            nlp=nlp,
-            lbx=np.concatenate(lbx),
-            ubx=np.concatenate(ubx),
-            lbg=np.concatenate(lbg),
-            ubg=np.concatenate(ubg),
-            equality=eq,
-            z_index=z_index,
-            w_index=w_index,
-            g_dyn_index=g_dyn,
-            stage_rows=tuple(np.asarray(r, dtype=int) for r in rows),
+            nlp={"x": ca.vertcat(*nlp.xs), "p": ca.vertcat(sym.zinit, ca.vec(sym.q), sym.d), "f": nlp.cost,
+                 "g": ca.vertcat(*nlp.g)},
+            lbx=np.concatenate(nlp.lbx),
+            ubx=np.concatenate(nlp.ubx),
+            lbg=np.concatenate(nlp.lbg),
+            ubg=np.concatenate(nlp.ubg),
+            equality=nlp.eq,
+            z_index=stages.z_index,
+            w_index=stages.w_index,
+            g_dyn_index=stages.g_dyn,
+            stage_rows=tuple(np.asarray(r, dtype=int) for r in nlp.rows),
             F=F,
-            F_next=ca.Function("F_next", [Z[0], W[0], Qp[:, 0], D], [F(Z[0], W[0], Qp[:, 0], D)[0]]),
+            F_next=ca.Function("F_next", [z0, w0, q0, sym.d], [F(z0, w0, q0, sym.d)[0]]),
             layout=self.layout,
-            residual=ca.vertcat(*residuals) if least_squares else None,
+            residual=ca.vertcat(*stages.residuals) if least_squares else None,
             params=ParameterLayout((ParameterSlice("z_init", 0, nz, (nz,)), ParameterSlice("q", nz, nz + N * nq, (nq, N)),
                                     *design.shifted(nz + N * nq).slices)),
             design=design,
             d=np.asarray(ocp.d0, dtype=float).copy(),
-            slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in slack_pos.items() if pos),
+            slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in nlp.slack_pos.items() if pos),
         )
+
+    def _stages(self, nlp: _NLP, F: ca.Function, sym: _Symbols) -> _Stages:
+        """Stages 0..N: each state, then (before N) its input, dynamics rows, path constraints and soft rows."""
+        ocp, N = nlp.ocp, self.horizon
+        by_bounds = self.layout == "bounds"
+        out = _Stages(z_index=np.zeros((N + 1, ocp.nz), dtype=int), w_index=np.zeros((N, ocp.nw), dtype=int),
+                      g_dyn=np.zeros((N + 1, ocp.nz), dtype=int), residuals=[])
+        zero = np.zeros(ocp.nz)
+        for k in range(N + 1):
+            zk = sym.z[k]
+            if k == 0:
+                # the measured state may lie outside the bounds: z0 is fixed by equality only
+                # (rows z0 - z_init = 0, or lbx = ubx = z_init filled in by bounds())
+                out.z_index[0] = nlp.variable(zk, np.full(ocp.nz, -np.inf), np.full(ocp.nz, np.inf))
+                out.g_dyn[0] = -1 if by_bounds else nlp.row(zk - sym.zinit, zero, zero, 0)
+            else:
+                out.z_index[k] = nlp.variable(zk, ocp.z_lb, ocp.z_ub)
+                nlp.slacks(k, zk, None)  # never at stage 0: the measured state may violate anything
+            if k == N:
+                break
+            wk = sym.w[k]
+            out.w_index[k] = nlp.variable(wk, ocp.w_lb, ocp.w_ub)
+            zn, lk, rk = F(zk, wk, sym.q[:, k], sym.d)
+            nlp.cost = nlp.cost + lk
+            out.residuals.append(rk)
+            # each stage's dynamics rows come before its path constraints (FATROP's and
+            # HPIPM's structure detection both read the Jacobian stage by stage that way)
+            if by_bounds:
+                out.g_dyn[k + 1] = nlp.row(zn - sym.z[k + 1], zero, zero, k)
+            else:
+                out.g_dyn[k + 1] = nlp.row(sym.z[k + 1] - zn, zero, zero, k + 1)
+            if ocp.c is not None:
+                cexpr = ocp.c(zk, wk, sym.d)
+                nlp.row(cexpr, np.full(cexpr.numel(), -np.inf), ocp.c_ub, k)
+            nlp.slacks(k, zk, wk)
+        return out
+
+
+@dataclass(frozen=True)
+class _Symbols:
+    """The NLP's symbols: the measured state, the stage parameters (nq x N), the design parameters, states, inputs."""
+
+    zinit: ca.SX
+    q: ca.SX
+    d: ca.SX
+    z: list[ca.SX]
+    w: list[ca.SX]
+
+
+@dataclass
+class _Stages:
+    """Where :meth:`MultipleShooting._stages` put each stage's variables and dynamics rows, and its residuals."""
+
+    z_index: np.ndarray
+    w_index: np.ndarray
+    g_dyn: np.ndarray
+    residuals: list[ca.SX]
+
+
+class _NLP:
+    """The NLP as it is assembled: variables with their bounds, rows with theirs and their stage, the cost.
+
+    The lists stay inside this module; :class:`Transcription` is what leaves it.
+    """
+
+    def __init__(self, ocp: OCP, D: ca.SX, horizon: int) -> None:
+        self.ocp, self.D = ocp, D
+        self.xs: list[ca.SX] = []
+        self.lbx: list[np.ndarray] = []
+        self.ubx: list[np.ndarray] = []
+        self.g: list[ca.SX] = []
+        self.lbg: list[np.ndarray] = []
+        self.ubg: list[np.ndarray] = []
+        self.eq: list[bool] = []
+        self.rows: list[list[int]] = [[] for _ in range(horizon + 1)]
+        self.nvar = 0
+        self.nrow = 0
+        self.cost = ca.SX(0)
+        self.slack_pos: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
+
+    def variable(self, sym: ca.SX, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Append the variables ``sym`` with bounds ``lo <= sym <= hi``; their indices."""
+        self.xs.append(sym)
+        self.lbx.append(lo)
+        self.ubx.append(hi)
+        idx = np.arange(self.nvar, self.nvar + sym.numel())
+        self.nvar += sym.numel()
+        return idx
+
+    def row(self, expr: ca.SX, lo: np.ndarray, hi: np.ndarray, stage: int) -> np.ndarray:
+        """Append the rows ``lo <= expr <= hi`` to ``stage``; their indices."""
+        self.g.append(expr)
+        self.lbg.append(lo)
+        self.ubg.append(hi)
+        self.eq.extend(bool(a == b) for a, b in zip(lo, hi, strict=True))
+        idx = np.arange(self.nrow, self.nrow + expr.numel())
+        self.rows[stage].extend(idx.tolist())
+        self.nrow += expr.numel()
+        return idx
+
+    def slacks(self, k: int, zk: ca.SX, wk: ca.SX | None) -> None:
+        """Slacks s >= 0 and rows h - s <= 0 of the soft groups of stage k: the state groups
+        (``wk`` None; stages 1..N) or the others (stages 0..N-1)."""
+        design = self.ocp.params
+        assert design is not None
+        for grp in self.ocp.soft:
+            if grp.state_only != (wk is None):
+                continue
+            h = grp.fn(zk, self.D) if wk is None else grp.fn(zk, wk, self.D)
+            s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
+            self.slack_pos[grp.name].append(self.variable(s, np.zeros(grp.rows), np.full(grp.rows, np.inf)))
+            self.row(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
+            weight = self.D[design.index(f"soft.{grp.name}")] if f"soft.{grp.name}" in design else grp.weight
+            self.cost = self.cost + weight * ca.sum1(s)
