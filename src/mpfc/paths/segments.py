@@ -241,6 +241,35 @@ def polyline(
     name
         Label of the path.
     """
+    pts, scale = _corner_points(points, closed)
+    radius = val.scalar("corner_radius", corner_radius, nonnegative=True)
+    poly = _rounded_corners(pts, radius, closed)
+    segs: list[Line | Arc | _CircleArc] = []
+
+    def add_line(p: np.ndarray, q: np.ndarray) -> None:
+        if np.linalg.norm(q - p) > 1e-12 * scale:
+            segs.append(Line(p, q))
+
+    n, units, tan_dist = pts.shape[0], poly.units, poly.tan_dist
+    rounded = [i for i in poly.corners if tan_dist[i] > 0]
+    ring = np.vstack([pts, pts[:1]]) if closed else pts
+    # a closed polyline starts where the arc of corner 0 ends; an open one at its first point
+    cur = pts[0] + tan_dist[0] * units[0] if closed else pts[0]
+    for e in range(n if closed else n - 1):
+        b = (e + 1) % n
+        stop = ring[e + 1] - tan_dist[b] * units[e] if (closed or b < n - 1) else pts[b]
+        add_line(cur, stop)
+        if b in rounded:
+            arc_b = poly.arc(b)
+            segs.append(arc_b)
+            cur = arc_b.end_point
+        else:
+            cur = ring[e + 1]
+    return compose(segs, name=name)  # type: ignore[arg-type]
+
+
+def _corner_points(points: Sequence[Sequence[float]] | np.ndarray, closed: bool) -> tuple[np.ndarray, float]:
+    """The checked corner points without consecutive duplicates (nor a closing copy of the first), and their scale."""
     try:
         pts = np.array(points, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -260,7 +289,32 @@ def polyline(
         raise ConfigurationError(
             f"points: expected at least {need} distinct points, got {pts.shape[0]} (after removing duplicates)"
         )
-    radius = val.scalar("corner_radius", corner_radius, nonnegative=True)
+    return pts, scale
+
+
+@dataclass(frozen=True)
+class _Corners:
+    """A polyline's edges (unit directions) and corners: each corner's turn and the tangent distance of its arc."""
+
+    pts: np.ndarray
+    units: np.ndarray
+    corners: range
+    turns: np.ndarray
+    tan_dist: np.ndarray
+    radius: float
+
+    def arc(self, i: int) -> _CircleArc:
+        """The arc of corner ``i``, tangent to its incoming and outgoing edges."""
+        d_in, d_out = self.units[i - 1], self.units[i % len(self.units)]
+        a = self.pts[i] - self.tan_dist[i] * d_in
+        bis = d_out - d_in
+        c = self.pts[i] + self.radius / math.cos(self.turns[i] / 2) * bis / np.linalg.norm(bis)
+        e1 = (a - c) / np.linalg.norm(a - c)
+        return _CircleArc(c, self.radius, e1, d_in.copy(), self.turns[i])
+
+
+def _rounded_corners(pts: np.ndarray, radius: float, closed: bool) -> _Corners:
+    """Turns and tangent distances of the corners of ``pts``; an arc that cannot round its corner or fit its edges is refused."""
     n = pts.shape[0]
     ring = np.vstack([pts, pts[:1]]) if closed else pts
     edges = np.diff(ring, axis=0)
@@ -292,44 +346,4 @@ def polyline(
                     f"the arcs of corners {a} and {b} need {need_len:.4g} of the edge between them, which is "
                     f"{lengths[e]:.4g} long; the largest radius that fits there is {lengths[e] / k:.4g}"
                 )
-    segs: list[Line | Arc | _CircleArc] = []
-
-    def add_line(p: np.ndarray, q: np.ndarray) -> None:
-        if np.linalg.norm(q - p) > 1e-12 * scale:
-            segs.append(Line(p, q))
-
-    def arc(i: int) -> _CircleArc:
-        d_in, d_out = units[i - 1], units[i % len(units)]
-        a = pts[i] - tan_dist[i] * d_in
-        bis = d_out - d_in
-        c = pts[i] + radius / math.cos(turns[i] / 2) * bis / np.linalg.norm(bis)
-        e1 = (a - c) / np.linalg.norm(a - c)
-        return _CircleArc(c, radius, e1, d_in.copy(), turns[i])
-
-    rounded = [i for i in corners if tan_dist[i] > 0]
-    if closed:
-        start = pts[0] + tan_dist[0] * units[0]
-        cur = start
-        for e in range(n):
-            b = (e + 1) % n
-            stop = ring[e + 1] - tan_dist[b] * units[e]
-            add_line(cur, stop)
-            if b in rounded:
-                arc_b = arc(b)
-                segs.append(arc_b)
-                cur = arc_b.end_point
-            else:
-                cur = ring[e + 1]
-    else:
-        cur = pts[0]
-        for e in range(n - 1):
-            b = e + 1
-            stop = pts[b] - tan_dist[b] * units[e] if b < n - 1 else pts[b]
-            add_line(cur, stop)
-            if b in rounded:
-                arc_b = arc(b)
-                segs.append(arc_b)
-                cur = arc_b.end_point
-            else:
-                cur = pts[b]
-    return compose(segs, name=name)  # type: ignore[arg-type]
+    return _Corners(pts, units, corners, turns, tan_dist, radius)
