@@ -100,11 +100,34 @@ def design_terminal(
     safety = val.scalar("safety", safety, positive=True)
     if safety > 1:
         raise ConfigurationError(f"safety: expected a factor in (0, 1], got {safety}")
+    cap = None if alpha_max is None else val.scalar("alpha_max", alpha_max, positive=True)
     if rng is None:
         rng = np.random.default_rng(1)
-    from scipy import linalg  # imported here so that `import mpfc` stays light
-
     s = _Setup(problem)
+    eq, lin = _end_linearization(s, tolerance, rng)
+    P, K = _riccati(lin)
+    w_eq = np.r_[eq.u, eq.v]
+    seed = int(rng.integers(2**31))
+    tried: list[str] = []
+    first_fail: tuple[_Setup, float] | None = None
+    for label, PE in _penalty_candidates(lin, P, K, margin):
+        candidate, sc = _with_penalty(problem, s, eq, PE)
+        found = _level_search(sc, eq, w_eq, samples, tolerance, safety, cap, seed)
+        if found[0]:
+            alpha = _verified_level(sc, w_eq, found[1], samples, tolerance, seed + 1)
+            if alpha is not None:
+                return replace(candidate, terminal_level=float(alpha))
+            found = (False, found[1], float("nan"), None)
+        tried.append(f"{label}: (10) fails at alpha = {found[1]:.4g} (the level the path needs), worst sample "
+                     f"{found[2]:.4g} > 0 at {_fmt_where(found[3] or {})}")
+        if first_fail is None:
+            first_fail = (sc, found[1])
+    assert first_fail is not None
+    raise _no_penalty_error(*first_fail, w_eq, samples, tolerance, seed, tried)
+
+
+def _end_linearization(s: _Setup, tolerance: float, rng: np.random.Generator) -> tuple[EndEquilibrium, Linearization]:
+    """Steps 1 and 2: the path's end equilibrium (A3, A5) and the stabilizable linearization there."""
     eq = _end_equilibrium(s, tolerance)
     if not eq.found:
         raise TerminalDesignError(f"the path's end is not an equilibrium (A3): {eq.message}")
@@ -118,6 +141,13 @@ def design_terminal(
     if abs(eq.stage_cost) > tolerance:
         row = _row_a5(s, eq, 10, rng, tolerance)
         raise TerminalDesignError(f"A5 fails, (10) cannot hold at the path's end: {row.detail}")
+    return eq, lin
+
+
+def _riccati(lin: Linearization) -> tuple[np.ndarray, np.ndarray]:
+    """Step 3: the stabilizing solution P of the continuous-time Riccati equation and its gain K."""
+    from scipy import linalg  # imported here so that `import mpfc` stays light
+
     Rw = 0.5 * (lin.R + lin.R.T)
     if np.linalg.eigvalsh(Rw).min() <= 0:
         raise TerminalDesignError(
@@ -134,25 +164,12 @@ def design_terminal(
     if not np.all(cl.real < 0) or np.linalg.eigvalsh(P).min() < -1e-9 * max(1.0, np.abs(P).max()):
         raise TerminalDesignError(f"the Riccati solution does not stabilize the linearization (closed-loop "
                                   f"eigenvalues {_fmt_eigs(cl)})")
-    w_eq = np.r_[eq.u, eq.v]
-    seed = int(rng.integers(2**31))
-    cap = None if alpha_max is None else val.scalar("alpha_max", alpha_max, positive=True)
-    tried: list[str] = []
-    first_fail: tuple[PathFollowingProblem, _Setup, float] | None = None
-    for label, PE in _penalty_candidates(lin, P, K, margin):
-        candidate, sc = _with_penalty(problem, s, eq, PE)
-        found = _level_search(sc, eq, w_eq, samples, tolerance, safety, cap, seed)
-        if found[0]:
-            alpha = _verified_level(sc, w_eq, found[1], samples, tolerance, seed + 1)
-            if alpha is not None:
-                return replace(candidate, terminal_level=float(alpha))
-            found = (False, found[1], float("nan"), None)
-        tried.append(f"{label}: (10) fails at alpha = {found[1]:.4g} (the level the path needs), worst sample "
-                     f"{found[2]:.4g} > 0 at {_fmt_where(found[3] or {})}")
-        if first_fail is None:
-            first_fail = (candidate, sc, found[1])
-    assert first_fail is not None
-    _, sc, a_need = first_fail
+    return P, K
+
+
+def _no_penalty_error(sc: _Setup, a_need: float, w_eq: np.ndarray, samples: int, tolerance: float, seed: int,
+                      tried: list[str]) -> TerminalDesignError:
+    """The error when no candidate works: the level up to which (10) holds with the first one (bisection) against the need."""
     lo, hi = 0.0, a_need
     for _ in range(10):
         mid = 0.5 * (lo + hi)
@@ -160,7 +177,7 @@ def design_terminal(
             lo = mid
         else:
             hi = mid
-    raise TerminalDesignError(
+    return TerminalDesignError(
         f"no quadratic terminal penalty found whose region {{E <= alpha}} both contains the path ((i)) and "
         f"satisfies (10): with the Riccati penalty (10) holds only up to alpha ~ {lo:.4g} but the path needs "
         f"alpha >= {a_need:.4g}. Tried " + "; ".join(tried) + ". Shorten the path, reduce its curvature near the "
