@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -20,6 +20,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.paths import corridor as _corridor
 from mpfc.paths.path import Path
+from mpfc.problem.concerns import Constraints, Discretization, ErrorMeasure, StageCost, TerminalIngredients
 from mpfc.problem.model import Model
 from mpfc.problem.parameters import ParameterLayout
 from mpfc.problem.soft import SoftConstraints, SoftGroup
@@ -203,38 +204,60 @@ class _OnPath:
 class PathFollowingProblem(_OnPath):
     """The MPFC optimal control problem (paper eqs. 5-8).
 
+    ``model``, ``path`` and ``timing`` may be given by position, every other field by keyword.
+    The fields are listed by concern; each concern can be read back as one record
+    (:attr:`discretization`, :attr:`cost`, :attr:`terminal`, :attr:`constraints`,
+    :attr:`error_measure`; see :mod:`mpfc.problem.concerns`).
+
     Parameters
     ----------
     model, path, timing
         The system, the path r(theta) compared with the model's output h(x), and the
         timing law theta' = g(theta, v).
-    Q
-        Weight of y = (h(x) - r(theta), theta - theta_end): (ny+1)-vector (diagonal) or matrix.
-    R
-        Weight of w = (u - u_ref, v - v_ref): (nu+1)-vector or matrix.
+    validate
+        Check assumptions A6 (regular path inside the state bounds) and A7 (forward timing
+        law that can stop at the path's end) at construction, raising
+        :class:`~mpfc.PathError` / :class:`~mpfc.TimingLawError` (default). ``False`` builds
+        the problem anyway so that :func:`mpfc.check_stability` can report every violated
+        condition at once; sizes and types are always checked.
+
+    **Discretization**
+
     horizon
         Number of sampling intervals N of the prediction (T_P = N * dt).
     dt
         Sampling time delta (s).
     substeps
         RK4 steps per interval of the prediction model.
-    terminal_weight
-        Weight P of the terminal penalty E = y' P y at the horizon's end (default: Q).
+
+    **Stage cost**
+
+    Q
+        Weight of y = (h(x) - r(theta), theta - theta_end): (ny+1)-vector (diagonal) or matrix.
+    R
+        Weight of w = (u - u_ref, v - v_ref): (nu+1)-vector or matrix.
     u_ref, v_ref
         References subtracted from u and v in the default cost (default 0).
     stage_cost
         Optional user stage cost F(x, u, theta, v) replacing the quadratic default.
+    speed_reference, speed_weight
+        Optional desired path speed s_ref(theta) (number, function of theta or table
+        ``(theta, values)``) and the weight of ``(theta' |r'| - s_ref)^2`` in the stage cost.
+    progress_weight
+        Weight of the progress reward ``-progress_weight * theta' |r'|`` in the stage cost (0: none).
+
+    **Terminal ingredients**
+
+    terminal_weight
+        Weight P of the terminal penalty E = y' P y at the horizon's end (default: Q).
     terminal_cost
         Optional user terminal penalty E(x, theta) replacing the quadratic default.
-    terminal_constraint
-        Optional terminal region {(x, theta): e(x, theta) <= 0}.
-    projection_indices
-        Path components used by the projection (8a) and the path error (default: all);
-        the robot uses (0, 1), its position.
     terminal_level
         Optional level alpha > 0 of the terminal region {(x, theta): E(x, theta) <= alpha}
         (a sublevel set of the terminal penalty; combined with ``terminal_constraint`` when
         both are given). :func:`mpfc.design_terminal` computes one.
+    terminal_constraint
+        Optional terminal region {(x, theta): e(x, theta) <= 0}.
     terminal_on_path
         Constrain the end of the horizon onto the path: h(x_N) = r(theta_N).
     terminal_braking
@@ -245,17 +268,14 @@ class PathFollowingProblem(_OnPath):
         braking time (the two-link arm's joints). With soft state bounds the rows are soft
         too (the group ``"terminal_braking"``, at stages 1..N, with the state bounds' weight).
         Raises :class:`~mpfc.ConfigurationError` for a model without such a chain.
+
+    **Constraints**
+
     soft
         Which constraints are soft (an exact L1 penalty on slacks, see :mod:`mpfc.problem.soft`);
         ``None``: all hard.
     constraint_limits
         Upper limits ``l`` of the model's constraints ``c(x, u) <= l`` (default 0), one per row.
-    validate
-        Check assumptions A6 (regular path inside the state bounds) and A7 (forward timing
-        law that can stop at the path's end) at construction, raising
-        :class:`~mpfc.PathError` / :class:`~mpfc.TimingLawError` (default). ``False`` builds
-        the problem anyway so that :func:`mpfc.check_stability` can report every violated
-        condition at once; sizes and types are always checked.
     corridor
         Optional :class:`~mpfc.Corridor`: bounds on the signed lateral error at t_1..t_N
         of every prediction (see :mod:`mpfc.paths.corridor`), hard, or soft (``Corridor(soft=weight)``:
@@ -263,11 +283,12 @@ class PathFollowingProblem(_OnPath):
     speed_limit
         Optional :class:`~mpfc.SpeedLimit`: s <= s_max(theta) for the path speed and the
         output's speed.
-    speed_reference, speed_weight
-        Optional desired path speed s_ref(theta) (number, function of theta or table
-        ``(theta, values)``) and the weight of ``(theta' |r'| - s_ref)^2`` in the stage cost.
-    progress_weight
-        Weight of the progress reward ``-progress_weight * theta' |r'|`` in the stage cost (0: none).
+
+    **Error measure**
+
+    projection_indices
+        Path components used by the projection (8a) and the path error (default: all);
+        the robot uses (0, 1), its position.
     error_model
         ``"projection"`` (the paper, default) or ``"contouring"``: the position error as
         (lateral, lag) at a free theta carried from the previous prediction (no projection).
@@ -279,31 +300,38 @@ class PathFollowingProblem(_OnPath):
     model: Model
     path: Path
     timing: TimingLaw
-    Q: Any
-    R: Any
+    _: KW_ONLY
+    validate: bool = True
+    # discretization
     horizon: int
     dt: float
     substeps: int = 2
-    terminal_weight: Any = None
+    # stage cost
+    Q: Any
+    R: Any
     u_ref: Any = None
     v_ref: float = 0.0
     stage_cost: Callable[[Any, Any, Any, Any], Any] | None = None
-    terminal_cost: Callable[[Any, Any], Any] | None = None
-    terminal_constraint: Callable[[Any, Any], Any] | None = None
-    projection_indices: Sequence[int] | None = None
-    terminal_level: float | None = None
-    terminal_on_path: bool = False
-    soft: SoftConstraints | None = None
-    constraint_limits: Any = None
-    validate: bool = True
-    corridor: Any = None
-    speed_limit: Any = None
     speed_reference: Any = None
     speed_weight: float = 0.0
     progress_weight: float = 0.0
+    # terminal ingredients
+    terminal_weight: Any = None
+    terminal_cost: Callable[[Any, Any], Any] | None = None
+    terminal_level: float | None = None
+    terminal_constraint: Callable[[Any, Any], Any] | None = None
+    terminal_on_path: bool = False
+    terminal_braking: float | None = None
+    # constraints
+    soft: SoftConstraints | None = None
+    constraint_limits: Any = None
+    corridor: Any = None
+    speed_limit: Any = None
+    # error measure
+    projection_indices: Sequence[int] | None = None
     error_model: str = "projection"
     lag_weight: float | None = None
-    terminal_braking: float | None = None
+    # the checked arrays of Q, R, terminal_weight, u_ref, constraint_limits, and the corridor's checked terms
     Qm: np.ndarray = field(init=False, repr=False)
     Rm: np.ndarray = field(init=False, repr=False)
     Pm: np.ndarray = field(init=False, repr=False)
@@ -348,6 +376,31 @@ class PathFollowingProblem(_OnPath):
             set_(self, "terminal_level", val.scalar("terminal_level", self.terminal_level, positive=True))
         set_(self, "constraint_limitsv", _limits(self.model, self.constraint_limits))
         set_(self, "_extras", _corridor.check_problem(self))
+
+    @property
+    def discretization(self) -> Discretization:
+        """Horizon, sampling time and RK4 steps as one record."""
+        return Discretization.of(self)
+
+    @property
+    def cost(self) -> StageCost:
+        """The stage cost's weights, references, user function and speed terms as one record."""
+        return StageCost.of(self)
+
+    @property
+    def terminal(self) -> TerminalIngredients:
+        """The terminal penalty, region and end constraints as one record."""
+        return TerminalIngredients.of(self)
+
+    @property
+    def constraints(self) -> Constraints:
+        """Soft constraints, constraint limits, corridor and speed limit as one record."""
+        return Constraints.of(self)
+
+    @property
+    def error_measure(self) -> ErrorMeasure:
+        """The compared path components and the error model as one record."""
+        return ErrorMeasure.of(self)
 
     def replace(self, **changes: Any) -> PathFollowingProblem:
         """A copy with the given fields changed, checked like a new problem.
@@ -398,93 +451,33 @@ class PathFollowingProblem(_OnPath):
         n, nu = m.nx, m.nu
         values = self.design_values()
         layout = ParameterLayout.of(values)
-        d = ca.SX.sym("d", layout.size)
-        sym = layout.symbols(d)
-        x = ca.SX.sym("x", n)
-        th = ca.SX.sym("theta")
-        u = ca.SX.sym("u", nu)
-        v = ca.SX.sym("v")
-        q = ca.SX.sym("q", 0)
-        z = ca.vertcat(x, th)
-        w = ca.vertcat(u, v)
-        mp = _model_symbols(m, sym)
-        timing = {k: sym[f"timing.{k}"] for k in self.timing.constants}
-        zdot = ca.vertcat(m.fp(x, u, mp), ca.SX(self.timing.expression(th, v, timing)))
-        theta_end = sym["z_ub"][n]
-        r = self.path.expression(th, _path_symbols(self.path, sym))
-        y = ca.vertcat(m.h(x) - r, th - theta_end)
-        if self.error_model == "contouring":
-            y = _corridor.contouring_error(self, x, th, y, sym)
+        sy = _symbols(self, layout)
+        mp = _model_symbols(m, sy.sym)
+        timing = {k: sy.sym[f"timing.{k}"] for k in self.timing.constants}
+        zdot = ca.vertcat(m.fp(sy.x, sy.u, mp), ca.SX(self.timing.expression(sy.th, sy.v, timing)))
 
         def rates(xx: ca.SX, uu: ca.SX, tt: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX]:
             return m.fp(xx, uu, mp), ca.SX(self.timing.expression(tt, vv, timing))
 
         # corridor, speed and progress terms
-        extra = _corridor.stage_terms(self, x, u, th, v, rates=rates, sym=sym)
-        Ls = Es = None
-        if self.stage_cost is None:
-            wr = ca.vertcat(u - sym["u_ref"], v - sym["v_ref"])
-            L, rq = _weighted("Q", y, sym)
-            Lr, rr = _weighted("R", wr, sym)
-            L = L + Lr + ca.sumsqr(extra.residual) + extra.cost
-            if rq is not None and rr is not None and extra.least_squares:
-                Ls = ca.Function("Ls", [z, w, q, d], [ca.vertcat(rq, rr, extra.residual)])
-        else:
-            L = _user_scalar("stage_cost", self.stage_cost, x, u, th, v) + ca.sumsqr(extra.residual) + extra.cost
+        extra = _corridor.stage_terms(self, sy.x, sy.u, sy.th, sy.v, rates=rates, sym=sy.sym)
+        L, Ls = self._stage_cost(sy, extra)
         if self.terminal_cost is None:
-            E, rp = _weighted("P", y, sym)
+            E, rp = _weighted("P", sy.y, sy.sym)
         else:
-            E, rp = _user_scalar("terminal_cost", self.terminal_cost, x, th), None
-        if rp is not None:
-            Es = ca.Function("Es", [z, d], [rp])
+            E, rp = _user_scalar("terminal_cost", self.terminal_cost, sy.x, sy.th), None
         c = None
         c_ub = np.zeros(0)
         if m.cp is not None or extra.n_rows:
-            c_rows = ca.vertcat(m.cp(x, u, mp) - sym["c_ub"] if m.cp is not None else ca.SX(0, 1), extra.rows)
-            c = ca.Function("c", [z, w, d], [c_rows])
+            c_rows = ca.vertcat(m.cp(sy.x, sy.u, mp) - sy.sym["c_ub"] if m.cp is not None else ca.SX(0, 1), extra.rows)
+            c = ca.Function("c", [sy.z, sy.w, sy.d], [c_rows])
             c_ub = np.zeros(c_rows.numel())
-        ce = None
-        ce_rows: list[ca.SX] = []
-        ce_lb: list[np.ndarray] = []
-        if self.terminal_level is not None:  # sublevel set E(x_N, theta_N) <= alpha
-            ce_rows.append(E - sym["terminal_level"])
-            ce_lb.append(np.full(1, -np.inf))
-        if self.terminal_constraint is not None:
-            try:
-                ce_expr = ca.vec(ca.SX(self.terminal_constraint(x, th)))
-            except Exception as exc:
-                raise ConfigurationError(
-                    f"terminal_constraint: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
-                ) from exc
-            ce_rows.append(ce_expr)
-            ce_lb.append(np.full(ce_expr.numel(), -np.inf))
-        if self.terminal_on_path:  # h(x_N) = r(theta_N): equality rows
-            ce_rows.append(m.h(x) - r)
-            ce_lb.append(np.zeros(m.ny))
-        brake = None
-        if self.terminal_braking is not None:  # x_N in the braking set of the integrator chains
-            brake = braking_rows(m, x, ratio=self.terminal_braking, x_lb=sym["z_lb"][:n], x_ub=sym["z_ub"][:n],
-                                 u_lb=sym["w_lb"][:nu], u_ub=sym["w_ub"][:nu])
-            if self.soft is None or self.soft.state_bounds is None:
-                ce_rows.append(brake)
-                ce_lb.append(np.full(brake.numel(), -np.inf))
-        why = _why_not_least_squares(self, extra.least_squares)
-        ce_lbv = None
-        if ce_rows:
-            ce = ca.Function("ce", [z, d], [ca.vertcat(*ce_rows)])
-            ce_lbv = np.concatenate(ce_lb)
+        ce, ce_lb, brake = self._terminal_rows(sy, E)
         kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
                               "c": c, "c_ub": c_ub}
-        _soften(kw, self.soft, m, z, w, d, sym)
-        if brake is not None and self.soft is not None and self.soft.state_bounds is not None:
-            # soft state bounds: the braking rows derived from them are soft too, with their weight
-            group = SoftGroup("terminal_braking", ca.Function("h_terminal_braking", [z, d], [brake]),
-                              self.soft.state_bounds, state_only=True, parametric=True)
-            kw["soft"] = (*kw.get("soft", ()), group)
-        if extra.soft_rows is not None:  # a soft corridor: its own group (mpfc.problem.soft), weight slice soft.corridor
-            group = SoftGroup("corridor", ca.Function("h_corridor", [z, w, d], [extra.soft_rows]), self.corridor.soft,
-                              state_only=False, parametric=True)
-            kw["soft"] = (*kw.get("soft", ()), group)
+        _soften(kw, self.soft, m, sy.z, sy.w, sy.d, sy.sym)
+        kw["soft"] = (*kw.get("soft", ()), *self._own_soft_groups(sy, brake, extra.soft_rows))
+        z, w, q, d = sy.z, sy.w, sy.q, sy.d
         return OCP(
             nz=n + 1,
             nw=nu + 1,
@@ -496,13 +489,102 @@ class PathFollowingProblem(_OnPath):
             w_ub=np.r_[m.u_ub, self.timing.v_max],
             ce=ce,
             Ls=Ls,
-            Es=Es,
-            ce_lb=ce_lbv,
+            Es=None if rp is None else ca.Function("Es", [z, d], [rp]),
+            ce_lb=ce_lb,
             params=layout,
             d0=layout.pack(values),
-            not_least_squares=why,
+            not_least_squares=_why_not_least_squares(self, extra.least_squares),
             **kw,
         )
+
+    def _stage_cost(self, sy: _Symbols, extra: Any) -> tuple[ca.SX, ca.Function | None]:
+        """F: the quadratic default (with its least-squares residual Ls when it is one) or the user's, plus the corridor's terms."""
+        Ls = None
+        if self.stage_cost is None:
+            wr = ca.vertcat(sy.u - sy.sym["u_ref"], sy.v - sy.sym["v_ref"])
+            L, rq = _weighted("Q", sy.y, sy.sym)
+            Lr, rr = _weighted("R", wr, sy.sym)
+            L = L + Lr + ca.sumsqr(extra.residual) + extra.cost
+            if rq is not None and rr is not None and extra.least_squares:
+                Ls = ca.Function("Ls", [sy.z, sy.w, sy.q, sy.d], [ca.vertcat(rq, rr, extra.residual)])
+        else:
+            L = _user_scalar("stage_cost", self.stage_cost, sy.x, sy.u, sy.th, sy.v) + ca.sumsqr(extra.residual) + extra.cost
+        return L, Ls
+
+    def _terminal_rows(self, sy: _Symbols, E: ca.SX) -> tuple[ca.Function | None, np.ndarray | None, ca.SX | None]:
+        """ce(z_N) and its lower bounds (None: no rows), and the braking rows (soft with soft state bounds, so not in ce)."""
+        m, t = self.model, self.terminal
+        rows: list[ca.SX] = []
+        lbs: list[np.ndarray] = []
+        if t.level is not None:  # sublevel set E(x_N, theta_N) <= alpha
+            rows.append(E - sy.sym["terminal_level"])
+            lbs.append(np.full(1, -np.inf))
+        if t.constraint is not None:
+            try:
+                ce_expr = ca.vec(ca.SX(t.constraint(sy.x, sy.th)))
+            except Exception as exc:
+                raise ConfigurationError(
+                    f"terminal_constraint: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
+                ) from exc
+            rows.append(ce_expr)
+            lbs.append(np.full(ce_expr.numel(), -np.inf))
+        if t.on_path:  # h(x_N) = r(theta_N): equality rows
+            rows.append(m.h(sy.x) - sy.r)
+            lbs.append(np.zeros(m.ny))
+        brake = None
+        if t.braking is not None:  # x_N in the braking set of the integrator chains
+            n, nu = m.nx, m.nu
+            brake = braking_rows(m, sy.x, ratio=t.braking, x_lb=sy.sym["z_lb"][:n], x_ub=sy.sym["z_ub"][:n],
+                                 u_lb=sy.sym["w_lb"][:nu], u_ub=sy.sym["w_ub"][:nu])
+            if self.soft is None or self.soft.state_bounds is None:
+                rows.append(brake)
+                lbs.append(np.full(brake.numel(), -np.inf))
+        if not rows:
+            return None, None, brake
+        return ca.Function("ce", [sy.z, sy.d], [ca.vertcat(*rows)]), np.concatenate(lbs), brake
+
+    def _own_soft_groups(self, sy: _Symbols, brake: ca.SX | None, corridor_rows: ca.SX | None) -> list[SoftGroup]:
+        """The soft groups besides the model's (mpfc.problem.soft): the braking rows and a soft corridor."""
+        groups = []
+        if brake is not None and self.soft is not None and self.soft.state_bounds is not None:
+            # soft state bounds: the braking rows derived from them are soft too, with their weight
+            groups.append(SoftGroup("terminal_braking", ca.Function("h_terminal_braking", [sy.z, sy.d], [brake]),
+                                    self.soft.state_bounds, state_only=True, parametric=True))
+        if corridor_rows is not None:  # a soft corridor: its own group, weight slice soft.corridor
+            groups.append(SoftGroup("corridor", ca.Function("h_corridor", [sy.z, sy.w, sy.d], [corridor_rows]),
+                                    self.corridor.soft, state_only=False, parametric=True))
+        return groups
+
+
+@dataclass(frozen=True)
+class _Symbols:
+    """The symbols of a path-following OCP: z = (x, theta), w = (u, v), q (empty), d and its slices, r(theta), y."""
+
+    x: ca.SX
+    th: ca.SX
+    u: ca.SX
+    v: ca.SX
+    q: ca.SX
+    z: ca.SX
+    w: ca.SX
+    d: ca.SX
+    sym: dict[str, ca.SX]
+    r: ca.SX
+    y: ca.SX
+
+
+def _symbols(p: PathFollowingProblem, layout: ParameterLayout) -> _Symbols:
+    """The symbols of ``p``'s OCP; y is the contouring error where ``p`` asks for it."""
+    m = p.model
+    d = ca.SX.sym("d", layout.size)
+    sym = layout.symbols(d)
+    x, th, u, v = ca.SX.sym("x", m.nx), ca.SX.sym("theta"), ca.SX.sym("u", m.nu), ca.SX.sym("v")
+    r = p.path.expression(th, _path_symbols(p.path, sym))
+    y = ca.vertcat(m.h(x) - r, th - sym["z_ub"][m.nx])  # z_ub's theta entry is theta_end
+    if p.error_model == "contouring":
+        y = _corridor.contouring_error(p, x, th, y, sym)
+    return _Symbols(x=x, th=th, u=u, v=v, q=ca.SX.sym("q", 0), z=ca.vertcat(x, th), w=ca.vertcat(u, v), d=d, sym=sym,
+                    r=r, y=y)
 
 
 _FAST_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits"})
