@@ -4,6 +4,8 @@
 - :mod:`~mpfc.problem.timing`: timing laws theta' = g(theta, v),
 - :mod:`~mpfc.problem.problems`: :class:`PathFollowingProblem` (the OCP (5)-(8) as a frozen,
   validated description) and :class:`TrackingProblem` (the paper's baseline),
+- :mod:`~mpfc.problem.concerns`: a path-following problem's fields read by concern (cost,
+  terminal ingredients, constraints, error measure, discretization),
 - :mod:`~mpfc.problem.parameters`: the parameter vector of the generated code,
 - :mod:`~mpfc.problem.soft`: soft constraints (exact L1 penalties),
 - :mod:`~mpfc.problem.viability`: braking sets of chains of integrators.
