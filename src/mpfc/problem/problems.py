@@ -1,14 +1,14 @@
-"""Problem descriptions: path following (paper eqs. 5-8) and the time-parametrized tracking baseline.
+"""The path-following problem (paper eqs. 5-8), a frozen, validated description.
 
-A problem is a frozen, validated description. :class:`~mpfc.Controller` compiles it.
-Both kinds reduce to one internal optimal control problem (:class:`OCP`) on an augmented
-state z = (x, theta) and input w, which :mod:`mpfc.ocp.transcription` discretizes.
+:class:`~mpfc.Controller` compiles it. It reduces to the optimal control problem
+:class:`~mpfc.problem.augmented.OCP` on the augmented state z = (x, theta) and input
+w = (u, v), which :mod:`mpfc.ocp.transcription` discretizes. The tracking baseline
+(:mod:`mpfc.problem.tracking`) reduces to the same kind of OCP; this module exports it and
+the OCP too, where the code that reads problems has always found them.
 """
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
@@ -20,184 +20,33 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.paths import corridor as _corridor
 from mpfc.paths.path import Path
+from mpfc.problem.augmented import (
+    _FAST_FIELDS,
+    OCP,
+    _bound_values,
+    _check_soft,
+    _common_checks,
+    _model_symbols,
+    _model_values,
+    _OnPath,
+    _path_symbols,
+    _path_values,
+    _replace,
+    _soft_values,
+    _soften,
+    _user_scalar,
+    _weight_values,
+    _weighted,
+)
 from mpfc.problem.concerns import Constraints, Discretization, ErrorMeasure, StageCost, TerminalIngredients
 from mpfc.problem.model import Model
 from mpfc.problem.parameters import ParameterLayout
 from mpfc.problem.soft import SoftConstraints, SoftGroup
 from mpfc.problem.timing import TimingLaw
+from mpfc.problem.tracking import LinearSchedule, TrackingProblem
 from mpfc.problem.viability import braking_rows
 
 __all__ = ["PathFollowingProblem", "TrackingProblem", "LinearSchedule", "OCP"]
-
-
-@dataclass(frozen=True, eq=False)
-class OCP:
-    """The continuous-time OCP both problem kinds reduce to (internal, but documented).
-
-    ``z' = fz(z, w, q)`` with stage cost ``L(z, w, q)`` and terminal cost ``E(z)``;
-    ``q`` is a per-interval parameter (empty for path following); a parametric OCP's
-    functions also take the design parameters ``d`` as their last input (see
-    :mod:`mpfc.problem.parameters`; :meth:`bound` substitutes their values). Path constraints
-    ``lbc <= c(z, w) <= ubc`` hold at every stage, ``ce_lb <= ce(z) <= 0`` at the end
-    (``ce_lb`` None: all rows one-sided, ``-inf``; rows with ``ce_lb = 0`` are equalities).
-    """
-
-    nz: int
-    nw: int
-    nq: int
-    fz: ca.Function
-    L: ca.Function
-    E: ca.Function
-    z_lb: np.ndarray
-    z_ub: np.ndarray
-    w_lb: np.ndarray
-    w_ub: np.ndarray
-    c: ca.Function | None
-    c_ub: np.ndarray
-    ce: ca.Function | None
-    # least-squares structure: L = |Ls (z, w, q)|^2, E = |Es(z)|^2 (None if not least squares)
-    Ls: ca.Function | None
-    Es: ca.Function | None
-    # lower bounds of the terminal rows ce(zN) (None: -inf for every row)
-    ce_lb: np.ndarray | None = None
-    # soft rows with an L1 penalty on their slacks (see mpfc.problem.soft)
-    soft: tuple[SoftGroup, ...] = ()
-    # why the cost is not least squares (Ls or Es None), naming the problem's keys, for the
-    # Gauss-Newton back-ends' refusal ("" when it is, or not known)
-    not_least_squares: str = ""
-    # the design parameters d: every function above (and every soft group's) takes d as its
-    # last input when ``params`` is set (a parametric OCP); None for a bound OCP (values substituted)
-    params: ParameterLayout | None = None
-    d0: np.ndarray | None = None
-
-    @property
-    def nd(self) -> int:
-        """Number of design parameters (0 for a bound OCP)."""
-        return 0 if self.params is None else self.params.size
-
-    def bound(self, d: np.ndarray | None = None) -> OCP:
-        """The OCP with the design parameters replaced by the values ``d`` (default ``d0``)."""
-        if self.params is None:
-            return self
-        dv = ca.DM(np.asarray(self.d0 if d is None else d, dtype=float))
-        values = self.params.unpack(np.asarray(dv).ravel())
-
-        def bind(f: ca.Function) -> ca.Function:
-            ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in() - 1)]
-            return ca.Function(f.name(), ins, f.call([*ins, dv]), f.name_in()[:-1], f.name_out())
-
-        def opt(f: ca.Function | None) -> ca.Function | None:
-            return None if f is None else bind(f)
-
-        soft = tuple(
-            SoftGroup(g.name, bind(g.fn), float(values[f"soft.{g.name}"][0]) if f"soft.{g.name}" in values else g.weight,
-                      g.state_only)
-            for g in self.soft
-        )
-        return dataclasses.replace(
-            self, fz=bind(self.fz), L=bind(self.L), E=bind(self.E), c=opt(self.c), ce=opt(self.ce),
-            Ls=opt(self.Ls), Es=opt(self.Es), soft=soft, params=None, d0=None,
-        )
-
-
-def _soften(ocp_kwargs: dict[str, Any], soft: SoftConstraints | None, model: Model, z: ca.SX, w: ca.SX,
-            d: ca.SX, sym: dict[str, ca.SX]) -> None:
-    """Move the model's state bounds and/or c(x, u) from hard to soft groups (in place).
-
-    The groups' functions take the design parameters ``d`` last: the state bounds in them are
-    the slices ``z_lb``/``z_ub`` (which entries are finite is structure), the weights are the
-    slices ``soft.NAME``.
-    """
-    if soft is None:
-        return
-    groups: list[SoftGroup] = []
-    n = model.nx
-    if soft.state_bounds is not None:
-        lo, hi = ocp_kwargs["z_lb"].copy(), ocp_kwargs["z_ub"].copy()
-        rows = [z[i] - sym["z_ub"][i] for i in range(n) if np.isfinite(hi[i])]
-        rows += [sym["z_lb"][i] - z[i] for i in range(n) if np.isfinite(lo[i])]
-        if rows:
-            groups.append(SoftGroup("state_bounds", ca.Function("h_state_bounds", [z, d], [ca.vertcat(*rows)]),
-                                    soft.state_bounds, state_only=True, parametric=True))
-            lo[:n], hi[:n] = -np.inf, np.inf  # theta's bounds stay hard
-            ocp_kwargs["z_lb"], ocp_kwargs["z_ub"] = lo, hi
-    if soft.constraints is not None and ocp_kwargs["c"] is not None:
-        c = ocp_kwargs["c"]
-        groups.append(SoftGroup("constraints", ca.Function("h_constraints", [z, w, d], [c(z, w, d)]),
-                                soft.constraints, state_only=False, parametric=True))
-        ocp_kwargs["c"], ocp_kwargs["c_ub"] = None, np.zeros(0)
-    ocp_kwargs["soft"] = tuple(groups)
-
-
-def _soft_values(soft: SoftConstraints | None) -> dict[str, np.ndarray]:
-    """The soft groups' L1 weights as design parameters (``soft.NAME``)."""
-    if soft is None:
-        return {}
-    return {f"soft.{k}": np.array([w]) for k in ("state_bounds", "constraints") if (w := getattr(soft, k)) is not None}
-
-
-def _check_soft(soft: Any) -> None:
-    if soft is not None and not isinstance(soft, SoftConstraints):
-        raise ConfigurationError(f"soft: expected None or an mpfc.SoftConstraints, got {type(soft).__name__}")
-
-
-def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
-    try:
-        out = ca.SX(fn(*args))
-    except ConfigurationError:
-        raise
-    except Exception as exc:
-        raise ConfigurationError(
-            f"{name}: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
-        ) from exc
-    if out.shape != (1, 1):
-        raise ConfigurationError(f"{name}: expected a scalar expression, got shape {out.shape}")
-    return out
-
-
-def _common_checks(
-    model: Model, path: Path, indices: Sequence[int] | None, *, assumptions: bool = True
-) -> tuple[int, ...]:
-    if not isinstance(model, Model):
-        raise ConfigurationError(f"model: expected an mpfc.Model, got {type(model).__name__}")
-    if not isinstance(path, Path):
-        raise ConfigurationError(f"path: expected an mpfc.Path, got {type(path).__name__}")
-    if path.dim != model.ny:
-        what = "states" if model.output is None else "outputs h(x)"
-        raise ConfigurationError(
-            f"path: expected a path of dimension {model.ny} (the model's {what} it is compared "
-            f"with), got dimension {path.dim}"
-        )
-    if assumptions:  # A6: regular path inside the state bounds
-        path.check_regular()
-        if model.output is None:
-            path.check_inside(model.x_lb, model.x_ub, names=model.state_names)
-    if indices is None:
-        return tuple(range(path.dim))
-    idx = tuple(int(i) for i in indices)
-    if not idx or any(i < 0 or i >= path.dim for i in idx) or len(set(idx)) != len(idx):
-        raise ConfigurationError(
-            f"projection_indices: expected distinct path components in 0..{path.dim - 1}, got {list(indices)}"
-        )
-    return idx
-
-
-
-
-class _OnPath:
-    """The path parameter interval of a problem with a ``path`` field."""
-
-    path: Path
-
-    @property
-    def theta_start(self) -> float:
-        """Start of the path parameter interval."""
-        return self.path.theta_start
-
-    @property
-    def theta_end(self) -> float:
-        """End of the path parameter interval."""
-        return self.path.theta_end
 
 
 @dataclass(frozen=True, eq=False)
@@ -587,64 +436,6 @@ def _symbols(p: PathFollowingProblem, layout: ParameterLayout) -> _Symbols:
                     r=r, y=y)
 
 
-_FAST_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits"})
-
-
-def _replace(problem: Any, changes: dict[str, Any], fast: frozenset[str]) -> Any:
-    names = [f.name for f in dataclasses.fields(problem) if f.init]
-    unknown = sorted(set(changes) - set(names))
-    if unknown:
-        raise ConfigurationError(f"{unknown[0]}: not a field of {type(problem).__name__} (fields: {', '.join(names)})")
-    if not set(changes) <= fast:
-        return dataclasses.replace(problem, **changes)
-    new = copy.copy(problem)
-    for k, v in changes.items():
-        object.__setattr__(new, k, v)
-    new._derive_values()
-    return new
-
-
-def _weight_values(name: str, M: np.ndarray, least_squares: bool) -> dict[str, np.ndarray]:
-    """``NAME_sqrt`` (the diagonal's square roots, or F with F'F = M) or ``NAME`` (M itself)."""
-    if not least_squares:
-        return {name: M}
-    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
-        return {f"{name}_sqrt": np.sqrt(np.maximum(np.diag(M), 0.0))}
-    lam, V = np.linalg.eigh((M + M.T) / 2)
-    return {f"{name}_sqrt": np.sqrt(np.maximum(lam, 0.0))[:, None] * V.T}
-
-
-def _weighted(name: str, y: ca.SX, sym: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX | None]:
-    """(y' M y, the residual F y with |F y|^2 = y' M y, or None) from the slice of the weight."""
-    n = y.numel()
-    if f"{name}_sqrt" in sym:
-        s = sym[f"{name}_sqrt"]
-        r = s * y if s.numel() == n else ca.mtimes(ca.reshape(s, n, n), y)
-        return ca.sumsqr(r), r
-    return ca.bilin(ca.reshape(sym[name], n, n), y, y), None
-
-
-def _bound_values(z_lb: np.ndarray, z_ub: np.ndarray, w_lb: np.ndarray, w_ub: np.ndarray) -> dict[str, np.ndarray]:
-    """The bounds with their infinite entries stored as 0 (which are finite is structure)."""
-    return {k: np.where(np.isfinite(b), b, 0.0) for k, b in (("z_lb", z_lb), ("z_ub", z_ub), ("w_lb", w_lb), ("w_ub", w_ub))}
-
-
-def _model_values(m: Model) -> dict[str, np.ndarray]:
-    return {f"model.{k}": np.array([v]) for k, v in zip(m.parameter_names, m.parameter_values, strict=True)}
-
-
-def _path_values(path: Path) -> dict[str, np.ndarray]:
-    return {} if path.data is None else {f"path.{k}": np.asarray(v, dtype=float) for k, v in path.data.values.items()}
-
-
-def _path_symbols(path: Path, sym: dict[str, ca.SX]) -> dict[str, ca.SX] | None:
-    return None if path.data is None else {k: sym[f"path.{k}"] for k in path.data.values}
-
-
-def _model_symbols(m: Model, sym: dict[str, ca.SX]) -> ca.SX:
-    return ca.vertcat(*[sym[f"model.{k}"] for k in m.parameter_names]) if m.parameter_names else ca.SX(0, 1)
-
-
 def _limits(model: Model, limits: Any) -> np.ndarray:
     nc = 0 if model.c is None else int(model.c.size1_out(0))
     if limits is None:
@@ -665,164 +456,3 @@ def _why_not_least_squares(p: PathFollowingProblem, extra_ls: bool) -> str:
     if p.terminal_cost is not None:
         why.append("a user terminal_cost")
     return "; ".join(why)
-
-
-
-@dataclass(frozen=True, eq=False)
-class LinearSchedule:
-    """theta_ref(t) = min(theta_start + speed * (t - t0), theta_end): a reference timing.
-
-    Parameters
-    ----------
-    speed
-        Path-parameter speed (1/s), positive.
-    t0
-        Start time (s).
-    """
-
-    speed: float
-    t0: float = 0.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "speed", val.scalar("speed", self.speed, positive=True))
-        object.__setattr__(self, "t0", val.scalar("t0", self.t0))
-
-    def __call__(self, t: np.ndarray | float, theta_start: float, theta_end: float) -> np.ndarray:
-        """theta_ref at time(s) ``t``."""
-        tt = np.asarray(t, dtype=float)
-        return np.clip(theta_start + self.speed * (tt - self.t0), theta_start, theta_end)
-
-
-@dataclass(frozen=True, eq=False)
-class TrackingProblem(_OnPath):
-    """Trajectory-tracking NMPC of the time-parametrized reference r(theta_ref(t)).
-
-    The baseline of the paper's comparison: same machinery, but theta follows a fixed
-    schedule instead of being a virtual state chosen by the controller.
-
-    Parameters
-    ----------
-    model, path
-        As in :class:`PathFollowingProblem`.
-    schedule
-        theta_ref(t); a :class:`LinearSchedule`.
-    Q
-        Weight of h(x) - r(theta_ref(t)): ny-vector or matrix.
-    R
-        Weight of u - u_ref: nu-vector or matrix.
-    horizon, dt, substeps, terminal_weight, u_ref, projection_indices, soft
-        As in :class:`PathFollowingProblem` (terminal weight defaults to Q).
-    """
-
-    model: Model
-    path: Path
-    schedule: LinearSchedule
-    Q: Any
-    R: Any
-    horizon: int
-    dt: float
-    substeps: int = 2
-    terminal_weight: Any = None
-    u_ref: Any = None
-    projection_indices: Sequence[int] | None = None
-    soft: SoftConstraints | None = None
-    Qm: np.ndarray = field(init=False, repr=False)
-    Rm: np.ndarray = field(init=False, repr=False)
-    Pm: np.ndarray = field(init=False, repr=False)
-    u_refv: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        _check_soft(self.soft)
-        idx = _common_checks(self.model, self.path, self.projection_indices)
-        set_(self, "projection_indices", idx)
-        if not isinstance(self.schedule, LinearSchedule):
-            raise ConfigurationError(
-                f"schedule: expected an mpfc.LinearSchedule, got {type(self.schedule).__name__}"
-            )
-        set_(self, "horizon", val.integer("horizon", self.horizon))
-        set_(self, "dt", val.scalar("dt", self.dt, positive=True))
-        set_(self, "substeps", val.integer("substeps", self.substeps))
-        self._derive_values()
-
-    def _derive_values(self) -> None:
-        set_ = object.__setattr__
-        ny, nu = self.model.ny, self.model.nu
-        set_(self, "Qm", val.matrix("Q", self.Q, ny))
-        set_(self, "Rm", val.matrix("R", self.R, nu))
-        P = self.Qm if self.terminal_weight is None else val.matrix("terminal_weight", self.terminal_weight, ny)
-        set_(self, "Pm", P)
-        set_(self, "u_refv", np.zeros(nu) if self.u_ref is None else val.vector("u_ref", self.u_ref, nu))
-
-    def replace(self, **changes: Any) -> TrackingProblem:
-        """A copy with the given fields changed (see :meth:`PathFollowingProblem.replace`)."""
-        return _replace(self, changes, _FAST_FIELDS)
-
-    def theta_ref(self, t: np.ndarray | float) -> np.ndarray:
-        """The reference parameter theta_ref(t)."""
-        return self.schedule(t, self.theta_start, self.theta_end)
-
-    def design_values(self) -> dict[str, np.ndarray]:
-        """The values of the design parameters d by slice name (see :mod:`mpfc.problem.parameters`)."""
-        m = self.model
-        vals = {**_weight_values("Q", self.Qm, True), **_weight_values("R", self.Rm, True), "u_ref": self.u_refv,
-                **_weight_values("P", self.Pm, True)}
-        vals.update(_bound_values(np.r_[m.x_lb, -np.inf], np.r_[m.x_ub, np.inf], m.u_lb, m.u_ub))
-        if m.c is not None:
-            vals["c_ub"] = np.zeros(int(m.c.size1_out(0)))
-        vals.update(_model_values(m))
-        vals.update(_soft_values(self.soft))
-        vals.update(_path_values(self.path))
-        return vals
-
-    def ocp(self, *, parametric: bool = False) -> OCP:
-        """The OCP on z = (x, theta_ref), w = u; q = the reference speed on each interval.
-
-        ``parametric``: as in :meth:`PathFollowingProblem.ocp`.
-        """
-        m = self.model
-        n, nu = m.nx, m.nu
-        values = self.design_values()
-        layout = ParameterLayout.of(values)
-        d = ca.SX.sym("d", layout.size)
-        sym = layout.symbols(d)
-        x = ca.SX.sym("x", n)
-        th = ca.SX.sym("theta")
-        u = ca.SX.sym("u", nu)
-        q = ca.SX.sym("q", 1)
-        z = ca.vertcat(x, th)
-        mp = _model_symbols(m, sym)
-        e = m.h(x) - self.path.expression(th, _path_symbols(self.path, sym))
-        ur = u - sym["u_ref"]
-        Lq, rq = _weighted("Q", e, sym)
-        Lr, rr = _weighted("R", ur, sym)
-        E, rp = _weighted("P", e, sym)
-        Ls = Es = None
-        if rq is not None and rr is not None:
-            Ls = ca.Function("Ls", [z, u, q, d], [ca.vertcat(rq, rr)])
-        if rp is not None:
-            Es = ca.Function("Es", [z, d], [rp])
-        c = None
-        c_ub = np.zeros(0)
-        if m.cp is not None:
-            c = ca.Function("c", [z, u, d], [m.cp(x, u, mp) - sym["c_ub"]])
-            c_ub = np.zeros(m.cp.size1_out(0))
-        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, -np.inf], "z_ub": np.r_[m.x_ub, np.inf], "c": c, "c_ub": c_ub}
-        _soften(kw, self.soft, m, z, u, d, sym)
-        o = OCP(
-            nz=n + 1,
-            nw=nu,
-            nq=1,
-            fz=ca.Function("fz", [z, u, q, d], [ca.vertcat(m.fp(x, u, mp), q)]),
-            L=ca.Function("L", [z, u, q, d], [Lq + Lr]),
-            E=ca.Function("E", [z, d], [E]),
-            w_lb=m.u_lb.copy(),
-            w_ub=m.u_ub.copy(),
-            ce=None,
-            Ls=Ls,
-            Es=Es,
-            params=layout,
-            d0=layout.pack(values),
-            **kw,
-        )
-        return o if parametric else o.bound()
