@@ -61,8 +61,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
-import inspect
 import json
 import re
 import sys
@@ -79,11 +77,19 @@ from mpfc.control.policy import FailurePolicy
 from mpfc.errors import ConfigurationError
 from mpfc.files import corridor_tables as _corr
 from mpfc.files import expressions as expr
-from mpfc.files.tables import _number, _numbers, _points, _read_points_csv, _Table, _type_name, _weight, _wrap
+from mpfc.files.model_table import MODEL_KEYS as _MODEL_KEYS
+from mpfc.files.model_table import catalogue
+from mpfc.files.model_table import model as _model
+from mpfc.files.path_table import PATH_COMMON as _PATH_COMMON
+from mpfc.files.path_table import PATH_KEYS as _PATH_KEYS
+from mpfc.files.path_table import path as _path
+from mpfc.files.tables import _number, _Table, _type_name, _weight, _wrap
+from mpfc.files.timing_table import check_timing as _check_timing
+from mpfc.files.timing_table import timing as _timing
 from mpfc.paths.path import Path
 from mpfc.problem.model import Model
 from mpfc.problem.problems import LinearSchedule, PathFollowingProblem, TrackingProblem
-from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, TimingLaw
+from mpfc.problem.timing import TimingLaw
 from mpfc.sim.result import SimulationResult
 from mpfc.solvers import SolverOptions
 
@@ -103,26 +109,6 @@ MAX_INPUT_DELAY = 1_000  # steps of dead time (more than any horizon one would p
 MAX_STEPS = 10_000_000
 MAX_ITERATIONS = 1_000_000
 
-
-
-def _line(st: _Table) -> Any:
-    """A ``path.segments[i]`` table of type "line" as a :class:`~mpfc.paths.segments.Line`."""
-    from mpfc.paths import segments as seg
-
-    return seg.Line(st.numbers("start"), st.numbers("end"))
-
-
-def _arc(st: _Table) -> Any:
-    """A ``path.segments[i]`` table of type "arc" as a :class:`~mpfc.paths.segments.Arc`."""
-    from mpfc.paths import segments as seg
-
-    return seg.Arc(st.numbers("center", 2), st.number("radius", positive=True), st.number("start_angle"), st.number("sweep"))
-
-def catalogue() -> dict[str, Callable[..., Model]]:
-    """The models ``[model] catalogue = NAME`` accepts: the factories of :mod:`mpfc.models` by name."""
-    from mpfc import models
-
-    return {name: getattr(models, name) for name in models.__all__}
 
 
 # -- the parsed file ---------------------------------------------------------------------------
@@ -244,193 +230,6 @@ class ProblemFile:
 
 
 # -- sections -----------------------------------------------------------------------------------
-_MODEL_KEYS = ("catalogue", "params", "states", "inputs", "dynamics", "output", "constraints",
-               "state_lower", "state_upper", "input_lower", "input_upper", "name")
-
-
-def _model(t: _Table) -> Model:
-    consts = t.consts
-    if t.has("catalogue"):
-        for k in ("states", "inputs", "dynamics"):
-            if t.has(k):
-                raise ConfigurationError(f"{t.k(k)}: not allowed together with model.catalogue (a catalogue model has its own)")
-        factories = catalogue()
-        which = t.string("catalogue", choices=tuple(factories))
-        factory = factories[which]
-        params = t.raw("params", {})
-        if not isinstance(params, dict):
-            raise ConfigurationError(f"model.params: expected a table, got {_type_name(params)} {params!r}")
-        accepted = [p for p in inspect.signature(factory).parameters]
-        kwargs: dict[str, Any] = {}
-        for k, v in params.items():
-            if k not in accepted:
-                raise ConfigurationError(f"model.params.{k}: unknown parameter of {which} (allowed: {', '.join(accepted)})")
-            if isinstance(v, int) and not isinstance(v, bool):
-                kwargs[k] = v  # an integer stays one (double_integrator's axes)
-            else:
-                kwargs[k] = _numbers(f"model.params.{k}", v, None, consts) if isinstance(v, list) else _number(f"model.params.{k}", v, consts)
-        model = _wrap("model.params", lambda: factory(**kwargs))
-        if t.has("name"):
-            model = dataclasses.replace(model, name=t.string("name"))
-    else:
-        hint = "give model.catalogue, or model.states, model.inputs and model.dynamics"
-        states = _names(t, "states", hint)
-        inputs = _names(t, "inputs", hint)
-        clash = set(states) & set(inputs)
-        if clash:
-            raise ConfigurationError(f"model.inputs: names also used as states: {sorted(clash)}")
-        xs = [ca.SX.sym(n) for n in states]
-        us = [ca.SX.sym(n) for n in inputs]
-        env = {**consts, **dict(zip(states, xs, strict=True)), **dict(zip(inputs, us, strict=True))}
-        f = expr.parse_vector(t.raw("dynamics", hint=hint), env, name="model.dynamics", size=len(states))
-        x, u = ca.vertcat(*xs), ca.vertcat(*us)
-        model = _wrap("model", lambda: Model(dynamics=ca.Function("f", [x, u], [f]), states=states, inputs=inputs,
-                                             name=t.string("name", "model")))
-    changes: dict[str, Any] = {}
-    names_x = model.state_names
-    xs = [ca.SX.sym(n) for n in names_x]
-    us = [ca.SX.sym(n) for n in model.input_names]
-    x, u = ca.vertcat(*xs), ca.vertcat(*us)
-    env_x = {**consts, **dict(zip(names_x, xs, strict=True))}
-    if t.has("output"):
-        h = expr.parse_vector(t.raw("output"), env_x, name="model.output")
-        changes["output"] = ca.Function("h", [x], [h])
-    if t.has("constraints"):
-        env_xu = {**env_x, **dict(zip(model.input_names, us, strict=True))}
-        c = expr.parse_vector(t.raw("constraints"), env_xu, name="model.constraints")
-        changes["constraints"] = ca.Function("c", [x, u], [c])
-    for side, n, lo_attr, hi_attr in (("state", model.nx, "x_lb", "x_ub"), ("input", model.nu, "u_lb", "u_ub")):
-        if t.has(f"{side}_lower") or t.has(f"{side}_upper"):
-            what = f"one per {side}: " + ", ".join(names_x if side == "state" else model.input_names)
-            lo = t.numbers(f"{side}_lower", n, None, what)
-            hi = t.numbers(f"{side}_upper", n, None, what)
-            lo = getattr(model, lo_attr) if lo is None else lo
-            hi = getattr(model, hi_attr) if hi is None else hi
-            changes[f"{side}_bounds"] = (lo.tolist(), hi.tolist())
-    if changes:
-        model = _wrap("model", lambda: dataclasses.replace(model, **changes))
-    return model
-
-
-def _names(t: _Table, key: str, hint: str) -> tuple[str, ...]:
-    v = t.raw(key, hint=hint)
-    if not isinstance(v, list) or not v or not all(isinstance(s, str) and s.isidentifier() for s in v):
-        raise ConfigurationError(f"{t.k(key)}: expected a non-empty array of identifier strings, got {v!r}")
-    reserved = set(expr.FUNCTIONS) | set(expr.CONSTANTS) | set(t.consts)
-    bad = [s for s in v if s in reserved or s.startswith("__")]
-    if bad:
-        raise ConfigurationError(f"{t.k(key)}: names clash with functions, constants or parameters: {bad}")
-    if len(set(v)) != len(v):
-        raise ConfigurationError(f"{t.k(key)}: names must be unique, got {v}")
-    return tuple(v)
-
-
-_PATH_COMMON = ("kind", "name", "heading")
-_PATH_KEYS = {
-    "expression": ("start", "end", "components", "parameter"),
-    "waypoints": ("points", "file", "closed", "smoothing", "tolerance"),
-    "samples": ("points", "file", "smoothing", "closed"),
-    "polyline": ("points", "file", "corner_radius", "closed"),
-    "segments": ("segments",),
-}
-
-
-def _path(t: _Table, base: FilePath) -> Path:
-    kind = t.string("kind", choices=tuple(_PATH_KEYS))
-    t.allow(_PATH_COMMON + _PATH_KEYS[kind])
-    name = t.string("name", kind)
-    heading = t.boolean("heading", False)
-    consts = t.consts
-    if kind == "expression":
-        par = t.string("parameter", "theta")
-        if not par.isidentifier() or par in consts:
-            raise ConfigurationError(f"path.parameter: expected an identifier that is not a parameter, got {par!r}")
-        th = ca.SX.sym(par)
-        comps = expr.parse_vector(t.raw("components"), {**consts, par: th}, name="path.components")
-        if heading:
-            if comps.numel() < 2:
-                raise ConfigurationError(f"path.heading: expected at least 2 path components, got {comps.numel()}")
-            d = ca.jacobian(comps, th)
-            comps = ca.vertcat(comps, ca.atan2(d[1], d[0]))
-        fn = ca.Function("r", [th], [comps])
-        start, end = t.number("start"), t.number("end")
-        return _wrap("path", lambda: Path(fn, start, end, name=name))
-    if kind == "segments":
-        from mpfc.paths import segments as seg
-
-        items = t.raw("segments")
-        if not isinstance(items, list) or not items:
-            raise ConfigurationError(f"path.segments: expected a non-empty array of tables, got {items!r}")
-        parts = []
-        for i, item in enumerate(items):
-            st = _Table(item, f"path.segments[{i}]", ("type", "start", "end", "center", "radius", "start_angle", "sweep"), consts)
-            typ = st.string("type", choices=("line", "arc"))
-            if typ == "line":
-                st.allow(("type", "start", "end"))
-                parts.append(_wrap(st.key, functools.partial(_line, st)))
-            else:
-                st.allow(("type", "center", "radius", "start_angle", "sweep"))
-                parts.append(_wrap(st.key, functools.partial(_arc, st)))
-        p2 = _wrap("path", lambda: seg.compose(parts, name=name))
-    else:
-        if t.has("points") == t.has("file"):
-            raise ConfigurationError(
-                "path.points: missing key (give exactly one of path.points = [[x, y], ...] or path.file = \"points.csv\")"
-                if not t.has("points") else "path.file: not allowed together with path.points (give one of them)"
-            )
-        if t.has("points"):
-            pts = _points("path.points", t.raw("points"), consts)
-        else:
-            file = t.string("file")
-            pts = _read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
-        if kind == "waypoints":
-            from mpfc.paths import splines
-
-            closed, smooth = t.boolean("closed", False), t.number("smoothing", 0.0)
-            tol = t.number("tolerance", None, positive=True)
-            p2 = _wrap("path", lambda: splines.waypoint_path(pts, closed=closed, smoothing=smooth, name=name, tolerance=tol))
-        elif kind == "samples":
-            from mpfc.paths import splines
-
-            closed, smooth = t.boolean("closed", False), t.number("smoothing")
-            p2 = _wrap("path", lambda: splines.sample_path(pts, smoothing=smooth, closed=closed, name=name))
-        else:
-            from mpfc.paths import segments as seg
-
-            radius, closed = t.number("corner_radius", 0.0), t.boolean("closed", False)
-            p2 = _wrap("path", lambda: seg.polyline(pts, corner_radius=radius, closed=closed, name=name))
-    if heading:
-        from mpfc.paths import splines
-
-        return _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
-    return p2
-
-
-def _timing(t: _Table, path: Path) -> TimingLaw:
-    kind = t.string("kind", choices=("first_order", "expression", "integrator"))
-    t.allow({"first_order": ("kind", "name", "lam", "c", "v_min", "v_max"),
-             "expression": ("kind", "name", "expression", "v_min", "v_max"),
-             "integrator": ("kind", "name", "v_min", "v_max")}[kind])
-    name = t.string("name", kind)
-    lo, hi = t.number("v_min"), t.number("v_max")
-    if kind == "first_order":
-        lam, c = t.number("lam"), t.number("c")
-        return _wrap("timing", lambda: FirstOrderTiming(lam=lam, c=c, v_min=lo, v_max=hi, name=name))
-    if kind == "integrator":
-        return _wrap("timing", lambda: IntegratorTiming(v_min=lo, v_max=hi, name=name))
-    th, v = ca.SX.sym("theta"), ca.SX.sym("v")
-    env = {**t.consts, "theta_start": ca.SX(path.theta_start), "theta_end": ca.SX(path.theta_end), "theta": th, "v": v}
-    g = expr.parse(t.raw("expression"), env, name="timing.expression")
-    fn = ca.Function("g", [th, v], [g])
-    return _wrap("timing", lambda: TimingLaw(lambda a, b: fn(a, b), lo, hi, name=name))
-
-
-def _check_timing(law: TimingLaw, path: Path) -> None:
-    """A7 (forward motion before the end) and stopping at the end, reported under ``timing``."""
-    _wrap("timing", lambda: law.check_forward(path.theta_start, path.theta_end))
-    _wrap("timing", lambda: law.check_stop(path.theta_end))
-
-
 def _parameters(data: dict[str, Any]) -> dict[str, Any]:
     raw = data.get("parameters", {})
     if not isinstance(raw, dict):
