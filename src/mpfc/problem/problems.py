@@ -1,4 +1,4 @@
-"""The path-following problem (paper eqs. 5-8), a frozen, validated description.
+"""The path-following problem, equations (5)-(8) of the paper, as a frozen, validated description.
 
 :class:`~mpfc.Controller` compiles it. It reduces to the optimal control problem
 :class:`~mpfc.problem.augmented.OCP` on the augmented state z = (x, theta) and input
@@ -51,12 +51,15 @@ __all__ = ["PathFollowingProblem", "TrackingProblem", "LinearSchedule", "OCP"]
 
 @dataclass(frozen=True, eq=False)
 class PathFollowingProblem(_OnPath):
-    """The MPFC optimal control problem (paper eqs. 5-8).
+    """The MPFC optimal control problem: equations (5)-(8) of the paper.
 
     ``model``, ``path`` and ``timing`` may be given by position, every other field by keyword.
-    The fields are listed by concern; each concern can be read back as one record
-    (:attr:`discretization`, :attr:`cost`, :attr:`terminal`, :attr:`constraints`,
-    :attr:`error_measure`; see :mod:`mpfc.problem.concerns`).
+    The fields are listed by concern, and each concern can be read back as one record (see
+    :mod:`mpfc.problem.concerns`): the discretization (``horizon``, ``dt``, ``substeps``;
+    :attr:`discretization`), the stage cost (``Q`` to ``progress_weight``; :attr:`cost`),
+    the terminal ingredients (the ``terminal_*`` fields; :attr:`terminal`), the constraints
+    (``soft`` to ``speed_limit``; :attr:`constraints`) and the error measure
+    (``projection_indices``, ``error_model``, ``lag_weight``; :attr:`error_measure`).
 
     Parameters
     ----------
@@ -70,16 +73,12 @@ class PathFollowingProblem(_OnPath):
         the problem anyway so that :func:`mpfc.check_stability` can report every violated
         condition at once; sizes and types are always checked.
 
-    **Discretization**
-
     horizon
         Number of sampling intervals N of the prediction (T_P = N * dt).
     dt
         Sampling time delta (s).
     substeps
         RK4 steps per interval of the prediction model.
-
-    **Stage cost**
 
     Q
         Weight of y = (h(x) - r(theta), theta - theta_end): (ny+1)-vector (diagonal) or matrix.
@@ -94,8 +93,6 @@ class PathFollowingProblem(_OnPath):
         ``(theta, values)``) and the weight of ``(theta' |r'| - s_ref)^2`` in the stage cost.
     progress_weight
         Weight of the progress reward ``-progress_weight * theta' |r'|`` in the stage cost (0: none).
-
-    **Terminal ingredients**
 
     terminal_weight
         Weight P of the terminal penalty E = y' P y at the horizon's end (default: Q).
@@ -118,8 +115,6 @@ class PathFollowingProblem(_OnPath):
         too (the group ``"terminal_braking"``, at stages 1..N, with the state bounds' weight).
         Raises :class:`~mpfc.ConfigurationError` for a model without such a chain.
 
-    **Constraints**
-
     soft
         Which constraints are soft (an exact L1 penalty on slacks, see :mod:`mpfc.problem.soft`);
         ``None``: all hard.
@@ -132,8 +127,6 @@ class PathFollowingProblem(_OnPath):
     speed_limit
         Optional :class:`~mpfc.SpeedLimit`: s <= s_max(theta) for the path speed and the
         output's speed.
-
-    **Error measure**
 
     projection_indices
         Path components used by the projection (8a) and the path error (default: all);
