@@ -42,6 +42,7 @@ def test_the_public_names_are_one_object_by_concept_and_in_one_import():
     from mpfc.files import study_file
     from mpfc.studies import directory, report, run, store, study
 
+    assert sorted(mpfc.studies.__all__) == sorted(mpfc.studies._HOMES) == sorted(study.__all__)
     for name in mpfc.studies.__all__:
         assert getattr(study, name) is getattr(mpfc.studies, name), name
     assert study.Study is study_file.Study and study.Distribution is Distribution
@@ -54,3 +55,6 @@ def test_importing_the_studies_engine_loads_neither_scipy_pyarrow_dask_nor_matpl
             "('scipy', 'pyarrow', 'dask', 'matplotlib', 'tqdm')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False"] * 5  # a worker process imports it: what a run needs is imported when it runs
+    code = "import sys, mpfc.studies.worker; print(sorted(m for m in sys.modules if m.startswith('mpfc.studies')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "['mpfc.studies', 'mpfc.studies.worker']"  # a worker loads neither executors, store nor report
