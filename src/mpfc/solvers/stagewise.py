@@ -30,6 +30,8 @@ would derive (CasADi's ``External.factory`` looks a requested function up by nam
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
@@ -66,7 +68,7 @@ def _block_pattern(blocks: list[tuple[ca.Sparsity, np.ndarray, int]], nrow: int,
 
 CSE = True
 """Merge common subexpressions of the stage functions: the robot's Hessian block 4003 -> 3210
-operations, 223 -> 194 kB of C at N = 20; per step equal within noise (measured 2026-12-17)."""
+operations, 223 -> 194 kB of C at N = 20; per step equal within noise."""
 
 
 def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
@@ -75,7 +77,38 @@ def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
     return ca.Function(name, inputs, outputs, {"cse": CSE})
 
 
-def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
+class _Stage(NamedTuple):
+    """One stage's symbols and expressions (read by name: a field added cannot shift the others)."""
+
+    z: ca.SX
+    w: ca.SX
+    q: ca.SX
+    d: ca.SX
+    z_next: ca.SX
+    v: ca.SX  # [z; w]
+    cost: ca.SX
+    residual: ca.SX
+    rows: ca.SX  # g_k
+    terminal_rows: ca.SX  # ce(z)
+    terminal_cost: ca.SX  # E(z)
+
+
+class _Split(NamedTuple):
+    """The NLP's MX symbols and their split into stages (read by name)."""
+
+    x: ca.MX
+    p: ca.MX
+    lam_f: ca.MX
+    lam_g: ca.MX
+    Z: ca.MX  # states of stages 0..N-1, one column per stage
+    W: ca.MX  # inputs of stages 0..N-1
+    z_N: ca.MX
+    Z_next: ca.MX  # each stage's successor
+    Q: ca.MX  # per-stage parameters
+    D: ca.MX  # the shared data
+
+
+def _stage(tr: Transcription, sign: int) -> _Stage:
     """One stage's symbols and expressions, shared by both stage-wise builders: ``z, w, q, d``,
     ``z_next``, ``v = [z; w]``, the stage cost and least-squares residual, the stage rows
     ``g_k = [sign * (z_next - F(z, w)); c(z, w)]`` (``+1`` for the 'constraint' layout's rows,
@@ -87,7 +120,8 @@ def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
     F_next, cost, residual = tr.F(z, w, q, d)
     gk = ca.vertcat(zn - F_next if sign > 0 else F_next - zn, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
     ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
-    return z, w, q, d, zn, ca.vertcat(z, w), cost, residual, gk, ce, ocp.E(z, d)
+    return _Stage(z=z, w=w, q=q, d=d, z_next=zn, v=ca.vertcat(z, w), cost=cost, residual=residual, rows=gk,
+                  terminal_rows=ce, terminal_cost=ocp.E(z, d))
 
 
 def _mapped(f: ca.Function, N: int, repeated: list[int], summed: list[int]) -> ca.Function:
@@ -96,7 +130,7 @@ def _mapped(f: ca.Function, N: int, repeated: list[int], summed: list[int]) -> c
     return f.map(f.name() + "_map", "serial", N, repeated, summed)
 
 
-def _split(tr: Transcription) -> tuple[ca.MX, ...]:
+def _split(tr: Transcription) -> _Split:
     """The NLP's MX symbols ``x, p, lam_f, lam_g`` and their split into stages (matrices with
     one column per stage): ``Z, W`` (states and inputs of stages 0..N-1), ``z_N``, ``Z_next``
     (each stage's successor), ``Q`` (per-stage parameters) and ``D`` (the shared data)."""
@@ -111,7 +145,7 @@ def _split(tr: Transcription) -> tuple[ca.MX, ...]:
     zN = x[N * nv:]
     Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
     Q = ca.reshape(p[nz: nz + N * nq], nq, N)
-    return x, p, lf, lg, Z, W, zN, Zn, Q, p[nz + N * nq:]
+    return _Split(x=x, p=p, lam_f=lf, lam_g=lg, Z=Z, W=W, z_N=zN, Z_next=Zn, Q=Q, D=p[nz + N * nq:])
 
 
 def stagewise_supported(tr: Transcription) -> bool:
@@ -145,7 +179,9 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
         raise ConfigurationError("stage-wise NLP: soft constraints (slack variables) are not supported")
     N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
-    z, w, q, d, zn, v, cost, _, gk, ce, E = _stage(tr, +1)
+    st = _stage(tr, +1)
+    z, w, q, d, zn, v = st.z, st.w, st.q, st.d, st.z_next, st.v
+    cost, gk, ce, E = st.cost, st.rows, st.terminal_rows, st.terminal_cost
     ng_k = gk.numel()
     nce = ce.numel()
     lam_f = ca.SX.sym("lam_f")
@@ -180,7 +216,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
 
     # the NLP's symbols, split into stages (matrices with one column per stage)
     nx, ng = tr.n_variables, tr.n_constraints
-    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
+    sp = _split(tr)
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = sp.x, sp.p, sp.lam_f, sp.lam_g, sp.Z, sp.W, sp.z_N, sp.Z_next, sp.Q, sp.D
     z_init = p[:nz]
     L_init, L_st, L_ce = lg[:nz], ca.reshape(lg[nz: nz + N * ng_k], ng_k, N), lg[nz + N * ng_k:]
     L_prev = ca.horzcat(L_init, L_st[:nz, : N - 1]) if N > 1 else L_init
@@ -271,7 +308,9 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
             f"got layout {tr.layout!r}")
     N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
-    z, w, q, d, zn, v, cost, residual, gk, ce, E = _stage(tr, -1)
+    st = _stage(tr, -1)
+    z, w, q, d, zn, v = st.z, st.w, st.q, st.d, st.z_next, st.v
+    cost, residual, gk, ce, E = st.cost, st.residual, st.rows, st.terminal_rows, st.terminal_cost
     ng_k = gk.numel()
     nce = ce.numel()
     # the Jacobian's columns of stage k >= 1: the previous stage's dynamics rows (-I in z_k),
@@ -302,7 +341,8 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
     nx, ng = tr.n_variables, tr.n_constraints
     if nx != N * nv + nz or ng != N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise sqp: the transcription's layout is not the one assumed")
-    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
+    sp = _split(tr)
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = sp.x, sp.p, sp.lam_f, sp.lam_g, sp.Z, sp.W, sp.z_N, sp.Z_next, sp.Q, sp.D
     L_st, L_ce = ca.reshape(lg[: N * ng_k], ng_k, N), lg[N * ng_k:]
 
     fs, gs = _mapped(stage_fg, N, [4], [0])(Z, W, Zn, Q, D)
