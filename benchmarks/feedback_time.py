@@ -1,10 +1,10 @@
-"""Feedback time, measurement to input, on the robot (issue 11). A script, not a test.
+"""Feedback time, measurement to input, on the robot. A script, not a test.
 
 Times ``Controller.feedback`` (from the measurement entering the call to the input leaving
 it: guard, projection (8a), QP or solve, checks, failure policy, packing) and
 ``Controller.prepare`` (the work before the measurement) over closed loops of the robot
-benchmark, for ``rti`` (QP feedback, the default), ``rti-sens`` (``rti_feedback=
-"sensitivity"``: the QP solved in the preparation, the feedback moves its plan along the
+benchmark, for ``rti`` (QP feedback, the default), ``rti-sens`` (``RtiSettings(feedback=
+"sensitivity")``: the QP solved in the preparation, the feedback moves its plan along the
 gains) and ``riccati``, compiled, and prints one JSON line per run with the medians, the p95,
 the median of the per-step sum preparation + feedback, the CPU time of ``feedback``
 (``thread_time``, which a loaded machine inflates less than the wall time) and the path errors
@@ -38,10 +38,11 @@ import mpfc
 from mpfc.models import unicycle
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.problem.model import model_step
+from mpfc.solvers import RtiSettings
 
-VARIANTS = {
+VARIANTS: dict[str, dict[str, Any]] = {
     "rti": {"backend": "rti"},
-    "rti-sens": {"backend": "rti", "rti_feedback": "sensitivity"},
+    "rti-sens": {"backend": "rti", "rti": RtiSettings(feedback="sensitivity")},
     "riccati": {"backend": "riccati"},
 }
 

@@ -7,7 +7,7 @@ import pytest
 
 import mpfc
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
-from mpfc.solvers import BACKENDS, layout_of
+from mpfc.solvers import BACKENDS, RtiSettings, SqpSettings, layout_of
 
 
 @pytest.fixture(scope="module", params=BACKENDS)
@@ -36,7 +36,7 @@ def test_rti_reports_its_preparation_apart():
 
 
 def test_rti_extra_iterations_only_when_the_step_is_large():
-    opts = mpfc.SolverOptions(backend="rti", rti_iterations=3, rti_tolerance=1e-6)
+    opts = mpfc.SolverOptions(backend="rti", rti=RtiSettings(iterations=3, tolerance=1e-6))
     controller = mpfc.Controller(robot_problem(horizon=10), options=opts)
     controller.step(ROBOT_X0)
     far = controller.step(ROBOT_X0 + np.array([0.05, -0.05, 0.1]))  # a big jump: iterate
@@ -49,14 +49,14 @@ def test_layouts():
     with pytest.raises(mpfc.ConfigurationError, match="backend"):
         mpfc.SolverOptions(backend="acados")
     with pytest.raises(mpfc.ConfigurationError, match="qp_solver"):
-        mpfc.SolverOptions(backend="sqp", qp_solver="no_such_qp")
+        mpfc.SolverOptions(backend="sqp", sqp=SqpSettings(qp_solver="no_such_qp"))
 
 
 def test_gauss_newton_needs_a_least_squares_cost(user_cost_problem):
     problem = user_cost_problem
     with pytest.raises(mpfc.ConfigurationError, match="hessian"):
         mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp"))
-    exact = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp", hessian="exact"))
+    exact = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="sqp", sqp=SqpSettings(hessian="exact")))
     exact.step((0.0, 0.0, 0.0))
     assert exact.step((0.01, 0.0, 0.0)).success
 

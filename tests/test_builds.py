@@ -187,8 +187,8 @@ def test_the_riccati_recipe_covers_structure_not_parameters(monkeypatch):
     tuned = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"))
     assert tuned.update(Q=[1e4, 1e4, 1e4, 1.0])  # reused code
     assert sqp_recipe(tuned.transcription, 50) == key
-    monkeypatch.setattr(riccati_qp, "INLINE_MAX_HORIZON", 0)
-    assert sqp_recipe(base, 50) != key
+    assert sqp_recipe(base, 50, inline_max=riccati_qp.INLINE_MAX_HORIZON) == key
+    assert sqp_recipe(base, 50, inline_max=0) != key
 
 
 @pytest.mark.parametrize("backend", ["riccati", "rti"])
@@ -242,16 +242,41 @@ def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
     assert sizes[20] < 1.2 * sizes[10] and sizes[40] < 1.2 * sizes[20], sizes
 
 
-def test_the_optimization_level_is_checked_and_keys_the_cache():
-    """$MPFC_OPT sets gcc's -O level of mpfc's builds (part of every cache key: FLAGS); a
-    wrong value is refused at import, naming the variable and what it takes."""
+def test_the_optimization_level_is_checked_and_keys_the_cache(tmp_path):
+    """BuildSettings.optimization sets gcc's -O level of a build and is part of its cache key: a
+    second level compiles again, the first one's library is found again; a wrong level is a
+    ConfigurationError naming the option and what it takes (never an import failure)."""
+    from mpfc.solvers import BuildSettings
+    from mpfc.solvers.options import options_from_keys
+
+    _, o3 = codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path)
+    _, o1 = codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path, optimization="-O1")
+    _, o3_again = codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path, optimization="-O3")
+    assert not o3.cache_hit and not o1.cache_hit and o3_again.cache_hit
+    assert o1.path != o3.path and o3_again.path == o3.path
+    assert codegen.compiler_flags("-O1")[0] == "-O1"
+    with pytest.raises(mpfc.ConfigurationError, match=r"build.optimization: expected one of -O0, -O1, -O2, -O3, -Os, got '-O9'"):
+        mpfc.SolverOptions(build=BuildSettings(optimization="-O9"))
+    with pytest.raises(mpfc.ConfigurationError, match=r"^optimization: expected one of .*got 3"):
+        codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path, optimization=3)
+    with pytest.raises(mpfc.ConfigurationError, match=r"solver.optimization: expected one of .*got '-O9'"):
+        options_from_keys({"optimization": "-O9"})
+    with pytest.raises(mpfc.ConfigurationError, match=r"build.inline_max_horizon: expected an integer >= 0, got -1"):
+        BuildSettings(inline_max_horizon=-1)
+
+
+def test_the_same_options_build_the_same_code_in_every_process(tmp_path):
+    """No environment variable decides the generated code: a process with the old variables set
+    to other values finds the library of this one's default options in the cache."""
     import subprocess
     import sys
 
-    code = "import mpfc.ocp.codegen as c; print(c.FLAGS[0])"
-    ok = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MPFC_OPT": "-O1"},
-                        capture_output=True, text=True, check=False)
-    assert ok.returncode == 0 and ok.stdout.strip() == "-O1", ok.stderr
-    bad = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MPFC_OPT": "-O9"},
-                         capture_output=True, text=True, check=False)
-    assert bad.returncode != 0 and "$MPFC_OPT" in bad.stderr and "-O3" in bad.stderr
+    opts = mpfc.SolverOptions(backend="rti", compiled=True, cache_dir=str(tmp_path))
+    here = mpfc.Controller(robot_problem(horizon=3), options=opts).build
+    code = ("import mpfc; from mpfc.models.paper_robot import robot_problem; "
+            f"o = mpfc.SolverOptions(backend='rti', compiled=True, cache_dir={str(tmp_path)!r}); "
+            "b = mpfc.Controller(robot_problem(horizon=3), options=o).build; print(b.cache_hit, b.path)")
+    env = {**os.environ, "MPFC_OPT": "-O9", "MPFC_RICCATI_INLINE_MAX": "0", "MPFC_RICCATI_COMPILED_INLINE_MAX": "30"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", str(here.path)]

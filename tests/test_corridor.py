@@ -23,7 +23,7 @@ from mpfc.cli import main
 from mpfc.files import problem_file as config
 from mpfc.paths.corridor import Corridor, SpeedLimit
 from mpfc.paths.frame import frame_errors, frame_expressions
-from mpfc.solvers import BACKENDS
+from mpfc.solvers import BACKENDS, RtiSettings, SqpSettings
 
 EXAMPLES = FilePath(__file__).resolve().parent.parent / "examples"
 
@@ -224,13 +224,14 @@ def test_every_backend_keeps_the_prediction_in_the_corridor(backend, unicycle_mo
 def test_gauss_newton_backends_refuse_the_progress_reward_by_name(unicycle_model, line_path):
     prob = mpfc.PathFollowingProblem(model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55,
                                      v_max=0.5), Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, progress_weight=1.0)
-    for opts in ({"backend": "riccati"}, {"backend": "sqp"}, {"backend": "rti"}, {"backend": "rti", "qp_solver": "riccati"}):
+    for opts in ({"backend": "riccati"}, {"backend": "sqp"}, {"backend": "rti"},
+                 {"backend": "rti", "rti": RtiSettings(qp_solver="riccati")}):
         with pytest.raises(mpfc.ConfigurationError, match=r"least-squares cost.*this problem has progress_weight > 0"):
             mpfc.Controller(prob, options=mpfc.SolverOptions(**opts))
     # the back-ends with an exact Hessian take it
     for backend in ("ipopt", "fatrop"):
         assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend)).step([0.0, 0.1, 0.0]).status.ok
-    assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend="sqp", hessian="exact")).step([0.0, 0.1, 0.0]).status.ok
+    assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend="sqp", sqp=SqpSettings(hessian="exact"))).step([0.0, 0.1, 0.0]).status.ok
     # a user stage cost is still named as such
     user = dataclasses.replace(prob, progress_weight=0.0, stage_cost=lambda x, u, th, v: ca.sumsqr(x) + ca.sumsqr(u))
     with pytest.raises(mpfc.ConfigurationError, match=r"this problem has a user stage_cost: use"):

@@ -14,6 +14,7 @@ import pytest
 import mpfc
 from mpfc import deploy
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.solvers import RtiSettings
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -40,7 +41,7 @@ def test_solver_libraries_are_refused_with_the_reason(backend, tmp_path):
 
 
 def test_the_active_set_rti_and_tracking_are_refused(tmp_path):
-    c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
+    c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="hpipm")))
     with pytest.raises(mpfc.ConfigurationError, match="active-set QP .*HPIPM"):
         deploy.export(c, tmp_path)
     from mpfc.models.paper_robot import robot_tracking_problem
@@ -303,7 +304,7 @@ def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
 def test_the_sensitivity_feedback_in_c_equals_python_with_injected_failures(tmp_path_factory):
     """rti_feedback="sensitivity": the QP and its gains in mpfc_prepare, the move along them in
     mpfc_feedback; C equals Python over the robot's 150 steps, fallbacks and a cold start included."""
-    options = mpfc.SolverOptions(backend="rti", rti_feedback="sensitivity")
+    options = mpfc.SolverOptions(backend="rti", rti=RtiSettings(feedback="sensitivity"))
     py, cc = _pair(robot_problem(horizon=8), options, tmp_path_factory, "robot_sens")
     assert "#define MPFC_RTI_SENSITIVITY 1" in (Path(cc.build.path).parent / "mpfc_config.h").read_text()
     failing = {30, *range(60, 64)}  # 60-62 shift the plan, 63 is a (failed) cold start, 64 a good one

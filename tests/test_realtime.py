@@ -16,11 +16,12 @@ import pytest
 
 import mpfc
 from mpfc.models.paper_robot import ROBOT_X0, robot_problem
+from mpfc.solvers import RtiSettings
 
 RTI_VARIANTS = {
     "riccati": {"backend": "riccati"},
     "rti": {"backend": "rti"},  # the Riccati interior-point QP
-    "rti-active-set": {"backend": "rti", "qp_solver": "hpipm"},
+    "rti-active-set": {"backend": "rti", "rti": RtiSettings(qp_solver="hpipm")},
 }
 
 
@@ -234,7 +235,7 @@ def test_the_predictions_made_on_first_access_equal_the_eager_ones(feedback):
     clipped plan's first row."""
     import dataclasses
 
-    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti_feedback=feedback))
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(feedback=feedback)))
     x = np.asarray(ROBOT_X0, dtype=float)
     kept: list[tuple[mpfc.ControlStep, dict[str, np.ndarray]]] = []
     for k in range(12):

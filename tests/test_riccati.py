@@ -9,6 +9,7 @@ import pytest
 import mpfc
 from mpfc.models.paper_robot import ROBOT_X0, robot_problem
 from mpfc.ocp.transcription import MultipleShooting
+from mpfc.solvers import RiccatiSettings, RtiSettings, SqpSettings
 from mpfc.solvers.qp import gauss_newton_hessian
 from mpfc.solvers.riccati_qp import WarmStart, build_sqp_iteration
 
@@ -234,7 +235,7 @@ def test_riccati_needs_a_least_squares_cost(user_cost_problem):
     with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
         mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="riccati"))
     with pytest.raises(mpfc.ConfigurationError, match="least-squares"):
-        mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="rti", qp_solver="riccati"))
+        mpfc.Controller(user_cost_problem, options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="riccati")))
 
 
 def test_riccati_rejects_terminal_equalities(unicycle_model, line_path):
@@ -250,12 +251,12 @@ def test_ipm_iterations_is_validated(robot_tr):
     with pytest.raises(mpfc.ConfigurationError, match="ipm_iterations"):
         build_sqp_iteration(robot_tr, 0)
     with pytest.raises(mpfc.ConfigurationError, match="ipm_iterations"):
-        mpfc.SolverOptions(backend="riccati", ipm_iterations=0)
+        RiccatiSettings(ipm_iterations=0)
 
 
 def test_too_few_interior_point_iterations_are_reported():
     """With 2 interior-point iterations the QPs are not solved: the step says so, the fallback applies."""
-    opts = mpfc.SolverOptions(backend="riccati", ipm_iterations=2, max_iter=3)
+    opts = mpfc.SolverOptions(backend="riccati", riccati=RiccatiSettings(ipm_iterations=2), max_iter=3)
     c = mpfc.Controller(robot_problem(horizon=10), options=opts)
     c.step(ROBOT_X0)
     s = c.step(ROBOT_X0 + np.array([0.05, -0.05, 0.05]))
@@ -271,7 +272,7 @@ def test_rti_takes_the_riccati_qp_by_default_and_hpipm_when_asked():
     from mpfc.solvers.riccati_sqp import RiccatiRtiBackend
 
     default = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"))
-    hpipm = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
+    hpipm = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="hpipm")))
     assert isinstance(default.backend, RiccatiRtiBackend)
     assert type(hpipm.backend) is ActiveSetRtiBackend
     for c in (default, hpipm):
@@ -293,17 +294,17 @@ def test_rti_falls_back_to_hpipm_where_the_riccati_qp_cannot_go(unicycle_model, 
     c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti"))
     assert type(c.backend) is ActiveSetRtiBackend  # terminal equalities: the active-set RTI with HPIPM
     with pytest.raises(mpfc.ConfigurationError, match="equality"):
-        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti", qp_solver="riccati"))
+        mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="riccati")))
 
 
 def test_qp_solver_names_are_checked():
     with pytest.raises(mpfc.ConfigurationError, match="qp_solver"):
-        mpfc.SolverOptions(backend="rti", qp_solver="no_such_qp")
+        RtiSettings(qp_solver="no_such_qp")
     with pytest.raises(mpfc.ConfigurationError, match="qp_solver: 'riccati'"):
-        mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="sqp", qp_solver="riccati"))
+        mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="sqp", sqp=SqpSettings(qp_solver="riccati")))
     with pytest.raises(mpfc.ConfigurationError, match="Gauss-Newton"):
         mpfc.Controller(robot_problem(horizon=4),
-                        options=mpfc.SolverOptions(backend="rti", qp_solver="riccati", hessian="exact"))
+                        options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="riccati", hessian="exact")))
 
 
 def test_the_generated_code_does_not_grow_with_long_horizons():
@@ -326,19 +327,16 @@ def test_the_generated_code_does_not_grow_with_long_horizons():
     assert sizes[80] < 1.5 * sizes[40], sizes
 
 
-def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
+def test_called_and_inlined_stage_functions_agree(robot_tr):
     """Short horizons expand the interior point to straight-line SX (faster per step), long ones
     call the per-stage functions in loops: the same QP step either way."""
-    import mpfc.solvers.riccati_qp as riccati
-
     tr = robot_tr
     rng = np.random.default_rng(5)
     p = np.r_[ROBOT_X0, -5.6]
     x = _guess(tr, rng, p)
     outs = []
     for limit in (100, 0):  # inlined, then called
-        monkeypatch.setattr(riccati, "INLINE_MAX_HORIZON", limit)
-        it = build_sqp_iteration(tr, 30)
+        it = build_sqp_iteration(tr, 30, inline_max=limit)
         assert it.parts["ipm_iteration"].is_a("SXFunction") == (limit == 100)
         data = it.linearize(x=x, p=p, m=0)["data"]
         outs.append(np.asarray(it.iterate(x=x, p=p, data=data, ipm_start=0, warm=WarmStart.COLD)["x_next"]).ravel())
@@ -382,7 +380,7 @@ def test_the_active_set_rti_keeps_its_prepared_qp_as_a_dataclass():
     """Regression (solver layer): the active-set RTI passed a 14-key dict between its methods."""
     import dataclasses
 
-    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", qp_solver="hpipm"))
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="hpipm")))
     c.step(ROBOT_X0)
     c.prepare()
     lp = c.backend._lp

@@ -1,4 +1,4 @@
-"""rti's sensitivity feedback (rti_feedback="sensitivity"): the prepared QP moved along its gains."""
+"""rti's sensitivity feedback (RtiSettings(feedback="sensitivity")): the prepared QP moved along its gains."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 import mpfc
 from mpfc.models import unicycle
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.solvers import RtiSettings
 from mpfc.solvers.riccati_qp import FeedbackOut, WarmStart, build_sqp_iteration
 
 
@@ -43,7 +44,7 @@ def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
 def loops():
     out = {}
     for feedback in ("qp", "sensitivity"):
-        c = mpfc.Controller(robot_problem(horizon=20), options=mpfc.SolverOptions(backend="rti", rti_feedback=feedback))
+        c = mpfc.Controller(robot_problem(horizon=20), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(feedback=feedback)))
         out[feedback] = mpfc.simulate(c, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
     return out
 
@@ -58,13 +59,13 @@ def test_on_the_nominal_robot_the_sensitivity_feedback_gives_the_qps_inputs(loop
 
 
 def test_rti_feedback_is_checked():
-    with pytest.raises(mpfc.ConfigurationError, match="rti_feedback: expected 'qp' or 'sensitivity', got 'fast'"):
-        mpfc.SolverOptions(backend="rti", rti_feedback="fast")
-    with pytest.raises(mpfc.ConfigurationError, match="rti_feedback: 'sensitivity' is one real-time iteration"):
-        mpfc.SolverOptions(backend="rti", rti_feedback="sensitivity", rti_iterations=2)
-    with pytest.raises(mpfc.ConfigurationError, match="rti_feedback: 'sensitivity' needs the Riccati QP"):
+    with pytest.raises(mpfc.ConfigurationError, match="rti.feedback: expected 'qp' or 'sensitivity', got 'fast'"):
+        RtiSettings(feedback="fast")
+    with pytest.raises(mpfc.ConfigurationError, match="rti.feedback: 'sensitivity' is one real-time iteration"):
+        RtiSettings(feedback="sensitivity", iterations=2)
+    with pytest.raises(mpfc.ConfigurationError, match="rti.feedback: 'sensitivity' needs the Riccati QP"):
         mpfc.Controller(robot_problem(horizon=4),
-                        options=mpfc.SolverOptions(backend="rti", rti_feedback="sensitivity", qp_solver="hpipm"))
+                        options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(feedback="sensitivity", qp_solver="hpipm")))
 
 
 def _mismatched_unicycle(speed_gain: float, yaw_gain: float) -> mpfc.Model:
@@ -95,7 +96,7 @@ MISMATCHES = {
 @pytest.fixture(scope="module")
 def controllers():
     return {feedback: mpfc.Controller(robot_problem(horizon=20), options=mpfc.SolverOptions(
-        backend="rti", rti_feedback=feedback)) for feedback in ("qp", "sensitivity")}
+        backend="rti", rti=RtiSettings(feedback=feedback))) for feedback in ("qp", "sensitivity")}
 
 
 @pytest.mark.slow

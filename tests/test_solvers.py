@@ -59,3 +59,58 @@ def test_a_name_cannot_be_registered_twice():
     with pytest.raises(ValueError, match="registered twice"):
         register(Again)
     assert backend_class("ipopt").__name__ == "IpoptBackend"
+
+
+def test_a_back_ends_settings_are_refused_by_name_for_another_back_end():
+    """Each back-end's own settings live in its record; a record changed for a back-end that
+    does not read it is refused, naming the record, the changed fields and the back-end."""
+    from mpfc.solvers import FatropSettings, IpoptSettings, RiccatiSettings, RtiSettings, SqpSettings
+
+    for backend, record in (("ipopt", "rti"), ("rti", "sqp"), ("sqp", "riccati"), ("riccati", "ipopt"), ("ipopt", "fatrop")):
+        changed = {"rti": RtiSettings(iterations=2), "sqp": SqpSettings(hessian="exact"),
+                   "riccati": RiccatiSettings(ipm_iterations=7), "ipopt": IpoptSettings(mu_init=1e-3),
+                   "fatrop": FatropSettings(mu_init=1e-3)}[record]
+        with pytest.raises(mpfc.ConfigurationError, match=rf"^{record}: backend '{backend}' does not read .*\(set \['"):
+            mpfc.SolverOptions(backend=backend, **{record: changed})
+        assert getattr(mpfc.SolverOptions(backend=changed.backends[0], **{record: changed}), record) == changed
+        assert mpfc.SolverOptions(backend=changed.backends[0], **{record: changed}).settings == changed
+    with pytest.raises(mpfc.ConfigurationError, match="^rti: expected a RtiSettings, got dict"):
+        mpfc.SolverOptions(backend="rti", rti={"iterations": 2})  # type: ignore[arg-type]
+    with pytest.raises(mpfc.ConfigurationError, match="^build: expected a BuildSettings, got str"):
+        mpfc.SolverOptions(build="-O2")  # type: ignore[arg-type]
+
+
+def test_with_backend_keeps_the_common_options_and_the_settings_of_the_same_name():
+    from mpfc.solvers import RiccatiSettings, RtiSettings, SqpSettings
+
+    rti = mpfc.SolverOptions(backend="rti", max_iter=17, tol_du=1e-6,
+                             rti=RtiSettings(iterations=3, hessian="exact", qp_solver="qrqp", ipm_iterations=9))
+    riccati = rti.with_backend("riccati")
+    assert (riccati.backend, riccati.max_iter, riccati.tol_du) == ("riccati", 17, 1e-6)
+    assert riccati.riccati == RiccatiSettings(ipm_iterations=9) and riccati.rti == RtiSettings()
+    assert rti.with_backend("sqp").sqp == SqpSettings(hessian="exact", qp_solver="qrqp")
+    assert rti.with_backend("ipopt").settings == mpfc.solvers.IpoptSettings()
+    with pytest.raises(mpfc.ConfigurationError, match="backend: expected one of"):
+        rti.with_backend("nope")
+
+
+def test_a_problem_files_solver_keys_map_onto_the_records():
+    """[solver] keeps its flat keys: each lands in its back-end's record; a key the chosen
+    back-end does not read is refused by the file's name for it."""
+    from mpfc.solvers.options import options_from_keys
+
+    o = options_from_keys({"backend": "rti", "rti_feedback": "sensitivity", "ipm_iterations": 12, "hessian": "gauss-newton",
+                           "optimization": "-O2", "compiled_inline_max_horizon": 30, "tol": 1e-6})
+    assert (o.rti.feedback, o.rti.ipm_iterations, o.build.optimization, o.build.compiled_inline_max_horizon, o.tol) == (
+        "sensitivity", 12, "-O2", 30, 1e-6)
+    assert options_from_keys({"backend": "riccati", "ipm_iterations": 12}).riccati.ipm_iterations == 12
+    assert options_from_keys({"backend": "fatrop", "mu_init": 1e-3}).fatrop.mu_init == 1e-3
+    assert options_from_keys({"mu_init": 1e-3}).ipopt.mu_init == 1e-3
+    with pytest.raises(mpfc.ConfigurationError, match=r"^solver.rti_feedback: backend 'riccati' does not read it"):
+        options_from_keys({"backend": "riccati", "rti_feedback": "qp"})
+    with pytest.raises(mpfc.ConfigurationError, match=r"^solver.hessian: backend 'ipopt' does not read it"):
+        options_from_keys({"hessian": "exact"})
+    with pytest.raises(mpfc.ConfigurationError, match=r"^solver.rti_iterations: expected an integer >= 1, got 0"):
+        options_from_keys({"backend": "rti", "rti_iterations": 0})
+    with pytest.raises(mpfc.ConfigurationError, match=r"^solver.nope: expected one of \["):
+        options_from_keys({"nope": 1})

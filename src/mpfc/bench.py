@@ -22,7 +22,7 @@ from mpfc.errors import ConfigurationError
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.ocp.codegen import CASADI_VERSION
 from mpfc.sim.simulate import simulate
-from mpfc.solvers import BACKENDS, SolverOptions
+from mpfc.solvers import BACKENDS, RtiSettings, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
@@ -95,7 +95,7 @@ def run_benchmark(
     sens_configs = [("rti-sens", n) for b, n in configs if b == "rti"]
     for c in sens_configs:
         controllers[c] = Controller(robot_problem(horizon=c[1]), options=SolverOptions(
-            backend="rti", rti_feedback="sensitivity", compiled=compiled))
+            backend="rti", rti=RtiSettings(feedback="sensitivity"), compiled=compiled))
     configs += sens_configs
     c_dirs: dict[tuple[str, int], FilePath] = {}
     if c_dir is not None:  # the exported C twins of the Riccati back-ends (mpfc.deploy)

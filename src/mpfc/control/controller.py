@@ -387,7 +387,8 @@ class Controller:
         fns = [self._projection_function()]
         if self.problem.model.output is None:
             fns += [self.projector.local_function(), self.projector._solve]
-        built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir)
+        built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir,
+                                      optimization=self.options.build.optimization)
         if not info.compiled:
             return None, None, None
         calls = [InPlaceCall(f) for f in built]
@@ -578,7 +579,7 @@ class Controller:
                 self._local = self.projector.local_search(z_pred[self._local_index], self._theta_prev,
                                                           self._local_radius)
                 self._local_fits = self._local.fill(self._local_call.args)
-            if self.options.rti_feedback == "sensitivity":
+            if self.options.backend == "rti" and self.options.rti.feedback == "sensitivity":
                 # rti's QP is solved now, for theta as the feedback's projection will give it
                 # for the predicted state: dz0 is then the state's prediction error alone
                 projected = self.initial_theta(z_pred[:-1], t_next)

@@ -75,7 +75,7 @@ def check_exportable(controller: Any) -> None:
     if backend == "rti" and isinstance(controller.backend, ActiveSetRtiBackend):
         raise ConfigurationError(
             "backend: 'rti' with the active-set QP (HPIPM, or qp_solver="
-            f"{controller.options.qp_solver!r}) cannot be exported: HPIPM is called through a CasADi plugin, "
+            f"{controller.options.rti.qp_solver!r}) cannot be exported: HPIPM is called through a CasADi plugin, "
             "not generated code; use the Riccati QP (qp_solver=None or 'riccati', a least-squares cost, "
             "no terminal equalities)"
         )
@@ -104,7 +104,7 @@ def fingerprint(controller: Any) -> str:
     h.update(np.asarray(tr.d).tobytes())  # the current design parameters (weights, bounds, ...)
     opts = controller.options
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
-                   opts.rti_iterations, opts.rti_tolerance, opts.ipm_iterations, opts.rti_feedback)).encode())
+                   opts.rti.iterations, opts.rti.tolerance, opts.settings.ipm_iterations, opts.rti.feedback)).encode())
     h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
     h.update(CASADI_VERSION.encode())
     return h.hexdigest()[:20]
@@ -223,7 +223,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
     manifest = {
         "mpfc_export": 1,
         "backend": opts.backend,
-        "rti_feedback": opts.rti_feedback if opts.backend == "rti" else None,
+        "rti_feedback": opts.rti.feedback if opts.backend == "rti" else None,
         "fingerprint": fingerprint(controller),
         "casadi": CASADI_VERSION,
         "functions": names,
@@ -244,7 +244,7 @@ def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
     from mpfc.solvers.riccati_qp import build_sqp_iteration
 
     opts, tr, model = controller.options, controller.transcription, controller.problem.model
-    it = build_sqp_iteration(tr, opts.ipm_iterations)
+    it = build_sqp_iteration(tr, opts.settings.ipm_iterations, inline_max=opts.build.inline_max_horizon)
     # the C runtime (c/mpfc.c) binds each output by its name's position in riccati_qp's NamedTuples
     funcs: dict[str, ca.Function] = {"first": it.linearize, "iterate": it.iterate, "merit": it.merit,
                                      "shifted": it.linearize_shifted}
@@ -264,7 +264,7 @@ def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
 
 def _sensitivity(controller: Any) -> bool:
     opts = controller.options
-    return bool(opts.backend == "rti" and opts.rti_feedback == "sensitivity")
+    return bool(opts.backend == "rti" and opts.rti.feedback == "sensitivity")
 
 
 def _generate_sources(funcs: dict[str, ca.Function], gen_dir: FilePath) -> None:
@@ -323,7 +323,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
     consts = {
         "THETA_START": problem.path.theta_start, "THETA_END": problem.path.theta_end,
         "DT": problem.dt,
-        "TOL": opts.tol, "TOL_DU": opts.tol_du, "RTI_TOLERANCE": opts.rti_tolerance,
+        "TOL": opts.tol, "TOL_DU": opts.tol_du, "RTI_TOLERANCE": opts.rti.tolerance,
         "MAX_TIME": -1.0 if opts.max_time is None else opts.max_time,
         "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
         "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": float(WarmStart.AS_GIVEN),
@@ -336,7 +336,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
     for k, v in consts.items():
         lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")
     ints = {
-        "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti_iterations,
+        "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti.iterations,
         "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
         "PROJECTION_CARRY": int(controller.projection == "carry"),
         "HAS_OUTPUT": int(problem.model.output is not None),
@@ -424,9 +424,9 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
             f"--backend: expected one of {list(BACKENDS)} (the back-ends generated as C), got {backend!r}")
     if feedback is not None and backend != "rti":
         raise ConfigurationError(f"--feedback: only for --backend rti, got backend {backend!r}")
-    options = replace(pf.solver, backend=backend, compiled=False)
+    options = replace(pf.solver.with_backend(backend), compiled=False)
     if feedback is not None:
-        options = replace(options, rti_feedback=feedback)  # SolverOptions checks the name
+        options = replace(options, rti=replace(options.rti, feedback=feedback))  # RtiSettings checks the name
     controller = Controller(pf.path_following, options=options, projection=pf.projection, input_delay=pf.input_delay)
     steps = max(1, int(round(pf.duration / pf.path_following.dt)))
     return export(controller, out, x0=pf.x0, steps=steps, source=file)

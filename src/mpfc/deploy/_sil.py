@@ -21,7 +21,7 @@ from mpfc.ocp.codegen import BuildInfo, compiler_available
 from mpfc.ocp.transcription import MultipleShooting
 from mpfc.paths.projection import Projector
 from mpfc.problem.problems import PathFollowingProblem
-from mpfc.solvers import SolverOptions, SolverStatus
+from mpfc.solvers import RtiSettings, SolverOptions, SolverStatus
 
 __all__ = ["CController", "build", "load", "python_twin", "export_and_load", "run_example"]
 
@@ -100,11 +100,11 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
         pf = config.load(manifest["source"])
         problem = pf.path_following
         if options is None:
-            options = replace(pf.solver, backend=manifest["backend"], compiled=False)
+            options = replace(pf.solver.with_backend(manifest["backend"]), compiled=False)
             if manifest.get("rti_feedback"):
-                options = replace(options, rti_feedback=manifest["rti_feedback"])
+                options = replace(options, rti=replace(options.rti, feedback=manifest["rti_feedback"]))
     if options is None:
-        options = SolverOptions(backend=manifest["backend"], rti_feedback=manifest.get("rti_feedback") or "qp")
+        options = SolverOptions(backend=manifest["backend"], rti=RtiSettings(feedback=manifest.get("rti_feedback") or "qp"))
     if not isinstance(problem, PathFollowingProblem):
         raise ConfigurationError(f"problem: expected a PathFollowingProblem, got {type(problem).__name__}")
     probe = SimpleNamespace(
@@ -273,7 +273,7 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
         raise ConfigurationError(
             f"options.backend: expected 'riccati' or 'rti' on the Riccati QP (what a package runs), got {options.backend!r}")
     sqp = backend if isinstance(backend, RiccatiBackend) else RiccatiBackend(
-        c.transcription, replace(options, backend="riccati"))
+        c.transcription, options.with_backend("riccati"))
     n, m = c.transcription.n_variables, c.transcription.n_constraints
 
     def solve_first(x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> Any:  # the package has no time cap

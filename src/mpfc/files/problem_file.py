@@ -38,7 +38,9 @@ The tables and keys (``?`` marks an optional key)::
     [tracking]      speed, t0?, Q? R? (default: those of path_following without theta and v),
                     terminal_weight?, u_ref?
     [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true, end_tolerance? = 0.02
-    [solver]?       the fields of mpfc.SolverOptions (max_iter?, tol?, backend?, ..., raw? = {...})
+    [solver]?       mpfc.SolverOptions as flat keys (max_iter?, tol?, backend?, ..., raw? = {...};
+                    a back-end's own settings by their file names, e.g. rti_feedback?, mu_init?:
+                    mpfc.solvers.options.FILE_KEYS)
     [failure_policy]? cold_start_after? = 3, plan_steps?, safe_input? = "nearest_zero" | "brake"
                     (mpfc.FailurePolicy; "brake": mpfc.problem.viability.BrakingStop, for chains of integrators)
     [plot]?         plane? = [0, 1], heading?, title?, file? = "figure.png", space? = "output" | "state",
@@ -86,6 +88,8 @@ from mpfc.problem.problems import LinearSchedule, PathFollowingProblem, Tracking
 from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, TimingLaw
 from mpfc.sim.result import SimulationResult
 from mpfc.solvers import SolverOptions
+from mpfc.solvers.options import KEYS as SOLVER_KEYS
+from mpfc.solvers.options import options_from_keys
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -500,7 +504,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
         model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
         u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
     run = _run_tables(top, model, dt)
-    solver = _solver(top.optional_table("solver", tuple(f.name for f in dataclasses.fields(SolverOptions))))
+    solver = _solver(top.optional_table("solver", SOLVER_KEYS))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
@@ -684,7 +688,8 @@ def _sub(W: np.ndarray, n: int) -> np.ndarray:
 
 
 def _solver(t: _Table | None) -> SolverOptions:
-    """The ``[solver]`` table: the fields of :class:`~mpfc.SolverOptions`, checked by it."""
+    """The ``[solver]`` table: :class:`~mpfc.SolverOptions` from its flat keys
+    (:func:`~mpfc.solvers.options.options_from_keys`), checked by it."""
     if t is None:
         return SolverOptions()
     kw: dict[str, Any] = {}
@@ -694,10 +699,10 @@ def _solver(t: _Table | None) -> SolverOptions:
                 raise ConfigurationError(f"solver.raw: expected a table of solver options (strings or numbers), got {v!r}")
         elif not isinstance(v, (str, int, float, bool)):
             raise ConfigurationError(f"solver.{k}: expected a number, string or boolean, got {_type_name(v)} {v!r}")
-        elif k in ("max_iter", "first_max_iter", "rti_iterations", "ipm_iterations"):
+        elif k in ("max_iter", "first_max_iter", "rti_iterations", "ipm_iterations"):  # a cap on the file's loops
             t.integer(k, maximum=MAX_ITERATIONS)
         kw[k] = dict(v) if isinstance(v, dict) else v
-    return _wrap("solver", lambda: SolverOptions(**kw))
+    return _wrap("solver", lambda: options_from_keys(kw, name="solver"))
 
 
 def _plot(t: _Table | None, model: Model, path: Path) -> PlotSettings:

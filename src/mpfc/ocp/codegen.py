@@ -33,18 +33,27 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpfc.errors import warn
+from mpfc.errors import ConfigurationError, warn
 
-__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_recipe", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available"]
+__all__ = ["BuildInfo", "build_nlpsol", "build_function", "build_functions", "build_recipe", "InPlaceCall", "build_count", "default_cache_dir", "compiler_available",
+           "compiler_flags", "OPTIMIZATION_LEVELS", "DEFAULT_OPTIMIZATION"]
 
-OPTIMIZATION = os.environ.get("MPFC_OPT", "-O3")
-"""The C compiler's optimization level for mpfc's builds (``$MPFC_OPT``, default ``-O3``; part
-of every cache key)."""
-if OPTIMIZATION not in ("-O0", "-O1", "-O2", "-O3", "-Os"):
-    raise ValueError(f"$MPFC_OPT: expected one of -O0, -O1, -O2, -O3, -Os, got {OPTIMIZATION!r}")
-FLAGS = (OPTIMIZATION, "-march=native", "-fPIC")
+OPTIMIZATION_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
+"""The C compiler's optimization levels a build takes (``optimization=``)."""
+DEFAULT_OPTIMIZATION = "-O3"
+"""The optimization level of mpfc's builds unless the options say otherwise
+(:class:`~mpfc.solvers.options.BuildSettings`)."""
 CASADI_VERSION: str = str(getattr(ca, "__version__", "unknown"))
 """The CasADi version (part of every cache key)."""
+
+
+def compiler_flags(optimization: str = DEFAULT_OPTIMIZATION, *, name: str = "optimization") -> tuple[str, ...]:
+    """The C compiler's flags of a build at ``optimization`` (part of every cache key): the
+    level, ``-march=native`` and ``-fPIC``. A level not in :data:`OPTIMIZATION_LEVELS` is a
+    :class:`~mpfc.ConfigurationError` that names ``name``."""
+    if not isinstance(optimization, str) or optimization not in OPTIMIZATION_LEVELS:
+        raise ConfigurationError(f"{name}: expected one of {', '.join(OPTIMIZATION_LEVELS)}, got {optimization!r}")
+    return (optimization, "-march=native", "-fPIC")
 
 
 def _cpu_id() -> str:
@@ -209,14 +218,14 @@ def _in_directory(path: FilePath) -> Iterator[None]:
         os.chdir(old)
 
 
-def _key(plugin: str, nlp: dict, opts: Mapping[str, Any]) -> str:
+def _key(plugin: str, nlp: dict, opts: Mapping[str, Any], flags: Sequence[str]) -> str:
     fn = ca.Function("mpfc_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
     h = hashlib.sha256()
     h.update(fn.serialize().encode())
     h.update(plugin.encode())
     h.update(json.dumps(opts, sort_keys=True, default=repr).encode())
     h.update(CASADI_VERSION.encode())
-    h.update(" ".join(FLAGS).encode())
+    h.update(" ".join(flags).encode())
     h.update(_cpu_id().encode())
     return h.hexdigest()[:20]
 
@@ -230,6 +239,7 @@ def build_nlpsol(
     compiled: bool,
     cache_dir: str | os.PathLike[str] | None = None,
     iteration_callback: ca.Function | None = None,
+    optimization: str = DEFAULT_OPTIMIZATION,
 ) -> tuple[ca.Function, BuildInfo]:
     """``casadi.nlpsol(name, plugin, nlp, opts)``, compiled and cached when ``compiled``.
 
@@ -237,9 +247,11 @@ def build_nlpsol(
     e.g. the wall-time cap of :mod:`mpfc.solvers.base`). A Python callback cannot be
     serialized into a cached solver, so a compiled solver with one caches its NLP's functions
     instead (``generate_dependencies`` compiled to a shared library) and is constructed from
-    that library with the callback: a second construction compiles nothing.
+    that library with the callback: a second construction compiles nothing. ``optimization``:
+    the C compiler's level (:data:`OPTIMIZATION_LEVELS`; part of the cache key).
     """
     t0 = time.perf_counter()
+    flags = compiler_flags(optimization)
     options = dict(opts)
     if compiled and compiler_available() is None:
         warn("compiled=True but no C compiler was found ($CC or gcc): using interpreted evaluation")
@@ -250,13 +262,14 @@ def build_nlpsol(
         return ca.nlpsol(name, plugin, nlp, options), BuildInfo(False, False, None, time.perf_counter() - t0)
     cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
-    key = _key(plugin, nlp, options)
+    key = _key(plugin, nlp, options, flags)
     path = cache / f"{name}-{plugin}-{key}.casadi"
     marker = path.with_suffix(".nocache")
     work = cache / "work"
     work.mkdir(exist_ok=True)
     if iteration_callback is not None:
-        return _nlpsol_from_library(name, plugin, nlp, options, path.with_suffix(".deps.so"), iteration_callback, t0)
+        return _nlpsol_from_library(name, plugin, nlp, options, path.with_suffix(".deps.so"), iteration_callback,
+                                    flags, t0)
     if path.exists():
         try:
             with _in_directory(work):
@@ -273,7 +286,7 @@ def build_nlpsol(
             "jit_serialize": "embed",
             "jit_options": {
                 "compiler": os.environ.get("CC", "gcc"),
-                "flags": list(FLAGS),
+                "flags": list(flags),
                 "directory": str(work) + os.sep,
                 "verbose": False,
             },
@@ -307,7 +320,8 @@ def build_nlpsol(
 
 
 def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, Any], lib: FilePath,
-                         iteration_callback: ca.Function, t0: float) -> tuple[ca.Function, BuildInfo]:
+                         iteration_callback: ca.Function, flags: Sequence[str], t0: float
+                         ) -> tuple[ca.Function, BuildInfo]:
     """``nlpsol`` on the compiled library ``lib`` of the NLP's functions (built and cached here
     when missing), with ``iteration_callback``: the cacheable half of a solver whose callback
     is not."""
@@ -329,7 +343,7 @@ def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, A
         prog["size"] = size
         fd, tmp = tempfile.mkstemp(dir=lib.parent, suffix=".so.tmp")
         os.close(fd)
-        done = subprocess.run([str(cc), *FLAGS, "-shared", str(src), "-o", tmp, "-lm"],
+        done = subprocess.run([str(cc), *flags, "-shared", str(src), "-o", tmp, "-lm"],
                               capture_output=True, text=True, check=False)
     src.unlink(missing_ok=True)
     _count_build()
@@ -344,23 +358,27 @@ def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, A
 
 
 def build_function(
-    fn: ca.Function, *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None
+    fn: ca.Function, *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None,
+    optimization: str = DEFAULT_OPTIMIZATION,
 ) -> tuple[ca.Function, BuildInfo]:
     """``fn`` itself, or its generated C compiled to a shared library (cached by a hash of ``fn``)."""
-    fns, info = build_functions([fn], compiled=compiled, cache_dir=cache_dir)
+    fns, info = build_functions([fn], compiled=compiled, cache_dir=cache_dir, optimization=optimization)
     return fns[0], info
 
 
 def build_functions(
-    fns: Sequence[ca.Function], *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None
+    fns: Sequence[ca.Function], *, compiled: bool, cache_dir: str | os.PathLike[str] | None = None,
+    optimization: str = DEFAULT_OPTIMIZATION,
 ) -> tuple[list[ca.Function], BuildInfo]:
     """``fns`` themselves, or their generated C compiled into one shared library (cached by a
     hash of all of them).
 
     One C file for all: the functions they call in common (a back-end's per-stage functions,
-    called by several of its functions) are generated and compiled once.
+    called by several of its functions) are generated and compiled once. ``optimization``: the
+    C compiler's level (:data:`OPTIMIZATION_LEVELS`; part of the cache key).
     """
     t0 = time.perf_counter()
+    flags = compiler_flags(optimization)
     fns = list(fns)
     cc = compiler_available() if compiled else None
     if compiled and cc is None:
@@ -371,19 +389,19 @@ def build_functions(
     for fn in fns:
         h.update(fn.serialize().encode())
     names = tuple(fn.name() for fn in fns)
-    lib = _library(names, h, cache_dir)
+    lib = _library(names, h, cache_dir, flags)
     if lib.exists():
         return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
-    return _compile(fns, lib, cc, t0)
+    return _compile(fns, lib, cc, flags, t0)
 
 
-def _library(names: Sequence[str], h: Any, cache_dir: str | os.PathLike[str] | None) -> FilePath:
+def _library(names: Sequence[str], h: Any, cache_dir: str | os.PathLike[str] | None, flags: Sequence[str]) -> FilePath:
     """The cache file of the library of ``names`` whose key is the hash ``h`` (finished here with
     the CasADi version, the flags and the CPU)."""
     cache = FilePath(cache_dir) if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     h.update(CASADI_VERSION.encode())
-    h.update(" ".join(FLAGS).encode())
+    h.update(" ".join(flags).encode())
     h.update(_cpu_id().encode())
     key = h.hexdigest()[:20]
     label = names[0] if len(names) == 1 else f"{names[0]}_and_{len(names) - 1}"  # a C identifier
@@ -392,7 +410,7 @@ def _library(names: Sequence[str], h: Any, cache_dir: str | os.PathLike[str] | N
 
 def build_recipe(
     names: Sequence[str], recipe: bytes, make: Callable[[], Sequence[ca.Function]], *, compiled: bool,
-    cache_dir: str | os.PathLike[str] | None = None,
+    cache_dir: str | os.PathLike[str] | None = None, optimization: str = DEFAULT_OPTIMIZATION,
 ) -> tuple[list[ca.Function], BuildInfo]:
     """:func:`build_functions` of ``make()``, cached by ``recipe`` instead of by the functions:
     a cache hit loads the library without calling ``make``.
@@ -404,23 +422,25 @@ def build_recipe(
     order. Interpreted, or without a C compiler, this is ``make()`` itself.
     """
     t0 = time.perf_counter()
+    flags = compiler_flags(optimization)
     cc = compiler_available() if compiled else None
     if cc is not None:
         h = hashlib.sha256(b"recipe")
         h.update(recipe)
         h.update(repr(tuple(names)).encode())
-        lib = _library(tuple(names), h, cache_dir)
+        lib = _library(tuple(names), h, cache_dir, flags)
         if lib.exists():
             return [ca.external(n, str(lib)) for n in names], BuildInfo(True, True, lib, time.perf_counter() - t0)
     fns = list(make())
     if [fn.name() for fn in fns] != list(names):
         raise ValueError(f"build_recipe: make() gave {[fn.name() for fn in fns]}, expected {list(names)}")
     if cc is None:
-        return build_functions(fns, compiled=compiled, cache_dir=cache_dir)
-    return _compile(fns, lib, cc, t0)
+        return build_functions(fns, compiled=compiled, cache_dir=cache_dir, optimization=optimization)
+    return _compile(fns, lib, cc, flags, t0)
 
 
-def _compile(fns: list[ca.Function], lib: FilePath, cc: str, t0: float) -> tuple[list[ca.Function], BuildInfo]:
+def _compile(fns: list[ca.Function], lib: FilePath, cc: str, flags: Sequence[str], t0: float
+             ) -> tuple[list[ca.Function], BuildInfo]:
     """Generate ``fns``' C into one file and compile it to ``lib`` (atomically)."""
     import subprocess
 
@@ -442,7 +462,7 @@ def _compile(fns: list[ca.Function], lib: FilePath, cc: str, t0: float) -> tuple
         prog["size"] = size
         fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
         os.close(fd)
-        cmd = [cc, *FLAGS, "-shared", str(work / src), "-o", tmp, "-lm"]
+        cmd = [cc, *flags, "-shared", str(work / src), "-o", tmp, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     (work / src).unlink(missing_ok=True)
     _count_build()

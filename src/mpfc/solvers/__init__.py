@@ -30,7 +30,15 @@ from __future__ import annotations
 
 from mpfc.solvers import nlpsol, riccati_sqp  # noqa: F401  (importing them registers the back-ends)
 from mpfc.solvers.base import Backend, SolveOutput
-from mpfc.solvers.options import SolverOptions
+from mpfc.solvers.options import (
+    BuildSettings,
+    FatropSettings,
+    IpoptSettings,
+    RiccatiSettings,
+    RtiSettings,
+    SolverOptions,
+    SqpSettings,
+)
 from mpfc.solvers.registry import backend_class, backend_names, layout_of, make_backend, register
 from mpfc.solvers.status import SolverStatus
 
@@ -40,6 +48,12 @@ BACKENDS: tuple[str, ...] = backend_names()
 __all__ = [
     "BACKENDS",
     "SolverOptions",
+    "BuildSettings",
+    "IpoptSettings",
+    "FatropSettings",
+    "SqpSettings",
+    "RiccatiSettings",
+    "RtiSettings",
     "SolverStatus",
     "SolveOutput",
     "Backend",

@@ -60,8 +60,8 @@ class ActiveSetRtiBackend(Backend):
     optimality conditions on that active set). Where the check holds, dx(e) *is* the QP's
     solution (a parametric QP on a fixed active set); where it fails, HPIPM solves the QP
     with the measured state. Both count as the feedback phase.
-    With ``rti_iterations`` > 1 further full iterations follow while the step is larger
-    than ``rti_tolerance``.
+    With ``rti.iterations`` > 1 further full iterations follow while the step is larger
+    than ``rti.tolerance``.
     """
 
     name = "rti"
@@ -250,33 +250,33 @@ class ActiveSetRtiBackend(Backend):
     def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
         """Linearize at the shifted plan ``x0`` (z0 the predicted state) and set up the predictor."""
         t0 = time.perf_counter()
-        exact = self.options.hessian == "exact"
+        exact = self.options.rti.hessian == "exact"
         lp = self._linearize(x0, params, lam_g if exact else None)
         self._lp = replace(lp, q=params[self.tr.ocp.nz:].copy(), lam_g=lam_g, lam_x0=lam_x,
                            seconds=time.perf_counter() - t0)
 
     def feedback(self, params: np.ndarray) -> SolveOutput:
         """The predictor (or HPIPM) for the measured initial state in ``params``; with
-        ``rti_iterations`` > 1 further iterations (after the measurement) while the step is large."""
+        ``rti.iterations`` > 1 further iterations (after the measurement) while the step is large."""
         lp = self._lp
         if lp is None or lp.lam_g is None or lp.lam_x0 is None or lp.q is None:
             raise RuntimeError("ActiveSetRtiBackend.feedback: call prepare() first")
         t0 = time.perf_counter()
-        exact = self.options.hessian == "exact"
+        exact = self.options.rti.hessian == "exact"
         lam_g, lam_x = lp.lam_g, lp.lam_x0
         if not np.array_equal(lp.q, params[self.tr.ocp.nz:]):  # per-interval parameters other than predicted
             lp = self._linearize(lp.x, params, lam_g if exact else None)
         iterations = 0
         xk = lp.x
         status, message = SolverStatus.SUCCESS, "qp"
-        for _ in range(self.options.rti_iterations):
+        for _ in range(self.options.rti.iterations):
             if iterations > 0:
                 lp = self._linearize(self._fix_initial(xk, params), params, lam_g if exact else None)
             x_new, lam_x, lam_g, status, message = self._qp_feedback(lp, params)
             iterations += 1
             step = float(np.max(np.abs(x_new - xk), initial=0.0))
             xk = x_new
-            if not status.ok or step <= self.options.rti_tolerance:
+            if not status.ok or step <= self.options.rti.tolerance:
                 break
         f = float(self._cost(xk, params)) if status.ok else float("nan")
         self._lp = None

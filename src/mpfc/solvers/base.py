@@ -257,10 +257,12 @@ class Backend:
 
 def compiled_function(fn: ca.Function, options: SolverOptions) -> tuple[ca.Function, BuildInfo]:
     """``fn``, generated as C and compiled when ``options.compiled`` (see :mod:`mpfc.ocp.codegen`)."""
-    return build_function(fn, compiled=options.compiled, cache_dir=options.cache_dir)
+    return build_function(fn, compiled=options.compiled, cache_dir=options.cache_dir,
+                          optimization=options.build.optimization)
 
 
 def compiled_functions(fns: tuple[ca.Function, ...], options: SolverOptions) -> tuple[list[ca.Function], BuildInfo]:
     """Several functions generated into one C file and compiled into one library when
     ``options.compiled`` (their common dependencies once; see :func:`~mpfc.ocp.codegen.build_functions`)."""
-    return build_functions(fns, compiled=options.compiled, cache_dir=options.cache_dir)
+    return build_functions(fns, compiled=options.compiled, cache_dir=options.cache_dir,
+                           optimization=options.build.optimization)

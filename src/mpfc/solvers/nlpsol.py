@@ -29,7 +29,7 @@ class IpoptBackend(Backend):
     With ``max_time``, the warm solve has the cold start's rule as well as IPOPT's
     ``max_wall_time``: it stops (``time_limit``) at an iteration when the next one would end
     past the cap (:class:`~mpfc.solvers.base._WallCap`); IPOPT's own check, after an
-    iteration, let a warm solve pass the cap by the iteration in flight (issue #9's R7).
+    iteration, let a warm solve pass the cap by the iteration in flight.
     Compiled, such a solver is built from its NLP functions' cached library, with the callback
     (:func:`~mpfc.ocp.codegen.build_nlpsol`).
     """
@@ -40,7 +40,7 @@ class IpoptBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        opts = ipopt_options(options, options.mu_init, warm=True)
+        opts = ipopt_options(options, options.ipopt.mu_init, warm=True)
         opts.update(options.raw)
         self._warm_cap = None if options.max_time is None else _WallCap(tr.nlp, options.max_time)
         self._warm, self.build = build_nlpsol(
@@ -79,7 +79,7 @@ class FatropBackend(Backend):
             "structure_detection": "auto",
             "equality": list(tr.equality),
             "fatrop.print_level": 0,
-            "fatrop.mu_init": options.mu_init,
+            "fatrop.mu_init": options.fatrop.mu_init,
             "fatrop.max_iter": options.max_iter,
             "fatrop.tol": options.tol,
         }
@@ -88,7 +88,8 @@ class FatropBackend(Backend):
         if options.compiled and compiler_available() is not None and stagewise_supported(tr):
             # the NLP's functions generated stage by stage into one cached library; the solver
             # finds them there by name instead of deriving (and expanding) its own
-            fns, info = build_functions(stagewise_nlp(tr), compiled=True, cache_dir=options.cache_dir)
+            fns, info = build_functions(stagewise_nlp(tr), compiled=True, cache_dir=options.cache_dir,
+                                        optimization=options.build.optimization)
             if info.compiled:
                 opts.pop("expand", None)  # an external oracle cannot be expanded
                 opts["calc_lam_p"] = False
@@ -138,7 +139,7 @@ class SqpBackend(Backend):
             "tol_du": options.tol_du,
             "min_step_size": 1e-14,
         }
-        exact = options.hessian == "exact"
+        exact = options.sqp.hessian == "exact"
         if exact:
             opts["convexify_strategy"] = "regularize"
         opts.update(options.raw)
@@ -146,7 +147,8 @@ class SqpBackend(Backend):
             # the NLP's functions and the Hessian generated stage by stage into one cached
             # library (their code does not grow with N); sqpmethod finds nlp_jac_fg and
             # nlp_grad there by name instead of deriving them from the whole NLP
-            fns, info = build_functions(stagewise_sqp(tr, exact), compiled=True, cache_dir=options.cache_dir)
+            fns, info = build_functions(stagewise_sqp(tr, exact), compiled=True, cache_dir=options.cache_dir,
+                                        optimization=options.build.optimization)
             if info.compiled:
                 opts["hess_lag"] = fns[3]
                 self._solver = ca.nlpsol("mpfc_sqp", "sqpmethod", fns[0], opts)

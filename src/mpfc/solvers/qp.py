@@ -29,12 +29,13 @@ def _hpipm_structure(tr: Transcription) -> dict[str, Any]:
 
 def qp_plugin(options: SolverOptions) -> str:
     """The CasADi QP plugin of ``sqp`` and the active-set ``rti`` (HPIPM unless named)."""
-    if options.qp_solver == "riccati":
+    qp_solver = options.settings.qp_solver  # SqpSettings or RtiSettings
+    if qp_solver == "riccati":
         raise ConfigurationError(
-            "qp_solver: 'riccati' is mpfc's own QP solver, used by backend='riccati' and 'rti'; "
+            f"{options.backend}.qp_solver: 'riccati' is mpfc's own QP solver, used by backend='riccati' and 'rti'; "
             f"backend {options.backend!r} needs a CasADi QP plugin (hpipm, qrqp, ...)"
         )
-    return options.qp_solver or "hpipm"
+    return qp_solver or "hpipm"
 
 
 def qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
@@ -51,11 +52,11 @@ def qp_options(tr: Transcription, options: SolverOptions) -> dict[str, Any]:
 
 def gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Function | None:
     """2 J'J of the least-squares residual, as the solver's Lagrangian Hessian (None: exact)."""
-    if options.hessian == "exact":
+    if options.settings.hessian == "exact":  # SqpSettings or RtiSettings
         return None
     if tr.residual is None:
         raise ConfigurationError(
-            "hessian: 'gauss-newton' needs a least-squares cost (the default quadratic cost); "
+            f"{options.backend}.hessian: 'gauss-newton' needs a least-squares cost (the default quadratic cost); "
             f"this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: use hessian='exact'"
         )
     x, p = tr.nlp["x"], tr.nlp["p"]

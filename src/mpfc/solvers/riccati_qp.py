@@ -33,7 +33,6 @@ masked), so that all stage arrays have ``N + 1`` columns.
 from __future__ import annotations
 
 import enum
-import os
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -203,9 +202,10 @@ def _sx_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Fun
     return ca.Function(name, inputs, outputs, {"cse": True})
 
 
-INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_INLINE_MAX", "30"))
+INLINE_MAX_HORIZON = 30
 """Up to this horizon the interior-point iteration is expanded (stages inlined); above it, the
-per-stage functions are called in loops (``$MPFC_RICCATI_INLINE_MAX``, default 30)."""
+per-stage functions are called in loops: the default of the interpreted back-ends and the C
+export (:attr:`BuildSettings.inline_max_horizon <mpfc.solvers.options.BuildSettings.inline_max_horizon>`)."""
 
 
 def inline_stages(horizon: int, inline_max: int | None = None) -> bool:

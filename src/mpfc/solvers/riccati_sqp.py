@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -284,15 +283,15 @@ class RiccatiBackend(Backend):
 
 @register
 class RiccatiRtiBackend(Backend):
-    """Real-time iteration on the Riccati interior point (``rti`` with ``qp_solver="riccati"``).
+    """Real-time iteration on the Riccati interior point (``rti`` with ``rti.qp_solver="riccati"``).
 
     :meth:`prepare` (before the measurement): one compiled call, ``rti_preparation``,
     linearizes at the shifted previous plan, whose initial stage is the predicted state.
     :meth:`feedback`: one compiled call, ``rti_feedback``, solves that QP with the measured
     initial state (dz_0 = measured - predicted) by the interior point of
     :mod:`mpfc.solvers.riccati_qp`, warm-started from the previous step's (shifted). With
-    ``rti_iterations`` > 1, further iterations (linearization and QP, both after the
-    measurement) follow while the step is larger than ``rti_tolerance``.
+    ``rti.iterations`` > 1, further iterations (linearization and QP, both after the
+    measurement) follow while the step is larger than ``rti.tolerance``.
     """
 
     name = "rti"
@@ -301,7 +300,7 @@ class RiccatiRtiBackend(Backend):
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
-        self._sensitivity = options.rti_feedback == "sensitivity"
+        self._sensitivity = options.rti.feedback == "sensitivity"
         if self._sensitivity:
             (self._preparation, self._feedback, self._gains, self._correct), self.build = _sqp_functions(
                 tr, options, lambda it: (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]),
@@ -340,9 +339,9 @@ class RiccatiRtiBackend(Backend):
         active-set RTI with a CasADi QP plugin."""
         if rti_uses_riccati(tr, options):
             return cls(tr, options)
-        if options.rti_feedback != "qp":
+        if options.rti.feedback != "qp":
             raise ConfigurationError(
-                f"rti_feedback: {options.rti_feedback!r} needs the Riccati QP (qp_solver=None or 'riccati', a "
+                f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (qp_solver=None or 'riccati', a "
                 "least-squares cost, no terminal equalities); the active-set RTI takes 'qp'")
         return ActiveSetRtiBackend(tr, options)
 
@@ -391,7 +390,7 @@ class RiccatiRtiBackend(Backend):
             status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
         else:
             self._warm = WarmStart.COLD
-            status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
+            status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.rti.ipm_iterations} interior-point iterations"
         self._plan[:] = out.x_next
         return _Sensitivity(pred, z0, rest, self._plan, True, out.lam_x.copy(), out.lam_g.copy(), float(out.f[0]),
                             status, message)
@@ -426,7 +425,7 @@ class RiccatiRtiBackend(Backend):
         lx, lg = self._prep_duals
         iterations = 0
         step_ok = True
-        for iterations in range(1, self.options.rti_iterations + 1):  # noqa: B007
+        for iterations in range(1, self.options.rti.iterations + 1):  # noqa: B007
             if iterations > 1:  # a further iteration: linearize at the new plan (after the measurement)
                 fb.args[0][:] = out.x_next
                 self._prep_p[:] = p_in
@@ -452,9 +451,9 @@ class RiccatiRtiBackend(Backend):
                 break
             lx, lg = out.lam_x, out.lam_g
             if mu > self.QP_MU_TOL:
-                status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.ipm_iterations} interior-point iterations"
+                status, message = SolverStatus.MAX_ITER, f"qp not solved in {self.options.rti.ipm_iterations} interior-point iterations"
                 break
-            if step <= self.options.rti_tolerance:
+            if step <= self.options.rti.tolerance:
                 break
         # x: the last QP's plan (after a non-finite QP, the point it started from)
         x = out.x_next.copy() if step_ok else fb.args[0].copy()
@@ -502,25 +501,12 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
     """The functions ``pick`` takes from :func:`build_sqp_iteration`, compiled and cached by
     :func:`~mpfc.solvers.riccati_recipe.sqp_recipe`: a cache hit does not build them (see
     :func:`~mpfc.ocp.codegen.build_recipe`)."""
-    inline_max = COMPILED_INLINE_MAX_HORIZON if options.compiled else None
-    return build_recipe(names, sqp_recipe(tr, options.ipm_iterations, inline_max),
-                        lambda: pick(build_sqp_iteration(tr, options.ipm_iterations, inline_max=inline_max)),
-                        compiled=options.compiled, cache_dir=options.cache_dir)
-
-
-COMPILED_INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_COMPILED_INLINE_MAX", "0"))
-"""Up to this horizon the compiled back-ends inline the interior point's stages
-(``$MPFC_RICCATI_COMPILED_INLINE_MAX``, default 0: loops at every horizon). Measured on the
-robot at N = 20 (2026-12-17, cold private cache): ``rti`` builds in 4.4 s with the loops
-against 51-54 s inlined (1041 kB of C; gcc's register allocation on the 25k-operation
-straight-line iteration is most of it, and -O1/-O2 only bring it to 24-31 s), ``riccati`` in
-~5 s against 37-49 s. Per step the inlined code is faster: since the SQP calls its functions
-in place, ``riccati``'s step (the bench's median) was 0.439-0.455 ms with the loops against
-0.330 ms inlined (three alternating rounds each, load 4-6; one ``iterate`` call 124 against
-84 us), ``rti``'s 0.18 ms either way. With the near-solution warm start and the shifted
-linearization on top, the loops' step is 0.325-0.331 ms (load 5-6), within the issue's 0.4 ms.
-The default keeps the builds flat in N; ``30`` trades them for the faster step. Interpreted back-ends and the C export keep
-:data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
+    b = options.build
+    inline_max = b.compiled_inline_max_horizon if options.compiled else b.inline_max_horizon
+    ipm = options.rti.ipm_iterations if options.backend == "rti" else options.riccati.ipm_iterations
+    return build_recipe(names, sqp_recipe(tr, ipm, inline_max),
+                        lambda: pick(build_sqp_iteration(tr, ipm, inline_max=inline_max)),
+                        compiled=options.compiled, cache_dir=options.cache_dir, optimization=b.optimization)
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -532,14 +518,15 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 
 def rti_uses_riccati(tr: Transcription, options: SolverOptions) -> bool:
     """``rti`` takes the Riccati QP when asked (or by default, where the problem allows it)."""
-    if options.qp_solver == "riccati":
-        if options.hessian == "exact":
-            raise ConfigurationError("qp_solver: 'riccati' uses the Gauss-Newton Hessian; hessian='exact' needs a QP plugin")
+    rti = options.rti
+    if rti.qp_solver == "riccati":
+        if rti.hessian == "exact":
+            raise ConfigurationError("rti.qp_solver: 'riccati' uses the Gauss-Newton Hessian; hessian='exact' needs a QP plugin")
         check_supported(tr)  # raises, naming what the problem has that it cannot take
         return True
-    if options.hessian == "exact":
+    if rti.hessian == "exact":
         return False
-    if options.qp_solver is not None:
+    if rti.qp_solver is not None:
         return False
     try:
         check_supported(tr)
