@@ -223,3 +223,40 @@ def test_compiled_sqp_builds_flat_and_follows_the_path_like_the_interpreted_one(
     again = mpfc.Controller(robot_problem(), options=opts)
     assert again.build.cache_hit and codegen.build_count() - before == builds
     assert again.step(ROBOT_X0).success
+
+
+@pytest.mark.parametrize("layout", ["constraint", "bounds"])
+def test_the_stage_and_split_records_hold_each_symbol_in_its_own_field(layout):
+    """The builders read _stage's and _split's fields by name: each field is the symbol or
+    expression of its name and size (a swap of two same-sized ones shows in the names)."""
+    from mpfc.solvers.stagewise import _split, _stage
+
+    p = robot_problem(horizon=4)
+    tr = MultipleShooting(4, p.dt, p.substeps, layout=layout).transcribe(p.ocp(parametric=True))
+    ocp, N = tr.ocp, tr.horizon
+    st = _stage(tr, +1 if layout == "constraint" else -1)
+    assert [str(s[0]) for s in (st.z, st.w, st.z_next)] == ["z_0", "w_0", "z_next_0"]
+    if ocp.nq:
+        assert str(st.q[0]) == "q_0"
+    if ocp.nd:
+        assert str(st.d[0]) == "d_0"
+    assert (st.z.numel(), st.w.numel(), st.q.numel(), st.d.numel(), st.z_next.numel(), st.v.numel()) == (
+        ocp.nz, ocp.nw, ocp.nq, ocp.nd, ocp.nz, ocp.nz + ocp.nw)
+    assert st.cost.numel() == 1 and st.terminal_cost.numel() == 1
+    assert st.terminal_rows.numel() == (0 if ocp.ce is None else ocp.ce.size1_out(0))
+    # the stage rows start with the dynamics, signed for the layout: +-(z_next - F) depends on z_next
+    assert ca.depends_on(st.rows[0], st.z_next) and not ca.depends_on(st.cost, st.z_next)
+    sp = _split(tr)
+    assert [sp.x.name(), sp.p.name(), sp.lam_f.name(), sp.lam_g.name()] == ["x", "p", "lam_f", "lam_g"]
+    assert sp.x.numel() == tr.n_variables and sp.p.numel() == tr.n_parameters and sp.lam_g.numel() == tr.n_constraints
+    assert sp.Z.shape == (ocp.nz, N) and sp.W.shape == (ocp.nw, N) and sp.Z_next.shape == (ocp.nz, N)
+    assert sp.z_N.shape == (ocp.nz, 1) and sp.Q.shape == (ocp.nq, N) and sp.D.shape == (tr.n_parameters - ocp.nz - N * ocp.nq, 1)
+    probe = ca.Function("probe", [sp.x, sp.p], [sp.Z, sp.W, sp.z_N, sp.Z_next, sp.D])
+    x = np.arange(tr.n_variables, dtype=float)
+    Z, W, zN, Zn, D = (np.asarray(a) for a in probe(x, np.arange(tr.n_parameters, dtype=float)))
+    nv = ocp.nz + ocp.nw
+    np.testing.assert_array_equal(Z[:, 0], x[:ocp.nz])
+    np.testing.assert_array_equal(W[:, 0], x[ocp.nz:nv])
+    np.testing.assert_array_equal(Zn[:, 0], x[nv:nv + ocp.nz])
+    np.testing.assert_array_equal(zN.ravel(), x[N * nv:])
+    np.testing.assert_array_equal(D.ravel(), np.arange(tr.n_parameters)[ocp.nz + N * ocp.nq:])

@@ -108,6 +108,32 @@ class _Split(NamedTuple):
     D: ca.MX  # the shared data
 
 
+def _hessian_pattern(stage: ca.Sparsity, terminal: ca.Sparsity, tr: Transcription) -> ca.Sparsity:
+    """The NLP's Hessian pattern: block diagonal, one ``stage`` block per stage's [z; w], the
+    ``terminal`` block for z_N."""
+    N, nz, nv = tr.horizon, tr.ocp.nz, tr.ocp.nz + tr.ocp.nw
+    blocks = [(stage, k * nv + np.arange(nv), k * nv) for k in range(N)]
+    blocks.append((terminal, N * nv + np.arange(nz), N * nv))
+    return _block_pattern(blocks, tr.n_variables, tr.n_variables)
+
+
+def _constraint_jacobian_pattern(stage: ca.Sparsity, terminal: ca.Sparsity, tr: Transcription, ng_k: int) -> ca.Sparsity:
+    """The Jacobian pattern of the 'constraint' layout's rows (z0 - z_init, then per stage its
+    ``ng_k`` rows, then the terminal rows): stage k's columns meet the previous stage's
+    dynamics rows (+I in z_k) and its own rows (``stage``), z_N's the last dynamics rows and
+    the terminal rows (``terminal``)."""
+    N, nz, nv = tr.horizon, tr.ocp.nz, tr.ocp.nz + tr.ocp.nw
+    nce = tr.n_constraints - nz - N * ng_k
+    blocks = []
+    prev = np.arange(nz)
+    for k in range(N):
+        own = nz + k * ng_k + np.arange(ng_k)
+        blocks.append((stage, np.concatenate([prev, own]), k * nv))
+        prev = own[:nz]
+    blocks.append((terminal, np.concatenate([prev, nz + N * ng_k + np.arange(nce)]), N * nv))
+    return _block_pattern(blocks, tr.n_constraints, tr.n_variables)
+
+
 def _stage(tr: Transcription, sign: int) -> _Stage:
     """One stage's symbols and expressions, shared by both stage-wise builders: ``z, w, q, d``,
     ``z_next``, ``v = [z; w]``, the stage cost and least-squares residual, the stage rows
@@ -230,17 +256,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     G2, Jnz = _mapped(stage_jac, N, [4], [])(Z, W, Zn, Q, D)
     ce2, Jnz_N = term_jac(zN, D)
     g2 = ca.vertcat(x[:nz] - z_init, ca.vec(G2), ce2)
-    init_rows = np.arange(nz)
-    row0 = nz + np.arange(N) * ng_k
-    jac_blocks = []
-    prev = init_rows
-    for k in range(N):
-        own = row0[k] + np.arange(ng_k)
-        jac_blocks.append((cols_k.sparsity(), np.concatenate([prev, own]), k * nv))
-        prev = own[:nz]
-    jac_blocks.append((cols_N.sparsity(), np.concatenate([prev, nz + N * ng_k + np.arange(nce)]), N * nv))
-    jac_sp = _block_pattern(jac_blocks, ng, nx)
-    J = ca.MX(jac_sp, ca.vertcat(ca.vec(Jnz), Jnz_N))
+    J = ca.MX(_constraint_jacobian_pattern(cols_k.sparsity(), cols_N.sparsity(), tr, ng_k),
+              ca.vertcat(ca.vec(Jnz), Jnz_N))
 
     gradf_st = _mapped(stage_grad_f, N, [3], [])(Z, W, Q, D)
     grad_f = ca.vertcat(ca.vec(gradf_st), term_grad_f(zN, D))
@@ -248,9 +265,7 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     glag_st, Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_prev, L_st)
     glag_N, Hnz_N = term_hess(zN, D, lf, L_st[:nz, N - 1] if N > 0 else L_init, L_ce)
     grad_lag = ca.vertcat(ca.vec(glag_st), glag_N)
-    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
-    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
-    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), Hnz_N))
+    H = ca.MX(_hessian_pattern(hess_k.sparsity(), hess_N.sparsity(), tr), ca.vertcat(ca.vec(Hnz), Hnz_N))
 
     gamma = lf * f + ca.dot(lg, g)
     xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
@@ -363,9 +378,7 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
 
     Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_st)
     HnzN = term_hess(zN, D, lf, L_ce)
-    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
-    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
-    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), HnzN))
+    H = ca.MX(_hessian_pattern(hess_k.sparsity(), hess_N.sparsity(), tr), ca.vertcat(ca.vec(Hnz), HnzN))
 
     gamma = lf * f + ca.dot(lg, g)  # one reverse sweep through the maps (no colored directions)
     xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
