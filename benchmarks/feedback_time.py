@@ -119,8 +119,8 @@ def wrap_parts(c: mpfc.Controller) -> dict[str, list[float]]:
     wrap(c, "_parameters", "parameter vector (_parameters; also once in prepare)")
     wrap(c, "_solve", "solve: back-end feedback + result checks (_solve)")
     wrap(b, "feedback", "  back-end feedback")
-    if c._local_call is not None:
-        wrap(c._local_call, "call", "  compiled local projection (in place)")
+    if c._compiled is not None and c._compiled.local_call is not None:
+        wrap(c._compiled.local_call, "call", "  compiled local projection (in place)")
     if getattr(b, "_correct_call", None) is not None:
         wrap(b._correct_call, "call", "    compiled correction (in place)")
     elif getattr(b, "_fb", None) is not None:

@@ -119,12 +119,14 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     """A compiled controller projects with one generated function of the measured state
     (h(x) and Projector.closest_function); here that function, uncompiled, in place of the
     Python projector: the same thetas and inputs over a closed loop."""
+    from mpfc.control.projection import CompiledProjection, _projection_function
     from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
     python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
-    fused._theta_call = InPlaceCall(fused._projection_function())
+    fused._compiled = CompiledProjection(fused.projector, InPlaceCall(_projection_function(problem.model, fused.projector)),
+                                         None, None)
     a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False)
     b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False)
     assert a.success and b.success
@@ -142,14 +144,15 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
     all three, uncompiled, against the Python projector: the same thetas and inputs, with the
     local search taken at most steps (nominal: every warm step) and the whole grid where the
     plant (speed x0.5) leaves the radius."""
+    from mpfc.control.projection import CompiledProjection, _projection_function
     from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
     python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
-    fused._theta_call = InPlaceCall(fused._projection_function())
-    fused._local_call = local = InPlaceCall(fused.projector.local_function(size))
-    fused._newton_call = InPlaceCall(fused.projector._solve)
+    local = InPlaceCall(fused.projector.local_function(size))
+    fused._compiled = CompiledProjection(fused.projector, InPlaceCall(_projection_function(problem.model, fused.projector)),
+                                         local, InPlaceCall(fused.projector._solve))
     answered: list[bool] = []
     by_cell: list[bool] = []
     cell, call = mpfc.paths.projection.LocalSearch.cell, local.call

@@ -1,178 +1,40 @@
-"""The receding-horizon controller: compile a problem once, then ``step(x)`` each sample."""
+"""The receding-horizon controller: compile a problem once, then ``step(x)`` each sample.
+
+:class:`Controller` holds the compiled back-end and runs one step as two calls: :meth:`Controller.prepare`
+(what needs no measurement, done while the plant moves) and :meth:`Controller.feedback`
+(measurement in, input out). Its parts live beside it: the step record (:mod:`~mpfc.control.step`),
+the compiled projection (:mod:`~mpfc.control.projection`), the dead-time predictor
+(:mod:`~mpfc.control.delay`), the rebuild test of :meth:`Controller.update`
+(:mod:`~mpfc.control.rebuild`), the input guard and the failure policy.
+"""
 
 from __future__ import annotations
 
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
-from mpfc._positional import positional
 from mpfc.control import guard
+from mpfc.control.delay import PREDICTED_FIELD, DelayPredictor
 from mpfc.control.faults import Fault, FaultyBackend
-from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState, clip_plan, nearest_zero
+from mpfc.control.guard import all_finite
+from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState
+from mpfc.control.projection import CompiledProjection
+from mpfc.control.rebuild import changed_problem, code_of, same_code
+from mpfc.control.step import NO_SLACK, ControlStep, Predicted, control_step, lazy_control_step
 from mpfc.errors import ConfigurationError, SolverError
-from mpfc.ocp.codegen import BuildInfo, InPlaceCall, build_functions
+from mpfc.ocp.codegen import BuildInfo
 from mpfc.ocp.transcription import MultipleShooting, Transcription
-from mpfc.paths.projection import LocalSearch, Projector
-from mpfc.problem.model import model_step, replace_model
-from mpfc.problem.parameters import ParameterLayout
-from mpfc.problem.problems import OCP, PathFollowingProblem, TrackingProblem
+from mpfc.paths.projection import Projector
+from mpfc.problem.problems import PathFollowingProblem, TrackingProblem
 from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 
 __all__ = ["ControlStep", "Controller"]
-
-
-@dataclass(frozen=True, eq=False)
-class ControlStep:
-    """The record of one controller step (immutable).
-
-    Attributes
-    ----------
-    u
-        The input to apply on [t_k, t_k + dt] (paper eq. 9).
-    v
-        The virtual input of the first interval (NaN for tracking).
-    theta
-        theta(t_k): the projection (8a) for path following, theta_ref(t_k) for tracking.
-    t_pred, x_pred, u_pred, theta_pred, v_pred
-        The predicted trajectories ((N+1,), (N+1, nx), (N, nu), (N+1,), (N,)); after a
-        failed solve, the plan in use (see :mod:`mpfc.control.policy`) and the warm start's states.
-    status
-        The solver's outcome (see :class:`SolverStatus`; ``INVALID_INPUT`` when the input
-        guard refused to solve, see :mod:`mpfc.control.guard`).
-    fallback
-        Whether the input came from the failure policy (``action`` is not ``NOMINAL``).
-    action
-        Where the input came from: :class:`~mpfc.control.policy.PolicyAction` (``NOMINAL``, ``PLAN``
-        = the shifted previous plan, ``SAFE_STOP`` = the safe input).
-    cold_start
-        Whether this step's solve started cold (first step, or after k consecutive failures).
-    iterations, solve_time
-        Solver iterations, and the back-end's wall time for this step (s): its preparation
-        and its feedback phase together.
-    preparation_time
-        Wall time of the :meth:`Controller.prepare` that preceded this step (s): the work
-        that needs no measurement (the shift of the previous plan; for ``rti`` the
-        linearization), done after the previous input was sent; at the first step there is
-        nothing to prepare.
-    feedback_time
-        Wall time of :meth:`Controller.feedback`, from the measurement entering the call to
-        the input leaving it (s): the projection (8a), the solve (for ``rti`` its QP; for the
-        other back-ends the whole solve), the checks, the fallback and the packing.
-    cost
-        The optimal value V_k of the OCP (NaN on failure).
-    message
-        The solver's own status text (the raw value for ``SOLVER_INTERNAL``), the guard's
-        finding, or the violated bound for ``INFEASIBLE_INITIAL_STATE``.
-    slack
-        Largest slack over the horizon per soft group (:mod:`mpfc.problem.soft`; empty without soft
-        groups, NaN after a failed solve).
-    wall_time
-        Wall time of the back-end's calls for this step measured by the controller: its
-        preparation (in :meth:`Controller.prepare`) and its solve or feedback (s; 0 when the
-        guard refused to solve); ``max_time`` is checked against it (not at the first step,
-        the cold solve before the loop).
-
-    A nominal step of :meth:`Controller.feedback` makes the five predictions when they are
-    first read (the same values; the real-time feedback leaves that work to the reader).
-    """
-
-    u: np.ndarray
-    v: float
-    theta: float
-    t_pred: np.ndarray
-    x_pred: np.ndarray
-    u_pred: np.ndarray
-    theta_pred: np.ndarray
-    v_pred: np.ndarray
-    status: SolverStatus
-    fallback: bool
-    iterations: int
-    solve_time: float
-    preparation_time: float
-    feedback_time: float
-    cost: float
-    message: str
-    action: PolicyAction = PolicyAction.NOMINAL
-    cold_start: bool = False
-    slack: Mapping[str, float] = field(default_factory=dict)
-    wall_time: float = 0.0
-
-    @property
-    def success(self) -> bool:
-        """True when the solve converged and its input was applied."""
-        return self.status.ok and not self.fallback
-
-
-class _Prediction:
-    # A prediction field of a ControlStep made on its first access (a non-data descriptor: a
-    # value in the instance's dictionary, as ControlStep(...) sets it, wins). The real-time
-    # feedback leaves the predicted trajectories to whoever reads them: its record keeps
-    # "_predicted" (the time, the solution vector and its layout, the plan and its bounds), and
-    # the first access of any of them makes all five as the eager record has them (read-only
-    # views of one unpacked z and of the plan, clipped by mpfc.control.policy.clip_plan then). No
-    # docstring, so that the API docs do not list the five beside the class's Attributes.
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-
-    def __get__(self, step: Any, owner: Any = None) -> Any:
-        if step is None:
-            return self
-        d = step.__dict__
-        if self.name not in d:
-            tk, offsets, x, z_index, nx, plan, nu, no_v, lb, ub = d["_predicted"]
-            z = x[z_index]  # a new array (fancy indexing): the predictions are views of it
-            z.setflags(write=False)
-            clip_plan(plan, lb, ub)  # if the policy has not clipped it yet
-            t_pred = tk + offsets
-            t_pred.setflags(write=False)
-            d.update(t_pred=t_pred, x_pred=z[:, :nx], theta_pred=z[:, nx], u_pred=plan[:, :nu],
-                     v_pred=plan[:, nu] if no_v is None else no_v)
-        return d[self.name]
-
-
-_PREDICTIONS = ("t_pred", "x_pred", "u_pred", "theta_pred", "v_pred")
-for _name in _PREDICTIONS:
-    setattr(ControlStep, _name, _Prediction(_name))
-# ControlStep(...) with its 20 keywords costs ~4 us hot (~20 us at load); these ~1 us: the
-# same frozen record, eager (every field) or with the predictions made on first access
-_control_step = positional(ControlStep)
-_control_step_lazy = positional(ControlStep, omit=_PREDICTIONS, extra=("_predicted",))
-_NO_SLACK: Mapping[str, float] = MappingProxyType({})  # the slack of a step without soft groups (shared: read-only)
-
-# fields whose changes are values only: the layout of d (compared) is all their structure
-_VALUE_FIELDS = frozenset({"Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "constraint_limits",
-                           "schedule", "soft"})
-
-
-def _code_of(ocp: OCP) -> tuple[str, ...]:
-    """The parametric OCP's functions, serialized: equal means the same generated code."""
-    fns = (ocp.fz, ocp.L, ocp.E, ocp.c, ocp.ce, ocp.Ls, ocp.Es, *(g.fn for g in ocp.soft))
-    return tuple("" if f is None else f.serialize() for f in fns)
-
-
-def _finite_bounds(p: PathFollowingProblem | TrackingProblem) -> tuple[bytes, ...]:
-    m = p.model
-    return tuple(np.isfinite(a).tobytes() for a in (m.x_lb, m.x_ub, m.u_lb, m.u_ub))
-
-
-def _freeze(*arrays: np.ndarray) -> None:
-    for a in arrays:
-        a.setflags(write=False)
-
-
-def _finite(a: np.ndarray) -> bool:
-    """Whether every entry of the float vector ``a`` is finite: one dot product (NaN or inf
-    there when not; ~1 us against ~4 us for ``isfinite(a).all()``), and that exact test only
-    when the dot product overflows."""
-    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
 
 
 class Controller:
@@ -265,7 +127,7 @@ class Controller:
         self.transcription: Transcription = MultipleShooting(
             problem.horizon, problem.dt, problem.substeps, layout=layout
         ).transcribe(ocp)
-        self._code = _code_of(ocp)
+        self._code = code_of(ocp)
         self.projector = Projector(problem.path, indices=problem.projection_indices, grid=self._projection_grid)
         backend: Any = make_backend(self.transcription, self.options)
         if self._faults is not None:
@@ -279,24 +141,16 @@ class Controller:
         self._x_shape = (problem.model.nx,)
         self._nu = problem.model.nu
         self._theta1_at = int(tr.z_index[1, problem.model.nx])  # theta of stage 1 in the decision vector
-        self._local_index = np.asarray(self.projector.indices, dtype=int)  # y = x[these] (no output function)
-        idx = self.projector.indices  # a slice where they are consecutive (a view: no fancy indexing)
-        self._y_of: slice | np.ndarray = (slice(idx[0], idx[-1] + 1) if list(idx) == list(range(idx[0], idx[-1] + 1))
-                                          else self._local_index)
         self._bounds_as_floats()
         self._t_offsets = problem.dt * np.arange(tr.horizon + 1)  # t_pred - t_k
         self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
-        _freeze(self._no_v)
-        self._theta_call = None
-        self._local_call: InPlaceCall | None = None
-        self._newton_call: InPlaceCall | None = None
+        self._no_v.setflags(write=False)
+        self._delay = DelayPredictor(self.input_delay, problem.dt, problem.substeps)  # inputs in flight: reset()
+        self._sensitivity = self.options.backend == "rti" and self.options.rti.feedback == "sensitivity"
+        self._compiled: CompiledProjection | None = None  # the projection (8a) as compiled code
         if self.options.compiled and not self.tracking and self.projection == "closest":
-            self._theta_call, self._local_call, self._newton_call = self._compiled_projection()
-        pts = self.projector._points
-        # how far a measurement may land from the predicted output for the local search
-        # (LocalSearch; farther: the whole grid): 2 % of the path's extent in the projection's
-        # coordinates (the robot: 6 cm, ~100 of its 2001 grid points)
-        self._local_radius = 0.02 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1e-3
+            self._compiled = CompiledProjection.build(problem.model, self.projector, cache_dir=self.options.cache_dir,
+                                                      optimization=self.options.build.optimization)
 
     def update(self, **changes: Any) -> bool:
         """Change the problem's numbers between steps, reusing the compiled code.
@@ -324,41 +178,24 @@ class Controller:
         if not changes:
             return True
         p = self.problem
-        model_changes = {k: changes.pop(k) for k in ("state_bounds", "input_bounds", "parameters") if k in changes}
-        if model_changes:
-            m = p.model
-            if "parameters" in model_changes:
-                new_params = model_changes.pop("parameters")
-                if not isinstance(new_params, Mapping):
-                    raise ConfigurationError(f"parameters: expected a mapping of names to numbers, got {new_params!r}")
-                m = m.with_parameters(**new_params)
-            if model_changes:
-                m = replace_model(m, **model_changes)
-            changes["model"] = m
-        new = p.replace(**changes)
-        values = new.design_values()
+        changes = dict(changes)
+        new = changed_problem(p, changes)
         tr = self.transcription
-        same = ParameterLayout.of(values) == tr.design and (new.model is p.model or _finite_bounds(new) == _finite_bounds(p))
-        same = same and (new.horizon, new.dt, new.substeps) == (p.horizon, p.dt, p.substeps)
-        if same and not set(changes) <= _VALUE_FIELDS:
-            same = _code_of(new.ocp(parametric=True)) == self._code
-        if not same:
+        if not same_code(p, new, tr, self._code, set(changes)):
             self.rebuilds += 1
             self._construct(new)
             self.reset()
             return False
         self._policy.settle()  # a plan kept by the last feedback is clipped to the bounds it was solved with
-        tr.apply(tr.design.pack(values))
+        tr.apply(tr.design.pack(new.design_values()))
         self.problem = new
         self._bounds_as_floats()
         if "path" in changes or "projection_indices" in changes:
             self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
             # the compiled projection has the old path's grid built in: project in Python now
             # (compiling the new one would cost seconds, which update() is there to avoid)
-            self._theta_call = self._local_call = self._newton_call = None
+            self._compiled = None
         return True
-
-    _theta_call: InPlaceCall | None = None  # the projection (8a) as compiled code, called in place
 
     def _bounds_as_floats(self) -> None:
         """v's bounds (the OCP's w bounds after u) as floats, for the feedback's clip of the
@@ -366,33 +203,6 @@ class Controller:
         m = self.problem.model
         w_lb, w_ub = self.transcription.ocp.w_lb, self.transcription.ocp.w_ub
         self._v_bounds = (float(w_lb[m.nu]), float(w_ub[m.nu])) if w_lb.size > m.nu else (math.nan, math.nan)
-
-    def _projection_function(self) -> ca.Function:
-        """theta(t_k) from the measured state, ``(x, theta_prev, has_prev) -> theta``: the output
-        h(x) and :meth:`Projector.closest_function` as one Function."""
-        model = self.problem.model
-        x, prev, has = ca.MX.sym("x", model.nx), ca.MX.sym("theta_prev"), ca.MX.sym("has_prev")
-        y = model.h(x)[list(self.projector.indices)]
-        theta = self.projector.closest_function()(y, prev, has)
-        return ca.Function("mpfc_theta", [x, prev, has], [theta], ["x", "theta_prev", "has_prev"], ["theta"])
-
-    def _compiled_projection(self) -> tuple[InPlaceCall | None, InPlaceCall | None, InPlaceCall | None]:
-        """:meth:`_projection_function`, the local search near the prediction
-        (:meth:`Projector.local_function`, filled by :class:`~mpfc.paths.projection.LocalSearch` in
-        :meth:`prepare`) and the projector's Newton refinement (after
-        :meth:`LocalSearch.cell <mpfc.paths.projection.LocalSearch.cell>` for a search with more grid
-        points than the local function takes), generated as C and called in place, or ``None``
-        when not compiled (the projector's own Python path is used then); the last two only for
-        a model without an output function (y = x)."""
-        fns = [self._projection_function()]
-        if self.problem.model.output is None:
-            fns += [self.projector.local_function(), self.projector._solve]
-        built, info = build_functions(fns, compiled=True, cache_dir=self.options.cache_dir,
-                                      optimization=self.options.build.optimization)
-        if not info.compiled:
-            return None, None, None
-        calls = [InPlaceCall(f) for f in built]
-        return calls[0], (calls[1] if len(calls) > 1 else None), (calls[2] if len(calls) > 1 else None)
 
     @property
     def build(self) -> BuildInfo:
@@ -409,15 +219,8 @@ class Controller:
         self._forget()
         self._policy.reset()
         self._k = 0
-        m = self.problem.model
         # the inputs sent that the plant has not applied yet (input_delay > 0), oldest first
-        self._in_flight = [nearest_zero(m.u_lb, m.u_ub)] * self.input_delay
-        if in_flight is not None:
-            rows = [np.asarray(u, dtype=float).reshape(-1) for u in in_flight]
-            if len(rows) != self.input_delay or any(r.size != m.nu or not np.isfinite(r).all() for r in rows):
-                raise ConfigurationError(f"in_flight: expected {self.input_delay} finite inputs of {m.nu} entries "
-                                         f"(input_delay), got {[r.tolist() for r in rows]}")
-            self._in_flight = rows
+        self._delay.reset(self.problem.model, in_flight)
         self._prepared = False  # prepare() ran since the last feedback()
         self._prep: _Prepared | None = None  # what it prepared (None: the next solve is cold)
         self._preparation_time = 0.0
@@ -430,8 +233,8 @@ class Controller:
         self._good_copied = True  # whether _good is the controller's own copy (not the back-end's arrays)
         self._theta_prev: float | None = None
         self._theta_carry: float | None = None
-        self._local: LocalSearch | None = None  # the projection's local search near the predicted output
-        self._local_fits = False  # and whether the compiled local function took it (LocalSearch.fill)
+        if self._compiled is not None:
+            self._compiled.forget()  # the projection's local search near the predicted output
 
     # -- per step -------------------------------------------------------------------------
     def initial_theta(self, x: np.ndarray, t: float) -> float:
@@ -442,42 +245,8 @@ class Controller:
             return float(p.theta_ref(t))
         if self.projection == "carry" and self._theta_carry is not None:
             return float(np.clip(self._theta_carry, p.theta_start, p.theta_end))
-        call = self._theta_call
-        if call is not None and self.projection == "closest":
-            x = np.asarray(x, dtype=float).ravel()
-            if not _finite(x):
-                return float("nan")  # the feedback's guard names it
-            local, lcall, newton = self._local, self._local_call, self._newton_call
-            if local is not None and lcall is not None and newton is not None and local.projector is self.projector \
-                    and local.theta_min == self._theta_prev:
-                # near the predicted output: the grid points that can win and the Newton
-                # refinement, one compiled call (Projector.local_function; prepare() filled its
-                # other inputs), or for more grid points than it takes, LocalSearch.cell and the
-                # compiled Newton refinement
-                y = x[self._y_of]
-                if self._local_fits:
-                    lcall.args[0][:] = y
-                    lcall.call()
-                    if lcall.res[1][0]:  # inside the local search's radius
-                        return float(lcall.res[0][0])
-                else:
-                    cell = local.cell(y)
-                    if cell is not None:
-                        a = newton.args
-                        a[0][0], a[1][0], a[2][0] = cell
-                        a[3][:] = y
-                        a[4][0] = local.lo
-                        newton.call()
-                        r = newton.res  # (theta, its squared distance, that of theta_min)
-                        if local.theta_min is not None and r[2][0] <= r[1][0]:
-                            return local.lo
-                        return float(r[0][0])
-            args = call.args
-            args[0][:] = x
-            prev = self._theta_prev
-            args[1][0], args[2][0] = (0.0, 0.0) if prev is None else (prev, 1.0)
-            call.call()
-            return float(call.res[0][0])  # NaN where h(x) is not finite: the guard names theta
+        if self._compiled is not None and self.projection == "closest":
+            return self._compiled.theta(np.asarray(x, dtype=float).ravel(), self._theta_prev)
         y = p.model.output_of(x)[list(self.projector.indices)]
         if not np.isfinite(y).all():
             return float("nan")  # the guard names it
@@ -572,14 +341,11 @@ class Controller:
             z_pred = x0[tr.z_index[0]]
             t_next = self._k * self.problem.dt
             theta_pred = float(z_pred[-1])
-            self._local = None
-            if self._local_call is not None and self._theta_call is not None and np.isfinite(z_pred).all():
-                # the projection's grid points that can win for a measurement near the prediction,
-                # written into the compiled local search's inputs (more than it takes: the whole grid)
-                self._local = self.projector.local_search(z_pred[self._local_index], self._theta_prev,
-                                                          self._local_radius)
-                self._local_fits = self._local.fill(self._local_call.args)
-            if self.options.backend == "rti" and self.options.rti.feedback == "sensitivity":
+            if self._compiled is not None:
+                self._compiled.forget()
+                if np.isfinite(z_pred).all():  # the grid points that can win near the prediction
+                    self._compiled.prepare(z_pred, self._theta_prev)
+            if self._sensitivity:
                 # rti's QP is solved now, for theta as the feedback's projection will give it
                 # for the predicted state: dz0 is then the state's prediction error alone
                 projected = self.initial_theta(z_pred[:-1], t_next)
@@ -622,8 +388,9 @@ class Controller:
         tr = self.transcription
         xv, tk = self._measured(x, t)
         x_field = "x"
-        if self.input_delay:  # the state and time at which this input will act (a known dead time)
-            xv, tk, x_field = self._ahead(xv, tk)
+        if self.input_delay and all_finite(xv):  # the state and time at which this input will act (a known dead time)
+            xv, tk = self._delay.ahead(self.problem.model, xv, tk)
+            x_field = PREDICTED_FIELD
         self._prepared = False  # this feedback uses what was prepared
         prep = self._prep
         first = self._k == 0
@@ -639,7 +406,7 @@ class Controller:
         if math.isfinite(tk):
             theta = self.initial_theta(xv, tk)
             params = self._parameters(xv, theta, tk)
-        if params is None or not (math.isfinite(theta) and _finite(params)):
+        if params is None or not (math.isfinite(theta) and all_finite(params)):
             issue = guard.first_issue([(x_field, xv, False), ("t", [tk], False), ("theta", [theta], False),
                                        ("parameters", params, False)])
             if issue is not None and issue.field in (x_field, "t"):
@@ -678,7 +445,7 @@ class Controller:
             )
         step = self._finish(xv, tk, theta, out, x0, status, message, iterations, elapsed, cold)
         if self.input_delay:
-            self._in_flight = [*self._in_flight[1:], step.u]
+            self._delay.sent(step.u)
         # the clock stops where the input leaves: the record is frozen, its timer set last
         object.__setattr__(step, "feedback_time", time.perf_counter() - t_entry)
         return step
@@ -693,31 +460,10 @@ class Controller:
         self.prepare()
         return self.feedback(x, t)
 
-    def _ahead(self, x: np.ndarray, t: float) -> tuple[np.ndarray, float, str]:
-        """The state ``input_delay`` steps after the measurement ``x`` under the inputs in flight,
-        the time then, and the name the guard gives it (a measurement that is not finite is
-        returned as it is, for the guard to name)."""
-        if not _finite(x):
-            return x, t, "x"
-        m = self.problem.model
-        if self._ahead_of is not m:  # built again after update(parameters=...), which makes a new model
-            d = self.input_delay
-            # d model steps as one SX function (x, [u_1 .. u_d]) -> x_d, called in place: one
-            # Python call per feedback, not d calls with their DM conversions
-            ahead = model_step(m, self.problem.dt, self.problem.substeps).fold(d).expand()
-            self._ahead_call, self._ahead_of = InPlaceCall(ahead), m
-        call = self._ahead_call
-        call.args[0][:] = x
-        np.concatenate(self._in_flight, out=call.args[1])
-        call.call()
-        return call.res[0].copy(), t + self.input_delay * self.problem.dt, "x (predicted over input_delay)"
-
-    _ahead_of: Any = None  # the model whose d-step prediction _ahead_call is
-
     @property
     def in_flight(self) -> list[np.ndarray]:
         """The inputs sent that the plant has not applied yet (``input_delay`` of them), oldest first."""
-        return [np.array(u, dtype=float) for u in self._in_flight]
+        return [np.array(u, dtype=float) for u in self._delay.in_flight]
 
     def _solve(self, x0: np.ndarray, params: np.ndarray, prep: _Prepared | None, first: bool
                ) -> tuple[Any, SolverStatus, str]:
@@ -740,7 +486,7 @@ class Controller:
         # the back-end's whole time for this step: its preparation (before the measurement) too
         self._wall = wall = time.perf_counter() - t0 + (prep.seconds if prep is not None else 0.0)
         status, message = out.status, out.message
-        finite = _finite(out.x)
+        finite = all_finite(out.x)
         if status.ok and not finite:
             status, message = SolverStatus.NUMERICAL_ERROR, f"{message}; non-finite solution reported as {out.status.value}"
         cap = self.options.max_time
@@ -768,7 +514,7 @@ class Controller:
         """Apply the failure policy and build the step's record (its ``feedback_time`` is set by the caller)."""
         tr = self.transcription
         nu = self._nu
-        slack: Mapping[str, float] = _NO_SLACK
+        slack: Mapping[str, float] = NO_SLACK
         if not status.ok:
             return self._finish_failed(xv, tk, theta, x0, status, message, iterations, elapsed, cold)
         assert out is not None
@@ -797,9 +543,9 @@ class Controller:
         if tr.slack_index:
             slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(x).items()})
         self._k += 1
-        predicted = (tk, self._t_offsets, x, tr.z_index, self._x_shape[0], w, nu,
-                     self._no_v if self.tracking else None, pol.w_lb, pol.w_ub)
-        return _control_step_lazy(
+        predicted = Predicted(t=tk, offsets=self._t_offsets, x=x, z_index=tr.z_index, nx=self._x_shape[0], plan=w,
+                              nu=nu, no_v=self._no_v if self.tracking else None, w_lb=pol.w_lb, w_ub=pol.w_ub)
+        return lazy_control_step(
             u, v, float(theta), status, False, iterations, elapsed,
             self._preparation_time, float("nan"), out.f, message, PolicyAction.NOMINAL, cold, slack, self._wall,
             predicted,
@@ -816,7 +562,7 @@ class Controller:
             message = f"{message}; {decision.note}"
         guess = x0 if x0 is not None and np.isfinite(x0).all() else None
         z = tr.unpack(guess)[0] if guess is not None else np.full((tr.horizon + 1, tr.ocp.nz), np.nan)
-        slack: Mapping[str, float] = _NO_SLACK
+        slack: Mapping[str, float] = NO_SLACK
         if tr.slack_index:
             slack = MappingProxyType({name: float("nan") for name, _ in tr.slack_index})
         plan, w0, action = decision.plan, decision.w, decision.action
@@ -834,7 +580,7 @@ class Controller:
             self._theta_prev = theta
             self._theta_carry = theta
         self._k += 1
-        return _control_step(
+        return control_step(
             u, v, float(theta), t_pred, z[:, :nx], plan[:, :nu], z[:, nx],
             plan[:, nu] if not self.tracking else self._no_v, status, action is not PolicyAction.NOMINAL, iterations,
             elapsed, self._preparation_time, float("nan"), float("nan"), message, action, cold, slack, self._wall,
