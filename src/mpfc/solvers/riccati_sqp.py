@@ -204,7 +204,8 @@ class RiccatiBackend(Backend):
         # copies: the arrays are the caller's, and the next solve rewrites the buffers
         if lx is None or lg is None:
             lx, lg = np.array(lam_x, dtype=float), np.array(lam_g, dtype=float)
-        return _solve_output(x.copy(), lx, lg, f0, status, iterations, message, elapsed, elapsed)
+        return _solve_output(x=x.copy(), lam_x=lx, lam_g=lg, f=f0, status=status, iterations=iterations, message=message,
+                             solve_time=elapsed, feedback_time=elapsed)
 
     # Near the solution the next QP starts from this one's interior point pushed off the
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
@@ -410,8 +411,9 @@ class RiccatiRtiBackend(Backend):
                 self._correct_call.call()
                 x = self._correct_call.res[0]
             feedback = time.perf_counter() - t0
-            return _solve_output(x.copy(), sens.lam_x, sens.lam_g, sens.f, sens.status, 1, sens.message,
-                                 self._prep_seconds + feedback, feedback)
+            return _solve_output(x=x.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f, status=sens.status,
+                                 iterations=1, message=sens.message, solve_time=self._prep_seconds + feedback,
+                                 feedback_time=feedback)
         # the QP feedback (also where the sensitivity's prepared QP was made for other
         # per-interval parameters than the measured ones, e.g. tracking at another time)
         self._sens = None
@@ -459,8 +461,9 @@ class RiccatiRtiBackend(Backend):
         x = out.x_next.copy() if step_ok else fb.args[0].copy()
         self._prepared = False
         feedback = time.perf_counter() - t0
-        return _solve_output(x, np.array(lx, dtype=float), np.array(lg, dtype=float), float(out.f[0]), status, iterations, message,
-                             self._prep_seconds + feedback, feedback)
+        return _solve_output(x=x, lam_x=np.array(lx, dtype=float), lam_g=np.array(lg, dtype=float), f=float(out.f[0]),
+                             status=status, iterations=iterations, message=message,
+                             solve_time=self._prep_seconds + feedback, feedback_time=feedback)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """:meth:`prepare` at ``x0`` then :meth:`feedback` for ``params``."""
@@ -475,7 +478,9 @@ class RiccatiRtiBackend(Backend):
         return super().solve_first(x0, params, capped=capped)
 
 
-_solve_output = positional(SolveOutput)  # SolveOutput(...) with keywords: ~5 us; this ~1 us
+# SolveOutput(...) costs ~5 us (dataclass __init__: one object.__setattr__ per field); this
+# generated constructor, called with the same keywords, ~1.5 us
+_solve_output = positional(SolveOutput)
 
 
 @dataclass(frozen=True, eq=False)
