@@ -21,7 +21,7 @@ the same (noisy) machine, run it alternately from both checkouts, e.g.::
       .venv/bin/python benchmarks/feedback_time.py --tag new
     done
 
-and quote the medians' ratios (state ``uptime``'s load beside them).
+and compare the medians' ratios (the machine's load goes with the measurement's record, not the code).
 """
 
 from __future__ import annotations

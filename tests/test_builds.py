@@ -1,4 +1,4 @@
-"""Build feedback (issue 13): what is compiled, how long, how big, how often."""
+"""Build feedback: what is compiled, how long, how big, how often."""
 
 from __future__ import annotations
 
@@ -195,7 +195,7 @@ def test_the_riccati_recipe_covers_structure_not_parameters(monkeypatch):
 def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch, backend):
     """A second construction of the same structure loads the compiled library without
     building the expanded interior point (build_sqp_iteration: 1.2-1.9 s at N = 20, the
-    warm construction's largest part, 2026-12-17), and steps exactly as the first."""
+    warm construction's largest part), and steps exactly as the first."""
     from mpfc.solvers import riccati_sqp
 
     calls = []
@@ -215,9 +215,9 @@ def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch,
 @pytest.mark.parametrize("backend", ["riccati", "rti"])
 def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
     """What the compiled Riccati back-ends build does not grow with N: the per-stage functions
-    are called in loops at every horizon (only the index tables grow). Measured 2026-12-17
+    are called in loops at every horizon (only the index tables grow). Measured
     (generation only, robot): rti 301 kB at N = 20 and 417 kB at N = 80; with the stages
-    inlined up to N = 30, as before, 1041 kB at N = 20 (51-54 s of gcc at load 3-5)."""
+    inlined up to N = 30, as before, 1041 kB at N = 20 (51-54 s of gcc)."""
     from mpfc.solvers import riccati_sqp
 
     made = {}

@@ -63,7 +63,7 @@ def test_qp_solution_and_multipliers_match_qpoases(robot_tr, seed):
     scale = 1 + np.abs(lam_x_ref).max()
     # the barrier stops at mu ~ 1e-9: multipliers agree to 3e-4 relative (measured, seeds 0-3:
     # 1.0e-6 to 1.1e-4; seed 1's largest moved from 5e-5 to 1.1e-4 with the rounding of the
-    # 2026-12-17 step-length and expansion changes, same iterations and mu: at an active bound
+    # step-length and expansion changes, same iterations and mu: at an active bound
     # the multiplier carries rounding of order eps * lam^2 / mu)
     np.testing.assert_allclose(np.asarray(out["lam_x"]).ravel()[free], lam_x_ref[free], atol=3e-4 * scale)
     np.testing.assert_allclose(np.asarray(out["lam_g"]).ravel(), lam_g_ref, atol=3e-4 * scale)
@@ -132,7 +132,7 @@ def test_near_the_solution_the_next_qp_starts_with_the_small_push(monkeypatch):
     iteration's, or the next step's first, shifted) starts from its interior point pushed off
     the boundary by NEAR_PUSH (1e-9), not WARM_PUSH (1e-3). The nominal robot loop (N = 20):
     the same SQP iterations and inputs, a third of the interior-point iterations per step
-    (median 4, measured 2026-12-17; 12 with the large push everywhere)."""
+    (median 4, measured; 12 with the large push everywhere)."""
     r, per_step = _riccati_loop(monkeypatch)
     big, per_step_big = _riccati_loop(monkeypatch, -1.0)  # never near: WARM_PUSH for every QP
     assert r.status_counts["success"] == big.status_counts["success"] == 150

@@ -1,4 +1,4 @@
-"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise, issue 13).
+"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise).
 
 They must equal CasADi's own derivatives of the transcribed NLP (same sparsity, same values),
 generate code that does not grow with the horizon, and give the compiled FATROP controller
@@ -94,7 +94,7 @@ def _code_bytes(horizon: int, tmp_path) -> int:
 
 def test_stagewise_code_does_not_grow_with_the_horizon(tmp_path):
     """Each stage function is generated once and called in a loop; only the index tables of
-    the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 202 kB at N = 40,
+    the Jacobian's and Hessian's sparsity grow with N. Measured: 202 kB at N = 40,
     218 kB at N = 80 (1.08x; 193 kB at N = 20); the whole-NLP SX code it replaces was 3.6 MB
     at N = 20 and grows linearly."""
     n40, n80 = _code_bytes(40, tmp_path), _code_bytes(80, tmp_path)
@@ -195,7 +195,7 @@ def _sqp_code_bytes(horizon: int, tmp_path) -> int:
 
 
 def test_stagewise_sqp_code_does_not_grow_with_the_horizon(tmp_path):
-    """Measured 2026-12-17: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
+    """Measured: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
     Gauss-Newton Hessian it replaces: 1765 kB and 7431 kB, compiled in 21 s and 119 s)."""
     n40, n80 = _sqp_code_bytes(40, tmp_path), _sqp_code_bytes(80, tmp_path)
     assert n80 < 1.2 * n40, (n40, n80)

@@ -153,7 +153,7 @@ PREDICTIONS = ("t_pred", "x_pred", "u_pred", "theta_pred", "v_pred")
 """The fields of :class:`ControlStep` a lazy record makes on first access."""
 for _name in PREDICTIONS:
     setattr(ControlStep, _name, _Prediction(_name))
-# ControlStep(...) with its 20 keywords costs ~4 us hot (~20 us at load); these ~1 us: the
+# ControlStep(...) with its 20 keywords costs ~4 us (the dataclass's __init__); these ~1 us: the
 # same frozen record, eager (every field) or with the predictions made on first access
 control_step = positional(ControlStep)
 """``ControlStep`` from its 20 field values in field order (no defaults)."""

@@ -482,7 +482,7 @@ class InPlaceCall:
     ``args[i]`` and ``res[i]`` are float arrays of the i-th input's and output's nonzeros,
     bound once to a :meth:`casadi.Function.buffer`; ``call()`` evaluates the function on what
     ``args`` hold now and writes ``res``. A call from Python with NumPy or DM arguments
-    converts every argument and result (~8 us per argument, see the README); this one costs
+    converts every argument and result (~8 us per argument); this one costs
     about a microsecond. Pass ``args`` (or ``res``) entries to share an array with another
     call (e.g. one function's output as another's input); ``None`` allocates it.
     """

@@ -64,7 +64,7 @@ class RiccatiBackend(Backend):
             ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit", "mpfc_rc_linearize_shifted"))
         # every call in place on NumPy arrays (mpfc.ocp.codegen.InPlaceCall): iterate's 5 inputs and
         # 16 outputs as DMs cost ~240 us per call in conversions at N = 20, against ~130 us for
-        # the call itself (2026-12-17). linearize reads iterate's x and p and writes its data;
+        # the call itself. linearize reads iterate's x and p and writes its data;
         # the merit's trial point is its own array
         self._it = InPlaceCall(self._iterate)
         x_in, p_in, data_in, self._ipm, self._warm_in = self._it.args
@@ -211,7 +211,7 @@ class RiccatiBackend(Backend):
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
     # and the large push only makes the interior point walk back to it. The next step's first
     # QP does the same (SHIFTED_NEAR) where the last step's final QP was near. Measured
-    # 2026-12-17 on the nominal robot loop (interpreted, N = 20): 2,913 -> 1,467 interior-point
+    # on the nominal robot loop (interpreted, N = 20): 2,913 -> 1,467 interior-point
     # iterations, median per step 12 -> 4 (6 with NEAR within a step only), the same 648 SQP
     # iterations, inputs within 1.2e-10. Not where the multipliers are large: the degenerate
     # active sets of the robot's far starts (multipliers 1e11-1e16) ran to max_iter with every
@@ -230,7 +230,7 @@ class RiccatiBackend(Backend):
         z_N) of the last solve's final point, with the per-interval parameters shifted the same
         way and the same design parameters: then ``linearize_shifted`` gives ``linearize``'s
         outputs from the last solve's QP data, linearizing stages 0 and N-1 only. (The
-        controller's shifted plan is such a point: measured 2026-12-17, 148 of the nominal
+        controller's shifted plan is such a point: measured: 148 of the nominal
         robot loop's 148 warm solves after the first.)"""
         tr = self.tr
         N, nz, nq = tr.horizon, tr.ocp.nz, tr.ocp.nq

@@ -1,7 +1,7 @@
 """The outcome of one OCP solve, in mpfc's own words (below the controller and every back-end).
 
 Every native outcome of every back-end maps to one :class:`SolverStatus`; the tables below
-are the mapping (the README's "Reliability" section prints them). A code no table knows maps
+are the mapping (the reliability documentation prints them). A code no table knows maps
 to ``SOLVER_INTERNAL`` with the raw value in the message, and never raises.
 """
 
