@@ -26,7 +26,7 @@ from mpfc.control.guard import all_finite
 from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState
 from mpfc.control.projection import CompiledProjection
 from mpfc.control.rebuild import changed_problem, code_of, same_code
-from mpfc.control.step import NO_SLACK, ControlStep, Predicted, control_step, lazy_control_step
+from mpfc.control.step import NO_SLACK, ControlStep, control_step, lazy_control_step
 from mpfc.errors import ConfigurationError, SolverError
 from mpfc.ocp.codegen import BuildInfo
 from mpfc.ocp.transcription import MultipleShooting, Transcription
@@ -543,8 +543,11 @@ class Controller:
         if tr.slack_index:
             slack = MappingProxyType({name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(x).items()})
         self._k += 1
-        predicted = Predicted(t=tk, offsets=self._t_offsets, x=x, z_index=tr.z_index, nx=self._x_shape[0], plan=w,
-                              nu=nu, no_v=self._no_v if self.tracking else None, w_lb=pol.w_lb, w_ub=pol.w_ub)
+        # the values of a Predicted in its field order, as a tuple (read by name when the
+        # predictions are first read): a Predicted built by keyword costs ~1 us more per step,
+        # 5 % of rti's sensitivity feedback; tests/test_pinned_records.py pins the order
+        predicted = (tk, self._t_offsets, x, tr.z_index, self._x_shape[0], w, nu,
+                     self._no_v if self.tracking else None, pol.w_lb, pol.w_ub)
         return lazy_control_step(
             u, v, float(theta), status, False, iterations, elapsed,
             self._preparation_time, float("nan"), out.f, message, PolicyAction.NOMINAL, cold, slack, self._wall,

@@ -1,7 +1,7 @@
 """The record of one controller step, :class:`ControlStep`, and its predictions made when read.
 
 A nominal step of the real-time feedback does not unpack its predicted trajectories: its record
-keeps what they are made from (:class:`Predicted`) and makes all five on the first access of
+keeps what they are made from (the values of a :class:`Predicted`) and makes all five on the first access of
 any of them (the same values as an eager record's). :func:`control_step` and
 :func:`lazy_control_step` build the same frozen record as ``ControlStep(...)`` from its values
 in field order, in about a microsecond instead of several (see :mod:`mpfc._positional`); the
@@ -125,7 +125,7 @@ class _Prediction:
     # A prediction field of a ControlStep made on its first access (a non-data descriptor: a
     # value in the instance's dictionary, as ControlStep(...) sets it, wins). The real-time
     # feedback leaves the predicted trajectories to whoever reads them: its record keeps
-    # "_predicted" (a Predicted), and the first access of any of them makes all five as the
+    # "_predicted" (the values of a Predicted), and the first access of any of them makes all five as the
     # eager record has them (read-only views of one unpacked z and of the plan, clipped by
     # mpfc.control.policy.clip_plan then). No docstring, so that the API docs do not list the
     # five beside the class's Attributes.
@@ -138,7 +138,7 @@ class _Prediction:
             return self
         d = step.__dict__
         if self.name not in d:
-            p: Predicted = d["_predicted"]
+            p = Predicted._make(d["_predicted"])  # the values in field order, read by name
             z = p.x[p.z_index]  # a new array (fancy indexing): the predictions are views of it
             z.setflags(write=False)
             clip_plan(p.plan, p.w_lb, p.w_ub)  # if the policy has not clipped it yet
@@ -158,7 +158,7 @@ for _name in PREDICTIONS:
 control_step = positional(ControlStep)
 """``ControlStep`` from its 20 field values in field order (no defaults)."""
 lazy_control_step = positional(ControlStep, omit=PREDICTIONS, extra=("_predicted",))
-"""``ControlStep`` from its field values in field order but the five predictions, then a
-:class:`Predicted` they are made from when first read."""
+"""``ControlStep`` from its field values in field order but the five predictions, then the
+values of a :class:`Predicted` in field order (a tuple), which they are made from when first read."""
 NO_SLACK: Mapping[str, float] = MappingProxyType({})
 """The slack of a step without soft groups (shared: read-only)."""
