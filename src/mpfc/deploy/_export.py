@@ -104,7 +104,8 @@ def fingerprint(controller: Any) -> str:
     h.update(np.asarray(tr.d).tobytes())  # the current design parameters (weights, bounds, ...)
     opts = controller.options
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
-                   opts.rti.iterations, opts.rti.tolerance, opts.settings.ipm_iterations, opts.rti.feedback)).encode())
+                   opts.rti.iterations, opts.rti.tolerance, getattr(opts.settings, "ipm_iterations", None),
+                   opts.rti.feedback)).encode())
     h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
     h.update(CASADI_VERSION.encode())
     return h.hexdigest()[:20]

@@ -196,8 +196,8 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _sx_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
     """An SX Function with common subexpressions merged (``cse``): the same values, fewer
     operations. AD of the model repeats sin/cos nodes: the robot's stage linearization has 46
-    sines and 46 cosines, 14 of each after merging (3243 -> 2747 operations); merged nodes compute the same operation on the same operands, so every
-    output is bitwise the same."""
+    sines and 46 cosines, 14 of each after merging (3243 -> 2747 operations); merged nodes
+    compute the same operation on the same operands, so every output is bitwise the same."""
     return ca.Function(name, inputs, outputs, {"cse": True})
 
 
