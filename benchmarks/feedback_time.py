@@ -1,10 +1,10 @@
-"""Feedback time, measurement to input, on the robot (issue 11). A script, not a test.
+"""Feedback time, measurement to input, on the robot. A script, not a test.
 
 Times ``Controller.feedback`` (from the measurement entering the call to the input leaving
 it: guard, projection (8a), QP or solve, checks, failure policy, packing) and
 ``Controller.prepare`` (the work before the measurement) over closed loops of the robot
-benchmark, for ``rti`` (QP feedback, the default), ``rti-sens`` (``rti_feedback=
-"sensitivity"``: the QP solved in the preparation, the feedback moves its plan along the
+benchmark, for ``rti`` (QP feedback, the default), ``rti-sens`` (``RtiSettings(feedback=
+"sensitivity")``: the QP solved in the preparation, the feedback moves its plan along the
 gains) and ``riccati``, compiled, and prints one JSON line per run with the medians, the p95,
 the median of the per-step sum preparation + feedback, the CPU time of ``feedback``
 (``thread_time``, which a loaded machine inflates less than the wall time) and the path errors
@@ -21,7 +21,7 @@ the same (noisy) machine, run it alternately from both checkouts, e.g.::
       .venv/bin/python benchmarks/feedback_time.py --tag new
     done
 
-and quote the medians' ratios (state ``uptime``'s load beside them).
+and compare the medians' ratios (the machine's load goes with the measurement's record, not the code).
 """
 
 from __future__ import annotations
@@ -38,10 +38,11 @@ import mpfc
 from mpfc.models import unicycle
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.problem.model import model_step
+from mpfc.solvers import RtiSettings
 
-VARIANTS = {
+VARIANTS: dict[str, dict[str, Any]] = {
     "rti": {"backend": "rti"},
-    "rti-sens": {"backend": "rti", "rti_feedback": "sensitivity"},
+    "rti-sens": {"backend": "rti", "rti": RtiSettings(feedback="sensitivity")},
     "riccati": {"backend": "riccati"},
 }
 
@@ -118,8 +119,8 @@ def wrap_parts(c: mpfc.Controller) -> dict[str, list[float]]:
     wrap(c, "_parameters", "parameter vector (_parameters; also once in prepare)")
     wrap(c, "_solve", "solve: back-end feedback + result checks (_solve)")
     wrap(b, "feedback", "  back-end feedback")
-    if c._local_call is not None:
-        wrap(c._local_call, "call", "  compiled local projection (in place)")
+    if c._compiled is not None and c._compiled.local_call is not None:
+        wrap(c._compiled.local_call, "call", "  compiled local projection (in place)")
     if getattr(b, "_correct_call", None) is not None:
         wrap(b._correct_call, "call", "    compiled correction (in place)")
     elif getattr(b, "_fb", None) is not None:

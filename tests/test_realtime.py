@@ -16,11 +16,12 @@ import pytest
 
 import mpfc
 from mpfc.models.paper_robot import ROBOT_X0, robot_problem
+from mpfc.solvers import RtiSettings
 
 RTI_VARIANTS = {
     "riccati": {"backend": "riccati"},
     "rti": {"backend": "rti"},  # the Riccati interior-point QP
-    "rti-active-set": {"backend": "rti", "qp_solver": "hpipm"},
+    "rti-active-set": {"backend": "rti", "rti": RtiSettings(qp_solver="hpipm")},
 }
 
 
@@ -118,12 +119,14 @@ def test_the_projection_of_a_compiled_controller_gives_the_same_closed_loop():
     """A compiled controller projects with one generated function of the measured state
     (h(x) and Projector.closest_function); here that function, uncompiled, in place of the
     Python projector: the same thetas and inputs over a closed loop."""
+    from mpfc.control.projection import CompiledProjection, _projection_function
     from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
     python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
-    fused._theta_call = InPlaceCall(fused._projection_function())
+    fused._compiled = CompiledProjection(fused.projector, InPlaceCall(_projection_function(problem.model, fused.projector)),
+                                         None, None)
     a = mpfc.simulate(python, ROBOT_X0, duration=3.0, stop_at_end=False)
     b = mpfc.simulate(fused, ROBOT_X0, duration=3.0, stop_at_end=False)
     assert a.success and b.success
@@ -141,14 +144,15 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
     all three, uncompiled, against the Python projector: the same thetas and inputs, with the
     local search taken at most steps (nominal: every warm step) and the whole grid where the
     plant (speed x0.5) leaves the radius."""
+    from mpfc.control.projection import CompiledProjection, _projection_function
     from mpfc.ocp.codegen import InPlaceCall
 
     problem = robot_problem(horizon=6)
     opts = mpfc.SolverOptions(backend="rti")
     python, fused = mpfc.Controller(problem, options=opts), mpfc.Controller(problem, options=opts)
-    fused._theta_call = InPlaceCall(fused._projection_function())
-    fused._local_call = local = InPlaceCall(fused.projector.local_function(size))
-    fused._newton_call = InPlaceCall(fused.projector._solve)
+    local = InPlaceCall(fused.projector.local_function(size))
+    fused._compiled = CompiledProjection(fused.projector, InPlaceCall(_projection_function(problem.model, fused.projector)),
+                                         local, InPlaceCall(fused.projector._solve))
     answered: list[bool] = []
     by_cell: list[bool] = []
     cell, call = mpfc.paths.projection.LocalSearch.cell, local.call
@@ -189,7 +193,7 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
         assert by_cell.count(False) >= b.steps // 2, by_cell
 
 
-# -- the lean feedback (issue 11): lazy predictions, a deferred clip of the plan, one fused guard ------
+# -- the lean feedback: lazy predictions, a deferred clip of the plan, one fused guard ------
 def test_positional_builds_the_frozen_record_its_constructor_builds():
     """mpfc._positional.positional: the same fields in the same instance dictionary, equally
     frozen; ``omit`` leaves fields out (for a descriptor to make), ``extra`` adds entries."""
@@ -234,7 +238,7 @@ def test_the_predictions_made_on_first_access_equal_the_eager_ones(feedback):
     clipped plan's first row."""
     import dataclasses
 
-    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti_feedback=feedback))
+    c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(feedback=feedback)))
     x = np.asarray(ROBOT_X0, dtype=float)
     kept: list[tuple[mpfc.ControlStep, dict[str, np.ndarray]]] = []
     for k in range(12):

@@ -1,4 +1,4 @@
-"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise, issue 13).
+"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise).
 
 They must equal CasADi's own derivatives of the transcribed NLP (same sparsity, same values),
 generate code that does not grow with the horizon, and give the compiled FATROP controller
@@ -94,7 +94,7 @@ def _code_bytes(horizon: int, tmp_path) -> int:
 
 def test_stagewise_code_does_not_grow_with_the_horizon(tmp_path):
     """Each stage function is generated once and called in a loop; only the index tables of
-    the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 202 kB at N = 40,
+    the Jacobian's and Hessian's sparsity grow with N. Measured: 202 kB at N = 40,
     218 kB at N = 80 (1.08x; 193 kB at N = 20); the whole-NLP SX code it replaces was 3.6 MB
     at N = 20 and grows linearly."""
     n40, n80 = _code_bytes(40, tmp_path), _code_bytes(80, tmp_path)
@@ -195,7 +195,7 @@ def _sqp_code_bytes(horizon: int, tmp_path) -> int:
 
 
 def test_stagewise_sqp_code_does_not_grow_with_the_horizon(tmp_path):
-    """Measured 2026-12-17: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
+    """Measured: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
     Gauss-Newton Hessian it replaces: 1765 kB and 7431 kB, compiled in 21 s and 119 s)."""
     n40, n80 = _sqp_code_bytes(40, tmp_path), _sqp_code_bytes(80, tmp_path)
     assert n80 < 1.2 * n40, (n40, n80)
@@ -223,3 +223,40 @@ def test_compiled_sqp_builds_flat_and_follows_the_path_like_the_interpreted_one(
     again = mpfc.Controller(robot_problem(), options=opts)
     assert again.build.cache_hit and codegen.build_count() - before == builds
     assert again.step(ROBOT_X0).success
+
+
+@pytest.mark.parametrize("layout", ["constraint", "bounds"])
+def test_the_stage_and_split_records_hold_each_symbol_in_its_own_field(layout):
+    """The builders read _stage's and _split's fields by name: each field is the symbol or
+    expression of its name and size (a swap of two same-sized ones shows in the names)."""
+    from mpfc.solvers.stagewise import _split, _stage
+
+    p = robot_problem(horizon=4)
+    tr = MultipleShooting(4, p.dt, p.substeps, layout=layout).transcribe(p.ocp(parametric=True))
+    ocp, N = tr.ocp, tr.horizon
+    st = _stage(tr, +1 if layout == "constraint" else -1)
+    assert [str(s[0]) for s in (st.z, st.w, st.z_next)] == ["z_0", "w_0", "z_next_0"]
+    if ocp.nq:
+        assert str(st.q[0]) == "q_0"
+    if ocp.nd:
+        assert str(st.d[0]) == "d_0"
+    assert (st.z.numel(), st.w.numel(), st.q.numel(), st.d.numel(), st.z_next.numel(), st.v.numel()) == (
+        ocp.nz, ocp.nw, ocp.nq, ocp.nd, ocp.nz, ocp.nz + ocp.nw)
+    assert st.cost.numel() == 1 and st.terminal_cost.numel() == 1
+    assert st.terminal_rows.numel() == (0 if ocp.ce is None else ocp.ce.size1_out(0))
+    # the stage rows start with the dynamics, signed for the layout: +-(z_next - F) depends on z_next
+    assert ca.depends_on(st.rows[0], st.z_next) and not ca.depends_on(st.cost, st.z_next)
+    sp = _split(tr)
+    assert [sp.x.name(), sp.p.name(), sp.lam_f.name(), sp.lam_g.name()] == ["x", "p", "lam_f", "lam_g"]
+    assert sp.x.numel() == tr.n_variables and sp.p.numel() == tr.n_parameters and sp.lam_g.numel() == tr.n_constraints
+    assert sp.Z.shape == (ocp.nz, N) and sp.W.shape == (ocp.nw, N) and sp.Z_next.shape == (ocp.nz, N)
+    assert sp.z_N.shape == (ocp.nz, 1) and sp.Q.shape == (ocp.nq, N) and sp.D.shape == (tr.n_parameters - ocp.nz - N * ocp.nq, 1)
+    probe = ca.Function("probe", [sp.x, sp.p], [sp.Z, sp.W, sp.z_N, sp.Z_next, sp.D])
+    x = np.arange(tr.n_variables, dtype=float)
+    Z, W, zN, Zn, D = (np.asarray(a) for a in probe(x, np.arange(tr.n_parameters, dtype=float)))
+    nv = ocp.nz + ocp.nw
+    np.testing.assert_array_equal(Z[:, 0], x[:ocp.nz])
+    np.testing.assert_array_equal(W[:, 0], x[ocp.nz:nv])
+    np.testing.assert_array_equal(Zn[:, 0], x[nv:nv + ocp.nz])
+    np.testing.assert_array_equal(zN.ravel(), x[N * nv:])
+    np.testing.assert_array_equal(D.ravel(), np.arange(tr.n_parameters)[ocp.nz + N * ocp.nq:])

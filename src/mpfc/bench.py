@@ -24,7 +24,7 @@ from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.ocp.codegen import CASADI_VERSION
 from mpfc.sim.result import SimulationResult
 from mpfc.sim.simulate import simulate
-from mpfc.solvers import BACKENDS, SolverOptions
+from mpfc.solvers import BACKENDS, RtiSettings, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
@@ -69,7 +69,7 @@ def run_benchmark(
         Also export ``rti`` and ``riccati`` as C packages into this directory, build them
         (``-O2 -march=native``) and run them in the same interleaved rounds: rows
         ``rti-c`` / ``riccati-c``, whose times are the C controller's own (``clock_gettime``);
-        with ``rti``, also ``rti-sens`` / ``rti-sens-c`` (``rti_feedback="sensitivity"``).
+        with ``rti``, also ``rti-sens`` / ``rti-sens-c`` (``rti=RtiSettings(feedback="sensitivity")``).
         Each C row also gets ``example``: its package's ``mpfc_example`` run after the rounds
         (:func:`mpfc.deploy.run_example`: feedback and preparation median, p99, max in us).
     """
@@ -133,7 +133,7 @@ def _build_controllers(configs: Sequence[tuple[str, int]], *, compiled: bool, ba
             bar.update(1)
     for n in [n for b, n in configs if b == "rti"]:
         controllers[("rti-sens", n)] = Controller(robot_problem(horizon=n), options=SolverOptions(
-            backend="rti", rti_feedback="sensitivity", compiled=compiled))
+            backend="rti", rti=RtiSettings(feedback="sensitivity"), compiled=compiled))
     return controllers
 
 
@@ -239,7 +239,7 @@ def bench_table(rows: Sequence[dict[str, Any]]) -> str:
                  "(both phases);")
     lines.append("prep = Controller.prepare (before the measurement); feedback = Controller.feedback, measurement to input "
                  "(projection, solve or QP, checks, packing); prep+fb = median of their per-step sum;")
-    lines.append("rti-sens = rti with rti_feedback='sensitivity' (the QP solved in prep, the feedback moves its plan "
+    lines.append("rti-sens = rti with RtiSettings(feedback='sensitivity') (the QP solved in prep, the feedback moves its plan "
                  "along the gains); x ipopt = median / IPOPT's")
     ex = [r for r in rows if "example" in r]
     if ex:

@@ -30,6 +30,8 @@ would derive (CasADi's ``External.factory`` looks a requested function up by nam
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
@@ -66,7 +68,7 @@ def _block_pattern(blocks: list[tuple[ca.Sparsity, np.ndarray, int]], nrow: int,
 
 CSE = True
 """Merge common subexpressions of the stage functions: the robot's Hessian block 4003 -> 3210
-operations, 223 -> 194 kB of C at N = 20; per step equal within noise (measured 2026-12-17)."""
+operations, 223 -> 194 kB of C at N = 20; per step equal within noise."""
 
 
 def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
@@ -75,7 +77,64 @@ def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
     return ca.Function(name, inputs, outputs, {"cse": CSE})
 
 
-def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
+class _Stage(NamedTuple):
+    """One stage's symbols and expressions (read by name: a field added cannot shift the others)."""
+
+    z: ca.SX
+    w: ca.SX
+    q: ca.SX
+    d: ca.SX
+    z_next: ca.SX
+    v: ca.SX  # [z; w]
+    cost: ca.SX
+    residual: ca.SX
+    rows: ca.SX  # g_k
+    terminal_rows: ca.SX  # ce(z)
+    terminal_cost: ca.SX  # E(z)
+
+
+class _Split(NamedTuple):
+    """The NLP's MX symbols and their split into stages (read by name)."""
+
+    x: ca.MX
+    p: ca.MX
+    lam_f: ca.MX
+    lam_g: ca.MX
+    Z: ca.MX  # states of stages 0..N-1, one column per stage
+    W: ca.MX  # inputs of stages 0..N-1
+    z_N: ca.MX
+    Z_next: ca.MX  # each stage's successor
+    Q: ca.MX  # per-stage parameters
+    D: ca.MX  # the shared data
+
+
+def _hessian_pattern(stage: ca.Sparsity, terminal: ca.Sparsity, tr: Transcription) -> ca.Sparsity:
+    """The NLP's Hessian pattern: block diagonal, one ``stage`` block per stage's [z; w], the
+    ``terminal`` block for z_N."""
+    N, nz, nv = tr.horizon, tr.ocp.nz, tr.ocp.nz + tr.ocp.nw
+    blocks = [(stage, k * nv + np.arange(nv), k * nv) for k in range(N)]
+    blocks.append((terminal, N * nv + np.arange(nz), N * nv))
+    return _block_pattern(blocks, tr.n_variables, tr.n_variables)
+
+
+def _constraint_jacobian_pattern(stage: ca.Sparsity, terminal: ca.Sparsity, tr: Transcription, ng_k: int) -> ca.Sparsity:
+    """The Jacobian pattern of the 'constraint' layout's rows (z0 - z_init, then per stage its
+    ``ng_k`` rows, then the terminal rows): stage k's columns meet the previous stage's
+    dynamics rows (+I in z_k) and its own rows (``stage``), z_N's the last dynamics rows and
+    the terminal rows (``terminal``)."""
+    N, nz, nv = tr.horizon, tr.ocp.nz, tr.ocp.nz + tr.ocp.nw
+    nce = tr.n_constraints - nz - N * ng_k
+    blocks = []
+    prev = np.arange(nz)
+    for k in range(N):
+        own = nz + k * ng_k + np.arange(ng_k)
+        blocks.append((stage, np.concatenate([prev, own]), k * nv))
+        prev = own[:nz]
+    blocks.append((terminal, np.concatenate([prev, nz + N * ng_k + np.arange(nce)]), N * nv))
+    return _block_pattern(blocks, tr.n_constraints, tr.n_variables)
+
+
+def _stage(tr: Transcription, sign: int) -> _Stage:
     """One stage's symbols and expressions, shared by both stage-wise builders: ``z, w, q, d``,
     ``z_next``, ``v = [z; w]``, the stage cost and least-squares residual, the stage rows
     ``g_k = [sign * (z_next - F(z, w)); c(z, w)]`` (``+1`` for the 'constraint' layout's rows,
@@ -87,7 +146,8 @@ def _stage(tr: Transcription, sign: int) -> tuple[ca.SX, ...]:
     F_next, cost, residual = tr.F(z, w, q, d)
     gk = ca.vertcat(zn - F_next if sign > 0 else F_next - zn, ocp.c(z, w, d) if ocp.c is not None else ca.SX(0, 1))
     ce = ocp.ce(z, d) if ocp.ce is not None else ca.SX(0, 1)
-    return z, w, q, d, zn, ca.vertcat(z, w), cost, residual, gk, ce, ocp.E(z, d)
+    return _Stage(z=z, w=w, q=q, d=d, z_next=zn, v=ca.vertcat(z, w), cost=cost, residual=residual, rows=gk,
+                  terminal_rows=ce, terminal_cost=ocp.E(z, d))
 
 
 def _mapped(f: ca.Function, N: int, repeated: list[int], summed: list[int]) -> ca.Function:
@@ -96,7 +156,7 @@ def _mapped(f: ca.Function, N: int, repeated: list[int], summed: list[int]) -> c
     return f.map(f.name() + "_map", "serial", N, repeated, summed)
 
 
-def _split(tr: Transcription) -> tuple[ca.MX, ...]:
+def _split(tr: Transcription) -> _Split:
     """The NLP's MX symbols ``x, p, lam_f, lam_g`` and their split into stages (matrices with
     one column per stage): ``Z, W`` (states and inputs of stages 0..N-1), ``z_N``, ``Z_next``
     (each stage's successor), ``Q`` (per-stage parameters) and ``D`` (the shared data)."""
@@ -111,7 +171,7 @@ def _split(tr: Transcription) -> tuple[ca.MX, ...]:
     zN = x[N * nv:]
     Zn = ca.horzcat(Z[:, 1:], zN) if N > 1 else zN
     Q = ca.reshape(p[nz: nz + N * nq], nq, N)
-    return x, p, lf, lg, Z, W, zN, Zn, Q, p[nz + N * nq:]
+    return _Split(x=x, p=p, lam_f=lf, lam_g=lg, Z=Z, W=W, z_N=zN, Z_next=Zn, Q=Q, D=p[nz + N * nq:])
 
 
 def stagewise_supported(tr: Transcription) -> bool:
@@ -145,7 +205,9 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
         raise ConfigurationError("stage-wise NLP: soft constraints (slack variables) are not supported")
     N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
-    z, w, q, d, zn, v, cost, _, gk, ce, E = _stage(tr, +1)
+    st = _stage(tr, +1)
+    z, w, q, d, zn, v = st.z, st.w, st.q, st.d, st.z_next, st.v
+    cost, gk, ce, E = st.cost, st.rows, st.terminal_rows, st.terminal_cost
     ng_k = gk.numel()
     nce = ce.numel()
     lam_f = ca.SX.sym("lam_f")
@@ -180,7 +242,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
 
     # the NLP's symbols, split into stages (matrices with one column per stage)
     nx, ng = tr.n_variables, tr.n_constraints
-    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
+    sp = _split(tr)
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = sp.x, sp.p, sp.lam_f, sp.lam_g, sp.Z, sp.W, sp.z_N, sp.Z_next, sp.Q, sp.D
     z_init = p[:nz]
     L_init, L_st, L_ce = lg[:nz], ca.reshape(lg[nz: nz + N * ng_k], ng_k, N), lg[nz + N * ng_k:]
     L_prev = ca.horzcat(L_init, L_st[:nz, : N - 1]) if N > 1 else L_init
@@ -193,17 +256,8 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     G2, Jnz = _mapped(stage_jac, N, [4], [])(Z, W, Zn, Q, D)
     ce2, Jnz_N = term_jac(zN, D)
     g2 = ca.vertcat(x[:nz] - z_init, ca.vec(G2), ce2)
-    init_rows = np.arange(nz)
-    row0 = nz + np.arange(N) * ng_k
-    jac_blocks = []
-    prev = init_rows
-    for k in range(N):
-        own = row0[k] + np.arange(ng_k)
-        jac_blocks.append((cols_k.sparsity(), np.concatenate([prev, own]), k * nv))
-        prev = own[:nz]
-    jac_blocks.append((cols_N.sparsity(), np.concatenate([prev, nz + N * ng_k + np.arange(nce)]), N * nv))
-    jac_sp = _block_pattern(jac_blocks, ng, nx)
-    J = ca.MX(jac_sp, ca.vertcat(ca.vec(Jnz), Jnz_N))
+    J = ca.MX(_constraint_jacobian_pattern(cols_k.sparsity(), cols_N.sparsity(), tr, ng_k),
+              ca.vertcat(ca.vec(Jnz), Jnz_N))
 
     gradf_st = _mapped(stage_grad_f, N, [3], [])(Z, W, Q, D)
     grad_f = ca.vertcat(ca.vec(gradf_st), term_grad_f(zN, D))
@@ -211,9 +265,7 @@ def stagewise_nlp(tr: Transcription) -> list[ca.Function]:
     glag_st, Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_prev, L_st)
     glag_N, Hnz_N = term_hess(zN, D, lf, L_st[:nz, N - 1] if N > 0 else L_init, L_ce)
     grad_lag = ca.vertcat(ca.vec(glag_st), glag_N)
-    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
-    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
-    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), Hnz_N))
+    H = ca.MX(_hessian_pattern(hess_k.sparsity(), hess_N.sparsity(), tr), ca.vertcat(ca.vec(Hnz), Hnz_N))
 
     gamma = lf * f + ca.dot(lg, g)
     xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
@@ -271,7 +323,9 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
             f"got layout {tr.layout!r}")
     N, nz, nw = tr.horizon, ocp.nz, ocp.nw
     nv = nz + nw
-    z, w, q, d, zn, v, cost, residual, gk, ce, E = _stage(tr, -1)
+    st = _stage(tr, -1)
+    z, w, q, d, zn, v = st.z, st.w, st.q, st.d, st.z_next, st.v
+    cost, residual, gk, ce, E = st.cost, st.residual, st.rows, st.terminal_rows, st.terminal_cost
     ng_k = gk.numel()
     nce = ce.numel()
     # the Jacobian's columns of stage k >= 1: the previous stage's dynamics rows (-I in z_k),
@@ -302,7 +356,8 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
     nx, ng = tr.n_variables, tr.n_constraints
     if nx != N * nv + nz or ng != N * ng_k + nce:  # pragma: no cover - a layout change in transcription
         raise AssertionError("stage-wise sqp: the transcription's layout is not the one assumed")
-    x, p, lf, lg, Z, W, zN, Zn, Q, D = _split(tr)
+    sp = _split(tr)
+    x, p, lf, lg, Z, W, zN, Zn, Q, D = sp.x, sp.p, sp.lam_f, sp.lam_g, sp.Z, sp.W, sp.z_N, sp.Z_next, sp.Q, sp.D
     L_st, L_ce = ca.reshape(lg[: N * ng_k], ng_k, N), lg[N * ng_k:]
 
     fs, gs = _mapped(stage_fg, N, [4], [0])(Z, W, Zn, Q, D)
@@ -323,9 +378,7 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
 
     Hnz = _mapped(stage_hess, N, [3, 4], [])(Z, W, Q, D, lf, L_st)
     HnzN = term_hess(zN, D, lf, L_ce)
-    hess_blocks = [(hess_k.sparsity(), k * nv + np.arange(nv), k * nv) for k in range(N)]
-    hess_blocks.append((hess_N.sparsity(), N * nv + np.arange(nz), N * nv))
-    H = ca.MX(_block_pattern(hess_blocks, nx, nx), ca.vertcat(ca.vec(Hnz), HnzN))
+    H = ca.MX(_hessian_pattern(hess_k.sparsity(), hess_N.sparsity(), tr), ca.vertcat(ca.vec(Hnz), HnzN))
 
     gamma = lf * f + ca.dot(lg, g)  # one reverse sweep through the maps (no colored directions)
     xp, lam = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
