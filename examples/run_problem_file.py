@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from mpfc.files import problem_file as config
+from mpfc.scenario import run_problem
 
 HERE = Path(__file__).resolve().parent
 
@@ -26,7 +27,7 @@ def main(argv: list[str]) -> int:
     print(f"  model {m.name}: states {', '.join(m.state_names)}; inputs {', '.join(m.input_names)}; {m.ny} outputs")
     print(f"  path {problem.path.name}: theta in [{problem.path.theta_start:g}, {problem.path.theta_end:.4g}], "
           f"dimension {problem.path.dim}")
-    results = config.run(problem, out)
+    results = run_problem(problem, out)
     for name, r in results.items():
         end = "not reached" if r.time_to_end is None else f"reached at t = {r.time_to_end:.1f} s"
         print(f"  {name:15s} path error max {r.path_error_max:.3g} (t >= {r.settle_time:g} s), end {end}")

@@ -256,6 +256,26 @@ def test_sweep_writes_parquet_summary_and_figures(swept):
     assert info["cases"] == 5 and info["fingerprint"]
 
 
+def test_parquet_has_one_column_per_solver_status_and_every_run_summary_metric(swept):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from mpfc.sim.summary import RunSummary
+
+    table = pq.read_table(swept[1] / "runs.parquet")
+    names = table.column_names
+    assert len(names) == len(set(names))  # no column twice (loop_s is a metric and was a timing column)
+    for status in mpfc.SolverStatus:
+        assert table.schema.field(f"n_{status.value}").type == pa.int64()
+    assert {f"n_{s.value}" for s in mpfc.SolverStatus} | {"n_fallback"} == {n for n in names if n.startswith("n_")}
+    assert set(RunSummary.metric_names()) <= set(names)
+    assert {"stalled", "stalled_at", "approach_steps", "safe_stop_steps", "violations", "violation_max"} <= set(names)
+    rows = table.to_pylist()
+    # 5 runs of 4 steps of the robot from x0[1] in [0, 0.6]: every step solved, nothing stalled or violated
+    assert all(r["n_success"] == r["steps"] == 4 and r["n_solver_internal"] == 0 for r in rows)
+    assert all(not r["stalled"] and r["violations"] == 0 and r["approach_steps"] == 0 for r in rows)
+
+
 def test_resume_reruns_only_the_missing_ids(swept, tmp_path, capsys):
     import shutil
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path as FilePath
@@ -23,11 +22,11 @@ def _fmt(value: Any) -> str:
 
 
 def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
-    """A plain-text table with one column per controller."""
-    keys = [
-        "path_error_max", "path_error_mean", "time_to_end", "input_violation_max", "theta_monotone",
-        "solve_ms_median", "solve_ms_p95", "solve_ms_max", "loop_s", "status_counts",
-    ]
+    """A plain-text table with one column per controller: the metrics of :class:`~mpfc.sim.summary.RunSummary`
+    (its table columns, then the status counts that are not zero)."""
+    from mpfc.sim.summary import RunSummary
+
+    keys = [*RunSummary.metric_names(), "status_counts"]
     names = list(summaries)
     width = max(len(k) for k in keys) + 2
     cols = [max(len(n), *(len(_fmt(summaries[n].get(k))) for k in keys)) + 3 for n in names]
@@ -38,45 +37,21 @@ def summary_table(summaries: dict[str, dict[str, Any]]) -> str:
 
 
 def run_robot(
-    out: FilePath, *, horizon: int = 20, backend: str = "ipopt", compiled: bool = False, progress: bool = True,
-    animation: bool = False,
+    out: FilePath, *, horizon: int | None = None, backend: str | None = None, compiled: bool = False,
+    progress: bool = True, animation: bool = False,
 ) -> dict[str, dict[str, Any]]:
-    """Run the paper's robot, path following vs tracking, and write CSVs, runs (.npz), summary and figure.
+    """Run the paper's robot, path following vs tracking, and write the run directory ``out``.
 
-    With ``animation`` also ``animation.gif``: both runs side by side (:func:`mpfc.analysis.animate.animate`).
+    The robot is the benchmark's problem file shipped in the package (:func:`mpfc.scenario.robot_file`,
+    the problem of ``examples/robot.toml``), run by :func:`mpfc.scenario.run_problem`; ``horizon``
+    and ``backend`` replace the file's (N = 20, IPOPT) when given. With ``animation`` also
+    ``animation.gif``: both runs side by side (:func:`mpfc.analysis.animate.animate`).
     """
-    from mpfc.analysis.plot import plot_comparison
-    from mpfc.control.controller import Controller
-    from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem, robot_tracking_problem
-    from mpfc.sim.simulate import simulate
-    from mpfc.solvers import SolverOptions
+    from mpfc import scenario
 
-    out.mkdir(parents=True, exist_ok=True)
-    pf_problem = robot_problem(horizon=horizon)
-    options = SolverOptions(backend=backend, compiled=compiled)
-    results = {}
-    for name, problem in (("path_following", pf_problem), ("tracking", robot_tracking_problem(horizon=horizon))):
-        results[name] = simulate(
-            Controller(problem, options=options), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False,
-            progress=progress,
-        )
-        results[name].to_csv(out / f"{name}.csv")
-        results[name].save(out / f"{name}.npz")
-    summaries = {name: r.summary() for name, r in results.items()}
-    (out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
-    fig = plot_comparison(
-        results["path_following"],
-        results["tracking"],
-        pf_problem.path,
-        v_bounds=(pf_problem.timing.v_min, pf_problem.timing.v_max),
-        title="MPFC vs trajectory-tracking NMPC: the paper's robot (Figure 1)",
-    )
-    fig.savefig(out / "figure1.png", dpi=120)
-    if animation:
-        from mpfc.analysis.animate import animate
-
-        animate([results["path_following"], results["tracking"]], out / "animation.gif", stride=2)
-    return summaries
+    problem = scenario.robot_problem_file(horizon=horizon, backend=backend, compiled=compiled or None)
+    results = scenario.run_problem(problem, out, progress=progress, animation=animation)
+    return {name: r.summary() for name, r in results.items()}
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
@@ -102,16 +77,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"{args.problem}: ok ({problem.name}: model {problem.model.name}, path {problem.path.name}, "
               f"{problem.model.nx} states, {problem.model.nu} inputs)")
         return 0
-    out = FilePath(args.out)
-    results = config.run(problem, out, progress=not args.quiet)
-    print(summary_table({name: r.summary() for name, r in results.items()}))
-    written = f"{out}/path_following.csv, tracking.csv, .npz, summary.json, {problem.plot.file}"
-    if args.animate:
-        from mpfc.analysis.animate import animate
+    from mpfc.scenario import run_problem
 
-        animate([results["path_following"], results["tracking"]], out / "animation.gif", stride=args.stride)
-        written += ", animation.gif"
-    print(f"\nwrote {written}")
+    out = FilePath(args.out)
+    results = run_problem(problem, out, progress=not args.quiet, animation=args.animate, stride=args.stride)
+    print(summary_table({name: r.summary() for name, r in results.items()}))
+    print(f"\nwrote {out}/path_following.csv, tracking.csv, .npz, summary.json, {problem.plot.file}"
+          + (", animation.gif" if args.animate else ""))
     return 0
 
 
@@ -264,8 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     robot = sub.add_parser("robot", help="the paper's robot: path following vs tracking, figure and summary")
     robot.add_argument("--out", required=True, help="output directory (created if missing)")
-    robot.add_argument("--horizon", type=int, default=20, help="prediction horizon in steps (default 20)")
-    robot.add_argument("--backend", default="ipopt", help="solver back-end: ipopt (default), fatrop, sqp, rti")
+    robot.add_argument("--horizon", type=int, default=None, help="prediction horizon in steps (default 20)")
+    robot.add_argument("--backend", default=None, help="solver back-end: ipopt (default), fatrop, sqp, rti")
     robot.add_argument("--compiled", action="store_true", help="compile the solver's functions (cached on disk)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
     robot.add_argument("--animate", action="store_true", help="also write animation.gif (both runs side by side)")

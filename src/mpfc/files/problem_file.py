@@ -1,9 +1,9 @@
 """Problems as files: a TOML description of a path-following vs tracking comparison.
 
 :func:`load` reads a file into a :class:`ProblemFile` (model, path, timing law, both
-problems, initial state, closed-loop and plot settings), :func:`run` runs both closed loops
-and writes ``path_following.csv``, ``tracking.csv``, ``summary.json`` and a figure, as
-``mpfc robot`` does; ``mpfc run PROBLEM.toml --out DIR`` is the command line of both.
+problems, initial state, closed-loop and plot settings). This module is the schema and the
+parser only: :mod:`mpfc.scenario` runs a file's closed loops and writes ``path_following.csv``,
+``tracking.csv``, ``summary.json`` and a figure (``mpfc run PROBLEM.toml --out DIR``).
 
 Every value is checked: an unknown key, a missing key, a wrong type or a wrong size raises
 :class:`~mpfc.ConfigurationError` whose message starts with the key (``path.points: ...``).
@@ -63,7 +63,6 @@ import copy
 import dataclasses
 import functools
 import inspect
-import json
 import re
 import sys
 from collections.abc import Callable, Mapping
@@ -84,7 +83,6 @@ from mpfc.paths.path import Path
 from mpfc.problem.model import Model
 from mpfc.problem.problems import LinearSchedule, PathFollowingProblem, TrackingProblem
 from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, TimingLaw
-from mpfc.sim.result import SimulationResult
 from mpfc.solvers import SolverOptions
 
 if sys.version_info >= (3, 11):
@@ -93,7 +91,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = ["ProblemFile", "PlotSettings", "PlantSettings", "load", "loads", "read", "from_dict", "with_overrides",
-           "with_run_tables", "run", "catalogue"]
+           "with_run_tables", "catalogue"]
 
 # sizes a problem file may ask for: beyond these a file is a typo (a horizon of 10^8 would
 # build a transcription with 10^9 variables before any error), not a problem to solve
@@ -128,7 +126,7 @@ def catalogue() -> dict[str, Callable[..., Model]]:
 # -- the parsed file ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PlotSettings:
-    """How :func:`run` draws its figure (the ``[plot]`` table).
+    """How :func:`mpfc.scenario.write_run` draws its figure (the ``[plot]`` table).
 
     Attributes
     ----------
@@ -169,7 +167,7 @@ class PlantSettings:
     disturbance
         ``d(t, x)`` added to the plant's state derivative (CasADi operations), or ``None``.
     seed
-        Seed of the noise for :func:`run` (a study gives each run its own stream instead).
+        Seed of the noise stream (:func:`mpfc.scenario.noise_rng`; a study gives each run its own ``spawn_key``).
     input_delay
         Steps by which the plant applies the controller's input late (``simulate``'s
         ``input_delay``); ``[controller] input_delay`` is what the controller compensates.
@@ -760,51 +758,14 @@ def load(file: str | FilePath) -> ProblemFile:
     return from_dict(read(f), base_dir=f.parent, source=f)
 
 
-def run(problem: ProblemFile, out: str | FilePath, *, progress: bool = False) -> dict[str, SimulationResult]:
-    """Run path following and tracking; write the CSVs, the runs (``.npz``), ``summary.json`` and the figure into ``out``.
+def __getattr__(name: str) -> Any:
+    """``run``, deprecated here: a problem file's closed loops are run by :func:`mpfc.scenario.run_problem`."""
+    if name == "run":
+        import importlib
 
-    A problem with a corridor or a speed limit also gets ``corridor.png``
-    (:func:`mpfc.analysis.plot_corridor.plot_corridor`).
+        from mpfc._moved import warn_moved
 
-    Returns the two results keyed ``"path_following"`` and ``"tracking"``.
-    """
-    from mpfc.analysis.plot import plot_comparison
-    from mpfc.sim.simulate import simulate
-
-    if not isinstance(problem, ProblemFile):
-        raise ConfigurationError(f"problem: expected an mpfc.files.problem_file.ProblemFile, got {type(problem).__name__}")
-    outdir = FilePath(out)
-    outdir.mkdir(parents=True, exist_ok=True)
-    results: dict[str, SimulationResult] = {}
-    for key in ("path_following", "tracking"):
-        ctl = problem.controller(key)
-        plant = problem.plant
-        results[key] = simulate(ctl, problem.x0, duration=problem.duration, settle_time=problem.settle_time,
-                                stop_at_end=problem.stop_at_end, end_tolerance=problem.end_tolerance, progress=progress,
-                                plant=plant.model, disturbance=plant.disturbance, measurement_noise=plant.noise,
-                                input_delay=plant.input_delay,
-                                rng=np.random.default_rng(plant.seed) if plant.noise is not None else None)
-        results[key].to_csv(outdir / f"{key}.csv")
-        results[key].save(outdir / f"{key}.npz")
-    summaries = {k: r.summary() for k, r in results.items()}
-    (outdir / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
-    pl = problem.plot
-    kwargs: dict[str, Any] = {}
-    if pl.space == "output" and problem.model.output is not None:
-        kwargs.update(output=problem.model.h, output_names=pl.output_names)
-    fig = plot_comparison(
-        results["path_following"], results["tracking"], problem.path, projection_indices=pl.plane,
-        heading_index=pl.heading, v_bounds=(problem.timing.v_min, problem.timing.v_max),
-        title=pl.title if pl.title is not None else f"path following vs tracking: {problem.name}", **kwargs,
-    )
-    fig.savefig(outdir / pl.file, dpi=120)
-    pfp = problem.path_following
-    if pfp.corridor is not None or pfp.speed_limit is not None:  # the corridor figure (mpfc.analysis.plot_corridor)
-        from mpfc.analysis.plot_corridor import plot_corridor
-
-        plot_corridor({"path following": results["path_following"], "tracking": results["tracking"]}, problem.path,
-                      corridor=pfp.corridor, speed_limit=pfp.speed_limit,
-                      output=problem.model.h if problem.model.output is not None else None,
-                      projection_indices=tuple(pfp.projection_indices or (0, 1)), title=f"corridor and speed: {problem.name}",
-                      ).savefig(outdir / "corridor.png", dpi=120)
-    return results
+        warn_moved("mpfc.files.problem_file.run", "mpfc.scenario.run_problem")
+        # the deprecated name only: this layer does not run closed loops (mpfc.scenario, above it, does)
+        return importlib.import_module("mpfc.scenario").run_problem
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

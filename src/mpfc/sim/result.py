@@ -13,6 +13,7 @@ import numpy as np
 
 from mpfc.errors import ConfigurationError
 from mpfc.sim.certificate import value_certificate
+from mpfc.sim.summary import RunSummary
 
 __all__ = ["SimulationResult", "Violation", "ViolationCheck"]
 
@@ -321,36 +322,9 @@ class SimulationResult:
         return counts
 
     def summary(self) -> dict[str, Any]:
-        """The P1-P3 metrics and solve-time statistics as a JSON-ready dict."""
-        st = self.solve_time * 1e3
-        q = (lambda f: float(f(st))) if st.size else (lambda f: float("nan"))
-        return {
-            "steps": self.steps,
-            "path_error_max": self.path_error_max,
-            "path_error_mean": self.path_error_mean,
-            "lateral_error_max": self.lateral_error_max,
-            "settle_time": self.settle_time,
-            "time_to_end": self.time_to_end,
-            "input_violation_max": self.input_violation_max,
-            "state_violation_max": self.state_violation_max,
-            "theta_monotone": self.theta_monotone,
-            "solve_ms_median": q(np.median),
-            "solve_ms_p95": q(lambda a: np.percentile(a, 95)),
-            "solve_ms_max": q(np.max),
-            "feedback_ms_median": float(np.median(self.feedback_time) * 1e3) if st.size else float("nan"),
-            "preparation_ms_median": (float(np.median(self.preparation_time) * 1e3) if self.preparation_time.size
-                                      else float("nan")),
-            "loop_s": self.loop_time,
-            "status_counts": self.status_counts,
-            "success": self.success,
-            "safe_stop_steps": int(sum(a == "safe_stop" for a in self.action)),
-            "violations": len(self.violations),
-            "violation_max": self.violation_max,
-            "slack_max": self.slack_max,
-            "stalled_at": self.stalled_at,
-            "approach_steps": int(self.approach.sum()),
-            "certificate": self.certificate(),
-        }
+        """The P1-P3 metrics, solve-time statistics and failure counts as a JSON-ready dict:
+        the fields of :class:`~mpfc.sim.summary.RunSummary` (``RunSummary.of(self)``) by name."""
+        return RunSummary.of(self).to_dict()
 
     def certificate(self, *, rtol: float = 1e-3, atol: float = 1e-6) -> dict[str, Any]:
         """The value-decrease certificate: V_{k+1} - V_k <= -l_k + rtol * V_k + atol for each step.

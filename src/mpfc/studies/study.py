@@ -47,8 +47,9 @@ import numpy as np
 from mpfc.errors import ConfigurationError
 from mpfc.files import problem_file as config
 from mpfc.files.tables import _Table, _type_name
+from mpfc.sim.summary import RunSummary
 from mpfc.studies.executors import DEFAULT_RUNNER, make
-from mpfc.studies.worker import METRICS, STATUS_NAMES, versions
+from mpfc.studies.worker import versions
 
 __all__ = ["Study", "Distribution", "Runs", "load", "loads", "from_dict", "run_cases", "sweep", "summarize", "summary_text",
            "RUN_STATUSES", "TIMING_COLUMNS"]
@@ -58,8 +59,7 @@ __all__ = ["Study", "Distribution", "Runs", "load", "loads", "from_dict", "run_c
 #: worker process died.
 RUN_STATUSES = ("ok", "solver error", "error", "timeout", "crashed worker")
 #: Columns that measure time or place, not the closed loop: they differ between executors.
-TIMING_COLUMNS = ("build_s", "loop_s", "run_s", "cpu_s", "wall_s", "worker", "solve_ms_median", "solve_ms_p95", "solve_ms_max",
-                  "feedback_ms_median")
+TIMING_COLUMNS = ("build_s", "run_s", "cpu_s", "wall_s", "worker", *RunSummary.timing_names())
 _DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "lognormal": ("mu", "sigma")}
 
 
@@ -321,14 +321,14 @@ class Runs:
 
 
 def _row(rec: dict[str, Any], case: dict[str, Any], keys: Sequence[str], vers: Mapping[str, str]) -> dict[str, Any]:
-    from mpfc.studies.worker import _metrics
+    from mpfc.studies.worker import metrics
 
     row: dict[str, Any] = {"id": int(case["id"]), "status": rec.get("status", "error"), "message": rec.get("message", ""),
                            "seed": int(case.get("seed", 0)), "spawn_key": int(case.get("spawn_key", [case["id"]])[0])}
     over = case.get("overrides", {})
     for k in keys:
         row[k] = over.get(k)
-    filled = _metrics(None, None)
+    filled = metrics(None, None)
     for k, default in filled.items():
         row[k] = rec.get(k, default)
     for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s"):
@@ -343,10 +343,9 @@ def _columns() -> list[tuple[str, Any]]:
 
     cols: list[tuple[str, Any]] = [("id", pa.int64()), ("status", pa.string()), ("message", pa.string()),
                                    ("seed", pa.int64()), ("spawn_key", pa.int64())]
-    kinds = {"steps": pa.int64(), "theta_monotone": pa.bool_(), "success": pa.bool_()}
-    cols += [(k, kinds.get(k, pa.float64())) for k in METRICS]
-    cols += [(f"n_{s}", pa.int64()) for s in (*STATUS_NAMES, "fallback")]
-    cols += [(k, pa.float64()) for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s")]
+    kinds = {int: pa.int64(), bool: pa.bool_(), float: pa.float64()}
+    cols += [(name, kinds[kind]) for name, kind in RunSummary.columns()]  # the metrics and every status's count
+    cols += [(k, pa.float64()) for k in ("build_s", "run_s", "cpu_s", "wall_s")]
     cols += [("worker", pa.string()), ("envelope_lo", pa.list_(pa.float64())), ("envelope_hi", pa.list_(pa.float64()))]
     return cols
 

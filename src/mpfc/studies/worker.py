@@ -30,13 +30,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ['STATUS_NAMES', 'METRICS', 'ENVELOPE_BINS', 'build', 'versions', 'run_case', 'envelope', 'resolve']
+__all__ = ['ENVELOPE_BINS', 'build', 'versions', 'run_case', 'metrics', 'envelope', 'resolve']
 
-#: Solver statuses counted per run (one column each, ``n_<status>``), in a fixed order.
-STATUS_NAMES = ("success", "acceptable", "max_iter", "time_limit", "infeasible", "numerical_error", "failed")
-#: Metrics of :meth:`mpfc.SimulationResult.summary` stored per run.
-METRICS = ("steps", "path_error_max", "path_error_mean", "time_to_end", "input_violation_max", "state_violation_max",
-           "theta_monotone", "success", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "feedback_ms_median")
 #: Bins of theta for the per-run lateral-offset envelope.
 ENVELOPE_BINS = 48
 
@@ -132,39 +127,34 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
     -------
     dict
         ``id``, ``status`` (``"ok"``, ``"solver error"`` or ``"error"``), ``message``, the
-        metrics of :data:`METRICS`, ``n_<status>`` counts, ``n_fallback``, timings
+        metric columns of :class:`~mpfc.sim.summary.RunSummary` (``n_<status>`` counts for every
+        :class:`~mpfc.SolverStatus` and ``n_fallback`` among them), timings
         (``build_s``, ``loop_s``, ``run_s``; ``cpu_s`` the process's CPU time of the run), ``worker``, ``envelope_lo`` / ``envelope_hi``
         and, when asked, ``trajectory`` (bytes of :meth:`mpfc.SimulationResult.save`).
     """
     from mpfc.errors import SolverError
-    from mpfc.sim.simulate import simulate
+    from mpfc.scenario import Scenario
 
     t0 = time.perf_counter()
     c0 = time.process_time()
     record: dict[str, Any] = {"id": int(case["id"]), "status": "ok", "message": "",
                               "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    result = None
+    result = ctl = None
     try:
         pf, ctl, plant, build_s = build(spec, case)
         record["build_s"] = build_s
         if notify is not None:
             notify(build_s)
-        noise = pf.plant.noise
-        rng = None
-        if noise is not None:
-            rng = np.random.default_rng(np.random.SeedSequence(int(case.get("seed", 0)),
-                                                               spawn_key=tuple(case.get("spawn_key", (0,)))))
+        scenario = Scenario(pf, spec.get("controller", "path_following"), controller=ctl, plant=plant)
         try:
-            result = simulate(ctl, pf.x0, duration=pf.duration, plant=plant, settle_time=pf.settle_time,
-                              stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance, measurement_noise=noise,
-                              rng=rng, input_delay=pf.plant.input_delay)
+            result = scenario.run(seed=int(case.get("seed", 0)), spawn_key=tuple(case.get("spawn_key", (0,))))
         except SolverError as exc:
             record.update(status="solver error", message=str(exc)[:500])
             result = exc.partial_result  # type: ignore[assignment]
     except Exception as exc:  # a run's failure is its record, not the study's end
         record.update(status="error", message=f"{type(exc).__name__}: {exc}"[:500],
                       traceback=traceback.format_exc()[-2000:])
-    record.update(_metrics(result, ctl if result is not None else None))
+    record.update(metrics(result, ctl))
     if result is not None and case.get("trajectory"):
         with tempfile.TemporaryDirectory() as tmp:
             f = os.path.join(tmp, "run.npz")
@@ -176,26 +166,18 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
     return record
 
 
-def _metrics(result: Any, ctl: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {k: float("nan") for k in METRICS}
-    out.update({f"n_{s}": 0 for s in STATUS_NAMES}, n_fallback=0, loop_s=float("nan"))
-    out["envelope_lo"] = [float("nan")] * ENVELOPE_BINS
-    out["envelope_hi"] = [float("nan")] * ENVELOPE_BINS
+def metrics(result: Any, ctl: Any) -> dict[str, Any]:
+    """A run's metric columns: :meth:`RunSummary.row <mpfc.sim.summary.RunSummary.row>` of its result (or
+    :meth:`~mpfc.sim.summary.RunSummary.empty_row` without one) and the lateral envelope."""
+    from mpfc.sim.summary import RunSummary
+
     if result is None:
-        out.update(theta_monotone=False, success=False, steps=0)
+        out = RunSummary.empty_row()
+        out["envelope_lo"] = [float("nan")] * ENVELOPE_BINS
+        out["envelope_hi"] = [float("nan")] * ENVELOPE_BINS
         return out
-    s = result.summary()
-    for k in METRICS:
-        v = s[k]
-        out[k] = float("nan") if v is None else v
-    out["steps"] = int(s["steps"])
-    out["theta_monotone"] = bool(s["theta_monotone"])
-    out["success"] = bool(s["success"])
-    for name, n in s["status_counts"].items():
-        out[f"n_{name}"] = int(n)
-    out["loop_s"] = float(result.loop_time)
-    lo, hi = envelope(result, ctl.problem.path, ctl.projector.indices, ctl.problem.model)
-    out["envelope_lo"], out["envelope_hi"] = lo, hi
+    out = RunSummary.of(result).row()
+    out["envelope_lo"], out["envelope_hi"] = envelope(result, ctl.problem.path, ctl.projector.indices, ctl.problem.model)
     return out
 
 
