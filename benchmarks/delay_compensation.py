@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mpfc.stress.matrix import _r3_outcome, _r3_run, _setup
+from mpfc.stress.loops import problem_file
+from mpfc.stress.r3_plants import _r3_outcome, _r3_run
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = {"robot": "robot", "two_link_arm": str(ROOT / "examples" / "two_link_arm.toml"),
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, dict[str, list[dict[str, object]]]] = {}
     for name in args.problems:
         key = PROBLEMS[name]
-        duration = _setup(key).duration
+        duration = problem_file(key).duration
         runs: dict[str, list[dict[str, object]]] = {"blind": [], "compensated": []}
         cpu = {"blind": 0.0, "compensated": 0.0}
         for i in range(args.plants):

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from mpfc.control.approach import Approach, ApproachMode
-from mpfc.stress.matrix import _controller, _r2_starts, _setup, _simulate, _viable
+from mpfc.stress.loops import controller, problem_file, run_loop
+from mpfc.stress.r2_starts import _r2_starts, _viable
 
 ARM = str(Path(__file__).resolve().parents[1] / "examples" / "two_link_arm.toml")
 
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.starts < 9:
         print(f"starts: expected >= 9 (the first far start is the 9th), got {args.starts}", file=sys.stderr)
         return 2
-    s = _setup(ARM)
+    s = problem_file(ARM)
     duration = s.duration if args.duration is None else args.duration
     if not duration > 0:
         print(f"duration: expected a positive number of seconds, got {duration}", file=sys.stderr)
@@ -52,14 +53,14 @@ def main(argv: list[str] | None = None) -> int:
     viable = {i: _viable(ARM, "far", x, duration) for i, x in far}
     report: dict[str, dict[str, list[dict[str, object]]]] = {}
     for backend in args.backends:
-        nominal = _controller(ARM, backend)
+        nominal = controller(ARM, backend)
         modes = {"off": None, "joints": Approach(nominal, ApproachMode(joints=(0, 1)))}
         report[backend] = {}
         for label, approach in modes.items():
             rows = []
             cpu = time.process_time()
             for i, x in far:
-                r = _simulate(nominal, s, x, duration, approach=approach)
+                r = run_loop(ARM, nominal, x, duration, approach=approach)
                 rows.append({"i": i, "viable": viable[i], "reached": r.time_to_end is not None,
                              "time_to_end": r.time_to_end, "stalled": r.stalled_at is not None,
                              "approach_steps": int(r.approach.sum()), "path_error_last": float(r.path_error[-1]),

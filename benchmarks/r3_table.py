@@ -3,7 +3,7 @@
 A stress run appends every closed loop to ``OUT/runs.jsonl`` as it finishes, so a row that was
 stopped early can still be reported, as the prefix of its plants that the journal holds
 without a gap (plant seeds 0, 1, ..., K-1 of the row's 1,000). The figures are computed by the
-same function as ``reliability.json``'s (``mpfc.stress.matrix._r3_outcome``)::
+same function as ``reliability.json``'s (``mpfc.stress.r3_plants._r3_outcome``)::
 
     python benchmarks/r3_table.py robot:riccati:m:/tmp/runs/riccati/robot.R3 \\
         "xy table:ipopt:cm:/tmp/runs/ipopt/xy_table.R3" --commit "$(git rev-parse --short HEAD)"
@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mpfc.stress.matrix import _r3_outcome
+from mpfc.stress.r3_plants import _r3_outcome
 
 
 def prefix(out: Path, seed: int = 0) -> list[dict[str, Any]]:

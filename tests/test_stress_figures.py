@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpfc.stress import FULL_PROBLEMS
-from mpfc.stress import matrix as M
+from mpfc.stress import FULL_PROBLEMS, loops, r2_starts, r3_plants, r4_faults, runner
+from mpfc.stress.config import StressConfig
+from mpfc.stress.outcomes import OUTCOMES
 
 ARM = FULL_PROBLEMS[1]  # examples/two_link_arm.toml: joints q'' = u, |u| <= 0.5, q2 in [0.05, 2.8]
 
@@ -17,27 +18,27 @@ def test_r2_viability_is_the_braking_distance_of_the_arm(speed, viable):
     # q2 is 0.1 rad below its limit and moving towards it: braking at |u| = 0.5 needs
     # speed^2 / (2 * 0.5) = 0.078 rad (viable) or 0.1225 rad (lost: at least 0.0225 over)
     x0 = np.array([-0.88, 2.7, 0.0, speed])
-    excess = M._viability(ARM, x0, 10.0)
+    excess = r2_starts._viability(ARM, x0, 10.0)
     assert excess is not None
     if viable:
-        assert excess <= M.VIABLE_TOLERANCE
+        assert excess <= r2_starts.VIABLE_TOLERANCE
     else:
         over = speed**2 / (2 * 0.5) - 0.1
         assert excess >= 0.5 * over / 2.75  # scaled by q2's span of 2.75 rad (measured 0.0083)
-    assert M._viable(ARM, "far", x0, 10.0) is viable
-    assert M._viable(ARM, "outside", x0, 10.0) is None
+    assert r2_starts._viable(ARM, "far", x0, 10.0) is viable
+    assert r2_starts._viable(ARM, "outside", x0, 10.0) is None
 
 
 def test_r2_counts_a_start_no_input_can_keep_in_its_bounds_as_infeasible():
     lost = np.array([-1.543, 2.797, -0.176, 0.284])  # a far start of the 2026-12-17 run: q2 0.003 from 2.8
-    near = M._setup(ARM).x0
+    near = loops.problem_file(ARM).x0
     jobs = [(ARM, "rti", "far", lost, 10.0, False), (ARM, "rti", "near", near, 10.0, False)]
     # the loops' records as _r2_run writes them, without "viable" (journaled before the check)
     records = [{"cat": "far", "crash": None, "typed": True, "status0": "infeasible", "reached": False,
                 "stalled": False, "failed_steps": 100, "x0": lost.tolist()},
                {"cat": "near", "crash": None, "typed": True, "status0": "success", "reached": True,
                 "stalled": False, "failed_steps": 0, "x0": near.tolist()}]
-    fig = M._r2_figures(jobs, lambda fn, js: [dict(r) for r in records], 10.0)
+    fig = r2_starts._r2_figures(jobs, lambda fn, js: [dict(r) for r in records], 10.0)
     assert fig["feasible_starts"] == 1 and fig["feasible_reached_end"] == 1.0
     assert fig["inside_bounds_reached_end"] == 0.5  # what the row counted before: the lost start missed
     assert fig["nonviable_near_far"] == [0, 1]
@@ -64,7 +65,7 @@ def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(mo
     monkeypatch.setattr(faults, "FaultyBackend", Preempted)
     # overrun bursts of 1 at steps 5 and 16 (period 10), max_time = R4's cap of 0.5 s; the
     # third failure in a row makes step 8 a cold start, which fits in the cap
-    r = M._r4_run("robot", "rti", "overrun", 10, 1, 5, 20, cap=0.5)
+    r = r4_faults._r4_run("robot", "rti", "overrun", 10, 1, 5, 20, cap=0.5)
     assert r["crash"] is None and r["bursts"] == 2
     assert r["load_steps"] == 4  # each burst: two steps over the cap by waiting only
     assert r["recovered_wall"] == 0  # by the wall clock: nominal only 3 steps after each burst
@@ -76,8 +77,8 @@ def test_r3_reports_the_delayed_plants_apart():
     # of the 2026-12-17 run: path errors 0.01-0.04 against 48-95 cm)
     runs = [{"crash": None, "reached": k % 2 == 0, "path_error_max": 0.01 if k % 2 == 0 else 50.0 + k,
              "silent": 0, "violations": 20 if k % 2 == 0 else 300, "delay": k % 2} for k in range(4)]
-    cfg = M.StressConfig(problem="robot", backends=("rti",), runs=4, rows=("R3",))
-    fig = M._row_r3(cfg, lambda fn, js: [dict(r) for r in runs])["rti"]
+    cfg = StressConfig(problem="robot", backends=("rti",), runs=4, rows=("R3",))
+    fig = r3_plants._row_r3(cfg, lambda fn, js: [dict(r) for r in runs])["rti"]
     assert fig["plants"] == 4 and fig["success_rate"] == 0.5 and fig["violations"] == 640
     assert fig["delay_0"]["plants"] == 2 and fig["delay_0"]["success_rate"] == 1.0
     assert fig["delay_0"]["path_error_max"] == pytest.approx(0.01)
@@ -103,13 +104,13 @@ def test_r2_records_every_start_with_its_outcome_in_the_paths_plane():
             _r2_record("outside", [7.0, 0.0, 0.0], reached=False, status0="max_iter"),
             _r2_record("near", [-1.0, 0.2, 0.0], reached=False, crash="RuntimeError: boom")]
     jobs = [("robot", "rti", r["cat"], np.array(r.get("x0", [-1.0, 0.2, 0.0])), 30.0, True) for r in recs]
-    fig = M._r2_figures(jobs, lambda fn, js: [dict(r) for r in recs], 30.0)
+    fig = r2_starts._r2_figures(jobs, lambda fn, js: [dict(r) for r in recs], 30.0)
     assert [s[1] for s in fig["starts"]] == ["reached", "reported", "reported", "silent", "nonviable", "classified",
                                              "solved", "unclassified", "crash"]
     assert [s[0] for s in fig["starts"]] == [r["cat"] for r in recs]
     assert [s[2:] for s in fig["starts"]] == [list(j[3][:2]) for j in jobs]  # a crashed start too, from its job
-    assert set(M.OUTCOMES) == {s[1] for s in fig["starts"]}
-    plane = M.path_in_plane("robot", n=50)
+    assert set(OUTCOMES) == {s[1] for s in fig["starts"]}
+    plane = r2_starts.path_in_plane("robot", n=50)
     assert plane["indices"] == [0, 1] and len(plane["path"]) == 50
     # the paper's path r(theta) = (theta / 2, 0.3 sin(2 pi ((theta + 6) / 6)^2)) from (-3, 0) to the origin
     assert plane["path"][0] == pytest.approx([-3.0, 0.0], abs=1e-6)
@@ -160,7 +161,7 @@ def test_a_row_whose_loops_all_crashed_is_written_without_a_figure(tmp_path):
     # written, the figure is left out (it used to raise after the report was written)
     report = {"problem": "robot", "tier": "full", "runs_per_backend": 2,
               "rows": {"R3": {"rti": {"runs": 2, "crashes": 2, "silent_violations": 0, "path_errors": []}}}}
-    M._write(report, tmp_path)
+    runner._write(report, tmp_path)
     assert (tmp_path / "reliability.json").exists() and (tmp_path / "reliability.txt").exists()
     assert not (tmp_path / "reliability.png").exists()
 
@@ -177,7 +178,7 @@ def test_the_plane_has_two_distinct_components_where_the_path_has_them(monkeypat
                                           ("line", 1, x[1], (0, 0), [0.25, 0.25])):
         problem = SimpleNamespace(projection_indices=(0,), path=SimpleNamespace(dim=dim),
                                   model=SimpleNamespace(h=ca.Function("h", [x], [h])))
-        monkeypatch.setitem(M._CACHE, ("setup", key), SimpleNamespace(problem=problem))
-        plane = M._plane(key)
+        monkeypatch.setitem(loops._CACHE, ("file", key), SimpleNamespace(path_following=problem))
+        plane = r2_starts._plane(key)
         assert plane.indices == plane_idx
         assert plane.point([3.0, 0.25]) == point

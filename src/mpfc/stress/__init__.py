@@ -25,7 +25,11 @@ R7     per-step caps {5, 20, 100} ms: over-budget steps flagged with their wall 
        the largest overshoot beyond the cap, against one solver iteration + 1 ms.
 =====  ===========================================================================================
 
-The closed loops run on :mod:`mpfc.studies.study`'s executors (a local pool of ``workers`` child
+One module per row (:mod:`~mpfc.stress.r2_starts`, :mod:`~mpfc.stress.r3_plants`,
+:mod:`~mpfc.stress.r4_faults`, :mod:`~mpfc.stress.nan_sites`, :mod:`~mpfc.stress.malformed`,
+:mod:`~mpfc.stress.r7_budgets`); every closed loop is a problem file's, run by
+:class:`mpfc.scenario.Scenario` (:mod:`~mpfc.stress.loops`); :mod:`~mpfc.stress.runner` runs the
+rows and writes the report. The closed loops run on :mod:`mpfc.studies.study`'s executors (a local pool of ``workers`` child
 processes, or Dask): a run that crashes its process or passes its deadline is recorded as a
 crash and the matrix goes on. Besides ``reliability.json`` and ``reliability.txt`` it draws
 ``reliability.png`` (:func:`plot_reliability`, :mod:`mpfc.stress.figure`): R2's starts in the path's
@@ -39,8 +43,9 @@ from __future__ import annotations
 
 from pathlib import Path as _FilePath
 
+from mpfc.stress.config import StressConfig
 from mpfc.stress.figure import plot_reliability
-from mpfc.stress.matrix import StressConfig, run_stress, stress_table
+from mpfc.stress.runner import run_stress, stress_table
 
 _EXAMPLES = _FilePath(__file__).resolve().parents[3] / "examples"
 #: The problems of ``mpfc stress --full``: the paper's robot and two examples with state bounds.

@@ -11,9 +11,18 @@ snapshot-tested (``tests/snapshots/r6_messages.txt``) and counted by ``mpfc stre
 
 from __future__ import annotations
 
+import contextlib
+import io
+import re
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
 
-__all__ = ["BASE", "MalformedCase", "CASES", "case_text"]
+from mpfc.stress.config import StressConfig
+from mpfc.stress.loops import frac
+
+__all__ = ["BASE", "MalformedCase", "CASES", "case_text", "row_r6"]
 
 BASE = """\
 name = "line"
@@ -199,3 +208,25 @@ def case_text(case: MalformedCase) -> str:
     if BASE.count(case.old) != 1:
         raise ValueError(f"case {case.name}: {case.old!r} occurs {BASE.count(case.old)} times in BASE")
     return BASE.replace(case.old, case.new)
+
+
+def row_r6(cfg: StressConfig) -> dict[str, Any]:
+    """R6: every case (every 5th in the quick tier) fed to ``cfg.command_line`` as ``mpfc run FILE --check``."""
+    if cfg.command_line is None:  # StressConfig refuses R6 without it
+        raise ValueError("command_line: expected the mpfc entry point for row R6, got None")
+    line = re.compile(r"^mpfc run: error: [A-Za-z_][\w.\[\]]*: .*expected.*got.*$")
+    cases = CASES[::5] if cfg.quick else CASES
+    good, bad = 0, []
+    with tempfile.TemporaryDirectory() as d:
+        for case in cases:
+            f = FilePath(d) / f"{case.name}.toml"
+            f.write_text(case_text(case))
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = cfg.command_line(["run", str(f), "--check"])
+            text = err.getvalue()
+            if code == 2 and text.count("\n") == 1 and line.match(text.rstrip("\n")):
+                good += 1
+            else:
+                bad.append(case.name)
+    return {"files": {"cases": len(cases), "exit_2_one_line": frac(good, len(cases)), "failed_cases": bad}}

@@ -19,8 +19,11 @@ from typing import Any
 import numpy as np
 
 from mpfc.errors import ConfigurationError
+from mpfc.files.problem_file import ProblemFile
+from mpfc.stress import loops
+from mpfc.stress.config import StressConfig
 
-__all__ = ["run_sites"]
+__all__ = ["row_r5", "run_sites"]
 
 VALUES = (math.nan, math.inf, -math.inf)
 
@@ -55,9 +58,14 @@ def _runtime(ctl: Any, field: str, prepare: Callable[[Any, float], Any], value: 
                 and np.isfinite(s.u).all())
 
 
-def run_sites(setup: Any, ctl: Any) -> dict[str, Any]:
-    """Every site x {NaN, +Inf, -Inf}; returns the counts and the sites that were missed."""
-    x0 = np.asarray(setup.x0, dtype=float)
+def row_r5(cfg: StressConfig) -> dict[str, Any]:
+    """R5 on every back-end of ``cfg``: :func:`run_sites` of the problem's controller."""
+    return {b: run_sites(loops.problem_file(cfg.problem), loops.controller(cfg.problem, b)) for b in cfg.backends}
+
+
+def run_sites(pf: ProblemFile, ctl: Any) -> dict[str, Any]:
+    """Every site x {NaN, +Inf, -Inf} of the problem file's path following; returns the counts and the sites missed."""
+    x0 = np.asarray(pf.x0, dtype=float)
     results: list[tuple[str, float, bool]] = []
     tr = ctl.transcription
 
@@ -109,17 +117,17 @@ def run_sites(setup: Any, ctl: Any) -> dict[str, Any]:
 
     def sensor(v: float) -> Callable[[float, np.ndarray], np.ndarray]:
         def measure(t: float, x: np.ndarray) -> np.ndarray:
-            return np.r_[v, x[1:]] if abs(t - 2 * setup.problem.dt) < 1e-9 else x
+            return np.r_[v, x[1:]] if abs(t - 2 * pf.path_following.dt) < 1e-9 else x
         return measure
 
     for v in VALUES:
         ctl.reset()
-        r = simulate(ctl, x0, duration=5 * setup.problem.dt, stop_at_end=False, measurement=sensor(v))
+        r = simulate(ctl, x0, duration=5 * pf.path_following.dt, stop_at_end=False, measurement=sensor(v))
         results.append(("simulate.measurement", v, r.status[2] == "invalid_input" and r.steps == 5
                         and bool(np.isfinite(r.u).all())))
 
     # construction sites: refused before a controller (or a solver) exists
-    prob = setup.problem
+    prob = pf.path_following
     nq, nr = prob.Qm.shape[0], prob.Rm.shape[0]
 
     def construct(name: str, build: Callable[[float], Any], key: str) -> None:

@@ -1,0 +1,81 @@
+"""R3 of ``mpfc stress``: perturbed plants (input gains, a one-step input delay, noise, a disturbance).
+
+Every violation of the true plant that an independent recount (plain NumPy) finds must be in the
+closed loop's own ``violations``: a silent violation is a finding.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mpfc.files.problem_file import PlantSettings
+from mpfc.stress import loops
+from mpfc.stress.config import StressConfig
+from mpfc.stress.loops import frac, quantile
+
+__all__: list[str] = []
+
+
+def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool = False) -> dict[str, Any]:
+    """One perturbed plant of R3 (``compensate``: the controller is told the plant's input delay,
+    ``Controller(input_delay=...)``; R3 itself runs without, benchmarks/delay_compensation.py with)."""
+    import casadi as ca
+
+    from mpfc.problem.model import Model
+
+    s = loops.problem_file(key)
+    m = s.path_following.model
+    rng = np.random.default_rng([seed, 3])
+    gain = rng.uniform(0.8, 1.2, m.nu)
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    plant = Model(dynamics=ca.Function("f_plant", [x, u], [m.f(x, ca.DM(gain) * u)]), states=m.state_names,
+                  inputs=m.input_names, state_bounds=(m.x_lb, m.x_ub), input_bounds=(m.u_lb, m.u_ub), name="perturbed")
+    d = rng.normal(0.0, 0.02, m.nx)
+    noise = 0.002
+    nrng = np.random.default_rng([seed, 33])
+    delay = seed % 2
+    try:
+        ctl = loops.controller(key, backend, input_delay=delay if compensate else 0)
+        perturbed = PlantSettings(model=plant, disturbance=lambda t, xx: ca.DM(d), input_delay=delay)
+        r = loops.run_loop(key, ctl, s.x0, duration, plant=perturbed, stop_at_end=False,
+                           measurement=lambda t, xx: xx + nrng.normal(0.0, noise, xx.size))
+    except Exception as exc:
+        return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
+    # an independent recount of the true plant's violations (plain NumPy, not ViolationCheck)
+    xs = np.vstack([r.x, r.x_final])
+    tol_hi, tol_lo = 1e-9 * (1 + np.abs(m.x_ub)), 1e-9 * (1 + np.abs(m.x_lb))
+    found = {(k, f"x_ub[{i}]") for k, i in zip(*np.nonzero(xs - m.x_ub > tol_hi), strict=True)}
+    found |= {(k, f"x_lb[{i}]") for k, i in zip(*np.nonzero(m.x_lb - xs > tol_lo), strict=True)}
+    found |= {(k, f"u_ub[{i}]") for k, i in zip(*np.nonzero(r.u - m.u_ub > 1e-9 * (1 + np.abs(m.u_ub))), strict=True)}
+    found |= {(k, f"u_lb[{i}]") for k, i in zip(*np.nonzero(m.u_lb - r.u > 1e-9 * (1 + np.abs(m.u_lb))), strict=True)}
+    recorded = {(v.step, v.name.split(" ")[0]) for v in r.violations}
+    return {"crash": None, "reached": r.time_to_end is not None or bool(r.end_error.min() <= s.end_tolerance),
+            "path_error_max": r.path_error_max, "silent": len(found - recorded), "violations": len(found),
+            "delay": delay, "gain": gain.tolist()}
+
+
+def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
+    s = loops.problem_file(cfg.problem)
+    duration = min(s.duration, 6.0) if cfg.quick else s.duration
+    out: dict[str, Any] = {}
+    for b in cfg.backends:
+        res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration) for i in range(cfg.n_runs)]))
+        ok = [r for r in res if r["crash"] is None]
+        out[b] = {"runs": len(res), "duration_s": duration, "crashes": len(res) - len(ok),
+                  "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
+                  **_r3_outcome(ok),
+                  # every 2nd plant has the one-step input delay: its outcome apart from the others'
+                  "delay_0": _r3_outcome([r for r in ok if r["delay"] == 0]),
+                  "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1]),
+                  # every plant's largest path error with its delay (mpfc.stress.figure)
+                  "path_errors": [[r["delay"], r["path_error_max"]] for r in ok]}
+    return out
+
+
+def _r3_outcome(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    pe = np.array([r["path_error_max"] for r in runs], dtype=float)
+    pe = pe[np.isfinite(pe)]
+    return {"plants": len(runs), "success_rate": frac(sum(r["reached"] for r in runs), len(runs)),
+            "path_error_p50": quantile(pe, 50), "path_error_p95": quantile(pe, 95), "path_error_max": quantile(pe, 100)}
