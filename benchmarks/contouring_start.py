@@ -38,8 +38,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 def run(pf: config.ProblemFile, prob: mpfc.PathFollowingProblem, x0: np.ndarray, duration: float = 8.0) -> dict:
     """One closed loop; the stop fraction, the projection's largest step and the lateral error."""
-    r = mpfc.simulate(mpfc.Controller(prob, options=pf.solver), x0, duration=duration, settle_time=0.0,
-                      stop_at_end=False)
+    r = mpfc.simulate(mpfc.Controller(prob, options=pf.solver), x0, duration=duration, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
     proj = mpfc.Projector(pf.path, indices=(0, 1))
     theta = []
     for x in r.x:

@@ -34,8 +34,7 @@ def measure(stem: str, model: str) -> dict[str, float | str | None]:
     pf = config.load(EXAMPLES / f"{stem}.toml")
     prob = dataclasses.replace(pf.path_following, error_model=model)
     ctl = mpfc.Controller(prob, options=pf.solver, projection=pf.projection)
-    r = mpfc.simulate(ctl, pf.x0, duration=pf.duration, settle_time=pf.settle_time, stop_at_end=pf.stop_at_end,
-                      end_tolerance=pf.end_tolerance)
+    r = mpfc.simulate(ctl, pf.x0, duration=pf.duration, stop_at_end=pf.stop_at_end, options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
     # the projection's own cost per step, timed apart (it runs before each solve for "projection")
     proj = ctl.projector
     ys = [pf.model.output_of(x)[list(proj.indices)] for x in r.x]

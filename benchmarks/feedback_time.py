@@ -144,7 +144,8 @@ def main() -> None:
     for name in args.backends:
         c = mpfc.Controller(robot_problem(horizon=args.horizon), options=mpfc.SolverOptions(compiled=True, **VARIANTS[name]),
                             input_delay=args.input_delay)
-        sim_kw: dict[str, Any] = {"duration": ROBOT_DURATION, "stop_at_end": False, "input_delay": args.input_delay}
+        sim_kw: dict[str, Any] = {"duration": ROBOT_DURATION, "stop_at_end": False,
+                                  "options": mpfc.SimulationOptions(input_delay=args.input_delay)}
         mpfc.simulate(c, ROBOT_X0, **sim_kw)  # warm the caches
         runs = [loop_times(c) for _ in range(args.rounds)]
         sim = mpfc.simulate(c, ROBOT_X0, **sim_kw)

@@ -98,7 +98,7 @@ def test_a_measurement_that_is_not_finite_switches_nothing(controller, approach)
     def sensor(t, x):
         return np.full_like(x, np.nan) if abs(t - 1.0) < 1e-9 else x
 
-    r = mpfc.simulate(controller, on_path, duration=2.0, approach=approach, measurement=sensor)
+    r = mpfc.simulate(controller, on_path, duration=2.0, approach=approach, options=mpfc.SimulationOptions(measurement=sensor))
     assert not r.approach.any()
     assert r.status[10] == "invalid_input" and r.action[10] == "plan" and r.action[11] == "nominal"
 

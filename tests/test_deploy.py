@@ -328,8 +328,8 @@ def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):
     pf = config.load(EXAMPLES / "xy_table.toml")
     problem = pf.path_following if FULL else replace(pf.path_following, horizon=5)
     py, cc = _pair(problem, replace(pf.solver, backend="rti"), tmp_path_factory, "xy", projection=pf.projection)
-    kw = dict(duration=pf.duration, settle_time=pf.settle_time, stop_at_end=pf.stop_at_end,
-              end_tolerance=pf.end_tolerance)
+    kw = dict(duration=pf.duration, stop_at_end=pf.stop_at_end,
+              options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
     rp, rc = _loops(py, cc, pf.x0, **kw)
     assert rc.steps == rp.steps > 50
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0

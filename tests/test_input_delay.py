@@ -36,8 +36,7 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
     # the exact model and a start at rest (the input nearest zero keeps it there): the plant
     # under the compensated controller passes through the undelayed loop's states d steps late
     plain = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False)
-    late = mpfc.simulate(mpfc.Controller(line, input_delay=delay), X0, duration=3.0, stop_at_end=False,
-                         input_delay=delay)
+    late = mpfc.simulate(mpfc.Controller(line, input_delay=delay), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=delay))
     n = plain.x.shape[0] - delay
     # measured 2026-12-23: equal to ~1e-12 (the same solves from the same states)
     assert np.max(np.abs(late.x[delay:] - plain.x[:n])) < 1e-8
@@ -46,8 +45,8 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
 
 
 def test_without_compensation_the_same_delay_costs_path_error(line):
-    late = mpfc.simulate(mpfc.Controller(line, input_delay=1), X0, duration=3.0, stop_at_end=False, input_delay=1)
-    blind = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False, input_delay=1)
+    late = mpfc.simulate(mpfc.Controller(line, input_delay=1), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
+    blind = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
     # measured 2026-12-23: 0.101 m blind against 0.0292 m compensated (3.5x)
     assert blind.path_error_max > 1.5 * late.path_error_max
 
@@ -57,7 +56,7 @@ def test_the_delayed_xy_table_stops_limit_cycling_with_compensation():
     runs = {}
     for d in (0, 1):
         ctl = mpfc.Controller(pf.path_following, options=pf.solver, policy=pf.policy, input_delay=d)
-        runs[d] = mpfc.simulate(ctl, pf.x0, duration=pf.duration, input_delay=1, stop_at_end=False)
+        runs[d] = mpfc.simulate(ctl, pf.x0, duration=pf.duration, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
     # measured 2026-12-23 (IPOPT): path error max 2.15 cm and 71 failed steps without the
     # compensation, 8e-4 cm and none with it, which reaches the end at 10.4 s
     assert runs[0].path_error_max > 0.5

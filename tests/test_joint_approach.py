@@ -39,8 +39,7 @@ def joint_approach(nominal) -> Approach:
 
 
 def _loop(arm, nominal, x0, approach=None, duration=None):
-    return mpfc.simulate(nominal, x0, duration=duration or arm.duration, end_tolerance=arm.end_tolerance,
-                         settle_time=arm.settle_time, approach=approach)
+    return mpfc.simulate(nominal, x0, duration=duration or arm.duration, approach=approach, options=mpfc.SimulationOptions(end_tolerance=arm.end_tolerance, settle_time=arm.settle_time))
 
 
 def test_a_start_that_stalls_against_the_joint_limits_reaches_the_end_in_joint_space(arm, nominal, joint_approach):
@@ -68,8 +67,7 @@ def test_a_measurement_that_is_not_finite_is_refused_without_leaving_the_approac
     def sensor(t, x):
         return np.full_like(x, np.nan) if abs(t - 4.0) < 1e-9 else x  # step 40, in the approach (from step 23)
 
-    r = mpfc.simulate(nominal, STALLS, duration=arm.duration, end_tolerance=arm.end_tolerance,
-                      settle_time=arm.settle_time, approach=joint_approach, measurement=sensor)
+    r = mpfc.simulate(nominal, STALLS, duration=arm.duration, approach=joint_approach, options=mpfc.SimulationOptions(end_tolerance=arm.end_tolerance, settle_time=arm.settle_time, measurement=sensor))
     assert r.status[40] == "invalid_input" and r.action[40] == "plan" and r.approach[39:42].all()
     assert r.time_to_end is not None  # measured 9.8 s, as without the NaN
     assert np.isfinite(r.u).all()

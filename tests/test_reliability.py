@@ -283,8 +283,7 @@ def test_violations_are_found_by_mpfc_not_the_solver(arm):
     prob, _ = arm
     x0 = np.array(config.load(EXAMPLES / "two_link_arm.toml").x0, dtype=float)
     # a disturbance the controller's model does not know pushes joint speed 1 over its bound
-    res = mpfc.simulate(mpfc.Controller(prob), x0, duration=0.6, stop_at_end=False,
-                        disturbance=lambda t, x: ca.vertcat(0, 0, 40.0, 0))
+    res = mpfc.simulate(mpfc.Controller(prob), x0, duration=0.6, stop_at_end=False, options=mpfc.SimulationOptions(disturbance=lambda t, x: ca.vertcat(0, 0, 40.0, 0)))
     ub = prob.model.x_ub[2]
     over = [(k, x[2] - ub) for k, x in enumerate(np.vstack([res.x, res.x_final])) if x[2] - ub > 1e-9 * (1 + ub)]
     assert over, "the disturbance should push q1' over its bound"
@@ -333,10 +332,10 @@ def test_a_loop_that_makes_no_progress_is_reported_stalled(problem):
     frozen = mpfc.Model(dynamics=lambda x, u: ca.DM.zeros(3), states=3, inputs=2,
                         input_bounds=(problem.model.u_lb, problem.model.u_ub))
     c = mpfc.Controller(problem)
-    res = mpfc.simulate(c, X0, duration=1.5, plant=frozen, stop_at_end=False, stall_time=1.0)
+    res = mpfc.simulate(c, X0, duration=1.5, plant=frozen, stop_at_end=False, options=mpfc.SimulationOptions(stall_time=1.0))
     assert res.stalled_at == pytest.approx(1.0, abs=1e-9)
     assert res.summary()["stalled_at"] == res.stalled_at
-    moving = mpfc.simulate(c, X0, duration=1.5, stop_at_end=False, stall_time=1.0)
+    moving = mpfc.simulate(c, X0, duration=1.5, stop_at_end=False, options=mpfc.SimulationOptions(stall_time=1.0))
     assert moving.stalled_at is None
 
 

@@ -355,8 +355,7 @@ def test_rti_on_the_jerk_limited_xy_table():
 
     pf = config.load(Path(__file__).resolve().parent.parent / "examples" / "xy_table.toml")
     c = mpfc.Controller(pf.path_following, options=mpfc.SolverOptions(backend="rti"), projection=pf.projection)
-    r = mpfc.simulate(c, pf.x0, duration=pf.duration, settle_time=pf.settle_time,
-                      stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance)
+    r = mpfc.simulate(c, pf.x0, duration=pf.duration, stop_at_end=pf.stop_at_end, options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
     assert r.success, r.status_counts
     assert r.path_error_max < 0.002  # IPOPT: 0.00079
     assert max(c.backend.ipm_iterations_used) > FIRST_BLOCK

@@ -88,7 +88,8 @@ MISMATCHES = {
     "speed-0.8": (lambda: {"plant": _mismatched_unicycle(0.8, 1.0)}, 0.015),
     "yaw-0.8": (lambda: {"plant": _mismatched_unicycle(1.0, 0.8)}, 0.0065),
     "speed-0.8-yaw-1.2": (lambda: {"plant": _mismatched_unicycle(0.8, 1.2)}, 0.022),
-    "noise-1e-3": (lambda: {"measurement_noise": [1e-3] * 3, "rng": np.random.default_rng(7)}, 1e-3),
+    "noise-1e-3": (lambda: {"options": mpfc.SimulationOptions(measurement_noise=[1e-3] * 3, rng=np.random.default_rng(7))},
+                   1e-3),
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -61,7 +62,7 @@ def test_a_gust_is_rejected():
         return ca.vertcat(0.0, 0.0, ca.if_else(ca.logic_and(t >= 3.0, t < 4.0), 0.2, 0.0))
 
     controller = mpfc.Controller(robot_problem())
-    r = mpfc.simulate(controller, ROBOT_X0, duration=9.0, disturbance=gust, stop_at_end=False)
+    r = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False, options=mpfc.SimulationOptions(disturbance=gust))
     calm = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False)
     assert r.success
     during = (r.t >= 3.0) & (r.t <= 5.0)
@@ -253,3 +254,62 @@ def test_the_quick_violation_test_finds_what_the_full_check_finds(x, u):
         c = uv[0] + xv[0] - 1.0
         full += [Violation(4, "c[0]", float(c))] if c > 1e-9 else []
     assert check.input(4, xv, uv) == full
+
+
+# -- the options record ------------------------------------------------------------------------------
+def test_simulate_takes_what_is_simulated_and_one_options_record():
+    import inspect
+
+    params = inspect.signature(mpfc.simulate).parameters
+    assert list(params) == ["controller", "x0", "duration", "plant", "stop_at_end", "approach", "options"]
+    assert all(p.kind is not inspect.Parameter.VAR_KEYWORD for p in params.values())
+    o = mpfc.SimulationOptions()
+    assert (o.settle_time, o.end_tolerance, o.stall_time, o.input_delay, o.progress) == (2.0, 0.02, 3.0, 0, False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        o.settle_time = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"settle_time": -1.0}, r"^settle_time: expected a non-negative number"),
+    ({"end_tolerance": 0.0}, r"^end_tolerance: expected a positive number"),
+    ({"stall_time": 0.0}, r"^stall_time: expected a positive number"),
+    ({"stall_tolerance": "small"}, r"^stall_tolerance: expected a number, got 'small'"),
+    ({"input_delay": -1}, r"^input_delay: expected an integer >= 0, got -1"),
+    ({"measurement": 3}, r"^measurement: expected a function measurement\(t, x\) -> x, got 3"),
+    ({"disturbance": "gust"}, r"^disturbance: expected a function d\(t, x\), got 'gust'"),
+    ({"rng": 7}, r"^rng: expected a numpy.random.Generator, got int"),
+    ({"measurement_noise": [0.1, 0.1, 0.0]}, r"^measurement_noise: expected rng = a numpy.random.Generator"),
+    ({"progress": "yes"}, r"^progress: expected True or False, got 'yes'"),
+])
+def test_bad_options_are_refused_by_name(changes, message):
+    with pytest.raises(mpfc.ConfigurationError, match=message):
+        mpfc.SimulationOptions(**changes)
+
+
+def test_options_are_checked_against_the_loop():
+    c = mpfc.Controller(robot_problem(horizon=5))
+    rng = np.random.default_rng(0)
+    cases = [
+        ({"options": {"settle_time": 1.0}}, r"^options: expected an mpfc.sim.options.SimulationOptions or None, got dict"),
+        ({"options": mpfc.SimulationOptions(measurement_noise=[0.1, 0.1], rng=rng)}, r"^measurement_noise: expected 3"),
+        ({"options": mpfc.SimulationOptions(measurement_noise=[0.1, -0.1, 0.0], rng=rng)},
+         r"^measurement_noise: expected non-negative standard deviations, got \[0.1, -0.1, 0.0\]"),
+        ({"plant": mpfc.Plant(unicycle(), 0.1), "options": mpfc.SimulationOptions(disturbance=lambda t, x: ca.DM.zeros(3))},
+         r"^options.disturbance: expected None with a Plant as plant"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(mpfc.ConfigurationError, match=message):
+            mpfc.simulate(c, ROBOT_X0, duration=0.2, **kwargs)
+
+
+def test_the_options_reach_the_loop():
+    c = mpfc.Controller(robot_problem(horizon=5), options=mpfc.SolverOptions(backend="rti"))
+    base = mpfc.simulate(c, ROBOT_X0, duration=1.0, stop_at_end=False)
+    late = mpfc.simulate(c, ROBOT_X0, duration=1.0, stop_at_end=False,
+                         options=mpfc.SimulationOptions(input_delay=2, settle_time=0.5, stall_time=None))
+    assert late.settle_time == 0.5 and late.stall_time is None and base.settle_time == 2.0 and base.stall_time == 3.0
+    assert np.array_equal(late.u[:2], np.zeros((2, 2))) and np.array_equal(late.u[2], base.u[0])
+    noisy = mpfc.simulate(c, ROBOT_X0, duration=1.0, stop_at_end=False, options=mpfc.SimulationOptions(
+        measurement_noise=[0.01, 0.01, 0.0], rng=np.random.default_rng(3)))
+    # the controller saw noise, the record is the true plant: its first state is x0, its inputs differ
+    assert np.array_equal(noisy.x[0], ROBOT_X0) and not np.array_equal(noisy.u, base.u)

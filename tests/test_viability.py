@@ -18,6 +18,7 @@ from mpfc.files import problem_file as config
 from mpfc.models import two_link_arm, unicycle, xy_table
 from mpfc.problem.model import model_step
 from mpfc.problem.viability import BrakingStop, IntegratorChain, braking_rows, integrator_chains
+from mpfc.sim.options import SimulationOptions
 from mpfc.sim.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -115,7 +116,7 @@ def arm_file():
 
 def _arm_run(pf, problem, policy, x0):
     ctl = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="rti"), policy=policy)
-    return simulate(ctl, x0, duration=pf.duration, end_tolerance=pf.end_tolerance, settle_time=pf.settle_time)
+    return simulate(ctl, x0, duration=pf.duration, options=SimulationOptions(end_tolerance=pf.end_tolerance, settle_time=pf.settle_time))
 
 
 @pytest.mark.slow
@@ -150,7 +151,7 @@ def _table_after_failures(policy):
     pf = config.load(EXAMPLES / "xy_table.toml")
     ctl = mpfc.Controller(pf.path_following, options=mpfc.SolverOptions(backend="rti"), policy=policy,
                           faults=[Fault("infeasible", start=8, burst=10_000)])  # every solve from step 8 fails
-    return pf, simulate(ctl, pf.x0, duration=4.0, stop_at_end=False, stall_time=None)
+    return pf, simulate(ctl, pf.x0, duration=4.0, stop_at_end=False, options=SimulationOptions(stall_time=None))
 
 
 def test_the_braking_stop_brings_the_table_to_rest_where_zero_jerk_runs_away():

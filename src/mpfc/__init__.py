@@ -45,7 +45,7 @@ from mpfc.problem import (
     TimingLaw,
     TrackingProblem,
 )
-from mpfc.sim import Plant, SimulationResult, simulate
+from mpfc.sim import Plant, SimulationOptions, SimulationResult, simulate
 from mpfc.solvers import SolverOptions, SolverStatus
 
 _moved.install()
@@ -82,6 +82,7 @@ __all__ = [
     "ApproachMode",
     "Plant",
     "simulate",
+    "SimulationOptions",
     "SimulationResult",
     # check
     "check_stability",

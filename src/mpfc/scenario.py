@@ -38,6 +38,7 @@ from mpfc.control.controller import Controller
 from mpfc.errors import ConfigurationError
 from mpfc.files import problem_file as config
 from mpfc.files.problem_file import ProblemFile
+from mpfc.sim.options import SimulationOptions
 from mpfc.sim.result import SimulationResult
 from mpfc.sim.simulate import Plant, simulate
 
@@ -145,10 +146,11 @@ class Scenario:
         rng = None
         if settings.noise is not None:
             rng = noise_rng(settings.seed if seed is None else seed, spawn_key)
+        options = SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance,
+                                    measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
+                                    input_delay=settings.input_delay, progress=progress)
         return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.problem.dt),
-                        settle_time=pf.settle_time, stop_at_end=pf.stop_at_end, end_tolerance=pf.end_tolerance,
-                        measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
-                        input_delay=settings.input_delay, approach=self.approach, progress=progress)
+                        stop_at_end=pf.stop_at_end, approach=self.approach, options=options)
 
 
 # -- a run directory -------------------------------------------------------------------------------

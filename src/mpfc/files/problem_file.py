@@ -47,7 +47,7 @@ The tables and keys (``?`` marks an optional key)::
                     parameters of the plant's model), parameters? = {...} (constants of its expressions),
                     noise? = [std per state] (Gaussian measurement noise on the state the controller sees),
                     disturbance? = ["expr in t and the states", ...] (added to the state derivative), seed? = 0,
-                    input_delay? = 0 (steps by which the plant applies the input late; mpfc.simulate)
+                    input_delay? = 0 (steps by which the plant applies the input late; mpfc.SimulationOptions)
 
 :func:`with_overrides` replaces values given by dotted keys (``model.params.wheelbase``,
 ``simulation.x0[1]``) in a file's data before :func:`from_dict`; :mod:`mpfc.studies.study` builds its
@@ -169,8 +169,9 @@ class PlantSettings:
     seed
         Seed of the noise stream (:func:`mpfc.scenario.noise_rng`; a study gives each run its own ``spawn_key``).
     input_delay
-        Steps by which the plant applies the controller's input late (``simulate``'s
-        ``input_delay``); ``[controller] input_delay`` is what the controller compensates.
+        Steps by which the plant applies the controller's input late
+        (:class:`~mpfc.sim.options.SimulationOptions`' ``input_delay``); ``[controller] input_delay``
+        is what the controller compensates.
     """
 
     model: Model | None = None

@@ -19,6 +19,7 @@ from mpfc.ocp.codegen import CASADI_VERSION, InPlaceCall
 from mpfc.ocp.transcription import Transcription
 from mpfc.problem.model import Model, _rk4
 from mpfc.problem.problems import TrackingProblem
+from mpfc.sim.options import SimulationOptions
 from mpfc.sim.result import SimulationResult, Violation, ViolationCheck
 
 __all__ = ["Plant", "simulate"]
@@ -141,18 +142,9 @@ def simulate(
     *,
     duration: float,
     plant: Plant | Model | None = None,
-    disturbance: Callable[[Any, Any], Any] | None = None,
-    settle_time: float = 2.0,
     stop_at_end: bool = True,
-    end_tolerance: float = 0.02,
-    progress: bool = False,
-    measurement_noise: Any = None,
-    rng: np.random.Generator | None = None,
-    measurement: Callable[[float, np.ndarray], Any] | None = None,
-    input_delay: int = 0,
-    stall_time: float | None = 3.0,
-    stall_tolerance: float = 1e-3,
     approach: ApproachMode | Approach | None = None,
+    options: SimulationOptions | None = None,
 ) -> SimulationResult:
     """Run the closed loop from ``x0`` for ``duration`` seconds.
 
@@ -167,39 +159,19 @@ def simulate(
     plant
         The plant: a :class:`Plant`, a :class:`~mpfc.Model` (integrated like the nominal
         plant) or ``None`` for the controller's own model.
-    disturbance
-        ``d(t, x)`` added to the plant's state derivative (only when ``plant`` is not a
-        :class:`Plant`).
-    settle_time
-        Path-error metrics are taken over t >= settle_time (s).
     stop_at_end
-        Stop once the output is within ``end_tolerance`` of the path's end (and, for path
-        following, theta within ``end_tolerance`` of theta_end).
-    end_tolerance
-        Distance that counts as having reached the path's end.
-    progress
-        Show a progress bar on stderr.
-    measurement_noise
-        Standard deviations (one per state) of Gaussian noise added to the state the
-        controller measures; the recorded ``x`` and path errors are the plant's true ones.
-    rng
-        The generator of that noise (required with ``measurement_noise``).
-    measurement
-        ``measurement(t, x) -> x_measured``: what the controller is given instead of the
-        plant state (noise, a faulty sensor); the result records the true state.
-    input_delay
-        Steps by which the applied input lags the controller's (the first steps apply the
-        input nearest zero).
-    stall_time, stall_tolerance
-        Path following only: the loop is reported *stalled* (``SimulationResult.stalled_at``)
-        at the first t_k >= ``stall_time`` at which theta and the path error have both
-        changed by less than ``stall_tolerance`` over the last ``stall_time`` seconds while
-        the output is farther than ``end_tolerance`` from the path's end. ``None``: no check.
+        Stop once the output is within ``options.end_tolerance`` of the path's end (and, for
+        path following, theta within it of theta_end).
     approach
         Path following only: the approach mode (:mod:`mpfc.control.approach`): an
         :class:`~mpfc.ApproachMode` (its twin controller is built here) or a prebuilt
         :class:`~mpfc.Approach` of this ``controller``. Steps it made are marked in
         ``SimulationResult.approach``; their stage costs are the approach problem's.
+    options
+        How the loop is run and measured (:class:`~mpfc.sim.options.SimulationOptions`: the
+        settle time, end tolerance and stall check of the metrics; measurement noise and a
+        sensor model; the input delay; a disturbance of the plant; a progress bar). ``None``:
+        the defaults.
 
     Every step, the applied input (its bounds and the model's constraints c(x, u) <= 0) and
     the plant state reached (its bounds) are checked by mpfc itself, not taken from the
@@ -215,40 +187,45 @@ def simulate(
     """
     if not isinstance(controller, Controller):
         raise ConfigurationError(f"controller: expected an mpfc.Controller, got {type(controller).__name__}")
-    problem = controller.problem
-    model = problem.model
-    dt = problem.dt
+    if options is None:
+        options = SimulationOptions()
+    elif not isinstance(options, SimulationOptions):
+        raise ConfigurationError(f"options: expected an mpfc.sim.options.SimulationOptions or None, "
+                                 f"got {type(options).__name__}")
+    model = controller.problem.model
     xk = val.vector("x0", x0, model.nx)
     duration = val.scalar("duration", duration, positive=True)
-    settle_time = val.scalar("settle_time", settle_time, nonnegative=True)
-    end_tolerance = val.scalar("end_tolerance", end_tolerance, positive=True)
-    input_delay = val.integer("input_delay", input_delay, minimum=0)
-    if stall_time is not None:
-        stall_time = val.scalar("stall_time", stall_time, positive=True)
-    stall_tolerance = val.scalar("stall_tolerance", stall_tolerance, positive=True)
-    if measurement is not None and not callable(measurement):
-        raise ConfigurationError(f"measurement: expected a function measurement(t, x) -> x, got {measurement!r}")
-    plant = _as_plant(plant, disturbance, model, dt)
-    noise = None if measurement_noise is None else val.vector("measurement_noise", measurement_noise, model.nx)
-    if noise is not None and ((noise < 0).any() or not isinstance(rng, np.random.Generator)):
-        raise ConfigurationError("measurement_noise: expected non-negative standard deviations and rng = a "
-                                 f"numpy.random.Generator, got {noise.tolist()} and {type(rng).__name__}")
-    steps = max(1, int(round(duration / dt)))
+    plant = _as_plant(plant, options.disturbance, model, controller.problem.dt)
+    noise = options.noise(model.nx)
     stepper = _stepper(controller, approach)
-    run = _Run(controller, stepper, plant, xk, duration, settle_time=settle_time, end_tolerance=end_tolerance,
-               stall_time=stall_time, stall_tolerance=stall_tolerance)
-    checker = ViolationCheck(model)
-    pending = [nearest_zero(model.u_lb, model.u_ub)] * input_delay
+    run = _Run(controller, stepper, plant, xk, duration, settle_time=options.settle_time,
+               end_tolerance=options.end_tolerance, stall_time=options.stall_time,
+               stall_tolerance=options.stall_tolerance)
     stepper.reset()
     bar = None
-    if progress:
+    if options.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, desc=f"{'tracking' if run.tracking else 'path following'}", unit="step", leave=False)
+        bar = tqdm(total=run.steps, desc=f"{'tracking' if run.tracking else 'path following'}", unit="step",
+                   leave=False)
+    try:
+        return _loop(run, xk, stop_at_end=stop_at_end, options=options, noise=noise, bar=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOptions, noise: np.ndarray | None,
+          bar: Any) -> SimulationResult:
+    """The closed loop itself: measure, feedback, apply (late by the input delay), check, advance the plant."""
+    stepper, plant, model, dt = run.stepper, run.plant, run.model, run.problem.dt
+    measurement, rng = options.measurement, options.rng
+    checker = ViolationCheck(model)
+    pending = [nearest_zero(model.u_lb, model.u_ub)] * options.input_delay
     run.start()
     y = run.output(xk)
     try:
-        for k in range(steps):
+        for k in range(run.steps):
             tk = k * dt
             xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
             try:
@@ -258,7 +235,7 @@ def simulate(
             except SolverError as exc:
                 exc.partial_result = run.result(xk)
                 raise
-            if input_delay:
+            if pending:
                 pending.append(np.asarray(s.u))
                 u_applied = pending.pop(0)
             else:
@@ -289,15 +266,12 @@ def simulate(
         run.drop_incomplete()
         exc.partial_result = run.result(xk)  # type: ignore[attr-defined]
         raise
-    finally:
-        if bar is not None:
-            bar.close()
     return run.result(xk)
 
 
 def _as_plant(plant: Plant | Model | None, disturbance: Callable[[Any, Any], Any] | None, model: Model, dt: float
               ) -> Plant:
-    """simulate's ``plant`` (and ``disturbance``) as a :class:`Plant` of the controller's model's sizes and dt."""
+    """simulate's ``plant`` (and ``options.disturbance``) as a :class:`Plant` of the controller's model's sizes and dt."""
     if plant is None:
         return Plant(model, dt, disturbance=disturbance)
     if isinstance(plant, Model):
@@ -308,7 +282,8 @@ def _as_plant(plant: Plant | Model | None, disturbance: Callable[[Any, Any], Any
         return Plant(plant, dt, disturbance=disturbance)
     if isinstance(plant, Plant):
         if disturbance is not None:
-            raise ConfigurationError("disturbance: give it to the Plant itself when passing a Plant")
+            raise ConfigurationError("options.disturbance: expected None with a Plant as plant (give the disturbance "
+                                     "to the Plant itself), got a function")
         if abs(plant.dt - dt) > 1e-12:
             raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
         return plant
@@ -330,6 +305,7 @@ class _Run:
         problem = controller.problem
         self.controller, self.problem, self.model, self.plant = controller, problem, problem.model, plant
         self.x0, self.duration = x0.copy(), duration
+        self.steps = max(1, int(round(duration / problem.dt)))
         self.settle_time, self.end_tolerance = settle_time, end_tolerance
         self.stall_time, self.stall_tolerance = stall_time, stall_tolerance
         self.idx = list(controller.projector.indices)

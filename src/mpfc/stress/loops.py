@@ -117,6 +117,7 @@ class CpuClock:
         self._pending = 0.0
 
     def prepare(self, *args: Any, **kwargs: Any) -> Any:
+        """The back-end's ``prepare``; its CPU time counts towards the next step."""
         c0 = time.process_time()
         try:
             return self.backend.prepare(*args, **kwargs)
@@ -132,9 +133,11 @@ class CpuClock:
             self._pending = 0.0
 
     def feedback(self, *args: Any, **kwargs: Any) -> Any:
+        """The back-end's ``feedback``, timed with the preparation before it."""
         return self._timed(self.backend.feedback, *args, **kwargs)
 
     def solve_first(self, *args: Any, **kwargs: Any) -> Any:
+        """The back-end's cold first solve, timed."""
         return self._timed(self.backend.solve_first, *args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:

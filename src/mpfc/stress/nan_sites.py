@@ -66,6 +66,15 @@ def row_r5(cfg: StressConfig) -> dict[str, Any]:
 def run_sites(pf: ProblemFile, ctl: Any) -> dict[str, Any]:
     """Every site x {NaN, +Inf, -Inf} of the problem file's path following; returns the counts and the sites missed."""
     x0 = np.asarray(pf.x0, dtype=float)
+    results = _guard_sites(ctl, x0) + _loop_sites(pf, ctl, x0) + _construction_sites(pf, ctl, x0)
+    sites = sorted({s for s, _, _ in results})
+    missed = [f"{s}={v}" for s, v, ok in results if not ok]
+    return {"sites": len(sites), "checks": len(results), "caught": len(results) - len(missed),
+            "caught_fraction": (len(results) - len(missed)) / len(results), "missed": missed, "site_names": sites}
+
+
+def _guard_sites(ctl: Any, x0: np.ndarray) -> list[tuple[str, float, bool]]:
+    """The input guard's sites: each state entry, the time, theta, the warm start, the variable bounds."""
     results: list[tuple[str, float, bool]] = []
     tr = ctl.transcription
 
@@ -111,8 +120,13 @@ def run_sites(pf: ProblemFile, ctl: Any) -> dict[str, Any]:
             results.append((field, math.nan, _runtime(ctl, field, lambda c, v: x0, math.nan)))
         finally:
             cls.bounds = original
+    return results
 
-    # a faulty sensor inside a closed loop: the loop goes on, the step is refused and reported
+
+def _loop_sites(pf: ProblemFile, ctl: Any, x0: np.ndarray) -> list[tuple[str, float, bool]]:
+    """A faulty sensor inside a closed loop: the loop goes on, the step is refused and reported."""
+    results: list[tuple[str, float, bool]] = []
+    from mpfc.sim.options import SimulationOptions
     from mpfc.sim.simulate import simulate
 
     def sensor(v: float) -> Callable[[float, np.ndarray], np.ndarray]:
@@ -122,11 +136,18 @@ def run_sites(pf: ProblemFile, ctl: Any) -> dict[str, Any]:
 
     for v in VALUES:
         ctl.reset()
-        r = simulate(ctl, x0, duration=5 * pf.path_following.dt, stop_at_end=False, measurement=sensor(v))
+        r = simulate(ctl, x0, duration=5 * pf.path_following.dt, stop_at_end=False,
+                     options=SimulationOptions(measurement=sensor(v)))
         results.append(("simulate.measurement", v, r.status[2] == "invalid_input" and r.steps == 5
                         and bool(np.isfinite(r.u).all())))
+    return results
 
-    # construction sites: refused before a controller (or a solver) exists
+
+def _construction_sites(pf: ProblemFile, ctl: Any, x0: np.ndarray) -> list[tuple[str, float, bool]]:
+    """Construction sites: refused before a controller (or a solver) exists."""
+    from mpfc.sim.simulate import simulate
+
+    results: list[tuple[str, float, bool]] = []
     prob = pf.path_following
     nq, nr = prob.Qm.shape[0], prob.Rm.shape[0]
 
@@ -162,8 +183,4 @@ def run_sites(pf: ProblemFile, ctl: Any) -> dict[str, Any]:
     construct("timing.v_max", timing, "v_max")
     construct("simulate.x0", lambda v: simulate(ctl, vec(x0.size, v), duration=prob.dt), "x0")
     ctl.reset()
-
-    sites = sorted({s for s, _, _ in results})
-    missed = [f"{s}={v}" for s, v, ok in results if not ok]
-    return {"sites": len(sites), "checks": len(results), "caught": len(results) - len(missed),
-            "caught_fraction": (len(results) - len(missed)) / len(results), "missed": missed, "site_names": sites}
+    return results
