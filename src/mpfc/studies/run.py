@@ -61,14 +61,14 @@ class Runs:
 
 
 def _row(rec: dict[str, Any], case: dict[str, Any], keys: Sequence[str], vers: Mapping[str, str]) -> dict[str, Any]:
-    from mpfc.studies.worker import _metrics
+    from mpfc.studies.worker import metrics
 
     row: dict[str, Any] = {"id": int(case["id"]), "status": rec.get("status", "error"), "message": rec.get("message", ""),
                            "seed": int(case.get("seed", 0)), "spawn_key": int(case.get("spawn_key", [case["id"]])[0])}
     over = case.get("overrides", {})
     for k in keys:
         row[k] = over.get(k)
-    filled = _metrics(None, None)
+    filled = metrics(None, None)
     for k, default in filled.items():
         row[k] = rec.get(k, default)
     for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s"):

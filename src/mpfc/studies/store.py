@@ -15,7 +15,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING, Any
 
-from mpfc.studies.worker import METRICS, STATUS_NAMES, versions
+from mpfc.sim.summary import RunSummary
+from mpfc.studies.worker import versions
 
 if TYPE_CHECKING:
     from mpfc.files.study_file import Study
@@ -27,8 +28,7 @@ __all__ = ["RUN_STATUSES", "TIMING_COLUMNS", "JOURNAL", "fingerprint", "read_jou
 #: worker process died.
 RUN_STATUSES = ("ok", "solver error", "error", "timeout", "crashed worker")
 #: Columns that measure time or place, not the closed loop: they differ between executors.
-TIMING_COLUMNS = ("build_s", "loop_s", "run_s", "cpu_s", "wall_s", "worker", "solve_ms_median", "solve_ms_p95", "solve_ms_max",
-                  "feedback_ms_median")
+TIMING_COLUMNS = ("build_s", "run_s", "cpu_s", "wall_s", "worker", *RunSummary.timing_names())
 #: The journal's file name in a study's directory.
 JOURNAL = "runs.jsonl"
 
@@ -59,10 +59,9 @@ def _columns() -> list[tuple[str, Any]]:
 
     cols: list[tuple[str, Any]] = [("id", pa.int64()), ("status", pa.string()), ("message", pa.string()),
                                    ("seed", pa.int64()), ("spawn_key", pa.int64())]
-    kinds = {"steps": pa.int64(), "theta_monotone": pa.bool_(), "success": pa.bool_()}
-    cols += [(k, kinds.get(k, pa.float64())) for k in METRICS]
-    cols += [(f"n_{s}", pa.int64()) for s in (*STATUS_NAMES, "fallback")]
-    cols += [(k, pa.float64()) for k in ("build_s", "loop_s", "run_s", "cpu_s", "wall_s")]
+    kinds = {int: pa.int64(), bool: pa.bool_(), float: pa.float64()}
+    cols += [(name, kinds[kind]) for name, kind in RunSummary.columns()]  # the metrics and every status's count
+    cols += [(k, pa.float64()) for k in ("build_s", "run_s", "cpu_s", "wall_s")]
     cols += [("worker", pa.string()), ("envelope_lo", pa.list_(pa.float64())), ("envelope_hi", pa.list_(pa.float64()))]
     return cols
 
