@@ -19,6 +19,7 @@ import numpy as np
 
 from mpfc.analysis.plot_corridor import output_positions
 from mpfc.files import problem_file as config
+from mpfc.scenario import run_problem
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -29,7 +30,7 @@ problem = config.load(EXAMPLES / "agv_aisle.toml")
 print(f"{problem.name}: {problem.description}")
 
 out = Path(tempfile.mkdtemp(prefix="mpfc_gallery_"))
-results = config.run(problem, out)
+results = run_problem(problem, out)
 
 # %%
 # The speed in the slow zone: the largest speed over an interval that starts in it, and

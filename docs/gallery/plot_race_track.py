@@ -21,6 +21,7 @@ import numpy as np
 
 from mpfc.analysis.plot_corridor import output_positions
 from mpfc.files import problem_file as config
+from mpfc.scenario import run_problem
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -32,7 +33,7 @@ print(f"{problem.name}: {problem.description}")
 print(f"model {problem.model.name}: states {problem.model.state_names}, inputs {problem.model.input_names}")
 
 out = Path(tempfile.mkdtemp(prefix="mpfc_gallery_"))
-results = config.run(problem, out)
+results = run_problem(problem, out)
 
 # %%
 # How close each loop came to the corridor's edge and to the speed limit: the largest
@@ -48,7 +49,7 @@ for name, r in results.items():
           f"speed / limit max {ratio:.2f}, {end}")
 
 # %%
-# The comparison figure ``config.run`` wrote: the plane, the inputs, and each compared
+# The comparison figure ``run_problem`` wrote: the plane, the inputs, and each compared
 # component against its reference.
 figure = out / problem.plot.file
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from mpfc.analysis.plot_corridor import output_positions
 from mpfc.files import problem_file as config
+from mpfc.scenario import run_problem
 
 try:
     EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -32,7 +33,7 @@ print(f"{problem.name}: {problem.description}")
 print(f"model {problem.model.name}: states {problem.model.state_names}, outputs {problem.model.output_names}")
 
 out = Path(tempfile.mkdtemp(prefix="mpfc_gallery_"))
-results = config.run(problem, out)
+results = run_problem(problem, out)
 
 # %%
 # The tool's speed against its limit (the largest ratio over the run; 1 means "at the
