@@ -1,4 +1,4 @@
-"""Positional constructors of frozen dataclasses for the real-time path (issue 11).
+"""Positional constructors of frozen dataclasses for the real-time path.
 
 A frozen dataclass's ``__init__`` sets each field by ``object.__setattr__`` and, called with
 keywords, first matches every keyword to a parameter. For the 20 fields of

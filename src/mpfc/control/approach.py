@@ -75,7 +75,7 @@ class ApproachMode:
         (0: hand over there too).
         A robot that joins the path at its end has no path left to follow; handed over there,
         the paper's MPFC (heavy heading weight) cannot take out the last centimetres of lateral
-        error and stalls (R2's far starts on rti, 2026-12-17: handed over at 1.1 cm, came to rest
+        error and stalls (R2's far starts on rti: handed over at 1.1 cm, came to rest
         at 2.8 cm against a 2 cm end tolerance).
     angles
         Indices of states that are angles of a model that is 2 pi-periodic in them (the

@@ -147,7 +147,7 @@ def _array(ctype: str, name: str, values: Any) -> str:
 # CasADi's C calls libm's fmax/fmin for every max and min of two numbers; gcc cannot inline
 # them without -ffinite-math-only (which the failure policy's NaN checks forbid). The interior
 # point has about 1,090 per iteration (the steps to the boundary), 9 % of a converged riccati
-# step's instructions (callgrind, robot N = 20, 2026-12-17). They are replaced by the same
+# step's instructions (callgrind, robot N = 20). They are replaced by the same
 # function written out: glibc's result for every pair of doubles (ties give x; a NaN operand
 # gives the other one; two NaNs give y; checked over +-0, +-inf, NaNs and subnormals in
 # tests/test_deploy.py), which compiles to a predictable branch on x's NaN test and one maxsd.

@@ -1,7 +1,7 @@
 """The parameter vector of the generated code: named slices, their values, their symbols.
 
 Everything a user tunes between runs enters the NLP as a parameter, not as a constant, so
-that changing it reuses the compiled code (issue 13). The NLP's parameter vector is::
+that changing it reuses the compiled code. The NLP's parameter vector is::
 
     p = [z_init (nz) | q_0 .. q_{N-1} (nq each) | d (the design parameters)]
 

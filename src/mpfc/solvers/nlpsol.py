@@ -29,7 +29,7 @@ class IpoptBackend(Backend):
     With ``max_time``, the warm solve has the cold start's rule as well as IPOPT's
     ``max_wall_time``: it stops (``time_limit``) at an iteration when the next one would end
     past the cap (:class:`~mpfc.solvers.base._WallCap`); IPOPT's own check, after an
-    iteration, let a warm solve pass the cap by the iteration in flight (issue #9's R7).
+    iteration, let a warm solve pass the cap by the iteration in flight (R7 of ``mpfc stress``).
     Compiled, such a solver is built from its NLP functions' cached library, with the callback
     (:func:`~mpfc.ocp.codegen.build_nlpsol`).
     """

@@ -197,8 +197,8 @@ def _stage_arrays(tr: Transcription) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _sx_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:
     """An SX Function with common subexpressions merged (``cse``): the same values, fewer
     operations. AD of the model repeats sin/cos nodes: the robot's stage linearization has 46
-    sines and 46 cosines, 14 of each after merging (3243 -> 2747 operations; measured
-    2026-12-17); merged nodes compute the same operation on the same operands, so every
+    sines and 46 cosines, 14 of each after merging (3243 -> 2747
+    operations); merged nodes compute the same operation on the same operands, so every
     output is bitwise the same."""
     return ca.Function(name, inputs, outputs, {"cse": True})
 
@@ -350,8 +350,8 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     d = _dims(tr)
     nz, nw, ny, ncp, ni = d.nz, d.nw, d.ny, d.ncp, d.ni
     lin, lin_n, cost, cost_n = _linearization_functions(tr, d)
-    # per-stage functions, called by the MX interior-point iteration (generated once each: until
-    # 2026-12-17 they were inlined for N <= 30, which made the code grow with N: 1.2 MB of C at
+    # per-stage functions, called by the MX interior-point iteration (generated once each:
+    # inlined for N <= 30, the code grew with N: 1.2 MB of C at
     # N = 20 against 0.35 MB now, and slower per stage at N = 80, out of the instruction cache)
     # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
     # the data keep the sparsity of the linearization (stage and terminal patterns united)
@@ -605,8 +605,8 @@ def build_ipm_iteration(st: StageFunctions, tr: Transcription, inline: bool | No
                      ["y", "s", "lam", "rho", "H", "h", "C", "g", "A", "B", "b", "e0"],
                      ["y_next", "s_next", "lam_next", "rho_next", "go"])
     # short horizons: expanded to straight-line SX (every stage inlined), which runs 1.7-1.9x
-    # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against 0.51 ms, measured
-    # 2026-12-17 at load 2) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
+    # faster per step at N = 20 than the loops (rti feedback 0.27-0.30 against
+    # 0.51 ms) and compiles in ~20 s instead of ~5 s; long horizons keep the loops,
     # so that their code and compile time stay flat in N
     return fn.expand("rc_ipm_iteration", {"cse": True}) if (inline_stages(N) if inline is None else inline) else fn
 

@@ -1,7 +1,7 @@
 """The cache key of the Riccati back-ends' generated functions, computed without building them.
 
 :func:`mpfc.solvers.riccati_qp.build_sqp_iteration` expands the interior point to SX and
-merges its subexpressions (1.2-1.9 s at N = 20, measured 2026-12-17); hashing the result for
+merges its subexpressions (1.2-1.9 s at N = 20); hashing the result for
 the cache key costs another 0.3 s. A construction that finds the compiled library in the cache
 needs neither: :func:`sqp_recipe` hashes what the functions are made from instead (see
 :func:`mpfc.ocp.codegen.build_recipe`):

@@ -65,7 +65,7 @@ class RiccatiBackend(Backend):
             ("mpfc_rc_linearize", "mpfc_rc_iterate", "mpfc_rc_merit", "mpfc_rc_linearize_shifted"))
         # every call in place on NumPy arrays (mpfc.ocp.codegen.InPlaceCall): iterate's 5 inputs and
         # 16 outputs as DMs cost ~240 us per call in conversions at N = 20, against ~130 us for
-        # the call itself (2026-12-17). linearize reads iterate's x and p and writes its data;
+        # the call itself. linearize reads iterate's x and p and writes its data;
         # the merit's trial point is its own array
         self._it = InPlaceCall(self._iterate)
         x_in, p_in, data_in, self._ipm, self._warm_in = self._it.args
@@ -211,7 +211,7 @@ class RiccatiBackend(Backend):
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
     # and the large push only makes the interior point walk back to it. The next step's first
     # QP does the same (SHIFTED_NEAR) where the last step's final QP was near. Measured
-    # 2026-12-17 on the nominal robot loop (interpreted, N = 20): 2,913 -> 1,467 interior-point
+    # on the nominal robot loop (interpreted, N = 20): 2,913 -> 1,467 interior-point
     # iterations, median per step 12 -> 4 (6 with NEAR within a step only), the same 648 SQP
     # iterations, inputs within 1.2e-10. Not where the multipliers are large: the degenerate
     # active sets of the robot's far starts (multipliers 1e11-1e16) ran to max_iter with every
@@ -230,7 +230,7 @@ class RiccatiBackend(Backend):
         z_N) of the last solve's final point, with the per-interval parameters shifted the same
         way and the same design parameters: then ``linearize_shifted`` gives ``linearize``'s
         outputs from the last solve's QP data, linearizing stages 0 and N-1 only. (The
-        controller's shifted plan is such a point: measured 2026-12-17, 148 of the nominal
+        controller's shifted plan is such a point: 148 of the nominal
         robot loop's 148 warm solves after the first.)"""
         tr = self.tr
         N, nz, nq = tr.horizon, tr.ocp.nz, tr.ocp.nq
@@ -510,17 +510,15 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
 
 COMPILED_INLINE_MAX_HORIZON = int(os.environ.get("MPFC_RICCATI_COMPILED_INLINE_MAX", "0"))
 """Up to this horizon the compiled back-ends inline the interior point's stages
-(``$MPFC_RICCATI_COMPILED_INLINE_MAX``, default 0: loops at every horizon). Measured on the
-robot at N = 20 (2026-12-17, cold private cache): ``rti`` builds in 4.4 s with the loops
-against 51-54 s inlined (1041 kB of C; gcc's register allocation on the 25k-operation
-straight-line iteration is most of it, and -O1/-O2 only bring it to 24-31 s), ``riccati`` in
-~5 s against 37-49 s. Per step the inlined code is faster: since the SQP calls its functions
-in place, ``riccati``'s step (the bench's median) was 0.439-0.455 ms with the loops against
-0.330 ms inlined (three alternating rounds each, load 4-6; one ``iterate`` call 124 against
-84 us), ``rti``'s 0.18 ms either way. With the near-solution warm start and the shifted
-linearization on top, the loops' step is 0.325-0.331 ms (load 5-6), within the issue's 0.4 ms.
-The default keeps the builds flat in N; ``30`` trades them for the faster step. Interpreted back-ends and the C export keep
-:data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
+(``$MPFC_RICCATI_COMPILED_INLINE_MAX``, default 0: loops at every horizon).
+
+Inlined, one interior-point iteration is a single straight-line C function that gcc compiles
+for most of a minute at N = 20, and its size grows with N; with the loops the stage functions
+are generated once and called per stage, so the build takes seconds and stays flat in N, at the
+price of a slower step (the MX glue around the stage calls). The default keeps the design
+loop's builds short; ``30`` trades them for the faster step where a deployment can wait for
+the build. Both are measured in ``benchmarks/results/riccati_inlining.json``. Interpreted
+back-ends and the C export keep :data:`~mpfc.solvers.riccati_qp.INLINE_MAX_HORIZON`."""
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:

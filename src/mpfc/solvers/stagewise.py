@@ -66,7 +66,7 @@ def _block_pattern(blocks: list[tuple[ca.Sparsity, np.ndarray, int]], nrow: int,
 
 CSE = True
 """Merge common subexpressions of the stage functions: the robot's Hessian block 4003 -> 3210
-operations, 223 -> 194 kB of C at N = 20; per step equal within noise (measured 2026-12-17)."""
+operations, 223 -> 194 kB of C at N = 20; per step equal within noise."""
 
 
 def _sx(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.Function:

@@ -1,7 +1,7 @@
 """``mpfc stress``: the closed-loop reliability matrix, measured.
 
 =====  ===========================================================================================
-row    what is run, and the figures recorded (the targets of issue #9)
+row    what is run, and the figures recorded (and the targets they are held to)
 =====  ===========================================================================================
 R2     random starts: 80 % near the path, 10 % outside the state bounds (problems with state
        bounds; else near), 10 % far away. Crashes (0), typed statuses (100 %), feasible starts

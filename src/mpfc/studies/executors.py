@@ -313,7 +313,7 @@ _LOCAL_ROWS: dict[str, queue.SimpleQueue[dict[str, Any]]] = {}
 #: Dask settings of the LocalCluster this executor starts: its periodic bookkeeping, not the runs. The
 #: statistical profiler (a sample of every thread's stack each 10 ms), the 20 ms event-loop tick, the
 #: 100 ms memory and 500 ms system monitors took ~14 % of a core in an idle 2-worker cluster here
-#: (client + scheduler 5.6 %, each worker 4.4 %; 2026-12-17), ~2 % with these, measured by
+#: (client + scheduler 5.6 %, each worker 4.4 %), ~2 % with these, measured by
 #: benchmarks/study_throughput.py's CPU accounting. Queuing on the scheduler balances the runs, so work
 #: stealing is off too.
 QUIET_DASK = {
@@ -339,9 +339,9 @@ def quiet_env() -> dict[str, str]:
 #: Threads: a task only hands its case to a slot (a child process of its own, where the closed loop runs
 #: outside any GIL of Dask's) and waits on a pipe, so worker processes buy no parallelism, only a copy of
 #: Dask's machinery each: its messages serialised over TCP between four processes, and each process's
-#: periodic bookkeeping. Measured here (2026-12-17): Dask's own CPU per robot run 2.5-3.0 ms with threads,
-#: 6.5-11.8 ms with worker processes (benchmarks/study_throughput.py, load 2.5-4.4); with a no-op run per
-#: task (nice 19, load ~7) 4.4 against 15 ms per task, and 11 against 21 ms per idle second.
+#: periodic bookkeeping. Measured: Dask's own CPU per robot run 2.5-3.0 ms with threads,
+#: 6.5-11.8 ms with worker processes (benchmarks/study_throughput.py); with a no-op run per
+#: task 4.4 against 15 ms per task, and 11 against 21 ms per idle second.
 LOCAL_PROCESSES = False
 
 

@@ -11,7 +11,7 @@
 # ARCH: -march=native builds for the machine that compiles; building for another target,
 # set it to that target's flags (make ARCH=-march=cortex-a72) or empty (make ARCH=).
 # Measured on the robot (N = 20, rti): -O3 and -O2 alike, -O1 1.35x slower; again for riccati
-# (2026-12-17, 30 alternated runs: converged step 207 us at -O3, 203 us at -O2), whose
+# (30 alternated runs: converged step 207 us at -O3, 203 us at -O2), whose
 # generated code takes 46 s of CPU to compile at -O2 against 66 s at -O3: -O2.
 # -fno-semantic-interposition: the objects are built -fPIC (for libmpfc.so), which otherwise
 # keeps gcc from inlining the generated files' small helpers (casadi_sq, casadi_fmax,
