@@ -51,16 +51,11 @@ def test_docs_build_without_warnings(built_site):
     html, proc = built_site
     assert proc.returncode == 0, f"sphinx-build failed (warnings are errors):\n{proc.stderr[-4000:]}"
     assert "WARNING" not in proc.stderr and "ERROR" not in proc.stderr, proc.stderr[-4000:]
-    for page in ("index", "getting_started", "concepts", "benchmark", "performance", "api/index",
+    for page in ("index", "getting_started", "concepts", "benchmark", "performance", "measurements", "api/index",
                  "auto_gallery/index", *(f"guides/{p.stem}" for p in (DOCS / "guides").glob("*.md"))):
         assert (html / f"{page}.html").is_file(), page
-    # the performance page is made from the bench JSON: every row of it is in the table
-    import json
-
-    rows = json.loads((DOCS / "_data" / "bench.json").read_text())
-    text = (html / "performance.html").read_text()
-    assert text.count("<tr") >= len(rows) + 1
-    assert all(f"{r['median_ms']:.3f}" in text for r in rows)
+    # the measurement pages are made from benchmarks/results: every shown number of every file is on them
+    _pages_show_the_results(html)
     # every public name of mpfc has its page in the API reference
     import mpfc
 
@@ -68,6 +63,41 @@ def test_docs_build_without_warnings(built_site):
         obj = getattr(mpfc, name)
         if not isinstance(obj, type(mpfc)) and name != "__version__":
             assert (html / "api" / "generated" / f"mpfc.{name}.html").is_file(), name
+
+
+def _pages_show_the_results(html: Path) -> None:
+    """Each results file's numbers (as its columns format them) are on the performance or measurements page."""
+    import html as html_lib
+    import json
+
+    sys.path.insert(0, str(DOCS / "_ext"))
+    import mpfc_docs
+
+    pages = {name: html_lib.unescape((html / f"{name}.html").read_text()) for name in ("performance", "measurements")}
+    both = pages["performance"] + pages["measurements"]
+    missing = []
+    for path in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
+        doc = json.loads(path.read_text())
+        tables = doc.get("tables", []) or [mpfc_docs.bench_table(doc["rows"])]
+        for table in tables:
+            for row in table["rows"]:
+                for col, value in zip(table["columns"], row, strict=True):
+                    if col.get("show", True) and isinstance(value, (int, float)) and not isinstance(value, bool):
+                        text = mpfc_docs.format_cell(value, col.get("format"))
+                        if f">{text}<" not in both:
+                            missing.append((path.stem, table["title"], col["name"], text))
+        assert doc["date"] in both and doc["versions"]["casadi"] in both, path.stem
+    assert not missing, f"numbers of the results files not on the pages: {missing[:10]}"
+    # the performance page: every back-end at every horizon, one figure per quantity against N
+    rows = json.loads((ROOT / "benchmarks" / "results" / "performance.json").read_text())["rows"]
+    perf = pages["performance"]
+    assert perf.count("<tr") >= len(rows) + 1
+    assert len(re.findall(r'<img[^>]+src="[^"]*performance-\w+\.png"', perf)) >= 6
+    # commands paste: no option turned into an en dash or an em dash by the typographer
+    for name, text in pages.items():
+        assert not re.search(r"[\u2013\u2014][a-z]", text), (name, re.findall(r".{30}[\u2013\u2014][a-z]+", text)[:5])
+    plain = re.sub(r"<[^>]+>", "", perf)
+    assert "mpfc bench --out out/bench.json --horizons 20 80 --backends ipopt riccati rti" in plain
 
 
 @pytest.fixture(scope="module")
@@ -131,8 +161,10 @@ Promise.all(imgs.map(i => i.complete ? Promise.resolve() :
 
 def _pages(html: Path) -> list[str]:
     guides = sorted(f"guides/{p.name}" for p in (html / "guides").glob("*.html"))
-    gallery = sorted(f"auto_gallery/{p.name}" for p in (html / "auto_gallery").glob("*.html"))
-    return ["index.html", "getting_started.html", "concepts.html", "benchmark.html", "performance.html",
+    # sphinx-gallery's own page of execution times is a short generated table, not a gallery page
+    gallery = sorted(f"auto_gallery/{p.name}" for p in (html / "auto_gallery").glob("*.html")
+                     if not p.name.startswith("sg_"))
+    return ["index.html", "getting_started.html", "concepts.html", "benchmark.html", "performance.html", "measurements.html",
             "api/index.html", *guides, *gallery]
 
 
@@ -174,6 +206,18 @@ def test_every_page_link_and_figure_in_headless_chromium(server, browser):
                 broken.append((page, link))
             elif fragment and not re.search(rf"""id=["']{re.escape(urllib.parse.unquote(fragment))}["']""", body):
                 broken.append((page, link))
+    # at 1280 px no page runs past the window: a wide table scrolls inside its own box
+    too_wide = []
+    for page in ("performance.html", "measurements.html"):
+        browser.get(base + page)
+        width = browser.execute_script(
+            "return [document.documentElement.scrollWidth, window.innerWidth, "
+            "Array.from(document.querySelectorAll('article table')).filter(t => {"
+            "  const box = t.getBoundingClientRect(); const scroller = t.closest('.table-wrapper') || t;"
+            "  return box.right > window.innerWidth && getComputedStyle(scroller).overflowX === 'visible'; }).length]")
+        if width[0] > width[1] or width[2]:
+            too_wide.append((page, width))
+    assert not too_wide, f"pages wider than the 1280 px window (scroll width, window, tables cut off): {too_wide}"
     assert not empty, f"pages without text: {empty}"
     assert not broken, f"broken internal links (page, link): {broken[:20]}"
     assert not bad_images, f"images that did not load (page, src): {bad_images[:20]}"

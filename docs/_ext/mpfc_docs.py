@@ -1,28 +1,43 @@
-"""Sphinx helpers of the mpfc docs: the gallery's figure scraper and the performance page.
+"""Sphinx helpers of the mpfc docs: the gallery's figure scraper and the measurement pages.
 
 - :func:`figure_scraper` collects what a gallery example made without pyplot: every
   :class:`matplotlib.figure.Figure` in its namespace (mpfc's plots never touch pyplot
   state) and every animation file (``pathlib.Path`` ending ``.gif``) it wrote.
 - At ``builder-inited`` the API reference's index (``docs/api/index.rst``) is written from the
   ``__all__`` of ``mpfc`` and of every public submodule: each public object is documented
-  once, under the first module (``mpfc`` first) that exports it, so a name another
-  engineer adds to an ``__all__`` appears without editing the docs.
-- Also at ``builder-inited``, the performance page's table and figure are made from a bench JSON
-  file (the rows :func:`mpfc.bench.write_json` writes): ``$MPFC_BENCH_JSON`` if set, else
-  ``docs/_data/bench.json``, the committed run. They go to ``docs/_generated/`` (not in git).
+  once, under the first module (``mpfc`` first) that exports it, so a name added to an
+  ``__all__`` appears without editing the docs.
+- Also at ``builder-inited``, every measurement of ``benchmarks/results/*.json`` becomes a Markdown
+  fragment ``docs/_generated/results/NAME.md`` (where, when, the versions, the command that
+  reproduces it, its tables and notes) and, where a table is a series, one figure per quantity
+  against its x column. Pages include the fragments, so a page shows the numbers of the file
+  and nothing typed again. The performance page's rows are ``performance.json``'s (the rows
+  :func:`mpfc.bench.write_json` writes), or ``$MPFC_BENCH_JSON``'s, a ``mpfc bench`` output of your
+  own. Everything generated goes to ``docs/_generated/`` (not in git).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Any
 
 HERE = Path(__file__).resolve().parent.parent
 GENERATED = HERE / "_generated"
-DEFAULT_BENCH = HERE / "_data" / "bench.json"
+RESULTS = HERE.parent / "benchmarks" / "results"
+REQUIRED = ("title", "summary", "date", "machine", "command", "versions")
+VERSIONS = ("mpfc", "casadi", "python")
+OPTION = re.compile(r"(?<![\w-])(--[A-Za-z][\w-]*)")
+#: Wide tables scroll inside the page instead of running past its edge (the page stays
+#: readable at 1280 px); long cells wrap.
+TABLE_CSS = """\
+article .table-wrapper, article table.docutils { max-width: 100%; overflow-x: auto; }
+article table.docutils { display: block; }
+article table.docutils td, article table.docutils th { white-space: normal; }
+"""
 
 
 def figure_scraper(block: Any, block_vars: dict[str, Any], gallery_conf: dict[str, Any]) -> str:
@@ -50,42 +65,228 @@ def figure_scraper(block: Any, block_vars: dict[str, Any], gallery_conf: dict[st
     return figure_rst(names, gallery_conf["src_dir"])
 
 
-def _bench_file() -> Path:
-    env = os.environ.get("MPFC_BENCH_JSON")
-    return Path(env) if env else DEFAULT_BENCH
+# -- the measurements ----------------------------------------------------------------------------
 
 
-def _fmt(value: Any, spec: str) -> str:
-    return "" if value is None else format(value, spec)
+def check_result(name: str, doc: Any) -> None:
+    """Raise ``ValueError`` naming the field when a results file lacks what every one carries."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"{name}: expected a JSON object, got {type(doc).__name__}")
+    missing = [k for k in REQUIRED if not doc.get(k)]
+    if missing:
+        raise ValueError(f"{name}: expected the fields {list(REQUIRED)}, missing {missing}")
+    versions = doc["versions"]
+    if not isinstance(versions, dict) or any(not versions.get(k) for k in VERSIONS):
+        raise ValueError(f"{name}.versions: expected {list(VERSIONS)}, got {versions!r}")
+    if not doc.get("tables") and not doc.get("rows"):
+        raise ValueError(f"{name}: expected 'tables' or 'rows' (the data), got neither")
+    for i, table in enumerate(doc.get("tables", [])):
+        width = len(table["columns"])
+        bad = [j for j, row in enumerate(table["rows"]) if len(row) != width]
+        if bad:
+            raise ValueError(f"{name}.tables[{i}].rows{bad}: expected {width} cells, got another count")
 
 
-def write_performance(rows: list[dict[str, Any]], source: Path) -> None:
-    """The performance page's table (Markdown) and figure from bench rows."""
-    from mpfc.bench import plot_benchmark
+def load_results(directory: Path = RESULTS) -> dict[str, dict[str, Any]]:
+    """Every results file by its name (the file's stem), checked."""
+    out = {}
+    for path in sorted(directory.glob("*.json")):
+        try:
+            doc = json.loads(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"{path.name}: not JSON ({exc})") from exc
+        check_result(path.name, doc)
+        out[path.stem] = doc
+    return out
 
-    GENERATED.mkdir(exist_ok=True)
-    head = ("backend", "N", "median ms", "p95 ms", "max ms", "prep ms", "feedback ms", "x IPOPT", "loop s",
-            "err max", "err mean", "u viol", "status")
+
+def format_cell(value: Any, spec: str | None = None) -> str:
+    """A cell as the page prints it: ``spec`` when the column has one, else as few digits as say it."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        if spec:
+            return format(value, spec)
+        if isinstance(value, int):
+            return str(value)
+        text = repr(value)
+        return text if sum(c.isdigit() for c in text) <= 6 else format(value, ".3g")
+    return prose(str(value)).replace("|", "\\|")
+
+
+def prose(text: str) -> str:
+    """Text of a results file for a page: command-line options (``--horizons``) set as literals.
+
+    Outside a literal, docutils' smart quotes turn ``--`` into an en dash, and a command copied
+    from the page would not run.
+    """
+    parts = text.split("`")
+    for i in range(0, len(parts), 2):  # the even parts are outside backticks
+        parts[i] = OPTION.sub(r"`\1`", parts[i])
+    return "`".join(parts)
+
+
+def _shown(table: dict[str, Any]) -> list[int]:
+    return [i for i, c in enumerate(table["columns"]) if c.get("show", True)]
+
+
+def table_markdown(table: dict[str, Any]) -> str:
+    """One table of a results file as Markdown (its hidden columns left out)."""
+    cols = _shown(table)
+    head = [table["columns"][i]["name"] for i in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        counts = {k: v for k, v in r["status_counts"].items() if v and k != "success"}
-        status = "all success" if not counts else ", ".join(f"{k} {v}" for k, v in counts.items())
-        cells = [r["backend"], str(r["horizon"]), _fmt(r["median_ms"], ".3f"), _fmt(r["p95_ms"], ".3f"),
-                 _fmt(r["max_ms"], ".3f"), _fmt(r.get("preparation_median_ms", float("nan")), ".3f"),
-                 _fmt(r["feedback_median_ms"], ".3f"), _fmt(r["ratio_to_ipopt"], ".3f"),
-                 _fmt(r["loop_s"], ".3f"), _fmt(r["path_error_max"], ".2e"), _fmt(r["path_error_mean"], ".2e"),
-                 _fmt(r["input_violation_max"], ".1e"), status]
-        lines.append("| " + " | ".join(cells) + " |")
+    for row in table["rows"]:
+        lines.append("| " + " | ".join(format_cell(row[i], table["columns"][i].get("format")) for i in cols) + " |")
+    return "\n".join(lines)
+
+
+def provenance_markdown(doc: dict[str, Any]) -> str:
+    """Where, when and with what a measurement was made, and the command that makes it again."""
+    v = doc["versions"]
+    when = doc["date"] + (f" ({doc['date_note']})" if doc.get("date_note") else "")
+    return (f"Measured {when}. Machine: {doc['machine']}. Versions: mpfc {v['mpfc']}, CasADi {v['casadi']},"
+            f" Python {v['python']}. To measure it again:\n\n```sh\n{doc['command']}\n```\n")
+
+
+def result_markdown(name: str, doc: dict[str, Any], figures: list[str]) -> str:
+    """The fragment a page includes for one results file."""
+    parts = [prose(doc["summary"]), provenance_markdown(doc)]
+    for table in doc.get("tables", []):
+        parts.append(f"**{prose(table['title'])}**")
+        parts.append(table_markdown(table))
+        if table.get("note"):
+            parts.append(prose(table["note"]))
+    parts += [f"![{name}: {Path(f).stem}](/_generated/results/{f})" for f in figures]
+    if doc.get("notes"):
+        parts.append("\n".join(f"- {prose(note)}" for note in doc["notes"]))
+    return "\n\n".join(parts) + "\n"
+
+
+def _numeric(values: list[Any]) -> bool:
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def plot_series(rows: list[dict[str, Any]], x: str, y: str, group: str, *, log: bool, title: str) -> Any:
+    """One quantity against ``x``, one line per ``group``: a Matplotlib figure (no pyplot state)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 3.6), layout="constrained")
+    ax = fig.add_subplot()
+    groups = list(dict.fromkeys(r[group] for r in rows))
+    for g in groups:
+        pts = sorted((r[x], r[y]) for r in rows if r[group] == g and r.get(y) is not None)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=str(g))
+    xs = sorted({r[x] for r in rows})
+    ax.set_xticks(xs)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+def table_figures(name: str, doc: dict[str, Any], out: Path) -> list[str]:
+    """The figures a results file asks for (``plot``: a table's x, group and y columns)."""
+    spec = doc.get("plot")
+    if not spec:
+        return []
+    table = doc["tables"][spec["table"]]
+    names = [c["name"] for c in table["columns"]]
+    rows = [dict(zip(names, row, strict=True)) for row in table["rows"]]
+    files = []
+    for y in spec["y"]:
+        if not _numeric([r[y] for r in rows]):
+            raise ValueError(f"{name}.plot.y: expected numeric columns, got {y!r} with text in it")
+        fig = plot_series(rows, spec["x"], y, spec["group"], log=y in spec.get("log", ()), title=f"{y} against {spec['x']}")
+        file = f"{name}-{''.join(c if c.isalnum() else '_' for c in y)}.png"
+        fig.savefig(out / file, dpi=90)
+        files.append(file)
+    return files
+
+
+#: The performance page's columns: (heading, bench row key, format).
+BENCH_COLUMNS = (
+    ("backend", "backend", None), ("N", "horizon", "d"), ("median ms", "median_ms", ".3f"), ("p95 ms", "p95_ms", ".3f"),
+    ("max ms", "max_ms", ".3f"), ("prep ms", "preparation_median_ms", ".3f"), ("feedback ms", "feedback_median_ms", ".3f"),
+    ("prep+fb ms", "prep_plus_feedback_median_ms", ".3f"), ("x IPOPT", "ratio_to_ipopt", ".3f"), ("loop s", "loop_s", ".3f"),
+    ("err max", "path_error_max", ".2e"), ("err mean", "path_error_mean", ".2e"),
+    ("u viol", "input_violation_max", ".1e"), ("status", "status", None),
+)
+#: One figure per quantity against the horizon N: (bench row key, axis label, log scale).
+BENCH_FIGURES = (
+    ("median_ms", "step time, median [ms]", True), ("feedback_median_ms", "feedback (measurement to input), median [ms]", True),
+    ("preparation_median_ms", "preparation, median [ms]", True), ("ratio_to_ipopt", "median step / IPOPT's", True),
+    ("loop_s", "150-step closed loop [s]", True), ("path_error_max", "path error max, t >= 2 s", True),
+)
+
+
+def bench_status(row: dict[str, Any]) -> str:
+    """A bench row's status counts in one cell: ``all success`` or the other statuses with their counts."""
+    counts = {k: v for k, v in row.get("status_counts", {}).items() if v and k != "success"}
+    return "all success" if not counts else ", ".join(f"{k} {v}" for k, v in counts.items())
+
+
+def bench_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Bench rows as a results table, ordered by horizon, then back-end as the bench ran them."""
+    order = list(dict.fromkeys(r["backend"] for r in rows))
+    rows = sorted(rows, key=lambda r: (r["horizon"], order.index(r["backend"])))
+    cols = [{"name": h, **({"format": f} if f else {})} for h, _, f in BENCH_COLUMNS]
+    cells = [[bench_status(r) if k == "status" else r.get(k) for _, k, _ in BENCH_COLUMNS] for r in rows]
+    return {"title": "Every back-end and horizon", "columns": cols, "rows": cells}
+
+
+def write_performance(doc: dict[str, Any], out: Path) -> None:
+    """The performance page's fragment (``performance.md``) and its figures from bench rows."""
+    rows = doc["rows"]
+    figures = []
+    for key, label, log in BENCH_FIGURES:
+        pts = [r for r in rows if r.get(key) is not None]
+        if not pts:
+            continue
+        fig = plot_series(pts, "horizon", key, "backend", log=log, title=label)
+        fig.axes[0].set_xlabel("horizon N")
+        fig.axes[0].set_ylabel(label.rpartition("[")[2].rstrip("]") if "[" in label else "")
+        fig.savefig(out / f"performance-{key}.png", dpi=90)
+        figures.append(f"performance-{key}.png")
+    table = bench_table(rows)
+    rounds, steps = rows[0].get("rounds"), rows[0].get("steps_per_round")
+    table["note"] = (f"{len(rows)} rows: {len(set(r['backend'] for r in rows))} back-ends x horizons "
+                     f"{', '.join(str(n) for n in sorted({r['horizon'] for r in rows}))}; "
+                     f"{rounds} interleaved rounds of {steps} steps each.")
+    (out / "performance.txt").write_text(result_markdown("performance", {**doc, "tables": [table]}, figures))
+
+
+def _bench_override() -> dict[str, Any] | None:
+    """``$MPFC_BENCH_JSON``: the rows of a ``mpfc bench --out FILE`` run of your own, if set."""
+    env = os.environ.get("MPFC_BENCH_JSON")
+    if not env:
+        return None
+    rows = json.loads(Path(env).read_text())
     m = rows[0].get("machine", {})
-    rounds = rows[0].get("rounds")
-    about = (f"From `{source.name}`: {len(rows)} rows, {rounds} interleaved rounds of "
-             f"{rows[0].get('steps_per_round')} steps each; Python {m.get('python')}, CasADi {m.get('casadi')}, "
-             f"{m.get('cpus')} CPUs ({m.get('processor')})"
-             + (f", {m['date']}" if m.get("date") else "") + "."
-             + (f" Provenance: {rows[0]['source']}." if rows[0].get("source") else ""))
-    (GENERATED / "bench_table.md").write_text(about + "\n\n" + "\n".join(lines) + "\n")
-    fig = plot_benchmark(rows)
-    fig.savefig(GENERATED / "bench.png", dpi=100)
+    return {"title": "Robot benchmark", "summary": f"Rows of {Path(env).name}.", "date": m.get("date") or "(not recorded)",
+            "machine": f"{m.get('cpus')} CPUs ({m.get('processor')})", "command": "mpfc bench --out " + env,
+            "versions": {"mpfc": m.get("mpfc", "?"), "casadi": m.get("casadi", "?"), "python": m.get("python", "?")},
+            "rows": rows}
+
+
+def write_results(directory: Path = RESULTS) -> dict[str, dict[str, Any]]:
+    """Every results file's fragment and figures into ``docs/_generated/results/``."""
+    out = GENERATED / "results"
+    shutil.rmtree(out, ignore_errors=True)  # nothing stale: a file removed from results/ leaves no page behind
+    out.mkdir(parents=True)
+    results = load_results(directory)
+    for name, doc in results.items():
+        if name == "performance":
+            continue
+        figures = table_figures(name, doc, out)
+        (out / f"{name}.txt").write_text(result_markdown(name, doc, figures))
+    write_performance(_bench_override() or results["performance"], out)
+    return results
 
 
 def _public_modules() -> list[Any]:
@@ -153,16 +354,16 @@ def write_api_index() -> None:
 
 
 def _on_builder_inited(app: Any) -> None:
-    source = _bench_file()
-    try:
-        rows = json.loads(source.read_text())
-    except (OSError, ValueError) as exc:
-        raise RuntimeError(f"MPFC_BENCH_JSON / docs/_data/bench.json: cannot read bench rows from {source} ({exc})") from exc
-    write_performance(rows, source)
+    write_results()
 
 
 def setup(app: Any) -> dict[str, Any]:
-    """Register the performance page's generator."""
+    """Register the measurement pages' generator and the wide tables' style."""
     write_api_index()  # before autosummary reads the sources
+    static = GENERATED / "static"
+    static.mkdir(parents=True, exist_ok=True)
+    (static / "mpfc_tables.css").write_text(TABLE_CSS)
+    app.config.html_static_path.append(str(static))
+    app.add_css_file("mpfc_tables.css")
     app.connect("builder-inited", _on_builder_inited)
-    return {"parallel_read_safe": True, "version": "1"}
+    return {"parallel_read_safe": True, "version": "2"}
