@@ -1,4 +1,4 @@
-"""Why the contouring model stops and goes from an offset start (issue 14). A script, not a test.
+"""Why the contouring model stops and goes from an offset start. A script, not a test.
 
 On the paper's robot (``examples/robot.toml``, 0.3 m left of the path's start), the
 contouring loop drives in dashes: the speed input is 0 for several steps, then 1.8-2.5 m/s

@@ -1,4 +1,4 @@
-"""The two error models side by side on the example problem files (issue 14). A script, not a test.
+"""The two error models side by side on the example problem files. A script, not a test.
 
 For each example, the path-following problem of the file is run twice on the nominal plant,
 with ``error_model = "projection"`` (the paper: theta(t_k) by the projection (8a)) and

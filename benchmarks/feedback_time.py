@@ -1,4 +1,4 @@
-"""Feedback time, measurement to input, on the robot (issue 11). A script, not a test.
+"""Feedback time, measurement to input, on the robot. A script, not a test.
 
 Times ``Controller.feedback`` (from the measurement entering the call to the input leaving
 it: guard, projection (8a), QP or solve, checks, failure policy, packing) and

@@ -1,4 +1,4 @@
-"""Projection speed on a long spline path (issue 3, point 6). A script, not a test.
+"""Projection speed on a long spline path. A script, not a test.
 
 Builds a waypoint path with 1,000+ spline segments, then times ``Projector.project`` (the
 projection of paper eq. 8a: grid search + one call of the unrolled Newton refinement) on

@@ -1,4 +1,4 @@
-"""The README's R3 rows (Reliability, the full tier) from the journals of ``mpfc stress`` runs.
+"""R3 rows of the reliability table (the full tier, ``benchmarks/results/reliability_full_tier.json``) from the journals of ``mpfc stress`` runs.
 
 A stress run appends every closed loop to ``OUT/runs.jsonl`` as it finishes, so a row that was
 stopped early can still be reported, as the prefix of its plants that the journal holds

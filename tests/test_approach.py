@@ -1,7 +1,7 @@
 """The approach mode (mpfc.control.approach) on the paper's robot: starts that stall without it reach the end with it.
 
-The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured
-2026-12-17 (load ~5): without the approach mode 2 of the first 4 far starts came to rest from
+The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured:
+without the approach mode 2 of the first 4 far starts came to rest from
 t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 8.8-11 s.
 """
 

@@ -176,7 +176,7 @@ def test_every_backend_handles_path_and_terminal_constraints(constrained_problem
 def test_riccati_sqp_does_not_start_an_iteration_that_would_pass_max_time(monkeypatch):
     # a fake clock of the SQP loop: every reading advances 10 ms, so each iteration "takes" 10 ms;
     # with max_time = 35 ms the second iteration would end at 50 ms: it is not started (checking
-    # only after it, the loop overshot max_time by up to one iteration: issue #9's R7)
+    # only after it, the loop overshot max_time by up to one iteration: R7 of mpfc stress)
     import mpfc.solvers.riccati_sqp as rs
 
     controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend="riccati"))

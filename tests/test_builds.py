@@ -1,4 +1,4 @@
-"""Build feedback (issue 13): what is compiled, how long, how big, how often."""
+"""Build feedback: what is compiled, how long, how big, how often."""
 
 from __future__ import annotations
 
@@ -217,7 +217,7 @@ def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
     """What the compiled Riccati back-ends build does not grow with N: the per-stage functions
     are called in loops at every horizon (only the index tables grow). Measured 2026-12-17
     (generation only, robot): rti 301 kB at N = 20 and 417 kB at N = 80; with the stages
-    inlined up to N = 30, as before, 1041 kB at N = 20 (51-54 s of gcc at load 3-5)."""
+    inlined up to N = 30, as before, 1041 kB at N = 20 (51-54 s of gcc)."""
     from mpfc.solvers import riccati_sqp
 
     made = {}

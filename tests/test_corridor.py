@@ -1,4 +1,4 @@
-"""Errors in the path frame, corridors, speed limits, progress and the contouring model (issue 14).
+"""Errors in the path frame, corridors, speed limits, progress and the contouring model.
 
 The closed-loop checks recompute what they assert from the plant's states against a dense
 sampling of the path (a k-d tree of 200,000 points, the sign from the local chord), never from

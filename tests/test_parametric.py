@@ -1,4 +1,4 @@
-"""Parametric generated code (issue 13): weights, references, bounds and constants are
+"""Parametric generated code: weights, references, bounds and constants are
 parameters of the NLP, changed by ``Controller.update`` without a rebuild."""
 
 from __future__ import annotations
@@ -260,7 +260,7 @@ def test_path_data_are_parameters_of_the_code():
 
 
 def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
-    """#9's soft-constraint weights and #14's constant corridor widths, speed limit and progress
+    """The soft-constraint weights and the constant corridor widths, speed limit and progress
     weights are slices of d: an update reuses the code and equals the problem with the value baked in."""
     bounded = dataclasses.replace(mpfc.models.unicycle(), state_bounds=((-10.0, -0.1, -4.0), (10.0, 0.1, 4.0)))
     x0 = np.array([-3.0, 0.2, 0.0])

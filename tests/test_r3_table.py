@@ -1,4 +1,4 @@
-"""benchmarks/r3_table.py: the README's R3 rows from a stress run's journal (runs.jsonl)."""
+"""benchmarks/r3_table.py: the R3 rows of the reliability table from a stress run's journal (runs.jsonl)."""
 
 from __future__ import annotations
 
@@ -36,9 +36,9 @@ def test_the_row_is_the_prefix_up_to_the_first_gap(r3, tmp_path):
                         4: _rec(0, 9.0, True)})  # seed 3 is missing: seed 4 is not in the row
     runs = r3.prefix(tmp_path)
     assert [r["path_error_max"] for r in runs] == [0.1, 0.2, 0.3]
-    row = r3.row("robot", "ipopt", "m", runs, 1000, "abc1234")
+    row = r3.row("robot", "ipopt", "m", runs, 1000, "HEAD")
     assert row == ("| robot | ipopt | **3** of 1,000 | 0 | **0** of 5 | 1 | 0.2 / 0.29 / 0.3 m | "
-                   "1/2, 0.2 / 0.29 / 0.3 m | 0/1, 0.2 / 0.2 / 0.2 m | abc1234 |")
+                   "1/2, 0.2 / 0.29 / 0.3 m | 0/1, 0.2 / 0.2 / 0.2 m | HEAD |")
 
 
 def test_a_complete_row_and_a_crash(r3, tmp_path):

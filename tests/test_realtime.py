@@ -189,7 +189,7 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
         assert by_cell.count(False) >= b.steps // 2, by_cell
 
 
-# -- the lean feedback (issue 11): lazy predictions, a deferred clip of the plan, one fused guard ------
+# -- the lean feedback: lazy predictions, a deferred clip of the plan, one fused guard ------
 def test_positional_builds_the_frozen_record_its_constructor_builds():
     """mpfc._positional.positional: the same fields in the same instance dictionary, equally
     frozen; ``omit`` leaves fields out (for a descriptor to make), ``extra`` adds entries."""

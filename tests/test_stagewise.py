@@ -1,4 +1,4 @@
-"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise, issue 13).
+"""FATROP's NLP functions built stage by stage (mpfc.solvers.stagewise).
 
 They must equal CasADi's own derivatives of the transcribed NLP (same sparsity, same values),
 generate code that does not grow with the horizon, and give the compiled FATROP controller

@@ -1,4 +1,4 @@
-"""How ``mpfc stress`` judges its closed loops (issue #9): what counts as a feasible start (R2)
+"""How ``mpfc stress`` judges its closed loops: what counts as a feasible start (R2)
 and as a recovery (R4), checked on the judgement itself, without the hundreds of loops of a row."""
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The quick tier of ``mpfc stress`` (marker ``stress_quick``, part of ``make test``).
 
 It runs the fault matrix (R4: 7 kinds x period 2 x burst {1, 3}) and the NaN/Inf sites (R5) on
-the paper's robot with IPOPT, through the command line, and checks the targets of issue #9 on
+the paper's robot with IPOPT, through the command line, and checks the rows' targets on
 the figures it writes (R6, the malformed files, is ``tests/test_malformed_files.py``).
 """
 

@@ -201,7 +201,7 @@ def test_crashed_and_hung_runs_are_marked_and_the_study_goes_on():
     cases[1]["test.fault"] = "abort"
     cases[4]["test.fault"] = "hang"
     t0 = time.perf_counter()
-    # a small run (4 steps) took more than 4 s, the old deadline, at load 16-20 here (2026-12-17)
+    # a small run (4 steps) took more than 4 s, the old deadline, on a heavily loaded machine
     runs = study.run_cases(ROBOT, cases, executor="process", workers=2, deadline=HANG_DEADLINE,
                            runner="study_faults:run_case")
     statuses = [r["status"] for r in runs.rows]

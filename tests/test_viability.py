@@ -103,7 +103,7 @@ def test_braking_stop_refuses_a_model_without_chains():
 
 
 # -- the arm: a far start lost by a loss of recursive feasibility ---------------------------------
-# from the s4 full tier (rti, start 468 of seed 0): q1 and q2 both moving up at 0.43-0.44 rad/s;
+# from a full-tier run (rti, start 468 of seed 0): q1 and q2 both moving up at 0.43-0.44 rad/s;
 # without the braking set it was infeasible from step 12 to the end (85 of 100 steps)
 LOST_START = np.array([0.6685947732258285, 1.2212306151127086, 0.4429277606554606, 0.4283340220659851])
 
