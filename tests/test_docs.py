@@ -78,7 +78,7 @@ def _pages_show_the_results(html: Path) -> None:
     missing = []
     for path in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
         doc = json.loads(path.read_text())
-        tables = doc.get("tables", []) or [mpfc_docs.bench_table(doc["rows"])]
+        tables = doc.get("tables", []) or mpfc_docs.bench_tables(doc["rows"])
         for table in tables:
             for row in table["rows"]:
                 for col, value in zip(table["columns"], row, strict=True):

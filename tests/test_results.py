@@ -102,3 +102,9 @@ def test_command_line_options_in_prose_stay_pasteable():
     assert mpfc_docs.format_cell(0.1054) == "0.1054"
     assert mpfc_docs.format_cell(1.0, ".3f") == "1.000"
     assert mpfc_docs.format_cell(True) == "yes"
+
+
+def test_every_file_is_shown_on_a_docs_page():
+    pages = " ".join(p.read_text() for p in (ROOT / "docs").rglob("*.md") if "_build" not in p.parts)
+    unshown = [f.stem for f in FILES if f"_generated/results/{f.stem}.txt" not in pages]
+    assert not unshown, f"results files no docs page includes: {unshown}"

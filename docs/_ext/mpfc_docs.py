@@ -32,11 +32,12 @@ REQUIRED = ("title", "summary", "date", "machine", "command", "versions")
 VERSIONS = ("mpfc", "casadi", "python")
 OPTION = re.compile(r"(?<![\w-])(--[A-Za-z][\w-]*)")
 #: Wide tables scroll inside the page instead of running past its edge (the page stays
-#: readable at 1280 px); long cells wrap.
+#: readable at 1280 px); numbers stay on one line, headings wrap.
 TABLE_CSS = """\
 article .table-wrapper, article table.docutils { max-width: 100%; overflow-x: auto; }
-article table.docutils { display: block; }
-article table.docutils td, article table.docutils th { white-space: normal; }
+article table.docutils { display: block; font-size: 0.8em; }
+article table.docutils td { white-space: nowrap; padding: 0.2em 0.5em; }
+article table.docutils th { white-space: normal; padding: 0.2em 0.5em; }
 """
 
 
@@ -209,14 +210,18 @@ def table_figures(name: str, doc: dict[str, Any], out: Path) -> list[str]:
     return files
 
 
-#: The performance page's columns: (heading, bench row key, format).
-BENCH_COLUMNS = (
-    ("backend", "backend", None), ("N", "horizon", "d"), ("median ms", "median_ms", ".3f"), ("p95 ms", "p95_ms", ".3f"),
-    ("max ms", "max_ms", ".3f"), ("prep ms", "preparation_median_ms", ".3f"), ("feedback ms", "feedback_median_ms", ".3f"),
-    ("prep+fb ms", "prep_plus_feedback_median_ms", ".3f"), ("x IPOPT", "ratio_to_ipopt", ".3f"), ("loop s", "loop_s", ".3f"),
-    ("err max", "path_error_max", ".2e"), ("err mean", "path_error_mean", ".2e"),
-    ("u viol", "input_violation_max", ".1e"), ("status", "status", None),
-)
+#: The performance page's two tables, times and accuracy, each narrow enough for the page:
+#: (heading, bench row key, format) per column.
+BENCH_COLUMNS = {
+    "Time per step, ms": (
+        ("backend", "backend", None), ("N", "horizon", "d"), ("median", "median_ms", ".3f"), ("p95", "p95_ms", ".3f"),
+        ("max", "max_ms", ".3f"), ("prep", "preparation_median_ms", ".3f"), ("feedback", "feedback_median_ms", ".3f"),
+        ("prep+fb", "prep_plus_feedback_median_ms", ".3f"), ("x IPOPT", "ratio_to_ipopt", ".3f")),
+    "Closed loop and accuracy": (
+        ("backend", "backend", None), ("N", "horizon", "d"), ("loop s", "loop_s", ".3f"),
+        ("err max", "path_error_max", ".2e"), ("err mean", "path_error_mean", ".2e"),
+        ("u viol", "input_violation_max", ".1e"), ("status", "status", None)),
+}
 #: One figure per quantity against the horizon N: (bench row key, axis label, log scale).
 BENCH_FIGURES = (
     ("median_ms", "step time, median [ms]", True), ("feedback_median_ms", "feedback (measurement to input), median [ms]", True),
@@ -231,13 +236,16 @@ def bench_status(row: dict[str, Any]) -> str:
     return "all success" if not counts else ", ".join(f"{k} {v}" for k, v in counts.items())
 
 
-def bench_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Bench rows as a results table, ordered by horizon, then back-end as the bench ran them."""
+def bench_tables(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Bench rows as results tables, ordered by horizon, then back-end as the bench ran them."""
     order = list(dict.fromkeys(r["backend"] for r in rows))
     rows = sorted(rows, key=lambda r: (r["horizon"], order.index(r["backend"])))
-    cols = [{"name": h, **({"format": f} if f else {})} for h, _, f in BENCH_COLUMNS]
-    cells = [[bench_status(r) if k == "status" else r.get(k) for _, k, _ in BENCH_COLUMNS] for r in rows]
-    return {"title": "Every back-end and horizon", "columns": cols, "rows": cells}
+    tables = []
+    for title, columns in BENCH_COLUMNS.items():
+        cols = [{"name": h, **({"format": f} if f else {})} for h, _, f in columns]
+        cells = [[bench_status(r) if k == "status" else r.get(k) for _, k, _ in columns] for r in rows]
+        tables.append({"title": title, "columns": cols, "rows": cells})
+    return tables
 
 
 def write_performance(doc: dict[str, Any], out: Path) -> None:
@@ -253,12 +261,12 @@ def write_performance(doc: dict[str, Any], out: Path) -> None:
         fig.axes[0].set_ylabel(label.rpartition("[")[2].rstrip("]") if "[" in label else "")
         fig.savefig(out / f"performance-{key}.png", dpi=90)
         figures.append(f"performance-{key}.png")
-    table = bench_table(rows)
+    tables = bench_tables(rows)
     rounds, steps = rows[0].get("rounds"), rows[0].get("steps_per_round")
-    table["note"] = (f"{len(rows)} rows: {len(set(r['backend'] for r in rows))} back-ends x horizons "
+    tables[-1]["note"] = (f"{len(rows)} rows: {len(set(r['backend'] for r in rows))} back-ends x horizons "
                      f"{', '.join(str(n) for n in sorted({r['horizon'] for r in rows}))}; "
                      f"{rounds} interleaved rounds of {steps} steps each.")
-    (out / "performance.txt").write_text(result_markdown("performance", {**doc, "tables": [table]}, figures))
+    (out / "performance.txt").write_text(result_markdown("performance", {**doc, "tables": tables}, figures))
 
 
 def _bench_override() -> dict[str, Any] | None:
