@@ -40,6 +40,14 @@ MOVED: dict[str, str] = {
     "mpfc.approach": "mpfc.control.approach",
     "mpfc.result": "mpfc.sim.result",
     "mpfc.stability": "mpfc.analysis.stability",
+    "mpfc.stability.assumptions": "mpfc.analysis.stability.assumptions",
+    "mpfc.stability.check": "mpfc.analysis.stability.check",
+    "mpfc.stability.conditions": "mpfc.analysis.stability.conditions",
+    "mpfc.stability.design": "mpfc.analysis.stability.design",
+    "mpfc.stability.equilibrium": "mpfc.analysis.stability.equilibrium",
+    "mpfc.stability.report": "mpfc.analysis.stability.report",
+    "mpfc.stability.sampling": "mpfc.analysis.stability.sampling",
+    "mpfc.stability.certificate": "mpfc.sim.certificate",
     "mpfc.plot": "mpfc.analysis.plot",
     "mpfc.plot_corridor": "mpfc.analysis.plot_corridor",
     "mpfc.animate": "mpfc.analysis.animate",
@@ -60,7 +68,9 @@ class _Alias(importlib.abc.Loader):
         self.old, self.new = old, new
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
-        warn_moved(self.old, self.new, stacklevel=2)
+        # 3: the import statement that named the old path (the import system's own frames are
+        # skipped), so that Python's default filter shows the warning in a user's script
+        warn_moved(self.old, self.new, stacklevel=3)
         return importlib.import_module(self.new)
 
     def exec_module(self, module: ModuleType) -> None:
@@ -74,6 +84,11 @@ class _MovedFinder(importlib.abc.MetaPathFinder):
 
 
 def install() -> None:
-    """Put the finder on ``sys.meta_path`` once (called by ``mpfc/__init__``)."""
+    """Put the finder first on ``sys.meta_path``, once (called by ``mpfc/__init__``).
+
+    First, because an old path below a moved package (``mpfc.stability.report``) would
+    otherwise be found by the path finder in the new package's folder and executed a second
+    time, as a copy whose classes are not the package's own.
+    """
     if not any(isinstance(f, _MovedFinder) for f in sys.meta_path):
-        sys.meta_path.append(_MovedFinder())
+        sys.meta_path.insert(0, _MovedFinder())
