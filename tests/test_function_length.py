@@ -16,12 +16,10 @@ MAX_LINES = 100
 
 #: "path/in/mpfc.py:qualified.name" -> why it is still longer than MAX_LINES.
 ALLOWED = {
-    "sim/simulate.py:simulate": "its 16 keywords become an options record, which splits the loop",
-    "analysis/plot.py:plot_comparison": "the comparison figure is being redrawn from the model's names",
-    "solvers/stagewise.py:stagewise_nlp": "the stage-wise back-ends are being split into one module per family",
-    "solvers/riccati_sqp.py:RiccatiBackend.solve": "the stage-wise back-ends are being split into one module per family",
-    "stress/nan_sites.py:run_sites": "the stress rows are being split into one module per row",
-    "cli/commands.py:build_parser": "the command line is being split into one module per command",
+    "analysis/plot.py:plot_comparison": "one figure's panels drawn in sequence; a helper per panel is the split",
+    "solvers/riccati_sqp.py:RiccatiBackend.solve": "the SQP loop with its line search and stopping tests inline: "
+                                                   "one iteration as a method is the split",
+    "cli/commands.py:build_parser": "every subcommand's arguments in one function: one builder per command is the split",
 }
 
 
