@@ -97,8 +97,9 @@ def test_with_backend_keeps_the_common_options_and_the_settings_of_the_same_name
 def test_a_problem_files_solver_keys_map_onto_the_records():
     """[solver] keeps its flat keys: each lands in its back-end's record; a key the chosen
     back-end does not read is refused by the file's name for it."""
-    from mpfc.solvers.options import options_from_keys
+    from mpfc.solvers.options import _COMMON_KEYS, FILE_KEYS, KEYS, options_from_keys
 
+    assert sorted(KEYS) == sorted({*_COMMON_KEYS, *FILE_KEYS})  # every key once, each either common or mapped
     o = options_from_keys({"backend": "rti", "rti_feedback": "sensitivity", "ipm_iterations": 12, "hessian": "gauss-newton",
                            "optimization": "-O2", "compiled_inline_max_horizon": 30, "tol": 1e-6})
     assert (o.rti.feedback, o.rti.ipm_iterations, o.build.optimization, o.build.compiled_inline_max_horizon, o.tol) == (

@@ -330,8 +330,11 @@ FILE_KEYS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
 })
 """The flat keys of a problem file's ``[solver]`` table that are not :class:`SolverOptions`'
 common fields: key -> {back-end (``"*"``: every one) -> (record field, its field)}."""
-KEYS: tuple[str, ...] = (*_COMMON_KEYS, *FILE_KEYS)
-"""Every key a problem file's ``[solver]`` table takes."""
+KEYS: tuple[str, ...] = ("backend", "compiled", "cache_dir", "max_iter", "max_time", "first_max_iter", "tol", "tol_du",
+                         "mu_init", "first_mu_init", "hessian", "qp_solver", "rti_iterations", "rti_tolerance",
+                         "rti_feedback", "ipm_iterations", "raw", "optimization", "inline_max_horizon",
+                         "compiled_inline_max_horizon")
+"""Every key a problem file's ``[solver]`` table takes (the common fields and :data:`FILE_KEYS`)."""
 
 
 def options_from_keys(keys: Mapping[str, Any], *, name: str = "solver") -> SolverOptions:
