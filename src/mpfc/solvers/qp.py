@@ -57,7 +57,8 @@ def gauss_newton_hessian(tr: Transcription, options: SolverOptions) -> ca.Functi
     if tr.residual is None:
         raise ConfigurationError(
             f"{options.backend}.hessian: 'gauss-newton' needs a least-squares cost (the default quadratic cost); "
-            f"this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: use hessian='exact'"
+            f"this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: "
+            f"use {options.backend}.hessian='exact'"
         )
     x, p = tr.nlp["x"], tr.nlp["p"]
     J = ca.jacobian(tr.residual, x)

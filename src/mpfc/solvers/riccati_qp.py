@@ -162,7 +162,7 @@ class RiccatiSQP:
         The feedback phase: ``iterate``'s QP without the linearization at ``x_next``; the
         measured initial state enters through ``p``.
     ``parts["gains"](data, ipm_state) -> K``, ``parts["correct"](x, data, K, dz0) -> x``
-        The first-order sensitivity of a solved QP to its initial state (``rti_feedback=
+        The first-order sensitivity of a solved QP to its initial state (``rti.feedback=
         "sensitivity"``; see ``_Builder.sensitivity``).
     """
 
@@ -221,7 +221,7 @@ def check_supported(tr: Transcription) -> None:
         raise ConfigurationError(
             "backend: 'riccati' needs a least-squares cost (the default quadratic cost) for its "
             f"Gauss-Newton Hessian; this problem has {tr.ocp.not_least_squares or 'a user stage or terminal cost'}: "
-            "use 'sqp' with hessian='exact', or 'ipopt'"
+            "use 'sqp' with sqp.hessian='exact', or 'ipopt'"
         )
     ocp = tr.ocp
     if ocp.ce is not None and ocp.ce_lb is not None and np.any(np.asarray(ocp.ce_lb) >= 0):
@@ -916,7 +916,7 @@ class _Builder:
         return Xn, lam_y, lam_c, costate, LX, LG, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate))
 
 
-    # -- the sensitivity of a solved QP to its initial state (rti_feedback="sensitivity") ----------
+    # -- the sensitivity of a solved QP to its initial state (rti.feedback="sensitivity") ----------
     def sensitivity(self, X: ca.MX, Dv: ca.MX, qp: _QPData) -> tuple[ca.Function, ca.Function]:
         """``gains(data, ipm_state) -> K`` and ``correct(x, data, K, dz0) -> x_corrected``.
 

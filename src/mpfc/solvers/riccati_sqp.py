@@ -342,7 +342,7 @@ class RiccatiRtiBackend(Backend):
             return cls(tr, options)
         if options.rti.feedback != "qp":
             raise ConfigurationError(
-                f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (qp_solver=None or 'riccati', a "
+                f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (rti.qp_solver=None or 'riccati', a "
                 "least-squares cost, no terminal equalities); the active-set RTI takes 'qp'")
         return ActiveSetRtiBackend(tr, options)
 
@@ -364,7 +364,7 @@ class RiccatiRtiBackend(Backend):
 
     def _prepare_sensitivity(self, xd: np.ndarray, predicted: np.ndarray, data: np.ndarray, lam_x: np.ndarray,
                              lam_g: np.ndarray) -> _Sensitivity:
-        """``rti_feedback="sensitivity"``, before the measurement: the QP for the predicted
+        """``rti.feedback="sensitivity"``, before the measurement: the QP for the predicted
         parameters (the controller passes theta as its projection will give it) and its gains,
         all in place on the feedback's buffers (``xd``, ``data``)."""
         fb, out = self._fb, self._out
@@ -485,7 +485,7 @@ _solve_output = positional(SolveOutput)
 
 @dataclass(frozen=True, eq=False)
 class _Sensitivity:
-    """What ``rti_feedback="sensitivity"`` prepared: the predicted parameters, the QP's plan
+    """What ``rti.feedback="sensitivity"`` prepared: the predicted parameters, the QP's plan
     (the linearization point where it failed), its gains (None then), multipliers, the plan's
     cost and the QP's status."""
 
@@ -526,7 +526,8 @@ def rti_uses_riccati(tr: Transcription, options: SolverOptions) -> bool:
     rti = options.rti
     if rti.qp_solver == "riccati":
         if rti.hessian == "exact":
-            raise ConfigurationError("rti.qp_solver: 'riccati' uses the Gauss-Newton Hessian; hessian='exact' needs a QP plugin")
+            raise ConfigurationError(
+                "rti.qp_solver: 'riccati' uses the Gauss-Newton Hessian; rti.hessian='exact' needs a QP plugin")
         check_supported(tr)  # raises, naming what the problem has that it cannot take
         return True
     if rti.hessian == "exact":

@@ -302,7 +302,7 @@ def stagewise_sqp(tr: Transcription, exact: bool = False) -> list[ca.Function]:
         dynamics rows ``F(z_k, w_k) - z_{k+1}`` of stage k followed by its path constraints,
         the terminal rows last) without soft constraints.
     exact
-        The Hessian of the Lagrangian (``hessian="exact"``) instead of the Gauss-Newton
+        The Hessian of the Lagrangian (``SqpSettings(hessian="exact")``) instead of the Gauss-Newton
         ``2 J'J`` of the least-squares residual.
 
     Returns
