@@ -212,7 +212,9 @@ def test_a_sweep_compiles_exactly_once(cache):
     before = codegen.build_count()
     c = mpfc.Controller(robot_problem(horizon=2).replace(path=_wave(0.3)), options=opts)
     built = codegen.build_count()
-    assert built == before + (0 if c.build.cache_hit else 1)
+    # the solver's library and the projection's (8a), each unless the module's cache had it
+    assert c.projection_build is not None
+    assert built == before + (0 if c.build.cache_hit else 1) + (0 if c.projection_build.cache_hit else 1)
     sweeps = {
         "Q": [{"Q": [1e5, w, 1e5, 10.0]} for w in np.geomspace(1e3, 1e6, 10)],
         "R": [{"R": [r, r, 1e3]} for r in np.geomspace(1e-2, 1e2, 10)],

@@ -210,6 +210,12 @@ class Controller:
         compile seconds, size of the generated C code (see :class:`~mpfc.ocp.codegen.BuildInfo`)."""
         return self.backend.build
 
+    @property
+    def projection_build(self) -> BuildInfo | None:
+        """How the compiled projection (8a) was built, or ``None`` where the projection runs in
+        Python (interpreted options, tracking, another projection kind, no C compiler)."""
+        return None if self._compiled is None else self._compiled.build_info
+
     def reset(self, in_flight: Sequence[Any] | None = None) -> None:
         """Forget the previous solution, theta and the failure policy's plan (start a new closed loop).
 

@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from mpfc.control.guard import all_finite
-from mpfc.ocp.codegen import InPlaceCall, build_functions
+from mpfc.ocp.codegen import BuildInfo, InPlaceCall, build_functions
 from mpfc.paths.projection import LocalSearch, Projector
 from mpfc.problem.model import Model
 
@@ -30,8 +30,9 @@ class CompiledProjection:
     """
 
     def __init__(self, projector: Projector, theta_call: InPlaceCall, local_call: InPlaceCall | None,
-                 newton_call: InPlaceCall | None) -> None:
+                 newton_call: InPlaceCall | None, build: BuildInfo | None = None) -> None:
         self.projector = projector
+        self.build_info = build  # how the projection's library was built (compiled, cache hit, seconds)
         self.theta_call = theta_call
         self.local_call = local_call
         self.newton_call = newton_call
@@ -60,7 +61,7 @@ class CompiledProjection:
             return None
         calls = [InPlaceCall(f) for f in built]
         local, newton = (calls[1], calls[2]) if len(calls) > 1 else (None, None)
-        return cls(projector, calls[0], local, newton)
+        return cls(projector, calls[0], local, newton, info)
 
     def forget(self) -> None:
         """Drop the local search (the next projection searches the whole grid)."""
