@@ -211,7 +211,7 @@ def _cmd_stress(args: argparse.Namespace) -> int:
         cfg = StressConfig(problem=problem, backends=tuple(args.backends), quick=args.quick, runs=args.runs,
                            workers=args.workers, seed=args.seed, rows=tuple(args.rows) if args.rows else StressConfig.rows,
                            executor=args.executor, scheduler=args.scheduler, deadline=args.deadline,
-                           approach=args.approach, command_line=main)
+                           approach=args.approach, duration=args.duration, command_line=main)
         out = FilePath(args.out) / FilePath(problem).stem if args.full else FilePath(args.out)
         if say is not None and args.full:
             say(f"== {problem} -> {out}")
@@ -221,6 +221,10 @@ def _cmd_stress(args: argparse.Namespace) -> int:
         (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")
     print(f"\nwrote {args.out}/reliability.json, reliability.txt and reliability.png"
           + (" (one directory per problem)" if args.full else ""))
+    missed = [p for p, r in reports.items() if r["verdicts"]["verdict"] == "MISSED"]
+    if missed:  # a missed target is a failed run of the matrix: exit 1, like a failed test
+        print(f"mpfc stress: MISSED a target on {', '.join(missed)}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -318,6 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"], help="back-ends (default: ipopt riccati rti)")
     stress.add_argument("--runs", type=int, default=None, help="starts (R2) and plants (R3) per back-end (default 1000; quick 3)")
     stress.add_argument("--rows", nargs="+", default=None, help="rows to run (default: R2 R3 R4 R5 R6 R7)")
+    stress.add_argument("--duration", type=float, default=None,
+                        help="seconds of R2's and R3's closed loops (default: 3 x the timing law's fastest lap "
+                             "+ the settle time, at least the file's duration)")
     stress.add_argument("--workers", type=int, default=2, help="processes or Dask workers (default 2)")
     stress.add_argument("--seed", type=int, default=0, help="seed of the random starts and plants")
     stress.add_argument("--resume", action="store_true",
@@ -332,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mpfc`` console script.
 
-    Exit status 0 on success, 2 for a bad input (a one-line ``key: expected ..., got ...``
+    Exit status 0 on success, 1 when ``mpfc stress`` missed a target, 2 for a bad input (a one-line ``key: expected ..., got ...``
     message on stderr), 3 for an unexpected internal error (one line; ``--debug`` shows the
     traceback of either).
     """

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +44,9 @@ class StressConfig:
         the starts ``"both"`` with and without it, only ``"on"``, or only ``"off"``.
     seed
         Seed of the random starts and plants.
+    duration
+        Seconds of R2's and R3's closed loops (default: from the path and its timing law,
+        :func:`mpfc.stress.durations.loop_duration`).
     rows
         Which rows to run.
     command_line
@@ -63,6 +67,7 @@ class StressConfig:
     scheduler: str | None = None
     deadline: float | None = 900.0
     approach: str = "both"
+    duration: float | None = None
     command_line: Callable[[list[str]], int] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -77,6 +82,9 @@ class StressConfig:
             raise ConfigurationError(f"executor: expected 'process', 'dask' or 'serial', got {self.executor!r}")
         if self.approach not in ("both", "on", "off"):
             raise ConfigurationError(f"approach: expected 'both', 'on' or 'off', got {self.approach!r}")
+        if self.duration is not None and (isinstance(self.duration, bool) or not isinstance(self.duration, (int, float))
+                                          or not math.isfinite(self.duration) or self.duration <= 0):
+            raise ConfigurationError(f"duration: expected a finite number of seconds > 0, got {self.duration!r}")
         if "R6" in self.rows and self.command_line is None:
             raise ConfigurationError("command_line: expected the mpfc entry point (argv -> exit code) for row R6, "
                                      "got None (pass mpfc.cli.main, or leave R6 out of rows)")

@@ -16,6 +16,7 @@ import numpy as np
 
 from mpfc.stress import loops
 from mpfc.stress.config import StressConfig
+from mpfc.stress.durations import loop_duration
 from mpfc.stress.loops import frac
 from mpfc.stress.outcomes import OUTCOMES
 
@@ -157,7 +158,10 @@ OUTSIDE_STEPS = 10
 
 def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     s = loops.problem_file(cfg.problem)
-    duration = (10.0 if cfg.quick else 30.0) if cfg.problem == "robot" else (min(s.duration, 6.0) if cfg.quick else s.duration)
+    # the robot's quick starts lie within 2.5 of the path's end (_r2_starts), the others near x0
+    theta_from = s.path_following.path.theta_end - 2.5 if cfg.problem == "robot" and cfg.quick else None
+    timing = loop_duration(cfg.problem, theta_from, cfg.duration)
+    duration = timing.seconds
     out: dict[str, Any] = {}
     modes = [False]
     if loops.applies_approach(cfg.problem):
@@ -172,6 +176,7 @@ def _row_r2(cfg: StressConfig, pool: Any) -> dict[str, Any]:
             jobs = [(cfg.problem, b, cat, x, short if cat == "outside" else duration, mode) for cat, x in starts]
             out[name] = _r2_figures(jobs, pool, duration)
             out[name]["outside_duration_s"] = short
+            out[name]["duration"] = timing.record()
             out[name]["approach_mode"] = mode
     return out
 
@@ -212,7 +217,10 @@ def _r2_figures(jobs: list[tuple[Any, ...]], pool: Any, duration: float) -> dict
         "near_reached_end": frac(sum(r["reached"] for r in near), len(near)),
         "far_reached_end": frac(sum(r["reached"] for r in far), len(far)),
         "not_reached_reported_stalled_or_failed": frac(n["reported"], len(not_reached)),
+        "near_starts": len(near), "far_starts": len(far), "outside_starts": len(outside), "not_reached": len(not_reached),
         "outside_classified_at_step_0": frac(n["classified"], len(outside)),
+        # classified infeasible_initial_state or solved (a soft problem's start): judged at step 0
+        "outside_judged_at_step_0": frac(n["classified"] + n["solved"], len(outside)),
         "outside_solved_step_0": n["solved"],
         "stalled_runs": sum(r["stalled"] for r in ok),
         "not_reached_near_far": [len([r for r in not_reached if r["cat"] == c]) for c in ("near", "far")],

@@ -13,6 +13,7 @@ import numpy as np
 from mpfc.files.problem_file import PlantSettings
 from mpfc.stress import loops
 from mpfc.stress.config import StressConfig
+from mpfc.stress.durations import loop_duration
 from mpfc.stress.loops import frac, quantile
 
 __all__: list[str] = []
@@ -57,13 +58,13 @@ def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool
 
 
 def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
-    s = loops.problem_file(cfg.problem)
-    duration = min(s.duration, 6.0) if cfg.quick else s.duration
+    timing = loop_duration(cfg.problem, None, cfg.duration)  # every plant starts at the file's x0
+    duration = timing.seconds
     out: dict[str, Any] = {}
     for b in cfg.backends:
         res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration) for i in range(cfg.n_runs)]))
         ok = [r for r in res if r["crash"] is None]
-        out[b] = {"runs": len(res), "duration_s": duration, "crashes": len(res) - len(ok),
+        out[b] = {"runs": len(res), "duration_s": duration, "duration": timing.record(), "crashes": len(res) - len(ok),
                   "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
                   **_r3_outcome(ok),
                   # every 2nd plant has the one-step input delay: its outcome apart from the others'

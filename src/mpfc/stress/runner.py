@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mpfc.errors import ConfigurationError
-from mpfc.stress import malformed, nan_sites, r2_starts, r3_plants, r4_faults, r7_budgets
+from mpfc.stress import durations, malformed, nan_sites, r2_starts, r3_plants, r4_faults, r7_budgets, verdict
 from mpfc.stress.config import StressConfig
 
 __all__ = ["RUNNER", "run_stress", "stress_table", "study_run"]
@@ -120,6 +120,7 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
     report["executor"] = "in-process" if executor is None else f"{executor.name} ({executor.workers} workers)"
 
     report["resumed_runs"] = 0
+    report["verdicts"] = verdict.judge(report)  # after each row, again
     if "R2" in cfg.rows:
         report["plane"] = r2_starts.path_in_plane(cfg.problem)  # the figure's R2 panels draw the starts over it
 
@@ -160,6 +161,7 @@ def run_stress(cfg: StressConfig, out: str | FilePath | None = None, *, progress
             else:
                 report["rows"][row] = _POOLED_ROWS[row](cfg, pool)
             report["seconds"][row] = time.perf_counter() - t0
+            report["verdicts"] = verdict.judge(report)
             say(f"{row} done in {report['seconds'][row]:.0f} s")
             _write(report, out)  # after every row: an interrupted run keeps the rows it finished
     finally:
@@ -219,29 +221,14 @@ def _write(report: dict[str, Any], out: str | FilePath | None) -> None:
 
 
 def stress_table(report: dict[str, Any]) -> str:
-    """The report as plain text: one line per row, back-end and figure."""
+    """The report as a person reads it: the title, the loops' durations, and one line per row and
+    back-end with its key figure, target and verdict (:func:`mpfc.stress.verdict.verdict_table`;
+    every figure is in ``reliability.json``)."""
     lines = [f"mpfc stress: {report['problem']} ({report['tier']} tier, {report['runs_per_backend']} runs per back-end)"]
-    for row, per in report["rows"].items():
-        for who, figures in per.items():
-            flat = _flatten(figures)
-            text = ", ".join(f"{k} {_fmt(v)}" for k, v in flat.items() if not isinstance(v, list))
-            lines.append(f"{row:3s} {who:8s} {text}")
+    for row in ("R2", "R3"):
+        per: dict[str, Any] = report["rows"].get(row, {})
+        first: dict[str, Any] = next(iter(per.values()), {})
+        if "duration" in first:
+            lines.append(f"{row}: {durations.LoopDuration(**first['duration']).text()}")
+    lines.append(verdict.verdict_table(report, report.get("verdicts")))
     return "\n".join(lines)
-
-
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "n/a"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
