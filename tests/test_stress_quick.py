@@ -31,7 +31,11 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     assert r4["poisoned"] == 0
     r5 = report["rows"]["R5"]["ipopt"]
     assert r5["sites"] >= 12 and r5["caught_fraction"] == 1.0, r5["missed"]
-    assert (tmp_path / "reliability.txt").read_text().count("\n") == 3  # the title, R4, R5
+    # the title, the table's header, one verdict line each for R4 and R5, the overall verdict
+    text = (tmp_path / "reliability.txt").read_text().splitlines()
+    assert len(text) == 5 and text[1].split() == ["row", "back-end", "key", "figure", "target", "verdict"]
+    assert [ln.split()[:2] + ln.split()[-1:] for ln in text[2:4]] == [["R4", "ipopt", "PASS"], ["R5", "ipopt", "PASS"]]
+    assert text[-1] == "verdict: PASS (2 passed, 0 missed, 0 n/a of 2 lines)"
     # and the figure, with the R4 panel (R5 has no per-run data to draw)
     assert (tmp_path / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     by_kind = r4["recovered_by_kind"]  # [recovered, bursts] per fault kind: the row's totals split up

@@ -29,7 +29,9 @@ One module per row (:mod:`~mpfc.stress.r2_starts`, :mod:`~mpfc.stress.r3_plants`
 :mod:`~mpfc.stress.r4_faults`, :mod:`~mpfc.stress.nan_sites`, :mod:`~mpfc.stress.malformed`,
 :mod:`~mpfc.stress.r7_budgets`); every closed loop is a problem file's, run by
 :class:`mpfc.scenario.Scenario` (:mod:`~mpfc.stress.loops`); :mod:`~mpfc.stress.runner` runs the
-rows and writes the report. The closed loops run on :mod:`mpfc.studies.study`'s executors (a local pool of ``workers`` child
+rows and writes the report; :mod:`~mpfc.stress.durations` sets how long R2's and R3's loops
+run (from the path and its timing law) and :mod:`~mpfc.stress.verdict` judges every row against
+its target (PASS / MISSED: ``mpfc stress`` exits 1 on a miss). The closed loops run on :mod:`mpfc.studies.study`'s executors (a local pool of ``workers`` child
 processes, or Dask): a run that crashes its process or passes its deadline is recorded as a
 crash and the matrix goes on. Besides ``reliability.json`` and ``reliability.txt`` it draws
 ``reliability.png`` (:func:`plot_reliability`, :mod:`mpfc.stress.figure`): R2's starts in the path's

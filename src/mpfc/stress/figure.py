@@ -87,8 +87,9 @@ def plot_reliability(report: dict[str, Any]) -> Any:
         else:
             _draw_r4(ax, _with(rows, "R4", "recovered_by_kind"))
     name = FilePath(str(report.get("problem", ""))).stem or "problem"
+    judged = report.get("verdicts", {}).get("verdict")
     fig.suptitle(f"mpfc stress: {name} ({report.get('tier', '?')} tier, {report.get('runs_per_backend', '?')} runs "
-                 f"per back-end)\n{report.get('machine', '')}", fontsize=10)
+                 f"per back-end){': ' + judged if judged else ''}\n{report.get('machine', '')}", fontsize=10)
     return fig
 
 
@@ -113,7 +114,8 @@ def _draw_r2(ax: Any, who: str, f: dict[str, Any], plane: dict[str, Any] | None)
     ax.set_xlabel(f"output {idx[0]}")
     ax.set_ylabel(f"output {idx[1]}")
     feasible = counts["reached"] + counts["reported"] + counts["silent"]
-    ax.set_title(f"R2 {who}: {counts['reached']}/{feasible} feasible starts reached the end", fontsize=9)
+    within = f" in {f['duration_s']:.3g} s" if isinstance(f.get("duration_s"), (int, float)) else ""
+    ax.set_title(f"R2 {who}: {counts['reached']}/{feasible} feasible starts reached the end{within}", fontsize=9)
     handles = [Line2D([], [], ls="", marker="X" if o in ("silent", "crash") else "o", color=_COLORS[o],
                       label=f"{_LABELS[o]} ({counts[o]})") for o in OUTCOMES if counts[o]]
     handles += [Line2D([], [], ls="", marker=m, color="0.4", mfc="none", label=c) for c, m in _MARKERS.items()

@@ -146,8 +146,8 @@ def verdict_table(report: dict[str, Any], verdicts: dict[str, Any] | None = None
         cells.append((ln["row"], ln["who"], f"{key['label']}: {key['shown']}{more}", key["target"], ln["verdict"]))
     widths = [max(len(c[i]) for c in cells) for i in range(5)]
     out = ["  ".join(c[i].ljust(widths[i]) for i in range(5)).rstrip() for c in cells]
-    n = len(v["lines"])
-    out.append(f"verdict: {v['verdict']} ({n - v['missed']} of {n} lines met their targets)" if n else
-               "verdict: PASS (no row ran)")
+    count = {w: sum(ln["verdict"] == w for ln in v["lines"]) for w in (PASS, MISSED, UNJUDGED)}
+    out.append(f"verdict: {v['verdict']} ({count[PASS]} passed, {count[MISSED]} missed, {count[UNJUDGED]} n/a "
+               f"of {len(v['lines'])} lines)")
     return "\n".join(out)
 
