@@ -139,7 +139,8 @@ def test_a_target_made_unreachable_by_a_tiny_duration_exits_1(long_path, tmp_pat
     checks = report["verdicts"]["lines"][0]["checks"]  # the JSON keeps every check, not only the headline
     assert [c["figure"] for c in checks] == ["feasible_reached_end", "crashes", "typed_statuses",
                                              "outside_judged_at_step_0"]
-    assert checks[0]["passed"] is False and checks[1]["passed"] is True and checks[3]["passed"] is None
+    assert checks[0]["passed"] is False and checks[1]["passed"] is True
+    assert checks[3]["shown"] == "0/0" and checks[3]["passed"] is True  # no state bounds: no start outside them
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.inf, math.nan, True, "10"])
@@ -160,7 +161,9 @@ def test_each_row_is_judged_against_its_own_target():
                # without it, where it applies: only the misses' reporting is judged
                "rti-approach": _r2(not_reached=20, not_reached_reported_stalled_or_failed=1.0,
                                    feasible_reached_end=0.5, feasible_starts=100),
-               # a row with nothing to count: no far start, no feasible start
+               # every start reached the end: no miss to report holds (0/0)
+               "riccati-approach": _r2(not_reached=0, not_reached_reported_stalled_or_failed=None),
+               # a row with nothing to count: no feasible start reached the end or missed it
                "ipopt": _r2(feasible_starts=0, feasible_reached_end=None)},
         "R3": {"rti": {"silent_violations": 1, "violations": 7, "crashes": 0}},
         "R4": {"rti": {"recovered_within_2_steps": 1.0, "bursts": 28, "crashes": 0, "nonfinite_inputs_applied": 0,
@@ -172,7 +175,8 @@ def test_each_row_is_judged_against_its_own_target():
     }}
     v = verdict.judge(report)
     got = {(ln["row"], ln["who"]): ln["verdict"] for ln in v["lines"]}
-    assert got == {("R2", "rti+approach"): "MISSED", ("R2", "rti-approach"): "PASS", ("R2", "ipopt"): "n/a",
+    assert got == {("R2", "rti+approach"): "MISSED", ("R2", "rti-approach"): "PASS",
+                   ("R2", "riccati-approach"): "PASS", ("R2", "ipopt"): "n/a",
                    ("R3", "rti"): "MISSED", ("R4", "rti"): "PASS", ("R6", "files"): "MISSED",
                    ("R7", "rti"): "PASS", ("R7", "ipopt"): "MISSED"}
     assert v["verdict"] == "MISSED" and v["missed"] == 4
@@ -182,7 +186,8 @@ def test_each_row_is_judged_against_its_own_target():
         assert sum(ln.endswith(w) for w in ("PASS", "MISSED", "n/a")) == 1, ln
     # a missed line shows the target it missed, not the headline that passed
     assert "far starts that reached the end: 94/100" in table[1] and ">= 95 %" in table[1]
-    assert "silent violations: 1 of 7" in table[4]
-    assert "steps over their cap flagged: 5/5" in table[7]
-    assert "crashes: 1" in table[8]
-    assert table[-1] == "verdict: MISSED (3 passed, 4 missed, 1 n/a of 8 lines)"
+    assert "misses reported stalled or failed: 0/0" in table[3] and table[3].endswith("PASS")
+    assert "silent violations: 1 of 7" in table[5]
+    assert "steps over their cap flagged: 5/5" in table[8]
+    assert "crashes: 1" in table[9]  # no step over the 5 ms cap (0/0 flagged), the 20 ms run crashed
+    assert table[-1] == "verdict: MISSED (4 passed, 4 missed, 1 n/a of 9 lines)"

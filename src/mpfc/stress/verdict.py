@@ -6,9 +6,9 @@ the near and >= 95 % of the far ones; without it, where it applies, every miss r
 failed), every start outside the state bounds judged at step 0; R3 no crash and no silent
 violation; R4 no crash, no non-finite input applied, a fallback in every failed step, >= 99 % of the
 bursts recovered within 2 steps, no poisoning; R5 every NaN/Inf site caught; R6 every malformed
-file refused in one line; R7 every step over its cap flagged. A check whose figure cannot be
-counted (no far start among the runs, no step over its cap) is ``n/a``: it neither passes nor
-misses. A line of the table is one row and back-end: PASS when every check passed, MISSED when one
+file refused in one line; R7 every step over its cap flagged. A target on every one of some
+runs or steps holds when there are none (no miss to report: ``0/0``); a check on what runs achieve
+with nothing to count (no far start among the runs) is ``n/a``: it neither passes nor misses. A line of the table is one row and back-end: PASS when every check passed, MISSED when one
 did not (the line shows the first one missed), ``n/a`` when the row's headline check had nothing
 to count.
 """
@@ -27,7 +27,10 @@ PASS, MISSED, UNJUDGED = "PASS", "MISSED", "n/a"
 class Target:
     """One stated target: a fraction ``figure`` of the row's figures at least ``at_least``, or a count at most ``at_most``.
 
-    ``of`` names the figure that counts what the fraction is of (shown as ``k/n``).
+    ``of`` names the figure that counts what the fraction is of (shown as ``k/n``). ``every``: the
+    target says every one of them (every miss reported, every step over its cap flagged), so that
+    it holds when there are none (``0/0``); a target on what a run achieves (starts that reached
+    the end) has nothing to judge then (``n/a``).
     """
 
     figure: str
@@ -35,6 +38,7 @@ class Target:
     at_least: float | None = None
     at_most: int | None = None
     of: str | None = None
+    every: bool = False
 
     def text(self) -> str:
         """The target as a person reads it (``>= 99 %``, ``0``)."""
@@ -60,6 +64,8 @@ class Check:
 
 def _check(t: Target, figures: dict[str, Any]) -> Check:
     v = figures.get(t.figure)
+    if v is None and t.every and t.of is not None and figures.get(t.of) == 0:
+        return Check(t, None, "0/0", True)
     if v is None:
         return Check(t, None, "n/a", None)
     if t.at_least is not None:
@@ -79,22 +85,24 @@ _CRASHES = Target("crashes", "crashes", at_most=0)
 #: The targets of each row, the headline first (R2's reach target depends on the approach mode).
 TARGETS: dict[str, tuple[Target, ...]] = {
     "R2": (_CRASHES, Target("typed_statuses", "typed statuses", at_least=1.0, of="runs"),
-           Target("outside_judged_at_step_0", "outside starts judged at step 0", at_least=1.0, of="outside_starts")),
+           Target("outside_judged_at_step_0", "outside starts judged at step 0", at_least=1.0, of="outside_starts",
+                  every=True)),
     "R3": (Target("silent_violations", "silent violations", at_most=0, of="violations"), _CRASHES),
     "R4": (Target("recovered_within_2_steps", "bursts recovered within 2 steps", at_least=0.99, of="bursts"),
            _CRASHES, Target("nonfinite_inputs_applied", "non-finite inputs applied", at_most=0),
-           Target("fallback_in_failed_steps", "failed steps with a fallback", at_least=1.0, of="failed_steps"),
+           Target("fallback_in_failed_steps", "failed steps with a fallback", at_least=1.0, of="failed_steps",
+                  every=True),
            Target("poisoned", "poisoned cold starts", at_most=0, of="poisoning_checks")),
     "R5": (Target("caught_fraction", "NaN/Inf sites caught before a solver call", at_least=1.0, of="checks"),),
     "R6": (Target("exit_2_one_line", "malformed files: exit 2, one line", at_least=1.0, of="cases"),),
-    "R7": (Target("flagged", "steps over their cap flagged", at_least=1.0, of="over_budget"), _CRASHES),
+    "R7": (Target("flagged", "steps over their cap flagged", at_least=1.0, of="over_budget", every=True), _CRASHES),
 }
 
 _REACH = {
     "+approach": (Target("near_reached_end", "near starts that reached the end", at_least=0.99, of="near_starts"),
                   Target("far_reached_end", "far starts that reached the end", at_least=0.95, of="far_starts")),
     "-approach": (Target("not_reached_reported_stalled_or_failed", "misses reported stalled or failed",
-                         at_least=1.0, of="not_reached"),),
+                         at_least=1.0, of="not_reached", every=True),),
     "": (Target("feasible_reached_end", "feasible starts that reached the end", at_least=0.99, of="feasible_starts"),),
 }
 
