@@ -191,3 +191,10 @@ def test_each_row_is_judged_against_its_own_target():
     assert "steps over their cap flagged: 5/5" in table[8]
     assert "crashes: 1" in table[9]  # no step over the 5 ms cap (0/0 flagged), the 20 ms run crashed
     assert table[-1] == "verdict: MISSED (4 passed, 4 missed, 1 n/a of 9 lines)"
+
+
+def test_the_command_line_refuses_a_duration_that_is_not_positive(long_path, tmp_path, capsys):
+    assert main(["stress", long_path, "--quick", "--out", str(tmp_path), "--duration", "-3"]) == 2
+    err = capsys.readouterr().err
+    assert err == "mpfc stress: error: duration: expected a finite number of seconds > 0, got -3.0\n"
+    assert not (tmp_path / "runs.jsonl").exists()  # refused before any loop ran

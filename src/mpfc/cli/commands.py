@@ -217,11 +217,12 @@ def _cmd_stress(args: argparse.Namespace) -> int:
             say(f"== {problem} -> {out}")
         reports[problem] = run_stress(cfg, out, progress=say, resume=args.resume, bar=None if say else False)
         print(stress_table(reports[problem]))
+    missed = [p for p, r in reports.items() if r["verdicts"]["verdict"] == "MISSED"]
     if args.full:
-        (FilePath(args.out) / "reliability.json").write_text(json.dumps({"problems": reports}, indent=2, default=float) + "\n")
+        whole = {"problems": reports, "verdict": "MISSED" if missed else "PASS", "missed": missed}
+        (FilePath(args.out) / "reliability.json").write_text(json.dumps(whole, indent=2, default=float) + "\n")
     print(f"\nwrote {args.out}/reliability.json, reliability.txt and reliability.png"
           + (" (one directory per problem)" if args.full else ""))
-    missed = [p for p, r in reports.items() if r["verdicts"]["verdict"] == "MISSED"]
     if missed:  # a missed target is a failed run of the matrix: exit 1, like a failed test
         print(f"mpfc stress: MISSED a target on {', '.join(missed)}", file=sys.stderr)
         return 1

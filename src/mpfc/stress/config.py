@@ -27,7 +27,7 @@ class StressConfig:
     backends
         Back-ends to run (default ipopt, riccati, rti).
     quick
-        The CI tier: a few runs per row, short loops.
+        The CI tier: a few runs per row (the robot's R2 starts within 2.5 of its path's end).
     runs
         Starts of R2 and plants of R3 per back-end (default: 1000, quick: 3).
     workers
