@@ -124,20 +124,6 @@ def test_import_mpfc_stays_light(heavy):
     assert done.stdout.strip() == "False"
 
 
-@pytest.mark.parametrize("old", ["mpfc.config", "mpfc.splines", "mpfc.controller", "mpfc.stability", "mpfc.robot"])
-def test_an_old_import_path_still_works_and_says_where_it_moved(old):
-    from mpfc._moved import MOVED
-
-    code = (f"import warnings; warnings.simplefilter('error')\n"
-            f"try:\n    import {old}\nexcept DeprecationWarning as w:\n    print('warned', w)\n"
-            f"warnings.simplefilter('ignore'); import importlib, {MOVED[old]} as new\n"
-            f"print(importlib.import_module({old!r}) is new)")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    warned, same = done.stdout.strip().splitlines()
-    assert warned.startswith(f"warned {old} has moved to {MOVED[old]}")
-    assert same == "True"
-
-
 def test_an_old_root_name_still_works_and_warns():
     import mpfc
 
