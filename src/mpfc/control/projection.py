@@ -107,7 +107,7 @@ class CompiledProjection:
                     r = newton.res  # (theta, its squared distance, that of theta_min)
                     if local.theta_min is not None and r[2][0] <= r[1][0]:
                         return local.lo
-                    return float(r[0][0])
+                    return self.projector.keep_lap(float(r[0][0]), local.lo)  # (a closed path's seam)
         call = self.theta_call
         args = call.args
         args[0][:] = x

@@ -4,12 +4,22 @@
 measured output restricted to the coordinates the path is compared in. The minimum is found
 globally on a grid (so paths that come close to themselves are handled) and then refined
 locally by a safeguarded Newton iteration inside the grid cell.
+
+A closed path (its start and end points coincide in the projection coordinates) has a seam
+where a lap ends and the next begins. A point near the seam is as close to the path's start as
+to its end, and the last stretch before the seam is where a lap finishes. While theta is still on the lap's
+first stretch (the first projection of a loop, no previous theta, included), a projection that
+lands on the last stretch keeps the lower limit instead (theta_start for the first one): a
+start near the seam follows the whole lap rather than its last few percent, and a loop that
+started just behind the seam is not sent to the end by its next measurement
+(:data:`SEAM_WINDOW`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -18,7 +28,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.paths.path import Path
 
-__all__ = ["Projector", "LocalSearch", "LOCAL_MAX"]
+__all__ = ["Projector", "LocalSearch", "LOCAL_MAX", "SEAM_WINDOW", "CLOSED_TOLERANCE"]
 
 _NEWTON_STEPS = 8
 GRID_MIN = 2001
@@ -27,6 +37,12 @@ GRID_MAX = 200_001
 """Largest automatic grid of the global search."""
 LOCAL_MAX = 128
 """Grid points :meth:`Projector.local_function` takes (a larger :class:`LocalSearch` is not compiled)."""
+SEAM_WINDOW = 0.05
+"""The first and the last stretch of a closed path, as fractions of its length (in the projection
+coordinates): from the first, a projection does not jump onto the last."""
+CLOSED_TOLERANCE = 1e-6
+"""A path is closed when its end is within this fraction of its extent from its start (in the
+projection coordinates)."""
 _FAR = 1e150  # the coordinate of a padding point of the compiled local search (never the closest)
 
 
@@ -47,6 +63,18 @@ def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:
     return int(min(max(np.ceil(length / spacing) + 1, GRID_MIN), GRID_MAX))
 
 
+def _seam(theta: np.ndarray, points: np.ndarray) -> tuple[bool, float, float]:
+    """Whether the grid's path is closed, the theta at which the first :data:`SEAM_WINDOW` of its
+    length ends and that at which the last begins (``-inf`` and ``inf`` on an open path)."""
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    gap = float(np.linalg.norm(points[-1] - points[0]))
+    if not (extent > 0 and gap <= CLOSED_TOLERANCE * extent):
+        return False, -math.inf, math.inf
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    head, tail = np.interp([SEAM_WINDOW * arc[-1], (1.0 - SEAM_WINDOW) * arc[-1]], arc, theta)
+    return True, float(head), float(tail)
+
+
 class Projector:
     """Closest-point search on a path, optionally restricted to some of its coordinates.
 
@@ -62,6 +90,15 @@ class Projector:
         points are at most a tenth of the smallest radius of curvature apart (in the
         projection coordinates), capped at :data:`GRID_MAX`. Long winding paths (a spline
         through 1,000+ waypoints) need that; a fixed coarse grid may pick a neighbouring bend.
+
+    Attributes
+    ----------
+    closed
+        Whether the path is closed in the projection coordinates (its end within
+        :data:`CLOSED_TOLERANCE` of its extent from its start). On a closed path a projection
+        whose lower limit is on the first :data:`SEAM_WINDOW` of the length (``theta_min =
+        None`` included) and whose closest theta is on the last returns the lower limit
+        (:meth:`keep_lap`): a point near the seam starts, and continues, the lap.
     """
 
     def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int | None = None) -> None:
@@ -79,6 +116,7 @@ class Projector:
         self.grid = n
         self._theta = path.samples(n)
         self._points = path(self._theta)[:, idx]
+        self.closed, self._lap_head, self._lap_tail = _seam(self._theta, self._points)
         th = ca.SX.sym("theta")
         p = ca.SX.sym("p", len(idx))
         r = path.r(th)[list(idx)]
@@ -106,9 +144,18 @@ class Projector:
         """Return the theta >= ``theta_min`` whose path point is closest to ``point``.
 
         ``point`` has :attr:`dim` entries (the path coordinates in :attr:`indices`).
-        ``theta_min`` defaults to the path's start (unconstrained search).
+        ``theta_min`` defaults to the path's start (unconstrained search). On a
+        :attr:`closed` path the answer is :meth:`keep_lap`'s.
         """
-        return self._closest(point, theta_min)[0]
+        theta = self._closest(point, theta_min)[0]
+        return self.keep_lap(theta, self._lower(theta_min))
+
+    def keep_lap(self, theta: float, lower: float) -> float:
+        """``lower`` instead of the closest ``theta`` when a :attr:`closed` path's lap would jump
+        across its seam: ``lower`` on the first :data:`SEAM_WINDOW` of the path's length and
+        ``theta`` on the last (the point is behind the lap's start, near the seam); else
+        ``theta``."""
+        return lower if lower <= self._lap_head and theta > self._lap_tail else theta
 
     def _closest(self, point: Sequence[float] | np.ndarray, theta_min: float | None) -> tuple[float, float]:
         p = np.asarray(point, dtype=float).ravel()
@@ -147,7 +194,8 @@ class Projector:
         ``theta_min`` (the first smallest squared distance, as ``numpy.argmin``), the Newton
         refinement in that cell, the constraint point when it is closer — written with the
         grid as constants, so that it can be generated as C and called with no Python in
-        between. ``has_min = 0`` is the unconstrained search (``theta_min`` ignored).
+        between. ``has_min = 0`` is the unconstrained search (``theta_min`` ignored); on a closed
+        path, :meth:`keep_lap`.
         """
         th = self._theta
         pts = self._points
@@ -171,7 +219,7 @@ class Projector:
         left = ca.fmax(lo, ca.dot(onehot, ca.DM(np.r_[a, th[:-1]])))  # th[cand - 1], or lo at cand = 0
         right = ca.dot(onehot, ca.DM(np.r_[th[1:], b]))  # th[cand + 1], or b at the last point
         t, d2, d2_lo = self._solve(t0, ca.fmax(left, lo), ca.fmax(right, lo), p, lo)
-        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        theta = self._keep_lap_expr(ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t), lo)
         return ca.Function("mpfc_project", [p, tmin, has], [theta], ["point", "theta_min", "has_min"], ["theta"])
 
     def local_function(self, size: int = LOCAL_MAX) -> ca.Function:
@@ -183,7 +231,8 @@ class Projector:
         (the rest padded far away); ``inside`` is 1 when ``|point - center| <= radius``, and
         ``theta`` then :meth:`project`'s answer (the first smallest squared distance among the
         kept grid points, as :meth:`LocalSearch.cell`, refined in its cell, or ``lo`` with
-        ``has_min`` when that constraint point is closer); 0 (theta meaningless) otherwise.
+        ``has_min`` when that constraint point is closer; :meth:`keep_lap` of it on a closed
+        path); 0 (theta meaningless) otherwise.
         """
         n = val.integer("size", size, minimum=1)
         p, c = ca.SX.sym("point", self.dim), ca.SX.sym("center", self.dim)
@@ -199,10 +248,16 @@ class Projector:
         onehot = index == cand
         t0, left, right = (ca.dot(onehot, cells[k * n:(k + 1) * n]) for k in range(3))
         t, d2, d2_lo = self._solve(t0, left, right, p, lo)
-        theta = ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t)
+        theta = self._keep_lap_expr(ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t), lo)
         inside = ca.sumsqr(p - c) <= radius * radius
         return ca.Function("mpfc_local_project", [p, c, radius, coords, cells, lo, has], [theta, inside],
                            ["point", "center", "radius", "coords", "cells", "lo", "has_min"], ["theta", "inside"])
+
+    def _keep_lap_expr(self, t: Any, lower: Any) -> Any:
+        """:meth:`keep_lap` of CasADi scalars (``t`` itself on an open path)."""
+        if not self.closed:
+            return t
+        return ca.if_else(ca.logic_and(lower <= self._lap_head, t > self._lap_tail), lower, t)
 
     def distance(self, point: Sequence[float] | np.ndarray) -> float:
         """Distance from ``point`` to the whole path curve (unconstrained projection)."""
