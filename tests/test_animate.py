@@ -74,6 +74,7 @@ def test_side_by_side_mp4_of_path_following_and_tracking(tmp_path):
 def test_cli_run_with_animate_writes_the_animation(tmp_path):
     text = (EXAMPLES / "designed_arc.toml").read_text()
     text = text.replace("horizon = 20", "horizon = 4").replace("duration = 8.0", "duration = 0.6")
+    text = text.replace("settle_time = 2.0", "settle_time = 0.0\nstop_at_end = false")  # a short run that passes
     file = tmp_path / "short.toml"
     file.write_text(text)
     out = tmp_path / "out"

@@ -69,7 +69,8 @@ def test_base_file_builds_everything():
 
 def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
     f = _write(tmp_path, _edit('states = ["x1", "x2", "x3"]', 'states = ["px", "py", "yaw"]')
-               .replace("u1*cos(x3)", "u1*cos(yaw)").replace("u1*sin(x3)", "u1*sin(yaw)"))
+               .replace("u1*cos(x3)", "u1*cos(yaw)").replace("u1*sin(x3)", "u1*sin(yaw)")
+               .replace("settle_time = 1.0\n", "settle_time = 1.0\nstop_at_end = false\n"))  # 3 s: not yet at its end
     out = tmp_path / "out"
     assert main(["run", str(f), "--out", str(out), "--quiet"]) == 0
     assert "path_error_max" in capsys.readouterr().out

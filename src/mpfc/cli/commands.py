@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path as FilePath
 from typing import Any
 
-from mpfc.errors import MPFCError
+from mpfc.errors import MPFCError, MPFCWarning
 
 __all__ = ["main"]
 
@@ -63,7 +64,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     print(summary_table(summaries))
     print(f"\nwrote {out}/path_following.csv, tracking.csv, .npz, summary.json, figure1.png"
           + (", animation.gif" if args.animate else ""))
-    return 0
+    return _verdicts("robot", summaries, out)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -81,10 +82,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     out = FilePath(args.out)
     results = run_problem(problem, out, progress=not args.quiet, animation=args.animate, stride=args.stride)
-    print(summary_table({name: r.summary() for name, r in results.items()}))
+    summaries = {name: r.summary() for name, r in results.items()}
+    print(summary_table(summaries))
     print(f"\nwrote {out}/path_following.csv, tracking.csv, .npz, summary.json, {problem.plot.file}"
           + (", animation.gif" if args.animate else ""))
-    return 0
+    return _verdicts("run", summaries, out)
+
+
+def _verdicts(command: str, summaries: dict[str, dict[str, Any]], out: FilePath) -> int:
+    """Print each run's verdict on one line (:func:`mpfc.sim.summary.verdict`); the exit status: 1 when
+    the path-following run failed (the file's goal; the tracking run is its baseline), else 0. The run
+    directory is written before, failed or not."""
+    for name, summary in summaries.items():
+        print(f"{name}: {summary['verdict']}")
+    if summaries["path_following"]["passed"]:
+        return 0
+    print(f"mpfc {command}: the path-following run failed (exit status 1); its data is in {out}", file=sys.stderr)
+    return 1
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -340,7 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mpfc`` console script.
 
-    Exit status 0 on success, 1 when ``mpfc stress`` missed a target, 2 for a bad input (a one-line ``key: expected ..., got ...``
+    Exit status 0 on success, 1 for a run that failed (``mpfc run`` and ``mpfc robot``: the
+    path-following run missed its goal, :func:`mpfc.sim.summary.verdict`; ``mpfc stress``: a
+    target was missed; ``mpfc check --strict``: a condition failed), 2 for a bad input (a one-line ``key: expected ..., got ...``
     message on stderr), 3 for an unexpected internal error (one line; ``--debug`` shows the
     traceback of either).
     """
@@ -351,7 +367,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     debug = bool(getattr(args, "debug", False))
     try:
-        return int(args.func(args))
+        with warnings.catch_warnings():
+            _warn_on_one_line()
+            return int(args.func(args))
     except MPFCError as exc:
         if debug:
             raise
@@ -363,6 +381,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mpfc {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)} "
               "(run with --debug for the traceback)", file=sys.stderr)
         return 3
+
+
+def _warn_on_one_line() -> None:
+    """Show mpfc's warnings as ``mpfc: warning: ...`` on stderr, each text once and on one line (not
+    Python's format with the warning's source line); other warnings as Python shows them. Called
+    inside ``warnings.catch_warnings()``, which restores both afterwards."""
+    shown: set[str] = set()
+    python_show = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None,
+             line: str | None = None) -> None:
+        if not issubclass(category, MPFCWarning):
+            python_show(message, category, filename, lineno, file, line)
+            return
+        text = _one_line(message) if isinstance(message, Warning) else " ".join(str(message).split())
+        if text not in shown:
+            shown.add(text)
+            print(f"mpfc: warning: {text}", file=sys.stderr)
+
+    warnings.filterwarnings("always", category=MPFCWarning)  # every one reaches show(), which keeps the first
+    warnings.showwarning = show
 
 
 def _one_line(exc: BaseException) -> str:

@@ -13,7 +13,7 @@ import numpy as np
 
 from mpfc.errors import ConfigurationError
 from mpfc.sim.certificate import value_certificate
-from mpfc.sim.summary import RunSummary
+from mpfc.sim.summary import RunSummary, Verdict, verdict
 
 __all__ = ["SimulationResult", "Violation", "ViolationCheck"]
 
@@ -255,6 +255,13 @@ class SimulationResult:
     def success(self) -> bool:
         """True when every step's solve converged and no fallback was applied."""
         return all(s in ("success", "acceptable") for s in self.status) and not self.fallback.any()
+
+    @property
+    def verdict(self) -> Verdict:
+        """Whether the closed loop reached its goal, and why (:func:`mpfc.sim.summary.verdict`: not most
+        steps failed, no stall, the path's end reached when the loop was to stop there, no constraint
+        violation, a path-error metric that can be computed)."""
+        return verdict(self)
 
     def _settled(self) -> np.ndarray:
         return self.t >= self.settle_time - 1e-9

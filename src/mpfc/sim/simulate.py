@@ -198,7 +198,7 @@ def simulate(
     plant = _as_plant(plant, options.disturbance, model, controller.problem.dt)
     noise = options.noise(model.nx)
     stepper = _stepper(controller, approach)
-    run = _Run(controller, stepper, plant, xk, duration, settle_time=options.settle_time,
+    run = _Run(controller, stepper, plant, xk, duration, stop_at_end=stop_at_end, settle_time=options.settle_time,
                end_tolerance=options.end_tolerance, stall_time=options.stall_time,
                stall_tolerance=options.stall_tolerance)
     stepper.reset()
@@ -301,10 +301,10 @@ class _Run:
     """
 
     def __init__(self, controller: Controller, stepper: Any, plant: Plant, x0: np.ndarray, duration: float, *,
-                 settle_time: float, end_tolerance: float, stall_time: float | None, stall_tolerance: float) -> None:
+                 stop_at_end: bool, settle_time: float, end_tolerance: float, stall_time: float | None, stall_tolerance: float) -> None:
         problem = controller.problem
         self.controller, self.problem, self.model, self.plant = controller, problem, problem.model, plant
-        self.x0, self.duration = x0.copy(), duration
+        self.x0, self.duration, self.stop_at_end = x0.copy(), duration, stop_at_end
         self.steps = max(1, int(round(duration / problem.dt)))
         self.settle_time, self.end_tolerance = settle_time, end_tolerance
         self.stall_time, self.stall_tolerance = stall_time, stall_tolerance
@@ -378,7 +378,7 @@ class _Run:
             t_arr, theta_arr, path_error, end_err[:-1], self.stall_time, self.stall_tolerance, self.end_tolerance)
         slack_names = tuple(name for name, _ in controller.transcription.slack_index)
         meta = _meta(controller, self.x0, self.duration) | {
-            "terminal_constraint": self.interval_cost.has_terminal,
+            "terminal_constraint": self.interval_cost.has_terminal, "stop_at_end": self.stop_at_end,
             "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0}
         return SimulationResult(
             kind="tracking" if self.tracking else "path_following",

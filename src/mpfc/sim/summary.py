@@ -6,6 +6,10 @@
 them from its fields. The solver-status counts are one column per :class:`~mpfc.SolverStatus`
 value, taken from the enum itself (:func:`status_columns`), so that a status added to the enum
 is a column without any other change.
+
+:func:`verdict` says whether a closed loop reached its goal (the rule is in its docstring):
+``passed`` is a column, so that a study counts its failed runs, and the one-line ``verdict``
+is what ``mpfc run`` prints before it exits non-zero on a failed run.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -22,7 +26,7 @@ from mpfc.solvers.status import SolverStatus
 if TYPE_CHECKING:
     from mpfc.sim.result import SimulationResult
 
-__all__ = ["RunSummary", "status_columns"]
+__all__ = ["RunSummary", "VIOLATION_TOLERANCE", "Verdict", "status_columns", "verdict"]
 
 #: Field metadata: ``column`` (a study table has a column of it) and ``timing`` (it measures the
 #: machine, not the closed loop, so two executors may give it different values).
@@ -33,6 +37,70 @@ _NOT_A_COLUMN = {"column": False}
 def status_columns() -> tuple[str, ...]:
     """The status-count columns of a study table: ``n_<status>`` for every :class:`~mpfc.SolverStatus`, then ``n_fallback``."""
     return (*(f"n_{s.value}" for s in SolverStatus), "n_fallback")
+
+
+VIOLATION_TOLERANCE = 1e-6
+"""The violation (in the constraint's unit) that fails a run: an interior-point solver's plan may
+sit ~1e-8 outside a bound, which the independent check reports but which is no failure."""
+
+
+class Verdict(NamedTuple):
+    """Whether a closed loop reached its goal, and why in one line (:func:`verdict`)."""
+
+    passed: bool
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{'passed' if self.passed else 'FAILED'}: {self.reason}"
+
+
+def verdict(result: SimulationResult) -> Verdict:
+    """Whether ``result``'s closed loop reached its goal: the first of these rules that holds fails it.
+
+    1. No step ran.
+    2. Most steps failed: more than half of them applied the fallback input.
+    3. It stalled (``result.stalled_at``, path following only).
+    4. It was to stop at the path's end (``simulate(stop_at_end=True)``, a problem file's
+       default) and did not reach it (``result.time_to_end`` is ``None``).
+    5. mpfc's own check found a constraint violation (an input or state bound, c(x, u) <= 0)
+       larger than :data:`VIOLATION_TOLERANCE`.
+    6. The path-error metric cannot be computed (the loop ended before ``settle_time``, or the
+       path error is not finite) and the loop did not reach the path's end.
+
+    Otherwise the run passed; the reason then says when it reached the end, or how long it ran.
+    """
+    K = result.steps
+    if K == 0:
+        return Verdict(False, "no step ran")
+    failed = int(result.fallback.sum())
+    if 2 * failed > K:
+        return Verdict(False, f"{failed} of {K} steps failed (the fallback input was applied)")
+    if result.stalled_at is not None:
+        return Verdict(False, f"stalled at t = {result.stalled_at:g} s (theta = {_theta_at(result, result.stalled_at)})")
+    end = result.time_to_end
+    if bool(result.meta.get("stop_at_end", False)) and end is None:
+        theta_end = f" of {result.path_samples[-1, 0]:.6g}" if result.path_samples.size else ""
+        return Verdict(False, f"did not reach the path's end in {K * result.dt:g} s (theta = {result.theta[-1]:.6g}"
+                              f"{theta_end}, {result.end_error[-1]:.3g} from the end)")
+    large = [v for v in result.violations if not v.magnitude <= VIOLATION_TOLERANCE]
+    if large:
+        worst = max(large, key=lambda v: v.magnitude)
+        return Verdict(False, f"{len(large)} constraint violations found, the largest {worst.magnitude:.3g} "
+                              f"({worst.name} at step {worst.step})")
+    if not np.isfinite(result.path_error_max) and end is None:  # (a run that stopped at its end early passes)
+        if K * result.dt < result.settle_time:
+            return Verdict(False, f"no path error: the run ended at t = {K * result.dt:g} s, before settle_time = "
+                                  f"{result.settle_time:g} s")
+        return Verdict(False, "the path error is not finite")
+    note = f", {failed} of {K} steps with the fallback input" if failed else ""
+    if end is not None:
+        return Verdict(True, f"reached the path's end at t = {end:g} s{note}")
+    return Verdict(True, f"ran {K * result.dt:g} s, theta = {result.theta[-1]:.6g}{note}")
+
+
+def _theta_at(result: SimulationResult, t: float) -> str:
+    k = int(np.searchsorted(result.t, t - 1e-9))
+    return f"{result.theta[min(k, result.steps - 1)]:.6g}"
 
 
 @dataclass(frozen=True)
@@ -59,6 +127,9 @@ class RunSummary:
         Whether theta never decreased (P2).
     success
         Whether every solve converged and no fallback input was applied.
+    passed, verdict
+        Whether the run reached its goal, and the one line that says why (:func:`verdict`:
+        ``"passed: ..."`` or ``"FAILED: ..."``); ``verdict`` is not a table column.
     safe_stop_steps
         Steps whose input was the failure policy's safe stop.
     violations, violation_max
@@ -95,6 +166,7 @@ class RunSummary:
     state_violation_max: float
     theta_monotone: bool
     success: bool
+    passed: bool
     safe_stop_steps: int
     violations: int
     violation_max: float
@@ -108,6 +180,7 @@ class RunSummary:
     feedback_ms_median: float = field(metadata=_TIMING)
     preparation_ms_median: float = field(metadata=_TIMING)
     loop_s: float = field(metadata=_TIMING)
+    verdict: str = field(default="", metadata=_NOT_A_COLUMN)
     status_counts: Mapping[str, int] = field(default_factory=dict, metadata=_NOT_A_COLUMN)
     certificate: Mapping[str, Any] = field(default_factory=dict, metadata=_NOT_A_COLUMN)
 
@@ -123,6 +196,7 @@ class RunSummary:
         for s in result.status:
             counts[s] = counts.get(s, 0) + 1  # a status saved by another version is kept, not dropped
         counts["fallback"] = int(result.fallback.sum())
+        judged = verdict(result)
         return cls(
             steps=result.steps,
             path_error_max=result.path_error_max,
@@ -134,6 +208,7 @@ class RunSummary:
             state_violation_max=result.state_violation_max,
             theta_monotone=result.theta_monotone,
             success=result.success,
+            passed=judged.passed,
             safe_stop_steps=int(sum(a == "safe_stop" for a in result.action)),
             violations=len(result.violations),
             violation_max=result.violation_max,
@@ -147,6 +222,7 @@ class RunSummary:
             feedback_ms_median=ms(np.asarray(result.feedback_time, dtype=float) * 1e3, np.median),
             preparation_ms_median=ms(np.asarray(result.preparation_time, dtype=float) * 1e3, np.median),
             loop_s=float(result.loop_time),
+            verdict=str(judged),
             status_counts=counts,
             certificate=result.certificate(),
         )
