@@ -34,6 +34,9 @@ class TimingLaw:
     v_max: float
     name: str = "timing"
     g: ca.Function = field(init=False, repr=False)
+    # the warnings this law has given (check_stop warns once per law: a problem file's check and
+    # every problem built with the law would repeat it)
+    _warned: set[str] = field(init=False, repr=False, default_factory=set)
 
     def __post_init__(self) -> None:
         lo = val.scalar("v_min", self.v_min)
@@ -101,18 +104,23 @@ class TimingLaw:
         Otherwise theta' > 0 at theta_end for every admissible v, and the bound
         theta <= theta_end makes the OCP infeasible once the horizon reaches the end (fine
         for a loop that stops before the end, e.g. ``theta' = v`` with ``v_min > 0``).
-        Returns min_v g(theta_end, v); emits an :class:`~mpfc.errors.MPFCWarning` if it is positive.
+        Returns min_v g(theta_end, v); emits an :class:`~mpfc.errors.MPFCWarning` if it is positive,
+        once per law and path end (a problem file's check and each problem built with the law
+        would otherwise repeat it).
         """
         vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
         G = np.asarray(self(np.full_like(vs, theta_end), vs))
         j = int(np.argmin(G))
         if G[j] > 1e-12:
-            warn(
+            message = (
                 f"timing law {self.name!r} cannot stop at the path end: g(theta_end={theta_end:g}, v) >= "
                 f"{G[j]:.6g} > 0 for every v in [{self.v_min:g}, {self.v_max:g}] (smallest at v = {vs[j]:g}); "
                 "the OCP would become infeasible once the horizon reaches the end. Widen V so that "
                 "g(theta_end, v) = 0 is admissible, or stop the loop before the end"
             )
+            if message not in self._warned:
+                self._warned.add(message)
+                warn(message)
         return float(G[j])
 
 
@@ -160,7 +168,13 @@ class IntegratorTiming(TimingLaw):
     """The plain integrator theta' = v, v in [v_min, v_max].
 
     A7 (forward motion) needs ``v_min > 0``, and then theta cannot come to rest at the
-    path's end: a problem with it warns, and is meant for loops that stop before the end.
+    path's end: no setting of this law both passes A7 and stops at the end (g(theta_end, v)
+    = v is 0 only at v = 0, where A7 fails). A problem with ``v_min > 0`` warns, and is meant
+    for loops that stop before the end. For v as the path speed on a loop that ends at the
+    path's end, add a creep that vanishes there: ``TimingLaw(lambda th, v: v + eps * (theta_end
+    - th), v_min=0, v_max=...)`` (``kind = "expression"``, ``"v + 0.01*(theta_end - theta)"``
+    in a problem file) passes A7 (g >= eps (theta_end - theta) > 0 before the end) and stops
+    at the end with v = 0.
     """
 
     function: Callable[[Any, Any], Any] = field(default=None, repr=False)  # type: ignore[assignment]
