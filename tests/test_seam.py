@@ -135,3 +135,27 @@ def test_a_loop_started_just_before_the_seam_runs_the_lap(path, backend):
     # every step nominal (60 of 60 measured), and on the path: 1.6e-5 m after the first second
     assert result.success and int(result.fallback.sum()) == 0
     assert result.path_error_max < 5e-5
+
+
+def test_a_loop_started_on_the_seam_is_at_the_lap_start_not_at_its_end(path):
+    """On the seam the output is at the path's end point too; the lap has not ended there."""
+    L = path.theta_end
+    problem = mpfc.PathFollowingProblem(
+        model=point_mass(),
+        path=path,
+        timing=mpfc.TimingLaw(lambda th, v: 0.01 * (L - th) + 1.0 - v, v_min=0.0, v_max=1.0),
+        Q=[1e3, 1e3, 1.0],
+        R=[1e-2, 1e-2, 1e-1],
+        horizon=15,
+        dt=0.1,
+    )
+    tangent = path.tangent(0.0)
+    x0 = np.r_[path(0.0), tangent / np.linalg.norm(tangent)]
+    result = mpfc.simulate(mpfc.Controller(problem), x0, duration=1.5, options=mpfc.SimulationOptions(settle_time=0.5))
+    assert result.end_error[0] < result.end_tolerance  # at the end point ...
+    assert result.theta[0] == path.theta_start and result.time_to_end is None  # ... but at the lap's start
+    assert result.steps == 15  # the loop did not stop there
+    # 1.5 s along the lap: theta = 1.80 measured
+    assert result.theta[-1] > 0.9
+    # and the loop that was to stop at the end has not reached it (before the fix: "at t = 0")
+    assert result.verdict.reason.startswith("did not reach the path's end in 1.5 s")

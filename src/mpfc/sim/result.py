@@ -305,9 +305,15 @@ class SimulationResult:
 
     @property
     def time_to_end(self) -> float | None:
-        """First sampling instant at which the output is within ``end_tolerance`` of the path's end."""
+        """First sampling instant at which the output is within ``end_tolerance`` of the path's end
+        (for path following, with theta past the middle of the path: on a closed path a start near
+        the seam is near the end point too, but at the lap's start)."""
         times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(1)
-        hit = np.nonzero(self.end_error <= self.end_tolerance)[0]
+        near = self.end_error <= self.end_tolerance
+        if self.kind == "path_following" and self.path_samples.size and self.theta.size == near.size - 1:
+            theta = np.r_[self.theta, self.theta[-1]]  # x_final: the last step's theta
+            near &= theta >= 0.5 * (self.path_samples[0, 0] + self.path_samples[-1, 0])
+        hit = np.nonzero(near)[0]
         return float(times[hit[0]]) if hit.size else None
 
     @property
