@@ -149,6 +149,21 @@ def browser():
         shutil.rmtree(profile, ignore_errors=True)
 
 
+def _page_text(browser, timeout: float = 60.0) -> str:
+    """The article's text once the page is loaded and has text (``get`` returns at the load
+    event; on a loaded machine the first layout can come later), or what it has at ``timeout``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        text = browser.execute_script(
+            "return document.readyState === 'complete' ? "
+            "(document.querySelector('article') || document.body).innerText : ''") or ""
+        if len(text.strip()) >= 200 or time.monotonic() > deadline:
+            return text
+        time.sleep(0.2)
+
+
 _WAIT_FOR_IMAGES = """
 const done = arguments[arguments.length - 1];
 const imgs = Array.from(document.images);
@@ -188,7 +203,7 @@ def test_every_page_link_and_figure_in_headless_chromium(server, browser):
     broken, bad_images, empty, figures = [], [], [], {}
     for page in pages:
         browser.get(base + page)
-        text = browser.execute_script("return (document.querySelector('article') || document.body).innerText")
+        text = _page_text(browser)
         if len(text.strip()) < 200:
             empty.append((page, len(text.strip())))
         for src, current, complete, width in browser.execute_async_script(_WAIT_FOR_IMAGES):
