@@ -89,6 +89,11 @@ def test_a_stopped_run_resumes_with_the_loops_it_kept(tmp_path, capsys):
     capsys.readouterr()
 
 
+def _frames(err: str) -> list[str]:
+    """The frames a tqdm bar drew on stderr (each starts with a carriage return), blank ones left out."""
+    return [f.strip() for f in err.split("\r") if f.strip()]
+
+
 def test_a_row_shows_a_progress_bar_with_the_time_left_and_loops_per_minute(capsys):
     from mpfc.stress import StressConfig, run_stress
 
@@ -96,11 +101,29 @@ def test_a_row_shows_a_progress_bar_with_the_time_left_and_loops_per_minute(caps
     cfg = StressConfig(problem="robot", backends=("rti",), quick=True, rows=("R2",), approach="off", workers=1)
     report = run_stress(cfg, progress=lines.append, bar=True)
     assert report["rows"]["R2"]["rti"]["runs"] == 3
-    err = capsys.readouterr().err
-    assert "R2" in err and "3/3" in err, err
-    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", err), err  # elapsed < remaining (the time left)
-    assert re.search(r"\d+\.\d loops/min", err), err
+    frames = _frames(capsys.readouterr().err)
+    # the first frame and the last are drawn whatever the loops' speed; those between depend on it
+    assert frames[0].startswith("R2:") and "0/3" in frames[0], frames
+    last = frames[-1]
+    assert last.startswith("R2:") and "3/3" in last, frames
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", last), last  # elapsed < remaining (the time left)
+    assert re.search(r"\d+\.\d loops/min", last), last
     assert lines[0] == "R2 ..." and lines[-1].startswith("R2 done in ")
     # without a bar (bar=False, or None off a terminal, as under pytest) nothing goes to stderr
     run_stress(cfg, progress=lines.append, bar=None)
     assert capsys.readouterr().err == ""
+
+
+def test_the_bars_last_frame_is_drawn_however_fast_the_loops_end(capsys):
+    """Loops that end within tqdm's refresh interval (0.1 s) still leave their final count on the bar."""
+    from mpfc.stress.matrix import _Ticker
+
+    said: list[str] = []
+    ticker = _Ticker("R9", 5, True, said.append)
+    for _ in range(5):  # microseconds apart: tqdm alone would draw only the first of these
+        ticker.tick()
+    ticker.close()
+    frames = _frames(capsys.readouterr().err)
+    assert "5/5" in frames[-1] and "loops/min" in frames[-1], frames
+    assert not any("5/5" in f for f in frames[:-1]), frames  # drawn once, at the end
+    assert said == []  # a bar, not lines

@@ -904,7 +904,10 @@ class _Ticker:
         self.n += 1
         if self.bar is not None:
             self.bar.update(1)
-            self.bar.set_postfix_str(f"{60 * self.n / (time.perf_counter() - self.t0):.1f} loops/min", refresh=False)
+            # tqdm redraws at most every 0.1 s, so the last loop's frame could be skipped: the row's
+            # final frame (n = total, with its rate) is drawn here, whatever the loops' speed
+            self.bar.set_postfix_str(f"{60 * self.n / (time.perf_counter() - self.t0):.1f} loops/min",
+                                     refresh=self.n >= self.total)
         elif self.n % 100 == 0:
             self.say(f"  {self.row} {self.n} of {self.total} loops")
 
