@@ -10,6 +10,16 @@ import mpfc.models
 import mpfc.models.paper_robot
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _own_code_cache(tmp_path_factory):
+    """Compiled code goes to a cache of this test session's own (one per xdist worker), not to the
+    user's ``~/.cache/mpfc``: two sessions, or two workers, building the same library at once would
+    write the same source file in the cache's work directory. Child processes inherit it."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MPFC_CACHE_DIR", str(tmp_path_factory.mktemp("mpfc_cache")))
+        yield
+
+
 @pytest.fixture
 def unicycle_model() -> mpfc.Model:
     """The paper's unicycle (3 states x1, x2, x3; inputs u1 in [0, 12.5], |u2| <= pi/4)."""
