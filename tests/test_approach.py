@@ -79,8 +79,8 @@ def test_the_paper_mpfc_takes_over_once_on_the_path(controller, approach):
     assert r.approach[:10].all() and not r.approach[-10:].any()
     assert 20 <= r.summary()["approach_steps"] <= 100
     switched = int(np.argmin(r.approach))
-    assert r.path_error[switched:].max() <= 0.1  # the nominal controller keeps it on the path
-    assert abs(r.x[-1, 2] - r.x[switched, 2]) < 2.0  # ... without unwinding the full turn
+    assert r.path_error[switched:].max() <= 6e-3  # the nominal controller keeps it on the path: measured 2.1e-3
+    assert abs(r.x[-1, 2] - r.x[switched, 2]) < 2.0  # ... without unwinding the full turn (2 pi): measured 1.31
     assert all(s == "success" for s in r.status)
 
 
@@ -130,7 +130,7 @@ def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
     assert r.approach.all()
     assert "max_iter" not in r.status, list(r.status)
     assert "acceptable" in r.status  # the round-off stops, reported as acceptable, not success
-    assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured 3-4
+    assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured at most 10 (2-4 on most steps)
 
 
 def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_controller():

@@ -7,6 +7,7 @@ import pytest
 
 import mpfc
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
+from mpfc.ocp import codegen
 from mpfc.solvers import BACKENDS, layout_of
 
 
@@ -19,7 +20,8 @@ def closed_loop(request) -> tuple[str, mpfc.SimulationResult]:
 def test_every_backend_meets_the_benchmark_thresholds(closed_loop):
     name, r = closed_loop
     assert r.meta["backend"] == name
-    assert r.path_error_max <= 0.01, name
+    # measured 2.5e-4 m (ipopt, fatrop, sqp, riccati), 2.7e-4 m (rti)
+    assert r.path_error_max <= 6e-4, name
     assert r.input_violation_max <= 1e-6, name
     assert r.theta_monotone, name
     assert r.time_to_end is not None and r.time_to_end < 15.0, name
@@ -121,23 +123,26 @@ def test_compiled_and_interpreted_agree(backend, cache_dir):
 def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
     opts = mpfc.SolverOptions(backend="rti", compiled=True, cache_dir=cache_dir)
     first = mpfc.Controller(robot_problem(horizon=6), options=opts).build
+    built = codegen.build_count()
     again = mpfc.Controller(robot_problem(horizon=6), options=opts).build
+    assert codegen.build_count() == built  # the hit compiled nothing
     changed = mpfc.Controller(robot_problem(horizon=7), options=opts).build
     assert first.compiled and not first.cache_hit
     assert first.code_bytes > 0 and first.compile_seconds > 0 and len(first.functions) == 2
     assert again.code_bytes == 0 and again.compile_seconds == 0
     assert again.cache_hit and again.path == first.path
     assert not changed.cache_hit and changed.path != first.path
-    assert again.seconds < first.seconds
+    assert codegen.build_count() > built  # the change compiled anew
 
 
 def test_compiled_nlpsol_cache(cache_dir):
     opts = mpfc.SolverOptions(backend="fatrop", compiled=True, cache_dir=cache_dir)
     first = mpfc.Controller(robot_problem(horizon=2), options=opts).build  # a horizon no other test builds
+    built = codegen.build_count()
     again = mpfc.Controller(robot_problem(horizon=2), options=opts).build
     assert not first.cache_hit
     assert again.cache_hit and again.path == first.path
-    assert again.seconds < first.seconds
+    assert codegen.build_count() == built  # the hit compiled nothing
 
 
 def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
@@ -169,8 +174,8 @@ def test_every_backend_handles_path_and_terminal_constraints(constrained_problem
         errors[backend] = r.path_error_max
         plans[backend] = r.u[:2]  # before the constraint activates
     for backend in ("fatrop", "sqp", "riccati"):
-        np.testing.assert_allclose(plans[backend], plans["ipopt"], atol=1e-4, err_msg=backend)
-    assert max(errors.values()) < 0.02
+        np.testing.assert_allclose(plans[backend], plans["ipopt"], atol=5e-8, err_msg=backend)  # measured 1.3e-8
+    assert max(errors.values()) < 3e-3  # measured 1.07e-3 m (fatrop 8.6e-4)
 
 
 def test_riccati_sqp_does_not_start_an_iteration_that_would_pass_max_time(monkeypatch):

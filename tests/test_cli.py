@@ -44,8 +44,8 @@ def test_summary_json(robot_out):
     assert set(data) == {"path_following", "tracking"}
     for s in data.values():
         assert KEYS <= set(s)
-    assert data["path_following"]["path_error_max"] <= 0.01
-    assert data["tracking"]["path_error_max"] >= 10 * data["path_following"]["path_error_max"]
+    assert data["path_following"]["path_error_max"] <= 6e-4  # measured 2.5e-4 m
+    assert data["tracking"]["path_error_max"] >= 200 * data["path_following"]["path_error_max"]  # measured 460 times
 
 
 def test_figure_written(robot_out):
@@ -73,7 +73,7 @@ def test_bad_horizon_is_a_clean_error(tmp_path, capsys):
 def test_robot_with_another_backend(tmp_path):
     assert main(["robot", "--out", str(tmp_path), "--backend", "rti", "--quiet"]) == 0
     data = json.loads((tmp_path / "summary.json").read_text())
-    assert data["path_following"]["path_error_max"] <= 0.01
+    assert data["path_following"]["path_error_max"] <= 6e-4  # measured 2.7e-4 m
     assert data["path_following"]["status_counts"].get("success") == 150
 
 

@@ -79,7 +79,7 @@ def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
                         "solve_ms", "status"]
     data = json.loads((out / "summary.json").read_text())
     assert set(data) == {"path_following", "tracking"}
-    assert data["path_following"]["path_error_max"] < 0.05
+    assert data["path_following"]["path_error_max"] < 0.01  # measured 3.1e-3
     assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -59,8 +59,9 @@ def test_closed_loop_runs_every_step(run):
 
 def test_path_error_stays_tiny(run):
     assert run.path_error.shape == (30,)
-    assert run.path_error.max() < 1e-4
-    assert np.abs(run.x[:, 1:]).max() < 1e-4  # never leaves the line (x2 = x3 = 0)
+    # on the line with heading 0, x2' = u1 sin(x3) = 0 and x3' = u2 = 0 exactly: measured 0.0 for both
+    assert run.path_error.max() <= 1e-12
+    assert np.abs(run.x[:, 1:]).max() <= 1e-12  # never leaves the line (x2 = x3 = 0)
 
 
 def test_theta_advances_as_the_timing_law_allows(run):

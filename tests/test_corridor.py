@@ -415,7 +415,7 @@ def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
     feed = np.hypot(states[:, 1], states[:, 4])  # the tool speed from the plant's own velocities
     kappa = np.interp(th, ref.theta, ref.curvature)
     assert r.time_to_end is not None  # measured 15.9 s
-    assert r.path_error_max <= 1e-3  # cm (measured 0.0002)
+    assert r.path_error_max <= 5e-4  # cm (measured 1.7e-4)
     assert feed.max() <= 0.6 * 1.02  # measured 0.600
     # through the corners (kappa = 20 / cm): measured at most 1.022 * a_lat (see the race test)
     assert np.all(feed**2 * kappa <= 0.5 * 1.05)
@@ -469,10 +469,10 @@ def test_contouring_and_projection_agree_on_a_smooth_path():
         r = mpfc.simulate(mpfc.Controller(prob), x0, duration=3.0, settle_time=0.0, stop_at_end=False)
         assert r.success
         errors[model], theta[model] = r.path_error_max, r.theta[-1]
-    # measured: both 2.4e-7 m, 2e-10 apart; theta after 3 s 2e-4 apart
-    assert max(errors.values()) <= 1e-5
-    assert abs(errors["contouring"] - errors["projection"]) <= 1e-6
-    assert abs(theta["contouring"] - theta["projection"]) <= 2e-3
+    # measured: both 2.2e-7 m, 3e-12 to 2e-10 apart (round-off); theta after 3 s 2.9e-4 apart
+    assert max(errors.values()) <= 6e-7
+    assert abs(errors["contouring"] - errors["projection"]) <= 1e-9
+    assert abs(theta["contouring"] - theta["projection"]) <= 1e-3
 
 
 def test_contouring_and_projection_agree_on_a_point_mass_that_lags():

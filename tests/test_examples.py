@@ -191,7 +191,7 @@ def test_python_example_runs_the_expression_model(tmp_path, capsys):
     assert mod.main([str(EXAMPLES / "custom_model.toml"), str(tmp_path)]) == 0
     assert "path_following" in capsys.readouterr().out
     run = Run(tmp_path, "custom_model")
-    assert run.pf["path_error_max"] <= 0.01 and run.pf["time_to_end"] is not None
+    assert run.pf["path_error_max"] <= 6e-4 and run.pf["time_to_end"] is not None  # measured 2.4e-4 m
     pf = run.csv["path_following"]
     assert list(pf)[:6] == ["t", "x", "y", "psi", "speed", "yaw_rate"]
     # the general constraints |yaw_rate| <= pi/4 + 0.5 speed hold for the applied inputs

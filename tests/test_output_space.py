@@ -54,14 +54,14 @@ def test_the_path_lives_in_output_space(run):
 def test_small_path_error_measured_in_output_space(run):
     problem, result = run
     assert result.success
-    assert result.path_error_max <= 0.01  # after the 2 s settle time, starting 0.1 off the path
+    assert result.path_error_max <= 1e-4  # after the 2 s settle time, starting 0.1 off the path: measured 2.7e-5
     # the recorded path error is the distance of y = h(x) from the path curve
     path = problem.path
     dense = path(path.samples(200001))
     y = np.array([np.asarray(problem.model.h(x)).ravel() for x in result.x])
     dist = np.min(np.linalg.norm(y[:, None, :] - dense[None, ::10, :], axis=2), axis=1)
-    np.testing.assert_allclose(result.path_error, dist, atol=2e-3)
-    assert dist[result.t >= 2.0].max() <= 0.012
+    np.testing.assert_allclose(result.path_error, dist, atol=4e-4)  # measured 1.3e-4 (the dense grid's spacing)
+    assert dist[result.t >= 2.0].max() <= 4e-4  # measured 1.3e-4
 
 
 def test_reaches_the_end_moving_forward_within_the_input_bounds(run):
@@ -69,7 +69,7 @@ def test_reaches_the_end_moving_forward_within_the_input_bounds(run):
     assert result.theta_monotone
     assert result.input_violation_max <= 1e-6
     assert result.time_to_end is not None and result.time_to_end < 12.0
-    np.testing.assert_allclose(result.x_final[:2], problem.path(problem.path.theta_end), atol=0.05)
+    np.testing.assert_allclose(result.x_final[:2], problem.path(problem.path.theta_end), atol=0.02)  # measured 6.8e-3
 
 
 def test_the_same_waypoints_as_a_state_path_with_heading_for_a_unicycle():
@@ -89,7 +89,7 @@ def test_the_same_waypoints_as_a_state_path_with_heading_for_a_unicycle():
     )
     result = mpfc.simulate(mpfc.Controller(problem), [0.0, 0.1, 0.0], duration=6.0, stop_at_end=False)
     assert result.success and result.theta_monotone
-    assert result.path_error_max <= 0.005
+    assert result.path_error_max <= 2e-4  # measured 6.2e-5
     # the heading state follows the path's heading
     theta = result.theta[result.t >= 2.0]
     np.testing.assert_allclose(result.x[result.t >= 2.0, 2], path(theta)[:, 2], atol=0.05)

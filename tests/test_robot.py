@@ -25,13 +25,14 @@ def test_benchmark_is_150_steps(runs):
 
 def test_path_following_stays_on_the_path(runs):
     pf = runs["path_following"]
-    assert pf.path_error_max <= 0.01
+    assert pf.path_error_max <= 6e-4  # measured 2.5e-4 m
 
 
 def test_tracking_misses_the_path_by_far_more(runs):
-    assert runs["tracking"].path_error_max >= 10 * runs["path_following"].path_error_max
+    # measured 0.116 m against 2.5e-4 m: 460 times
+    assert runs["tracking"].path_error_max >= 200 * runs["path_following"].path_error_max
     # the qualitative result of the paper's Figure 1: tracking cuts the last, sharp turns
-    assert runs["tracking"].path_error_max > 0.05
+    assert runs["tracking"].path_error_max > 0.05  # measured 0.116 m
 
 
 def test_inputs_within_bounds_and_forward_motion(runs):
@@ -47,7 +48,7 @@ def test_path_end_reached(runs):
         end = robot_problem().path(0.0)[:2]
         k = int(round(r.time_to_end / 0.1))
         pos = r.x[k, :2] if k < r.steps else r.x_final[:2]
-        assert np.linalg.norm(pos - end) <= 0.02
+        assert np.linalg.norm(pos - end) <= 0.02  # the end tolerance; measured 0.0195 m (path following), 6e-4 m (tracking)
 
 
 def test_every_solve_successful(runs):
@@ -63,7 +64,7 @@ def test_path_following_slows_down_in_the_sharp_turns(runs):
     speed = np.diff(pf.theta) / 0.1
     early = speed[(pf.t[:-1] > 2) & (pf.theta[:-1] < -3)].mean()
     late = speed[(pf.theta[:-1] > -1) & (pf.theta[:-1] < -0.5)].mean()
-    assert late < 0.7 * early
+    assert late < 0.7 * early  # measured 0.60
 
 
 def test_theta_follows_the_timing_law(runs):
@@ -73,7 +74,7 @@ def test_theta_follows_the_timing_law(runs):
     # prediction theta + dt * g(theta, v) (an Euler step, hence the loose tolerance)
     on = pf.t[:-1] >= 2.0
     pred = pf.theta[:-1] + 0.1 * np.asarray(timing(pf.theta[:-1], pf.v[:-1]))
-    assert np.max(np.abs(pred - pf.theta[1:])[on]) < 0.01
+    assert np.max(np.abs(pred - pf.theta[1:])[on]) < 1.5e-3  # measured 5.3e-4
 
 
 def test_save_load_round_trip(runs, tmp_path):

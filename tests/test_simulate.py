@@ -44,7 +44,7 @@ def test_path_following_absorbs_a_model_mismatch():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=15.0, plant=_slow_unicycle(), stop_at_end=False)
     assert r.success
-    assert r.path_error_max < 0.01  # feedback keeps it on the path although the model is wrong
+    assert r.path_error_max < 5e-3  # feedback keeps it on the path although the model is wrong: measured 1.9e-3 m
     assert r.theta_monotone
     assert r.input_violation_max <= 1e-6
 
@@ -65,15 +65,15 @@ def test_a_gust_is_rejected():
     calm = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False)
     assert r.success
     during = (r.t >= 3.0) & (r.t <= 5.0)
-    assert r.path_error[during].max() > 5 * calm.path_error[during].max()  # the gust is felt
-    assert r.path_error[r.t >= 6.0].max() < 0.01  # and rejected
+    assert r.path_error[during].max() > 5 * calm.path_error[during].max()  # the gust is felt: measured 18 times
+    assert r.path_error[r.t >= 6.0].max() < 4e-3  # and rejected: measured 1.7e-3 m
     assert r.theta_monotone
 
 
 def test_stop_at_end_and_duration():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=30.0, stop_at_end=True)
-    assert r.t[-1] < 15.0  # stopped at the path end, well before 30 s
+    assert r.t[-1] < 15.0  # stopped at the path end, well before 30 s (measured 14.3 s)
     assert r.time_to_end is not None
     short = mpfc.simulate(controller, ROBOT_X0, duration=0.5)
     assert short.steps == 5
