@@ -30,17 +30,19 @@ def test_the_feedback_timer_covers_the_projection():
     c = mpfc.Controller(robot_problem(horizon=6), options=mpfc.SolverOptions(backend="rti"))
     c.step(ROBOT_X0)
     project = c.projector.project
+    calls: list[str] = []
 
     def slow_project(*args, **kwargs):
+        calls.append("project")
         time.sleep(delay)
         return project(*args, **kwargs)
 
     c.projector.project = slow_project  # type: ignore[method-assign]
     c.prepare()  # after the input was sent: needs no measurement, so no projection
+    assert calls == []  # the projection is not preparation
     s = c.feedback(ROBOT_X0 + np.array([0.01, 0.0, 0.0]))
-    assert s.success
-    assert s.feedback_time >= delay, s.feedback_time
-    assert s.preparation_time < delay, s.preparation_time  # the projection is not preparation
+    assert s.success and calls == ["project"]
+    assert s.feedback_time >= delay, s.feedback_time  # the sleep lies inside the feedback's timer
 
 
 def test_step_is_prepare_then_feedback():

@@ -543,13 +543,19 @@ def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypa
     to close, the pool 0.02 s; 2026-12-17): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
     from mpfc.studies import executors as _executors
 
+    # a clock that the executor's stop moves on by an hour: the stop is an hour whatever the
+    # machine's load, and the wall time cannot contain it unless it runs until after the stop
+    real, jump = time.perf_counter, [0.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: real() + jump[0])
+
     def slow_close(self):
-        time.sleep(0.5)
+        jump[0] += 3600.0
 
     monkeypatch.setattr(_executors.SerialExecutor, "close", slow_close)
     runs = study.run_cases(ROBOT, [dict(SMALL)], executor="serial")
-    assert runs.meta["stop_s"] >= 0.5
-    assert runs.meta["wall_s"] < runs.rows[0]["wall_s"] + 0.25  # measured: ~1 ms more than the run's own
+    assert runs.meta["stop_s"] >= 3600.0
+    assert runs.meta["wall_s"] < 3600.0
+    assert runs.meta["wall_s"] >= runs.rows[0]["wall_s"]  # the run's own wall time lies within it
 
 
 def test_progress_bar_shows_eta_and_runs_per_minute(capsys):
