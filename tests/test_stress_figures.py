@@ -50,21 +50,27 @@ def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(mo
 
     from mpfc.control import faults
 
+    # the waits are a clock's jumps, not sleeps: a step is over the cap only where the test makes
+    # it wait, whatever the machine's load (a real 0.5 s cap was passed by ordinary steps at load 14)
+    cap, jump, real = 60.0, [0.0], time.perf_counter
+    monkeypatch.setattr(time, "perf_counter", lambda: real() + jump[0])
+    monkeypatch.setattr(time, "sleep", lambda seconds: jump.__setitem__(0, jump[0] + seconds))
+
     class Preempted(faults.FaultyBackend):
-        """After each injected overrun, the next two solves wait 0.55 s for a core (wall time, no CPU)."""
+        """After each injected overrun, the next two solves wait past the cap for a core (wall time, no CPU)."""
 
         def _run(self, fn, args, kwargs):
             n = self.solves
             out = super()._run(fn, args, kwargs)
             hit = {m for m, _ in self.injected}
             if n not in hit and (n - 1 in hit or n - 2 in hit):
-                time.sleep(0.55)
+                time.sleep(cap + 0.05)
             return out
 
     monkeypatch.setattr(faults, "FaultyBackend", Preempted)
-    # overrun bursts of 1 at steps 5 and 16 (period 10), max_time = R4's cap of 0.5 s; the
-    # third failure in a row makes step 8 a cold start, which fits in the cap
-    r = M._r4_run("robot", "rti", "overrun", 10, 1, 5, 20, cap=0.5)
+    # overrun bursts of 1 at steps 5 and 16 (period 10), max_time = the cap (an overrun sleeps cap + 0.1 s);
+    # the third failure in a row makes step 8 a cold start, which fits in the cap
+    r = M._r4_run("robot", "rti", "overrun", 10, 1, 5, 20, cap=cap)
     assert r["crash"] is None and r["bursts"] == 2
     assert r["load_steps"] == 4  # each burst: two steps over the cap by waiting only
     assert r["recovered_wall"] == 0  # by the wall clock: nominal only 3 steps after each burst
