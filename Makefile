@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean docs docs-quick
+.PHONY: demo test test-fast lint bench clean docs docs-quick
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,10 +15,24 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/mpfc robot --out out/robot
 
+# The tests run in parallel, one worker per core (pytest-xdist; JOBS=1 runs them in one process).
+# --dist loadscope keeps each module on one worker, so that a module's shared closed loops and
+# code caches are built once. Compiled code goes to a cache of each worker's own (tests/conftest.py).
+JOBS   ?= auto
+PYTEST := MPLBACKEND=Agg $(BIN)/python -m pytest -n $(JOBS) --dist loadscope
+
+# make test: the full suite, what CI runs (.ci/run): ruff, mypy, then every test, the import
+# contract (tests/test_layers.py) and the closed loops marked slow included.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	MPLBACKEND=Agg $(BIN)/python -m pytest
+	$(PYTEST)
+
+# make test-fast: the fast tier for development (about a minute on 2 cores): ruff, then every
+# test but those marked slow (the heavy closed loops, studies, stress rows and builds).
+test-fast: $(STAMP)
+	$(BIN)/ruff check .
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

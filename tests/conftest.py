@@ -10,6 +10,13 @@ import mpfc.models
 import mpfc.models.paper_robot
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The docs build (the ``built_site`` fixture of tests/test_docs.py, a minute of Sphinx) is in the full tier."""
+    for item in items:
+        if "built_site" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _own_code_cache(tmp_path_factory):
     """Compiled code goes to a cache of this test session's own (one per xdist worker), not to the

@@ -34,6 +34,7 @@ def test_every_catalogue_model_has_an_example_here():
 
 
 @pytest.mark.parametrize("model", sorted(MODEL_EXAMPLES))
+@pytest.mark.slow
 def test_animate_command_writes_the_frames_for_each_model(model, tmp_path, capsys):
     run = _short_run(MODEL_EXAMPLES[model])
     assert run.steps == STEPS and model in run.meta["model"]
@@ -56,6 +57,7 @@ def test_animate_command_writes_the_frames_for_each_model(model, tmp_path, capsy
     assert np.abs(first - last).sum() > 0
 
 
+@pytest.mark.slow
 def test_side_by_side_mp4_of_path_following_and_tracking(tmp_path):
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")  # in the test extra: never skipped by make test
     pf, tr = _short_run("robot"), _short_run("robot", "tracking")
@@ -71,6 +73,7 @@ def test_side_by_side_mp4_of_path_following_and_tracking(tmp_path):
     assert frame_count([pf, dataclasses.replace(tr, t=tr.t[:2], prediction=tr.prediction[:2])], 1) == STEPS
 
 
+@pytest.mark.slow
 def test_cli_run_with_animate_writes_the_animation(tmp_path):
     text = (EXAMPLES / "designed_arc.toml").read_text()
     text = text.replace("horizon = 20", "horizon = 4").replace("duration = 8.0", "duration = 0.6")

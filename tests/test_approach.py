@@ -58,6 +58,7 @@ def test_a_problem_whose_projection_measures_every_output_needs_weights():
         ApproachMode().problem(every)
 
 
+@pytest.mark.slow
 def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_with_it(controller, approach):
     without = mpfc.simulate(controller, FAR, duration=12.0)
     # measured: stalled_at 3.0 (at rest from the start), 3.39 m from the path after 30 s
@@ -71,6 +72,7 @@ def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_wi
     assert with_mode.stalled_at is None and with_mode.approach.all()
 
 
+@pytest.mark.slow
 def test_the_paper_mpfc_takes_over_once_on_the_path(controller, approach):
     r = mpfc.simulate(controller, FAR_2, duration=25.0, approach=approach)
     # measured: 51 approach steps (it turned a full circle: the heading is 2 pi off the path's),
@@ -84,12 +86,14 @@ def test_the_paper_mpfc_takes_over_once_on_the_path(controller, approach):
     assert all(s == "success" for s in r.status)
 
 
+@pytest.mark.slow
 def test_a_start_on_the_path_is_the_paper_mpfc_throughout(controller):
     on_path = np.asarray(robot_problem().path(-5.0), dtype=float).ravel()
     r2 = mpfc.simulate(controller, on_path, duration=2.0, approach=ApproachMode())
     assert not r2.approach.any()  # on the path from the start: the paper's MPFC throughout
 
 
+@pytest.mark.slow
 def test_a_measurement_that_is_not_finite_switches_nothing(controller, approach):
     # on the path, the paper's MPFC: a NaN at step 10 is refused by its guard and its plan applied,
     # not taken for a path error of inf (which would reset both controllers into the approach)
@@ -103,6 +107,7 @@ def test_a_measurement_that_is_not_finite_switches_nothing(controller, approach)
     assert r.status[10] == "invalid_input" and r.action[10] == "plan" and r.action[11] == "nominal"
 
 
+@pytest.mark.slow
 def test_an_approach_of_another_controller_is_refused(controller):
     other = mpfc.Controller(robot_problem())
     with pytest.raises(mpfc.ConfigurationError, match="approach: expected an Approach built on this controller"):
@@ -111,12 +116,14 @@ def test_an_approach_of_another_controller_is_refused(controller):
         mpfc.simulate(other, FAR, duration=1.0, approach="on")  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_the_result_keeps_the_approach_steps_when_saved(controller, approach, tmp_path):
     r = mpfc.simulate(controller, FAR, duration=1.0, approach=approach)
     r.save(tmp_path / "r.npz")
     assert mpfc.SimulationResult.load(tmp_path / "r.npz").approach.tolist() == r.approach.tolist()
 
 
+@pytest.mark.slow
 def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
     # R2's first far start on riccati (seed 0, start 8). From step 6 the relaxed problem's
     # active set is degenerate (theta_N at theta_end while every v_k is at its bound): the
@@ -133,6 +140,7 @@ def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
     assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured at most 10 (2-4 on most steps)
 
 
+@pytest.mark.slow
 def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_controller():
     # R2's first far start on rti joins the path at theta_end. Handed over there (end_margin=0 and
     # the old switch_error 0.05: the old rule) at 1.1 cm of path error, the paper's MPFC came to rest 2.8 cm from the
@@ -152,6 +160,7 @@ def test_end_margin_is_a_fraction_of_the_path():
         ApproachMode(end_margin=1.5)
 
 
+@pytest.mark.slow
 def test_a_start_on_the_path_with_4_cm_of_error_is_approached_first():
     # an R2 near start (seed 0) 4.3 cm beside the path: under the old switch_error of 5 cm it
     # went straight to the paper's MPFC, which stood still 4 cm off the path (reported stalled

@@ -17,6 +17,7 @@ def closed_loop(request) -> tuple[str, mpfc.SimulationResult]:
     return request.param, mpfc.simulate(controller, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
 
 
+@pytest.mark.slow
 def test_every_backend_meets_the_benchmark_thresholds(closed_loop):
     name, r = closed_loop
     assert r.meta["backend"] == name
@@ -105,6 +106,7 @@ def cache_dir(tmp_path_factory):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.slow
 def test_compiled_and_interpreted_agree(backend, cache_dir):
     problem = robot_problem(horizon=4)
     steps = []
@@ -120,6 +122,7 @@ def test_compiled_and_interpreted_agree(backend, cache_dir):
     np.testing.assert_allclose(a.theta_pred, b.theta_pred, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
     opts = mpfc.SolverOptions(backend="rti", compiled=True, cache_dir=cache_dir)
     first = mpfc.Controller(robot_problem(horizon=6), options=opts).build
@@ -135,6 +138,7 @@ def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
     assert codegen.build_count() > built  # the change compiled anew
 
 
+@pytest.mark.slow
 def test_compiled_nlpsol_cache(cache_dir):
     opts = mpfc.SolverOptions(backend="fatrop", compiled=True, cache_dir=cache_dir)
     first = mpfc.Controller(robot_problem(horizon=2), options=opts).build  # a horizon no other test builds
@@ -154,6 +158,7 @@ def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
     assert c.step(ROBOT_X0).success
 
 
+@pytest.mark.slow
 def test_every_backend_handles_path_and_terminal_constraints(constrained_problem):
     """Rows c(x, u) <= 0 at every stage and E <= alpha at the end: same first plan, same closed loop."""
     x0 = np.array([0.0, 0.3, 0.0])

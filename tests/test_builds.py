@@ -125,6 +125,7 @@ def test_functions_built_together_share_one_library(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
+@pytest.mark.slow
 def test_sqp_with_hpipm_is_cached(tmp_path):
     """sqpmethod with HPIPM cannot be saved by CasADi 3.8.2; its NLP functions are compiled into
     one cached library instead, so that a second construction compiles nothing."""
@@ -168,6 +169,7 @@ def test_a_recipe_cache_hit_does_not_make_the_functions(tmp_path):
     assert not interp.compiled and made[-1] == 2.0 and fi.class_name() == "SXFunction"
 
 
+@pytest.mark.slow
 def test_the_riccati_recipe_covers_structure_not_parameters(monkeypatch):
     """The Riccati back-ends' cache key (riccati_recipe.sqp_recipe) changes with the horizon,
     the interior point's iteration count, the step (a constant of the code) and the inlining
@@ -192,6 +194,7 @@ def test_the_riccati_recipe_covers_structure_not_parameters(monkeypatch):
 
 
 @pytest.mark.parametrize("backend", ["riccati", "rti"])
+@pytest.mark.slow
 def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch, backend):
     """A second construction of the same structure loads the compiled library without
     building the expanded interior point (build_sqp_iteration: 1.2-1.9 s at N = 20, the
@@ -213,6 +216,7 @@ def test_a_riccati_cache_hit_builds_no_symbolic_functions(tmp_path, monkeypatch,
 
 
 @pytest.mark.parametrize("backend", ["riccati", "rti"])
+@pytest.mark.slow
 def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
     """What the compiled Riccati back-ends build does not grow with N: the per-stage functions
     are called in loops at every horizon (only the index tables grow). Measured 2026-12-17
@@ -242,6 +246,7 @@ def test_the_compiled_riccati_code_is_flat_in_the_horizon(backend, monkeypatch):
     assert sizes[20] < 1.2 * sizes[10] and sizes[40] < 1.2 * sizes[20], sizes
 
 
+@pytest.mark.slow
 def test_the_optimization_level_is_checked_and_keys_the_cache():
     """$MPFC_OPT sets gcc's -O level of mpfc's builds (part of every cache key: FLAGS); a
     wrong value is refused at import, naming the variable and what it takes."""

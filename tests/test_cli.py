@@ -24,6 +24,7 @@ def robot_out(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_csv_files(robot_out):
     for name in ("path_following", "tracking"):
         with open(robot_out / f"{name}.csv") as fh:
@@ -39,6 +40,7 @@ def test_csv_files(robot_out):
             assert all(0.0 <= float(r[7]) <= 0.6 for r in body)
 
 
+@pytest.mark.slow
 def test_summary_json(robot_out):
     data = json.loads((robot_out / "summary.json").read_text())
     assert set(data) == {"path_following", "tracking"}
@@ -48,6 +50,7 @@ def test_summary_json(robot_out):
     assert data["tracking"]["path_error_max"] >= 200 * data["path_following"]["path_error_max"]  # measured 460 times
 
 
+@pytest.mark.slow
 def test_figure_written(robot_out):
     png = (robot_out / "figure1.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
@@ -70,6 +73,7 @@ def test_bad_horizon_is_a_clean_error(tmp_path, capsys):
     assert "horizon" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_robot_with_another_backend(tmp_path):
     assert main(["robot", "--out", str(tmp_path), "--backend", "rti", "--quiet"]) == 0
     data = json.loads((tmp_path / "summary.json").read_text())
@@ -89,6 +93,7 @@ BENCH_KEYS = {
 }
 
 
+@pytest.mark.slow
 def test_bench_writes_json_rows_table_and_figure(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["bench", "--out", str(out), "--horizons", "5", "--rounds", "1", "--backends", "rti", "--interpreted", "--quiet"]

@@ -67,6 +67,7 @@ def test_base_file_builds_everything():
     assert p.plot.space == "state" and p.plot.file == "figure.png"
 
 
+@pytest.mark.slow
 def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
     f = _write(tmp_path, _edit('states = ["x1", "x2", "x3"]', 'states = ["px", "py", "yaw"]')
                .replace("u1*cos(x3)", "u1*cos(yaw)").replace("u1*sin(x3)", "u1*sin(yaw)"))

@@ -273,6 +273,7 @@ def soft_race():
     return config.loads(text, base_dir=EXAMPLES)
 
 
+@pytest.mark.slow
 def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race):
     prob = soft_race.path_following
     assert prob.corridor.soft == SOFT_WEIGHT
@@ -337,6 +338,7 @@ def _from_csv(race, cols) -> mpfc.SimulationResult:
     )
 
 
+@pytest.mark.slow
 def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, race_run, reference):
     summary = json.loads((race_run / "summary.json").read_text())["path_following"]
     assert summary["success"] and summary["time_to_end"] is not None  # one lap (measured 14.25 s)
@@ -356,6 +358,7 @@ def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, r
     assert (race_run / "corridor.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     with_reward = json.loads((race_run / "summary.json").read_text())["path_following"]["time_to_end"]
     prob = dataclasses.replace(race.path_following, progress_weight=0.0)
@@ -368,6 +371,7 @@ def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     assert with_reward <= 0.985 * default.time_to_end
 
 
+@pytest.mark.slow
 def test_a_hard_corridor_is_never_left_on_the_plant(race, reference):
     narrow = Corridor(left=0.12, right=0.12)
 
@@ -393,6 +397,7 @@ def _run_file(stem: str) -> tuple[config.ProblemFile, mpfc.SimulationResult]:
     return pf, r
 
 
+@pytest.mark.slow
 def test_the_agv_keeps_to_its_aisle_and_slows_down_in_the_zone():
     pf, r = _run_file("agv_aisle")
     ref = DenseReference(pf.path)
@@ -407,6 +412,7 @@ def test_the_agv_keeps_to_its_aisle_and_slows_down_in_the_zone():
     assert speed[~zone].max() > 1.4  # and drives at full speed elsewhere (measured 1.5)
 
 
+@pytest.mark.slow
 def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
     pf, r = _run_file("xy_table_feed")
     ref = DenseReference(pf.path)
@@ -448,6 +454,7 @@ def _speed_profile_run(unicycle_model, speed_weight):
     return np.abs(speed - target)[window], speed[window]
 
 
+@pytest.mark.slow
 def test_the_closed_loop_follows_the_speed_reference(unicycle_model):
     err, speed = _speed_profile_run(unicycle_model, speed_weight=10.0)
     # the profile spans 0.5..1.5 m/s; the plant keeps to it within 0.028 m/s (measured; median 0.008)
@@ -460,6 +467,7 @@ def test_the_closed_loop_follows_the_speed_reference(unicycle_model):
 
 
 # -- the two error models --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_contouring_and_projection_agree_on_a_smooth_path():
     pf = config.load(EXAMPLES / "robot.toml")
     x0 = pf.path(pf.path.theta_start)  # on the path: no transient (from the file's 0.3 m offset they differ,
@@ -475,6 +483,7 @@ def test_contouring_and_projection_agree_on_a_smooth_path():
     assert abs(theta["contouring"] - theta["projection"]) <= 1e-3
 
 
+@pytest.mark.slow
 def test_contouring_and_projection_agree_on_a_point_mass_that_lags():
     """Where the lag matters: the robot's heading row ties theta to the position by itself (the
     test above passes without the lag row); the point mass on the designed arc (output = position,

@@ -94,6 +94,7 @@ def test_a_python_callback_is_refused(tmp_path, line_path):
     assert not (tmp_path / "generated").exists()
 
 
+@pytest.mark.slow
 def test_the_runtime_is_strict_c99_and_needs_only_libc_and_libm(small_package):
     """mpfc.c, mpfc_data.c and main.c under -std=c99 -Wall -Wextra -Werror -pedantic (the
     Makefile's CFLAGS); the generated code apart; the example links with -lm alone."""
@@ -166,6 +167,7 @@ def test_the_generated_fmax_and_fmin_give_libms_bits_for_every_input(tmp_path, f
     assert done.returncode == 0 and "121 pairs, 0 differ" in done.stdout, done.stdout
 
 
+@pytest.mark.slow
 def test_run_example_reads_the_examples_own_timings_and_memory(small_package):
     _, out = small_package
     ex = deploy.run_example(out, gen_cflags="-O0")
@@ -177,6 +179,7 @@ def test_run_example_reads_the_examples_own_timings_and_memory(small_package):
     assert (out / "closed_loop.csv").read_text().count("\n") == 31
 
 
+@pytest.mark.slow
 def test_the_example_runs_clean_under_address_and_undefined_behavior_sanitizers(small_package):
     _, out = small_package
     done = subprocess.run(["make", "-s", "-j2", "sanitize", "STEPS=30"], cwd=out, capture_output=True, text=True,
@@ -219,6 +222,7 @@ def _loops(py, cc, x0, **kw):
     return mpfc.simulate(py, x0, **kw), mpfc.simulate(cc, x0, **kw)
 
 
+@pytest.mark.slow
 def test_c_inputs_equal_python_over_the_robots_150_steps(robot_rti):
     py, cc = robot_rti
     rp, rc = _loops(py, cc, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
@@ -231,6 +235,7 @@ def test_c_inputs_equal_python_over_the_robots_150_steps(robot_rti):
     assert cc.state_bytes > 0 and cc.table_bytes > 0
 
 
+@pytest.mark.slow
 def test_a_second_c_closed_loop_equals_the_first(robot_rti):
     """reset() forgets the plan, theta and the interior point's warm start in C too."""
     _, cc = robot_rti
@@ -239,6 +244,7 @@ def test_a_second_c_closed_loop_equals_the_first(robot_rti):
     np.testing.assert_array_equal(a.u, b.u)
 
 
+@pytest.mark.slow
 def test_the_c_controller_has_no_inputs_in_flight(robot_rti):
     """input_delay = 0 in C: reset takes no inputs in flight, in any container, and refuses some by name."""
     _, cc = robot_rti
@@ -278,6 +284,7 @@ def _inject(controller, steps, status):
     backend.solve_first = failing(backend.solve_first)
 
 
+@pytest.mark.slow
 def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
     """mpfc.control.policy in C: shifted plans, a cold start after 3 failures in a row, the safe stop."""
     py, cc = robot_rti
@@ -300,6 +307,7 @@ def test_the_failure_policy_in_c_gives_pythons_fallback_inputs(robot_rti):
     np.testing.assert_array_equal(rc.u[119:121], np.zeros((2, 2)))  # u1 in [0, 12.5], u2 in [-pi/4, pi/4]: nearest zero
 
 
+@pytest.mark.slow
 def test_the_sensitivity_feedback_in_c_equals_python_with_injected_failures(tmp_path_factory):
     """rti_feedback="sensitivity": the QP and its gains in mpfc_prepare, the move along them in
     mpfc_feedback; C equals Python over the robot's 150 steps, fallbacks and a cold start included."""
@@ -319,6 +327,7 @@ def test_the_sensitivity_feedback_in_c_equals_python_with_injected_failures(tmp_
     assert rc.status_counts["success"] == 150 - len(failing)
 
 
+@pytest.mark.slow
 def test_c_equals_python_on_the_jerk_limited_xy_table(tmp_path_factory):
     """State bounds (velocity, acceleration) active on most steps; the model has an output h(x)."""
     from dataclasses import replace
@@ -346,6 +355,7 @@ def test_c_equals_python_with_the_converged_riccati_sqp(tmp_path_factory):
     assert list(rc.iterations) == list(rp.iterations)
 
 
+@pytest.mark.slow
 def test_the_c_sqp_stops_at_round_off_as_python_does(tmp_path_factory):
     """RiccatiBackend._at_round_off in C: with tol_du = 1e-9 the stationarity error of some
     steps stays above it at a point the QP's step no longer moves (measured: 6 of 40 robot
@@ -380,6 +390,7 @@ def test_the_c_sqp_stops_at_round_off_as_python_does(tmp_path_factory):
     assert shifted == list(range(1, rc.steps)) and py.backend.shifted_starts == len(shifted)
 
 
+@pytest.mark.slow
 def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
     from mpfc.cli import main
 

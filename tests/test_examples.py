@@ -100,6 +100,7 @@ def test_every_example_file_is_tested():
 
 
 # -- the robot: exactly benchmarks/robot_paper.md ------------------------------------------------
+@pytest.mark.slow
 def test_robot_file_is_the_benchmark(robot):
     p = robot.problem
     ref = robot_problem()
@@ -117,6 +118,7 @@ def test_robot_file_is_the_benchmark(robot):
     assert (p.duration, p.settle_time, p.stop_at_end) == (15.0, 2.0, False)
 
 
+@pytest.mark.slow
 def test_robot_closed_loop(robot):
     assert robot.pf["steps"] == robot.tr["steps"] == 150
     _common(robot, pf_max=0.01, tr_min=0.05, ratio=10.0)
@@ -124,11 +126,13 @@ def test_robot_closed_loop(robot):
 
 
 # -- the car: a sharp turn into a parking bay ------------------------------------------------------
+@pytest.mark.slow
 def test_car_closed_loop(car):
     _common(car, pf_max=0.05, tr_min=0.3, ratio=10.0)
     assert car.tr["time_to_end"] is None  # tracking at constant speed runs wide and misses the bay
 
 
+@pytest.mark.slow
 def test_car_takes_the_sharp_turn_slowly(car):
     pf = car.csv["path_following"]
     assert list(pf)[:7] == ["t", "px", "py", "psi", "delta", "speed", "steer_rate"]
@@ -142,6 +146,7 @@ def test_car_takes_the_sharp_turn_slowly(car):
 
 
 # -- the X-Y table: contour error at sharp corners -------------------------------------------------
+@pytest.mark.slow
 def test_table_closed_loop(table):
     _common(table, pf_max=2e-3, tr_min=0.02, ratio=10.0)
     assert table.tr["time_to_end"] is not None
@@ -149,6 +154,7 @@ def test_table_closed_loop(table):
     assert table.tr["time_to_end"] >= table.pf["time_to_end"] - 0.2
 
 
+@pytest.mark.slow
 def test_table_slows_down_in_the_corners(table):
     pf = table.csv["path_following"]
     path = table.problem.path
@@ -165,10 +171,12 @@ def test_table_slows_down_in_the_corners(table):
 
 
 # -- the arm: an output-space path for the end effector --------------------------------------------
+@pytest.mark.slow
 def test_arm_closed_loop(arm):
     _common(arm, pf_max=3e-3, tr_min=0.01, ratio=5.0)
 
 
+@pytest.mark.slow
 def test_arm_path_error_is_measured_in_output_space(arm):
     pf = arm.csv["path_following"]
     q1, q2 = pf["q1"], pf["q2"]
@@ -183,6 +191,7 @@ def test_arm_path_error_is_measured_in_output_space(arm):
 
 
 # -- the expression model from the Python example script -------------------------------------------
+@pytest.mark.slow
 def test_python_example_runs_the_expression_model(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("run_problem_file", EXAMPLES / "run_problem_file.py")
     assert spec is not None and spec.loader is not None
@@ -198,6 +207,7 @@ def test_python_example_runs_the_expression_model(tmp_path, capsys):
     assert np.all(np.abs(pf["yaw_rate"]) <= np.pi / 4 + 0.5 * pf["speed"] + 1e-6)
 
 
+@pytest.mark.slow
 def test_comparison_figure_in_output_space():
     """plot_comparison(output=model.h) draws h(x) (the end effector), not the joint angles."""
     import mpfc

@@ -52,6 +52,7 @@ def test_without_compensation_the_same_delay_costs_path_error(line):
     assert blind.path_error_max > 1.5 * late.path_error_max
 
 
+@pytest.mark.slow
 def test_the_delayed_xy_table_stops_limit_cycling_with_compensation():
     pf = config.load(EXAMPLES / "xy_table.toml")
     runs = {}
@@ -148,6 +149,7 @@ def test_mpfc_export_of_a_file_with_an_input_delay_exits_2_naming_it(tmp_path, c
     assert not (tmp_path / "pkg").exists()
 
 
+@pytest.mark.slow
 def test_problem_files_set_the_controllers_and_the_plants_delay():
     text = (EXAMPLES / "robot.toml").read_text()
     assert "[plant]" not in text

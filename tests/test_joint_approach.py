@@ -43,6 +43,7 @@ def _loop(arm, nominal, x0, approach=None, duration=None):
                          settle_time=arm.settle_time, approach=approach)
 
 
+@pytest.mark.slow
 def test_a_start_that_stalls_against_the_joint_limits_reaches_the_end_in_joint_space(arm, nominal, joint_approach):
     off = _loop(arm, nominal, STALLS, duration=15.0)
     assert off.stalled_at is not None and off.time_to_end is None  # measured: stalled at 4.7 s
@@ -57,6 +58,7 @@ def test_a_start_that_stalls_against_the_joint_limits_reaches_the_end_in_joint_s
     assert joint_approach.approach.rebuilds == 0  # a new line is a value update of the same code
 
 
+@pytest.mark.slow
 def test_a_start_the_paper_mpfc_brings_to_the_end_is_left_to_it(arm, nominal, joint_approach):
     x0 = np.asarray(arm.x0) + np.array([0.1, -0.1, 0.0, 0.0])
     off, on = _loop(arm, nominal, x0), _loop(arm, nominal, x0, joint_approach)
@@ -64,6 +66,7 @@ def test_a_start_the_paper_mpfc_brings_to_the_end_is_left_to_it(arm, nominal, jo
     np.testing.assert_array_equal(on.u, off.u)
 
 
+@pytest.mark.slow
 def test_a_measurement_that_is_not_finite_is_refused_without_leaving_the_approach(arm, nominal, joint_approach):
     def sensor(t, x):
         return np.full_like(x, np.nan) if abs(t - 4.0) < 1e-9 else x  # step 40, in the approach (from step 23)
@@ -75,6 +78,7 @@ def test_a_measurement_that_is_not_finite_is_refused_without_leaving_the_approac
     assert np.isfinite(r.u).all()
 
 
+@pytest.mark.slow
 def test_the_approach_steps_report_the_nominal_paths_theta(arm, nominal, joint_approach):
     on = _loop(arm, nominal, STALLS, joint_approach)
     assert on.approach.any()
@@ -83,6 +87,7 @@ def test_the_approach_steps_report_the_nominal_paths_theta(arm, nominal, joint_a
     assert (on.theta >= path.theta_start).all() and (on.theta <= path.theta_end).all()
 
 
+@pytest.mark.slow
 def test_the_configuration_puts_the_output_on_the_path_inside_the_joint_limits(arm, joint_approach):
     m, path = arm.path_following.model, arm.path_following.path
     for theta in np.linspace(path.theta_start, path.theta_end, 7):
@@ -92,6 +97,7 @@ def test_the_configuration_puts_the_output_on_the_path_inside_the_joint_limits(a
         assert np.linalg.norm(y - np.asarray(path(theta)).ravel()) < 1e-9  # measured: ~1e-16
 
 
+@pytest.mark.slow
 def test_an_unreachable_target_gives_the_nearest_configuration(arm, nominal):
     # a path 3 m from the base, beyond the arm's reach (l1 = 1, l2 = 0.8): the arm stretches towards
     # it, q2 at its lower limit 0.05 (plus the search's margin of 1e-3 of its range)
@@ -108,6 +114,7 @@ def test_an_unreachable_target_gives_the_nearest_configuration(arm, nominal):
     assert np.linalg.norm(y - target) == pytest.approx(np.linalg.norm(target) - reach, abs=2e-6)
 
 
+@pytest.mark.slow
 def test_the_joint_line_problem_follows_the_joints_with_the_arms_inputs_and_braking(arm):
     p = arm.path_following
     q = ApproachMode(joints=(0, 1)).problem(p)
@@ -134,6 +141,7 @@ def test_bad_joint_modes_are_refused_by_name(kwargs, match):
         ApproachMode(**kwargs)
 
 
+@pytest.mark.slow
 def test_joints_must_be_bounded_states_of_the_model(arm):
     p = arm.path_following
     with pytest.raises(mpfc.ConfigurationError, match=r"joints: expected indices of the model's 4 states, got \[0, 7\]"):
@@ -155,6 +163,7 @@ def test_a_joint_line_needs_two_configurations_and_a_length_its_timing_law_can_s
         mode.joint_line([0.0, 0.0], [60.0, 0.0])
 
 
+@pytest.mark.slow
 def test_a_configuration_search_needs_a_joint_mode(nominal):
     with pytest.raises(mpfc.ConfigurationError, match=r"mode: expected ApproachMode\(joints=...\)"):
         Approach(nominal, ApproachMode(weights=[1e6, 1e6, 10.0])).configuration(STALLS, 0.0)

@@ -39,6 +39,7 @@ def test_there_are_at_least_60_distinct_cases():
     assert len({case_text(c) for c in CASES}) == len(CASES)
 
 
+@pytest.mark.slow
 def test_every_case_exits_2_with_one_line_naming_the_key_and_matches_the_snapshot(tmp_path, capsys):
     got: dict[str, str] = {}
     for case in CASES:

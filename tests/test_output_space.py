@@ -45,12 +45,14 @@ def run() -> tuple[mpfc.PathFollowingProblem, mpfc.SimulationResult]:
     return problem, result
 
 
+@pytest.mark.slow
 def test_the_path_lives_in_output_space(run):
     problem, _ = run
     assert problem.model.nx == 4 and problem.model.ny == 2 and problem.path.dim == 2
     assert problem.projection_indices == (0, 1)
 
 
+@pytest.mark.slow
 def test_small_path_error_measured_in_output_space(run):
     problem, result = run
     assert result.success
@@ -64,6 +66,7 @@ def test_small_path_error_measured_in_output_space(run):
     assert dist[result.t >= 2.0].max() <= 4e-4  # measured 1.3e-4
 
 
+@pytest.mark.slow
 def test_reaches_the_end_moving_forward_within_the_input_bounds(run):
     problem, result = run
     assert result.theta_monotone
@@ -72,6 +75,7 @@ def test_reaches_the_end_moving_forward_within_the_input_bounds(run):
     np.testing.assert_allclose(result.x_final[:2], problem.path(problem.path.theta_end), atol=0.02)  # measured 6.8e-3
 
 
+@pytest.mark.slow
 def test_the_same_waypoints_as_a_state_path_with_heading_for_a_unicycle():
     """with_heading turns the planar spline into (x, y, heading) for the unicycle's full state."""
     from mpfc.models import unicycle

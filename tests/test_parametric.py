@@ -68,6 +68,7 @@ def test_parameter_vector_has_named_slices():
     assert "Q_sqrt" in tr.params.describe()
 
 
+@pytest.mark.slow
 def test_a_changed_parameter_equals_the_problem_with_the_value_baked_in():
     """For each kind of parameter: IPOPT on the updated parametric NLP equals IPOPT on the NLP
     with the new value substituted as a constant."""
@@ -123,6 +124,7 @@ def cache(tmp_path_factory):
     return str(tmp_path_factory.mktemp("mpfc_cache"))
 
 
+@pytest.mark.slow
 def test_compiled_and_interpreted_agree_after_an_update(cache):
     change = {"Q": [3e5, 1e5, 1e5, 20.0], "R": [0.2, 0.02, 2e3]}
     runs = []
@@ -205,6 +207,7 @@ def test_structural_changes_rebuild():
     assert c.step(np.r_[X0, 0.0]).success
 
 
+@pytest.mark.slow
 def test_a_sweep_compiles_exactly_once(cache):
     """10 values each of Q, R, v_ref, the input bounds and same-sized data paths (PathData: the
     wave's amplitude): one compilation, ten different plans each."""
@@ -259,6 +262,7 @@ def test_path_data_are_parameters_of_the_code():
     np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), expected, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
     """#9's soft-constraint weights and #14's constant corridor widths, speed limit and progress
     weights are slices of d: an update reuses the code and equals the problem with the value baked in."""
@@ -290,6 +294,7 @@ def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
     assert not c.update(corridor=mpfc.Corridor(left=lambda th: 0.4 + 0.01 * th, right=-0.1)) and c.rebuilds == 1
 
 
+@pytest.mark.slow
 def test_tables_of_widths_and_speed_limits_are_parameters_of_the_code():
     """Corridor widths and a speed limit given as (theta, values) tables: a table of the same
     size is a parameter update that equals the problem with the table baked in; another size
@@ -367,6 +372,7 @@ X0_WAVE = np.array([0.0, 0.1, 0.0])
 
 
 @pytest.mark.parametrize("make", [_waypoints, _samples], ids=["waypoints", "samples"])
+@pytest.mark.slow
 def test_a_same_sized_data_path_is_a_parameter_of_the_code(make):
     """A waypoint or sample path of another shape but as many points: the code is reused and
     IPOPT on the updated NLP equals IPOPT on the NLP with the new path baked in."""
@@ -381,6 +387,7 @@ def test_a_same_sized_data_path_is_a_parameter_of_the_code(make):
     assert np.abs(after - before).max() > 1e-2  # the new path moved the plan
 
 
+@pytest.mark.slow
 def test_a_path_update_equals_a_fresh_controller_in_closed_loop():
     opts = mpfc.SolverOptions(backend="riccati")
     c = mpfc.Controller(_on(_waypoints(0.3)), options=opts)
@@ -451,6 +458,7 @@ def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
     assert codegen.build_count() == built + 1  # (8a) has the path's grid in it: it is compiled anew
 
 
+@pytest.mark.slow
 def test_a_data_path_of_another_size_or_kind_rebuilds():
     c = mpfc.Controller(_on(_waypoints(0.3)))
     assert not c.update(**_path_update(_waypoints(0.3, count=12))) and c.rebuilds == 1  # 4 * 11 pieces, not 4 * 8

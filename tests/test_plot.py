@@ -43,6 +43,7 @@ def _lines(ax, gid: str):
     return [ln for ln in ax.get_lines() if ln.get_gid() == gid]
 
 
+@pytest.mark.slow
 def test_comparison_layout(comparison, results):
     pf, _ = results
     nx, nu = pf.x.shape[1], pf.u.shape[1]
@@ -118,6 +119,7 @@ def test_state_panels(comparison, results, path):
             assert reference.get_xdata().size == r.steps
 
 
+@pytest.mark.slow
 def test_savefig_png(comparison, results, path, tmp_path):
     out = tmp_path / "fig1.png"
     comparison.savefig(out, dpi=60)

@@ -236,6 +236,7 @@ def test_bad_grid():
         mpfc.Projector(ROBOT, grid=2)
 
 
+@pytest.mark.slow
 def test_automatic_grid_follows_long_winding_paths():
     """A spline through 600 waypoints: the automatic grid refines where a fixed one picks a wrong bend."""
     from scipy.spatial import cKDTree

@@ -325,6 +325,7 @@ def test_a_non_finite_measurement_is_refused_before_the_back_end(projection, bad
 @pytest.mark.parametrize(("backend", "compiled"), [("ipopt", False), ("fatrop", False), ("sqp", False),
                                                    ("riccati", False), ("rti", False),
                                                    ("riccati", True), ("rti", True)])  # compiled: in-place calls
+@pytest.mark.slow
 def test_no_backend_rewrites_the_arrays_a_lazy_record_reads_later(backend, compiled):
     """A nominal record reads its predictions from the back-end's solution arrays when first
     read, possibly after later steps: every registered back-end must hand back arrays it does

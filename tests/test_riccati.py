@@ -126,6 +126,7 @@ def _riccati_loop(monkeypatch, near_step=None):
     return r, np.array([ipm[a:b].sum() for a, b in zip(ends - its, ends, strict=True)])
 
 
+@pytest.mark.slow
 def test_near_the_solution_the_next_qp_starts_with_the_small_push(monkeypatch):
     """RiccatiBackend._next_warm: once a QP's step is small, the next QP (the next SQP
     iteration's, or the next step's first, shifted) starts from its interior point pushed off
@@ -170,6 +171,7 @@ def test_the_shifted_linearization_is_bitwise_the_full_one(horizon):
     assert np.array_equal(other, np.asarray(full.data)) == (horizon == 2)
 
 
+@pytest.mark.slow
 def test_the_sqp_starts_from_the_shifted_linearization_with_the_same_inputs(monkeypatch):
     """RiccatiBackend._is_shift: every warm solve after the first starts from the last solve's
     QP data (its shifted plan is bitwise the shift); the inputs are bitwise those of the full
@@ -345,6 +347,7 @@ def test_called_and_inlined_stage_functions_agree(robot_tr, monkeypatch):
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_rti_on_the_jerk_limited_xy_table():
     """State bounds active over many stages: QPs that need more than FIRST_BLOCK interior-point
     iterations (the block entered only then), solved on every step."""

@@ -17,17 +17,20 @@ def runs() -> dict[str, mpfc.SimulationResult]:
     return out
 
 
+@pytest.mark.slow
 def test_benchmark_is_150_steps(runs):
     for r in runs.values():
         assert r.steps == 150
         np.testing.assert_allclose(r.t, 0.1 * np.arange(150), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_path_following_stays_on_the_path(runs):
     pf = runs["path_following"]
     assert pf.path_error_max <= 6e-4  # measured 2.5e-4 m
 
 
+@pytest.mark.slow
 def test_tracking_misses_the_path_by_far_more(runs):
     # measured 0.116 m against 2.5e-4 m: 460 times
     assert runs["tracking"].path_error_max >= 200 * runs["path_following"].path_error_max
@@ -35,6 +38,7 @@ def test_tracking_misses_the_path_by_far_more(runs):
     assert runs["tracking"].path_error_max > 0.05  # measured 0.116 m
 
 
+@pytest.mark.slow
 def test_inputs_within_bounds_and_forward_motion(runs):
     for r in runs.values():
         assert r.input_violation_max <= 1e-6
@@ -42,6 +46,7 @@ def test_inputs_within_bounds_and_forward_motion(runs):
         assert np.all(np.diff(r.theta) >= 0)
 
 
+@pytest.mark.slow
 def test_path_end_reached(runs):
     for r in runs.values():
         assert r.time_to_end is not None and r.time_to_end < 15.0
@@ -51,6 +56,7 @@ def test_path_end_reached(runs):
         assert np.linalg.norm(pos - end) <= 0.02  # the end tolerance; measured 0.0195 m (path following), 6e-4 m (tracking)
 
 
+@pytest.mark.slow
 def test_every_solve_successful(runs):
     for r in runs.values():
         assert r.success
@@ -58,6 +64,7 @@ def test_every_solve_successful(runs):
         assert not r.fallback.any()
 
 
+@pytest.mark.slow
 def test_path_following_slows_down_in_the_sharp_turns(runs):
     """The paper: 'path-following slows down the path evolution in the turns'."""
     pf = runs["path_following"]
@@ -67,6 +74,7 @@ def test_path_following_slows_down_in_the_sharp_turns(runs):
     assert late < 0.7 * early  # measured 0.60
 
 
+@pytest.mark.slow
 def test_theta_follows_the_timing_law(runs):
     pf = runs["path_following"]
     timing = robot_problem().timing
@@ -77,6 +85,7 @@ def test_theta_follows_the_timing_law(runs):
     assert np.max(np.abs(pred - pf.theta[1:])[on]) < 1.5e-3  # measured 5.3e-4
 
 
+@pytest.mark.slow
 def test_save_load_round_trip(runs, tmp_path):
     r = runs["path_following"]
     f = tmp_path / "pf.npz"
@@ -96,6 +105,7 @@ def test_load_rejects_other_files(tmp_path):
         mpfc.SimulationResult.load(f)
 
 
+@pytest.mark.slow
 def test_result_is_immutable(runs):
     r = runs["tracking"]
     with pytest.raises(ValueError):

@@ -48,6 +48,7 @@ def loops():
     return out
 
 
+@pytest.mark.slow
 def test_on_the_nominal_robot_the_sensitivity_feedback_gives_the_qps_inputs(loops):
     """With theta predicted by the projection of the predicted state, dz0 is the (tiny)
     prediction error alone, and the inputs are the QP feedback's."""

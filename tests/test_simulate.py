@@ -40,6 +40,7 @@ def _slow_unicycle() -> mpfc.Model:
     )
 
 
+@pytest.mark.slow
 def test_path_following_absorbs_a_model_mismatch():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=15.0, plant=_slow_unicycle(), stop_at_end=False)
@@ -49,6 +50,7 @@ def test_path_following_absorbs_a_model_mismatch():
     assert r.input_violation_max <= 1e-6
 
 
+@pytest.mark.slow
 def test_a_gust_is_rejected():
     """A yaw gust of 0.2 rad/s for t in [3, 4] s: turned off course, then back onto the path.
 
@@ -70,6 +72,7 @@ def test_a_gust_is_rejected():
     assert r.theta_monotone
 
 
+@pytest.mark.slow
 def test_stop_at_end_and_duration():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=30.0, stop_at_end=True)
@@ -165,6 +168,7 @@ def test_the_plant_integrator_arguments_are_checked():
         mpfc.Plant(unicycle(), 0.1, substeps=0)
 
 
+@pytest.mark.slow
 def test_the_closed_loop_is_the_same_on_either_integrator():
     controller = mpfc.Controller(robot_problem(horizon=10))
     rk4 = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False)
@@ -237,6 +241,7 @@ _VALUES = st.one_of(st.floats(-3.0, 3.0), st.sampled_from([np.nan, np.inf, -np.i
 
 @settings(max_examples=300, deadline=None)
 @given(x=st.lists(_VALUES, min_size=3, max_size=3), u=st.lists(_VALUES, min_size=2, max_size=2))
+@pytest.mark.slow
 def test_the_quick_violation_test_finds_what_the_full_check_finds(x, u):
     """ViolationCheck.state / input (a quick test, the named findings only when it fails) find
     exactly what the element-by-element check finds, at the bounds' tolerance and for NaN / inf."""

@@ -66,6 +66,7 @@ def robot_report() -> mpfc.StabilityReport:
 # -- the designed example -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_designed_problem_passes_every_row(designed, designed_report):
     assert designed.terminal_level is not None and designed.terminal_level > 0
     assert designed.terminal_cost is not None  # output-space path: a penalty in (x - x_path(theta), theta)
@@ -76,6 +77,7 @@ def test_designed_problem_passes_every_row(designed, designed_report):
     assert "all conditions pass" in str(designed_report)
 
 
+@pytest.mark.slow
 def test_designed_problem_closed_loop_certificate(designed):
     res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.1, 0.0, 0.0], duration=8.0, stop_at_end=False)
     assert res.success
@@ -93,6 +95,7 @@ def test_designed_problem_closed_loop_certificate(designed):
     assert res.time_to_end is not None
 
 
+@pytest.mark.slow
 def test_result_file_keeps_stage_costs(designed, tmp_path):
     res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.0, 0.0, 0.0], duration=1.0, stop_at_end=False)
     res.save(tmp_path / "r.npz")
@@ -102,6 +105,7 @@ def test_result_file_keeps_stage_costs(designed, tmp_path):
     assert back.certificate() == res.certificate()
 
 
+@pytest.mark.slow
 def test_stage_cost_is_the_first_interval_of_the_prediction(designed):
     """l_k from simulate equals the RK4 stage cost of the step's first interval, recomputed here."""
     ctrl = mpfc.Controller(designed)
@@ -132,6 +136,7 @@ def _phi(problem: mpfc.PathFollowingProblem, x: np.ndarray, theta: float, w: np.
     return np.asarray(out).ravel()
 
 
+@pytest.mark.slow
 def test_too_small_terminal_penalty_fails_ii_with_a_true_counterexample(designed):
     E, alpha = designed.terminal_cost, designed.terminal_level
     weak = dataclasses.replace(designed, terminal_cost=lambda x, th: 0.01 * E(x, th), terminal_level=0.01 * alpha)
@@ -163,6 +168,7 @@ def test_too_small_terminal_penalty_fails_ii_with_a_true_counterexample(designed
 # -- A7 ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_timing_law_stalling_inside_the_interval_fails_a7_at_that_theta():
     # g(0.7, 0) = 0: theta stalls at 0.7 when v = 0 (and g(theta_end, v) > 0: it cannot stop either,
     # which the default validation rejects); validate=False builds the problem for the report
@@ -186,6 +192,7 @@ def test_validate_flag_keeps_other_checks():
 # -- the paper's robot, honestly -----------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_robot_report_a5_fails_with_the_value_and_the_fix(robot_report):
     row = robot_report["A5"]
     assert row.result is CheckResult.FAIL
@@ -199,6 +206,7 @@ def test_robot_report_a5_fails_with_the_value_and_the_fix(robot_report):
     assert eq.found and abs(eq.stage_cost) < 1e-9
 
 
+@pytest.mark.slow
 def test_robot_report_end_not_stabilizable(robot_report):
     row = robot_report["stabilizable"]
     assert row.result is CheckResult.FAIL
@@ -214,6 +222,7 @@ def test_robot_report_end_not_stabilizable(robot_report):
         design_terminal(mpfc.models.paper_robot.robot_problem())
 
 
+@pytest.mark.slow
 def test_report_json_and_table(robot_report, tmp_path):
     rows = robot_report.to_json()
     assert [set(r) for r in rows] == [{"condition", "result", "value", "detail"}] * len(ROWS)
@@ -272,6 +281,7 @@ def test_terminal_options_build_terminal_rows():
         arc_problem(terminal_on_path=1)
 
 
+@pytest.mark.slow
 def test_terminal_on_path_region_is_the_path():
     """With h(x_N) = r(theta_N) the region's samples lie on the path: check_stability sees only them."""
     p = arc_problem(terminal_on_path=True, terminal_level=100.0)
@@ -302,6 +312,7 @@ def test_value_certificate_counts_and_worst_step():
 
 
 
+@pytest.mark.slow
 def test_cli_check_robot_writes_json(tmp_path, capsys):
     out = tmp_path / "robot.json"
     # the report is written either way; --strict makes the failing conditions the exit status
@@ -313,6 +324,7 @@ def test_cli_check_robot_writes_json(tmp_path, capsys):
     assert "Theorem 1:" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_shipped_designed_example_passes_every_row(tmp_path, capsys):
     """`mpfc check examples/designed_arc.toml --design --strict`: Theorem 1 holds, every row passes."""
     from pathlib import Path
@@ -328,6 +340,7 @@ def test_shipped_designed_example_passes_every_row(tmp_path, capsys):
     assert main(["check"]) == 2  # neither a file nor --robot
 
 
+@pytest.mark.slow
 def test_design_for_a_path_in_the_state_space():
     """A single integrator x' = u with the path in its state space: the penalty is a terminal_weight."""
     model = mpfc.Model(lambda x, u: u, states=("x1", "x2"), inputs=("u1", "u2"), input_bounds=((-1, -1), (1, 1)))
@@ -353,6 +366,7 @@ def test_terminal_on_path_is_enforced_by_the_controller():
     np.testing.assert_allclose(step.x_pred[-1][:2], problem.path(step.theta_pred[-1]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_guide_stability_example_runs():
     from pathlib import Path
 
@@ -365,6 +379,7 @@ def test_guide_stability_example_runs():
 
 
 @pytest.mark.parametrize("name", ["robot", "car_parking", "xy_table", "two_link_arm", "custom_model"])
+@pytest.mark.slow
 def test_report_runs_from_the_cli_on_every_example(name, tmp_path, capsys):
     """`mpfc check FILE --json` on each shipped example: a table, and JSON rows with the four keys."""
     import json

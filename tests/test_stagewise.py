@@ -92,6 +92,7 @@ def _code_bytes(horizon: int, tmp_path) -> int:
     return out.stat().st_size
 
 
+@pytest.mark.slow
 def test_stagewise_code_does_not_grow_with_the_horizon(tmp_path):
     """Each stage function is generated once and called in a loop; only the index tables of
     the Jacobian's and Hessian's sparsity grow with N. Measured 2026-12-17: 202 kB at N = 40,
@@ -194,6 +195,7 @@ def _sqp_code_bytes(horizon: int, tmp_path) -> int:
     return (tmp_path / f"sqp_{horizon}.c").stat().st_size
 
 
+@pytest.mark.slow
 def test_stagewise_sqp_code_does_not_grow_with_the_horizon(tmp_path):
     """Measured 2026-12-17: 146 kB at N = 20, 171 kB at N = 80 (the whole NLP's Jacobian and
     Gauss-Newton Hessian it replaces: 1765 kB and 7431 kB, compiled in 21 s and 119 s)."""

@@ -17,6 +17,7 @@ from mpfc.cli import main
 pytestmark = pytest.mark.stress_quick
 
 
+@pytest.mark.slow
 def test_quick_tier_meets_the_targets(tmp_path, capsys):
     code = main(["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "ipopt",
                  "--rows", "R4", "R5", "--workers", "1", "--quiet"])
@@ -39,6 +40,7 @@ def test_quick_tier_meets_the_targets(tmp_path, capsys):
     assert sum(a for a, _ in by_kind.values()) == round(r4["recovered_within_2_steps"] * r4["bursts"])
 
 
+@pytest.mark.slow
 def test_r2_runs_on_the_study_executors_with_and_without_the_approach_mode(tmp_path, capsys):
     # two child processes of mpfc.studies.study's process executor; the robot's 3 quick starts, each
     # with the approach mode (ipopt+approach) and without it (ipopt-approach)
@@ -65,6 +67,7 @@ def test_stress_refuses_conflicting_selections(tmp_path, capsys, argv, match):
     assert match in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_stopped_run_resumes_with_the_loops_it_kept(tmp_path, capsys):
     # R2 quick on rti without the approach mode: 3 robot starts, each loop journaled in runs.jsonl
     argv = ["stress", "--robot", "--quick", "--out", str(tmp_path), "--backends", "rti", "--rows", "R2",
@@ -94,6 +97,7 @@ def _frames(err: str) -> list[str]:
     return [f.strip() for f in err.split("\r") if f.strip()]
 
 
+@pytest.mark.slow
 def test_a_row_shows_a_progress_bar_with_the_time_left_and_loops_per_minute(capsys):
     from mpfc.stress import StressConfig, run_stress
 

@@ -177,6 +177,7 @@ def test_serial_rows_have_metrics_and_the_envelope(serial_rows):
     assert len({r["path_error_mean"] for r in serial_rows}) == 6
 
 
+@pytest.mark.slow
 def test_process_pool_rows_equal_serial_bitwise(serial_rows):
     runs = study.run_cases(ROBOT, [{**SMALL, **c} for c in NOISY], executor="process", workers=2, seed=11)
     assert _comparable(runs.rows) == _comparable(serial_rows)
@@ -196,6 +197,7 @@ def test_another_seed_gives_other_noise(serial_rows):
 HANG_DEADLINE = 15.0
 
 
+@pytest.mark.slow
 def test_crashed_and_hung_runs_are_marked_and_the_study_goes_on():
     cases = [dict(SMALL) for _ in range(6)]
     cases[1]["test.fault"] = "abort"
@@ -210,6 +212,7 @@ def test_crashed_and_hung_runs_are_marked_and_the_study_goes_on():
     assert time.perf_counter() - t0 < 120  # the hung run (an hour's sleep) was cut off
 
 
+@pytest.mark.slow
 def test_serial_deadline_is_a_timeout_too():
     cases = [dict(SMALL), {**SMALL, "test.fault": "hang"}]
     runs = study.run_cases(ROBOT, cases, executor="serial", deadline=HANG_DEADLINE, runner="study_faults:run_case")
@@ -237,6 +240,7 @@ def swept(tmp_path_factory):
     return f, out
 
 
+@pytest.mark.slow
 def test_sweep_writes_parquet_summary_and_figures(swept):
     import pyarrow.parquet as pq
 
@@ -256,6 +260,7 @@ def test_sweep_writes_parquet_summary_and_figures(swept):
     assert info["cases"] == 5 and info["fingerprint"]
 
 
+@pytest.mark.slow
 def test_resume_reruns_only_the_missing_ids(swept, tmp_path, capsys):
     import shutil
 
@@ -285,6 +290,7 @@ def test_resume_reruns_only_the_missing_ids(swept, tmp_path, capsys):
     assert main(["sweep", str(f2), "--out", str(out2), "--resume", "--quiet"]) == 2
 
 
+@pytest.mark.slow
 def test_only_reruns_one_case_with_its_trajectory(swept, tmp_path):
     import pyarrow.parquet as pq
 
@@ -345,6 +351,7 @@ def dask_cluster(tmp_path_factory):
                 p.wait()
 
 
+@pytest.mark.slow
 def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
     cases = [{**SMALL, "simulation.x0[1]": 0.05 * i, "plant.noise": [0.005, 0.005, 0.01] if i % 3 else [0, 0, 0]}
              for i in range(20)]
@@ -357,6 +364,7 @@ def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
     assert on_dask.meta["executor"] == "dask" and on_dask.meta["workers"] == 2
 
 
+@pytest.mark.slow
 def test_a_cluster_of_your_own_is_quiet_with_the_guides_environment(dask_cluster):
     """`dask scheduler` and `dask worker` started with quiet_env() (the studies guide's recipe) run with
     Dask's bookkeeping turned down, as the LocalCluster the executor starts does."""
@@ -379,6 +387,7 @@ def test_a_cluster_of_your_own_is_quiet_with_the_guides_environment(dask_cluster
     assert sched == (False, 500, False)
 
 
+@pytest.mark.slow
 def test_dask_workers_survive_crashed_and_hung_runs(dask_cluster):
     cases = [dict(SMALL), {**SMALL, "test.fault": "abort"}, {**SMALL, "test.fault": "hang"}, dict(SMALL)]
     runs = study.run_cases(ROBOT, cases, executor="dask", scheduler=dask_cluster, deadline=HANG_DEADLINE,
@@ -401,6 +410,7 @@ def _descendants() -> set[int]:
     return out
 
 
+@pytest.mark.slow
 def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, monkeypatch):
     """No --scheduler and no DASK_SCHEDULER_ADDRESS: a real LocalCluster (2 workers, each with a child
     process running the cases) is started, gives the serial rows bitwise, and is gone afterwards."""
@@ -420,6 +430,7 @@ def test_dask_without_a_scheduler_starts_and_stops_a_local_cluster(serial_rows, 
 
 
 @pytest.mark.parametrize("processes", [False, True], ids=["threads", "processes"])
+@pytest.mark.slow
 def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(processes, monkeypatch):
     """The LocalCluster the dask executor starts. By default its workers are threads of the study's process:
     a run executes in a slot's child process either way, so worker processes would only add Dask's messages
@@ -457,6 +468,7 @@ def test_the_local_cluster_is_quiet_and_its_workers_are_threads_by_default(proce
     assert sched == (os.getpid(), 500, False, False) and direct is True
 
 
+@pytest.mark.slow
 def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
     """A task that fails in Dask itself (not in its run: a lost worker, here a slot that cannot be had) marks
     its run "crashed worker" with Dask's error, and the other runs finish. The LocalCluster's workers are threads
@@ -482,6 +494,7 @@ def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
     assert "the Dask task failed: RuntimeError: no slot to be had" in bad["message"]
 
 
+@pytest.mark.slow
 def test_thread_workers_hand_their_records_over_in_memory_and_release_their_tasks(monkeypatch):
     """The LocalCluster's thread workers put each record in the study's queue: no result is fetched from a worker
     over Dask's comms (get_data, a round trip on the event loop per run, which with the per-future release cost the
@@ -517,6 +530,7 @@ def test_thread_workers_hand_their_records_over_in_memory_and_release_their_task
     assert not _executors._LOCAL_ROWS  # the map's queue is gone with it
 
 
+@pytest.mark.slow
 def test_a_dask_task_hands_back_its_record_pickled_once():
     """A task returns its run's record as one bytes object: a dict would be measured (sizeof) and serialised
     item by item by Dask, each list of the envelope element by element, on the worker and again where it goes."""
@@ -558,6 +572,7 @@ def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypa
     assert runs.meta["wall_s"] >= runs.rows[0]["wall_s"]  # the run's own wall time lies within it
 
 
+@pytest.mark.slow
 def test_progress_bar_shows_eta_and_runs_per_minute(capsys):
     study.run_cases(ROBOT, [dict(SMALL)] * 3, executor="serial", progress=True)
     err = capsys.readouterr().err

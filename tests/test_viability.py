@@ -86,6 +86,7 @@ def test_a_joint_in_the_braking_set_stops_inside_its_limits(q, v):
 
 @settings(max_examples=150, deadline=None)
 @given(v=st.floats(-1.0, 1.0), a=st.floats(-1.0, 1.0), w=st.floats(-1.0, 1.0), b=st.floats(-1.0, 1.0))
+@pytest.mark.slow
 def test_the_table_brakes_to_rest_inside_its_velocity_and_acceleration_bounds(v, a, w, b):
     x = np.array([0.0, v, a, 0.0, w, b])
     if np.any(np.asarray(_rows(TABLE, ratio=1.0)(x)).ravel() > 0):
@@ -153,6 +154,7 @@ def _table_after_failures(policy):
     return pf, simulate(ctl, pf.x0, duration=4.0, stop_at_end=False, stall_time=None)
 
 
+@pytest.mark.slow
 def test_the_braking_stop_brings_the_table_to_rest_where_zero_jerk_runs_away():
     pf, r = _table_after_failures(pf_policy := config.load(EXAMPLES / "xy_table.toml").policy)
     assert isinstance(pf_policy.safe_input, BrakingStop)
