@@ -56,11 +56,13 @@ def test_without_compensation_the_same_delay_costs_path_error(line):
 def test_the_delayed_xy_table_stops_limit_cycling_with_compensation():
     pf = config.load(EXAMPLES / "xy_table.toml")
     runs = {}
-    for d in (0, 1):
+    # without the compensation the first 5 s suffice (its path error passes 0.5 cm at 2.8 s; its
+    # failed solves made the file's full 15 s cost 7 s of CPU); with it, the loop runs to the end
+    for d, duration, stop in ((0, 5.0, False), (1, pf.duration, True)):
         ctl = mpfc.Controller(pf.path_following, options=pf.solver, policy=pf.policy, input_delay=d)
-        runs[d] = mpfc.simulate(ctl, pf.x0, duration=pf.duration, input_delay=1, stop_at_end=False)
-    # measured 2026-12-23 (IPOPT): path error max 2.15 cm and 71 failed steps without the
-    # compensation, 8e-4 cm and none with it, which reaches the end at 10.4 s
+        runs[d] = mpfc.simulate(ctl, pf.x0, duration=duration, input_delay=1, stop_at_end=stop)
+    # measured (IPOPT): path error max 2.15 cm over 15 s and 71 failed steps without the
+    # compensation, 7.9e-4 cm and none with it, which reaches the end at 10.4 s
     assert runs[0].path_error_max > 0.5
     assert runs[1].path_error_max < 3e-3
     assert sum(s not in ("success", "acceptable") for s in runs[1].status) == 0
