@@ -67,6 +67,7 @@ def test_base_file_builds_everything():
     assert p.plot.space == "state" and p.plot.file == "figure.png"
 
 
+@pytest.mark.slow
 def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
     f = _write(tmp_path, _edit('states = ["x1", "x2", "x3"]', 'states = ["px", "py", "yaw"]')
                .replace("u1*cos(x3)", "u1*cos(yaw)").replace("u1*sin(x3)", "u1*sin(yaw)")
@@ -80,7 +81,7 @@ def test_run_writes_the_files_with_the_models_names(tmp_path, capsys):
                         "solve_ms", "status"]
     data = json.loads((out / "summary.json").read_text())
     assert set(data) == {"path_following", "tracking"}
-    assert data["path_following"]["path_error_max"] < 0.05
+    assert data["path_following"]["path_error_max"] < 0.01  # measured 3.1e-3
     assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
 
 

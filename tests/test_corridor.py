@@ -274,6 +274,7 @@ def soft_race():
     return config.loads(text, base_dir=EXAMPLES)
 
 
+@pytest.mark.slow
 def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race):
     prob = soft_race.path_following
     assert prob.corridor.soft == SOFT_WEIGHT
@@ -338,6 +339,7 @@ def _from_csv(race, cols) -> mpfc.SimulationResult:
     )
 
 
+@pytest.mark.slow
 def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, race_run, reference):
     summary = json.loads((race_run / "summary.json").read_text())["path_following"]
     assert summary["success"] and summary["time_to_end"] is not None  # one lap (measured 14.25 s)
@@ -357,6 +359,7 @@ def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, r
     assert (race_run / "corridor.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     with_reward = json.loads((race_run / "summary.json").read_text())["path_following"]["time_to_end"]
     prob = dataclasses.replace(race.path_following, progress_weight=0.0)
@@ -368,6 +371,7 @@ def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     assert with_reward <= 0.985 * default.time_to_end
 
 
+@pytest.mark.slow
 def test_a_hard_corridor_is_never_left_on_the_plant(race, reference):
     narrow = Corridor(left=0.12, right=0.12)
 
@@ -392,6 +396,7 @@ def _run_file(stem: str) -> tuple[config.ProblemFile, mpfc.SimulationResult]:
     return pf, r
 
 
+@pytest.mark.slow
 def test_the_agv_keeps_to_its_aisle_and_slows_down_in_the_zone():
     pf, r = _run_file("agv_aisle")
     ref = DenseReference(pf.path)
@@ -406,6 +411,7 @@ def test_the_agv_keeps_to_its_aisle_and_slows_down_in_the_zone():
     assert speed[~zone].max() > 1.4  # and drives at full speed elsewhere (measured 1.5)
 
 
+@pytest.mark.slow
 def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
     pf, r = _run_file("xy_table_feed")
     ref = DenseReference(pf.path)
@@ -414,7 +420,7 @@ def test_the_table_holds_its_feed_rate_and_slows_for_the_corners():
     feed = np.hypot(states[:, 1], states[:, 4])  # the tool speed from the plant's own velocities
     kappa = np.interp(th, ref.theta, ref.curvature)
     assert r.time_to_end is not None  # measured 15.9 s
-    assert r.path_error_max <= 1e-3  # cm (measured 0.0002)
+    assert r.path_error_max <= 5e-4  # cm (measured 1.7e-4)
     assert feed.max() <= 0.6 * 1.02  # measured 0.600
     # through the corners (kappa = 20 / cm): measured at most 1.022 * a_lat (see the race test)
     assert np.all(feed**2 * kappa <= 0.5 * 1.05)
@@ -447,6 +453,7 @@ def _speed_profile_run(unicycle_model, speed_weight):
     return np.abs(speed - target)[window], speed[window]
 
 
+@pytest.mark.slow
 def test_the_closed_loop_follows_the_speed_reference(unicycle_model):
     err, speed = _speed_profile_run(unicycle_model, speed_weight=10.0)
     # the profile spans 0.5..1.5 m/s; the plant keeps to it within 0.028 m/s (measured; median 0.008)
@@ -459,6 +466,7 @@ def test_the_closed_loop_follows_the_speed_reference(unicycle_model):
 
 
 # -- the two error models --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_contouring_and_projection_agree_on_a_smooth_path():
     pf = config.load(EXAMPLES / "robot.toml")
     x0 = pf.path(pf.path.theta_start)  # on the path: no transient (from the file's 0.3 m offset they differ,
@@ -468,12 +476,13 @@ def test_contouring_and_projection_agree_on_a_smooth_path():
         r = mpfc.simulate(mpfc.Controller(prob), x0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
         assert r.success
         errors[model], theta[model] = r.path_error_max, r.theta[-1]
-    # measured: both 2.4e-7 m, 2e-10 apart; theta after 3 s 2e-4 apart
-    assert max(errors.values()) <= 1e-5
-    assert abs(errors["contouring"] - errors["projection"]) <= 1e-6
-    assert abs(theta["contouring"] - theta["projection"]) <= 2e-3
+    # measured: both 2.2e-7 m, 3e-12 to 2e-10 apart (round-off); theta after 3 s 2.9e-4 apart
+    assert max(errors.values()) <= 6e-7
+    assert abs(errors["contouring"] - errors["projection"]) <= 1e-9
+    assert abs(theta["contouring"] - theta["projection"]) <= 1e-3
 
 
+@pytest.mark.slow
 def test_contouring_and_projection_agree_on_a_point_mass_that_lags():
     """Where the lag matters: the robot's heading row ties theta to the position by itself (the
     test above passes without the lag row); the point mass on the designed arc (output = position,

@@ -41,15 +41,17 @@ def _slow_unicycle() -> mpfc.Model:
     )
 
 
+@pytest.mark.slow
 def test_path_following_absorbs_a_model_mismatch():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=15.0, plant=_slow_unicycle(), stop_at_end=False)
     assert r.success
-    assert r.path_error_max < 0.01  # feedback keeps it on the path although the model is wrong
+    assert r.path_error_max < 5e-3  # feedback keeps it on the path although the model is wrong: measured 1.9e-3 m
     assert r.theta_monotone
     assert r.input_violation_max <= 1e-6
 
 
+@pytest.mark.slow
 def test_a_gust_is_rejected():
     """A yaw gust of 0.2 rad/s for t in [3, 4] s: turned off course, then back onto the path.
 
@@ -66,15 +68,16 @@ def test_a_gust_is_rejected():
     calm = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False)
     assert r.success
     during = (r.t >= 3.0) & (r.t <= 5.0)
-    assert r.path_error[during].max() > 5 * calm.path_error[during].max()  # the gust is felt
-    assert r.path_error[r.t >= 6.0].max() < 0.01  # and rejected
+    assert r.path_error[during].max() > 5 * calm.path_error[during].max()  # the gust is felt: measured 18 times
+    assert r.path_error[r.t >= 6.0].max() < 4e-3  # and rejected: measured 1.7e-3 m
     assert r.theta_monotone
 
 
+@pytest.mark.slow
 def test_stop_at_end_and_duration():
     controller = mpfc.Controller(robot_problem())
     r = mpfc.simulate(controller, ROBOT_X0, duration=30.0, stop_at_end=True)
-    assert r.t[-1] < 15.0  # stopped at the path end, well before 30 s
+    assert r.t[-1] < 15.0  # stopped at the path end, well before 30 s (measured 14.3 s)
     assert r.time_to_end is not None
     short = mpfc.simulate(controller, ROBOT_X0, duration=0.5)
     assert short.steps == 5
@@ -166,6 +169,7 @@ def test_the_plant_integrator_arguments_are_checked():
         mpfc.Plant(unicycle(), 0.1, substeps=0)
 
 
+@pytest.mark.slow
 def test_the_closed_loop_is_the_same_on_either_integrator():
     controller = mpfc.Controller(robot_problem(horizon=10))
     rk4 = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False)
@@ -238,6 +242,7 @@ _VALUES = st.one_of(st.floats(-3.0, 3.0), st.sampled_from([np.nan, np.inf, -np.i
 
 @settings(max_examples=300, deadline=None)
 @given(x=st.lists(_VALUES, min_size=3, max_size=3), u=st.lists(_VALUES, min_size=2, max_size=2))
+@pytest.mark.slow
 def test_the_quick_violation_test_finds_what_the_full_check_finds(x, u):
     """ViolationCheck.state / input (a quick test, the named findings only when it fails) find
     exactly what the element-by-element check finds, at the bounds' tolerance and for NaN / inf."""
