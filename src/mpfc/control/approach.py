@@ -1,4 +1,4 @@
-"""The approach mode: relaxed weights while the output is off the path, the paper's MPFC once on it.
+"""The approach mode: the paper's MPFC first, an approach controller only once its loop stalls.
 
 Why it exists. The paper's robot (a unicycle: forward speed and a yaw rate of at most pi/4
 rad/s) with its weights (1e5 on the heading error, as on the position) and a 2 s horizon
@@ -7,23 +7,35 @@ and get there, so every move costs more heading error than it saves, and "stand 
 local optimum (u1 = 0, theta frozen, status success). ``mpfc check`` reports the robot as not
 stabilizable; :func:`mpfc.simulate` reports such a loop as *stalled*.
 
-What it does. An :class:`Approach` holds two controllers of the same problem: the nominal one,
-and one whose weights on the outputs the projection does not measure (the robot's heading) are
-multiplied by ``relax`` (default 1e-5), so that getting the position onto the path dominates.
-It steps the approach controller until the path error is at most ``switch_error`` and the
-other outputs are within ``switch_other`` of their reference r_i(theta) (theta the projection),
-and the nominal controller from then on. A loop that leaves the path again
-(path error > ``leave_error``) goes back to approaching. At every switch the controller taking
-over is reset: its first solve is a fresh controller's (cold) solve from the measured state.
-Both controllers use the same back-end options, failure policy and projection.
+When it acts. An :class:`Approach` holds two controllers of the same problem: the nominal one
+(the paper's MPFC) and an approach controller. The paper's MPFC runs first, from every start,
+and the approach controller takes over only once that loop stalls (theta, the path error and
+the error of the other outputs all move less than ``stall_tolerance`` over ``stall_window``
+seconds while the path error exceeds ``switch_error``) or the paper's MPFC reports its plan
+infeasible. The other outputs count: from a start near the path the robot's paper MPFC may
+first turn on the spot for half a second and then drive to the end; by theta and the path
+error alone that is a stall, and approaching from there took 1.8 s longer. Where the paper's MPFC gets to the path it is faster than any detour, and a loop it
+brings to the end is the very loop it runs without the mode: the mode never makes such a start
+worse. An approach that started the other way round (from every start off the path) took a
+near start of the robot, 0.3 m beside its path, off the paper's route: it reached the end at
+8.2 s without the mode and missed a 10 s run with it. Once the approach controller has brought
+the output onto the path it hands back to the paper's MPFC, which may stall again and be
+approached again. At every switch the controller taking over is reset: its first solve is a
+fresh controller's (cold) solve from the measured state. Both controllers use the same
+back-end options, failure policy and projection.
+
+By relaxed weights (the robot). The approach controller's weights on the outputs the
+projection does not measure (the robot's heading) are multiplied by ``relax`` (default 1e-5),
+so that getting the position onto the path dominates. It hands back once the path error is at
+most ``switch_error`` and the other outputs are within ``switch_other`` of their reference
+r_i(theta) (theta the projection), except near the path's end (``end_margin``), where it
+finishes itself.
 
 In joint space. Where the projection measures every output (the two-link arm: the end
 effector's position), there is no weight to relax, and the arm's stalls come from the joint
 limits: from q1 near its limit pi, the short way round to the path is blocked, and a 1.5 s
 horizon does not see the long way (R2's far starts). ``ApproachMode(joints=(0, 1))`` then
-approaches in the space of those states instead. The paper's MPFC runs first, and the approach
-starts only once its loop stalls (where the paper's MPFC gets to the path, it is faster than a
-detour through joint space): at each switch into the approach it finds a
+approaches in the space of those states instead. At each switch into the approach it finds a
 configuration whose output lies on the path at the projected theta (:meth:`Approach.configuration`:
 the nearest over a grid of the joints' box, refined by Gauss-Newton) and the approach controller
 follows the straight line in joint space from the measured joints to it (a box is convex, so
@@ -47,6 +59,7 @@ from mpfc.paths.path import Path, PathData
 from mpfc.problem.model import replace_model
 from mpfc.problem.problems import PathFollowingProblem
 from mpfc.problem.timing import FirstOrderTiming
+from mpfc.solvers import SolverStatus
 
 __all__ = ["Approach", "ApproachMode"]
 
@@ -64,11 +77,11 @@ class ApproachMode:
         Instead of ``relax``: the approach controller's stage weight Q itself (the problem's
         shape: ny + 1 entries or an (ny + 1) x (ny + 1) matrix); its terminal weight is then Q too.
     switch_error, switch_other
-        Hand over to the nominal controller once the path error (distance of the projected
+        Hand back to the nominal controller once the path error (distance of the projected
         outputs to the path) is at most ``switch_error`` and every other output is within
-        ``switch_other`` of its reference r_i(theta) (the robot: m and rad).
-    leave_error
-        Go back to approaching when the path error (distance to the path) exceeds this.
+        ``switch_other`` of its reference r_i(theta) (the robot: m and rad; with ``joints``
+        the path error alone). A loop within ``switch_error`` of the path never counts as
+        stalled.
     end_margin
         No hand-over while the projection's theta is within ``end_margin`` times the path's
         length (theta_end - theta_start) of its end: there the approach controller finishes
@@ -80,32 +93,37 @@ class ApproachMode:
     angles
         Indices of states that are angles of a model that is 2 pi-periodic in them (the
         robot's heading: ``(2,)``); the model's outputs must be its states. Before each step
-        both controllers are given the measurement with these states shifted by a multiple
+        the controllers are given the measurement with these states shifted by a multiple
         of 2 pi to within pi of the path's reference (the same physical pose), so that a
-        robot that turned a full circle while approaching is not made to unwind it.
+        robot that turned a full circle while approaching is not made to unwind it; from the
+        first approach step on (before it, the paper's MPFC sees the measurement as it is,
+        as without the mode).
     joints
         Indices of states with finite bounds (the arm's joint angles, ``(0, 1)``): approach in
         their space instead of by relaxed weights (see :mod:`mpfc.control.approach`): a straight line
-        from the measured joints to a configuration on the path at the projected theta. The
-        paper's MPFC runs first; the approach starts when its loop stalls (theta and the path
-        error both move less than ``stall_tolerance`` over ``stall_window`` seconds while the
-        path error exceeds ``switch_error``), not by ``leave_error``: where the paper's MPFC
-        gets there, it gets there sooner. ``relax``, ``angles`` and ``end_margin`` are not
-        used; ``weights`` is the line's problem's Q (len(joints) + 1 entries; default 100 per
-        joint and 1 on theta).
+        from the measured joints to a configuration on the path at the projected theta, once
+        the paper's MPFC stalls. ``relax``, ``angles``, ``switch_other`` and ``end_margin`` are
+        not used; ``weights`` is the line's problem's Q (len(joints) + 1 entries; default 100
+        per joint and 1 on theta).
     joint_speed
         The joint line's path speed with v = 0, the fastest its timing law asks for (state
         units per second along the line; the arm: rad/s).
     stall_window, stall_tolerance
-        With ``joints``: when the paper's MPFC counts as stalled (s, and the units of theta and
-        of the path error).
+        When the paper's MPFC counts as stalled, and the approach starts: theta, the path
+        error and the largest error of the other outputs each move less than
+        ``stall_tolerance`` over ``stall_window`` seconds while the path error exceeds
+        ``switch_error`` (s, and the units of theta and of the outputs; a robot turning on
+        the spot is not stalled: its heading error moves). A plan the paper's
+        MPFC reports infeasible (``SolverStatus.INFEASIBLE``) starts the approach at the next
+        step too. :func:`mpfc.simulate`'s own stall check counts theta and the path error only
+        (over ``stall_time``, 3 s), so a loop whose paper's MPFC turned on the spot and came to
+        rest may be reported stalled while the approach still turns it towards the path.
     """
 
     relax: float = 1e-5
     weights: Any = None
     switch_error: float = 0.01
     switch_other: float = 0.3
-    leave_error: float = 0.5
     end_margin: float = 0.01
     angles: tuple[int, ...] = ()
     joints: tuple[int, ...] = ()
@@ -117,14 +135,9 @@ class ApproachMode:
         relax = val.scalar("relax", self.relax, positive=True)
         if relax > 1.0:
             raise ConfigurationError(f"relax: expected a factor in (0, 1], got {relax}")
-        switch = val.scalar("switch_error", self.switch_error, positive=True)
-        leave = val.scalar("leave_error", self.leave_error, positive=True)
-        if leave <= switch:
-            raise ConfigurationError(f"leave_error: expected more than switch_error = {switch}, got {leave}")
         object.__setattr__(self, "relax", relax)
-        object.__setattr__(self, "switch_error", switch)
+        object.__setattr__(self, "switch_error", val.scalar("switch_error", self.switch_error, positive=True))
         object.__setattr__(self, "switch_other", val.scalar("switch_other", self.switch_other, positive=True))
-        object.__setattr__(self, "leave_error", leave)
         margin = val.scalar("end_margin", self.end_margin)
         if not 0.0 <= margin < 1.0:
             raise ConfigurationError(f"end_margin: expected a fraction of the path's length in [0, 1), got {margin}")
@@ -271,7 +284,10 @@ class Approach:
         self.approaching: bool | None = None
         self._theta: float | None = None
         self._last_projection: float | None = None
-        self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
+        # (theta, path error, other outputs' error) of the paper's MPFC's last steps
+        self._progress: list[tuple[float, float, float]] = []
+        self._infeasible = False  # the paper's MPFC's last step reported its plan infeasible
+        self._approached = False  # the approach controller has made a step of this loop
 
     def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
         """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
@@ -333,25 +349,30 @@ class Approach:
             q = np.clip(q - np.linalg.lstsq(J, res, rcond=None)[0], lo, hi)
         return best
 
-    def _joint_mode(self, dist: float) -> bool:
-        """With ``joints``: on the line until the path error is at most ``switch_error``; with the
-        paper's MPFC until its loop has stalled (:class:`ApproachMode`'s ``stall_window``)."""
+    def _stalled(self, dist: float, other: float) -> bool:
+        """Whether the paper's MPFC has stalled by the last measurement (:class:`ApproachMode`'s
+        ``stall_window``) or reported its last plan infeasible: the approach starts."""
         mode = self.mode
-        if self.approaching:
-            if dist > mode.switch_error:
-                return True
+        if self._infeasible:
             self._progress.clear()
-            return False
+            return True
         theta = self._last_projection if self._last_projection is not None else np.nan
         window = max(1, int(round(mode.stall_window / self.nominal.problem.dt)))
-        self._progress = [*self._progress[-window:], (theta, dist)]
+        self._progress = [*self._progress[-window:], (theta, dist, other)]
         if len(self._progress) <= window or dist <= mode.switch_error:
             return False
-        th, err = np.array(self._progress).T
-        stalled = bool(np.ptp(th) < mode.stall_tolerance and np.ptp(err) < mode.stall_tolerance)
+        moved = np.ptp(np.array(self._progress), axis=0)
+        stalled = bool((moved < mode.stall_tolerance).all())
         if stalled:
             self._progress.clear()
         return stalled
+
+    def _arrived(self, dist: float, other: float) -> bool:
+        """Whether the approach controller hands back: on the path (with relaxed weights: the other
+        outputs near their reference too, and not within ``end_margin`` of the path's end)."""
+        if self.mode.joints:
+            return dist <= self.mode.switch_error
+        return dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
 
     def _aim(self, x: np.ndarray) -> bool:
         """Give the joint-space approach controller the line from ``x``'s joints to the configuration
@@ -379,34 +400,31 @@ class Approach:
     def feedback(self, x: Any, t: float | None = None) -> ControlStep:
         """The input at ``x`` from whichever controller the mode selects there (see :class:`ApproachMode`).
 
-        The mode is chosen from the measurement; at a switch the controller taking over is
-        reset, so its feedback is a cold solve from ``x``.
+        The mode is chosen from the measurement: the paper's MPFC until its loop stalls, then
+        the approach controller until the output is on the path. At a switch the controller
+        taking over is reset, so its feedback is a cold solve from ``x``.
         """
         xv = np.asarray(x, dtype=float).ravel()
         finite = bool(np.isfinite(xv).all())
         other, dist, shifted = self.output_error(xv)
-        on_path = dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
-        if self.mode.angles and finite:
-            x = shifted  # the same pose, its angles within pi of the reference
-        want = self.approaching
         if not finite:
             want = bool(self.approaching)  # no switch on it: the active controller's guard refuses it
-        elif self.mode.joints:
-            want = self._joint_mode(dist)
-            if want and not self.approaching and not self._aim(xv):
+        elif self.approaching:
+            want = not self._arrived(dist, other)
+        else:
+            want = self._stalled(dist, other)
+            if want and self.mode.joints and not self._aim(xv):
                 want = False  # the joints are where the approach would take them
-        elif want is None:
-            want = not on_path
-        elif want and on_path:
-            want = False
-        elif not want and dist > self.mode.leave_error:
-            want = True
+        if self.mode.angles and finite and (want or self._approached):
+            x = shifted  # the same pose, its angles within pi of the reference
         if want != self.approaching:
             taker, giver = (self.approach, self.nominal) if want else (self.nominal, self.approach)
             # a fresh (cold) solve from here; the inputs the plant has still to apply (input_delay) carry over
             taker.reset(in_flight=giver.in_flight if self.approaching is not None else None)
             self.approaching = want
         s = (self.approach if want else self.nominal).feedback(x, t)
+        self._approached = self._approached or want
+        self._infeasible = not want and s.status is SolverStatus.INFEASIBLE
         if want and self.mode.joints:
             # the step's theta is the nominal path's (the projection of this measurement), as every
             # other step's; the joint line's own parameter is s.theta_pred[0]
