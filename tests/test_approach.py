@@ -2,7 +2,9 @@
 
 The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured:
 without the approach mode 2 of the first 4 far starts came to rest from
-t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 8.8-11 s.
+t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 7.9-11.5 s. The
+paper's MPFC runs first and the approach only once its loop stalls, so a start the paper's
+MPFC brings to the end is the same loop with the mode.
 """
 
 from __future__ import annotations
@@ -13,10 +15,10 @@ import pytest
 import mpfc
 from mpfc.control.approach import Approach, ApproachMode
 from mpfc.models.paper_robot import robot_problem
+from mpfc.stress.r2_starts import _r2_starts
 
 # a far start (3.4 m from the path, facing away from it) from R2's seed 0
 FAR = np.array([2.94, 1.70, -0.30])
-FAR_2 = np.array([-0.64, 1.91, 2.77])
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +43,8 @@ def test_the_approach_problem_relaxes_only_the_unprojected_outputs():
 @pytest.mark.parametrize("kwargs, match", [
     ({"relax": 2.0}, "relax: expected a factor in"),
     ({"relax": 0.0}, "relax"),
-    ({"switch_error": 0.5, "leave_error": 0.1}, "leave_error: expected more than switch_error"),
+    ({"switch_error": 0.0}, "switch_error"),
+    ({"stall_window": -1.0}, "stall_window"),
     ({"angles": (-1,)}, "angles: expected state indices"),
 ])
 def test_bad_modes_are_refused_by_name(kwargs, match):
@@ -66,22 +69,58 @@ def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_wi
     assert all(s == "success" for s in without.status)  # the solver says success: only the stall check tells
     assert without.approach.size == without.steps and not without.approach.any()
     with_mode = mpfc.simulate(controller, FAR, duration=20.0, approach=approach)
-    # measured: the end at 8.6 s (this start lies beyond the path's end: it is reached approaching)
+    # measured: the end at 11.5 s (this start lies beyond the path's end: it is reached approaching)
     assert with_mode.time_to_end is not None and with_mode.time_to_end <= 15.0
-    assert with_mode.stalled_at is None and with_mode.approach.all()
+    # the paper's MPFC first: it turned on the spot for 1.5 s and came to rest; the approach
+    # started 0.5 s later (measured at 2.3 s) and made every step from there
+    first = int(np.argmax(with_mode.approach))
+    assert not with_mode.approach[0] and 1.0 <= with_mode.t[first] <= 3.0
+    assert with_mode.approach[first:].all()
 
 
-def test_the_paper_mpfc_takes_over_once_on_the_path(controller, approach):
-    r = mpfc.simulate(controller, FAR_2, duration=25.0, approach=approach)
-    # measured: 51 approach steps (it turned a full circle: the heading is 2 pi off the path's),
-    # then the paper's MPFC to the end at 13.9 s (stalled at 3.0 without the mode)
-    assert r.time_to_end is not None and r.time_to_end <= 20.0
-    assert r.approach[:10].all() and not r.approach[-10:].any()
-    assert 20 <= r.summary()["approach_steps"] <= 100
-    switched = int(np.argmin(r.approach))
-    assert r.path_error[switched:].max() <= 0.1  # the nominal controller keeps it on the path
-    assert abs(r.x[-1, 2] - r.x[switched, 2]) < 2.0  # ... without unwinding the full turn
+@pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
+def test_a_near_start_the_paper_mpfc_brings_to_the_end_is_the_same_loop_with_the_mode(backend):
+    # the 2nd near start of `mpfc stress --robot --quick` (R2's seed 0, 10 s loops), 0.5 m beside
+    # the path: the paper's MPFC reaches the end at 8.2 s. Approached from its first step (the
+    # rule before the paper's MPFC ran first) it missed the 10 s run on all three back-ends.
+    x0 = _r2_starts("robot", 3, 0, quick=True)[1][1]
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend=backend))
+    without = mpfc.simulate(ctl, x0, duration=10.0)
+    with_mode = mpfc.simulate(ctl, x0, duration=10.0, approach=ApproachMode(angles=(2,)))
+    assert without.time_to_end is not None and without.time_to_end <= 9.0  # measured 8.2 s
+    assert with_mode.time_to_end == without.time_to_end and not with_mode.approach.any()
+    assert np.array_equal(with_mode.u, without.u)  # not one input differs
+
+
+def test_the_paper_mpfc_runs_first_and_takes_over_again_once_on_the_path():
+    # an R2 near start (seed 0) 4.3 cm beside the path, on rti: the paper's MPFC drives along the
+    # path and comes to rest 4 cm beside it (reported stalled at 12 s without the mode). With it,
+    # the approach starts once that loop stalls (measured at 5.7 s), brings the robot onto the
+    # path in 6 steps and hands back: the paper's MPFC reaches the end at 16.4 s
+    x0 = np.array([-1.63223750531452, 0.332781145709779, 0.15166234846744672])
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
+    without = mpfc.simulate(ctl, x0, duration=30.0)
+    assert without.time_to_end is None and without.stalled_at is not None
+    r = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
+    assert r.time_to_end is not None and r.time_to_end < 25.0  # measured 16.4 s
+    assert r.stalled_at is None
+    steps = np.nonzero(r.approach)[0]
+    assert steps.size and not r.approach[:steps[0]].any() and r.t[steps[0]] >= 2.0  # measured: from 5.7 s
+    assert 1 <= steps.size <= 20 and not r.approach[steps[-1] + 1:].any()  # measured 6 steps, then handed back
+    assert r.path_error[steps[-1] + 1:].max() <= 0.01  # measured 5.5 mm: the paper's MPFC keeps it on the path
     assert all(s == "success" for s in r.status)
+
+
+def test_the_mode_never_approaches_a_loop_that_turns_on_the_spot():
+    # the first near start of R2's full tier (seed 0): the paper's MPFC turns on the spot for
+    # 0.5 s and then drives to the end (13.1 s on rti). By theta and the path error alone that
+    # half second is a stall; the heading error moves, so the mode does not take over
+    x0 = _r2_starts("robot", 1, 0)[0][1]
+    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
+    without = mpfc.simulate(ctl, x0, duration=20.0)
+    assert without.time_to_end is not None  # measured 13.1 s
+    r = mpfc.simulate(ctl, x0, duration=20.0, approach=ApproachMode(angles=(2,)))
+    assert not r.approach.any() and r.time_to_end == without.time_to_end
 
 
 def test_a_start_on_the_path_is_the_paper_mpfc_throughout(controller):
@@ -122,44 +161,34 @@ def test_the_riccati_sqp_stops_at_round_off_on_the_approach_problem():
     # active set is degenerate (theta_N at theta_end while every v_k is at its bound): the
     # interior point's multipliers grow to 1e11-1e16 and the Lagrangian's gradient keeps their
     # round-off (du 2e-4 .. 28, against tol_du = 1e-4) while the QP step is 1e-14. Without the
-    # round-off test each such step spun to max_iter (200 SQP iterations, ~1 s): measured
-    # 2026-12-17, steps 6 and 11 of the first 1.2 s were max_iter; with it 3-4 iterations, acceptable.
+    # round-off test each such step spun to max_iter (200 SQP iterations, ~1 s): steps 6 and 11
+    # of the first 1.2 s were max_iter; with it 2-10 iterations, acceptable. The approach
+    # controller runs alone here, from the start (in the mode it takes over once the paper's
+    # MPFC has stalled).
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="riccati"))
-    r = mpfc.simulate(ctl, np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255]), duration=1.2,
-                      approach=ApproachMode(angles=(2,)), stop_at_end=False)
-    assert r.approach.all()
+    twin = Approach(ctl, ApproachMode(angles=(2,))).approach
+    r = mpfc.simulate(twin, np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255]), duration=1.2,
+                      stop_at_end=False)
     assert "max_iter" not in r.status, list(r.status)
     assert "acceptable" in r.status  # the round-off stops, reported as acceptable, not success
-    assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured 3-4
+    assert int(np.max(r.iterations[1:])) <= 20, r.iterations  # measured 2-10
 
 
 def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_controller():
-    # R2's first far start on rti joins the path at theta_end. Handed over there (end_margin=0 and
-    # the old switch_error 0.05: the old rule) at 1.1 cm of path error, the paper's MPFC came to rest 2.8 cm from the
-    # end (tolerance 2 cm), reported stalled; with the default end_margin the approach
-    # controller finishes: measured 2026-12-17, reached in 8.5 s, 20/20 of R2's first far starts.
+    # R2's first far start on rti: the paper's MPFC comes to rest, the approach takes it to the
+    # path at theta_end. Handed over there (end_margin=0 and the old switch_error 0.05) at 1.1 cm
+    # of path error, the paper's MPFC came to rest 2.8 cm from the end (tolerance 2 cm), reported
+    # stalled; with the default end_margin the approach controller finishes: measured, reached
+    # in 10.5 s (the approach from 1.4 s).
     x0 = np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255])
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
     old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), end_margin=0.0, switch_error=0.05))
     assert old.time_to_end is None and old.stalled_at is not None
     new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
-    assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 8.5 s
+    assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 10.5 s
     assert new.approach[-1]  # the approach controller made the last step
 
 
 def test_end_margin_is_a_fraction_of_the_path():
     with pytest.raises(mpfc.ConfigurationError, match=r"end_margin: expected a fraction of the path's length in \[0, 1\)"):
         ApproachMode(end_margin=1.5)
-
-
-def test_a_start_on_the_path_with_4_cm_of_error_is_approached_first():
-    # an R2 near start (seed 0) 4.3 cm beside the path: under the old switch_error of 5 cm it
-    # went straight to the paper's MPFC, which stood still 4 cm off the path (reported stalled
-    # at 12 s). With the default 1 cm the approach controller takes it onto the path first:
-    # measured 2026-12-17 on rti, 10/10 such starts of a 717-start run reached the end (6.7-10.9 s)
-    x0 = np.array([-1.63223750531452, 0.332781145709779, 0.15166234846744672])
-    ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
-    old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), switch_error=0.05))
-    assert old.time_to_end is None and old.stalled_at is not None and not old.approach.any()
-    new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
-    assert new.approach[0] and new.time_to_end is not None and new.time_to_end < 25.0  # measured 10.9 s

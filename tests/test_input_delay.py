@@ -115,9 +115,18 @@ def test_the_approach_mode_hands_the_inputs_in_flight_to_the_controller_taking_o
         orig = c.reset
         monkeypatch.setattr(c, "reset", lambda in_flight=None, _o=orig: (handed.append(in_flight), _o(in_flight))[1])
     handed.clear()
-    x = np.array([-3.0, -1.0, 0.0])  # 1 m off the path's start: the approach controller starts
+    x = np.array([-3.0, -1.0, 0.0])  # 1 m off the path's start, held there: the paper's MPFC stalls
     s0 = ap.step(x)
-    assert ap.approaching and handed == [None]  # the first step: nothing was sent before
+    assert not ap.approaching and handed == [None]  # the first step: nothing was sent before
+    for _ in range(20):  # until the approach controller takes over
+        ap.prepare()
+        before = ap.nominal.in_flight
+        ap.feedback(x)
+        if ap.approaching:
+            assert np.allclose(handed[-1][0], before[0])  # the paper's MPFC's last input, in flight
+            break
+    else:
+        pytest.fail("the approach mode never started")
     for _ in range(200):  # until the nominal controller takes over
         ap.prepare()
         before = ap.approach.in_flight
