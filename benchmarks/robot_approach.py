@@ -13,13 +13,19 @@ that must be 0):
 
 ::
 
-    python benchmarks/robot_approach.py --backends ipopt riccati rti --out robot_approach.json
+    python benchmarks/robot_approach.py --backends ipopt riccati rti --out robot_approach.json \
+        --results benchmarks/results/robot_approach.json
+
+``--results`` writes the measurement file the docs render (date, machine, command, versions and
+the counts); ``--out`` every loop's record.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import platform
 import sys
 import time
 from pathlib import Path
@@ -76,6 +82,40 @@ def compare(backend: str, duration: float, starts: list[tuple[int, np.ndarray]])
             "loops": rows}
 
 
+SETS = {"quick": "mpfc stress --robot --quick's near starts", "near": "R2's near starts", "far": "R2's far starts"}
+
+
+def results_file(report: dict[str, dict[str, Any]], command: str, machine: str) -> dict[str, Any]:
+    """The measurement file of ``report`` (:func:`compare`'s counts per back-end and start set)."""
+    import casadi
+
+    import mpfc
+
+    def median(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
+    rows = [[backend, SETS[name], c["starts"], c["duration_s"], f"{c['reached_off']} / {c['reached_on']}",
+             len(c["worse"]), f"{c['stalled_off']} / {c['stalled_on']}",
+             f"{median(c['median_time_to_end_off'])} / {median(c['median_time_to_end_on'])}"]
+            for backend, by_set in report.items() for name, c in by_set.items()]
+    columns = ["back-end", "starts", "runs", "duration s", "reached the end (without / with)",
+               "reached without, missed with", "reported stalled (without / with)", "median time to the end s"]
+    return {
+        "title": "The robot's approach mode: reached counts with and without it",
+        "summary": "benchmarks/robot_approach.py: the paper's robot (N = 20), each start run twice in one process, "
+                   "the paper's MPFC alone and with ApproachMode(angles=(2,)) (the paper's MPFC first, the approach "
+                   "once its loop stalls); R2's seed 0.",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine,
+        "command": command,
+        "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
+        "tables": [{"title": "Starts that reached the path's end without / with the approach mode",
+                    "columns": [{"name": c} for c in columns], "rows": rows,
+                    "note": "a start reported stalled with the mode and reached: simulate's stall check counts "
+                            "theta and the path error over 3 s, and the paper's MPFC turned on the spot first."}],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"])
@@ -83,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--far", type=int, default=30, help="R2's first far starts to run")
     p.add_argument("--seed", type=int, default=0, help="R2's seed (mpfc stress --seed)")
     p.add_argument("--out", default=None, help="write the counts and every loop's record here (JSON)")
+    p.add_argument("--results", default=None, help="write the measurement file the docs render here (JSON)")
+    p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
+                   help="the machine, as the measurement file names it")
     args = p.parse_args(argv)
     if args.near < 0 or args.far < 0:
         print(f"near, far: expected counts >= 0, got {args.near}, {args.far}", file=sys.stderr)
@@ -99,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"the end {c['median_time_to_end_off']} / {c['median_time_to_end_on']} s", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1, default=float) + "\n")
+    if args.results:
+        command = "python benchmarks/robot_approach.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        Path(args.results).write_text(json.dumps(results_file(report, command, args.machine), indent=1) + "\n")
     return 0
 
 
