@@ -80,7 +80,7 @@ def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_wi
 
 @pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
 def test_a_near_start_the_paper_mpfc_brings_to_the_end_is_the_same_loop_with_the_mode(backend):
-    # the 2nd near start of `mpfc stress --robot --quick` (R2's seed 0, 10 s loops), 0.5 m beside
+    # the 2nd near start of `mpfc stress --robot --quick` (R2's seed 0, 10 s loops), 0.2 m beside
     # the path: the paper's MPFC reaches the end at 8.2 s. Approached from its first step (the
     # rule before the paper's MPFC ran first) it missed the 10 s run on all three back-ends.
     x0 = _r2_starts("robot", 3, 0, quick=True)[1][1]

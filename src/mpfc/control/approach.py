@@ -17,7 +17,7 @@ first turn on the spot for half a second and then drive to the end; by theta and
 error alone that is a stall, and approaching from there took 1.8 s longer. Where the paper's MPFC gets to the path it is faster than any detour, and a loop it
 brings to the end is the very loop it runs without the mode: the mode never makes such a start
 worse. An approach that started the other way round (from every start off the path) took a
-near start of the robot, 0.3 m beside its path, off the paper's route: it reached the end at
+near start of the robot, 0.2 m beside its path, off the paper's route: it reached the end at
 8.2 s without the mode and missed a 10 s run with it. Once the approach controller has brought
 the output onto the path it hands back to the paper's MPFC, which may stall again and be
 approached again. At every switch the controller taking over is reset: its first solve is a
