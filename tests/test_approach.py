@@ -9,6 +9,8 @@ MPFC brings to the end is the same loop with the mode.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -54,8 +56,6 @@ def test_bad_modes_are_refused_by_name(kwargs, match):
 
 def test_a_problem_whose_projection_measures_every_output_needs_weights():
     p = robot_problem()
-    import dataclasses
-
     every = dataclasses.replace(p, projection_indices=(0, 1, 2))
     with pytest.raises(mpfc.ConfigurationError, match="weights: the projection measures every output"):
         ApproachMode().problem(every)
@@ -121,6 +121,22 @@ def test_the_mode_never_approaches_a_loop_that_turns_on_the_spot():
     assert without.time_to_end is not None  # measured 13.1 s
     r = mpfc.simulate(ctl, x0, duration=20.0, approach=ApproachMode(angles=(2,)))
     assert not r.approach.any() and r.time_to_end == without.time_to_end
+
+
+def test_a_plan_the_paper_mpfc_reports_infeasible_starts_the_approach_at_the_next_step(controller, monkeypatch):
+    ap = Approach(controller, ApproachMode(angles=(2,)))
+    nominal = ap.nominal.feedback
+    calls = []
+
+    def feedback(x, t=None):  # the paper's MPFC's 3rd step reports its plan infeasible
+        s = nominal(x, t)
+        calls.append(t)
+        return dataclasses.replace(s, status=mpfc.SolverStatus.INFEASIBLE) if len(calls) == 3 else s
+
+    monkeypatch.setattr(ap.nominal, "feedback", feedback)
+    x = FAR.copy()  # at rest, but a stall takes 0.5 s: 6 steps
+    modes = [ap.step(x, 0.1 * k) is not None and ap.approaching for k in range(5)]
+    assert modes == [False, False, False, True, True]
 
 
 def test_a_start_on_the_path_is_the_paper_mpfc_throughout(controller):

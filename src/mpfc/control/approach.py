@@ -12,17 +12,17 @@ When it acts. An :class:`Approach` holds two controllers of the same problem: th
 and the approach controller takes over only once that loop stalls (theta, the path error and
 the error of the other outputs all move less than ``stall_tolerance`` over ``stall_window``
 seconds while the path error exceeds ``switch_error``) or the paper's MPFC reports its plan
-infeasible. The other outputs count: from a start near the path the robot's paper MPFC may
-first turn on the spot for half a second and then drive to the end; by theta and the path
-error alone that is a stall, and approaching from there took 1.8 s longer. Where the paper's MPFC gets to the path it is faster than any detour, and a loop it
-brings to the end is the very loop it runs without the mode: the mode never makes such a start
-worse. An approach that started the other way round (from every start off the path) took a
-near start of the robot, 0.2 m beside its path, off the paper's route: it reached the end at
-8.2 s without the mode and missed a 10 s run with it. Once the approach controller has brought
-the output onto the path it hands back to the paper's MPFC, which may stall again and be
-approached again. At every switch the controller taking over is reset: its first solve is a
-fresh controller's (cold) solve from the measured state. Both controllers use the same
-back-end options, failure policy and projection.
+infeasible. Where the paper's MPFC gets to the path it is faster than any detour, and a loop
+it brings to the end without stalling is the very loop it runs without the mode, input for
+input. An approach from every start off the path took a near start of the robot, 0.2 m beside
+its path, off the paper's route: it reached the end at 8.2 s without the mode and missed a
+10 s run with it. The other outputs count in the stall check because from a start near the
+path the robot's paper MPFC may first turn on the spot for half a second and then drive to the
+end: by theta and the path error alone that is a stall, and approaching from there took 1.8 s
+longer. Once the approach controller has brought the output onto the path it hands back to the
+paper's MPFC, which may stall again and be approached again. At every switch the controller
+taking over is reset: its first solve is a fresh controller's (cold) solve from the measured
+state. Both controllers use the same back-end options, failure policy and projection.
 
 By relaxed weights (the robot). The approach controller's weights on the outputs the
 projection does not measure (the robot's heading) are multiplied by ``relax`` (default 1e-5),
