@@ -69,10 +69,11 @@ def test_a_stalled_far_start_is_reported_without_the_mode_and_reaches_the_end_wi
     assert all(s == "success" for s in without.status)  # the solver says success: only the stall check tells
     assert without.approach.size == without.steps and not without.approach.any()
     with_mode = mpfc.simulate(controller, FAR, duration=20.0, approach=approach)
-    # measured: the end at 11.5 s (this start lies beyond the path's end: it is reached approaching)
+    # measured: the end at 11.2 s (this start lies beyond the path's end: it is reached approaching)
     assert with_mode.time_to_end is not None and with_mode.time_to_end <= 15.0
     # the paper's MPFC first: it turned on the spot for 1.5 s and came to rest; the approach
-    # started 0.5 s later (measured at 2.3 s) and made every step from there
+    # started once theta and the path error had stood still for the 2 s window (measured at
+    # 2.0 s) and made every step from there
     first = int(np.argmax(with_mode.approach))
     assert not with_mode.approach[0] and 1.0 <= with_mode.t[first] <= 3.0
     assert with_mode.approach[first:].all()
@@ -95,17 +96,17 @@ def test_a_near_start_the_paper_mpfc_brings_to_the_end_is_the_same_loop_with_the
 def test_the_paper_mpfc_runs_first_and_takes_over_again_once_on_the_path():
     # an R2 near start (seed 0) 4.3 cm beside the path, on rti: the paper's MPFC drives along the
     # path and comes to rest 4 cm beside it (reported stalled at 12 s without the mode). With it,
-    # the approach starts once that loop stalls (measured at 5.7 s), brings the robot onto the
-    # path in 6 steps and hands back: the paper's MPFC reaches the end at 16.4 s
+    # the approach starts once that loop stalls (measured at 10.4 s), brings the robot onto the
+    # path in 6 steps and hands back: the paper's MPFC reaches the end at 21.1 s
     x0 = np.array([-1.63223750531452, 0.332781145709779, 0.15166234846744672])
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
     without = mpfc.simulate(ctl, x0, duration=30.0)
     assert without.time_to_end is None and without.stalled_at is not None
     r = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
-    assert r.time_to_end is not None and r.time_to_end < 25.0  # measured 16.4 s
+    assert r.time_to_end is not None  # measured 21.1 s of the 30 s run
     assert r.stalled_at is None
     steps = np.nonzero(r.approach)[0]
-    assert steps.size and not r.approach[:steps[0]].any() and r.t[steps[0]] >= 2.0  # measured: from 5.7 s
+    assert steps.size and not r.approach[:steps[0]].any() and r.t[steps[0]] >= 2.0  # measured: from 10.4 s
     assert 1 <= steps.size <= 20 and not r.approach[steps[-1] + 1:].any()  # measured 6 steps, then handed back
     assert r.path_error[steps[-1] + 1:].max() <= 0.01  # measured 5.5 mm: the paper's MPFC keeps it on the path
     assert all(s == "success" for s in r.status)
@@ -113,8 +114,8 @@ def test_the_paper_mpfc_runs_first_and_takes_over_again_once_on_the_path():
 
 def test_the_mode_never_approaches_a_loop_that_turns_on_the_spot():
     # the first near start of R2's full tier (seed 0): the paper's MPFC turns on the spot for
-    # 0.5 s and then drives to the end (13.1 s on rti). By theta and the path error alone that
-    # half second is a stall; the heading error moves, so the mode does not take over
+    # 0.5 s and then drives to the end (13.1 s on rti). A 0.5 s stall window took it into the
+    # approach (to the end at 14.9 s); the robot's 2 s window leaves it to the paper's MPFC
     x0 = _r2_starts("robot", 1, 0)[0][1]
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
     without = mpfc.simulate(ctl, x0, duration=20.0)
@@ -134,7 +135,7 @@ def test_a_plan_the_paper_mpfc_reports_infeasible_starts_the_approach_at_the_nex
         return dataclasses.replace(s, status=mpfc.SolverStatus.INFEASIBLE) if len(calls) == 3 else s
 
     monkeypatch.setattr(ap.nominal, "feedback", feedback)
-    x = FAR.copy()  # at rest, but a stall takes 0.5 s: 6 steps
+    x = FAR.copy()  # at rest, but a stall takes 2 s: 21 steps
     modes = [ap.step(x, 0.1 * k) is not None and ap.approaching for k in range(5)]
     assert modes == [False, False, False, True, True]
 
@@ -195,13 +196,13 @@ def test_a_start_that_joins_the_path_at_its_end_is_finished_by_the_approach_cont
     # path at theta_end. Handed over there (end_margin=0 and the old switch_error 0.05) at 1.1 cm
     # of path error, the paper's MPFC came to rest 2.8 cm from the end (tolerance 2 cm), reported
     # stalled; with the default end_margin the approach controller finishes: measured, reached
-    # in 10.5 s (the approach from 1.4 s).
+    # in 11.1 s (the approach from 2.0 s).
     x0 = np.array([1.18351906205845, 2.3059237571720956, 0.44803217137898255])
     ctl = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="rti"))
     old = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,), end_margin=0.0, switch_error=0.05))
     assert old.time_to_end is None and old.stalled_at is not None
     new = mpfc.simulate(ctl, x0, duration=30.0, approach=ApproachMode(angles=(2,)))
-    assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 10.5 s
+    assert new.time_to_end is not None and new.time_to_end < 20.0  # measured 11.1 s
     assert new.approach[-1]  # the approach controller made the last step
 
 

@@ -118,7 +118,7 @@ def test_the_approach_mode_hands_the_inputs_in_flight_to_the_controller_taking_o
     x = np.array([-3.0, -1.0, 0.0])  # 1 m off the path's start, held there: the paper's MPFC stalls
     s0 = ap.step(x)
     assert not ap.approaching and handed == [None]  # the first step: nothing was sent before
-    for _ in range(20):  # until the approach controller takes over
+    for _ in range(40):  # until the approach controller takes over (a 2 s stall window)
         ap.prepare()
         before = ap.nominal.in_flight
         ap.feedback(x)

@@ -9,17 +9,16 @@ stabilizable; :func:`mpfc.simulate` reports such a loop as *stalled*.
 
 When it acts. An :class:`Approach` holds two controllers of the same problem: the nominal one
 (the paper's MPFC) and an approach controller. The paper's MPFC runs first, from every start,
-and the approach controller takes over only once that loop stalls (theta, the path error and
-the error of the other outputs all move less than ``stall_tolerance`` over ``stall_window``
-seconds while the path error exceeds ``switch_error``) or the paper's MPFC reports its plan
-infeasible. Where the paper's MPFC gets to the path it is faster than any detour, and a loop
+and the approach controller takes over only once that loop stalls (theta and the path error
+both move less than ``stall_tolerance`` over a stall window while the path error exceeds
+``switch_error``) or the paper's MPFC reports its plan infeasible. Where the paper's MPFC gets to the path it is faster than any detour, and a loop
 it brings to the end without stalling is the very loop it runs without the mode, input for
 input. An approach from every start off the path took a near start of the robot, 0.2 m beside
 its path, off the paper's route: it reached the end at 8.2 s without the mode and missed a
-10 s run with it. The other outputs count in the stall check because from a start near the
-path the robot's paper MPFC may first turn on the spot for half a second and then drive to the
-end: by theta and the path error alone that is a stall, and approaching from there took 1.8 s
-longer. Once the approach controller has brought the output onto the path it hands back to the
+10 s run with it. The robot's stall window is 2 s: from starts near the path its paper MPFC
+may turn on the spot for up to a second and then drive to the end (a 0.5 s window took such a
+start into the approach and to the end 1.8 s later), while from others it dithers its heading
+on the spot for good. Once the approach controller has brought the output onto the path it hands back to the
 paper's MPFC, which may stall again and be approached again. At every switch the controller
 taking over is reset: its first solve is a fresh controller's (cold) solve from the measured
 state. Both controllers use the same back-end options, failure policy and projection.
@@ -109,15 +108,15 @@ class ApproachMode:
         The joint line's path speed with v = 0, the fastest its timing law asks for (state
         units per second along the line; the arm: rad/s).
     stall_window, stall_tolerance
-        When the paper's MPFC counts as stalled, and the approach starts: theta, the path
-        error and the largest error of the other outputs each move less than
-        ``stall_tolerance`` over ``stall_window`` seconds while the path error exceeds
-        ``switch_error`` (s, and the units of theta and of the outputs; a robot turning on
-        the spot is not stalled: its heading error moves). A plan the paper's
-        MPFC reports infeasible (``SolverStatus.INFEASIBLE``) starts the approach at the next
-        step too. :func:`mpfc.simulate`'s own stall check counts theta and the path error only
-        (over ``stall_time``, 3 s), so a loop whose paper's MPFC turned on the spot and came to
-        rest may be reported stalled while the approach still turns it towards the path.
+        When the paper's MPFC counts as stalled, and the approach starts: theta and the path
+        error both move less than ``stall_tolerance`` over ``stall_window`` seconds while the
+        path error exceeds ``switch_error`` (s, and the units of theta and of the path error).
+        ``stall_window`` None: 0.5 s with ``joints``, 2 s with relaxed weights (a robot may turn
+        on the spot for a second before it drives: see :data:`RELAXED_STALL_WINDOW`). A plan
+        the paper's MPFC reports infeasible (``SolverStatus.INFEASIBLE``) starts the approach
+        at the next step too. :func:`mpfc.simulate` reports a stall over its own
+        ``stall_time`` (3 s), so a loop whose approach turns on the spot for long may be
+        reported stalled and still reach the end.
     """
 
     relax: float = 1e-5
@@ -128,7 +127,7 @@ class ApproachMode:
     angles: tuple[int, ...] = ()
     joints: tuple[int, ...] = ()
     joint_speed: float = 0.8
-    stall_window: float = 0.5
+    stall_window: float | None = None
     stall_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -154,8 +153,16 @@ class ApproachMode:
             raise ConfigurationError(f"angles: expected none with joints (a joint-space approach), got {list(angles)}")
         object.__setattr__(self, "joints", tuple(int(i) for i in joints))
         object.__setattr__(self, "joint_speed", val.scalar("joint_speed", self.joint_speed, positive=True))
-        object.__setattr__(self, "stall_window", val.scalar("stall_window", self.stall_window, positive=True))
+        if self.stall_window is not None:
+            object.__setattr__(self, "stall_window", val.scalar("stall_window", self.stall_window, positive=True))
         object.__setattr__(self, "stall_tolerance", val.scalar("stall_tolerance", self.stall_tolerance, positive=True))
+
+    @property
+    def window(self) -> float:
+        """The stall window in use (s): ``stall_window``, or its default for the kind of approach."""
+        if self.stall_window is not None:
+            return float(self.stall_window)
+        return JOINT_STALL_WINDOW if self.joints else RELAXED_STALL_WINDOW
 
     def problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
         """The approach controller's problem: ``problem`` with the relaxed weights, or, with
@@ -221,6 +228,13 @@ class ApproachMode:
         return path, FirstOrderTiming(lam=lam, c=self.joint_speed, v_min=0.0, v_max=self.joint_speed - lam * length)
 
 
+#: The default stall windows (s). The arm at rest against its joint limits is stalled at once. The
+#: robot's paper MPFC turns on the spot for up to a second from starts near the path before it
+#: drives (0.9 s measured on ipopt, its heading error swinging through zero), and from others it
+#: dithers its heading on the spot for good: theta and the path error tell the two apart, over
+#: a window longer than the purposeful turn.
+JOINT_STALL_WINDOW = 0.5
+RELAXED_STALL_WINDOW = 2.0
 #: The joint line's weight on each joint's distance from it (default Q), and on its v.
 JOINT_WEIGHT = 100.0
 V_WEIGHT = 1e-2
@@ -284,8 +298,7 @@ class Approach:
         self.approaching: bool | None = None
         self._theta: float | None = None
         self._last_projection: float | None = None
-        # (theta, path error, other outputs' error) of the paper's MPFC's last steps
-        self._progress: list[tuple[float, float, float]] = []
+        self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
         self._infeasible = False  # the paper's MPFC's last step reported its plan infeasible
         self._approached = False  # the approach controller has made a step of this loop
 
@@ -349,7 +362,7 @@ class Approach:
             q = np.clip(q - np.linalg.lstsq(J, res, rcond=None)[0], lo, hi)
         return best
 
-    def _stalled(self, dist: float, other: float) -> bool:
+    def _stalled(self, dist: float) -> bool:
         """Whether the paper's MPFC has stalled by the last measurement (:class:`ApproachMode`'s
         ``stall_window``) or reported its last plan infeasible: the approach starts."""
         mode = self.mode
@@ -357,12 +370,12 @@ class Approach:
             self._progress.clear()
             return True
         theta = self._last_projection if self._last_projection is not None else np.nan
-        window = max(1, int(round(mode.stall_window / self.nominal.problem.dt)))
-        self._progress = [*self._progress[-window:], (theta, dist, other)]
+        window = max(1, int(round(mode.window / self.nominal.problem.dt)))
+        self._progress = [*self._progress[-window:], (theta, dist)]
         if len(self._progress) <= window or dist <= mode.switch_error:
             return False
-        moved = np.ptp(np.array(self._progress), axis=0)
-        stalled = bool((moved < mode.stall_tolerance).all())
+        th, err = np.array(self._progress).T
+        stalled = bool(np.ptp(th) < mode.stall_tolerance and np.ptp(err) < mode.stall_tolerance)
         if stalled:
             self._progress.clear()
         return stalled
@@ -412,7 +425,7 @@ class Approach:
         elif self.approaching:
             want = not self._arrived(dist, other)
         else:
-            want = self._stalled(dist, other)
+            want = self._stalled(dist)
             if want and self.mode.joints and not self._aim(xv):
                 want = False  # the joints are where the approach would take them
         if self.mode.angles and finite and (want or self._approached):
