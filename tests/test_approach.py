@@ -2,7 +2,7 @@
 
 The starts are R2's (``mpfc stress``): the paper's robot, N = 20, IPOPT, 30 s runs. Measured:
 without the approach mode 2 of the first 4 far starts came to rest from
-t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 7.9-11.5 s. The
+t = 0 (reported ``stalled_at = 3.0``); with it, 4 of 4 reached the end in 8-12 s. The
 paper's MPFC runs first and the approach only once its loop stalls, so a start the paper's
 MPFC brings to the end is the same loop with the mode.
 """
