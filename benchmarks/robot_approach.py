@@ -37,13 +37,14 @@ from mpfc.stress import loops
 from mpfc.stress.r2_starts import _r2_starts
 
 
-def sets(near: int, far: int, seed: int) -> dict[str, tuple[float, list[tuple[int, np.ndarray]]]]:
-    """The start sets: name -> (loop duration s, [(R2's index, x0)])."""
+def sets(near: int, far: int, seed: int, skip: int = 0) -> dict[str, tuple[float, list[tuple[int, np.ndarray]]]]:
+    """The start sets: name -> (loop duration s, [(R2's index, x0)]); ``skip``: leave out the first
+    ``skip`` near and far starts (and the quick tier's), to run a larger set in parts."""
     quick = [(i, x) for i, (cat, x) in enumerate(_r2_starts("robot", 3, seed, quick=True)) if cat == "near"]
-    full = list(enumerate(_r2_starts("robot", 10 * max(far, 1), seed)))
-    near_starts = [(i, x) for i, (cat, x) in full if cat == "near"][:near]
-    far_starts = [(i, x) for i, (cat, x) in full if cat == "far"][:far]
-    return {"quick": (10.0, quick), "near": (30.0, near_starts), "far": (30.0, far_starts)}
+    full = list(enumerate(_r2_starts("robot", 10 * max(far + skip, 1), seed)))
+    near_starts = [(i, x) for i, (cat, x) in full if cat == "near"][skip:skip + near]
+    far_starts = [(i, x) for i, (cat, x) in full if cat == "far"][skip:skip + far]
+    return {"quick": (10.0, [] if skip else quick), "near": (30.0, near_starts), "far": (30.0, far_starts)}
 
 
 def run(backend: str, duration: float, x0: np.ndarray, mode: bool) -> dict[str, Any]:
@@ -64,6 +65,11 @@ def compare(backend: str, duration: float, starts: list[tuple[int, np.ndarray]])
     for i, x in starts:
         off, on = run(backend, duration, x, False), run(backend, duration, x, True)
         rows.append({"i": i, "x0": np.round(x, 6).tolist(), "off": off, "on": on})
+    return counts(rows, duration)
+
+
+def counts(rows: list[dict[str, Any]], duration: float) -> dict[str, Any]:
+    """The counts over the loops ``rows`` (:func:`compare`'s records; the parts of a run may be joined)."""
     worse = [r["i"] for r in rows if r["off"]["reached"] and not r["on"]["reached"]]
     better = [r["i"] for r in rows if r["on"]["reached"] and not r["off"]["reached"]]
 
@@ -122,18 +128,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--near", type=int, default=30, help="R2's first near starts to run")
     p.add_argument("--far", type=int, default=30, help="R2's first far starts to run")
     p.add_argument("--seed", type=int, default=0, help="R2's seed (mpfc stress --seed)")
+    p.add_argument("--skip", type=int, default=0, help="leave out the first SKIP near and far starts")
     p.add_argument("--out", default=None, help="write the counts and every loop's record here (JSON)")
     p.add_argument("--results", default=None, help="write the measurement file the docs render here (JSON)")
     p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
                    help="the machine, as the measurement file names it")
     args = p.parse_args(argv)
-    if args.near < 0 or args.far < 0:
-        print(f"near, far: expected counts >= 0, got {args.near}, {args.far}", file=sys.stderr)
+    if min(args.near, args.far, args.skip) < 0:
+        print(f"near, far, skip: expected counts >= 0, got {args.near}, {args.far}, {args.skip}", file=sys.stderr)
         return 2
     report: dict[str, dict[str, Any]] = {}
     for backend in args.backends:
         report[backend] = {}
-        for name, (duration, starts) in sets(args.near, args.far, args.seed).items():
+        for name, (duration, starts) in sets(args.near, args.far, args.seed, args.skip).items():
+            if not starts:
+                continue
             c = compare(backend, duration, starts)
             report[backend][name] = c
             print(f"{backend:8s} {name:5s} {c['starts']:3d} starts, {duration:4.0f} s: reached the end "
