@@ -112,7 +112,7 @@ class ApproachMode:
         error both move less than ``stall_tolerance`` over ``stall_window`` seconds while the
         path error exceeds ``switch_error`` (s, and the units of theta and of the path error).
         ``stall_window`` None: 0.5 s with ``joints``, 2 s with relaxed weights (a robot may turn
-        on the spot for a second before it drives: see :data:`RELAXED_STALL_WINDOW`). A plan
+        on the spot for a second before it drives). A plan
         the paper's MPFC reports infeasible (``SolverStatus.INFEASIBLE``) starts the approach
         at the next step too. :func:`mpfc.simulate` reports a stall over its own
         ``stall_time`` (3 s), so a loop whose approach turns on the spot for long may be
