@@ -11,17 +11,18 @@ When it acts. An :class:`Approach` holds two controllers of the same problem: th
 (the paper's MPFC) and an approach controller. The paper's MPFC runs first, from every start,
 and the approach controller takes over only once that loop stalls (theta and the path error
 both move less than ``stall_tolerance`` over a stall window while the path error exceeds
-``switch_error``) or the paper's MPFC reports its plan infeasible. Where the paper's MPFC gets to the path it is faster than any detour, and a loop
-it brings to the end without stalling is the very loop it runs without the mode, input for
-input. An approach from every start off the path took a near start of the robot, 0.2 m beside
-its path, off the paper's route: it reached the end at 8.2 s without the mode and missed a
-10 s run with it. The robot's stall window is 2 s: from starts near the path its paper MPFC
-may turn on the spot for up to a second and then drive to the end (a 0.5 s window took such a
-start into the approach and to the end 1.8 s later), while from others it dithers its heading
-on the spot for good. Once the approach controller has brought the output onto the path it hands back to the
-paper's MPFC, which may stall again and be approached again. At every switch the controller
-taking over is reset: its first solve is a fresh controller's (cold) solve from the measured
-state. Both controllers use the same back-end options, failure policy and projection.
+``switch_error``) or the paper's MPFC reports its plan infeasible. Where the paper's MPFC gets
+to the path it is faster than any detour, and a loop it brings to the end without stalling is
+the very loop it runs without the mode, input for input. An approach from every start off the
+path took a near start of the robot, 0.2 m beside its path, off the paper's route: it reached
+the end at 8.2 s without the mode and missed a 10 s run with it. The robot's stall window is 2
+s: from starts near the path its paper MPFC may turn on the spot for up to a second and then
+drive to the end (a 0.5 s window took such a start into the approach and to the end 1.8 s
+later), while from others it dithers its heading on the spot for good. Once the approach
+controller has brought the output onto the path it hands back to the paper's MPFC, which may
+stall again and be approached again. At every switch the controller taking over is reset: its
+first solve is a fresh controller's (cold) solve from the measured state. Both controllers use
+the same back-end options, failure policy and projection.
 
 By relaxed weights (the robot). The approach controller's weights on the outputs the
 projection does not measure (the robot's heading) are multiplied by ``relax`` (default 1e-5),
