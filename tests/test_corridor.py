@@ -365,8 +365,8 @@ def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     prob = dataclasses.replace(race.path_following, progress_weight=0.0)
     default = mpfc.simulate(mpfc.Controller(prob), race.x0, duration=race.duration, options=mpfc.SimulationOptions(settle_time=0.0, end_tolerance=race.end_tolerance))
     assert default.success and default.time_to_end is not None
-    # measured 14.25 s with the reward against 14.85 s without: a factor 0.960 (re-measured on
-    # the merged main of 2026-12-17; the paper's theta term already pulls hard, and the corners'
+    # measured 14.25 s with the reward against 14.85 s without: a factor 0.960 (the paper's
+    # theta term already pulls hard, and the corners'
     # speed limit binds for both)
     assert with_reward <= 0.985 * default.time_to_end
 

@@ -38,7 +38,7 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
     plain = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False)
     late = mpfc.simulate(mpfc.Controller(line, input_delay=delay), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=delay))
     n = plain.x.shape[0] - delay
-    # measured 2026-12-23: equal to ~1e-12 (the same solves from the same states)
+    # measured: equal to ~1e-12 (the same solves from the same states)
     assert np.max(np.abs(late.x[delay:] - plain.x[:n])) < 1e-8
     assert np.allclose(late.u[delay:], plain.u[:n], atol=1e-8)
     assert np.all(late.u[:delay] == 0.0)  # the inputs before the first arrive: nearest zero
@@ -47,7 +47,7 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
 def test_without_compensation_the_same_delay_costs_path_error(line):
     late = mpfc.simulate(mpfc.Controller(line, input_delay=1), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
     blind = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
-    # measured 2026-12-23: 0.101 m blind against 0.0292 m compensated (3.5x)
+    # measured: 0.101 m blind against 0.0292 m compensated (3.5x)
     assert blind.path_error_max > 1.5 * late.path_error_max
 
 

@@ -1,7 +1,7 @@
 """The joint-space approach mode (``ApproachMode(joints=...)``) on the two-link arm of ``examples/``.
 
 The start is R2's far start 508 (``mpfc stress``, seed 0): q1 at its limit pi, the end effector
-1.2 m from the path. Measured 2026-12-23 with IPOPT: without the approach the arm folds against
+1.2 m from the path. Measured with IPOPT: without the approach the arm folds against
 both joint limits and comes to rest (stalled at 4.7 s, path error 0.76 m); with the joint-space
 approach the paper's MPFC runs until it stalls (2.3 s), then the arm swings the long way round
 and reaches the path's end at 9.8 s.

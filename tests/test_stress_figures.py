@@ -30,7 +30,7 @@ def test_r2_viability_is_the_braking_distance_of_the_arm(speed, viable):
 
 
 def test_r2_counts_a_start_no_input_can_keep_in_its_bounds_as_infeasible():
-    lost = np.array([-1.543, 2.797, -0.176, 0.284])  # a far start of the 2026-12-17 run: q2 0.003 from 2.8
+    lost = np.array([-1.543, 2.797, -0.176, 0.284])  # a far start of R2's full tier: q2 0.003 from 2.8
     near = loops.problem_file(ARM).x0
     jobs = [(ARM, "rti", "far", lost, 10.0, False), (ARM, "rti", "near", near, 10.0, False)]
     # the loops' records as _r2_run writes them, without "viable" (journaled before the check)
@@ -80,7 +80,7 @@ def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(mo
 
 def test_r3_reports_the_delayed_plants_apart():
     # plants 0, 2 without the input delay stay on the path, 1, 3 with it do not (the xy table
-    # of the 2026-12-17 run: path errors 0.01-0.04 against 48-95 cm)
+    # of R3's full tier: path errors 0.01-0.04 against 48-95 cm)
     runs = [{"crash": None, "reached": k % 2 == 0, "path_error_max": 0.01 if k % 2 == 0 else 50.0 + k,
              "silent": 0, "violations": 20 if k % 2 == 0 else 300, "delay": k % 2} for k in range(4)]
     cfg = StressConfig(problem="robot", backends=("rti",), runs=4, rows=("R3",))

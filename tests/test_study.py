@@ -519,7 +519,7 @@ def test_a_failed_dask_task_marks_its_run_and_the_study_goes_on(monkeypatch):
 def test_thread_workers_hand_their_records_over_in_memory_and_release_their_tasks(monkeypatch):
     """The LocalCluster's thread workers put each record in the study's queue: no result is fetched from a worker
     over Dask's comms (get_data, a round trip on the event loop per run, which with the per-future release cost the
-    study process 4.3-4.9 ms of CPU per robot run against 2.7 ms now; 2026-12-18), the rows are whole, and every
+    study process 4.3-4.9 ms of CPU per robot run against 2.7 ms now), the rows are whole, and every
     task is released on the scheduler once the study has its rows."""
     distributed = pytest.importorskip("distributed")
     from mpfc.studies import executors as _executors
@@ -575,7 +575,7 @@ def test_a_dask_task_hands_back_its_record_pickled_once():
 
 def test_the_wall_time_ends_at_the_last_row_and_the_stop_is_timed_apart(monkeypatch):
     """Throughput counts the runs, not the executor's stop (a LocalCluster of worker processes took 0.2-0.4 s
-    to close, the pool 0.02 s; 2026-12-17): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
+    to close, the pool 0.02 s): ``wall_s`` ends at the last row and the stop is ``stop_s``."""
     from mpfc.studies import executors as _executors
 
     # a clock that the executor's stop moves on by an hour: the stop is an hour whatever the
