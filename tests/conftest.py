@@ -19,8 +19,8 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 @pytest.fixture(scope="session", autouse=True)
 def _own_code_cache(tmp_path_factory):
-    """Compiled code goes to a cache of this test session's own (one per xdist worker), not to the
-    user's ``~/.cache/mpfc``: two sessions, or two workers, building the same library at once would
+    """Compiled code goes to a cache of this test run's own (one per xdist worker), not to the
+    user's ``~/.cache/mpfc``: two test runs, or two workers, building the same library at once would
     write the same source file in the cache's work directory. Child processes inherit it."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("MPFC_CACHE_DIR", str(tmp_path_factory.mktemp("mpfc_cache")))

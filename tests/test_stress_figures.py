@@ -52,7 +52,7 @@ def test_r4_counts_recovery_from_when_the_solves_compute_within_the_cap_again(mo
     from mpfc.control import faults
 
     # the waits are a clock's jumps, not sleeps: a step is over the cap only where the test makes
-    # it wait, whatever the machine's load (a real 0.5 s cap was passed by ordinary steps at load 14)
+    # it wait, whatever the machine's load (a real 0.5 s cap was passed by ordinary steps on a loaded machine)
     cap, jump, real = 60.0, [0.0], time.perf_counter
     monkeypatch.setattr(time, "perf_counter", lambda: real() + jump[0])
     monkeypatch.setattr(time, "sleep", lambda seconds: jump.__setitem__(0, jump[0] + seconds))
