@@ -284,7 +284,7 @@ def test_path_file_errors(tmp_path, capsys):
     waypoints = BASE.replace(_PATH, '[path]\nkind = "waypoints"\nfile = "missing.csv"\nheading = true')
     assert "path.file: cannot read" in _run_fails(tmp_path, capsys, waypoints)
     (tmp_path / "bad.csv").write_text("x,y\n0,0\n1,abc\n")
-    assert "path.file: row 2" in _run_fails(tmp_path, capsys, waypoints.replace("missing.csv", "bad.csv"))
+    assert "path.file: line 3" in _run_fails(tmp_path, capsys, waypoints.replace("missing.csv", "bad.csv"))
     both = BASE.replace(_PATH, '[path]\nkind = "waypoints"\nfile = "a.csv"\npoints = [[0, 0], [1, 0]]')
     assert "path.file: not allowed together with path.points" in _run_fails(tmp_path, capsys, both)
     neither = BASE.replace(_PATH, '[path]\nkind = "polyline"\nheading = true')

@@ -24,8 +24,9 @@ import casadi as ca
 
 from mpfc.errors import ConfigurationError
 from mpfc.files import expressions as expr
-from mpfc.files.tables import _points, _read_points_csv, _Table, _wrap
+from mpfc.files.tables import _points, _Table, _wrap
 from mpfc.paths.path import Path
+from mpfc.paths.points_file import read_points_csv
 
 __all__ = ["PATH_COMMON", "PATH_KEYS", "path"]
 
@@ -104,7 +105,7 @@ def _points_path(t: _Table, kind: str, name: str, base: FilePath) -> Path:
         pts = _points("path.points", t.raw("points"), t.consts)
     else:
         file = t.string("file")
-        pts = _read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
+        pts = read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
     if kind == "waypoints":
         from mpfc.paths import splines
 

@@ -9,11 +9,9 @@ read numbers (or constant expressions such as ``"pi/4"``), arrays of numbers, po
 
 from __future__ import annotations
 
-import csv
 import math
 import re
 from collections.abc import Callable, Mapping
-from pathlib import Path as FilePath
 from typing import Any
 
 import casadi as ca
@@ -157,35 +155,6 @@ def _weight(key: str, value: Any, size: int, consts: Mapping[str, Any]) -> np.nd
             raise ConfigurationError(f"{key}: expected a {size}x{size} matrix or {size} numbers, got {len(value)} rows")
         return np.vstack([_numbers(f"{key}[{i}]", r, size, consts) for i, r in enumerate(value)])
     return _numbers(key, value, size, consts)
-
-
-def _read_points_csv(key: str, file: FilePath) -> np.ndarray:
-    """Rows x, y[, z] of a CSV file; a first row that is not numeric is a header (columns named x, y, z)."""
-    try:
-        with open(file, newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    except OSError as exc:
-        raise ConfigurationError(f"{key}: cannot read {str(file)!r} ({exc.strerror or exc})") from exc
-    if not rows:
-        raise ConfigurationError(f"{key}: {str(file)!r} has no rows")
-    cols: list[int] | None = None
-    try:
-        [float(c) for c in rows[0]]
-    except ValueError:
-        head = [c.strip().lower() for c in rows[0]]
-        rows = rows[1:]
-        if "x" in head and "y" in head:
-            cols = [head.index("x"), head.index("y")] + ([head.index("z")] if "z" in head else [])
-    out = []
-    for n, r in enumerate(rows, start=1):
-        use = cols if cols is not None else list(range(len(r)))
-        try:
-            out.append([float(r[c]) for c in use])
-        except (ValueError, IndexError) as exc:
-            raise ConfigurationError(f"{key}: row {n} of {str(file)!r} is not x, y[, z] numbers: {r!r}") from exc
-    if len({len(r) for r in out}) != 1 or len(out[0]) not in (2, 3):
-        raise ConfigurationError(f"{key}: {str(file)!r} must have 2 or 3 numeric columns (x, y[, z]) in every row")
-    return np.array(out, dtype=float)
 
 
 _ARGUMENT = re.compile(r"[A-Za-z_]\w*(\[\d+\])*:")

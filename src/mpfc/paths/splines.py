@@ -23,7 +23,6 @@ tangents (C1), so OCP iterates that step slightly past an end see a well-defined
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import re
@@ -37,6 +36,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError, PathError
 from mpfc.paths import polynomial as _pp
 from mpfc.paths.path import Path
+from mpfc.paths.points_file import read_points_csv
 
 __all__ = ["waypoint_path", "sample_path", "with_heading", "max_curvature"]
 
@@ -511,40 +511,6 @@ def waypoint_path(
                   **_parametric_options(parametric, pieces))
 
 
-def _read_csv(filename: str | os.PathLike[str]) -> np.ndarray:
-    """Columns x, y[, z]; an optional header names them (other columns are ignored)."""
-    try:
-        with open(filename, newline="") as fh:
-            rows = [row for row in csv.reader(fh) if row and any(c.strip() for c in row)]
-    except OSError as exc:
-        raise ConfigurationError(f"samples: cannot read the CSV file {os.fspath(filename)!r} ({exc})") from exc
-    if not rows:
-        raise ConfigurationError(f"samples: the CSV file {os.fspath(filename)!r} is empty")
-    cols: list[int] | None = None
-    first = [c.strip() for c in rows[0]]
-    try:
-        [float(c) for c in first]
-    except ValueError:
-        header = [c.lower() for c in first]
-        rows = rows[1:]
-        if "x" in header and "y" in header:
-            cols = [header.index("x"), header.index("y")] + ([header.index("z")] if "z" in header else [])
-        else:
-            cols = list(range(min(len(header), 3)))
-    out = []
-    for line, row in enumerate(rows, start=2 if cols is not None else 1):
-        use = cols if cols is not None else list(range(min(len(row), 3)))
-        try:
-            out.append([float(row[c]) for c in use])
-        except (ValueError, IndexError) as exc:
-            raise ConfigurationError(
-                f"samples: line {line} of {os.fspath(filename)!r} is not a row of numbers x, y[, z]: {row!r}"
-            ) from exc
-    if len({len(r) for r in out}) > 1:
-        raise ConfigurationError(f"samples: the rows of {os.fspath(filename)!r} have different numbers of columns")
-    return np.array(out, dtype=float)
-
-
 def sample_path(
     samples: Sequence[Sequence[float]] | np.ndarray | str | os.PathLike[str],
     *,
@@ -574,7 +540,7 @@ def sample_path(
     the curvature of the result.
     """
     if isinstance(samples, (str, os.PathLike)):
-        samples = _read_csv(samples)
+        samples = read_points_csv("samples", samples)
     pts = _clean_points("samples", samples, closed=bool(closed))
     smooth = _smoothing(smoothing)
     if not isinstance(name, str) or not name:
