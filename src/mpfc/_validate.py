@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from mpfc.errors import ConfigurationError
@@ -118,3 +119,28 @@ def matrix(name: str, value: Any, size: int) -> np.ndarray:
     if low < -1e-12 * max(1.0, np.abs(arr).max()):
         raise ConfigurationError(f"{name}: expected a positive semidefinite matrix, got smallest eigenvalue {low:.6g}")
     return arr
+
+
+def symbolic(name: str, fn: Callable[..., Any], *args: Any, call: str = "it", scalar: bool = False) -> Any:
+    """Call a user's function on CasADi symbols and return its result as one ``casadi.SX``.
+
+    The one way the library calls user code on symbols (dynamics, costs, timing laws, corridor
+    profiles, disturbances, terminal constraints): a list or tuple result is stacked into a column,
+    an exception becomes a ``ConfigurationError`` naming ``name`` (``call`` says what was called,
+    for example ``"g(theta, v)"``), and ``scalar=True`` checks that the result is a scalar.
+    """
+    try:
+        out = fn(*args)
+        if isinstance(out, (list, tuple)):
+            out = ca.vertcat(*out)
+        out = out if isinstance(out, ca.SX) else ca.SX(out)
+    except ConfigurationError:
+        raise
+    except Exception as exc:
+        raise ConfigurationError(
+            f"{name}: calling {call} on CasADi symbols failed ({type(exc).__name__}: {exc}); "
+            "write it with casadi functions (ca.sin, ca.vertcat, ...) rather than numpy or math"
+        ) from exc
+    if scalar and out.shape != (1, 1):
+        raise ConfigurationError(f"{name}: expected {call} to return a scalar, got shape {out.shape}")
+    return out

@@ -72,7 +72,7 @@ class _Profile:
         if self.constant is not None:
             return ca.SX(self.constant)
         if self.function is not None:
-            return _scalar_of(self.name, self.function, theta)
+            return val.symbolic(self.name, self.function, theta, scalar=True)
         assert self._table is not None and self.grid is not None
         return self._table(ca.fmin(ca.fmax(theta, float(self.grid[0])), float(self.grid[-1])))
 
@@ -88,25 +88,13 @@ class _Profile:
         return np.asarray(fn(th.reshape(1, -1))).reshape(th.shape)
 
 
-def _scalar_of(name: str, fn: Callable[[Any], Any], theta: Any) -> Any:
-    try:
-        out = ca.SX(fn(theta))
-    except ConfigurationError:
-        raise
-    except Exception as exc:
-        raise ConfigurationError(f"{name}: calling it on a CasADi symbol failed ({type(exc).__name__}: {exc})") from exc
-    if out.shape != (1, 1):
-        raise ConfigurationError(f"{name}: expected a scalar expression of theta, got shape {out.shape}")
-    return out
-
-
 def _profile(name: str, value: Any, *, nonnegative: bool = False, positive: bool = False) -> _Profile:
     """Check a constant, callable or (theta, values) table and make a :class:`_Profile`."""
     if isinstance(value, _Profile):
         return value
     if callable(value) and not isinstance(value, ca.DM):
         sym = ca.SX.sym("theta")
-        _scalar_of(name, value, sym)  # fails here, not in the OCP
+        val.symbolic(name, value, sym, scalar=True)  # fails here, not in the OCP
         return _Profile(name, function=value)
     if isinstance(value, tuple) and len(value) == 2:
         grid, values = _table(name, value[0], value[1])

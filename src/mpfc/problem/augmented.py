@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,20 +136,6 @@ def _soft_values(soft: SoftConstraints | None) -> dict[str, np.ndarray]:
 def _check_soft(soft: Any) -> None:
     if soft is not None and not isinstance(soft, SoftConstraints):
         raise ConfigurationError(f"soft: expected None or an mpfc.SoftConstraints, got {type(soft).__name__}")
-
-
-def _user_scalar(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
-    try:
-        out = ca.SX(fn(*args))
-    except ConfigurationError:
-        raise
-    except Exception as exc:
-        raise ConfigurationError(
-            f"{name}: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
-        ) from exc
-    if out.shape != (1, 1):
-        raise ConfigurationError(f"{name}: expected a scalar expression, got shape {out.shape}")
-    return out
 
 
 def _common_checks(

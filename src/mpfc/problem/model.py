@@ -17,21 +17,6 @@ __all__ = ["Model", "output_names"]
 Dynamics = Callable[[Any, Any], Any]
 
 
-def _symbolic_call(name: str, fn: Callable[..., Any], *args: ca.SX) -> ca.SX:
-    try:
-        out = fn(*args)
-        if isinstance(out, (list, tuple)):
-            out = ca.vertcat(*out)
-        return ca.SX(out) if not isinstance(out, ca.SX) else out
-    except ConfigurationError:
-        raise
-    except Exception as exc:  # the user's function failed on CasADi symbols
-        raise ConfigurationError(
-            f"{name}: calling it on CasADi SX symbols failed ({type(exc).__name__}: {exc}); "
-            "write it with casadi functions (ca.sin, ca.vertcat, ...) rather than numpy"
-        ) from exc
-
-
 def _finite_somewhere(
     f: ca.Function, *, x_lb: tuple[np.ndarray, np.ndarray], u_lb: tuple[np.ndarray, np.ndarray]
 ) -> bool:
@@ -168,7 +153,7 @@ class Model:
                 )
             xdot = fn(x, u) if want == 2 else fn(x, u, pv)
         elif callable(self.dynamics):
-            xdot = _symbolic_call("dynamics", self.dynamics, x, u, *extra)
+            xdot = val.symbolic("dynamics", self.dynamics, x, u, *extra)
         else:
             raise ConfigurationError(
                 f"dynamics: expected a callable f(x, u) or casadi.Function, got {self.dynamics!r}"
@@ -193,7 +178,7 @@ class Model:
         set_(self, "u_lb", ul)
         set_(self, "u_ub", uu)
         if self.constraints is not None:
-            cexpr = _symbolic_call("constraints", self.constraints, x, u, *extra)
+            cexpr = val.symbolic("constraints", self.constraints, x, u, *extra)
             if cexpr.size2() != 1:
                 raise ConfigurationError(
                     f"constraints: expected a column vector, got shape {cexpr.shape}"
@@ -205,7 +190,7 @@ class Model:
             set_(self, "c", None)
             set_(self, "cp", None)
         if self.output is not None:
-            yexpr = _symbolic_call("output", self.output, x)
+            yexpr = val.symbolic("output", self.output, x)
             if yexpr.size2() != 1:
                 raise ConfigurationError(f"output: expected a column vector, got shape {yexpr.shape}")
         else:

@@ -34,7 +34,6 @@ from mpfc.problem.augmented import (
     _replace,
     _soft_values,
     _soften,
-    _user_scalar,
     _weight_values,
     _weighted,
 )
@@ -307,7 +306,7 @@ class PathFollowingProblem(_OnPath):
         if self.terminal_cost is None:
             E, rp = _weighted("P", sy.y, sy.sym)
         else:
-            E, rp = _user_scalar("terminal_cost", self.terminal_cost, sy.x, sy.th), None
+            E, rp = val.symbolic("terminal_cost", self.terminal_cost, sy.x, sy.th, scalar=True), None
         c = None
         c_ub = np.zeros(0)
         if m.cp is not None or extra.n_rows:
@@ -350,7 +349,7 @@ class PathFollowingProblem(_OnPath):
             if rq is not None and rr is not None and extra.least_squares:
                 Ls = ca.Function("Ls", [sy.z, sy.w, sy.q, sy.d], [ca.vertcat(rq, rr, extra.residual)])
         else:
-            L = _user_scalar("stage_cost", self.stage_cost, sy.x, sy.u, sy.th, sy.v) + ca.sumsqr(extra.residual) + extra.cost
+            L = val.symbolic("stage_cost", self.stage_cost, sy.x, sy.u, sy.th, sy.v, scalar=True) + ca.sumsqr(extra.residual) + extra.cost
         return L, Ls
 
     def _terminal_rows(self, sy: _Symbols, E: ca.SX) -> tuple[ca.Function | None, np.ndarray | None, ca.SX | None]:
@@ -362,12 +361,7 @@ class PathFollowingProblem(_OnPath):
             rows.append(E - sy.sym["terminal_level"])
             lbs.append(np.full(1, -np.inf))
         if t.constraint is not None:
-            try:
-                ce_expr = ca.vec(ca.SX(t.constraint(sy.x, sy.th)))
-            except Exception as exc:
-                raise ConfigurationError(
-                    f"terminal_constraint: calling it on CasADi symbols failed ({type(exc).__name__}: {exc})"
-                ) from exc
+            ce_expr = ca.vec(val.symbolic("terminal_constraint", t.constraint, sy.x, sy.th))
             rows.append(ce_expr)
             lbs.append(np.full(ce_expr.numel(), -np.inf))
         if t.on_path:  # h(x_N) = r(theta_N): equality rows

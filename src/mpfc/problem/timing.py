@@ -47,16 +47,7 @@ class TimingLaw:
         object.__setattr__(self, "v_max", hi)
         th = ca.SX.sym("theta")
         v = ca.SX.sym("v")
-        try:
-            expr = ca.SX(self._expression(th, v))
-        except ConfigurationError:
-            raise
-        except Exception as exc:
-            raise ConfigurationError(
-                f"function: calling g(theta, v) on CasADi symbols failed ({type(exc).__name__}: {exc})"
-            ) from exc
-        if expr.shape != (1, 1):
-            raise ConfigurationError(f"function: expected g(theta, v) to be a scalar, got shape {expr.shape}")
+        expr = val.symbolic("function", self._expression, th, v, call="g(theta, v)", scalar=True)
         object.__setattr__(self, "g", ca.Function("g", [th, v], [expr], ["theta", "v"], ["theta_dot"]))
 
     def _expression(self, theta: ca.SX, v: ca.SX) -> Any:

@@ -90,12 +90,7 @@ class Plant:
         tau = ca.SX.sym("tau")
         rhs = model.f(x, u)
         if disturbance is not None:
-            try:
-                d = ca.SX(disturbance(t0 + tau, x))
-            except Exception as exc:
-                raise ConfigurationError(
-                    f"disturbance: calling d(t, x) on CasADi symbols failed ({type(exc).__name__}: {exc})"
-                ) from exc
+            d = val.symbolic("disturbance", disturbance, t0 + tau, x, call="d(t, x)")
             if d.numel() != model.nx:
                 raise ConfigurationError(
                     f"disturbance: expected {model.nx} entries (one per state), got shape {d.shape}"
