@@ -93,6 +93,8 @@ def test_the_wheel_holds_every_package_file_and_the_packages_version(dist):
     assert package - names == set()  # the C runtime, py.typed and every module
     assert {n.split("/")[0] for n in names} == {"mpfc", f"mpfc-{mpfc.__version__}.dist-info"}  # nothing else
     assert f"\nVersion: {mpfc.__version__}\n" in metadata
+    assert f"mpfc-{mpfc.__version__}.dist-info/licenses/LICENSE" in names  # the MIT licence text
+    assert "License-Expression: MIT" in metadata
     assert "mpfc = mpfc.cli.commands:main" in entry_points
 
 
