@@ -54,11 +54,15 @@ def test_bad_modes_are_refused_by_name(kwargs, match):
         ApproachMode(**kwargs)
 
 
-def test_a_problem_whose_projection_measures_every_output_needs_weights():
+def test_a_problem_whose_projection_measures_every_output_connects_instead_of_relaxing():
     p = robot_problem()
     every = dataclasses.replace(p, projection_indices=(0, 1, 2))
-    with pytest.raises(mpfc.ConfigurationError, match="weights: the projection measures every output"):
-        ApproachMode().problem(every)
+    assert ApproachMode().kind_for(every) == "connect" and ApproachMode().kind_for(p) == "relax"
+    assert ApproachMode().problem(every).path.data.kind == "connecting-line-3"  # no heading: a straight line
+    with pytest.raises(mpfc.ConfigurationError, match="kind: the projection measures every output, so 'relax'"):
+        ApproachMode(kind="relax").problem(every)
+    with pytest.raises(mpfc.ConfigurationError, match="heading: expected a path in a plane"):
+        ApproachMode(heading=2).problem(every)
 
 
 @pytest.mark.slow

@@ -42,8 +42,10 @@ from mpfc.sim.options import SimulationOptions
 from mpfc.sim.result import SimulationResult
 from mpfc.sim.simulate import Plant, simulate
 
-__all__ = ["Scenario", "noise_rng", "run_problem", "write_run", "robot_file", "robot_problem_file", "KINDS"]
+__all__ = ["Scenario", "FROM_FILE", "noise_rng", "run_problem", "write_run", "robot_file", "robot_problem_file", "KINDS"]
 
+#: ``Scenario(approach=FROM_FILE)``: the approach mode of the file's ``[approach]`` table.
+FROM_FILE = "file"
 #: The two closed loops of a problem file, in the order they are run and written.
 KINDS = ("path_following", "tracking")
 
@@ -75,7 +77,9 @@ class Scenario:
         controller's) with its disturbance.
     approach
         The approach mode (:mod:`mpfc.control.approach`), path following only: an
-        :class:`~mpfc.ApproachMode`, or an :class:`~mpfc.Approach` built on ``controller``.
+        :class:`~mpfc.ApproachMode`, an :class:`~mpfc.Approach` built on ``controller``, ``None``
+        (none), or :data:`FROM_FILE` (the default): the file's ``[approach]`` table for path
+        following, none for tracking.
     measurement
         ``measurement(t, x) -> x_measured``, a sensor model in place of the plant state (see
         :func:`mpfc.simulate`); the ``[plant] noise`` is added on top of it.
@@ -85,10 +89,16 @@ class Scenario:
     which: str = "path_following"
     controller: Controller | None = None
     plant: Plant | None = None
-    approach: ApproachMode | Approach | None = None
+    approach: ApproachMode | Approach | str | None = "file"
     measurement: Callable[[float, np.ndarray], Any] | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.approach, str):
+            if self.approach != FROM_FILE:
+                raise ConfigurationError(f"approach: expected an ApproachMode, an Approach, None or {FROM_FILE!r}, "
+                                         f"got {self.approach!r}")
+            own = self.problem.approach if isinstance(self.problem, ProblemFile) else None
+            object.__setattr__(self, "approach", own if self.which == "path_following" else None)
         if not isinstance(self.problem, ProblemFile):
             raise ConfigurationError(
                 f"problem: expected an mpfc.files.problem_file.ProblemFile, got {type(self.problem).__name__}")
@@ -149,6 +159,7 @@ class Scenario:
         options = SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance,
                                     measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
                                     input_delay=settings.input_delay, progress=progress)
+        assert not isinstance(self.approach, str)  # resolved by __post_init__
         return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.problem.dt),
                         stop_at_end=pf.stop_at_end, approach=self.approach, options=options)
 

@@ -55,6 +55,7 @@ import numpy as np
 from mpfc import _validate as val
 from mpfc.control.controller import Controller, ControlStep
 from mpfc.errors import ConfigurationError
+from mpfc.paths.dubins import dubins_path
 from mpfc.paths.path import Path, PathData
 from mpfc.problem.model import replace_model
 from mpfc.problem.problems import PathFollowingProblem
@@ -122,16 +123,22 @@ class ApproachMode:
 
     relax: float = 1e-5
     weights: Any = None
+    kind: str | None = None
     switch_error: float = 0.01
     switch_other: float = 0.3
     end_margin: float = 0.01
     angles: tuple[int, ...] = ()
     joints: tuple[int, ...] = ()
     joint_speed: float = 0.8
+    heading: int | None = None
+    connect_speed: float | None = None
+    connect_radius: float = 0.0
     stall_window: float | None = None
     stall_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
+        if self.kind is not None and self.kind not in KINDS:
+            raise ConfigurationError(f"kind: expected one of {list(KINDS)} or None, got {self.kind!r}")
         relax = val.scalar("relax", self.relax, positive=True)
         if relax > 1.0:
             raise ConfigurationError(f"relax: expected a factor in (0, 1], got {relax}")
@@ -153,17 +160,38 @@ class ApproachMode:
         if joints and angles:
             raise ConfigurationError(f"angles: expected none with joints (a joint-space approach), got {list(angles)}")
         object.__setattr__(self, "joints", tuple(int(i) for i in joints))
+        if joints and self.kind not in (None, "joints"):
+            raise ConfigurationError(f"kind: expected 'joints' (or None) with joints, got {self.kind!r}")
+        if self.kind == "joints" and not joints:
+            raise ConfigurationError("joints: expected the indices of the joint states for kind 'joints', got none")
         object.__setattr__(self, "joint_speed", val.scalar("joint_speed", self.joint_speed, positive=True))
+        if self.heading is not None:
+            if isinstance(self.heading, bool) or not isinstance(self.heading, (int, np.integer)) or self.heading < 0:
+                raise ConfigurationError(f"heading: expected a state index (an integer >= 0) or None, got {self.heading!r}")
+            object.__setattr__(self, "heading", int(self.heading))
+        if self.connect_speed is not None:
+            object.__setattr__(self, "connect_speed", val.scalar("connect_speed", self.connect_speed, positive=True))
+        object.__setattr__(self, "connect_radius", val.scalar("connect_radius", self.connect_radius, nonnegative=True))
         if self.stall_window is not None:
             object.__setattr__(self, "stall_window", val.scalar("stall_window", self.stall_window, positive=True))
         object.__setattr__(self, "stall_tolerance", val.scalar("stall_tolerance", self.stall_tolerance, positive=True))
 
-    @property
-    def window(self) -> float:
-        """The stall window in use (s): ``stall_window``, or its default for the kind of approach."""
-        if self.stall_window is not None:
-            return float(self.stall_window)
-        return JOINT_STALL_WINDOW if self.joints else RELAXED_STALL_WINDOW
+    def kind_for(self, problem: PathFollowingProblem) -> str:
+        """The kind of approach on ``problem``: ``kind``, or by default ``"joints"`` with ``joints``,
+        ``"relax"`` where some output is outside the projection (a weight to relax; or with
+        ``weights``), else ``"connect"`` (:data:`KINDS`)."""
+        if self.kind is not None:
+            return self.kind
+        if self.joints:
+            return "joints"
+        ny = problem.model.ny
+        measured = set(int(i) for i in (problem.projection_indices or range(ny)))
+        return "relax" if self.weights is not None or len(measured) < ny else "connect"
+
+    def window(self, kind: str) -> float:
+        """The stall window in use for an approach of ``kind`` (s): ``stall_window``, or the kind's
+        default (:data:`STALL_WINDOWS`)."""
+        return float(self.stall_window) if self.stall_window is not None else STALL_WINDOWS[kind]
 
     def problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
         """The approach controller's problem: ``problem`` with the relaxed weights, or, with
@@ -173,7 +201,10 @@ class ApproachMode:
             raise ConfigurationError(
                 f"problem: expected a PathFollowingProblem (the approach mode is for path following), "
                 f"got {type(problem).__name__}")
-        if self.joints:
+        kind = self.kind_for(problem)
+        if kind == "connect":
+            return self._connect_problem(problem)
+        if kind == "joints":
             m = problem.model
             if max(self.joints) >= m.nx:
                 raise ConfigurationError(f"joints: expected indices of the model's {m.nx} states, got {list(self.joints)}")
@@ -189,8 +220,8 @@ class ApproachMode:
         relaxed = [i for i in range(ny) if i not in idx]
         if not relaxed:
             raise ConfigurationError(
-                "weights: the projection measures every output, so relax has nothing to relax; expected "
-                "ApproachMode(weights=...) with the approach controller's Q")
+                "kind: the projection measures every output, so 'relax' has nothing to relax; expected "
+                "kind='connect' (a connecting path onto the path), or weights=... with the approach controller's Q")
         d = np.ones(ny + 1)
         d[relaxed] = np.sqrt(self.relax)
         D = np.diag(d)
@@ -212,30 +243,101 @@ class ApproachMode:
                                     constraint_limits=problem.constraint_limits,
                                     terminal_braking=problem.terminal_braking)
 
+    def _connect_problem(self, problem: PathFollowingProblem) -> PathFollowingProblem:
+        """Following a connecting curve in the space of the projected outputs, with the model, horizon,
+        the weights of those outputs, the input weights and the terminal braking of ``problem``."""
+        m, ny, nu = problem.model, problem.model.ny, problem.model.nu
+        if self.heading is not None and self.heading >= m.nx:
+            raise ConfigurationError(f"heading: expected the index of one of the model's {m.nx} states, got {self.heading}")
+        idx = [int(i) for i in (problem.projection_indices or range(ny))]
+        h = m.h
+        model = replace_model(m, output=lambda x: h(x)[idx])
+        rows = [*idx, ny]
+        Q = np.asarray(problem.Qm, dtype=float)[np.ix_(rows, rows)]
+        P = np.asarray(problem.Pm, dtype=float)[np.ix_(rows, rows)]
+        R = np.array(problem.Rm, dtype=float)
+        R[nu, :] = R[:, nu] = 0.0
+        R[nu, nu] = V_WEIGHT
+        if self.heading is not None and len(idx) != 2:
+            raise ConfigurationError(f"heading: expected a path in a plane (2 projected outputs) for a Dubins "
+                                     f"connecting curve, got {len(idx)} projected outputs")
+        # the curve of the controller as built (each approach gives it its own: a value update)
+        y0 = np.asarray(problem.path(problem.theta_start), dtype=float).ravel()[idx]
+        y1 = y0 + np.eye(len(idx))[0]
+        path, timing = self.connecting_curve(y0, y1, speed=self.connect_speed or 1.0,
+                                             heading=None if self.heading is None else 0.0, end_heading=0.0)
+        return PathFollowingProblem(model, path, timing, Q=Q, R=R, horizon=problem.horizon, dt=problem.dt,
+                                    terminal_weight=P, substeps=problem.substeps, u_ref=problem.u_ref,
+                                    soft=problem.soft, constraint_limits=problem.constraint_limits,
+                                    terminal_braking=problem.terminal_braking)
+
+    def connecting_curve(self, start: Any, end: Any, *, speed: float, heading: float | None = None,
+                         end_heading: float | None = None) -> tuple[Path, FirstOrderTiming]:
+        """The approach's connecting curve from ``start`` to ``end`` (projected outputs), theta its arc
+        length, and the timing law theta' = -lam theta + speed - v that stops at its end.
+
+        With ``heading`` (planar outputs): the Dubins curve (:func:`mpfc.paths.dubins.dubins_path`)
+        leaving along ``heading`` and arriving along ``end_heading``, its turns of radius
+        ``connect_radius`` (0: a fifth of the distance); otherwise the straight line.
+        """
+        a, b = np.asarray(start, dtype=float).ravel(), np.asarray(end, dtype=float).ravel()
+        chord = float(np.linalg.norm(b - a))
+        if heading is None:
+            return self._line(a, b, speed, "connecting-line")
+        radius = self.connect_radius if self.connect_radius > 0 else CONNECT_RADIUS * max(chord, MIN_LINE)
+        path = dubins_path(a, heading, b, 0.0 if end_heading is None else end_heading, radius, name="connecting_curve")
+        return path, self._stopping_timing(float(path.theta_end), speed)
+
+    def _line(self, a: np.ndarray, b: np.ndarray, speed: float, kind: str, key: str = "end"
+              ) -> tuple[Path, FirstOrderTiming]:
+        """The straight line from ``a`` to ``b``, theta its length, and its stopping timing law."""
+        length = float(np.linalg.norm(b - a))
+        if not length > MIN_LINE:
+            raise ConfigurationError(f"end: expected a point other than start {a.tolist()}, got {b.tolist()}")
+        values = {"start": a, "direction": (b - a) / length}
+        path = Path(lambda th: _on_line(th, values), 0.0, length, name=kind.replace("-", "_"),
+                    data=PathData(f"{kind}-{a.size}", values, _on_line))
+        return path, self._stopping_timing(length, speed, key)
+
+    @staticmethod
+    def _stopping_timing(length: float, speed: float, key: str = "end") -> FirstOrderTiming:
+        """theta' = -lam theta + speed - v, lam = LINE_DECAY speed, that stops at the end of ``length``."""
+        lam = LINE_DECAY * speed
+        if lam * length >= speed:
+            raise ConfigurationError(f"{key}: expected a line shorter than {1 / LINE_DECAY:g} (speed / lam), "
+                                     f"got {length:g}")
+        return FirstOrderTiming(lam=lam, c=speed, v_min=0.0, v_max=speed - lam * length)
+
     def joint_line(self, start: Any, end: Any) -> tuple[Path, FirstOrderTiming]:
         """The straight line from ``start`` to ``end`` (joint values), theta its length, and the
         timing law theta' = -lam theta + joint_speed - v that stops at its end."""
         a, b = np.asarray(start, dtype=float).ravel(), np.asarray(end, dtype=float).ravel()
-        length = float(np.linalg.norm(b - a))
-        if not length > MIN_LINE:
+        if not float(np.linalg.norm(b - a)) > MIN_LINE:
             raise ConfigurationError(f"end: expected a configuration other than start {a.tolist()}, got {b.tolist()}")
-        lam = LINE_DECAY * self.joint_speed
-        if lam * length >= self.joint_speed:
-            raise ConfigurationError(f"joints: expected a line shorter than {1 / LINE_DECAY:g} (joint_speed / lam), "
-                                     f"got {length:g}")
-        values = {"start": a, "direction": (b - a) / length}
-        path = Path(lambda th: _on_line(th, values), 0.0, length, name="joint_line",
-                    data=PathData(f"joint-line-{a.size}", values, _on_line))
-        return path, FirstOrderTiming(lam=lam, c=self.joint_speed, v_min=0.0, v_max=self.joint_speed - lam * length)
+        return self._line(a, b, self.joint_speed, "joint-line", key="joints")
 
 
-#: The default stall windows (s). The arm at rest against its joint limits is stalled at once. The
-#: robot's paper MPFC turns on the spot for up to a second from starts near the path before it
-#: drives (0.9 s measured on ipopt, its heading error swinging through zero), and from others it
-#: dithers its heading on the spot for good: theta and the path error tell the two apart, over
-#: a window longer than the purposeful turn.
-JOINT_STALL_WINDOW = 0.5
-RELAXED_STALL_WINDOW = 2.0
+#: The kinds of approach (:class:`ApproachMode`'s ``kind``).
+KINDS = ("relax", "connect", "joints")
+#: The connecting curve joins the path this far ahead of the projected theta: CONNECT_AHEAD times
+#: the path error plus CONNECT_LEAD of the path's length (path units), and hands back at its last
+#: CONNECT_END of its length; its speed is CONNECT_SPEED of the path's fastest there.
+CONNECT_AHEAD = 0.5
+CONNECT_LEAD = 0.05
+CONNECT_END = 0.05
+CONNECT_SPEED = 0.5
+#: With a turning radius rho (``connect_radius``) the curve joins at least CONNECT_TURN rho
+#: further ahead, so that a car facing away from the path has room to turn.
+CONNECT_TURN = 3.0
+#: Without ``connect_radius``: the Dubins curve's turns have this fraction of the distance as radius.
+CONNECT_RADIUS = 0.2
+#: The default stall windows (s) per kind. The arm at rest against its joint limits is stalled at
+#: once. The robot's paper MPFC turns on the spot for up to a second from starts near the path
+#: before it drives (0.9 s measured on ipopt, its heading error swinging through zero), and from
+#: others it dithers its heading on the spot for good: theta and the path error tell the two
+#: apart, over a window longer than the purposeful turn. A connecting curve waits as long: a
+#: unicycle turning on the spot towards its output-space path moves neither theta nor its error.
+STALL_WINDOWS = {"joints": 0.5, "relax": 2.0, "connect": 2.0}
 #: The joint line's weight on each joint's distance from it (default Q), and on its v.
 JOINT_WEIGHT = 100.0
 V_WEIGHT = 1e-2
@@ -284,6 +386,7 @@ class Approach:
                 f"angles: expected indices of the states of a model whose outputs are its states (nx = {m.nx}), "
                 f"got {list(self.mode.angles)}" + (" for a model with an output map" if m.output is not None else ""))
         self.nominal = controller
+        self.kind = self.mode.kind_for(controller.problem)
         self.approach = Controller(self.mode.problem(controller.problem), options=controller.options,
                                    projection=controller.projection, strict=controller.strict,
                                    policy=controller.policy, input_delay=controller.input_delay)
@@ -302,6 +405,7 @@ class Approach:
         self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
         self._infeasible = False  # the paper's MPFC's last step reported its plan infeasible
         self._approached = False  # the approach controller has made a step of this loop
+        self._curve_theta, self._curve_length = 0.0, 1.0  # the connecting curve's theta and length
 
     def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
         """``max_i |y_i - r_i(theta)|`` of the outputs outside the projection at the projected theta, the
@@ -371,12 +475,18 @@ class Approach:
             self._progress.clear()
             return True
         theta = self._last_projection if self._last_projection is not None else np.nan
-        window = max(1, int(round(mode.window / self.nominal.problem.dt)))
+        window = max(1, int(round(mode.window(self.kind) / self.nominal.problem.dt)))
         self._progress = [*self._progress[-window:], (theta, dist)]
-        if len(self._progress) <= window or dist <= mode.switch_error:
+        if len(self._progress) <= window:
             return False
         th, err = np.array(self._progress).T
-        stalled = bool(np.ptp(th) < mode.stall_tolerance and np.ptp(err) < mode.stall_tolerance)
+        if self.kind == "connect":
+            # at rest on the path counts too (theta frozen short of the end, the output on the path:
+            # the unicycle facing across it), but not a loop that has reached the end
+            stalled = bool(np.ptp(th) < mode.stall_tolerance and not self._at_end())
+        else:
+            stalled = bool(dist > mode.switch_error and np.ptp(th) < mode.stall_tolerance
+                           and np.ptp(err) < mode.stall_tolerance)
         if stalled:
             self._progress.clear()
         return stalled
@@ -384,8 +494,11 @@ class Approach:
     def _arrived(self, dist: float, other: float) -> bool:
         """Whether the approach controller hands back: on the path (with relaxed weights: the other
         outputs near their reference too, and not within ``end_margin`` of the path's end)."""
-        if self.mode.joints:
+        if self.kind == "joints":
             return dist <= self.mode.switch_error
+        if self.kind == "connect":  # at the curve's end, or back on the path past its middle (it may start on it)
+            done = self._curve_theta / self._curve_length
+            return done >= 1.0 - CONNECT_END or (dist <= self.mode.switch_error and done >= 0.5)
         return dist <= self.mode.switch_error and other <= self.mode.switch_other and not self._at_end()
 
     def _aim(self, x: np.ndarray) -> bool:
@@ -398,6 +511,37 @@ class Approach:
             return False
         path, timing = self.mode.joint_line(x[joints], q)
         self.approach.update(path=path, timing=timing)  # the same code: the line's data are parameters
+        return True
+
+    def _connect(self, x: np.ndarray, dist: float) -> bool:
+        """Give the approach controller the curve from the measured output onto the path ahead of the
+        projected theta (with ``mode.heading``: the Dubins curve leaving along the heading and arriving
+        along the path); False at the path's end."""
+        p = self.nominal.problem
+        assert isinstance(p, PathFollowingProblem)  # checked by __init__
+        idx = list(self.nominal.projector.indices)
+        theta = self._last_projection if self._last_projection is not None else p.theta_start
+        span = p.theta_end - p.theta_start
+        join = min(theta + CONNECT_AHEAD * dist + CONNECT_LEAD * span + CONNECT_TURN * self.mode.connect_radius,
+                   p.theta_end)
+        if join - theta <= self.mode.end_margin * span:
+            return False
+        y = p.model.output_of(x)[idx]
+        end = np.asarray(p.path(join), dtype=float).ravel()[idx]
+        slope = np.asarray(p.path.dr(join), dtype=float).ravel()[idx]
+        heading = None if self.mode.heading is None else float(x[self.mode.heading])
+        speed = self.mode.connect_speed
+        if speed is None:  # half the path's own speed there, fastest timing
+            rate = abs(float(p.timing.g(theta, p.timing.v_min)))
+            speed = max(CONNECT_SPEED * rate * float(np.linalg.norm(np.asarray(p.path.dr(theta), dtype=float).ravel()[idx])),
+                        1e-3)
+        try:
+            path, timing = self.mode.connecting_curve(y, end, speed=speed, heading=heading,
+                                                      end_heading=float(np.arctan2(slope[1], slope[0])) if heading is not None else None)
+        except ConfigurationError:
+            return False  # already at the join point, or a curve too long for the timing law
+        self._curve_theta, self._curve_length = 0.0, float(path.theta_end)
+        self.approach.update(path=path, timing=timing)  # the same code: the curve's data are parameters
         return True
 
     def _at_end(self) -> bool:
@@ -427,8 +571,10 @@ class Approach:
             want = not self._arrived(dist, other)
         else:
             want = self._stalled(dist)
-            if want and self.mode.joints and not self._aim(xv):
+            if want and self.kind == "joints" and not self._aim(xv):
                 want = False  # the joints are where the approach would take them
+            if want and self.kind == "connect" and not self._connect(xv, dist):
+                want = False  # at the path's end: nothing left to join
         if self.mode.angles and finite and (want or self._approached):
             x = shifted  # the same pose, its angles within pi of the reference
         if want != self.approaching:
@@ -439,9 +585,11 @@ class Approach:
         s = (self.approach if want else self.nominal).feedback(x, t)
         self._approached = self._approached or want
         self._infeasible = not want and s.status is SolverStatus.INFEASIBLE
-        if want and self.mode.joints:
+        if want and self.kind in ("joints", "connect"):
             # the step's theta is the nominal path's (the projection of this measurement), as every
-            # other step's; the joint line's own parameter is s.theta_pred[0]
+            # other step's; the joint line's or curve's own parameter is s.theta_pred[0]
+            if np.isfinite(s.theta):
+                self._curve_theta = float(s.theta)
             object.__setattr__(s, "theta", np.nan if self._last_projection is None else self._last_projection)
         elif np.isfinite(s.theta):
             self._theta = s.theta

@@ -41,6 +41,10 @@ The tables and keys (``?`` marks an optional key)::
     [solver]?       mpfc.SolverOptions as flat keys (max_iter?, tol?, backend?, ..., raw? = {...};
                     a back-end's own settings by their file names, e.g. rti_feedback?, mu_init?:
                     mpfc.solvers.options.FILE_KEYS)
+    [approach]?     kind? = "relax" | "connect" | "joints" (default: by the problem), heading? (state index),
+                    angles?, joints?, relax?, switch_error?, switch_other?, end_margin?, joint_speed?,
+                    connect_speed?, connect_radius?, stall_window?, stall_tolerance? (mpfc.ApproachMode;
+                    path following only)
     [failure_policy]? cold_start_after? = 3, plan_steps?, safe_input? = "nearest_zero" | "brake"
                     (mpfc.FailurePolicy; "brake": mpfc.problem.viability.BrakingStop, for chains of integrators)
     [plot]?         plane? = [0, 1], heading?, title?, file? = "figure.png", space? = "output" | "state",
@@ -73,6 +77,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mpfc.control.approach import KINDS, ApproachMode
 from mpfc.control.controller import Controller
 from mpfc.control.policy import FailurePolicy
 from mpfc.errors import ConfigurationError
@@ -190,6 +195,9 @@ class ProblemFile:
     input_delay
         Steps of dead time both controllers predict over (``[controller] input_delay``, see
         :class:`mpfc.Controller`).
+    approach
+        The path-following loop's approach mode (the ``[approach]`` table, :mod:`mpfc.control.approach`;
+        ``None``: none).
     solver
         Solver options of both controllers.
     plot
@@ -222,6 +230,7 @@ class ProblemFile:
     plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
     policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
     input_delay: int = 0
+    approach: ApproachMode | None = None
 
     def controller(self, which: str = "path_following") -> Controller:
         """A :class:`~mpfc.Controller` of ``which`` problem (``"path_following"`` or ``"tracking"``) as the
@@ -256,7 +265,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
                                   "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
-                                  "speed_limit", "failure_policy"), {})
+                                  "speed_limit", "failure_policy", "approach"), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -305,9 +314,35 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     solver = _solver(top.optional_table("solver", SOLVER_KEYS))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
+    approach = _approach(top.optional_table("approach", APPROACH_KEYS), pf)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
                        tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
-                       input_delay=delay, **run)
+                       input_delay=delay, approach=approach, **run)
+
+
+#: The ``[approach]`` table's keys: :class:`~mpfc.ApproachMode`'s fields.
+APPROACH_KEYS = ("kind", "heading", "angles", "joints", "relax", "switch_error", "switch_other", "end_margin",
+                 "joint_speed", "connect_speed", "connect_radius", "stall_window", "stall_tolerance")
+
+
+def _approach(t: _Table | None, problem: PathFollowingProblem) -> ApproachMode | None:
+    """The ``[approach]`` table: :class:`~mpfc.ApproachMode`'s fields, checked against the path-following problem."""
+    if t is None:
+        return None
+    ints: dict[str, Any] = {}
+    for key in ("angles", "joints"):
+        value = t.raw(key, [])
+        if not isinstance(value, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in value):
+            raise ConfigurationError(f"approach.{key}: expected an array of state indices, got {value!r}")
+        ints[key] = tuple(value)
+    numbers: dict[str, Any] = {k: t.number(k) for k in ("relax", "switch_error", "switch_other", "end_margin", "joint_speed",
+                                        "connect_speed", "connect_radius", "stall_window", "stall_tolerance")
+                             if t.has(k)}
+    heading = t.integer("heading", None, minimum=0)
+    kind = t.string("kind", None, choices=KINDS)
+    mode = _wrap("approach", lambda: ApproachMode(kind=kind, heading=heading, **ints, **numbers))
+    _wrap("approach", lambda: mode.problem(problem))  # the approach problem is well-posed: fail here, not in the loop
+    return mode
 
 
 def _policy(t: _Table | None, model: Model, dt: float) -> FailurePolicy:

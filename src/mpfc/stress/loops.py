@@ -62,12 +62,12 @@ def controller(key: str, backend: str, slot: str = "main", max_time: float | Non
 
 def approach(key: str, backend: str) -> Any:
     """The cached :class:`~mpfc.Approach` around the main controller, or None where it does not apply."""
-    from mpfc.control.approach import Approach, ApproachMode
+    from mpfc.control.approach import Approach
 
     ak = ("approach", key, backend)
     if ak not in _CACHE:
         ctl = controller(key, backend)
-        mode = ApproachMode(angles=(2,)) if key == "robot" else ApproachMode()  # the robot's heading is an angle
+        mode = _mode(key)
         try:
             mode.problem(ctl.problem)
         except ConfigurationError:
@@ -81,12 +81,21 @@ def approach(key: str, backend: str) -> Any:
     return out
 
 
-def applies_approach(key: str) -> bool:
-    """Whether the approach mode applies to the problem (its projection leaves an output unmeasured)."""
+def _mode(key: str) -> Any:
+    """The approach mode R2 runs: the file's ``[approach]`` table; without one, the relaxed weights
+    where the projection leaves an output unmeasured (the robot, whose heading is an angle)."""
     from mpfc.control.approach import ApproachMode
 
+    own = problem_file(key).approach
+    if own is not None:
+        return own
+    return ApproachMode(angles=(2,)) if key == "robot" else ApproachMode(kind="relax")
+
+
+def applies_approach(key: str) -> bool:
+    """Whether the approach mode applies to the problem (see :func:`_mode`)."""
     try:
-        ApproachMode().problem(problem_file(key).path_following)
+        _mode(key).problem(problem_file(key).path_following)
     except ConfigurationError:
         return False
     return True
