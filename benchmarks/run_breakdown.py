@@ -57,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
                               "simulation.x0": [-3.0 + 0.02 * (i % 5 - 2), 0.3 + 0.02 * (i % 7 - 3), 0.05 * (i % 3 - 1)]}}
 
     _worker.run_case(spec, case(0))  # loads the compiled code, fills the worker's cache
-    _, ctl, plant, _ = _worker.build(spec, case(0))
+    made = _worker.build(spec, case(0))
+    ctl, plant = made.controller, made.plant
     acc: dict[str, float] = {}
 
     def wrap(obj: Any, name: str, key: str | None) -> None:

@@ -26,11 +26,11 @@ import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ['ENVELOPE_BINS', 'build', 'versions', 'run_case', 'metrics', 'envelope', 'resolve']
+__all__ = ['ENVELOPE_BINS', 'Built', 'UPDATE_FIELDS', 'build', 'versions', 'run_case', 'metrics', 'envelope', 'resolve']
 
 #: Bins of theta for the per-run lateral-offset envelope.
 ENVELOPE_BINS = 48
@@ -61,6 +61,8 @@ class _Cache:
 
 
 _CACHE = _Cache()  # one per worker process: the point of a worker is to keep what it built
+_PROBLEMS = _Cache(16)  # the problem files built, by their controller tables (cheap; apart, so as not to push controllers out)
+_APPLIED: dict[int, str] = {}  # id of a cached controller -> the key of the problem whose values it holds
 
 
 def _controller_part(data: dict[str, Any]) -> dict[str, Any]:
@@ -70,32 +72,72 @@ def _controller_part(data: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in data.items() if k not in _RUN_TABLES + ("plot", "name", "description")}
 
 
-def build(spec: dict[str, Any], case: dict[str, Any]) -> tuple[Any, Any, Any, float]:
+class Built(NamedTuple):
+    """What :func:`build` returns for a case."""
+
+    problem: Any
+    """The case's :class:`~mpfc.files.problem_file.ProblemFile`."""
+    controller: Any
+    """Its :class:`~mpfc.Controller` (from the worker's cache where possible)."""
+    plant: Any
+    """Its :class:`~mpfc.Plant`."""
+    seconds: float
+    """Time spent building (s)."""
+    built: bool
+    """Whether the controller was constructed for this case (a cache miss)."""
+    rebuilt: bool
+    """Whether the update to the case's values was structural and rebuilt the controller."""
+
+
+#: The fields of each problem that :meth:`Controller.update <mpfc.Controller.update>` takes as
+#: values (``spec["values"]``): a cached controller is updated to a case's numbers with them.
+UPDATE_FIELDS = {"path_following": ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level"),
+                 "tracking": ("Q", "R", "terminal_weight", "u_ref", "schedule")}
+
+
+def build(spec: dict[str, Any], case: dict[str, Any]) -> Built:
     """The problem file, controller and plant of ``case``, from the cache where possible.
 
-    Returns ``(problem_file, controller, plant, seconds spent building)``.
+    ``spec["values"]`` (optional) lists dotted keys whose changes are values only (weights,
+    references, the timing law's constants): cases that differ only in them share one
+    controller, which :meth:`Controller.update <mpfc.Controller.update>` moves to each
+    case's numbers (a structural change found there rebuilds it, see :attr:`Built.rebuilt`).
     """
     from mpfc.files import problem_file as config
     from mpfc.sim.simulate import Plant
 
     t0 = time.perf_counter()
-    data = config.with_overrides(spec["problem"], case.get("overrides", {}))
+    over = case.get("overrides", {})
+    data = config.with_overrides(spec["problem"], over)
     kind = spec.get("controller", "path_following")
     base = spec.get("base_dir", ".")
+    values = tuple(spec.get("values", ()))
     ckey = _key([_controller_part(data), base, kind])
-
-    def make() -> tuple[Any, Any]:
-        pf = config.from_dict(data, base_dir=base)
-        return pf, pf.controller(kind)
-
-    (pf0, ctl), _ = _CACHE.get(ckey, make)
+    skey = ckey
+    if values and any(k in over for k in values):  # the structure: the case without its value keys
+        skel = config.with_overrides(spec["problem"], {k: v for k, v in over.items() if k not in values})
+        skey = _key([_controller_part(skel), base, kind])
+    pf0, _ = _PROBLEMS.get(ckey, lambda: config.from_dict(data, base_dir=base))
+    ctl, built = _CACHE.get(skey, lambda: pf0.controller(kind))
+    rebuilt = False
+    if _APPLIED.get(id(ctl), ckey) != ckey:  # a shared controller last ran another case's values
+        rebuilt = not _update(ctl, getattr(pf0, kind), kind, timing=any(k.startswith("timing.") for k in values))
+    _APPLIED[id(ctl)] = ckey
     pf = config.with_run_tables(pf0, data)
     plant_data = {k: v for k, v in data.get("plant", {}).items() if k not in ("noise", "seed")}
-    pkey = _key([ckey, plant_data])
+    pkey = _key([skey, plant_data])
     pm = pf.plant
     plant, _ = _CACHE.get(pkey, lambda: Plant(pm.model if pm.model is not None else pf.model, ctl.problem.dt,
                                              disturbance=pm.disturbance))
-    return pf, ctl, plant, time.perf_counter() - t0
+    return Built(pf, ctl, plant, time.perf_counter() - t0, built, rebuilt)
+
+
+def _update(ctl: Any, problem: Any, kind: str, *, timing: bool) -> bool:
+    """Move ``ctl`` to ``problem``'s values (:data:`UPDATE_FIELDS`, and the timing law when tuned); False if it rebuilt."""
+    changes = {f: getattr(problem, f) for f in UPDATE_FIELDS[kind] if getattr(problem, f, None) is not None}
+    if timing and kind == "path_following":
+        changes["timing"] = problem.timing
+    return bool(ctl.update(**changes))
 
 
 def versions() -> dict[str, str]:
@@ -141,10 +183,11 @@ def run_case(spec: dict[str, Any], case: dict[str, Any], notify: Notify | None =
                               "worker": f"{socket.gethostname()}:{os.getpid()}"}
     result = ctl = None
     try:
-        pf, ctl, plant, build_s = build(spec, case)
-        record["build_s"] = build_s
+        made = build(spec, case)
+        pf, ctl, plant = made.problem, made.controller, made.plant
+        record.update(build_s=made.seconds, built=made.built, rebuilt=made.rebuilt)
         if notify is not None:
-            notify(build_s)
+            notify(made.seconds)
         scenario = Scenario(pf, spec.get("controller", "path_following"), controller=ctl, plant=plant)
         try:
             result = scenario.run(seed=int(case.get("seed", 0)), spawn_key=tuple(case.get("spawn_key", (0,))))
