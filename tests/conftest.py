@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
 import casadi as ca
 import pytest
 
@@ -88,3 +94,51 @@ def constrained_problem() -> mpfc.PathFollowingProblem:
         Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 1.0], v_ref=0.8, horizon=10, dt=0.1,
         terminal_level=20.0, projection_indices=(0, 1),
     )
+
+
+# -- a real Dask cluster on 127.0.0.1 (tests/test_study.py, tests/test_tune.py) --------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1, stopped pass or fail."""
+    pytest.importorskip("distributed")
+    import distributed
+
+    tmp = tmp_path_factory.mktemp("dask")
+    dask_cli = Path(sys.executable).with_name("dask")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    # the workers import the test-only runner (study_faults) as a user's workers would import theirs; the
+    # scheduler and workers get the quiet settings the studies guide gives for a cluster of your own
+    from mpfc.studies.executors import quiet_env
+
+    quiet = {**os.environ, **quiet_env()}
+    env = {**quiet, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=quiet)]
+    try:
+        for i in range(2):
+            procs.append(subprocess.Popen(
+                [str(dask_cli), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                 "--host", "127.0.0.1", "--local-directory", str(tmp / f"w{i}"), "--name", f"w{i}"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=env))
+        with distributed.Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        try:
+            with distributed.Client(address, timeout=10) as client:
+                client.shutdown()  # scheduler and workers stop themselves
+        except Exception:  # noqa: BLE001 - the scheduler may never have come up
+            pass
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

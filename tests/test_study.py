@@ -11,9 +11,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -325,53 +322,6 @@ def test_only_reruns_one_case_with_its_trajectory(swept, tmp_path):
 
 
 # -- a real Dask cluster on 127.0.0.1 ----------------------------------------------------------------
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory):
-    """`dask scheduler` and two `dask worker` processes on 127.0.0.1, stopped pass or fail."""
-    pytest.importorskip("distributed")
-    import distributed
-
-    tmp = tmp_path_factory.mktemp("dask")
-    dask_cli = Path(sys.executable).with_name("dask")
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    # the workers import the test-only runner (study_faults) as a user's workers would import theirs; the
-    # scheduler and workers get the quiet settings the studies guide gives for a cluster of your own
-    from mpfc.studies.executors import quiet_env
-
-    quiet = {**os.environ, **quiet_env()}
-    env = {**quiet, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
-    procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=quiet)]
-    try:
-        for i in range(2):
-            procs.append(subprocess.Popen(
-                [str(dask_cli), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                 "--host", "127.0.0.1", "--local-directory", str(tmp / f"w{i}"), "--name", f"w{i}"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp, env=env))
-        with distributed.Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=120)
-        yield address
-    finally:
-        try:
-            with distributed.Client(address, timeout=10) as client:
-                client.shutdown()  # scheduler and workers stop themselves
-        except Exception:  # noqa: BLE001 - the scheduler may never have come up
-            pass
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-
 @pytest.mark.slow
 def test_dask_cluster_rows_equal_serial_bitwise(dask_cluster, monkeypatch):
     cases = [{**SMALL, "simulation.x0[1]": 0.05 * i, "plant.noise": [0.005, 0.005, 0.01] if i % 3 else [0, 0, 0]}

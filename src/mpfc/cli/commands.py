@@ -202,6 +202,33 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from mpfc.errors import ConfigurationError
+    from mpfc.files import tune_file
+
+    spec = tune_file.load(args.tune)
+    if args.check:
+        print(f"{args.tune}: ok ({spec.name}: {len(spec.parameters)} values of {spec.problem_file} tuned on "
+              f"{len(spec.cases)} scenarios for {', '.join(o.name for o in spec.objectives)})")
+        return 0
+    if args.out is None:
+        raise ConfigurationError("--out: missing (the output directory; required unless --check)")
+    from mpfc.tune.search import SearchOptions
+    from mpfc.tune.tuning import summary_text, tune
+
+    options = SearchOptions(trials=args.trials, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                            storage=args.storage, resume=args.resume, timeout=args.timeout, progress=not args.quiet)
+    result = tune(spec, args.out, options)
+    print(summary_text(result))
+    out = FilePath(args.out)
+    if result.search.interrupted:
+        print(f"\ninterrupted: the finished trials are kept in {result.search.meta['storage']}; continue with --resume",
+              file=sys.stderr)
+        return 130
+    print(f"\nwrote {out}/" + ", ".join(result.info["written"]))
+    return 0 if result.best is not None else 1
+
+
 def _cmd_stress(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path as FilePath
@@ -320,6 +347,23 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--check", action="store_true", help="only read and validate the study file")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=_cmd_sweep)
+    tune = sub.add_parser("tune", help="a tune file (TOML): Optuna's search of weights, horizon, timing on scenarios")
+    tune.add_argument("tune", help="the tune file, e.g. examples/tune/robot.toml")
+    tune.add_argument("--out", help="output directory (created if missing); required unless --check")
+    tune.add_argument("--trials", type=int, default=None, help="finished trials the study should hold (default: the file's)")
+    tune.add_argument("--executor", default="process", choices=("serial", "process", "dask"),
+                      help="where the closed loops run: a local process pool (default), this process, or Dask")
+    tune.add_argument("--workers", type=int, default=None,
+                      help="processes / LocalCluster workers, and trials in flight (default: CPU count)")
+    tune.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                      help="Dask scheduler address (default $DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+    tune.add_argument("--storage", default=None, metavar="URL",
+                      help="the Optuna storage, an SQLAlchemy URL (default sqlite:///OUT/tune.db)")
+    tune.add_argument("--resume", action="store_true", help="continue the study in the storage")
+    tune.add_argument("--timeout", type=float, default=None, metavar="S", help="start no new trial after S seconds")
+    tune.add_argument("--check", action="store_true", help="only read and validate the tune file")
+    tune.add_argument("--quiet", action="store_true", help="no progress bar")
+    tune.set_defaults(func=_cmd_tune)
     stress = sub.add_parser("stress", help="the reliability matrix: random starts, perturbed plants, faults, NaN, files, budgets")
     stress.add_argument("problem", nargs="?", default=None, help="the problem file (TOML)")
     stress.add_argument("--robot", action="store_true", help="the paper's robot instead of a file")

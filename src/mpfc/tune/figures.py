@@ -45,10 +45,11 @@ def plot_result(spec: TuneSpec, trials: Sequence[Any], chosen: Sequence[Any], st
     infeas = [t for t in done if not is_feasible(spec, t)]
     obj = spec.objectives
     if len(obj) == 1:
-        for group, style, label in ((feas, dict(c="tab:blue", marker="o"), "feasible"),
-                                    (infeas, dict(c="tab:red", marker="x"), "infeasible or stopped")):
+        for group, color, marker, label in ((feas, "tab:blue", "o", "feasible"),
+                                            (infeas, "tab:red", "x", "infeasible or stopped")):
             if group:
-                ax.scatter([t.number for t in group], [t.values[0] for t in group], s=18, label=label, **style)
+                ax.scatter([t.number for t in group], [t.values[0] for t in group], s=18, c=color, marker=marker,
+                           label=label)
         pruned = [t for t in trials if t.state == TrialState.PRUNED]
         if pruned:
             vals = [t.intermediate_values[max(t.intermediate_values)] if t.intermediate_values else np.nan for t in pruned]
@@ -61,11 +62,11 @@ def plot_result(spec: TuneSpec, trials: Sequence[Any], chosen: Sequence[Any], st
         ax.set_xlabel("trial")
         ax.set_ylabel(obj[0].name)
     else:
-        for group, style, label in ((feas, dict(c="tab:blue", marker="o"), "feasible"),
-                                    (infeas, dict(c="tab:red", marker="x"), "infeasible or stopped")):
+        for group, color, marker, label in ((feas, "tab:blue", "o", "feasible"),
+                                            (infeas, "tab:red", "x", "infeasible or stopped")):
             if group:
-                ax.scatter([t.values[0] for t in group], [t.values[1] for t in group], s=16, alpha=0.6, label=label,
-                           **style)
+                ax.scatter([t.values[0] for t in group], [t.values[1] for t in group], s=16, alpha=0.6, c=color,
+                           marker=marker, label=label)
         front = sorted(chosen, key=lambda t: t.values[0])
         if front:
             ax.plot([t.values[0] for t in front], [t.values[1] for t in front], "-o", c="tab:green", ms=6,
@@ -144,7 +145,7 @@ def plot_params(spec: TuneSpec, trials: Sequence[Any], chosen: Sequence[Any]) ->
     ax.annotate(f"{y.min():.3g}", (len(keys), 0), xytext=(3, -10), textcoords="offset points", fontsize=7)
     ax.annotate(f"{y.max():.3g}", (len(keys), 1), xytext=(3, 4), textcoords="offset points", fontsize=7)
     for x in xs:
-        ax.axvline(x, c="0.3", lw=0.6)
+        ax.axvline(float(x), c="0.3", lw=0.6)
     ax.set_yticks([])
     ax.set_ylim(-0.08, 1.08)
     ax.set_title(f"tune {spec.name}: the complete trials' values (red: " +

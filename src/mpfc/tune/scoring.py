@@ -10,7 +10,7 @@ The first constraint is always the count of scenarios that did not run (status o
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,8 +34,9 @@ def aggregate(values: Sequence[float] | np.ndarray, over: str) -> float:
         return float("nan")
     if over.startswith("p"):
         return float(np.percentile(v, float(over[1:])))
-    fn = {"mean": np.mean, "median": np.median, "max": np.max, "min": np.min, "sum": np.sum}[over]
-    return float(fn(v))
+    fns: dict[str, Callable[..., Any]] = {"mean": np.mean, "median": np.median, "max": np.max, "min": np.min,
+                                          "sum": np.sum}
+    return float(fns[over](v))
 
 
 def values_of(records: Sequence[Mapping[str, Any]], metric: str, missing: float | None = None) -> np.ndarray:

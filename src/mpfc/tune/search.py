@@ -151,7 +151,7 @@ def open_study(spec: TuneSpec, storage: str, *, resume: bool) -> Any:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    directions = [o.direction for o in spec.objectives]
+    directions: list[Any] = [o.direction for o in spec.objectives]
     try:
         store = optuna.storages.RDBStorage(storage)
     except Exception as exc:  # noqa: BLE001 - SQLAlchemy's and the driver's errors: a bad --storage
@@ -210,6 +210,7 @@ class _Live:
     trial: Any
     params: dict[str, Any]
     records: list[dict[str, Any]] = field(default_factory=list)
+    told: bool = False
 
 
 def _requeue(study: Any) -> int:
@@ -273,6 +274,7 @@ class _Loop:
         t0 = time.perf_counter()
         values = scoring.objective_values(spec, recs) if state == TrialState.COMPLETE else None
         frozen = self.study.tell(t, values, state=state)
+        live.told = True
         self.out.sampler_s += time.perf_counter() - t0
         self.out.trials_run += 1
         if self.bar is not None:
@@ -348,13 +350,15 @@ class _Loop:
         from optuna.trial import TrialState
 
         for live in self.live:
+            if live.told:
+                continue
             self.study.enqueue_trial(live.params, user_attrs={"requeued_from": live.trial.number})
             self.study.tell(live.trial, state=TrialState.FAIL)
         self.live = []
         self.out.interrupted = True
 
 
-def search(spec: TuneSpec, out: str | FilePath, options: SearchOptions = SearchOptions(), *,
+def search(spec: TuneSpec, out: str | FilePath, options: SearchOptions | None = None, *,
            enqueue: Sequence[Mapping[str, Any]] = (), on_trial: Callable[[Any], None] | None = None) -> Search:
     """Run (or continue) the search of ``spec``; its study is in ``options.storage`` (default ``DIR/tune.db``).
 
@@ -372,6 +376,7 @@ def search(spec: TuneSpec, out: str | FilePath, options: SearchOptions = SearchO
     on_trial
         Called with each trial (an Optuna ``FrozenTrial``) as it is told.
     """
+    options = options or SearchOptions()
     outdir = FilePath(out)
     outdir.mkdir(parents=True, exist_ok=True)
     storage = options.storage or default_storage(outdir)

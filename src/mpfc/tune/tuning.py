@@ -58,7 +58,7 @@ class TuneResult:
         return list(self.info.get("chosen", []))
 
 
-def tune(spec: TuneSpec, out: str | FilePath, options: SearchOptions = SearchOptions(), *,
+def tune(spec: TuneSpec, out: str | FilePath, options: SearchOptions | None = None, *,
          enqueue: Sequence[Mapping[str, Any]] = (), on_trial: Callable[[Any], None] | None = None,
          figures: bool = True) -> TuneResult:
     """Search ``spec``'s values into the directory ``out`` and write the results.
@@ -80,7 +80,7 @@ def tune(spec: TuneSpec, out: str | FilePath, options: SearchOptions = SearchOpt
     """
     if not isinstance(spec, TuneSpec):
         raise ConfigurationError(f"spec: expected an mpfc.files.tune_file.TuneSpec, got {type(spec).__name__}")
-    s = search(spec, out, options, enqueue=enqueue, on_trial=on_trial)
+    s = search(spec, out, options or SearchOptions(), enqueue=enqueue, on_trial=on_trial)
     n = max(s.trials_run, 1)
     meta = {"executor": s.executor, "workers": s.workers, "builds": s.builds, "structures": s.structures,
             "wall_s": s.wall_s, "sampler_s": s.sampler_s, "sampler_ms_per_trial": 1e3 * s.sampler_s / n,
