@@ -63,8 +63,10 @@ class Runs:
 def _row(rec: dict[str, Any], case: dict[str, Any], keys: Sequence[str], vers: Mapping[str, str]) -> dict[str, Any]:
     from mpfc.studies.worker import metrics
 
+    key = case.get("spawn_key", [case["id"]])
     row: dict[str, Any] = {"id": int(case["id"]), "status": rec.get("status", "error"), "message": rec.get("message", ""),
-                           "seed": int(case.get("seed", 0)), "spawn_key": int(case.get("spawn_key", [case["id"]])[0])}
+                           "seed": int(case.get("seed", 0)),
+                           "spawn_key": int(key[0]) if key else -1}  # -1: no spawn key, the seed's own stream
     over = case.get("overrides", {})
     for k in keys:
         row[k] = over.get(k)
