@@ -1,0 +1,177 @@
+"""Tuning the paper's robot: 500 trials x 8 scenarios on 2 worker processes, and the front on held-out scenarios.
+
+Runs ``examples/tune/robot.toml`` (rti compiled; five weights and the horizon; the file's own
+start and seven random starts; path error p95 and time to the end, under no bound violation,
+every scenario at the end, no stall, the solve within the sample time) on the process executor,
+then evaluates the paper's own weights and every point of the Pareto front on **held-out**
+scenarios: the same distributions of the start drawn with a seed the search never saw. A front
+point *dominates* the paper's weights there when it is feasible on every held-out scenario and
+at least as good on both objectives, better on one. The one with the lowest held-out path error
+among them is written as ``dominating.toml`` and run by ``mpfc run`` against ``examples/robot.toml``
+with the same solver (the file's own start)::
+
+    nice -n 10 python benchmarks/tune_robot.py --trials 500 --workers 2 --out out/tune_robot \\
+        --results benchmarks/results/tune_robot.json
+
+Reported: the search's wall time (the controller builds included, the worker start-up apart),
+Optuna's own time (``ask`` and ``tell``), the builds against workers x horizon values, and the
+held-out comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpfc.cli import main as mpfc_main
+from mpfc.files import problem_file as config
+from mpfc.files import tune_file
+from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.tune import scoring
+from mpfc.tune.results import problem_text
+from mpfc.tune.search import SearchOptions
+from mpfc.tune.tuning import evaluate, tune
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNE = ROOT / "examples" / "tune" / "robot.toml"
+
+
+def held_out(spec_file: Path, seed: int, samples: int) -> list[dict[str, Any]]:
+    """The tune file's scenario distributions drawn with ``seed`` (``samples`` of them, no nominal start)."""
+    data = config.read(spec_file)
+    data["scenarios"] = {**data["scenarios"], "seed": seed, "samples": samples, "nominal": False}
+    return tune_file.from_dict(data, base_dir=spec_file.parent, source=spec_file).cases
+
+
+def judged(spec: tune_file.TuneSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Objectives and feasibility of one setting from its scenarios' rows."""
+    values = scoring.objective_values(spec, rows)
+    cons = scoring.constraint_values(spec, rows)
+    return {"objectives": values, "constraints": cons, "feasible": scoring.feasible(cons)}
+
+
+def dominates(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether ``a`` (feasible) is no worse than ``b`` in both objectives (minimized) and better in one."""
+    x, y = np.array(a["objectives"]), np.array(b["objectives"])
+    return bool(a["feasible"] and (x <= y).all() and (x < y).any())
+
+
+def run_file(path: Path, out: Path) -> dict[str, Any]:
+    """``mpfc run FILE --out DIR``'s path-following summary."""
+    mpfc_main(["run", str(path), "--out", str(out)])
+    return json.loads((out / "summary.json").read_text())["path_following"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--held-out-seed", type=int, default=101)
+    ap.add_argument("--held-out-samples", type=int, default=16)
+    ap.add_argument("--out", default="out/tune_robot")
+    ap.add_argument("--resume", action="store_true", help="continue the study already in --out (or only evaluate it)")
+    ap.add_argument("--results", default=None, help="write the measurement file the docs render")
+    ap.add_argument("--conditions", default="", help="how the machine was shared while it ran (goes into the file)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    spec = tune_file.load(TUNE)
+    t0 = time.perf_counter()
+    res = tune(spec, out, SearchOptions(trials=args.trials, executor="process", workers=args.workers, progress=True,
+                                          resume=args.resume))
+    total_s = time.perf_counter() - t0
+    info = res.info
+    front = [t for t in res.study.get_trials() if t.number in {r["trial"] for r in info["chosen"]}]
+    start = next(t for t in res.study.get_trials() if t.user_attrs.get("start"))
+    cases = held_out(TUNE, args.held_out_seed, args.held_out_samples)
+    t1 = time.perf_counter()
+    rows = evaluate(spec, [dict(start.params)] + [dict(t.params) for t in front], cases, executor="process",
+                    workers=args.workers)
+    held_s = time.perf_counter() - t1
+    paper = judged(spec, rows[0])
+    points = [{"trial": t.number, "params": dict(t.params), "tuned": list(t.values), **judged(spec, r)}
+              for t, r in zip(front, rows[1:], strict=True)]
+    for p in points:
+        p["dominates"] = dominates(p, paper)
+    winners = sorted((p for p in points if p["dominates"]), key=lambda p: p["objectives"][0])
+    nominal: dict[str, Any] = {"paper": run_file(_paper_file(spec, out), out / "run_paper")}
+    if winners:
+        best = next(t for t in front if t.number == winners[0]["trial"])
+        (out / "dominating.toml").write_text(problem_text(spec, best))
+        nominal["dominating"] = run_file(out / "dominating.toml", out / "run_dominating")
+    report = {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
+              "wall_s": res.search.wall_s, "total_s": total_s, "sampler_s": res.search.sampler_s,
+              "sampler_ms_per_trial": info["sampler_ms_per_trial"], "builds": res.search.builds,
+              "structures": res.search.structures, "workers": res.search.workers, "states": info["states"],
+              "feasible": info["feasible"], "front": len(front), "held_out": {"seed": args.held_out_seed,
+              "samples": args.held_out_samples, "wall_s": held_s, "paper": paper, "points": points},
+              "dominating": [p["trial"] for p in winners], "nominal": nominal,
+              "start_tuned": list(start.values) if start.values is not None else [None, None]}
+    (out / "benchmark.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    print(json.dumps({k: v for k, v in report.items() if k != "held_out"}, indent=1, default=float))
+    if args.results:
+        Path(args.results).write_text(json.dumps(results_doc(args, report, spec), indent=1) + "\n")
+    return 0
+
+
+def _paper_file(spec: tune_file.TuneSpec, out: Path) -> Path:
+    """The robot's file with the tune file's fixed keys (rti compiled): the paper's weights as the search ran them."""
+    out.mkdir(parents=True, exist_ok=True)
+    from mpfc.files import toml_writer
+
+    f = out / "paper.toml"
+    f.write_text(toml_writer.dumps(spec.problem_data({}), header="the paper's robot with the tune file's [scenarios] fixed"))
+    return f
+
+
+def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.TuneSpec) -> dict[str, Any]:
+    """The measurement file: when, where, with what, and three tables."""
+    from mpfc._version import __version__
+
+    names = [o.name for o in spec.objectives]
+    paper = r["held_out"]["paper"]
+    horizon_values = len(range(10, 31, 5))
+    search = {"title": "The search", "columns": [{"name": n} for n in (
+        "trials", "scenarios each", "closed loops", "wall s", "closed loops per s", "Optuna ms per trial",
+        "controller builds", "workers x horizon values", "feasible trials", "front points")],
+        "rows": [[r["trials"], r["scenarios"], r["runs"], round(r["wall_s"], 1), round(r["runs"] / r["wall_s"], 2),
+                  round(r["sampler_ms_per_trial"], 1), r["builds"], f"{r['workers']} x {horizon_values}", r["feasible"],
+                  r["front"]]]}
+    held = {"title": f"The paper's weights and the front on {r['held_out']['samples']} held-out starts "
+                     f"(seed {r['held_out']['seed']})",
+            "columns": [{"name": "setting"}, {"name": f"{names[0]} (tuned)"}, {"name": f"{names[1]} (tuned)"},
+                        {"name": f"{names[0]} (held out)"}, {"name": f"{names[1]} (held out)"},
+                        {"name": "feasible held out"}, {"name": "dominates the paper's weights held out"}],
+            "rows": [["the paper's weights (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
+                      paper["feasible"], ""]]}
+    for p in sorted(r["held_out"]["points"], key=lambda p: p["tuned"][0])[:12]:
+        held["rows"].append([f"trial {p['trial']}", p["tuned"][0], p["tuned"][1], p["objectives"][0], p["objectives"][1],
+                             p["feasible"], p["dominates"]])
+    run_rows = [["examples/robot.toml (rti compiled)", r["nominal"]["paper"]["path_error_max"],
+                 r["nominal"]["paper"]["time_to_end"]]]
+    if "dominating" in r["nominal"]:
+        run_rows.append([f"dominating.toml (trial {r['dominating'][0]})", r["nominal"]["dominating"]["path_error_max"],
+                         r["nominal"]["dominating"]["time_to_end"]])
+    runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max m"},
+                                                                       {"name": "time to the end s"}], "rows": run_rows}
+    return {"title": "Tuning the paper's robot with mpfc tune",
+            "summary": (f"benchmarks/tune_robot.py: examples/tune/robot.toml, {r['trials']} trials x {r['scenarios']} "
+                        f"scenarios on {r['workers']} worker processes (rti compiled), then the paper's weights and "
+                        f"the {r['front']} front points on held-out starts. {len(r['dominating'])} front points "
+                        "dominate the paper's weights on the held-out starts."),
+            "date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, 2 cores of a shared VM",
+            "conditions": args.conditions,
+            "command": (f"nice -n 10 python benchmarks/tune_robot.py --trials {args.trials} --workers {args.workers} "
+                        f"--out out/tune_robot --results benchmarks/results/tune_robot.json"),
+            "versions": {"mpfc": __version__, "casadi": CASADI_VERSION, "python": platform.python_version()},
+            "tables": [search, held, runs], "data": r}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
