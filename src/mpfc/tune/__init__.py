@@ -4,7 +4,8 @@
   :func:`evaluate`, given values on given scenarios (held-out ones, say),
 - :mod:`~mpfc.tune.search`: the ask-and-tell loop over trials on a studies executor,
 - :mod:`~mpfc.tune.scoring`: a trial's objectives and constraints from its scenarios' records,
-- :mod:`~mpfc.tune.results`: the best trial or the Pareto front, the tables and problem files,
+- :mod:`~mpfc.tune.selection`: the feasible trials, the best one or the Pareto front,
+- :mod:`~mpfc.tune.results`: the tables, ``tune.json`` and the chosen trials' problem files,
 - :mod:`~mpfc.tune.figures`: the figures.
 
 The tune file itself (its schema and parsing) is :mod:`mpfc.files.tune_file`; :func:`load`

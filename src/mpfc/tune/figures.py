@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from mpfc.files.tune_file import TuneSpec
-from mpfc.tune.results import is_feasible
+from mpfc.tune.selection import is_feasible
 
 __all__ = ["plot_result", "plot_params"]
 

@@ -1,8 +1,7 @@
 """A search's results a person can use: the best trial (or the Pareto front), its table, its problem files.
 
-:func:`select` picks the chosen trials from the study: among the feasible trials (complete,
-judged on every scenario, every constraint met), the best one with one objective, the
-non-dominated ones with several. :func:`write_results` writes, into the output directory:
+The chosen trials are :func:`mpfc.tune.selection.select`'s. :func:`write_results` writes, into
+the output directory:
 
 - ``best.toml``: the problem file with the chosen trial's values, ready for ``mpfc run``
   (with several objectives, the front's point nearest the ideal point after scaling each
@@ -23,68 +22,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path as FilePath
 from typing import Any
 
-import numpy as np
-
 from mpfc.files import toml_writer
 from mpfc.files.tune_file import TuneSpec
 from mpfc.tune import scoring
+from mpfc.tune.selection import choose, is_feasible, select, start_trial
 
-__all__ = ["select", "is_feasible", "pareto", "choose", "trial_row", "problem_text", "write_results", "start_trial"]
-
-
-def is_feasible(spec: TuneSpec, t: Any) -> bool:
-    """Whether trial ``t`` is complete, was judged on every scenario and met every constraint."""
-    from optuna.trial import TrialState
-
-    return (t.state == TrialState.COMPLETE and t.user_attrs.get("evaluated") == len(spec.cases)
-            and scoring.feasible(t.user_attrs.get("constraints", [])))
-
-
-def _signed(spec: TuneSpec, values: Sequence[float]) -> np.ndarray:
-    """The objectives as costs (maximized ones negated)."""
-    return np.array([v if o.direction == "minimize" else -v for o, v in zip(spec.objectives, values, strict=True)])
-
-
-def pareto(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
-    """The non-dominated trials among ``trials`` (ties: the earlier trial), by their objectives."""
-    costs = [_signed(spec, t.values) for t in trials]
-    out = []
-    for i, ci in enumerate(costs):
-        # dominated: another is no worse in every objective and better in one (or equal and earlier)
-        if not any((cj <= ci).all() and ((cj < ci).any() or j < i) for j, cj in enumerate(costs) if j != i):
-            out.append(trials[i])
-    return out
-
-
-def select(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
-    """The chosen trials: the best feasible one (one objective) or the feasible Pareto front, best first."""
-    ok = [t for t in trials if is_feasible(spec, t)]
-    if not ok:
-        return []
-    if len(spec.objectives) == 1:
-        sign = 1.0 if spec.objectives[0].direction == "minimize" else -1.0
-        return sorted(ok, key=lambda t: (sign * t.values[0], t.number))[:1]
-    front = pareto(spec, ok)
-    return sorted(front, key=lambda t: (tuple(_signed(spec, t.values)), t.number))
-
-
-def choose(spec: TuneSpec, front: Sequence[Any]) -> Any:
-    """The trial written as ``best.toml``: the only one, or the front's point nearest the ideal point (scaled to [0, 1])."""
-    if len(front) == 1:
-        return front[0]
-    c = np.array([_signed(spec, t.values) for t in front])
-    lo, hi = c.min(axis=0), c.max(axis=0)
-    span = np.where(hi > lo, hi - lo, 1.0)
-    d = np.linalg.norm((c - lo) / span, axis=1)
-    return front[int(np.argmin(d))]
-
-
-def start_trial(trials: Sequence[Any]) -> Any | None:
-    """The trial of the problem's own values (the tune file's ``start``), if the study has it."""
-    for t in trials:
-        if t.user_attrs.get("start"):
-            return t
-    return None
+__all__ = ["trial_row", "problem_text", "write_results"]
 
 
 def trial_row(spec: TuneSpec, t: Any) -> dict[str, Any]:

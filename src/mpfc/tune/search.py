@@ -284,7 +284,7 @@ class _Loop:
             self.on_trial(frozen)
 
     def _best_text(self) -> str:
-        from mpfc.tune.results import select
+        from mpfc.tune.selection import select
 
         best = select(self.spec, self.study.get_trials(deepcopy=False))
         if not best:
