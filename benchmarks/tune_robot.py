@@ -13,6 +13,9 @@ with the same solver (the file's own start)::
     nice -n 10 python benchmarks/tune_robot.py --trials 500 --workers 2 --out out/tune_robot \\
         --results benchmarks/results/tune_robot.json
 
+``--tune examples/tune/xy_table.toml`` runs the X-Y table's tune file the same way (its own
+weights in place of the paper's).
+
 Reported: the search's wall time (the controller builds included, the worker start-up apart),
 Optuna's own time (``ask`` and ``tell``), the builds against workers x horizon values, and the
 held-out comparison.
@@ -75,13 +78,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--held-out-seed", type=int, default=101)
     ap.add_argument("--held-out-samples", type=int, default=16)
+    ap.add_argument("--tune", default=str(TUNE), help="the tune file (default examples/tune/robot.toml)")
     ap.add_argument("--out", default="out/tune_robot")
     ap.add_argument("--resume", action="store_true", help="continue the study already in --out (or only evaluate it)")
     ap.add_argument("--results", default=None, help="write the measurement file the docs render")
     ap.add_argument("--conditions", default="", help="how the machine was shared while it ran (goes into the file)")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    spec = tune_file.load(TUNE)
+    tune_path = Path(args.tune)
+    spec = tune_file.load(tune_path)
     t0 = time.perf_counter()
     res = tune(spec, out, SearchOptions(trials=args.trials, executor="process", workers=args.workers, progress=True,
                                           resume=args.resume))
@@ -89,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     info = res.info
     front = [t for t in res.study.get_trials() if t.number in {r["trial"] for r in info["chosen"]}]
     start = next(t for t in res.study.get_trials() if t.user_attrs.get("start"))
-    cases = held_out(TUNE, args.held_out_seed, args.held_out_samples)
+    cases = held_out(tune_path, args.held_out_seed, args.held_out_samples)
     t1 = time.perf_counter()
     rows = evaluate(spec, [dict(start.params)] + [dict(t.params) for t in front], cases, executor="process",
                     workers=args.workers)
@@ -121,12 +126,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _paper_file(spec: tune_file.TuneSpec, out: Path) -> Path:
-    """The robot's file with the tune file's fixed keys (rti compiled): the paper's weights as the search ran them."""
+    """The problem file with the tune file's fixed keys (rti compiled): its own values as the search ran them."""
     out.mkdir(parents=True, exist_ok=True)
     from mpfc.files import toml_writer
 
     f = out / "paper.toml"
-    f.write_text(toml_writer.dumps(spec.problem_data({}), header="the paper's robot with the tune file's [scenarios] fixed"))
+    f.write_text(toml_writer.dumps(spec.problem_data({}), header=f"{spec.problem_file} with the tune file's [scenarios] fixed"))
     return f
 
 
@@ -136,39 +141,46 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
 
     names = [o.name for o in spec.objectives]
     paper = r["held_out"]["paper"]
-    horizon_values = len(range(10, 31, 5))
+    robot = spec.name == "robot"
+    own = "the paper's weights" if robot else "the file's own values"
+    h = spec.parameters.get("controller.horizon")
+    horizon_values = len(range(int(h.low), int(h.high) + 1, int(h.step or 1))) if h is not None and h.kind == "int" else 1
+    problem = Path(spec.problem_file).relative_to(ROOT) if Path(spec.problem_file).is_relative_to(ROOT) else spec.problem_file
     search = {"title": "The search", "columns": [{"name": n} for n in (
         "trials", "scenarios each", "closed loops", "wall s", "closed loops per s", "Optuna ms per trial",
         "controller builds", "workers x horizon values", "feasible trials", "front points")],
         "rows": [[r["trials"], r["scenarios"], r["runs"], round(r["wall_s"], 1), round(r["runs"] / r["wall_s"], 2),
                   round(r["sampler_ms_per_trial"], 1), r["builds"], f"{r['workers']} x {horizon_values}", r["feasible"],
                   r["front"]]]}
-    held = {"title": f"The paper's weights and the front on {r['held_out']['samples']} held-out starts "
+    held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "
                      f"(seed {r['held_out']['seed']})",
             "columns": [{"name": "setting"}, {"name": f"{names[0]} (tuned)"}, {"name": f"{names[1]} (tuned)"},
                         {"name": f"{names[0]} (held out)"}, {"name": f"{names[1]} (held out)"},
-                        {"name": "feasible held out"}, {"name": "dominates the paper's weights held out"}],
-            "rows": [["the paper's weights (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
+                        {"name": "feasible held out"}, {"name": f"dominates {own} held out"}],
+            "rows": [[f"{own} (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
                       paper["feasible"], ""]]}
     for p in sorted(r["held_out"]["points"], key=lambda p: p["tuned"][0])[:12]:
         held["rows"].append([f"trial {p['trial']}", p["tuned"][0], p["tuned"][1], p["objectives"][0], p["objectives"][1],
                              p["feasible"], p["dominates"]])
-    run_rows = [["examples/robot.toml (rti compiled)", r["nominal"]["paper"]["path_error_max"],
+    run_rows = [[f"{problem} (rti compiled)", r["nominal"]["paper"]["path_error_max"],
                  r["nominal"]["paper"]["time_to_end"]]]
     if "dominating" in r["nominal"]:
         run_rows.append([f"dominating.toml (trial {r['dominating'][0]})", r["nominal"]["dominating"]["path_error_max"],
                          r["nominal"]["dominating"]["time_to_end"]])
     runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max m"},
                                                                        {"name": "time to the end s"}], "rows": run_rows}
-    return {"title": "Tuning the paper's robot with mpfc tune",
-            "summary": (f"benchmarks/tune_robot.py: examples/tune/robot.toml, {r['trials']} trials x {r['scenarios']} "
-                        f"scenarios on {r['workers']} worker processes (rti compiled), then the paper's weights and "
+    tuned = Path(args.tune).resolve()
+    tuned_name = tuned.relative_to(ROOT) if tuned.is_relative_to(ROOT) else tuned
+    return {"title": "Tuning the paper's robot with mpfc tune" if robot else f"Tuning {spec.name} with mpfc tune",
+            "summary": (f"benchmarks/tune_robot.py: {tuned_name}, {r['trials']} trials x {r['scenarios']} "
+                        f"scenarios on {r['workers']} worker processes (rti compiled), then {own} and "
                         f"the {r['front']} front points on held-out starts. {len(r['dominating'])} front points "
-                        "dominate the paper's weights on the held-out starts."),
+                        f"dominate {own} on the held-out starts."),
             "date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, 2 cores of a shared VM",
             "conditions": args.conditions,
             "command": (f"nice -n 10 python benchmarks/tune_robot.py --trials {args.trials} --workers {args.workers} "
-                        f"--out out/tune_robot --results benchmarks/results/tune_robot.json"),
+                        + ("" if robot else f"--tune {tuned_name} ")
+                        + f"--out {args.out} --results {args.results}"),
             "versions": {"mpfc": __version__, "casadi": CASADI_VERSION, "python": platform.python_version()},
             "tables": [search, held, runs], "data": r}
 

@@ -121,6 +121,21 @@ def test_scoring_aggregates_and_certain_violations(tmp_path):
     assert scoring.certainly_violated(spec, [{**ok, "status": "error"}]) == scoring.RUNS_CONSTRAINT
 
 
+def test_the_pareto_front_keeps_the_non_dominated_points_and_the_first_of_equal_ones(tmp_path):
+    from types import SimpleNamespace
+
+    from mpfc.tune.selection import choose, pareto
+
+    spec = SimpleNamespace(objectives=(tune_file.Objective("path_error_max"), tune_file.Objective("time_to_end")))
+    pts = [(1.0, 3.0), (2.0, 2.0), (3.0, 1.0), (2.0, 3.0), (2.0, 2.0), (0.5, 4.0), (3.0, 3.0)]
+    trials = [SimpleNamespace(number=i, values=list(v)) for i, v in enumerate(pts)]
+    assert [t.number for t in pareto(spec, trials)] == [0, 1, 2, 5]  # 3, 6 dominated; 4 repeats 1
+    assert choose(spec, pareto(spec, trials)).number == 1  # nearest the ideal point (0.5, 1) once scaled
+    spec_max = SimpleNamespace(objectives=(tune_file.Objective("path_error_max"),
+                                           tune_file.Objective("passed", direction="maximize")))
+    assert [t.number for t in pareto(spec_max, trials)] == [5]  # the least of the first, the most of the second
+
+
 # -- searches -----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
@@ -260,3 +275,12 @@ def test_dask_executor_on_a_real_cluster(tmp_path, dask_cluster):
     for t, rows in zip(trials, serial, strict=True):
         assert [s["path_error_max"] for s in t.user_attrs["scenarios"]] == [r["path_error_max"] for r in rows]
     assert res.search.builds <= 2 * 1  # a build per worker and structure at most (one structure here)
+
+
+@pytest.mark.slow
+def test_a_timeout_starts_no_trial_after_it(tmp_path):
+    spec = _spec(tmp_path, samples=1, extra="trials = 50")
+    res = tune(spec, tmp_path / "o", SearchOptions(executor="serial", timeout=1e-9))
+    assert res.search.trials_run == 0 and res.info["trials"] == 1  # the start trial, queued, never asked
+    assert res.best is None and not (tmp_path / "o" / "best.toml").exists()
+    assert (tmp_path / "o" / "front.png").exists()  # the figures of an empty search still draw

@@ -80,7 +80,8 @@ def plot_result(spec: TuneSpec, trials: Sequence[Any], chosen: Sequence[Any], st
         elif obj[0].metric.startswith("path_error"):
             ax.set_xscale("log")
     ax.set_title(f"tune {spec.name}: {len(done)} complete of {len(trials)} trials, {len(spec.cases)} scenarios each")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     return fig
 
 

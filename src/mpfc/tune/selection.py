@@ -33,13 +33,15 @@ def _signed(spec: TuneSpec, values: Sequence[float]) -> np.ndarray:
 
 def pareto(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
     """The non-dominated trials among ``trials`` (ties: the earlier trial), by their objectives."""
-    costs = [_signed(spec, t.values) for t in trials]
-    out = []
-    for i, ci in enumerate(costs):
-        # dominated: another is no worse in every objective and better in one (or equal and earlier)
-        if not any((cj <= ci).all() and ((cj < ci).any() or j < i) for j, cj in enumerate(costs) if j != i):
-            out.append(trials[i])
-    return out
+    if not trials:
+        return []
+    c = np.array([_signed(spec, t.values) for t in trials], dtype=float)  # (n, objectives)
+    no_worse = (c[:, None, :] <= c[None, :, :]).all(axis=2)  # [j, i]: j no worse than i in every objective
+    better = (c[:, None, :] < c[None, :, :]).any(axis=2)
+    earlier = np.arange(len(trials))[:, None] < np.arange(len(trials))[None, :]
+    # i is dominated by j: j no worse everywhere and better somewhere (or equal and earlier)
+    dominated = (no_worse & (better | earlier) & ~np.eye(len(trials), dtype=bool)).any(axis=0)
+    return [t for t, d in zip(trials, dominated, strict=True) if not d]
 
 
 def select(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
