@@ -213,13 +213,18 @@ class _Live:
     told: bool = False
 
 
+def _requeued_attrs(trial: Any) -> dict[str, Any]:
+    """The attributes of a trial queued again: where it comes from, and whether it is the start."""
+    return {"requeued_from": trial.number, **({"start": True} if trial.user_attrs.get("start") else {})}
+
+
 def _requeue(study: Any) -> int:
     """Trials left running by a crash: failed, and their parameters queued to run first again."""
     from optuna.trial import TrialState
 
     n = 0
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        study.enqueue_trial(dict(t.params), user_attrs={"requeued_from": t.number})
+        study.enqueue_trial(dict(t.params), user_attrs=_requeued_attrs(t))
         study.tell(t.number, state=TrialState.FAIL)
         n += 1
     return n
@@ -352,7 +357,7 @@ class _Loop:
         for live in self.live:
             if live.told:
                 continue
-            self.study.enqueue_trial(live.params, user_attrs={"requeued_from": live.trial.number})
+            self.study.enqueue_trial(live.params, user_attrs=_requeued_attrs(live.trial))
             self.study.tell(live.trial, state=TrialState.FAIL)
         self.live = []
         self.out.interrupted = True

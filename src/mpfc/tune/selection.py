@@ -41,7 +41,7 @@ def pareto(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
     earlier = np.arange(len(trials))[:, None] < np.arange(len(trials))[None, :]
     # i is dominated by j: j no worse everywhere and better somewhere (or equal and earlier)
     dominated = (no_worse & (better | earlier) & ~np.eye(len(trials), dtype=bool)).any(axis=0)
-    return [t for t, d in zip(trials, dominated, strict=True) if not d]
+    return [t for t, d in zip(trials, np.asarray(dominated).tolist(), strict=True) if not d]
 
 
 def select(spec: TuneSpec, trials: Sequence[Any]) -> list[Any]:
@@ -68,8 +68,7 @@ def choose(spec: TuneSpec, front: Sequence[Any]) -> Any:
 
 
 def start_trial(trials: Sequence[Any]) -> Any | None:
-    """The trial of the problem's own values (the tune file's ``start``), if the study has it."""
-    for t in trials:
-        if t.user_attrs.get("start"):
-            return t
-    return None
+    """The trial of the problem's own values (the tune file's ``start``): the finished one if it was run again."""
+    starts = [t for t in trials if t.user_attrs.get("start")]
+    done = [t for t in starts if t.values is not None]
+    return (done or starts or [None])[0]
