@@ -27,6 +27,7 @@ import argparse
 import datetime
 import json
 import platform
+import resource
 import time
 from pathlib import Path
 from typing import Any
@@ -88,9 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     tune_path = Path(args.tune)
     spec = tune_file.load(tune_path)
     t0 = time.perf_counter()
+    self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     res = tune(spec, out, SearchOptions(trials=args.trials, executor="process", workers=args.workers, progress=True,
                                           resume=args.resume))
     total_s = time.perf_counter() - t0
+    self1, kids1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = {"search_process_s": (self1.ru_utime + self1.ru_stime) - (self0.ru_utime + self0.ru_stime),
+           "worker_processes_s": (kids1.ru_utime + kids1.ru_stime) - (kids0.ru_utime + kids0.ru_stime)}
     info = res.info
     front = [t for t in res.study.get_trials() if t.number in {r["trial"] for r in info["chosen"]}]
     start = next(t for t in res.study.get_trials() if t.user_attrs.get("start"))
@@ -111,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         (out / "dominating.toml").write_text(problem_text(spec, best))
         nominal["dominating"] = run_file(out / "dominating.toml", out / "run_dominating")
     report = {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
-              "wall_s": res.search.wall_s, "total_s": total_s, "sampler_s": res.search.sampler_s,
+              "wall_s": res.search.wall_s, "total_s": total_s, "cpu": cpu, "sampler_s": res.search.sampler_s,
               "sampler_ms_per_trial": info["sampler_ms_per_trial"], "builds": res.search.builds,
               "structures": res.search.structures, "workers": res.search.workers, "states": info["states"],
               "feasible": info["feasible"], "front": len(front), "held_out": {"seed": args.held_out_seed,
@@ -147,9 +152,11 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
     horizon_values = len(range(int(h.low), int(h.high) + 1, int(h.step or 1))) if h is not None and h.kind == "int" else 1
     problem = Path(spec.problem_file).relative_to(ROOT) if Path(spec.problem_file).is_relative_to(ROOT) else spec.problem_file
     search = {"title": "The search", "columns": [{"name": n} for n in (
-        "trials", "scenarios each", "closed loops", "wall s", "closed loops per s", "Optuna ms per trial",
+        "trials", "scenarios each", "closed loops", "wall s", "closed loops per s", "CPU s (workers + search)",
+        "Optuna ms per trial",
         "controller builds", "workers x horizon values", "feasible trials", "front points")],
         "rows": [[r["trials"], r["scenarios"], r["runs"], round(r["wall_s"], 1), round(r["runs"] / r["wall_s"], 2),
+                  f"{r['cpu']['worker_processes_s']:.0f} + {r['cpu']['search_process_s']:.0f}",
                   round(r["sampler_ms_per_trial"], 1), r["builds"], f"{r['workers']} x {horizon_values}", r["feasible"],
                   r["front"]]]}
     held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "

@@ -284,3 +284,22 @@ def test_a_timeout_starts_no_trial_after_it(tmp_path):
     assert res.search.trials_run == 0 and res.info["trials"] == 1  # the start trial, queued, never asked
     assert res.best is None and not (tmp_path / "o" / "best.toml").exists()
     assert (tmp_path / "o" / "front.png").exists()  # the figures of an empty search still draw
+
+
+@pytest.mark.slow
+def test_a_worker_builds_once_per_structure_and_updates_the_values():
+    from mpfc.files import problem_file as config
+    from mpfc.studies import worker
+
+    spec = {"problem": config.read(ROBOT), "base_dir": str(EXAMPLES), "controller": "path_following",
+            "values": ["path_following.Q[0]"]}
+
+    def case(h, q):
+        return {"id": 0, "overrides": {"solver.backend": "rti", "controller.horizon": h, "path_following.Q[0]": q}}
+
+    horizons = (4, 5, 6, 7, 8, 9)  # six structures, with their plants: more than eight cache entries
+    first = [worker.build(spec, case(h, 1e3)) for h in horizons]
+    again = [worker.build(spec, case(h, 2e3 + h)) for h in horizons]
+    assert [b.built for b in first] == [True] * 6 and [b.built or b.rebuilt for b in again] == [False] * 6
+    assert all(a.controller is b.controller for a, b in zip(first, again, strict=True))
+    assert [float(b.controller.problem.Q[0]) for b in again] == [2e3 + h for h in horizons]  # updated, not rebuilt

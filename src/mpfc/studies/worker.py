@@ -60,7 +60,8 @@ class _Cache:
         return value, True
 
 
-_CACHE = _Cache()  # one per worker process: the point of a worker is to keep what it built
+_CACHE = _Cache(16)  # one per worker process: the point of a worker is to keep what it built (its controllers)
+_PLANTS = _Cache(16)  # the plants apart, so that a tuning's structures (a controller and a plant each) fit
 _PROBLEMS = _Cache(16)  # the problem files built, by their controller tables (cheap; apart, so as not to push controllers out)
 _APPLIED: dict[int, str] = {}  # id of a cached controller -> the key of the problem whose values it holds
 
@@ -127,7 +128,7 @@ def build(spec: dict[str, Any], case: dict[str, Any]) -> Built:
     plant_data = {k: v for k, v in data.get("plant", {}).items() if k not in ("noise", "seed")}
     pkey = _key([skey, plant_data])
     pm = pf.plant
-    plant, _ = _CACHE.get(pkey, lambda: Plant(pm.model if pm.model is not None else pf.model, ctl.problem.dt,
+    plant, _ = _PLANTS.get(pkey, lambda: Plant(pm.model if pm.model is not None else pf.model, ctl.problem.dt,
                                              disturbance=pm.disturbance))
     return Built(pf, ctl, plant, time.perf_counter() - t0, built, rebuilt)
 
