@@ -292,10 +292,11 @@ def test_a_worker_builds_once_per_structure_and_updates_the_values():
     from mpfc.studies import worker
 
     spec = {"problem": config.read(ROBOT), "base_dir": str(EXAMPLES), "controller": "path_following",
-            "values": ["path_following.Q[0]"]}
+            "values": ["path_following.Q[0]", "timing.lam"]}
 
     def case(h, q):
-        return {"id": 0, "overrides": {"solver.backend": "rti", "controller.horizon": h, "path_following.Q[0]": q}}
+        return {"id": 0, "overrides": {"solver.backend": "rti", "controller.horizon": h, "path_following.Q[0]": q,
+                                       "timing.lam": q * 1e-6}}
 
     horizons = (4, 5, 6, 7, 8, 9)  # six structures, with their plants: more than eight cache entries
     first = [worker.build(spec, case(h, 1e3)) for h in horizons]
@@ -303,3 +304,4 @@ def test_a_worker_builds_once_per_structure_and_updates_the_values():
     assert [b.built for b in first] == [True] * 6 and [b.built or b.rebuilt for b in again] == [False] * 6
     assert all(a.controller is b.controller for a, b in zip(first, again, strict=True))
     assert [float(b.controller.problem.Q[0]) for b in again] == [2e3 + h for h in horizons]  # updated, not rebuilt
+    assert [b.controller.problem.timing.lam for b in again] == [(2e3 + h) * 1e-6 for h in horizons]
