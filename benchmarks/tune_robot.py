@@ -1,0 +1,196 @@
+"""Tuning the paper's robot: 500 trials x 8 scenarios on 2 worker processes, and the front on held-out scenarios.
+
+Runs ``examples/tune/robot.toml`` (rti compiled; five weights and the horizon; the file's own
+start and seven random starts; path error p95 and time to the end, under no bound violation,
+every scenario at the end, no stall, the solve within the sample time) on the process executor,
+then evaluates the paper's own weights and every point of the Pareto front on **held-out**
+scenarios: the same distributions of the start drawn with a seed the search never saw. A front
+point *dominates* the paper's weights there when it is feasible on every held-out scenario and
+at least as good on both objectives, better on one. The one with the lowest held-out path error
+among them is written as ``dominating.toml`` and run by ``mpfc run`` against ``examples/robot.toml``
+with the same solver (the file's own start)::
+
+    nice -n 10 python benchmarks/tune_robot.py --trials 500 --workers 2 --out out/tune_robot \\
+        --results benchmarks/results/tune_robot.json
+
+``--tune examples/tune/xy_table.toml`` runs the X-Y table's tune file the same way (its own
+weights in place of the paper's).
+
+Reported: the search's wall time (the controller builds included, the worker start-up apart),
+Optuna's own time (``ask`` and ``tell``), the builds against workers x horizon values, and the
+held-out comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpfc.cli import main as mpfc_main
+from mpfc.files import problem_file as config
+from mpfc.files import tune_file
+from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.tune import scoring
+from mpfc.tune.results import problem_text
+from mpfc.tune.search import SearchOptions
+from mpfc.tune.tuning import evaluate, tune
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNE = ROOT / "examples" / "tune" / "robot.toml"
+
+
+def held_out(spec_file: Path, seed: int, samples: int) -> list[dict[str, Any]]:
+    """The tune file's scenario distributions drawn with ``seed`` (``samples`` of them, no nominal start)."""
+    data = config.read(spec_file)
+    data["scenarios"] = {**data["scenarios"], "seed": seed, "samples": samples, "nominal": False}
+    return tune_file.from_dict(data, base_dir=spec_file.parent, source=spec_file).cases
+
+
+def judged(spec: tune_file.TuneSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Objectives and feasibility of one setting from its scenarios' rows."""
+    values = scoring.objective_values(spec, rows)
+    cons = scoring.constraint_values(spec, rows)
+    return {"objectives": values, "constraints": cons, "feasible": scoring.feasible(cons)}
+
+
+def dominates(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether ``a`` (feasible) is no worse than ``b`` in both objectives (minimized) and better in one."""
+    x, y = np.array(a["objectives"]), np.array(b["objectives"])
+    return bool(a["feasible"] and (x <= y).all() and (x < y).any())
+
+
+def run_file(path: Path, out: Path) -> dict[str, Any]:
+    """``mpfc run FILE --out DIR``'s path-following summary."""
+    mpfc_main(["run", str(path), "--out", str(out)])
+    return json.loads((out / "summary.json").read_text())["path_following"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--held-out-seed", type=int, default=101)
+    ap.add_argument("--held-out-samples", type=int, default=16)
+    ap.add_argument("--tune", default=str(TUNE), help="the tune file (default examples/tune/robot.toml)")
+    ap.add_argument("--out", default="out/tune_robot")
+    ap.add_argument("--resume", action="store_true", help="continue the study already in --out (or only evaluate it)")
+    ap.add_argument("--results", default=None, help="write the measurement file the docs render")
+    ap.add_argument("--conditions", default="", help="how the machine was shared while it ran (goes into the file)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    tune_path = Path(args.tune)
+    spec = tune_file.load(tune_path)
+    t0 = time.perf_counter()
+    self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    res = tune(spec, out, SearchOptions(trials=args.trials, executor="process", workers=args.workers, progress=True,
+                                          resume=args.resume))
+    total_s = time.perf_counter() - t0
+    self1, kids1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = {"search_process_s": (self1.ru_utime + self1.ru_stime) - (self0.ru_utime + self0.ru_stime),
+           "worker_processes_s": (kids1.ru_utime + kids1.ru_stime) - (kids0.ru_utime + kids0.ru_stime)}
+    info = res.info
+    front = [t for t in res.study.get_trials() if t.number in {r["trial"] for r in info["chosen"]}]
+    start = next(t for t in res.study.get_trials() if t.user_attrs.get("start"))
+    cases = held_out(tune_path, args.held_out_seed, args.held_out_samples)
+    t1 = time.perf_counter()
+    rows = evaluate(spec, [dict(start.params)] + [dict(t.params) for t in front], cases, executor="process",
+                    workers=args.workers)
+    held_s = time.perf_counter() - t1
+    paper = judged(spec, rows[0])
+    points = [{"trial": t.number, "params": dict(t.params), "tuned": list(t.values), **judged(spec, r)}
+              for t, r in zip(front, rows[1:], strict=True)]
+    for p in points:
+        p["dominates"] = dominates(p, paper)
+    winners = sorted((p for p in points if p["dominates"]), key=lambda p: p["objectives"][0])
+    nominal: dict[str, Any] = {"paper": run_file(_paper_file(spec, out), out / "run_paper")}
+    if winners:
+        best = next(t for t in front if t.number == winners[0]["trial"])
+        (out / "dominating.toml").write_text(problem_text(spec, best))
+        nominal["dominating"] = run_file(out / "dominating.toml", out / "run_dominating")
+    report = {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
+              "wall_s": res.search.wall_s, "total_s": total_s, "cpu": cpu, "sampler_s": res.search.sampler_s,
+              "sampler_ms_per_trial": info["sampler_ms_per_trial"], "builds": res.search.builds,
+              "structures": res.search.structures, "workers": res.search.workers, "states": info["states"],
+              "feasible": info["feasible"], "front": len(front), "held_out": {"seed": args.held_out_seed,
+              "samples": args.held_out_samples, "wall_s": held_s, "paper": paper, "points": points},
+              "dominating": [p["trial"] for p in winners], "nominal": nominal,
+              "start_tuned": list(start.values) if start.values is not None else [None, None]}
+    (out / "benchmark.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    print(json.dumps({k: v for k, v in report.items() if k != "held_out"}, indent=1, default=float))
+    if args.results:
+        Path(args.results).write_text(json.dumps(results_doc(args, report, spec), indent=1) + "\n")
+    return 0
+
+
+def _paper_file(spec: tune_file.TuneSpec, out: Path) -> Path:
+    """The problem file with the tune file's fixed keys (rti compiled): its own values as the search ran them."""
+    out.mkdir(parents=True, exist_ok=True)
+    from mpfc.files import toml_writer
+
+    f = out / "paper.toml"
+    f.write_text(toml_writer.dumps(spec.problem_data({}), header=f"{spec.problem_file} with the tune file's [scenarios] fixed"))
+    return f
+
+
+def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.TuneSpec) -> dict[str, Any]:
+    """The measurement file: when, where, with what, and three tables."""
+    from mpfc._version import __version__
+
+    names = [o.name for o in spec.objectives]
+    paper = r["held_out"]["paper"]
+    robot = spec.name == "robot"
+    own = "the paper's weights" if robot else "the file's own values"
+    h = spec.parameters.get("controller.horizon")
+    horizon_values = len(range(int(h.low), int(h.high) + 1, int(h.step or 1))) if h is not None and h.kind == "int" else 1
+    problem = Path(spec.problem_file).relative_to(ROOT) if Path(spec.problem_file).is_relative_to(ROOT) else spec.problem_file
+    search = {"title": "The search", "columns": [{"name": n} for n in (
+        "trials", "scenarios each", "closed loops", "wall s", "closed loops per s", "CPU s (workers + search)",
+        "Optuna ms per trial",
+        "controller builds", "workers x horizon values", "feasible trials", "front points")],
+        "rows": [[r["trials"], r["scenarios"], r["runs"], round(r["wall_s"], 1), round(r["runs"] / r["wall_s"], 2),
+                  f"{r['cpu']['worker_processes_s']:.0f} + {r['cpu']['search_process_s']:.0f}",
+                  round(r["sampler_ms_per_trial"], 1), r["builds"], f"{r['workers']} x {horizon_values}", r["feasible"],
+                  r["front"]]]}
+    held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "
+                     f"(seed {r['held_out']['seed']})",
+            "columns": [{"name": "setting"}, {"name": f"{names[0]} (tuned)"}, {"name": f"{names[1]} (tuned)"},
+                        {"name": f"{names[0]} (held out)"}, {"name": f"{names[1]} (held out)"},
+                        {"name": "feasible held out"}, {"name": f"dominates {own} held out"}],
+            "rows": [[f"{own} (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
+                      paper["feasible"], ""]]}
+    for p in sorted(r["held_out"]["points"], key=lambda p: p["tuned"][0])[:12]:
+        held["rows"].append([f"trial {p['trial']}", p["tuned"][0], p["tuned"][1], p["objectives"][0], p["objectives"][1],
+                             p["feasible"], p["dominates"]])
+    run_rows = [[f"{problem} (rti compiled)", r["nominal"]["paper"]["path_error_max"],
+                 r["nominal"]["paper"]["time_to_end"]]]
+    if "dominating" in r["nominal"]:
+        run_rows.append([f"dominating.toml (trial {r['dominating'][0]})", r["nominal"]["dominating"]["path_error_max"],
+                         r["nominal"]["dominating"]["time_to_end"]])
+    runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max m"},
+                                                                       {"name": "time to the end s"}], "rows": run_rows}
+    tuned = Path(args.tune).resolve()
+    tuned_name = tuned.relative_to(ROOT) if tuned.is_relative_to(ROOT) else tuned
+    return {"title": "Tuning the paper's robot with mpfc tune" if robot else f"Tuning {spec.name} with mpfc tune",
+            "summary": (f"benchmarks/tune_robot.py: {tuned_name}, {r['trials']} trials x {r['scenarios']} "
+                        f"scenarios on {r['workers']} worker processes (rti compiled), then {own} and "
+                        f"the {r['front']} front points on held-out starts. {len(r['dominating'])} front points "
+                        f"dominate {own} on the held-out starts."),
+            "date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, 2 cores of a shared VM",
+            "conditions": args.conditions,
+            "command": (f"nice -n 10 python benchmarks/tune_robot.py --trials {args.trials} --workers {args.workers} "
+                        + ("" if robot else f"--tune {tuned_name} ")
+                        + f"--out {args.out} --results {args.results}"),
+            "versions": {"mpfc": __version__, "casadi": CASADI_VERSION, "python": platform.python_version()},
+            "tables": [search, held, runs], "data": r}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
