@@ -301,8 +301,17 @@ def _rk4(ode: Callable[..., Any], x: Any, u: Any, t0: Any, dt: float, substeps: 
     return z
 
 
-def model_step(model: Model, dt: float, substeps: int, name: str = "mpfc_model_step") -> ca.Function:
-    """``substeps`` RK4 steps of the model's x' = f(x, u) over one interval ``dt``: (x, u) -> x_next (SX)."""
+def model_step(model: Model, dt: float, substeps: int, name: str = "mpfc_model_step", *,
+               parametric: bool = False) -> ca.Function:
+    """``substeps`` RK4 steps of the model's x' = f(x, u) over one interval ``dt``: (x, u) -> x_next (SX).
+
+    ``parametric``: the step of x' = f(x, u, p) with the model's declared parameters as a third
+    input ``p`` (their values in :attr:`Model.parameter_names` order): (x, u, p) -> x_next.
+    """
     x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
-    x_next = _rk4(lambda tau, z, w, t0: model.f(z, w), x, u, 0.0, dt, substeps)
-    return ca.Function(name, [x, u], [x_next], ["x", "u"], ["x_next"])
+    if not parametric:
+        x_next = _rk4(lambda tau, z, w, t0: model.f(z, w), x, u, 0.0, dt, substeps)
+        return ca.Function(name, [x, u], [x_next], ["x", "u"], ["x_next"])
+    p = ca.SX.sym("p", len(model.parameter_names))
+    x_next = _rk4(lambda tau, z, w, t0: model.fp(z, w, p), x, u, 0.0, dt, substeps)
+    return ca.Function(name, [x, u, p], [x_next], ["x", "u", "p"], ["x_next"])
