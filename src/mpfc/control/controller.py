@@ -146,6 +146,9 @@ class Controller:
         self._no_v = np.full(tr.horizon, np.nan)  # tracking's v_pred
         self._no_v.setflags(write=False)
         self._delay = DelayPredictor(self.input_delay, problem.dt, problem.substeps)  # inputs in flight: reset()
+        # where the model's declared parameters sit in the design parameters (set_parameters)
+        self._param_at = {k: tr.design.index(f"model.{k}").start for k in problem.model.parameter_names}
+        self._param_index = np.array(list(self._param_at.values()), dtype=int)
         self._sensitivity = self.options.backend == "rti" and self.options.rti.feedback == "sensitivity"
         self._compiled: CompiledProjection | None = None  # the projection (8a) as compiled code
         if self.options.compiled and not self.tracking and self.projection == "closest":
@@ -196,6 +199,26 @@ class Controller:
             # (compiling the new one would cost seconds, which update() is there to avoid)
             self._compiled = None
         return True
+
+    def set_parameters(self, values: Mapping[str, float]) -> None:
+        """Run-time values of some of the model's declared parameters, from the next feedback on.
+
+        The values are written into the design parameters in place: no problem is made and
+        nothing is built or checked but the names and finiteness (microseconds, a call per
+        step is fine). The closed loop's estimator sets the disturbance estimate so (the
+        parameters ``d_<target>`` of :meth:`mpfc.estimation.Estimation.problem`); the
+        input-delay prediction uses them too. :attr:`problem` keeps the declared values, and
+        :meth:`update` writes those back.
+        """
+        d = self.transcription.d
+        at = self._param_at
+        for name, value in values.items():
+            if name not in at:
+                raise ConfigurationError(f"parameters: expected names of {list(at)}, got {name!r}")
+            v = float(value)
+            if not math.isfinite(v):
+                raise ConfigurationError(f"parameters.{name}: expected a finite number, got {v}")
+            d[at[name]] = v
 
     def _bounds_as_floats(self) -> None:
         """v's bounds (the OCP's w bounds after u) as floats, for the feedback's clip of the
@@ -395,7 +418,7 @@ class Controller:
         xv, tk = self._measured(x, t)
         x_field = "x"
         if self.input_delay and all_finite(xv):  # the state and time at which this input will act (a known dead time)
-            xv, tk = self._delay.ahead(self.problem.model, xv, tk)
+            xv, tk = self._delay.ahead(self.problem.model, xv, tk, self.transcription.d[self._param_index])
             x_field = PREDICTED_FIELD
         self._prepared = False  # this feedback uses what was prepared
         prep = self._prep

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from mpfc.control.policy import nearest_zero
@@ -56,18 +57,26 @@ class DelayPredictor:
                                          f"(input_delay), got {[r.tolist() for r in rows]}")
             self.in_flight = rows
 
-    def ahead(self, model: Model, x: np.ndarray, t: float) -> tuple[np.ndarray, float]:
+    def ahead(self, model: Model, x: np.ndarray, t: float, p: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """The state ``steps`` samples after the finite measurement ``x`` (at time ``t``) under
-        the inputs in flight, and the time then."""
+        the inputs in flight, and the time then; ``p``: the values of the model's declared
+        parameters to predict with (default: the model's own; the controller passes the
+        run-time values of :meth:`~mpfc.Controller.set_parameters`)."""
         if self._model is not model:  # built again after update(parameters=...), which makes a new model
-            # d model steps as one SX function (x, [u_1 .. u_d]) -> x_d, called in place: one
+            # d model steps as one SX function (x, [u_1 .. u_d], p) -> x_d, called in place: one
             # Python call per feedback, not d calls with their DM conversions
-            fn = model_step(model, self.dt, self.substeps).fold(self.steps).expand()
-            self._call, self._model = InPlaceCall(fn), model
+            step = model_step(model, self.dt, self.substeps, parametric=True)
+            xs, us = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu * self.steps)
+            ps = ca.SX.sym("p", len(model.parameter_names))
+            z = xs
+            for j in range(self.steps):
+                z = step(z, us[j * model.nu:(j + 1) * model.nu], ps)
+            self._call, self._model = InPlaceCall(ca.Function("mpfc_delay", [xs, us, ps], [z])), model
         call = self._call
         assert call is not None
         call.args[0][:] = x
         np.concatenate(self.in_flight, out=call.args[1])
+        call.args[2][:] = model.parameter_values if p is None else p
         call.call()
         return call.res[0].copy(), t + self.steps * self.dt
 

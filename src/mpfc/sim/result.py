@@ -116,6 +116,7 @@ class ViolationCheck:
 _ARRAYS = (
     "t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost", "fallback", "x_final",
     "stage_cost", "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error", "preparation_time",
+    "x_hat", "d_hat", "estimator_time",
 )
 
 
@@ -187,6 +188,12 @@ class SimulationResult:
     approach
         Per step, whether the approach mode's controller made it (:mod:`mpfc.control.approach`), (K,);
         all False without the approach mode (empty for results saved before it was recorded).
+    x_hat, d_hat, estimator_status, estimator_time, disturbance_names
+        With an estimator in the loop (:func:`mpfc.simulate`'s ``estimator``), per step: the
+        estimate of the state the controller was given (K, nx), of the disturbance (K, nd,
+        named by ``disturbance_names``), the estimator's status
+        (:class:`~mpfc.estimation.EstimatorStatus` values) and its wall time (s, (K,)); empty
+        without one.
     """
 
     kind: str
@@ -231,12 +238,18 @@ class SimulationResult:
     stall_time: float | None = None
     preparation_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
     approach: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    x_hat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    d_hat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    estimator_status: tuple[str, ...] = ()
+    estimator_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    disturbance_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("t", "x", "u", "theta", "v", "path_error", "solve_time", "feedback_time", "iterations", "cost",
                      "fallback", "x_final", "end_error", "u_lb", "u_ub", "x_lb", "x_ub", "stage_cost",
                      "terminal_active", "prediction", "path_samples", "lateral_error", "lag_error",
-                     "cold_start", "wall_time", "slack", "preparation_time", "approach"):
+                     "cold_start", "wall_time", "slack", "preparation_time", "approach", "x_hat", "d_hat",
+                     "estimator_time"):
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -244,6 +257,8 @@ class SimulationResult:
         object.__setattr__(self, "action", tuple(self.action))
         object.__setattr__(self, "slack_names", tuple(self.slack_names))
         object.__setattr__(self, "violations", tuple(self.violations))
+        object.__setattr__(self, "estimator_status", tuple(self.estimator_status))
+        object.__setattr__(self, "disturbance_names", tuple(self.disturbance_names))
 
     # -- metrics --------------------------------------------------------------------------
     @property
@@ -397,6 +412,8 @@ class SimulationResult:
             "violations": [[v.step, v.name, v.magnitude] for v in self.violations],
             "stalled_at": self.stalled_at,
             "stall_time": self.stall_time,
+            "estimator_status": list(self.estimator_status),
+            "disturbance_names": list(self.disturbance_names),
         }
         with open(path, "wb") as fh:
             np.savez(fh, header=np.array(json.dumps(header)), **arrays)
@@ -425,6 +442,8 @@ class SimulationResult:
             violations=tuple(Violation(int(s), str(n), float(m)) for s, n, m in header.get("violations", [])),
             stalled_at=header.get("stalled_at"),
             stall_time=header.get("stall_time"),
+            estimator_status=tuple(header.get("estimator_status", ())),
+            disturbance_names=tuple(header.get("disturbance_names", ())),
             **arrays,
         )
 

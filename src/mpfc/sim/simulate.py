@@ -15,6 +15,7 @@ from mpfc.control.approach import Approach, ApproachMode
 from mpfc.control.controller import Controller
 from mpfc.control.policy import nearest_zero
 from mpfc.errors import ConfigurationError, SolverError
+from mpfc.estimation.base import EstimateStep, Estimator
 from mpfc.ocp.codegen import CASADI_VERSION, InPlaceCall
 from mpfc.ocp.transcription import Transcription
 from mpfc.problem.model import Model, _rk4
@@ -145,6 +146,7 @@ def simulate(
     stop_at_end: bool = True,
     approach: ApproachMode | Approach | None = None,
     options: SimulationOptions | None = None,
+    estimator: Estimator | None = None,
 ) -> SimulationResult:
     """Run the closed loop from ``x0`` for ``duration`` seconds.
 
@@ -172,6 +174,19 @@ def simulate(
         settle time, end tolerance and stall check of the metrics; measurement noise and a
         sensor model; the input delay; a disturbance of the plant; a progress bar). ``None``:
         the defaults.
+    estimator
+        An estimator (:class:`~mpfc.estimation.Estimator`, e.g. the
+        :class:`~mpfc.estimation.ExtendedKalmanFilter` of :meth:`mpfc.estimation.Estimation.estimator`):
+        the controller is given its estimate, not the plant's state. Each step the plant is
+        measured, y = m(x_s) + noise (``m`` and the noise's deviations are the estimator's
+        measurement, the noise drawn from ``options.rng``; x_s is the state the sensor model
+        ``options.measurement`` and ``options.measurement_noise`` make of x, x itself without
+        them), the estimator is updated with y and the input that acted over the last interval
+        (as the controller knows it: the one it sent ``controller.input_delay`` steps before),
+        its disturbance estimate is set as the controller model's parameters
+        (:meth:`~mpfc.Controller.set_parameters`) and the controller's feedback runs at x_hat.
+        It starts from x0 with d = 0. The path error is still the plant's; ``x_hat``,
+        ``d_hat``, ``estimator_status`` and ``estimator_time`` of the result record the estimates.
 
     Every step, the applied input (its bounds and the model's constraints c(x, u) <= 0) and
     the plant state reached (its bounds) are checked by mpfc itself, not taken from the
@@ -198,6 +213,10 @@ def simulate(
     plant = _as_plant(plant, options.disturbance, model, controller.problem.dt)
     noise = options.noise(model.nx)
     stepper = _stepper(controller, approach)
+    sensor = _Sensor.of(estimator, controller, options, xk) if estimator is not None else None
+    if sensor is not None and approach is not None:
+        raise ConfigurationError("approach: expected None with an estimator (the approach mode's twin controller "
+                                 "does not take the disturbance estimate), got an approach mode")
     run = _Run(controller, stepper, plant, xk, duration, stop_at_end=stop_at_end, settle_time=options.settle_time,
                end_tolerance=options.end_tolerance, stall_time=options.stall_time,
                stall_tolerance=options.stall_tolerance)
@@ -209,14 +228,14 @@ def simulate(
         bar = tqdm(total=run.steps, desc=f"{'tracking' if run.tracking else 'path following'}", unit="step",
                    leave=False)
     try:
-        return _loop(run, xk, stop_at_end=stop_at_end, options=options, noise=noise, bar=bar)
+        return _loop(run, xk, stop_at_end=stop_at_end, options=options, noise=noise, bar=bar, sensor=sensor)
     finally:
         if bar is not None:
             bar.close()
 
 
 def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOptions, noise: np.ndarray | None,
-          bar: Any) -> SimulationResult:
+          bar: Any, sensor: _Sensor | None = None) -> SimulationResult:
     """The closed loop itself: measure, feedback, apply (late by the input delay), check, advance the plant."""
     stepper, plant, model, dt = run.stepper, run.plant, run.model, run.problem.dt
     measurement, rng = options.measurement, options.rng
@@ -228,13 +247,19 @@ def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOp
         for k in range(run.steps):
             tk = k * dt
             xm = xk if measurement is None else np.asarray(measurement(tk, xk.copy()), dtype=float)
+            if noise is not None:
+                xm = xm + noise * rng.standard_normal(model.nx)  # type: ignore[union-attr]
+            if sensor is not None:  # the plant's outputs -> the estimate the controller is given
+                xm = sensor.estimate(xm)
             try:
                 # the real-time order: the measurement -> feedback -> the input is sent; the next
                 # step's preparation runs while the plant moves (below, before the plant's interval)
-                s = stepper.feedback(xm if noise is None else xm + noise * rng.standard_normal(model.nx), tk)  # type: ignore[union-attr]
+                s = stepper.feedback(xm, tk)
             except SolverError as exc:
-                exc.partial_result = run.result(xk)
+                exc.partial_result = run.result(xk, sensor)
                 raise
+            if sensor is not None:
+                sensor.sent(np.asarray(s.u))
             if pending:
                 pending.append(np.asarray(s.u))
                 u_applied = pending.pop(0)
@@ -248,7 +273,7 @@ def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOp
             except RuntimeError as exc:  # CVODES gave up: keep what was simulated
                 raise SolverError(
                     f"the plant integration failed at step {k} (t = {tk:g} s): {str(exc).strip()[:300]}",
-                    partial_result=run.result(xk),
+                    partial_result=run.result(xk, sensor),
                 ) from exc
             xk = x_next
             finite = bool(np.isfinite(xk).all())
@@ -257,16 +282,81 @@ def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOp
             if bar is not None:
                 bar.update(1)
             if not finite:
-                raise SolverError(f"the plant state became non-finite after step {k}", partial_result=run.result(run.xs[-1]))
+                raise SolverError(f"the plant state became non-finite after step {k}",
+                                  partial_result=run.result(run.xs[-1], sensor))
             y = run.output(xk)  # the next step's output, computed once
             if stop_at_end and run.at_end(y, s.theta):
                 break
     except KeyboardInterrupt as exc:
         # an interrupted run keeps its data: the steps recorded so far ride on the exception
         run.drop_incomplete()
-        exc.partial_result = run.result(xk)  # type: ignore[attr-defined]
+        exc.partial_result = run.result(xk, sensor)  # type: ignore[attr-defined]
         raise
-    return run.result(xk)
+    return run.result(xk, sensor)
+
+
+class _Sensor:
+    """The estimator in the loop: the plant's outputs in, the estimate out; its record per step."""
+
+    def __init__(self, estimator: Any, controller: Controller, rng: np.random.Generator | None,
+                 x0: np.ndarray) -> None:
+        self.estimator, self.controller, self.rng = estimator, controller, rng
+        aug = estimator.augmented
+        self.measurement = aug.measurement
+        self.names = tuple(estimator.disturbance_names)
+        self.in_dynamics = bool(aug.in_dynamics)
+        self.delay = controller.input_delay
+        self.sent_inputs: list[np.ndarray] = []
+        self.u0 = nearest_zero(controller.problem.model.u_lb, controller.problem.model.u_ub)
+        self.steps: list[EstimateStep] = []
+        estimator.reset(x0)
+
+    @classmethod
+    def of(cls, estimator: Any, controller: Controller, options: SimulationOptions, x0: np.ndarray) -> _Sensor:
+        """The sensor of ``estimator`` for ``controller``, checked."""
+        if not isinstance(estimator, Estimator) or not hasattr(estimator, "augmented"):
+            raise ConfigurationError(f"estimator: expected an mpfc.estimation estimator (e.g. ExtendedKalmanFilter), "
+                                     f"got {type(estimator).__name__}")
+        model = controller.problem.model
+        aug = estimator.augmented
+        if (aug.nx, aug.model.nu) != (model.nx, model.nu):
+            raise ConfigurationError(f"estimator: expected one of a model with {model.nx} states and {model.nu} "
+                                     f"inputs, got {aug.nx} and {aug.model.nu}")
+        missing = sorted(set(aug.names) - set(model.parameter_names)) if aug.in_dynamics else []
+        if missing:
+            raise ConfigurationError(f"controller: expected a model with the disturbance parameters {missing} "
+                                     "(build it from Estimation.problem(problem)), got one without")
+        if aug.measurement.noise.any() and options.rng is None:
+            raise ConfigurationError("options.rng: expected a numpy.random.Generator (the measurement noise's stream) "
+                                     "with an estimator whose measurement has noise, got None")
+        return cls(estimator, controller, options.rng, x0)
+
+    def estimate(self, x: np.ndarray) -> np.ndarray:
+        """Measure ``x`` (the state the sensor sees), update the estimator, set d_hat: x_hat."""
+        k = len(self.steps)
+        u = None
+        if k:
+            j = k - 1 - self.delay  # the input that acted over the last interval, as the controller knows it
+            u = self.sent_inputs[j] if j >= 0 else self.u0
+        step = self.estimator.update(self.measurement.sample(x, self.rng), u)
+        self.steps.append(step)
+        if self.in_dynamics:
+            self.controller.set_parameters(dict(zip(self.names, step.d_hat.tolist(), strict=True)))
+        x_hat: np.ndarray = step.x_hat
+        return x_hat
+
+    def sent(self, u: np.ndarray) -> None:
+        """The input the controller sent this step."""
+        self.sent_inputs.append(u)
+
+    def record(self, n: int, nx: int) -> dict[str, Any]:
+        """The result's estimation fields of the first ``n`` steps."""
+        st = self.steps[:n]
+        return {"x_hat": np.array([s.x_hat for s in st], dtype=float).reshape(len(st), nx),
+                "d_hat": np.array([s.d_hat for s in st], dtype=float).reshape(len(st), len(self.names)),
+                "estimator_status": tuple(s.status.value for s in st),
+                "estimator_time": np.array([s.time for s in st], dtype=float),
+                "disturbance_names": self.names}
 
 
 def _as_plant(plant: Plant | Model | None, disturbance: Callable[[Any, Any], Any] | None, model: Model, dt: float
@@ -357,8 +447,9 @@ class _Run:
         for v in (self.xs, self.us, self.ys, self.taken, self.appr):
             del v[n:]
 
-    def result(self, x_final: np.ndarray) -> SimulationResult:
-        """The result of the steps recorded so far, the plant at ``x_final`` after them."""
+    def result(self, x_final: np.ndarray, sensor: _Sensor | None = None) -> SimulationResult:
+        """The result of the steps recorded so far, the plant at ``x_final`` after them (``sensor``:
+        the estimator's record)."""
         loop_time = time.perf_counter() - self.wall0
         controller, problem, model, idx, dt = self.controller, self.problem, self.model, self.idx, self.problem.dt
         n = self._complete()
@@ -424,6 +515,7 @@ class _Run:
             stalled_at=stalled,
             stall_time=self.stall_time,
             approach=approaching,
+            **(sensor.record(n, model.nx) if sensor is not None else {}),
         )
 
 
