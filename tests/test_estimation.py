@@ -1,0 +1,184 @@
+"""State and disturbance estimation (mpfc.estimation): the EKF against an independent Kalman
+filter, the detectability test along the path, offset-free path following, the fallback."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg
+
+import mpfc
+from mpfc.estimation import (
+    DisturbanceModel,
+    EKFSettings,
+    Estimation,
+    EstimatorStatus,
+    ExtendedKalmanFilter,
+    Measurement,
+    moving_points,
+)
+from mpfc.models import unicycle
+
+AC = np.array([[0.0, 1.0], [-2.0, -0.3]])
+BC = np.array([[0.0], [1.0]])
+DT = 0.1
+
+
+def _linear() -> mpfc.Model:
+    return mpfc.Model(dynamics=lambda x, u: ca.mtimes(ca.DM(AC), x) + ca.mtimes(ca.DM(BC), u), states=2, inputs=1)
+
+
+def _rk4_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One classic RK4 step of x' = A x + B u, u held: x+ = Ad x + Bd u (its Taylor polynomial)."""
+    n = A.shape[0]
+    A2, A3 = A @ A, A @ A @ A
+    Ad = np.eye(n) + h * A + h**2 * A2 / 2 + h**3 * A3 / 6 + h**4 * A3 @ A / 24
+    Bd = (h * np.eye(n) + h**2 * A / 2 + h**3 * A2 / 6 + h**4 * A3 / 24) @ B
+    return Ad, Bd
+
+
+def _augmented_linear() -> tuple[ExtendedKalmanFilter, np.ndarray, np.ndarray, np.ndarray]:
+    m = _linear()
+    aug = DisturbanceModel("input").augment(m, Measurement.of_states(m, [0], noise=0.05))
+    ekf = ExtendedKalmanFilter(aug, dt=DT, substeps=1, settings=EKFSettings(compiled=False))
+    Ad, Bd = _rk4_matrices(AC, BC, DT)
+    Aa = np.block([[Ad, Bd], [np.zeros((1, 2)), np.eye(1)]])  # (x, d) with d' = 0 entering as u + d
+    Ba = np.r_[Bd, np.zeros((1, 1))]
+    C = np.array([[1.0, 0.0, 0.0]])
+    return ekf, Aa, Ba, C
+
+
+def test_ekf_equals_a_kalman_filter_on_a_linear_system():
+    ekf, Aa, Ba, C = _augmented_linear()
+    Q, R, P = ekf.noise.Q, ekf.noise.R, ekf.noise.P0.copy()
+    x = np.array([0.1, 0.0, 0.0])
+    ekf.reset(x[:2])
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    u_prev = None
+    for k in range(300):
+        y, u = rng.normal(size=1), rng.normal(size=1)
+        if k:  # the textbook filter: predict, then correct
+            x, P = Aa @ x + Ba @ u_prev, Aa @ P @ Aa.T + Q
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        x, P = x + K @ (y - C @ x), (np.eye(3) - K @ C) @ P
+        s = ekf.update(y, u_prev)
+        assert s.status is EstimatorStatus.CORRECTED
+        worst = max(worst, float(np.abs(np.r_[s.x_hat, s.d_hat] - x).max()), float(np.abs(s.covariance - P).max()))
+        u_prev = u
+    assert worst < 1e-9  # measured 6e-15
+
+
+def test_ekf_steady_state_gain_is_the_dare_gain():
+    ekf, Aa, _, C = _augmented_linear()
+    Q, R = ekf.noise.Q, ekf.noise.R
+    ekf.reset([0.0, 0.0])
+    for k in range(2000):  # the covariance converges whatever the data (linear: P does not depend on y, u)
+        s = ekf.update([0.0], None if k == 0 else [0.0])
+    P_prior = scipy.linalg.solve_discrete_are(Aa.T, C.T, Q, R)  # the prediction's covariance at steady state
+    K_dare = P_prior @ C.T @ np.linalg.inv(C @ P_prior @ C.T + R)
+    P_post = s.covariance
+    # the filter's gain from its converged posterior: K = P_post C' R^-1
+    K_ekf = P_post @ C.T @ np.linalg.inv(R)
+    assert np.abs(K_ekf - K_dare).max() < 1e-9 * max(1.0, np.abs(K_dare).max())
+
+
+def test_nan_measurement_falls_back_to_the_prediction_and_says_so():
+    ekf, Aa, Ba, _ = _augmented_linear()
+    ekf.reset([0.2, -0.1])
+    first = ekf.update([0.2])
+    s = ekf.update([np.nan], [0.5])
+    assert s.status is EstimatorStatus.PREDICTED and s.status.ok is False
+    assert "y[0] (x1) = nan is not finite" in s.message
+    np.testing.assert_allclose(np.r_[s.x_hat, s.d_hat], Aa @ np.r_[first.x_hat, first.d_hat] + Ba @ [0.5], atol=1e-12)
+    assert ekf.update([0.1], [0.0]).status is EstimatorStatus.CORRECTED  # and it corrects again
+
+
+def test_non_finite_filter_numbers_keep_the_last_estimate_and_reset_the_covariance():
+    ekf, _, _, _ = _augmented_linear()
+    ekf.reset([0.2, -0.1])
+    good = ekf.update([0.2])
+    s = ekf.update([0.1], [np.inf])
+    assert s.status is EstimatorStatus.FAILED and "not finite" in s.message
+    np.testing.assert_array_equal(s.x_hat, good.x_hat)
+    np.testing.assert_array_equal(s.covariance, ekf.noise.P0)
+
+
+def test_measurement_and_disturbance_errors_name_the_key():
+    m = unicycle()
+    with pytest.raises(mpfc.ConfigurationError, match=r"measurement.states: expected names of"):
+        Measurement.of_states(m, ["x9"])
+    with pytest.raises(mpfc.ConfigurationError, match=r"measurement.noise: expected standard deviations >= 0"):
+        Measurement.of_states(m, [0, 1], noise=-1.0)
+    with pytest.raises(mpfc.ConfigurationError, match=r"disturbance.kind: expected one of \['input', 'state', 'output'\], got 'bias'"):
+        DisturbanceModel("bias")
+    with pytest.raises(mpfc.ConfigurationError, match=r"disturbance.targets: expected inputs of \['u1', 'u2'\]"):
+        DisturbanceModel("input", ("u3",)).augment(m, Measurement.of_states(m, [0, 1]))
+    with pytest.raises(mpfc.ConfigurationError, match=r"estimator.kind: expected one of \['ekf'\], got 'ukf'"):
+        Estimation(Measurement.of_states(m, [0, 1]), kind="ukf")
+
+
+def _line_problem() -> mpfc.PathFollowingProblem:
+    path = mpfc.Path(lambda s: ca.vertcat(s, 0 * s, 0 * s), -20.0, 0.0, name="line")
+    return mpfc.PathFollowingProblem(model=unicycle(), path=path,
+                                     timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.5, v_min=0.0, v_max=0.5),
+                                     Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 10.0], horizon=20, dt=DT,
+                                     projection_indices=(0, 1))
+
+
+def _biased_plant(m: mpfc.Model, bias: list[float]) -> mpfc.Model:
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    return mpfc.Model(dynamics=ca.Function("f_plant", [x, u], [m.f(x, u + ca.DM(bias))]), states=m.state_names,
+                      inputs=m.input_names, state_bounds=(m.x_lb, m.x_ub), input_bounds=(m.u_lb, m.u_ub))
+
+
+@pytest.fixture(scope="module")
+def nominal_line():
+    """The nominal closed loop on the line (no mismatch): the trajectory the detectability test runs on."""
+    prob = _line_problem()
+    return prob, mpfc.simulate(mpfc.Controller(prob), [-20.0, 0.0, 0.0], duration=6.0, stop_at_end=False)
+
+
+def test_detectability_is_checked_along_the_path_not_at_rest(nominal_line):
+    prob, r = nominal_line
+    m = prob.model
+    X, U = moving_points(r.x, r.u, r.theta)
+    assert (U[:, 0] > 0.25).all()  # moving: the unicycle's speed at every point tested
+    est = Estimation(Measurement.of_states(m, ["x1", "x2"]), DisturbanceModel("input"))
+    assert est.detectability(m, X, U, dt=DT, substeps=prob.substeps).detectable
+    # at rest the heading is unobservable from the position: the same model is refused there
+    with pytest.raises(mpfc.ConfigurationError, match=r"rank \[I - A, -B_d; C, C_d\] = n \+ n_d = 5 along the path, got 4"):
+        est.detectability(m, np.zeros((3, 3)), np.zeros((3, 2)), dt=DT, substeps=prob.substeps)
+
+
+def test_non_detectable_disturbance_model_is_refused_with_the_rank_condition_and_a_choice(nominal_line):
+    prob, r = nominal_line
+    m = prob.model
+    X, U = moving_points(r.x, r.u, r.theta)
+    position = Measurement.of_states(m, ["x1", "x2"])
+    with pytest.raises(mpfc.ConfigurationError,
+                       match=r"output disturbance \['d_x1', 'd_x2'\] is not detectable.*rank \[I - A, -B_d; C, C_d\] = "
+                             r"n \+ n_d = 5 along the path, got 3.*choose kind = 'input' on \['d_u1', 'd_u2'\]"):
+        Estimation(position, DisturbanceModel("output")).detectability(m, X, U, dt=DT, substeps=prob.substeps)
+    with pytest.raises(mpfc.ConfigurationError, match=r"expected n_d <= n_y .* got n_d = 2 > n_y = 1"):
+        Estimation(Measurement.of_states(m, ["x2"]), DisturbanceModel("input")).detectability(
+            m, X, U, dt=DT, substeps=prob.substeps)
+
+
+@pytest.mark.slow
+def test_offset_free_on_a_straight_path_under_a_constant_input_disturbance(nominal_line):
+    prob, _ = nominal_line
+    plant = _biased_plant(prob.model, [0.0, 0.1])  # the yaw rate 0.1 rad/s off
+    x0 = [-20.0, 0.0, 0.0]
+    blind = mpfc.simulate(mpfc.Controller(prob), x0, duration=12.0, plant=plant, stop_at_end=False)
+    est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.0), DisturbanceModel("input"))
+    ctl = mpfc.Controller(est.problem(prob))
+    r = mpfc.simulate(ctl, x0, duration=12.0, plant=plant, stop_at_end=False, estimator=est.estimator(prob))
+    steady = r.t >= 8.0
+    assert blind.path_error[steady].mean() > 1.5e-3  # measured 3.2e-3: the offset without the estimate
+    assert r.path_error[steady].max() < 1e-5  # measured 1.3e-7
+    np.testing.assert_allclose(r.d_hat[-1], [0.0, 0.1], atol=1e-4)  # the disturbance found
+    assert set(r.estimator_status) == {"corrected"} and r.x_hat.shape == r.x.shape
+    # the path error is the plant's, not the estimate's
+    np.testing.assert_allclose(r.path_error, np.abs(r.x[:, 1]), atol=1e-9)
