@@ -79,6 +79,10 @@ class Scenario:
     measurement
         ``measurement(t, x) -> x_measured``, a sensor model in place of the plant state (see
         :func:`mpfc.simulate`); the ``[plant] noise`` is added on top of it.
+    estimator
+        An estimator built before (:meth:`mpfc.estimation.Estimation.estimator`), given with the
+        ``controller`` of its problem; ``None``: the file's ``[estimator]`` one where the file
+        has a ``[measurement]`` table (built here), else none.
     """
 
     problem: ProblemFile
@@ -87,6 +91,7 @@ class Scenario:
     plant: Plant | None = None
     approach: ApproachMode | Approach | None = None
     measurement: Callable[[float, np.ndarray], Any] | None = None
+    estimator: Any = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.problem, ProblemFile):
@@ -143,14 +148,22 @@ class Scenario:
         pf = self.problem
         ctl = self.build_controller()
         settings = pf.plant
+        estimator = self.build_estimator()
         rng = None
-        if settings.noise is not None:
+        if settings.noise is not None or (estimator is not None and estimator.augmented.measurement.noise.any()):
             rng = noise_rng(settings.seed if seed is None else seed, spawn_key)
         options = SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance,
                                     measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
                                     input_delay=settings.input_delay, progress=progress)
         return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.problem.dt),
-                        stop_at_end=pf.stop_at_end, approach=self.approach, options=options)
+                        stop_at_end=pf.stop_at_end, approach=self.approach, options=options, estimator=estimator)
+
+    def build_estimator(self) -> Any:
+        """The estimator the run uses: ``estimator``, or the file's (``[measurement]``, ``[disturbance]``,
+        ``[estimator]``) for ``which`` problem, or ``None``."""
+        if self.estimator is not None or self.problem.estimation is None:
+            return self.estimator
+        return self.problem.estimation.estimator(getattr(self.problem, self.which), cache_dir=self.problem.solver.cache_dir)
 
 
 # -- a run directory -------------------------------------------------------------------------------

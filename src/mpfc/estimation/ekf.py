@@ -28,6 +28,9 @@ from mpfc.ocp.codegen import DEFAULT_OPTIMIZATION, InPlaceCall, build_functions
 
 __all__ = ["EKFSettings", "ExtendedKalmanFilter", "NoiseCovariances"]
 
+INPUT_NOISE = 0.0
+"""The default input noise of :class:`EKFSettings`, as a fraction of each bounded input's range."""
+
 _MIN_STD = 1e-6
 """The smallest measurement standard deviation R is made from: a noise-free sensor (0) would make
 C P C' + R singular wherever P is."""
@@ -43,7 +46,12 @@ class EKFSettings:
     ----------
     state_noise
         Process noise of each state per sampling interval, in the state's unit (Q's x block is
-        its square). Default: sigma, the model is trusted as much as the sensor per step.
+        its square). Default: sigma / 4 (the model trusted more than the sensor over a step).
+    input_noise
+        The inputs' noise per interval, in the inputs' units (U, entering the prediction's
+        covariance as G U G' with G = dF/du): how far the input the plant applies may be from
+        the one sent (a gain error is such a noise). Default: :data:`INPUT_NOISE` times each
+        input's range where both its bounds are finite, else 0.
     disturbance_noise
         The random walk of each disturbance per interval (Q's d block): how fast the estimate
         of d may move. Larger: a mismatch is absorbed sooner and the estimate is noisier.
@@ -57,6 +65,7 @@ class EKFSettings:
     """
 
     state_noise: Any = None
+    input_noise: Any = None
     disturbance_noise: Any = None
     measurement_noise: Any = None
     initial_state_std: Any = None
@@ -66,7 +75,7 @@ class EKFSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.compiled, bool):
             raise ConfigurationError(f"estimator.compiled: expected true or false, got {self.compiled!r}")
-        for name in ("state_noise", "disturbance_noise", "measurement_noise", "initial_state_std",
+        for name in ("state_noise", "input_noise", "disturbance_noise", "measurement_noise", "initial_state_std",
                      "initial_disturbance_std"):
             value = getattr(self, name)
             if value is None:
@@ -93,33 +102,38 @@ class EKFSettings:
             return arr
 
         R = std("measurement_noise", aug.ny, 0.0) if self.measurement_noise is not None else sensor
-        q = np.r_[std("state_noise", aug.nx, sigma), std("disturbance_noise", aug.nd, 5 * sigma)]
+        q = np.r_[std("state_noise", aug.nx, 0.25 * sigma), std("disturbance_noise", aug.nd, 25 * sigma)]
         p0 = np.r_[std("initial_state_std", aug.nx, 10 * sigma), std("initial_disturbance_std", aug.nd, 0.1)]
-        return NoiseCovariances(np.diag(q**2), np.diag(np.maximum(R, _MIN_STD) ** 2), np.diag(p0**2))
+        span = np.where(np.isfinite(aug.model.u_ub - aug.model.u_lb), aug.model.u_ub - aug.model.u_lb, 0.0)
+        un = std("input_noise", aug.model.nu, 0.0) if self.input_noise is not None else INPUT_NOISE * span
+        return NoiseCovariances(np.diag(q**2), np.diag(np.maximum(R, _MIN_STD) ** 2), np.diag(p0**2), np.diag(un**2))
 
 
 @dataclass(frozen=True)
 class NoiseCovariances:
-    """Q (process, (nx + nd)²), R (measurement, ny²) and P0 (prior, (nx + nd)²) of a filter."""
+    """Q (process, (nx + nd)²), R (measurement, ny²), P0 (prior, (nx + nd)²) and U (the inputs'
+    noise, nu², entering the prediction's covariance as G U G' with G = dF/du) of a filter."""
 
     Q: np.ndarray
     R: np.ndarray
     P0: np.ndarray
+    U: np.ndarray
 
 
 def _functions(aug: AugmentedModel, dt: float, substeps: int) -> list[ca.Function]:
-    """predict (xa, P, u, p, Q) -> (xa, P); correct (xa, P, y, R) -> (xa, P); step: both."""
+    """predict (xa, P, u, p, Q, U) -> (xa, P); correct (xa, P, y, R) -> (xa, P); step: both."""
     n = aug.nx + aug.nd
     xa, u = ca.SX.sym("xa", n), ca.SX.sym("u", aug.model.nu)
     p = ca.SX.sym("p", len(aug.model.parameter_names))
-    P, Q = ca.SX.sym("P", n, n), ca.SX.sym("Q", n, n)
+    P, Q, U = ca.SX.sym("P", n, n), ca.SX.sym("Q", n, n), ca.SX.sym("U", aug.model.nu, aug.model.nu)
     y, R = ca.SX.sym("y", aug.ny), ca.SX.sym("R", aug.ny, aug.ny)
     x, d = xa[: aug.nx], xa[aug.nx:]
     F = ca.vertcat(aug.step(dt, substeps)(x, d, u, p), d)
     A = ca.jacobian(F, xa)
-    Pp = A @ P @ A.T + Q
-    predict = ca.Function("mpfc_ekf_predict", [xa, P, u, p, Q], [ca.densify(F), ca.densify(0.5 * (Pp + Pp.T))],
-                          ["xa", "P", "u", "p", "Q"], ["xa_pred", "P_pred"])
+    G = ca.jacobian(F, u)  # noise of the inputs (as the plant applies them) enters through G
+    Pp = A @ P @ A.T + Q + G @ U @ G.T
+    predict = ca.Function("mpfc_ekf_predict", [xa, P, u, p, Q, U], [ca.densify(F), ca.densify(0.5 * (Pp + Pp.T))],
+                          ["xa", "P", "u", "p", "Q", "U"], ["xa_pred", "P_pred"])
 
     def corrected(xv: ca.SX, Pv: ca.SX) -> tuple[ca.SX, ca.SX]:
         m = aug.output(xv[: aug.nx], xv[aug.nx:])
@@ -132,9 +146,9 @@ def _functions(aug: AugmentedModel, dt: float, substeps: int) -> list[ca.Functio
 
     correct = ca.Function("mpfc_ekf_correct", [xa, P, y, R], list(corrected(xa, P)),
                           ["xa", "P", "y", "R"], ["xa_post", "P_post"])
-    xa_pred, P_pred = predict(xa, P, u, p, Q)
-    step = ca.Function("mpfc_ekf_step", [xa, P, u, p, Q, y, R], [*corrected(xa_pred, P_pred), xa_pred, P_pred],
-                       ["xa", "P", "u", "p", "Q", "y", "R"], ["xa_post", "P_post", "xa_pred", "P_pred"])
+    xa_pred, P_pred = predict(xa, P, u, p, Q, U)
+    step = ca.Function("mpfc_ekf_step", [xa, P, u, p, Q, U, y, R], [*corrected(xa_pred, P_pred), xa_pred, P_pred],
+                       ["xa", "P", "u", "p", "Q", "U", "y", "R"], ["xa_post", "P_post", "xa_pred", "P_pred"])
     return [predict, correct, step]
 
 
@@ -198,13 +212,15 @@ class ExtendedKalmanFilter:
     def tune(self, noise: NoiseCovariances) -> None:
         """New noise covariances (no build): Q and R from now on, P0 at the next :meth:`reset`."""
         n, ny = self.nx + self.nd, self.augmented.ny
-        for name, M, size in (("Q", noise.Q, n), ("R", noise.R, ny), ("P0", noise.P0, n)):
+        for name, M, size in (("Q", noise.Q, n), ("R", noise.R, ny), ("P0", noise.P0, n),
+                              ("U", noise.U, self.augmented.model.nu)):
             val.matrix(f"noise.{name}", M, size)
         self.noise = noise
-        self._predict.args[4][:] = np.asarray(noise.Q, dtype=float).ravel(order="F")
-        self._step.args[4][:] = np.asarray(noise.Q, dtype=float).ravel(order="F")
+        for call in (self._predict, self._step):
+            call.args[4][:] = np.asarray(noise.Q, dtype=float).ravel(order="F")
+            call.args[5][:] = np.asarray(noise.U, dtype=float).ravel(order="F")
         self._correct.args[3][:] = np.asarray(noise.R, dtype=float).ravel(order="F")
-        self._step.args[6][:] = np.asarray(noise.R, dtype=float).ravel(order="F")
+        self._step.args[7][:] = np.asarray(noise.R, dtype=float).ravel(order="F")
 
     def reset(self, x0_hat: Any, d0_hat: Any = None) -> None:
         """Start from the prior (x0_hat, d0_hat) with covariance P0 (d0_hat default 0)."""
@@ -235,7 +251,7 @@ class ExtendedKalmanFilter:
             call.args[0][:] = self._xa
             call.args[1][:] = self._P.ravel(order="F")
             call.args[2][:] = uv
-            call.args[5][:] = yv
+            call.args[6][:] = yv
         call.call()
         xa, P = call.res[0], call.res[1]
         if np.isfinite(xa).all() and np.isfinite(P).all():

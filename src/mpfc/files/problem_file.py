@@ -76,8 +76,10 @@ import numpy as np
 from mpfc.control.controller import Controller
 from mpfc.control.policy import FailurePolicy
 from mpfc.errors import ConfigurationError
+from mpfc.estimation import Estimation
 from mpfc.files import corridor_tables as _corr
 from mpfc.files import expressions as expr
+from mpfc.files.estimation_tables import ESTIMATION_TABLES, estimation
 from mpfc.files.model_table import MODEL_KEYS as _MODEL_KEYS
 from mpfc.files.model_table import catalogue
 from mpfc.files.model_table import model as _model
@@ -201,6 +203,10 @@ class ProblemFile:
     policy
         The failure policy of both controllers (the ``[failure_policy]`` table; default
         :class:`~mpfc.FailurePolicy`).
+    estimation
+        The closed loop's estimation (the ``[measurement]``, ``[disturbance]`` and ``[estimator]``
+        tables, :mod:`mpfc.files.estimation_tables`), or ``None``: both controllers are given
+        the estimate and predict with the disturbance estimate (:meth:`controller`).
     """
 
     name: str
@@ -222,13 +228,18 @@ class ProblemFile:
     plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
     policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
     input_delay: int = 0
+    estimation: Estimation | None = None
 
     def controller(self, which: str = "path_following") -> Controller:
         """A :class:`~mpfc.Controller` of ``which`` problem (``"path_following"`` or ``"tracking"``) as the
-        file configures it: its solver options, projection, failure policy and input delay."""
+        file configures it: its solver options, projection, failure policy and input delay (and,
+        with :attr:`estimation`, the disturbance estimate as its model's parameters)."""
         if which not in ("path_following", "tracking"):
             raise ConfigurationError(f"which: expected 'path_following' or 'tracking', got {which!r}")
-        return Controller(getattr(self, which), options=self.solver, projection=self.projection, policy=self.policy,
+        problem = getattr(self, which)
+        if self.estimation is not None:
+            problem = self.estimation.problem(problem)
+        return Controller(problem, options=self.solver, projection=self.projection, policy=self.policy,
                           input_delay=self.input_delay)
 
 
@@ -256,7 +267,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
                                   "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
-                                  "speed_limit", "failure_policy"), {})
+                                  "speed_limit", "failure_policy", *ESTIMATION_TABLES), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -307,7 +318,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
                        tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
-                       input_delay=delay, **run)
+                       input_delay=delay, estimation=estimation(top, model), **run)
 
 
 def _policy(t: _Table | None, model: Model, dt: float) -> FailurePolicy:

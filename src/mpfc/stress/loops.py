@@ -38,26 +38,60 @@ def problem_file(key: str) -> ProblemFile:
 
 
 def controller(key: str, backend: str, slot: str = "main", max_time: float | None = None,
-               input_delay: int | None = None) -> Any:
+               input_delay: int | None = None, estimated: bool = False) -> Any:
     """A cached controller of the file's path-following problem (reset before use) on ``backend``.
 
     ``slot`` separates the fresh-controller twin (R4's poisoning check); ``input_delay``: steps
-    the controller compensates (default the file's ``[controller] input_delay``).
+    the controller compensates (default the file's ``[controller] input_delay``); ``estimated``:
+    the controller of :func:`estimation`'s problem (it predicts with the disturbance estimate).
     """
     from mpfc.control.controller import Controller
     from mpfc.solvers import SolverOptions
 
     pf = problem_file(key)
     delay = pf.input_delay if input_delay is None else input_delay
-    ck = ("ctl", key, backend, slot, max_time, delay)
+    ck = ("ctl", key, backend, slot, max_time, delay, estimated)
     if ck not in _CACHE:
-        _CACHE[ck] = Controller(pf.path_following, options=SolverOptions(backend=backend, max_time=max_time),
+        problem = estimation(key).problem(pf.path_following) if estimated else pf.path_following
+        _CACHE[ck] = Controller(problem, options=SolverOptions(backend=backend, max_time=max_time),
                                 projection=pf.projection, policy=pf.policy, input_delay=delay)
     ctl = _CACHE[ck]
     base = getattr(ctl.backend, "backend", ctl.backend)  # unwrap a FaultyBackend of an earlier run
     ctl.backend = base
     ctl.reset()
     return ctl
+
+
+MEASURED = {"unicycle": ("x1", "x2"), "two_link_arm": ("q1", "q2"), "xy_table": ("px", "py")}
+"""What the rows with estimation measure of each catalogue model: the positions (the robot's
+without its heading, the arm's joint angles without their velocities, the table's axes)."""
+
+MEASUREMENT_NOISE = 0.002
+"""The standard deviation of the measured outputs' noise in the rows with estimation (R3's sensor noise)."""
+
+
+def estimation(key: str) -> Any:
+    """The estimation of the rows that run with one (cached): the problem file's ``[measurement]``,
+    ``[disturbance]`` and ``[estimator]`` tables where it has them, else the model's positions
+    (:data:`MEASURED`, every state for another model) with an input disturbance and an EKF."""
+    if ("est", key) not in _CACHE:
+        from mpfc.estimation import DisturbanceModel, Estimation, Measurement
+
+        pf = problem_file(key)
+        est = pf.estimation
+        if est is None:
+            m = pf.path_following.model
+            states = MEASURED.get(m.name, m.state_names)
+            est = Estimation(Measurement.of_states(m, states, noise=MEASUREMENT_NOISE), DisturbanceModel("input"))
+        _CACHE["est", key] = est
+    return _CACHE["est", key]
+
+
+def estimator(key: str) -> Any:
+    """The cached estimator of :func:`estimation` for the file's path-following problem (reset by the loop)."""
+    if ("ekf", key) not in _CACHE:
+        _CACHE["ekf", key] = estimation(key).estimator(problem_file(key).path_following)
+    return _CACHE["ekf", key]
 
 
 def approach(key: str, backend: str) -> Any:
@@ -94,17 +128,19 @@ def applies_approach(key: str) -> bool:
 
 def run_loop(key: str, ctl: Any, x0: Any, duration: float, *, stop_at_end: bool = True,
              plant: PlantSettings | None = None, measurement: Callable[[float, np.ndarray], Any] | None = None,
-             approach: Any = None) -> Any:
+             approach: Any = None, estimator: Any = None, seed: int | None = None) -> Any:
     """One closed loop of the problem's path following from ``x0`` for ``duration`` s, by the scenario runner.
 
     ``plant``: the row's plant (mismatch, disturbance, input delay; default the nominal plant:
-    a row decides its plant itself, the file's ``[plant]`` table is not used).
+    a row decides its plant itself, the file's ``[plant]`` table is not used). ``estimator``: the
+    controller is given its estimate (:func:`estimator`; ``ctl`` must be ``estimated``), its
+    measurement noise drawn from the stream of ``seed``.
     """
     from mpfc.scenario import Scenario
 
     pf = dataclasses.replace(problem_file(key), x0=np.asarray(x0, dtype=float), duration=float(duration),
                              stop_at_end=stop_at_end, plant=plant if plant is not None else PlantSettings())
-    return Scenario(pf, controller=ctl, approach=approach, measurement=measurement).run()
+    return Scenario(pf, controller=ctl, approach=approach, measurement=measurement, estimator=estimator).run(seed=seed)
 
 
 class CpuClock:

@@ -19,9 +19,16 @@ from mpfc.stress.loops import frac, quantile
 __all__: list[str] = []
 
 
-def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool = False) -> dict[str, Any]:
+def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool = False,
+            estimate: bool = False) -> dict[str, Any]:
     """One perturbed plant of R3 (``compensate``: the controller is told the plant's input delay,
-    ``Controller(input_delay=...)``; R3 itself runs without, benchmarks/delay_compensation.py with)."""
+    ``Controller(input_delay=...)``; R3 itself runs without, benchmarks/delay_compensation.py with).
+
+    ``estimate``: the same plant (gains, disturbance, delay) measured only at the outputs of
+    :func:`mpfc.stress.loops.estimation` (the positions, with R3's noise on them) and run with
+    its estimator: the controller is given the estimate and predicts with the disturbance
+    estimate. Without, the controller is given the whole state with R3's noise on every state.
+    """
     import casadi as ca
 
     from mpfc.problem.model import Model
@@ -38,10 +45,14 @@ def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool
     nrng = np.random.default_rng([seed, 33])
     delay = seed % 2
     try:
-        ctl = loops.controller(key, backend, input_delay=delay if compensate else 0)
+        ctl = loops.controller(key, backend, input_delay=delay if compensate else 0, estimated=estimate)
         perturbed = PlantSettings(model=plant, disturbance=lambda t, xx: ca.DM(d), input_delay=delay)
-        r = loops.run_loop(key, ctl, s.x0, duration, plant=perturbed, stop_at_end=False,
-                           measurement=lambda t, xx: xx + nrng.normal(0.0, noise, xx.size))
+        if estimate:
+            r = loops.run_loop(key, ctl, s.x0, duration, plant=perturbed, stop_at_end=False,
+                               estimator=loops.estimator(key), seed=seed)
+        else:
+            r = loops.run_loop(key, ctl, s.x0, duration, plant=perturbed, stop_at_end=False,
+                               measurement=lambda t, xx: xx + nrng.normal(0.0, noise, xx.size))
     except Exception as exc:
         return {"crash": f"{type(exc).__name__}: {exc}"[:300]}
     # an independent recount of the true plant's violations (plain NumPy, not ViolationCheck)
@@ -54,7 +65,10 @@ def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool
     recorded = {(v.step, v.name.split(" ")[0]) for v in r.violations}
     return {"crash": None, "reached": r.time_to_end is not None or bool(r.end_error.min() <= s.end_tolerance),
             "path_error_max": r.path_error_max, "silent": len(found - recorded), "violations": len(found),
-            "delay": delay, "gain": gain.tolist()}
+            "delay": delay, "gain": gain.tolist(), "time_to_end": r.time_to_end,
+            "feedback_ms": float(np.median(r.feedback_time) * 1e3),
+            "estimator_ms": float(np.median(r.estimator_time) * 1e3) if r.estimator_time.size else 0.0,
+            "estimator_fallbacks": sum(st != "corrected" for st in r.estimator_status)}
 
 
 def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:

@@ -1,0 +1,91 @@
+"""The ``[measurement]``, ``[disturbance]`` and ``[estimator]`` tables of a problem file.
+
+Together they make the closed loop's :class:`~mpfc.estimation.Estimation` (``ProblemFile.estimation``):
+what the plant's sensors report, where the prediction's constant disturbance enters and the
+estimator's noise model. A file without ``[measurement]`` has none (the controller is given
+the plant's state, as before); ``[disturbance]`` and ``[estimator]`` need ``[measurement]``::
+
+    [measurement]
+    states = ["x1", "x2"]          # or outputs = ["x1", "x2 + 0.1*x3"] (expressions of the states)
+    noise = 0.002                  # standard deviation: one for all, or one per output
+
+    [disturbance]
+    kind = "input"                 # "input", "state" or "output"
+    targets = ["u1", "u2"]         # default: every input / the measured states / every output
+
+    [estimator]
+    kind = "ekf"
+    state_noise = 0.002            # per interval; see mpfc.estimation.EKFSettings for all keys
+    disturbance_noise = 0.01
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from mpfc.errors import ConfigurationError
+from mpfc.estimation import DISTURBANCE_KINDS, ESTIMATOR_KINDS, DisturbanceModel, EKFSettings, Estimation, Measurement
+from mpfc.files import expressions as expr
+from mpfc.files.tables import _Table, _type_name, _wrap
+from mpfc.problem.model import Model
+
+__all__ = ["ESTIMATION_TABLES", "estimation"]
+
+ESTIMATION_TABLES = ("measurement", "disturbance", "estimator")
+"""The tables this module reads."""
+
+_NOISE_KEYS = ("state_noise", "input_noise", "disturbance_noise", "measurement_noise", "initial_state_std", "initial_disturbance_std")
+
+
+def estimation(top: _Table, model: Model) -> Estimation | None:
+    """The :class:`~mpfc.estimation.Estimation` of the file's three tables (``None`` without ``[measurement]``)."""
+    mt = top.optional_table("measurement", ("states", "outputs", "names", "noise"))
+    dt_ = top.optional_table("disturbance", ("kind", "targets"))
+    et = top.optional_table("estimator", ("kind", "compiled", "check", *_NOISE_KEYS))
+    if mt is None:
+        extra = [t.key for t in (dt_, et) if t is not None]
+        if extra:
+            raise ConfigurationError(f"{extra[0]}: expected a [measurement] table with it (what the estimator "
+                                     "measures), got none")
+        return None
+    measurement = _measurement(mt, model)
+    disturbance = None
+    if dt_ is not None:
+        targets = dt_.raw("targets", None)
+        if targets is not None and (not isinstance(targets, list) or not targets):
+            raise ConfigurationError(f"disturbance.targets: expected a non-empty array of names, got "
+                                     f"{_type_name(targets)} {targets!r}")
+        kind = dt_.string("kind", "input", choices=DISTURBANCE_KINDS)
+        disturbance = _wrap("disturbance", lambda: DisturbanceModel(kind, None if targets is None else tuple(targets)))
+    kind, check, settings = "ekf", True, EKFSettings()
+    if et is not None:
+        kind = et.string("kind", "ekf", choices=ESTIMATOR_KINDS)
+        check = et.boolean("check", True)
+        values = {k: et.numbers(k) for k in _NOISE_KEYS if et.has(k)}
+        settings = _wrap("estimator", lambda: EKFSettings(compiled=et.boolean("compiled", True), **values))
+    est = Estimation(measurement, disturbance, kind=kind, settings=settings, check=check)
+    _wrap("disturbance", lambda: est.augmented(model))  # targets and names checked now, not at the first run
+    return est
+
+
+def _measurement(t: _Table, model: Model) -> Measurement:
+    if t.has("states") == t.has("outputs"):
+        raise ConfigurationError(f"measurement: expected one of the keys states or outputs, got "
+                                 f"{'both' if t.has('states') else 'neither'}")
+    noise_raw = t.raw("noise", 0.0)
+    noise = t.number("noise") if not isinstance(noise_raw, list) else t.numbers("noise")
+    if t.has("states"):
+        states = t.raw("states")
+        if not isinstance(states, list) or not all(isinstance(s, str) for s in states):
+            raise ConfigurationError(f"measurement.states: expected an array of state names, got "
+                                     f"{_type_name(states)} {states!r}")
+        return _wrap("measurement", lambda: Measurement.of_states(model, states, noise=noise))
+    xs = [ca.SX.sym(n) for n in model.state_names]
+    y = expr.parse_vector(t.raw("outputs"), {**t.consts, **dict(zip(model.state_names, xs, strict=True))},
+                          name="measurement.outputs")
+    fn = ca.Function("mpfc_measurement", [ca.vertcat(*xs)], [y], ["x"], ["y"])
+    names = t.raw("names", None)
+    if names is not None and (not isinstance(names, list) or not all(isinstance(s, str) for s in names)):
+        raise ConfigurationError(f"measurement.names: expected an array of names, got {_type_name(names)} {names!r}")
+    labels = tuple(names) if names is not None else tuple(f"y{i + 1}" for i in range(int(y.numel())))
+    return _wrap("measurement", lambda: Measurement(fn, labels, noise))
