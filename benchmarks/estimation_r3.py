@@ -24,7 +24,6 @@ import argparse
 import json
 import platform
 import sys
-import time
 from datetime import date
 from pathlib import Path
 from typing import Any
@@ -55,13 +54,73 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "estimator_fallbacks": sum(int(r["estimator_fallbacks"]) for r in ok)}
 
 
+UNITS = {"robot": "m", "two_link_arm": "m", "xy_table": "cm"}
+LABELS = {"R3": "without (R3), blind to the delay", "estimated": "with, told the delay",
+          "estimated_blind": "with, blind to the delay"}
+
+
+def tables(data: dict[str, Any], plants: int) -> list[dict[str, Any]]:
+    """The docs' tables of the run's data: per problem and loop the outcome, and the estimation's cost."""
+    rows, cost = [], []
+    for name, loops in data.items():
+        for label, rec in loops.items():
+            s = rec["summary"]
+            rows.append([name.replace("_", " "), LABELS[label], f"{s['reached']}/{plants}",
+                         s["path_error_p50"], s["path_error_p95"], s["path_error_max"], UNITS[name],
+                         s["time_to_end_p50"], s["silent_violations"], s["crashes"], s["estimator_fallbacks"]])
+        est, base = loops["estimated"]["summary"], loops["R3"]["summary"]
+        per_run = [(r["feedback_ms"] + r["estimator_ms"]) / r["feedback_ms"] for r in loops["estimated"]["runs"]
+                   if r["crash"] is None and r["feedback_ms"] > 0]
+        cost.append([name.replace("_", " "), est["estimator_ms_p50"], est["feedback_ms_p50"], base["feedback_ms_p50"],
+                     float(np.median(per_run)) if per_run else None])
+    cols = ["problem", "estimation", "reached the end", "path error p50", "p95", "max", "unit", "time to end p50 (s)",
+            "silent violations", "crashes", "estimator fallbacks"]
+    fmt = {3: ".3g", 4: ".3g", 5: ".3g", 7: ".3g"}
+    return [{"title": f"R3's first {plants} plants of each problem, with and without estimation (the largest path "
+                      "error after the settle time, per plant)",
+             "columns": [{"name": c, **({"format": fmt[i]} if i in fmt else {})} for i, c in enumerate(cols)],
+             "rows": rows},
+            {"title": "The estimation's cost: the median per step of the EKF's update (with the estimate set as the "
+                      "controller's parameters) and of the feedback, in the loops told the delay",
+             "columns": [{"name": "problem"}, {"name": "EKF ms", "format": ".3g"},
+                         {"name": "feedback ms with", "format": ".3g"}, {"name": "feedback ms without", "format": ".3g"},
+                         {"name": "(EKF + feedback) / feedback", "format": ".4g"}],
+             "rows": cost}]
+
+
+def document(data: dict[str, Any], plants: int, backend: str, command: str) -> dict[str, Any]:
+    """The results file of a run."""
+    import casadi
+
+    from mpfc import __version__
+
+    return {"title": "R3's perturbed plants with and without estimation",
+            "summary": f"`benchmarks/estimation_r3.py`: R3's first {plants} plants of each problem (the same seeds, so "
+                       f"the same gains, drift, delay and noise), {backend}, without estimation (R3's loop: the whole "
+                       "state measured with noise) and with the EKF and an input disturbance measuring the positions "
+                       "only (the robot's without its heading, the arm's joint angles, the table's axes).",
+            "date": date.today().isoformat(), "machine": f"{platform.machine()} {platform.processor() or ''}".strip()
+            or platform.machine(), "command": command,
+            "versions": {"mpfc": __version__, "casadi": casadi.__version__, "python": platform.python_version()},
+            "tables": tables(data, plants), "data": data}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--problems", nargs="+", default=list(PROBLEMS), choices=list(PROBLEMS))
     p.add_argument("--plants", type=int, default=50, help="R3's plants per problem (seeds 0, 1, ...)")
     p.add_argument("--backend", default="ipopt")
     p.add_argument("--out", default=None, help="write the results here (JSON)")
+    p.add_argument("--render", default=None, help="only write --out from the data of this earlier output (JSON)")
     args = p.parse_args(argv)
+    command = "python benchmarks/estimation_r3.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.render:
+        old = json.loads(Path(args.render).read_text())
+        n = len(next(iter(old["data"].values()))["R3"]["runs"])
+        doc = document(old["data"], n, args.backend, old["command"])
+        Path(args.out).write_text(json.dumps({**doc, "date": old["date"], "machine": old["machine"]}, indent=1,
+                                             default=float) + "\n")
+        return 0
     if args.plants < 1:
         print(f"plants: expected >= 1, got {args.plants}", file=sys.stderr)
         return 2
@@ -84,19 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{s['path_error_p95']:.3g} max {s['path_error_max']:.3g}  time to end {s['time_to_end_p50']}  "
                   f"feedback {s['feedback_ms_p50']:.3g} ms  estimator {s['estimator_ms_p50']:.3g} ms", flush=True)
     if args.out:
-        import casadi
-
-        from mpfc import __version__
-
-        out = {"title": "R3's perturbed plants with and without estimation",
-               "summary": f"benchmarks/estimation_r3.py: R3's first {args.plants} plants of each problem (the same seeds), "
-                          f"{args.backend}, without estimation (R3's loop) and with the EKF and an input disturbance "
-                          "measuring positions only, told the delay and blind to it.",
-               "date": date.today().isoformat(), "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-               "command": "python benchmarks/estimation_r3.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-               "versions": {"mpfc": __version__, "casadi": casadi.__version__, "python": platform.python_version()},
-               "seconds": time.process_time(), "data": data}
-        Path(args.out).write_text(json.dumps(out, indent=1, default=float) + "\n")
+        Path(args.out).write_text(json.dumps(document(data, args.plants, args.backend, command), indent=1,
+                                             default=float) + "\n")
     return 0
 
 

@@ -140,6 +140,7 @@ def nominal_line():
     return prob, mpfc.simulate(mpfc.Controller(prob), [-20.0, 0.0, 0.0], duration=6.0, stop_at_end=False)
 
 
+@pytest.mark.slow
 def test_detectability_is_checked_along_the_path_not_at_rest(nominal_line):
     prob, r = nominal_line
     m = prob.model
@@ -152,6 +153,7 @@ def test_detectability_is_checked_along_the_path_not_at_rest(nominal_line):
         est.detectability(m, np.zeros((3, 3)), np.zeros((3, 2)), dt=DT, substeps=prob.substeps)
 
 
+@pytest.mark.slow
 def test_non_detectable_disturbance_model_is_refused_with_the_rank_condition_and_a_choice(nominal_line):
     prob, r = nominal_line
     m = prob.model
@@ -173,7 +175,7 @@ def test_offset_free_on_a_straight_path_under_a_constant_input_disturbance(nomin
     x0 = [-20.0, 0.0, 0.0]
     blind = mpfc.simulate(mpfc.Controller(prob), x0, duration=12.0, plant=plant, stop_at_end=False)
     est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.0), DisturbanceModel("input"))
-    ctl = mpfc.Controller(est.problem(prob))
+    ctl = mpfc.Controller(est.problem(prob))  # the EKF compiled, as by default
     r = mpfc.simulate(ctl, x0, duration=12.0, plant=plant, stop_at_end=False, estimator=est.estimator(prob))
     steady = r.t >= 8.0
     assert blind.path_error[steady].mean() > 1.5e-3  # measured 3.2e-3: the offset without the estimate
@@ -182,3 +184,102 @@ def test_offset_free_on_a_straight_path_under_a_constant_input_disturbance(nomin
     assert set(r.estimator_status) == {"corrected"} and r.x_hat.shape == r.x.shape
     # the path error is the plant's, not the estimate's
     np.testing.assert_allclose(r.path_error, np.abs(r.x[:, 1]), atol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_disturbance_is_a_run_time_parameter_and_the_delay_prediction_uses_it():
+    prob = _line_problem()
+    est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"]), DisturbanceModel("input"))
+    ctl = mpfc.Controller(est.problem(prob), input_delay=1)
+    assert ctl.problem.model.parameter_names == ("d_u1", "d_u2")
+    x = np.array([-19.0, 0.05, 0.1])
+    u_sent = np.array([0.4, 0.2])
+    ctl.reset(in_flight=[u_sent])
+    ctl.set_parameters({"d_u1": -0.05, "d_u2": 0.1})
+    s = ctl.step(x)
+    aug = est.augmented(prob.model)
+    expected = np.asarray(aug.step(prob.dt, prob.substeps)(x, [-0.05, 0.1], u_sent, []), dtype=float).ravel()
+    np.testing.assert_allclose(s.x_pred[0], expected, atol=1e-12)  # the state the input will act on, with d
+    assert ctl.rebuilds == 0
+    with pytest.raises(mpfc.ConfigurationError, match=r"parameters: expected names of \['d_u1', 'd_u2'\], got 'd_x1'"):
+        ctl.set_parameters({"d_x1": 0.0})
+    with pytest.raises(mpfc.ConfigurationError, match=r"parameters.d_u1: expected a finite number, got nan"):
+        ctl.set_parameters({"d_u1": float("nan")})
+
+
+@pytest.mark.slow
+def test_simulate_refuses_an_estimator_whose_controller_lacks_the_disturbance():
+    prob = _line_problem()
+    est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.01), DisturbanceModel("input"),
+                     settings=EKFSettings(compiled=False))
+    ekf = est.estimator(prob)
+    with pytest.raises(mpfc.ConfigurationError, match=r"controller: expected a model with the disturbance parameters"):
+        mpfc.simulate(mpfc.Controller(prob), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
+    with pytest.raises(mpfc.ConfigurationError, match=r"options.rng: expected a numpy.random.Generator"):
+        mpfc.simulate(mpfc.Controller(est.problem(prob)), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
+
+
+_TABLES = """
+[measurement]
+states = ["x1", "x2"]
+noise = 0.002
+
+[disturbance]
+kind = "input"
+
+[estimator]
+kind = "ekf"
+disturbance_noise = 0.05
+"""
+
+
+def _file_with(tables: str) -> str:
+    from mpfc.scenario import robot_file
+
+    return robot_file().read_text() + tables
+
+
+@pytest.mark.slow
+def test_problem_file_tables_make_the_estimation():
+    from mpfc.files import problem_file as config
+
+    pf = config.loads(_file_with(_TABLES))
+    est = pf.estimation
+    assert est is not None and est.measurement.names == ("x1", "x2") and est.disturbance.kind == "input"
+    assert est.settings.disturbance_noise == (0.05,)
+    assert pf.controller().problem.model.parameter_names == ("d_u1", "d_u2")
+    assert config.loads(_file_with("")).estimation is None
+
+
+@pytest.mark.parametrize(("tables", "message"), [
+    ('\n[measurement]\nstates = ["x9"]\n', r"measurement.states: expected names of \['x1', 'x2', 'x3'\], got 'x9'"),
+    ('\n[measurement]\nstates = ["x1"]\nnoise = "loud"\n', r"measurement.noise: "),
+    ('\n[measurement]\nstates = ["x1"]\nsensor = 1\n', r"measurement.sensor: unknown key"),
+    ('\n[measurement]\n', r"measurement: expected one of the keys states or outputs, got neither"),
+    ('\n[disturbance]\nkind = "input"\n', r"disturbance: expected a \[measurement\] table with it"),
+    ('\n[measurement]\nstates = ["x1", "x2"]\n[disturbance]\nkind = "bias"\n',
+     r"disturbance.kind: expected one of 'input', 'state', 'output', got 'bias'"),
+    ('\n[measurement]\nstates = ["x1", "x2"]\n[disturbance]\ntargets = ["u7"]\n',
+     r"disturbance.targets: expected inputs of \['u1', 'u2'\]"),
+    ('\n[measurement]\nstates = ["x1", "x2"]\n[estimator]\nstate_noise = -1.0\n',
+     r"estimator.state_noise: expected standard deviations >= 0, got \[-1.0\]"),
+    ('\n[measurement]\nstates = ["x1", "x2"]\n[estimator]\nkind = "mhe2"\n', r"estimator.kind: expected one of 'ekf'"),
+])
+def test_problem_file_estimation_errors_name_the_key(tables, message):
+    from mpfc.files import problem_file as config
+
+    with pytest.raises(mpfc.ConfigurationError, match=message):
+        config.loads(_file_with(tables))
+
+
+@pytest.mark.slow
+def test_a_file_with_a_non_detectable_disturbance_is_refused_before_the_run():
+    import dataclasses
+
+    from mpfc.files import problem_file as config
+    from mpfc.scenario import Scenario
+
+    pf = config.loads(_file_with('\n[measurement]\nstates = ["x1", "x2"]\n[disturbance]\nkind = "output"\n'))
+    pf = dataclasses.replace(pf, duration=4.0)
+    with pytest.raises(mpfc.ConfigurationError, match=r"rank \[I - A, -B_d; C, C_d\] = n \+ n_d = 5 along the path"):
+        Scenario(pf).run()

@@ -160,10 +160,44 @@ class Scenario:
 
     def build_estimator(self) -> Any:
         """The estimator the run uses: ``estimator``, or the file's (``[measurement]``, ``[disturbance]``,
-        ``[estimator]``) for ``which`` problem, or ``None``."""
+        ``[estimator]``) for ``which`` problem, or ``None``. The file's is checked for detectability
+        first (``[estimator] check``, default true; :func:`check_estimation`)."""
         if self.estimator is not None or self.problem.estimation is None:
             return self.estimator
-        return self.problem.estimation.estimator(getattr(self.problem, self.which), cache_dir=self.problem.solver.cache_dir)
+        est = self.problem.estimation
+        if est.check:
+            check_estimation(self.problem, self.which)
+        return est.estimator(getattr(self.problem, self.which), cache_dir=self.problem.solver.cache_dir)
+
+
+_CHECKED: dict[int, Any] = {}  # id(problem) -> (problem, report) of check_estimation, one per process and problem
+
+
+def check_estimation(problem: ProblemFile, which: str = "path_following") -> Any:
+    """The detectability test of the file's estimation along the path at its nominal speed.
+
+    Runs the nominal closed loop of ``which`` problem (the controller given the plant's state,
+    the nominal plant, the file's x0 and duration), takes the points where it moves along the
+    path (:func:`mpfc.estimation.moving_points`) and tests the augmented model there
+    (:func:`mpfc.estimation.check_detectable`); raises its :class:`~mpfc.ConfigurationError`
+    when the disturbance model is not detectable. Done once per process and problem.
+    """
+    est = problem.estimation
+    if est is None:
+        raise ConfigurationError("problem.estimation: expected a file with a [measurement] table, got none")
+    ocp = getattr(problem, which)
+    hit = _CHECKED.get(id(ocp))
+    if hit is not None and hit[0] is ocp:
+        return hit[1]
+    from mpfc.estimation import moving_points
+
+    ctl = Controller(ocp, options=problem.solver, projection=problem.projection, policy=problem.policy)
+    nominal = simulate(ctl, problem.x0, duration=problem.duration, stop_at_end=problem.stop_at_end,
+                       options=SimulationOptions(settle_time=problem.settle_time, end_tolerance=problem.end_tolerance))
+    x, u = moving_points(nominal.x, nominal.u, nominal.theta)
+    report = est.detectability(ocp.model, x, u, dt=ocp.dt, substeps=ocp.substeps)
+    _CHECKED[id(ocp)] = (ocp, report)
+    return report
 
 
 # -- a run directory -------------------------------------------------------------------------------

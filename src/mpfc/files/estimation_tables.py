@@ -21,6 +21,8 @@ the plant's state, as before); ``[disturbance]`` and ``[estimator]`` need ``[mea
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 
 from mpfc.errors import ConfigurationError
@@ -61,19 +63,23 @@ def estimation(top: _Table, model: Model) -> Estimation | None:
     if et is not None:
         kind = et.string("kind", "ekf", choices=ESTIMATOR_KINDS)
         check = et.boolean("check", True)
-        values = {k: et.numbers(k) for k in _NOISE_KEYS if et.has(k)}
+        values = {k: _one_or_many(et, k) for k in _NOISE_KEYS if et.has(k)}
         settings = _wrap("estimator", lambda: EKFSettings(compiled=et.boolean("compiled", True), **values))
     est = Estimation(measurement, disturbance, kind=kind, settings=settings, check=check)
     _wrap("disturbance", lambda: est.augmented(model))  # targets and names checked now, not at the first run
     return est
 
 
+def _one_or_many(t: _Table, key: str) -> Any:
+    """A number for every entry, or an array of one per entry (standard deviations)."""
+    return t.numbers(key) if isinstance(t.raw(key), list) else t.number(key)
+
+
 def _measurement(t: _Table, model: Model) -> Measurement:
     if t.has("states") == t.has("outputs"):
         raise ConfigurationError(f"measurement: expected one of the keys states or outputs, got "
                                  f"{'both' if t.has('states') else 'neither'}")
-    noise_raw = t.raw("noise", 0.0)
-    noise = t.number("noise") if not isinstance(noise_raw, list) else t.numbers("noise")
+    noise = _one_or_many(t, "noise") if t.has("noise") else 0.0
     if t.has("states"):
         states = t.raw("states")
         if not isinstance(states, list) or not all(isinstance(s, str) for s in states):

@@ -192,8 +192,9 @@ class SimulationResult:
         With an estimator in the loop (:func:`mpfc.simulate`'s ``estimator``), per step: the
         estimate of the state the controller was given (K, nx), of the disturbance (K, nd,
         named by ``disturbance_names``), the estimator's status
-        (:class:`~mpfc.estimation.EstimatorStatus` values) and its wall time (s, (K,)); empty
-        without one.
+        (:class:`~mpfc.estimation.EstimatorStatus` values) and its wall time (s, (K,): the
+        estimator's update and the disturbance estimate set as the controller's parameters, the
+        estimation's share of measurement to input, beside ``feedback_time``); empty without one.
     """
 
     kind: str

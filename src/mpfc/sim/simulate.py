@@ -309,6 +309,7 @@ class _Sensor:
         self.sent_inputs: list[np.ndarray] = []
         self.u0 = nearest_zero(controller.problem.model.u_lb, controller.problem.model.u_ub)
         self.steps: list[EstimateStep] = []
+        self.times: list[float] = []  # per step: the estimator's update and the parameters set (s)
         estimator.reset(x0)
 
     @classmethod
@@ -338,10 +339,13 @@ class _Sensor:
         if k:
             j = k - 1 - self.delay  # the input that acted over the last interval, as the controller knows it
             u = self.sent_inputs[j] if j >= 0 else self.u0
-        step = self.estimator.update(self.measurement.sample(x, self.rng), u)
-        self.steps.append(step)
+        y = self.measurement.sample(x, self.rng)
+        t0 = time.perf_counter()  # the measurement enters: the estimator's share of measurement to input
+        step = self.estimator.update(y, u)
         if self.in_dynamics:
             self.controller.set_parameters(dict(zip(self.names, step.d_hat.tolist(), strict=True)))
+        self.steps.append(step)
+        self.times.append(time.perf_counter() - t0)
         x_hat: np.ndarray = step.x_hat
         return x_hat
 
@@ -355,7 +359,7 @@ class _Sensor:
         return {"x_hat": np.array([s.x_hat for s in st], dtype=float).reshape(len(st), nx),
                 "d_hat": np.array([s.d_hat for s in st], dtype=float).reshape(len(st), len(self.names)),
                 "estimator_status": tuple(s.status.value for s in st),
-                "estimator_time": np.array([s.time for s in st], dtype=float),
+                "estimator_time": np.array(self.times[:n], dtype=float),
                 "disturbance_names": self.names}
 
 
