@@ -142,9 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"silent {s['silent_violations']}  path error p50 {s['path_error_p50']:.3g} p95 "
                   f"{s['path_error_p95']:.3g} max {s['path_error_max']:.3g}  time to end {s['time_to_end_p50']}  "
                   f"feedback {s['feedback_ms_p50']:.3g} ms  estimator {s['estimator_ms_p50']:.3g} ms", flush=True)
-    if args.out:
-        Path(args.out).write_text(json.dumps(document(data, args.plants, args.backend, command), indent=1,
-                                             default=float) + "\n")
+        if args.out:  # after every problem: a run stopped early keeps the problems it finished
+            Path(args.out).write_text(json.dumps(document(data, args.plants, args.backend, command), indent=1,
+                                                 default=float) + "\n")
     return 0
 
 

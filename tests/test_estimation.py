@@ -283,3 +283,20 @@ def test_a_file_with_a_non_detectable_disturbance_is_refused_before_the_run():
     pf = dataclasses.replace(pf, duration=4.0)
     with pytest.raises(mpfc.ConfigurationError, match=r"rank \[I - A, -B_d; C, C_d\] = n \+ n_d = 5 along the path"):
         Scenario(pf).run()
+
+
+@pytest.mark.slow
+def test_the_example_robot_is_offset_free_with_estimation_and_not_without():
+    import dataclasses
+    from pathlib import Path
+
+    from mpfc.files import problem_file as config
+    from mpfc.scenario import Scenario
+
+    pf = config.load(Path(__file__).resolve().parents[1] / "examples" / "robot_estimation.toml")
+    with_ = Scenario(pf).run()  # the file's detectability check passes first
+    without = Scenario(dataclasses.replace(pf, estimation=None)).run()
+    assert with_.path_error_max < 0.025  # measured 9.7e-3 m (its median 2.8e-3 m)
+    assert without.path_error_max > 0.05  # measured 0.127 m: the whole state measured, the offset kept
+    assert with_.estimator_status.count("corrected") == with_.steps and not without.estimator_status
+    assert with_.violations == ()

@@ -107,7 +107,8 @@ def test_stress_on_a_long_path_gives_no_false_miss(long_path, tmp_path, capsys):
     assert 3 * 100 <= steps <= 600  # no lap beats the law's fastest (101 steps); 336 measured
     assert r3["success_rate"] == 1.0 and r3["silent_violations"] == 0  # was 0 of 3 in 6 s loops
     lines, last = _table(tmp_path)
-    assert [ln.split()[:2] for ln in lines] == [["R2", "ipopt"], ["R3", "ipopt"]]
+    # R3 with estimation on the same plants is a line of its own (the same targets)
+    assert [ln.split()[:2] for ln in lines] == [["R2", "ipopt"], ["R3", "ipopt"], ["R3", "ipopt+estimation"]]
     assert all(ln.endswith("PASS") for ln in lines) and last.startswith("verdict: PASS")
     assert report["verdicts"]["verdict"] == "PASS" and report["verdicts"]["missed"] == 0
     assert "loops of 61.61 s" in out  # the loops' duration is stated with its reason

@@ -194,7 +194,9 @@ def check_estimation(problem: ProblemFile, which: str = "path_following") -> Any
     ctl = Controller(ocp, options=problem.solver, projection=problem.projection, policy=problem.policy)
     nominal = simulate(ctl, problem.x0, duration=problem.duration, stop_at_end=problem.stop_at_end,
                        options=SimulationOptions(settle_time=problem.settle_time, end_tolerance=problem.end_tolerance))
-    x, u = moving_points(nominal.x, nominal.u, nominal.theta)
+    idx = list(ctl.projector.indices)
+    y = np.array([ocp.model.output_of(xk)[idx] for xk in nominal.x])  # what the path is compared with
+    x, u = moving_points(nominal.x, nominal.u, nominal.theta, y=y)
     report = est.detectability(ocp.model, x, u, dt=ocp.dt, substeps=ocp.substeps)
     _CHECKED[id(ocp)] = (ocp, report)
     return report

@@ -350,20 +350,35 @@ def _refusal(aug: AugmentedModel, report: DetectabilityReport, X: np.ndarray, U:
     return f"{what}: {why}{hint}"
 
 
-def moving_points(x: Any, u: Any, theta: Any, *, count: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def moving_points(x: Any, u: Any, theta: Any, *, y: Any = None, count: int = 20) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``count`` points (x_k, u_k) of a nominal closed loop where it moves along the path.
 
-    The steps whose theta advances by at least half the median advance of the advancing
-    steps, evenly subsampled: a trajectory at its nominal speed, without its start and its
-    stop at the path's end (where a unicycle's heading is not observable).
+    The steps whose theta advances by between half and twice the median advance of the
+    advancing steps (and, given the outputs ``y`` (K, ny) the path is compared with, whose output
+    moves so too), evenly subsampled: a trajectory at its nominal speed, without its stop at
+    the path's end (where a unicycle's heading is not observable) and without the first steps
+    from a start off the path (a robot turning on the spot while theta is projected, or a
+    tracking reference that moves on while the plant does not).
     """
     X, U = np.atleast_2d(np.asarray(x, dtype=float)), np.atleast_2d(np.asarray(u, dtype=float))
+    ok = np.isfinite(X).all(axis=1) & np.isfinite(U).all(axis=1)
     th = np.asarray(theta, dtype=float).ravel()
-    step = np.diff(th, append=th[-1]) if th.size else th
-    ok = np.isfinite(step) & np.isfinite(X).all(axis=1) & np.isfinite(U).all(axis=1)
-    adv = step[ok & (step > 0)]
-    if adv.size == 0:
+    ok &= _steady(np.diff(th, append=th[-1]) if th.size else th)
+    if y is not None:
+        Y = np.asarray(y, dtype=float).reshape(X.shape[0], -1)
+        ok &= _steady(np.linalg.norm(np.diff(Y, axis=0, append=Y[-1:]), axis=1))
+    moving = np.nonzero(ok)[0]
+    if moving.size == 0:
         raise ConfigurationError("theta: expected a nominal trajectory that moves along the path, got none that advances")
-    moving = np.nonzero(ok & (step >= 0.5 * float(np.median(adv))))[0]
     pick = moving[np.unique(np.linspace(0, moving.size - 1, min(count, moving.size)).round().astype(int))]
     return X[pick], U[pick]
+
+
+def _steady(step: np.ndarray) -> np.ndarray:
+    """Which of the advances ``step`` are between half and twice the median positive one."""
+    fin = np.isfinite(step)
+    adv = step[fin & (step > 0)]
+    if adv.size == 0:
+        return np.zeros(step.size, dtype=bool)
+    med = float(np.median(adv))
+    return fin & (step >= 0.5 * med) & (step <= 2.0 * med)

@@ -51,11 +51,14 @@ class Measurement:
         The standard deviations of the measurement noise, one per output (>= 0), in the
         outputs' units. The estimators take their measurement weight R = diag(noise²) from it
         by default.
+    indices
+        The states the outputs are, where they are states (set by :meth:`of_states`; ``None``
+        for other outputs).
     """
 
     function: ca.Function
     names: tuple[str, ...]
-    noise: np.ndarray
+    noise: Any  # one number or one per output when given; a read-only array of ny after construction
     indices: tuple[int, ...] | None = field(default=None)
 
     def __post_init__(self) -> None:

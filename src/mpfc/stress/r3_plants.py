@@ -71,22 +71,34 @@ def _r3_run(key: str, backend: str, seed: int, duration: float, compensate: bool
             "estimator_fallbacks": sum(st != "corrected" for st in r.estimator_status)}
 
 
+ESTIMATED = "+estimation"
+"""The suffix of R3's lines with estimation (``"ipopt+estimation"``): the same plants measured at their
+positions only, the controller given the EKF's estimate and told the delay (:func:`_r3_run`'s ``estimate``)."""
+
+
 def _row_r3(cfg: StressConfig, pool: Any) -> dict[str, Any]:
     timing = loop_duration(cfg.problem, None, cfg.duration)  # every plant starts at the file's x0
     duration = timing.seconds
     out: dict[str, Any] = {}
     for b in cfg.backends:
-        res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration) for i in range(cfg.n_runs)]))
-        ok = [r for r in res if r["crash"] is None]
-        out[b] = {"runs": len(res), "duration_s": duration, "duration": timing.record(), "crashes": len(res) - len(ok),
-                  "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
-                  **_r3_outcome(ok),
-                  # every 2nd plant has the one-step input delay: its outcome apart from the others'
-                  "delay_0": _r3_outcome([r for r in ok if r["delay"] == 0]),
-                  "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1]),
-                  # every plant's largest path error with its delay (mpfc.stress.figure)
-                  "path_errors": [[r["delay"], r["path_error_max"]] for r in ok]}
+        for who, extra in ((b, ()), (b + ESTIMATED, (True, True))):  # the same plants (seeds) without and with
+            res = list(pool(_r3_run, [(cfg.problem, b, cfg.seed * 100_000 + i, duration, *extra)
+                                      for i in range(cfg.n_runs)]))
+            out[who] = _r3_line(res, duration, timing)
     return out
+
+
+def _r3_line(res: list[dict[str, Any]], duration: float, timing: Any) -> dict[str, Any]:
+    """One line of R3 (a back-end, with or without estimation) from its plants' records."""
+    ok = [r for r in res if r["crash"] is None]
+    return {"runs": len(res), "duration_s": duration, "duration": timing.record(), "crashes": len(res) - len(ok),
+            "silent_violations": sum(r["silent"] for r in ok), "violations": sum(r["violations"] for r in ok),
+            **_r3_outcome(ok),
+            # every 2nd plant has the one-step input delay: its outcome apart from the others'
+            "delay_0": _r3_outcome([r for r in ok if r["delay"] == 0]),
+            "delay_1": _r3_outcome([r for r in ok if r["delay"] == 1]),
+            # every plant's largest path error with its delay (mpfc.stress.figure)
+            "path_errors": [[r["delay"], r["path_error_max"]] for r in ok]}
 
 
 def _r3_outcome(runs: list[dict[str, Any]]) -> dict[str, Any]:
