@@ -2,9 +2,10 @@
 
 The paper's robot (``mpfc robot``'s problem) on its nominal plant, the same closed loop twice
 per back-end: the controller given the plant's state (its ``feedback_time``), and the controller
-given the EKF's estimate from the position (the EKF's update with the disturbance estimate set
+given the EKF's estimate from the position with 2 mm of noise (the EKF's update with the disturbance estimate set
 as the controller's parameters, ``estimator_time``, then its ``feedback_time``). The ratio is the
-median per step of (EKF + feedback) / feedback-without, both compiled::
+median per step of (EKF + feedback) / feedback-without, both compiled; the largest path errors
+(after the settle time) of both loops say what the estimation costs on a nominal plant::
 
     python benchmarks/estimation_cost.py --out benchmarks/results/estimation_cost.json
 """
@@ -37,7 +38,7 @@ def measure(name: str, options: mpfc.SolverOptions, rounds: int) -> list[Any]:
     est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.002), DisturbanceModel("input"))
     plain, estimated = mpfc.Controller(prob, options=options), mpfc.Controller(est.problem(prob), options=options)
     ekf = est.estimator(prob)
-    fb, fb_est, ekf_t = [], [], []
+    fb, fb_est, ekf_t, pe0, pe1 = [], [], [], [], []
     for k in range(rounds):
         r0 = mpfc.simulate(plain, ROBOT_X0, duration=15.0, stop_at_end=False)
         r1 = mpfc.simulate(estimated, ROBOT_X0, duration=15.0, stop_at_end=False, estimator=ekf,
@@ -45,9 +46,12 @@ def measure(name: str, options: mpfc.SolverOptions, rounds: int) -> list[Any]:
         fb.append(r0.feedback_time[1:])  # the first step is the cold solve
         fb_est.append(r1.feedback_time[1:])
         ekf_t.append(r1.estimator_time[1:])
+        pe0.append(r0.path_error_max)
+        pe1.append(r1.path_error_max)
     f0, f1, e = (np.concatenate(a) * 1e3 for a in (fb, fb_est, ekf_t))
     return [name, float(np.median(e)), float(np.median(f1)), float(np.median(f0)),
-            float(np.median(e + f1) / np.median(f0)), float(np.median(e) / np.median(f0))]
+            float(np.median(e + f1) / np.median(f0)), float(np.median(e) / np.median(f0)), float(np.median(pe0)),
+            float(np.median(pe1))]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
                                        {"name": "feedback with", "format": ".3g"},
                                        {"name": "feedback without", "format": ".3g"},
                                        {"name": "(EKF + feedback with) / without", "format": ".3g"},
-                                       {"name": "EKF / feedback without", "format": ".3g"}],
+                                       {"name": "EKF / feedback without", "format": ".3g"},
+                                       {"name": "path error max without (m)", "format": ".3g"},
+                                       {"name": "with (m)", "format": ".3g"}],
                            "rows": rows}]}
         Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     return 0

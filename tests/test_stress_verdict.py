@@ -133,7 +133,7 @@ def test_a_target_made_unreachable_by_a_tiny_duration_exits_1(long_path, tmp_pat
     lines, last = _table(tmp_path)
     r2 = next(ln for ln in lines if ln.startswith("R2"))
     assert "feasible starts that reached the end: 0/3" in r2 and r2.endswith("MISSED")
-    assert last == "verdict: MISSED (1 passed, 1 missed, 0 n/a of 2 lines)"
+    assert last == "verdict: MISSED (2 passed, 1 missed, 0 n/a of 3 lines)"  # R3 with and without estimation pass
     report = json.loads((tmp_path / "reliability.json").read_text())
     assert report["rows"]["R2"]["ipopt"]["duration"] == {"seconds": 6.0, "source": "--duration",
                                                          "theta_from": 0.0, "fastest_lap_s": None}
