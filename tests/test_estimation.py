@@ -300,3 +300,18 @@ def test_the_example_robot_is_offset_free_with_estimation_and_not_without():
     assert without.path_error_max > 0.05  # measured 0.127 m: the whole state measured, the offset kept
     assert with_.estimator_status.count("corrected") == with_.steps and not without.estimator_status
     assert with_.violations == ()
+
+
+def test_moving_points_leave_out_the_start_the_projection_jump_and_the_stop():
+    theta = np.r_[0.0, 0.0, 0.5, 0.6 + 0.1 * np.arange(10), 1.5, 1.5, 1.5]  # at rest, a jump, moving, stopped
+    k = np.arange(theta.size, dtype=float)
+    x = np.column_stack([k, -k])  # x_k = (k, -k): tells which rows were picked
+    u = np.column_stack([k, k])
+    y = np.column_stack([theta, 0 * theta])
+    y[8:10, 0] = y[7, 0]  # the output stands still while theta moves on (a reference running ahead), then jumps
+    X, _ = moving_points(x, u, theta, y=y)
+    picked = X[:, 0].astype(int).tolist()
+    # 0 at rest, 1 the jump (theta_{k+1} - theta_k), 7-9 the output's stop and jump, 12- stopped
+    assert picked == [2, 3, 4, 5, 6, 10, 11]
+    with pytest.raises(mpfc.ConfigurationError, match=r"theta: expected a nominal trajectory that moves"):
+        moving_points(x, u, np.zeros(theta.size))
