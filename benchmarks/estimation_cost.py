@@ -59,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=list(BACKENDS))
     p.add_argument("--rounds", type=int, default=3, help="closed loops of 150 steps per back-end and way")
     p.add_argument("--out", default=None)
+    p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
+                   help="the machine, as the measurement file names it")
     args = p.parse_args(argv)
     rows = []
     for name in args.backends:
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                "summary": "`benchmarks/estimation_cost.py`: the paper's robot at N = 20 on its nominal plant, compiled, "
                           f"{args.rounds} closed loops of 150 steps per back-end without and with the EKF (measuring "
                           "the position, an input disturbance); medians per step, the cold first step left out.",
-               "date": date.today().isoformat(), "machine": f"{platform.machine()} {platform.processor()}".strip(),
+               "date": date.today().isoformat(), "machine": args.machine,
                "command": "python benchmarks/estimation_cost.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
                "tables": [{"title": "Measurement to input with the EKF against the feedback without it (ms)",

@@ -88,7 +88,7 @@ def tables(data: dict[str, Any], plants: int) -> list[dict[str, Any]]:
              "rows": cost}]
 
 
-def document(data: dict[str, Any], plants: int, backend: str, command: str) -> dict[str, Any]:
+def document(data: dict[str, Any], plants: int, backend: str, command: str, machine: str) -> dict[str, Any]:
     """The results file of a run."""
     import casadi
 
@@ -99,8 +99,7 @@ def document(data: dict[str, Any], plants: int, backend: str, command: str) -> d
                        f"the same gains, drift, delay and noise), {backend}, without estimation (R3's loop: the whole "
                        "state measured with noise) and with the EKF and an input disturbance measuring the positions "
                        "only (the robot's without its heading, the arm's joint angles, the table's axes).",
-            "date": date.today().isoformat(), "machine": f"{platform.machine()} {platform.processor() or ''}".strip()
-            or platform.machine(), "command": command,
+            "date": date.today().isoformat(), "machine": machine, "command": command,
             "versions": {"mpfc": __version__, "casadi": casadi.__version__, "python": platform.python_version()},
             "tables": tables(data, plants), "data": data}
 
@@ -111,15 +110,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plants", type=int, default=50, help="R3's plants per problem (seeds 0, 1, ...)")
     p.add_argument("--backend", default="ipopt")
     p.add_argument("--out", default=None, help="write the results here (JSON)")
+    p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
+                   help="the machine, as the measurement file names it")
     p.add_argument("--render", default=None, help="only write --out from the data of this earlier output (JSON)")
     args = p.parse_args(argv)
     command = "python benchmarks/estimation_r3.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.render:
         old = json.loads(Path(args.render).read_text())
         n = len(next(iter(old["data"].values()))["R3"]["runs"])
-        doc = document(old["data"], n, args.backend, old["command"])
-        Path(args.out).write_text(json.dumps({**doc, "date": old["date"], "machine": old["machine"]}, indent=1,
-                                             default=float) + "\n")
+        doc = document(old["data"], n, args.backend, old["command"], args.machine)
+        Path(args.out).write_text(json.dumps({**doc, "date": old["date"]}, indent=1, default=float) + "\n")
         return 0
     if args.plants < 1:
         print(f"plants: expected >= 1, got {args.plants}", file=sys.stderr)
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{s['path_error_p95']:.3g} max {s['path_error_max']:.3g}  time to end {s['time_to_end_p50']}  "
                   f"feedback {s['feedback_ms_p50']:.3g} ms  estimator {s['estimator_ms_p50']:.3g} ms", flush=True)
         if args.out:  # after every problem: a run stopped early keeps the problems it finished
-            Path(args.out).write_text(json.dumps(document(data, args.plants, args.backend, command), indent=1,
+            Path(args.out).write_text(json.dumps(document(data, args.plants, args.backend, command, args.machine), indent=1,
                                                  default=float) + "\n")
     return 0
 
