@@ -266,7 +266,8 @@ def test_simulate_takes_what_is_simulated_and_one_options_record():
     import inspect
 
     params = inspect.signature(mpfc.simulate).parameters
-    assert list(params) == ["controller", "x0", "duration", "plant", "stop_at_end", "approach", "options"]
+    # the estimator is part of what is simulated (a built object with its own state, like the approach's twin)
+    assert list(params) == ["controller", "x0", "duration", "plant", "stop_at_end", "approach", "options", "estimator"]
     assert all(p.kind is not inspect.Parameter.VAR_KEYWORD for p in params.values())
     o = mpfc.SimulationOptions()
     assert (o.settle_time, o.end_tolerance, o.stall_time, o.input_delay, o.progress) == (2.0, 0.02, 3.0, 0, False)
