@@ -188,3 +188,21 @@ def test_the_plane_has_two_distinct_components_where_the_path_has_them(monkeypat
         plane = r2_starts._plane(key)
         assert plane.indices == plane_idx
         assert plane.point([3.0, 0.25]) == point
+
+
+def test_r3_runs_the_same_plants_with_and_without_estimation():
+    calls = []
+
+    def pool(fn, jobs):
+        calls.extend(jobs)
+        return [{"crash": None, "reached": True, "path_error_max": 0.01 if len(j) > 4 else 0.1, "silent": 0,
+                 "violations": 0, "delay": j[2] % 2} for j in jobs]
+
+    cfg = StressConfig(problem="robot", backends=("rti",), runs=4, rows=("R3",))
+    row = r3_plants._row_r3(cfg, pool)
+    assert set(row) == {"rti", "rti+estimation"}
+    plain = [j for j in calls if len(j) == 4]
+    estimated = [j for j in calls if len(j) == 6]
+    assert [j[2] for j in plain] == [j[2] for j in estimated]  # the same seeds: the same plants
+    assert all(j[4:] == (True, True) for j in estimated)  # told the delay, estimated
+    assert row["rti"]["path_error_p50"] == pytest.approx(0.1) and row["rti+estimation"]["path_error_p50"] == pytest.approx(0.01)
