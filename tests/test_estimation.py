@@ -315,3 +315,13 @@ def test_moving_points_leave_out_the_start_the_projection_jump_and_the_stop():
     assert picked == [2, 3, 4, 5, 6, 10, 11]
     with pytest.raises(mpfc.ConfigurationError, match=r"theta: expected a nominal trajectory that moves"):
         moving_points(x, u, np.zeros(theta.size))
+
+
+def test_measured_outputs_given_as_expressions_of_the_states():
+    from mpfc.files import problem_file as config
+
+    pf = config.loads(_file_with('\n[measurement]\noutputs = ["x1 + x2", "x3"]\nnames = ["s", "h"]\nnoise = [0.01, 0.02]\n'))
+    m = pf.estimation.measurement
+    assert m.names == ("s", "h") and m.indices is None
+    np.testing.assert_array_equal(m.noise, [0.01, 0.02])
+    np.testing.assert_allclose(m([1.0, 2.0, 3.0]), [3.0, 3.0])
