@@ -83,6 +83,10 @@ class Scenario:
     measurement
         ``measurement(t, x) -> x_measured``, a sensor model in place of the plant state (see
         :func:`mpfc.simulate`); the ``[plant] noise`` is added on top of it.
+    estimator
+        An estimator built before (:meth:`mpfc.estimation.Estimation.estimator`), given with the
+        ``controller`` of its problem; ``None``: the file's ``[estimator]`` one where the file
+        has a ``[measurement]`` table (built here), else none.
     """
 
     problem: ProblemFile
@@ -91,6 +95,7 @@ class Scenario:
     plant: Plant | None = None
     approach: ApproachMode | Approach | str | None = "file"
     measurement: Callable[[float, np.ndarray], Any] | None = None
+    estimator: Any = None
 
     def __post_init__(self) -> None:
         if isinstance(self.approach, str):
@@ -153,15 +158,59 @@ class Scenario:
         pf = self.problem
         ctl = self.build_controller()
         settings = pf.plant
+        estimator = self.build_estimator()
         rng = None
-        if settings.noise is not None:
+        if settings.noise is not None or (estimator is not None and estimator.augmented.measurement.noise.any()):
             rng = noise_rng(settings.seed if seed is None else seed, spawn_key)
         options = SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance,
                                     measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
                                     input_delay=settings.input_delay, progress=progress)
         assert not isinstance(self.approach, str)  # resolved by __post_init__
         return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.problem.dt),
-                        stop_at_end=pf.stop_at_end, approach=self.approach, options=options)
+                        stop_at_end=pf.stop_at_end, approach=self.approach, options=options, estimator=estimator)
+
+    def build_estimator(self) -> Any:
+        """The estimator the run uses: ``estimator``, or the file's (``[measurement]``, ``[disturbance]``,
+        ``[estimator]``) for ``which`` problem, or ``None``. The file's is checked for detectability
+        first (``[estimator] check``, default true; :func:`check_estimation`)."""
+        if self.estimator is not None or self.problem.estimation is None:
+            return self.estimator
+        est = self.problem.estimation
+        if est.check:
+            check_estimation(self.problem, self.which)
+        return est.estimator(getattr(self.problem, self.which), cache_dir=self.problem.solver.cache_dir)
+
+
+_CHECKED: dict[int, Any] = {}  # id(problem) -> (problem, report) of check_estimation, one per process and problem
+
+
+def check_estimation(problem: ProblemFile, which: str = "path_following") -> Any:
+    """The detectability test of the file's estimation along the path at its nominal speed.
+
+    Runs the nominal closed loop of ``which`` problem (the controller given the plant's state,
+    the nominal plant, the file's x0 and duration), takes the points where it moves along the
+    path (:func:`mpfc.estimation.moving_points`) and tests the augmented model there
+    (:func:`mpfc.estimation.check_detectable`); raises its :class:`~mpfc.ConfigurationError`
+    when the disturbance model is not detectable. Done once per process and problem.
+    """
+    est = problem.estimation
+    if est is None:
+        raise ConfigurationError("problem.estimation: expected a file with a [measurement] table, got none")
+    ocp = getattr(problem, which)
+    hit = _CHECKED.get(id(ocp))
+    if hit is not None and hit[0] is ocp:
+        return hit[1]
+    from mpfc.estimation import moving_points
+
+    ctl = Controller(ocp, options=problem.solver, projection=problem.projection, policy=problem.policy)
+    nominal = simulate(ctl, problem.x0, duration=problem.duration, stop_at_end=problem.stop_at_end,
+                       options=SimulationOptions(settle_time=problem.settle_time, end_tolerance=problem.end_tolerance))
+    idx = list(ctl.projector.indices)
+    y = np.array([ocp.model.output_of(xk)[idx] for xk in nominal.x])  # what the path is compared with
+    x, u = moving_points(nominal.x, nominal.u, nominal.theta, y=y)
+    report = est.detectability(ocp.model, x, u, dt=ocp.dt, substeps=ocp.substeps)
+    _CHECKED[id(ocp)] = (ocp, report)
+    return report
 
 
 # -- a run directory -------------------------------------------------------------------------------

@@ -81,8 +81,10 @@ from mpfc.control.approach import KINDS, ApproachMode
 from mpfc.control.controller import Controller
 from mpfc.control.policy import FailurePolicy
 from mpfc.errors import ConfigurationError
+from mpfc.estimation import Estimation
 from mpfc.files import corridor_tables as _corr
 from mpfc.files import expressions as expr
+from mpfc.files.estimation_tables import ESTIMATION_TABLES, estimation
 from mpfc.files.model_table import MODEL_KEYS as _MODEL_KEYS
 from mpfc.files.model_table import catalogue
 from mpfc.files.model_table import model as _model
@@ -209,6 +211,10 @@ class ProblemFile:
     policy
         The failure policy of both controllers (the ``[failure_policy]`` table; default
         :class:`~mpfc.FailurePolicy`).
+    estimation
+        The closed loop's estimation (the ``[measurement]``, ``[disturbance]`` and ``[estimator]``
+        tables, :mod:`mpfc.files.estimation_tables`), or ``None``: both controllers are given
+        the estimate and predict with the disturbance estimate (:meth:`controller`).
     """
 
     name: str
@@ -231,13 +237,18 @@ class ProblemFile:
     policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
     input_delay: int = 0
     approach: ApproachMode | None = None
+    estimation: Estimation | None = None
 
     def controller(self, which: str = "path_following") -> Controller:
         """A :class:`~mpfc.Controller` of ``which`` problem (``"path_following"`` or ``"tracking"``) as the
-        file configures it: its solver options, projection, failure policy and input delay."""
+        file configures it: its solver options, projection, failure policy and input delay (and,
+        with :attr:`estimation`, the disturbance estimate as its model's parameters)."""
         if which not in ("path_following", "tracking"):
             raise ConfigurationError(f"which: expected 'path_following' or 'tracking', got {which!r}")
-        return Controller(getattr(self, which), options=self.solver, projection=self.projection, policy=self.policy,
+        problem = getattr(self, which)
+        if self.estimation is not None:
+            problem = self.estimation.problem(problem)
+        return Controller(problem, options=self.solver, projection=self.projection, policy=self.policy,
                           input_delay=self.input_delay)
 
 
@@ -265,7 +276,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
                                   "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
-                                  "speed_limit", "failure_policy", "approach"), {})
+                                  "speed_limit", "failure_policy", "approach", *ESTIMATION_TABLES), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -317,7 +328,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     approach = _approach(top.optional_table("approach", APPROACH_KEYS), pf)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
                        tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
-                       input_delay=delay, approach=approach, **run)
+                       input_delay=delay, approach=approach, estimation=estimation(top, model), **run)
 
 
 #: The ``[approach]`` table's keys: :class:`~mpfc.ApproachMode`'s fields.
