@@ -244,8 +244,14 @@ class MultipleShooting:
             raise ConfigurationError(f"layout: expected one of {list(LAYOUTS)}, got {layout!r}")
         self.layout = layout
 
-    def transcribe(self, ocp: OCP) -> Transcription:
-        """Build the NLP of ``ocp`` (parametric or bound)."""
+    def transcribe(self, ocp: OCP, *, step: ca.Function | None = None) -> Transcription:
+        """Build the NLP of ``ocp`` (parametric or bound).
+
+        ``step``: a discrete-time stage function ``(z, w, q, d) -> (z_next, cost, residual)``
+        in place of :func:`rk4_step` of ``ocp.fz`` and ``ocp.L`` (a parametric ``ocp`` only; its
+        ``fz`` and ``L`` are then not read). A moving-horizon estimator's stages are such
+        functions: their costs sit on the nodes, not on the intervals.
+        """
         if ocp.params is None:
             ocp = _with_empty_parameters(ocp)
         assert ocp.params is not None
@@ -257,7 +263,7 @@ class MultipleShooting:
             )
         design = ocp.params
         N, nz, nq = self.horizon, ocp.nz, ocp.nq
-        F = rk4_step(ocp, self.dt, self.substeps)
+        F = rk4_step(ocp, self.dt, self.substeps) if step is None else step
         sym = _Symbols(
             zinit=ca.SX.sym("z_init", nz), q=ca.SX.sym("q", nq, N), d=ca.SX.sym("d", ocp.nd),
             z=[ca.SX.sym(f"z{k}", nz) for k in range(N + 1)], w=[ca.SX.sym(f"w{k}", ocp.nw) for k in range(N)],
