@@ -38,6 +38,9 @@ class EstimatorStatus(str, enum.Enum):
     FAILED = "failed"
     """The filter's numbers became non-finite: the estimate is the prediction (or, when that failed
     too, the last good estimate) and the covariance was reset."""
+    FALLBACK = "fallback"
+    """An estimator's own solve failed (the moving-horizon estimator's window problem): the estimate
+    is its fallback's, the EKF beside it; the message says why."""
 
     @property
     def ok(self) -> bool:

@@ -30,16 +30,19 @@ general fallback. Before the window is full (fewer than ``M + 1`` measurements s
 prior, so one compiled problem serves every window length.
 
 An estimate is only as good as the solve: a solve that does not converge, returns non-finite
-numbers, or is refused (a non-finite measurement) is reported (:attr:`MheStep.status`, the
-solver's message) and the estimate falls back to the EKF's: the prediction from the last
-estimate through the model, corrected by the measurement where it is finite (the EKF that runs
-beside the estimator for the arrival cost). The next solve starts again from that estimate.
+numbers or raises is reported (status :attr:`~mpfc.estimation.base.EstimatorStatus.FALLBACK`,
+the solver's status and message in :attr:`MovingHorizonEstimator.last`), and the estimate is the
+EKF's: an :class:`~mpfc.estimation.ekf.ExtendedKalmanFilter` with the same noise model runs
+beside the estimator on every sample (its prediction through the model, corrected by the
+measurement), so that a fallback is one filter step old at most. The next solve starts cold
+from its prior. A measurement with a non-finite entry enters the window as missing (its
+residual weighted 0) and the step is reported PREDICTED.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -47,6 +50,9 @@ import numpy as np
 
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
+from mpfc.estimation.base import EstimateStep, EstimatorStatus
+from mpfc.estimation.disturbance import AugmentedModel
+from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter, NoiseCovariances
 from mpfc.ocp.codegen import InPlaceCall
 from mpfc.ocp.transcription import MultipleShooting, Transcription
 from mpfc.problem.augmented import OCP
@@ -81,7 +87,10 @@ class MheSettings:
         M, the model steps in the window (the window holds the M + 1 latest measurements).
     arrival
         ``"ekf"`` (the arrival cost's covariance follows the EKF's recursion as the window
-        moves) or ``"fixed"`` (the initial covariance throughout).
+        moves) or ``"fixed"`` (the initial covariance P0 throughout).
+    state_bounds, disturbance_bounds
+        ``(lower, upper)`` of the estimated states (nx each) and disturbances (nd each), a number
+        for every entry or one per entry; ``None``: unbounded. Every window state keeps them.
     solver
         The back-end (``"riccati"`` or ``"ipopt"``), whether its functions are compiled, its
         iteration cap and tolerances (:class:`~mpfc.solvers.options.SolverOptions`).
@@ -89,7 +98,9 @@ class MheSettings:
 
     horizon: int = 10
     arrival: str = "ekf"
-    solver: SolverOptions = field(default_factory=lambda: SolverOptions(backend="riccati", max_iter=20))
+    state_bounds: tuple[Any, Any] | None = None
+    disturbance_bounds: tuple[Any, Any] | None = None
+    solver: SolverOptions = field(default_factory=lambda: SolverOptions(backend="riccati", compiled=True, max_iter=20))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", val.integer("mhe.horizon", self.horizon))
@@ -98,6 +109,26 @@ class MheSettings:
         if not isinstance(self.solver, SolverOptions) or self.solver.backend not in MHE_BACKENDS:
             got = self.solver.backend if isinstance(self.solver, SolverOptions) else type(self.solver).__name__
             raise ConfigurationError(f"mhe.solver.backend: expected one of {list(MHE_BACKENDS)}, got {got!r}")
+        for name in ("state_bounds", "disturbance_bounds"):
+            b = getattr(self, name)
+            if b is not None and (not isinstance(b, (tuple, list)) or len(b) != 2):
+                raise ConfigurationError(f"mhe.{name}: expected None or (lower, upper), got {b!r}")
+
+    def bounds(self, aug: AugmentedModel) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds of z = (x, d) for ``aug`` (``-inf``/``inf`` where none)."""
+        lo: list[np.ndarray] = []
+        hi: list[np.ndarray] = []
+        for name, size in (("state_bounds", aug.nx), ("disturbance_bounds", aug.nd)):
+            b = getattr(self, name)
+            for side, out, default in ((0, lo, -np.inf), (1, hi, np.inf)):
+                v = np.full(size, default) if b is None else np.asarray(b[side], dtype=float)
+                v = np.full(size, float(v)) if v.ndim == 0 else v
+                out.append(val.vector(f"mhe.{name}[{side}]", v, size, allow_inf=True))
+        lb, ub = np.concatenate(lo), np.concatenate(hi)
+        if (lb >= ub).any():
+            raise ConfigurationError(f"mhe bounds: expected every lower bound below its upper bound, got lower "
+                                     f"{lb.tolist()} and upper {ub.tolist()}")
+        return lb, ub
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,193 +201,195 @@ def mhe_transcription(step: ca.Function, measure: ca.Function, horizon: int, lb:
     return MultipleShooting(horizon + 1, 1.0, 1, layout=layout).transcribe(ocp, step=F)
 
 
-def _ekf_functions(step: ca.Function, measure: ca.Function) -> tuple[ca.Function, ca.Function]:
-    """The EKF beside the estimator, with the exact Jacobians of the step and the measurement.
-
-    ``ekf(z, P, u, y, Q, R, measured) -> (z_next, P_next)``: the prediction from (z, P) through
-    the model and, where ``measured`` is 1, its correction by y (the fallback estimate);
-    ``arrival(z, P, u, y, Q, R, measured) -> (z_next, P_next)``: the correction of (z, P) by y
-    where measured, then the prediction (the prior of the window's next first state).
-    """
-    n, nu, ny = int(step.size1_in(0)), int(step.size1_in(1)), int(measure.size1_out(0))
-    z, u, y = ca.SX.sym("z", n), ca.SX.sym("u", nu), ca.SX.sym("y", ny)
-    P, Q, R = ca.SX.sym("P", n, n), ca.SX.sym("Q", n, n), ca.SX.sym("R", ny, ny)
-    measured = ca.SX.sym("measured")
-    jac_h = ca.Function("jac_h", [z], [ca.jacobian(measure(z), z)])
-    jac_f = ca.Function("jac_f", [z, u], [ca.jacobian(step(z, u), z)])
-
-    def correct(zc: ca.SX, Pc: ca.SX) -> tuple[ca.SX, ca.SX]:
-        C = jac_h(zc)
-        K = ca.solve(ca.mtimes([C, Pc, C.T]) + R, ca.mtimes(C, Pc)).T  # P C' S^-1 (P, S symmetric)
-        Pn = Pc - ca.mtimes([K, C, Pc])
-        zn = zc + ca.mtimes(K, y - measure(zc))
-        return ca.if_else(measured, zn, zc), ca.if_else(measured, (Pn + Pn.T) / 2, Pc)
-
-    def predict(zp: ca.SX, Pp: ca.SX) -> tuple[ca.SX, ca.SX]:
-        A = jac_f(zp, u)
-        Pn = ca.mtimes([A, Pp, A.T]) + Q
-        return step(zp, u), (Pn + Pn.T) / 2
-
-    names_in, names_out = ["z", "P", "u", "y", "Q", "R", "measured"], ["z_next", "P_next"]
-    ekf = ca.Function("mhe_ekf", [z, P, u, y, Q, R, measured], list(correct(*predict(z, P))), names_in, names_out)
-    arrival = ca.Function("mhe_arrival", [z, P, u, y, Q, R, measured], list(predict(*correct(z, P))), names_in,
-                          names_out)
-    return ekf, arrival
-
 
 class _Window:
-    """The latest measurements (oldest first; NaN entries are missing) and the inputs between them."""
+    """The latest measurements (oldest first; NaN where one was missing) and the inputs between them."""
 
     def __init__(self, size: int, nu: int, ny: int) -> None:
         self.size = size
         self.y = np.zeros((0, ny))
         self.u = np.zeros((0, nu))
 
-    def push(self, y: np.ndarray, u: np.ndarray | None) -> bool:
-        """Append ``y`` (and the input ``u`` applied since the previous measurement); True when
-        the oldest measurement was dropped to make room."""
+    @property
+    def full(self) -> bool:
+        """Whether the next measurement pushes the oldest one out."""
+        return len(self.y) == self.size
+
+    def push(self, y: np.ndarray, u: np.ndarray | None) -> None:
+        """Append ``y`` (and the input ``u`` applied since the previous measurement); drop the oldest
+        measurement (and the input after it) beyond the window's size."""
         if len(self.y) and u is not None:
             self.u = np.vstack([self.u, u[None, :]])
         self.y = np.vstack([self.y, y[None, :]])
-        if len(self.y) <= self.size:
-            return False
-        self.y, self.u = self.y[1:], self.u[1:]
-        return True
+        if len(self.y) > self.size:
+            self.y, self.u = self.y[1:], self.u[1:]
+
+
+def _finite_or_missing(y: np.ndarray) -> tuple[np.ndarray, float]:
+    """A measurement as the window's parameters take it: (y, 1) or, with a non-finite entry, (0, 0)."""
+    return (y, 1.0) if np.isfinite(y).all() else (np.zeros_like(y), 0.0)
 
 
 class MovingHorizonEstimator:
     """The moving-horizon estimator of the module's docstring, on an augmented model.
 
+    Follows :class:`~mpfc.estimation.base.Estimator`. Its noise model (Q, R and the first
+    arrival cost's P0) is its EKF's (:class:`~mpfc.estimation.ekf.EKFSettings`): the EKF
+    runs beside it, on every measurement, and is its fallback.
+
     Parameters
     ----------
-    step
-        ``(z, u) -> z_next``: the augmented (state and disturbance) model's discrete step (RK4).
-    measure
-        ``z -> y``: the measured outputs of the augmented state.
-    Q, R
-        Covariances of the process noise (on z, n x n or its diagonal) and of the measurement
-        noise (ny x ny or its diagonal); their inverses weigh the least squares.
-    P0
-        Covariance of the initial estimate (the first arrival cost), n x n or its diagonal.
-    lb, ub
-        Bounds of z at every window state (``-inf``/``inf`` where none).
+    augmented
+        The model, its measurement and its disturbance.
+    dt, substeps
+        Sampling time (s) and RK4 substeps of the model's step: the controller's problem's.
     settings
-        :class:`MheSettings` (window, arrival cost, back-end).
+        :class:`MheSettings` (window, arrival cost, bounds, back-end).
+    ekf
+        The noise model and compilation of the EKF beside it.
+    cache_dir
+        Where compiled code is cached (:mod:`mpfc.ocp.codegen`).
     """
 
-    def __init__(self, step: ca.Function, measure: ca.Function, *, Q: Any, R: Any, P0: Any,
-                 lb: Any = None, ub: Any = None, settings: MheSettings | None = None) -> None:
+    def __init__(self, augmented: AugmentedModel, *, dt: float, substeps: int = 1, settings: MheSettings | None = None,
+                 ekf: EKFSettings | None = None, cache_dir: str | None = None) -> None:
         self.settings = settings if settings is not None else MheSettings()
         if not isinstance(self.settings, MheSettings):
-            raise ConfigurationError(f"settings: expected an MheSettings, got {type(self.settings).__name__}")
-        self.n, self.nu, self.ny = int(step.size1_in(0)), int(step.size1_in(1)), int(measure.size1_out(0))
-        n = self.n
-        self.lb = np.full(n, -np.inf) if lb is None else val.vector("mhe.lb", lb, n, allow_inf=True)
-        self.ub = np.full(n, np.inf) if ub is None else val.vector("mhe.ub", ub, n, allow_inf=True)
-        if (self.lb >= self.ub).any():
-            raise ConfigurationError(f"mhe.ub: expected every bound above mhe.lb {self.lb.tolist()}, got {self.ub.tolist()}")
-        self.Q, self.R = _covariance("mhe.Q", Q, n), _covariance("mhe.R", R, self.ny)
-        self.P0 = _covariance("mhe.P0", P0, n)
-        self._q_inv_sqrt, self._r_inv_sqrt = _inverse_sqrt("mhe.Q", self.Q), _inverse_sqrt("mhe.R", self.R)
-        opts = self.settings.solver
+            raise ConfigurationError(f"settings: expected MheSettings, got {type(self.settings).__name__}")
+        self.augmented = augmented
+        opts = replace(self.settings.solver, cache_dir=cache_dir if cache_dir is not None else self.settings.solver.cache_dir)
+        self.ekf = ExtendedKalmanFilter(augmented, dt=dt, substeps=substeps, settings=ekf, cache_dir=opts.cache_dir)
+        # the arrival cost's covariance recursion: the same filter's correction and prediction
+        self._arrival_ekf = ExtendedKalmanFilter(augmented, dt=dt, substeps=substeps, settings=ekf,
+                                                 cache_dir=opts.cache_dir)
+        self.lb, self.ub = self.settings.bounds(augmented)
+        step, measure = _augmented_functions(augmented, self.ekf.dt, self.ekf.substeps)
         M = self.settings.horizon
         self.tr = mhe_transcription(step, measure, M, self.lb, self.ub, layout=layout_of(opts.backend))
         self.backend: Backend = make_backend(self.tr, opts)
-        ekf, arrival = _ekf_functions(step, measure)
-        (ekf, arrival, self._step), _ = compiled_functions((ekf, arrival, _renamed(step, "mhe_model_step")), opts)
-        self._ekf, self._arrival = InPlaceCall(ekf), InPlaceCall(arrival)
-        self._predict = InPlaceCall(self._step)
-        for call in (self._ekf, self._arrival):
-            call.args[4][:] = self.Q.ravel(order="F")
-            call.args[5][:] = self.R.ravel(order="F")
+        (step_c,), _ = compiled_functions((step,), opts)
+        self._predict = InPlaceCall(step_c)
+        noise = self.ekf.noise
         self._params = np.zeros(self.tr.n_parameters)
-        self._q = self._params[self.tr.params.index("q")].reshape(self.nu + self.ny + 3, M + 1, order="F")
-        d = self.tr.params
-        self._params[d.index("Q_inv_sqrt")] = self._q_inv_sqrt.ravel(order="F")
-        self._params[d.index("R_inv_sqrt")] = self._r_inv_sqrt.ravel(order="F")
-        self._margin = PRIOR_MARGIN * np.where(np.isfinite(self.ub - self.lb), self.ub - self.lb, 1.0)
-        self.reset(np.clip(np.zeros(n), self.lb, self.ub))
+        lay = self.tr.params
+        self._q = self._params[lay.index("q")].reshape(self.tr.ocp.nq, M + 1, order="F")  # a view
+        self._params[lay.index("Q_inv_sqrt")] = _inverse_sqrt("noise.Q", np.asarray(noise.Q, dtype=float)).ravel(order="F")
+        self._params[lay.index("R_inv_sqrt")] = _inverse_sqrt("noise.R", np.asarray(noise.R, dtype=float)).ravel(order="F")
+        width = self.ub - self.lb
+        self._margin = PRIOR_MARGIN * np.where(np.isfinite(width), width, 1.0)
+        self.last: MheStep | None = None
+        self.reset(np.zeros(self.nx))
 
-    def reset(self, z0: Any, P0: Any = None) -> None:
-        """Start over from the estimate ``z0`` (the augmented state) with covariance ``P0``
-        (default: the constructor's)."""
-        self._z = val.vector("z0", z0, self.n).copy()
-        self._P = self.P0.copy() if P0 is None else _covariance("P0", P0, self.n)
-        self._prior, self._P_prior = self._z.copy(), self._P.copy()
-        self._window = _Window(self.settings.horizon + 1, self.nu, self.ny)
-        self._x: np.ndarray | None = None  # the last solve's decision vector (None: start cold)
-        self._lam = (np.zeros(self.tr.n_variables), np.zeros(self.tr.n_constraints))
+    # -- the protocol ----------------------------------------------------------------------
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return self.augmented.nx
 
     @property
-    def estimate(self) -> np.ndarray:
-        """The current estimate of the augmented state (a copy)."""
-        return self._z.copy()
+    def nd(self) -> int:
+        """Number of disturbances."""
+        return self.augmented.nd
+
+    @property
+    def disturbance_names(self) -> tuple[str, ...]:
+        """The disturbances' names (the controller model's parameters ``d_<target>``)."""
+        return self.augmented.names
 
     @property
     def covariance(self) -> np.ndarray:
         """The covariance of the EKF beside the estimator (a copy)."""
-        return self._P.copy()
+        return self.ekf.covariance
 
-    def update(self, y: Any, u: Any = None) -> MheStep:
-        """The estimate at the measurement ``y`` (missing where any entry is NaN), ``u`` the input
-        applied since the previous measurement (ignored at the first one after :meth:`reset`)."""
-        yv = np.asarray(y, dtype=float).ravel()
-        if yv.size != self.ny:
-            raise ConfigurationError(f"y: expected {self.ny} measured outputs, got {yv.size}")
-        win = self._window
-        first = len(win.y) == 0
-        uv = None if first else val.vector("u", u, self.nu)
-        if first:  # the fallback of the first estimate is the reset estimate
-            self._ekf_z = self._z.copy()
-        else:
-            assert uv is not None
-            self._run_ekf(uv, yv)
-        if len(win.y) == win.size:  # the oldest measurement leaves the window: the prior moves
-            self._move_prior(win.y[0], win.u[0])
-        win.push(yv, uv)
+    @property
+    def prior(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arrival cost of the last solve: the prior of the window's first state and its covariance (copies)."""
+        return self._prior.copy(), self._P_prior.copy()
+
+    def reset(self, x0_hat: Any, d0_hat: Any = None) -> None:
+        """Start anew from the prior (x0_hat, d0_hat) of the first sample (d0_hat default 0),
+        with the EKF's P0 as the first arrival cost's covariance."""
+        self.ekf.reset(x0_hat, d0_hat)
+        x0 = val.vector("x0_hat", x0_hat, self.nx)
+        d0 = np.zeros(self.nd) if d0_hat is None else val.vector("d0_hat", d0_hat, self.nd)
+        self._prior = np.clip(np.r_[x0, d0], self.lb + self._margin, self.ub - self._margin)
+        self._P_prior = np.array(self.ekf.noise.P0, dtype=float)
+        self._window = _Window(self.settings.horizon + 1, self.augmented.model.nu, self.augmented.ny)
+        self._x: np.ndarray | None = None  # the last solve's decision vector (None: start cold)
+        self._lam = (np.zeros(self.tr.n_variables), np.zeros(self.tr.n_constraints))
+
+    def update(self, y: Any, u: Any = None) -> EstimateStep:
+        """One sample: the window's problem with the measurement ``y`` (``u``: the input that acted
+        over the last interval; ``None`` at the first sample after :meth:`reset`). A measurement
+        with a non-finite entry enters the window as missing (status PREDICTED)."""
         t0 = time.perf_counter()
-        out = self._solve(uv)
-        elapsed = time.perf_counter() - t0
-        z = out.x[self.tr.z_index[-1]]
-        if out.status.ok and np.isfinite(out.x).all():
-            self._z = z.copy()
-            self._x, self._lam = out.x, (out.lam_x, out.lam_g)
-            return MheStep(z.copy(), out.status, False, out.message, len(win.y), out.iterations, elapsed, float(out.f))
-        self._z = np.clip(self._ekf_z, self.lb, self.ub)
-        self._x = None  # the next solve starts cold, from the fallback
-        return MheStep(self._z.copy(), out.status, True, f"fallback to the EKF: {out.message}", len(win.y),
-                       out.iterations, elapsed, float(out.f))
+        yv = np.asarray(y, dtype=float).ravel()
+        if yv.size != self.augmented.ny:
+            raise ConfigurationError(f"y: expected {self.augmented.ny} entries, got {yv.size}")
+        first = len(self._window.y) == 0
+        uv = None if first or u is None else val.vector("u", u, self.augmented.model.nu)
+        if not first and uv is None:
+            raise ConfigurationError("u: expected the input that acted over the last interval, got None")
+        fallback = self.ekf.update(yv, uv)
+        message = "" if np.isfinite(yv).all() else fallback.message
+        return self._estimate(yv, uv, fallback, message, t0)
 
-    def _run_ekf(self, u: np.ndarray, y: np.ndarray) -> None:
-        """The EKF's step from the last estimate: its estimate is the fallback, its covariance goes on."""
-        a = self._ekf.args
-        a[0][:], a[1][:], a[2][:] = self._z, self._P.ravel(order="F"), u
-        measured = bool(np.isfinite(y).all())
-        a[3][:], a[6][0] = (y if measured else 0.0), float(measured)
-        self._ekf.call()
-        self._ekf_z = self._ekf.res[0].copy()
-        self._P = self._ekf.res[1].reshape(self.n, self.n, order="F").copy()
+    def predict_only(self, u: Any = None, message: str = "") -> EstimateStep:
+        """The window's problem without a new measurement (it enters as missing): the estimate
+        is the prediction of the window's solution (status PREDICTED)."""
+        t0 = time.perf_counter()
+        missing = np.full(self.augmented.ny, np.nan)
+        first = len(self._window.y) == 0
+        uv = None if first or u is None else val.vector("u", u, self.augmented.model.nu)
+        fallback = self.ekf.predict_only(uv, message)
+        return self._estimate(missing, uv, fallback, message or "prediction only", t0)
+
+    # -- internals -------------------------------------------------------------------------
+    def _estimate(self, y: np.ndarray, u: np.ndarray | None, fallback: EstimateStep, message: str,
+                  t0: float) -> EstimateStep:
+        """Push the sample, solve the window, and the estimate or (on a failed solve) the EKF's."""
+        win = self._window
+        if win.full:  # the oldest measurement leaves the window: the prior moves
+            self._move_prior(win.y[0], win.u[0])
+        win.push(y, u)
+        t_solve = time.perf_counter()
+        out = self._solve(u)
+        solve_time = time.perf_counter() - t_solve
+        status = EstimatorStatus.CORRECTED if np.isfinite(y).all() else EstimatorStatus.PREDICTED
+        if out.status.ok and np.isfinite(out.x).all():
+            z = out.x[self.tr.z_index[-1]].copy()
+            self._x, self._lam = out.x, (out.lam_x, out.lam_g)
+            self.last = MheStep(z, out.status, False, out.message, len(win.y), out.iterations, solve_time, float(out.f))
+        else:
+            z = np.clip(np.r_[fallback.x_hat, fallback.d_hat], self.lb, self.ub)
+            self._x = None  # the next solve starts cold
+            status = EstimatorStatus.FALLBACK
+            message = f"moving-horizon estimate {out.status.value} ({out.message}): the EKF's estimate"
+            self.last = MheStep(z, out.status, True, message, len(win.y), out.iterations, solve_time, float(out.f))
+        return EstimateStep(z[:self.nx].copy(), z[self.nx:].copy(), status, message, self.ekf.covariance,
+                            time.perf_counter() - t0)
 
     def _move_prior(self, y_old: np.ndarray, u_old: np.ndarray) -> None:
-        """The prior of the window's next first state, as its oldest measurement ``y_old`` (with
-        the input ``u_old`` after it) leaves: the last solution's estimate of that state and,
-        with ``arrival="ekf"``, the EKF's covariance through the dropped one."""
-        solved = self._x is not None
-        a = self._arrival.args
-        a[0][:] = self._x[self.tr.z_index[1]] if self._x is not None else self._prior
-        a[1][:], a[2][:] = self._P_prior.ravel(order="F"), u_old
-        measured = bool(np.isfinite(y_old).all())
-        a[3][:], a[6][0] = (y_old if measured else 0.0), float(measured)
-        self._arrival.call()
-        if self.settings.arrival == "ekf":
-            self._P_prior = self._arrival.res[1].reshape(self.n, self.n, order="F").copy()
-        prior = self._x[self.tr.z_index[2]] if solved and self._x is not None else self._arrival.res[0]
+        """The prior of the window's next first state, as its oldest measurement ``y_old`` (and the
+        input ``u_old`` after it) leaves: the last solution's estimate of that state and, with
+        ``arrival="ekf"``, the EKF's correction by ``y_old`` and prediction through ``u_old`` of
+        the arrival covariance, linearized at the last solution's estimate of the dropped state."""
+        x = self._x
+        z_old = x[self.tr.z_index[1]] if x is not None else self._prior
+        arrival = self._arrival_ekf
+        arrival.tune(NoiseCovariances(self.ekf.noise.Q, self.ekf.noise.R, self._P_prior))
+        arrival.reset(z_old[:self.nx], z_old[self.nx:])
+        arrival.update(y_old)  # the correction only (no input: the first sample after a reset)
+        moved = arrival.predict_only(u_old, "arrival cost")
+        if self.settings.arrival == "ekf" and moved.covariance is not None and np.isfinite(moved.covariance).all():
+            self._P_prior = moved.covariance
+        prior = x[self.tr.z_index[2]] if x is not None else np.r_[moved.x_hat, moved.d_hat]
         self._prior = np.clip(prior, self.lb + self._margin, self.ub - self._margin)
 
     def _parameters(self) -> np.ndarray:
         """The window's parameters: the prior, each stage's (u, y, flags), the weights and the newest y."""
         win, p, q = self._window, self._params, self._q
-        ny, nu = self.ny, self.nu
+        nu, ny = self.augmented.model.nu, self.augmented.ny
         L = len(win.y)
         pad = self.tr.horizon - L
         lay = self.tr.params
@@ -365,15 +398,10 @@ class MovingHorizonEstimator:
         q[nu + ny + _PAD, :pad] = 1.0
         q[nu + ny + _ARRIVAL, pad] = 1.0
         for i in range(L - 1):
-            k, yi = pad + 1 + i, win.y[i]
-            measured = bool(np.isfinite(yi).all())
+            k = pad + 1 + i
             q[:nu, k] = win.u[i]
-            q[nu:nu + ny, k] = yi if measured else 0.0
-            q[nu + ny + _MEASURED, k] = float(measured)
-        y_end = win.y[-1]
-        measured_end = bool(np.isfinite(y_end).all())
-        p[lay.index("y_end")] = y_end if measured_end else 0.0
-        p[lay.index("measured_end")] = float(measured_end)
+            q[nu:nu + ny, k], q[nu + ny + _MEASURED, k] = _finite_or_missing(win.y[i])
+        p[lay.index("y_end")], p[lay.index("measured_end")] = _finite_or_missing(win.y[-1])
         p[lay.index("P_inv_sqrt")] = _inverse_sqrt("arrival covariance", self._P_prior).ravel(order="F")
         return p.copy()
 
@@ -392,10 +420,11 @@ class MovingHorizonEstimator:
             start, inputs = pad + 1, list(win.u)
         x[zi[:pad + 1].ravel()] = np.tile(self._prior, pad + 1)
         node = x[zi[start]]
+        call = self._predict
         for i, ui in enumerate(inputs):
-            self._predict.args[0][:], self._predict.args[1][:] = node, ui
-            self._predict.call()
-            node = self._predict.res[0].copy()
+            call.args[0][:], call.args[1][:] = node, ui
+            call.call()
+            node = call.res[0].copy()
             x[zi[start + 1 + i]] = node
         return x
 
@@ -413,18 +442,16 @@ class MovingHorizonEstimator:
                                0, f"the back-end raised: {exc}", 0.0, 0.0)
 
 
-def _covariance(name: str, cov: Any, n: int) -> np.ndarray:
-    """A symmetric positive definite n x n covariance (a vector or a number: its diagonal)."""
-    a = np.asarray(cov, dtype=float)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
-    if a.ndim == 1:
-        a = np.diag(val.vector(name, a, n))
-    if a.shape != (n, n) or not np.isfinite(a).all() or not np.allclose(a, a.T, rtol=1e-12, atol=0.0):
-        raise ConfigurationError(f"{name}: expected a symmetric {n} x {n} covariance or its {n} diagonal entries, "
-                                 f"got shape {a.shape}")
-    _inverse_sqrt(name, a)  # raises unless positive definite
-    return a.copy()
+def _augmented_functions(aug: AugmentedModel, dt: float, substeps: int) -> tuple[ca.Function, ca.Function]:
+    """``(z, u) -> z_next`` (the model's RK4 step with d held) and ``z -> y`` on z = (x, d)."""
+    n = aug.nx + aug.nd
+    z, u = ca.SX.sym("z", n), ca.SX.sym("u", aug.model.nu)
+    x, d = z[:aug.nx], z[aug.nx:]
+    p = ca.DM(np.asarray(aug.model.parameter_values, dtype=float))
+    step = ca.Function("mpfc_mhe_step", [z, u], [ca.vertcat(aug.step(dt, substeps)(x, d, u, p), d)], ["z", "u"],
+                       ["z_next"])
+    measure = ca.Function("mpfc_mhe_measure", [z], [aug.output(x, d)], ["z"], ["y"])
+    return step, measure
 
 
 def _inverse_sqrt(name: str, cov: np.ndarray) -> np.ndarray:
@@ -435,9 +462,3 @@ def _inverse_sqrt(name: str, cov: np.ndarray) -> np.ndarray:
         raise ConfigurationError(f"{name}: expected a positive definite covariance, got eigenvalues "
                                  f"{np.linalg.eigvalsh((cov + cov.T) / 2).round(12).tolist()}") from None
     return np.asarray(np.linalg.inv(lower))
-
-
-def _renamed(fn: ca.Function, name: str) -> ca.Function:
-    """``fn`` under another name (generated code needs each function's name once)."""
-    ins = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
-    return ca.Function(name, ins, fn.call(ins), fn.name_in(), fn.name_out())
