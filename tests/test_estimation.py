@@ -115,7 +115,7 @@ def test_measurement_and_disturbance_errors_name_the_key():
         DisturbanceModel("bias")
     with pytest.raises(mpfc.ConfigurationError, match=r"disturbance.targets: expected inputs of \['u1', 'u2'\]"):
         DisturbanceModel("input", ("u3",)).augment(m, Measurement.of_states(m, [0, 1]))
-    with pytest.raises(mpfc.ConfigurationError, match=r"estimator.kind: expected one of \['ekf'\], got 'ukf'"):
+    with pytest.raises(mpfc.ConfigurationError, match=r"estimator.kind: expected one of \['ekf', 'mhe'\], got 'ukf'"):
         Estimation(Measurement.of_states(m, [0, 1]), kind="ukf")
 
 

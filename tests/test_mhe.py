@@ -9,9 +9,18 @@ import pytest
 from scipy.optimize import lsq_linear
 
 import mpfc
+import mpfc.models
 from mpfc.errors import ConfigurationError
-from mpfc.estimation import DisturbanceModel, EKFSettings, EstimatorStatus, ExtendedKalmanFilter, Measurement
-from mpfc.estimation.mhe import MheSettings, MovingHorizonEstimator
+from mpfc.estimation import (
+    DisturbanceModel,
+    EKFSettings,
+    Estimation,
+    EstimatorStatus,
+    ExtendedKalmanFilter,
+    Measurement,
+    MheSettings,
+    MovingHorizonEstimator,
+)
 from mpfc.solvers.options import SolverOptions
 from mpfc.solvers.status import SolverStatus
 
@@ -192,3 +201,32 @@ def test_bad_settings_are_refused_by_name():
     est.update([0.1])
     with pytest.raises(ConfigurationError, match="u: expected the input"):
         est.update([0.1])
+
+
+def _line_problem() -> mpfc.PathFollowingProblem:
+    path = mpfc.Path(lambda s: ca.vertcat(s, 0 * s, 0 * s), -20.0, 0.0, name="line")
+    return mpfc.PathFollowingProblem(model=mpfc.models.unicycle(), path=path,
+                                     timing=mpfc.FirstOrderTiming(lam=1e-3, c=0.5, v_min=0.0, v_max=0.5),
+                                     Q=[1e3, 1e3, 1e2, 1.0], R=[0.1, 0.1, 10.0], horizon=20, dt=DT,
+                                     projection_indices=(0, 1))
+
+
+@pytest.mark.slow
+def test_the_mhe_in_the_closed_loop_is_offset_free_on_a_straight_path():
+    prob = _line_problem()
+    m = prob.model
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    plant = mpfc.Model(dynamics=ca.Function("f_plant", [x, u], [m.f(x, u + ca.DM([0.0, 0.1]))]),  # yaw rate 0.1 off
+                       states=m.state_names, inputs=m.input_names, state_bounds=(m.x_lb, m.x_ub),
+                       input_bounds=(m.u_lb, m.u_ub))
+    est = Estimation(Measurement.of_states(m, ["x1", "x2"], noise=0.0), DisturbanceModel("input"), kind="mhe",
+                     settings=EKFSettings(compiled=False),
+                     mhe=MheSettings(solver=SolverOptions(backend="riccati", max_iter=20, tol_du=1e-9)))
+    mhe = est.estimator(prob)
+    assert isinstance(mhe, MovingHorizonEstimator)
+    r = mpfc.simulate(mpfc.Controller(est.problem(prob)), [-20.0, 0.0, 0.0], duration=12.0, plant=plant,
+                      stop_at_end=False, estimator=mhe)
+    steady = r.t >= 8.0
+    assert r.path_error[steady].max() < 5e-7  # measured 1.25e-7 (3.2e-3 without the estimate: test_estimation)
+    np.testing.assert_allclose(r.d_hat[-1], [0.0, 0.1], atol=1e-6)  # measured: 2e-15 off
+    assert set(r.estimator_status) == {"corrected"}

@@ -11,6 +11,7 @@ run-time parameters):
 - :mod:`~mpfc.estimation.base`: the :class:`Estimator` protocol, :class:`EstimateStep`,
   :class:`EstimatorStatus` and the fallback rule;
 - :mod:`~mpfc.estimation.ekf`: the :class:`ExtendedKalmanFilter`;
+- :mod:`~mpfc.estimation.mhe`: the :class:`MovingHorizonEstimator` (its EKF beside it);
 - :mod:`~mpfc.estimation.setup`: :class:`Estimation`, the closed loop's record of all of it.
 """
 
@@ -25,6 +26,7 @@ from mpfc.estimation.disturbance import (
 )
 from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter, NoiseCovariances
 from mpfc.estimation.measurement import Measurement
+from mpfc.estimation.mhe import MheSettings, MovingHorizonEstimator
 from mpfc.estimation.setup import ESTIMATOR_KINDS, Estimation
 
 __all__ = [
@@ -40,6 +42,8 @@ __all__ = [
     "EstimatorStatus",
     "ExtendedKalmanFilter",
     "Measurement",
+    "MheSettings",
+    "MovingHorizonEstimator",
     "NoiseCovariances",
     "check_detectable",
     "moving_points",

@@ -94,13 +94,16 @@ class MheSettings:
     solver
         The back-end (``"riccati"`` or ``"ipopt"``), whether its functions are compiled, its
         iteration cap and tolerances (:class:`~mpfc.solvers.options.SolverOptions`).
+        ``tol_du`` (default 1e-9) is relative to the square of the largest weight (of Q^-1/2
+        and R^-1/2): the cost's gradient scales with it.
     """
 
     horizon: int = 10
     arrival: str = "ekf"
     state_bounds: tuple[Any, Any] | None = None
     disturbance_bounds: tuple[Any, Any] | None = None
-    solver: SolverOptions = field(default_factory=lambda: SolverOptions(backend="riccati", compiled=True, max_iter=20))
+    solver: SolverOptions = field(default_factory=lambda: SolverOptions(backend="riccati", compiled=True, max_iter=20,
+                                                                        tol_du=1e-9))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", val.integer("mhe.horizon", self.horizon))
@@ -266,15 +269,22 @@ class MovingHorizonEstimator:
         step, measure = _augmented_functions(augmented, self.ekf.dt, self.ekf.substeps)
         M = self.settings.horizon
         self.tr = mhe_transcription(step, measure, M, self.lb, self.ub, layout=layout_of(opts.backend))
-        self.backend: Backend = make_backend(self.tr, opts)
+        noise = self.ekf.noise
+        q_inv = _inverse_sqrt("noise.Q", np.asarray(noise.Q, dtype=float))
+        r_inv = _inverse_sqrt("noise.R", np.asarray(noise.R, dtype=float))
+        # the stationarity tolerance relative to the largest weight: the cost's gradient scales with
+        # it (a sensor of deviation 1e-6 weighs its residual by 1e12, and the gradient's round-off
+        # alone is then ~1e-3); not the weights themselves, whose scale the interior point's
+        # complementarity floor needs (a bound's multiplier shrinks with them, its slack grows)
+        weight = float(max(np.abs(q_inv).max(), np.abs(r_inv).max()))
+        self.backend: Backend = make_backend(self.tr, replace(opts, tol_du=opts.tol_du * weight**2))
         (step_c,), _ = compiled_functions((step,), opts)
         self._predict = InPlaceCall(step_c)
-        noise = self.ekf.noise
         self._params = np.zeros(self.tr.n_parameters)
         lay = self.tr.params
         self._q = self._params[lay.index("q")].reshape(self.tr.ocp.nq, M + 1, order="F")  # a view
-        self._params[lay.index("Q_inv_sqrt")] = _inverse_sqrt("noise.Q", np.asarray(noise.Q, dtype=float)).ravel(order="F")
-        self._params[lay.index("R_inv_sqrt")] = _inverse_sqrt("noise.R", np.asarray(noise.R, dtype=float)).ravel(order="F")
+        self._params[lay.index("Q_inv_sqrt")] = q_inv.ravel(order="F")
+        self._params[lay.index("R_inv_sqrt")] = r_inv.ravel(order="F")
         width = self.ub - self.lb
         self._margin = PRIOR_MARGIN * np.where(np.isfinite(width), width, 1.0)
         self.last: MheStep | None = None
@@ -359,13 +369,15 @@ class MovingHorizonEstimator:
         if out.status.ok and np.isfinite(out.x).all():
             z = out.x[self.tr.z_index[-1]].copy()
             self._x, self._lam = out.x, (out.lam_x, out.lam_g)
-            self.last = MheStep(z, out.status, False, out.message, len(win.y), out.iterations, solve_time, float(out.f))
+            self.last = MheStep(z, out.status, False, out.message, len(win.y), out.iterations, solve_time,
+                               float(out.f))
         else:
             z = np.clip(np.r_[fallback.x_hat, fallback.d_hat], self.lb, self.ub)
             self._x = None  # the next solve starts cold
             status = EstimatorStatus.FALLBACK
             message = f"moving-horizon estimate {out.status.value} ({out.message}): the EKF's estimate"
-            self.last = MheStep(z, out.status, True, message, len(win.y), out.iterations, solve_time, float(out.f))
+            self.last = MheStep(z, out.status, True, message, len(win.y), out.iterations, solve_time,
+                                float(out.f))
         return EstimateStep(z[:self.nx].copy(), z[self.nx:].copy(), status, message, self.ekf.covariance,
                             time.perf_counter() - t0)
 

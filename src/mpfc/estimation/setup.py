@@ -18,11 +18,12 @@ from mpfc.errors import ConfigurationError
 from mpfc.estimation.disturbance import AugmentedModel, DetectabilityReport, DisturbanceModel, check_detectable
 from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter
 from mpfc.estimation.measurement import Measurement
+from mpfc.estimation.mhe import MheSettings, MovingHorizonEstimator
 from mpfc.problem.model import Model
 
 __all__ = ["ESTIMATOR_KINDS", "Estimation"]
 
-ESTIMATOR_KINDS = ("ekf",)
+ESTIMATOR_KINDS = ("ekf", "mhe")
 """The estimators a closed loop can run."""
 
 
@@ -38,12 +39,16 @@ class Estimation:
         The disturbance model of the prediction (:class:`~mpfc.estimation.disturbance.DisturbanceModel`),
         or ``None`` for a state estimator without one (no offset-free prediction).
     kind
-        The estimator: ``"ekf"`` (:class:`~mpfc.estimation.ekf.ExtendedKalmanFilter`).
+        The estimator: ``"ekf"`` (:class:`~mpfc.estimation.ekf.ExtendedKalmanFilter`) or ``"mhe"``
+        (:class:`~mpfc.estimation.mhe.MovingHorizonEstimator`).
     settings
-        The estimator's noise model (:class:`~mpfc.estimation.ekf.EKFSettings`).
+        The estimator's noise model (:class:`~mpfc.estimation.ekf.EKFSettings`; the MHE's too).
     check
         Run the detectability test (:func:`~mpfc.estimation.disturbance.check_detectable`) on a
         nominal trajectory before the loop (where the runner has one).
+    mhe
+        The moving-horizon estimator's window, arrival cost, bounds and back-end
+        (:class:`~mpfc.estimation.mhe.MheSettings`; read with ``kind="mhe"`` only).
     """
 
     measurement: Measurement
@@ -51,6 +56,7 @@ class Estimation:
     kind: str = "ekf"
     settings: EKFSettings = field(default_factory=EKFSettings)
     check: bool = True
+    mhe: MheSettings = field(default_factory=MheSettings)
 
     def __post_init__(self) -> None:
         if not isinstance(self.measurement, Measurement):
@@ -63,6 +69,8 @@ class Estimation:
             raise ConfigurationError(f"estimator.kind: expected one of {list(ESTIMATOR_KINDS)}, got {self.kind!r}")
         if not isinstance(self.settings, EKFSettings):
             raise ConfigurationError(f"settings: expected EKFSettings, got {type(self.settings).__name__}")
+        if not isinstance(self.mhe, MheSettings):
+            raise ConfigurationError(f"mhe: expected MheSettings, got {type(self.mhe).__name__}")
 
     def augmented(self, model: Model) -> AugmentedModel:
         """``model`` augmented with the disturbance and measured by the measurement."""
@@ -79,9 +87,12 @@ class Estimation:
         aug = self.augmented(problem.model)
         return problem.replace(model=aug.controller_model) if aug.in_dynamics else problem
 
-    def estimator(self, problem: Any, *, cache_dir: str | None = None) -> ExtendedKalmanFilter:
+    def estimator(self, problem: Any, *, cache_dir: str | None = None) -> ExtendedKalmanFilter | MovingHorizonEstimator:
         """The estimator of the nominal ``problem``'s model (not :meth:`problem`'s: its d would be there
         twice), at its dt and substeps."""
+        if self.kind == "mhe":
+            return MovingHorizonEstimator(self.augmented(problem.model), dt=problem.dt, substeps=problem.substeps,
+                                          settings=self.mhe, ekf=self.settings, cache_dir=cache_dir)
         return ExtendedKalmanFilter(self.augmented(problem.model), dt=problem.dt,
                                     substeps=problem.substeps, settings=self.settings, cache_dir=cache_dir)
 
