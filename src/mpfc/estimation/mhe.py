@@ -52,7 +52,8 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.estimation.base import EstimateStep, EstimatorStatus
 from mpfc.estimation.disturbance import AugmentedModel
-from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter, NoiseCovariances
+from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter
+from mpfc.estimation.ekf import _functions as ekf_functions
 from mpfc.ocp.codegen import InPlaceCall
 from mpfc.ocp.transcription import MultipleShooting, Transcription
 from mpfc.problem.augmented import OCP
@@ -206,26 +207,41 @@ def mhe_transcription(step: ca.Function, measure: ca.Function, horizon: int, lb:
 
 
 class _Window:
-    """The latest measurements (oldest first; NaN where one was missing) and the inputs between them."""
+    """The latest measurements (oldest first; NaN where one was missing) and the inputs between
+    them, in preallocated arrays (``y`` and ``u`` are views of the filled rows)."""
 
     def __init__(self, size: int, nu: int, ny: int) -> None:
         self.size = size
-        self.y = np.zeros((0, ny))
-        self.u = np.zeros((0, nu))
+        self._y = np.zeros((size, ny))
+        self._u = np.zeros((max(size - 1, 1), nu))
+        self.count = 0
+
+    @property
+    def y(self) -> np.ndarray:
+        """The measurements, oldest first (count x ny)."""
+        return self._y[:self.count]
+
+    @property
+    def u(self) -> np.ndarray:
+        """The inputs between them ((count - 1) x nu)."""
+        return self._u[:max(self.count - 1, 0)]
 
     @property
     def full(self) -> bool:
         """Whether the next measurement pushes the oldest one out."""
-        return len(self.y) == self.size
+        return self.count == self.size
 
     def push(self, y: np.ndarray, u: np.ndarray | None) -> None:
         """Append ``y`` (and the input ``u`` applied since the previous measurement); drop the oldest
         measurement (and the input after it) beyond the window's size."""
-        if len(self.y) and u is not None:
-            self.u = np.vstack([self.u, u[None, :]])
-        self.y = np.vstack([self.y, y[None, :]])
-        if len(self.y) > self.size:
-            self.y, self.u = self.y[1:], self.u[1:]
+        if self.full:
+            self._y[:-1] = self._y[1:].copy()
+            self._u[:-1] = self._u[1:].copy()
+            self.count -= 1
+        if self.count and u is not None:
+            self._u[self.count - 1] = u
+        self._y[self.count] = y
+        self.count += 1
 
 
 def _finite_or_missing(y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -262,9 +278,6 @@ class MovingHorizonEstimator:
         self.augmented = augmented
         opts = replace(self.settings.solver, cache_dir=cache_dir if cache_dir is not None else self.settings.solver.cache_dir)
         self.ekf = ExtendedKalmanFilter(augmented, dt=dt, substeps=substeps, settings=ekf, cache_dir=opts.cache_dir)
-        # the arrival cost's covariance recursion: the same filter's correction and prediction
-        self._arrival_ekf = ExtendedKalmanFilter(augmented, dt=dt, substeps=substeps, settings=ekf,
-                                                 cache_dir=opts.cache_dir)
         self.lb, self.ub = self.settings.bounds(augmented)
         step, measure = _augmented_functions(augmented, self.ekf.dt, self.ekf.substeps)
         M = self.settings.horizon
@@ -278,8 +291,8 @@ class MovingHorizonEstimator:
         # complementarity floor needs (a bound's multiplier shrinks with them, its slack grows)
         weight = float(max(np.abs(q_inv).max(), np.abs(r_inv).max()))
         self.backend: Backend = make_backend(self.tr, replace(opts, tol_du=opts.tol_du * weight**2))
-        (step_c,), _ = compiled_functions((step,), opts)
-        self._predict = InPlaceCall(step_c)
+        (step_c, arrival), _ = compiled_functions((step, _arrival_function(augmented, self.ekf)), opts)
+        self._predict, self._arrival = InPlaceCall(step_c), InPlaceCall(arrival)
         self._params = np.zeros(self.tr.n_parameters)
         lay = self.tr.params
         self._q = self._params[lay.index("q")].reshape(self.tr.ocp.nq, M + 1, order="F")  # a view
@@ -336,7 +349,7 @@ class MovingHorizonEstimator:
         yv = np.asarray(y, dtype=float).ravel()
         if yv.size != self.augmented.ny:
             raise ConfigurationError(f"y: expected {self.augmented.ny} entries, got {yv.size}")
-        first = len(self._window.y) == 0
+        first = self._window.count == 0
         uv = None if first or u is None else val.vector("u", u, self.augmented.model.nu)
         if not first and uv is None:
             raise ConfigurationError("u: expected the input that acted over the last interval, got None")
@@ -349,7 +362,7 @@ class MovingHorizonEstimator:
         is the prediction of the window's solution (status PREDICTED)."""
         t0 = time.perf_counter()
         missing = np.full(self.augmented.ny, np.nan)
-        first = len(self._window.y) == 0
+        first = self._window.count == 0
         uv = None if first or u is None else val.vector("u", u, self.augmented.model.nu)
         fallback = self.ekf.predict_only(uv, message)
         return self._estimate(missing, uv, fallback, message or "prediction only", t0)
@@ -387,15 +400,15 @@ class MovingHorizonEstimator:
         ``arrival="ekf"``, the EKF's correction by ``y_old`` and prediction through ``u_old`` of
         the arrival covariance, linearized at the last solution's estimate of the dropped state."""
         x = self._x
-        z_old = x[self.tr.z_index[1]] if x is not None else self._prior
-        arrival = self._arrival_ekf
-        arrival.tune(NoiseCovariances(self.ekf.noise.Q, self.ekf.noise.R, self._P_prior))
-        arrival.reset(z_old[:self.nx], z_old[self.nx:])
-        arrival.update(y_old)  # the correction only (no input: the first sample after a reset)
-        moved = arrival.predict_only(u_old, "arrival cost")
-        if self.settings.arrival == "ekf" and moved.covariance is not None and np.isfinite(moved.covariance).all():
-            self._P_prior = moved.covariance
-        prior = x[self.tr.z_index[2]] if x is not None else np.r_[moved.x_hat, moved.d_hat]
+        a = self._arrival.args
+        a[0][:] = x[self.tr.z_index[1]] if x is not None else self._prior
+        a[1][:], a[2][:] = self._P_prior.ravel(order="F"), u_old
+        a[3][:], a[4][0] = _finite_or_missing(y_old)
+        self._arrival.call()
+        moved_z, moved_P = self._arrival.res
+        if self.settings.arrival == "ekf" and np.isfinite(moved_P).all():
+            self._P_prior = moved_P.reshape(self._P_prior.shape, order="F").copy()
+        prior = x[self.tr.z_index[2]] if x is not None else moved_z
         self._prior = np.clip(prior, self.lb + self._margin, self.ub - self._margin)
 
     def _parameters(self) -> np.ndarray:
@@ -464,6 +477,22 @@ def _augmented_functions(aug: AugmentedModel, dt: float, substeps: int) -> tuple
                        ["z_next"])
     measure = ca.Function("mpfc_mhe_measure", [z], [aug.output(x, d)], ["z"], ["y"])
     return step, measure
+
+
+def _arrival_function(aug: AugmentedModel, ekf: ExtendedKalmanFilter) -> ca.Function:
+    """``(z, P, u, y, measured) -> (z_next, P_next)``: the EKF's correction of (z, P) by y (where
+    ``measured`` is 1), then its prediction through u: the EKF's own functions, composed, with its
+    noise covariances and the model's parameter values as constants."""
+    predict, correct, _ = ekf_functions(aug, ekf.dt, ekf.substeps)
+    n = aug.nx + aug.nd
+    z, P, u = ca.SX.sym("z", n), ca.SX.sym("P", n, n), ca.SX.sym("u", aug.model.nu)
+    y, measured = ca.SX.sym("y", aug.ny), ca.SX.sym("measured")
+    Q, R = ca.DM(np.asarray(ekf.noise.Q, dtype=float)), ca.DM(np.asarray(ekf.noise.R, dtype=float))
+    z_c, P_c = correct(z, P, y, R)
+    z_c, P_c = ca.if_else(measured, z_c, z), ca.if_else(measured, P_c, P)
+    z_n, P_n = predict(z_c, P_c, u, ca.DM(np.asarray(aug.model.parameter_values, dtype=float)), Q)
+    return ca.Function("mpfc_mhe_arrival", [z, P, u, y, measured], [z_n, P_n], ["z", "P", "u", "y", "measured"],
+                       ["z_next", "P_next"])
 
 
 def _inverse_sqrt(name: str, cov: np.ndarray) -> np.ndarray:
