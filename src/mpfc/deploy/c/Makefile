@@ -34,7 +34,7 @@ STEPS ?= $(shell sed -n 's/^\#define MPFC_EXAMPLE_STEPS //p' mpfc_config.h)
 
 GEN_SRC := $(wildcard generated/*.c)
 GEN_OBJ := $(patsubst generated/%.c,$(BUILD)/gen_%.o,$(GEN_SRC))
-OBJ := $(BUILD)/mpfc.o $(BUILD)/mpfc_data.o $(GEN_OBJ)
+OBJ := $(BUILD)/mpfc.o $(BUILD)/mpfc_data.o $(BUILD)/mpfc_ekf.o $(BUILD)/mpfc_ekf_data.o $(GEN_OBJ)
 
 .PHONY: all shared run sanitize clean
 
@@ -54,13 +54,19 @@ $(BUILD)/mpfc.o: mpfc.c mpfc.h mpfc_config.h mpfc_generated.h | $(BUILD)
 $(BUILD)/mpfc_data.o: mpfc_data.c mpfc.h mpfc_config.h mpfc_generated.h | $(BUILD)
 	$(CC) $(CFLAGS) $(EXTRA) $(EXACT) -fPIC -c mpfc_data.c -o $@
 
+$(BUILD)/mpfc_ekf.o: mpfc_ekf.c mpfc_ekf.h mpfc_ekf_config.h mpfc.h mpfc_config.h mpfc_generated.h | $(BUILD)
+	$(CC) $(CFLAGS) $(EXTRA) $(EXACT) -fPIC -c mpfc_ekf.c -o $@
+
+$(BUILD)/mpfc_ekf_data.o: mpfc_ekf_data.c mpfc_ekf_config.h mpfc.h mpfc_config.h | $(BUILD)
+	$(CC) $(CFLAGS) $(EXTRA) $(EXACT) -fPIC -c mpfc_ekf_data.c -o $@
+
 $(BUILD)/libmpfc.a: $(OBJ)
 	ar rcs $@ $(OBJ)
 
 libmpfc.so: $(OBJ)
 	$(CC) $(EXTRA) -shared -o $@ $(OBJ) -lm
 
-mpfc_example: main.c mpfc.h mpfc_config.h $(BUILD)/libmpfc.a
+mpfc_example: main.c mpfc.h mpfc_config.h mpfc_ekf.h mpfc_ekf_config.h $(BUILD)/libmpfc.a
 	$(CC) $(CFLAGS) $(EXTRA) $(EXACT) main.c $(BUILD)/libmpfc.a -lm -o $@
 
 run: mpfc_example
@@ -71,7 +77,7 @@ sanitize:
 	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 		./mpfc_example_san $(STEPS) sanitize.csv
 
-mpfc_example_san: main.c mpfc.h mpfc_config.h $(BUILD)/libmpfc.a
+mpfc_example_san: main.c mpfc.h mpfc_config.h mpfc_ekf.h mpfc_ekf_config.h $(BUILD)/libmpfc.a
 	$(CC) $(CFLAGS) $(EXTRA) $(EXACT) main.c $(BUILD)/libmpfc.a -lm -o $@
 
 clean:

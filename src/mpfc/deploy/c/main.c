@@ -8,7 +8,9 @@
  * the model's names, theta and v, as the Python CSVs begin; then the C controller's status,
  * fallback, iterations, ipm_iterations, feedback_us and prepare_us) and prints the median, p99
  * and max of the feedback and preparation times (clock_gettime, CLOCK_MONOTONIC), step 0
- * (the cold start) reported on its own.
+ * (the cold start) reported on its own. A package with the EKF (MPFC_HAS_EKF) measures the
+ * plant's outputs y = m(x) instead and closes the loop through mpfc_ekf_feedback (the filter
+ * started at the initial state); feedback_us then covers the filter too.
  */
 #define _POSIX_C_SOURCE 199309L
 
@@ -18,6 +20,7 @@
 #include <time.h>
 
 #include "mpfc.h"
+#include "mpfc_ekf.h"
 #include "mpfc_generated.h"
 
 int mpfc_gen_plant(const double **arg, double **res, long long int *iw, double *w, int mem);
@@ -39,6 +42,25 @@ static double now(void)
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
+
+#if MPFC_HAS_EKF
+static mpfc_ekf ekf;
+
+/* the plant's measured outputs y = m(x), then the filter and the controller */
+static int estimated_feedback(const double *x, double t, double *u, mpfc_info *info)
+{
+    double y[MPFC_EKF_NY], t0 = now();
+    int rc;
+    plant_arg[0] = x;
+    plant_res[0] = y;
+    if (mpfc_gen_measure(plant_arg, plant_res, plant_iw, plant_w, 0) != 0) {
+        return MPFC_E_GENERATED;
+    }
+    rc = mpfc_ekf_feedback(&ekf, &ctl, y, t, u, info, NULL);
+    info->feedback_time = now() - t0;
+    return rc;
+}
+#endif
 
 static int by_value(const void *a, const void *b)
 {
@@ -90,9 +112,17 @@ int main(int argc, char **argv)
     fprintf(out, ",theta,v,status,fallback,iterations,ipm_iterations,feedback_us,prepare_us\n");
     memcpy(x, mpfc_example_x0, sizeof x);
     mpfc_init(&ctl);
+#if MPFC_HAS_EKF
+    mpfc_ekf_init(&ekf);
+    mpfc_ekf_reset(&ekf, x, NULL);
+#endif
     for (k = 0; k < steps; ++k) {
         double t = (double)k * MPFC_DT, t0;
+#if MPFC_HAS_EKF
+        int rc = estimated_feedback(x, t, u, &info);
+#else
         int rc = mpfc_feedback(&ctl, x, t, u, &info);
+#endif
         if (rc != MPFC_OK) {
             fprintf(stderr, "step %ld: mpfc_feedback returned %d\n", k, rc);
             fclose(out);

@@ -85,7 +85,7 @@ static int shift(mpfc_controller *c, const double *x, double *out)
     c->arg[0] = zN;
     c->arg[1] = wl;
     c->arg[2] = q0;
-    c->arg[3] = mpfc_design;
+    c->arg[3] = c->params + MPFC_D_START; /* the design parameters d (mpfc_set_design) */
     c->res[0] = zn;
     if (run(c, mpfc_gen_shift) != MPFC_OK) {
         return MPFC_E_GENERATED;
