@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -107,7 +108,7 @@ def results(med: dict[str, float], steps: int, args: Any, statuses: list[str]) -
                     "called from Python."),
         "date": time.strftime("%Y-%m-%d"),
         "machine": args.machine,
-        "command": "python " + " ".join(["benchmarks/mhe_cost.py", *sys.argv[1:]]),
+        "command": "python " + shlex.join(["benchmarks/mhe_cost.py", *sys.argv[1:]]),
         "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
         "tables": [{
             "title": "Median time per sample, and its ratio to the controller's converged step",
