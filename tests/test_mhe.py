@@ -27,6 +27,9 @@ from mpfc.solvers.status import SolverStatus
 A_C = np.array([[0.0, 1.0], [-1.0, -0.3]])
 B_C = np.array([[0.0], [1.0]])
 DT = 0.1
+# the noise model, given (not the defaults): the sensor's 0.05, the state's as much per interval, the
+# disturbance's random walk 5 times that, the prior's standard deviations 0.5 and 0.1
+NOISE = {"state_noise": 0.05, "disturbance_noise": 0.25, "initial_state_std": 0.5, "initial_disturbance_std": 0.1}
 
 
 def _linear_augmented():
@@ -36,11 +39,11 @@ def _linear_augmented():
     return DisturbanceModel("input").augment(model, Measurement.of_states(model, [0], noise=0.05))
 
 
-def _estimator(backend="riccati", horizon=4, arrival="ekf", **kw):
+def _estimator(backend="riccati", horizon=4, arrival="ekf", input_noise=None, **kw):
     solver = SolverOptions(backend=backend, compiled=False, **kw.pop("solver", {"max_iter": 20}))
     return MovingHorizonEstimator(_linear_augmented(), dt=DT, substeps=2,
                                   settings=MheSettings(horizon=horizon, arrival=arrival, solver=solver, **kw),
-                                  ekf=EKFSettings(compiled=False))
+                                  ekf=EKFSettings(compiled=False, input_noise=input_noise, **NOISE))
 
 
 def _discrete(est):
@@ -53,23 +56,28 @@ def _discrete(est):
 
 
 def _batch_rows(est, ys, us):
-    """The window's least squares as one matrix: rows P^-1/2 (z_0 - prior), Q^-1/2 (z_k+1 - A z_k - B u_k)
-    and R^-1/2 (y_k - C z_k), unknowns the window's states stacked."""
+    """The window's least squares as one matrix: rows P^-1/2 (z_0 - prior), Q^-1/2 (z_k+1 - A z_k - B (u_k + wu_k)),
+    U^-1/2 wu_k (with an input noise) and R^-1/2 (y_k - C z_k); unknowns the window's states, then the input noises."""
     A, B, C = _discrete(est)
     n, L = A.shape[0], len(ys)
     prior, P = est.prior
-    Q, R = est.ekf.noise.Q, est.ekf.noise.R
+    Q, R, U = est.ekf.noise.Q, est.ekf.noise.R, est.ekf.noise.U
+    k = int(U[0, 0] > 0)
     LP, LQ, LR = (np.linalg.inv(np.linalg.cholesky(M)) for M in (P, Q, R))
+    cols = L * n + (L - 1) * k
 
-    def block(i, M):
-        r = np.zeros((M.shape[0], L * n))
-        r[:, i * n:(i + 1) * n] = M
+    def block(i, M, at=0, width=n):
+        r = np.zeros((M.shape[0], cols))
+        r[:, at + i * width:at + (i + 1) * width] = M
         return r
 
     rows, rhs = [block(0, LP)], [LP @ prior]
     for i in range(L - 1):
-        rows.append(block(i + 1, LQ) - block(i, LQ @ A))
+        rows.append(block(i + 1, LQ) - block(i, LQ @ A) - (block(i, LQ @ B, L * n, 1) if k else 0))
         rhs.append(LQ @ B @ us[i])
+        if k:
+            rows.append(block(i, np.array([[1.0 / np.sqrt(U[0, 0])]]), L * n, 1))
+            rhs.append(np.zeros(1))
     for i in range(L):
         rows.append(block(i, LR @ C))
         rhs.append(LR @ ys[i])
@@ -93,15 +101,15 @@ def _loop(est, steps, rng, *, bias=0.3, check=None):
 
 
 @pytest.mark.parametrize("backend", ["riccati", pytest.param("ipopt", marks=pytest.mark.slow)])
-@pytest.mark.parametrize("arrival", ["ekf", "fixed"])
-def test_the_estimate_equals_the_batch_least_squares_solution(backend, arrival):
-    est = _estimator(backend, arrival=arrival)
+@pytest.mark.parametrize(("arrival", "input_noise"), [("ekf", None), ("fixed", None), ("ekf", 0.2)])
+def test_the_estimate_equals_the_batch_least_squares_solution(backend, arrival, input_noise):
+    est = _estimator(backend, arrival=arrival, input_noise=input_noise)
     est.reset([0.2, 0.0])
     errors = []
 
     def check(step, ys, us):
         M, b = _batch_rows(est, ys, us)
-        z = np.linalg.lstsq(M, b, rcond=None)[0][-3:]
+        z = np.linalg.lstsq(M, b, rcond=None)[0][3 * (len(ys) - 1):3 * len(ys)]
         assert step.status is EstimatorStatus.CORRECTED and est.last.status.ok
         assert est.last.window == len(ys)
         errors.append(np.abs(np.r_[step.x_hat, step.d_hat] - z).max())
@@ -156,7 +164,7 @@ def test_bounds_hold_and_the_estimate_equals_bounded_least_squares():
 def test_a_failed_solve_falls_back_to_the_ekf_and_says_so():
     # one SQP iteration and a stationarity tolerance below round-off: every solve ends at max_iter
     est = _estimator(solver={"max_iter": 1, "tol_du": 1e-30})
-    twin = ExtendedKalmanFilter(_linear_augmented(), dt=DT, substeps=2, settings=EKFSettings(compiled=False))
+    twin = ExtendedKalmanFilter(_linear_augmented(), dt=DT, substeps=2, settings=EKFSettings(compiled=False, **NOISE))
     est.reset([0.2, 0.0])
     twin.reset([0.2, 0.0])
     rng = np.random.default_rng(3)

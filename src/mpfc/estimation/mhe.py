@@ -8,8 +8,9 @@ RK4 step ``F`` and measurement ``h``::
     s.t.  x_{k+1} = F(x_k, u_k) + w_k,   lb <= x_k <= ub
 
 and reports ``x_t`` as the estimate. ``w`` is the process noise (its weight Q^-1, Q the
-covariance of the state noise and of the disturbances' random walk), ``R`` the measurement
-noise's covariance, and the first term the **arrival cost**: what the measurements before the
+covariance of the state noise and of the disturbances' random walk; with the EKF's input noise
+U, each noisy input's own noise is a window variable too, ``F(x_k, u_k + w_u,k)`` weighted by
+U^-1), ``R`` the measurement noise's covariance, and the first term the **arrival cost**: what the measurements before the
 window said, summarized as a prior ``xbar`` with covariance ``P``. With ``arrival="ekf"`` the
 prior moves with the window: when the window drops its oldest measurement, ``xbar`` becomes
 the last solution's estimate of the new first state and ``P`` the EKF's covariance recursion
@@ -155,11 +156,15 @@ class MheStep:
     cost: float
 
 
-def _stage_functions(step: ca.Function, measure: ca.Function, design: ParameterLayout) -> tuple[ca.Function, ...]:
+def _stage_functions(step: ca.Function, measure: ca.Function, design: ParameterLayout,
+                     noisy_inputs: tuple[int, ...]) -> tuple[ca.Function, ...]:
     """The window's stage function ``(z, w, q, d) -> (z_next, cost, residual)``, its residual
-    alone, and the terminal residual ``(z, d)`` (the newest measurement's)."""
+    alone, and the terminal residual ``(z, d)`` (the newest measurement's). ``w = (w_z, w_u)``:
+    the process noise on z and the noise of the inputs ``noisy_inputs``."""
     n, nu, ny = int(step.size1_in(0)), int(step.size1_in(1)), int(measure.size1_out(0))
-    z, w = ca.SX.sym("z", n), ca.SX.sym("w", n)
+    k = len(noisy_inputs)
+    z, w = ca.SX.sym("z", n), ca.SX.sym("w", n + k)
+    wz, wu = w[:n], w[n:]
     q, d = ca.SX.sym("q", nu + ny + 3), ca.SX.sym("d", design.size)
     u, y = q[:nu], q[nu:nu + ny]
     arrival, pad, measured = q[nu + ny + _ARRIVAL], q[nu + ny + _PAD], q[nu + ny + _MEASURED]
@@ -168,9 +173,14 @@ def _stage_functions(step: ca.Function, measure: ca.Function, design: ParameterL
     def mat(name: str, rows: int) -> ca.SX:
         return ca.reshape(d[design.index(name)], rows, rows)
 
-    z_next = pad * z + arrival * (z + w) + model * (step(z, u) + w)
+    E = np.zeros((nu, k))
+    E[list(noisy_inputs), range(k)] = 1.0
+    z_next = pad * z + arrival * (z + wz) + model * (step(z, u + ca.mtimes(ca.DM(E), wu)) + wz)
     weight_w = arrival * mat("P_inv_sqrt", n) + model * mat("Q_inv_sqrt", n) + pad * ca.SX.eye(n)
-    res = ca.vertcat(ca.mtimes(weight_w, w), model * measured * ca.mtimes(mat("R_inv_sqrt", ny), y - measure(z)))
+    # the input noise's weight outside the model's stages: 1 (the variables are then 0, the Hessian regular)
+    weight_u = model * d[design.index("U_inv_sqrt")] + (1 - model)
+    res = ca.vertcat(ca.mtimes(weight_w, wz), weight_u * wu,
+                     model * measured * ca.mtimes(mat("R_inv_sqrt", ny), y - measure(z)))
     F = ca.Function("mhe_stage", [z, w, q, d], [z_next, ca.sumsqr(res), res], ["z", "w", "q", "d"],
                     ["z_next", "cost", "residual"])
     Ls = ca.Function("mhe_Ls", [z, w, q, d], [res])
@@ -181,26 +191,30 @@ def _stage_functions(step: ca.Function, measure: ca.Function, design: ParameterL
 
 
 def mhe_transcription(step: ca.Function, measure: ca.Function, horizon: int, lb: np.ndarray, ub: np.ndarray, *,
-                      layout: str) -> Transcription:
+                      layout: str, noisy_inputs: tuple[int, ...] = ()) -> Transcription:
     """The window's problem as a transcription (``layout`` as the back-end needs it).
 
     ``step``: ``(z, u) -> z_next``, the augmented model's discrete step; ``measure``: ``z -> y``;
-    ``horizon`` M; ``lb``/``ub`` bounds of z at every window state. It has M + 1 stages; its
-    parameters are ``[xbar | q_0 .. q_M | d]`` with ``q_k = (u_k, y_k, arrival, pad,
+    ``horizon`` M; ``lb``/``ub`` bounds of z at every window state; ``noisy_inputs`` the inputs
+    with a noise of their own (a stage variable each, weighted by ``U_inv_sqrt``). It has M + 1
+    stages; its parameters are ``[xbar | q_0 .. q_M | d]`` with ``q_k = (u_k, y_k, arrival, pad,
     measured)`` (the flags say the stage's kind and whether y_k is there) and ``d`` the slices
-    ``P_inv_sqrt``, ``Q_inv_sqrt``, ``R_inv_sqrt`` (column-major), ``y_end`` and ``measured_end``.
+    ``P_inv_sqrt``, ``Q_inv_sqrt``, ``R_inv_sqrt`` (column-major), ``U_inv_sqrt`` (one per noisy
+    input), ``y_end`` and ``measured_end``.
     """
     n, nu, ny = int(step.size1_in(0)), int(step.size1_in(1)), int(measure.size1_out(0))
     design = ParameterLayout.of({"P_inv_sqrt": np.zeros((n, n)), "Q_inv_sqrt": np.zeros((n, n)),
-                                 "R_inv_sqrt": np.zeros((ny, ny)), "y_end": np.zeros(ny), "measured_end": np.zeros(1)})
-    F, Ls, Es = _stage_functions(step, measure, design)
+                                 "R_inv_sqrt": np.zeros((ny, ny)), "U_inv_sqrt": np.zeros(len(noisy_inputs)),
+                                 "y_end": np.zeros(ny), "measured_end": np.zeros(1)})
+    F, Ls, Es = _stage_functions(step, measure, design, tuple(noisy_inputs))
+    nw = n + len(noisy_inputs)
     z, w, q, d = (ca.SX.sym(s, F.size1_in(i)) for i, s in enumerate("zwqd"))
     cost = ca.Function("mhe_L", [z, w, q, d], [F(z, w, q, d)[1]])
     E = ca.Function("mhe_E", [z, d], [ca.sumsqr(Es(z, d))])
     # fz is not read: the transcription takes the discrete stage F (its costs sit on the nodes)
     fz = ca.Function("mhe_fz", [z, w, q, d], [ca.SX.zeros(n)])
-    ocp = OCP(nz=n, nw=n, nq=nu + ny + 3, fz=fz, L=cost, E=E, z_lb=np.asarray(lb, dtype=float).copy(),
-              z_ub=np.asarray(ub, dtype=float).copy(), w_lb=np.full(n, -np.inf), w_ub=np.full(n, np.inf), c=None,
+    ocp = OCP(nz=n, nw=nw, nq=nu + ny + 3, fz=fz, L=cost, E=E, z_lb=np.asarray(lb, dtype=float).copy(),
+              z_ub=np.asarray(ub, dtype=float).copy(), w_lb=np.full(nw, -np.inf), w_ub=np.full(nw, np.inf), c=None,
               c_ub=np.zeros(0), ce=None, Ls=Ls, Es=Es, params=design, d0=np.zeros(design.size))
     return MultipleShooting(horizon + 1, 1.0, 1, layout=layout).transcribe(ocp, step=F)
 
@@ -281,7 +295,13 @@ class MovingHorizonEstimator:
         self.lb, self.ub = self.settings.bounds(augmented)
         step, measure = _augmented_functions(augmented, self.ekf.dt, self.ekf.substeps)
         M = self.settings.horizon
-        self.tr = mhe_transcription(step, measure, M, self.lb, self.ub, layout=layout_of(opts.backend))
+        U = np.asarray(self.ekf.noise.U, dtype=float)
+        if np.count_nonzero(U - np.diag(np.diag(U))):
+            raise ConfigurationError("noise.U: expected a diagonal input-noise covariance for the moving-horizon "
+                                     "estimator (one noise per input)")
+        noisy = tuple(int(i) for i in np.flatnonzero(np.diag(U) > 0))
+        self.tr = mhe_transcription(step, measure, M, self.lb, self.ub, layout=layout_of(opts.backend),
+                                    noisy_inputs=noisy)
         noise = self.ekf.noise
         q_inv = _inverse_sqrt("noise.Q", np.asarray(noise.Q, dtype=float))
         r_inv = _inverse_sqrt("noise.R", np.asarray(noise.R, dtype=float))
@@ -297,6 +317,7 @@ class MovingHorizonEstimator:
         lay = self.tr.params
         self._q = self._params[lay.index("q")].reshape(self.tr.ocp.nq, M + 1, order="F")  # a view
         self._params[lay.index("Q_inv_sqrt")] = q_inv.ravel(order="F")
+        self._params[lay.index("U_inv_sqrt")] = 1.0 / np.sqrt(np.diag(U)[list(noisy)])
         self._params[lay.index("R_inv_sqrt")] = r_inv.ravel(order="F")
         width = self.ub - self.lb
         self._margin = PRIOR_MARGIN * np.where(np.isfinite(width), width, 1.0)
@@ -487,10 +508,10 @@ def _arrival_function(aug: AugmentedModel, ekf: ExtendedKalmanFilter) -> ca.Func
     n = aug.nx + aug.nd
     z, P, u = ca.SX.sym("z", n), ca.SX.sym("P", n, n), ca.SX.sym("u", aug.model.nu)
     y, measured = ca.SX.sym("y", aug.ny), ca.SX.sym("measured")
-    Q, R = ca.DM(np.asarray(ekf.noise.Q, dtype=float)), ca.DM(np.asarray(ekf.noise.R, dtype=float))
+    Q, R, U = (ca.DM(np.asarray(M, dtype=float)) for M in (ekf.noise.Q, ekf.noise.R, ekf.noise.U))
     z_c, P_c = correct(z, P, y, R)
     z_c, P_c = ca.if_else(measured, z_c, z), ca.if_else(measured, P_c, P)
-    z_n, P_n = predict(z_c, P_c, u, ca.DM(np.asarray(aug.model.parameter_values, dtype=float)), Q)
+    z_n, P_n = predict(z_c, P_c, u, ca.DM(np.asarray(aug.model.parameter_values, dtype=float)), Q, U)
     return ca.Function("mpfc_mhe_arrival", [z, P, u, y, measured], [z_n, P_n], ["z", "P", "u", "y", "measured"],
                        ["z_next", "P_next"])
 

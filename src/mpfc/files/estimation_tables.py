@@ -17,6 +17,12 @@ the plant's state, as before); ``[disturbance]`` and ``[estimator]`` need ``[mea
     kind = "ekf"
     state_noise = 0.002            # per interval; see mpfc.estimation.EKFSettings for all keys
     disturbance_noise = 0.01
+
+``kind = "mhe"`` (the moving-horizon estimator, with the same noise keys) also reads
+``horizon`` (the window's model steps M, default 10), ``arrival`` (``"ekf"`` or ``"fixed"``),
+``backend`` (``"riccati"`` or ``"ipopt"``) and the bounds ``state_lower``, ``state_upper``,
+``disturbance_lower``, ``disturbance_upper`` (one number for every entry or one per entry;
+a side not given is unbounded); see :class:`mpfc.estimation.MheSettings`.
 """
 
 from __future__ import annotations
@@ -24,10 +30,20 @@ from __future__ import annotations
 import casadi as ca
 
 from mpfc.errors import ConfigurationError
-from mpfc.estimation import DISTURBANCE_KINDS, ESTIMATOR_KINDS, DisturbanceModel, EKFSettings, Estimation, Measurement
+from mpfc.estimation import (
+    DISTURBANCE_KINDS,
+    ESTIMATOR_KINDS,
+    DisturbanceModel,
+    EKFSettings,
+    Estimation,
+    Measurement,
+    MheSettings,
+)
+from mpfc.estimation.mhe import ARRIVAL_COSTS, MHE_BACKENDS
 from mpfc.files import expressions as expr
 from mpfc.files.tables import _Table, _type_name, _wrap
 from mpfc.problem.model import Model
+from mpfc.solvers.options import SolverOptions
 
 __all__ = ["ESTIMATION_TABLES", "estimation"]
 
@@ -35,13 +51,14 @@ ESTIMATION_TABLES = ("measurement", "disturbance", "estimator")
 """The tables this module reads."""
 
 _NOISE_KEYS = ("state_noise", "input_noise", "disturbance_noise", "measurement_noise", "initial_state_std", "initial_disturbance_std")
+_MHE_KEYS = ("horizon", "arrival", "backend", "state_lower", "state_upper", "disturbance_lower", "disturbance_upper")
 
 
 def estimation(top: _Table, model: Model) -> Estimation | None:
     """The :class:`~mpfc.estimation.Estimation` of the file's three tables (``None`` without ``[measurement]``)."""
     mt = top.optional_table("measurement", ("states", "outputs", "names", "noise"))
     dt_ = top.optional_table("disturbance", ("kind", "targets"))
-    et = top.optional_table("estimator", ("kind", "compiled", "check", *_NOISE_KEYS))
+    et = top.optional_table("estimator", ("kind", "compiled", "check", *_NOISE_KEYS, *_MHE_KEYS))
     if mt is None:
         extra = [t.key for t in (dt_, et) if t is not None]
         if extra:
@@ -57,15 +74,38 @@ def estimation(top: _Table, model: Model) -> Estimation | None:
                                      f"{_type_name(targets)} {targets!r}")
         kind = dt_.string("kind", "input", choices=DISTURBANCE_KINDS)
         disturbance = _wrap("disturbance", lambda: DisturbanceModel(kind, None if targets is None else tuple(targets)))
-    kind, check, settings = "ekf", True, EKFSettings()
+    kind, check, settings, mhe = "ekf", True, EKFSettings(), MheSettings()
     if et is not None:
         kind = et.string("kind", "ekf", choices=ESTIMATOR_KINDS)
         check = et.boolean("check", True)
         values = {k: et.numbers(k) for k in _NOISE_KEYS if et.has(k)}
         settings = _wrap("estimator", lambda: EKFSettings(compiled=et.boolean("compiled", True), **values))
-    est = Estimation(measurement, disturbance, kind=kind, settings=settings, check=check)
+        mhe = _mhe_settings(et, kind)
+    est = Estimation(measurement, disturbance, kind=kind, settings=settings, check=check, mhe=mhe)
     _wrap("disturbance", lambda: est.augmented(model))  # targets and names checked now, not at the first run
     return est
+
+
+def _mhe_settings(et: _Table, kind: str) -> MheSettings:
+    """The moving-horizon estimator's keys of ``[estimator]`` (refused with another kind)."""
+    given = [k for k in _MHE_KEYS if et.has(k)]
+    if kind != "mhe":
+        if given:
+            raise ConfigurationError(f"estimator.{given[0]}: expected it with kind = 'mhe' only, got kind {kind!r}")
+        return MheSettings()
+
+    def side(name: str, default: float) -> object:
+        if not et.has(name):
+            return default
+        return et.numbers(name) if isinstance(et.raw(name), list) else et.number(name)
+
+    solver = SolverOptions(backend=et.string("backend", "riccati", choices=MHE_BACKENDS),
+                           compiled=et.boolean("compiled", True), max_iter=20, tol_du=1e-9)
+    bounds = {name: (side(f"{what}_lower", -float("inf")), side(f"{what}_upper", float("inf")))
+              for name, what in (("state_bounds", "state"), ("disturbance_bounds", "disturbance"))}
+    return _wrap("estimator", lambda: MheSettings(horizon=et.integer("horizon", 10),
+                                                  arrival=et.string("arrival", "ekf", choices=ARRIVAL_COSTS),
+                                                  solver=solver, **bounds))
 
 
 def _measurement(t: _Table, model: Model) -> Measurement:

@@ -44,7 +44,7 @@ static void commit(mpfc_ekf *e, const double *xa, const double *P)
     }
 }
 
-/* predict (xa, P, u, p, Q) -> (xa_pred, P_pred) */
+/* predict (xa, P, u, p, Q, U) -> (xa_pred, P_pred) */
 static int predict(mpfc_ekf *e, const double *u)
 {
     e->arg[0] = e->xa;
@@ -52,6 +52,7 @@ static int predict(mpfc_ekf *e, const double *u)
     e->arg[2] = u;
     e->arg[3] = mpfc_ekf_p;
     e->arg[4] = mpfc_ekf_Q;
+    e->arg[5] = mpfc_ekf_U;
     e->res[0] = e->xa_pred;
     e->res[1] = e->P_pred;
     return call(e, mpfc_gen_ekf_predict);
@@ -94,12 +95,13 @@ int mpfc_ekf_update(mpfc_ekf *e, const double *y, const double *u)
         if (call(e, mpfc_gen_ekf_correct) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
-    } else { /* step (xa, P, u, p, Q, y, R) -> (xa_post, P_post, xa_pred, P_pred) */
+    } else { /* step (xa, P, u, p, Q, U, y, R) -> (xa_post, P_post, xa_pred, P_pred) */
         e->arg[2] = u;
         e->arg[3] = mpfc_ekf_p;
         e->arg[4] = mpfc_ekf_Q;
-        e->arg[5] = y;
-        e->arg[6] = mpfc_ekf_R;
+        e->arg[5] = mpfc_ekf_U;
+        e->arg[6] = y;
+        e->arg[7] = mpfc_ekf_R;
         e->res[2] = e->xa_pred;
         e->res[3] = e->P_pred;
         if (call(e, mpfc_gen_ekf_step) != MPFC_OK) {
