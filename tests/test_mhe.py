@@ -3,6 +3,9 @@ least squares (SciPy), the EKF's covariance recursion written out, and its fallb
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -11,6 +14,8 @@ from scipy.optimize import lsq_linear
 import mpfc
 import mpfc.models
 from mpfc.errors import ConfigurationError
+from mpfc.files import problem_file
+from mpfc.scenario import Scenario
 from mpfc.estimation import (
     DisturbanceModel,
     EKFSettings,
@@ -238,3 +243,47 @@ def test_the_mhe_in_the_closed_loop_is_offset_free_on_a_straight_path():
     assert r.path_error[steady].max() < 5e-7  # measured 1.25e-7 (3.2e-3 without the estimate: test_estimation)
     np.testing.assert_allclose(r.d_hat[-1], [0.0, 0.1], atol=1e-6)  # measured: 2e-15 off
     assert set(r.estimator_status) == {"corrected"}
+
+
+ROBOT_FILE = Path(__file__).resolve().parent.parent / "examples" / "robot.toml"
+ESTIMATION = """
+[measurement]
+states = ["x1", "x2"]
+noise = 0.002
+
+[disturbance]
+kind = "input"
+
+[estimator]
+"""
+
+
+def _robot_file_with(estimator: str, duration: float = 2.0):
+    """examples/robot.toml measuring the position only, with this [estimator] table and a shorter run."""
+    text = ROBOT_FILE.read_text() + ESTIMATION + estimator + "\n"
+    return dataclasses.replace(problem_file.loads(text, base_dir=ROBOT_FILE.parent), duration=duration)
+
+
+def test_the_problem_file_estimator_table_builds_the_mhe_and_refuses_its_keys_elsewhere():
+    pf = _robot_file_with('kind = "mhe"\ncompiled = false\nhorizon = 6\narrival = "fixed"\n'
+                          "disturbance_lower = -0.5\ndisturbance_upper = [0.5, 0.4]")
+    assert pf.estimation.kind == "mhe"
+    mhe = pf.estimation.mhe
+    assert (mhe.horizon, mhe.arrival, mhe.solver.backend, mhe.solver.compiled) == (6, "fixed", "riccati", False)
+    lb, ub = mhe.bounds(pf.estimation.augmented(pf.path_following.model))
+    np.testing.assert_array_equal(lb, [-np.inf] * 3 + [-0.5, -0.5])
+    np.testing.assert_array_equal(ub, [np.inf] * 3 + [0.5, 0.4])
+    with pytest.raises(ConfigurationError, match=r"estimator.horizon: expected it with kind = 'mhe' only, got kind 'ekf'"):
+        _robot_file_with('kind = "ekf"\nhorizon = 6')
+    with pytest.raises(ConfigurationError, match=r"estimator.backend: expected one of 'riccati', 'ipopt', got 'fatrop'"):
+        _robot_file_with('kind = "mhe"\nbackend = "fatrop"')
+
+
+@pytest.mark.slow
+def test_the_problem_file_runs_the_mhe_in_the_closed_loop():
+    pf = _robot_file_with('kind = "mhe"\ncompiled = false\nhorizon = 6', duration=3.0)
+    r = Scenario(pf).run()
+    assert set(r.estimator_status) == {"corrected"}  # every window solved (measured: 30 of 30)
+    assert r.x_hat.shape == r.x.shape and r.d_hat.shape == (r.steps, 2)
+    # the estimate follows the plant (position measured with 2 mm noise): measured 4.4e-3 m at most
+    assert np.abs(r.x_hat[:, :2] - r.x[:, :2]).max() < 1e-2
