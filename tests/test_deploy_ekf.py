@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import shutil
+import subprocess
 
 import casadi as ca
 import numpy as np
@@ -112,3 +113,8 @@ def test_the_c_filter_falls_back_as_pythons_and_the_example_runs_it(tmp_path):
     assert ex["steps"] == 30 and ex["fallbacks"] <= 2
     rows = np.genfromtxt(tmp_path / "closed_loop.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
     assert rows["x1"][-1] - rows["x1"][0] > 0.6  # measured 1.34 m along the path in 3 s
+    # ... and runs clean under AddressSanitizer and UndefinedBehaviorSanitizer with the filter
+    done = subprocess.run(["make", "-s", "-j2", "sanitize"], cwd=tmp_path, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "ERROR: AddressSanitizer" not in done.stderr and "runtime error" not in done.stderr
+    assert "30 steps" in done.stdout

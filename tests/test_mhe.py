@@ -14,8 +14,6 @@ from scipy.optimize import lsq_linear
 import mpfc
 import mpfc.models
 from mpfc.errors import ConfigurationError
-from mpfc.files import problem_file
-from mpfc.scenario import Scenario
 from mpfc.estimation import (
     DisturbanceModel,
     EKFSettings,
@@ -26,6 +24,8 @@ from mpfc.estimation import (
     MheSettings,
     MovingHorizonEstimator,
 )
+from mpfc.files import problem_file
+from mpfc.scenario import Scenario
 from mpfc.solvers.options import SolverOptions
 from mpfc.solvers.status import SolverStatus
 
