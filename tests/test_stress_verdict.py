@@ -107,7 +107,8 @@ def test_stress_on_a_long_path_gives_no_false_miss(long_path, tmp_path, capsys):
     assert 3 * 100 <= steps <= 600  # no lap beats the law's fastest (101 steps); 336 measured
     assert r3["success_rate"] == 1.0 and r3["silent_violations"] == 0  # was 0 of 3 in 6 s loops
     lines, last = _table(tmp_path)
-    assert [ln.split()[:2] for ln in lines] == [["R2", "ipopt"], ["R3", "ipopt"]]
+    # R3 with estimation on the same plants is a line of its own (the same targets)
+    assert [ln.split()[:2] for ln in lines] == [["R2", "ipopt"], ["R3", "ipopt"], ["R3", "ipopt+estimation"]]
     assert all(ln.endswith("PASS") for ln in lines) and last.startswith("verdict: PASS")
     assert report["verdicts"]["verdict"] == "PASS" and report["verdicts"]["missed"] == 0
     assert "loops of 61.61 s" in out  # the loops' duration is stated with its reason
@@ -132,7 +133,7 @@ def test_a_target_made_unreachable_by_a_tiny_duration_exits_1(long_path, tmp_pat
     lines, last = _table(tmp_path)
     r2 = next(ln for ln in lines if ln.startswith("R2"))
     assert "feasible starts that reached the end: 0/3" in r2 and r2.endswith("MISSED")
-    assert last == "verdict: MISSED (1 passed, 1 missed, 0 n/a of 2 lines)"
+    assert last == "verdict: MISSED (2 passed, 1 missed, 0 n/a of 3 lines)"  # R3 with and without estimation pass
     report = json.loads((tmp_path / "reliability.json").read_text())
     assert report["rows"]["R2"]["ipopt"]["duration"] == {"seconds": 6.0, "source": "--duration",
                                                          "theta_from": 0.0, "fastest_lap_s": None}

@@ -27,6 +27,8 @@ a side not given is unbounded); see :class:`mpfc.estimation.MheSettings`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 
 from mpfc.errors import ConfigurationError
@@ -78,12 +80,17 @@ def estimation(top: _Table, model: Model) -> Estimation | None:
     if et is not None:
         kind = et.string("kind", "ekf", choices=ESTIMATOR_KINDS)
         check = et.boolean("check", True)
-        values = {k: et.numbers(k) for k in _NOISE_KEYS if et.has(k)}
+        values = {k: _one_or_many(et, k) for k in _NOISE_KEYS if et.has(k)}
         settings = _wrap("estimator", lambda: EKFSettings(compiled=et.boolean("compiled", True), **values))
         mhe = _mhe_settings(et, kind)
     est = Estimation(measurement, disturbance, kind=kind, settings=settings, check=check, mhe=mhe)
     _wrap("disturbance", lambda: est.augmented(model))  # targets and names checked now, not at the first run
     return est
+
+
+def _one_or_many(t: _Table, key: str) -> Any:
+    """A number for every entry, or an array of one per entry (standard deviations)."""
+    return t.numbers(key) if isinstance(t.raw(key), list) else t.number(key)
 
 
 def _mhe_settings(et: _Table, kind: str) -> MheSettings:
@@ -95,9 +102,7 @@ def _mhe_settings(et: _Table, kind: str) -> MheSettings:
         return MheSettings()
 
     def side(name: str, default: float) -> object:
-        if not et.has(name):
-            return default
-        return et.numbers(name) if isinstance(et.raw(name), list) else et.number(name)
+        return _one_or_many(et, name) if et.has(name) else default
 
     solver = SolverOptions(backend=et.string("backend", "riccati", choices=MHE_BACKENDS),
                            compiled=et.boolean("compiled", True), max_iter=20, tol_du=1e-9)
@@ -112,8 +117,7 @@ def _measurement(t: _Table, model: Model) -> Measurement:
     if t.has("states") == t.has("outputs"):
         raise ConfigurationError(f"measurement: expected one of the keys states or outputs, got "
                                  f"{'both' if t.has('states') else 'neither'}")
-    noise_raw = t.raw("noise", 0.0)
-    noise = t.number("noise") if not isinstance(noise_raw, list) else t.numbers("noise")
+    noise = _one_or_many(t, "noise") if t.has("noise") else 0.0
     if t.has("states"):
         states = t.raw("states")
         if not isinstance(states, list) or not all(isinstance(s, str) for s in states):
