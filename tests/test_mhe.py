@@ -120,7 +120,7 @@ def test_the_estimate_equals_the_batch_least_squares_solution(backend, arrival, 
         errors.append(np.abs(np.r_[step.x_hat, step.d_hat] - z).max())
 
     _loop(est, 9, np.random.default_rng(0), check=check)  # growing window (1..5 measurements), then full
-    assert max(errors) <= 1e-8  # measured: 3e-15 (riccati), 7e-16 (ipopt)
+    assert max(errors) <= 1e-8  # measured: 3.0e-15 at most (riccati and ipopt, each arrival, with the input noise)
 
 
 def test_the_arrival_covariance_follows_the_ekf_recursion_or_stays_fixed():
