@@ -109,6 +109,8 @@ class Transcription:
     # per soft group (mpfc.problem.soft): its name and the (N, rows) positions of its slacks (stages
     # 1..N for state groups, 0..N-1 otherwise)
     slack_index: tuple[tuple[str, np.ndarray], ...] = ()
+    # ... and the (N, rows) positions of its rows h - s <= 0 among the constraints (the same stages)
+    soft_row_index: tuple[tuple[str, np.ndarray], ...] = ()
 
     def slacks(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """The slacks of a decision vector, per soft group ((N, rows) each; empty without soft groups)."""
@@ -250,11 +252,6 @@ class MultipleShooting:
             ocp = _with_empty_parameters(ocp)
         assert ocp.params is not None
         by_bounds = self.layout == "bounds"
-        if ocp.soft and by_bounds:
-            raise ConfigurationError(
-                f"soft: the 'bounds' layout (back-ends sqp, riccati, rti) cannot take the slacks of the soft groups "
-                f"{[g.name for g in ocp.soft]}; use backend 'ipopt'"
-            )
         design = ocp.params
         N, nz, nq = self.horizon, ocp.nz, ocp.nq
         F = rk4_step(ocp, self.dt, self.substeps)
@@ -265,8 +262,8 @@ class MultipleShooting:
         nlp = _NLP(ocp, sym.d, N)
         stages = self._stages(nlp, F, sym)
         nlp.cost = nlp.cost + ocp.E(sym.z[N], sym.d)
-        # the slacks' linear penalty is not a sum of squares
-        least_squares = ocp.Ls is not None and ocp.Es is not None and not ocp.soft
+        # with soft groups the cost is |r|^2 plus the slacks' linear penalty (residual: the quadratic part)
+        least_squares = ocp.Ls is not None and ocp.Es is not None
         if least_squares and ocp.Es is not None:
             stages.residuals.append(ocp.Es(sym.z[N], sym.d))
         if ocp.ce is not None:
@@ -299,6 +296,7 @@ class MultipleShooting:
             design=design,
             d=np.asarray(ocp.d0, dtype=float).copy(),
             slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in nlp.slack_pos.items() if pos),
+            soft_row_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in nlp.soft_rows.items() if pos),
         )
 
     def _stages(self, nlp: _NLP, F: ca.Function, sym: _Symbols) -> _Stages:
@@ -379,6 +377,7 @@ class _NLP:
         self.nrow = 0
         self.cost = ca.SX(0)
         self.slack_pos: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
+        self.soft_rows: dict[str, list[np.ndarray]] = {g.name: [] for g in ocp.soft}
 
     def variable(self, sym: ca.SX, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Append the variables ``sym`` with bounds ``lo <= sym <= hi``; their indices."""
@@ -411,6 +410,6 @@ class _NLP:
             h = grp.fn(zk, self.D) if wk is None else grp.fn(zk, wk, self.D)
             s = ca.SX.sym(f"s_{grp.name}{k}", grp.rows)
             self.slack_pos[grp.name].append(self.variable(s, np.zeros(grp.rows), np.full(grp.rows, np.inf)))
-            self.row(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k)
+            self.soft_rows[grp.name].append(self.row(h - s, np.full(grp.rows, -np.inf), np.zeros(grp.rows), k))
             weight = self.D[design.index(f"soft.{grp.name}")] if f"soft.{grp.name}" in design else grp.weight
             self.cost = self.cost + weight * ca.sum1(s)

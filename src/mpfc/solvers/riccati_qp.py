@@ -233,8 +233,10 @@ def check_supported(tr: Transcription) -> None:
 
 @dataclass(frozen=True)
 class _Dims:
-    """Sizes of the stage-wise QP: ``ny = nz + nw`` per stage, ``ncp`` general rows (padded),
-    ``ni = 2 ny + 2 ncp`` inequality rows per stage."""
+    """Sizes of the stage-wise QP: ``ny = nz + nw`` per stage, ``ncp`` hard general rows (padded),
+    ``nsr = nss + nsw`` soft rows (the state groups' rows, then the others'), ``nC = ncp + nsr``
+    rows of C, and ``ni = 2 ny + 2 ncp + 2 nsr`` inequality rows per stage (``nh`` hard ones, then
+    the soft rows, then their slacks' rows ``sigma >= 0``)."""
 
     N: int
     nz: int
@@ -242,6 +244,8 @@ class _Dims:
     nq: int
     nc: int
     nce: int
+    nss: int = 0
+    nsw: int = 0
 
     @property
     def ny(self) -> int:
@@ -252,8 +256,20 @@ class _Dims:
         return max(self.nc, self.nce)
 
     @property
-    def ni(self) -> int:
+    def nsr(self) -> int:
+        return self.nss + self.nsw
+
+    @property
+    def nC(self) -> int:
+        return self.ncp + self.nsr
+
+    @property
+    def nh(self) -> int:
         return 2 * self.ny + 2 * self.ncp
+
+    @property
+    def ni(self) -> int:
+        return self.nh + 2 * self.nsr
 
 
 @dataclass(frozen=True, eq=False)
@@ -291,7 +307,18 @@ def _dims(tr: Transcription) -> _Dims:
     ocp = tr.ocp
     nc = 0 if ocp.c is None else int(ocp.c.size1_out(0))
     nce = 0 if ocp.ce is None else int(ocp.ce.size1_out(0))
-    return _Dims(tr.horizon, ocp.nz, ocp.nw, ocp.nq, nc, nce)
+    nss = sum(g.rows for g in ocp.soft if g.state_only)
+    nsw = sum(g.rows for g in ocp.soft if not g.state_only)
+    return _Dims(tr.horizon, ocp.nz, ocp.nw, ocp.nq, nc, nce, nss, nsw)
+
+
+def _soft_stage_rows(tr: Transcription, d: _Dims, z: ca.SX, w: ca.SX | None, dd: ca.SX) -> ca.SX:
+    """The soft rows h <= 0 of a stage (``w`` None: the terminal stage, whose input groups' rows are 0):
+    the state groups' (in the OCP's order), then the others'."""
+    soft = tr.ocp.soft
+    rows = [g.fn(z, dd) for g in soft if g.state_only]
+    rows += [g.fn(z, w, dd) if w is not None else ca.SX.zeros(g.rows) for g in soft if not g.state_only]
+    return ca.vertcat(*rows) if rows else ca.SX(0, 1)
 
 
 def _gauss_newton(J: ca.SX) -> ca.SX:
@@ -322,6 +349,9 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - d.nc, ny))
     else:
         cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
+    if d.nsr:  # the soft rows below the hard ones (C has nC = ncp + nsr rows)
+        hs = _soft_stage_rows(tr, d, z, w, dd)
+        cv, Cj = ca.vertcat(cv, hs), ca.vertcat(Cj, ca.jacobian(hs, y))
     lin = _sx_function(
         "rc_lin", [z, w, q, dd],
         [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(_gauss_newton(Jr)),
@@ -339,6 +369,9 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - d.nce, ny))
     else:
         ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
+    if d.nsr:
+        hn = _soft_stage_rows(tr, d, z, None, dd)
+        ce, Ce = ca.vertcat(ce, hn), ca.vertcat(Ce, ca.horzcat(ca.jacobian(hn, z), ca.SX.zeros(d.nsr, nw)))
     lin_n = _sx_function("rc_lin_n", [z, dd], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
     cost_n = _sx_function("rc_cost_n", [z, dd], [ca.sumsqr(es)])
     return lin, lin_n, cost, cost_n
@@ -347,50 +380,22 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
 def build_stage_functions(tr: Transcription) -> StageFunctions:
     """The per-stage functions of ``tr``'s QP and its interior point (see :class:`StageFunctions`)."""
     d = _dims(tr)
-    nz, nw, ny, ncp, ni = d.nz, d.nw, d.ny, d.ncp, d.ni
+    nz, nw, ny = d.nz, d.nw, d.ny
     lin, lin_n, cost, cost_n = _linearization_functions(tr, d)
     # per-stage functions, called by the MX interior-point iteration (generated once each: inlined
     # for N <= 30, the code grows with N: 1.2 MB of C at N = 20 against 0.35 MB, and is slower
     # per stage at N = 80, out of the instruction cache)
     # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
     # the data keep the sparsity of the linearization (stage and terminal patterns united)
-    Hs = ca.SX.sym("H", lin.sparsity_out(3).unite(lin_n.sparsity_out(0)))
-    hs = ca.SX.sym("h", ny)
-    Cs = ca.SX.sym("C", lin.sparsity_out(7).unite(lin_n.sparsity_out(4)))
-    gs, ms, ss, ls, ts = (ca.SX.sym(n, ni) for n in ("g", "m", "s", "lam", "t"))
-    C = ca.reshape(Cs, ncp, ny)
-    G = ca.vertcat(ca.SX.eye(ny), -ca.SX.eye(ny), C, -C)
-    # each row's 1/s, once per interior-point iteration (the expanded iteration merges the
-    # four stage calls' copies), multiplied where a division by s was: 2 divisions per row and
-    # iteration instead of 8 (2,134 -> ~600 at N = 20)
-    inv_s = _reciprocal(ss)
-    sig = ms * ls * inv_s
-    Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sig)), G)
-    ht = hs + ca.mtimes(G.T, ms * (ls + ts * inv_s - sig * gs))
-    modify = _sx_function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
-                         [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
-    # recover the slack and multiplier steps from the new stage point y+
-    yp = ca.SX.sym("y_plus", ny)
-    ds = ms * (gs - ca.mtimes(G, yp) - ss)
-    dl = ms * (ts * inv_s - ls - sig * ds)  # (t - s lam - lam ds) / s
-    # the step to the boundary, as its inverse: the largest -ds/s (and -dl/lam) over the rows,
-    # at least 0, so that the step length is 1 / max(r, 1) without a division by zero, a
-    # branch or a guard per row (was min over ds < 0 of -s/ds: 9 operations per row, 2 of them
-    # fmin, a libm call in the generated C; now 3, one of them fmax). A masked row has ds =
-    # dl = 0 and lam = 0: its denominator is 1.
-    rp = ca.mmax(ca.vertcat(-ds * inv_s, 0))
-    rd = ca.mmax(ca.vertcat(-dl * _reciprocal(ls + (1 - ms)), 0))
-    recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, rp, rd])
-    # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
-    init_s = ms * ca.fmax(gs - ca.mtimes(G, yp), SLACK_MIN) + (1 - ms)
-    initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
+    modify, recover, initial = _barrier_functions(lin, lin_n, d)
     factor, vector, forward = _riccati_functions(lin, d)
     # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
-    Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", ncp * ny)
-    yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", ncp)
+    nC = d.nC
+    Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", nC * ny)
+    yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", nC)
     grad = _sx_function(
         "rc_grad_stage", [Hg, hg, Cg, yg, lyg, lcg],
-        [ca.mtimes(ca.reshape(Hg, ny, ny), yg) + hg + lyg + ca.mtimes(ca.reshape(Cg, ncp, ny).T, lcg)],
+        [ca.mtimes(ca.reshape(Hg, ny, ny), yg) + hg + lyg + ca.mtimes(ca.reshape(Cg, nC, ny).T, lcg)],
     )
     pig, gzg, Ag = ca.SX.sym("pi", nz), ca.SX.sym("gz", nz), ca.SX.sym("A", nz * nz)
     adjoint = _sx_function("rc_adjoint", [pig, gzg, Ag], [gzg + ca.mtimes(ca.reshape(Ag, nz, nz).T, pig)])
@@ -399,6 +404,76 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     adj_b = _sx_function("rc_adj_b", [Ba, pa], [ca.mtimes(ca.reshape(Ba, nz, nw).T, pa)])
     return StageFunctions(lin, lin_n, cost, cost_n, modify, recover, initial, factor, vector, forward, grad,
                           adjoint, adj_a, adj_b)
+
+
+def _barrier_functions(lin: ca.Function, lin_n: ca.Function, d: _Dims) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """``modify``, ``recover`` and ``initial`` of :class:`StageFunctions`.
+
+    Rows ``G y <= g`` with slack ``s = g - G y >= 0`` and multiplier ``lam`` (complementarity
+    ``s lam = t``, the centering target) are the hard rows, ``G = [I; -I; C_h; -C_h]``. A soft
+    row ``c_s + C_s y <= sigma`` has its own slack variable ``sigma >= 0`` (multiplier ``nu``,
+    ``sigma nu = t``) with the linear cost ``w sigma`` (``w``: the ``g`` entry of its slack's
+    row). Its Newton step is eliminated row by row: with ``sig = lam / s`` and ``rho = nu /
+    sigma``, the row enters the stage's Hessian with the weight ``sig rho / (sig + rho)`` (and its
+    gradient with the matching term), so that the Riccati recursion keeps its size (as HPIPM's
+    soft constraints); ``recover`` then gives ``d sigma`` and ``d nu`` per row.
+    """
+    ny, ncp, nh, nsr, ni = d.ny, d.ncp, d.nh, d.nsr, d.ni
+    # the Newton system's modified Hessian and gradient: H + G' S G, h + G'(lam + t/s - S g);
+    # the data keep the sparsity of the linearization (stage and terminal patterns united)
+    Hs = ca.SX.sym("H", lin.sparsity_out(3).unite(lin_n.sparsity_out(0)))
+    hs = ca.SX.sym("h", ny)
+    Cs = ca.SX.sym("C", lin.sparsity_out(7).unite(lin_n.sparsity_out(4)))
+    gs, ms, ss, ls, ts = (ca.SX.sym(n, ni) for n in ("g", "m", "s", "lam", "t"))
+    C = ca.reshape(Cs, d.nC, ny)
+    Ch = C[:ncp, :] if nsr else C
+    G = ca.vertcat(ca.SX.eye(ny), -ca.SX.eye(ny), Ch, -Ch)
+    # each row's 1/s, once per interior-point iteration (the expanded iteration merges the
+    # four stage calls' copies), multiplied where a division by s was: 2 divisions per row and
+    # iteration instead of 8 (2,134 -> ~600 at N = 20)
+    inv_s = _reciprocal(ss)
+    sig = ms * ls * inv_s
+
+    def hard(v: ca.SX) -> ca.SX:  # the hard rows of a row vector (all of them without soft rows)
+        return v[:nh] if nsr else v
+
+    gh, mh, sh, lh, th, inv_sh, sigh = (hard(v) for v in (gs, ms, ss, ls, ts, inv_s, sig))
+    Ht = ca.reshape(Hs, ny, ny) + ca.mtimes(ca.mtimes(G.T, ca.diag(sigh)), G)
+    ht = hs + ca.mtimes(G.T, mh * (lh + th * inv_sh - sigh * gh))
+    yp = ca.SX.sym("y_plus", ny)
+    # recover the slack and multiplier steps from the new stage point y+
+    ds = mh * (gh - ca.mtimes(G, yp) - sh)
+    dl = mh * (th * inv_sh - lh - sigh * ds)  # (t - s lam - lam ds) / s
+    # the initial slacks for the stage point y (0 for masked rows: slack 1, multiplier 0)
+    init_s = mh * ca.fmax(gh - ca.mtimes(G, yp), SLACK_MIN) + (1 - mh)
+    if nsr:
+        i, j = slice(nh, nh + nsr), slice(nh + nsr, ni)  # the soft rows and their slacks' rows
+        Cso, m, s, lam, sg, nu, gi, w = C[ncp:, :], ms[i], ss[i], ls[i], ss[j], ls[j], gs[i], gs[j]
+        ti, tj, inv_si, inv_sg, sig_i, rho = ts[i], ts[j], inv_s[i], inv_s[j], sig[i], sig[j]
+        inv_den = _reciprocal(sig_i + rho + (1 - m))  # a masked row: sig = rho = 0, 1 / 1
+        Ht = Ht + ca.mtimes(ca.mtimes(Cso.T, ca.diag(sig_i * rho * inv_den)), Cso)
+        ht = ht + ca.mtimes(Cso.T, m * ((ti * inv_si - sig_i * (gi - s + sg)) * rho + sig_i * (w - tj * inv_sg)) * inv_den)
+        r = gi - ca.mtimes(Cso, yp) - s + sg
+        dsg = m * (ti * inv_si + tj * inv_sg - w - sig_i * r) * inv_den
+        ds_i = m * (r + dsg)
+        ds = ca.vertcat(ds, ds_i, dsg)
+        dl = ca.vertcat(dl, m * (ti * inv_si - lam - sig_i * ds_i), m * (tj * inv_sg - nu - rho * dsg))
+        # the slack starts at the row's violation (at least SLACK_MIN), the row's own slack likewise
+        v = ca.mtimes(Cso, yp) - gi
+        init_s = ca.vertcat(init_s, m * (ca.fmax(-v, 0) + SLACK_MIN) + (1 - m), m * (ca.fmax(v, 0) + SLACK_MIN) + (1 - m))
+    nz = d.nz
+    modify = _sx_function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
+                          [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
+    # the step to the boundary, as its inverse: the largest -ds/s (and -dl/lam) over the rows,
+    # at least 0, so that the step length is 1 / max(r, 1) without a division by zero, a
+    # branch or a guard per row (was min over ds < 0 of -s/ds: 9 operations per row, 2 of them
+    # fmin, a libm call in the generated C; now 3, one of them fmax). A masked row has ds =
+    # dl = 0 and lam = 0: its denominator is 1.
+    rp = ca.mmax(ca.vertcat(-ds * inv_s, 0))
+    rd = ca.mmax(ca.vertcat(-dl * _reciprocal(ls + (1 - ms)), 0))
+    recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, rp, rd])
+    initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
+    return modify, recover, initial
 
 
 def _reciprocal(x: ca.SX) -> ca.SX:
@@ -502,6 +577,7 @@ class _Masks:
     mc_ub: ca.DM
     mc_lb: ca.DM
     count: float  # number of rows that exist (at least 1)
+    soft: ca.DM  # which soft rows exist (nsr x (N+1): the state groups' at stages 1..N, the others' at 0..N-1)
 
 
 def _masks(tr: Transcription, d: _Dims) -> _Masks:
@@ -521,12 +597,16 @@ def _masks(tr: Transcription, d: _Dims) -> _Masks:
             ce_lb = np.asarray(ocp.ce_lb, dtype=float).reshape(nce)
             m_clb[:nce, N] = np.isfinite(ce_lb)
             clb[:nce, N] = np.where(np.isfinite(ce_lb), ce_lb, 0.0)
-    mask = np.vstack([has_ub, has_lb, m_cub, m_clb]).astype(float)
+    soft = np.zeros((d.nsr, N + 1))
+    soft[:d.nss, 1:] = 1.0  # never at stage 0: the measured state may violate anything
+    soft[d.nss:, :N] = 1.0
+    mask = np.vstack([has_ub, has_lb, m_cub, m_clb, soft, soft]).astype(float)
     mask[:nz, 0] = 0.0  # z0 is fixed by dz_0 = e0, its bounds do not apply
     mask[d.ny:d.ny + nz, 0] = 0.0
     return _Masks(ca.DM(mask), ca.DM(np.where(has_ub, ub, 0.0)), ca.DM(np.where(has_lb, lb, 0.0)),
                   ca.DM(has_ub.astype(float)), ca.DM(has_lb.astype(float)), ca.DM(cub),
-                  ca.DM(clb), ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float)), max(float(mask.sum()), 1.0))
+                  ca.DM(clb), ca.DM(m_cub.astype(float)), ca.DM(m_clb.astype(float)), max(float(mask.sum()), 1.0),
+                  ca.DM(soft))
 
 
 def build_ipm_iteration(st: StageFunctions, tr: Transcription, inline: bool | None = None) -> ca.Function:
@@ -751,7 +831,7 @@ class _Builder:
         Fz, Avs, Bvs, Hv, hv, costs, cvs, Cvs = self.lin_all(Zm[:, :-1], Wm, Qm, Dp)
         HvN, hvN, costN, ceN, CeN = self.st.lin_n(Zm[:, -1], Dp)
         return self._point(_QPData(ca.horzcat(Hv, HvN), ca.horzcat(hv, hvN), ca.horzcat(Cvs, CeN),
-                                   ca.horzcat(cvs, ceN), Avs, Bvs, Fz - Zm[:, 1:], ca.horzcat(costs, costN)))
+                                   ca.horzcat(cvs, ceN), Avs, Bvs, Fz - Zm[:, 1:], ca.horzcat(costs, costN)), Pp)
 
     def linearize_shifted(self, X: ca.MX, Pp: ca.MX, prev: _QPData) -> _Point:
         """:meth:`linearize` at X, the shift of the point ``prev`` was made at: stages 0 and
@@ -772,22 +852,49 @@ class _Builder:
         H, C, c = stages(3, prev.H[:, :N]), stages(7, prev.C[:, :N]), stages(6, prev.c[:, :N])
         return self._point(_QPData(ca.horzcat(H, HvN), ca.horzcat(stages(4, prev.h[:, :N]), hvN),
                                    ca.horzcat(C, CeN), ca.horzcat(c, ceN), stages(1, prev.A), stages(2, prev.B), b,
-                                   ca.horzcat(stages(5, prev.costs[:, :N]), costN)))
+                                   ca.horzcat(stages(5, prev.costs[:, :N]), costN)), Pp)
 
-    def _point(self, qp: _QPData) -> _Point:
-        """The cost, l1 infeasibility and largest violation of the QP data ``qp``."""
-        mk, ncp, N = self.mk, self.d.ncp, self.d.N
-        bdyn, cv = qp.b, qp.c
+    def _point(self, qp: _QPData, Pp: ca.MX) -> _Point:
+        """The cost, l1 infeasibility and largest violation of the QP data ``qp``; with soft rows the
+        cost includes their exact penalty ``w max(h, 0)`` (the cost with the slacks at their least)."""
+        mk, d, N = self.mk, self.d, self.d.N
+        ncp = d.ncp
+        bdyn, cv = qp.b, (qp.c[:ncp, :] if d.nsr else qp.c)
         cviol = ca.fmax(mk.mc_ub * (cv - mk.cub), 0) + ca.fmax(mk.mc_lb * (mk.clb - cv), 0)
         infeas = ca.sum1(ca.sum2(ca.fabs(bdyn))) + ca.sum1(ca.sum2(cviol))
         pr = ca.fmax(ca.mmax(ca.fabs(bdyn)), ca.mmax(cviol)) if ncp else ca.mmax(ca.fabs(bdyn))
-        return _Point(qp, ca.sum2(qp.costs[:, :N]) + qp.costs[:, N], infeas, pr)
+        f = ca.sum2(qp.costs[:, :N]) + qp.costs[:, N]
+        if d.nsr:
+            f = f + self.soft_penalty(qp.c[ncp:, :], Pp)
+        return _Point(qp, f, infeas, pr)
+
+    def soft_weights(self, Pp: ca.MX) -> ca.MX:
+        """The L1 weight of each soft row per stage (nsr x (N+1), 0 where the row does not exist):
+        the design parameter ``soft.NAME`` where the OCP has one, else the group's weight."""
+        design, D = self.tr.design, Pp[self.tr.d_start:]
+        soft = self.tr.ocp.soft
+        order = [g for g in soft if g.state_only] + [g for g in soft if not g.state_only]
+        col = ca.vertcat(*[ca.repmat(D[design.index(f"soft.{g.name}")] if f"soft.{g.name}" in design
+                                     else ca.MX(g.weight), g.rows, 1) for g in order])
+        return self.mk.soft * ca.repmat(col, 1, self.d.N + 1)
+
+    def soft_penalty(self, h: ca.MX, Pp: ca.MX) -> ca.MX:
+        """sum of w max(h, 0) over the soft rows ``h`` (nsr x (N+1)) that exist."""
+        return ca.sum1(ca.sum2(self.soft_weights(Pp) * ca.fmax(h, 0)))
 
     def cost(self, X: ca.MX, Pp: ca.MX) -> ca.MX:
-        """The cost at X alone (no derivatives)."""
+        """The cost at X alone (no derivatives), with the soft rows' penalty."""
         Zm, Wm, Qm, _ = self.stages(X, Pp)
         Dp = Pp[self.tr.d_start:]
-        return ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm, Dp)) + self.st.cost_n(Zm[:, -1], Dp)
+        f = ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm, Dp)) + self.st.cost_n(Zm[:, -1], Dp)
+        if self.d.nsr:
+            d = self.d
+            z, w, dd = ca.SX.sym("z", d.nz), ca.SX.sym("w", d.nw), ca.SX.sym("d", self.tr.ocp.nd)
+            rows = _sx_function("rc_soft_rows", [z, w, dd], [_soft_stage_rows(self.tr, d, z, w, dd)])
+            rows_n = _sx_function("rc_soft_rows_n", [z, dd], [_soft_stage_rows(self.tr, d, z, None, dd)])
+            h = ca.horzcat(rows.map(d.N)(Zm[:, :-1], Wm, Dp), rows_n(Zm[:, -1], Dp))
+            f = f + self.soft_penalty(h, Pp)
+        return f
 
     def stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed); one
@@ -829,7 +936,7 @@ class _Builder:
     def multiplier_symbol(self) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
         """The stage-form multipliers ``m`` (bounds, general rows, costates) and their views."""
         d = self.d
-        ny, ncp, nz, N = d.ny, d.ncp, d.nz, d.N
+        ny, ncp, nz, N = d.ny, d.nC, d.nz, d.N
         Mv = ca.MX.sym("m", ny * (N + 1) + ncp * (N + 1) + nz * N)
         My = ca.reshape(Mv[: ny * (N + 1)], ny, N + 1)
         Mc = ca.reshape(Mv[ny * (N + 1): (ny + ncp) * (N + 1)], ncp, N + 1)
@@ -845,8 +952,11 @@ class _Builder:
         N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
         Zm, Wm, _, e0 = self.stages(X, Pp)
         Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
-        gv = mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - qp.c,
-                                  qp.c - mk.clb)
+        ch = qp.c[:d.ncp, :] if d.nsr else qp.c
+        # the soft rows c_s + C_s y - sigma <= 0, and in their slacks' rows the slacks' weights
+        soft = [-qp.c[d.ncp:, :], self.soft_weights(Pp)] if d.nsr else []
+        gv = mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - ch,
+                                  ch - mk.clb, *soft)
         Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
         # the optional warm start from an earlier QP's slacks and multipliers (the previous
         # iteration's, or the previous step's shifted by a stage), pushed off the boundary
@@ -872,23 +982,31 @@ class _Builder:
     def finish(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData, Y: ca.MX, S: ca.MX, L: ca.MX) -> _Solution:
         """What the SQP functions read from the QP's final iterate (one block, see :meth:`block`)."""
         ys, ss, ls = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L)))
-        Xn, lam_y, lam_c, costate, LX, LG, m = self.solution(X, Pp, qp, ys, ls)
-        ncp = self.d.ncp
+        Xn, lam_y, lam_c, costate, LX, LG, m = self.solution(X, Pp, qp, ys, ss, ls)
+        d = self.d
+        ncp = d.nC
         lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
+        slope = ca.sum1(ca.sum2(qp.h * ys))
+        if d.nsr:  # the penalty's change: w (sigma - max(h, 0)), sigma the QP's slacks (at least max(h + C y, 0))
+            sigma = ss[d.nh + d.nsr:, :]
+            slope = slope + ca.sum1(ca.sum2(self.soft_weights(Pp) * (sigma - ca.fmax(qp.c[d.ncp:, :], 0))))
         outs = [Xn, lam_y, lam_c, costate, LX, LG, m, ca.vertcat(ca.vec(ss), ca.vec(ls)),
                 ca.sum1(ca.sum2(self.mk.mask * ss * ls)) / self.mk.count, ca.mmax(ca.fabs(ys)),
-                ca.sum1(ca.sum2(qp.h * ys)), lam_max]
+                slope, lam_max]
         return _Solution(*self.block("rc_qp_finish", [X, Pp, Dv, ys, ss, ls], outs, [X, Pp, Dv, Y, S, L]))
 
-    def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, L: ca.MX
+    def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, S: ca.MX, L: ca.MX
                  ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
         """x_next, the multipliers (stage form lam_y, lam_c, costate; lam_x, lam_g in CasADi's
-        convention: lam_x > 0 at an upper bound, lam_g = costates) from the QP's solution."""
+        convention: lam_x > 0 at an upper bound, lam_g = costates) from the QP's solution; with
+        soft rows, x_next's slacks are the QP's sigma (their multipliers -nu, the rows' lam)."""
         tr, d = self.tr, self.d
-        N, nz, ny, ncp = d.N, d.nz, d.ny, d.ncp
+        N, nz, ny, ncp, nh, nsr = d.N, d.nz, d.ny, d.ncp, d.nh, d.nsr
         Zm, Wm, _, _ = self.stages(X, Pp)
         lam_y = L[:ny, :] - L[ny:2 * ny, :]
-        lam_c = L[2 * ny:2 * ny + ncp, :] - L[2 * ny + ncp:, :]
+        lam_c = L[2 * ny:2 * ny + ncp, :] - L[2 * ny + ncp:nh, :]
+        if nsr:
+            lam_c = ca.vertcat(lam_c, L[nh:nh + nsr, :])
         # the costates by the adjoint recursion pi_{k-1} = d_z(cost_k + bounds_k) + A_k' pi_k from
         # the final multipliers (the Riccati's P z + p would carry the barrier terms lam/s, which
         # are huge at active bounds, into a cancellation)
@@ -906,14 +1024,33 @@ class _Builder:
         LX[tr.w_index.ravel().tolist()] = ca.vec(lam_y[nz:, :N])
         LG = ca.MX.zeros(tr.n_constraints)
         LG[tr.g_dyn_index[1:].ravel().tolist()] = ca.vec(costate)
+        soft_rows = {int(r) for _, idx in tr.soft_row_index for r in idx.ravel()}
+        if nsr:
+            self._soft_solution(Xn, LX, LG, S[nh + nsr:, :], L[nh + nsr:, :], L[nh:nh + nsr, :])
         if d.nc or d.nce:
             for k in range(N + 1):
                 dyn = set(tr.g_dyn_index[k + 1].tolist()) if k < N else set()
-                rows = [int(r) for r in tr.stage_rows[k] if int(r) not in dyn]
+                rows = [int(r) for r in tr.stage_rows[k] if int(r) not in dyn and int(r) not in soft_rows]
                 cnt = d.nc if k < N else d.nce
                 if cnt and rows:
                     LG[rows] = lam_c[:cnt, k]
         return Xn, lam_y, lam_c, costate, LX, LG, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate))
+
+    def _soft_solution(self, Xn: ca.MX, LX: ca.MX, LG: ca.MX, sigma: ca.MX, nu: ca.MX, lam: ca.MX) -> None:
+        """Write the soft groups' slacks (sigma), their bounds' multipliers (-nu) and their rows'
+        multipliers (lam), each nsr x (N+1), into the transcription's places (in place)."""
+        tr, N = self.tr, self.d.N
+        slacks, rows = dict(tr.slack_index), dict(tr.soft_row_index)
+        soft = tr.ocp.soft
+        offset = 0
+        for g in [g for g in soft if g.state_only] + [g for g in soft if not g.state_only]:
+            cols = slice(1, N + 1) if g.state_only else slice(0, N)  # stages 1..N, or 0..N-1
+            block = slice(offset, offset + g.rows)
+            offset += g.rows
+            xi, ri = slacks[g.name].ravel().tolist(), rows[g.name].ravel().tolist()
+            Xn[xi] = ca.vec(sigma[block, cols])
+            LX[xi] = -ca.vec(nu[block, cols])
+            LG[ri] = ca.vec(lam[block, cols])
 
 
     # -- the sensitivity of a solved QP to its initial state (rti.feedback="sensitivity") ----------

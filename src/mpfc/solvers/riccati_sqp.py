@@ -51,6 +51,7 @@ class RiccatiBackend(Backend):
 
     name = "riccati"
     layout = "bounds"
+    soft_constraints = True  # the slacks inside the interior point (mpfc.solvers.riccati_qp)
     QP_MU_TOL = 1e-6  # the QP counts as solved when its mean complementarity is below this
     ARMIJO = 1e-4  # sufficient decrease of the l1 merit function
     BACKTRACK = 0.5  # step-size factor per backtracking step
@@ -297,6 +298,7 @@ class RiccatiRtiBackend(Backend):
 
     name = "rti"
     layout = "bounds"
+    soft_constraints = True  # on the Riccati QP only (the active-set RTI refuses them in create)
     QP_MU_TOL = RiccatiBackend.QP_MU_TOL
 
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
@@ -340,6 +342,10 @@ class RiccatiRtiBackend(Backend):
         active-set RTI with a CasADi QP plugin."""
         if rti_uses_riccati(tr, options):
             return cls(tr, options)
+        if tr.ocp.soft:
+            raise ConfigurationError(
+                f"rti.qp_solver: soft constraints (the groups {[g.name for g in tr.ocp.soft]}) need the Riccati QP "
+                f"(qp_solver=None or 'riccati', a least-squares cost, no terminal equalities); got {options.rti.qp_solver!r}")
         if options.rti.feedback != "qp":
             raise ConfigurationError(
                 f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (rti.qp_solver=None or 'riccati', a "
