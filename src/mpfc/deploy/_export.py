@@ -301,6 +301,7 @@ def _sizes(controller: Any, it: Any) -> dict[str, int]:
         "nipm": int(it.iterate.size1_in(3)), "nm": int(it.linearize.size1_in(2)), "nlamg": tr.n_constraints,
         "ny": model.ny, "nproj": controller.projector.dim, "grid": controller.projector.grid,
         "d_start": tr.d_start, "nd": max(tr.d.size, 1),
+        "nsoft": len(tr.slack_index), "nslack": max(sum(idx.size for _, idx in tr.slack_index), 1),
     }
 
 
@@ -349,6 +350,8 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
     for k, v in ints.items():
         lines.append(f"#define MPFC_{k} {int(v)}")
     lines += _name_lists(problem.model)
+    soft_names = [n for n, _ in controller.transcription.slack_index] or [""]  # (a C array has an entry)
+    lines.append("#define MPFC_SOFT_NAMES {" + ", ".join(json.dumps(n) for n in soft_names) + "}")
     lines += ["", "#endif", ""]
     return "\n".join(lines)
 
@@ -380,6 +383,7 @@ def _generated_header(names: dict[str, str]) -> str:
         "extern const double mpfc_grid_theta[];", "extern const double mpfc_grid_points[];",
         "extern const double mpfc_example_x0[];",
         "extern const double mpfc_design[];",
+        "extern const int mpfc_slack_index[];", "extern const int mpfc_slack_start[];",
         "", "#endif", "",
     ]
     return "\n".join(proto)
@@ -404,8 +408,13 @@ def _data_source(controller: Any, x0: Any) -> str:
         # the design parameters d of the parameter vector p = [z_init, d] (Transcription.params
         # names their slices: weights, references, bounds, constants), as the Python controller had them
         _array("double", "mpfc_design", tr.d if tr.d.size else np.zeros(1)),
+        # the soft groups' slacks in the decision vector: group g's are slack_index[start[g]:start[g + 1]]
+        _array("int", "mpfc_slack_index", np.concatenate([idx.ravel() for _, idx in tr.slack_index])
+               if tr.slack_index else np.zeros(1)),
+        _array("int", "mpfc_slack_start", np.cumsum([0] + [idx.size for _, idx in tr.slack_index])),
         "size_t mpfc_table_bytes(void)", "{",
-        "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)}) +",
+        "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)} "
+        f"+ {max(sum(idx.size for _, idx in tr.slack_index), 1)} + {len(tr.slack_index) + 1}) +",
         "           sizeof(double) * (size_t)(" + f"2 * {tr.n_variables} + 4 * {ocp.nw} + 2 * {model.nu} "
         f"+ {proj.grid} * {1 + proj.dim} + {model.nx} + {max(tr.d.size, 1)});",
         "}", "",

@@ -33,11 +33,13 @@ MPFC_OK, MPFC_E_INPUT = 0, -1
 _ACTION = (PolicyAction.NOMINAL, PolicyAction.PLAN, PolicyAction.SAFE_STOP)
 
 
-class _Info(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_int) for n in ("status", "fallback", "source", "cold", "iterations", "ipm_iterations",
-                                            "shifted")] + [
-        (n, ctypes.c_double) for n in ("theta", "v", "cost", "feedback_time", "prepare_time", "solve_time")
-    ]
+def _info_type(nsoft: int) -> type[ctypes.Structure]:
+    """mpfc.h's ``mpfc_info`` for a package with ``nsoft`` soft groups (its ``slack`` array)."""
+    fields: list[tuple[str, Any]] = [(n, ctypes.c_int) for n in ("status", "fallback", "source", "cold", "iterations",
+                                                                 "ipm_iterations", "shifted")]
+    fields += [(n, ctypes.c_double) for n in ("theta", "v", "cost", "feedback_time", "prepare_time", "solve_time")]
+    fields.append(("slack", ctypes.c_double * max(nsoft, 1)))
+    return type("_Info", (ctypes.Structure,), {"_fields_": fields})
 
 
 def build(directory: str | FilePath, *, gen_cflags: str | None = None, jobs: int = 2) -> FilePath:
@@ -155,10 +157,12 @@ class CController(Controller):
         _check_fingerprint(self, manifest)
         self._lib = ctypes.CDLL(str(library))
         lib = self._lib
+        self._soft_names = tuple(name for name, _ in self.transcription.slack_index)
+        self._info_t = _info_type(len(self._soft_names))
         lib.mpfc_state_bytes.restype = ctypes.c_size_t
         lib.mpfc_table_bytes.restype = ctypes.c_size_t
         lib.mpfc_feedback.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
-                                      ctypes.POINTER(_Info)]
+                                      ctypes.POINTER(self._info_t)]
         for name in ("mpfc_init", "mpfc_prepare"):
             getattr(lib, name).argtypes = [ctypes.c_void_p]
         lib.mpfc_reset.argtypes = [ctypes.c_void_p]
@@ -222,7 +226,7 @@ class CController(Controller):
         p = self.problem
         xv = val.vector("x", x, p.model.nx)
         tk = self._k * p.dt if t is None else val.scalar("t", t)
-        info = _Info()
+        info: Any = self._info_t()
         xc = np.ascontiguousarray(xv, dtype=float)
         rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))
         if rc == MPFC_E_INPUT:
@@ -249,6 +253,7 @@ class CController(Controller):
             message=f"C: {kind}, {info.ipm_iterations} interior-point iterations"
                     + (", the shifted linearization" if info.shifted else ""),
             action=_ACTION[info.source], cold_start=bool(info.cold),
+            slack={name: float(info.slack[g]) for g, name in enumerate(self._soft_names)},
         )
 
 

@@ -102,7 +102,7 @@ class Transcription:
     F: ca.Function  # (z, w, q, d) -> (z_next, cost, residual)
     F_next: ca.Function  # (z, w, q, d) -> z_next only: F without the cost quadrature, for shifting
     layout: str  # "constraint" (z0 - z_init = 0 as the first rows) or "bounds" (z0 fixed by lbx = ubx)
-    residual: ca.SX | None  # r(x, p) with f = |r|^2 when the cost is least squares, else None
+    residual: ca.SX | None  # r(x, p) with f = |r|^2 (plus the soft groups' linear slack penalty) when the cost is least squares, else None
     params: ParameterLayout  # the named slices of p: z_init, q, then the design parameters d
     design: ParameterLayout  # the slices of the design parameters d (positions within d)
     d: np.ndarray  # the design parameters' current values (written in place by apply)
@@ -251,7 +251,6 @@ class MultipleShooting:
         if ocp.params is None:
             ocp = _with_empty_parameters(ocp)
         assert ocp.params is not None
-        by_bounds = self.layout == "bounds"
         design = ocp.params
         N, nz, nq = self.horizon, ocp.nz, ocp.nq
         F = rk4_step(ocp, self.dt, self.substeps)

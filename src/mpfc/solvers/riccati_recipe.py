@@ -54,6 +54,10 @@ def sqp_recipe(tr: Transcription, ipm_iterations: int, inline_max: int | None = 
     put(tr.layout, tr.horizon, tr.n_variables, tr.n_constraints, tr.n_parameters, tr.d_start,
         ocp.nz, ocp.nw, ocp.nq, ocp.nd, tr.residual is None, tr.design)
     put(tr.z_index, tr.w_index, tr.g_dyn_index, *tr.stage_rows)
+    for g in ocp.soft:  # the soft groups (their rows, weights and where their slacks and rows are)
+        put(g.name, g.state_only, g.weight, g.fn.serialize().encode())
+    for _, idx in (*tr.slack_index, *tr.soft_row_index):
+        put(idx)
     for name in ("z_lb", "z_ub", "w_lb", "w_ub"):
         arr = np.asarray(getattr(ocp, name), dtype=float)
         put(name, np.isfinite(arr) if name in tr.design else arr)

@@ -725,6 +725,24 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
     return MPFC_OK;
 }
 
+/* The largest slack of each soft group in the reported plan (0 without any; NaN after a
+ * failed solve), as Controller's ControlStep.slack. */
+static void soft_slacks(const mpfc_controller *c, mpfc_info *info)
+{
+    int g, i;
+    for (g = 0; g < MPFC_NSOFT; ++g) {
+        double s = 0.0;
+        for (i = mpfc_slack_start[g]; i < mpfc_slack_start[g + 1]; ++i) {
+            double v = c->x_out[mpfc_slack_index[i]];
+            s = v > s ? v : s;
+        }
+        info->slack[g] = info->fallback ? NAN : s;
+    }
+    if (MPFC_NSOFT == 0) {
+        info->slack[0] = 0.0;
+    }
+}
+
 /* ---- the API -------------------------------------------------------------------------- */
 
 int mpfc_init(mpfc_controller *c)
@@ -883,6 +901,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     info->v = c->applied[MPFC_NU];
     info->cost = (out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) ? out.cost : NAN;
     info->prepare_time = cold ? 0.0 : c->prepare_time;
+    soft_slacks(c, info);
     (void)prep;
     c->theta_prev = theta;
     c->theta_carry = info->fallback ? theta : c->x_out[mpfc_z_index[MPFC_NZ + MPFC_NX]];

@@ -62,6 +62,9 @@ typedef struct {
     double feedback_time;  /* s: mpfc_feedback, entry to return (measurement to input) */
     double prepare_time;   /* s: the mpfc_prepare before this step (0 if none) */
     double solve_time;     /* s: the solver part of this step (its preparation included) */
+    /* per soft group (MPFC_SOFT_NAMES, MPFC_NSOFT of them): the largest slack of the plan, the
+     * violation its L1 penalty allowed (as mpfc.ControlStep.slack; NaN when the step failed) */
+    double slack[MPFC_NSOFT > 0 ? MPFC_NSOFT : 1];
 } mpfc_info;
 
 /* The whole state of one controller: every array it uses. */
