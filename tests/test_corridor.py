@@ -246,11 +246,15 @@ def test_a_soft_corridor_is_rejected_with_a_bad_weight_and_by_the_backends_witho
     with pytest.raises(mpfc.ConfigurationError, match="^corridor.soft: expected a positive"):
         Corridor(left=0.1, right=0.1, soft=0.0)
     prob = _sine_problem(unicycle_model, Corridor(left=0.045, right=0.045, soft=SOFT_WEIGHT))
-    for backend in ("fatrop", "sqp", "riccati", "rti"):
+    for backend in ("fatrop", "sqp"):
         with pytest.raises(mpfc.ConfigurationError,
                            match=rf"^backend: '{backend}' cannot take soft constraints \(the groups \['corridor'\] of "
-                                 r"problem.corridor.soft\); expected one of \['ipopt'\]"):
+                                 r"problem.corridor.soft\); expected one of \['ipopt', 'riccati', 'rti'\]"):
             mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend))
+    # the active-set RTI (a CasADi QP plugin) has no slacks either: rti takes them on the Riccati QP
+    with pytest.raises(mpfc.ConfigurationError, match=r"^rti.qp_solver: soft constraints \(the groups \['corridor'\]\) "
+                                                      r"need the Riccati QP"):
+        mpfc.Controller(prob, options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="hpipm")))
 
 
 def test_a_soft_corridor_inside_is_the_hard_one(unicycle_model):

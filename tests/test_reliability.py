@@ -266,8 +266,9 @@ def test_soft_start_outside_the_bounds_is_solved_with_its_slack(arm):
 def test_a_backend_without_slacks_refuses_soft_constraints_by_name(arm):
     prob, _ = arm
     soft = dataclasses.replace(prob, soft=SoftConstraints(state_bounds=1e4))
-    with pytest.raises(mpfc.ConfigurationError, match="backend: 'riccati' cannot take soft constraints"):
-        mpfc.Controller(soft, options=mpfc.SolverOptions(backend="riccati"))
+    with pytest.raises(mpfc.ConfigurationError, match=r"backend: 'sqp' cannot take soft constraints .*expected one of "
+                                                      r"\['ipopt', 'riccati', 'rti'\]"):
+        mpfc.Controller(soft, options=mpfc.SolverOptions(backend="sqp"))
 
 
 def test_no_state_bound_on_stage_0(arm):

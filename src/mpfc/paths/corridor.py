@@ -160,8 +160,9 @@ class Corridor:
         A start outside the corridor is then solved (the loop steers back in, the slack says
         how far out each plan goes; ``SimulationResult.slack`` column ``"corridor"``) where a
         hard corridor is infeasible; inside, with a weight above the rows' multipliers, the
-        slacks are 0 and the solution is the hard one's. Only the back-ends that take soft
-        constraints (``ipopt``) accept a soft corridor; the others refuse it by name.
+        slacks are 0 and the solution is the hard one's. The back-ends that take soft
+        constraints (``ipopt``, ``riccati``, ``rti`` on the Riccati QP, and the exported C package)
+        accept a soft corridor; the others refuse it by name.
 
     See :meth:`from_csv` for widths sampled along the path in a file.
     """

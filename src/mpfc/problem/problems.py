@@ -123,7 +123,7 @@ class PathFollowingProblem(_OnPath):
     corridor
         Optional :class:`~mpfc.Corridor`: bounds on the signed lateral error at t_1..t_N
         of every prediction (see :mod:`mpfc.paths.corridor`), hard, or soft (``Corridor(soft=weight)``:
-        the soft group ``"corridor"``, IPOPT only).
+        the soft group ``"corridor"``; ipopt, riccati and rti).
     speed_limit
         Optional :class:`~mpfc.SpeedLimit`: s <= s_max(theta) for the path speed and the
         output's speed.

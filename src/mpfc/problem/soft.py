@@ -13,8 +13,11 @@ tells how much. The slack of each step is recorded (``ControlStep.slack``,
 The problems build their groups from :class:`SoftConstraints`: ``state_bounds`` (the
 model's finite state bounds; theta's bounds stay hard) and ``constraints`` (the model's
 ``c(x, u) <= 0``). Other features (e.g. corridors) add their own :class:`SoftGroup`.
-Back-ends that cannot take slacks (the structure-exploiting ones) refuse a problem with soft
-groups by name; IPOPT takes them.
+IPOPT takes the slacks as NLP variables; ``riccati`` and ``rti`` (and the exported C package)
+inside their Riccati interior point (:mod:`mpfc.solvers.riccati_qp`: each soft row's slack is
+eliminated in its stage, so the recursion keeps its size); the other back-ends refuse a
+problem with soft groups by name. The weight must exceed the rows' multipliers for the
+penalty to be exact: :func:`mpfc.control.soft_weight.suggest_soft_weights` measures them.
 """
 
 from __future__ import annotations

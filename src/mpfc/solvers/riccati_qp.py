@@ -458,9 +458,16 @@ def _barrier_functions(lin: ca.Function, lin_n: ca.Function, d: _Dims) -> tuple[
         ds_i = m * (r + dsg)
         ds = ca.vertcat(ds, ds_i, dsg)
         dl = ca.vertcat(dl, m * (ti * inv_si - lam - sig_i * ds_i), m * (tj * inv_sg - nu - rho * dsg))
-        # the slack starts at the row's violation (at least SLACK_MIN), the row's own slack likewise
+        # the row's slack s starts at its margin (at least SLACK_MIN), sigma at its violation (at least
+        # SLACK_MIN / w); the row's multiplier at MU0 / s, sigma's at w minus it (at least MU0 / sigma):
+        # sigma's stationarity w - lam - nu = 0 holds from the start
         v = ca.mtimes(Cso, yp) - gi
-        init_s = ca.vertcat(init_s, m * (ca.fmax(-v, 0) + SLACK_MIN) + (1 - m), m * (ca.fmax(v, 0) + SLACK_MIN) + (1 - m))
+        s0 = m * (ca.fmax(-v, 0) + SLACK_MIN) + (1 - m)
+        sg0 = m * (ca.fmax(v, 0) + SLACK_MIN * _reciprocal(ca.fmax(w, 1))) + (1 - m)
+        init_s = ca.vertcat(init_s, s0, sg0)
+        init_l = ca.vertcat(mh * MU0 / hard(init_s), m * MU0 / s0, m * ca.fmax(w - MU0 / s0, MU0 / sg0))
+    else:
+        init_l = ms * MU0 / init_s
     nz = d.nz
     modify = _sx_function("rc_modify", [Hs, hs, Cs, gs, ms, ss, ls, ts],
                           [ca.vec(Ht[:nz, :nz]), ca.vec(Ht[nz:, :nz]), ca.vec(Ht[nz:, nz:]), ht[:nz], ht[nz:]])
@@ -472,7 +479,7 @@ def _barrier_functions(lin: ca.Function, lin_n: ca.Function, d: _Dims) -> tuple[
     rp = ca.mmax(ca.vertcat(-ds * inv_s, 0))
     rd = ca.mmax(ca.vertcat(-dl * _reciprocal(ls + (1 - ms)), 0))
     recover = _sx_function("rc_recover", [yp, gs, Cs, ms, ss, ls, ts], [ds, dl, rp, rd])
-    initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, ms * MU0 / init_s])
+    initial = _sx_function("rc_initial", [yp, gs, Cs, ms], [init_s, init_l])
     return modify, recover, initial
 
 
@@ -968,7 +975,14 @@ class _Builder:
             Sw = ca.if_else(shifted, ca.horzcat(Sw[:, 1:N], Sw[:, N - 1:]), Sw)
             Lw = ca.if_else(shifted, ca.horzcat(Lw[:, 1:N], Lw[:, N - 1:]), Lw)
         push = ca.if_else(warm > WarmStart.NEAR - 0.5, NEAR_PUSH, WARM_PUSH)
-        Sw = mk.mask * ca.fmax(Sw, push) + (1 - mk.mask)
+        if d.nsr:
+            # a soft row's slack sigma is pushed by push / w: its multiplier nu is ~w where sigma is 0
+            # (nu = w - lam), so that sigma nu stays ~push as s lam of the hard rows (pushed by push
+            # itself, sigma nu would be ~push w: 10 at w = 1e4, and the interior point walks back from there)
+            spush = ca.vertcat(ca.MX.ones(d.nh + d.nsr, N + 1), 1 / ca.fmax(self.soft_weights(Pp), 1.0))
+            Sw = mk.mask * ca.fmax(Sw, push * spush) + (1 - mk.mask)
+        else:
+            Sw = mk.mask * ca.fmax(Sw, push) + (1 - mk.mask)
         Lw = mk.mask * ca.fmax(Lw, push)
         given = warm > WarmStart.AS_GIVEN - 0.5
         S_cold, L_cold = self.initial_all(Ys, gv, qp.C, mk.mask)

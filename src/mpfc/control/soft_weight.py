@@ -1,0 +1,79 @@
+"""The default L1 weights of soft constraints: a factor over the hard problem's multipliers.
+
+An L1 penalty ``w * s`` on the slacks of rows ``h - s <= 0`` is *exact*: where the hard problem
+is feasible and ``w`` exceeds the largest multiplier of the rows, the soft problem's solution
+is the hard one's and every slack is 0 (:mod:`mpfc.problem.soft`). The multipliers depend on the
+problem's scaling (the two-link arm's path weight 1e6 gives state-bound multipliers in the
+thousands), so no one number fits every problem. The rule: solve the problem once from a
+nominal start with every soft group at a probe weight far above any multiplier (``probe``,
+1e6 by default: the slacks are then 0 and the rows' multipliers are the hard problem's), and
+take ``factor`` (10) times each group's largest multiplier, at least ``floor``. The factor
+leaves room for starts whose multipliers are larger than the nominal one's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from mpfc import _validate as val
+from mpfc.errors import ConfigurationError
+from mpfc.problem.soft import SoftConstraints
+
+__all__ = ["DEFAULT_FACTOR", "PROBE_WEIGHT", "suggest_soft_weights"]
+
+DEFAULT_FACTOR = 10.0
+"""The factor over the largest multiplier of the hard problem at the nominal solve."""
+PROBE_WEIGHT = 1e6
+"""The weight of the nominal solve (above the multipliers of every shipped example by 100x or more)."""
+PROBE_SLACK = 1e-6  # a slack above this at the probe weight: the hard problem is not feasible from x0
+
+
+def _probe(problem: Any, weight: float) -> Any:
+    """``problem`` with each of its soft groups at ``weight``."""
+    soft, corridor = problem.soft, problem.corridor
+    changes: dict[str, Any] = {}
+    if soft is not None:
+        changes["soft"] = SoftConstraints(
+            state_bounds=None if soft.state_bounds is None else weight,
+            constraints=None if soft.constraints is None else weight)
+    if corridor is not None and corridor.soft is not None:
+        changes["corridor"] = dataclasses.replace(corridor, soft=weight)
+    return dataclasses.replace(problem, **changes)
+
+
+def suggest_soft_weights(problem: Any, x0: Any, *, factor: float = DEFAULT_FACTOR, probe: float = PROBE_WEIGHT,
+                         floor: float = 1.0) -> dict[str, float]:
+    """The L1 weight of each soft group of ``problem``: ``factor`` times its rows' largest multiplier.
+
+    The multipliers are IPOPT's at the solve from ``x0`` (a nominal start, where the hard
+    problem is feasible) with every soft group at the weight ``probe``. Returns group name ->
+    weight (``"state_bounds"``, ``"terminal_braking"``, ``"constraints"``, ``"corridor"``);
+    ``SoftConstraints(state_bounds=w["state_bounds"])`` and ``Corridor(..., soft=w["corridor"])``
+    use them. Raises :class:`~mpfc.ConfigurationError` for a problem without soft groups, or a
+    start from which the slacks at the probe weight are not 0 (the hard problem is infeasible
+    there: its multipliers say nothing).
+    """
+    from mpfc.control.controller import Controller
+
+    factor = val.scalar("factor", factor, positive=True)
+    probe = val.scalar("probe", probe, positive=True)
+    floor = val.scalar("floor", floor, positive=True)
+    if problem.soft is None and (problem.corridor is None or problem.corridor.soft is None):
+        raise ConfigurationError("problem: expected soft constraints (problem.soft or a soft corridor), got none")
+    ctl = Controller(_probe(problem, probe))
+    x = val.vector("x0", x0, problem.model.nx)
+    theta = ctl.initial_theta(x, 0.0)
+    out = ctl.backend.solve_first(ctl._initial_guess(x, theta), ctl._parameters(x, theta, 0.0))
+    if not out.status.ok:
+        raise ConfigurationError(f"x0: expected a start the probe solve converges from, got status {out.status.value}")
+    tr = ctl.transcription
+    slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
+    over = {n: s for n, s in slack.items() if s > PROBE_SLACK}
+    if over:
+        raise ConfigurationError(
+            f"x0: expected a start where the hard problem is feasible (slacks 0 at weight {probe:g}), got slacks {over}")
+    lam = np.abs(np.asarray(out.lam_g, dtype=float))
+    return {name: max(factor * float(np.max(lam[rows], initial=0.0)), floor) for name, rows in tr.soft_row_index}
