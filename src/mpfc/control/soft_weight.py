@@ -4,11 +4,14 @@ An L1 penalty ``w * s`` on the slacks of rows ``h - s <= 0`` is *exact*: where t
 is feasible and ``w`` exceeds the largest multiplier of the rows, the soft problem's solution
 is the hard one's and every slack is 0 (:mod:`mpfc.problem.soft`). The multipliers depend on the
 problem's scaling (the two-link arm's path weight 1e6 gives state-bound multipliers in the
-thousands), so no one number fits every problem. The rule: solve the problem once from a
-nominal start with every soft group at a probe weight far above any multiplier (``probe``,
-1e6 by default: the slacks are then 0 and the rows' multipliers are the hard problem's), and
-take ``factor`` (10) times each group's largest multiplier, at least ``floor``. The factor
-leaves room for starts whose multipliers are larger than the nominal one's.
+thousands), and they grow with the start (the xy table's largest is 2.65 at rest on the path
+and over 1e4 from a start moving at half its speed bound), so no one number fits every problem
+or every start. The rule: solve the problem from the nominal start and the starts it must
+take exactly (those where the hard problem is feasible: R2's near starts, the corners of the
+operating region) with every soft group at a probe weight far above any multiplier
+(``probe``, 1e6 by default: the slacks are then 0 and the rows' multipliers are the hard
+problem's), and take ``factor`` (10) times each group's largest multiplier, at least
+``floor``. The factor leaves room for starts between the measured ones.
 """
 
 from __future__ import annotations
@@ -44,17 +47,18 @@ def _probe(problem: Any, weight: float) -> Any:
     return dataclasses.replace(problem, **changes)
 
 
-def suggest_soft_weights(problem: Any, x0: Any, *, factor: float = DEFAULT_FACTOR, probe: float = PROBE_WEIGHT,
+def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_FACTOR, probe: float = PROBE_WEIGHT,
                          floor: float = 1.0) -> dict[str, float]:
     """The L1 weight of each soft group of ``problem``: ``factor`` times its rows' largest multiplier.
 
-    The multipliers are IPOPT's at the solve from ``x0`` (a nominal start, where the hard
-    problem is feasible) with every soft group at the weight ``probe``. Returns group name ->
-    weight (``"state_bounds"``, ``"terminal_braking"``, ``"constraints"``, ``"corridor"``);
-    ``SoftConstraints(state_bounds=w["state_bounds"])`` and ``Corridor(..., soft=w["corridor"])``
-    use them. Raises :class:`~mpfc.ConfigurationError` for a problem without soft groups, or a
-    start from which the slacks at the probe weight are not 0 (the hard problem is infeasible
-    there: its multipliers say nothing).
+    The multipliers are IPOPT's at the solves from ``starts`` (one start, or a sequence of them:
+    the nominal start and the starts the controller must take the hard solution from, where the
+    hard problem is feasible) with every soft group at the weight ``probe``; the largest over
+    the starts counts. Returns group name -> weight (``"state_bounds"``, ``"terminal_braking"``,
+    ``"constraints"``, ``"corridor"``); ``SoftConstraints(state_bounds=w["state_bounds"])`` and
+    ``Corridor(..., soft=w["corridor"])`` use them. Raises :class:`~mpfc.ConfigurationError`
+    for a problem without soft groups, or a start from which the slacks at the probe weight are
+    not 0 (the hard problem is infeasible there: its multipliers say nothing).
     """
     from mpfc.control.controller import Controller
 
@@ -63,17 +67,24 @@ def suggest_soft_weights(problem: Any, x0: Any, *, factor: float = DEFAULT_FACTO
     floor = val.scalar("floor", floor, positive=True)
     if problem.soft is None and (problem.corridor is None or problem.corridor.soft is None):
         raise ConfigurationError("problem: expected soft constraints (problem.soft or a soft corridor), got none")
+    nx = problem.model.nx
+    arr = np.asarray(starts, dtype=float)
+    xs = [val.vector("starts", arr, nx)] if arr.ndim == 1 else [val.vector(f"starts[{i}]", x, nx)
+                                                                for i, x in enumerate(arr)]
     ctl = Controller(_probe(problem, probe))
-    x = val.vector("x0", x0, problem.model.nx)
-    theta = ctl.initial_theta(x, 0.0)
-    out = ctl.backend.solve_first(ctl._initial_guess(x, theta), ctl._parameters(x, theta, 0.0))
-    if not out.status.ok:
-        raise ConfigurationError(f"x0: expected a start the probe solve converges from, got status {out.status.value}")
     tr = ctl.transcription
-    slack = {name: float(np.max(s, initial=0.0)) for name, s in tr.slacks(out.x).items()}
-    over = {n: s for n, s in slack.items() if s > PROBE_SLACK}
-    if over:
-        raise ConfigurationError(
-            f"x0: expected a start where the hard problem is feasible (slacks 0 at weight {probe:g}), got slacks {over}")
-    lam = np.abs(np.asarray(out.lam_g, dtype=float))
-    return {name: max(factor * float(np.max(lam[rows], initial=0.0)), floor) for name, rows in tr.soft_row_index}
+    largest = {name: 0.0 for name, _ in tr.soft_row_index}
+    for i, x in enumerate(xs):
+        theta = ctl.initial_theta(x, 0.0)
+        out = ctl.backend.solve_first(ctl._initial_guess(x, theta), ctl._parameters(x, theta, 0.0))
+        if not out.status.ok:
+            raise ConfigurationError(f"starts[{i}]: expected a start the probe solve converges from, got status "
+                                     f"{out.status.value}")
+        over = {n: float(s.max()) for n, s in tr.slacks(out.x).items() if s.size and s.max() > PROBE_SLACK}
+        if over:
+            raise ConfigurationError(f"starts[{i}]: expected a start where the hard problem is feasible (slacks 0 at "
+                                     f"weight {probe:g}), got slacks {over}")
+        lam = np.abs(np.asarray(out.lam_g, dtype=float))
+        for name, rows in tr.soft_row_index:
+            largest[name] = max(largest[name], float(np.max(lam[rows], initial=0.0)))
+    return {name: max(factor * m, floor) for name, m in largest.items()}

@@ -895,13 +895,18 @@ class _Builder:
         Dp = Pp[self.tr.d_start:]
         f = ca.sum2(self.cost_all(Zm[:, :-1], Wm, Qm, Dp)) + self.st.cost_n(Zm[:, -1], Dp)
         if self.d.nsr:
-            d = self.d
-            z, w, dd = ca.SX.sym("z", d.nz), ca.SX.sym("w", d.nw), ca.SX.sym("d", self.tr.ocp.nd)
-            rows = _sx_function("rc_soft_rows", [z, w, dd], [_soft_stage_rows(self.tr, d, z, w, dd)])
-            rows_n = _sx_function("rc_soft_rows_n", [z, dd], [_soft_stage_rows(self.tr, d, z, None, dd)])
-            h = ca.horzcat(rows.map(d.N)(Zm[:, :-1], Wm, Dp), rows_n(Zm[:, -1], Dp))
-            f = f + self.soft_penalty(h, Pp)
+            f = f + self.soft_penalty(self.soft_rows_at(X, Pp), Pp)
         return f
+
+    def soft_rows_at(self, X: ca.MX, Pp: ca.MX) -> ca.MX:
+        """The soft rows h at X (nsr x (N+1), nonlinear, not their linearization)."""
+        d, tr = self.d, self.tr
+        Zm, Wm, _, _ = self.stages(X, Pp)
+        Dp = Pp[tr.d_start:]
+        z, w, dd = ca.SX.sym("z", d.nz), ca.SX.sym("w", d.nw), ca.SX.sym("d", tr.ocp.nd)
+        rows = _sx_function("rc_soft_rows", [z, w, dd], [_soft_stage_rows(tr, d, z, w, dd)])
+        rows_n = _sx_function("rc_soft_rows_n", [z, dd], [_soft_stage_rows(tr, d, z, None, dd)])
+        return ca.horzcat(rows.map(d.N)(Zm[:, :-1], Wm, Dp), rows_n(Zm[:, -1], Dp))
 
     def stationarity(self, qp: _QPData, lam_y: ca.MX, lam_c: ca.MX, costate: ca.MX) -> ca.MX:
         """Largest entry of the Lagrangian's gradient (z0's entries left out: z0 is fixed); one
@@ -996,7 +1001,7 @@ class _Builder:
     def finish(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData, Y: ca.MX, S: ca.MX, L: ca.MX) -> _Solution:
         """What the SQP functions read from the QP's final iterate (one block, see :meth:`block`)."""
         ys, ss, ls = (ca.MX.sym(n, v.sparsity()) for n, v in (("y", Y), ("s", S), ("lam", L)))
-        Xn, lam_y, lam_c, costate, LX, LG, m = self.solution(X, Pp, qp, ys, ss, ls)
+        Xn, lam_y, lam_c, costate, LX, LG, m = self.solution(X, Pp, qp, ys, ls)
         d = self.d
         ncp = d.nC
         lam_max = ca.fmax(ca.mmax(ca.fabs(costate)), ca.mmax(ca.fabs(lam_c))) if ncp else ca.mmax(ca.fabs(costate))
@@ -1009,11 +1014,13 @@ class _Builder:
                 slope, lam_max]
         return _Solution(*self.block("rc_qp_finish", [X, Pp, Dv, ys, ss, ls], outs, [X, Pp, Dv, Y, S, L]))
 
-    def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, S: ca.MX, L: ca.MX
+    def solution(self, X: ca.MX, Pp: ca.MX, qp: _QPData, Y: ca.MX, L: ca.MX
                  ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
         """x_next, the multipliers (stage form lam_y, lam_c, costate; lam_x, lam_g in CasADi's
         convention: lam_x > 0 at an upper bound, lam_g = costates) from the QP's solution; with
-        soft rows, x_next's slacks are the QP's sigma (their multipliers -nu, the rows' lam)."""
+        soft rows, x_next's slacks are its violations max(h(x_next), 0) of the soft rows, which the
+        QP's slacks sigma equal where the SQP has converged (their multipliers -nu, the rows' lam):
+        a real-time iteration's plan, the solution of one QP, exceeds its rows by these, not by sigma."""
         tr, d = self.tr, self.d
         N, nz, ny, ncp, nh, nsr = d.N, d.nz, d.ny, d.ncp, d.nh, d.nsr
         Zm, Wm, _, _ = self.stages(X, Pp)
@@ -1039,8 +1046,9 @@ class _Builder:
         LG = ca.MX.zeros(tr.n_constraints)
         LG[tr.g_dyn_index[1:].ravel().tolist()] = ca.vec(costate)
         soft_rows = {int(r) for _, idx in tr.soft_row_index for r in idx.ravel()}
-        if nsr:
-            self._soft_solution(Xn, LX, LG, S[nh + nsr:, :], L[nh + nsr:, :], L[nh:nh + nsr, :])
+        if nsr:  # x_next's slacks: the plan's violation of the soft rows (the QP's sigma where it is converged)
+            violation = self.mk.soft * ca.fmax(self.soft_rows_at(Xn, Pp), 0)
+            self._soft_solution(Xn, LX, LG, violation, L[nh + nsr:, :], L[nh:nh + nsr, :])
         if d.nc or d.nce:
             for k in range(N + 1):
                 dyn = set(tr.g_dyn_index[k + 1].tolist()) if k < N else set()
@@ -1051,7 +1059,7 @@ class _Builder:
         return Xn, lam_y, lam_c, costate, LX, LG, ca.vertcat(ca.vec(lam_y), ca.vec(lam_c), ca.vec(costate))
 
     def _soft_solution(self, Xn: ca.MX, LX: ca.MX, LG: ca.MX, sigma: ca.MX, nu: ca.MX, lam: ca.MX) -> None:
-        """Write the soft groups' slacks (sigma), their bounds' multipliers (-nu) and their rows'
+        """Write the soft groups' slacks, their bounds' multipliers (-nu) and their rows'
         multipliers (lam), each nsr x (N+1), into the transcription's places (in place)."""
         tr, N = self.tr, self.d.N
         slacks, rows = dict(tr.slack_index), dict(tr.soft_row_index)
