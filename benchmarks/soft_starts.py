@@ -20,15 +20,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import datetime
 import json
+import platform
 import sys
 import time
 from pathlib import Path
 
+import casadi
 import numpy as np
 
 import mpfc
 from mpfc import deploy
+from mpfc.control.soft_weight import suggest_soft_weights
 from mpfc.problem.soft import SoftConstraints
 from mpfc.stress.loops import problem_file
 from mpfc.stress.r2_starts import OUTSIDE_STEPS, _r2_starts
@@ -52,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", nargs="+", default=["ipopt", "riccati", "rti"])
     p.add_argument("--starts", type=int, default=1000, help="R2's starts of which the outside ones run (every 10th)")
     p.add_argument("--seed", type=int, default=0, help="R2's seed (mpfc stress --seed)")
-    p.add_argument("--weight", type=float, default=1e4, help="the soft state bounds' L1 weight")
+    p.add_argument("--weight", type=float, default=None,
+                   help="the soft state bounds' L1 weight (default: suggest_soft_weights over x0 and R2's first 50 near starts)")
     p.add_argument("--steps", type=int, default=OUTSIDE_STEPS * 3, help="steps of each loop")
     p.add_argument("--inside", type=float, default=1e-6, help="a step is back inside when its slack is below this")
     p.add_argument("--out", default=None, help="write every loop's record here (JSON)")
@@ -60,13 +65,17 @@ def main(argv: list[str] | None = None) -> int:
     key = str(EXAMPLES / f"{args.example}.toml")
     pf = problem_file(key)
     hard = pf.path_following
-    soft = dataclasses.replace(hard, soft=SoftConstraints(state_bounds=args.weight))
+    starts = _r2_starts(key, args.starts, args.seed)
+    weight = args.weight if args.weight is not None else _default_weight(hard, [pf.x0] + [x for c, x in starts if c == "near"][:50])
+    soft = dataclasses.replace(hard, soft=SoftConstraints(state_bounds=weight))
     m = hard.model
-    outside = [(i, x) for i, (cat, x) in enumerate(_r2_starts(key, args.starts, args.seed)) if cat == "outside"]
+    outside = [(i, x) for i, (cat, x) in enumerate(starts) if cat == "outside"]
     if not outside:
         print(f"example: {args.example!r} has no state bounds (no start outside them)", file=sys.stderr)
         return 2
+    print(f"{args.example}: {len(outside)} starts outside the state bounds, weight {weight:.4g}", flush=True)
     report: dict[str, list[dict[str, object]]] = {}
+    table: list[list[object]] = []
     first_u: dict[int, np.ndarray] = {}
     for backend in args.backends:
         ctl_soft, ctl_hard = _controller(soft, backend), _controller(hard, backend)
@@ -91,6 +100,11 @@ def main(argv: list[str] | None = None) -> int:
         report[backend] = rows
         inside = [r["back_inside_step"] for r in rows if r["back_inside_step"] is not None]
         fs, fh = (np.median([r[k] for r in rows]) * 1e6 for k in ("feedback_median_s", "feedback_median_hard_s"))
+        table.append([backend, f"{sum(r['solved0'] for r in rows)} / {len(rows)}", f"{len(inside)} / {len(rows)}",
+                      float(np.median(inside)) if inside else None, sum(r["failed_steps"] for r in rows),
+                      sum(r["hard_failed_steps"] for r in rows), float(np.median([r["slack0"] for r in rows])),
+                      max((r["first_input_diff_to_ipopt"] for r in rows), default=None) if backend != "ipopt" else None,
+                      round(float(fs)), round(float(fh)), round(float(fs / fh), 2)])
         print(f"{backend:8s} solved at step 0 {sum(r['solved0'] for r in rows)}/{len(rows)}  back inside "
               f"{len(inside)}/{len(rows)} (median step {np.median(inside) if inside else float('nan'):.0f})  "
               f"failed steps {sum(r['failed_steps'] for r in rows)}  median slack0 "
@@ -98,10 +112,45 @@ def main(argv: list[str] | None = None) -> int:
               f"{max((r['first_input_diff_to_ipopt'] for r in rows), default=float('nan')):.1e}  feedback median "
               f"{fs:.0f} us soft / {fh:.0f} us hard ({fs / fh:.2f}x)  CPU {cpu:.2f} s/start", flush=True)
     if args.out:
-        Path(args.out).write_text(json.dumps({"example": args.example, "weight": args.weight, "steps": args.steps,
-                                              "starts": args.starts, "seed": args.seed, "loops": report},
-                                             indent=1, default=float) + "\n")
+        Path(args.out).write_text(json.dumps(_results(args, weight, len(outside), table, report), indent=1,
+                                             default=float) + "\n")
     return 0
+
+
+def _default_weight(problem: mpfc.PathFollowingProblem, starts: list[np.ndarray]) -> float:
+    """suggest_soft_weights' rule over the starts where the hard problem is feasible (the others left out)."""
+    probe = dataclasses.replace(problem, soft=SoftConstraints(state_bounds=1.0))
+    return suggest_soft_weights(probe, starts, skip_infeasible=True)["state_bounds"]
+
+
+COLUMNS = ["back-end", "solved at step 0", "back inside", "median step back inside", "failed steps",
+           "failed steps, hard problem from the clipped start", "median slack at step 0",
+           "largest first-input difference to IPOPT", "feedback median us, soft", "feedback median us, hard",
+           "soft / hard"]
+
+
+def _results(args: argparse.Namespace, weight: float, n: int, table: list[list[object]],
+             report: dict[str, list[dict[str, object]]]) -> dict[str, object]:
+    """The results file (benchmarks/results/*.json's shape) with every loop's record."""
+    import mpfc as pkg
+
+    return {
+        "title": f"R2's starts outside the state bounds with soft bounds ({args.example})",
+        "summary": (f"benchmarks/soft_starts.py: R2's {n} starts outside the state bounds of {args.example} (of "
+                    f"{args.starts}, seed {args.seed}), SoftConstraints(state_bounds={weight:.4g}) (the weight rule "
+                    "over x0 and R2's first 50 near starts), loops of "
+                    f"{args.steps} steps; riccati and rti start as the exported C package (no IPOPT). The feedback "
+                    "times are medians of the loops' steps with the soft bounds and of the same loops on the hard "
+                    "problem from the start clipped into the bounds, in the same run."),
+        "date": datetime.date.today().isoformat(),
+        "machine": f"{platform.machine()}, {platform.processor() or 'unknown CPU'}, shared",
+        "command": "python benchmarks/soft_starts.py " + " ".join(sys.argv[1:]),
+        "versions": {"mpfc": pkg.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
+        "tables": [{"title": f"{n} starts outside the state bounds, per back-end",
+                    "columns": [{"name": c} for c in COLUMNS], "rows": table}],
+        "weight": weight,
+        "loops": report,
+    }
 
 
 if __name__ == "__main__":

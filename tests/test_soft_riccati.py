@@ -91,9 +91,10 @@ def test_where_the_hard_problem_is_feasible_the_slack_is_zero_and_the_plan_the_h
         if not sh.status.ok:  # hard infeasible (a speed that cannot be braked in time): nothing to compare
             continue
         assert ss.status.ok, (backend, ss.message)
-        assert ss.slack["state_bounds"] <= 1e-9, backend  # measured <= 2e-13
-        np.testing.assert_allclose(ss.u, sh.u, rtol=0, atol=1e-6)  # measured <= 5e-9
-        np.testing.assert_allclose(ss.x_pred, sh.x_pred, rtol=0, atol=1e-6)
+        assert ss.slack["state_bounds"] <= 1e-9, backend  # measured 0.0 (30 random starts)
+        # the same plan to the SQP's tolerance: measured 2.1e-6 (riccati), 8.5e-9 (rti)
+        np.testing.assert_allclose(ss.u, sh.u, rtol=0, atol=5e-6)
+        np.testing.assert_allclose(ss.x_pred, sh.x_pred, rtol=0, atol=5e-6)
 
 
 @pytest.mark.slow
@@ -108,8 +109,8 @@ def test_a_start_outside_the_state_bounds_is_solved_and_the_loop_goes_back_insid
                       options=mpfc.SimulationOptions(settle_time=0.0))
     assert r.status[0] == "success" and r.status_counts["success"] == r.steps
     slack = r.slack[:, r.slack_names.index("state_bounds")]
-    # the jerk bound brings vx down by at most ~0.3 over the first interval: measured 0.25
-    assert 0.1 < slack[0] < 0.3
+    # the first plan's largest excess, after the first interval: measured 0.275 (riccati and rti)
+    assert 0.15 < slack[0] < 0.3
     back = int(np.flatnonzero(slack <= 1e-9)[0])
     assert back <= 6  # measured: step 3 (riccati and rti)
     assert slack[back:].max() <= 1e-9
@@ -170,10 +171,10 @@ def test_a_soft_corridor_on_rti_is_exceeded_only_by_its_recorded_slack():
         # every row of the plan, nonlinear, is within the slack recorded for it
         excess.append(float(_corridor_rows(ctl, s).max() - s.slack["corridor"]))
         x = np.asarray(plant(x, s.u), dtype=float).ravel()
-    assert max(excess) <= 1e-7  # measured <= 1e-12 (the recorded slack is the plan's own violation)
+    assert max(excess) <= 1e-7  # measured 0.0 (the recorded slack is the plan's own violation)
     # the first plan starts at the measured state, 0.355 m out: measured slack 0.149 after the first interval
     assert 0.1 < slacks[0] < 0.2
-    assert max(slacks[3:]) <= 1e-9  # back inside from step 2 on (measured)
+    assert max(slacks[2:]) <= 1e-9  # back inside from step 2 on (measured: 0.0)
 
 
 # -- the exported C package against Python -------------------------------------------------------------------

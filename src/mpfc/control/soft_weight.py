@@ -48,7 +48,7 @@ def _probe(problem: Any, weight: float) -> Any:
 
 
 def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_FACTOR, probe: float = PROBE_WEIGHT,
-                         floor: float = 1.0) -> dict[str, float]:
+                         floor: float = 1.0, skip_infeasible: bool = False) -> dict[str, float]:
     """The L1 weight of each soft group of ``problem``: ``factor`` times its rows' largest multiplier.
 
     The multipliers are IPOPT's at the solves from ``starts`` (one start, or a sequence of them:
@@ -58,7 +58,8 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
     ``"constraints"``, ``"corridor"``); ``SoftConstraints(state_bounds=w["state_bounds"])`` and
     ``Corridor(..., soft=w["corridor"])`` use them. Raises :class:`~mpfc.ConfigurationError`
     for a problem without soft groups, or a start from which the slacks at the probe weight are
-    not 0 (the hard problem is infeasible there: its multipliers say nothing).
+    not 0 (the hard problem is infeasible there: its multipliers say nothing), unless
+    ``skip_infeasible`` (then such starts are left out; at least one must remain).
     """
     from mpfc.control.controller import Controller
 
@@ -74,17 +75,25 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
     ctl = Controller(_probe(problem, probe))
     tr = ctl.transcription
     largest = {name: 0.0 for name, _ in tr.soft_row_index}
+    used = 0
     for i, x in enumerate(xs):
         theta = ctl.initial_theta(x, 0.0)
         out = ctl.backend.solve_first(ctl._initial_guess(x, theta), ctl._parameters(x, theta, 0.0))
+        if not out.status.ok and skip_infeasible:
+            continue
         if not out.status.ok:
             raise ConfigurationError(f"starts[{i}]: expected a start the probe solve converges from, got status "
                                      f"{out.status.value}")
         over = {n: float(s.max()) for n, s in tr.slacks(out.x).items() if s.size and s.max() > PROBE_SLACK}
+        if over and skip_infeasible:
+            continue
         if over:
             raise ConfigurationError(f"starts[{i}]: expected a start where the hard problem is feasible (slacks 0 at "
                                      f"weight {probe:g}), got slacks {over}")
         lam = np.abs(np.asarray(out.lam_g, dtype=float))
+        used += 1
         for name, rows in tr.soft_row_index:
             largest[name] = max(largest[name], float(np.max(lam[rows], initial=0.0)))
+    if not used:
+        raise ConfigurationError(f"starts: expected at least one start where the hard problem is feasible, got none of {len(xs)}")
     return {name: max(factor * m, floor) for name, m in largest.items()}
