@@ -138,6 +138,30 @@ def test_the_converged_riccati_soft_solution_is_ipopts(table):
     assert s_ric.slack["state_bounds"] == pytest.approx(s_ip.slack["state_bounds"], abs=1e-6)  # 0.175 (measured)
 
 
+# -- soft general constraints c(x, u) <= 0 (next to hard terminal rows) ------------------------------------------
+@pytest.mark.slow
+def test_soft_general_constraints_exact_above_the_multipliers_and_ipopts_below(constrained_problem):
+    x0 = np.array([0.0, 0.2, 0.0])
+    probe = dataclasses.replace(constrained_problem, soft=SoftConstraints(constraints=1.0))
+    w = suggest_soft_weights(probe, x0)["constraints"]
+    assert 2.0 < w < 12.0  # measured 5.33: the yaw-rate rows' largest multiplier is 0.533
+    hard_u = _twin(constrained_problem, "riccati").step(x0).u
+    exact = dataclasses.replace(constrained_problem, soft=SoftConstraints(constraints=w))
+    for backend in FAST:
+        s = _twin(exact, backend).step(x0)
+        assert s.status.ok and s.slack["constraints"] <= 1e-9, backend  # measured 0.0
+        np.testing.assert_allclose(s.u, hard_u, rtol=0, atol=1e-6)
+    # below the multipliers the penalty trades violation for cost: the yaw rate goes to its bound
+    # -1 where the hard rows allow -0.4, the same on riccati and IPOPT
+    cheap = dataclasses.replace(constrained_problem, soft=SoftConstraints(constraints=0.05))
+    s_ric = _twin(cheap, "riccati", tol=1e-10, tol_du=1e-10).step(x0)
+    s_ip = mpfc.Controller(cheap, options=mpfc.SolverOptions(backend="ipopt", tol=1e-12)).step(x0)
+    assert s_ric.status.ok and s_ip.status.ok
+    assert s_ric.slack["constraints"] == pytest.approx(0.6, abs=1e-6)  # measured 0.6 (ipopt 0.6 as well)
+    np.testing.assert_allclose(s_ric.u, s_ip.u, rtol=0, atol=1e-6)  # measured 3.5e-9
+    np.testing.assert_allclose(s_ric.u_pred, s_ip.u_pred, rtol=0, atol=5e-6)  # measured 1.5e-6
+
+
 # -- a soft corridor on rti -------------------------------------------------------------------------------------
 def _sine(corridor):
     path = mpfc.Path(lambda th: ca.vertcat(th, 0.3 * ca.sin(th), ca.atan2(0.3 * ca.cos(th), 1)), 0.0, 4.0)

@@ -28,6 +28,12 @@ Inequalities are written per stage as ``G_k y_k <= g_k`` with ``G_k = [I; -I; C_
 rows with an infinite bound are masked out (mask 0: slack 1, multiplier 0, no contribution).
 The terminal stage is padded to the shape of the others (a dummy input with zero weight,
 masked), so that all stage arrays have ``N + 1`` columns.
+
+Soft constraints (:mod:`mpfc.problem.soft`) are rows ``c_s + C_s y - sigma <= 0`` below the
+hard ones, each with its own slack ``sigma >= 0`` and the linear cost ``w sigma``: two more
+rows of the interior point per soft row (the row, and sigma's bound), eliminated in their stage
+(see ``_barrier_functions``), so that the Riccati recursion is the same size with and without
+them. The QP's cost and the SQP's merit function include ``w max(h, 0)``.
 """
 
 from __future__ import annotations
