@@ -19,6 +19,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import mpfc
+from mpfc import deploy
 from mpfc.cli import main
 from mpfc.files import problem_file as config
 from mpfc.paths.corridor import Corridor, SpeedLimit
@@ -279,13 +280,18 @@ def soft_race():
 
 
 @pytest.mark.slow
-def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race):
+@pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
+def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race, backend):
+    """On ipopt, and on riccati and rti with their slacks inside the Riccati interior point (their
+    step 0 their own Gauss-Newton SQP, as the exported package's: deploy.python_twin)."""
     prob = soft_race.path_following
     assert prob.corridor.soft == SOFT_WEIGHT
     x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
     hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
     assert hard.status.name == "INFEASIBLE"  # a hard corridor cannot be entered within the first interval
-    r = mpfc.simulate(mpfc.Controller(prob), x0, duration=2.0, options=mpfc.SimulationOptions(settle_time=0.0))
+    options = mpfc.SolverOptions(backend=backend)
+    ctl = mpfc.Controller(prob, options=options) if backend == "ipopt" else deploy.python_twin(prob, options)
+    r = mpfc.simulate(ctl, x0, duration=2.0, options=mpfc.SimulationOptions(settle_time=0.0))
     assert r.slack_names == ("corridor",)
     assert r.status_counts["success"] == r.steps
     slack = r.slack[:, 0]

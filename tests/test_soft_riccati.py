@@ -57,10 +57,10 @@ def test_the_default_weight_is_ten_times_the_hard_problems_largest_multiplier(ta
     hard, soft, x0, w = table
     assert set(w) == {"state_bounds"}
     # measured 4.35e5: the largest state-bound multiplier over the corners is 4.35e4 (at rest on
-    # the path it is 2.65: the nominal start alone would give 26.5, too small for moving starts)
+    # the path it is 1.09: the nominal start alone gives 10.9, too small for moving starts)
     assert 2e5 < w["state_bounds"] < 1e6
     nominal = suggest_soft_weights(soft, x0)["state_bounds"]
-    assert 10.0 < nominal < 60.0  # measured 26.5
+    assert 4.0 < nominal < 25.0  # measured 10.9
     with pytest.raises(mpfc.ConfigurationError, match=r"^problem: expected soft constraints"):
         suggest_soft_weights(hard, x0)
     out = x0.copy()

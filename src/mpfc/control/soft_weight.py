@@ -10,8 +10,12 @@ or every start. The rule: solve the problem from the nominal start and the start
 take exactly (those where the hard problem is feasible: R2's near starts, the corners of the
 operating region) with every soft group at a probe weight far above any multiplier
 (``probe``, 1e6 by default: the slacks are then 0 and the rows' multipliers are the hard
-problem's), and take ``factor`` (10) times each group's largest multiplier, at least
-``floor``. The factor leaves room for starts between the measured ones.
+problem's), and take ``factor`` (10) times each group's largest multiplier, at least ``floor``.
+A group none of whose rows binds at any of the starts (the arm's joint-rate bounds near the
+path) has multipliers 0 there, which say nothing of the weight its rows need once they bind:
+it gets ``factor`` times the largest costate instead (the dynamics rows' multiplier, what a unit
+change of a state is worth, the scale a state row's multiplier takes when it binds). The factor
+leaves room for starts between the measured ones.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ DEFAULT_FACTOR = 10.0
 PROBE_WEIGHT = 1e6
 """The weight of the nominal solve (above the multipliers of every shipped example by 100x or more)."""
 PROBE_SLACK = 1e-6  # a slack above this at the probe weight: the hard problem is not feasible from x0
+BINDS = 1e-6  # a group's rows bind at some start when their largest multiplier exceeds this times the largest costate
 
 
 def _probe(problem: Any, weight: float) -> Any:
@@ -49,7 +54,8 @@ def _probe(problem: Any, weight: float) -> Any:
 
 def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_FACTOR, probe: float = PROBE_WEIGHT,
                          floor: float = 1.0, skip_infeasible: bool = False) -> dict[str, float]:
-    """The L1 weight of each soft group of ``problem``: ``factor`` times its rows' largest multiplier.
+    """The L1 weight of each soft group of ``problem``: ``factor`` times its rows' largest multiplier
+    (the largest costate where none of its rows binds at any of the starts).
 
     The multipliers are IPOPT's at the solves from ``starts`` (one start, or a sequence of them:
     the nominal start and the starts the controller must take the hard solution from, where the
@@ -75,7 +81,7 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
     ctl = Controller(_probe(problem, probe))
     tr = ctl.transcription
     largest = {name: 0.0 for name, _ in tr.soft_row_index}
-    used = 0
+    used, costate = 0, 0.0
     for i, x in enumerate(xs):
         theta = ctl.initial_theta(x, 0.0)
         out = ctl.backend.solve_first(ctl._initial_guess(x, theta), ctl._parameters(x, theta, 0.0))
@@ -92,8 +98,13 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
                                      f"weight {probe:g}), got slacks {over}")
         lam = np.abs(np.asarray(out.lam_g, dtype=float))
         used += 1
+        # the costates (the dynamics rows' multipliers): what a unit change of a state is worth,
+        # the scale of a state row's multiplier once it binds (0 where no probed start makes it bind)
+        costate = max(costate, float(np.max(lam[tr.g_dyn_index[1:].ravel()], initial=0.0)))
         for name, rows in tr.soft_row_index:
             largest[name] = max(largest[name], float(np.max(lam[rows], initial=0.0)))
     if not used:
         raise ConfigurationError(f"starts: expected at least one start where the hard problem is feasible, got none of {len(xs)}")
-    return {name: max(factor * m, floor) for name, m in largest.items()}
+    # IPOPT's multiplier of a row that does not bind is ~mu / slack (1e-9), not 0
+    binds = {name: m > BINDS * costate for name, m in largest.items()}
+    return {name: max(factor * (m if binds[name] else costate), floor) for name, m in largest.items()}
