@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import datetime
 import json
+import os
 import platform
 import sys
 import time
@@ -118,6 +119,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _cpu() -> str:
+    """The CPU's model name (Linux), else the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def _default_weight(problem: mpfc.PathFollowingProblem, starts: list[np.ndarray]) -> float:
     """suggest_soft_weights' rule over the starts where the hard problem is feasible (the others left out)."""
     probe = dataclasses.replace(problem, soft=SoftConstraints(state_bounds=1.0))
@@ -144,7 +156,7 @@ def _results(args: argparse.Namespace, weight: float, n: int, table: list[list[o
                     "times are medians of the loops' steps with the soft bounds and of the same loops on the hard "
                     "problem from the start clipped into the bounds, in the same run."),
         "date": datetime.date.today().isoformat(),
-        "machine": f"{platform.machine()}, {platform.processor() or 'unknown CPU'}, shared",
+        "machine": f"{platform.machine()}, {_cpu()}, {os.cpu_count()} cores",
         "command": "python benchmarks/soft_starts.py " + " ".join(sys.argv[1:]),
         "versions": {"mpfc": pkg.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
         "tables": [{"title": f"{n} starts outside the state bounds, per back-end",
