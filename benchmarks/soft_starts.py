@@ -101,17 +101,19 @@ def main(argv: list[str] | None = None) -> int:
         report[backend] = rows
         inside = [r["back_inside_step"] for r in rows if r["back_inside_step"] is not None]
         fs, fh = (np.median([r[k] for r in rows]) * 1e6 for k in ("feedback_median_s", "feedback_median_hard_s"))
-        table.append([backend, f"{sum(r['solved0'] for r in rows)} / {len(rows)}", f"{len(inside)} / {len(rows)}",
+        solved = [r for r in rows if r["solved0"]]  # the slack and the first input of a solved step 0
+        table.append([backend, f"{len(solved)} / {len(rows)}", f"{len(inside)} / {len(rows)}",
                       float(np.median(inside)) if inside else None, sum(r["failed_steps"] for r in rows),
-                      sum(r["hard_failed_steps"] for r in rows), float(np.median([r["slack0"] for r in rows])),
-                      max((r["first_input_diff_to_ipopt"] for r in rows), default=None) if backend != "ipopt" else None,
+                      sum(r["hard_failed_steps"] for r in rows),
+                      float(np.median([r["slack0"] for r in solved])) if solved else None,
+                      max((r["first_input_diff_to_ipopt"] for r in solved), default=None) if backend != "ipopt" else None,
                       round(float(fs)), round(float(fh)),
                       round(float(np.median([r["feedback_median_s"] / r["feedback_median_hard_s"] for r in rows])), 2)])
         print(f"{backend:8s} solved at step 0 {sum(r['solved0'] for r in rows)}/{len(rows)}  back inside "
               f"{len(inside)}/{len(rows)} (median step {np.median(inside) if inside else float('nan'):.0f})  "
               f"failed steps {sum(r['failed_steps'] for r in rows)}  median slack0 "
-              f"{np.median([r['slack0'] for r in rows]):.3g}  max |u0 - ipopt's| "
-              f"{max((r['first_input_diff_to_ipopt'] for r in rows), default=float('nan')):.1e}  feedback median "
+              f"{table[-1][6] or float('nan'):.3g}  max |u0 - ipopt's| (solved) "
+              f"{table[-1][7] or float('nan'):.1e}  feedback median "
               f"{fs:.0f} us soft / {fh:.0f} us hard (per start {table[-1][-1]:.2f}x)  CPU {cpu:.2f} s/start", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(_results(args, weight, len(outside), table, report), indent=1,
@@ -137,8 +139,8 @@ def _default_weight(problem: mpfc.PathFollowingProblem, starts: list[np.ndarray]
 
 
 COLUMNS = ["back-end", "solved at step 0", "back inside", "median step back inside", "failed steps",
-           "failed steps, hard problem from the clipped start", "median slack at step 0",
-           "largest first-input difference to IPOPT", "feedback median us, soft", "feedback median us, hard",
+           "failed steps, hard problem from the clipped start", "median slack at step 0 (solved)",
+           "largest first-input difference to IPOPT (solved)", "feedback median us, soft", "feedback median us, hard",
            "soft / hard, median per start"]
 
 
