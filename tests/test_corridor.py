@@ -283,8 +283,12 @@ def soft_race():
 @pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
 def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race, backend):
     """On ipopt, and on riccati and rti with their slacks inside the Riccati interior point (their
-    step 0 their own Gauss-Newton SQP, as the exported package's: deploy.python_twin)."""
+    step 0 their own Gauss-Newton SQP, as the exported package's: deploy.python_twin). Their
+    Gauss-Newton Hessian needs a least-squares cost: for them the race runs without its progress
+    reward (the corridor and the rest of the file as they are)."""
     prob = soft_race.path_following
+    if backend != "ipopt":
+        prob = dataclasses.replace(prob, progress_weight=0.0)
     assert prob.corridor.soft == SOFT_WEIGHT
     x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
     hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
