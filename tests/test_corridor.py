@@ -19,6 +19,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import mpfc
+from mpfc import deploy
 from mpfc.cli import main
 from mpfc.files import problem_file as config
 from mpfc.paths.corridor import Corridor, SpeedLimit
@@ -246,11 +247,15 @@ def test_a_soft_corridor_is_rejected_with_a_bad_weight_and_by_the_backends_witho
     with pytest.raises(mpfc.ConfigurationError, match="^corridor.soft: expected a positive"):
         Corridor(left=0.1, right=0.1, soft=0.0)
     prob = _sine_problem(unicycle_model, Corridor(left=0.045, right=0.045, soft=SOFT_WEIGHT))
-    for backend in ("fatrop", "sqp", "riccati", "rti"):
+    for backend in ("fatrop", "sqp"):
         with pytest.raises(mpfc.ConfigurationError,
                            match=rf"^backend: '{backend}' cannot take soft constraints \(the groups \['corridor'\] of "
-                                 r"problem.corridor.soft\); expected one of \['ipopt'\]"):
+                                 r"problem.corridor.soft\); expected one of \['ipopt', 'riccati', 'rti'\]"):
             mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend))
+    # the active-set RTI (a CasADi QP plugin) has no slacks either: rti takes them on the Riccati QP
+    with pytest.raises(mpfc.ConfigurationError, match=r"^rti.qp_solver: soft constraints \(the groups \['corridor'\]\) "
+                                                      r"need the Riccati QP"):
+        mpfc.Controller(prob, options=mpfc.SolverOptions(backend="rti", rti=RtiSettings(qp_solver="hpipm")))
 
 
 def test_a_soft_corridor_inside_is_the_hard_one(unicycle_model):
@@ -275,13 +280,22 @@ def soft_race():
 
 
 @pytest.mark.slow
-def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race):
+@pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
+def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race, backend):
+    """On ipopt, and on riccati and rti with their slacks inside the Riccati interior point (their
+    step 0 their own Gauss-Newton SQP, as the exported package's: deploy.python_twin). Their
+    Gauss-Newton Hessian needs a least-squares cost: for them the race runs without its progress
+    reward (the corridor and the rest of the file as they are)."""
     prob = soft_race.path_following
+    if backend != "ipopt":
+        prob = dataclasses.replace(prob, progress_weight=0.0)
     assert prob.corridor.soft == SOFT_WEIGHT
     x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
     hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
     assert hard.status.name == "INFEASIBLE"  # a hard corridor cannot be entered within the first interval
-    r = mpfc.simulate(mpfc.Controller(prob), x0, duration=2.0, options=mpfc.SimulationOptions(settle_time=0.0))
+    options = mpfc.SolverOptions(backend=backend)
+    ctl = mpfc.Controller(prob, options=options) if backend == "ipopt" else deploy.python_twin(prob, options)
+    r = mpfc.simulate(ctl, x0, duration=2.0, options=mpfc.SimulationOptions(settle_time=0.0))
     assert r.slack_names == ("corridor",)
     assert r.status_counts["success"] == r.steps
     slack = r.slack[:, 0]
