@@ -30,7 +30,7 @@ def _short_run(stem: str, kind: str = "path_following") -> mpfc.SimulationResult
 
 
 def test_every_catalogue_model_has_an_example_here():
-    assert set(MODEL_EXAMPLES) == set(mpfc.models.__all__)
+    assert set(MODEL_EXAMPLES) == set(mpfc.models.CATALOGUE)
 
 
 @pytest.mark.parametrize("model", sorted(MODEL_EXAMPLES))

@@ -36,7 +36,7 @@ def catalogue() -> dict[str, Callable[..., Model]]:
     """The models ``[model] catalogue = NAME`` accepts: the factories of :mod:`mpfc.models` by name."""
     from mpfc import models
 
-    return {name: getattr(models, name) for name in models.__all__}
+    return {name: getattr(models, name) for name in models.CATALOGUE}
 
 
 def model(t: _Table) -> Model:
