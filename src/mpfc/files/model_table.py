@@ -4,7 +4,10 @@
 
     [model]  catalogue = "unicycle" | "bicycle" | ..., params? = {...}   (the factories of mpfc.models)
              or states = [...], inputs = [...], dynamics = ["expr", ...]   (one expression per state)
-             both: output? = ["expr", ...], constraints? = ["c_i(x, u)", ...] (each <= 0),
+             or urdf = "arm.urdf" | "erd:NAME", base, tool, kind? = "kinematic" | "dynamic", joints?,
+                acceleration_limits? (required by the kinematic kind), tool_offset?, orientation? = "rotation",
+                posture?, limit_margin?   (mpfc.models.from_urdf; a relative file is read beside the problem file)
+             all: output? = ["expr", ...], constraints? = ["c_i(x, u)", ...] (each <= 0),
                    state_lower?, state_upper?, input_lower?, input_upper?, name?
 
 Expressions go through :mod:`mpfc.files.expressions`, in the file's ``[parameters]`` and
@@ -16,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 from collections.abc import Callable
+from pathlib import Path as FilePath
 from typing import Any
 
 import casadi as ca
@@ -25,11 +29,14 @@ from mpfc.files import expressions as expr
 from mpfc.files.tables import _number, _numbers, _Table, _type_name, _wrap
 from mpfc.problem.model import Model
 
-__all__ = ["MODEL_KEYS", "catalogue", "model"]
+__all__ = ["MODEL_KEYS", "URDF_KEYS", "catalogue", "model"]
 
+#: The keys of a ``[model]`` table made from a URDF (besides ``name`` and the bounds).
+URDF_KEYS = ("urdf", "base", "tool", "kind", "joints", "acceleration_limits", "tool_offset", "orientation", "posture",
+             "limit_margin")
 #: The keys of a ``[model]`` table.
 MODEL_KEYS = ("catalogue", "params", "states", "inputs", "dynamics", "output", "constraints",
-              "state_lower", "state_upper", "input_lower", "input_upper", "name")
+              "state_lower", "state_upper", "input_lower", "input_upper", "name", *URDF_KEYS)
 
 
 def catalogue() -> dict[str, Callable[..., Model]]:
@@ -39,10 +46,16 @@ def catalogue() -> dict[str, Callable[..., Model]]:
     return {name: getattr(models, name) for name in models.CATALOGUE}
 
 
-def model(t: _Table) -> Model:
-    """The model of the ``[model]`` table ``t``: its catalogue model or its expressions, then its output,
-    constraints and bounds."""
-    m = _catalogue_model(t) if t.has("catalogue") else _expression_model(t)
+def model(t: _Table, base: FilePath | None = None) -> Model:
+    """The model of the ``[model]`` table ``t``: its catalogue model, its URDF or its expressions, then its output,
+    constraints and bounds; ``base`` is where a relative ``urdf`` file is read from."""
+    if t.has("urdf"):
+        m = _urdf_model(t, FilePath(".") if base is None else base)
+    else:
+        for k in URDF_KEYS:
+            if t.has(k):
+                raise ConfigurationError(f"{t.k(k)}: only for a model made from a URDF (give model.urdf)")
+        m = _catalogue_model(t) if t.has("catalogue") else _expression_model(t)
     changes = _changes(t, m)
     if changes:
         m = _wrap("model", lambda: dataclasses.replace(m, **changes))
@@ -72,6 +85,29 @@ def _catalogue_model(t: _Table) -> Model:
     if t.has("name"):
         m = dataclasses.replace(m, name=t.string("name"))
     return m
+
+
+def _urdf_model(t: _Table, base: FilePath) -> Model:
+    from mpfc.models.urdf import from_urdf
+
+    for k in ("catalogue", "params", "states", "inputs", "dynamics"):
+        if t.has(k):
+            raise ConfigurationError(f"{t.k(k)}: not allowed together with model.urdf (a URDF gives the model)")
+    urdf = t.string("urdf")
+    if not urdf.startswith("erd:") and not FilePath(urdf).is_absolute():
+        urdf = str(base / urdf)
+    joints = t.raw("joints", None)
+    if joints is not None and (not isinstance(joints, list) or not all(isinstance(j, str) for j in joints)):
+        raise ConfigurationError(f"model.joints: expected an array of joint names, got {joints!r}")
+    acc = t.raw("acceleration_limits", None)
+    if acc is not None:
+        acc = _numbers("model.acceleration_limits", acc, None, t.consts) if isinstance(acc, list) else \
+            _number("model.acceleration_limits", acc, t.consts)
+    vectors = {k: None if not t.has(k) else _numbers(t.k(k), t.raw(k), None, t.consts) for k in ("tool_offset", "posture")}
+    return _wrap("model", lambda: from_urdf(
+        urdf, base=t.string("base"), tool=t.string("tool"), kind=t.string("kind", "kinematic"), joints=joints,
+        acceleration_limits=acc, orientation=t.string("orientation", None), limit_margin=t.number("limit_margin", 0.0),
+        name=t.string("name", None), **vectors))
 
 
 def _expression_model(t: _Table) -> Model:

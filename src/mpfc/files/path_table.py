@@ -7,8 +7,12 @@
             kind = "samples": points | file, smoothing, closed?
             kind = "polyline": points | file, corner_radius?, closed?
             kind = "segments": segments = [{type = "line", start, end} |
-                                           {type = "arc", center, radius, start_angle, sweep}, ...]
-            all: heading? = false (append the heading of the first two components), name?
+                                           {type = "arc", center, radius, start_angle, sweep} |
+                                           {type = "arc", center (3-D), radius, start_direction, normal, sweep}, ...]
+            all: heading? = false (append the heading of the first two components), name?,
+                 plane? = {origin, normal, x_axis} (a planar path placed on a plane in 3-D),
+                 tool_z_axis?, tool_x_axis? (the tool's orientation along a 3-D path; no x axis: the tangent),
+                 posture_rows? = 0 (zeros for a robot model's posture rows)   (mpfc.paths.task)
 
 Points given with ``file = "track.csv"`` are read relative to the problem file (columns x,
 y[, z], an optional header).
@@ -30,7 +34,7 @@ from mpfc.paths.path import Path
 __all__ = ["PATH_COMMON", "PATH_KEYS", "path"]
 
 #: The keys of every kind of path.
-PATH_COMMON = ("kind", "name", "heading")
+PATH_COMMON = ("kind", "name", "heading", "plane", "tool_z_axis", "tool_x_axis", "posture_rows")
 #: Each kind of path -> its own keys.
 PATH_KEYS = {
     "expression": ("start", "end", "components", "parameter"),
@@ -48,13 +52,31 @@ def path(t: _Table, base: FilePath) -> Path:
     name = t.string("name", kind)
     heading = t.boolean("heading", False)
     if kind == "expression":
-        return _expression_path(t, name, heading)
-    p2 = _segments_path(t, name) if kind == "segments" else _points_path(t, kind, name, base)
-    if heading:
-        from mpfc.paths import splines
+        p2 = _expression_path(t, name, heading)
+    else:
+        p2 = _segments_path(t, name) if kind == "segments" else _points_path(t, kind, name, base)
+        if heading:
+            from mpfc.paths import splines
 
-        return _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
-    return p2
+            p2 = _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
+    return _task_path(t, p2)
+
+
+def _task_path(t: _Table, p: Path) -> Path:
+    """``p`` placed on ``path.plane`` and given the tool's orientation and posture rows (mpfc.paths.task)."""
+    from mpfc.paths import task
+
+    if t.has("plane"):
+        pt = _Table(t.raw("plane"), "path.plane", ("origin", "normal", "x_axis"), t.consts)
+        plane = {k: pt.numbers(k, 3) for k in ("origin", "normal", "x_axis")}
+        p = _wrap("path.plane", lambda: task.on_plane(p, **plane))
+    z, x = (t.numbers(k, 3, None) for k in ("tool_z_axis", "tool_x_axis"))
+    rows = t.integer("posture_rows", 0, minimum=0)
+    if z is None and x is None and rows == 0:
+        return p
+    if x is not None and z is None:
+        raise ConfigurationError("path.tool_x_axis: only together with path.tool_z_axis")
+    return _wrap("path", lambda: task.tool_path(p, z_axis=z, x_axis=x, posture_rows=rows))
 
 
 def _expression_path(t: _Table, name: str, heading: bool) -> Path:
@@ -82,11 +104,15 @@ def _segments_path(t: _Table, name: str) -> Path:
         raise ConfigurationError(f"path.segments: expected a non-empty array of tables, got {items!r}")
     parts = []
     for i, item in enumerate(items):
-        st = _Table(item, f"path.segments[{i}]", ("type", "start", "end", "center", "radius", "start_angle", "sweep"), t.consts)
+        st = _Table(item, f"path.segments[{i}]", ("type", "start", "end", "center", "radius", "start_angle", "sweep",
+                                                   "start_direction", "normal"), t.consts)
         typ = st.string("type", choices=("line", "arc"))
         if typ == "line":
             st.allow(("type", "start", "end"))
             parts.append(_wrap(st.key, functools.partial(_line, st)))
+        elif st.has("normal") or st.has("start_direction"):
+            st.allow(("type", "center", "radius", "start_direction", "normal", "sweep"))
+            parts.append(_wrap(st.key, functools.partial(_spatial_arc, st)))
         else:
             st.allow(("type", "center", "radius", "start_angle", "sweep"))
             parts.append(_wrap(st.key, functools.partial(_arc, st)))
@@ -134,3 +160,11 @@ def _arc(st: _Table) -> Any:
     from mpfc.paths import segments as seg
 
     return seg.Arc(st.numbers("center", 2), st.number("radius", positive=True), st.number("start_angle"), st.number("sweep"))
+
+
+def _spatial_arc(st: _Table) -> Any:
+    """A ``path.segments[i]`` table of type "arc" with a normal as a :class:`~mpfc.paths.segments.SpatialArc`."""
+    from mpfc.paths import segments as seg
+
+    return seg.SpatialArc(st.numbers("center", 3), st.number("radius", positive=True), st.numbers("start_direction", 3),
+                          st.numbers("normal", 3), st.number("sweep"))

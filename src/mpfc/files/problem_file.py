@@ -261,7 +261,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
     description = top.string("description", "")
-    model = _model(top.table("model", _MODEL_KEYS))
+    model = _model(top.table("model", _MODEL_KEYS), base)
     path = _path(top.table("path", ("kind",) + _PATH_COMMON + tuple({k for v in _PATH_KEYS.values() for k in v})), base)
     timing = _timing(top.table("timing", ("kind", "name", "lam", "c", "v_min", "v_max", "expression")), path)
     _check_timing(timing, path)

@@ -47,7 +47,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.problem.model import Model
 
-__all__ = ["from_urdf", "robot_chain", "chain_of", "resolve_urdf", "RobotChain", "JointLimits", "KINDS", "ORIENTATIONS"]
+__all__ = ["from_urdf", "inverse_kinematics", "robot_chain", "chain_of", "resolve_urdf", "RobotChain", "JointLimits", "KINDS", "ORIENTATIONS"]
 
 #: The model kinds of :func:`from_urdf`.
 KINDS = ("kinematic", "dynamic")
@@ -513,3 +513,30 @@ def from_urdf(
         name=name or str(ET.fromstring(chain.xml).get("name") or "robot"),
         params=params,
     )
+
+
+def inverse_kinematics(model: Model, target: Any, q_guess: Any, *, tol: float = 1e-10) -> np.ndarray:
+    """Joint positions within the model's bounds whose output is closest to ``target`` (e.g. a path's start).
+
+    Minimises ``|h(q) - target|^2 + 1e-8 |q - q_guess|^2`` by IPOPT from ``q_guess`` (the
+    second term picks one of a redundant arm's solutions, near the guess); the posture rows of
+    a model with a posture are not matched (``target`` may omit them). Raises
+    :class:`~mpfc.ConfigurationError` when the output stays farther than ``sqrt(tol)`` from the target.
+    """
+    n = model.nx // 2
+    rows = model.ny - (0 if model.params.get("posture") is None else n)
+    y = val.vector("target", target)[:rows]
+    if y.size != rows:
+        raise ConfigurationError(f"target: expected {rows} numbers (the tool's rows of the output), got {y.size}")
+    q0 = val.vector("q_guess", q_guess, n)
+    q = ca.SX.sym("q", n)
+    err = model.h(ca.vertcat(q, ca.DM.zeros(model.nx - n)))[:rows] - ca.DM(y)
+    nlp = {"x": q, "f": ca.sumsqr(err) + 1e-8 * ca.sumsqr(q - ca.DM(q0))}
+    solver = ca.nlpsol("ik", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-14,
+                                             "ipopt.sb": "yes"})
+    sol = solver(x0=np.clip(q0, model.x_lb[:n], model.x_ub[:n]), lbx=model.x_lb[:n], ubx=model.x_ub[:n])
+    qs = np.asarray(sol["x"]).ravel()
+    miss = float(np.linalg.norm(model.output_of(np.r_[qs, np.zeros(model.nx - n)])[:rows] - y))
+    if miss > math.sqrt(tol):
+        raise ConfigurationError(f"target: no joint positions within the bounds reach it (closest: {miss:.3g} away)")
+    return qs

@@ -1,6 +1,6 @@
 """Composed paths: straight lines and circular arcs joined into one arc-length path.
 
-Each segment knows its length and its point as a CasADi expression of the distance ``s``
+A :class:`SpatialArc` is an arc in 3-D (its plane given by a normal). Each segment knows its length and its point as a CasADi expression of the distance ``s``
 travelled along it. :func:`compose` joins segments whose ends meet into one
 :class:`~mpfc.Path` on ``[0, total length]``: a piecewise expression of theta selected by
 ``casadi.if_else``, so the OCP differentiates it exactly (the first segment continues
@@ -22,7 +22,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.paths.path import Path
 
-__all__ = ["Line", "Arc", "compose", "polyline"]
+__all__ = ["Line", "Arc", "SpatialArc", "compose", "polyline", "unit"]
 
 _JOIN_TOL = 1e-9
 
@@ -172,10 +172,87 @@ class Arc:
         return self._arc.expression(s)
 
 
-Segment = Line | Arc | _CircleArc
+@dataclass(frozen=True, eq=False)
+class SpatialArc:
+    """A circular arc in 3-D: about ``center`` in the plane normal to ``normal``.
+
+    Parameters
+    ----------
+    center
+        Centre (3-D point).
+    radius
+        Radius (m), positive.
+    start_direction
+        Direction from the centre to the start point (its component along ``normal`` is removed).
+    normal
+        The plane's normal; the arc turns about it by the right-hand rule.
+    sweep
+        Angle swept (rad), nonzero; negative turns the other way. Length ``radius * |sweep|``.
+    """
+
+    center: Sequence[float] | np.ndarray
+    radius: float
+    start_direction: Sequence[float] | np.ndarray
+    normal: Sequence[float] | np.ndarray
+    sweep: float
+    _arc: _CircleArc = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        c = _point("center", self.center, (3,))
+        r = val.scalar("radius", self.radius, positive=True)
+        n = unit("normal", self.normal)
+        d = _point("start_direction", self.start_direction, (3,))
+        d = d - (d @ n) * n
+        if np.linalg.norm(d) <= 1e-9:
+            raise ConfigurationError(f"start_direction: expected a direction not parallel to normal {n.tolist()}, "
+                                     f"got {np.asarray(self.start_direction).tolist()}")
+        sw = val.scalar("sweep", self.sweep)
+        if sw == 0.0:
+            raise ConfigurationError("sweep: expected a nonzero angle (rad), got 0")
+        e1 = d / np.linalg.norm(d)
+        e2 = np.cross(n, e1) * (1.0 if sw > 0 else -1.0)
+        for k, v in (("center", c), ("radius", r), ("start_direction", e1), ("normal", n), ("sweep", sw),
+                     ("_arc", _CircleArc(c, r, e1, e2, abs(sw)))):
+            object.__setattr__(self, k, v)
+
+    @property
+    def dim(self) -> int:
+        """Number of coordinates (3)."""
+        return 3
+
+    @property
+    def length(self) -> float:
+        """Length radius * ``|sweep|`` (m)."""
+        return self._arc.length
+
+    @property
+    def start_point(self) -> np.ndarray:
+        """The point ``center + radius * start_direction``."""
+        return self._arc.start_point
+
+    @property
+    def end_point(self) -> np.ndarray:
+        """The point after the sweep."""
+        return self._arc.end_point
+
+    def expression(self, s: Any) -> Any:
+        """The point at arc length ``s`` from the start (CasADi or numbers); continues on the circle."""
+        return self._arc.expression(s)
 
 
-def compose(segments: Sequence[Line | Arc], *, name: str = "composed") -> Path:
+def unit(name: str, value: Any) -> np.ndarray:
+    """``value`` as a unit 3-vector (a nonzero, finite one required)."""
+    v = _point(name, value, (3,))
+    norm = float(np.linalg.norm(v))
+    if norm <= 1e-12:
+        raise ConfigurationError(f"{name}: expected a nonzero direction, got {v.tolist()}")
+    return v / norm
+
+
+Segment = Line | Arc | SpatialArc | _CircleArc
+
+
+def compose(segments: Sequence[Line | Arc | SpatialArc], *, name: str = "composed") -> Path:
     """Join segments end to start into one regular path, theta = arc length on [0, total].
 
     Consecutive segments must meet: the end of ``segments[i-1]`` and the start of
@@ -183,12 +260,12 @@ def compose(segments: Sequence[Line | Arc], *, name: str = "composed") -> Path:
     sharp corner). Raises :class:`~mpfc.ConfigurationError` naming the first segment that
     does not fit.
     """
-    if isinstance(segments, (Line, Arc)) or not isinstance(segments, Sequence) or len(segments) == 0:
+    if isinstance(segments, (Line, Arc, SpatialArc)) or not isinstance(segments, Sequence) or len(segments) == 0:
         raise ConfigurationError(f"segments: expected a non-empty sequence of Line/Arc segments, got {segments!r}")
     segs = list(segments)
     for i, seg in enumerate(segs):
-        if not isinstance(seg, (Line, Arc, _CircleArc)):
-            raise ConfigurationError(f"segments[{i}]: expected a Line or an Arc, got {type(seg).__name__}")
+        if not isinstance(seg, (Line, Arc, SpatialArc, _CircleArc)):
+            raise ConfigurationError(f"segments[{i}]: expected a Line, an Arc or a SpatialArc, got {type(seg).__name__}")
         if seg.dim != segs[0].dim:
             raise ConfigurationError(
                 f"segments[{i}]: expected a {segs[0].dim}-D segment like segments[0], got a {seg.dim}-D one"
