@@ -11,4 +11,4 @@ from mpfc.models.xy_table import xy_table
 #: The catalogue's factories (``[model] catalogue = NAME`` in problem files).
 CATALOGUE = ("unicycle", "bicycle", "xy_table", "two_link_arm", "double_integrator")
 
-__all__ = [*CATALOGUE, "from_urdf"]
+__all__ = ["unicycle", "bicycle", "xy_table", "two_link_arm", "double_integrator", "from_urdf", "CATALOGUE"]

@@ -47,7 +47,7 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.problem.model import Model
 
-__all__ = ["from_urdf", "inverse_kinematics", "robot_chain", "chain_of", "resolve_urdf", "RobotChain", "JointLimits", "KINDS", "ORIENTATIONS"]
+__all__ = ["from_urdf", "inverse_kinematics", "offset_transform", "tool_pose", "robot_chain", "chain_of", "resolve_urdf", "RobotChain", "JointLimits", "KINDS", "ORIENTATIONS"]
 
 #: The model kinds of :func:`from_urdf`.
 KINDS = ("kinematic", "dynamic")
@@ -375,7 +375,7 @@ def chain_of(model: Model) -> RobotChain:
     return robot_chain(p["urdf"], base=p["base"], tool=p["tool"], joints=p["joints"])
 
 
-def _offset(tool_offset: Any) -> np.ndarray:
+def offset_transform(tool_offset: Any) -> np.ndarray:
     """The 4x4 transform of a tool offset: xyz (m) or xyz + rpy (rad, URDF's convention Rz Ry Rx)."""
     t = np.eye(4)
     if tool_offset is None:
@@ -404,7 +404,7 @@ def _per_joint(name: str, value: Any, n: int, *, positive: bool) -> np.ndarray:
 
 def tool_pose(chain: RobotChain, q: Any, tool_offset: Any = None) -> ca.SX:
     """The tool's 4x4 pose in the base frame at ``q``, with the fixed ``tool_offset`` applied."""
-    return chain.transform(chain.tool, q) @ ca.DM(_offset(tool_offset))
+    return chain.transform(chain.tool, q) @ ca.DM(offset_transform(tool_offset))
 
 
 def from_urdf(
@@ -471,7 +471,7 @@ def from_urdf(
         raise ConfigurationError(f"limit_margin: {margin:g} leaves no range of joint {chain.joints[i]!r} "
                                  f"(limits [{lim.lower[i]:g}, {lim.upper[i]:g}])")
     q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
-    offset = _offset(tool_offset)
+    offset = offset_transform(tool_offset)
     pose = chain.transform(tool, q) @ ca.DM(offset)
     outputs = [pose[:3, 3]]
     if orientation == "rotation":
