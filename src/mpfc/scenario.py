@@ -120,6 +120,10 @@ class Scenario:
         if self.plant is not None:
             return self.plant
         settings = self.problem.plant
+        if settings.engine == "mujoco":
+            from mpfc.sim.mujoco_plant import MujocoPlant, PlantMismatch
+
+            return MujocoPlant(self.problem.model, dt, mismatch=PlantMismatch(**settings.mismatch))
         model = settings.model if settings.model is not None else self.problem.model
         return Plant(model, dt, disturbance=settings.disturbance)
 

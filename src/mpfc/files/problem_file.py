@@ -49,7 +49,9 @@ The tables and keys (``?`` marks an optional key)::
                     parameters of the plant's model), parameters? = {...} (constants of its expressions),
                     noise? = [std per state] (Gaussian measurement noise on the state the controller sees),
                     disturbance? = ["expr in t and the states", ...] (added to the state derivative), seed? = 0,
-                    input_delay? = 0 (steps by which the plant applies the input late; mpfc.SimulationOptions)
+                    input_delay? = 0 (steps by which the plant applies the input late; mpfc.SimulationOptions),
+                    engine? = "model" | "mujoco" (a URDF arm in MuJoCo under computed torque from the nominal model),
+                    payload? (kg), damping?, friction? (the MuJoCo plant's mismatch; mpfc.sim.mujoco_plant)
 
 :func:`with_overrides` replaces values given by dotted keys (``model.params.wheelbase``,
 ``simulation.x0[1]``) in a file's data before :func:`from_dict`; :mod:`mpfc.studies.study` builds its
@@ -162,6 +164,12 @@ class PlantSettings:
         Steps by which the plant applies the controller's input late
         (:class:`~mpfc.sim.options.SimulationOptions`' ``input_delay``); ``[controller] input_delay``
         is what the controller compensates.
+    engine
+        ``"model"`` (the plant's model integrated, default) or ``"mujoco"`` (a URDF arm simulated by
+        MuJoCo under computed torque from the nominal model, :mod:`mpfc.sim.mujoco_plant`).
+    mismatch
+        The MuJoCo plant's payload (kg) and joint friction: ``{"payload": ..., "damping": ...,
+        "friction": ...}`` (:class:`mpfc.sim.mujoco_plant.PlantMismatch`'s fields).
     """
 
     model: Model | None = None
@@ -169,6 +177,8 @@ class PlantSettings:
     disturbance: Callable[[Any, Any], Any] | None = None
     seed: int = 0
     input_delay: int = 0
+    engine: str = "model"
+    mismatch: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -351,7 +361,8 @@ def _run_tables(top: _Table, model: Model, dt: float) -> dict[str, Any]:
     if settle < 0:
         raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
     stop, end_tol = sim.boolean("stop_at_end", True), sim.number("end_tolerance", 0.02, positive=True)
-    plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed", "input_delay")),
+    plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed", "input_delay",
+                                                     "engine", "payload", "damping", "friction")),
                    top, model)
     return {"x0": x0, "duration": duration, "settle_time": settle, "stop_at_end": stop, "end_tolerance": end_tol,
             "plant": plant}
@@ -396,8 +407,17 @@ def _plant(t: _Table | None, top: _Table, model: Model) -> PlantSettings:
         d = expr.parse_vector(t.raw("disturbance"), env, name="plant.disturbance", size=model.nx)
         fn = ca.Function("d", [ts, ca.vertcat(*xs)], [d])
         disturbance = _Disturbance(fn)
+    engine = t.string("engine", "model", choices=("model", "mujoco"))
+    mismatch = {k: t.number(k) for k in ("payload", "damping", "friction") if t.has(k)}
+    if engine != "mujoco" and mismatch:
+        raise ConfigurationError(f"plant.{next(iter(mismatch))}: only with plant.engine = \"mujoco\"")
+    if engine == "mujoco" and (model.params.get("kind") != "kinematic" or plant_model is not None
+                               or disturbance is not None):
+        raise ConfigurationError("plant.engine: \"mujoco\" expects a kinematic URDF model ([model] urdf = ...) "
+                                 "without plant.params, plant.parameters or plant.disturbance")
     return PlantSettings(model=plant_model, noise=noise, disturbance=disturbance, seed=t.integer("seed", 0, minimum=0),
-                         input_delay=t.integer("input_delay", 0, minimum=0, maximum=MAX_INPUT_DELAY))
+                         input_delay=t.integer("input_delay", 0, minimum=0, maximum=MAX_INPUT_DELAY), engine=engine,
+                         mismatch=mismatch)
 
 
 @dataclass(frozen=True)
