@@ -15,6 +15,10 @@ compared components:
 - the prediction at that step (the N+1 predicted outputs, dashed blue), the path point
   r(theta(t_k)) of the step (red diamond), and the time.
 
+An arm made by :func:`mpfc.models.from_urdf` is drawn in 3-D instead: its links (the origins of
+the chain's link frames from the base to the tool, by the URDF's forward kinematics), the tool
+path, the trajectory, the prediction and the point r(theta).
+
 The axes are named by the model's outputs (``result.meta["output_names"]``, see
 :func:`mpfc.problem.model.output_names`): ``px``, ``py`` for the X-Y table, ``y1``, ``y2`` for an
 output that is no state.
@@ -140,10 +144,14 @@ def animate(
     width, height = width + width % 2, height + height % 2  # even sizes for the MP4 encoder
     fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
-    scenes = []
+    scenes: list[_Scene | _ArmScene] = []
     for i, r in enumerate(runs):
-        ax = fig.add_axes(((i + 0.12) / len(runs), 0.12, 0.84 / len(runs), 0.8))
         title = titles[i] if titles is not None else _default_title(r)
+        if "urdf" in r.meta.get("model_params", {}):  # an arm from its URDF: its links in 3-D
+            ax = fig.add_axes(((i + 0.02) / len(runs), 0.02, 0.96 / len(runs), 0.92), projection="3d")
+            scenes.append(_ArmScene(ax, r, title))
+            continue
+        ax = fig.add_axes(((i + 0.12) / len(runs), 0.12, 0.84 / len(runs), 0.8))
         scenes.append(_Scene(ax, r, title))
     frames = frame_count(runs, stride)
     writer = _writer(suffix, fps)
@@ -350,3 +358,52 @@ class _Scene:
         pts = [[cx + a * c - b * s, cy + a * s + b * c] for a, b in corners]
         return Polygon(pts, closed=True, facecolor=color, edgecolor="black", linewidth=0.6, alpha=alpha, zorder=5,
                        gid="system")
+
+
+class _ArmScene:
+    """A 3-D panel of a URDF arm: the chain's link origins, the tool path, trajectory, prediction and theta."""
+
+    def __init__(self, ax: Any, r: SimulationResult, title: str) -> None:
+        import casadi as ca
+
+        from mpfc.models.urdf import robot_chain
+
+        p = dict(r.meta["model_params"])
+        chain = robot_chain(p["urdf"], base=p["base"], tool=p["tool"], joints=p["joints"])
+        q = ca.SX.sym("q", chain.dof)
+        frames = chain.link_frames()
+        self.links = ca.Function("links", [q], [ca.horzcat(*[chain.transform(f, q)[:3, 3] for f in frames])])
+        self.ax, self.result, self.n = ax, r, chain.dof
+        self.path = r.path_samples[:, 1:4]
+        self.path_theta = r.path_samples[:, 0]
+        self.traj = r.prediction[:, 0, :3]
+        arm = np.vstack([np.asarray(self.links(x[: self.n])).T for x in r.x[:: max(1, r.steps // 20)]])
+        pts = np.vstack([self.path, self.traj, arm, np.zeros((1, 3))])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        mid, half = (lo + hi) / 2, float(max(hi - lo)) / 2 * 1.05
+        for setter, c in ((ax.set_xlim, 0), (ax.set_ylim, 1), (ax.set_zlim, 2)):
+            setter(mid[c] - half, mid[c] + half)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_title(title, fontsize="medium")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_zlabel("z")
+        ax.plot(*self.path.T, color="0.6", linewidth=3.0, gid="path")
+        (self.trail,) = ax.plot([], [], [], color="black", linewidth=1.0, gid="trajectory")
+        (self.pred,) = ax.plot([], [], [], linestyle="--", marker="o", markersize=2.0, color="tab:blue", gid="prediction")
+        (self.marker,) = ax.plot([], [], [], marker="D", markersize=5, color="tab:red", linestyle="none", gid="theta")
+        (self.arm,) = ax.plot([], [], [], color="tab:orange", linewidth=3.0, marker="o", markersize=4,
+                              markerfacecolor="white", markeredgecolor="black", gid="system")
+        self.text = ax.text2D(0.02, 0.95, "", transform=ax.transAxes, fontsize="small", family="monospace")
+
+    def draw(self, k: int) -> None:
+        r = self.result
+        self.trail.set_data_3d(*self.traj[: k + 1].T)
+        self.pred.set_data_3d(*r.prediction[k][:, :3].T)
+        theta = float(r.theta[k])
+        if np.isfinite(theta):
+            ref = [np.interp(theta, self.path_theta, self.path[:, c]) for c in range(3)]
+            self.marker.set_data_3d([ref[0]], [ref[1]], [ref[2]])
+        self.arm.set_data_3d(*np.asarray(self.links(r.x[k][: self.n])))
+        label = "theta" if r.kind == "path_following" else "theta_ref"
+        self.text.set_text(f"t = {r.t[k]:5.2f} s\n{label} = {theta:.3f}\nerror = {r.path_error[k]:.2e}")

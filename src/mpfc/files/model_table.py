@@ -103,7 +103,8 @@ def _urdf_model(t: _Table, base: FilePath) -> Model:
     if acc is not None:
         acc = _numbers("model.acceleration_limits", acc, None, t.consts) if isinstance(acc, list) else \
             _number("model.acceleration_limits", acc, t.consts)
-    vectors = {k: None if not t.has(k) else _numbers(t.k(k), t.raw(k), None, t.consts) for k in ("tool_offset", "posture")}
+    vectors: dict[str, Any] = {k: None if not t.has(k) else _numbers(t.k(k), t.raw(k), None, t.consts)
+                               for k in ("tool_offset", "posture")}
     return _wrap("model", lambda: from_urdf(
         urdf, base=t.string("base"), tool=t.string("tool"), kind=t.string("kind", "kinematic"), joints=joints,
         acceleration_limits=acc, orientation=t.string("orientation", None), limit_margin=t.number("limit_margin", 0.0),

@@ -79,7 +79,7 @@ class MujocoPlant(Plant):
     """
 
     def __init__(self, model: Model, dt: float, *, mismatch: PlantMismatch | None = None, timestep: float = 1e-3,
-                 kp: float = 400.0, kd: float = 40.0) -> None:
+                 kp: float = 2500.0, kd: float = 100.0) -> None:
         import mujoco
 
         if not isinstance(model, Model) or model.params.get("kind") != "kinematic":
