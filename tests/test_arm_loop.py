@@ -12,7 +12,7 @@ import pytest
 
 from mpfc.errors import ConfigurationError
 from mpfc.files import problem_file as config
-from mpfc.models.urdf import chain_of, from_urdf
+from mpfc.models.urdf import GRAVITY, chain_of, from_urdf
 from mpfc.paths.task import rotation_error
 from mpfc.scenario import Scenario
 from mpfc.sim.mujoco_plant import MujocoPlant, PlantMismatch
@@ -27,14 +27,17 @@ def test_mujoco_plant_is_the_same_robot_with_the_stated_mismatch():
     heavy = MujocoPlant(model, 0.01, mismatch=PlantMismatch(payload=0.5, damping=0.5, friction=0.2)).mujoco_model
     assert plain.nq == heavy.nq == 7  # the gripper's two finger joints locked
     rng = np.random.default_rng(3)
-    q, v, a = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    # inside the joint limits (outside them MuJoCo's inverse dynamics adds the limits' constraint forces)
+    q = rng.uniform(chain.limits.lower + 0.1, chain.limits.upper - 0.1)
+    v, a = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    plain.opt.gravity[:] = [0.0, 0.0, -GRAVITY]  # adam's gravity, for this comparison (the plant keeps 9.81)
     d = mujoco.MjData(plain)
     d.qpos[:], d.qvel[:], d.qacc[:] = q, v, a
     mujoco.mj_inverse(plain, d)
     qs, vs, as_ = ca.SX.sym("q", 7), ca.SX.sym("v", 7), ca.SX.sym("a", 7)
     nominal = np.asarray(ca.Function("t", [qs, vs, as_], [chain.inverse_dynamics(qs, vs, as_)])(q, v, a)).ravel()
-    # the same inertias: MuJoCo's inverse dynamics differ from adam's by its gravity (9.81 against 9.80665) only
-    assert np.abs(d.qfrc_inverse - nominal).max() < 5e-3
+    # the same robot: MuJoCo's inverse dynamics of the cleaned URDF are adam's
+    np.testing.assert_allclose(d.qfrc_inverse, nominal, atol=1e-9, rtol=0)
     assert heavy.body_mass.sum() == pytest.approx(plain.body_mass.sum() + 0.5)
     np.testing.assert_allclose(heavy.dof_damping, 0.5)
     np.testing.assert_allclose(heavy.dof_frictionloss, 0.2)
