@@ -3,6 +3,8 @@ path, orientation error and joint limits on the plant; the MuJoCo plant loads th
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from pathlib import Path
 
 import casadi as ca
@@ -10,12 +12,16 @@ import mujoco
 import numpy as np
 import pytest
 
+from mpfc.analysis.animate import animate
+from mpfc.cli import main
+from mpfc.control.controller import Controller
 from mpfc.errors import ConfigurationError
 from mpfc.files import problem_file as config
 from mpfc.models.urdf import GRAVITY, chain_of, from_urdf
 from mpfc.paths.task import rotation_error
 from mpfc.scenario import Scenario
 from mpfc.sim.mujoco_plant import MujocoPlant, PlantMismatch
+from mpfc.sim.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -69,3 +75,25 @@ def test_panda_follows_the_board_against_mujoco():
     assert (q > lim.lower).all() and (q < lim.upper).all()
     assert (np.abs(dq) < lim.velocity).all()
     assert not result.violations
+
+
+@pytest.mark.slow
+def test_ur5_seam_runs_from_the_command_line(tmp_path):
+    out = tmp_path / "ur5"
+    assert main(["run", str(EXAMPLES / "ur5_seam.toml"), "--out", str(out), "--quiet"]) == 0
+    pf = json.loads((out / "summary.json").read_text())["path_following"]
+    # measured: path error max 0.30 mm, the seam's end (0.357 m) reached at 2.7 s
+    assert pf["passed"] and pf["violations"] == 0
+    assert pf["path_error_max"] <= 0.75e-3
+    assert pf["time_to_end"] <= 4.0
+
+
+@pytest.mark.slow
+def test_animation_draws_the_arm_in_3d(tmp_path):
+    pf = config.load(EXAMPLES / "panda_board.toml")
+    problem = dataclasses.replace(pf.path_following, horizon=4)
+    run = simulate(Controller(problem), pf.x0, duration=0.05, stop_at_end=False)
+    info = animate(run, tmp_path / "panda.gif", stride=2, dpi=40)
+    assert info.frames == 3 and (tmp_path / "panda.gif").read_bytes()[:6] == b"GIF89a"
+    chain = chain_of(pf.model)
+    assert chain.link_frames()[0] == "panda_link0" and chain.link_frames()[-1] == "panda_hand_tcp"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,10 @@ from mpfc.analysis.stability.sampling import _sample_region
 from mpfc.errors import ConfigurationError
 from mpfc.problem.problems import PathFollowingProblem
 
-__all__ = ["check_stability"]
+__all__ = ["check_stability", "MAX_FACES"]
+
+#: The most faces of the box of (u, v) that the exact minimisation of (10) visits (3^6: six inputs with v).
+MAX_FACES = 729
 
 
 def check_stability(
@@ -101,9 +105,17 @@ def check_stability(
         rows.append(ConditionRow("stabilizable", CheckResult.NOT_CHECKABLE, None, "no end equilibrium to linearize at"))
     smp = _sample_region(s, samples, rng)
     rows.append(_row_i(s, eq, smp, tolerance))
-    dec_row, dec = _row_decrease(s, eq, smp, w_eq, tolerance)
-    rows.append(dec_row)
-    rows.append(_row_invariance(s, dec, w_eq, invariance_samples, T_inv, tolerance, rng))
+    if len(s.patterns) > MAX_FACES:
+        # (10) is minimised exactly over the box of (u, v) by visiting its 3^(m+1) faces: for an arm's
+        # 7 joints and v that is 6561 faces per sample and Newton iteration, hours for the invariance row
+        why = (f"the exact minimisation of (10) over the box of (u, v) visits 3^{s.nw} = {len(s.patterns)} faces per "
+               f"sample; above {MAX_FACES} (m + 1 = {round(math.log(MAX_FACES, 3))} inputs) it is not attempted")
+        rows += [ConditionRow("(ii) decrease", CheckResult.NOT_CHECKABLE, None, why),
+                 ConditionRow("(ii) invariance", CheckResult.NOT_CHECKABLE, None, why)]
+    else:
+        dec_row, dec = _row_decrease(s, eq, smp, w_eq, tolerance)
+        rows.append(dec_row)
+        rows.append(_row_invariance(s, dec, w_eq, invariance_samples, T_inv, tolerance, rng))
     rows.append(_row_iii(s, x0))
     settings = {"samples": samples, "tolerance": tolerance, "theta_samples": theta_samples, "v_samples": v_samples,
                 "invariance_samples": invariance_samples, "invariance_time": T_inv}
