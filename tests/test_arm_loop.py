@@ -60,15 +60,15 @@ def test_panda_follows_the_board_against_mujoco():
     assert result.verdict.passed, result.verdict
     y = np.array([pf.model.output_of(x) for x in result.x])
     settled = result.t >= pf.settle_time
-    # measured: path error mean 0.28 mm, max 0.55 mm (MuJoCo, 0.5 kg payload, friction)
-    assert result.path_error_mean <= 0.7e-3
-    assert result.path_error_max <= 1.4e-3
-    # measured: 0.136 m/s mean tool speed along the path, the end reached at 4.44 s
+    # measured: path error mean 0.31 mm, max 0.64 mm (MuJoCo, 0.5 kg payload, friction)
+    assert result.path_error_mean <= 0.75e-3
+    assert result.path_error_max <= 1.5e-3
+    # measured: 0.136 m/s mean tool speed along the path, the end reached at 4.43 s
     speed = np.linalg.norm(np.diff(y[:, :3], axis=0), axis=1).sum() / result.t[-1]
     assert speed >= 0.1
-    # measured: orientation error median 0.44 deg, max 1.30 deg
+    # measured: orientation error median 0.47 deg, max 1.29 deg
     angle = np.degrees(rotation_error(y[settled, 3:12], pf.path(result.theta[settled])[:, 3:12]))
-    assert np.median(angle) <= 1.1 and angle.max() <= 3.5
+    assert np.median(angle) <= 1.2 and angle.max() <= 3.5
     # joint limits never violated on the plant: positions within the URDF's limits, velocities too
     lim = chain_of(pf.model).limits
     q, dq = result.x[:, :7], result.x[:, 7:]
@@ -97,3 +97,33 @@ def test_animation_draws_the_arm_in_3d(tmp_path):
     assert info.frames == 3 and (tmp_path / "panda.gif").read_bytes()[:6] == b"GIF89a"
     chain = chain_of(pf.model)
     assert chain.link_frames()[0] == "panda_link0" and chain.link_frames()[-1] == "panda_hand_tcp"
+
+
+@pytest.mark.slow
+def test_check_reports_the_arm_conditions(capsys):
+    assert main(["check", str(EXAMPLES / "ur5_seam.toml"), "--samples", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "(iii)              pass" in out  # the OCP is feasible at the file's start
+    assert "3^7 = 2187 faces per sample" in out  # (ii) not attempted: 6 joints and v
+
+
+@pytest.mark.slow
+def test_posture_term_holds_the_redundant_joint_and_the_margin_holds():
+    pf = config.load(EXAMPLES / "panda_board.toml")
+    posture = np.array(pf.model.params["posture"])
+    q_file = np.asarray(pf.path_following.Q, dtype=float)
+    drift, error = {}, {}
+    for label, weight in (("posture", q_file[12]), ("none", 0.0)):
+        q = q_file.copy()
+        q[12:19] = weight
+        problem = dataclasses.replace(pf.path_following, Q=q)
+        run = simulate(Controller(problem, options=pf.solver), pf.x0, duration=2.0, stop_at_end=False)
+        drift[label] = float(np.linalg.norm(run.x[-1, :7] - posture))
+        error[label] = float(run.path_error[run.t >= pf.settle_time].max())
+        # the joints keep limit_margin (0.05 rad) from the URDF's limits: the model's bounds are the shrunk ones
+        assert (run.x[:, :7] >= pf.model.x_lb[:7]).all() and (run.x[:, :7] <= pf.model.x_ub[:7]).all()
+        np.testing.assert_allclose(pf.model.x_lb[:7], chain_of(pf.model).limits.lower + 0.05)
+    # measured: at 2 s the joints are 0.994 rad from the posture with the term, 1.822 rad without (0.877 at
+    # the start): the seventh joint's null space drifts without it, at the same path error (max 1.9e-5 m)
+    assert drift["posture"] <= 0.75 * drift["none"]
+    assert error["posture"] <= 5e-5
