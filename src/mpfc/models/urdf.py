@@ -407,6 +407,25 @@ def tool_pose(chain: RobotChain, q: Any, tool_offset: Any = None) -> ca.SX:
     return chain.transform(chain.tool, q) @ ca.DM(offset_transform(tool_offset))
 
 
+def _inputs(chain: RobotChain, kind: str, q: ca.SX, dq: ca.SX, acceleration_limits: Any
+            ) -> tuple[ca.SX, ca.SX, np.ndarray, np.ndarray, tuple[str, ...]]:
+    """The inputs of a model kind: their symbols, x' = (dq, ddq), their bounds and names."""
+    n, lim = chain.dof, chain.limits
+    if kind == "kinematic":
+        if acceleration_limits is None:
+            raise ConfigurationError("acceleration_limits: required by the kinematic kind (a URDF has no acceleration "
+                                     "limits: give one number or one per joint, rad/s^2, from the datasheet)")
+        amax = _per_joint("acceleration_limits", acceleration_limits, n, positive=True)
+        u = ca.SX.sym("ddq", n)
+        return u, ca.vertcat(dq, u), -amax, amax, tuple(f"ddq{i + 1}" for i in range(n))
+    if acceleration_limits is not None:
+        raise ConfigurationError("acceleration_limits: not used by the dynamic kind (its inputs are torques, "
+                                 "bounded by the URDF's effort limits), got a value")
+    u = ca.SX.sym("tau", n)
+    xdot = ca.vertcat(dq, ca.solve(chain.mass_matrix(q), u - chain.bias_forces(q, dq)))
+    return u, xdot, -lim.effort, lim.effort, tuple(f"tau{i + 1}" for i in range(n))
+
+
 def from_urdf(
     urdf: str | FilePath,
     *,
@@ -482,22 +501,7 @@ def from_urdf(
         outputs.append(q - ca.DM(pv))
     y = ca.vertcat(*outputs)
     x = ca.vertcat(q, dq)
-    if kind == "kinematic":
-        if acceleration_limits is None:
-            raise ConfigurationError("acceleration_limits: required by the kinematic kind (a URDF has no acceleration "
-                                     "limits: give one number or one per joint, rad/s^2, from the datasheet)")
-        amax = _per_joint("acceleration_limits", acceleration_limits, n, positive=True)
-        u = ca.SX.sym("ddq", n)
-        xdot, u_lb, u_ub = ca.vertcat(dq, u), -amax, amax
-        inputs = tuple(f"ddq{i + 1}" for i in range(n))
-    else:
-        if acceleration_limits is not None:
-            raise ConfigurationError("acceleration_limits: not used by the dynamic kind (its inputs are torques, "
-                                     "bounded by the URDF's effort limits), got a value")
-        u = ca.SX.sym("tau", n)
-        xdot = ca.vertcat(dq, ca.solve(chain.mass_matrix(q), u - chain.bias_forces(q, dq)))
-        u_lb, u_ub = -lim.effort, lim.effort
-        inputs = tuple(f"tau{i + 1}" for i in range(n))
+    u, xdot, u_lb, u_ub, inputs = _inputs(chain, kind, q, dq, acceleration_limits)
     h = ca.Function("h", [x], [y])
     params = {"urdf": chain.source, "base": base, "tool": tool, "joints": list(chain.joints), "kind": kind,
               "orientation": orientation,
