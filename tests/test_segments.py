@@ -59,7 +59,7 @@ def test_compose_names_the_segment_that_does_not_meet():
         compose(segs)
     with pytest.raises(mpfc.ConfigurationError, match=r"segments\[1\]: expected a 2-D segment"):
         compose([Line([0, 0], [1, 0]), Line([1, 0, 0], [2, 0, 0])])
-    with pytest.raises(mpfc.ConfigurationError, match=r"segments\[0\]: expected a Line or an Arc"):
+    with pytest.raises(mpfc.ConfigurationError, match=r"segments\[0\]: expected a Line, an Arc or a SpatialArc"):
         compose([(0, 1)])
     with pytest.raises(mpfc.ConfigurationError, match="segments: expected a non-empty sequence"):
         compose([])
