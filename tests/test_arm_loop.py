@@ -127,3 +127,16 @@ def test_posture_term_holds_the_redundant_joint_and_the_margin_holds():
     # the start): the seventh joint's null space drifts without it, at the same path error (max 1.9e-5 m)
     assert drift["posture"] <= 0.75 * drift["none"]
     assert error["posture"] <= 5e-5
+
+
+@pytest.mark.slow
+def test_bench_runs_a_problem_file_on_its_plant(tmp_path):
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--problem", str(EXAMPLES / "ur5_seam.toml"), "--out", str(out), "--horizons", "10",
+            "--rounds", "1", "--backends", "rti", "--interpreted", "--quiet"]
+    assert main(argv) == 0
+    rows = {r["backend"]: r for r in json.loads(out.read_text())}
+    assert set(rows) == {"ipopt", "rti", "rti-sens"} and all(r["horizon"] == 10 for r in rows.values())
+    # the file's loop on its MuJoCo plant: rti's path error as in test_ur5_seam_runs_from_the_command_line
+    assert rows["rti"]["path_error_max"] <= 0.75e-3
+    assert rows["rti"]["time_to_end"] is not None and rows["rti"]["input_violation_max"] <= 1e-6

@@ -1,17 +1,20 @@
-"""The benchmark harness: the paper's robot for every back-end and horizon, interleaved.
+"""The benchmark harness: the paper's robot (or a problem file's path following) for every back-end and horizon, interleaved.
 
 Each (back-end, horizon) controller is built once (compiled code is cached on disk), then
 the rounds run the closed loops interleaved — round 1 of every configuration, then round 2,
 ... — so that a shared, noisy machine slows all configurations alike. Ratios are taken
-against IPOPT at the same horizon, measured in the same run.
+against IPOPT at the same horizon, measured in the same run. With a problem file
+(``mpfc bench --problem FILE``) its path-following problem runs at each horizon from its ``x0`` for
+its duration against its own plant (``[plant]``, e.g. MuJoCo for an arm).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 from typing import Any
@@ -20,16 +23,41 @@ import numpy as np
 
 from mpfc.control.controller import Controller
 from mpfc.errors import ConfigurationError
+from mpfc.files.problem_file import ProblemFile
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.ocp.codegen import CASADI_VERSION
+from mpfc.problem.problems import PathFollowingProblem
+from mpfc.scenario import Scenario
 from mpfc.sim.result import SimulationResult
-from mpfc.sim.simulate import simulate
+from mpfc.sim.simulate import Plant, simulate
 from mpfc.solvers import BACKENDS, RtiSettings, SolverOptions
 
 __all__ = ["run_benchmark", "bench_table", "plot_benchmark", "write_json", "DEFAULT_HORIZONS"]
 
 #: The horizons N the benchmark runs when none are given.
 DEFAULT_HORIZONS = (10, 20, 40, 80)
+
+
+@dataclass(frozen=True)
+class _Case:
+    """What the benchmark runs: the problem at a horizon, its start, duration, plant and solver options."""
+
+    problem: Callable[[int], PathFollowingProblem]
+    x0: np.ndarray
+    duration: float
+    plant: Callable[[float], Plant | None]
+    options: SolverOptions
+
+    @staticmethod
+    def of(problem: ProblemFile | None) -> _Case:
+        if problem is None:
+            return _Case(lambda n: robot_problem(horizon=n), np.asarray(ROBOT_X0, dtype=float), ROBOT_DURATION,
+                         lambda dt: None, SolverOptions())
+        if not isinstance(problem, ProblemFile):
+            raise ConfigurationError(f"problem: expected an mpfc.files.problem_file.ProblemFile or None, got "
+                                     f"{type(problem).__name__}")
+        return _Case(lambda n: dataclasses.replace(problem.path_following, horizon=n), problem.x0, problem.duration,
+                     lambda dt: Scenario(problem).build_plant(dt), problem.solver)
 
 
 def _machine() -> dict[str, Any]:
@@ -50,8 +78,9 @@ def run_benchmark(
     compiled: bool = True,
     progress: bool = True,
     c_dir: str | os.PathLike[str] | None = None,
+    problem: ProblemFile | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the robot benchmark; one row per (back-end, horizon).
+    """Run the robot benchmark, or a problem file's; one row per (back-end, horizon).
 
     Parameters
     ----------
@@ -72,7 +101,12 @@ def run_benchmark(
         with ``rti``, also ``rti-sens`` / ``rti-sens-c`` (``rti=RtiSettings(feedback="sensitivity")``).
         Each C row also gets ``example``: its package's ``mpfc_example`` run after the rounds
         (:func:`mpfc.deploy.run_example`: feedback and preparation median, p99, max in us).
+    problem
+        A problem file to run instead of the paper's robot: its path-following problem at each
+        horizon, from its ``x0`` for its duration, against its ``[plant]``, with its solver
+        options (the back-end replaced).
     """
+    case = _Case.of(problem)
     names = list(dict.fromkeys(["ipopt", *backends]))
     _check_arguments(names, horizons, rounds)
     configs = [(b, int(n)) for n in horizons for b in names]
@@ -81,15 +115,15 @@ def run_benchmark(
         from tqdm import tqdm
 
         bar = tqdm(total=len(configs) * (rounds + 1), desc="bench", unit="run", leave=False)
-    controllers = _build_controllers(configs, compiled=compiled, bar=bar)
+    controllers = _build_controllers(case, configs, compiled=compiled, bar=bar)
     configs = list(controllers)
     c_dirs: dict[tuple[str, int], FilePath] = {}
     if c_dir is not None:
-        c_dirs = _export_c_twins(controllers, FilePath(c_dir))
+        c_dirs = _export_c_twins(case, controllers, FilePath(c_dir))
         configs = list(controllers)
     if bar is not None:
         bar.total = len(configs) * rounds + len(names) * len(horizons)
-    pooled = _run_rounds(controllers, rounds, bar=bar)
+    pooled = _run_rounds(case, controllers, rounds, bar=bar)
     # each package's own example (mpfc_example: the closed loop on the nominal model in C, no
     # Python around it), run after the rounds, one package at a time
     examples: dict[tuple[str, int], dict[str, Any]] = {}
@@ -122,33 +156,35 @@ def _check_arguments(names: Sequence[str], horizons: Sequence[int], rounds: int)
         raise ConfigurationError(f"rounds: expected an integer >= 1, got {rounds}")
 
 
-def _build_controllers(configs: Sequence[tuple[str, int]], *, compiled: bool, bar: Any) -> dict[tuple[str, int], Controller]:
+def _build_controllers(case: _Case, configs: Sequence[tuple[str, int]], *, compiled: bool, bar: Any
+                       ) -> dict[tuple[str, int], Controller]:
     """One controller per (back-end, horizon), then ``rti-sens`` (rti with the sensitivity feedback) beside each rti."""
     controllers: dict[tuple[str, int], Controller] = {}
     for b, n in configs:
-        opts = SolverOptions(backend=b, compiled=compiled and b != "ipopt")
-        controllers[(b, n)] = Controller(robot_problem(horizon=n), options=opts)
+        opts = dataclasses.replace(case.options.with_backend(b), compiled=compiled and b != "ipopt")
+        controllers[(b, n)] = Controller(case.problem(n), options=opts)
         if bar is not None:
             bar.set_postfix_str(f"built {b} N={n}")
             bar.update(1)
     for n in [n for b, n in configs if b == "rti"]:
-        controllers[("rti-sens", n)] = Controller(robot_problem(horizon=n), options=SolverOptions(
-            backend="rti", rti=RtiSettings(feedback="sensitivity"), compiled=compiled))
+        controllers[("rti-sens", n)] = Controller(case.problem(n), options=dataclasses.replace(
+            case.options.with_backend("rti"), rti=RtiSettings(feedback="sensitivity"), compiled=compiled))
     return controllers
 
 
-def _export_c_twins(controllers: dict[tuple[str, int], Controller], c_dir: FilePath) -> dict[tuple[str, int], FilePath]:
+def _export_c_twins(case: _Case, controllers: dict[tuple[str, int], Controller], c_dir: FilePath
+                    ) -> dict[tuple[str, int], FilePath]:
     """Add the exported C twins of the Riccati back-ends (mpfc.deploy) to ``controllers``; their package directories."""
     from mpfc.deploy import export_and_load
 
     c_dirs: dict[tuple[str, int], FilePath] = {}
     for b, n in [c for c in list(controllers) if c[0] in ("rti", "riccati")]:
         c_dirs[(f"{b}-c", n)] = c_dir / f"{b}_N{n}"
-        controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=ROBOT_X0)
+        controllers[(f"{b}-c", n)] = export_and_load(controllers[(b, n)], c_dirs[(f"{b}-c", n)], x0=case.x0)
         if b == "rti":  # and rti with the sensitivity feedback in C
             c_dirs[("rti-sens-c", n)] = c_dir / f"rti-sens_N{n}"
             controllers[("rti-sens-c", n)] = export_and_load(controllers[("rti-sens", n)], c_dirs[("rti-sens-c", n)],
-                                                             x0=ROBOT_X0)
+                                                             x0=case.x0)
     return c_dirs
 
 
@@ -163,12 +199,13 @@ class _Pooled:
     results: list[SimulationResult] = field(default_factory=list)
 
 
-def _run_rounds(controllers: dict[tuple[str, int], Controller], rounds: int, *, bar: Any) -> dict[tuple[str, int], _Pooled]:
+def _run_rounds(case: _Case, controllers: dict[tuple[str, int], Controller], rounds: int, *, bar: Any
+                ) -> dict[tuple[str, int], _Pooled]:
     """The closed loops, interleaved: round 1 of every configuration, then round 2, ..."""
     pooled = {c: _Pooled() for c in controllers}
     for _ in range(rounds):
         for c, ctl in controllers.items():
-            res = simulate(ctl, ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+            res = simulate(ctl, case.x0, duration=case.duration, plant=case.plant(ctl.problem.dt), stop_at_end=False)
             p = pooled[c]
             p.solve_time.append(res.solve_time[1:])  # step 0 is the cold IPOPT initialization
             p.feedback_time.append(res.feedback_time[1:])

@@ -103,6 +103,7 @@ def _verdicts(command: str, summaries: dict[str, dict[str, Any]], out: FilePath)
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from mpfc.bench import DEFAULT_HORIZONS, bench_table, plot_benchmark, run_benchmark, write_json
+    from mpfc.files import problem_file as config
     from mpfc.solvers import BACKENDS
 
     rows = run_benchmark(
@@ -112,6 +113,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         compiled=not args.interpreted,
         progress=not args.quiet,
         c_dir=FilePath(args.out).with_suffix("") / "c" if args.c else None,
+        problem=None if args.problem is None else config.load(args.problem),
     )
     write_json(rows, args.out)
     figure = FilePath(args.out).with_suffix(".png")
@@ -269,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--interpreted", action="store_true", help="do not compile the back-ends")
     bench.add_argument("--c", action="store_true",
                        help="also run rti and riccati exported as C (mpfc.deploy; rows rti-c, riccati-c)")
+    bench.add_argument("--problem", default=None, metavar="FILE",
+                       help="a problem file's path following instead of the paper's robot (its x0, duration, plant)")
     bench.add_argument("--quiet", action="store_true", help="no progress bar")
     bench.set_defaults(func=_cmd_bench)
     run = sub.add_parser("run", help="run a problem file (TOML): path following vs tracking, figure and summary")
