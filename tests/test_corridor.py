@@ -221,17 +221,13 @@ def test_every_backend_keeps_the_prediction_in_the_corridor(backend, unicycle_mo
     assert lat <= 0.045 + 1e-4  # IPOPT: 0.044999
 
 
-def test_gauss_newton_backends_refuse_the_progress_reward_by_name(unicycle_model, line_path):
+def test_every_backend_takes_the_progress_reward(unicycle_model, line_path):
     prob = mpfc.PathFollowingProblem(model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55,
                                      v_max=0.5), Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1, progress_weight=1.0)
-    for opts in ({"backend": "riccati"}, {"backend": "sqp"}, {"backend": "rti"},
-                 {"backend": "rti", "rti": RtiSettings(qp_solver="riccati")}):
-        with pytest.raises(mpfc.ConfigurationError, match=r"least-squares cost.*this problem has progress_weight > 0"):
-            mpfc.Controller(prob, options=mpfc.SolverOptions(**opts))
-    # the back-ends with an exact Hessian take it
-    for backend in ("ipopt", "fatrop"):
-        assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend=backend)).step([0.0, 0.1, 0.0]).status.ok
-    assert mpfc.Controller(prob, options=mpfc.SolverOptions(backend="sqp", sqp=SqpSettings(hessian="exact"))).step([0.0, 0.1, 0.0]).status.ok
+    # the Gauss-Newton back-ends take its gradient and no curvature (tests/test_progress.py), the others its Hessian
+    for opts in ({"backend": "riccati"}, {"backend": "sqp"}, {"backend": "rti"}, {"backend": "ipopt"}, {"backend": "fatrop"},
+                 {"backend": "rti", "rti": RtiSettings(qp_solver="riccati")}, {"backend": "sqp", "sqp": SqpSettings(hessian="exact")}):
+        assert mpfc.Controller(prob, options=mpfc.SolverOptions(**opts)).step([0.0, 0.1, 0.0]).status.ok, opts
     # a user stage cost is still named as such
     user = dataclasses.replace(prob, progress_weight=0.0, stage_cost=lambda x, u, th, v: ca.sumsqr(x) + ca.sumsqr(u))
     with pytest.raises(mpfc.ConfigurationError, match=r"this problem has a user stage_cost: use"):

@@ -33,7 +33,8 @@ def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
     ``(z, w, q) -> ...``.
 
     ``residual`` stacks sqrt(weight) * Ls at every RK4 stage point, so that
-    ``cost == |residual|^2`` when the stage cost is least squares (``ocp.Ls``); it is empty
+    ``cost == |residual|^2`` when the stage cost is least squares (``ocp.Ls``; plus the linear
+    terms when ``ocp.linear_terms``); it is empty
     otherwise. Gauss-Newton back-ends take their Hessian from it.
     """
     bound = ocp.params is None

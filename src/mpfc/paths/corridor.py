@@ -21,8 +21,10 @@ The corridor and speed rows are general path constraints ``c(z_k, w_k) <= 0`` at
 measured t_0, which the controller cannot change; the corridor's also at the end of each
 RK4 substep inside the interval (``substeps`` points per interval); the speed rows that depend on the
 interval's input (a speed input, theta') hold at its start as well. Every back-end takes such rows; the
-progress reward is not a least-squares term, so the Gauss-Newton back-ends (``sqp``,
-``riccati``, ``rti``) refuse a problem with it, as for any user cost.
+progress reward is not a least-squares term but a linear function of theta' |r'|: the Gauss-Newton
+back-ends (``sqp``, ``riccati``, ``rti`` and the C export) take its gradient exactly and its
+curvature as zero (the generalized Gauss-Newton Hessian of a linear outer function), so that their
+QPs stay convex on any path, and their converged iterates solve the same NLP as IPOPT's.
 
 Widths and speeds are constants, functions of theta (CasADi-writable callables) or sampled
 tables (theta, value), interpolated linearly and held constant beyond the ends.

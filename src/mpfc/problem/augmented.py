@@ -62,6 +62,11 @@ class OCP:
     # why the cost is not least squares (Ls or Es None), naming the problem's keys, for the
     # Gauss-Newton back-ends' refusal ("" when it is, or not known)
     not_least_squares: str = ""
+    # L = |Ls|^2 + terms whose outer function is linear (the progress reward -rho theta' |r'|):
+    # a Gauss-Newton back-end takes their gradient exactly and their curvature as zero, the
+    # generalized Gauss-Newton Hessian of a linear outer function, so that its QP stays convex
+    # and its fixed points are the NLP's KKT points (False: L = |Ls|^2 exactly when Ls is set)
+    linear_terms: bool = False
     # the design parameters d: every function above (and every soft group's) takes d as its
     # last input when ``params`` is set (a parametric OCP); None for a bound OCP (values substituted)
     params: ParameterLayout | None = None

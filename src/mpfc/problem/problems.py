@@ -335,7 +335,8 @@ class PathFollowingProblem(_OnPath):
             ce_lb=ce_lb,
             params=layout,
             d0=layout.pack(values),
-            not_least_squares=_why_not_least_squares(self, extra.least_squares),
+            not_least_squares=_why_not_least_squares(self),
+            linear_terms=Ls is not None and not extra.least_squares,
             **kw,
         )
 
@@ -347,7 +348,7 @@ class PathFollowingProblem(_OnPath):
             L, rq = _weighted("Q", sy.y, sy.sym)
             Lr, rr = _weighted("R", wr, sy.sym)
             L = L + Lr + ca.sumsqr(extra.residual) + extra.cost
-            if rq is not None and rr is not None and extra.least_squares:
+            if rq is not None and rr is not None:  # the progress reward: OCP.linear_terms
                 Ls = ca.Function("Ls", [sy.z, sy.w, sy.q, sy.d], [ca.vertcat(rq, rr, extra.residual)])
         else:
             L = _user_scalar("stage_cost", self.stage_cost, sy.x, sy.u, sy.th, sy.v) + ca.sumsqr(extra.residual) + extra.cost
@@ -439,13 +440,11 @@ def _limits(model: Model, limits: Any) -> np.ndarray:
 
 
 
-def _why_not_least_squares(p: PathFollowingProblem, extra_ls: bool) -> str:
-    """The keys of ``p`` that make its cost not a sum of squares ("" if it is one)."""
+def _why_not_least_squares(p: PathFollowingProblem) -> str:
+    """The keys of ``p`` that make its cost not a sum of squares plus linear terms ("" if it is one)."""
     why = []
     if p.stage_cost is not None:
         why.append("a user stage_cost")
-    if not extra_ls:
-        why.append("progress_weight > 0 (the progress reward is linear in theta', not a sum of squares)")
     if p.terminal_cost is not None:
         why.append("a user terminal_cost")
     return "; ".join(why)

@@ -10,7 +10,9 @@ The per-step OCP in the ``"bounds"`` layout has, after linearization at a guess
     s.t.  dz_{k+1} = A_k dz_k + B_k dw_k + b_k,   dz_0 = z_init - z_0,
           lb_k <= y_k + (z_k, w_k) <= ub_k,       c_k + C_k y_k <= c_ub (and >= c_lb)
 
-with ``H_k = 2 J_k' J_k`` from the least-squares residual (Gauss-Newton). This module solves
+with ``H_k = 2 J_k' J_k`` from the least-squares residual (Gauss-Newton; the gradient of terms
+whose outer function is linear, the progress reward, is added to ``h_k`` with no curvature: a
+generalized Gauss-Newton Hessian, see ``OCP.linear_terms``). This module solves
 it by Mehrotra's predictor-corrector interior point, each Newton system by a Riccati recursion
 over the stages (factorized once per iteration, used for both the predictor and the
 corrector), so that one iteration costs O(N) small dense operations. One interior-point
@@ -313,8 +315,12 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
     # (the design parameters dd, the same at every stage, are every function's last input)
     z, w, q, dd = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", d.nq), ca.SX.sym("d", ocp.nd)
     y = ca.vertcat(z, w)
-    zn, _cost, res = tr.F(z, w, q, dd)
+    zn, quad, res = tr.F(z, w, q, dd)
     Jr = ca.jacobian(res, y)
+    if ocp.linear_terms:  # |res|^2 + linear terms: their gradient exact, their curvature zero (OCP.linear_terms)
+        grad, stage_cost = ca.densify(ca.gradient(quad, y)), quad
+    else:
+        grad, stage_cost = 2 * ca.mtimes(Jr.T, res), ca.sumsqr(res)
     if d.nc:
         cv = ocp.c(z, w, dd)
         Cj = ca.jacobian(cv, y)
@@ -325,9 +331,9 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
     lin = _sx_function(
         "rc_lin", [z, w, q, dd],
         [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(_gauss_newton(Jr)),
-         2 * ca.mtimes(Jr.T, res), ca.sumsqr(res), cv, ca.vec(Cj)],
+         grad, stage_cost, cv, ca.vec(Cj)],
     )
-    cost = _sx_function("rc_cost", [z, w, q, dd], [ca.sumsqr(res)])
+    cost = _sx_function("rc_cost", [z, w, q, dd], [stage_cost])
     es = ocp.Es(z, dd)
     Je = ca.jacobian(es, z)
     HN = ca.diagcat(_gauss_newton(Je), ca.SX.zeros(nw, nw))
