@@ -16,7 +16,9 @@ import pytest
 
 import mpfc
 from mpfc.models import unicycle
+from mpfc.ocp.transcription import MultipleShooting
 from mpfc.solvers import RtiSettings
+from mpfc.solvers.active_set_rti import _linearization
 
 
 def _sine_progress(horizon: int = 12) -> mpfc.PathFollowingProblem:
@@ -72,3 +74,19 @@ def test_the_active_set_rti_and_sqp_take_the_reward_too(ipopt_step):
                                                                           tolerance=1e-11)), 1e-6)):
         s = _second_step(opts)
         np.testing.assert_allclose(s.u, ipopt_step.u, atol=atol, err_msg=opts.backend)
+
+
+def test_the_exact_hessian_rti_linearizes_stage_by_stage_to_the_whole_nlps_derivatives():
+    """rti.hessian = 'exact' takes its Hessian from per-stage functions (code flat in N: 9.8 s of
+    compilation at N = 50 for this problem), equal to the whole NLP's Lagrangian Hessian."""
+    p = _sine_progress()
+    tr = MultipleShooting(p.horizon, p.dt, p.substeps, layout="bounds").transcribe(p.ocp())
+    lin = _linearization(tr, mpfc.SolverOptions(backend="rti", rti=RtiSettings(hessian="exact")))
+    assert not lin.is_a("SXFunction")  # MX calling the mapped stage functions
+    x, pp, lg = tr.nlp["x"], tr.nlp["p"], ca.SX.sym("lam_g", tr.n_constraints)
+    ref = ca.Function("ref", [x, pp, lg], [ca.hessian(tr.nlp["f"] + ca.dot(lg, tr.nlp["g"]), x)[0],
+                                           ca.gradient(tr.nlp["f"], x), ca.jacobian(tr.nlp["g"], x), tr.nlp["g"], tr.nlp["f"]])
+    rng = np.random.default_rng(0)
+    args = rng.uniform(0, 1, x.numel()), rng.uniform(0, 1, pp.numel()), rng.uniform(-1, 1, tr.n_constraints)
+    for ours, whole in zip(lin(*args), ref(*args), strict=True):
+        np.testing.assert_allclose(np.asarray(ca.densify(ours)), np.asarray(ca.densify(whole)), atol=1e-12)

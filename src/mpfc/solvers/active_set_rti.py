@@ -12,6 +12,7 @@ import numpy as np
 from mpfc.ocp.transcription import Transcription
 from mpfc.solvers.base import Backend, SolveOutput, compiled_functions
 from mpfc.solvers.qp import gauss_newton_hessian, qp_options, qp_plugin
+from mpfc.solvers.stagewise import SQP_FUNCTIONS, stagewise_sqp, stagewise_sqp_supported
 from mpfc.solvers.status import SolverStatus, hpipm_status
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -46,6 +47,26 @@ class _ActiveSetQP:
     seconds: float = 0.0  # the preparation's wall time
 
 
+def _linearization(tr: Transcription, options: SolverOptions) -> ca.Function:
+    """``(x, p, lam_g) -> (H, grad f, A, g, f)`` at a point: the Gauss-Newton Hessian of the
+    least-squares residual, or (``rti.hessian = "exact"``) the Lagrangian's Hessian. The exact
+    one is built from per-stage functions called in maps (:func:`~mpfc.solvers.stagewise.stagewise_sqp`)
+    where the transcription allows it: the whole horizon's Hessian as straight-line code had not
+    compiled after 300 s at N = 50, the stage-wise one does not grow with N."""
+    x, p = tr.nlp["x"], tr.nlp["p"]
+    f, g = tr.nlp["f"], tr.nlp["g"]
+    hess = gauss_newton_hessian(tr, options)
+    if hess is None and stagewise_sqp_supported(tr, exact=True):
+        fns = dict(zip(SQP_FUNCTIONS, stagewise_sqp(tr, exact=True), strict=True))
+        X, P, L = ca.MX.sym("x", x.numel()), ca.MX.sym("p", p.numel()), ca.MX.sym("lam_g", tr.n_constraints)
+        jac = fns["nlp_jac_fg"](x=X, p=P)
+        H = fns["mpfc_sqp_hess"](x=X, p=P, lam_f=1.0, lam_g=L)["hess_gamma_x_x"]
+        return ca.Function("mpfc_rti_lin", [X, P, L], [H, jac["grad_f_x"], jac["jac_g_x"], jac["g"], jac["f"]])
+    lam_g = ca.SX.sym("lam_g", tr.n_constraints)
+    H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
+    return ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), ca.jacobian(g, x), g, f])
+
+
 class ActiveSetRtiBackend(Backend):
     """Real-time iteration: preparation at the shifted plan, then a fast feedback phase.
 
@@ -73,12 +94,7 @@ class ActiveSetRtiBackend(Backend):
         super().__init__(tr, options)
         x, p = tr.nlp["x"], tr.nlp["p"]
         n, m, nz = tr.n_variables, tr.n_constraints, tr.ocp.nz
-        hess = gauss_newton_hessian(tr, options)
-        f, g = tr.nlp["f"], tr.nlp["g"]
-        lam_g = ca.SX.sym("lam_g", m)
-        H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
-        A = ca.jacobian(g, x)
-        lin = ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), A, g, f])
+        lin = _linearization(tr, options)
         # the KKT system on an active set given by masks, with a fixed sparsity pattern
         X, Pm, Lg = ca.MX.sym("x", n), ca.MX.sym("p", p.numel()), ca.MX.sym("lam_g", m)
         fx, xfix = ca.MX.sym("fixed", n), ca.MX.sym("x_fixed", n)
@@ -103,9 +119,9 @@ class ActiveSetRtiBackend(Backend):
             ["x", "p", "lam_g", "fixed", "x_fixed", "row_active", "row_upper"],
             ["H", "grad", "A", "g", "f", "dx", "lam_g_qp", "lam_x_qp"],
         )
-        cost = ca.Function("mpfc_rti_cost", [x, p], [f], ["x", "p"], ["f"])  # the value of a returned plan
+        cost = ca.Function("mpfc_rti_cost", [x, p], [tr.nlp["f"]], ["x", "p"], ["f"])  # the value of a returned plan
         (self._kkt, self._cost), self.build = compiled_functions((kkt, cost), options)
-        self._qp_sparsity = {"h": H.sparsity(), "a": A.sparsity()}
+        self._qp_sparsity = {"h": lin.sparsity_out(0), "a": lin.sparsity_out(2)}
         self._qp = ca.conic("mpfc_rti_qp", qp_plugin(options), self._qp_sparsity, qp_options(tr, options))
         self._z0 = tr.z_index[0]
         self._eq = np.asarray(tr.lbg == tr.ubg)
