@@ -24,13 +24,12 @@ from mpfc.control.delay import PREDICTED_FIELD, DelayPredictor
 from mpfc.control.faults import Fault, FaultyBackend
 from mpfc.control.guard import all_finite
 from mpfc.control.policy import FailurePolicy, PolicyAction, PolicyState
-from mpfc.control.projection import CompiledProjection
+from mpfc.control.projection import CompiledProjection, problem_projector
 from mpfc.control.rebuild import changed_problem, code_of, same_code
 from mpfc.control.step import NO_SLACK, ControlStep, control_step, lazy_control_step
 from mpfc.errors import ConfigurationError, SolverError
 from mpfc.ocp.codegen import BuildInfo
 from mpfc.ocp.transcription import MultipleShooting, Transcription
-from mpfc.paths.projection import Projector
 from mpfc.problem.problems import PathFollowingProblem, TrackingProblem
 from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 
@@ -128,7 +127,7 @@ class Controller:
             problem.horizon, problem.dt, problem.substeps, layout=layout
         ).transcribe(ocp)
         self._code = code_of(ocp)
-        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=self._projection_grid)
+        self.projector = problem_projector(problem, self._projection_grid)
         backend: Any = make_backend(self.transcription, self.options)
         if self._faults is not None:
             backend = FaultyBackend(backend, self._faults)
@@ -191,7 +190,7 @@ class Controller:
         self.problem = new
         self._bounds_as_floats()
         if "path" in changes or "projection_indices" in changes:
-            self.projector = Projector(new.path, indices=new.projection_indices, grid=self._projection_grid)
+            self.projector = problem_projector(new, self._projection_grid)
             # the compiled projection has the old path's grid built in: project in Python now
             # (compiling the new one would cost seconds, which update() is there to avoid)
             self._compiled = None

@@ -11,15 +11,30 @@ Without a C compiler the controller uses the projector's Python path instead.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
 from mpfc.control.guard import all_finite
 from mpfc.ocp.codegen import BuildInfo, InPlaceCall, build_functions
-from mpfc.paths.projection import LocalSearch, Projector
+from mpfc.paths.projection import LocalSearch, Projector, passes_over_itself, projection_reach
 from mpfc.problem.model import Model
 
-__all__ = ["CompiledProjection"]
+__all__ = ["CompiledProjection", "problem_projector"]
+
+
+def problem_projector(problem: Any, grid: int | None) -> Projector:
+    """The projector of a path-following problem: on its path and projection coordinates, and on a
+    path that passes over itself (:func:`~mpfc.paths.projection.passes_over_itself`) after the
+    last theta no farther than the timing law can take theta in one step
+    (:func:`~mpfc.paths.projection.projection_reach`), and on a path of several laps
+    (:meth:`mpfc.Path.laps`) its first projection on the first lap."""
+    path, timing = problem.path, getattr(problem, "timing", None)  # a tracking problem has no timing law
+    reach = None
+    if timing is not None and (path.lap is not None or passes_over_itself(path, problem.projection_indices)):
+        reach = projection_reach(timing, path.theta_start, path.theta_end, problem.dt)
+    return Projector(path, indices=problem.projection_indices, grid=grid, reach=reach or None, lap=path.lap)
 
 
 class CompiledProjection:

@@ -107,7 +107,8 @@ def fingerprint(controller: Any) -> str:
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
                    opts.rti.iterations, opts.rti.tolerance, getattr(opts.settings, "ipm_iterations", None),
                    opts.rti.feedback)).encode())
-    h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
+    h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices,
+                   controller.projector.reach, controller.projector.lap)).encode())
     h.update(CASADI_VERSION.encode())
     return h.hexdigest()[:20]
 
@@ -335,12 +336,16 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR),
         "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,
     }
+    proj = controller.projector
+    consts["REACH"] = 0.0 if proj.reach is None else proj.reach
+    consts["LAP"] = 0.0 if proj.lap is None else proj.lap
     for k, v in consts.items():
         lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")
     ints = {
         "MAX_ITER": opts.max_iter, "FIRST_MAX_ITER": opts.first_max_iter, "RTI_ITERATIONS": opts.rti.iterations,
         "MAX_BACKTRACK": RiccatiBackend.MAX_BACKTRACK, "MEMORY": RiccatiBackend.MEMORY,
         "PROJECTION_CARRY": int(controller.projection == "carry"),
+        "HAS_REACH": int(controller.projector.reach is not None), "HAS_LAP": int(controller.projector.lap is not None),
         "HAS_OUTPUT": int(problem.model.output is not None),
         "RTI_SENSITIVITY": int(_sensitivity(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,

@@ -16,10 +16,10 @@ import numpy as np
 from mpfc import _validate as val
 from mpfc.control.controller import Controller, ControlStep
 from mpfc.control.policy import PolicyAction
+from mpfc.control.projection import problem_projector
 from mpfc.errors import ConfigurationError, SolverError
 from mpfc.ocp.codegen import BuildInfo, compiler_available
 from mpfc.ocp.transcription import MultipleShooting
-from mpfc.paths.projection import Projector
 from mpfc.problem.problems import PathFollowingProblem
 from mpfc.solvers import RtiSettings, SolverOptions, SolverStatus
 
@@ -111,7 +111,7 @@ def load(directory: str | FilePath, problem: PathFollowingProblem | None = None,
         transcription=MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                        layout="bounds").transcribe(problem.ocp(parametric=True)),
         options=options, projection=projection,
-        projector=Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"]))
+        projector=problem_projector(problem, manifest["projection_grid"]))
     _check_fingerprint(probe, manifest)  # before spending a build on the wrong problem
     lib = build(d, gen_cflags=gen_cflags)
     return CController(problem, lib, manifest, options=options, projection=projection)
@@ -150,7 +150,7 @@ class CController(Controller):
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                               layout="bounds").transcribe(problem.ocp(parametric=True))
-        self.projector = Projector(problem.path, indices=problem.projection_indices, grid=manifest["projection_grid"])
+        self.projector = problem_projector(problem, manifest["projection_grid"])
         self.manifest = manifest
         _check_fingerprint(self, manifest)
         self._lib = ctypes.CDLL(str(library))

@@ -8,7 +8,8 @@
             kind = "polyline": points | file, corner_radius?, closed?
             kind = "segments": segments = [{type = "line", start, end} |
                                            {type = "arc", center, radius, start_angle, sweep}, ...]
-            all: heading? = false (append the heading of the first two components), name?
+            all: heading? = false (append the heading of the first two components), name?,
+                 laps? (a closed path driven this many times: mpfc.Path.laps)
 
 Points given with ``file = "track.csv"`` are read relative to the problem file (columns x,
 y[, z], an optional header).
@@ -30,7 +31,7 @@ from mpfc.paths.path import Path
 __all__ = ["PATH_COMMON", "PATH_KEYS", "path"]
 
 #: The keys of every kind of path.
-PATH_COMMON = ("kind", "name", "heading")
+PATH_COMMON = ("kind", "name", "heading", "laps")
 #: Each kind of path -> its own keys.
 PATH_KEYS = {
     "expression": ("start", "end", "components", "parameter"),
@@ -47,14 +48,17 @@ def path(t: _Table, base: FilePath) -> Path:
     t.allow(PATH_COMMON + PATH_KEYS[kind])
     name = t.string("name", kind)
     heading = t.boolean("heading", False)
+    laps = t.integer("laps", None)
     if kind == "expression":
-        return _expression_path(t, name, heading)
-    p2 = _segments_path(t, name) if kind == "segments" else _points_path(t, kind, name, base)
-    if heading:
-        from mpfc.paths import splines
+        p = _expression_path(t, name, heading)
+    else:
+        p2 = _segments_path(t, name) if kind == "segments" else _points_path(t, kind, name, base)
+        p = p2
+        if heading:
+            from mpfc.paths import splines
 
-        return _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
-    return p2
+            p = _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
+    return p if laps is None else _wrap("path.laps", lambda: p.laps(laps))
 
 
 def _expression_path(t: _Table, name: str, heading: bool) -> Path:

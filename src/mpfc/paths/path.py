@@ -60,6 +60,8 @@ class Path:
         For paths made from data (:func:`mpfc.waypoint_path`, :func:`mpfc.sample_path`): the
         numbers of the path and ``r`` as a function of them, so that they enter generated code
         as parameters (``path.NAME``) and a path of the same kind and size reuses the code.
+    lap
+        The theta length of one lap for a path of several laps (:meth:`laps`; ``None``: one).
 
     Derivatives are taken by CasADi's algorithmic differentiation.
     """
@@ -69,6 +71,7 @@ class Path:
     theta_end: float
     name: str = "path"
     data: PathData | None = field(default=None, repr=False)
+    lap: float | None = None
     r: ca.Function = field(init=False, repr=False)
     dr: ca.Function = field(init=False, repr=False)
     ddr: ca.Function = field(init=False, repr=False)
@@ -83,6 +86,8 @@ class Path:
             )
         object.__setattr__(self, "theta_start", a)
         object.__setattr__(self, "theta_end", b)
+        if self.lap is not None:
+            object.__setattr__(self, "lap", val.scalar("lap", self.lap, positive=True))
         th = ca.SX.sym("theta")
         try:
             if isinstance(self.function, ca.Function):
@@ -119,6 +124,37 @@ class Path:
         if self.data is not None and symbols is not None:
             return self.data.r(theta, symbols)
         return self.r(theta)
+
+    def laps(self, count: int) -> Path:
+        """This path driven ``count`` times: theta on ``[theta_start, theta_start + count L]``,
+        ``L = theta_end - theta_start``, and r(theta) the point ``theta`` modulo ``L`` on this
+        path, plus the lap's offset ``k (r(theta_end) - r(theta_start))`` on lap k (0 for the
+        position of a closed track, 2 pi for its heading, which keeps growing).
+
+        Meant for a closed path: its end point (and tangent) equal to its start. The new path's
+        :attr:`lap` is ``L``, and the controller's projection searches the first lap for its
+        first theta and continues from the last one (see :class:`mpfc.Projector`). A data path's
+        numbers stay parameters of the generated code.
+        """
+        n = val.integer("laps", count, minimum=1)
+        a, length = self.theta_start, self.length_parameter
+
+        def wrapped(evaluate: Callable[[Any], Any]) -> Callable[[Any], Any]:
+            def r(theta: Any) -> Any:
+                k = ca.floor((theta - a) / length)
+                k = ca.fmin(ca.fmax(k, 0), n - 1)  # the last lap keeps its end (theta_end itself)
+                base = evaluate(theta - k * length)
+                return base + k * (evaluate(a + length) - evaluate(a))
+            return r
+
+        data = None
+        if self.data is not None:
+            d = self.data
+            data = PathData(f"{d.kind}-laps-{a!r}-{length!r}", d.values,
+                            lambda th, values: wrapped(lambda t: d.evaluate(t, values))(th))
+        own = self.r if data is None else (lambda t: self.data.r(t))  # type: ignore[union-attr]
+        return Path(wrapped(lambda t: ca.vertcat(own(t))), a, a + n * length, name=f"{self.name}_laps{n}",
+                    data=data, lap=length)
 
     @property
     def dim(self) -> int:

@@ -13,6 +13,14 @@ lands on the last stretch keeps the lower limit instead (theta_start for the fir
 start near the seam follows the whole lap rather than its last few percent, and a loop that
 started just behind the seam is not sent to the end by its next measurement
 (:data:`SEAM_WINDOW`).
+
+A path that passes over itself (several laps of a track, or a run-up, a lap and an overrun)
+has points where a later stretch is as close as the current one. With ``reach`` (the
+controller's default on such a path, :func:`passes_over_itself`: what the timing law allows in
+one step, :func:`projection_reach`) a
+projection after ``theta_prev`` searches only ``[theta_prev, theta_prev + reach]``, and with
+``lap`` the first projection only the first lap: theta continues along the stretch it is on and
+never jumps ahead to a later one.
 """
 
 from __future__ import annotations
@@ -28,7 +36,8 @@ from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.paths.path import Path
 
-__all__ = ["Projector", "LocalSearch", "LOCAL_MAX", "SEAM_WINDOW", "CLOSED_TOLERANCE"]
+__all__ = ["Projector", "LocalSearch", "LOCAL_MAX", "SEAM_WINDOW", "CLOSED_TOLERANCE", "REACH_MARGIN", "OVERLAP_RATIO",
+           "projection_reach", "passes_over_itself"]
 
 _NEWTON_STEPS = 8
 GRID_MIN = 2001
@@ -44,6 +53,42 @@ CLOSED_TOLERANCE = 1e-6
 """A path is closed when its end is within this fraction of its extent from its start (in the
 projection coordinates)."""
 _FAR = 1e150  # the coordinate of a padding point of the compiled local search (never the closest)
+REACH_MARGIN = 2.0
+""":func:`projection_reach` is this multiple of the largest advance of theta in one step (the
+plant may run ahead of the prediction by as much again)."""
+
+
+OVERLAP_RATIO = 10.0
+"""A path passes over (or close by) itself where two of its points are this many times farther
+apart along the path than in space (a closed path's seam, the two sides of a long hairpin, a
+track driven twice)."""
+
+
+def passes_over_itself(path: Path, indices: Sequence[int], samples: int = 1001) -> bool:
+    """Whether ``path`` (in the coordinates ``indices``) passes over or close by itself: two of
+    ``samples`` points farther apart along it than :data:`OVERLAP_RATIO` times their distance,
+    beyond the first two spacings."""
+    th = path.samples(samples)
+    pts = path(th)[:, list(indices)]
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.r_[0.0, np.cumsum(step)]
+    far = 4.0 * float(step.max(initial=0.0))
+    for i in range(0, th.size, 256):  # blocks of rows: at most 256 x samples distances at once
+        d = np.linalg.norm(pts[i:i + 256, None, :] - pts[None, :, :], axis=2)
+        sep = np.abs(arc[i:i + 256, None] - arc[None, :])
+        if np.any((sep > far) & (sep > OVERLAP_RATIO * d)):
+            return True
+    return False
+
+
+def projection_reach(timing: Any, theta_start: float, theta_end: float, dt: float) -> float:
+    """How far theta may advance between two projections: :data:`REACH_MARGIN` times the largest
+    theta' = g(theta, v) over the path and V (sampled) times ``dt`` (s)."""
+    th = np.linspace(theta_start, theta_end, 201)
+    vs = np.linspace(timing.v_min, timing.v_max, 21)
+    T, V = np.meshgrid(th, vs, indexing="ij")
+    g = float(np.max(np.asarray(timing(T, V), dtype=float)))
+    return REACH_MARGIN * max(g, 0.0) * float(dt)
 
 
 def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:
@@ -90,6 +135,12 @@ class Projector:
         points are at most a tenth of the smallest radius of curvature apart (in the
         projection coordinates), capped at :data:`GRID_MAX`. Long winding paths (a spline
         through 1,000+ waypoints) need that; a fixed coarse grid may pick a neighbouring bend.
+    reach
+        The farthest a projection after ``theta_min`` goes: it searches ``[theta_min,
+        theta_min + reach]`` (at least two grid cells; ``None``: to the path's end).
+    lap
+        The theta length of one lap of a path of several laps (:func:`mpfc.laps`): the first
+        projection (no ``theta_min``) searches the first lap only (``None``: the whole path).
 
     Attributes
     ----------
@@ -101,7 +152,8 @@ class Projector:
         (:meth:`keep_lap`): a point near the seam starts, and continues, the lap.
     """
 
-    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int | None = None) -> None:
+    def __init__(self, path: Path, *, indices: Sequence[int] | None = None, grid: int | None = None,
+                 reach: float | None = None, lap: float | None = None) -> None:
         self.path = path
         if indices is None:
             idx = tuple(range(path.dim))
@@ -117,6 +169,9 @@ class Projector:
         self._theta = path.samples(n)
         self._points = path(self._theta)[:, idx]
         self.closed, self._lap_head, self._lap_tail = _seam(self._theta, self._points)
+        cell = float(np.max(np.diff(self._theta)))
+        self.reach = None if reach is None else max(val.scalar("reach", reach, positive=True), 2.0 * cell)
+        self.lap = None if lap is None else max(val.scalar("lap", lap, positive=True), 2.0 * cell)
         th = ca.SX.sym("theta")
         p = ca.SX.sym("p", len(idx))
         r = path.r(th)[list(idx)]
@@ -163,11 +218,13 @@ class Projector:
             raise ConfigurationError(
                 f"point: expected {self.dim} finite numbers (path coordinates {list(self.indices)}), got {point!r}"
             )
-        lo = self._lower(theta_min)
+        lo, hi = self._lower(theta_min), self._upper(theta_min)
         start = int(np.searchsorted(self._theta, lo, side="left"))
-        d = np.sum((self._points[start:] - p) ** 2, axis=1)
+        stop = int(np.searchsorted(self._theta, hi, side="right"))
+        d = np.sum((self._points[start:stop] - p) ** 2, axis=1)
         cand = start + int(np.argmin(d)) if d.size else len(self._theta) - 1
-        t, d2, d2_lo = (float(v) for v in self._solve(*self._cell(cand, lo), p, lo))
+        t0, left, right = self._cell(cand, lo)
+        t, d2, d2_lo = (float(v) for v in self._solve(t0, left, min(right, max(hi, left)), p, lo))
         # with a lower limit, the (off-grid) constraint point itself may be closer than the
         # cell's minimum
         if theta_min is not None and d2_lo <= d2:
@@ -178,6 +235,14 @@ class Projector:
         """The search's lower limit: ``theta_min`` clipped to the path, or its start."""
         a, b = self.path.theta_start, self.path.theta_end
         return a if theta_min is None else min(max(float(theta_min), a), b)
+
+    def _upper(self, theta_min: float | None) -> float:
+        """The search's upper limit: ``theta_min + reach`` (the first lap's end without
+        ``theta_min``), at most the path's end."""
+        b = self.path.theta_end
+        if theta_min is None:
+            return b if self.lap is None else min(self.path.theta_start + self.lap, b)
+        return b if self.reach is None else min(self._lower(theta_min) + self.reach, b)
 
     def _cell(self, cand: int, lo: float) -> tuple[float, float, float]:
         """Grid point ``cand``'s theta and the ends of the cell the Newton refinement searches
@@ -204,13 +269,15 @@ class Projector:
         p = ca.MX.sym("point", self.dim)
         tmin, has = ca.MX.sym("theta_min"), ca.MX.sym("has_min")
         lo = ca.if_else(has, ca.fmin(ca.fmax(tmin, a), b), a)
+        first = b if self.lap is None else min(a + self.lap, b)
+        hi = ca.if_else(has, b if self.reach is None else ca.fmin(lo + self.reach, b), first)
         d = ca.MX(ca.DM.zeros(n))
         for j in range(self.dim):
             e = ca.DM(pts[:, j]) - p[j]
             d = d + e * e
         grid = ca.DM(th)
         # grid points before theta_min are out of the search (lo <= b = th[-1]: one is always in)
-        d = d + 1e300 * (grid < lo)
+        d = d + 1e300 * ((grid < lo) + (grid > hi))
         best = ca.mmin(d)
         index = ca.DM(np.arange(n, dtype=float))
         cand = ca.mmin(index + n * (d > best))  # the first index of the smallest distance
@@ -218,7 +285,8 @@ class Projector:
         t0 = ca.dot(onehot, grid)
         left = ca.fmax(lo, ca.dot(onehot, ca.DM(np.r_[a, th[:-1]])))  # th[cand - 1], or lo at cand = 0
         right = ca.dot(onehot, ca.DM(np.r_[th[1:], b]))  # th[cand + 1], or b at the last point
-        t, d2, d2_lo = self._solve(t0, ca.fmax(left, lo), ca.fmax(right, lo), p, lo)
+        left = ca.fmax(left, lo)
+        t, d2, d2_lo = self._solve(t0, left, ca.fmax(ca.fmin(ca.fmax(right, lo), hi), left), p, lo)
         theta = self._keep_lap_expr(ca.if_else(ca.logic_and(has, d2_lo <= d2), lo, t), lo)
         return ca.Function("mpfc_project", [p, tmin, has], [theta], ["point", "theta_min", "has_min"], ["theta"])
 
@@ -332,8 +400,10 @@ class LocalSearch:
         self.projector = projector
         self.theta_min = theta_min
         self.lo = projector._lower(theta_min)
+        hi = projector._upper(theta_min)
         start = int(np.searchsorted(projector._theta, self.lo, side="left"))  # the grid points project() searches
-        dist = np.sqrt(np.sum((projector._points[start:] - self.center) ** 2, axis=1))
+        stop = int(np.searchsorted(projector._theta, hi, side="right"))
+        dist = np.sqrt(np.sum((projector._points[start:stop] - self.center) ** 2, axis=1))
         nearest = float(dist.min())
         keep = dist <= nearest + 2.0 * self.radius + 1e-9 * (1.0 + nearest + self.radius)
         self.index = start + np.flatnonzero(keep)  # ascending: the grid order
@@ -353,6 +423,7 @@ class LocalSearch:
         right[:] = th[np.minimum(i + 1, n - 1)]
         right[i + 1 >= n] = projector.path.theta_end
         np.maximum(self._cell_ends[1:], self.lo, out=self._cell_ends[1:])
+        np.minimum(right, np.maximum(hi, left), out=right)
         self._cells: list[tuple[float, float, float]] | None = None  # as tuples, made by the first cell()
 
     @property

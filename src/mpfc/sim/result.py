@@ -306,13 +306,16 @@ class SimulationResult:
     @property
     def time_to_end(self) -> float | None:
         """First sampling instant at which the output is within ``end_tolerance`` of the path's end
-        (for path following, with theta past the middle of the path: on a closed path a start near
-        the seam is near the end point too, but at the lap's start)."""
+        (for path following, with theta past the middle of the path, or of its last lap on a path
+        of several laps: on a closed path a start near the seam is near the end point too, but at
+        the lap's start, as is every lap's end)."""
         times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(1)
         near = self.end_error <= self.end_tolerance
         if self.kind == "path_following" and self.path_samples.size and self.theta.size == near.size - 1:
             theta = np.r_[self.theta, self.theta[-1]]  # x_final: the last step's theta
-            near &= theta >= 0.5 * (self.path_samples[0, 0] + self.path_samples[-1, 0])
+            a, b = self.path_samples[0, 0], self.path_samples[-1, 0]
+            lap = self.meta.get("lap")
+            near &= theta >= (0.5 * (a + b) if lap is None else b - 0.5 * float(lap))
         hit = np.nonzero(near)[0]
         return float(times[hit[0]]) if hit.size else None
 

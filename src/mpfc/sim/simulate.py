@@ -379,7 +379,8 @@ class _Run:
         slack_names = tuple(name for name, _ in controller.transcription.slack_index)
         meta = _meta(controller, self.x0, self.duration) | {
             "terminal_constraint": self.interval_cost.has_terminal, "stop_at_end": self.stop_at_end,
-            "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0}
+            "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0,
+            "lap": self.problem.path.lap}  # a path of several laps (mpfc.Path.laps): one lap's theta length
         return SimulationResult(
             kind="tracking" if self.tracking else "path_following",
             t=t_arr,

@@ -130,6 +130,8 @@ static int project(mpfc_controller *c, const double *y, int has_min, double thet
 {
     const double a = MPFC_THETA_START, b = MPFC_THETA_END;
     double lo = has_min ? py_min(py_max(theta_min, a), b) : a;
+    /* Projector._upper: theta_min + reach, or the first lap without theta_min */
+    double hi = has_min ? (MPFC_HAS_REACH ? py_min(lo + MPFC_REACH, b) : b) : (MPFC_HAS_LAP ? py_min(a + MPFC_LAP, b) : b);
     double best = 0.0, left, right, t0, lo_l, lo_r, out[3];
     long start, first, last, cand, i;
     int j;
@@ -146,7 +148,7 @@ static int project(mpfc_controller *c, const double *y, int has_min, double thet
     }
     start = first;
     cand = MPFC_GRID - 1;
-    for (i = start; i < MPFC_GRID; ++i) { /* numpy.argmin: the first smallest distance */
+    for (i = start; i < MPFC_GRID && mpfc_grid_theta[i] <= hi; ++i) { /* numpy.argmin: the first smallest distance */
         double d = 0.0;
         for (j = 0; j < MPFC_NPROJ; ++j) {
             double e = mpfc_grid_points[i * MPFC_NPROJ + j] - y[j];
@@ -161,7 +163,7 @@ static int project(mpfc_controller *c, const double *y, int has_min, double thet
     right = cand + 1 < MPFC_GRID ? mpfc_grid_theta[cand + 1] : b;
     t0 = mpfc_grid_theta[cand];
     lo_l = py_max(left, lo);
-    lo_r = py_max(right, lo);
+    lo_r = py_min(py_max(right, lo), py_max(hi, lo_l));
     c->arg[0] = &t0;
     c->arg[1] = &lo_l;
     c->arg[2] = &lo_r;

@@ -1,0 +1,121 @@
+"""Laps: a closed path started on its line, several laps of it, and the projection on a path that
+passes over itself (it continues from the last theta, no farther than the timing law allows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc.control.projection import problem_projector
+from mpfc.files import problem_file
+from mpfc.models import unicycle
+from mpfc.paths import splines
+from mpfc.paths.projection import passes_over_itself
+
+
+@pytest.fixture(scope="module")
+def oval() -> mpfc.Path:
+    ang = np.linspace(0.0, 2 * np.pi, 13)[:-1]
+    return splines.with_heading(mpfc.waypoint_path(np.c_[2 * np.cos(ang), 1.5 * np.sin(ang)], closed=True, name="oval"))
+
+
+def _problem(path: mpfc.Path) -> mpfc.PathFollowingProblem:
+    end = path.theta_end
+    return mpfc.PathFollowingProblem(
+        model=unicycle(), path=path, timing=mpfc.TimingLaw(lambda th, v: v + 0.01 * (end - th), v_min=0.0, v_max=1.0),
+        Q=[10.0, 10.0, 1.0, 1e-3], R=[0.1, 0.1, 1.0], v_ref=1.0, horizon=10, dt=0.1, projection_indices=(0, 1))
+
+
+def test_laps_repeat_the_path_with_the_heading_growing_by_a_turn_per_lap(oval):
+    two = oval.laps(2)
+    L = oval.theta_end
+    assert (two.theta_start, two.theta_end, two.lap) == (0.0, pytest.approx(2 * L), pytest.approx(L))
+    th = np.linspace(0.0, L, 7)
+    np.testing.assert_allclose(two(th + L)[:, :2], oval(th)[:, :2], atol=1e-12)
+    np.testing.assert_allclose(two(th + L)[:, 2], oval(th)[:, 2] + 2 * np.pi, atol=1e-12)
+    np.testing.assert_allclose(two.tangent(th[1:-1] + L), oval.tangent(th[1:-1]), atol=1e-12)
+    with pytest.raises(mpfc.ConfigurationError, match=r"laps: expected an integer >= 1, got 0"):
+        oval.laps(0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("laps", [1, 2])
+def test_a_closed_path_started_on_its_line_runs_its_laps(oval, laps):
+    path = oval if laps == 1 else oval.laps(laps)
+    x0 = oval(0.0)  # on the start line, heading along the path
+    r = mpfc.simulate(mpfc.Controller(_problem(path), options=mpfc.SolverOptions(backend="riccati")), x0,
+                      duration=laps * 15.0)
+    assert r.success and r.summary()["passed"]
+    lap_time = r.time_to_end
+    # 14.2 s for one lap of 11.05 m, 24.9 s for two (measured): not "at the end" at t = 0 or after lap 1
+    assert lap_time == pytest.approx(laps * 12.5, rel=0.2)
+    assert r.theta[-1] > path.theta_end - 0.1
+    assert np.all(np.diff(r.theta) >= 0) and np.max(np.diff(r.theta)) < 0.2  # measured 0.11: continuous
+    assert r.path_error.max() < 0.05  # measured 0.013 (one lap), 0.019 (two)
+
+
+def test_the_projection_does_not_jump_on_a_path_that_passes_over_itself(oval):
+    two = oval.laps(2)
+    prob = _problem(two)
+    assert passes_over_itself(oval, (0, 1)) and not passes_over_itself(mpfc.Path(lambda s: [s, 0 * s, 0 * s], 0, 1), (0, 1))
+    proj = problem_projector(prob, None)
+    assert proj.reach == pytest.approx(2 * (1.0 + 0.01 * two.theta_end) * 0.1, rel=1e-6)  # 2 max g dt
+    L = oval.theta_end
+    y = oval(3.0)[:2]
+    # the first projection is on the first lap, the next ones continue from the last theta
+    assert proj.project(y) == pytest.approx(3.0, abs=1e-6)
+    assert proj.project(y, theta_min=2.9) == pytest.approx(3.0, abs=1e-6)
+    assert proj.project(oval(3.15)[:2], theta_min=3.0) == pytest.approx(3.15, abs=1e-6)
+    # a lap later the same point is theta + L, never theta + L from the first lap's theta
+    assert proj.project(y, theta_min=L + 2.9) == pytest.approx(L + 3.0, abs=1e-6)
+    # without the reach, the closest point ahead of theta_min may be a lap ahead: a point just
+    # behind theta_min (the plant lags) projects to theta_min, not to the next lap
+    free = mpfc.Projector(two, indices=(0, 1))
+    behind = oval(2.95)[:2]
+    assert free.project(behind, theta_min=3.0) == pytest.approx(L + 2.95, abs=1e-6)
+    assert proj.project(behind, theta_min=3.0) == pytest.approx(3.0, abs=1e-9)
+    # the compiled form (the controller's) agrees
+    fn = proj.closest_function()
+    for pt, lo in ((behind, 3.0), (y, L + 2.9), (y, None)):
+        expect = proj.project(pt, theta_min=lo)
+        got = float(fn(pt, 0.0 if lo is None else lo, 0.0 if lo is None else 1.0))
+        assert got == pytest.approx(expect, abs=1e-9)
+
+
+def test_a_problem_file_drives_laps(tmp_path):
+    text = """
+name = "laps"
+[model]
+catalogue = "unicycle"
+[path]
+kind = "waypoints"
+points = [[2.0, 0.0], [0.0, 1.5], [-2.0, 0.0], [0.0, -1.5]]
+closed = true
+heading = true
+laps = 3
+[timing]
+kind = "expression"
+expression = "v + 0.01*(theta_end - theta)"
+v_min = 0.0
+v_max = 1.0
+[controller]
+horizon = 5
+dt = 0.1
+projection_indices = [0, 1]
+[path_following]
+Q = [10.0, 10.0, 1.0, 1e-3]
+R = [0.1, 0.1, 1.0]
+[tracking]
+speed = 0.5
+[simulation]
+x0 = [2.0, 0.0, 1.5708]
+duration = 1.0
+"""
+    (tmp_path / "laps.toml").write_text(text)
+    pf = problem_file.load(tmp_path / "laps.toml")
+    path = pf.path_following.path
+    assert path.lap is not None and path.theta_end == pytest.approx(3 * path.lap)
+    with pytest.raises(mpfc.ConfigurationError, match=r"path.laps: expected an integer >= 1, got 0"):
+        (tmp_path / "bad.toml").write_text(text.replace("laps = 3", "laps = 0"))
+        problem_file.load(tmp_path / "bad.toml")
