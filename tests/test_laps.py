@@ -3,6 +3,7 @@ passes over itself (it continues from the last theta, no farther than the timing
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -10,14 +11,16 @@ import mpfc
 from mpfc.control.projection import problem_projector
 from mpfc.files import problem_file
 from mpfc.models import unicycle
-from mpfc.paths import splines
 from mpfc.paths.projection import passes_over_itself
+
+R = 1.75  # the circle's radius: one lap is 2 pi R = 11.0 m
 
 
 @pytest.fixture(scope="module")
 def oval() -> mpfc.Path:
-    ang = np.linspace(0.0, 2 * np.pi, 13)[:-1]
-    return splines.with_heading(mpfc.waypoint_path(np.c_[2 * np.cos(ang), 1.5 * np.sin(ang)], closed=True, name="oval"))
+    """A closed circle by arc length, with its heading (which grows by 2 pi a lap)."""
+    return mpfc.Path(lambda s: ca.vertcat(R * ca.cos(s / R), R * ca.sin(s / R), s / R + np.pi / 2), 0.0, 2 * np.pi * R,
+                     name="circle")
 
 
 def _problem(path: mpfc.Path) -> mpfc.PathFollowingProblem:
@@ -48,11 +51,11 @@ def test_a_closed_path_started_on_its_line_runs_its_laps(oval, laps):
                       duration=laps * 15.0)
     assert r.success and r.summary()["passed"]
     lap_time = r.time_to_end
-    # 14.2 s for one lap of 11.05 m, 24.9 s for two (measured): not "at the end" at t = 0 or after lap 1
+    # 14.2 s for one lap of 11.0 m, 24.6 s for two (measured): not "at the end" at t = 0 or after lap 1
     assert lap_time == pytest.approx(laps * 12.5, rel=0.2)
     assert r.theta[-1] > path.theta_end - 0.1
     assert np.all(np.diff(r.theta) >= 0) and np.max(np.diff(r.theta)) < 0.2  # measured 0.11: continuous
-    assert r.path_error.max() < 0.05  # measured 0.013 (one lap), 0.019 (two)
+    assert r.path_error.max() < 0.02  # measured 0.0073 (one lap), 0.0088 (two)
 
 
 def test_the_projection_does_not_jump_on_a_path_that_passes_over_itself(oval):
@@ -83,6 +86,7 @@ def test_the_projection_does_not_jump_on_a_path_that_passes_over_itself(oval):
         assert got == pytest.approx(expect, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_problem_file_drives_laps(tmp_path):
     text = """
 name = "laps"
@@ -119,3 +123,41 @@ duration = 1.0
     with pytest.raises(mpfc.ConfigurationError, match=r"path.laps: expected an integer >= 1, got 0"):
         (tmp_path / "bad.toml").write_text(text.replace("laps = 3", "laps = 0"))
         problem_file.load(tmp_path / "bad.toml")
+
+
+# -- the lap timing law -----------------------------------------------------------------------------------
+def test_the_lap_timing_law_is_accepted_by_a7_and_never_warns_that_it_cannot_stop(oval, recwarn):
+    law = mpfc.LapTiming(v_min=0.2, v_max=1.0)
+    assert law.check_forward(0.0, 10.0) == pytest.approx(0.2)
+    assert law.check_stop(10.0) == pytest.approx(0.2)  # g > 0 at the end, by design: no warning
+    assert not recwarn.list
+    with pytest.raises(mpfc.ConfigurationError, match=r"v_min: expected a positive speed for a lap timing law"):
+        mpfc.LapTiming(v_min=0.0, v_max=1.0)
+    prob = mpfc.PathFollowingProblem(model=unicycle(), path=oval.laps(2), timing=law, Q=[10.0, 10.0, 1.0, 0.0],
+                                     R=[0.1, 0.1, 1.0], v_ref=1.0, horizon=10, dt=0.1, projection_indices=(0, 1))
+    # theta may run a horizon at v_max past the end: the OCP stays feasible there
+    assert prob.theta_bound == pytest.approx(prob.theta_end + 10 * 0.1 * 1.0)
+
+
+@pytest.mark.slow
+def test_the_stability_check_names_the_rows_a_lap_timing_law_gives_up(oval):
+    prob = mpfc.PathFollowingProblem(model=unicycle(), path=oval, timing=mpfc.LapTiming(v_min=0.2, v_max=1.0),
+                                     Q=[10.0, 10.0, 1.0, 0.0], R=[0.1, 0.1, 1.0], v_ref=1.0, horizon=10, dt=0.1,
+                                     projection_indices=(0, 1))
+    rows = {row.condition: row for row in mpfc.check_stability(prob, samples=50, invariance_samples=2).rows}
+    for name in mpfc.problem.timing.LAP_GIVES_UP:
+        assert rows[name].result.value == "not_checkable", name
+        assert "given up by the timing law 'lap'" in rows[name].detail
+    for name in ("A7", "A6", "A3/A4 Lipschitz", "(iii)"):
+        assert rows[name].result.value == "pass", (name, rows[name].detail)
+
+
+@pytest.mark.slow
+def test_laps_under_the_lap_timing_law_run_through_the_end(oval):
+    prob = mpfc.PathFollowingProblem(model=unicycle(), path=oval.laps(2), timing=mpfc.LapTiming(v_min=0.2, v_max=1.0),
+                                     Q=[10.0, 10.0, 1.0, 0.0], R=[0.1, 0.1, 1.0], v_ref=1.0, horizon=10, dt=0.1,
+                                     projection_indices=(0, 1))
+    r = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="riccati")), oval(0.0), duration=30.0)
+    assert r.summary()["passed"] and set(r.status) == {"success"}
+    assert r.time_to_end == pytest.approx(24.9, abs=2.5)  # measured 24.9 s for 22.0 m, never slowing for the end
+    assert r.v.min() > 0.5  # measured 0.88: the speed stays near v_ref to the end

@@ -48,6 +48,7 @@ def ipopt_step() -> mpfc.ControlStep:
     return _second_step(mpfc.SolverOptions(backend="ipopt", tol=1e-12))
 
 
+@pytest.mark.slow
 def test_riccati_with_a_progress_reward_converges_to_ipopts_solution(ipopt_step):
     s = _second_step(mpfc.SolverOptions(backend="riccati", tol=1e-12, max_iter=100))
     np.testing.assert_allclose(s.u, ipopt_step.u, atol=1e-6)
@@ -59,6 +60,7 @@ def test_riccati_with_a_progress_reward_converges_to_ipopts_solution(ipopt_step)
     assert slow.step(X1).theta_pred[-1] < ipopt_step.theta_pred[-1] - 0.1
 
 
+@pytest.mark.slow
 def test_rti_iterated_on_a_fixed_state_converges_to_ipopts_solution(ipopt_step):
     one = _second_step(mpfc.SolverOptions(backend="rti"))
     many = _second_step(mpfc.SolverOptions(backend="rti", rti=RtiSettings(iterations=60, tolerance=1e-11)))
@@ -67,6 +69,7 @@ def test_rti_iterated_on_a_fixed_state_converges_to_ipopts_solution(ipopt_step):
     assert np.max(np.abs(one.u - ipopt_step.u)) > np.max(np.abs(many.u - ipopt_step.u))
 
 
+@pytest.mark.slow
 def test_the_active_set_rti_and_sqp_take_the_reward_too(ipopt_step):
     # sqpmethod stops on its own tolerances (measured 2.7e-6 off in u at tol 1e-9), the active-set rti converges
     for opts, atol in ((mpfc.SolverOptions(backend="sqp", tol=1e-9, max_iter=100), 1e-5),

@@ -37,6 +37,7 @@ from mpfc.paths import Corridor, Path, PathData, Projector, SpeedLimit, polyline
 from mpfc.problem import (
     FirstOrderTiming,
     IntegratorTiming,
+    LapTiming,
     LinearSchedule,
     Model,
     ParameterLayout,
@@ -63,6 +64,7 @@ __all__ = [
     "TimingLaw",
     "FirstOrderTiming",
     "IntegratorTiming",
+    "LapTiming",
     "PathFollowingProblem",
     "TrackingProblem",
     "LinearSchedule",

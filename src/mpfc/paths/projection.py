@@ -83,12 +83,8 @@ def passes_over_itself(path: Path, indices: Sequence[int], samples: int = 1001) 
 
 def projection_reach(timing: Any, theta_start: float, theta_end: float, dt: float) -> float:
     """How far theta may advance between two projections: :data:`REACH_MARGIN` times the largest
-    theta' = g(theta, v) over the path and V (sampled) times ``dt`` (s)."""
-    th = np.linspace(theta_start, theta_end, 201)
-    vs = np.linspace(timing.v_min, timing.v_max, 21)
-    T, V = np.meshgrid(th, vs, indexing="ij")
-    g = float(np.max(np.asarray(timing(T, V), dtype=float)))
-    return REACH_MARGIN * max(g, 0.0) * float(dt)
+    theta' = g(theta, v) over the path and V (``timing.max_rate``) times ``dt`` (s)."""
+    return REACH_MARGIN * timing.max_rate(theta_start, theta_end) * float(dt)
 
 
 def _auto_grid(path: Path, idx: tuple[int, ...]) -> int:

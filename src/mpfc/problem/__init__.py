@@ -17,8 +17,8 @@ from mpfc.problem.model import Model
 from mpfc.problem.parameters import ParameterLayout
 from mpfc.problem.problems import PathFollowingProblem
 from mpfc.problem.soft import SoftConstraints
-from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, TimingLaw
+from mpfc.problem.timing import FirstOrderTiming, IntegratorTiming, LapTiming, TimingLaw
 from mpfc.problem.tracking import LinearSchedule, TrackingProblem
 
-__all__ = ["Model", "TimingLaw", "FirstOrderTiming", "IntegratorTiming", "PathFollowingProblem", "TrackingProblem",
+__all__ = ["Model", "TimingLaw", "FirstOrderTiming", "IntegratorTiming", "LapTiming", "PathFollowingProblem", "TrackingProblem",
            "LinearSchedule", "ParameterLayout", "SoftConstraints"]

@@ -266,7 +266,7 @@ class PathFollowingProblem(_OnPath):
         if self.terminal_cost is None:
             vals.update(_weight_values("P", self.Pm, True))
         cat = np.concatenate
-        vals.update(_bound_values(cat([m.x_lb, [self.theta_start]]), cat([m.x_ub, [self.theta_end]]),
+        vals.update(_bound_values(cat([m.x_lb, [self.theta_start]]), cat([m.x_ub, [self.theta_bound]]),
                                   cat([m.u_lb, [self.timing.v_min]]), cat([m.u_ub, [self.timing.v_max]])))
         if m.c is not None:
             vals["c_ub"] = self.constraint_limitsv
@@ -287,6 +287,16 @@ class PathFollowingProblem(_OnPath):
         """
         o = self._parametric_ocp()
         return o if parametric else o.bound()
+
+    @property
+    def theta_bound(self) -> float:
+        """The OCP's upper bound on theta: ``theta_end``, or for a timing law that never stops
+        (:class:`~mpfc.LapTiming`) ``theta_end`` plus one horizon at its largest rate, so that
+        the horizon reaching the end does not make the OCP infeasible (the theta row of y then
+        measures theta against this bound: give it a small weight)."""
+        if self.timing.stops:
+            return self.theta_end
+        return self.theta_end + self.horizon * self.dt * self.timing.max_rate(self.theta_start, self.theta_end)
 
     def _parametric_ocp(self) -> OCP:
         m = self.model
@@ -315,7 +325,7 @@ class PathFollowingProblem(_OnPath):
             c = ca.Function("c", [sy.z, sy.w, sy.d], [c_rows])
             c_ub = np.zeros(c_rows.numel())
         ce, ce_lb, brake = self._terminal_rows(sy, E)
-        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
+        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_bound],
                               "c": c, "c_ub": c_ub}
         _soften(kw, self.soft, m, sy.z, sy.w, sy.d, sy.sym)
         kw["soft"] = (*kw.get("soft", ()), *self._own_soft_groups(sy, brake, extra.soft_rows))
@@ -423,7 +433,7 @@ def _symbols(p: PathFollowingProblem, layout: ParameterLayout) -> _Symbols:
     sym = layout.symbols(d)
     x, th, u, v = ca.SX.sym("x", m.nx), ca.SX.sym("theta"), ca.SX.sym("u", m.nu), ca.SX.sym("v")
     r = p.path.expression(th, _path_symbols(p.path, sym))
-    y = ca.vertcat(m.h(x) - r, th - sym["z_ub"][m.nx])  # z_ub's theta entry is theta_end
+    y = ca.vertcat(m.h(x) - r, th - sym["z_ub"][m.nx])  # z_ub's theta entry is theta_bound (theta_end)
     if p.error_model == "contouring":
         y = _corridor.contouring_error(p, x, th, y, sym)
     return _Symbols(x=x, th=th, u=u, v=v, q=ca.SX.sym("q", 0), z=ca.vertcat(x, th), w=ca.vertcat(u, v), d=d, sym=sym,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -12,7 +12,16 @@ import numpy as np
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError, TimingLawError, warn
 
-__all__ = ["TimingLaw", "FirstOrderTiming", "IntegratorTiming"]
+__all__ = ["TimingLaw", "FirstOrderTiming", "IntegratorTiming", "LapTiming", "LAP_GIVES_UP"]
+
+LAP_GIVES_UP = ("A1", "A2", "A3/A4 equilibrium", "A5", "stabilizable", "(i)", "(ii) decrease", "(ii) invariance")
+"""The rows of Theorem 1 that :class:`LapTiming` gives up: with theta' >= v_min > 0 the path's
+end is no equilibrium of the augmented system (A3/A4 equilibrium), and every row anchored at
+it, A1 and A2 (the end equilibrium inside X x [theta_start, theta_end] and U x V), A5 (the
+terminal penalty's value there), the linearization there, and the terminal region's (i) and
+(ii), has nothing to hold at. What stays: A3/A4 Lipschitz, A6 (a regular path inside X), A7
+(forward motion, by construction) and (iii) (the first OCP feasible). The loop's guarantee
+is no longer convergence to the path's end but forward motion at theta' >= v_min along it."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,6 +43,10 @@ class TimingLaw:
     v_max: float
     name: str = "timing"
     g: ca.Function = field(init=False, repr=False)
+    #: False for a law that never stops (:class:`LapTiming`): no warning that it cannot stop at
+    #: the end, the OCP lets theta run past theta_end by a horizon (the loop stops there), and
+    #: Theorem 1's rows anchored at the end are reported as given up (:data:`LAP_GIVES_UP`)
+    stops: ClassVar[bool] = True
     # the warnings this law has given (check_stop warns once per law: a problem file's check and
     # every problem built with the law would repeat it)
     _warned: set[str] = field(init=False, repr=False, default_factory=set)
@@ -77,6 +90,11 @@ class TimingLaw:
         out = np.asarray(self.g(th.reshape(1, -1), vv.reshape(1, -1))).reshape(th.shape)
         return float(out) if out.ndim == 0 else out
 
+    def max_rate(self, theta_start: float, theta_end: float) -> float:
+        """The largest theta' = g(theta, v) on [theta_start, theta_end] x V (sampled, 201 x 21; at least 0)."""
+        T, V = np.meshgrid(np.linspace(theta_start, theta_end, 201), np.linspace(self.v_min, self.v_max, 21), indexing="ij")
+        return max(float(np.max(np.asarray(self(T, V), dtype=float))), 0.0)
+
     def check_forward(
         self, theta_start: float, theta_end: float, *, samples: int = 201, v_samples: int = 21
     ) -> float:
@@ -111,7 +129,7 @@ class TimingLaw:
         vs = np.linspace(self.v_min, self.v_max, val.integer("v_samples", v_samples, minimum=1))
         G = np.asarray(self(np.full_like(vs, theta_end), vs))
         j = int(np.argmin(G))
-        if G[j] > 1e-12:
+        if G[j] > 1e-12 and self.stops:
             message = (
                 f"timing law {self.name!r} cannot stop at the path end: g(theta_end={theta_end:g}, v) >= "
                 f"{G[j]:.6g} > 0 for every v in [{self.v_min:g}, {self.v_max:g}] (smallest at v = {vs[j]:g}); "
@@ -181,6 +199,36 @@ class IntegratorTiming(TimingLaw):
     v_min: float = 0.0
     v_max: float = 1.0
     name: str = "integrator"
+
+    def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
+        return v
+
+
+@dataclass(frozen=True, eq=False)
+class LapTiming(TimingLaw):
+    """A timing law for laps that never stop: theta' = v, v in [v_min, v_max] with v_min > 0.
+
+    v is the speed along the path (theta' |r'| on an arc-length path such as
+    :func:`mpfc.waypoint_path`'s). It passes A7 for every v (g = v >= v_min > 0) and never
+    comes to rest: a racing lap, or laps of a closed path (:meth:`mpfc.Path.laps`), run
+    through the path's end. The OCP lets theta run past ``theta_end`` by one horizon at
+    ``v_max`` (the path continues there: the next lap of a path of laps, else r's extension),
+    so that the horizon reaching the end does not make it infeasible, and the closed loop stops
+    at ``theta_end``. Theorem 1's rows anchored at the end equilibrium are given up
+    (:data:`LAP_GIVES_UP`); :func:`mpfc.check_stability` reports them as not checkable, naming this law.
+    """
+
+    function: Callable[[Any, Any], Any] = field(default=None, repr=False)  # type: ignore[assignment]
+    v_min: float = 0.1
+    v_max: float = 1.0
+    name: str = "lap"
+    stops: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        lo = val.scalar("v_min", self.v_min)
+        if not lo > 0:
+            raise ConfigurationError(f"v_min: expected a positive speed for a lap timing law (it never stops), got {lo}")
+        super().__post_init__()
 
     def _expression(self, theta: ca.SX, v: ca.SX) -> Any:
         return v

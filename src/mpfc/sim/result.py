@@ -308,7 +308,8 @@ class SimulationResult:
         """First sampling instant at which the output is within ``end_tolerance`` of the path's end
         (for path following, with theta past the middle of the path, or of its last lap on a path
         of several laps: on a closed path a start near the seam is near the end point too, but at
-        the lap's start, as is every lap's end)."""
+        the lap's start, as is every lap's end); for a timing law that never stops
+        (:class:`~mpfc.LapTiming`), the first instant with theta at the end."""
         times = np.r_[self.t, self.t[-1] + self.dt] if self.t.size else np.zeros(1)
         near = self.end_error <= self.end_tolerance
         if self.kind == "path_following" and self.path_samples.size and self.theta.size == near.size - 1:
@@ -316,6 +317,8 @@ class SimulationResult:
             a, b = self.path_samples[0, 0], self.path_samples[-1, 0]
             lap = self.meta.get("lap")
             near &= theta >= (0.5 * (a + b) if lap is None else b - 0.5 * float(lap))
+            if not self.meta.get("timing_stops", True):  # a lap timing law never stops: theta at the end
+                near = theta >= b - self.end_tolerance
         hit = np.nonzero(near)[0]
         return float(times[hit[0]]) if hit.size else None
 

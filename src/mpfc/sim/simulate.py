@@ -336,6 +336,8 @@ class _Run:
 
     def at_end(self, y: np.ndarray, theta: float) -> bool:
         """Whether the output ``y`` (and, for path following, ``theta``) has reached the path's end."""
+        if not self.tracking and not self.problem.timing.stops:  # a lap never stops: theta at its end
+            return theta >= self.problem.theta_end - self.end_tolerance
         if _distances(y, self.end_point) > self.end_tolerance:
             return False
         return self.tracking or theta >= self.problem.theta_end - self.end_tolerance
@@ -380,7 +382,8 @@ class _Run:
         meta = _meta(controller, self.x0, self.duration) | {
             "terminal_constraint": self.interval_cost.has_terminal, "stop_at_end": self.stop_at_end,
             "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0,
-            "lap": self.problem.path.lap}  # a path of several laps (mpfc.Path.laps): one lap's theta length
+            "lap": self.problem.path.lap,  # a path of several laps (mpfc.Path.laps): one lap's theta length
+            "timing_stops": self.tracking or self.problem.timing.stops}  # False: a lap timing law (mpfc.LapTiming)
         return SimulationResult(
             kind="tracking" if self.tracking else "path_following",
             t=t_arr,

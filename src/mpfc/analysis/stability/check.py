@@ -15,6 +15,7 @@ from mpfc.analysis.stability.report import CheckResult, ConditionRow, StabilityR
 from mpfc.analysis.stability.sampling import _sample_region
 from mpfc.errors import ConfigurationError
 from mpfc.problem.problems import PathFollowingProblem
+from mpfc.problem.timing import LAP_GIVES_UP
 
 __all__ = ["check_stability"]
 
@@ -105,6 +106,15 @@ def check_stability(
     rows.append(dec_row)
     rows.append(_row_invariance(s, dec, w_eq, invariance_samples, T_inv, tolerance, rng))
     rows.append(_row_iii(s, x0))
+    if not problem.timing.stops:  # a lap timing law: the rows anchored at the end are given up
+        rows = [_given_up(row, problem.timing.name) if row.condition in LAP_GIVES_UP else row for row in rows]
     settings = {"samples": samples, "tolerance": tolerance, "theta_samples": theta_samples, "v_samples": v_samples,
                 "invariance_samples": invariance_samples, "invariance_time": T_inv}
     return StabilityReport(tuple(rows), eq if eq.found else None, settings)
+
+
+def _given_up(row: ConditionRow, law: str) -> ConditionRow:
+    """``row`` as given up by a timing law that never stops (:data:`~mpfc.problem.timing.LAP_GIVES_UP`)."""
+    why = (f"given up by the timing law {law!r}, which never stops (theta' >= v_min > 0): the path's end is "
+           "no equilibrium, and nothing is anchored there; ")
+    return ConditionRow(row.condition, CheckResult.NOT_CHECKABLE, row.value, why + row.detail, row.where)
