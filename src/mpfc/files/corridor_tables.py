@@ -7,8 +7,11 @@
                     projected onto the path: e.g. the path's own samples file);
                     soft?: the L1 weight of its slacks (a soft corridor; absent: hard)
     [speed_limit]   maximum?: a number or an expression in theta, or an array with theta = [...];
-                    lateral_acceleration?: a_lat (s^2 kappa <= a_lat); feed_rate?: a constant limit
-    [path_following] speed_reference?: a number or an expression in theta; speed_weight?;
+                    lateral_acceleration?: a_lat (s^2 kappa <= a_lat); curvature_of? = "path" (the centre
+                    line's kappa, default) | "motion" (the output's own: its lateral acceleration);
+                    feed_rate?: a constant limit
+    [path_following] speed_reference?: a number or an expression in theta; speed_weight? (0 with a
+                    speed_reference: the reference is off);
                     progress_weight?; error_model? = "projection" | "contouring"; lag_weight?
 """
 
@@ -23,7 +26,7 @@ import numpy as np
 from mpfc.errors import ConfigurationError
 from mpfc.files import expressions as expr
 from mpfc.files.tables import _number, _numbers, _Table, _type_name, _wrap
-from mpfc.paths.corridor import Corridor, SpeedLimit
+from mpfc.paths.corridor import CURVATURES, Corridor, SpeedLimit
 from mpfc.paths.path import Path
 
 __all__ = ['CORRIDOR_KEYS', 'SPEED_LIMIT_KEYS', 'PATH_FOLLOWING_KEYS', 'profile', 'corridor', 'speed_limit', 'path_following_options']
@@ -31,7 +34,7 @@ __all__ = ['CORRIDOR_KEYS', 'SPEED_LIMIT_KEYS', 'PATH_FOLLOWING_KEYS', 'profile'
 #: The keys of the ``[corridor]`` table.
 CORRIDOR_KEYS = ("left", "right", "theta", "file", "soft")
 #: The keys of the ``[speed_limit]`` table.
-SPEED_LIMIT_KEYS = ("maximum", "theta", "lateral_acceleration", "feed_rate")
+SPEED_LIMIT_KEYS = ("maximum", "theta", "lateral_acceleration", "curvature_of", "feed_rate")
 #: The keys of ``[path_following]`` that shape the path speed, the progress and the error model.
 PATH_FOLLOWING_KEYS = ("speed_reference", "speed_weight", "progress_weight", "error_model", "lag_weight")
 
@@ -92,17 +95,20 @@ def speed_limit(t: _Table | None) -> SpeedLimit | None:
     maximum = profile(t, "maximum", grid) if t.has("maximum") else None
     lat = t.number("lateral_acceleration", None, positive=True)
     feed = t.number("feed_rate", None, positive=True)
-    return _wrap("speed_limit", lambda: SpeedLimit(maximum=maximum, lateral_acceleration=lat, feed_rate=feed))
+    curvature = t.string("curvature_of", "path", choices=CURVATURES)
+    return _wrap("speed_limit", lambda: SpeedLimit(maximum=maximum, lateral_acceleration=lat, feed_rate=feed,
+                                                   curvature_of=curvature))
 
 
 def path_following_options(t: _Table) -> dict[str, Any]:
     """The speed, progress and error-model keys of ``[path_following]`` as PathFollowingProblem arguments."""
     out: dict[str, Any] = {}
-    if t.has("speed_reference"):
-        out["speed_reference"] = profile(t, "speed_reference", None)
     for k in ("speed_weight", "progress_weight"):
         if t.has(k):
             out[k] = t.number(k)
+    # speed_weight = 0 written beside a speed_reference turns the reference off (e.g. in an override)
+    if t.has("speed_reference") and not (t.has("speed_weight") and out["speed_weight"] == 0):
+        out["speed_reference"] = profile(t, "speed_reference", None)
     if t.has("lag_weight"):
         out["lag_weight"] = t.number("lag_weight", positive=True)
     out["error_model"] = t.string("error_model", "projection", choices=("projection", "contouring"))

@@ -101,7 +101,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = ["ProblemFile", "PlotSettings", "PlantSettings", "load", "loads", "read", "from_dict", "with_overrides",
-           "with_run_tables", "catalogue"]
+           "with_run_tables", "catalogue", "REMOVE"]
 
 # sizes a problem file may ask for: beyond these a file is a typo (a horizon of 10^8 would
 # build a transcription with 10^9 variables before any error), not a problem to solve
@@ -413,6 +413,10 @@ class _Disturbance:
 _SEGMENT = re.compile(r"([A-Za-z_][\w-]*)((?:\[\d+\])*)$")
 
 
+REMOVE = "(remove)"
+"""An override's value that removes its key from the problem file (:func:`with_overrides`)."""
+
+
 def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """A copy of a problem file's ``data`` with values replaced by dotted keys.
 
@@ -424,7 +428,8 @@ def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dic
         ``{"model.params.wheelbase": 2.6, "simulation.x0[1]": 0.2, ...}``: each key is a path
         of table names and a final key, where ``name[i]`` picks entry ``i`` of an array.
         Missing tables and final keys are created (the result is validated by
-        :func:`from_dict`, which names an unknown key); an index must exist.
+        :func:`from_dict`, which names an unknown key); an index must exist. The value
+        :data:`REMOVE` (the string ``"(remove)"``) deletes the key or table instead (it must exist).
 
     Returns
     -------
@@ -453,6 +458,11 @@ def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dic
             if not isinstance(node, dict):
                 raise ConfigurationError(f"{key}: {'.'.join(parts[:n])} is not a table")
             if last and not idx:
+                if isinstance(value, str) and value == REMOVE:
+                    if name not in node:
+                        raise ConfigurationError(f"{key}: not in the problem file, so there is nothing to remove")
+                    del node[name]
+                    break
                 node[name] = copy.deepcopy(value)
                 break
             if name not in node:

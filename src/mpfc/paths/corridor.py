@@ -47,10 +47,13 @@ from mpfc.paths.frame import frame_components, frame_expressions
 from mpfc.paths.path import Path
 from mpfc.paths.piecewise import linear_table
 
-__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "curvature_speed_limit"]
+__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "CURVATURES", "curvature_speed_limit"]
 
 ERROR_MODELS = ("projection", "contouring")
 """The error models of :class:`~mpfc.PathFollowingProblem`."""
+CURVATURES = ("path", "motion")
+"""Whose curvature :attr:`SpeedLimit.lateral_acceleration` limits: the path's or the output's motion's."""
+_SPEED_FLOOR = 1e-3  # m/s: the motion's lateral acceleration cross(p', p'') / |p'| is regularized below it
 
 Profile = float | Callable[[Any], Any] | tuple[Sequence[float], Sequence[float]]
 _TABLE_COUNTER = [0]
@@ -336,6 +339,13 @@ class SpeedLimit:
         :func:`curvature_speed_limit`); or ``None``.
     feed_rate
         A constant limit on the tool's (output's) speed, e.g. a machine's feed rate; or ``None``.
+    curvature_of
+        Whose curvature ``lateral_acceleration`` limits: ``"path"`` (default) the centre line's
+        kappa(theta), as above; ``"motion"`` the output's own motion's: its lateral
+        acceleration ``|p' x p''| / |p'|`` (p the planar output, p' = dh/dx f(x, u), p'' its
+        derivative along f with the interval's input held), i.e. ``|p'|^2`` times the
+        curvature of the path the car actually drives, at the start and end of every interval.
+        A car that cuts a corner inside its corridor is limited by its own, wider, arc.
 
     At least one must be given; all given limits hold together (the smallest one binds).
     """
@@ -343,6 +353,7 @@ class SpeedLimit:
     maximum: Any = None
     lateral_acceleration: float | None = None
     feed_rate: float | None = None
+    curvature_of: str = "path"
     _maximum: _Profile | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
@@ -355,6 +366,10 @@ class SpeedLimit:
                                val.scalar("speed_limit.lateral_acceleration", self.lateral_acceleration, positive=True))
         if self.feed_rate is not None:
             object.__setattr__(self, "feed_rate", val.scalar("speed_limit.feed_rate", self.feed_rate, positive=True))
+        if self.curvature_of not in CURVATURES:
+            raise ConfigurationError(f"speed_limit.curvature_of: expected one of {list(CURVATURES)}, got {self.curvature_of!r}")
+        if self.curvature_of == "motion" and self.lateral_acceleration is None:
+            raise ConfigurationError("speed_limit.curvature_of: 'motion' limits the lateral acceleration: give lateral_acceleration")
 
     def profiles(self, path: Path, indices: Sequence[int] | None = None, *, curvature: bool = True) -> list[_Profile]:
         """Each limit as a profile s_max(theta) on ``path`` (the curvature one sampled; left out
@@ -362,7 +377,7 @@ class SpeedLimit:
         out = [] if self._maximum is None else [self._maximum]
         if self.feed_rate is not None:
             out.append(_Profile("speed_limit.feed_rate", constant=self.feed_rate))
-        if curvature and self.lateral_acceleration is not None:
+        if curvature and self.lateral_acceleration is not None and self.curvature_of == "path":
             th, s = curvature_speed_limit(path, self.lateral_acceleration, indices)
             out.append(_profile("speed_limit.lateral_acceleration", (th, s), positive=True))
         return out
@@ -373,7 +388,7 @@ class SpeedLimit:
         The OCP writes the lateral-acceleration limit as ``s^2 kappa(theta) <= a_lat``, which
         stays well scaled where kappa = 0 (s_max infinite).
         """
-        if self.lateral_acceleration is None:
+        if self.lateral_acceleration is None or self.curvature_of != "path":
             return None
         th, kappa = _planar_curvature(path, indices, samples, spread=_SPREAD)
         return _profile("speed_limit.lateral_acceleration", (th, kappa), nonnegative=True)
@@ -552,10 +567,17 @@ def _speed_rows(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates, 
         s = _value(sym, prof.name, prof, theta)
         rows += [out_sq - s**2, virt - s]
     kappa = limit.curvature(problem.path, problem.projection_indices)
+    a_lat = sym.get("speed_limit.lateral_acceleration", limit.lateral_acceleration)
     if kappa is not None:
         k = kappa.expression(theta)
-        a_lat = sym.get("speed_limit.lateral_acceleration", limit.lateral_acceleration)
         rows += [out_sq * k - a_lat, virt**2 * k - a_lat]
+    if limit.curvature_of == "motion":  # the output's own lateral acceleration cross(p', p'') / |p'|
+        us = ca.SX.sym("us", problem.model.nu)
+        pd = ca.mtimes(ca.jacobian(problem.model.h(xs), xs), rates(xs, us, theta, v)[0])
+        pdd = ca.mtimes(ca.jacobian(pd, xs), rates(xs, us, theta, v)[0])
+        lat = (pd[i] * pdd[j] - pd[j] * pdd[i]) / ca.sqrt(pd[i] ** 2 + pd[j] ** 2 + _SPEED_FLOOR**2)
+        a_motion = ca.substitute(lat, ca.vertcat(xs, us), ca.vertcat(x, u))  # (x, u): expressions of the stage
+        rows += [a_motion - a_lat, -a_motion - a_lat]
     return rows
 
 

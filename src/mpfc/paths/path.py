@@ -142,7 +142,7 @@ class Path:
         def wrapped(evaluate: Callable[[Any], Any]) -> Callable[[Any], Any]:
             def r(theta: Any) -> Any:
                 k = ca.floor((theta - a) / length)
-                k = ca.fmin(ca.fmax(k, 0), n - 1)  # the last lap keeps its end (theta_end itself)
+                k = ca.fmin(ca.fmax(k, 0), n)  # past theta_end: one more lap (a horizon running through the end)
                 base = evaluate(theta - k * length)
                 return base + k * (evaluate(a + length) - evaluate(a))
             return r

@@ -1,0 +1,73 @@
+"""Racing: the lateral-acceleration limit from the car's own motion, problem-file overrides that
+remove a key, and the LMS race-car example (its lap time and corridor)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mpfc
+from mpfc.files import problem_file
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _car_lateral_acceleration(r: mpfc.SimulationResult, wheelbase: float = 1.0) -> np.ndarray:
+    """The kinematic bicycle's own lateral acceleration speed^2 tan(delta) / wheelbase, per step."""
+    return r.u[:, 0] ** 2 * np.tan(r.x[:, 3]) / wheelbase
+
+
+@pytest.mark.slow
+def test_the_lateral_acceleration_limit_from_the_cars_own_motion_holds_on_the_car():
+    pf = problem_file.load(EXAMPLES / "race_track.toml")
+    out = {}
+    for whose in ("path", "motion"):
+        p = dataclasses.replace(pf.path_following, speed_limit=mpfc.SpeedLimit(lateral_acceleration=4.0, curvature_of=whose))
+        r = mpfc.simulate(mpfc.Controller(p), pf.x0, duration=7.0, stop_at_end=False)
+        assert set(r.status) == {"success"}
+        out[whose] = float(np.abs(_car_lateral_acceleration(r)).max())
+    # the car's own: 4.0000003 m/s^2 (measured); the centre line's kappa lets the car reach 4.81
+    assert out["motion"] <= 4.0 + 1e-3
+    assert out["path"] > 4.4
+
+
+def test_the_motion_limit_is_checked_and_read_from_files():
+    with pytest.raises(mpfc.ConfigurationError, match=r"^speed_limit.curvature_of: expected one of \['path', 'motion'\], got 'car'"):
+        mpfc.SpeedLimit(lateral_acceleration=4.0, curvature_of="car")
+    with pytest.raises(mpfc.ConfigurationError, match=r"^speed_limit.curvature_of: 'motion' limits the lateral acceleration"):
+        mpfc.SpeedLimit(maximum=2.0, curvature_of="motion")
+    data = problem_file.read(EXAMPLES / "race_track.toml")
+    pf = problem_file.from_dict(problem_file.with_overrides(data, {"speed_limit.curvature_of": "motion"}),
+                                base_dir=EXAMPLES)
+    assert pf.path_following.speed_limit.curvature_of == "motion"
+    with pytest.raises(mpfc.ConfigurationError, match=r"speed_limit.curvature_of: expected one of 'path', 'motion'"):
+        problem_file.from_dict(problem_file.with_overrides(data, {"speed_limit.curvature_of": "car"}), base_dir=EXAMPLES)
+
+
+def test_an_override_removes_a_key_or_a_table():
+    data = problem_file.read(EXAMPLES / "race_track.toml")
+    out = problem_file.with_overrides(data, {"speed_limit": problem_file.REMOVE,
+                                             "path_following.progress_weight": problem_file.REMOVE})
+    assert "speed_limit" not in out and "progress_weight" not in out["path_following"]
+    assert "speed_limit" in data  # the input is not changed
+    pf = problem_file.from_dict(out, base_dir=EXAMPLES)
+    assert pf.path_following.speed_limit is None and pf.path_following.progress_weight == 0.0
+    with pytest.raises(mpfc.ConfigurationError, match=r"^corridor.soft: not in the problem file, so there is nothing to remove"):
+        problem_file.with_overrides(data, {"corridor.soft": problem_file.REMOVE})
+    assert problem_file.REMOVE == "(remove)"  # a string: a study file's TOML overrides can write it
+
+
+def test_speed_weight_zero_beside_a_speed_reference_turns_it_off():
+    data = problem_file.read(EXAMPLES / "race_track.toml")
+    on = problem_file.with_overrides(data, {"path_following.speed_reference": 3.0, "path_following.speed_weight": 5.0})
+    assert problem_file.from_dict(on, base_dir=EXAMPLES).path_following.speed_reference == 3.0
+    off = problem_file.with_overrides(on, {"path_following.speed_weight": 0.0})
+    p = problem_file.from_dict(off, base_dir=EXAMPLES).path_following
+    assert p.speed_reference is None and p.speed_weight == 0.0
+    # without speed_weight a speed reference is still an error that names it
+    alone = problem_file.with_overrides(on, {"path_following.speed_weight": problem_file.REMOVE})
+    with pytest.raises(mpfc.ConfigurationError, match=r"speed_weight: expected a positive weight with speed_reference"):
+        problem_file.from_dict(alone, base_dir=EXAMPLES)
