@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from mpfc.errors import ConfigurationError
+from mpfc.paths.corridor import Corridor
 from mpfc.sim.result import SimulationResult
 
 __all__ = ["AnimationFile", "animate", "frame_count"]
@@ -81,6 +82,7 @@ def animate(
     fps: float | None = None,
     dpi: int = 80,
     titles: Sequence[str] | None = None,
+    corridor: Corridor | None = None,
 ) -> AnimationFile:
     """Write an animation of one closed loop, or of several side by side.
 
@@ -101,6 +103,9 @@ def animate(
         Pixels per inch; a panel is 5 x 4 inches (400 x 320 pixels at the default 80).
     titles
         One title per panel (default: the run's kind and model).
+    corridor
+        A :class:`~mpfc.Corridor` whose edges (the path shifted by its widths along the left
+        normal of the panel's plane) are drawn in every panel; ``None``: none.
 
     Returns
     -------
@@ -144,7 +149,7 @@ def animate(
     for i, r in enumerate(runs):
         ax = fig.add_axes(((i + 0.12) / len(runs), 0.12, 0.84 / len(runs), 0.8))
         title = titles[i] if titles is not None else _default_title(r)
-        scenes.append(_Scene(ax, r, title))
+        scenes.append(_Scene(ax, r, title, corridor))
     frames = frame_count(runs, stride)
     writer = _writer(suffix, fps)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -213,7 +218,7 @@ def _plane_indices(r: SimulationResult) -> tuple[int, int]:
 class _Scene:
     """One panel: the static path and limits, and the artists updated per frame."""
 
-    def __init__(self, ax: Any, r: SimulationResult, title: str) -> None:
+    def __init__(self, ax: Any, r: SimulationResult, title: str, corridor: Corridor | None = None) -> None:
         self.ax, self.result = ax, r
         self.i, self.j = _plane_indices(r)
         self.model = str(r.meta.get("model", ""))
@@ -243,6 +248,8 @@ class _Scene:
         ax.set_ylabel(names[self.j] if names else f"y{self.j + 1}")
         ax.plot(self.path_xy[:, 0], self.path_xy[:, 1], color="0.75", linewidth=5.0, solid_capstyle="round",
                 zorder=1, gid="path")
+        if corridor is not None:
+            self._corridor_edges(corridor)
         (self.trail,) = ax.plot([], [], color="black", linewidth=1.2, zorder=3, gid="trajectory")
         (self.pred,) = ax.plot([], [], linestyle="--", marker="o", markersize=2.5, color="tab:blue", linewidth=1.0,
                                zorder=4, gid="prediction")
@@ -251,6 +258,17 @@ class _Scene:
         self.text = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize="small", family="monospace",
                             bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"})
         self.shapes: list[Any] = []
+
+    def _corridor_edges(self, corridor: Corridor) -> None:
+        """The corridor's left and right edges: the path shifted along its left normal in the plane."""
+        if not isinstance(corridor, Corridor):
+            raise ConfigurationError(f"corridor: expected an mpfc.Corridor, got {type(corridor).__name__}")
+        tangent = np.gradient(self.path_xy, axis=0)
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
+        normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])  # left of the direction of travel
+        for side, sign in ((corridor._left, 1.0), (corridor._right, -1.0)):
+            edge = self.path_xy + sign * np.asarray(side(self.path_theta), dtype=float).reshape(-1, 1) * normal
+            self.ax.plot(edge[:, 0], edge[:, 1], color="tab:orange", linewidth=0.8, zorder=2, gid="corridor")
 
     def _body_extent(self) -> float:
         if self.model == "bicycle":

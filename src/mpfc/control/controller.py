@@ -337,7 +337,10 @@ class Controller:
             self._good, self._good_copied = (self._good[0].copy(), self._good[1].copy(), self._good[2].copy()), True
         self._policy.settle()  # the plan the last feedback kept, clipped to the bounds
         if self._good is None or self._policy.cold_start:
+            theta = self._theta_prev
             self._forget()  # the cold start is a fresh controller's solve from the next measurement
+            if self.projector.reach is not None:  # on a path that passes over itself theta continues from
+                self._theta_prev = theta  # the last one (a fresh projection would search the first lap)
         else:
             tr = self.transcription
             x0, lx, lg = self._warm_start()

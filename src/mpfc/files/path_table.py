@@ -6,6 +6,7 @@
             kind = "waypoints": points | file, closed?, smoothing?, tolerance?
             kind = "samples": points | file, smoothing, closed?
             kind = "polyline": points | file, corner_radius?, closed?
+            (file: columns? = [i, j] picks x, y by position, 0-based; blank-separated tables too)
             kind = "segments": segments = [{type = "line", start, end} |
                                            {type = "arc", center, radius, start_angle, sweep}, ...]
             all: heading? = false (append the heading of the first two components), name?,
@@ -35,9 +36,9 @@ PATH_COMMON = ("kind", "name", "heading", "laps")
 #: Each kind of path -> its own keys.
 PATH_KEYS = {
     "expression": ("start", "end", "components", "parameter"),
-    "waypoints": ("points", "file", "closed", "smoothing", "tolerance"),
-    "samples": ("points", "file", "smoothing", "closed"),
-    "polyline": ("points", "file", "corner_radius", "closed"),
+    "waypoints": ("points", "file", "columns", "closed", "smoothing", "tolerance"),
+    "samples": ("points", "file", "columns", "smoothing", "closed"),
+    "polyline": ("points", "file", "columns", "corner_radius", "closed"),
     "segments": ("segments",),
 }
 
@@ -108,7 +109,12 @@ def _points_path(t: _Table, kind: str, name: str, base: FilePath) -> Path:
         pts = _points("path.points", t.raw("points"), t.consts)
     else:
         file = t.string("file")
-        pts = _read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
+        cols = None
+        if t.has("columns"):
+            cols = [int(c) for c in t.numbers("columns")]
+            if len(cols) not in (2, 3) or min(cols) < 0 or any(c != int(c) for c in t.numbers("columns")):
+                raise ConfigurationError(f"path.columns: expected 2 or 3 column positions (0-based), got {t.raw('columns')!r}")
+        pts = _read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file), cols)
     if kind == "waypoints":
         from mpfc.paths import splines
 

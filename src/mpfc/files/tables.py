@@ -159,11 +159,14 @@ def _weight(key: str, value: Any, size: int, consts: Mapping[str, Any]) -> np.nd
     return _numbers(key, value, size, consts)
 
 
-def _read_points_csv(key: str, file: FilePath) -> np.ndarray:
-    """Rows x, y[, z] of a CSV file; a first row that is not numeric is a header (columns named x, y, z)."""
+def _read_points_csv(key: str, file: FilePath, columns: list[int] | None = None) -> np.ndarray:
+    """Rows x, y[, z] of a CSV file; a first row that is not numeric is a header (columns named x, y, z).
+    Rows of one field with blanks in it are split at the blanks (a whitespace-separated table);
+    ``columns`` picks the x, y[, z] columns by position (0-based)."""
     try:
         with open(file, newline="") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+            rows = [r[0].split() if len(r) == 1 and len(r[0].split()) > 1 else r for r in rows]
     except OSError as exc:
         raise ConfigurationError(f"{key}: cannot read {str(file)!r} ({exc.strerror or exc})") from exc
     if not rows:
@@ -176,6 +179,8 @@ def _read_points_csv(key: str, file: FilePath) -> np.ndarray:
         rows = rows[1:]
         if "x" in head and "y" in head:
             cols = [head.index("x"), head.index("y")] + ([head.index("z")] if "z" in head else [])
+    if columns is not None:
+        cols = list(columns)
     out = []
     for n, r in enumerate(rows, start=1):
         use = cols if cols is not None else list(range(len(r)))
