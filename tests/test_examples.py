@@ -26,7 +26,8 @@ from mpfc.models.paper_robot import ROBOT_X0, robot_problem, robot_tracking_prob
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 TOML_FILES = ("robot", "car_parking", "xy_table", "two_link_arm", "custom_model", "designed_arc",
-              "race_track", "agv_aisle", "xy_table_feed")  # corridor and speed examples: tests/test_corridor.py
+              "race_track", "agv_aisle", "xy_table_feed",  # corridor and speed examples: tests/test_corridor.py
+              "race_cars")  # the LMS race car: tests/test_racing.py
 
 
 class Run:

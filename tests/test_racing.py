@@ -13,6 +13,7 @@ import mpfc
 from mpfc.files import problem_file
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+LAP_S = 4.979  # s: the example's flying lap (v_ref 3.0, N = 50), benchmarks/results/racing.json
 
 
 def _car_lateral_acceleration(r: mpfc.SimulationResult, wheelbase: float = 1.0) -> np.ndarray:
@@ -71,3 +72,36 @@ def test_speed_weight_zero_beside_a_speed_reference_turns_it_off():
     alone = problem_file.with_overrides(on, {"path_following.speed_weight": problem_file.REMOVE})
     with pytest.raises(mpfc.ConfigurationError, match=r"speed_weight: expected a positive weight with speed_reference"):
         problem_file.from_dict(alone, base_dir=EXAMPLES)
+
+
+# -- the LMS race car (examples/race_cars.toml) -----------------------------------------------------------
+@pytest.mark.slow
+def test_the_race_car_laps_the_lms_track_in_its_corridor():
+    """The example's flying lap within 5 % of its measured time, the 0.12 m corridor held on the
+    plant (the logged positions against a dense centre line), no failed step after the launch."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("racing", Path(__file__).resolve().parent.parent / "benchmarks" / "racing.py")
+    racing = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(racing)
+    r = racing.run(3.0, 50)
+    assert r["finished"]
+    assert r["lap_s"] == pytest.approx(LAP_S, rel=0.05)
+    assert r["max_deviation_m"] <= 0.12 + 5e-4  # measured 0.1201 m from the logged positions
+    assert r["failures_after_launch"] == 0 and r["failures_launch"] == 0  # measured 0 and 0
+
+
+def test_a_state_only_model_constraint_holds_after_the_measured_state(line_path):
+    """A row of c(x, u) of the state alone holds at t_1..t_N (the interval ends), not at the measured
+    state: a start a little past it is solved, and the plan comes back inside."""
+    import casadi as ca
+
+    model = mpfc.Model(dynamics=lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1]),
+                       states=("px", "py", "psi"), inputs=("speed", "yaw_rate"), input_bounds=((0.0, -1.0), (1.0, 1.0)),
+                       constraints=lambda x, u: ca.vertcat(x[1] - 0.1, u[1] - 0.8))  # py <= 0.1; yaw_rate <= 0.8
+    prob = mpfc.PathFollowingProblem(model=model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
+                                     Q=[10, 10, 1, 1], R=[0.1, 0.1, 1], horizon=8, dt=0.1)
+    step = mpfc.Controller(prob).step([0.0, 0.12, 0.0])  # py = 0.12: past the state-only limit
+    assert step.success
+    ends = step.x_pred[-prob.horizon:]  # the predicted states at t_1..t_N
+    assert np.all(ends[:, 1] <= 0.1 + 1e-6)

@@ -47,7 +47,8 @@ from mpfc.paths.frame import frame_components, frame_expressions
 from mpfc.paths.path import Path
 from mpfc.paths.piecewise import linear_table
 
-__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "CURVATURES", "curvature_speed_limit"]
+__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "CURVATURES", "curvature_speed_limit",
+           "interval_end"]
 
 ERROR_MODELS = ("projection", "contouring")
 """The error models of :class:`~mpfc.PathFollowingProblem`."""
@@ -534,6 +535,11 @@ def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rat
         z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         out.append((z[: m.nx], z[m.nx]))
     return out
+
+
+def interval_end(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates) -> Any:
+    """The state x at the end of an interval from (x, theta) under (u, v): the RK4 substeps'."""
+    return _substep_points(problem, x, theta, u, v, rates)[-1][0]
 
 
 def _table_values(out: dict[str, np.ndarray], name: str, prof: _Profile) -> None:

@@ -98,7 +98,10 @@ class Model:
     state_bounds, input_bounds
         ``(lower, upper)`` box bounds; ``None`` for unbounded. Infinite entries allowed.
     constraints
-        Optional ``c(x, u)`` with the general constraints ``c(x, u) <= 0``.
+        Optional ``c(x, u)`` with the general constraints ``c(x, u) <= 0``. In a
+        path-following OCP a row that depends on u holds at each interval's start (x_k, u_k), a
+        row of the state alone at its end (t_1..t_N, not at the measured state, which the
+        controller cannot change).
     output
         Optional ``h(x)``, the output a path may live in (default: the full state).
     name

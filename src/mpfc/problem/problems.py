@@ -321,7 +321,8 @@ class PathFollowingProblem(_OnPath):
         c = None
         c_ub = np.zeros(0)
         if m.cp is not None or extra.n_rows:
-            c_rows = ca.vertcat(m.cp(sy.x, sy.u, mp) - sy.sym["c_ub"] if m.cp is not None else ca.SX(0, 1), extra.rows)
+            c_rows = ca.vertcat(self._model_rows(sy, mp, rates) - sy.sym["c_ub"] if m.cp is not None else ca.SX(0, 1),
+                                extra.rows)
             c = ca.Function("c", [sy.z, sy.w, sy.d], [c_rows])
             c_ub = np.zeros(c_rows.numel())
         ce, ce_lb, brake = self._terminal_rows(sy, E)
@@ -349,6 +350,19 @@ class PathFollowingProblem(_OnPath):
             linear_terms=Ls is not None and not extra.least_squares,
             **kw,
         )
+
+    def _model_rows(self, sy: _Symbols, mp: Any, rates: Any) -> ca.SX:
+        """The model's c(x, u) at a stage: a row that depends on the input at the interval's start
+        (x_k, u_k), a row of the state alone at the interval's end (the RK4 step from x_k), so that
+        it holds at t_1..t_N and never at the measured t_0, which the controller cannot change
+        (a plant a little past a state-only limit, an acceleration it reached, would make the
+        OCP infeasible there; the corridor's rows hold the same way)."""
+        m = self.model
+        start = m.cp(sy.x, sy.u, mp)
+        if all(ca.depends_on(start[i], sy.u) for i in range(start.numel())):
+            return start
+        end = m.cp(_corridor.interval_end(self, sy.x, sy.th, sy.u, sy.v, rates), sy.u, mp)
+        return ca.vertcat(*[start[i] if ca.depends_on(start[i], sy.u) else end[i] for i in range(start.numel())])
 
     def _stage_cost(self, sy: _Symbols, extra: Any) -> tuple[ca.SX, ca.Function | None]:
         """F: the quadratic default (with its least-squares residual Ls when it is one) or the user's, plus the corridor's terms."""

@@ -1,0 +1,179 @@
+"""The LMS race car (examples/race_cars.toml): lap time, corridor, failures and step times.
+
+Runs the example's closed loop (rti compiled, N = 50, dt = 20 ms: a run-up from rest 2 m
+before the line, then the flying lap) for every speed reference in ``--speeds`` and horizon in
+``--horizons``, and reports per run:
+
+- the flying lap's time: the instants theta crosses the line (one lap length) and the lap's
+  end (two), interpolated between samples;
+- the largest lateral deviation, recomputed from the logged positions against a dense centre
+  line (20,001 points of the track's spline), against the 0.12 m corridor;
+- the failed steps, those of the launch (the first 0.5 s, from rest) apart;
+- the Python feedback time (measurement to input) and the whole step (preparation + feedback).
+
+With ``--export`` the example file itself is exported (``mpfc export``) and its package's own
+example, the same closed loop in C on the nominal model, is timed (``clock_gettime`` inside C):
+the exported controller's preparation and feedback per step. (From rest, the package's cold first
+solve, its own Riccati SQP from the path's guess, did not converge in 500 iterations on this
+problem, so that every step of its example fell back: the C figures need a warm start first.)
+
+::
+
+    python benchmarks/racing.py --results benchmarks/results/racing.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "race_cars.toml"
+LAUNCH = 0.5  # s: the launch from rest (failures before it are counted apart)
+DENSE = 20_001  # points of the dense centre line the lateral deviation is recomputed against
+
+
+def lap_figures(r: Any, path: Any) -> dict[str, Any]:
+    """The flying lap's time, the largest lateral deviation (logged positions against a dense
+    centre line) and the failures of one run of the example."""
+    L = float(path.lap)
+    th, t = np.asarray(r.theta), np.asarray(r.t)
+    line = float(np.interp(L, th, t)) if th.max() >= L else float("nan")
+    end = float(np.interp(2 * L, th, t)) if th.max() >= 2 * L - 0.03 else float("nan")
+    dense = path(np.linspace(0.0, L, DENSE))[:, :2]
+    pos = np.vstack([r.x[:, :2], r.x_final[None, :2]])
+    deviation = np.array([np.sqrt(np.min(np.sum((dense - p) ** 2, axis=1))) for p in pos])
+    failed = np.array([s != "success" for s in r.status])
+    return {"lap_s": end - line, "line_s": line, "finished": bool(np.isfinite(end)),
+            "max_deviation_m": float(deviation.max()),
+            "failures_launch": int(failed[t < LAUNCH].sum()), "failures_after_launch": int(failed[t >= LAUNCH].sum()),
+            "failed_at_s": [round(float(v), 2) for v in t[failed]]}
+
+
+def step_times(r: Any) -> dict[str, Any]:
+    """Python feedback and whole-step (preparation + feedback) times in ms: median, p99, max, step 0
+    (the cold first solve, before the loop) left out."""
+    fb = np.asarray(r.feedback_time)[1:] * 1e3
+    whole = fb + np.nan_to_num(np.asarray(r.preparation_time)[1:]) * 1e3
+    out = {}
+    for name, a in (("feedback", fb), ("whole", whole)):
+        a = a[np.isfinite(a)]
+        out[name] = {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    return out
+
+
+def run(speed: float, horizon: int) -> dict[str, Any]:
+    """One closed loop of the example with ``v_ref = speed`` and ``horizon``."""
+    import mpfc
+    from mpfc.files import problem_file
+
+    data = problem_file.with_overrides(problem_file.read(EXAMPLE), {"path_following.v_ref": speed,
+                                                                     "controller.horizon": horizon})
+    pf = problem_file.from_dict(data, base_dir=EXAMPLE.parent, source=EXAMPLE)
+    t0 = time.perf_counter()
+    controller = pf.controller()
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    r = mpfc.simulate(controller, pf.x0, duration=pf.duration,
+                      options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
+    return {"speed_reference": speed, "horizon": horizon, "build_s": build, "loop_s": time.perf_counter() - t0,
+            **lap_figures(r, pf.path_following.path), "times_ms": step_times(r)}
+
+
+def exported() -> dict[str, Any]:
+    """The example file exported as C and its package's own closed loop timed (microseconds)."""
+    from mpfc.deploy import export_problem_file, run_example
+
+    with tempfile.TemporaryDirectory(prefix="mpfc_race_") as d:
+        export_problem_file(EXAMPLE, d)
+        return run_example(d)
+
+
+def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: str, machine: str,
+                 conditions: str) -> dict[str, Any]:
+    """The measurement file the docs render."""
+    import casadi
+
+    import mpfc
+
+    rows = [[r["speed_reference"], r["horizon"], r["lap_s"] if r["finished"] else "did not finish",
+             r["max_deviation_m"], r["failures_launch"], r["failures_after_launch"],
+             r["times_ms"]["feedback"]["median"], r["times_ms"]["feedback"]["max"],
+             r["times_ms"]["whole"]["median"], r["times_ms"]["whole"]["p99"], r["times_ms"]["whole"]["max"]]
+            for r in runs]
+    fmt = [None, "d", ".3f", ".4f", "d", "d", ".2f", ".2f", ".2f", ".2f", ".2f"]
+    names = ["speed reference m/s", "N", "flying lap s", "max lateral deviation m", "failures at launch",
+             "failures after launch", "feedback median ms", "feedback max ms", "whole step median ms",
+             "whole step p99 ms", "whole step max ms"]
+    tables = [{"title": "The LMS race car, rti compiled (Python): every speed reference and horizon",
+               "columns": [{"name": n} if f is None else {"name": n, "format": f} for n, f in zip(names, fmt, strict=True)],
+               "rows": rows,
+               "note": "acados' race_cars on this machine: 5.32 s (SQP_RTI; 5.26 s with full SQP), 0.1247 m "
+                       "against its soft 0.12 m, 0.87 / 1.22 ms C solver time median / max. Corridor 0.12 m, hard."}]
+    if c is not None:
+        tables.append({
+            "title": "The example exported as C (mpfc export), its package's own closed loop",
+            "columns": [{"name": "phase"}, {"name": "median us", "format": ".1f"}, {"name": "p99 us", "format": ".1f"},
+                        {"name": "max us", "format": ".1f"}],
+            "rows": [[name, c[name]["median"], c[name]["p99"], c[name]["max"]] for name in ("prepare", "feedback")],
+            "note": f"{c['steps']} steps, {c['fallbacks']} fallbacks; the whole step is preparation + feedback "
+                    f"(medians {c['prepare']['median'] + c['feedback']['median']:.1f} us together)."})
+    return {
+        "title": "Racing: the LMS race car against acados' race_cars",
+        "summary": "benchmarks/racing.py: examples/race_cars.toml (acados' race car and LMS track, a 0.12 m corridor, "
+                   "|a_long|, |a_lat| <= 4 m/s^2, progress reward, lap timing law, rti compiled) from rest 2 m "
+                   "before the line; the flying lap's time from theta, the deviation recomputed from the logged "
+                   "positions against a dense centre line.",
+        "date": datetime.date.today().isoformat(),
+        "machine": machine,
+        "command": command,
+        "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
+        "conditions": conditions,
+        "tables": tables,
+        "data": {"runs": runs, "exported_c_us": c},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--speeds", nargs="+", type=float, default=[2.5, 3.0, 3.5])
+    p.add_argument("--horizons", nargs="+", type=int, default=[35, 50])
+    p.add_argument("--export", action="store_true", help="also time the exported C package's own closed loop")
+    p.add_argument("--results", default=None, help="write the measurement file the docs render here (JSON)")
+    p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
+                   help="the machine, as the measurement file names it")
+    args = p.parse_args(argv)
+    load0 = os.getloadavg()[0]
+    runs = []
+    for speed in args.speeds:
+        for horizon in args.horizons:
+            r = run(speed, horizon)
+            runs.append(r)
+            print(f"v_ref {speed:.1f} N {horizon}: lap {r['lap_s']:.3f} s (finished {r['finished']}), max deviation "
+                  f"{r['max_deviation_m']:.4f} m, failures {r['failures_launch']} at launch / "
+                  f"{r['failures_after_launch']} after, feedback median {r['times_ms']['feedback']['median']:.2f} ms",
+                  flush=True)
+    c = exported() if args.export else None
+    if c is not None:
+        print(f"exported C: prepare median {c['prepare']['median']:.1f} us, feedback median {c['feedback']['median']:.1f} us, "
+              f"{c['fallbacks']} fallbacks in {c['steps']} steps", flush=True)
+    if args.results:
+        command = "python benchmarks/racing.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        conditions = (f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (2 cores, "
+                      "shared): the step times are the machine's, the laps and deviations are not")
+        Path(args.results).write_text(json.dumps(results_file(runs, c, command, args.machine, conditions),
+                                                 indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
