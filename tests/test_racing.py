@@ -101,7 +101,7 @@ def test_a_state_only_model_constraint_holds_after_the_measured_state(line_path)
                        constraints=lambda x, u: ca.vertcat(x[1] - 0.1, u[1] - 0.8))  # py <= 0.1; yaw_rate <= 0.8
     prob = mpfc.PathFollowingProblem(model=model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
                                      Q=[10, 10, 1, 1], R=[0.1, 0.1, 1], horizon=8, dt=0.1)
-    step = mpfc.Controller(prob).step([0.0, 0.12, 0.0])  # py = 0.12: past the state-only limit
+    step = mpfc.Controller(prob).step([0.0, 0.12, -0.5])  # py = 0.12: past the state-only limit, heading back
     assert step.success
     ends = step.x_pred[-prob.horizon:]  # the predicted states at t_1..t_N
     assert np.all(ends[:, 1] <= 0.1 + 1e-6)
