@@ -358,6 +358,7 @@ class PathFollowingProblem(_OnPath):
         (a plant a little past a state-only limit, an acceleration it reached, would make the
         OCP infeasible there; the corridor's rows hold the same way)."""
         m = self.model
+        assert m.cp is not None  # called only for a model with constraints
         start = m.cp(sy.x, sy.u, mp)
         if all(ca.depends_on(start[i], sy.u) for i in range(start.numel())):
             return start

@@ -311,6 +311,8 @@ class _Run:
         self.idx = list(controller.projector.indices)
         self.end_point = problem.path(problem.theta_end)[self.idx]
         self.tracking = isinstance(problem, TrackingProblem)
+        # False for a path-following loop under a timing law that never stops (mpfc.LapTiming)
+        self._stops = isinstance(problem, TrackingProblem) or problem.timing.stops
         self.stepper = stepper
         self.with_approach = stepper is not controller
         self.interval_cost = _IntervalCost(controller.transcription, tracking=self.tracking)
@@ -336,7 +338,7 @@ class _Run:
 
     def at_end(self, y: np.ndarray, theta: float) -> bool:
         """Whether the output ``y`` (and, for path following, ``theta``) has reached the path's end."""
-        if not self.tracking and not self.problem.timing.stops:  # a lap never stops: theta at its end
+        if not self._stops:  # a lap never stops: theta at its end
             return theta >= self.problem.theta_end - self.end_tolerance
         if _distances(y, self.end_point) > self.end_tolerance:
             return False
@@ -383,7 +385,7 @@ class _Run:
             "terminal_constraint": self.interval_cost.has_terminal, "stop_at_end": self.stop_at_end,
             "plant_cvodes_intervals": getattr(self.plant, "cvodes_intervals", 0) - self.cvodes0,
             "lap": self.problem.path.lap,  # a path of several laps (mpfc.Path.laps): one lap's theta length
-            "timing_stops": self.tracking or self.problem.timing.stops}  # False: a lap timing law (mpfc.LapTiming)
+            "timing_stops": self._stops}  # False: a lap timing law (mpfc.LapTiming)
         return SimulationResult(
             kind="tracking" if self.tracking else "path_following",
             t=t_arr,

@@ -62,9 +62,9 @@ def _linearization(tr: Transcription, options: SolverOptions) -> ca.Function:
         jac = fns["nlp_jac_fg"](x=X, p=P)
         H = fns["mpfc_sqp_hess"](x=X, p=P, lam_f=1.0, lam_g=L)["hess_gamma_x_x"]
         return ca.Function("mpfc_rti_lin", [X, P, L], [H, jac["grad_f_x"], jac["jac_g_x"], jac["g"], jac["f"]])
-    lam_g = ca.SX.sym("lam_g", tr.n_constraints)
-    H = hess(x, p, 1.0, lam_g) if hess is not None else ca.hessian(f + ca.dot(lam_g, g), x)[0]
-    return ca.Function("mpfc_rti_lin", [x, p, lam_g], [H, ca.gradient(f, x), ca.jacobian(g, x), g, f])
+    lam = ca.SX.sym("lam_g", tr.n_constraints)
+    Hs = hess(x, p, 1.0, lam) if hess is not None else ca.hessian(f + ca.dot(lam, g), x)[0]
+    return ca.Function("mpfc_rti_lin", [x, p, lam], [Hs, ca.gradient(f, x), ca.jacobian(g, x), g, f])
 
 
 class ActiveSetRtiBackend(Backend):
