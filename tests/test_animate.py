@@ -117,3 +117,20 @@ def test_the_panels_axes_carry_the_models_output_names_also_from_a_saved_run(tmp
         assert (ax.get_xlabel(), ax.get_ylabel()) == ("px", "py")
     arm = _short_run("two_link_arm")  # an end-effector output is no state: numbered
     assert arm.meta["output_names"] == ["y1", "y2"]
+
+
+def test_a_corridor_is_drawn_as_the_paths_edges_shifted_along_its_left_normal():
+    from matplotlib.figure import Figure
+
+    from mpfc.analysis.animate import _Scene
+
+    run = _short_run("xy_table")
+    ax = Figure().add_subplot()
+    _Scene(ax, run, "xy_table", mpfc.Corridor(left=0.2, right=0.1))
+    left, right = (line.get_xydata() for line in ax.get_lines() if line.get_gid() == "corridor")
+    path = run.path_samples[:, 1:][:, :2]
+    # the distance of each edge from the path is its width (the path's own ends aside)
+    np.testing.assert_allclose(np.linalg.norm(left - path, axis=1)[5:-5], 0.2, rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(right - path, axis=1)[5:-5], 0.1, rtol=1e-9)
+    with pytest.raises(mpfc.ConfigurationError, match=r"corridor: expected an mpfc.Corridor, got float"):
+        _Scene(Figure().add_subplot(), run, "xy_table", 0.2)
