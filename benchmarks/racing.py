@@ -8,7 +8,8 @@ before the line, then the flying lap) for every speed reference in ``--speeds`` 
   end (two), interpolated between samples;
 - the largest lateral deviation, recomputed from the logged positions against a dense centre
   line (20,001 points of the track's spline), against the 0.12 m corridor;
-- the failed steps, those of the launch (the first 0.5 s, from rest) apart;
+- the failed steps, those of the launch (the first 0.5 s, from rest) apart, and the largest
+  violation of |a_long|, |a_lat| <= 4 m/s^2 the independent check finds on the plant;
 - the Python feedback time (measurement to input) and the whole step (preparation + feedback).
 
 With ``--export`` the example file itself is exported (``mpfc export``) and its package's own
@@ -55,6 +56,8 @@ def lap_figures(r: Any, path: Any) -> dict[str, Any]:
     failed = np.array([s != "success" for s in r.status])
     return {"lap_s": end - line, "line_s": line, "finished": bool(np.isfinite(end)),
             "max_deviation_m": float(deviation.max()),
+            # the independent check of c(x, u) <= 0 on the plant (|a_long|, |a_lat| <= 4 m/s^2)
+            "constraint_violation_max": float(r.violation_max), "violations": len(r.violations),
             "failures_launch": int(failed[t < LAUNCH].sum()), "failures_after_launch": int(failed[t >= LAUNCH].sum()),
             "failed_at_s": [round(float(v), 2) for v in t[failed]]}
 
@@ -106,12 +109,13 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
     import mpfc
 
     rows = [[r["speed_reference"], r["horizon"], r["lap_s"] if r["finished"] else "did not finish",
-             r["max_deviation_m"], r["failures_launch"], r["failures_after_launch"],
+             r["max_deviation_m"], r["constraint_violation_max"], r["failures_launch"], r["failures_after_launch"],
              r["times_ms"]["feedback"]["median"], r["times_ms"]["feedback"]["max"],
              r["times_ms"]["whole"]["median"], r["times_ms"]["whole"]["p99"], r["times_ms"]["whole"]["max"]]
             for r in runs]
-    fmt = [None, "d", ".3f", ".4f", "d", "d", ".2f", ".2f", ".2f", ".2f", ".2f"]
-    names = ["speed reference m/s", "N", "flying lap s", "max lateral deviation m", "failures at launch",
+    fmt = [None, "d", ".3f", ".4f", ".1e", "d", "d", ".2f", ".2f", ".2f", ".2f", ".2f"]
+    names = ["speed reference m/s", "N", "flying lap s", "max lateral deviation m", "acceleration over 4 m/s^2",
+             "failures at launch",
              "failures after launch", "feedback median ms", "feedback max ms", "whole step median ms",
              "whole step p99 ms", "whole step max ms"]
     tables = [{"title": "The LMS race car, rti compiled (Python): every speed reference and horizon",

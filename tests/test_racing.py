@@ -89,6 +89,8 @@ def test_the_race_car_laps_the_lms_track_in_its_corridor():
     assert r["lap_s"] == pytest.approx(LAP_S, rel=0.05)
     assert r["max_deviation_m"] <= 0.12 + 5e-4  # measured 0.1201 m from the logged positions
     assert r["failures_after_launch"] == 0 and r["failures_launch"] == 0  # measured 0 and 0
+    # the plant's |a_long|, |a_lat| over 4 m/s^2 by at most 1.1e-5 (measured: one real-time iteration a step)
+    assert r["constraint_violation_max"] <= 4e-5
 
 
 def test_a_state_only_model_constraint_holds_after_the_measured_state(line_path):

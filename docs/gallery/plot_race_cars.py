@@ -44,7 +44,8 @@ line, end = np.interp([L, 2 * L], r.theta, r.t)
 dense = problem.path(np.linspace(0.0, L, 20001))
 deviation = max(np.sqrt(np.min(np.sum((dense - p) ** 2, axis=1))) for p in r.x[:, :2])
 print(f"flying lap {end - line:.2f} s, largest lateral deviation {deviation:.4f} m (corridor 0.12 m), "
-      f"top speed {r.x[:, 3].max():.2f} m/s, failed steps {sum(s != 'success' for s in r.status)}")
+      f"top speed {r.x[:, 3].max():.2f} m/s, failed steps {sum(s != 'success' for s in r.status)}, "
+      f"|a| over 4 m/s^2 by at most {r.violation_max:.1e} on the plant")
 
 # %%
 # The car in its corridor (orange), its prediction over the horizon (blue) and the path point
