@@ -12,11 +12,12 @@ before the line, then the flying lap) for every speed reference in ``--speeds`` 
   violation of |a_long|, |a_lat| <= 4 m/s^2 the independent check finds on the plant;
 - the Python feedback time (measurement to input) and the whole step (preparation + feedback).
 
-With ``--export`` the example file itself is exported (``mpfc export``) and its package's own
-example, the same closed loop in C on the nominal model, is timed (``clock_gettime`` inside C):
-the exported controller's preparation and feedback per step. (From rest, the package's cold first
-solve, its own Riccati SQP from the path's guess, did not converge in 500 iterations on this
-problem, so that every step of its example fell back: the C figures need a warm start first.)
+With ``--export`` the example's controller is exported (:func:`mpfc.deploy.export`) and its
+package's own example, the closed loop in C on the nominal model for 150 steps, is timed
+(``clock_gettime`` inside C): the exported controller's preparation and feedback per step. It
+starts flying, at the Python run's state on the line: from rest, the package's cold first solve
+(its own Riccati SQP from the path's guess) did not converge in 500 iterations on this problem,
+and every step of its example fell back.
 
 ::
 
@@ -74,8 +75,9 @@ def step_times(r: Any) -> dict[str, Any]:
     return out
 
 
-def run(speed: float, horizon: int) -> dict[str, Any]:
-    """One closed loop of the example with ``v_ref = speed`` and ``horizon``."""
+def run(speed: float, horizon: int, *, keep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One closed loop of the example with ``v_ref = speed`` and ``horizon`` (``keep``: where to put
+    the state on the line and the problem file, for :func:`exported`)."""
     import mpfc
     from mpfc.files import problem_file
 
@@ -88,16 +90,20 @@ def run(speed: float, horizon: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     r = mpfc.simulate(controller, pf.x0, duration=pf.duration,
                       options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
+    if keep is not None:
+        keep["x_line"] = r.x[int(np.searchsorted(r.theta, pf.path_following.path.lap))]
+        keep["file"] = pf
     return {"speed_reference": speed, "horizon": horizon, "build_s": build, "loop_s": time.perf_counter() - t0,
             **lap_figures(r, pf.path_following.path), "times_ms": step_times(r)}
 
 
-def exported() -> dict[str, Any]:
-    """The example file exported as C and its package's own closed loop timed (microseconds)."""
-    from mpfc.deploy import export_problem_file, run_example
+def exported(pf: Any, x0: np.ndarray) -> dict[str, Any]:
+    """The example's controller exported as C and its package's own closed loop from ``x0`` timed
+    (microseconds)."""
+    from mpfc.deploy import export, run_example
 
     with tempfile.TemporaryDirectory(prefix="mpfc_race_") as d:
-        export_problem_file(EXAMPLE, d)
+        export(pf.controller(), d, x0=x0, steps=150, source=EXAMPLE)
         return run_example(d)
 
 
@@ -129,8 +135,9 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
             "columns": [{"name": "phase"}, {"name": "median us", "format": ".1f"}, {"name": "p99 us", "format": ".1f"},
                         {"name": "max us", "format": ".1f"}],
             "rows": [[name, c[name]["median"], c[name]["p99"], c[name]["max"]] for name in ("prepare", "feedback")],
-            "note": f"{c['steps']} steps, {c['fallbacks']} fallbacks; the whole step is preparation + feedback "
-                    f"(medians {c['prepare']['median'] + c['feedback']['median']:.1f} us together)."})
+            "note": f"v_ref 3.0, N = 50, from the Python run's state on the line: {c['steps']} steps, "
+                    f"{c['fallbacks']} fallbacks; the whole step is preparation + feedback (medians "
+                    f"{c['prepare']['median'] + c['feedback']['median']:.1f} us together)."})
     return {
         "title": "Racing: the LMS race car against acados' race_cars",
         "summary": "benchmarks/racing.py: examples/race_cars.toml (acados' race car and LMS track, a 0.12 m corridor, "
@@ -158,15 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     load0 = os.getloadavg()[0]
     runs = []
+    keep: dict[str, Any] = {}
     for speed in args.speeds:
         for horizon in args.horizons:
-            r = run(speed, horizon)
+            r = run(speed, horizon, keep=keep if (speed, horizon) == (3.0, 50) else None)
             runs.append(r)
             print(f"v_ref {speed:.1f} N {horizon}: lap {r['lap_s']:.3f} s (finished {r['finished']}), max deviation "
                   f"{r['max_deviation_m']:.4f} m, failures {r['failures_launch']} at launch / "
                   f"{r['failures_after_launch']} after, feedback median {r['times_ms']['feedback']['median']:.2f} ms",
                   flush=True)
-    c = exported() if args.export else None
+    c = exported(keep["file"], keep["x_line"]) if args.export and keep else None
     if c is not None:
         print(f"exported C: prepare median {c['prepare']['median']:.1f} us, feedback median {c['feedback']['median']:.1f} us, "
               f"{c['fallbacks']} fallbacks in {c['steps']} steps", flush=True)
