@@ -29,7 +29,8 @@ TOML_FILES = ("robot", "car_parking", "xy_table", "two_link_arm", "custom_model"
               "race_track", "agv_aisle", "xy_table_feed",  # corridor and speed examples: tests/test_corridor.py
               "unicycle_output", "bicycle_output",  # the approach's connecting curve: tests/test_connect_approach.py
               "robot_estimation",  # tests/test_estimation.py
-              "panda_board", "ur5_seam")  # the arms from their URDF against MuJoCo: tests/test_arm_loop.py
+              "panda_board", "ur5_seam",  # the arms from their URDF against MuJoCo: tests/test_arm_loop.py
+              "race_cars")  # the LMS race car: tests/test_racing.py
 
 
 class Run:

@@ -6,10 +6,12 @@
             kind = "waypoints": points | file, closed?, smoothing?, tolerance?
             kind = "samples": points | file, smoothing, closed?
             kind = "polyline": points | file, corner_radius?, closed?
+            (file: columns? = [i, j] picks x, y by position, 0-based; blank-separated tables too)
             kind = "segments": segments = [{type = "line", start, end} |
                                            {type = "arc", center, radius, start_angle, sweep} |
                                            {type = "arc", center (3-D), radius, start_direction, normal, sweep}, ...]
             all: heading? = false (append the heading of the first two components), name?,
+                 laps? (a closed path driven this many times: mpfc.Path.laps),
                  plane? = {origin, normal, x_axis} (a planar path placed on a plane in 3-D),
                  tool_z_axis?, tool_x_axis? (the tool's orientation along a 3-D path; no x axis: the tangent),
                  posture_rows? = 0 (zeros for a robot model's posture rows)   (mpfc.paths.task)
@@ -35,13 +37,13 @@ from mpfc.paths.points_file import read_points_csv
 __all__ = ["PATH_COMMON", "PATH_KEYS", "path"]
 
 #: The keys of every kind of path.
-PATH_COMMON = ("kind", "name", "heading", "plane", "tool_z_axis", "tool_x_axis", "posture_rows")
+PATH_COMMON = ("kind", "name", "heading", "laps", "plane", "tool_z_axis", "tool_x_axis", "posture_rows")
 #: Each kind of path -> its own keys.
 PATH_KEYS = {
     "expression": ("start", "end", "components", "parameter"),
-    "waypoints": ("points", "file", "closed", "smoothing", "tolerance"),
-    "samples": ("points", "file", "smoothing", "closed"),
-    "polyline": ("points", "file", "corner_radius", "closed"),
+    "waypoints": ("points", "file", "columns", "closed", "smoothing", "tolerance"),
+    "samples": ("points", "file", "columns", "smoothing", "closed"),
+    "polyline": ("points", "file", "columns", "corner_radius", "closed"),
     "segments": ("segments",),
 }
 
@@ -52,6 +54,7 @@ def path(t: _Table, base: FilePath) -> Path:
     t.allow(PATH_COMMON + PATH_KEYS[kind])
     name = t.string("name", kind)
     heading = t.boolean("heading", False)
+    laps = t.integer("laps", None)
     if kind == "expression":
         p2 = _expression_path(t, name, heading)
     else:
@@ -60,7 +63,8 @@ def path(t: _Table, base: FilePath) -> Path:
             from mpfc.paths import splines
 
             p2 = _wrap("path.heading", lambda: splines.with_heading(p2, name=name))
-    return _task_path(t, p2)
+    p = _task_path(t, p2)
+    return p if laps is None else _wrap("path.laps", lambda: p.laps(laps))
 
 
 def _task_path(t: _Table, p: Path) -> Path:
@@ -131,7 +135,12 @@ def _points_path(t: _Table, kind: str, name: str, base: FilePath) -> Path:
         pts = _points("path.points", t.raw("points"), t.consts)
     else:
         file = t.string("file")
-        pts = read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file))
+        cols = None
+        if t.has("columns"):
+            cols = [int(c) for c in t.numbers("columns")]
+            if len(cols) not in (2, 3) or min(cols) < 0 or any(c != int(c) for c in t.numbers("columns")):
+                raise ConfigurationError(f"path.columns: expected 2 or 3 column positions (0-based), got {t.raw('columns')!r}")
+        pts = read_points_csv("path.file", (base / file) if not FilePath(file).is_absolute() else FilePath(file), cols)
     if kind == "waypoints":
         from mpfc.paths import splines
 

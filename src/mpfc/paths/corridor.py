@@ -21,8 +21,10 @@ The corridor and speed rows are general path constraints ``c(z_k, w_k) <= 0`` at
 measured t_0, which the controller cannot change; the corridor's also at the end of each
 RK4 substep inside the interval (``substeps`` points per interval); the speed rows that depend on the
 interval's input (a speed input, theta') hold at its start as well. Every back-end takes such rows; the
-progress reward is not a least-squares term, so the Gauss-Newton back-ends (``sqp``,
-``riccati``, ``rti``) refuse a problem with it, as for any user cost.
+progress reward is not a least-squares term but a linear function of theta' |r'|: the Gauss-Newton
+back-ends (``sqp``, ``riccati``, ``rti`` and the C export) take its gradient exactly and its
+curvature as zero (the generalized Gauss-Newton Hessian of a linear outer function), so that their
+QPs stay convex on any path, and their converged iterates solve the same NLP as IPOPT's.
 
 Widths and speeds are constants, functions of theta (CasADi-writable callables) or sampled
 tables (theta, value), interpolated linearly and held constant beyond the ends.
@@ -45,10 +47,14 @@ from mpfc.paths.frame import frame_components, frame_expressions
 from mpfc.paths.path import Path
 from mpfc.paths.piecewise import linear_table
 
-__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "curvature_speed_limit"]
+__all__ = ["Corridor", "SpeedLimit", "StageTerms", "stage_terms", "ERROR_MODELS", "CURVATURES", "curvature_speed_limit",
+           "interval_end"]
 
 ERROR_MODELS = ("projection", "contouring")
 """The error models of :class:`~mpfc.PathFollowingProblem`."""
+CURVATURES = ("path", "motion")
+"""Whose curvature :attr:`SpeedLimit.lateral_acceleration` limits: the path's or the output's motion's."""
+_SPEED_FLOOR = 1e-3  # m/s: the motion's lateral acceleration cross(p', p'') / |p'| is regularized below it
 
 Profile = float | Callable[[Any], Any] | tuple[Sequence[float], Sequence[float]]
 _TABLE_COUNTER = [0]
@@ -323,6 +329,13 @@ class SpeedLimit:
         :func:`curvature_speed_limit`); or ``None``.
     feed_rate
         A constant limit on the tool's (output's) speed, e.g. a machine's feed rate; or ``None``.
+    curvature_of
+        Whose curvature ``lateral_acceleration`` limits: ``"path"`` (default) the centre line's
+        kappa(theta), as above; ``"motion"`` the output's own motion's: its lateral
+        acceleration ``|p' x p''| / |p'|`` (p the planar output, p' = dh/dx f(x, u), p'' its
+        derivative along f with the interval's input held), i.e. ``|p'|^2`` times the
+        curvature of the path the car actually drives, at the start and end of every interval.
+        A car that cuts a corner inside its corridor is limited by its own, wider, arc.
 
     At least one must be given; all given limits hold together (the smallest one binds).
     """
@@ -330,6 +343,7 @@ class SpeedLimit:
     maximum: Any = None
     lateral_acceleration: float | None = None
     feed_rate: float | None = None
+    curvature_of: str = "path"
     _maximum: _Profile | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
@@ -342,6 +356,10 @@ class SpeedLimit:
                                val.scalar("speed_limit.lateral_acceleration", self.lateral_acceleration, positive=True))
         if self.feed_rate is not None:
             object.__setattr__(self, "feed_rate", val.scalar("speed_limit.feed_rate", self.feed_rate, positive=True))
+        if self.curvature_of not in CURVATURES:
+            raise ConfigurationError(f"speed_limit.curvature_of: expected one of {list(CURVATURES)}, got {self.curvature_of!r}")
+        if self.curvature_of == "motion" and self.lateral_acceleration is None:
+            raise ConfigurationError("speed_limit.curvature_of: 'motion' limits the lateral acceleration: give lateral_acceleration")
 
     def profiles(self, path: Path, indices: Sequence[int] | None = None, *, curvature: bool = True) -> list[_Profile]:
         """Each limit as a profile s_max(theta) on ``path`` (the curvature one sampled; left out
@@ -349,7 +367,7 @@ class SpeedLimit:
         out = [] if self._maximum is None else [self._maximum]
         if self.feed_rate is not None:
             out.append(_Profile("speed_limit.feed_rate", constant=self.feed_rate))
-        if curvature and self.lateral_acceleration is not None:
+        if curvature and self.lateral_acceleration is not None and self.curvature_of == "path":
             th, s = curvature_speed_limit(path, self.lateral_acceleration, indices)
             out.append(_profile("speed_limit.lateral_acceleration", (th, s), positive=True))
         return out
@@ -360,7 +378,7 @@ class SpeedLimit:
         The OCP writes the lateral-acceleration limit as ``s^2 kappa(theta) <= a_lat``, which
         stays well scaled where kappa = 0 (s_max infinite).
         """
-        if self.lateral_acceleration is None:
+        if self.lateral_acceleration is None or self.curvature_of != "path":
             return None
         th, kappa = _planar_curvature(path, indices, samples, spread=_SPREAD)
         return _profile("speed_limit.lateral_acceleration", (th, kappa), nonnegative=True)
@@ -508,6 +526,11 @@ def _substep_points(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rat
     return out
 
 
+def interval_end(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates) -> Any:
+    """The state x at the end of an interval from (x, theta) under (u, v): the RK4 substeps'."""
+    return _substep_points(problem, x, theta, u, v, rates)[-1][0]
+
+
 def _table_values(out: dict[str, np.ndarray], name: str, prof: _Profile) -> None:
     """A table profile's grid and values as the slices ``NAME.theta`` and ``NAME.values``."""
     if prof.grid is not None and prof.values is not None:
@@ -539,10 +562,17 @@ def _speed_rows(problem: Any, x: Any, theta: Any, u: Any, v: Any, rates: Rates, 
         s = _value(sym, prof.name, prof, theta)
         rows += [out_sq - s**2, virt - s]
     kappa = limit.curvature(problem.path, problem.projection_indices)
+    a_lat = sym.get("speed_limit.lateral_acceleration", limit.lateral_acceleration)
     if kappa is not None:
         k = kappa.expression(theta)
-        a_lat = sym.get("speed_limit.lateral_acceleration", limit.lateral_acceleration)
         rows += [out_sq * k - a_lat, virt**2 * k - a_lat]
+    if limit.curvature_of == "motion":  # the output's own lateral acceleration cross(p', p'') / |p'|
+        us = ca.SX.sym("us", problem.model.nu)
+        pd = ca.mtimes(ca.jacobian(problem.model.h(xs), xs), rates(xs, us, theta, v)[0])
+        pdd = ca.mtimes(ca.jacobian(pd, xs), rates(xs, us, theta, v)[0])
+        lat = (pd[i] * pdd[j] - pd[j] * pdd[i]) / ca.sqrt(pd[i] ** 2 + pd[j] ** 2 + _SPEED_FLOOR**2)
+        a_motion = ca.substitute(lat, ca.vertcat(xs, us), ca.vertcat(x, u))  # (x, u): expressions of the stage
+        rows += [a_motion - a_lat, -a_motion - a_lat]
     return rows
 
 

@@ -1,8 +1,9 @@
 """Reading a path's points from a CSV file: the one reader for sample paths and problem files.
 
-A file has two or three numeric columns x, y[, z]. A first row that is not numeric is a header;
-when it names the columns x and y (and z), those columns are read and the others ignored.
-Errors name the caller's key (``samples``, ``path.file``) and the file's line.
+A file has two or three numeric columns x, y[, z], separated by commas or, in a table without
+commas, by blanks. A first row that is not numeric is a header; when it names the columns x and
+y (and z), those columns are read and the others ignored; ``columns`` picks them by position
+instead. Errors name the caller's key (``samples``, ``path.file``) and the file's line.
 """
 
 from __future__ import annotations
@@ -17,13 +18,15 @@ from mpfc.errors import ConfigurationError
 __all__ = ["read_points_csv"]
 
 
-def read_points_csv(key: str, file: str | os.PathLike[str]) -> np.ndarray:
-    """The points of ``file`` as an array of shape (rows, 2 or 3); errors are prefixed with ``key``."""
+def read_points_csv(key: str, file: str | os.PathLike[str], columns: list[int] | None = None) -> np.ndarray:
+    """The points of ``file`` as an array of shape (rows, 2 or 3); errors are prefixed with ``key``.
+    ``columns``: the x, y[, z] columns by position (0-based)."""
     name = os.fspath(file)
     try:
         with open(file, newline="") as fh:
             reader = csv.reader(fh)
-            rows = [(reader.line_num, r) for r in reader if r and any(c.strip() for c in r)]
+            rows = [(reader.line_num, r[0].split() if len(r) == 1 and len(r[0].split()) > 1 else r)
+                    for r in reader if r and any(c.strip() for c in r)]
     except OSError as exc:
         raise ConfigurationError(f"{key}: cannot read the CSV file {name!r} ({exc.strerror or exc})") from exc
     if not rows:
@@ -36,6 +39,8 @@ def read_points_csv(key: str, file: str | os.PathLike[str]) -> np.ndarray:
         rows = rows[1:]
         if "x" in head and "y" in head:
             cols = [head.index("x"), head.index("y")] + ([head.index("z")] if "z" in head else [])
+    if columns is not None:
+        cols = list(columns)
     out = []
     for line, row in rows:
         use = cols if cols is not None else range(len(row))

@@ -265,7 +265,7 @@ class PathFollowingProblem(_OnPath):
         if self.terminal_cost is None:
             vals.update(_weight_values("P", self.Pm, True))
         cat = np.concatenate
-        vals.update(_bound_values(cat([m.x_lb, [self.theta_start]]), cat([m.x_ub, [self.theta_end]]),
+        vals.update(_bound_values(cat([m.x_lb, [self.theta_start]]), cat([m.x_ub, [self.theta_bound]]),
                                   cat([m.u_lb, [self.timing.v_min]]), cat([m.u_ub, [self.timing.v_max]])))
         if m.c is not None:
             vals["c_ub"] = self.constraint_limitsv
@@ -286,6 +286,16 @@ class PathFollowingProblem(_OnPath):
         """
         o = self._parametric_ocp()
         return o if parametric else o.bound()
+
+    @property
+    def theta_bound(self) -> float:
+        """The OCP's upper bound on theta: ``theta_end``, or for a timing law that never stops
+        (:class:`~mpfc.LapTiming`) ``theta_end`` plus one horizon at its largest rate, so that
+        the horizon reaching the end does not make the OCP infeasible (the theta row of y then
+        measures theta against this bound: give it a small weight)."""
+        if self.timing.stops:
+            return self.theta_end
+        return self.theta_end + self.horizon * self.dt * self.timing.max_rate(self.theta_start, self.theta_end)
 
     def _parametric_ocp(self) -> OCP:
         m = self.model
@@ -310,11 +320,12 @@ class PathFollowingProblem(_OnPath):
         c = None
         c_ub = np.zeros(0)
         if m.cp is not None or extra.n_rows:
-            c_rows = ca.vertcat(m.cp(sy.x, sy.u, mp) - sy.sym["c_ub"] if m.cp is not None else ca.SX(0, 1), extra.rows)
+            c_rows = ca.vertcat(self._model_rows(sy, mp, rates) - sy.sym["c_ub"] if m.cp is not None else ca.SX(0, 1),
+                                extra.rows)
             c = ca.Function("c", [sy.z, sy.w, sy.d], [c_rows])
             c_ub = np.zeros(c_rows.numel())
         ce, ce_lb, brake = self._terminal_rows(sy, E)
-        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_end],
+        kw: dict[str, Any] = {"z_lb": np.r_[m.x_lb, self.theta_start], "z_ub": np.r_[m.x_ub, self.theta_bound],
                               "c": c, "c_ub": c_ub}
         _soften(kw, self.soft, m, sy.z, sy.w, sy.d, sy.sym)
         kw["soft"] = (*kw.get("soft", ()), *self._own_soft_groups(sy, brake, extra.soft_rows))
@@ -334,9 +345,24 @@ class PathFollowingProblem(_OnPath):
             ce_lb=ce_lb,
             params=layout,
             d0=layout.pack(values),
-            not_least_squares=_why_not_least_squares(self, extra.least_squares),
+            not_least_squares=_why_not_least_squares(self),
+            linear_terms=Ls is not None and not extra.least_squares,
             **kw,
         )
+
+    def _model_rows(self, sy: _Symbols, mp: Any, rates: Any) -> ca.SX:
+        """The model's c(x, u) at a stage: a row that depends on the input at the interval's start
+        (x_k, u_k), a row of the state alone at the interval's end (the RK4 step from x_k), so that
+        it holds at t_1..t_N and never at the measured t_0, which the controller cannot change
+        (a plant a little past a state-only limit, an acceleration it reached, would make the
+        OCP infeasible there; the corridor's rows hold the same way)."""
+        m = self.model
+        assert m.cp is not None  # called only for a model with constraints
+        start = m.cp(sy.x, sy.u, mp)
+        if all(ca.depends_on(start[i], sy.u) for i in range(start.numel())):
+            return start
+        end = m.cp(_corridor.interval_end(self, sy.x, sy.th, sy.u, sy.v, rates), sy.u, mp)
+        return ca.vertcat(*[start[i] if ca.depends_on(start[i], sy.u) else end[i] for i in range(start.numel())])
 
     def _stage_cost(self, sy: _Symbols, extra: Any) -> tuple[ca.SX, ca.Function | None]:
         """F: the quadratic default (with its least-squares residual Ls when it is one) or the user's, plus the corridor's terms."""
@@ -346,7 +372,7 @@ class PathFollowingProblem(_OnPath):
             L, rq = _weighted("Q", sy.y, sy.sym)
             Lr, rr = _weighted("R", wr, sy.sym)
             L = L + Lr + ca.sumsqr(extra.residual) + extra.cost
-            if rq is not None and rr is not None and extra.least_squares:
+            if rq is not None and rr is not None:  # the progress reward: OCP.linear_terms
                 Ls = ca.Function("Ls", [sy.z, sy.w, sy.q, sy.d], [ca.vertcat(rq, rr, extra.residual)])
         else:
             L = val.symbolic("stage_cost", self.stage_cost, sy.x, sy.u, sy.th, sy.v, scalar=True) + ca.sumsqr(extra.residual) + extra.cost
@@ -416,7 +442,7 @@ def _symbols(p: PathFollowingProblem, layout: ParameterLayout) -> _Symbols:
     sym = layout.symbols(d)
     x, th, u, v = ca.SX.sym("x", m.nx), ca.SX.sym("theta"), ca.SX.sym("u", m.nu), ca.SX.sym("v")
     r = p.path.expression(th, _path_symbols(p.path, sym))
-    y = ca.vertcat(m.h(x) - r, th - sym["z_ub"][m.nx])  # z_ub's theta entry is theta_end
+    y = ca.vertcat(m.h(x) - r, th - sym["z_ub"][m.nx])  # z_ub's theta entry is theta_bound (theta_end)
     if p.error_model == "contouring":
         y = _corridor.contouring_error(p, x, th, y, sym)
     return _Symbols(x=x, th=th, u=u, v=v, q=ca.SX.sym("q", 0), z=ca.vertcat(x, th), w=ca.vertcat(u, v), d=d, sym=sym,
@@ -433,13 +459,11 @@ def _limits(model: Model, limits: Any) -> np.ndarray:
 
 
 
-def _why_not_least_squares(p: PathFollowingProblem, extra_ls: bool) -> str:
-    """The keys of ``p`` that make its cost not a sum of squares ("" if it is one)."""
+def _why_not_least_squares(p: PathFollowingProblem) -> str:
+    """The keys of ``p`` that make its cost not a sum of squares plus linear terms ("" if it is one)."""
     why = []
     if p.stage_cost is not None:
         why.append("a user stage_cost")
-    if not extra_ls:
-        why.append("progress_weight > 0 (the progress reward is linear in theta', not a sum of squares)")
     if p.terminal_cost is not None:
         why.append("a user terminal_cost")
     return "; ".join(why)
