@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -284,3 +285,108 @@ def test_the_same_options_build_the_same_code_in_every_process(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["True", str(here.path)]
+
+
+# One process of the test below, in two rounds: it builds a library of two functions and an
+# IPOPT solver on compiled NLP functions into the shared cache and evaluates both (one JSON line
+# per round). Round 0 starts when both processes are ready; in round 1 the second process
+# starts while the first one's compiler runs (its temporary library exists).
+_BUILDER = r"""
+import json, sys, time
+from pathlib import Path
+import casadi as ca
+from mpfc.ocp import codegen
+from mpfc.solvers.base import _WallCap
+
+cache, me = Path(sys.argv[1]), sys.argv[2]
+x, p = ca.SX.sym("x", 12), ca.SX.sym("p", 2)
+for r in range(2):
+    terms = sum(ca.sin(x[i] * x[j] + i - j + r) for i in range(12) for j in range(12))  # some C to generate
+    fa, fb = ca.Function("mpfc_race_a", [x], [terms]), ca.Function("mpfc_race_b", [x], [ca.jacobian(terms, x)])
+    nlp = {"x": x[:2], "p": p, "f": ca.sumsqr(x[:2] - p) + r * x[0] ** 4, "g": x[0] + x[1]}
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "expand": True}
+    cap = _WallCap(nlp, cap=1e9)  # (kept alive: the solver calls it)
+    (cache / f"ready-{r}-{me}").touch()
+    deadline = time.monotonic() + 120
+    wait = (lambda: len(list(cache.glob("ready-0-*"))) < 2) if r == 0 else (lambda: not list(cache.glob("*.so.tmp")))
+    while (r == 0 or me == "1") and wait() and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    (ga, gb), lib = codegen.build_functions([fa, fb], compiled=True, cache_dir=cache)
+    solver, deps = codegen.build_nlpsol("mpfc_race_nlp", "ipopt", nlp, opts, compiled=True, cache_dir=cache,
+                                        iteration_callback=cap)
+    print(json.dumps({"compiled": [lib.compiled, deps.compiled], "a": float(ga([0.1] * 12)),
+                      "b": float(gb([0.1] * 12).full().sum()),
+                      "f": float(solver(x0=0, p=[1, 2], lbg=-1, ubg=1)["f"])}), flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_processes_building_the_same_library_at_once_each_get_it_whole(tmp_path):
+    """Two processes build the same library and the same solver's NLP functions into one cache
+    at the same moment, as the workers of a test run or of a study do: each writes its C source
+    in a directory of its own and renames its result into place, so each compiles, loads and
+    evaluates the right code, and the cache ends with one file of each and no leftovers."""
+    import json
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MPFC_BUILD_PROGRESS": "0"}
+    procs = [subprocess.Popen([sys.executable, "-c", _BUILDER, str(tmp_path), str(i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+        assert "interpreted" not in err and "failed" not in err, err[-3000:]
+    x, p = ca.SX.sym("x", 12), ca.SX.sym("p", 2)
+    for r in range(2):
+        terms = sum(ca.sin(x[i] * x[j] + i - j + r) for i in range(12) for j in range(12))
+        a, b = (float(v) for v in ca.Function("f", [x], [terms, ca.sum2(ca.jacobian(terms, x))])([0.1] * 12))
+        nlp = {"x": x[:2], "p": p, "f": ca.sumsqr(x[:2] - p) + r * x[0] ** 4, "g": x[0] + x[1]}
+        f = float(ca.nlpsol("s", "ipopt", nlp, {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"})(
+            x0=0, p=[1, 2], lbg=-1, ubg=1)["f"])
+        for out, _ in outs:
+            got = json.loads(out.splitlines()[r])
+            assert got["compiled"] == [True, True]
+            assert got["a"] == pytest.approx(a, rel=1e-12) and got["b"] == pytest.approx(b, rel=1e-12)
+            assert got["f"] == pytest.approx(f, rel=1e-6, abs=1e-9)
+    assert len(list(tmp_path.glob("mpfc_race_a_and_1_*.so"))) == 2
+    assert len(list(tmp_path.glob("mpfc_race_nlp-ipopt-*.deps.so"))) == 2
+    assert not list(tmp_path.glob("*.tmp")) and not list((tmp_path / "work").iterdir())
+
+
+@pytest.mark.parametrize("what", ["library", "nlp functions"])
+def test_a_build_of_the_same_code_while_this_one_compiles_does_not_disturb_it(tmp_path, monkeypatch, what):
+    """Another builder of the same library (another process, here a build made from inside this
+    one's compiler call) writes, compiles and cleans up its C source between this build's writing
+    its source and compiling it: each has its own source, so both compile (a lost source would
+    fail the compiler, and the build would warn and fall back to interpreted evaluation)."""
+    import subprocess
+
+    monkeypatch.setenv("MPFC_BUILD_PROGRESS", "0")
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "expand": True}
+    cap = _WallCap(_small_nlp(), cap=1e9)
+
+    def build() -> tuple[Any, codegen.BuildInfo]:
+        if what == "library":
+            return codegen.build_function(_small_function(2.0), compiled=True, cache_dir=tmp_path)
+        return codegen.build_nlpsol("mpfc_test_twice", "ipopt", _small_nlp(), opts, compiled=True,
+                                    cache_dir=tmp_path, iteration_callback=cap)
+
+    real, inner, started = subprocess.run, [], []
+
+    def run(*args: Any, **kwargs: Any) -> Any:
+        if not started:
+            started.append(True)
+            inner.append(build())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(subprocess, "run", run)
+    fn, outer = build()
+    assert inner and inner[0][1].compiled and not inner[0][1].cache_hit
+    assert outer.compiled and not outer.cache_hit and outer.path == inner[0][1].path
+    if what == "library":
+        np.testing.assert_allclose(np.asarray(fn([0.1, 0.2, 0.3])).ravel(), 2 * np.sin([0.1, 0.2, 0.3]) + 0.14,
+                                   atol=1e-12)
+    else:
+        np.testing.assert_allclose(np.asarray(fn(x0=0, p=[1, 2], lbg=-1, ubg=1)["x"]).ravel(), [0, 1], atol=1e-7)
+    assert not list(tmp_path.glob("*.tmp")) and not list((tmp_path / "work").iterdir())

@@ -218,6 +218,21 @@ def _in_directory(path: FilePath) -> Iterator[None]:
         os.chdir(old)
 
 
+@contextlib.contextmanager
+def _scratch(work: FilePath) -> Iterator[FilePath]:
+    """A directory of one build's own under ``work``, removed afterwards. A library's C source
+    has a fixed name (the library's); several processes may build the same library into one
+    cache at once (the workers of a study or of a test run), so each writes its source in a
+    directory of its own, compiles it to a unique temporary file and renames that into place
+    (atomic: a reader sees the old file or the whole new one, and every writer's is the same)."""
+    work.mkdir(parents=True, exist_ok=True)
+    path = FilePath(tempfile.mkdtemp(dir=work, prefix="build-"))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
 def _key(plugin: str, nlp: dict, opts: Mapping[str, Any], flags: Sequence[str]) -> str:
     fn = ca.Function("mpfc_nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
     h = hashlib.sha256()
@@ -332,12 +347,12 @@ def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, A
     if lib.exists():
         return ca.nlpsol(name, plugin, str(lib), opts), BuildInfo(True, True, lib, time.perf_counter() - t0)
     cc = compiler_available()
-    work = lib.parent / "work"
-    src = work / (lib.name.removesuffix(".so").replace("-", "_").replace(".", "_") + ".c")  # a C identifier
     t1 = time.perf_counter()
     cpu0 = _children_cpu()
-    with _progress(f"{name} ({plugin}, {nlp['x'].numel()} variables, NLP functions)") as prog:
-        with _in_directory(work):
+    label = f"{name} ({plugin}, {nlp['x'].numel()} variables, NLP functions)"
+    with _progress(label) as prog, _scratch(lib.parent / "work") as scratch:
+        src = scratch / (lib.name.removesuffix(".so").replace("-", "_").replace(".", "_") + ".c")  # a C identifier
+        with _in_directory(scratch):
             ca.nlpsol(name, plugin, nlp, options).generate_dependencies(src.name)
         size = src.stat().st_size
         prog["size"] = size
@@ -345,7 +360,6 @@ def _nlpsol_from_library(name: str, plugin: str, nlp: dict, options: dict[str, A
         os.close(fd)
         done = subprocess.run([str(cc), *flags, "-shared", str(src), "-o", tmp, "-lm"],
                               capture_output=True, text=True, check=False)
-    src.unlink(missing_ok=True)
     _count_build()
     made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": (name,),
                             "compiler_cpu_seconds": _children_cpu() - cpu0}
@@ -446,25 +460,21 @@ def _compile(fns: list[ca.Function], lib: FilePath, cc: str, flags: Sequence[str
 
     cache = lib.parent
     names = tuple(fn.name() for fn in fns)
-    label, key = lib.stem.rsplit("_", 1)
-    work = cache / "work"
-    work.mkdir(exist_ok=True)
-    src = f"{label}_{key}.c"
     t1 = time.perf_counter()
     cpu0 = _children_cpu()
-    with _progress(", ".join(names)) as prog:
-        with _in_directory(work):
-            gen = ca.CodeGenerator(src)
+    with _progress(", ".join(names)) as prog, _scratch(cache / "work") as scratch:
+        src = scratch / f"{lib.stem}.c"
+        with _in_directory(scratch):
+            gen = ca.CodeGenerator(src.name)
             for fn in fns:
                 gen.add(fn)
             gen.generate()
-        size = (work / src).stat().st_size
+        size = src.stat().st_size
         prog["size"] = size
         fd, tmp = tempfile.mkstemp(dir=cache, suffix=".so.tmp")
         os.close(fd)
-        cmd = [cc, *flags, "-shared", str(work / src), "-o", tmp, "-lm"]
+        cmd = [cc, *flags, "-shared", str(src), "-o", tmp, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    (work / src).unlink(missing_ok=True)
     _count_build()
     made: dict[str, Any] = {"compile_seconds": time.perf_counter() - t1, "code_bytes": size, "functions": names,
                             "compiler_cpu_seconds": _children_cpu() - cpu0}
@@ -472,7 +482,7 @@ def _compile(fns: list[ca.Function], lib: FilePath, cc: str, flags: Sequence[str
         os.unlink(tmp)
         warn(f"compiling {', '.join(names)} failed ({done.stderr.strip()[:300]}): using interpreted evaluation")
         return fns, BuildInfo(False, False, None, time.perf_counter() - t0)
-    os.replace(tmp, lib)
+    os.replace(tmp, lib)  # atomic: a concurrent reader never sees a half-written file
     return [ca.external(n, str(lib)) for n in names], BuildInfo(True, False, lib, time.perf_counter() - t0, **made)
 
 
