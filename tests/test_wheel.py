@@ -4,8 +4,11 @@ virtual environment outside the checkout, and its commands run there.
 ``python -m build`` makes the sdist and then the wheel from the unpacked sdist, so a file that
 the sdist misses is missing from the wheel too. Everything runs from a temporary directory with
 ``PYTHONPATH`` removed, so the package that runs is the installed wheel, not ``src/`` (checked
-through ``mpfc.__file__``). The new environment installs the wheel's own dependencies from the
-package index, as a user's would; the module takes about a minute (most of it that install).
+through ``mpfc.__file__``). pip installs the wheel into the new environment without an index and
+without its dependencies: those (NumPy, CasADi, SciPy, Matplotlib, ...) the new environment finds
+in the test's own, whose site-packages it sees through a path file written after the install
+(installing them anew from the index took most of the module's time, and tested the index, not
+the wheel). Compiled code goes to the test run's code cache, as every other test's does.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ pytestmark = pytest.mark.slow
 
 def _env(tmp: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    env.update(MPLBACKEND="Agg", MPFC_CACHE_DIR=str(tmp / "cache"), PYTHONNOUSERSITE="1")
+    env.update(MPLBACKEND="Agg", PYTHONNOUSERSITE="1")
+    env.setdefault("MPFC_CACHE_DIR", str(tmp / "cache"))
     return env
 
 
@@ -64,12 +68,20 @@ def dist(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def venv(dist, tmp_path_factory) -> Path:
-    """A new virtual environment outside the checkout with the wheel (and its dependencies) installed."""
+    """A new virtual environment outside the checkout with the wheel installed by pip (no index, no
+    dependencies), which then sees the test environment's site-packages for the dependencies."""
+    import sysconfig
+
     home = tmp_path_factory.mktemp("user")
     env = _env(home)
-    _run([sys.executable, "-m", "venv", str(home / "venv")], cwd=home, env=env)
-    _run([str(home / "venv" / "bin" / "python"), "-m", "pip", "install", "--quiet", str(dist["wheel"])],
-         cwd=home, env=env)
+    _run([sys.executable, "-m", "venv", "--without-pip", str(home / "venv")], cwd=home, env=env)
+    python = home / "venv" / "bin" / "python"
+    _run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-index", "--no-deps",
+          str(dist["wheel"])], cwd=home, env=env)
+    site = _run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=home, env=env)
+    ours = dict.fromkeys(sysconfig.get_paths()[k] for k in ("purelib", "platlib"))
+    # plain directory lines: the .pth files in them (this checkout's editable install) stay inactive
+    (Path(site.stdout.strip()) / "mpfc_test_dependencies.pth").write_text("".join(f"{p}\n" for p in ours))
     return home / "venv"
 
 
