@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import pytest
 
@@ -17,13 +19,53 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.slow)
 
 
+#: The test modules that take longest (CPU seconds of a full run, most first). With
+#: ``--dist loadscope`` the workers take them before the others (longest first), so that no worker
+#: is left alone with a long module at the end of the run; the rest follow in xdist's order.
+LONGEST_MODULES = (
+    "test_docs", "test_parametric", "test_stability", "test_deploy", "test_corridor", "test_backends",
+    "test_examples", "test_study", "test_builds", "test_wheel", "test_approach", "test_stress_quick",
+    "test_realtime", "test_stagewise", "test_viability", "test_joint_approach", "test_readme",
+    "test_input_delay", "test_scenario", "test_simulate", "test_cli", "test_riccati", "test_stress_verdict",
+    "test_output_space", "test_animate", "test_layers", "test_sensitivity", "test_reliability", "test_run_exit",
+)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadscope`` handing out :data:`LONGEST_MODULES` first (longest processing time first)."""
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    rank = {f"tests/{name}.py": i for i, name in enumerate(LONGEST_MODULES)}
+
+    class LongestFirst(LoadScopeScheduling):
+        def _assign_work_unit(self, node):
+            if not getattr(self, "_ordered", False):  # the work queue is complete at the first assignment
+                ordered = sorted(self.workqueue.items(), key=lambda item: rank.get(item[0].split("::")[0], len(rank)))
+                self.workqueue.clear()
+                self.workqueue.update(ordered)
+                self._ordered = True
+            super()._assign_work_unit(node)
+
+    return LongestFirst(config, log)
+
+
 @pytest.fixture(scope="session", autouse=True)
-def _own_code_cache(tmp_path_factory):
-    """Compiled code goes to a cache of this test run's own (one per xdist worker), not to the
-    user's ``~/.cache/mpfc``: two test runs, or two workers, building the same library at once would
-    write the same source file in the cache's work directory. Child processes inherit it."""
+def _run_code_cache(tmp_path_factory):
+    """Compiled code goes to a cache of this test run's own, not to the user's ``~/.cache/mpfc``:
+    a fresh cache, so that the run builds what a fresh checkout builds. Every xdist worker of the
+    run shares it (the run's base temporary directory, the parent of each worker's), so that a
+    library that several modules use is compiled once; the builds write their sources in
+    directories of their own and rename their results into place, so workers building the same
+    library at once do not disturb each other (tests/test_builds.py checks it). Child processes
+    inherit it."""
+    base = tmp_path_factory.getbasetemp()
+    cache = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "mpfc_cache"
+    cache.mkdir(exist_ok=True)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MPFC_CACHE_DIR", str(tmp_path_factory.mktemp("mpfc_cache")))
+        mp.setenv("MPFC_CACHE_DIR", str(cache))
         yield
 
 
