@@ -14,6 +14,8 @@
   and nothing typed again. The performance page's rows are ``performance.json``'s (the rows
   :func:`mpfc.bench.write_json` writes), or ``$MPFC_BENCH_JSON``'s, a ``mpfc bench`` output of your
   own. Everything generated goes to ``docs/_generated/`` (not in git).
+- :func:`share_navigation`: furo's sidebar tree is made once per group of pages that differ in it
+  only by which entry is the current page (instead of once for each of the site's ~460 pages).
 """
 
 from __future__ import annotations
@@ -361,8 +363,82 @@ def write_api_index() -> None:
         target.write_text(text)
 
 
+#: furo's navigation entry of the current page (``toctree-lN current current-page``, linked as ``#``).
+_CURRENT = re.compile(r'(<li class="toctree-l\d+) current current-page("><a class=")current (reference internal" href=")#(")')
+
+
+def share_navigation(app: Any) -> None:
+    """Make furo's navigation tree once per group of pages that have the same tree but for the
+    current page's entry, and the other pages' from it by moving that entry's mark.
+
+    For every page furo asks Sphinx for the whole toctree and parses it with BeautifulSoup: on
+    this site (340 API pages, 100 source pages) that was most of the build's CPU. The tree of a
+    page that has no toctree of its own depends only on its directory (the links are relative),
+    the branch it hangs in (its ancestors and the toctree of its parent that lists it, marked
+    current and open) and its own entry (marked current, linked as ``#``); pages that share the
+    first two share the tree with the current entry moved. A page whose entry is not found
+    exactly once gets furo's own computation.
+    """
+    import posixpath
+
+    import furo
+    from sphinx import addnodes
+
+    compute = furo._compute_navigation_tree
+    groups: dict[tuple[Any, ...], tuple[str, str | None]] = {}
+    in_trees: set[str] = set()
+    branches: dict[str, tuple[str, int]] = {}  # page -> (its parent, which of the parent's toctrees lists it)
+    relations: dict[str, Any] = {}
+
+    def href(page: str) -> str:
+        return posixpath.basename(page) + app.builder.link_suffix
+
+    def branch(page: str) -> tuple[str, int] | None:
+        if not in_trees:
+            in_trees.update(doc for docs in app.env.toctree_includes.values() for doc in docs)
+            relations.update(app.env.collect_relations())
+        if page not in in_trees:
+            return None
+        if page not in branches:
+            parent = relations.get(page, [None])[0]
+            if parent is None:
+                return None
+            for k, node in enumerate(app.env.get_doctree(parent).findall(addnodes.toctree)):
+                for _, ref in node["entries"]:
+                    branches.setdefault(ref, (parent, k))
+        return branches.get(page)
+
+    def shared(context: dict[str, Any]) -> str:
+        page = context.get("pagename")
+        if not page or app.env.toctree_includes.get(page):
+            return compute(context)
+        where = branch(page)
+        if page in in_trees and where is None:
+            return compute(context)
+        key = (posixpath.dirname(page), tuple(str(p.get("link")) for p in context.get("parents") or ()), where)
+        if key not in groups:
+            tree = compute(context)
+            if len(_CURRENT.findall(tree)) == (page in in_trees):
+                groups[key] = (tree, page if page in in_trees else None)
+            return tree
+        tree, marked = groups[key]
+        if marked is not None:  # the group's first page's entry, unmarked
+            tree = _CURRENT.sub(lambda m: m[1] + m[2] + m[3] + href(marked) + m[4], tree)
+        if page in in_trees:
+            mine = re.compile(r'(<li class="toctree-l\d+)("><a class=")(reference internal" href=")'
+                              + re.escape(href(page)) + '(")')
+            tree, found = mine.subn(lambda m: m[1] + " current current-page" + m[2] + "current " + m[3] + "#" + m[4], tree)
+            if found != 1:
+                return compute(context)
+        return tree
+
+    furo._compute_navigation_tree = shared
+
+
 def _on_builder_inited(app: Any) -> None:
     write_results()
+    if app.config.html_theme == "furo":
+        share_navigation(app)
 
 
 def setup(app: Any) -> dict[str, Any]:
