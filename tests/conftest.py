@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import casadi as ca
 import pytest
@@ -17,6 +18,58 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if "built_site" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.slow)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
+                     help="show the N test modules that took the most CPU time (user + system, of the test "
+                          "process and of the child processes it waited for: compilers, Sphinx, studies' workers)")
+
+
+def _cpu_seconds() -> float:
+    import resource
+
+    me, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + children.ru_utime + children.ru_stime
+
+
+_CPU_MARK = [0.0]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    _CPU_MARK[0] = _cpu_seconds()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
+    """Each phase's report carries the CPU seconds since the last one (``--cpu-durations``; xdist
+    sends a report's user properties from the worker to the controller)."""
+    outcome = yield
+    if item.config.getoption("cpu_durations") is not None:
+        now = _cpu_seconds()
+        outcome.get_result().user_properties.append(("cpu_seconds", now - _CPU_MARK[0]))
+        _CPU_MARK[0] = now
+
+
+_CPU_BY_MODULE: dict[str, float] = {}
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    for name, value in report.user_properties:
+        if name == "cpu_seconds":
+            module = report.nodeid.split("::")[0]
+            _CPU_BY_MODULE[module] = _CPU_BY_MODULE.get(module, 0.0) + float(value)
+
+
+def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:
+    count = config.getoption("cpu_durations")
+    if count is None or not _CPU_BY_MODULE:
+        return
+    terminalreporter.write_sep("=", f"CPU seconds of the {count} costliest test modules")
+    for module, seconds in sorted(_CPU_BY_MODULE.items(), key=lambda kv: -kv[1])[:count]:
+        terminalreporter.write_line(f"{seconds:8.1f}  {module}")
+    terminalreporter.write_line(f"{sum(_CPU_BY_MODULE.values()):8.1f}  in all, {len(_CPU_BY_MODULE)} modules")
 
 
 #: The test modules that take longest (CPU seconds of a full run, most first). With
