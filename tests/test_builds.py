@@ -270,6 +270,28 @@ def test_the_optimization_level_is_checked_and_keys_the_cache(tmp_path):
         BuildSettings(inline_max_horizon=-1)
 
 
+@pytest.mark.parametrize("backend", ["ipopt", "fatrop"])
+def test_the_nlpsol_back_ends_build_at_the_options_level(backend, monkeypatch, line10):
+    """IPOPT's compiled solver (and FATROP's where it is not built stage by stage) is compiled at
+    BuildSettings.optimization, as every other build is (here without compiling: the level the
+    build is asked for)."""
+    from mpfc.solvers import BuildSettings, nlpsol
+
+    asked = []
+    real = nlpsol.build_nlpsol
+
+    def build(*args: Any, **kwargs: Any) -> Any:
+        asked.append(kwargs.get("optimization"))
+        return real(*args, **{**kwargs, "compiled": False})
+
+    monkeypatch.setattr(nlpsol, "build_nlpsol", build)
+    monkeypatch.setattr(nlpsol, "stagewise_supported", lambda tr: False)
+    tr = mpfc.Controller(line10(3), options=mpfc.SolverOptions(backend=backend)).transcription
+    cls = {"ipopt": nlpsol.IpoptBackend, "fatrop": nlpsol.FatropBackend}[backend]
+    cls(tr, mpfc.SolverOptions(backend=backend, compiled=True, build=BuildSettings(optimization="-O1")))
+    assert asked[-1] == "-O1"
+
+
 def test_the_same_options_build_the_same_code_in_every_process(tmp_path):
     """No environment variable decides the generated code: a process with the old variables set
     to other values finds the library of this one's default options in the cache."""

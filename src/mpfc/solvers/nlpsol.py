@@ -45,7 +45,7 @@ class IpoptBackend(Backend):
         self._warm_cap = None if options.max_time is None else _WallCap(tr.nlp, options.max_time)
         self._warm, self.build = build_nlpsol(
             "mpfc_ipopt", "ipopt", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir,
-            iteration_callback=self._warm_cap,
+            iteration_callback=self._warm_cap, optimization=options.build.optimization,
         )
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
@@ -97,7 +97,8 @@ class FatropBackend(Backend):
                 self.build = replace(info, seconds=time.perf_counter() - t0)
                 return
         self._solver, self.build = build_nlpsol(
-            "mpfc_fatrop", "fatrop", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir
+            "mpfc_fatrop", "fatrop", tr.nlp, opts, compiled=options.compiled, cache_dir=options.cache_dir,
+            optimization=options.build.optimization,
         )
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
