@@ -16,10 +16,12 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/mpfc robot --out out/robot
 
 # The tests run in parallel, one worker per core (pytest-xdist; JOBS=1 runs them in one process).
-# --dist loadscope keeps each module on one worker, so that a module's shared closed loops and
-# code caches are built once. Compiled code goes to a cache of each worker's own (tests/conftest.py).
+# --dist loadscope keeps each module on one worker, so that a module's shared closed loops are
+# built once, and hands out the longest modules first; compiled code goes to one cache that the
+# run's workers share (tests/conftest.py). --cpu-durations=N lists the N modules that cost the
+# most CPU (e.g. make test PYTEST_ARGS=--cpu-durations=20).
 JOBS   ?= auto
-PYTEST := MPLBACKEND=Agg $(BIN)/python -m pytest -n $(JOBS) --dist loadscope
+PYTEST := MPLBACKEND=Agg $(BIN)/python -m pytest -n $(JOBS) --dist loadscope $(PYTEST_ARGS)
 
 # make test: the full suite, what CI runs (.ci/run): ruff, mypy, then every test, the import
 # contract (tests/test_layers.py) and the closed loops marked slow included.
