@@ -15,6 +15,7 @@ from mpfc.models.paper_robot import ROBOT_X0, robot_problem, robot_tracking_prob
 from mpfc.ocp import codegen
 from mpfc.ocp.transcription import MultipleShooting
 from mpfc.paths import splines
+from mpfc.solvers import BuildSettings
 
 N = 6
 X0 = ROBOT_X0
@@ -422,14 +423,18 @@ def _corner_update(bend: float) -> dict:
 
 
 X0_CORNER = np.array([0.0, 0.05, 0.0, 0.0])
+# The corner's compiled tests build 736 kB of C, at -O1: what they check (the path a parameter of
+# the code, one compilation for a sweep) holds at every level, and gcc's -O3 took most of the
+# module's CPU on this one library.
+CORNER_BUILD = BuildSettings(optimization="-O1")
 
 
-@pytest.mark.slow  # one compilation of 736 kB of C: 24 s of compiler CPU (measured), shared with the sweep
+@pytest.mark.slow  # one compilation of 736 kB of C (at -O1), shared with the sweep
 def test_compiled_and_interpreted_agree_after_a_path_update(cache):
     runs = []
     for compiled in (False, True):
         c = mpfc.Controller(_corner(0.3), options=mpfc.SolverOptions(backend="ipopt", compiled=compiled,
-                                                                      cache_dir=cache))
+                                                                      cache_dir=cache, build=CORNER_BUILD))
         assert c.build.compiled is compiled
         c.step(X0_CORNER)
         assert c.update(**_corner_update(0.5)) and c.rebuilds == 0
@@ -442,7 +447,7 @@ def test_compiled_and_interpreted_agree_after_a_path_update(cache):
 def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
     """10 parametric waypoint paths of 3 points (another bend each): one compilation, ten plans;
     a fresh controller of another such path finds the solver's code in the cache."""
-    opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache)
+    opts = mpfc.SolverOptions(backend="ipopt", compiled=True, cache_dir=cache, build=CORNER_BUILD)
     before = codegen.build_count()
     c = mpfc.Controller(_corner(0.3), options=opts)
     built = codegen.build_count()
