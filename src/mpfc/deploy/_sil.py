@@ -253,41 +253,28 @@ class CController(Controller):
 
 
 def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projection: str = "closest",
-                projection_grid: int | None = None) -> Controller:
+                projection_grid: int | None = None, input_delay: int = 0, policy: Any = None) -> Controller:
     """The Python :class:`~mpfc.Controller` that an exported package mirrors, step 0 included.
 
     A package has no IPOPT: its cold start (the first step, or the first after a reset) is
     the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a cold
-    interior point, up to ``first_max_iter`` iterations. This controller does the same in
-    Python (its other steps are the back-end's own), so that it and the C controller solve
+    interior point, up to ``first_max_iter`` iterations, which is also the default
+    ``cold_start`` of the Python ``riccati`` and ``rti`` controllers. This is that controller
+    (``cold_start="sqp"`` whatever ``options`` say), so that it and the C controller solve
     the same problems from step 0: the software-in-the-loop tests compare the two.
     """
     from dataclasses import replace
 
-    from mpfc.solvers.riccati_qp import WarmStart
     from mpfc.solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
-    c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
-    backend = c.backend
-    if not isinstance(backend, (RiccatiBackend, RiccatiRtiBackend)):
+    if options.backend not in ("riccati", "rti"):
         raise ConfigurationError(
             f"options.backend: expected 'riccati' or 'rti' on the Riccati QP (what a package runs), got {options.backend!r}")
-    sqp = backend if isinstance(backend, RiccatiBackend) else RiccatiBackend(
-        c.transcription, options.with_backend("riccati"))
-    n, m = c.transcription.n_variables, c.transcription.n_constraints
-
-    def solve_first(x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> Any:  # the package has no time cap
-        if isinstance(backend, RiccatiRtiBackend):
-            backend._warm = WarmStart.COLD  # the next real-time iteration starts its interior point cold
-        sqp._last_ipm = None
-        saved = sqp.options
-        sqp.options = replace(saved, max_iter=saved.first_max_iter)
-        try:
-            return sqp.solve(x0, params, np.zeros(n), np.zeros(m))
-        finally:
-            sqp.options = saved
-
-    backend.solve_first = solve_first  # type: ignore[method-assign]
+    options = replace(options, **{options.backend: replace(options.settings, cold_start="sqp")})
+    c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid,
+                   input_delay=input_delay, policy=policy)
+    if not isinstance(c.backend, (RiccatiBackend, RiccatiRtiBackend)):  # pragma: no cover - sqp refuses the active set
+        raise ConfigurationError(f"options.backend: expected the Riccati QP, got {type(c.backend).__name__}")
     return c
 
 

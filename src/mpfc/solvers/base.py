@@ -154,19 +154,27 @@ class Backend:
         self.tr = tr
         self.options = options
         self.build: BuildInfo = BuildInfo(False, False, None, 0.0)
+        self._warm_start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._capped: tuple[ca.Function, _WallCap] | None = None
+        if not self.ipopt_cold_start(options):
+            return  # a back-end with its own cold start builds no IPOPT
         opts = ipopt_options(options, options.first_mu_init, warm=False)
         opts["ipopt.max_iter"] = options.first_max_iter
         opts.pop("ipopt.max_wall_time", None)  # the cold first solve runs before the loop: no real-time cap
-        self._warm_start: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         opts.update(options.raw if options.backend == "ipopt" else {})
         self._first = ca.nlpsol("mpfc_first", "ipopt", tr.nlp, opts)
         # the cold start inside the loop (after failures) has the step's max_time; built here,
         # not at its first use, so that its construction (~1 s) is never inside a step
-        self._capped: tuple[ca.Function, _WallCap] | None = None
         if options.max_time is not None:
             cap = _WallCap(tr.nlp, options.max_time)
             self._capped = (ca.nlpsol("mpfc_cold", "ipopt", tr.nlp, {**opts, "ipopt.max_wall_time": options.max_time,
                                                                    "iteration_callback": cap}), cap)
+
+    @classmethod
+    def ipopt_cold_start(cls, options: SolverOptions) -> bool:
+        """Whether this back-end solves its cold starts with IPOPT (:meth:`solve_first`); a
+        back-end with a cold start of its own overrides both."""
+        return True
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:

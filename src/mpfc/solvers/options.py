@@ -36,6 +36,15 @@ def _hessian(name: str, value: Any) -> None:
         raise ConfigurationError(f"{name}: expected 'gauss-newton' or 'exact', got {value!r}")
 
 
+COLD_STARTS = ("sqp", "ipopt")
+"""How ``riccati`` and ``rti`` solve a cold start (see :attr:`RiccatiSettings.cold_start`)."""
+
+
+def _cold_start(name: str, value: Any) -> None:
+    if value is not None and value not in COLD_STARTS:
+        raise ConfigurationError(f"{name}: expected None, 'sqp' or 'ipopt', got {value!r}")
+
+
 def _qp_solver(name: str, value: Any) -> None:
     if value is not None and value != "riccati" and (not isinstance(value, str) or not ca.has_conic(value)):
         raise ConfigurationError(
@@ -142,13 +151,22 @@ class RiccatiSettings:
     ipm_iterations
         Largest number of interior-point iterations per QP (it stops earlier once the QP is
         solved; the generated code skips the remaining ones).
+    cold_start
+        How a cold start (the first step, and the first after ``cold_start_after`` failures)
+        is solved: ``"sqp"`` (what ``None``, the default, means) is the exported C package's
+        own, the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a
+        cold interior point, up to ``first_max_iter`` iterations, so that the Python
+        controller and its package solve the same problems from step 0; ``"ipopt"`` solves it
+        with IPOPT (its interior point reaches far starts the SQP may not; a package cannot).
     """
 
     backends: ClassVar[tuple[str, ...]] = ("riccati",)
     ipm_iterations: int = 50
+    cold_start: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ipm_iterations", val.integer("riccati.ipm_iterations", self.ipm_iterations))
+        _cold_start("riccati.cold_start", self.cold_start)
 
 
 @dataclass(frozen=True)
@@ -179,6 +197,11 @@ class RtiSettings:
         that QP solver.
     ipm_iterations
         Largest number of interior-point iterations per QP of the Riccati QP.
+    cold_start
+        How a cold start is solved (as :attr:`RiccatiSettings.cold_start`): ``None`` (default)
+        is ``"sqp"`` on the Riccati QP (the exported package's way) and ``"ipopt"`` on the
+        active-set RTI (which has no Riccati SQP and cannot be exported); ``"sqp"`` there is
+        refused.
     """
 
     backends: ClassVar[tuple[str, ...]] = ("rti",)
@@ -188,9 +211,11 @@ class RtiSettings:
     hessian: str = "gauss-newton"
     qp_solver: str | None = None
     ipm_iterations: int = 50
+    cold_start: str | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        _cold_start("rti.cold_start", self.cold_start)
         set_(self, "iterations", val.integer("rti.iterations", self.iterations))
         set_(self, "tolerance", val.scalar("rti.tolerance", self.tolerance, positive=True))
         if self.feedback not in ("qp", "sensitivity"):
@@ -232,9 +257,10 @@ class SolverOptions:
         longer is reported as ``TIME_LIMIT`` and the fallback applies. The cold first solve,
         which runs before the loop, is not capped by it (``first_max_iter`` caps it).
     first_max_iter
-        Iteration cap of the cold first solve (IPOPT, for every back-end).
+        Iteration cap of a cold solve (IPOPT's, or the SQP's of ``riccati`` and ``rti`` with
+        their default ``cold_start``).
     first_mu_init
-        Initial barrier parameter of the cold first solve (IPOPT, for every back-end).
+        Initial barrier parameter of a cold IPOPT solve.
     tol
         Convergence tolerance (IPOPT/FATROP ``tol``, SQP primal tolerance).
     tol_du
@@ -302,7 +328,7 @@ class SolverOptions:
     def with_backend(self, backend: str) -> SolverOptions:
         """These options for another back-end: the common fields kept, the new back-end's record
         made from the old one's fields of the same name (``hessian`` and ``qp_solver`` between
-        ``sqp`` and ``rti``, ``ipm_iterations`` between ``riccati`` and ``rti``, ``mu_init``
+        ``sqp`` and ``rti``, ``ipm_iterations`` and ``cold_start`` between ``riccati`` and ``rti``, ``mu_init``
         between ``ipopt`` and ``fatrop``), every other record at its defaults."""
         backend_class(backend)
         old = self.settings
@@ -321,6 +347,7 @@ FILE_KEYS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
     "hessian": {"sqp": ("sqp", "hessian"), "rti": ("rti", "hessian")},
     "qp_solver": {"sqp": ("sqp", "qp_solver"), "rti": ("rti", "qp_solver")},
     "ipm_iterations": {"riccati": ("riccati", "ipm_iterations"), "rti": ("rti", "ipm_iterations")},
+    "cold_start": {"riccati": ("riccati", "cold_start"), "rti": ("rti", "cold_start")},
     "rti_iterations": {"rti": ("rti", "iterations")},
     "rti_tolerance": {"rti": ("rti", "tolerance")},
     "rti_feedback": {"rti": ("rti", "feedback")},
@@ -332,7 +359,7 @@ FILE_KEYS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
 common fields: key -> {back-end (``"*"``: every one) -> (record field, its field)}."""
 KEYS: tuple[str, ...] = ("backend", "compiled", "cache_dir", "max_iter", "max_time", "first_max_iter", "tol", "tol_du",
                          "mu_init", "first_mu_init", "hessian", "qp_solver", "rti_iterations", "rti_tolerance",
-                         "rti_feedback", "ipm_iterations", "raw", "optimization", "inline_max_horizon",
+                         "rti_feedback", "ipm_iterations", "cold_start", "raw", "optimization", "inline_max_horizon",
                          "compiled_inline_max_horizon")
 """Every key a problem file's ``[solver]`` table takes (the common fields and :data:`FILE_KEYS`)."""
 

@@ -106,6 +106,11 @@ class RiccatiBackend(Backend):
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """SQP iterations from the shifted plan until converged, ``max_iter`` or ``max_time``."""
+        return self._sqp(x0, params, lam_x, lam_g, self.options.max_iter, self.options.max_time)
+
+    def _sqp(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, max_iter: int,
+             max_time: float | None) -> SolveOutput:
+        """:meth:`solve` with its caps: at most ``max_iter`` SQP iterations and ``max_time`` seconds."""
         opts = self.options
         t0 = time.perf_counter()
         # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
@@ -140,9 +145,9 @@ class RiccatiBackend(Backend):
         else:  # with the small push where the last step's final QP was near its solution
             warm = WarmStart.SHIFTED_NEAR if self._last_near else WarmStart.SHIFTED
         longest = 0.0  # the longest SQP iteration of this solve (s)
-        for iterations in range(1, opts.max_iter + 1):  # noqa: B007
+        for iterations in range(1, max_iter + 1):  # noqa: B007
             t_it = time.perf_counter()
-            if opts.max_time is not None and iterations > 1 and t_it - t0 + longest > opts.max_time:
+            if max_time is not None and iterations > 1 and t_it - t0 + longest > max_time:
                 # an iteration as long as the longest so far would end past the budget: stop
                 # before it (checking only after it overshot max_time by up to one iteration)
                 status, message, iterations = SolverStatus.TIME_LIMIT, "max_time (the next iteration would pass it)", iterations - 1
@@ -192,7 +197,7 @@ class RiccatiBackend(Backend):
                 status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
                 break
             longest = max(longest, time.perf_counter() - t_it)
-            if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
+            if max_time is not None and time.perf_counter() - t0 > max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
                 break
         self._last_near = warm is WarmStart.NEAR  # the last QP's step and multipliers were small
@@ -276,10 +281,21 @@ class RiccatiBackend(Backend):
         s_d = max(self.S_MAX, float(np.abs(lam, out=lam).mean())) / self.S_MAX
         return bool(du <= self.options.tol_du * s_d and du <= self.ACCEPTABLE_DUAL_INF)
 
+    @classmethod
+    def ipopt_cold_start(cls, options: SolverOptions) -> bool:
+        """IPOPT only with ``riccati.cold_start="ipopt"`` (the default is the SQP's own cold start)."""
+        return options.riccati.cold_start == "ipopt"
+
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """The cold IPOPT solve; the next QP starts its interior point cold."""
+        """A cold solve: the SQP from ``x0`` with a cold interior point, up to ``first_max_iter``
+        iterations (the exported package's cold start; ``max_time`` only when ``capped``), or
+        IPOPT with ``riccati.cold_start="ipopt"``. The next QP starts its interior point cold."""
         self._last_ipm = None  # a new closed loop: nothing to warm-start from
-        return super().solve_first(x0, params, capped=capped)
+        if self.ipopt_cold_start(self.options):
+            return super().solve_first(x0, params, capped=capped)
+        opts = self.options
+        return self._sqp(x0, params, np.zeros(self.tr.n_variables), np.zeros(self.tr.n_constraints),
+                         opts.first_max_iter, opts.max_time if capped else None)
 
 
 @register
@@ -333,6 +349,8 @@ class RiccatiRtiBackend(Backend):
             self._dz0 = self._correct_call.args[3]
         self._nz = tr.ocp.nz
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
+        # the cold start's SQP (riccati's, with the same interior point and caps), unless IPOPT
+        self._cold = None if self.ipopt_cold_start(options) else RiccatiBackend(tr, options.with_backend("riccati"))
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -344,6 +362,10 @@ class RiccatiRtiBackend(Backend):
             raise ConfigurationError(
                 f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (rti.qp_solver=None or 'riccati', a "
                 "least-squares cost, no terminal equalities); the active-set RTI takes 'qp'")
+        if options.rti.cold_start == "sqp":
+            raise ConfigurationError(
+                "rti.cold_start: 'sqp' is the Riccati SQP (rti.qp_solver=None or 'riccati', a least-squares cost, "
+                "no terminal equalities); the active-set RTI starts with IPOPT (cold_start=None or 'ipopt')")
         return ActiveSetRtiBackend(tr, options)
 
     def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
@@ -470,12 +492,20 @@ class RiccatiRtiBackend(Backend):
         self.prepare(x0, params, lam_x, lam_g)
         return self.feedback(params)
 
+    @classmethod
+    def ipopt_cold_start(cls, options: SolverOptions) -> bool:
+        """IPOPT only with ``rti.cold_start="ipopt"`` (the default is the Riccati SQP's cold start)."""
+        return options.rti.cold_start == "ipopt"
+
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """The cold IPOPT solve; the next QP starts its interior point cold."""
+        """A cold solve (:meth:`RiccatiBackend.solve_first`: the exported package's Gauss-Newton
+        SQP, or IPOPT with ``rti.cold_start="ipopt"``); the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
         self._prepared = False
         self._sens = None
-        return super().solve_first(x0, params, capped=capped)
+        if self._cold is None:
+            return super().solve_first(x0, params, capped=capped)
+        return self._cold.solve_first(x0, params, capped=capped)
 
 
 # SolveOutput(...) costs ~5 us (dataclass __init__: one object.__setattr__ per field); this
