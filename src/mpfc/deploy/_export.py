@@ -52,7 +52,9 @@ def check_exportable(controller: Any) -> None:
     """Raise :class:`~mpfc.ConfigurationError` naming why ``controller`` cannot be exported.
 
     Exportable: path following with back-end ``rti`` on the Riccati QP or ``riccati`` (both
-    CasADi functions generated as C, with mpfc's own C runtime around them).
+    CasADi functions generated as C, with mpfc's own C runtime around them), a failure policy
+    whose safe input is the default or a :class:`~mpfc.problem.viability.BrakingStop`, any
+    ``input_delay``.
     """
     from mpfc.problem.problems import PathFollowingProblem
     from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
@@ -80,18 +82,22 @@ def check_exportable(controller: Any) -> None:
             "not generated code; use the Riccati QP (qp_solver=None or 'riccati', a least-squares cost, "
             "no terminal equalities)"
         )
-    if controller.policy.safe_input is not None:
+    if controller.policy.safe_input is not None and _braking(controller) is None:
         raise ConfigurationError(
             "policy.safe_input: a Python function cannot be exported; the package's safe stop applies the "
-            "admissible input nearest zero (leave safe_input=None)"
-        )
-    if controller.input_delay:
-        raise ConfigurationError(
-            f"input_delay: the package predicts no dead time; expected 0, got {controller.input_delay} (predict the "
-            "state over the inputs in flight on the target before mpfc_feedback, or export with input_delay=0)"
+            "admissible input nearest zero (safe_input=None) or mpfc.problem.viability.BrakingStop"
         )
     if backend not in BACKENDS:  # pragma: no cover - the registry has no other back-ends
         raise ConfigurationError(f"backend: expected one of {list(BACKENDS)}, got {backend!r}")
+
+
+def _braking(controller: Any) -> Any:
+    """The controller's safe input if it is a :class:`~mpfc.problem.viability.BrakingStop` (the
+    one the package has in C), else None."""
+    from mpfc.problem.viability import BrakingStop
+
+    safe = controller.policy.safe_input
+    return safe if type(safe) is BrakingStop else None
 
 
 def fingerprint(controller: Any) -> str:
@@ -233,6 +239,8 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "work": sz,
         "projection": controller.projection,
         "projection_grid": sizes["grid"],
+        "input_delay": controller.input_delay,
+        "safe_input": "brake" if _braking(controller) is not None else None,
         "source": None if source is None else str(FilePath(source).resolve()),
         "example_steps": int(steps),
         "dt": problem.dt,
@@ -261,6 +269,10 @@ def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
     if model.output is not None:
         funcs["output"] = _renamed(model.h, "mpfc_gen_output")
     funcs["plant"] = _plant(controller)
+    if controller.input_delay:  # DelayPredictor's d model steps as one function (x, [u_1 .. u_d]) -> x_d
+        p = controller.problem
+        funcs["delay"] = _renamed(model_step(p.model, p.dt, p.substeps).fold(controller.input_delay).expand(),
+                                  "mpfc_gen_delay")
     return it, funcs
 
 
@@ -334,6 +346,9 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "WARM_NEXT_STEP": float(WarmStart.SHIFTED), "WARM_NEAR": float(WarmStart.NEAR),
         "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR),
         "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,
+        # Projector.keep_lap's stretches of a closed path (-inf and inf on an open one)
+        "LAP_HEAD": controller.projector._lap_head, "LAP_TAIL": controller.projector._lap_tail,
+        "BRAKE_DT": _braking(controller).dt if _braking(controller) is not None else problem.dt,
     }
     for k, v in consts.items():
         lines.append(f"#define MPFC_{k} ({_c_double(v)}) /* {v!r} */")
@@ -344,7 +359,9 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "HAS_OUTPUT": int(problem.model.output is not None),
         "RTI_SENSITIVITY": int(_sensitivity(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
-        "EXAMPLE_STEPS": steps,
+        "EXAMPLE_STEPS": steps, "INPUT_DELAY": controller.input_delay,
+        "SAFE_BRAKE": int(_braking(controller) is not None),
+        "NCHAINS": max(len(_braking(controller).chains) if _braking(controller) is not None else 0, 1),
     }
     for k, v in ints.items():
         lines.append(f"#define MPFC_{k} {int(v)}")
@@ -380,6 +397,13 @@ def _generated_header(names: dict[str, str]) -> str:
         "extern const double mpfc_grid_theta[];", "extern const double mpfc_grid_points[];",
         "extern const double mpfc_example_x0[];",
         "extern const double mpfc_design[];",
+        "extern const double mpfc_z_lb[];", "extern const double mpfc_z_ub[];",
+        "extern const int mpfc_design_z_lb[];", "extern const int mpfc_design_z_ub[];",
+        "extern const int mpfc_design_w_lb[];", "extern const int mpfc_design_w_ub[];",
+        "extern const int mpfc_chain_input[];", "extern const int mpfc_chain_length[];",
+        "extern const int mpfc_chain_before[];", "extern const int mpfc_chain_last[];",
+        "extern const double mpfc_brake_u_lb[];", "extern const double mpfc_brake_u_ub[];",
+        "extern const double mpfc_brake_x_lb[];", "extern const double mpfc_brake_x_ub[];",
         "", "#endif", "",
     ]
     return "\n".join(proto)
@@ -404,13 +428,45 @@ def _data_source(controller: Any, x0: Any) -> str:
         # the design parameters d of the parameter vector p = [z_init, d] (Transcription.params
         # names their slices: weights, references, bounds, constants), as the Python controller had them
         _array("double", "mpfc_design", tr.d if tr.d.size else np.zeros(1)),
-        "size_t mpfc_table_bytes(void)", "{",
-        "    return sizeof(int) * (size_t)(" + f"{tr.z_index.size} + {tr.w_index.size} + {len(proj.indices)}) +",
-        "           sizeof(double) * (size_t)(" + f"2 * {tr.n_variables} + 4 * {ocp.nw} + 2 * {model.nu} "
-        f"+ {proj.grid} * {1 + proj.dim} + {model.nx} + {max(tr.d.size, 1)});",
-        "}", "",
+        # Transcription.apply: the OCP's bounds (their finite entries are the ones d holds) and
+        # where in d each is (-1: not there)
+        _array("double", "mpfc_z_lb", ocp.z_lb), _array("double", "mpfc_z_ub", ocp.z_ub),
+        *(_array("int", f"mpfc_design_{name}", _design_positions(tr, name, size))
+          for name, size in (("z_lb", ocp.nz), ("z_ub", ocp.nz), ("w_lb", ocp.nw), ("w_ub", ocp.nw))),
+        *_braking_tables(controller),
     ]
+    n_int = tr.z_index.size + tr.w_index.size + len(proj.indices) + 2 * ocp.nz + 2 * ocp.nw
+    n_double = (2 * tr.n_variables + 4 * ocp.nw + 2 * model.nu + proj.grid * (1 + proj.dim) + model.nx
+                + max(tr.d.size, 1) + 2 * ocp.nz)
+    tables += ["size_t mpfc_table_bytes(void)", "{",
+               f"    return sizeof(int) * (size_t){n_int} + sizeof(double) * (size_t){n_double};", "}", ""]
     return "\n".join(tables)
+
+
+def _design_positions(tr: Any, name: str, size: int) -> np.ndarray:
+    """The positions in d of the slice ``name`` (``size`` entries), or -1 each without one."""
+    if name not in tr.design:
+        return -np.ones(size, dtype=int)
+    sl = tr.design.index(name)
+    return np.arange(sl.start, sl.stop)
+
+
+def _braking_tables(controller: Any) -> list[str]:
+    """The BrakingStop's chains (input, length, the last two states) and its bounds; one dummy
+    chain without one (C has no empty arrays)."""
+    brake = _braking(controller)
+    model = controller.problem.model
+    chains = brake.chains if brake is not None else ()
+    u_lb, u_ub = (brake.u_lb, brake.u_ub) if brake is not None else (model.u_lb, model.u_ub)
+    x_lb, x_ub = (brake.x_lb, brake.x_ub) if brake is not None else (model.x_lb, model.x_ub)
+    return [
+        _array("int", "mpfc_chain_input", [c.input for c in chains] or [0]),
+        _array("int", "mpfc_chain_length", [len(c.states) for c in chains] or [0]),
+        _array("int", "mpfc_chain_before", [c.states[-2] for c in chains] or [0]),
+        _array("int", "mpfc_chain_last", [c.states[-1] for c in chains] or [0]),
+        _array("double", "mpfc_brake_u_lb", u_lb), _array("double", "mpfc_brake_u_ub", u_ub),
+        _array("double", "mpfc_brake_x_lb", x_lb), _array("double", "mpfc_brake_x_ub", x_ub),
+    ]
 
 
 def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: str | None = None,
@@ -438,6 +494,7 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
     options = replace(pf.solver.with_backend(backend), compiled=False)
     if feedback is not None:
         options = replace(options, rti=replace(options.rti, feedback=feedback))  # RtiSettings checks the name
-    controller = Controller(pf.path_following, options=options, projection=pf.projection, input_delay=pf.input_delay)
+    controller = Controller(pf.path_following, options=options, projection=pf.projection, input_delay=pf.input_delay,
+                            policy=pf.policy)
     steps = max(1, int(round(pf.duration / pf.path_following.dt)))
     return export(controller, out, x0=pf.x0, steps=steps, source=file)

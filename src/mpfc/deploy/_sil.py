@@ -146,7 +146,7 @@ class CController(Controller):
         self.options = options
         self.projection = projection
         self.strict = False
-        self.input_delay = 0  # the package predicts no dead time
+        self.input_delay = int(manifest.get("input_delay", 0))  # the package predicts over it (mpfc_feedback)
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                               layout="bounds").transcribe(problem.ocp(parametric=True))
@@ -167,6 +167,8 @@ class CController(Controller):
         lib.mpfc_prediction.restype = None
         lib.mpfc_inject_failure.argtypes = [ctypes.c_void_p, ctypes.c_int]
         lib.mpfc_inject_failure.restype = None
+        lib.mpfc_set_design.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        lib.mpfc_set_in_flight.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         self.state_bytes = int(lib.mpfc_state_bytes())
         self.table_bytes = int(lib.mpfc_table_bytes())
         self._state = ctypes.create_string_buffer(self.state_bytes)
@@ -189,14 +191,52 @@ class CController(Controller):
         return self.state_bytes + self.table_bytes
 
     def reset(self, in_flight: Sequence[Any] | None = None) -> None:
-        """Forget the plan, theta and the warm start (``mpfc_reset``). The package has no input
-        delay compensation, so there are no inputs in flight."""
+        """Forget the plan, theta and the warm start (``mpfc_reset``); with an input delay d,
+        ``in_flight`` are the d inputs already sent, oldest first (``mpfc_set_in_flight``;
+        default: the admissible input nearest zero)."""
+        d, nu = self.input_delay, self.problem.model.nu
+        rows = None
         if in_flight is not None and len(in_flight) > 0:  # not `if in_flight:`, ambiguous for an array
-            raise ConfigurationError(f"in_flight: expected none (the exported C controller has input_delay = 0), "
-                                     f"got {len(in_flight)} inputs")
+            rows = np.asarray([np.asarray(u, dtype=float).reshape(-1) for u in in_flight], dtype=float)
+            if d == 0:
+                raise ConfigurationError(f"in_flight: expected none (the package has input_delay = 0), "
+                                         f"got {len(in_flight)} inputs")
+            if rows.shape != (d, nu) or not np.isfinite(rows).all():
+                raise ConfigurationError(f"in_flight: expected {d} finite inputs of {nu} entries (input_delay), "
+                                         f"got {rows.tolist()}")
         self._k = 0
         self._prepared = False
         self._lib.mpfc_reset(self._state)
+        if rows is not None:
+            flat = np.ascontiguousarray(rows.ravel())
+            if self._lib.mpfc_set_in_flight(self._state, flat.ctypes.data) != MPFC_OK:  # pragma: no cover - checked above
+                raise ConfigurationError("in_flight: refused by the package")
+
+    def update(self, **changes: Any) -> bool:
+        """:meth:`Controller.update` on the package: the new design parameters (weights, bounds,
+        references, limits, the corridor, the path's data) by ``mpfc_set_design``, no rebuild.
+
+        A change the package's code cannot take (a structural one, which the Python
+        controller would rebuild for) is refused, as is a new path: the package's projection
+        grid is the exported path's. Returns True."""
+        from mpfc.control.rebuild import changed_problem, code_of, same_code
+
+        if not changes:
+            return True
+        if "path" in changes or "projection_indices" in changes:
+            raise ConfigurationError("path: the package projects onto the exported path's grid; export the new path")
+        p = self.problem
+        new = changed_problem(p, dict(changes))
+        tr = self.transcription
+        if not same_code(p, new, tr, code_of(tr.ocp), set(changes)):
+            raise ConfigurationError(
+                f"{sorted(changes)[0]}: a structural change (the package's generated code cannot take it); export again")
+        d = np.ascontiguousarray(tr.design.pack(new.design_values()), dtype=float)
+        if self._lib.mpfc_set_design(self._state, d.ctypes.data) != MPFC_OK:
+            raise ConfigurationError(f"{sorted(changes)[0]}: the design parameters are not finite")
+        tr.apply(d)
+        self.problem = new
+        return True
 
     def inject_failure(self, status: SolverStatus) -> None:
         """Make the next solve report ``status`` after it ran (``mpfc_inject_failure``; tests)."""
@@ -227,6 +267,7 @@ class CController(Controller):
         rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))
         if rc == MPFC_E_INPUT:
             raise ConfigurationError(f"x: the solver parameters are not finite (x = {xv.tolist()})")
+
         if rc != MPFC_OK:
             raise SolverError(f"step {self._k}: mpfc_feedback failed with code {rc}")
         self._lib.mpfc_prediction(self._state, self._z.ctypes.data, self._w.ctypes.data)

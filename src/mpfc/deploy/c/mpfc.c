@@ -85,7 +85,7 @@ static int shift(mpfc_controller *c, const double *x, double *out)
     c->arg[0] = zN;
     c->arg[1] = wl;
     c->arg[2] = q0;
-    c->arg[3] = mpfc_design;
+    c->arg[3] = c->params + MPFC_D_START; /* the design parameters d (mpfc_set_design) */
     c->res[0] = zn;
     if (run(c, mpfc_gen_shift) != MPFC_OK) {
         return MPFC_E_GENERATED;
@@ -100,8 +100,8 @@ static int shift(mpfc_controller *c, const double *x, double *out)
 static void bounds(mpfc_controller *c)
 {
     int i;
-    memcpy(c->lbx, mpfc_lbx, sizeof c->lbx);
-    memcpy(c->ubx, mpfc_ubx, sizeof c->ubx);
+    memcpy(c->lbx, c->lbx0, sizeof c->lbx);
+    memcpy(c->ubx, c->ubx0, sizeof c->ubx);
     for (i = 0; i < MPFC_NZ; ++i) {
         c->lbx[mpfc_z_index[i]] = c->params[i];
         c->ubx[mpfc_z_index[i]] = c->params[i];
@@ -119,7 +119,7 @@ static void initial_guess(mpfc_controller *c)
     }
     for (k = 0; k < MPFC_N; ++k) {
         for (i = 0; i < MPFC_NW; ++i) {
-            c->guess[mpfc_w_index[k * MPFC_NW + i]] = mpfc_w_mid[i];
+            c->guess[mpfc_w_index[k * MPFC_NW + i]] = c->w_mid[i];
         }
     }
 }
@@ -175,6 +175,11 @@ static int project(mpfc_controller *c, const double *y, int has_min, double thet
     }
     /* with a lower limit, the constraint point itself may be closer than the cell's minimum */
     *theta = (has_min && out[2] <= out[1]) ? lo : out[0];
+    /* Projector.keep_lap: on a closed path, a lap on its first stretch does not jump onto the
+     * last (the constants are -inf and inf on an open path) */
+    if (lo <= MPFC_LAP_HEAD && *theta > MPFC_LAP_TAIL) {
+        *theta = lo;
+    }
     return MPFC_OK;
 }
 
@@ -503,8 +508,8 @@ static void rti_point(mpfc_controller *c)
 {
     int i;
     for (i = 0; i < MPFC_NV; ++i) {
-        int is_free = isfinite(mpfc_lbx[i]) && mpfc_lbx[i] < mpfc_ubx[i];
-        c->xg[i] = is_free ? np_clip(c->guess[i], mpfc_lbx[i], mpfc_ubx[i]) : c->guess[i];
+        int is_free = isfinite(c->lbx0[i]) && c->lbx0[i] < c->ubx0[i];
+        c->xg[i] = is_free ? np_clip(c->guess[i], c->lbx0[i], c->ubx0[i]) : c->guess[i];
     }
 }
 
@@ -666,12 +671,70 @@ static int solve_sensitivity(mpfc_controller *c, solve_out *out)
 
 /* ---- the failure policy --------------------------------------------------------------- */
 
+#if MPFC_SAFE_BRAKE
+/* mpfc.problem.viability.BrakingStop(x): every chain of integrators to rest (its bounds and
+ * chains are the exported BrakingStop's), the other inputs nearest zero */
+static void braking_stop(const double *x, double *u)
+{
+    const double T = MPFC_BRAKE_DT;
+    int j;
+    for (j = 0; j < MPFC_NU; ++j) {
+        u[j] = np_clip(0.0, mpfc_brake_u_lb[j], mpfc_brake_u_ub[j]);
+    }
+    for (j = 0; j < MPFC_NCHAINS; ++j) {
+        int k = mpfc_chain_input[j];
+        double lo = mpfc_brake_u_lb[k], hi = mpfc_brake_u_ub[k], want;
+        if (mpfc_chain_length[j] == 2) {
+            want = -x[mpfc_chain_last[j]] / T;
+        } else {
+            int sa = mpfc_chain_last[j];
+            double v = x[mpfc_chain_before[j]], a = x[sa], brake, a_max, a_ref, j0, j1, a1;
+            brake = v < 0 ? hi : -lo;
+            a_max = py_min(fabs(mpfc_brake_x_lb[sa]), fabs(mpfc_brake_x_ub[sa]));
+            a_ref = isfinite(brake) ? -copysign(py_min(a_max, sqrt(2.0 * brake * fabs(v))), v) : 0.0;
+            want = (a_ref - a) / T;
+            /* near rest: the two-step deadbeat law where its inputs and acceleration are admissible */
+            j0 = -(v / pow(T, 2.0) + 1.5 * a / T);
+            j1 = v / pow(T, 2.0) + 0.5 * a / T;
+            a1 = -v / T - 0.5 * a;
+            if (lo <= py_min(j0, j1) && py_max(j0, j1) <= hi && fabs(a1) <= a_max) {
+                want = j0;
+            }
+        }
+        u[k] = py_min(py_max(want, lo), hi);
+    }
+}
+#endif
+
+/* PolicyState.safe: the admissible stage input nearest zero, clip(0, lb, ub); with the braking
+ * stop (MPFC_SAFE_BRAKE) its inputs u instead, clipped to the stage bounds (where finite) */
+static void safe_input(const mpfc_controller *c, const double *x, double *w)
+{
+    int i;
+    for (i = 0; i < MPFC_NW; ++i) {
+        w[i] = np_clip(0.0, c->w_lb[i], c->w_ub[i]);
+    }
+#if MPFC_SAFE_BRAKE
+    {
+        double u[MPFC_NU];
+        braking_stop(x, u);
+        if (all_finite(u, MPFC_NU)) {
+            for (i = 0; i < MPFC_NU; ++i) {
+                w[i] = np_clip(u[i], c->w_lb[i], c->w_ub[i]);
+            }
+        }
+    }
+#else
+    (void)x;
+#endif
+}
+
 /* mpfc.control.policy's rules after the solve: keep a converged plan; after a failure apply the
  * previous plan shifted by its age while age <= MPFC_PLAN_STEPS, else the admissible input
  * nearest zero (safe stop); count consecutive failures (MPFC_COLD_START_AFTER of them make
  * the next solve a cold start, see mpfc_feedback). `xo` is the solve's decision
  * vector; fills c->x_out (the reported prediction) and c->applied (the input plan). */
-static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_info *info)
+static int apply_policy(mpfc_controller *c, int status, const double *xo, const double *x, mpfc_info *info)
 {
     int ok = status == MPFC_STATUS_SUCCESS || status == MPFC_STATUS_ACCEPTABLE;
     int i, k;
@@ -686,7 +749,7 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
         for (k = 0; k < MPFC_N; ++k) { /* interior-point iterates may sit ~tol outside */
             for (i = 0; i < MPFC_NW; ++i) {
                 double wv = c->x_out[mpfc_w_index[k * MPFC_NW + i]];
-                c->plan[k * MPFC_NW + i] = np_clip(wv, mpfc_w_lb[i], mpfc_w_ub[i]);
+                c->plan[k * MPFC_NW + i] = np_clip(wv, c->w_lb[i], c->w_ub[i]);
             }
         }
         c->plan_age = 0;
@@ -715,10 +778,10 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
             memcpy(c->x_opt, tmp, sizeof tmp);
         }
     } else {
-        for (k = 0; k < MPFC_N; ++k) { /* mpfc.control.policy.nearest_zero: clip(0, lb, ub) */
-            for (i = 0; i < MPFC_NW; ++i) {
-                c->applied[k * MPFC_NW + i] = np_clip(0.0, mpfc_w_lb[i], mpfc_w_ub[i]);
-            }
+        double w[MPFC_NW];
+        safe_input(c, x, w);
+        for (k = 0; k < MPFC_N; ++k) {
+            memcpy(&c->applied[k * MPFC_NW], w, sizeof w);
         }
         info->source = MPFC_FROM_SAFE_STOP;
     }
@@ -730,9 +793,71 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, mpfc_i
 int mpfc_init(mpfc_controller *c)
 {
     memset(c, 0, sizeof *c);
+    memcpy(c->lbx0, mpfc_lbx, sizeof c->lbx0);
+    memcpy(c->ubx0, mpfc_ubx, sizeof c->ubx0);
+    memcpy(c->w_lb, mpfc_w_lb, sizeof c->w_lb);
+    memcpy(c->w_ub, mpfc_w_ub, sizeof c->w_ub);
+    memcpy(c->w_mid, mpfc_w_mid, sizeof c->w_mid);
+    memcpy(c->u_lb, mpfc_u_lb, sizeof c->u_lb);
+    memcpy(c->u_ub, mpfc_u_ub, sizeof c->u_ub);
     memcpy(c->params + MPFC_D_START, mpfc_design, sizeof(double) * (MPFC_NP - MPFC_D_START));
     mpfc_reset(c);
     return MPFC_OK;
+}
+
+/* Transcription.apply: the bounds held in d, where the exported ones are finite (which are
+ * finite is structure), on stages 1..N of z and 0..N-1 of w */
+static void apply_bounds(double *base, const double *table, const int *at, const int *index, int n, int first,
+                         int last, const double *d, double *stage)
+{
+    int k, i;
+    for (i = 0; i < n; ++i) {
+        if (at[i] < 0 || !isfinite(table[i])) {
+            continue;
+        }
+        if (stage != NULL) {
+            stage[i] = d[at[i]];
+        }
+        for (k = first; k <= last; ++k) {
+            base[index[k * n + i]] = d[at[i]];
+        }
+    }
+}
+
+int mpfc_set_design(mpfc_controller *c, const double *d)
+{
+    int i;
+    if (!all_finite(d, MPFC_ND)) {
+        return MPFC_E_INPUT;
+    }
+    memcpy(c->params + MPFC_D_START, d, sizeof(double) * (MPFC_NP - MPFC_D_START));
+    apply_bounds(c->lbx0, mpfc_z_lb, mpfc_design_z_lb, mpfc_z_index, MPFC_NZ, 1, MPFC_N, d, NULL);
+    apply_bounds(c->ubx0, mpfc_z_ub, mpfc_design_z_ub, mpfc_z_index, MPFC_NZ, 1, MPFC_N, d, NULL);
+    apply_bounds(c->lbx0, mpfc_w_lb, mpfc_design_w_lb, mpfc_w_index, MPFC_NW, 0, MPFC_N - 1, d, c->w_lb);
+    apply_bounds(c->ubx0, mpfc_w_ub, mpfc_design_w_ub, mpfc_w_index, MPFC_NW, 0, MPFC_N - 1, d, c->w_ub);
+    for (i = 0; i < MPFC_NW; ++i) { /* Controller._initial_guess: the middle of the stage bounds */
+        double lo = isfinite(c->w_lb[i]) ? c->w_lb[i] : 0.0, hi = isfinite(c->w_ub[i]) ? c->w_ub[i] : 0.0;
+        c->w_mid[i] = 0.5 * (lo + hi);
+    }
+    for (i = 0; i < MPFC_NU; ++i) { /* the model's input bounds are the stage's */
+        c->u_lb[i] = c->w_lb[i];
+        c->u_ub[i] = c->w_ub[i];
+    }
+    return MPFC_OK;
+}
+
+int mpfc_set_in_flight(mpfc_controller *c, const double *u)
+{
+#if MPFC_INPUT_DELAY > 0
+    if (!all_finite(u, MPFC_INPUT_DELAY * MPFC_NU)) {
+        return MPFC_E_INPUT;
+    }
+    memcpy(c->in_flight, u, sizeof c->in_flight);
+    return MPFC_OK;
+#else
+    (void)c;
+    return u == NULL ? MPFC_OK : MPFC_E_INPUT;
+#endif
 }
 
 void mpfc_reset(mpfc_controller *c)
@@ -752,6 +877,16 @@ void mpfc_reset(mpfc_controller *c)
     c->prepared = 0;
     c->prepare_time = 0.0;
     c->inject = -1;
+#if MPFC_INPUT_DELAY > 0
+    { /* DelayPredictor.reset: the inputs in flight are the admissible input nearest zero */
+        int k, i;
+        for (k = 0; k < MPFC_INPUT_DELAY; ++k) {
+            for (i = 0; i < MPFC_NU; ++i) {
+                c->in_flight[k * MPFC_NU + i] = np_clip(0.0, c->u_lb[i], c->u_ub[i]);
+            }
+        }
+    }
+#endif
 }
 
 int mpfc_prepare(mpfc_controller *c)
@@ -793,12 +928,16 @@ int mpfc_prepare(mpfc_controller *c)
     return MPFC_OK;
 }
 
-int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc_info *info)
+int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double *u, mpfc_info *info)
 {
     double t0 = now(), theta, t_solve, prep = 0.0;
+    const double *x = x_measured;
     mpfc_info local;
     solve_out out;
     int i, rc, cold;
+#if MPFC_INPUT_DELAY > 0
+    double x_ahead[MPFC_NX];
+#endif
     (void)t; /* path following: the time does not enter the OCP */
     if (info == NULL) {
         info = &local;
@@ -806,6 +945,19 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
     if (!all_finite(x, MPFC_NX)) {
         return MPFC_E_INPUT;
     }
+#if MPFC_INPUT_DELAY > 0
+    /* DelayPredictor.ahead: the state when this input acts, the model run over the inputs in flight */
+    c->arg[0] = x_measured;
+    c->arg[1] = c->in_flight;
+    c->res[0] = x_ahead;
+    if (run(c, mpfc_gen_delay) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    x = x_ahead;
+    if (!all_finite(x, MPFC_NX)) {
+        return MPFC_E_INPUT;
+    }
+#endif
     cold = !c->has_opt || c->failures >= MPFC_COLD_START_AFTER;
     if (cold) { /* a fresh controller's solve from this state: forget the solution and theta */
         c->has_opt = 0;
@@ -867,13 +1019,18 @@ int mpfc_feedback(mpfc_controller *c, const double *x, double t, double *u, mpfc
         c->step > 0 && info->solve_time > MPFC_MAX_TIME) {
         out.status = MPFC_STATUS_TIME_LIMIT;
     }
-    rc = apply_policy(c, out.status, c->x_next, info);
+    rc = apply_policy(c, out.status, c->x_next, x, info);
     if (rc != MPFC_OK) {
         return rc;
     }
     for (i = 0; i < MPFC_NU; ++i) {
-        u[i] = np_clip(c->applied[i], mpfc_u_lb[i], mpfc_u_ub[i]);
+        u[i] = np_clip(c->applied[i], c->u_lb[i], c->u_ub[i]);
     }
+#if MPFC_INPUT_DELAY > 0
+    /* DelayPredictor.sent: the oldest input in flight is the plant's now, this one the newest */
+    memmove(c->in_flight, c->in_flight + MPFC_NU, sizeof(double) * (MPFC_INPUT_DELAY - 1) * MPFC_NU);
+    memcpy(c->in_flight + (MPFC_INPUT_DELAY - 1) * MPFC_NU, u, sizeof(double) * MPFC_NU);
+#endif
     info->status = out.status;
     info->cold = cold;
     info->iterations = out.iterations;

@@ -45,7 +45,8 @@ enum mpfc_error {
 enum mpfc_source {
     MPFC_FROM_SOLVER = 0,       /* the solve converged: its first input */
     MPFC_FROM_SHIFTED_PLAN = 1, /* the solve failed: the previous plan, shifted */
-    MPFC_FROM_SAFE_STOP = 2     /* the solve failed with no plan left: the admissible input nearest zero */
+    MPFC_FROM_SAFE_STOP = 2     /* the solve failed with no plan left: the safe input (the admissible input
+                                 * nearest zero, or with MPFC_SAFE_BRAKE the braking stop) */
 };
 
 typedef struct {
@@ -107,6 +108,13 @@ typedef struct {
     double info[16];
     double params[MPFC_NP];
     double lbx[MPFC_NV], ubx[MPFC_NV];
+    /* the bounds the design parameters hold (mpfc_set_design; Transcription.apply): the
+     * decision vector's (z0's are the measurement's), the stage input's, its middle, u's */
+    double lbx0[MPFC_NV], ubx0[MPFC_NV];
+    double w_lb[MPFC_NW], w_ub[MPFC_NW], w_mid[MPFC_NW];
+    double u_lb[MPFC_NU], u_ub[MPFC_NU];
+    /* the inputs sent that the plant has not applied yet, oldest first (MPFC_INPUT_DELAY > 0) */
+    double in_flight[MPFC_INPUT_DELAY > 0 ? MPFC_INPUT_DELAY * MPFC_NU : 1];
     /* failure injection (tests): the next solve reports this status (-1: none) */
     int inject;
     /* the generated functions' work arrays */
@@ -128,7 +136,23 @@ void mpfc_reset(mpfc_controller *c);
  * mpfc_feedback prepares itself if this was not called. Returns MPFC_OK or MPFC_E_GENERATED. */
 int mpfc_prepare(mpfc_controller *c);
 
+/* The run-time parameters: the design parameters d (MPFC_ND entries, in the order of
+ * mpfc's Transcription.design, as Controller.update writes them: weights, references, the
+ * state, input and timing bounds, constraint limits, the corridor, the path's data), with the
+ * bounds they hold. Between steps; the plan and warm start are kept. The structure (which
+ * bounds are finite, the path's kind and size) is the exported one; the projection's grid
+ * is the exported path's. Returns MPFC_OK or MPFC_E_INPUT (a non-finite entry: nothing changed). */
+int mpfc_set_design(mpfc_controller *c, const double *d);
+
+/* With an input delay (MPFC_INPUT_DELAY > 0 steps): the inputs already sent that the plant has
+ * not applied yet, oldest first (MPFC_INPUT_DELAY rows of MPFC_NU; mpfc_reset makes them the
+ * admissible input nearest zero). Returns MPFC_OK or MPFC_E_INPUT (non-finite, or any inputs
+ * without a delay). */
+int mpfc_set_in_flight(mpfc_controller *c, const double *u);
+
 /* Measurement x (MPFC_NX entries) at time t (s) -> input u (MPFC_NU entries).
+ * With MPFC_INPUT_DELAY > 0, the input is for the state the model predicts over the inputs in
+ * flight (mpfc.control.delay), and it is added to them.
  * info may be NULL. Returns MPFC_OK (the solve's own outcome is info->status; a failed solve
  * still gives an input, by the failure policy), MPFC_E_INPUT (non-finite x: u untouched, the
  * controller unchanged) or MPFC_E_GENERATED. */
