@@ -144,20 +144,13 @@ def test_the_approach_mode_hands_the_inputs_in_flight_to_the_controller_taking_o
     assert np.isfinite(s0.u).all() and np.isfinite(s.u).all()
 
 
-def test_the_c_export_refuses_a_controller_with_an_input_delay():
+def test_the_c_export_takes_a_controller_with_an_input_delay():
     fake = types.SimpleNamespace(problem=robot_problem(horizon=10), options=mpfc.SolverOptions(backend="riccati"),
                                  backend=None, policy=FailurePolicy(), input_delay=1)
-    with pytest.raises(mpfc.ConfigurationError, match=r"^input_delay: the package predicts no dead time; expected 0, got 1"):
+    check_exportable(fake)  # the package predicts over the inputs in flight (tests/test_deploy_parity.py)
+    fake.policy = FailurePolicy(safe_input=lambda x: np.zeros(2))
+    with pytest.raises(mpfc.ConfigurationError, match=r"^policy.safe_input: a Python function cannot be exported"):
         check_exportable(fake)
-
-
-def test_mpfc_export_of_a_file_with_an_input_delay_exits_2_naming_it(tmp_path, capsys):
-    text = (EXAMPLES / "robot.toml").read_text().replace("[controller]\n", "[controller]\ninput_delay = 1\n")
-    (tmp_path / "robot.toml").write_text(text)
-    assert main(["export", str(tmp_path / "robot.toml"), "--out", str(tmp_path / "pkg")]) == 2
-    err = capsys.readouterr().err
-    assert "input_delay: the package predicts no dead time; expected 0, got 1" in err and err.count("\n") == 1
-    assert not (tmp_path / "pkg").exists()
 
 
 @pytest.mark.slow

@@ -31,6 +31,7 @@ tables (theta, value), interpolated linearly and held constant beyond the ends.
 from __future__ import annotations
 
 import csv
+import hashlib
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -51,7 +52,6 @@ ERROR_MODELS = ("projection", "contouring")
 """The error models of :class:`~mpfc.PathFollowingProblem`."""
 
 Profile = float | Callable[[Any], Any] | tuple[Sequence[float], Sequence[float]]
-_TABLE_COUNTER = [0]
 _SPREAD = 8  # grid cells (of 800 along the path) over which a curvature jump is ramped, conservatively
 
 
@@ -114,10 +114,12 @@ def _profile(name: str, value: Any, *, nonnegative: bool = False, positive: bool
             raise ConfigurationError(f"{name}: expected positive values, got {values[values <= 0][0]:g}")
         if nonnegative and not (values >= 0).all():
             raise ConfigurationError(f"{name}: expected non-negative values, got {values[values < 0][0]:g}")
-        _TABLE_COUNTER[0] += 1
-        raw = ca.interpolant(f"table_{_TABLE_COUNTER[0]}", "linear", [grid.tolist()], values.tolist())
+        # named by its numbers: distinct tables get distinct C symbols, and the same table the
+        # same name in every transcription (so that its NLP serializes alike: the export's fingerprint)
+        tag = hashlib.sha256(name.encode() + grid.tobytes() + values.tobytes()).hexdigest()[:12]
+        raw = ca.interpolant(f"table_{tag}", "linear", [grid.tolist()], values.tolist())
         th = ca.MX.sym("theta")
-        fn = ca.Function(f"profile_{_TABLE_COUNTER[0]}", [th], [raw(th)], {"never_inline": True})
+        fn = ca.Function(f"profile_{tag}", [th], [raw(th)], {"never_inline": True})
         return _Profile(name, grid=grid, values=values, _table=fn)
     x = val.scalar(name, value, positive=positive, nonnegative=nonnegative)
     return _Profile(name, constant=x)
