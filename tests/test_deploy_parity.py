@@ -186,3 +186,24 @@ def test_an_input_delay_is_exported_as_its_prediction(tmp_path):
     config_h = (tmp_path / "mpfc_config.h").read_text()
     assert "#define MPFC_INPUT_DELAY 1" in config_h and "#define MPFC_SAFE_BRAKE 0" in config_h
     assert (tmp_path / "generated" / "mpfc_gen_delay.c").exists() and pkg.backend == "rti"
+
+
+@pytest.mark.slow
+def test_the_iteration_budget_stops_c_where_it_stops_python(tmp_path):
+    """riccati's sqp_budget / ipm_budget in C: a far start hits them on the same steps, with the same inputs."""
+    problem = robot_problem(horizon=8)
+    options = mpfc.SolverOptions(backend="riccati", riccati=mpfc.solvers.RiccatiSettings(sqp_budget=4, ipm_budget=12))
+    py = mpfc.Controller(problem, options=options)
+    deploy.export(py, tmp_path)
+    cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")
+    far = np.array([-4.0, 2.5, 2.0])  # 2.5 m off the path, heading away from it
+    steps = {}
+    for c in (py, cc):
+        c.reset()
+        steps[id(c)] = [c.step(far + 0.02 * k) for k in range(30)]
+    sp, sc = steps[id(py)], steps[id(cc)]
+    np.testing.assert_allclose([s.u for s in sc], [s.u for s in sp], rtol=0, atol=1e-9)  # measured: 0.0
+    assert [s.status for s in sc] == [s.status for s in sp]
+    capped = [k for k, s in enumerate(sp) if s.message.startswith("iteration budget")]
+    assert capped and capped == [k for k, s in enumerate(sc) if s.message.endswith("iteration budget")]
+    assert all(s.iterations <= 4 for s in sp if not s.cold_start) and sp[0].iterations > 4  # cold: first_max_iter

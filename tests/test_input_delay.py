@@ -16,7 +16,6 @@ import pytest
 
 import mpfc
 import mpfc.models
-from mpfc.cli import main
 from mpfc.control.policy import FailurePolicy
 from mpfc.deploy._export import check_exportable
 from mpfc.files import problem_file as config

@@ -112,7 +112,7 @@ def fingerprint(controller: Any) -> str:
     opts = controller.options
     h.update(repr((opts.backend, opts.tol, opts.tol_du, opts.max_iter, opts.first_max_iter, opts.max_time,
                    opts.rti.iterations, opts.rti.tolerance, getattr(opts.settings, "ipm_iterations", None),
-                   opts.rti.feedback)).encode())
+                   opts.rti.feedback, _step_max_iter(opts), _ipm_budget(opts))).encode())
     h.update(repr((controller.projection, controller.projector.grid, controller.projector.indices)).encode())
     h.update(CASADI_VERSION.encode())
     return h.hexdigest()[:20]
@@ -360,6 +360,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "RTI_SENSITIVITY": int(_sensitivity(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
         "EXAMPLE_STEPS": steps, "INPUT_DELAY": controller.input_delay,
+        "STEP_MAX_ITER": _step_max_iter(opts), "IPM_BUDGET": _ipm_budget(opts),
         "SAFE_BRAKE": int(_braking(controller) is not None),
         "NCHAINS": max(len(_braking(controller).chains) if _braking(controller) is not None else 0, 1),
     }
@@ -368,6 +369,18 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
     lines += _name_lists(problem.model)
     lines += ["", "#endif", ""]
     return "\n".join(lines)
+
+
+def _step_max_iter(opts: Any) -> int:
+    """riccati's SQP iterations per step in the loop: ``max_iter``, or its ``sqp_budget`` if smaller."""
+    budget = opts.riccati.sqp_budget if opts.backend == "riccati" else None
+    return int(opts.max_iter if budget is None else min(opts.max_iter, budget))
+
+
+def _ipm_budget(opts: Any) -> int:
+    """riccati's ``ipm_budget`` (-1: none)."""
+    budget = opts.riccati.ipm_budget if opts.backend == "riccati" else None
+    return -1 if budget is None else int(budget)
 
 
 def _name_lists(model: Any) -> list[str]:

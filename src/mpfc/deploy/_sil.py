@@ -35,7 +35,7 @@ _ACTION = (PolicyAction.NOMINAL, PolicyAction.PLAN, PolicyAction.SAFE_STOP)
 
 class _Info(ctypes.Structure):
     _fields_ = [(n, ctypes.c_int) for n in ("status", "fallback", "source", "cold", "iterations", "ipm_iterations",
-                                            "shifted")] + [
+                                            "shifted", "budget")] + [
         (n, ctypes.c_double) for n in ("theta", "v", "cost", "feedback_time", "prepare_time", "solve_time")
     ]
 
@@ -288,7 +288,8 @@ class CController(Controller):
             preparation_time=float(info.prepare_time), feedback_time=float(info.feedback_time),
             cost=float(info.cost),
             message=f"C: {kind}, {info.ipm_iterations} interior-point iterations"
-                    + (", the shifted linearization" if info.shifted else ""),
+                    + (", the shifted linearization" if info.shifted else "")
+                    + (", iteration budget" if info.budget else ""),
             action=_ACTION[info.source], cold_start=bool(info.cold),
         )
 

@@ -36,6 +36,11 @@ def _hessian(name: str, value: Any) -> None:
         raise ConfigurationError(f"{name}: expected 'gauss-newton' or 'exact', got {value!r}")
 
 
+SQP_BUDGET: int | None = None
+"""The default :attr:`RiccatiSettings.sqp_budget`."""
+IPM_BUDGET: int | None = None
+"""The default :attr:`RiccatiSettings.ipm_budget`."""
+
 COLD_STARTS = ("sqp", "ipopt")
 """How ``riccati`` and ``rti`` solve a cold start (see :attr:`RiccatiSettings.cold_start`)."""
 
@@ -158,15 +163,32 @@ class RiccatiSettings:
         cold interior point, up to ``first_max_iter`` iterations, so that the Python
         controller and its package solve the same problems from step 0; ``"ipopt"`` solves it
         with IPOPT (its interior point reaches far starts the SQP may not; a package cannot).
+    sqp_budget, ipm_budget
+        The iteration budget of a step in the loop (every step but the loop's first, whose
+        cold solve runs before the loop and has ``first_max_iter``): at most ``sqp_budget`` SQP
+        iterations (and ``max_iter``), and no further SQP iteration once the step's QPs have
+        taken ``ipm_budget`` interior-point iterations together (so a step takes at most
+        ``ipm_budget + ipm_iterations - 1``). A step that hits it reports ``max_iter`` with
+        the message ``iteration budget``, and the failure policy applies. The work, not the
+        wall clock, is capped, so the loop is the same on any machine and load (a wall-clock
+        cap is ``max_time``); ``None`` lifts a budget. The defaults are sized so that a step
+        stays within a millisecond on the robot in C and R2's far-start reach rate and the
+        nominal path error stay within 10 % of the uncapped ones
+        (``benchmarks/riccati_budget.py``).
     """
 
     backends: ClassVar[tuple[str, ...]] = ("riccati",)
     ipm_iterations: int = 50
     cold_start: str | None = None
+    sqp_budget: int | None = SQP_BUDGET
+    ipm_budget: int | None = IPM_BUDGET
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ipm_iterations", val.integer("riccati.ipm_iterations", self.ipm_iterations))
         _cold_start("riccati.cold_start", self.cold_start)
+        for name in ("sqp_budget", "ipm_budget"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, val.integer(f"riccati.{name}", getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -348,6 +370,8 @@ FILE_KEYS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
     "qp_solver": {"sqp": ("sqp", "qp_solver"), "rti": ("rti", "qp_solver")},
     "ipm_iterations": {"riccati": ("riccati", "ipm_iterations"), "rti": ("rti", "ipm_iterations")},
     "cold_start": {"riccati": ("riccati", "cold_start"), "rti": ("rti", "cold_start")},
+    "sqp_budget": {"riccati": ("riccati", "sqp_budget")},
+    "ipm_budget": {"riccati": ("riccati", "ipm_budget")},
     "rti_iterations": {"rti": ("rti", "iterations")},
     "rti_tolerance": {"rti": ("rti", "tolerance")},
     "rti_feedback": {"rti": ("rti", "feedback")},
@@ -359,7 +383,7 @@ FILE_KEYS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
 common fields: key -> {back-end (``"*"``: every one) -> (record field, its field)}."""
 KEYS: tuple[str, ...] = ("backend", "compiled", "cache_dir", "max_iter", "max_time", "first_max_iter", "tol", "tol_du",
                          "mu_init", "first_mu_init", "hessian", "qp_solver", "rti_iterations", "rti_tolerance",
-                         "rti_feedback", "ipm_iterations", "cold_start", "raw", "optimization", "inline_max_horizon",
+                         "rti_feedback", "ipm_iterations", "cold_start", "sqp_budget", "ipm_budget", "raw", "optimization", "inline_max_horizon",
                          "compiled_inline_max_horizon")
 """Every key a problem file's ``[solver]`` table takes (the common fields and :data:`FILE_KEYS`)."""
 

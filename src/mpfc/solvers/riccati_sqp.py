@@ -106,11 +106,17 @@ class RiccatiBackend(Backend):
 
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """SQP iterations from the shifted plan until converged, ``max_iter`` or ``max_time``."""
-        return self._sqp(x0, params, lam_x, lam_g, self.options.max_iter, self.options.max_time)
+        opts = self.options
+        sqp_budget = opts.riccati.sqp_budget
+        max_iter = opts.max_iter if sqp_budget is None else min(opts.max_iter, sqp_budget)
+        return self._sqp(x0, params, lam_x, lam_g, max_iter, opts.max_time, opts.riccati.ipm_budget,
+                         budget=max_iter < opts.max_iter)
 
     def _sqp(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, max_iter: int,
-             max_time: float | None) -> SolveOutput:
-        """:meth:`solve` with its caps: at most ``max_iter`` SQP iterations and ``max_time`` seconds."""
+             max_time: float | None, ipm_budget: int | None = None, budget: bool = False) -> SolveOutput:
+        """:meth:`solve` with its caps: at most ``max_iter`` SQP iterations (``budget``: the
+        step's SQP budget, not ``max_iter``), ``max_time`` seconds, and no SQP iteration once
+        the QPs have taken ``ipm_budget`` interior-point iterations."""
         opts = self.options
         t0 = time.perf_counter()
         # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
@@ -132,7 +138,8 @@ class RiccatiBackend(Backend):
             self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
             self._lin.call()
             f0, th0 = float(lin.f[0]), float(lin.infeas[0])
-        status, message = SolverStatus.MAX_ITER, "max_iter"
+        status, message = SolverStatus.MAX_ITER, f"iteration budget ({max_iter} SQP iterations)" if budget else "max_iter"
+        ipm_total = 0
         lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
         lg: np.ndarray | None = None
         nu = 0.0
@@ -156,6 +163,7 @@ class RiccatiBackend(Backend):
             mu, f1, th1, pr, du = (float(out.mu[0]), float(out.f[0]), float(out.infeas[0]), float(out.pr[0]),
                                    float(out.du[0]))
             self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
+            ipm_total += int(out.ipm_iterations[0])
             if not (isfinite(mu) and isfinite(f1) and isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
@@ -195,6 +203,9 @@ class RiccatiBackend(Backend):
                 break
             if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(self._x_before, du, out):
                 status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
+                break
+            if ipm_budget is not None and ipm_total >= ipm_budget:
+                status, message = SolverStatus.MAX_ITER, f"iteration budget ({ipm_total} interior-point iterations)"
                 break
             longest = max(longest, time.perf_counter() - t_it)
             if max_time is not None and time.perf_counter() - t0 > max_time:

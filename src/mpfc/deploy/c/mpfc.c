@@ -332,6 +332,7 @@ typedef struct {
     int iterations;
     int ipm_iterations;
     int shifted; /* the first linearization was linearize_shifted */
+    int budget;  /* the step's iteration budget stopped it (RiccatiSettings.sqp_budget / ipm_budget) */
     double cost;
 } solve_out;
 
@@ -374,7 +375,11 @@ static int du_at_round_off(const mpfc_controller *c, double du)
     return du <= MPFC_TOL_DU * s_d && du <= MPFC_ACCEPTABLE_DUAL_INF;
 }
 
-static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out *out)
+/* ... with at most max_iter SQP iterations (budget: the step's SQP budget, not max_iter), none
+ * once the QPs took ipm_budget interior-point iterations (< 0: no such budget), and, when
+ * capped, MPFC_MAX_TIME seconds */
+static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budget, int capped, double t_start,
+                     solve_out *out)
 {
     double *x = c->x_try; /* the current iterate */
     double f0, th0, nu = 0.0, warm;
@@ -382,6 +387,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
     long n_hist = 0;
     int it, i, status = MPFC_STATUS_MAX_ITER, iterations = 0;
     out->ipm_iterations = 0;
+    out->budget = budget;
     bounds(c);
     for (i = 0; i < MPFC_NV; ++i) {
         x[i] = np_clip(c->guess[i], c->lbx[i], c->ubx[i]);
@@ -483,10 +489,18 @@ static int solve_sqp(mpfc_controller *c, int max_iter, double t_start, solve_out
             status = MPFC_STATUS_ACCEPTABLE; /* converged to round-off */
             break;
         }
-        if (MPFC_MAX_TIME > 0 && now() - t_start > MPFC_MAX_TIME) {
+        if (ipm_budget >= 0 && out->ipm_iterations >= ipm_budget) {
+            status = MPFC_STATUS_MAX_ITER; /* the step's iteration budget */
+            out->budget = 1;
+            break;
+        }
+        if (capped && MPFC_MAX_TIME > 0 && now() - t_start > MPFC_MAX_TIME) {
             status = MPFC_STATUS_TIME_LIMIT;
             break;
         }
+    }
+    if (status != MPFC_STATUS_MAX_ITER) {
+        out->budget = 0;
     }
     c->ipm_near = warm == MPFC_WARM_NEAR; /* the last QP's step and multipliers were small */
     if (status != MPFC_STATUS_SUCCESS && status != MPFC_STATUS_ACCEPTABLE) {
@@ -553,6 +567,7 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
     int r, status = MPFC_STATUS_SUCCESS, iterations = 0;
     out->ipm_iterations = 0;
     out->shifted = 0;
+    out->budget = 0;
     out->cost = NAN;
     for (r = 1; r <= MPFC_RTI_ITERATIONS; ++r) {
         double mu, step;
@@ -649,6 +664,7 @@ static int solve_sensitivity(mpfc_controller *c, solve_out *out)
     int i;
     out->status = c->prep_status;
     out->shifted = 0;
+    out->budget = 0;
     out->iterations = 1;
     out->ipm_iterations = c->prep_ipm;
     out->cost = c->prep_cost;
@@ -986,7 +1002,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
         int keep = c->ipm_valid;
         initial_guess(c);
         c->ipm_valid = 0;
-        rc = solve_sqp(c, MPFC_FIRST_MAX_ITER, t_solve, &out);
+        rc = solve_sqp(c, MPFC_FIRST_MAX_ITER, 0, -1, c->step > 0, t_solve, &out);
 #if MPFC_BACKEND == MPFC_BACKEND_RTI
         c->ipm_warm = 0.0; /* the next real-time iteration starts its interior point cold */
         c->ipm_valid = keep;
@@ -999,7 +1015,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
 #elif MPFC_BACKEND == MPFC_BACKEND_RTI
         rc = solve_rti(c, &out);
 #else
-        rc = solve_sqp(c, MPFC_MAX_ITER, t_solve, &out);
+        rc = solve_sqp(c, MPFC_STEP_MAX_ITER, MPFC_STEP_MAX_ITER < MPFC_MAX_ITER, MPFC_IPM_BUDGET, 1, t_solve, &out);
 #endif
     }
     if (rc != MPFC_OK) {
@@ -1036,6 +1052,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
     info->iterations = out.iterations;
     info->ipm_iterations = out.ipm_iterations;
     info->shifted = out.shifted;
+    info->budget = out.budget;
     info->theta = theta;
     info->v = c->applied[MPFC_NU];
     info->cost = (out.status == MPFC_STATUS_SUCCESS || out.status == MPFC_STATUS_ACCEPTABLE) ? out.cost : NAN;

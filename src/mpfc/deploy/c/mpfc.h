@@ -57,6 +57,7 @@ typedef struct {
     int iterations;        /* SQP iterations (or real-time iterations) of the solve */
     int ipm_iterations;    /* interior-point iterations, summed over the step's QPs */
     int shifted;           /* 1 when the SQP's first linearization took over the last step's (its shift) */
+    int budget;            /* 1 when the step's iteration budget stopped the SQP (status max_iter) */
     double theta;          /* theta(t_k) of the projection (8a) */
     double v;              /* the virtual input of the first interval */
     double cost;           /* the OCP's value (NaN on failure and for rti) */
