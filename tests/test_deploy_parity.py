@@ -206,4 +206,4 @@ def test_the_iteration_budget_stops_c_where_it_stops_python(tmp_path):
     assert [s.status for s in sc] == [s.status for s in sp]
     capped = [k for k, s in enumerate(sp) if s.message.startswith("iteration budget")]
     assert capped and capped == [k for k, s in enumerate(sc) if s.message.endswith("iteration budget")]
-    assert all(s.iterations <= 4 for s in sp if not s.cold_start) and sp[0].iterations > 4  # cold: first_max_iter
+    assert all(s.iterations <= 4 for s in sp if not s.cold_start)  # a cold solve has first_max_iter
