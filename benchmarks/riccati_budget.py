@@ -40,10 +40,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def budget_options(spec: str, compiled: bool) -> mpfc.SolverOptions:
-    """``riccati`` with the budget ``spec`` (``none`` or ``SQP/IPM``)."""
+    """``riccati`` with the budget ``spec`` (``none`` or ``SQP/IPM``; ``ipopt:`` before it: the
+    cold starts by IPOPT)."""
+    cold = "ipopt" if spec.startswith("ipopt:") else None
+    spec = spec.removeprefix("ipopt:")
     sqp, ipm = (None, None) if spec == "none" else (int(v) for v in spec.split("/"))
     return mpfc.SolverOptions(backend="riccati", compiled=compiled,
-                              riccati=RiccatiSettings(sqp_budget=sqp, ipm_budget=ipm))
+                              riccati=RiccatiSettings(sqp_budget=sqp, ipm_budget=ipm, cold_start=cold))
 
 
 class Work:
@@ -94,6 +97,7 @@ def python_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float) -
 
 
 def _capped(spec: str, sqp: int, ipm: int) -> bool:
+    spec = spec.removeprefix("ipopt:")
     if spec == "none":
         return False
     s, i = (int(v) for v in spec.split("/"))

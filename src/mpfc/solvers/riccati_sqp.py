@@ -119,25 +119,9 @@ class RiccatiBackend(Backend):
         the QPs have taken ``ipm_budget`` interior-point iterations."""
         opts = self.options
         t0 = time.perf_counter()
-        # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
-        # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
-        # only measure the constraint rows
-        tr = self.tr
-        x, p_in, data = self._it.args[0], self._it.args[1], self._it.args[2]
-        # = clip(_fix_initial(x0, params), *tr.bounds(params)): z0's bounds are the measurement
-        # itself, the others tr's (which Controller.update changes in place)
-        np.clip(x0, tr.lbx, tr.ubx, out=x)
-        x[self._z0] = params[: tr.ocp.nz]
-        p_in[:] = params
+        x, data = self._it.args[0], self._it.args[2]
+        f0, th0 = self._start(x0, params)
         lin, out = self._lin_out, self._out
-        if self._is_shift(x, params):  # the shifted plan: only its first and last stages are new
-            self.shifted_starts += 1
-            self._shift.call()
-            f0, th0 = float(self._shift_out.f[0]), float(self._shift_out.infeas[0])
-        else:
-            self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
-            self._lin.call()
-            f0, th0 = float(lin.f[0]), float(lin.infeas[0])
         status, message = SolverStatus.MAX_ITER, f"iteration budget ({max_iter} SQP iterations)" if budget else "max_iter"
         ipm_total = 0
         lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
@@ -222,6 +206,27 @@ class RiccatiBackend(Backend):
             lx, lg = np.array(lam_x, dtype=float), np.array(lam_g, dtype=float)
         return _solve_output(x=x.copy(), lam_x=lx, lam_g=lg, f=f0, status=status, iterations=iterations, message=message,
                              solve_time=elapsed, feedback_time=elapsed)
+
+    def _start(self, x0: np.ndarray, params: np.ndarray) -> tuple[float, float]:
+        """The SQP's first point from ``x0`` into the in-place inputs, and its linearization:
+        the cost and constraint violation there."""
+        # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
+        # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
+        # only measure the constraint rows
+        tr = self.tr
+        x, p_in = self._it.args[0], self._it.args[1]
+        # = clip(_fix_initial(x0, params), *tr.bounds(params)): z0's bounds are the measurement
+        # itself, the others tr's (which Controller.update changes in place)
+        np.clip(x0, tr.lbx, tr.ubx, out=x)
+        x[self._z0] = params[: tr.ocp.nz]
+        p_in[:] = params
+        if self._is_shift(x, params):  # the shifted plan: only its first and last stages are new
+            self.shifted_starts += 1
+            self._shift.call()
+            return float(self._shift_out.f[0]), float(self._shift_out.infeas[0])
+        self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
+        self._lin.call()
+        return float(self._lin_out.f[0]), float(self._lin_out.infeas[0])
 
     # Near the solution the next QP starts from this one's interior point pushed off the
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
