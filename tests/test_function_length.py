@@ -17,8 +17,6 @@ MAX_LINES = 100
 #: "path/in/mpfc.py:qualified.name" -> why it is still longer than MAX_LINES.
 ALLOWED = {
     "analysis/plot.py:plot_comparison": "one figure's panels drawn in sequence; a helper per panel is the split",
-    "solvers/riccati_sqp.py:RiccatiBackend.solve": "the SQP loop with its line search and stopping tests inline: "
-                                                   "one iteration as a method is the split",
     "cli/commands.py:build_parser": "every subcommand's arguments in one function: one builder per command is the split",
 }
 
