@@ -33,7 +33,6 @@ from mpfc.ocp.transcription import MultipleShooting, Transcription
 from mpfc.paths.projection import Projector
 from mpfc.problem.problems import PathFollowingProblem, TrackingProblem
 from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
-from mpfc.solvers.status import stopped_by_budget
 
 __all__ = ["ControlStep", "Controller"]
 
@@ -240,10 +239,6 @@ class Controller:
         self._good_copied = True  # whether _good is the controller's own copy (not the back-end's arrays)
         self._theta_prev: float | None = None
         self._theta_carry: float | None = None
-        # the iterate of a solve its step's iteration budget stopped (x, lam_x, lam_g), where the
-        # next solve continues, and the failed steps since it
-        self._resume: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._resume_age = 0
         if self._compiled is not None:
             self._compiled.forget()  # the projection's local search near the predicted output
 
@@ -288,12 +283,11 @@ class Controller:
         return tr.pack(z, w)
 
     def _warm_start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The last successful solution shifted by the steps since it was solved (plus this one),
-        or the iterate a step's iteration budget stopped, shifted likewise."""
+        """The last successful solution shifted by the steps since it was solved (plus this one)."""
         assert self._good is not None
         tr = self.transcription
-        x, lx, lg = self._good if self._resume is None else self._resume
-        for _ in range((self._policy.age if self._resume is None else self._resume_age) + 1):
+        x, lx, lg = self._good
+        for _ in range(self._policy.age + 1):
             x = tr.shift(x)
             lx, lg = tr.shift_multipliers(lx, lg)
         return x, lx, lg
@@ -528,9 +522,8 @@ class Controller:
         nu = self._nu
         slack: Mapping[str, float] = NO_SLACK
         if not status.ok:
-            return self._finish_failed(xv, tk, theta, x0, status, message, iterations, elapsed, cold, out)
+            return self._finish_failed(xv, tk, theta, x0, status, message, iterations, elapsed, cold)
         assert out is not None
-        self._resume = None
         x = out.x
         # the back-end's arrays, copied by the next prepare() before the back-end runs again
         # (the copies need no measurement: they are preparation)
@@ -568,17 +561,12 @@ class Controller:
         )
 
     def _finish_failed(self, xv: np.ndarray, tk: float, theta: float, x0: np.ndarray | None, status: SolverStatus,
-                       message: str, iterations: int, elapsed: float, cold: bool, out: Any = None) -> ControlStep:
+                       message: str, iterations: int, elapsed: float, cold: bool) -> ControlStep:
         """:meth:`_finish` for a failed or refused step: the failure policy's input, every field made now."""
         tr = self.transcription
         m = self.problem.model
         nu = self._nu
-        budget = out is not None and stopped_by_budget(status, message) and all_finite(out.x)
-        decision = self._policy.failed(xv, budget=budget)
-        if budget:  # the next solve continues from this iterate
-            self._resume, self._resume_age = (out.x.copy(), out.lam_x.copy(), out.lam_g.copy()), 0
-        elif self._resume is not None:
-            self._resume_age += 1
+        decision = self._policy.failed(xv)
         if decision.note:
             message = f"{message}; {decision.note}"
         guess = x0 if x0 is not None and np.isfinite(x0).all() else None

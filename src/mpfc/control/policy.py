@@ -26,11 +26,7 @@ consecutive failures (default 3), and while there is no stored plan: the control
 forgets every solver memory and theta (a fresh controller's solve from that state). Before
 that, the next solve is warm-started from the *last successful* solution, shifted by
 ``age + 1`` stages; a failed solve's iterate is never used, so a failure cannot poison
-later solves. The one exception is a solve stopped by its step's iteration budget
-(``riccati``'s ``sqp_budget`` / ``ipm_budget``): it applies the shifted plan like a failure,
-is reported ``max_iter`` ("iteration budget"), does not count towards ``cold_start_after``,
-and the next solve continues from its iterate (shifted by the steps since), so that a step's
-work is bounded and a long solve is spread over the next steps. The first successful solve is applied at once (nominal control resumes in
+later solves. The first successful solve is applied at once (nominal control resumes in
 the step the solver succeeds again).
 """
 
@@ -202,13 +198,9 @@ class PolicyState:
         the input to apply (action ``NOMINAL``)."""
         self._plan, self.age, self.failures = plan, 0, 0
 
-    def failed(self, x: np.ndarray, *, budget: bool = False) -> PolicyDecision:
-        """A failed (or refused) solve at measured state ``x``: the shifted plan or the safe input.
-
-        ``budget``: the solve was stopped by its step's iteration budget; it applies the same
-        input but does not count towards ``cold_start_after`` (the next solve continues
-        from its iterate)."""
-        self.failures += 0 if budget else 1
+    def failed(self, x: np.ndarray) -> PolicyDecision:
+        """A failed (or refused) solve at measured state ``x``: the shifted plan or the safe input."""
+        self.failures += 1
         if self.plan is not None:
             self.age += 1
             if self.age <= self.plan_steps:

@@ -30,7 +30,7 @@ from mpfc.solvers.riccati_qp import (
     check_supported,
 )
 from mpfc.solvers.riccati_recipe import sqp_recipe
-from mpfc.solvers.status import BUDGET_MESSAGE, SolverStatus, stopped_by_budget
+from mpfc.solvers.status import SolverStatus
 
 if TYPE_CHECKING:  # pragma: no cover
     from mpfc.solvers.options import SolverOptions
@@ -122,7 +122,7 @@ class RiccatiBackend(Backend):
         x, data = self._it.args[0], self._it.args[2]
         f0, th0 = self._start(x0, params)
         lin, out = self._lin_out, self._out
-        status, message = SolverStatus.MAX_ITER, f"{BUDGET_MESSAGE} ({max_iter} SQP iterations)" if budget else "max_iter"
+        status, message = SolverStatus.MAX_ITER, f"iteration budget ({max_iter} SQP iterations)" if budget else "max_iter"
         ipm_total = 0
         lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
         lg: np.ndarray | None = None
@@ -189,14 +189,14 @@ class RiccatiBackend(Backend):
                 status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
                 break
             if ipm_budget is not None and ipm_total >= ipm_budget:
-                status, message = SolverStatus.MAX_ITER, f"{BUDGET_MESSAGE} ({ipm_total} interior-point iterations)"
+                status, message = SolverStatus.MAX_ITER, f"iteration budget ({ipm_total} interior-point iterations)"
                 break
             longest = max(longest, time.perf_counter() - t_it)
             if max_time is not None and time.perf_counter() - t0 > max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
                 break
         self._last_near = warm is WarmStart.NEAR  # the last QP's step and multipliers were small
-        if not (status.ok or stopped_by_budget(status, message)):  # (a budget's stop continues next step)
+        if not status.ok:
             self._last_ipm = None  # the next step starts its interior point cold
         self._last_x[:], self._last_p[:], self._shift.args[2][:] = x, params, data  # data: the linearization at x
         self._has_last = True

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["SolverStatus", "ipopt_status", "fatrop_status", "sqpmethod_status", "hpipm_status", "STATUS_TABLES",
-           "BUDGET_MESSAGE", "stopped_by_budget"]
+__all__ = ["SolverStatus", "ipopt_status", "fatrop_status", "sqpmethod_status", "hpipm_status", "STATUS_TABLES"]
 
 
 class SolverStatus(enum.Enum):
@@ -38,16 +37,6 @@ class SolverStatus(enum.Enum):
     def ok(self) -> bool:
         """True for a converged (or acceptably converged) solve."""
         return self in (SolverStatus.SUCCESS, SolverStatus.ACCEPTABLE)
-
-
-BUDGET_MESSAGE = "iteration budget"
-"""How the message of a solve stopped by its step's iteration budget begins (status ``max_iter``)."""
-
-
-def stopped_by_budget(status: SolverStatus, message: str) -> bool:
-    """Whether a solve was stopped by its step's iteration budget (``riccati``'s ``sqp_budget`` /
-    ``ipm_budget``): its iterate is where the next step's solve continues."""
-    return status is SolverStatus.MAX_ITER and message.startswith(BUDGET_MESSAGE)
 
 
 S = SolverStatus

@@ -503,8 +503,8 @@ static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budge
         out->budget = 0;
     }
     c->ipm_near = warm == MPFC_WARM_NEAR; /* the last QP's step and multipliers were small */
-    if (status != MPFC_STATUS_SUCCESS && status != MPFC_STATUS_ACCEPTABLE && !(status == MPFC_STATUS_MAX_ITER && out->budget)) {
-        c->ipm_valid = 0; /* the next step starts its interior point cold (a budget's stop continues) */
+    if (status != MPFC_STATUS_SUCCESS && status != MPFC_STATUS_ACCEPTABLE) {
+        c->ipm_valid = 0; /* the next step starts its interior point cold */
     }
     memcpy(c->x_next, x, sizeof(double) * MPFC_NV);
     memcpy(c->x_lin, x, sizeof c->x_lin); /* c->data is the linearization at x */
@@ -746,13 +746,11 @@ static void safe_input(const mpfc_controller *c, const double *x, double *w)
 }
 
 /* mpfc.control.policy's rules after the solve: keep a converged plan; after a failure apply the
- * previous plan shifted by its age while age <= MPFC_PLAN_STEPS, else the safe input (safe
- * stop); count consecutive failures (MPFC_COLD_START_AFTER of them make the next solve a cold
- * start, see mpfc_feedback), but for a solve the step's iteration budget stopped (`budget`),
- * whose iterate the next solve continues from. `xo` is the solve's decision vector, `x` the
- * state the step solved for; fills c->x_out (the reported prediction) and c->applied (the
- * input plan). */
-static int apply_policy(mpfc_controller *c, int status, int budget, const double *xo, const double *x, mpfc_info *info)
+ * previous plan shifted by its age while age <= MPFC_PLAN_STEPS, else the admissible input
+ * nearest zero (safe stop); count consecutive failures (MPFC_COLD_START_AFTER of them make
+ * the next solve a cold start, see mpfc_feedback). `xo` is the solve's decision
+ * vector; fills c->x_out (the reported prediction) and c->applied (the input plan). */
+static int apply_policy(mpfc_controller *c, int status, const double *xo, const double *x, mpfc_info *info)
 {
     int ok = status == MPFC_STATUS_SUCCESS || status == MPFC_STATUS_ACCEPTABLE;
     int i, k;
@@ -777,8 +775,7 @@ static int apply_policy(mpfc_controller *c, int status, int budget, const double
         return MPFC_OK;
     }
     info->fallback = 1;
-    budget = budget && status == MPFC_STATUS_MAX_ITER && all_finite(xo, MPFC_NV);
-    c->failures += budget ? 0 : 1; /* a budget's stop does not count towards a cold start */
+    c->failures += 1;
     if (c->has_plan) {
         c->plan_age += 1;
     }
@@ -789,6 +786,13 @@ static int apply_policy(mpfc_controller *c, int status, int budget, const double
             memcpy(&c->applied[k * MPFC_NW], &c->plan[src * MPFC_NW], sizeof(double) * MPFC_NW);
         }
         info->source = MPFC_FROM_SHIFTED_PLAN;
+        if (c->has_opt) { /* the shifted plan stays the next warm start */
+            double tmp[MPFC_NV];
+            if (shift(c, c->x_opt, tmp) != MPFC_OK) {
+                return MPFC_E_GENERATED;
+            }
+            memcpy(c->x_opt, tmp, sizeof tmp);
+        }
     } else {
         double w[MPFC_NW];
         safe_input(c, x, w);
@@ -796,15 +800,6 @@ static int apply_policy(mpfc_controller *c, int status, int budget, const double
             memcpy(&c->applied[k * MPFC_NW], w, sizeof w);
         }
         info->source = MPFC_FROM_SAFE_STOP;
-    }
-    if (budget) { /* the next solve continues from the stopped iterate */
-        memcpy(c->x_opt, xo, sizeof c->x_opt);
-    } else if (c->has_opt) { /* Controller._warm_start: the plan shifted by its age, plus one in mpfc_prepare */
-        double tmp[MPFC_NV];
-        if (shift(c, c->x_opt, tmp) != MPFC_OK) {
-            return MPFC_E_GENERATED;
-        }
-        memcpy(c->x_opt, tmp, sizeof tmp);
     }
     return MPFC_OK;
 }
@@ -1040,7 +1035,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
         c->step > 0 && info->solve_time > MPFC_MAX_TIME) {
         out.status = MPFC_STATUS_TIME_LIMIT;
     }
-    rc = apply_policy(c, out.status, out.budget, c->x_next, x, info);
+    rc = apply_policy(c, out.status, c->x_next, x, info);
     if (rc != MPFC_OK) {
         return rc;
     }
