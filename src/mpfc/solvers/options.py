@@ -36,9 +36,9 @@ def _hessian(name: str, value: Any) -> None:
         raise ConfigurationError(f"{name}: expected 'gauss-newton' or 'exact', got {value!r}")
 
 
-SQP_BUDGET: int | None = None
+SQP_BUDGET: int | None = 100
 """The default :attr:`RiccatiSettings.sqp_budget`."""
-IPM_BUDGET: int | None = None
+IPM_BUDGET: int | None = 300
 """The default :attr:`RiccatiSettings.ipm_budget`."""
 
 COLD_STARTS = ("sqp", "ipopt")
