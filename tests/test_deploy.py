@@ -52,7 +52,7 @@ def test_the_active_set_rti_and_tracking_are_refused(tmp_path):
 
 
 def test_a_safe_input_function_is_refused(tmp_path):
-    """The package's safe stop is the input nearest zero; a Python safe_input cannot go into C."""
+    """The package's safe stop is the input nearest zero or the braking stop; a Python safe_input cannot go into C."""
     policy = mpfc.control.policy.FailurePolicy(safe_input=lambda x: [0.0, 0.0])
     c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"), policy=policy)
     with pytest.raises(mpfc.ConfigurationError, match="policy.safe_input: a Python function cannot be exported"):
