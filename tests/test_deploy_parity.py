@@ -207,3 +207,26 @@ def test_the_iteration_budget_stops_c_where_it_stops_python(tmp_path):
     capped = [k for k, s in enumerate(sp) if s.message.startswith("iteration budget")]
     assert capped and capped == [k for k, s in enumerate(sc) if s.message.endswith("iteration budget")]
     assert all(s.iterations <= 4 for s in sp if not s.cold_start)  # a cold solve has first_max_iter
+
+
+@pytest.mark.slow
+def test_a_package_on_a_closed_path_starts_the_lap_at_the_seam_as_python_does(tmp_path):
+    """Projector.keep_lap in C: a start just before a closed path's seam starts the lap."""
+    from mpfc.paths import splines
+    from test_seam import lemniscate, point_mass
+
+    path = splines.waypoint_path(lemniscate(), closed=True, name="lemniscate")
+    L = path.theta_end
+    problem = mpfc.PathFollowingProblem(
+        model=point_mass(), path=path, timing=mpfc.TimingLaw(lambda th, v: 0.01 * (L - th) + 1.0 - v, v_min=0.0, v_max=1.0),
+        Q=[1e3, 1e3, 1.0], R=[1e-2, 1e-2, 1e-1], v_ref=0.0, horizon=8, dt=0.1)
+    tangent = path.tangent(L - 0.2)
+    x0 = np.r_[path(L - 0.2), tangent / np.linalg.norm(tangent)]
+    options = mpfc.SolverOptions(backend="rti")
+    py = mpfc.Controller(problem, options=options)
+    deploy.export(py, tmp_path)
+    cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")
+    rp, rc = (mpfc.simulate(c, x0, duration=3.0, stop_at_end=False) for c in (py, cc))
+    assert rc.theta[0] == rp.theta[0] == path.theta_start  # without the lap rule in C: 31.26, near the end
+    np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)
+    assert rc.theta[-1] > 2.0  # along the lap
