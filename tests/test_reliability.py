@@ -355,6 +355,9 @@ def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
         x = _advance(problem, x, steps[-1].u)
     assert steps[0].success and steps[4].cold_start
     assert steps[4].status is mpfc.SolverStatus.TIME_LIMIT
+    if backend == "riccati":  # its cold start is its own SQP (cold_start=None): stopped after its first iteration
+        assert steps[4].message.startswith("max_time") and steps[4].iterations == 1, steps[4].message
+        return
     # stopped by mpfc's iteration callback at iteration 0 (the set-up alone passed 0.1 ms), not
     # after IPOPT's next iteration by its own max_wall_time (the message said "WallTime")
     assert "next IPOPT iteration" in steps[4].message and steps[4].iterations == 0, steps[4].message
