@@ -33,11 +33,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 from test_deploy_parity import EXPORTABLE, example_loops, example_pair  # noqa: E402
 
 
-def measure(name: str, horizon: int, gen_cflags: str) -> list[Any]:
+def measure(name: str, horizon: int, gen_cflags: str, backend: str | None = None) -> list[Any]:
     """One row: example, back-end, N, steps, max |du|, max |dtheta|, statuses equal, path errors, seconds."""
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        py, cc, pf = example_pair(name, horizon, Path(tmp), gen_cflags=gen_cflags)
+        py, cc, pf = example_pair(name, horizon, Path(tmp), gen_cflags=gen_cflags, backend=backend)
         rp, rc = example_loops(py, cc, pf)
     n = min(rp.steps, rc.steps)
     du = float(np.max(np.abs(rc.u[:n] - rp.u[:n]))) if n else float("nan")
@@ -52,16 +52,25 @@ def main() -> None:
     ap.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40, 80])
     ap.add_argument("--examples", nargs="+", default=list(EXPORTABLE))
     ap.add_argument("--gen-cflags", default="-O0")
+    ap.add_argument("--backend", choices=["rti", "riccati"], default=None,
+                    help="every example on this back-end (default: the file's, else rti)")
+    ap.add_argument("--append", action="store_true", help="add the rows to the results file's")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "deploy_parity.json"))
     args = ap.parse_args()
     rows = []
     for horizon in args.horizons:
         for name in args.examples:
-            row = measure(name, horizon, args.gen_cflags)
+            row = measure(name, horizon, args.gen_cflags, args.backend)
             print(json.dumps(row), flush=True)
             rows.append(row)
+    command = "python benchmarks/deploy_parity.py " + " ".join(sys.argv[1:])
+    if args.append and Path(args.out).exists():
+        old = json.loads(Path(args.out).read_text())
+        rows = old["tables"][1]["rows"] + rows
+        command = f"{old['command']} && {command}"
+    horizons = sorted({r[2] for r in rows})
     by_n = [[n, max(r[4] for r in rows if r[2] == n), max(r[5] for r in rows if r[2] == n),
-             sum(r[6] == "yes" for r in rows if r[2] == n), sum(r[2] == n for r in rows)] for n in args.horizons]
+             sum(r[6] == "yes" for r in rows if r[2] == n), sum(r[2] == n for r in rows)] for n in horizons]
     doc = {
         "title": "The exported C package against the default Python controller, every exportable example",
         "summary": "Each shipped example that mpfc export accepts, its default Python controller (the file's "
@@ -70,14 +79,14 @@ def main() -> None:
                    "the largest differences of the inputs and of theta over the loop.",
         "date": datetime.date.today().isoformat(),
         "machine": f"2-core shared {platform.machine()} VM (other jobs beside it)",
-        "command": "python benchmarks/deploy_parity.py " + " ".join(sys.argv[1:]),
+        "command": command,
         "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
         "build": f"generated code {args.gen_cflags} -ffp-contract=off; runtime -std=c99 -O2 -ffp-contract=off",
         "tables": [
             {"title": "Largest difference C - Python per horizon, over every example (target <= 1e-9)",
              "columns": [{"name": "N"}, {"name": "max |u_C - u_Python|", "format": ".2e"},
                          {"name": "max |theta_C - theta_Python|", "format": ".2e"},
-                         {"name": "examples with the same statuses and iterations"}, {"name": "examples"}],
+                         {"name": "loops with the same statuses and iterations"}, {"name": "loops"}],
              "rows": by_n},
             {"title": "Per example and horizon",
              "columns": [{"name": "example"}, {"name": "backend"}, {"name": "N"}, {"name": "steps"},
