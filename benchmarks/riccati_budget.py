@@ -10,7 +10,7 @@ package of each budget runs the same starts (its own clock around ``mpfc_feedbac
 step after each loop's first): median, p99 and max of its steps. Writes
 ``benchmarks/results/riccati_budget.json``::
 
-    python benchmarks/riccati_budget.py --near 10 --far 10 --budgets none 100/300 20/80 --c
+    python benchmarks/riccati_budget.py --near 10 --far 10 --budgets none 200/500 100/300 20/80 --c
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--near", type=int, default=30)
     ap.add_argument("--far", type=int, default=30)
-    ap.add_argument("--budgets", nargs="+", default=["none", "100/300"])
+    ap.add_argument("--budgets", nargs="+", default=["none", "200/500"])
     ap.add_argument("--c", action="store_true", help="also the exported package's step times")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "riccati_budget.json"))
     args = ap.parse_args()

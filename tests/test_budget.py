@@ -44,13 +44,14 @@ def test_a_steps_work_stays_within_its_budget_and_a_capped_step_is_reported():
 
 @pytest.mark.slow
 def test_the_default_budget_leaves_the_nominal_robot_loop_as_it_was():
-    """100 SQP and 300 interior-point iterations per step: the nominal loop needs up to 89 and 276 (N = 20)."""
-    assert (SQP_BUDGET, IPM_BUDGET) == (100, 300)
-    assert RiccatiSettings().sqp_budget == 100 and RiccatiSettings().ipm_budget == 300
+    """500 interior-point iterations per step (and max_iter's 200 SQP iterations): the nominal
+    loop needs up to 276 at N = 20 and 441 at N = 40."""
+    assert (SQP_BUDGET, IPM_BUDGET) == (None, 500)
+    assert RiccatiSettings().sqp_budget is None and RiccatiSettings().ipm_budget == 500
     ctl = mpfc.Controller(robot_problem(horizon=8), options=mpfc.SolverOptions(backend="riccati"))
     steps = _loop(ctl, ROBOT_X0, 40)
     assert all(s.status.ok for s, _ in steps)
-    assert max(ipm for _, ipm in steps[1:]) < 300 and max(s.iterations for s, _ in steps[1:]) < 100
+    assert max(ipm for _, ipm in steps[1:]) < IPM_BUDGET  # measured: 150 at N = 8
 
 
 def test_the_budget_is_a_file_key_and_none_lifts_it():

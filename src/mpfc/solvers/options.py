@@ -36,9 +36,9 @@ def _hessian(name: str, value: Any) -> None:
         raise ConfigurationError(f"{name}: expected 'gauss-newton' or 'exact', got {value!r}")
 
 
-SQP_BUDGET: int | None = 100
+SQP_BUDGET: int | None = None
 """The default :attr:`RiccatiSettings.sqp_budget`."""
-IPM_BUDGET: int | None = 300
+IPM_BUDGET: int | None = 500
 """The default :attr:`RiccatiSettings.ipm_budget`."""
 
 COLD_STARTS = ("sqp", "ipopt")
@@ -171,10 +171,13 @@ class RiccatiSettings:
         ``ipm_budget + ipm_iterations - 1``). A step that hits it reports ``max_iter`` with
         the message ``iteration budget``, and the failure policy applies. The work, not the
         wall clock, is capped, so the loop is the same on any machine and load (a wall-clock
-        cap is ``max_time``); ``None`` lifts a budget. The defaults are sized so that a step
-        stays within a millisecond on the robot in C and R2's far-start reach rate and the
-        nominal path error stay within 10 % of the uncapped ones
-        (``benchmarks/riccati_budget.py``).
+        cap is ``max_time``); ``None`` lifts a budget. Default: no SQP budget beyond
+        ``max_iter`` and 500 interior-point iterations, measured on the robot
+        (``benchmarks/riccati_budget.py``): its nominal loop's hardest steps (the turn onto the
+        path) need up to 89 SQP / 276 interior-point iterations at N = 20, 200 / 441 at N = 40
+        and 153 / 402 at N = 80, and a smaller budget changes that loop (20 / 80 at N = 20:
+        path error 0.058 against 2.5e-4; 100 / 300 at N = 80: 0.049 against 1.4e-4), while
+        R2's spinning steps took up to 4,920.
     """
 
     backends: ClassVar[tuple[str, ...]] = ("riccati",)
