@@ -36,7 +36,7 @@ _ACTION = (PolicyAction.NOMINAL, PolicyAction.PLAN, PolicyAction.SAFE_STOP)
 def _info_type(nsoft: int) -> type[ctypes.Structure]:
     """mpfc.h's ``mpfc_info`` for a package with ``nsoft`` soft groups (its ``slack`` array)."""
     fields: list[tuple[str, Any]] = [(n, ctypes.c_int) for n in ("status", "fallback", "source", "cold", "iterations",
-                                                                 "ipm_iterations", "shifted")]
+                                                                 "ipm_iterations", "shifted", "budget")]
     fields += [(n, ctypes.c_double) for n in ("theta", "v", "cost", "feedback_time", "prepare_time", "solve_time")]
     fields.append(("slack", ctypes.c_double * max(nsoft, 1)))
     return type("_Info", (ctypes.Structure,), {"_fields_": fields})
@@ -148,7 +148,7 @@ class CController(Controller):
         self.options = options
         self.projection = projection
         self.strict = False
-        self.input_delay = 0  # the package predicts no dead time
+        self.input_delay = int(manifest.get("input_delay", 0))  # the package predicts over it (mpfc_feedback)
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                               layout="bounds").transcribe(problem.ocp(parametric=True))
@@ -171,6 +171,8 @@ class CController(Controller):
         lib.mpfc_prediction.restype = None
         lib.mpfc_inject_failure.argtypes = [ctypes.c_void_p, ctypes.c_int]
         lib.mpfc_inject_failure.restype = None
+        lib.mpfc_set_design.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        lib.mpfc_set_in_flight.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
         self.state_bytes = int(lib.mpfc_state_bytes())
         self.table_bytes = int(lib.mpfc_table_bytes())
         self._state = ctypes.create_string_buffer(self.state_bytes)
@@ -193,14 +195,52 @@ class CController(Controller):
         return self.state_bytes + self.table_bytes
 
     def reset(self, in_flight: Sequence[Any] | None = None) -> None:
-        """Forget the plan, theta and the warm start (``mpfc_reset``). The package has no input
-        delay compensation, so there are no inputs in flight."""
+        """Forget the plan, theta and the warm start (``mpfc_reset``); with an input delay d,
+        ``in_flight`` are the d inputs already sent, oldest first (``mpfc_set_in_flight``;
+        default: the admissible input nearest zero)."""
+        d, nu = self.input_delay, self.problem.model.nu
+        rows = None
         if in_flight is not None and len(in_flight) > 0:  # not `if in_flight:`, ambiguous for an array
-            raise ConfigurationError(f"in_flight: expected none (the exported C controller has input_delay = 0), "
-                                     f"got {len(in_flight)} inputs")
+            rows = np.asarray([np.asarray(u, dtype=float).reshape(-1) for u in in_flight], dtype=float)
+            if d == 0:
+                raise ConfigurationError(f"in_flight: expected none (the package has input_delay = 0), "
+                                         f"got {len(in_flight)} inputs")
+            if rows.shape != (d, nu) or not np.isfinite(rows).all():
+                raise ConfigurationError(f"in_flight: expected {d} finite inputs of {nu} entries (input_delay), "
+                                         f"got {rows.tolist()}")
         self._k = 0
         self._prepared = False
         self._lib.mpfc_reset(self._state)
+        if rows is not None:
+            flat = np.ascontiguousarray(rows.ravel())
+            if self._lib.mpfc_set_in_flight(self._state, flat.ctypes.data) != MPFC_OK:  # pragma: no cover - checked above
+                raise ConfigurationError("in_flight: refused by the package")
+
+    def update(self, **changes: Any) -> bool:
+        """:meth:`Controller.update` on the package: the new design parameters (weights, bounds,
+        references, limits, the corridor, the path's data) by ``mpfc_set_design``, no rebuild.
+
+        A change the package's code cannot take (a structural one, which the Python
+        controller would rebuild for) is refused, as is a new path: the package's projection
+        grid is the exported path's. Returns True."""
+        from mpfc.control.rebuild import changed_problem, code_of, same_code
+
+        if not changes:
+            return True
+        if "path" in changes or "projection_indices" in changes:
+            raise ConfigurationError("path: the package projects onto the exported path's grid; export the new path")
+        p = self.problem
+        new = changed_problem(p, dict(changes))
+        tr = self.transcription
+        if not same_code(p, new, tr, code_of(tr.ocp), set(changes)):
+            raise ConfigurationError(
+                f"{sorted(changes)[0]}: a structural change (the package's generated code cannot take it); export again")
+        d = np.ascontiguousarray(tr.design.pack(new.design_values()), dtype=float)
+        if self._lib.mpfc_set_design(self._state, d.ctypes.data) != MPFC_OK:
+            raise ConfigurationError(f"{sorted(changes)[0]}: the design parameters are not finite")
+        tr.apply(d)
+        self.problem = new
+        return True
 
     def inject_failure(self, status: SolverStatus) -> None:
         """Make the next solve report ``status`` after it ran (``mpfc_inject_failure``; tests)."""
@@ -231,6 +271,7 @@ class CController(Controller):
         rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))
         if rc == MPFC_E_INPUT:
             raise ConfigurationError(f"x: the solver parameters are not finite (x = {xv.tolist()})")
+
         if rc != MPFC_OK:
             raise SolverError(f"step {self._k}: mpfc_feedback failed with code {rc}")
         self._lib.mpfc_prediction(self._state, self._z.ctypes.data, self._w.ctypes.data)
@@ -251,48 +292,36 @@ class CController(Controller):
             preparation_time=float(info.prepare_time), feedback_time=float(info.feedback_time),
             cost=float(info.cost),
             message=f"C: {kind}, {info.ipm_iterations} interior-point iterations"
-                    + (", the shifted linearization" if info.shifted else ""),
+                    + (", the shifted linearization" if info.shifted else "")
+                    + (", iteration budget" if info.budget else ""),
             action=_ACTION[info.source], cold_start=bool(info.cold),
             slack={name: float(info.slack[g]) for g, name in enumerate(self._soft_names)},
         )
 
 
 def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projection: str = "closest",
-                projection_grid: int | None = None) -> Controller:
+                projection_grid: int | None = None, input_delay: int = 0, policy: Any = None) -> Controller:
     """The Python :class:`~mpfc.Controller` that an exported package mirrors, step 0 included.
 
     A package has no IPOPT: its cold start (the first step, or the first after a reset) is
     the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a cold
-    interior point, up to ``first_max_iter`` iterations. This controller does the same in
-    Python (its other steps are the back-end's own), so that it and the C controller solve
+    interior point, up to ``first_max_iter`` iterations, which is also the default
+    ``cold_start`` of the Python ``riccati`` and ``rti`` controllers. This is that controller
+    (``cold_start="sqp"`` whatever ``options`` say), so that it and the C controller solve
     the same problems from step 0: the software-in-the-loop tests compare the two.
     """
     from dataclasses import replace
 
-    from mpfc.solvers.riccati_qp import WarmStart
     from mpfc.solvers.riccati_sqp import RiccatiBackend, RiccatiRtiBackend
 
-    c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid)
-    backend = c.backend
-    if not isinstance(backend, (RiccatiBackend, RiccatiRtiBackend)):
+    if options.backend not in ("riccati", "rti"):
         raise ConfigurationError(
             f"options.backend: expected 'riccati' or 'rti' on the Riccati QP (what a package runs), got {options.backend!r}")
-    sqp = backend if isinstance(backend, RiccatiBackend) else RiccatiBackend(
-        c.transcription, options.with_backend("riccati"))
-    n, m = c.transcription.n_variables, c.transcription.n_constraints
-
-    def solve_first(x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> Any:  # the package has no time cap
-        if isinstance(backend, RiccatiRtiBackend):
-            backend._warm = WarmStart.COLD  # the next real-time iteration starts its interior point cold
-        sqp._last_ipm = None
-        saved = sqp.options
-        sqp.options = replace(saved, max_iter=saved.first_max_iter)
-        try:
-            return sqp.solve(x0, params, np.zeros(n), np.zeros(m))
-        finally:
-            sqp.options = saved
-
-    backend.solve_first = solve_first  # type: ignore[method-assign]
+    options = replace(options, **{options.backend: replace(options.settings, cold_start="sqp")})
+    c = Controller(problem, options=options, projection=projection, projection_grid=projection_grid,
+                   input_delay=input_delay, policy=policy)
+    if not isinstance(c.backend, (RiccatiBackend, RiccatiRtiBackend)):  # pragma: no cover - sqp refuses the active set
+        raise ConfigurationError(f"options.backend: expected the Riccati QP, got {type(c.backend).__name__}")
     return c
 
 

@@ -108,27 +108,23 @@ class RiccatiBackend(Backend):
     def solve(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> SolveOutput:
         """SQP iterations from the shifted plan until converged, ``max_iter`` or ``max_time``."""
         opts = self.options
+        sqp_budget = opts.riccati.sqp_budget
+        max_iter = opts.max_iter if sqp_budget is None else min(opts.max_iter, sqp_budget)
+        return self._sqp(x0, params, lam_x, lam_g, max_iter, opts.max_time, opts.riccati.ipm_budget,
+                         budget=max_iter < opts.max_iter)
+
+    def _sqp(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, max_iter: int,
+             max_time: float | None, ipm_budget: int | None = None, budget: bool = False) -> SolveOutput:
+        """:meth:`solve` with its caps: at most ``max_iter`` SQP iterations (``budget``: the
+        step's SQP budget, not ``max_iter``), ``max_time`` seconds, and no SQP iteration once
+        the QPs have taken ``ipm_budget`` interior-point iterations."""
+        opts = self.options
         t0 = time.perf_counter()
-        # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
-        # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
-        # only measure the constraint rows
-        tr = self.tr
-        x, p_in, data = self._it.args[0], self._it.args[1], self._it.args[2]
-        # = clip(_fix_initial(x0, params), *tr.bounds(params)): z0's bounds are the measurement
-        # itself, the others tr's (which Controller.update changes in place)
-        np.clip(x0, tr.lbx, tr.ubx, out=x)
-        x[self._z0] = params[: tr.ocp.nz]
-        p_in[:] = params
+        x, data = self._it.args[0], self._it.args[2]
+        f0, th0 = self._start(x0, params)
         lin, out = self._lin_out, self._out
-        if self._is_shift(x, params):  # the shifted plan: only its first and last stages are new
-            self.shifted_starts += 1
-            self._shift.call()
-            f0, th0 = float(self._shift_out.f[0]), float(self._shift_out.infeas[0])
-        else:
-            self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
-            self._lin.call()
-            f0, th0 = float(lin.f[0]), float(lin.infeas[0])
-        status, message = SolverStatus.MAX_ITER, "max_iter"
+        status, message = SolverStatus.MAX_ITER, f"iteration budget ({max_iter} SQP iterations)" if budget else "max_iter"
+        ipm_total = 0
         lx: np.ndarray | None = None  # the last QP's multipliers (copies), None before the first
         lg: np.ndarray | None = None
         nu = 0.0
@@ -141,9 +137,9 @@ class RiccatiBackend(Backend):
         else:  # with the small push where the last step's final QP was near its solution
             warm = WarmStart.SHIFTED_NEAR if self._last_near else WarmStart.SHIFTED
         longest = 0.0  # the longest SQP iteration of this solve (s)
-        for iterations in range(1, opts.max_iter + 1):  # noqa: B007
+        for iterations in range(1, max_iter + 1):  # noqa: B007
             t_it = time.perf_counter()
-            if opts.max_time is not None and iterations > 1 and t_it - t0 + longest > opts.max_time:
+            if max_time is not None and iterations > 1 and t_it - t0 + longest > max_time:
                 # an iteration as long as the longest so far would end past the budget: stop
                 # before it (checking only after it overshot max_time by up to one iteration)
                 status, message, iterations = SolverStatus.TIME_LIMIT, "max_time (the next iteration would pass it)", iterations - 1
@@ -152,6 +148,7 @@ class RiccatiBackend(Backend):
             mu, f1, th1, pr, du = (float(out.mu[0]), float(out.f[0]), float(out.infeas[0]), float(out.pr[0]),
                                    float(out.du[0]))
             self.ipm_iterations_used.append(int(out.ipm_iterations[0]))
+            ipm_total += int(out.ipm_iterations[0])
             if not (isfinite(mu) and isfinite(f1) and isfinite(du)):
                 status, message = SolverStatus.NUMERICAL_ERROR, "non-finite QP solution"
                 break
@@ -192,8 +189,11 @@ class RiccatiBackend(Backend):
             if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(self._x_before, du, out):
                 status, message = SolverStatus.ACCEPTABLE, f"converged to round-off (pr {pr:.1e}, du {du:.1e})"
                 break
+            if ipm_budget is not None and ipm_total >= ipm_budget:
+                status, message = SolverStatus.MAX_ITER, f"iteration budget ({ipm_total} interior-point iterations)"
+                break
             longest = max(longest, time.perf_counter() - t_it)
-            if opts.max_time is not None and time.perf_counter() - t0 > opts.max_time:
+            if max_time is not None and time.perf_counter() - t0 > max_time:
                 status, message = SolverStatus.TIME_LIMIT, "max_time (the SQP loop's own check)"
                 break
         self._last_near = warm is WarmStart.NEAR  # the last QP's step and multipliers were small
@@ -207,6 +207,27 @@ class RiccatiBackend(Backend):
             lx, lg = np.array(lam_x, dtype=float), np.array(lam_g, dtype=float)
         return _solve_output(x=x.copy(), lam_x=lx, lam_g=lg, f=f0, status=status, iterations=iterations, message=message,
                              solve_time=elapsed, feedback_time=elapsed)
+
+    def _start(self, x0: np.ndarray, params: np.ndarray) -> tuple[float, float]:
+        """The SQP's first point from ``x0`` into the in-place inputs, and its linearization:
+        the cost and constraint violation there."""
+        # start inside the bounds (the shifted plan's extended last node may leave them, e.g.
+        # theta beyond theta_end): the QPs keep every iterate inside, so the l1 merit need
+        # only measure the constraint rows
+        tr = self.tr
+        x, p_in = self._it.args[0], self._it.args[1]
+        # = clip(_fix_initial(x0, params), *tr.bounds(params)): z0's bounds are the measurement
+        # itself, the others tr's (which Controller.update changes in place)
+        np.clip(x0, tr.lbx, tr.ubx, out=x)
+        x[self._z0] = params[: tr.ocp.nz]
+        p_in[:] = params
+        if self._is_shift(x, params):  # the shifted plan: only its first and last stages are new
+            self.shifted_starts += 1
+            self._shift.call()
+            return float(self._shift_out.f[0]), float(self._shift_out.infeas[0])
+        self._lin.args[2].fill(0.0)  # m = 0: the stationarity test is not read before the first QP
+        self._lin.call()
+        return float(self._lin_out.f[0]), float(self._lin_out.infeas[0])
 
     # Near the solution the next QP starts from this one's interior point pushed off the
     # boundary by NEAR_PUSH (1e-9) instead of WARM_PUSH (1e-3): its active set is this one's,
@@ -277,10 +298,21 @@ class RiccatiBackend(Backend):
         s_d = max(self.S_MAX, float(np.abs(lam, out=lam).mean())) / self.S_MAX
         return bool(du <= self.options.tol_du * s_d and du <= self.ACCEPTABLE_DUAL_INF)
 
+    @classmethod
+    def ipopt_cold_start(cls, options: SolverOptions) -> bool:
+        """IPOPT only with ``riccati.cold_start="ipopt"`` (the default is the SQP's own cold start)."""
+        return options.riccati.cold_start == "ipopt"
+
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """The cold IPOPT solve; the next QP starts its interior point cold."""
+        """A cold solve: the SQP from ``x0`` with a cold interior point, up to ``first_max_iter``
+        iterations (the exported package's cold start; ``max_time`` only when ``capped``), or
+        IPOPT with ``riccati.cold_start="ipopt"``. The next QP starts its interior point cold."""
         self._last_ipm = None  # a new closed loop: nothing to warm-start from
-        return super().solve_first(x0, params, capped=capped)
+        if self.ipopt_cold_start(self.options):
+            return super().solve_first(x0, params, capped=capped)
+        opts = self.options
+        return self._sqp(x0, params, np.zeros(self.tr.n_variables), np.zeros(self.tr.n_constraints),
+                         opts.first_max_iter, opts.max_time if capped else None)
 
 
 @register
@@ -335,6 +367,8 @@ class RiccatiRtiBackend(Backend):
             self._dz0 = self._correct_call.args[3]
         self._nz = tr.ocp.nz
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
+        # the cold start's SQP (riccati's, with the same interior point and caps), unless IPOPT
+        self._cold = None if self.ipopt_cold_start(options) else RiccatiBackend(tr, options.with_backend("riccati"))
 
     @classmethod
     def create(cls, tr: Transcription, options: SolverOptions) -> Backend:
@@ -350,6 +384,10 @@ class RiccatiRtiBackend(Backend):
             raise ConfigurationError(
                 f"rti.feedback: {options.rti.feedback!r} needs the Riccati QP (rti.qp_solver=None or 'riccati', a "
                 "least-squares cost, no terminal equalities); the active-set RTI takes 'qp'")
+        if options.rti.cold_start == "sqp":
+            raise ConfigurationError(
+                "rti.cold_start: 'sqp' is the Riccati SQP (rti.qp_solver=None or 'riccati', a least-squares cost, "
+                "no terminal equalities); the active-set RTI starts with IPOPT (cold_start=None or 'ipopt')")
         return ActiveSetRtiBackend(tr, options)
 
     def prepare(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
@@ -476,12 +514,20 @@ class RiccatiRtiBackend(Backend):
         self.prepare(x0, params, lam_x, lam_g)
         return self.feedback(params)
 
+    @classmethod
+    def ipopt_cold_start(cls, options: SolverOptions) -> bool:
+        """IPOPT only with ``rti.cold_start="ipopt"`` (the default is the Riccati SQP's cold start)."""
+        return options.rti.cold_start == "ipopt"
+
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """The cold IPOPT solve; the next QP starts its interior point cold."""
+        """A cold solve (:meth:`RiccatiBackend.solve_first`: the exported package's Gauss-Newton
+        SQP, or IPOPT with ``rti.cold_start="ipopt"``); the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
         self._prepared = False
         self._sens = None
-        return super().solve_first(x0, params, capped=capped)
+        if self._cold is None:
+            return super().solve_first(x0, params, capped=capped)
+        return self._cold.solve_first(x0, params, capped=capped)
 
 
 # SolveOutput(...) costs ~5 us (dataclass __init__: one object.__setattr__ per field); this
