@@ -16,6 +16,7 @@ from mpfc.cli import main
 from mpfc.errors import ConfigurationError
 from mpfc.files import tune_file
 from mpfc.files.problem_file import tomllib
+from mpfc.studies import worker
 
 optuna = pytest.importorskip("optuna")
 
@@ -150,6 +151,9 @@ def small(tmp_path_factory):
                        constraints='[[constraints]]\nmetric = "violation_max"\nmax = 1e-6\n'
                                    '[[constraints]]\nmetric = "passed"\nover = "mean"\nmin = 1.0',
                        extra="trials = 10"))
+    # the serial executor builds in this process: start from an empty worker cache, so that the
+    # build count does not depend on which tests of this module ran before
+    worker._CACHE.items.clear()
     assert main(["tune", str(f), "--out", str(d / "out"), "--executor", "serial", "--quiet"]) == 0
     return f, d / "out"
 

@@ -4,7 +4,7 @@ Racing on the LMS track: acados' race car in its corridor
 
 acados' ``race_cars`` example (Kloeser et al., IFAC 2020) is the public reference for
 path-parametric racing MPC: a 1:43-scale car on the LMS track, N = 50, a 1 s horizon, a 0.12 m
-half width and |a_long|, |a_lat| <= 4 m/s^2. ``examples/race_cars.toml`` writes it as an mpfc
+half width and ``|a_long|, |a_lat| <= 4 m/s^2``. ``examples/race_cars.toml`` writes it as an mpfc
 problem file: the example's bicycle equations as a model in Cartesian states, the track's
 centre line (acados' ``LMS_Track.txt``, 2-Clause BSD License) as a closed waypoint spline driven
 twice (the run-up from rest 2 m before the line, then the flying lap), the two accelerations as

@@ -199,7 +199,7 @@ class IntegratorTiming(TimingLaw):
 class LapTiming(TimingLaw):
     """A timing law for laps that never stop: theta' = v, v in [v_min, v_max] with v_min > 0.
 
-    v is the speed along the path (theta' |r'| on an arc-length path such as
+    v is the speed along the path (``theta' |r'|`` on an arc-length path such as
     :func:`mpfc.waypoint_path`'s). It passes A7 for every v (g = v >= v_min > 0) and never
     comes to rest: a racing lap, or laps of a closed path (:meth:`mpfc.Path.laps`), run
     through the path's end. The OCP lets theta run past ``theta_end`` by one horizon at
