@@ -1,8 +1,8 @@
-"""The exported C package against the default Python controller, per example and horizon. A script.
+"""The exported C package against the Python controller, per example and horizon. A script.
 
 For every shipped example that ``mpfc export`` accepts, at N = 10, 20, 40, 80 (``--horizons``):
-the default Python controller of the file (its back-end if ``riccati`` or ``rti``, else
-``rti``; ``cold_start`` at its default, the package's SQP) and its exported package (built with
+the Python controller of the file (its back-end if ``riccati`` or ``rti``, else
+``rti``; ``cold_start="sqp"``, the package's own) and its exported package (built with
 ``--gen-cflags``, default ``-O0``: every build has -ffp-contract=off, so the flags do not change
 the numbers), each closing the file's own loop (duration, stop at the end) on the nominal
 model. Writes the largest differences of the inputs and of theta over the loop, whether the
@@ -74,7 +74,7 @@ def main() -> None:
     doc = {
         "title": "The exported C package against the default Python controller, every exportable example",
         "summary": "Each shipped example that mpfc export accepts, its default Python controller (the file's "
-                   "back-end if riccati or rti, else rti; the default cold_start, the package's Gauss-Newton SQP) "
+                   "back-end if riccati or rti, else rti; cold_start = 'sqp', the package's Gauss-Newton SQP) "
                    "and its exported package, each closing the file's own loop on the nominal model from step 0; "
                    "the largest differences of the inputs and of theta over the loop.",
         "date": datetime.date.today().isoformat(),

@@ -1,8 +1,9 @@
-"""One controller from Python to C: the exported package against the default Python controller.
+"""One controller from Python to C: the exported package against the Python controller.
 
-The Python ``riccati`` and ``rti`` controllers start the way their package starts (the
-Gauss-Newton SQP from the initial guess, ``cold_start=None``), so the closed loop of the C
-package equals the default Python controller's from step 0; the braking safe stop, the
+With ``cold_start="sqp"`` the Python ``riccati`` and ``rti`` controllers start the way their
+package starts (the Gauss-Newton SQP from the initial guess; the default cold start is IPOPT's,
+which reaches starts the SQP does not), so the closed loop of the C package equals the Python
+controller's from step 0; the braking safe stop, the
 input-delay prediction and the run-time parameters (``mpfc_set_design``) are the Python
 controller's too. The generated code is compiled at -O0 here (quick to build); every build has
 -ffp-contract=off, so the inputs agree to the last bit (measured: 0.0 on every step).
@@ -36,6 +37,11 @@ EXPORTABLE = ("agv_aisle", "car_parking", "custom_model", "designed_arc", "robot
               "xy_table_feed")
 
 
+def _sqp(options: mpfc.SolverOptions) -> mpfc.SolverOptions:
+    """``options`` with the package's own cold start (the Gauss-Newton SQP; the default is IPOPT)."""
+    return replace(options, **{options.backend: replace(options.settings, cold_start="sqp")})
+
+
 def example_pair(name: str, horizon: int, directory: Path, *, backend: str | None = None,
                  gen_cflags: str = "-O0") -> tuple[mpfc.Controller, deploy.CController, config.ProblemFile]:
     """The example's default Python controller at ``horizon`` and its exported package, loaded."""
@@ -43,7 +49,7 @@ def example_pair(name: str, horizon: int, directory: Path, *, backend: str | Non
     if backend is None:
         backend = pf.solver.backend if pf.solver.backend in BACKENDS else "rti"
     problem = replace(pf.path_following, horizon=horizon)
-    options = replace(pf.solver.with_backend(backend), compiled=False)
+    options = _sqp(replace(pf.solver.with_backend(backend), compiled=False))
     py = mpfc.Controller(problem, options=options, projection=pf.projection, policy=pf.policy,
                          input_delay=pf.input_delay)
     deploy.export(py, directory, x0=pf.x0)
@@ -58,14 +64,13 @@ def example_loops(py: mpfc.Controller, cc: deploy.CController, pf: config.Proble
     return mpfc.simulate(py, pf.x0, **kw), mpfc.simulate(cc, pf.x0, **kw)
 
 
-def test_the_python_controllers_start_as_the_package_does_unless_asked():
+def test_the_python_controllers_start_as_the_package_does_when_asked():
     problem = robot_problem(horizon=6)
     for backend in ("riccati", "rti"):
-        step = mpfc.Controller(problem, options=mpfc.SolverOptions(backend=backend)).step(ROBOT_X0)
+        step = mpfc.Controller(problem, options=_sqp(mpfc.SolverOptions(backend=backend))).step(ROBOT_X0)
         assert step.cold_start and step.status.ok and step.message.startswith("converged")  # the SQP's own message
-        ipopt = mpfc.SolverOptions(backend=backend).with_backend(backend)
-        ipopt = replace(ipopt, **{backend: replace(ipopt.settings, cold_start="ipopt")})
-        assert mpfc.Controller(problem, options=ipopt).step(ROBOT_X0).message == "Solve_Succeeded"
+        assert mpfc.Controller(problem, options=mpfc.SolverOptions(backend=backend)).step(ROBOT_X0).message == \
+            "Solve_Succeeded"  # the default: IPOPT
     with pytest.raises(mpfc.ConfigurationError, match=r"^rti.cold_start: expected None, 'sqp' or 'ipopt', got 'hpipm'"):
         mpfc.solvers.RtiSettings(cold_start="hpipm")
     with pytest.raises(mpfc.ConfigurationError, match=r"^rti.cold_start: 'sqp' is the Riccati SQP"):
@@ -131,7 +136,7 @@ def test_the_braking_safe_stop_in_c_gives_pythons_inputs(tmp_path):
 @pytest.mark.parametrize("backend", ["rti", "riccati"])
 def test_the_input_delay_prediction_in_c_gives_pythons_inputs(backend, tmp_path):
     problem = robot_problem(horizon=8)
-    options = mpfc.SolverOptions(backend=backend)
+    options = _sqp(mpfc.SolverOptions(backend=backend))
     py = mpfc.Controller(problem, options=options, input_delay=2)
     deploy.export(py, tmp_path)
     cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")
@@ -153,7 +158,7 @@ def test_the_input_delay_prediction_in_c_gives_pythons_inputs(backend, tmp_path)
 def test_after_an_update_of_its_run_time_parameters_c_equals_python(tmp_path):
     """mpfc_set_design: weights, the speed reference and the input and state bounds, no rebuild."""
     problem = robot_problem(horizon=10)
-    options = mpfc.SolverOptions(backend="rti")
+    options = _sqp(mpfc.SolverOptions(backend="rti"))
     py = mpfc.Controller(problem, options=options)
     deploy.export(py, tmp_path)
     cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")
@@ -181,7 +186,7 @@ def test_after_an_update_of_its_run_time_parameters_c_equals_python(tmp_path):
 
 
 def test_an_input_delay_is_exported_as_its_prediction(tmp_path):
-    c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti"), input_delay=1)
+    c = mpfc.Controller(robot_problem(horizon=4), options=_sqp(mpfc.SolverOptions(backend="rti")), input_delay=1)
     pkg = deploy.export(c, tmp_path)
     config_h = (tmp_path / "mpfc_config.h").read_text()
     assert "#define MPFC_INPUT_DELAY 1" in config_h and "#define MPFC_SAFE_BRAKE 0" in config_h
@@ -192,7 +197,8 @@ def test_an_input_delay_is_exported_as_its_prediction(tmp_path):
 def test_the_iteration_budget_stops_c_where_it_stops_python(tmp_path):
     """riccati's sqp_budget / ipm_budget in C: a far start hits them on the same steps, with the same inputs."""
     problem = robot_problem(horizon=8)
-    options = mpfc.SolverOptions(backend="riccati", riccati=mpfc.solvers.RiccatiSettings(sqp_budget=4, ipm_budget=12))
+    options = mpfc.SolverOptions(backend="riccati", riccati=mpfc.solvers.RiccatiSettings(sqp_budget=4, ipm_budget=12,
+                                                                                         cold_start="sqp"))
     py = mpfc.Controller(problem, options=options)
     deploy.export(py, tmp_path)
     cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")
@@ -222,7 +228,7 @@ def test_a_package_on_a_closed_path_starts_the_lap_at_the_seam_as_python_does(tm
         Q=[1e3, 1e3, 1.0], R=[1e-2, 1e-2, 1e-1], v_ref=0.0, horizon=8, dt=0.1)
     tangent = path.tangent(L - 0.2)
     x0 = np.r_[path(L - 0.2), tangent / np.linalg.norm(tangent)]
-    options = mpfc.SolverOptions(backend="rti")
+    options = _sqp(mpfc.SolverOptions(backend="rti"))
     py = mpfc.Controller(problem, options=options)
     deploy.export(py, tmp_path)
     cc = deploy.load(tmp_path, problem, options=options, gen_cflags="-O0")

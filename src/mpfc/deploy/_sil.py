@@ -305,8 +305,8 @@ def python_twin(problem: PathFollowingProblem, options: SolverOptions, *, projec
 
     A package has no IPOPT: its cold start (the first step, or the first after a reset) is
     the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a cold
-    interior point, up to ``first_max_iter`` iterations, which is also the default
-    ``cold_start`` of the Python ``riccati`` and ``rti`` controllers. This is that controller
+    interior point, up to ``first_max_iter`` iterations (``cold_start="sqp"`` of the Python
+    ``riccati`` and ``rti`` controllers; their default is IPOPT's). This is that controller
     (``cold_start="sqp"`` whatever ``options`` say), so that it and the C controller solve
     the same problems from step 0: the software-in-the-loop tests compare the two.
     """

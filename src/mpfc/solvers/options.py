@@ -158,11 +158,13 @@ class RiccatiSettings:
         solved; the generated code skips the remaining ones).
     cold_start
         How a cold start (the first step, and the first after ``cold_start_after`` failures)
-        is solved: ``"sqp"`` (what ``None``, the default, means) is the exported C package's
-        own, the Gauss-Newton SQP of ``riccati`` from the controller's initial guess with a
-        cold interior point, up to ``first_max_iter`` iterations, so that the Python
-        controller and its package solve the same problems from step 0; ``"ipopt"`` solves it
-        with IPOPT (its interior point reaches far starts the SQP may not; a package cannot).
+        is solved: ``"ipopt"`` (what ``None``, the default, means) solves it with IPOPT, whose
+        interior point reaches starts the Gauss-Newton SQP does not (the robot's far starts, the
+        arm against its joint limits, the race car from rest); ``"sqp"`` is the exported C
+        package's own, the Gauss-Newton SQP of ``riccati`` from the controller's initial guess
+        with a cold interior point, up to ``first_max_iter`` iterations, so that the Python
+        controller and its package solve the same problems from step 0
+        (:func:`mpfc.deploy.python_twin` sets it).
     sqp_budget, ipm_budget
         The iteration budget of a step in the loop (every step but the loop's first, whose
         cold solve runs before the loop and has ``first_max_iter``): at most ``sqp_budget`` SQP
@@ -224,9 +226,8 @@ class RtiSettings:
         Largest number of interior-point iterations per QP of the Riccati QP.
     cold_start
         How a cold start is solved (as :attr:`RiccatiSettings.cold_start`): ``None`` (default)
-        is ``"sqp"`` on the Riccati QP (the exported package's way) and ``"ipopt"`` on the
-        active-set RTI (which has no Riccati SQP and cannot be exported); ``"sqp"`` there is
-        refused.
+        is ``"ipopt"``; ``"sqp"``, the exported package's way, needs the Riccati QP (the
+        active-set RTI has no Riccati SQP and refuses it).
     """
 
     backends: ClassVar[tuple[str, ...]] = ("rti",)

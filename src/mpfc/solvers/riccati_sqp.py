@@ -300,13 +300,14 @@ class RiccatiBackend(Backend):
 
     @classmethod
     def ipopt_cold_start(cls, options: SolverOptions) -> bool:
-        """IPOPT only with ``riccati.cold_start="ipopt"`` (the default is the SQP's own cold start)."""
-        return options.riccati.cold_start == "ipopt"
+        """IPOPT unless ``riccati.cold_start="sqp"`` (the default, ``None``, is IPOPT: see
+        :attr:`~mpfc.solvers.RiccatiSettings.cold_start`)."""
+        return options.riccati.cold_start != "sqp"
 
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """A cold solve: the SQP from ``x0`` with a cold interior point, up to ``first_max_iter``
-        iterations (the exported package's cold start; ``max_time`` only when ``capped``), or
-        IPOPT with ``riccati.cold_start="ipopt"``. The next QP starts its interior point cold."""
+        """A cold solve: IPOPT (the default), or with ``riccati.cold_start="sqp"`` the SQP from ``x0``
+        with a cold interior point, up to ``first_max_iter`` iterations (the exported package's
+        cold start; ``max_time`` only when ``capped``). The next QP starts its interior point cold."""
         self._last_ipm = None  # a new closed loop: nothing to warm-start from
         if self.ipopt_cold_start(self.options):
             return super().solve_first(x0, params, capped=capped)
@@ -516,12 +517,12 @@ class RiccatiRtiBackend(Backend):
 
     @classmethod
     def ipopt_cold_start(cls, options: SolverOptions) -> bool:
-        """IPOPT only with ``rti.cold_start="ipopt"`` (the default is the Riccati SQP's cold start)."""
-        return options.rti.cold_start == "ipopt"
+        """IPOPT unless ``rti.cold_start="sqp"`` (the default, ``None``, is IPOPT)."""
+        return options.rti.cold_start != "sqp"
 
     def solve_first(self, x0: np.ndarray, params: np.ndarray, *, capped: bool = False) -> SolveOutput:
-        """A cold solve (:meth:`RiccatiBackend.solve_first`: the exported package's Gauss-Newton
-        SQP, or IPOPT with ``rti.cold_start="ipopt"``); the next QP starts its interior point cold."""
+        """A cold solve (:meth:`RiccatiBackend.solve_first`: IPOPT, or with ``rti.cold_start="sqp"``
+        the exported package's Gauss-Newton SQP); the next QP starts its interior point cold."""
         self._warm = WarmStart.COLD  # a new closed loop: nothing to warm-start from
         self._prepared = False
         self._sens = None
