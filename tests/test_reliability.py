@@ -348,6 +348,8 @@ def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
     # its first iteration (before: it ran uncapped to convergence, ~10 iterations, and every
     # later cold start after an over-budget step did too: R7's overshoot of hundreds of ms)
     opts = mpfc.SolverOptions(backend=backend, max_time=1e-4)
+    if backend == "riccati":  # the SQP's own cold start (the default is IPOPT's, the ipopt case)
+        opts = dataclasses.replace(opts, riccati=dataclasses.replace(opts.riccati, cold_start="sqp"))
     c = mpfc.Controller(problem, options=opts, faults=[Fault("max_iter", start=1, burst=3)])
     x = X0
     steps = []
@@ -356,7 +358,7 @@ def test_a_cold_start_inside_the_loop_has_the_time_cap(problem, backend):
         x = _advance(problem, x, steps[-1].u)
     assert steps[0].success and steps[4].cold_start
     assert steps[4].status is mpfc.SolverStatus.TIME_LIMIT
-    if backend == "riccati":  # its cold start is its own SQP (cold_start=None): stopped after its first iteration
+    if backend == "riccati":  # its SQP cold start: stopped after its first iteration
         assert steps[4].message.startswith("max_time") and steps[4].iterations == 1, steps[4].message
         return
     # stopped by mpfc's iteration callback at iteration 0 (the set-up alone passed 0.1 ms), not

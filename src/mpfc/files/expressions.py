@@ -33,6 +33,19 @@ from mpfc.errors import ConfigurationError
 __all__ = ["FUNCTIONS", "CONSTANTS", "parse", "parse_vector", "MAX_LENGTH"]
 
 MAX_LENGTH = 10_000
+#: Deepest expression tree parse() takes (operators within operators), so that its verdict does not
+#: depend on the interpreter's recursion limit.
+MAX_DEPTH = 500
+
+
+def _depth(node: ast.AST) -> int:
+    """The depth of an expression tree, without recursion."""
+    deepest, stack = 0, [(node, 1)]
+    while stack:
+        n, d = stack.pop()
+        deepest = max(deepest, d)
+        stack.extend((c, d + 1) for c in ast.iter_child_nodes(n))
+    return deepest
 """Longest accepted expression text (characters)."""
 
 FUNCTIONS: Mapping[str, tuple[Callable[..., Any], int]] = {
@@ -207,6 +220,10 @@ def parse(text: Any, variables: Mapping[str, Any], *, name: str = "expression") 
         ) from exc
     except ValueError as exc:  # e.g. null bytes
         raise ConfigurationError(f"{name}: expected a parsable expression, got {_short(text)} ({exc})") from exc
+    if _depth(tree.body) > MAX_DEPTH:  # checked here, not by Python's recursion limit (which other code may change)
+        raise ConfigurationError(
+            f"{name}: expected an expression of moderate depth, got {_short(text)} (nested too deeply: more than "
+            f"{MAX_DEPTH} levels)")
     walker = _Walker(text.strip(), name, variables)
     try:
         out = walker.visit(tree.body)
