@@ -25,7 +25,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["EstimateStep", "Estimator", "EstimatorStatus"]
+__all__ = ["AugmentedSizes", "EstimateStep", "Estimator", "EstimatorStatus"]
 
 
 class EstimatorStatus(str, enum.Enum):
@@ -106,3 +106,25 @@ class Estimator(Protocol):
     def predict_only(self, u: Any = None, message: str = "") -> EstimateStep:
         """The prediction with ``u`` without a correction (status PREDICTED, ``message`` why)."""
         ...
+
+
+class AugmentedSizes:
+    """The sizes and disturbance names an estimator on an augmented model (its ``augmented``
+    attribute, an :class:`~mpfc.estimation.disturbance.AugmentedModel`) reports."""
+
+    augmented: Any
+
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return self.augmented.nx
+
+    @property
+    def nd(self) -> int:
+        """Number of disturbances."""
+        return self.augmented.nd
+
+    @property
+    def disturbance_names(self) -> tuple[str, ...]:
+        """The disturbances' names (the controller model's parameters ``d_<target>``)."""
+        return self.augmented.names

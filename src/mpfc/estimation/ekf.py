@@ -22,7 +22,7 @@ import numpy as np
 
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
-from mpfc.estimation.base import EstimateStep, EstimatorStatus
+from mpfc.estimation.base import AugmentedSizes, EstimateStep, EstimatorStatus
 from mpfc.estimation.disturbance import AugmentedModel
 from mpfc.ocp.codegen import DEFAULT_OPTIMIZATION, InPlaceCall, build_functions
 
@@ -152,7 +152,7 @@ def _functions(aug: AugmentedModel, dt: float, substeps: int) -> list[ca.Functio
     return [predict, correct, step]
 
 
-class ExtendedKalmanFilter:
+class ExtendedKalmanFilter(AugmentedSizes):
     """The discrete EKF of an :class:`~mpfc.estimation.disturbance.AugmentedModel` (the module's docstring).
 
     Follows :class:`~mpfc.estimation.base.Estimator`.
@@ -189,21 +189,6 @@ class ExtendedKalmanFilter:
         self.reset(np.zeros(augmented.nx))
 
     # -- the protocol ----------------------------------------------------------------------
-    @property
-    def nx(self) -> int:
-        """Number of states."""
-        return self.augmented.nx
-
-    @property
-    def nd(self) -> int:
-        """Number of disturbances."""
-        return self.augmented.nd
-
-    @property
-    def disturbance_names(self) -> tuple[str, ...]:
-        """The disturbances' names (the controller model's parameters ``d_<target>``)."""
-        return self.augmented.names
-
     @property
     def covariance(self) -> np.ndarray:
         """The current estimate's covariance (a copy)."""

@@ -51,7 +51,7 @@ import numpy as np
 
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
-from mpfc.estimation.base import EstimateStep, EstimatorStatus
+from mpfc.estimation.base import AugmentedSizes, EstimateStep, EstimatorStatus
 from mpfc.estimation.disturbance import AugmentedModel
 from mpfc.estimation.ekf import EKFSettings, ExtendedKalmanFilter
 from mpfc.estimation.ekf import _functions as ekf_functions
@@ -263,7 +263,7 @@ def _finite_or_missing(y: np.ndarray) -> tuple[np.ndarray, float]:
     return (y, 1.0) if np.isfinite(y).all() else (np.zeros_like(y), 0.0)
 
 
-class MovingHorizonEstimator:
+class MovingHorizonEstimator(AugmentedSizes):
     """The moving-horizon estimator of the module's docstring, on an augmented model.
 
     Follows :class:`~mpfc.estimation.base.Estimator`. Its noise model (Q, R and the first
@@ -325,21 +325,6 @@ class MovingHorizonEstimator:
         self.reset(np.zeros(self.nx))
 
     # -- the protocol ----------------------------------------------------------------------
-    @property
-    def nx(self) -> int:
-        """Number of states."""
-        return self.augmented.nx
-
-    @property
-    def nd(self) -> int:
-        """Number of disturbances."""
-        return self.augmented.nd
-
-    @property
-    def disturbance_names(self) -> tuple[str, ...]:
-        """The disturbances' names (the controller model's parameters ``d_<target>``)."""
-        return self.augmented.names
-
     @property
     def covariance(self) -> np.ndarray:
         """The covariance of the EKF beside the estimator (a copy)."""
