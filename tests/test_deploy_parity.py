@@ -25,6 +25,7 @@ from mpfc.files import problem_file as config
 from mpfc.models.paper_robot import ROBOT_X0, robot_problem
 from mpfc.problem.model import model_step
 from mpfc.problem.viability import BrakingStop
+from test_deploy import _inject  # the failure injection of the C-against-Python policy tests
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -91,29 +92,6 @@ def test_c_equals_the_default_python_controller_from_step_0_on_every_exportable_
     assert rc.status == rp.status and list(rc.iterations) == list(rp.iterations)
 
 
-def _inject(controller, steps, status):
-    """The solves of the given steps (per closed loop) report ``status`` (C: mpfc_inject_failure)."""
-    if isinstance(controller, deploy.CController):
-        feedback = controller.feedback
-
-        def c_feedback(x, t=None):
-            if controller._k in steps:
-                controller.inject_failure(status)
-            return feedback(x, t)
-
-        controller.feedback = c_feedback
-        return
-    backend = controller.backend
-
-    def failing(solve):
-        def py_solve(*args, **kwargs):
-            out = solve(*args, **kwargs)
-            return replace(out, status=status) if controller._k in steps else out
-
-        return py_solve
-
-    backend.feedback = failing(backend.feedback)
-    backend.solve_first = failing(backend.solve_first)
 
 
 @pytest.mark.slow
