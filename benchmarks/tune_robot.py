@@ -1,20 +1,24 @@
-"""Tuning the paper's robot: 500 trials x 8 scenarios on 2 worker processes, and the front on held-out scenarios.
+"""A tune file's search on 2 worker processes, and its front against the file's own values on held-out scenarios.
 
-Runs ``examples/tune/robot.toml`` (rti compiled; five weights and the horizon; the file's own
-start and seven random starts; path error p95 and time to the end, under no bound violation,
-every scenario at the end, no stall, the solve within the sample time) on the process executor,
-then evaluates the paper's own weights and every point of the Pareto front on **held-out**
-scenarios: the same distributions of the start drawn with a seed the search never saw. A front
-point *dominates* the paper's weights there when it is feasible on every held-out scenario and
-at least as good on both objectives, better on one. The one with the lowest held-out path error
-among them is written as ``dominating.toml`` and run by ``mpfc run`` against ``examples/robot.toml``
-with the same solver (the file's own start)::
+By default ``examples/tune/robot.toml``: the paper's robot (rti compiled; five weights and the
+horizon; the file's own start and seven random starts; path error p95 and time to the end, under
+no bound violation, every scenario at the end, no stall, the solve within the sample time).
+``--tune FILE`` runs any other tune file the same way (``examples/tune/xy_table.toml``: the X-Y
+table, its own weights in place of the paper's). After the search, the problem's own values (the
+start trial) and every point of the Pareto front are evaluated on **held-out** scenarios: the tune
+file's ``[scenarios]`` distributions drawn with a seed the search never saw, its ``fixed`` keys
+kept. A front point *dominates* the own values there when it is feasible on every held-out
+scenario and at least as good on both objectives, better on one (``strictly`` in the data: better
+on both). The one with the lowest held-out first objective among them is written as
+``dominating.toml`` and run by ``mpfc run`` against the problem file with the same fixed keys (the
+file's own start)::
 
     nice -n 10 python benchmarks/tune_robot.py --trials 500 --workers 2 --out out/tune_robot \\
         --results benchmarks/results/tune_robot.json
+    nice -n 10 python benchmarks/tune_robot.py --trials 240 --workers 2 --tune examples/tune/xy_table.toml \\
+        --out out/tune_xy_table --results benchmarks/results/tune_xy_table.json
 
-``--tune examples/tune/xy_table.toml`` runs the X-Y table's tune file the same way (its own
-weights in place of the paper's).
+``--report-only`` writes ``--results`` again from ``DIR/benchmark.json`` without running anything.
 
 Reported: the search's wall time (the controller builds included, the worker start-up apart),
 Optuna's own time (``ask`` and ``tell``), the builds against workers x horizon values, and the
@@ -39,7 +43,6 @@ from mpfc.files import problem_file as config
 from mpfc.files import tune_file
 from mpfc.ocp.codegen import CASADI_VERSION
 from mpfc.tune import scoring
-from mpfc.tune.results import problem_text
 from mpfc.tune.search import SearchOptions
 from mpfc.tune.tuning import evaluate, tune
 
@@ -61,10 +64,12 @@ def judged(spec: tune_file.TuneSpec, rows: list[dict[str, Any]]) -> dict[str, An
     return {"objectives": values, "constraints": cons, "feasible": scoring.feasible(cons)}
 
 
-def dominates(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    """Whether ``a`` (feasible) is no worse than ``b`` in both objectives (minimized) and better in one."""
+def dominates(a: dict[str, Any], b: dict[str, Any], *, strictly: bool = False) -> bool:
+    """Whether ``a`` (feasible) is no worse than ``b`` in every objective (minimized) and better in one
+    (``strictly``: better in every one)."""
     x, y = np.array(a["objectives"]), np.array(b["objectives"])
-    return bool(a["feasible"] and (x <= y).all() and (x < y).any())
+    better = (x < y).all() if strictly else (x <= y).all() and (x < y).any()
+    return bool(a["feasible"] and better)
 
 
 def run_file(path: Path, out: Path) -> dict[str, Any]:
@@ -73,7 +78,7 @@ def run_file(path: Path, out: Path) -> dict[str, Any]:
     return json.loads((out / "summary.json").read_text())["path_following"]
 
 
-def main(argv: list[str] | None = None) -> int:
+def _args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--workers", type=int, default=2)
@@ -82,12 +87,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tune", default=str(TUNE), help="the tune file (default examples/tune/robot.toml)")
     ap.add_argument("--out", default="out/tune_robot")
     ap.add_argument("--resume", action="store_true", help="continue the study already in --out (or only evaluate it)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="judge DIR/benchmark.json's held-out rows again, run the files and write --results")
     ap.add_argument("--results", default=None, help="write the measurement file the docs render")
     ap.add_argument("--conditions", default="", help="how the machine was shared while it ran (goes into the file)")
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    tune_path = Path(args.tune)
-    spec = tune_file.load(tune_path)
+    return ap.parse_args(argv)
+
+
+def search_and_hold_out(args: argparse.Namespace, spec: tune_file.TuneSpec, out: Path) -> dict[str, Any]:
+    """The search (or its resumption), then the start trial and the front on the held-out scenarios."""
     t0 = time.perf_counter()
     self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     res = tune(spec, out, SearchOptions(trials=args.trials, executor="process", workers=args.workers, progress=True,
@@ -99,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     info = res.info
     front = [t for t in res.study.get_trials() if t.number in {r["trial"] for r in info["chosen"]}]
     start = next(t for t in res.study.get_trials() if t.user_attrs.get("start"))
-    cases = held_out(tune_path, args.held_out_seed, args.held_out_samples)
+    cases = held_out(Path(args.tune), args.held_out_seed, args.held_out_samples)
     t1 = time.perf_counter()
     rows = evaluate(spec, [dict(start.params)] + [dict(t.params) for t in front], cases, executor="process",
                     workers=args.workers)
@@ -107,22 +115,43 @@ def main(argv: list[str] | None = None) -> int:
     paper = judged(spec, rows[0])
     points = [{"trial": t.number, "params": dict(t.params), "tuned": list(t.values), **judged(spec, r)}
               for t, r in zip(front, rows[1:], strict=True)]
+    return {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
+            "wall_s": res.search.wall_s, "total_s": total_s, "cpu": cpu, "sampler_s": res.search.sampler_s,
+            "sampler_ms_per_trial": info["sampler_ms_per_trial"], "builds": res.search.builds,
+            "structures": res.search.structures, "workers": res.search.workers, "states": info["states"],
+            "feasible": info["feasible"], "front": len(front), "held_out": {"seed": args.held_out_seed,
+            "samples": args.held_out_samples, "wall_s": held_s, "paper": paper, "points": points},
+            "start_tuned": list(start.values) if start.values is not None else [None, None]}
+
+
+def compare(spec: tune_file.TuneSpec, report: dict[str, Any], out: Path) -> dict[str, Any]:
+    """``report`` with each front point's domination of the own values on the held-out scenarios, and ``mpfc run``
+    of the own values and of the dominating point: the one with the lowest held-out first objective among those
+    better on both objectives (else among those that dominate), its front file ``pareto/trial-NNNN.toml``
+    copied as ``dominating.toml``."""
+    paper, points = report["held_out"]["paper"], report["held_out"]["points"]
     for p in points:
         p["dominates"] = dominates(p, paper)
-    winners = sorted((p for p in points if p["dominates"]), key=lambda p: p["objectives"][0])
+        p["strictly"] = dominates(p, paper, strictly=True)
+    winners = sorted((p for p in points if p["dominates"]), key=lambda p: (not p["strictly"], p["objectives"][0]))
     nominal: dict[str, Any] = {"paper": run_file(_paper_file(spec, out), out / "run_paper")}
     if winners:
-        best = next(t for t in front if t.number == winners[0]["trial"])
-        (out / "dominating.toml").write_text(problem_text(spec, best))
+        chosen = out / "pareto" / f"trial-{winners[0]['trial']:04d}.toml"
+        (out / "dominating.toml").write_text(chosen.read_text())
         nominal["dominating"] = run_file(out / "dominating.toml", out / "run_dominating")
-    report = {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
-              "wall_s": res.search.wall_s, "total_s": total_s, "cpu": cpu, "sampler_s": res.search.sampler_s,
-              "sampler_ms_per_trial": info["sampler_ms_per_trial"], "builds": res.search.builds,
-              "structures": res.search.structures, "workers": res.search.workers, "states": info["states"],
-              "feasible": info["feasible"], "front": len(front), "held_out": {"seed": args.held_out_seed,
-              "samples": args.held_out_samples, "wall_s": held_s, "paper": paper, "points": points},
-              "dominating": [p["trial"] for p in winners], "nominal": nominal,
-              "start_tuned": list(start.values) if start.values is not None else [None, None]}
+    return {**report, "dominating": [p["trial"] for p in winners],
+            "strictly_dominating": [p["trial"] for p in winners if p["strictly"]], "nominal": nominal}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _args(argv)
+    out = Path(args.out)
+    spec = tune_file.load(Path(args.tune))
+    if args.report_only:
+        report = json.loads((out / "benchmark.json").read_text())
+    else:
+        report = search_and_hold_out(args, spec, out)
+    report = compare(spec, report, out)
     (out / "benchmark.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     print(json.dumps({k: v for k, v in report.items() if k != "held_out"}, indent=1, default=float))
     if args.results:
@@ -141,11 +170,10 @@ def _paper_file(spec: tune_file.TuneSpec, out: Path) -> Path:
 
 
 def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.TuneSpec) -> dict[str, Any]:
-    """The measurement file: when, where, with what, and three tables."""
+    """The measurement file: when, where, with what, and three tables (units: the problem's)."""
     from mpfc._version import __version__
 
     names = [o.name for o in spec.objectives]
-    paper = r["held_out"]["paper"]
     robot = spec.name == "robot"
     own = "the paper's weights" if robot else "the file's own values"
     h = spec.parameters.get("controller.horizon")
@@ -159,30 +187,22 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
                   f"{r['cpu']['worker_processes_s']:.0f} + {r['cpu']['search_process_s']:.0f}",
                   round(r["sampler_ms_per_trial"], 1), r["builds"], f"{r['workers']} x {horizon_values}", r["feasible"],
                   r["front"]]]}
-    held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "
-                     f"(seed {r['held_out']['seed']})",
-            "columns": [{"name": "setting"}, {"name": f"{names[0]} (tuned)"}, {"name": f"{names[1]} (tuned)"},
-                        {"name": f"{names[0]} (held out)"}, {"name": f"{names[1]} (held out)"},
-                        {"name": "feasible held out"}, {"name": f"dominates {own} held out"}],
-            "rows": [[f"{own} (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
-                      paper["feasible"], ""]]}
-    for p in sorted(r["held_out"]["points"], key=lambda p: p["tuned"][0])[:12]:
-        held["rows"].append([f"trial {p['trial']}", p["tuned"][0], p["tuned"][1], p["objectives"][0], p["objectives"][1],
-                             p["feasible"], p["dominates"]])
+    held = _held_out_table(r, names, own)
     run_rows = [[f"{problem} (rti compiled)", r["nominal"]["paper"]["path_error_max"],
                  r["nominal"]["paper"]["time_to_end"]]]
     if "dominating" in r["nominal"]:
         run_rows.append([f"dominating.toml (trial {r['dominating'][0]})", r["nominal"]["dominating"]["path_error_max"],
                          r["nominal"]["dominating"]["time_to_end"]])
-    runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max m"},
+    runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max"},
                                                                        {"name": "time to the end s"}], "rows": run_rows}
     tuned = Path(args.tune).resolve()
     tuned_name = tuned.relative_to(ROOT) if tuned.is_relative_to(ROOT) else tuned
     return {"title": "Tuning the paper's robot with mpfc tune" if robot else f"Tuning {spec.name} with mpfc tune",
             "summary": (f"benchmarks/tune_robot.py: {tuned_name}, {r['trials']} trials x {r['scenarios']} "
                         f"scenarios on {r['workers']} worker processes (rti compiled), then {own} and "
-                        f"the {r['front']} front points on held-out starts. {len(r['dominating'])} front points "
-                        f"dominate {own} on the held-out starts."),
+                        f"the {r['front']} front points on held-out starts{_settled(spec)}. "
+                        f"{len(r['dominating'])} front points dominate {own} on the held-out starts, "
+                        f"{len(r.get('strictly_dominating', []))} of them on both objectives{_chosen(r, names)}."),
             "date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, 2 cores of a shared VM",
             "conditions": args.conditions,
             "command": (f"nice -n 10 python benchmarks/tune_robot.py --trials {args.trials} --workers {args.workers} "
@@ -190,6 +210,42 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
                         + f"--out {args.out} --results {args.results}"),
             "versions": {"mpfc": __version__, "casadi": CASADI_VERSION, "python": platform.python_version()},
             "tables": [search, held, runs], "data": r}
+
+
+def _held_out_table(r: dict[str, Any], names: list[str], own: str) -> dict[str, Any]:
+    """The own values, the dominating points (chosen first), then the others by their tuned first objective (12 in all)."""
+    paper = r["held_out"]["paper"]
+    by_trial = {p["trial"]: p for p in r["held_out"]["points"]}
+    rest = sorted((p for p in r["held_out"]["points"] if p["trial"] not in r["dominating"]), key=lambda p: p["tuned"][0])
+    shown = ([by_trial[t] for t in r["dominating"]] + rest)[:max(12, len(r["dominating"]))]
+    held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "
+                     f"(seed {r['held_out']['seed']})",
+            "columns": [{"name": "setting"}, {"name": f"{names[0]} (tuned)"}, {"name": f"{names[1]} (tuned)"},
+                        {"name": f"{names[0]} (held out)"}, {"name": f"{names[1]} (held out)"},
+                        {"name": "feasible held out"}, {"name": f"dominates {own} held out"},
+                        {"name": "better on both held out"}],
+            "rows": [[f"{own} (trial 0)", *r["start_tuned"], paper["objectives"][0], paper["objectives"][1],
+                      paper["feasible"], "", ""]]}
+    for p in shown:
+        held["rows"].append([f"trial {p['trial']}", p["tuned"][0], p["tuned"][1], p["objectives"][0], p["objectives"][1],
+                             p["feasible"], p["dominates"], p.get("strictly", "")])
+    return held
+
+
+def _settled(spec: tune_file.TuneSpec) -> str:
+    """``" (path error from t = 1 s on)"`` when the scenarios take the path error from a settle time on."""
+    settle = spec.problem_data({}).get("simulation", {}).get("settle_time")
+    return f" (path error from t = {settle:g} s on)" if settle else ""
+
+
+def _chosen(r: dict[str, Any], names: list[str]) -> str:
+    """``"; dominating.toml is trial N: ..."``: the chosen point's held-out objectives against the own values'."""
+    if not r["dominating"]:
+        return ""
+    p = next(p for p in r["held_out"]["points"] if p["trial"] == r["dominating"][0])
+    own = r["held_out"]["paper"]["objectives"]
+    return f"; dominating.toml is trial {p['trial']}: " + ", ".join(
+        f"{n} {v:.4g} against {o:.4g}" for n, v, o in zip(names, p["objectives"], own, strict=True))
 
 
 if __name__ == "__main__":

@@ -309,3 +309,52 @@ def test_a_worker_builds_once_per_structure_and_updates_the_values():
     assert all(a.controller is b.controller for a, b in zip(first, again, strict=True))
     assert [float(b.controller.problem.Q[0]) for b in again] == [2e3 + h for h in horizons]  # updated, not rebuilt
     assert [b.controller.problem.timing.lam for b in again] == [(2e3 + h) * 1e-6 for h in horizons]
+
+
+# -- the objective and the held-out comparison of benchmarks/tune_robot.py ----------------------------
+def _benchmark():
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "tune_robot.py"
+    spec = importlib.util.spec_from_file_location("tune_robot", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_a_fixed_settle_time_takes_the_start_offset_out_of_the_path_error(tmp_path):
+    # the robot starts 0.1-0.5 m off the path: from t = 0 the path error max is that offset whatever
+    # the weights; from t = 2 s on it is what the weights leave
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    early = _spec(tmp_path / "a", samples=2, fixed={"simulation.settle_time": 0.0})
+    late = _spec(tmp_path / "b", samples=2, fixed={"simulation.settle_time": 2.0})
+    assert late.problem_data(GOOD)["simulation"]["settle_time"] == 2.0  # best.toml and pareto/ files keep it
+    rows_early = evaluate(early, [GOOD, FAST])
+    rows_late = evaluate(late, [GOOD, FAST])
+    offsets = [abs(c["overrides"].get("simulation.x0[1]", 0.3)) for c in early.cases]
+    for rows in rows_early:
+        # measured: equal to the offset (0.30, 0.30, 0.48 m) for both settings
+        assert [r["path_error_max"] for r in rows] >= [0.9 * o for o in offsets]
+    good, fast = ([r["path_error_max"] for r in rows] for rows in rows_late)
+    assert max(good) < 0.02 and max(fast) < 0.05  # measured: 0.0054 and 0.0123 m
+    assert max(good) < max(fast)  # the weights now tell the settings apart
+
+
+@pytest.mark.slow
+def test_held_out_scenarios_are_new_draws_with_the_fixed_keys_and_domination():
+    bench = _benchmark()
+    f = EXAMPLES / "tune" / "xy_table.toml"
+    spec = tune_file.load(f)
+    cases = bench.held_out(f, 101, 4)
+    assert len(cases) == 4 and all(c["spawn_key"] for c in cases)  # no nominal scenario: only new draws
+    assert all(c["overrides"]["simulation.settle_time"] == 1.0 for c in cases + spec.cases)
+    tuned = {(c["overrides"].get("simulation.x0[0]"), c["overrides"].get("simulation.x0[3]")) for c in spec.cases}
+    assert not tuned & {(c["overrides"]["simulation.x0[0]"], c["overrides"]["simulation.x0[3]"]) for c in cases}
+    own = {"objectives": [1.0, 10.0], "feasible": True}
+    tie = {"objectives": [1.0, 9.0], "feasible": True}
+    both = {"objectives": [0.9, 9.0], "feasible": True}
+    assert bench.dominates(tie, own) and not bench.dominates(tie, own, strictly=True)
+    assert bench.dominates(both, own, strictly=True)
+    assert not bench.dominates({**both, "feasible": False}, own) and not bench.dominates(own, own)
