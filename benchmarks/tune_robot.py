@@ -201,7 +201,9 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
             "summary": (f"benchmarks/tune_robot.py: {tuned_name}, {r['trials']} trials x {r['scenarios']} "
                         f"scenarios on {r['workers']} worker processes (rti compiled), then {own} and "
                         f"the {r['front']} front points on held-out starts{_settled(spec)}. "
-                        f"{len(r['dominating'])} front points dominate {own} on the held-out starts, "
+                        + (f"{own[0].upper() + own[1:]} are a front point. " if any(
+                            p["trial"] == 0 for p in r["held_out"]["points"]) else "")
+                        + f"{len(r['dominating'])} front points dominate {own} on the held-out starts, "
                         f"{len(r.get('strictly_dominating', []))} of them on both objectives{_chosen(r, names)}."),
             "date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, 2 cores of a shared VM",
             "conditions": args.conditions,
@@ -216,7 +218,8 @@ def _held_out_table(r: dict[str, Any], names: list[str], own: str) -> dict[str, 
     """The own values, the dominating points (chosen first), then the others by their tuned first objective (12 in all)."""
     paper = r["held_out"]["paper"]
     by_trial = {p["trial"]: p for p in r["held_out"]["points"]}
-    rest = sorted((p for p in r["held_out"]["points"] if p["trial"] not in r["dominating"]), key=lambda p: p["tuned"][0])
+    rest = sorted((p for p in r["held_out"]["points"] if p["trial"] not in r["dominating"] and p["trial"] != 0),
+                  key=lambda p: p["tuned"][0])  # trial 0 (the own values) is the first row
     shown = ([by_trial[t] for t in r["dominating"]] + rest)[:max(12, len(r["dominating"]))]
     held = {"title": f"{own[0].upper() + own[1:]} and the front on {r['held_out']['samples']} held-out starts "
                      f"(seed {r['held_out']['seed']})",

@@ -103,7 +103,7 @@ def test_cli_rejects_a_bad_tune_file_with_status_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_example_tune_files_load(capsys):
-    for name in ("robot", "xy_table"):
+    for name in ("robot", "xy_table", "car_parking"):
         assert main(["tune", str(EXAMPLES / "tune" / f"{name}.toml"), "--check"]) == 0
     assert "8 scenarios" in capsys.readouterr().out
 
