@@ -112,7 +112,7 @@ def search_and_hold_out(args: argparse.Namespace, spec: tune_file.TuneSpec, out:
     rows = evaluate(spec, [dict(start.params)] + [dict(t.params) for t in front], cases, executor="process",
                     workers=args.workers)
     held_s = time.perf_counter() - t1
-    paper = judged(spec, rows[0])
+    paper = {**judged(spec, rows[0]), "scenarios": _scenario_rows(rows[0])}
     points = [{"trial": t.number, "params": dict(t.params), "tuned": list(t.values), **judged(spec, r)}
               for t, r in zip(front, rows[1:], strict=True)]
     return {"trials": len(res.study.get_trials()), "scenarios": len(spec.cases), "runs": res.search.runs,
@@ -124,11 +124,44 @@ def search_and_hold_out(args: argparse.Namespace, spec: tune_file.TuneSpec, out:
             "start_tuned": list(start.values) if start.values is not None else [None, None]}
 
 
-def compare(spec: tune_file.TuneSpec, report: dict[str, Any], out: Path) -> dict[str, Any]:
+def _scenario_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A few metrics of each scenario's row (``None`` for a missing or NaN value)."""
+    def clean(v: Any) -> Any:
+        return None if isinstance(v, float) and not np.isfinite(v) else v
+
+    return [{k: clean(r.get(k)) for k in ("path_error_max", "time_to_end", "passed", "stalled")} for r in rows]
+
+
+def worst_start(args: argparse.Namespace, spec: tune_file.TuneSpec, report: dict[str, Any]) -> dict[str, Any]:
+    """The held-out scenario where the own values do worst (not passed first, then the largest path error): its
+    index and the keys it varies (the tune file's ``fixed`` keys apart)."""
+    cases = held_out(Path(args.tune), report["held_out"]["seed"], report["held_out"]["samples"])
+    paper = report["held_out"]["paper"]
+    if "scenarios" not in paper or any(isinstance(v, float) and not np.isfinite(v) for row in paper["scenarios"]
+                                       for v in row.values()):  # rows not kept (or kept with NaN): run them again
+        start = spec.start_values()
+        paper["scenarios"] = _scenario_rows(evaluate(spec, [start], cases, executor="process", workers=args.workers)[0])
+    rows = paper["scenarios"]
+    i = max(range(len(rows)), key=lambda j: (not rows[j]["passed"], rows[j]["path_error_max"] or 0.0))
+    return {"index": i, "overrides": {k: v for k, v in cases[i]["overrides"].items() if k not in spec.fixed}}
+
+
+def _run_from(problem: Path, overrides: dict[str, Any], out: Path) -> dict[str, Any]:
+    """``mpfc run`` of ``problem`` with ``overrides`` (dotted keys) written into a copy ``out.toml``."""
+    from mpfc.files import toml_writer
+
+    f = out.with_suffix(".toml")
+    f.write_text(toml_writer.dumps(config.with_overrides(config.read(problem), overrides),
+                                   header=f"{problem.name} with {overrides}"))
+    return run_file(f, out)
+
+
+def compare(args: argparse.Namespace, spec: tune_file.TuneSpec, report: dict[str, Any], out: Path) -> dict[str, Any]:
     """``report`` with each front point's domination of the own values on the held-out scenarios, and ``mpfc run``
     of the own values and of the dominating point: the one with the lowest held-out first objective among those
     better on both objectives (else among those that dominate), its front file ``pareto/trial-NNNN.toml``
-    copied as ``dominating.toml``."""
+    copied as ``dominating.toml``; both from the file's own start and from the held-out start where the own
+    values do worst (:func:`worst_start`)."""
     paper, points = report["held_out"]["paper"], report["held_out"]["points"]
     for p in points:
         p["dominates"] = dominates(p, paper)
@@ -139,6 +172,10 @@ def compare(spec: tune_file.TuneSpec, report: dict[str, Any], out: Path) -> dict
         chosen = out / "pareto" / f"trial-{winners[0]['trial']:04d}.toml"
         (out / "dominating.toml").write_text(chosen.read_text())
         nominal["dominating"] = run_file(out / "dominating.toml", out / "run_dominating")
+        worst = worst_start(args, spec, report)
+        nominal["worst_start"] = worst
+        nominal["paper_worst"] = _run_from(out / "paper.toml", worst["overrides"], out / "run_paper_worst")
+        nominal["dominating_worst"] = _run_from(out / "dominating.toml", worst["overrides"], out / "run_dominating_worst")
     return {**report, "dominating": [p["trial"] for p in winners],
             "strictly_dominating": [p["trial"] for p in winners if p["strictly"]], "nominal": nominal}
 
@@ -151,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         report = json.loads((out / "benchmark.json").read_text())
     else:
         report = search_and_hold_out(args, spec, out)
-    report = compare(spec, report, out)
+    report = compare(args, spec, report, out)
     (out / "benchmark.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     print(json.dumps({k: v for k, v in report.items() if k != "held_out"}, indent=1, default=float))
     if args.results:
@@ -193,7 +230,13 @@ def results_doc(args: argparse.Namespace, r: dict[str, Any], spec: tune_file.Tun
     if "dominating" in r["nominal"]:
         run_rows.append([f"dominating.toml (trial {r['dominating'][0]})", r["nominal"]["dominating"]["path_error_max"],
                          r["nominal"]["dominating"]["time_to_end"]])
-    runs = {"title": "mpfc run from the file's own start", "columns": [{"name": "file"}, {"name": "path error max"},
+    if "paper_worst" in r["nominal"]:
+        worst = ", ".join(f"{k} = {v:.3g}" for k, v in r["nominal"]["worst_start"]["overrides"].items())
+        for key, name in (("paper_worst", f"{problem}"), ("dominating_worst", f"dominating.toml (trial {r['dominating'][0]})")):
+            run = r["nominal"][key]
+            run_rows.append([f"{name}, held-out start {r['nominal']['worst_start']['index']} ({worst})",
+                             run["path_error_max"], run["time_to_end"] if run["time_to_end"] is not None else "not reached"])
+    runs = {"title": "mpfc run from the file's own start, and from the held-out start where the own values do worst", "columns": [{"name": "file"}, {"name": "path error max"},
                                                                        {"name": "time to the end s"}], "rows": run_rows}
     tuned = Path(args.tune).resolve()
     tuned_name = tuned.relative_to(ROOT) if tuned.is_relative_to(ROOT) else tuned
