@@ -289,9 +289,13 @@ def _chosen(r: dict[str, Any], names: list[str]) -> str:
     if not r["dominating"]:
         return ""
     p = next(p for p in r["held_out"]["points"] if p["trial"] == r["dominating"][0])
-    own = r["held_out"]["paper"]["objectives"]
+    paper = r["held_out"]["paper"]
+    reached = (f" (they reach the end from {sum(bool(x['passed']) for x in paper['scenarios'])} of "
+               f"{len(paper['scenarios'])} held-out starts, the point from all)" if not paper["feasible"] and p["feasible"]
+               and "scenarios" in paper else "")
     return f"; dominating.toml is trial {p['trial']}: " + ", ".join(
-        f"{n} {v:.4g} against {o:.4g}" for n, v, o in zip(names, p["objectives"], own, strict=True))
+        f"{n} {v:.4g} against {o:.4g}" for n, v, o in zip(names, p["objectives"], paper["objectives"], strict=True)
+    ) + reached
 
 
 if __name__ == "__main__":
