@@ -7,6 +7,7 @@ three scenarios, most of them enqueued so that what is checked does not hang on 
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -358,3 +359,10 @@ def test_held_out_scenarios_are_new_draws_with_the_fixed_keys_and_domination():
     assert bench.dominates(tie, own) and not bench.dominates(tie, own, strictly=True)
     assert bench.dominates(both, own, strictly=True)
     assert not bench.dominates({**both, "feasible": False}, own) and not bench.dominates(own, own)
+    # the held-out start shown by `mpfc run`: the first not passed, else the largest path error; only its varied keys
+    rows = [{"passed": True, "path_error_max": 0.5}, {"passed": False, "path_error_max": 0.1},
+            {"passed": False, "path_error_max": 0.3}, {"passed": True, "path_error_max": 0.9}]
+    report = {"held_out": {"seed": 101, "samples": 4, "paper": {"scenarios": rows}}}
+    worst = bench.worst_start(argparse.Namespace(tune=str(f), workers=1), spec, report)
+    assert worst["index"] == 2
+    assert worst["overrides"] == {k: v for k, v in cases[2]["overrides"].items() if k.startswith("simulation.x0")}
