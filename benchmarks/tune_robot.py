@@ -4,7 +4,8 @@ By default ``examples/tune/robot.toml``: the paper's robot (rti compiled; five w
 horizon; the file's own start and seven random starts; path error p95 and time to the end, under
 no bound violation, every scenario at the end, no stall, the solve within the sample time).
 ``--tune FILE`` runs any other tune file the same way (``examples/tune/xy_table.toml``: the X-Y
-table, its own weights in place of the paper's). After the search, the problem's own values (the
+table, ``examples/tune/car_parking.toml``: the car parking, their own weights in place of the
+paper's). After the search, the problem's own values (the
 start trial) and every point of the Pareto front are evaluated on **held-out** scenarios: the tune
 file's ``[scenarios]`` distributions drawn with a seed the search never saw, its ``fixed`` keys
 kept. A front point *dominates* the own values there when it is feasible on every held-out
@@ -17,6 +18,8 @@ file's own start)::
         --results benchmarks/results/tune_robot.json
     nice -n 10 python benchmarks/tune_robot.py --trials 240 --workers 2 --tune examples/tune/xy_table.toml \\
         --out out/tune_xy_table --results benchmarks/results/tune_xy_table.json
+    nice -n 10 python benchmarks/tune_robot.py --trials 200 --workers 2 --tune examples/tune/car_parking.toml \\
+        --out out/tune_car_parking --results benchmarks/results/tune_car_parking.json
 
 ``--report-only`` writes ``--results`` again from ``DIR/benchmark.json`` without running anything.
 
