@@ -10,9 +10,10 @@ start trial) and every point of the Pareto front are evaluated on **held-out** s
 file's ``[scenarios]`` distributions drawn with a seed the search never saw, its ``fixed`` keys
 kept. A front point *dominates* the own values there when it is feasible on every held-out
 scenario and at least as good on both objectives, better on one (``strictly`` in the data: better
-on both). The one with the lowest held-out first objective among them is written as
-``dominating.toml`` and run by ``mpfc run`` against the problem file with the same fixed keys (the
-file's own start)::
+on both). The one with the lowest held-out first objective among them (those better on both
+first) is written as ``dominating.toml`` and run by ``mpfc run`` against the problem file with the
+same fixed keys, from the file's own start and from the held-out start where the own values do
+worst::
 
     nice -n 10 python benchmarks/tune_robot.py --trials 500 --workers 2 --out out/tune_robot \\
         --results benchmarks/results/tune_robot.json
@@ -21,7 +22,8 @@ file's own start)::
     nice -n 10 python benchmarks/tune_robot.py --trials 200 --workers 2 --tune examples/tune/car_parking.toml \\
         --out out/tune_car_parking --results benchmarks/results/tune_car_parking.json
 
-``--report-only`` writes ``--results`` again from ``DIR/benchmark.json`` without running anything.
+``--report-only`` writes ``--results`` again from ``DIR/benchmark.json`` without the search and the
+held-out evaluation (the ``mpfc run`` comparisons run again).
 
 Reported: the search's wall time (the controller builds included, the worker start-up apart),
 Optuna's own time (``ask`` and ``tell``), the builds against workers x horizon values, and the
