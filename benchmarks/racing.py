@@ -55,7 +55,10 @@ def lap_figures(r: Any, path: Any) -> dict[str, Any]:
     pos = np.vstack([r.x[:, :2], r.x_final[None, :2]])
     deviation = np.array([np.sqrt(np.min(np.sum((dense - p) ** 2, axis=1))) for p in pos])
     failed = np.array([s != "success" for s in r.status])
-    return {"lap_s": end - line, "line_s": line, "finished": bool(np.isfinite(end)),
+    from mpfc.sim.summary import verdict
+
+    goal = verdict(r)  # what `mpfc run` exits by (0: passed)
+    return {"passed": goal.passed, "verdict": goal.reason,"lap_s": end - line, "line_s": line, "finished": bool(np.isfinite(end)),
             "max_deviation_m": float(deviation.max()),
             # the independent check of c(x, u) <= 0 on the plant (|a_long|, |a_lat| <= 4 m/s^2)
             "constraint_violation_max": float(r.violation_max), "violations": len(r.violations),
@@ -128,7 +131,10 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
                "columns": [{"name": n} if f is None else {"name": n, "format": f} for n, f in zip(names, fmt, strict=True)],
                "rows": rows,
                "note": "acados' race_cars on this machine: 5.32 s (SQP_RTI; 5.26 s with full SQP), 0.1247 m "
-                       "against its soft 0.12 m, 0.87 / 1.22 ms C solver time median / max. Corridor 0.12 m, hard."}]
+                       "against its soft 0.12 m, 0.87 / 1.22 ms C solver time median / max. The controller's "
+                       "corridor 0.118 m and a_max 4 - 1e-3 m/s^2, both soft (weights 1000 and 10), the deviation "
+                       "and the accelerations checked against 0.12 m and 4 m/s^2; rti_feedback = sensitivity "
+                       "(the QP solved in the preparation)."}]
     if c is not None:
         tables.append({
             "title": "The example exported as C (mpfc export), its package's own closed loop",

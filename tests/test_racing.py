@@ -13,7 +13,7 @@ import mpfc
 from mpfc.files import problem_file
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-LAP_S = 4.979  # s: the example's flying lap (v_ref 3.0, N = 50), benchmarks/results/racing.json
+LAP_S = 4.976  # s: the example's flying lap (v_ref 3.0, N = 50), benchmarks/results/racing.json
 
 
 def _car_lateral_acceleration(r: mpfc.SimulationResult, wheelbase: float = 1.0) -> np.ndarray:
@@ -74,11 +74,32 @@ def test_speed_weight_zero_beside_a_speed_reference_turns_it_off():
         problem_file.from_dict(alone, base_dir=EXAMPLES)
 
 
+def test_soft_constraints_and_constraint_limits_are_read_from_files():
+    """``[soft]`` gives the problem its SoftConstraints, ``constraint_limits`` the controller's limits
+    c(x, u) <= l; the simulation's own check stays at 0 (the model's c)."""
+    data = problem_file.read(EXAMPLES / "race_cars.toml")
+    p = problem_file.from_dict(data, base_dir=EXAMPLES).path_following
+    assert p.soft == mpfc.SoftConstraints(constraints=10.0) and p.corridor.soft == 1000.0
+    np.testing.assert_array_equal(p.constraint_limits, [-1e-3] * 4)
+    both = problem_file.with_overrides(data, {"soft.state_bounds": 5.0})
+    assert problem_file.from_dict(both, base_dir=EXAMPLES).path_following.soft == mpfc.SoftConstraints(5.0, 10.0)
+    hard = problem_file.with_overrides(data, {"soft": problem_file.REMOVE})
+    assert problem_file.from_dict(hard, base_dir=EXAMPLES).path_following.soft is None
+    with pytest.raises(mpfc.ConfigurationError, match=r"^soft.constraints: expected a positive finite number, got -1.0"):
+        problem_file.from_dict(problem_file.with_overrides(data, {"soft.constraints": -1.0}), base_dir=EXAMPLES)
+    with pytest.raises(mpfc.ConfigurationError, match=r"^soft.slacks: unknown key"):
+        problem_file.from_dict(problem_file.with_overrides(data, {"soft.slacks": 1.0}), base_dir=EXAMPLES)
+    with pytest.raises(mpfc.ConfigurationError, match=r"^path_following.constraint_limits: expected 4 entries, got 1"):
+        problem_file.from_dict(problem_file.with_overrides(data, {"path_following.constraint_limits": [0.0]}),
+                               base_dir=EXAMPLES)
+
+
 # -- the LMS race car (examples/race_cars.toml) -----------------------------------------------------------
 @pytest.mark.slow
 def test_the_race_car_laps_the_lms_track_in_its_corridor():
     """The example's flying lap within 5 % of its measured time, the 0.12 m corridor held on the
-    plant (the logged positions against a dense centre line), no failed step after the launch."""
+    plant (the logged positions against a dense centre line), no failed step, no violation of
+    |a_long|, |a_lat| <= 4 m/s^2 on the plant, and its goal met (what `mpfc run` exits 0 by)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("racing", Path(__file__).resolve().parent.parent / "benchmarks" / "racing.py")
@@ -87,10 +108,12 @@ def test_the_race_car_laps_the_lms_track_in_its_corridor():
     r = racing.run(3.0, 50)
     assert r["finished"]
     assert r["lap_s"] == pytest.approx(LAP_S, rel=0.05)
-    assert r["max_deviation_m"] <= 0.12 + 5e-4  # measured 0.1201 m from the logged positions
+    assert r["max_deviation_m"] <= 0.12  # measured 0.1184 m from the logged positions (a 0.118 m soft corridor)
     assert r["failures_after_launch"] == 0 and r["failures_launch"] == 0  # measured 0 and 0
-    # the plant's |a_long|, |a_lat| over 4 m/s^2 by at most 1.1e-5 (measured: one real-time iteration a step)
-    assert r["constraint_violation_max"] <= 4e-5
+    # the controller's limit 4 - 1e-3 m/s^2 keeps the plant inside 4 m/s^2 (measured: no violation;
+    # without the margin, 1.1e-5 m/s^2 over in the launch, one real-time iteration a step)
+    assert r["violations"] == 0 and r["constraint_violation_max"] == 0.0
+    assert r["passed"], r["verdict"]
 
 
 def test_a_state_only_model_constraint_holds_after_the_measured_state(line_path):

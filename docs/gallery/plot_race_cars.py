@@ -8,9 +8,12 @@ half width and ``|a_long|, |a_lat| <= 4 m/s^2``. ``examples/race_cars.toml`` wri
 problem file: the example's bicycle equations as a model in Cartesian states, the track's
 centre line (acados' ``LMS_Track.txt``, 2-Clause BSD License) as a closed waypoint spline driven
 twice (the run-up from rest 2 m before the line, then the flying lap), the two accelerations as
-model constraints, a hard 0.12 m corridor, a progress reward and the lap timing law
+model constraints, the corridor, a progress reward and the lap timing law
 (:class:`mpfc.LapTiming`: theta' = v > 0, it never stops), solved by the compiled real-time
-iteration. The figures against acados on the same machine are on the
+iteration. The controller keeps margins inside the limits the car is checked against (a
+0.118 m corridor and 4 - 1e-3 m/s^2), both soft (:doc:`/guides/soft`): one real-time
+iteration a step plans on a linearization, and the plant lands a little outside what the
+plan held to. The figures against acados on the same machine are on the
 :doc:`measurements page </measurements>` (``benchmarks/racing.py``).
 
 The same from the shell: ``mpfc run examples/race_cars.toml --out out/race_cars``.

@@ -31,7 +31,11 @@ The tables and keys (``?`` marks an optional key)::
     [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest",
                     input_delay? = 0 (steps of dead time the controller predicts over, see mpfc.Controller)
     [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?, terminal_braking?,
-                    speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
+                    speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?,
+                    constraint_limits? (the controller's limits l of c(x, u) <= l, one per row: a margin
+                    inside the model's c(x, u) <= 0, which the simulation's own check keeps)
+    [soft]?         state_bounds?, constraints?: the L1 weights of the model's state bounds' and c(x, u)'s
+                    slacks (mpfc.SoftConstraints; path following: ipopt, riccati, rti)
     [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file; soft?
     [speed_limit]?  maximum? (with theta? for an array), lateral_acceleration?, feed_rate?
                     (see mpfc.files.corridor_tables and mpfc.paths.corridor)
@@ -99,6 +103,7 @@ from mpfc.files.timing_table import timing as _timing
 from mpfc.paths.path import Path
 from mpfc.problem.model import Model
 from mpfc.problem.problems import LinearSchedule, PathFollowingProblem, TrackingProblem
+from mpfc.problem.soft import SoftConstraints
 from mpfc.problem.timing import TimingLaw
 from mpfc.solvers import SolverOptions
 from mpfc.solvers.options import KEYS as SOLVER_KEYS
@@ -286,7 +291,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     base = FilePath(base_dir)
     top = _Table(dict(data), "", ("name", "description", "parameters", "model", "path", "timing", "controller",
                                   "path_following", "tracking", "simulation", "solver", "plot", "plant", "corridor",
-                                  "speed_limit", "failure_policy", "approach", *ESTIMATION_TABLES), {})
+                                  "soft", "speed_limit", "failure_policy", "approach", *ESTIMATION_TABLES), {})
     consts = _parameters(top.data)
     top.consts = consts
     name = top.string("name", source.stem if source is not None else "problem")
@@ -308,7 +313,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     ny, nu = model.ny, model.nu
     pf_t = top.table(
         "path_following", ("Q", "R", "terminal_weight", "u_ref", "v_ref", "terminal_level", "terminal_on_path",
-                           "terminal_braking") + _corr.PATH_FOLLOWING_KEYS,
+                           "terminal_braking", "constraint_limits") + _corr.PATH_FOLLOWING_KEYS,
     )
     corridor = _corr.corridor(top.optional_table("corridor", _corr.CORRIDOR_KEYS), path, base)
     speed_limit = _corr.speed_limit(top.optional_table("speed_limit", _corr.SPEED_LIMIT_KEYS))
@@ -317,12 +322,15 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     R = _weight("path_following.R", pf_t.raw("R"), nu + 1, consts)
     P = _weight("path_following.terminal_weight", pf_t.raw("terminal_weight"), ny + 1, consts) if pf_t.has("terminal_weight") else None
     u_ref = pf_t.numbers("u_ref", nu, None, "one per input")
+    limits = pf_t.numbers("constraint_limits", None, None, "one per row of the model's constraints")
+    soft = _soft(top.optional_table("soft", ("state_bounds", "constraints")))
     pf = _wrap("path_following", lambda: PathFollowingProblem(
         model=model, path=path, timing=timing, Q=Q, R=R, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=P,
         u_ref=u_ref, v_ref=pf_t.number("v_ref", 0.0), projection_indices=idx,
         terminal_level=pf_t.number("terminal_level", None, positive=True),
         terminal_on_path=pf_t.boolean("terminal_on_path", False), corridor=corridor, speed_limit=speed_limit,
-        terminal_braking=pf_t.number("terminal_braking", None, positive=True), **pf_extra))
+        terminal_braking=pf_t.number("terminal_braking", None, positive=True), constraint_limits=limits, soft=soft,
+        **pf_extra))
     tr_t = top.table("tracking", ("speed", "t0", "Q", "R", "terminal_weight", "u_ref"))
     Qt = _weight("tracking.Q", tr_t.raw("Q"), ny, consts) if tr_t.has("Q") else _sub(Q, ny)
     Rt = _weight("tracking.R", tr_t.raw("R"), nu, consts) if tr_t.has("R") else _sub(R, nu)
@@ -339,6 +347,14 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
                        tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
                        input_delay=delay, approach=approach, estimation=estimation(top, model), **run)
+
+
+def _soft(t: _Table | None) -> SoftConstraints | None:
+    """The :class:`~mpfc.SoftConstraints` of a ``[soft]`` table (None without one)."""
+    if t is None:
+        return None
+    weights = {k: t.number(k, None, positive=True) for k in ("state_bounds", "constraints")}
+    return None if all(w is None for w in weights.values()) else SoftConstraints(**weights)
 
 
 #: The ``[approach]`` table's keys: :class:`~mpfc.ApproachMode`'s fields.
