@@ -3,6 +3,8 @@ passes over itself (it continues from the last theta, no farther than the timing
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -12,6 +14,8 @@ from mpfc.control.projection import problem_projector
 from mpfc.files import problem_file
 from mpfc.models import unicycle
 from mpfc.paths.projection import passes_over_itself
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 R = 1.75  # the circle's radius: one lap is 2 pi R = 11.0 m
 
@@ -161,3 +165,79 @@ def test_laps_under_the_lap_timing_law_run_through_the_end(oval):
     assert r.summary()["passed"] and set(r.status) == {"success"}
     assert r.time_to_end == pytest.approx(24.9, abs=2.5)  # measured 24.9 s for 22.0 m, never slowing for the end
     assert r.v.min() > 0.5  # measured 0.88: the speed stays near v_ref to the end
+
+
+# -- open-ended laps (Path.laps("open")) --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def ring() -> mpfc.Path:
+    """The circle of radius R by arc length in the plane (every component comes back a lap later)."""
+    return mpfc.Path(lambda s: ca.vertcat(R * ca.cos(s / R), R * ca.sin(s / R)), 0.0, 2 * np.pi * R, name="ring")
+
+
+def _planar_unicycle() -> mpfc.Model:
+    """The unicycle with its position as the output."""
+    return mpfc.Model(dynamics=lambda x, u: ca.vertcat(u[0] * ca.cos(x[2]), u[0] * ca.sin(x[2]), u[1]),
+                      states=("x1", "x2", "x3"), inputs=("u1", "u2"), input_bounds=((0.0, -1.0), (2.0, 1.0)),
+                      output=lambda x: x[:2], name="planar_unicycle")
+
+
+def test_open_laps_are_two_laps_of_a_closed_path_marked_open(ring, oval):
+    open_laps = ring.laps("open")
+    L = ring.theta_end
+    assert open_laps.open_ended and not ring.laps(2).open_ended and not ring.open_ended
+    assert (open_laps.theta_start, open_laps.theta_end, open_laps.lap) == (0.0, pytest.approx(2 * L), pytest.approx(L))
+    th = np.linspace(0.0, L, 7)
+    np.testing.assert_allclose(open_laps(th + L), ring(th), atol=1e-12)
+    # a heading grows by 2 pi a lap: theta modulo the lap would not come back to the same point
+    with pytest.raises(mpfc.ConfigurationError, match=r"^laps: 'open' needs a closed path .* got a gap of 6\.28"):
+        oval.laps("open")
+    with pytest.raises(mpfc.ConfigurationError, match=r"^open_ended: expected True \(with lap"):
+        mpfc.Path(lambda s: ca.vertcat(s, s), 0.0, 1.0, open_ended=True)
+
+
+def _ring_loop(path: mpfc.Path, ring: mpfc.Path) -> mpfc.SimulationResult:
+    prob = mpfc.PathFollowingProblem(model=_planar_unicycle(), path=path, timing=mpfc.LapTiming(v_min=0.2, v_max=1.5),
+                                     Q=[10.0, 10.0, 0.0], R=[0.1, 0.1, 1.0], v_ref=1.0, horizon=10, dt=0.1)
+    x0 = np.r_[ring(0.0), np.pi / 2]  # on the start line, heading along the path
+    return mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="riccati")), x0, duration=40.0,
+                         stop_at_end=False)
+
+
+@pytest.mark.slow
+def test_open_laps_run_without_an_end_theta_taken_modulo_the_lap(ring):
+    """Three laps and more of an open-ended lap path: theta stays on the first lap (plus a step),
+    falls by one lap length at each lap's end, and the closed loop is the one on four laps of
+    the path (theta unwrapped): the plan moved by a lap is the same plan."""
+    L = ring.theta_end
+    r = _ring_loop(ring.laps("open"), ring)
+    assert r.steps == 400 and set(r.status) == {"success"} and r.summary()["passed"]
+    th = np.asarray(r.theta)
+    assert th.min() >= 0.0 and th.max() < L + 0.2  # measured max L + 0.054 (the step before the wrap)
+    wraps = np.diff(th) < -L / 2
+    assert wraps.sum() == 3  # 3 lap ends in 40 s at ~1 m/s on 11.0 m laps
+    unwrapped = th + L * np.r_[0, np.cumsum(wraps)]
+    four = _ring_loop(ring.laps(4), ring)
+    assert np.abs(unwrapped - four.theta).max() < 1e-6  # measured 2.8e-8
+    assert np.abs(r.x - four.x).max() < 1e-6 and np.abs(r.u - four.u).max() < 1e-6  # measured 2.7e-8, 8.2e-9
+    assert r.path_error.max() < 0.05  # measured 0.0213 (the circle's steady inward offset, as on four laps)
+
+
+def test_a_problem_file_takes_open_laps(tmp_path):
+    data = problem_file.read(EXAMPLES / "race_cars.toml")
+    pf = problem_file.from_dict(problem_file.with_overrides(data, {"path.laps": "open"}), base_dir=EXAMPLES)
+    assert pf.path_following.path.open_ended and pf.stop_at_end is False
+    with pytest.raises(mpfc.ConfigurationError, match=r'^simulation.stop_at_end: expected false with path.laps = "open"'):
+        problem_file.from_dict(problem_file.with_overrides(data, {"path.laps": "open", "simulation.stop_at_end": True}),
+                               base_dir=EXAMPLES)
+    with pytest.raises(mpfc.ConfigurationError, match=r"^path.laps: expected an integer >= 1, got 'forever'"):
+        problem_file.from_dict(problem_file.with_overrides(data, {"path.laps": "forever"}), base_dir=EXAMPLES)
+
+
+def test_open_laps_are_refused_by_the_export_by_name(ring, tmp_path):
+    from mpfc.deploy import export
+
+    prob = mpfc.PathFollowingProblem(model=_planar_unicycle(), path=ring.laps("open"),
+                                     timing=mpfc.LapTiming(v_min=0.2, v_max=1.5), Q=[10.0, 10.0, 0.0], R=[0.1, 0.1, 1.0],
+                                     v_ref=1.0, horizon=5, dt=0.1)
+    with pytest.raises(mpfc.ConfigurationError, match=r"^path: open-ended laps \(Path.laps\('open'\)\) cannot be exported"):
+        export(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="riccati")), tmp_path)

@@ -314,6 +314,26 @@ class Controller:
             lx, lg = tr.shift_multipliers(lx, lg)
         return x, lx, lg
 
+    def _next_lap(self, warm: Any) -> Any:
+        """Open-ended laps (:meth:`mpfc.Path.laps` ``("open")``): once the last theta passed the first
+        lap's end, one lap length off it, off the carried theta and off every theta of the shifted
+        plan ``warm`` (x, lam_x, lam_g; None: a cold start). r and theta's dynamics are the same
+        there, so the plan and its multipliers stay a solution; returns ``warm`` (a copy if moved)."""
+        path = self.problem.path
+        if self.tracking or not path.open_ended or self._theta_prev is None or path.lap is None:
+            return warm
+        lap = float(path.lap)
+        if not self._theta_prev >= path.theta_start + lap:
+            return warm
+        self._theta_prev -= lap
+        if self._theta_carry is not None:
+            self._theta_carry -= lap
+        if warm is None:
+            return None
+        x = warm[0].copy()
+        x[self.transcription.z_index[:, self.problem.model.nx]] -= lap
+        return (x, *warm[1:])
+
     def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
         """The measured state and time as numbers of the right size (finiteness is the guard's)."""
         if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == self._x_shape:
@@ -364,9 +384,10 @@ class Controller:
             self._forget()  # the cold start is a fresh controller's solve from the next measurement
             if self.projector.reach is not None:  # on a path that passes over itself theta continues from
                 self._theta_prev = theta  # the last one (a fresh projection would search the first lap)
+                self._next_lap(None)
         else:
             tr = self.transcription
-            x0, lx, lg = self._warm_start()
+            x0, lx, lg = self._next_lap(self._warm_start())
             # the predicted parameters: the shifted plan's initial stage stands for the
             # measurement (path following has no others; tracking's rates follow the clock)
             z_pred = x0[tr.z_index[0]]

@@ -65,6 +65,10 @@ def check_exportable(controller: Any) -> None:
             f"problem: export takes a PathFollowingProblem, got {type(controller.problem).__name__} "
             "(a tracking problem's reference theta_ref(t) is evaluated in Python)"
         )
+    if controller.problem.path.open_ended:
+        raise ConfigurationError(
+            "path: open-ended laps (Path.laps('open')) cannot be exported: the package's C loop does not take theta "
+            "modulo the lap; export a path of a number of laps")
     backend = controller.options.backend
     reasons = {
         "ipopt": "IPOPT is a C++ library with MUMPS and its own memory management, not generated code",

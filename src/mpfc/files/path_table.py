@@ -11,7 +11,7 @@
                                            {type = "arc", center, radius, start_angle, sweep} |
                                            {type = "arc", center (3-D), radius, start_direction, normal, sweep}, ...]
             all: heading? = false (append the heading of the first two components), name?,
-                 laps? (a closed path driven this many times: mpfc.Path.laps),
+                 laps? (a closed path driven this many times, or "open": laps without an end; mpfc.Path.laps),
                  plane? = {origin, normal, x_axis} (a planar path placed on a plane in 3-D),
                  tool_z_axis?, tool_x_axis? (the tool's orientation along a 3-D path; no x axis: the tangent),
                  posture_rows? = 0 (zeros for a robot model's posture rows)   (mpfc.paths.task)
@@ -54,7 +54,7 @@ def path(t: _Table, base: FilePath) -> Path:
     t.allow(PATH_COMMON + PATH_KEYS[kind])
     name = t.string("name", kind)
     heading = t.boolean("heading", False)
-    laps = t.integer("laps", None)
+    laps = "open" if t.raw("laps", None) == "open" else t.integer("laps", None)
     if kind == "expression":
         p2 = _expression_path(t, name, heading)
     else:

@@ -41,7 +41,8 @@ The tables and keys (``?`` marks an optional key)::
                     (see mpfc.files.corridor_tables and mpfc.paths.corridor)
     [tracking]      speed, t0?, Q? R? (default: those of path_following without theta and v),
                     terminal_weight?, u_ref?
-    [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true, end_tolerance? = 0.02
+    [simulation]    x0, duration, settle_time? = 2, stop_at_end? = true (false with laps = "open"),
+                    end_tolerance? = 0.02
     [solver]?       mpfc.SolverOptions as flat keys (max_iter?, tol?, backend?, ..., raw? = {...};
                     a back-end's own settings by their file names, e.g. rti_feedback?, mu_init?:
                     mpfc.solvers.options.FILE_KEYS)
@@ -339,7 +340,7 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     tr = _wrap("tracking", lambda: TrackingProblem(
         model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
         u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
-    run = _run_tables(top, model, dt)
+    run = _run_tables(top, model, dt, path.open_ended)
     solver = _solver(top.optional_table("solver", SOLVER_KEYS))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
@@ -407,10 +408,11 @@ def with_run_tables(problem: ProblemFile, data: Mapping[str, Any]) -> ProblemFil
     """
     top = _Table(dict(data), "", tuple(data), {})
     top.consts = _parameters(top.data)
-    return dataclasses.replace(problem, **_run_tables(top, problem.model, problem.path_following.dt))
+    return dataclasses.replace(problem, **_run_tables(top, problem.model, problem.path_following.dt,
+                                                          problem.path.open_ended))
 
 
-def _run_tables(top: _Table, model: Model, dt: float) -> dict[str, Any]:
+def _run_tables(top: _Table, model: Model, dt: float, open_ended: bool = False) -> dict[str, Any]:
     sim = top.table("simulation", ("x0", "duration", "settle_time", "stop_at_end", "end_tolerance"))
     x0 = sim.numbers("x0", model.nx, what="one per state: " + ", ".join(model.state_names))
     if not np.isfinite(x0).all():
@@ -422,7 +424,10 @@ def _run_tables(top: _Table, model: Model, dt: float) -> dict[str, Any]:
     settle = sim.number("settle_time", 2.0)
     if settle < 0:
         raise ConfigurationError(f"simulation.settle_time: expected a non-negative number, got {settle}")
-    stop, end_tol = sim.boolean("stop_at_end", True), sim.number("end_tolerance", 0.02, positive=True)
+    stop, end_tol = sim.boolean("stop_at_end", not open_ended), sim.number("end_tolerance", 0.02, positive=True)
+    if stop and open_ended:
+        raise ConfigurationError("simulation.stop_at_end: expected false with path.laps = \"open\" (laps without an "
+                                 "end: the run lasts its duration), got true")
     plant = _plant(top.optional_table("plant", ("params", "parameters", "noise", "disturbance", "seed", "input_delay",
                                                      "engine", "payload", "damping", "friction")),
                    top, model)

@@ -62,6 +62,9 @@ class Path:
         as parameters (``path.NAME``) and a path of the same kind and size reuses the code.
     lap
         The theta length of one lap for a path of several laps (:meth:`laps`; ``None``: one).
+    open_ended
+        True for the open-ended laps of :meth:`laps` (``count="open"``): the controller takes
+        theta modulo :attr:`lap` and the closed loop never reaches an end.
 
     Derivatives are taken by CasADi's algorithmic differentiation.
     """
@@ -72,6 +75,7 @@ class Path:
     name: str = "path"
     data: PathData | None = field(default=None, repr=False)
     lap: float | None = None
+    open_ended: bool = False
     r: ca.Function = field(init=False, repr=False)
     dr: ca.Function = field(init=False, repr=False)
     ddr: ca.Function = field(init=False, repr=False)
@@ -88,6 +92,9 @@ class Path:
         object.__setattr__(self, "theta_end", b)
         if self.lap is not None:
             object.__setattr__(self, "lap", val.scalar("lap", self.lap, positive=True))
+        if self.open_ended is not False and (self.open_ended is not True or self.lap is None):
+            raise ConfigurationError(f"open_ended: expected True (with lap, as Path.laps('open') makes it) or False, "
+                                     f"got {self.open_ended!r} with lap = {self.lap!r}")
         th = ca.SX.sym("theta")
         try:
             if isinstance(self.function, ca.Function):
@@ -125,7 +132,7 @@ class Path:
             return self.data.r(theta, symbols)
         return self.r(theta)
 
-    def laps(self, count: int) -> Path:
+    def laps(self, count: int | str) -> Path:
         """This path driven ``count`` times: theta on ``[theta_start, theta_start + count L]``,
         ``L = theta_end - theta_start``, and r(theta) the point ``theta`` modulo ``L`` on this
         path, plus the lap's offset ``k (r(theta_end) - r(theta_start))`` on lap k (0 for the
@@ -135,7 +142,18 @@ class Path:
         :attr:`lap` is ``L``, and the controller's projection searches the first lap for its
         first theta and continues from the last one (see :class:`mpfc.Projector`). A data path's
         numbers stay parameters of the generated code.
+
+        ``count="open"``: laps without an end (:attr:`open_ended`). The path is two laps long
+        and the controller takes theta modulo ``L``: once the initial theta of the next step's
+        plan passes the first lap's end, it takes ``L`` off every theta of the plan and of its
+        projection's memory (r is the same there, and theta's dynamics do not depend on theta),
+        so theta stays on ``[theta_start, theta_start + L)`` plus one horizon, and the closed
+        loop never reaches the path's end. The recorded theta falls by ``L`` at each lap's end.
+        Every component of the path must come back to its start (a closed track's position,
+        not a heading that grows by 2 pi a lap).
         """
+        if count == "open":
+            return self._open_laps()
         n = val.integer("laps", count, minimum=1)
         a, length = self.theta_start, self.length_parameter
 
@@ -155,6 +173,18 @@ class Path:
         own = self.r if data is None else (lambda t: self.data.r(t))  # type: ignore[union-attr]
         return Path(wrapped(lambda t: ca.vertcat(own(t))), a, a + n * length, name=f"{self.name}_laps{n}",
                     data=data, lap=length)
+
+    def _open_laps(self) -> Path:
+        """:meth:`laps` ``("open")``: two laps, :attr:`open_ended`."""
+        gap = np.asarray(self(self.theta_end) - self(self.theta_start), dtype=float)
+        scale = max(1.0, float(np.max(np.abs(self(self.samples(101))))))
+        if np.max(np.abs(gap)) > 1e-6 * scale:
+            raise ConfigurationError(
+                f"laps: 'open' needs a closed path (r(theta_end) = r(theta_start) in every component), got a gap "
+                f"of {np.max(np.abs(gap)):.3g} between its end and its start")
+        two = self.laps(2)
+        return Path(two.function, two.theta_start, two.theta_end, name=f"{self.name}_open_laps", data=two.data,
+                    lap=two.lap, open_ended=True)
 
     @property
     def dim(self) -> int:
