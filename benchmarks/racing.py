@@ -19,9 +19,15 @@ starts flying, at the Python run's state on the line: from rest, the package's c
 (its own Riccati SQP from the path's guess) did not converge in 500 iterations on this problem,
 and every step of its example fell back.
 
+With ``--profile`` it also times, for v_ref 3.0 and N = 50, each generated function of the
+compiled rti on its own (the linearization, the QP warm and cold, the sensitivity's gains and
+correction) against the controller's whole feedback (the Python around them), and the QP's
+time per interior-point iteration with the corridor and the acceleration rows taken out in
+turn (what each costs the generated QP).
+
 ::
 
-    python benchmarks/racing.py --results benchmarks/results/racing.json
+    python benchmarks/racing.py --export --profile --results benchmarks/results/racing.json
 """
 
 from __future__ import annotations
@@ -110,8 +116,93 @@ def exported(pf: Any, x0: np.ndarray) -> dict[str, Any]:
         return run_example(d)
 
 
+def _median_us(call: Any, n: int) -> float:
+    """The median wall time of ``call()`` over ``n`` calls, in microseconds."""
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        call()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts) * 1e6)
+
+
+def _qp_per_iteration(backend: Any) -> dict[str, float]:
+    """The QP of ``backend``'s last linearization solved cold: interior-point iterations and the
+    fastest of 15 solves per iteration (us), and the linearization's median (us)."""
+    times = []
+    for _ in range(15):
+        backend._warm_in[0] = 0.0  # WarmStart.COLD
+        t0 = time.perf_counter()
+        backend._fb.call()
+        times.append(time.perf_counter() - t0)
+    its = int(backend._out.ipm_iterations[0])
+    return {"ipm_iterations": its, "us_per_iteration": min(times) / its * 1e6,
+            "preparation_us": _median_us(backend._prep_call.call, 30)}
+
+
+PROFILE_VARIANTS = {  # the example with parts taken out (problem-file overrides)
+    "the example": {},
+    "hard corridor and rows": {"corridor.soft": "(remove)", "soft": "(remove)"},
+    "no corridor": {"corridor": "(remove)"},
+    "no acceleration rows": {"model.constraints": "(remove)", "soft": "(remove)",
+                             "path_following.constraint_limits": "(remove)"},
+    "neither": {"corridor": "(remove)", "model.constraints": "(remove)", "soft": "(remove)",
+                "path_following.constraint_limits": "(remove)"},
+    "no progress term": {"path_following.progress_weight": "(remove)"},
+}
+
+
+def profile() -> dict[str, Any]:
+    """Where the example's step goes (v_ref 3.0, N = 50): each generated function of the compiled
+    rti timed alone at the loop's last linearization, the controller's feedback around them, and
+    the QP's cost per interior-point iteration for :data:`PROFILE_VARIANTS` (rti_feedback = qp,
+    1.5 s from the start)."""
+    import mpfc
+    from mpfc.files import problem_file
+
+    def loop(overrides: dict[str, Any], duration: float) -> tuple[Any, Any]:
+        data = problem_file.with_overrides(problem_file.read(EXAMPLE), overrides)
+        pf = problem_file.from_dict(data, base_dir=EXAMPLE.parent, source=EXAMPLE)
+        controller = pf.controller()
+        r = mpfc.simulate(controller, pf.x0, duration=duration, options=mpfc.SimulationOptions(settle_time=0.0))
+        return controller, r
+
+    controller, r = loop({}, 12.0)
+    be = controller.backend
+    its = np.asarray(be.ipm_iterations_used)
+    parts = {"controller feedback (Python, measurement to input)": float(np.median(r.feedback_time[1:]) * 1e6),
+             "correction (generated, the feedback's own work)": _median_us(be._correct_call.call, 200),
+             "gains (generated, in the preparation)": _median_us(be._gains_call.call, 200),
+             "linearization (generated, in the preparation)": _median_us(be._prep_call.call, 100)}
+    be._warm_in[0] = 1.0  # WarmStart.SHIFTED: from the last QP's interior point
+    parts["QP warm (generated, in the preparation)"] = _median_us(be._fb.call, 50)
+    parts["controller preparation (Python, all of it)"] = float(np.median(r.preparation_time[1:]) * 1e6)
+    variants = {}
+    for name, overrides in PROFILE_VARIANTS.items():
+        variant, _ = loop({"solver.rti_feedback": "qp", **overrides}, 1.5)
+        variants[name] = _qp_per_iteration(variant.backend)
+    return {"parts_us": parts, "ipm_iterations": {"median": float(np.median(its)), "p99": float(np.percentile(its, 99)),
+                                                  "max": int(its.max())}, "variants": variants}
+
+
+def _profile_tables(prof: dict[str, Any]) -> list[dict[str, Any]]:
+    its = prof["ipm_iterations"]
+    return [
+        {"title": "Where the race car's step goes (v_ref 3.0, N = 50, rti compiled, sensitivity feedback)",
+         "columns": [{"name": "part"}, {"name": "median us", "format": ".1f"}],
+         "rows": [[k, v] for k, v in prof["parts_us"].items()],
+         "note": f"each generated function timed alone at the loop's last linearization; the QP took "
+                 f"{its['median']:.0f} interior-point iterations per step (median; p99 {its['p99']:.0f}, max {its['max']})."},
+        {"title": "The generated QP per interior-point iteration, parts of the race car taken out",
+         "columns": [{"name": "problem"}, {"name": "iterations (cold QP)", "format": "d"},
+                     {"name": "us per iteration", "format": ".1f"}, {"name": "linearization us", "format": ".1f"}],
+         "rows": [[k, v["ipm_iterations"], v["us_per_iteration"], v["preparation_us"]] for k, v in prof["variants"].items()],
+         "note": "rti_feedback = qp, the QP at 1.5 s from the start solved cold 15 times (the fastest per iteration); "
+                 "the corridor is 2 rows a stage, the accelerations 4."}]
+
+
 def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: str, machine: str,
-                 conditions: str) -> dict[str, Any]:
+                 conditions: str, prof: dict[str, Any] | None = None) -> dict[str, Any]:
     """The measurement file the docs render."""
     import casadi
 
@@ -144,6 +235,8 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
             "note": f"v_ref 3.0, N = 50, from the Python run's state on the line: {c['steps']} steps, "
                     f"{c['fallbacks']} fallbacks; the whole step is preparation + feedback (medians "
                     f"{c['prepare']['median'] + c['feedback']['median']:.1f} us together)."})
+    if prof is not None:
+        tables.extend(_profile_tables(prof))
     return {
         "title": "Racing: the LMS race car against acados' race_cars",
         "summary": "benchmarks/racing.py: examples/race_cars.toml (acados' race car and LMS track, a 0.12 m corridor, "
@@ -156,7 +249,7 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
         "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
         "conditions": conditions,
         "tables": tables,
-        "data": {"runs": runs, "exported_c_us": c},
+        "data": {"runs": runs, "exported_c_us": c, "profile": prof},
     }
 
 
@@ -165,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speeds", nargs="+", type=float, default=[2.5, 3.0, 3.5])
     p.add_argument("--horizons", nargs="+", type=int, default=[35, 50])
     p.add_argument("--export", action="store_true", help="also time the exported C package's own closed loop")
+    p.add_argument("--profile", action="store_true", help="also time each generated function and the QP's parts")
     p.add_argument("--results", default=None, help="write the measurement file the docs render here (JSON)")
     p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
                    help="the machine, as the measurement file names it")
@@ -184,11 +278,18 @@ def main(argv: list[str] | None = None) -> int:
     if c is not None:
         print(f"exported C: prepare median {c['prepare']['median']:.1f} us, feedback median {c['feedback']['median']:.1f} us, "
               f"{c['fallbacks']} fallbacks in {c['steps']} steps", flush=True)
+    prof = profile() if args.profile else None
+    if prof is not None:
+        for k, v in prof["parts_us"].items():
+            print(f"{k}: {v:.1f} us", flush=True)
+        for k, v in prof["variants"].items():
+            print(f"{k}: {v['ipm_iterations']} iterations, {v['us_per_iteration']:.1f} us each, linearization "
+                  f"{v['preparation_us']:.1f} us", flush=True)
     if args.results:
         command = "python benchmarks/racing.py " + " ".join(sys.argv[1:] if argv is None else argv)
         conditions = (f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (2 cores, "
                       "shared): the step times are the machine's, the laps and deviations are not")
-        Path(args.results).write_text(json.dumps(results_file(runs, c, command, args.machine, conditions),
+        Path(args.results).write_text(json.dumps(results_file(runs, c, command, args.machine, conditions, prof),
                                                  indent=1) + "\n")
     return 0
 
