@@ -10,7 +10,10 @@ before the line, then the flying lap) for every speed reference in ``--speeds`` 
   line (20,001 points of the track's spline), against the 0.12 m corridor;
 - the failed steps, those of the launch (the first 0.5 s, from rest) apart, and the largest
   violation of |a_long|, |a_lat| <= 4 m/s^2 the independent check finds on the plant;
-- the Python feedback time (measurement to input) and the whole step (preparation + feedback).
+- the Python feedback time (measurement to input) and the whole step (preparation + feedback),
+  on the wall clock and, for the whole step, in the loop thread's CPU time (``time.thread_time``:
+  on a loaded machine a step that needs more than the scheduler's slice waits a slice of
+  others' work, which the wall clock counts and the CPU time does not).
 
 With ``--export`` the example's controller is exported (:func:`mpfc.deploy.export`) and its
 package's own example, the closed loop in C on the nominal model for 150 steps, is timed
@@ -34,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import gc
 import json
 import os
 import platform
@@ -72,13 +76,36 @@ def lap_figures(r: Any, path: Any) -> dict[str, Any]:
             "failed_at_s": [round(float(v), 2) for v in t[failed]]}
 
 
-def step_times(r: Any) -> dict[str, Any]:
+def cpu_timed(controller: Any) -> dict[str, list[float]]:
+    """Record the CPU time (``time.thread_time``: the loop's own thread, not the wall clock a loaded
+    machine stretches) of each ``controller.prepare()`` and ``feedback()``; returns the lists it fills (s)."""
+    cpu: dict[str, list[float]] = {"prepare": [], "feedback": []}
+
+    def timer(call: Any, into: list[float]) -> Any:
+        def timed(*args: Any, **kw: Any) -> Any:
+            t0 = time.thread_time()
+            out = call(*args, **kw)
+            into.append(time.thread_time() - t0)
+            return out
+        return timed
+
+    for name, into in cpu.items():
+        setattr(controller, name, timer(getattr(controller, name), into))
+    return cpu
+
+
+def step_times(r: Any, cpu: dict[str, list[float]] | None = None) -> dict[str, Any]:
     """Python feedback and whole-step (preparation + feedback) times in ms: median, p99, max, step 0
-    (the cold first solve, before the loop) left out."""
+    (the cold first solve, before the loop) left out; with ``cpu`` (:func:`cpu_timed`'s) the whole
+    step's CPU time too."""
     fb = np.asarray(r.feedback_time)[1:] * 1e3
     whole = fb + np.nan_to_num(np.asarray(r.preparation_time)[1:]) * 1e3
+    series = [("feedback", fb), ("whole", whole)]
+    if cpu is not None:
+        n = min(len(cpu["prepare"]), len(cpu["feedback"]))
+        series.append(("whole_cpu", (np.asarray(cpu["prepare"][1:n]) + np.asarray(cpu["feedback"][1:n])) * 1e3))
     out = {}
-    for name, a in (("feedback", fb), ("whole", whole)):
+    for name, a in series:
         a = a[np.isfinite(a)]
         out[name] = {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
     return out
@@ -96,6 +123,10 @@ def run(speed: float, horizon: int, *, keep: dict[str, Any] | None = None) -> di
     t0 = time.perf_counter()
     controller = pf.controller()
     build = time.perf_counter() - t0
+    cpu = cpu_timed(controller)
+    # the previous runs' controllers are freed by the cyclic garbage collector: once in a loop's
+    # step, that took 530 ms (a generation-1 pass at the fourth run), so it runs before the loop
+    gc.collect()
     t0 = time.perf_counter()
     r = mpfc.simulate(controller, pf.x0, duration=pf.duration,
                       options=mpfc.SimulationOptions(settle_time=pf.settle_time, end_tolerance=pf.end_tolerance))
@@ -103,7 +134,7 @@ def run(speed: float, horizon: int, *, keep: dict[str, Any] | None = None) -> di
         keep["x_line"] = r.x[int(np.searchsorted(r.theta, pf.path_following.path.lap))]
         keep["file"] = pf
     return {"speed_reference": speed, "horizon": horizon, "build_s": build, "loop_s": time.perf_counter() - t0,
-            **lap_figures(r, pf.path_following.path), "times_ms": step_times(r)}
+            **lap_figures(r, pf.path_following.path), "times_ms": step_times(r, cpu)}
 
 
 def exported(pf: Any, x0: np.ndarray) -> dict[str, Any]:
@@ -211,13 +242,14 @@ def results_file(runs: list[dict[str, Any]], c: dict[str, Any] | None, command: 
     rows = [[r["speed_reference"], r["horizon"], r["lap_s"] if r["finished"] else "did not finish",
              r["max_deviation_m"], r["constraint_violation_max"], r["failures_launch"], r["failures_after_launch"],
              r["times_ms"]["feedback"]["median"], r["times_ms"]["feedback"]["max"],
-             r["times_ms"]["whole"]["median"], r["times_ms"]["whole"]["p99"], r["times_ms"]["whole"]["max"]]
+             r["times_ms"]["whole"]["median"], r["times_ms"]["whole"]["p99"], r["times_ms"]["whole"]["max"],
+             r["times_ms"]["whole_cpu"]["median"], r["times_ms"]["whole_cpu"]["p99"], r["times_ms"]["whole_cpu"]["max"]]
             for r in runs]
-    fmt = [None, "d", ".3f", ".4f", ".1e", "d", "d", ".2f", ".2f", ".2f", ".2f", ".2f"]
+    fmt = [None, "d", ".3f", ".4f", ".1e", "d", "d", ".2f", ".2f", ".2f", ".2f", ".2f", ".2f", ".2f", ".2f"]
     names = ["speed reference m/s", "N", "flying lap s", "max lateral deviation m", "acceleration over 4 m/s^2",
              "failures at launch",
              "failures after launch", "feedback median ms", "feedback max ms", "whole step median ms",
-             "whole step p99 ms", "whole step max ms"]
+             "whole step p99 ms", "whole step max ms", "whole step CPU median ms", "CPU p99 ms", "CPU max ms"]
     tables = [{"title": "The LMS race car, rti compiled (Python): every speed reference and horizon",
                "columns": [{"name": n} if f is None else {"name": n, "format": f} for n, f in zip(names, fmt, strict=True)],
                "rows": rows,
