@@ -358,9 +358,9 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         cv = ocp.c(z, w, dd)
         Cj = ca.jacobian(cv, y)
         cv = ca.vertcat(cv, ca.SX.zeros(ncp - d.nc))
-        Cj = ca.vertcat(Cj, ca.SX.zeros(ncp - d.nc, ny))
+        Cj = ca.vertcat(Cj, ca.SX(ncp - d.nc, ny))
     else:
-        cv, Cj = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
+        cv, Cj = ca.SX.zeros(ncp), ca.SX(ncp, ny)
     if d.nsr:  # the soft rows below the hard ones (C has nC = ncp + nsr rows)
         hs = _soft_stage_rows(tr, d, z, w, dd)
         cv, Cj = ca.vertcat(cv, hs), ca.vertcat(Cj, ca.jacobian(hs, y))
@@ -376,14 +376,14 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
     hN = ca.vertcat(2 * ca.mtimes(Je.T, es), ca.SX.zeros(nw))
     if d.nce:
         ce = ocp.ce(z, dd)
-        Ce = ca.horzcat(ca.jacobian(ce, z), ca.SX.zeros(d.nce, nw))
+        Ce = ca.horzcat(ca.jacobian(ce, z), ca.SX(d.nce, nw))
         ce = ca.vertcat(ce, ca.SX.zeros(ncp - d.nce))
-        Ce = ca.vertcat(Ce, ca.SX.zeros(ncp - d.nce, ny))
+        Ce = ca.vertcat(Ce, ca.SX(ncp - d.nce, ny))
     else:
-        ce, Ce = ca.SX.zeros(ncp), ca.SX.zeros(ncp, ny)
+        ce, Ce = ca.SX.zeros(ncp), ca.SX(ncp, ny)
     if d.nsr:
         hn = _soft_stage_rows(tr, d, z, None, dd)
-        ce, Ce = ca.vertcat(ce, hn), ca.vertcat(Ce, ca.horzcat(ca.jacobian(hn, z), ca.SX.zeros(d.nsr, nw)))
+        ce, Ce = ca.vertcat(ce, hn), ca.vertcat(Ce, ca.horzcat(ca.jacobian(hn, z), ca.SX(d.nsr, nw)))
     lin_n = _sx_function("rc_lin_n", [z, dd], [ca.vec(HN), hN, ca.sumsqr(es), ce, ca.vec(Ce)])
     cost_n = _sx_function("rc_cost_n", [z, dd], [ca.sumsqr(es)])
     return lin, lin_n, cost, cost_n
@@ -403,7 +403,9 @@ def build_stage_functions(tr: Transcription) -> StageFunctions:
     factor, vector, forward = _riccati_functions(lin, d)
     # the Lagrangian's gradient per stage without the dynamics: H y + h + lam_y + C' lam_c
     nC = d.nC
-    Hg, hg, Cg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny), ca.SX.sym("C", nC * ny)
+    # (C with the sparsity of the linearization: the padding of the general rows is structural zeros)
+    Hg, hg = ca.SX.sym("H", ny * ny), ca.SX.sym("h", ny)
+    Cg = ca.SX.sym("C", lin.sparsity_out(7).unite(lin_n.sparsity_out(4)))
     yg, lyg, lcg = ca.SX.sym("y", ny), ca.SX.sym("lam_y", ny), ca.SX.sym("lam_c", nC)
     grad = _sx_function(
         "rc_grad_stage", [Hg, hg, Cg, yg, lyg, lcg],
