@@ -23,7 +23,24 @@ from mpfc.problem.parameters import ParameterLayout, ParameterSlice
 from mpfc.problem.problems import OCP
 from mpfc.problem.soft import SoftGroup
 
-__all__ = ["MultipleShooting", "Transcription", "rk4_step"]
+__all__ = ["MultipleShooting", "Transcription", "rk4_step", "rk4_quadrature", "Quadrature"]
+
+
+def _rk4(ocp: OCP, z: ca.SX, w: ca.SX, q: ca.SX, d: ca.SX, h: float, substeps: int
+         ) -> tuple[ca.SX, list[tuple[float, ca.SX]]]:
+    """The state at the end of ``substeps`` RK4 steps of length ``h`` from ``z``, and the stage
+    cost's quadrature: (weight, point) at every RK4 stage point (weights h/6 * (1, 2, 2, 1))."""
+    zk = z
+    points: list[tuple[float, ca.SX]] = []
+    for _ in range(substeps):
+        k1 = ocp.fz(zk, w, q, d)
+        k2 = ocp.fz(zk + h / 2 * k1, w, q, d)
+        k3 = ocp.fz(zk + h / 2 * k2, w, q, d)
+        k4 = ocp.fz(zk + h * k3, w, q, d)
+        for weight, point in ((1, zk), (2, zk + h / 2 * k1), (2, zk + h / 2 * k2), (1, zk + h * k3)):
+            points.append((h / 6 * weight, point))
+        zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return zk, points
 
 
 def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
@@ -44,24 +61,39 @@ def rk4_step(ocp: OCP, dt: float, substeps: int) -> ca.Function:
     w = ca.SX.sym("w", ocp.nw)
     q = ca.SX.sym("q", ocp.nq)
     d = ca.SX.sym("d", ocp.nd)
-    h = dt / substeps
-    zk = z
+    zk, points = _rk4(ocp, z, w, q, d, dt / substeps, substeps)
     cost = ca.SX(0)
     residual: list[ca.SX] = []
-    for _ in range(substeps):
-        k1 = ocp.fz(zk, w, q, d)
-        k2 = ocp.fz(zk + h / 2 * k1, w, q, d)
-        k3 = ocp.fz(zk + h / 2 * k2, w, q, d)
-        k4 = ocp.fz(zk + h * k3, w, q, d)
-        for weight, point in ((1, zk), (2, zk + h / 2 * k1), (2, zk + h / 2 * k2), (1, zk + h * k3)):
-            cost = cost + h / 6 * weight * ocp.L(point, w, q, d)
-            if ocp.Ls is not None:
-                residual.append(np.sqrt(h / 6 * weight) * ocp.Ls(point, w, q, d))
-        zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    for c, point in points:
+        cost = cost + c * ocp.L(point, w, q, d)
+        if ocp.Ls is not None:
+            residual.append(np.sqrt(c) * ocp.Ls(point, w, q, d))
     res = ca.vertcat(*residual) if residual else ca.SX(0, 1)
     if bound:
         return ca.Function("F", [z, w, q], [zk, cost, res], ["z", "w", "q"], ["z_next", "cost", "residual"])
     return ca.Function("F", [z, w, q, d], [zk, cost, res], ["z", "w", "q", "d"], ["z_next", "cost", "residual"])
+
+
+@dataclass(frozen=True, eq=False)
+class Quadrature:
+    """Where :func:`rk4_step` evaluates the stage cost: ``points(z, w, q, d)`` gives the RK4
+    stage points of an interval (nz x n, one column each), ``weights`` their n weights; the
+    stage cost is ``sum_i weights[i] * L(points[:, i], w, q, d)`` and the residual stacks
+    ``sqrt(weights[i]) * Ls(points[:, i], w, q, d)``. A Gauss-Newton Hessian can be formed per
+    point, through each point's (sparse) Jacobian, instead of from the stacked residual."""
+
+    points: ca.Function
+    weights: tuple[float, ...]
+
+
+def rk4_quadrature(ocp: OCP, dt: float, substeps: int) -> Quadrature:
+    """The :class:`Quadrature` of :func:`rk4_step` (``ocp`` parametric)."""
+    z, w = ca.SX.sym("z", ocp.nz), ca.SX.sym("w", ocp.nw)
+    q, d = ca.SX.sym("q", ocp.nq), ca.SX.sym("d", ocp.nd)
+    _, points = _rk4(ocp, z, w, q, d, dt / substeps, substeps)
+    P = ca.horzcat(*(point for _, point in points))
+    return Quadrature(ca.Function("rk4_points", [z, w, q, d], [P], ["z", "w", "q", "d"], ["points"]),
+                      tuple(float(c) for c, _ in points))
 
 
 def _with_empty_parameters(ocp: OCP) -> OCP:
@@ -112,6 +144,8 @@ class Transcription:
     slack_index: tuple[tuple[str, np.ndarray], ...] = ()
     # ... and the (N, rows) positions of its rows h - s <= 0 among the constraints (the same stages)
     soft_row_index: tuple[tuple[str, np.ndarray], ...] = ()
+    # where F evaluates the stage cost (None for a given step function)
+    quadrature: Quadrature | None = None
 
     def slacks(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """The slacks of a decision vector, per soft group ((N, rows) each; empty without soft groups)."""
@@ -303,6 +337,7 @@ class MultipleShooting:
             d=np.asarray(ocp.d0, dtype=float).copy(),
             slack_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in nlp.slack_pos.items() if pos),
             soft_row_index=tuple((name, np.vstack(pos).astype(int)) for name, pos in nlp.soft_rows.items() if pos),
+            quadrature=rk4_quadrature(ocp, self.dt, self.substeps) if step is None else None,
         )
 
     def _stages(self, nlp: _NLP, F: ca.Function, sym: _Symbols) -> _Stages:

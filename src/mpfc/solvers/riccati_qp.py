@@ -329,16 +329,79 @@ def _soft_stage_rows(tr: Transcription, d: _Dims, z: ca.SX, w: ca.SX | None, dd:
     return ca.vertcat(*rows) if rows else ca.SX(0, 1)
 
 
+def _lower_mirrored(M: ca.SX) -> ca.SX:
+    """The symmetric matrix of ``M``'s lower triangle (its upper entries are never read, so the
+    SX graph does not compute them)."""
+    H = ca.SX(M.sparsity())
+    rows, cols = M.sparsity().get_triplet()
+    for i, j in zip(rows, cols, strict=True):
+        H[i, j] = M[max(i, j), min(i, j)]
+    return H
+
+
 def _gauss_newton(J: ca.SX) -> ca.SX:
     """2 J'J from its lower triangle, mirrored: the same doubles as the full product (entry
     (i, j) and (j, i) sum the same products in the same order), with the upper triangle's
     products never formed (the robot's stage, a 56 x 7 residual Jacobian: 2,620 -> 2,115 operations)."""
-    JtJ = ca.mtimes(J.T, J)
-    H = ca.SX(JtJ.sparsity())
-    rows, cols = JtJ.sparsity().get_triplet()
-    for i, j in zip(rows, cols, strict=True):
-        H[i, j] = 2 * JtJ[max(i, j), min(i, j)]
-    return H
+    return _lower_mirrored(2 * ca.mtimes(J.T, J))
+
+
+class _GaussNewton(NamedTuple):
+    """A stage's Gauss-Newton Hessian 2 J'J and gradient 2 J' r of its residual r."""
+
+    H: ca.SX
+    grad: ca.SX
+
+
+def _direct_gauss_newton(res: ca.SX, y: ca.SX) -> _GaussNewton:
+    """From the stacked residual's Jacobian."""
+    Jr = ca.jacobian(res, y)
+    return _GaussNewton(_gauss_newton(Jr), 2 * ca.mtimes(Jr.T, res))
+
+
+def _pointwise_gauss_newton(tr: Transcription, z: ca.SX, w: ca.SX, q: ca.SX, dd: ca.SX) -> _GaussNewton | None:
+    """Point by point through the cost's quadrature (None without one): the residual stacks
+    sqrt(c_i) Ls(v_i) at the points v_i = (z_i, w), so that 2 J'J = sum_i c_i T_i' G_i T_i with
+    G_i = 2 Jl' Jl, the Gauss-Newton matrix of Ls in its own variables at v_i, and T_i = dv_i / dy.
+
+    Ls depends on few of its variables (an arm's outputs on the joint positions and theta, not
+    the velocities) and T_i is sparse (for a kinematic model, blocks of identities and step
+    lengths): the Panda's stage, 224 residual rows over 23 variables, 65,232 -> about 20,000
+    operations. The sum is in another order than the direct product's (equal to rounding)."""
+    ocp, quad = tr.ocp, tr.quadrature
+    if quad is None or ocp.Ls is None:
+        return None
+    nz = ocp.nz
+    point = ca.SX.sym("point", nz)
+    v = ca.vertcat(point, w)
+    r = ocp.Ls(point, w, q, dd)
+    Jl = ca.jacobian(r, v)
+    local = ca.Function("rc_point", [point, w, q, dd], [2 * ca.mtimes(Jl.T, Jl), 2 * ca.mtimes(Jl.T, r)])
+    y = ca.vertcat(z, w)
+    P = quad.points(z, w, q, dd)
+    H, g = ca.SX(y.numel(), y.numel()), ca.SX(y.numel(), 1)
+    for i, c in enumerate(quad.weights):
+        Gi, gi = local(P[:, i], w, q, dd)
+        T = ca.jacobian(ca.vertcat(P[:, i], w), y)
+        H = H + c * ca.mtimes(ca.mtimes(T.T, Gi), T)
+        g = g + c * ca.mtimes(T.T, gi)
+    return _GaussNewton(_lower_mirrored(H), g)
+
+
+def _stage_gauss_newton(tr: Transcription, res: ca.SX, z: ca.SX, w: ca.SX, q: ca.SX, dd: ca.SX) -> _GaussNewton:
+    """The stage's 2 J'J and 2 J' r, by whichever of :func:`_direct_gauss_newton` and
+    :func:`_pointwise_gauss_newton` takes fewer operations (the arms': point by point; a model
+    whose points depend densely on (z, w) may be cheaper directly)."""
+    y = ca.vertcat(z, w)
+    direct = _direct_gauss_newton(res, y)
+    pointwise = _pointwise_gauss_newton(tr, z, w, q, dd)
+    if pointwise is None:
+        return direct
+
+    def size(gn: _GaussNewton) -> int:
+        return int(ca.Function("rc_gn", [z, w, q, dd], [gn.H, gn.grad], {"cse": True}).n_instructions())
+
+    return pointwise if size(pointwise) < size(direct) else direct
 
 
 def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, ...]:
@@ -349,11 +412,11 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
     z, w, q, dd = ca.SX.sym("z", nz), ca.SX.sym("w", nw), ca.SX.sym("q", d.nq), ca.SX.sym("d", ocp.nd)
     y = ca.vertcat(z, w)
     zn, quad, res = tr.F(z, w, q, dd)
-    Jr = ca.jacobian(res, y)
+    gn = _stage_gauss_newton(tr, res, z, w, q, dd)
     if ocp.linear_terms:  # |res|^2 + linear terms: their gradient exact, their curvature zero (OCP.linear_terms)
         grad, stage_cost = ca.densify(ca.gradient(quad, y)), quad
     else:
-        grad, stage_cost = 2 * ca.mtimes(Jr.T, res), ca.sumsqr(res)
+        grad, stage_cost = gn.grad, ca.sumsqr(res)
     if d.nc:
         cv = ocp.c(z, w, dd)
         Cj = ca.jacobian(cv, y)
@@ -366,7 +429,7 @@ def _linearization_functions(tr: Transcription, d: _Dims) -> tuple[ca.Function, 
         cv, Cj = ca.vertcat(cv, hs), ca.vertcat(Cj, ca.jacobian(hs, y))
     lin = _sx_function(
         "rc_lin", [z, w, q, dd],
-        [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(_gauss_newton(Jr)),
+        [zn, ca.vec(ca.jacobian(zn, z)), ca.vec(ca.jacobian(zn, w)), ca.vec(gn.H),
          grad, stage_cost, cv, ca.vec(Cj)],
     )
     cost = _sx_function("rc_cost", [z, w, q, dd], [stage_cost])

@@ -9,8 +9,8 @@ needs neither: :func:`sqp_recipe` hashes what the functions are made from instea
 - the source of :mod:`mpfc.solvers.riccati_qp` (its code and constants) and whether the
   stages are inlined;
 - the number of interior-point iterations;
-- the transcription's stage function ``F`` and the OCP's constraint and terminal functions
-  (serialized: every constant in them), the dimensions, the index maps, the layout of the
+- the transcription's stage function ``F``, its quadrature points and weights, and the OCP's
+  constraint and terminal functions (serialized: every constant in them), the dimensions, the index maps, the layout of the
   design parameters;
 - the bounds that are constants of the code: the values of the state and input bounds that
   are not design parameters, and the general rows' limits; of design-parameter bounds only
@@ -51,6 +51,8 @@ def sqp_recipe(tr: Transcription, ipm_iterations: int, inline_max: int | None = 
     put(Path(riccati_qp.__file__).read_bytes(), riccati_qp.inline_stages(tr.horizon, inline_max), int(ipm_iterations))
     for fn in (tr.F, ocp.c, ocp.ce, ocp.Es, ocp.Ls):
         put(b"-" if fn is None else fn.serialize().encode())
+    quad = tr.quadrature
+    put(b"-" if quad is None else quad.points.serialize().encode(), () if quad is None else quad.weights)
     put(tr.layout, tr.horizon, tr.n_variables, tr.n_constraints, tr.n_parameters, tr.d_start,
         ocp.nz, ocp.nw, ocp.nq, ocp.nd, tr.residual is None, tr.design)
     put(tr.z_index, tr.w_index, tr.g_dyn_index, *tr.stage_rows)
