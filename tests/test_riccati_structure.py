@@ -69,10 +69,10 @@ def test_a_kinematic_stage_takes_the_cheaper_pointwise_hessian():
     _, _, res = tr.F(z, w, q, d)
 
     def size(gn) -> int:
-        return ca.Function("gn", [z, w, q, d], [gn.H, gn.grad], {"cse": True}).n_instructions()
+        return ca.Function("gn", [z, w, q, d], [gn.H, gn.grad]).n_instructions()
 
     direct, pointwise = size(_direct_gauss_newton(res, ca.vertcat(z, w))), size(_pointwise_gauss_newton(tr, z, w, q, d))
-    assert pointwise < direct  # measured 1,066 against 1,157 operations
+    assert pointwise < direct  # measured 1,277 against 1,368 operations
     assert size(_stage_gauss_newton(tr, res, z, w, q, d)) == min(direct, pointwise)
 
 

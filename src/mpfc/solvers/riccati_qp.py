@@ -398,8 +398,8 @@ def _stage_gauss_newton(tr: Transcription, res: ca.SX, z: ca.SX, w: ca.SX, q: ca
     if pointwise is None:
         return direct
 
-    def size(gn: _GaussNewton) -> int:
-        return int(ca.Function("rc_gn", [z, w, q, dd], [gn.H, gn.grad], {"cse": True}).n_instructions())
+    def size(gn: _GaussNewton) -> int:  # (before merging subexpressions: the Panda's 1.4 s of cse, not 0.04 s)
+        return int(ca.Function("rc_gn", [z, w, q, dd], [gn.H, gn.grad]).n_instructions())
 
     return pointwise if size(pointwise) < size(direct) else direct
 
