@@ -12,8 +12,8 @@ from mpfc.models.double_integrator import double_integrator
 from mpfc.models.paper_robot import robot_problem
 from mpfc.ocp.transcription import MultipleShooting, rk4_quadrature
 from mpfc.solvers.riccati_qp import (
-    _direct_gauss_newton,
     _dims,
+    _direct_gauss_newton,
     _pointwise_gauss_newton,
     _stage_gauss_newton,
     build_stage_functions,
