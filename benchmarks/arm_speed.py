@@ -1,0 +1,128 @@
+"""The Panda's compiled controllers: cold build (wall and the C compiler's CPU), code size, feedback times.
+
+Usage: python benchmarks/arm_speed.py [--horizons 10 20] [--levels O1 O3] [--out benchmarks/results/arm_speed.json]
+
+For examples/panda_board.toml (7 joints, kinematic model, dt = 10 ms) at each horizon and C
+optimization level: the cold build of the compiled rti controller (a fresh cache directory: the
+symbolic construction, the generated C's size, the compiler's wall and CPU time — the CPU time of
+the finished child processes, which a loaded machine inflates less than the wall time) and whether
+a weight change reuses the code; then one closed loop on the file's MuJoCo plant with it (feedback
+and preparation medians and p99, the path error, to show the controller is the same). In the same
+run, the interpreted rti at each horizon (the baseline of the ratios) and the compiled riccati SQP
+(converged steps) at the largest horizon.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+import mpfc
+from mpfc.files import problem_file as config
+from mpfc.scenario import Scenario
+
+FILE = Path(__file__).resolve().parents[1] / "examples" / "panda_board.toml"
+BUILD_COLUMNS = ("backend", "horizon", "optimization", "cold_build_s", "symbolic_s", "compile_s", "compiler_cpu_s",
+                 "code_kB", "weight_change_reuses_code", "load")
+LOOP_COLUMNS = ("backend", "horizon", "build", "feedback_ms_median", "feedback_ms_p99", "preparation_ms_median",
+                "step_ms_median", "ratio_to_interpreted", "path_error_max_mm", "time_to_end_s")
+
+
+def _problem(pf: config.ProblemFile, horizon: int) -> Any:
+    return dataclasses.replace(pf.path_following, horizon=horizon)
+
+
+def cold_build(pf: config.ProblemFile, backend: str, horizon: int, level: str, cache: str
+               ) -> tuple[mpfc.Controller, dict[str, Any]]:
+    """The compiled controller built into the empty ``cache``, and its build's record."""
+    opts = dataclasses.replace(pf.solver.with_backend(backend), compiled=True, cache_dir=cache,
+                               build=dataclasses.replace(pf.solver.build, optimization=level))
+    t0 = time.perf_counter()
+    c = mpfc.Controller(_problem(pf, horizon), options=opts)
+    cold = time.perf_counter() - t0
+    b = c.build
+    q = np.asarray(pf.path_following.Q, dtype=float)
+    q = np.diag(q) if q.ndim == 2 else q
+    reused = c.update(Q=(1.5 * q).tolist())
+    c.update(Q=q.tolist())
+    return c, {"backend": backend, "horizon": horizon, "optimization": level, "cold_build_s": cold,
+               "symbolic_s": cold - b.compile_seconds, "compile_s": b.compile_seconds,
+               "compiler_cpu_s": b.compiler_cpu_seconds, "code_kB": b.code_bytes / 1e3,
+               "weight_change_reuses_code": bool(reused), "load": os.getloadavg()[0]}
+
+
+def loop(pf: config.ProblemFile, c: mpfc.Controller, backend: str, horizon: int, build: str) -> dict[str, Any]:
+    """One closed loop on the file's plant with ``c``: per-step times (ms) and the path error."""
+    r = Scenario(pf, controller=c).run()
+    fb, prep = r.feedback_time[1:] * 1e3, r.preparation_time[1:] * 1e3
+    return {"backend": backend, "horizon": horizon, "build": build, "feedback_ms_median": float(np.median(fb)),
+            "feedback_ms_p99": float(np.percentile(fb, 99)), "preparation_ms_median": float(np.median(prep)),
+            "step_ms_median": float(np.median(fb + prep)), "ratio_to_interpreted": None,
+            "path_error_max_mm": r.path_error_max * 1e3, "time_to_end_s": r.time_to_end}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizons", nargs="+", type=int, default=[10, 20])
+    ap.add_argument("--levels", nargs="+", default=None, help="C optimization levels, O1 O3 ... (default: the file's)")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    pf = config.load(FILE)
+    levels = ["-" + lv.lstrip("-") for lv in a.levels] if a.levels else [pf.solver.build.optimization]
+    load0 = os.getloadavg()[0]
+    builds: list[dict[str, Any]] = []
+    loops: list[dict[str, Any]] = []
+    for n in a.horizons:
+        base = loop(pf, mpfc.Controller(_problem(pf, n), options=pf.solver.with_backend("rti")), "rti", n, "interpreted")
+        loops.append(base)
+        for level in levels:
+            with tempfile.TemporaryDirectory(prefix="mpfc_cold_") as cache:
+                c, row = cold_build(pf, "rti", n, level, cache)
+                builds.append(row)
+                lp = loop(pf, c, "rti", n, f"compiled {level}")
+            lp["ratio_to_interpreted"] = lp["feedback_ms_median"] / base["feedback_ms_median"]
+            loops.append(lp)
+            print(row, lp, sep="\n", flush=True)
+    n = max(a.horizons)
+    with tempfile.TemporaryDirectory(prefix="mpfc_cold_") as cache:
+        c, row = cold_build(pf, "riccati", n, levels[0], cache)
+        builds.append(row)
+        loops.append(loop(pf, c, "riccati", n, f"compiled {levels[0]}"))
+        print(row, loops[-1], sep="\n", flush=True)
+    if a.out:
+        doc = {
+            "title": "The Panda's compiled controllers: build and speed",
+            "summary": "benchmarks/arm_speed.py: examples/panda_board.toml (7 joints, kinematic model, dt = 10 ms), "
+                       "cold builds of the compiled rti (fresh cache) per horizon and C optimization level, then one "
+                       "closed loop each on the MuJoCo plant; the interpreted rti at each horizon is the ratios' "
+                       "baseline; riccati (converged SQP) at the largest horizon.",
+            "date": datetime.date.today().isoformat(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores of a shared VM",
+            "command": "python benchmarks/arm_speed.py " + " ".join(
+                ["--horizons", *map(str, a.horizons), *(["--levels", *a.levels] if a.levels else []),
+                 "--out", "benchmarks/results/arm_speed.json"]),
+            "versions": {"mpfc": mpfc.__version__, "casadi": ca.__version__, "python": platform.python_version()},
+            "conditions": f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; nice 10",
+            "tables": [
+                {"title": "Cold builds of the compiled controllers", "columns": [{"name": c} for c in BUILD_COLUMNS],
+                 "rows": [[r[c] for c in BUILD_COLUMNS] for r in builds]},
+                {"title": "Closed loops on the MuJoCo plant (ms per step)", "columns": [{"name": c} for c in LOOP_COLUMNS],
+                 "rows": [[r[c] for c in LOOP_COLUMNS] for r in loops]},
+            ],
+        }
+        Path(a.out).write_text(json.dumps(doc, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
