@@ -1,6 +1,6 @@
 """The Panda's compiled controllers: cold build (wall and the C compiler's CPU), code size, feedback times.
 
-Usage: python benchmarks/arm_speed.py [--horizons 10 20] [--levels O1 O3] [--out benchmarks/results/arm_speed.json]
+Usage: python benchmarks/arm_speed.py [--horizons 10 20] [--levels O1 O3] [--c] [--out benchmarks/results/arm_speed.json]
 
 For examples/panda_board.toml (7 joints, kinematic model, dt = 10 ms) at each horizon and C
 optimization level: the cold build of the compiled rti controller (a fresh cache directory: the
@@ -10,6 +10,11 @@ a weight change reuses the code; then one closed loop on the file's MuJoCo plant
 and preparation medians and p99, the path error, to show the controller is the same). In the same
 run, the interpreted rti at each horizon (the baseline of the ratios) and the compiled riccati SQP
 (converged steps) at the largest horizon.
+
+With ``--c``, the exported C package too (``mpfc export``, ``make -j2``, its ``mpfc_example``
+closing the loop on the nominal model for the file's duration): rti at the smallest horizon and
+riccati at the largest, the package's compile (wall, compiler CPU, generated C) and the whole
+step (preparation + feedback) per step, its median and p99, beside the feedback alone.
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ import datetime
 import json
 import os
 import platform
+import re
+import resource
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +43,8 @@ from mpfc.scenario import Scenario
 FILE = Path(__file__).resolve().parents[1] / "examples" / "panda_board.toml"
 BUILD_COLUMNS = ("backend", "horizon", "optimization", "cold_build_s", "symbolic_s", "compile_s", "compiler_cpu_s",
                  "code_kB", "weight_change_reuses_code", "load")
+C_COLUMNS = ("backend", "horizon", "code_kB", "make_s", "compiler_cpu_s", "steps", "step_us_median", "step_us_p99",
+             "p99_over_median", "feedback_us_median", "prepare_us_median", "ipm_iterations_median", "steps_not_success")
 LOOP_COLUMNS = ("backend", "horizon", "build", "feedback_ms_median", "feedback_ms_p99", "preparation_ms_median",
                 "step_ms_median", "ratio_to_interpreted", "path_error_max_mm", "time_to_end_s")
 
@@ -72,10 +82,44 @@ def loop(pf: config.ProblemFile, c: mpfc.Controller, backend: str, horizon: int,
             "path_error_max_mm": r.path_error_max * 1e3, "time_to_end_s": r.time_to_end}
 
 
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(ru.ru_utime + ru.ru_stime)
+
+
+def c_package(backend: str, horizon: int, work: Path) -> dict[str, Any]:
+    """The exported package of the file at ``horizon``: its build and its example's per-step times (us)."""
+    from mpfc.deploy import export_problem_file
+
+    text = re.sub(r"(?m)^horizon = \d+", f"horizon = {horizon}", FILE.read_text())
+    problem = work / f"panda_{horizon}.toml"
+    problem.write_text(text)
+    out = work / f"{backend}_{horizon}"
+    export_problem_file(problem, out, backend=backend)
+    code = sum(f.stat().st_size for f in (out / "generated").glob("*.c"))
+    cpu0, t0 = _children_cpu(), time.perf_counter()
+    subprocess.run(["make", "-j2", "-C", str(out)], check=True, capture_output=True)
+    made, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
+    steps = int(round(config.load(problem).duration / config.load(problem).path_following.dt))
+    subprocess.run([str(out / "mpfc_example"), str(steps), str(out / "loop.csv")], check=True, capture_output=True,
+                   cwd=out)
+    rows = np.genfromtxt(out / "loop.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")[1:]
+    step = rows["feedback_us"] + rows["prepare_us"]
+    med = float(np.median(step))
+    return {"backend": backend, "horizon": horizon, "code_kB": code / 1e3, "make_s": made, "compiler_cpu_s": cpu,
+            "steps": int(step.size), "step_us_median": med, "step_us_p99": float(np.percentile(step, 99)),
+            "p99_over_median": float(np.percentile(step, 99)) / med,
+            "feedback_us_median": float(np.median(rows["feedback_us"])),
+            "prepare_us_median": float(np.median(rows["prepare_us"])),
+            "ipm_iterations_median": float(np.median(rows["ipm_iterations"])),
+            "steps_not_success": int(np.sum(rows["status"] != "success"))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", nargs="+", type=int, default=[10, 20])
     ap.add_argument("--levels", nargs="+", default=None, help="C optimization levels, O1 O3 ... (default: the file's)")
+    ap.add_argument("--c", action="store_true", help="also the exported C package (rti, riccati)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     pf = config.load(FILE)
@@ -100,6 +144,12 @@ def main() -> None:
         builds.append(row)
         loops.append(loop(pf, c, "riccati", n, f"compiled {levels[0]}"))
         print(row, loops[-1], sep="\n", flush=True)
+    packages: list[dict[str, Any]] = []
+    if a.c:
+        with tempfile.TemporaryDirectory(prefix="mpfc_c_") as work:
+            for backend, n in (("rti", min(a.horizons)), ("riccati", max(a.horizons))):
+                packages.append(c_package(backend, n, Path(work)))
+                print(packages[-1], flush=True)
     if a.out:
         doc = {
             "title": "The Panda's compiled controllers: build and speed",
@@ -110,7 +160,7 @@ def main() -> None:
             "date": datetime.date.today().isoformat(),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores of a shared VM",
             "command": "python benchmarks/arm_speed.py " + " ".join(
-                ["--horizons", *map(str, a.horizons), *(["--levels", *a.levels] if a.levels else []),
+                ["--horizons", *map(str, a.horizons), *(["--levels", *a.levels] if a.levels else []), *(["--c"] if a.c else []),
                  "--out", "benchmarks/results/arm_speed.json"]),
             "versions": {"mpfc": mpfc.__version__, "casadi": ca.__version__, "python": platform.python_version()},
             "conditions": f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; nice 10",
@@ -121,6 +171,10 @@ def main() -> None:
                  "rows": [[r[c] for c in LOOP_COLUMNS] for r in loops]},
             ],
         }
+        if packages:
+            doc["tables"].append({"title": "The exported C package (us per step, nominal model)",
+                                  "columns": [{"name": c} for c in C_COLUMNS],
+                                  "rows": [[r[c] for c in C_COLUMNS] for r in packages]})
         Path(a.out).write_text(json.dumps(doc, indent=2) + "\n")
 
 
