@@ -3,7 +3,7 @@
 Usage: python benchmarks/arm_bench.py [--horizons 10 20 40] [--out benchmarks/results/arm_bench.json]
 
 The Panda's path following (7 joints, dt = 10 ms) on its MuJoCo plant, every controller built
-once (not compiled: the arm's generated C takes minutes to compile at N = 10, see arm_panda.json),
+once, interpreted (the compiled builds and their feedback times: benchmarks/arm_speed.py),
 then one closed loop each; per-step medians and the ratio to IPOPT at the same horizon, measured
 in the same run. ``rti-sens`` is rti with the sensitivity feedback.
 """

@@ -1,6 +1,7 @@
 """The Panda's compiled controllers: cold build (wall and the C compiler's CPU), code size, feedback times.
 
-Usage: python benchmarks/arm_speed.py [--horizons 10 20] [--levels O1 O3] [--c] [--out benchmarks/results/arm_speed.json]
+Usage: python benchmarks/arm_speed.py [--horizons 10 20] [--levels O1 O3] [--c rti:10 riccati:20]
+                                     [--out benchmarks/results/arm_speed.json]
 
 For examples/panda_board.toml (7 joints, kinematic model, dt = 10 ms) at each horizon and C
 optimization level: the cold build of the compiled rti controller (a fresh cache directory: the
@@ -11,10 +12,10 @@ and preparation medians and p99, the path error, to show the controller is the s
 run, the interpreted rti at each horizon (the baseline of the ratios) and the compiled riccati SQP
 (converged steps) at the largest horizon.
 
-With ``--c``, the exported C package too (``mpfc export``, ``make -j2``, its ``mpfc_example``
-closing the loop on the nominal model for the file's duration): rti at the smallest horizon and
-riccati at the largest, the package's compile (wall, compiler CPU, generated C) and the whole
-step (preparation + feedback) per step, its median and p99, beside the feedback alone.
+With ``--c BACKEND:N ...``, the exported C packages too (``mpfc export``, ``make -j2``, its
+``mpfc_example`` closing the loop on the nominal model for the file's duration): the package's
+compile (wall, compiler CPU, generated C) and the whole step (preparation + feedback) per step,
+its median and p99, beside the feedback alone.
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", nargs="+", type=int, default=[10, 20])
     ap.add_argument("--levels", nargs="+", default=None, help="C optimization levels, O1 O3 ... (default: the file's)")
-    ap.add_argument("--c", action="store_true", help="also the exported C package (rti, riccati)")
+    ap.add_argument("--c", nargs="*", default=[], metavar="BACKEND:N", help="also exported C packages, e.g. rti:10")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     pf = config.load(FILE)
@@ -147,8 +148,9 @@ def main() -> None:
     packages: list[dict[str, Any]] = []
     if a.c:
         with tempfile.TemporaryDirectory(prefix="mpfc_c_") as work:
-            for backend, n in (("rti", min(a.horizons)), ("riccati", max(a.horizons))):
-                packages.append(c_package(backend, n, Path(work)))
+            for spec in a.c:
+                backend, n = spec.split(":")
+                packages.append(c_package(backend, int(n), Path(work)))
                 print(packages[-1], flush=True)
     if a.out:
         doc = {
@@ -160,7 +162,7 @@ def main() -> None:
             "date": datetime.date.today().isoformat(),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores of a shared VM",
             "command": "python benchmarks/arm_speed.py " + " ".join(
-                ["--horizons", *map(str, a.horizons), *(["--levels", *a.levels] if a.levels else []), *(["--c"] if a.c else []),
+                ["--horizons", *map(str, a.horizons), *(["--levels", *a.levels] if a.levels else []), *(["--c", *a.c] if a.c else []),
                  "--out", "benchmarks/results/arm_speed.json"]),
             "versions": {"mpfc": mpfc.__version__, "casadi": ca.__version__, "python": platform.python_version()},
             "conditions": f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end; nice 10",
