@@ -8,7 +8,8 @@ optimization level: the cold build of the compiled rti controller (a fresh cache
 symbolic construction, the generated C's size, the compiler's wall and CPU time — the CPU time of
 the finished child processes, which a loaded machine inflates less than the wall time) and whether
 a weight change reuses the code; then one closed loop on the file's MuJoCo plant with it (feedback
-and preparation medians and p99, the path error, to show the controller is the same). In the same
+and preparation medians and p99, wall and CPU time, the path error, to show the controller is the
+same). In the same
 run, the interpreted rti at each horizon (the baseline of the ratios) and the compiled riccati SQP
 (converged steps) at the largest horizon.
 
@@ -46,8 +47,9 @@ BUILD_COLUMNS = ("backend", "horizon", "optimization", "cold_build_s", "symbolic
                  "code_kB", "weight_change_reuses_code", "load")
 C_COLUMNS = ("backend", "horizon", "code_kB", "make_s", "compiler_cpu_s", "steps", "step_us_median", "step_us_p99",
              "p99_over_median", "feedback_us_median", "prepare_us_median", "ipm_iterations_median", "steps_not_success")
-LOOP_COLUMNS = ("backend", "horizon", "build", "feedback_ms_median", "feedback_ms_p99", "preparation_ms_median",
-                "step_ms_median", "ratio_to_interpreted", "path_error_max_mm", "time_to_end_s")
+LOOP_COLUMNS = ("backend", "horizon", "build", "feedback_ms_median", "feedback_ms_p99", "feedback_cpu_ms_median",
+                "preparation_ms_median", "preparation_cpu_ms_median", "step_ms_median", "ratio_to_interpreted",
+                "path_error_max_mm", "time_to_end_s")
 
 
 def _problem(pf: config.ProblemFile, horizon: int) -> Any:
@@ -74,11 +76,30 @@ def cold_build(pf: config.ProblemFile, backend: str, horizon: int, level: str, c
 
 
 def loop(pf: config.ProblemFile, c: mpfc.Controller, backend: str, horizon: int, build: str) -> dict[str, Any]:
-    """One closed loop on the file's plant with ``c``: per-step times (ms) and the path error."""
-    r = Scenario(pf, controller=c).run()
+    """One closed loop on the file's plant with ``c``: per-step times (ms; wall, and the CPU time of the
+    calling thread, which a loaded machine inflates less) and the path error."""
+    cpu: dict[str, list[float]] = {"feedback": [], "prepare": []}
+    for name in cpu:
+        call = getattr(c, name)
+
+        def timed(*args: Any, _call: Any = call, _out: list[float] = cpu[name], **kw: Any) -> Any:
+            t0 = time.thread_time()
+            out = _call(*args, **kw)
+            _out.append(time.thread_time() - t0)
+            return out
+
+        setattr(c, name, timed)  # (an attribute of this instance: its methods stay as they are)
+    try:
+        r = Scenario(pf, controller=c).run()
+    finally:
+        for name in cpu:
+            delattr(c, name)
     fb, prep = r.feedback_time[1:] * 1e3, r.preparation_time[1:] * 1e3
     return {"backend": backend, "horizon": horizon, "build": build, "feedback_ms_median": float(np.median(fb)),
-            "feedback_ms_p99": float(np.percentile(fb, 99)), "preparation_ms_median": float(np.median(prep)),
+            "feedback_ms_p99": float(np.percentile(fb, 99)),
+            "feedback_cpu_ms_median": float(np.median(cpu["feedback"][1:]) * 1e3),
+            "preparation_ms_median": float(np.median(prep)),
+            "preparation_cpu_ms_median": float(np.median(cpu["prepare"][1:]) * 1e3) if len(cpu["prepare"]) > 1 else None,
             "step_ms_median": float(np.median(fb + prep)), "ratio_to_interpreted": None,
             "path_error_max_mm": r.path_error_max * 1e3, "time_to_end_s": r.time_to_end}
 
@@ -136,7 +157,7 @@ def main() -> None:
                 c, row = cold_build(pf, "rti", n, level, cache)
                 builds.append(row)
                 lp = loop(pf, c, "rti", n, f"compiled {level}")
-            lp["ratio_to_interpreted"] = lp["feedback_ms_median"] / base["feedback_ms_median"]
+            lp["ratio_to_interpreted"] = lp["feedback_cpu_ms_median"] / base["feedback_cpu_ms_median"]
             loops.append(lp)
             print(row, lp, sep="\n", flush=True)
     n = max(a.horizons)
