@@ -170,7 +170,7 @@ class Scenario:
                                     measurement_noise=settings.noise, rng=rng, measurement=self.measurement,
                                     input_delay=settings.input_delay, progress=progress)
         assert not isinstance(self.approach, str)  # resolved by __post_init__
-        return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.problem.dt),
+        return simulate(ctl, pf.x0, duration=pf.duration, plant=self.build_plant(ctl.control_period),
                         stop_at_end=pf.stop_at_end, approach=self.approach, options=options, estimator=estimator)
 
     def build_estimator(self) -> Any:

@@ -389,7 +389,8 @@ class Approach:
         self.kind = self.mode.kind_for(controller.problem)
         self.approach = Controller(self.mode.problem(controller.problem), options=controller.options,
                                    projection=controller.projection, strict=controller.strict,
-                                   policy=controller.policy, input_delay=controller.input_delay)
+                                   policy=controller.policy, input_delay=controller.input_delay,
+                                   control_period=controller.control_period)
         self._grid: np.ndarray | None = None
         self._outputs: ca.Function | None = None
         self._jacobian: ca.Function | None = None
@@ -475,7 +476,7 @@ class Approach:
             self._progress.clear()
             return True
         theta = self._last_projection if self._last_projection is not None else np.nan
-        window = max(1, int(round(mode.window(self.kind) / self.nominal.problem.dt)))
+        window = max(1, int(round(mode.window(self.kind) / self.nominal.control_period)))
         self._progress = [*self._progress[-window:], (theta, dist)]
         if len(self._progress) <= window:
             return False

@@ -33,7 +33,36 @@ from mpfc.ocp.transcription import MultipleShooting, Transcription
 from mpfc.problem.problems import PathFollowingProblem, TrackingProblem
 from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
 
-__all__ = ["ControlStep", "Controller"]
+__all__ = ["ControlStep", "Controller", "control_ticks", "fractional_shift"]
+
+
+def control_ticks(control_period: float | None, dt: float) -> tuple[float, int]:
+    """``control_period`` checked against the OCP's interval ``dt``: (the period, dt / period).
+
+    ``None`` is ``dt`` itself (one step per interval). Otherwise a positive number that divides
+    ``dt`` (to 1e-9 of the quotient); the period returned is then ``dt / m`` exactly as
+    computed, so that ``m`` periods make one interval."""
+    if control_period is None:
+        return float(dt), 1
+    if isinstance(control_period, bool) or not isinstance(control_period, (int, float, np.integer, np.floating)):
+        raise ConfigurationError(f"control_period: expected a divisor of dt = {dt:g} s, got {control_period!r}")
+    period = float(control_period)
+    ratio = dt / period if math.isfinite(period) and period > 0 else math.nan
+    m = round(ratio) if math.isfinite(ratio) else 0
+    if m < 1 or abs(ratio - m) > 1e-9 * m:
+        raise ConfigurationError(f"control_period: expected a divisor of dt = {dt:g} s, got {control_period!r}")
+    return (float(dt), 1) if m == 1 else (dt / m, int(m))
+
+
+def fractional_shift(tr: Transcription, x: np.ndarray, shifted: np.ndarray, ticks: int) -> np.ndarray:
+    """``x`` moved by 1/``ticks`` of an interval towards its one-interval ``shifted``: the stages'
+    states and inputs interpolated linearly, ``x + (shifted - x) / ticks`` (every other entry is
+    ``shifted``'s). The warm start of a control period that divides the interval (the C
+    package's ``shift`` does the same arithmetic)."""
+    out = shifted.copy()
+    for index in (tr.z_index, tr.w_index):
+        out[index] = x[index] + (shifted[index] - x[index]) / ticks
+    return out
 
 
 class Controller:
@@ -71,6 +100,13 @@ class Controller:
         policy) at that predicted state and at t + d dt: the input it returns is the one for
         the interval it will act on. Before the first d inputs arrive the plant is taken to
         apply the admissible input nearest zero (what :func:`~mpfc.simulate` applies).
+    control_period
+        The sampling period of the loop (s): a divisor of the problem's ``dt`` (default: ``dt``,
+        one step per interval). With ``dt / control_period = m > 1`` every step solves the same
+        OCP (N intervals of dt, the same compiled code) from the measurement at ``k *
+        control_period``, and the warm start is the last plan shifted by ``1/m`` of an
+        interval (:func:`fractional_shift`); the input applies for one control period. Not
+        with an ``input_delay`` (a dead time counts in intervals).
     """
 
     def __init__(
@@ -84,6 +120,7 @@ class Controller:
         policy: FailurePolicy | None = None,
         faults: Sequence[Fault] | None = None,
         input_delay: int = 0,
+        control_period: float | None = None,
     ) -> None:
         if not isinstance(problem, (PathFollowingProblem, TrackingProblem)):
             raise ConfigurationError(
@@ -104,6 +141,10 @@ class Controller:
         if isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer)) or input_delay < 0:
             raise ConfigurationError(f"input_delay: expected a whole number of steps >= 0, got {input_delay!r}")
         self.input_delay = int(input_delay)
+        self.control_period, self.ticks = control_ticks(control_period, problem.dt)
+        if self.ticks > 1 and self.input_delay:
+            raise ConfigurationError(f"input_delay: expected 0 with control_period = {self.control_period:g} < dt = "
+                                     f"{problem.dt:g} (the dead time counts in intervals), got {self.input_delay}")
         self.strict = bool(strict)
         self.tracking = isinstance(problem, TrackingProblem)
         self._projection_grid = projection_grid
@@ -133,7 +174,7 @@ class Controller:
             backend = FaultyBackend(backend, self._faults)
         self.backend: Backend = backend
         tr = self.transcription
-        self._policy = PolicyState(self.policy, tr.horizon, tr.ocp.w_lb, tr.ocp.w_ub, problem.model.nu)
+        self._policy = PolicyState(self.policy, tr.horizon, tr.ocp.w_lb, tr.ocp.w_ub, problem.model.nu, ticks=self.ticks)
         # hard state bounds of the model (checked to classify a failed first step; views of
         # the OCP's arrays, which Transcription.apply updates in place)
         self._hard_x = (tr.ocp.z_lb[: problem.model.nx], tr.ocp.z_ub[: problem.model.nx])
@@ -309,9 +350,15 @@ class Controller:
         assert self._good is not None
         tr = self.transcription
         x, lx, lg = self._good
-        for _ in range(self._policy.age + 1):
-            x = tr.shift(x)
-            lx, lg = tr.shift_multipliers(lx, lg)
+        if self.ticks == 1:
+            for _ in range(self._policy.age + 1):
+                x = tr.shift(x)
+                lx, lg = tr.shift_multipliers(lx, lg)
+            return x, lx, lg
+        for _ in range(self._policy.age + 1):  # one control period each: 1/ticks of an interval
+            x = fractional_shift(tr, x, tr.shift(x), self.ticks)
+            slx, slg = tr.shift_multipliers(lx, lg)
+            lx, lg = fractional_shift(tr, lx, slx, self.ticks), lg + (slg - lg) / self.ticks
         return x, lx, lg
 
     def _measured(self, x: Any, t: float | None) -> tuple[np.ndarray, float]:
@@ -319,7 +366,7 @@ class Controller:
         if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == self._x_shape:
             xv = x  # already what is needed (the common case in a loop): no conversion
             if t is None:
-                return xv, self._k * self.problem.dt
+                return xv, self._k * self.control_period
             if type(t) is float:
                 return xv, t
             x = xv
@@ -334,7 +381,7 @@ class Controller:
         if xv.size != nx:
             raise ConfigurationError(f"x: expected {nx} entries, got {xv.size}")
         if t is None:
-            return xv, self._k * self.problem.dt
+            return xv, self._k * self.control_period
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
             raise ConfigurationError(f"t: expected a number, got {t!r}")
         return xv, float(t)
@@ -370,7 +417,7 @@ class Controller:
             # the predicted parameters: the shifted plan's initial stage stands for the
             # measurement (path following has no others; tracking's rates follow the clock)
             z_pred = x0[tr.z_index[0]]
-            t_next = self._k * self.problem.dt
+            t_next = self._k * self.control_period
             theta_pred = float(z_pred[-1])
             if self._compiled is not None:
                 self._compiled.forget()
@@ -409,8 +456,8 @@ class Controller:
         checks the result, applies the failure policy (:mod:`mpfc.control.policy`; or raises with
         ``strict``) and packs the step. ``feedback_time`` covers all of it, from entry to
         return. Runs :meth:`prepare` first if it has not run since the last feedback (and
-        counts it as preparation). ``t`` defaults to ``k * dt`` for the k-th step since
-        :meth:`reset`.
+        counts it as preparation). ``t`` defaults to ``k * control_period`` for the k-th step
+        since :meth:`reset`.
         """
         t_entry = time.perf_counter()
         if not self._prepared:
@@ -484,7 +531,7 @@ class Controller:
     def step(self, x: Any, t: float | None = None) -> ControlStep:
         """:meth:`prepare` (if it has not run since the last feedback) then :meth:`feedback` at ``x``.
 
-        ``t`` defaults to ``k * dt`` for the k-th call since :meth:`reset`. Every number the
+        ``t`` defaults to ``k * control_period`` for the k-th call since :meth:`reset`. Every number the
         solve depends on is checked first (:mod:`mpfc.control.guard`); a failed or refused solve is
         handled by the failure policy (:mod:`mpfc.control.policy`), or raises with ``strict``.
         """

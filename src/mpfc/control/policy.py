@@ -11,7 +11,8 @@ solve succeeded        ``plan[0]`` of the new plan; the plan is stored with age 
                        count is reset to 0. Action ``NOMINAL``.
 solve failed, a plan   the age grows by one; while ``age <= plan_steps`` (default N - 1):
 exists                 ``plan[age]``, the previous plan shifted by the steps since it was
-                       solved. Action ``PLAN``.
+                       solved. Action ``PLAN``. (With a control period of dt / m the age
+                       counts control steps: ``plan[age // m]`` while ``age <= m * plan_steps``.)
 plan used up, or none  the safe input: ``safe_input(x)`` if given (clipped to the input
                        bounds; if it raises or returns a wrong size or a non-finite value,
                        the default instead), else the admissible input nearest zero,
@@ -25,7 +26,7 @@ Warm start of the next solve: ``cold_start`` is true after ``cold_start_after``
 consecutive failures (default 3), and while there is no stored plan: the controller then
 forgets every solver memory and theta (a fresh controller's solve from that state). Before
 that, the next solve is warm-started from the *last successful* solution, shifted by
-``age + 1`` stages; a failed solve's iterate is never used, so a failure cannot poison
+``age + 1`` control steps (stages, or fractions of one); a failed solve's iterate is never used, so a failure cannot poison
 later solves. The first successful solve is applied at once (nominal control resumes in
 the step the solver succeeds again).
 """
@@ -143,10 +144,16 @@ class PolicyState:
         Bounds of the stage input w = (u[, v]).
     nu
         Number of real inputs u (the first ``nu`` entries of w); ``safe_input`` gives those.
+    ticks
+        Steps per interval of the plan (a control period of dt / ticks, see
+        :class:`~mpfc.Controller`): the age counts steps, the plan's row ``age // ticks`` applies,
+        and a plan lasts ``plan_steps * ticks`` steps.
     """
 
-    def __init__(self, policy: FailurePolicy, horizon: int, w_lb: np.ndarray, w_ub: np.ndarray, nu: int) -> None:
+    def __init__(self, policy: FailurePolicy, horizon: int, w_lb: np.ndarray, w_ub: np.ndarray, nu: int, *,
+                 ticks: int = 1) -> None:
         self.policy = policy
+        self.ticks = int(ticks)
         self.horizon = int(horizon)
         self.w_lb = np.asarray(w_lb, dtype=float)
         self.w_ub = np.asarray(w_ub, dtype=float)
@@ -203,8 +210,9 @@ class PolicyState:
         self.failures += 1
         if self.plan is not None:
             self.age += 1
-            if self.age <= self.plan_steps:
-                shifted = np.vstack([self.plan[self.age:], np.repeat(self.plan[-1:], self.age, axis=0)])
+            if self.age <= self.plan_steps * self.ticks:
+                row = self.age // self.ticks
+                shifted = np.vstack([self.plan[row:], np.repeat(self.plan[-1:], row, axis=0)])
                 return PolicyDecision(shifted[0].copy(), shifted, PolicyAction.PLAN, self.age, self.failures,
                                       self.cold_start)
         w, note = self.safe(x)

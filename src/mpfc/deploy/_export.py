@@ -55,7 +55,7 @@ def check_exportable(controller: Any) -> None:
     Exportable: path following with back-end ``rti`` on the Riccati QP or ``riccati`` (both
     CasADi functions generated as C, with mpfc's own C runtime around them), a failure policy
     whose safe input is the default or a :class:`~mpfc.problem.viability.BrakingStop`, any
-    ``input_delay``.
+    ``input_delay``, any ``control_period``.
     """
     from mpfc.problem.problems import PathFollowingProblem
     from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
@@ -128,7 +128,7 @@ def _renamed(fn: ca.Function, name: str) -> ca.Function:
 
 def _plant(controller: Any, substeps: int = 10) -> ca.Function:
     """RK4 of the nominal model over one sampling interval (the example's plant)."""
-    return model_step(controller.problem.model, controller.problem.dt, substeps, "mpfc_gen_plant")
+    return model_step(controller.problem.model, controller.control_period, substeps, "mpfc_gen_plant")
 
 
 def _c_double(v: float) -> str:
@@ -257,6 +257,7 @@ def export(controller: Any, out: str | os.PathLike[str], *, x0: Any = None, step
         "source": None if source is None else str(FilePath(source).resolve()),
         "example_steps": int(steps),
         "dt": problem.dt,
+        "control_period": controller.control_period,
         "estimator": ekf_manifest(estimator),
     }
     _write(directory / "manifest.json", json.dumps(manifest, indent=2) + "\n")
@@ -351,7 +352,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         lines.append(f"#define MPFC_{k.upper()} {max(v, 1)}")
     consts = {
         "THETA_START": problem.path.theta_start, "THETA_END": problem.path.theta_end,
-        "DT": problem.dt,
+        "DT": problem.dt, "CONTROL_PERIOD": controller.control_period,
         "TOL": opts.tol, "TOL_DU": opts.tol_du, "RTI_TOLERANCE": opts.rti.tolerance,
         "MAX_TIME": -1.0 if opts.max_time is None else opts.max_time,
         "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
@@ -378,7 +379,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "HAS_OUTPUT": int(problem.model.output is not None),
         "RTI_SENSITIVITY": int(_sensitivity(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
-        "EXAMPLE_STEPS": steps, "INPUT_DELAY": controller.input_delay,
+        "EXAMPLE_STEPS": steps, "INPUT_DELAY": controller.input_delay, "TICKS": controller.ticks,
         "STEP_MAX_ITER": _step_max_iter(opts), "IPM_BUDGET": _ipm_budget(opts),
         "SAFE_BRAKE": int(_braking(controller) is not None),
         "NCHAINS": max(len(_braking(controller).chains) if _braking(controller) is not None else 0, 1),
@@ -535,6 +536,6 @@ def export_problem_file(file: str | FilePath, out: str | FilePath, *, backend: s
     if feedback is not None:
         options = replace(options, rti=replace(options.rti, feedback=feedback))  # RtiSettings checks the name
     controller = Controller(pf.path_following, options=options, projection=pf.projection, input_delay=pf.input_delay,
-                            policy=pf.policy)
-    steps = max(1, int(round(pf.duration / pf.path_following.dt)))
+                            policy=pf.policy, control_period=pf.control_period)
+    steps = max(1, int(round(pf.duration / controller.control_period)))
     return export(controller, out, x0=pf.x0, steps=steps, source=file)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from mpfc import _validate as val
-from mpfc.control.controller import Controller, ControlStep
+from mpfc.control.controller import Controller, ControlStep, control_ticks
 from mpfc.control.policy import PolicyAction
 from mpfc.control.projection import problem_projector
 from mpfc.errors import ConfigurationError, SolverError
@@ -149,6 +149,8 @@ class CController(Controller):
         self.projection = projection
         self.strict = False
         self.input_delay = int(manifest.get("input_delay", 0))  # the package predicts over it (mpfc_feedback)
+        # the package's sampling period (its shift moves the plan by a fraction of an interval)
+        self.control_period, self.ticks = control_ticks(manifest.get("control_period"), problem.dt)
         self.tracking = False
         self.transcription = MultipleShooting(problem.horizon, problem.dt, problem.substeps,
                                               layout="bounds").transcribe(problem.ocp(parametric=True))
@@ -265,7 +267,7 @@ class CController(Controller):
         self._prepared = False
         p = self.problem
         xv = val.vector("x", x, p.model.nx)
-        tk = self._k * p.dt if t is None else val.scalar("t", t)
+        tk = self._k * self.control_period if t is None else val.scalar("t", t)
         info: Any = self._info_t()
         xc = np.ascontiguousarray(xv, dtype=float)
         rc = self._lib.mpfc_feedback(self._state, xc.ctypes.data, tk, self._u.ctypes.data, ctypes.byref(info))

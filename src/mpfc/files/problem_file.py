@@ -29,7 +29,8 @@ The tables and keys (``?`` marks an optional key)::
                     kind = "expression": expression (in theta, v, theta_start, theta_end), v_min, v_max
                     kind = "integrator": v_min, v_max              (theta' = v)
     [controller]    horizon (<= 10000), dt, substeps? = 2 (<= 1000), projection_indices?, projection? = "closest",
-                    input_delay? = 0 (steps of dead time the controller predicts over, see mpfc.Controller)
+                    input_delay? = 0 (steps of dead time the controller predicts over, see mpfc.Controller),
+                    control_period? = dt (the loop's sampling period, a divisor of dt; see mpfc.Controller)
     [path_following] Q, R, terminal_weight?, u_ref?, v_ref?, terminal_level?, terminal_on_path?, terminal_braking?,
                     speed_reference?, speed_weight?, progress_weight?, error_model?, lag_weight?
     [corridor]?     left, right (numbers, expressions in theta, or arrays with theta = [...]) | file; soft?
@@ -80,7 +81,7 @@ import casadi as ca
 import numpy as np
 
 from mpfc.control.approach import KINDS, ApproachMode
-from mpfc.control.controller import Controller
+from mpfc.control.controller import Controller, control_ticks
 from mpfc.control.policy import FailurePolicy
 from mpfc.errors import ConfigurationError
 from mpfc.estimation import Estimation
@@ -207,6 +208,9 @@ class ProblemFile:
     input_delay
         Steps of dead time both controllers predict over (``[controller] input_delay``, see
         :class:`mpfc.Controller`).
+    control_period
+        The closed loop's sampling period (``[controller] control_period``, a divisor of dt;
+        ``None``: dt), see :class:`mpfc.Controller`.
     approach
         The path-following loop's approach mode (the ``[approach]`` table, :mod:`mpfc.control.approach`;
         ``None``: none).
@@ -246,6 +250,7 @@ class ProblemFile:
     plant: PlantSettings = dataclasses.field(default_factory=PlantSettings)
     policy: FailurePolicy = dataclasses.field(default_factory=FailurePolicy)
     input_delay: int = 0
+    control_period: float | None = None
     approach: ApproachMode | None = None
     estimation: Estimation | None = None
 
@@ -259,7 +264,7 @@ class ProblemFile:
         if self.estimation is not None:
             problem = self.estimation.problem(problem)
         return Controller(problem, options=self.solver, projection=self.projection, policy=self.policy,
-                          input_delay=self.input_delay)
+                          input_delay=self.input_delay, control_period=self.control_period)
 
 
 # -- sections -----------------------------------------------------------------------------------
@@ -295,11 +300,13 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     path = _path(top.table("path", ("kind",) + _PATH_COMMON + tuple({k for v in _PATH_KEYS.values() for k in v})), base)
     timing = _timing(top.table("timing", ("kind", "name", "lam", "c", "v_min", "v_max", "expression")), path)
     _check_timing(timing, path)
-    ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection", "input_delay"))
+    ctl = top.table("controller", ("horizon", "dt", "substeps", "projection_indices", "projection", "input_delay",
+                                   "control_period"))
     horizon = ctl.integer("horizon", maximum=MAX_HORIZON)
     dt, substeps = ctl.number("dt", positive=True), ctl.integer("substeps", 2, maximum=MAX_SUBSTEPS)
     proj = ctl.string("projection", "closest", choices=("closest", "carry"))
     delay = ctl.integer("input_delay", 0, minimum=0, maximum=MAX_INPUT_DELAY)
+    period = _control_period(ctl, dt, delay)
     idx = ctl.raw("projection_indices", None)
     if idx is not None:
         if not isinstance(idx, list) or not idx or not all(isinstance(i, int) and not isinstance(i, bool) for i in idx):
@@ -331,14 +338,26 @@ def from_dict(data: Mapping[str, Any], *, base_dir: str | FilePath = ".", source
     tr = _wrap("tracking", lambda: TrackingProblem(
         model=model, path=path, schedule=sched, Q=Qt, R=Rt, horizon=horizon, dt=dt, substeps=substeps, terminal_weight=Pt,
         u_ref=tr_t.numbers("u_ref", nu, None, "one per input"), projection_indices=idx))
-    run = _run_tables(top, model, dt)
+    run = _run_tables(top, model, dt if period is None else period)
     solver = _solver(top.optional_table("solver", SOLVER_KEYS))
     plot = _plot(top.optional_table("plot", ("plane", "heading", "title", "file", "space", "output_names")), model, path)
     policy = _policy(top.optional_table("failure_policy", ("cold_start_after", "plan_steps", "safe_input")), model, dt)
     approach = _approach(top.optional_table("approach", APPROACH_KEYS), pf)
     return ProblemFile(name=name, description=description, model=model, path=path, timing=timing, path_following=pf,
                        tracking=tr, projection=proj, solver=solver, plot=plot, source=source, policy=policy,
-                       input_delay=delay, approach=approach, estimation=estimation(top, model), **run)
+                       input_delay=delay, control_period=period, approach=approach, estimation=estimation(top, model), **run)
+
+
+def _control_period(ctl: _Table, dt: float, delay: int) -> float | None:
+    """``[controller] control_period``: a divisor of dt (``None`` when absent), checked as the controller checks it."""
+    if not ctl.has("control_period"):
+        return None
+    raw = ctl.number("control_period")
+    period, ticks = _wrap("controller", lambda: control_ticks(raw, dt))
+    if ticks > 1 and delay:
+        raise ConfigurationError(f"controller.input_delay: expected 0 with control_period = {period:g} < dt = {dt:g} "
+                                 f"(the dead time counts in intervals), got {delay}")
+    return period
 
 
 #: The ``[approach]`` table's keys: :class:`~mpfc.ApproachMode`'s fields.

@@ -152,7 +152,7 @@ def simulate(
     x0
         Initial plant state.
     duration
-        Simulated time (s); ``round(duration / dt)`` steps.
+        Simulated time (s); ``round(duration / controller.control_period)`` steps.
     plant
         The plant: a :class:`Plant`, a :class:`~mpfc.Model` (integrated like the nominal
         plant) or ``None`` for the controller's own model.
@@ -205,7 +205,7 @@ def simulate(
     model = controller.problem.model
     xk = val.vector("x0", x0, model.nx)
     duration = val.scalar("duration", duration, positive=True)
-    plant = _as_plant(plant, options.disturbance, model, controller.problem.dt)
+    plant = _as_plant(plant, options.disturbance, model, controller.control_period)
     noise = options.noise(model.nx)
     stepper = _stepper(controller, approach)
     sensor = _Sensor.of(estimator, controller, options, xk) if estimator is not None else None
@@ -232,7 +232,7 @@ def simulate(
 def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOptions, noise: np.ndarray | None,
           bar: Any, sensor: _Sensor | None = None) -> SimulationResult:
     """The closed loop itself: measure, feedback, apply (late by the input delay), check, advance the plant."""
-    stepper, plant, model, dt = run.stepper, run.plant, run.model, run.problem.dt
+    stepper, plant, model, dt = run.stepper, run.plant, run.model, run.controller.control_period
     measurement, rng = options.measurement, options.rng
     checker = ViolationCheck(model)
     pending = [nearest_zero(model.u_lb, model.u_ub)] * options.input_delay
@@ -374,7 +374,7 @@ def _as_plant(plant: Plant | Model | None, disturbance: Callable[[Any, Any], Any
             raise ConfigurationError("options.disturbance: expected None with a Plant as plant (give the disturbance "
                                      "to the Plant itself), got a function")
         if abs(plant.dt - dt) > 1e-12:
-            raise ConfigurationError(f"plant: expected dt = {dt} (the problem's), got {plant.dt}")
+            raise ConfigurationError(f"plant: expected dt = {dt} (the controller's control period), got {plant.dt}")
         return plant
     raise ConfigurationError(f"plant: expected a Plant, Model or None, got {type(plant).__name__}")
 
@@ -394,7 +394,7 @@ class _Run:
         problem = controller.problem
         self.controller, self.problem, self.model, self.plant = controller, problem, problem.model, plant
         self.x0, self.duration, self.stop_at_end = x0.copy(), duration, stop_at_end
-        self.steps = max(1, int(round(duration / problem.dt)))
+        self.steps = max(1, int(round(duration / controller.control_period)))
         self.settle_time, self.end_tolerance = settle_time, end_tolerance
         self.stall_time, self.stall_tolerance = stall_time, stall_tolerance
         self.idx = list(controller.projector.indices)
@@ -454,7 +454,8 @@ class _Run:
         """The result of the steps recorded so far, the plant at ``x_final`` after them (``sensor``:
         the estimator's record)."""
         loop_time = time.perf_counter() - self.wall0
-        controller, problem, model, idx, dt = self.controller, self.problem, self.model, self.idx, self.problem.dt
+        controller, problem, model, idx = self.controller, self.problem, self.model, self.idx
+        dt = controller.control_period
         n = self._complete()
         st = self.taken[:n]
         Y = np.asarray(self.ys[:n], dtype=float).reshape(n, len(idx))
@@ -675,6 +676,7 @@ def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, 
         "path": p.path.name,
         "horizon": p.horizon,
         "dt": p.dt,
+        "control_period": controller.control_period,
         "substeps": p.substeps,
         "projection": controller.projection,
         "projection_indices": [int(i) for i in controller.projector.indices],

@@ -117,7 +117,7 @@ int main(int argc, char **argv)
     mpfc_ekf_reset(&ekf, x, NULL);
 #endif
     for (k = 0; k < steps; ++k) {
-        double t = (double)k * MPFC_DT, t0;
+        double t = (double)k * MPFC_CONTROL_PERIOD, t0;
 #if MPFC_HAS_EKF
         int rc = estimated_feedback(x, t, u, &info);
 #else

@@ -59,7 +59,9 @@ static int run(mpfc_controller *c, gen_fn f)
 
 /* ---- the transcription's layout ----------------------------------------------------- */
 
-/* Transcription.shift: drop the first stage, repeat the last input, extend the state by F */
+/* Transcription.shift: drop the first stage, repeat the last input, extend the state by F; with
+ * a control period of dt / MPFC_TICKS, mpfc.control.controller.fractional_shift: the stages
+ * moved by 1/MPFC_TICKS of an interval, x + (shift(x) - x) / MPFC_TICKS */
 static int shift(mpfc_controller *c, const double *x, double *out)
 {
     static const double q0[MPFC_NQ > 0 ? MPFC_NQ : 1] = {0.0};
@@ -93,6 +95,16 @@ static int shift(mpfc_controller *c, const double *x, double *out)
     for (i = 0; i < MPFC_NZ; ++i) {
         out[mpfc_z_index[MPFC_N * MPFC_NZ + i]] = all_finite(zn, MPFC_NZ) ? zn[i] : zN[i];
     }
+#if MPFC_TICKS > 1
+    for (k = 0; k < (MPFC_N + 1) * MPFC_NZ; ++k) {
+        int j = mpfc_z_index[k];
+        out[j] = x[j] + (out[j] - x[j]) / (double)MPFC_TICKS;
+    }
+    for (k = 0; k < MPFC_N * MPFC_NW; ++k) {
+        int j = mpfc_w_index[k];
+        out[j] = x[j] + (out[j] - x[j]) / (double)MPFC_TICKS;
+    }
+#endif
     return MPFC_OK;
 }
 
@@ -781,8 +793,8 @@ static int apply_policy(mpfc_controller *c, int status, const double *xo, const 
     if (c->has_plan) {
         c->plan_age += 1;
     }
-    if (c->has_plan && c->plan_age <= MPFC_PLAN_STEPS) {
-        int from = c->plan_age;
+    if (c->has_plan && c->plan_age <= MPFC_PLAN_STEPS * MPFC_TICKS) {
+        int from = c->plan_age / MPFC_TICKS; /* the plan's row: its age counts control periods */
         for (k = 0; k < MPFC_N; ++k) {
             int src = from + k < MPFC_N ? from + k : MPFC_N - 1;
             memcpy(&c->applied[k * MPFC_NW], &c->plan[src * MPFC_NW], sizeof(double) * MPFC_NW);
