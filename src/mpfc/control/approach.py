@@ -354,6 +354,19 @@ def _on_line(theta: Any, values: dict[str, Any]) -> Any:
     return values["start"] + theta * values["direction"]
 
 
+def _output_scale(problem: PathFollowingProblem, idx: list[int]) -> np.ndarray | None:
+    """The configuration search's weight on each output where the path prescribes more than the
+    projection measures (an arm's tool orientation, its posture rows): sqrt(Q_ii / Q_pp), Q_pp
+    the largest weight of a projected output; ``None`` where the projection measures every
+    output (the search then matches the projected outputs alone)."""
+    ny = problem.model.ny
+    if len(idx) >= ny:
+        return None
+    q = np.abs(np.diag(np.asarray(problem.Qm, dtype=float)))[:ny]
+    top = float(np.max(q[idx]))
+    return np.sqrt(q / top) if top > 0 else None
+
+
 class Approach:
     """The nominal controller plus its approach twin, switched as :class:`ApproachMode` says.
 
@@ -406,6 +419,7 @@ class Approach:
         self._progress: list[tuple[float, float]] = []  # (theta, path error) of the paper's MPFC's last steps
         self._infeasible = False  # the paper's MPFC's last step reported its plan infeasible
         self._approached = False  # the approach controller has made a step of this loop
+        self._widened = False  # the joint approach's state bounds take in a start past a limit
         self._curve_theta, self._curve_length = 0.0, 1.0  # the connecting curve's theta and length
 
     def output_error(self, x: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -437,7 +451,11 @@ class Approach:
             raise ConfigurationError("mode: expected ApproachMode(joints=...) for a configuration search, got none")
         m, idx = p.model, list(self.nominal.projector.indices)
         xv = np.asarray(x, dtype=float).ravel()
+        scale = _output_scale(p, idx)
+        if scale is not None:  # outputs beyond the projection (a tool's orientation, posture rows): by their weights
+            idx = list(range(m.ny))
         target = np.asarray(p.path(theta), dtype=float).ravel()[idx]
+        weight = np.ones(len(idx)) if scale is None else scale
         lo, hi = m.x_lb[joints], m.x_ub[joints]
         lo, hi = lo + 1e-3 * (hi - lo), hi - 1e-3 * (hi - lo)  # strictly inside: the line ends where the joints can rest
         if self._grid is None:
@@ -452,15 +470,15 @@ class Approach:
         X = np.tile(xv, (self._grid.shape[0], 1))
         X[:, joints] = self._grid
         Y = np.asarray(self._outputs(X.T), dtype=float).reshape(len(idx), -1).T
-        score = np.linalg.norm(Y - target, axis=1) + 1e-3 * np.linalg.norm(self._grid - xv[joints], axis=1)
+        score = np.linalg.norm(weight * (Y - target), axis=1) + 1e-3 * np.linalg.norm(self._grid - xv[joints], axis=1)
         q = self._grid[int(np.argmin(score))].copy()
         z = xv.copy()
         best, best_res = q.copy(), np.inf
         for _ in range(30):
             z[joints] = q
             y_z, J_z = self._jacobian(z)
-            J = np.asarray(J_z, dtype=float)
-            res = np.asarray(y_z, dtype=float).ravel() - target
+            J = weight[:, None] * np.asarray(J_z, dtype=float)
+            res = weight * (np.asarray(y_z, dtype=float).ravel() - target)
             if np.linalg.norm(res) < best_res:
                 best, best_res = q.copy(), float(np.linalg.norm(res))
             if best_res < 1e-12:
@@ -511,7 +529,18 @@ class Approach:
         if np.linalg.norm(q - x[joints]) <= MIN_LINE:
             return False
         path, timing = self.mode.joint_line(x[joints], q)
-        self.approach.update(path=path, timing=timing)  # the same code: the line's data are parameters
+        # the same code: the line's data are parameters, and so are the state bounds, widened to take
+        # in a measurement past a limit (a box plus a point: the line from it into the box stays in
+        # their hull, and every state moves back inside the limits along it)
+        lo, hi = self.nominal.problem.model.x_lb, self.nominal.problem.model.x_ub
+        outside = bool(np.any(x < lo) or np.any(x > hi))
+        if outside or self._widened:
+            margin = 1e-6 * (1.0 + np.abs(x))
+            self.approach.update(path=path, timing=timing,
+                                 state_bounds=(np.minimum(lo, x - margin), np.maximum(hi, x + margin)))
+            self._widened = outside
+        else:
+            self.approach.update(path=path, timing=timing)
         return True
 
     def _connect(self, x: np.ndarray, dist: float) -> bool:
@@ -585,7 +614,7 @@ class Approach:
             self.approaching = want
         s = (self.approach if want else self.nominal).feedback(x, t)
         self._approached = self._approached or want
-        self._infeasible = not want and s.status is SolverStatus.INFEASIBLE
+        self._infeasible = not want and s.status in (SolverStatus.INFEASIBLE, SolverStatus.INFEASIBLE_INITIAL_STATE)
         if want and self.kind in ("joints", "connect"):
             # the step's theta is the nominal path's (the projection of this measurement), as every
             # other step's; the joint line's or curve's own parameter is s.theta_pred[0]
