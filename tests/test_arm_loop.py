@@ -60,15 +60,15 @@ def test_panda_follows_the_board_against_mujoco():
     assert result.verdict.passed, result.verdict
     y = np.array([pf.model.output_of(x) for x in result.x])
     settled = result.t >= pf.settle_time
-    # measured: path error mean 0.31 mm, max 0.64 mm (MuJoCo, 0.5 kg payload, friction)
+    # measured: path error mean 0.26 mm, max 0.61 mm (MuJoCo, 0.5 kg payload, friction); the target: 1 mm
     assert result.path_error_mean <= 0.75e-3
-    assert result.path_error_max <= 1.5e-3
-    # measured: 0.136 m/s mean tool speed along the path, the end reached at 4.43 s
+    assert result.path_error_max <= 1.0e-3
+    # measured: 0.134 m/s mean tool speed along the path, the end reached at 4.51 s
     speed = np.linalg.norm(np.diff(y[:, :3], axis=0), axis=1).sum() / result.t[-1]
     assert speed >= 0.1
-    # measured: orientation error median 0.47 deg, max 1.29 deg
+    # measured: orientation error median 0.29 deg, max 0.70 deg after the settle time; the target: never above 1 deg
     angle = np.degrees(rotation_error(y[settled, 3:12], pf.path(result.theta[settled])[:, 3:12]))
-    assert np.median(angle) <= 1.2 and angle.max() <= 3.5
+    assert np.median(angle) <= 0.6 and angle.max() <= 1.0
     # joint limits never violated on the plant: positions within the URDF's limits, velocities too
     lim = chain_of(pf.model).limits
     q, dq = result.x[:, :7], result.x[:, 7:]
