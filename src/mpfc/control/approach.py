@@ -354,7 +354,7 @@ def _on_line(theta: Any, values: dict[str, Any]) -> Any:
     return values["start"] + theta * values["direction"]
 
 
-def _output_scale(problem: PathFollowingProblem, idx: list[int]) -> np.ndarray | None:
+def _output_scale(problem: Any, idx: list[int]) -> np.ndarray | None:
     """The configuration search's weight on each output where the path prescribes more than the
     projection measures (an arm's tool orientation, its posture rows): sqrt(Q_ii / Q_pp), Q_pp
     the largest weight of a projected output; ``None`` where the projection measures every
