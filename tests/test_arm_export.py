@@ -30,7 +30,7 @@ def test_the_panda_package_equals_the_python_controller_on_its_mujoco_loop(tmp_p
     deploy.export(py, tmp_path, x0=pf.x0, steps=int(round(pf.duration / pf.path_following.dt)), source=file)
     cc = deploy.load(tmp_path, pf.path_following, options=py.options, gen_cflags="-O0")
     rp, rc = Scenario(pf, controller=py).run(), Scenario(pf, controller=cc).run()
-    assert rc.steps == rp.steps > 400  # measured: 451, the board's end reached at 4.5 s
+    assert rc.steps == rp.steps > 400  # measured: 452, the board's end reached at 4.51 s
     np.testing.assert_allclose(rc.u, rp.u, rtol=0, atol=1e-9)  # measured: 0.0
     np.testing.assert_allclose(rc.theta, rp.theta, rtol=0, atol=1e-9)
     assert rc.status == rp.status and rc.status_counts["success"] == rc.steps
