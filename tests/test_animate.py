@@ -26,7 +26,7 @@ def _short_run(stem: str, kind: str = "path_following") -> mpfc.SimulationResult
     """STEPS closed-loop steps of an example with a short horizon (N = 4)."""
     pf = config.load(EXAMPLES / f"{stem}.toml")
     problem = dataclasses.replace(getattr(pf, kind), horizon=4)
-    return mpfc.simulate(mpfc.Controller(problem), pf.x0, duration=STEPS * problem.dt, stop_at_end=False)
+    return mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), pf.x0, duration=STEPS * problem.dt, stop_at_end=False)
 
 
 def test_every_catalogue_model_has_an_example_here():

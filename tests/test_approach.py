@@ -25,7 +25,7 @@ FAR = np.array([2.94, 1.70, -0.30])
 
 @pytest.fixture(scope="module")
 def controller() -> mpfc.Controller:
-    return mpfc.Controller(robot_problem())
+    return mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt"))
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +170,7 @@ def test_a_measurement_that_is_not_finite_switches_nothing(controller, approach)
 
 @pytest.mark.slow
 def test_an_approach_of_another_controller_is_refused(controller):
-    other = mpfc.Controller(robot_problem())
+    other = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt"))
     with pytest.raises(mpfc.ConfigurationError, match="approach: expected an Approach built on this controller"):
         mpfc.simulate(other, FAR, duration=1.0, approach=Approach(controller))
     with pytest.raises(mpfc.ConfigurationError, match="approach: expected an ApproachMode"):

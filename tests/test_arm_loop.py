@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import mpfc
 from mpfc.analysis.animate import animate
 from mpfc.cli import main
 from mpfc.control.controller import Controller
@@ -92,7 +93,7 @@ def test_ur5_seam_runs_from_the_command_line(tmp_path):
 def test_animation_draws_the_arm_in_3d(tmp_path):
     pf = config.load(EXAMPLES / "panda_board.toml")
     problem = dataclasses.replace(pf.path_following, horizon=4)
-    run = simulate(Controller(problem), pf.x0, duration=0.05, stop_at_end=False)
+    run = simulate(Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), pf.x0, duration=0.05, stop_at_end=False)
     info = animate(run, tmp_path / "panda.gif", stride=2, dpi=40)
     assert info.frames == 3 and (tmp_path / "panda.gif").read_bytes()[:6] == b"GIF89a"
     chain = chain_of(pf.model)

@@ -35,11 +35,11 @@ def problem(line10) -> mpfc.PathFollowingProblem:
 
 @pytest.fixture(scope="module")
 def run(problem) -> mpfc.SimulationResult:
-    return mpfc.simulate(mpfc.Controller(problem), x0=(0.0, 0.0, 0.0), duration=3.0, stop_at_end=False)
+    return mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), x0=(0.0, 0.0, 0.0), duration=3.0, stop_at_end=False)
 
 
-FAILING_WARM = mpfc.SolverOptions(max_iter=1)  # the cold first solve has its own cap (first_max_iter)
-FAILING_ALWAYS = mpfc.SolverOptions(max_iter=1, first_max_iter=1)
+FAILING_WARM = mpfc.SolverOptions(backend="ipopt", max_iter=1)  # the cold first solve has its own cap (first_max_iter)
+FAILING_ALWAYS = mpfc.SolverOptions(backend="ipopt", max_iter=1, first_max_iter=1)
 
 
 def assert_within_bounds(u: np.ndarray) -> None:
@@ -93,7 +93,7 @@ def test_inputs_within_bounds(run):
 
 @pytest.fixture
 def step(problem) -> mpfc.ControlStep:
-    return mpfc.Controller(problem).step((0.0, 0.0, 0.0))
+    return mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")).step((0.0, 0.0, 0.0))
 
 
 def test_step_result(step):
@@ -208,8 +208,8 @@ def test_non_strict_simulate_records_fallbacks(problem):
 
 def test_carry_mode_takes_theta_from_the_previous_prediction(problem):
     """projection='carry': theta(t_k) is the previous plan's theta at t_k, not the projection (8a)."""
-    carry = mpfc.Controller(problem, projection="carry")
-    closest = mpfc.Controller(problem)
+    carry = mpfc.Controller(problem, projection="carry", options=mpfc.SolverOptions(backend="ipopt"))
+    closest = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
     x0 = np.array([0.0, 0.05, 0.0])
     s0 = carry.step(x0)
     closest.step(x0)
@@ -220,4 +220,4 @@ def test_carry_mode_takes_theta_from_the_previous_prediction(problem):
     assert projected == pytest.approx(0.3, abs=1e-6)  # the line's closest point to x1
     assert abs(s1.theta - projected) > 0.1
     with pytest.raises(mpfc.ConfigurationError, match="projection"):
-        mpfc.Controller(problem, projection="nearest")
+        mpfc.Controller(problem, projection="nearest", options=mpfc.SolverOptions(backend="ipopt"))

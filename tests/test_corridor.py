@@ -105,7 +105,7 @@ def test_symbolic_and_numeric_frame_errors_agree(circle):
 def test_results_record_the_frame_errors(tmp_path, unicycle_model, line_path):
     prob = mpfc.PathFollowingProblem(model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55,
                                      v_max=0.5), Q=[100, 100, 1, 1], R=[0.1, 0.1, 1], horizon=8, dt=0.1)
-    r = mpfc.simulate(mpfc.Controller(prob), [0.0, 0.2, 0.0], duration=0.5, options=mpfc.SimulationOptions(settle_time=0.0))
+    r = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.2, 0.0], duration=0.5, options=mpfc.SimulationOptions(settle_time=0.0))
     assert r.lateral_error.shape == r.lag_error.shape == (r.steps,)
     # the line runs along x1: the lateral error is x2 (left of travel is +x2) at the projection
     np.testing.assert_allclose(r.lateral_error, r.x[:, 1], atol=1e-9)
@@ -287,7 +287,7 @@ def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside
         prob = dataclasses.replace(prob, progress_weight=0.0)
     assert prob.corridor.soft == SOFT_WEIGHT
     x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
-    hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
+    hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35)), options=mpfc.SolverOptions(backend="ipopt")).step(x0)
     assert hard.status.name == "INFEASIBLE"  # a hard corridor cannot be entered within the first interval
     options = mpfc.SolverOptions(backend=backend)
     ctl = mpfc.Controller(prob, options=options) if backend == "ipopt" else deploy.python_twin(prob, options)
@@ -373,7 +373,7 @@ def test_the_race_car_laps_inside_its_corridor_and_under_its_speed_limit(race, r
 def test_the_progress_reward_laps_faster_than_the_default_cost(race, race_run):
     with_reward = json.loads((race_run / "summary.json").read_text())["path_following"]["time_to_end"]
     prob = dataclasses.replace(race.path_following, progress_weight=0.0)
-    default = mpfc.simulate(mpfc.Controller(prob), race.x0, duration=race.duration, options=mpfc.SimulationOptions(settle_time=0.0, end_tolerance=race.end_tolerance))
+    default = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), race.x0, duration=race.duration, options=mpfc.SimulationOptions(settle_time=0.0, end_tolerance=race.end_tolerance))
     assert default.success and default.time_to_end is not None
     # measured 14.25 s with the reward against 14.85 s without: a factor 0.960 (the paper's
     # theta term already pulls hard, and the corners'
@@ -387,7 +387,7 @@ def test_a_hard_corridor_is_never_left_on_the_plant(race, reference):
 
     def first_corners(corridor):
         prob = dataclasses.replace(race.path_following, corridor=corridor, speed_limit=None)
-        return mpfc.simulate(mpfc.Controller(prob), race.x0, duration=3.5, options=mpfc.SimulationOptions(settle_time=0.0))
+        return mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), race.x0, duration=3.5, options=mpfc.SimulationOptions(settle_time=0.0))
 
     free, held = first_corners(None), first_corners(narrow)
     lat_free, _ = reference.nearest(plant_between_samples(free, race.model)[:, :2])
@@ -402,7 +402,7 @@ def test_a_hard_corridor_is_never_left_on_the_plant(race, reference):
 # -- the AGV and the X-Y table on the plant ------------------------------------------------------------
 def _run_file(stem: str) -> tuple[config.ProblemFile, mpfc.SimulationResult]:
     pf = config.load(EXAMPLES / f"{stem}.toml")
-    r = mpfc.simulate(mpfc.Controller(pf.path_following), pf.x0, duration=pf.duration, options=mpfc.SimulationOptions(settle_time=0.0, end_tolerance=pf.end_tolerance))
+    r = mpfc.simulate(mpfc.Controller(pf.path_following, options=mpfc.SolverOptions(backend="ipopt")), pf.x0, duration=pf.duration, options=mpfc.SimulationOptions(settle_time=0.0, end_tolerance=pf.end_tolerance))
     return pf, r
 
 
@@ -446,7 +446,7 @@ def _speed_profile_run(unicycle_model, speed_weight):
         Q=[10, 10, 1, 0.01], R=[0.1, 0.1, 0.001], horizon=10, dt=0.1, projection_indices=(0, 1),
         speed_reference=(lambda th: 1.0 + 0.5 * ca.sin(0.8 * th)) if speed_weight else None, speed_weight=speed_weight,
     )
-    r = mpfc.simulate(mpfc.Controller(prob), [0.0, 0.0, 0.29], duration=8.0, options=mpfc.SimulationOptions(settle_time=0.0))
+    r = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.0, 0.29], duration=8.0, options=mpfc.SimulationOptions(settle_time=0.0))
     assert r.status_counts["success"] == r.steps
     # independently: the plant's states 5 times per interval, projected on a dense sampling of
     # the path; the speed along it is the arc length gained over each interval / dt, against the
@@ -483,7 +483,7 @@ def test_contouring_and_projection_agree_on_a_smooth_path():
     errors, theta = {}, {}               # 0.105 m against 0.00025 m: see the README's side-by-side table)
     for model in ("projection", "contouring"):
         prob = dataclasses.replace(pf.path_following, error_model=model)
-        r = mpfc.simulate(mpfc.Controller(prob), x0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
+        r = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), x0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
         assert r.success
         errors[model], theta[model] = r.path_error_max, r.theta[-1]
     # measured: both 2.2e-7 m, 3e-12 to 2e-10 apart (round-off); theta after 3 s 2.9e-4 apart
@@ -501,7 +501,7 @@ def test_contouring_and_projection_agree_on_a_point_mass_that_lags():
     errors = {}
     for model in ("projection", "contouring"):
         prob = dataclasses.replace(pf.path_following, error_model=model)
-        r = mpfc.simulate(mpfc.Controller(prob), [0.0, 0.0, 0.0, 0.0], duration=4.0, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
+        r = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.0, 0.0, 0.0], duration=4.0, stop_at_end=False, options=mpfc.SimulationOptions(settle_time=0.0))
         assert r.status_counts["success"] == r.steps
         errors[model] = r.path_error_max
     # measured 0.085 m (projection) and 0.112 m (contouring); without the lag row contouring's is 1.32 m

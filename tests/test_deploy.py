@@ -422,7 +422,7 @@ def test_mpfc_export_writes_a_package_from_a_problem_file(tmp_path, capsys):
 
 
 def test_controller_export_refuses_what_it_cannot_generate(tmp_path):
-    c = mpfc.Controller(robot_problem(horizon=4))  # ipopt, the default
+    c = mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="ipopt"))  # ipopt (not exportable)
     with pytest.raises(mpfc.ConfigurationError, match="backend: 'ipopt' cannot be exported"):
         deploy.export(c, tmp_path)
     pkg = deploy.export(mpfc.Controller(robot_problem(horizon=4), options=mpfc.SolverOptions(backend="rti")), tmp_path)

@@ -137,7 +137,7 @@ def _biased_plant(m: mpfc.Model, bias: list[float]) -> mpfc.Model:
 def nominal_line():
     """The nominal closed loop on the line (no mismatch): the trajectory the detectability test runs on."""
     prob = _line_problem()
-    return prob, mpfc.simulate(mpfc.Controller(prob), [-20.0, 0.0, 0.0], duration=6.0, stop_at_end=False)
+    return prob, mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [-20.0, 0.0, 0.0], duration=6.0, stop_at_end=False)
 
 
 @pytest.mark.slow
@@ -173,9 +173,9 @@ def test_offset_free_on_a_straight_path_under_a_constant_input_disturbance(nomin
     prob, _ = nominal_line
     plant = _biased_plant(prob.model, [0.0, 0.1])  # the yaw rate 0.1 rad/s off
     x0 = [-20.0, 0.0, 0.0]
-    blind = mpfc.simulate(mpfc.Controller(prob), x0, duration=12.0, plant=plant, stop_at_end=False)
+    blind = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), x0, duration=12.0, plant=plant, stop_at_end=False)
     est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.0), DisturbanceModel("input"))
-    ctl = mpfc.Controller(est.problem(prob))  # the EKF compiled, as by default
+    ctl = mpfc.Controller(est.problem(prob), options=mpfc.SolverOptions(backend="ipopt"))  # the EKF compiled, as by default
     r = mpfc.simulate(ctl, x0, duration=12.0, plant=plant, stop_at_end=False, estimator=est.estimator(prob))
     steady = r.t >= 8.0
     assert blind.path_error[steady].mean() > 1.5e-3  # measured 3.2e-3: the offset without the estimate
@@ -190,7 +190,7 @@ def test_offset_free_on_a_straight_path_under_a_constant_input_disturbance(nomin
 def test_the_disturbance_is_a_run_time_parameter_and_the_delay_prediction_uses_it():
     prob = _line_problem()
     est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"]), DisturbanceModel("input"))
-    ctl = mpfc.Controller(est.problem(prob), input_delay=1)
+    ctl = mpfc.Controller(est.problem(prob), input_delay=1, options=mpfc.SolverOptions(backend="ipopt"))
     assert ctl.problem.model.parameter_names == ("d_u1", "d_u2")
     x = np.array([-19.0, 0.05, 0.1])
     u_sent = np.array([0.4, 0.2])
@@ -214,9 +214,9 @@ def test_simulate_refuses_an_estimator_whose_controller_lacks_the_disturbance():
                      settings=EKFSettings(compiled=False))
     ekf = est.estimator(prob)
     with pytest.raises(mpfc.ConfigurationError, match=r"controller: expected a model with the disturbance parameters"):
-        mpfc.simulate(mpfc.Controller(prob), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
+        mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
     with pytest.raises(mpfc.ConfigurationError, match=r"options.rng: expected a numpy.random.Generator"):
-        mpfc.simulate(mpfc.Controller(est.problem(prob)), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
+        mpfc.simulate(mpfc.Controller(est.problem(prob), options=mpfc.SolverOptions(backend="ipopt")), [-20.0, 0.0, 0.0], duration=0.2, estimator=ekf)
 
 
 _TABLES = """

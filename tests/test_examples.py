@@ -218,7 +218,7 @@ def test_comparison_figure_in_output_space():
     from mpfc.analysis.plot import plot_comparison
 
     p = config.load(EXAMPLES / "two_link_arm.toml")
-    runs = [mpfc.simulate(mpfc.Controller(q), p.x0, duration=0.3) for q in (p.path_following, p.tracking)]
+    runs = [mpfc.simulate(mpfc.Controller(q, options=mpfc.SolverOptions(backend="ipopt")), p.x0, duration=0.3) for q in (p.path_following, p.tracking)]
     fig = plot_comparison(*runs, p.path, output=p.model.h, output_names=("x_ee", "y_ee"), heading_index=None)
     labels = [a.get_label() for a in fig.axes]
     assert labels == ["plane", "input:ddq1", "input:ddq2", "input:v", "tracking:x_ee", "tracking:y_ee",

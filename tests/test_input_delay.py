@@ -34,8 +34,8 @@ def line(line10) -> mpfc.PathFollowingProblem:
 def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line, delay):
     # the exact model and a start at rest (the input nearest zero keeps it there): the plant
     # under the compensated controller passes through the undelayed loop's states d steps late
-    plain = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False)
-    late = mpfc.simulate(mpfc.Controller(line, input_delay=delay), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=delay))
+    plain = mpfc.simulate(mpfc.Controller(line, options=mpfc.SolverOptions(backend="ipopt")), X0, duration=3.0, stop_at_end=False)
+    late = mpfc.simulate(mpfc.Controller(line, input_delay=delay, options=mpfc.SolverOptions(backend="ipopt")), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=delay))
     n = plain.x.shape[0] - delay
     # measured: equal to ~1e-12 (the same solves from the same states)
     assert np.max(np.abs(late.x[delay:] - plain.x[:n])) < 1e-8
@@ -44,8 +44,8 @@ def test_a_compensated_delayed_loop_is_the_undelayed_loop_delay_steps_later(line
 
 
 def test_without_compensation_the_same_delay_costs_path_error(line):
-    late = mpfc.simulate(mpfc.Controller(line, input_delay=1), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
-    blind = mpfc.simulate(mpfc.Controller(line), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
+    late = mpfc.simulate(mpfc.Controller(line, input_delay=1, options=mpfc.SolverOptions(backend="ipopt")), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
+    blind = mpfc.simulate(mpfc.Controller(line, options=mpfc.SolverOptions(backend="ipopt")), X0, duration=3.0, stop_at_end=False, options=mpfc.SimulationOptions(input_delay=1))
     # measured: 0.101 m blind against 0.0292 m compensated (3.5x)
     assert blind.path_error_max > 1.5 * late.path_error_max
 
@@ -69,7 +69,7 @@ def test_the_delayed_xy_table_stops_limit_cycling_with_compensation():
 
 
 def test_the_prediction_uses_the_inputs_in_flight(line):
-    c = mpfc.Controller(line, input_delay=2)
+    c = mpfc.Controller(line, input_delay=2, options=mpfc.SolverOptions(backend="ipopt"))
     c.reset(in_flight=[[0.3, 0.0], [0.3, 0.1]])
     seen = []
     c.initial_theta = lambda x, t: seen.append((np.array(x), t)) or 0.0  # type: ignore[method-assign]
@@ -82,7 +82,7 @@ def test_the_prediction_uses_the_inputs_in_flight(line):
 
 
 def test_a_prediction_that_is_not_finite_is_refused_before_the_solver(line, monkeypatch):
-    c = mpfc.Controller(line, input_delay=1)
+    c = mpfc.Controller(line, input_delay=1, options=mpfc.SolverOptions(backend="ipopt"))
     c.step(X0)
     c.reset(in_flight=[[1e308, 0.0]])  # finite, but the RK4 step overflows
 
@@ -100,18 +100,18 @@ def test_a_prediction_that_is_not_finite_is_refused_before_the_solver(line, monk
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "1"])
 def test_a_bad_input_delay_is_refused_by_name(line, bad):
     with pytest.raises(mpfc.ConfigurationError, match=r"^input_delay: expected a whole number of steps >= 0, got"):
-        mpfc.Controller(line, input_delay=bad)
+        mpfc.Controller(line, input_delay=bad, options=mpfc.SolverOptions(backend="ipopt"))
 
 
 @pytest.mark.parametrize("flight", [[], [[0.1, 0.0], [0.1, 0.0]], [[0.1]], [[math.nan, 0.0]]])
 def test_inputs_in_flight_of_the_wrong_number_size_or_value_are_refused(line, flight):
-    c = mpfc.Controller(line, input_delay=1)
+    c = mpfc.Controller(line, input_delay=1, options=mpfc.SolverOptions(backend="ipopt"))
     with pytest.raises(mpfc.ConfigurationError, match=r"^in_flight: expected 1 finite inputs of 2 entries"):
         c.reset(in_flight=flight)
 
 
 def test_the_approach_mode_hands_the_inputs_in_flight_to_the_controller_taking_over(monkeypatch):
-    ctl = mpfc.Controller(robot_problem(horizon=10), input_delay=1)
+    ctl = mpfc.Controller(robot_problem(horizon=10), input_delay=1, options=mpfc.SolverOptions(backend="ipopt"))
     ap = mpfc.Approach(ctl, mpfc.ApproachMode())
     handed = []
     for c in (ap.nominal, ap.approach):

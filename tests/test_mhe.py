@@ -237,7 +237,7 @@ def test_the_mhe_in_the_closed_loop_is_offset_free_on_a_straight_path():
                      mhe=MheSettings(solver=SolverOptions(backend="riccati", max_iter=20, tol_du=1e-9)))
     mhe = est.estimator(prob)
     assert isinstance(mhe, MovingHorizonEstimator)
-    r = mpfc.simulate(mpfc.Controller(est.problem(prob)), [-20.0, 0.0, 0.0], duration=12.0, plant=plant,
+    r = mpfc.simulate(mpfc.Controller(est.problem(prob), options=mpfc.SolverOptions(backend="ipopt")), [-20.0, 0.0, 0.0], duration=12.0, plant=plant,
                       stop_at_end=False, estimator=mhe)
     steady = r.t >= 8.0
     assert r.path_error[steady].max() < 5e-7  # measured 1.25e-7 (3.2e-3 without the estimate: test_estimation)

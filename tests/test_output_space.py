@@ -41,7 +41,7 @@ def run() -> tuple[mpfc.PathFollowingProblem, mpfc.SimulationResult]:
         horizon=20,
         dt=0.1,
     )
-    result = mpfc.simulate(mpfc.Controller(problem), [0.0, 0.1, 0.0, 0.0], duration=12.0)
+    result = mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.1, 0.0, 0.0], duration=12.0)
     return problem, result
 
 
@@ -91,7 +91,7 @@ def test_the_same_waypoints_as_a_state_path_with_heading_for_a_unicycle():
         dt=0.1,
         projection_indices=(0, 1),
     )
-    result = mpfc.simulate(mpfc.Controller(problem), [0.0, 0.1, 0.0], duration=6.0, stop_at_end=False)
+    result = mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.1, 0.0], duration=6.0, stop_at_end=False)
     assert result.success and result.theta_monotone
     assert result.path_error_max <= 2e-4  # measured 6.2e-5
     # the heading state follows the path's heading

@@ -55,7 +55,7 @@ def _ipopt(tr, z_init: np.ndarray) -> np.ndarray:
 
 
 def test_parameter_vector_has_named_slices():
-    c = mpfc.Controller(robot_problem(horizon=N))
+    c = mpfc.Controller(robot_problem(horizon=N), options=mpfc.SolverOptions(backend="ipopt"))
     tr = c.transcription
     names = tr.params.names
     assert names[:2] == ("z_init", "q")
@@ -83,11 +83,11 @@ def test_a_changed_parameter_equals_the_problem_with_the_value_baked_in():
         {"timing": mpfc.FirstOrderTiming(lam=2e-3, c=0.5, v_min=0.0, v_max=0.5)},
     ]
     for change in cases:
-        c = mpfc.Controller(robot_problem(horizon=N))
+        c = mpfc.Controller(robot_problem(horizon=N), options=mpfc.SolverOptions(backend="ipopt"))
         assert c.update(**change) and c.rebuilds == 0
         baked = _baked_solution(robot_problem(horizon=N).replace(**change), X0, -6.0)
         np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), baked, atol=1e-8, err_msg=str(change))
-    c = mpfc.Controller(robot_problem(horizon=N))
+    c = mpfc.Controller(robot_problem(horizon=N), options=mpfc.SolverOptions(backend="ipopt"))
     assert c.update(input_bounds=((0.0, -0.5), (10.0, 0.5)))
     baked = _baked_solution(robot_problem(horizon=N).replace(model=narrow), X0, -6.0)
     np.testing.assert_allclose(_ipopt(c.transcription, np.r_[X0, -6.0]), baked, atol=1e-8)
@@ -149,7 +149,7 @@ def test_model_parameters_are_parameters_of_the_code():
     model = mpfc.Model(dynamics, states=3, inputs=2, parameters={"gain": 1.0}, **bounds)
     assert model.parameter_names == ("gain",)
     problem = robot_problem(horizon=N).replace(model=model)
-    c = mpfc.Controller(problem)
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
     assert "model.gain" in c.transcription.params.names
     assert c.update(parameters={"gain": 1.3}) and c.rebuilds == 0
 
@@ -178,7 +178,7 @@ def test_tracking_problem_updates_too():
 
 
 def test_bad_updates_are_refused_with_the_field_named():
-    c = mpfc.Controller(robot_problem(horizon=N))
+    c = mpfc.Controller(robot_problem(horizon=N), options=mpfc.SolverOptions(backend="ipopt"))
     with pytest.raises(mpfc.ConfigurationError, match="Q: expected 4 entries, got 2"):
         c.update(Q=[1.0, 2.0])
     with pytest.raises(mpfc.ConfigurationError, match="R: expected a positive semidefinite"):
@@ -192,7 +192,7 @@ def test_bad_updates_are_refused_with_the_field_named():
 
 
 def test_structural_changes_rebuild():
-    c = mpfc.Controller(robot_problem(horizon=3))
+    c = mpfc.Controller(robot_problem(horizon=3), options=mpfc.SolverOptions(backend="ipopt"))
     assert not c.update(horizon=4) and c.rebuilds == 1  # another horizon
     assert c.transcription.horizon == 4
     other = mpfc.Path(lambda th: ca.vertcat(th / 2, 0.2 * ca.sin(th), 0.0), -6.0, 0.0, name="other")
@@ -255,7 +255,7 @@ def _wave(amplitude: float) -> mpfc.Path:
 
 
 def test_path_data_are_parameters_of_the_code():
-    c = mpfc.Controller(robot_problem(horizon=N).replace(path=_wave(0.3)))
+    c = mpfc.Controller(robot_problem(horizon=N).replace(path=_wave(0.3)), options=mpfc.SolverOptions(backend="ipopt"))
     assert "path.amplitude" in c.transcription.params.names
     assert c.update(path=_wave(0.4)) and c.rebuilds == 0
     wave = _wave(0.4)
@@ -272,7 +272,7 @@ def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
     bounded = dataclasses.replace(mpfc.models.unicycle(), state_bounds=((-10.0, -0.1, -4.0), (10.0, 0.1, 4.0)))
     x0 = np.array([-3.0, 0.2, 0.0])
     base = robot_problem(horizon=N).replace(model=bounded, soft=mpfc.SoftConstraints(state_bounds=10.0), validate=False)
-    c = mpfc.Controller(base)
+    c = mpfc.Controller(base, options=mpfc.SolverOptions(backend="ipopt"))
     assert "soft.state_bounds" in c.transcription.design
     assert c.update(soft=mpfc.SoftConstraints(state_bounds=40.0)) and c.rebuilds == 0
     baked = MultipleShooting(N, base.dt, base.substeps).transcribe(
@@ -284,7 +284,7 @@ def test_soft_weights_and_corridor_widths_are_parameters_of_the_code():
 
     wide = mpfc.Corridor(left=0.4, right=-0.05)  # lateral error in [0.05, 0.4]: the robot keeps left
     corridor = robot_problem(horizon=N).replace(corridor=wide, speed_limit=mpfc.SpeedLimit(feed_rate=0.5))
-    c = mpfc.Controller(corridor)
+    c = mpfc.Controller(corridor, options=mpfc.SolverOptions(backend="ipopt"))
     assert {"corridor.left", "corridor.right", "speed_limit.feed_rate"} <= set(c.transcription.design.names)
     change = {"corridor": mpfc.Corridor(left=0.4, right=-0.1), "speed_limit": mpfc.SpeedLimit(feed_rate=0.35)}
     before = _ipopt(c.transcription, np.r_[X0, -6.0])
@@ -308,7 +308,7 @@ def test_tables_of_widths_and_speed_limits_are_parameters_of_the_code():
 
     grid = [-6.0, -5.0, -4.0, 0.0]
     first = problem((grid, [0.4, 0.35, 0.3, 0.3]), (grid, [0.6, 0.5, 0.5, 0.6]))
-    c = mpfc.Controller(first)
+    c = mpfc.Controller(first, options=mpfc.SolverOptions(backend="ipopt"))
     names = set(c.transcription.design.names)
     assert {"corridor.left.theta", "corridor.left.values", "speed_limit.maximum.values"} <= names
     before = _ipopt(c.transcription, np.r_[X0, -6.0])
@@ -327,7 +327,7 @@ def test_the_soft_corridor_weight_is_a_parameter_of_the_code():
     def soft(weight):  # a corridor too narrow for the start: its slack is active
         return robot_problem(horizon=N).replace(corridor=mpfc.Corridor(left=0.02, right=0.02, soft=weight))
 
-    c = mpfc.Controller(soft(10.0))
+    c = mpfc.Controller(soft(10.0), options=mpfc.SolverOptions(backend="ipopt"))
     assert "soft.corridor" in c.transcription.design.names
     before = _ipopt(c.transcription, np.r_[X0, -6.0])
     assert c.update(corridor=mpfc.Corridor(left=0.02, right=0.02, soft=1e3)) and c.rebuilds == 0
@@ -381,7 +381,7 @@ def test_a_same_sized_data_path_is_a_parameter_of_the_code(make):
     IPOPT on the updated NLP equals IPOPT on the NLP with the new path baked in."""
     old, new = make(0.3), make(0.4)
     assert old.data.kind == new.data.kind and old.data.kind.endswith("-heading")
-    c = mpfc.Controller(_on(old))
+    c = mpfc.Controller(_on(old), options=mpfc.SolverOptions(backend="ipopt"))
     assert "path.coefficients" in c.transcription.params.names
     before = _ipopt(c.transcription, np.r_[X0_WAVE, 0.0])
     assert c.update(**_path_update(new)) and c.rebuilds == 0
@@ -467,7 +467,7 @@ def test_a_sweep_of_same_sized_waypoint_paths_compiles_exactly_once(cache):
 
 @pytest.mark.slow
 def test_a_data_path_of_another_size_or_kind_rebuilds():
-    c = mpfc.Controller(_on(_waypoints(0.3)))
+    c = mpfc.Controller(_on(_waypoints(0.3)), options=mpfc.SolverOptions(backend="ipopt"))
     assert not c.update(**_path_update(_waypoints(0.3, count=12))) and c.rebuilds == 1  # 4 * 11 pieces, not 4 * 8
     assert c.problem.path.data.kind == "arc-length-poly7-2d-44-heading"
     t = np.linspace(0.0, 6.0, 9)

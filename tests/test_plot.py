@@ -18,8 +18,8 @@ V_BOUNDS = (0.0, 0.6)
 
 @pytest.fixture(scope="module")
 def results() -> tuple[mpfc.SimulationResult, mpfc.SimulationResult]:
-    pf = mpfc.simulate(mpfc.Controller(robot_problem()), ROBOT_X0, duration=1.0, stop_at_end=False)
-    tr = mpfc.simulate(mpfc.Controller(robot_tracking_problem()), ROBOT_X0, duration=1.0, stop_at_end=False)
+    pf = mpfc.simulate(mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt")), ROBOT_X0, duration=1.0, stop_at_end=False)
+    tr = mpfc.simulate(mpfc.Controller(robot_tracking_problem(), options=mpfc.SolverOptions(backend="ipopt")), ROBOT_X0, duration=1.0, stop_at_end=False)
     return pf, tr
 
 
@@ -204,7 +204,7 @@ def xy_table_runs():
     from mpfc.files import problem_file as config
 
     pf = config.load(FilePath(__file__).resolve().parent.parent / "examples" / "xy_table.toml")
-    runs = [mpfc.simulate(mpfc.Controller(dataclasses.replace(p, horizon=4)), pf.x0, duration=3 * p.dt,
+    runs = [mpfc.simulate(mpfc.Controller(dataclasses.replace(p, horizon=4), options=mpfc.SolverOptions(backend="ipopt")), pf.x0, duration=3 * p.dt,
                           stop_at_end=False) for p in (pf.path_following, pf.tracking)]
     return pf, runs
 

@@ -54,7 +54,7 @@ def test_riccati_with_a_progress_reward_converges_to_ipopts_solution(ipopt_step)
     np.testing.assert_allclose(s.u, ipopt_step.u, atol=1e-6)
     np.testing.assert_allclose(s.theta_pred, ipopt_step.theta_pred, atol=1e-6)
     # the reward does move the plan: the same problem without it is slower along the path
-    slow = mpfc.Controller(dataclasses.replace(_sine_progress(), progress_weight=0.0))
+    slow = mpfc.Controller(dataclasses.replace(_sine_progress(), progress_weight=0.0), options=mpfc.SolverOptions(backend="ipopt"))
     slow.step(X0)
     # theta_N 0.498 without the reward, 0.763 with it
     assert slow.step(X1).theta_pred[-1] < ipopt_step.theta_pred[-1] - 0.1

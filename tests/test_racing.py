@@ -27,7 +27,7 @@ def test_the_lateral_acceleration_limit_from_the_cars_own_motion_holds_on_the_ca
     out = {}
     for whose in ("path", "motion"):
         p = dataclasses.replace(pf.path_following, speed_limit=mpfc.SpeedLimit(lateral_acceleration=4.0, curvature_of=whose))
-        r = mpfc.simulate(mpfc.Controller(p), pf.x0, duration=7.0, stop_at_end=False)
+        r = mpfc.simulate(mpfc.Controller(p, options=mpfc.SolverOptions(backend="ipopt")), pf.x0, duration=7.0, stop_at_end=False)
         assert set(r.status) == {"success"}
         out[whose] = float(np.abs(_car_lateral_acceleration(r)).max())
     # the car's own: 4.0000003 m/s^2 (measured); the centre line's kappa lets the car reach 4.81
@@ -103,7 +103,7 @@ def test_a_state_only_model_constraint_holds_after_the_measured_state(line_path)
                        constraints=lambda x, u: ca.vertcat(x[1] - 0.1, u[1] - 0.8))  # py <= 0.1; yaw_rate <= 0.8
     prob = mpfc.PathFollowingProblem(model=model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
                                      Q=[10, 10, 1, 1], R=[0.1, 0.1, 1], horizon=8, dt=0.1)
-    step = mpfc.Controller(prob).step([0.0, 0.12, -0.5])  # py = 0.12: past the state-only limit, heading back
+    step = mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")).step([0.0, 0.12, -0.5])  # py = 0.12: past the state-only limit, heading back
     assert step.success
     ends = step.x_pred[-prob.horizon:]  # the predicted states at t_1..t_N
     assert np.all(ends[:, 1] <= 0.1 + 1e-6)

@@ -40,7 +40,7 @@ def _advance(problem, x, u):
 @pytest.fixture(scope="module")
 def shared(problem) -> mpfc.Controller:
     """One controller for the guard's tests (reset by each)."""
-    return mpfc.Controller(problem)
+    return mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
 
 
 @pytest.fixture
@@ -151,7 +151,7 @@ def test_policy_safe_input_is_used_clipped_and_replaced_when_it_fails():
 
 
 def test_first_failed_step_applies_the_safe_input_not_the_failed_iterate(problem):
-    c = mpfc.Controller(problem, options=mpfc.SolverOptions(max_iter=1, first_max_iter=1))
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt", max_iter=1, first_max_iter=1))
     s = c.step(X0)
     assert s.status is mpfc.SolverStatus.MAX_ITER and s.action is PolicyAction.SAFE_STOP
     np.testing.assert_array_equal(s.u, nearest_zero(problem.model.u_lb, problem.model.u_ub))
@@ -165,7 +165,7 @@ EXPECTED = {"max_iter": "max_iter", "infeasible": "infeasible", "nan": "numerica
 
 @pytest.mark.parametrize("kind", FAULT_KINDS)
 def test_each_fault_kind_gives_its_status_and_the_plan(problem, kind):
-    opts = mpfc.SolverOptions(max_time=1.0) if kind == "overrun" else None  # a generous cap on a shared machine
+    opts = mpfc.SolverOptions(backend="ipopt", max_time=1.0 if kind == "overrun" else None)  # a generous cap on a shared machine
     c = mpfc.Controller(problem, options=opts, faults=[Fault(kind, start=1, overrun=1.2)])
     assert isinstance(c.backend, FaultyBackend)
     s0 = c.step(X0)
@@ -200,7 +200,7 @@ def test_the_hook_wraps_every_backend(problem, backend):
 # -- no poisoning -------------------------------------------------------------------------------
 def _states(problem, steps, faults=None):
     """Closed loop on the Euler model; returns the steps and the controller."""
-    c = mpfc.Controller(problem, faults=faults)
+    c = mpfc.Controller(problem, faults=faults, options=mpfc.SolverOptions(backend="ipopt"))
     x, out = X0.copy(), []
     for _ in range(steps):
         s = c.step(x)
@@ -214,7 +214,7 @@ def test_after_k_failures_the_next_solve_equals_a_fresh_controllers(problem):
     assert [s.action.value for _, s in run[:5]] == ["nominal", "nominal", "plan", "plan", "plan"]
     x5, s5 = run[5]
     assert s5.success and s5.cold_start
-    fresh = mpfc.Controller(problem).step(x5)
+    fresh = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")).step(x5)
     np.testing.assert_allclose(s5.u_pred, fresh.u_pred, rtol=0, atol=1e-9)
     np.testing.assert_allclose(s5.x_pred, fresh.x_pred, rtol=0, atol=1e-9)
     assert s5.theta == pytest.approx(fresh.theta, abs=1e-12)
@@ -244,7 +244,7 @@ def arm():
 
 def test_hard_infeasible_start_is_classified_at_step_0_naming_the_bound(arm):
     prob, x0 = arm
-    s = mpfc.Controller(prob).step(x0)
+    s = mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")).step(x0)
     assert s.status is mpfc.SolverStatus.INFEASIBLE_INITIAL_STATE
     assert s.message.startswith("x_ub[2] (") and "got" in s.message
     assert s.action is PolicyAction.SAFE_STOP
@@ -253,7 +253,7 @@ def test_hard_infeasible_start_is_classified_at_step_0_naming_the_bound(arm):
 def test_soft_start_outside_the_bounds_is_solved_with_its_slack(arm):
     prob, x0 = arm
     soft = dataclasses.replace(prob, soft=SoftConstraints(state_bounds=1e4))
-    c = mpfc.Controller(soft)
+    c = mpfc.Controller(soft, options=mpfc.SolverOptions(backend="ipopt"))
     # the example's terminal braking rows are derived from the state bounds: soft with them
     assert [name for name, _ in c.transcription.slack_index] == ["state_bounds", "terminal_braking"]
     s = c.step(x0)
@@ -273,7 +273,7 @@ def test_a_backend_without_slacks_refuses_soft_constraints_by_name(arm):
 
 def test_no_state_bound_on_stage_0(arm):
     prob, _ = arm
-    tr = mpfc.Controller(prob).transcription
+    tr = mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")).transcription
     z0 = tr.z_index[0]
     assert np.all(np.isinf(tr.lbx[z0])) and np.all(np.isinf(tr.ubx[z0]))
     assert np.isfinite(tr.ubx[tr.z_index[1]][2])  # stage 1 carries them
@@ -284,7 +284,7 @@ def test_violations_are_found_by_mpfc_not_the_solver(arm):
     prob, _ = arm
     x0 = np.array(config.load(EXAMPLES / "two_link_arm.toml").x0, dtype=float)
     # a disturbance the controller's model does not know pushes joint speed 1 over its bound
-    res = mpfc.simulate(mpfc.Controller(prob), x0, duration=0.6, stop_at_end=False, options=mpfc.SimulationOptions(disturbance=lambda t, x: ca.vertcat(0, 0, 40.0, 0)))
+    res = mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), x0, duration=0.6, stop_at_end=False, options=mpfc.SimulationOptions(disturbance=lambda t, x: ca.vertcat(0, 0, 40.0, 0)))
     ub = prob.model.x_ub[2]
     over = [(k, x[2] - ub) for k, x in enumerate(np.vstack([res.x, res.x_final])) if x[2] - ub > 1e-9 * (1 + ub)]
     assert over, "the disturbance should push q1' over its bound"
@@ -332,7 +332,7 @@ def test_a_loop_that_makes_no_progress_is_reported_stalled(problem):
     # a plant that does not move (its actuators dead): theta (projected) and the path error freeze
     frozen = mpfc.Model(dynamics=lambda x, u: ca.DM.zeros(3), states=3, inputs=2,
                         input_bounds=(problem.model.u_lb, problem.model.u_ub))
-    c = mpfc.Controller(problem)
+    c = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
     res = mpfc.simulate(c, X0, duration=1.5, plant=frozen, stop_at_end=False, options=mpfc.SimulationOptions(stall_time=1.0))
     assert res.stalled_at == pytest.approx(1.0, abs=1e-9)
     assert res.summary()["stalled_at"] == res.stalled_at

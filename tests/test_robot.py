@@ -13,7 +13,7 @@ from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem, rob
 def runs() -> dict[str, mpfc.SimulationResult]:
     out = {}
     for name, problem in (("path_following", robot_problem()), ("tracking", robot_tracking_problem())):
-        out[name] = mpfc.simulate(mpfc.Controller(problem), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
+        out[name] = mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), ROBOT_X0, duration=ROBOT_DURATION, stop_at_end=False)
     return out
 
 

@@ -151,7 +151,7 @@ def test_a_loop_started_on_the_seam_is_at_the_lap_start_not_at_its_end(path):
     )
     tangent = path.tangent(0.0)
     x0 = np.r_[path(0.0), tangent / np.linalg.norm(tangent)]
-    result = mpfc.simulate(mpfc.Controller(problem), x0, duration=1.5, options=mpfc.SimulationOptions(settle_time=0.5))
+    result = mpfc.simulate(mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt")), x0, duration=1.5, options=mpfc.SimulationOptions(settle_time=0.5))
     assert result.end_error[0] < result.end_tolerance  # at the end point ...
     assert result.theta[0] == path.theta_start and result.time_to_end is None  # ... but at the lap's start
     assert result.steps == 15  # the loop did not stop there

@@ -43,7 +43,7 @@ def _slow_unicycle() -> mpfc.Model:
 
 @pytest.mark.slow
 def test_path_following_absorbs_a_model_mismatch():
-    controller = mpfc.Controller(robot_problem())
+    controller = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt"))
     r = mpfc.simulate(controller, ROBOT_X0, duration=15.0, plant=_slow_unicycle(), stop_at_end=False)
     assert r.success
     assert r.path_error_max < 5e-3  # feedback keeps it on the path although the model is wrong: measured 1.9e-3 m
@@ -63,7 +63,7 @@ def test_a_gust_is_rejected():
     def gust(t, x):
         return ca.vertcat(0.0, 0.0, ca.if_else(ca.logic_and(t >= 3.0, t < 4.0), 0.2, 0.0))
 
-    controller = mpfc.Controller(robot_problem())
+    controller = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt"))
     r = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False, options=mpfc.SimulationOptions(disturbance=gust))
     calm = mpfc.simulate(controller, ROBOT_X0, duration=9.0, stop_at_end=False)
     assert r.success
@@ -75,7 +75,7 @@ def test_a_gust_is_rejected():
 
 @pytest.mark.slow
 def test_stop_at_end_and_duration():
-    controller = mpfc.Controller(robot_problem())
+    controller = mpfc.Controller(robot_problem(), options=mpfc.SolverOptions(backend="ipopt"))
     r = mpfc.simulate(controller, ROBOT_X0, duration=30.0, stop_at_end=True)
     assert r.t[-1] < 15.0  # stopped at the path end, well before 30 s (measured 14.3 s)
     assert r.time_to_end is not None
@@ -84,7 +84,7 @@ def test_stop_at_end_and_duration():
 
 
 def test_plant_arguments_are_checked():
-    controller = mpfc.Controller(robot_problem(horizon=5))
+    controller = mpfc.Controller(robot_problem(horizon=5), options=mpfc.SolverOptions(backend="ipopt"))
     two_states = mpfc.Model(lambda x, u: ca.vertcat(u[0], u[1]), 2, 2)
     with pytest.raises(mpfc.ConfigurationError, match="plant"):
         mpfc.simulate(controller, ROBOT_X0, duration=0.2, plant=two_states)
@@ -115,7 +115,7 @@ class _FailingPlant(mpfc.Plant):
     [(RuntimeError("CVODES: too much work"), mpfc.SolverError), (KeyboardInterrupt(), KeyboardInterrupt)],
 )
 def test_a_crashing_plant_or_ctrl_c_keeps_the_data(error, caught):
-    controller = mpfc.Controller(robot_problem(horizon=5))
+    controller = mpfc.Controller(robot_problem(horizon=5), options=mpfc.SolverOptions(backend="ipopt"))
     plant = _FailingPlant(controller.problem.model, 0.1, at=4, error=error)
     with pytest.raises(caught) as info:
         mpfc.simulate(controller, ROBOT_X0, duration=2.0, plant=plant, stop_at_end=False)
@@ -171,7 +171,7 @@ def test_the_plant_integrator_arguments_are_checked():
 
 @pytest.mark.slow
 def test_the_closed_loop_is_the_same_on_either_integrator():
-    controller = mpfc.Controller(robot_problem(horizon=10))
+    controller = mpfc.Controller(robot_problem(horizon=10), options=mpfc.SolverOptions(backend="ipopt"))
     rk4 = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False)
     cvodes = mpfc.simulate(controller, ROBOT_X0, duration=6.0, stop_at_end=False,
                            plant=mpfc.Plant(controller.problem.model, 0.1, integrator="cvodes"))
@@ -221,7 +221,7 @@ def test_the_batched_interval_costs_equal_the_per_step_ones(which):
         x0 = [0.0, 0.1, 0.0, 0.0]
         problem = _arc(terminal_level=0.05) if which == "terminal inequality" else _arc(
             terminal_level=2.5, terminal_on_path=True, terminal_constraint=lambda x, th: x[2] ** 2 + x[3] ** 2 - 1.0)
-    controller = mpfc.Controller(problem)
+    controller = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
     steps = _recorded_steps(controller, x0, 12)
     # a step without a plan (NaN) keeps its NaN cost and an inactive terminal constraint
     steps.append(dataclasses.replace(steps[-1], x_pred=np.full_like(steps[-1].x_pred, np.nan)))
@@ -293,7 +293,7 @@ def test_bad_options_are_refused_by_name(changes, message):
 
 
 def test_options_are_checked_against_the_loop():
-    c = mpfc.Controller(robot_problem(horizon=5))
+    c = mpfc.Controller(robot_problem(horizon=5), options=mpfc.SolverOptions(backend="ipopt"))
     rng = np.random.default_rng(0)
     cases = [
         ({"options": {"settle_time": 1.0}}, r"^options: expected an mpfc.sim.options.SimulationOptions or None, got dict"),

@@ -79,7 +79,7 @@ def test_designed_problem_passes_every_row(designed, designed_report):
 
 @pytest.mark.slow
 def test_designed_problem_closed_loop_certificate(designed):
-    res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.1, 0.0, 0.0], duration=8.0, stop_at_end=False)
+    res = mpfc.simulate(mpfc.Controller(designed, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.1, 0.0, 0.0], duration=8.0, stop_at_end=False)
     assert res.success
     assert res.stage_cost.shape == res.cost.shape
     assert np.all(res.stage_cost >= 0)
@@ -97,7 +97,7 @@ def test_designed_problem_closed_loop_certificate(designed):
 
 @pytest.mark.slow
 def test_result_file_keeps_stage_costs(designed, tmp_path):
-    res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.0, 0.0, 0.0], duration=1.0, stop_at_end=False)
+    res = mpfc.simulate(mpfc.Controller(designed, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.0, 0.0, 0.0], duration=1.0, stop_at_end=False)
     res.save(tmp_path / "r.npz")
     back = mpfc.SimulationResult.load(tmp_path / "r.npz")
     np.testing.assert_array_equal(back.stage_cost, res.stage_cost)
@@ -108,11 +108,11 @@ def test_result_file_keeps_stage_costs(designed, tmp_path):
 @pytest.mark.slow
 def test_stage_cost_is_the_first_interval_of_the_prediction(designed):
     """l_k from simulate equals the RK4 stage cost of the step's first interval, recomputed here."""
-    ctrl = mpfc.Controller(designed)
+    ctrl = mpfc.Controller(designed, options=mpfc.SolverOptions(backend="ipopt"))
     step = ctrl.step([0.0, 0.1, 0.0, 0.0], 0.0)
     F = mpfc.ocp.transcription.rk4_step(designed.ocp(), designed.dt, designed.substeps)
     ell = float(F(np.r_[step.x_pred[0], step.theta_pred[0]], np.r_[step.u_pred[0], step.v_pred[0]], np.zeros(0))[1])
-    res = mpfc.simulate(mpfc.Controller(designed), [0.0, 0.1, 0.0, 0.0], duration=0.1, stop_at_end=False)
+    res = mpfc.simulate(mpfc.Controller(designed, options=mpfc.SolverOptions(backend="ipopt")), [0.0, 0.1, 0.0, 0.0], duration=0.1, stop_at_end=False)
     assert res.stage_cost[0] == pytest.approx(ell, rel=1e-6)
 
 
@@ -356,7 +356,7 @@ def test_design_for_a_path_in_the_state_space():
 def test_terminal_on_path_is_enforced_by_the_controller():
     """h(x_N) = r(theta_N) at the solution: needs the transcription to apply OCP.ce_lb (equality rows)."""
     problem = arc_problem(terminal_on_path=True)
-    ctrl = mpfc.Controller(problem)
+    ctrl = mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
     tr = ctrl.transcription
     rows = tr.stage_rows[-1][-problem.model.ny:]
     if not np.all(tr.lbg[rows] == 0.0):

@@ -91,7 +91,7 @@ def test_measurement_noise_needs_a_generator(unicycle_model, line_path):
     prob = mpfc.PathFollowingProblem(model=unicycle_model, path=line_path, timing=mpfc.FirstOrderTiming(lam=0.01, c=0.55, v_max=0.5),
                                      Q=[1, 1, 1, 1], R=[1, 1, 1], horizon=5, dt=0.1)
     with pytest.raises(mpfc.ConfigurationError, match="measurement_noise"):
-        mpfc.simulate(mpfc.Controller(prob), [0, 0.1, 0], duration=0.2, options=mpfc.SimulationOptions(measurement_noise=[0.1, 0.1, 0.0]))
+        mpfc.simulate(mpfc.Controller(prob, options=mpfc.SolverOptions(backend="ipopt")), [0, 0.1, 0], duration=0.2, options=mpfc.SimulationOptions(measurement_noise=[0.1, 0.1, 0.0]))
 
 
 # -- the study file and its cases -----------------------------------------------------------------------

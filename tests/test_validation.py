@@ -278,7 +278,7 @@ def small_controller():
     model = mpfc.models.unicycle()
     path = mpfc.Path(lambda th: ca.vertcat(th, 0, 0), 0.0, 5.0)
     problem = make_problem(model, path, horizon=3)
-    return mpfc.Controller(problem)
+    return mpfc.Controller(problem, options=mpfc.SolverOptions(backend="ipopt"))
 
 
 @pytest.mark.parametrize("x", [(0.0, 0.0), (0.0, 0.0, 0.0, 0.0), [[0.0, 0.0, 0.0]]])
@@ -305,7 +305,7 @@ def test_simulate_bad_duration(small_controller, duration):
 
 def test_controller_rejects_non_problem():
     with pytest.raises(mpfc.ConfigurationError, match="problem"):
-        mpfc.Controller("not a problem")  # type: ignore[arg-type]
+        mpfc.Controller("not a problem", options=mpfc.SolverOptions(backend="ipopt"))  # type: ignore[arg-type]
 
 
 def test_math_functions_on_symbols_are_caught():

@@ -77,6 +77,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.check:
         print(f"{args.problem}: ok ({problem.name}: model {problem.model.name}, path {problem.path.name}, "
               f"{problem.model.nx} states, {problem.model.nu} inputs)")
+        print(f"path_following: {_backend_line(problem)}")
         return 0
     from mpfc.scenario import run_problem
 
@@ -89,11 +90,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _verdicts("run", summaries, out)
 
 
+def _backend_line(problem: Any) -> str:
+    """The back-end the path-following controller of a problem file gets and why (its ``[solver]``
+    table's ``backend``, ``"auto"`` by default: :func:`mpfc.solvers.choice.choose_backend`)."""
+    from mpfc.solvers.choice import choose_backend
+
+    return choose_backend(problem.path_following.ocp(parametric=True), problem.solver).line()
+
+
 def _verdicts(command: str, summaries: dict[str, dict[str, Any]], out: FilePath) -> int:
     """Print each run's verdict on one line (:func:`mpfc.sim.summary.verdict`); the exit status: 1 when
     the path-following run failed (the file's goal; the tracking run is its baseline), else 0. The run
     directory is written before, failed or not."""
     for name, summary in summaries.items():
+        if summary.get("backend"):
+            print(f"{name}: {summary['backend']}")
         print(f"{name}: {summary['verdict']}")
     if summaries["path_following"]["passed"]:
         return 0
@@ -162,6 +173,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
         pf = config.load(args.problem)
         problem, x0, label = pf.path_following, pf.x0, str(args.problem)
+        print(f"{label}: {_backend_line(pf)}")
     rng = np.random.default_rng(args.seed)
     if args.design:
         problem = design_terminal(problem, rng=rng)

@@ -32,6 +32,7 @@ from mpfc.ocp.codegen import BuildInfo
 from mpfc.ocp.transcription import MultipleShooting, Transcription
 from mpfc.problem.problems import PathFollowingProblem, TrackingProblem
 from mpfc.solvers import Backend, SolverOptions, SolverStatus, backend_class, backend_names, layout_of, make_backend
+from mpfc.solvers.choice import BackendChoice, choose_backend
 
 __all__ = ["ControlStep", "Controller"]
 
@@ -44,7 +45,12 @@ class Controller:
     problem
         A :class:`~mpfc.PathFollowingProblem` or :class:`~mpfc.TrackingProblem`.
     options
-        :class:`SolverOptions` for the per-step solve.
+        :class:`SolverOptions` for the per-step solve. With ``backend="auto"`` (the default) the
+        controller chooses the back-end from the problem (``riccati`` where it takes every
+        feature of the problem, else ``ipopt``; :func:`~mpfc.solvers.choice.choose_backend`):
+        :attr:`options` are then the options it built, with the chosen back-end,
+        :attr:`requested_options` the ones given and :attr:`backend_choice` the choice and
+        its reason.
     projection
         How theta(t_k) is obtained (path following only): ``"closest"`` for the constrained
         projection of eq. (8a), or ``"carry"`` to take theta from the previous prediction
@@ -92,9 +98,11 @@ class Controller:
         if projection not in ("closest", "carry"):
             raise ConfigurationError(f"projection: expected 'closest' or 'carry', got {projection!r}")
         self.problem = problem
-        self.options = options if options is not None else SolverOptions()
-        if not isinstance(self.options, SolverOptions):
-            raise ConfigurationError(f"options: expected SolverOptions, got {type(self.options).__name__}")
+        requested = options if options is not None else SolverOptions()
+        if not isinstance(requested, SolverOptions):
+            raise ConfigurationError(f"options: expected SolverOptions, got {type(requested).__name__}")
+        self.requested_options = requested  # as given: backend "auto" stays "auto" (resolved per build)
+        self.options = requested
         if getattr(problem, "error_model", "projection") == "contouring":
             projection = "carry"  # the contouring model has no projection (8a)
         self.policy = policy if policy is not None else FailurePolicy()
@@ -115,6 +123,8 @@ class Controller:
     def _construct(self, problem: PathFollowingProblem | TrackingProblem) -> None:
         """Transcribe ``problem`` and build the back-end (compiled code from the cache if there)."""
         ocp = problem.ocp(parametric=True)
+        self.backend_choice: BackendChoice = choose_backend(ocp, self.requested_options)
+        self.options = self.backend_choice.options
         if ocp.soft and not backend_class(self.options.backend).soft_constraints:
             able = [n for n in backend_names() if backend_class(n).soft_constraints]
             raise ConfigurationError(

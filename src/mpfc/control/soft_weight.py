@@ -68,6 +68,7 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
     ``skip_infeasible`` (then such starts are left out; at least one must remain).
     """
     from mpfc.control.controller import Controller
+    from mpfc.solvers import SolverOptions
 
     factor = val.scalar("factor", factor, positive=True)
     probe = val.scalar("probe", probe, positive=True)
@@ -78,7 +79,7 @@ def suggest_soft_weights(problem: Any, starts: Any, *, factor: float = DEFAULT_F
     arr = np.asarray(starts, dtype=float)
     xs = [val.vector("starts", arr, nx)] if arr.ndim == 1 else [val.vector(f"starts[{i}]", x, nx)
                                                                 for i, x in enumerate(arr)]
-    ctl = Controller(_probe(problem, probe))
+    ctl = Controller(_probe(problem, probe), options=SolverOptions(backend="ipopt"))  # IPOPT's multipliers, as measured
     tr = ctl.transcription
     largest = {name: 0.0 for name, _ in tr.soft_row_index}
     used, costate = 0, 0.0

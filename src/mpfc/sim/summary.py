@@ -154,6 +154,9 @@ class RunSummary:
     certificate
         The value-decrease certificate (:meth:`mpfc.SimulationResult.certificate`); not a
         table column.
+    backend
+        The back-end that ran the loop and why (``backend: riccati (auto: ...)``, see
+        :meth:`mpfc.solvers.choice.BackendChoice.line`); not a table column.
     """
 
     steps: int
@@ -183,6 +186,7 @@ class RunSummary:
     verdict: str = field(default="", metadata=_NOT_A_COLUMN)
     status_counts: Mapping[str, int] = field(default_factory=dict, metadata=_NOT_A_COLUMN)
     certificate: Mapping[str, Any] = field(default_factory=dict, metadata=_NOT_A_COLUMN)
+    backend: str = field(default="", metadata=_NOT_A_COLUMN)
 
     @classmethod
     def of(cls, result: SimulationResult) -> RunSummary:
@@ -225,6 +229,7 @@ class RunSummary:
             verdict=str(judged),
             status_counts=counts,
             certificate=result.certificate(),
+            backend=str(result.meta.get("backend_choice", result.meta.get("backend", ""))),
         )
 
     # -- the record's shape ---------------------------------------------------------------------

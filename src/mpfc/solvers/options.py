@@ -23,7 +23,8 @@ import casadi as ca
 from mpfc import _validate as val
 from mpfc.errors import ConfigurationError
 from mpfc.ocp.codegen import DEFAULT_OPTIMIZATION, compiler_flags
-from mpfc.solvers.registry import backend_class
+from mpfc.solvers.choice import AUTO
+from mpfc.solvers.registry import backend_class, backend_names
 
 __all__ = ["SolverOptions", "BuildSettings", "IpoptSettings", "FatropSettings", "SqpSettings", "RiccatiSettings",
            "RtiSettings", "FILE_KEYS", "options_from_keys"]
@@ -266,8 +267,12 @@ class SolverOptions:
     Attributes
     ----------
     backend
-        ``"ipopt"`` (default), ``"fatrop"``, ``"sqp"``, ``"riccati"`` or ``"rti"``; see
-        :mod:`mpfc.solvers`.
+        ``"auto"`` (default), ``"ipopt"``, ``"fatrop"``, ``"sqp"``, ``"riccati"`` or ``"rti"``;
+        see :mod:`mpfc.solvers`. ``"auto"`` lets the controller choose from the problem's
+        features: ``riccati`` where it takes all of them, ``ipopt`` otherwise
+        (:func:`mpfc.solvers.choice.choose_backend`, which says why); the settings of one
+        back-end (``ipopt``, ``riccati``, ...) need that back-end named. A named back-end is
+        never changed.
     compiled
         Generate C code for the solver's functions, compile it with the machine's C compiler
         and cache it on disk (see :mod:`mpfc.ocp.codegen`); falls back to interpreted evaluation
@@ -302,7 +307,7 @@ class SolverOptions:
         must stay at their defaults (:meth:`with_backend` moves options to another back-end).
     """
 
-    backend: str = "ipopt"
+    backend: str = AUTO
     compiled: bool = False
     cache_dir: str | None = None
     max_iter: int = 200
@@ -321,7 +326,8 @@ class SolverOptions:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        backend_class(self.backend)  # raises, naming the registered back-ends
+        if self.backend != AUTO and (not isinstance(self.backend, str) or self.backend not in backend_names()):
+            raise ConfigurationError(f"backend: expected {AUTO!r} or one of {list(backend_names())}, got {self.backend!r}")
         set_(self, "compiled", bool(self.compiled))
         if self.cache_dir is not None and not isinstance(self.cache_dir, (str, os.PathLike)):
             raise ConfigurationError(f"cache_dir: expected a directory path, got {self.cache_dir!r}")
@@ -355,10 +361,12 @@ class SolverOptions:
         """These options for another back-end: the common fields kept, the new back-end's record
         made from the old one's fields of the same name (``hessian`` and ``qp_solver`` between
         ``sqp`` and ``rti``, ``ipm_iterations`` and ``cold_start`` between ``riccati`` and ``rti``, ``mu_init``
-        between ``ipopt`` and ``fatrop``), every other record at its defaults."""
+        between ``ipopt`` and ``fatrop``), every other record at its defaults (all of them for ``"auto"``)."""
+        new: dict[str, Any] = {name: cls() for name, cls in _BACKEND_RECORDS.items()}
+        if backend == AUTO:
+            return dataclasses.replace(self, backend=AUTO, **new)
         backend_class(backend)
         old = self.settings
-        new: dict[str, Any] = {name: cls() for name, cls in _BACKEND_RECORDS.items()}
         cls = _BACKEND_RECORDS.get(backend)
         if cls is not None and old is not None:
             shared = {f.name for f in dataclasses.fields(cls)} & {f.name for f in dataclasses.fields(old)}
@@ -399,8 +407,9 @@ def options_from_keys(keys: Mapping[str, Any], *, name: str = "solver") -> Solve
     unknown = sorted(set(keys) - set(KEYS))
     if unknown:
         raise ConfigurationError(f"{name}.{unknown[0]}: expected one of {list(KEYS)}, got an unknown key")
-    backend = keys.get("backend", "ipopt")
-    backend_class(backend)
+    backend = keys.get("backend", AUTO)
+    if backend != AUTO and (not isinstance(backend, str) or backend not in backend_names()):
+        raise ConfigurationError(f"{name}.backend: expected {AUTO!r} or one of {list(backend_names())}, got {backend!r}")
     common = {k: v for k, v in keys.items() if k in _COMMON_KEYS}
     records: dict[str, dict[str, Any]] = {}
     for key in keys.keys() & FILE_KEYS.keys():

@@ -41,6 +41,10 @@ def backend_names() -> tuple[str, ...]:
 
 def backend_class(name: str) -> type[Backend]:
     """The class registered as ``name``."""
+    if name == "auto":
+        raise ConfigurationError(
+            f"backend: 'auto' is resolved from the problem by the controller (mpfc.solvers.choice.choose_backend); "
+            f"expected one of {list(_CLASSES)} here")
     try:
         return _CLASSES[name]
     except (KeyError, TypeError):

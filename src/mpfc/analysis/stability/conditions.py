@@ -183,6 +183,7 @@ _INVARIANCE_RTOL = 1e-4
 
 def _row_iii(s: _Setup, x0: Any) -> ConditionRow:
     from mpfc.control.controller import Controller
+    from mpfc.solvers import SolverOptions
 
     p = s.problem
     if x0 is None:
@@ -192,7 +193,7 @@ def _row_iii(s: _Setup, x0: Any) -> ConditionRow:
         xv = val.vector("x0", x0, s.nx)
         origin = f"x0 = {_fmt_vec(xv)}"
     try:
-        ctrl = Controller(p)
+        ctrl = Controller(p, options=SolverOptions(backend="ipopt"))  # the OCP itself, solved to convergence by IPOPT
         step = ctrl.step(xv, 0.0)
     except Exception as exc:  # a failed build is a result here, not a crash of the report
         return ConditionRow("(iii)", CheckResult.FAIL, None, f"the OCP at {origin} could not be solved: "
