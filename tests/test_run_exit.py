@@ -41,6 +41,9 @@ def test_a_good_run_exits_0_and_says_it_passed(tmp_path, capsys):
     assert line.startswith("path_following: passed: reached the path's end at t = ")
     assert summary["path_following"]["passed"] is True
     assert summary["path_following"]["verdict"] == line.removeprefix("path_following: ")
+    # the default back-end "auto" says which it chose and why, on the line after the verdict
+    assert "path_following: backend: riccati (auto: riccati takes every feature of the problem" in out
+    assert summary["path_following"]["backend"].startswith("backend: riccati (auto: ")
 
 
 def test_a_run_that_does_not_reach_the_end_exits_1_and_keeps_its_data(tmp_path, capsys):
@@ -55,7 +58,7 @@ def test_a_run_that_does_not_reach_the_end_exits_1_and_keeps_its_data(tmp_path, 
 
 def test_a_run_whose_steps_mostly_fail_exits_1(tmp_path, capsys):
     # one IPOPT iteration per step: every solve stops at max_iter and the fallback is applied
-    code, out, _, summary = _run(tmp_path, capsys, GOOD + "\n[solver]\nmax_iter = 1\n")
+    code, out, _, summary = _run(tmp_path, capsys, GOOD + '\n[solver]\nbackend = "ipopt"\nmax_iter = 1\n')
     assert code == 1
     assert "path_following: FAILED: " in out and "steps failed (the fallback input was applied)" in out
     assert summary["path_following"]["status_counts"]["fallback"] > summary["path_following"]["steps"] / 2

@@ -106,11 +106,13 @@ def test_a_problem_files_solver_keys_map_onto_the_records():
         "sensitivity", 12, "-O2", 30, 1e-6)
     assert options_from_keys({"backend": "riccati", "ipm_iterations": 12}).riccati.ipm_iterations == 12
     assert options_from_keys({"backend": "fatrop", "mu_init": 1e-3}).fatrop.mu_init == 1e-3
-    assert options_from_keys({"mu_init": 1e-3}).ipopt.mu_init == 1e-3
+    assert options_from_keys({"backend": "ipopt", "mu_init": 1e-3}).ipopt.mu_init == 1e-3
     with pytest.raises(mpfc.ConfigurationError, match=r"^solver.rti_feedback: backend 'riccati' does not read it"):
         options_from_keys({"backend": "riccati", "rti_feedback": "qp"})
     with pytest.raises(mpfc.ConfigurationError, match=r"^solver.hessian: backend 'ipopt' does not read it"):
-        options_from_keys({"hessian": "exact"})
+        options_from_keys({"backend": "ipopt", "hessian": "exact"})
+    with pytest.raises(mpfc.ConfigurationError, match=r"^solver.mu_init: backend 'auto' does not read it"):
+        options_from_keys({"mu_init": 1e-3})  # the default back-end is chosen later: its settings need it named
     with pytest.raises(mpfc.ConfigurationError, match=r"^solver.rti_iterations: expected an integer >= 1, got 0"):
         options_from_keys({"backend": "rti", "rti_iterations": 0})
     with pytest.raises(mpfc.ConfigurationError, match=r"^solver.nope: expected one of \["):

@@ -103,9 +103,9 @@ def _verdicts(command: str, summaries: dict[str, dict[str, Any]], out: FilePath)
     the path-following run failed (the file's goal; the tracking run is its baseline), else 0. The run
     directory is written before, failed or not."""
     for name, summary in summaries.items():
+        print(f"{name}: {summary['verdict']}")
         if summary.get("backend"):
             print(f"{name}: {summary['backend']}")
-        print(f"{name}: {summary['verdict']}")
     if summaries["path_following"]["passed"]:
         return 0
     print(f"mpfc {command}: the path-following run failed (exit status 1); its data is in {out}", file=sys.stderr)
@@ -297,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     robot = sub.add_parser("robot", help="the paper's robot: path following vs tracking, figure and summary")
     robot.add_argument("--out", required=True, help="output directory (created if missing)")
     robot.add_argument("--horizon", type=int, default=None, help="prediction horizon in steps (default 20)")
-    robot.add_argument("--backend", default=None, help="solver back-end: ipopt (default), fatrop, sqp, rti")
+    robot.add_argument("--backend", default=None, help="solver back-end: ipopt (the file's), auto, fatrop, sqp, riccati, rti")
     robot.add_argument("--compiled", action="store_true", help="compile the solver's functions (cached on disk)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
     robot.add_argument("--animate", action="store_true", help="also write animation.gif (both runs side by side)")

@@ -1,7 +1,9 @@
 """The solver layer: options, statuses and the back-ends for the per-step OCP, selectable by name.
 
 ===========  ==================================================================================
-``ipopt``    interior point (MUMPS), the robust default; warm-started primal and dual.
+``auto``     the default: ``riccati`` where it takes every feature of the problem, else
+             ``ipopt`` (:mod:`~mpfc.solvers.choice`, which says why).
+``ipopt``    interior point (MUMPS), the most general; warm-started primal and dual.
 ``fatrop``   structure-exploiting interior point (Riccati) on the stage-wise layout.
 ``sqp``      SQP with a Gauss-Newton Hessian from the least-squares cost (or the exact Hessian,
              regularized) and HPIPM, a structure-exploiting QP solver, for the QPs.
