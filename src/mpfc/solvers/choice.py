@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from mpfc.problem.augmented import AugmentedOCP
+    from mpfc.problem.augmented import OCP
     from mpfc.solvers.options import SolverOptions
 
 __all__ = ["AUTO", "BackendChoice", "choose_backend", "riccati_refusal"]
@@ -66,7 +66,7 @@ class BackendChoice:
         return f"backend: {self.backend}{' compiled' if self.options.compiled else ''} ({how}{self.reason})"
 
 
-def riccati_refusal(ocp: AugmentedOCP) -> str | None:
+def riccati_refusal(ocp: OCP) -> str | None:
     """What the problem has that ``riccati`` (and ``rti`` on the Riccati QP) cannot take, in
     words, or None when it takes every feature of the problem."""
     if ocp.Ls is None or ocp.Es is None:
@@ -77,7 +77,7 @@ def riccati_refusal(ocp: AugmentedOCP) -> str | None:
     return None
 
 
-def choose_backend(ocp: AugmentedOCP, options: SolverOptions) -> BackendChoice:
+def choose_backend(ocp: OCP, options: SolverOptions) -> BackendChoice:
     """The back-end for ``ocp``: ``options.backend`` when it names one; for ``"auto"``,
     ``riccati`` where it takes every feature of the problem, else ``ipopt`` (see the module)."""
     if options.backend != AUTO:
