@@ -357,7 +357,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "QP_MU_TOL": RiccatiBackend.QP_MU_TOL, "ARMIJO": RiccatiBackend.ARMIJO,
         "BACKTRACK": RiccatiBackend.BACKTRACK, "WARM_SQP": float(WarmStart.AS_GIVEN),
         "STEP_ROUND_OFF": RiccatiBackend.STEP_ROUND_OFF, "S_MAX": RiccatiBackend.S_MAX,
-        "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
+        "MAX_GRADIENT": RiccatiBackend.MAX_GRADIENT, "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
         "WARM_NEXT_STEP": float(WarmStart.SHIFTED), "WARM_NEAR": float(WarmStart.NEAR),
         "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR),
         "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,

@@ -229,7 +229,7 @@ class RunSummary:
             verdict=str(judged),
             status_counts=counts,
             certificate=result.certificate(),
-            backend=str(result.meta.get("backend_choice", result.meta.get("backend", ""))),
+            backend=str(result.meta.get("backend_choice") or result.meta.get("backend", "")),
         )
 
     # -- the record's shape ---------------------------------------------------------------------

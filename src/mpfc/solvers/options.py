@@ -160,8 +160,9 @@ class RiccatiSettings:
     cold_start
         How a cold start (the first step, and the first after ``cold_start_after`` failures)
         is solved: ``"ipopt"`` (what ``None``, the default, means) solves it with IPOPT, whose
-        interior point reaches starts the Gauss-Newton SQP does not (the robot's far starts, the
-        arm against its joint limits, the race car from rest); ``"sqp"`` is the exported C
+        interior point reaches starts the Gauss-Newton SQP does not (the approach mode's switch
+        from rest on the robot's far starts: with the mode, R2's first 10 far starts reach the
+        end 10 of 10 times with IPOPT's cold start, 7 of 10 with the SQP's); ``"sqp"`` is the exported C
         package's own, the Gauss-Newton SQP of ``riccati`` from the controller's initial guess
         with a cold interior point, up to ``first_max_iter`` iterations, so that the Python
         controller and its package solve the same problems from step 0

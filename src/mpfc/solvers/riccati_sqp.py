@@ -114,14 +114,18 @@ class RiccatiBackend(Backend):
                          budget=max_iter < opts.max_iter)
 
     def _sqp(self, x0: np.ndarray, params: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, max_iter: int,
-             max_time: float | None, ipm_budget: int | None = None, budget: bool = False) -> SolveOutput:
+             max_time: float | None, ipm_budget: int | None = None, budget: bool = False,
+             cold: bool = False) -> SolveOutput:
         """:meth:`solve` with its caps: at most ``max_iter`` SQP iterations (``budget``: the
         step's SQP budget, not ``max_iter``), ``max_time`` seconds, and no SQP iteration once
-        the QPs have taken ``ipm_budget`` interior-point iterations."""
+        the QPs have taken ``ipm_budget`` interior-point iterations. ``cold``: the stationarity
+        test of a cold start is scaled as IPOPT scales its objective (see :meth:`cold_du_scale`)."""
         opts = self.options
         t0 = time.perf_counter()
         x, data = self._it.args[0], self._it.args[2]
+        shifted = self.shifted_starts
         f0, th0 = self._start(x0, params)
+        du_scale = self.cold_du_scale(float(self._lin_out.du[0])) if cold and self.shifted_starts == shifted else 1.0
         lin, out = self._lin_out, self._out
         status, message = SolverStatus.MAX_ITER, f"iteration budget ({max_iter} SQP iterations)" if budget else "max_iter"
         ipm_total = 0
@@ -183,7 +187,7 @@ class RiccatiBackend(Backend):
                 self._lin.args[2][:] = out.m
                 self._lin.call()
                 f0, th0, pr, du = float(lin.f[0]), float(lin.infeas[0]), float(lin.pr[0]), float(lin.du[0])
-            if pr <= opts.tol and du <= opts.tol_du and mu <= self.QP_MU_TOL:
+            if pr <= opts.tol and du * du_scale <= opts.tol_du and mu <= self.QP_MU_TOL:
                 status, message = SolverStatus.SUCCESS, f"converged (pr {pr:.1e}, du {du:.1e})"
                 break
             if pr <= opts.tol and mu <= self.QP_MU_TOL and self._at_round_off(self._x_before, du, out):
@@ -265,6 +269,24 @@ class RiccatiBackend(Backend):
                 and params[nz + nq:nz + (N - 1) * nq].tobytes() == pl[nz + 2 * nq:nz + N * nq].tobytes()
                 and params[tr.d_start:].tobytes() == pl[tr.d_start:].tobytes())
 
+    MAX_GRADIENT = 100.0  # IPOPT's nlp_scaling_max_gradient: a cold start's objective is scaled to this gradient
+
+    @classmethod
+    def cold_du_scale(cls, gradient: float) -> float:
+        """The factor of a cold start's stationarity test, from the largest entry of the cost's
+        gradient at its first point (``linearize``'s ``du`` with zero multipliers): IPOPT's
+        gradient-based scaling, ``min(1, MAX_GRADIENT / gradient)``, so that ``tol_du`` is
+        measured on the cost scaled to a largest gradient of 100, as IPOPT measures its own.
+
+        From the robot's far starts the Gauss-Newton SQP reaches IPOPT's solution (within 6e-6
+        to 4e-5, the cost equal to 1e-8) but creeps along it (a large-residual cost of 1.4e6 to
+        2.9e6: Gauss-Newton converges linearly there) with the absolute Lagrangian gradient at
+        0.1-0.6 after 500 iterations and still above tol_du = 1e-4 after 5,000; the first
+        gradients there are 4e5-1e6, so the scaled test passes after 70-159 iterations."""
+        if not (isfinite(gradient) and gradient > cls.MAX_GRADIENT):
+            return 1.0
+        return cls.MAX_GRADIENT / gradient
+
     S_MAX = 100.0  # IPOPT's s_max: multipliers above this on average scale the dual test
     STEP_ROUND_OFF = 1e-12  # a QP step below this (relative to the iterate) cannot move it any more
     ACCEPTABLE_DUAL_INF = 1e10  # IPOPT's acceptable_dual_inf_tol
@@ -313,7 +335,7 @@ class RiccatiBackend(Backend):
             return super().solve_first(x0, params, capped=capped)
         opts = self.options
         return self._sqp(x0, params, np.zeros(self.tr.n_variables), np.zeros(self.tr.n_constraints),
-                         opts.first_max_iter, opts.max_time if capped else None)
+                         opts.first_max_iter, opts.max_time if capped else None, cold=True)
 
 
 @register

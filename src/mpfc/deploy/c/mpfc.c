@@ -380,11 +380,21 @@ static int du_at_round_off(const mpfc_controller *c, double du)
 /* ... with at most max_iter SQP iterations (budget: the step's SQP budget, not max_iter), none
  * once the QPs took ipm_budget interior-point iterations (< 0: no such budget), and, when
  * capped, MPFC_MAX_TIME seconds */
-static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budget, int capped, double t_start,
-                     solve_out *out)
+/* RiccatiBackend.cold_du_scale: a cold start's stationarity test on the cost scaled as IPOPT
+ * scales it (the largest gradient at the first point to MAX_GRADIENT) */
+static double cold_du_scale(double gradient)
+{
+    if (!(isfinite(gradient) && gradient > MPFC_MAX_GRADIENT)) {
+        return 1.0;
+    }
+    return MPFC_MAX_GRADIENT / gradient;
+}
+
+static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budget, int capped, int cold,
+                     double t_start, solve_out *out)
 {
     double *x = c->x_try; /* the current iterate */
-    double f0, th0, nu = 0.0, warm;
+    double f0, th0, nu = 0.0, warm, du_scale = 1.0;
     double hist_f[MPFC_MEMORY], hist_t[MPFC_MEMORY];
     long n_hist = 0;
     int it, i, status = MPFC_STATUS_MAX_ITER, iterations = 0;
@@ -404,6 +414,9 @@ static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budge
     }
     f0 = c->info[0];
     th0 = c->info[1];
+    if (cold && !out->shifted) {
+        du_scale = cold_du_scale(c->info[3]); /* linearize's du with zero multipliers: the gradient */
+    }
     if (c->ipm_valid) {
         memcpy(c->ipm_work, c->ipm, sizeof c->ipm_work);
         warm = c->ipm_near ? MPFC_WARM_SHIFTED_NEAR : MPFC_WARM_NEXT_STEP;
@@ -483,7 +496,7 @@ static int solve_sqp(mpfc_controller *c, int max_iter, int budget, int ipm_budge
             pr = c->info[2];
             du = c->info[3];
         }
-        if (pr <= MPFC_TOL && du <= MPFC_TOL_DU && mu <= MPFC_QP_MU_TOL) {
+        if (pr <= MPFC_TOL && du * du_scale <= MPFC_TOL_DU && mu <= MPFC_QP_MU_TOL) {
             status = MPFC_STATUS_SUCCESS;
             break;
         }
@@ -1022,7 +1035,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
         int keep = c->ipm_valid;
         initial_guess(c);
         c->ipm_valid = 0;
-        rc = solve_sqp(c, MPFC_FIRST_MAX_ITER, 0, -1, c->step > 0, t_solve, &out);
+        rc = solve_sqp(c, MPFC_FIRST_MAX_ITER, 0, -1, c->step > 0, 1, t_solve, &out);
 #if MPFC_BACKEND == MPFC_BACKEND_RTI
         c->ipm_warm = 0.0; /* the next real-time iteration starts its interior point cold */
         c->ipm_valid = keep;
@@ -1035,7 +1048,7 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
 #elif MPFC_BACKEND == MPFC_BACKEND_RTI
         rc = solve_rti(c, &out);
 #else
-        rc = solve_sqp(c, MPFC_STEP_MAX_ITER, MPFC_STEP_MAX_ITER < MPFC_MAX_ITER, MPFC_IPM_BUDGET, 1, t_solve, &out);
+        rc = solve_sqp(c, MPFC_STEP_MAX_ITER, MPFC_STEP_MAX_ITER < MPFC_MAX_ITER, MPFC_IPM_BUDGET, 1, 0, t_solve, &out);
 #endif
     }
     if (rc != MPFC_OK) {
