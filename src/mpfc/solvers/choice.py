@@ -10,10 +10,9 @@ reads. Soft constraints, corridors, general constraints, input delays, tracking 
 the contouring error model are all within ``riccati``.
 
 ``auto`` keeps the options' ``compiled``: interpreted, ``riccati`` needs no build and is
-already far faster per step than IPOPT (``examples/agv_aisle.toml`` at N = 20: 1.0 ms against
-58 ms, median over a 3 s loop); ``compiled = true`` makes it faster still (0.13 ms) after a
-one-time build of the problem's C code (10 to 16 s on a loaded 2-core machine for that file,
-then cached). Every other back-end is chosen by naming it (``backend = "ipopt"``, ...): an
+already far faster per step than IPOPT (``examples/agv_aisle.toml``: median 0.55 ms against
+38 ms); ``compiled = true`` makes it faster still (0.11 ms) after a one-time build of the
+problem's C code (``benchmarks/backend_auto.py``). Every other back-end is chosen by naming it (``backend = "ipopt"``, ...): an
 explicit back-end is never changed. The choice, with its reason, is
 :class:`BackendChoice`, which the controller keeps (``Controller.backend_choice``) and the run
 records (``backend_choice`` of its metadata).
