@@ -6,8 +6,9 @@ the first point): from these starts the SQP reaches IPOPT's solution but creeps 
 (Gauss-Newton on a cost of 1.4e6-2.9e6), with the absolute Lagrangian gradient at 0.1-0.6
 after 500 iterations, so that 3 of the first 10 far starts stopped at max_iter and took the
 fallback input. What the scaled test does not change: the SQP can converge to another KKT
-point than IPOPT (3 of the 10 step-0 solves; and the approach controller's cold start from
-rest stays at rest where IPOPT turns), so IPOPT stays the Python default (docs/guides/deploy.md).
+point than IPOPT (3 of the 10 step-0 solves; the approach controller's cold start from rest
+stays at rest where IPOPT turns; the race car from rest does not leave the line), so IPOPT
+stays the Python default (docs/guides/deploy.md).
 """
 
 from __future__ import annotations

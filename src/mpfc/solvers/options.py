@@ -162,7 +162,8 @@ class RiccatiSettings:
         is solved: ``"ipopt"`` (what ``None``, the default, means) solves it with IPOPT, whose
         interior point reaches starts the Gauss-Newton SQP does not (the approach mode's switch
         from rest on the robot's far starts: with the mode, R2's first 10 far starts reach the
-        end 10 of 10 times with IPOPT's cold start, 7 of 10 with the SQP's); ``"sqp"`` is the exported C
+        end 10 of 10 times with IPOPT's cold start, 7 of 10 with the SQP's; the race car from
+        rest laps with IPOPT's and does not leave the line with the SQP's); ``"sqp"`` is the exported C
         package's own, the Gauss-Newton SQP of ``riccati`` from the controller's initial guess
         with a cold interior point, up to ``first_max_iter`` iterations, so that the Python
         controller and its package solve the same problems from step 0
