@@ -77,6 +77,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.check:
         print(f"{args.problem}: ok ({problem.name}: model {problem.model.name}, path {problem.path.name}, "
               f"{problem.model.nx} states, {problem.model.nu} inputs)")
+        print(f"path_following: {_backend_line(problem)}")
         return 0
     from mpfc.scenario import run_problem
 
@@ -89,12 +90,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _verdicts("run", summaries, out)
 
 
+def _backend_line(problem: Any) -> str:
+    """The back-end the path-following controller of a problem file gets and why (its ``[solver]``
+    table's ``backend``, ``"auto"`` by default: :func:`mpfc.solvers.choice.choose_backend`)."""
+    from mpfc.solvers.choice import choose_backend
+
+    return choose_backend(problem.path_following.ocp(parametric=True), problem.solver).line()
+
+
 def _verdicts(command: str, summaries: dict[str, dict[str, Any]], out: FilePath) -> int:
     """Print each run's verdict on one line (:func:`mpfc.sim.summary.verdict`); the exit status: 1 when
     the path-following run failed (the file's goal; the tracking run is its baseline), else 0. The run
     directory is written before, failed or not."""
     for name, summary in summaries.items():
         print(f"{name}: {summary['verdict']}")
+        if summary.get("backend"):
+            print(f"{name}: {summary['backend']}")
     if summaries["path_following"]["passed"]:
         return 0
     print(f"mpfc {command}: the path-following run failed (exit status 1); its data is in {out}", file=sys.stderr)
@@ -162,6 +173,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
         pf = config.load(args.problem)
         problem, x0, label = pf.path_following, pf.x0, str(args.problem)
+        print(f"{label}: {_backend_line(pf)}")
     rng = np.random.default_rng(args.seed)
     if args.design:
         problem = design_terminal(problem, rng=rng)
@@ -285,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     robot = sub.add_parser("robot", help="the paper's robot: path following vs tracking, figure and summary")
     robot.add_argument("--out", required=True, help="output directory (created if missing)")
     robot.add_argument("--horizon", type=int, default=None, help="prediction horizon in steps (default 20)")
-    robot.add_argument("--backend", default=None, help="solver back-end: ipopt (default), fatrop, sqp, rti")
+    robot.add_argument("--backend", default=None, help="solver back-end: ipopt (the file's), auto, fatrop, sqp, riccati, rti")
     robot.add_argument("--compiled", action="store_true", help="compile the solver's functions (cached on disk)")
     robot.add_argument("--quiet", action="store_true", help="no progress bar")
     robot.add_argument("--animate", action="store_true", help="also write animation.gif (both runs side by side)")

@@ -683,6 +683,8 @@ def _meta(controller: Controller, x0: np.ndarray, duration: float) -> dict[str, 
         "output_names": list(p.model.output_names),
         "model_params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in p.model.params.items()},
         "backend": controller.options.backend,
+        # why this back-end ("" for a controller that does not choose, e.g. a loaded C package)
+        "backend_choice": choice.line() if (choice := getattr(controller, "backend_choice", None)) is not None else "",
         "compiled": controller.build.compiled,
         "x0": x0.tolist(),
         "duration": duration,
