@@ -28,6 +28,14 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
                      help="show the N test modules that took the most CPU time (user + system, of the test "
                           "process and of the child processes it waited for: compilers, Sphinx, studies' workers)")
+    parser.addoption("--cpu-json", default=None, metavar="PATH",
+                     help="write the CPU seconds of every test and module, each worker's CPU seconds (its whole "
+                          "process, collection included) and the run's wall time to PATH as JSON "
+                          "(benchmarks/suite_time.py reads it)")
+
+
+def _records_cpu(config: pytest.Config) -> bool:
+    return config.getoption("cpu_durations") is not None or config.getoption("cpu_json") is not None
 
 
 def _cpu_seconds() -> float:
@@ -50,13 +58,25 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
     """Each phase's report carries the CPU seconds since the last one (``--cpu-durations``; xdist
     sends a report's user properties from the worker to the controller)."""
     outcome = yield
-    if item.config.getoption("cpu_durations") is not None:
+    if _records_cpu(item.config):
         now = _cpu_seconds()
         outcome.get_result().user_properties.append(("cpu_seconds", now - _CPU_MARK[0]))
         _CPU_MARK[0] = now
 
 
 _CPU_BY_MODULE: dict[str, float] = {}
+_CPU_BY_TEST: dict[str, float] = {}
+_OUTCOMES: dict[str, int] = {}
+_WORKER_CPU: dict[str, float] = {}
+_RUN_START = [0.0]
+_LOAD = [0.0]
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    import time
+
+    _RUN_START[0] = time.perf_counter()
+    _LOAD[0] = os.getloadavg()[0]
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
@@ -64,6 +84,38 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
         if name == "cpu_seconds":
             module = report.nodeid.split("::")[0]
             _CPU_BY_MODULE[module] = _CPU_BY_MODULE.get(module, 0.0) + float(value)
+            _CPU_BY_TEST[report.nodeid] = _CPU_BY_TEST.get(report.nodeid, 0.0) + float(value)
+    if report.when == "call" or report.outcome != "passed":
+        _OUTCOMES[report.outcome] = _OUTCOMES.get(report.outcome, 0) + 1
+
+
+def pytest_testnodedown(node: Any, error: Any) -> None:
+    """An xdist worker's CPU seconds of its whole process (``--cpu-json``)."""
+    seconds = getattr(node, "workeroutput", {}).get("cpu_seconds")
+    if seconds is not None:
+        _WORKER_CPU[node.gateway.id] = float(seconds)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """After the session's fixtures are torn down: a worker hands its process's CPU seconds to the
+    controller; the controller (or a run without workers) writes ``--cpu-json``."""
+    import json
+    import time
+
+    config = session.config
+    if config.getoption("cpu_json") is None:
+        return
+    if hasattr(config, "workeroutput"):  # an xdist worker
+        config.workeroutput["cpu_seconds"] = _cpu_seconds()
+        return
+    workers = dict(_WORKER_CPU) or {"main": _cpu_seconds()}
+    record = {"wall_seconds": time.perf_counter() - _RUN_START[0], "exitstatus": int(exitstatus),
+              "load_start": _LOAD[0], "load_end": os.getloadavg()[0],
+              "outcomes": dict(_OUTCOMES), "worker_cpu_seconds": workers,
+              "tests_cpu_seconds": sum(_CPU_BY_TEST.values()),
+              "modules": dict(sorted(_CPU_BY_MODULE.items())), "tests": dict(sorted(_CPU_BY_TEST.items()))}
+    Path(config.getoption("cpu_json")).write_text(json.dumps(record, indent=1) + "\n")
 
 
 def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:

@@ -54,13 +54,61 @@ def designed() -> mpfc.PathFollowingProblem:
 
 
 @pytest.fixture(scope="module")
-def designed_report(designed) -> mpfc.StabilityReport:
-    return check_stability(designed, x0=[0.0, 0.1, 0.0, 0.0])
+def guide() -> dict:
+    """The stability guide's example, executed once: it designs :func:`arc_problem`'s problem,
+    checks it from x0 = (0, 0.1, 0, 0) and runs its closed loop; its report is the designed arc's."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "guides" / "stability.md").read_text()
+    code = text.split("```python", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(compile(code, "docs/guides/stability.md", "exec"), namespace)  # noqa: S102 - our own docs
+    return namespace
 
 
 @pytest.fixture(scope="module")
-def robot_report() -> mpfc.StabilityReport:
-    return check_stability(mpfc.models.paper_robot.robot_problem(), x0=mpfc.models.paper_robot.ROBOT_X0)
+def designed_report(designed, guide) -> mpfc.StabilityReport:
+    """check_stability(designed, x0=(0, 0.1, 0, 0)): the guide's, whose problem is this one."""
+    mine, theirs = designed, guide["designed"]
+    assert (theirs.horizon, theirs.dt, list(theirs.Q), list(theirs.R)) == (mine.horizon, mine.dt, list(mine.Q), list(mine.R))
+    assert theirs.terminal_level == pytest.approx(mine.terminal_level, rel=1e-9)
+    np.testing.assert_allclose(theirs.Pm, mine.Pm, rtol=1e-9)
+    return guide["report"]
+
+
+@pytest.fixture(scope="module")
+def robot_cli(tmp_path_factory):
+    """``mpfc check --robot --json FILE --samples 200 --strict``, once: its exit status, JSON rows,
+    printed text, and the report it computed (the paper's robot from ROBOT_X0), which the robot's
+    report tests read."""
+    import contextlib
+    import io
+    import types
+
+    import mpfc.analysis.stability as stability
+
+    out = tmp_path_factory.mktemp("check") / "robot.json"
+    calls = []
+
+    def spy(problem, **kwargs):
+        calls.append((problem, kwargs, check_stability(problem, **kwargs)))
+        return calls[-1][2]
+
+    printed = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed):
+        mp.setattr(stability, "check_stability", spy)
+        status = main(["check", "--robot", "--json", str(out), "--samples", "200", "--strict"])
+    (problem, kwargs, report), = calls
+    robot = mpfc.models.paper_robot.robot_problem()
+    assert (problem.path.name, problem.horizon, problem.dt, list(problem.Q)) == (robot.path.name, robot.horizon, robot.dt, list(robot.Q))
+    np.testing.assert_array_equal(kwargs["x0"], mpfc.models.paper_robot.ROBOT_X0)
+    return types.SimpleNamespace(status=status, rows=json.loads(out.read_text()), printed=printed.getvalue(),
+                                 report=report)
+
+
+@pytest.fixture(scope="module")
+def robot_report(robot_cli) -> mpfc.StabilityReport:
+    return robot_cli.report
 
 
 # -- the designed example -------------------------------------------------------------------
@@ -313,15 +361,15 @@ def test_value_certificate_counts_and_worst_step():
 
 
 @pytest.mark.slow
-def test_cli_check_robot_writes_json(tmp_path, capsys):
-    out = tmp_path / "robot.json"
+def test_cli_check_robot_writes_json(robot_cli):
     # the report is written either way; --strict makes the failing conditions the exit status
-    assert main(["check", "--robot", "--json", str(out), "--samples", "200", "--strict"]) == 1
-    rows = json.loads(out.read_text())
+    assert robot_cli.status == 1
+    rows = robot_cli.rows
     assert [r["condition"] for r in rows] == list(ROWS)
     a5 = next(r for r in rows if r["condition"] == "A5")
     assert a5["result"] == "fail" and a5["value"] == pytest.approx(360.0)
-    assert "Theorem 1:" in capsys.readouterr().out
+    assert rows == json.loads(robot_cli.report.dumps())  # the file is the report the tests above read
+    assert "Theorem 1:" in robot_cli.printed
 
 
 @pytest.mark.slow
@@ -367,15 +415,9 @@ def test_terminal_on_path_is_enforced_by_the_controller():
 
 
 @pytest.mark.slow
-def test_guide_stability_example_runs():
-    from pathlib import Path
-
-    text = (Path(__file__).resolve().parent.parent / "docs" / "guides" / "stability.md").read_text()
-    code = text.split("```python", 1)[1].split("```", 1)[0]
-    namespace: dict = {}
-    exec(compile(code, "docs/guides/stability.md", "exec"), namespace)  # noqa: S102 - our own docs
-    assert namespace["report"].passed
-    assert namespace["result"].certificate()["fraction"] >= 0.99
+def test_guide_stability_example_runs(guide):
+    assert guide["report"].passed
+    assert guide["result"].certificate()["fraction"] >= 0.99
 
 
 @pytest.mark.parametrize("name", ["robot", "car_parking", "xy_table", "two_link_arm", "custom_model"])
