@@ -178,6 +178,17 @@ def _run_code_cache(tmp_path_factory):
         yield
 
 
+@pytest.fixture(scope="session")
+def robot_command_out(tmp_path_factory) -> Path:
+    """The directory ``mpfc robot --out DIR --quiet`` wrote, run once per test process (the tests
+    that read it only read it: tests/test_cli.py, tests/test_scenario.py)."""
+    from mpfc.cli import main
+
+    out = tmp_path_factory.mktemp("robot_command")
+    assert main(["robot", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
 @pytest.fixture
 def unicycle_model() -> mpfc.Model:
     """The paper's unicycle (3 states x1, x2, x3; inputs u1 in [0, 12.5], |u2| <= pi/4)."""

@@ -18,10 +18,9 @@ KEYS = {
 
 
 @pytest.fixture(scope="module")
-def robot_out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("robot")
-    assert main(["robot", "--out", str(out), "--quiet"]) == 0
-    return out
+def robot_out(robot_command_out):
+    """``mpfc robot --out DIR --quiet`` (tests/conftest.py, shared with tests/test_scenario.py)."""
+    return robot_command_out
 
 
 @pytest.mark.slow

@@ -275,6 +275,18 @@ def soft_race():
     return config.loads(text, base_dir=EXAMPLES)
 
 
+_HARD_FIRST_STEPS: dict[float, str] = {}
+
+
+def _hard_first_step(soft_race, progress_weight: float) -> str:
+    """IPOPT's status at the soft-corridor start with the corridor made hard, per progress weight."""
+    if progress_weight not in _HARD_FIRST_STEPS:
+        prob = dataclasses.replace(soft_race.path_following, progress_weight=progress_weight,
+                                   corridor=Corridor(left=0.35, right=0.35))
+        _HARD_FIRST_STEPS[progress_weight] = mpfc.Controller(prob).step([6.0, 0.6, 0.0, 0.0]).status.name
+    return _HARD_FIRST_STEPS[progress_weight]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["ipopt", "riccati", "rti"])
 def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside(soft_race, backend):
@@ -287,8 +299,8 @@ def test_a_start_outside_a_soft_corridor_is_solved_and_the_slack_vanishes_inside
         prob = dataclasses.replace(prob, progress_weight=0.0)
     assert prob.corridor.soft == SOFT_WEIGHT
     x0 = [6.0, 0.6, 0.0, 0.0]  # 0.6 m left of the centre line: 0.25 m outside the 0.35 m track
-    hard = mpfc.Controller(dataclasses.replace(prob, corridor=Corridor(left=0.35, right=0.35))).step(x0)
-    assert hard.status.name == "INFEASIBLE"  # a hard corridor cannot be entered within the first interval
+    # a hard corridor cannot be entered within the first interval (riccati and rti share the problem)
+    assert _hard_first_step(soft_race, prob.progress_weight) == "INFEASIBLE"
     options = mpfc.SolverOptions(backend=backend)
     ctl = mpfc.Controller(prob, options=options) if backend == "ipopt" else deploy.python_twin(prob, options)
     r = mpfc.simulate(ctl, x0, duration=2.0, options=mpfc.SimulationOptions(settle_time=0.0))

@@ -36,9 +36,8 @@ def _line(**overrides):
 
 # -- mpfc robot is the shipped problem file ------------------------------------------------------------
 @pytest.mark.slow
-def test_robot_command_and_the_robot_example_write_the_same_summary(tmp_path):
-    a, b = tmp_path / "robot", tmp_path / "run"
-    assert main(["robot", "--out", str(a), "--quiet"]) == 0
+def test_robot_command_and_the_robot_example_write_the_same_summary(robot_command_out, tmp_path):
+    a, b = robot_command_out, tmp_path / "run"  # a: mpfc robot --out a (tests/conftest.py)
     assert main(["run", str(EXAMPLES / "robot.toml"), "--out", str(b), "--quiet"]) == 0
     timing = set(RunSummary.timing_names())
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
