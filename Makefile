@@ -19,7 +19,9 @@ demo: $(STAMP)
 # --dist loadscope keeps each module on one worker, so that a module's shared closed loops are
 # built once, and hands out the longest modules first; compiled code goes to one cache that the
 # run's workers share (tests/conftest.py). --cpu-durations=N lists the N modules that cost the
-# most CPU (e.g. make test PYTEST_ARGS=--cpu-durations=20).
+# most CPU (e.g. make test PYTEST_ARGS=--cpu-durations=20); --cpu-json=FILE writes every test's and
+# worker's CPU seconds (python benchmarks/suite_time.py measures the suite, the fast tier and the
+# baseline tests with it).
 JOBS   ?= auto
 PYTEST := MPLBACKEND=Agg $(BIN)/python -m pytest -n $(JOBS) --dist loadscope $(PYTEST_ARGS)
 
