@@ -123,11 +123,14 @@ def quiet_wall(tests: dict[str, float], workers: int = 2) -> float:
 
 
 def _row(name: str, record: dict[str, Any], subset: set[str] | None = None) -> list[Any]:
+    """One set's row; the quiet wall adds each worker's share of the CPU seconds outside the tests
+    (start-up and collection) to the schedule of the tests' own."""
     tests = record["tests"] if subset is None else {k: v for k, v in record["tests"].items() if k in subset}
-    workers = record["worker_cpu_seconds"] if subset is None else {}
+    workers = record["worker_cpu_seconds"]
+    outside = max(0.0, sum(workers.values()) - record["tests_cpu_seconds"]) / len(workers)
     load = f"{record['load_start']:.1f} / {record['load_end']:.1f}" if subset is None else ""
-    return [name, len(tests), round(sum(tests.values()), 1), round(sum(workers.values()), 1) if workers else None,
-            round(quiet_wall(tests), 1), round(record["wall_seconds"], 1) if subset is None else None, load]
+    return [name, len(tests), round(sum(tests.values()), 1), round(sum(workers.values()), 1) if subset is None else None,
+            round(quiet_wall(tests) + outside, 1), round(record["wall_seconds"], 1) if subset is None else None, load]
 
 
 def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: str) -> dict[str, Any]:
@@ -158,7 +161,7 @@ def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: st
                     "loadscope at nice 10 on a machine that others loaded; CPU seconds are user + system of the "
                     "tests and of the child processes they waited for; the quiet wall is estimated from them."),
         "date": time.strftime("%Y-%m-%d"),
-        "machine": f"{platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores".replace(" ,", ","),
+        "machine": f"{platform.machine()} {_cpu_model()}, {os.cpu_count()} cores (a shared machine)",
         "command": command,
         "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version(),
                      "pytest": _version("pytest"), "pytest-xdist": _version("xdist")},
@@ -171,7 +174,7 @@ def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: st
              "rows": totals,
              "note": "CPU s (tests): the tests' own CPU seconds, fixtures included; CPU s (workers): each "
                      "worker's whole process, collection included. Quiet wall: the files' CPU seconds scheduled "
-                     "longest first on two idle cores. The baseline row within the full run sums those tests' "
+                     "longest first on two idle cores, plus each worker's start-up and collection. The baseline row within the full run sums those tests' "
                      "CPU seconds there."},
             {"title": "CPU seconds per test file (full suite)",
              "columns": [{"name": "file"}, {"name": "tests", "format": "d"}, {"name": "CPU s", "format": ".1f"},
@@ -180,6 +183,14 @@ def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: st
         ],
         "baseline_ids": {"gone": lineage["gone"]},
     }
+
+
+def _cpu_model() -> str:
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "")
 
 
 def _version(module: str) -> str:
