@@ -98,7 +98,7 @@ def pytest_testnodedown(node: Any, error: Any) -> None:
 
 @pytest.hookimpl(trylast=True)
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    """After the session's fixtures are torn down: a worker hands its process's CPU seconds to the
+    """After the run's fixtures are torn down: a worker hands its process's CPU seconds to the
     controller; the controller (or a run without workers) writes ``--cpu-json``."""
     import json
     import time
