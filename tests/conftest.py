@@ -128,15 +128,17 @@ def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> Non
     terminalreporter.write_line(f"{sum(_CPU_BY_MODULE.values()):8.1f}  in all, {len(_CPU_BY_MODULE)} modules")
 
 
-#: The test modules that take longest (CPU seconds of a full run, most first). With
+#: The test modules that take longest (CPU seconds of a full run, most first; those of 3 s or more in
+#: benchmarks/results/suite_time.json). With
 #: ``--dist loadscope`` the workers take them before the others (longest first), so that no worker
 #: is left alone with a long module at the end of the run; the rest follow in xdist's order.
 LONGEST_MODULES = (
-    "test_docs", "test_parametric", "test_stability", "test_deploy", "test_corridor", "test_backends",
-    "test_examples", "test_study", "test_builds", "test_wheel", "test_approach", "test_stress_quick",
-    "test_realtime", "test_stagewise", "test_viability", "test_joint_approach", "test_readme",
-    "test_input_delay", "test_scenario", "test_simulate", "test_cli", "test_riccati", "test_stress_verdict",
-    "test_output_space", "test_animate", "test_layers", "test_sensitivity", "test_reliability", "test_run_exit",
+    "test_docs", "test_deploy_parity", "test_arm_loop", "test_corridor", "test_deploy", "test_stability",
+    "test_backends", "test_builds", "test_parametric", "test_examples", "test_study", "test_racing",
+    "test_wheel", "test_realtime", "test_stress_quick", "test_approach", "test_stagewise", "test_soft_riccati",
+    "test_viability", "test_joint_approach", "test_tune", "test_deploy_ekf", "test_readme", "test_input_delay",
+    "test_stress_verdict", "test_scenario", "test_estimation", "test_simulate", "test_cli", "test_riccati",
+    "test_connect_approach", "test_layers", "test_output_space", "test_reliability", "test_animate",
 )
 
 
