@@ -128,7 +128,7 @@ def _row(name: str, record: dict[str, Any], subset: set[str] | None = None) -> l
     tests = record["tests"] if subset is None else {k: v for k, v in record["tests"].items() if k in subset}
     workers = record["worker_cpu_seconds"]
     outside = max(0.0, sum(workers.values()) - record["tests_cpu_seconds"]) / len(workers)
-    load = f"{record['load_start']:.1f} / {record['load_end']:.1f}" if subset is None else ""
+    load = f"{record.get('load_start', 0.0):.1f} / {record.get('load_end', 0.0):.1f}" if subset is None else ""
     return [name, len(tests), round(sum(tests.values()), 1), round(sum(workers.values()), 1) if subset is None else None,
             round(quiet_wall(tests) + outside, 1), round(record["wall_seconds"], 1) if subset is None else None, load]
 
@@ -217,10 +217,11 @@ def main() -> None:
     print(f"baseline {len(baseline)}: {len(lineage['same'])} same, {len(lineage['renamed'])} renamed, "
           f"{len(lineage['gone'])} gone -> {len(lineage['ids'])} current ids", flush=True)
     runs = {name: json.loads(Path(path).read_text()) for name, path in (r.split("=", 1) for r in a.reuse)}
-    with tempfile.TemporaryDirectory(prefix="suite_time_") as tmp:
-        for name in a.sets.split(","):
-            if name not in runs:
-                runs[name] = run_set(name, lineage["ids"], Path(tmp))
+    records = Path(tempfile.mkdtemp(prefix="suite_time_"))  # kept: each set's --cpu-json, for --from
+    for name in a.sets.split(","):
+        if name not in runs:
+            runs[name] = run_set(name, lineage["ids"], records)
+            print(f"{name}: {records / name}.json", flush=True)
     command = "python " + shlex.join(["benchmarks/suite_time.py", "--sets", a.sets])
     doc = report(runs, lineage, command)
     Path(a.out).write_text(json.dumps(doc, indent=1) + "\n")
