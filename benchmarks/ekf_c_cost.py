@@ -4,8 +4,9 @@ Exports the paper's robot (N = 20) twice per back-end, without and with the EKF 
 measured, input disturbances on both inputs), builds both packages (the Makefile's flags), and
 runs their examples alternately ``--rounds`` times: ``feedback_us`` is the package's own
 ``clock_gettime`` around ``mpfc_feedback`` without the filter, and around the measurement
-y = m(x), ``mpfc_ekf_update``, ``mpfc_ekf_to_controller`` and ``mpfc_feedback`` with it (step 0,
-the cold start, excluded). Prints the medians and writes ``--out`` (a results file) with their
+y = m(x) and ``mpfc_ekf_feedback`` (the filter's correction and ``mpfc_feedback``) with it; the
+disturbance estimate reaches the controller and the filter predicts in ``mpfc_ekf_prepare``,
+before the measurement (step 0, the cold start, excluded). Prints the medians and writes ``--out`` (a results file) with their
 ratios.
 """
 
@@ -73,7 +74,9 @@ def results(rows: list[list[Any]], args: Any) -> dict[str, Any]:
         "summary": ("benchmarks/ekf_c_cost.py: the exported robot (N = 20) without and with the EKF (the position "
                     "measured, input disturbances on both inputs), each package's example run alternately "
                     f"{args.rounds} times; the median over the rounds of each run's median feedback_us (clock_gettime "
-                    "in C, step 0 excluded; with the filter it covers the measurement, the filter and the controller)."),
+                    "in C, step 0 excluded; with the filter it covers the measurement, the filter's correction and the "
+                    "controller; the disturbance estimate is set and the filter predicts in mpfc_ekf_prepare, before the "
+                    "measurement)."),
         "date": time.strftime("%Y-%m-%d"),
         "machine": args.machine,
         "command": "python " + shlex.join(["benchmarks/ekf_c_cost.py", *sys.argv[1:]]),

@@ -3,8 +3,9 @@
 The paper's robot (``mpfc robot``'s problem) on its nominal plant, the same closed loop twice
 per back-end: the controller given the plant's state with 2 mm (2 mrad) of noise on every state
 (its ``feedback_time``), and the controller given the EKF's estimate from the position with the
-same noise (the EKF's update with the disturbance estimate set
-as the controller's parameters, ``estimator_time``, then its ``feedback_time``). The ratio is the
+same noise (the EKF's update from the measurement, ``estimator_time``: its correction, the
+prediction made before the measurement; then the controller's ``feedback_time``; the
+disturbance estimate is set as the controller's parameters before its preparation). The ratio is the
 median per step of (EKF + feedback) / feedback-without, both compiled. The largest path errors
 (after the settle time) of the two loops without noise (the exact state; the EKF on the exact
 position) say what the estimation costs on a nominal plant::

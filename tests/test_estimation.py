@@ -19,6 +19,7 @@ from mpfc.estimation import (
     moving_points,
 )
 from mpfc.models import unicycle
+from mpfc.solvers.options import RtiSettings
 
 AC = np.array([[0.0, 1.0], [-2.0, -0.3]])
 BC = np.array([[0.0], [1.0]])
@@ -82,6 +83,62 @@ def test_ekf_steady_state_gain_is_the_dare_gain():
     # the filter's gain from its converged posterior: K = P_post C' R^-1
     K_ekf = P_post @ C.T @ np.linalg.inv(R)
     assert np.abs(K_ekf - K_dare).max() < 1e-9 * max(1.0, np.abs(K_dare).max())
+
+
+def test_the_prediction_made_before_the_measurement_gives_the_update():
+    """prepare(u) predicts before the measurement; the update with that u only corrects, and
+    gives what the fused predict-and-correct gives; another u predicts anew."""
+    ekf, _, _, _ = _augmented_linear()
+    twin, _, _, _ = _augmented_linear()
+    rng = np.random.default_rng(7)
+    for f in (ekf, twin):
+        f.reset([0.1, 0.0])
+        f.update([0.1])
+    worst = 0.0
+    for k in range(60):
+        y, u = rng.normal(size=1), rng.normal(size=1)
+        ekf.prepare(u if k % 5 else u + 1.0)  # every 5th: prepared for another input than the one that acted
+        a, b = ekf.update(y, u), twin.update(y, u)
+        assert a.status is b.status is EstimatorStatus.CORRECTED
+        worst = max(worst, float(np.abs(np.r_[a.x_hat - b.x_hat, a.d_hat - b.d_hat]).max()),
+                    float(np.abs(a.covariance - b.covariance).max()))
+    assert worst < 1e-12  # measured 1e-16 (the same functions, predict and correct called apart)
+    ekf.prepare([0.3])
+    s = ekf.update([np.nan], [0.3])  # a missing measurement after a prepared prediction: the prediction
+    assert s.status is EstimatorStatus.PREDICTED and not s.covariance.flags.writeable
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("feedback", ["qp", "sensitivity"])
+def test_the_disturbance_estimate_is_set_before_the_preparation(feedback):
+    """The loop gives the controller d_hat before its preparation: rti's feedback then finds the
+    parameters it prepared for and linearizes nothing after the measurement."""
+    prob = _line_problem()
+    plant = _biased_plant(prob.model, [0.0, 0.1])
+    est = Estimation(Measurement.of_states(prob.model, ["x1", "x2"], noise=0.0), DisturbanceModel("input"),
+                     settings=EKFSettings(compiled=False))
+    options = mpfc.SolverOptions(backend="rti", compiled=False, rti=RtiSettings(feedback=feedback))
+    ctl = mpfc.Controller(est.problem(prob), options=options)
+    backend = ctl.backend
+    seen = {"feedback": False, "linearized after the measurement": 0, "prepared": 0}
+    inner_call, inner_feedback = backend._prep_call.call, backend.feedback
+
+    def counted() -> None:
+        seen["linearized after the measurement" if seen["feedback"] else "prepared"] += 1
+        inner_call()
+
+    def feedback_counted(params):
+        seen["feedback"] = True
+        try:
+            return inner_feedback(params)
+        finally:
+            seen["feedback"] = False
+
+    backend._prep_call.call, backend.feedback = counted, feedback_counted
+    r = mpfc.simulate(ctl, [-20.0, 0.0, 0.0], duration=3.0, plant=plant, stop_at_end=False,
+                      estimator=est.estimator(prob))
+    assert np.abs(np.diff(r.d_hat[:, 1])).max() > 1e-3  # the estimate moves every step (measured 1e-2)
+    assert seen["prepared"] >= 25 and seen["linearized after the measurement"] == 0  # measured 29 and 0
 
 
 def test_nan_measurement_falls_back_to_the_prediction_and_says_so():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -144,3 +145,10 @@ def symbolic(name: str, fn: Callable[..., Any], *args: Any, call: str = "it", sc
     if scalar and out.shape != (1, 1):
         raise ConfigurationError(f"{name}: expected {call} to return a scalar, got shape {out.shape}")
     return out
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """Whether every entry of the float vector ``a`` is finite: one dot product (NaN or inf
+    there when not; ~1 us against ~4 us for ``isfinite(a).all()``), and that exact test only
+    when the dot product overflows."""
+    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())

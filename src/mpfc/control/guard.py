@@ -14,21 +14,15 @@ public so that users can check their own measurements the same way.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from mpfc._validate import all_finite
+
 __all__ = ["InputIssue", "first_issue", "check_array", "all_finite"]
-
-
-def all_finite(a: np.ndarray) -> bool:
-    """Whether every entry of the float vector ``a`` is finite: one dot product (NaN or inf
-    there when not; ~1 us against ~4 us for ``isfinite(a).all()``), and that exact test only
-    when the dot product overflows."""
-    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,11 @@ predict-then-correct steps are three CasADi functions compiled into one library 
 controller's (:func:`mpfc.ocp.codegen.build_functions`: cached by a hash, interpreted without a
 C compiler) and called in place: one call per sample. The noise covariances Q and R are inputs
 of those functions, so :meth:`ExtendedKalmanFilter.tune` changes them without a build.
+
+The prediction needs no measurement: :meth:`ExtendedKalmanFilter.prepare` makes it once the
+input is known (in the closed loop's preparation, while the plant moves), and the next
+:meth:`~ExtendedKalmanFilter.update` with that input only corrects: measurement to estimate is
+then one correction.
 """
 
 from __future__ import annotations
@@ -185,6 +190,7 @@ class ExtendedKalmanFilter(AugmentedSizes):
         self._p = np.asarray(augmented.model.parameter_values, dtype=float)
         for call in (self._predict, self._step):
             call.args[3][:] = self._p
+        self._pending: tuple[bytes, np.ndarray, np.ndarray] | None = None  # prepare(): (u, xa_pred, P_pred)
         self.tune(self.settings.covariances(augmented))
         self.reset(np.zeros(augmented.nx))
 
@@ -213,42 +219,72 @@ class ExtendedKalmanFilter(AugmentedSizes):
         d0 = np.zeros(self.nd) if d0_hat is None else val.vector("d0_hat", d0_hat, self.nd)
         self._xa = np.r_[x0, d0]
         self._P = np.array(self.noise.P0, dtype=float)
+        self._P.flags.writeable = False
         self._first = True
+        self._pending = None
+
+    def prepare(self, u: Any = None) -> float:
+        """The next :meth:`update`'s prediction with ``u`` (the input that acts over the coming
+        interval), before its measurement; returns its wall time (s). The update that follows
+        with the same ``u`` only corrects (another ``u``, or none, predicts anew). Nothing to
+        do at the first sample after :meth:`reset` (no prediction) or with ``u=None``."""
+        t0 = time.perf_counter()
+        self._pending = None
+        if self._first or u is None:
+            return time.perf_counter() - t0
+        call = self._predict
+        uv = self._vector("u", u, self.augmented.model.nu)
+        call.args[0][:] = self._xa
+        call.args[1][:] = self._P.ravel(order="F")
+        call.args[2][:] = uv
+        call.call()
+        self._pending = (uv.tobytes(), call.res[0].copy(), call.res[1].copy())
+        return time.perf_counter() - t0
 
     def update(self, y: Any, u: Any = None) -> EstimateStep:
-        """Predict with ``u`` (skipped at the first sample after :meth:`reset` or with ``u=None``),
-        correct with ``y``; the fallback rule of :mod:`mpfc.estimation.base` on bad numbers."""
+        """Predict with ``u`` (skipped at the first sample after :meth:`reset` or with ``u=None``;
+        made already by :meth:`prepare` with the same ``u``), correct with ``y``; the fallback
+        rule of :mod:`mpfc.estimation.base` on bad numbers."""
         t0 = time.perf_counter()
+        pending, self._pending = self._pending, None
         yv = self._vector("y", y, self.augmented.ny)
-        if not np.isfinite(yv).all():
+        if not val.all_finite(yv):
             bad = int(np.argmax(~np.isfinite(yv)))
             return self._predicted(u, f"measurement y[{bad}] ({self.augmented.measurement.names[bad]}) = {yv[bad]} "
                                       "is not finite: prediction only", t0)
         first, self._first = self._first or u is None, False
+        call = self._correct
         if first:
-            call = self._correct
             call.args[0][:] = self._xa
             call.args[1][:] = self._P.ravel(order="F")
             call.args[2][:] = yv
+            prediction = None
+        elif pending is not None and self._vector("u", u, self.augmented.model.nu).tobytes() == pending[0]:
+            # predicted by prepare() with this input: the correction only
+            prediction = pending[1]
+            call.args[0][:] = prediction
+            call.args[1][:] = pending[2]
+            call.args[2][:] = yv
         else:
-            uv = self._vector("u", u, self.augmented.model.nu)
             call = self._step
             call.args[0][:] = self._xa
             call.args[1][:] = self._P.ravel(order="F")
-            call.args[2][:] = uv
+            call.args[2][:] = self._vector("u", u, self.augmented.model.nu)
             call.args[6][:] = yv
+            prediction = call.res[2]
         call.call()
         xa, P = call.res[0], call.res[1]
-        if np.isfinite(xa).all() and np.isfinite(P).all():
+        if val.all_finite(xa) and val.all_finite(P):
             return self._commit(xa, P, EstimatorStatus.CORRECTED, "", t0)
-        if not first and np.isfinite(call.res[2]).all():
-            return self._commit(call.res[2], self.noise.P0, EstimatorStatus.FAILED,
+        if prediction is not None and val.all_finite(prediction):
+            return self._commit(prediction, self.noise.P0, EstimatorStatus.FAILED,
                                 "the correction was not finite: the prediction, covariance reset", t0)
         return self._commit(self._xa, self.noise.P0, EstimatorStatus.FAILED,
                             "the filter's numbers were not finite: the last estimate, covariance reset", t0)
 
     def predict_only(self, u: Any = None, message: str = "") -> EstimateStep:
         """The prediction with ``u`` (``None``: the estimate is kept), no correction."""
+        self._pending = None
         return self._predicted(u, message or "prediction only", time.perf_counter())
 
     # -- internals -------------------------------------------------------------------------
@@ -270,8 +306,9 @@ class ExtendedKalmanFilter(AugmentedSizes):
         n = self.nx + self.nd
         self._xa = np.array(xa, dtype=float)
         self._P = np.array(P, dtype=float).reshape(n, n, order="F")
+        self._P.flags.writeable = False  # replaced at every step, never changed: the step's record shares it
         x_hat, d_hat = self._xa[: self.nx].copy(), self._xa[self.nx:].copy()
-        return EstimateStep(x_hat, d_hat, status, message, self._P.copy(), time.perf_counter() - t0)
+        return EstimateStep(x_hat, d_hat, status, message, self._P, time.perf_counter() - t0)
 
     @staticmethod
     def _vector(name: str, value: Any, size: int) -> np.ndarray:

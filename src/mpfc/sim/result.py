@@ -193,8 +193,9 @@ class SimulationResult:
         estimate of the state the controller was given (K, nx), of the disturbance (K, nd,
         named by ``disturbance_names``), the estimator's status
         (:class:`~mpfc.estimation.EstimatorStatus` values) and its wall time (s, (K,): the
-        estimator's update and the disturbance estimate set as the controller's parameters, the
-        estimation's share of measurement to input, beside ``feedback_time``); empty without one.
+        estimator's update from the measurement, the estimation's share of measurement to
+        input, beside ``feedback_time``; the disturbance estimate of step k is the controller's
+        parameters from step k + 1 on, set before its preparation); empty without one.
     """
 
     kind: str

@@ -177,9 +177,13 @@ def simulate(
         measurement, the noise drawn from ``options.rng``; x_s is the state the sensor model
         ``options.measurement`` and ``options.measurement_noise`` make of x, x itself without
         them), the estimator is updated with y and the input that acted over the last interval
-        (as the controller knows it: the one it sent ``controller.input_delay`` steps before),
-        its disturbance estimate is set as the controller model's parameters
-        (:meth:`~mpfc.Controller.set_parameters`) and the controller's feedback runs at x_hat.
+        (as the controller knows it: the one it sent ``controller.input_delay`` steps before)
+        and the controller's feedback runs at x_hat. After the input is sent, before the
+        controller's preparation, the disturbance estimate is set as the controller model's
+        parameters (:meth:`~mpfc.Controller.set_parameters`; the feedback of sample k predicts
+        with the estimate of sample k - 1, which is also its prediction: d is constant) and the
+        estimator predicts the next sample (the EKF's ``prepare``), so that measurement to input
+        is the estimator's correction and the controller's feedback only.
         It starts from x0 with d = 0. The path error is still the plant's; ``x_hat``,
         ``d_hat``, ``estimator_status`` and ``estimator_time`` of the result record the estimates.
 
@@ -253,7 +257,7 @@ def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOp
             except SolverError as exc:
                 exc.partial_result = run.result(xk, sensor)
                 raise
-            if sensor is not None:
+            if sensor is not None:  # the next step's estimation work that needs no measurement
                 sensor.sent(np.asarray(s.u))
             if pending:
                 pending.append(np.asarray(s.u))
@@ -262,6 +266,8 @@ def _loop(run: _Run, xk: np.ndarray, *, stop_at_end: bool, options: SimulationOp
                 u_applied = s.u
             run.record(xk, u_applied, y, s)
             run.violations.extend(checker.input(k, xk, u_applied))
+            if sensor is not None:
+                sensor.prepare()  # d_hat into the controller's parameters before its preparation
             stepper.prepare()
             try:
                 x_next = plant.advance(xk, u_applied, tk)
@@ -304,8 +310,10 @@ class _Sensor:
         self.sent_inputs: list[np.ndarray] = []
         self.u0 = nearest_zero(controller.problem.model.u_lb, controller.problem.model.u_ub)
         self.steps: list[EstimateStep] = []
-        self.times: list[float] = []  # per step: the estimator's update and the parameters set (s)
+        self.times: list[float] = []  # per step: the estimator's update from the measurement (s)
         estimator.reset(x0)
+        if self.in_dynamics:  # the prior d = 0 is the first feedback's (not the last loop's estimate)
+            controller.set_parameters(dict.fromkeys(self.names, 0.0))
 
     @classmethod
     def of(cls, estimator: Any, controller: Controller, options: SimulationOptions, x0: np.ndarray) -> _Sensor:
@@ -327,18 +335,22 @@ class _Sensor:
                                      "with an estimator whose measurement has noise, got None")
         return cls(estimator, controller, options.rng, x0)
 
+    def _acting(self, k: int) -> np.ndarray | None:
+        """The input that acted over the interval before sample ``k``, as the controller knows it
+        (the one it sent ``delay`` steps before; None at the first sample)."""
+        if not k:
+            return None
+        j = k - 1 - self.delay
+        return self.sent_inputs[j] if j >= 0 else self.u0
+
     def estimate(self, x: np.ndarray) -> np.ndarray:
-        """Measure ``x`` (the state the sensor sees), update the estimator, set d_hat: x_hat."""
-        k = len(self.steps)
-        u = None
-        if k:
-            j = k - 1 - self.delay  # the input that acted over the last interval, as the controller knows it
-            u = self.sent_inputs[j] if j >= 0 else self.u0
+        """Measure ``x`` (the state the sensor sees) and update the estimator: x_hat. The
+        measurement-to-input share of the estimation (its time is recorded); the disturbance
+        estimate reaches the controller in :meth:`prepare`, after the input is sent."""
+        u = self._acting(len(self.steps))
         y = self.measurement.sample(x, self.rng)
         t0 = time.perf_counter()  # the measurement enters: the estimator's share of measurement to input
         step = self.estimator.update(y, u)
-        if self.in_dynamics:
-            self.controller.set_parameters(dict(zip(self.names, step.d_hat.tolist(), strict=True)))
         self.steps.append(step)
         self.times.append(time.perf_counter() - t0)
         x_hat: np.ndarray = step.x_hat
@@ -347,6 +359,20 @@ class _Sensor:
     def sent(self, u: np.ndarray) -> None:
         """The input the controller sent this step."""
         self.sent_inputs.append(u)
+
+    def prepare(self) -> None:
+        """After the input is sent, before the controller's preparation: the last disturbance
+        estimate becomes the controller's parameters (d is constant in the augmented model, so
+        it is also the prediction of the next sample's), and the estimator makes the next
+        update's prediction where it can (:meth:`ExtendedKalmanFilter.prepare
+        <mpfc.estimation.ExtendedKalmanFilter.prepare>`). The controller prepares for the
+        parameters its feedback then uses: the measurement to input is the estimator's
+        correction and the feedback only."""
+        if self.in_dynamics and self.steps:
+            self.controller.set_parameters(dict(zip(self.names, self.steps[-1].d_hat.tolist(), strict=True)))
+        ahead = getattr(self.estimator, "prepare", None)
+        if ahead is not None:
+            ahead(self._acting(len(self.steps)))
 
     def record(self, n: int, nx: int) -> dict[str, Any]:
         """The result's estimation fields of the first ``n`` steps."""

@@ -9,8 +9,9 @@
  * fallback, iterations, ipm_iterations, feedback_us and prepare_us) and prints the median, p99
  * and max of the feedback and preparation times (clock_gettime, CLOCK_MONOTONIC), step 0
  * (the cold start) reported on its own. A package with the EKF (MPFC_HAS_EKF) measures the
- * plant's outputs y = m(x) instead and closes the loop through mpfc_ekf_feedback (the filter
- * started at the initial state); feedback_us then covers the filter too.
+ * plant's outputs y = m(x) instead and closes the loop through mpfc_ekf_feedback and
+ * mpfc_ekf_prepare (the filter started at the initial state); feedback_us then covers the
+ * filter's correction too, prepare_us its prediction.
  */
 #define _POSIX_C_SOURCE 199309L
 
@@ -146,7 +147,11 @@ int main(int argc, char **argv)
             fprintf(out, ",%.17g", u[i]);
         }
         t0 = now();
+#if MPFC_HAS_EKF
+        mpfc_ekf_prepare(&ekf, &ctl); /* the input is applied: d_hat to the controller, predict, prepare */
+#else
         mpfc_prepare(&ctl); /* the input is applied: prepare the next step */
+#endif
         prepare_us[k] = 1e6 * (now() - t0);
         fprintf(out, ",%.17g,%.17g,%s,%d,%d,%d,%.3f,%.3f\n", info.theta, info.v, mpfc_status_name(info.status),
                 info.fallback, info.iterations, info.ipm_iterations, feedback_us[k], prepare_us[k]);

@@ -77,9 +77,24 @@ static int predicted(mpfc_ekf *e, const double *u)
     return MPFC_EKF_FAILED;
 }
 
+int mpfc_ekf_predict(mpfc_ekf *e, const double *u)
+{
+    e->pending = 0;
+    if (e->first || u == NULL) {
+        return MPFC_OK;
+    }
+    if (predict(e, u) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    memcpy(e->u_pending, u, sizeof e->u_pending);
+    e->pending = 1;
+    return MPFC_OK;
+}
+
 int mpfc_ekf_update(mpfc_ekf *e, const double *y, const double *u)
 {
-    int first;
+    int first, ahead = e->pending && u != NULL && memcmp(e->u_pending, u, sizeof e->u_pending) == 0;
+    e->pending = 0;
     if (!finite(y, MPFC_EKF_NY)) {
         return predicted(e, u);
     }
@@ -89,7 +104,11 @@ int mpfc_ekf_update(mpfc_ekf *e, const double *y, const double *u)
     e->arg[1] = e->P;
     e->res[0] = e->xa_post;
     e->res[1] = e->P_post;
-    if (first) { /* correct (xa, P, y, R) -> (xa_post, P_post) */
+    if (first || ahead) { /* correct (xa, P, y, R) -> (xa_post, P_post); ahead: of mpfc_ekf_predict's prediction */
+        if (ahead) {
+            e->arg[0] = e->xa_pred;
+            e->arg[1] = e->P_pred;
+        }
         e->arg[2] = y;
         e->arg[3] = mpfc_ekf_R;
         if (call(e, mpfc_gen_ekf_correct) != MPFC_OK) {
@@ -139,6 +158,7 @@ void mpfc_ekf_reset(mpfc_ekf *e, const double *x0_hat, const double *d0_hat)
     memcpy(e->P, mpfc_ekf_P0, sizeof e->P);
     e->first = 1;
     e->has_u = 0;
+    e->pending = 0;
 }
 
 void mpfc_ekf_estimate(const mpfc_ekf *e, double *x_hat, double *d_hat, double *P)
@@ -189,6 +209,17 @@ int mpfc_ekf_to_controller(const mpfc_ekf *e, mpfc_controller *c)
     return MPFC_OK;
 }
 
+int mpfc_ekf_prepare(mpfc_ekf *e, mpfc_controller *c)
+{
+    if (mpfc_ekf_to_controller(e, c) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    if (mpfc_ekf_predict(e, e->has_u ? e->u_last : NULL) != MPFC_OK) {
+        return MPFC_E_GENERATED;
+    }
+    return mpfc_prepare(c);
+}
+
 int mpfc_ekf_feedback(mpfc_ekf *e, mpfc_controller *c, const double *y, double t, double *u, mpfc_info *info,
                       int *ekf_status)
 {
@@ -198,9 +229,6 @@ int mpfc_ekf_feedback(mpfc_ekf *e, mpfc_controller *c, const double *y, double t
     }
     if (ekf_status != NULL) {
         *ekf_status = status;
-    }
-    if (mpfc_ekf_to_controller(e, c) != MPFC_OK) {
-        return MPFC_E_GENERATED;
     }
     rc = mpfc_feedback(c, e->xa, t, u, info);
     if (rc == MPFC_OK) {

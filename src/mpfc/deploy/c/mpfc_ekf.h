@@ -12,7 +12,12 @@
  *     static mpfc_controller ctl;  static mpfc_ekf ekf;
  *     mpfc_init(&ctl);  mpfc_ekf_init(&ekf);  mpfc_ekf_reset(&ekf, x0_hat, NULL);
  *     loop:  mpfc_ekf_feedback(&ekf, &ctl, y, t, u, &info);   measurement y -> input u
- *            apply u;  mpfc_prepare(&ctl);
+ *            apply u;  mpfc_ekf_prepare(&ekf, &ctl);
+ *
+ * The measurement-to-input path is the filter's correction and the controller's feedback: the
+ * disturbance estimate reaches the controller's parameters, and the filter predicts the next
+ * sample, in mpfc_ekf_prepare, before the controller's own preparation (d is constant in the
+ * augmented model, so the last estimate is also the next sample's prediction of it).
  */
 #ifndef MPFC_EKF_H
 #define MPFC_EKF_H
@@ -40,6 +45,8 @@ typedef struct {
     int first;                           /* the next update is the first after a reset: no prediction */
     double u_last[MPFC_NU];              /* mpfc_ekf_feedback: the input it returned last */
     int has_u;
+    int pending;                         /* mpfc_ekf_predict made the next update's prediction ... */
+    double u_pending[MPFC_NU];           /* ... with this input (in xa_pred, P_pred) */
     double xa_post[MPFC_EKF_N], P_post[MPFC_EKF_N * MPFC_EKF_N];
     double xa_pred[MPFC_EKF_N], P_pred[MPFC_EKF_N * MPFC_EKF_N];
     const double *arg[MPFC_SZ_ARG];
@@ -59,18 +66,31 @@ void mpfc_ekf_reset(mpfc_ekf *e, const double *x0_hat, const double *d0_hat);
  * mpfc_ekf_status of the step, or MPFC_E_GENERATED. */
 int mpfc_ekf_update(mpfc_ekf *e, const double *y, const double *u);
 
+/* The next update's prediction with u (the input that acts over the coming interval), before
+ * its measurement: the update that follows with the same u only corrects (another u predicts
+ * anew). Nothing at the first sample after a reset or with u NULL. Returns MPFC_OK or
+ * MPFC_E_GENERATED. */
+int mpfc_ekf_predict(mpfc_ekf *e, const double *u);
+
 /* The estimate: x_hat (MPFC_NX), d_hat (MPFC_EKF_ND) and the covariance (MPFC_EKF_N^2,
  * column-major); any may be NULL. */
 void mpfc_ekf_estimate(const mpfc_ekf *e, double *x_hat, double *d_hat, double *P);
 
 /* Give the controller d_hat as its model's parameters d_<target> (nothing for an output
- * disturbance, which the controller's model does not carry), as Controller.set_parameters
- * before a feedback: where they changed, the next SQP linearizes anew and rti's prepared
- * linearization is made again for them. Returns MPFC_OK or MPFC_E_GENERATED. */
+ * disturbance, which the controller's model does not carry), as Controller.set_parameters:
+ * before mpfc_prepare (mpfc_ekf_prepare does it), so that the preparation is made for them;
+ * after it, rti's prepared linearization is made again for them. Where they changed, the next
+ * SQP linearizes anew. Returns MPFC_OK or MPFC_E_GENERATED. */
 int mpfc_ekf_to_controller(const mpfc_ekf *e, mpfc_controller *c);
 
+/* After the input is sent, before the next measurement: mpfc_ekf_to_controller, mpfc_ekf_predict
+ * with the input mpfc_ekf_feedback returned last, then mpfc_prepare. Returns MPFC_OK,
+ * MPFC_E_GENERATED or mpfc_prepare's code. */
+int mpfc_ekf_prepare(mpfc_ekf *e, mpfc_controller *c);
+
 /* Measurement y at time t -> input u: mpfc_ekf_update with the input this function returned
- * last (none after mpfc_ekf_reset), mpfc_ekf_to_controller, then mpfc_feedback at x_hat.
+ * last (none after mpfc_ekf_reset; a correction only after mpfc_ekf_prepare), then
+ * mpfc_feedback at x_hat.
  * Returns mpfc_feedback's code (or MPFC_E_GENERATED from the filter); info as mpfc_feedback's,
  * ekf_status (may be NULL) the filter's. */
 int mpfc_ekf_feedback(mpfc_ekf *e, mpfc_controller *c, const double *y, double t, double *u, mpfc_info *info,
