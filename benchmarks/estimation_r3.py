@@ -65,7 +65,7 @@ def tables(data: dict[str, Any], plants: int) -> list[dict[str, Any]]:
     for name, loops in data.items():
         for label, rec in loops.items():
             s = rec["summary"]
-            rows.append([name.replace("_", " "), LABELS[label], f"{s['reached']}/{plants}",
+            rows.append([name.replace("_", " "), LABELS[label], f"{s['reached']}/{s['plants']}",
                          s["path_error_p50"], s["path_error_p95"], s["path_error_max"], UNITS[name],
                          s["time_to_end_p50"], s["silent_violations"], s["crashes"], s["estimator_fallbacks"]])
         est, base = loops["estimated"]["summary"], loops["R3"]["summary"]
@@ -109,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--problems", nargs="+", default=list(PROBLEMS), choices=list(PROBLEMS))
     p.add_argument("--plants", type=int, default=50, help="R3's plants per problem (seeds 0, 1, ...)")
     p.add_argument("--backend", default="ipopt")
+    p.add_argument("--loops", nargs="+", default=list(LOOPS), choices=list(LOOPS),
+                   help="the loops to run (R3 and estimated always: the comparison)")
+    p.add_argument("--blind-plants", type=int, default=None,
+                   help="run estimated_blind on the first this many plants only (default: all)")
     p.add_argument("--out", default=None, help="write the results here (JSON)")
     p.add_argument("--machine", default=f"{platform.machine()} {platform.processor()}".strip(),
                    help="the machine, as the measurement file names it")
@@ -128,17 +132,20 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.problems:
         key = PROBLEMS[name]
         duration = problem_file(key).duration
-        runs: dict[str, list[dict[str, Any]]] = {label: [] for label in LOOPS}
+        chosen = {label: LOOPS[label] for label in LOOPS if label in {"R3", "estimated", *args.loops}}
+        runs: dict[str, list[dict[str, Any]]] = {label: [] for label in chosen}
         for seed in range(args.plants):
-            for label, (told, estimated) in LOOPS.items():
+            for label, (told, estimated) in chosen.items():
+                if label == "estimated_blind" and args.blind_plants is not None and seed >= args.blind_plants:
+                    continue
                 r = _r3_run(key, args.backend, seed, duration, compensate=told, estimate=estimated)
                 runs[label].append({"seed": seed, **{k: v for k, v in r.items() if k != "gain"}})
         data[name] = {label: {"summary": _summary(rs), "delay_0": _summary([r for r in rs if r.get("delay") == 0]),
                               "delay_1": _summary([r for r in rs if r.get("delay") == 1]), "runs": rs}
                       for label, rs in runs.items()}
-        for label in LOOPS:
+        for label in chosen:
             s = data[name][label]["summary"]
-            print(f"{name:13s} {label:16s} reached {s['reached']:3d}/{args.plants}  crashes {s['crashes']}  "
+            print(f"{name:13s} {label:16s} reached {s['reached']:3d}/{s['plants']}  crashes {s['crashes']}  "
                   f"silent {s['silent_violations']}  path error p50 {s['path_error_p50']:.3g} p95 "
                   f"{s['path_error_p95']:.3g} max {s['path_error_max']:.3g}  time to end {s['time_to_end_p50']}  "
                   f"feedback {s['feedback_ms_p50']:.3g} ms  estimator {s['estimator_ms_p50']:.3g} ms", flush=True)

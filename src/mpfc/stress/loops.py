@@ -70,19 +70,31 @@ MEASUREMENT_NOISE = 0.002
 """The standard deviation of the measured outputs' noise in the rows with estimation (R3's sensor noise)."""
 
 
+DISTURBANCE_NOISE = {"xy_table": 0.01}
+"""The EKF's ``disturbance_noise`` (the disturbance's random walk per interval) of the rows with
+estimation, per catalogue model where it is not :class:`~mpfc.estimation.EKFSettings`'s default
+(25 times the sensor's sigma: 0.05). The xy table's jerk inputs change sign at every corner, and
+a fast estimate of d follows the gain error's jumps with the sensor's noise, the controller with
+it: 5 sigma (0.01 cm/s^3 a step) there (R3's first 8 plants on riccati: p50 0.69 cm with the
+default, 0.12 cm with 0.01, 0.15 cm with 0.003). The robot and the arm are best at the default
+(the arm: 2.8, 3.5 and 4.4 cm with 0.1, 0.02 and 0.01 against 2.8 cm)."""
+
+
 def estimation(key: str) -> Any:
     """The estimation of the rows that run with one (cached): the problem file's ``[measurement]``,
     ``[disturbance]`` and ``[estimator]`` tables where it has them, else the model's positions
-    (:data:`MEASURED`, every state for another model) with an input disturbance and an EKF."""
+    (:data:`MEASURED`, every state for another model) with an input disturbance and an EKF (its
+    ``disturbance_noise`` from :data:`DISTURBANCE_NOISE`)."""
     if ("est", key) not in _CACHE:
-        from mpfc.estimation import DisturbanceModel, Estimation, Measurement
+        from mpfc.estimation import DisturbanceModel, EKFSettings, Estimation, Measurement
 
         pf = problem_file(key)
         est = pf.estimation
         if est is None:
             m = pf.path_following.model
             states = MEASURED.get(m.name, m.state_names)
-            est = Estimation(Measurement.of_states(m, states, noise=MEASUREMENT_NOISE), DisturbanceModel("input"))
+            est = Estimation(Measurement.of_states(m, states, noise=MEASUREMENT_NOISE), DisturbanceModel("input"),
+                             settings=EKFSettings(disturbance_noise=DISTURBANCE_NOISE.get(m.name)))
         _CACHE["est", key] = est
     return _CACHE["est", key]
 
