@@ -278,6 +278,9 @@ def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
     if _sensitivity(controller):
         funcs["gains"] = it.parts["gains"]
         funcs["correct"] = it.parts["correct"]
+    if _fast(controller):
+        funcs["gains"] = it.parts["gains"]
+        funcs["fast"] = it.parts["fast"]
     funcs["project"] = _renamed(controller.projector._solve, "mpfc_gen_project")
     funcs["shift"] = _renamed(tr.F_next, "mpfc_gen_shift")
     if model.output is not None:
@@ -293,6 +296,14 @@ def _functions(controller: Any) -> tuple[Any, dict[str, ca.Function]]:
 def _sensitivity(controller: Any) -> bool:
     opts = controller.options
     return bool(opts.backend == "rti" and opts.rti.feedback == "sensitivity")
+
+
+def _fast(controller: Any) -> bool:
+    """rti's QP feedback from the prepared solution's forward pass (RiccatiRtiBackend's)."""
+    from mpfc.solvers.riccati_sqp import rti_fast_feedback
+
+    opts = controller.options
+    return bool(opts.backend == "rti" and rti_fast_feedback(opts))
 
 
 def _generate_sources(funcs: dict[str, ca.Function], gen_dir: FilePath) -> None:
@@ -333,7 +344,7 @@ def _sizes(controller: Any, it: Any) -> dict[str, int]:
 
 def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], steps: int) -> str:
     """``mpfc_config.h``: the back-end, sizes, work sizes, options and the runtime's constants."""
-    from mpfc.solvers.riccati_qp import WarmStart
+    from mpfc.solvers.riccati_qp import TAU, WarmStart
     from mpfc.solvers.riccati_sqp import RiccatiBackend
 
     opts, problem = controller.options, controller.problem
@@ -359,7 +370,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "STEP_ROUND_OFF": RiccatiBackend.STEP_ROUND_OFF, "S_MAX": RiccatiBackend.S_MAX,
         "ACCEPTABLE_DUAL_INF": RiccatiBackend.ACCEPTABLE_DUAL_INF,
         "WARM_NEXT_STEP": float(WarmStart.SHIFTED), "WARM_NEAR": float(WarmStart.NEAR),
-        "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR),
+        "WARM_SHIFTED_NEAR": float(WarmStart.SHIFTED_NEAR), "TAU": TAU,
         "NEAR_STEP": RiccatiBackend.NEAR_STEP, "NEAR_LAM": RiccatiBackend.NEAR_LAM,
         # Projector.keep_lap's stretches of a closed path (-inf and inf on an open one)
         "LAP_HEAD": controller.projector._lap_head, "LAP_TAIL": controller.projector._lap_tail,
@@ -376,7 +387,7 @@ def _config_header(controller: Any, sizes: dict[str, int], sz: dict[str, int], s
         "PROJECTION_CARRY": int(controller.projection == "carry"),
         "HAS_REACH": int(controller.projector.reach is not None), "HAS_LAP": int(controller.projector.lap is not None),
         "HAS_OUTPUT": int(problem.model.output is not None),
-        "RTI_SENSITIVITY": int(_sensitivity(controller)),
+        "RTI_SENSITIVITY": int(_sensitivity(controller)), "RTI_FAST": int(_fast(controller)),
         "COLD_START_AFTER": controller.policy.cold_start_after, "PLAN_STEPS": controller._policy.plan_steps,
         "EXAMPLE_STEPS": steps, "INPUT_DELAY": controller.input_delay,
         "STEP_MAX_ITER": _step_max_iter(opts), "IPM_BUDGET": _ipm_budget(opts),

@@ -52,7 +52,7 @@ from mpfc.errors import ConfigurationError
 from mpfc.ocp.transcription import Transcription
 
 __all__ = [
-    "RiccatiSQP", "WarmStart", "LinearizeOut", "ShiftedOut", "IterateOut", "PreparationOut", "FeedbackOut", "StageFunctions",
+    "RiccatiSQP", "WarmStart", "LinearizeOut", "ShiftedOut", "IterateOut", "PreparationOut", "FeedbackOut", "FastOut", "StageFunctions",
     "build_sqp_iteration", "build_stage_functions", "build_ipm_iteration", "check_supported",
 ]
 
@@ -131,6 +131,16 @@ class PreparationOut(NamedTuple):
     data: Any
 
 
+class FastOut(NamedTuple):
+    """``parts["fast"](x, p, data, ipm_state, K, plan, dz0)``: a solved QP's plan moved to the
+    measured initial state along its gains, and whether that is the QP's solution there."""
+
+    x_next: Any
+    ipm_next: Any  #: the slacks and multipliers of the full Newton step
+    mu: Any  #: their mean complementarity
+    ratio: Any  #: the largest |d slack / slack| and |d multiplier / multiplier|: below 1, all stay positive
+
+
 class FeedbackOut(NamedTuple):
     """``rti_feedback(x, p, data, ipm_start, warm)``: the QP alone, for the measured initial state in ``p``."""
 
@@ -172,6 +182,8 @@ class RiccatiSQP:
     ``parts["gains"](data, ipm_state) -> K``, ``parts["correct"](x, data, K, dz0) -> x``
         The first-order sensitivity of a solved QP to its initial state (``rti.feedback=
         "sensitivity"``; see ``_Builder.sensitivity``).
+    ``parts["fast"](x, p, data, ipm_state, K, plan, dz0) ->`` :class:`FastOut`
+        The QP feedback's forward pass (``rti.feedback="qp"``; see ``_Builder.fast_feedback``).
     """
 
     linearize: ca.Function
@@ -968,19 +980,25 @@ class _Builder:
         return Mv, My, Mc, Mp
 
     # -- the QP by the interior point ------------------------------------------------------------
+    def rhs(self, X: ca.MX, Pp: ca.MX, qp: _QPData) -> ca.MX:
+        """The inequality rows' right-hand sides g (ni x N+1) of the QP at ``X``: G y <= g."""
+        d, mk = self.d, self.mk
+        Zm, Wm, _, _ = self.stages(X, Pp)
+        Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(d.nw, 1)))
+        ch = qp.c[:d.ncp, :] if d.nsr else qp.c
+        # the soft rows c_s + C_s y - sigma <= 0, and in their slacks' rows the slacks' weights
+        soft = [-qp.c[d.ncp:, :], self.soft_weights(Pp)] if d.nsr else []
+        return mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - ch,
+                                    ch - mk.clb, *soft)
+
     def solve_qp(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData, W0: ca.MX, warm: ca.MX
                  ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
         """Stage points Y, slacks S, multipliers L, rho, iterations run and the final mu, for the
         QP data ``qp`` (the view of the packed ``Dv``)."""
         d, mk = self.d, self.mk
         N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
-        Zm, Wm, _, e0 = self.stages(X, Pp)
-        Yg = ca.vertcat(Zm, ca.horzcat(Wm, ca.MX.zeros(nw, 1)))
-        ch = qp.c[:d.ncp, :] if d.nsr else qp.c
-        # the soft rows c_s + C_s y - sigma <= 0, and in their slacks' rows the slacks' weights
-        soft = [-qp.c[d.ncp:, :], self.soft_weights(Pp)] if d.nsr else []
-        gv = mk.mask * ca.vertcat(self.bounds(Pp, "ub") - Yg, Yg - self.bounds(Pp, "lb"), mk.cub - ch,
-                                  ch - mk.clb, *soft)
+        _, _, _, e0 = self.stages(X, Pp)
+        gv = self.rhs(X, Pp, qp)
         Ys = ca.vertcat(ca.horzcat(e0, ca.MX.zeros(nz, N)), ca.MX.zeros(nw, N + 1))
         # the optional warm start from an earlier QP's slacks and multipliers (the previous
         # iteration's, or the previous step's shifted by a stage), pushed off the boundary
@@ -1122,6 +1140,50 @@ class _Builder:
             correct = correct.expand("mpfc_rc_correct", {"cse": True})
         return gains, correct
 
+    def fast_feedback(self, X: ca.MX, Pp: ca.MX, Dv: ca.MX, qp: _QPData) -> ca.Function:
+        """``fast(x, p, data, ipm_state, K, plan, dz0) ->`` :class:`FastOut`: the feedback of
+        ``rti.feedback="qp"`` when the QP linearized at ``x`` was solved (``plan``, its final
+        slacks and multipliers ``ipm_state``, its gains ``K``) for a predicted initial state
+        and ``p`` holds the measured one, ``dz0`` apart.
+
+        The QP's Newton system at its solution is linear in the initial state: the plan moved
+        along the gains (one forward pass) is the full Newton step of the QP for the measured
+        state, the slacks follow from the rows (s+ = g - G y+, exact) and the multipliers from
+        the linearized complementarity (s dl + lam ds = 0). Where every slack and multiplier
+        changes by less than itself (``ratio`` < 1: no row changes activity), the step keeps
+        them positive, satisfies the QP's linear conditions and lowers every product s lam by
+        the factor 1 - (ds/s)^2: it meets the interior point's stopping test whenever the
+        prepared QP did, and is the QP's solution for the measured state without an interior-
+        point iteration. Otherwise the caller solves the QP (warm from ``ipm_state``). The
+        cost at x_next is not evaluated (the stage costs, integrated over the substeps, take
+        most of the time a QP feedback spends outside its interior point): the caller reports
+        the prepared plan's.
+        """
+        d, mk, st, tr = self.d, self.mk, self.st, self.tr
+        N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
+        nsl = ni * (N + 1)
+        W = ca.MX.sym("ipm_state", 2 * nsl)
+        S, L = ca.reshape(W[:nsl], ni, N + 1), ca.reshape(W[nsl:], ni, N + 1)
+        K, plan, dz0 = ca.MX.sym("K", nw * nz, N), ca.MX.sym("plan", tr.n_variables), ca.MX.sym("dz0", nz)
+        dzs, dws = st.forward.mapaccum("rc_forward_sweep", N, 1)(dz0, K, ca.MX.zeros(nw, N), qp.A, qp.B,
+                                                                 ca.MX.zeros(nz, N))
+        dX = ca.MX.zeros(tr.n_variables)
+        dX[tr.z_index.ravel().tolist()] = ca.vec(ca.horzcat(dz0, dzs))
+        dX[tr.w_index.ravel().tolist()] = ca.vec(dws)
+        Xn = plan + dX
+        Zm, Wm, _, _ = self.stages(X, Pp)
+        Zn, Wn, _, _ = self.stages(Xn, Pp)
+        Y = ca.vertcat(Zn - Zm, ca.horzcat(Wn - Wm, ca.MX.zeros(nw, 1)))  # the QP's stage points
+        dS, dL, rp, rd = st.recover.map(N + 1)(Y, self.rhs(X, Pp, qp), qp.C, mk.mask, S, L, mk.mask * S * L)
+        # rp, rd: the largest -ds/s and -dl/lam; with dl = -lam ds / s, one of them is |ds/s| per row
+        ratio = ca.fmax(ca.mmax(rp), ca.mmax(rd))
+        Sn, Ln = S + dS, L + dL
+        mu = ca.sum1(ca.sum2(mk.mask * Sn * Ln)) / mk.count
+        fast = _function("mpfc_rti_fast", {"x": X, "p": Pp, "data": Dv, "ipm_state": W, "K": K, "plan": plan,
+                                           "dz0": dz0}, FastOut,
+                         {"x_next": Xn, "ipm_next": ca.vertcat(ca.vec(Sn), ca.vec(Ln)), "mu": mu, "ratio": ratio})
+        return fast.expand("mpfc_rti_fast", {"cse": True}) if self.inline else fast
+
 
 def _function(name: str, inputs: dict[str, ca.MX], out_type: type[Any], outputs: dict[str, ca.MX]) -> ca.Function:
     """A Function with named inputs and the outputs of NamedTuple ``out_type``, in its order."""
@@ -1167,4 +1229,5 @@ def build_sqp_iteration(tr: Transcription, ipm_iterations: int = 50, *, inline_m
         "f": b.cost(sol.x_next, Pp), "mu": sol.mu, "step": sol.step, "rho": rho, "ipm_iterations": count})
     gains, correct = b.sensitivity(X, Dv, qp)
     return RiccatiSQP(linearize, iterate, merit, preparation, feedback,
-                      {"ipm_iteration": b.ipm, "gains": gains, "correct": correct}, shifted)
+                      {"ipm_iteration": b.ipm, "gains": gains, "correct": correct,
+                       "fast": b.fast_feedback(X, Pp, Dv, qp)}, shifted)

@@ -20,6 +20,8 @@ from mpfc.solvers.active_set_rti import ActiveSetRtiBackend
 from mpfc.solvers.base import Backend, SolveOutput
 from mpfc.solvers.registry import register
 from mpfc.solvers.riccati_qp import (
+    TAU,
+    FastOut,
     FeedbackOut,
     IterateOut,
     LinearizeOut,
@@ -35,7 +37,7 @@ from mpfc.solvers.status import SolverStatus
 if TYPE_CHECKING:  # pragma: no cover
     from mpfc.solvers.options import SolverOptions
 
-__all__ = ["RiccatiBackend", "RiccatiRtiBackend", "rti_uses_riccati"]
+__all__ = ["RiccatiBackend", "RiccatiRtiBackend", "rti_fast_feedback", "rti_uses_riccati"]
 
 
 @register
@@ -327,6 +329,15 @@ class RiccatiRtiBackend(Backend):
     :mod:`mpfc.solvers.riccati_qp`, warm-started from the previous step's (shifted). With
     ``rti.iterations`` > 1, further iterations (linearization and QP, both after the
     measurement) follow while the step is larger than ``rti.tolerance``.
+
+    With one iteration (the default), :meth:`prepare` also solves that QP for the predicted
+    initial state and factorizes its Newton system (the gains), and :meth:`feedback` first
+    moves that solution to the measured state along the gains (one forward pass,
+    ``riccati_qp._Builder.fast_feedback``): where no row changes activity, that is the QP's
+    solution for the measured state (it passes the interior point's stopping test) and no
+    interior-point iteration runs after the measurement (its cost is reported as the prepared
+    plan's, as with ``rti.feedback="sensitivity"``); otherwise the interior point solves the
+    QP, warm from the prepared solution's slacks and multipliers.
     """
 
     name = "rti"
@@ -337,10 +348,15 @@ class RiccatiRtiBackend(Backend):
     def __init__(self, tr: Transcription, options: SolverOptions) -> None:
         super().__init__(tr, options)
         self._sensitivity = options.rti.feedback == "sensitivity"
+        self._fast = rti_fast_feedback(options)
         if self._sensitivity:
             (self._preparation, self._feedback, self._gains, self._correct), self.build = _sqp_functions(
                 tr, options, lambda it: (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]),
                 ("mpfc_rti_preparation", "mpfc_rti_feedback", "mpfc_rc_gains", "mpfc_rc_correct"))
+        elif self._fast:
+            (self._preparation, self._feedback, self._gains, self._fast_fn), self.build = _sqp_functions(
+                tr, options, lambda it: (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["fast"]),
+                ("mpfc_rti_preparation", "mpfc_rti_feedback", "mpfc_rc_gains", "mpfc_rti_fast"))
         else:
             (self._preparation, self._feedback), self.build = _sqp_functions(
                 tr, options, lambda it: (it.rti_preparation, it.rti_feedback),
@@ -358,14 +374,20 @@ class RiccatiRtiBackend(Backend):
         self._prep_seconds = 0.0
         self._prep_duals: tuple[np.ndarray, np.ndarray] = (np.zeros(tr.n_variables), np.zeros(tr.n_constraints))
         self._sens: _Sensitivity | None = None
-        if self._sensitivity:
+        if self._sensitivity or self._fast:
             # in place too: the gains of the QP solved in prepare (its data and final interior
             # point are the feedback's buffers), and the correction, whose only input written
             # after the measurement is dz0
             self._gains_call = InPlaceCall(self._gains, args=[data_in, self._out.ipm_state])
             self._plan = np.zeros(tr.n_variables)  # the prepared QP's plan
+        if self._sensitivity:
             self._correct_call = InPlaceCall(self._correct, args=[self._plan, data_in, self._gains_call.res[0], None])
             self._dz0 = self._correct_call.args[3]
+        if self._fast:  # (x, p, data, ipm_state, K, plan, dz0): p and dz0 written after the measurement
+            self._fast_call = InPlaceCall(self._fast_fn, args=[x_in, None, data_in, self._ipm, self._gains_call.res[0],
+                                                               self._plan, None])
+            self._fast_out = FastOut(*self._fast_call.res)
+            self._dz0 = self._fast_call.args[6]
         self._nz = tr.ocp.nz
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
         # the cold start's SQP (riccati's, with the same interior point and caps), unless IPOPT
@@ -403,7 +425,7 @@ class RiccatiRtiBackend(Backend):
         self._prep_call.call()
         self._prep_duals = (lam_x, lam_g)
         self._sens = (self._prepare_sensitivity(self._fb.args[0], params, self._fb.args[2], lam_x, lam_g)
-                      if self._sensitivity else None)
+                      if self._sensitivity or self._fast else None)
         self._prepared = True
         self._prep_seconds = time.perf_counter() - t0
 
@@ -432,7 +454,9 @@ class RiccatiRtiBackend(Backend):
         self._gains_call.call()  # K at the QP's final interior point (out.ipm_state, before it is copied)
         if mu <= self.QP_MU_TOL:
             self._ipm[:] = out.ipm_state  # in place: the array is the feedback's input
-            self._warm = WarmStart.SHIFTED
+            # the next QP: the next step's (shifted); with the fast feedback, this step's for
+            # the measured state, where the forward pass does not solve it (as given)
+            self._warm = WarmStart.AS_GIVEN if self._fast else WarmStart.SHIFTED
             status, message = SolverStatus.SUCCESS, "qp at the prediction, moved along its sensitivity"
         else:
             self._warm = WarmStart.COLD
@@ -448,7 +472,11 @@ class RiccatiRtiBackend(Backend):
         t0 = time.perf_counter()
         nz = self._nz
         sens = self._sens
-        if sens is not None and params[nz:].tobytes() == sens.rest:  # _same, its prepared half done in prepare
+        if self._fast and sens is not None:
+            done = self._fast_feedback(params, sens, t0)
+            if done is not None:
+                return done
+        elif sens is not None and params[nz:].tobytes() == sens.rest:  # _same, its prepared half done in prepare
             self._sens, self._prepared = None, False
             x = sens.x
             if sens.gains:  # the prepared plan moved by dz0 = measured - predicted: one compiled call in place
@@ -461,6 +489,33 @@ class RiccatiRtiBackend(Backend):
                                  feedback_time=feedback)
         # the QP feedback (also where the sensitivity's prepared QP was made for other
         # per-interval parameters than the measured ones, e.g. tracking at another time)
+        return self._qp_feedback(params, t0)
+
+    def _fast_feedback(self, params: np.ndarray, sens: _Sensitivity, t0: float) -> SolveOutput | None:
+        """The prepared QP's solution moved to the measured state (``fast_feedback``), if that
+        solves the QP for it (no row changes activity); else None (the caller solves the QP)."""
+        nz = self._nz
+        if not (sens.status is SolverStatus.SUCCESS and params[nz:].tobytes() == sens.rest):
+            return None
+        fast, out = self._fast_call, self._fast_out
+        fast.args[1][:] = params
+        np.subtract(params[:nz], sens.z0, out=self._dz0)
+        fast.call()
+        mu, ratio = float(out.mu[0]), float(out.ratio[0])
+        if not (isfinite(mu) and mu <= self.QP_MU_TOL and ratio <= TAU):
+            return None
+        self._sens, self._prepared = None, False
+        self._ipm[:] = out.ipm_next
+        self._warm = WarmStart.SHIFTED
+        feedback = time.perf_counter() - t0
+        return _solve_output(x=out.x_next.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f,
+                             status=SolverStatus.SUCCESS, iterations=1, message="qp (the prepared solution's forward pass)",
+                             solve_time=self._prep_seconds + feedback, feedback_time=feedback)
+
+    def _qp_feedback(self, params: np.ndarray, t0: float) -> SolveOutput:
+        """The QP at the prepared linearization for ``params`` by the interior point (and with
+        ``rti.iterations`` > 1 the further iterations)."""
+        nz = self._nz
         self._sens = None
         fb, out = self._fb, self._out
         p_in = fb.args[1]
@@ -565,6 +620,12 @@ def _sqp_functions(tr: Transcription, options: SolverOptions, pick: Callable[[Ri
     return build_recipe(names, sqp_recipe(tr, ipm, inline_max),
                         lambda: pick(build_sqp_iteration(tr, ipm, inline_max=inline_max)),
                         compiled=options.compiled, cache_dir=options.cache_dir, optimization=b.optimization)
+
+
+def rti_fast_feedback(options: SolverOptions) -> bool:
+    """Whether ``rti``'s QP feedback starts with the prepared solution's forward pass (one
+    real-time iteration a step, ``rti.feedback="qp"``; see :class:`RiccatiRtiBackend`)."""
+    return options.rti.feedback == "qp" and options.rti.iterations == 1
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:

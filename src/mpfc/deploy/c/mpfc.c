@@ -612,10 +612,11 @@ static int solve_rti(mpfc_controller *c, solve_out *out)
 }
 #endif
 
-#if MPFC_RTI_SENSITIVITY
-/* RiccatiRtiBackend.prepare with rti_feedback="sensitivity" (in mpfc_prepare, after
- * rti_point): the predicted parameters (the plan's initial state; theta as the feedback will
- * project it, as Controller.prepare passes them), the QP data, the QP for them, its gains */
+#if MPFC_RTI_SENSITIVITY || MPFC_RTI_FAST
+/* RiccatiRtiBackend.prepare with rti_feedback="sensitivity", or "qp" with its forward pass
+ * (in mpfc_prepare, after rti_point): the predicted parameters (the plan's initial state;
+ * theta as the feedback will project it, as Controller.prepare passes them), the QP data,
+ * the QP for them, its gains */
 static int prepare_sensitivity(mpfc_controller *c)
 {
     double theta, mu, step;
@@ -640,7 +641,9 @@ static int prepare_sensitivity(mpfc_controller *c)
     c->prep_ipm = (int)c->info[3];
     if (isfinite(mu) && isfinite(step) && mu <= MPFC_QP_MU_TOL) {
         memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
-        c->ipm_warm = MPFC_WARM_NEXT_STEP;
+        /* the next QP: the next step's (shifted); with the forward pass, this step's for the
+         * measured state where the pass does not solve it (as given) */
+        c->ipm_warm = MPFC_RTI_FAST ? MPFC_WARM_SQP : MPFC_WARM_NEXT_STEP;
     } else {
         c->ipm_warm = 0.0;
     }
@@ -659,6 +662,58 @@ static int prepare_sensitivity(mpfc_controller *c)
     return run(c, mpfc_gen_gains);
 }
 
+#endif
+
+#if MPFC_RTI_FAST
+/* RiccatiRtiBackend._fast_feedback: the prepared QP's solution moved to the measured state
+ * along its gains (fast(x, p, data, ipm_state, K, plan, dz0) -> x_next, ipm_next, mu, ratio;
+ * riccati_qp.FastOut), kept where it solves the QP (no row changes activity; the cost
+ * reported is the prepared plan's, as solve_sensitivity's); else
+ * (and where the prepared QP was not solved) the QP by the interior point, as solve_rti */
+static int solve_fast(mpfc_controller *c, solve_out *out)
+{
+    double dz0[MPFC_NZ];
+    int i, same = c->prep_status == MPFC_STATUS_SUCCESS, rc;
+    for (i = MPFC_NZ; i < MPFC_NP && same; ++i) {
+        same = same_double(c->params[i], c->p_pred[i]);
+    }
+    if (same) {
+        for (i = 0; i < MPFC_NZ; ++i) {
+            dz0[i] = c->params[i] - c->p_pred[i];
+        }
+        c->arg[0] = c->xg;
+        c->arg[1] = c->params;
+        c->arg[2] = c->data;
+        c->arg[3] = c->ipm;
+        c->arg[4] = c->gains;
+        c->arg[5] = c->x_qp;
+        c->arg[6] = dz0;
+        c->res[0] = c->x_next;
+        c->res[1] = c->ipm_new;
+        c->res[2] = &c->info[0]; /* mu */
+        c->res[3] = &c->info[1]; /* ratio */
+        if (run(c, mpfc_gen_fast) != MPFC_OK) {
+            return MPFC_E_GENERATED;
+        }
+        if (isfinite(c->info[0]) && c->info[0] <= MPFC_QP_MU_TOL && c->info[1] <= MPFC_TAU) {
+            memcpy(c->ipm, c->ipm_new, sizeof c->ipm);
+            c->ipm_warm = MPFC_WARM_NEXT_STEP;
+            out->status = MPFC_STATUS_SUCCESS;
+            out->shifted = 0;
+            out->budget = 0;
+            out->iterations = 1;
+            out->ipm_iterations = c->prep_ipm;
+            out->cost = c->prep_cost;
+            return MPFC_OK;
+        }
+    }
+    rc = solve_rti(c, out);
+    out->ipm_iterations += c->prep_ipm;
+    return rc;
+}
+#endif
+
+#if MPFC_RTI_SENSITIVITY
 /* ... and after it: the prepared solution moved along the gains by dz0 = measured - predicted */
 static int solve_sensitivity(mpfc_controller *c, solve_out *out)
 {
@@ -937,7 +992,7 @@ int mpfc_prepare(mpfc_controller *c)
         return MPFC_E_GENERATED;
     }
 #if MPFC_BACKEND == MPFC_BACKEND_RTI
-#if MPFC_RTI_SENSITIVITY
+#if MPFC_RTI_SENSITIVITY || MPFC_RTI_FAST
     rti_point(c);
     if (prepare_sensitivity(c) != MPFC_OK) {
         return MPFC_E_GENERATED;
@@ -1032,6 +1087,8 @@ int mpfc_feedback(mpfc_controller *c, const double *x_measured, double t, double
     } else {
 #if MPFC_BACKEND == MPFC_BACKEND_RTI && MPFC_RTI_SENSITIVITY
         rc = solve_sensitivity(c, &out);
+#elif MPFC_BACKEND == MPFC_BACKEND_RTI && MPFC_RTI_FAST
+        rc = solve_fast(c, &out);
 #elif MPFC_BACKEND == MPFC_BACKEND_RTI
         rc = solve_rti(c, &out);
 #else
