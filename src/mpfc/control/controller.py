@@ -148,7 +148,9 @@ class Controller:
         # where the model's declared parameters sit in the design parameters (set_parameters)
         self._param_at = {k: tr.design.index(f"model.{k}").start for k in problem.model.parameter_names}
         self._param_index = np.array(list(self._param_at.values()), dtype=int)
-        self._sensitivity = self.options.backend == "rti" and self.options.rti.feedback == "sensitivity"
+        # whether the back-end solves the QP in prepare (rti's sensitivity feedback, and the
+        # Riccati rti's QP feedback with its forward pass), for the predicted theta
+        self._sensitivity = bool(getattr(backend, "prepares_qp", False))
         self._compiled: CompiledProjection | None = None  # the projection (8a) as compiled code
         if self.options.compiled and not self.tracking and self.projection == "closest":
             self._compiled = CompiledProjection.build(problem.model, self.projector, cache_dir=self.options.cache_dir,

@@ -208,7 +208,11 @@ class RtiSettings:
         Another iteration runs while the step's largest entry exceeds this.
     feedback
         What ``rti`` on the Riccati QP does after the measurement: ``"qp"`` (default) solves
-        the QP for the measured initial state; ``"sensitivity"`` solves it in the preparation
+        the QP for the measured initial state (with ``iterations=1``: the preparation solves
+        it for the predicted state and the feedback moves that solution along its gains,
+        keeping it where no row changes activity, which makes it the QP's solution for the
+        measured state, and running the interior point otherwise; see
+        :class:`~mpfc.solvers.riccati_sqp.RiccatiRtiBackend`); ``"sensitivity"`` solves it in the preparation
         for the predicted initial state (the shifted plan's) and the feedback moves that
         solution along its first-order sensitivity to the initial state (the Riccati gains
         of the interior point's last Newton system: the advanced-step controller of Zavala &

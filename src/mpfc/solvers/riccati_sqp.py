@@ -349,6 +349,9 @@ class RiccatiRtiBackend(Backend):
         super().__init__(tr, options)
         self._sensitivity = options.rti.feedback == "sensitivity"
         self._fast = rti_fast_feedback(options)
+        #: the QP is solved in prepare, for the predicted parameters (the controller passes theta
+        #: as its projection will give it for the predicted state)
+        self.prepares_qp = self._sensitivity or self._fast
         if self._sensitivity:
             (self._preparation, self._feedback, self._gains, self._correct), self.build = _sqp_functions(
                 tr, options, lambda it: (it.rti_preparation, it.rti_feedback, it.parts["gains"], it.parts["correct"]),
@@ -390,6 +393,7 @@ class RiccatiRtiBackend(Backend):
             self._dz0 = self._fast_call.args[6]
         self._nz = tr.ocp.nz
         self.ipm_iterations_used: list[int] = []  # per QP, for diagnostics
+        self.forward_passes = 0  # feedbacks solved by the prepared solution's forward pass, for diagnostics
         # the cold start's SQP (riccati's, with the same interior point and caps), unless IPOPT
         self._cold = None if self.ipopt_cold_start(options) else RiccatiBackend(tr, options.with_backend("riccati"))
 
@@ -507,6 +511,7 @@ class RiccatiRtiBackend(Backend):
         self._sens, self._prepared = None, False
         self._ipm[:] = out.ipm_next
         self._warm = WarmStart.SHIFTED
+        self.forward_passes += 1
         feedback = time.perf_counter() - t0
         return _solve_output(x=out.x_next.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f,
                              status=SolverStatus.SUCCESS, iterations=1, message="qp (the prepared solution's forward pass)",

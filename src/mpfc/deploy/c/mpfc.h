@@ -99,8 +99,9 @@ typedef struct {
     double ipm_warm;             /* RTI: 0 cold, 2 shifted (mpfc's RiccatiRtiBackend._warm) */
     int prepared;
     double prepare_time;
-    /* rti with the sensitivity feedback: the QP solved in mpfc_prepare for the predicted
-     * parameters, its solution, status and interior-point iterations, and its gains */
+    /* rti with the sensitivity feedback or the forward pass: the QP solved in mpfc_prepare
+     * for the predicted parameters, its solution, status and interior-point iterations, and
+     * its gains */
     double p_pred[MPFC_NP];
     double x_qp[MPFC_NV];
     double gains[MPFC_NW * MPFC_NZ * MPFC_N];
@@ -136,7 +137,8 @@ void mpfc_reset(mpfc_controller *c);
 
 /* The work that needs no measurement (after the previous input was applied): the shift of
  * the plan and, for rti, the linearization at it; for rti with the sensitivity feedback
- * (MPFC_RTI_SENSITIVITY) also the QP for the predicted state and its gains. Optional:
+ * (MPFC_RTI_SENSITIVITY) or the QP feedback's forward pass (MPFC_RTI_FAST, the default)
+ * also the QP for the predicted state and its gains. Optional:
  * mpfc_feedback prepares itself if this was not called. Returns MPFC_OK or MPFC_E_GENERATED. */
 int mpfc_prepare(mpfc_controller *c);
 
