@@ -98,7 +98,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "deploy_rti_feedback.json"))
+    ap.add_argument("--tables-only", action="store_true", help="rewrite the tables of --out from its raw data")
     args = ap.parse_args()
+    if args.tables_only:
+        raw = json.loads(Path(args.out).read_text())["raw"]
+        write(args, raw["builds"], raw["rounds"], raw["conditions"])
+        return
     if args.worker:
         kind, *rest = args.worker
         print(json.dumps(worker_build(Path(rest[0])) if kind == "build" else worker_python()))
@@ -120,7 +125,7 @@ def main() -> None:
             row["c_input_difference"] = float(np.abs(inputs["before"] - inputs["after"]).max())
             print(json.dumps(row), flush=True)
             rounds.append(row)
-    write(args, builds, rounds)
+    write(args, builds, rounds, f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 def _cells(r: dict[str, Any], kind: str) -> list[float]:
@@ -128,7 +133,23 @@ def _cells(r: dict[str, Any], kind: str) -> list[float]:
     return [b["median"], a["median"], a["median"] / b["median"], b["p99"], a["p99"], b["max"], a["max"]]
 
 
-def write(args: Any, builds: dict[str, Any], rounds: list[dict[str, Any]]) -> None:
+def worst_case(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per controller: the rounds' median of median, p99 and max, and p99 / median (the worst
+    case's definition: p99 <= 3x the median, the maximum within the sample time, 100 ms)."""
+    rows = []
+    for kind, name in (("c", "C"), ("python", "Python")):
+        for side in ("before", "after"):
+            q = {k: float(np.median([r[f"{kind}_{side}"][k] for r in rounds])) for k in ("median", "p99", "max")}
+            rows.append([f"{name} {side}", q["median"], q["p99"], q["max"], q["p99"] / q["median"],
+                         "yes" if q["p99"] <= 3 * q["median"] else "no", "yes" if q["max"] <= 1e5 else "no"])
+    return {"title": "Worst case of the feedback (medians over the rounds), us",
+            "columns": [{"name": "feedback"}, {"name": "median", "format": ".2f"}, {"name": "p99", "format": ".1f"},
+                        {"name": "max", "format": ".1f"}, {"name": "p99 / median", "format": ".1f"},
+                        {"name": "p99 <= 3x median"}, {"name": "max <= 100 ms"}],
+            "rows": rows}
+
+
+def write(args: Any, builds: dict[str, Any], rounds: list[dict[str, Any]], conditions: str) -> None:
     import casadi
 
     import mpfc
@@ -148,10 +169,10 @@ def write(args: Any, builds: dict[str, Any], rounds: list[dict[str, Any]]) -> No
                    "run alternately in each round. Targets: <= 10 us in C, <= 50 us in Python, the same path error.",
         "date": datetime.date.today().isoformat(),
         "machine": f"2-core shared {platform.machine()} VM (other jobs beside it)",
-        "command": "python benchmarks/rti_feedback.py --baseline BEFORE/src --rounds " + str(args.rounds),
+        "command": "python benchmarks/rti_feedback.py --baseline BEFORE/src --rounds " + str(len(rounds)),
         "baseline": "BEFORE: a checkout of the code before the change",
         "versions": {"mpfc": mpfc.__version__, "casadi": casadi.__version__, "python": platform.python_version()},
-        "conditions": f"load average {os.getloadavg()[0]:.1f} at the end",
+        "conditions": conditions,
         "build": "runtime -std=c99 -O2; generated code -O2 -march=native -fno-semantic-interposition -fno-math-errno "
                  "-ffp-contract=off",
         "tables": [
@@ -165,8 +186,9 @@ def write(args: Any, builds: dict[str, Any], rounds: list[dict[str, Any]]) -> No
                       ["Python path error", builds["before"]["python_path_error_max"],
                        builds["after"]["python_path_error_max"]],
                       ["C inputs, largest difference", 0.0, max(r["c_input_difference"] for r in rounds)]]},
+            worst_case(rounds),
         ],
-        "raw": {"builds": builds, "rounds": rounds},
+        "raw": {"builds": builds, "rounds": rounds, "conditions": conditions},
     }
     Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {args.out}")
