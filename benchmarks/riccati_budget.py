@@ -44,7 +44,7 @@ def budget_options(spec: str, compiled: bool) -> mpfc.SolverOptions:
     cold starts by IPOPT)."""
     cold = "ipopt" if spec.startswith("ipopt:") else None
     spec = spec.removeprefix("ipopt:")
-    sqp, ipm = (None, None) if spec == "none" else (int(v) for v in spec.split("/"))
+    sqp, ipm = (None, None) if spec == "none" else _budget(spec)
     return mpfc.SolverOptions(backend="riccati", compiled=compiled,
                               riccati=RiccatiSettings(sqp_budget=sqp, ipm_budget=ipm, cold_start=cold))
 
@@ -78,9 +78,14 @@ def starts(near: int, far: int) -> list[tuple[str, np.ndarray]]:
     return [s for s in all_ if s[0] == "near"][:near] + [s for s in all_ if s[0] == "far"][:far]
 
 
-def python_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float) -> dict[str, Any]:
+def python_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float, tol_du: float | None = None
+               ) -> dict[str, Any]:
+    """The Python row of budget ``spec`` (and ``tol_du``, default SolverOptions')."""
     pf = loops.problem_file("robot")
-    ctl = mpfc.Controller(pf.path_following, options=budget_options(spec, True), projection=pf.projection,
+    options = budget_options(spec, True)
+    if tol_du is not None:
+        options = replace(options, tol_du=tol_du)
+    ctl = mpfc.Controller(pf.path_following, options=options, projection=pf.projection,
                           policy=pf.policy)
     work = Work(ctl)
     reached = {"near": 0, "far": 0}
@@ -96,17 +101,27 @@ def python_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float) -
             "capped_steps": int(sum(1 for s, i in work.steps if _capped(spec, s, i)))}
 
 
+def _budget(spec: str) -> tuple[int | None, int | None]:
+    """``SQP/IPM`` as numbers (``none`` for either: no cap)."""
+    s, i = (None if v == "none" else int(v) for v in spec.split("/"))
+    return s, i
+
+
 def _capped(spec: str, sqp: int, ipm: int) -> bool:
     spec = spec.removeprefix("ipopt:")
     if spec == "none":
         return False
-    s, i = (int(v) for v in spec.split("/"))
-    return sqp >= s or ipm >= i
+    s, i = _budget(spec)
+    return (s is not None and sqp >= s) or (i is not None and ipm >= i)
 
 
-def c_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float) -> dict[str, Any]:
+def c_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float, tol_du: float | None = None
+          ) -> dict[str, Any]:
+    """The C package's row of budget ``spec`` (and ``tol_du``, default SolverOptions')."""
     pf = loops.problem_file("robot")
-    options = replace(budget_options(spec, False))
+    options = budget_options(spec, False)
+    if tol_du is not None:
+        options = replace(options, tol_du=tol_du)
     py = mpfc.Controller(pf.path_following, options=options, projection=pf.projection, policy=pf.policy)
     times: list[float] = []
     reached = {"near": 0, "far": 0}
