@@ -39,8 +39,10 @@ def test_the_feedback_timer_covers_the_projection():
         return project(*args, **kwargs)
 
     c.projector.project = slow_project  # type: ignore[method-assign]
-    c.prepare()  # after the input was sent: needs no measurement, so no projection
-    assert calls == []  # the projection is not preparation
+    c.prepare()  # after the input was sent: needs no measurement
+    # (the QP the preparation solves is for theta projected from the predicted state, once)
+    assert calls == ["project"]
+    calls.clear()
     s = c.feedback(ROBOT_X0 + np.array([0.01, 0.0, 0.0]))
     assert s.success and calls == ["project"]
     assert s.feedback_time >= delay, s.feedback_time  # the sleep lies inside the feedback's timer
@@ -186,9 +188,11 @@ def test_the_local_search_of_a_compiled_controller_gives_the_same_closed_loop(pl
     np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
     hits = sum(answered)
     if plant == "nominal":
-        assert hits == b.steps - 1  # every step after the first (cold) one
+        # every search answered: the measurement's at every step after the first (cold) one, and
+        # the predicted state's for the QP the preparation solves
+        assert hits == len(answered) >= b.steps - 1, (hits, len(answered))
     else:
-        assert 0 < hits < b.steps - 1, (hits, len(answered))
+        assert 0 < hits < len(answered), (hits, len(answered))
     if size == 8:  # no search fits: LocalSearch.cell every time
         assert all(by_cell)
     elif plant == "nominal":  # near the path the search fits (~110 grid points here), at the start not (212-342)

@@ -137,6 +137,7 @@ class FastOut(NamedTuple):
 
     x_next: Any
     ipm_next: Any  #: the slacks and multipliers of the full Newton step
+    f: Any  #: cost at x_next (the value of the returned plan)
     mu: Any  #: their mean complementarity
     ratio: Any  #: the largest |d slack / slack| and |d multiplier / multiplier|: below 1, all stay positive
 
@@ -1154,10 +1155,9 @@ class _Builder:
         them positive, satisfies the QP's linear conditions and lowers every product s lam by
         the factor 1 - (ds/s)^2: it meets the interior point's stopping test whenever the
         prepared QP did, and is the QP's solution for the measured state without an interior-
-        point iteration. Otherwise the caller solves the QP (warm from ``ipm_state``). The
-        cost at x_next is not evaluated (the stage costs, integrated over the substeps, take
-        most of the time a QP feedback spends outside its interior point): the caller reports
-        the prepared plan's.
+        point iteration. Otherwise the caller solves the QP (warm from ``ipm_state``). ``f``
+        is the cost at x_next (the stage costs integrated over the substeps: on the robot
+        about as long as the forward pass and the test together).
         """
         d, mk, st, tr = self.d, self.mk, self.st, self.tr
         N, nz, nw, ni = d.N, d.nz, d.nw, d.ni
@@ -1181,7 +1181,8 @@ class _Builder:
         mu = ca.sum1(ca.sum2(mk.mask * Sn * Ln)) / mk.count
         fast = _function("mpfc_rti_fast", {"x": X, "p": Pp, "data": Dv, "ipm_state": W, "K": K, "plan": plan,
                                            "dz0": dz0}, FastOut,
-                         {"x_next": Xn, "ipm_next": ca.vertcat(ca.vec(Sn), ca.vec(Ln)), "mu": mu, "ratio": ratio})
+                         {"x_next": Xn, "ipm_next": ca.vertcat(ca.vec(Sn), ca.vec(Ln)), "f": self.cost(Xn, Pp),
+                          "mu": mu, "ratio": ratio})
         return fast.expand("mpfc_rti_fast", {"cse": True}) if self.inline else fast
 
 

@@ -335,9 +335,8 @@ class RiccatiRtiBackend(Backend):
     moves that solution to the measured state along the gains (one forward pass,
     ``riccati_qp._Builder.fast_feedback``): where no row changes activity, that is the QP's
     solution for the measured state (it passes the interior point's stopping test) and no
-    interior-point iteration runs after the measurement (its cost is reported as the prepared
-    plan's, as with ``rti.feedback="sensitivity"``); otherwise the interior point solves the
-    QP, warm from the prepared solution's slacks and multipliers.
+    interior-point iteration runs after the measurement; otherwise the interior point solves
+    the QP, warm from the prepared solution's slacks and multipliers.
     """
 
     name = "rti"
@@ -513,7 +512,7 @@ class RiccatiRtiBackend(Backend):
         self._warm = WarmStart.SHIFTED
         self.forward_passes += 1
         feedback = time.perf_counter() - t0
-        return _solve_output(x=out.x_next.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=sens.f,
+        return _solve_output(x=out.x_next.copy(), lam_x=sens.lam_x, lam_g=sens.lam_g, f=float(out.f[0]),
                              status=SolverStatus.SUCCESS, iterations=1, message="qp (the prepared solution's forward pass)",
                              solve_time=self._prep_seconds + feedback, feedback_time=feedback)
 

@@ -666,9 +666,8 @@ static int prepare_sensitivity(mpfc_controller *c)
 
 #if MPFC_RTI_FAST
 /* RiccatiRtiBackend._fast_feedback: the prepared QP's solution moved to the measured state
- * along its gains (fast(x, p, data, ipm_state, K, plan, dz0) -> x_next, ipm_next, mu, ratio;
- * riccati_qp.FastOut), kept where it solves the QP (no row changes activity; the cost
- * reported is the prepared plan's, as solve_sensitivity's); else
+ * along its gains (fast(x, p, data, ipm_state, K, plan, dz0) -> x_next, ipm_next, f, mu,
+ * ratio; riccati_qp.FastOut), kept where it solves the QP (no row changes activity); else
  * (and where the prepared QP was not solved) the QP by the interior point, as solve_rti */
 static int solve_fast(mpfc_controller *c, solve_out *out)
 {
@@ -690,8 +689,9 @@ static int solve_fast(mpfc_controller *c, solve_out *out)
         c->arg[6] = dz0;
         c->res[0] = c->x_next;
         c->res[1] = c->ipm_new;
-        c->res[2] = &c->info[0]; /* mu */
-        c->res[3] = &c->info[1]; /* ratio */
+        c->res[2] = &c->info[4]; /* f */
+        c->res[3] = &c->info[0]; /* mu */
+        c->res[4] = &c->info[1]; /* ratio */
         if (run(c, mpfc_gen_fast) != MPFC_OK) {
             return MPFC_E_GENERATED;
         }
@@ -703,7 +703,7 @@ static int solve_fast(mpfc_controller *c, solve_out *out)
             out->budget = 0;
             out->iterations = 1;
             out->ipm_iterations = c->prep_ipm;
-            out->cost = c->prep_cost;
+            out->cost = c->info[4];
             return MPFC_OK;
         }
     }
