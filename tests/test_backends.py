@@ -131,7 +131,9 @@ def test_code_cache_is_reused_and_rebuilt_on_change(cache_dir):
     assert codegen.build_count() == built  # the hit compiled nothing
     changed = mpfc.Controller(robot_problem(horizon=7), options=opts).build
     assert first.compiled and not first.cache_hit
-    assert first.code_bytes > 0 and first.compile_seconds > 0 and len(first.functions) == 2
+    assert first.code_bytes > 0 and first.compile_seconds > 0
+    # the step's two phases, and the gains and forward pass of the QP feedback from the prepared solution
+    assert set(first.functions) == {"mpfc_rti_preparation", "mpfc_rti_feedback", "mpfc_rc_gains", "mpfc_rti_fast"}
     assert again.code_bytes == 0 and again.compile_seconds == 0
     assert again.cache_hit and again.path == first.path
     assert not changed.cache_hit and changed.path != first.path

@@ -139,7 +139,7 @@ class FastOut(NamedTuple):
     ipm_next: Any  #: the slacks and multipliers of the full Newton step
     f: Any  #: cost at x_next (the value of the returned plan)
     mu: Any  #: their mean complementarity
-    ratio: Any  #: the largest |d slack / slack| and |d multiplier / multiplier|: below 1, all stay positive
+    ratio: Any  #: the largest ``abs(d slack / slack)`` and ``abs(d multiplier / multiplier)``: below 1, all stay positive
 
 
 class FeedbackOut(NamedTuple):
