@@ -10,21 +10,14 @@ import mpfc
 from mpfc.models import unicycle
 from mpfc.models.paper_robot import ROBOT_DURATION, ROBOT_X0, robot_problem
 from mpfc.solvers import RtiSettings
-from mpfc.solvers.riccati_qp import FeedbackOut, WarmStart, build_sqp_iteration
+from mpfc.solvers.riccati_qp import FeedbackOut, WarmStart
+from test_rti_fast import _solved_qp  # the QP solved on the robot's plan with active input bounds
 
 
 def test_the_gains_move_the_solution_as_the_qp_for_a_perturbed_initial_state():
     """correct(x*, K, dz0) equals the QP re-solved with dz0 added to its initial state, to
     first order: exactly while no bound changes activity (the barrier QP is linear in dz0)."""
-    c = mpfc.Controller(robot_problem(horizon=8), options=mpfc.SolverOptions(backend="rti"))
-    mpfc.simulate(c, ROBOT_X0, duration=3.0, stop_at_end=False)  # a plan with active input bounds
-    tr = c.transcription
-    it = build_sqp_iteration(tr, 50)
-    x0, _, _ = c._warm_start()
-    xd, pp = ca.DM(x0), ca.DM(np.r_[x0[tr.z_index[0]], tr.d])  # p = [z_init, d]
-    data = it.rti_preparation(xd, pp)
-    cold = ca.DM.zeros(it.rti_feedback.size1_in(3))
-    out = FeedbackOut(*it.rti_feedback(xd, pp, data, cold, int(WarmStart.COLD)))
+    tr, it, xd, pp, data, cold, out = _solved_qp(8)  # a plan with active input bounds
     assert float(out.mu) < 1e-6
     xn = out.x_next
     K = it.parts["gains"](data, out.ipm_state)
