@@ -217,6 +217,9 @@ def main() -> None:
     print(f"baseline {len(baseline)}: {len(lineage['same'])} same, {len(lineage['renamed'])} renamed, "
           f"{len(lineage['gone'])} gone -> {len(lineage['ids'])} current ids", flush=True)
     runs = {name: json.loads(Path(path).read_text()) for name, path in (r.split("=", 1) for r in a.reuse)}
+    if "full" not in runs and "full" not in a.sets.split(","):
+        ap.error(f"--sets: expected full among the sets (the per-file table is the full run's) or --from "
+                 f"full=FILE, got {a.sets!r}")
     records = Path(tempfile.mkdtemp(prefix="suite_time_"))  # kept: each set's --cpu-json, for --from
     for name in a.sets.split(","):
         if name not in runs:
