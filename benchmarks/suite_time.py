@@ -158,7 +158,7 @@ def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: st
         "summary": (f"{len(lineage['ids'])} of today's tests descend from the {lineage['baseline']} tests of the "
                     f"baseline ({len(lineage['same'])} with the same id, {len(lineage['renamed'])} with renamed "
                     f"parameters or files; {len(lineage['gone'])} replaced). Each set ran as pytest -n 2 --dist "
-                    "loadscope at nice 10 on a machine that others loaded; CPU seconds are user + system of the "
+                    "loadscope on a shared machine (its load at the start and end of each set is in the table); CPU seconds are user + system of the "
                     "tests and of the child processes they waited for; the quiet wall is estimated from them."),
         "date": time.strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()} {_cpu_model()}, {os.cpu_count()} cores (a shared machine)",
@@ -170,7 +170,7 @@ def report(runs: dict[str, dict[str, Any]], lineage: dict[str, Any], command: st
              "columns": [{"name": "set"}, {"name": "tests", "format": "d"}, {"name": "CPU s (tests)", "format": ".1f"},
                          {"name": "CPU s (workers)", "format": ".1f"},
                          {"name": "quiet wall s (estimated)", "format": ".1f"},
-                         {"name": "wall s (loaded)", "format": ".1f"}, {"name": "load at start / end"}],
+                         {"name": "wall s (measured)", "format": ".1f"}, {"name": "load at start / end"}],
              "rows": totals,
              "note": "CPU s (tests): the tests' own CPU seconds, fixtures included; CPU s (workers): each "
                      "worker's whole process, collection included. Quiet wall: the files' CPU seconds scheduled "
