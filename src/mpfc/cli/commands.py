@@ -284,6 +284,16 @@ def _cmd_stress(args: argparse.Namespace) -> int:
     return 0
 
 
+def _executor_arguments(parser: argparse.ArgumentParser, what: str, workers: str) -> None:
+    """``--executor``, ``--workers`` and ``--scheduler`` of a command that runs closed loops on the
+    studies' executors (``what``: what runs there; ``workers``: what ``--workers`` counts)."""
+    parser.add_argument("--executor", default="process", choices=("serial", "process", "dask"),
+                        help=f"where {what}: a local process pool (default), this process, or Dask")
+    parser.add_argument("--workers", type=int, default=None, help=f"{workers} (default: CPU count)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                        help="Dask scheduler address (default $DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mpfc``."""
     parser = argparse.ArgumentParser(
@@ -352,11 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="a study (TOML): Monte Carlo runs / parameter sweeps of whole closed loops")
     sweep.add_argument("study", help="the study file, e.g. examples/studies/robot_noise.toml")
     sweep.add_argument("--out", help="output directory (created if missing); required unless --check")
-    sweep.add_argument("--executor", default="process", choices=("serial", "process", "dask"),
-                       help="where the runs execute: a local process pool (default), this process, or Dask")
-    sweep.add_argument("--workers", type=int, default=None, help="processes / LocalCluster workers (default: CPU count)")
-    sweep.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
-                       help="Dask scheduler address (default $DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+    _executor_arguments(sweep, "the runs execute", "processes / LocalCluster workers")
     sweep.add_argument("--resume", action="store_true", help="run only the cases not yet finished in --out")
     sweep.add_argument("--only", type=int, default=None, metavar="ID", help="rerun one case alone, with its trajectory")
     sweep.add_argument("--trajectories", action="store_true", help="also write every run's trajectory (NPZ)")
@@ -367,12 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("tune", help="the tune file, e.g. examples/tune/robot.toml")
     tune.add_argument("--out", help="output directory (created if missing); required unless --check")
     tune.add_argument("--trials", type=int, default=None, help="finished trials the study should hold (default: the file's)")
-    tune.add_argument("--executor", default="process", choices=("serial", "process", "dask"),
-                      help="where the closed loops run: a local process pool (default), this process, or Dask")
-    tune.add_argument("--workers", type=int, default=None,
-                      help="processes / LocalCluster workers, and trials in flight (default: CPU count)")
-    tune.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
-                      help="Dask scheduler address (default $DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+    _executor_arguments(tune, "the closed loops run", "processes / LocalCluster workers, and trials in flight")
     tune.add_argument("--storage", default=None, metavar="URL",
                       help="the Optuna storage, an SQLAlchemy URL (default sqlite:///OUT/tune.db)")
     tune.add_argument("--resume", action="store_true", help="continue the study in the storage")
