@@ -78,13 +78,16 @@ def starts(near: int, far: int) -> list[tuple[str, np.ndarray]]:
     return [s for s in all_ if s[0] == "near"][:near] + [s for s in all_ if s[0] == "far"][:far]
 
 
+def _with_tol_du(options: mpfc.SolverOptions, tol_du: float | None) -> mpfc.SolverOptions:
+    """``options`` with the stationarity tolerance ``tol_du`` (``None``: as they are)."""
+    return options if tol_du is None else replace(options, tol_du=tol_du)
+
+
 def python_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float, tol_du: float | None = None
                ) -> dict[str, Any]:
     """The Python row of budget ``spec`` (and ``tol_du``, default SolverOptions')."""
     pf = loops.problem_file("robot")
-    options = budget_options(spec, True)
-    if tol_du is not None:
-        options = replace(options, tol_du=tol_du)
+    options = _with_tol_du(budget_options(spec, True), tol_du)
     ctl = mpfc.Controller(pf.path_following, options=options, projection=pf.projection,
                           policy=pf.policy)
     work = Work(ctl)
@@ -119,9 +122,7 @@ def c_row(spec: str, runs: list[tuple[str, np.ndarray]], duration: float, tol_du
           ) -> dict[str, Any]:
     """The C package's row of budget ``spec`` (and ``tol_du``, default SolverOptions')."""
     pf = loops.problem_file("robot")
-    options = budget_options(spec, False)
-    if tol_du is not None:
-        options = replace(options, tol_du=tol_du)
+    options = _with_tol_du(budget_options(spec, False), tol_du)
     py = mpfc.Controller(pf.path_following, options=options, projection=pf.projection, policy=pf.policy)
     times: list[float] = []
     reached = {"near": 0, "far": 0}
